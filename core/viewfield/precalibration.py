@@ -1,0 +1,129 @@
+"""The view-field ellipse and the precalibration of Mičušík–Pajdla §3.2, eq. (4).
+
+A pixel p maps to the precalibrated point u = A (p - c), with
+A = Rot(phi) · diag(1, a/b) · Rot(-phi): the ellipse is stretched along its minor axis
+until it is a circle of radius a, and the image axes keep their directions
+(``../shared/cli-contract.md``). r = |u| is the precalibrated radius in pixels, r_max = a.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+class ViewFieldError(ValueError):
+    """An invalid view-field ellipse (the message names the bad value)."""
+
+
+def _rot(phi: float) -> np.ndarray:
+    c, s = math.cos(phi), math.sin(phi)
+    return np.array([[c, -s], [s, c]])
+
+
+@dataclass(frozen=True)
+class ViewField:
+    """The view-field ellipse: centre (cx, cy) px, semi-axes a >= b px, angle of the a axis (degrees).
+
+    The angle is measured from the image x axis towards +y (counter-clockwise as seen with y down).
+    """
+
+    center: tuple[float, float]
+    semi_axes: tuple[float, float]
+    angle_deg: float = 0.0
+
+    def __post_init__(self) -> None:
+        cx, cy = (float(v) for v in self.center)
+        a, b = (float(v) for v in self.semi_axes)
+        phi = float(self.angle_deg)
+        for name, v in (("center[0]", cx), ("center[1]", cy), ("semi_axes[0]", a),
+                        ("semi_axes[1]", b), ("angle_deg", phi)):
+            if not math.isfinite(v):
+                raise ViewFieldError(f"view field {name} is not finite: {v!r}")
+        if b <= 0 or a <= 0:
+            raise ViewFieldError(f"view field semi_axes must be positive, got [{a}, {b}]")
+        if a < b:  # normalise: a is the major axis
+            a, b, phi = b, a, phi + 90.0
+        phi = (phi + 90.0) % 180.0 - 90.0
+        object.__setattr__(self, "center", (cx, cy))
+        object.__setattr__(self, "semi_axes", (a, b))
+        object.__setattr__(self, "angle_deg", phi)
+
+    # -- construction and serialisation -------------------------------------------------
+    @classmethod
+    def circle(cls, cx: float, cy: float, radius: float) -> "ViewField":
+        return cls((cx, cy), (radius, radius), 0.0)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ViewField":
+        """Parse ``{"center": [cx, cy], "semi_axes": [a, b], "angle_deg": phi}``."""
+        if not isinstance(d, dict):
+            raise ViewFieldError(f"view field must be an object, got {type(d).__name__}")
+        try:
+            center = d["center"]
+            axes = d["semi_axes"]
+        except KeyError as exc:
+            raise ViewFieldError(f"view field is missing {exc.args[0]!r}") from None
+        for key, val in (("center", center), ("semi_axes", axes)):
+            if (not isinstance(val, (list, tuple)) or len(val) != 2
+                    or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in val)):
+                raise ViewFieldError(f"view field {key} must be two numbers, got {val!r}")
+        angle = d.get("angle_deg", 0.0)
+        if not isinstance(angle, (int, float)) or isinstance(angle, bool):
+            raise ViewFieldError(f"view field angle_deg must be a number, got {angle!r}")
+        return cls(tuple(center), tuple(axes), float(angle))
+
+    def to_dict(self) -> dict:
+        return {"center": [float(self.center[0]), float(self.center[1])],
+                "semi_axes": [float(self.semi_axes[0]), float(self.semi_axes[1])],
+                "angle_deg": float(self.angle_deg)}
+
+    # -- precalibration, eq. (4) ---------------------------------------------------------
+    @property
+    def r_max(self) -> float:
+        """Radius of the view-field circle in the precalibrated image (= a), pixels."""
+        return self.semi_axes[0]
+
+    @property
+    def A(self) -> np.ndarray:
+        """The 2x2 precalibration matrix A = Rot(phi) diag(1, a/b) Rot(-phi)."""
+        phi = math.radians(self.angle_deg)
+        a, b = self.semi_axes
+        return _rot(phi) @ np.diag([1.0, a / b]) @ _rot(-phi)
+
+    @property
+    def A_inv(self) -> np.ndarray:
+        phi = math.radians(self.angle_deg)
+        a, b = self.semi_axes
+        return _rot(phi) @ np.diag([1.0, b / a]) @ _rot(-phi)
+
+    def to_precalibrated(self, pixels: np.ndarray) -> np.ndarray:
+        """Pixels (N, 2) -> precalibrated points u (N, 2), eq. (4)."""
+        p = np.asarray(pixels, dtype=float)
+        return (p - np.asarray(self.center)) @ self.A.T
+
+    def from_precalibrated(self, u: np.ndarray) -> np.ndarray:
+        """Precalibrated points u (N, 2) -> pixels (N, 2)."""
+        u = np.asarray(u, dtype=float)
+        return u @ self.A_inv.T + np.asarray(self.center)
+
+    def precalibrated_radius(self, pixels: np.ndarray) -> np.ndarray:
+        """r = |A (p - c)| (N,), pixels."""
+        return np.linalg.norm(self.to_precalibrated(pixels), axis=-1)
+
+    def contains(self, pixels: np.ndarray, margin: float = 0.0) -> np.ndarray:
+        """Boolean mask (N,) of pixels inside the ellipse shrunk by ``margin`` precalibrated px."""
+        return self.precalibrated_radius(pixels) <= self.r_max - margin
+
+    def boundary(self, n: int = 256) -> np.ndarray:
+        """Points (n, 2) on the ellipse, in pixels."""
+        t = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+        circle = self.r_max * np.stack([np.cos(t), np.sin(t)], axis=1)
+        return self.from_precalibrated(circle)
+
+    def scaled(self, rho: float) -> "ViewField":
+        """The same view field in an image scaled by rho about the pixel origin."""
+        return ViewField((self.center[0] * rho, self.center[1] * rho),
+                         (self.semi_axes[0] * rho, self.semi_axes[1] * rho), self.angle_deg)
