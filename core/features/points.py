@@ -1,0 +1,157 @@
+"""Point features inside the view field, and tentative matching with a score per match.
+
+SIFT (default) or ORB keypoints are detected only inside the view-field ellipse (shrunk by a margin)
+and outside an optional user mask; matches pass Lowe's ratio test and a mutual (cross) check. Each
+match gets a score in (0, 1], higher is better (1 - ratio), which PROSAC uses to order the samples.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from core.errors import InputError
+from core.viewfield.precalibration import ViewField
+
+DETECTORS = ("sift", "orb")
+
+
+@dataclass(frozen=True)
+class FeatureOptions:
+    """Detection and matching options (validated)."""
+
+    detector: str = "sift"
+    max_features: int = 8000
+    ratio: float = 0.8
+    mutual: bool = True
+    margin_px: float = 4.0  # keep keypoints this far inside the view-field boundary
+    contrast_threshold: float = 0.02  # SIFT; lower than OpenCV's 0.04 for dim fish-eye periphery
+
+    def __post_init__(self) -> None:
+        if self.detector not in DETECTORS:
+            raise InputError(f"unknown feature detector {self.detector!r}; choose one of {DETECTORS}")
+        if not 0.0 < self.ratio <= 1.0:
+            raise InputError(f"ratio test threshold must be in (0, 1], got {self.ratio}")
+        if self.max_features < 8:
+            raise InputError(f"max_features must be at least 8, got {self.max_features}")
+        if self.margin_px < 0:
+            raise InputError(f"margin_px must be >= 0, got {self.margin_px}")
+
+
+@dataclass
+class Features:
+    """Keypoints (N, 2) in pixels, descriptors (N, D), and the detector name."""
+
+    xy: np.ndarray
+    descriptors: np.ndarray
+    sizes: np.ndarray
+    detector: str
+
+
+@dataclass
+class Matches:
+    """Tentative matches: pixel pairs (M, 4) [x1, y1, x2, y2] and scores (M,) in (0, 1]."""
+
+    xy: np.ndarray
+    scores: np.ndarray
+    index1: np.ndarray
+    index2: np.ndarray
+
+
+def to_gray8(image: np.ndarray) -> np.ndarray:
+    """Any image (grey, BGR, BGRA; uint8, uint16 or float) -> uint8 grey."""
+    img = np.asarray(image)
+    if img.ndim == 3:
+        if img.shape[2] == 4:
+            img = img[:, :, :3]
+        if img.shape[2] == 3:
+            img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+        elif img.shape[2] == 1:
+            img = img[:, :, 0]
+        else:
+            raise InputError(f"image has {img.shape[2]} channels; expected 1, 3 or 4")
+    if img.ndim != 2:
+        raise InputError(f"image must be 2-D or 3-D, got shape {img.shape}")
+    if img.dtype == np.uint8:
+        return img
+    f = img.astype(np.float64)
+    lo, hi = np.percentile(f, [0.5, 99.5]) if f.size else (0.0, 1.0)
+    if not np.isfinite(lo) or not np.isfinite(hi) or hi <= lo:
+        hi = lo + 1.0
+    return np.clip((f - lo) * (255.0 / (hi - lo)), 0, 255).astype(np.uint8)
+
+
+def view_field_mask(shape: tuple[int, int], view_field: ViewField, margin_px: float = 0.0,
+                    exclude: np.ndarray | None = None) -> np.ndarray:
+    """uint8 mask (H, W): 255 inside the view field shrunk by ``margin_px`` and outside ``exclude``."""
+    h, w = shape
+    ys, xs = np.mgrid[0:h, 0:w]
+    pix = np.stack([xs.ravel(), ys.ravel()], axis=1).astype(float)
+    inside = view_field.contains(pix, margin=margin_px).reshape(h, w)
+    if exclude is not None:
+        if exclude.shape != (h, w):
+            raise InputError(f"mask shape {exclude.shape} differs from the image shape {(h, w)}")
+        inside &= ~exclude.astype(bool)
+    return inside.astype(np.uint8) * 255
+
+
+def detect_features(image: np.ndarray, view_field: ViewField,
+                    options: FeatureOptions = FeatureOptions(),
+                    exclude: np.ndarray | None = None) -> Features:
+    """Detect keypoints inside the view field (and outside ``exclude``)."""
+    gray = to_gray8(image)
+    mask = view_field_mask(gray.shape, view_field, options.margin_px, exclude)
+    if options.detector == "sift":
+        det = cv2.SIFT_create(nfeatures=options.max_features,
+                              contrastThreshold=options.contrast_threshold)
+    else:
+        det = cv2.ORB_create(nfeatures=options.max_features)
+    kps, desc = det.detectAndCompute(gray, mask)
+    if desc is None or len(kps) == 0:
+        dim = 128 if options.detector == "sift" else 32
+        dtype = np.float32 if options.detector == "sift" else np.uint8
+        return Features(np.zeros((0, 2)), np.zeros((0, dim), dtype), np.zeros(0), options.detector)
+    xy = np.array([k.pt for k in kps], dtype=float)
+    sizes = np.array([k.size for k in kps], dtype=float)
+    return Features(xy, desc, sizes, options.detector)
+
+
+def match_features(f1: Features, f2: Features, options: FeatureOptions = FeatureOptions()) -> Matches:
+    """Ratio test (Lowe) + mutual check; score = 1 - d1/d2 (higher is better)."""
+    empty = Matches(np.zeros((0, 4)), np.zeros(0), np.zeros(0, int), np.zeros(0, int))
+    if len(f1.xy) < 2 or len(f2.xy) < 2:
+        return empty
+    norm = cv2.NORM_L2 if f1.detector == "sift" else cv2.NORM_HAMMING
+    matcher = cv2.BFMatcher(norm)
+    knn12 = matcher.knnMatch(f1.descriptors, f2.descriptors, k=2)
+    pairs = [(m[0].queryIdx, m[0].trainIdx, m[0].distance, m[1].distance)
+             for m in knn12 if len(m) == 2]
+    if not pairs:
+        return empty
+    arr = np.array(pairs, dtype=float)
+    q, t, d1, d2 = arr[:, 0].astype(int), arr[:, 1].astype(int), arr[:, 2], arr[:, 3]
+    ratio = np.where(d2 > 0, d1 / np.maximum(d2, 1e-12), 1.0)
+    keep = ratio < options.ratio
+    if options.mutual:
+        best21 = np.array([m.trainIdx for m in matcher.match(f2.descriptors, f1.descriptors)])
+        # best21[j] is the best match in image 1 of feature j of image 2
+        lookup = np.full(len(f2.xy), -1)
+        lookup[:len(best21)] = best21
+        keep &= lookup[t] == q
+    q, t, ratio = q[keep], t[keep], ratio[keep]
+    xy = np.concatenate([f1.xy[q], f2.xy[t]], axis=1)
+    scores = np.clip(1.0 - ratio, 1e-6, 1.0)
+    order = np.argsort(-scores, kind="stable")
+    return Matches(xy[order], scores[order], q[order], t[order])
+
+
+def match_images(image1: np.ndarray, image2: np.ndarray, view_field1: ViewField,
+                 view_field2: ViewField | None = None,
+                 options: FeatureOptions = FeatureOptions()) -> Matches:
+    """Detect in both images (inside their view fields) and match."""
+    vf2 = view_field2 if view_field2 is not None else view_field1
+    f1 = detect_features(image1, view_field1, options)
+    f2 = detect_features(image2, vf2, options)
+    return match_features(f1, f2, options)
