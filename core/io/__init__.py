@@ -1,0 +1,1 @@
+"""Project files (project.json + arrays.npz), atomic writes, exporters and readers."""

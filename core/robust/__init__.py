@@ -1,0 +1,14 @@
+"""Robust estimation: the generic RANSAC loop, its samplers and the estimators adapting solvers."""
+
+from core.robust.estimator import Estimator
+from core.robust.estimators import EssentialOnRaysEstimator
+from core.robust.ransac import (RansacOptions, RansacOptionsError, RansacResult, ransac,
+                                required_iterations)
+from core.robust.samplers import (BucketingSampler, ProsacSampler, Sampler, SamplerError,
+                                  UniformSampler)
+
+__all__ = [
+    "Estimator", "EssentialOnRaysEstimator", "RansacOptions", "RansacOptionsError", "RansacResult",
+    "ransac", "required_iterations", "BucketingSampler", "ProsacSampler", "Sampler", "SamplerError",
+    "UniformSampler",
+]

@@ -1,0 +1,70 @@
+"""The ``omnisfm`` command line: argparse with one module per subcommand in app/commands/.
+
+Each command module exposes ``register(subparsers)``, which adds its parser and sets
+``func=run`` (``run(args) -> int``). Add a command by one line in :data:`COMMANDS`.
+Errors map to the exit codes of ``../shared/cli-contract.md``: InputError and usage errors -> 2,
+EstimationError -> 3, KeyboardInterrupt -> 130, each as one ``error: ...`` line on stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from app.commands import gui
+from core import __version__
+from core.errors import EstimationError, InputError
+
+COMMANDS = [gui]
+
+EXIT_OK, EXIT_INPUT, EXIT_ESTIMATION, EXIT_INTERRUPTED = 0, 2, 3, 130
+
+
+class UsageError(InputError):
+    """A bad command line (unknown option, missing argument)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # argparse would print usage and exit; we raise instead
+        raise UsageError(f"{message} (see '{self.prog} --help')")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="omnisfm", description="Autocalibration and structure from motion for "
+                     "very wide fish-eye and catadioptric cameras.")
+    parser.add_argument("--version", action="version", version=f"omnisfm {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    for module in COMMANDS:
+        module.register(sub)
+    return parser
+
+
+def _error(message: str, code: int) -> int:
+    first = str(message).strip().splitlines()[0] if str(message).strip() else "failed"
+    print(f"error: {first}", file=sys.stderr)
+    return code
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the command line; returns the exit code."""
+    try:
+        parser = build_parser()
+        try:
+            args = parser.parse_args(argv)
+        except SystemExit as exc:  # --help and --version end here
+            return int(exc.code or 0) if not isinstance(exc.code, str) else EXIT_INPUT
+        if args.command is None:
+            names = ", ".join(m.__name__.rsplit(".", 1)[-1] for m in COMMANDS)
+            raise UsageError(f"a command is required (one of: {names}; see 'omnisfm --help')")
+        return int(args.func(args) or 0)
+    except EstimationError as exc:
+        return _error(str(exc), EXIT_ESTIMATION)
+    except InputError as exc:
+        return _error(str(exc), EXIT_INPUT)
+    except KeyboardInterrupt:
+        print("error: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

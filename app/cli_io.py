@@ -1,0 +1,85 @@
+"""JSON input and output for the command line: clear errors naming the file, atomic writes,
+and never overwriting an input file (``../shared/cli-contract.md``)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+
+from core.errors import EstimationError, InputError
+from core.io.atomic import atomic_write_json
+
+
+def _refuse_constant(name: str):
+    raise ValueError(f"{name} is not allowed in JSON")
+
+
+def _finite_float(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value):
+        raise ValueError(f"number {text} is out of range")
+    return value
+
+
+def read_json_input(path: str | Path, what: str = "input"):
+    """Parse a JSON file; NaN, Infinity and numbers overflowing a float are refused.
+
+    Raises :class:`InputError` naming ``what`` and the file, e.g.
+    ``matches file m.json: not valid JSON: Expecting value at line 3 column 5``.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError(f"{what} file {path}: not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"{what} file {path}: cannot be read: {exc}") from None
+    try:
+        return json.loads(text, parse_constant=_refuse_constant, parse_float=_finite_float)
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{what} file {path}: not valid JSON: {exc.msg} at line {exc.lineno} "
+                         f"column {exc.colno}") from None
+    except (ValueError, RecursionError) as exc:
+        raise InputError(f"{what} file {path}: not valid JSON: {exc}") from None
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        if a.exists() and b.exists():
+            return os.path.samefile(a, b)
+    except OSError:
+        pass
+    return a.resolve() == b.resolve()
+
+
+def check_not_input(out: str | Path, inputs) -> None:
+    """Raise :class:`InputError` if ``out`` is the same file as any of ``inputs`` (None ignored)."""
+    out = Path(out)
+    for inp in inputs:
+        if inp is None:
+            continue
+        inp = Path(inp)
+        if _same_file(out, inp):
+            raise InputError(f"output {out}: refusing to overwrite the input file {inp}")
+
+
+def write_json_output(path: str | Path, obj, inputs=()) -> None:
+    """Write ``obj`` as JSON atomically (complete or absent), never over an input file."""
+    path = Path(path)
+    check_not_input(path, inputs)
+    if path.is_dir():
+        raise InputError(f"output {path}: is a folder, not a file")
+    if not path.parent.is_dir():
+        raise InputError(f"output {path}: folder {path.parent} does not exist")
+    try:
+        json.dumps(obj, allow_nan=False)
+    except ValueError as exc:  # a NaN in a result is a failed estimation, never written
+        raise EstimationError(f"output {path}: the result holds a non-finite number ({exc})") from None
+    except TypeError as exc:
+        raise TypeError(f"output {path}: not JSON-serialisable: {exc}") from None
+    try:
+        atomic_write_json(path, obj)
+    except OSError as exc:
+        raise InputError(f"output {path}: cannot be written: {exc}") from None

@@ -1,0 +1,1 @@
+"""One module per ``omnisfm`` subcommand, each exposing ``register(subparsers)``."""

@@ -1,0 +1,187 @@
+"""One job runner for long work off the GUI thread (Orange's ConcurrentMixin, superqt thread_worker).
+
+A job is a plain core function called as ``fn(*args, reporter=reporter, **kwargs)`` on a
+QThreadPool thread; the reporter is a :class:`core.jobs.FlagReporter` whose progress is forwarded
+as the ``progress`` signal. Results, errors and cancellation arrive as signals on the GUI thread,
+where ``on_result`` applies the result. Starting a new job cancels the old one, whose late result is
+dropped. Workers never touch widgets, VTK or the document.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import traceback
+from dataclasses import dataclass, field
+from typing import Callable
+
+from PySide6.QtCore import QObject, QRunnable, QThreadPool, Signal, Slot
+
+from core.errors import OmniSfmError
+from core.jobs import Cancelled, FlagReporter
+
+log = logging.getLogger(__name__)
+
+
+class _Relay(QObject):
+    """Lives in the GUI thread; signals emitted from the worker are queued to it."""
+
+    progress = Signal(int, float, str)
+    done = Signal(int, object)
+    failed = Signal(int, str)
+    cancelled = Signal(int)
+
+
+@dataclass
+class Job:
+    """A started job: its id, name and reporter (``cancel()`` sets the flag)."""
+
+    id: int
+    name: str
+    reporter: FlagReporter
+    on_result: Callable | None = None
+    finished: bool = field(default=False)
+
+    def cancel(self) -> None:
+        self.reporter.cancel()
+
+
+class _Task(QRunnable):
+    def __init__(self, job: Job, relay: _Relay, fn: Callable, args, kwargs) -> None:
+        super().__init__()
+        self.job, self.relay, self.fn, self.args, self.kwargs = job, relay, fn, args, kwargs
+        self.setAutoDelete(True)
+
+    def run(self) -> None:
+        job, relay = self.job, self.relay
+        try:
+            job.reporter.check_cancelled()
+            result = self.fn(*self.args, reporter=job.reporter, **self.kwargs)
+        except Cancelled:
+            relay.cancelled.emit(job.id)
+        except (OmniSfmError, ValueError) as exc:
+            relay.failed.emit(job.id, str(exc) or type(exc).__name__)
+        except Exception as exc:  # a bug: log the traceback, tell the user in one line
+            log.error("job %r crashed:\n%s", job.name, traceback.format_exc())
+            relay.failed.emit(job.id, f"{type(exc).__name__}: {exc}")
+        else:
+            if job.reporter.cancelled:
+                relay.cancelled.emit(job.id)
+            else:
+                relay.done.emit(job.id, result)
+
+
+class JobRunner(QObject):
+    """Runs one job at a time off the GUI thread.
+
+    Signals (GUI thread): ``started(name)``, ``progress(fraction, message)``, ``finished(result)``
+    (after ``on_result`` ran), ``failed(message)``, ``cancelled(name)``, ``idle()`` when no job runs.
+    """
+
+    started = Signal(str)
+    progress = Signal(float, str)
+    finished = Signal(object)
+    failed = Signal(str)
+    cancelled = Signal(str)
+    idle = Signal()
+
+    def __init__(self, parent: QObject | None = None, pool: QThreadPool | None = None) -> None:
+        super().__init__(parent)
+        self._pool = pool or QThreadPool(self)
+        if pool is None:
+            self._pool.setMaxThreadCount(2)  # the current job plus a cancelled one winding down
+        self._relay = _Relay()
+        self._relay.progress.connect(self._on_progress)
+        self._relay.done.connect(self._on_done)
+        self._relay.failed.connect(self._on_failed)
+        self._relay.cancelled.connect(self._on_cancelled)
+        self._ids = itertools.count(1)
+        self._current: Job | None = None
+        self._jobs: dict[int, Job] = {}
+
+    @property
+    def current(self) -> Job | None:
+        return self._current
+
+    @property
+    def busy(self) -> bool:
+        return self._current is not None
+
+    def start(self, fn: Callable, *args, name: str = "", on_result: Callable | None = None,
+              **kwargs) -> Job:
+        """Cancel the running job (if any) and start ``fn(*args, reporter=..., **kwargs)``."""
+        self._cancel_current()
+        job_id = next(self._ids)
+        reporter = FlagReporter(on_progress=lambda f, m: self._relay.progress.emit(job_id, f, m))
+        job = Job(job_id, name or getattr(fn, "__name__", "job"), reporter, on_result)
+        self._current = job
+        self._jobs[job_id] = job
+        self.started.emit(job.name)
+        self._pool.start(_Task(job, self._relay, fn, args, kwargs))
+        return job
+
+    def cancel(self) -> None:
+        """Ask the running job to stop; its result (if it still comes) is dropped."""
+        if self._cancel_current():
+            self.idle.emit()
+
+    def _cancel_current(self) -> bool:
+        if self._current is None:
+            return False
+        self._current.cancel()
+        self._current = None
+        return True
+
+    def wait(self, msecs: int = -1) -> bool:
+        """Block until every worker has ended (use on close, after ``cancel``)."""
+        return self._pool.waitForDone(msecs)
+
+    def shutdown(self, msecs: int = 5000) -> bool:
+        self.cancel()
+        return self.wait(msecs)
+
+    # ---- GUI-thread slots --------------------------------------------------------------------
+    def _is_current(self, job_id: int) -> bool:
+        return self._current is not None and self._current.id == job_id
+
+    def _end(self, job_id: int) -> Job | None:
+        job = self._jobs.pop(job_id, None)
+        if job is not None:
+            job.finished = True
+        if self._is_current(job_id):
+            self._current = None
+            self.idle.emit()
+            return job
+        return None
+
+    @Slot(int, float, str)
+    def _on_progress(self, job_id: int, fraction: float, message: str) -> None:
+        if self._is_current(job_id):
+            self.progress.emit(fraction, message)
+
+    @Slot(int, object)
+    def _on_done(self, job_id: int, result) -> None:
+        job = self._jobs.get(job_id)
+        current = self._is_current(job_id)
+        self._end(job_id)
+        if job is None or not current:
+            return  # a superseded job: its result must not be applied
+        if job.on_result is not None:
+            try:
+                job.on_result(result)
+            except (OmniSfmError, ValueError) as exc:
+                self.failed.emit(str(exc))
+                return
+        self.finished.emit(result)
+
+    @Slot(int, str)
+    def _on_failed(self, job_id: int, message: str) -> None:
+        if self._end(job_id) is not None:
+            self.failed.emit(message)
+
+    @Slot(int)
+    def _on_cancelled(self, job_id: int) -> None:
+        job = self._jobs.get(job_id)
+        self._end(job_id)
+        if job is not None:
+            self.cancelled.emit(job.name)

@@ -1,0 +1,329 @@
+"""The main window: thumbnails on the left, the image with its view field, the 3D pane.
+
+The window holds the :class:`Document`, a QUndoStack ("modified" is ``not undo_stack.isClean()``,
+shown by the ``[*]`` of the title) and the :class:`JobRunner`. Without a project it shows a start
+page offering the sample projects. Errors opening or saving go to a message box and the window
+stays usable.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from PySide6.QtCore import QSize, Qt
+from PySide6.QtGui import QAction, QIcon, QImageReader, QKeySequence, QPixmap, QUndoStack
+from PySide6.QtWidgets import (QApplication, QFileDialog, QHBoxLayout, QLabel, QListWidget,
+                               QListWidgetItem, QMainWindow, QMessageBox, QProgressBar,
+                               QPushButton, QSplitter, QStackedWidget, QVBoxLayout, QWidget)
+
+from app.document import Document
+from app.job_runner import JobRunner
+from core import __version__
+from core.errors import InputError
+from core.io.project import PROJECT_FILE, Project
+from widgets.image_view import ImageView
+
+APP_NAME = "OmniSfM"
+SAMPLES_DIR = Path(__file__).resolve().parents[1] / "sample_projects"
+THUMB_SIZE = QSize(128, 96)
+
+
+def sample_projects(samples_dir: Path = SAMPLES_DIR) -> list[Path]:
+    """The folders of ``samples_dir`` that hold a project.json, sorted by name."""
+    if not samples_dir.is_dir():
+        return []
+    return sorted(p for p in samples_dir.iterdir() if (p / PROJECT_FILE).is_file())
+
+
+def thumbnail(path: Path, size: QSize = THUMB_SIZE) -> QPixmap:
+    """A small pixmap of an image, decoded at reduced size (null pixmap if unreadable)."""
+    reader = QImageReader(str(path))
+    full = reader.size()
+    if full.isValid():
+        reader.setScaledSize(full.scaled(size, Qt.AspectRatioMode.KeepAspectRatio))
+    image = reader.read()
+    return QPixmap.fromImage(image) if not image.isNull() else QPixmap()
+
+
+class StartPage(QWidget):
+    """Shown without a project: the sample projects and an 'Open project...' button."""
+
+    def __init__(self, samples_dir: Path, parent=None) -> None:
+        super().__init__(parent)
+        layout = QVBoxLayout(self)
+        title = QLabel(f"<h2>{APP_NAME}</h2><p>Autocalibration and structure from motion for "
+                       "very wide fish-eye and catadioptric cameras.</p>")
+        title.setWordWrap(True)
+        layout.addWidget(title)
+        self.samples = QListWidget()
+        self.samples.setObjectName("samples")
+        for folder in sample_projects(samples_dir):
+            item = QListWidgetItem(folder.name)
+            item.setData(Qt.ItemDataRole.UserRole, str(folder))
+            item.setToolTip(str(folder))
+            self.samples.addItem(item)
+        label = QLabel("Sample projects (double-click to open):" if self.samples.count()
+                       else f"No sample projects found in {samples_dir}.")
+        layout.addWidget(label)
+        layout.addWidget(self.samples, 1)
+        self.open_button = QPushButton("Open project...")
+        row = QHBoxLayout()
+        row.addWidget(self.open_button)
+        row.addStretch(1)
+        layout.addLayout(row)
+
+
+class MainWindow(QMainWindow):
+    """The OmniSfM main window. ``show_3d=False`` leaves out the VTK pane (no OpenGL needed)."""
+
+    def __init__(self, document: Document | None = None, show_3d: bool = True,
+                 samples_dir: Path = SAMPLES_DIR) -> None:
+        super().__init__()
+        self.document = document or Document()
+        self.undo_stack = QUndoStack(self)
+        self.jobs = JobRunner(self)
+        self.resize(1200, 800)
+
+        self.stack = QStackedWidget()
+        self.start_page = StartPage(samples_dir)
+        self.start_page.samples.itemActivated.connect(
+            lambda item: self.open_project(item.data(Qt.ItemDataRole.UserRole)))
+        self.start_page.open_button.clicked.connect(self.open_project_dialog)
+        self.stack.addWidget(self.start_page)
+
+        self.thumbnails = QListWidget()
+        self.thumbnails.setIconSize(THUMB_SIZE)
+        self.thumbnails.setMinimumWidth(THUMB_SIZE.width() + 40)
+        self.thumbnails.setMaximumWidth(THUMB_SIZE.width() + 80)
+        self.thumbnails.currentRowChanged.connect(self.show_image)
+        self.image_view = ImageView()
+        self.scene_view = None
+        splitter = QSplitter(Qt.Orientation.Horizontal)
+        splitter.addWidget(self.thumbnails)
+        splitter.addWidget(self.image_view)
+        if show_3d:
+            from widgets.scene_view import SceneView  # VTK only when asked for
+
+            self.scene_view = SceneView()
+            splitter.addWidget(self.scene_view)
+            splitter.setSizes([170, 520, 520])
+        splitter.setStretchFactor(1, 1)
+        splitter.setStretchFactor(2, 1)
+        self.project_page = splitter
+        self.stack.addWidget(self.project_page)
+        self.setCentralWidget(self.stack)
+
+        self._build_menus()
+        self._build_status_bar()
+        self.undo_stack.cleanChanged.connect(lambda clean: self.setWindowModified(not clean))
+        self.document.project_replaced.connect(self._on_project_replaced)
+        self.document.project_changed.connect(self._on_project_changed)
+        self.document.saved.connect(self._on_saved)
+        self._on_project_replaced(self.document.project)
+
+    # ---- construction ----------------------------------------------------------------------
+    def _action(self, menu, text: str, slot, shortcut=None) -> QAction:
+        action = QAction(text, self)
+        if shortcut is not None:
+            action.setShortcut(QKeySequence(shortcut))
+        action.triggered.connect(slot)
+        menu.addAction(action)
+        return action
+
+    def _build_menus(self) -> None:
+        file_menu = self.menuBar().addMenu("&File")
+        self.open_action = self._action(file_menu, "&Open project...", self.open_project_dialog,
+                                        QKeySequence.StandardKey.Open)
+        self.save_action = self._action(file_menu, "&Save", self.save, QKeySequence.StandardKey.Save)
+        self.save_as_action = self._action(file_menu, "Save &as...", self.save_as_dialog,
+                                           QKeySequence.StandardKey.SaveAs)
+        file_menu.addSeparator()
+        self.quit_action = self._action(file_menu, "&Quit", self.close, QKeySequence.StandardKey.Quit)
+        edit_menu = self.menuBar().addMenu("&Edit")
+        undo = self.undo_stack.createUndoAction(self, "&Undo")
+        undo.setShortcut(QKeySequence.StandardKey.Undo)
+        redo = self.undo_stack.createRedoAction(self, "&Redo")
+        redo.setShortcut(QKeySequence.StandardKey.Redo)
+        edit_menu.addAction(undo)
+        edit_menu.addAction(redo)
+        help_menu = self.menuBar().addMenu("&Help")
+        self.about_action = self._action(help_menu, "&About", self.show_about)
+
+    def _build_status_bar(self) -> None:
+        self.progress = QProgressBar()
+        self.progress.setRange(0, 1000)
+        self.progress.setMaximumWidth(220)
+        self.progress.hide()
+        self.cancel_button = QPushButton("Cancel")
+        self.cancel_button.hide()
+        self.cancel_button.clicked.connect(self.jobs.cancel)
+        self.statusBar().addPermanentWidget(self.progress)
+        self.statusBar().addPermanentWidget(self.cancel_button)
+        self.jobs.started.connect(self._on_job_started)
+        self.jobs.progress.connect(self._on_job_progress)
+        self.jobs.idle.connect(self._on_job_idle)
+        self.jobs.failed.connect(lambda msg: self.show_error("The job failed", msg))
+        self.jobs.cancelled.connect(lambda name: self.statusBar().showMessage(f"{name}: cancelled", 5000))
+
+    # ---- document -> views -----------------------------------------------------------------
+    @property
+    def project(self) -> Project | None:
+        return self.document.project
+
+    def _update_title(self) -> None:
+        name = self.document.title
+        self.setWindowTitle(f"{APP_NAME} — {name}[*]" if self.project is not None else f"{APP_NAME}[*]")
+
+    def _on_project_replaced(self, project: Project | None) -> None:
+        self.undo_stack.clear()
+        self.undo_stack.setClean()
+        self.setWindowModified(False)
+        self._update_title()
+        self.save_action.setEnabled(project is not None)
+        self.save_as_action.setEnabled(project is not None)
+        self.thumbnails.blockSignals(True)
+        self.thumbnails.clear()
+        self.thumbnails.blockSignals(False)
+        self.image_view.clear()
+        if project is None:
+            self.stack.setCurrentWidget(self.start_page)
+        else:
+            self.stack.setCurrentWidget(self.project_page)
+            for i, im in enumerate(project.images):
+                pix = thumbnail(project.image_path(i)) if project.folder is not None else QPixmap()
+                item = QListWidgetItem(QIcon(pix), Path(im.path).name)
+                item.setToolTip(f"{im.path}  {im.size[0]}x{im.size[1]}")
+                self.thumbnails.addItem(item)
+            if project.images:
+                self.thumbnails.setCurrentRow(0)
+        self._show_reconstruction()
+
+    def _on_project_changed(self, project: Project, what: str) -> None:
+        self._update_title()
+        if what in ("reconstruction", "all"):
+            self._show_reconstruction()
+        if what in ("images", "view_field", "all"):
+            self.show_image(self.thumbnails.currentRow())
+
+    def _on_saved(self, project: Project) -> None:
+        self.undo_stack.setClean()
+        self._update_title()
+        self.statusBar().showMessage(f"Saved {project.folder}", 5000)
+
+    def _show_reconstruction(self) -> None:
+        if self.scene_view is not None:
+            self.scene_view.show_reconstruction(None if self.project is None
+                                                else self.project.reconstruction)
+
+    def show_image(self, row: int) -> None:
+        """Show image ``row`` of the project with its view-field ellipse."""
+        project = self.project
+        if project is None or not 0 <= row < len(project.images):
+            self.image_view.clear()
+            return
+        self.image_view.view_field = project.images[row].view_field
+        if not self.image_view.set_image(project.image_path(row)):
+            self.statusBar().showMessage(f"Cannot read {project.images[row].path}", 5000)
+
+    # ---- jobs ------------------------------------------------------------------------------
+    def _on_job_started(self, name: str) -> None:
+        self.progress.setValue(0)
+        self.progress.setFormat(f"{name} %p%")
+        self.progress.show()
+        self.cancel_button.show()
+
+    def _on_job_progress(self, fraction: float, message: str) -> None:
+        self.progress.setValue(int(round(1000 * fraction)))
+        if message:
+            self.statusBar().showMessage(message)
+
+    def _on_job_idle(self) -> None:
+        self.progress.hide()
+        self.cancel_button.hide()
+
+    # ---- actions ---------------------------------------------------------------------------
+    def show_error(self, title: str, message: str) -> None:
+        QMessageBox.critical(self, title, message)
+
+    def open_project(self, folder) -> bool:
+        """Open a project folder; on error show the message and keep the current state."""
+        if not self._maybe_save():
+            return False
+        try:
+            self.document.open(Path(folder))
+        except InputError as exc:
+            self.show_error("Cannot open project", str(exc))
+            return False
+        except OSError as exc:
+            self.show_error("Cannot open project", f"{folder}: {exc}")
+            return False
+        self.statusBar().showMessage(f"Opened {folder}", 5000)
+        return True
+
+    def open_project_dialog(self) -> None:
+        folder = QFileDialog.getExistingDirectory(self, "Open project folder")
+        if folder:
+            self.open_project(folder)
+
+    def save(self) -> bool:
+        if self.project is None:
+            return False
+        if self.project.folder is None:
+            return self.save_as_dialog()
+        return self.save_to(None)
+
+    def save_to(self, folder) -> bool:
+        try:
+            self.document.save(folder)
+        except (InputError, OSError) as exc:
+            self.show_error("Cannot save project", str(exc))
+            return False
+        return True
+
+    def save_as_dialog(self) -> bool:
+        if self.project is None:
+            return False
+        folder = QFileDialog.getExistingDirectory(self, "Save project into folder")
+        return self.save_to(folder) if folder else False
+
+    def show_about(self) -> None:
+        QMessageBox.about(self, f"About {APP_NAME}",
+                          f"<b>{APP_NAME} {__version__}</b><p>Autocalibration of very wide "
+                          "(&ge; 180&deg;) fish-eye and catadioptric cameras from point "
+                          "correspondences (Mičušík &amp; Pajdla, TPAMI 2006) and structure from "
+                          "motion with points and lines (Bartoli &amp; Sturm).</p>")
+
+    def _maybe_save(self) -> bool:
+        """Offer to save unsaved changes; False if the user cancels."""
+        if self.undo_stack.isClean() or self.project is None:
+            return True
+        answer = QMessageBox.question(
+            self, APP_NAME, f"Save the changes to {self.project.name}?",
+            QMessageBox.StandardButton.Save | QMessageBox.StandardButton.Discard
+            | QMessageBox.StandardButton.Cancel)
+        if answer == QMessageBox.StandardButton.Save:
+            return self.save()
+        return answer == QMessageBox.StandardButton.Discard
+
+    def closeEvent(self, event) -> None:
+        if not self._maybe_save():
+            event.ignore()
+            return
+        self.jobs.shutdown()
+        self.document.project_replaced.disconnect(self._on_project_replaced)
+        self.document.project_changed.disconnect(self._on_project_changed)
+        self.document.saved.disconnect(self._on_saved)
+        if self.scene_view is not None:
+            self.scene_view.close()
+        super().closeEvent(event)
+
+
+def run_app(project: Project | None = None, show_3d: bool = True) -> int:
+    """Create the application and the main window (on ``project`` if given) and run it."""
+    app = QApplication.instance() or QApplication(sys.argv[:1])
+    app.setApplicationName(APP_NAME)
+    app.setOrganizationName(APP_NAME)
+    window = MainWindow(Document(project), show_3d=show_3d)
+    window.show()
+    return app.exec()

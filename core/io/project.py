@@ -1,0 +1,596 @@
+"""Project folders: ``project.json`` (format_version 1, relative image paths) plus ``arrays.npz``.
+
+Load = parse -> migrate by version (:data:`MIGRATIONS`) -> validate every field -> build the
+dataclasses. Every problem raises :class:`ProjectError` naming the file and the field, e.g.
+``project.json: images[2].view_field.semi_axes: must be two positive numbers, got [-3, 4]``.
+Save writes ``arrays.npz`` then ``project.json``, each atomically, so a crash leaves the previous
+project loadable. The side file holds only plain numeric arrays (loaded with allow_pickle=False).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import zipfile
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path, PurePosixPath
+from typing import Callable
+
+import numpy as np
+
+from core.cameras.base import Camera, CameraModelError
+from core.errors import InputError
+from core.io.atomic import atomic_write, atomic_write_json
+from core.io.tracks import LineTracks, Tracks
+from core.viewfield.precalibration import ViewField, ViewFieldError
+
+FORMAT_VERSION = 1
+PROJECT_FILE = "project.json"
+ARRAYS_FILE = "arrays.npz"
+#: Saves alternate between these side-file names, so that the old project.json always names a
+#: complete old side file until the new project.json replaces it.
+ARRAYS_FILES = (ARRAYS_FILE, "arrays_b.npz")
+IMAGES_DIR = "images"
+CAMERA_TYPES = ("auto", "fisheye", "paracatadioptric", "hyperbolic", "spherical", "perspective")
+
+#: ``MIGRATIONS[v]`` turns a parsed project.json of version v into version v + 1.
+#: Version 1 is the first and current version, so there is nothing to migrate yet.
+MIGRATIONS: dict[int, Callable[[dict], dict]] = {}
+
+
+class ProjectError(InputError):
+    """A project folder that cannot be loaded or saved; the message names the file and field."""
+
+
+# ---- the model ---------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ImageInfo:
+    """One image of the project: path relative to the folder (posix), size (W, H) px, view field."""
+
+    path: str
+    size: tuple[int, int]
+    view_field: ViewField | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class Reconstruction:
+    """Poses (n_images, 3, 4) [R|t] cam_from_world, pose_valid (n_images,), points3d (P, 3),
+    point_colors (P, 3) uint8, point_track_ids (P,), lines3d (L, 6), line_track_ids (L,)."""
+
+    poses: np.ndarray
+    pose_valid: np.ndarray
+    points3d: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    point_colors: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.uint8))
+    point_track_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    lines3d: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))
+    line_track_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+
+    def camera_centres(self) -> np.ndarray:
+        """Centres C = -R^T t (n_images, 3) in world coordinates (of every pose, valid or not)."""
+        R, t = self.poses[:, :, :3], self.poses[:, :, 3]
+        return -np.einsum("nji,nj->ni", R, t)
+
+
+@dataclass(frozen=True)
+class StepRecord:
+    """One entry of the project log: a pipeline step and its statistics."""
+
+    name: str
+    model: str
+    inliers: int
+    seconds: float
+    message: str = ""
+    time: str = ""
+    params: dict[str, float] = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "model": self.model, "inliers": int(self.inliers),
+                "seconds": float(self.seconds), "message": self.message, "time": self.time,
+                "params": {k: float(v) for k, v in self.params.items()}}
+
+
+@dataclass(frozen=True, eq=False)
+class Project:
+    name: str
+    images: tuple[ImageInfo, ...] = ()
+    fov_deg: float | None = None
+    camera_type: str = "auto"
+    calibration: Camera | None = None
+    points: Tracks = field(default_factory=Tracks.empty)
+    lines: LineTracks = field(default_factory=LineTracks.empty)
+    point_inlier: np.ndarray | None = None
+    reconstruction: Reconstruction | None = None
+    log: tuple[StepRecord, ...] = ()
+    folder: Path | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "images", tuple(self.images))
+        object.__setattr__(self, "log", tuple(self.log))
+
+    def image_path(self, i: int) -> Path:
+        """Absolute path of image i (needs ``folder``)."""
+        if self.folder is None:
+            raise ProjectError("the project has no folder yet: save it first")
+        return Path(self.folder) / self.images[i].path
+
+
+# ---- validation helpers ------------------------------------------------------------------------
+def _fail(where: str, what: str, msg: str):
+    raise ProjectError(f"{where}: {what}: {msg}")
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _finite_number(v) -> bool:
+    if not _is_number(v):
+        return False
+    try:
+        return math.isfinite(float(v))
+    except OverflowError:  # an integer too large for a float
+        return False
+
+
+def _short(v, limit: int = 60) -> str:
+    text = json.dumps(v) if _json_safe(v) else repr(v)
+    return text if len(text) <= limit else text[:limit] + "..."
+
+
+def _json_safe(v) -> bool:
+    try:
+        json.dumps(v, allow_nan=False)
+        return True
+    except (TypeError, ValueError, OverflowError):
+        return False
+
+
+def _expect(doc: dict, key: str, where: str, prefix: str = ""):
+    if key not in doc:
+        _fail(where, prefix + key, "is missing")
+    return doc[key]
+
+
+def _relative_path(folder: Path, value, where: str, what: str) -> Path:
+    """A posix path relative to ``folder`` that stays inside it; returns the absolute path."""
+    if not isinstance(value, str) or not value:
+        _fail(where, what, f"must be a non-empty relative path, got {_short(value)}")
+    if "\\" in value or "\0" in value:
+        _fail(where, what, f"must be a posix path without backslashes, got {_short(value)}")
+    pure = PurePosixPath(value)
+    if pure.is_absolute() or (len(value) > 1 and value[1] == ":"):
+        _fail(where, what, f"must be relative to the project folder, got {_short(value)}")
+    if ".." in pure.parts:
+        _fail(where, what, f"must stay inside the project folder, got {_short(value)}")
+    root = folder.resolve()
+    target = (root / pure).resolve()
+    if not target.is_relative_to(root):
+        _fail(where, what, f"resolves outside the project folder: {_short(value)}")
+    return target
+
+
+def _view_field(d, where: str, what: str) -> ViewField | None:
+    if d is None:
+        return None
+    if not isinstance(d, dict):
+        _fail(where, what, f"must be an object or null, got {_short(d)}")
+    center = _expect(d, "center", where, what + ".")
+    if not (isinstance(center, list) and len(center) == 2 and all(map(_finite_number, center))):
+        _fail(where, what + ".center", f"must be two finite numbers, got {_short(center)}")
+    axes = _expect(d, "semi_axes", where, what + ".")
+    if not (isinstance(axes, list) and len(axes) == 2 and all(map(_finite_number, axes))
+            and all(v > 0 for v in axes)):
+        _fail(where, what + ".semi_axes", f"must be two positive numbers, got {_short(axes)}")
+    angle = d.get("angle_deg", 0.0)
+    if not _finite_number(angle):
+        _fail(where, what + ".angle_deg", f"must be a finite number, got {_short(angle)}")
+    try:
+        return ViewField(tuple(center), tuple(axes), float(angle))
+    except ViewFieldError as exc:  # e.g. overflow to infinity inside the normalisation
+        _fail(where, what, str(exc))
+
+
+def _image(folder: Path, d, where: str, what: str) -> ImageInfo:
+    if not isinstance(d, dict):
+        _fail(where, what, f"must be an object, got {_short(d)}")
+    path = _expect(d, "path", where, what + ".")
+    target = _relative_path(folder, path, where, what + ".path")
+    if not target.is_file():
+        _fail(where, what + ".path", f"image file not found: {path}")
+    size = _expect(d, "size", where, what + ".")
+    if not (isinstance(size, list) and len(size) == 2
+            and all(isinstance(v, int) and not isinstance(v, bool) and 0 < v < 1_000_000
+                    for v in size)):
+        _fail(where, what + ".size", f"must be two positive integers [W, H], got {_short(size)}")
+    vf = _view_field(d.get("view_field"), where, what + ".view_field")
+    return ImageInfo(str(PurePosixPath(path)), (size[0], size[1]), vf)
+
+
+def _calibration(d, where: str) -> Camera | None:
+    if d is None:
+        return None
+    if not isinstance(d, dict):
+        _fail(where, "calibration", f"must be an object or null, got {_short(d)}")
+    from core.cameras.registry import camera_from_dict
+
+    try:
+        return camera_from_dict(d)
+    except (CameraModelError, ViewFieldError, TypeError, ValueError, ArithmeticError) as exc:
+        _fail(where, "calibration", str(exc) or type(exc).__name__)
+
+
+def _step(d, where: str, what: str) -> StepRecord:
+    if not isinstance(d, dict):
+        _fail(where, what, f"must be an object, got {_short(d)}")
+    values = {}
+    for key in ("name", "model", "message", "time"):
+        v = d.get(key, "") if key in ("message", "time") else _expect(d, key, where, what + ".")
+        if not isinstance(v, str):
+            _fail(where, f"{what}.{key}", f"must be a string, got {_short(v)}")
+        values[key] = v
+    if values["time"]:
+        try:
+            datetime.fromisoformat(values["time"])
+        except ValueError:
+            _fail(where, f"{what}.time", f"must be an ISO-8601 time, got {_short(values['time'])}")
+    inliers = _expect(d, "inliers", where, what + ".")
+    if not (isinstance(inliers, int) and not isinstance(inliers, bool) and inliers >= 0):
+        _fail(where, f"{what}.inliers", f"must be a non-negative integer, got {_short(inliers)}")
+    seconds = _expect(d, "seconds", where, what + ".")
+    if not (_finite_number(seconds) and seconds >= 0):
+        _fail(where, f"{what}.seconds", f"must be a non-negative number, got {_short(seconds)}")
+    params = d.get("params", {})
+    if not isinstance(params, dict):
+        _fail(where, f"{what}.params", f"must be an object of numbers, got {_short(params)}")
+    for k, v in params.items():
+        if not _finite_number(v):
+            _fail(where, f"{what}.params.{k}", f"must be a finite number, got {_short(v)}")
+    return StepRecord(values["name"], values["model"], inliers, float(seconds), values["message"],
+                      values["time"], {k: float(v) for k, v in params.items()})
+
+
+# ---- the side file -----------------------------------------------------------------------------
+_ARRAY_SHAPES = {  # key -> (shape with None = free, the kind of dtype)
+    "point_obs": ((None, 4), "real"), "line_obs": ((None, 6), "real"),
+    "point_inlier": ((None,), "bool"), "poses": ((None, 3, 4), "real"),
+    "pose_valid": ((None,), "bool"), "points3d": ((None, 3), "real"),
+    "point_colors": ((None, 3), "uint8"), "point_track_ids": ((None,), "int"),
+    "lines3d": ((None, 6), "real"), "line_track_ids": ((None,), "int"),
+}
+_RECONSTRUCTION_KEYS = ("poses", "pose_valid", "points3d", "point_colors", "point_track_ids",
+                        "lines3d", "line_track_ids")
+
+
+def _read_arrays(path: Path, name: str) -> dict[str, np.ndarray]:
+    if not path.is_file():
+        _fail(PROJECT_FILE, "arrays", f"side file not found: {name}")
+    arrays: dict[str, np.ndarray] = {}
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            for key in npz.files:
+                if key not in _ARRAY_SHAPES:
+                    continue
+                try:
+                    arrays[key] = npz[key]
+                except ValueError as exc:  # object arrays need pickle: refused
+                    _fail(name, key, f"cannot be read without pickle (refused): {exc}")
+    except ProjectError:
+        raise
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError) as exc:
+        _fail(name, "file", f"is not a readable .npz file: {exc}")
+    return arrays
+
+
+def _check_array(arrays: dict, key: str, name: str, n_rows: int | None = None) -> np.ndarray | None:
+    """Shape, dtype kind and finiteness of one array; None if absent."""
+    if key not in arrays:
+        return None
+    a = arrays[key]
+    shape, kind = _ARRAY_SHAPES[key]
+    if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape)):
+        want = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
+        _fail(name, key, f"must have shape {want}, got {a.shape}")
+    if n_rows is not None and a.shape[0] != n_rows:
+        _fail(name, key, f"must have {n_rows} rows, got {a.shape[0]}")
+    if kind == "bool" and a.dtype != np.bool_:
+        _fail(name, key, f"must be boolean, got dtype {a.dtype}")
+    if kind == "uint8" and a.dtype != np.uint8:
+        _fail(name, key, f"must be uint8, got dtype {a.dtype}")
+    if kind == "int" and not (np.issubdtype(a.dtype, np.integer) and a.dtype != np.uint64):
+        _fail(name, key, f"must be integers, got dtype {a.dtype}")
+    if kind == "real":
+        if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
+            _fail(name, key, f"must be real numbers, got dtype {a.dtype}")
+        a = a.astype(np.float64)
+        if not np.all(np.isfinite(a)):
+            bad = np.argwhere(~np.isfinite(a))[0].tolist()
+            _fail(name, key, f"must be finite, got {a[tuple(bad)]} at {bad}")
+    if kind == "int":
+        a = a.astype(np.int64)
+    return a
+
+
+def _check_obs(obs: np.ndarray, key: str, name: str, n_images: int) -> None:
+    ids, img = obs[:, 0], obs[:, 1]
+    if np.any(ids != np.round(ids)) or np.any(ids < 0) or np.any(ids >= 2.0 ** 53):
+        _fail(name, f"{key}[:, 0]", "track ids must be non-negative integers")
+    if np.any(img != np.round(img)) or np.any(img < 0) or np.any(img >= n_images):
+        bad = int(np.flatnonzero((img != np.round(img)) | (img < 0) | (img >= n_images))[0])
+        _fail(name, f"{key}[{bad}, 1]",
+              f"image index must be an integer in [0, {n_images}), got {img[bad]:g}")
+    pairs = obs[:, :2].astype(np.int64)
+    if len(np.unique(pairs, axis=0)) != len(pairs):
+        _fail(name, key, "a track has two observations in the same image")
+
+
+def _reconstruction(arrays: dict, name: str, n_images: int) -> Reconstruction | None:
+    present = [k for k in _RECONSTRUCTION_KEYS if k in arrays]
+    if not present:
+        return None
+    if "poses" not in arrays or "pose_valid" not in arrays:
+        _fail(name, present[0], "a reconstruction needs both 'poses' and 'pose_valid'")
+    poses = _check_array(arrays, "poses", name, n_images)
+    pose_valid = _check_array(arrays, "pose_valid", name, n_images)
+    R = poses[:, :, :3]
+    err = np.abs(np.einsum("nji,njk->nik", R, R) - np.eye(3)).max(axis=(1, 2)) if n_images \
+        else np.zeros(0)
+    det = np.linalg.det(R) if n_images else np.zeros(0)
+    bad = np.flatnonzero(pose_valid & ((err > 1e-6) | (det < 0)))
+    if len(bad):
+        _fail(name, f"poses[{bad[0]}]", "the rotation of a valid pose must be orthonormal, det +1")
+    points3d = _check_array(arrays, "points3d", name)
+    n_p = 0 if points3d is None else len(points3d)
+    colors = _check_array(arrays, "point_colors", name, n_p)
+    pt_ids = _check_array(arrays, "point_track_ids", name, n_p)
+    lines3d = _check_array(arrays, "lines3d", name)
+    n_l = 0 if lines3d is None else len(lines3d)
+    ln_ids = _check_array(arrays, "line_track_ids", name, n_l)
+    empty = Reconstruction(poses, pose_valid)
+    return Reconstruction(
+        poses, pose_valid,
+        empty.points3d if points3d is None else points3d,
+        np.full((n_p, 3), 255, np.uint8) if colors is None else colors,
+        np.arange(n_p, dtype=np.int64) if pt_ids is None else pt_ids,
+        empty.lines3d if lines3d is None else lines3d,
+        np.arange(n_l, dtype=np.int64) if ln_ids is None else ln_ids)
+
+
+# ---- load ----------------------------------------------------------------------------------------
+def _parse(path: Path) -> dict:
+    if not path.is_file():
+        _fail(PROJECT_FILE, "file", f"not found in {path.parent}")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        _fail(PROJECT_FILE, "file", f"cannot be read: {exc}")
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as exc:
+        _fail(PROJECT_FILE, "file", f"is not valid JSON: {exc.msg} at line {exc.lineno} "
+              f"column {exc.colno}")
+    except RecursionError:
+        _fail(PROJECT_FILE, "file", "is nested too deeply")
+    except ValueError as exc:  # e.g. an integer with too many digits
+        _fail(PROJECT_FILE, "file", f"is not valid JSON: {exc}")
+    if not isinstance(doc, dict):
+        _fail(PROJECT_FILE, "file", f"must hold a JSON object, got {type(doc).__name__}")
+    return doc
+
+
+def migrate(doc: dict, where: str = PROJECT_FILE) -> dict:
+    """Bring a parsed project.json to :data:`FORMAT_VERSION` through :data:`MIGRATIONS`."""
+    version = _expect(doc, "format_version", where)
+    if not isinstance(version, int) or isinstance(version, bool):
+        _fail(where, "format_version", f"must be an integer, got {_short(version)}")
+    if version > FORMAT_VERSION:
+        _fail(where, "format_version", f"{version} is newer than this OmniSfM supports "
+              f"({FORMAT_VERSION}); update OmniSfM")
+    if version < 1:
+        _fail(where, "format_version", f"unknown version {version}")
+    while version < FORMAT_VERSION:
+        doc = MIGRATIONS[version](doc)
+        version += 1
+        doc["format_version"] = version
+    return doc
+
+
+def build_project(doc: dict, folder: Path, arrays: dict[str, np.ndarray] | None = None) -> Project:
+    """Validate a migrated project.json object (and its arrays) and build the :class:`Project`."""
+    w = PROJECT_FILE
+    name = _expect(doc, "name", w)
+    if not isinstance(name, str):
+        _fail(w, "name", f"must be a string, got {_short(name)}")
+    images_doc = _expect(doc, "images", w)
+    if not isinstance(images_doc, list):
+        _fail(w, "images", f"must be a list, got {_short(images_doc)}")
+    images = [_image(folder, d, w, f"images[{i}]") for i, d in enumerate(images_doc)]
+    seen: dict[str, int] = {}
+    for i, im in enumerate(images):
+        if im.path in seen:
+            _fail(w, f"images[{i}].path", f"repeats images[{seen[im.path]}]: {im.path}")
+        seen[im.path] = i
+    fov = doc.get("fov_deg")
+    if fov is not None and not (_finite_number(fov) and 0 < fov <= 360):
+        _fail(w, "fov_deg", f"must be null or a number in (0, 360], got {_short(fov)}")
+    camera_type = doc.get("camera_type", "auto")
+    if camera_type not in CAMERA_TYPES:
+        _fail(w, "camera_type", f"must be one of {', '.join(CAMERA_TYPES)}, got {_short(camera_type)}")
+    calibration = _calibration(doc.get("calibration"), w)
+    log_doc = doc.get("log", [])
+    if not isinstance(log_doc, list):
+        _fail(w, "log", f"must be a list, got {_short(log_doc)}")
+    log = [_step(d, w, f"log[{i}]") for i, d in enumerate(log_doc)]
+
+    arrays_name = doc.get("arrays")
+    if arrays is None:
+        arrays = {}
+        if arrays_name is not None:
+            arrays = _read_arrays(_relative_path(folder, arrays_name, w, "arrays"), arrays_name)
+    an = arrays_name if isinstance(arrays_name, str) else ARRAYS_FILE
+    n = len(images)
+    point_obs = _check_array(arrays, "point_obs", an)
+    if point_obs is not None:
+        _check_obs(point_obs, "point_obs", an, n)
+    line_obs = _check_array(arrays, "line_obs", an)
+    if line_obs is not None:
+        _check_obs(line_obs, "line_obs", an, n)
+    n_points = 0 if point_obs is None else len(point_obs)
+    point_inlier = _check_array(arrays, "point_inlier", an, n_points)
+    return Project(
+        name=name, images=tuple(images), fov_deg=None if fov is None else float(fov),
+        camera_type=camera_type, calibration=calibration,
+        points=Tracks.empty() if point_obs is None else Tracks(point_obs),
+        lines=LineTracks.empty() if line_obs is None else LineTracks(line_obs),
+        point_inlier=point_inlier, reconstruction=_reconstruction(arrays, an, n),
+        log=tuple(log), folder=folder)
+
+
+def load_project(folder: str | Path) -> Project:
+    """Read a project folder: parse -> migrate -> validate -> build. Raises :class:`ProjectError`."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise ProjectError(f"{folder}: project folder not found")
+    doc = migrate(_parse(folder / PROJECT_FILE))
+    return build_project(doc, folder.resolve())
+
+
+# ---- save ----------------------------------------------------------------------------------------
+def project_to_json(project: Project, arrays_name: str = ARRAYS_FILE) -> dict:
+    """The project.json object of a project (format_version 1)."""
+    return {
+        "format_version": FORMAT_VERSION, "name": project.name,
+        "images": [{"path": im.path, "size": [int(im.size[0]), int(im.size[1])],
+                    "view_field": None if im.view_field is None else im.view_field.to_dict()}
+                   for im in project.images],
+        "fov_deg": None if project.fov_deg is None else float(project.fov_deg),
+        "camera_type": project.camera_type,
+        "calibration": None if project.calibration is None else project.calibration.to_dict(),
+        "arrays": arrays_name,
+        "log": [s.to_dict() for s in project.log],
+    }
+
+
+def project_arrays(project: Project) -> dict[str, np.ndarray]:
+    """The arrays.npz content of a project."""
+    arrays: dict[str, np.ndarray] = {}
+    if len(project.points):
+        arrays["point_obs"] = np.asarray(project.points.obs, np.float64)
+    if len(project.lines):
+        arrays["line_obs"] = np.asarray(project.lines.obs, np.float64)
+    if project.point_inlier is not None:
+        arrays["point_inlier"] = np.asarray(project.point_inlier)
+    rec = project.reconstruction
+    if rec is not None:
+        for key in _RECONSTRUCTION_KEYS:
+            arrays[key] = np.asarray(getattr(rec, key))
+    return arrays
+
+
+def _place_images(project: Project, folder: Path) -> None:
+    """Make sure every image exists in ``folder`` (copy it from the old folder on save-as)."""
+    for i, im in enumerate(project.images):
+        target = _relative_path(folder, im.path, "project", f"images[{i}].path")
+        if target.is_file():
+            continue
+        source = None if project.folder is None else Path(project.folder) / im.path
+        if source is None or not source.is_file():
+            _fail("project", f"images[{i}].path", f"image file not found: {im.path}")
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(source, target)
+
+
+def save_project(project: Project, folder: str | Path | None = None) -> Project:
+    """Write ``arrays.npz`` then ``project.json`` into ``folder`` (default: ``project.folder``).
+
+    The project is validated as a load would before anything is written. Images missing from a new
+    folder are copied from the project's old folder (save as). Returns the project bound to
+    ``folder``.
+    """
+    if folder is None:
+        if project.folder is None:
+            raise ProjectError("project: folder: no folder given to save into")
+        folder = project.folder
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    folder = folder.resolve()
+    _place_images(project, folder)
+    old_name = _current_arrays_name(folder)
+    new_name = ARRAYS_FILES[1] if old_name == ARRAYS_FILES[0] else ARRAYS_FILES[0]
+    doc = project_to_json(project, new_name)
+    arrays = project_arrays(project)
+    try:
+        text = json.dumps(doc, allow_nan=False)
+    except (TypeError, ValueError) as exc:
+        raise ProjectError(f"{PROJECT_FILE}: a value cannot be saved: {exc}") from None
+    saved = build_project(json.loads(text), folder, arrays)
+    atomic_write(folder / new_name, lambda f: np.savez(f, **arrays), binary=True)
+    atomic_write_json(folder / PROJECT_FILE, doc)
+    if old_name is not None and old_name != new_name:
+        (folder / old_name).unlink(missing_ok=True)
+    return saved
+
+
+def _current_arrays_name(folder: Path) -> str | None:
+    """The side file the folder's current project.json names (if one of ours), else None."""
+    try:
+        name = json.loads((folder / PROJECT_FILE).read_text(encoding="utf-8")).get("arrays")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return name if name in ARRAYS_FILES else None
+
+
+# ---- new projects --------------------------------------------------------------------------------
+def _image_size(path: Path) -> tuple[int, int]:
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise ProjectError(f"{path}: not a readable image")
+    return int(img.shape[1]), int(img.shape[0])
+
+
+def import_images(folder: str | Path, paths) -> list[Path]:
+    """Copy images into ``folder/images`` (unless already inside ``folder``); returns their paths.
+
+    A name already taken by a different file gets a numeric suffix (``a_1.png``).
+    """
+    folder = Path(folder).resolve()
+    dest_dir = folder / IMAGES_DIR
+    out: list[Path] = []
+    for p in paths:
+        src = Path(p).resolve()
+        if not src.is_file():
+            raise ProjectError(f"{p}: image file not found")
+        if src.is_relative_to(folder):
+            out.append(src)
+            continue
+        dest_dir.mkdir(parents=True, exist_ok=True)
+        dest = dest_dir / src.name
+        k = 1
+        while dest.exists() and not dest.samefile(src):
+            dest = dest_dir / f"{src.stem}_{k}{src.suffix}"
+            k += 1
+        shutil.copy2(src, dest)
+        out.append(dest)
+    return out
+
+
+def new_project(folder: str | Path, image_paths, name: str | None = None) -> Project:
+    """A project of images that already lie in ``folder`` (absolute or relative to it). Copies
+    nothing and writes nothing: call :func:`import_images` first for outside images, then save."""
+    folder = Path(folder).resolve()
+    if not folder.is_dir():
+        raise ProjectError(f"{folder}: project folder not found")
+    images = []
+    for p in image_paths:
+        p = Path(p)
+        absolute = (p if p.is_absolute() else folder / p).resolve()
+        if not absolute.is_relative_to(folder):
+            raise ProjectError(f"{p}: image lies outside the project folder {folder}; "
+                               "import it first (import_images)")
+        if not absolute.is_file():
+            raise ProjectError(f"{p}: image file not found")
+        images.append(ImageInfo(absolute.relative_to(folder).as_posix(), _image_size(absolute)))
+    return Project(name=name or folder.name, images=tuple(images), folder=folder)

@@ -1,0 +1,332 @@
+"""Line bundle adjustment (Bartoli & Sturm §5): NLIN (lines only, cameras fixed) and MLE (lines and cameras).
+
+The cost is the reprojection error of eqs. 2–3: for every line j seen in view i, the perpendicular pixel
+distances of the two measured endpoints to the reprojected line l = P̃_i L_j (eqs. 1, 7). Lines are optimised
+in the orthonormal representation with the 4-parameter update of Table 4 (Jacobian eq. 18); residuals are
+differentiated analytically through l: dd/dl, dl/dL = P̃ and dl/dP (l = cof(P̄) a + p x (P̄ b), eq. 7).
+
+Cameras for MLE:
+* "metric": P_i = K_i [R_i | t_i], K_i = [[fx, s, cx], [0, fy, cy], [0, 0, 1]] (5 intrinsics per view),
+  R_i updated as R <- exp([δ]x) R, t_i Euclidean. Gauge (7): rotation and translation of the first view and
+  the largest translation coordinate of the second view (relative to the first centre) are frozen.
+  Projection matrices are decomposed by RQ with det R = +1; a data set given in a reflected frame
+  (negative depths, e.g. VGG model_house, corridor) is handled by P' = P diag(-1, -1, -1, 1), X' = -X.
+* "projective": P_i as a unit 12-vector updated in its 11-dimensional tangent space; the first camera is
+  frozen and the remaining 4-dimensional projective gauge is left to the LM damping.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg
+
+from core.errors import EstimationError, InputError
+from core.geometry.lines import (finite_segments, line_projection_matrix, orthonormal_from_plucker,
+                                 orthonormal_from_vector, orthonormal_jacobian, orthonormal_to_vector,
+                                 orthonormal_update, plucker_from_orthonormal, skew)
+from core.jobs import NULL_REPORTER, Reporter
+from core.optim.lm import BlockJacobian, LMOptions, LMResult, ParameterBlock, levenberg_marquardt
+
+CAMERA_MODELS = ("metric", "projective")
+METRIC_FROZEN_FIRST = slice(0, 11)
+METRIC_FROZEN_SECOND = [0, 1, 3]
+REFLECTION = np.diag([-1.0, -1.0, -1.0, 1.0])
+
+
+@dataclass(frozen=True)
+class LineBAOptions:
+    camera_model: str = "metric"
+    lm: LMOptions = field(default_factory=lambda: LMOptions(max_iterations=200, cost_tol=1e-12))
+
+    def __post_init__(self) -> None:
+        if self.camera_model not in CAMERA_MODELS:
+            raise InputError(f"camera_model must be one of {CAMERA_MODELS}, got {self.camera_model!r}")
+
+
+@dataclass(frozen=True)
+class LineBAResult:
+    """Lines (M, 6) unit Plücker, cameras P (V, 3, 4), RMS reprojection error over all endpoints (px)."""
+
+    lines: np.ndarray
+    P: np.ndarray
+    rms_px: float
+    iterations: int
+    seconds: float
+    lm: LMResult
+    reflected: bool = False
+
+
+# ---- observations and residuals ------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class _Observations:
+    line: np.ndarray     # (n,)
+    view: np.ndarray     # (n,)
+    points: np.ndarray   # (n, 2, 2) measured endpoints
+
+
+def _observations(segments: np.ndarray, visible: np.ndarray) -> _Observations:
+    line, view = np.nonzero(visible)
+    return _Observations(line, view, segments[line, view].reshape(-1, 2, 2))
+
+
+def _distances_and_dl(l: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Signed distances d (n, 2) of endpoints (n, 2, 2) to lines l (n, 3), and dd/dl (n, 2, 3)."""
+    n = np.hypot(l[:, 0], l[:, 1])[:, None]
+    d = (points[..., 0] * l[:, None, 0] + points[..., 1] * l[:, None, 1] + l[:, None, 2]) / n
+    dd = np.empty(d.shape + (3,))
+    dd[..., 0] = points[..., 0] / n - d * l[:, None, 0] / n ** 2
+    dd[..., 1] = points[..., 1] / n - d * l[:, None, 1] / n ** 2
+    dd[..., 2] = 1.0 / n
+    return d, dd
+
+
+def line_image_jacobian_wrt_camera(P: np.ndarray, L: np.ndarray) -> np.ndarray:
+    """d(P̃ L)/d vec(P) (n, 3, 12) (row-major vec) for cameras (n, 3, 4) and lines (n, 6).
+
+    l = cof(P̄) a + p x (P̄ b): the cofactor rows are r2 x r3, r3 x r1, r1 x r2 of the rows r_k of P̄.
+    """
+    a, b = L[:, :3], L[:, 3:]
+    rows, p = P[:, :, :3], P[:, :, 3]
+    m = np.einsum("nij,nj->ni", rows, b)
+    J = np.zeros((P.shape[0], 3, 3, 4))
+    eye = np.eye(3)
+    for r in range(3):
+        J[:, (r - 1) % 3, r, :3] += np.cross(rows[:, (r + 1) % 3], a)
+        J[:, (r + 1) % 3, r, :3] += np.cross(a, rows[:, (r + 2) % 3])
+        J[:, :, r, :3] += np.cross(p, eye[r])[:, :, None] * b[:, None, :]
+        J[:, :, r, 3] = np.cross(eye[r], m)
+    return J.reshape(-1, 3, 12)
+
+
+def _line_values(lines: np.ndarray) -> np.ndarray:
+    return orthonormal_to_vector(*orthonormal_from_plucker(lines))
+
+
+def _lines_from_values(x: np.ndarray) -> np.ndarray:
+    return plucker_from_orthonormal(*orthonormal_from_vector(x))
+
+
+def _line_plus(x: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    return orthonormal_to_vector(*orthonormal_update(*orthonormal_from_vector(x), delta))
+
+
+def _line_block_jacobian(obs, dd, Pt_obs, x_lines) -> BlockJacobian:
+    U, W = orthonormal_from_vector(x_lines)
+    Jo = orthonormal_jacobian(U, W)[obs.line]                      # (n, 6, 4)
+    blocks = dd @ (Pt_obs @ Jo)                                    # (n, 2, 4)
+    return BlockJacobian(2 * np.arange(obs.line.size), obs.line, blocks)
+
+
+def _rms(residuals: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(residuals ** 2))) if residuals.size else 0.0
+
+
+def _check(P, segments, visible, lines0):
+    P = np.asarray(P, float)
+    segments = np.asarray(segments, float)
+    visible = np.asarray(visible, bool)
+    lines0 = np.asarray(lines0, float)
+    M, V = visible.shape
+    if P.shape != (V, 3, 4) or segments.shape != (M, V, 4) or lines0.shape != (M, 6):
+        raise InputError(f"inconsistent shapes: P {P.shape}, segments {segments.shape}, visible {visible.shape}, "
+                         f"lines {lines0.shape}")
+    if not (np.all(np.isfinite(P)) and np.all(np.isfinite(lines0)) and np.all(np.isfinite(segments[visible]))):
+        raise InputError("non-finite cameras, lines or visible segments")
+    return P, segments, visible, lines0
+
+
+# ---- NLIN ------------------------------------------------------------------------------------------
+
+def refine_lines(P: np.ndarray, segments: np.ndarray, visible: np.ndarray, lines0: np.ndarray,
+                 options: LMOptions = LMOptions(max_iterations=100, cost_tol=1e-12),
+                 reporter: Reporter = NULL_REPORTER) -> LineBAResult:
+    """NLIN: minimise the reprojection error (eq. 3) over every line's orthonormal representation, cameras fixed.
+
+    P (V, 3, 4), segments (M, V, 4), visible (M, V), lines0 (M, 6) initial Plücker lines (e.g. from QLIN2).
+    """
+    P, segments, visible, lines0 = _check(P, segments, visible, lines0)
+    obs = _observations(segments, visible)
+    Pt_obs = line_projection_matrix(P)[obs.view]
+
+    def residual_fn(values):
+        x = values["lines"]
+        L = _lines_from_values(x)[obs.line]
+        d, dd = _distances_and_dl(np.einsum("nij,nj->ni", Pt_obs, L), obs.points)
+        return d.ravel(), {"lines": _line_block_jacobian(obs, dd, Pt_obs, x)}
+
+    block = ParameterBlock("lines", _line_values(lines0), 4, _line_plus)
+    res = levenberg_marquardt(residual_fn, [block], options, reporter)
+    lines = _lines_from_values(res.values["lines"])
+    return LineBAResult(lines, P.copy(), _rms(res.residuals), res.iterations, res.seconds, res)
+
+
+# ---- cameras ---------------------------------------------------------------------------------------
+
+def decompose_projection(P: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """K (V, 3, 3) upper triangular with positive diagonal and K[2, 2] = 1, R (V, 3, 3) in SO(3), t (V, 3) with
+    P ~ K [R | t] (the overall sign of P is chosen to make det R = +1)."""
+    P = np.asarray(P, float)
+    Ks, Rs, ts = [], [], []
+    for Pi in P:      # per view (few views): scipy's RQ is not batched
+        if abs(np.linalg.det(Pi[:, :3])) < 1e-300:
+            raise EstimationError("a camera matrix has a singular left 3x3 block: not a finite camera")
+        if np.linalg.det(Pi[:, :3]) < 0:
+            Pi = -Pi
+        K, R = scipy.linalg.rq(Pi[:, :3])
+        D = np.diag(np.sign(np.diag(K)))
+        K, R = K @ D, D @ R
+        t = np.linalg.solve(K, Pi[:, 3])
+        Ks.append(K / K[2, 2])
+        Rs.append(R)
+        ts.append(t)
+    return np.array(Ks), np.array(Rs), np.array(ts)
+
+
+def _rodrigues(w: np.ndarray) -> np.ndarray:
+    """exp([w]x) (n, 3, 3) for rotation vectors (n, 3)."""
+    theta = np.linalg.norm(w, axis=1)[:, None, None]
+    Wx = skew(w)
+    small = theta < 1e-8
+    th = np.where(small, 1.0, theta)
+    A = np.where(small, 1.0 - theta ** 2 / 6.0, np.sin(th) / th)
+    B = np.where(small, 0.5 - theta ** 2 / 24.0, (1.0 - np.cos(th)) / th ** 2)
+    return np.eye(3) + A * Wx + B * (Wx @ Wx)
+
+
+def _metric_unpack(x: np.ndarray):
+    fx, s, cx, fy, cy = x[:, 0], x[:, 1], x[:, 2], x[:, 3], x[:, 4]
+    K = np.zeros((x.shape[0], 3, 3))
+    K[:, 0, 0], K[:, 0, 1], K[:, 0, 2], K[:, 1, 1], K[:, 1, 2], K[:, 2, 2] = fx, s, cx, fy, cy, 1.0
+    return K, x[:, 5:14].reshape(-1, 3, 3), x[:, 14:17]
+
+
+def _metric_pack(K, R, t) -> np.ndarray:
+    intr = np.stack([K[:, 0, 0], K[:, 0, 1], K[:, 0, 2], K[:, 1, 1], K[:, 1, 2]], axis=1)
+    return np.concatenate([intr, R.reshape(-1, 9), t], axis=1)
+
+
+def _metric_plus(x: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    K, R, t = _metric_unpack(x)
+    out = x.copy()
+    out[:, :5] += delta[:, :5]
+    out[:, 5:14] = (_rodrigues(delta[:, 5:8]) @ R).reshape(-1, 9)
+    out[:, 14:17] = t + delta[:, 8:11]
+    return out
+
+
+def _metric_P_and_jacobian(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """P (V, 3, 4) and dvec(P)/d(local) (V, 12, 11) for the metric parametrisation."""
+    K, R, t = _metric_unpack(x)
+    Mx = np.concatenate([R, t[:, :, None]], axis=2)              # [R | t]
+    P = K @ Mx
+    V = x.shape[0]
+    J = np.zeros((V, 3, 4, 11))
+    J[:, 0, :, 0] = Mx[:, 0]            # fx
+    J[:, 0, :, 1] = Mx[:, 1]            # skew
+    J[:, 0, :, 2] = Mx[:, 2]            # cx
+    J[:, 1, :, 3] = Mx[:, 1]            # fy
+    J[:, 1, :, 4] = Mx[:, 2]            # cy
+    eye = np.eye(3)
+    for j in range(3):
+        J[:, :, :3, 5 + j] = K @ skew(eye[j]) @ R
+        J[:, :, 3, 8 + j] = K[:, :, j]
+    return P, J.reshape(V, 12, 11)
+
+
+def _tangent_basis(x: np.ndarray) -> np.ndarray:
+    """Orthonormal bases (V, 12, 11) of the tangent spaces of unit 12-vectors x (V, 12) (Householder)."""
+    e = np.zeros_like(x)
+    e[:, 0] = 1.0
+    v = x - np.sign(x[:, :1] + (x[:, :1] == 0)) * e
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    H = np.eye(12) - 2.0 * v[:, :, None] * v[:, None, :]          # H e1 = ±x
+    return H[:, :, 1:]
+
+
+def _projective_plus(x: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    y = x + np.einsum("vij,vj->vi", _tangent_basis(x), delta)
+    return y / np.linalg.norm(y, axis=1, keepdims=True)
+
+
+def _depth_signs(P: np.ndarray, K, R, t, points: np.ndarray, view: np.ndarray) -> float:
+    depth = np.einsum("ni,ni->n", R[view][:, 2], points) + t[view][:, 2]
+    return float(np.median(np.sign(depth)))
+
+
+# ---- MLE ------------------------------------------------------------------------------------------
+
+def bundle_adjust_lines(P: np.ndarray, segments: np.ndarray, visible: np.ndarray, lines0: np.ndarray,
+                        options: LineBAOptions = LineBAOptions(),
+                        reporter: Reporter = NULL_REPORTER) -> LineBAResult:
+    """MLE: minimise the reprojection error (eq. 2) over lines (orthonormal) and cameras together.
+
+    P (V, 3, 4) initial cameras, segments (M, V, 4), visible (M, V), lines0 (M, 6) initial lines (QLIN2).
+    Returns lines and cameras in the input frame.
+    """
+    P, segments, visible, lines0 = _check(P, segments, visible, lines0)
+    M, V = visible.shape
+    if V < 2:
+        raise InputError("bundle adjustment needs at least 2 views")
+    obs = _observations(segments, visible)
+    rows = 2 * np.arange(obs.line.size)
+    reflected = False
+    if options.camera_model == "metric":
+        K, R, t = decompose_projection(P)
+        seg3d = finite_segments(P, lines0, segments, visible)
+        mid = 0.5 * (seg3d[:, :3] + seg3d[:, 3:])
+        if _depth_signs(P, K, R, t, mid[obs.line], obs.view) < 0:
+            reflected = True
+            P = P @ REFLECTION
+            lines0 = lines0 * np.array([1, 1, 1, -1, -1, -1.0])
+            K, R, t = decompose_projection(P)
+        cam_values = _metric_pack(K, R, t)
+        frozen = np.zeros((V, 11), bool)
+        frozen[0, METRIC_FROZEN_FIRST] = True
+        C0 = -R[0].T @ t[0]
+        rel = R[1] @ (-R[1].T @ t[1] - C0)
+        frozen[1, 8 + int(np.argmax(np.abs(rel)))] = True
+        frozen[1, METRIC_FROZEN_SECOND] = True
+        cam_block = ParameterBlock("cameras", cam_values, 11, _metric_plus, frozen)
+
+        def cameras(x):
+            return _metric_P_and_jacobian(x)
+    else:
+        x0 = P.reshape(V, 12) / np.linalg.norm(P.reshape(V, 12), axis=1, keepdims=True)
+        frozen = np.zeros(V, bool)
+        frozen[0] = True
+        cam_block = ParameterBlock("cameras", x0, 11, _projective_plus, frozen)
+
+        def cameras(x):
+            return x.reshape(V, 3, 4), _tangent_basis(x)
+
+    def residual_fn(values):
+        Pc, dP = cameras(values["cameras"])
+        xl = values["lines"]
+        L = _lines_from_values(xl)[obs.line]
+        P_obs = Pc[obs.view]
+        Pt_obs = line_projection_matrix(P_obs)
+        d, dd = _distances_and_dl(np.einsum("nij,nj->ni", Pt_obs, L), obs.points)
+        jl = _line_block_jacobian(obs, dd, Pt_obs, xl)
+        jc = dd @ (line_image_jacobian_wrt_camera(P_obs, L) @ dP[obs.view])
+        return d.ravel(), {"lines": jl, "cameras": BlockJacobian(rows, obs.view, jc)}
+
+    line_block = ParameterBlock("lines", _line_values(lines0), 4, _line_plus)
+    res = levenberg_marquardt(residual_fn, [line_block, cam_block], options.lm, reporter)
+    lines = _lines_from_values(res.values["lines"])
+    P_out = cameras(res.values["cameras"])[0]
+    if reflected:
+        P_out = P_out @ REFLECTION
+        lines = lines * np.array([1, 1, 1, -1, -1, -1.0])
+    if not (np.all(np.isfinite(lines)) and np.all(np.isfinite(P_out))):
+        raise EstimationError("line bundle adjustment produced non-finite values")
+    return LineBAResult(lines, P_out, _rms(res.residuals), res.iterations, res.seconds, res, reflected)
+
+
+def camera_parameter_count(camera_model: str, n_views: int) -> int:
+    """Free camera parameters after the gauge (for the bound σ sqrt((N - d) / N)): 11 V - 7 metric, 11 V - 15
+    projective."""
+    return 11 * n_views - (7 if camera_model == "metric" else 15)

@@ -1,0 +1,282 @@
+"""Polynomial eigenvalue problems (D0 + a D1 + ... + a^k Dk) f = 0, batched over hypotheses.
+
+Mičušík–Pajdla §4 (eqs. 13 and 20) reduce autocalibration to such a problem ("polyeig").
+A plain solution linearises it to a (k n) x (k n) generalised eigenproblem whose pencil has
+many infinite and zero eigenvalues (D0 and Dk of the para-catadioptric problem, eq. 14, have a
+single non-zero column each). Here they are deflated analytically from the column structure:
+
+* column j of P(a) = sum_i a^i D_i has non-zero coefficients only for lo_j <= i <= hi_j;
+  substituting f'_j = a^lo_j f_j (a != 0) shifts it to degree d_j = hi_j - lo_j, so
+  det P(a) = a^(sum lo_j) det P'(a) and P' has at most m = sum_j d_j finite non-zero eigenvalues
+  (12 instead of 36 for eq. 14, 6 instead of 18 for the 9-point and 7 instead of 30 for the
+  15-point fish-eye QEP of eq. 20);
+* if the column-leading matrix L (column j = coefficient of a^hi_j) is regular, the states
+  z = (f'_j, a f'_j, ..., a^(d_j - 1) f'_j)_j satisfy the STANDARD eigenproblem a z = C z,
+  with the last state of each column given by w = -L^-1 M z (M: the lower coefficients; one
+  ``solve`` per hypothesis, no inverse);
+* if instead the column-trailing matrix T (coefficient of a^lo_j) is the better conditioned
+  one, the same construction runs in the reciprocal variable mu = 1/a (columns reversed) and
+  a = 1/mu (mu = 0 are the infinite eigenvalues, dropped);
+* both L and T numerically singular means det P(a) is (numerically) identically zero or
+  deficient in degree at both ends: the sample is degenerate (no finite set of solutions).
+
+All hypotheses are stacked into one (H, m, m) array and solved by a single ``np.linalg.eig``.
+Over-determined problems (N > n rows) are squared by :func:`left_multiply` (W^T D_i, §4.2.2).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from core.solvers.errors import SolverError
+
+# status codes per hypothesis
+OK = 0
+DEGENERATE = 1
+
+
+@dataclass(frozen=True)
+class PepOptions:
+    """Which eigenvalues count as solutions.
+
+    real_tol: |Im a| <= real_tol * max(1, |a|) counts as real.
+    max_abs: |a| > max_abs counts as infinite (and |a| < 1 / max_abs as zero when the
+        substitution f'_j = a^lo_j f_j was used, since such roots are artefacts of it).
+    positive: keep only a > 0.
+    rcond_tol: reciprocal condition number (column-normalised) below which L or T is singular.
+    """
+
+    real_tol: float = 1e-6
+    max_abs: float = 1e8
+    positive: bool = False
+    rcond_tol: float = 1e-12
+
+    def __post_init__(self) -> None:
+        for name in ("real_tol", "max_abs", "rcond_tol"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
+                raise SolverError(f"PepOptions.{name} must be a positive finite number, got {v!r}")
+        if self.max_abs <= 1:
+            raise SolverError(f"PepOptions.max_abs must exceed 1, got {self.max_abs!r}")
+
+
+@dataclass(frozen=True)
+class PepSolutions:
+    """Real solutions of a batch of PEPs, flattened over hypotheses.
+
+    hypothesis (M,) index of the hypothesis each solution belongs to;
+    values (M,) the real eigenvalues a; vectors (M, n) unit eigenvectors f (sign arbitrary);
+    status (H,) OK or DEGENERATE; rcond (H,) reciprocal condition of the matrix used.
+    """
+
+    hypothesis: np.ndarray
+    values: np.ndarray
+    vectors: np.ndarray
+    status: np.ndarray
+    rcond: np.ndarray
+
+    def of(self, h: int) -> tuple[np.ndarray, np.ndarray]:
+        """(values (K,), vectors (K, n)) of hypothesis h."""
+        sel = self.hypothesis == h
+        return self.values[sel], self.vectors[sel]
+
+
+@dataclass(frozen=True)
+class ColumnStructure:
+    """Lowest and highest power of a with a non-zero coefficient in each column, (n,) each."""
+
+    lo: np.ndarray
+    hi: np.ndarray
+
+    @property
+    def degrees(self) -> np.ndarray:
+        return self.hi - self.lo
+
+    @property
+    def size(self) -> int:
+        """m = sum of column degrees: the size of the reduced standard eigenproblem."""
+        return int(self.degrees.sum())
+
+
+def column_structure(coeffs: np.ndarray) -> ColumnStructure:
+    """Column structure of coefficients (H, k+1, n, n) or (k+1, n, n), over the whole batch."""
+    coeffs = _as_batch(coeffs)
+    nonzero = np.any(coeffs != 0, axis=(0, 2))  # (k+1, n)
+    if not np.all(nonzero.any(axis=0)):
+        empty = np.flatnonzero(~nonzero.any(axis=0)).tolist()
+        raise SolverError(f"unknowns {empty} appear in no equation: the problem is singular")
+    k1 = nonzero.shape[0]
+    lo = np.argmax(nonzero, axis=0)
+    hi = k1 - 1 - np.argmax(nonzero[::-1], axis=0)
+    return ColumnStructure(lo.astype(int), hi.astype(int))
+
+
+def evaluate(coeffs: np.ndarray, a) -> np.ndarray:
+    """P(a) = sum_i a^i D_i for coefficients (H, k+1, N, n) and a scalar or (H,) a -> (H, N, n)."""
+    coeffs = _as_batch(coeffs)
+    a = np.broadcast_to(np.asarray(a, float), (coeffs.shape[0],))
+    powers = a[:, None] ** np.arange(coeffs.shape[1])[None, :]
+    return np.einsum("hi,hirc->hrc", powers, coeffs)
+
+
+def left_multiply(coeffs: np.ndarray, weight: np.ndarray) -> np.ndarray:
+    """Square up an over-determined PEP: W^T D_i for D_i (H, k+1, N, n) and W (H, N, n) -> (H, k+1, n, n).
+
+    Any W of full column rank keeps exact solutions exact (§4.2.2 uses W = D_1, the a^0 term).
+    """
+    coeffs = _as_batch(coeffs)
+    weight = np.asarray(weight, float)
+    if weight.ndim == 2:
+        weight = weight[None]
+    return np.einsum("hrn,hirc->hinc", weight, coeffs)
+
+
+def solve_pep(coeffs: np.ndarray, options: PepOptions | None = None,
+              structure: ColumnStructure | None = None) -> PepSolutions:
+    """Real finite eigenpairs of (D0 + a D1 + ... + a^k Dk) f = 0 for a batch (H, k+1, n, n).
+
+    See the module docstring for the reduction. Hypotheses with a degenerate (numerically
+    singular at both ends) problem get status DEGENERATE and no solutions; never NaN.
+    """
+    options = options or PepOptions()
+    coeffs = _as_batch(coeffs)
+    H, k1, n, n2 = coeffs.shape
+    if n != n2:
+        raise SolverError(f"PEP coefficients must be square, got {n} x {n2} (use left_multiply)")
+    if not np.all(np.isfinite(coeffs)):
+        raise SolverError("PEP coefficients are not finite")
+    st = structure or column_structure(coeffs)
+    cols = np.arange(n)
+    lead = coeffs[:, st.hi, :, cols].transpose(1, 2, 0)    # (H, n, n): column j = D_hi_j[:, j]
+    trail = coeffs[:, st.lo, :, cols].transpose(1, 2, 0)
+    rc_lead = _rcond(lead)
+    rc_trail = _rcond(trail)
+    use_lead = rc_lead >= rc_trail
+    rcond = np.maximum(rc_lead, rc_trail)
+    status = np.where(rcond < options.rcond_tol, DEGENERATE, OK).astype(np.int8)
+
+    hyps, vals, vecs = [], [], []
+    for leading in (True, False):
+        sel = np.flatnonzero((use_lead == leading) & (status == OK))
+        if sel.size == 0:
+            continue
+        h, v, f = _solve_reduced(coeffs[sel], st, leading, options)
+        hyps.append(sel[h])
+        vals.append(v)
+        vecs.append(f)
+    if hyps:
+        hyp = np.concatenate(hyps)
+        order = np.argsort(hyp, kind="stable")
+        hyp, val, vec = hyp[order], np.concatenate(vals)[order], np.concatenate(vecs)[order]
+    else:
+        hyp, val, vec = np.zeros(0, int), np.zeros(0), np.zeros((0, n))
+    return PepSolutions(hyp, val, vec, status, rcond)
+
+
+def unreduced_companion_pencil(coeffs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The plain first companion pencil (A, B) of size (k n) x (k n) for coefficients (k+1, n, n).
+
+    A y = a B y with y = (f, a f, ..., a^(k-1) f): the baseline that :func:`solve_pep` avoids
+    (used by tests and bench/solvers.py for comparison).
+    """
+    coeffs = np.asarray(coeffs, float)
+    k = coeffs.shape[0] - 1
+    n = coeffs.shape[1]
+    A = np.zeros((k * n, k * n))
+    B = np.eye(k * n)
+    A[: (k - 1) * n, n:] = np.eye((k - 1) * n)
+    for i in range(k):
+        A[(k - 1) * n:, i * n:(i + 1) * n] = -coeffs[i]
+    B[(k - 1) * n:, (k - 1) * n:] = coeffs[k]
+    return A, B
+
+
+# ---- internals ------------------------------------------------------------------------------
+
+def _as_batch(coeffs: np.ndarray) -> np.ndarray:
+    coeffs = np.asarray(coeffs, float)
+    if coeffs.ndim == 3:
+        coeffs = coeffs[None]
+    if coeffs.ndim != 4:
+        raise SolverError(f"PEP coefficients must have shape (H, k+1, n, n), got {coeffs.shape}")
+    if coeffs.shape[1] < 2:
+        raise SolverError("a PEP needs at least two coefficient matrices")
+    return coeffs
+
+
+def _rcond(mats: np.ndarray) -> np.ndarray:
+    """Reciprocal 2-norm condition number of column-normalised matrices (H, n, n) -> (H,)."""
+    norms = np.linalg.norm(mats, axis=1, keepdims=True)
+    zero = np.any(norms[:, 0, :] == 0, axis=1)
+    scaled = mats / np.where(norms > 0, norms, 1.0)
+    sv = np.linalg.svd(scaled, compute_uv=False)
+    rc = sv[:, -1] / np.maximum(sv[:, 0], 1e-300)
+    return np.where(zero, 0.0, rc)
+
+
+def _states(st: ColumnStructure):
+    """Index bookkeeping: state (j, i) for i < d_j, in column order."""
+    d = st.degrees
+    start = np.concatenate([[0], np.cumsum(d)[:-1]])
+    state_col = np.repeat(np.arange(len(d)), d)
+    state_pow = np.concatenate([np.arange(dj) for dj in d]) if d.sum() else np.zeros(0, int)
+    return d, start, state_col, state_pow.astype(int)
+
+
+def _solve_reduced(coeffs: np.ndarray, st: ColumnStructure, leading: bool, options: PepOptions):
+    H, k1, n, _ = coeffs.shape
+    d, start, state_col, state_pow = _states(st)
+    m = st.size
+    cols = np.arange(n)
+    if leading:   # coefficient of a^i in column j of P' is D_{lo_j + i}
+        L = coeffs[:, st.hi, :, cols].transpose(1, 2, 0)
+        M = coeffs[:, st.lo[state_col] + state_pow, :, state_col].transpose(1, 2, 0)   # (H, n, m)
+    else:         # coefficient of mu^i in column j is D_{hi_j - i}
+        L = coeffs[:, st.lo, :, cols].transpose(1, 2, 0)
+        M = coeffs[:, st.hi[state_col] - state_pow, :, state_col].transpose(1, 2, 0)
+    if m == 0:
+        return np.zeros(0, int), np.zeros(0), np.zeros((0, n))
+    K = -np.linalg.solve(L, M)                                                            # (H, n, m)
+    C = np.zeros((H, m, m))
+    shift = np.flatnonzero(state_pow < d[state_col] - 1)
+    C[:, shift, shift + 1] = 1.0
+    has_state = d > 0
+    top = start[has_state] + d[has_state] - 1
+    C[:, top, :] = K[:, has_state, :]
+    lam, Z = np.linalg.eig(C)                                                             # (H, m), (H, m, m)
+
+    tol = options.real_tol * np.maximum(1.0, np.abs(lam))
+    ok = np.isfinite(lam) & (np.abs(lam.imag) <= tol)
+    lam_r = lam.real
+    if leading:
+        ok &= np.abs(lam_r) <= options.max_abs
+        if np.any(st.lo > 0):
+            ok &= np.abs(lam_r) >= 1.0 / options.max_abs
+        a = lam_r
+    else:
+        ok &= np.abs(lam_r) >= 1.0 / options.max_abs
+        a = np.divide(1.0, lam_r, out=np.zeros_like(lam_r), where=ok)
+    if options.positive:
+        ok &= a > 0
+    h_idx, k_idx = np.nonzero(ok)
+    if h_idx.size == 0:
+        return np.zeros(0, int), np.zeros(0), np.zeros((0, n))
+    z = Z[h_idx, :, k_idx]                                                                # (S, m) complex
+    big = np.argmax(np.abs(z), axis=1)
+    phase = z[np.arange(len(z)), big]
+    z = z * (np.conj(phase) / np.abs(phase))[:, None]
+    fprime = np.einsum("snm,sm->sn", K[h_idx], z)                                         # w = K z
+    fprime[:, has_state] = z[:, start[has_state]]
+    fprime = fprime.real
+    a_sel = a[h_idx, k_idx]
+    # undo the column substitution: f_j = f'_j a^-lo_j (leading) or f'_j a^-hi_j (reciprocal),
+    # scaled by a common power so that the exponents are >= 0 relative to the smallest
+    expo = -(st.lo if leading else st.hi).astype(float)
+    expo = expo - expo.max()
+    f = fprime * np.abs(a_sel)[:, None] ** expo[None, :] * np.sign(a_sel)[:, None] ** expo[None, :]
+    norm = np.linalg.norm(f, axis=1)
+    good = np.isfinite(norm) & (norm > 0)
+    f = f[good] / norm[good, None]
+    return h_idx[good], a_sel[good], f

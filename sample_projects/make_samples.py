@@ -1,0 +1,187 @@
+"""Build the sample projects: the textured synthetic room rendered through a 190-degree fish-eye and a
+210-degree para-catadioptric camera, two views each, with ground-truth correspondences as tracks.
+
+Run from the repository root:  .venv/bin/python sample_projects/make_samples.py [--only NAME]
+
+Per project: cube maps (VTK, :mod:`render_cubemap`) at both camera centres -> ``core.synthetic.resample_cubemap``
+through the registry camera (with depth) -> JPEG images; SIFT keypoints of image 1 give textured spots whose 3D
+points (from the depth map) are kept when image 2's depth map sees the same point (no occlusion); their exact
+projections into both cameras are the ground-truth tracks. Writes project.json + arrays.npz (core.io.project),
+ground_truth.json (camera, poses, 3D points of the tracks) and MATCHES.json (the true matches, cli-contract).
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+sys.path.insert(0, str(HERE))
+
+from core.cameras.base import Camera  # noqa: E402
+from core.cameras.registry import make_model  # noqa: E402
+from core.io.atomic import atomic_write_json  # noqa: E402
+from core.io.project import ImageInfo, Project, save_project  # noqa: E402
+from core.io.tracks import Tracks  # noqa: E402
+from core.synthetic import Pose, RoomGeometry, resample_cubemap, rotation_about, write_matches_json  # noqa: E402
+from core.viewfield.precalibration import ViewField  # noqa: E402
+from render_cubemap import CubemapRenderer, room_quads  # noqa: E402
+
+IMAGE_SIZE = (1024, 1024)
+FACE_SIZE = 1024
+SUPERSAMPLE = 2
+JPEG_QUALITY = 92
+
+
+@dataclass(frozen=True)
+class SampleSpec:
+    name: str
+    camera_type: str
+    model: str
+    params: tuple[float, ...]
+    view_field: ViewField
+    fov_deg: float
+    poses: tuple[Pose, Pose]
+    seed: int
+
+
+def _yaw_pitch(yaw_deg: float, pitch_deg: float, base: np.ndarray = np.eye(3)) -> np.ndarray:
+    """world_from_cam rotation: ``base`` turned by pitch about X then yaw about the vertical (Y)."""
+    return rotation_about([0, 1.0, 0], np.radians(yaw_deg)) @ rotation_about([1.0, 0, 0], np.radians(pitch_deg)) @ base
+
+
+def fisheye_spec() -> SampleSpec:
+    """fisheye_asin (eq. 15 second), b = 0.25, theta(480 px) = 95 deg: a 190-degree lens, axis horizontal."""
+    b, r_max, theta_max = 0.25, 480.0, np.radians(95.0)
+    a = b * r_max / np.sin(b * theta_max)
+    vf = ViewField((513.2, 509.6), (480.0, 477.0), 20.0)
+    p1 = Pose.from_centre(_yaw_pitch(-10.0, -5.0), [-0.5, 0.1, -0.6])
+    p2 = Pose.from_centre(_yaw_pitch(15.0, 3.0), [0.35, 0.2, -0.1])
+    return SampleSpec("fisheye190_room", "fisheye", "fisheye_asin", (float(a), b), vf, 190.0, (p1, p2), 190)
+
+
+def paracatadioptric_spec() -> SampleSpec:
+    """paracatadioptric (§4.1.1), theta(450 px) = 105 deg: 210 degrees, the mirror axis pointing up."""
+    r_max, theta_max = 450.0, np.radians(105.0)
+    a = r_max / np.tan(theta_max / 2)
+    vf = ViewField((510.8, 514.1), (450.0, 448.0), -35.0)
+    up = np.stack([[0, 0, 1.0], [-1.0, 0, 0], [0, -1.0, 0]], axis=1)  # x -> +Z, y -> -X, z -> -Y (up)
+    p1 = Pose.from_centre(rotation_about([0, 1.0, 0], np.radians(5.0)) @ up, [-0.4, 0.3, -0.5])
+    p2 = Pose.from_centre(rotation_about([0, 1.0, 0], np.radians(-20.0)) @ rotation_about([1.0, 0, 0.3], 0.06) @ up,
+                          [0.45, 0.25, 0.2])
+    return SampleSpec("paracatadioptric_room", "paracatadioptric", "paracatadioptric", (float(a),), vf, 210.0,
+                      (p1, p2), 210)
+
+
+def correspondences(camera: Camera, poses, images, points_world, masks, n_max: int, rng: np.random.Generator):
+    """Ground-truth tracks: SIFT spots of image 1 whose 3D point image 2 also sees (depth agrees within 1 %).
+
+    Returns (points3d (K, 3), pixels1 (K, 2), pixels2 (K, 2)) with exact projections of the 3D points.
+    """
+    gray = cv2.cvtColor(images[0], cv2.COLOR_RGB2GRAY)
+    keypoints = cv2.SIFT_create(nfeatures=6 * n_max).detect(gray, (masks[0] * 255).astype(np.uint8))
+    px = np.array([k.pt for k in keypoints], float).reshape(-1, 2)
+    ij = np.rint(px).astype(int)
+    X = points_world[0][ij[:, 1], ij[:, 0]]
+    keep = masks[0][ij[:, 1], ij[:, 0]]
+    X = X[keep]
+    p1, v1 = camera.rays_to_pixels(poses[0].transform(X))
+    p2, v2 = camera.rays_to_pixels(poses[1].transform(X))
+    vf = camera.view_field
+    ok = v1 & v2 & vf.contains(p1, margin=3.0) & vf.contains(p2, margin=3.0)
+    q = np.rint(p2).astype(int).clip(0, np.array(IMAGE_SIZE) - 1)
+    seen2 = points_world[1][q[:, 1], q[:, 0]]
+    dist2 = np.linalg.norm(X - poses[1].centre, axis=1)
+    ok &= masks[1][q[:, 1], q[:, 0]] & (np.linalg.norm(seen2 - X, axis=1) < 0.01 * dist2 + 0.005)
+    idx = np.flatnonzero(ok)
+    # one track per 3D point, and no two tracks closer than 4 px in image 1
+    _, first = np.unique(np.rint(p1[idx] / 4.0).astype(int), axis=0, return_index=True)
+    idx = idx[np.sort(first)]
+    if len(idx) > n_max:
+        idx = np.sort(rng.choice(idx, size=n_max, replace=False))
+    return X[idx], p1[idx], p2[idx]
+
+
+def build(spec: SampleSpec, out_root: Path, n_tracks: int = 600) -> dict:
+    t0 = time.time()
+    rng = np.random.default_rng(spec.seed)
+    room = RoomGeometry()
+    camera = Camera(make_model(spec.model), np.array(spec.params), spec.view_field)
+    renderer = CubemapRenderer(room_quads(room, seed=0), FACE_SIZE)
+    images, points, masks = [], [], []
+    try:
+        for pose in spec.poses:
+            faces, depth = renderer.render(pose.centre)
+            out = resample_cubemap(faces, camera, IMAGE_SIZE, cube_from_cam=pose.R.T, depth=depth,
+                                   supersample=SUPERSAMPLE)
+            images.append(out.image)
+            points.append(np.where(out.mask[..., None], out.points + pose.centre, 0.0))
+            masks.append(out.mask)
+    finally:
+        renderer.close()
+    X, p1, p2 = correspondences(camera, spec.poses, images, points, masks, n_tracks, rng)
+
+    folder = out_root / spec.name
+    if folder.exists():
+        shutil.rmtree(folder)
+    (folder / "images").mkdir(parents=True)
+    infos = []
+    for k, img in enumerate(images):
+        rel = f"images/view_{k}.jpg"
+        cv2.imwrite(str(folder / rel), cv2.cvtColor(img, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+        infos.append(ImageInfo(rel, IMAGE_SIZE, spec.view_field))
+    ids = np.arange(len(X), dtype=float)
+    obs = np.concatenate([np.stack([ids, np.zeros_like(ids), p1[:, 0], p1[:, 1]], axis=1),
+                          np.stack([ids, np.ones_like(ids), p2[:, 0], p2[:, 1]], axis=1)])
+    project = Project(name=spec.name, images=tuple(infos), fov_deg=spec.fov_deg, camera_type=spec.camera_type,
+                      points=Tracks(obs), folder=folder)
+    save_project(project, folder)
+
+    R12 = spec.poses[1].R @ spec.poses[0].R.T
+    t12 = spec.poses[1].t - R12 @ spec.poses[0].t
+    baseline = float(np.linalg.norm(t12))
+    truth = {
+        "description": "ground truth of the synthetic sample (world: X right, Y down, Z forward, metres)",
+        "camera": camera.to_dict(),
+        "fov_deg": camera.fov_deg(),
+        "poses": [{"image": info.path, "R": p.R.tolist(), "t": p.t.tolist(), "centre": p.centre.tolist()}
+                  for info, p in zip(infos, spec.poses)],
+        "relative": {"R": R12.tolist(), "t": (t12 / baseline).tolist(), "baseline_m": baseline},
+        "track_ids": ids.astype(int).tolist(),
+        "points3d": X.tolist(),
+        "room": asdict(room),
+        "render": {"face_size": FACE_SIZE, "supersample": SUPERSAMPLE, "jpeg_quality": JPEG_QUALITY,
+                   "command": "python sample_projects/make_samples.py"},
+    }
+    atomic_write_json(folder / "ground_truth.json", truth)
+    write_matches_json(folder / "MATCHES.json", np.concatenate([p1, p2], axis=1), IMAGE_SIZE, spec.view_field,
+                       spec.fov_deg)
+    size = sum(f.stat().st_size for f in folder.rglob("*") if f.is_file())
+    return {"name": spec.name, "tracks": len(X), "bytes": size, "seconds": time.time() - t0,
+            "fov_deg": camera.fov_deg()}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--only", choices=["fisheye190_room", "paracatadioptric_room"])
+    parser.add_argument("--out", type=Path, default=HERE)
+    args = parser.parse_args(argv)
+    for spec in (fisheye_spec(), paracatadioptric_spec()):
+        if args.only and spec.name != args.only:
+            continue
+        info = build(spec, args.out)
+        print(f"{info['name']}: {info['tracks']} tracks, fov {info['fov_deg']:.1f} deg, "
+              f"{info['bytes'] / 1e6:.2f} MB, {info['seconds']:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
