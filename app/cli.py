@@ -11,11 +11,11 @@ from __future__ import annotations
 import argparse
 import sys
 
-from app.commands import gui
+from app.commands import gui, lines
 from core import __version__
 from core.errors import EstimationError, InputError
 
-COMMANDS = [gui]
+COMMANDS = [gui, lines]
 
 EXIT_OK, EXIT_INPUT, EXIT_ESTIMATION, EXIT_INTERRUPTED = 0, 2, 3, 130
 

@@ -8,14 +8,16 @@ stays usable.
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
 from PySide6.QtCore import QSize, Qt
 from PySide6.QtGui import QAction, QIcon, QImageReader, QKeySequence, QPixmap, QUndoStack
-from PySide6.QtWidgets import (QApplication, QFileDialog, QHBoxLayout, QLabel, QListWidget,
-                               QListWidgetItem, QMainWindow, QMessageBox, QProgressBar,
-                               QPushButton, QSplitter, QStackedWidget, QVBoxLayout, QWidget)
+from PySide6.QtWidgets import (QApplication, QFileDialog, QHBoxLayout, QLabel, QListView,
+                               QListWidget, QListWidgetItem, QMainWindow, QMessageBox,
+                               QProgressBar, QPushButton, QSplitter, QStackedWidget, QVBoxLayout,
+                               QWidget)
 
 from app.document import Document
 from app.job_runner import JobRunner
@@ -27,6 +29,7 @@ from widgets.image_view import ImageView
 APP_NAME = "OmniSfM"
 SAMPLES_DIR = Path(__file__).resolve().parents[1] / "sample_projects"
 THUMB_SIZE = QSize(128, 96)
+SAMPLE_ICON_SIZE = QSize(160, 160)
 
 
 def sample_projects(samples_dir: Path = SAMPLES_DIR) -> list[Path]:
@@ -46,6 +49,19 @@ def thumbnail(path: Path, size: QSize = THUMB_SIZE) -> QPixmap:
     return QPixmap.fromImage(image) if not image.isNull() else QPixmap()
 
 
+def _first_image_thumbnail(folder: Path) -> QPixmap:
+    """The thumbnail of a project's first image (null if the project has none or is unreadable)."""
+    try:
+        doc = json.loads((folder / PROJECT_FILE).read_text(encoding="utf-8"))
+        first = Path(doc["images"][0]["path"])
+    except (OSError, ValueError, KeyError, IndexError, TypeError):
+        return QPixmap()
+    path = (folder / first).resolve()
+    if first.is_absolute() or not path.is_relative_to(folder.resolve()):
+        return QPixmap()
+    return thumbnail(path, SAMPLE_ICON_SIZE)
+
+
 class StartPage(QWidget):
     """Shown without a project: the sample projects and an 'Open project...' button."""
 
@@ -58,8 +74,13 @@ class StartPage(QWidget):
         layout.addWidget(title)
         self.samples = QListWidget()
         self.samples.setObjectName("samples")
+        self.samples.setViewMode(QListView.ViewMode.IconMode)
+        self.samples.setMovement(QListView.Movement.Static)
+        self.samples.setResizeMode(QListView.ResizeMode.Adjust)
+        self.samples.setIconSize(SAMPLE_ICON_SIZE)
+        self.samples.setGridSize(SAMPLE_ICON_SIZE + QSize(60, 40))
         for folder in sample_projects(samples_dir):
-            item = QListWidgetItem(folder.name)
+            item = QListWidgetItem(QIcon(_first_image_thumbnail(folder)), folder.name)
             item.setData(Qt.ItemDataRole.UserRole, str(folder))
             item.setToolTip(str(folder))
             self.samples.addItem(item)
@@ -93,9 +114,15 @@ class MainWindow(QMainWindow):
         self.stack.addWidget(self.start_page)
 
         self.thumbnails = QListWidget()
+        self.thumbnails.setViewMode(QListView.ViewMode.IconMode)  # names under the pictures
+        self.thumbnails.setFlow(QListView.Flow.TopToBottom)
+        self.thumbnails.setWrapping(False)
+        self.thumbnails.setMovement(QListView.Movement.Static)
+        self.thumbnails.setResizeMode(QListView.ResizeMode.Adjust)
         self.thumbnails.setIconSize(THUMB_SIZE)
-        self.thumbnails.setMinimumWidth(THUMB_SIZE.width() + 40)
-        self.thumbnails.setMaximumWidth(THUMB_SIZE.width() + 80)
+        self.thumbnails.setGridSize(QSize(THUMB_SIZE.width() + 16, THUMB_SIZE.height() + 28))
+        self.thumbnails.setFixedWidth(THUMB_SIZE.width() + 40)
+        self.thumbnails.setHorizontalScrollBarPolicy(Qt.ScrollBarPolicy.ScrollBarAlwaysOff)
         self.thumbnails.currentRowChanged.connect(self.show_image)
         self.image_view = ImageView()
         self.scene_view = None

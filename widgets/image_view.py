@@ -32,6 +32,7 @@ class ImageView(QGraphicsView):
         self._pixmap_item: QGraphicsPixmapItem | None = None
         self._ellipse_item: QGraphicsEllipseItem | None = None
         self.view_field: ViewField | None = None
+        self._fitted = False  # True until the user zooms: then resizing the view refits
 
     # ---- content ---------------------------------------------------------------------------
     def set_image(self, image: QImage | QPixmap | str | Path | None) -> bool:
@@ -94,11 +95,18 @@ class ImageView(QGraphicsView):
         new = self.zoom * factor
         if 1e-3 <= new <= 200.0:
             self.scale(factor, factor)
+            self._fitted = False
 
     def fit(self) -> None:
         """Show the whole image."""
         if self._pixmap_item is not None:
             self.fitInView(self.scene().sceneRect(), Qt.AspectRatioMode.KeepAspectRatio)
+            self._fitted = True
+
+    def resizeEvent(self, event) -> None:
+        super().resizeEvent(event)
+        if self._fitted:
+            self.fit()
 
     def wheelEvent(self, event) -> None:
         steps = event.angleDelta().y() / 120.0

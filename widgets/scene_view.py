@@ -55,7 +55,7 @@ def _cameras(rec: Reconstruction, scale: float):
     R, t = poses[:, :, :3], poses[:, :, 3]
     corners_cam = scale * np.array([[-1, -0.75, 1], [1, -0.75, 1], [1, 0.75, 1], [-1, 0.75, 1.0]])
     # world = R^T (x_cam - t)
-    corners = np.einsum("nji,knj->nki", R, corners_cam[None, :, :] - t[:, None, :])
+    corners = np.einsum("nji,nkj->nki", R, corners_cam[None, :, :] - t[:, None, :])
     apex = -np.einsum("nji,nj->ni", R, t)
     starts = np.concatenate([np.repeat(apex[:, None], 4, 1), corners], axis=1).reshape(-1, 3)
     ends = np.concatenate([corners, np.roll(corners, -1, axis=1)], axis=1).reshape(-1, 3)
@@ -86,6 +86,7 @@ class SceneView(QWidget):
         self.plotter.add_axes()  # the orientation marker in the corner
         self.actors: dict[str, object] = {}
         self._closed = False
+        self._shown = False
         self.show_reconstruction(None)
 
     def show_reconstruction(self, rec: Reconstruction | None) -> None:
@@ -102,11 +103,20 @@ class SceneView(QWidget):
                                                               **options)
         if not self.actors:
             self._add_world_axes()
-        self.plotter.reset_camera()
-        # the camera frame of the contract: y down, z forward; look from behind and above
-        self.plotter.view_vector((0.0, -0.4, -1.0), viewup=(0.0, -1.0, 0.0))
+        self.reset_view()
+
+    def reset_view(self) -> None:
+        """Fit everything, seen as the contract's camera frame (y down, z forward) from behind
+        and above."""
+        self.plotter.view_vector((0.0, -0.4, -1.0), viewup=(0.0, -1.0, 0.0), render=False)
         self.plotter.reset_camera()
         self.plotter.render()
+
+    def showEvent(self, event) -> None:
+        super().showEvent(event)
+        if not self._shown:  # the first real size is known only now
+            self._shown = True
+            self.reset_view()
 
     def _add_world_axes(self) -> None:
         origin = np.zeros((3, 3))

@@ -31,7 +31,7 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str):  # noqa: D103
+def __getattr__(name: str):
     # the OpenCV conversion imports cv2 and scipy.optimize: load it on first use only
     if name in ("cam_from_opencv", "fit_model", "from_opencv_fisheye", "to_opencv_fisheye"):
         from core.cameras import opencv_fisheye

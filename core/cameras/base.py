@@ -207,7 +207,8 @@ class Camera:
         u = np.stack([r * dirx, r * diry], axis=1)
         pixels = self.view_field.from_precalibrated(u)
         rr = np.linalg.norm(u, axis=1)
-        visible = valid & (rr <= self.r_max * (1 + 1e-9))
+        visible = (valid & (rr <= self.r_max * (1 + 1e-9)) & np.all(np.isfinite(X), axis=1)
+                   & (n2 > 0))
 
         # dtheta/dX
         n2_s = np.where(n2 > 0, n2, 1.0)
@@ -265,4 +266,7 @@ def precalibrated_from_rays(model: RadialModel, params: np.ndarray, X: np.ndarra
     with np.errstate(divide="ignore", invalid="ignore"):
         scale = np.where(rho > 0, r / np.where(rho > 0, rho, 1.0), 0.0)
     valid = valid & np.all(np.isfinite(X), axis=1) & (np.linalg.norm(X, axis=1) > 0)
-    return np.stack([X[:, 0] * scale, X[:, 1] * scale], axis=1), valid
+    # on the axis the azimuth is undefined: use +x (as project_with_jacobians does), so that the
+    # backward axis ray (theta = pi, r > 0) lands on its circle, not on the centre
+    ux = np.where(rho > 0, X[:, 0] * scale, r)
+    return np.stack([ux, X[:, 1] * scale], axis=1), valid

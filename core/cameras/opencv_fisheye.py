@@ -50,7 +50,10 @@ def _rot2(psi: float) -> np.ndarray:
 
 
 def _kb_linear_start(r: np.ndarray, theta: np.ndarray, theta_r: np.ndarray) -> np.ndarray:
-    """Kannala–Brandt (f, k1..k4) by linear least squares on r = f d(theta), residuals weighted by dtheta/dr."""
+    """Kannala–Brandt (f, k1..k4) by linear least squares on r = f d(theta).
+
+    The radius residuals are weighted by dtheta/dr, i.e. approximately angular.
+    """
     basis = np.stack([theta ** (2 * i + 1) for i in range(5)], axis=1)  # theta, theta^3, ..., theta^9
     w = theta_r[:, None]
     coef, *_ = np.linalg.lstsq(basis * w, r * theta_r, rcond=None)

@@ -98,8 +98,10 @@ def essential_8point(rays1, rays2, weights=None) -> np.ndarray:
     c1 /= np.linalg.norm(c1, axis=1, keepdims=True)
     c2 /= np.linalg.norm(c2, axis=1, keepdims=True)
     D = _design_matrix(c1, c2) * np.sqrt(w)[:, None]
-    _, s, Vt = np.linalg.svd(D, full_matrices=True)
-    if s.size < 8 or s[7] <= 1e-10 * s[0]:
+    if n < 9:  # pad to 9 rows so the thin SVD still returns the whole right null space
+        D = np.vstack([D, np.zeros((9 - n, 9))])
+    _, s, Vt = np.linalg.svd(D, full_matrices=False)
+    if s[7] <= 1e-10 * s[0]:
         raise DegenerateConfigurationError(
             "the 8-point system is rank deficient: the correspondences do not determine E")
     E = T2.T @ Vt[-1].reshape(3, 3) @ T1
@@ -148,16 +150,27 @@ def _batched(E) -> tuple[np.ndarray, bool]:
     return normalize_essential(E.reshape(-1, 3, 3)), E.ndim == 2
 
 
+def _terms_unit(Eb: np.ndarray, q1: np.ndarray, q2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A (H, N) and B (H, N) of eq. (11) for Eb (H, 3, 3) of norm √2 and unit rays (N, 3)."""
+    Eq1 = np.einsum("hij,nj->hni", Eb, q1)  # (H, N, 3)
+    Etq2 = np.einsum("hji,nj->hni", Eb, q2)
+    algebraic = np.einsum("ni,hni->hn", q2, Eq1)
+    A = np.einsum("hni,hni->hn", Eq1, Eq1) + np.einsum("hni,hni->hn", Etq2, Etq2)
+    return A, algebraic * algebraic
+
+
 def _error_terms(E, rays1, rays2):
     Eb, single = _batched(E)
     q1, q2 = as_unit_rays(rays1, "rays1"), as_unit_rays(rays2, "rays2")
     if q1.shape != q2.shape:
         raise GeometryError(f"rays1 and rays2 differ in shape: {q1.shape} vs {q2.shape}")
-    Eq1 = np.einsum("hij,nj->hni", Eb, q1)  # (H, N, 3)
-    Etq2 = np.einsum("hji,nj->hni", Eb, q2)
-    algebraic = np.einsum("ni,hni->hn", q2, Eq1)
-    A = np.einsum("hni,hni->hn", Eq1, Eq1) + np.einsum("hni,hni->hn", Etq2, Etq2)
-    return A, algebraic * algebraic, single
+    A, B = _terms_unit(Eb, q1, q2)
+    return A, B, single
+
+
+def _eq11(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    denom = 0.5 * A + np.sqrt(np.maximum(0.25 * A * A - B, 0.0))
+    return np.where(denom > 0, B / np.where(denom > 0, denom, 1.0), 0.0)
 
 
 def angular_error(E, rays1, rays2) -> np.ndarray:
@@ -169,9 +182,16 @@ def angular_error(E, rays1, rays2) -> np.ndarray:
     Units: squared sines (≈ rad²); its square root is the angular residual in radians.
     """
     A, B, single = _error_terms(E, rays1, rays2)
-    denom = 0.5 * A + np.sqrt(np.maximum(0.25 * A * A - B, 0.0))
-    eps = np.where(denom > 0, B / np.where(denom > 0, denom, 1.0), 0.0)
+    eps = _eq11(A, B)
     return eps[0] if single else eps
+
+
+def angular_error_unit_rays(E: np.ndarray, rays1: np.ndarray, rays2: np.ndarray) -> np.ndarray:
+    """:func:`angular_error` (H, N) for E (H, 3, 3) and rays already validated as unit (N, 3).
+
+    Skips the input checks and copies: the RANSAC hot path, where the rays never change.
+    """
+    return _eq11(*_terms_unit(normalize_essential(E), rays1, rays2))
 
 
 def sampson_error(E, rays1, rays2) -> np.ndarray:

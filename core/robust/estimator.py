@@ -16,7 +16,8 @@ Required
     ``residuals(model) -> ndarray (N,)``
         Non-negative residuals of all N data, vectorised, in the same units as
         ``RansacOptions.threshold``. A datum is an inlier when residual <= threshold, and the
-        MSAC score is Σ min(residual², threshold²) (lower is better).
+        MSAC score is Σ min(residual², threshold²) (lower is better). A non-finite residual is
+        counted as an outlier (the loop never propagates NaN), but estimators should not produce one.
 
 Optional (the loop checks with ``getattr``; the defaults are what it does without them)
     ``residuals_batch(models: list[Model]) -> ndarray (H, N)``
@@ -29,6 +30,11 @@ Optional (the loop checks with ``getattr``; the defaults are what it does withou
     ``is_model_valid(model, sample_indices) -> bool``
         Rejection of a candidate before scoring (e.g. a calibration parameter out of range, a
         sample failing cheirality). Default: True.
+
+The data count N is passed to ``ransac`` separately (``ransac(estimator, N, options, sampler)``);
+samplers choose which data enter a sample (see :mod:`core.robust.samplers`), and every residual
+vector covers all N data, so data a sampler never draws (the central disk of the bucketing
+sampler) are still scored.
 
 An autocalibration solver's estimator, for instance, holds the precalibrated points of the
 matches, returns (camera parameters, E) pairs from ``generate_models`` and measures the residual

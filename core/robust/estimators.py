@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from core.geometry.errors import GeometryError
-from core.geometry.essential import angular_error, essential_8point
+from core.geometry.essential import angular_error_unit_rays, essential_8point
 from core.geometry.triangulation import as_unit_rays
 
 
@@ -54,11 +54,11 @@ class EssentialOnRaysEstimator:
 
     def residuals(self, model: np.ndarray) -> np.ndarray:
         """sqrt of eq. (11) (N,), radians."""
-        return np.sqrt(angular_error(model, self.rays1, self.rays2))
+        return np.sqrt(angular_error_unit_rays(np.asarray(model)[None], self.rays1, self.rays2)[0])
 
     def residuals_batch(self, models: list[np.ndarray]) -> np.ndarray:
         """sqrt of eq. (11) (H, N) for H essential matrices at once."""
-        return np.sqrt(angular_error(np.stack(models), self.rays1, self.rays2))
+        return np.sqrt(angular_error_unit_rays(np.stack(models), self.rays1, self.rays2))
 
     def refine(self, model: np.ndarray, inlier_mask: np.ndarray) -> np.ndarray | None:
         idx = np.flatnonzero(inlier_mask)

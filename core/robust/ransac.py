@@ -5,7 +5,8 @@ Per iteration: draw a sample (``sampler``), reject it with ``is_sample_valid``, 
 truncated quadratic Σ min(r², τ²) (Torr & Zisserman 2000; lower is better). On a new best model,
 local optimisation (Chum, Matas & Kittler 2003) refits on its inliers with ``refine`` and repeats
 while the score improves. The number of iterations adapts to the best inlier ratio w:
-k = log(1 − confidence) / log(1 − w^s), clamped to [min_iterations, max_iterations].
+k = log(1 − confidence) / log(1 − w^s), clamped to [min_iterations, max_iterations]
+(w counts inliers over all N data, also those a sampler never draws).
 Progress and cancellation go through the reporter of :mod:`core.jobs`; all randomness comes from
 ``numpy.random.default_rng(options.seed)``, so a run is reproducible. See
 :mod:`core.robust.estimator` for what an estimator provides.
@@ -81,9 +82,11 @@ class RansacOptions:
         if self.time_limit_seconds is not None and not (
                 is_num(self.time_limit_seconds) and self.time_limit_seconds > 0
                 and math.isfinite(self.time_limit_seconds)):
-            raise RansacOptionsError(f"time_limit_seconds must be None or > 0, got {self.time_limit_seconds!r}")
+            raise RansacOptionsError(
+                f"time_limit_seconds must be None or > 0, got {self.time_limit_seconds!r}")
         if not (is_int(self.max_sample_attempts) and self.max_sample_attempts >= 1):
-            raise RansacOptionsError(f"max_sample_attempts must be an integer >= 1, got {self.max_sample_attempts!r}")
+            raise RansacOptionsError(
+                f"max_sample_attempts must be an integer >= 1, got {self.max_sample_attempts!r}")
         if not (is_int(self.check_every) and self.check_every >= 1):
             raise RansacOptionsError(f"check_every must be an integer >= 1, got {self.check_every!r}")
 

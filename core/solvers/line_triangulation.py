@@ -4,15 +4,21 @@ Inputs everywhere: cameras P (V, 3, 4), measured image segments (M, V, 4) = (x0,
 visibility mask (M, V). Every line is solved independently but all lines at once (batched SVDs).
 
 * LIN (§4.1, eqs. 9–10): min ||A L|| with one row x^T P̃ per endpoint, in normalised coordinates: per-view
-  image similarities T_i (centroid to 0, RMS radius sqrt 2) and a world similarity (camera centroid to 0,
-  RMS camera distance 1), under which a line transforms by D = [[s I, [c]x], [0, I]] (from eq. 4).
+  image similarities T_i (centroid to 0, RMS radius sqrt 2) and a world similarity X = s X_n + c (c the
+  centroid of the camera centres, s their RMS distance to it), under which a line transforms by L = D L_n,
+  D = [[s I, [c]x], [0, I]] (from eq. 4). The Plücker correction and the unit-norm constraint are
+  frame-dependent; this frame gave the lowest errors on the simulated set-up and the three VGG sets.
 * Plücker correction (§4.2, Table 2): the closest 6-vector satisfying a·b = 0.
 * QLIN1 (§4.3): LIN, correction, then reweighting by 1/(s_i w_i) (eq. 8) and repeated LIN + correction.
 * QLIN2 (§4.3, Table 3): reweighting with the Klein constraint linearised at L_k, L_{k+1} = V̄ γ.
   The weights include the image normalisation scale s_i, so the reweighted algebraic error is the
-  perpendicular distance in pixels and the fixed point is the maximum-likelihood line.
-Both quasi-linear methods stop when the relative change of the reprojection error of a line falls
-below ``error_tol`` (or after ``max_iterations``).
+  perpendicular distance in pixels.
+Both quasi-linear methods stop when the change of a line's reprojection error falls below
+``error_tol`` times the error (or after ``max_iterations``). Two safeguards, both switchable:
+``step_halvings`` — a step that raises the error is halved towards L_k (the error never increases; a line
+whose step cannot be made to decrease it has converged); ``two_view_init`` (QLIN2) — L_0 is the better, in
+reprojection error, of the corrected LIN line and the best two-view plane intersection (eq. 6), which
+rescues lines on which LIN is far off (lines near epipolar planes, as in VGG merton1 and corridor).
 """
 
 from __future__ import annotations
@@ -22,8 +28,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from core.errors import EstimationError, InputError
-from core.geometry.lines import line_projection_matrix, point_line_distance, skew
+from core.geometry.lines import line_projection_matrix, plucker_from_planes, point_line_distance, skew
 
+ERROR_FLOOR = 1e-24   # px²: changes below this are converged (noise-free data)
 METHODS = ("lin", "qlin1", "qlin2")
 
 
@@ -32,15 +39,18 @@ class TriangulationOptions:
     """Options of the quasi-linear methods (LIN ignores them)."""
 
     max_iterations: int = 20
-    error_tol: float = 1e-6        # stop when |E_k - E_{k+1}| <= error_tol * E_k (+ an absolute floor)
-    normalise: bool = True         # per-view image similarities
-    normalise_world: bool = False  # world similarity from the camera centres
+    error_tol: float = 1e-3        # stop when |E_k - E_{k+1}| <= error_tol * E_k (+ an absolute floor)
+    normalise: bool = True         # per-view image similarities and the camera-centred world similarity
+    step_halvings: int = 4         # halvings of a step that raises the error (0: plain iteration)
+    two_view_init: bool = True     # QLIN2: start from the better of LIN and the best two-view line
 
     def __post_init__(self) -> None:
         if not (isinstance(self.max_iterations, int) and self.max_iterations >= 1):
             raise InputError(f"max_iterations must be a positive integer, got {self.max_iterations!r}")
         if not (self.error_tol >= 0 and np.isfinite(self.error_tol)):
             raise InputError(f"error_tol must be >= 0, got {self.error_tol!r}")
+        if not (isinstance(self.step_halvings, int) and self.step_halvings >= 0):
+            raise InputError(f"step_halvings must be an integer >= 0, got {self.step_halvings!r}")
 
 
 @dataclass(frozen=True)
@@ -107,7 +117,7 @@ class _Normalisation:
     D: np.ndarray           # (6, 6) L = D L_n (normalised -> original world)
 
 
-def _normalise(P, segments, visible, enabled: bool, world: bool) -> _Normalisation:
+def _normalise(P, segments, visible, enabled: bool) -> _Normalisation:
     M, V = visible.shape
     pts = segments.reshape(M, V, 2, 2)
     T = np.tile(np.eye(3), (V, 1, 1))
@@ -122,13 +132,12 @@ def _normalise(P, segments, visible, enabled: bool, world: bool) -> _Normalisati
         scale = np.sqrt(2.0) / np.where(rms > 0, rms, 1.0)
         T[:, 0, 0] = T[:, 1, 1] = scale
         T[:, :2, 2] = -scale[:, None] * centroid
-        # world: camera centres (null vectors of P) centred and scaled to unit RMS distance
-        centres = np.linalg.svd(P)[2][:, -1, :]
+        centres = np.linalg.svd(P)[2][:, -1, :]                     # null vectors of P
         finite = np.abs(centres[:, 3]) > 1e-12 * np.linalg.norm(centres, axis=1)
-        if world and finite.sum() >= 2:
+        if finite.sum() >= 2:
             C = centres[finite, :3] / centres[finite, 3:]
             c = C.mean(axis=0)
-            s = np.sqrt(((C - c) ** 2).sum(axis=1).mean())
+            s = float(np.sqrt(((C - c) ** 2).sum(axis=1).mean()))
             if s > 0:
                 H_inv = np.eye(4)              # X = H_inv X_n: X = s X_n + c
                 H_inv[:3, :3] *= s
@@ -136,7 +145,13 @@ def _normalise(P, segments, visible, enabled: bool, world: bool) -> _Normalisati
                 Pn = P @ H_inv
                 D[:3, :3] = s * np.eye(3)
                 D[:3, 3:] = skew(c)
-        Pn = T @ Pn
+    return _normalise_with(segments, visible, T, scale, D, Pn)
+
+
+def _normalise_with(segments, visible, T, scale, D, Pn) -> _Normalisation:
+    M, V = visible.shape
+    pts = segments.reshape(M, V, 2, 2)
+    Pn = T @ Pn
     Pn = Pn / np.linalg.norm(Pn, axis=(1, 2), keepdims=True)
     Pt_n = line_projection_matrix(Pn)
     Pt_n = Pt_n / np.linalg.norm(Pt_n, axis=(1, 2), keepdims=True)
@@ -182,6 +197,31 @@ def squared_distances(P, lines, segments, visible) -> np.ndarray:
     return np.where(visible, (d ** 2).sum(axis=2), 0.0)
 
 
+def best_two_view_lines(P: np.ndarray, segments: np.ndarray, visible: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For each line the meet of two back-projected planes π_i = P_iᵀ l_i (eq. 6, l_i the measured segment's
+    line) over the pair of views with the lowest reprojection error in all views: lines (M, 6), errors (M,)
+    (sum of squared pixel distances). Exact for noise-free data and independent of the world frame."""
+    M, V = visible.shape
+    pix = segments.reshape(M, V, 2, 2)
+    ones = np.ones((M, V, 2, 1))
+    h = np.concatenate([pix, ones], axis=-1)
+    l_meas = np.cross(h[:, :, 0], h[:, :, 1])                         # (M, V, 3)
+    planes = np.einsum("vji,mvj->mvi", P, l_meas)                     # (M, V, 4)
+    planes /= np.maximum(np.linalg.norm(planes, axis=-1, keepdims=True), 1e-300)
+    i, j = np.triu_indices(V, 1)
+    cand = plucker_from_planes(planes[:, i], planes[:, j])            # (M, K, 6)
+    norm = np.linalg.norm(cand, axis=-1, keepdims=True)
+    ok = visible[:, i] & visible[:, j] & (norm[..., 0] > 1e-300)
+    cand = cand / np.where(norm > 1e-300, norm, 1.0)
+    l = np.einsum("vij,mkj->mkvi", line_projection_matrix(P), cand)   # (M, K, V, 3)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        d = point_line_distance(pix[:, None, :, :, :], l[:, :, :, None, :])   # (M, K, V, 2)
+        err = np.where(visible[:, None, :], (d ** 2).sum(-1), 0.0).sum(-1)
+    err = np.where(ok & np.isfinite(err), err, np.inf)
+    best = np.argmin(err, axis=1)
+    return cand[np.arange(M), best], err[np.arange(M), best]
+
+
 # ---- the methods -----------------------------------------------------------------------------
 
 def triangulate_lines(P: np.ndarray, segments: np.ndarray, visible: np.ndarray, method: str = "qlin2",
@@ -195,36 +235,60 @@ def triangulate_lines(P: np.ndarray, segments: np.ndarray, visible: np.ndarray, 
         raise InputError(f"unknown triangulation method {method!r}; choose one of {', '.join(METHODS)}")
     P, segments, visible = _check_inputs(P, segments, visible)
     M = visible.shape[0]
-    norm = _normalise(P, segments, visible, options.normalise, options.normalise_world)
+    norm = _normalise(P, segments, visible, options.normalise)
     ones = np.ones(visible.shape)
     Ln = plucker_correction(_smallest_right_vector(_design(norm, ones)))
     iterations = np.zeros(M, dtype=int)
     if method != "lin":
         G = np.block([[np.zeros((3, 3)), np.eye(3)], [np.eye(3), np.zeros((3, 3))]])
+        if method == "qlin2" and options.two_view_init:
+            L2, err2 = best_two_view_lines(P, segments, visible)
+            L2n = L2 @ np.linalg.inv(norm.D).T
+            L2n /= np.linalg.norm(L2n, axis=1, keepdims=True)
+            use = err2 < _algebraic_error(norm, Ln, _weights(norm, Ln, visible))
+            Ln[use] = L2n[use]
         weights = _weights(norm, Ln, visible)
         error = _algebraic_error(norm, Ln, weights)
+        best = Ln.copy()
         active = np.ones(M, bool)
         for _ in range(options.max_iterations):
             if not active.any():
                 break
             idx = np.flatnonzero(active)
-            A = _design(_subset(norm, idx), weights[idx])
+            sub = _subset(norm, idx)
+            A = _design(sub, weights[idx])
             if method == "qlin1":
                 L_new = plucker_correction(_smallest_right_vector(A))
             else:
                 basis = np.linalg.svd((Ln[idx] @ G)[:, None, :])[2][:, 1:, :]    # (m, 5, 6) null space
                 gamma = _smallest_right_vector(A @ np.transpose(basis, (0, 2, 1)))
                 L_new = np.einsum("mk,mki->mi", gamma, basis)
-            L_new = L_new * np.sign(np.einsum("mi,mi->m", L_new, Ln[idx]) + 1e-300)[:, None]
-            Ln[idx] = L_new
+            L_old = Ln[idx]
+            L_new = L_new * np.sign(np.einsum("mi,mi->m", L_new, L_old) + 1e-300)[:, None]
             iterations[idx] += 1
-            weights[idx] = _weights(_subset(norm, idx), L_new, visible[idx])
-            new_error = _algebraic_error(_subset(norm, idx), L_new, weights[idx])
-            converged = np.abs(error[idx] - new_error) <= options.error_tol * error[idx] + 1e-300
-            error[idx] = new_error
+            # step control: the first of tau = 1, 1/2, ... that lowers the error
+            chosen = L_new.copy()
+            chosen_error = np.full(idx.size, np.inf)
+            pending = np.ones(idx.size, bool)
+            for tau in 0.5 ** np.arange(options.step_halvings + 1):
+                L_tau = L_old + tau * (L_new - L_old)
+                L_tau /= np.linalg.norm(L_tau, axis=1, keepdims=True)
+                cand = plucker_correction(L_tau)
+                e_tau = _algebraic_error(sub, cand, _weights(sub, cand, visible[idx]))
+                take = pending & (e_tau < error[idx])
+                chosen[take], chosen_error[take] = L_tau[take], e_tau[take]
+                best[idx[take]] = cand[take]
+                pending &= ~take
+                if not pending.any():
+                    break
+            improved = ~pending
+            change = np.where(improved, error[idx] - chosen_error, 0.0)
+            converged = ~improved | (change <= options.error_tol * error[idx] + ERROR_FLOOR)
+            Ln[idx] = np.where(improved[:, None], chosen, L_old)
+            error[idx] = np.where(improved, chosen_error, error[idx])
+            weights[idx] = _weights(sub, Ln[idx], visible[idx])
             active[idx[converged]] = False
-        if method == "qlin2":
-            Ln = plucker_correction(Ln)
+        Ln = best
     lines = _to_world(norm, Ln)
     if not np.all(np.isfinite(lines)):
         raise EstimationError(f"{method}: triangulation produced non-finite lines")

@@ -32,9 +32,11 @@ import numpy as np
 from core.solvers.candidates import (Candidate, check_points, degeneracy_reasons, polish,
                                      score_candidates)
 from core.solvers.errors import DegenerateSampleError, SolverError
-from core.solvers.pep import DEGENERATE, PepOptions, solve_pep
+from core.solvers.pep import DEGENERATE, ColumnStructure, PepOptions, solve_pep
 
 SAMPLE_SIZE = 9
+#: powers of a with a non-zero coefficient per column of f (eq. 14): lowest and highest
+STRUCTURE = ColumnStructure(np.array([2, 2, 1, 2, 2, 1, 1, 1, 0]), np.array([2, 2, 3, 2, 2, 3, 3, 3, 4]))
 
 
 @dataclass(frozen=True)
@@ -144,7 +146,10 @@ def solve_paracatadioptric_9pt_batch(u1, u2, r_max: float,
     if N > SAMPLE_SIZE:
         W = np.einsum("i,hinc->hnc", a_ref ** np.arange(5), D)          # P(a_ref) (H, N, 9)
         D = np.einsum("hnr,hinc->hirc", W, D)
-    sol = solve_pep(D, options.pep)
+    bad = np.array([r is not None for r in reasons])
+    if bad.any():   # keep the batch well-posed: stand-in rows for samples already rejected
+        D[bad] = _SAFE
+    sol = solve_pep(D, options.pep, STRUCTURE)
     rays_of = _ray_function(r_max, options.theta_range)
     out: list[list[Candidate] | str] = []
     for h in range(H):
@@ -162,6 +167,14 @@ def solve_paracatadioptric_9pt_batch(u1, u2, r_max: float,
             cands = sorted(top + cands[options.polish_top:], key=lambda c: c.sample_error)
         out.append(cands[:options.max_candidates])
     return out
+
+
+def _safe_rows() -> np.ndarray:
+    rng = np.random.default_rng(12345)
+    return design_rows(rng.normal(size=(SAMPLE_SIZE, 2)), rng.normal(size=(SAMPLE_SIZE, 2)))
+
+
+_SAFE = _safe_rows()
 
 
 def _check_r_max(r_max) -> float:

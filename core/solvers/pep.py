@@ -41,7 +41,10 @@ DEGENERATE = 1
 class PepOptions:
     """Which eigenvalues count as solutions.
 
-    real_tol: |Im a| <= real_tol * max(1, |a|) counts as real.
+    real_tol: |Im a| <= real_tol * max(1, |a|) counts as real (its real part is returned; of a
+        complex-conjugate pair within the tolerance only one is returned). A loose tolerance
+        suits linearised problems, where a real root of the exact problem may appear as a
+        nearly real complex pair.
     max_abs: |a| > max_abs counts as infinite (and |a| < 1 / max_abs as zero when the
         substitution f'_j = a^lo_j f_j was used, since such roots are artefacts of it).
     positive: keep only a > 0.
@@ -248,7 +251,7 @@ def _solve_reduced(coeffs: np.ndarray, st: ColumnStructure, leading: bool, optio
     lam, Z = np.linalg.eig(C)                                                             # (H, m), (H, m, m)
 
     tol = options.real_tol * np.maximum(1.0, np.abs(lam))
-    ok = np.isfinite(lam) & (np.abs(lam.imag) <= tol)
+    ok = np.isfinite(lam) & (np.abs(lam.imag) <= tol) & (lam.imag >= 0)
     lam_r = lam.real
     if leading:
         ok &= np.abs(lam_r) <= options.max_abs

@@ -62,13 +62,31 @@ def _bilinear(faces: np.ndarray, face: np.ndarray, xy: np.ndarray) -> np.ndarray
     S = faces.shape[1]
     x = np.clip(xy[:, 0], 0.0, S - 1.0)
     y = np.clip(xy[:, 1], 0.0, S - 1.0)
-    x0 = np.minimum(np.floor(x).astype(int), S - 2)
-    y0 = np.minimum(np.floor(y).astype(int), S - 2)
+    x0 = np.clip(np.floor(x).astype(int), 0, S - 2)
+    y0 = np.clip(np.floor(y).astype(int), 0, S - 2)
     wx = (x - x0)[:, None]
     wy = (y - y0)[:, None]
     top = faces[face, y0, x0] * (1 - wx) + faces[face, y0, x0 + 1] * wx
     bottom = faces[face, y0 + 1, x0] * (1 - wx) + faces[face, y0 + 1, x0 + 1] * wx
     return top * (1 - wy) + bottom * wy
+
+
+def _pad_faces(faces: np.ndarray) -> np.ndarray:
+    """Faces (6, S, S, C) -> (6, S + 2, S + 2, C) with a one-pixel border sampled from the neighbouring faces,
+    so that bilinear sampling is seamless across the cube edges (padded pixel i is face pixel i - 1)."""
+    S = faces.shape[1]
+    c, f = (S - 1) / 2.0, S / 2.0
+    idx = np.arange(-1, S + 1, dtype=float)
+    gx, gy = np.meshgrid(idx, idx, indexing="xy")
+    border = (gx < 0) | (gx > S - 1) | (gy < 0) | (gy > S - 1)
+    q = np.stack([(gx[border] - c) / f, (gy[border] - c) / f, np.ones(int(border.sum()))], axis=1)
+    padded = np.zeros((6, S + 2, S + 2, faces.shape[3]), faces.dtype)
+    padded[:, 1:-1, 1:-1] = faces
+    for k in range(6):
+        d = q @ FACE_FROM_CUBE[k]                                   # FACE_FROM_CUBE^T q, row-wise
+        face, xy, _ = face_coordinates(d, S)
+        padded[k][border] = _bilinear(faces, face, xy)
+    return padded
 
 
 def _check_faces(faces: np.ndarray, name: str) -> np.ndarray:
@@ -84,7 +102,8 @@ def resample_cubemap(faces: np.ndarray, camera: Camera, image_size: tuple[int, i
     """The image (W, H) = ``image_size`` that ``camera`` sees of a cube map rendered at its optical centre.
 
     Each pixel p gives the ray ``camera.pixels_to_rays(p)``, rotated into the cube frame by ``cube_from_cam``
-    (3, 3) (default I), whose face and face pixel are looked up and bilinearly sampled. With ``supersample``
+    (3, 3) (default I), whose face and face pixel are looked up and bilinearly sampled (seamlessly: each face
+    is padded with a border from its neighbours). With ``supersample``
     k > 1 every pixel averages k x k sub-pixel rays (sub-rays outside the view field count as black, so the rim
     is anti-aliased). ``depth`` (6, S, S) z-buffer faces give ``points`` by nearest-pixel lookup of the pixel
     centre's ray: the surface point seen through the centre of the nearest face pixel (exactly on the surface,
@@ -105,6 +124,7 @@ def resample_cubemap(faces: np.ndarray, camera: Camera, image_size: tuple[int, i
     f4 = (faces[..., None] if gray else faces).astype(np.float32)
     C = f4.shape[3]
     S = faces.shape[1]
+    padded = _pad_faces(f4)
     vf = camera.view_field
     k = int(supersample)
     offsets = (np.arange(k) + 0.5) / k - 0.5
@@ -128,7 +148,7 @@ def resample_cubemap(faces: np.ndarray, camera: Camera, image_size: tuple[int, i
             ok = np.all(np.isfinite(rays), axis=1)
             face, xy, _ = face_coordinates(rays[ok], S)
             vals = np.zeros((int(inside.sum()), C), np.float32)
-            vals[ok] = _bilinear(f4, face, xy)
+            vals[ok] = _bilinear(padded, face, xy + 1.0)
             acc[inside] = vals
         image[r0:r0 + len(ys)] = acc.reshape(len(ys), W, k * k, C).mean(axis=2).reshape(len(ys), W, C)
         if depth is not None and np.any(inside_c):

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
+from scipy.ndimage import gaussian_filter1d
 
 from core.errors import EstimationError, InputError
 from core.jobs import NULL_REPORTER
@@ -50,10 +51,11 @@ class DetectOptions:
     edges_per_ray: int = 8               #: strongest edge candidates kept per ray
     min_radius_fraction: float = 0.25    #: candidates smaller than this x half the shorter side are ignored
     min_support: float = 0.15            #: minimal fraction of all rays supporting a candidate
-    ransac_iterations: int = 4000
+    ransac_iterations: int = 6000
     max_axis_ratio: float = 1.25         #: a / b of acceptable view-field ellipses
     centre_slack: float = 0.0            #: the centre may lie this fraction of the image size outside it
-    inlier_tolerance: float = 1.5        #: coarse-stage inlier distance (coarse px)
+    inlier_tolerance: float = 1.5        #: coarse-stage inlier distance (coarse px) ...
+    relative_tolerance: float = 0.008    #: ... or this fraction of the radius if larger (soft rims)
     max_candidates: int = 6
     refine: bool = True                  #: refine at full resolution
     seed: int = 0
@@ -68,6 +70,7 @@ class DetectOptions:
                   ("min_radius_fraction", self.min_radius_fraction, 0.0, 10.0),
                   ("min_support", self.min_support, 0.0, 1.0),
                   ("inlier_tolerance", self.inlier_tolerance, 0.0, math.inf),
+                  ("relative_tolerance", self.relative_tolerance, 0.0, 0.1),
                   ("max_axis_ratio", self.max_axis_ratio, 1.0, 10.0),
                   ("centre_slack", self.centre_slack, 0.0, 10.0))
         for name, v, lo, hi in checks:
@@ -164,6 +167,7 @@ class _Edges:
     pts: np.ndarray        # (R, K, 2) coarse px, NaN where absent
     sign: np.ndarray       # (R, K) +1 brighter outwards, -1 darker outwards, 0 absent
     strength: np.ndarray   # (R, K)
+    weight: np.ndarray     # (R, K) sampling weight: sqrt(strength), doubled for the two outermost edges
 
 
 def _ray_edges(grey: np.ndarray, centre: np.ndarray, opts: DetectOptions, margin: float) -> _Edges:
@@ -190,10 +194,20 @@ def _ray_edges(grey: np.ndarray, centre: np.ndarray, opts: DetectOptions, margin
     peak &= valid
     peak[:, 1:-1] &= valid[:, :-2] & valid[:, 2:]
     k = opts.edges_per_ray
+    # keep the strongest and the outermost peaks: a soft, vignetted boundary can be weaker than the
+    # texture inside, but it is (one of) the outermost edges along the ray
     score = np.where(peak, a, -1.0)
-    idx = np.argsort(-score, axis=1)[:, :k]
+    strong = np.argsort(-score, axis=1)[:, : (k + 1) // 2]
+    outer_key = np.where(peak, np.arange(length)[None, :], -1)
+    outer = np.argsort(-outer_key, axis=1)[:, : k - (k + 1) // 2]
+    idx = np.concatenate([strong, outer], axis=1)
+    idx = np.sort(idx, axis=1)
+    dup = np.zeros(idx.shape, bool)
+    dup[:, 1:] = idx[:, 1:] == idx[:, :-1]
     rows = np.arange(n)[:, None]
-    ok = score[rows, idx] > 0
+    score_k = np.where(dup, -1.0, score[rows, idx])
+    outer_rank = np.argsort(np.argsort(-np.where(score_k > 0, idx, -1), axis=1), axis=1)
+    ok = score_k > 0
     i0 = np.clip(idx, 1, length - 2)
     am, a0, ap = a[rows, i0 - 1], a[rows, i0], a[rows, i0 + 1]
     den = am - 2 * a0 + ap
@@ -202,7 +216,8 @@ def _ray_edges(grey: np.ndarray, centre: np.ndarray, opts: DetectOptions, margin
     pts = centre[None, None, :] + rad[..., None] * dirs[:, None, :]
     pts[~ok] = np.nan
     sign = np.where(ok, np.sign(gr[rows, i0]), 0).astype(int)
-    return _Edges(pts, sign, np.where(ok, a0, 0.0))
+    weight = np.where(ok, np.sqrt(a0) * np.where(outer_rank < 2, 2.0, 1.0), 0.0)
+    return _Edges(pts, sign, np.where(ok, a0, 0.0), weight)
 
 
 @dataclass
@@ -211,6 +226,7 @@ class _Candidate:
     sign: int
     support: float           # fraction of all rays with an inlier edge
     mask: np.ndarray         # (R, K) inlier edges
+    score: float             # support / max(coverage, 0.6): completeness of the visible part
 
 
 def _circle_from_3(p1, p2, p3):
@@ -252,11 +268,31 @@ def _centre_ok(c: np.ndarray, image_size: tuple[int, int], opts: DetectOptions) 
         return (c[:, 0] >= -sx) & (c[:, 0] <= w - 1 + sx) & (c[:, 1] >= -sy) & (c[:, 1] <= h - 1 + sy)
 
 
+def _ray_scores(edges: _Edges, available: np.ndarray, rays: np.ndarray, c: np.ndarray, r: np.ndarray,
+                sg: np.ndarray, tol: float) -> np.ndarray:
+    """Number of the given rays (M,) with an available edge of sign sg within tol of each circle (H,)."""
+    pts = edges.pts[rays].reshape(1, -1, 2).astype(np.float32)
+    sign = edges.sign[rays].reshape(1, -1)
+    avail = available[rays].reshape(1, -1)
+    k = edges.sign.shape[1]
+    out = np.empty(len(r), int)
+    for start in range(0, len(r), 512):
+        cc = c[start:start + 512].astype(np.float32)
+        rr = r[start:start + 512].astype(np.float32)
+        ss = sg[start:start + 512]
+        tt = np.maximum(tol[0], tol[1] * rr)
+        d = np.abs(np.hypot(pts[..., 0] - cc[:, :1], pts[..., 1] - cc[:, 1:]) - rr[:, None])
+        with np.errstate(invalid="ignore"):
+            m = (d < tt[:, None]) & (sign == ss[:, None]) & avail
+        out[start:start + 512] = m.reshape(len(rr), len(rays), k).any(axis=2).sum(axis=1)
+    return out
+
+
 def _extract_candidates(edges: _Edges, r_min: float, r_max: float, image_size: tuple[int, int],
-                        opts: DetectOptions, rng: np.random.Generator) -> list[_Candidate]:
+                        opts: DetectOptions, rng: np.random.Generator, seeds=()) -> list[_Candidate]:
     n, k = edges.sign.shape
     available = edges.sign != 0
-    tol = opts.inlier_tolerance
+    tol = (opts.inlier_tolerance, opts.relative_tolerance)
     cands: list[_Candidate] = []
     for _ in range(opts.max_candidates):
         ray_ok = np.flatnonzero(available.any(axis=1))
@@ -274,7 +310,7 @@ def _extract_candidates(edges: _Edges, r_min: float, r_max: float, image_size: t
         if len(rays) == 0:
             break
         # pick an available edge on each sampled ray with probability proportional to its strength
-        cum = np.cumsum(np.where(available, edges.strength, 0.0), axis=1)  # (R, K)
+        cum = np.cumsum(np.where(available, edges.weight, 0.0), axis=1)  # (R, K)
         u = rng.random(rays.shape) * cum[rays, -1]
         kk = np.minimum((cum[rays] <= u[..., None]).sum(axis=2), k - 1)
         pts = edges.pts[rays, kk]                       # (H, 3, 2)
@@ -283,31 +319,32 @@ def _extract_candidates(edges: _Edges, r_min: float, r_max: float, image_size: t
         c, r = _circle_from_3(pts[:, 0], pts[:, 1], pts[:, 2])
         good = same & np.isfinite(r) & (r >= r_min) & (r <= r_max) & _centre_ok(c, image_size, opts)
         c, r, sg = c[good], r[good], sg[good, 0]
+        if seeds:
+            c = np.concatenate([c, np.array([sd[0] for sd in seeds], float).reshape(-1, 2)])
+            r = np.concatenate([r, np.array([sd[1] for sd in seeds], float)])
+            sg = np.concatenate([sg, np.array([sd[2] for sd in seeds], int)])
         if len(r) == 0:
             break
-        best, best_score = -1, 0
-        flat = edges.pts.reshape(1, -1, 2)
-        for start in range(0, len(r), 256):
-            cc, rr, ss = c[start:start + 256], r[start:start + 256], sg[start:start + 256]
-            d = np.abs(np.hypot(flat[..., 0] - cc[:, :1], flat[..., 1] - cc[:, 1:]) - rr[:, None])
-            with np.errstate(invalid="ignore"):
-                m = (d < tol) & (edges.sign.reshape(1, -1) == ss[:, None]) & available.reshape(1, -1)
-            score = m.reshape(len(rr), n, k).any(axis=2).sum(axis=1)
-            j = int(np.argmax(score))
-            if score[j] > best_score:
-                best, best_score = start + j, int(score[j])
+        # preemptive scoring: all hypotheses on a quarter of the rays, the best 64 on all rays
+        sub = rng.choice(n, size=max(8, n // 4), replace=False)
+        score_sub = _ray_scores(edges, available, sub, c, r, sg, tol)
+        top = np.argsort(-score_sub)[:64]
+        score = _ray_scores(edges, available, np.arange(n), c[top], r[top], sg[top], tol)
+        best, best_score = int(top[np.argmax(score)]), int(np.max(score))
         if best < 0 or best_score < max(5, opts.min_support * n):
             break
+        tol_px = max(tol[0], tol[1] * r[best])
+        seeds = [sd for sd in seeds if abs(sd[1] - r[best]) > 3 * tol_px]
         sign = int(sg[best])
         model = (c[best], r[best])
-        mask = _support(model, edges, sign, tol, available)
+        mask = _support(model, edges, sign, tol_px, available)
         vf = None
         for _it in range(3):
             pts_in = _one_per_ray(edges, mask)
             if len(pts_in) < 6:
                 break
             try:
-                vf = fit_ellipse(pts_in)
+                vf = fit_ellipse(pts_in, max_relative_rms=None)
             except InputError:
                 vf = None
                 break
@@ -316,13 +353,39 @@ def _extract_candidates(edges: _Edges, r_min: float, r_max: float, image_size: t
                     and _centre_ok(np.array([vf.center]), image_size, opts)[0]):
                 vf = None
                 break
-            mask = _support(vf, edges, sign, tol, available)
-        available &= ~_support(model, edges, sign, 2 * tol, available)
+            mask = _support(vf, edges, sign, tol_px, available)
+        available &= ~_support(model, edges, sign, 2 * tol_px, available)
         if vf is None:
             continue
         available &= ~mask
-        cands.append(_Candidate(vf, sign, float(mask.any(axis=1).mean()), mask))
-    return cands
+        cands.append(_make_candidate(vf, sign, mask, image_size, opts))
+    return _merge_duplicates(cands, edges, image_size, opts)
+
+
+def _make_candidate(vf: ViewField, sign: int, mask: np.ndarray, image_size, opts: DetectOptions) -> _Candidate:
+    support = float(mask.any(axis=1).mean())
+    cov = _coverage(vf, image_size[0], image_size[1], 2.0, 360)
+    return _Candidate(vf, sign, support, mask, support / max(cov, 0.6))
+
+
+def _merge_duplicates(cands: list[_Candidate], edges: _Edges, image_size, opts: DetectOptions) -> list[_Candidate]:
+    """Merge candidates of one sign that describe the same boundary (a soft rim split in two)."""
+    out: list[_Candidate] = []
+    for c in sorted(cands, key=lambda c: -c.support):
+        for i, o in enumerate(out):
+            close = 0.03 * o.vf.r_max
+            if (o.sign == c.sign and abs(o.vf.r_max - c.vf.r_max) < close
+                    and np.hypot(*np.subtract(o.vf.center, c.vf.center)) < close):
+                mask = o.mask | c.mask
+                try:
+                    vf = fit_ellipse(_one_per_ray(edges, mask), max_relative_rms=None)
+                except InputError:
+                    break
+                out[i] = _make_candidate(vf, o.sign, mask, image_size, opts)
+                break
+        else:
+            out.append(c)
+    return out
 
 
 def _one_per_ray(edges: _Edges, mask: np.ndarray) -> np.ndarray:
@@ -346,6 +409,12 @@ def _band_mean(grey: np.ndarray, vf: ViewField, r0: float, r1: float, n: int = 1
     return float(np.mean(_sample(grey, p[ok, 0], p[ok, 1])))
 
 
+def _crosses(a: ViewField, b: ViewField, margin: float = 3.0) -> bool:
+    """True when ellipse a runs both clearly inside and clearly outside ellipse b."""
+    d = ellipse_distances(b, a.boundary(180))
+    return bool(np.mean(d < -margin) > 0.05 and np.mean(d > margin) > 0.05)
+
+
 def _choose(cands: list[_Candidate], grey: np.ndarray, opts: DetectOptions, scale: float,
             messages: list[str]) -> tuple[_Candidate, str]:
     by_size = sorted(cands, key=lambda c: -c.vf.semi_axes[0])
@@ -356,8 +425,10 @@ def _choose(cands: list[_Candidate], grey: np.ndarray, opts: DetectOptions, scal
             raise EstimationError(f"no view-field boundary within {100 * opts.radius_hint_tolerance:.0f}% "
                                   f"of the radius hint {opts.radius_hint:g} px")
         return best, "radius hint"
-    top = max(c.support for c in by_size)
-    strong = [c for c in by_size if c.support >= 0.5 * top]
+    top = max(c.score for c in by_size)
+    strong = [c for c in by_size if c.score >= 0.6 * top]
+    # a candidate crossing a better supported one mixes different edges: drop it
+    strong = [c for c in strong if not any(o.score > c.score and _crosses(c.vf, o.vf) for o in strong)]
     if opts.prefer == "outermost":
         return strong[0], "outermost edge"
     if opts.prefer == "innermost":
@@ -366,7 +437,7 @@ def _choose(cands: list[_Candidate], grey: np.ndarray, opts: DetectOptions, scal
     # A dark ring (mirror mount) just inside the outermost boundary: the view field is its inner edge.
     for inner in by_size:
         r_out, r_in = chosen.vf.r_max, inner.vf.r_max
-        if not (0.7 * r_out < r_in < r_out - 3) or inner.support < 0.25 * top:
+        if not (0.7 * r_out < r_in < r_out - 3) or inner.score < 0.25 * top:
             continue
         if np.hypot(*np.subtract(inner.vf.center, chosen.vf.center)) > 0.05 * r_out:
             continue
@@ -387,8 +458,10 @@ def _choose(cands: list[_Candidate], grey: np.ndarray, opts: DetectOptions, scal
 def _refine_full(img: np.ndarray, vf: ViewField, sign: int, scale: float, opts: DetectOptions):
     h, w = img.shape[:2]
     n = opts.n_refine_rays
-    half = 2.5 / scale + 4.0          # +-window around the coarse boundary (full-res px)
     step = 0.5
+    sigma = max(1.0, 0.5 / scale) / step       # profile smoothing, in samples
+    # +-window around the coarse boundary (full-res px): its uncertainty plus the smoothing support
+    half = 2.5 / scale + 4.0 + 3 * sigma * step
     s = np.arange(-half, half + step / 2, step)
     t = np.arange(n) * (2 * np.pi / n)
     base = vf.from_precalibrated(vf.r_max * np.stack([np.cos(t), np.sin(t)], axis=1))
@@ -405,9 +478,7 @@ def _refine_full(img: np.ndarray, vf: ViewField, sign: int, scale: float, opts: 
     xs_all = base[:, :1] + radial[:, :1] * s[None, :]
     ys_all = base[:, 1:] + radial[:, 1:] * s[None, :]
     visible = _in_image(xs_all, ys_all, w, h, opts.border_margin_px + 1.0).all(axis=1)
-    sigma = max(1.0, 0.5 / scale) / step       # in samples
-    prof = cv2.GaussianBlur(prof.astype(np.float32), (0, 0), sigmaX=sigma, sigmaY=1e-6,
-                            borderType=cv2.BORDER_REPLICATE).astype(float)
+    prof = gaussian_filter1d(prof, sigma, axis=1, mode="nearest")
     g = np.gradient(prof, axis=1) / step * sign
     guard = int(np.ceil(3 * sigma))
     j = guard + np.argmax(g[:, guard:len(s) - guard], axis=1)
@@ -426,7 +497,7 @@ def _refine_full(img: np.ndarray, vf: ViewField, sign: int, scale: float, opts: 
 
 def _trimmed_fit(pts: np.ndarray, start: ViewField | None = None) -> tuple[ViewField, np.ndarray]:
     keep = np.ones(len(pts), bool)
-    vf = fit_ellipse(pts)
+    vf = fit_ellipse(pts, max_relative_rms=None)
     for _ in range(4):
         d = ellipse_distances(vf, pts)
         med = np.median(d[keep])
@@ -435,7 +506,7 @@ def _trimmed_fit(pts: np.ndarray, start: ViewField | None = None) -> tuple[ViewF
         if new.sum() < 6 or np.array_equal(new, keep):
             break
         keep = new
-        vf = fit_ellipse(pts[keep])
+        vf = fit_ellipse(pts[keep], max_relative_rms=None)
     return vf, keep
 
 
@@ -474,7 +545,8 @@ def detect_view_field(image, options: DetectOptions = DetectOptions(), reporter=
         reporter.check_cancelled()
         reporter.update(0.1 + 0.35 * pass_no, f"view field: edge candidates (pass {pass_no + 1})")
         edges = _ray_edges(grey, centre, options, margin)
-        found = _extract_candidates(edges, r_min, r_max, (sw, sh), options, rng)
+        seeds = [(cd.vf.center, cd.vf.r_max, cd.sign) for cd in cands]
+        found = _extract_candidates(edges, r_min, r_max, (sw, sh), options, rng, seeds)
         if not found:
             if chosen is not None:
                 break

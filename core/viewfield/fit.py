@@ -112,6 +112,31 @@ def _direct_conic(q: np.ndarray, w: np.ndarray) -> np.ndarray:
     return np.concatenate([a1, T @ a1])
 
 
+def _sampson_rms(q: np.ndarray, w: np.ndarray, conic: np.ndarray) -> float:
+    """Weighted RMS of the Sampson (first-order geometric) distances |Q(q)| / |grad Q(q)|."""
+    A, B, C, D, E, F = conic
+    x, y = q[:, 0], q[:, 1]
+    val = A * x * x + B * x * y + C * y * y + D * x + E * y + F
+    grad = np.hypot(2 * A * x + B * y + D, B * x + 2 * C * y + E)
+    return math.sqrt(np.average((val / np.maximum(grad, 1e-300)) ** 2, weights=w))
+
+
+def _reject_other_conics(q: np.ndarray, w: np.ndarray, ellipse_conic: np.ndarray) -> None:
+    """InputError when a hyperbola or parabola explains the normalised points q (N, 2) far better
+    than the best ellipse (the unconstrained conic: smallest right singular vector of the design matrix)."""
+    x, y = q[:, 0], q[:, 1]
+    design = np.stack([x * x, x * y, y * y, x, y, np.ones_like(x)], axis=1) * np.sqrt(w)[:, None]
+    general = np.linalg.svd(design)[2][-1]
+    disc = general[1] ** 2 - 4 * general[0] * general[2]
+    if disc < 0:
+        return
+    rms_general = _sampson_rms(q, w, general)
+    rms_ellipse = _sampson_rms(q, w, ellipse_conic)
+    if rms_ellipse > 1e-6 and rms_general < 0.5 * rms_ellipse:
+        kind = "hyperbola" if disc > 1e-9 else "parabola"
+        raise InputError(f"the points lie on a {kind}, not on an ellipse")
+
+
 def _foot_parameters(q: np.ndarray, a: float, b: float, iterations: int = 12) -> np.ndarray:
     """Parameter t (N,) of the nearest point (a cos t, b sin t) to q (N, 2) in the ellipse frame (Newton)."""
     qx, qy = q[:, 0], q[:, 1]
@@ -183,12 +208,15 @@ def _refine_ellipse(vf: ViewField, p: np.ndarray, w: np.ndarray) -> ViewField:
         raise InputError(f"the geometric ellipse refinement failed: {exc}") from None
 
 
-def fit_ellipse(points: np.ndarray, weights: np.ndarray | None = None, refine: bool = True) -> ViewField:
+def fit_ellipse(points: np.ndarray, weights: np.ndarray | None = None, refine: bool = True,
+                max_relative_rms: float | None = _MAX_RELATIVE_RMS) -> ViewField:
     """Fit the view-field ellipse to boundary points (N, 2), N >= 5, pixels; optional weights (N,) >= 0.
 
     Direct ellipse-specific least squares (Fitzgibbon/Halíř–Flusser) on normalised coordinates, then
     (``refine``) weighted orthogonal-distance least squares. Raises InputError for fewer than 5 points,
-    collinear or coincident points, and points that do not lie on an ellipse (hyperbola-like sets).
+    collinear or coincident points, and points that do not lie on an ellipse: a conic that is no real
+    ellipse, or (unless ``max_relative_rms`` is None) an RMS orthogonal distance above
+    ``max_relative_rms`` x a (hyperbola-like or scattered sets).
     """
     p, w = _check_points(points, weights, 5, "ellipse fit")
     mean, scale = _normalisation(p, w)
@@ -203,10 +231,13 @@ def fit_ellipse(points: np.ndarray, weights: np.ndarray | None = None, refine: b
     E2 = E / s - 2 * C2 * my - B2 * mx
     F2 = (A2 * mx * mx + B2 * mx * my + C2 * my * my - D / s * mx - E / s * my + F)
     vf = conic_to_view_field(np.array([A2, B2, C2, D2, E2, F2]))
+    _reject_other_conics(q, w, conic_q)
     if refine:
         vf = _refine_ellipse(vf, p, w)
+    if max_relative_rms is None:
+        return vf
     rms = math.sqrt(np.average(ellipse_distances(vf, p) ** 2, weights=w))
-    if rms > _MAX_RELATIVE_RMS * vf.semi_axes[0] + 1e-9:
+    if rms > max_relative_rms * vf.semi_axes[0] + 1e-9:
         raise InputError(f"the points do not lie on an ellipse (RMS distance {rms:.3g} px is "
                          f"{100 * rms / vf.semi_axes[0]:.1f}% of the major semi-axis)")
     return vf

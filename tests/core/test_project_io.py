@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -23,8 +24,11 @@ def _assert_same(a, b):
         assert a.calibration.to_dict() == b.calibration.to_dict()
     np.testing.assert_array_equal(a.points.obs, b.points.obs)
     np.testing.assert_array_equal(a.lines.obs, b.lines.obs)
-    np.testing.assert_array_equal(a.point_inlier, b.point_inlier)
-    for key in project_io._RECONSTRUCTION_KEYS:
+    assert (a.point_inlier is None) == (b.point_inlier is None)
+    if a.point_inlier is not None:
+        np.testing.assert_array_equal(a.point_inlier, b.point_inlier)
+    assert (a.reconstruction is None) == (b.reconstruction is None)
+    for key in project_io._RECONSTRUCTION_KEYS if a.reconstruction is not None else ():
         x, y = getattr(a.reconstruction, key), getattr(b.reconstruction, key)
         assert x.dtype.kind == y.dtype.kind
         np.testing.assert_array_equal(x, y)
@@ -312,3 +316,15 @@ def test_tracks_helpers():
         Tracks(np.zeros((2, 6)))
     with pytest.raises(ValueError):
         t.obs[0, 0] = 5  # read-only: the old object cannot change under an undo command
+
+
+@pytest.mark.parametrize("name", ["fisheye190_room", "paracatadioptric_room"])
+def test_sample_project_save_load_round_trip(tmp_path, name):
+    """The shipped sample projects load, save elsewhere (images copied) and load back unchanged."""
+    folder = Path(__file__).resolve().parents[2] / "sample_projects" / name
+    original = load_project(folder)
+    assert original.images, "a sample project without images"
+    save_project(original, tmp_path / name)
+    _assert_same(original, load_project(tmp_path / name))
+    for im in original.images:
+        assert (tmp_path / name / im.path).read_bytes() == (folder / im.path).read_bytes()

@@ -219,3 +219,63 @@ def test_essential_on_rays_with_outliers(sampler_kind):
     # residuals are radians: at the returned model the inliers' RMS is about sigma (chi²(1))
     rms = np.sqrt(np.mean(res.residuals[truth] ** 2))
     assert 0.7 * sigma < rms < 1.5 * sigma
+
+
+class MultiCandidateLineEstimator(LineEstimator):
+    """Like a polynomial-eigenvalue solver: several candidates per sample, scored in one batch."""
+
+    def __init__(self, points):
+        super().__init__(points)
+        self.batch_sizes = []
+
+    def generate_models(self, idx):
+        (n, d), = super().generate_models(idx)
+        rot = np.array([[0.0, -1.0], [1.0, 0.0]])
+        return [(rot @ n, rot @ n @ self.points[idx[0]]), (n, d), (n, d + 5.0)]
+
+    def residuals_batch(self, models):
+        self.batch_sizes.append(len(models))
+        return np.stack([self.residuals(m) for m in models])
+
+    def is_model_valid(self, model, idx):
+        return abs(model[1]) < 1e6
+
+
+def test_several_candidates_per_sample_are_scored_in_one_batch():
+    rng = np.random.default_rng(8)
+    pts, truth, normal, offset = line_data(rng, 300, 0.5)
+    est = MultiCandidateLineEstimator(pts)
+    res = ransac(est, 300, RansacOptions(threshold=0.15, seed=2, local_optimization=False))
+    assert set(est.batch_sizes) == {3}  # every sample's three candidates in one call
+    assert res.n_models_tried == 3 * len(est.batch_sizes)
+    assert f1(res.inlier_mask, truth) >= 0.95
+    assert abs(abs(res.model[0] @ normal) - 1) < 1e-3
+
+
+def test_invalid_models_and_samples_are_never_scored():
+    rng = np.random.default_rng(9)
+    pts, truth, normal, offset = line_data(rng, 200, 0.3)
+
+    class NoSteepLines(LineEstimator):
+        def is_model_valid(self, model, idx):
+            return abs(model[0][1]) > 0.5  # normals far from the x axis only
+
+    est = NoSteepLines(pts)
+    res = ransac(est, 200, RansacOptions(threshold=0.15, seed=0, local_optimization=False))
+    assert abs(res.model[0][1]) > 0.5
+    duplicate = np.vstack([pts[:1]] * 5)  # every sample degenerate: rejected, no model
+    res = ransac(LineEstimator(duplicate), 5, RansacOptions(threshold=0.1, max_iterations=20,
+                                                           max_sample_attempts=3))
+    assert not res.found and res.iterations == 20
+
+
+def test_essential_estimator_rejects_degenerate_samples():
+    rng = np.random.default_rng(10)
+    q1, q2, _, _, _ = _fisheye_matches(rng, 50, 0.0, 0.0)
+    est = EssentialOnRaysEstimator(np.repeat(q1[:1], 50, 0), np.repeat(q2[:1], 50, 0))
+    assert est.generate_models(np.arange(8)) == []
+    assert not EssentialOnRaysEstimator(q1, q2).is_sample_valid(np.array([0, 0, 1, 2, 3, 4, 5, 6]))
+    est = EssentialOnRaysEstimator(q1, q2)
+    E = est.generate_models(np.arange(8))[0]
+    assert est.residuals(E).max() < 1e-10  # exact data: zero angular residual
+    assert est.refine(E, np.arange(50) < 7) is None  # too few inliers to refit

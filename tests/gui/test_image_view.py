@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from PySide6.QtCore import QEvent, QPoint, QPointF, Qt
 from PySide6.QtGui import QColor, QImage, QMouseEvent, QPainter, QPainterPath, QWheelEvent
+from PySide6.QtWidgets import QApplication
 
 from core.viewfield.precalibration import ViewField
 from widgets.image_view import ELLIPSE_COLOR, ZOOM_STEP, ImageView
@@ -121,10 +122,7 @@ def test_drag_pans(view, qtbot):
     def send(kind, pos, buttons):
         ev = QMouseEvent(kind, pos, vp.mapToGlobal(pos), Qt.MouseButton.LeftButton, buttons,
                          Qt.KeyboardModifier.NoModifier)
-        view.viewportEvent(ev) if kind != QEvent.Type.MouseMove else None
-        getattr(view, {QEvent.Type.MouseButtonPress: "mousePressEvent",
-                       QEvent.Type.MouseMove: "mouseMoveEvent",
-                       QEvent.Type.MouseButtonRelease: "mouseReleaseEvent"}[kind])(ev)
+        QApplication.sendEvent(vp, ev)
 
     send(QEvent.Type.MouseButtonPress, start, Qt.MouseButton.LeftButton)
     send(QEvent.Type.MouseMove, end, Qt.MouseButton.LeftButton)

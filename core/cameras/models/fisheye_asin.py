@@ -70,7 +70,7 @@ class FisheyeAsin(BoundedModel):
         return _r_of_theta(theta, b, a)
 
     def initial_params(self, r_max: float, theta_max: float) -> np.ndarray:
-        """b = INITIAL_B (if theta_max is on its increasing branch, else 0) and a from theta(r_max) = theta_max."""
+        """b = INITIAL_B (0 if theta_max is past its branch) and a from theta(r_max) = theta_max."""
         check_fov(self.name, r_max, theta_max)
         b = INITIAL_B if INITIAL_B * theta_max < math.pi / 2 else 0.0
         return np.array([r_max / float(sin_s(b * abs(b), theta_max)[0]), b])

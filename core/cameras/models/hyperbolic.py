@@ -68,7 +68,7 @@ class Hyperbolic(BoundedModel):
         return np.where(valid, r, 0.0), valid
 
     def initial_params(self, r_max: float, theta_max: float) -> np.ndarray:
-        """xi = INITIAL_XI (or larger, up to 1, so that theta_max is visible) and gamma from theta(r_max) = theta_max."""
+        """xi = INITIAL_XI (larger, up to 1, if theta_max needs it); gamma from theta(r_max) = theta_max."""
         check_fov(self.name, r_max, theta_max)
         xi = min(1.0, max(INITIAL_XI, -math.cos(theta_max) + 0.05))
         den = math.cos(theta_max) + xi

@@ -1,0 +1,113 @@
+"""Line bundle adjustment: NLIN (cameras fixed) and MLE (metric and projective cameras), Bartoli & Sturm §5."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from core.geometry.lines import orthonormal_from_plucker, orthonormal_update, plucker_from_orthonormal, project_lines
+from core.optim.line_ba import (REFLECTION, LineBAOptions, bundle_adjust_lines, camera_parameter_count,
+                                decompose_projection, line_image_jacobian_wrt_camera, refine_lines)
+from core.solvers.line_triangulation import reprojection_rms, triangulate_lines
+from core.synthetic_lines import LineSceneOptions, perturb_cameras, simulate_line_scene
+
+
+def _truth_cos(lines, truth):
+    truth = truth / np.linalg.norm(truth, axis=1, keepdims=True)
+    return np.abs(np.einsum("mi,mi->m", lines / np.linalg.norm(lines, axis=1, keepdims=True), truth))
+
+
+def test_line_image_jacobian_wrt_camera_matches_central_differences():
+    rng = np.random.default_rng(0)
+    P, L = rng.normal(size=(6, 3, 4)), rng.normal(size=(6, 6))
+    J = line_image_jacobian_wrt_camera(P, L)
+    h = 1e-6
+    J_num = np.zeros_like(J)
+    for k in range(12):
+        E = np.zeros(12)
+        E[k] = h
+        J_num[:, :, k] = (project_lines(P + E.reshape(3, 4), L) - project_lines(P - E.reshape(3, 4), L)) / (2 * h)
+    assert np.max(np.abs(J - J_num)) < 1e-7
+
+
+def test_decomposition_reproduces_the_camera():
+    scene = simulate_line_scene(LineSceneOptions(n_views=4, seed=1))
+    for P in (scene.P, -3.0 * scene.P):
+        K, R, t = decompose_projection(P)
+        assert np.allclose(np.linalg.det(R), 1)
+        assert np.allclose(K, scene.K, atol=1e-6)
+        rebuilt = K @ np.concatenate([R, t[:, :, None]], axis=2)
+        cos = np.einsum("vij,vij->v", rebuilt, P) / (np.linalg.norm(rebuilt, axis=(1, 2)) * np.linalg.norm(P, axis=(1, 2)))
+        assert np.allclose(np.abs(cos), 1)
+
+
+def test_nlin_recovers_the_lines_from_a_perturbed_start_without_noise():
+    scene = simulate_line_scene(LineSceneOptions(n_lines=25, n_views=3, noise_px=0.0, seed=2))
+    rng = np.random.default_rng(2)
+    U, W = orthonormal_from_plucker(scene.lines)
+    start = plucker_from_orthonormal(*orthonormal_update(U, W, rng.normal(scale=0.01, size=(25, 4))))
+    assert np.sqrt(np.mean(reprojection_rms(scene.P, start, scene.segments, scene.visible) ** 2)) > 1.0
+    res = refine_lines(scene.P, scene.segments, scene.visible, start)
+    assert res.rms_px < 1e-6
+    assert np.allclose(_truth_cos(res.lines, scene.lines), 1, atol=1e-10)
+
+
+@pytest.mark.parametrize("camera_model", ["metric", "projective"])
+def test_mle_recovers_from_perturbed_cameras_without_noise(camera_model):
+    scene = simulate_line_scene(LineSceneOptions(n_lines=30, n_views=4, noise_px=0.0, seed=3))
+    P0 = perturb_cameras(scene.P, scene.endpoints.reshape(-1, 3), 2.0, seed=3)
+    start = triangulate_lines(P0, scene.segments, scene.visible, "qlin2")
+    assert np.sqrt(np.mean(start.rms_px ** 2)) > 0.3          # the perturbation is visible
+    res = bundle_adjust_lines(P0, scene.segments, scene.visible, start.lines, LineBAOptions(camera_model))
+    assert res.rms_px < 1e-4
+    # the reconstruction reprojects exactly: projective ambiguity allowed, the reprojections are not
+    assert reprojection_rms(res.P, res.lines, scene.segments, scene.visible).max() < 1e-4
+
+
+def test_perturbation_has_the_requested_size():
+    scene = simulate_line_scene(LineSceneOptions(n_lines=40, n_views=3, seed=4))
+    X = scene.endpoints.reshape(-1, 3)
+    P1 = perturb_cameras(scene.P, X, 1.5, seed=7)
+    Xh = np.hstack([X, np.ones((len(X), 1))])
+    for P, Q in zip(scene.P, P1):
+        a, b = Xh @ P.T, Xh @ Q.T
+        d = a[:, :2] / a[:, 2:] - b[:, :2] / b[:, 2:]
+        assert np.sqrt(np.mean(np.sum(d ** 2, axis=1))) == pytest.approx(1.5, rel=1e-6)
+    assert np.array_equal(perturb_cameras(scene.P, X, 0.0), scene.P)
+
+
+def test_mle_in_a_reflected_frame_gives_the_same_result():
+    """VGG model_house / corridor: P' = P diag(-1,-1,-1,1) with X' = -X projects identically."""
+    scene = simulate_line_scene(LineSceneOptions(n_lines=20, n_views=3, noise_px=0.5, seed=5))
+    P0 = perturb_cameras(scene.P, scene.endpoints.reshape(-1, 3), 1.0, seed=5)
+    start = triangulate_lines(P0, scene.segments, scene.visible, "qlin2")
+    direct = bundle_adjust_lines(P0, scene.segments, scene.visible, start.lines)
+    flip = np.array([1, 1, 1, -1, -1, -1.0])
+    reflected = bundle_adjust_lines(P0 @ REFLECTION, scene.segments, scene.visible, start.lines * flip)
+    assert not direct.reflected and reflected.reflected
+    assert reflected.rms_px == pytest.approx(direct.rms_px, rel=1e-3)
+    assert np.allclose(_truth_cos(reflected.lines * flip, direct.lines), 1, atol=1e-4)
+
+
+def test_mle_reaches_the_bound_and_the_paper_ordering():
+    """1 px noise, cameras perturbed by 1 px, 40 lines in 4 views (moderate size)."""
+    sums = dict(lin=0.0, qlin1=0.0, qlin2=0.0, nlin=0.0, mle=0.0)
+    n_total, d_total = 0, 0
+    for seed in range(4):
+        sc = simulate_line_scene(LineSceneOptions(n_lines=40, n_views=4, noise_px=1.0, seed=seed))
+        P0 = perturb_cameras(sc.P, sc.endpoints.reshape(-1, 3), 1.0, seed=seed)
+        n = 2 * sc.visible.sum()
+        for m in ("lin", "qlin1", "qlin2"):
+            r = triangulate_lines(P0, sc.segments, sc.visible, m)
+            sums[m] += np.sum(r.rms_px ** 2 * 2 * sc.visible.sum(axis=1))
+        sums["nlin"] += refine_lines(P0, sc.segments, sc.visible, r.lines).rms_px ** 2 * n
+        mle = bundle_adjust_lines(P0, sc.segments, sc.visible, r.lines, LineBAOptions("projective"))
+        sums["mle"] += mle.rms_px ** 2 * n
+        n_total += n
+        d_total += 4 * 40 + camera_parameter_count("projective", 4)
+    rms = {k: np.sqrt(v / n_total) for k, v in sums.items()}
+    assert rms["lin"] >= rms["qlin1"] > rms["qlin2"] >= rms["mle"]
+    assert abs(rms["qlin2"] - rms["nlin"]) <= 0.01 * rms["nlin"]
+    bound = np.sqrt((n_total - d_total) / n_total)
+    # chi-square with n_total - d_total = 4 x 131 dof: relative std of the RMS sqrt(1 / (2 * 524)) = 3.1 %
+    assert abs(rms["mle"] - bound) < 3 * 0.031 * bound

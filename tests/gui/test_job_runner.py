@@ -1,0 +1,104 @@
+"""The job runner: results applied on the GUI thread, cancel, supersede, a responsive GUI."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+from PySide6.QtCore import QTimer
+
+from app.job_runner import JobRunner
+from core.errors import EstimationError
+
+pytestmark = pytest.mark.gui
+
+
+def count_to(n, pause=0.0, *, reporter):
+    """A small core-style job: n steps, progress and a cancel check in each."""
+    total = 0
+    for k in range(n):
+        reporter.check_cancelled()
+        time.sleep(pause)
+        total += k
+        reporter.update((k + 1) / n, f"step {k + 1}")
+    return total, threading.current_thread() is threading.main_thread()
+
+
+def wait_forever(started: threading.Event, *, reporter):
+    started.set()
+    while True:
+        reporter.check_cancelled()
+        time.sleep(0.005)
+
+
+@pytest.fixture
+def runner(qtbot):
+    r = JobRunner()
+    yield r
+    r.shutdown(5000)
+
+
+def test_result_is_applied_on_the_gui_thread(runner, qtbot):
+    applied = []
+    progress = []
+    runner.progress.connect(lambda f, m: progress.append((f, m)))
+    with qtbot.waitSignal(runner.finished, timeout=5000) as blocker:
+        runner.start(count_to, 20, 0.001, on_result=lambda r: applied.append(
+            (r, threading.current_thread() is threading.main_thread())))
+    (total, ran_on_main), on_main = applied[0]
+    assert total == sum(range(20)) and blocker.args[0] == (total, ran_on_main)
+    assert not ran_on_main and on_main  # computed on a worker, applied on the GUI thread
+    qtbot.waitUntil(lambda: len(progress) == 20, timeout=2000)
+    assert progress[-1] == (1.0, "step 20") and not runner.busy
+
+
+def test_cancel_stops_the_job_and_drops_its_result(runner, qtbot):
+    started = threading.Event()
+    applied = []
+    finished = []
+    runner.finished.connect(finished.append)
+    job = runner.start(wait_forever, started, on_result=applied.append)
+    assert started.wait(5)
+    with qtbot.waitSignal(runner.cancelled, timeout=3000):
+        runner.cancel()
+    assert job.reporter.cancelled and job.finished
+    assert applied == [] and finished == [] and not runner.busy
+
+
+def test_new_job_cancels_the_old_one(runner, qtbot):
+    started = threading.Event()
+    applied = []
+    old = runner.start(wait_forever, started, name="old", on_result=lambda r: applied.append("old"))
+    assert started.wait(5)
+    with qtbot.waitSignals([runner.cancelled, runner.finished], timeout=5000):
+        new = runner.start(count_to, 5, on_result=lambda r: applied.append(r[0]))
+    assert old.reporter.cancelled and not new.reporter.cancelled
+    assert applied == [10]
+
+
+def test_failure_is_reported_as_a_message(runner, qtbot):
+    def fail(*, reporter):
+        raise EstimationError("no model with enough inliers")
+
+    with qtbot.waitSignal(runner.failed, timeout=5000) as blocker:
+        runner.start(fail)
+    assert blocker.args == ["no model with enough inliers"]
+    assert not runner.busy
+
+
+def test_gui_thread_stays_responsive(runner, qtbot):
+    ticks = []
+    timer = QTimer()
+    timer.setInterval(10)
+    timer.timeout.connect(lambda: ticks.append(time.perf_counter()))
+    timer.start()
+    t0 = time.perf_counter()
+    with qtbot.waitSignal(runner.finished, timeout=10000):
+        runner.start(count_to, 60, 0.01)  # about 0.6 s of work off the GUI thread
+    elapsed = time.perf_counter() - t0
+    timer.stop()
+    assert elapsed > 0.5
+    gaps = [b - a for a, b in zip(ticks, ticks[1:])]
+    # a blocked GUI thread would show one gap as long as the job; allow scheduler noise
+    assert len(ticks) > 0.3 * elapsed / 0.010 and max(gaps) < 0.25

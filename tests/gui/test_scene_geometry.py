@@ -1,0 +1,46 @@
+"""The 3D items built from a reconstruction (pyvista meshes, no rendering needed)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tests.gui.scene_samples import room_project
+from widgets.scene_view import ACTOR_BUILDERS, scene_scale
+
+pytestmark = pytest.mark.gui
+
+
+def test_camera_frusta_sit_at_the_centres_and_look_along_z(tmp_path):
+    rec = room_project(tmp_path).reconstruction
+    rec.pose_valid[1] = False  # an unplaced image gets no camera
+    scale = scene_scale(rec)
+    mesh, _ = ACTOR_BUILDERS["cameras"](rec, scale)
+    pts = mesh.points.reshape(2, 16, 3)  # two cameras, 8 segments of 2 points each
+    for cam, k in zip(pts, [0, 2]):
+        R, t = rec.poses[k, :, :3], rec.poses[k, :, 3]
+        centre = -R.T @ t
+        starts, ends = cam[0::2], cam[1::2]
+        apex, corners = starts[0], ends[:4]
+        np.testing.assert_allclose(starts[:4], np.repeat(apex[None], 4, 0))
+        np.testing.assert_allclose(apex, centre, atol=1e-12)
+        axis = corners.mean(0) - apex
+        # the optical axis in the world is the third row of R (cam_from_world)
+        np.testing.assert_allclose(axis / np.linalg.norm(axis), R[2], atol=1e-12)
+        np.testing.assert_allclose(np.linalg.norm(axis), scale, rtol=1e-12)
+
+
+def test_points_keep_their_colours(tmp_path):
+    rec = room_project(tmp_path, n_points=50).reconstruction
+    mesh, opts = ACTOR_BUILDERS["points"](rec, 1.0)
+    np.testing.assert_array_equal(mesh.points, rec.points3d.astype(mesh.points.dtype))
+    np.testing.assert_array_equal(mesh.point_data["rgb"], rec.point_colors)
+    assert opts["rgb"] is True
+
+
+def test_scale_follows_the_scene(tmp_path):
+    rec = room_project(tmp_path).reconstruction
+    big = type(rec)(rec.poses * [1, 1, 1, 10], rec.pose_valid, rec.points3d * 10, rec.point_colors,
+                    rec.point_track_ids)
+    assert scene_scale(big) == pytest.approx(10 * scene_scale(rec))
+    assert ACTOR_BUILDERS["lines"](rec, 1.0) is None  # no 3D lines: no actor
