@@ -11,11 +11,11 @@ from __future__ import annotations
 import argparse
 import sys
 
-from app.commands import gui, lines
+from app.commands import export, gui, lines
 from core import __version__
 from core.errors import EstimationError, InputError
 
-COMMANDS = [gui, lines]
+COMMANDS = [gui, lines, export]
 
 EXIT_OK, EXIT_INPUT, EXIT_ESTIMATION, EXIT_INTERRUPTED = 0, 2, 3, 130
 

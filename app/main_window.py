@@ -12,19 +12,21 @@ import json
 import sys
 from pathlib import Path
 
-from PySide6.QtCore import QSize, Qt
+from PySide6.QtCore import QSettings, QSize, Qt
 from PySide6.QtGui import QAction, QIcon, QImageReader, QKeySequence, QPixmap, QUndoStack
 from PySide6.QtWidgets import (QApplication, QFileDialog, QHBoxLayout, QLabel, QListView,
                                QListWidget, QListWidgetItem, QMainWindow, QMessageBox,
                                QProgressBar, QPushButton, QSplitter, QStackedWidget, QVBoxLayout,
                                QWidget)
 
+from app.actions_edit import install_editing
+from app.actions_file import install_file_actions
 from app.document import Document
 from app.job_runner import JobRunner
 from core import __version__
 from core.errors import InputError
 from core.io.project import PROJECT_FILE, Project
-from widgets.image_view import ImageView
+from widgets.pyramid_view import PyramidImageView
 
 APP_NAME = "OmniSfM"
 SAMPLES_DIR = Path(__file__).resolve().parents[1] / "sample_projects"
@@ -99,8 +101,11 @@ class MainWindow(QMainWindow):
     """The OmniSfM main window. ``show_3d=False`` leaves out the VTK pane (no OpenGL needed)."""
 
     def __init__(self, document: Document | None = None, show_3d: bool = True,
-                 samples_dir: Path = SAMPLES_DIR) -> None:
+                 samples_dir: Path = SAMPLES_DIR, settings: QSettings | None = None) -> None:
         super().__init__()
+        self.samples_dir = Path(samples_dir)
+        self.settings = settings if settings is not None else QSettings(APP_NAME, APP_NAME)
+        self._close_hooks: list = []  # called on close (editing features disconnect there)
         self.document = document or Document()
         self.undo_stack = QUndoStack(self)
         self.jobs = JobRunner(self)
@@ -124,7 +129,7 @@ class MainWindow(QMainWindow):
         self.thumbnails.setFixedWidth(THUMB_SIZE.width() + 40)
         self.thumbnails.setHorizontalScrollBarPolicy(Qt.ScrollBarPolicy.ScrollBarAlwaysOff)
         self.thumbnails.currentRowChanged.connect(self.show_image)
-        self.image_view = ImageView()
+        self.image_view = PyramidImageView()
         self.scene_view = None
         splitter = QSplitter(Qt.Orientation.Horizontal)
         splitter.addWidget(self.thumbnails)
@@ -148,6 +153,8 @@ class MainWindow(QMainWindow):
         self.document.project_changed.connect(self._on_project_changed)
         self.document.saved.connect(self._on_saved)
         self._on_project_replaced(self.document.project)
+        install_editing(self)
+        install_file_actions(self)
 
     # ---- construction ----------------------------------------------------------------------
     def _action(self, menu, text: str, slot, shortcut=None) -> QAction:
@@ -159,7 +166,7 @@ class MainWindow(QMainWindow):
         return action
 
     def _build_menus(self) -> None:
-        file_menu = self.menuBar().addMenu("&File")
+        file_menu = self.file_menu = self.menuBar().addMenu("&File")
         self.open_action = self._action(file_menu, "&Open project...", self.open_project_dialog,
                                         QKeySequence.StandardKey.Open)
         self.save_action = self._action(file_menu, "&Save", self.save, QKeySequence.StandardKey.Save)
@@ -167,13 +174,14 @@ class MainWindow(QMainWindow):
                                            QKeySequence.StandardKey.SaveAs)
         file_menu.addSeparator()
         self.quit_action = self._action(file_menu, "&Quit", self.close, QKeySequence.StandardKey.Quit)
-        edit_menu = self.menuBar().addMenu("&Edit")
+        edit_menu = self.edit_menu = self.menuBar().addMenu("&Edit")
         undo = self.undo_stack.createUndoAction(self, "&Undo")
         undo.setShortcut(QKeySequence.StandardKey.Undo)
         redo = self.undo_stack.createRedoAction(self, "&Redo")
         redo.setShortcut(QKeySequence.StandardKey.Redo)
         edit_menu.addAction(undo)
         edit_menu.addAction(redo)
+        self.undo_action, self.redo_action = undo, redo
         help_menu = self.menuBar().addMenu("&Help")
         self.about_action = self._action(help_menu, "&About", self.show_about)
 
@@ -338,6 +346,8 @@ class MainWindow(QMainWindow):
             event.ignore()
             return
         self.jobs.shutdown()
+        for hook in self._close_hooks:
+            hook()
         self.document.project_replaced.disconnect(self._on_project_replaced)
         self.document.project_changed.disconnect(self._on_project_changed)
         self.document.saved.disconnect(self._on_saved)

@@ -8,7 +8,8 @@ current values to a residual vector r (m,) and the Jacobian with respect to the 
 delta = 0, given per block either as a scipy.sparse matrix (m, K * local_size) or as a :class:`BlockJacobian`
 (dense blocks at given rows/items, vectorised).
 
-Each iteration solves (JᵀJ + λ D) δ = -Jᵀ r (sparse LU) with D = diag(JᵀJ) (Marquardt) or I (Levenberg),
+Each iteration solves (JᵀJ + λ D) δ = -Jᵀ r (sparse LU, or with ``linear_solver="schur"`` the Schur complement
+on the block-diagonal block named by ``eliminate``, :mod:`core.optim.schur`) with D = diag(JᵀJ) (Marquardt) or I (Levenberg),
 and accepts the step when the cost decreases (gain-ratio update of λ after Nielsen; Madsen, Nielsen & Tingleff,
 "Methods for non-linear least squares problems", 2004, §3.2). Robust losses (Huber, Cauchy) are applied by
 iteratively reweighting each scalar residual with sqrt(ρ'(r²)). Items or single coordinates can be frozen.
@@ -27,6 +28,7 @@ import scipy.sparse.linalg as spla
 
 from core.errors import EstimationError, InputError
 from core.jobs import NULL_REPORTER, Reporter
+from core.optim.schur import SchurSystem, elimination_positions
 
 
 def euclidean_plus(values: np.ndarray, delta: np.ndarray) -> np.ndarray:
@@ -101,6 +103,8 @@ class LMOptions:
 
     loss: "squared", "huber" or "cauchy" with ``loss_scale`` (residual units) where it departs from squares.
     damping: "marquardt" (λ diag(JᵀJ)) or "levenberg" (λ I).
+    linear_solver: "lu" (sparse LU of the whole system) or "schur" (eliminate the block named ``eliminate``,
+    whose items must not share residuals, e.g. the points of a bundle adjustment).
     Stops when the relative cost decrease of an accepted step < cost_tol, the step norm
     < step_tol (|x| + step_tol) in local coordinates, max |Jᵀ r| < gradient_tol, or after max_iterations.
     """
@@ -114,8 +118,14 @@ class LMOptions:
     loss: str = "squared"
     loss_scale: float = 1.0
     max_rejections: int = 30
+    linear_solver: str = "lu"
+    eliminate: str | None = None
 
     def __post_init__(self) -> None:
+        if self.linear_solver not in ("lu", "schur"):
+            raise InputError(f"linear_solver must be 'lu' or 'schur', got {self.linear_solver!r}")
+        if (self.linear_solver == "schur") != (self.eliminate is not None):
+            raise InputError("linear_solver='schur' needs eliminate=<block name> (and only it)")
         if not (isinstance(self.max_iterations, int) and self.max_iterations >= 0):
             raise InputError(f"max_iterations must be an integer >= 0, got {self.max_iterations!r}")
         for name in ("cost_tol", "step_tol", "gradient_tol"):
@@ -211,6 +221,13 @@ def levenberg_marquardt(residual_fn: ResidualFunction, blocks: list[ParameterBlo
     history = [cost]
     evaluations, iterations, lam, nu = 1, 0, options.initial_lambda, 2.0
     n_free = int(offsets[-1])
+    schur_positions = None
+    if options.linear_solver == "schur":
+        if options.eliminate not in names:
+            raise InputError(f"eliminate={options.eliminate!r} is not a parameter block ({names})")
+        i = names.index(options.eliminate)
+        if sizes[i]:
+            schur_positions = elimination_positions(free[i], blocks[i].local_size, int(offsets[i]))
     stop = "max_iterations"
     if n_free == 0:
         stop = "no free parameters"
@@ -234,11 +251,16 @@ def levenberg_marquardt(residual_fn: ResidualFunction, blocks: list[ParameterBlo
         else:
             D = np.ones_like(diag)
         accepted = False
+        if schur_positions is not None:
+            schur = SchurSystem(JtJ, schur_positions)
         for _ in range(options.max_rejections):
             reporter.check_cancelled()
             try:
                 with np.errstate(all="ignore"):
-                    delta = spla.splu((JtJ + sp.diags(lam * D)).tocsc()).solve(-g)
+                    if schur_positions is not None:
+                        delta = schur.solve(lam * D, g)
+                    else:
+                        delta = spla.splu((JtJ + sp.diags(lam * D)).tocsc()).solve(-g)
                 ok = np.all(np.isfinite(delta))
             except RuntimeError:   # exactly singular factor
                 ok = False

@@ -5,9 +5,10 @@ with each candidate's parameters, score by the angular error of eq. (11) summed 
 correspondences, and take the smallest. Shared by :mod:`core.solvers.paracatadioptric_9pt`
 and :mod:`core.solvers.radial_qep`.
 
-A *ray function* ``rays_of(params, u) -> rays (N, 3) | None`` maps precalibrated points u (N, 2)
-to unit rays with the candidate parameters, or returns None when the parameters are outside the
-model's domain (the candidate is dropped, never NaN).
+A *theta function* ``theta_of(params, r) -> (theta (N,), dtheta/dr (N,)) | None`` gives the
+model's angle theta(r) and its slope at precalibrated radii r (N,) px with the candidate
+parameters, or None when the parameters are outside the admissible domain (the candidate is
+dropped, never NaN). Rays are q = (sin theta u / r, cos theta).
 """
 
 from __future__ import annotations
@@ -16,12 +17,13 @@ from dataclasses import dataclass
 from typing import Callable, Optional
 
 import numpy as np
-from scipy.optimize import minimize
 
-from core.geometry import angular_error
+from scipy.optimize import least_squares
+
+from core.geometry import angular_error, decompose_essential, skew, so3_exp
 from core.solvers.errors import SolverError
 
-RayFunction = Callable[[np.ndarray, np.ndarray], Optional[np.ndarray]]
+ThetaFunction = Callable[[np.ndarray, np.ndarray], Optional[tuple[np.ndarray, np.ndarray]]]
 
 _SQRT2 = np.sqrt(2.0)
 
@@ -96,7 +98,20 @@ def total_error(E: np.ndarray, rays1: np.ndarray, rays2: np.ndarray) -> float:
     return float(np.sum(angular_error(E, rays1, rays2)))
 
 
-def score_candidates(rays_of: RayFunction, params: list[np.ndarray], vectors: list[np.ndarray],
+def rays_from_theta(u: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    """Unit rays (N, 3) = (sin theta u / |u|, cos theta) for points u (N, 2) and angles theta (N,)."""
+    r = np.linalg.norm(u, axis=1)
+    scale = np.where(r > 0, np.sin(theta) / np.where(r > 0, r, 1.0), 0.0)
+    return np.column_stack([u * scale[:, None], np.cos(theta)])
+
+
+def rays_of(theta_of: ThetaFunction, params: np.ndarray, u: np.ndarray) -> np.ndarray | None:
+    """Unit rays (N, 3) of u (N, 2) with the candidate parameters, or None outside the domain."""
+    res = theta_of(params, np.linalg.norm(u, axis=1))
+    return None if res is None else rays_from_theta(u, res[0])
+
+
+def score_candidates(theta_of: ThetaFunction, params: list[np.ndarray], vectors: list[np.ndarray],
                      u1: np.ndarray, u2: np.ndarray) -> list[Candidate]:
     """Candidates (params, E from the first nine entries of each vector) scored on u1, u2 (N, 2),
     sorted by increasing error; parameters outside the model's domain are dropped."""
@@ -105,7 +120,7 @@ def score_candidates(rays_of: RayFunction, params: list[np.ndarray], vectors: li
         p = np.asarray(p, float)
         if not np.all(np.isfinite(p)) or not np.all(np.isfinite(f)) or np.linalg.norm(f[:9]) == 0:
             continue
-        rays1, rays2 = rays_of(p, u1), rays_of(p, u2)
+        rays1, rays2 = rays_of(theta_of, p, u1), rays_of(theta_of, p, u2)
         if rays1 is None or rays2 is None:
             continue
         E = essential_from_vector(f)
@@ -114,42 +129,73 @@ def score_candidates(rays_of: RayFunction, params: list[np.ndarray], vectors: li
     return out
 
 
-def algebraic_fit(rays1: np.ndarray, rays2: np.ndarray) -> tuple[float, np.ndarray]:
-    """min over |E| = 1 of Σ (q2ᵀ E q1)² on unit rays (N, 3): (σ_min², E (3, 3))."""
-    design = (rays2[:, :, None] * rays1[:, None, :]).reshape(len(rays1), 9)
-    _, s, Vt = np.linalg.svd(design, full_matrices=False)
-    return float(s[-1] ** 2), Vt[-1].reshape(3, 3)
+def sampson_residuals(theta_of: ThetaFunction, params: np.ndarray, E: np.ndarray, u1: np.ndarray,
+                      u2: np.ndarray) -> np.ndarray | None:
+    """First-order geometric residuals (N,) in precalibrated pixels of q2ᵀ E q1 = 0:
+    c / sqrt(|dc/du1|² + |dc/du2|²), with dq/du from theta(r) and dtheta/dr (radial direction:
+    dtheta/dr (cos theta û, -sin theta); tangential: sin theta / r). None outside the domain."""
+    grads = []
+    rays = []
+    for u, left in ((u1, False), (u2, True)):
+        r = np.linalg.norm(u, axis=1)
+        res = theta_of(params, r)
+        if res is None:
+            return None
+        theta, th_r = res
+        pos = r > 0
+        uhat = np.where(pos[:, None], u / np.where(pos, r, 1.0)[:, None], np.array([1.0, 0.0]))
+        vhat = np.column_stack([-uhat[:, 1], uhat[:, 0]])
+        tang = np.where(pos, np.sin(theta) / np.where(pos, r, 1.0), th_r)
+        q = rays_from_theta(u, theta)
+        dq_dr = th_r[:, None] * np.column_stack([np.cos(theta)[:, None] * uhat, -np.sin(theta)])
+        rays.append(q)
+        grads.append((dq_dr, tang, vhat))
+    q1, q2 = rays
+    m1 = q2 @ E            # dc/dq1 = Eᵀ q2  (N, 3)
+    m2 = q1 @ E.T          # dc/dq2 = E q1
+    g2 = np.zeros(len(q1))
+    for m, (dq_dr, tang, vhat) in ((m1, grads[0]), (m2, grads[1])):
+        g2 += np.einsum("ni,ni->n", m, dq_dr) ** 2 + (tang * np.einsum("ni,ni->n", m[:, :2], vhat)) ** 2
+    c = np.einsum("ni,ni->n", q2, m2)
+    return c / np.sqrt(np.maximum(g2, 1e-300))
 
 
-def polish(rays_of: RayFunction, start: Candidate, scales: np.ndarray, u1: np.ndarray,
-           u2: np.ndarray, max_evals: int = 400) -> Candidate:
+def polish(theta_of: ThetaFunction, start: Candidate, scales: np.ndarray, free: tuple[int, ...],
+           u1: np.ndarray, u2: np.ndarray, max_nfev: int = 200) -> Candidate:
     """Least-squares polish of a candidate on all correspondences u1, u2 (N, 2).
 
-    Minimises the algebraic error σ_min² of the unit-ray design matrix over the model parameters
-    (exact rays, no linearisation), E eliminated as the smallest right singular vector; Nelder–Mead
-    in the scaled coordinates (params - start) / scales. Returns the better (by eq. 11) of the
-    start and the polished candidate.
+    Minimises the sum of squared first-order geometric residuals (:func:`sampson_residuals`, the
+    Gold Standard cost to first order) over the free model parameters (in units of ``scales``),
+    the rotation (left increment) and the translation direction (two tangent coordinates) of E,
+    by Levenberg–Marquardt. Returns the polished candidate (E exactly essential) when its cost
+    is lower than the start's, else the start.
     """
     p0 = np.asarray(start.params, float)
-    scales = np.asarray(scales, float)
-    if p0.size == 0:
-        return start
+    free = list(free)
+    Rs, ts = decompose_essential(start.E)
+    R0, t0 = Rs[0], ts[0]
+    basis = np.linalg.svd(t0[None, :])[2][1:].T            # (3, 2) orthogonal to t0
 
-    def cost(x: np.ndarray) -> float:
-        p = p0 + x * scales
-        r1, r2 = rays_of(p, u1), rays_of(p, u2)
-        if r1 is None or r2 is None:
-            return np.inf
-        return algebraic_fit(r1, r2)[0]
+    def unpack(x):
+        p = p0.copy()
+        p[free] += x[:len(free)] * scales[free]
+        R = so3_exp(x[len(free):len(free) + 3]) @ R0
+        t = t0 + basis @ x[len(free) + 3:]
+        t = t / np.linalg.norm(t)
+        return p, skew(t) @ R
 
-    res = minimize(cost, np.zeros(p0.size), method="Nelder-Mead",
-                   options={"xatol": 1e-10, "fatol": 1e-30, "maxfev": max_evals,
-                            "initial_simplex": np.vstack([np.zeros(p0.size),
-                                                          0.01 * np.eye(p0.size)])})
-    p = p0 + res.x * scales
-    r1, r2 = rays_of(p, u1), rays_of(p, u2)
-    if r1 is None or r2 is None or not np.isfinite(res.fun):
+    def fun(x):
+        p, E = unpack(x)
+        res = sampson_residuals(theta_of, p, E, u1, u2)
+        return np.full(len(u1), 1e6) if res is None or not np.all(np.isfinite(res)) else res
+
+    x0 = np.zeros(len(free) + 5)
+    cost0 = float(np.sum(fun(x0) ** 2))
+    sol = least_squares(fun, x0, method="lm", max_nfev=max_nfev, x_scale=1.0)
+    if not (np.all(np.isfinite(sol.x)) and 2 * sol.cost < cost0):
         return start
-    E = essential_from_vector(algebraic_fit(r1, r2)[1].reshape(-1))
-    polished = Candidate(p, E, total_error(E, r1, r2))
-    return polished if polished.sample_error <= start.sample_error else start
+    p, E = unpack(sol.x)
+    r1, r2 = rays_of(theta_of, p, u1), rays_of(theta_of, p, u2)
+    if r1 is None or r2 is None:
+        return start
+    return Candidate(p, E, total_error(E, r1, r2))

@@ -12,13 +12,19 @@ by 4a², with p' = 2a p = (2a u, 2a v, a² − r²), gives per correspondence, i
 
 (eq. 14 with u → −u; NOTES.md). The points are scaled by 1/r_max first (§4.3 step 2), a is
 returned in pixels. The column structure (E11, E12, E21, E22 only at a², E13 … E32 at a and a³,
-E33 at a⁰, a², a⁴) reduces the 36 x 36 companion pencil to a 12 x 12 standard eigenproblem
-(:mod:`core.solvers.pep`).
+E33 at a⁰, a², a⁴) makes the problem even in a after substituting g = a (E13, E23, E31, E32):
+
+    (Q0 + mu Q1 + mu² Q2) (E11, E12, g13, E21, E22, g23, g31, g32, E33) = 0,   mu = a²,
+    Q0 = D1 on the g columns + D0 on E33;  Q1 = D2 on E11..E22 and E33 + D3 on the g columns;  Q2 = D4,
+
+(the quartic's roots come in pairs ±a: -a mirrors the rays in z), and :mod:`core.solvers.pep`
+reduces that to a 6 x 6 standard eigenproblem (instead of the 36 x 36 companion pencil);
+a = sqrt(mu) for mu > 0.
 
 Least squares (N > 9): the rows are weighted by 1 / (|p'1||p'2|) at a reference a_ref (so
 that a row is ≈ q₂ᵀ E q₁ on unit rays), the system is squared up by W = P(a_ref) (W^T D_i,
 a fixed full-rank weight; §4.2.2's W = D0 is rank one here), and the best candidates are then
-polished by minimising the algebraic error of the exact rays over a
+polished by Levenberg–Marquardt on the first-order geometric (Sampson) error over a and the pose
 (:func:`core.solvers.candidates.polish`).
 """
 
@@ -37,6 +43,9 @@ from core.solvers.pep import DEGENERATE, ColumnStructure, PepOptions, solve_pep
 SAMPLE_SIZE = 9
 #: powers of a with a non-zero coefficient per column of f (eq. 14): lowest and highest
 STRUCTURE = ColumnStructure(np.array([2, 2, 1, 2, 2, 1, 1, 1, 0]), np.array([2, 2, 3, 2, 2, 3, 3, 3, 4]))
+_BLOCK, _MID, _E33 = [0, 1, 3, 4], [2, 5, 6, 7], [8]
+#: the same in mu = a² after the substitution g = a (E13, E23, E31, E32)
+STRUCTURE_MU = ColumnStructure(np.array([1, 1, 0, 1, 1, 0, 0, 0, 0]), np.array([1, 1, 1, 1, 1, 1, 1, 1, 2]))
 
 
 @dataclass(frozen=True)
@@ -83,29 +92,30 @@ def design_rows(u1: np.ndarray, u2: np.ndarray) -> np.ndarray:
     return np.moveaxis(D, -2, -3)
 
 
-def rays(a: float, u: np.ndarray) -> np.ndarray | None:
-    """Unit rays (N, 3) of p = (u, (a² − r²)/(2a)) for a > 0 (same units as u), else None."""
-    a = float(np.asarray(a).reshape(-1)[0])
-    if not (math.isfinite(a) and a > 0):
-        return None
-    return _rays(a, u)
+def even_form(D: np.ndarray) -> np.ndarray:
+    """Q0, Q1, Q2 (..., 3, R, 9) in mu = a² from D0 … D4 (..., 5, R, 9) (module docstring)."""
+    Q = np.zeros(D.shape[:-3] + (3,) + D.shape[-2:])
+    Q[..., 0, :, _MID] = D[..., 1, :, _MID]
+    Q[..., 0, :, _E33] = D[..., 0, :, _E33]
+    Q[..., 1, :, _BLOCK] = D[..., 2, :, _BLOCK]
+    Q[..., 1, :, _MID] = D[..., 3, :, _MID]
+    Q[..., 1, :, _E33] = D[..., 2, :, _E33]
+    Q[..., 2, :, _E33] = D[..., 4, :, _E33]
+    return Q
 
 
-def _ray_function(r_max: float, theta_range: tuple[float, float]):
-    """rays() restricted to candidates with theta(r_max) = 2 atan(r_max / a) inside theta_range."""
+def theta_function(r_max: float, theta_range: tuple[float, float]):
+    """theta(r) = 2 atan(r / a) and dtheta/dr = 2a / (a² + r²) for candidates a (px) with
+    theta(r_max) inside theta_range (a -> 0 or inf sends every ray to the axis), else None."""
     a_lo = r_max / math.tan(0.5 * theta_range[1])
     a_hi = r_max / math.tan(0.5 * theta_range[0])
 
-    def rays_of(params: np.ndarray, u: np.ndarray) -> np.ndarray | None:
+    def theta_of(params: np.ndarray, r: np.ndarray):
         a = float(params[0])
-        return _rays(a, u) if (math.isfinite(a) and a_lo <= a <= a_hi) else None
-    return rays_of
-
-
-def _rays(a: float, u: np.ndarray) -> np.ndarray:
-    g = (a * a - np.einsum("ni,ni->n", u, u)) / (2 * a)
-    p = np.column_stack([u, g])
-    return p / np.linalg.norm(p, axis=1, keepdims=True)
+        if not (math.isfinite(a) and a_lo <= a <= a_hi):
+            return None
+        return 2.0 * np.arctan2(r, a), 2.0 * a / (a * a + r * r)
+    return theta_of
 
 
 def solve_paracatadioptric_9pt(u1, u2, r_max: float, options: ParacatadioptricOptions | None = None
@@ -149,8 +159,8 @@ def solve_paracatadioptric_9pt_batch(u1, u2, r_max: float,
     bad = np.array([r is not None for r in reasons])
     if bad.any():   # keep the batch well-posed: stand-in rows for samples already rejected
         D[bad] = _SAFE
-    sol = solve_pep(D, options.pep, STRUCTURE)
-    rays_of = _ray_function(r_max, options.theta_range)
+    sol = solve_pep(even_form(D), options.pep, STRUCTURE_MU)
+    theta_of = theta_function(r_max, options.theta_range)
     out: list[list[Candidate] | str] = []
     for h in range(H):
         if reasons[h] is not None:
@@ -159,10 +169,13 @@ def solve_paracatadioptric_9pt_batch(u1, u2, r_max: float,
         if sol.status[h] == DEGENERATE:
             out.append(f"the polynomial eigenvalue problem is singular (rcond {sol.rcond[h]:.1e})")
             continue
-        vals, vecs = sol.of(h)
-        cands = score_candidates(rays_of, [np.array([v * r_max]) for v in vals], list(vecs), u1[h], u2[h])
+        mu, vecs = sol.of(h)
+        a = np.sqrt(mu)
+        vecs = vecs.copy()
+        vecs[:, _MID] /= a[:, None]                                    # g = a E -> E
+        cands = score_candidates(theta_of, [np.array([v * r_max]) for v in a], list(vecs), u1[h], u2[h])
         if N > SAMPLE_SIZE and options.polish:
-            top = [polish(rays_of, c, np.array([0.1 * c.params[0]]), u1[h], u2[h])
+            top = [polish(theta_of, c, np.array([0.1 * c.params[0]]), (0,), u1[h], u2[h])
                    for c in cands[:options.polish_top]]
             cands = sorted(top + cands[options.polish_top:], key=lambda c: c.sample_error)
         out.append(cands[:options.max_candidates])

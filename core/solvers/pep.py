@@ -15,7 +15,7 @@ single non-zero column each). Here they are deflated analytically from the colum
   with the last state of each column given by w = -L^-1 M z (M: the lower coefficients; one
   ``solve`` per hypothesis, no inverse);
 * if instead the column-trailing matrix T (coefficient of a^lo_j) is the better conditioned
-  one, the same construction runs in the reciprocal variable mu = 1/a (columns reversed) and
+  one (looked at only when L is poorly conditioned), the same construction runs in the reciprocal variable mu = 1/a (columns reversed) and
   a = 1/mu (mu = 0 are the infinite eigenvalues, dropped);
 * both L and T numerically singular means det P(a) is (numerically) identically zero or
   deficient in degree at both ends: the sample is degenerate (no finite set of solutions).
@@ -35,6 +35,8 @@ from core.solvers.errors import SolverError
 # status codes per hypothesis
 OK = 0
 DEGENERATE = 1
+#: a column-leading matrix this well conditioned is used without looking at the trailing one
+_GOOD_RCOND = 1e-6
 
 
 @dataclass(frozen=True)
@@ -48,7 +50,8 @@ class PepOptions:
     max_abs: |a| > max_abs counts as infinite (and |a| < 1 / max_abs as zero when the
         substitution f'_j = a^lo_j f_j was used, since such roots are artefacts of it).
     positive: keep only a > 0.
-    rcond_tol: reciprocal condition number (column-normalised) below which L or T is singular.
+    rcond_tol: reciprocal condition estimate (column-normalised, from a QR factor) below which L or
+        T counts as singular.
     """
 
     real_tol: float = 1e-6
@@ -153,9 +156,11 @@ def solve_pep(coeffs: np.ndarray, options: PepOptions | None = None,
     st = structure or column_structure(coeffs)
     cols = np.arange(n)
     lead = coeffs[:, st.hi, :, cols].transpose(1, 2, 0)    # (H, n, n): column j = D_hi_j[:, j]
-    trail = coeffs[:, st.lo, :, cols].transpose(1, 2, 0)
     rc_lead = _rcond(lead)
-    rc_trail = _rcond(trail)
+    rc_trail = np.zeros(H)
+    weak = np.flatnonzero(rc_lead < _GOOD_RCOND)            # only then is 1/a worth a look
+    if weak.size:
+        rc_trail[weak] = _rcond(coeffs[weak][:, st.lo, :, cols].transpose(1, 2, 0))
     use_lead = rc_lead >= rc_trail
     rcond = np.maximum(rc_lead, rc_trail)
     status = np.where(rcond < options.rcond_tol, DEGENERATE, OK).astype(np.int8)
@@ -210,12 +215,14 @@ def _as_batch(coeffs: np.ndarray) -> np.ndarray:
 
 
 def _rcond(mats: np.ndarray) -> np.ndarray:
-    """Reciprocal 2-norm condition number of column-normalised matrices (H, n, n) -> (H,)."""
+    """Cheap reciprocal condition estimate of matrices (H, n, n) -> (H,): min |R_ii| / max |R_ii| of
+    the QR factor of the column-normalised matrix (0 for an exactly singular or zero column;
+    a QR costs a tenth of an SVD, and only near-singularity has to be detected)."""
     norms = np.linalg.norm(mats, axis=1, keepdims=True)
     zero = np.any(norms[:, 0, :] == 0, axis=1)
     scaled = mats / np.where(norms > 0, norms, 1.0)
-    sv = np.linalg.svd(scaled, compute_uv=False)
-    rc = sv[:, -1] / np.maximum(sv[:, 0], 1e-300)
+    diag = np.abs(np.diagonal(np.linalg.qr(scaled, mode="r"), axis1=1, axis2=2))
+    rc = diag.min(axis=1) / np.maximum(diag.max(axis=1), 1e-300)
     return np.where(zero, 0.0, rc)
 
 

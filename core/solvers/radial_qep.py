@@ -11,8 +11,11 @@ third component at fixed scale gives, per free parameter k (chain rule, dg/dk = 
 
 Linearisation (eq. 19) around the current parameters P0: p~ = x + alpha s + beta t with s = (0, 0, c_a s_a),
 t = (0, 0, c_b s_b), where alpha = (a - a0) / c_a, beta = (b - b0) / c_b and c_k = 1 / max |s_k| over the
-sample makes the eigenvalue O(1) ("a" is the first free parameter, "b" the second, in the order of
-``free``; e.g. fisheye_rational: a = a, b = b; fisheye_rational_1p and fisheye_asin_1p: a = b).
+sample makes the eigenvalue O(1). "a" is the first free parameter, "b" the second, in the order of
+``free`` (default: all parameters in the model's order): fisheye_linear, fisheye_linear_inv,
+paracatadioptric, equisolid, stereographic: a = the model's only parameter; fisheye_rational_1p,
+fisheye_asin_1p: a = b'' of eq. 17; fisheye_rational, fisheye_asin: a = a'', b = b'' of eq. 15;
+hyperbolic: a = xi, b = gamma (free=(0,) solves xi alone with gamma fixed at params0, a 9-point problem).
 
 * one free parameter: (D0 + alpha D1 + alpha² D2) f = 0, f = vec(E) (9 unknowns, 9 points);
 * two: (D0 + alpha D1 + alpha² D2) l = 0 with l = (E11 … E33, bE13, bE23, bE31, bE32, bE33, b²E33)
@@ -25,14 +28,16 @@ re-linearised at its own parameters and re-solved (``iterations`` times, keeping
 alpha = 0), a Newton iteration that converges quadratically for exact data.
 
 The linearisation starts from ``model.initial_params(r_max, theta_max)`` (e.g. a0 = theta_max / r_max,
-b0 = 0 for fisheye_rational) unless ``params0`` is given. Parameters not in ``free`` stay at ``params0``
+b0 = 0 for fisheye_rational) unless ``params0`` is given; further first linearisations at points
+where one parameter moves theta(r) by a few degrees (``start_angles_deg``) reveal roots that the
+first one misses (a minimal sample has several exact solutions). Parameters not in ``free`` stay at ``params0``
 (e.g. the unified model's second parameter fixed from the view field, or both solved by the 15-point
 form when ``free`` names two).
 
 Least squares (N > sample size): rows are squared up by the fixed weight W = D0 at the first
 linearisation point (W^T D_i, §4.2.2 "left-multiplication by D1^T"), re-linearised as above, and the
-best candidates are polished by minimising the algebraic error of the exact rays over the free
-parameters (:func:`core.solvers.candidates.polish`).
+best candidates are polished by Levenberg–Marquardt on the first-order geometric (Sampson) error
+of the exact rays over the free parameters and the pose (:func:`core.solvers.candidates.polish`).
 
 Candidates are scored by eq. (11) on the sample (or all matches in the least-squares variant) and
 restricted to parameters in the model's domain with r_limit >= r_max and theta(r_max) in
@@ -46,7 +51,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from core.cameras.base import CameraModelError, RadialModel, rays_from_precalibrated
+from core.cameras.base import CameraModelError, RadialModel
 from core.solvers.candidates import (Candidate, check_points, degeneracy_reasons, polish,
                                      score_candidates)
 from core.solvers.errors import DegenerateSampleError, SolverError
@@ -75,7 +80,7 @@ class RadialQepOptions:
     root into a nearly real complex pair, whose real part then starts the re-linearisation."""
 
     iterations: int = 8
-    start_angles_deg: tuple[float, ...] = (-3.0, 3.0)
+    start_angles_deg: tuple[float, ...] = (-6.0, -3.0, 3.0, 6.0)
     step_tol: float = 1e-12
     max_candidates: int = 8
     theta_range: tuple[float, float] = (math.radians(30.0), math.radians(170.0))
@@ -180,13 +185,13 @@ class RadialProblem:
             return float(d.max()) if np.all(np.isfinite(d)) else math.inf
 
         target = abs(angle)
-        step = math.copysign(max(abs(self.params0[k]), 1e-300) * 1e-3, angle)
+        step = math.copysign(max(abs(self.params0[k]), 1e-300) * 1e-2, angle)
         if self.params0[k] == 0:   # no natural scale: start from the first-order sensitivity
             _, _, th_p = self.model.theta_derivatives(r, self.params0)
             sens = float(np.abs(th_p[:, k]).max())
-            step = math.copysign(target / sens if sens > 0 else 1.0, angle) * 1e-3
+            step = math.copysign(target / sens if sens > 0 else 1.0, angle) * 1e-2
         lo, hi = 0.0, None
-        for _ in range(200):                       # expand until the change exceeds the target
+        for _ in range(80):                        # expand until the change exceeds the target
             c = change(step)
             if not math.isfinite(c):
                 hi = step
@@ -197,7 +202,7 @@ class RadialProblem:
             lo, step = step, step * 2.0
         if hi is None:
             return None
-        for _ in range(60):
+        for _ in range(12):                        # a start needs no precision: ~0.1 % of the step
             mid = 0.5 * (lo + hi)
             if change(mid) < target:
                 lo = mid
@@ -209,21 +214,23 @@ class RadialProblem:
         p[k] += lo
         return p
 
-    def rays_of(self, params: np.ndarray, u: np.ndarray) -> np.ndarray | None:
-        """Unit rays (N, 3) for precalibrated points u (N, 2), or None outside the admissible domain."""
+    def theta_of(self, params: np.ndarray, r: np.ndarray):
+        """(theta (N,), dtheta/dr (N,)) at radii r (N,), or None outside the admissible domain."""
         params = np.asarray(params, float)
         try:
             with np.errstate(all="ignore"):
                 self.model.validate_params(params)
-                if self.model.r_limit(params) < self.r_max * (1 - 1e-12):
+                if self.model.r_limit(params) < max(self.r_max, float(np.max(r))) * (1 - 1e-12):
                     return None
                 th_max = float(self.model.theta(np.array([self.r_max]), params)[0])
                 if not (self.theta_range[0] <= th_max <= self.theta_range[1]):
                     return None
-                rays = rays_from_precalibrated(self.model, params, u)
+                theta, th_r, _ = self.model.theta_derivatives(np.asarray(r, float), params)
         except (CameraModelError, ValueError, ZeroDivisionError, OverflowError):
             return None
-        return rays if np.all(np.isfinite(rays)) else None
+        if not (np.all(np.isfinite(theta)) and np.all(np.isfinite(th_r))):
+            return None
+        return (theta, th_r) if np.all(np.sin(theta[np.asarray(r) > 0]) > 0) else None
 
 
 def solve_radial_qep(problem: RadialProblem, u1, u2, options: RadialQepOptions | None = None
@@ -302,14 +309,29 @@ def solve_radial_qep_batch(problem: RadialProblem, u1, u2, options: RadialQepOpt
             continue
         sel = np.flatnonzero((cand_h == h) & alive)
         params, vecs = _unique(cand_p[sel], cand_l[sel])
-        cands = score_candidates(problem.rays_of, params, vecs, u1[h], u2[h])
+        cands = score_candidates(problem.theta_of, params, vecs, u1[h], u2[h])
         if N > n and options.polish and cands:
-            scales = np.ones(P) * 0.0
+            scales = np.zeros(P)
             scales[list(problem.free)] = lin.scales[h]
-            top = [polish(problem.rays_of, c, scales, u1[h], u2[h]) for c in cands[:options.polish_top]]
+            top = [polish(problem.theta_of, c, scales, problem.free, u1[h], u2[h])
+                   for c in cands[:options.polish_top]]
             cands = sorted(top + cands[options.polish_top:], key=lambda c: c.sample_error)
         out.append(cands[:options.max_candidates])
     return out
+
+
+def parameter_scales(problem: RadialProblem, u1, u2, params) -> np.ndarray:
+    """Scales (P,) of the parameters at params on matches u1, u2 (N, 2): c_k = 1 / max |s_k| for the
+    free parameters (a unit change moves the rays by about one radian at most), 0 for the fixed."""
+    u1, u2 = check_points(u1, u2, 1)
+    params = np.asarray(params, float)
+    lin = _linearise(problem, u1[None], u2[None], params[None])
+    scales = np.zeros(params.size)
+    if lin.reason[0] is None:
+        scales[list(problem.free)] = lin.scales[0]
+    else:
+        scales[list(problem.free)] = np.maximum(np.abs(params[list(problem.free)]), 1e-12) * 0.1
+    return scales
 
 
 # ---- internals ------------------------------------------------------------------------------
@@ -334,9 +356,11 @@ def _unit_rays_and_slopes(problem: RadialProblem, u: np.ndarray, params: np.ndar
             theta, _, th_p = problem.model.theta_derivatives(r, params)
     except (CameraModelError, ValueError, ZeroDivisionError, OverflowError):
         return None
+    if not (np.all(np.isfinite(theta)) and np.all(np.isfinite(th_p))):
+        return None
     sin_t = np.sin(theta)
     pos = r > 0
-    if not (np.all(np.isfinite(theta)) and np.all(np.isfinite(th_p)) and np.all(sin_t[pos] > 0)):
+    if not np.all(sin_t[pos] > 0):
         return None
     scale = np.where(pos, sin_t / np.where(pos, r, 1.0), 0.0)
     x = np.column_stack([u * scale[:, None], np.where(pos, np.cos(theta), 1.0)])
@@ -428,12 +452,16 @@ def _step(params: np.ndarray, scales: np.ndarray, free: tuple[int, ...], alpha: 
 
 def _relinearise(problem, u1, u2, weight, cand_h, cand_p, cand_l, options):
     """Newton-like refinement: re-linearise each candidate at its parameters and keep the eigen-
-    solution nearest to (alpha, beta) = 0. Returns updated params (C, P), vectors (C, n), alive (C,)."""
+    solution nearest to (alpha, beta) = 0. Candidates that coincide with another one of the same
+    sample are merged, and from the fourth iteration on a candidate whose step does not at least
+    halve is dropped (Newton converges quadratically near a simple root, a wandering start never).
+    Returns updated params (C, P), vectors (C, n), alive (C,)."""
     C = len(cand_h)
     alive = np.ones(C, bool)
     done = np.zeros(C, bool)
+    prev = np.full(C, np.inf)
     n = problem.n_unknowns
-    for _ in range(options.iterations):
+    for it in range(options.iterations):
         todo = np.flatnonzero(alive & ~done)
         if todo.size == 0:
             break
@@ -448,7 +476,11 @@ def _relinearise(problem, u1, u2, weight, cand_h, cand_p, cand_l, options):
         best = np.full(todo.size, -1)
         best_size = np.full(todo.size, np.inf)
         for k, (h, a, l) in enumerate(zip(sol.hypothesis, sol.values, sol.vectors)):
-            size = abs(a) if len(problem.free) == 1 else abs(a) + abs(_beta(l) or np.inf)
+            if len(problem.free) == 1:
+                size = abs(a)
+            else:
+                b = _beta(l)
+                size = abs(a) + (abs(b) if b is not None else np.inf)
             if size < best_size[h]:
                 best_size[h], best[h] = size, k
         for i, c in enumerate(todo):
@@ -457,12 +489,16 @@ def _relinearise(problem, u1, u2, weight, cand_h, cand_p, cand_l, options):
                 continue
             l = sol.vectors[best[i]]
             p = _step(cand_p[c], lin.scales[i], problem.free, sol.values[best[i]], l)
-            if p is None:
+            if p is None or (it >= 3 and best_size[i] > 0.5 * prev[c] and best_size[i] > 1e-6):
                 alive[c] = False
                 continue
-            cand_p[c], cand_l[c] = p, l
+            cand_p[c], cand_l[c], prev[c] = p, l, best_size[i]
             if best_size[i] <= options.step_tol:
                 done[c] = True
+            for j in np.flatnonzero(alive[:c] & (cand_h[:c] == cand_h[c])):   # merge duplicates
+                if np.all(np.abs(cand_p[j] - p)[list(problem.free)] <= 1e-9 * lin.scales[i]):
+                    alive[c] = False
+                    break
     return cand_p, cand_l, alive
 
 

@@ -31,7 +31,7 @@ from scipy.ndimage import gaussian_filter1d
 
 from core.errors import EstimationError, InputError
 from core.jobs import NULL_REPORTER
-from core.viewfield.fit import ellipse_distances, fit_ellipse
+from core.viewfield.fit import ellipse_distances, fit_circle, fit_ellipse
 from core.viewfield.precalibration import ViewField
 
 _PREFER = ("auto", "outermost", "innermost")
@@ -52,15 +52,19 @@ class DetectOptions:
     min_radius_fraction: float = 0.25    #: candidates smaller than this x half the shorter side are ignored
     min_support: float = 0.15            #: minimal fraction of all rays supporting a candidate
     ransac_iterations: int = 6000
+    shape: str = "auto"                  #: "ellipse", "circle", or "auto" (the ellipse if clearly better)
     max_axis_ratio: float = 1.25         #: a / b of acceptable view-field ellipses
     centre_slack: float = 0.0            #: the centre may lie this fraction of the image size outside it
     inlier_tolerance: float = 1.5        #: coarse-stage inlier distance (coarse px) ...
     relative_tolerance: float = 0.008    #: ... or this fraction of the radius if larger (soft rims)
     max_candidates: int = 6
     refine: bool = True                  #: refine at full resolution
+    edge_sigma_px: float = 1.0           #: profile smoothing of the refinement (at least 0.5 coarse px)
     seed: int = 0
 
     def __post_init__(self) -> None:
+        if self.shape not in ("auto", "ellipse", "circle"):
+            raise InputError(f"DetectOptions.shape must be 'auto', 'ellipse' or 'circle', got {self.shape!r}")
         if self.prefer not in _PREFER:
             raise InputError(f"DetectOptions.prefer must be one of {_PREFER}, got {self.prefer!r}")
         if self.radius_hint is not None and not (math.isfinite(self.radius_hint) and self.radius_hint > 0):
@@ -71,6 +75,7 @@ class DetectOptions:
                   ("min_support", self.min_support, 0.0, 1.0),
                   ("inlier_tolerance", self.inlier_tolerance, 0.0, math.inf),
                   ("relative_tolerance", self.relative_tolerance, 0.0, 0.1),
+                  ("edge_sigma_px", self.edge_sigma_px, 0.3, 50.0),
                   ("max_axis_ratio", self.max_axis_ratio, 1.0, 10.0),
                   ("centre_slack", self.centre_slack, 0.0, 10.0))
         for name, v, lo, hi in checks:
@@ -459,7 +464,7 @@ def _refine_full(img: np.ndarray, vf: ViewField, sign: int, scale: float, opts: 
     h, w = img.shape[:2]
     n = opts.n_refine_rays
     step = 0.5
-    sigma = max(1.0, 0.5 / scale) / step       # profile smoothing, in samples
+    sigma = max(opts.edge_sigma_px, 0.5 / scale) / step       # profile smoothing, in samples
     # +-window around the coarse boundary (full-res px): its uncertainty plus the smoothing support
     half = 2.5 / scale + 4.0 + 3 * sigma * step
     s = np.arange(-half, half + step / 2, step)
@@ -479,7 +484,7 @@ def _refine_full(img: np.ndarray, vf: ViewField, sign: int, scale: float, opts: 
     ys_all = base[:, 1:] + radial[:, 1:] * s[None, :]
     visible = _in_image(xs_all, ys_all, w, h, opts.border_margin_px + 1.0).all(axis=1)
     prof = gaussian_filter1d(prof, sigma, axis=1, mode="nearest")
-    g = np.gradient(prof, axis=1) / step * sign
+    g = np.abs(np.gradient(prof, axis=1)) / step
     guard = int(np.ceil(3 * sigma))
     j = guard + np.argmax(g[:, guard:len(s) - guard], axis=1)
     rows = np.arange(n)
@@ -495,10 +500,20 @@ def _refine_full(img: np.ndarray, vf: ViewField, sign: int, scale: float, opts: 
     return pts, ok, int(visible.sum())
 
 
-def _trimmed_fit(pts: np.ndarray, start: ViewField | None = None) -> tuple[ViewField, np.ndarray]:
+def _trimmed_fit(pts: np.ndarray, shape: str, messages: list[str]) -> tuple[ViewField, np.ndarray]:
+    """Iteratively trimmed (3 MAD) orthogonal-distance fit to edge points (N, 2) -> (view field, inlier mask).
+
+    shape "auto" keeps the ellipse only when it explains the points clearly better than a circle
+    (RMS at most 0.8 x the circle's): on a clipped boundary the ellipse is poorly determined.
+    """
+    def fit(p):
+        if shape == "circle":
+            return fit_circle(p, max_relative_rms=None)
+        return fit_ellipse(p, max_relative_rms=None)
+
     keep = np.ones(len(pts), bool)
-    vf = fit_ellipse(pts, max_relative_rms=None)
-    for _ in range(4):
+    vf = fit(pts)
+    for _ in range(5):
         d = ellipse_distances(vf, pts)
         med = np.median(d[keep])
         mad = 1.4826 * np.median(np.abs(d[keep] - med))
@@ -506,7 +521,15 @@ def _trimmed_fit(pts: np.ndarray, start: ViewField | None = None) -> tuple[ViewF
         if new.sum() < 6 or np.array_equal(new, keep):
             break
         keep = new
-        vf = fit_ellipse(pts[keep], max_relative_rms=None)
+        vf = fit(pts[keep])
+    if shape == "auto":
+        circle = fit_circle(pts[keep], max_relative_rms=None)
+        rms_e = float(np.sqrt(np.mean(ellipse_distances(vf, pts[keep]) ** 2)))
+        rms_c = float(np.sqrt(np.mean(ellipse_distances(circle, pts[keep]) ** 2)))
+        if rms_e > 0.8 * rms_c:
+            messages.append(f"circle kept: the ellipse (a/b = {vf.semi_axes[0] / vf.semi_axes[1]:.4f}) lowers "
+                            f"the RMS only from {rms_c:.2f} to {rms_e:.2f} px")
+            vf = circle
     return vf, keep
 
 
@@ -569,7 +592,7 @@ def detect_view_field(image, options: DetectOptions = DetectOptions(), reporter=
         pts, ok, n_visible = _refine_full(img, coarse_vf, chosen.sign, scale, options)
         if ok.sum() < 6:
             raise EstimationError(f"view-field refinement found only {int(ok.sum())} boundary edge points")
-        vf, keep = _trimmed_fit(pts[ok])
+        vf, keep = _trimmed_fit(pts[ok], options.shape, messages)
         used = pts[ok][keep]
         inlier_fraction = float(len(used) / max(n_visible, 1))
         method += ", refined at full resolution"

@@ -244,12 +244,14 @@ def fit_ellipse(points: np.ndarray, weights: np.ndarray | None = None, refine: b
 
 
 # -- circle -------------------------------------------------------------------------------
-def fit_circle(points: np.ndarray, weights: np.ndarray | None = None, refine: bool = True) -> ViewField:
+def fit_circle(points: np.ndarray, weights: np.ndarray | None = None, refine: bool = True,
+               max_relative_rms: float | None = _MAX_RELATIVE_RMS) -> ViewField:
     """Fit a circular view field to boundary points (N, 2), N >= 3, pixels; optional weights (N,) >= 0.
 
     Kåsa's algebraic fit x² + y² + D x + E y + F = 0 on normalised coordinates, then (``refine``)
     weighted geometric least squares of |p - c| - r. Raises InputError for < 3, collinear or
-    coincident points, and points far from any circle.
+    coincident points, and (unless ``max_relative_rms`` is None) points whose RMS distance to the
+    circle exceeds ``max_relative_rms`` x r.
     """
     p, w = _check_points(points, weights, 3, "circle fit")
     mean, scale = _normalisation(p, w)
@@ -277,6 +279,8 @@ def fit_circle(points: np.ndarray, weights: np.ndarray | None = None, refine: bo
     r = abs(r)
     resid = np.hypot(p[:, 0] - cx, p[:, 1] - cy) - r
     rms = math.sqrt(np.average(resid**2, weights=w))
-    if not (np.isfinite(r) and r > 0) or rms > _MAX_RELATIVE_RMS * r + 1e-9:
+    if not (np.isfinite(r) and r > 0):
+        raise InputError("the circle fit failed (no finite radius)")
+    if max_relative_rms is not None and rms > max_relative_rms * r + 1e-9:
         raise InputError(f"the points do not lie on a circle (RMS distance {rms:.3g} px)")
     return ViewField.circle(cx, cy, r)

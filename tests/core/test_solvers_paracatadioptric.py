@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from core.solvers.errors import DegenerateSampleError, SolverError
-from core.solvers.paracatadioptric_9pt import (ParacatadioptricOptions, design_rows,
+from core.solvers.paracatadioptric_9pt import (ParacatadioptricOptions, design_rows, even_form,
                                                solve_paracatadioptric_9pt,
                                                solve_paracatadioptric_9pt_batch)
 from core.solvers.pep import evaluate
@@ -40,6 +40,18 @@ def test_rows_equal_the_expanded_epipolar_constraint():
     for a in (0.3, 1.0, 2.7):
         direct = np.einsum("ni,ij,nj->n", _p_scaled(a, u2), E, _p_scaled(a, u1))
         np.testing.assert_allclose(evaluate(D[None], a)[0] @ E.reshape(-1), direct, rtol=1e-12, atol=1e-12)
+
+
+def test_even_form_is_the_same_polynomial_in_a_squared():
+    """Q(a²) g = P(a) f with g = f except g13, g23, g31, g32 = a E13, ... (the 6 x 6 reduction)."""
+    rng = np.random.default_rng(6)
+    D = design_rows(rng.normal(size=(9, 2)), rng.normal(size=(9, 2)))
+    f = rng.normal(size=9)
+    for a in (0.4, 1.3):
+        g = f.copy()
+        g[[2, 5, 6, 7]] *= a
+        np.testing.assert_allclose(evaluate(even_form(D)[None], a * a)[0] @ g,
+                                   evaluate(D[None], a)[0] @ f, rtol=1e-12, atol=1e-12)
 
 
 def test_rows_vanish_at_the_true_a_on_exact_data():

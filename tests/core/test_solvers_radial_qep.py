@@ -40,10 +40,12 @@ def _truth(name, rng):
         b = rng.uniform(-0.1, 0.1) / R_MAX ** 2
         params = [th * (1 + b * R_MAX ** 2) / R_MAX, b]
     elif name == "fisheye_asin":
-        b = rng.uniform(0.0, 0.3)
+        # away from b = 0, where theta is even in b to first order (a double root: Newton
+        # converges only linearly there and b is not identifiable to first order)
+        b = rng.uniform(0.05, 0.2)
         params = [R_MAX * b / math.sin(b * th), b]
     elif name in ("hyperbolic", "hyperbolic_xi"):
-        xi = rng.uniform(0.8, 1.0)
+        xi = rng.uniform(0.8, 0.97)     # below the parabolic bound xi = 1 of the model's domain
         xi = max(xi, -math.cos(th) + 0.1)
         params = [xi, R_MAX * (math.cos(th) + xi) / math.sin(th)]
         if name == "hyperbolic_xi":     # xi free, gamma known (fixed at its true value)

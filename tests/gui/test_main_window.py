@@ -120,7 +120,7 @@ def test_save_error_is_shown(qtbot, project_dir, errors):
 def test_close_disconnects_from_the_document(qtbot, project_dir):
     doc = Document(load_project(project_dir))
     w = make_window(qtbot, doc)
-    assert all(len(e) == 1 for e in doc.events)
+    assert all(len(e) >= 1 for e in doc.events)
     w.close()
     assert all(len(e) == 0 for e in doc.events)
 
@@ -138,7 +138,8 @@ def test_menus(qtbot, monkeypatch):
     w = make_window(qtbot, Document())
     menus = {m.title().replace("&", ""): [a.text().replace("&", "") for a in m.actions() if a.text()]
              for m in (a.menu() for a in w.menuBar().actions())}
-    assert menus["File"] == ["Open project...", "Save", "Save as...", "Quit"]
+    assert menus["File"] == ["New project...", "New project from folder...", "Open project...", "Save",
+                             "Save as...", "Recent projects", "Sample projects", "Quit"]
     assert menus["Help"] == ["About"]
     shown = []
     monkeypatch.setattr(QMessageBox, "about", lambda parent, title, text: shown.append(text))

@@ -1,0 +1,291 @@
+"""The editing features of the main window: the view-field editor, the pair view, the
+correspondence table, their menus and shortcuts.
+
+``install_editing(window)`` puts the window's image view into a tab widget beside the "View field"
+and "Pair" tabs, docks the correspondence table, and turns every edit the widgets ask for into one
+undoable :class:`EditProjectCommand` (see :mod:`app.edits`). Detection and automatic matching run
+through the window's JobRunner; their results are applied on the GUI thread as one command.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from PySide6.QtCore import Qt
+from PySide6.QtGui import QAction, QKeySequence
+from PySide6.QtWidgets import QDockWidget, QMenu, QTabWidget
+
+from app import edits
+from app.commands_undo import push_edit
+from core.errors import InputError
+from widgets.correspondence_table import CorrespondenceTable
+from widgets.pair_view import PairView
+from widgets.viewfield_editor import ViewFieldEditor
+
+
+class EditingFeatures:
+    """Owns the editing widgets of one main window and connects them to its document."""
+
+    def __init__(self, window) -> None:
+        self.window = window
+        self.document = window.document
+        splitter = window.project_page
+        index = splitter.indexOf(window.image_view)
+        self.tabs = QTabWidget()
+        self.tabs.setObjectName("main_tabs")
+        splitter.replaceWidget(index, self.tabs)
+        self.tabs.addTab(window.image_view, "Image")
+        self.viewfield_editor = ViewFieldEditor()
+        self.tabs.addTab(self.viewfield_editor, "View field")
+        self.pair_view = PairView()
+        self.tabs.addTab(self.pair_view, "Pair")
+        self.table = CorrespondenceTable()
+        self.table_dock = QDockWidget("Correspondences", window)
+        self.table_dock.setObjectName("correspondences_dock")
+        self.table_dock.setWidget(self.table)
+        window.addDockWidget(Qt.DockWidgetArea.BottomDockWidgetArea, self.table_dock)
+        self.pair_view.link_table(self.table)
+
+        vfe = self.viewfield_editor
+        vfe.view_field_edited.connect(self.set_view_field)
+        vfe.fov_edited.connect(self.set_fov)
+        vfe.detect_requested.connect(self.detect_view_field)
+        pv = self.pair_view
+        pv.pair_changed.connect(lambda i, j: self.refresh_pair())
+        pv.add_track_requested.connect(self.add_track)
+        pv.extend_requested.connect(self.extend_track)
+        pv.point_move_requested.connect(self.move_point)
+        pv.line_add_requested.connect(self.add_line)
+        pv.line_move_requested.connect(self.move_line)
+        pv.delete_requested.connect(self.delete_tracks)
+        pv.automatch_requested.connect(self.automatch)
+        window.thumbnails.currentRowChanged.connect(self._show_viewfield_image)
+        self.document.project_replaced.connect(self._on_replaced)
+        self.document.project_changed.connect(self._on_changed)
+        window._close_hooks.append(self.close)
+        self._build_menus()
+        self._on_replaced(self.document.project)
+
+    # ---- menus -----------------------------------------------------------------------------------
+    def _action(self, menu, text: str, slot, shortcut=None, tip: str = "") -> QAction:
+        action = QAction(text, self.window)
+        if shortcut is not None:
+            action.setShortcut(QKeySequence(shortcut))
+        action.setToolTip(tip or text)
+        action.setStatusTip(tip or text)
+        action.triggered.connect(slot)
+        menu.addAction(action)
+        return action
+
+    def _build_menus(self) -> None:
+        w = self.window
+        w.undo_action.setShortcuts([QKeySequence("Ctrl+Z")])
+        w.redo_action.setShortcuts([QKeySequence("Ctrl+Shift+Z"), QKeySequence("Ctrl+Y")])
+        w.undo_action.setToolTip("Undo the last edit (Ctrl+Z)")
+        w.redo_action.setToolTip("Redo the undone edit (Ctrl+Shift+Z)")
+        menu = w.edit_menu
+        menu.addSeparator()
+        self.delete_action = self._action(menu, "&Delete selected", self.delete_selected,
+                                          QKeySequence(Qt.Key.Key_Delete),
+                                          "Delete the selected point and line tracks (Del)")
+        menu.addSeparator()
+        for mode in ("select", "points", "lines"):
+            menu.addAction(self.pair_view.mode_actions[mode])
+        menu.addAction(self.pair_view.automatch_action)
+        menu.addSeparator()
+        menu.addAction(self.viewfield_editor.detect_action)
+        menu.addAction(self.viewfield_editor.collect_action)
+        view = w.menuBar().insertMenu(w.menuBar().actions()[-1], QMenu("&View", w)).menu()
+        self.zoom_in_action = self._action(view, "Zoom &in", lambda: self._zoom("zoom_in"),
+                                           QKeySequence.StandardKey.ZoomIn, "Zoom in (Ctrl++, or the wheel)")
+        self.zoom_out_action = self._action(view, "Zoom &out", lambda: self._zoom("zoom_out"),
+                                            QKeySequence.StandardKey.ZoomOut, "Zoom out (Ctrl+-, or the wheel)")
+        self.fit_action = self._action(view, "&Fit", lambda: self._zoom("fit"), "Ctrl+0",
+                                       "Show the whole image (Ctrl+0, or double-click)")
+        self.one_to_one_action = self._action(view, "&1:1", lambda: self._zoom("zoom_1to1"), "Ctrl+1",
+                                              "One image pixel per screen pixel (Ctrl+1)")
+        view.addSeparator()
+        for k, name in enumerate(("Image", "View field", "Pair")):
+            self._action(view, f"Show {name.lower()}", lambda checked=False, k=k: self.tabs.setCurrentIndex(k),
+                         f"Alt+{k + 1}", f"Show the {name.lower()} tab (Alt+{k + 1})")
+        view.addAction(self.table_dock.toggleViewAction())
+        self.view_menu = view
+
+    def current_views(self) -> list:
+        """The image views that zoom actions act on: the focused one, else those of the tab."""
+        page = self.tabs.currentWidget()
+        if page is self.pair_view:
+            focused = [v for v in self.pair_view.views if v.hasFocus() or v.viewport().hasFocus()]
+            return focused or list(self.pair_view.views)
+        if page is self.viewfield_editor:
+            return [self.viewfield_editor.view]
+        return [self.window.image_view]
+
+    def _zoom(self, how: str) -> None:
+        for view in self.current_views():
+            getattr(view, how)()
+
+    # ---- document -> widgets --------------------------------------------------------------------
+    @property
+    def project(self):
+        return self.document.project
+
+    def _paths_and_names(self):
+        p = self.project
+        if p is None or p.folder is None:
+            return [], []
+        return [p.image_path(i) for i in range(len(p.images))], [im.path.split("/")[-1] for im in p.images]
+
+    def _on_replaced(self, project) -> None:
+        paths, names = self._paths_and_names()
+        self.pair_view.set_images(paths, names)
+        self.refresh_pair()
+        self._show_viewfield_image(self.window.thumbnails.currentRow())
+        for act in (self.delete_action, self.pair_view.automatch_action, self.viewfield_editor.detect_action):
+            act.setEnabled(project is not None)
+
+    def _on_changed(self, project, what: str) -> None:
+        if what in ("points", "lines", "all", "reconstruction"):
+            self.refresh_pair()
+        if what in ("view_field", "fov", "all"):
+            self._show_viewfield(self.window.thumbnails.currentRow())
+
+    def refresh_pair(self) -> None:
+        project, pair = self.project, self.pair_view.pair
+        if project is None or pair is None:
+            self.pair_view.set_rows(np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 2)), None, np.zeros(0))
+            self.pair_view.set_lines(np.zeros(0, np.int64), np.zeros((0, 4)), np.zeros((0, 4)))
+            return
+        rows = edits.pair_rows(project, *pair)
+        self.pair_view.set_rows(rows.ids, rows.xy_i, rows.xy_j, rows.inlier, rows.residual)
+        self.pair_view.set_lines(*edits.pair_lines(project, *pair))
+
+    def _show_viewfield_image(self, row: int) -> None:
+        project = self.project
+        if project is None or project.folder is None or not 0 <= row < len(project.images):
+            self.viewfield_editor.view.clear()
+            self.viewfield_editor.set_view_field(None)
+            return
+        self.viewfield_editor.set_view_field(project.images[row].view_field)
+        self.viewfield_editor.set_image(project.image_path(row))
+        self.viewfield_editor.set_fov(project.fov_deg)
+
+    def _show_viewfield(self, row: int) -> None:
+        project = self.project
+        if project is not None and 0 <= row < len(project.images):
+            self.viewfield_editor.set_view_field(project.images[row].view_field)
+            self.viewfield_editor.set_fov(project.fov_deg)
+
+    # ---- edits (each one undoable command) ---------------------------------------------------------
+    def _push(self, new, what: str, text: str) -> None:
+        push_edit(self.window.undo_stack, self.document, new, what, text)
+
+    def _guard(self, fn, *args) -> bool:
+        """Run an edit; a refused edit (InputError) is a status-bar message, nothing changes."""
+        if self.project is None:
+            return False
+        try:
+            fn(*args)
+        except InputError as exc:
+            self.window.statusBar().showMessage(f"Not done: {exc}", 8000)
+            return False
+        return True
+
+    def set_view_field(self, vf) -> None:
+        row = self.window.thumbnails.currentRow()
+        self._guard(lambda: self._push(edits.with_view_field(self.project, row, vf), "view_field",
+                                       f"Change the view field of image {row}"))
+
+    def set_fov(self, fov: float) -> None:
+        if self.project is not None and self.project.fov_deg == fov:
+            return
+        self._guard(lambda: self._push(edits.with_fov(self.project, fov), "fov",
+                                       f"Set the field of view to {fov:g}°"))
+
+    def add_track(self, observations: dict) -> None:
+        def do():
+            new, tid = edits.add_point_track(self.project, observations)
+            self._push(new, "points", f"Add point track {tid}")
+            self.pair_view.set_selection({tid})
+        self._guard(do)
+
+    def extend_track(self, tid: int, image: int, x: float, y: float) -> None:
+        self._guard(lambda: self._push(edits.add_point_observation(self.project, tid, image, (x, y)),
+                                       "points", f"Extend point track {tid} to image {image}"))
+
+    def move_point(self, tid: int, image: int, x: float, y: float) -> None:
+        self._guard(lambda: self._push(edits.move_point(self.project, tid, image, (x, y)), "points",
+                                       f"Move point {tid} in image {image}"))
+
+    def add_line(self, segments: dict) -> None:
+        def do():
+            new, tid = edits.add_line_track(self.project, segments)
+            self._push(new, "lines", f"Add line track {tid}")
+        self._guard(do)
+
+    def move_line(self, tid: int, image: int, segment) -> None:
+        self._guard(lambda: self._push(edits.move_line(self.project, tid, image, segment), "lines",
+                                       f"Move line {tid} in image {image}"))
+
+    def delete_tracks(self, point_ids, line_ids) -> None:
+        def do():
+            new = self.project
+            if len(point_ids):
+                new = edits.delete_point_tracks(new, point_ids)
+            if len(line_ids):
+                new = edits.delete_line_tracks(new, line_ids)
+            n = len(point_ids) + len(line_ids)
+            self._push(new, "all" if len(point_ids) and len(line_ids) else ("points" if len(point_ids) else "lines"),
+                       f"Delete {n} track{'s' if n != 1 else ''}")
+        self._guard(do)
+
+    def delete_selected(self) -> None:
+        if not self.pair_view.delete_selected():
+            self.window.statusBar().showMessage("Nothing selected to delete", 3000)
+
+    # ---- jobs ---------------------------------------------------------------------------------------
+    def automatch(self, i: int, j: int) -> None:
+        project = self.project
+        if project is None or project.folder is None:
+            return
+        if i == j:
+            self.window.statusBar().showMessage("Choose two different images to match", 5000)
+            return
+
+        def apply(matches):
+            if len(matches) == 0:
+                self.window.statusBar().showMessage("Auto-match found no matches", 8000)
+                return
+            new, ids = edits.add_matches(self.project, i, j, matches)
+            self._push(new, "points", f"Auto-match {len(ids)} points between images {i} and {j}")
+            self.window.statusBar().showMessage(f"Added {len(ids)} automatic matches", 8000)
+
+        self.window.jobs.start(edits.automatch, project.image_path(i), project.image_path(j),
+                               project.images[i].view_field, project.images[j].view_field,
+                               name="Auto-match", on_result=apply)
+
+    def detect_view_field(self) -> None:
+        project, row = self.project, self.window.thumbnails.currentRow()
+        if project is None or project.folder is None or not 0 <= row < len(project.images):
+            return
+
+        def apply(result):
+            if self.project is None or row >= len(self.project.images):
+                return
+            self._push(edits.with_view_field(self.project, row, result.view_field), "view_field",
+                       f"Detect the view field of image {row}")
+            self.viewfield_editor.message.setText(
+                f"Detected ({result.method}); confidence {result.confidence:.2f}, "
+                f"RMS {result.rms_px:.2f} px")
+
+        self.window.jobs.start(edits.detect_in_file, project.image_path(row), name="Detect view field",
+                               on_result=apply)
+
+    def close(self) -> None:
+        self.document.project_replaced.disconnect(self._on_replaced)
+        self.document.project_changed.disconnect(self._on_changed)
+
+
+def install_editing(window) -> EditingFeatures:
+    """Add the editing features to a MainWindow; returns them (also as ``window.editing``)."""
+    window.editing = EditingFeatures(window)
+    return window.editing

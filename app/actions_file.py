@@ -1,0 +1,230 @@
+"""Project file features of the main window: New project, Recent projects, Sample projects, autosave.
+
+``install_file_actions(window)`` adds them to the File menu. Recent projects and the autosave
+interval are per-user preferences in the window's QSettings (keys ``recent_projects``,
+``autosave/interval_s``), never in the project. While the project is modified, a timer writes a
+recovery copy to ``<project>/.autosave/`` (:mod:`app.recovery`); opening a project whose recovery
+copy is newer than its project.json offers to restore it (as one undoable step).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from PySide6.QtCore import QTimer
+from PySide6.QtGui import QAction, QKeySequence
+from PySide6.QtWidgets import QFileDialog, QMenu, QMessageBox
+
+from app import recovery
+from app.commands_undo import push_edit
+from core.errors import InputError
+from core.io.project import PROJECT_FILE, Project, ProjectError, import_images, new_project, save_project
+
+RECENT_KEY = "recent_projects"
+RECENT_MAX = 10
+AUTOSAVE_KEY = "autosave/interval_s"
+AUTOSAVE_DEFAULT_S = 60
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".pgm", ".ppm")
+
+
+def create_project(folder, image_paths) -> Project:
+    """Copy the images into ``folder/images`` and save a new project there; returns it."""
+    folder = Path(folder)
+    if (folder / PROJECT_FILE).exists():
+        raise ProjectError(f"{folder} already holds a project; open it or choose another folder")
+    if not image_paths:
+        raise ProjectError("a new project needs at least one image")
+    folder.mkdir(parents=True, exist_ok=True)
+    copied = import_images(folder, image_paths)
+    return save_project(new_project(folder, copied))
+
+
+def images_in_folder(folder) -> list[Path]:
+    """The image files directly inside ``folder``, sorted by name."""
+    return sorted(p for p in Path(folder).iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
+
+
+class FileFeatures:
+    def __init__(self, window) -> None:
+        self.window = window
+        self.settings = window.settings
+        self.document = window.document
+        menu = window.file_menu
+        first = window.open_action
+        self.new_action = self._action("&New project...", self.new_project_dialog, QKeySequence.StandardKey.New,
+                                       "Create a project from image files (they are copied into it)")
+        self.new_folder_action = self._action("New project from &folder...", self.new_project_from_folder_dialog,
+                                              None, "Create a project from every image in a folder")
+        menu.insertAction(first, self.new_action)
+        menu.insertAction(first, self.new_folder_action)
+        window.open_action.setToolTip("Open a project folder (Ctrl+O)")
+        window.save_action.setToolTip("Save the project (Ctrl+S)")
+        window.save_as_action.setToolTip("Save the project into another folder (Ctrl+Shift+S)")
+        after = window.quit_action
+        self.recent_menu = QMenu("&Recent projects", window)
+        self.recent_menu.aboutToShow.connect(self._fill_recent)
+        self.samples_menu = QMenu("Sample &projects", window)
+        self.samples_menu.aboutToShow.connect(self._fill_samples)
+        menu.insertMenu(after, self.recent_menu).setToolTip("Reopen a project you worked on")
+        menu.insertMenu(after, self.samples_menu).setToolTip("Open a sample project shipped with OmniSfM")
+        menu.insertSeparator(after)
+        window.quit_action.setToolTip("Quit OmniSfM (asks about unsaved changes)")
+        self._fill_recent()
+        self._fill_samples()
+
+        self.timer = QTimer(window)
+        self.timer.setInterval(1000 * self.autosave_interval_s())
+        self.timer.timeout.connect(self.autosave)
+        self.timer.start()
+        self._folder = None
+        self.document.project_replaced.connect(self._on_replaced)
+        self.document.saved.connect(self._on_saved)
+        window._close_hooks.append(self.close)
+        self._on_replaced(self.document.project)
+
+    def _action(self, text, slot, shortcut, tip) -> QAction:
+        action = QAction(text, self.window)
+        if shortcut is not None:
+            action.setShortcut(QKeySequence(shortcut))
+        action.setToolTip(tip)
+        action.setStatusTip(tip)
+        action.triggered.connect(slot)
+        return action
+
+    # ---- new projects ----------------------------------------------------------------------------
+    def new_project(self, folder, image_paths) -> bool:
+        if not self.window._maybe_save():
+            return False
+        try:
+            project = create_project(folder, image_paths)
+        except (InputError, OSError) as exc:
+            self.window.show_error("Cannot create the project", str(exc))
+            return False
+        self.document.replace(project)
+        self.window.statusBar().showMessage(f"Created {project.folder}", 5000)
+        return True
+
+    def new_project_dialog(self) -> bool:
+        pattern = " ".join(f"*{s}" for s in IMAGE_SUFFIXES)
+        files, _ = QFileDialog.getOpenFileNames(self.window, "Images of the new project", "",
+                                                f"Images ({pattern})")
+        if not files:
+            return False
+        folder = QFileDialog.getExistingDirectory(self.window, "Folder of the new project (empty)")
+        return self.new_project(folder, files) if folder else False
+
+    def new_project_from_folder_dialog(self) -> bool:
+        source = QFileDialog.getExistingDirectory(self.window, "Folder with the images")
+        if not source:
+            return False
+        images = images_in_folder(source)
+        if not images:
+            self.window.show_error("Cannot create the project", f"{source}: no images found")
+            return False
+        folder = QFileDialog.getExistingDirectory(self.window, "Folder of the new project (empty)")
+        return self.new_project(folder, images) if folder else False
+
+    # ---- recent and sample projects ------------------------------------------------------------------
+    def recent_projects(self) -> list[str]:
+        value = self.settings.value(RECENT_KEY, [])
+        if isinstance(value, str):
+            value = [value]
+        return [str(v) for v in (value or [])]
+
+    def remember(self, folder) -> None:
+        folder = str(Path(folder).resolve())
+        recent = [folder] + [f for f in self.recent_projects() if f != folder]
+        self.settings.setValue(RECENT_KEY, recent[:RECENT_MAX])
+        self.settings.sync()
+
+    def _fill_recent(self) -> None:
+        self.recent_menu.clear()
+        recent = [f for f in self.recent_projects() if (Path(f) / PROJECT_FILE).is_file()]
+        for folder in recent:
+            act = self.recent_menu.addAction(Path(folder).name)
+            act.setToolTip(folder)
+            act.setData(folder)
+            act.triggered.connect(lambda checked=False, f=folder: self.window.open_project(f))
+        if not recent:
+            self.recent_menu.addAction("(none)").setEnabled(False)
+        else:
+            self.recent_menu.addSeparator()
+            clear = self.recent_menu.addAction("Clear the list")
+            clear.triggered.connect(lambda: self.settings.setValue(RECENT_KEY, []))
+
+    def _fill_samples(self) -> None:
+        from app.main_window import sample_projects
+
+        self.samples_menu.clear()
+        samples = sample_projects(self.window.samples_dir)
+        for folder in samples:
+            act = self.samples_menu.addAction(folder.name)
+            act.setToolTip(str(folder))
+            act.triggered.connect(lambda checked=False, f=folder: self.window.open_project(f))
+        if not samples:
+            self.samples_menu.addAction("(none found)").setEnabled(False)
+
+    # ---- autosave -------------------------------------------------------------------------------------
+    def autosave_interval_s(self) -> int:
+        try:
+            value = int(self.settings.value(AUTOSAVE_KEY, AUTOSAVE_DEFAULT_S))
+        except (TypeError, ValueError):
+            value = AUTOSAVE_DEFAULT_S
+        return max(1, value)
+
+    def autosave(self) -> bool:
+        """Write the recovery copy if the project is modified; True if written."""
+        project = self.document.project
+        if project is None or project.folder is None or self.window.undo_stack.isClean():
+            return False
+        try:
+            recovery.write_recovery(project)
+        except (InputError, OSError) as exc:
+            self.window.statusBar().showMessage(f"Autosave failed: {exc}", 8000)
+            return False
+        return True
+
+    def _on_replaced(self, project) -> None:
+        if self._folder is not None and (project is None or project.folder != self._folder):
+            recovery.remove_recovery(self._folder)  # the user saved or discarded those changes
+        self._folder = None if project is None else project.folder
+        if project is None or project.folder is None:
+            return
+        self.remember(project.folder)
+        if recovery.recovery_is_newer(project.folder):
+            self._offer_restore(project)
+
+    def _offer_restore(self, project) -> None:
+        answer = QMessageBox.question(
+            self.window, "Restore unsaved changes?",
+            f"{project.name} has autosaved changes newer than the saved project. Restore them?",
+            QMessageBox.StandardButton.Yes | QMessageBox.StandardButton.No)
+        if answer != QMessageBox.StandardButton.Yes:
+            recovery.remove_recovery(project.folder)
+            return
+        try:
+            restored = recovery.load_recovery(project.folder)
+        except InputError as exc:
+            self.window.show_error("Cannot restore the autosaved changes", str(exc))
+            return
+        push_edit(self.window.undo_stack, self.document, restored, "all", "Restore autosaved changes")
+
+    def _on_saved(self, project) -> None:
+        if self._folder is not None and self._folder != project.folder:
+            recovery.remove_recovery(self._folder)  # saved as another project
+        if project.folder is not None:
+            recovery.remove_recovery(project.folder)
+            self.remember(project.folder)
+        self._folder = project.folder
+
+    def close(self) -> None:
+        self.timer.stop()
+        if self._folder is not None:
+            recovery.remove_recovery(self._folder)
+        self.document.project_replaced.disconnect(self._on_replaced)
+        self.document.saved.disconnect(self._on_saved)
+
+
+def install_file_actions(window) -> FileFeatures:
+    window.file_features = FileFeatures(window)
+    return window.file_features

@@ -1,0 +1,88 @@
+"""``omnisfm export PROJECT_DIR [--ply OUT.ply] [--obj OUT.obj] [--colmap OUT_DIR]``.
+
+PLY: the 3D points coloured from the images and the camera centres; OBJ: points as ``v``, 3D line
+segments as ``l``; COLMAP: ``cameras.txt``, ``images.txt``, ``points3D.txt`` (the OPENCV_FISHEYE
+approximation, valid below 90 deg). Also ``--calibration OUT.json`` (camera + theta_of_r) and
+``--opencv OUT.json`` (cv2.fisheye K, D). Formats: :mod:`core.io.export`. Exit 2 with one ``error:``
+line when the project is unreadable, has no reconstruction, or an output would overwrite one of
+the project's own files.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("export", help="export a reconstructed project (PLY, OBJ, COLMAP)",
+                              description="Export the reconstruction of PROJECT_DIR.")
+    p.add_argument("project_dir", type=Path, metavar="PROJECT_DIR", help="a project folder")
+    p.add_argument("--ply", type=Path, metavar="OUT.ply",
+                   help="3D points (coloured from the images) and camera centres, binary PLY")
+    p.add_argument("--obj", type=Path, metavar="OUT.obj", help="points as v, 3D line segments as l")
+    p.add_argument("--colmap", type=Path, metavar="OUT_DIR",
+                   help="COLMAP text model (cameras.txt, images.txt, points3D.txt) in OUT_DIR")
+    p.add_argument("--calibration", type=Path, metavar="OUT.json",
+                   help="the camera and its theta(r) table as JSON")
+    p.add_argument("--opencv", type=Path, metavar="OUT.json",
+                   help="OpenCV fish-eye approximation (K, D, image size, rms) as JSON")
+    p.set_defaults(func=run)
+
+
+def _project_files(project) -> list[Path]:
+    """Every file the project folder owns: project.json, the side files, the images."""
+    from core.io.project import ARRAYS_FILES, PROJECT_FILE
+
+    folder = Path(project.folder)
+    return ([folder / PROJECT_FILE] + [folder / name for name in ARRAYS_FILES]
+            + [project.image_path(i) for i in range(len(project.images))])
+
+
+def run(args: argparse.Namespace) -> int:
+    from app.cli_io import check_not_input
+    from core.errors import InputError
+    from core.io import export
+    from core.io.project import load_project
+
+    outputs = {"ply": args.ply, "obj": args.obj, "colmap": args.colmap,
+               "calibration": args.calibration, "opencv": args.opencv}
+    if all(v is None for v in outputs.values()):
+        raise InputError("export: nothing to do: give at least one of --ply, --obj, --colmap, "
+                         "--calibration, --opencv")
+    project = load_project(args.project_dir)
+    own = _project_files(project)
+    for key, out in outputs.items():
+        if out is None:
+            continue
+        targets = [out / name for name in export.COLMAP_FILES] if key == "colmap" else [out]
+        for target in targets:
+            check_not_input(target, own)
+    needs_reconstruction = any(outputs[k] is not None for k in ("ply", "obj", "colmap"))
+    if needs_reconstruction:
+        export.require_reconstruction(project)
+    if args.colmap is not None or args.calibration is not None or args.opencv is not None:
+        export.require_calibration(project)
+
+    colors = None
+    summaries = []
+    if args.ply is not None or args.colmap is not None:
+        colors, _ = export.track_colors(project)
+    if args.ply is not None:
+        summaries.append(("PLY", export.write_ply(project, args.ply, colors)))
+    if args.obj is not None:
+        summaries.append(("OBJ", export.write_obj(project, args.obj)))
+    if args.colmap is not None:
+        summaries.append(("COLMAP", export.write_colmap(project, args.colmap, colors)))
+    if args.calibration is not None:
+        summaries.append(("calibration", export.write_calibration_json(project, args.calibration)))
+    if args.opencv is not None:
+        summaries.append(("OpenCV fish-eye", export.write_opencv_fisheye_json(project,
+                                                                                  args.opencv)))
+    for kind, s in summaries:
+        counts = ", ".join(f"{n} {what}" for n, what in ((s.points, "points"),
+                                                         (s.cameras, "cameras"),
+                                                         (s.lines, "line segments")) if n)
+        where = s.paths[0].parent if kind == "COLMAP" else s.paths[0]
+        print(f"{kind}: {where}" + (f" ({counts})" if counts else ""))
+    return 0

@@ -1,0 +1,270 @@
+"""The project edits of the desktop app, as plain functions ``Project -> Project`` (no Qt).
+
+Each function returns a new immutable :class:`Project`; the undo commands of
+:mod:`app.commands_undo` keep the old and the new one. The per-observation inlier mask
+(``point_inlier``, aligned with the rows of ``points.obs``) stays aligned: deleting a track deletes
+its rows of the mask, moving keeps them, a hand-clicked observation is marked inlier (the user
+vouches for it), and automatic matching drops the mask (the new tentative matches have no
+estimation yet).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from core.io.project import Project
+from core.io.tracks import LineTracks, TrackError, Tracks
+from core.viewfield.precalibration import ViewField
+
+
+# ---- view field and nominal field of view ---------------------------------------------------------
+def with_view_field(project: Project, image: int, view_field: ViewField | None) -> Project:
+    """The project with image ``image``'s view field replaced."""
+    images = list(project.images)
+    images[image] = replace(images[image], view_field=view_field)
+    return replace(project, images=tuple(images))
+
+
+def with_fov(project: Project, fov_deg: float | None) -> Project:
+    """The project with the nominal field of view (degrees, in (0, 360]) replaced."""
+    if fov_deg is not None and not 0.0 < float(fov_deg) <= 360.0:
+        raise TrackError(f"the nominal field of view must be in (0, 360] degrees, got {fov_deg}")
+    return replace(project, fov_deg=None if fov_deg is None else float(fov_deg))
+
+
+# ---- point tracks ------------------------------------------------------------------------------------
+def _with_points(project: Project, obs: np.ndarray, inlier: np.ndarray | None) -> Project:
+    return replace(project, points=Tracks(obs), point_inlier=inlier)
+
+
+def _check_image(project: Project, image: int) -> int:
+    if not 0 <= int(image) < len(project.images):
+        raise TrackError(f"image index {image} is not in [0, {len(project.images)})")
+    return int(image)
+
+
+def add_point_track(project: Project, observations: dict[int, tuple[float, float]]) -> tuple[Project, int]:
+    """A new track observed at ``{image: (x, y)}`` (two or more images); returns (project, id)."""
+    if len(observations) < 2:
+        raise TrackError("a new track needs observations in at least two images")
+    tid = project.points.next_track_id()
+    points = project.points
+    for image, xy in observations.items():
+        points = points.add(tid, _check_image(project, image), xy)
+    return _appended(project, points, len(observations)), tid
+
+
+def add_point_observation(project: Project, track_id: int, image: int, xy) -> Project:
+    """Extend track ``track_id`` with an observation in ``image``."""
+    if track_id not in set(project.points.track_ids.tolist()):
+        raise TrackError(f"there is no point track {track_id}")
+    points = project.points.add(track_id, _check_image(project, image), xy)
+    return _appended(project, points, 1)
+
+
+def _appended(project: Project, points: Tracks, n_new: int) -> Project:
+    inlier = project.point_inlier
+    if inlier is not None:
+        inlier = np.concatenate([inlier, np.ones(n_new, bool)])  # hand-clicked: vouched for
+    return replace(project, points=points, point_inlier=inlier)
+
+
+def move_point(project: Project, track_id: int, image: int, xy) -> Project:
+    """Move the observation of ``track_id`` in ``image`` to ``xy`` (the mask is unchanged)."""
+    return replace(project, points=project.points.move(track_id, image, xy))
+
+
+def delete_point_tracks(project: Project, track_ids) -> Project:
+    """Remove every observation of the given tracks."""
+    ids = np.asarray(list(track_ids), np.int64)
+    missing = np.setdiff1d(ids, project.points.track_ids)
+    if len(missing):
+        raise TrackError(f"there is no point track {int(missing[0])}")
+    keep = ~np.isin(project.points.track_column, ids)
+    inlier = None if project.point_inlier is None else project.point_inlier[keep]
+    return _with_points(project, project.points.obs[keep], inlier)
+
+
+def add_matches(project: Project, i: int, j: int, matches: np.ndarray) -> tuple[Project, np.ndarray]:
+    """New two-view tracks from tentative matches (N, 4) ``[xi, yi, xj, yj]``; returns (project, ids).
+
+    The inlier mask is dropped: these matches have not been through an estimation yet.
+    """
+    i, j = _check_image(project, i), _check_image(project, j)
+    if i == j:
+        raise TrackError("matches need two different images")
+    m = np.asarray(matches, np.float64).reshape(-1, 4)
+    if not np.all(np.isfinite(m)):
+        raise TrackError("matches must be finite numbers")
+    ids = project.points.next_track_id() + np.arange(len(m))
+    rows_i = np.column_stack([ids, np.full(len(m), i), m[:, :2]])
+    rows_j = np.column_stack([ids, np.full(len(m), j), m[:, 2:]])
+    obs = np.vstack([project.points.obs, rows_i, rows_j])
+    return _with_points(project, obs, None), ids
+
+
+# ---- line tracks -----------------------------------------------------------------------------------
+def add_line_track(project: Project, segments: dict[int, tuple[float, float, float, float]]
+                   ) -> tuple[Project, int]:
+    """A new line track with segments ``{image: (x0, y0, x1, y1)}`` (two or more images)."""
+    if len(segments) < 2:
+        raise TrackError("a new line track needs segments in at least two images")
+    tid = project.lines.next_track_id()
+    lines = project.lines
+    for image, seg in segments.items():
+        seg = np.asarray(seg, float).reshape(4)
+        if np.hypot(seg[2] - seg[0], seg[3] - seg[1]) < 1e-6:
+            raise TrackError("a line segment needs two different endpoints")
+        lines = lines.add(tid, _check_image(project, image), seg)
+    return replace(project, lines=lines), tid
+
+
+def move_line(project: Project, track_id: int, image: int, segment) -> Project:
+    return replace(project, lines=project.lines.move(track_id, image, segment))
+
+
+def delete_line_tracks(project: Project, track_ids) -> Project:
+    ids = np.asarray(list(track_ids), np.int64)
+    missing = np.setdiff1d(ids, project.lines.track_ids)
+    if len(missing):
+        raise TrackError(f"there is no line track {int(missing[0])}")
+    keep = ~np.isin(project.lines.track_column, ids)
+    return replace(project, lines=LineTracks(project.lines.obs[keep]))
+
+
+# ---- what the pair view and the table show --------------------------------------------------------
+@dataclass(frozen=True)
+class PairRows:
+    """The point tracks of an image pair (i, j): ids (N,), xy_i (N, 2), xy_j (N, 2) with NaN where
+    a track is not seen in that image (tracks seen in either image are listed), inlier (N,) bool
+    or None without a mask, residual (N,) px (NaN where unknown)."""
+
+    ids: np.ndarray
+    xy_i: np.ndarray
+    xy_j: np.ndarray
+    inlier: np.ndarray | None
+    residual: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+
+def _image_rows(project: Project, image: int, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Row index into points.obs (N,) of each id's observation in ``image`` (-1 where none), found mask."""
+    pts = project.points
+    rows = np.flatnonzero(pts.image_column == image)
+    out = np.full(len(ids), -1, np.int64)
+    if not len(rows) or not len(ids):
+        return out, out >= 0
+    tid = pts.track_column[rows]
+    order = np.argsort(tid)
+    sorted_tid = tid[order]
+    pos = np.minimum(np.searchsorted(sorted_tid, ids), len(sorted_tid) - 1)
+    found = sorted_tid[pos] == ids
+    out[found] = rows[order[pos[found]]]
+    return out, found
+
+
+def reprojection_errors(project: Project, image: int, track_ids: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """Pixel distance (N,) between observations xy (N, 2) of tracks in ``image`` and the reprojected
+    reconstructed points (NaN without calibration, a valid pose or a 3D point, or if invisible)."""
+    out = np.full(len(track_ids), np.nan)
+    rec, cam = project.reconstruction, project.calibration
+    if rec is None or cam is None or not len(track_ids) or image >= len(rec.pose_valid) \
+            or not rec.pose_valid[image] or not len(rec.point_track_ids):
+        return out
+    order = np.argsort(rec.point_track_ids)
+    sorted_ids = rec.point_track_ids[order]
+    pos = np.minimum(np.searchsorted(sorted_ids, track_ids), len(sorted_ids) - 1)
+    has = (sorted_ids[pos] == track_ids) & np.all(np.isfinite(xy), axis=1)
+    if not has.any():
+        return out
+    X = rec.points3d[order[pos[has]]]
+    R, t = rec.poses[image, :, :3], rec.poses[image, :, 3]
+    X_cam = X @ R.T + t
+    pixels, visible = cam.rays_to_pixels(X_cam)
+    err = np.linalg.norm(pixels - xy[has], axis=1)
+    out[np.flatnonzero(has)] = np.where(visible, err, np.nan)
+    return out
+
+
+def pair_rows(project: Project, i: int, j: int) -> PairRows:
+    """The tracks of images i and j (seen in at least one of them), sorted by id."""
+    pts = project.points
+    in_pair = np.isin(pts.image_column, [i, j])
+    ids = np.unique(pts.track_column[in_pair])
+    xy = []
+    inl = []
+    for image in (i, j):
+        rows, found = _image_rows(project, image, ids)
+        c = np.full((len(ids), 2), np.nan)
+        c[found] = pts.obs[rows[found], 2:]
+        xy.append(c)
+        if project.point_inlier is not None:
+            ok = np.ones(len(ids), bool)
+            ok[found] = project.point_inlier[rows[found]]
+            inl.append(ok)
+    inlier = None if project.point_inlier is None else inl[0] & inl[1]
+    err_i = reprojection_errors(project, i, ids, xy[0])
+    err_j = reprojection_errors(project, j, ids, xy[1])
+    with np.errstate(invalid="ignore"):
+        stacked = np.stack([err_i, err_j], axis=1)
+        n = np.sum(np.isfinite(stacked), axis=1)
+        rms = np.sqrt(np.nansum(stacked**2, axis=1) / np.maximum(n, 1))
+    residual = np.where(n > 0, rms, np.nan)
+    return PairRows(ids, xy[0], xy[1], inlier, residual)
+
+
+def pair_lines(project: Project, i: int, j: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Line tracks of images i, j: ids (K,), segments in i (K, 4) and in j (NaN where absent)."""
+    lines = project.lines
+    ids = np.unique(lines.track_column[np.isin(lines.image_column, [i, j])])
+    segs = []
+    for image in (i, j):
+        s = np.full((len(ids), 4), np.nan)
+        tid, c = lines.in_image(image)
+        s[np.searchsorted(ids, tid)] = c  # every id seen in image is in ids
+        segs.append(s)
+    return ids, segs[0], segs[1]
+
+
+# ---- background jobs (plain functions for the JobRunner: no Qt, no document) -----------------------
+def _read_image(path):
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise TrackError(f"{path}: not a readable image")
+    return img
+
+
+def _whole_image_field(img: np.ndarray) -> ViewField:
+    h, w = img.shape[:2]
+    return ViewField.circle((w - 1) / 2.0, (h - 1) / 2.0, 0.5 * float(np.hypot(w, h)))
+
+
+def automatch(path_i, path_j, view_field_i: ViewField | None, view_field_j: ViewField | None, *,
+              reporter) -> np.ndarray:
+    """Tentative matches (N, 4) [xi, yi, xj, yj] between two image files (SIFT inside the view
+    fields; the whole image where a view field is not known yet), best score first."""
+    from core.features.points import match_images
+
+    reporter.update(0.05, "auto-match: reading images")
+    img_i, img_j = _read_image(path_i), _read_image(path_j)
+    reporter.check_cancelled()
+    reporter.update(0.2, "auto-match: detecting and matching SIFT points")
+    matches = match_images(img_i, img_j, view_field_i or _whole_image_field(img_i),
+                           view_field_j or _whole_image_field(img_j))
+    reporter.check_cancelled()
+    reporter.update(1.0, f"auto-match: {len(matches.xy)} matches")
+    return matches.xy
+
+
+def detect_in_file(path, *, reporter):
+    """:func:`core.viewfield.detect_view_field` on an image file; returns its DetectionResult."""
+    from core.viewfield import detect_view_field
+
+    reporter.update(0.02, "view field: reading the image")
+    return detect_view_field(_read_image(path), reporter=reporter)

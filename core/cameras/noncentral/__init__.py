@@ -1,0 +1,26 @@
+"""Noncentral catadioptric cameras (Mičušík–Pajdla §5): mirrors, the lens + mirror model of eq. (24)
+and the iterative projection of §5.2."""
+
+from core.cameras.noncentral.mirrors import (
+    HyperbolicMirror,
+    Mirror,
+    MirrorError,
+    ParabolicMirror,
+    SphericalMirror,
+    make_mirror,
+)
+from core.cameras.noncentral.model import (
+    MIRROR_FROM_CENTRAL,
+    NoncentralCatadioptric,
+    NoncentralModelError,
+    Rays,
+    central_approximation,
+)
+from core.cameras.noncentral.projection import Projection, ProjectionOptions, project
+from core.cameras.noncentral.caustic import viewpoint_spread
+
+__all__ = [
+    "HyperbolicMirror", "MIRROR_FROM_CENTRAL", "Mirror", "MirrorError", "NoncentralCatadioptric",
+    "NoncentralModelError", "ParabolicMirror", "Projection", "ProjectionOptions", "Rays", "SphericalMirror",
+    "central_approximation", "make_mirror", "project", "viewpoint_spread",
+]

@@ -1,0 +1,463 @@
+"""Export a reconstructed project: PLY, OBJ, COLMAP text model, calibration and OpenCV fish-eye JSON.
+
+Every file is written atomically (:mod:`core.io.atomic`): it is complete or absent. Conventions:
+
+* PLY is **binary little endian** (compact, read by MeshLab, CloudCompare, Open3D, plyfile): one
+  ``vertex`` element with ``double x, y, z``, ``uchar red, green, blue``, ``uchar is_camera``,
+  ``int track_id`` (-1 for a camera) and ``int image_index`` (-1 for a point). The 3D points come
+  first, then one vertex per valid camera centre C = -R^T t in :data:`CAMERA_RGB`; a header comment
+  says so too.
+* Point colours are sampled from the images (bilinear, the contract's pixel convention) at every
+  inlier observation of the point's track and averaged (:func:`track_colors`); a point without a
+  readable observation keeps its stored colour.
+* OBJ: the points as ``v``, then two ``v`` per 3D line segment and one ``l`` (1-based) per segment.
+* COLMAP text model (``cameras.txt``, ``images.txt``, ``points3D.txt``): COLMAP has no model for a
+  field of view >= 180 deg, so the camera is the ``OPENCV_FISHEYE`` (Kannala–Brandt) least-squares
+  approximation of :func:`core.cameras.opencv_fisheye.to_opencv_fisheye`, valid below 90 deg off
+  axis only (COLMAP projects x/z, y/z); its fit error and the dropped skew are stated in a comment.
+  COLMAP puts the centre of the top-left pixel at (0.5, 0.5), ours at (0, 0): principal point and 2D
+  points are shifted by +0.5. Image poses are world-to-camera, ``QW QX QY QZ TX TY TZ`` (Hamilton,
+  w >= 0) of the OpenCV camera frame (our frame turned about the optical axis by
+  ``cam_from_opencv(K)``, the identity for a circular or axis-aligned view field).
+  IMAGE_ID = image index + 1, CAMERA_ID = 1 + index of the distinct image size,
+  POINT3D_ID = 1 + index of the point in the reconstruction, ERROR = mean reprojection error (px)
+  of the point through the project's own camera model (-1 if it projects into none of its images).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from core.cameras.base import Camera
+from core.errors import InputError
+from core.geometry.rotations import quaternion_from_matrix
+from core.io.atomic import atomic_write, atomic_write_json
+from core.io.project import PROJECT_FILE, Project, Reconstruction
+
+#: the colour of the camera-centre vertices in the PLY file (magenta: never a sampled point colour
+#: by intent, distinct from the usual greys and browns of a scene)
+CAMERA_RGB = (255, 0, 255)
+#: COLMAP's pixel origin minus ours: the centre of the top-left pixel is (0.5, 0.5) there
+COLMAP_PIXEL_OFFSET = 0.5
+COLMAP_FILES = ("cameras.txt", "images.txt", "points3D.txt")
+_INT32_MAX = 2**31 - 1
+
+
+class ExportError(InputError):
+    """A project that cannot be exported (nothing reconstructed, no calibration, unwritable file)."""
+
+
+@dataclass(frozen=True)
+class ExportSummary:
+    """What one export wrote: the files, and the counts of points, cameras and line segments."""
+
+    paths: tuple[Path, ...]
+    points: int = 0
+    cameras: int = 0
+    lines: int = 0
+    note: str = ""
+
+
+# ---- requirements ----------------------------------------------------------------------------
+def _where(project: Project) -> str:
+    return str(Path(project.folder) / PROJECT_FILE) if project.folder is not None else project.name
+
+
+def require_reconstruction(project: Project) -> Reconstruction:
+    """The project's reconstruction, or :class:`ExportError` naming what is missing."""
+    rec = project.reconstruction
+    if rec is None:
+        raise ExportError(f"{_where(project)}: the project has no reconstruction (no camera poses "
+                          "or 3D points): run 'omnisfm reconstruct' first")
+    if not np.any(rec.pose_valid) and len(rec.points3d) == 0 and len(rec.lines3d) == 0:
+        raise ExportError(f"{_where(project)}: the reconstruction is empty (no valid pose, no 3D "
+                          "point, no 3D line)")
+    return rec
+
+
+def require_calibration(project: Project) -> Camera:
+    """The project's camera, or :class:`ExportError` naming what is missing."""
+    if project.calibration is None:
+        raise ExportError(f"{_where(project)}: calibration: the project has no calibrated camera: "
+                          "run 'omnisfm autocalibrate' or 'omnisfm reconstruct' first")
+    return project.calibration
+
+
+def _write(path: Path, write, binary: bool = False) -> None:
+    path = Path(path)
+    if path.is_dir():
+        raise ExportError(f"output {path}: is a folder, not a file")
+    if not path.parent.is_dir():
+        raise ExportError(f"output {path}: folder {path.parent} does not exist")
+    try:
+        atomic_write(path, write, binary=binary)
+    except OSError as exc:
+        raise ExportError(f"output {path}: cannot be written: {exc}") from None
+
+
+def _comment_text(text: str) -> str:
+    """One line of text safe inside a PLY / OBJ / COLMAP comment."""
+    return " ".join(str(text).split())
+
+
+# ---- colours from the images --------------------------------------------------------------------
+def _point_index_of_tracks(rec: Reconstruction, track_ids: np.ndarray) -> np.ndarray:
+    """Index into ``rec.points3d`` of each track id (M,), -1 where the track has no 3D point."""
+    ids = np.asarray(rec.point_track_ids, np.int64)
+    if len(ids) == 0:
+        return np.full(len(track_ids), -1, np.int64)
+    order = np.argsort(ids, kind="stable")
+    pos = np.clip(np.searchsorted(ids[order], track_ids), 0, len(ids) - 1)
+    found = ids[order][pos] == track_ids
+    return np.where(found, order[pos], -1)
+
+
+def _linked_observations(project: Project, rec: Reconstruction) -> tuple[np.ndarray, np.ndarray]:
+    """(observation row indices (K,), point indices (K,)) of the inlier observations of 3D points."""
+    point_index = _point_index_of_tracks(rec, project.points.track_column)
+    keep = point_index >= 0
+    if project.point_inlier is not None:
+        keep &= np.asarray(project.point_inlier, bool)
+    rows = np.flatnonzero(keep)
+    return rows, point_index[rows]
+
+
+def sample_colors(image_bgr: np.ndarray, pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Bilinear RGB (N, 3) float at pixels (N, 2) ((0, 0) = centre of the top-left pixel) of an
+    OpenCV BGR image, and the mask (N,) of pixels inside the image."""
+    import cv2
+
+    pixels = np.asarray(pixels, np.float32).reshape(-1, 2)
+    h, w = image_bgr.shape[:2]
+    inside = ((pixels[:, 0] >= 0) & (pixels[:, 0] <= w - 1)
+              & (pixels[:, 1] >= 0) & (pixels[:, 1] <= h - 1))
+    if len(pixels) == 0:
+        return np.zeros((0, 3)), inside
+    map_x = np.ascontiguousarray(pixels[:, 0].reshape(-1, 1))
+    map_y = np.ascontiguousarray(pixels[:, 1].reshape(-1, 1))
+    bgr = cv2.remap(image_bgr.astype(np.float32), map_x, map_y, cv2.INTER_LINEAR,
+                    borderMode=cv2.BORDER_REPLICATE).reshape(-1, 3)
+    return bgr[:, ::-1].astype(np.float64), inside
+
+
+def track_colors(project: Project) -> tuple[np.ndarray, int]:
+    """Colours (P, 3) uint8 of the reconstructed points and how many came from the images.
+
+    Each point gets the mean of the image colours at the inlier observations of its track (images
+    read with OpenCV); points with no readable observation keep ``reconstruction.point_colors``.
+    """
+    import cv2
+
+    rec = require_reconstruction(project)
+    n_points = len(rec.points3d)
+    colors = np.asarray(rec.point_colors, np.uint8).copy()
+    if n_points == 0 or project.folder is None or len(project.points) == 0:
+        return colors, 0
+    rows, pidx = _linked_observations(project, rec)
+    images = project.points.image_column[rows]
+    xy = project.points.obs[rows, 2:4]
+    total = np.zeros((n_points, 3))
+    count = np.zeros(n_points)
+    for i in np.unique(images):
+        img = cv2.imread(str(project.image_path(int(i))), cv2.IMREAD_COLOR)
+        if img is None:
+            continue
+        sel = images == i
+        rgb, inside = sample_colors(img, xy[sel])
+        np.add.at(total, pidx[sel][inside], rgb[inside])
+        np.add.at(count, pidx[sel][inside], 1.0)
+    sampled = count > 0
+    colors[sampled] = np.clip(np.rint(total[sampled] / count[sampled, None]), 0, 255)
+    return colors, int(sampled.sum())
+
+
+# ---- PLY ------------------------------------------------------------------------------------------
+PLY_VERTEX_DTYPE = np.dtype([("x", "<f8"), ("y", "<f8"), ("z", "<f8"), ("red", "u1"),
+                             ("green", "u1"), ("blue", "u1"), ("is_camera", "u1"),
+                             ("track_id", "<i4"), ("image_index", "<i4")])
+_PLY_TYPES = {"<f8": "double", "|u1": "uchar", "<i4": "int"}
+
+
+def _int32(values: np.ndarray, what: str) -> np.ndarray:
+    values = np.asarray(values, np.int64)
+    if len(values) and (values.max() > _INT32_MAX or values.min() < -1):
+        raise ExportError(f"{what} do not fit a PLY int (range -1 .. {_INT32_MAX})")
+    return values.astype(np.int32)
+
+
+def write_ply(project: Project, path: str | Path, colors: np.ndarray | None = None) -> ExportSummary:
+    """Write the 3D points (coloured, see :func:`track_colors`) and the valid camera centres."""
+    rec = require_reconstruction(project)
+    path = Path(path)
+    n_from_images = 0
+    if colors is None:
+        colors, n_from_images = track_colors(project)
+    colors = np.asarray(colors, np.uint8).reshape(-1, 3)
+    cam_index = np.flatnonzero(rec.pose_valid)
+    centres = rec.camera_centres()[cam_index]
+    n_p, n_c = len(rec.points3d), len(cam_index)
+    vertices = np.zeros(n_p + n_c, PLY_VERTEX_DTYPE)
+    xyz = np.vstack([np.asarray(rec.points3d, float).reshape(-1, 3), centres])
+    for k, name in enumerate("xyz"):
+        vertices[name] = xyz[:, k]
+    rgb = np.vstack([colors, np.tile(np.array(CAMERA_RGB, np.uint8), (n_c, 1))])
+    for k, name in enumerate(("red", "green", "blue")):
+        vertices[name] = rgb[:, k]
+    vertices["is_camera"][n_p:] = 1
+    vertices["track_id"] = np.concatenate([_int32(rec.point_track_ids, "track ids"),
+                                           np.full(n_c, -1, np.int32)])
+    vertices["image_index"] = np.concatenate([np.full(n_p, -1, np.int32), cam_index])
+    header = ["ply", "format binary_little_endian 1.0",
+              f"comment OmniSfM export of project {_comment_text(project.name)}",
+              f"comment vertices 0..{n_p - 1} are the {n_p} 3D points (colour sampled from the "
+              f"images: {n_from_images} of them), track_id = their track",
+              f"comment vertices {n_p}..{n_p + n_c - 1} are the {n_c} camera centres: is_camera = 1, "
+              f"colour {CAMERA_RGB[0]} {CAMERA_RGB[1]} {CAMERA_RGB[2]}, image_index = their image",
+              f"element vertex {n_p + n_c}"]
+    header += [f"property {_PLY_TYPES[vertices.dtype[name].str]} {name}"
+               for name in vertices.dtype.names]
+    header += ["end_header", ""]
+    data = "\n".join(header).encode("ascii") + vertices.tobytes()
+    _write(path, lambda f: f.write(data), binary=True)
+    return ExportSummary((path,), n_p, n_c, 0, f"{n_from_images} point colours from the images")
+
+
+# ---- OBJ ------------------------------------------------------------------------------------------
+def _rows_text(fmt: str, values: np.ndarray) -> str:
+    """Format each row of ``values`` with ``fmt`` (one C-level formatting call), one per line."""
+    values = np.asarray(values)
+    if len(values) == 0:
+        return ""
+    width = values.shape[1]
+    flat = values.reshape(-1).tolist()
+    return ((fmt + "\n") * (len(flat) // width)) % tuple(flat)
+
+
+def write_obj(project: Project, path: str | Path) -> ExportSummary:
+    """Write the points as ``v`` and each 3D line segment as two ``v`` and one ``l``."""
+    rec = require_reconstruction(project)
+    path = Path(path)
+    points = np.asarray(rec.points3d, float).reshape(-1, 3)
+    segments = np.asarray(rec.lines3d, float).reshape(-1, 6)
+    n_p, n_l = len(points), len(segments)
+    first = n_p + 1 + 2 * np.arange(n_l)
+    text = (f"# OmniSfM export of project {_comment_text(project.name)}\n"
+            f"# {n_p} points (vertices 1..{n_p}), {n_l} line segments (two vertices each, then l)\n"
+            "o points\n" + _rows_text("v %.17g %.17g %.17g", points)
+            + ("o lines\n" + _rows_text("v %.17g %.17g %.17g", segments.reshape(-1, 3))
+               + _rows_text("l %d %d", np.column_stack([first, first + 1])) if n_l else ""))
+    _write(path, lambda f: f.write(text))
+    return ExportSummary((path,), n_p, 0, n_l)
+
+
+# ---- COLMAP text model ------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ColmapCamera:
+    """The OPENCV_FISHEYE approximation: params (fx, fy, cx, cy, k1..k4) in COLMAP pixels, the
+    rotation ``cam_from_opencv`` (3, 3), the dropped skew (px), the fit error (deg)."""
+
+    params: np.ndarray
+    cam_from_opencv: np.ndarray
+    skew: float
+    rms_deg: float
+    theta_max_deg: float
+
+
+def colmap_camera(camera: Camera) -> ColmapCamera:
+    """COLMAP's OPENCV_FISHEYE parameters for ``camera`` (see the module docstring)."""
+    from core.cameras.opencv_fisheye import cam_from_opencv, to_opencv_fisheye
+
+    K, D, rms_deg = to_opencv_fisheye(camera)
+    params = np.array([K[0, 0], K[1, 1], K[0, 2] + COLMAP_PIXEL_OFFSET,
+                       K[1, 2] + COLMAP_PIXEL_OFFSET, *D], float)
+    return ColmapCamera(params, cam_from_opencv(K), float(K[0, 1]), float(rms_deg),
+                        camera.fov_deg() / 2.0)
+
+
+def _reprojection_errors(camera: Camera, rec: Reconstruction, images: np.ndarray,
+                         pidx: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """Mean reprojection error (px) per point (P,) over its observations, -1 where none is visible."""
+    R, t = rec.poses[images, :, :3], rec.poses[images, :, 3]
+    X_cam = np.einsum("nij,nj->ni", R, rec.points3d[pidx]) + t
+    pixels, visible = camera.rays_to_pixels(X_cam) if len(X_cam) else (np.zeros((0, 2)),
+                                                                       np.zeros(0, bool))
+    err = np.linalg.norm(pixels - xy, axis=1)
+    n_p = len(rec.points3d)
+    total = np.bincount(pidx[visible], err[visible], minlength=n_p)
+    count = np.bincount(pidx[visible], minlength=n_p)
+    return np.where(count > 0, total / np.maximum(count, 1), -1.0)
+
+
+def colmap_texts(project: Project, colors: np.ndarray | None = None) -> dict[str, str]:
+    """The three files of the COLMAP text model, name -> content."""
+    rec = require_reconstruction(project)
+    camera = require_calibration(project)
+    cam = colmap_camera(camera)
+    if colors is None:
+        colors, _ = track_colors(project)
+    colors = np.asarray(colors, np.uint8).reshape(-1, 3)
+    valid = np.flatnonzero(rec.pose_valid)
+    sizes = sorted({tuple(int(v) for v in project.images[i].size) for i in valid})
+    camera_id = {size: k + 1 for k, size in enumerate(sizes)}
+
+    # cameras.txt
+    cam_lines = [
+        "# Camera list with one line of data per camera:",
+        "#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]",
+        f"# Number of cameras: {len(sizes)}",
+        f"# OmniSfM: the project camera ({camera.model.name}, field of view "
+        f"{2 * cam.theta_max_deg:.1f} deg) has no COLMAP model; OPENCV_FISHEYE is its least-squares "
+        f"Kannala-Brandt fit, rms {cam.rms_deg:.4g} deg over the view field, VALID ONLY BELOW 90 DEG "
+        "off axis (COLMAP projects x/z, y/z)",
+        f"# OmniSfM: skew {cam.skew:.6g} px dropped (OPENCV_FISHEYE has none); pixel centres at "
+        "+0.5 (COLMAP convention)"]
+    p = cam.params
+    for size in sizes:
+        cam_lines.append(f"{camera_id[size]} OPENCV_FISHEYE {size[0]} {size[1]} "
+                         + " ".join(f"{v:.17g}" for v in p))
+
+    # links between observations and points
+    obs = project.points.obs
+    rows, pidx = _linked_observations(project, rec)
+    linked_point = np.full(len(obs), -1, np.int64)
+    linked_point[rows] = pidx
+    on_valid = np.isin(project.points.image_column, valid)
+    order = np.lexsort((project.points.track_column, project.points.image_column))
+    order = order[on_valid[order]]  # observations of written images, by image then track id
+    img_of = project.points.image_column[order]
+    starts = np.searchsorted(img_of, valid)
+    ends = np.searchsorted(img_of, valid, side="right")
+    point2d_idx = np.arange(len(order)) - np.repeat(starts, ends - starts)
+
+    # images.txt
+    R_cv = np.einsum("ji,njk->nik", cam.cam_from_opencv, rec.poses[valid, :, :3])
+    t_cv = rec.poses[valid, :, 3] @ cam.cam_from_opencv  # cam_from_opencv^T t
+    quats = quaternion_from_matrix(R_cv)
+    img_lines = [
+        "# Image list with two lines of data per image:",
+        "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME",
+        "#   POINTS2D[] as (X, Y, POINT3D_ID)",
+        f"# Number of images: {len(valid)}, mean observations per image: "
+        f"{len(order) / max(len(valid), 1):.6g}",
+        "# OmniSfM: world-to-camera poses (X_cam = R X_world + t) of the OPENCV_FISHEYE frame; "
+        "IMAGE_ID = image index + 1, POINT3D_ID = point index + 1"]
+    for k, i in enumerate(valid):
+        size = tuple(int(v) for v in project.images[i].size)
+        name = project.images[i].path
+        q, t = quats[k], t_cv[k]
+        img_lines.append(f"{i + 1} " + " ".join(f"{v:.17g}" for v in (*q, *t))
+                         + f" {camera_id[size]} {name}")
+        sel = order[starts[k]:ends[k]]
+        table = np.column_stack([obs[sel, 2] + COLMAP_PIXEL_OFFSET, obs[sel, 3] + COLMAP_PIXEL_OFFSET,
+                                 np.where(linked_point[sel] >= 0, linked_point[sel] + 1, -1)])
+        img_lines.append(_rows_text("%.17g %.17g %d", table).replace("\n", " ").rstrip())
+
+    # points3D.txt
+    linked = linked_point[order] >= 0
+    link_obs = order[linked]
+    link_point = linked_point[link_obs]
+    link_image = project.points.image_column[link_obs]
+    link_idx = point2d_idx[linked]
+    errors = _reprojection_errors(camera, rec, link_image, link_point, obs[link_obs, 2:4])
+    by_point = np.argsort(link_point, kind="stable")
+    n_p = len(rec.points3d)
+    bounds = np.searchsorted(link_point[by_point], np.arange(n_p + 1))
+    track_pairs = np.column_stack([link_image[by_point] + 1, link_idx[by_point]])
+    mean_track = len(link_obs) / max(n_p, 1)
+    pt_lines = [
+        "# 3D point list with one line of data per point:",
+        "#   POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)",
+        f"# Number of points: {n_p}, mean track length: {mean_track:.6g}",
+        "# OmniSfM: ERROR = mean reprojection error (px) through the project's own camera model"]
+    X = np.asarray(rec.points3d, float)
+    for j in range(n_p):
+        head = (f"{j + 1} {X[j, 0]:.17g} {X[j, 1]:.17g} {X[j, 2]:.17g} "
+                f"{colors[j, 0]} {colors[j, 1]} {colors[j, 2]} {errors[j]:.17g}")
+        pairs = track_pairs[bounds[j]:bounds[j + 1]]
+        pt_lines.append(head + (" " + _rows_text("%d %d", pairs).replace("\n", " ").rstrip()
+                                if len(pairs) else ""))
+    return {"cameras.txt": "\n".join(cam_lines) + "\n", "images.txt": "\n".join(img_lines) + "\n",
+            "points3D.txt": "\n".join(pt_lines) + "\n"}
+
+
+def write_colmap(project: Project, folder: str | Path,
+                 colors: np.ndarray | None = None) -> ExportSummary:
+    """Write ``cameras.txt``, ``images.txt``, ``points3D.txt`` into ``folder`` (created if needed,
+    its parent must exist); ``colors`` (P, 3) default to :func:`track_colors`."""
+    folder = Path(folder)
+    texts = colmap_texts(project, colors)  # all computed before anything is written
+    if folder.exists() and not folder.is_dir():
+        raise ExportError(f"output {folder}: is a file, not a folder")
+    if not folder.parent.is_dir():
+        raise ExportError(f"output {folder}: folder {folder.parent} does not exist")
+    try:
+        folder.mkdir(exist_ok=True)
+    except OSError as exc:
+        raise ExportError(f"output {folder}: cannot be created: {exc}") from None
+    paths = []
+    for name in COLMAP_FILES:
+        _write(folder / name, lambda f, text=texts[name]: f.write(text))
+        paths.append(folder / name)
+    rec = project.reconstruction
+    return ExportSummary(tuple(paths), len(rec.points3d), int(np.sum(rec.pose_valid)), 0)
+
+
+# ---- calibration JSON -------------------------------------------------------------------------------
+def calibration_json(project: Project) -> dict:
+    """``{"camera": camera dict, "theta_of_r": [[r, theta], ...] (64), "fov_deg": float,
+    "image_size": [W, H]}`` (the RESULT.json keys of the contract)."""
+    camera = require_calibration(project)
+    doc = {"camera": camera.to_dict(), "theta_of_r": camera.theta_of_r_table(64).tolist(),
+           "fov_deg": camera.fov_deg()}
+    if project.images:
+        doc["image_size"] = [int(v) for v in project.images[0].size]
+    return doc
+
+
+def opencv_fisheye_json(project: Project) -> dict:
+    """``{"model": "opencv_fisheye", "K": 3x3, "D": [k1..k4], "image_size": [W, H], "rms_deg",
+    "valid_below_deg": 90, "cam_from_opencv": 3x3, "fov_deg"}`` for ``cv2.fisheye`` (our pixel
+    convention: (0, 0) is the centre of the top-left pixel)."""
+    from core.cameras.opencv_fisheye import cam_from_opencv, to_opencv_fisheye
+
+    camera = require_calibration(project)
+    K, D, rms_deg = to_opencv_fisheye(camera)
+    if not (np.all(np.isfinite(K)) and np.all(np.isfinite(D)) and math.isfinite(rms_deg)):
+        raise ExportError(f"{_where(project)}: calibration: the OpenCV fish-eye fit failed")
+    doc = {"model": "opencv_fisheye", "K": K.tolist(), "D": D.tolist(), "rms_deg": float(rms_deg),
+           "valid_below_deg": 90.0, "cam_from_opencv": cam_from_opencv(K).tolist(),
+           "fov_deg": camera.fov_deg(),
+           "note": "cv2.fisheye maps only rays less than 90 deg off axis; rms_deg is the fit error "
+                   "of the Kannala-Brandt polynomial over the whole view field"}
+    if project.images:
+        doc["image_size"] = [int(v) for v in project.images[0].size]
+    return doc
+
+
+def _write_json(path: Path, doc: dict) -> ExportSummary:
+    path = Path(path)
+    if path.is_dir():
+        raise ExportError(f"output {path}: is a folder, not a file")
+    if not path.parent.is_dir():
+        raise ExportError(f"output {path}: folder {path.parent} does not exist")
+    try:
+        atomic_write_json(path, doc)
+    except OSError as exc:
+        raise ExportError(f"output {path}: cannot be written: {exc}") from None
+    except ValueError as exc:  # NaN refused
+        raise ExportError(f"output {path}: holds a non-finite number: {exc}") from None
+    return ExportSummary((path,))
+
+
+def write_calibration_json(project: Project, path: str | Path) -> ExportSummary:
+    """Write :func:`calibration_json` atomically."""
+    return _write_json(Path(path), calibration_json(project))
+
+
+def write_opencv_fisheye_json(project: Project, path: str | Path) -> ExportSummary:
+    """Write :func:`opencv_fisheye_json` atomically."""
+    return _write_json(Path(path), opencv_fisheye_json(project))

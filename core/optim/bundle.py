@@ -1,0 +1,612 @@
+"""Sparse bundle adjustment of points for any registry camera (central, also beyond 90 degrees).
+
+Minimises 0.5 Σ ρ(|r_o|²) over the observations o = (image i, point j, pixel p) of
+
+* ``residual="pixel"``: r_o = π(R_i X_j + t_i; q) - p, the reprojection error through
+  :meth:`Camera.project_with_jacobians` (Mičušík–Pajdla eq. 1 composed with the precalibration);
+* ``residual="angular"``: r_o = f · (b₁ᵀ d, b₂ᵀ d), d = X_c / |X_c| the direction to the point and (b₁, b₂) an
+  orthonormal basis of the tangent plane at the measured ray m = ``pixels_to_rays(p; q)``; |r_o| = f sin∠(m, d),
+  the angular error of eq. (11) to second order, valid for rays in any direction. f = r_max / θ(r_max) of the
+  image's camera (fixed at the start) turns radians into pixel equivalents, so the loss scale and the costs are
+  in pixels in both modes.
+
+Parameters: per image the pose cam_from_world (R, t), updated as R <- exp([ω]x) R, t <- t + δt (6 local
+parameters, :func:`core.geometry.rotations.so3_exp`); per point X (3); per camera its ``full_params`` (model
+parameters, then the view-field centre), whose named ``groups`` can be frozen. All Jacobians are analytic.
+
+Gauge (7 dof of a similarity) when both poses and points are free: the pose of image 0 is frozen and so is
+the coordinate k = argmax |t₁₀,k| of image 1's translation t₁, with t₁₀ = t₁ - R₁ R₀ᵀ t₀ the relative
+translation; a similarity that fixes pose 0 changes t₁ by (s - 1) t₁₀, so fixing t₁,k fixes the scale s.
+
+Solver: :func:`core.optim.lm.levenberg_marquardt` with the Schur complement on the points
+(:mod:`core.optim.schur`). Standard deviations come from the covariance σ̂² (JᵀJ)⁻¹ over the free parameters
+(gauge removed by the freezing above), σ̂² = Σ_inliers |r|² / (N - d), restricted to the camera and pose
+blocks through the Schur complement.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+from typing import Mapping, Sequence
+
+import numpy as np
+import scipy.sparse as sp
+
+from core.cameras.base import Camera, CameraModelError
+from core.errors import InputError
+from core.geometry.rotations import skew, so3_exp
+from core.geometry.transforms import Rigid3
+from core.jobs import NULL_REPORTER, Reporter, SubReporter
+from core.optim.lm import BlockJacobian, LMOptions, ParameterBlock, levenberg_marquardt
+from core.optim.schur import SchurSystem, elimination_positions
+
+LOSSES = ("linear", "huber", "cauchy")
+RESIDUALS = ("pixel", "angular")
+LINEAR_SOLVERS = ("schur", "lu")
+_LM_LOSS = {"linear": "squared", "huber": "huber", "cauchy": "cauchy"}
+
+
+class BundleError(InputError):
+    """A bundle-adjustment problem or option that cannot be used (the message names the value)."""
+
+
+@dataclass(frozen=True)
+class BundleOptions:
+    """Options of :func:`bundle_adjust`.
+
+    loss: "linear" | "huber" | "cauchy" with ``loss_scale_px`` (pixels, also for angular residuals).
+    residual: "pixel" | "angular". freeze_intrinsics: names of ``Camera.groups`` ("scale", "distortion",
+    "centre", ...) or "all". freeze_poses / freeze_points: keep every pose / point fixed (then no gauge is
+    needed). inlier_threshold_px: an observation is an inlier when its reprojection error is at most this
+    (default: 3 loss_scale_px for robust losses, every observation for "linear"). pose_std: also compute pose
+    standard deviations. linear_solver: "schur" (points eliminated) or "lu" (whole sparse system).
+    refit_inliers: after a robust pass, refine once more with the squared loss on the inliers only (the
+    maximum-likelihood estimate on them; Huber alone keeps a bias of up to loss_scale_px per outlier).
+    An observation is an inlier when its error is within the threshold and its point has at least two such
+    observations (else the point is kept where the robust pass left it).
+    """
+
+    loss: str = "linear"
+    loss_scale_px: float = 1.0
+    residual: str = "pixel"
+    freeze_intrinsics: tuple[str, ...] = ()
+    freeze_poses: bool = False
+    freeze_points: bool = False
+    max_iterations: int = 100
+    cost_tol: float = 1e-9
+    step_tol: float = 1e-12
+    gradient_tol: float = 1e-12
+    inlier_threshold_px: float | None = None
+    pose_std: bool = True
+    linear_solver: str = "schur"
+    refit_inliers: bool = True
+
+    def __post_init__(self) -> None:
+        if self.loss not in LOSSES:
+            raise BundleError(f"loss must be one of {LOSSES}, got {self.loss!r}")
+        if not (np.isfinite(self.loss_scale_px) and self.loss_scale_px > 0):
+            raise BundleError(f"loss_scale_px must be a positive number, got {self.loss_scale_px!r}")
+        if self.residual not in RESIDUALS:
+            raise BundleError(f"residual must be one of {RESIDUALS}, got {self.residual!r}")
+        if self.linear_solver not in LINEAR_SOLVERS:
+            raise BundleError(f"linear_solver must be one of {LINEAR_SOLVERS}, got {self.linear_solver!r}")
+        groups = self.freeze_intrinsics
+        if isinstance(groups, str):
+            groups = (groups,)
+        groups = tuple(groups)
+        if not all(isinstance(g, str) for g in groups):
+            raise BundleError(f"freeze_intrinsics must be group names, got {self.freeze_intrinsics!r}")
+        object.__setattr__(self, "freeze_intrinsics", groups)
+        if not (isinstance(self.max_iterations, int) and self.max_iterations >= 0):
+            raise BundleError(f"max_iterations must be an integer >= 0, got {self.max_iterations!r}")
+        for name in ("cost_tol", "step_tol", "gradient_tol"):
+            if not getattr(self, name) >= 0:
+                raise BundleError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        if self.inlier_threshold_px is not None and not self.inlier_threshold_px > 0:
+            raise BundleError(f"inlier_threshold_px must be > 0 or None, got {self.inlier_threshold_px!r}")
+
+    @property
+    def inlier_threshold(self) -> float:
+        if self.inlier_threshold_px is not None:
+            return float(self.inlier_threshold_px)
+        return np.inf if self.loss == "linear" else 3.0 * self.loss_scale_px
+
+
+def _as_pose(pose) -> Rigid3:
+    if isinstance(pose, Rigid3):
+        return pose
+    if hasattr(pose, "R") and hasattr(pose, "t"):
+        return Rigid3(pose.R, pose.t)
+    return Rigid3.from_matrix(pose)
+
+
+@dataclass(frozen=True)
+class BundleProblem:
+    """Cameras, poses, points and observations.
+
+    cameras: one Camera shared by all images, or a sequence of cameras with ``camera_index`` (V,) naming the
+    camera of each image (default: one camera per image when len(cameras) == V).
+    poses: V cam_from_world poses (objects with R (3, 3) and t (3,), e.g. Rigid3 or synthetic Pose, or (3, 4)
+    matrices), X_cam = R X_world + t. points3d (P, 3) world points. observations (M, 4) rows
+    [image index, point index, x, y] (pixels as in ``cli-contract.md``).
+    """
+
+    cameras: Camera | Sequence[Camera]
+    poses: Sequence
+    points3d: np.ndarray
+    observations: np.ndarray
+    camera_index: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        cams = (self.cameras,) if isinstance(self.cameras, Camera) else tuple(self.cameras)
+        if not cams or not all(isinstance(c, Camera) for c in cams):
+            raise BundleError("cameras must be a Camera or a non-empty sequence of Camera")
+        try:
+            poses = tuple(_as_pose(p) for p in self.poses)
+        except (ValueError, TypeError) as exc:
+            raise BundleError(f"bad pose: {exc}") from None
+        V = len(poses)
+        if V == 0:
+            raise BundleError("a bundle problem needs at least one pose")
+        points = np.array(self.points3d, float)
+        if points.ndim != 2 or points.shape[1] != 3 or not np.all(np.isfinite(points)):
+            raise BundleError(f"points3d must be finite (P, 3), got shape {points.shape}")
+        obs = np.array(self.observations, float)
+        if obs.ndim != 2 or obs.shape[1] != 4 or len(obs) == 0:
+            raise BundleError(f"observations must be (M, 4) [image, point, x, y] with M > 0, got {obs.shape}")
+        if not np.all(np.isfinite(obs)):
+            raise BundleError("observations must be finite")
+        idx = obs[:, :2]
+        if np.any(idx != np.round(idx)):
+            raise BundleError("observation image and point indices must be integers")
+        img, pt = idx[:, 0].astype(np.int64), idx[:, 1].astype(np.int64)
+        if img.min() < 0 or img.max() >= V:
+            raise BundleError(f"observation image indices must be in [0, {V}), got [{img.min()}, {img.max()}]")
+        if pt.min() < 0 or pt.max() >= len(points):
+            raise BundleError(f"observation point indices must be in [0, {len(points)}), "
+                              f"got [{pt.min()}, {pt.max()}]")
+        if self.camera_index is None:
+            if len(cams) == 1:
+                cidx = np.zeros(V, np.int64)
+            elif len(cams) == V:
+                cidx = np.arange(V)
+            else:
+                raise BundleError(f"{len(cams)} cameras for {V} images: give camera_index (V,)")
+        else:
+            cidx = np.asarray(self.camera_index)
+            if cidx.shape != (V,) or not np.issubdtype(cidx.dtype, np.integer) or cidx.min() < 0 \
+                    or cidx.max() >= len(cams):
+                raise BundleError(f"camera_index must be ({V},) integers in [0, {len(cams)})")
+            cidx = cidx.astype(np.int64)
+        object.__setattr__(self, "cameras", cams)
+        object.__setattr__(self, "poses", poses)
+        object.__setattr__(self, "points3d", points)
+        object.__setattr__(self, "observations", obs)
+        object.__setattr__(self, "camera_index", cidx)
+
+    @property
+    def image_index(self) -> np.ndarray:
+        return self.observations[:, 0].astype(np.int64)
+
+    @property
+    def point_index(self) -> np.ndarray:
+        return self.observations[:, 1].astype(np.int64)
+
+    @property
+    def pixels(self) -> np.ndarray:
+        return self.observations[:, 2:]
+
+
+@dataclass(frozen=True)
+class BundleResult:
+    """The refined problem and its statistics.
+
+    cameras (one per input camera), poses (V Rigid3 cam_from_world), points3d (P, 3). Costs 0.5 Σ ρ(|r|²) in
+    px² (pixel equivalents for angular residuals). rms_px: RMS over the scalar pixel reprojection residuals
+    (x and y) of the inliers; rms_angular_deg: RMS angle between measured rays and point directions over
+    the inliers. residuals (M, 2) in residual units (px, or rad tangent components for angular);
+    reprojection_px (M,) pixel error norms (inf where the point is outside the model's domain); inlier_mask
+    (M,). intrinsics_std: per camera (P_k + 2,) over ``full_params`` (0 for frozen); pose_std (V, 6)
+    [ω (rad), t] (0 for frozen) or None; sigma: σ̂ (px); n_residuals N and n_free d of σ̂² = Σ r² / (N - d).
+    """
+
+    cameras: tuple[Camera, ...]
+    poses: tuple[Rigid3, ...]
+    points3d: np.ndarray
+    initial_cost: float
+    final_cost: float
+    rms_px: float
+    rms_angular_deg: float
+    iterations: int
+    residuals: np.ndarray
+    reprojection_px: np.ndarray
+    inlier_mask: np.ndarray
+    termination: str
+    seconds: float
+    intrinsics_std: tuple[np.ndarray, ...]
+    pose_std: np.ndarray | None
+    sigma: float
+    n_residuals: int
+    n_free: int
+
+    @property
+    def camera(self) -> Camera:
+        """The first (for a shared camera: the) refined camera."""
+        return self.cameras[0]
+
+
+# ---- residuals and Jacobians --------------------------------------------------------------------------
+
+def pose_plus(values: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    """Pose update on (V, 12) [R row-major, t] with δ (V, 6) [ω, δt]: R <- exp([ω]x) R, t <- t + δt."""
+    R = so3_exp(delta[:, :3]) @ values[:, :9].reshape(-1, 3, 3)
+    return np.concatenate([R.reshape(-1, 9), values[:, 9:] + delta[:, 3:]], axis=1)
+
+
+def rays_with_jacobian(camera: Camera, pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Measured unit rays m (N, 3) of pixels (N, 2) and dm/d full_params (N, 3, P + 2).
+
+    m = (sin θ û, cos θ), u = A (p - c), θ = θ(|u|; q) (eq. 1 after precalibration); du/dc = -A.
+    """
+    vf = camera.view_field
+    A = vf.A
+    u = (np.atleast_2d(pixels) - np.asarray(vf.center, float)) @ A.T
+    r = np.linalg.norm(u, axis=1)
+    theta, th_r, th_q = camera.model.theta_derivatives(r, camera.params)
+    s, c = np.sin(theta), np.cos(theta)
+    safe = r > 1e-12 * max(vf.r_max, 1.0)
+    r_s = np.where(safe, r, 1.0)
+    uhat = np.where(safe[:, None], u / r_s[:, None], np.array([1.0, 0.0]))
+    s_over_r = np.where(safe, s / r_s, th_r)
+    m = np.concatenate([s_over_r[:, None] * u, c[:, None]], axis=1)
+    dm_dtheta = np.concatenate([c[:, None] * uhat, -s[:, None]], axis=1)            # (N, 3)
+    uu = uhat[:, :, None] * uhat[:, None, :]
+    top = s_over_r[:, None, None] * (np.eye(2) - uu) + (c * th_r)[:, None, None] * uu
+    bottom = -(s * th_r)[:, None, None] * uhat[:, None, :]
+    dm_du = np.concatenate([top, bottom], axis=1)                                     # (N, 3, 2)
+    dm_dq = dm_dtheta[:, :, None] * th_q[:, None, :]
+    dm_dc = -dm_du @ A
+    return m, np.concatenate([dm_dq, dm_dc], axis=2)
+
+
+def tangent_residuals(m: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """e = (b₁ᵀ d, b₂ᵀ d) (N, 2) with b₁ = m × a / |m × a| (a the axis least aligned with m), b₂ = m × b₁;
+    returns e, de/dd (N, 2, 3) = [b₁; b₂] and de/dm (N, 2, 3). |e|² = 1 - (mᵀd)² for unit m, d."""
+    n = len(m)
+    a = np.zeros((n, 3))
+    a[np.arange(n), np.argmin(np.abs(m), axis=1)] = 1.0
+    v = np.cross(m, a)
+    nv = np.linalg.norm(v, axis=1)
+    b1 = v / nv[:, None]
+    b2 = np.cross(m, b1)
+    P1 = (np.eye(3) - b1[:, :, None] * b1[:, None, :]) / nv[:, None, None]
+    db1_dm = -P1 @ skew(a)                                                          # (N, 3, 3)
+    db2_dm = -skew(b1) + skew(m) @ db1_dm
+    e = np.stack([np.einsum("ni,ni->n", b1, d), np.einsum("ni,ni->n", b2, d)], axis=1)
+    de_dm = np.stack([np.einsum("ni,nij->nj", d, db1_dm), np.einsum("ni,nij->nj", d, db2_dm)], axis=1)
+    return e, np.stack([b1, b2], axis=1), de_dm
+
+
+class BundleEvaluator:
+    """The residual function of :func:`levenberg_marquardt` for a :class:`BundleProblem`.
+
+    Blocks: "poses" (V, 12) with 6 local parameters, "camera_k" (1, P_k + 2), "points" (P, 3).
+    Residual rows 2o, 2o + 1 belong to observation o.
+    """
+
+    def __init__(self, problem: BundleProblem, residual: str = "pixel") -> None:
+        if residual not in RESIDUALS:
+            raise BundleError(f"residual must be one of {RESIDUALS}, got {residual!r}")
+        self.problem = problem
+        self.residual = residual
+        self.img = problem.image_index
+        self.pt = problem.point_index
+        self.pixels = problem.pixels
+        cam_of_obs = problem.camera_index[self.img]
+        self.obs_of_camera = [np.flatnonzero(cam_of_obs == k) for k in range(len(problem.cameras))]
+        self.px_per_rad = np.array([_px_per_rad(c) for c in problem.cameras])
+        self.n_obs = len(self.img)
+        #: (M,) weight of each observation's residuals and Jacobian rows (0 drops it), or None
+        self.weights: np.ndarray | None = None
+
+    def camera_names(self) -> list[str]:
+        return [f"camera_{k}" for k in range(len(self.problem.cameras))]
+
+    def initial_values(self) -> dict[str, np.ndarray]:
+        p = self.problem
+        vals = {"poses": np.stack([np.concatenate([q.R.ravel(), q.t]) for q in p.poses]),
+                "points": p.points3d.copy()}
+        for name, cam in zip(self.camera_names(), p.cameras):
+            vals[name] = cam.full_params[None, :]
+        return vals
+
+    def cameras_of(self, values: Mapping[str, np.ndarray]) -> list[Camera]:
+        return [cam.with_full_params(values[name][0])
+                for name, cam in zip(self.camera_names(), self.problem.cameras)]
+
+    def points_in_cameras(self, values: Mapping[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """X_c (M, 3), R of each observation (M, 3, 3) and R X_w (M, 3)."""
+        poses = values["poses"]
+        R = poses[:, :9].reshape(-1, 3, 3)[self.img]
+        RX = np.einsum("mij,mj->mi", R, values["points"][self.pt])
+        return RX + poses[self.img, 9:], R, RX
+
+    def __call__(self, values: Mapping[str, np.ndarray]):
+        M = self.n_obs
+        try:
+            cams = self.cameras_of(values)
+        except CameraModelError:          # a step left the model's parameter domain: reject it
+            return np.full(2 * M, np.inf), {}
+        Xc, R, RX = self.points_in_cameras(values)
+        r = np.empty((M, 2))
+        J_X = np.empty((M, 2, 3))         # d r / d X_c
+        jac: dict[str, object] = {}
+        for name, cam, sel, f in zip(self.camera_names(), cams, self.obs_of_camera, self.px_per_rad):
+            if self.residual == "pixel":
+                px, visible, Jp, Jq = cam.project_with_jacobians(Xc[sel])
+                u = cam.view_field.to_precalibrated(px)
+                in_domain = visible | (np.linalg.norm(u, axis=1) > cam.r_max * (1 + 1e-9))
+                r_k = np.where(in_domain[:, None], px - self.pixels[sel], np.inf)
+            else:
+                m, dm_dq = rays_with_jacobian(cam, self.pixels[sel])
+                X = Xc[sel]
+                nX = np.linalg.norm(X, axis=1)
+                d = X / np.where(nX > 0, nX, 1.0)[:, None]
+                e, de_dd, de_dm = tangent_residuals(m, d)
+                dd_dX = (np.eye(3) - d[:, :, None] * d[:, None, :]) / np.where(nX > 0, nX, 1.0)[:, None, None]
+                r_k = np.where((nX > 0)[:, None], f * e, np.inf)
+                Jp = f * de_dd @ dd_dX
+                Jq = f * de_dm @ dm_dq
+            r[sel] = r_k
+            J_X[sel] = Jp
+            jac[name] = BlockJacobian(rows=2 * sel, items=np.zeros(len(sel), np.int64), blocks=Jq)
+        rows = 2 * np.arange(M)
+        J_pose = np.concatenate([-J_X @ skew(RX), J_X], axis=2)     # dX_c/dω = -[R X]x, dX_c/dt = I
+        J_point = J_X @ R
+        if self.weights is not None:
+            w = self.weights
+            r = np.where(w[:, None] > 0, r * w[:, None], 0.0)
+            J_pose, J_point = J_pose * w[:, None, None], J_point * w[:, None, None]
+            for name, sel in zip(self.camera_names(), self.obs_of_camera):
+                J = jac[name]
+                jac[name] = BlockJacobian(J.rows, J.items, J.blocks * w[sel][:, None, None])
+        jac["poses"] = BlockJacobian(rows=rows, items=self.img, blocks=J_pose)
+        jac["points"] = BlockJacobian(rows=rows, items=self.pt, blocks=J_point)
+        return r.reshape(-1), jac
+
+
+def _px_per_rad(camera: Camera) -> float:
+    theta = float(camera.theta_of_r(np.array([camera.r_max]))[0])
+    if not (np.isfinite(theta) and theta > 0):
+        raise BundleError(f"camera {camera.model.name} has no field of view at r_max (theta = {theta})")
+    return camera.r_max / theta
+
+
+# ---- the adjustment ---------------------------------------------------------------------------------
+
+def _intrinsics_frozen_mask(camera: Camera, groups: tuple[str, ...]) -> np.ndarray:
+    n = len(camera.full_params)
+    mask = np.zeros(n, bool)
+    for g in groups:
+        if g in ("all", "intrinsics"):
+            mask[:] = True
+        elif g in camera.groups:
+            mask[list(camera.groups[g])] = True
+        else:
+            raise BundleError(f"camera {camera.model.name} has no parameter group {g!r}; "
+                              f"known: {sorted(camera.groups)} or 'all'")
+    return mask
+
+
+def _gauge_frozen_poses(problem: BundleProblem, options: BundleOptions) -> np.ndarray:
+    """(V, 6) frozen local pose coordinates: everything if freeze_poses, else the gauge of the module doc."""
+    V = len(problem.poses)
+    frozen = np.full((V, 6), options.freeze_poses)
+    if options.freeze_poses or options.freeze_points:
+        return frozen
+    if V < 2:
+        raise BundleError("free poses and points need at least two images (or freeze_poses / freeze_points)")
+    p0, p1 = problem.poses[0], problem.poses[1]
+    t10 = p1.t - p1.R @ p0.R.T @ p0.t
+    if not np.linalg.norm(t10) > 1e-12 * max(1.0, np.linalg.norm(p1.t)):
+        raise BundleError("images 0 and 1 have no baseline: the scale gauge is undefined")
+    frozen[0] = True
+    frozen[1, 3 + int(np.argmax(np.abs(t10)))] = True
+    return frozen
+
+
+def bundle_adjust(problem: BundleProblem, options: BundleOptions = BundleOptions(),
+                  reporter: Reporter = NULL_REPORTER) -> BundleResult:
+    """Refine cameras, poses and points of ``problem`` (module docstring); see :class:`BundleResult`.
+
+    Raises BundleError for unusable input (a free point seen fewer than twice, a free pixel residual whose
+    point projects outside the model's domain at the start, unknown groups), EstimationError if the start
+    is not finite, core.jobs.Cancelled when cancelled.
+    """
+    start = time.perf_counter()
+    evaluator = BundleEvaluator(problem, options.residual)
+    V, P = len(problem.poses), len(problem.points3d)
+    counts = np.bincount(evaluator.pt, minlength=P)
+    if not options.freeze_points and np.any(counts < 2):
+        raise BundleError(f"{int(np.sum(counts < 2))} points are observed fewer than twice; remove them or "
+                          f"freeze the points")
+    cam_names = evaluator.camera_names()
+    blocks = [ParameterBlock("poses", evaluator.initial_values()["poses"], local_size=6, plus=pose_plus,
+                             frozen=_gauge_frozen_poses(problem, options))]
+    for name, cam in zip(cam_names, problem.cameras):
+        blocks.append(ParameterBlock(name, cam.full_params[None, :],
+                                     frozen=_intrinsics_frozen_mask(cam, options.freeze_intrinsics)[None, :]))
+    blocks.append(ParameterBlock("points", problem.points3d, frozen=options.freeze_points))
+
+    r0, _ = evaluator({b.name: b.values for b in blocks})
+    bad = ~np.isfinite(r0.reshape(-1, 2)).all(axis=1)
+    if np.any(bad):
+        raise BundleError(f"{int(bad.sum())} observations project outside the camera model's domain at the "
+                          f"start (e.g. observation {int(np.flatnonzero(bad)[0])}); use residual='angular' "
+                          f"or remove them")
+    use_schur = options.linear_solver == "schur" and not options.freeze_points
+    lm_options = LMOptions(max_iterations=options.max_iterations, cost_tol=options.cost_tol,
+                           step_tol=options.step_tol, gradient_tol=options.gradient_tol,
+                           loss=_LM_LOSS[options.loss], loss_scale=options.loss_scale_px,
+                           linear_solver="schur" if use_schur else "lu",
+                           eliminate="points" if use_schur else None)
+    robust = options.loss != "linear"
+    refit = robust and options.refit_inliers
+    lm = levenberg_marquardt(evaluator, blocks, lm_options, SubReporter(reporter, 0.0, 0.6) if refit else reporter)
+    values, iterations, termination, final_cost = lm.values, lm.iterations, lm.stop_reason, lm.final_cost
+    inliers = _inliers(evaluator, values, options)
+    if refit:
+        values, blocks, inliers, final_cost, more, termination = _refit_inliers(
+            evaluator, blocks, values, inliers, options, lm_options, SubReporter(reporter, 0.6, 1.0))
+        iterations += more
+    cameras = tuple(evaluator.cameras_of(values))
+    poses = tuple(Rigid3(v[:9].reshape(3, 3), v[9:]) for v in values["poses"])
+
+    # statistics at the solution, on the inliers
+    evaluator.weights = None
+    r_final, jac = evaluator(values)
+    r_final = r_final.reshape(-1, 2)
+    pixel_res, ang = _pixel_and_angular_errors(evaluator, cameras, values)
+    reproj = np.linalg.norm(pixel_res, axis=1)
+    reproj = np.where(np.isfinite(reproj), reproj, np.inf)
+    n_in = int(inliers.sum())
+    rms_px = float(np.sqrt(np.mean(pixel_res[inliers] ** 2))) if n_in else float("inf")
+    rms_ang = float(np.degrees(np.sqrt(np.mean(ang[inliers] ** 2)))) if n_in else float("inf")
+    intr_std, pose_std, sigma, n_free = _standard_deviations(blocks, values, jac, r_final, inliers, options,
+                                                             use_schur)
+    units = np.ones(len(r_final))
+    if options.residual == "angular":
+        units = 1.0 / evaluator.px_per_rad[problem.camera_index[evaluator.img]]
+    reporter.update(1.0, f"bundle adjustment: {lm.stop_reason}, RMS {rms_px:.3g} px")
+    return BundleResult(
+        cameras=cameras, poses=poses, points3d=values["points"].copy(), initial_cost=lm.initial_cost,
+        final_cost=final_cost, rms_px=rms_px, rms_angular_deg=rms_ang, iterations=iterations,
+        residuals=r_final * units[:, None], reprojection_px=reproj, inlier_mask=inliers,
+        termination=termination, seconds=time.perf_counter() - start, intrinsics_std=intr_std,
+        pose_std=pose_std if options.pose_std else None, sigma=sigma, n_residuals=2 * n_in, n_free=n_free)
+
+
+def _refit_inliers(evaluator, blocks, values, inliers, options, lm_options, reporter, max_rounds: int = 3):
+    """Squared-loss refinement on the inliers, alternated with a robust (Cauchy) re-placement of every point
+    under the refined cameras (so that points pulled by outliers in the robust pass get their inliers back),
+    until the inlier set is stable (at most ``max_rounds``). Points with fewer than two inliers are frozen.
+
+    Returns (values, blocks, inliers, final cost, iterations, stop reason) of the last squared-loss pass.
+    """
+    P = len(values["points"])
+    squared = replace(lm_options, loss="squared")
+    # re-placing the points: a redescending loss, so that a point dragged off by an outlier comes back
+    replace_points = replace(lm_options, loss="cauchy", max_iterations=min(lm_options.max_iterations, 30))
+    iterations = 0
+
+    def with_values(vals, points_frozen, others_frozen=None):
+        out = []
+        for b in blocks:
+            frozen = b.frozen if others_frozen is None else True
+            if b.name == "points":
+                frozen = points_frozen
+            out.append(ParameterBlock(b.name, vals[b.name], local_size=b.local_size, plus=b.plus, frozen=frozen))
+        return out
+
+    for round_ in range(max_rounds):
+        reporter.check_cancelled()
+        evaluator.weights = inliers.astype(float)
+        frozen_points = True if options.freeze_points else np.bincount(evaluator.pt[inliers], minlength=P) < 2
+        refit_blocks = with_values(values, frozen_points)
+        lm = levenberg_marquardt(evaluator, refit_blocks, squared,
+                                 SubReporter(reporter, round_ / max_rounds, (round_ + 0.5) / max_rounds))
+        iterations += lm.iterations
+        evaluator.weights = None
+        if options.freeze_points:
+            break
+        moved = levenberg_marquardt(evaluator, with_values(lm.values, False, others_frozen=True), replace_points,
+                                    SubReporter(reporter, (round_ + 0.5) / max_rounds, (round_ + 1) / max_rounds))
+        new_inliers = _inliers(evaluator, moved.values, options)
+        if np.array_equal(new_inliers, inliers):
+            break
+        values, inliers = moved.values, new_inliers
+    else:
+        evaluator.weights = inliers.astype(float)
+        frozen_points = np.bincount(evaluator.pt[inliers], minlength=P) < 2
+        refit_blocks = with_values(values, frozen_points)
+        lm = levenberg_marquardt(evaluator, refit_blocks, squared, reporter)
+        iterations += lm.iterations
+        evaluator.weights = None
+    return lm.values, refit_blocks, inliers, lm.final_cost, iterations, lm.stop_reason
+
+
+def _inliers(evaluator: BundleEvaluator, values: Mapping[str, np.ndarray], options: BundleOptions
+             ) -> np.ndarray:
+    """(M,) reprojection error <= threshold, and (for free points) the point has two such observations."""
+    cams = evaluator.cameras_of(values)
+    reproj = np.linalg.norm(_pixel_and_angular_errors(evaluator, cams, values)[0], axis=1)
+    ok = np.isfinite(reproj) & (reproj <= options.inlier_threshold)
+    if not options.freeze_points:
+        ok &= (np.bincount(evaluator.pt[ok], minlength=len(values["points"])) >= 2)[evaluator.pt]
+    return ok
+
+
+def _pixel_and_angular_errors(evaluator: BundleEvaluator, cameras: Sequence[Camera],
+                              values: Mapping[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel residuals (M, 2) (inf outside the model's domain) and angles (M,) rad between rays and points."""
+    Xc, _, _ = evaluator.points_in_cameras(values)
+    M = evaluator.n_obs
+    pixel_res = np.full((M, 2), np.inf)
+    ang = np.empty(M)
+    for cam, sel in zip(cameras, evaluator.obs_of_camera):
+        px, visible = cam.rays_to_pixels(Xc[sel])
+        u = cam.view_field.to_precalibrated(px)
+        in_domain = visible | (np.linalg.norm(u, axis=1) > cam.r_max * (1 + 1e-9))
+        pixel_res[sel] = np.where(in_domain[:, None], px - evaluator.pixels[sel], np.inf)
+        m = cam.pixels_to_rays(evaluator.pixels[sel])
+        d = Xc[sel] / np.maximum(np.linalg.norm(Xc[sel], axis=1), 1e-300)[:, None]
+        ang[sel] = np.arctan2(np.linalg.norm(np.cross(m, d), axis=1), np.einsum("ni,ni->n", m, d))
+    return pixel_res, ang
+
+
+def _standard_deviations(blocks, values, jac, r, inliers, options, use_schur):
+    """σ̂ (JᵀJ)⁻¹ over the free parameters (inlier rows only), returned per camera and per pose."""
+    m = r.size
+    rows_in = np.repeat(inliers, 2)
+    parts, frees = [], []
+    for b in blocks:
+        J = jac[b.name]
+        J = J.to_sparse(m, b.n_items) if isinstance(J, BlockJacobian) else sp.csr_matrix(J)
+        f = b.free_mask()
+        frees.append(f)
+        parts.append(J[:, f])
+    J = sp.hstack(parts, format="csr")[rows_in]
+    r_in = r.reshape(-1)[rows_in]
+    n_free = J.shape[1]
+    N = r_in.size
+    sizes = [int(f.sum()) for f in frees]
+    offsets = np.concatenate([[0], np.cumsum(sizes)])
+    zeros = [np.zeros(b.n_items * b.local_size) for b in blocks]
+    if N <= n_free:
+        sigma = float("nan")
+    else:
+        sigma = float(np.sqrt(np.sum(r_in ** 2) / (N - n_free)))
+    n_kept = int(offsets[-2])          # every block except the points (last)
+    std_kept = np.zeros(n_kept)
+    if n_kept and np.isfinite(sigma):
+        H = (J.T @ J).tocsr()
+        try:
+            if not options.freeze_points and sizes[-1]:
+                positions = elimination_positions(frees[-1], 3, int(offsets[-2]))
+                cov = SchurSystem(H, positions).kept_covariance()
+            else:
+                cov = np.linalg.inv(H[:n_kept][:, :n_kept].toarray())
+            std_kept = sigma * np.sqrt(np.maximum(np.diag(cov), 0.0))
+        except np.linalg.LinAlgError:
+            std_kept = np.full(n_kept, np.inf)
+    if not np.isfinite(sigma):           # no redundancy: nothing can be estimated
+        sigma = float("inf")
+        std_kept = np.full(n_kept, np.inf)
+    per_block = []
+    for b, f, z, o0, o1 in zip(blocks[:-1], frees[:-1], zeros[:-1], offsets[:-2], offsets[1:-1]):
+        z[f] = std_kept[o0:o1]
+        per_block.append(z.reshape(b.n_items, b.local_size))
+    pose_std = per_block[0]
+    intr_std = tuple(s[0] for s in per_block[1:])
+    return intr_std, pose_std, sigma, n_free

@@ -1,0 +1,146 @@
+"""The Schur complement on block-diagonal variables (points in bundle adjustment).
+
+The damped normal equations (H + diag(d)) δ = -g are split into kept variables c (cameras, poses) and
+eliminated variables e (points) whose block H_ee = V is block diagonal with one small (k, k) block per item
+(each residual sees at most one point):
+
+    [U  W] [δc]   [-g_c]        S = U - W V⁻¹ Wᵀ            (the reduced camera system)
+    [Wᵀ V] [δe] = [-g_e]   ->   S δc = -g_c + W V⁻¹ g_e,    δe = V⁻¹ (-g_e - Wᵀ δc)
+
+(Triggs, McLauchlan, Hartley & Fitzgibbon, "Bundle adjustment — a modern synthesis", 2000, §6.1).
+V⁻¹ is computed for all items at once by a batched inverse; S is solved densely (Cholesky, LU fallback) when
+it is small, else by sparse LU. Frozen coordinates of an item are padded with an identity row/column.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import scipy.linalg
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from core.errors import InputError
+
+#: reduced systems up to this size are solved densely
+DENSE_LIMIT = 3000
+
+
+def elimination_positions(free_mask: np.ndarray, local_size: int, offset: int) -> np.ndarray:
+    """(K, k) column index in the free-parameter vector of each local coordinate of a block, -1 if frozen.
+
+    free_mask (K * k,) of the block (as :meth:`ParameterBlock.free_mask`), offset = first free column.
+    """
+    free_mask = np.asarray(free_mask, bool)
+    pos = np.full(free_mask.size, -1, dtype=np.int64)
+    pos[free_mask] = offset + np.arange(int(free_mask.sum()))
+    return pos.reshape(-1, local_size)
+
+
+class SchurSystem:
+    """H (n, n) sparse symmetric split by ``positions`` (K, k) of the eliminated columns (-1 = frozen slot).
+
+    Raises InputError if H restricted to the eliminated columns is not block diagonal by item.
+    """
+
+    def __init__(self, H: sp.spmatrix, positions: np.ndarray) -> None:
+        H = sp.csr_matrix(H)
+        n = H.shape[0]
+        positions = np.asarray(positions, np.int64)
+        K, k = positions.shape
+        self.n, self.K, self.k = n, K, k
+        self.positions = positions
+        self.slot_used = positions >= 0
+        elim = positions[self.slot_used]
+        is_elim = np.zeros(n, bool)
+        is_elim[elim] = True
+        self.elim = elim                                   # (n_e,) columns in the order of used slots
+        self.keep = np.flatnonzero(~is_elim)               # (n_c,)
+        item_of = np.full(n, -1, dtype=np.int64)
+        slot_of = np.full(n, -1, dtype=np.int64)
+        items, slots = np.nonzero(self.slot_used)
+        item_of[elim], slot_of[elim] = items, slots
+        Hee = H[elim][:, elim].tocoo()
+        ri, ci = item_of[elim[Hee.row]], item_of[elim[Hee.col]]
+        off = (ri != ci) & (Hee.data != 0)
+        if np.any(off):
+            raise InputError("the variables to eliminate are not block diagonal (a residual couples two items)")
+        V = np.zeros((K, k, k))
+        np.add.at(V, (ri, slot_of[elim[Hee.row]], slot_of[elim[Hee.col]]), Hee.data)
+        self.V = V
+        self.U = H[self.keep][:, self.keep]
+        self.W = H[self.keep][:, elim].tocsr()            # (n_c, n_e), columns in used-slot order
+
+    def _padded(self, damping: np.ndarray) -> np.ndarray:
+        """V + diag(damping on the eliminated columns), identity on frozen slots: (K, k, k)."""
+        Vd = self.V.copy()
+        diag = np.where(self.slot_used, 0.0, 1.0)
+        diag[self.slot_used] = damping[self.elim]
+        idx = np.arange(self.k)
+        Vd[:, idx, idx] += diag
+        return Vd
+
+    def _vinv_sparse(self, Vinv: np.ndarray) -> sp.csr_matrix:
+        """V⁻¹ restricted to the used slots as a sparse (n_e, n_e) matrix (same column order as W)."""
+        n_e = self.elim.size
+        local = np.full((self.K, self.k), -1, dtype=np.int64)
+        local[self.slot_used] = np.arange(n_e)
+        rows = np.broadcast_to(local[:, :, None], Vinv.shape)
+        cols = np.broadcast_to(local[:, None, :], Vinv.shape)
+        ok = (rows >= 0) & (cols >= 0)
+        return sp.csr_matrix((Vinv[ok], (rows[ok], cols[ok])), shape=(n_e, n_e))
+
+    def _apply_vinv(self, Vinv: np.ndarray, x_e: np.ndarray) -> np.ndarray:
+        padded = np.zeros((self.K, self.k))
+        padded[self.slot_used] = x_e
+        return np.einsum("kij,kj->ki", Vinv, padded)[self.slot_used]
+
+    def solve(self, damping: np.ndarray, g: np.ndarray) -> np.ndarray:
+        """δ (n,) of (H + diag(damping)) δ = -g; non-finite when the damped system is singular."""
+        try:
+            Vinv = np.linalg.inv(self._padded(np.asarray(damping, float)))
+        except np.linalg.LinAlgError:
+            return np.full(self.n, np.nan)
+        g_c, g_e = g[self.keep], g[self.elim]
+        Y = self.W @ self._vinv_sparse(Vinv)                          # W V⁻¹ (n_c, n_e)
+        S = self.U + sp.diags(damping[self.keep]) - Y @ self.W.T
+        rhs = -g_c + Y @ g_e
+        d_c = _solve_symmetric(S, rhs)
+        d_e = self._apply_vinv(Vinv, -g_e - self.W.T @ d_c)
+        delta = np.empty(self.n)
+        delta[self.keep], delta[self.elim] = d_c, d_e
+        return delta
+
+    def kept_covariance(self) -> np.ndarray:
+        """(H⁻¹) restricted to the kept columns, = S⁻¹ at zero damping (n_c, n_c) dense.
+
+        Raises np.linalg.LinAlgError if S is singular (a gauge freedom left in the kept variables).
+        """
+        Vinv = np.linalg.inv(self._padded(np.zeros(self.n)))
+        S = self.U - (self.W @ self._vinv_sparse(Vinv)) @ self.W.T
+        S = S.toarray()
+        return np.linalg.inv(0.5 * (S + S.T))
+
+
+def _solve_symmetric(S: sp.spmatrix, rhs: np.ndarray) -> np.ndarray:
+    """Solve S x = rhs for symmetric S: dense Cholesky (LU fallback) when small, sparse LU otherwise."""
+    if S.shape[0] == 0:
+        return np.zeros(0)
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", scipy.linalg.LinAlgWarning)    # judged by LM through the cost
+        if S.shape[0] <= DENSE_LIMIT:
+            Sd = S.toarray()
+            Sd = 0.5 * (Sd + Sd.T)
+            try:
+                return scipy.linalg.cho_solve(scipy.linalg.cho_factor(Sd, check_finite=False), rhs,
+                                              check_finite=False)
+            except (np.linalg.LinAlgError, ValueError):
+                try:
+                    return scipy.linalg.solve(Sd, rhs, assume_a="sym", check_finite=False)
+                except (np.linalg.LinAlgError, ValueError):
+                    return np.full(rhs.shape, np.nan)
+        try:
+            return spla.splu(sp.csc_matrix(S)).solve(rhs)
+        except RuntimeError:
+            return np.full(rhs.shape, np.nan)

@@ -1,0 +1,70 @@
+"""Degenerate motions of the autocalibration (Mičušík–Pajdla §4.4, Theorem 2).
+
+For a translation T = (tx, ty, tz) the camera model g(.) is recoverable only up to an additive
+constant when every correspondence satisfies eq. (23):
+
+    u2 ty + v2 tx - u1 ty - v1 tx = 0.
+
+* forward motion (t along the optical axis, tx = ty = 0) fulfils eq. (23) for every match: the model
+  cannot be fully calibrated -- a warning;
+* sideways motion (t ⊥ the optical axis) fulfils it approximately near the view-field centre, so the
+  central zone is kept out of RANSAC sampling (it is still scored).
+
+Eq. (23) is evaluated on the precalibrated points normalised by r_max (u/r_max), with (tx, ty) of the
+unit translation in camera 1 (after undoing the rotation for camera 2's points the paper's pure
+translation is approximated by the estimated t); the statistic is the RMS of its left side relative to
+the RMS of |u2 - u1| |t_xy| it would have for unrelated displacements.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+#: translation within this angle of the optical axis is "forward"
+FORWARD_ANGLE_DEG = 15.0
+#: translation within this angle of the image plane is "sideways"
+SIDEWAYS_ANGLE_DEG = 30.0
+#: eq. (23) "holds" when its RMS is below this fraction of the displacement scale
+EQ23_RATIO = 0.1
+
+
+@dataclass(frozen=True)
+class MotionCheck:
+    """axis_angle_deg: angle between t and the optical axis (0..90, sign-free); forward, sideways;
+    eq23_ratio: RMS of eq. (23) over the inliers relative to the displacement scale; warnings."""
+
+    axis_angle_deg: float
+    forward: bool
+    sideways: bool
+    eq23_ratio: float
+    warnings: tuple[str, ...]
+
+
+def eq23_residuals(u1: np.ndarray, u2: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Left side of eq. (23) (N,) for points u1, u2 (N, 2) and a translation t (3,)."""
+    tx, ty = float(t[0]), float(t[1])
+    return u2[:, 0] * ty + u2[:, 1] * tx - u1[:, 0] * ty - u1[:, 1] * tx
+
+
+def check_motion(t: np.ndarray, u1: np.ndarray, u2: np.ndarray, r_max: float) -> MotionCheck:
+    """Classify the motion of unit t (3,) with inlier points u1, u2 (K, 2) (precalibrated px)."""
+    t = np.asarray(t, float) / np.linalg.norm(t)
+    axis_angle = math.degrees(math.acos(min(1.0, abs(float(t[2])))))
+    forward = axis_angle <= FORWARD_ANGLE_DEG
+    sideways = axis_angle >= 90.0 - SIDEWAYS_ANGLE_DEG
+    s1, s2 = u1 / r_max, u2 / r_max
+    e = eq23_residuals(s1, s2, t)
+    scale = float(np.sqrt(np.mean(np.sum((s2 - s1) ** 2, axis=1)))) * max(math.hypot(t[0], t[1]), 1e-12)
+    ratio = float(np.sqrt(np.mean(e ** 2)) / scale) if scale > 0 and len(e) else 0.0
+    warnings = []
+    if forward:
+        warnings.append(f"degenerate motion: the translation is {axis_angle:.1f} deg from the optical axis "
+                        f"(forward motion, Theorem 2 / eq. 23): the camera model is determined only up to "
+                        f"an additive constant in g(r); the calibration may be inaccurate")
+    elif len(e) and ratio < EQ23_RATIO:
+        warnings.append(f"near-degenerate motion: eq. (23) holds for the inliers (relative RMS {ratio:.3f} "
+                        f"< {EQ23_RATIO}): the camera model may be determined only up to an additive constant")
+    return MotionCheck(axis_angle, forward, sideways, ratio, tuple(warnings))

@@ -1,0 +1,287 @@
+"""The two-view autocalibration driver: tentative matches (or two images) in, calibrated camera,
+relative pose and 3D points out (Mičušík–Pajdla §4.3; ``omnisfm autocalibrate``).
+
+1. the hierarchy of :mod:`core.pipeline.hierarchy` (or ``--camera auto``: three families by GRIC);
+2. pose and structure: R, t from the refined E with cheirality on rays, angular-optimal triangulation
+   (:func:`core.geometry.triangulation.triangulate_optimal`) of the inliers;
+3. two-view bundle adjustment (:func:`core.optim.bundle.bundle_adjust`) of the model parameters, the
+   second pose and the points, pixel residuals through the model, Cauchy loss (the view-field centre
+   and the gauge fixed), then a final re-classification of all matches with the adjusted camera;
+4. statistics over the final inliers: rms_angular_deg (angle between measured rays and the directions
+   to the points) and rms_reprojection_px.
+
+:func:`result_to_json` writes the RESULT.json of ``cli-contract.md``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from core.cameras.base import Camera, CameraModelError
+from core.errors import EstimationError, InputError
+from core.geometry.errors import GeometryError
+from core.geometry.transforms import Rigid3
+from core.geometry.triangulation import triangulate_optimal
+from core.jobs import NULL_REPORTER, Reporter, SubReporter
+from core.optim.bundle import BundleError, BundleOptions, BundleProblem, bundle_adjust
+from core.pipeline.hierarchy import CAMERA_CHOICES, autocalibrate_hierarchy
+from core.pipeline.state import PipelineInputError, TwoViewState
+from core.pipeline.steps import CHI2_MEDIAN, StepOptions
+from core.pipeline.thresholds import match_scales
+from core.viewfield.precalibration import ViewField
+
+#: nominal field of view when none is given (deg): between the fish-eyes (180-220) and mirrors
+DEFAULT_FOV_DEG = 190.0
+
+
+@dataclass(frozen=True)
+class TwoViewOptions:
+    """sigma_px: assumed pixel noise of the matches; seed; steps: per-step options (their seed is
+    replaced by ``seed``); bundle: run the two-view bundle adjustment; min_parallax_deg: triangulation."""
+
+    sigma_px: float = 0.5
+    seed: int = 0
+    steps: StepOptions = field(default_factory=StepOptions)
+    bundle: bool = True
+    min_parallax_deg: float = 0.2
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.sigma_px, (int, float)) and math.isfinite(self.sigma_px) and self.sigma_px > 0):
+            raise PipelineInputError(f"sigma_px must be a number > 0, got {self.sigma_px!r}")
+        if not (isinstance(self.seed, (int, np.integer)) and not isinstance(self.seed, bool) and self.seed >= 0):
+            raise PipelineInputError(f"seed must be an integer >= 0, got {self.seed!r}")
+        if not (0.0 <= self.min_parallax_deg < 45.0):
+            raise PipelineInputError(f"min_parallax_deg must be in [0, 45), got {self.min_parallax_deg!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class TwoViewResult:
+    """camera (view field of image 1), view_field2 (None when the same), R (3, 3), t (3,) unit with
+    X2 = R X1 + t; matches (N, 4), scores (N,) or None, inlier_mask (N,); points3d (K, 3) in camera-1
+    coordinates (|t| = 1) of the matches ``point_match_index`` (K,); rms_angular_deg, rms_reprojection_px
+    over the final inliers; steps (records), warnings; family; gric (family -> value) and choice
+    (the log line) for ``auto``; fov_deg nominal; image_size (W, H)."""
+
+    camera: Camera
+    view_field2: ViewField | None
+    R: np.ndarray
+    t: np.ndarray
+    matches: np.ndarray
+    scores: np.ndarray | None
+    inlier_mask: np.ndarray
+    points3d: np.ndarray
+    point_match_index: np.ndarray
+    rms_angular_deg: float
+    rms_reprojection_px: float
+    steps: tuple[dict, ...]
+    warnings: tuple[str, ...]
+    family: str
+    gric: dict[str, float]
+    choice: str
+    fov_deg: float
+    image_size: tuple[int, int]
+    seconds: float
+
+    @property
+    def inliers(self) -> np.ndarray:
+        return np.flatnonzero(self.inlier_mask)
+
+    def camera2(self) -> Camera:
+        vf = self.camera.view_field if self.view_field2 is None else self.view_field2
+        return Camera(self.camera.model, self.camera.params, vf)
+
+
+def _check_image_size(image_size) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in image_size)
+    except (TypeError, ValueError):
+        raise PipelineInputError(f"image_size must be [W, H], got {image_size!r}") from None
+    if w <= 0 or h <= 0:
+        raise PipelineInputError(f"image_size must be positive, got {image_size!r}")
+    return w, h
+
+
+def _structure(state: TwoViewState, camera: Camera, R, t, mask, min_parallax_deg: float):
+    """Optimal triangulation of the inliers: (points (K, 3), match indices (K,))."""
+    idx = np.flatnonzero(mask)
+    rays1, rays2 = state.rays(camera)
+    tri = triangulate_optimal(rays1[idx], rays2[idx], (R, t), min_parallax_deg)
+    keep = tri.valid_mask
+    return tri.points[keep], idx[keep]
+
+
+def _rescore(state: TwoViewState, camera: Camera, R, t, k: float):
+    """All matches re-classified with the final camera and pose: (mask, residuals rad, threshold px)."""
+    from core.geometry.essential import angular_error
+    from core.geometry.rotations import skew
+
+    rays1, rays2 = state.rays(camera)
+    res = np.sqrt(angular_error(skew(t) @ R, rays1, rays2))
+    px = res / match_scales(state.camera_for(1, camera), state.camera_for(2, camera), state.matches)
+    mask0 = state.inlier_mask
+    sigma_eff = max(state.sigma_px, float(np.median(px[mask0])) / CHI2_MEDIAN)
+    thr = k * sigma_eff
+    return px <= thr, res, thr
+
+
+def _bundle(state: TwoViewState, camera: Camera, R, t, points, idx, sigma_px: float, reporter: Reporter):
+    """Two-view bundle adjustment; returns (camera, R, t unit, points scaled to |t| = 1, BundleResult)."""
+    same = state.view_field1 == state.view_field2
+    cams = (camera,) if same else (camera, state.camera_for(2, camera))
+    K = len(idx)
+    obs = np.concatenate([
+        np.column_stack([np.zeros(K), np.arange(K), state.matches[idx, :2]]),
+        np.column_stack([np.ones(K), np.arange(K), state.matches[idx, 2:]])])
+    problem = BundleProblem(cams, [Rigid3.identity(), Rigid3(R, t)], points, obs,
+                            None if same else np.array([0, 1]))
+    options = BundleOptions(loss="cauchy", loss_scale_px=2.0 * sigma_px, freeze_intrinsics=("centre",),
+                            max_iterations=50, pose_std=False)
+    res = bundle_adjust(problem, options, reporter)
+    pose = res.poses[1]
+    scale = float(np.linalg.norm(pose.t))
+    if not (math.isfinite(scale) and scale > 0):
+        raise EstimationError("bundle adjustment collapsed the baseline to zero")
+    cam = Camera(camera.model, res.cameras[0].params, camera.view_field)
+    return cam, np.asarray(pose.R), np.asarray(pose.t) / scale, res.points3d / scale, res
+
+
+def _statistics(state: TwoViewState, camera: Camera, R, t, points, idx):
+    """rms_angular_deg and rms_reprojection_px of the points (K, 3) of matches idx (K,)."""
+    if len(idx) == 0:
+        return math.inf, math.inf
+    cam1, cam2 = state.camera_for(1, camera), state.camera_for(2, camera)
+    X2 = points @ R.T + t
+    px1, vis1 = cam1.rays_to_pixels(points)
+    px2, vis2 = cam2.rays_to_pixels(X2)
+    d1 = np.linalg.norm(px1 - state.matches[idx, :2], axis=1)
+    d2 = np.linalg.norm(px2 - state.matches[idx, 2:], axis=1)
+    ok = vis1 & vis2
+    rms_px = float(np.sqrt(np.mean(np.concatenate([d1[ok], d2[ok]]) ** 2 / 2.0))) if ok.any() else math.inf
+    m1 = cam1.pixels_to_rays(state.matches[idx, :2])
+    m2 = cam2.pixels_to_rays(state.matches[idx, 2:])
+    a1 = np.arccos(np.clip(np.einsum("ij,ij->i", m1, points / np.linalg.norm(points, axis=1, keepdims=True)), -1, 1))
+    a2 = np.arccos(np.clip(np.einsum("ij,ij->i", m2, X2 / np.linalg.norm(X2, axis=1, keepdims=True)), -1, 1))
+    rms_ang = float(np.degrees(np.sqrt(np.mean(np.concatenate([a1, a2]) ** 2))))
+    return rms_ang, rms_px
+
+
+def autocalibrate_two_view(matches, image_size, view_field: ViewField, view_field2: ViewField | None = None,
+                           fov_deg: float | None = None, camera: str = "auto", seed: int = 0,
+                           reporter: Reporter = NULL_REPORTER, scores=None,
+                           options: TwoViewOptions | None = None) -> TwoViewResult:
+    """Autocalibrate from tentative matches (N, 4) (or (N, 5) with a score column) in pixels.
+
+    Raises InputError for bad input (too few matches, non-finite values, bad view field or camera)
+    and EstimationError when no model with enough inliers is found.
+    """
+    t_start = time.perf_counter()
+    options = options or TwoViewOptions(seed=seed)
+    if options.seed != seed and seed != 0:
+        options = TwoViewOptions(options.sigma_px, seed, options.steps, options.bundle, options.min_parallax_deg)
+    if camera not in CAMERA_CHOICES:
+        raise PipelineInputError(f"unknown camera {camera!r}; choose one of {', '.join(CAMERA_CHOICES)}")
+    if not isinstance(view_field, ViewField):
+        raise PipelineInputError("a view field is required (give view_field or images to detect it in)")
+    m = np.asarray(matches, float)
+    if m.ndim == 2 and m.shape[1] == 5 and scores is None:
+        m, scores = m[:, :4], m[:, 4]
+    size = _check_image_size(image_size)
+    fov = DEFAULT_FOV_DEG if fov_deg is None else float(fov_deg)
+    vf2 = view_field if view_field2 is None else view_field2
+    state = TwoViewState(m, view_field, vf2, fov, scores=scores, sigma_px=options.sigma_px)
+    step_options = StepOptions(**{**options.steps.__dict__, "seed": int(options.seed)})
+
+    final, choice = autocalibrate_hierarchy(state, camera, step_options, SubReporter(reporter, 0.0, 0.8))
+    cam, R, t, mask = final.camera, final.R, final.t, final.inlier_mask
+    try:
+        points, idx = _structure(final, cam, R, t, mask, options.min_parallax_deg)
+    except GeometryError as exc:
+        raise EstimationError(f"triangulation failed: {exc}") from None
+    records = list(final.steps)
+    warnings = list(final.warnings)
+    if options.bundle and len(idx) >= step_options.min_inliers:
+        t0 = time.perf_counter()
+        try:
+            cam_ba, R_ba, t_ba, points_ba, ba = _bundle(final, cam, R, t, points, idx, options.sigma_px,
+                                                         SubReporter(reporter, 0.8, 0.95))
+            cam, R, t = cam_ba, R_ba, t_ba
+            mask, _, thr = _rescore(final, cam, R, t, step_options.inlier_sigmas)
+            points, idx = _structure(final, cam, R, t, mask, options.min_parallax_deg)
+            records.append({"name": "two-view bundle adjustment", "model": cam.model.name,
+                            "inliers": int(mask.sum()), "seconds": time.perf_counter() - t0,
+                            "params": {k: float(v) for k, v in zip(cam.model.param_names, cam.params)},
+                            "threshold_px": float(thr), "ransac_iterations": 0,
+                            "termination": ba.termination, "iterations": int(ba.iterations)})
+        except (BundleError, CameraModelError, GeometryError) as exc:
+            warnings.append(f"bundle adjustment skipped: {exc}")
+    if len(idx) == 0:
+        raise EstimationError("no inlier could be triangulated in front of both cameras")
+    rms_ang, rms_px = _statistics(final, cam, R, t, points, idx)
+    reporter.update(1.0, f"done: {cam.model.name}, {int(mask.sum())} inliers, RMS {rms_px:.3f} px")
+    gric = {} if choice is None else dict(choice.scores)
+    return TwoViewResult(
+        camera=cam, view_field2=None if view_field2 is None or view_field2 == view_field else view_field2,
+        R=np.asarray(R), t=np.asarray(t) / np.linalg.norm(t), matches=m,
+        scores=None if scores is None else np.asarray(scores, float), inlier_mask=np.asarray(mask, bool),
+        points3d=points, point_match_index=idx, rms_angular_deg=rms_ang, rms_reprojection_px=rms_px,
+        steps=tuple(records), warnings=tuple(warnings), family=cam.model.family, gric=gric,
+        choice="" if choice is None else choice.reason, fov_deg=fov, image_size=size,
+        seconds=time.perf_counter() - t_start)
+
+
+def autocalibrate_images(image1: np.ndarray, image2: np.ndarray, fov_deg: float | None = None,
+                         camera: str = "auto", seed: int = 0, reporter: Reporter = NULL_REPORTER,
+                         view_field: ViewField | None = None, options: TwoViewOptions | None = None,
+                         feature_options=None) -> TwoViewResult:
+    """From two images (H, W[, 3]): detect the view field in each (unless given), match features inside
+    them (SIFT, ratio test, mutual check; scores for PROSAC) and run :func:`autocalibrate_two_view`."""
+    from core.features.points import FeatureOptions, match_images
+    from core.viewfield.detect import detect_view_field
+
+    if image1 is None or image2 is None:
+        raise InputError("two images are required")
+    if view_field is None:
+        vf1 = detect_view_field(image1, reporter=SubReporter(reporter, 0.0, 0.05)).view_field
+        vf2 = detect_view_field(image2, reporter=SubReporter(reporter, 0.05, 0.1)).view_field
+    else:
+        vf1 = vf2 = view_field
+    reporter.update(0.1, "matching features")
+    found = match_images(image1, image2, vf1, vf2, feature_options or FeatureOptions())
+    if len(found.xy) < 16:
+        raise EstimationError(f"only {len(found.xy)} tentative matches were found between the images "
+                              f"(need at least 16)")
+    size = (int(image1.shape[1]), int(image1.shape[0]))
+    return autocalibrate_two_view(found.xy, size, vf1, vf2, fov_deg, camera, seed,
+                                  SubReporter(reporter, 0.2, 1.0), scores=found.scores, options=options)
+
+
+def result_to_json(result: TwoViewResult) -> dict:
+    """The RESULT.json object of ``cli-contract.md`` (plus family, gric, choice, image_size, seconds)."""
+    cam = result.camera
+    table = cam.theta_of_r_table(64)
+    doc = {
+        "camera": cam.to_dict(),
+        "theta_of_r": [[float(r), float(th)] for r, th in table],
+        "R": [[float(v) for v in row] for row in result.R],
+        "t": [float(v) for v in result.t],
+        "matches": [[float(v) for v in row] for row in result.matches],
+        "inliers": [int(i) for i in result.inliers],
+        "rms_angular_deg": float(result.rms_angular_deg),
+        "rms_reprojection_px": float(result.rms_reprojection_px),
+        "points3d": int(len(result.points3d)),
+        "steps": [{k: v for k, v in rec.items()} for rec in result.steps],
+        "warnings": list(result.warnings),
+        "family": result.family,
+        "gric": {k: float(v) for k, v in result.gric.items()},
+        "choice": result.choice,
+        "fov_deg": float(result.fov_deg),
+        "image_size": [int(result.image_size[0]), int(result.image_size[1])],
+        "seconds": float(result.seconds),
+    }
+    if result.view_field2 is not None:
+        doc["view_field_2"] = result.view_field2.to_dict()
+    return doc

@@ -1,0 +1,63 @@
+"""Helpers of the editing GUI tests: a project copy, a window, clicks at scene points."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from PySide6.QtCore import QPointF, Qt
+from PySide6.QtTest import QTest
+
+from app.document import Document
+from app.main_window import SAMPLES_DIR, MainWindow
+from core.io.project import load_project, save_project
+
+SAMPLE = SAMPLES_DIR / "fisheye190_room"
+
+
+def sample_copy(tmp_path: Path, name: str = "room") -> Path:
+    """A copy of the fisheye190_room sample project (1024 x 1024, 600 two-view tracks)."""
+    folder = tmp_path / name
+    save_project(load_project(SAMPLE), folder)
+    return folder
+
+
+def open_window(qtbot, folder=None, size=(1400, 900), **kw) -> MainWindow:
+    doc = Document(load_project(folder)) if folder is not None else Document()
+    w = MainWindow(doc, show_3d=False, **kw)
+    qtbot.addWidget(w)
+    w.resize(*size)
+    w.show()
+    qtbot.waitExposed(w)
+    return w
+
+
+def viewport_pos(view, x: float, y: float):
+    return view.mapFromScene(QPointF(x, y))
+
+
+def scene_of(view, pos) -> np.ndarray:
+    p = view.mapToScene(pos)
+    return np.array([p.x(), p.y()])
+
+
+def click(qtbot, view, x: float, y: float, modifier=Qt.KeyboardModifier.NoModifier) -> np.ndarray:
+    """Click at scene point (x, y); returns the scene point the click actually maps to."""
+    pos = viewport_pos(view, x, y)
+    qtbot.mouseClick(view.viewport(), Qt.MouseButton.LeftButton, modifier, pos)
+    return scene_of(view, pos)
+
+
+def drag(qtbot, view, start, end, steps: int = 5, during=None) -> np.ndarray:
+    """Press at scene point ``start``, move in steps to ``end``, release; ``during()`` runs before
+    the release. Returns the scene point of the release."""
+    vp = view.viewport()
+    p0, p1 = viewport_pos(view, *start), viewport_pos(view, *end)
+    QTest.mousePress(vp, Qt.MouseButton.LeftButton, Qt.KeyboardModifier.NoModifier, p0)
+    for k in range(1, steps + 1):
+        t = k / steps
+        QTest.mouseMove(vp, p0 + (p1 - p0) * t)
+    if during is not None:
+        during()
+    QTest.mouseRelease(vp, Qt.MouseButton.LeftButton, Qt.KeyboardModifier.NoModifier, p1)
+    return scene_of(view, p1)

@@ -1,0 +1,326 @@
+"""The side-by-side pair view: choose images i and j, see and edit their correspondences.
+
+Modes (the ``mode_actions``): "select" (press a marker to select it, drag it to adjust, drag the
+image to pan), "points" (click a point in one view and its match in the other: a new track; with a
+selected track that lacks this image, a click extends it), "lines" (click two endpoints in each
+view: a new line track). The view only *requests* edits through signals; the application turns
+each into one undoable command and calls ``set_rows`` / ``set_lines`` with the result. The filter
+(all / inliers / outliers) applies to the views and to a linked :class:`CorrespondenceTable`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from PySide6.QtCore import Qt, Signal
+from PySide6.QtGui import QAction, QActionGroup, QKeySequence
+from PySide6.QtWidgets import (QComboBox, QHBoxLayout, QLabel, QSplitter, QToolButton, QVBoxLayout,
+                               QWidget)
+
+from widgets.correspondence_table import CorrespondenceTable
+from widgets.correspondence_view import CorrespondenceView
+
+MODES = ("select", "points", "lines")
+FILTERS = ("all", "inliers", "outliers")
+
+
+class PairView(QWidget):
+    """Two :class:`CorrespondenceView` side by side for the pair (i, j)."""
+
+    pair_changed = Signal(int, int)
+    add_track_requested = Signal(object)            # {image: (x, y)} for two images
+    extend_requested = Signal(int, int, float, float)  # track id, image, x, y
+    point_move_requested = Signal(int, int, float, float)
+    line_add_requested = Signal(object)             # {image: (x0, y0, x1, y1)}
+    line_move_requested = Signal(int, int, object)  # track id, image, segment (4,)
+    delete_requested = Signal(object, object)       # point ids, line ids
+    automatch_requested = Signal(int, int)
+    selection_changed = Signal(object)              # set of point track ids
+
+    def __init__(self, parent=None) -> None:
+        super().__init__(parent)
+        self.paths: list[Path] = []
+        self.names: list[str] = []
+        self.mode = "select"
+        self.filter = "all"
+        self.selected_points: set[int] = set()
+        self.selected_lines: set[int] = set()
+        self.pending: list[list[tuple[float, float]]] = [[], []]
+        self.table: CorrespondenceTable | None = None
+        self._rows = None
+        self._lines = (np.zeros(0, np.int64), np.zeros((0, 4)), np.zeros((0, 4)))
+
+        self.combo_i, self.combo_j = QComboBox(), QComboBox()
+        self.combo_i.setToolTip("The image shown on the left (i)")
+        self.combo_j.setToolTip("The image shown on the right (j)")
+        self.combo_i.currentIndexChanged.connect(self._on_combo)
+        self.combo_j.currentIndexChanged.connect(self._on_combo)
+        self.filter_combo = QComboBox()
+        self.filter_combo.addItems(["All", "Inliers", "Outliers"])
+        self.filter_combo.setToolTip("Show all correspondences, only inliers (green) or only outliers (red)")
+        self.filter_combo.currentIndexChanged.connect(lambda k: self.set_filter(FILTERS[k]))
+
+        self.mode_group = QActionGroup(self)
+        self.mode_actions: dict[str, QAction] = {}
+        specs = {"select": ("Select", "S", "Select and drag correspondences; drag the image to pan (S)"),
+                 "points": ("Add points", "P", "Click a point in one view and its match in the other (P)"),
+                 "lines": ("Add lines", "L", "Click two endpoints of a line in each view (L)")}
+        bar = QHBoxLayout()
+        bar.addWidget(QLabel("i:"))
+        bar.addWidget(self.combo_i, 1)
+        bar.addWidget(QLabel("j:"))
+        bar.addWidget(self.combo_j, 1)
+        for mode, (text, key, tip) in specs.items():
+            act = QAction(text, self)
+            act.setCheckable(True)
+            act.setShortcut(QKeySequence(key))
+            act.setShortcutContext(Qt.ShortcutContext.WidgetWithChildrenShortcut)
+            act.setToolTip(tip)
+            act.triggered.connect(lambda checked=False, m=mode: self.set_mode(m))
+            self.mode_group.addAction(act)
+            self.addAction(act)
+            self.mode_actions[mode] = act
+            button = QToolButton()
+            button.setDefaultAction(act)
+            bar.addWidget(button)
+        self.mode_actions["select"].setChecked(True)
+        self.cancel_action = QAction("Cancel pending clicks", self)
+        self.cancel_action.setShortcut(QKeySequence(Qt.Key.Key_Escape))
+        self.cancel_action.setShortcutContext(Qt.ShortcutContext.WidgetWithChildrenShortcut)
+        self.cancel_action.setToolTip("Forget the clicked points that wait for their match (Esc)")
+        self.cancel_action.triggered.connect(self.clear_pending)
+        self.addAction(self.cancel_action)
+        self.automatch_action = QAction("Auto-match points", self)
+        self.automatch_action.setToolTip("Detect and match SIFT points inside both view fields; "
+                                         "adds the matches as new tracks (one undoable step)")
+        self.automatch_action.triggered.connect(
+            lambda: self.automatch_requested.emit(*self.pair) if self.pair is not None else None)
+        auto_button = QToolButton()
+        auto_button.setDefaultAction(self.automatch_action)
+        bar.addWidget(auto_button)
+        bar.addWidget(QLabel("show:"))
+        bar.addWidget(self.filter_combo)
+        self.status = QLabel("")
+        self.status.setObjectName("pair_status")
+
+        self.views = (CorrespondenceView(), CorrespondenceView())
+        splitter = QSplitter(Qt.Orientation.Horizontal)
+        for side, view in enumerate(self.views):
+            view.setToolTip("")
+            view.clicked.connect(lambda x, y, s=side: self._on_click(s, x, y))
+            view.select_requested.connect(self._on_select)
+            view.point_moved.connect(lambda tid, x, y, s=side: self.point_move_requested.emit(
+                tid, self.pair[s], x, y))
+            view.line_moved.connect(lambda tid, seg, s=side: self.line_move_requested.emit(
+                tid, self.pair[s], seg))
+            splitter.addWidget(view)
+        layout = QVBoxLayout(self)
+        layout.setContentsMargins(0, 0, 0, 0)
+        layout.addLayout(bar)
+        layout.addWidget(splitter, 1)
+        layout.addWidget(self.status)
+
+    # ---- images and pair -------------------------------------------------------------------------
+    def set_images(self, paths: list[Path], names: list[str]) -> None:
+        """The project's images; keeps the chosen pair when it still exists, else (0, 1)."""
+        old = self.pair
+        self.paths, self.names = list(paths), list(names)
+        for combo in (self.combo_i, self.combo_j):
+            combo.blockSignals(True)
+            combo.clear()
+            combo.addItems(self.names)
+            combo.blockSignals(False)
+        n = len(self.names)
+        i, j = old if old is not None and max(old) < n else (0, min(1, n - 1))
+        self.combo_i.blockSignals(True)
+        self.combo_j.blockSignals(True)
+        self.combo_i.setCurrentIndex(i if n else -1)
+        self.combo_j.setCurrentIndex(j if n else -1)
+        self.combo_i.blockSignals(False)
+        self.combo_j.blockSignals(False)
+        self._load_images()
+
+    @property
+    def pair(self) -> tuple[int, int] | None:
+        i, j = self.combo_i.currentIndex(), self.combo_j.currentIndex()
+        return None if i < 0 or j < 0 else (i, j)
+
+    def set_pair(self, i: int, j: int) -> None:
+        self.combo_i.blockSignals(True)
+        self.combo_i.setCurrentIndex(i)
+        self.combo_i.blockSignals(False)
+        self.combo_j.setCurrentIndex(j)
+        if self.combo_j.currentIndex() == j:
+            self._on_combo()
+
+    def _on_combo(self, *args) -> None:
+        self.clear_pending()
+        self._load_images()
+        if self.pair is not None:
+            self.pair_changed.emit(*self.pair)
+
+    def _load_images(self) -> None:
+        pair = self.pair
+        for side, view in enumerate(self.views):
+            if pair is None:
+                view.clear()
+            elif not view.set_image(self.paths[pair[side]]):
+                self.status.setText(f"Cannot read {self.paths[pair[side]]}")
+        self._show()
+
+    # ---- data -----------------------------------------------------------------------------------
+    def link_table(self, table: CorrespondenceTable) -> None:
+        self.table = table
+        table.selection_changed.connect(self._on_table_selection)
+
+    def set_rows(self, ids, xy_i, xy_j, inlier, residual) -> None:
+        """The pair's point tracks: ids (N,), xy_i, xy_j (N, 2) (NaN where unseen), inlier (N,) or
+        None, residual (N,) px (NaN where unknown)."""
+        self._rows = (np.asarray(ids, np.int64), np.asarray(xy_i, float), np.asarray(xy_j, float),
+                      None if inlier is None else np.asarray(inlier, bool), np.asarray(residual, float))
+        present = set(self._rows[0].tolist())
+        self.selected_points &= present
+        self.filter_combo.setEnabled(inlier is not None)
+        self._show()
+
+    def set_lines(self, ids, seg_i, seg_j) -> None:
+        self._lines = (np.asarray(ids, np.int64), np.asarray(seg_i, float).reshape(-1, 4),
+                       np.asarray(seg_j, float).reshape(-1, 4))
+        self.selected_lines &= set(self._lines[0].tolist())
+        self._show()
+
+    def filtered_rows(self):
+        """The rows that pass the filter: (ids, xy_i, xy_j, inlier, residual)."""
+        if self._rows is None:
+            return (np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 2)), None, np.zeros(0))
+        ids, a, b, inlier, res = self._rows
+        if inlier is None or self.filter == "all":
+            return self._rows
+        keep = inlier if self.filter == "inliers" else ~inlier
+        return ids[keep], a[keep], b[keep], inlier[keep], res[keep]
+
+    def _show(self) -> None:
+        ids, a, b, inlier, res = self.filtered_rows()
+        state = np.zeros(len(ids), np.int8) if inlier is None else np.where(inlier, 1, 2).astype(np.int8)
+        lids, la, lb = self._lines
+        for view, xy, seg in ((self.views[0], a, la), (self.views[1], b, lb)):
+            seen = np.all(np.isfinite(xy), axis=1)
+            view.set_points(ids[seen], xy[seen], state[seen])
+            lseen = np.all(np.isfinite(seg), axis=1)
+            view.set_lines(lids[lseen], seg[lseen])
+            view.set_selection(self.selected_points, self.selected_lines)
+        for side, view in enumerate(self.views):
+            view.set_pending(np.array(self.pending[side]).reshape(-1, 2))
+        if self.table is not None:
+            pair = self.pair
+            names = ("i", "j") if pair is None else (str(pair[0]), str(pair[1]))
+            self.table.set_rows(ids, a, b, inlier, res, names)
+            self.table.set_selection(self.selected_points)
+        n_in = "" if inlier is None else f", {int(inlier.sum())} inliers"
+        self.status.setText(f"{len(ids)} point tracks{n_in}, {len(lids)} line tracks"
+                            + self._pending_hint())
+
+    def _pending_hint(self) -> str:
+        if self.mode == "points" and any(self.pending):
+            return " — now click the match in the other view (Esc cancels)"
+        if self.mode == "lines" and any(self.pending):
+            return f" — line endpoints clicked: {len(self.pending[0])} left, {len(self.pending[1])} right"
+        return ""
+
+    # ---- modes, filter, selection ------------------------------------------------------------------
+    def set_mode(self, mode: str) -> None:
+        if mode not in MODES:
+            raise ValueError(f"unknown mode {mode!r}; choose one of {MODES}")
+        self.mode = mode
+        self.mode_actions[mode].setChecked(True)
+        self.clear_pending()
+
+    def set_filter(self, name: str) -> None:
+        if name not in FILTERS:
+            raise ValueError(f"unknown filter {name!r}; choose one of {FILTERS}")
+        self.filter = name
+        if self.filter_combo.currentIndex() != FILTERS.index(name):
+            self.filter_combo.setCurrentIndex(FILTERS.index(name))
+        self._show()
+
+    def clear_pending(self) -> None:
+        self.pending = [[], []]
+        self._show()
+
+    def set_selection(self, points: set[int], lines: set[int] = frozenset()) -> None:
+        self.selected_points, self.selected_lines = set(points), set(lines)
+        self._show()
+        self.selection_changed.emit(set(self.selected_points))
+
+    def _on_table_selection(self, ids) -> None:
+        self.selected_points, self.selected_lines = set(ids), set()
+        for view in self.views:
+            view.set_selection(self.selected_points, self.selected_lines)
+        self.selection_changed.emit(set(self.selected_points))
+
+    def _on_select(self, kind: str, tid: int, additive: bool) -> None:
+        points = set(self.selected_points) if additive else set()
+        lines = set(self.selected_lines) if additive else set()
+        target = points if kind == "point" else lines
+        if additive and tid in target:
+            target.discard(tid)
+        else:
+            target.add(tid)
+        self.set_selection(points, lines)
+
+    def delete_selected(self) -> bool:
+        """Ask to delete the selected tracks; False if nothing is selected."""
+        if not self.selected_points and not self.selected_lines:
+            return False
+        self.delete_requested.emit(sorted(self.selected_points), sorted(self.selected_lines))
+        return True
+
+    # ---- clicks ------------------------------------------------------------------------------------
+    def _on_click(self, side: int, x: float, y: float) -> None:
+        pair = self.pair
+        if pair is None:
+            return
+        other = 1 - side
+        if self.mode == "select":
+            if self.selected_points or self.selected_lines:
+                self.set_selection(set(), set())
+            return
+        if self.mode == "points":
+            if self.pending[other]:
+                (ox, oy), = self.pending[other]
+                self.pending = [[], []]
+                self.add_track_requested.emit({pair[other]: (ox, oy), pair[side]: (x, y)})
+                self._show()
+                return
+            extend = self._extendable(side)
+            if extend is not None and not self.pending[side]:
+                self.extend_requested.emit(extend, pair[side], x, y)
+                return
+            self.pending[side] = [(x, y)]
+            self._show()
+            return
+        # lines: two endpoints per view
+        if len(self.pending[side]) >= 2:
+            self.pending[side] = []
+        self.pending[side].append((x, y))
+        if len(self.pending[0]) == 2 and len(self.pending[1]) == 2:
+            segs = {pair[s]: tuple(np.ravel(self.pending[s])) for s in (0, 1)}
+            self.pending = [[], []]
+            self.line_add_requested.emit(segs)
+        self._show()
+
+    def _extendable(self, side: int) -> int | None:
+        """The one selected point track seen in the other image but not in this one, if any."""
+        if len(self.selected_points) != 1 or self._rows is None:
+            return None
+        (tid,) = self.selected_points
+        ids, a, b, _, _ = self._rows
+        hit = np.flatnonzero(ids == tid)
+        if not len(hit):
+            return None
+        here, there = (a, b) if side == 0 else (b, a)
+        k = hit[0]
+        if not np.all(np.isfinite(here[k])) and np.all(np.isfinite(there[k])):
+            return tid
+        return None

@@ -1,0 +1,167 @@
+"""An :class:`ImageView` for large images: a pyramid of halved copies, zoom in/out, fit and 1:1.
+
+The view shows the pyramid level whose resolution is just above the screen's (a 6000 px image
+fitted into a 600 px pane paints a 750 px copy), scaled back onto the full-resolution extent, so
+scene coordinates stay full-resolution pixels (the contract's: (0, 0) is the centre of the
+top-left pixel) and clicks map through the scale unchanged. Left drag on an empty spot pans in
+every mode (subclasses decide what a click does); the middle button always pans.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from PySide6.QtCore import QPointF, QRectF, Qt
+from PySide6.QtGui import QImage, QImageReader, QPixmap, QTransform
+from PySide6.QtWidgets import QGraphicsView
+
+from widgets.image_view import ZOOM_STEP, ImageView
+
+#: the smallest pyramid level kept (longest side, px)
+MIN_LEVEL_SIDE = 256
+
+
+def build_pyramid(image: QImage) -> list[QImage]:
+    """[full, half, quarter, ...] down to a longest side of about MIN_LEVEL_SIDE (smooth halving)."""
+    levels = [image]
+    while max(levels[-1].width(), levels[-1].height()) > 2 * MIN_LEVEL_SIDE:
+        last = levels[-1]
+        levels.append(last.scaled(max(1, last.width() // 2), max(1, last.height() // 2),
+                                  Qt.AspectRatioMode.IgnoreAspectRatio,
+                                  Qt.TransformationMode.SmoothTransformation))
+    return levels
+
+
+class PyramidImageView(ImageView):
+    """Shows one (possibly very large) image; ``image`` is the full-resolution QImage."""
+
+    def __init__(self, parent=None) -> None:
+        super().__init__(parent)
+        self.setDragMode(QGraphicsView.DragMode.NoDrag)  # panning is ours (see mouse events)
+        self.image: QImage | None = None
+        self.levels: list[QImage] = []
+        self.level = 0
+        self._pan_from: QPointF | None = None
+
+    # ---- content ----------------------------------------------------------------------------
+    def set_image(self, image: QImage | QPixmap | str | Path | None) -> bool:
+        if image is None or isinstance(image, (str, Path)):
+            qimage = QImage() if image is None else QImageReader(str(image)).read()
+            if image is not None and qimage.isNull():
+                self.clear()
+                return False
+        else:
+            qimage = image.toImage() if isinstance(image, QPixmap) else image
+        if image is None:
+            self.clear()
+            return True
+        levels = build_pyramid(qimage)
+        if not super().set_image(QPixmap.fromImage(levels[-1])):  # clears, then makes the item
+            return False
+        self.levels, self.image, self.level = levels, qimage, -1
+        self.scene().setSceneRect(QRectF(-0.5, -0.5, qimage.width(), qimage.height()))
+        self.fit()
+        return True
+
+    def clear(self) -> None:
+        super().clear()
+        self.image = None
+        self.levels = []
+        self.level = 0
+
+    def choose_level(self) -> int:
+        """The coarsest level with at least one level pixel per screen pixel at the current zoom."""
+        if not self.levels:
+            return 0
+        level = 0
+        for k in range(1, len(self.levels)):
+            if self.levels[k].width() >= self.image.width() * self.zoom:
+                level = k
+        return level
+
+    def _update_level(self) -> None:
+        item = self._pixmap_item
+        if item is None or not self.levels:
+            return
+        k = self.choose_level()
+        if k == self.level:
+            return
+        self.level = k
+        img = self.levels[k]
+        sx, sy = self.image.width() / img.width(), self.image.height() / img.height()
+        item.setPixmap(QPixmap.fromImage(img))
+        item.setTransform(QTransform.fromScale(sx, sy))
+        item.setOffset(-0.5 / sx, -0.5 / sy)  # the level's top-left corner at scene (-0.5, -0.5)
+
+    @property
+    def displayed_size(self) -> tuple[int, int]:
+        """(W, H) of the pyramid level painted now."""
+        img = self.levels[self.level] if self.levels else None
+        return (0, 0) if img is None else (img.width(), img.height())
+
+    # ---- navigation ---------------------------------------------------------------------------
+    def zoom_by(self, factor: float) -> None:
+        super().zoom_by(factor)
+        self._update_level()
+
+    def zoom_in(self) -> None:
+        self.zoom_by(ZOOM_STEP)
+
+    def zoom_out(self) -> None:
+        self.zoom_by(1.0 / ZOOM_STEP)
+
+    def fit(self) -> None:
+        super().fit()
+        self._update_level()
+
+    def zoom_1to1(self) -> None:
+        """One image pixel per screen pixel, keeping the centre of the view."""
+        if self._pixmap_item is None:
+            return
+        centre = self.mapToScene(self.viewport().rect().center())
+        self.setTransform(QTransform())
+        self.centerOn(centre)
+        self._fitted = False
+        self._update_level()
+
+    # ---- panning --------------------------------------------------------------------------------
+    def start_pan(self, pos: QPointF) -> None:
+        self._pan_from = QPointF(pos)
+        self.viewport().setCursor(Qt.CursorShape.ClosedHandCursor)
+
+    def pan_to(self, pos: QPointF) -> None:
+        if self._pan_from is None:
+            return
+        delta = QPointF(pos) - self._pan_from
+        self._pan_from = QPointF(pos)
+        self.horizontalScrollBar().setValue(self.horizontalScrollBar().value() - round(delta.x()))
+        self.verticalScrollBar().setValue(self.verticalScrollBar().value() - round(delta.y()))
+
+    def end_pan(self) -> None:
+        self._pan_from = None
+        self.viewport().unsetCursor()
+
+    @property
+    def panning(self) -> bool:
+        return self._pan_from is not None
+
+    def mousePressEvent(self, event) -> None:
+        if event.button() in (Qt.MouseButton.LeftButton, Qt.MouseButton.MiddleButton):
+            self.start_pan(event.position())
+            event.accept()
+            return
+        super().mousePressEvent(event)
+
+    def mouseMoveEvent(self, event) -> None:
+        if self.panning:
+            self.pan_to(event.position())
+            event.accept()
+            return
+        super().mouseMoveEvent(event)
+
+    def mouseReleaseEvent(self, event) -> None:
+        if self.panning:
+            self.end_pan()
+            event.accept()
+            return
+        super().mouseReleaseEvent(event)

@@ -1,0 +1,333 @@
+"""The view-field editor: the ellipse over the image with draggable handles, numeric fields, fitting.
+
+Handles (constant size on screen): the centre (moves the ellipse), the ends of the a and b axes
+(change one semi-axis), and the angle handle on the a axis (turns it). A drag previews live and
+reports ONE ``view_field_edited(ViewField)`` on release. The numeric fields (cx, cy, a, b, angle,
+precalibrated radius r_max = a, Mičušík–Pajdla eq. 4, and the nominal field of view) report one
+edit when editing finishes. "Fit to clicked boundary points" collects clicks on the boundary and
+fits :func:`core.viewfield.fit_ellipse` (>= 5 points); "Detect automatically" only asks
+(``detect_requested``): the application runs the detection as a job.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from PySide6.QtCore import QPointF, QRectF, Qt, Signal
+from PySide6.QtGui import QAction, QColor, QPainter, QPen, QPolygonF
+from PySide6.QtWidgets import (QDoubleSpinBox, QFormLayout, QGraphicsItem, QHBoxLayout, QLabel,
+                               QPushButton, QToolButton, QVBoxLayout, QWidget)
+
+from core.errors import InputError
+from core.viewfield.fit import fit_ellipse
+from core.viewfield.precalibration import ViewField, ViewFieldError
+from widgets.pyramid_view import PyramidImageView
+
+HANDLE_PX = 11.0
+HIT_PX = 10.0
+ANGLE_HANDLE_AT = 0.6  # the angle handle sits at this fraction of a along the major axis
+HANDLE_COLOR = QColor(255, 200, 0)
+CLICK_COLOR = QColor(255, 0, 255)
+HANDLES = ("centre", "a", "b", "angle")
+
+
+def handle_positions(vf: ViewField) -> dict[str, np.ndarray]:
+    """Scene positions (2,) of the centre, a-end, b-end and angle handles."""
+    c = np.asarray(vf.center)
+    phi = math.radians(vf.angle_deg)
+    da = np.array([math.cos(phi), math.sin(phi)])
+    db = np.array([-math.sin(phi), math.cos(phi)])
+    a, b = vf.semi_axes
+    return {"centre": c, "a": c + a * da, "b": c + b * db, "angle": c + ANGLE_HANDLE_AT * a * da}
+
+
+def dragged(vf: ViewField, handle: str, p: np.ndarray, grab: np.ndarray) -> ViewField:
+    """The view field after dragging ``handle`` to scene point p (2,); grab = p0 - handle position."""
+    c = np.asarray(vf.center)
+    phi = math.radians(vf.angle_deg)
+    da = np.array([math.cos(phi), math.sin(phi)])
+    db = np.array([-math.sin(phi), math.cos(phi)])
+    a, b = vf.semi_axes
+    q = p - grab
+    if handle == "centre":
+        return ViewField(tuple(q), (a, b), vf.angle_deg)
+    if handle == "a":
+        return ViewField(tuple(c), (max(abs(float((q - c) @ da)), 1.0), b), vf.angle_deg)
+    if handle == "b":
+        return ViewField(tuple(c), (a, max(abs(float((q - c) @ db)), 1.0)), vf.angle_deg)
+    d = q - c
+    if np.hypot(*d) < 1e-9:
+        return vf
+    return ViewField(tuple(c), (a, b), math.degrees(math.atan2(d[1], d[0])))
+
+
+class _Handles(QGraphicsItem):
+    def __init__(self, view: "ViewFieldView") -> None:
+        super().__init__()
+        self.view = view
+        self.setZValue(6)
+
+    def boundingRect(self) -> QRectF:
+        return self.view.sceneRect().adjusted(-1e5, -1e5, 1e5, 1e5)
+
+    def paint(self, painter: QPainter, option, widget=None) -> None:
+        v = self.view
+        scale = max(painter.worldTransform().m11(), 1e-9)
+        if v.view_field is not None:
+            pos = handle_positions(v.view_field)
+            pen = QPen(HANDLE_COLOR, 1.5)
+            pen.setCosmetic(True)
+            painter.setPen(pen)
+            c = QPointF(*pos["centre"])
+            painter.drawLine(c, QPointF(*pos["a"]))
+            painter.drawLine(c, QPointF(*pos["b"]))
+            s = HANDLE_PX / 2 / scale
+            for name, p in pos.items():
+                painter.setBrush(QColor(255, 255, 255) if name == v.active_handle else HANDLE_COLOR)
+                rect = QRectF(p[0] - s, p[1] - s, 2 * s, 2 * s)
+                if name == "angle":
+                    painter.drawEllipse(rect)
+                else:
+                    painter.drawRect(rect)
+        if len(v.boundary_clicks):
+            pen = QPen(CLICK_COLOR, 7.0)
+            pen.setCosmetic(True)
+            pen.setCapStyle(Qt.PenCapStyle.RoundCap)
+            painter.setPen(pen)
+            painter.drawPoints(QPolygonF([QPointF(x, y) for x, y in v.boundary_clicks]))
+
+
+class ViewFieldView(PyramidImageView):
+    """The image with the editable ellipse."""
+
+    view_field_edited = Signal(object)    # ViewField, once per drag
+    boundary_clicked = Signal(float, float)
+
+    def __init__(self, parent=None) -> None:
+        super().__init__(parent)
+        self.collecting = False
+        self.boundary_clicks: list[tuple[float, float]] = []
+        self.active_handle: str | None = None
+        self._handles: _Handles | None = None
+        self._start: ViewField | None = None
+        self._grab = np.zeros(2)
+        self._press_at: QPointF | None = None
+
+    def set_image(self, image) -> bool:
+        ok = super().set_image(image)
+        self._handles = None
+        if ok and self.has_image:
+            self._handles = _Handles(self)
+            self.scene().addItem(self._handles)
+        return ok
+
+    def clear(self) -> None:
+        super().clear()
+        self._handles = None
+
+    def set_view_field(self, view_field: ViewField | None) -> None:
+        super().set_view_field(view_field)
+        if self._handles is not None:
+            self._handles.update()
+        self.viewport().update()
+
+    def hit_handle(self, scene: QPointF) -> str | None:
+        if self.view_field is None:
+            return None
+        p = np.array([scene.x(), scene.y()])
+        pos = handle_positions(self.view_field)
+        d = {name: np.hypot(*(q - p)) * self.zoom for name, q in pos.items()}
+        name = min(d, key=d.get)
+        return name if d[name] <= HIT_PX else None
+
+    def mousePressEvent(self, event) -> None:
+        if event.button() == Qt.MouseButton.LeftButton and self.has_image:
+            scene = self.mapToScene(event.position().toPoint())
+            handle = self.hit_handle(scene)
+            if handle is not None and not self.collecting:
+                self.active_handle, self._start = handle, self.view_field
+                self._grab = np.array([scene.x(), scene.y()]) - handle_positions(self.view_field)[handle]
+                event.accept()
+                return
+            self._press_at = event.position()
+        super().mousePressEvent(event)
+
+    def mouseMoveEvent(self, event) -> None:
+        if self.active_handle is not None:
+            scene = self.mapToScene(event.position().toPoint())
+            try:
+                self.set_view_field(dragged(self._start, self.active_handle,
+                                            np.array([scene.x(), scene.y()]), self._grab))
+            except ViewFieldError:
+                pass
+            event.accept()
+            return
+        super().mouseMoveEvent(event)
+
+    def mouseReleaseEvent(self, event) -> None:
+        if self.active_handle is not None:
+            self.active_handle = None
+            start, self._start = self._start, None
+            if self.view_field != start:
+                self.view_field_edited.emit(self.view_field)
+            self.viewport().update()
+            event.accept()
+            return
+        press, self._press_at = self._press_at, None
+        super().mouseReleaseEvent(event)
+        if press is not None and self.collecting and event.button() == Qt.MouseButton.LeftButton:
+            moved = event.position() - press
+            if abs(moved.x()) + abs(moved.y()) <= 4:
+                scene = self.mapToScene(event.position().toPoint())
+                self.boundary_clicks.append((scene.x(), scene.y()))
+                self.viewport().update()
+                if self._handles is not None:
+                    self._handles.update()
+                self.boundary_clicked.emit(scene.x(), scene.y())
+
+
+def _spin(lo: float, hi: float, decimals: int, tip: str, suffix: str = "") -> QDoubleSpinBox:
+    s = QDoubleSpinBox()
+    s.setRange(lo, hi)
+    s.setDecimals(decimals)
+    s.setKeyboardTracking(False)
+    s.setToolTip(tip)
+    if suffix:
+        s.setSuffix(suffix)
+    return s
+
+
+class ViewFieldEditor(QWidget):
+    """The view and its panel: numeric fields, detection and fitting buttons."""
+
+    view_field_edited = Signal(object)   # ViewField: one undoable edit
+    fov_edited = Signal(float)
+    detect_requested = Signal()
+
+    def __init__(self, parent=None) -> None:
+        super().__init__(parent)
+        self.view = ViewFieldView()
+        self.view.view_field_edited.connect(self.view_field_edited)
+        self.view.boundary_clicked.connect(lambda x, y: self._update_fit_button())
+        big = 1e6
+        self.fields = {
+            "cx": _spin(-big, big, 2, "Centre x of the view-field ellipse (px)"),
+            "cy": _spin(-big, big, 2, "Centre y of the view-field ellipse (px)"),
+            "a": _spin(1.0, big, 2, "Major semi-axis a (px)"),
+            "b": _spin(1.0, big, 2, "Minor semi-axis b (px)"),
+            "angle": _spin(-90.0, 90.0, 2, "Angle of the a axis from +x towards +y (degrees)", " °"),
+            "r_max": _spin(1.0, big, 2, "Precalibrated radius r_max = a (eq. 4): scales both axes"),
+            "fov": _spin(1.0, 360.0, 1, "Nominal field of view of the lens (degrees)", " °"),
+        }
+        form = QFormLayout()
+        labels = {"cx": "cx", "cy": "cy", "a": "a", "b": "b", "angle": "angle",
+                  "r_max": "r_max", "fov": "field of view"}
+        for key, spin in self.fields.items():
+            spin.setObjectName(f"vf_{key}")
+            form.addRow(labels[key], spin)
+            spin.editingFinished.connect(lambda k=key: self._on_field(k))
+        self.detect_action = QAction("Detect automatically", self)
+        self.detect_action.setToolTip("Find the view-field ellipse in the image (runs in the background)")
+        self.detect_action.triggered.connect(self.detect_requested)
+        self.collect_action = QAction("Fit to clicked boundary points", self)
+        self.collect_action.setCheckable(True)
+        self.collect_action.setToolTip("Click at least 5 points on the view-field boundary, then press Fit")
+        self.collect_action.toggled.connect(self._on_collect)
+        self.fit_button = QPushButton("Fit")
+        self.fit_button.setToolTip("Fit an ellipse to the clicked boundary points (at least 5)")
+        self.fit_button.clicked.connect(self.fit_clicked_points)
+        self.message = QLabel("")
+        self.message.setWordWrap(True)
+        self.message.setObjectName("vf_message")
+        panel = QVBoxLayout()
+        panel.addLayout(form)
+        for act in (self.detect_action, self.collect_action):
+            b = QToolButton()
+            b.setDefaultAction(act)
+            b.setToolButtonStyle(Qt.ToolButtonStyle.ToolButtonTextOnly)
+            panel.addWidget(b)
+        panel.addWidget(self.fit_button)
+        panel.addWidget(self.message)
+        panel.addStretch(1)
+        side = QWidget()
+        side.setLayout(panel)
+        side.setFixedWidth(230)
+        layout = QHBoxLayout(self)
+        layout.setContentsMargins(0, 0, 0, 0)
+        layout.addWidget(self.view, 1)
+        layout.addWidget(side)
+        self.set_view_field(None)
+        self._update_fit_button()
+
+    # ---- content ---------------------------------------------------------------------------------
+    def set_image(self, path) -> bool:
+        """Show an image (the drawn view field stays); False if it cannot be read."""
+        return self.view.set_image(path)
+
+    def set_view_field(self, vf: ViewField | None) -> None:
+        """Show a view field (from the document) in the view and the fields; emits nothing."""
+        self.view.set_view_field(vf)
+        values = {} if vf is None else {"cx": vf.center[0], "cy": vf.center[1], "a": vf.semi_axes[0],
+                                        "b": vf.semi_axes[1], "angle": vf.angle_deg, "r_max": vf.r_max}
+        for key in ("cx", "cy", "a", "b", "angle", "r_max"):
+            spin = self.fields[key]
+            spin.blockSignals(True)
+            spin.setEnabled(vf is not None)
+            if vf is not None:
+                spin.setValue(values[key])
+            spin.blockSignals(False)
+
+    def set_fov(self, fov: float | None) -> None:
+        spin = self.fields["fov"]
+        spin.blockSignals(True)
+        spin.setSpecialValueText("unknown")
+        spin.setValue(spin.minimum() if fov is None else fov)
+        spin.blockSignals(False)
+
+    # ---- editing ------------------------------------------------------------------------------------
+    def _on_field(self, key: str) -> None:
+        if key == "fov":
+            value = self.fields["fov"].value()
+            if value > self.fields["fov"].minimum():
+                self.fov_edited.emit(value)
+            return
+        vf = self.view.view_field
+        if vf is None:
+            return
+        f = {k: s.value() for k, s in self.fields.items()}
+        try:
+            if key == "r_max":
+                k = f["r_max"] / vf.r_max
+                new = ViewField(vf.center, (vf.semi_axes[0] * k, vf.semi_axes[1] * k), vf.angle_deg)
+            else:
+                new = ViewField((f["cx"], f["cy"]), (f["a"], f["b"]), f["angle"])
+        except ViewFieldError as exc:
+            self.message.setText(str(exc))
+            return
+        if new != vf:
+            self.view_field_edited.emit(new)
+
+    def _on_collect(self, on: bool) -> None:
+        self.view.collecting = on
+        self.view.boundary_clicks = []
+        self.view.viewport().update()
+        self.message.setText("Click points on the view-field boundary" if on else "")
+        self._update_fit_button()
+
+    def _update_fit_button(self) -> None:
+        n = len(self.view.boundary_clicks)
+        self.fit_button.setEnabled(self.view.collecting and n >= 5)
+        self.fit_button.setText(f"Fit ellipse to {n} points" if self.view.collecting else "Fit")
+
+    def fit_clicked_points(self) -> None:
+        """Fit the ellipse to the clicked points and report it as one edit."""
+        pts = np.array(self.view.boundary_clicks, float).reshape(-1, 2)
+        try:
+            vf = fit_ellipse(pts)
+        except InputError as exc:
+            self.message.setText(f"Cannot fit: {exc}")
+            return
+        self.collect_action.setChecked(False)
+        self.message.setText(f"Fitted to {len(pts)} points")
+        self.view_field_edited.emit(vf)
