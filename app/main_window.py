@@ -21,6 +21,7 @@ from PySide6.QtWidgets import (QApplication, QFileDialog, QHBoxLayout, QLabel, Q
 
 from app.actions_edit import install_editing
 from app.actions_file import install_file_actions
+from app.export_actions import install_export_actions
 from app.document import Document
 from app.job_runner import JobRunner
 from core import __version__
@@ -155,6 +156,7 @@ class MainWindow(QMainWindow):
         self._on_project_replaced(self.document.project)
         install_editing(self)
         install_file_actions(self)
+        install_export_actions(self)
 
     # ---- construction ----------------------------------------------------------------------
     def _action(self, menu, text: str, slot, shortcut=None) -> QAction:
@@ -248,8 +250,10 @@ class MainWindow(QMainWindow):
 
     def _show_reconstruction(self) -> None:
         if self.scene_view is not None:
-            self.scene_view.show_reconstruction(None if self.project is None
-                                                else self.project.reconstruction)
+            p = self.project
+            self.scene_view.show_reconstruction(None if p is None else p.reconstruction,
+                                                camera=None if p is None else p.calibration,
+                                                fov_deg=None if p is None else p.fov_deg)
 
     def show_image(self, row: int) -> None:
         """Show image ``row`` of the project with its view-field ellipse."""

@@ -5,7 +5,8 @@ intrinsics by 5 %, points by 3 cm):
 * 2 views x 2000 points (two_view "general");
 * 36 views x 20000 observations (the turntable of Mičušík–Pajdla §4.1.3, 10 deg steps).
 
-Baselines on the same start and the same residuals (pixel reprojection, same parametrisation and gauge):
+Ours: LM + Schur complement on the points, analytic Jacobians, one BLAS thread. Baselines on the same start and
+the same residuals (pixel reprojection, same parametrisation and gauge):
 * scipy.optimize.least_squares (trust-region reflective, '2-point' finite differences grouped by the exact
   ``jac_sparsity`` pattern, lsmr);
 * pycolmap's Ceres bundle adjustment with the OPENCV_FISHEYE model (optional extra "bench"), on the same size
@@ -17,13 +18,15 @@ Baselines on the same start and the same residuals (pixel reprojection, same par
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
-import scipy.sparse as sp
-from scipy.optimize import least_squares
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")   # one BLAS thread for ours and scipy (a shared 2-core box)
+import numpy as np  # noqa: E402
+import scipy.sparse as sp  # noqa: E402
+from scipy.optimize import least_squares  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -31,12 +34,15 @@ sys.path.insert(0, str(REPO))
 from core.cameras.base import Camera  # noqa: E402
 from core.cameras.registry import make_model  # noqa: E402
 from core.geometry.rotations import so3_exp  # noqa: E402
-from core.optim.bundle import BundleEvaluator, BundleOptions, BundleProblem, bundle_adjust  # noqa: E402
+from core.optim.bundle import (BundleEvaluator, BundleOptions, BundleProblem, bundle_adjust,  # noqa: E402
+                               gauge_frozen_poses)
 from core.synthetic import box_room, observe, turntable, two_view  # noqa: E402
 from core.synthetic.sequences import Pose  # noqa: E402
 from core.viewfield.precalibration import ViewField  # noqa: E402
 
 SIGMA = 0.5
+#: scipy's budget of function evaluations (it is at our final cost to ~1e-5 by then)
+SCIPY_MAX_NFEV = 200
 VF = ViewField((515.3, 508.1), (480.0, 474.0), 15.0)
 
 
@@ -155,21 +161,30 @@ def scipy_bundle(start: BundleProblem, gauge_frozen: np.ndarray):
     z0 = np.concatenate([np.zeros(n_pose), cam0.full_params, start.points3d.ravel()])
     t = time.perf_counter()
     res = least_squares(fun, z0, jac_sparsity=S, method="trf", tr_solver="lsmr", x_scale="jac",
-                        ftol=1e-9, xtol=1e-12, gtol=1e-12, max_nfev=200)
+                        ftol=1e-9, xtol=1e-12, gtol=1e-12, max_nfev=SCIPY_MAX_NFEV)
     return time.perf_counter() - t, res.cost, res.nfev
-
-
-def gauge_of(start: BundleProblem) -> np.ndarray:
-    from core.optim.bundle import _gauge_frozen_poses
-    return _gauge_frozen_poses(start, BundleOptions())
 
 
 # ---- pycolmap baseline ------------------------------------------------------------------------------------
 
-def pycolmap_bundle(start: BundleProblem, image_size: tuple[int, int]):
-    """Ceres BA of pycolmap on the same start: OPENCV_FISHEYE converted from our kannala_brandt camera.
+def opencv_fisheye_cost(params, R, t, points, img, pt, pixels) -> float:
+    """0.5 Σ |π(R X + t) - p|² with COLMAP's OPENCV_FISHEYE π (fx, fy, cx, cy, k1..k4), theta = atan2(ρ, z)."""
+    fx, fy, cx, cy, k1, k2, k3, k4 = params
+    Xc = np.einsum("mij,mj->mi", R[img], points[pt]) + t[img]
+    rho = np.hypot(Xc[:, 0], Xc[:, 1])
+    th = np.arctan2(rho, Xc[:, 2])
+    th2 = th * th
+    thd = th * (1 + th2 * (k1 + th2 * (k2 + th2 * (k3 + th2 * k4))))
+    s = thd / np.maximum(rho, 1e-300)
+    px = np.stack([fx * s * Xc[:, 0] + cx, fy * s * Xc[:, 1] + cy], axis=1)
+    return 0.5 * float(np.sum((px - pixels) ** 2))
 
-    Returns (seconds, final cost 0.5 Σ r² by our own projection of COLMAP's result, message) or raises.
+
+def pycolmap_bundle(start: BundleProblem, image_size: tuple[int, int]):
+    """Ceres BA of pycolmap on the same start, OPENCV_FISHEYE from our kannala_brandt camera (circular view
+    field, so fx = fy = f and the same k1..k4); COLMAP refines fx and fy separately (one parameter more).
+
+    Returns (seconds of the solve, final cost 0.5 Σ r² recomputed from COLMAP's result, iterations).
     """
     import pycolmap
 
@@ -177,31 +192,62 @@ def pycolmap_bundle(start: BundleProblem, image_size: tuple[int, int]):
     f, k1, k2, k3, k4 = cam.params
     cx, cy = cam.view_field.center
     rec = pycolmap.Reconstruction()
-    pc = pycolmap.Camera(model="OPENCV_FISHEYE", width=image_size[0], height=image_size[1],
-                         params=[f, f, cx, cy, k1, k2, k3, k4], camera_id=1)
-    rec.add_camera_with_trivial_rig(pc)
-    for j, X in enumerate(start.points3d):
-        rec.add_point3D(X, pycolmap.Track(), np.zeros(3, np.uint8))
+    rec.add_camera_with_trivial_rig(pycolmap.Camera(model="OPENCV_FISHEYE", width=image_size[0],
+                                                    height=image_size[1], params=[f, f, cx, cy, k1, k2, k3, k4],
+                                                    camera_id=1))
+    point_ids = [rec.add_point3D(X, pycolmap.Track()) for X in start.points3d]
     ev = BundleEvaluator(start)
     for i, pose in enumerate(start.poses):
         sel = np.flatnonzero(ev.img == i)
-        im = pycolmap.Image(name=f"{i:03d}", points2D=pycolmap.Point2DList(
-            [pycolmap.Point2D(xy) for xy in ev.pixels[sel]]), camera_id=1, image_id=i + 1)
-        rec.add_image_with_trivial_frame(im, pycolmap.Rigid3d(pycolmap.Rotation3d(pose.R), pose.t))
+        image = pycolmap.Image(name=f"{i:03d}", keypoints=ev.pixels[sel], camera_id=1, image_id=i + 1)
+        rec.add_image_with_trivial_frame(image, pycolmap.Rigid3d(pycolmap.Rotation3d(pose.R), pose.t))
         for k, o in enumerate(sel):
-            rec.add_observation(int(ev.pt[o]) + 1, pycolmap.TrackElement(i + 1, k))
+            rec.add_observation(point_ids[int(ev.pt[o])], pycolmap.TrackElement(i + 1, k))
     options = pycolmap.BundleAdjustmentOptions()
     options.refine_principal_point = True
+    options.print_summary = False
     config = pycolmap.BundleAdjustmentConfig()
     for i in range(len(start.poses)):
         config.add_image(i + 1)
     config.fix_gauge(pycolmap.BundleAdjustmentGauge.TWO_CAMS_FROM_WORLD)
     t = time.perf_counter()
-    adjuster = pycolmap.create_default_bundle_adjuster(options, config, rec)
-    summary = adjuster.solve()
+    summary = pycolmap.create_default_bundle_adjuster(options, config, rec).solve()
     seconds = time.perf_counter() - t
-    err = rec.compute_mean_reprojection_error()
-    return seconds, summary, err
+    poses = [rec.images[i + 1].cam_from_world().matrix() for i in range(len(start.poses))]
+    R = np.array([P[:, :3] for P in poses])
+    tr = np.array([P[:, 3] for P in poses])
+    points = np.array([rec.points3D[j].xyz for j in point_ids])
+    cost = opencv_fisheye_cost(np.asarray(rec.cameras[1].params), R, tr, points, ev.img, ev.pt, ev.pixels)
+    iterations = len(summary.ceres_summary.iterations) if hasattr(summary.ceres_summary, "iterations") else -1
+    return seconds, cost, iterations
+
+
+def opencv_fisheye_camera() -> Camera:
+    """Our "kannala_brandt" (= OpenCV fish-eye) 190 deg camera on a circular view field."""
+    model = make_model("kannala_brandt")
+    vf = ViewField.circle(515.3, 508.1, 480.0)
+    return Camera(model, model.initial_params(vf.r_max, np.radians(95.0)), vf)
+
+
+def compare_with_pycolmap() -> None:
+    try:
+        import pycolmap
+    except ImportError as exc:
+        print(f"pycolmap: not measured ({exc}); install the optional extra: pip install -e '.[bench]'")
+        return
+    print(f"pycolmap {pycolmap.__version__} (Ceres, OPENCV_FISHEYE), rays under 85 deg (COLMAP projects "
+          f"through x/z), same start:")
+    for kind in ("2x2000", "36x20000"):
+        _, start = make_problem(kind, opencv_fisheye_camera(), seed=1, max_theta_deg=85.0)
+        t = time.perf_counter()
+        ours = bundle_adjust(start, BundleOptions())
+        t_ours = time.perf_counter() - t
+        t_colmap, cost_colmap, it_colmap = pycolmap_bundle(start, (1031, 1017))
+        print(f"  {kind}: {len(start.poses)} views, {len(start.points3d)} points, {len(start.observations)} obs")
+        print(f"    ours    : {t_ours:7.2f} s  final cost {ours.final_cost:.6g} ({ours.iterations} iterations)")
+        print(f"    pycolmap: {t_colmap:7.2f} s  final cost {cost_colmap:.6g}")
+        print(f"    speed ratio pycolmap / ours = {t_colmap / t_ours:.2f}x, "
+              f"cost ratio ours / pycolmap = {ours.final_cost / cost_colmap:.6f}")
 
 
 def main() -> None:
@@ -212,13 +258,15 @@ def main() -> None:
         t = time.perf_counter()
         ours = bundle_adjust(start, BundleOptions())
         t_ours = time.perf_counter() - t
-        t_sp, cost_sp, nfev = scipy_bundle(start, gauge_of(start))
+        t_sp, cost_sp, nfev = scipy_bundle(start, gauge_frozen_poses(start, BundleOptions()))
         print(f"{kind}: {len(start.poses)} views, {len(start.points3d)} points, {M} observations")
         print(f"  ours : {t_ours:7.2f} s  final cost {ours.final_cost:.6g}  RMS {ours.rms_px:.4f} px  "
               f"({ours.iterations} iterations, {ours.termination})")
-        print(f"  scipy: {t_sp:7.2f} s  final cost {cost_sp:.6g}  ({nfev} evaluations)")
-        print(f"  speed ratio scipy / ours = {t_sp / t_ours:.1f}x, cost ratio ours / scipy = "
+        print(f"  scipy: {t_sp:7.2f} s  final cost {cost_sp:.6g}  ({nfev} evaluations"
+              f"{', the max_nfev budget' if nfev >= SCIPY_MAX_NFEV else ''})")
+        print(f"  speed ratio scipy / ours = {t_sp / t_ours:.1f}x (goal >= 10x), cost ratio ours / scipy = "
               f"{ours.final_cost / cost_sp:.6f}\n")
+    compare_with_pycolmap()
 
 
 if __name__ == "__main__":

@@ -17,6 +17,7 @@ The printed checks are the issue's targets; the VGG table is printed as Markdown
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -181,6 +182,7 @@ def main() -> int:
     ap.add_argument("--trials", type=int, default=20, help="minimum number of seeded scenes per point")
     ap.add_argument("--min-dof", type=int, default=6000, help="minimum total N - d per point")
     ap.add_argument("--out", type=Path, default=REPO / "bench" / "out")
+    ap.add_argument("--plot-only", action="store_true", help="redraw the plots from the saved lines_paper.json")
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     T = args.trials
@@ -195,10 +197,20 @@ def main() -> int:
         "fig2b": ("Fig. 2(b): 20 lines, 3 views, 1 px", "scene to camera distance (m)", range(5, 31, 5),
                   lambda x, t: LineSceneOptions(n_lines=20, n_views=3, noise_px=1.0, distance=float(x), seed=t)),
     }
-    results = {}
-    for key, (title, xlabel, values, make) in figs.items():
-        print(f"{key}: {title}", flush=True)
-        results[key] = experiment(key, values, make, T, args.min_dof)
+    saved = args.out / "lines_paper.json"
+    if args.plot_only:
+        results = json.loads(saved.read_text())
+        for r in results.values():
+            r["iterations"] = np.asarray(r["iterations"])
+    else:
+        results = {}
+        for key, (title, xlabel, values, make) in figs.items():
+            print(f"{key}: {title}", flush=True)
+            results[key] = experiment(key, values, make, T, args.min_dof)
+        saved.write_text(json.dumps({k: {**r, "x": [float(x) for x in r["x"]],
+                                         "rows": {m: [float(v) for v in vals] for m, vals in r["rows"].items()},
+                                         "iterations": r["iterations"].tolist()} for k, r in results.items()}))
+    for key, (title, xlabel, _, _) in figs.items():
         draw_plot(args.out / f"lines_{key}.png", title, xlabel, results[key])
 
     print("\nchecks (issue targets):")
@@ -217,6 +229,8 @@ def main() -> int:
           f"median {np.median(its):.0f})")
     print(f"  plots: {', '.join(str(args.out / f'lines_{k}.png') for k in figs)}")
     print(f"  simulated part: {time.perf_counter() - start:.1f} s")
+    if args.plot_only:
+        return 0
     print("\nVGG real data, rms_px (given cameras; MLE refines them):")
     print(vgg_table(REPO.parent / "shared" / "data" / "vgg"))
     return 0

@@ -1,8 +1,10 @@
 """Mičušík–Pajdla Fig. 13 in simulation: a square room seen by a slightly noncentral para-catadioptric camera.
 
 Set-up. A parabolic mirror (a = 16 mm, view field 210 deg, rim radius ~700 px in the image) watched by a
-non-telecentric (perspective) lens 0.25 m away, tilted by 1.5 deg and offset by a few mm (§5, Fig. 14). Two
-positions 1 m apart inside a 6 m x 6 m room; points on the four walls; Gaussian noise sigma = 0.5 px.
+non-telecentric (perspective) lens 0.10 m away, tilted by 2 deg and offset by (5, -5) mm (§5, Fig. 14). Two
+positions 1 m apart inside a 6 m x 6 m room; points on the four walls from 0.9 m below to 2.5 m above the
+mirror; the central 20 % of the image (the lens) and points with parallax < 5 deg are left out; Gaussian
+noise sigma = 0.5 px.
 
 Fits (both maximum likelihood in the image, both with the baseline length fixed, the gauge of eq. 25):
 * CENTRAL: the para-catadioptric model of §4.1.1 (the telecentric, ideally aligned rig; free: its scale a_px
@@ -17,7 +19,7 @@ Reported: RMS reprojection error (px, per coordinate) against the bound sigma sq
 corner angles (planes fitted to each wall's points), the RMS 3D point error after a similarity alignment to the
 truth, and a top view (OpenCV) in docs/noncentral_room.png.
 
-    .venv/bin/python bench/noncentral_room.py [--points 600] [--seed 1] [--out docs/noncentral_room.png]
+    .venv/bin/python bench/noncentral_room.py [--points 1000] [--seed 1] [--out docs/noncentral_room.png]
 """
 
 from __future__ import annotations
@@ -59,17 +61,17 @@ REPROJECTION_LM = LMOptions(max_iterations=150, cost_tol=1e-12)
 class RoomConfig:
     """The simulated experiment (metres, pixels, degrees)."""
 
-    n_points: int = 600
+    n_points: int = 1000
     sigma_px: float = 0.5
     seed: int = 1
     room_half: float = 3.0
-    wall_z: tuple[float, float] = (-0.9, 1.6)     # heights of wall points relative to the mirror
+    wall_z: tuple[float, float] = (-0.9, 2.5)     # heights of wall points relative to the mirror
     mirror_a: float = 0.016
     theta_rim_deg: float = 105.0
     rim_px: float = 700.0
-    lens_distance: float = 0.25
-    lens_tilt_deg: float = 1.5
-    lens_offset_mm: tuple[float, float] = (3.0, -2.0)
+    lens_distance: float = 0.10
+    lens_tilt_deg: float = 2.0
+    lens_offset_mm: tuple[float, float] = (5.0, -5.0)
     centre_px: tuple[float, float] = (760.0, 750.0)
     baseline: float = 1.0
     init_rotation_deg: float = 1.0                  # perturbation of the central fit's initial pose
@@ -217,10 +219,13 @@ def wall_normals(points: np.ndarray, walls: np.ndarray) -> np.ndarray:
 
 
 def corner_angles_deg(points: np.ndarray, walls: np.ndarray) -> np.ndarray:
-    """Angles (4,) between adjacent walls (deg): 90 for a square room."""
+    """Interior angles (4,) of the room at the corners between walls k and k + 1 (deg): 90 for a square."""
     n = wall_normals(points, walls)
-    cos = np.abs(np.sum(n * np.roll(n, -1, axis=0), axis=1))
-    return np.degrees(np.arccos(np.clip(cos, 0, 1)))
+    centroid = points.mean(0)
+    outward = np.array([np.sign(np.dot(n[k], points[walls == k].mean(0) - centroid)) for k in range(4)])
+    n = n * outward[:, None]
+    cos = np.sum(n * np.roll(n, -1, axis=0), axis=1)
+    return 180.0 - np.degrees(np.arccos(np.clip(cos, -1, 1)))
 
 
 def lower_bound(sim: Simulation, n_free_camera: int) -> float:
@@ -229,10 +234,9 @@ def lower_bound(sim: Simulation, n_free_camera: int) -> float:
     return sim.config.sigma_px * math.sqrt((N - d) / N)
 
 
-def evaluate(sim: Simulation, model, rec) -> dict:
-    frozen = NoncentralBAOptions(frozen_groups=CENTRAL_FROZEN if model.lens == "telecentric" else None)
-    groups = frozen.frozen_groups if frozen.frozen_groups is not None else model.default_frozen_groups()
-    n_free = model.n_params - sum(len(model.groups[g]) for g in groups)
+def evaluate(sim: Simulation, model, rec, frozen_groups: tuple[str, ...]) -> dict:
+    """The Fig. 13 numbers of a fit whose parameter groups ``frozen_groups`` were fixed."""
+    n_free = model.n_params - sum(len(model.groups[g]) for g in frozen_groups)
     aligned = similarity_align(rec.points, sim.points)
     err = np.linalg.norm(aligned - sim.points, axis=1)
     return {"rms_px": rec.rms_reprojection_px, "bound_px": lower_bound(sim, n_free),
@@ -277,13 +281,14 @@ def run(cfg: RoomConfig) -> dict:
     t1 = time.perf_counter()
     nmodel, noncentral = fit_noncentral(sim, cmodel, central)
     t2 = time.perf_counter()
-    return {"sim": sim, "central": evaluate(sim, cmodel, central), "noncentral": evaluate(sim, nmodel, noncentral),
+    return {"sim": sim, "central": evaluate(sim, cmodel, central, CENTRAL_FROZEN),
+            "noncentral": evaluate(sim, nmodel, noncentral, NONCENTRAL_FROZEN),
             "central_rec": central, "noncentral_rec": noncentral, "seconds": (t1 - t0, t2 - t1)}
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--points", type=int, default=600)
+    ap.add_argument("--points", type=int, default=RoomConfig.n_points)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--out", type=Path, default=REPO / "docs" / "noncentral_room.png")
     args = ap.parse_args(argv)

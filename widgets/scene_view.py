@@ -42,6 +42,9 @@ KIND_LABELS = {"points": "Points", "lines": "Lines", "cameras": "Cameras", "fiel
 #: a click within this many pixels of a point's centre picks it (or the point size, if larger)
 PICK_RADIUS_PX = 6.0
 DEFAULT_POINT_SIZE = 5
+#: up to this many points are drawn as shaded spheres; more as flat squares (a software renderer
+#: drew 100k sphere impostors 4x slower)
+SPHERES_MAX_POINTS = 20_000
 SCREENSHOT_FORMATS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 
 
@@ -77,7 +80,7 @@ def _points(rec: Reconstruction, scale: float, theta_max: float | None = None):
     cloud = pv.PolyData(np.asarray(rec.points3d, float))
     cloud.point_data["rgb"] = np.asarray(rec.point_colors, np.uint8)
     return cloud, dict(scalars="rgb", rgb=True, point_size=DEFAULT_POINT_SIZE,
-                       render_points_as_spheres=True)
+                       render_points_as_spheres=len(cloud.points) <= SPHERES_MAX_POINTS)
 
 
 def _cameras(rec: Reconstruction, scale: float, theta_max: float | None = None):
@@ -190,7 +193,10 @@ class SceneView(QWidget):
         layout.setSpacing(0)
         self.toolbar = QToolBar("3D view")
         layout.addWidget(self.toolbar)
-        self.plotter = QtInteractor(self)
+        # no multisampling: on a software renderer 8x MSAA made a 100k-point frame 4x slower;
+        # FXAA smooths the lines almost for free
+        self.plotter = QtInteractor(self, multi_samples=1)
+        self.plotter.enable_anti_aliasing("fxaa")
         layout.addWidget(self.plotter.interactor, 1)
         self.plotter.set_background("#202020")
         self.plotter.add_axes()  # the orientation marker in the corner
@@ -254,7 +260,7 @@ class SceneView(QWidget):
                     if name == "points":
                         options = dict(options, point_size=self.point_size)
                     self.actors[name] = self.plotter.add_mesh(mesh, name=name, reset_camera=False,
-                                                              **options)
+                                                              render=False, **options)
         if not self.actors:
             self._add_world_axes()
         self._apply_visibility()
@@ -297,8 +303,8 @@ class SceneView(QWidget):
         """Fit everything, seen as the contract's camera frame (y down, z forward) from behind
         and above."""
         self.plotter.view_vector((0.0, -0.4, -1.0), viewup=(0.0, -1.0, 0.0), render=False)
-        self.plotter.reset_camera()
-        self.plotter.render()
+        self.plotter.reset_camera(render=False)
+        self.plotter.render()  # the only render of a reload: 100k points cost one frame
 
     # ---- picking and highlighting -------------------------------------------------------------
     def _on_press(self, *_) -> None:
@@ -353,7 +359,7 @@ class SceneView(QWidget):
         self._highlight_actor = self.plotter.add_mesh(
             pv.PolyData(np.asarray(rec.points3d[hit[:1]], float)), color=HIGHLIGHT_COLOR,
             point_size=3 * self.point_size, render_points_as_spheres=True, name="highlight",
-            reset_camera=False, pickable=False)
+            reset_camera=False, pickable=False, render=False)
         self._apply_visibility()
         self.plotter.render()
         return True
@@ -399,7 +405,8 @@ class SceneView(QWidget):
             end = np.zeros((1, 3))
             end[0, k] = 1.0
             self.actors[name] = self.plotter.add_mesh(_segments(origin[:1], end), color=color,
-                                                      line_width=4, name=name, reset_camera=False)
+                                                      line_width=4, name=name, reset_camera=False,
+                                                      render=False)
 
     def close(self) -> bool:
         if not self._closed:

@@ -30,15 +30,6 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
-def _project_files(project) -> list[Path]:
-    """Every file the project folder owns: project.json, the side files, the images."""
-    from core.io.project import ARRAYS_FILES, PROJECT_FILE
-
-    folder = Path(project.folder)
-    return ([folder / PROJECT_FILE] + [folder / name for name in ARRAYS_FILES]
-            + [project.image_path(i) for i in range(len(project.images))])
-
-
 def run(args: argparse.Namespace) -> int:
     from app.cli_io import check_not_input
     from core.errors import InputError
@@ -51,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("export: nothing to do: give at least one of --ply, --obj, --colmap, "
                          "--calibration, --opencv")
     project = load_project(args.project_dir)
-    own = _project_files(project)
+    own = export.project_files(project)
     for key, out in outputs.items():
         if out is None:
             continue

@@ -36,7 +36,7 @@ from core.cameras.base import Camera
 from core.errors import InputError
 from core.geometry.rotations import quaternion_from_matrix
 from core.io.atomic import atomic_write, atomic_write_json
-from core.io.project import PROJECT_FILE, Project, Reconstruction
+from core.io.project import ARRAYS_FILES, PROJECT_FILE, Project, Reconstruction
 
 #: the colour of the camera-centre vertices in the PLY file (magenta: never a sampled point colour
 #: by intent, distinct from the usual greys and browns of a scene)
@@ -65,6 +65,16 @@ class ExportSummary:
 # ---- requirements ----------------------------------------------------------------------------
 def _where(project: Project) -> str:
     return str(Path(project.folder) / PROJECT_FILE) if project.folder is not None else project.name
+
+
+def project_files(project: Project) -> list[Path]:
+    """The files a project folder owns, which an export must never overwrite: project.json, the
+    side files, the images (none before the project is saved)."""
+    if project.folder is None:
+        return []
+    folder = Path(project.folder)
+    return ([folder / PROJECT_FILE] + [folder / name for name in ARRAYS_FILES]
+            + [project.image_path(i) for i in range(len(project.images))])
 
 
 def require_reconstruction(project: Project) -> Reconstruction:

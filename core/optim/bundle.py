@@ -22,6 +22,10 @@ Solver: :func:`core.optim.lm.levenberg_marquardt` with the Schur complement on t
 (:mod:`core.optim.schur`). Standard deviations come from the covariance σ̂² (JᵀJ)⁻¹ over the free parameters
 (gauge removed by the freezing above), σ̂² = Σ_inliers |r|² / (N - d), restricted to the camera and pose
 blocks through the Schur complement.
+
+Robust losses (Huber, Cauchy with a scale in px) are minimised by the reweighting of lm.py; with
+``refit_inliers`` the result is then refined with the squared loss on the inliers only (alternating with a
+Cauchy re-placement of the points until the inlier set is stable), i.e. the ML estimate on the inliers.
 """
 
 from __future__ import annotations
@@ -185,6 +189,19 @@ class BundleProblem:
         object.__setattr__(self, "observations", obs)
         object.__setattr__(self, "camera_index", cidx)
 
+    @classmethod
+    def two_view(cls, camera: Camera, R: np.ndarray, t: np.ndarray, points3d: np.ndarray,
+                 matches: np.ndarray) -> "BundleProblem":
+        """Two images of one camera: cam2_from_cam1 (R (3, 3), t (3,)), points (K, 3) in camera-1
+        coordinates and their matches (K, 4) [x1, y1, x2, y2] (row k observes point k)."""
+        matches = np.asarray(matches, float)
+        if matches.ndim != 2 or matches.shape[1] != 4:
+            raise BundleError(f"matches must be (K, 4) [x1, y1, x2, y2], got {matches.shape}")
+        k = np.arange(len(matches))
+        obs = np.concatenate([np.column_stack([np.zeros(len(k)), k, matches[:, :2]]),
+                              np.column_stack([np.ones(len(k)), k, matches[:, 2:]])])
+        return cls(camera, [Rigid3.identity(), Rigid3(R, t)], points3d, obs)
+
     @property
     def image_index(self) -> np.ndarray:
         return self.observations[:, 0].astype(np.int64)
@@ -203,7 +220,8 @@ class BundleResult:
     """The refined problem and its statistics.
 
     cameras (one per input camera), poses (V Rigid3 cam_from_world), points3d (P, 3). Costs 0.5 Σ ρ(|r|²) in
-    px² (pixel equivalents for angular residuals). rms_px: RMS over the scalar pixel reprojection residuals
+    px² (pixel equivalents for angular residuals): initial_cost at the start with the chosen loss, final_cost
+    of the last pass (with a robust loss and refit_inliers: the squared cost over the inliers). rms_px: RMS over the scalar pixel reprojection residuals
     (x and y) of the inliers; rms_angular_deg: RMS angle between measured rays and point directions over
     the inliers. residuals (M, 2) in residual units (px, or rad tangent components for angular);
     reprojection_px (M,) pixel error norms (inf where the point is outside the model's domain); inlier_mask
@@ -234,6 +252,17 @@ class BundleResult:
     def camera(self) -> Camera:
         """The first (for a shared camera: the) refined camera."""
         return self.cameras[0]
+
+    def two_view_pose(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """cam2_from_cam1 of images 0 and 1 with unit t (``cli-contract.md``): (R (3, 3), t (3,), points (P, 3)
+        in camera-1 coordinates scaled like t)."""
+        p0, p1 = self.poses[0], self.poses[1]
+        R = p1.R @ p0.R.T
+        t = p1.t - R @ p0.t
+        scale = float(np.linalg.norm(t))
+        if not scale > 0:
+            raise BundleError("images 0 and 1 have no baseline")
+        return R, t / scale, p0.apply(self.points3d) / scale
 
 
 # ---- residuals and Jacobians --------------------------------------------------------------------------
@@ -399,7 +428,7 @@ def _intrinsics_frozen_mask(camera: Camera, groups: tuple[str, ...]) -> np.ndarr
     return mask
 
 
-def _gauge_frozen_poses(problem: BundleProblem, options: BundleOptions) -> np.ndarray:
+def gauge_frozen_poses(problem: BundleProblem, options: BundleOptions) -> np.ndarray:
     """(V, 6) frozen local pose coordinates: everything if freeze_poses, else the gauge of the module doc."""
     V = len(problem.poses)
     frozen = np.full((V, 6), options.freeze_poses)
@@ -420,9 +449,9 @@ def bundle_adjust(problem: BundleProblem, options: BundleOptions = BundleOptions
                   reporter: Reporter = NULL_REPORTER) -> BundleResult:
     """Refine cameras, poses and points of ``problem`` (module docstring); see :class:`BundleResult`.
 
-    Raises BundleError for unusable input (a free point seen fewer than twice, a free pixel residual whose
-    point projects outside the model's domain at the start, unknown groups), EstimationError if the start
-    is not finite, core.jobs.Cancelled when cancelled.
+    Raises BundleError for unusable input (a free point seen fewer than twice, a pixel residual whose point
+    projects outside the model's domain at the start, unknown groups, no baseline between images 0 and 1),
+    core.jobs.Cancelled when cancelled.
     """
     start = time.perf_counter()
     evaluator = BundleEvaluator(problem, options.residual)
@@ -433,7 +462,7 @@ def bundle_adjust(problem: BundleProblem, options: BundleOptions = BundleOptions
                           f"freeze the points")
     cam_names = evaluator.camera_names()
     blocks = [ParameterBlock("poses", evaluator.initial_values()["poses"], local_size=6, plus=pose_plus,
-                             frozen=_gauge_frozen_poses(problem, options))]
+                             frozen=gauge_frozen_poses(problem, options))]
     for name, cam in zip(cam_names, problem.cameras):
         blocks.append(ParameterBlock(name, cam.full_params[None, :],
                                      frozen=_intrinsics_frozen_mask(cam, options.freeze_intrinsics)[None, :]))
@@ -473,12 +502,11 @@ def bundle_adjust(problem: BundleProblem, options: BundleOptions = BundleOptions
     n_in = int(inliers.sum())
     rms_px = float(np.sqrt(np.mean(pixel_res[inliers] ** 2))) if n_in else float("inf")
     rms_ang = float(np.degrees(np.sqrt(np.mean(ang[inliers] ** 2)))) if n_in else float("inf")
-    intr_std, pose_std, sigma, n_free = _standard_deviations(blocks, values, jac, r_final, inliers, options,
-                                                             use_schur)
+    intr_std, pose_std, sigma, n_free = _standard_deviations(blocks, jac, r_final, inliers, options)
     units = np.ones(len(r_final))
     if options.residual == "angular":
         units = 1.0 / evaluator.px_per_rad[problem.camera_index[evaluator.img]]
-    reporter.update(1.0, f"bundle adjustment: {lm.stop_reason}, RMS {rms_px:.3g} px")
+    reporter.update(1.0, f"bundle adjustment: {termination}, RMS {rms_px:.3g} px")
     return BundleResult(
         cameras=cameras, poses=poses, points3d=values["points"].copy(), initial_cost=lm.initial_cost,
         final_cost=final_cost, rms_px=rms_px, rms_angular_deg=rms_ang, iterations=iterations,
@@ -565,7 +593,7 @@ def _pixel_and_angular_errors(evaluator: BundleEvaluator, cameras: Sequence[Came
     return pixel_res, ang
 
 
-def _standard_deviations(blocks, values, jac, r, inliers, options, use_schur):
+def _standard_deviations(blocks, jac, r, inliers, options):
     """σ̂ (JᵀJ)⁻¹ over the free parameters (inlier rows only), returned per camera and per pose."""
     m = r.size
     rows_in = np.repeat(inliers, 2)

@@ -19,7 +19,6 @@ Cameras for MLE:
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -256,7 +255,8 @@ def _projective_plus(x: np.ndarray, delta: np.ndarray) -> np.ndarray:
     return y / np.linalg.norm(y, axis=1, keepdims=True)
 
 
-def _depth_signs(P: np.ndarray, K, R, t, points: np.ndarray, view: np.ndarray) -> float:
+def _median_depth_sign(R: np.ndarray, t: np.ndarray, points: np.ndarray, view: np.ndarray) -> float:
+    """Median sign of the depths (R X + t)_3 of points (n, 3) in their views (n,) (det R = +1 cameras)."""
     depth = np.einsum("ni,ni->n", R[view][:, 2], points) + t[view][:, 2]
     return float(np.median(np.sign(depth)))
 
@@ -282,7 +282,7 @@ def bundle_adjust_lines(P: np.ndarray, segments: np.ndarray, visible: np.ndarray
         K, R, t = decompose_projection(P)
         seg3d = finite_segments(P, lines0, segments, visible)
         mid = 0.5 * (seg3d[:, :3] + seg3d[:, 3:])
-        if _depth_signs(P, K, R, t, mid[obs.line], obs.view) < 0:
+        if _median_depth_sign(R, t, mid[obs.line], obs.view) < 0:
             reflected = True
             P = P @ REFLECTION
             lines0 = lines0 * np.array([1, 1, 1, -1, -1, -1.0])

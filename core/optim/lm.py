@@ -8,8 +8,9 @@ current values to a residual vector r (m,) and the Jacobian with respect to the 
 delta = 0, given per block either as a scipy.sparse matrix (m, K * local_size) or as a :class:`BlockJacobian`
 (dense blocks at given rows/items, vectorised).
 
-Each iteration solves (JᵀJ + λ D) δ = -Jᵀ r (sparse LU, or with ``linear_solver="schur"`` the Schur complement
-on the block-diagonal block named by ``eliminate``, :mod:`core.optim.schur`) with D = diag(JᵀJ) (Marquardt) or I (Levenberg),
+Each iteration solves (JᵀJ + λ D) δ = -Jᵀ r (sparse LU, or with ``linear_solver="schur"`` the Schur
+complement on the block-diagonal block named by ``eliminate``, :mod:`core.optim.schur`) with D = diag(JᵀJ)
+(Marquardt) or I (Levenberg),
 and accepts the step when the cost decreases (gain-ratio update of λ after Nielsen; Madsen, Nielsen & Tingleff,
 "Methods for non-linear least squares problems", 2004, §3.2). Robust losses (Huber, Cauchy) are applied by
 iteratively reweighting each scalar residual with sqrt(ρ'(r²)). Items or single coordinates can be frozen.

@@ -19,13 +19,13 @@ implicit function theorem (:mod:`core.cameras.noncentral.projection`).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 import scipy.sparse as sp
 
 from core.cameras.noncentral.model import NoncentralCatadioptric, Rays
-from core.cameras.noncentral.projection import ProjectionOptions, offset_from_ray, project
+from core.cameras.noncentral.projection import Projection, ProjectionOptions, offset_from_ray, project
 from core.errors import EstimationError, InputError
 from core.geometry.rotations import skew, so3_exp
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
@@ -119,10 +119,12 @@ def transversals(rays1: Rays, rays2_world: Rays) -> tuple[np.ndarray, np.ndarray
 
 def two_view_rays(model: NoncentralCatadioptric, params: np.ndarray, R: np.ndarray, t: np.ndarray,
                   pixels1: np.ndarray, pixels2: np.ndarray, bounded: bool = False) -> tuple[Rays, Rays]:
-    """Rays (eq. 24) of both views in the view-1 mirror frame."""
-    rays1 = model.backproject(pixels1, params, bounded)
-    rays2 = model.backproject(pixels2, params, bounded).transformed(np.asarray(R, float), np.asarray(t, float))
-    return rays1, rays2
+    """Rays (eq. 24) of both views in the view-1 mirror frame (one vectorised back-projection)."""
+    n = len(pixels1)
+    rays = model.backproject(np.concatenate([pixels1, pixels2]), params, bounded)
+    rays1 = Rays(rays.points[:n], rays.directions[:n], rays.valid[:n])
+    rays2 = Rays(rays.points[n:], rays.directions[n:], rays.valid[n:])
+    return rays1, rays2.transformed(np.asarray(R, float), np.asarray(t, float))
 
 
 def transversal_residuals(model: NoncentralCatadioptric, params: np.ndarray, R: np.ndarray, t: np.ndarray,
@@ -258,8 +260,10 @@ def reprojection_residuals(model: NoncentralCatadioptric, params: np.ndarray, R:
     the measurements), and the two projections. Non-converged projections give NaN rows."""
     X1 = np.asarray(points, float)
     X2 = X1 @ np.asarray(R, float).T + np.asarray(t, float)
-    pr1 = project(model, params, X1, pixels1, options)
-    pr2 = project(model, params, X2, pixels2, options)
+    n = len(X1)
+    pr = project(model, params, np.concatenate([X1, X2]), np.concatenate([pixels1, pixels2]), options)
+    pr1, pr2 = (Projection(*(getattr(pr, f.name)[sl] if f.name != "iterations" else pr.iterations
+                             for f in fields(Projection))) for sl in (slice(0, n), slice(n, 2 * n)))
     r = np.concatenate([pr1.pixels - pixels1, pr2.pixels - pixels2], axis=1)
     ok = pr1.converged & pr2.converged
     r[~ok] = np.nan
@@ -307,13 +311,14 @@ def refine_reprojection(model: NoncentralCatadioptric, params0: np.ndarray, R0: 
         J_pose = np.concatenate([np.zeros((N, 2, 5)), -P2 @ dX2], axis=1)
         # camera: de/dθ at fixed u by central differences of the back-projection
         J_cam = np.zeros((N, 4, model.n_params))
+        pix_both, X_both = np.concatenate([pr1.pixels, pr2.pixels]), np.concatenate([X, X2])
         for k in free_idx:
             h = np.zeros(model.n_params)
             h[k] = steps[k]
-            for view, (pix, Xv, P) in enumerate(((pr1.pixels, X, P1), (pr2.pixels, X2, P2))):
-                de = (offset_from_ray(model, params + h, pix, Xv)[0]
-                      - offset_from_ray(model, params - h, pix, Xv)[0]) / (2 * steps[k])
-                J_cam[:, 2 * view:2 * view + 2, k] = -np.einsum("nij,nj->ni", P, de)
+            de = (offset_from_ray(model, params + h, pix_both, X_both)[0]
+                  - offset_from_ray(model, params - h, pix_both, X_both)[0]) / (2 * steps[k])
+            J_cam[:, 0:2, k] = -np.einsum("nij,nj->ni", P1, de[:N])
+            J_cam[:, 2:4, k] = -np.einsum("nij,nj->ni", P2, de[N:])
         jac = {"camera": sp.csr_matrix(J_cam.reshape(4 * N, -1)),
                "pose": sp.csr_matrix(J_pose.reshape(4 * N, 5)),
                "points": BlockJacobian(rows, np.arange(N), J_pts)}

@@ -25,6 +25,8 @@ from core.errors import InputError
 
 #: reduced systems up to this size are solved densely
 DENSE_LIMIT = 3000
+#: W (kept x eliminated) is formed densely up to this many entries (8 bytes each)
+DENSE_W_LIMIT = 20_000_000
 
 
 def elimination_positions(free_mask: np.ndarray, local_size: int, offset: int) -> np.ndarray:
@@ -71,6 +73,12 @@ class SchurSystem:
         self.V = V
         self.U = H[self.keep][:, self.keep]
         self.W = H[self.keep][:, elim].tocsr()            # (n_c, n_e), columns in used-slot order
+        # W in the padded item layout (n_c, K, k) when it fits: S then costs one dense matrix product
+        self.W_items = None
+        if 0 < self.keep.size * K * k <= DENSE_W_LIMIT:
+            W_items = np.zeros((self.keep.size, K, k))
+            W_items[:, self.slot_used] = self.W.toarray()
+            self.W_items = W_items
 
     def _padded(self, damping: np.ndarray) -> np.ndarray:
         """V + diag(damping on the eliminated columns), identity on frozen slots: (K, k, k)."""
@@ -103,8 +111,16 @@ class SchurSystem:
         except np.linalg.LinAlgError:
             return np.full(self.n, np.nan)
         g_c, g_e = g[self.keep], g[self.elim]
-        Y = self.W @ self._vinv_sparse(Vinv)                          # W V⁻¹ (n_c, n_e)
-        S = self.U + sp.diags(damping[self.keep]) - Y @ self.W.T
+        if self.W_items is not None:
+            n_c = self.keep.size
+            Y = np.einsum("cki,kij->ckj", self.W_items, Vinv)                 # W V⁻¹ by item
+            S = self.U.toarray() + np.diag(damping[self.keep]) - \
+                Y.reshape(n_c, -1) @ self.W_items.reshape(n_c, -1).T
+            Y = Y[:, self.slot_used]
+            S = sp.csr_matrix(S) if n_c > DENSE_LIMIT else S
+        else:
+            Y = self.W @ self._vinv_sparse(Vinv)                          # W V⁻¹ (n_c, n_e)
+            S = self.U + sp.diags(damping[self.keep]) - Y @ self.W.T
         rhs = -g_c + Y @ g_e
         d_c = _solve_symmetric(S, rhs)
         d_e = self._apply_vinv(Vinv, -g_e - self.W.T @ d_c)
@@ -123,14 +139,15 @@ class SchurSystem:
         return np.linalg.inv(0.5 * (S + S.T))
 
 
-def _solve_symmetric(S: sp.spmatrix, rhs: np.ndarray) -> np.ndarray:
-    """Solve S x = rhs for symmetric S: dense Cholesky (LU fallback) when small, sparse LU otherwise."""
+def _solve_symmetric(S, rhs: np.ndarray) -> np.ndarray:
+    """Solve S x = rhs for symmetric S (dense or sparse): dense Cholesky (LU fallback) when small, sparse LU
+    otherwise."""
     if S.shape[0] == 0:
         return np.zeros(0)
     with np.errstate(all="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", scipy.linalg.LinAlgWarning)    # judged by LM through the cost
         if S.shape[0] <= DENSE_LIMIT:
-            Sd = S.toarray()
+            Sd = S.toarray() if sp.issparse(S) else S
             Sd = 0.5 * (Sd + Sd.T)
             try:
                 return scipy.linalg.cho_solve(scipy.linalg.cho_factor(Sd, check_finite=False), rhs,

@@ -9,7 +9,9 @@ translation t = normalise(t0 + a e1 + b e2) (e1, e2 ⊥ t0), where
 is the signed first-order angular distance of the pair of unit rays to a common epipolar plane (its
 square is the Sampson form of eq. 11 on the sphere), s_i the local pixel-to-angle scale of the match
 (:mod:`core.pipeline.thresholds`), so e_i / s_i is in pixels and ρ is the soft-L1 loss with scale
-``f_scale_px``. scipy's trust-region least squares with the model's parameter box as bounds.
+``f_scale_px``. scipy's trust-region least squares with the model's parameter box as bounds; the Jacobian uses the
+analytic dtheta/dparams of the model (ray derivative dq/dp = (cos theta u/r, -sin theta) dtheta/dp)
+and differences of e along it, so theta(r) is evaluated once per parameter vector.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import least_squares
 
-from core.cameras.base import CameraModelError, RadialModel, rays_from_precalibrated
+from core.cameras.base import CameraModelError, RadialModel
 from core.geometry.rotations import skew, so3_exp
 
 #: admissible half field of view theta(r_max) of a refined camera (rad)
@@ -113,19 +115,65 @@ def refine_camera_and_pose(model: RadialModel, params0: np.ndarray, R0: np.ndarr
         t = t0 + x[nf + 3:nf + 5] @ basis
         return p, R, t / np.linalg.norm(t)
 
-    bad = np.full(len(u1), 1e3)
+    u = np.concatenate([u1, u2])
+    r = np.linalg.norm(u, axis=1)
+    pos = r > 0
+    dirs = np.where(pos[:, None], u / np.where(pos, r, 1.0)[:, None], 0.0)
+    K = len(u1)
+    bad = np.full(K, 1e3)
+    cache: dict = {}
+
+    def rays_and_derivatives(p: np.ndarray):
+        """Unit rays (2K, 3) and their derivatives (2K, 3, nf) w.r.t. the free parameters, or None."""
+        key = p.tobytes()
+        if key not in cache:
+            cache.clear()
+            try:
+                with np.errstate(all="ignore"):
+                    theta, _, th_p = model.theta_derivatives(r, p)
+            except (CameraModelError, ValueError, ZeroDivisionError, OverflowError):
+                theta = None
+            if theta is None or not (np.all(np.isfinite(theta)) and np.all(np.isfinite(th_p))):
+                cache[key] = None
+            else:
+                s_t, c_t = np.sin(theta), np.cos(theta)
+                q = np.column_stack([dirs * s_t[:, None], c_t])
+                dq_dtheta = np.column_stack([dirs * c_t[:, None], -s_t])
+                cache[key] = (q, dq_dtheta[:, :, None] * th_p[:, None, free])
+        return cache[key]
 
     def residuals(x: np.ndarray) -> np.ndarray:
         p, R, t = unpack(x)
-        try:
-            with np.errstate(all="ignore"):
-                q1 = rays_from_precalibrated(model, p, u1)
-                q2 = rays_from_precalibrated(model, p, u2)
-        except (CameraModelError, ValueError, ZeroDivisionError, OverflowError):
+        got = rays_and_derivatives(p)
+        if got is None:
             return bad
-        if not (np.all(np.isfinite(q1)) and np.all(np.isfinite(q2))):
-            return bad
-        return signed_epipolar_angles(skew(t) @ R, q1, q2) * inv_s
+        q = got[0]
+        return signed_epipolar_angles(skew(t) @ R, q[:K], q[K:]) * inv_s
+
+    def jacobian(x: np.ndarray) -> np.ndarray:
+        """Model columns: directional differences of e along dq/dp (the rays' analytic derivatives);
+        pose columns: central differences with the rays fixed. Both without re-evaluating theta."""
+        p, R, t = unpack(x)
+        got = rays_and_derivatives(p)
+        J = np.zeros((K, nf + 5))
+        if got is None:
+            return J
+        q, dq = got
+        E = skew(t) @ R
+        h = 1e-7
+        for k in range(nf):
+            qp, qm = q + h * dq[:, :, k], q - h * dq[:, :, k]
+            J[:, k] = (signed_epipolar_angles(E, qp[:K], qp[K:])
+                       - signed_epipolar_angles(E, qm[:K], qm[K:])) * inv_s / (2 * h)
+        for k in range(5):
+            xp, xm = x.copy(), x.copy()
+            xp[nf + k] += h
+            xm[nf + k] -= h
+            _, Rp, tp = unpack(xp)
+            _, Rm, tm = unpack(xm)
+            J[:, nf + k] = (signed_epipolar_angles(skew(tp) @ Rp, q[:K], q[K:])
+                            - signed_epipolar_angles(skew(tm) @ Rm, q[:K], q[K:])) * inv_s / (2 * h)
+        return J
 
     x0 = np.zeros(nf + 5)
     x0[:nf] = params0[free]
@@ -134,8 +182,8 @@ def refine_camera_and_pose(model: RadialModel, params0: np.ndarray, R0: np.ndarr
     x0 = np.clip(x0, lo, hi)
     start_cost = float(np.sum(_soft_l1(residuals(x0), f_scale_px)))
     try:
-        res = least_squares(residuals, x0, bounds=(lo, hi), loss="soft_l1", f_scale=f_scale_px,
-                            x_scale="jac", max_nfev=max_nfev, method="trf")
+        res = least_squares(residuals, x0, jac=jacobian, bounds=(lo, hi), loss="soft_l1",
+                            f_scale=f_scale_px, x_scale="jac", max_nfev=max_nfev, method="trf")
         x = res.x
         cost = 2.0 * float(res.cost)
     except (ValueError, np.linalg.LinAlgError):

@@ -44,7 +44,7 @@ from core.robust.samplers import BucketingSampler, ProsacSampler
 from core.solvers.errors import SolverError
 from core.solvers.estimators import ParacatadioptricEstimator, RadialQepEstimator
 from core.solvers.paracatadioptric_9pt import ParacatadioptricOptions
-from core.solvers.radial_qep import RadialProblem
+from core.solvers.radial_qep import RadialProblem, RadialQepOptions
 
 #: the median of a chi variable with 2 degrees of freedom, sqrt(2 ln 2): residual median / sigma
 CHI2_MEDIAN = math.sqrt(2.0 * math.log(2.0))
@@ -75,7 +75,7 @@ class StepOptions:
     seed: int = 0
     central_fraction: float = 0.3
     max_nfev: int = 60
-    pep_max_iterations: int = 60
+    pep_max_iterations: int = 25
     pep_time_limit_seconds: float = 6.0
 
     def __post_init__(self) -> None:
@@ -132,6 +132,13 @@ def _residuals(state: TwoViewState, camera: Camera, E: np.ndarray) -> np.ndarray
     """sqrt of eq. (11) (N,) rad of all matches through ``camera``."""
     rays1, rays2 = state.rays(camera)
     return np.sqrt(angular_error(E, rays1, rays2))
+
+
+def msac_px(state: TwoViewState, camera: Camera, residuals: np.ndarray, threshold_px: float) -> float:
+    """MSAC cost Σ min(e², thr²) of all matches with residuals (N,) rad converted to pixels."""
+    scales = match_scales(state.camera_for(1, camera), state.camera_for(2, camera), state.matches)
+    px = residuals / scales
+    return float(np.sum(np.minimum(np.where(np.isfinite(px), px, np.inf) ** 2, threshold_px ** 2)))
 
 
 def _record(name: str, camera: Camera, mask: np.ndarray, seconds: float, threshold_px: float,
@@ -301,7 +308,9 @@ def pep_estimator(state: TwoViewState, camera: Camera):
                                           theta_range=theta_range_of(state))
     except SolverError:
         return None
-    return RadialQepEstimator(problem, u1, u2)
+    # linearised at the previous step's estimate: two extra start points suffice (the solver's default
+    # four serve a cold start)
+    return RadialQepEstimator(problem, u1, u2, RadialQepOptions(start_angles_deg=(-3.0, 3.0)))
 
 
 def radial_step(state: TwoViewState, model_name: str, name: str, options: StepOptions = StepOptions(),
@@ -321,7 +330,8 @@ def radial_step(state: TwoViewState, model_name: str, name: str, options: StepOp
     if estimator is not None:
         estimator = PixelScaledEstimator(estimator, state, camera)
     iterations = 0
-    sub = SubReporter(reporter, 0.0, 0.7 if estimator is not None else 0.0)
+    starts = [(camera, R, t, mask)]
+    sub = SubReporter(reporter, 0.0, 0.6 if estimator is not None else 0.0)
     if estimator is not None and state.n_inliers >= estimator.sample_size + 2:
         scales = match_scales(state.camera_for(1, camera), state.camera_for(2, camera), state.matches)
         thr = math.hypot(options.inlier_sigmas * state.sigma_px,
@@ -338,11 +348,20 @@ def radial_step(state: TwoViewState, model_name: str, name: str, options: StepOp
                 rays1, rays2 = state.rays(cand)
                 R_new, t_new, _ = pose_from_essential(result.model.E, rays1[result.inlier_mask],
                                                       rays2[result.inlier_mask])
-                camera, R, t, mask = cand, R_new, t_new, result.inlier_mask
+                starts.insert(0, (cand, R_new, t_new, result.inlier_mask))
             except (CameraModelError, GeometryError):
                 pass
-    camera, R, t, E, mask, res, thr_px = refine_and_rescore(
-        state, camera, R, t, mask, options, SubReporter(reporter, sub.stop, 1.0))
+    # refine from the solver's hypothesis and from the previous estimate; keep the better (MSAC at
+    # the noise threshold, in pixels): a step never makes the estimate worse
+    best, best_score = None, math.inf
+    for i, (cam0, R0, t0_, mask0) in enumerate(starts):
+        out = refine_and_rescore(state, cam0, R0, t0_, mask0, options,
+                                 SubReporter(reporter, sub.stop + (1 - sub.stop) * i / len(starts),
+                                             sub.stop + (1 - sub.stop) * (i + 1) / len(starts)))
+        score = msac_px(state, out[0], out[5], options.inlier_sigmas * state.sigma_px)
+        if score < best_score:
+            best, best_score = out, score
+    camera, R, t, E, mask, res, thr_px = best
     if mask.sum() < options.min_inliers:
         raise EstimationError(f"{name}: only {int(mask.sum())} inliers left (need {options.min_inliers})")
     rec = _record(name, camera, mask, time.perf_counter() - t0, thr_px, iterations)

@@ -216,8 +216,9 @@ def autocalibrate_two_view(matches, image_size, view_field: ViewField, view_fiel
                             "params": {k: float(v) for k, v in zip(cam.model.param_names, cam.params)},
                             "threshold_px": float(thr), "ransac_iterations": 0,
                             "termination": ba.termination, "iterations": int(ba.iterations)})
-        except (BundleError, CameraModelError, GeometryError) as exc:
-            warnings.append(f"bundle adjustment skipped: {exc}")
+        except (BundleError, CameraModelError, GeometryError, ValueError, np.linalg.LinAlgError) as exc:
+            # a failed adjustment keeps the estimate of the hierarchy (said in the warnings)
+            warnings.append(f"bundle adjustment failed, the result is the estimate before it: {exc}")
     if len(idx) == 0:
         raise EstimationError("no inlier could be triangulated in front of both cameras")
     rms_ang, rms_px = _statistics(final, cam, R, t, points, idx)

@@ -214,7 +214,8 @@ def ransac(estimator: Estimator, n_data: int, options: RansacOptions,
                 best_model, best_cost, best_mask, best_res = local_optimization(
                     best_model, best_cost, best_mask, best_res)
             need = required_iterations(best_mask.sum() / n_data, k, options.confidence)
-            required = int(min(options.max_iterations, math.ceil(need)))
+            required = options.max_iterations if not math.isfinite(need) else int(
+                min(options.max_iterations, math.ceil(need)))
     else:
         termination = "converged" if required < options.max_iterations else "max_iterations"
 

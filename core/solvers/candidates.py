@@ -52,11 +52,13 @@ def check_points(u1, u2, min_count: int) -> tuple[np.ndarray, np.ndarray]:
     return u1, u2
 
 
-def degeneracy_reasons(u1: np.ndarray, u2: np.ndarray, r_max: float) -> list[Optional[str]]:
+def degeneracy_reasons(u1: np.ndarray, u2: np.ndarray, r_max: float,
+                       min_distinct: int | None = None) -> list[Optional[str]]:
     """Cheap checks of samples u1, u2 (H, N, 2): a reason string per degenerate sample, else None.
 
     * all points at the view-field centre (the rays do not depend on the camera parameters);
-    * duplicated correspondences (two equal rows: fewer independent equations than unknowns);
+    * duplicated correspondences leaving fewer than ``min_distinct`` (default N) distinct ones
+      (fewer independent equations than unknowns);
     * points of one image all on one radial line (the rays are coplanar: E is not determined);
     * all points on one circle in both images (g(r) is then known only up to an additive
       constant, cf. Theorem 2 and eq. 22).
@@ -68,9 +70,14 @@ def degeneracy_reasons(u1: np.ndarray, u2: np.ndarray, r_max: float) -> list[Opt
     reasons: list[Optional[str]] = [None] * H
     centre = np.all(r1 <= 1e-6 * r_max, axis=1) & np.all(r2 <= 1e-6 * r_max, axis=1)
     both = np.concatenate([u1, u2], axis=2)                       # (H, N, 4)
-    diff = np.abs(both[:, :, None, :] - both[:, None, :, :]).max(axis=3)
-    diff[:, np.arange(N), np.arange(N)] = np.inf
-    duplicated = np.any(diff <= tol, axis=(1, 2))
+    need = N if min_distinct is None else min_distinct
+    if N <= 64:
+        diff = np.abs(both[:, :, None, :] - both[:, None, :, :]).max(axis=3)
+        earlier = np.tril(np.ones((N, N), bool), -1)
+        distinct = N - np.sum(np.any((diff <= tol) & earlier, axis=2), axis=1)
+    else:   # large least-squares sets: distinct rows on a grid of the tolerance
+        distinct = np.array([len(np.unique(np.round(b / tol), axis=0)) for b in both])
+    duplicated = distinct < need
     s1 = np.linalg.svd(u1, compute_uv=False)                      # (H, 2)
     s2 = np.linalg.svd(u2, compute_uv=False)
     radial_line = (s1[:, 1] <= 1e-9 * np.maximum(s1[:, 0], tol)) | (s2[:, 1] <= 1e-9 * np.maximum(s2[:, 0], tol))

@@ -39,7 +39,8 @@ class _AutocalibrationEstimator:
     # ---- protocol -------------------------------------------------------------------------
     def is_sample_valid(self, sample_indices: np.ndarray) -> bool:
         idx = np.asarray(sample_indices, int)
-        return degeneracy_reasons(self.u1[idx][None], self.u2[idx][None], self.r_max)[0] is None
+        return degeneracy_reasons(self.u1[idx][None], self.u2[idx][None], self.r_max,
+                                  self.sample_size)[0] is None
 
     def is_model_valid(self, model: Candidate, sample_indices: np.ndarray) -> bool:
         return bool(np.all(np.isfinite(model.params)) and np.all(np.isfinite(model.E))

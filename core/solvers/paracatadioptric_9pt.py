@@ -70,6 +70,8 @@ class ParacatadioptricOptions:
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 1):
                 raise SolverError(f"ParacatadioptricOptions.{name} must be an integer >= 1, got {v!r}")
+        if not isinstance(self.pep, PepOptions):
+            raise SolverError(f"ParacatadioptricOptions.pep must be a PepOptions, got {type(self.pep).__name__}")
         lo, hi = self.theta_range
         if not (0 < lo < hi < math.pi):
             raise SolverError(f"theta_range must satisfy 0 < lo < hi < pi rad, got {self.theta_range!r}")
@@ -146,7 +148,7 @@ def solve_paracatadioptric_9pt_batch(u1, u2, r_max: float,
     u1, u2 = check_points(u1, u2, SAMPLE_SIZE)
     r_max = _check_r_max(r_max)
     H, N, _ = u1.shape
-    reasons = degeneracy_reasons(u1, u2, r_max)
+    reasons = degeneracy_reasons(u1, u2, r_max, SAMPLE_SIZE)
     s1, s2 = u1 / r_max, u2 / r_max
     a_ref = 1.0 / math.tan(0.5 * options.theta_max)
     D = design_rows(s1, s2)                                              # (H, 5, N, 9)

@@ -170,7 +170,7 @@ def solve_pep(coeffs: np.ndarray, options: PepOptions | None = None,
         sel = np.flatnonzero((use_lead == leading) & (status == OK))
         if sel.size == 0:
             continue
-        h, v, f = _solve_reduced(coeffs[sel], st, leading, options)
+        h, v, f = _solve_reduced(coeffs if sel.size == H else coeffs[sel], st, leading, options)
         hyps.append(sel[h])
         vals.append(v)
         vecs.append(f)
@@ -283,9 +283,9 @@ def _solve_reduced(coeffs: np.ndarray, st: ColumnStructure, leading: bool, optio
     a_sel = a[h_idx, k_idx]
     # undo the column substitution: f_j = f'_j a^-lo_j (leading) or f'_j a^-hi_j (reciprocal),
     # scaled by a common power so that the exponents are >= 0 relative to the smallest
-    expo = -(st.lo if leading else st.hi).astype(float)
+    expo = -(st.lo if leading else st.hi)
     expo = expo - expo.max()
-    f = fprime * np.abs(a_sel)[:, None] ** expo[None, :] * np.sign(a_sel)[:, None] ** expo[None, :]
+    f = fprime if not np.any(expo) else fprime * a_sel[:, None] ** expo[None, :].astype(float)
     norm = np.linalg.norm(f, axis=1)
     good = np.isfinite(norm) & (norm > 0)
     f = f[good] / norm[good, None]

@@ -35,8 +35,9 @@ first one misses (a minimal sample has several exact solutions). Parameters not 
 form when ``free`` names two).
 
 Least squares (N > sample size): rows are squared up by the fixed weight W = D0 at the first
-linearisation point (W^T D_i, §4.2.2 "left-multiplication by D1^T"), re-linearised as above, and the
-best candidates are polished by Levenberg–Marquardt on the first-order geometric (Sampson) error
+linearisation point (W^T D_i, §4.2.2 "left-multiplication by D1^T"), re-linearised as above; the
+linearisation point itself (with E from the 8-point method) joins the candidates, and the best
+candidates are polished by Levenberg–Marquardt on the first-order geometric (Sampson) error
 of the exact rays over the free parameters and the pose (:func:`core.solvers.candidates.polish`).
 
 Candidates are scored by eq. (11) on the sample (or all matches in the least-squares variant) and
@@ -52,8 +53,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from core.cameras.base import CameraModelError, RadialModel
+from core.geometry import GeometryError, essential_8point
 from core.solvers.candidates import (Candidate, check_points, degeneracy_reasons, polish,
-                                     score_candidates)
+                                     rays_from_theta, score_candidates)
 from core.solvers.errors import DegenerateSampleError, SolverError
 from core.solvers.pep import DEGENERATE, ColumnStructure, PepOptions, solve_pep
 
@@ -102,6 +104,8 @@ class RadialQepOptions:
                               f"below 90 deg, got {self.start_angles_deg!r}")
         if not (isinstance(self.step_tol, (int, float)) and self.step_tol > 0):
             raise SolverError(f"RadialQepOptions.step_tol must be > 0, got {self.step_tol!r}")
+        if not isinstance(self.pep, PepOptions):
+            raise SolverError(f"RadialQepOptions.pep must be a PepOptions, got {type(self.pep).__name__}")
         lo, hi = self.theta_range
         if not (0 < lo < hi < math.pi):
             raise SolverError(f"theta_range must satisfy 0 < lo < hi < pi rad, got {self.theta_range!r}")
@@ -263,7 +267,7 @@ def solve_radial_qep_batch(problem: RadialProblem, u1, u2, options: RadialQepOpt
     P = problem.params0.size
     start = np.broadcast_to(problem.params0 if params_start is None else np.asarray(params_start, float),
                             (H, P)).copy()
-    reasons = degeneracy_reasons(u1, u2, problem.r_max)
+    reasons = degeneracy_reasons(u1, u2, problem.r_max, n)
     lin = _linearise(problem, u1, u2, start)
     for h in range(H):
         if reasons[h] is None and lin.reason[h] is not None:
@@ -309,6 +313,11 @@ def solve_radial_qep_batch(problem: RadialProblem, u1, u2, options: RadialQepOpt
             continue
         sel = np.flatnonzero((cand_h == h) & alive)
         params, vecs = _unique(cand_p[sel], cand_l[sel])
+        if N > n and options.polish:     # the linearisation point itself, E by the 8-point method
+            start_e = _eight_point(problem, start[h], u1[h], u2[h])
+            if start_e is not None:
+                params.append(start[h].copy())
+                vecs.append(np.concatenate([start_e.reshape(-1), np.zeros(n - 9)]))
         cands = score_candidates(problem.theta_of, params, vecs, u1[h], u2[h])
         if N > n and options.polish and cands:
             scales = np.zeros(P)
@@ -500,6 +509,18 @@ def _relinearise(problem, u1, u2, weight, cand_h, cand_p, cand_l, options):
                     alive[c] = False
                     break
     return cand_p, cand_l, alive
+
+
+def _eight_point(problem: RadialProblem, params: np.ndarray, u1: np.ndarray, u2: np.ndarray):
+    """E (3, 3) by the linear 8-point method on the rays at params, or None."""
+    r1 = problem.theta_of(params, np.linalg.norm(u1, axis=1))
+    r2 = problem.theta_of(params, np.linalg.norm(u2, axis=1))
+    if r1 is None or r2 is None:
+        return None
+    try:
+        return essential_8point(rays_from_theta(u1, r1[0]), rays_from_theta(u2, r2[0]))
+    except GeometryError:
+        return None
 
 
 def _unique(params: np.ndarray, vecs: np.ndarray) -> tuple[list, list]:

@@ -461,6 +461,8 @@ def _choose(cands: list[_Candidate], grey: np.ndarray, opts: DetectOptions, scal
 
 # -- full-resolution refinement ---------------------------------------------------------------
 def _refine_full(img: np.ndarray, vf: ViewField, sign: int, scale: float, opts: DetectOptions):
+    """One sub-pixel edge per ray across vf at full resolution: the extremum of the smoothed radial
+    derivative with the given sign (0: either sign) -> points (n, 2), usable mask (n,), visible rays."""
     h, w = img.shape[:2]
     n = opts.n_refine_rays
     step = 0.5
@@ -484,14 +486,22 @@ def _refine_full(img: np.ndarray, vf: ViewField, sign: int, scale: float, opts: 
     ys_all = base[:, 1:] + radial[:, 1:] * s[None, :]
     visible = _in_image(xs_all, ys_all, w, h, opts.border_margin_px + 1.0).all(axis=1)
     prof = gaussian_filter1d(prof, sigma, axis=1, mode="nearest")
-    g = np.abs(np.gradient(prof, axis=1)) / step
+    g = np.gradient(prof, axis=1) / step
+    g = np.abs(g) if sign == 0 else g * sign
     guard = int(np.ceil(3 * sigma))
     j = guard + np.argmax(g[:, guard:len(s) - guard], axis=1)
     rows = np.arange(n)
-    gm, g0, gp = g[rows, j - 1], g[rows, j], g[rows, j + 1]
-    den = gm - 2 * g0 + gp
-    off = np.where(np.abs(den) > 1e-12, 0.5 * (gm - gp) / np.where(den == 0, 1, den), 0.0)
-    pos = s[j] + np.clip(off, -0.5, 0.5) * step
+    g0 = g[rows, j]
+    # sub-pixel position: centroid of the derivative above half its maximum, around the maximum. For a
+    # blurred step this is the peak; for a wide linear ramp (soft, vignetted rims) it is the ramp's middle.
+    idx = np.arange(len(s))[None, :]
+    below = g < 0.5 * g0[:, None]
+    left = np.where(below & (idx < j[:, None]), idx, -1).max(axis=1) + 1
+    right = np.where(below & (idx > j[:, None]), idx, len(s)).min(axis=1) - 1
+    inside = (idx >= left[:, None]) & (idx <= right[:, None])
+    wgt = np.where(inside, g - 0.5 * g0[:, None], 0.0)
+    wsum = wgt.sum(axis=1)
+    pos = np.where(wsum > 0, (wgt * s[None, :]).sum(axis=1) / np.where(wsum > 0, wsum, 1.0), s[j])
     pts = base + radial * pos[:, None]
     strength = g0
     ok = visible & np.isfinite(strength) & (strength > 0)
@@ -500,11 +510,14 @@ def _refine_full(img: np.ndarray, vf: ViewField, sign: int, scale: float, opts: 
     return pts, ok, int(visible.sum())
 
 
-def _trimmed_fit(pts: np.ndarray, shape: str, messages: list[str]) -> tuple[ViewField, np.ndarray]:
+def _trimmed_fit(pts: np.ndarray, shape: str, coverage: float,
+                 messages: list[str]) -> tuple[ViewField, np.ndarray]:
     """Iteratively trimmed (3 MAD) orthogonal-distance fit to edge points (N, 2) -> (view field, inlier mask).
 
-    shape "auto" keeps the ellipse only when it explains the points clearly better than a circle
-    (RMS at most 0.8 x the circle's): on a clipped boundary the ellipse is poorly determined.
+    shape "auto" keeps the ellipse only when at least 80 % of the boundary is visible and the ellipse
+    explains the points clearly better than a circle (RMS at most 0.8 x the circle's): on a clipped
+    boundary the axis ratio is poorly determined (Mičušík–Pajdla §3.2: the ellipse is usually very
+    close to a circle).
     """
     def fit(p):
         if shape == "circle":
@@ -526,7 +539,10 @@ def _trimmed_fit(pts: np.ndarray, shape: str, messages: list[str]) -> tuple[View
         circle = fit_circle(pts[keep], max_relative_rms=None)
         rms_e = float(np.sqrt(np.mean(ellipse_distances(vf, pts[keep]) ** 2)))
         rms_c = float(np.sqrt(np.mean(ellipse_distances(circle, pts[keep]) ** 2)))
-        if rms_e > 0.8 * rms_c:
+        if coverage < 0.8:
+            messages.append(f"circle fitted: only {100 * coverage:.0f}% of the boundary is visible")
+            vf = circle
+        elif rms_e > 0.8 * rms_c:
             messages.append(f"circle kept: the ellipse (a/b = {vf.semi_axes[0] / vf.semi_axes[1]:.4f}) lowers "
                             f"the RMS only from {rms_c:.2f} to {rms_e:.2f} px")
             vf = circle
@@ -589,10 +605,17 @@ def detect_view_field(image, options: DetectOptions = DetectOptions(), reporter=
     all_cands = tuple(to_full(c.vf) for c in sorted(cands, key=lambda c: -c.vf.semi_axes[0]))
     if options.refine:
         reporter.update(0.8, "view field: full-resolution refinement")
-        pts, ok, n_visible = _refine_full(img, coarse_vf, chosen.sign, scale, options)
+        # polarity: a mirror edge may be darker outside on one side and brighter on the other
+        tol_px = max(options.inlier_tolerance, options.relative_tolerance * chosen.vf.r_max)
+        opposite = _support(chosen.vf, edges, -chosen.sign, tol_px, edges.sign != 0).any(axis=1).sum()
+        mixed = opposite >= 0.25 * chosen.mask.any(axis=1).sum()
+        if mixed:
+            messages.append("the boundary changes polarity (brighter outside on some arcs, darker on others)")
+        pts, ok, n_visible = _refine_full(img, coarse_vf, 0 if mixed else chosen.sign, scale, options)
         if ok.sum() < 6:
             raise EstimationError(f"view-field refinement found only {int(ok.sum())} boundary edge points")
-        vf, keep = _trimmed_fit(pts[ok], options.shape, messages)
+        vf, keep = _trimmed_fit(pts[ok], options.shape, _coverage(coarse_vf, w, h, options.border_margin_px),
+                                messages)
         used = pts[ok][keep]
         inlier_fraction = float(len(used) / max(n_visible, 1))
         method += ", refined at full resolution"

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from core.geometry.rotations import angle_between_rotations
+from core.geometry.rotations import angle_between_rotations, so3_exp, so3_log
 from core.jobs import Cancelled, RecordingReporter
 from core.optim.bundle import BundleError, BundleOptions, BundleProblem, bundle_adjust
 from core.synthetic import random_pixels_in_view_field
@@ -151,16 +151,21 @@ def test_per_image_cameras_of_different_models():
 @pytest.mark.slow
 def test_standard_deviations_agree_with_monte_carlo_spread():
     truth = make_truth(3, SIGMA, n_points=150, seed=17)
-    estimates, predicted = [], []
+    estimates, predicted, pose2, pose2_std = [], [], [], []
     rng = np.random.default_rng(8)
+    R2 = truth.poses[2].R
     for _ in range(40):
         obs = truth.observations.copy()
         obs[:, 2:] = truth.pixels_true + SIGMA * rng.normal(size=truth.pixels_true.shape)
         res = bundle_adjust(truth.problem(observations=obs), BundleOptions(cost_tol=1e-12))
         estimates.append(res.camera.full_params)
         predicted.append(res.intrinsics_std[0])
-    spread = np.std(estimates, axis=0, ddof=1)
-    ratio = np.mean(predicted, axis=0) / spread
+        # pose 2 in the local coordinates of the update R <- exp([w]x) R (the gauge is the same every run)
+        pose2.append(np.concatenate([so3_log(res.poses[2].R @ R2.T), res.poses[2].t]))
+        pose2_std.append(res.pose_std[2])
+    ratio = np.mean(predicted, axis=0) / np.std(estimates, axis=0, ddof=1)
+    assert np.all((ratio > 1 / 1.3) & (ratio < 1.3)), ratio
+    ratio = np.mean(pose2_std, axis=0) / np.std(pose2, axis=0, ddof=1)
     assert np.all((ratio > 1 / 1.3) & (ratio < 1.3)), ratio
 
 
@@ -197,3 +202,26 @@ def test_bad_options_and_problems_are_clear_errors():
     points[front] = 2 * truth.poses[0].centre - points[front]     # mirrored through camera 0: behind it
     with pytest.raises(BundleError, match="angular"):
         bundle_adjust(truth.problem(camera=persp, points=points))
+
+
+def test_two_view_constructor_and_unit_baseline_pose():
+    truth = make_truth(2, SIGMA, n_points=400, seed=20)
+    p0, p1 = truth.poses
+    R = p1.R @ p0.R.T
+    t = p1.t - R @ p0.t
+    pts_cam1 = p0.transform(truth.points) / np.linalg.norm(t)
+    img, pt = truth.observations[:, 0].astype(int), truth.observations[:, 1].astype(int)
+    both = np.intersect1d(pt[img == 0], pt[img == 1])
+    lookup = {(i, j): k for k, (i, j) in enumerate(zip(img, pt))}
+    matches = np.array([np.r_[truth.observations[lookup[0, j], 2:], truth.observations[lookup[1, j], 2:]]
+                        for j in both])
+    rng = np.random.default_rng(10)
+    problem = BundleProblem.two_view(perturb_camera(truth.camera, rng, 0.03), R @ so3_exp(rng.normal(size=3) * 0.01),
+                                     t / np.linalg.norm(t) * 1.04, pts_cam1[both] * 1.04, matches)
+    res = bundle_adjust(problem)
+    R_est, t_est, pts = res.two_view_pose()
+    assert np.isclose(np.linalg.norm(t_est), 1.0)
+    assert np.degrees(angle_between_rotations(R_est, R)) < 0.1
+    assert np.degrees(np.arccos(np.clip(t_est @ t / np.linalg.norm(t), -1, 1))) < 0.5
+    # points in camera 1 scaled like t: their median distance error is a small fraction of the baseline
+    assert np.median(np.linalg.norm(pts - pts_cam1[both], axis=1)) < 0.05

@@ -144,3 +144,21 @@ def test_schur_refuses_coupled_items():
     positions = elimination_positions(np.ones(12, bool), 3, n_keep)
     with pytest.raises(InputError, match="block diagonal"):
         SchurSystem(sp.csr_matrix(H), positions)
+
+
+def test_lm_schur_option_matches_sparse_lu_and_validates():
+    from core.optim.bundle import BundleOptions, bundle_adjust
+    from tests.core.bundle_scenes import perturb_camera, perturb_poses
+    truth = make_truth(3, sigma=0.5, n_points=150, seed=21)
+    rng = np.random.default_rng(2)
+    problem = truth.problem(camera=perturb_camera(truth.camera, rng), poses=perturb_poses(truth.poses, rng))
+    schur = bundle_adjust(problem, BundleOptions(linear_solver="schur", max_iterations=8, cost_tol=0.0))
+    lu = bundle_adjust(problem, BundleOptions(linear_solver="lu", max_iterations=8, cost_tol=0.0))
+    assert schur.iterations == lu.iterations == 8
+    assert np.isclose(schur.final_cost, lu.final_cost, rtol=1e-9)
+    assert np.allclose(schur.points3d, lu.points3d, atol=1e-8)
+    from core.optim.lm import LMOptions
+    with pytest.raises(InputError):
+        LMOptions(linear_solver="schur")                  # which block to eliminate?
+    with pytest.raises(InputError):
+        LMOptions(linear_solver="cholmod", eliminate="points")

@@ -173,6 +173,16 @@ def test_degenerate_samples_are_rejected_with_a_reason(kind):
     assert isinstance(batch[0], list) and batch[0]
 
 
+def test_duplicates_in_a_large_set_are_not_degenerate():
+    rng = np.random.default_rng(8)
+    cam = _camera(rng)
+    s = two_view(cam, 30, rng)
+    u1, u2 = s.u1.copy(), s.u2.copy()
+    u1[:3], u2[:3] = u1[3:6], u2[3:6]
+    best = solve_paracatadioptric_9pt(u1, u2, R_MAX)[0]
+    assert abs(best.params[0] - cam.params[0]) < 1e-6 * cam.params[0]
+
+
 def test_bad_input_is_a_clear_error():
     with pytest.raises(SolverError, match="at least 9"):
         solve_paracatadioptric_9pt(np.zeros((8, 2)), np.zeros((8, 2)), R_MAX)

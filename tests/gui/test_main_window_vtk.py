@@ -33,7 +33,7 @@ def test_main_window_shows_the_reconstruction(qtbot, tmp_path):
     qtbot.waitExposed(window)
     qtbot.wait(300)
     scene = window.scene_view
-    assert set(scene.actors) == {"points", "cameras"}
+    assert set(scene.actors) == {"points", "cameras", "camera_axes", "view_cones"}
     assert scene.actors["points"].GetMapper().GetInput().GetNumberOfPoints() == 600
     rendered = scene.plotter.screenshot(return_img=True)
     assert CAMERA_COLOR == "orange" and _orange_pixels(rendered) > 50  # the camera frusta are drawn

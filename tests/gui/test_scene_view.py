@@ -177,3 +177,40 @@ def test_screenshot_of_the_pane(view, tmp_path):
         view.save_screenshot(tmp_path / "shot.gif")
     assert not (tmp_path / "shot.gif").exists()
     assert math.isclose(view.save_screenshot(tmp_path / "shot").stat().st_size > 0, True)
+
+
+def test_main_window_screenshot_item_and_picked_point_in_the_status_bar(qtbot, tmp_path,
+                                                                       monkeypatch):
+    from PySide6.QtWidgets import QFileDialog
+
+    from app.document import Document
+    from app.main_window import MainWindow
+    from core.io.project import load_project, save_project
+    from tests.core.export_samples import export_project
+
+    save_project(export_project(tmp_path / "room", n_points=30))
+    window = MainWindow(Document(load_project(tmp_path / "room")), show_3d=True,
+                        samples_dir=tmp_path / "none")
+    qtbot.addWidget(window)
+    window.resize(1200, 700)
+    window.show()
+    qtbot.waitExposed(window)
+    scene = window.scene_view
+    assert "view_cones" in scene.actors  # the project's camera gives the field of view
+    target = tmp_path / "shot.png"
+    monkeypatch.setattr(QFileDialog, "getSaveFileName", lambda *a, **k: (str(target), "PNG"))
+    window.export_actions.actions["screenshot"].trigger()
+    img = cv2.imread(str(target))
+    w, h = scene.plotter.renderer.GetSize()
+    assert img is not None and img.shape[:2] == (h, w)
+    assert str(target) in window.statusBar().currentMessage()
+
+    rec = window.project.reconstruction
+    display = np.array([display_of(scene.plotter.renderer, X) for X in rec.points3d])
+    d = np.linalg.norm(display[:, None] - display[None], axis=-1) + np.eye(len(display)) * 1e9
+    inside = np.all((display > 20) & (display < [w - 20, h - 20]), axis=1)
+    j = int(np.flatnonzero(inside & (d.min(axis=1) > 15))[0])
+    click(scene, *display[j])
+    track = int(rec.point_track_ids[j])
+    assert f"track {track} " in window.statusBar().currentMessage()
+    window.close()

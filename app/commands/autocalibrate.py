@@ -1,0 +1,192 @@
+"""``omnisfm autocalibrate``: two-view autocalibration from two images or from MATCHES.json
+(``../shared/cli-contract.md``; the pipeline is :mod:`core.pipeline.two_view`).
+
+Exit codes: 2 bad input (one ``error:`` line naming the file or value), 3 estimation failed.
+The result goes to ``--out`` (atomically, never over an input file) or stdout; progress lines go to
+stderr unless ``--quiet``. ``--save-project DIR`` writes a project the GUI opens: the images (copied in
+when given), the matches as point tracks with their inlier flags, the calibration, the two-view
+reconstruction and the step log.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+CAMERAS = ("auto", "fisheye", "paracatadioptric", "hyperbolic")
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "autocalibrate", help="calibrate a very wide camera from two images (or their matches)",
+        description="Hierarchical two-view autocalibration (Micusik & Pajdla 2006): view-field fit, "
+                    "matching, RANSAC over the model hierarchy, triangulation, bundle adjustment.")
+    p.add_argument("images", nargs="*", type=Path, metavar="IMAGE", help="two images (IMAGE1 IMAGE2)")
+    p.add_argument("--matches", type=Path, metavar="MATCHES.json", help="tentative matches instead of images")
+    p.add_argument("--camera", default="auto", choices=CAMERAS, help="camera family (default: auto, by GRIC)")
+    p.add_argument("--fov-deg", type=float, metavar="F", help="nominal field of view in degrees")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--sigma-px", type=float, default=None, metavar="S",
+                   help="assumed pixel noise of the matches (default 0.5 for --matches, 1.0 for images)")
+    p.add_argument("--max-iterations", type=int, default=None, metavar="N",
+                   help="most RANSAC samples of the zero-parameter step (default 20000)")
+    p.add_argument("--out", type=Path, metavar="RESULT.json", help="write the result here (else to stdout)")
+    p.add_argument("--save-project", type=Path, metavar="DIR", help="also save a project folder")
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    p.set_defaults(func=run)
+
+
+class _StderrReporter:
+    """Progress lines on stderr (only when the message changes)."""
+
+    def __init__(self, quiet: bool) -> None:
+        self.quiet = quiet
+        self.last = ""
+
+    def update(self, fraction: float, message: str = "") -> None:
+        if self.quiet or not message or message == self.last or message.startswith("RANSAC:") \
+                or message.startswith("refining") or message.startswith("LM iteration"):
+            return
+        self.last = message
+        print(f"[{100 * min(max(fraction, 0.0), 1.0):3.0f}%] {message}", file=sys.stderr, flush=True)
+
+    def check_cancelled(self) -> None:
+        pass
+
+
+def _number_list(value, n: int | None, what: str, where: str):
+    if not isinstance(value, list) or (n is not None and len(value) != n) or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value):
+        from core.errors import InputError
+        count = f"{n} " if n is not None else ""
+        raise InputError(f"{where}: {what} must be a list of {count}finite numbers, got {json.dumps(value)[:80]}")
+    return value
+
+
+def read_matches_file(path: Path):
+    """Parse MATCHES.json -> (matches (N, 4), scores (N,) or None, image_size, view_field or None, fov)."""
+    from app.cli_io import read_json_input
+    from core.errors import InputError
+    from core.viewfield.precalibration import ViewField, ViewFieldError
+
+    doc = read_json_input(path, "matches")
+    where = f"matches file {path}"
+    if not isinstance(doc, dict):
+        raise InputError(f"{where}: must be a JSON object")
+    if "image_size" not in doc:
+        raise InputError(f"{where}: missing 'image_size'")
+    size = _number_list(doc["image_size"], 2, "image_size", where)
+    if any(v <= 0 or v != int(v) for v in size):
+        raise InputError(f"{where}: image_size must be two positive integers, got {size}")
+    if "matches" not in doc or not isinstance(doc["matches"], list):
+        raise InputError(f"{where}: missing 'matches' (a list of [x1, y1, x2, y2] rows)")
+    rows = doc["matches"]
+    if not rows:
+        raise InputError(f"{where}: 'matches' is empty")
+    width = len(rows[0]) if isinstance(rows[0], list) else 0
+    if width not in (4, 5):
+        raise InputError(f"{where}: matches[0] must have 4 or 5 numbers, got {json.dumps(rows[0])[:80]}")
+    for i, row in enumerate(rows):
+        if not isinstance(row, list) or len(row) != width:
+            raise InputError(f"{where}: matches[{i}] must have {width} numbers like matches[0]")
+        _number_list(row, width, f"matches[{i}]", where)
+    m = np.asarray(rows, float)
+    scores = m[:, 4] if width == 5 else None
+    vf = None
+    if doc.get("view_field") is not None:
+        try:
+            vf = ViewField.from_dict(doc["view_field"])
+        except ViewFieldError as exc:
+            raise InputError(f"{where}: view_field: {exc}") from None
+    fov = doc.get("fov_deg")
+    if fov is not None:
+        if not (isinstance(fov, (int, float)) and not isinstance(fov, bool) and 30 <= fov < 360):
+            raise InputError(f"{where}: fov_deg must be a number in [30, 360), got {fov!r}")
+        fov = float(fov)
+    return m[:, :4], scores, (int(size[0]), int(size[1])), vf, fov
+
+
+def _read_image(path: Path):
+    import cv2
+
+    from core.errors import InputError
+
+    if not path.is_file():
+        raise InputError(f"image {path}: not found")
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise InputError(f"image {path}: not a readable image")
+    return img
+
+
+def run(args: argparse.Namespace) -> int:
+    from app.cli_io import check_not_input, write_json_output
+    from core.errors import InputError
+    from core.pipeline.two_view import (TwoViewOptions, autocalibrate_images, autocalibrate_two_view,
+                                        result_to_json)
+
+    images = list(args.images)
+    if args.matches is None and len(images) != 2:
+        raise InputError(f"give two images or --matches MATCHES.json (got {len(images)} image(s))")
+    if args.matches is not None and images:
+        raise InputError("give either two images or --matches, not both")
+    if args.fov_deg is not None and not (math.isfinite(args.fov_deg) and 30 <= args.fov_deg < 360):
+        raise InputError(f"--fov-deg must be in [30, 360), got {args.fov_deg}")
+    if args.seed < 0:
+        raise InputError(f"--seed must be >= 0, got {args.seed}")
+    inputs = [args.matches] + images
+    if args.out is not None:
+        check_not_input(args.out, inputs)
+    if args.save_project is not None:
+        for inp in inputs:
+            if inp is not None and Path(inp).resolve() in (args.save_project.resolve() / "project.json",):
+                raise InputError(f"--save-project {args.save_project}: would overwrite the input {inp}")
+    sigma = args.sigma_px if args.sigma_px is not None else (0.5 if args.matches is not None else 1.0)
+    if not (math.isfinite(sigma) and sigma > 0):
+        raise InputError(f"--sigma-px must be > 0, got {sigma}")
+    from core.pipeline.steps import StepOptions
+    if args.max_iterations is not None and args.max_iterations < 1:
+        raise InputError(f"--max-iterations must be >= 1, got {args.max_iterations}")
+    steps = StepOptions() if args.max_iterations is None else StepOptions(max_iterations=args.max_iterations)
+    options = TwoViewOptions(sigma_px=sigma, seed=args.seed, steps=steps)
+    reporter = _StderrReporter(args.quiet)
+
+    if args.matches is not None:
+        matches, scores, size, vf, fov = read_matches_file(args.matches)
+        if vf is None:
+            raise InputError(f"matches file {args.matches}: missing 'view_field' (needed without images)")
+        fov = args.fov_deg if args.fov_deg is not None else fov
+        result = autocalibrate_two_view(matches, size, vf, None, fov, args.camera, args.seed, reporter,
+                                        scores=scores, options=options)
+        imgs = None
+    else:
+        imgs = [_read_image(p) for p in images]
+        result = autocalibrate_images(imgs[0], imgs[1], args.fov_deg, args.camera, args.seed, reporter,
+                                      options=options)
+    doc = result_to_json(result)
+    try:
+        json.dumps(doc, allow_nan=False)
+    except ValueError as exc:
+        from core.errors import EstimationError
+        raise EstimationError(f"the result holds a non-finite number ({exc})") from None
+    if args.out is not None:
+        write_json_output(args.out, doc, inputs)
+    if args.save_project is not None:
+        from core.pipeline.project_export import save_two_view_project
+        save_two_view_project(result, args.save_project, images if imgs is not None else None)
+        reporter.update(1.0, f"project saved to {args.save_project}")
+    if not args.quiet:
+        print(f"{result.camera.model.name} ({result.family}): {len(result.inliers)} inliers of "
+              f"{len(result.matches)}, RMS {result.rms_reprojection_px:.3f} px, {result.seconds:.2f} s"
+              + (f" -> {args.out}" if args.out else ""), file=sys.stderr)
+        for w in result.warnings:
+            print(f"warning: {w}", file=sys.stderr)
+    if args.out is None:
+        json.dump(doc, sys.stdout, allow_nan=False)
+        sys.stdout.write("\n")
+    return 0
