@@ -39,7 +39,9 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from core.cameras.noncentral import NoncentralCatadioptric, project  # noqa: E402
+from core.cameras import Camera, make_model  # noqa: E402
+from core.cameras.noncentral import NoncentralCatadioptric, params_from_central, project  # noqa: E402
+from core.errors import InputError  # noqa: E402
 from core.geometry.rotations import so3_exp  # noqa: E402
 from core.optim.noncentral_ba import (  # noqa: E402
     NoncentralBAOptions,
@@ -109,7 +111,6 @@ def simulate(cfg: RoomConfig) -> Simulation:
     c2 = c1 + cfg.baseline * direction / np.linalg.norm(direction)
     R2 = so3_exp(np.array([0.01, -0.02, math.radians(8.0)])) @ R1
     L = cfg.room_half
-    pts, walls = [], []
     n_try = 8 * cfg.n_points
     side = rng.integers(0, 4, n_try)
     s = rng.uniform(-L, L, n_try)
@@ -123,16 +124,17 @@ def simulate(cfg: RoomConfig) -> Simulation:
     pr1 = project(model, params, X1)
     pr2 = project(model, params, X2)
     centre = np.asarray(cfg.centre_px)
-    # the lens and its mount hide the central 20 % of the view field; points near the epipoles (parallax
+    # the lens and its mount hide a disc of 20 % of the rim radius around the principal point; points near the epipoles (parallax
     # below min_parallax_deg) are left out as a triangulating pipeline would
+    ray1 = (Xw - c1) / np.linalg.norm(Xw - c1, axis=1)[:, None]
     ray2 = (Xw - c2) / np.linalg.norm(Xw - c2, axis=1)[:, None]
-    parallax = np.degrees(np.arccos(np.clip(np.sum(((Xw - c1) / np.linalg.norm(Xw - c1, axis=1)[:, None]) * ray2,
-                                                   axis=1), -1, 1)))
-    seen = (parallax >= cfg.min_parallax_deg) & (pr1.visible & pr2.visible & (np.linalg.norm(pr1.pixels - centre, axis=1) > 0.2 * cfg.rim_px)
+    parallax = np.degrees(np.arccos(np.clip(np.sum(ray1 * ray2, axis=1), -1, 1)))
+    seen = ((parallax >= cfg.min_parallax_deg) & pr1.visible & pr2.visible
+            & (np.linalg.norm(pr1.pixels - centre, axis=1) > 0.2 * cfg.rim_px)
             & (np.linalg.norm(pr2.pixels - centre, axis=1) > 0.2 * cfg.rim_px))
     idx = np.flatnonzero(seen)[:cfg.n_points]
     if len(idx) < cfg.n_points:
-        raise RuntimeError(f"only {len(idx)} of {cfg.n_points} wall points are visible in both views")
+        raise InputError(f"only {len(idx)} of {cfg.n_points} wall points are visible in both views")
     pts, walls = X1[idx], side[idx]
     R = R2 @ R1.T
     t = R2 @ (c1 - c2)
@@ -173,8 +175,7 @@ def central_start(sim: Simulation):
     params0 = model.make_params(a_px / cfg.mirror_a, vf.center, (cfg.mirror_a,), lens_centre=(0, 0, 1.0))
     R0, t0 = _perturbed_pose(sim, rng)
     _, points0, _ = transversal_residuals(model, params0, R0, t0, sim.pixels1, sim.pixels2)
-    r0 = reprojection_residuals(model, params0, R0, t0, points0, sim.pixels1, sim.pixels2)[0]
-    keep = np.all(np.isfinite(r0), axis=1)
+    keep = reprojection_residuals(model, params0, R0, t0, points0, sim.pixels1, sim.pixels2)[1]
     return model, params0, R0, t0, points0, keep
 
 
@@ -189,11 +190,12 @@ def fit_noncentral(sim: Simulation, central_model: NoncentralCatadioptric, centr
     """Eq. 24 model initialised from the central fit (ideal alignment, nominal mirror and lens distance)."""
     cfg = sim.config
     model = NoncentralCatadioptric("parabolic", "perspective", sim.model.rim_radius)
-    a_px = central.params[0] * central.params[11]                  # px per metre x mirror a
-    D = cfg.lens_distance
-    params0 = model.make_params(a_px * D / cfg.mirror_a, central.params[3:5], (cfg.mirror_a,),
-                                lens_centre=(0.0, 0.0, D))
+    # the central fit as a registry camera: theta = 2 atan(r / a_px), a_px = (px per metre) * a
+    vf = central_model.view_field(central.params)
+    camera = Camera(make_model("paracatadioptric"), [central.params[0] * central.params[11]], vf)
+    params0 = params_from_central(model, camera, (cfg.mirror_a,), cfg.lens_distance)
     options = NoncentralBAOptions(frozen_groups=NONCENTRAL_FROZEN, reprojection_lm=REPROJECTION_LM)
+    # the central fit ran in the mirror frame already (no pose_from_central needed)
     return model, reconstruct_transversals(model, params0, central.R, central.t, sim.pixels1, sim.pixels2, options)
 
 
@@ -294,8 +296,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     out = run(RoomConfig(n_points=args.points, seed=args.seed))
     c, n = out["central"], out["noncentral"]
-    print(f"{len(out['sim'].points)} points, sigma = {out['sim'].config.sigma_px} px; seconds: central {out['seconds'][0]:.1f}, "
-          f"noncentral {out['seconds'][1]:.1f}")
+    print(f"{len(out['sim'].points)} points, sigma = {out['sim'].config.sigma_px} px; seconds: "
+          f"central {out['seconds'][0]:.1f}, noncentral {out['seconds'][1]:.1f}")
     print("| model | RMS reprojection px | bound px | corner angles deg | max |90 - angle| | RMS 3D error m |")
     print("|---|---|---|---|---|---|")
     for name, m in (("central", c), ("noncentral", n)):

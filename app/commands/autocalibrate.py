@@ -34,7 +34,7 @@ def register(subparsers) -> None:
     p.add_argument("--sigma-px", type=float, default=None, metavar="S",
                    help="assumed pixel noise of the matches (default 0.5 for --matches, 1.0 for images)")
     p.add_argument("--max-iterations", type=int, default=None, metavar="N",
-                   help="most RANSAC samples of the zero-parameter step (default 20000)")
+                   help="most RANSAC samples of the zero-parameter step (default 3000)")
     p.add_argument("--out", type=Path, metavar="RESULT.json", help="write the result here (else to stdout)")
     p.add_argument("--save-project", type=Path, metavar="DIR", help="also save a project folder")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")

@@ -134,6 +134,8 @@ class BundleProblem:
     poses: V cam_from_world poses (objects with R (3, 3) and t (3,), e.g. Rigid3 or synthetic Pose, or (3, 4)
     matrices), X_cam = R X_world + t. points3d (P, 3) world points. observations (M, 4) rows
     [image index, point index, x, y] (pixels as in ``cli-contract.md``).
+    share_model: the cameras (same model) share one set of model parameters (the lens), each keeping its own
+    view field and centre (e.g. one lens with a view field fitted per image); the start is cameras[0].params.
     """
 
     cameras: Camera | Sequence[Camera]
@@ -141,6 +143,7 @@ class BundleProblem:
     points3d: np.ndarray
     observations: np.ndarray
     camera_index: np.ndarray | None = None
+    share_model: bool = False
 
     def __post_init__(self) -> None:
         cams = (self.cameras,) if isinstance(self.cameras, Camera) else tuple(self.cameras)
@@ -183,6 +186,10 @@ class BundleProblem:
                     or cidx.max() >= len(cams):
                 raise BundleError(f"camera_index must be ({V},) integers in [0, {len(cams)})")
             cidx = cidx.astype(np.int64)
+        if self.share_model and any(type(c.model) is not type(cams[0].model)
+                                    or c.model.constants() != cams[0].model.constants() for c in cams):
+            raise BundleError("share_model needs cameras of one model with equal constants")
+        object.__setattr__(self, "share_model", bool(self.share_model) and len(cams) > 1)
         object.__setattr__(self, "cameras", cams)
         object.__setattr__(self, "poses", poses)
         object.__setattr__(self, "points3d", points)
@@ -320,7 +327,8 @@ def tangent_residuals(m: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndar
 class BundleEvaluator:
     """The residual function of :func:`levenberg_marquardt` for a :class:`BundleProblem`.
 
-    Blocks: "poses" (V, 12) with 6 local parameters, "camera_k" (1, P_k + 2), "points" (P, 3).
+    Blocks: "poses" (V, 12) with 6 local parameters, "points" (P, 3) and the intrinsics: "camera_k"
+    (1, P_k + 2) = full_params of camera k, or with ``share_model`` "model" (1, P) and "centre_k" (1, 2).
     Residual rows 2o, 2o + 1 belong to observation o.
     """
 
@@ -339,20 +347,29 @@ class BundleEvaluator:
         #: (M,) weight of each observation's residuals and Jacobian rows (0 drops it), or None
         self.weights: np.ndarray | None = None
 
-    def camera_names(self) -> list[str]:
-        return [f"camera_{k}" for k in range(len(self.problem.cameras))]
+    def intrinsic_layout(self) -> list[tuple[str, int, np.ndarray]]:
+        """(block name, camera k (-1: the shared model), indices into camera k's full_params) per block."""
+        cams = self.problem.cameras
+        if not self.problem.share_model:
+            return [(f"camera_{k}", k, np.arange(len(c.full_params))) for k, c in enumerate(cams)]
+        n = len(cams[0].params)
+        return [("model", -1, np.arange(n))] + [(f"centre_{k}", k, np.array([n, n + 1])) for k in range(len(cams))]
 
     def initial_values(self) -> dict[str, np.ndarray]:
         p = self.problem
         vals = {"poses": np.stack([np.concatenate([q.R.ravel(), q.t]) for q in p.poses]),
                 "points": p.points3d.copy()}
-        for name, cam in zip(self.camera_names(), p.cameras):
-            vals[name] = cam.full_params[None, :]
+        for name, k, idx in self.intrinsic_layout():
+            vals[name] = p.cameras[max(k, 0)].full_params[idx][None, :]
         return vals
 
+    def full_params_of(self, values: Mapping[str, np.ndarray], k: int) -> np.ndarray:
+        if self.problem.share_model:
+            return np.concatenate([values["model"][0], values[f"centre_{k}"][0]])
+        return values[f"camera_{k}"][0]
+
     def cameras_of(self, values: Mapping[str, np.ndarray]) -> list[Camera]:
-        return [cam.with_full_params(values[name][0])
-                for name, cam in zip(self.camera_names(), self.problem.cameras)]
+        return [cam.with_full_params(self.full_params_of(values, k)) for k, cam in enumerate(self.problem.cameras)]
 
     def points_in_cameras(self, values: Mapping[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """X_c (M, 3), R of each observation (M, 3, 3) and R X_w (M, 3)."""
@@ -371,7 +388,8 @@ class BundleEvaluator:
         r = np.empty((M, 2))
         J_X = np.empty((M, 2, 3))         # d r / d X_c
         jac: dict[str, object] = {}
-        for name, cam, sel, f in zip(self.camera_names(), cams, self.obs_of_camera, self.px_per_rad):
+        model_rows, model_blocks = [], []
+        for k, (cam, sel, f) in enumerate(zip(cams, self.obs_of_camera, self.px_per_rad)):
             if self.residual == "pixel":
                 px, visible, Jp, Jq = cam.project_with_jacobians(Xc[sel])
                 u = cam.view_field.to_precalibrated(px)
@@ -389,7 +407,18 @@ class BundleEvaluator:
                 Jq = f * de_dm @ dm_dq
             r[sel] = r_k
             J_X[sel] = Jp
-            jac[name] = BlockJacobian(rows=2 * sel, items=np.zeros(len(sel), np.int64), blocks=Jq)
+            items = np.zeros(len(sel), np.int64)
+            if self.problem.share_model:
+                n = len(cam.params)
+                model_rows.append(2 * sel)
+                model_blocks.append(Jq[:, :, :n])
+                jac[f"centre_{k}"] = BlockJacobian(rows=2 * sel, items=items, blocks=Jq[:, :, n:])
+            else:
+                jac[f"camera_{k}"] = BlockJacobian(rows=2 * sel, items=items, blocks=Jq)
+        if self.problem.share_model:
+            model_rows = np.concatenate(model_rows)
+            jac["model"] = BlockJacobian(rows=model_rows, items=np.zeros(len(model_rows), np.int64),
+                                         blocks=np.concatenate(model_blocks))
         rows = 2 * np.arange(M)
         J_pose = np.concatenate([-J_X @ skew(RX), J_X], axis=2)     # dX_c/dω = -[R X]x, dX_c/dt = I
         J_point = J_X @ R
@@ -397,9 +426,8 @@ class BundleEvaluator:
             w = self.weights
             r = np.where(w[:, None] > 0, r * w[:, None], 0.0)
             J_pose, J_point = J_pose * w[:, None, None], J_point * w[:, None, None]
-            for name, sel in zip(self.camera_names(), self.obs_of_camera):
-                J = jac[name]
-                jac[name] = BlockJacobian(J.rows, J.items, J.blocks * w[sel][:, None, None])
+            for name, J in list(jac.items()):
+                jac[name] = BlockJacobian(J.rows, J.items, J.blocks * w[J.rows // 2][:, None, None])
         jac["poses"] = BlockJacobian(rows=rows, items=self.img, blocks=J_pose)
         jac["points"] = BlockJacobian(rows=rows, items=self.pt, blocks=J_point)
         return r.reshape(-1), jac
@@ -460,12 +488,14 @@ def bundle_adjust(problem: BundleProblem, options: BundleOptions = BundleOptions
     if not options.freeze_points and np.any(counts < 2):
         raise BundleError(f"{int(np.sum(counts < 2))} points are observed fewer than twice; remove them or "
                           f"freeze the points")
-    cam_names = evaluator.camera_names()
-    blocks = [ParameterBlock("poses", evaluator.initial_values()["poses"], local_size=6, plus=pose_plus,
+    start_values = evaluator.initial_values()
+    blocks = [ParameterBlock("poses", start_values["poses"], local_size=6, plus=pose_plus,
                              frozen=gauge_frozen_poses(problem, options))]
-    for name, cam in zip(cam_names, problem.cameras):
-        blocks.append(ParameterBlock(name, cam.full_params[None, :],
-                                     frozen=_intrinsics_frozen_mask(cam, options.freeze_intrinsics)[None, :]))
+    for name, k, idx in evaluator.intrinsic_layout():
+        cam = problem.cameras[max(k, 0)]
+        unseen = k >= 0 and len(evaluator.obs_of_camera[k]) == 0                 # an unused camera is kept
+        frozen = _intrinsics_frozen_mask(cam, options.freeze_intrinsics)[idx] | unseen
+        blocks.append(ParameterBlock(name, start_values[name], frozen=frozen[None, :]))
     blocks.append(ParameterBlock("points", problem.points3d, frozen=options.freeze_points))
 
     r0, _ = evaluator({b.name: b.values for b in blocks})
@@ -502,7 +532,9 @@ def bundle_adjust(problem: BundleProblem, options: BundleOptions = BundleOptions
     n_in = int(inliers.sum())
     rms_px = float(np.sqrt(np.mean(pixel_res[inliers] ** 2))) if n_in else float("inf")
     rms_ang = float(np.degrees(np.sqrt(np.mean(ang[inliers] ** 2)))) if n_in else float("inf")
-    intr_std, pose_std, sigma, n_free = _standard_deviations(blocks, jac, r_final, inliers, options)
+    std, sigma, n_free = _standard_deviations(blocks, jac, r_final, inliers, options)
+    intr_std = tuple(evaluator.full_params_of(std, k) for k in range(len(problem.cameras)))
+    pose_std = std["poses"]
     units = np.ones(len(r_final))
     if options.residual == "angular":
         units = 1.0 / evaluator.px_per_rad[problem.camera_index[evaluator.img]]
@@ -525,7 +557,8 @@ def _refit_inliers(evaluator, blocks, values, inliers, options, lm_options, repo
     P = len(values["points"])
     squared = replace(lm_options, loss="squared")
     # re-placing the points: a redescending loss, so that a point dragged off by an outlier comes back
-    replace_points = replace(lm_options, loss="cauchy", max_iterations=min(lm_options.max_iterations, 30))
+    replace_points = replace(lm_options, loss="cauchy", max_iterations=min(lm_options.max_iterations, 15),
+                             cost_tol=max(lm_options.cost_tol, 1e-6))
     iterations = 0
 
     def with_values(vals, points_frozen, others_frozen=None):
@@ -594,7 +627,8 @@ def _pixel_and_angular_errors(evaluator: BundleEvaluator, cameras: Sequence[Came
 
 
 def _standard_deviations(blocks, jac, r, inliers, options):
-    """σ̂ (JᵀJ)⁻¹ over the free parameters (inlier rows only), returned per camera and per pose."""
+    """Standard deviations σ̂ sqrt(diag (JᵀJ)⁻¹) over the free parameters (inlier rows only): ({block name:
+    (K, local) std, 0 where frozen} for every block but the points, σ̂, number of free parameters d)."""
     m = r.size
     rows_in = np.repeat(inliers, 2)
     parts, frees = [], []
@@ -631,10 +665,8 @@ def _standard_deviations(blocks, jac, r, inliers, options):
     if not np.isfinite(sigma):           # no redundancy: nothing can be estimated
         sigma = float("inf")
         std_kept = np.full(n_kept, np.inf)
-    per_block = []
+    per_block = {}
     for b, f, z, o0, o1 in zip(blocks[:-1], frees[:-1], zeros[:-1], offsets[:-2], offsets[1:-1]):
         z[f] = std_kept[o0:o1]
-        per_block.append(z.reshape(b.n_items, b.local_size))
-    pose_std = per_block[0]
-    intr_std = tuple(s[0] for s in per_block[1:])
-    return intr_std, pose_std, sigma, n_free
+        per_block[b.name] = z.reshape(b.n_items, b.local_size)
+    return per_block, sigma, n_free

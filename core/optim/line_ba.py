@@ -7,10 +7,11 @@ differentiated analytically through l: dd/dl, dl/dL = P̃ and dl/dP (l = cof(P̄
 
 Cameras for MLE:
 * "metric": P_i = K_i R_i [I | -C_i], K_i = [[fx, s, cx], [0, fy, cy], [0, 0, 1]] (5 intrinsics per view),
-  R_i updated as R <- exp([δ]x) R, centres C_i Euclidean. The similarity gauge (7) is fixed by freezing the
-  rotation and centre of the first view and the largest coordinate of C_2 - C_1. With free intrinsics per
-  view the remaining 8 dimensions of the projective ambiguity are left to the LM damping: freezing intrinsics
-  to remove them made the problem crawl (measured: 200+ iterations instead of about 20 on VGG model_house).
+  R_i updated as R <- exp([δ]x) R, centres C_i Euclidean. With free intrinsics per view this spans all
+  finite cameras, so the whole 15-dimensional projective ambiguity is a gauge; it is left to the LM damping
+  during the iterations and the similarity part is restored afterwards (the first camera's rotation and
+  centre and the distance of the first two centres are those of the input). Freezing parameters instead made
+  LM crawl (measured on 12 views x 60 lines: 59 iterations freezing 7, 200+ freezing 15, 20 freezing none).
   Projection matrices are decomposed by RQ with det R = +1; a data set given in a reflected frame
   (negative depths, e.g. VGG model_house, corridor) is handled by P' = P diag(-1, -1, -1, 1), X' = -X.
 * "projective": P_i as a unit 12-vector updated in its 11-dimensional tangent space; the first camera is
@@ -289,10 +290,7 @@ def bundle_adjust_lines(P: np.ndarray, segments: np.ndarray, visible: np.ndarray
             K, R, t = decompose_projection(P)
         C = -np.einsum("vji,vj->vi", R, t)
         cam_values = _metric_pack(K, R, C)
-        frozen = np.zeros((V, 11), bool)
-        frozen[0, 5:] = True                                     # rotation and centre of view 0
-        frozen[1, 8 + int(np.argmax(np.abs(C[1] - C[0])))] = True   # the scale
-        cam_block = ParameterBlock("cameras", cam_values, 11, _metric_plus, frozen)
+        cam_block = ParameterBlock("cameras", cam_values, 11, _metric_plus)   # gauge: see the module docstring
 
         def cameras(x):
             return _metric_P_and_jacobian(x)
@@ -320,6 +318,8 @@ def bundle_adjust_lines(P: np.ndarray, segments: np.ndarray, visible: np.ndarray
     res = levenberg_marquardt(residual_fn, [line_block, cam_block], options.lm, reporter)
     lines = _lines_from_values(res.values["lines"])
     P_out = cameras(res.values["cameras"])[0]
+    if options.camera_model == "metric":
+        P_out, lines = _restore_similarity_gauge(cam_values, res.values["cameras"], lines)
     if reflected:
         P_out = P_out @ REFLECTION
         lines = lines * np.array([1, 1, 1, -1, -1, -1.0])
@@ -328,7 +328,27 @@ def bundle_adjust_lines(P: np.ndarray, segments: np.ndarray, visible: np.ndarray
     return LineBAResult(lines, P_out, _rms(res.residuals), res.iterations, res.seconds, res, reflected)
 
 
+def _restore_similarity_gauge(x_initial: np.ndarray, x_final: np.ndarray, lines: np.ndarray):
+    """Map the metric result by the similarity X' = s Q X + τ that restores the first camera's rotation and
+    centre and the distance between the first two centres of the initial cameras: cameras (V, 3, 4) and
+    lines (M, 6) in the frame of the input. A camera K R [I | -C] becomes K R Qᵀ [I | -(s Q C + τ)] and a line
+    (a | b) becomes (s Q a + [τ]x Q b | Q b) (from eq. 4)."""
+    _, R_i, C_i = _metric_unpack(x_initial)
+    K, R, C = _metric_unpack(x_final)
+    Q = R_i[0].T @ R[0]
+    dist_i, dist = np.linalg.norm(C_i[1] - C_i[0]), np.linalg.norm(C[1] - C[0])
+    s = dist_i / dist if dist > 0 and dist_i > 0 else 1.0
+    tau = C_i[0] - s * Q @ C[0]
+    x = _metric_pack(K, R @ Q.T, s * C @ Q.T + tau)
+    a, b = lines[:, :3] @ Q.T, lines[:, 3:] @ Q.T
+    mapped = np.concatenate([s * a + np.cross(tau, b), b], axis=1)
+    return _metric_P_and_jacobian(x)[0], mapped / np.linalg.norm(mapped, axis=1, keepdims=True)
+
+
 def camera_parameter_count(camera_model: str, n_views: int) -> int:
-    """Free camera parameters after the gauge (for the bound σ sqrt((N - d) / N)): 11 V - 7 metric, 11 V - 15
-    projective."""
-    return 11 * n_views - (7 if camera_model == "metric" else 15)
+    """Effective free camera parameters (for the bound σ sqrt((N - d) / N), d = 4 M + this): 11 V - 15 for
+    both models, since with five free intrinsics per view the metric cameras also span all finite cameras
+    and the reconstruction is defined up to a projective transformation."""
+    if camera_model not in CAMERA_MODELS:
+        raise InputError(f"camera_model must be one of {CAMERA_MODELS}, got {camera_model!r}")
+    return 11 * n_views - 15

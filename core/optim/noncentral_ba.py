@@ -61,13 +61,15 @@ class NoncentralBAOptions:
 @dataclass(frozen=True)
 class NoncentralReconstruction:
     """Parameters (P,), pose mirror2_from_mirror1 (R (3, 3), t (3,)), points (N, 3) in the view-1 mirror frame,
-    signed transversals d (N,), RMS of d (scene units), per-coordinate RMS reprojection error (px; None when
-    not computed), reprojection residuals (N, 4) (u₁ − m₁, u₂ − m₂) or None, and the LM results per stage."""
+    valid (N,): the matches used (both rays defined, parallax >= min_parallax_deg; the other rows of points and
+    transversals are zero), signed transversals d (N,), RMS of d (scene units), per-coordinate RMS reprojection
+    error (px; None when not computed), reprojection residuals (N, 4) (u₁ − m₁, u₂ − m₂) or None, and the LM results per stage."""
 
     params: np.ndarray
     R: np.ndarray
     t: np.ndarray
     points: np.ndarray
+    valid: np.ndarray
     transversals: np.ndarray
     rms_transversal: float
     rms_reprojection_px: float | None
@@ -204,7 +206,7 @@ def reconstruct_transversals(model: NoncentralCatadioptric, params0: np.ndarray,
         R, t = values["pose"][0, :9].reshape(3, 3), values["pose"][0, 9:]
         d, _, ok = transversal_residuals(model, params, R, t, m1u, m2u)
         if not np.all(ok):
-            return np.full(len(d), np.nan), {}
+            return np.full(len(d), np.inf), {}   # a trial that loses a ray: rejected by the LM
         J_cam = np.zeros((len(d), model.n_params))
         for k in np.flatnonzero(~frozen):
             h = np.zeros(model.n_params)
@@ -234,17 +236,27 @@ def reconstruct_transversals(model: NoncentralCatadioptric, params0: np.ndarray,
     stages = {"transversals": res}
     rms_px, resid = None, None
     if options.refine_reprojection:
-        refined = refine_reprojection(model, params, R, t, points, m1, m2, options,
+        refined = refine_reprojection(model, params, R, t, points[usable], m1u, m2u, options,
                                       SubReporter(reporter, 0.5, 1.0))
-        params, R, t, points = refined.params, refined.R, refined.t, refined.points
-        rms_px, resid = refined.rms_reprojection_px, refined.reprojection_residuals
+        params, R, t = refined.params, refined.R, refined.t
+        points = np.zeros_like(points)
+        points[usable] = refined.points
+        resid_used = refined.reprojection_residuals
+        rms_px = refined.rms_reprojection_px
+        resid = np.zeros((len(m1), 4))
+        resid[usable] = resid_used
         stages.update(refined.stages)
         d = transversal_residuals(model, params, R, t, m1, m2)[0]
     else:
-        resid = reprojection_residuals(model, params, R, t, points, m1, m2, options.projection)[0]
-        rms_px = _rms(resid)
+        resid_used, ok, _, _ = reprojection_residuals(model, params, R, t, points[usable], m1u, m2u,
+                                                      options.projection)
+        resid = np.zeros((len(m1), 4))
+        resid[usable] = resid_used
+        rms_px = _rms(resid_used[ok]) if ok.any() else None
     reporter.update(1.0, "noncentral reconstruction done")
-    return NoncentralReconstruction(params, R, t, points, d, _rms(d[usable]), rms_px, resid, stages)
+    points = np.where(usable[:, None], points, 0.0)
+    d = np.where(usable, d, 0.0)
+    return NoncentralReconstruction(params, R, t, points, usable, d, _rms(d[usable]), rms_px, resid, stages)
 
 
 def _rms(x: np.ndarray) -> float:
@@ -257,7 +269,8 @@ def reprojection_residuals(model: NoncentralCatadioptric, params: np.ndarray, R:
                            points: np.ndarray, pixels1: np.ndarray, pixels2: np.ndarray,
                            options: ProjectionOptions = ProjectionOptions()):
     """Residuals (N, 4) = (u₁ − m₁, u₂ − m₂) of points (N, 3) (view-1 frame) projected by §5.2 (started at
-    the measurements), and the two projections. Non-converged projections give NaN rows."""
+    the measurements), a mask (N,) of the points whose projections converged in both views (the other rows
+    are zero), and the two projections."""
     X1 = np.asarray(points, float)
     X2 = X1 @ np.asarray(R, float).T + np.asarray(t, float)
     n = len(X1)
@@ -265,9 +278,9 @@ def reprojection_residuals(model: NoncentralCatadioptric, params: np.ndarray, R:
     pr1, pr2 = (Projection(*(getattr(pr, f.name)[sl] if f.name != "iterations" else pr.iterations
                              for f in fields(Projection))) for sl in (slice(0, n), slice(n, 2 * n)))
     r = np.concatenate([pr1.pixels - pixels1, pr2.pixels - pixels2], axis=1)
-    ok = pr1.converged & pr2.converged
-    r[~ok] = np.nan
-    return r, pr1, pr2
+    ok = pr1.converged & pr2.converged & np.all(np.isfinite(r), axis=1)
+    r[~ok] = 0.0
+    return r, ok, pr1, pr2
 
 
 def _pinv_rows(J_u: np.ndarray) -> np.ndarray:
@@ -299,9 +312,9 @@ def refine_reprojection(model: NoncentralCatadioptric, params0: np.ndarray, R0: 
         params = values["camera"][0]
         R, t = values["pose"][0, :9].reshape(3, 3), values["pose"][0, 9:]
         X = values["points"]
-        r, pr1, pr2 = reprojection_residuals(model, params, R, t, X, m1, m2, options.projection)
-        if not np.all(np.isfinite(r)):
-            return r.ravel(), {}
+        r, ok, pr1, pr2 = reprojection_residuals(model, params, R, t, X, m1, m2, options.projection)
+        if not ok.all():     # a trial step that loses points: infinite cost, the LM rejects it
+            return np.full(r.size, np.inf), {}
         X2 = X @ R.T + t
         P1, P2 = _pinv_rows(pr1.J_u), _pinv_rows(pr2.J_u)          # du = -P de
         # points: de/dX = I - p p^T, and P annihilates p, so du/dX = -P (view 2: times R)
@@ -327,15 +340,16 @@ def refine_reprojection(model: NoncentralCatadioptric, params0: np.ndarray, R0: 
     blocks = [ParameterBlock("camera", params0[None], frozen=frozen[None]),
               ParameterBlock("pose", _pose_values(R0, t0), 5, _pose_plus),
               ParameterBlock("points", points0)]
-    r0 = reprojection_residuals(model, params0, R0, t0, points0, m1, m2, options.projection)[0]
-    if not np.all(np.isfinite(r0)):
-        raise EstimationError(f"reprojection refinement: {int((~np.isfinite(r0).all(axis=1)).sum())} points "
-                              "do not project at the initial estimate")
+    ok0 = reprojection_residuals(model, params0, R0, t0, points0, m1, m2, options.projection)[1]
+    if not ok0.all():
+        raise EstimationError(f"reprojection refinement: {int((~ok0).sum())} points do not project at the "
+                              "initial estimate (behind a view or outside the mirror)")
     res = levenberg_marquardt(residual_fn, blocks, options.reprojection_lm, reporter)
     params = res.values["camera"][0]
     R, t = res.values["pose"][0, :9].reshape(3, 3), res.values["pose"][0, 9:]
     points = res.values["points"]
     resid = res.residuals.reshape(N, 4)
     d, _, ok = transversal_residuals(model, params, R, t, m1, m2)
-    return NoncentralReconstruction(params, R, t, points, d, _rms(d[ok]), _rms(resid), resid,
+    d = np.where(ok, d, 0.0)
+    return NoncentralReconstruction(params, R, t, points, np.ones(N, bool), d, _rms(d[ok]), _rms(resid), resid,
                                     {"reprojection": res})

@@ -1,12 +1,12 @@
 """The hierarchies of steps per camera family and ``--camera auto`` (Mičušík–Pajdla §4.2.2).
 
-* fish-eye: zero-parameter (equi-angular) -> one-parameter linear (eq. 16, 9-point QEP) ->
-  one-parameter nonlinear (eq. 17, 9-point QEP) -> two-parameter (eq. 15, 15-point QEP);
-* para-catadioptric: zero-parameter -> para-catadioptric (9-point quartic PEP, §4.1.1);
-* hyperbolic: zero-parameter -> para-catadioptric -> hyperbolic (unified model, 15-point QEP of the
-  linearisation eq. 19 in (xi, gamma)).
+* shared: zero-parameter (equi-angular) -> one-parameter linear (eq. 16, 9-point QEP);
+* fish-eye: -> one-parameter nonlinear (eq. 17, 9-point QEP) -> two-parameter (eq. 15, 15-point QEP);
+* para-catadioptric: -> para-catadioptric (9-point quartic PEP, §4.1.1);
+* hyperbolic: -> para-catadioptric -> hyperbolic (unified model, 15-point QEP of the linearisation
+  eq. 19 in (xi, gamma)).
 
-The zero-parameter step is shared by all three, the para-catadioptric step by the last two. After the
+The first two steps are shared by all three families, the para-catadioptric step by the last two. After the
 zero-parameter step the motion is checked (:mod:`core.pipeline.degeneracy`): a forward translation
 adds a warning, a sideways one keeps the central zone out of the later samples. ``auto`` runs all
 three and keeps the one with the lowest GRIC (:mod:`core.pipeline.model_selection`).
@@ -31,8 +31,7 @@ CAMERA_CHOICES = ("auto",) + FAMILIES
 
 Step = Callable[[TwoViewState, StepOptions, Reporter], TwoViewState]
 
-FISHEYE_STEPS: tuple[Step, ...] = (steps.one_parameter_linear_step, steps.one_parameter_nonlinear_step,
-                                   steps.two_parameter_step)
+FISHEYE_STEPS: tuple[Step, ...] = (steps.one_parameter_nonlinear_step, steps.two_parameter_step)
 
 
 def run_steps(state: TwoViewState, sequence, options: StepOptions, reporter: Reporter) -> TwoViewState:
@@ -48,13 +47,15 @@ def run_steps(state: TwoViewState, sequence, options: StepOptions, reporter: Rep
 
 
 def shared_start(state: TwoViewState, options: StepOptions, reporter: Reporter = NULL_REPORTER) -> TwoViewState:
-    """The zero-parameter step and the motion check (warnings, sideways flag)."""
-    state = steps.zero_parameter_step(state, options, reporter)
+    """The zero-parameter step, the motion check (warnings, sideways flag) and the one-parameter
+    linear step (eq. 16): the common start of every family."""
+    state = steps.zero_parameter_step(state, options, SubReporter(reporter, 0.0, 0.6))
     mask = state.inlier_mask
     check = check_motion(state.t, state.u1[mask], state.u2[mask], state.r_max)
     for w in check.warnings:
         state = state.with_warning(w)
-    return state.evolve(sideways=check.sideways)
+    state = state.evolve(sideways=check.sideways)
+    return steps.one_parameter_linear_step(state, options, SubReporter(reporter, 0.6, 1.0))
 
 
 def run_family(start: TwoViewState, family: str, options: StepOptions, reporter: Reporter = NULL_REPORTER,

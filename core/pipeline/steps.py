@@ -5,13 +5,15 @@ more record ``{"name", "model", "inliers", "seconds", "params", "threshold_px", 
 
 * :func:`zero_parameter_step` -- the equi-angular model theta = theta_max r / r_max (no parameter)
   gives rays; RANSAC over the linear 8-point essential matrix on rays (eq. 10, residual the square
-  root of eq. 11) on all matches, bucketed (§4.3) or PROSAC-ordered when the matches carry scores.
+  root of eq. 11) on all matches, PROSAC-ordered by the neighbourhood consensus of the matches (and
+  their scores when they carry some; :mod:`core.pipeline.consensus`).
   Its threshold allows the model error of the fixed model (``zero_step_slack_deg``).
 * :func:`radial_step` -- a richer model (fisheye_linear eq. 16, fisheye_asin_1p eq. 17,
   fisheye_asin eq. 15, paracatadioptric §4.1.1, hyperbolic, kannala_brandt): it starts from the
   previous camera converted to the new model by least squares on theta(r)
   (:func:`core.cameras.opencv_fisheye.fit_model`), samples only from the previous step's inliers
-  (gradual outlier rejection, §4.2.2) when a minimal solver is used, and scores on all matches.
+  (gradual outlier rejection, §4.2.2) with the bucketing sampler of §4.3 when a minimal solver is
+  used, and scores on all matches.
 * Each step ends with :func:`refine_and_rescore`: alternately a local refinement of the model
   parameters and the pose on the current inliers (:mod:`core.pipeline.refine`, robust loss) and a
   re-classification of ALL matches with the refined camera. The threshold is k · sigma_eff pixels
@@ -35,6 +37,7 @@ from core.errors import EstimationError, InputError
 from core.geometry.errors import GeometryError
 from core.geometry.essential import angular_error, pose_from_essential
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
+from core.pipeline.consensus import prosac_scores
 from core.pipeline.refine import admissible, refine_camera_and_pose
 from core.pipeline.state import TwoViewState
 from core.pipeline.thresholds import CHI2_2DOF_99, match_scales
@@ -70,12 +73,12 @@ class StepOptions:
     refine_rounds: int = 4
     min_inliers: int = 15
     confidence: float = 0.999
-    max_iterations: int = 20000
+    max_iterations: int = 3000
     time_limit_seconds: float = 8.0
     seed: int = 0
     central_fraction: float = 0.3
     max_nfev: int = 60
-    pep_max_iterations: int = 25
+    pep_max_iterations: int = 12
     pep_time_limit_seconds: float = 6.0
 
     def __post_init__(self) -> None:
@@ -111,14 +114,20 @@ class SubsetSampler:
         return self.indices[self.inner.sample(sample_size, rng)]
 
 
-def make_sampler(state: TwoViewState, options: StepOptions, candidates: np.ndarray | None = None):
-    """PROSAC if the matches carry scores, else the bucketing sampler of §4.3 (central disc left out
-    for sideways motion), over ``candidates`` (indices, default all matches)."""
+def make_sampler(state: TwoViewState, options: StepOptions, candidates: np.ndarray | None = None,
+                 prosac: bool = False):
+    """The sampler over ``candidates`` (indices, default all matches).
+
+    ``prosac``: PROSAC ordered by the neighbourhood consensus (and the matcher's scores, if any;
+    :mod:`core.pipeline.consensus`) -- for the outlier-heavy first step. Otherwise the bucketing sampler
+    of §4.3: three equal-area zones, the central disc left out for sideways motion (Theorem 2).
+    """
     idx = np.arange(state.n_matches) if candidates is None else np.asarray(candidates, int)
-    if state.scores is not None:
-        inner = ProsacSampler(state.scores[idx])
+    m = state.matches[idx]
+    if prosac:
+        scores = None if state.scores is None else state.scores[idx]
+        inner = ProsacSampler(prosac_scores(m, scores))
     else:
-        m = state.matches[idx]
         central = options.central_fraction if state.sideways else 0.0
         inner = BucketingSampler.from_pixels(m[:, :2], m[:, 2:], state.view_field1, central,
                                              state.view_field2)
@@ -213,7 +222,7 @@ def zero_parameter_step(state: TwoViewState, options: StepOptions = StepOptions(
     estimator = EssentialOnRaysEstimator(rays1, rays2)
     ropts = RansacOptions(threshold=thr, confidence=options.confidence, max_iterations=options.max_iterations,
                           seed=options.seed, time_limit_seconds=options.time_limit_seconds)
-    result = ransac(estimator, state.n_matches, ropts, make_sampler(state, options),
+    result = ransac(estimator, state.n_matches, ropts, make_sampler(state, options, prosac=True),
                     SubReporter(reporter, 0.0, 0.6))
     if not result.found or result.n_inliers < options.min_inliers:
         raise EstimationError(f"zero-parameter step: no essential matrix with at least {options.min_inliers} "
@@ -310,7 +319,7 @@ def pep_estimator(state: TwoViewState, camera: Camera):
         return None
     # linearised at the previous step's estimate: two extra start points suffice (the solver's default
     # four serve a cold start)
-    return RadialQepEstimator(problem, u1, u2, RadialQepOptions(start_angles_deg=(-3.0, 3.0)))
+    return RadialQepEstimator(problem, u1, u2, RadialQepOptions(start_angles_deg=(-3.0, 3.0), iterations=6))
 
 
 def radial_step(state: TwoViewState, model_name: str, name: str, options: StepOptions = StepOptions(),

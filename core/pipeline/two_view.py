@@ -6,7 +6,9 @@ relative pose and 3D points out (Mičušík–Pajdla §4.3; ``omnisfm autocalibr
    (:func:`core.geometry.triangulation.triangulate_optimal`) of the inliers;
 3. two-view bundle adjustment (:func:`core.optim.bundle.bundle_adjust`) of the model parameters, the
    second pose and the points, pixel residuals through the model, Cauchy loss (the view-field centre
-   and the gauge fixed), then a final re-classification of all matches with the adjusted camera;
+   and the gauge fixed); for a fish-eye also a Kannala–Brandt adjustment from the adjusted camera, kept
+   when a likelihood-ratio test prefers it (lenses outside eqs. 15–17, e.g. stereographic or
+   polynomial ones); then a final re-classification of all matches with the adjusted camera;
 4. statistics over the final inliers: rms_angular_deg (angle between measured rays and the directions
    to the points) and rms_reprojection_px.
 
@@ -41,13 +43,15 @@ DEFAULT_FOV_DEG = 190.0
 @dataclass(frozen=True)
 class TwoViewOptions:
     """sigma_px: assumed pixel noise of the matches; seed; steps: per-step options (their seed is
-    replaced by ``seed``); bundle: run the two-view bundle adjustment; min_parallax_deg: triangulation."""
+    replaced by ``seed``); bundle: run the two-view bundle adjustment; min_parallax_deg: triangulation;
+    polynomial: for fish-eyes also try a Kannala–Brandt adjustment (kept by a likelihood-ratio test)."""
 
     sigma_px: float = 0.5
     seed: int = 0
     steps: StepOptions = field(default_factory=StepOptions)
     bundle: bool = True
     min_parallax_deg: float = 0.2
+    polynomial: bool = True
 
     def __post_init__(self) -> None:
         if not (isinstance(self.sigma_px, (int, float)) and math.isfinite(self.sigma_px) and self.sigma_px > 0):
@@ -149,6 +153,35 @@ def _bundle(state: TwoViewState, camera: Camera, R, t, points, idx, sigma_px: fl
     return cam, np.asarray(pose.R), np.asarray(pose.t) / scale, res.points3d / scale, res
 
 
+#: the likelihood-ratio test of the polynomial model: chi-square(3 extra parameters) quantile 0.99
+CHI2_3DOF_99 = 11.345
+
+
+def _polynomial_alternative(state, base, camera, R, t, points, idx, sigma_px, reporter):
+    """Kannala–Brandt (f, k1..k4) bundle adjustment started from the adjusted two-parameter camera
+    (:func:`core.cameras.opencv_fisheye.fit_model`), for lenses outside eqs. 15–17. Accepted when the
+    likelihood ratio 2 (cost_base - cost_poly) / sigma² exceeds the chi-square(3) 99 % quantile
+    (sigma = the base adjustment's sigma estimate, floored at the assumed noise / 4); returns
+    (camera, R, t, record or None)."""
+    from core.cameras.opencv_fisheye import fit_model
+
+    t0 = time.perf_counter()
+    try:
+        start, _ = fit_model(camera, "kannala_brandt")
+        cam_p, R_p, t_p, _, ba = _bundle(state, start, R, t, points, idx, sigma_px, reporter)
+    except (BundleError, CameraModelError, GeometryError, ValueError, np.linalg.LinAlgError, EstimationError):
+        return camera, R, t, None
+    sigma = max(float(base.sigma), 0.25 * sigma_px)
+    ratio = 2.0 * (base.final_cost - ba.final_cost) / sigma ** 2
+    accepted = bool(np.isfinite(ratio) and ratio > CHI2_3DOF_99)
+    chosen = cam_p if accepted else camera
+    rec = {"name": "polynomial alternative (Kannala-Brandt bundle adjustment)", "model": cam_p.model.name,
+           "inliers": int(np.sum(ba.inlier_mask)) // 2, "seconds": time.perf_counter() - t0,
+           "params": {k: float(v) for k, v in zip(cam_p.model.param_names, cam_p.params)},
+           "likelihood_ratio": float(ratio), "accepted": accepted}
+    return (chosen, R_p, t_p, rec) if accepted else (chosen, R, t, rec)
+
+
 def _statistics(state: TwoViewState, camera: Camera, R, t, points, idx):
     """rms_angular_deg and rms_reprojection_px of the points (K, 3) of matches idx (K,)."""
     if len(idx) == 0:
@@ -181,7 +214,8 @@ def autocalibrate_two_view(matches, image_size, view_field: ViewField, view_fiel
     t_start = time.perf_counter()
     options = options or TwoViewOptions(seed=seed)
     if options.seed != seed and seed != 0:
-        options = TwoViewOptions(options.sigma_px, seed, options.steps, options.bundle, options.min_parallax_deg)
+        options = TwoViewOptions(options.sigma_px, seed, options.steps, options.bundle, options.min_parallax_deg,
+                                 options.polynomial)
     if camera not in CAMERA_CHOICES:
         raise PipelineInputError(f"unknown camera {camera!r}; choose one of {', '.join(CAMERA_CHOICES)}")
     if not isinstance(view_field, ViewField):
@@ -209,6 +243,11 @@ def autocalibrate_two_view(matches, image_size, view_field: ViewField, view_fiel
             cam_ba, R_ba, t_ba, points_ba, ba = _bundle(final, cam, R, t, points, idx, options.sigma_px,
                                                          SubReporter(reporter, 0.8, 0.95))
             cam, R, t = cam_ba, R_ba, t_ba
+            if cam.model.family == "fisheye" and options.polynomial:
+                cam, R, t, lr = _polynomial_alternative(final, ba, cam, R, t, points_ba, idx, options.sigma_px,
+                                                        SubReporter(reporter, 0.95, 0.99))
+                if lr is not None:
+                    records.append(lr)
             mask, _, thr = _rescore(final, cam, R, t, step_options.inlier_sigmas)
             points, idx = _structure(final, cam, R, t, mask, options.min_parallax_deg)
             records.append({"name": "two-view bundle adjustment", "model": cam.model.name,

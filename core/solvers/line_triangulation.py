@@ -200,20 +200,31 @@ def squared_distances(P, lines, segments, visible) -> np.ndarray:
 def best_two_view_lines(P: np.ndarray, segments: np.ndarray, visible: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """For each line the meet of two back-projected planes π_i = P_iᵀ l_i (eq. 6, l_i the measured segment's
     line) over the pair of views with the lowest reprojection error in all views: lines (M, 6), errors (M,)
-    (sum of squared pixel distances). Exact for noise-free data and independent of the world frame."""
+    (sum of squared pixel distances). Exact for noise-free data and independent of the world frame.
+    Vectorised over lines and view pairs, in chunks of lines to bound the memory (M x pairs x V)."""
+    M, V = visible.shape
+    i, j = np.triu_indices(V, 1)
+    chunk = max(1, int(2_000_000 // max(1, i.size * V)))
+    lines, errors = np.zeros((M, 6)), np.zeros(M)
+    Pt = line_projection_matrix(P)
+    for start in range(0, M, chunk):
+        sl = slice(start, min(M, start + chunk))
+        lines[sl], errors[sl] = _best_pair(P, Pt, segments[sl], visible[sl], i, j)
+    return lines, errors
+
+
+def _best_pair(P, Pt, segments, visible, i, j):
     M, V = visible.shape
     pix = segments.reshape(M, V, 2, 2)
-    ones = np.ones((M, V, 2, 1))
-    h = np.concatenate([pix, ones], axis=-1)
+    h = np.concatenate([pix, np.ones((M, V, 2, 1))], axis=-1)
     l_meas = np.cross(h[:, :, 0], h[:, :, 1])                         # (M, V, 3)
     planes = np.einsum("vji,mvj->mvi", P, l_meas)                     # (M, V, 4)
     planes /= np.maximum(np.linalg.norm(planes, axis=-1, keepdims=True), 1e-300)
-    i, j = np.triu_indices(V, 1)
     cand = plucker_from_planes(planes[:, i], planes[:, j])            # (M, K, 6)
     norm = np.linalg.norm(cand, axis=-1, keepdims=True)
     ok = visible[:, i] & visible[:, j] & (norm[..., 0] > 1e-300)
     cand = cand / np.where(norm > 1e-300, norm, 1.0)
-    l = np.einsum("vij,mkj->mkvi", line_projection_matrix(P), cand)   # (M, K, V, 3)
+    l = np.einsum("vij,mkj->mkvi", Pt, cand)                          # (M, K, V, 3)
     with np.errstate(divide="ignore", invalid="ignore"):
         d = point_line_distance(pix[:, None, :, :, :], l[:, :, :, None, :])   # (M, K, V, 2)
         err = np.where(visible[:, None, :], (d ** 2).sum(-1), 0.0).sum(-1)

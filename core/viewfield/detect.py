@@ -489,7 +489,17 @@ def _refine_full(img: np.ndarray, vf: ViewField, sign: int, scale: float, opts: 
     g = np.gradient(prof, axis=1) / step
     g = np.abs(g) if sign == 0 else g * sign
     guard = int(np.ceil(3 * sigma))
-    j = guard + np.argmax(g[:, guard:len(s) - guard], axis=1)
+    # the outermost local maximum of at least half the window's maximum: beyond the view field the
+    # image is flat (background, mount, wall), inside it content edges near the rim may be stronger
+    valid = np.zeros(g.shape, bool)
+    valid[:, guard:len(s) - guard] = True
+    gmax = np.max(np.where(valid, g, -np.inf), axis=1)
+    peak = np.zeros(g.shape, bool)
+    peak[:, 1:-1] = (g[:, 1:-1] >= g[:, :-2]) & (g[:, 1:-1] >= g[:, 2:])
+    peak &= valid & (g >= 0.5 * gmax[:, None])
+    idx_all = np.arange(len(s))[None, :]
+    j = np.where(peak.any(axis=1), np.where(peak, idx_all, -1).max(axis=1),
+                 guard + np.argmax(g[:, guard:len(s) - guard], axis=1))
     rows = np.arange(n)
     g0 = g[rows, j]
     # sub-pixel position: centroid of the derivative above half its maximum, around the maximum. For a

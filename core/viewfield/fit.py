@@ -126,7 +126,7 @@ def _reject_other_conics(q: np.ndarray, w: np.ndarray, ellipse_conic: np.ndarray
     than the best ellipse (the unconstrained conic: smallest right singular vector of the design matrix)."""
     x, y = q[:, 0], q[:, 1]
     design = np.stack([x * x, x * y, y * y, x, y, np.ones_like(x)], axis=1) * np.sqrt(w)[:, None]
-    general = np.linalg.svd(design)[2][-1]
+    general = np.linalg.svd(design, full_matrices=False)[2][-1]
     disc = general[1] ** 2 - 4 * general[0] * general[2]
     if disc < 0:
         return

@@ -80,6 +80,7 @@ def _with_outliers(truth, fraction, seed):
     return obs, bad
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("loss", ["huber", "cauchy"])
 def test_robust_loss_recovers_with_ten_percent_gross_outliers(loss):
     truth = make_truth(4, SIGMA, n_points=800, seed=14)
@@ -225,3 +226,32 @@ def test_two_view_constructor_and_unit_baseline_pose():
     assert np.degrees(np.arccos(np.clip(t_est @ t / np.linalg.norm(t), -1, 1))) < 0.5
     # points in camera 1 scaled like t: their median distance error is a small fraction of the baseline
     assert np.median(np.linalg.norm(pts - pts_cam1[both], axis=1)) < 0.05
+
+
+def test_shared_lens_with_a_view_field_per_image():
+    """One lens, two images with their own view-field fits: one set of model parameters, two centres."""
+    from core.cameras.base import Camera
+    from core.viewfield.precalibration import ViewField
+    cam1 = registry_camera("fisheye_asin", 190.0)
+    truth = make_truth(2, SIGMA, n_points=600, seed=22, camera=cam1)
+    cam2 = Camera(cam1.model, cam1.params, ViewField((521.0, 503.5), (480.0, 474.0), 15.0))   # shifted centre
+    px2, vis2 = cam2.rays_to_pixels(truth.poses[1].transform(truth.points))
+    rng = np.random.default_rng(11)
+    obs = truth.observations.copy()
+    in2 = obs[:, 0] == 1
+    obs[in2, 2:] = px2[obs[in2, 1].astype(int)] + SIGMA * rng.normal(size=(int(in2.sum()), 2))
+    assert np.all(vis2[obs[in2, 1].astype(int)])
+    starts = [perturb_camera(cam1, rng, 0.03), perturb_camera(cam2, rng, 0.0, centre_px=3.0)]
+    problem = BundleProblem(starts, perturb_poses(truth.poses, rng), truth.points, obs, share_model=True)
+    res = bundle_adjust(problem)
+    assert np.array_equal(res.cameras[0].params, res.cameras[1].params)
+    r = np.linspace(0, cam1.r_max, 50)
+    assert np.degrees(np.abs(res.camera.theta_of_r(r) - cam1.theta_of_r(r))).max() < 0.3
+    for est, true, std in zip(res.cameras, (cam1, cam2), res.intrinsics_std):
+        assert np.all(np.abs(np.subtract(est.view_field.center, true.view_field.center)) < 4 * std[2:])
+    N = 2 * len(obs)
+    bound = rms_bound(SIGMA, N, 3 * len(truth.points) + 6 * 2 - 7 + 2 + 4)
+    assert abs(res.rms_px - bound) <= 0.05 * bound
+    with pytest.raises(BundleError, match="share_model"):
+        BundleProblem([cam1, registry_camera("equisolid", 185.0)], truth.poses, truth.points, obs,
+                      share_model=True)

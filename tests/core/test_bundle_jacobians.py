@@ -27,7 +27,7 @@ def _numeric_jacobian(evaluator, values, name):
     cols = []
     for c in range(K * k):
         # relative steps for the camera parameters (their magnitudes differ by orders), absolute otherwise
-        h = 1e-6 * max(1e-2, abs(base.ravel()[c])) if name == "camera_0" else 1e-6
+        h = 1e-6 if name in ("poses", "points") else 1e-6 * max(1e-2, abs(base.ravel()[c]))
         d = np.zeros(K * k)
         d[c] = h
         plus = dict(values, **{name: _local_plus(name, base, d.reshape(K, k))})
@@ -56,6 +56,25 @@ def test_bundle_jacobians_match_central_differences(name, fov, residual):
         num = _numeric_jacobian(ev, values, block)
         scale = np.abs(num).max(axis=0)          # per column: parameters of very different magnitudes
         assert np.all(np.abs(dense - num).max(axis=0) <= 1e-5 * np.maximum(scale, 1e-6)), block
+
+
+@pytest.mark.parametrize("residual", ["pixel", "angular"])
+def test_shared_model_jacobians_match_central_differences(residual):
+    from core.optim.bundle import BundleProblem
+    from core.viewfield.precalibration import ViewField
+    cam1 = registry_camera("fisheye_asin", 190.0)
+    cam2 = cam1.__class__(cam1.model, cam1.params, ViewField((530.0, 499.0), (470.0, 466.0), -20.0))
+    truth = make_truth(3, sigma=0.5, n_points=40, seed=3, camera=cam1)
+    problem = BundleProblem([cam1, cam2], truth.poses, truth.points, truth.observations,
+                            camera_index=np.array([0, 1, 1]), share_model=True)
+    ev = BundleEvaluator(problem, residual)
+    values = ev.initial_values()
+    assert sorted(values) == ["centre_0", "centre_1", "model", "points", "poses"]
+    r, jac = ev(values)
+    for block in ("model", "centre_0", "centre_1"):
+        dense = jac[block].to_sparse(r.size, 1).toarray()
+        num = _numeric_jacobian(ev, values, block)
+        assert np.all(np.abs(dense - num).max(axis=0) <= 1e-5 * np.maximum(np.abs(num).max(axis=0), 1e-6))
 
 
 @pytest.mark.parametrize("name,fov", MODELS)

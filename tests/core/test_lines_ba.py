@@ -62,6 +62,10 @@ def test_mle_recovers_from_perturbed_cameras_without_noise(camera_model):
     assert res.rms_px < 1e-4
     # the reconstruction reprojects exactly: projective ambiguity allowed, the reprojections are not
     assert reprojection_rms(res.P, res.lines, scene.segments, scene.visible).max() < 1e-4
+    if camera_model == "metric":   # the similarity gauge is that of the input: first camera's pose kept
+        _, R_in, t_in = decompose_projection(P0[:1])
+        _, R_out, t_out = decompose_projection(res.P[:1])
+        assert np.allclose(R_out, R_in, atol=1e-9) and np.allclose(t_out, t_in, atol=1e-9)
 
 
 def test_perturbation_has_the_requested_size():

@@ -14,6 +14,8 @@ from core.cameras.noncentral import (
     NoncentralModelError,
     central_approximation,
     make_mirror,
+    params_from_central,
+    pose_from_central,
     project,
     viewpoint_spread,
 )
@@ -178,3 +180,36 @@ def test_pixels_outside_the_image_are_invalid():
     params = model.make_params(700.0 / RIM, (500.0, 450.0), (A,), lens_centre=(0, 0, 0.3))
     rays = model.backproject(np.array([[500.0, 450.0], [500.0, 920.0], [1100.0, 450.0], [500.0, 1.0]]), params)
     assert rays.valid.tolist() == [True, False, False, True]
+
+
+def test_initialisation_from_a_central_camera():
+    """params_from_central reproduces a central para-catadioptric camera with the telecentric rig, and gives
+    the near-lens rig the central camera's scale."""
+    camera = Camera(make_model("paracatadioptric"), [600.0], ViewField.circle(700.0, 650.0, 600.0 * math.tan(
+        math.radians(52.5))))
+    tele = NoncentralCatadioptric("parabolic", "telecentric", RIM)
+    params = params_from_central(tele, camera, (A,), 0.3)
+    assert params[0] * A == pytest.approx(600.0, rel=1e-12)
+    rng = np.random.default_rng(7)
+    pixels = _pixels_in_view(tele, params, rng, 300)
+    np.testing.assert_allclose(tele.backproject(pixels, params).directions,
+                               camera.pixels_to_rays(pixels) @ MIRROR_FROM_CENTRAL, atol=1e-12)
+    near = NoncentralCatadioptric("parabolic", "perspective", RIM)
+    p_near = params_from_central(near, camera, (A,), 0.1)
+    rays = near.backproject(pixels, p_near)
+    cos = np.sum(rays.directions * (camera.pixels_to_rays(pixels) @ MIRROR_FROM_CENTRAL), axis=1)
+    # the viewing rays of the near lens leave its axis by up to atan(rim / 0.1 m) ~ 12 deg, the reflected rays
+    # differ from the telecentric ones by no more than that; with the fitted scale the mean is far below it
+    error_deg = np.degrees(np.arccos(np.clip(cos[rays.valid], -1, 1)))
+    lens_half_angle = np.degrees(math.atan(RIM / 0.1))
+    assert error_deg.max() < lens_half_angle and error_deg.mean() < lens_half_angle / 3
+    # a central relative pose -> mirror frames: X2 = R X1 + t holds for the reflected coordinates
+    R = make_rotation(0.1, -0.3, 0.2)
+    t = np.array([0.3, 0.5, -0.1])
+    R_m, t_m = pose_from_central(R, t)
+    X1 = rng.normal(size=(10, 3))
+    np.testing.assert_allclose((X1 @ MIRROR_FROM_CENTRAL) @ R_m.T + t_m, (X1 @ R.T + t) @ MIRROR_FROM_CENTRAL,
+                               atol=1e-14)
+    assert np.linalg.det(R_m) == pytest.approx(1.0)
+    with pytest.raises(NoncentralModelError, match="lens_distance"):
+        params_from_central(near, camera, (A,), 0.0)

@@ -15,6 +15,8 @@ from core.cameras.noncentral.model import (
     NoncentralModelError,
     Rays,
     central_approximation,
+    params_from_central,
+    pose_from_central,
 )
 from core.cameras.noncentral.projection import Projection, ProjectionOptions, project
 from core.cameras.noncentral.caustic import viewpoint_spread
@@ -22,5 +24,6 @@ from core.cameras.noncentral.caustic import viewpoint_spread
 __all__ = [
     "HyperbolicMirror", "MIRROR_FROM_CENTRAL", "Mirror", "MirrorError", "NoncentralCatadioptric",
     "NoncentralModelError", "ParabolicMirror", "Projection", "ProjectionOptions", "Rays", "SphericalMirror",
-    "central_approximation", "make_mirror", "project", "viewpoint_spread",
+    "central_approximation", "make_mirror", "params_from_central", "pose_from_central", "project",
+    "viewpoint_spread",
 ]

@@ -265,3 +265,38 @@ def central_approximation(model: NoncentralCatadioptric, params: np.ndarray, n: 
     x0 = np.clip(x0, lower + 1e-9, upper - 1e-9)
     fit = least_squares(residual, x0, bounds=(lower, upper), x_scale="jac")
     return Camera(central, fit.x[:k], ViewField.circle(fit.x[k], fit.x[k + 1], r_rim))
+
+
+def pose_from_central(R: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A relative pose (R, t) estimated with a central registry camera (contract frame) -> the mirror frames
+    of eq. (24): conjugation by MIRROR_FROM_CENTRAL (a reflection, so R stays a rotation)."""
+    F = MIRROR_FROM_CENTRAL
+    return F @ np.asarray(R, float) @ F, F @ np.asarray(t, float)
+
+
+def params_from_central(model: NoncentralCatadioptric, camera: Camera, mirror_params, lens_distance: float
+                        ) -> np.ndarray:
+    """Initial parameters (P,) of the ideally aligned rig that mimics a central autocalibration (§5, §5.4.1).
+
+    The lens sits on the mirror axis at ``lens_distance`` looking down it, the principal point is the view-field
+    centre of ``camera`` and the focal length (px per scene unit for a telecentric lens) is the least-squares
+    scale matching the rig's image radius of each reflected angle theta to the central camera's r(theta); for
+    the telecentric parabolic rig this reproduces the central camera exactly.
+    """
+    if not lens_distance > 0:
+        raise NoncentralModelError(f"lens_distance must be > 0, got {lens_distance!r}")
+    centre = np.asarray(camera.view_field.center, float)
+    unit = model.make_params(1.0, (0.0, 0.0), mirror_params, lens_centre=(0.0, 0.0, lens_distance))
+    mirror = model.mirror_surface(unit)
+    rim = mirror.rim_radius if math.isfinite(mirror.rim_radius) else max(mirror.params)
+    rho = np.linspace(0.02, 1.0, 60) * rim
+    x = np.stack([rho, np.zeros_like(rho), _surface_height(mirror, rho)], axis=1)
+    r_unit = np.linalg.norm(model.lens_project(x, unit), axis=1)
+    o, d = model.lens_rays(model.lens_project(x, unit), unit)
+    theta = np.arccos(np.clip(mirror.reflect(x, d)[:, 2], -1.0, 1.0))
+    r_central, ok = camera.model.r_of_theta(theta, camera.params, r_hint=camera.r_max)
+    ok &= r_central <= camera.r_max * 1.2
+    if ok.sum() < 5:
+        raise NoncentralModelError("the central camera does not cover the mirror's angles; cannot initialise")
+    f = float(np.sum(r_unit[ok] * r_central[ok]) / np.sum(r_unit[ok] ** 2))
+    return model.make_params(f, centre, mirror_params, lens_centre=(0.0, 0.0, lens_distance))

@@ -1,0 +1,217 @@
+"""Guided matching along epipolar curves, once an essential matrix is known.
+
+For a feature of image 1 with ray q1, the scene point lies on the epipolar plane with normal
+E q1 in camera 2 (q2ᵀ E q1 = 0); through a wide-angle camera that plane is seen as a curve (the
+projection of a great circle). A feature of image 2 is a candidate when the angular error of the
+pair, sqrt of eq. (11) (min over epipolar planes of sin²φ1 + sin²φ2, Mičušík–Pajdla), is below
+``threshold_rad`` -- the same residual as the RANSAC estimator's, so the thresholds agree. Lowe's
+ratio test then runs among the candidates only, which keeps repeated texture (a checkerboard)
+whose copies lie off the curve, and a mutual check keeps one-to-one matches. Optionally, pairs
+whose midpoint triangulation lies behind either camera of the pose from E are dropped
+(``cheirality``): the great circle also holds the antipodal directions.
+
+:func:`match_two_views` chains the steps for the pipeline: tentative matching, a first E on the
+rays of an approximate camera (RANSAC, :mod:`core.features.diagnostics`), guided matching, and a
+final E on the guided matches.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from core.errors import InputError
+from core.features.points import Features, FeatureOptions, Matches, detect_features, match_features
+from core.features.diagnostics import DiagnosticsOptions, estimate_first_model
+from core.geometry.essential import normalize_essential, pose_from_essential
+from core.viewfield.precalibration import ViewField
+
+_CHUNK = 1024  # rows of the (N1, N2) cost matrices handled at once
+
+
+def _empty() -> Matches:
+    return Matches(np.zeros((0, 4)), np.zeros(0), np.zeros(0, int), np.zeros(0, int))
+
+
+def _descriptor_distances(d1: np.ndarray, d2: np.ndarray, detector: str) -> np.ndarray:
+    """(n1, n2) L2 (SIFT, float descriptors) or Hamming (ORB, packed uint8 bits) distances."""
+    if detector == "sift":
+        a, b = d1.astype(np.float32), d2.astype(np.float32)
+        sq = (np.einsum("ij,ij->i", a, a)[:, None] + np.einsum("ij,ij->i", b, b)[None, :]
+              - 2.0 * (a @ b.T))
+        return np.sqrt(np.maximum(sq, 0.0))
+    a = np.unpackbits(d1.astype(np.uint8), axis=1).astype(np.float32)
+    b = np.unpackbits(d2.astype(np.uint8), axis=1).astype(np.float32)
+    return a.sum(axis=1)[:, None] + b.sum(axis=1)[None, :] - 2.0 * (a @ b.T)
+
+
+def epipolar_residuals(E: np.ndarray, rays1: np.ndarray, rays2: np.ndarray) -> np.ndarray:
+    """sqrt of eq. (11) for all pairs: (N1, N2) radians, rays1 (N1, 3), rays2 (N2, 3) unit.
+
+    A = |E q1|² + |Eᵀ q2|², B = (q2ᵀ E q1)², ε = B / (A/2 + sqrt(A²/4 − B)), E of norm √2.
+    """
+    En = normalize_essential(E)
+    Eq1 = rays1 @ En.T  # (N1, 3)
+    Etq2 = rays2 @ En  # (N2, 3)
+    alg = Eq1 @ rays2.T  # (N1, N2) = q2ᵀ E q1
+    A = np.einsum("ij,ij->i", Eq1, Eq1)[:, None] + np.einsum("ij,ij->i", Etq2, Etq2)[None, :]
+    B = alg * alg
+    denom = 0.5 * A + np.sqrt(np.maximum(0.25 * A * A - B, 0.0))
+    return np.sqrt(np.where(denom > 0, B / np.where(denom > 0, denom, 1.0), 0.0))
+
+
+def _in_front_mask(E: np.ndarray, rays1: np.ndarray, rays2: np.ndarray, i: np.ndarray, j: np.ndarray
+                   ) -> np.ndarray:
+    """(K,) bool: candidate pairs (i, j) triangulate (midpoint) in front of both cameras of the
+    decomposition of E that most candidates agree with."""
+    return pose_from_essential(E, rays1[i], rays2[j])[2]
+
+
+def guided_matches(features1: Features, features2: Features, camera, E: np.ndarray,
+                   threshold_rad: float, ratio: float = 0.9, mutual: bool = True,
+                   camera2=None, cheirality: bool = True) -> Matches:
+    """Matches along the epipolar curves of E (cam2_from_cam1, q2ᵀ E q1 = 0).
+
+    camera: anything with ``pixels_to_rays`` (N, 2) -> (N, 3) (``camera2`` for image 2, default the
+    same); threshold_rad: the largest sqrt(eq. 11) of a candidate pair; ratio: best / second-best
+    descriptor distance among the candidates of a feature (a feature with one candidate compares
+    with its second-nearest descriptor over all of image 2). Score = 1 − ratio, sorted best first.
+    """
+    if not (math.isfinite(threshold_rad) and threshold_rad > 0):
+        raise InputError(f"threshold_rad must be > 0, got {threshold_rad!r}")
+    if not 0.0 < ratio <= 1.0:
+        raise InputError(f"ratio must be in (0, 1], got {ratio!r}")
+    E = np.asarray(E, float)
+    if E.shape != (3, 3) or not np.all(np.isfinite(E)) or np.linalg.norm(E) == 0:
+        raise InputError(f"E must be a finite non-zero (3, 3) matrix, got shape {E.shape}")
+    if features1.detector != features2.detector:
+        raise InputError(f"features from different detectors: {features1.detector} vs {features2.detector}")
+    n1, n2 = len(features1.xy), len(features2.xy)
+    if n1 < 1 or n2 < 2:
+        return _empty()
+    rays1 = camera.pixels_to_rays(features1.xy)
+    rays2 = (camera if camera2 is None else camera2).pixels_to_rays(features2.xy)
+
+    best_j = np.full(n1, -1)
+    best_d = np.full(n1, np.inf)
+    second_d = np.full(n1, np.inf)
+    global_second = np.full(n1, np.inf)
+    col_best_d = np.full(n2, np.inf)
+    col_best_i = np.full(n2, -1)
+    for s in range(0, n1, _CHUNK):
+        rows = slice(s, min(s + _CHUNK, n1))
+        dist = _descriptor_distances(features1.descriptors[rows], features2.descriptors,
+                                     features1.detector).astype(np.float64)
+        global_second[rows] = np.partition(dist, 1, axis=1)[:, 1]
+        near = epipolar_residuals(E, rays1[rows], rays2) <= threshold_rad
+        cost = np.where(near, dist, np.inf)
+        two = np.argpartition(cost, 1, axis=1)[:, :2]
+        d_two = np.take_along_axis(cost, two, axis=1)
+        order = np.argsort(d_two, axis=1)
+        two = np.take_along_axis(two, order, axis=1)
+        d_two = np.take_along_axis(d_two, order, axis=1)
+        best_j[rows] = np.where(np.isfinite(d_two[:, 0]), two[:, 0], -1)
+        best_d[rows], second_d[rows] = d_two[:, 0], d_two[:, 1]
+        cb = np.argmin(cost, axis=0)
+        cd = cost[cb, np.arange(n2)]
+        better = cd < col_best_d
+        col_best_d[better] = cd[better]
+        col_best_i[better] = cb[better] + s
+
+    i = np.flatnonzero(best_j >= 0)
+    j = best_j[i]
+    reference = np.where(np.isfinite(second_d[i]), second_d[i], global_second[i])
+    r = np.where(reference > 0, best_d[i] / np.maximum(reference, 1e-12), 1.0)
+    keep = r < ratio
+    if mutual:
+        keep &= col_best_i[j] == i
+    i, j, r = i[keep], j[keep], r[keep]
+    if cheirality and len(i) >= 1:
+        front = _in_front_mask(E, rays1, rays2, i, j)
+        i, j, r = i[front], j[front], r[front]
+    scores = np.clip(1.0 - r, 1e-6, 1.0)
+    order = np.argsort(-scores, kind="stable")
+    i, j, scores = i[order], j[order], scores[order]
+    xy = np.concatenate([features1.xy[i], features2.xy[j]], axis=1)
+    return Matches(xy, scores, i, j)
+
+
+@dataclass(frozen=True)
+class GuidedOptions:
+    """Options of :func:`match_two_views` (validated).
+
+    features: detection and tentative matching; first_threshold_rad: RANSAC threshold of the first
+    E on the approximate camera's rays (loose: the camera is only approximate); guided_threshold_rad
+    / guided_ratio: of :func:`guided_matches`; final_threshold_rad: of the E on the guided matches;
+    rounds: guided-matching rounds (each re-estimates E on the last guided matches).
+    """
+
+    features: FeatureOptions = field(default_factory=FeatureOptions)
+    first_threshold_rad: float = math.radians(1.0)
+    guided_threshold_rad: float = math.radians(0.5)
+    guided_ratio: float = 0.9
+    final_threshold_rad: float = math.radians(0.5)
+    rounds: int = 1
+    max_iterations: int = 5000
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("first_threshold_rad", "guided_threshold_rad", "final_threshold_rad"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise InputError(f"{name} must be > 0, got {v!r}")
+        if not 0.0 < self.guided_ratio <= 1.0:
+            raise InputError(f"guided_ratio must be in (0, 1], got {self.guided_ratio!r}")
+        if self.rounds < 1:
+            raise InputError(f"rounds must be >= 1, got {self.rounds!r}")
+
+
+@dataclass
+class TwoViewMatches:
+    """tentative: the plain matches; matches: the guided ones (tentative when no E was found);
+    E (3, 3) or None and inlier_mask (N,) over ``matches``: the final model on the guided matches."""
+
+    tentative: Matches
+    matches: Matches
+    E: np.ndarray | None
+    inlier_mask: np.ndarray
+    guided: bool
+
+
+def match_two_views(image1: np.ndarray, image2: np.ndarray, view_field1: ViewField, camera,
+                    view_field2: ViewField | None = None, camera2=None,
+                    options: GuidedOptions = GuidedOptions(),
+                    features: tuple[Features, Features] | None = None) -> TwoViewMatches:
+    """Tentative matches, a first E on ``camera``'s rays, guided matches, a final E.
+
+    camera (camera2 for image 2): anything with ``pixels_to_rays``, e.g. the approximate
+    equi-angular camera of the nominal field of view before autocalibration.
+    features: already detected (features1, features2), else detected here.
+    """
+    vf2 = view_field1 if view_field2 is None else view_field2
+    if features is None:
+        f1 = detect_features(image1, view_field1, options.features)
+        f2 = detect_features(image2, vf2, options.features)
+    else:
+        f1, f2 = features
+    tentative = match_features(f1, f2, options.features)
+    diag = DiagnosticsOptions(threshold_rad=options.first_threshold_rad,
+                              max_iterations=options.max_iterations, seed=options.seed)
+    E, mask = estimate_first_model(tentative.xy, camera, camera2, tentative.scores, diag)
+    if E is None:
+        return TwoViewMatches(tentative, tentative, None, mask, False)
+    matches = tentative
+    final_diag = DiagnosticsOptions(threshold_rad=options.final_threshold_rad,
+                                    max_iterations=options.max_iterations, seed=options.seed)
+    for _ in range(options.rounds):
+        guided = guided_matches(f1, f2, camera, E, options.guided_threshold_rad, options.guided_ratio,
+                                camera2=camera2)
+        E_new, mask_new = estimate_first_model(guided.xy, camera, camera2, guided.scores, final_diag)
+        if E_new is None:
+            break
+        matches, E, mask = guided, E_new, mask_new
+    if matches is tentative:
+        return TwoViewMatches(tentative, tentative, E, mask, False)
+    return TwoViewMatches(tentative, matches, E, mask, True)
