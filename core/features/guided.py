@@ -47,19 +47,37 @@ def _descriptor_distances(d1: np.ndarray, d2: np.ndarray, detector: str) -> np.n
     return a.sum(axis=1)[:, None] + b.sum(axis=1)[None, :] - 2.0 * (a @ b.T)
 
 
+def _eq11_terms(E: np.ndarray, rays1: np.ndarray, rays2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A (N1, N2) and B (N1, N2) of eq. (11) for all pairs (E scaled to norm √2), float32."""
+    En = normalize_essential(E).astype(np.float32)
+    q1, q2 = rays1.astype(np.float32), rays2.astype(np.float32)
+    Eq1 = q1 @ En.T  # (N1, 3)
+    Etq2 = q2 @ En  # (N2, 3)
+    alg = Eq1 @ q2.T  # (N1, N2) = q2ᵀ E q1
+    A = np.einsum("ij,ij->i", Eq1, Eq1)[:, None] + np.einsum("ij,ij->i", Etq2, Etq2)[None, :]
+    return A, alg * alg
+
+
 def epipolar_residuals(E: np.ndarray, rays1: np.ndarray, rays2: np.ndarray) -> np.ndarray:
     """sqrt of eq. (11) for all pairs: (N1, N2) radians, rays1 (N1, 3), rays2 (N2, 3) unit.
 
     A = |E q1|² + |Eᵀ q2|², B = (q2ᵀ E q1)², ε = B / (A/2 + sqrt(A²/4 − B)), E of norm √2.
     """
-    En = normalize_essential(E)
-    Eq1 = rays1 @ En.T  # (N1, 3)
-    Etq2 = rays2 @ En  # (N2, 3)
-    alg = Eq1 @ rays2.T  # (N1, N2) = q2ᵀ E q1
-    A = np.einsum("ij,ij->i", Eq1, Eq1)[:, None] + np.einsum("ij,ij->i", Etq2, Etq2)[None, :]
-    B = alg * alg
+    A, B = (x.astype(np.float64) for x in _eq11_terms(E, rays1, rays2))
     denom = 0.5 * A + np.sqrt(np.maximum(0.25 * A * A - B, 0.0))
     return np.sqrt(np.where(denom > 0, B / np.where(denom > 0, denom, 1.0), 0.0))
+
+
+def epipolar_candidates(E: np.ndarray, rays1: np.ndarray, rays2: np.ndarray, threshold_rad: float
+                        ) -> np.ndarray:
+    """(N1, N2) bool: sqrt(eq. 11) <= threshold, without square roots.
+
+    ε = A/2 − sqrt(A²/4 − B) is the smaller root of x² − A x + B, so with τ² = threshold²:
+    ε <= τ²  <=>  B <= τ² (A − τ²)  or  τ² >= A/2.
+    """
+    A, B = _eq11_terms(E, rays1, rays2)
+    tau2 = np.float32(threshold_rad * threshold_rad)
+    return (B <= tau2 * (A - tau2)) | (A <= 2 * tau2)
 
 
 def _in_front_mask(E: np.ndarray, rays1: np.ndarray, rays2: np.ndarray, i: np.ndarray, j: np.ndarray
@@ -103,10 +121,9 @@ def guided_matches(features1: Features, features2: Features, camera, E: np.ndarr
     for s in range(0, n1, _CHUNK):
         rows = slice(s, min(s + _CHUNK, n1))
         dist = _descriptor_distances(features1.descriptors[rows], features2.descriptors,
-                                     features1.detector).astype(np.float64)
+                                     features1.detector)
         global_second[rows] = np.partition(dist, 1, axis=1)[:, 1]
-        near = epipolar_residuals(E, rays1[rows], rays2) <= threshold_rad
-        cost = np.where(near, dist, np.inf)
+        cost = np.where(epipolar_candidates(E, rays1[rows], rays2, threshold_rad), dist, np.inf)
         two = np.argpartition(cost, 1, axis=1)[:, :2]
         d_two = np.take_along_axis(cost, two, axis=1)
         order = np.argsort(d_two, axis=1)

@@ -3,6 +3,10 @@
 SIFT (default) or ORB keypoints are detected only inside the view-field ellipse (shrunk by a margin)
 and outside an optional user mask; matches pass Lowe's ratio test and a mutual (cross) check. Each
 match gets a score in (0, 1], higher is better (1 - ratio), which PROSAC uses to order the samples.
+Options for weak, vignetted fish-eye images: CLAHE contrast normalisation before detection, a low
+SIFT contrast threshold, RootSIFT descriptors (Arandjelović & Zisserman 2012: L1-normalise, square
+root; L2 distances then compare Hellinger kernels). AKAZE is not in this OpenCV build; SIFT and ORB are.
+Measured choices: docs/matching.md.
 """
 
 from __future__ import annotations
@@ -28,6 +32,11 @@ class FeatureOptions:
     mutual: bool = True
     margin_px: float = 4.0  # keep keypoints this far inside the view-field boundary
     contrast_threshold: float = 0.02  # SIFT; lower than OpenCV's 0.04 for dim fish-eye periphery
+    edge_threshold: float = 10.0  # SIFT; OpenCV's default
+    octave_layers: int = 3  # SIFT; OpenCV's default
+    clahe_clip: float = 0.0  # CLAHE clip limit before detection (0: off)
+    clahe_tiles: int = 8
+    root_sift: bool = False
 
     def __post_init__(self) -> None:
         if self.detector not in DETECTORS:
@@ -38,6 +47,18 @@ class FeatureOptions:
             raise InputError(f"max_features must be at least 8, got {self.max_features}")
         if self.margin_px < 0:
             raise InputError(f"margin_px must be >= 0, got {self.margin_px}")
+        if not 0.0 < self.contrast_threshold < 1.0:
+            raise InputError(f"contrast_threshold must be in (0, 1), got {self.contrast_threshold}")
+        if self.edge_threshold <= 1.0:
+            raise InputError(f"edge_threshold must be > 1, got {self.edge_threshold}")
+        if not 1 <= self.octave_layers <= 8:
+            raise InputError(f"octave_layers must be in 1..8, got {self.octave_layers}")
+        if self.clahe_clip < 0:
+            raise InputError(f"clahe_clip must be >= 0 (0 = off), got {self.clahe_clip}")
+        if not 1 <= self.clahe_tiles <= 64:
+            raise InputError(f"clahe_tiles must be in 1..64, got {self.clahe_tiles}")
+        if self.root_sift and self.detector != "sift":
+            raise InputError("root_sift applies to SIFT descriptors only")
 
 
 @dataclass
@@ -87,14 +108,42 @@ def view_field_mask(shape: tuple[int, int], view_field: ViewField, margin_px: fl
                     exclude: np.ndarray | None = None) -> np.ndarray:
     """uint8 mask (H, W): 255 inside the view field shrunk by ``margin_px`` and outside ``exclude``."""
     h, w = shape
-    ys, xs = np.mgrid[0:h, 0:w]
-    pix = np.stack([xs.ravel(), ys.ravel()], axis=1).astype(float)
-    inside = view_field.contains(pix, margin=margin_px).reshape(h, w)
+    A = view_field.A
+    dx = np.arange(w, dtype=np.float32) - np.float32(view_field.center[0])
+    dy = np.arange(h, dtype=np.float32)[:, None] - np.float32(view_field.center[1])
+    u0, u1 = A[0, 0] * dx + A[0, 1] * dy, A[1, 0] * dx + A[1, 1] * dy  # eq. (4), (H, W) each
+    inside = u0 * u0 + u1 * u1 <= max(view_field.r_max - margin_px, 0.0) ** 2
     if exclude is not None:
         if exclude.shape != (h, w):
             raise InputError(f"mask shape {exclude.shape} differs from the image shape {(h, w)}")
         inside &= ~exclude.astype(bool)
     return inside.astype(np.uint8) * 255
+
+
+def create_detector(options: FeatureOptions):
+    """The OpenCV detector/descriptor of ``options``."""
+    if options.detector == "sift":
+        return cv2.SIFT_create(nfeatures=options.max_features, nOctaveLayers=options.octave_layers,
+                               contrastThreshold=options.contrast_threshold,
+                               edgeThreshold=options.edge_threshold)
+    return cv2.ORB_create(nfeatures=options.max_features)
+
+
+def preprocess_gray(gray: np.ndarray, options: FeatureOptions) -> np.ndarray:
+    """uint8 grey (H, W) -> the image detection runs on (CLAHE when ``clahe_clip`` > 0)."""
+    if options.clahe_clip <= 0:
+        return gray
+    tiles = (options.clahe_tiles, options.clahe_tiles)
+    return cv2.createCLAHE(clipLimit=options.clahe_clip, tileGridSize=tiles).apply(gray)
+
+
+def postprocess_descriptors(desc: np.ndarray, options: FeatureOptions) -> np.ndarray:
+    """RootSIFT when ``root_sift``: sqrt of the L1-normalised descriptor (N, 128) float32."""
+    if not options.root_sift or len(desc) == 0:
+        return desc
+    d = np.maximum(desc.astype(np.float32), 0.0)
+    d /= np.maximum(d.sum(axis=1, keepdims=True), 1e-12)
+    return np.sqrt(d)
 
 
 def detect_features(image: np.ndarray, view_field: ViewField,
@@ -103,19 +152,15 @@ def detect_features(image: np.ndarray, view_field: ViewField,
     """Detect keypoints inside the view field (and outside ``exclude``)."""
     gray = to_gray8(image)
     mask = view_field_mask(gray.shape, view_field, options.margin_px, exclude)
-    if options.detector == "sift":
-        det = cv2.SIFT_create(nfeatures=options.max_features,
-                              contrastThreshold=options.contrast_threshold)
-    else:
-        det = cv2.ORB_create(nfeatures=options.max_features)
-    kps, desc = det.detectAndCompute(gray, mask)
+    det = create_detector(options)
+    kps, desc = det.detectAndCompute(preprocess_gray(gray, options), mask)
     if desc is None or len(kps) == 0:
         dim = 128 if options.detector == "sift" else 32
         dtype = np.float32 if options.detector == "sift" else np.uint8
         return Features(np.zeros((0, 2)), np.zeros((0, dim), dtype), np.zeros(0), options.detector)
     xy = np.array([k.pt for k in kps], dtype=float)
     sizes = np.array([k.size for k in kps], dtype=float)
-    return Features(xy, desc, sizes, options.detector)
+    return Features(xy, postprocess_descriptors(desc, options), sizes, options.detector)
 
 
 def match_features(f1: Features, f2: Features, options: FeatureOptions = FeatureOptions()) -> Matches:

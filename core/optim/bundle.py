@@ -228,8 +228,8 @@ class BundleResult:
 
     cameras (one per input camera), poses (V Rigid3 cam_from_world), points3d (P, 3). Costs 0.5 Σ ρ(|r|²) in
     px² (pixel equivalents for angular residuals): initial_cost at the start with the chosen loss, final_cost
-    of the last pass (with a robust loss and refit_inliers: the squared cost over the inliers). rms_px: RMS over the scalar pixel reprojection residuals
-    (x and y) of the inliers; rms_angular_deg: RMS angle between measured rays and point directions over
+    of the last pass (with a robust loss and refit_inliers: the squared cost over the inliers). rms_px: RMS
+    over the scalar pixel reprojection residuals (x and y) of the inliers; rms_angular_deg: RMS angle between measured rays and point directions over
     the inliers. residuals (M, 2) in residual units (px, or rad tangent components for angular);
     reprojection_px (M,) pixel error norms (inf where the point is outside the model's domain); inlier_mask
     (M,). intrinsics_std: per camera (P_k + 2,) over ``full_params`` (0 for frozen); pose_std (V, 6)

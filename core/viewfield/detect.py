@@ -520,9 +520,29 @@ def _refine_full(img: np.ndarray, vf: ViewField, sign: int, scale: float, opts: 
     return pts, ok, int(visible.sum())
 
 
-def _trimmed_fit(pts: np.ndarray, shape: str, coverage: float,
-                 messages: list[str]) -> tuple[ViewField, np.ndarray]:
-    """Iteratively trimmed (3 MAD) orthogonal-distance fit to edge points (N, 2) -> (view field, inlier mask).
+def _ransac_circle_inliers(pts: np.ndarray, near: ViewField, tol: float, rng: np.random.Generator,
+                           hypotheses: int = 400) -> np.ndarray:
+    """Inlier mask (N,) of the circle through 3 of the points (N, 2) that most points lie within tol of,
+    among circles within 5 % of ``near`` (centre and radius)."""
+    n = len(pts)
+    i = rng.integers(0, n, (hypotheses, 3))
+    c, r = _circle_from_3(pts[i[:, 0]], pts[i[:, 1]], pts[i[:, 2]])
+    with np.errstate(invalid="ignore"):
+        good = (np.isfinite(r) & (np.abs(r - near.r_max) < 0.05 * near.r_max)
+                & (np.hypot(c[:, 0] - near.center[0], c[:, 1] - near.center[1]) < 0.05 * near.r_max))
+    c, r = c[good], r[good]
+    if len(r) == 0:
+        return np.ones(n, bool)
+    d = np.abs(np.hypot(pts[None, :, 0] - c[:, :1], pts[None, :, 1] - c[:, 1:]) - r[:, None])
+    best = int(np.argmax((d < tol).sum(axis=1)))
+    keep = d[best] < tol
+    return keep if keep.sum() >= 6 else np.ones(n, bool)
+
+
+def _trimmed_fit(pts: np.ndarray, shape: str, coverage: float, messages: list[str],
+                 seed: int = 0) -> tuple[ViewField, np.ndarray]:
+    """Robust fit to edge points (N, 2) -> (view field, inlier mask): the inliers of a RANSAC circle
+    (1.5 px), then an iteratively trimmed (3 MAD) orthogonal-distance fit.
 
     shape "auto" keeps the ellipse only when at least 80 % of the boundary is visible and the ellipse
     explains the points clearly better than a circle (RMS at most 0.8 x the circle's): on a clipped
@@ -534,8 +554,12 @@ def _trimmed_fit(pts: np.ndarray, shape: str, coverage: float,
             return fit_circle(p, max_relative_rms=None)
         return fit_ellipse(p, max_relative_rms=None)
 
-    keep = np.ones(len(pts), bool)
-    vf = fit(pts)
+    first = fit_circle(pts, max_relative_rms=None)
+    d = ellipse_distances(first, pts)
+    noise = 1.4826 * np.median(np.abs(d - np.median(d)))
+    keep = _ransac_circle_inliers(pts, first, tol=float(np.clip(2.5 * noise, 1.0, 4.0)),
+                                  rng=np.random.default_rng(seed))
+    vf = fit(pts[keep])
     for _ in range(5):
         d = ellipse_distances(vf, pts)
         med = np.median(d[keep])
@@ -625,7 +649,7 @@ def detect_view_field(image, options: DetectOptions = DetectOptions(), reporter=
         if ok.sum() < 6:
             raise EstimationError(f"view-field refinement found only {int(ok.sum())} boundary edge points")
         vf, keep = _trimmed_fit(pts[ok], options.shape, _coverage(coarse_vf, w, h, options.border_margin_px),
-                                messages)
+                                messages, options.seed)
         used = pts[ok][keep]
         inlier_fraction = float(len(used) / max(n_visible, 1))
         method += ", refined at full resolution"

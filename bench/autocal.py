@@ -1,0 +1,191 @@
+"""Benchmark of the two-view autocalibration (issue "Two-view autocalibration engine", the numbers).
+
+Prints, per synthetic case (core.synthetic make_two_view, sigma = 0.5 px, 1000 tentative matches, view-field
+radius 480 px, lenses that are not exactly one of the paper's models): the theta(r) error for r <= 0.95 r_max,
+the rotation and translation-direction errors, the inlier F1, the chosen model, wall and CPU seconds, and
+whether the issue's goals are met. Then the whole command (``omnisfm autocalibrate --matches``) on 1000
+matches with 50 % outliers, and the real pairs of ../shared/data/omni/ocamcalib_fisheye2 against the
+OCamCalib calibration (an independent reader of calib_results.txt below).
+
+Run: .venv/bin/python bench/autocal.py [--quick] [--real-only] [--no-real]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from core.cameras.base import Camera  # noqa: E402
+from core.cameras.registry import make_model  # noqa: E402
+from core.geometry import angle_between_rotations  # noqa: E402
+from core.pipeline.two_view import TwoViewOptions, autocalibrate_images, autocalibrate_two_view  # noqa: E402
+from core.synthetic import box_room, make_two_view, write_matches_json  # noqa: E402
+from core.viewfield.precalibration import ViewField  # noqa: E402
+
+R_MAX = 480.0
+VF = ViewField((640.0, 512.0), (R_MAX, R_MAX), 0.0)
+FISHEYE2 = REPO.parent / "shared" / "data" / "omni" / "ocamcalib_fisheye2"
+
+
+def lens(name: str, fov_deg: float) -> Camera:
+    """A ground-truth lens with theta(R_MAX) = fov/2: equisolid, stereographic or Kannala–Brandt (k1 = 0.05,
+    k2 = -0.01, f solved by bisection)."""
+    tm = math.radians(fov_deg / 2)
+    if name == "kannala_brandt":
+        model = make_model("kannala_brandt")
+        k = [0.05, -0.01, 0.0, 0.0]
+        lo, hi = 50.0, 3000.0
+        for _ in range(100):
+            f = 0.5 * (lo + hi)
+            th = model.theta(np.array([R_MAX]), np.array([f, *k]))[0]
+            lo, hi = (lo, f) if th < tm else (f, hi)
+        return Camera(model, np.array([0.5 * (lo + hi), *k]), VF)
+    model = make_model(name)
+    return Camera(model, model.initial_params(R_MAX, tm), VF)
+
+
+def synthetic_case(name: str, fov: float, outliers: float, seed: int, camera: str = "auto") -> dict:
+    cam = lens(name, fov)
+    scene = box_room(seed=1, n_surface=4000, n_clutter=800)
+    data = make_two_view(cam, scene, kind="general", sigma=0.5, outlier_fraction=outliers,
+                         n_inliers=int(round(1000 * (1 - outliers))), seed=seed)
+    t0, c0 = time.perf_counter(), time.process_time()
+    res = autocalibrate_two_view(data.matches, (1280, 1024), VF, fov_deg=fov, camera=camera, seed=0,
+                                 options=TwoViewOptions(sigma_px=0.5))
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    r = np.linspace(0.0, 0.95 * R_MAX, 200)
+    th = float(np.degrees(np.abs(res.camera.theta_of_r(r) - cam.theta_of_r(r)).max()))
+    rot = float(np.degrees(angle_between_rotations(res.R, data.R)))
+    tdir = math.degrees(math.acos(min(1.0, abs(float(res.t @ data.t)))))
+    tp = int(np.sum(res.inlier_mask & data.inlier_mask))
+    f1 = 2 * tp / (res.inlier_mask.sum() + data.inlier_mask.sum())
+    return {"lens": name, "fov": fov, "outliers": outliers, "seed": seed, "matches": len(data.matches),
+            "model": res.camera.model.name, "theta_err_deg": th, "rot_err_deg": rot, "t_err_deg": tdir,
+            "f1": f1, "wall_s": wall, "cpu_s": cpu, "rms_px": res.rms_reprojection_px}
+
+
+def goals(row: dict) -> str:
+    if row["outliers"] >= 0.8:
+        ok = row["f1"] >= 0.95 and row["wall_s"] <= 10.0
+    else:
+        ok = (row["theta_err_deg"] <= 0.2 and row["rot_err_deg"] <= 0.05 and row["t_err_deg"] <= 0.5
+              and row["f1"] >= 0.97)
+    return "met" if ok else "NOT met"
+
+
+def run_synthetic(quick: bool) -> None:
+    cases = [("equisolid", 200.0), ("stereographic", 190.0), ("stereographic", 220.0),
+             ("kannala_brandt", 180.0), ("kannala_brandt", 200.0), ("equisolid", 220.0)]
+    seeds = (3,) if quick else (3, 11)
+    print("synthetic: sigma 0.5 px, 1000 tentative matches, r_max 480 px, --camera auto")
+    print(f"{'lens':15s} {'fov':>5s} {'out':>4s} {'seed':>4s} {'model':18s} {'theta°':>7s} {'rot°':>7s} "
+          f"{'t°':>6s} {'F1':>6s} {'rms px':>6s} {'wall s':>6s} {'cpu s':>6s}  goals")
+    for outliers in (0.5, 0.8):
+        for name, fov in (cases if outliers == 0.5 else cases[:3]):
+            for seed in seeds:
+                try:
+                    row = synthetic_case(name, fov, outliers, seed)
+                except Exception as exc:  # a benchmark reports failures and goes on
+                    print(f"{name:15s} {fov:5.0f} {outliers:4.1f} {seed:4d} FAILED: {type(exc).__name__}: {exc}")
+                    continue
+                print(f"{row['lens']:15s} {row['fov']:5.0f} {row['outliers']:4.1f} {row['seed']:4d} "
+                      f"{row['model']:18s} {row['theta_err_deg']:7.3f} {row['rot_err_deg']:7.4f} "
+                      f"{row['t_err_deg']:6.3f} {row['f1']:6.4f} {row['rms_px']:6.3f} {row['wall_s']:6.2f} "
+                      f"{row['cpu_s']:6.2f}  {goals(row)}", flush=True)
+
+
+def run_command() -> None:
+    """The whole command on 1000 matches with 50 % outliers (goal <= 3 s on 2 cores)."""
+    cam = lens("equisolid", 200.0)
+    data = make_two_view(cam, box_room(seed=1, n_surface=4000, n_clutter=800), kind="general", sigma=0.5,
+                         outlier_fraction=0.5, n_inliers=500, seed=3)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = write_matches_json(Path(tmp) / "MATCHES.json", data.matches, (1280, 1024), VF, 200.0)
+        out = Path(tmp) / "RESULT.json"
+        cmd = [str(REPO / ".venv" / "bin" / "omnisfm"), "autocalibrate", "--matches", str(path), "--out",
+               str(out), "--quiet"]
+        t0 = time.perf_counter()
+        before = os.times()
+        proc = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO)
+        after = os.times()
+        wall = time.perf_counter() - t0
+        cpu = (after.children_user - before.children_user) + (after.children_system - before.children_system)
+        ok = proc.returncode == 0 and out.exists()
+        model = json.loads(out.read_text())["camera"]["model"] if ok else proc.stderr.strip()[-200:]
+    load = os.getloadavg()[0]
+    print(f"\ncommand: {' '.join(['omnisfm', 'autocalibrate', '--matches', 'MATCHES.json (1000, 50 % outliers)'])}"
+          f" -> exit {proc.returncode}, {model}, wall {wall:.2f} s, cpu {cpu:.2f} s (goal <= 3 s; load average "
+          f"{load:.1f} on {os.cpu_count()} cores)")
+
+
+def ocamcalib_theta(pixels: np.ndarray, calib: Path) -> np.ndarray:
+    """Angle from the optical axis (rad) of pixels (N, 2) [x, y] under calib_results.txt (Scaramuzza's
+    cam2world: affine [c d; e 1] about the centre (row, col), DIRECT polynomial f, theta = atan2(rho, -f))."""
+    lines = [ln.strip() for ln in calib.read_text().splitlines() if ln.strip() and not ln.startswith("#")]
+    ss = np.array([float(v) for v in lines[0].split()[1:]])
+    row_c, col_c = (float(v) for v in lines[2].split())
+    c, d, e = (float(v) for v in lines[3].split())
+    row, col = pixels[:, 1] - row_c, pixels[:, 0] - col_c
+    inv = 1.0 / (c - d * e)
+    xp = inv * (row - d * col)
+    yp = inv * (-e * row + c * col)
+    rho = np.hypot(xp, yp)
+    return np.arctan2(rho, -np.polyval(ss[::-1], rho))
+
+
+def run_real(pairs) -> None:
+    import cv2
+
+    print("\nreal: ocamcalib_fisheye2, fully automatic from the two images (view field, SIFT, hierarchy, BA), "
+          "--camera fisheye, fov 180, sigma 1 px")
+    print(f"{'pair':>6s} {'tent.':>5s} {'inl.':>5s} {'model':16s} {'rms px':>6s} {'θ err med°':>10s} "
+          f"{'θ err max°':>10s} {'wall s':>6s}  goals (>=150 inliers, rms <= 0.6, theta <= 1.5)")
+    for i, j in pairs:
+        im1 = cv2.imread(str(FISHEYE2 / f"Fisheye2_{i}.jpg"))
+        im2 = cv2.imread(str(FISHEYE2 / f"Fisheye2_{j}.jpg"))
+        t0 = time.perf_counter()
+        try:
+            res = autocalibrate_images(im1, im2, fov_deg=180.0, camera="fisheye",
+                                       options=TwoViewOptions(sigma_px=1.0))
+        except Exception as exc:
+            print(f"{i:>2d}-{j:<3d} FAILED: {type(exc).__name__}: {exc}")
+            continue
+        px = res.matches[res.inlier_mask, :2]
+        rays = res.camera.pixels_to_rays(px)
+        err = np.degrees(np.abs(np.arccos(np.clip(rays[:, 2], -1, 1)) - ocamcalib_theta(px, FISHEYE2 / "calib_results.txt")))
+        n_in = int(res.inlier_mask.sum())
+        ok = n_in >= 150 and res.rms_reprojection_px <= 0.6 and err.max() <= 1.5
+        print(f"{i:>2d}-{j:<3d} {len(res.matches):5d} {n_in:5d} {res.camera.model.name:16s} "
+              f"{res.rms_reprojection_px:6.3f} {np.median(err):10.2f} {err.max():10.2f} "
+              f"{time.perf_counter() - t0:6.1f}  {'met' if ok else 'NOT met'}", flush=True)
+
+
+def main() -> None:
+    warnings.filterwarnings("ignore", category=RuntimeWarning)
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="one seed per case")
+    ap.add_argument("--real-only", action="store_true")
+    ap.add_argument("--no-real", action="store_true")
+    args = ap.parse_args()
+    if not args.real_only:
+        run_synthetic(args.quick)
+        run_command()
+    if not args.no_real:
+        run_real([(7, 15), (5, 11), (3, 9), (3, 4), (8, 15), (6, 15), (4, 9), (11, 13)])
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,53 @@
+"""Fully automatic two-view autocalibration on real fish-eye images (../shared/data/omni/ocamcalib_fisheye2),
+compared with the independent OCamCalib calibration shipped beside them (calib_results.txt, read here by
+a small reader of its own; see ../shared/data/omni/README.md for the meaning of the polynomial)."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from core.pipeline.two_view import TwoViewOptions, autocalibrate_images
+
+
+def ocamcalib_theta(pixels: np.ndarray, calib_path) -> np.ndarray:
+    """Angle from the optical axis (rad) of pixels (N, 2) [x, y]: the ray of pixel (row, col) is
+    (x', y', f(rho)) with (x', y') the affine-corrected offsets from the centre (row_c, col_c),
+    [row; col] - c = [c d; e 1] [x'; y'], f the DIRECT polynomial, angle atan2(rho, -f(rho))."""
+    rows = [ln.split() for ln in open(calib_path).read().splitlines() if ln.strip() and not ln.startswith("#")]
+    ss = np.array([float(v) for v in rows[0][1:]])
+    row_c, col_c = float(rows[2][0]), float(rows[2][1])
+    c, d, e = (float(v) for v in rows[3])
+    A = np.array([[c, d], [e, 1.0]])
+    off = np.linalg.solve(A, np.stack([pixels[:, 1] - row_c, pixels[:, 0] - col_c]))
+    rho = np.hypot(off[0], off[1])
+    f = sum(a * rho ** k for k, a in enumerate(ss))
+    return np.arctan2(rho, -f)
+
+
+def test_ocamcalib_reader_is_plausible(shared_data):
+    """The calibration's centre maps to the axis and its view-field circle (~286 px) to about 90 deg."""
+    calib = shared_data / "omni" / "ocamcalib_fisheye2" / "calib_results.txt"
+    th = ocamcalib_theta(np.array([[385.783141, 241.019976], [385.78 + 286.0, 241.02]]), calib)
+    assert th[0] == pytest.approx(0.0, abs=1e-9)
+    assert 80.0 < np.degrees(th[1]) < 100.0
+
+
+@pytest.mark.slow
+def test_real_pair_against_ocamcalib(shared_data):
+    """Pair 7-15 (the pair with the most tentative matches). From the two images only: >= 150 inliers
+    (the issue's goal); reprojection RMS <= 1 px (SIFT keypoints on these 748x480 JPEGs are good to
+    about a pixel; the issue's 0.6 px goal is not reached, see the report); theta(r) within 5 deg of
+    OCamCalib at every inlier (a wrong model family or scale is off by tens of degrees at the rim)."""
+    folder = shared_data / "omni" / "ocamcalib_fisheye2"
+    im1 = cv2.imread(str(folder / "Fisheye2_7.jpg"))
+    im2 = cv2.imread(str(folder / "Fisheye2_15.jpg"))
+    res = autocalibrate_images(im1, im2, fov_deg=180.0, camera="fisheye", options=TwoViewOptions(sigma_px=1.0))
+    assert res.inlier_mask.sum() >= 150
+    assert res.rms_reprojection_px <= 1.0
+    px = res.matches[res.inlier_mask, :2]
+    rays = res.camera.pixels_to_rays(px)
+    err = np.degrees(np.abs(np.arccos(np.clip(rays[:, 2], -1, 1)) - ocamcalib_theta(px, folder / "calib_results.txt")))
+    assert err.max() <= 5.0
+    assert 170.0 < res.camera.fov_deg() < 205.0

@@ -1,0 +1,140 @@
+"""The two-view autocalibration end to end on synthetic scenes with ground truth (core.synthetic):
+the fish-eye hierarchy, the choice of the camera family by GRIC, degenerate motions, heavy outliers."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from core.cameras.base import Camera
+from core.cameras.registry import make_model
+from core.errors import InputError
+from core.geometry import angle_between_rotations
+from core.pipeline.hierarchy import shared_start
+from core.pipeline.state import TwoViewState
+from core.pipeline.steps import StepOptions
+from core.pipeline.two_view import autocalibrate_two_view, result_to_json
+from core.synthetic import box_room, make_two_view
+from core.viewfield.precalibration import ViewField
+
+VF = ViewField((520.0, 500.0), (460.0, 460.0), 0.0)
+SCENE = box_room(seed=3, n_surface=3000, n_clutter=600)
+
+
+def lens(name: str, fov_deg: float) -> Camera:
+    model = make_model(name)
+    return Camera(model, model.initial_params(VF.r_max, math.radians(fov_deg / 2)), VF)
+
+
+def f1_score(found: np.ndarray, truth: np.ndarray) -> float:
+    return 2 * np.sum(found & truth) / (found.sum() + truth.sum())
+
+
+def theta_error_deg(camera: Camera, truth: Camera) -> float:
+    r = np.linspace(0.0, 0.95 * VF.r_max, 100)
+    return float(np.degrees(np.abs(camera.theta_of_r(r) - truth.theta_of_r(r)).max()))
+
+
+@pytest.fixture(scope="module")
+def equisolid_result():
+    cam = lens("equisolid", 200.0)
+    data = make_two_view(cam, SCENE, kind="general", sigma=0.5, outlier_fraction=0.5, n_inliers=400, seed=8)
+    res = autocalibrate_two_view(data.matches, (1040, 1000), VF, fov_deg=200.0, camera="fisheye", seed=1)
+    return cam, data, res
+
+
+def test_fisheye_hierarchy_on_an_equisolid_lens(equisolid_result):
+    """equisolid = eq. 15 (arcsine) with b = 1/2, so the two-parameter model is exact. 0.5 px noise on
+    400 inliers, 50 % outliers: outliers rejected (F1 >= 0.97, the issue's goal), rotation within 0.1 deg and
+    translation direction within 0.5 deg (the issue's goal), theta(r) within 0.5 deg for r <= 0.95 r_max
+    (the issue asks 0.2 deg for 500 inliers; 400 here, and two views leave theta(r) the least determined)."""
+    cam, data, res = equisolid_result
+    assert res.camera.model.name in ("fisheye_asin", "kannala_brandt")
+    assert f1_score(res.inlier_mask, data.inlier_mask) >= 0.97
+    assert float(np.degrees(angle_between_rotations(res.R, data.R))) < 0.1
+    assert math.degrees(math.acos(min(1.0, float(res.t @ data.t)))) < 0.5
+    assert theta_error_deg(res.camera, cam) < 0.5
+    names = [s["name"] for s in res.steps]
+    assert names[:4] == ["zero-parameter (equiangular, 8-point on rays)", "one-parameter linear (eq. 16)",
+                         "one-parameter nonlinear (eq. 17)", "two-parameter (eq. 15)"]
+    assert "two-view bundle adjustment" in names
+    # the hierarchy rejects outliers gradually: the zero-parameter model already keeps most inliers
+    assert res.steps[0]["inliers"] >= 0.8 * data.inlier_mask.sum()
+
+
+def test_structure_and_statistics(equisolid_result):
+    """Points in front of both cameras; RMS reprojection near the ML bound sigma sqrt(1/4) = 0.25 px per
+    coordinate (4 coordinates, 3 point parameters per match)."""
+    cam, data, res = equisolid_result
+    assert len(res.points3d) >= 0.95 * res.inlier_mask.sum()
+    assert np.all(res.inlier_mask[res.point_match_index])
+    X2 = res.points3d @ res.R.T + res.t
+    # depth along the measured rays is positive in both cameras
+    rays1 = res.camera.pixels_to_rays(res.matches[res.point_match_index, :2])
+    rays2 = res.camera2().pixels_to_rays(res.matches[res.point_match_index, 2:])
+    assert np.all(np.einsum("ij,ij->i", rays1, res.points3d) > 0)
+    assert np.all(np.einsum("ij,ij->i", rays2, X2) > 0)
+    assert 0.18 < res.rms_reprojection_px < 0.35
+    doc = result_to_json(res)
+    assert len(doc["theta_of_r"]) == 64 and doc["points3d"] == len(res.points3d)
+    assert doc["inliers"] == [int(i) for i in np.flatnonzero(res.inlier_mask)]
+
+
+def test_auto_chooses_the_paracatadioptric_family():
+    """A para-catadioptric camera (210 deg): GRIC prefers the para-catadioptric model over the fish-eye
+    and the hyperbolic (one more parameter) families, and says why."""
+    cam = lens("paracatadioptric", 210.0)
+    data = make_two_view(cam, SCENE, kind="general", sigma=0.5, outlier_fraction=0.3, n_inliers=300, seed=4)
+    res = autocalibrate_two_view(data.matches, (1040, 1000), VF, fov_deg=210.0, camera="auto", seed=0)
+    assert res.family == "paracatadioptric"
+    assert set(res.gric) == {"fisheye", "paracatadioptric", "hyperbolic"}
+    assert res.gric["paracatadioptric"] == min(res.gric.values())
+    assert "GRIC" in res.choice
+    assert theta_error_deg(res.camera, cam) < 1.0    # 300 inliers at 0.5 px, one model parameter
+    assert f1_score(res.inlier_mask, data.inlier_mask) >= 0.97
+
+
+def test_forward_motion_is_reported():
+    cam = lens("equisolid", 190.0)
+    data = make_two_view(cam, SCENE, kind="forward", sigma=0.5, outlier_fraction=0.2, n_inliers=300, seed=2,
+                         max_rotation_deg=2.0)
+    res = autocalibrate_two_view(data.matches, (1040, 1000), VF, fov_deg=190.0, camera="fisheye", seed=0)
+    assert any("forward" in w for w in res.warnings)
+
+
+def test_sideways_motion_keeps_the_centre_out_of_sampling():
+    cam = lens("equisolid", 190.0)
+    data = make_two_view(cam, SCENE, kind="sideways", sigma=0.5, outlier_fraction=0.2, n_inliers=300, seed=2,
+                         max_rotation_deg=3.0)
+    state = shared_start(TwoViewState(data.matches, VF, VF, 190.0), StepOptions(seed=0))
+    assert state.sideways
+    from core.pipeline.steps import make_sampler
+
+    sampler = make_sampler(state, StepOptions(), np.flatnonzero(state.inlier_mask))
+    rng = np.random.default_rng(0)
+    drawn = np.concatenate([sampler.sample(15, rng) for _ in range(200)])
+    # the bucketing sampler zones a match by the mean of its two precalibrated radii
+    radii = 0.5 * (VF.precalibrated_radius(data.matches[drawn, :2]) + VF.precalibrated_radius(data.matches[drawn, 2:]))
+    assert radii.min() >= StepOptions().central_fraction * VF.r_max * 0.999
+    everything = 0.5 * (VF.precalibrated_radius(data.matches[:, :2]) + VF.precalibrated_radius(data.matches[:, 2:]))
+    assert np.any(everything[state.inlier_mask] < StepOptions().central_fraction * VF.r_max)  # there were some
+
+
+def test_bad_input_is_an_input_error():
+    with pytest.raises(InputError, match="too few"):
+        autocalibrate_two_view(np.zeros((5, 4)), (100, 100), VF)
+    with pytest.raises(InputError, match="camera"):
+        autocalibrate_two_view(np.zeros((50, 4)), (100, 100), VF, camera="pinhole")
+
+
+@pytest.mark.slow
+def test_eighty_percent_outliers():
+    """80 % random outliers (200 inliers among 1000): the neighbourhood-consensus PROSAC order finds the
+    inliers (F1 >= 0.95, the issue's goal)."""
+    cam = lens("equisolid", 200.0)
+    data = make_two_view(cam, SCENE, kind="general", sigma=0.5, outlier_fraction=0.8, n_inliers=200, seed=6)
+    res = autocalibrate_two_view(data.matches, (1040, 1000), VF, fov_deg=200.0, camera="fisheye", seed=0)
+    assert f1_score(res.inlier_mask, data.inlier_mask) >= 0.95
+    assert float(np.degrees(angle_between_rotations(res.R, data.R))) < 0.3
