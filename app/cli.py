@@ -11,11 +11,11 @@ from __future__ import annotations
 import argparse
 import sys
 
-from app.commands import autocalibrate, export, gui, lines
+from app.commands import autocalibrate, export, gui, lines, reconstruct
 from core import __version__
 from core.errors import EstimationError, InputError
 
-COMMANDS = [gui, lines, export, autocalibrate]
+COMMANDS = [gui, lines, export, autocalibrate, reconstruct]
 
 EXIT_OK, EXIT_INPUT, EXIT_ESTIMATION, EXIT_INTERRUPTED = 0, 2, 3, 130
 

@@ -23,12 +23,18 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from core.errors import InputError
-from core.features.points import Features, FeatureOptions, Matches, detect_features, match_features
+from core.features.points import (Features, FeatureOptions, Matches, _one_match_per_place, detect_features,
+                                  match_features)
 from core.features.diagnostics import DiagnosticsOptions, estimate_first_model
 from core.geometry.essential import normalize_essential, pose_from_essential
 from core.viewfield.precalibration import ViewField
 
 _CHUNK = 1024  # rows of the (N1, N2) cost matrices handled at once
+
+#: Detection and tentative matching measured best on real fish-eye images (docs/matching.md):
+#: CLAHE, a low contrast threshold, 4 layers per octave, RootSIFT, a loose ratio of 0.9.
+STRONG_FEATURES = FeatureOptions(contrast_threshold=0.003, octave_layers=4, edge_threshold=20.0,
+                                 clahe_clip=3.0, root_sift=True, ratio=0.9)
 
 
 def _empty() -> Matches:
@@ -89,14 +95,19 @@ def _in_front_mask(E: np.ndarray, rays1: np.ndarray, rays2: np.ndarray, i: np.nd
 
 def guided_matches(features1: Features, features2: Features, camera, E: np.ndarray,
                    threshold_rad: float, ratio: float = 0.9, mutual: bool = True,
-                   camera2=None, cheirality: bool = True) -> Matches:
+                   camera2=None, cheirality: bool = True, twin_px: float = 1.0) -> Matches:
     """Matches along the epipolar curves of E (cam2_from_cam1, q2ᵀ E q1 = 0).
 
     camera: anything with ``pixels_to_rays`` (N, 2) -> (N, 3) (``camera2`` for image 2, default the
     same); threshold_rad: the largest sqrt(eq. 11) of a candidate pair; ratio: best / second-best
     descriptor distance among the candidates of a feature (a feature with one candidate compares
-    with its second-nearest descriptor over all of image 2). Score = 1 − ratio, sorted best first.
+    with its second-nearest descriptor over all of image 2). Keypoints within ``twin_px`` of the
+    best candidate (SIFT gives one keypoint per dominant orientation at the same place) are not
+    "second best", and the mutual check accepts a twin; the result is one-to-one on places.
+    Score = 1 − ratio, sorted best first.
     """
+    if not twin_px > 0:
+        raise InputError(f"twin_px must be > 0, got {twin_px!r}")
     if not (math.isfinite(threshold_rad) and threshold_rad > 0):
         raise InputError(f"threshold_rad must be > 0, got {threshold_rad!r}")
     if not 0.0 < ratio <= 1.0:
@@ -112,25 +123,28 @@ def guided_matches(features1: Features, features2: Features, camera, E: np.ndarr
     rays1 = camera.pixels_to_rays(features1.xy)
     rays2 = (camera if camera2 is None else camera2).pixels_to_rays(features2.xy)
 
+    xy1, xy2 = features1.xy, features2.xy
     best_j = np.full(n1, -1)
     best_d = np.full(n1, np.inf)
     second_d = np.full(n1, np.inf)
     global_second = np.full(n1, np.inf)
     col_best_d = np.full(n2, np.inf)
     col_best_i = np.full(n2, -1)
+    tw2 = twin_px * twin_px
     for s in range(0, n1, _CHUNK):
         rows = slice(s, min(s + _CHUNK, n1))
         dist = _descriptor_distances(features1.descriptors[rows], features2.descriptors,
                                      features1.detector)
-        global_second[rows] = np.partition(dist, 1, axis=1)[:, 1]
         cost = np.where(epipolar_candidates(E, rays1[rows], rays2, threshold_rad), dist, np.inf)
-        two = np.argpartition(cost, 1, axis=1)[:, :2]
-        d_two = np.take_along_axis(cost, two, axis=1)
-        order = np.argsort(d_two, axis=1)
-        two = np.take_along_axis(two, order, axis=1)
-        d_two = np.take_along_axis(d_two, order, axis=1)
-        best_j[rows] = np.where(np.isfinite(d_two[:, 0]), two[:, 0], -1)
-        best_d[rows], second_d[rows] = d_two[:, 0], d_two[:, 1]
+        jb = np.argmin(cost, axis=1)
+        db = cost[np.arange(len(jb)), jb]
+        # twins of the best: keypoints at (nearly) the same place, e.g. SIFT's extra orientations
+        twin = ((xy2[None, :, 0] - xy2[jb, 0][:, None]) ** 2
+                + (xy2[None, :, 1] - xy2[jb, 1][:, None]) ** 2) <= tw2
+        second_d[rows] = np.where(twin, np.inf, cost).min(axis=1)
+        global_second[rows] = np.where(twin, np.inf, dist).min(axis=1)
+        best_j[rows] = np.where(np.isfinite(db), jb, -1)
+        best_d[rows] = db
         cb = np.argmin(cost, axis=0)
         cd = cost[cb, np.arange(n2)]
         better = cd < col_best_d
@@ -142,16 +156,19 @@ def guided_matches(features1: Features, features2: Features, camera, E: np.ndarr
     reference = np.where(np.isfinite(second_d[i]), second_d[i], global_second[i])
     r = np.where(reference > 0, best_d[i] / np.maximum(reference, 1e-12), 1.0)
     keep = r < ratio
-    if mutual:
-        keep &= col_best_i[j] == i
+    if mutual:  # the best of j among its candidates is i or a twin of i
+        back = col_best_i[j]
+        keep &= np.sum((xy1[back] - xy1[i]) ** 2, axis=1) <= tw2
     i, j, r = i[keep], j[keep], r[keep]
-    if cheirality and len(i) >= 1:
+    if cheirality and len(i) >= 8:
         front = _in_front_mask(E, rays1, rays2, i, j)
         i, j, r = i[front], j[front], r[front]
     scores = np.clip(1.0 - r, 1e-6, 1.0)
     order = np.argsort(-scores, kind="stable")
     i, j, scores = i[order], j[order], scores[order]
-    xy = np.concatenate([features1.xy[i], features2.xy[j]], axis=1)
+    keep = _one_match_per_place(xy1[i], xy2[j], twin_px)
+    i, j, scores = i[keep], j[keep], scores[keep]
+    xy = np.concatenate([xy1[i], xy2[j]], axis=1)
     return Matches(xy, scores, i, j)
 
 
@@ -160,16 +177,20 @@ class GuidedOptions:
     """Options of :func:`match_two_views` (validated).
 
     features: detection and tentative matching; first_threshold_rad: RANSAC threshold of the first
-    E on the approximate camera's rays (loose: the camera is only approximate); guided_threshold_rad
-    / guided_ratio: of :func:`guided_matches`; final_threshold_rad: of the E on the guided matches;
+    E on the camera's rays; guided_threshold_rad
+    / guided_ratio / guided_mutual: of :func:`guided_matches` (one-to-one either way); final_threshold_rad: of the E on the guided matches;
     rounds: guided-matching rounds (each re-estimates E on the last guided matches).
+    The default thresholds suit a calibrated camera (measured with the OCamCalib calibration of a
+    real fish-eye, docs/matching.md); with an approximate camera (the nominal equi-angular one)
+    use thresholds of a few degrees.
     """
 
-    features: FeatureOptions = field(default_factory=FeatureOptions)
-    first_threshold_rad: float = math.radians(1.0)
-    guided_threshold_rad: float = math.radians(0.5)
-    guided_ratio: float = 0.9
-    final_threshold_rad: float = math.radians(0.5)
+    features: FeatureOptions = field(default_factory=lambda: STRONG_FEATURES)
+    first_threshold_rad: float = math.radians(0.5)
+    guided_threshold_rad: float = math.radians(0.4)
+    guided_ratio: float = 0.99
+    guided_mutual: bool = False
+    final_threshold_rad: float = math.radians(0.3)
     rounds: int = 1
     max_iterations: int = 5000
     seed: int = 0
@@ -224,7 +245,7 @@ def match_two_views(image1: np.ndarray, image2: np.ndarray, view_field1: ViewFie
                                     max_iterations=options.max_iterations, seed=options.seed)
     for _ in range(options.rounds):
         guided = guided_matches(f1, f2, camera, E, options.guided_threshold_rad, options.guided_ratio,
-                                camera2=camera2)
+                                mutual=options.guided_mutual, camera2=camera2)
         E_new, mask_new = estimate_first_model(guided.xy, camera, camera2, guided.scores, final_diag)
         if E_new is None:
             break

@@ -37,6 +37,7 @@ class FeatureOptions:
     clahe_clip: float = 0.0  # CLAHE clip limit before detection (0: off)
     clahe_tiles: int = 8
     root_sift: bool = False
+    twin_px: float = 1.0  # keypoints closer than this are one place (SIFT: one per orientation); 0: off
 
     def __post_init__(self) -> None:
         if self.detector not in DETECTORS:
@@ -57,6 +58,8 @@ class FeatureOptions:
             raise InputError(f"clahe_clip must be >= 0 (0 = off), got {self.clahe_clip}")
         if not 1 <= self.clahe_tiles <= 64:
             raise InputError(f"clahe_tiles must be in 1..64, got {self.clahe_tiles}")
+        if self.twin_px < 0:
+            raise InputError(f"twin_px must be >= 0 (0 = off), got {self.twin_px}")
         if self.root_sift and self.detector != "sift":
             raise InputError("root_sift applies to SIFT descriptors only")
 
@@ -164,19 +167,33 @@ def detect_features(image: np.ndarray, view_field: ViewField,
 
 
 def match_features(f1: Features, f2: Features, options: FeatureOptions = FeatureOptions()) -> Matches:
-    """Ratio test (Lowe) + mutual check; score = 1 - d1/d2 (higher is better)."""
+    """Ratio test (Lowe) + mutual check; score = 1 - d1/d2 (higher is better).
+
+    With ``twin_px`` > 0 the second neighbour is the nearest descriptor *at another place* than the
+    first (more than ``twin_px`` away: SIFT puts one keypoint per dominant orientation at the same
+    place, and such a twin would fail every ratio test), and the mutual check accepts a twin.
+    """
     empty = Matches(np.zeros((0, 4)), np.zeros(0), np.zeros(0, int), np.zeros(0, int))
     if len(f1.xy) < 2 or len(f2.xy) < 2:
         return empty
     norm = cv2.NORM_L2 if f1.detector == "sift" else cv2.NORM_HAMMING
     matcher = cv2.BFMatcher(norm)
-    knn12 = matcher.knnMatch(f1.descriptors, f2.descriptors, k=2)
-    pairs = [(m[0].queryIdx, m[0].trainIdx, m[0].distance, m[1].distance)
-             for m in knn12 if len(m) == 2]
-    if not pairs:
+    k = 2 if options.twin_px <= 0 else min(4, len(f2.xy))
+    knn12 = matcher.knnMatch(f1.descriptors, f2.descriptors, k=k)
+    rows = [m for m in knn12 if len(m) == k]
+    if not rows:
         return empty
-    arr = np.array(pairs, dtype=float)
-    q, t, d1, d2 = arr[:, 0].astype(int), arr[:, 1].astype(int), arr[:, 2], arr[:, 3]
+    q = np.array([m[0].queryIdx for m in rows], dtype=int)
+    nn = np.array([[x.trainIdx for x in m] for m in rows], dtype=int)  # (M, k)
+    dist = np.array([[x.distance for x in m] for m in rows], dtype=float)
+    t, d1 = nn[:, 0], dist[:, 0]
+    if options.twin_px > 0:
+        # the first neighbour that is not a twin of the best; none among k: no ratio test possible
+        sep = np.sum((f2.xy[nn[:, 1:]] - f2.xy[t][:, None, :]) ** 2, axis=2) > options.twin_px ** 2
+        first_other = np.argmax(sep, axis=1)
+        d2 = np.where(sep.any(axis=1), dist[np.arange(len(t)), 1 + first_other], 0.0)
+    else:
+        d2 = dist[:, 1]
     ratio = np.where(d2 > 0, d1 / np.maximum(d2, 1e-12), 1.0)
     keep = ratio < options.ratio
     if options.mutual:
@@ -184,12 +201,31 @@ def match_features(f1: Features, f2: Features, options: FeatureOptions = Feature
         # best21[j] is the best match in image 1 of feature j of image 2
         lookup = np.full(len(f2.xy), -1)
         lookup[:len(best21)] = best21
-        keep &= lookup[t] == q
+        back = lookup[t]
+        same = back == q
+        if options.twin_px > 0:
+            same |= (back >= 0) & (np.sum((f1.xy[back] - f1.xy[q]) ** 2, axis=1) <= options.twin_px ** 2)
+        keep &= same
     q, t, ratio = q[keep], t[keep], ratio[keep]
-    xy = np.concatenate([f1.xy[q], f2.xy[t]], axis=1)
     scores = np.clip(1.0 - ratio, 1e-6, 1.0)
     order = np.argsort(-scores, kind="stable")
-    return Matches(xy[order], scores[order], q[order], t[order])
+    q, t, scores = q[order], t[order], scores[order]
+    if options.twin_px > 0:  # one match per pair of places (twins of a match are dropped)
+        keep = _one_match_per_place(f1.xy[q], f2.xy[t], options.twin_px)
+        q, t, scores = q[keep], t[keep], scores[keep]
+    xy = np.concatenate([f1.xy[q], f2.xy[t]], axis=1)
+    return Matches(xy, scores, q, t)
+
+
+def _one_match_per_place(pts1: np.ndarray, pts2: np.ndarray, cell_px: float) -> np.ndarray:
+    """Indices (best first) keeping the first match per image-1 cell and per image-2 cell."""
+    idx = np.arange(len(pts1))
+    for p in (pts1, pts2):
+        if len(idx) == 0:
+            break
+        _, first = np.unique(np.floor(p[idx] / cell_px).astype(np.int64), axis=0, return_index=True)
+        idx = idx[np.sort(first)]
+    return idx
 
 
 def match_images(image1: np.ndarray, image2: np.ndarray, view_field1: ViewField,

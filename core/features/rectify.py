@@ -50,14 +50,19 @@ class RectifyOptions:
 
 @dataclass
 class RectifiedView:
-    """image (S, S) uint8; map_xy (S, S, 2) float32 original pixel of each view pixel; valid (S, S)
-    bool; cam_from_view (3, 3) rotation; focal_px; axis (3,) the view's axis in the camera frame."""
+    """One perspective view: map_xy (S, S, 2) float32 original pixel of each view pixel; valid
+    (S, S) bool; cam_from_view (3, 3) rotation; focal_px. Depends on the camera only, so the views
+    of one camera serve every image (:meth:`resample`)."""
 
-    image: np.ndarray
     map_xy: np.ndarray
     valid: np.ndarray
     cam_from_view: np.ndarray
     focal_px: float
+
+    def resample(self, gray: np.ndarray) -> np.ndarray:
+        """The view (S, S) uint8 of a grey image (bilinear; black outside the view field)."""
+        return cv2.remap(gray, self.map_xy[:, :, 0], self.map_xy[:, :, 1], cv2.INTER_LINEAR,
+                         borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
     @property
     def axis(self) -> np.ndarray:
@@ -98,11 +103,9 @@ def view_rotations(options: RectifyOptions) -> list[np.ndarray]:
     return out
 
 
-def rectified_views(image: np.ndarray, camera, view_field: ViewField,
-                    options: RectifyOptions = RectifyOptions(), margin_px: float = 4.0
-                    ) -> list[RectifiedView]:
-    """Resample ``image`` into the perspective views of :func:`view_rotations`."""
-    gray = to_gray8(image)
+def rectified_views(camera, view_field: ViewField, options: RectifyOptions = RectifyOptions(),
+                    margin_px: float = 4.0) -> list[RectifiedView]:
+    """The perspective views of :func:`view_rotations` through ``camera`` (``rays_to_pixels``)."""
     s = options.size_px
     c = (s - 1) / 2.0
     ys, xs = np.mgrid[0:s, 0:s].astype(float)
@@ -113,26 +116,28 @@ def rectified_views(image: np.ndarray, camera, view_field: ViewField,
         pix, visible = camera.rays_to_pixels(d @ R.T)
         valid = visible & view_field.contains(pix, margin=margin_px)
         map_xy = np.where(valid[:, None], pix, -1.0).reshape(s, s, 2).astype(np.float32)
-        img = cv2.remap(gray, map_xy[:, :, 0], map_xy[:, :, 1], cv2.INTER_LINEAR,
-                        borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        views.append(RectifiedView(img, map_xy, valid.reshape(s, s), R, options.focal_px))
+        views.append(RectifiedView(map_xy, valid.reshape(s, s), R, options.focal_px))
     return views
 
 
 def detect_rectified(image: np.ndarray, camera, view_field: ViewField,
                      options: FeatureOptions = FeatureOptions(),
-                     rectify: RectifyOptions = RectifyOptions()) -> Features:
+                     rectify: RectifyOptions = RectifyOptions(),
+                     views: list[RectifiedView] | None = None) -> Features:
     """Keypoints detected on the rectified views, in original pixels (N, 2), with their descriptors
     (from the views) and sizes (view pixels); the same preprocessing and descriptor options as
-    :func:`core.features.points.detect_features`."""
-    views = rectified_views(image, camera, view_field, rectify, options.margin_px)
+    :func:`core.features.points.detect_features`. ``views``: precomputed
+    :func:`rectified_views` of the camera (else computed here)."""
+    gray = to_gray8(image)
+    if views is None:
+        views = rectified_views(camera, view_field, rectify, options.margin_px)
     axes = np.stack([v.axis for v in views])  # (V, 3)
     detector = create_detector(options)
     xy_parts, desc_parts, size_parts = [], [], []
     for k, view in enumerate(views):
         # erode the validity mask so no keypoint sees the black surround of the view field
         mask = cv2.erode(view.valid.astype(np.uint8) * 255, np.ones((5, 5), np.uint8))
-        kps, desc = detector.detectAndCompute(preprocess_gray(view.image, options), mask)
+        kps, desc = detector.detectAndCompute(preprocess_gray(view.resample(gray), options), mask)
         if desc is None or len(kps) == 0:
             continue
         pts = np.array([kp.pt for kp in kps], dtype=float)

@@ -16,8 +16,6 @@ from __future__ import annotations
 
 from typing import Callable
 
-import numpy as np
-
 from core.errors import EstimationError
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
 from core.pipeline import steps
@@ -117,4 +115,4 @@ def family_of(state: TwoViewState) -> str:
 
 
 __all__ = ["CAMERA_CHOICES", "FAMILIES", "autocalibrate_hierarchy", "run_family", "shared_start",
-           "family_of", "np"]
+           "family_of"]

@@ -74,12 +74,12 @@ class StepOptions:
     min_inliers: int = 15
     confidence: float = 0.999
     max_iterations: int = 3000
-    time_limit_seconds: float = 8.0
+    time_limit_seconds: float = 30.0
     seed: int = 0
     central_fraction: float = 0.3
     max_nfev: int = 60
     pep_max_iterations: int = 12
-    pep_time_limit_seconds: float = 6.0
+    pep_time_limit_seconds: float = 20.0
 
     def __post_init__(self) -> None:
         for name in ("inlier_sigmas", "zero_step_slack_deg", "time_limit_seconds", "pep_time_limit_seconds"):

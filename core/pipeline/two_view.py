@@ -68,7 +68,7 @@ class TwoViewResult:
     X2 = R X1 + t; matches (N, 4), scores (N,) or None, inlier_mask (N,); points3d (K, 3) in camera-1
     coordinates (|t| = 1) of the matches ``point_match_index`` (K,); rms_angular_deg, rms_reprojection_px
     over the final inliers; steps (records), warnings; family; gric (family -> value) and choice
-    (the log line) for ``auto``; fov_deg nominal; image_size (W, H)."""
+    (the log line) for ``auto``; fov_deg nominal; image_size (W, H); median_parallax_deg of the inliers."""
 
     camera: Camera
     view_field2: ViewField | None
@@ -89,6 +89,7 @@ class TwoViewResult:
     fov_deg: float
     image_size: tuple[int, int]
     seconds: float
+    median_parallax_deg: float = 0.0
 
     @property
     def inliers(self) -> np.ndarray:
@@ -109,12 +110,21 @@ def _check_image_size(image_size) -> tuple[int, int]:
     return w, h
 
 
-def _structure(state: TwoViewState, camera: Camera, R, t, mask, min_parallax_deg: float):
-    """Optimal triangulation of the inliers: (points (K, 3), match indices (K,))."""
+#: below this median parallax (deg) of the inliers the motion is close to a pure rotation: E and the
+#: camera model are then only weakly determined by the epipolar constraint
+LOW_PARALLAX_DEG = 1.5
+
+
+def _structure(state: TwoViewState, camera: Camera, R, t, mask, min_parallax_deg: float,
+               with_parallax: bool = False):
+    """Optimal triangulation of the inliers: (points (K, 3), match indices (K,)[, median parallax deg])."""
     idx = np.flatnonzero(mask)
     rays1, rays2 = state.rays(camera)
     tri = triangulate_optimal(rays1[idx], rays2[idx], (R, t), min_parallax_deg)
     keep = tri.valid_mask
+    if with_parallax:
+        parallax = float(np.median(tri.parallax_deg)) if len(idx) else 0.0
+        return tri.points[keep], idx[keep], parallax
     return tri.points[keep], idx[keep]
 
 
@@ -157,12 +167,25 @@ def _bundle(state: TwoViewState, camera: Camera, R, t, points, idx, sigma_px: fl
 CHI2_3DOF_99 = 11.345
 
 
+#: the polynomial model must stay within this angle of the adjusted two-parameter model on [0, r_max]:
+#: it corrects a lens that eqs. 15-17 fit to within a degree or so (stereographic at 220 deg: 1 deg),
+#: it is not a different lens (two views leave theta(r) weakly determined, a free polynomial can drift)
+POLYNOMIAL_BAND_DEG = 10.0
+
+
+def _truncated_cost(ba, tau: float) -> float:
+    """Σ min(e², tau²) over all observations of a bundle result (e = pixel reprojection error)."""
+    e = np.where(np.isfinite(ba.reprojection_px), ba.reprojection_px, np.inf)
+    return float(np.sum(np.minimum(e * e, tau * tau)))
+
+
 def _polynomial_alternative(state, base, camera, R, t, points, idx, sigma_px, reporter):
     """Kannala–Brandt (f, k1..k4) bundle adjustment started from the adjusted two-parameter camera
-    (:func:`core.cameras.opencv_fisheye.fit_model`), for lenses outside eqs. 15–17. Accepted when the
-    likelihood ratio 2 (cost_base - cost_poly) / sigma² exceeds the chi-square(3) 99 % quantile
-    (sigma = the base adjustment's sigma estimate, floored at the assumed noise / 4); returns
-    (camera, R, t, record or None)."""
+    (:func:`core.cameras.opencv_fisheye.fit_model`), for lenses outside eqs. 15–17. Both adjustments are
+    compared on the same observations by the truncated squared reprojection error C = Σ min(e², (3σ)²)
+    (σ = the base adjustment's estimate, floored at a quarter of the assumed noise); the polynomial is
+    kept when the likelihood ratio (C_base - C_poly) / σ² exceeds the chi-square(3) 99 % quantile and
+    its theta(r) stays within POLYNOMIAL_BAND_DEG of the base. Returns (camera, R, t, record or None)."""
     from core.cameras.opencv_fisheye import fit_model
 
     t0 = time.perf_counter()
@@ -172,14 +195,16 @@ def _polynomial_alternative(state, base, camera, R, t, points, idx, sigma_px, re
     except (BundleError, CameraModelError, GeometryError, ValueError, np.linalg.LinAlgError, EstimationError):
         return camera, R, t, None
     sigma = max(float(base.sigma), 0.25 * sigma_px)
-    ratio = 2.0 * (base.final_cost - ba.final_cost) / sigma ** 2
-    accepted = bool(np.isfinite(ratio) and ratio > CHI2_3DOF_99)
-    chosen = cam_p if accepted else camera
+    tau = 3.0 * sigma
+    ratio = (_truncated_cost(base, tau) - _truncated_cost(ba, tau)) / sigma ** 2
+    r = np.linspace(0.0, camera.r_max, 65)
+    band = float(np.degrees(np.abs(cam_p.theta_of_r(r) - camera.theta_of_r(r)).max()))
+    accepted = bool(np.isfinite(ratio) and ratio > CHI2_3DOF_99 and band <= POLYNOMIAL_BAND_DEG)
     rec = {"name": "polynomial alternative (Kannala-Brandt bundle adjustment)", "model": cam_p.model.name,
            "inliers": int(np.sum(ba.inlier_mask)) // 2, "seconds": time.perf_counter() - t0,
            "params": {k: float(v) for k, v in zip(cam_p.model.param_names, cam_p.params)},
-           "likelihood_ratio": float(ratio), "accepted": accepted}
-    return (chosen, R_p, t_p, rec) if accepted else (chosen, R, t, rec)
+           "likelihood_ratio": float(ratio), "max_theta_change_deg": band, "accepted": accepted}
+    return (cam_p, R_p, t_p, rec) if accepted else (camera, R, t, rec)
 
 
 def _statistics(state: TwoViewState, camera: Camera, R, t, points, idx):
@@ -260,6 +285,11 @@ def autocalibrate_two_view(matches, image_size, view_field: ViewField, view_fiel
             warnings.append(f"bundle adjustment failed, the result is the estimate before it: {exc}")
     if len(idx) == 0:
         raise EstimationError("no inlier could be triangulated in front of both cameras")
+    _, _, parallax = _structure(final, cam, R, t, mask, options.min_parallax_deg, with_parallax=True)
+    if parallax < LOW_PARALLAX_DEG:
+        warnings.append(f"small parallax: the median angle between the inlier rays at their points is "
+                        f"{parallax:.2f} deg (< {LOW_PARALLAX_DEG}); the motion is close to a pure rotation "
+                        f"and the camera model is only weakly determined")
     rms_ang, rms_px = _statistics(final, cam, R, t, points, idx)
     reporter.update(1.0, f"done: {cam.model.name}, {int(mask.sum())} inliers, RMS {rms_px:.3f} px")
     gric = {} if choice is None else dict(choice.scores)
@@ -270,7 +300,7 @@ def autocalibrate_two_view(matches, image_size, view_field: ViewField, view_fiel
         points3d=points, point_match_index=idx, rms_angular_deg=rms_ang, rms_reprojection_px=rms_px,
         steps=tuple(records), warnings=tuple(warnings), family=cam.model.family, gric=gric,
         choice="" if choice is None else choice.reason, fov_deg=fov, image_size=size,
-        seconds=time.perf_counter() - t_start)
+        seconds=time.perf_counter() - t_start, median_parallax_deg=parallax)
 
 
 def autocalibrate_images(image1: np.ndarray, image2: np.ndarray, fov_deg: float | None = None,
@@ -290,7 +320,9 @@ def autocalibrate_images(image1: np.ndarray, image2: np.ndarray, fov_deg: float 
     else:
         vf1 = vf2 = view_field
     reporter.update(0.1, "matching features")
-    found = match_images(image1, image2, vf1, vf2, feature_options or FeatureOptions())
+    # a looser ratio test than the matcher's default (0.8): on repetitive texture it keeps about a
+    # quarter more correct matches, and the extra outliers are the RANSAC's job
+    found = match_images(image1, image2, vf1, vf2, feature_options or FeatureOptions(ratio=0.9))
     if len(found.xy) < 16:
         raise EstimationError(f"only {len(found.xy)} tentative matches were found between the images "
                               f"(need at least 16)")
@@ -321,6 +353,7 @@ def result_to_json(result: TwoViewResult) -> dict:
         "fov_deg": float(result.fov_deg),
         "image_size": [int(result.image_size[0]), int(result.image_size[1])],
         "seconds": float(result.seconds),
+        "median_parallax_deg": float(result.median_parallax_deg),
     }
     if result.view_field2 is not None:
         doc["view_field_2"] = result.view_field2.to_dict()

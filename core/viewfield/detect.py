@@ -48,7 +48,7 @@ class DetectOptions:
     coarse_max_side: int = 800           #: longest side of the downscaled copy for the coarse stage
     n_rays: int = 360                    #: rays of the coarse stage
     n_refine_rays: int = 720             #: rays of the full-resolution refinement
-    edges_per_ray: int = 8               #: strongest edge candidates kept per ray
+    edges_per_ray: int = 8               #: edge candidates kept per ray (half strongest, half outermost)
     min_radius_fraction: float = 0.25    #: candidates smaller than this x half the shorter side are ignored
     min_support: float = 0.15            #: minimal fraction of all rays supporting a candidate
     ransac_iterations: int = 6000
@@ -67,7 +67,8 @@ class DetectOptions:
             raise InputError(f"DetectOptions.shape must be 'auto', 'ellipse' or 'circle', got {self.shape!r}")
         if self.prefer not in _PREFER:
             raise InputError(f"DetectOptions.prefer must be one of {_PREFER}, got {self.prefer!r}")
-        if self.radius_hint is not None and not (math.isfinite(self.radius_hint) and self.radius_hint > 0):
+        if self.radius_hint is not None and not (isinstance(self.radius_hint, (int, float))
+                                                 and math.isfinite(self.radius_hint) and self.radius_hint > 0):
             raise InputError(f"DetectOptions.radius_hint must be a positive number, got {self.radius_hint!r}")
         checks = (("radius_hint_tolerance", self.radius_hint_tolerance, 0.0, 1.0),
                   ("border_margin_px", self.border_margin_px, 0.0, math.inf),
@@ -79,15 +80,14 @@ class DetectOptions:
                   ("max_axis_ratio", self.max_axis_ratio, 1.0, 10.0),
                   ("centre_slack", self.centre_slack, 0.0, 10.0))
         for name, v, lo, hi in checks:
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi) and not (
-                    name == "border_margin_px" and v == 0):
+            if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi):
                 raise InputError(f"DetectOptions.{name} must lie in [{lo}, {hi}], got {v!r}")
         if self.inlier_tolerance <= 0 or self.radius_hint_tolerance <= 0:
             raise InputError("DetectOptions tolerances must be positive")
         for name, v, lo in (("coarse_max_side", self.coarse_max_side, 64), ("n_rays", self.n_rays, 36),
                             ("n_refine_rays", self.n_refine_rays, 36), ("edges_per_ray", self.edges_per_ray, 1),
                             ("ransac_iterations", self.ransac_iterations, 10),
-                            ("max_candidates", self.max_candidates, 1)):
+                            ("max_candidates", self.max_candidates, 1), ("seed", self.seed, 0)):
             if not isinstance(v, int) or isinstance(v, bool) or v < lo:
                 raise InputError(f"DetectOptions.{name} must be an integer >= {lo}, got {v!r}")
 
@@ -149,8 +149,7 @@ def _sample(img: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
     mx = np.zeros(rows * cols, np.float32)
     my = np.zeros(rows * cols, np.float32)
     mx[:n], my[:n] = xs.reshape(-1), ys.reshape(-1)
-    src = img if img.dtype != np.float64 else img.astype(np.float32)
-    out = cv2.remap(src, mx.reshape(rows, cols), my.reshape(rows, cols), cv2.INTER_LINEAR,
+    out = cv2.remap(img, mx.reshape(rows, cols), my.reshape(rows, cols), cv2.INTER_LINEAR,
                     borderMode=cv2.BORDER_REPLICATE)
     out = out.reshape(rows * cols, -1)[:n].astype(np.float32)
     grey = out @ np.array([0.114, 0.587, 0.299], np.float32) if out.shape[1] == 3 else out[:, 0]
@@ -593,8 +592,8 @@ def detect_view_field(image, options: DetectOptions = DetectOptions(), reporter=
     h, w = img.shape[:2]
     scale = min(1.0, options.coarse_max_side / max(h, w))
     if scale < 1.0:
-        small = cv2.resize(img if img.dtype != np.float64 else img.astype(np.float32),
-                           (max(16, round(w * scale)), max(16, round(h * scale))), interpolation=cv2.INTER_AREA)
+        small = cv2.resize(img, (max(16, round(w * scale)), max(16, round(h * scale))),
+                           interpolation=cv2.INTER_AREA)
     else:
         small = img
     grey = _to_grey(small)
@@ -624,9 +623,10 @@ def detect_view_field(image, options: DetectOptions = DetectOptions(), reporter=
             if chosen is not None:
                 break
             raise EstimationError("no view-field boundary found: no circular edge with enough support")
-        cands = found
+        cands, chosen_edges = found, edges
         chosen, how = _choose(cands, grey, options, scale, messages if pass_no == 1 else [])
         centre = np.asarray(chosen.vf.center)
+    edges = chosen_edges
     reporter.check_cancelled()
     method = f"radial edges + RANSAC ellipse ({how})"
 

@@ -53,17 +53,17 @@ def main() -> None:
                   f"a {vf.semi_axes[0]:6.2f} b {vf.semi_axes[1]:6.2f} rms {res.rms_px:4.2f} "
                   f"inliers {res.inlier_fraction:4.2f} conf {res.confidence:4.2f} {dt:4.2f}s  {res.method}")
     print()
-    print("| folder | images | centre x (median, spread) | centre y (median, spread) | a (median) | b (median) |")
-    print("|---|---|---|---|---|---|")
+    print("| folder | images | centre (median) | a, b (median) | centre: max distance from median, std (x, y) |")
+    print("|---|---|---|---|---|")
     for folder in sorted({r[0] for r in rows}):
         vfs = [r[2] for r in rows if r[0] == folder]
         c = np.array([v.center for v in vfs])
         ab = np.array([v.semi_axes for v in vfs])
         med = np.median(c, axis=0)
         spread = np.max(np.linalg.norm(c - med, axis=1))
-        print(f"| {folder} | {len(vfs)} | {med[0]:.1f} | {med[1]:.1f} | {np.median(ab[:, 0]):.1f} | "
-              f"{np.median(ab[:, 1]):.1f} | max centre distance from the median {spread:.1f} px |")
-
+        sx, sy = c.std(axis=0)
+        print(f"| {folder} | {len(vfs)} | ({med[0]:.1f}, {med[1]:.1f}) | {np.median(ab[:, 0]):.1f}, "
+              f"{np.median(ab[:, 1]):.1f} | {spread:.1f} px; ({sx:.1f}, {sy:.1f}) px |")
 
 if __name__ == "__main__":
     main()

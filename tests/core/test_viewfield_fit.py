@@ -291,7 +291,8 @@ def test_detect_failures_are_clear():
 
 @pytest.mark.parametrize("kwargs", [dict(prefer="middle"), dict(radius_hint=-3.0), dict(n_rays=5),
                                     dict(inlier_tolerance=0.0), dict(max_axis_ratio=0.5),
-                                    dict(coarse_max_side=10), dict(edges_per_ray=2.5)])
+                                    dict(coarse_max_side=10), dict(edges_per_ray=2.5),
+                                    dict(shape="square"), dict(radius_hint="big"), dict(seed=-1)])
 def test_detect_options_validate(kwargs):
     with pytest.raises(InputError):
         DetectOptions(**kwargs)
@@ -347,3 +348,14 @@ def test_overlay_draws_the_ellipse():
     assert np.array_equal(img, np.full((200, 300), 50, np.uint8))  # input unchanged
     small = overlay(img.astype(np.uint16) * 100, vf, max_width=150)
     assert small.shape == (100, 150, 3)
+
+
+def test_detect_without_refinement_is_within_a_coarse_pixel():
+    rng = np.random.default_rng(17)
+    truth = ViewField.circle(640.7, 480.2, 500.0)
+    img = to_uint8(render_disk((960, 1280), truth, rng))  # coarse stage at 800 / 1280 = 0.625 scale
+    coarse = detect_view_field(img, DetectOptions(refine=False))
+    assert_view_field_close(coarse.view_field, truth, centre_px=1.6, radius_rel=0.005)
+    assert "refined" not in coarse.method
+    fine = detect_view_field(img)
+    assert_view_field_close(fine.view_field, truth)

@@ -1,0 +1,185 @@
+"""``omnisfm reconstruct``: many-view reconstruction of a project folder or of PAIRS.json
+(``../shared/cli-contract.md``; the pipeline is :mod:`core.pipeline.sequence`).
+
+From a project the result is saved into the project (calibration, reconstruction, log; atomically per file)
+and, with ``--out``, written as RESULT.json; with ``--pairs`` only to ``--out`` (or stdout). Exit codes: 2 bad
+input (one ``error:`` line naming the file or value), 3 estimation failed, 130 interrupted. Progress lines go
+to stderr unless ``--quiet``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+CAMERAS = ("auto", "fisheye", "paracatadioptric", "hyperbolic")
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "reconstruct", help="reconstruct an image sequence (a project folder or PAIRS.json)",
+        description="Pairwise autocalibration, parameter averaging, chaining with three-view scales and a "
+                    "global bundle adjustment with shared intrinsics (Micusik & Pajdla 2006, sec. 4.1.3).")
+    p.add_argument("project", nargs="?", type=Path, metavar="PROJECT_DIR", help="a project folder")
+    p.add_argument("--pairs", type=Path, metavar="PAIRS.json", help="tentative matches of image pairs instead")
+    p.add_argument("--camera", default="auto", choices=CAMERAS, help="camera family (default: auto, by GRIC)")
+    p.add_argument("--fov-deg", type=float, metavar="F", help="nominal field of view in degrees")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--sigma-px", type=float, default=None, metavar="S",
+                   help="assumed pixel noise of the matches (default 0.5 for --pairs, 1.0 for a project)")
+    p.add_argument("--open", action="store_true", help="never close the loop, even when the pair (n-1, 0) is given")
+    p.add_argument("--out", type=Path, metavar="RESULT.json", help="write the result here")
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    p.set_defaults(func=run)
+
+
+class _StderrReporter:
+    """Progress lines on stderr (only when the message changes; the inner loops' chatter is left out)."""
+
+    QUIET_PREFIXES = ("RANSAC:", "refining", "LM iteration")
+
+    def __init__(self, quiet: bool) -> None:
+        self.quiet = quiet
+        self.last = ""
+
+    def update(self, fraction: float, message: str = "") -> None:
+        if self.quiet or not message or message == self.last or message.startswith(self.QUIET_PREFIXES):
+            return
+        self.last = message
+        print(f"[{100 * min(max(fraction, 0.0), 1.0):3.0f}%] {message}", file=sys.stderr, flush=True)
+
+    def check_cancelled(self) -> None:
+        pass
+
+
+def _numbers(value, n, what: str, where: str) -> list:
+    from core.errors import InputError
+
+    if not isinstance(value, list) or (n is not None and len(value) != n) or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value):
+        count = f"{n} " if n is not None else ""
+        raise InputError(f"{where}: {what} must be a list of {count}finite numbers, got {json.dumps(value)[:80]}")
+    return value
+
+
+def read_pairs_file(path: Path):
+    """Parse PAIRS.json -> (n_images, image_size, view_field, fov_deg or None, [(i, j, matches (N, 4)), ...])."""
+    from app.cli_io import read_json_input
+    from core.errors import InputError
+    from core.viewfield.precalibration import ViewField, ViewFieldError
+
+    doc = read_json_input(path, "pairs")
+    where = f"pairs file {path}"
+    if not isinstance(doc, dict):
+        raise InputError(f"{where}: must be a JSON object")
+    for key in ("n_images", "image_size", "view_field", "pairs"):
+        if key not in doc:
+            raise InputError(f"{where}: missing '{key}'")
+    n = doc["n_images"]
+    if not (isinstance(n, int) and not isinstance(n, bool) and n >= 2):
+        raise InputError(f"{where}: n_images must be an integer >= 2, got {json.dumps(n)[:40]}")
+    size = _numbers(doc["image_size"], 2, "image_size", where)
+    if any(v <= 0 or v != int(v) for v in size):
+        raise InputError(f"{where}: image_size must be two positive integers, got {size}")
+    try:
+        vf = ViewField.from_dict(doc["view_field"])
+    except (ViewFieldError, TypeError, KeyError, ValueError) as exc:
+        raise InputError(f"{where}: view_field: {exc}") from None
+    fov = doc.get("fov_deg")
+    if fov is not None and not (isinstance(fov, (int, float)) and not isinstance(fov, bool) and 30 <= fov < 360):
+        raise InputError(f"{where}: fov_deg must be a number in [30, 360), got {fov!r}")
+    entries = doc["pairs"]
+    if not isinstance(entries, list) or not entries:
+        raise InputError(f"{where}: 'pairs' must be a non-empty list of {{\"i\", \"j\", \"matches\"}}")
+    pairs = []
+    for p, e in enumerate(entries):
+        if not isinstance(e, dict) or not {"i", "j", "matches"} <= set(e):
+            raise InputError(f"{where}: pairs[{p}] must be an object with 'i', 'j' and 'matches'")
+        i, j = e["i"], e["j"]
+        if not all(isinstance(v, int) and not isinstance(v, bool) for v in (i, j)) \
+                or not (0 <= i < n and 0 <= j < n and i != j):
+            raise InputError(f"{where}: pairs[{p}]: i and j must be distinct image indices in [0, {n}), "
+                             f"got {json.dumps(i)[:20]}, {json.dumps(j)[:20]}")
+        rows = e["matches"]
+        if not isinstance(rows, list) or not rows:
+            raise InputError(f"{where}: pairs[{p}].matches must be a non-empty list of [xi, yi, xj, yj]")
+        for r, row in enumerate(rows):
+            if not isinstance(row, list) or len(row) not in (4, 5):
+                raise InputError(f"{where}: pairs[{p}].matches[{r}] must have 4 numbers (or 5 with a score)")
+            _numbers(row, None, f"pairs[{p}].matches[{r}]", where)
+        if len({len(row) for row in rows}) != 1:
+            raise InputError(f"{where}: pairs[{p}].matches rows must all have the same length")
+        pairs.append((i, j, np.asarray(rows, float)[:, :4]))
+    return n, (int(size[0]), int(size[1])), vf, None if fov is None else float(fov), pairs
+
+
+def run(args: argparse.Namespace) -> int:
+    from app.cli_io import check_not_input, write_json_output
+    from core.errors import EstimationError, InputError
+    from core.pipeline.sequence import SequenceOptions, reconstruct_sequence, sequence_result_to_json
+    from core.pipeline.two_view import TwoViewOptions
+
+    if (args.project is None) == (args.pairs is None):
+        raise InputError("give either a PROJECT_DIR or --pairs PAIRS.json (exactly one)")
+    if args.fov_deg is not None and not (math.isfinite(args.fov_deg) and 30 <= args.fov_deg < 360):
+        raise InputError(f"--fov-deg must be in [30, 360), got {args.fov_deg}")
+    if args.seed < 0:
+        raise InputError(f"--seed must be >= 0, got {args.seed}")
+    sigma = args.sigma_px if args.sigma_px is not None else (0.5 if args.pairs is not None else 1.0)
+    if not (math.isfinite(sigma) and sigma > 0):
+        raise InputError(f"--sigma-px must be > 0, got {sigma}")
+    inputs = [args.pairs]
+    if args.project is not None:
+        inputs += [args.project / "project.json"]
+    if args.out is not None:
+        check_not_input(args.out, inputs)
+        if args.project is not None and args.out.resolve().parent == args.project.resolve() \
+                and args.out.name.startswith("arrays"):
+            raise InputError(f"output {args.out}: refusing to overwrite a project file")
+    options = SequenceOptions(camera=args.camera, seed=args.seed, closed=False if args.open else None,
+                              two_view=TwoViewOptions(sigma_px=sigma, seed=args.seed))
+    reporter = _StderrReporter(args.quiet)
+
+    if args.pairs is not None:
+        n, size, vf, fov, pairs = read_pairs_file(args.pairs)
+        fov = args.fov_deg if args.fov_deg is not None else fov
+        result = reconstruct_sequence(pairs, n, vf, size, fov, options, reporter)
+        names = None
+    else:
+        from dataclasses import replace
+
+        from core.io.project import load_project, save_project
+        from core.pipeline.sequence_project import reconstruct_project
+
+        project = load_project(args.project)
+        if args.fov_deg is not None:
+            project = replace(project, fov_deg=float(args.fov_deg))
+        result, updated = reconstruct_project(project, options, reporter)
+        names = [im.path for im in project.images]
+    doc = sequence_result_to_json(result, names)
+    try:
+        json.dumps(doc, allow_nan=False)
+    except ValueError as exc:
+        raise EstimationError(f"the result holds a non-finite number ({exc})") from None
+    if args.project is not None:
+        save_project(updated, args.project)
+        reporter.update(1.0, f"project saved to {args.project}")
+    if args.out is not None:
+        write_json_output(args.out, doc, inputs)
+    if not args.quiet:
+        gaps = ", ".join(f"{k} {100 * g.relative:.2f} %" for k, g in result.gaps.items())
+        print(f"{result.camera.model.name}: {result.n_images} views, {len(result.points3d)} points, RMS "
+              f"{result.rms_reprojection_px:.3f} px, {result.seconds:.1f} s"
+              + (f"; end-point gap (of the path) {gaps}" if gaps else "")
+              + (f" -> {args.out}" if args.out else ""), file=sys.stderr)
+        for w in result.warnings:
+            print(f"warning: {w}", file=sys.stderr)
+    if args.out is None and args.pairs is not None:
+        json.dump(doc, sys.stdout, allow_nan=False)
+        sys.stdout.write("\n")
+    return 0

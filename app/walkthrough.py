@@ -1,0 +1,513 @@
+"""The calibration walkthrough: the steps of the two-view hierarchy one at a time (no Qt).
+
+The steps are those of :mod:`core.pipeline.hierarchy` (Mičušík–Pajdla §4.2.2, §4.3) with the view
+field, the matches, the triangulation and the two-view bundle adjustment around them:
+
+* fisheye: view field, matching, zero-parameter, one-parameter linear (eq. 16), one-parameter
+  nonlinear (eq. 17), two-parameter (eq. 15), triangulation, bundle adjustment;
+* paracatadioptric: ... one-parameter linear, para-catadioptric (§4.1.1), triangulation, bundle;
+* hyperbolic: ... para-catadioptric, hyperbolic (unified model), triangulation, bundle.
+
+:class:`Walkthrough` holds one :class:`StepOutcome` per step (its :class:`TwoViewState` for the
+estimation steps) and a stale flag. ``job(k)`` returns a plain function ``fn(reporter=...)`` over
+immutable inputs for the JobRunner's worker; ``accept(k, outcome)`` (GUI thread) stores the result and
+marks every later step stale. :func:`apply_outcome` returns the project with the calibration, the
+inlier mask of the pair's tracks, the step log and (after triangulation) the reconstruction.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+from datetime import datetime, timezone
+from typing import Callable
+
+import numpy as np
+
+from core.cameras.base import Camera
+from core.errors import EstimationError, InputError
+from core.geometry.transforms import Rigid3
+from core.geometry.triangulation import triangulate_optimal
+from core.io.project import Project, Reconstruction, StepRecord
+from core.jobs import Reporter
+from core.optim.bundle import BundleError, BundleOptions, BundleProblem, bundle_adjust
+from core.pipeline import steps as core_steps
+from core.pipeline.degeneracy import check_motion
+from core.pipeline.state import MIN_MATCHES, TwoViewState
+from core.pipeline.steps import StepOptions
+from core.pipeline.thresholds import CHI2_2DOF_99, match_scales
+from core.pipeline.two_view import DEFAULT_FOV_DEG
+from core.viewfield.precalibration import ViewField
+
+FAMILIES = ("fisheye", "paracatadioptric", "hyperbolic")
+
+
+class WalkthroughError(InputError):
+    """A walkthrough request that cannot be done (bad option, missing earlier step, no pair)."""
+
+
+@dataclass(frozen=True)
+class StepSettings:
+    """Options of one step: threshold_px (inlier threshold, = inlier_sigmas · sigma_px of the core
+    steps), iterations (RANSAC samples, or bundle-adjustment iterations), seed."""
+
+    threshold_px: float = 1.5
+    iterations: int = 3000
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.threshold_px, (int, float)) and math.isfinite(self.threshold_px)
+                and 0.05 <= self.threshold_px <= 100.0):
+            raise WalkthroughError(f"threshold_px must be in [0.05, 100], got {self.threshold_px!r}")
+        for name, lo in (("iterations", 1), ("seed", 0)):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= lo):
+                raise WalkthroughError(f"{name} must be an integer >= {lo}, got {v!r}")
+
+    @property
+    def sigma_px(self) -> float:
+        """The pixel noise the core steps assume: threshold / the 99 % chi(2) quantile."""
+        return float(self.threshold_px) / CHI2_2DOF_99
+
+
+@dataclass(frozen=True)
+class StepSpec:
+    """key, title, the settings it uses (names of StepSettings fields) and its defaults."""
+
+    key: str
+    title: str
+    uses: tuple[str, ...]
+    defaults: StepSettings = field(default_factory=StepSettings)
+
+
+_SPECS = {
+    "view_field": StepSpec("view_field", "View field", ()),
+    "matching": StepSpec("matching", "Matching", ()),
+    "zero": StepSpec("zero", "Zero-parameter (equi-angular, 8-point)", ("threshold_px", "iterations", "seed")),
+    "linear": StepSpec("linear", "One-parameter linear (eq. 16)", ("threshold_px", "iterations", "seed"),
+                       StepSettings(iterations=12)),
+    "nonlinear": StepSpec("nonlinear", "One-parameter nonlinear (eq. 17)", ("threshold_px", "iterations", "seed"),
+                          StepSettings(iterations=12)),
+    "two_param": StepSpec("two_param", "Two-parameter (eq. 15)", ("threshold_px", "iterations", "seed"),
+                          StepSettings(iterations=12)),
+    "para": StepSpec("para", "Para-catadioptric (§4.1.1)", ("threshold_px", "iterations", "seed"),
+                     StepSettings(iterations=12)),
+    "hyperbolic": StepSpec("hyperbolic", "Hyperbolic (unified model)", ("threshold_px", "iterations", "seed"),
+                           StepSettings(iterations=12)),
+    "triangulation": StepSpec("triangulation", "Triangulation", ()),
+    "bundle": StepSpec("bundle", "Bundle adjustment", ("threshold_px", "iterations"), StepSettings(iterations=50)),
+}
+
+_ORDER = {
+    "fisheye": ("view_field", "matching", "zero", "linear", "nonlinear", "two_param", "triangulation", "bundle"),
+    "paracatadioptric": ("view_field", "matching", "zero", "linear", "para", "triangulation", "bundle"),
+    "hyperbolic": ("view_field", "matching", "zero", "linear", "para", "hyperbolic", "triangulation", "bundle"),
+}
+
+_RADIAL = {"linear": core_steps.one_parameter_linear_step, "nonlinear": core_steps.one_parameter_nonlinear_step,
+           "two_param": core_steps.two_parameter_step, "para": core_steps.paracatadioptric_step,
+           "hyperbolic": core_steps.hyperbolic_step}
+
+
+def step_specs(family: str) -> tuple[StepSpec, ...]:
+    """The steps of a camera family, in order."""
+    if family not in _ORDER:
+        raise WalkthroughError(f"unknown camera family {family!r}; choose one of {', '.join(FAMILIES)}")
+    return tuple(_SPECS[k] for k in _ORDER[family])
+
+
+@dataclass(frozen=True, eq=False)
+class PairInput:
+    """What the walkthrough reads from the project: images (i, j), their view fields (or None), the
+    image paths, the point tracks seen in both: ids (N,), matches (N, 4) [xi, yi, xj, yj] px; fov_deg."""
+
+    pair: tuple[int, int]
+    view_fields: tuple[ViewField | None, ViewField | None]
+    paths: tuple[object, object]
+    track_ids: np.ndarray
+    matches: np.ndarray
+    fov_deg: float
+
+    def same_as(self, other: "PairInput | None") -> bool:
+        return (other is not None and self.pair == other.pair and self.view_fields == other.view_fields
+                and self.fov_deg == other.fov_deg and np.array_equal(self.track_ids, other.track_ids)
+                and np.array_equal(self.matches, other.matches))
+
+
+def pair_input(project: Project, i: int = 0, j: int = 1) -> PairInput:
+    """The tracks of images i and j seen in both (sorted by id) and their view fields."""
+    if project is None or not (0 <= i < len(project.images) and 0 <= j < len(project.images)) or i == j:
+        raise WalkthroughError("the walkthrough needs a project with two different images")
+    pts = project.points
+    ids_i, xy_i = pts.in_image(i)
+    ids_j, xy_j = pts.in_image(j)
+    common, a, b = np.intersect1d(ids_i, ids_j, return_indices=True)
+    matches = np.hstack([xy_i[a], xy_j[b]]) if len(common) else np.zeros((0, 4))
+    paths = tuple(project.image_path(k) if project.folder is not None else None for k in (i, j))
+    return PairInput((i, j), (project.images[i].view_field, project.images[j].view_field), paths,
+                     common.astype(np.int64), matches.astype(float),
+                     float(project.fov_deg) if project.fov_deg else DEFAULT_FOV_DEG)
+
+
+@dataclass(frozen=True, eq=False)
+class StepOutcome:
+    """The result of one step: key, summary lines, model name, params {name: value}, std {name: value}
+    (empty where the core gives none), inliers of n, seconds, residuals_px (M,) of the inliers, the
+    theta(r) table (K, 2) of the camera, the TwoViewState after the step (estimation steps and
+    later), view fields and matches (the first two steps), points3d / point_ids (triangulation, bundle)."""
+
+    key: str
+    title: str
+    message: str
+    seconds: float
+    model: str = ""
+    params: dict = field(default_factory=dict)
+    std: dict = field(default_factory=dict)
+    inliers: int = 0
+    n: int = 0
+    residuals_px: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    theta_of_r: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    state: TwoViewState | None = None
+    view_fields: tuple | None = None
+    matches: np.ndarray | None = None
+    track_ids: np.ndarray | None = None
+    points3d: np.ndarray | None = None
+    point_ids: np.ndarray | None = None
+    new_matches: bool = False
+
+    @property
+    def camera(self) -> Camera | None:
+        return None if self.state is None else self.state.camera
+
+
+# ---- the step functions (worker thread: pure functions of immutable inputs) ------------------------
+def _view_field_step(inp: PairInput, settings: StepSettings, prev, reporter: Reporter) -> StepOutcome:
+    """The view fields of both images: the project's, or detected in the image (ellipse fit)."""
+    t0 = time.perf_counter()
+    vfs, how = [], []
+    for k, (vf, path) in enumerate(zip(inp.view_fields, inp.paths)):
+        reporter.check_cancelled()
+        if vf is None:
+            if path is None:
+                raise WalkthroughError(f"image {inp.pair[k]} has no view field and no image file to detect it in")
+            from app.edits import detect_in_file
+            from core.jobs import SubReporter
+            vf = detect_in_file(path, reporter=SubReporter(reporter, 0.5 * k, 0.5 * (k + 1))).view_field
+            how.append("detected")
+        else:
+            how.append("from the project")
+        vfs.append(vf)
+    lines = [f"image {inp.pair[k]}: centre ({v.center[0]:.1f}, {v.center[1]:.1f}), semi-axes "
+             f"{v.semi_axes[0]:.1f} x {v.semi_axes[1]:.1f} px, {v.angle_deg:.1f}° ({h})"
+             for k, (v, h) in enumerate(zip(vfs, how))]
+    return StepOutcome("view_field", _SPECS["view_field"].title, "\n".join(lines), time.perf_counter() - t0,
+                       view_fields=tuple(vfs))
+
+
+def _matching_step(inp: PairInput, settings: StepSettings, prev, reporter: Reporter) -> StepOutcome:
+    """The pair's correspondences from the project; with fewer than 16, SIFT matching inside the view
+    fields (the matches are then added to the project as new tracks)."""
+    t0 = time.perf_counter()
+    vfs = prev["view_field"].view_fields
+    if len(inp.matches) >= MIN_MATCHES:
+        return StepOutcome("matching", _SPECS["matching"].title,
+                           f"{len(inp.matches)} correspondences of images {inp.pair[0]} and {inp.pair[1]} "
+                           "from the project", time.perf_counter() - t0, n=len(inp.matches),
+                           matches=inp.matches, track_ids=inp.track_ids)
+    if inp.paths[0] is None:
+        raise WalkthroughError(f"only {len(inp.matches)} correspondences and no image files to match")
+    from app.edits import automatch
+    found = automatch(inp.paths[0], inp.paths[1], vfs[0], vfs[1], reporter=reporter)
+    if len(found) < MIN_MATCHES:
+        raise EstimationError(f"automatic matching found only {len(found)} matches (need {MIN_MATCHES})")
+    return StepOutcome("matching", _SPECS["matching"].title, f"{len(found)} automatic SIFT matches (added to "
+                       "the project)", time.perf_counter() - t0, n=len(found), matches=np.asarray(found, float),
+                       track_ids=None, new_matches=True)
+
+
+def _step_options(settings: StepSettings, key: str) -> StepOptions:
+    if key == "zero":
+        return StepOptions(max_iterations=int(settings.iterations), seed=int(settings.seed))
+    return StepOptions(pep_max_iterations=int(settings.iterations), seed=int(settings.seed))
+
+
+def residuals_px(state: TwoViewState, camera: Camera, residuals_rad: np.ndarray) -> np.ndarray:
+    """Angular residuals (N,) rad -> pixels through the local pixel-to-angle scale of each match."""
+    scales = match_scales(state.camera_for(1, camera), state.camera_for(2, camera), state.matches)
+    return residuals_rad / scales
+
+
+def _estimation_outcome(key: str, state: TwoViewState, t0: float, extra: str = "") -> StepOutcome:
+    cam, mask = state.camera, state.inlier_mask
+    res = residuals_px(state, cam, state.residuals)[mask]
+    rec = state.steps[-1]
+    msg = (f"{cam.model.name}: {int(mask.sum())} inliers of {state.n_matches}, threshold "
+           f"{rec.get('threshold_px', 0.0):.2f} px, {rec.get('ransac_iterations', 0)} RANSAC samples")
+    return StepOutcome(key, _SPECS[key].title, msg + extra, time.perf_counter() - t0, cam.model.name,
+                       dict(zip(cam.model.param_names, map(float, cam.params))), {}, int(mask.sum()),
+                       state.n_matches, res[np.isfinite(res)], cam.theta_of_r_table(64), state)
+
+
+def _last_state(prev: dict) -> TwoViewState:
+    for out in reversed(list(prev.values())):
+        if out.state is not None:
+            return out.state
+    raise WalkthroughError("run the earlier steps first")
+
+
+def _zero_step(inp: PairInput, settings: StepSettings, prev, reporter: Reporter) -> StepOutcome:
+    """Zero-parameter step and the motion check of :func:`core.pipeline.hierarchy.shared_start`."""
+    t0 = time.perf_counter()
+    vf1, vf2 = prev["view_field"].view_fields
+    state = TwoViewState(prev["matching"].matches, vf1, vf2, inp.fov_deg, sigma_px=settings.sigma_px)
+    state = core_steps.zero_parameter_step(state, _step_options(settings, "zero"), reporter)
+    mask = state.inlier_mask
+    check = check_motion(state.t, state.u1[mask], state.u2[mask], state.r_max)
+    for w in check.warnings:
+        state = state.with_warning(w)
+    state = state.evolve(sideways=check.sideways)
+    extra = "".join(f"\nwarning: {w}" for w in check.warnings)
+    return _estimation_outcome("zero", state, t0, extra)
+
+
+def _radial(key: str):
+    def run(inp: PairInput, settings: StepSettings, prev, reporter: Reporter) -> StepOutcome:
+        t0 = time.perf_counter()
+        state = _last_state(prev).evolve(sigma_px=settings.sigma_px)
+        return _estimation_outcome(key, _RADIAL[key](state, _step_options(settings, key), reporter), t0)
+    run.__doc__ = _RADIAL[key].__doc__
+    return run
+
+
+def _reprojection(state: TwoViewState, camera: Camera, R, t, points, idx) -> np.ndarray:
+    """RMS over both images of the pixel reprojection errors (K,) of points (K, 3) of matches idx."""
+    X2 = points @ np.asarray(R).T + t
+    px1, v1 = state.camera_for(1, camera).rays_to_pixels(points)
+    px2, v2 = state.camera_for(2, camera).rays_to_pixels(X2)
+    d1 = np.linalg.norm(px1 - state.matches[idx, :2], axis=1)
+    d2 = np.linalg.norm(px2 - state.matches[idx, 2:], axis=1)
+    err = np.sqrt(0.5 * (d1 ** 2 + d2 ** 2))
+    return err[v1 & v2]
+
+
+def _triangulation_step(inp: PairInput, settings: StepSettings, prev, reporter: Reporter) -> StepOutcome:
+    """Angular-optimal triangulation of the inliers (:func:`core.geometry.triangulation.triangulate_optimal`)."""
+    t0 = time.perf_counter()
+    state = _last_state(prev)
+    reporter.update(0.1, "triangulating the inliers")
+    idx = np.flatnonzero(state.inlier_mask)
+    rays1, rays2 = state.rays()
+    tri = triangulate_optimal(rays1[idx], rays2[idx], (state.R, state.t), 0.2)
+    keep = tri.valid_mask
+    points, pidx = tri.points[keep], idx[keep]
+    if len(pidx) == 0:
+        raise EstimationError("no inlier could be triangulated in front of both cameras")
+    err = _reprojection(state, state.camera, state.R, state.t, points, pidx)
+    state = state.evolve(points3d=points, point_inliers=pidx)
+    cam = state.camera
+    return StepOutcome("triangulation", _SPECS["triangulation"].title,
+                       f"{len(pidx)} points of {len(idx)} inliers in front of both cameras, RMS reprojection "
+                       f"{float(np.sqrt(np.mean(err ** 2))):.3f} px", time.perf_counter() - t0, cam.model.name,
+                       dict(zip(cam.model.param_names, map(float, cam.params))), {}, len(pidx), state.n_matches,
+                       err, cam.theta_of_r_table(64), state, points3d=points, point_ids=pidx)
+
+
+def _bundle_step(inp: PairInput, settings: StepSettings, prev, reporter: Reporter) -> StepOutcome:
+    """Two-view bundle adjustment (:func:`core.optim.bundle.bundle_adjust`) of the model parameters, the
+    second pose and the points (Cauchy loss, view-field centre and gauge fixed); standard deviations of
+    the parameters from the adjustment's covariance."""
+    t0 = time.perf_counter()
+    state = prev["triangulation"].state
+    cam, pidx = state.camera, state.point_inliers
+    same = state.view_field1 == state.view_field2
+    cams = (cam,) if same else (cam, state.camera_for(2, cam))
+    K = len(pidx)
+    obs = np.concatenate([np.column_stack([np.zeros(K), np.arange(K), state.matches[pidx, :2]]),
+                          np.column_stack([np.ones(K), np.arange(K), state.matches[pidx, 2:]])])
+    problem = BundleProblem(cams, [Rigid3.identity(), Rigid3(state.R, state.t)], state.points3d, obs,
+                            None if same else np.array([0, 1]))
+    options = BundleOptions(loss="cauchy", loss_scale_px=2.0 * settings.sigma_px, freeze_intrinsics=("centre",),
+                            max_iterations=int(settings.iterations), pose_std=False)
+    try:
+        ba = bundle_adjust(problem, options, reporter)
+    except (BundleError, np.linalg.LinAlgError) as exc:
+        raise EstimationError(f"bundle adjustment failed: {exc}") from None
+    pose = ba.poses[1]
+    scale = float(np.linalg.norm(pose.t))
+    if not (math.isfinite(scale) and scale > 0):
+        raise EstimationError("bundle adjustment collapsed the baseline to zero")
+    new_cam = Camera(cam.model, ba.cameras[0].params, cam.view_field)
+    R, t = np.asarray(pose.R), np.asarray(pose.t) / scale
+    points = ba.points3d / scale
+    rays1, rays2 = state.rays(new_cam)
+    from core.geometry.essential import angular_error
+    E = core_steps._skew(t) @ R
+    res = np.sqrt(angular_error(E, rays1, rays2))
+    px = residuals_px(state, new_cam, res)
+    mask = px <= settings.threshold_px
+    state = state.evolve(camera=new_cam, R=R, t=t, E=E, inlier_mask=mask, residuals=res, points3d=points)
+    names = new_cam.model.param_names
+    std_all = np.asarray(ba.intrinsics_std[0], float)[:len(names)]
+    std = {k: float(s) for k, s in zip(names, std_all) if np.isfinite(s) and s > 0}
+    err = ba.reprojection_px.reshape(2, K).T
+    per_point = np.sqrt(0.5 * np.sum(err ** 2, axis=1))
+    per_point = per_point[np.isfinite(per_point)]
+    return StepOutcome("bundle", _SPECS["bundle"].title,
+                       f"{ba.termination} after {ba.iterations} iterations; RMS {ba.rms_px:.3f} px "
+                       f"(σ̂ {ba.sigma:.3f} px); {int(mask.sum())} inliers of {state.n_matches} at "
+                       f"{settings.threshold_px:.2f} px", time.perf_counter() - t0, new_cam.model.name,
+                       dict(zip(names, map(float, new_cam.params))), std, int(mask.sum()), state.n_matches,
+                       per_point, new_cam.theta_of_r_table(64), state, points3d=points, point_ids=pidx)
+
+
+_RUNNERS: dict[str, Callable] = {"view_field": _view_field_step, "matching": _matching_step, "zero": _zero_step,
+                                 "triangulation": _triangulation_step, "bundle": _bundle_step,
+                                 **{k: _radial(k) for k in _RADIAL}}
+
+
+# ---- the walkthrough ---------------------------------------------------------------------------------
+class Walkthrough:
+    """The steps of one family for one image pair, their settings, outcomes and stale flags.
+
+    ``status(k)`` is "done", "stale" (its inputs changed since it ran) or "not run".
+    """
+
+    def __init__(self, family: str = "fisheye") -> None:
+        self.family = family
+        self.specs = step_specs(family)
+        self.settings = [s.defaults for s in self.specs]
+        self.outcomes: list[StepOutcome | None] = [None] * len(self.specs)
+        self.stale = [False] * len(self.specs)
+        self.input: PairInput | None = None
+
+    def __len__(self) -> int:
+        return len(self.specs)
+
+    def index(self, key: str) -> int:
+        for k, s in enumerate(self.specs):
+            if s.key == key:
+                return k
+        raise WalkthroughError(f"the {self.family} walkthrough has no step {key!r}")
+
+    def set_family(self, family: str) -> None:
+        """Change the family: the shared first steps keep their results, the others are cleared."""
+        if family == self.family:
+            return
+        old = {s.key: (st, o, stl) for s, st, o, stl in zip(self.specs, self.settings, self.outcomes, self.stale)}
+        self.family, self.specs = family, step_specs(family)
+        self.settings = [old[s.key][0] if s.key in old else s.defaults for s in self.specs]
+        self.outcomes, self.stale = [None] * len(self.specs), [False] * len(self.specs)
+        for k, s in enumerate(self.specs):
+            if s.key not in old or old[s.key][1] is None or s.key not in ("view_field", "matching", "zero", "linear"):
+                break
+            self.outcomes[k], self.stale[k] = old[s.key][1], old[s.key][2]
+
+    def status(self, k: int) -> str:
+        if self.outcomes[k] is None:
+            return "not run"
+        return "stale" if self.stale[k] else "done"
+
+    def fresh(self, k: int) -> bool:
+        return self.outcomes[k] is not None and not self.stale[k]
+
+    def first_needed(self) -> int:
+        """The first step that is not done (len(self) when all are)."""
+        for k in range(len(self)):
+            if not self.fresh(k):
+                return k
+        return len(self)
+
+    def invalidate_from(self, k: int) -> None:
+        """Steps k and later become stale (those that ran)."""
+        for m in range(max(k, 0), len(self)):
+            if self.outcomes[m] is not None:
+                self.stale[m] = True
+
+    def set_settings(self, k: int, settings: StepSettings) -> None:
+        if settings != self.settings[k]:
+            self.settings[k] = settings
+            self.invalidate_from(k)
+
+    def set_input(self, inp: PairInput) -> None:
+        """New project data: a changed view field invalidates from the first step, changed matches
+        from the matching step."""
+        old, self.input = self.input, inp
+        if old is None or inp.same_as(old):
+            return
+        if old.pair != inp.pair or old.view_fields != inp.view_fields or old.fov_deg != inp.fov_deg:
+            self.invalidate_from(0)
+        else:
+            self.invalidate_from(self.index("matching"))
+
+    def job(self, k: int) -> Callable:
+        """``fn(reporter=...) -> StepOutcome`` of step k over the current input and earlier outcomes."""
+        if self.input is None:
+            raise WalkthroughError("there is no image pair to calibrate")
+        missing = [self.specs[m].title for m in range(k) if not self.fresh(m)]
+        if missing:
+            raise WalkthroughError(f"run the earlier steps first: {', '.join(missing)}")
+        prev = {s.key: o for s, o in zip(self.specs[:k], self.outcomes[:k])}
+        inp, settings, runner = self.input, self.settings[k], _RUNNERS[self.specs[k].key]
+
+        def run(*, reporter: Reporter) -> StepOutcome:
+            reporter.check_cancelled()
+            outcome = runner(inp, settings, prev, reporter)
+            reporter.check_cancelled()
+            return outcome
+
+        run.__name__ = self.specs[k].title
+        return run
+
+    def accept(self, k: int, outcome: StepOutcome) -> None:
+        """Store the outcome of step k; every later step that ran becomes stale."""
+        self.outcomes[k] = outcome
+        self.stale[k] = False
+        self.invalidate_from(k + 1)
+
+    def latest_state(self) -> TwoViewState | None:
+        """The TwoViewState of the last fresh estimation step (None before the zero-parameter step)."""
+        for k in range(len(self) - 1, -1, -1):
+            if self.fresh(k) and self.outcomes[k].state is not None:
+                return self.outcomes[k].state
+        return None
+
+
+# ---- applying a result to the project -----------------------------------------------------------------
+def apply_outcome(project: Project, inp: PairInput, outcome: StepOutcome) -> tuple[Project, str]:
+    """The project after an estimation step: calibration, the inlier flags of the pair's tracks in both
+    images, one more log record and, with 3D points, the two-view reconstruction. Returns
+    (project, what changed: "reconstruction" or "points")."""
+    state = outcome.state
+    if state is None:
+        raise WalkthroughError(f"{outcome.title} has no estimate to apply")
+    i, j = inp.pair
+    pts = project.points
+    inlier = np.ones(len(pts), bool) if project.point_inlier is None else project.point_inlier.copy()
+    ids = inp.track_ids
+    if ids is not None and len(ids) == len(state.inlier_mask):
+        track, image = pts.track_column, pts.image_column
+        in_pair = np.isin(image, [i, j])
+        pos = np.searchsorted(ids, track)
+        pos = np.minimum(pos, len(ids) - 1)
+        hit = in_pair & (ids[pos] == track)
+        inlier[hit] = state.inlier_mask[pos[hit]]
+    stamp = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    log = project.log + (StepRecord(f"walkthrough: {outcome.title}", outcome.model, int(outcome.inliers),
+                                    float(outcome.seconds), outcome.message.split("\n")[0], stamp,
+                                    dict(outcome.params)),)
+    vfs = list(project.images)
+    vfs[i] = replace(vfs[i], view_field=state.view_field1)
+    vfs[j] = replace(vfs[j], view_field=state.view_field2)
+    new = replace(project, calibration=state.camera, point_inlier=inlier, log=log, images=tuple(vfs))
+    if outcome.points3d is None or ids is None:
+        return new, "points"
+    n = len(project.images)
+    poses = np.tile(np.hstack([np.eye(3), np.zeros((3, 1))]), (n, 1, 1))
+    poses[j] = np.hstack([state.R, state.t[:, None]])
+    valid = np.zeros(n, bool)
+    valid[[i, j]] = True
+    rec = Reconstruction(poses=poses, pose_valid=valid, points3d=np.asarray(outcome.points3d, float),
+                         point_colors=np.full((len(outcome.points3d), 3), 200, np.uint8),
+                         point_track_ids=ids[outcome.point_ids].astype(np.int64))
+    return replace(new, reconstruction=rec), "reconstruction"
