@@ -22,6 +22,7 @@ from PySide6.QtWidgets import (QApplication, QFileDialog, QHBoxLayout, QLabel, Q
 from app.actions_edit import install_editing
 from app.actions_file import install_file_actions
 from app.export_actions import install_export_actions
+from app.walkthrough_dock import install_walkthrough
 from app.document import Document
 from app.job_runner import JobRunner
 from core import __version__
@@ -157,6 +158,7 @@ class MainWindow(QMainWindow):
         install_editing(self)
         install_file_actions(self)
         install_export_actions(self)
+        install_walkthrough(self)
 
     # ---- construction ----------------------------------------------------------------------
     def _action(self, menu, text: str, slot, shortcut=None) -> QAction:

@@ -184,7 +184,7 @@ def main() -> None:
         run_synthetic(args.quick)
         run_command()
     if not args.no_real:
-        run_real([(7, 15), (5, 11), (3, 9), (3, 4), (8, 15), (6, 15), (4, 9), (11, 13)])
+        run_real([(7, 15), (5, 11), (3, 9), (3, 4), (8, 15), (6, 15), (4, 9), (11, 13), (2, 3), (1, 5)])
 
 
 if __name__ == "__main__":

@@ -4,9 +4,10 @@ parameters of all pairs of the circle sequence are averaged before the poses are
 Pairs may end in different models of one family (the hierarchy picks per pair), so the average is taken in
 one model: the model (name and constants) with the most inliers over the pairs. Models with constants (eq. 17:
 theta_max, r_max) get the median of the pairs' constants. Every other camera is expressed in that model by
-least squares on theta(r) (:func:`core.cameras.opencv_fisheye.fit_model`). The robust mean: per parameter the
-median and the MAD over the pairs; a pair more than ``n_mad`` robust standard deviations (1.4826 MAD) from the
-median in any parameter, or in theta(r_max), is left out; the mean of the rest is the average. The spread is
+least squares on theta(r) (:func:`core.cameras.opencv_fisheye.fit_model`). The robust mean: each pair's distance
+from the pointwise median curve theta(r) (RMS over 32 radii in [0, r_max]); a pair farther than ``n_mad`` robust
+standard deviations (median distance / 0.6745) is left out; the mean of the parameters of the rest is the
+average. The spread is
 the standard deviation of the kept pairs (per parameter and of theta(r_max) in degrees).
 """
 
@@ -24,8 +25,8 @@ from core.cameras.opencv_fisheye import fit_model
 from core.cameras.registry import make_model
 from core.errors import EstimationError
 
-#: robust standard deviation of a normal sample from its median absolute deviation
-MAD_TO_STD = 1.4826
+#: median of |z| for a standard normal z
+HALF_NORMAL_MEDIAN = 0.6745
 
 
 class AveragingError(EstimationError):
@@ -114,14 +115,11 @@ def average_cameras(cameras: Sequence[Camera], weights: Sequence[float] | None =
         raise AveragingError(f"no pair's camera could be expressed in the model {model.name}")
     P = np.array(rows).reshape(len(rows), -1)
     th = np.degrees([_theta_max(model, p, vf.r_max) for p in P])
-    values = np.column_stack([P, th])
-    med = np.median(values, axis=0)
-    mad = MAD_TO_STD * np.median(np.abs(values - med), axis=0)
-    floor = 1e-9 * np.maximum(np.abs(med), 1e-12)
-    dev = np.abs(values - med) / np.maximum(mad, floor)
-    used = np.all(dev <= n_mad, axis=1)
-    if not used.any():
-        used = np.ones(len(P), bool)
+    r = np.linspace(0.0, vf.r_max, 32)
+    curves = np.array([model.theta(r, p) for p in P])
+    dev = np.sqrt(np.mean((curves - np.median(curves, axis=0)) ** 2, axis=1))
+    scale = float(np.median(dev)) / HALF_NORMAL_MEDIAN
+    used = dev <= n_mad * max(scale, 1e-12)
     mean = P[used].mean(axis=0)
     try:
         camera = Camera(model, mean, vf)

@@ -49,29 +49,53 @@ class PairPose:
     rms_px: float
 
 
+def _pixel_residuals(R, t, rays1, rays2, scales) -> np.ndarray:
+    return np.sqrt(angular_error(skew(t) @ R, rays1, rays2)) / scales
+
+
 def pose_with_camera(camera1: Camera, camera2: Camera, matches: np.ndarray, inlier_mask: np.ndarray,
-                     sigma_px: float, inlier_sigmas: float = CHI2_2DOF_99, max_nfev: int = 60) -> PairPose:
-    """The relative pose of matches (N, 4) with the cameras fixed, from the inliers (N,) bool (module doc)."""
+                     sigma_px: float, inlier_sigmas: float = CHI2_2DOF_99, max_nfev: int = 60,
+                     start: tuple[np.ndarray, np.ndarray] | None = None, rounds: int = 3) -> PairPose:
+    """The relative pose of matches (N, 4) with the cameras fixed, from the inliers (N,) bool (module doc).
+
+    The 8-point estimate is trimmed ``rounds`` times (re-solved on the inliers within max(k sigma, 3.7
+    robust std) px of it), so a few wrong "inliers" do not bias it; ``start`` (R, t), e.g. the pair's own
+    estimate, is refined as a second candidate and the one with the lower robust cost is kept.
+    """
     m = np.asarray(matches, float)
-    mask = np.asarray(inlier_mask, bool)
-    if mask.sum() < 8:
-        raise ChainingError(f"only {int(mask.sum())} inliers: the 8-point algorithm needs 8")
+    mask0 = np.asarray(inlier_mask, bool)
+    if mask0.sum() < 8:
+        raise ChainingError(f"only {int(mask0.sum())} inliers: the 8-point algorithm needs 8")
     rays1 = camera1.pixels_to_rays(m[:, :2])
     rays2 = camera2.pixels_to_rays(m[:, 2:])
+    scales = match_scales(camera1, camera2, m)
+    gate_floor = inlier_sigmas * sigma_px
+    mask = mask0.copy()
     try:
-        E = essential_8point(rays1[mask], rays2[mask])
-        R, t, _ = pose_from_essential(E, rays1[mask], rays2[mask])
+        for _ in range(rounds):
+            E = essential_8point(rays1[mask], rays2[mask])
+            R, t, _ = pose_from_essential(E, rays1[mask], rays2[mask])
+            px = _pixel_residuals(R, t, rays1, rays2, scales)
+            gate = max(gate_floor, 2.5 * float(np.median(px[mask])) / CHI2_MEDIAN)
+            new = mask0 & (px <= gate)
+            if new.sum() < 8 or np.array_equal(new, mask):
+                break
+            mask = new
     except GeometryError as exc:
         raise ChainingError(f"no essential matrix from the inliers: {exc}") from None
-    scales = match_scales(camera1, camera2, m)
     u1 = camera1.view_field.to_precalibrated(m[:, :2])
     u2 = camera2.view_field.to_precalibrated(m[:, 2:])
-    ref = refine_camera_and_pose(camera1.model, camera1.params, R, t, u1[mask], u2[mask], scales[mask],
-                                 camera1.r_max, f_scale_px=sigma_px, max_nfev=max_nfev,
-                                 free=np.zeros(len(camera1.params), bool), theta_range=(0.0, math.pi))
-    R, t = ref.R, ref.t
-    px = np.sqrt(angular_error(skew(t) @ R, rays1, rays2)) / scales
-    sigma_eff = max(sigma_px, float(np.median(px[mask])) / CHI2_MEDIAN)
+    candidates = [(R, t)] + ([] if start is None else [(np.asarray(start[0], float), np.asarray(start[1], float))])
+    best = None
+    for R0, t0 in candidates:
+        ref = refine_camera_and_pose(camera1.model, camera1.params, R0, t0, u1[mask0], u2[mask0], scales[mask0],
+                                     camera1.r_max, f_scale_px=sigma_px, max_nfev=max_nfev,
+                                     free=np.zeros(len(camera1.params), bool), theta_range=(0.0, math.pi))
+        if best is None or ref.cost < best.cost:
+            best = ref
+    R, t = best.R, best.t
+    px = _pixel_residuals(R, t, rays1, rays2, scales)
+    sigma_eff = max(sigma_px, float(np.median(px[mask0])) / CHI2_MEDIAN)
     thr = inlier_sigmas * sigma_eff
     new_mask = px <= thr
     rms = float(np.sqrt(np.mean(px[new_mask] ** 2))) if new_mask.any() else math.inf

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -306,10 +306,16 @@ def autocalibrate_two_view(matches, image_size, view_field: ViewField, view_fiel
 def autocalibrate_images(image1: np.ndarray, image2: np.ndarray, fov_deg: float | None = None,
                          camera: str = "auto", seed: int = 0, reporter: Reporter = NULL_REPORTER,
                          view_field: ViewField | None = None, options: TwoViewOptions | None = None,
-                         feature_options=None) -> TwoViewResult:
-    """From two images (H, W[, 3]): detect the view field in each (unless given), match features inside
-    them (SIFT, ratio test, mutual check; scores for PROSAC) and run :func:`autocalibrate_two_view`."""
-    from core.features.points import FeatureOptions, match_images
+                         feature_options=None, guided: bool = True) -> TwoViewResult:
+    """From two images (H, W[, 3]): detect the view field in each (unless given), detect and match
+    features inside them (the matcher's settings measured on real fish-eyes, scores for PROSAC), run
+    :func:`autocalibrate_two_view`; then (``guided``) match again along the epipolar curves of the
+    calibrated camera (:func:`core.features.guided.guided_matches`, the threshold from the first
+    result's inlier threshold) and run the autocalibration once more on those matches, keeping the
+    second result when it has more inliers."""
+    from core.features.guided import STRONG_FEATURES, guided_matches
+    from core.features.points import detect_features, match_features
+    from core.geometry.rotations import skew
     from core.viewfield.detect import detect_view_field
 
     if image1 is None or image2 is None:
@@ -319,16 +325,42 @@ def autocalibrate_images(image1: np.ndarray, image2: np.ndarray, fov_deg: float 
         vf2 = detect_view_field(image2, reporter=SubReporter(reporter, 0.05, 0.1)).view_field
     else:
         vf1 = vf2 = view_field
-    reporter.update(0.1, "matching features")
-    # a looser ratio test than the matcher's default (0.8): on repetitive texture it keeps about a
-    # quarter more correct matches, and the extra outliers are the RANSAC's job
-    found = match_images(image1, image2, vf1, vf2, feature_options or FeatureOptions(ratio=0.9))
+    reporter.update(0.1, "detecting and matching features")
+    fopts = feature_options or STRONG_FEATURES
+    f1, f2 = detect_features(image1, vf1, fopts), detect_features(image2, vf2, fopts)
+    found = match_features(f1, f2, fopts)
     if len(found.xy) < 16:
         raise EstimationError(f"only {len(found.xy)} tentative matches were found between the images "
                               f"(need at least 16)")
     size = (int(image1.shape[1]), int(image1.shape[0]))
-    return autocalibrate_two_view(found.xy, size, vf1, vf2, fov_deg, camera, seed,
-                                  SubReporter(reporter, 0.2, 1.0), scores=found.scores, options=options)
+    result = autocalibrate_two_view(found.xy, size, vf1, vf2, fov_deg, camera, seed,
+                                    SubReporter(reporter, 0.2, 0.6 if guided else 1.0), scores=found.scores,
+                                    options=options)
+    if not guided:
+        return result
+    reporter.update(0.6, f"guided matching along the epipolar curves ({len(result.inliers)} inliers so far)")
+    thr_px = max((s.get("threshold_px", 0.0) for s in result.steps[-1:]), default=0.0) or 3.0
+    scale = float(np.median(match_scales(result.camera, result.camera2(), result.matches[result.inlier_mask])))
+    try:
+        again = guided_matches(f1, f2, result.camera, skew(result.t) @ result.R, thr_px * scale,
+                               camera2=result.camera2())
+    except (InputError, ValueError) as exc:
+        return replace(result, warnings=result.warnings + (f"guided matching failed: {exc}",))
+    if len(again.xy) < max(16, len(result.inliers)):
+        return result
+    try:
+        second = autocalibrate_two_view(again.xy, size, vf1, vf2, fov_deg, camera, seed,
+                                        SubReporter(reporter, 0.65, 1.0), scores=again.scores, options=options)
+    except EstimationError as exc:
+        return replace(result, warnings=result.warnings + (f"the run on the guided matches failed ({exc}); "
+                                                           f"the result is that of the tentative matches",))
+    if second.inlier_mask.sum() <= result.inlier_mask.sum():
+        return result
+    note = {"name": "guided matching (epipolar curves of the first calibration)", "model": result.camera.model.name,
+            "inliers": int(result.inlier_mask.sum()), "seconds": float(result.seconds),
+            "params": {k: float(v) for k, v in zip(result.camera.model.param_names, result.camera.params)},
+            "tentative": int(len(found.xy)), "guided": int(len(again.xy))}
+    return replace(second, steps=(note,) + second.steps, seconds=result.seconds + second.seconds)
 
 
 def result_to_json(result: TwoViewResult) -> dict:

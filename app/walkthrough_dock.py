@@ -1,0 +1,363 @@
+"""The walkthrough dock of the main window and the epipolar curves of the pair view.
+
+``install_walkthrough(window)`` docks a :class:`WalkthroughPanel` on the right and adds a
+"Calibration" menu. The steps run in the window's JobRunner (one step per job; "Run all" and a
+run of a later step chain the jobs), so the GUI thread only applies results: each estimation step's
+result goes into the document as one undoable command (:func:`app.walkthrough.apply_outcome`), the
+epipolar curves of the pair view follow the latest estimate. Editing the pair's matches or view
+fields marks the affected steps stale.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+from PySide6.QtCore import Qt
+from PySide6.QtGui import QAction
+from PySide6.QtWidgets import QDockWidget, QMenu
+
+from app import edits
+from app.commands_undo import push_edit
+from app.walkthrough import (FAMILIES, StepSettings, Walkthrough, WalkthroughError, apply_outcome,
+                             pair_input)
+from core.cameras.base import Camera
+from core.errors import InputError
+from core.geometry.rotations import skew
+from widgets.epipolar_overlay import EpipolarController
+from widgets.walkthrough_panel import WalkthroughPanel
+
+
+def _fmt(v: float) -> str:
+    return f"{v:.6g}"
+
+
+class WalkthroughDock:
+    """Owns the panel, the Qt-free :class:`Walkthrough` and the epipolar controller of one window."""
+
+    def __init__(self, window) -> None:
+        self.window = window
+        self.document = window.document
+        self.walk = Walkthrough(self._family_of(self.document.project))
+        self.panel = WalkthroughPanel()
+        self.dock = QDockWidget("Calibration walkthrough", window)
+        self.dock.setObjectName("walkthrough_dock")
+        self.dock.setWidget(self.panel)
+        window.addDockWidget(Qt.DockWidgetArea.RightDockWidgetArea, self.dock)
+        self.plan: list[int] = []
+        self.running: int | None = None
+        self.failed: dict[int, str] = {}
+        self._applying = False
+        editing = getattr(window, "editing", None)
+        self.pair_view = getattr(editing, "pair_view", None)
+        self.epipolar = EpipolarController(self.pair_view.views) if self.pair_view is not None else None
+
+        p = self.panel
+        p.set_families(FAMILIES, self.walk.family)
+        p.run_requested.connect(self.run_to)
+        p.run_all_requested.connect(self.run_all)
+        p.cancel_requested.connect(self.cancel)
+        p.family_changed.connect(self.set_family)
+        p.settings_changed.connect(self._on_settings)
+        p.current_changed.connect(lambda k: self._show(k))
+        jobs = window.jobs
+        jobs.progress.connect(self._on_progress)
+        jobs.cancelled.connect(self._on_cancelled)
+        jobs.failed.connect(self._on_failed)
+        self.document.project_replaced.connect(self._on_replaced)
+        self.document.project_changed.connect(self._on_changed)
+        if self.pair_view is not None:
+            self.pair_view.pair_changed.connect(self._on_pair)
+            self.pair_view.selection_changed.connect(self._on_selection)
+        window._close_hooks.append(self.close)
+        self._build_menu()
+        self._on_replaced(self.document.project)
+
+    # ---- menu ------------------------------------------------------------------------------------
+    def _build_menu(self) -> None:
+        w = self.window
+        bar = w.menuBar()
+        menu = QMenu("&Calibration", w)
+        bar.insertMenu(bar.actions()[-1], menu)  # before Help
+        self.menu = menu
+        toggle = self.dock.toggleViewAction()
+        toggle.setText("&Walkthrough panel")
+        menu.addAction(toggle)
+        self.run_all_action = QAction("Run &all steps", w)
+        self.run_all_action.setToolTip("Run every walkthrough step that is not done yet")
+        self.run_all_action.triggered.connect(self.run_all)
+        menu.addAction(self.run_all_action)
+        self.epipolar_action = QAction("Show &epipolar curves", w)
+        self.epipolar_action.setCheckable(True)
+        self.epipolar_action.setChecked(True)
+        self.epipolar_action.setToolTip("In the pair view: hover a point to see its epipolar curve in the other "
+                                        "image; the curves of the selected matches are drawn too")
+        self.epipolar_action.setEnabled(self.epipolar is not None)
+        if self.epipolar is not None:
+            self.epipolar_action.toggled.connect(self.epipolar.set_enabled)
+        menu.addAction(self.epipolar_action)
+
+    # ---- document -> walkthrough --------------------------------------------------------------------
+    @staticmethod
+    def _family_of(project) -> str:
+        return project.camera_type if project is not None and project.camera_type in FAMILIES else "fisheye"
+
+    def pair(self) -> tuple[int, int]:
+        if self.pair_view is not None and self.pair_view.pair is not None and \
+                self.pair_view.pair[0] != self.pair_view.pair[1]:
+            return tuple(self.pair_view.pair)
+        return (0, 1)
+
+    def _read_input(self) -> None:
+        project = self.document.project
+        try:
+            inp = pair_input(project, *self.pair())
+        except WalkthroughError:
+            self.walk.input = None
+            return
+        self.walk.set_input(inp)
+
+    def _on_replaced(self, project) -> None:
+        if self.window.jobs.busy and self.running is not None:
+            self.cancel()
+        self.walk = Walkthrough(self._family_of(project))
+        self.failed.clear()
+        self.panel.set_families(FAMILIES, self.walk.family)
+        self._read_input()
+        self._geometry_from_project()
+        self.refresh()
+
+    def _on_changed(self, project, what: str) -> None:
+        if self._applying:
+            return
+        self._read_input()
+        self.refresh()
+
+    def _on_pair(self, i: int, j: int) -> None:
+        self._read_input()
+        self.refresh()
+        self._update_geometry()
+
+    # ---- panel -> walkthrough ---------------------------------------------------------------------
+    def set_family(self, family: str) -> None:
+        if family == self.walk.family:
+            return
+        self.walk.set_family(family)
+        self.failed.clear()
+        self.refresh()
+
+    def _on_settings(self, k: int, values: dict) -> None:
+        if not 0 <= k < len(self.walk):
+            return
+        try:
+            self.walk.set_settings(k, replace(self.walk.settings[k], **values))
+        except InputError as exc:
+            self.window.statusBar().showMessage(f"Not done: {exc}", 8000)
+        self.refresh()
+
+    def run_to(self, k: int) -> None:
+        """Run step k, after the earlier steps that are not done (or stale)."""
+        if not 0 <= k < len(self.walk):
+            return
+        first = self.walk.first_needed()
+        self._start(list(range(min(first, k), k + 1)))
+
+    def run_all(self) -> None:
+        """Run every step from the first that is not done to the last."""
+        first = self.walk.first_needed()
+        if first >= len(self.walk):
+            first = 0  # everything is done: run the whole walkthrough again
+        self._start(list(range(first, len(self.walk))))
+
+    def cancel(self) -> None:
+        self.plan = []
+        if self.running is not None:
+            self.window.jobs.cancel()
+            self.running = None
+            self.panel.set_busy(False)
+            self.panel.progress_label.setText("Cancelled; the earlier results are kept")
+            self.refresh()
+
+    # ---- jobs ---------------------------------------------------------------------------------------
+    def _start(self, plan: list[int]) -> None:
+        self._read_input()
+        self.plan = plan
+        self._next()
+
+    def _next(self) -> None:
+        if not self.plan:
+            self.running = None
+            self.panel.set_busy(False)
+            self.refresh()
+            return
+        k = self.plan.pop(0)
+        try:
+            fn = self.walk.job(k)
+        except InputError as exc:
+            self.plan = []
+            self.running = None
+            self.failed[k] = str(exc)
+            self.panel.set_busy(False)
+            self.refresh()
+            return
+        self.running = k
+        self.failed.pop(k, None)
+        self.panel.set_busy(True)
+        self.panel.set_progress(0.0, f"{self.walk.specs[k].title}: started")
+        walk = self.walk
+        self.window.jobs.start(fn, name=walk.specs[k].title, on_result=lambda out, k=k, w=walk: self._done(w, k, out))
+        self.refresh()
+
+    def _done(self, walk: Walkthrough, k: int, outcome) -> None:
+        if walk is not self.walk:
+            return
+        self.running = None
+        if outcome.new_matches:
+            outcome = self._add_matches(outcome)
+        self.walk.accept(k, outcome)
+        if outcome.state is not None:
+            self._apply(outcome)
+        self._update_geometry()
+        self.panel.step_list.setCurrentRow(k)
+        self._next()
+
+    def _add_matches(self, outcome):
+        i, j = self.walk.input.pair
+        new, ids = edits.add_matches(self.document.project, i, j, outcome.matches)
+        self._push(new, "points", f"Walkthrough: add {len(ids)} automatic matches")
+        inp = pair_input(self.document.project, i, j)
+        self.walk.input = inp
+        return replace(outcome, matches=inp.matches, track_ids=inp.track_ids, n=len(inp.matches))
+
+    def _apply(self, outcome) -> None:
+        project = self.document.project
+        if project is None or self.walk.input is None:
+            return
+        new, what = apply_outcome(project, self.walk.input, outcome)
+        self._push(new, what, f"Walkthrough: {outcome.title}")
+        self.walk.input = pair_input(self.document.project, *self.walk.input.pair)
+
+    def _push(self, new, what: str, text: str) -> None:
+        self._applying = True
+        try:
+            push_edit(self.window.undo_stack, self.document, new, what, text)
+        finally:
+            self._applying = False
+
+    def _on_progress(self, fraction: float, message: str) -> None:
+        if self.running is not None:
+            self.panel.set_progress(fraction, message)
+
+    def _on_cancelled(self, name: str) -> None:
+        if self.running is not None:
+            self.cancel()
+
+    def _on_failed(self, message: str) -> None:
+        if self.running is not None:
+            self.failed[self.running] = message
+            self.plan = []
+            self.running = None
+            self.panel.set_busy(False)
+            self.refresh()
+
+    # ---- walkthrough -> panel -------------------------------------------------------------------------
+    def statuses(self) -> list[str]:
+        out = []
+        for k in range(len(self.walk)):
+            if k == self.running:
+                out.append("running")
+            elif k in self.failed:
+                out.append("failed")
+            else:
+                out.append(self.walk.status(k))
+        return out
+
+    def refresh(self) -> None:
+        inp = self.walk.input
+        self.panel.set_pair_text("no image pair" if inp is None else
+                                 f"images {inp.pair[0]}–{inp.pair[1]}, {len(inp.matches)} matches")
+        self.panel.set_steps([s.title for s in self.walk.specs], self.statuses())
+        self.run_all_action.setEnabled(inp is not None)
+        self._show(self.panel.step_list.currentRow())
+
+    def _show(self, k: int) -> None:
+        if not 0 <= k < len(self.walk):
+            return
+        spec, settings = self.walk.specs[k], self.walk.settings[k]
+        self.panel.set_settings(spec.uses, {"threshold_px": settings.threshold_px,
+                                            "iterations": settings.iterations, "seed": settings.seed})
+        out = self.walk.outcomes[k]
+        if k in self.failed:
+            self.panel.show_details(f"<b>{spec.title}</b>: failed<br>{self.failed[k]}")
+            return
+        if out is None:
+            self.panel.show_details(f"<b>{spec.title}</b>: not run yet. Press Run step.")
+            return
+        lines = [f"<b>{spec.title}</b>" + (" <span style='color:#999'>[stale: rerun it]</span>"
+                                           if self.walk.stale[k] else "")]
+        lines += [m for m in out.message.split("\n")]
+        if out.params:
+            lines.append("parameters: " + ", ".join(
+                f"{name} = {_fmt(v)}" + (f" ± {out.std[name]:.2g}" if name in out.std else "")
+                for name, v in out.params.items()))
+        if out.n:
+            lines.append(f"inliers: {out.inliers} of {out.n}; time {out.seconds:.2f} s")
+        else:
+            lines.append(f"time {out.seconds:.2f} s")
+        reference = None
+        for m in range(k - 1, -1, -1):
+            prev = self.walk.outcomes[m]
+            if prev is not None and len(prev.theta_of_r) and prev.model != out.model:
+                reference = prev.theta_of_r
+                break
+        self.panel.show_details("<br>".join(lines), out.residuals_px if len(out.residuals_px) else None,
+                                settings.threshold_px if spec.uses and out.state is not None else None,
+                                out.theta_of_r if len(out.theta_of_r) else None, reference)
+
+    # ---- epipolar curves ---------------------------------------------------------------------------------
+    def _geometry_from_project(self) -> None:
+        """Epipolar geometry of the pair from the project's calibration and reconstruction, if any."""
+        if self.epipolar is None:
+            return
+        project = self.document.project
+        i, j = self.pair()
+        rec = None if project is None else project.reconstruction
+        if project is None or project.calibration is None or rec is None or max(i, j) >= len(rec.pose_valid) \
+                or not (rec.pose_valid[i] and rec.pose_valid[j]) or any(
+                    project.images[k].view_field is None for k in (i, j)):
+            self.epipolar.set_geometry(None, None, None)
+            return
+        Ri, ti = rec.poses[i, :, :3], rec.poses[i, :, 3]
+        Rj, tj = rec.poses[j, :, :3], rec.poses[j, :, 3]
+        R = Rj @ Ri.T
+        t = tj - R @ ti
+        cam = project.calibration
+        cams = [Camera(cam.model, cam.params, project.images[k].view_field) for k in (i, j)]
+        self.epipolar.set_geometry(cams[0], cams[1], skew(t) @ R)
+
+    def _update_geometry(self) -> None:
+        if self.epipolar is None:
+            return
+        state = self.walk.latest_state()
+        if state is None or self.walk.input is None or self.walk.input.pair != self.pair():
+            self._geometry_from_project()
+            return
+        self.epipolar.set_geometry(state.camera_for(1), state.camera_for(2), state.E)
+        self._on_selection(self.pair_view.selected_points)
+
+    def _on_selection(self, ids) -> None:
+        if self.epipolar is None or self.document.project is None:
+            return
+        rows = edits.pair_rows(self.document.project, *self.pair())
+        keep = np.isin(rows.ids, np.asarray(sorted(ids), np.int64))
+        self.epipolar.set_matches(rows.xy_i[keep], rows.xy_j[keep])
+
+    def close(self) -> None:
+        self.document.project_replaced.disconnect(self._on_replaced)
+        self.document.project_changed.disconnect(self._on_changed)
+
+
+def install_walkthrough(window) -> WalkthroughDock:
+    """Add the walkthrough dock and the epipolar curves to a MainWindow (also as ``window.walkthrough``)."""
+    window.walkthrough = WalkthroughDock(window)
+    return window.walkthrough

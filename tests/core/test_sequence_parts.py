@@ -1,0 +1,151 @@
+"""The parts of the sequence reconstruction: tracks across pairs (union-find, conflicts), parameter
+averaging, pose recomputation with a fixed camera, three-view scales, chaining and the end-point gap."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from core.cameras.base import Camera
+from core.cameras.opencv_fisheye import fit_model
+from core.cameras.registry import make_model
+from core.geometry.rotations import angle_between_rotations
+from core.geometry.transforms import Rigid3
+from core.pipeline.averaging import average_cameras
+from core.pipeline.chaining import chain_poses, end_point_gap, pose_with_camera, relative_scale
+from core.pipeline.tracks import build_tracks
+from core.synthetic import box_room, relative_pose, sequence_pairs, turntable
+from core.viewfield.precalibration import ViewField
+
+VF = ViewField((500.0, 470.0), (450.0, 450.0), 0.0)
+
+
+def fisheye() -> Camera:
+    b = 0.04 / 450.0 ** 2
+    return Camera(make_model("fisheye_rational"), [math.radians(91.5) * 1.04 / 450.0, b], VF)
+
+
+# ---- tracks ---------------------------------------------------------------------------------------
+def test_a_point_in_three_pairs_is_one_track_of_four_views():
+    A = np.array([[10.0, 20.0], [11.0, 21.0], [12.5, 22.5], [14.0, 24.0]])   # one point in images 0..3
+    B = np.array([[100.0, 50.0], [101.0, 51.0], [102.0, 52.0], [103.0, 53.0]])
+    pairs = [(0, 1, np.array([[*A[0], *A[1]], [*B[0], *B[1]]])),
+             (1, 2, np.array([[*A[1], *A[2]]])),
+             (2, 3, np.array([[*A[2] + 1e-4, *A[3]], [*B[2], *B[3]]]))]     # 1e-4 px: the same feature
+    got = build_tracks(pairs, 4)
+    assert got.n_tracks == 3 and got.n_conflicting == 0
+    ta = got.match_track[0][0]
+    assert got.match_track[1][0] == ta and got.match_track[2][0] == ta
+    rows = got.tracks.obs[got.tracks.obs[:, 0] == ta]
+    np.testing.assert_array_equal(rows[:, 1], [0, 1, 2, 3])
+    np.testing.assert_allclose(rows[:, 2:], A, atol=1e-3)
+    # B is seen in (0, 1) and (2, 3) but never linked across image 1-2: two tracks
+    assert got.match_track[0][1] != got.match_track[2][1]
+    assert got.table(4).shape == (3, 4)
+
+
+def test_a_track_with_two_pixels_in_one_image_is_dropped_and_masked_matches_are_ignored():
+    A = np.array([[10.0, 20.0], [11.0, 21.0], [12.0, 22.0]])
+    B = np.array([[300.0, 50.0], [301.0, 51.0], [302.0, 52.0]])
+    C = np.array([[600.0, 80.0], [601.0, 81.0], [602.0, 82.0]])
+    pairs = [(0, 1, np.array([[*A[0], *A[1]], [*B[0], *B[1]], [*C[0], *C[1]]])),
+             (1, 2, np.array([[*A[1], *A[2]], [*B[1], *A[2]], [*C[1], *C[2]], [*C[1], *B[2]]]))]
+    # B1 -> A2 joins A and B (two pixels in images 0 and 1): a conflict; the wrong C1 -> B2 is masked out
+    masks = [np.ones(3, bool), np.array([True, True, True, False])]
+    got = build_tracks(pairs, 3, masks=masks)
+    assert got.n_conflicting == 1
+    assert got.n_tracks == 1
+    np.testing.assert_allclose(got.tracks.obs[:, 2:], C)
+    assert got.match_track[1][3] == -1 and got.match_track[0][0] == -1 and got.match_track[0][2] == 0
+
+
+def test_tracks_of_a_synthetic_sequence_follow_the_scene_points():
+    cam = fisheye()
+    poses = turntable(5, 0.3, 30.0)
+    _, pairs = sequence_pairs(cam, poses, box_room(seed=3, n_surface=150, n_clutter=50), sigma=0.5,
+                              outlier_fraction=0.3, pairs=[(0, 1), (1, 2), (2, 3), (3, 4), (0, 2)],
+                              max_inliers=None, seed=4)
+    got = build_tracks([(i, j, m) for i, j, m, _, _ in pairs], 5, masks=[mask for *_, mask, _ in pairs])
+    truth_of_track = {}
+    for (_, _, _, mask, idx), t in zip(pairs, got.match_track):
+        for tid, pid in zip(t[mask], idx[mask]):
+            assert truth_of_track.setdefault(int(tid), int(pid)) == pid   # one scene point per track
+    linked = {int(p) for *_, mask, idx in pairs for p in idx[mask]}
+    assert got.n_tracks == len(linked) and got.n_conflicting == 0
+    assert np.bincount(got.tracks.obs[:, 0].astype(int)).max() == 5
+
+
+# ---- averaging ------------------------------------------------------------------------------------
+def test_average_is_robust_and_in_one_model():
+    rng = np.random.default_rng(0)
+    model = make_model("fisheye_asin")
+    truth = np.array([280.0, 0.2])
+    noise = np.array([2.0, 0.02])
+    params = truth + noise * rng.normal(size=(20, 2))
+    cams = [Camera(model, p, VF) for p in params]
+    cams.append(Camera(model, [340.0, -0.3], VF))                        # a failed pair
+    converted, rms = fit_model(Camera(model, truth, VF), "fisheye_rational")
+    assert rms < 0.5
+    cams.append(converted)                                               # another model, converted back
+    avg = average_cameras(cams, weights=[100] * len(cams))
+    assert avg.camera.model.name == "fisheye_asin"
+    assert not avg.used_mask[20] and avg.used_mask[:20].all()
+    tol = 4 * noise / math.sqrt(20) + np.array([1.0, 0.02])              # + the conversion's model error
+    assert np.all(np.abs(avg.camera.params - truth) < tol)
+    np.testing.assert_allclose(avg.spread, noise, rtol=0.5)
+    assert avg.theta_max_spread_deg > 0
+
+
+# ---- poses, scales, chaining ----------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def three_views():
+    cam = fisheye()
+    poses = turntable(3, 0.3, 20.0)
+    obs, pairs = sequence_pairs(cam, poses, box_room(seed=5, n_surface=300, n_clutter=100), sigma=0.5,
+                                outlier_fraction=0.25, max_inliers=None, seed=6)
+    return cam, poses, obs, pairs
+
+
+def test_pose_with_the_true_camera_recovers_the_relative_pose(three_views):
+    cam, poses, _, pairs = three_views
+    i, j, m, mask, _ = pairs[0]
+    rough = mask.copy()
+    rough[np.flatnonzero(~mask)[:5]] = True                              # a few outliers among the "inliers"
+    got = pose_with_camera(cam, cam, m, rough, 0.5)
+    R, t = relative_pose(poses[i], poses[j])
+    assert math.degrees(angle_between_rotations(got.R, R)) < 0.2
+    assert math.degrees(math.acos(np.clip(got.t @ t / np.linalg.norm(t), -1, 1))) < 3.0
+    f1 = 2 * np.sum(got.inlier_mask & mask) / (got.inlier_mask.sum() + mask.sum())
+    assert f1 > 0.97
+
+
+def test_three_view_scale_and_chain(three_views):
+    cam, poses, obs, _ = three_views
+    R01, t01 = relative_pose(poses[0], poses[1])
+    R12, t12 = relative_pose(poses[1], poses[2])
+    both = obs.visible[0] & obs.visible[1] & obs.visible[2]
+    rays = [cam.pixels_to_rays(obs.pixels[k, both]) for k in range(3)]
+    pab = Rigid3(R01, t01 / np.linalg.norm(t01))
+    pbc = Rigid3(R12, t12 / np.linalg.norm(t12) * 1.0)
+    s = relative_scale(rays[0], rays[1], rays[1], rays[2], pab, pbc)
+    true_ratio = np.linalg.norm(t12) / np.linalg.norm(t01)
+    # ~300 tracks, 0.5 px noise: the median depth ratio is good to a few per cent
+    assert s.ratio == pytest.approx(true_ratio, rel=0.03) and s.n_tracks > 100
+    chained = chain_poses([pab, pbc], [true_ratio])
+    scale = np.linalg.norm(t01)
+    for k in range(3):
+        truth = Rigid3(poses[k].R @ poses[0].R.T, poses[k].t - poses[k].R @ poses[0].R.T @ poses[0].t)
+        np.testing.assert_allclose(chained[k].R, truth.R, atol=1e-9)
+        np.testing.assert_allclose(chained[k].t * scale, truth.t, atol=1e-9)
+
+
+def test_end_point_gap_of_a_circle():
+    poses = turntable(12, 0.3, 30.0)
+    ring = [Rigid3(p.R, p.t) for p in poses] + [Rigid3(poses[0].R, poses[0].t)]
+    assert end_point_gap(ring).distance == pytest.approx(0.0, abs=1e-12)
+    shifted = ring[:-1] + [Rigid3(poses[0].R, poses[0].t + np.array([0.01, 0, 0]))]
+    g = end_point_gap(shifted)
+    assert g.distance == pytest.approx(0.01, rel=1e-9)
+    assert g.path_length == pytest.approx(12 * 2 * 0.3 * math.sin(math.radians(15)), rel=1e-2)
