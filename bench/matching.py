@@ -34,6 +34,8 @@ from core.cameras.registry import make_model  # noqa: E402
 from core.features.diagnostics import match_diagnostics  # noqa: E402
 from core.features.guided import STRONG_FEATURES, GuidedOptions, match_two_views  # noqa: E402
 from core.features.points import FeatureOptions, detect_features, match_features  # noqa: E402
+from core.geometry.essential import pose_from_essential  # noqa: E402
+from core.geometry.rotations import rotation_angle  # noqa: E402
 from core.features.rectify import detect_rectified, rectified_views  # noqa: E402
 from core.io.ocamcalib import read_ocamcalib  # noqa: E402
 from core.viewfield.precalibration import ViewField  # noqa: E402
@@ -43,6 +45,7 @@ DATA = REPO.parent / "shared" / "data" / "omni" / "ocamcalib_fisheye2"
 #: within 2 px of (386.5, 240); the OCamCalib centre is (385.8, 241.0).
 VIEW_FIELD = ViewField.circle(386.5, 240.0, 284.0)
 IMAGE_SIZE = (748, 480)
+TRIPLETS = ((1, 2, 3), (4, 5, 6), (7, 8, 9), (13, 14, 15), (1, 9, 12))
 DEFAULT_PAIRS = ((1, 2), (2, 3), (4, 5), (5, 6), (7, 8), (8, 9), (10, 11), (11, 12), (13, 14),
                  (14, 15), (1, 9), (3, 12), (2, 10), (6, 14))
 
@@ -115,6 +118,36 @@ def main(argv=None) -> int:
           f"inlier ratio min {t[:, 4].min():.2f}; fewest inliers in a ring {t[:, 7].min():.0f}; "
           f"wall s median {np.median(t[:, 5]):.2f} max {t[:, 5].max():.2f}; "
           f"cpu s median {np.median(t[:, 6]):.2f} max {t[:, 6].max():.2f}")
+    if args.pairs is None:
+        print()
+        print("Independent check of the final models (guided matching could follow a wrong first E): "
+              "rotations from the final E of three pairs must compose, R_ik = R_jk R_ij.")
+        print("| triplet | rotation i->k (deg) | composition error, strong (deg) | baseline (deg) | "
+              "inliers ij/jk/ik strong | baseline |")
+        print("|---|---|---|---|---|---|")
+
+        def rotation(xy, scores):
+            dm = match_diagnostics(xy, ocam, vf, IMAGE_SIZE, scores=scores)
+            if dm.E is None:
+                return np.full((3, 3), np.nan), 0
+            inl = xy[dm.inlier_mask]
+            return pose_from_essential(dm.E, ocam.pixels_to_rays(inl[:, :2]),
+                                       ocam.pixels_to_rays(inl[:, 2:]))[0], dm.n_inliers
+
+        for i, j, k in TRIPLETS:
+            Rs, Rb, ns, nb = {}, {}, [], []
+            for a, c in ((i, j), (j, k), (i, k)):
+                m = match_two_views(imgs[a], imgs[c], vf, guide_camera, options=gopt,
+                                    features=(detect(imgs[a]), detect(imgs[c])))
+                Rs[(a, c)], n = rotation(m.matches.xy, m.matches.scores)
+                ns.append(n)
+                b = match_features(detect_features(imgs[a], vf, base_opt),
+                                   detect_features(imgs[c], vf, base_opt), base_opt)
+                Rb[(a, c)], n = rotation(b.xy, b.scores)
+                nb.append(n)
+            err = [math.degrees(rotation_angle(R[(i, k)].T @ R[(j, k)] @ R[(i, j)])) for R in (Rs, Rb)]
+            print(f"| {i}-{j}-{k} | {math.degrees(rotation_angle(Rs[(i, k)])):.1f} | {err[0]:.2f} | "
+                  f"{err[1]:.2f} | {'/'.join(map(str, ns))} | {'/'.join(map(str, nb))} |", flush=True)
     print(f"inliers, median over pairs of the ratio: guided / baseline "
           f"{np.median(t[:, 3] / np.maximum(t[:, 0], 1)):.1f}x, guided / first tentative "
           f"{np.median(t[:, 3] / np.maximum(t[:, 1], 1)):.1f}x")

@@ -11,6 +11,13 @@ precalibrated radius, boundaries r_max/√3 and r_max·√(2/3), as
 sectors; a cell is covered when it holds at least one match of image 1 (inliers in
 ``inlier_cells``). A fish-eye whose view-field circle is clipped by the image frame has cells
 of the outer ring partly or wholly outside the image; ``cells_in_image`` says which are visible.
+
+Plane dominance: when most inliers of E are also explained by one homography of the rays
+(q2 ∝ H q1, a scene plane such as a floor with a checkerboard), E is poorly determined -- the
+matches of the plane fit a family of essential matrices -- and a guided matching that follows
+such an E can converge to a self-consistent wrong model. ``plane_fraction`` (the share of the
+E-inliers within the threshold of the best homography, RANSAC over 4-point DLT samples on the rays)
+measures it.
 """
 
 from __future__ import annotations
@@ -52,7 +59,8 @@ class MatchDiagnostics:
     """n_tentative, n_inliers, inlier_ratio; E (3, 3) or None; inlier_mask (N,);
     ring_tentative (3,), ring_inliers (3,): matches per ring (by image-1 radius);
     inlier_cells (3, S): inliers per (ring, sector); cells_in_image (3, S) bool;
-    ring_coverage (3,): fraction of the visible cells of each ring holding an inlier; seconds."""
+    ring_coverage (3,): fraction of the visible cells of each ring holding an inlier; seconds;
+    plane_fraction: share of the inliers one homography of the rays explains (see the module)."""
 
     n_tentative: int
     n_inliers: int
@@ -65,6 +73,7 @@ class MatchDiagnostics:
     cells_in_image: np.ndarray
     ring_coverage: np.ndarray
     seconds: float
+    plane_fraction: float = 0.0
 
     @property
     def all_rings_covered(self) -> bool:
@@ -112,6 +121,56 @@ def visible_cells(view_field: ViewField, image_size: tuple[int, int], n_sectors:
     return out
 
 
+class HomographyOnRaysEstimator:
+    """q2 ∝ H q1 on unit rays (N, 3); residual: the angle (radians) between the line of q2 and
+    H q1 (sign-free, so rays past 90 degrees are fine). DLT on 4 rays: (q2 × H q1) = 0."""
+
+    sample_size = 4
+
+    def __init__(self, rays1: np.ndarray, rays2: np.ndarray) -> None:
+        self.rays1 = np.asarray(rays1, float)
+        self.rays2 = np.asarray(rays2, float)
+
+    def _fit(self, idx: np.ndarray) -> np.ndarray | None:
+        q1, q2 = self.rays1[idx], self.rays2[idx]
+        z = np.zeros_like(q1)
+        # rows of q2 × (H q1) = 0: two independent equations per correspondence
+        r1 = np.concatenate([z, -q2[:, 2:3] * q1, q2[:, 1:2] * q1], axis=1)
+        r2 = np.concatenate([q2[:, 2:3] * q1, z, -q2[:, 0:1] * q1], axis=1)
+        r3 = np.concatenate([-q2[:, 1:2] * q1, q2[:, 0:1] * q1, z], axis=1)
+        _, sv, vt = np.linalg.svd(np.concatenate([r1, r2, r3]))
+        if len(idx) == 4 and sv[7] < 1e-9 * sv[0]:
+            return None
+        H = vt[-1].reshape(3, 3)
+        return H if np.all(np.isfinite(H)) else None
+
+    def generate_models(self, sample_indices: np.ndarray) -> list[np.ndarray]:
+        H = self._fit(sample_indices)
+        return [] if H is None else [H]
+
+    def residuals(self, H: np.ndarray) -> np.ndarray:
+        p = self.rays1 @ np.asarray(H).T
+        c = np.abs(np.einsum("ij,ij->i", p, self.rays2)) / np.maximum(np.linalg.norm(p, axis=1), 1e-300)
+        return np.arccos(np.clip(c, 0.0, 1.0))
+
+    def refine(self, H: np.ndarray, inlier_mask: np.ndarray) -> np.ndarray | None:
+        idx = np.flatnonzero(inlier_mask)
+        return self._fit(idx) if idx.size >= 4 else None
+
+
+def plane_fraction(xy: np.ndarray, camera, threshold_rad: float, camera2=None, seed: int = 0,
+                   max_iterations: int = 1000) -> float:
+    """Share of the matches xy (N, 4) that one ray homography explains within ``threshold_rad``."""
+    xy = np.asarray(xy, float).reshape(-1, 4)
+    if len(xy) < 8:
+        return 0.0
+    cam2 = camera if camera2 is None else camera2
+    est = HomographyOnRaysEstimator(camera.pixels_to_rays(xy[:, :2]), cam2.pixels_to_rays(xy[:, 2:]))
+    res = ransac(est, len(xy), RansacOptions(threshold=threshold_rad, seed=seed,
+                                             max_iterations=max_iterations))
+    return res.inlier_ratio if res.found else 0.0
+
+
 def estimate_first_model(xy: np.ndarray, camera, camera2=None, scores: np.ndarray | None = None,
                          options: DiagnosticsOptions = DiagnosticsOptions()):
     """E and inlier_mask (N,) for matches xy (N, 4) through the rays of ``camera`` (``camera2``
@@ -144,6 +203,7 @@ def match_diagnostics(xy: np.ndarray, camera, view_field: ViewField, image_size:
     covered = (inlier_cells > 0) & in_image
     ring_coverage = covered.sum(axis=1) / np.maximum(in_image.sum(axis=1), 1)
     n = len(xy)
+    planar = plane_fraction(xy[mask], camera, options.threshold_rad, seed=options.seed)
     return MatchDiagnostics(n, int(mask.sum()), float(mask.sum() / n) if n else 0.0, E, mask,
                             tentative_cells.sum(axis=1), inlier_cells.sum(axis=1), inlier_cells,
-                            in_image, ring_coverage, time.perf_counter() - start)
+                            in_image, ring_coverage, time.perf_counter() - start, planar)

@@ -53,10 +53,11 @@ def _descriptor_distances(d1: np.ndarray, d2: np.ndarray, detector: str) -> np.n
     return a.sum(axis=1)[:, None] + b.sum(axis=1)[None, :] - 2.0 * (a @ b.T)
 
 
-def _eq11_terms(E: np.ndarray, rays1: np.ndarray, rays2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """A (N1, N2) and B (N1, N2) of eq. (11) for all pairs (E scaled to norm √2), float32."""
-    En = normalize_essential(E).astype(np.float32)
-    q1, q2 = rays1.astype(np.float32), rays2.astype(np.float32)
+def _eq11_terms(E: np.ndarray, rays1: np.ndarray, rays2: np.ndarray, dtype=np.float32
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """A (N1, N2) and B (N1, N2) of eq. (11) for all pairs (E scaled to norm √2)."""
+    En = normalize_essential(E).astype(dtype)
+    q1, q2 = rays1.astype(dtype), rays2.astype(dtype)
     Eq1 = q1 @ En.T  # (N1, 3)
     Etq2 = q2 @ En  # (N2, 3)
     alg = Eq1 @ q2.T  # (N1, N2) = q2ᵀ E q1
@@ -69,7 +70,7 @@ def epipolar_residuals(E: np.ndarray, rays1: np.ndarray, rays2: np.ndarray) -> n
 
     A = |E q1|² + |Eᵀ q2|², B = (q2ᵀ E q1)², ε = B / (A/2 + sqrt(A²/4 − B)), E of norm √2.
     """
-    A, B = (x.astype(np.float64) for x in _eq11_terms(E, rays1, rays2))
+    A, B = _eq11_terms(E, rays1, rays2, np.float64)
     denom = 0.5 * A + np.sqrt(np.maximum(0.25 * A * A - B, 0.0))
     return np.sqrt(np.where(denom > 0, B / np.where(denom > 0, denom, 1.0), 0.0))
 
@@ -179,7 +180,10 @@ class GuidedOptions:
     features: detection and tentative matching; first_threshold_rad: RANSAC threshold of the first
     E on the camera's rays; guided_threshold_rad
     / guided_ratio / guided_mutual: of :func:`guided_matches` (one-to-one either way); final_threshold_rad: of the E on the guided matches;
-    rounds: guided-matching rounds (each re-estimates E on the last guided matches).
+    rounds: guided-matching rounds (each re-estimates E on the last guided matches);
+    min_first_inliers: a first E with fewer inliers is not trusted to guide (the tentative matches
+    are returned): guided matching follows whatever E it is given, also a spurious one;
+    max_iterations / seed: of each RANSAC run.
     The default thresholds suit a calibrated camera (measured with the OCamCalib calibration of a
     real fish-eye, docs/matching.md); with an approximate camera (the nominal equi-angular one)
     use thresholds of a few degrees.
@@ -192,7 +196,8 @@ class GuidedOptions:
     guided_mutual: bool = False
     final_threshold_rad: float = math.radians(0.3)
     rounds: int = 1
-    max_iterations: int = 5000
+    min_first_inliers: int = 15
+    max_iterations: int = 1000  # PROSAC on the scores finds the first E in a few hundred draws
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -204,6 +209,8 @@ class GuidedOptions:
             raise InputError(f"guided_ratio must be in (0, 1], got {self.guided_ratio!r}")
         if self.rounds < 1:
             raise InputError(f"rounds must be >= 1, got {self.rounds!r}")
+        if self.min_first_inliers < 8:
+            raise InputError(f"min_first_inliers must be >= 8, got {self.min_first_inliers!r}")
 
 
 @dataclass
@@ -238,8 +245,8 @@ def match_two_views(image1: np.ndarray, image2: np.ndarray, view_field1: ViewFie
     diag = DiagnosticsOptions(threshold_rad=options.first_threshold_rad,
                               max_iterations=options.max_iterations, seed=options.seed)
     E, mask = estimate_first_model(tentative.xy, camera, camera2, tentative.scores, diag)
-    if E is None:
-        return TwoViewMatches(tentative, tentative, None, mask, False)
+    if E is None or int(mask.sum()) < options.min_first_inliers:
+        return TwoViewMatches(tentative, tentative, E, mask, False)
     matches = tentative
     final_diag = DiagnosticsOptions(threshold_rad=options.final_threshold_rad,
                                     max_iterations=options.max_iterations, seed=options.seed)

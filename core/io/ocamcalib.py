@@ -26,13 +26,15 @@ class OcamCalibCamera:
     """An OCamCalib calibration: ``pixels_to_rays`` like :class:`core.cameras.base.Camera`.
 
     poly (K,): direct polynomial a0..a(K-1); center_rc (2,): (row, col); affine (3,): (c, d, e);
-    image_size (2,): (width, height).
+    image_size (2,): (width, height); inverse_poly: world2cam's polynomial rho(theta) with theta =
+    atan(z / |(x, y)|) in OCamCalib's frame (kept for reference; not used by ``pixels_to_rays``).
     """
 
     poly: tuple[float, ...]
     center_rc: tuple[float, float]
     affine: tuple[float, float, float]
     image_size: tuple[int, int]
+    inverse_poly: tuple[float, ...] = ()
 
     def pixels_to_rays(self, pixels: np.ndarray) -> np.ndarray:
         """Pixels (N, 2) [x = col, y = row] -> unit rays (N, 3) in our camera frame."""
@@ -90,4 +92,4 @@ def read_ocamcalib(path) -> OcamCalibCamera:
     if height < 1 or width < 1:
         raise InputError(f"{path}:{rows[4][0]}: image size must be positive")
     return OcamCalibCamera(tuple(values[0][1:]), (values[2][0], values[2][1]), (c, d, e),
-                           (int(width), int(height)))
+                           (int(width), int(height)), tuple(values[1][1:]))

@@ -31,6 +31,8 @@ from core.geometry.triangulation import triangulate_optimal
 from core.pipeline.refine import refine_camera_and_pose
 from core.pipeline.steps import CHI2_MEDIAN
 from core.pipeline.thresholds import CHI2_2DOF_99, match_scales
+from core.robust.estimators import EssentialOnRaysEstimator
+from core.robust.ransac import RansacOptions, ransac
 
 
 class ChainingError(EstimationError):
@@ -55,11 +57,12 @@ def _pixel_residuals(R, t, rays1, rays2, scales) -> np.ndarray:
 
 def pose_with_camera(camera1: Camera, camera2: Camera, matches: np.ndarray, inlier_mask: np.ndarray,
                      sigma_px: float, inlier_sigmas: float = CHI2_2DOF_99, max_nfev: int = 60,
-                     start: tuple[np.ndarray, np.ndarray] | None = None, rounds: int = 3) -> PairPose:
+                     start: tuple[np.ndarray, np.ndarray] | None = None, max_samples: int = 200,
+                     seed: int = 0) -> PairPose:
     """The relative pose of matches (N, 4) with the cameras fixed, from the inliers (N,) bool (module doc).
 
-    The 8-point estimate is trimmed ``rounds`` times (re-solved on the inliers within max(k sigma, 3.7
-    robust std) px of it), so a few wrong "inliers" do not bias it; ``start`` (R, t), e.g. the pair's own
+    A short RANSAC over the given inliers (8-point on rays, :mod:`core.robust`) first removes any wrong
+    "inlier" that would bias the linear solution; ``start`` (R, t), e.g. the pair's own
     estimate, is refined as a second candidate and the one with the lower robust cost is kept.
     """
     m = np.asarray(matches, float)
@@ -69,18 +72,16 @@ def pose_with_camera(camera1: Camera, camera2: Camera, matches: np.ndarray, inli
     rays1 = camera1.pixels_to_rays(m[:, :2])
     rays2 = camera2.pixels_to_rays(m[:, 2:])
     scales = match_scales(camera1, camera2, m)
-    gate_floor = inlier_sigmas * sigma_px
+    idx = np.flatnonzero(mask0)
+    threshold = inlier_sigmas * sigma_px * float(np.median(scales[idx]))
+    found = ransac(EssentialOnRaysEstimator(rays1[idx], rays2[idx]), len(idx),
+                   RansacOptions(threshold=threshold, max_iterations=max_samples, seed=seed))
     mask = mask0.copy()
+    if found.found and found.n_inliers >= 8:
+        mask[idx[~found.inlier_mask]] = False
     try:
-        for _ in range(rounds):
-            E = essential_8point(rays1[mask], rays2[mask])
-            R, t, _ = pose_from_essential(E, rays1[mask], rays2[mask])
-            px = _pixel_residuals(R, t, rays1, rays2, scales)
-            gate = max(gate_floor, 2.5 * float(np.median(px[mask])) / CHI2_MEDIAN)
-            new = mask0 & (px <= gate)
-            if new.sum() < 8 or np.array_equal(new, mask):
-                break
-            mask = new
+        E = essential_8point(rays1[mask], rays2[mask])
+        R, t, _ = pose_from_essential(E, rays1[mask], rays2[mask])
     except GeometryError as exc:
         raise ChainingError(f"no essential matrix from the inliers: {exc}") from None
     u1 = camera1.view_field.to_precalibrated(m[:, :2])
@@ -88,14 +89,17 @@ def pose_with_camera(camera1: Camera, camera2: Camera, matches: np.ndarray, inli
     candidates = [(R, t)] + ([] if start is None else [(np.asarray(start[0], float), np.asarray(start[1], float))])
     best = None
     for R0, t0 in candidates:
-        ref = refine_camera_and_pose(camera1.model, camera1.params, R0, t0, u1[mask0], u2[mask0], scales[mask0],
+        ref = refine_camera_and_pose(camera1.model, camera1.params, R0, t0, u1[mask], u2[mask], scales[mask],
                                      camera1.r_max, f_scale_px=sigma_px, max_nfev=max_nfev,
                                      free=np.zeros(len(camera1.params), bool), theta_range=(0.0, math.pi))
         if best is None or ref.cost < best.cost:
             best = ref
-    R, t = best.R, best.t
+    try:  # the refinement cannot tell t from -t: cheirality on the rays decides
+        R, t, _ = pose_from_essential(skew(best.t) @ best.R, rays1[mask], rays2[mask])
+    except GeometryError as exc:
+        raise ChainingError(f"no relative pose from the refined essential matrix: {exc}") from None
     px = _pixel_residuals(R, t, rays1, rays2, scales)
-    sigma_eff = max(sigma_px, float(np.median(px[mask0])) / CHI2_MEDIAN)
+    sigma_eff = max(sigma_px, float(np.median(px[mask])) / CHI2_MEDIAN)
     thr = inlier_sigmas * sigma_eff
     new_mask = px <= thr
     rms = float(np.sqrt(np.mean(px[new_mask] ** 2))) if new_mask.any() else math.inf

@@ -58,7 +58,8 @@ class SequenceOptions:
     (its seed is replaced by ``seed``); closed: None = closed when the pair (n-1, 0) is given, False = never;
     loss_scale_sigmas: the Cauchy scale of the bundle adjustments in units of two_view.sigma_px;
     max_iterations: of each bundle adjustment; min_parallax_deg: triangulation; min_scale_tracks: fewest
-    three-view tracks for a scale; n_mad: the averaging window; refine_centre: free view-field centre."""
+    three-view tracks for a scale; n_mad: the averaging window; refine_centre: free view-field centre;
+    pair_retries: a pair whose two-view run fails is retried this often with the next seeds."""
 
     camera: str = "auto"
     seed: int = 0
@@ -70,6 +71,7 @@ class SequenceOptions:
     min_scale_tracks: int = 5
     n_mad: float = 3.0
     refine_centre: bool = False
+    pair_retries: int = 2
 
     def __post_init__(self) -> None:
         if self.camera not in CAMERA_CHOICES:
@@ -82,7 +84,7 @@ class SequenceOptions:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise SequenceInputError(f"{name} must be a number > 0, got {v!r}")
-        for name, lo in (("max_iterations", 1), ("min_scale_tracks", 2)):
+        for name, lo in (("max_iterations", 1), ("min_scale_tracks", 2), ("pair_retries", 0)):
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= lo):
                 raise SequenceInputError(f"{name} must be an integer >= {lo}, got {v!r}")
@@ -284,6 +286,19 @@ def _scales_and_chain(pair_poses: Sequence[Rigid3], chain_cams: Sequence[tuple[C
     return chain_poses(pair_poses, ratios), stats
 
 
+def _two_view_with_retries(m, image_size, vf1, vf2, fov_deg, family, tv: TwoViewOptions, retries: int,
+                           reporter: Reporter) -> TwoViewResult:
+    """The two-view run of one pair; an estimation failure is retried with the next seeds (RANSAC draws)."""
+    for attempt in range(retries + 1):
+        try:
+            return autocalibrate_two_view(m, image_size, vf1, vf2, fov_deg, family, tv.seed + attempt, reporter,
+                                          options=replace(tv, seed=tv.seed + attempt))
+        except EstimationError:
+            if attempt == retries:
+                raise
+    raise EstimationError("no two-view attempt was made")
+
+
 def _record(name: str, camera: Camera, inliers: int, seconds: float, **extra) -> dict:
     rec = {"name": name, "model": camera.model.name, "inliers": int(inliers), "seconds": float(seconds),
            "params": {k: float(v) for k, v in zip(camera.model.param_names, camera.params)}}
@@ -325,8 +340,8 @@ def reconstruct_sequence(pairs, n_images: int, view_fields, image_size, fov_deg:
         sub = SubReporter(reporter, 0.6 * rank / len(order), 0.6 * (rank + 1) / len(order))
         reporter.update(0.6 * rank / len(order), f"pair ({i}, {j}): two-view autocalibration")
         try:
-            res = autocalibrate_two_view(m, image_size, vfs[i], vfs[j], fov_deg, family, int(options.seed), sub,
-                                         options=tv)
+            res = _two_view_with_retries(m, image_size, vfs[i], vfs[j], fov_deg, family, tv, options.pair_retries,
+                                         sub)
         except (EstimationError, InputError) as exc:
             if p in chain:
                 kind = EstimationError if isinstance(exc, EstimationError) else SequenceInputError
@@ -395,7 +410,8 @@ def reconstruct_sequence(pairs, n_images: int, view_fields, image_size, fov_deg:
         i, j, m = pairs_n[p]
         try:
             avg_pose[p] = pose_with_camera(cams[i], cams[j], m, results[p].inlier_mask, tv.sigma_px,
-                                           tv.steps.inlier_sigmas)
+                                           tv.steps.inlier_sigmas, start=(results[p].R, results[p].t),
+                                           seed=int(options.seed))
         except (ChainingError, GeometryError) as exc:
             if p in chain_ids:
                 raise EstimationError(f"pair ({i}, {j}) with the averaged camera: {exc}") from None

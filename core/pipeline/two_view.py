@@ -12,7 +12,9 @@ relative pose and 3D points out (Mičušík–Pajdla §4.3; ``omnisfm autocalibr
 4. statistics over the final inliers: rms_angular_deg (angle between measured rays and the directions
    to the points) and rms_reprojection_px.
 
-:func:`result_to_json` writes the RESULT.json of ``cli-contract.md``.
+From images (:func:`autocalibrate_images`) the view fields are detected (and merged when they agree),
+features matched, the above run, and then run once more on matches guided by the epipolar curves of
+the first calibration. :func:`result_to_json` writes the RESULT.json of ``cli-contract.md``.
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ from core.optim.bundle import BundleError, BundleOptions, BundleProblem, bundle_
 from core.pipeline.hierarchy import CAMERA_CHOICES, autocalibrate_hierarchy
 from core.pipeline.state import PipelineInputError, TwoViewState
 from core.pipeline.steps import CHI2_MEDIAN, StepOptions
-from core.pipeline.thresholds import match_scales
+from core.pipeline.thresholds import CHI2_2DOF_99, match_scales
 from core.viewfield.precalibration import ViewField
 
 #: nominal field of view when none is given (deg): between the fish-eyes (180-220) and mirrors
@@ -44,7 +46,8 @@ DEFAULT_FOV_DEG = 190.0
 class TwoViewOptions:
     """sigma_px: assumed pixel noise of the matches; seed; steps: per-step options (their seed is
     replaced by ``seed``); bundle: run the two-view bundle adjustment; min_parallax_deg: triangulation;
-    polynomial: for fish-eyes also try a Kannala–Brandt adjustment (kept by a likelihood-ratio test)."""
+    polynomial: for fish-eyes also try a Kannala–Brandt adjustment (kept by a likelihood-ratio test);
+    bundle_passes: most adjustment / re-triangulation rounds."""
 
     sigma_px: float = 0.5
     seed: int = 0
@@ -52,12 +55,15 @@ class TwoViewOptions:
     bundle: bool = True
     min_parallax_deg: float = 0.2
     polynomial: bool = True
+    bundle_passes: int = 3
 
     def __post_init__(self) -> None:
         if not (isinstance(self.sigma_px, (int, float)) and math.isfinite(self.sigma_px) and self.sigma_px > 0):
             raise PipelineInputError(f"sigma_px must be a number > 0, got {self.sigma_px!r}")
         if not (isinstance(self.seed, (int, np.integer)) and not isinstance(self.seed, bool) and self.seed >= 0):
             raise PipelineInputError(f"seed must be an integer >= 0, got {self.seed!r}")
+        if not (isinstance(self.bundle_passes, int) and self.bundle_passes >= 1):
+            raise PipelineInputError(f"bundle_passes must be an integer >= 1, got {self.bundle_passes!r}")
         if not (0.0 <= self.min_parallax_deg < 45.0):
             raise PipelineInputError(f"min_parallax_deg must be in [0, 45), got {self.min_parallax_deg!r}")
 
@@ -153,7 +159,8 @@ def _bundle(state: TwoViewState, camera: Camera, R, t, points, idx, sigma_px: fl
     problem = BundleProblem(cams, [Rigid3.identity(), Rigid3(R, t)], points, obs,
                             None if same else np.array([0, 1]))
     options = BundleOptions(loss="cauchy", loss_scale_px=2.0 * sigma_px, freeze_intrinsics=("centre",),
-                            max_iterations=50, pose_std=False)
+                            inlier_threshold_px=CHI2_2DOF_99 * sigma_px,
+                            max_iterations=200, cost_tol=1e-12, pose_std=False)
     res = bundle_adjust(problem, options, reporter)
     pose = res.poses[1]
     scale = float(np.linalg.norm(pose.t))
@@ -179,32 +186,62 @@ def _truncated_cost(ba, tau: float) -> float:
     return float(np.sum(np.minimum(e * e, tau * tau)))
 
 
-def _polynomial_alternative(state, base, camera, R, t, points, idx, sigma_px, reporter):
+def _adjust(state, camera, R, t, mask, points, idx, options, step_options, reporter):
+    """Bundle adjustment passes (at most ``options.bundle_passes``), each followed by re-classifying all
+    matches and re-triangulating the inliers optimally with the adjusted camera: in the flat valley of
+    theta(r) against the pose the points' block step speeds the adjustment up a lot. Stops when
+    theta(r) moves by less than 0.005 deg. Returns (camera, R, t, mask, points, idx, last
+    BundleResult, threshold px, total iterations)."""
+    r = np.linspace(0.0, camera.r_max, 65)
+    iterations = 0
+    ba = thr = None
+    for k in range(options.bundle_passes):
+        reporter.update(k / options.bundle_passes, f"bundle adjustment pass {k + 1}")
+        new_cam, R, t, _, ba = _bundle(state, camera, R, t, points, idx, options.sigma_px, reporter)
+        iterations += int(ba.iterations)
+        moved = float(np.degrees(np.abs(new_cam.theta_of_r(r) - camera.theta_of_r(r)).max()))
+        camera = new_cam
+        mask, _, thr = _rescore(state, camera, R, t, step_options.inlier_sigmas)
+        points, idx = _structure(state, camera, R, t, mask, options.min_parallax_deg)
+        if len(idx) < step_options.min_inliers:
+            raise EstimationError(f"only {len(idx)} inliers left after the bundle adjustment")
+        if moved < 0.005:
+            break
+    return camera, R, t, mask, points, idx, ba, thr, iterations
+
+
+def _polynomial_alternative(state, base_ba, base, options, step_options, reporter):
     """Kannala–Brandt (f, k1..k4) bundle adjustment started from the adjusted two-parameter camera
     (:func:`core.cameras.opencv_fisheye.fit_model`), for lenses outside eqs. 15–17. Both adjustments are
-    compared on the same observations by the truncated squared reprojection error C = Σ min(e², (3σ)²)
+    compared by the truncated squared reprojection error C = Σ min(e², (3σ)²) over their observations
     (σ = the base adjustment's estimate, floored at a quarter of the assumed noise); the polynomial is
-    kept when the likelihood ratio (C_base - C_poly) / σ² exceeds the chi-square(3) 99 % quantile and
-    its theta(r) stays within POLYNOMIAL_BAND_DEG of the base. Returns (camera, R, t, record or None)."""
+    kept when the likelihood ratio (C_base - C_poly) / σ² exceeds the chi-square(3) 99 % quantile (the
+    observation counts differ by at most a few; a lost match costs the full 9 σ²) and its theta(r)
+    stays within POLYNOMIAL_BAND_DEG of the base. ``base`` = (camera, R, t, mask, points, idx, ba, thr).
+    Returns the chosen tuple followed by the record (or None when the adjustment failed)."""
     from core.cameras.opencv_fisheye import fit_model
 
+    camera, R, t, mask, points, idx, _, thr = base
     t0 = time.perf_counter()
     try:
         start, _ = fit_model(camera, "kannala_brandt")
-        cam_p, R_p, t_p, _, ba = _bundle(state, start, R, t, points, idx, sigma_px, reporter)
+        poly = _adjust(state, start, R, t, mask, points, idx, options, step_options, reporter)
     except (BundleError, CameraModelError, GeometryError, ValueError, np.linalg.LinAlgError, EstimationError):
-        return camera, R, t, None
-    sigma = max(float(base.sigma), 0.25 * sigma_px)
+        return (*base, None)
+    cam_p, ba = poly[0], poly[6]
+    sigma = max(float(base_ba.sigma), 0.25 * options.sigma_px)
     tau = 3.0 * sigma
-    ratio = (_truncated_cost(base, tau) - _truncated_cost(ba, tau)) / sigma ** 2
+    ratio = (_truncated_cost(base_ba, tau) - _truncated_cost(ba, tau)) / sigma ** 2
     r = np.linspace(0.0, camera.r_max, 65)
     band = float(np.degrees(np.abs(cam_p.theta_of_r(r) - camera.theta_of_r(r)).max()))
     accepted = bool(np.isfinite(ratio) and ratio > CHI2_3DOF_99 and band <= POLYNOMIAL_BAND_DEG)
     rec = {"name": "polynomial alternative (Kannala-Brandt bundle adjustment)", "model": cam_p.model.name,
-           "inliers": int(np.sum(ba.inlier_mask)) // 2, "seconds": time.perf_counter() - t0,
+           "inliers": int(poly[3].sum()), "seconds": time.perf_counter() - t0,
            "params": {k: float(v) for k, v in zip(cam_p.model.param_names, cam_p.params)},
            "likelihood_ratio": float(ratio), "max_theta_change_deg": band, "accepted": accepted}
-    return (cam_p, R_p, t_p, rec) if accepted else (camera, R, t, rec)
+    if accepted:
+        return (*poly[:6], poly[6], poly[7], rec)
+    return (*base[:6], base_ba, thr, rec)
 
 
 def _statistics(state: TwoViewState, camera: Camera, R, t, points, idx):
@@ -239,8 +276,7 @@ def autocalibrate_two_view(matches, image_size, view_field: ViewField, view_fiel
     t_start = time.perf_counter()
     options = options or TwoViewOptions(seed=seed)
     if options.seed != seed and seed != 0:
-        options = TwoViewOptions(options.sigma_px, seed, options.steps, options.bundle, options.min_parallax_deg,
-                                 options.polynomial)
+        options = replace(options, seed=seed)
     if camera not in CAMERA_CHOICES:
         raise PipelineInputError(f"unknown camera {camera!r}; choose one of {', '.join(CAMERA_CHOICES)}")
     if not isinstance(view_field, ViewField):
@@ -265,21 +301,19 @@ def autocalibrate_two_view(matches, image_size, view_field: ViewField, view_fiel
     if options.bundle and len(idx) >= step_options.min_inliers:
         t0 = time.perf_counter()
         try:
-            cam_ba, R_ba, t_ba, points_ba, ba = _bundle(final, cam, R, t, points, idx, options.sigma_px,
-                                                         SubReporter(reporter, 0.8, 0.95))
-            cam, R, t = cam_ba, R_ba, t_ba
+            cam, R, t, mask, points, idx, ba, thr, iterations = _adjust(
+                final, cam, R, t, mask, points, idx, options, step_options, SubReporter(reporter, 0.8, 0.92))
             if cam.model.family == "fisheye" and options.polynomial:
-                cam, R, t, lr = _polynomial_alternative(final, ba, cam, R, t, points_ba, idx, options.sigma_px,
-                                                        SubReporter(reporter, 0.95, 0.99))
+                cam, R, t, mask, points, idx, ba, thr, lr = _polynomial_alternative(
+                    final, ba, (cam, R, t, mask, points, idx, ba, thr), options, step_options,
+                    SubReporter(reporter, 0.92, 0.99))
                 if lr is not None:
                     records.append(lr)
-            mask, _, thr = _rescore(final, cam, R, t, step_options.inlier_sigmas)
-            points, idx = _structure(final, cam, R, t, mask, options.min_parallax_deg)
             records.append({"name": "two-view bundle adjustment", "model": cam.model.name,
                             "inliers": int(mask.sum()), "seconds": time.perf_counter() - t0,
                             "params": {k: float(v) for k, v in zip(cam.model.param_names, cam.params)},
                             "threshold_px": float(thr), "ransac_iterations": 0,
-                            "termination": ba.termination, "iterations": int(ba.iterations)})
+                            "termination": ba.termination, "iterations": int(iterations)})
         except (BundleError, CameraModelError, GeometryError, ValueError, np.linalg.LinAlgError) as exc:
             # a failed adjustment keeps the estimate of the hierarchy (said in the warnings)
             warnings.append(f"bundle adjustment failed, the result is the estimate before it: {exc}")
@@ -303,11 +337,32 @@ def autocalibrate_two_view(matches, image_size, view_field: ViewField, view_fiel
         seconds=time.perf_counter() - t_start, median_parallax_deg=parallax)
 
 
+#: two detected view fields closer than this fraction of r_max (centre and semi-axes) are one lens's
+MERGE_TOLERANCE = 0.02
+
+
+def merge_view_fields(vf1: ViewField, vf2: ViewField) -> tuple[ViewField, ViewField]:
+    """The same camera seen in two images has one view field: when the two detections agree within
+    MERGE_TOLERANCE · r_max, both become their mean (halving the detection noise, and one camera model
+    with one centre serves both images in the bundle adjustment); otherwise they stay apart."""
+    tol = MERGE_TOLERANCE * max(vf1.r_max, vf2.r_max)
+    dc = math.hypot(vf1.center[0] - vf2.center[0], vf1.center[1] - vf2.center[1])
+    da = max(abs(vf1.semi_axes[0] - vf2.semi_axes[0]), abs(vf1.semi_axes[1] - vf2.semi_axes[1]))
+    if dc > tol or da > tol:
+        return vf1, vf2
+    d_angle = ((vf2.angle_deg - vf1.angle_deg + 90.0) % 180.0) - 90.0
+    mean = ViewField(((vf1.center[0] + vf2.center[0]) / 2, (vf1.center[1] + vf2.center[1]) / 2),
+                     ((vf1.semi_axes[0] + vf2.semi_axes[0]) / 2, (vf1.semi_axes[1] + vf2.semi_axes[1]) / 2),
+                     vf1.angle_deg + d_angle / 2)
+    return mean, mean
+
+
 def autocalibrate_images(image1: np.ndarray, image2: np.ndarray, fov_deg: float | None = None,
                          camera: str = "auto", seed: int = 0, reporter: Reporter = NULL_REPORTER,
                          view_field: ViewField | None = None, options: TwoViewOptions | None = None,
                          feature_options=None, guided: bool = True) -> TwoViewResult:
-    """From two images (H, W[, 3]): detect the view field in each (unless given), detect and match
+    """From two images (H, W[, 3]): detect the view field in each (unless given; merged when they agree,
+    :func:`merge_view_fields`), detect and match
     features inside them (the matcher's settings measured on real fish-eyes, scores for PROSAC), run
     :func:`autocalibrate_two_view`; then (``guided``) match again along the epipolar curves of the
     calibrated camera (:func:`core.features.guided.guided_matches`, the threshold from the first
@@ -323,6 +378,7 @@ def autocalibrate_images(image1: np.ndarray, image2: np.ndarray, fov_deg: float 
     if view_field is None:
         vf1 = detect_view_field(image1, reporter=SubReporter(reporter, 0.0, 0.05)).view_field
         vf2 = detect_view_field(image2, reporter=SubReporter(reporter, 0.05, 0.1)).view_field
+        vf1, vf2 = merge_view_fields(vf1, vf2)
     else:
         vf1 = vf2 = view_field
     reporter.update(0.1, "detecting and matching features")

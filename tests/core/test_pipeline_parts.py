@@ -128,3 +128,14 @@ def test_zero_parameter_step_on_an_equiangular_camera():
     assert math.degrees(math.acos(min(1.0, float(out.t @ data.t)))) < 1.5
     rec = out.steps[-1]
     assert rec["model"] == "equiangular" and rec["inliers"] == int(mask.sum()) and rec["seconds"] > 0
+
+
+def test_view_fields_of_one_lens_are_merged():
+    from core.pipeline.two_view import merge_view_fields
+
+    a = ViewField((400.0, 300.0), (286.0, 286.0), 0.0)
+    b = ViewField((401.6, 298.4), (287.0, 287.0), 0.0)
+    m1, m2 = merge_view_fields(a, b)
+    assert m1 == m2 and m1.center == pytest.approx((400.8, 299.2)) and m1.r_max == pytest.approx(286.5)
+    far = ViewField((430.0, 300.0), (286.0, 286.0), 0.0)       # 30 px apart: two different fits
+    assert merge_view_fields(a, far) == (a, far)

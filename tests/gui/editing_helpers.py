@@ -25,7 +25,8 @@ def sample_copy(tmp_path: Path, name: str = "room") -> Path:
 def open_window(qtbot, folder=None, size=(1400, 900), **kw) -> MainWindow:
     doc = Document(load_project(folder)) if folder is not None else Document()
     w = MainWindow(doc, show_3d=False, **kw)
-    qtbot.addWidget(w)
+    # a modified window would ask about saving when the test ends: discard its changes then
+    qtbot.addWidget(w, before_close_func=lambda win: win.undo_stack.setClean())
     w.resize(*size)
     w.show()
     qtbot.waitExposed(w)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from PySide6.QtCore import Qt
+from PySide6.QtCore import QPointF, Qt
 from PySide6.QtWidgets import QApplication
 
 from core.io.project import load_project, save_project
@@ -24,12 +24,12 @@ def window(qtbot, tmp_path):
 
 
 def _empty_spot(view, project, image, near):
-    """A scene point near ``near`` at least 3 hit radii from every existing marker of ``image``."""
+    """A scene point near ``near`` 1.5 hit radii from every existing marker of ``image``."""
     _, xy = project.points.in_image(image)
     for r in np.linspace(0, 200, 81):
         for a in np.linspace(0, 2 * np.pi, 16, endpoint=False):
             p = np.asarray(near) + r * np.array([np.cos(a), np.sin(a)])
-            if np.min(np.linalg.norm(xy - p, axis=1)) * view.zoom > 3 * HIT_PX:
+            if np.min(np.linalg.norm(xy - p, axis=1)) * view.zoom > 1.5 * HIT_PX:
                 return p
     raise AssertionError("no empty spot")
 
@@ -109,17 +109,21 @@ def test_drag_moves_a_point_as_one_command_with_a_magnifier(qtbot, window):
 
 def test_magnifier_shows_the_image_around_the_cursor(qtbot, window):
     left = window.editing.pair_view.views[0]
-    x, y = window.project.points.observation(3, 0)
-    left.update_magnifier(left.mapToScene(left.mapFromScene(x, y)), left.mapFromScene(x, y).toPointF())
+    x, y = 400.0, 380.0
+    left.update_magnifier(QPointF(x, y), QPointF(300, 300))
     shot = left.magnifier.pixmap().toImage()
-    # the inset is the full-resolution image around (x, y), 4 x magnified
     full = left.image
-    px = full.pixelColor(int(round(x)), int(round(y)))
-    c = shot.width() // 2 + 3  # off the crosshair
-    got = shot.pixelColor(c, c)
-    ref = full.pixelColor(int(round(x + 3 / 4)), int(round(y + 3 / 4)))
-    assert abs(got.red() - ref.red()) + abs(got.green() - ref.green()) + abs(got.blue() - ref.blue()) < 90
-    assert px.isValid()
+    c = shot.width() / 2
+    # magnifier pixel (c + 4 u + 2, c + 4 v + 2) shows image pixel (x + u, y + v): 4x zoom, centred
+    diffs, shifted = [], []
+    for u in range(-12, 13, 3):
+        for v in (-12, -7, 6, 11):  # off the crosshair
+            got = shot.pixelColor(int(c + 4 * u + 2), int(c + 4 * v + 2))
+            for ref, out in ((full.pixelColor(int(x + u), int(y + v)), diffs),
+                             (full.pixelColor(int(x + u + 9), int(y + v - 9)), shifted)):
+                out.append(abs(got.red() - ref.red()) + abs(got.green() - ref.green())
+                           + abs(got.blue() - ref.blue()))
+    assert np.median(diffs) < 30 and np.median(diffs) < 0.5 * np.median(shifted)
 
 
 def test_linked_selection_and_delete_key(qtbot, window):
@@ -212,28 +216,55 @@ def test_edits_survive_save_and_reopen(qtbot, window, tmp_path):
     np.testing.assert_allclose(again.points.observation(4, 1), end)
 
 
-def test_auto_match_runs_as_a_job_and_is_one_undoable_step(qtbot, window):
-    pv, doc = window.editing.pair_view, window.document
+def _half_size_sample(folder):
+    """The room sample at half resolution (faster SIFT): images, view fields and tracks scaled."""
+    import cv2
+
+    from core.io.project import ImageInfo, Project
+    from core.io.tracks import Tracks
+    from tests.gui.editing_helpers import SAMPLE
+
+    src = load_project(SAMPLE)
+    (folder / "images").mkdir(parents=True)
+    images = []
+    for k, im in enumerate(src.images):
+        img = cv2.imread(str(src.image_path(k)))
+        small = cv2.resize(img, (im.size[0] // 2, im.size[1] // 2), interpolation=cv2.INTER_AREA)
+        cv2.imwrite(str(folder / im.path), small)
+        vf = im.view_field
+        half = type(vf)(((vf.center[0] + 0.5) / 2 - 0.5, (vf.center[1] + 0.5) / 2 - 0.5),
+                        (vf.semi_axes[0] / 2, vf.semi_axes[1] / 2), vf.angle_deg)
+        images.append(ImageInfo(im.path, (im.size[0] // 2, im.size[1] // 2), half))
+    obs = src.points.obs.copy()
+    obs[:, 2:] = (obs[:, 2:] + 0.5) / 2 - 0.5
+    save_project(Project("half", tuple(images), points=Tracks(obs), folder=folder), folder)
+    return folder
+
+
+def test_auto_match_runs_as_a_job_and_is_one_undoable_step(qtbot, tmp_path):
+    w = open_window(qtbot, _half_size_sample(tmp_path / "half"))
+    pv, doc = w.editing.pair_view, w.document
     n = doc.project.points.n_tracks
-    with qtbot.waitSignal(window.jobs.finished, timeout=60000):
+    with qtbot.waitSignal(w.jobs.finished, timeout=60000):
         pv.automatch_action.trigger()
-        assert window.jobs.busy  # off the GUI thread
+        assert w.jobs.busy  # off the GUI thread
     added = doc.project.points.n_tracks - n
     assert added > 100
     ids, xy0, xy1 = doc.project.points.pair(0, 1)
     new = ids >= n
     vf0, vf1 = (im.view_field for im in doc.project.images)
     assert vf0.contains(xy0[new]).all() and vf1.contains(xy1[new]).all()
-    # the room sample is rendered from a known motion: most matches are short-baseline neighbours
-    # of the ground-truth tracks; check against them by nearest ground-truth track in image 0
+    # the sample's ground-truth tracks give the true image motion: a match near a ground-truth
+    # track in image 0 moves like it (the motion field is smooth over 8 px)
     gt0, gt1 = xy0[~new], xy1[~new]
     d = np.linalg.norm(xy0[new][:, None] - gt0[None], axis=2)
     k = np.argmin(d, axis=1)
-    close = d[np.arange(len(k)), k] < 15
+    close = d[np.arange(len(k)), k] < 8
     flow_gt = gt1[k[close]] - gt0[k[close]]
     flow = xy1[new][close] - xy0[new][close]
-    assert close.sum() > 20 and np.median(np.linalg.norm(flow - flow_gt, axis=1)) < 10
-    assert window.undo_stack.undoText().startswith("Auto-match")
-    window.undo_stack.undo()
-    assert doc.project.points.n_tracks == n
+    assert close.sum() > 20 and np.median(np.linalg.norm(flow - flow_gt, axis=1)) < 5
+    assert w.undo_stack.undoText().startswith("Auto-match") and w.isWindowModified()
+    assert w.editing.table.model().rowCount() == n + added
+    w.undo_stack.undo()
+    assert doc.project.points.n_tracks == n and w.editing.table.model().rowCount() == n
     QApplication.processEvents()

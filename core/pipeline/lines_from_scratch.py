@@ -1,0 +1,70 @@
+"""Structure and motion from lines alone (Bartoli & Sturm §6.2, the 'books' sequence).
+
+Steps: (1) linear trifocal tensors of image triplets and their cameras, registered into one projective frame
+(:func:`core.solvers.trifocal_lines.cameras_from_lines`); (2) QLIN2 over all views with these cameras
+(:func:`core.solvers.line_triangulation.triangulate_lines`); (3) the MLE over lines and projective cameras
+(:func:`core.optim.line_ba.bundle_adjust_lines`, ``camera_model="projective"``). The result is projective:
+cameras and lines are defined up to a 4 x 4 transformation, the reprojection error is not.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from core.jobs import NULL_REPORTER, Reporter, SubReporter
+from core.optim.line_ba import LineBAOptions, bundle_adjust_lines, camera_parameter_count
+from core.solvers.line_triangulation import TriangulationOptions, reprojection_rms, triangulate_lines
+from core.solvers.trifocal_lines import TrifocalOptions, cameras_from_lines
+
+
+@dataclass(frozen=True)
+class LinesFromScratchOptions:
+    trifocal: TrifocalOptions = field(default_factory=TrifocalOptions)
+    triangulation: TriangulationOptions = field(default_factory=TriangulationOptions)
+    ba: LineBAOptions = field(default_factory=lambda: LineBAOptions(camera_model="projective"))
+
+
+@dataclass(frozen=True)
+class LinesFromScratchResult:
+    """Cameras P (V, 3, 4) and unit Plücker lines (M, 6) after the MLE (projective frame); RMS reprojection
+    errors in px (over all line, view, endpoint) after registration + QLIN2 and after the MLE; the triplets
+    used; MLE iterations; N scalar residuals and d = 4 M + 11 V − 15 for the bound σ √((N − d)/N)."""
+
+    P: np.ndarray
+    lines: np.ndarray
+    rms_qlin2_px: float
+    rms_px: float
+    triplets: tuple[tuple[int, int, int], ...]
+    iterations: int
+    n_residuals: int
+    n_params: int
+    P_registered: np.ndarray
+
+
+def _overall_rms(per_line: np.ndarray, visible: np.ndarray) -> float:
+    n = 2 * visible.sum(axis=1)
+    return float(np.sqrt(np.sum(per_line ** 2 * n) / n.sum()))
+
+
+def lines_from_scratch(segments: np.ndarray, visible: np.ndarray,
+                       options: LinesFromScratchOptions = LinesFromScratchOptions(),
+                       reporter: Reporter = NULL_REPORTER) -> LinesFromScratchResult:
+    """Cameras and lines from segments (M, V, 4) (pixels) and visibility (M, V) only (module docstring).
+    Raises InputError / EstimationError from the steps (e.g. a view sharing fewer than 13 lines with every
+    registered pair)."""
+    segments, visible = np.asarray(segments, float), np.asarray(visible, bool)
+    reporter.update(0.0, "trifocal tensors and triplet registration")
+    cams = cameras_from_lines(segments, visible, options.trifocal)
+    reporter.check_cancelled()
+    reporter.update(0.2, "QLIN2 over all views")
+    tri = triangulate_lines(cams.P, segments, visible, "qlin2", options.triangulation)
+    reporter.check_cancelled()
+    ba = bundle_adjust_lines(cams.P, segments, visible, tri.lines, options.ba, SubReporter(reporter, 0.3, 1.0))
+    M, V = visible.shape
+    rms = _overall_rms(reprojection_rms(ba.P, ba.lines, segments, visible), visible)
+    reporter.update(1.0, f"lines from scratch: {rms:.3g} px")
+    return LinesFromScratchResult(ba.P, ba.lines, _overall_rms(tri.rms_px, visible), rms, cams.triplets,
+                                  ba.iterations, int(2 * visible.sum()),
+                                  4 * M + camera_parameter_count("projective", V), cams.P)

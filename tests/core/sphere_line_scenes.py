@@ -1,0 +1,76 @@
+"""Seeded omnidirectional line scenes for the sphere-line tests: the box room's segments seen by a 190-degree
+fish-eye (fisheye_asin) or a 210-degree para-catadioptric camera along a short random sequence, sampled densely
+along every segment (core.synthetic.observe_segments) with pixel noise sigma."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from core.cameras.base import Camera
+from core.cameras.registry import make_model
+from core.geometry.lines import plucker_from_points
+from core.geometry.sphere_lines import ray_pixel_jacobians
+from core.solvers.sphere_line_triangulation import RayObservations
+from core.synthetic import box_room, observe, observe_segments, sequence
+from core.viewfield.precalibration import ViewField
+
+
+def fisheye_camera() -> Camera:
+    """fisheye_asin, theta(480 px) = 95 deg (190 degrees), an elliptic view field."""
+    b, r_max, theta_max = 0.25, 480.0, np.radians(95.0)
+    return Camera(make_model("fisheye_asin"), [b * r_max / np.sin(b * theta_max), b],
+                  ViewField((513.2, 509.6), (480.0, 477.0), 20.0))
+
+
+def paracatadioptric_camera() -> Camera:
+    """paracatadioptric, theta(450 px) = 105 deg (210 degrees)."""
+    r_max, theta_max = 450.0, np.radians(105.0)
+    return Camera(make_model("paracatadioptric"), [r_max / np.tan(theta_max / 2)],
+                  ViewField((510.8, 514.1), (450.0, 448.0), -35.0))
+
+
+@dataclass(frozen=True)
+class SphereLineScene:
+    camera: Camera
+    R: np.ndarray            # (V, 3, 3) cam_from_world
+    t: np.ndarray            # (V, 3)
+    lines: np.ndarray        # (M, 6) true unit Plücker lines
+    obs: RayObservations
+    pixels: np.ndarray       # (n, 2) noisy pixels of obs
+    sigma: float
+    points: np.ndarray       # (P, 3) true scene points seen in >= 2 views
+    point_obs: np.ndarray    # (K, 4) [view, point, x, y] noisy
+
+
+def make_scene(camera: Camera, sigma: float = 0.5, n_views: int = 5, n_samples: int = 40, seed: int = 1,
+               min_rays: int = 5) -> SphereLineScene:
+    scene = box_room(0)
+    poses = sequence(n_views, "random", length=1.0, seed=seed, start=(-0.3, 0.0, -0.3), max_rotation_deg=20)
+    rng = np.random.default_rng(seed + 100)
+    segs = scene.segments
+    line, view, pix = [], [], []
+    for i, pose in enumerate(poses):
+        o = observe_segments(camera, pose, segs, n_samples=n_samples, sigma=sigma, seed=rng)
+        l, s = np.nonzero(o.visible)
+        line.append(l)
+        view.append(np.full(l.size, i))
+        pix.append(o.pixels[l, s])
+    line, view, pix = map(np.concatenate, (line, view, pix))
+    counts = np.zeros((len(segs), n_views), int)
+    np.add.at(counts, (line, view), 1)
+    good = (counts >= min_rays).sum(axis=1) >= 2
+    keep = good[line] & (counts[line, view] >= min_rays)
+    renumber = np.cumsum(good) - 1
+    line, view, pix = renumber[line[keep]], view[keep], pix[keep]
+    segs = segs[good]
+    rays, J = ray_pixel_jacobians(camera, pix)
+    L = plucker_from_points(segs[:, :3], segs[:, 3:])
+    pts = observe(camera, poses, scene.points[::6], sigma, rng)
+    seen = pts.visible.sum(axis=0) >= 2
+    v_idx, p_idx = np.nonzero(pts.visible[:, seen])
+    point_obs = np.column_stack([v_idx, p_idx, pts.pixels[:, seen][v_idx, p_idx]])
+    return SphereLineScene(camera, np.stack([p.R for p in poses]), np.stack([p.t for p in poses]),
+                           L / np.linalg.norm(L, axis=1, keepdims=True), RayObservations(line, view, rays, J),
+                           pix, sigma, scene.points[::6][seen], point_obs)

@@ -1,0 +1,131 @@
+"""Guided matching: a synthetic wide-angle two-view scene with repeated texture and known pose."""
+
+import math
+
+import numpy as np
+import pytest
+
+from core.cameras.base import Camera
+from core.cameras.registry import make_model
+from core.errors import InputError
+from core.features.guided import epipolar_candidates, epipolar_residuals, guided_matches
+from core.features.points import FeatureOptions, Features, match_features
+from core.geometry.essential import angular_error, essential_from_pose
+from core.geometry.rotations import so3_exp
+from core.viewfield.precalibration import ViewField
+
+VF = ViewField.circle(400.0, 300.0, 300.0)
+CAMERA = Camera(make_model("equiangular", theta_max=math.radians(95.0), r_max=VF.r_max), [], VF)
+
+
+def _scene(seed=0, n_unique=300, n_groups=40, group_size=4, desc_noise=0.02):
+    """Points seen by both cameras; ``n_groups`` groups of ``group_size`` points share one
+    descriptor (a checkerboard's corners): only geometry can tell them apart."""
+    rng = np.random.default_rng(seed)
+    R = so3_exp(np.array([0.1, -0.35, 0.2]))
+    t = np.array([0.8, 0.1, 0.3])
+    t /= np.linalg.norm(t)
+    n = n_unique + n_groups * group_size
+    pts, rays2_all = [], []
+    while sum(len(p) for p in pts) < n:
+        d = rng.normal(size=(4 * n, 3))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        X = d * rng.uniform(3.0, 8.0, size=(4 * n, 1))
+        _, vis1 = CAMERA.rays_to_pixels(X)
+        _, vis2 = CAMERA.rays_to_pixels(X @ R.T + t)
+        pts.append(X[vis1 & vis2])
+    X = np.concatenate(pts)[:n]
+    px1, _ = CAMERA.rays_to_pixels(X)
+    px2, _ = CAMERA.rays_to_pixels(X @ R.T + t)
+    base = rng.normal(size=(n_unique + n_groups, 128))
+    owner = np.concatenate([np.arange(n_unique), n_unique + np.repeat(np.arange(n_groups), group_size)])
+    desc = base[owner]
+
+    def noisy():
+        d = np.abs(desc + desc_noise * rng.normal(size=desc.shape)).astype(np.float32)
+        return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+    f1 = Features(px1, noisy(), np.ones(n), "sift")
+    perm = rng.permutation(n)  # image 2 lists its features in another order
+    f2 = Features(px2[perm], noisy()[perm], np.ones(n), "sift")
+    truth = np.empty(n, int)
+    truth[perm] = np.arange(n)  # feature i of image 1 is feature truth[i] of image 2
+    repeated = np.arange(n) >= n_unique
+    return f1, f2, essential_from_pose(R, t), truth, repeated
+
+
+def test_guided_matching_resolves_repeated_texture_that_the_ratio_test_drops():
+    f1, f2, E, truth, repeated = _scene()
+    plain = match_features(f1, f2, FeatureOptions(ratio=0.8))
+    plain_repeated = np.isin(plain.index1, np.flatnonzero(repeated))
+    # identical descriptors (up to 2% noise) fail Lowe's ratio test: few survive by luck
+    assert plain_repeated.sum() < 0.2 * repeated.sum()
+
+    g = guided_matches(f1, f2, CAMERA, E, threshold_rad=math.radians(0.2), ratio=0.8)
+    correct = truth[g.index1] == g.index2
+    assert correct.mean() > 0.98
+    found_repeated = np.isin(g.index1[correct], np.flatnonzero(repeated)).sum()
+    assert found_repeated >= 0.8 * repeated.sum()
+    assert correct.sum() >= 0.9 * len(truth)
+    # one-to-one and sorted by score
+    assert len(np.unique(g.index1)) == len(g.index1) and len(np.unique(g.index2)) == len(g.index2)
+    assert np.all(np.diff(g.scores) <= 0) and np.all((g.scores > 0) & (g.scores <= 1))
+    np.testing.assert_array_equal(g.xy[:, :2], f1.xy[g.index1])
+    np.testing.assert_array_equal(g.xy[:, 2:], f2.xy[g.index2])
+
+
+def test_a_wrong_essential_matrix_gives_almost_no_correct_matches():
+    f1, f2, E, truth, _ = _scene(seed=1)
+    wrong = essential_from_pose(so3_exp(np.array([0.0, 0.9, 0.0])), np.array([0.0, 0.0, 1.0]))
+    g = guided_matches(f1, f2, CAMERA, wrong, threshold_rad=math.radians(0.2), ratio=0.8)
+    good = guided_matches(f1, f2, CAMERA, E, threshold_rad=math.radians(0.2), ratio=0.8)
+    assert (truth[g.index1] == g.index2).sum() < 0.1 * (truth[good.index1] == good.index2).sum()
+
+
+def test_twin_keypoints_do_not_defeat_the_ratio_test():
+    """SIFT puts a second keypoint (another orientation, another descriptor) at the same place."""
+    f1, f2, E, truth, repeated = _scene(seed=2, n_groups=0)
+    rng = np.random.default_rng(5)
+    k = len(f2.xy)
+    # the twin's descriptor is about as close as the true one: the plain ratio test fails
+    twin_desc = np.abs(f2.descriptors + 0.0015 * rng.normal(size=f2.descriptors.shape)).astype(np.float32)
+    twin_desc /= np.linalg.norm(twin_desc, axis=1, keepdims=True)
+    f2t = Features(np.concatenate([f2.xy, f2.xy]), np.concatenate([f2.descriptors, twin_desc]),
+                   np.ones(2 * k), "sift")
+    plain = match_features(f1, f2t, FeatureOptions(ratio=0.8))
+    assert (truth[plain.index1] == plain.index2 % k).sum() >= 0.9 * k
+    plain_off = match_features(f1, f2t, FeatureOptions(ratio=0.8, twin_px=0.0))
+    assert len(plain_off.xy) < 0.5 * len(plain.xy)  # without twin handling most are lost
+    g = guided_matches(f1, f2t, CAMERA, E, threshold_rad=math.radians(0.2), ratio=0.8)
+    assert (truth[g.index1] == g.index2 % k).sum() >= 0.9 * k
+    assert len(np.unique(g.index2 % k)) == len(g.index2)  # never both a point and its twin
+
+
+def test_epipolar_candidates_agree_with_eq11():
+    rng = np.random.default_rng(3)
+    q1 = rng.normal(size=(300, 3))
+    q2 = rng.normal(size=(200, 3))
+    q1 /= np.linalg.norm(q1, axis=1, keepdims=True)
+    q2 /= np.linalg.norm(q2, axis=1, keepdims=True)
+    E = essential_from_pose(so3_exp(np.array([0.3, 0.2, -0.1])), np.array([0.0, 0.6, 0.8]))
+    res = epipolar_residuals(E, q1, q2)
+    i, j = np.meshgrid(np.arange(300), np.arange(200), indexing="ij")
+    ref = np.sqrt(angular_error(E, q1[i.ravel()], q2[j.ravel()])).reshape(300, 200)
+    np.testing.assert_allclose(res, ref, atol=1e-6)
+    for thr in (0.005, 0.02, 0.1):
+        cand = epipolar_candidates(E, q1, q2, thr)
+        off = cand != (ref <= thr)
+        assert np.all(np.abs(ref[off] - thr) < 1e-5)  # disagreements only at float32 rounding
+
+
+def test_bad_arguments_are_refused():
+    f1, f2, E, _, _ = _scene(seed=4, n_unique=20, n_groups=0)
+    with pytest.raises(InputError, match="threshold"):
+        guided_matches(f1, f2, CAMERA, E, threshold_rad=0.0)
+    with pytest.raises(InputError, match="ratio"):
+        guided_matches(f1, f2, CAMERA, E, threshold_rad=0.01, ratio=1.5)
+    with pytest.raises(InputError, match="E must be"):
+        guided_matches(f1, f2, CAMERA, np.full((3, 3), np.nan), threshold_rad=0.01)
+    orb = Features(f2.xy, np.zeros((len(f2.xy), 32), np.uint8), f2.sizes, "orb")
+    with pytest.raises(InputError, match="detectors"):
+        guided_matches(f1, orb, CAMERA, E, threshold_rad=0.01)

@@ -1,0 +1,185 @@
+"""``omnisfm reconstruct`` end to end: PAIRS.json with outliers and tracks shared by three pairs, a project
+folder with point tracks (saved back into the project), and the contract's error handling."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from core.cameras.base import Camera
+from core.cameras.registry import make_model
+from core.geometry.rotations import angle_between_rotations
+from core.io.project import ImageInfo, Project, load_project, save_project
+from core.io.tracks import Tracks
+from core.synthetic import box_room, relative_pose, sequence_pairs, turntable, write_pairs_json
+from core.viewfield.precalibration import ViewField
+
+REPO = Path(__file__).resolve().parents[1]
+OMNISFM = REPO / ".venv" / "bin" / "omnisfm"
+VF = ViewField((500.0, 470.0), (450.0, 450.0), 0.0)
+SIZE = (1000, 940)
+KEYS = {"camera", "theta_of_r", "poses", "points3d", "lines3d", "rms_reprojection_px", "steps", "warnings"}
+
+
+def run(*args, timeout=300):
+    env = dict(os.environ, QT_QPA_PLATFORM="offscreen")
+    return subprocess.run([str(OMNISFM), *args], capture_output=True, text=True, timeout=timeout, cwd=REPO,
+                          env=env)
+
+
+def one_error_line(proc) -> str:
+    lines = [ln for ln in proc.stderr.strip().splitlines() if ln.strip()]
+    errors = [ln for ln in lines if ln.startswith("error:")]
+    assert len(errors) == 1 and lines[-1] == errors[0], proc.stderr
+    assert "Traceback" not in proc.stderr
+    return errors[0]
+
+
+def lens() -> Camera:
+    """A 183 deg fish-eye, theta = a r / (1 + b r^2) (eq. 15), b r_max^2 = 0.04."""
+    b = 0.04 / 450.0 ** 2
+    return Camera(make_model("fisheye_rational"), [math.radians(91.5) * 1.04 / 450.0, b], VF)
+
+
+def check_poses(doc_poses, true_poses, rot_tol_deg: float, dir_tol_deg: float) -> None:
+    """Poses relative to the first camera against the truth: rotations and centre directions."""
+    for k, (got, truth) in enumerate(zip(doc_poses, true_poses)):
+        R = np.array(got["R"])
+        np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-9)
+        R_true, t_true = relative_pose(true_poses[0], truth)
+        assert math.degrees(angle_between_rotations(R, R_true)) < rot_tol_deg, k
+        if k > 0:
+            c, c_true = -R.T @ np.array(got["t"]), -R_true.T @ t_true
+            cos = c @ c_true / (np.linalg.norm(c) * np.linalg.norm(c_true))
+            assert math.degrees(math.acos(np.clip(cos, -1, 1))) < dir_tol_deg, k
+
+
+@pytest.fixture(scope="module")
+def pairs_case(tmp_path_factory):
+    """4 views of a turntable (open), 30 % outliers per pair, the pairs (0,1), (1,2), (2,3) and (0,2)."""
+    folder = tmp_path_factory.mktemp("pairs")
+    poses = turntable(4, 0.3, 30.0)
+    _, pairs = sequence_pairs(lens(), poses, box_room(seed=7, n_surface=160, n_clutter=60), sigma=0.5,
+                              outlier_fraction=0.3, pairs=[(0, 1), (1, 2), (2, 3), (2, 0)], max_inliers=None, seed=8)
+    path = write_pairs_json(folder / "PAIRS.json", 4, [(i, j, m) for i, j, m, _, _ in pairs], SIZE, VF, 183.0)
+    out = folder / "RESULT.json"
+    proc = run("reconstruct", "--pairs", str(path), "--camera", "fisheye", "--seed", "1", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(out.read_text()), proc, poses, pairs, path
+
+
+def test_pairs_result_follows_the_contract(pairs_case):
+    doc, proc, poses, _, _ = pairs_case
+    assert KEYS <= set(doc)
+    assert doc["camera"]["type"] == "fisheye" and doc["camera"]["view_field"] == VF.to_dict()
+    table = np.array(doc["theta_of_r"])
+    assert table.shape == (64, 2) and table[0, 0] == 0 and table[-1, 0] == pytest.approx(VF.r_max)
+    assert [p["image"] for p in doc["poses"]] == ["0", "1", "2", "3"]
+    np.testing.assert_allclose(np.array(doc["poses"][0]["R"]), np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(doc["poses"][0]["t"], 0.0, atol=1e-12)
+    assert doc["lines3d"] == 0 and doc["closed"] is False
+    assert all({"name", "model", "inliers", "seconds"} <= set(s) for s in doc["steps"])
+    assert "[" in proc.stderr
+
+
+def test_pairs_result_is_accurate_and_tracks_are_merged(pairs_case):
+    doc, _, poses, pairs, _ = pairs_case
+    check_poses(doc["poses"], poses, rot_tol_deg=1.0, dir_tol_deg=5.0)
+    # theta(r) against the lens (r <= 0.95 r_max)
+    table = np.array(doc["theta_of_r"])
+    keep = table[:, 0] <= 0.95 * VF.r_max
+    assert np.degrees(np.abs(table[keep, 1] - lens().theta_of_r(table[keep, 0])).max()) < 2.0
+    # one 3D point per scene point: tracks joined through the three pairs, not one point per match
+    distinct = {int(p) for *_, mask, idx in pairs for p in idx[mask]}
+    per_pair = [int(mask.sum()) for *_, mask, _ in pairs]
+    assert max(per_pair) <= doc["points3d"] <= len(distinct)
+    assert doc["points3d"] >= 0.9 * len(distinct)
+    assert doc["n_tracks"] < sum(per_pair)
+    # 0.5 px noise: per-coordinate RMS of an ML fit is below sigma and not far below it
+    assert 0.3 < doc["rms_reprojection_px"] < 0.55
+
+
+def test_pairs_errors_exit_2(tmp_path, pairs_case):
+    _, _, _, pairs, path = pairs_case
+    missing = write_pairs_json(tmp_path / "missing.json", 4, [(i, j, m) for i, j, m, _, _ in pairs if (i, j) != (1, 2)],
+                               SIZE, VF, 183.0)
+    proc = run("reconstruct", "--pairs", str(missing), "--out", str(tmp_path / "r.json"))
+    assert proc.returncode == 2 and "(1, 2)" in one_error_line(proc)
+    assert not (tmp_path / "r.json").exists()
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"n_images": 2, "image_size": [10, 10], "view_field": ')
+    proc = run("reconstruct", "--pairs", str(bad))
+    assert proc.returncode == 2 and "bad.json" in one_error_line(proc)
+    doc = json.loads(path.read_text())
+    doc["pairs"][1]["matches"][3] = [1.0, 2.0, "x", 4.0]
+    wrong = tmp_path / "wrong.json"
+    wrong.write_text(json.dumps(doc))
+    proc = run("reconstruct", "--pairs", str(wrong))
+    assert proc.returncode == 2 and "pairs[1].matches[3]" in one_error_line(proc)
+    before = path.read_bytes()
+    proc = run("reconstruct", "--pairs", str(path), "--out", str(path))
+    assert proc.returncode == 2 and "overwrite" in one_error_line(proc)
+    assert path.read_bytes() == before
+    proc = run("reconstruct")
+    assert proc.returncode == 2 and "PROJECT_DIR" in one_error_line(proc)
+
+
+def test_hopeless_pairs_exit_3(tmp_path):
+    rng = np.random.default_rng(0)
+    noise = [(k, k + 1, VF.center + rng.uniform(-300, 300, size=(60, 4))) for k in range(2)]
+    path = write_pairs_json(tmp_path / "noise.json", 3, noise, SIZE, VF, 183.0)
+    proc = run("reconstruct", "--pairs", str(path), "--camera", "fisheye", "--out", str(tmp_path / "r.json"))
+    assert proc.returncode == 3, proc.stderr
+    one_error_line(proc)
+    assert not (tmp_path / "r.json").exists()
+
+
+def test_project_folder(tmp_path):
+    """A project of 3 images with point tracks (some wrong observations): the reconstruction is saved
+    into the project and the project still loads."""
+    import cv2
+
+    cam = lens()
+    poses = turntable(3, 0.3, 30.0)
+    scene = box_room(seed=9, n_surface=160, n_clutter=60)
+    obs, _ = sequence_pairs(cam, poses, scene, sigma=0.5, outlier_fraction=0.0, seed=10)
+    rng = np.random.default_rng(11)
+    rows = []
+    for p in range(len(scene.points)):
+        for k in range(3):
+            if obs.visible[k, p]:
+                xy = obs.pixels[k, p]
+                if rng.uniform() < 0.1:                                   # a wrong observation
+                    xy = VF.from_precalibrated(rng.uniform(-300, 300, size=(1, 2)))[0]
+                rows.append([p, k, *xy])
+    tracks = Tracks(np.array(rows))
+    folder = tmp_path / "project"
+    (folder / "images").mkdir(parents=True)
+    images = []
+    for k in range(3):
+        img = np.full((SIZE[1], SIZE[0], 3), (40 * k, 120, 200), np.uint8)
+        cv2.imwrite(str(folder / "images" / f"view{k}.png"), img)
+        images.append(ImageInfo(f"images/view{k}.png", SIZE, VF))
+    save_project(Project(name="turntable", images=tuple(images), fov_deg=183.0, camera_type="fisheye",
+                         points=tracks), folder)
+    out = tmp_path / "RESULT.json"
+    proc = run("reconstruct", str(folder), "--seed", "2", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(out.read_text())
+    assert [p["image"] for p in doc["poses"]] == [f"images/view{k}.png" for k in range(3)]
+    check_poses(doc["poses"], poses, rot_tol_deg=1.0, dir_tol_deg=5.0)
+    project = load_project(folder)
+    rec = project.reconstruction
+    assert rec is not None and rec.pose_valid.all() and len(rec.points3d) == doc["points3d"] > 50
+    np.testing.assert_allclose(rec.poses[1, :, :3], np.array(doc["poses"][1]["R"]), atol=1e-9)
+    assert set(rec.point_track_ids.tolist()) <= set(tracks.track_ids.tolist())
+    assert np.all(rec.point_colors == [200, 120, 0])                      # image 0 is BGR (0, 120, 200)
+    assert project.calibration is not None and project.calibration.model.name == doc["camera"]["model"]
+    assert len(project.points) == len(tracks)                              # the project's tracks are kept
+    assert any("bundle adjustment" in s.name for s in project.log)
