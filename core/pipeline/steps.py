@@ -9,7 +9,7 @@ more record ``{"name", "model", "inliers", "seconds", "params", "threshold_px", 
   their scores when they carry some; :mod:`core.pipeline.consensus`).
   Its threshold allows the model error of the fixed model (``zero_step_slack_deg``).
 * :func:`radial_step` -- a richer model (fisheye_linear eq. 16, fisheye_asin_1p eq. 17,
-  fisheye_asin eq. 15, paracatadioptric §4.1.1, hyperbolic, kannala_brandt): it starts from the
+  fisheye_asin eq. 15, paracatadioptric §4.1.1, hyperbolic): it starts from the
   previous camera converted to the new model by least squares on theta(r)
   (:func:`core.cameras.opencv_fisheye.fit_model`), samples only from the previous step's inliers
   (gradual outlier rejection, §4.2.2) with the bucketing sampler of §4.3 when a minimal solver is
@@ -328,7 +328,9 @@ def radial_step(state: TwoViewState, model_name: str, name: str, options: StepOp
 
     With a minimal solver for the model: RANSAC over samples of the previous inliers, scored on all
     matches with the threshold hypot(k sigma s, slack_deg) (rad), then ``refine_and_rescore``.
-    Without one (kannala_brandt): ``refine_and_rescore`` from the converted previous camera.
+    Without one (models of three or more parameters): ``refine_and_rescore`` from the converted
+    previous camera. The solver's hypothesis and the converted previous estimate are both refined and
+    the better by MSAC at the noise threshold (pixels) is kept, so a step never makes things worse.
     """
     if state.camera is None or state.inlier_mask is None:
         raise EstimationError(f"{name}: needs the result of an earlier step")
@@ -390,11 +392,6 @@ def one_parameter_nonlinear_step(state, options=StepOptions(), reporter=NULL_REP
 def two_parameter_step(state, options=StepOptions(), reporter=NULL_REPORTER):
     """theta = asin(b r / a) / b (eq. 15)."""
     return radial_step(state, "fisheye_asin", "two-parameter (eq. 15)", options, reporter)
-
-
-def polynomial_step(state, options=StepOptions(), reporter=NULL_REPORTER):
-    """Kannala–Brandt r = f theta (1 + k1 theta² + ... + k4 theta⁸): lenses outside eqs. 15–17."""
-    return radial_step(state, "kannala_brandt", "polynomial (Kannala-Brandt)", options, reporter)
 
 
 def paracatadioptric_step(state, options=StepOptions(), reporter=NULL_REPORTER):
