@@ -65,7 +65,7 @@ def pairs_case(tmp_path_factory):
     """4 views of a turntable (open), 30 % outliers per pair, the pairs (0,1), (1,2), (2,3) and (0,2)."""
     folder = tmp_path_factory.mktemp("pairs")
     poses = turntable(4, 0.3, 30.0)
-    _, pairs = sequence_pairs(lens(), poses, box_room(seed=7, n_surface=160, n_clutter=60), sigma=0.5,
+    _, pairs = sequence_pairs(lens(), poses, box_room(seed=7, n_surface=300, n_clutter=100), sigma=0.5,
                               outlier_fraction=0.3, pairs=[(0, 1), (1, 2), (2, 3), (2, 0)], max_inliers=None, seed=8)
     path = write_pairs_json(folder / "PAIRS.json", 4, [(i, j, m) for i, j, m, _, _ in pairs], SIZE, VF, 183.0)
     out = folder / "RESULT.json"
@@ -132,7 +132,7 @@ def test_pairs_errors_exit_2(tmp_path, pairs_case):
 
 def test_hopeless_pairs_exit_3(tmp_path):
     rng = np.random.default_rng(0)
-    noise = [(k, k + 1, VF.center + rng.uniform(-300, 300, size=(60, 4))) for k in range(2)]
+    noise = [(k, k + 1, np.tile(VF.center, 2) + rng.uniform(-300, 300, size=(60, 4))) for k in range(2)]
     path = write_pairs_json(tmp_path / "noise.json", 3, noise, SIZE, VF, 183.0)
     proc = run("reconstruct", "--pairs", str(path), "--camera", "fisheye", "--out", str(tmp_path / "r.json"))
     assert proc.returncode == 3, proc.stderr
@@ -147,7 +147,7 @@ def test_project_folder(tmp_path):
 
     cam = lens()
     poses = turntable(3, 0.3, 30.0)
-    scene = box_room(seed=9, n_surface=160, n_clutter=60)
+    scene = box_room(seed=9, n_surface=300, n_clutter=100)
     obs, _ = sequence_pairs(cam, poses, scene, sigma=0.5, outlier_fraction=0.0, seed=10)
     rng = np.random.default_rng(11)
     rows = []
@@ -169,7 +169,7 @@ def test_project_folder(tmp_path):
     save_project(Project(name="turntable", images=tuple(images), fov_deg=183.0, camera_type="fisheye",
                          points=tracks), folder)
     out = tmp_path / "RESULT.json"
-    proc = run("reconstruct", str(folder), "--seed", "2", "--out", str(out))
+    proc = run("reconstruct", str(folder), "--seed", "2", "--open", "--out", str(out))
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(out.read_text())
     assert [p["image"] for p in doc["poses"]] == [f"images/view{k}.png" for k in range(3)]
@@ -179,7 +179,10 @@ def test_project_folder(tmp_path):
     assert rec is not None and rec.pose_valid.all() and len(rec.points3d) == doc["points3d"] > 50
     np.testing.assert_allclose(rec.poses[1, :, :3], np.array(doc["poses"][1]["R"]), atol=1e-9)
     assert set(rec.point_track_ids.tolist()) <= set(tracks.track_ids.tolist())
-    assert np.all(rec.point_colors == [200, 120, 0])                      # image 0 is BGR (0, 120, 200)
+    # each point has the colour of an image that observes its track (image k is BGR (40 k, 120, 200))
+    assert np.all(rec.point_colors[:, :2] == [200, 120]) and np.all(rec.point_colors[:, 2] % 40 == 0)
+    seen = {(int(t), int(k)) for t, k in tracks.obs[:, :2]}
+    assert all((int(t), int(c) // 40) in seen for t, c in zip(rec.point_track_ids, rec.point_colors[:, 2]))
     assert project.calibration is not None and project.calibration.model.name == doc["camera"]["model"]
     assert len(project.points) == len(tracks)                              # the project's tracks are kept
     assert any("bundle adjustment" in s.name for s in project.log)

@@ -12,6 +12,12 @@ back-projected with ``Camera.pixels_to_rays`` -> RANSAC great circles per chain 
 n = r1 x r2, the residual is the angle asin|n . r|), refitted by total least squares (the smallest
 right singular vector of the inlier rays), split at gaps along the circle -> arcs of different
 chains merged when their normals agree and they are adjacent along the common circle, refitted.
+
+Before calibration (no Camera yet) :func:`detect_conic_arcs` fits conics to the same chains in the
+image: for central catadioptric cameras the image of a line is a conic (Geyer & Daniilidis; a circle
+for the para-catadioptric model in precalibrated coordinates), for fish-eye lenses a conic is a close
+local approximation. RANSAC over five-pixel samples, Sampson distance in pixels, refit by normalised
+algebraic least squares.
 """
 
 from __future__ import annotations
@@ -20,10 +26,13 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import connected_components
 
 from core.cameras.base import Camera
 from core.errors import InputError
 from core.features.points import to_gray8, view_field_mask
+from core.viewfield.precalibration import ViewField
 
 
 @dataclass(frozen=True)
@@ -38,8 +47,8 @@ class CurvedSegmentOptions:
     inlier_deg: float = 0.2
     min_piece_deg: float = 2.0
     split_gap_deg: float = 1.0
-    merge_angle_deg: float = 0.6
-    merge_gap_deg: float = 6.0
+    merge_angle_deg: float = 0.4
+    merge_gap_deg: float = 20.0
     min_arc_deg: float = 6.0
     hypotheses: int = 48
     max_pieces_per_chain: int = 4
@@ -79,17 +88,25 @@ class GreatCircleArcs:
         return len(self.normals)
 
 
-def edge_chains(image: np.ndarray, camera: Camera, options: CurvedSegmentOptions = CurvedSegmentOptions()
-                ) -> list[np.ndarray]:
+def _crossing_number(edges: np.ndarray) -> np.ndarray:
+    """(H, W) number of background -> edge transitions around each pixel's 8-neighbour ring; a pixel
+    where three or more edge branches meet has 3 or more (a staircase step of a thin curve has 2)."""
+    e = np.pad(edges.astype(np.int8), 1)
+    h, w = edges.shape
+    ring = [(0, 1), (0, 2), (1, 2), (2, 2), (2, 1), (2, 0), (1, 0), (0, 0)]  # N, NE, E, SE, S, SW, W, NW
+    nb = [e[r:r + h, c:c + w] for r, c in ring]
+    return sum(((nb[k] == 0) & (nb[(k + 1) % 8] == 1)).astype(np.int8) for k in range(8))
+
+
+def edge_chains(image: np.ndarray, view_field: ViewField,
+                options: CurvedSegmentOptions = CurvedSegmentOptions()) -> list[np.ndarray]:
     """Simple edge chains inside the view field: a list of pixel arrays (n, 2) (x, y), n >= min_chain_px."""
     gray = to_gray8(image)
     if options.blur_sigma > 0:
         gray = cv2.GaussianBlur(gray, (0, 0), options.blur_sigma)
     edges = cv2.Canny(gray, options.canny_low, options.canny_high, L2gradient=True) > 0
-    edges &= view_field_mask(gray.shape, camera.view_field, options.margin_px) > 0
-    e8 = edges.astype(np.uint8)
-    neighbours = cv2.filter2D(e8, cv2.CV_16S, np.ones((3, 3), np.float32), borderType=cv2.BORDER_CONSTANT) - e8
-    simple = (edges & (neighbours <= 2)).astype(np.uint8)
+    edges &= view_field_mask(gray.shape, view_field, options.margin_px) > 0
+    simple = (edges & (_crossing_number(edges) <= 2)).astype(np.uint8)
     count, labels = cv2.connectedComponents(simple, connectivity=8)
     ys, xs = np.nonzero(labels)
     lab = labels[ys, xs]
@@ -99,6 +116,12 @@ def edge_chains(image: np.ndarray, camera: Camera, options: CurvedSegmentOptions
     sizes = np.diff(starts)
     pts = np.stack([xs, ys], axis=1).astype(float)
     return [pts[starts[k]:starts[k + 1]] for k in np.flatnonzero(sizes >= options.min_chain_px)]
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of (..., 3) arrays (faster than np.cross on small arrays)."""
+    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1], a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
 
 
 def _plane_fit(rays: np.ndarray) -> np.ndarray:
@@ -111,7 +134,7 @@ def _arc_params(normal: np.ndarray, rays: np.ndarray) -> tuple[np.ndarray, np.nd
     m = rays.mean(axis=0)
     e1 = m - normal * (normal @ m)
     e1 /= max(np.linalg.norm(e1), 1e-12)
-    e2 = np.cross(normal, e1)
+    e2 = _cross(normal, e1)
     return np.arctan2(rays @ e2, rays @ e1), e1
 
 
@@ -138,7 +161,7 @@ def fit_chain(rays: np.ndarray, options: CurvedSegmentOptions, rng: np.random.Ge
         r = rays[remaining]
         i = rng.integers(0, len(r), options.hypotheses)
         j = rng.integers(0, len(r), options.hypotheses)
-        n = np.cross(r[i], r[j])  # (H, 3), eq. n . r = 0 through two rays
+        n = _cross(r[i], r[j])  # (H, 3), eq. n . r = 0 through two rays
         norm = np.linalg.norm(n, axis=1)
         ok = norm > np.sin(np.radians(0.5))  # rays at least 0.5 deg apart
         if not ok.any():
@@ -167,7 +190,7 @@ def fit_chain(rays: np.ndarray, options: CurvedSegmentOptions, rng: np.random.Ge
 def _describe(normal: np.ndarray, rays: np.ndarray, gap: float) -> tuple:
     """(normal, first ray, last ray, arc span, covered span, rms) of one arc's rays (n, 3)."""
     phi, e1 = _arc_params(normal, rays)
-    e2 = np.cross(normal, e1)
+    e2 = _cross(normal, e1)
     p = np.sort(phi)
     steps = np.diff(p)
     covered = float(np.sum(steps[steps <= gap]))
@@ -180,18 +203,21 @@ def _describe(normal: np.ndarray, rays: np.ndarray, gap: float) -> tuple:
 
 def _merge_links(normals: np.ndarray, first: np.ndarray, last: np.ndarray, arc: np.ndarray,
                  angle_deg: float, gap_deg: float) -> np.ndarray:
-    """(K, K) links: normals within ``angle_deg`` (either sign) and arcs within ``gap_deg`` along the circle."""
-    close = np.abs(normals @ normals.T) > np.cos(np.radians(angle_deg))
-    e1 = first
-    e2 = np.cross(normals, first)
+    """(K, K) links between arcs: the shorter arc's end rays lie within ``angle_deg`` of the longer
+    arc's circle, and the two arcs are within ``gap_deg`` of each other along that circle."""
     ends = np.stack([first, last], axis=1)  # (K, 2, 3)
-    # angles of arc j's ends along arc i's circle, measured from i's first ray
+    off = np.abs(np.einsum("jec,ic->ije", ends, normals)).max(axis=2)  # (K_i, K_j): j's ends from circle i
+    half = 0.5 * np.radians(arc)
+    side = _cross(normals, first)
+    e1 = np.cos(half)[:, None] * first + np.sin(half)[:, None] * side  # arc i's middle ray
+    e2 = _cross(normals, e1)
+    # angles of arc j's ends along arc i's circle, measured from i's middle: i spans [-half, half]
     phi = np.arctan2(np.einsum("jec,ic->ije", ends, e2), np.einsum("jec,ic->ije", ends, e1))  # (K, K, 2)
     lo, hi = phi.min(axis=2), phi.max(axis=2)
-    span = np.radians(arc)[:, None]
-    gap = np.maximum(lo - span, -hi)  # <= 0 where j overlaps i
-    link = close & (gap < np.radians(gap_deg)) & (hi - lo < np.pi)
-    link &= link.T
+    gap = np.maximum(lo - half[:, None], -half[:, None] - hi)  # <= 0 where j overlaps i
+    longer = arc[:, None] >= arc[None, :]
+    link = longer & (off < np.sin(np.radians(angle_deg))) & (gap < np.radians(gap_deg)) & (hi - lo < np.pi)
+    link |= link.T
     np.fill_diagonal(link, False)
     return link
 
@@ -202,15 +228,16 @@ def detect_great_circles(image: np.ndarray, camera: Camera,
 
     Arcs covering less than ``min_arc_deg`` are dropped; arcs are sorted by decreasing covered span.
     """
-    from scipy.sparse import csr_matrix
-    from scipy.sparse.csgraph import connected_components
-
     rng = np.random.default_rng(options.seed)
-    chains = edge_chains(image, camera, options)
+    chains = edge_chains(image, camera.view_field, options)
     gap = np.radians(options.split_gap_deg)
     piece_px, piece_rays = [], []
-    for px in chains:
-        rays = camera.pixels_to_rays(px)
+    if not chains:
+        chain_rays = []
+    else:
+        all_rays = camera.pixels_to_rays(np.concatenate(chains))
+        chain_rays = np.split(all_rays, np.cumsum([len(c) for c in chains])[:-1])
+    for px, rays in zip(chains, chain_rays):
         for idx in fit_chain(rays, options, rng):
             piece_px.append(px[idx])
             piece_rays.append(rays[idx])
@@ -255,3 +282,121 @@ def interpretation_normals(points0: np.ndarray, points1: np.ndarray) -> np.ndarr
     endpoints points0, points1 (L, 3) in the camera frame."""
     n = np.cross(points0, points1)
     return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+
+
+@dataclass(frozen=True)
+class ConicOptions:
+    """Conic-arc fitting options (validated); chains come from :func:`edge_chains` with ``chains``."""
+
+    chains: CurvedSegmentOptions = CurvedSegmentOptions()
+    inlier_px: float = 0.8
+    min_pixels: int = 40
+    hypotheses: int = 64
+    max_arcs_per_chain: int = 3
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.inlier_px <= 0:
+            raise InputError(f"inlier_px must be > 0, got {self.inlier_px}")
+        if self.min_pixels < 6 or self.hypotheses < 1 or self.max_arcs_per_chain < 1:
+            raise InputError("min_pixels must be >= 6, hypotheses and max_arcs_per_chain >= 1")
+
+
+@dataclass
+class ConicArcs:
+    """K conic arcs: conics (K, 3, 3) symmetric, unit Frobenius norm, x^T C x = 0 for pixels
+    x = (u, v, 1); rms_px (K,) RMS Sampson distance of the arc's pixels; pixels: K arrays (n_k, 2)."""
+
+    conics: np.ndarray
+    rms_px: np.ndarray
+    pixels: list = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return len(self.conics)
+
+
+def _normaliser(pixels: np.ndarray) -> np.ndarray:
+    """Similarity T (3, 3) moving the pixels' centroid to 0 and their RMS radius to sqrt(2)."""
+    c = pixels.mean(axis=0)
+    s = np.sqrt(2.0) / max(np.sqrt(np.mean(np.sum((pixels - c) ** 2, axis=1))), 1e-12)
+    return np.array([[s, 0, -s * c[0]], [0, s, -s * c[1]], [0, 0, 1.0]])
+
+
+def _design(xy: np.ndarray) -> np.ndarray:
+    x, y = xy[..., 0], xy[..., 1]
+    return np.stack([x * x, x * y, y * y, x, y, np.ones_like(x)], axis=-1)
+
+
+def _conic_matrix(c: np.ndarray) -> np.ndarray:
+    """(..., 6) coefficients [a, b, c, d, e, f] of a x^2 + b xy + c y^2 + d x + e y + f -> (..., 3, 3)."""
+    a, b, cc, d, e, f = np.moveaxis(c, -1, 0)
+    return np.stack([np.stack([a, b / 2, d / 2], -1), np.stack([b / 2, cc, e / 2], -1),
+                     np.stack([d / 2, e / 2, f], -1)], axis=-2)
+
+
+def fit_conic(pixels: np.ndarray) -> np.ndarray:
+    """Least-squares conic (3, 3) through pixels (n, 2), n >= 5 (algebraic distance after Hartley
+    normalisation, then mapped back: C = T^T C' T), unit Frobenius norm."""
+    T = _normaliser(pixels)
+    q = pixels @ T[:2, :2].T + T[:2, 2]
+    coeffs = np.linalg.svd(_design(q), full_matrices=False)[2][-1]
+    C = T.T @ _conic_matrix(coeffs) @ T
+    return C / np.linalg.norm(C)
+
+
+def conic_distance(conics: np.ndarray, pixels: np.ndarray) -> np.ndarray:
+    """Sampson distance (n, K) in pixels of pixels (n, 2) from conics (K, 3, 3):
+    |x^T C x| / (2 |(C x)_{1,2}|)."""
+    C = np.asarray(conics, float).reshape(-1, 3, 3)
+    x = np.concatenate([pixels, np.ones((len(pixels), 1))], axis=1)
+    Cx = np.einsum("kij,nj->nki", C, x)  # (n, K, 3)
+    alg = np.einsum("ni,nki->nk", x, Cx)
+    grad = 2.0 * np.linalg.norm(Cx[..., :2], axis=2)
+    return np.abs(alg) / np.maximum(grad, 1e-12)
+
+
+def _largest_run(pixels: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Mask (n,) of the largest 8-connected group of the pixels (n, 2) selected by ``mask``."""
+    if not mask.any():
+        return mask
+    ij = np.rint(pixels[mask]).astype(int)
+    ij -= ij.min(axis=0) - 1
+    grid = np.zeros(ij.max(axis=0)[::-1] + 2, np.uint8)
+    grid[ij[:, 1], ij[:, 0]] = 1
+    labels = cv2.connectedComponents(grid, connectivity=8)[1][ij[:, 1], ij[:, 0]]
+    out = np.zeros_like(mask)
+    out[np.flatnonzero(mask)] = labels == np.bincount(labels).argmax()
+    return out
+
+
+def detect_conic_arcs(image: np.ndarray, view_field: ViewField, options: ConicOptions = ConicOptions()) -> ConicArcs:
+    """Conic arcs in an uncalibrated image: per edge chain, RANSAC conics (five-pixel samples, inliers
+    within ``inlier_px`` Sampson distance), refitted; arcs of at least ``min_pixels`` pixels, longest first."""
+    rng = np.random.default_rng(options.seed)
+    found = []
+    for px in edge_chains(image, view_field, options.chains):
+        remaining = px
+        for _ in range(options.max_arcs_per_chain):
+            if len(remaining) < options.min_pixels:
+                break
+            T = _normaliser(remaining)
+            q = remaining @ T[:2, :2].T + T[:2, 2]
+            sample = np.stack([rng.choice(len(q), 5, replace=False) for _ in range(options.hypotheses)])
+            coeffs = np.linalg.svd(_design(q[sample]))[2][:, -1]  # (H, 6): the conic through 5 pixels
+            conics = np.einsum("ji,hjk,kl->hil", T, _conic_matrix(coeffs), T)
+            support = np.sum(conic_distance(conics, remaining) < options.inlier_px, axis=0)
+            inl = conic_distance(conics[np.argmax(support)], remaining)[:, 0] < options.inlier_px
+            if inl.sum() < options.min_pixels:
+                break
+            inl = _largest_run(remaining, inl)  # one connected piece: a conic can bend onto a second curve
+            C = fit_conic(remaining[inl])
+            d = conic_distance(C, remaining)[:, 0]
+            inl = _largest_run(remaining, d < options.inlier_px)
+            if inl.sum() < options.min_pixels:
+                break
+            found.append((C, float(np.sqrt(np.mean(d[inl] ** 2))), remaining[inl]))
+            remaining = remaining[~inl]
+    found.sort(key=lambda f: -len(f[2]))
+    if not found:
+        return ConicArcs(np.zeros((0, 3, 3)), np.zeros(0), [])
+    return ConicArcs(np.array([f[0] for f in found]), np.array([f[1] for f in found]), [f[2] for f in found])

@@ -27,6 +27,7 @@ from core.features.points import (Features, FeatureOptions, Matches, _one_match_
                                   match_features)
 from core.features.diagnostics import DiagnosticsOptions, estimate_first_model
 from core.geometry.essential import normalize_essential, pose_from_essential
+from core.geometry.triangulation import midpoint_depths
 from core.viewfield.precalibration import ViewField
 
 _CHUNK = 1024  # rows of the (N1, N2) cost matrices handled at once
@@ -87,16 +88,21 @@ def epipolar_candidates(E: np.ndarray, rays1: np.ndarray, rays2: np.ndarray, thr
     return (B <= tau2 * (A - tau2)) | (A <= 2 * tau2)
 
 
-def _in_front_mask(E: np.ndarray, rays1: np.ndarray, rays2: np.ndarray, i: np.ndarray, j: np.ndarray
-                   ) -> np.ndarray:
-    """(K,) bool: candidate pairs (i, j) triangulate (midpoint) in front of both cameras of the
-    decomposition of E that most candidates agree with."""
-    return pose_from_essential(E, rays1[i], rays2[j])[2]
+def _in_front_mask(E: np.ndarray, rays1: np.ndarray, rays2: np.ndarray, i: np.ndarray, j: np.ndarray,
+                   pose: tuple[np.ndarray, np.ndarray] | None) -> np.ndarray:
+    """(K,) bool: candidate pairs (i, j) triangulate (midpoint) in front of both cameras of
+    ``pose`` (R, t: cam2_from_cam1), or of the decomposition of E most candidates agree with."""
+    if pose is None:
+        return pose_from_essential(E, rays1[i], rays2[j])[2]
+    R, t = (np.asarray(v, float) for v in pose)
+    d1, d2, sin2 = midpoint_depths(rays1[i], -R.T @ t, rays2[j] @ R)
+    return (d1 > 0) & (d2 > 0) & (sin2 > 1e-12)
 
 
 def guided_matches(features1: Features, features2: Features, camera, E: np.ndarray,
                    threshold_rad: float, ratio: float = 0.9, mutual: bool = True,
-                   camera2=None, cheirality: bool = True, twin_px: float = 1.0) -> Matches:
+                   camera2=None, cheirality: bool = True, twin_px: float = 1.0,
+                   pose: tuple[np.ndarray, np.ndarray] | None = None) -> Matches:
     """Matches along the epipolar curves of E (cam2_from_cam1, q2ᵀ E q1 = 0).
 
     camera: anything with ``pixels_to_rays`` (N, 2) -> (N, 3) (``camera2`` for image 2, default the
@@ -105,6 +111,11 @@ def guided_matches(features1: Features, features2: Features, camera, E: np.ndarr
     with its second-nearest descriptor over all of image 2). Keypoints within ``twin_px`` of the
     best candidate (SIFT gives one keypoint per dominant orientation at the same place) are not
     "second best", and the mutual check accepts a twin; the result is one-to-one on places.
+    cheirality: keep pairs that triangulate in front of both cameras of ``pose`` (R, t of E, e.g.
+    from :func:`core.geometry.essential.pose_from_essential` on the inliers that gave E). Pass the
+    pose: without it the decomposition is the one most *candidates* agree with, and on repeated
+    texture (a checkerboard) the wrong-side candidates of the great circles can outnumber the
+    right ones and select the twisted pair.
     Score = 1 − ratio, sorted best first.
     """
     if not twin_px > 0:
@@ -162,7 +173,7 @@ def guided_matches(features1: Features, features2: Features, camera, E: np.ndarr
         keep &= np.sum((xy1[back] - xy1[i]) ** 2, axis=1) <= tw2
     i, j, r = i[keep], j[keep], r[keep]
     if cheirality and len(i) >= 8:
-        front = _in_front_mask(E, rays1, rays2, i, j)
+        front = _in_front_mask(E, rays1, rays2, i, j, pose)
         i, j, r = i[front], j[front], r[front]
     scores = np.clip(1.0 - r, 1e-6, 1.0)
     order = np.argsort(-scores, kind="stable")
@@ -181,6 +192,10 @@ class GuidedOptions:
     E on the camera's rays; guided_threshold_rad
     / guided_ratio / guided_mutual: of :func:`guided_matches` (one-to-one either way); final_threshold_rad: of the E on the guided matches;
     rounds: guided-matching rounds (each re-estimates E on the last guided matches);
+    first_candidates: RANSAC runs (seeds seed, seed + 1, ...) for the first E; each distinct E
+    guides a matching and the one with the most final inliers wins -- on hard pairs (~10 %
+    inliers among the tentative matches) a single run often returns a spurious E, and the right
+    E gathers more guided inliers than a wrong one (docs/matching.md);
     min_first_inliers: a first E with fewer inliers is not trusted to guide (the tentative matches
     are returned): guided matching follows whatever E it is given, also a spurious one;
     max_iterations / seed: of each RANSAC run.
@@ -196,7 +211,8 @@ class GuidedOptions:
     guided_mutual: bool = False
     final_threshold_rad: float = math.radians(0.3)
     rounds: int = 1
-    min_first_inliers: int = 15
+    first_candidates: int = 3
+    min_first_inliers: int = 25
     max_iterations: int = 1000  # PROSAC on the scores finds the first E in a few hundred draws
     seed: int = 0
 
@@ -209,6 +225,8 @@ class GuidedOptions:
             raise InputError(f"guided_ratio must be in (0, 1], got {self.guided_ratio!r}")
         if self.rounds < 1:
             raise InputError(f"rounds must be >= 1, got {self.rounds!r}")
+        if self.first_candidates < 1:
+            raise InputError(f"first_candidates must be >= 1, got {self.first_candidates!r}")
         if self.min_first_inliers < 8:
             raise InputError(f"min_first_inliers must be >= 8, got {self.min_first_inliers!r}")
 
@@ -216,20 +234,30 @@ class GuidedOptions:
 @dataclass
 class TwoViewMatches:
     """tentative: the plain matches; matches: the guided ones (tentative when no E was found);
-    E (3, 3) or None and inlier_mask (N,) over ``matches``: the final model on the guided matches."""
+    E (3, 3) or None and inlier_mask (N,) over ``matches``: the final model on the guided matches;
+    pose: (R, t) cam2_from_cam1 of E chosen by cheirality on its inliers (None without E)."""
 
     tentative: Matches
     matches: Matches
     E: np.ndarray | None
     inlier_mask: np.ndarray
     guided: bool
+    pose: tuple[np.ndarray, np.ndarray] | None = None
+
+
+def _pose_of(E: np.ndarray, xy: np.ndarray, camera, camera2) -> tuple[np.ndarray, np.ndarray]:
+    """(R, t) of E chosen by cheirality on the matches xy (K, 4) that support it."""
+    cam2 = camera if camera2 is None else camera2
+    R, t, _ = pose_from_essential(E, camera.pixels_to_rays(xy[:, :2]), cam2.pixels_to_rays(xy[:, 2:]))
+    return R, t
 
 
 def match_two_views(image1: np.ndarray, image2: np.ndarray, view_field1: ViewField, camera,
                     view_field2: ViewField | None = None, camera2=None,
                     options: GuidedOptions = GuidedOptions(),
                     features: tuple[Features, Features] | None = None) -> TwoViewMatches:
-    """Tentative matches, a first E on ``camera``'s rays, guided matches, a final E.
+    """Tentative matches, first E candidates on ``camera``'s rays, guided matches from each, and
+    the final E with the most inliers (see :class:`GuidedOptions`).
 
     camera (camera2 for image 2): anything with ``pixels_to_rays``, e.g. the approximate
     equi-angular camera of the nominal field of view before autocalibration.
@@ -242,21 +270,35 @@ def match_two_views(image1: np.ndarray, image2: np.ndarray, view_field1: ViewFie
     else:
         f1, f2 = features
     tentative = match_features(f1, f2, options.features)
-    diag = DiagnosticsOptions(threshold_rad=options.first_threshold_rad,
-                              max_iterations=options.max_iterations, seed=options.seed)
-    E, mask = estimate_first_model(tentative.xy, camera, camera2, tentative.scores, diag)
-    if E is None or int(mask.sum()) < options.min_first_inliers:
-        return TwoViewMatches(tentative, tentative, E, mask, False)
-    matches = tentative
     final_diag = DiagnosticsOptions(threshold_rad=options.final_threshold_rad,
                                     max_iterations=options.max_iterations, seed=options.seed)
-    for _ in range(options.rounds):
-        guided = guided_matches(f1, f2, camera, E, options.guided_threshold_rad, options.guided_ratio,
-                                mutual=options.guided_mutual, camera2=camera2)
-        E_new, mask_new = estimate_first_model(guided.xy, camera, camera2, guided.scores, final_diag)
-        if E_new is None:
-            break
-        matches, E, mask = guided, E_new, mask_new
-    if matches is tentative:
-        return TwoViewMatches(tentative, tentative, E, mask, False)
-    return TwoViewMatches(tentative, matches, E, mask, True)
+    best: TwoViewMatches | None = None
+    seen: list[np.ndarray] = []
+    for k in range(options.first_candidates):
+        diag = DiagnosticsOptions(threshold_rad=options.first_threshold_rad,
+                                  max_iterations=options.max_iterations, seed=options.seed + k)
+        E, mask = estimate_first_model(tentative.xy, camera, camera2, tentative.scores, diag)
+        if E is None or any(np.array_equal(mask, m) for m in seen):
+            continue
+        seen.append(mask)
+        pose = _pose_of(E, tentative.xy[mask], camera, camera2)
+        result = TwoViewMatches(tentative, tentative, E, mask, False, pose)
+        if int(mask.sum()) >= options.min_first_inliers:
+            for _ in range(options.rounds):
+                guided = guided_matches(f1, f2, camera, E, options.guided_threshold_rad,
+                                        options.guided_ratio, mutual=options.guided_mutual,
+                                        camera2=camera2, pose=pose)
+                E_new, mask_new = estimate_first_model(guided.xy, camera, camera2, guided.scores,
+                                                       final_diag)
+                if E_new is None:
+                    break
+                E, mask = E_new, mask_new
+                pose = _pose_of(E, guided.xy[mask], camera, camera2)
+                result = TwoViewMatches(tentative, guided, E, mask, True, pose)
+        if best is None or (result.guided, int(result.inlier_mask.sum())) > (
+                best.guided, int(best.inlier_mask.sum())):
+            best = result
+    if best is None:
+        return TwoViewMatches(tentative, tentative, None, np.zeros(len(tentative.xy), bool), False)
+    return best
+

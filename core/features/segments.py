@@ -18,6 +18,8 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import connected_components
 
 from core.errors import InputError
 from core.features.points import to_gray8, view_field_mask
@@ -78,9 +80,6 @@ def _frame(segments: np.ndarray):
 
 def _components(adjacent: np.ndarray) -> np.ndarray:
     """Connected-component label (N,) of a symmetric boolean adjacency (N, N)."""
-    from scipy.sparse import csr_matrix
-    from scipy.sparse.csgraph import connected_components
-
     return connected_components(csr_matrix(adjacent), directed=False)[1]
 
 

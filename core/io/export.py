@@ -223,9 +223,9 @@ def write_ply(project: Project, path: str | Path, colors: np.ndarray | None = No
     vertices["image_index"] = np.concatenate([np.full(n_p, -1, np.int32), cam_index])
     header = ["ply", "format binary_little_endian 1.0",
               f"comment OmniSfM export of project {_comment_text(project.name)}",
-              f"comment vertices 0..{n_p - 1} are the {n_p} 3D points (colour sampled from the "
-              f"images: {n_from_images} of them), track_id = their track",
-              f"comment vertices {n_p}..{n_p + n_c - 1} are the {n_c} camera centres: is_camera = 1, "
+              f"comment the first {n_p} vertices are the 3D points (is_camera = 0, colour sampled "
+              f"from the images for {n_from_images} of them), track_id = their track",
+              f"comment the last {n_c} vertices are the camera centres: is_camera = 1, "
               f"colour {CAMERA_RGB[0]} {CAMERA_RGB[1]} {CAMERA_RGB[2]}, image_index = their image",
               f"element vertex {n_p + n_c}"]
     header += [f"property {_PLY_TYPES[vertices.dtype[name].str]} {name}"

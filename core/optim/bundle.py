@@ -61,7 +61,8 @@ class BundleOptions:
 
     loss: "linear" | "huber" | "cauchy" with ``loss_scale_px`` (pixels, also for angular residuals).
     residual: "pixel" | "angular". freeze_intrinsics: names of ``Camera.groups`` ("scale", "distortion",
-    "centre", ...) or "all". freeze_poses / freeze_points: keep every pose / point fixed (then no gauge is
+    "centre", ...) or "all"; freeze_params: indices into each camera's ``full_params`` also kept fixed (e.g. the
+    higher Kannala–Brandt coefficients, for a lower-order polynomial). freeze_poses / freeze_points: keep every pose / point fixed (then no gauge is
     needed). inlier_threshold_px: an observation is an inlier when its reprojection error is at most this
     (default: 3 loss_scale_px for robust losses, every observation for "linear"). pose_std: also compute pose
     standard deviations. linear_solver: "schur" (points eliminated) or "lu" (whole sparse system).
@@ -75,6 +76,7 @@ class BundleOptions:
     loss_scale_px: float = 1.0
     residual: str = "pixel"
     freeze_intrinsics: tuple[str, ...] = ()
+    freeze_params: tuple[int, ...] = ()
     freeze_poses: bool = False
     freeze_points: bool = False
     max_iterations: int = 100
@@ -102,6 +104,10 @@ class BundleOptions:
         if not all(isinstance(g, str) for g in groups):
             raise BundleError(f"freeze_intrinsics must be group names, got {self.freeze_intrinsics!r}")
         object.__setattr__(self, "freeze_intrinsics", groups)
+        indices = tuple(self.freeze_params)
+        if not all(isinstance(i, (int, np.integer)) and not isinstance(i, bool) and i >= 0 for i in indices):
+            raise BundleError(f"freeze_params must be parameter indices >= 0, got {self.freeze_params!r}")
+        object.__setattr__(self, "freeze_params", tuple(int(i) for i in indices))
         if not (isinstance(self.max_iterations, int) and self.max_iterations >= 0):
             raise BundleError(f"max_iterations must be an integer >= 0, got {self.max_iterations!r}")
         for name in ("cost_tol", "step_tol", "gradient_tol"):
@@ -442,9 +448,12 @@ def _px_per_rad(camera: Camera) -> float:
 
 # ---- the adjustment ---------------------------------------------------------------------------------
 
-def _intrinsics_frozen_mask(camera: Camera, groups: tuple[str, ...]) -> np.ndarray:
+def _intrinsics_frozen_mask(camera: Camera, groups: tuple[str, ...], indices: tuple[int, ...] = ()) -> np.ndarray:
     n = len(camera.full_params)
     mask = np.zeros(n, bool)
+    if any(i >= n for i in indices):
+        raise BundleError(f"camera {camera.model.name} has {n} parameters; freeze_params {indices} is out of range")
+    mask[list(indices)] = True
     for g in groups:
         if g in ("all", "intrinsics"):
             mask[:] = True
@@ -494,7 +503,7 @@ def bundle_adjust(problem: BundleProblem, options: BundleOptions = BundleOptions
     for name, k, idx in evaluator.intrinsic_layout():
         cam = problem.cameras[max(k, 0)]
         unseen = k >= 0 and len(evaluator.obs_of_camera[k]) == 0                 # an unused camera is kept
-        frozen = _intrinsics_frozen_mask(cam, options.freeze_intrinsics)[idx] | unseen
+        frozen = _intrinsics_frozen_mask(cam, options.freeze_intrinsics, options.freeze_params)[idx] | unseen
         blocks.append(ParameterBlock(name, start_values[name], frozen=frozen[None, :]))
     blocks.append(ParameterBlock("points", problem.points3d, frozen=options.freeze_points))
 

@@ -104,7 +104,8 @@ def average_cameras(cameras: Sequence[Camera], weights: Sequence[float] | None =
     rows, index, rms = [], [], []
     for k, cam in enumerate(cams):
         try:
-            p, e = _in_model(cam, model)
+            with np.errstate(over="ignore", invalid="ignore"):  # a failed fit is caught by the checks below
+                p, e = _in_model(cam, model)
         except (CameraModelError, ValueError, FloatingPointError, np.linalg.LinAlgError):
             continue
         if np.all(np.isfinite(p)) and math.isfinite(e):

@@ -1,7 +1,10 @@
 """Structure and motion from lines alone (Bartoli & Sturm §6.2, the 'books' sequence).
 
 Steps: (1) linear trifocal tensors of image triplets and their cameras, registered into one projective frame
-(:func:`core.solvers.trifocal_lines.cameras_from_lines`); (2) QLIN2 over all views with these cameras
+(:func:`core.solvers.trifocal_lines.cameras_from_lines`); with ``incremental`` (default), after every added view
+the registered views are refined by QLIN2 + a short projective MLE over the lines seen in >= 2 of them
+(``incremental_iterations`` LM iterations), which stops the registration error from accumulating; (2) QLIN2 over
+all views with these cameras
 (:func:`core.solvers.line_triangulation.triangulate_lines`); (3) the MLE over lines and projective cameras
 (:func:`core.optim.line_ba.bundle_adjust_lines`, ``camera_model="projective"``). The result is projective:
 cameras and lines are defined up to a 4 x 4 transformation, the reprojection error is not.
@@ -9,10 +12,11 @@ cameras and lines are defined up to a 4 x 4 transformation, the reprojection err
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from core.errors import InputError
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
 from core.optim.line_ba import LineBAOptions, bundle_adjust_lines, camera_parameter_count
 from core.solvers.line_triangulation import TriangulationOptions, reprojection_rms, triangulate_lines
@@ -24,6 +28,15 @@ class LinesFromScratchOptions:
     trifocal: TrifocalOptions = field(default_factory=TrifocalOptions)
     triangulation: TriangulationOptions = field(default_factory=TriangulationOptions)
     ba: LineBAOptions = field(default_factory=lambda: LineBAOptions(camera_model="projective"))
+    incremental: bool = True
+    incremental_iterations: int = 30
+
+    def __post_init__(self) -> None:
+        if self.ba.camera_model != "projective":
+            raise InputError("cameras from lines are projective: use LineBAOptions(camera_model='projective')")
+        if not (isinstance(self.incremental_iterations, int) and self.incremental_iterations >= 1):
+            raise InputError(f"incremental_iterations must be a positive integer, got "
+                             f"{self.incremental_iterations!r}")
 
 
 @dataclass(frozen=True)
@@ -56,7 +69,16 @@ def lines_from_scratch(segments: np.ndarray, visible: np.ndarray,
     registered pair)."""
     segments, visible = np.asarray(segments, float), np.asarray(visible, bool)
     reporter.update(0.0, "trifocal tensors and triplet registration")
-    cams = cameras_from_lines(segments, visible, options.trifocal)
+    def refine(P: np.ndarray, views: np.ndarray) -> np.ndarray:
+        reporter.check_cancelled()
+        sub_vis = visible[:, views]
+        use = sub_vis.sum(axis=1) >= 2
+        sub_seg = segments[use][:, views]
+        tri = triangulate_lines(P, sub_seg, sub_vis[use], "qlin2", options.triangulation)
+        lm = replace(options.ba.lm, max_iterations=options.incremental_iterations)
+        return bundle_adjust_lines(P, sub_seg, sub_vis[use], tri.lines, replace(options.ba, lm=lm)).P
+
+    cams = cameras_from_lines(segments, visible, options.trifocal, refine if options.incremental else None)
     reporter.check_cancelled()
     reporter.update(0.2, "QLIN2 over all views")
     tri = triangulate_lines(cams.P, segments, visible, "qlin2", options.triangulation)

@@ -252,10 +252,9 @@ def _bundle(cameras: Sequence[Camera], poses: Sequence[Rigid3], tracks: Tracks, 
 
 
 def _cameras_of(result: BundleResult, view_fields: Sequence[ViewField]) -> tuple[Camera, ...]:
-    cam = result.cameras[0]
+    """One camera per image: the shared one, or the per-image cameras of a shared-model adjustment."""
     if len(result.cameras) == 1:
-        return tuple(Camera(cam.model, cam.params, vf if vf == view_fields[0] else
-                            ViewField(cam.view_field.center, vf.semi_axes, vf.angle_deg)) for vf in view_fields)
+        return (result.cameras[0],) * len(view_fields)
     return tuple(result.cameras)
 
 
@@ -330,7 +329,6 @@ def reconstruct_sequence(pairs, n_images: int, view_fields, image_size, fov_deg:
 
     # 1. two-view autocalibration of every pair
     family = options.camera
-    summaries: list[PairSummary] = []
     order = chain + [p for p in range(len(pairs_n)) if p not in chain]
     results: dict[int, TwoViewResult] = {}
     errors: dict[int, str] = {}
@@ -375,8 +373,8 @@ def reconstruct_sequence(pairs, n_images: int, view_fields, image_size, fov_deg:
                 [masks[p] for p in used])
 
     t0 = time.perf_counter()
-    own_masks = {p: results[p].inlier_mask for p in used}
-    tracks_own = build_tracks(*unrolled_pairs(own_masks)[:1], n_unrolled, masks=unrolled_pairs(own_masks)[1])
+    own_pairs, own_masks = unrolled_pairs({p: results[p].inlier_mask for p in used})
+    tracks_own = build_tracks(own_pairs, n_unrolled, masks=own_masks)
     own_poses = [Rigid3(results[p].R, results[p].t) for p in chain_ids]
     own_cams = [(results[p].camera, results[p].camera2()) for p in chain_ids]
     pairwise_chain, _ = _scales_and_chain(own_poses, own_cams, tracks_own, n_unrolled, options, warnings,

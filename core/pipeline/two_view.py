@@ -6,9 +6,10 @@ relative pose and 3D points out (Mičušík–Pajdla §4.3; ``omnisfm autocalibr
    (:func:`core.geometry.triangulation.triangulate_optimal`) of the inliers;
 3. two-view bundle adjustment (:func:`core.optim.bundle.bundle_adjust`) of the model parameters, the
    second pose and the points, pixel residuals through the model, Cauchy loss (the view-field centre
-   and the gauge fixed); for a fish-eye also a Kannala–Brandt adjustment from the adjusted camera, kept
-   when a likelihood-ratio test prefers it (lenses outside eqs. 15–17, e.g. stereographic or
-   polynomial ones); then a final re-classification of all matches with the adjusted camera;
+   and the gauge fixed); for a fish-eye then the lens model chosen by BIC among a ladder of models
+   (classic projections, eq. 15, Kannala–Brandt of increasing order), each adjusted by maximum
+   likelihood on the inliers (:mod:`core.pipeline.model_ladder`); then a final re-classification of
+   all matches with the chosen camera;
 4. statistics over the final inliers: rms_angular_deg (angle between measured rays and the directions
    to the points) and rms_reprojection_px.
 
@@ -33,6 +34,7 @@ from core.geometry.triangulation import triangulate_optimal
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
 from core.optim.bundle import BundleError, BundleOptions, BundleProblem, bundle_adjust
 from core.pipeline.hierarchy import CAMERA_CHOICES, autocalibrate_hierarchy
+from core.pipeline.model_ladder import FISHEYE_LADDER, adjust_candidate, select_lens_model
 from core.pipeline.state import PipelineInputError, TwoViewState
 from core.pipeline.steps import CHI2_MEDIAN, StepOptions
 from core.pipeline.thresholds import CHI2_2DOF_99, match_scales
@@ -46,7 +48,7 @@ DEFAULT_FOV_DEG = 190.0
 class TwoViewOptions:
     """sigma_px: assumed pixel noise of the matches; seed; steps: per-step options (their seed is
     replaced by ``seed``); bundle: run the two-view bundle adjustment; min_parallax_deg: triangulation;
-    polynomial: for fish-eyes also try a Kannala–Brandt adjustment (kept by a likelihood-ratio test);
+    polynomial: for fish-eyes choose the lens model among the ladder of :mod:`core.pipeline.model_ladder` (BIC);
     bundle_passes: most adjustment / re-triangulation rounds."""
 
     sigma_px: float = 0.5
@@ -157,7 +159,7 @@ def _bundle(state: TwoViewState, camera: Camera, R, t, points, idx, sigma_px: fl
         np.column_stack([np.zeros(K), np.arange(K), state.matches[idx, :2]]),
         np.column_stack([np.ones(K), np.arange(K), state.matches[idx, 2:]])])
     problem = BundleProblem(cams, [Rigid3.identity(), Rigid3(R, t)], points, obs,
-                            None if same else np.array([0, 1]))
+                            None if same else np.array([0, 1]), share_model=not same)
     options = BundleOptions(loss="cauchy", loss_scale_px=2.0 * sigma_px, freeze_intrinsics=("centre",),
                             inlier_threshold_px=CHI2_2DOF_99 * sigma_px,
                             max_iterations=200, cost_tol=1e-12, pose_std=False)
@@ -168,22 +170,6 @@ def _bundle(state: TwoViewState, camera: Camera, R, t, points, idx, sigma_px: fl
         raise EstimationError("bundle adjustment collapsed the baseline to zero")
     cam = Camera(camera.model, res.cameras[0].params, camera.view_field)
     return cam, np.asarray(pose.R), np.asarray(pose.t) / scale, res.points3d / scale, res
-
-
-#: the likelihood-ratio test of the polynomial model: chi-square(3 extra parameters) quantile 0.99
-CHI2_3DOF_99 = 11.345
-
-
-#: the polynomial model must stay within this angle of the adjusted two-parameter model on [0, r_max]:
-#: it corrects a lens that eqs. 15-17 fit to within a degree or so (stereographic at 220 deg: 1 deg),
-#: it is not a different lens (two views leave theta(r) weakly determined, a free polynomial can drift)
-POLYNOMIAL_BAND_DEG = 10.0
-
-
-def _truncated_cost(ba, tau: float) -> float:
-    """Σ min(e², tau²) over all observations of a bundle result (e = pixel reprojection error)."""
-    e = np.where(np.isfinite(ba.reprojection_px), ba.reprojection_px, np.inf)
-    return float(np.sum(np.minimum(e * e, tau * tau)))
 
 
 def _adjust(state, camera, R, t, mask, points, idx, options, step_options, reporter):
@@ -210,38 +196,32 @@ def _adjust(state, camera, R, t, mask, points, idx, options, step_options, repor
     return camera, R, t, mask, points, idx, ba, thr, iterations
 
 
-def _polynomial_alternative(state, base_ba, base, options, step_options, reporter):
-    """Kannala–Brandt (f, k1..k4) bundle adjustment started from the adjusted two-parameter camera
-    (:func:`core.cameras.opencv_fisheye.fit_model`), for lenses outside eqs. 15–17. Both adjustments are
-    compared by the truncated squared reprojection error C = Σ min(e², (3σ)²) over their observations
-    (σ = the base adjustment's estimate, floored at a quarter of the assumed noise); the polynomial is
-    kept when the likelihood ratio (C_base - C_poly) / σ² exceeds the chi-square(3) 99 % quantile (the
-    observation counts differ by at most a few; a lost match costs the full 9 σ²) and its theta(r)
-    stays within POLYNOMIAL_BAND_DEG of the base. ``base`` = (camera, R, t, mask, points, idx, ba, thr).
-    Returns the chosen tuple followed by the record (or None when the adjustment failed)."""
-    from core.cameras.opencv_fisheye import fit_model
-
-    camera, R, t, mask, points, idx, _, thr = base
-    t0 = time.perf_counter()
-    try:
-        start, _ = fit_model(camera, "kannala_brandt")
-        poly = _adjust(state, start, R, t, mask, points, idx, options, step_options, reporter)
-    except (BundleError, CameraModelError, GeometryError, ValueError, np.linalg.LinAlgError, EstimationError):
-        return (*base, None)
-    cam_p, ba = poly[0], poly[6]
-    sigma = max(float(base_ba.sigma), 0.25 * options.sigma_px)
-    tau = 3.0 * sigma
-    ratio = (_truncated_cost(base_ba, tau) - _truncated_cost(ba, tau)) / sigma ** 2
-    r = np.linspace(0.0, camera.r_max, 65)
-    band = float(np.degrees(np.abs(cam_p.theta_of_r(r) - camera.theta_of_r(r)).max()))
-    accepted = bool(np.isfinite(ratio) and ratio > CHI2_3DOF_99 and band <= POLYNOMIAL_BAND_DEG)
-    rec = {"name": "polynomial alternative (Kannala-Brandt bundle adjustment)", "model": cam_p.model.name,
-           "inliers": int(poly[3].sum()), "seconds": time.perf_counter() - t0,
-           "params": {k: float(v) for k, v in zip(cam_p.model.param_names, cam_p.params)},
-           "likelihood_ratio": float(ratio), "max_theta_change_deg": band, "accepted": accepted}
-    if accepted:
-        return (*poly[:6], poly[6], poly[7], rec)
-    return (*base[:6], base_ba, thr, rec)
+def _lens_model_choice(state, base, options, step_options, reporter):
+    """The lens model chosen by BIC among the ladder of :mod:`core.pipeline.model_ladder`, each adjusted by
+    maximum likelihood on the triangulated inliers of the hierarchy's estimate; then all matches
+    re-classified with the chosen camera and, while the inlier set changes (at most ``bundle_passes``
+    times), the chosen model adjusted once more on the new inliers. ``base`` = (camera, R, t, mask, points,
+    idx); returns ((camera, R, t, mask, points, idx, threshold px), record, (termination, iterations))."""
+    camera, R, t, mask, points, idx = base
+    best, rec = select_lens_model(camera, R, t, points, state.matches[idx, :2], state.matches[idx, 2:],
+                                  state.view_field2, reporter=SubReporter(reporter, 0.0, 0.8))
+    zero = dict((label, z) for label, _, z in FISHEYE_LADDER)[best.label]
+    cam, R, t, points = best.camera, best.R, best.t, best.points
+    termination, iterations = best.termination, best.iterations
+    for k in range(options.bundle_passes):
+        new_mask, _, thr = _rescore(state, cam, R, t, step_options.inlier_sigmas)
+        new_points, new_idx = _structure(state, cam, R, t, new_mask, options.min_parallax_deg)
+        if np.array_equal(new_idx, idx) or len(new_idx) < step_options.min_inliers:
+            mask = new_mask if len(new_idx) >= step_options.min_inliers else mask
+            break
+        again = adjust_candidate(best.label, cam, zero, R, t, new_points, state.matches[new_idx, :2],
+                                 state.matches[new_idx, 2:], state.view_field2,
+                                 reporter=SubReporter(reporter, 0.8 + 0.2 * k / options.bundle_passes,
+                                                      0.8 + 0.2 * (k + 1) / options.bundle_passes))
+        cam, R, t, points, idx, mask = again.camera, again.R, again.t, again.points, new_idx, new_mask
+        termination, iterations = again.termination, iterations + again.iterations
+    rec = dict(rec, inliers=int(mask.sum()), params={k: float(v) for k, v in zip(cam.model.param_names, cam.params)})
+    return (cam, R, t, mask, points, idx, thr), rec, (termination, iterations)
 
 
 def _statistics(state: TwoViewState, camera: Camera, R, t, points, idx):
@@ -301,19 +281,26 @@ def autocalibrate_two_view(matches, image_size, view_field: ViewField, view_fiel
     if options.bundle and len(idx) >= step_options.min_inliers:
         t0 = time.perf_counter()
         try:
-            cam, R, t, mask, points, idx, ba, thr, iterations = _adjust(
-                final, cam, R, t, mask, points, idx, options, step_options, SubReporter(reporter, 0.8, 0.92))
+            done = False
             if cam.model.family == "fisheye" and options.polynomial:
-                cam, R, t, mask, points, idx, ba, thr, lr = _polynomial_alternative(
-                    final, ba, (cam, R, t, mask, points, idx, ba, thr), options, step_options,
-                    SubReporter(reporter, 0.92, 0.99))
-                if lr is not None:
+                # every ladder model is adjusted by maximum likelihood from the hierarchy's estimate
+                try:
+                    (cam, R, t, mask, points, idx, thr), lr, (termination, iterations) = _lens_model_choice(
+                        final, (cam, R, t, mask, points, idx), options, step_options,
+                        SubReporter(reporter, 0.8, 0.99))
                     records.append(lr)
+                    done = True
+                except EstimationError as exc:
+                    warnings.append(f"lens model choice failed, the model is the hierarchy's: {exc}")
+            if not done:
+                cam, R, t, mask, points, idx, ba, thr, iterations = _adjust(
+                    final, cam, R, t, mask, points, idx, options, step_options, SubReporter(reporter, 0.8, 0.99))
+                termination = ba.termination
             records.append({"name": "two-view bundle adjustment", "model": cam.model.name,
                             "inliers": int(mask.sum()), "seconds": time.perf_counter() - t0,
                             "params": {k: float(v) for k, v in zip(cam.model.param_names, cam.params)},
                             "threshold_px": float(thr), "ransac_iterations": 0,
-                            "termination": ba.termination, "iterations": int(iterations)})
+                            "termination": termination, "iterations": int(iterations)})
         except (BundleError, CameraModelError, GeometryError, ValueError, np.linalg.LinAlgError) as exc:
             # a failed adjustment keeps the estimate of the hierarchy (said in the warnings)
             warnings.append(f"bundle adjustment failed, the result is the estimate before it: {exc}")

@@ -15,7 +15,7 @@ linear constraint per ray replaces the endpoint constraint xᵀ P̃ L = 0 of eq.
 * Two-view start (QLIN2, ``two_view_init``, as in :mod:`core.solvers.line_triangulation`): per view the great
   circle fitted to the line's rays gives the world plane π_i = (R_iᵀ n_i, n_iᵀ t_i); the meet of two such planes
   (eq. 6) over the pair of views with the lowest error in all views replaces the LIN line when better. LIN is
-  poor for distant lines seen over a short baseline (measured: 12–19 px on table edges 3 m from a 0.5 m
+  poor for distant lines seen over a short baseline (measured: 12–19 px on table edges 3 m from a 1 m
   para-catadioptric sequence, where the two-view start gives 0.5 px).
 
 The rays of each line are ragged across views, so every line's system is accumulated as its 6 x 6 normal

@@ -5,10 +5,13 @@ Bartoli & Sturm §6.2 ('books'): trifocal tensors of image triplets by the linea
 frame, then QLIN2 over all views and the projective MLE (:mod:`core.pipeline.lines_from_scratch`).
 
 * Tensor: with cameras P = [I | 0], P' = [A | a4], P'' = [B | b4], T_i = a_i b4ᵀ − a4 b_iᵀ (HZ eq. 15.1) and a
-  line seen as l, l', l'' satisfies l_i ∝ l'ᵀ T_i l'' (HZ eq. 15.3). Each triplet gives [l]x (l'ᵀ T_i l'')_i = 0
-  (two independent linear equations in the 27 entries), so >= 13 triplets determine T: min ‖A t‖, ‖t‖ = 1
-  (SVD), in coordinates normalised per image (centroid of the endpoints at 0, RMS distance √2; HZ §4.4.4),
-  lines mapped by l_n = H^-T l.
+  line seen as l, l', l'' satisfies l_i ∝ l'ᵀ T_i l'' (HZ eq. 15.3). Rather than [l]x (l'ᵀ T_i l'') = 0 with the
+  measured line l of view 1, each of its two measured endpoints x gives xᵀ (l'ᵀ T_i l'')_i = 0 (two linear
+  equations per line, as LIN's endpoint rows of eq. 9), so >= 13 lines determine T: min ‖A t‖, ‖t‖ = 1 (SVD),
+  in coordinates normalised per image (centroid of the endpoints at 0, RMS distance √2; HZ §4.4.4).
+  Measured on VGG merton1 (3 views, 295 lines), after QLIN2 with the tensor's cameras: 3.43 px with the
+  line-line-line rows and algebraic refinement, 0.305 px with the endpoint rows (given cameras: 0.272 px).
+  The tensor is then made geometrically valid by algebraic minimisation (HZ Algorithm 16.2).
 * Cameras (HZ Algorithm 15.1): epipoles e' ⊥ the left null vectors of T_1, T_2, T_3, e'' ⊥ their right null
   vectors (unit norm); P' = [[T1, T2, T3] e'' | e'], P'' = [(e'' e''ᵀ − I)[T1ᵀ, T2ᵀ, T3ᵀ] e' | e''].
 * Registration: a triplet (i, j, k) with i, j already in the common frame gives cameras P^B in its own frame;
@@ -17,21 +20,28 @@ frame, then QLIN2 over all views and the projective MLE (:mod:`core.pipeline.lin
   cameras fix the projective frame. Views are added in order along consecutive triplets (k−2, k−1, k); when
   that triplet shares fewer than ``min_lines`` lines or its lines are degenerate (rank-deficient system, e.g.
   13 lines of which two are dependent, seen on VGG model_house), the registered pairs sharing the most lines
-  with k are tried in turn, and views that cannot be reached yet are retried after the others.
+  with k are tried; of the triplets that give a camera, the one whose camera best reprojects the lines already
+  triangulated in the registered views is kept (with ``compare_resection`` the camera resected from those lines
+  competes too; measured after the MLE, model_house / corridor: 0.3700 / 0.2716 px with it, 0.3629 / 0.2713
+  px without, so it is off by default), and views that cannot be reached yet are retried after the others.
 * Resection (when no triplet reaches a view, e.g. VGG model_house view 7 sees only 12 lines): the lines seen in
   >= 2 registered views are triangulated (QLIN2) and the camera follows linearly from >= 6 of them
   (two points X of each 3D line give lᵀ P X = 0).
+* Registration errors accumulate along a chain of triplets (measured on VGG model_house: QLIN2 24.5 px after
+  chaining 10 views, MLE stuck at 8.1 px): an optional ``refine`` callback re-estimates the registered cameras
+  after every added view.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
 from core.errors import EstimationError, InputError
-from core.geometry.lines import LineGeometryError, points_from_plucker, skew
-from core.solvers.line_triangulation import triangulate_lines
+from core.geometry.lines import LineGeometryError, points_from_plucker
+from core.solvers.line_triangulation import reprojection_rms, triangulate_lines
 
 MIN_LINES = 13
 MIN_RESECTION_LINES = 6
@@ -41,6 +51,7 @@ MIN_RESECTION_LINES = 6
 class TrifocalOptions:
     min_lines: int = MIN_LINES
     algebraic: bool = True          # algebraic minimisation after the linear tensor (HZ Algorithm 16.2)
+    compare_resection: bool = False  # a resected camera competes with the triplet cameras (module doc)
 
     def __post_init__(self) -> None:
         if not (isinstance(self.min_lines, int) and self.min_lines >= MIN_LINES):
@@ -85,25 +96,26 @@ def image_lines(segments: np.ndarray, T: np.ndarray) -> np.ndarray:
     return l / norm
 
 
-def trifocal_from_lines(l1: np.ndarray, l2: np.ndarray, l3: np.ndarray
+def trifocal_from_lines(x1: np.ndarray, l2: np.ndarray, l3: np.ndarray
                         ) -> tuple[np.ndarray, float, np.ndarray]:
-    """Linear trifocal tensor T (3, 3, 3), T[i] = T_i, from corresponding lines (M, 3) in views 1, 2, 3
-    (M >= 13; coordinates should be normalised), the RMS algebraic residual and the system A (3M, 27). Raises InputError for too
-    few lines, EstimationError when the system is rank deficient (e.g. all lines through one point)."""
-    l1, l2, l3 = (np.asarray(x, float) for x in (l1, l2, l3))
-    M = l1.shape[0]
-    if M < MIN_LINES or l1.shape != (M, 3) or l2.shape != (M, 3) or l3.shape != (M, 3):
-        raise InputError(f"the linear trifocal tensor needs >= {MIN_LINES} line triplets (M, 3), got {l1.shape}")
-    G = np.zeros((M, 3, 27))
+    """Linear trifocal tensor T (3, 3, 3), T[i] = T_i, from M >= 13 lines: both endpoints (M, 2, 3)
+    (homogeneous) of each line in view 1 and its image lines (M, 3) in views 2 and 3 (normalised coordinates).
+    Each endpoint x gives the point-line-line incidence x^i l'_j l''_k T_i^{jk} = 0 (HZ Table 15.1), i.e. x lies
+    on the transferred line l'ᵀ T_i l''. Returns T, the RMS algebraic residual and the system A (2M, 27).
+    Raises InputError for too few lines, EstimationError when the system is rank deficient (e.g. dependent
+    lines)."""
+    x1, l2, l3 = (np.asarray(v, float) for v in (x1, l2, l3))
+    M = l2.shape[0]
+    if M < MIN_LINES or x1.shape != (M, 2, 3) or l2.shape != (M, 3) or l3.shape != (M, 3):
+        raise InputError(f"the linear trifocal tensor needs >= {MIN_LINES} lines: endpoints (M, 2, 3) and lines "
+                         f"(M, 3), got {x1.shape}, {l2.shape}, {l3.shape}")
     outer = np.einsum("mj,mk->mjk", l2, l3).reshape(M, 9)
-    for i in range(3):
-        G[:, i, 9 * i:9 * i + 9] = outer                    # (l'ᵀ T_i l'')_i = G t
-    A = (skew(l1) @ G).reshape(-1, 27)
-    _, s, Vt = np.linalg.svd(A, full_matrices=False)
+    A = np.einsum("mei,mk->meik", x1, outer).reshape(2 * M, 27)
+    padded = np.vstack([A, np.zeros((max(0, 27 - A.shape[0]), 27))])     # 13 lines: 26 rows, null vector 27th
+    _, s, Vt = np.linalg.svd(padded, full_matrices=False)
     if s[-2] <= 1e-9 * s[0]:
-        raise EstimationError("the line triplets do not determine the trifocal tensor (rank-deficient system)")
-    t = Vt[-1]
-    return t.reshape(3, 3, 3), float(s[-1] / np.sqrt(A.shape[0])), A
+        raise EstimationError("the lines do not determine the trifocal tensor (rank-deficient system)")
+    return Vt[-1].reshape(3, 3, 3), float(s[-1] / np.sqrt(A.shape[0])), A
 
 
 def epipoles(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -170,17 +182,24 @@ def _triplet_cameras(segments, visible, T, views, min_lines, algebraic):
     common = visible[:, i] & visible[:, j] & visible[:, k]
     if common.sum() < min_lines:
         raise EstimationError(f"views {views} share {int(common.sum())} lines, fewer than {min_lines}")
-    ls = [image_lines(segments[common, v], T[v]) for v in views]
-    tensor, residual, A = trifocal_from_lines(*ls)
+    x1 = np.concatenate([segments[common, i].reshape(-1, 2, 2), np.ones((int(common.sum()), 2, 1))], 2) @ T[i].T
+    tensor, residual, A = trifocal_from_lines(x1, image_lines(segments[common, j], T[j]),
+                                              image_lines(segments[common, k], T[k]))
     if algebraic:
         tensor, residual = algebraic_refinement(A, tensor)
     return cameras_from_trifocal(tensor), residual
 
 
-def cameras_from_lines(segments: np.ndarray, visible: np.ndarray, options: TrifocalOptions = TrifocalOptions()
-                       ) -> CamerasFromLines:
+RefineFunction = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
+def cameras_from_lines(segments: np.ndarray, visible: np.ndarray, options: TrifocalOptions = TrifocalOptions(),
+                       refine: RefineFunction | None = None) -> CamerasFromLines:
     """Projective cameras (V, 3, 4) of all views from line segments (M, V, 4) (pixels) and visibility (M, V)
-    (module docstring). Raises EstimationError when a view cannot be reached through any triplet of
+    (module docstring). ``refine(P (n, 3, 4) pixel cameras, views (n,)) -> P (n, 3, 4)``, if given, is called
+    after every added view with the registered views (e.g. an incremental bundle adjustment, see
+    :mod:`core.pipeline.lines_from_scratch`), so that registration errors do not accumulate. Raises
+    EstimationError when a view cannot be reached through any triplet of
     >= ``min_lines`` lines, InputError for malformed input or fewer than 3 views."""
     segments, visible = np.asarray(segments, float), np.asarray(visible, bool)
     if visible.ndim != 2 or segments.shape != visible.shape + (4,):
@@ -200,20 +219,38 @@ def cameras_from_lines(segments: np.ndarray, visible: np.ndarray, options: Trifo
     while pending:
         progress = False
         for k in list(pending):
+            candidates = []
             for i, j in _pairs_for(k, done, visible, options.min_lines):
                 try:
                     (Pi, Pj, Pk), res = _triplet_cameras(segments, visible, T, (i, j, k), options.min_lines,
-                                                options.algebraic)
+                                                         options.algebraic)
+                    H = register_cameras(np.stack([Pn[i], Pn[j]]), np.stack([Pi, Pj]))
                 except EstimationError:      # a degenerate set of lines (e.g. dependent ones): next pair
                     continue
-                H = register_cameras(np.stack([Pn[i], Pn[j]]), np.stack([Pi, Pj]))
-                Pn[k] = Pk @ H
-                done[k] = True
-                pending.remove(k)
-                triplets.append((i, j, k))
-                residuals.append(res)
-                progress = True
-                break
+                candidates.append(((i, j, k), res, Pk @ H))
+            if not candidates:
+                continue
+            if len(candidates) > 1 or options.compare_resection:
+                scores, resected_camera = _view_errors(segments, visible, T, Pn, done, k,
+                                                       [c[2] for c in candidates], options.compare_resection)
+                if scores is not None:       # keep the camera that best reprojects the known lines
+                    best = int(np.argmin(scores))
+                    if best == len(candidates):
+                        Pn[k] = resected_camera
+                        done[k] = True
+                        pending.remove(k)
+                        resected.append(k)
+                        progress = True
+                        _refine_registered(refine, Pn, T, done)
+                        continue
+                    candidates = [candidates[best]]
+            views, res, Pn[k] = candidates[0]
+            done[k] = True
+            pending.remove(k)
+            triplets.append(views)
+            residuals.append(res)
+            progress = True
+            _refine_registered(refine, Pn, T, done)
         if not progress:
             added = _resect_pending(segments, visible, T, Pn, done, pending)
             if not added:
@@ -221,11 +258,47 @@ def cameras_from_lines(segments: np.ndarray, visible: np.ndarray, options: Trifo
                                       f"of registered views and see fewer than {MIN_RESECTION_LINES} lines "
                                       f"triangulated in them")
             resected.extend(added)
+            _refine_registered(refine, Pn, T, done)
     P = np.linalg.inv(T) @ Pn
     P = P / np.linalg.norm(P, axis=(1, 2), keepdims=True)
     if not np.all(np.isfinite(P)):
         raise EstimationError("cameras from lines are not finite")
     return CamerasFromLines(P, tuple(triplets), tuple(residuals), tuple(resected))
+
+
+def _view_errors(segments, visible, T, Pn, done, k, cameras_n, with_resection):
+    """RMS pixel errors in view k, one per candidate normalised camera (and, with ``with_resection``, last the
+    camera resected from these lines), of the lines triangulated (QLIN2) in the registered views; (None, None)
+    when fewer than 6 such lines are seen in k. Returns (errors, resected camera or None)."""
+    reg = np.flatnonzero(done)
+    use = (visible[:, reg].sum(axis=1) >= 2) & visible[:, k]
+    if use.sum() < MIN_RESECTION_LINES:
+        return None, None
+    P_reg = np.linalg.inv(T[reg]) @ Pn[reg]
+    lines3d = triangulate_lines(P_reg, segments[use][:, reg], visible[use][:, reg], "qlin2").lines
+    cameras_n = list(cameras_n)
+    resected = None
+    if with_resection:
+        try:
+            resected = resect_camera(lines3d, image_lines(segments[use, k], T[k]))
+            cameras_n.append(resected)
+        except (EstimationError, LineGeometryError):
+            resected = None
+    P_k = np.linalg.inv(T[k]) @ np.stack(cameras_n)
+    ones = np.ones((int(use.sum()), 1), bool)
+    errors = np.array([float(np.sqrt(np.mean(reprojection_rms(P[None], lines3d, segments[use][:, [k]], ones) ** 2)))
+                       for P in P_k])
+    return errors, resected
+
+
+def _refine_registered(refine, Pn, T, done) -> None:
+    if refine is None:
+        return
+    views = np.flatnonzero(done)
+    P = refine(np.linalg.inv(T[views]) @ Pn[views], views)
+    if P.shape != (len(views), 3, 4) or not np.all(np.isfinite(P)):
+        raise EstimationError("the refinement of the registered cameras failed")
+    Pn[views] = T[views] @ P
 
 
 def resect_camera(lines3d: np.ndarray, image_lines_: np.ndarray) -> np.ndarray:

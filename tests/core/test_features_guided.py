@@ -129,3 +129,28 @@ def test_bad_arguments_are_refused():
     orb = Features(f2.xy, np.zeros((len(f2.xy), 32), np.uint8), f2.sizes, "orb")
     with pytest.raises(InputError, match="detectors"):
         guided_matches(f1, orb, CAMERA, E, threshold_rad=0.01)
+
+
+def test_guided_options_validate_themselves():
+    from core.features.guided import GuidedOptions
+    with pytest.raises(InputError, match="first_candidates"):
+        GuidedOptions(first_candidates=0)
+    with pytest.raises(InputError, match="guided_ratio"):
+        GuidedOptions(guided_ratio=0.0)
+    with pytest.raises(InputError, match="min_first_inliers"):
+        GuidedOptions(min_first_inliers=3)
+
+
+def test_a_given_pose_keeps_only_pairs_in_front_of_both_cameras():
+    """Candidates on the far side of the great circle (the antipodal half) fit E but not the pose."""
+    f1, f2, E, truth, _ = _scene(seed=6, n_groups=0)
+    from core.geometry.essential import decompose_essential
+    R_true = so3_exp(np.array([0.1, -0.35, 0.2]))
+    t_true = np.array([0.8, 0.1, 0.3]) / np.linalg.norm([0.8, 0.1, 0.3])
+    Rs, ts = decompose_essential(E)
+    # the twisted pair: the decomposition whose rotation differs from the truth
+    k = int(np.argmax([math.degrees(np.arccos(np.clip((np.trace(R.T @ R_true) - 1) / 2, -1, 1))) for R in Rs]))
+    right = guided_matches(f1, f2, CAMERA, E, math.radians(0.2), 0.8, pose=(R_true, t_true))
+    wrong = guided_matches(f1, f2, CAMERA, E, math.radians(0.2), 0.8, pose=(Rs[k], ts[k]))
+    assert (truth[right.index1] == right.index2).sum() >= 0.9 * len(truth)
+    assert len(wrong.xy) < 0.1 * len(right.xy)

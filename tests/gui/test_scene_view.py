@@ -188,11 +188,11 @@ def test_main_window_screenshot_item_and_picked_point_in_the_status_bar(qtbot, t
     from core.io.project import load_project, save_project
     from tests.core.export_samples import export_project
 
-    save_project(export_project(tmp_path / "room", n_points=30))
+    save_project(export_project(tmp_path / "room", n_points=15))
     window = MainWindow(Document(load_project(tmp_path / "room")), show_3d=True,
                         samples_dir=tmp_path / "none")
     qtbot.addWidget(window)
-    window.resize(1200, 700)
+    window.resize(1260, 900)
     window.show()
     qtbot.waitExposed(window)
     scene = window.scene_view
@@ -208,8 +208,11 @@ def test_main_window_screenshot_item_and_picked_point_in_the_status_bar(qtbot, t
     rec = window.project.reconstruction
     display = np.array([display_of(scene.plotter.renderer, X) for X in rec.points3d])
     d = np.linalg.norm(display[:, None] - display[None], axis=-1) + np.eye(len(display)) * 1e9
-    inside = np.all((display > 20) & (display < [w - 20, h - 20]), axis=1)
-    j = int(np.flatnonzero(inside & (d.min(axis=1) > 15))[0])
+    inside = np.all((display > 10) & (display < [w - 10, h - 10]), axis=1)
+    assert inside.any()
+    spacing = np.where(inside, d.min(axis=1), -1.0)
+    j = int(np.argmax(spacing))  # the most isolated point on screen
+    assert spacing[j] > 12  # farther than the pick radius from any other point
     click(scene, *display[j])
     track = int(rec.point_track_ids[j])
     assert f"track {track} " in window.statusBar().currentMessage()
