@@ -98,45 +98,60 @@ def test_pairs_result_is_accurate_and_tracks_are_merged(pairs_case):
     # one 3D point per scene point: tracks joined through the three pairs, not one point per match
     distinct = {int(p) for *_, mask, idx in pairs for p in idx[mask]}
     per_pair = [int(mask.sum()) for *_, mask, _ in pairs]
-    assert max(per_pair) <= doc["points3d"] <= len(distinct)
+    # (a wrong match consistent with its pair's geometry may add a point, a missed link may split one)
+    assert max(per_pair) <= doc["points3d"] <= 1.03 * len(distinct)
     assert doc["points3d"] >= 0.9 * len(distinct)
     assert doc["n_tracks"] < sum(per_pair)
     # 0.5 px noise: per-coordinate RMS of an ML fit is below sigma and not far below it
     assert 0.3 < doc["rms_reprojection_px"] < 0.55
 
 
-def test_pairs_errors_exit_2(tmp_path, pairs_case):
+def cli(capsys, *args) -> tuple[int, str]:
+    """The command line in-process (no interpreter start-up): (exit code, the one error line)."""
+    from app.cli import main
+
+    code = main(list(args))
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.strip().splitlines() if ln.strip()]
+    errors = [ln for ln in lines if ln.startswith("error:")]
+    assert len(errors) == 1 and lines[-1] == errors[0] and "Traceback" not in err, err
+    return code, errors[0]
+
+
+def test_pairs_errors_exit_2(tmp_path, pairs_case, capsys):
     _, _, _, pairs, path = pairs_case
     missing = write_pairs_json(tmp_path / "missing.json", 4, [(i, j, m) for i, j, m, _, _ in pairs if (i, j) != (1, 2)],
                                SIZE, VF, 183.0)
-    proc = run("reconstruct", "--pairs", str(missing), "--out", str(tmp_path / "r.json"))
-    assert proc.returncode == 2 and "(1, 2)" in one_error_line(proc)
+    code, line = cli(capsys, "reconstruct", "--pairs", str(missing), "--out", str(tmp_path / "r.json"))
+    assert code == 2 and "(1, 2)" in line
     assert not (tmp_path / "r.json").exists()
     bad = tmp_path / "bad.json"
     bad.write_text('{"n_images": 2, "image_size": [10, 10], "view_field": ')
-    proc = run("reconstruct", "--pairs", str(bad))
-    assert proc.returncode == 2 and "bad.json" in one_error_line(proc)
+    code, line = cli(capsys, "reconstruct", "--pairs", str(bad))
+    assert code == 2 and "bad.json" in line
     doc = json.loads(path.read_text())
     doc["pairs"][1]["matches"][3] = [1.0, 2.0, "x", 4.0]
     wrong = tmp_path / "wrong.json"
     wrong.write_text(json.dumps(doc))
-    proc = run("reconstruct", "--pairs", str(wrong))
-    assert proc.returncode == 2 and "pairs[1].matches[3]" in one_error_line(proc)
+    code, line = cli(capsys, "reconstruct", "--pairs", str(wrong))
+    assert code == 2 and "pairs[1].matches[3]" in line
     before = path.read_bytes()
-    proc = run("reconstruct", "--pairs", str(path), "--out", str(path))
-    assert proc.returncode == 2 and "overwrite" in one_error_line(proc)
+    code, line = cli(capsys, "reconstruct", "--pairs", str(path), "--out", str(path))
+    assert code == 2 and "overwrite" in line
     assert path.read_bytes() == before
-    proc = run("reconstruct")
-    assert proc.returncode == 2 and "PROJECT_DIR" in one_error_line(proc)
+    code, line = cli(capsys, "reconstruct")
+    assert code == 2 and "PROJECT_DIR" in line
+    code, line = cli(capsys, "reconstruct", str(tmp_path / "nowhere"))
+    assert code == 2 and "nowhere" in line
 
 
 def test_hopeless_pairs_exit_3(tmp_path):
     rng = np.random.default_rng(0)
-    noise = [(k, k + 1, np.tile(VF.center, 2) + rng.uniform(-300, 300, size=(60, 4))) for k in range(2)]
-    path = write_pairs_json(tmp_path / "noise.json", 3, noise, SIZE, VF, 183.0)
+    noise = [(0, 1, np.tile(VF.center, 2) + rng.uniform(-300, 300, size=(40, 4)))]
+    path = write_pairs_json(tmp_path / "noise.json", 2, noise, SIZE, VF, 183.0)
     proc = run("reconstruct", "--pairs", str(path), "--camera", "fisheye", "--out", str(tmp_path / "r.json"))
     assert proc.returncode == 3, proc.stderr
-    one_error_line(proc)
+    assert "(0, 1)" in one_error_line(proc)
     assert not (tmp_path / "r.json").exists()
 
 

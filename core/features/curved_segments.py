@@ -72,7 +72,7 @@ class CurvedSegmentOptions:
 
 @dataclass
 class GreatCircleArcs:
-    """K arcs: normals (K, 3) unit interpretation-plane normals, first/last rays (K, 3) of the arc
+    """K arcs: normals (K, 3) unit interpretation-plane normals (sign arbitrary), first/last rays (K, 3) of the arc
     (counter-clockwise about the normal), arc_deg (K,) span, covered_deg (K,) the part with edge
     pixels, rms_deg (K,) RMS angle of the pixels' rays from the circle, pixels: K arrays (n_k, 2)."""
 
@@ -356,13 +356,15 @@ def conic_distance(conics: np.ndarray, pixels: np.ndarray) -> np.ndarray:
 
 
 def _largest_run(pixels: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """Mask (n,) of the largest 8-connected group of the pixels (n, 2) selected by ``mask``."""
+    """Mask (n,) of the largest group of the pixels (n, 2) selected by ``mask``, pixels up to 2 px
+    apart counting as connected (a few pixels of a chain may miss the inlier bound)."""
     if not mask.any():
         return mask
     ij = np.rint(pixels[mask]).astype(int)
-    ij -= ij.min(axis=0) - 1
-    grid = np.zeros(ij.max(axis=0)[::-1] + 2, np.uint8)
+    ij -= ij.min(axis=0) - 2
+    grid = np.zeros(ij.max(axis=0)[::-1] + 3, np.uint8)
     grid[ij[:, 1], ij[:, 0]] = 1
+    grid = cv2.dilate(grid, np.ones((3, 3), np.uint8))
     labels = cv2.connectedComponents(grid, connectivity=8)[1][ij[:, 1], ij[:, 0]]
     out = np.zeros_like(mask)
     out[np.flatnonzero(mask)] = labels == np.bincount(labels).argmax()

@@ -195,7 +195,8 @@ class GuidedOptions:
     first_candidates: RANSAC runs (seeds seed, seed + 1, ...) for the first E; each distinct E
     guides a matching and the one with the most final inliers wins -- on hard pairs (~10 %
     inliers among the tentative matches) a single run often returns a spurious E, and the right
-    E gathers more guided inliers than a wrong one (docs/matching.md);
+    E gathers more guided inliers than a wrong one (docs/matching.md); candidates with under 60 %
+    of the best candidate's first inliers are not guided;
     min_first_inliers: a first E with fewer inliers is not trusted to guide (the tentative matches
     are returned): guided matching follows whatever E it is given, also a spurious one;
     max_iterations / seed: of each RANSAC run.
@@ -213,7 +214,7 @@ class GuidedOptions:
     rounds: int = 1
     first_candidates: int = 3
     min_first_inliers: int = 25
-    max_iterations: int = 1000  # PROSAC on the scores finds the first E in a few hundred draws
+    max_iterations: int = 500  # per RANSAC run (PROSAC on the scores)
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -272,15 +273,18 @@ def match_two_views(image1: np.ndarray, image2: np.ndarray, view_field1: ViewFie
     tentative = match_features(f1, f2, options.features)
     final_diag = DiagnosticsOptions(threshold_rad=options.final_threshold_rad,
                                     max_iterations=options.max_iterations, seed=options.seed)
-    best: TwoViewMatches | None = None
-    seen: list[np.ndarray] = []
+    candidates: list[tuple[np.ndarray, np.ndarray]] = []
     for k in range(options.first_candidates):
         diag = DiagnosticsOptions(threshold_rad=options.first_threshold_rad,
                                   max_iterations=options.max_iterations, seed=options.seed + k)
         E, mask = estimate_first_model(tentative.xy, camera, camera2, tentative.scores, diag)
-        if E is None or any(np.array_equal(mask, m) for m in seen):
+        if E is not None and not any(np.array_equal(mask, m) for _, m in candidates):
+            candidates.append((E, mask))
+    most = max((int(m.sum()) for _, m in candidates), default=0)
+    best: TwoViewMatches | None = None
+    for E, mask in candidates:
+        if int(mask.sum()) < 0.6 * most:  # clearly worse than another candidate: not worth guiding
             continue
-        seen.append(mask)
         pose = _pose_of(E, tentative.xy[mask], camera, camera2)
         result = TwoViewMatches(tentative, tentative, E, mask, False, pose)
         if int(mask.sum()) >= options.min_first_inliers:

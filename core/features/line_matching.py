@@ -198,7 +198,8 @@ def point_support(point_matches: np.ndarray, segs1: np.ndarray, segs2: np.ndarra
     return side1.T @ side2
 
 
-def local_displacements(point_matches: np.ndarray, segs1: np.ndarray, radius_px: float) -> tuple[np.ndarray, np.ndarray]:
+def local_displacements(point_matches: np.ndarray, segs1: np.ndarray,
+                        radius_px: float) -> tuple[np.ndarray, np.ndarray]:
     """Median displacement x2 - x1 (N1, 2) of the point matches (M, 4) within ``radius_px`` of each
     segment of image 1, and whether any match was near (N1,)."""
     pm = np.asarray(point_matches, float).reshape(-1, 4)

@@ -124,21 +124,24 @@ def adjust_candidate(label: str, start: Camera, zero: tuple[int, ...], R, t, poi
                      res.termination)
 
 
-def bic_scores(candidates: list[Candidate], n_points: int) -> dict[str, float]:
-    """BIC (module docstring) of each candidate; σ² from the candidate with the most lens parameters."""
+def bic_scores(candidates: list[Candidate], n_points: int) -> tuple[dict[str, float], float]:
+    """BIC (module docstring) of each candidate and the noise estimate σ (px per coordinate), from the
+    candidate with the most lens parameters."""
     richest = max(candidates, key=lambda c: (c.k, -c.chi2))
     dof = richest.n_observations - (3 * n_points + 5 + richest.k)
     sigma2 = richest.chi2 / max(dof, 1)
     if not (sigma2 > 0 and math.isfinite(sigma2)):
         raise EstimationError("model ladder: no usable noise estimate")
-    return {c.label: c.chi2 / sigma2 + c.k * math.log(c.n_observations) for c in candidates}
+    scores = {c.label: c.chi2 / sigma2 + c.k * math.log(c.n_observations) for c in candidates}
+    return scores, math.sqrt(sigma2)
 
 
 def select_lens_model(camera: Camera, R, t, points, matches1, matches2, view_field2=None, ladder=FISHEYE_LADDER,
                       reporter: Reporter = NULL_REPORTER) -> tuple[Candidate, dict]:
     """Adjust every ladder model started from the adjusted ``camera`` (see module docstring) on the matches'
     pixels (K, 2), (K, 2) with their points (K, 3), pose R, t (image 2 in ``view_field2`` when given and
-    different); returns (the lowest-BIC candidate, record).
+    different); returns (the lowest-BIC candidate, record with the BIC per model and the noise estimate
+    ``sigma_px``).
 
     Raises EstimationError when no candidate could be adjusted.
     """
@@ -161,10 +164,10 @@ def select_lens_model(camera: Camera, R, t, points, matches1, matches2, view_fie
     if not candidates:
         raise EstimationError("model ladder: no candidate lens model could be adjusted: "
                               + "; ".join(f"{k}: {v}" for k, v in skipped.items()))
-    scores = bic_scores(candidates, len(points))
+    scores, sigma = bic_scores(candidates, len(points))
     best = min(candidates, key=lambda c: scores[c.label])
     record = {"name": "lens model choice (bundle adjustment per model, BIC)", "model": best.camera.model.name,
-              "label": best.label, "inliers": int(len(points)), "seconds": time.perf_counter() - t0,
+              "label": best.label, "inliers": int(len(points)), "sigma_px": float(sigma), "seconds": time.perf_counter() - t0,
               "params": {k: float(v) for k, v in zip(best.camera.model.param_names, best.camera.params)},
               "bic": {c.label: float(scores[c.label]) for c in candidates},
               "rms_px": {c.label: float(math.sqrt(c.chi2 / c.n_observations)) for c in candidates},

@@ -136,8 +136,9 @@ def _structure(state: TwoViewState, camera: Camera, R, t, mask, min_parallax_deg
     return tri.points[keep], idx[keep]
 
 
-def _rescore(state: TwoViewState, camera: Camera, R, t, k: float):
-    """All matches re-classified with the final camera and pose: (mask, residuals rad, threshold px)."""
+def _rescore(state: TwoViewState, camera: Camera, R, t, k: float, sigma_px: float | None = None):
+    """All matches re-classified with the final camera and pose: (mask, residuals rad, threshold px).
+    The noise is the larger of ``sigma_px`` (default: the assumed noise) and the inliers' robust spread."""
     from core.geometry.essential import angular_error
     from core.geometry.rotations import skew
 
@@ -145,7 +146,8 @@ def _rescore(state: TwoViewState, camera: Camera, R, t, k: float):
     res = np.sqrt(angular_error(skew(t) @ R, rays1, rays2))
     px = res / match_scales(state.camera_for(1, camera), state.camera_for(2, camera), state.matches)
     mask0 = state.inlier_mask
-    sigma_eff = max(state.sigma_px, float(np.median(px[mask0])) / CHI2_MEDIAN)
+    sigma = state.sigma_px if sigma_px is None else sigma_px
+    sigma_eff = max(sigma, float(np.median(px[mask0])) / CHI2_MEDIAN)
     thr = k * sigma_eff
     return px <= thr, res, thr
 
@@ -196,31 +198,47 @@ def _adjust(state, camera, R, t, mask, points, idx, options, step_options, repor
     return camera, R, t, mask, points, idx, ba, thr, iterations
 
 
+#: the lens-model choice is made again when the re-classification changes this fraction of the inliers
+LADDER_RERUN_FRACTION = 0.02
+
+
 def _lens_model_choice(state, base, options, step_options, reporter):
     """The lens model chosen by BIC among the ladder of :mod:`core.pipeline.model_ladder`, each adjusted by
-    maximum likelihood on the triangulated inliers of the hierarchy's estimate; then all matches
-    re-classified with the chosen camera and, while the inlier set changes (at most ``bundle_passes``
-    times), the chosen model adjusted once more on the new inliers. ``base`` = (camera, R, t, mask, points,
-    idx); returns ((camera, R, t, mask, points, idx, threshold px), record, (termination, iterations))."""
+    maximum likelihood on the triangulated inliers of the hierarchy's estimate. Then all matches are
+    re-classified with the chosen camera at k sigma, sigma the noise estimated by the adjustment (floored
+    at a quarter of the assumed one: the assumed noise is an upper guess, e.g. 1 px for real matches that
+    reach 0.5 px, and a looser gate lets in mismatches near the epipolar curves whose pull on the weakly
+    determined theta(r) is large); when the inliers changed, the choice is made again on the new ones
+    (more than LADDER_RERUN_FRACTION of them) or the chosen model adjusted on them, at most
+    ``bundle_passes`` times. ``base`` = (camera, R, t, mask, points, idx); returns ((camera, R, t, mask,
+    points, idx, threshold px), record, (termination, iterations))."""
     camera, R, t, mask, points, idx = base
     best, rec = select_lens_model(camera, R, t, points, state.matches[idx, :2], state.matches[idx, 2:],
-                                  state.view_field2, reporter=SubReporter(reporter, 0.0, 0.8))
-    zero = dict((label, z) for label, _, z in FISHEYE_LADDER)[best.label]
+                                  state.view_field2, reporter=SubReporter(reporter, 0.0, 0.5))
     cam, R, t, points = best.camera, best.R, best.t, best.points
     termination, iterations = best.termination, best.iterations
+    rerun = False
     for k in range(options.bundle_passes):
-        new_mask, _, thr = _rescore(state, cam, R, t, step_options.inlier_sigmas)
+        span = SubReporter(reporter, 0.5 + 0.5 * k / options.bundle_passes, 0.5 + 0.5 * (k + 1) / options.bundle_passes)
+        sigma = max(rec["sigma_px"], 0.25 * state.sigma_px)
+        new_mask, _, thr = _rescore(state, cam, R, t, step_options.inlier_sigmas, sigma)
         new_points, new_idx = _structure(state, cam, R, t, new_mask, options.min_parallax_deg)
         if np.array_equal(new_idx, idx) or len(new_idx) < step_options.min_inliers:
             mask = new_mask if len(new_idx) >= step_options.min_inliers else mask
             break
-        again = adjust_candidate(best.label, cam, zero, R, t, new_points, state.matches[new_idx, :2],
-                                 state.matches[new_idx, 2:], state.view_field2,
-                                 reporter=SubReporter(reporter, 0.8 + 0.2 * k / options.bundle_passes,
-                                                      0.8 + 0.2 * (k + 1) / options.bundle_passes))
-        cam, R, t, points, idx, mask = again.camera, again.R, again.t, again.points, new_idx, new_mask
-        termination, iterations = again.termination, iterations + again.iterations
-    rec = dict(rec, inliers=int(mask.sum()), params={k: float(v) for k, v in zip(cam.model.param_names, cam.params)})
+        changed = len(np.setxor1d(new_idx, idx)) > LADDER_RERUN_FRACTION * len(idx)
+        if changed and not rerun:
+            rerun = True
+            best, rec = select_lens_model(cam, R, t, new_points, state.matches[new_idx, :2],
+                                          state.matches[new_idx, 2:], state.view_field2, reporter=span)
+        else:
+            zero = dict((label, z) for label, _, z in FISHEYE_LADDER)[best.label]
+            best = adjust_candidate(best.label, cam, zero, R, t, new_points, state.matches[new_idx, :2],
+                                    state.matches[new_idx, 2:], state.view_field2, reporter=span)
+        cam, R, t, points, idx, mask = best.camera, best.R, best.t, best.points, new_idx, new_mask
+        termination, iterations = best.termination, iterations + best.iterations
+    rec = dict(rec, label=best.label, model=cam.model.name, inliers=int(mask.sum()), rerun=rerun,
+               threshold_px=float(thr), params={k: float(v) for k, v in zip(cam.model.param_names, cam.params)})
     return (cam, R, t, mask, points, idx, thr), rec, (termination, iterations)
 
 

@@ -51,7 +51,7 @@ def test_fisheye_hierarchy_on_an_equisolid_lens(equisolid_result):
     translation direction within 0.5 deg (the issue's goal), theta(r) within 0.5 deg for r <= 0.95 r_max
     (the issue asks 0.2 deg for 500 inliers; 400 here, and two views leave theta(r) the least determined)."""
     cam, data, res = equisolid_result
-    assert res.camera.model.name in ("fisheye_asin", "kannala_brandt")
+    assert res.camera.model.name in ("equisolid", "fisheye_asin", "kannala_brandt")
     assert f1_score(res.inlier_mask, data.inlier_mask) >= 0.97
     assert float(np.degrees(angle_between_rotations(res.R, data.R))) < 0.1
     assert math.degrees(math.acos(min(1.0, float(res.t @ data.t)))) < 0.5

@@ -15,12 +15,12 @@ from scipy.spatial import cKDTree
 from core.cameras.base import Camera
 from core.cameras.registry import camera_from_dict, make_model
 from core.errors import InputError
-from core.features.curved_segments import (CurvedSegmentOptions, conic_distance, detect_conic_arcs,
+from core.features.curved_segments import (ConicOptions, CurvedSegmentOptions, conic_distance, detect_conic_arcs,
                                            detect_great_circles, edge_chains, interpretation_normals)
 from core.synthetic.scenes import RoomGeometry, room_segments
 from core.viewfield.precalibration import ViewField
 
-SAMPLE = Path(__file__).resolve().parents[2] / "sample_projects" / "fisheye190_room"
+SAMPLES = Path(__file__).resolve().parents[2] / "sample_projects"
 
 
 def _fisheye() -> Camera:
@@ -93,6 +93,8 @@ def test_options_validate():
         CurvedSegmentOptions(inlier_deg=0)
     with pytest.raises(InputError):
         CurvedSegmentOptions(canny_low=200, canny_high=100)
+    with pytest.raises(InputError):
+        ConicOptions(min_pixels=3)
 
 
 # ---- the rendered sample room ---------------------------------------------------------------------------
@@ -135,10 +137,10 @@ def _matches(arcs, normals, rays, vis, tol_deg=1.0) -> np.ndarray:
     return out
 
 
-def room_scores(view: int) -> dict:
-    truth = json.loads((SAMPLE / "ground_truth.json").read_text())
+def room_scores(view: int, sample: str = "fisheye190_room") -> dict:
+    truth = json.loads((SAMPLES / sample / "ground_truth.json").read_text())
     camera = camera_from_dict(truth["camera"])
-    image = cv2.imread(str(SAMPLE / "images" / f"view_{view}.jpg"))
+    image = cv2.imread(str(SAMPLES / sample / "images" / f"view_{view}.jpg"))
     assert image is not None
     arcs = detect_great_circles(image, camera)
     normals, visible_px, rays, vis, px = _room_truth(truth, camera, view)
@@ -159,16 +161,19 @@ def room_scores(view: int) -> dict:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("view", [0, 1])
-def test_room_lines_found_as_great_circles(view):
-    """Most long visible room/door/window/table edges are found within 1 deg (measured recall 0.91-0.92).
+@pytest.mark.parametrize("sample, view, min_recall", [("fisheye190_room", 0, 0.8), ("fisheye190_room", 1, 0.8),
+                                                      ("paracatadioptric_room", 0, 0.8),
+                                                      ("paracatadioptric_room", 1, 0.7)])
+def test_room_lines_found_as_great_circles(sample, view, min_recall):
+    """Most long visible room/door/window/table edges are found within 1 deg (measured recall 0.91, 0.92
+    fish-eye; 0.94, 0.72 para-catadioptric, whose second view sees 18 edges, many near its rim).
 
     precision_all (arcs that are one of the 31 modelled segments) is low by construction: the room's
     textures are full of straight edges (floor planks, posters, squares) that are real lines but not in
     the ground truth; precision_on_truth judges the arcs lying on true segments' images."""
-    s = room_scores(view)
+    s = room_scores(view, sample)
     assert s["wanted"] >= 10, s
-    assert s["recall"] >= 0.8, s
+    assert s["recall"] >= min_recall, s
     assert s["on_truth"] >= 10 and s["precision_on_truth"] >= 0.7, s
 
 
