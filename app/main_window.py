@@ -150,7 +150,7 @@ class MainWindow(QMainWindow):
 
         self._build_menus()
         self._build_status_bar()
-        self.undo_stack.cleanChanged.connect(lambda clean: self.setWindowModified(not clean))
+        self.undo_stack.cleanChanged.connect(self._on_clean_changed)  # a method: dies with the window
         self.document.project_replaced.connect(self._on_project_replaced)
         self.document.project_changed.connect(self._on_project_changed)
         self.document.saved.connect(self._on_saved)
@@ -213,6 +213,9 @@ class MainWindow(QMainWindow):
     def _update_title(self) -> None:
         name = self.document.title
         self.setWindowTitle(f"{APP_NAME} — {name}[*]" if self.project is not None else f"{APP_NAME}[*]")
+
+    def _on_clean_changed(self, clean: bool) -> None:
+        self.setWindowModified(not clean)
 
     def _on_project_replaced(self, project: Project | None) -> None:
         self.undo_stack.clear()

@@ -8,10 +8,11 @@ cameras, from QLIN2) refines them. The estimation error is the RMS reprojection 
 (line, view, endpoint) and over all trials; the theoretical lower bound is sigma sqrt((N - d) / N) with
 d = 4 M + 11 V - 15 for the MLE.
 
-Plots are drawn with OpenCV (no plotting dependency) into bench/out/lines_fig1a.png ... lines_fig2b.png.
+Plots are drawn with OpenCV (no plotting dependency) into docs/lines/lines_fig1a.png ... lines_fig2b.png
+(linked from docs/lines.md); the raw numbers go to bench/out/lines_paper.json (git-ignored).
 The printed checks are the issue's targets; the VGG table is printed as Markdown (copied to docs/lines.md).
 
-    .venv/bin/python bench/lines_paper.py [--trials 20] [--min-dof 6000] [--out bench/out]
+    .venv/bin/python bench/lines_paper.py [--trials 20] [--min-dof 6000] [--plots docs/lines] [--out bench/out]
 """
 
 from __future__ import annotations
@@ -181,10 +182,12 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=20, help="minimum number of seeded scenes per point")
     ap.add_argument("--min-dof", type=int, default=6000, help="minimum total N - d per point")
-    ap.add_argument("--out", type=Path, default=REPO / "bench" / "out")
+    ap.add_argument("--out", type=Path, default=REPO / "bench" / "out", help="raw results (lines_paper.json)")
+    ap.add_argument("--plots", type=Path, default=REPO / "docs" / "lines", help="where the PNG plots go")
     ap.add_argument("--plot-only", action="store_true", help="redraw the plots from the saved lines_paper.json")
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
+    args.plots.mkdir(parents=True, exist_ok=True)
     T = args.trials
     start = time.perf_counter()
     figs = {
@@ -211,7 +214,7 @@ def main() -> int:
                                          "rows": {m: [float(v) for v in vals] for m, vals in r["rows"].items()},
                                          "iterations": r["iterations"].tolist()} for k, r in results.items()}))
     for key, (title, xlabel, _, _) in figs.items():
-        draw_plot(args.out / f"lines_{key}.png", title, xlabel, results[key])
+        draw_plot(args.plots / f"lines_{key}.png", title, xlabel, results[key])
 
     print("\nchecks (issue targets):")
     all_mle = [(m, b) for r in results.values() for m, b in zip(r["rows"]["mle"], r["rows"]["bound"])]
@@ -219,6 +222,9 @@ def main() -> int:
     print(f"  MLE within 3% of the bound at every point: {worst <= 0.03} (worst {worst:.2%})")
     q_n = max(abs(q / n - 1) for r in results.values() for q, n in zip(r["rows"]["qlin2"], r["rows"]["nlin"]))
     print(f"  QLIN2 within 1% of NLIN at every point: {q_n <= 0.01} (worst {q_n:.2%})")
+    r2 = results["fig2b"]
+    for x, m, b, q, n in zip(r2["x"], r2["rows"]["mle"], r2["rows"]["bound"], r2["rows"]["qlin2"], r2["rows"]["nlin"]):
+        print(f"  Fig. 2(b) {x:g} m: MLE / bound - 1 = {m / b - 1:+.2%}, QLIN2 / NLIN - 1 = {q / n - 1:+.2%}")
     r1 = results["fig1a"]
     i1 = int(np.argmin(np.abs(np.asarray(r1["x"]) - 1.0)))
     v = {m: r1["rows"][m][i1] for m in METHODS}
@@ -227,7 +233,7 @@ def main() -> int:
     its = np.concatenate([r["iterations"] for r in results.values()])
     print(f"  QLIN2 iterations: {np.mean(its <= 5):.2%} of lines converge within 5 (max {its.max()}, "
           f"median {np.median(its):.0f})")
-    print(f"  plots: {', '.join(str(args.out / f'lines_{k}.png') for k in figs)}")
+    print(f"  plots: {', '.join(str(args.plots / f'lines_{k}.png') for k in figs)}")
     print(f"  simulated part: {time.perf_counter() - start:.1f} s")
     if args.plot_only:
         return 0

@@ -22,8 +22,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from core.geometry.lines import line_projection_matrix, point_line_distance  # noqa: E402
-from core.optim.line_ba import (LineBAOptions, _line_plus, _line_values, _lines_from_values,  # noqa: E402
-                                bundle_adjust_lines)
+from core.optim.line_ba import LineBAOptions, bundle_adjust_lines  # noqa: E402
+from core.optim.line_params import line_plus, line_values, lines_from_values  # noqa: E402
 from core.solvers.line_triangulation import squared_distances, triangulate_lines  # noqa: E402
 from core.synthetic_lines import LineSceneOptions, perturb_cameras, simulate_line_scene  # noqa: E402
 
@@ -40,13 +40,13 @@ def best_of(fn, repeat=5):
 def scipy_mle(P0, segments, visible, lines0):
     """Baseline: least_squares over (4 local line parameters per line, 11 per camera except the first)."""
     M, V = visible.shape
-    x_lines = _line_values(lines0)
+    x_lines = line_values(lines0)
     cams = P0.reshape(V, 12) / np.linalg.norm(P0.reshape(V, 12), axis=1, keepdims=True)
     li, vi = np.nonzero(visible)
     pts = segments[li, vi].reshape(-1, 2, 2)
 
     def unpack(z):
-        lines = _lines_from_values(_line_plus(x_lines, z[:4 * M].reshape(M, 4)))
+        lines = lines_from_values(line_plus(x_lines, z[:4 * M].reshape(M, 4)))
         c = cams.copy()
         c[1:] += z[4 * M:].reshape(V - 1, 12)
         return lines, c.reshape(V, 3, 4)

@@ -74,6 +74,7 @@ def pairs_case(tmp_path_factory):
     return json.loads(out.read_text()), proc, poses, pairs, path
 
 
+@pytest.mark.slow
 def test_pairs_result_follows_the_contract(pairs_case):
     doc, proc, poses, _, _ = pairs_case
     assert KEYS <= set(doc)
@@ -88,6 +89,7 @@ def test_pairs_result_follows_the_contract(pairs_case):
     assert "[" in proc.stderr
 
 
+@pytest.mark.slow
 def test_pairs_result_is_accurate_and_tracks_are_merged(pairs_case):
     doc, _, poses, pairs, _ = pairs_case
     check_poses(doc["poses"], poses, rot_tol_deg=1.0, dir_tol_deg=5.0)
@@ -118,6 +120,7 @@ def cli(capsys, *args) -> tuple[int, str]:
     return code, errors[0]
 
 
+@pytest.mark.slow
 def test_pairs_errors_exit_2(tmp_path, pairs_case, capsys):
     _, _, _, pairs, path = pairs_case
     missing = write_pairs_json(tmp_path / "missing.json", 4, [(i, j, m) for i, j, m, _, _ in pairs if (i, j) != (1, 2)],
@@ -145,6 +148,7 @@ def test_pairs_errors_exit_2(tmp_path, pairs_case, capsys):
     assert code == 2 and "nowhere" in line
 
 
+@pytest.mark.slow
 def test_hopeless_pairs_exit_3(tmp_path):
     rng = np.random.default_rng(0)
     noise = [(0, 1, np.tile(VF.center, 2) + rng.uniform(-300, 300, size=(40, 4)))]
@@ -155,6 +159,7 @@ def test_hopeless_pairs_exit_3(tmp_path):
     assert not (tmp_path / "r.json").exists()
 
 
+@pytest.mark.slow
 def test_project_folder(tmp_path):
     """A project of 3 images with point tracks (some wrong observations): the reconstruction is saved
     into the project and the project still loads."""

@@ -189,8 +189,9 @@ class GuidedOptions:
     """Options of :func:`match_two_views` (validated).
 
     features: detection and tentative matching; first_threshold_rad: RANSAC threshold of the first
-    E on the camera's rays; guided_threshold_rad
-    / guided_ratio / guided_mutual: of :func:`guided_matches` (one-to-one either way); final_threshold_rad: of the E on the guided matches;
+    E on the camera's rays; guided_threshold_rad / guided_ratio / guided_mutual: of
+    :func:`guided_matches` (one-to-one either way); final_threshold_rad: of the E on the guided
+    matches;
     rounds: guided-matching rounds (each re-estimates E on the last guided matches);
     first_candidates: RANSAC runs (seeds seed, seed + 1, ...) for the first E; each distinct E
     guides a matching and the one with the most final inliers wins -- on hard pairs (~10 %

@@ -14,6 +14,9 @@ Cameras for MLE:
   LM crawl (measured on 12 views x 60 lines: 59 iterations freezing 7, 200+ freezing 15, 20 freezing none).
   Projection matrices are decomposed by RQ with det R = +1; a data set given in a reflected frame
   (negative depths, e.g. VGG model_house, corridor) is handled by P' = P diag(-1, -1, -1, 1), X' = -X.
+  With ``shared_intrinsics`` one K (5 parameters, its own block) serves all views: the parametrisation is
+  then a metric reconstruction and the gauge a similarity (7), again left to the damping and restored.
+* Lines may be constrained (§5.3's table, :mod:`core.optim.line_params`) in NLIN and MLE.
 * "projective": P_i as a unit 12-vector updated in its 11-dimensional tangent space; the first camera is
   frozen and the remaining 4-dimensional projective gauge is left to the LM damping.
 """
@@ -26,10 +29,10 @@ import numpy as np
 import scipy.linalg
 
 from core.errors import EstimationError, InputError
-from core.geometry.lines import (finite_segments, line_projection_matrix, orthonormal_from_plucker,
-                                 orthonormal_from_vector, orthonormal_jacobian, orthonormal_to_vector,
-                                 orthonormal_update, plucker_from_orthonormal, skew)
+from core.geometry.lines import (finite_segments, line_projection_matrix, orthonormal_from_vector,
+                                 orthonormal_jacobian, skew)
 from core.jobs import NULL_REPORTER, Reporter
+from core.optim.line_params import check_constraints, is_constrained, line_block, lines_from_values
 from core.optim.lm import BlockJacobian, LMOptions, LMResult, ParameterBlock, levenberg_marquardt
 
 CAMERA_MODELS = ("metric", "projective")
@@ -38,12 +41,22 @@ REFLECTION = np.diag([-1.0, -1.0, -1.0, 1.0])
 
 @dataclass(frozen=True)
 class LineBAOptions:
+    """camera_model: "metric" or "projective"; shared_intrinsics (metric only): one K for all views;
+    line_constraints: a name of :data:`core.optim.line_params.LINE_CONSTRAINTS` for all lines or one per line
+    (§5.3's constrained cases; with a constraint the metric result is not mapped back to the input's
+    similarity gauge, which would rotate and scale the constrained lines)."""
+
     camera_model: str = "metric"
     lm: LMOptions = field(default_factory=lambda: LMOptions(max_iterations=200, cost_tol=1e-7))
+    shared_intrinsics: bool = False
+    line_constraints: str | tuple[str, ...] = "free"
 
     def __post_init__(self) -> None:
         if self.camera_model not in CAMERA_MODELS:
             raise InputError(f"camera_model must be one of {CAMERA_MODELS}, got {self.camera_model!r}")
+        if self.shared_intrinsics and self.camera_model != "metric":
+            raise InputError("shared_intrinsics needs camera_model='metric'")
+        check_constraints(self.line_constraints)
 
 
 @dataclass(frozen=True)
@@ -102,18 +115,6 @@ def line_image_jacobian_wrt_camera(P: np.ndarray, L: np.ndarray) -> np.ndarray:
     return J.reshape(-1, 3, 12)
 
 
-def _line_values(lines: np.ndarray) -> np.ndarray:
-    return orthonormal_to_vector(*orthonormal_from_plucker(lines))
-
-
-def _lines_from_values(x: np.ndarray) -> np.ndarray:
-    return plucker_from_orthonormal(*orthonormal_from_vector(x))
-
-
-def _line_plus(x: np.ndarray, delta: np.ndarray) -> np.ndarray:
-    return orthonormal_to_vector(*orthonormal_update(*orthonormal_from_vector(x), delta))
-
-
 def _line_block_jacobian(obs, dd, Pt_obs, x_lines) -> BlockJacobian:
     U, W = orthonormal_from_vector(x_lines)
     Jo = orthonormal_jacobian(U, W)[obs.line]                      # (n, 6, 4)
@@ -143,10 +144,11 @@ def _check(P, segments, visible, lines0):
 
 def refine_lines(P: np.ndarray, segments: np.ndarray, visible: np.ndarray, lines0: np.ndarray,
                  options: LMOptions = LMOptions(max_iterations=100, cost_tol=1e-7),
-                 reporter: Reporter = NULL_REPORTER) -> LineBAResult:
+                 reporter: Reporter = NULL_REPORTER, constraints: str | tuple[str, ...] = "free") -> LineBAResult:
     """NLIN: minimise the reprojection error (eq. 3) over every line's orthonormal representation, cameras fixed.
 
-    P (V, 3, 4), segments (M, V, 4), visible (M, V), lines0 (M, 6) initial Plücker lines (e.g. from QLIN2).
+    P (V, 3, 4), segments (M, V, 4), visible (M, V), lines0 (M, 6) initial Plücker lines (e.g. from QLIN2);
+    constraints: §5.3's constrained cases (:mod:`core.optim.line_params`), one name or one per line.
     """
     P, segments, visible, lines0 = _check(P, segments, visible, lines0)
     obs = _observations(segments, visible)
@@ -154,13 +156,12 @@ def refine_lines(P: np.ndarray, segments: np.ndarray, visible: np.ndarray, lines
 
     def residual_fn(values):
         x = values["lines"]
-        L = _lines_from_values(x)[obs.line]
+        L = lines_from_values(x)[obs.line]
         d, dd = _distances_and_dl(np.einsum("nij,nj->ni", Pt_obs, L), obs.points)
         return d.ravel(), {"lines": _line_block_jacobian(obs, dd, Pt_obs, x)}
 
-    block = ParameterBlock("lines", _line_values(lines0), 4, _line_plus)
-    res = levenberg_marquardt(residual_fn, [block], options, reporter)
-    lines = _lines_from_values(res.values["lines"])
+    res = levenberg_marquardt(residual_fn, [line_block(lines0, constraints)], options, reporter)
+    lines = lines_from_values(res.values["lines"])
     return LineBAResult(lines, P.copy(), _rms(res.residuals), res.iterations, res.seconds, res)
 
 
@@ -218,6 +219,11 @@ def _metric_plus(x: np.ndarray, delta: np.ndarray) -> np.ndarray:
     out[:, 5:14] = (_rodrigues(delta[:, 5:8]) @ R).reshape(-1, 9)
     out[:, 14:17] = C + delta[:, 8:11]
     return out
+
+
+def _pose_plus(x: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    """Local update of rotation and centre only (δR (3), δC (3)); the intrinsics are a separate block."""
+    return _metric_plus(x, np.concatenate([np.zeros((x.shape[0], 5)), delta], axis=1))
 
 
 def _metric_P_and_jacobian(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -290,36 +296,54 @@ def bundle_adjust_lines(P: np.ndarray, segments: np.ndarray, visible: np.ndarray
             K, R, t = decompose_projection(P)
         C = -np.einsum("vji,vj->vi", R, t)
         cam_values = _metric_pack(K, R, C)
-        cam_block = ParameterBlock("cameras", cam_values, 11, _metric_plus)   # gauge: see the module docstring
+        if options.shared_intrinsics:
+            cam_values[:, :5] = cam_values[:, :5].mean(axis=0)
+            blocks = [ParameterBlock("cameras", cam_values, 6, _pose_plus),
+                      ParameterBlock("intrinsics", cam_values[:1, :5], 5)]
+        else:
+            blocks = [ParameterBlock("cameras", cam_values, 11, _metric_plus)]   # gauge: see the module docstring
 
-        def cameras(x):
-            return _metric_P_and_jacobian(x)
+        def metric_values(values):
+            x = values["cameras"]
+            if options.shared_intrinsics:
+                x = x.copy()
+                x[:, :5] = values["intrinsics"][0]
+            return x
+
+        def cameras(values):
+            return _metric_P_and_jacobian(metric_values(values))
     else:
         x0 = P.reshape(V, 12) / np.linalg.norm(P.reshape(V, 12), axis=1, keepdims=True)
         frozen = np.zeros(V, bool)
         frozen[0] = True
-        cam_block = ParameterBlock("cameras", x0, 11, _projective_plus, frozen)
+        blocks = [ParameterBlock("cameras", x0, 11, _projective_plus, frozen)]
 
-        def cameras(x):
+        def cameras(values):
+            x = values["cameras"]
             return x.reshape(V, 3, 4), _tangent_basis(x)
 
     def residual_fn(values):
-        Pc, dP = cameras(values["cameras"])
+        Pc, dP = cameras(values)
         xl = values["lines"]
-        L = _lines_from_values(xl)[obs.line]
+        L = lines_from_values(xl)[obs.line]
         P_obs = Pc[obs.view]
         Pt_obs = line_projection_matrix(P_obs)
         d, dd = _distances_and_dl(np.einsum("nij,nj->ni", Pt_obs, L), obs.points)
-        jl = _line_block_jacobian(obs, dd, Pt_obs, xl)
+        jacobians = {"lines": _line_block_jacobian(obs, dd, Pt_obs, xl)}
         jc = dd @ (line_image_jacobian_wrt_camera(P_obs, L) @ dP[obs.view])
-        return d.ravel(), {"lines": jl, "cameras": BlockJacobian(rows, obs.view, jc)}
+        if options.shared_intrinsics:
+            jacobians["cameras"] = BlockJacobian(rows, obs.view, jc[..., 5:])
+            jacobians["intrinsics"] = BlockJacobian(rows, np.zeros_like(obs.view), jc[..., :5])
+        else:
+            jacobians["cameras"] = BlockJacobian(rows, obs.view, jc)
+        return d.ravel(), jacobians
 
-    line_block = ParameterBlock("lines", _line_values(lines0), 4, _line_plus)
-    res = levenberg_marquardt(residual_fn, [line_block, cam_block], options.lm, reporter)
-    lines = _lines_from_values(res.values["lines"])
-    P_out = cameras(res.values["cameras"])[0]
-    if options.camera_model == "metric":
-        P_out, lines = _restore_similarity_gauge(cam_values, res.values["cameras"], lines)
+    res = levenberg_marquardt(residual_fn, [line_block(lines0, options.line_constraints), *blocks], options.lm,
+                              reporter)
+    lines = lines_from_values(res.values["lines"])
+    P_out = cameras(res.values)[0]
+    if options.camera_model == "metric" and not is_constrained(options.line_constraints):
+        P_out, lines = _restore_similarity_gauge(cam_values, metric_values(res.values), lines)
     if reflected:
         P_out = P_out @ REFLECTION
         lines = lines * np.array([1, 1, 1, -1, -1, -1.0])
@@ -345,10 +369,15 @@ def _restore_similarity_gauge(x_initial: np.ndarray, x_final: np.ndarray, lines:
     return _metric_P_and_jacobian(x)[0], mapped / np.linalg.norm(mapped, axis=1, keepdims=True)
 
 
-def camera_parameter_count(camera_model: str, n_views: int) -> int:
+def camera_parameter_count(camera_model: str, n_views: int, shared_intrinsics: bool = False) -> int:
     """Effective free camera parameters (for the bound σ sqrt((N - d) / N), d = 4 M + this): 11 V - 15 for
     both models, since with five free intrinsics per view the metric cameras also span all finite cameras
-    and the reconstruction is defined up to a projective transformation."""
+    and the reconstruction is defined up to a projective transformation; with shared intrinsics
+    6 V + 5 - 7 (poses, one K, minus a similarity)."""
     if camera_model not in CAMERA_MODELS:
         raise InputError(f"camera_model must be one of {CAMERA_MODELS}, got {camera_model!r}")
+    if shared_intrinsics:
+        if camera_model != "metric":
+            raise InputError("shared_intrinsics needs camera_model='metric'")
+        return 6 * n_views - 2
     return 11 * n_views - 15

@@ -26,7 +26,7 @@ from core.errors import EstimationError, InputError
 from core.geometry.lines import orthonormal_from_vector, orthonormal_jacobian, skew
 from core.jobs import NULL_REPORTER, Reporter
 from core.optim.bundle import BundleEvaluator, BundleProblem, pose_plus
-from core.optim.line_ba import _line_plus, _line_values, _lines_from_values
+from core.optim.line_params import line_block, lines_from_values
 from core.optim.lm import BlockJacobian, LMOptions, LMResult, ParameterBlock, levenberg_marquardt
 from core.solvers.sphere_line_triangulation import RESIDUALS, RayObservations
 
@@ -90,7 +90,7 @@ class SphereLineEvaluator:
         poses, x = values["poses"], values["lines"]
         R = poses[:, :9].reshape(-1, 3, 3)[obs.view]
         t = poses[obs.view, 9:]
-        L = _lines_from_values(x)[obs.line]
+        L = lines_from_values(x)[obs.line]
         Ra, Rb = np.einsum("nij,nj->ni", R, L[:, :3]), np.einsum("nij,nj->ni", R, L[:, 3:])
         a_c = Ra + np.cross(t, Rb)
         q = obs.rays
@@ -131,7 +131,7 @@ def _check(R, t, obs, lines0):
 
 def _unpack(values, obs):
     poses = values["poses"]
-    return _lines_from_values(values["lines"]), poses[:, :9].reshape(-1, 3, 3), poses[:, 9:].copy()
+    return lines_from_values(values["lines"]), poses[:, :9].reshape(-1, 3, 3), poses[:, 9:].copy()
 
 
 def bundle_adjust_sphere_lines(R: np.ndarray, t: np.ndarray, obs: RayObservations, lines0: np.ndarray,
@@ -143,7 +143,7 @@ def bundle_adjust_sphere_lines(R: np.ndarray, t: np.ndarray, obs: RayObservation
     """
     R, t, lines0 = _check(R, t, obs, lines0)
     evaluator = SphereLineEvaluator(obs, options.residual)
-    blocks = [ParameterBlock("lines", _line_values(lines0), 4, _line_plus),
+    blocks = [line_block(lines0),
               ParameterBlock("poses", _pose_values(R, t), 6, pose_plus, _gauge(R, t, options.refine_poses))]
     res = levenberg_marquardt(evaluator, blocks, options.lm, reporter)
     lines, R_out, t_out = _unpack(res.values, obs)
@@ -171,7 +171,7 @@ def bundle_adjust_points_and_lines(problem: BundleProblem, obs: RayObservations,
     lines_eval = SphereLineEvaluator(obs, options.residual, row_offset=n_point_rows)
     blocks = [ParameterBlock("poses", start["poses"], 6, pose_plus, _gauge(R0, t0, options.refine_poses)),
               ParameterBlock("points", start["points"]),
-              ParameterBlock("lines", _line_values(lines0), 4, _line_plus)]
+              line_block(lines0)]
     for name, _, _ in points_eval.intrinsic_layout():
         blocks.append(ParameterBlock(name, start[name], frozen=True))
     m = n_point_rows + obs.line.size

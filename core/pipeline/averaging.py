@@ -6,8 +6,9 @@ one model: the model (name and constants) with the most inliers over the pairs. 
 theta_max, r_max) get the median of the pairs' constants. Every other camera is expressed in that model by
 least squares on theta(r) (:func:`core.cameras.opencv_fisheye.fit_model`). The robust mean: each pair's distance
 from the pointwise median curve theta(r) (RMS over 32 radii in [0, r_max]); a pair farther than ``n_mad`` robust
-standard deviations (median distance / 0.6745) is left out; the mean of the parameters of the rest is the
-average. The spread is
+standard deviations (median distance / 0.6745) is left out; the average is the model fitted (least squares,
+started from the mean parameters) to the mean curve theta(r) of the rest: for models with correlated parameters
+(Kannala–Brandt's polynomial) the mean of the curves is the meaningful mean, not that of the coefficients. The spread is
 the standard deviation of the kept pairs (per parameter and of theta(r_max) in degrees).
 """
 
@@ -19,6 +20,7 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
+from scipy.optimize import least_squares
 
 from core.cameras.base import Camera, CameraModelError
 from core.cameras.opencv_fisheye import fit_model
@@ -89,6 +91,30 @@ def _theta_max(model, params: np.ndarray, r_max: float) -> float:
     return float(model.theta(np.array([r_max]), params)[0])
 
 
+def _fit_to_curve(model, params: np.ndarray, theta: np.ndarray, r: np.ndarray, vf) -> Camera:
+    """The model's parameters closest (least squares) to the curve theta(r) (n,), started from the mean of the
+    pairs' parameters (K, P); the mean itself when the fit fails or leaves the model's domain."""
+    start = params.mean(axis=0)
+    if start.size:
+        def residuals(p):
+            return model.theta_derivatives(r, p)[0] - theta
+
+        def jacobian(p):
+            return model.theta_derivatives(r, p)[2]
+
+        try:
+            with np.errstate(all="ignore"):
+                fit = least_squares(residuals, start, jac=jacobian, x_scale="jac", max_nfev=100)
+            if fit.success and np.all(np.isfinite(fit.x)):
+                return Camera(model, fit.x, vf)
+        except (CameraModelError, ValueError, FloatingPointError, np.linalg.LinAlgError):
+            pass
+    try:
+        return Camera(model, start, vf)
+    except CameraModelError:
+        return Camera(model, np.median(params, axis=0), vf)
+
+
 def average_cameras(cameras: Sequence[Camera], weights: Sequence[float] | None = None, view_field=None,
                     n_mad: float = 3.0) -> AveragedCamera:
     """Robust mean of the pairs' cameras (module docstring). weights (K,): the pairs' inlier counts
@@ -121,11 +147,7 @@ def average_cameras(cameras: Sequence[Camera], weights: Sequence[float] | None =
     dev = np.sqrt(np.mean((curves - np.median(curves, axis=0)) ** 2, axis=1))
     scale = float(np.median(dev)) / HALF_NORMAL_MEDIAN
     used = dev <= n_mad * max(scale, 1e-12)
-    mean = P[used].mean(axis=0)
-    try:
-        camera = Camera(model, mean, vf)
-    except CameraModelError:
-        camera = Camera(model, np.median(P[used], axis=0), vf)
+    camera = _fit_to_curve(model, P[used], curves[used].mean(axis=0), r, vf)
     spread = P[used].std(axis=0) if used.sum() > 1 else np.zeros(P.shape[1])
     th_spread = float(th[used].std()) if used.sum() > 1 else 0.0
     return AveragedCamera(camera, P, np.array(index, np.int64), used, spread, th, th_spread, np.array(rms))

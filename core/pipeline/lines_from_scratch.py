@@ -26,7 +26,10 @@ from core.solvers.trifocal_lines import TrifocalOptions, cameras_from_lines
 @dataclass(frozen=True)
 class LinesFromScratchOptions:
     trifocal: TrifocalOptions = field(default_factory=TrifocalOptions)
-    triangulation: TriangulationOptions = field(default_factory=TriangulationOptions)
+    # QLIN2 here initialises a short MLE from registered (still rough) cameras: converge it fully (the default
+    # early stop of TriangulationOptions left model_house's chain in a local minimum, MLE 0.3704 vs 0.3629 px)
+    triangulation: TriangulationOptions = field(
+        default_factory=lambda: TriangulationOptions(error_tol=1e-3, stop_on_halving=False))
     ba: LineBAOptions = field(default_factory=lambda: LineBAOptions(camera_model="projective"))
     incremental: bool = True
     incremental_iterations: int = 30

@@ -7,13 +7,16 @@ cannot represent the lens is biased (eq. 15 is 0.37 deg off a stereographic lens
 absorbs as 1 deg of rotation). So after the two-view bundle adjustment of the hierarchy's model every
 candidate of :data:`FISHEYE_LADDER` -- the classic one-parameter projections, eq. 15, and the
 Kannala–Brandt polynomial of increasing order -- is started from the adjusted camera (least squares on
-theta(r)), adjusted with the squared loss on the same inlier observations (pose and points free, the
-view-field centre and the gauge fixed), and the one with the lowest
+theta(r)), adjusted on the same inlier observations (pose and points free, the view-field centre and the
+gauge fixed; the squared loss, or the Cauchy loss at the noise scale c: a few mismatches lying near their
+epipolar curves pass every gate, and their pull on the weakly determined theta(r) is large -- 3 such among
+500 inliers moved an exactly modelled equisolid lens by 0.3 deg), and the one with the lowest
 
-    BIC = Σ e² / σ² + k ln(n)     (Schwarz 1978; e = pixel reprojection errors, n their count),
+    BIC = χ² / σ² + k ln(n)     (Schwarz 1978; χ² = Σ e², or Σ c² ln(1 + e²/c²) under the Cauchy loss,
+                                 e = pixel reprojection errors, n their count),
 
-is kept, with σ² = Σ e² / (n - d) of the richest model that converged (an unbiased estimate whatever the
-assumed noise) and k the number of free lens parameters. Nested models thus differ by a
+is kept, with σ² = χ² / (n - d) of the richest model that converged (whatever the assumed noise) and k
+the number of free lens parameters. Nested models thus differ by a
 likelihood-ratio test at ln(n) per parameter (7.6 for 1000 observations, a 99.4 % chi-square(1) quantile).
 """
 
@@ -33,6 +36,7 @@ from core.geometry.errors import GeometryError
 from core.geometry.transforms import Rigid3
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
 from core.optim.bundle import BundleError, BundleOptions, BundleProblem, bundle_adjust
+from core.pipeline.refine import THETA_RANGE, admissible
 
 #: (label, registry model, indices of its parameters fixed at 0): the fish-eye candidates
 FISHEYE_LADDER: tuple[tuple[str, str, tuple[int, ...]], ...] = (
@@ -53,7 +57,8 @@ MAX_START_ERROR_DEG = 6.0
 @dataclass(frozen=True)
 class Candidate:
     """One adjusted candidate: label, camera, pose (R (3, 3), t (3,) unit), points (K, 3) scaled to |t| = 1,
-    chi2 = Σ e² (px²) over its observations, n_observations (pixel coordinates), k free lens parameters; the adjustment's iterations and termination."""
+    chi2 = Σ e² (px², or its Cauchy form) over its observations, n_observations (pixel coordinates), sum_sq
+    = Σ e² (px²), k free lens parameters; the adjustment's iterations and termination."""
 
     label: str
     camera: Camera
@@ -62,6 +67,7 @@ class Candidate:
     points: np.ndarray
     chi2: float
     n_observations: int
+    sum_sq: float
     k: int
     iterations: int
     termination: str = ""
@@ -97,10 +103,12 @@ def start_camera(camera: Camera, model_name: str, zero: tuple[int, ...] = ()) ->
 
 
 def adjust_candidate(label: str, start: Camera, zero: tuple[int, ...], R, t, points, matches1, matches2,
-                     view_field2=None, max_iterations: int = 60, reporter: Reporter = NULL_REPORTER) -> Candidate:
-    """Squared-loss two-view bundle adjustment of ``start`` (one lens for both images, centre fixed; image 2
-    in ``view_field2`` when given) on the K matches' pixels (K, 2), (K, 2) with points (K, 3) and the pose;
-    raises BundleError when it fails."""
+                     view_field2=None, max_iterations: int = 100, reporter: Reporter = NULL_REPORTER,
+                     loss_scale_px: float | None = None) -> Candidate:
+    """Two-view bundle adjustment of ``start`` (one lens for both images, centre fixed; image 2 in
+    ``view_field2`` when given) on the K matches' pixels (K, 2), (K, 2) with points (K, 3) and the pose:
+    squared loss, or with ``loss_scale_px`` = c the Cauchy loss, whose chi2 is then Σ c² ln(1 + e²/c²)
+    (= Σ e² for the small errors of inliers). Raises BundleError when it fails."""
     K = len(points)
     obs = np.concatenate([np.column_stack([np.zeros(K), np.arange(K), matches1]),
                           np.column_stack([np.ones(K), np.arange(K), matches2])])
@@ -110,8 +118,10 @@ def adjust_candidate(label: str, start: Camera, zero: tuple[int, ...], R, t, poi
     else:
         problem = BundleProblem((start, Camera(start.model, start.params, view_field2)), poses, points, obs,
                                 np.array([0, 1]), share_model=True)
-    options = BundleOptions(loss="linear", freeze_intrinsics=("centre",), freeze_params=zero,
-                            max_iterations=max_iterations, cost_tol=1e-10, pose_std=False, refit_inliers=False)
+    robust = loss_scale_px is not None
+    options = BundleOptions(loss="cauchy" if robust else "linear", loss_scale_px=loss_scale_px if robust else 1.0,
+                            freeze_intrinsics=("centre",), freeze_params=zero, max_iterations=max_iterations,
+                            cost_tol=1e-10, pose_std=False, refit_inliers=False)
     res = bundle_adjust(problem, options, reporter)
     pose = res.poses[1]
     scale = float(np.linalg.norm(pose.t))
@@ -119,29 +129,34 @@ def adjust_candidate(label: str, start: Camera, zero: tuple[int, ...], R, t, poi
     if not (math.isfinite(scale) and scale > 0) or len(e) < len(obs) // 2:
         raise BundleError(f"{label}: the adjustment lost the baseline or the observations")
     cam = Camera(start.model, res.cameras[0].params, start.view_field)
+    chi2 = float(np.sum(loss_scale_px ** 2 * np.log1p((e / loss_scale_px) ** 2))) if robust else float(np.sum(e * e))
     return Candidate(label, cam, np.asarray(pose.R), np.asarray(pose.t) / scale, res.points3d / scale,
-                     float(np.sum(e * e)), int(e.size), len(start.params) - len(zero), int(res.iterations),
+                     chi2, int(e.size), float(np.sum(e * e)), len(start.params) - len(zero), int(res.iterations),
                      res.termination)
 
 
 def bic_scores(candidates: list[Candidate], n_points: int) -> tuple[dict[str, float], float]:
-    """BIC (module docstring) of each candidate and the noise estimate σ (px per coordinate), from the
-    candidate with the most lens parameters."""
+    """BIC (module docstring) of each candidate and the noise estimate σ = sqrt(Σ e² / (n - d)) (px per
+    coordinate), both from the candidate with the most lens parameters."""
     richest = max(candidates, key=lambda c: (c.k, -c.chi2))
     dof = richest.n_observations - (3 * n_points + 5 + richest.k)
     sigma2 = richest.chi2 / max(dof, 1)
     if not (sigma2 > 0 and math.isfinite(sigma2)):
         raise EstimationError("model ladder: no usable noise estimate")
     scores = {c.label: c.chi2 / sigma2 + c.k * math.log(c.n_observations) for c in candidates}
-    return scores, math.sqrt(sigma2)
+    return scores, math.sqrt(richest.sum_sq / max(dof, 1))
 
 
 def select_lens_model(camera: Camera, R, t, points, matches1, matches2, view_field2=None, ladder=FISHEYE_LADDER,
-                      reporter: Reporter = NULL_REPORTER) -> tuple[Candidate, dict]:
+                      reporter: Reporter = NULL_REPORTER, theta_range: tuple[float, float] = THETA_RANGE,
+                      loss_scale_px: float | None = None) -> tuple[Candidate, dict]:
     """Adjust every ladder model started from the adjusted ``camera`` (see module docstring) on the matches'
     pixels (K, 2), (K, 2) with their points (K, 3), pose R, t (image 2 in ``view_field2`` when given and
     different); returns (the lowest-BIC candidate, record with the BIC per model and the noise estimate
-    ``sigma_px``).
+    ``sigma_px``). An adjusted candidate outside the admissible lenses of the hierarchy
+    (:func:`core.pipeline.refine.admissible`: theta(r_max) in ``theta_range`` rad, the shape of theta(r)) is
+    left out: a free polynomial can fold theta(r) into a spurious fit of the flat two-view valley.
+    ``loss_scale_px``: adjust with the Cauchy loss of that scale (:func:`adjust_candidate`).
 
     Raises EstimationError when no candidate could be adjusted.
     """
@@ -157,8 +172,13 @@ def select_lens_model(camera: Camera, R, t, points, matches1, matches2, view_fie
             if err > MAX_START_ERROR_DEG:
                 skipped[label] = f"theta(r) fit {err:.2f} deg off the adjusted camera"
                 continue
-            candidates.append(adjust_candidate(label, start, zero, R, t, points, matches1, matches2, view_field2,
-                                               reporter=SubReporter(reporter, i / n, (i + 1) / n)))
+            cand = adjust_candidate(label, start, zero, R, t, points, matches1, matches2, view_field2,
+                                    reporter=SubReporter(reporter, i / n, (i + 1) / n), loss_scale_px=loss_scale_px)
+            if not admissible(cand.camera.model, cand.camera.params, cand.camera.r_max, theta_range):
+                theta_max = math.degrees(float(cand.camera.theta_of_r(np.array([cand.camera.r_max]))[0]))
+                skipped[label] = f"adjusted to an inadmissible lens (theta(r_max) = {theta_max:.1f} deg)"
+                continue
+            candidates.append(cand)
         except (BundleError, CameraModelError, GeometryError, ValueError, np.linalg.LinAlgError) as exc:
             skipped[label] = str(exc)[:200]
     if not candidates:

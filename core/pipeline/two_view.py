@@ -36,7 +36,7 @@ from core.optim.bundle import BundleError, BundleOptions, BundleProblem, bundle_
 from core.pipeline.hierarchy import CAMERA_CHOICES, autocalibrate_hierarchy
 from core.pipeline.model_ladder import FISHEYE_LADDER, adjust_candidate, select_lens_model
 from core.pipeline.state import PipelineInputError, TwoViewState
-from core.pipeline.steps import CHI2_MEDIAN, StepOptions
+from core.pipeline.steps import CHI2_MEDIAN, StepOptions, theta_range_of
 from core.pipeline.thresholds import CHI2_2DOF_99, match_scales
 from core.viewfield.precalibration import ViewField
 
@@ -203,8 +203,8 @@ LADDER_RERUN_FRACTION = 0.02
 
 
 def _lens_model_choice(state, base, options, step_options, reporter):
-    """The lens model chosen by BIC among the ladder of :mod:`core.pipeline.model_ladder`, each adjusted by
-    maximum likelihood on the triangulated inliers of the hierarchy's estimate. Then all matches are
+    """The lens model chosen by BIC among the ladder of :mod:`core.pipeline.model_ladder`, each adjusted
+    (Cauchy loss at the noise scale) on the triangulated inliers of the hierarchy's estimate. Then all matches are
     re-classified with the chosen camera at k sigma, sigma the noise estimated by the adjustment (floored
     at a quarter of the assumed one: the assumed noise is an upper guess, e.g. 1 px for real matches that
     reach 0.5 px, and a looser gate lets in mismatches near the epipolar curves whose pull on the weakly
@@ -214,7 +214,8 @@ def _lens_model_choice(state, base, options, step_options, reporter):
     points, idx, threshold px), record, (termination, iterations))."""
     camera, R, t, mask, points, idx = base
     best, rec = select_lens_model(camera, R, t, points, state.matches[idx, :2], state.matches[idx, 2:],
-                                  state.view_field2, reporter=SubReporter(reporter, 0.0, 0.5))
+                                  state.view_field2, reporter=SubReporter(reporter, 0.0, 0.5),
+                                  theta_range=theta_range_of(state), loss_scale_px=state.sigma_px)
     cam, R, t, points = best.camera, best.R, best.t, best.points
     termination, iterations = best.termination, best.iterations
     rerun = False
@@ -230,11 +231,13 @@ def _lens_model_choice(state, base, options, step_options, reporter):
         if changed and not rerun:
             rerun = True
             best, rec = select_lens_model(cam, R, t, new_points, state.matches[new_idx, :2],
-                                          state.matches[new_idx, 2:], state.view_field2, reporter=span)
+                                          state.matches[new_idx, 2:], state.view_field2, reporter=span,
+                                          theta_range=theta_range_of(state), loss_scale_px=sigma)
         else:
             zero = dict((label, z) for label, _, z in FISHEYE_LADDER)[best.label]
             best = adjust_candidate(best.label, cam, zero, R, t, new_points, state.matches[new_idx, :2],
-                                    state.matches[new_idx, 2:], state.view_field2, reporter=span)
+                                    state.matches[new_idx, 2:], state.view_field2, reporter=span,
+                                    loss_scale_px=sigma)
         cam, R, t, points, idx, mask = best.camera, best.R, best.t, best.points, new_idx, new_mask
         termination, iterations = best.termination, iterations + best.iterations
     rec = dict(rec, label=best.label, model=cam.model.name, inliers=int(mask.sum()), rerun=rerun,

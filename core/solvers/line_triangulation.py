@@ -16,7 +16,14 @@ visibility mask (M, V). Every line is solved independently but all lines at once
 Both quasi-linear methods stop when the change of a line's reprojection error falls below
 ``error_tol`` times the error (or after ``max_iterations``). Two safeguards, both switchable:
 ``step_halvings`` — a step that raises the error is halved towards L_k (the error never increases; a line
-whose step cannot be made to decrease it has converged); ``two_view_init`` (QLIN2) — L_0 is the better, in
+whose step cannot be made to decrease it has converged); with ``stop_on_halving`` such a line takes its
+halved step and stops: a full step that raises the error means the reweighting has reached its fixed point,
+which is not the ML line, and further halved steps only crawl towards the ML line (on lines imaged a few
+pixels long or near an epipolar plane, up to 14 iterations for < 1 % of the error): that is NLIN's job.
+With error_tol = 1e-2 and stop_on_halving QLIN2 takes at most 5 iterations on the §6.1 set-up (Table 3
+stopping rule, "within 5 iterations" in the paper) and its error differs from error_tol = 1e-3 without
+stopping by < 0.06 % (measured at 10-30 m, 1-2 px and on VGG).
+``two_view_init`` (QLIN2) — L_0 is the better, in
 reprojection error, of the corrected LIN line and the best two-view plane intersection (eq. 6), which
 rescues lines on which LIN is far off (lines near epipolar planes, as in VGG merton1 and corridor).
 """
@@ -39,10 +46,11 @@ class TriangulationOptions:
     """Options of the quasi-linear methods (LIN ignores them)."""
 
     max_iterations: int = 20
-    error_tol: float = 1e-3        # stop when |E_k - E_{k+1}| <= error_tol * E_k (+ an absolute floor)
+    error_tol: float = 1e-2        # stop when |E_k - E_{k+1}| <= error_tol * E_k (+ an absolute floor)
     normalise: bool = True         # per-view image similarities and the camera-centred world similarity
     step_halvings: int = 4         # halvings of a step that raises the error (0: plain iteration)
     two_view_init: bool = True     # QLIN2: start from the better of LIN and the best two-view line
+    stop_on_halving: bool = True   # a line whose full step had to be halved takes that step and stops
 
     def __post_init__(self) -> None:
         if not (isinstance(self.max_iterations, int) and self.max_iterations >= 1):
@@ -281,7 +289,9 @@ def triangulate_lines(P: np.ndarray, segments: np.ndarray, visible: np.ndarray, 
             chosen = L_new.copy()
             chosen_error = np.full(idx.size, np.inf)
             pending = np.ones(idx.size, bool)
+            halved = np.zeros(idx.size, bool)
             for tau in 0.5 ** np.arange(options.step_halvings + 1):
+                halved |= pending & (tau < 1.0)
                 L_tau = L_old + tau * (L_new - L_old)
                 L_tau /= np.linalg.norm(L_tau, axis=1, keepdims=True)
                 cand = plucker_correction(L_tau)
@@ -295,6 +305,8 @@ def triangulate_lines(P: np.ndarray, segments: np.ndarray, visible: np.ndarray, 
             improved = ~pending
             change = np.where(improved, error[idx] - chosen_error, 0.0)
             converged = ~improved | (change <= options.error_tol * error[idx] + ERROR_FLOOR)
+            if options.stop_on_halving:
+                converged |= halved
             Ln[idx] = np.where(improved[:, None], chosen, L_old)
             error[idx] = np.where(improved, chosen_error, error[idx])
             weights[idx] = _weights(sub, Ln[idx], visible[idx])

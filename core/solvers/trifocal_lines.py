@@ -52,10 +52,14 @@ class TrifocalOptions:
     min_lines: int = MIN_LINES
     algebraic: bool = True          # algebraic minimisation after the linear tensor (HZ Algorithm 16.2)
     compare_resection: bool = False  # a resected camera competes with the triplet cameras (module doc)
+    initial_triplet: tuple[int, int, int] = (0, 1, 2)   # the views whose tensor starts the chain
 
     def __post_init__(self) -> None:
         if not (isinstance(self.min_lines, int) and self.min_lines >= MIN_LINES):
             raise InputError(f"min_lines must be an integer >= {MIN_LINES}, got {self.min_lines!r}")
+        t = tuple(self.initial_triplet)
+        if len(t) != 3 or len(set(t)) != 3 or not all(isinstance(v, (int, np.integer)) and v >= 0 for v in t):
+            raise InputError(f"initial_triplet must be 3 distinct view indices, got {self.initial_triplet!r}")
 
 
 @dataclass(frozen=True)
@@ -207,15 +211,17 @@ def cameras_from_lines(segments: np.ndarray, visible: np.ndarray, options: Trifo
     M, V = visible.shape
     if V < 3:
         raise InputError(f"cameras from lines need at least 3 views, got {V}")
+    first = tuple(int(v) for v in options.initial_triplet)
+    if max(first) >= V:
+        raise InputError(f"initial_triplet {first} is out of range for {V} views")
     T = image_normalisations(segments, visible)
-    (P0, P1, P2), res0 = _triplet_cameras(segments, visible, T, (0, 1, 2), options.min_lines,
-                                                options.algebraic)
+    cams0, res0 = _triplet_cameras(segments, visible, T, first, options.min_lines, options.algebraic)
     Pn = np.zeros((V, 3, 4))              # normalised image coordinates
-    Pn[0], Pn[1], Pn[2] = P0, P1, P2
+    Pn[list(first)] = cams0
     done = np.zeros(V, bool)
-    done[:3] = True
-    triplets, residuals, resected = [(0, 1, 2)], [res0], []
-    pending = list(range(3, V))
+    done[list(first)] = True
+    triplets, residuals, resected = [first], [res0], []
+    pending = [k for k in range(V) if k not in first]
     while pending:
         progress = False
         for k in list(pending):

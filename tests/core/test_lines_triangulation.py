@@ -11,7 +11,7 @@ from core.geometry.lines import klein_constraint
 from core.optim.line_ba import refine_lines
 from core.solvers.line_triangulation import (METHODS, TriangulationOptions, best_two_view_lines,
                                              plucker_correction, triangulate_lines)
-from core.synthetic_lines import LineSceneOptions, simulate_line_scene
+from core.synthetic_lines import LineSceneOptions, perturb_cameras, simulate_line_scene
 
 
 def _brute_force_correction(L: np.ndarray) -> np.ndarray:
@@ -97,8 +97,35 @@ def test_paper_ordering_at_one_pixel():
     # 6 scenes give 6 x 40 = 240 degrees of freedom, relative std of the RMS about sqrt(1 / (2 * 240)) = 4.6 %
     bound = np.sqrt((120 - 80) / 120)
     assert abs(rms["nlin"] - bound) < 3 * 0.046 * bound
-    # quasi-linear convergence within 5 iterations for nearly every line
-    assert np.mean(iterations <= 5) >= 0.95
+    # quasi-linear convergence within 5 iterations (paper §6.1)
+    assert iterations.max() <= 5
+
+
+def test_qlin2_converges_within_five_iterations_on_the_paper_setup():
+    """§6.1 set-up with the perturbed cameras of the benchmark (sigma_cam = sigma): noise 0.5-2 px, 20-60 lines,
+    3-12 views, 4 seeds each. Every line converges within 5 iterations (the paper's observation)."""
+    iterations = []
+    for n_lines, n_views, noise in ((20, 3, 0.5), (20, 3, 2.0), (60, 3, 1.0), (20, 6, 1.0), (20, 12, 1.0)):
+        for seed in range(4):
+            sc = simulate_line_scene(LineSceneOptions(n_lines=n_lines, n_views=n_views, noise_px=noise, seed=seed))
+            P0 = perturb_cameras(sc.P, sc.endpoints.reshape(-1, 3), noise, seed=seed + 1000)
+            iterations.append(triangulate_lines(P0, sc.segments, sc.visible, "qlin2").iterations)
+    iterations = np.concatenate(iterations)
+    assert iterations.min() >= 1 and iterations.max() <= 5
+
+
+def test_stopping_rule_ends_the_crawl_of_a_short_line_without_losing_accuracy():
+    """A line imaged 2.9 px long in one view (§6.1 set-up, 60 lines, 1 px, seed 23, line 11): its full
+    quasi-linear step raises the error after 3 iterations; halved steps then crawl (6+ iterations). The
+    default rule stops there; over the whole scene the error stays within 0.2 % of the crawling run's."""
+    sc = simulate_line_scene(LineSceneOptions(n_lines=60, n_views=3, noise_px=1.0, seed=23))
+    P0 = perturb_cameras(sc.P, sc.endpoints.reshape(-1, 3), 1.0, seed=1023)
+    crawl = triangulate_lines(P0, sc.segments, sc.visible, "qlin2",
+                              TriangulationOptions(error_tol=1e-3, stop_on_halving=False))
+    default = triangulate_lines(P0, sc.segments, sc.visible, "qlin2")
+    assert crawl.iterations[11] >= 6 and default.iterations.max() <= 5
+    rms = [np.sqrt(np.mean(r.rms_px ** 2)) for r in (crawl, default)]
+    assert rms[1] <= rms[0] * 1.002
 
 
 def test_errors_scale_with_the_noise():

@@ -10,7 +10,7 @@ from core.geometry.lines import LineGeometryError
 from core.geometry.sphere_lines import (angular_residuals, fit_great_circle, interpretation_normals,
                                         pixel_residuals)
 from core.optim.bundle import BundleProblem
-from core.optim.line_ba import _line_plus, _line_values
+from core.optim.line_params import line_plus, line_values
 from core.optim.bundle import pose_plus
 from core.optim.sphere_line_ba import (SphereLineBAOptions, SphereLineEvaluator, bundle_adjust_points_and_lines,
                                        bundle_adjust_sphere_lines)
@@ -117,9 +117,9 @@ def test_triangulation_rejects_a_line_seen_once(exact):
 def test_evaluator_jacobians_match_finite_differences(noisy, residual):
     start = triangulate_lines_from_rays(noisy.R, noisy.t, noisy.obs).lines
     ev = SphereLineEvaluator(noisy.obs, residual)
-    values = {"lines": _line_values(start), "poses": np.concatenate([noisy.R.reshape(-1, 9), noisy.t], 1)}
+    values = {"lines": line_values(start), "poses": np.concatenate([noisy.R.reshape(-1, 9), noisy.t], 1)}
     r0, jac = ev(values)
-    for name, plus, k in (("lines", _line_plus, 4), ("poses", pose_plus, 6)):
+    for name, plus, k in (("lines", line_plus, 4), ("poses", pose_plus, 6)):
         J = jac[name].to_sparse(r0.size, len(values[name])).toarray()
         for item in (0, 1):
             for c in range(k):

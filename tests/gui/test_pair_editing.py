@@ -268,3 +268,20 @@ def test_auto_match_runs_as_a_job_and_is_one_undoable_step(qtbot, tmp_path):
     w.undo_stack.undo()
     assert doc.project.points.n_tracks == n and w.editing.table.model().rowCount() == n
     QApplication.processEvents()
+
+
+def test_actions_have_tooltips_and_zoom_shortcuts(qtbot, window):
+    e, f = window.editing, window.file_features
+    actions = [f.new_action, f.new_folder_action, e.delete_action, e.zoom_in_action, e.zoom_out_action,
+               e.fit_action, e.one_to_one_action, e.pair_view.automatch_action, e.pair_view.cancel_action,
+               e.viewfield_editor.detect_action, e.viewfield_editor.collect_action,
+               window.undo_action, window.redo_action, *e.pair_view.mode_actions.values()]
+    for act in actions:
+        assert act.toolTip() and act.toolTip() != act.text().replace("&", ""), act.text()
+    assert window.redo_action.shortcuts()[0].toString() == "Ctrl+Shift+Z"
+    left, right = e.pair_view.views
+    fitted = left.zoom
+    qtbot.keyClick(window, Qt.Key.Key_1, Qt.KeyboardModifier.ControlModifier)
+    assert left.zoom == pytest.approx(1.0) and right.zoom == pytest.approx(1.0)
+    qtbot.keyClick(window, Qt.Key.Key_0, Qt.KeyboardModifier.ControlModifier)
+    assert left.zoom == pytest.approx(fitted)
