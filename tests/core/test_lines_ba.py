@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from core.errors import InputError
 from core.geometry.lines import orthonormal_from_plucker, orthonormal_update, plucker_from_orthonormal, project_lines
 from core.optim.line_ba import (REFLECTION, LineBAOptions, bundle_adjust_lines, camera_parameter_count,
                                 decompose_projection, line_image_jacobian_wrt_camera, refine_lines)
@@ -115,3 +116,108 @@ def test_mle_reaches_the_bound_and_the_paper_ordering():
     bound = np.sqrt((n_total - d_total) / n_total)
     # chi-square with n_total - d_total = 4 x 131 dof: relative std of the RMS sqrt(1 / (2 * 524)) = 3.1 %
     assert abs(rms["mle"] - bound) < 3 * 0.031 * bound
+
+
+# ---- constrained cases (§5.3 table) and shared intrinsics ----------------------------------------------
+
+def _moved(lines, p):
+    """Lines (M, 6) moved by the orthonormal update p (4,) of Table 4."""
+    U, W = orthonormal_from_plucker(lines)
+    return plucker_from_orthonormal(*orthonormal_update(U, W, np.broadcast_to(p, (lines.shape[0], 4))))
+
+
+def _direction(L):
+    b = L[:, 3:] / np.linalg.norm(L[:, 3:], axis=1, keepdims=True)
+    return b * np.sign(b[:, :1] + 1e-300)
+
+
+def _normal(L):
+    a = L[:, :3] / np.linalg.norm(L[:, :3], axis=1, keepdims=True)
+    return a * np.sign(a[:, :1] + 1e-300)
+
+
+def _distance(L):
+    return np.linalg.norm(L[:, :3], axis=1) / np.linalg.norm(L[:, 3:], axis=1)
+
+
+@pytest.mark.parametrize("constraint, move, invariant", [
+    ("fixed_direction", (0.0, 0.05, 0.0, 0.05), _direction),
+    ("fixed_plane", (0.05, 0.0, 0.0, 0.05), _normal),
+    ("fixed_distance", (0.04, -0.03, 0.05, 0.0), _distance),
+])
+def test_constrained_nlin_keeps_its_invariant_and_finds_lines_that_satisfy_it(constraint, move, invariant):
+    """Noise-free data, start moved off the truth along the constraint's own family: the constrained NLIN
+    returns the true lines (to numerical precision) and the constrained quantity of the start exactly."""
+    scene = simulate_line_scene(LineSceneOptions(n_lines=10, n_views=3, noise_px=0.0, seed=4))
+    start = _moved(scene.lines, np.array(move))
+    assert np.allclose(invariant(start), invariant(scene.lines), atol=1e-12)
+    assert reprojection_rms(scene.P, start, scene.segments, scene.visible).min() > 0.5
+    res = refine_lines(scene.P, scene.segments, scene.visible, start, constraints=constraint)
+    assert np.allclose(invariant(res.lines), invariant(start), atol=1e-10)
+    assert res.rms_px < 1e-6
+    assert _truth_cos(res.lines, scene.lines).min() > 1 - 1e-10
+
+
+def test_a_constraint_binds():
+    """Start with a wrong direction: fixed-direction NLIN keeps it (the error stays high), free NLIN finds
+    the true line; per-line constraints mix both."""
+    scene = simulate_line_scene(LineSceneOptions(n_lines=6, n_views=3, noise_px=0.0, seed=2))
+    start = _moved(scene.lines, np.array([0.05, 0.0, 0.05, 0.0]))
+    fixed = refine_lines(scene.P, scene.segments, scene.visible, start, constraints="fixed_direction")
+    assert np.allclose(_direction(fixed.lines), _direction(start), atol=1e-10)
+    assert fixed.rms_px > 0.1
+    mixed = refine_lines(scene.P, scene.segments, scene.visible, start,
+                         constraints=("free",) * 3 + ("fixed_direction",) * 3)
+    rms = reprojection_rms(scene.P, mixed.lines, scene.segments, scene.visible)
+    assert rms[:3].max() < 1e-6 and rms[3:].min() > 0.1
+    assert np.allclose(_direction(mixed.lines[3:]), _direction(start[3:]), atol=1e-10)
+
+
+@pytest.mark.parametrize("camera_model", ["metric", "projective"])
+def test_mle_with_fixed_directions_keeps_them_exactly(camera_model):
+    scene = simulate_line_scene(LineSceneOptions(n_lines=30, n_views=4, noise_px=0.5, seed=6))
+    P0 = perturb_cameras(scene.P, scene.endpoints.reshape(-1, 3), 0.5, seed=7)
+    start = triangulate_lines(P0, scene.segments, scene.visible, "qlin2").lines
+    free = bundle_adjust_lines(P0, scene.segments, scene.visible, start, LineBAOptions(camera_model))
+    res = bundle_adjust_lines(P0, scene.segments, scene.visible, start,
+                              LineBAOptions(camera_model, line_constraints="fixed_direction"))
+    assert np.allclose(_direction(res.lines), _direction(start), atol=1e-9)
+    assert free.rms_px <= res.rms_px < reprojection_rms(P0, start, scene.segments, scene.visible).max()
+
+
+def test_line_constraint_options_validate():
+    with pytest.raises(InputError, match="constraint"):
+        LineBAOptions(line_constraints="fixed_everything")
+    scene = simulate_line_scene(LineSceneOptions(n_lines=4, n_views=3, noise_px=0.0))
+    with pytest.raises(InputError, match="4 lines"):
+        refine_lines(scene.P, scene.segments, scene.visible, scene.lines, constraints=("free", "free"))
+    with pytest.raises(InputError, match="metric"):
+        LineBAOptions("projective", shared_intrinsics=True)
+
+
+def test_mle_with_shared_intrinsics():
+    """One K for all views (the simulated cameras share theirs): the result has identical intrinsics in every
+    view, and its RMS meets the bound with d = 4 M + 6 V - 2 (poses, one K, minus a similarity); per-view
+    intrinsics (more parameters) fit at least as well."""
+    noise, M, V, seeds = 1.0, 40, 6, range(3)
+    sq = {"shared": 0.0, "per_view": 0.0}
+    N = d = 0
+    for seed in seeds:
+        scene = simulate_line_scene(LineSceneOptions(n_lines=M, n_views=V, noise_px=noise, seed=seed))
+        P0 = perturb_cameras(scene.P, scene.endpoints.reshape(-1, 3), noise, seed=seed + 50)
+        start = triangulate_lines(P0, scene.segments, scene.visible, "qlin2").lines
+        for key, shared in (("shared", True), ("per_view", False)):
+            res = bundle_adjust_lines(P0, scene.segments, scene.visible, start,
+                                      LineBAOptions("metric", shared_intrinsics=shared))
+            sq[key] += res.rms_px ** 2 * 2 * scene.visible.sum()
+            if shared:
+                K = decompose_projection(res.P)[0]
+                assert np.allclose(K, K[0], atol=1e-8 * K[0, 0, 0])
+        N += 2 * int(scene.visible.sum())
+        d += 4 * M + camera_parameter_count("metric", V, shared_intrinsics=True)
+    assert camera_parameter_count("metric", V, shared_intrinsics=True) == 6 * V - 2
+    rms = {k: np.sqrt(v / N) for k, v in sq.items()}
+    bound = noise * np.sqrt((N - d) / N)
+    # relative std of the RMS: 1 / sqrt(2 (N - d)) = 2.4 % for 3 x 286 degrees of freedom; 3 sigma
+    assert abs(rms["shared"] / bound - 1) < 3 / np.sqrt(2 * (N - d))
+    assert rms["per_view"] <= rms["shared"] * (1 + 1e-6)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from PySide6.QtCore import QEvent, QPointF, Qt, QTimer
 from PySide6.QtGui import QMouseEvent
-from PySide6.QtWidgets import QApplication
+from PySide6.QtWidgets import QApplication, QMessageBox
 
 from app.document import Document
 from app.main_window import MainWindow
@@ -23,6 +23,12 @@ pytestmark = pytest.mark.gui
 
 FISHEYE_ROWS = ["View field", "Matching", "Zero-parameter", "One-parameter linear", "One-parameter nonlinear",
                 "Two-parameter", "Triangulation", "Bundle adjustment"]
+
+
+@pytest.fixture(autouse=True)
+def discard_on_close(monkeypatch):
+    """Closing a modified window asks to save: the tests answer Discard instead of blocking."""
+    monkeypatch.setattr(QMessageBox, "question", lambda *a, **k: QMessageBox.StandardButton.Discard)
 
 
 @pytest.fixture
