@@ -371,5 +371,18 @@ def run_app(project: Project | None = None, show_3d: bool = True) -> int:
     app.setApplicationName(APP_NAME)
     app.setOrganizationName(APP_NAME)
     window = MainWindow(Document(project), show_3d=show_3d)
+    fit_to_screen(window)
     window.show()
     return app.exec()
+
+
+def fit_to_screen(window: QMainWindow, fraction: float = 0.94) -> None:
+    """Give the window most of the available screen (the image, 3D and walkthrough panes all want room)."""
+    screen = window.screen() or QApplication.primaryScreen()
+    if screen is None:
+        return
+    area = screen.availableGeometry()
+    width, height = int(area.width() * fraction), int(area.height() * fraction)
+    window.resize(max(width, 1000), max(height, 700))
+    window.move(area.x() + (area.width() - window.width()) // 2,
+                area.y() + (area.height() - window.height()) // 2)

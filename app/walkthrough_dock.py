@@ -205,8 +205,8 @@ class WalkthroughDock:
         self.panel.set_busy(True)
         self.panel.set_progress(0.0, f"{self.walk.specs[k].title}: started")
         walk = self.walk
+        self.refresh()  # all GUI work before the worker starts: it then competes only with the event loop
         self.window.jobs.start(fn, name=walk.specs[k].title, on_result=lambda out, k=k, w=walk: self._done(w, k, out))
-        self.refresh()
 
     def _done(self, walk: Walkthrough, k: int, outcome) -> None:
         if walk is not self.walk:

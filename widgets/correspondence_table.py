@@ -83,7 +83,12 @@ class CorrespondenceTable(QTableView):
         self.setSelectionMode(QAbstractItemView.SelectionMode.ExtendedSelection)
         self.setEditTriggers(QAbstractItemView.EditTrigger.NoEditTriggers)
         self.verticalHeader().hide()
-        self.horizontalHeader().setSectionResizeMode(QHeaderView.ResizeMode.ResizeToContents)
+        # fixed sizes: sizing to contents would ask for every cell at each update (slow for 10^4 rows)
+        self.verticalHeader().setSectionResizeMode(QHeaderView.ResizeMode.Fixed)
+        self.verticalHeader().setDefaultSectionSize(self.fontMetrics().height() + 6)
+        self.horizontalHeader().setSectionResizeMode(QHeaderView.ResizeMode.Interactive)
+        self.horizontalHeader().setDefaultSectionSize(self.fontMetrics().horizontalAdvance("00000.00") + 16)
+        self.horizontalHeader().setMinimumSectionSize(self.fontMetrics().horizontalAdvance("residual px") + 16)
         self.setToolTip("Point tracks of the pair: select rows to select the points in both views")
         self._mirroring = False
         self.selectionModel().selectionChanged.connect(self._on_selection)

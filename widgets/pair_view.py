@@ -200,7 +200,8 @@ class PairView(QWidget):
         keep = inlier if self.filter == "inliers" else ~inlier
         return ids[keep], a[keep], b[keep], inlier[keep], res[keep]
 
-    def _show(self) -> None:
+    def _show(self, table: bool = True) -> None:
+        """Redraw the views (and, with ``table``, reload the linked table's rows)."""
         ids, a, b, inlier, res = self.filtered_rows()
         state = np.zeros(len(ids), np.int8) if inlier is None else np.where(inlier, 1, 2).astype(np.int8)
         lids, la, lb = self._lines
@@ -212,10 +213,11 @@ class PairView(QWidget):
             view.set_selection(self.selected_points, self.selected_lines)
         for side, view in enumerate(self.views):
             view.set_pending(np.array(self.pending[side]).reshape(-1, 2))
-        if self.table is not None:
+        if self.table is not None and table:
             pair = self.pair
             names = ("i", "j") if pair is None else (str(pair[0]), str(pair[1]))
             self.table.set_rows(ids, a, b, inlier, res, names)
+        if self.table is not None:
             self.table.set_selection(self.selected_points)
         n_in = "" if inlier is None else f", {int(inlier.sum())} inliers"
         self.status.setText(f"{len(ids)} point tracks{n_in}, {len(lids)} line tracks"
@@ -246,11 +248,11 @@ class PairView(QWidget):
 
     def clear_pending(self) -> None:
         self.pending = [[], []]
-        self._show()
+        self._show(table=False)
 
     def set_selection(self, points: set[int], lines: set[int] = frozenset()) -> None:
         self.selected_points, self.selected_lines = set(points), set(lines)
-        self._show()
+        self._show(table=False)
         self.selection_changed.emit(set(self.selected_points))
 
     def _on_table_selection(self, ids) -> None:
@@ -291,14 +293,14 @@ class PairView(QWidget):
                 (ox, oy), = self.pending[other]
                 self.pending = [[], []]
                 self.add_track_requested.emit({pair[other]: (ox, oy), pair[side]: (x, y)})
-                self._show()
+                self._show(table=False)
                 return
             extend = self._extendable(side)
             if extend is not None and not self.pending[side]:
                 self.extend_requested.emit(extend, pair[side], x, y)
                 return
             self.pending[side] = [(x, y)]
-            self._show()
+            self._show(table=False)
             return
         # lines: two endpoints per view
         if len(self.pending[side]) >= 2:
@@ -308,7 +310,7 @@ class PairView(QWidget):
             segs = {pair[s]: tuple(np.ravel(self.pending[s])) for s in (0, 1)}
             self.pending = [[], []]
             self.line_add_requested.emit(segs)
-        self._show()
+        self._show(table=False)
 
     def _extendable(self, side: int) -> int | None:
         """The one selected point track seen in the other image but not in this one, if any."""

@@ -29,6 +29,8 @@ def register(subparsers) -> None:
                    help="perturb the cameras first: RMS reprojection displacement of the scene in pixels")
     p.add_argument("--camera-model", default="metric", choices=("metric", "projective"),
                    help="camera parametrisation of mle (default: metric K [R | t] per view)")
+    p.add_argument("--shared-intrinsics", action="store_true",
+                   help="mle with the metric model: one K for all views (default: K per view)")
     p.add_argument("--seed", type=int, default=0, help="seed of the camera perturbation")
     p.add_argument("--out", type=Path, metavar="RESULT.json", help="write the result here (else to stdout)")
     p.set_defaults(func=run)
@@ -45,6 +47,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.out is not None:
         check_not_input(args.out, list(Path(args.vgg).glob("*")) if Path(args.vgg).is_dir() else [])
+    if args.shared_intrinsics and args.camera_model != "metric":
+        raise InputError("--shared-intrinsics needs --camera-model metric")
     if not (np.isfinite(args.perturb_cameras) and args.perturb_cameras >= 0):
         raise InputError(f"--perturb-cameras must be a finite number >= 0, got {args.perturb_cameras}")
     data = read_vgg_lines(args.vgg)
@@ -62,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
         res = refine_lines(P, data.segments, data.visible, tri.lines)
         lines, iterations = res.lines, res.iterations
     elif method == "mle":
-        res = bundle_adjust_lines(P, data.segments, data.visible, tri.lines, LineBAOptions(args.camera_model))
+        res = bundle_adjust_lines(P, data.segments, data.visible, tri.lines, LineBAOptions(args.camera_model, shared_intrinsics=args.shared_intrinsics))
         lines, cameras, iterations = res.lines, res.P, res.iterations
     seconds = time.perf_counter() - start
 
@@ -76,6 +80,7 @@ def run(args: argparse.Namespace) -> int:
         "view_names": list(data.view_names),
         "perturb_cameras_px": float(args.perturb_cameras),
         "camera_model": args.camera_model if method == "mle" else "fixed",
+        "shared_intrinsics": bool(args.shared_intrinsics and method == "mle"),
         "cameras": (cameras / np.linalg.norm(cameras, axis=(1, 2), keepdims=True)).tolist(),
     }
     if args.out is not None:

@@ -200,13 +200,17 @@ def _adjust(state, camera, R, t, mask, points, idx, options, step_options, repor
 
 #: the lens-model choice is made again when the re-classification changes this fraction of the inliers
 LADDER_RERUN_FRACTION = 0.02
+#: the re-classification after the lens-model choice uses the noise estimated by its adjustment, but at least
+#: this fraction of the assumed noise (an upper guess within a factor of two: 1 px for real matches at 0.5 px;
+#: a gate much tighter than the matches' spread drops good rim matches and lets a free polynomial drift)
+NOISE_FLOOR = 0.5
 
 
 def _lens_model_choice(state, base, options, step_options, reporter):
-    """The lens model chosen by BIC among the ladder of :mod:`core.pipeline.model_ladder`, each adjusted
-    (Cauchy loss at the noise scale) on the triangulated inliers of the hierarchy's estimate. Then all matches are
-    re-classified with the chosen camera at k sigma, sigma the noise estimated by the adjustment (floored
-    at a quarter of the assumed one: the assumed noise is an upper guess, e.g. 1 px for real matches that
+    """The lens model chosen by BIC among the ladder of :mod:`core.pipeline.model_ladder`, each adjusted by
+    maximum likelihood on the triangulated inliers of the hierarchy's estimate. Then all matches are
+    re-classified with the chosen camera at k sigma, sigma the noise estimated by the adjustment (floored at
+    NOISE_FLOOR of the assumed one: the assumed noise is an upper guess, e.g. 1 px for real matches that
     reach 0.5 px, and a looser gate lets in mismatches near the epipolar curves whose pull on the weakly
     determined theta(r) is large); when the inliers changed, the choice is made again on the new ones
     (more than LADDER_RERUN_FRACTION of them) or the chosen model adjusted on them, at most
@@ -215,13 +219,13 @@ def _lens_model_choice(state, base, options, step_options, reporter):
     camera, R, t, mask, points, idx = base
     best, rec = select_lens_model(camera, R, t, points, state.matches[idx, :2], state.matches[idx, 2:],
                                   state.view_field2, reporter=SubReporter(reporter, 0.0, 0.5),
-                                  theta_range=theta_range_of(state), loss_scale_px=state.sigma_px)
+                                  theta_range=theta_range_of(state))
     cam, R, t, points = best.camera, best.R, best.t, best.points
     termination, iterations = best.termination, best.iterations
     rerun = False
     for k in range(options.bundle_passes):
         span = SubReporter(reporter, 0.5 + 0.5 * k / options.bundle_passes, 0.5 + 0.5 * (k + 1) / options.bundle_passes)
-        sigma = max(rec["sigma_px"], 0.25 * state.sigma_px)
+        sigma = max(rec["sigma_px"], NOISE_FLOOR * state.sigma_px)
         new_mask, _, thr = _rescore(state, cam, R, t, step_options.inlier_sigmas, sigma)
         new_points, new_idx = _structure(state, cam, R, t, new_mask, options.min_parallax_deg)
         if np.array_equal(new_idx, idx) or len(new_idx) < step_options.min_inliers:
@@ -232,12 +236,11 @@ def _lens_model_choice(state, base, options, step_options, reporter):
             rerun = True
             best, rec = select_lens_model(cam, R, t, new_points, state.matches[new_idx, :2],
                                           state.matches[new_idx, 2:], state.view_field2, reporter=span,
-                                          theta_range=theta_range_of(state), loss_scale_px=sigma)
+                                          theta_range=theta_range_of(state))
         else:
             zero = dict((label, z) for label, _, z in FISHEYE_LADDER)[best.label]
             best = adjust_candidate(best.label, cam, zero, R, t, new_points, state.matches[new_idx, :2],
-                                    state.matches[new_idx, 2:], state.view_field2, reporter=span,
-                                    loss_scale_px=sigma)
+                                    state.matches[new_idx, 2:], state.view_field2, reporter=span)
         cam, R, t, points, idx, mask = best.camera, best.R, best.t, best.points, new_idx, new_mask
         termination, iterations = best.termination, iterations + best.iterations
     rec = dict(rec, label=best.label, model=cam.model.name, inliers=int(mask.sum()), rerun=rerun,
