@@ -23,9 +23,9 @@ lint: venv
 	$(BIN)/lint-imports
 
 test: venv lint
-	QT_QPA_PLATFORM=offscreen $(BIN)/python -m pytest -q -n 2 -m "not vtk" tests
+	QT_QPA_PLATFORM=offscreen $(BIN)/python -m pytest -q -n 2 -m "not vtk and not serial" tests
 ifneq ($(XVFB),)
-	$(XVFB) -a -s "-screen 0 1280x1024x24" $(BIN)/python -m pytest -q -m vtk tests
+	$(XVFB) -a -s "-screen 0 1280x1024x24" $(BIN)/python -m pytest -q -m "vtk or serial" tests
 else
 	@echo "xvfb-run not found: the VTK pane tests need it (.ci/run installs it)"; exit 1
 endif

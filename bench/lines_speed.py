@@ -79,11 +79,11 @@ def main() -> int:
     sc = simulate_line_scene(LineSceneOptions(n_lines=60, n_views=12, noise_px=1.0, seed=1))
     P0 = perturb_cameras(sc.P, sc.endpoints.reshape(-1, 3), 1.0, seed=1)
     q = triangulate_lines(P0, sc.segments, sc.visible, "qlin2")
-    for model in ("projective", "metric"):
-        t_mle, b = best_of(lambda: bundle_adjust_lines(P0, sc.segments, sc.visible, q.lines, LineBAOptions(model)),
-                           repeat=3)
+    for model, shared in (("projective", False), ("metric", False), ("metric", True)):
+        opts = LineBAOptions(model, shared_intrinsics=shared)
+        t_mle, b = best_of(lambda: bundle_adjust_lines(P0, sc.segments, sc.visible, q.lines, opts), repeat=3)
         rms = np.sqrt(squared_distances(b.P, b.lines, sc.segments, sc.visible).sum() / (2 * sc.visible.sum()))
-        print(f"MLE ({model}), 12 views x 60 lines: {t_mle:.3f} s (target < 1 s: {t_mle < 1.0}), "
+        print(f"MLE ({model}{', shared K' if shared else ''}), 12 views x 60 lines: {t_mle:.3f} s (target < 1 s: {t_mle < 1.0}), "
               f"{b.iterations} iterations, rms {rms:.4f} px")
         if model == "projective":
             t_proj = t_mle

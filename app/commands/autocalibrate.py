@@ -103,6 +103,10 @@ def read_matches_file(path: Path):
             vf = ViewField.from_dict(doc["view_field"])
         except ViewFieldError as exc:
             raise InputError(f"{where}: view_field: {exc}") from None
+        cx, cy = vf.center
+        if not (-0.5 <= cx <= size[0] - 0.5 and -0.5 <= cy <= size[1] - 0.5):
+            raise InputError(f"{where}: view_field: centre ({cx:g}, {cy:g}) lies outside the "
+                             f"{int(size[0])} x {int(size[1])} image")
     fov = doc.get("fov_deg")
     if fov is not None:
         if not (isinstance(fov, (int, float)) and not isinstance(fov, bool) and 30 <= fov < 360):
@@ -118,7 +122,16 @@ def _read_image(path: Path):
 
     if not path.is_file():
         raise InputError(f"image {path}: not found")
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise InputError(f"image {path}: cannot be read: {exc}") from None
+    # OpenCV decodes a truncated JPEG or PNG into a partly grey image without an error: refuse it
+    if data[:2] == b"\xff\xd8" and data.rfind(b"\xff\xd9") < data.rfind(b"\xff\xda"):
+        raise InputError(f"image {path}: truncated JPEG (no end-of-image marker after the last scan)")
+    if data[:8] == b"\x89PNG\r\n\x1a\n" and b"IEND" not in data[-16:]:
+        raise InputError(f"image {path}: truncated PNG (no IEND chunk)")
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)  # 8-bit BGR from any depth or channels
     if img is None:
         raise InputError(f"image {path}: not a readable image")
     return img
@@ -142,6 +155,8 @@ def run(args: argparse.Namespace) -> int:
     inputs = [args.matches] + images
     if args.out is not None:
         check_not_input(args.out, inputs)
+        if not args.out.parent.is_dir():  # refused before the work, not after it
+            raise InputError(f"output {args.out}: folder {args.out.parent} does not exist")
     if args.save_project is not None:
         for inp in inputs:
             if inp is not None and Path(inp).resolve() in (args.save_project.resolve() / "project.json",):

@@ -221,6 +221,15 @@ def _metric_plus(x: np.ndarray, delta: np.ndarray) -> np.ndarray:
     return out
 
 
+def _similarity_gauge(C: np.ndarray) -> np.ndarray:
+    """Frozen local coordinates (V, 6) fixing a similarity: pose 0 and the coordinate of centre 1 along which
+    it is farthest from centre 0 (the scale)."""
+    frozen = np.zeros((C.shape[0], 6), bool)
+    frozen[0] = True
+    frozen[1, 3 + int(np.argmax(np.abs(C[1] - C[0])))] = True
+    return frozen
+
+
 def _pose_plus(x: np.ndarray, delta: np.ndarray) -> np.ndarray:
     """Local update of rotation and centre only (δR (3), δC (3)); the intrinsics are a separate block."""
     return _metric_plus(x, np.concatenate([np.zeros((x.shape[0], 5)), delta], axis=1))
@@ -298,7 +307,7 @@ def bundle_adjust_lines(P: np.ndarray, segments: np.ndarray, visible: np.ndarray
         cam_values = _metric_pack(K, R, C)
         if options.shared_intrinsics:
             cam_values[:, :5] = cam_values[:, :5].mean(axis=0)
-            blocks = [ParameterBlock("cameras", cam_values, 6, _pose_plus),
+            blocks = [ParameterBlock("cameras", cam_values, 6, _pose_plus, _similarity_gauge(C)),
                       ParameterBlock("intrinsics", cam_values[:1, :5], 5)]
         else:
             blocks = [ParameterBlock("cameras", cam_values, 11, _metric_plus)]   # gauge: see the module docstring

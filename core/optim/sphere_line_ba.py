@@ -134,6 +134,14 @@ def _unpack(values, obs):
     return lines_from_values(values["lines"]), poses[:, :9].reshape(-1, 3, 3), poses[:, 9:].copy()
 
 
+def _finish(res: LMResult, obs: RayObservations, blocks, what: str):
+    """Lines (M, 6), R (V, 3, 3), t (V, 3) of an LM result and its number of free parameters."""
+    lines, R_out, t_out = _unpack(res.values, obs)
+    if not (np.all(np.isfinite(lines)) and np.all(np.isfinite(t_out))):
+        raise EstimationError(f"{what} produced non-finite values")
+    return lines, R_out, t_out, sum(int(b.free_mask().sum()) for b in blocks)
+
+
 def bundle_adjust_sphere_lines(R: np.ndarray, t: np.ndarray, obs: RayObservations, lines0: np.ndarray,
                                options: SphereLineBAOptions = SphereLineBAOptions(),
                                reporter: Reporter = NULL_REPORTER) -> SphereLineBAResult:
@@ -146,10 +154,7 @@ def bundle_adjust_sphere_lines(R: np.ndarray, t: np.ndarray, obs: RayObservation
     blocks = [line_block(lines0),
               ParameterBlock("poses", _pose_values(R, t), 6, pose_plus, _gauge(R, t, options.refine_poses))]
     res = levenberg_marquardt(evaluator, blocks, options.lm, reporter)
-    lines, R_out, t_out = _unpack(res.values, obs)
-    if not (np.all(np.isfinite(lines)) and np.all(np.isfinite(t_out))):
-        raise EstimationError("spherical line bundle adjustment produced non-finite values")
-    n_free = sum(int(b.free_mask().sum()) for b in blocks)
+    lines, R_out, t_out, n_free = _finish(res, obs, blocks, "spherical line bundle adjustment")
     r = res.residuals
     return SphereLineBAResult(lines, R_out, t_out, float(np.sqrt(np.mean(r ** 2))), r.size, n_free,
                               res.iterations, res)
@@ -194,10 +199,7 @@ def bundle_adjust_points_and_lines(problem: BundleProblem, obs: RayObservations,
     if not np.all(np.isfinite(r0)):
         raise InputError("some point observations project outside the camera model's domain at the start")
     res = levenberg_marquardt(residual_fn, blocks, options.lm, reporter)
-    lines, R_out, t_out = _unpack(res.values, obs)
-    if not (np.all(np.isfinite(lines)) and np.all(np.isfinite(t_out))):
-        raise EstimationError("joint point and line bundle adjustment produced non-finite values")
-    n_free = sum(int(b.free_mask().sum()) for b in blocks)
+    lines, R_out, t_out, n_free = _finish(res, obs, blocks, "joint point and line bundle adjustment")
     r = res.residuals
     r_lines = r[n_point_rows:]
     return SphereLineBAResult(lines, R_out, t_out, float(np.sqrt(np.mean(r_lines ** 2))), r.size, n_free,

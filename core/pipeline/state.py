@@ -61,6 +61,10 @@ class TwoViewState:
                                      f"{MIN_MATCHES})")
         if not np.all(np.isfinite(m)):
             raise PipelineInputError("matches contain non-finite values")
+        n_distinct = len(np.unique(m, axis=0))
+        if n_distinct < MIN_MATCHES:  # repeated rows add no constraint (e.g. a file of duplicates only)
+            raise PipelineInputError(f"too few distinct matches: {n_distinct} of {len(m)} (the autocalibration "
+                                     f"needs at least {MIN_MATCHES})")
         if self.scores is not None:
             s = np.asarray(self.scores, float).reshape(-1)
             if s.shape != (len(m),) or not np.all(np.isfinite(s)):

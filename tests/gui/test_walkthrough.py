@@ -106,6 +106,7 @@ def test_run_one_step_shows_results_and_applies_them_undoably(qtbot, room):
     assert w.document.project.calibration is None and w.document.project.point_inlier is None
 
 
+@pytest.mark.slow
 def test_run_all_calibrates_the_fisheye(qtbot, room):
     folder, truth = room
     w = make_window(qtbot, folder)
@@ -132,6 +133,7 @@ def test_run_all_calibrates_the_fisheye(qtbot, room):
     assert 0.5 * NOISE_PX < rms < 1.5 * NOISE_PX
 
 
+@pytest.mark.slow
 def test_cancel_in_the_middle_keeps_the_previous_results(qtbot, room):
     w = make_window(qtbot, room[0])
     wt, panel = w.walkthrough, w.walkthrough.panel
@@ -169,6 +171,7 @@ def test_cancel_a_first_run_leaves_the_step_not_run(qtbot, room):
     assert w.document.project.calibration is None
 
 
+@pytest.mark.slow
 def test_rerun_from_an_earlier_step_marks_later_steps_stale(qtbot, room):
     w = make_window(qtbot, room[0])
     wt, panel = w.walkthrough, w.walkthrough.panel
@@ -191,6 +194,7 @@ def test_rerun_from_an_earlier_step_marks_later_steps_stale(qtbot, room):
     assert wt.statuses() == ["done"] * 8 and wt.walk.outcomes[3] is fourth
 
 
+@pytest.mark.slow
 def test_editing_matches_makes_the_steps_after_matching_stale(qtbot, room):
     w = make_window(qtbot, room[0])
     wt, panel = w.walkthrough, w.walkthrough.panel
@@ -206,6 +210,8 @@ def test_editing_matches_makes_the_steps_after_matching_stale(qtbot, room):
     assert wt.walk.outcomes[-1].state.n_matches == 598
 
 
+@pytest.mark.slow
+@pytest.mark.serial  # a responsiveness measurement: run alone (make test runs it after the parallel part)
 def test_gui_thread_never_blocked_100ms_during_autocalibration(qtbot, room):
     """A 10 ms heartbeat on the GUI thread while every step runs in the background."""
     w = make_window(qtbot, room[0])
@@ -270,6 +276,7 @@ def test_epipolar_curves_of_true_matches_pass_through_their_partners(qtbot, tmp_
     assert not selection_polylines(epi.selection[1]) and not selection_polylines(epi.hover[1])
 
 
+@pytest.mark.slow
 def test_epipolar_curves_follow_the_estimate(qtbot, room):
     folder, truth = room
     w = make_window(qtbot, folder)
