@@ -83,7 +83,8 @@ def main() -> int:
         opts = LineBAOptions(model, shared_intrinsics=shared)
         t_mle, b = best_of(lambda: bundle_adjust_lines(P0, sc.segments, sc.visible, q.lines, opts), repeat=3)
         rms = np.sqrt(squared_distances(b.P, b.lines, sc.segments, sc.visible).sum() / (2 * sc.visible.sum()))
-        print(f"MLE ({model}{', shared K' if shared else ''}), 12 views x 60 lines: {t_mle:.3f} s (target < 1 s: {t_mle < 1.0}), "
+        label = f"{model}, shared K" if shared else model
+        print(f"MLE ({label}), 12 views x 60 lines: {t_mle:.3f} s (target < 1 s: {t_mle < 1.0}), "
               f"{b.iterations} iterations, rms {rms:.4f} px")
         if model == "projective":
             t_proj = t_mle

@@ -108,3 +108,19 @@ def test_bad_input_exits_2_with_one_line_naming_the_file(shared_data, tmp_path):
 
     proc = run("lines", "--vgg", str(house2), "--method", "svd")
     assert proc.returncode == 2 and proc.stderr.startswith("error: ")
+
+
+def test_mle_with_shared_intrinsics(shared_data, house_results, tmp_path):
+    """One K for all views: fewer parameters than K per view, so the MLE cannot fit better than the per-view
+    MLE, and it still refines the cameras below QLIN2 (the given model_house cameras have focal lengths
+    594-666 px, so a single K costs accuracy)."""
+    out = tmp_path / "shared.json"
+    proc = run("lines", "--vgg", str(shared_data / "vgg" / "model_house"), "--method", "mle",
+               "--shared-intrinsics", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    res = json.loads(out.read_text())
+    assert res["shared_intrinsics"] is True
+    assert house_results["mle"]["rms_px"] <= res["rms_px"] < house_results["qlin2"]["rms_px"]
+    bad = run("lines", "--vgg", str(shared_data / "vgg" / "model_house"), "--method", "mle",
+              "--shared-intrinsics", "--camera-model", "projective")
+    assert bad.returncode == 2 and bad.stderr.startswith("error:") and len(bad.stderr.strip().splitlines()) == 1

@@ -61,7 +61,7 @@ class _StderrReporter:
 
 def _number_list(value, n: int | None, what: str, where: str):
     if not isinstance(value, list) or (n is not None and len(value) != n) or not all(
-            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value):
+            isinstance(v, (int, float)) and not isinstance(v, bool) and abs(v) < 1e300 for v in value):
         from core.errors import InputError
         count = f"{n} " if n is not None else ""
         raise InputError(f"{where}: {what} must be a list of {count}finite numbers, got {json.dumps(value)[:80]}")
@@ -131,7 +131,10 @@ def _read_image(path: Path):
         raise InputError(f"image {path}: truncated JPEG (no end-of-image marker after the last scan)")
     if data[:8] == b"\x89PNG\r\n\x1a\n" and b"IEND" not in data[-16:]:
         raise InputError(f"image {path}: truncated PNG (no IEND chunk)")
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)  # 8-bit BGR from any depth or channels
+    try:  # 8-bit BGR from any depth or channel count
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR) if data else None
+    except cv2.error:
+        img = None
     if img is None:
         raise InputError(f"image {path}: not a readable image")
     return img

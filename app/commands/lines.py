@@ -66,7 +66,8 @@ def run(args: argparse.Namespace) -> int:
         res = refine_lines(P, data.segments, data.visible, tri.lines)
         lines, iterations = res.lines, res.iterations
     elif method == "mle":
-        res = bundle_adjust_lines(P, data.segments, data.visible, tri.lines, LineBAOptions(args.camera_model, shared_intrinsics=args.shared_intrinsics))
+        options = LineBAOptions(args.camera_model, shared_intrinsics=args.shared_intrinsics)
+        res = bundle_adjust_lines(P, data.segments, data.visible, tri.lines, options)
         lines, cameras, iterations = res.lines, res.P, res.iterations
     seconds = time.perf_counter() - start
 

@@ -52,6 +52,9 @@ FISHEYE_LADDER: tuple[tuple[str, str, tuple[int, ...]], ...] = (
 #: the adjusted camera of a wrong model is a few degrees off the lens (eq. 15 on a stereographic lens: 4),
 #: a candidate further off is a different lens and is not adjusted at all
 MAX_START_ERROR_DEG = 6.0
+#: an adjusted candidate further than this (deg) from the camera it started from has drifted along the flat
+#: two-view valley (small parallax: a free polynomial went 25-50 deg off on a real pair) and is left out
+MAX_DRIFT_DEG = 10.0
 
 
 @dataclass(frozen=True)
@@ -174,6 +177,11 @@ def select_lens_model(camera: Camera, R, t, points, matches1, matches2, view_fie
                 continue
             cand = adjust_candidate(label, start, zero, R, t, points, matches1, matches2, view_field2,
                                     reporter=SubReporter(reporter, i / n, (i + 1) / n), loss_scale_px=loss_scale_px)
+            r = np.linspace(0.0, camera.r_max, 65)
+            drift = float(np.degrees(np.nanmax(np.abs(cand.camera.theta_of_r(r) - camera.theta_of_r(r)))))
+            if not drift <= MAX_DRIFT_DEG:
+                skipped[label] = f"adjusted {drift:.1f} deg away from the start camera"
+                continue
             if not admissible(cand.camera.model, cand.camera.params, cand.camera.r_max, theta_range):
                 theta_max = math.degrees(float(cand.camera.theta_of_r(np.array([cand.camera.r_max]))[0]))
                 skipped[label] = f"adjusted to an inadmissible lens (theta(r_max) = {theta_max:.1f} deg)"

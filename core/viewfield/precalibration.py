@@ -73,7 +73,10 @@ class ViewField:
         angle = d.get("angle_deg", 0.0)
         if not isinstance(angle, (int, float)) or isinstance(angle, bool):
             raise ViewFieldError(f"view field angle_deg must be a number, got {angle!r}")
-        return cls(tuple(center), tuple(axes), float(angle))
+        try:
+            return cls(tuple(center), tuple(axes), float(angle))
+        except OverflowError:  # an integer too large for a float, e.g. 1e400 written without a point
+            raise ViewFieldError(f"view field has a number out of range: {str(d)[:80]}") from None
 
     def to_dict(self) -> dict:
         return {"center": [float(self.center[0]), float(self.center[1])],

@@ -124,3 +124,20 @@ def test_vgg_cameras_from_lines(shared_data, name, tolerance):
                                 LineBAOptions(camera_model="projective"))
     assert res.rms_px <= given.rms_px * (1 + tolerance)
     assert res.rms_px >= given.rms_px * 0.98         # the given cameras come from a good calibration
+
+
+def test_chain_can_start_from_another_triplet():
+    """Starting the chain at views (3, 4, 5) of 6 (views 0-2 added backwards) reaches the same optimum."""
+    scene = simulate_line_scene(LineSceneOptions(n_lines=40, n_views=6, noise_px=1.0, seed=2))
+    res = lines_from_scratch(scene.segments, scene.visible,
+                             LinesFromScratchOptions(trifocal=TrifocalOptions(initial_triplet=(3, 4, 5))))
+    assert res.triplets[0] == (3, 4, 5) and {t[2] for t in res.triplets[1:]} == {0, 1, 2}
+    q = triangulate_lines(scene.P, scene.segments, scene.visible, "qlin2")
+    given = bundle_adjust_lines(scene.P, scene.segments, scene.visible, q.lines,
+                                LineBAOptions(camera_model="projective"))
+    assert res.rms_px <= given.rms_px * 1.001
+    with pytest.raises(InputError, match="out of range"):
+        lines_from_scratch(scene.segments, scene.visible,
+                           LinesFromScratchOptions(trifocal=TrifocalOptions(initial_triplet=(0, 1, 6))))
+    with pytest.raises(InputError, match="distinct"):
+        TrifocalOptions(initial_triplet=(1, 1, 2))
