@@ -59,6 +59,8 @@ class EditingFeatures:
         pv.delete_requested.connect(self.delete_tracks)
         pv.automatch_requested.connect(self.automatch)
         window.thumbnails.currentRowChanged.connect(self._show_viewfield_image)
+        if window.scene_view is not None:  # a point picked in 3D: its observations, table row
+            window.scene_view.point_picked.connect(self.show_track)
         self.document.project_replaced.connect(self._on_replaced)
         self.document.project_changed.connect(self._on_changed)
         window._close_hooks.append(self.close)
@@ -175,6 +177,34 @@ class EditingFeatures:
             self.viewfield_editor.set_view_field(project.images[row].view_field)
             self.viewfield_editor.set_fov(project.fov_deg)
 
+    def show_track(self, track_id: int) -> bool:
+        """Show point track ``track_id`` (e.g. picked in the 3D pane): switch the pair view to two
+        images that observe it (keeping the current pair, or its side that sees it, when possible),
+        select it there and in the correspondence table, and bring both into view. False if the
+        track has no observation in the project."""
+        project, tid = self.project, int(track_id)
+        if project is None or project.folder is None:
+            return False
+        seen = np.unique(project.points.image_column[project.points.track_column == tid]).tolist()
+        if not seen:
+            self.window.statusBar().showMessage(f"Track {tid} has no image observations", 5000)
+            return False
+        pair = _pair_showing(self.pair_view.pair or (0, min(1, len(project.images) - 1)), seen,
+                             len(project.images))
+        if pair != self.pair_view.pair:
+            self.pair_view.set_pair(*pair)
+        if tid not in set(self.pair_view.filtered_rows()[0].tolist()):  # hidden by the inlier/outlier filter
+            self.pair_view.set_filter("all")
+        self.pair_view.set_selection({tid})
+        self.tabs.setCurrentWidget(self.pair_view)
+        self.table_dock.show()
+        ids, xy_i, xy_j, _, _ = self.pair_view.filtered_rows()
+        hit = np.flatnonzero(ids == tid)
+        for view, xy in zip(self.pair_view.views, (xy_i, xy_j)):
+            if len(hit) and np.all(np.isfinite(xy[hit[0]])):
+                view.ensureVisible(float(xy[hit[0], 0]) - 20, float(xy[hit[0], 1]) - 20, 40, 40)
+        return True
+
     # ---- edits (each one undoable command) ---------------------------------------------------------
     def _push(self, new, what: str, text: str) -> None:
         push_edit(self.window.undo_stack, self.document, new, what, text)
@@ -283,6 +313,22 @@ class EditingFeatures:
     def close(self) -> None:
         self.document.project_replaced.disconnect(self._on_replaced)
         self.document.project_changed.disconnect(self._on_changed)
+
+
+def _pair_showing(current: tuple[int, int], seen: list[int], n_images: int) -> tuple[int, int]:
+    """The pair (i, j) to show a track observed in the images ``seen`` (sorted): ``current`` if
+    it sees the track in both images, else keep the side of ``current`` that sees it and fill the
+    other side with the first other observing image (any other image if it is seen only once)."""
+    i, j = current
+    if i in seen and j in seen and i != j:
+        return i, j
+    if j in seen and i not in seen:
+        others = [k for k in seen if k != j] or [k for k in range(n_images) if k != j][:1] or [j]
+        return others[0], j
+    left = i if i in seen else seen[0]
+    others = [k for k in seen if k != left] or ([j] if j != left else
+                                                 [k for k in range(n_images) if k != left][:1] or [left])
+    return left, others[0]
 
 
 def install_editing(window) -> EditingFeatures:

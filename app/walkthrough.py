@@ -27,12 +27,11 @@ import numpy as np
 
 from core.cameras.base import Camera
 from core.errors import EstimationError, InputError
-from core.geometry.transforms import Rigid3
-from core.geometry.triangulation import triangulate_optimal
 from core.io.project import Project, Reconstruction, StepRecord
 from core.jobs import Reporter
-from core.optim.bundle import BundleError, BundleOptions, BundleProblem, bundle_adjust
+from core.optim.bundle import BundleError
 from core.pipeline import steps as core_steps
+from core.pipeline import structure as core_structure
 from core.pipeline.degeneracy import check_motion
 from core.pipeline.state import MIN_MATCHES, TwoViewState
 from core.pipeline.steps import StepOptions
@@ -282,83 +281,46 @@ def _radial(key: str):
 
 def _reprojection(state: TwoViewState, camera: Camera, R, t, points, idx) -> np.ndarray:
     """RMS over both images of the pixel reprojection errors (K,) of points (K, 3) of matches idx."""
-    X2 = points @ np.asarray(R).T + t
-    px1, v1 = state.camera_for(1, camera).rays_to_pixels(points)
-    px2, v2 = state.camera_for(2, camera).rays_to_pixels(X2)
-    d1 = np.linalg.norm(px1 - state.matches[idx, :2], axis=1)
-    d2 = np.linalg.norm(px2 - state.matches[idx, 2:], axis=1)
-    err = np.sqrt(0.5 * (d1 ** 2 + d2 ** 2))
-    return err[v1 & v2]
+    d1, d2, visible = core_structure.reprojection_errors_px(state, camera, R, t, points, idx)
+    return np.sqrt(0.5 * (d1 ** 2 + d2 ** 2))[visible]
 
 
 def _triangulation_step(inp: PairInput, settings: StepSettings, prev, reporter: Reporter) -> StepOutcome:
-    """Angular-optimal triangulation of the inliers (:func:`core.geometry.triangulation.triangulate_optimal`)."""
+    """Angular-optimal triangulation of the inliers (:func:`core.pipeline.structure.triangulation_step`)."""
     t0 = time.perf_counter()
-    state = _last_state(prev)
-    reporter.update(0.1, "triangulating the inliers")
-    idx = np.flatnonzero(state.inlier_mask)
-    rays1, rays2 = state.rays()
-    tri = triangulate_optimal(rays1[idx], rays2[idx], (state.R, state.t), 0.2)
-    keep = tri.valid_mask
-    points, pidx = tri.points[keep], idx[keep]
-    if len(pidx) == 0:
-        raise EstimationError("no inlier could be triangulated in front of both cameras")
+    state = core_structure.triangulation_step(_last_state(prev), core_structure.TriangulationOptions(0.2),
+                                              reporter)
+    points, pidx = state.points3d, state.point_inliers
     err = _reprojection(state, state.camera, state.R, state.t, points, pidx)
-    state = state.evolve(points3d=points, point_inliers=pidx)
     cam = state.camera
     return StepOutcome("triangulation", _SPECS["triangulation"].title,
-                       f"{len(pidx)} points of {len(idx)} inliers in front of both cameras, RMS reprojection "
+                       f"{len(pidx)} points of {state.n_inliers} inliers in front of both cameras, RMS reprojection "
                        f"{float(np.sqrt(np.mean(err ** 2))):.3f} px", time.perf_counter() - t0, cam.model.name,
                        dict(zip(cam.model.param_names, map(float, cam.params))), {}, len(pidx), state.n_matches,
                        err, cam.theta_of_r_table(64), state, points3d=points, point_ids=pidx)
 
 
 def _bundle_step(inp: PairInput, settings: StepSettings, prev, reporter: Reporter) -> StepOutcome:
-    """Two-view bundle adjustment (:func:`core.optim.bundle.bundle_adjust`) of the model parameters, the
-    second pose and the points (Cauchy loss, view-field centre and gauge fixed); standard deviations of
-    the parameters from the adjustment's covariance."""
+    """Two-view bundle adjustment (:func:`core.pipeline.structure.bundle_step`) of the model parameters, the
+    second pose and the points (Cauchy loss, view-field centre and gauge fixed), all matches re-classified
+    at the step's threshold; standard deviations of the parameters from the adjustment's covariance."""
     t0 = time.perf_counter()
-    state = prev["triangulation"].state
-    cam, pidx = state.camera, state.point_inliers
-    same = state.view_field1 == state.view_field2
-    cams = (cam,) if same else (cam, state.camera_for(2, cam))
-    K = len(pidx)
-    obs = np.concatenate([np.column_stack([np.zeros(K), np.arange(K), state.matches[pidx, :2]]),
-                          np.column_stack([np.ones(K), np.arange(K), state.matches[pidx, 2:]])])
-    problem = BundleProblem(cams, [Rigid3.identity(), Rigid3(state.R, state.t)], state.points3d, obs,
-                            None if same else np.array([0, 1]))
-    options = BundleOptions(loss="cauchy", loss_scale_px=2.0 * settings.sigma_px, freeze_intrinsics=("centre",),
-                            max_iterations=int(settings.iterations), pose_std=False)
+    options = core_structure.BundleStepOptions(sigma_px=settings.sigma_px, max_iterations=int(settings.iterations),
+                                               threshold_px=float(settings.threshold_px))
     try:
-        ba = bundle_adjust(problem, options, reporter)
+        state = core_structure.bundle_step(prev["triangulation"].state, options, reporter)
     except (BundleError, np.linalg.LinAlgError) as exc:
         raise EstimationError(f"bundle adjustment failed: {exc}") from None
-    pose = ba.poses[1]
-    scale = float(np.linalg.norm(pose.t))
-    if not (math.isfinite(scale) and scale > 0):
-        raise EstimationError("bundle adjustment collapsed the baseline to zero")
-    new_cam = Camera(cam.model, ba.cameras[0].params, cam.view_field)
-    R, t = np.asarray(pose.R), np.asarray(pose.t) / scale
-    points = ba.points3d / scale
-    rays1, rays2 = state.rays(new_cam)
-    from core.geometry.essential import angular_error
-    E = core_steps._skew(t) @ R
-    res = np.sqrt(angular_error(E, rays1, rays2))
-    px = residuals_px(state, new_cam, res)
-    mask = px <= settings.threshold_px
-    state = state.evolve(camera=new_cam, R=R, t=t, E=E, inlier_mask=mask, residuals=res, points3d=points)
-    names = new_cam.model.param_names
-    std_all = np.asarray(ba.intrinsics_std[0], float)[:len(names)]
-    std = {k: float(s) for k, s in zip(names, std_all) if np.isfinite(s) and s > 0}
-    err = ba.reprojection_px.reshape(2, K).T
-    per_point = np.sqrt(0.5 * np.sum(err ** 2, axis=1))
-    per_point = per_point[np.isfinite(per_point)]
+    rec, cam, mask = state.steps[-1], state.camera, state.inlier_mask
+    points, pidx = state.points3d, state.point_inliers
+    per_point = _reprojection(state, cam, state.R, state.t, points, pidx)
     return StepOutcome("bundle", _SPECS["bundle"].title,
-                       f"{ba.termination} after {ba.iterations} iterations; RMS {ba.rms_px:.3f} px "
-                       f"(σ̂ {ba.sigma:.3f} px); {int(mask.sum())} inliers of {state.n_matches} at "
-                       f"{settings.threshold_px:.2f} px", time.perf_counter() - t0, new_cam.model.name,
-                       dict(zip(names, map(float, new_cam.params))), std, int(mask.sum()), state.n_matches,
-                       per_point, new_cam.theta_of_r_table(64), state, points3d=points, point_ids=pidx)
+                       f"{rec['termination']} after {rec['iterations']} iterations; RMS {rec['rms_px']:.3f} px "
+                       f"(σ̂ {rec['sigma_px']:.3f} px); {int(mask.sum())} inliers of {state.n_matches} at "
+                       f"{settings.threshold_px:.2f} px", time.perf_counter() - t0, cam.model.name,
+                       dict(zip(cam.model.param_names, map(float, cam.params))), dict(rec["intrinsics_std"]),
+                       int(mask.sum()), state.n_matches, per_point, cam.theta_of_r_table(64), state,
+                       points3d=points, point_ids=pidx)
 
 
 _RUNNERS: dict[str, Callable] = {"view_field": _view_field_step, "matching": _matching_step, "zero": _zero_step,

@@ -2,10 +2,11 @@
 
 Prints: (1) 1000 hypothesis-mutated MATCHES.json documents through the reader and ``omnisfm autocalibrate
 --matches`` (in-process): the outcome counts, which must all be exit 0/2/3 (an unhandled exception
-stops the run); (2) 10 000 mutated project.json files (tests/core/test_project_fuzz.py): all load or
-raise ProjectError; (3) 200 SIGKILLs of a process saving a project: the folder always loads as the
-last or the next version; (4) 100 consecutive autocalibrations in one process: the growth of the
-resident memory (< 50 MB) and that every result equals the first (same seed).
+stops the run); (1b) 100 more mutating the whole valid document, so most mutants run the whole
+pipeline; (2) 10 000 mutated project.json files (tests/core/test_project_fuzz.py): all load or raise
+ProjectError; (3) 200 SIGKILLs of a process saving a project: the folder always loads as the last or
+the next version; (4) 100 consecutive autocalibrations in one process: the growth of the resident
+memory (< 50 MB) and that every result equals the first (same seed).
 
 Run: .venv/bin/python bench/reliability.py [--quick]   (--quick: a tenth of every count)
 """
@@ -44,12 +45,15 @@ def _matches_doc(folder: Path):
     return Path(path), json.loads(Path(path).read_text())
 
 
-def fuzz_matches(folder: Path, n: int) -> None:
+def fuzz_matches(folder: Path, n: int, full: bool = False) -> None:
+    """``full``: mutate the whole valid document (75 matches; most mutants then run the whole pipeline,
+    ~2 s each) instead of the test's quick 24-row base."""
     from tests.reliability.test_fuzz_matches import check_document, fuzz_base, mutated_text
 
-    base = fuzz_base(_matches_doc(folder))
+    doc = _matches_doc(folder)
+    base = doc[1] if full else fuzz_base(doc)
     counts = collections.Counter()
-    work = folder / "fuzz"
+    work = folder / ("fuzz_full" if full else "fuzz")
     work.mkdir()
 
     @settings(max_examples=n, deadline=None, database=None, suppress_health_check=list(HealthCheck))
@@ -60,7 +64,7 @@ def fuzz_matches(folder: Path, n: int) -> None:
     t0 = time.perf_counter()
     one()
     total = sum(counts.values())
-    print(f"[1] MATCHES.json fuzz: {total} documents (hypothesis runs; asked {n}) in "
+    print(f"[1{'b' if full else ''}] MATCHES.json fuzz{' (full document)' if full else ''}: {total} documents (hypothesis runs; asked {n}) in "
           f"{time.perf_counter() - t0:.1f} s, no unhandled exception; outcomes (reader/exit code): "
           + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())))
 
@@ -133,6 +137,7 @@ def main() -> int:
         for name in ("m", "p", "k", "r"):
             (tmp / name).mkdir()
         fuzz_matches(tmp / "m", 1000 // scale)
+        fuzz_matches(tmp / "m", 100 // scale, full=True)
         fuzz_projects(tmp / "p", 10000 // scale)
         kills(tmp / "k", 200 // scale)
         repeats(tmp / "r", 100 // scale)

@@ -97,12 +97,18 @@ def require_calibration(project: Project) -> Camera:
     return project.calibration
 
 
-def _write(path: Path, write, binary: bool = False) -> None:
+def _output_path(path) -> Path:
+    """``path`` as a Path when it names a file in an existing folder, else ExportError."""
     path = Path(path)
     if path.is_dir():
         raise ExportError(f"output {path}: is a folder, not a file")
     if not path.parent.is_dir():
         raise ExportError(f"output {path}: folder {path.parent} does not exist")
+    return path
+
+
+def _write(path: Path, write, binary: bool = False) -> None:
+    path = _output_path(path)
     try:
         atomic_write(path, write, binary=binary)
     except OSError as exc:
@@ -449,11 +455,7 @@ def opencv_fisheye_json(project: Project) -> dict:
 
 
 def _write_json(path: Path, doc: dict) -> ExportSummary:
-    path = Path(path)
-    if path.is_dir():
-        raise ExportError(f"output {path}: is a folder, not a file")
-    if not path.parent.is_dir():
-        raise ExportError(f"output {path}: folder {path.parent} does not exist")
+    path = _output_path(path)
     try:
         atomic_write_json(path, doc)
     except OSError as exc:

@@ -36,6 +36,7 @@ from core.cameras.registry import make_model
 from core.errors import EstimationError, InputError
 from core.geometry.errors import GeometryError
 from core.geometry.essential import angular_error, pose_from_essential
+from core.geometry.rotations import skew
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
 from core.pipeline.consensus import prosac_scores
 from core.pipeline.refine import admissible, refine_camera_and_pose
@@ -176,7 +177,7 @@ def refine_and_rescore(state: TwoViewState, camera: Camera, R: np.ndarray, t: np
     thr_px = k * state.sigma_px
     free = None if refine_params else np.zeros(len(camera.params), bool)
     rounds = options.refine_rounds + (int(math.ceil(math.log2(max(slack_deg / 0.05, 1.0)))) if slack_deg > 0 else 0)
-    E = _skew(t) @ R
+    E = skew(t) @ R
     res = _residuals(state, camera, E)
     for it in range(rounds):
         reporter.check_cancelled()
@@ -203,10 +204,6 @@ def refine_and_rescore(state: TwoViewState, camera: Camera, R: np.ndarray, t: np
             break
         mask = new_mask
     return camera, R, t, E, mask, res, thr_px
-
-
-def _skew(t: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
 
 
 def zero_parameter_step(state: TwoViewState, options: StepOptions = StepOptions(),

@@ -29,15 +29,16 @@ import numpy as np
 from core.cameras.base import Camera, CameraModelError
 from core.errors import EstimationError, InputError
 from core.geometry.errors import GeometryError
-from core.geometry.transforms import Rigid3
-from core.geometry.triangulation import triangulate_optimal
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
-from core.optim.bundle import BundleError, BundleOptions, BundleProblem, bundle_adjust
+from core.optim.bundle import BundleError
 from core.pipeline.hierarchy import CAMERA_CHOICES, autocalibrate_hierarchy
 from core.pipeline.model_ladder import FISHEYE_LADDER, adjust_candidate, select_lens_model
 from core.pipeline.state import PipelineInputError, TwoViewState
-from core.pipeline.steps import CHI2_MEDIAN, StepOptions, theta_range_of
-from core.pipeline.thresholds import CHI2_2DOF_99, match_scales
+from core.pipeline.steps import StepOptions, theta_range_of
+from core.pipeline.structure import (BundleStepOptions, TriangulationOptions, bundle_step,
+                                     reprojection_errors_px, rescore, triangulate_inliers,
+                                     triangulation_step)
+from core.pipeline.thresholds import match_scales
 from core.viewfield.precalibration import ViewField
 
 #: nominal field of view when none is given (deg): between the fish-eyes (180-220) and mirrors
@@ -125,77 +126,38 @@ LOW_PARALLAX_DEG = 1.5
 
 def _structure(state: TwoViewState, camera: Camera, R, t, mask, min_parallax_deg: float,
                with_parallax: bool = False):
-    """Optimal triangulation of the inliers: (points (K, 3), match indices (K,)[, median parallax deg])."""
-    idx = np.flatnonzero(mask)
-    rays1, rays2 = state.rays(camera)
-    tri = triangulate_optimal(rays1[idx], rays2[idx], (R, t), min_parallax_deg)
-    keep = tri.valid_mask
-    if with_parallax:
-        parallax = float(np.median(tri.parallax_deg)) if len(idx) else 0.0
-        return tri.points[keep], idx[keep], parallax
-    return tri.points[keep], idx[keep]
-
-
-def _rescore(state: TwoViewState, camera: Camera, R, t, k: float, sigma_px: float | None = None):
-    """All matches re-classified with the final camera and pose: (mask, residuals rad, threshold px).
-    The noise is the larger of ``sigma_px`` (default: the assumed noise) and the inliers' robust spread."""
-    from core.geometry.essential import angular_error
-    from core.geometry.rotations import skew
-
-    rays1, rays2 = state.rays(camera)
-    res = np.sqrt(angular_error(skew(t) @ R, rays1, rays2))
-    px = res / match_scales(state.camera_for(1, camera), state.camera_for(2, camera), state.matches)
-    mask0 = state.inlier_mask
-    sigma = state.sigma_px if sigma_px is None else sigma_px
-    sigma_eff = max(sigma, float(np.median(px[mask0])) / CHI2_MEDIAN)
-    thr = k * sigma_eff
-    return px <= thr, res, thr
-
-
-def _bundle(state: TwoViewState, camera: Camera, R, t, points, idx, sigma_px: float, reporter: Reporter):
-    """Two-view bundle adjustment; returns (camera, R, t unit, points scaled to |t| = 1, BundleResult)."""
-    same = state.view_field1 == state.view_field2
-    cams = (camera,) if same else (camera, state.camera_for(2, camera))
-    K = len(idx)
-    obs = np.concatenate([
-        np.column_stack([np.zeros(K), np.arange(K), state.matches[idx, :2]]),
-        np.column_stack([np.ones(K), np.arange(K), state.matches[idx, 2:]])])
-    problem = BundleProblem(cams, [Rigid3.identity(), Rigid3(R, t)], points, obs,
-                            None if same else np.array([0, 1]), share_model=not same)
-    options = BundleOptions(loss="cauchy", loss_scale_px=2.0 * sigma_px, freeze_intrinsics=("centre",),
-                            inlier_threshold_px=CHI2_2DOF_99 * sigma_px,
-                            max_iterations=200, cost_tol=1e-12, pose_std=False)
-    res = bundle_adjust(problem, options, reporter)
-    pose = res.poses[1]
-    scale = float(np.linalg.norm(pose.t))
-    if not (math.isfinite(scale) and scale > 0):
-        raise EstimationError("bundle adjustment collapsed the baseline to zero")
-    cam = Camera(camera.model, res.cameras[0].params, camera.view_field)
-    return cam, np.asarray(pose.R), np.asarray(pose.t) / scale, res.points3d / scale, res
+    """Optimal triangulation of the inliers (:func:`core.pipeline.structure.triangulate_inliers`):
+    (points (K, 3), match indices (K,)[, median parallax deg])."""
+    points, idx, parallax = triangulate_inliers(state, camera, R, t, mask, min_parallax_deg)
+    return (points, idx, parallax) if with_parallax else (points, idx)
 
 
 def _adjust(state, camera, R, t, mask, points, idx, options, step_options, reporter):
-    """Bundle adjustment passes (at most ``options.bundle_passes``), each followed by re-classifying all
-    matches and re-triangulating the inliers optimally with the adjusted camera: in the flat valley of
-    theta(r) against the pose the points' block step speeds the adjustment up a lot. Stops when
-    theta(r) moves by less than 0.005 deg. Returns (camera, R, t, mask, points, idx, last
-    BundleResult, threshold px, total iterations)."""
+    """Bundle adjustment passes (at most ``options.bundle_passes``), each a
+    :func:`core.pipeline.structure.bundle_step` (re-classifying all matches against the spread of the
+    hierarchy's inliers) followed by re-triangulating the inliers optimally with the adjusted camera
+    (:func:`core.pipeline.structure.triangulate_inliers`): in the flat valley of theta(r) against the
+    pose the points' block step speeds the adjustment up a lot. Stops when theta(r) moves by less
+    than 0.005 deg. Returns (camera, R, t, mask, points, idx, last bundle record, threshold px,
+    total iterations)."""
     r = np.linspace(0.0, camera.r_max, 65)
+    bundle_options = BundleStepOptions(sigma_px=options.sigma_px, inlier_sigmas=step_options.inlier_sigmas)
     iterations = 0
-    ba = thr = None
+    rec = thr = None
     for k in range(options.bundle_passes):
         reporter.update(k / options.bundle_passes, f"bundle adjustment pass {k + 1}")
-        new_cam, R, t, _, ba = _bundle(state, camera, R, t, points, idx, options.sigma_px, reporter)
-        iterations += int(ba.iterations)
-        moved = float(np.degrees(np.abs(new_cam.theta_of_r(r) - camera.theta_of_r(r)).max()))
-        camera = new_cam
-        mask, _, thr = _rescore(state, camera, R, t, step_options.inlier_sigmas)
-        points, idx = _structure(state, camera, R, t, mask, options.min_parallax_deg)
+        adjusted = bundle_step(state.evolve(camera=camera, R=R, t=t, points3d=points, point_inliers=idx),
+                               bundle_options, reporter)
+        rec = adjusted.steps[-1]
+        iterations += rec["iterations"]
+        moved = float(np.degrees(np.abs(adjusted.camera.theta_of_r(r) - camera.theta_of_r(r)).max()))
+        camera, R, t, mask, thr = adjusted.camera, adjusted.R, adjusted.t, adjusted.inlier_mask, rec["threshold_px"]
+        points, idx, _ = triangulate_inliers(state, camera, R, t, mask, options.min_parallax_deg)
         if len(idx) < step_options.min_inliers:
             raise EstimationError(f"only {len(idx)} inliers left after the bundle adjustment")
         if moved < 0.005:
             break
-    return camera, R, t, mask, points, idx, ba, thr, iterations
+    return camera, R, t, mask, points, idx, rec, thr, iterations
 
 
 #: the lens-model choice is made again when the re-classification changes this fraction of the inliers
@@ -226,7 +188,7 @@ def _lens_model_choice(state, base, options, step_options, reporter):
     for k in range(options.bundle_passes):
         span = SubReporter(reporter, 0.5 + 0.5 * k / options.bundle_passes, 0.5 + 0.5 * (k + 1) / options.bundle_passes)
         sigma = max(rec["sigma_px"], NOISE_FLOOR * state.sigma_px)
-        new_mask, _, thr = _rescore(state, cam, R, t, step_options.inlier_sigmas, sigma)
+        new_mask, _, thr = rescore(state, cam, R, t, step_options.inlier_sigmas, sigma)
         new_points, new_idx = _structure(state, cam, R, t, new_mask, options.min_parallax_deg)
         if np.array_equal(new_idx, idx) or len(new_idx) < step_options.min_inliers:
             mask = new_mask if len(new_idx) >= step_options.min_inliers else mask
@@ -254,11 +216,7 @@ def _statistics(state: TwoViewState, camera: Camera, R, t, points, idx):
         return math.inf, math.inf
     cam1, cam2 = state.camera_for(1, camera), state.camera_for(2, camera)
     X2 = points @ R.T + t
-    px1, vis1 = cam1.rays_to_pixels(points)
-    px2, vis2 = cam2.rays_to_pixels(X2)
-    d1 = np.linalg.norm(px1 - state.matches[idx, :2], axis=1)
-    d2 = np.linalg.norm(px2 - state.matches[idx, 2:], axis=1)
-    ok = vis1 & vis2
+    d1, d2, ok = reprojection_errors_px(state, camera, R, t, points, idx)
     rms_px = float(np.sqrt(np.mean(np.concatenate([d1[ok], d2[ok]]) ** 2 / 2.0))) if ok.any() else math.inf
     m1 = cam1.pixels_to_rays(state.matches[idx, :2])
     m2 = cam2.pixels_to_rays(state.matches[idx, 2:])
@@ -297,9 +255,11 @@ def autocalibrate_two_view(matches, image_size, view_field: ViewField, view_fiel
     final, choice = autocalibrate_hierarchy(state, camera, step_options, SubReporter(reporter, 0.0, 0.8))
     cam, R, t, mask = final.camera, final.R, final.t, final.inlier_mask
     try:
-        points, idx = _structure(final, cam, R, t, mask, options.min_parallax_deg)
+        triangulated = triangulation_step(final, TriangulationOptions(options.min_parallax_deg),
+                                          SubReporter(reporter, 0.8, 0.8))
     except GeometryError as exc:
         raise EstimationError(f"triangulation failed: {exc}") from None
+    points, idx = triangulated.points3d, triangulated.point_inliers
     records = list(final.steps)
     warnings = list(final.warnings)
     if options.bundle and len(idx) >= step_options.min_inliers:
@@ -319,7 +279,7 @@ def autocalibrate_two_view(matches, image_size, view_field: ViewField, view_fiel
             if not done:
                 cam, R, t, mask, points, idx, ba, thr, iterations = _adjust(
                     final, cam, R, t, mask, points, idx, options, step_options, SubReporter(reporter, 0.8, 0.99))
-                termination = ba.termination
+                termination = ba["termination"]
             records.append({"name": "two-view bundle adjustment", "model": cam.model.name,
                             "inliers": int(mask.sum()), "seconds": time.perf_counter() - t0,
                             "params": {k: float(v) for k, v in zip(cam.model.param_names, cam.params)},

@@ -9,6 +9,7 @@ import os
 import pytest
 
 from core.io import atomic
+from core.io.project import save_project
 from tests.core.project_samples import full_project, test_model  # noqa: F401
 from tests.reliability.conftest import run_cli
 
@@ -112,8 +113,6 @@ def test_read_only_output_folder(tmp_path, matches_doc, monkeypatch):
 
 def _project(tmp_path, edit):
     folder = tmp_path / "project"
-    full_project(folder)
-    from core.io.project import save_project
     save_project(full_project(folder))
     doc = json.loads((folder / "project.json").read_text())
     (folder / "project.json").write_text(edit(doc))
