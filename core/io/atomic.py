@@ -26,13 +26,27 @@ def fsync_dir(folder: Path) -> None:
         os.close(fd)
 
 
+def remove_stale_temporaries(path: Path) -> int:
+    """Delete temporary files an earlier, killed write of ``path`` left beside it; returns how many."""
+    removed = 0
+    for tmp in path.parent.glob(f".{path.name}.*.tmp"):
+        try:
+            tmp.unlink()
+            removed += 1
+        except OSError:
+            pass
+    return removed
+
+
 def atomic_write(path: str | Path, write: Callable[[object], None], binary: bool = False) -> None:
     """Call ``write(fileobj)`` on a temporary file beside ``path``, then rename it to ``path``.
 
-    On any error the temporary file is removed and ``path`` is left as it was.
+    On any error the temporary file is removed and ``path`` is left as it was; temporaries left by an
+    earlier write that was killed (no chance to clean up) are removed first.
     """
     path = Path(path)
     folder = path.parent if str(path.parent) else Path(".")
+    remove_stale_temporaries(folder / path.name)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
     try:
         # mkstemp creates 0600; keep the target's mode, or the usual 0644 for a new file
