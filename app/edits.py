@@ -232,12 +232,9 @@ def pair_lines(project: Project, i: int, j: int) -> tuple[np.ndarray, np.ndarray
 
 # ---- background jobs (plain functions for the JobRunner: no Qt, no document) -----------------------
 def _read_image(path):
-    import cv2
+    from core.io.images import read_image
 
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise TrackError(f"{path}: not a readable image")
-    return img
+    return read_image(path)
 
 
 def _whole_image_field(img: np.ndarray) -> ViewField:

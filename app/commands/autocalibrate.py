@@ -116,28 +116,9 @@ def read_matches_file(path: Path):
 
 
 def _read_image(path: Path):
-    import cv2
+    from core.io.images import read_image
 
-    from core.errors import InputError
-
-    if not path.is_file():
-        raise InputError(f"image {path}: not found")
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise InputError(f"image {path}: cannot be read: {exc}") from None
-    # OpenCV decodes a truncated JPEG or PNG into a partly grey image without an error: refuse it
-    if data[:2] == b"\xff\xd8" and data.rfind(b"\xff\xd9") < data.rfind(b"\xff\xda"):
-        raise InputError(f"image {path}: truncated JPEG (no end-of-image marker after the last scan)")
-    if data[:8] == b"\x89PNG\r\n\x1a\n" and b"IEND" not in data[-16:]:
-        raise InputError(f"image {path}: truncated PNG (no IEND chunk)")
-    try:  # 8-bit BGR from any depth or channel count
-        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR) if data else None
-    except cv2.error:
-        img = None
-    if img is None:
-        raise InputError(f"image {path}: not a readable image")
-    return img
+    return read_image(path)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from core.cameras.base import Camera
+from core.io.images import read_image_or_none
 from core.errors import InputError
 from core.geometry.rotations import quaternion_from_matrix
 from core.io.atomic import atomic_write, atomic_write_json
@@ -164,9 +165,8 @@ def track_colors(project: Project) -> tuple[np.ndarray, int]:
     """Colours (P, 3) uint8 of the reconstructed points and how many came from the images.
 
     Each point gets the mean of the image colours at the inlier observations of its track (images
-    read with OpenCV); points with no readable observation keep ``reconstruction.point_colors``.
+    read with core.io.images); points with no readable observation keep ``reconstruction.point_colors``.
     """
-    import cv2
 
     rec = require_reconstruction(project)
     n_points = len(rec.points3d)
@@ -179,7 +179,7 @@ def track_colors(project: Project) -> tuple[np.ndarray, int]:
     total = np.zeros((n_points, 3))
     count = np.zeros(n_points)
     for i in np.unique(images):
-        img = cv2.imread(str(project.image_path(int(i))), cv2.IMREAD_COLOR)
+        img = read_image_or_none(project.image_path(int(i)))
         if img is None:
             continue
         sel = images == i

@@ -41,9 +41,9 @@ def _stand_in_images(folder: Path, result: TwoViewResult) -> list[Path]:
 
 
 def _colours(image_path: Path, pixels: np.ndarray) -> np.ndarray:
-    import cv2
+    from core.io.images import read_image_or_none
 
-    img = cv2.imread(str(image_path), cv2.IMREAD_COLOR)
+    img = read_image_or_none(image_path)
     if img is None or len(pixels) == 0:
         return np.zeros((len(pixels), 3), np.uint8)
     x = np.clip(np.round(pixels[:, 0]).astype(int), 0, img.shape[1] - 1)

@@ -32,12 +32,9 @@ MIN_PAIR_MATCHES = 16
 
 
 def _read(path: Path):
-    import cv2
+    from core.io.images import read_image
 
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise InputError(f"image {path}: not found or not a readable image")
-    return img
+    return read_image(path)
 
 
 def _view_fields(project: Project, images, reporter: Reporter) -> list[ViewField]:

@@ -18,7 +18,8 @@ pytestmark = pytest.mark.gui
 def _rgb(image: QImage) -> np.ndarray:
     image = image.convertToFormat(QImage.Format.Format_RGB888)
     w, h, stride = image.width(), image.height(), image.bytesPerLine()
-    return np.frombuffer(image.constBits(), np.uint8, h * stride).reshape(h, stride)[:, :3 * w].reshape(h, w, 3)
+    rows = np.frombuffer(image.constBits(), np.uint8, h * stride).reshape(h, stride)
+    return rows[:, :3 * w].reshape(h, w, 3)
 
 
 def test_ten_image_project_opens_with_ten_thumbnails(qtbot, tmp_path):
@@ -34,7 +35,8 @@ def test_ten_image_project_opens_with_ten_thumbnails(qtbot, tmp_path):
     small = []
     for k in range(10):
         pix = thumbs.item(k).icon().pixmap(THUMB_SIZE)
-        assert not pix.isNull() and max(pix.width(), pix.height()) <= max(THUMB_SIZE.width(), THUMB_SIZE.height())
+        assert not pix.isNull()
+        assert pix.width() <= THUMB_SIZE.width() and pix.height() <= THUMB_SIZE.height()
         small.append(_rgb(pix.toImage()).astype(float))
     for k in range(10):  # each thumbnail looks like its own image, not like another one
         bgr = cv2.imread(str(project.image_path(k)))
