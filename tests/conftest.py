@@ -16,3 +16,14 @@ def shared_data() -> Path:
     if not SHARED_DATA.is_dir():
         pytest.fail(f"the shared data folder is missing: {SHARED_DATA}")
     return SHARED_DATA
+
+
+def screenshot_folder() -> Path:
+    """Where GUI tests save their screenshots: docs/screenshots when OMNISFM_UPDATE_SCREENSHOTS=1 (to
+    refresh the pictures the README links), else a temporary folder, so a test run never edits the tree."""
+    import os
+    import tempfile
+
+    if os.environ.get("OMNISFM_UPDATE_SCREENSHOTS") == "1":
+        return REPO / "docs" / "screenshots"
+    return Path(tempfile.mkdtemp(prefix="omnisfm-screenshots-"))

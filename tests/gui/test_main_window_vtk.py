@@ -10,12 +10,13 @@ import pytest
 from app.document import Document
 from app.main_window import MainWindow
 from core.io.project import load_project, save_project
+from tests.conftest import screenshot_folder
 from tests.gui.scene_samples import room_project
 from widgets.scene_view import CAMERA_COLOR, SceneView
 
 pytestmark = pytest.mark.vtk
 
-SCREENSHOT = Path(__file__).resolve().parents[2] / "docs" / "screenshots" / "main_window.png"
+SCREENSHOT = screenshot_folder() / "main_window.png"
 
 
 def _orange_pixels(img: np.ndarray) -> int:

@@ -15,10 +15,11 @@ from PySide6.QtWidgets import QFileDialog, QMessageBox
 from app import recovery
 from app.actions_file import AUTOSAVE_KEY, RECENT_KEY
 from core.io.project import load_project
+from tests.conftest import screenshot_folder
 from tests.gui.editing_helpers import SAMPLE, click, open_window, sample_copy
 
 pytestmark = pytest.mark.gui
-SCREENSHOTS = Path(__file__).resolve().parents[2] / "docs" / "screenshots"
+SCREENSHOTS = screenshot_folder()
 
 
 @pytest.fixture

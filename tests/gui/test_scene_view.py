@@ -13,13 +13,14 @@ import pytest
 import vtk
 
 from core.io.project import Reconstruction
+from tests.conftest import screenshot_folder
 from tests.core.export_samples import stereographic_camera
 from tests.gui.scene_samples import room_project
 from widgets.scene_view import SceneView
 
 pytestmark = pytest.mark.vtk
 
-SCREENSHOT = Path(__file__).resolve().parents[2] / "docs" / "screenshots" / "scene_view.png"
+SCREENSHOT = screenshot_folder() / "scene_view.png"
 
 
 def count(img, lo, hi) -> int:
