@@ -25,7 +25,8 @@ lint: venv
 test: venv lint
 	QT_QPA_PLATFORM=offscreen $(BIN)/python -m pytest -q -n 2 -m "not vtk and not serial" tests
 ifneq ($(XVFB),)
-	$(XVFB) -a -s "-screen 0 1280x1024x24" $(BIN)/python -m pytest -q -m "vtk or serial" tests
+	$(XVFB) -a -s "-screen 0 1280x1024x24" $(BIN)/python -m pytest -q -m "vtk and not serial" tests
+	$(XVFB) -a -s "-screen 0 1280x1024x24" $(BIN)/python -m pytest -q -m serial tests
 else
 	@echo "xvfb-run not found: the VTK pane tests need it (.ci/run installs it)"; exit 1
 endif
