@@ -83,3 +83,19 @@ def write_json_output(path: str | Path, obj, inputs=()) -> None:
         atomic_write_json(path, obj)
     except OSError as exc:
         raise InputError(f"output {path}: cannot be written: {exc}") from None
+
+
+#: the camera families ``--camera`` accepts (auto chooses by GRIC)
+CAMERAS = ("auto", "fisheye", "paracatadioptric", "hyperbolic")
+
+
+def add_estimation_options(parser, what: str) -> None:
+    """The options every estimating command shares: --camera, --fov-deg, --seed, --sigma-px.
+
+    ``what`` names the matches input for the --sigma-px default, e.g. "--matches" or "--pairs"."""
+    parser.add_argument("--camera", default="auto", choices=CAMERAS,
+                        help="camera family (default: auto, by GRIC)")
+    parser.add_argument("--fov-deg", type=float, metavar="F", help="nominal field of view in degrees")
+    parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    parser.add_argument("--sigma-px", type=float, default=None, metavar="S",
+                        help=f"assumed pixel noise of the matches (default 0.5 for {what}, 1.0 for images)")

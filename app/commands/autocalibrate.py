@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-CAMERAS = ("auto", "fisheye", "paracatadioptric", "hyperbolic")
+from app.cli_io import add_estimation_options
 
 
 def register(subparsers) -> None:
@@ -28,11 +28,7 @@ def register(subparsers) -> None:
                     "matching, RANSAC over the model hierarchy, triangulation, bundle adjustment.")
     p.add_argument("images", nargs="*", type=Path, metavar="IMAGE", help="two images (IMAGE1 IMAGE2)")
     p.add_argument("--matches", type=Path, metavar="MATCHES.json", help="tentative matches instead of images")
-    p.add_argument("--camera", default="auto", choices=CAMERAS, help="camera family (default: auto, by GRIC)")
-    p.add_argument("--fov-deg", type=float, metavar="F", help="nominal field of view in degrees")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument("--sigma-px", type=float, default=None, metavar="S",
-                   help="assumed pixel noise of the matches (default 0.5 for --matches, 1.0 for images)")
+    add_estimation_options(p, "--matches")
     p.add_argument("--max-iterations", type=int, default=None, metavar="N",
                    help="most RANSAC samples of the zero-parameter step (default 3000)")
     p.add_argument("--out", type=Path, metavar="RESULT.json", help="write the result here (else to stdout)")

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-CAMERAS = ("auto", "fisheye", "paracatadioptric", "hyperbolic")
+from app.cli_io import add_estimation_options
 
 
 def register(subparsers) -> None:
@@ -27,11 +27,7 @@ def register(subparsers) -> None:
                     "global bundle adjustment with shared intrinsics (Micusik & Pajdla 2006, sec. 4.1.3).")
     p.add_argument("project", nargs="?", type=Path, metavar="PROJECT_DIR", help="a project folder")
     p.add_argument("--pairs", type=Path, metavar="PAIRS.json", help="tentative matches of image pairs instead")
-    p.add_argument("--camera", default="auto", choices=CAMERAS, help="camera family (default: auto, by GRIC)")
-    p.add_argument("--fov-deg", type=float, metavar="F", help="nominal field of view in degrees")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument("--sigma-px", type=float, default=None, metavar="S",
-                   help="assumed pixel noise of the matches (default 0.5 for --pairs, 1.0 for a project)")
+    add_estimation_options(p, "--pairs")
     p.add_argument("--open", action="store_true", help="never close the loop, even when the pair (n-1, 0) is given")
     p.add_argument("--out", type=Path, metavar="RESULT.json", help="write the result here")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
