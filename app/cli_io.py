@@ -99,3 +99,14 @@ def add_estimation_options(parser, what: str) -> None:
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     parser.add_argument("--sigma-px", type=float, default=None, metavar="S",
                         help=f"assumed pixel noise of the matches (default 0.5 for {what}, 1.0 for images)")
+
+
+def number_list(value, n: int | None, what: str, where: str) -> list:
+    """``value`` if it is a JSON list of (``n``) finite numbers, else an InputError naming ``where`` and ``what``.
+
+    Finite means below 1e300 in magnitude: a huge JSON integer (10**400) would overflow a float later."""
+    if not isinstance(value, list) or (n is not None and len(value) != n) or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and abs(v) < 1e300 for v in value):
+        count = f"{n} " if n is not None else ""
+        raise InputError(f"{where}: {what} must be a list of {count}finite numbers, got {json.dumps(value)[:80]}")
+    return value

@@ -55,18 +55,9 @@ class _StderrReporter:
         pass
 
 
-def _number_list(value, n: int | None, what: str, where: str):
-    if not isinstance(value, list) or (n is not None and len(value) != n) or not all(
-            isinstance(v, (int, float)) and not isinstance(v, bool) and abs(v) < 1e300 for v in value):
-        from core.errors import InputError
-        count = f"{n} " if n is not None else ""
-        raise InputError(f"{where}: {what} must be a list of {count}finite numbers, got {json.dumps(value)[:80]}")
-    return value
-
-
 def read_matches_file(path: Path):
     """Parse MATCHES.json -> (matches (N, 4), scores (N,) or None, image_size, view_field or None, fov)."""
-    from app.cli_io import read_json_input
+    from app.cli_io import number_list, read_json_input
     from core.errors import InputError
     from core.viewfield.precalibration import ViewField, ViewFieldError
 
@@ -76,7 +67,7 @@ def read_matches_file(path: Path):
         raise InputError(f"{where}: must be a JSON object")
     if "image_size" not in doc:
         raise InputError(f"{where}: missing 'image_size'")
-    size = _number_list(doc["image_size"], 2, "image_size", where)
+    size = number_list(doc["image_size"], 2, "image_size", where)
     if any(v <= 0 or v != int(v) for v in size):
         raise InputError(f"{where}: image_size must be two positive integers, got {size}")
     if "matches" not in doc or not isinstance(doc["matches"], list):
@@ -90,7 +81,7 @@ def read_matches_file(path: Path):
     for i, row in enumerate(rows):
         if not isinstance(row, list) or len(row) != width:
             raise InputError(f"{where}: matches[{i}] must have {width} numbers like matches[0]")
-        _number_list(row, width, f"matches[{i}]", where)
+        number_list(row, width, f"matches[{i}]", where)
     m = np.asarray(rows, float)
     scores = m[:, 4] if width == 5 else None
     vf = None

@@ -53,19 +53,9 @@ class _StderrReporter:
         pass
 
 
-def _numbers(value, n, what: str, where: str) -> list:
-    from core.errors import InputError
-
-    if not isinstance(value, list) or (n is not None and len(value) != n) or not all(
-            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value):
-        count = f"{n} " if n is not None else ""
-        raise InputError(f"{where}: {what} must be a list of {count}finite numbers, got {json.dumps(value)[:80]}")
-    return value
-
-
 def read_pairs_file(path: Path):
     """Parse PAIRS.json -> (n_images, image_size, view_field, fov_deg or None, [(i, j, matches (N, 4)), ...])."""
-    from app.cli_io import read_json_input
+    from app.cli_io import number_list, read_json_input
     from core.errors import InputError
     from core.viewfield.precalibration import ViewField, ViewFieldError
 
@@ -79,7 +69,7 @@ def read_pairs_file(path: Path):
     n = doc["n_images"]
     if not (isinstance(n, int) and not isinstance(n, bool) and n >= 2):
         raise InputError(f"{where}: n_images must be an integer >= 2, got {json.dumps(n)[:40]}")
-    size = _numbers(doc["image_size"], 2, "image_size", where)
+    size = number_list(doc["image_size"], 2, "image_size", where)
     if any(v <= 0 or v != int(v) for v in size):
         raise InputError(f"{where}: image_size must be two positive integers, got {size}")
     try:
@@ -107,7 +97,7 @@ def read_pairs_file(path: Path):
         for r, row in enumerate(rows):
             if not isinstance(row, list) or len(row) not in (4, 5):
                 raise InputError(f"{where}: pairs[{p}].matches[{r}] must have 4 numbers (or 5 with a score)")
-            _numbers(row, None, f"pairs[{p}].matches[{r}]", where)
+            number_list(row, None, f"pairs[{p}].matches[{r}]", where)
         if len({len(row) for row in rows}) != 1:
             raise InputError(f"{where}: pairs[{p}].matches rows must all have the same length")
         pairs.append((i, j, np.asarray(rows, float)[:, :4]))

@@ -134,3 +134,16 @@ def test_malformed_or_future_project(tmp_path, test_model, edit, word):  # noqa:
     out = tmp_path / "R.json"
     refused(run_cli("reconstruct", folder, "--out", out), word)
     assert not out.exists() and sorted(p.name for p in folder.iterdir()) == before
+
+
+def test_a_huge_integer_in_pairs_json_is_bad_input_not_a_crash(tmp_path):
+    """10**400 is valid JSON but no float: reconstruct reads PAIRS.json with the same checks as autocalibrate."""
+    doc = {"n_images": 2, "image_size": [100, 100],
+           "view_field": {"center": [50, 50], "semi_axes": [40, 40], "angle_deg": 0},
+           "pairs": [{"i": 0, "j": 1, "matches": [[10 ** 400, 2, 3, 4]]}]}
+    path = tmp_path / "PAIRS.json"
+    path.write_text(json.dumps(doc))
+    out = tmp_path / "RESULT.json"
+    run = run_cli("reconstruct", "--pairs", str(path), "--out", str(out))
+    assert run.code == 2 and "pairs[0].matches[0]" in run.error_line()
+    assert not out.exists()
