@@ -7,7 +7,10 @@ whether the issue's goals are met. Then the whole command (``omnisfm autocalibra
 matches with 50 % outliers, and the real pairs of ../shared/data/omni/ocamcalib_fisheye2 against the
 OCamCalib calibration (an independent reader of calib_results.txt below).
 
-Run: .venv/bin/python bench/autocal.py [--quick] [--real-only] [--no-real] [--more]
+Run: .venv/bin/python bench/autocal.py [--quick] [--real-only] [--no-real] [--more] [--seeds N]
+
+``--seeds N`` runs every real pair with the seeds 0..N-1 (RANSAC sampling, nothing else changes) and prints
+theta(r) of each run at eight radii next to OCamCalib's: how repeatable the two-view calibration of a pair is.
 """
 
 from __future__ import annotations
@@ -184,44 +187,69 @@ ISSUE_PAIRS = [(7, 15), (5, 11), (3, 9), (3, 4), (8, 15), (6, 15), (4, 9), (11, 
 MORE_PAIRS = [(1, 2), (4, 5), (9, 10), (12, 13), (13, 14), (10, 12), (2, 6), (14, 15)]
 
 
-def run_real(pairs) -> None:
+def _real_run(im1, im2, seed: int):
+    """One fully automatic run on two real images: (result or the exception, wall seconds)."""
+    t0 = time.perf_counter()
+    try:
+        res = autocalibrate_images(im1, im2, fov_deg=180.0, camera="fisheye", seed=seed,
+                                   options=TwoViewOptions(sigma_px=1.0, seed=seed))
+    except Exception as exc:  # a benchmark reports failures and goes on
+        return exc, time.perf_counter() - t0
+    return res, time.perf_counter() - t0
+
+
+def run_real(pairs, seeds: int = 1) -> None:
     import cv2
 
+    calib = FISHEYE2 / "calib_results.txt"
     print("\nreal: ocamcalib_fisheye2, fully automatic from the two images (view field, SIFT, hierarchy, BA), "
           "--camera fisheye, fov 180, sigma 1 px")
     print("  SIFT: tentative matches of the matcher; guided: matches of the matcher's two-view search "
           "(match_two_views) through the first calibration (the final run's input, so its inliers are counted "
           "among them); θ std: standard error "
           "from the final adjustment's covariance, z = |θ err| / θ std (medians over the inlier pixels)")
-    print(f"{'pair':>6s} {'SIFT':>5s} {'guid.':>5s} {'inl.':>5s} {'lens model':26s} {'rms px':>6s} {'θ err med°':>10s} "
-          f"{'θ err max°':>10s} {'θ std°':>6s} {'z med':>6s} {'wall s':>6s}  goals (>=150 inliers, rms <= 0.6, "
-          f"theta <= 1.5)")
+    if seeds > 1:
+        r_frac = np.arange(1, 9) / 8.0
+        print(f"  seeds 0..{seeds - 1} per pair; θ(r) in degrees at r = {', '.join(f'{v:.3g}' for v in r_frac)} r_max; "
+              f"OCamCalib (r_max 286 px): {' '.join(f'{v:5.1f}' for v in np.degrees(ocamcalib_theta_at_radii(r_frac * 286.0, calib)))}")
+    print(f"{'pair':>6s} {'seed':>4s} {'SIFT':>5s} {'guid.':>5s} {'inl.':>5s} {'lens model':26s} {'rms px':>6s} "
+          f"{'θ err med°':>10s} {'θ err max°':>10s} {'θ std°':>6s} {'z med':>6s} {'wall s':>6s}  goals (>=150 inliers, "
+          f"rms <= 0.6, theta <= 1.5)")
     n_met = 0
     for i, j in pairs:
         im1 = cv2.imread(str(FISHEYE2 / f"Fisheye2_{i}.jpg"))
         im2 = cv2.imread(str(FISHEYE2 / f"Fisheye2_{j}.jpg"))
-        t0 = time.perf_counter()
-        try:
-            res = autocalibrate_images(im1, im2, fov_deg=180.0, camera="fisheye",
-                                       options=TwoViewOptions(sigma_px=1.0))
-        except Exception as exc:
-            print(f"{i:>2d}-{j:<3d} FAILED: {type(exc).__name__}: {exc}")
-            continue
-        wall = time.perf_counter() - t0
-        px = res.matches[res.inlier_mask, :2]
-        rays = res.camera.pixels_to_rays(px)
-        err = np.degrees(np.abs(np.arccos(np.clip(rays[:, 2], -1, 1)) - ocamcalib_theta(px, FISHEYE2 / "calib_results.txt")))
-        std = theta_std_deg(res, px)
-        guided = [rec for rec in res.steps if rec["name"].startswith("guided matching")]
-        sift = guided[0]["tentative"] if guided else len(res.matches)
-        n_guided = f"{len(res.matches):5d}" if guided else f"{'-':>5s}"
-        n_in = int(res.inlier_mask.sum())
-        ok = n_in >= 150 and res.rms_reprojection_px <= 0.6 and err.max() <= 1.5
-        n_met += ok
-        print(f"{i:>2d}-{j:<3d} {sift:5d} {n_guided} {n_in:5d} {ladder_label(res):26s} "
-              f"{res.rms_reprojection_px:6.3f} {np.median(err):10.2f} {err.max():10.2f} {np.median(std):6.2f} "
-              f"{np.median(err / np.maximum(std, 1e-9)):6.1f} {wall:6.1f}  {'met' if ok else 'NOT met'}", flush=True)
-    print(f"{n_met} of {len(pairs)} pairs meet all three goals (the issue needs >= 5)")
+        for seed in range(seeds):
+            res, wall = _real_run(im1, im2, seed)
+            if isinstance(res, Exception):
+                print(f"{i:>2d}-{j:<3d} {seed:4d} FAILED: {type(res).__name__}: {res}")
+                continue
+            px = res.matches[res.inlier_mask, :2]
+            rays = res.camera.pixels_to_rays(px)
+            err = np.degrees(np.abs(np.arccos(np.clip(rays[:, 2], -1, 1)) - ocamcalib_theta(px, calib)))
+            std = theta_std_deg(res, px)
+            guided = [rec for rec in res.steps if rec["name"].startswith("guided matching")]
+            sift = guided[0]["tentative"] if guided else len(res.matches)
+            n_guided = f"{len(res.matches):5d}" if guided else f"{'-':>5s}"
+            n_in = int(res.inlier_mask.sum())
+            ok = n_in >= 150 and res.rms_reprojection_px <= 0.6 and err.max() <= 1.5
+            n_met += ok and seed == 0
+            line = (f"{i:>2d}-{j:<3d} {seed:4d} {sift:5d} {n_guided} {n_in:5d} {ladder_label(res):26s} "
+                    f"{res.rms_reprojection_px:6.3f} {np.median(err):10.2f} {err.max():10.2f} {np.median(std):6.2f} "
+                    f"{np.median(err / np.maximum(std, 1e-9)):6.1f} {wall:6.1f}  {'met' if ok else 'NOT met'}")
+            if seeds > 1:
+                theta = np.degrees(res.camera.theta_of_r(r_frac * res.camera.r_max))
+                line += "  θ(r) " + " ".join(f"{v:5.1f}" for v in theta)
+            print(line, flush=True)
+    print(f"{n_met} of {len(pairs)} pairs meet all three goals with seed 0 (the issue needs >= 5)")
+
+
+def ocamcalib_theta_at_radii(rho: np.ndarray, calib: Path) -> np.ndarray:
+    """OCamCalib's theta (rad) at distances rho (N,) from its centre along its column axis (the affine
+    correction is ~1e-3 off a rotation, so this is theta(rho) up to that)."""
+    lines = [ln.strip() for ln in calib.read_text().splitlines() if ln.strip() and not ln.startswith("#")]
+    row_c, col_c = (float(v) for v in lines[2].split())
+    return ocamcalib_theta(np.column_stack([col_c + np.asarray(rho, float), np.full(len(rho), row_c)]), calib)
 
 
 def main() -> None:
@@ -231,12 +259,13 @@ def main() -> None:
     ap.add_argument("--real-only", action="store_true")
     ap.add_argument("--no-real", action="store_true")
     ap.add_argument("--more", action="store_true", help=f"also the pairs {MORE_PAIRS} of the real images")
+    ap.add_argument("--seeds", type=int, default=1, help="run every real pair with the seeds 0..N-1 (repeatability)")
     args = ap.parse_args()
     if not args.real_only:
         run_synthetic(args.quick)
         run_command()
     if not args.no_real:
-        run_real(ISSUE_PAIRS + (MORE_PAIRS if args.more else []))
+        run_real(ISSUE_PAIRS + (MORE_PAIRS if args.more else []), max(1, args.seeds))
 
 
 if __name__ == "__main__":
