@@ -19,6 +19,11 @@ model and every bucketing ring holds inliers; the summary counts those, the pair
 matching adds >= 30 % inliers, and those done in <= 1.5 s wall. Features are detected once per
 image; the time of a pair (wall and CPU) is the detection time of both images plus
 ``match_two_views``; CPU time does not depend on the other processes of the machine, wall time does.
+The counts cannot tell a right model from a wrong one: guided matching along the epipolar curves of a
+wrong first E also gives hundreds of matches that this E explains. So each pair's relative rotation (from
+the OCamCalib E of its final matches) is also compared with the rotation given by the checkerboard
+(:mod:`bench.board_reference`, independent of the matches). The summary says how many of the pairs that
+meet are within 5 deg of it.
 
 --huge measures, in a child process each, the peak memory (VmHWM; for the CLI the peak RSS of its
 process) and time of
@@ -60,6 +65,7 @@ from core.geometry.rotations import rotation_angle  # noqa: E402
 from core.features.rectify import detect_rectified, rectified_views  # noqa: E402
 from core.io.ocamcalib import read_ocamcalib  # noqa: E402
 from core.viewfield.precalibration import ViewField  # noqa: E402
+from bench.board_reference import WRONG_POSE_DEG, rotation_error_deg  # noqa: E402
 
 DATA = REPO.parent / "shared" / "data" / "omni" / "ocamcalib_fisheye2"
 #: The view field of these images: core.viewfield.detect gives circles of radius 283-286 px centred
@@ -229,8 +235,8 @@ def main(argv=None) -> int:
 
     print(f"| pair | baseline tentative | baseline inliers | tentative (first) | first inliers | "
           f"guided tentative | guided inliers | inlier ratio | inliers per ring | cells covered | "
-          f"wall s | cpu s | meets |")
-    print("|" + "---|" * 13)
+          f"wall s | cpu s | rotation vs board (deg) | meets |")
+    print("|" + "---|" * 14)
     totals, rotations = [], {}
     for i, j in pairs:
         b = match_features(base[i], base[j], base_opt)
@@ -244,11 +250,6 @@ def main(argv=None) -> int:
         meets = (d.n_tentative >= MIN_MATCHES and d.inlier_ratio >= MIN_INLIER_RATIO and d.all_rings_covered)
         rings = "/".join(str(int(v)) for v in d.ring_inliers)
         cover = "/".join(f"{v:.2f}" for v in d.ring_coverage)
-        print(f"| {i}-{j} | {db.n_tentative} | {db.n_inliers} | {d0.n_tentative} | {d0.n_inliers} | "
-              f"{d.n_tentative} | {d.n_inliers} | {d.inlier_ratio:.2f} | {rings} | {cover} | "
-              f"{wall:.2f} | {cpu:.2f} | {'yes' if meets else 'no'} |", flush=True)
-        totals.append((db.n_inliers, d0.n_inliers, d.n_tentative, d.n_inliers, d.inlier_ratio, wall, cpu,
-                       int(d.ring_inliers.min()), meets, res.guided))
         for key, xy, dm in (((i, j, "strong"), res.matches.xy, d), ((i, j, "base"), b.xy, db)):
             if dm.E is None:
                 rotations[key] = (np.full((3, 3), np.nan), 0)
@@ -256,6 +257,12 @@ def main(argv=None) -> int:
                 inl = xy[dm.inlier_mask]
                 rotations[key] = (pose_from_essential(dm.E, ocam.pixels_to_rays(inl[:, :2]),
                                                       ocam.pixels_to_rays(inl[:, 2:]))[0], dm.n_inliers)
+        board_err = rotation_error_deg(rotations[(i, j, "strong")][0], i, j)
+        print(f"| {i}-{j} | {db.n_tentative} | {db.n_inliers} | {d0.n_tentative} | {d0.n_inliers} | "
+              f"{d.n_tentative} | {d.n_inliers} | {d.inlier_ratio:.2f} | {rings} | {cover} | "
+              f"{wall:.2f} | {cpu:.2f} | {board_err:.1f} | {'yes' if meets else 'no'} |", flush=True)
+        totals.append((db.n_inliers, d0.n_inliers, d.n_tentative, d.n_inliers, d.inlier_ratio, wall, cpu,
+                       int(d.ring_inliers.min()), meets, res.guided, board_err))
     t = np.array(totals, dtype=float)
     gain = t[:, 3] >= 1.3 * t[:, 1]
     print()
@@ -263,6 +270,13 @@ def main(argv=None) -> int:
           f"every ring): {int(t[:, 8].sum())} of {len(t)}; guided: {int(t[:, 9].sum())}; guided adds >= 30 % "
           f"inliers: {int(gain.sum())}; <= {MAX_SECONDS} s wall: {int((t[:, 5] <= MAX_SECONDS).sum())}; "
           f"both: {int((t[:, 8].astype(bool) & (t[:, 5] <= MAX_SECONDS)).sum())}")
+    checked = t[:, 8].astype(bool) & np.isfinite(t[:, 10])
+    right = checked & (t[:, 10] <= WRONG_POSE_DEG)
+    print(f"of the {int(t[:, 8].sum())} that meet, {int(checked.sum())} have a board reference (not image 5): "
+          f"{int(right.sum())} with the relative rotation within {WRONG_POSE_DEG:g} deg of the board's "
+          f"(bench/board_reference.py), {int((checked & ~right).sum())} further (a wrong model that the counts "
+          f"do not show: " + ", ".join(f"{int(p[0])}-{int(p[1])} {e:.0f}" for p, e, w in zip(pairs, t[:, 10], checked & ~right)
+                                       if w) + ")")
     print(f"guided tentative min {t[:, 2].min():.0f} median {np.median(t[:, 2]):.0f}; "
           f"inlier ratio min {t[:, 4].min():.2f} median {np.median(t[:, 4]):.2f}; "
           f"wall s median {np.median(t[:, 5]):.2f} max {t[:, 5].max():.2f}; "
