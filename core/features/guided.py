@@ -272,6 +272,13 @@ class GuidedOptions:
     (radius: this fraction of each view field's r_max; ties by score) instead of the score alone --
     on wide-baseline pairs the score ranks right matches no better than wrong ones near the top,
     the support doubles their share there (docs/matching.md); 0: the score alone.
+    anchor_threshold_rad / anchor_ratio: after the rounds, E is re-anchored on distinctive matches: guided
+    matching in a band this wide, with this ratio and the mutual check (matches that do not depend on
+    the exact curve), E again on them, then the guided matching of the rounds once more from it. The
+    narrow, permissive band follows the E it is given, a few degrees off included (the first E comes from
+    a few dozen tentative inliers). Made on the chosen candidate of hard pairs only (every first E explains
+    under ``retry_below_ratio`` of the tentative matches); on the easy ones the first E is good enough and
+    the pass would only cost time. anchor_threshold_rad = 0: off.
     The default thresholds suit a calibrated camera (measured with the OCamCalib calibration of a
     real fish-eye, docs/matching.md); with an approximate camera (the nominal equi-angular one)
     use thresholds of a few degrees.
@@ -291,8 +298,14 @@ class GuidedOptions:
     support_radius: float = 0.15
     retry_below_ratio: float = 0.3
     retry_iterations: int = 500
+    anchor_threshold_rad: float = math.radians(1.5)
+    anchor_ratio: float = 0.8
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.anchor_threshold_rad) and self.anchor_threshold_rad >= 0):
+            raise InputError(f"anchor_threshold_rad must be >= 0 (0: off), got {self.anchor_threshold_rad!r}")
+        if not 0.0 < self.anchor_ratio <= 1.0:
+            raise InputError(f"anchor_ratio must be in (0, 1], got {self.anchor_ratio!r}")
         for name in ("first_threshold_rad", "guided_threshold_rad", "final_threshold_rad"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
@@ -366,6 +379,26 @@ def _pose_of(E: np.ndarray, xy: np.ndarray, camera, camera2) -> tuple[np.ndarray
     return R, t
 
 
+def _reanchor(result: TwoViewMatches, f1: Features, f2: Features, camera, camera2, options: GuidedOptions,
+              final_diag, distances) -> TwoViewMatches:
+    """The re-anchoring pass of :class:`GuidedOptions` (``anchor_threshold_rad``, ``anchor_ratio``): distinctive
+    guided matches in a wide band, E on them, the rounds' guided matching from that E; ``result`` unchanged
+    when the distinctive matches give no E with ``min_first_inliers`` inliers."""
+    distinct = guided_matches(f1, f2, camera, result.E, options.anchor_threshold_rad, options.anchor_ratio,
+                              mutual=True, camera2=camera2, pose=result.pose, distances=distances)
+    E, mask = estimate_first_model(distinct.xy, camera, camera2, distinct.scores, final_diag)
+    if E is None or int(mask.sum()) < options.min_first_inliers:
+        return result
+    pose = _pose_of(E, distinct.xy[mask], camera, camera2)
+    guided = guided_matches(f1, f2, camera, E, options.guided_threshold_rad, options.guided_ratio,
+                            mutual=options.guided_mutual, camera2=camera2, pose=pose, distances=distances)
+    E_new, mask_new = estimate_first_model(guided.xy, camera, camera2, guided.scores, final_diag)
+    if E_new is None:
+        return result
+    return TwoViewMatches(result.tentative, guided, E_new, mask_new, True,
+                          _pose_of(E_new, guided.xy[mask_new], camera, camera2))
+
+
 def match_two_views(image1: np.ndarray, image2: np.ndarray, view_field1: ViewField, camera,
                     view_field2: ViewField | None = None, camera2=None,
                     options: GuidedOptions = GuidedOptions(),
@@ -403,7 +436,10 @@ def match_two_views(image1: np.ndarray, image2: np.ndarray, view_field1: ViewFie
             candidates.append((E, mask))
     most = max((int(m.sum()) for _, m in candidates), default=0)
     guided_count = sum(int(m.sum()) >= max(0.6 * most, options.min_first_inliers) for _, m in candidates)
-    shared = descriptor_distances(f1, f2) if guided_count * options.rounds > 1 else None
+    hard_pair = most < options.retry_below_ratio * len(tentative.xy)
+    anchor = options.anchor_threshold_rad > 0 and hard_pair
+    shared = (descriptor_distances(f1, f2) if guided_count and guided_count * options.rounds + 2 * anchor > 1
+              else None)
     best: TwoViewMatches | None = None
     for E, mask in candidates:
         if int(mask.sum()) < 0.6 * most:  # clearly worse than another candidate: not worth guiding
@@ -427,5 +463,7 @@ def match_two_views(image1: np.ndarray, image2: np.ndarray, view_field1: ViewFie
             best = result
     if best is None:
         return TwoViewMatches(tentative, tentative, None, np.zeros(len(tentative.xy), bool), False)
+    if best.guided and anchor:
+        best = _reanchor(best, f1, f2, camera, camera2, options, final_diag, shared)
     return best
 

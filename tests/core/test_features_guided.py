@@ -260,3 +260,31 @@ def test_twin_lists_find_every_keypoint_within_twin_px():
         assert sorted(indices[indptr[k]:indptr[k + 1]]) == list(np.flatnonzero(near[k]))
     assert near.sum() > len(xy) + 2 * 40  # the twins are there: the test can fail
 
+
+
+def test_reanchoring_pulls_an_essential_matrix_a_little_off_back_to_the_truth():
+    """A first E 2 deg off: the narrow, permissive guided band (0.4 deg, ratio 0.99) takes in wrong
+    repeated-texture matches near the wrong curves and its E stays off; the re-anchoring pass (distinctive
+    matches in a 1.5 deg band, E again) brings the pose and the matches back to the truth."""
+    from core.features.diagnostics import DiagnosticsOptions, estimate_first_model
+    from core.features.guided import GuidedOptions, TwoViewMatches, _pose_of, _reanchor
+    from core.geometry import angle_between_rotations
+
+    f1, f2, E, truth, _ = _scene(seed=5)
+    R, t = _pose_of(E, np.concatenate([f1.xy, f2.xy[truth]], axis=1), CAMERA, None)
+    R_off = so3_exp(np.array([0.0, math.radians(2.0), 0.0])) @ R
+    E_off = essential_from_pose(R_off, t)
+    opts = GuidedOptions(features=FeatureOptions(ratio=0.8))
+    diag = DiagnosticsOptions(threshold_rad=opts.final_threshold_rad, seed=0, max_iterations=500)
+    narrow = guided_matches(f1, f2, CAMERA, E_off, opts.guided_threshold_rad, opts.guided_ratio,
+                            mutual=False, pose=(R_off, t))
+    E_narrow, mask = estimate_first_model(narrow.xy, CAMERA, None, narrow.scores, diag)
+    pose_narrow = _pose_of(E_narrow, narrow.xy[mask], CAMERA, None)
+    start = TwoViewMatches(narrow, narrow, E_narrow, mask, True, pose_narrow)
+    err_narrow = math.degrees(float(angle_between_rotations(pose_narrow[0], R)))
+    out = _reanchor(start, f1, f2, CAMERA, None, opts, diag, None)
+    err_out = math.degrees(float(angle_between_rotations(out.pose[0], R)))
+    assert err_narrow > 0.05  # the narrow band kept some of the error (0.12 deg measured)
+    assert np.mean(truth[narrow.index1] == narrow.index2) < 0.9  # and wrong matches (86 % right)
+    assert err_out < 0.01
+    assert np.mean(truth[out.matches.index1] == out.matches.index2) > 0.98
