@@ -71,7 +71,11 @@ class BundleOptions:
     observations (else the point is kept where the robust pass left it). initial_lambda: the starting Marquardt
     damping λ of (JᵀJ + λ diag JᵀJ); a bundle starts near its optimum, where a small λ saves iterations (1e-5:
     11 -> 6 on the bench's 2 x 2000 problem, 19 -> 13 on 36 x 20000, same final cost); a too small λ costs a
-    few rejected steps only.
+    few rejected steps only. point_iterations: after every accepted LM step, up to this many LM iterations on
+    the points alone, cameras and poses fixed (``LMOptions.eliminate_iterations``; Schur solver only): points
+    with a weakly determined depth (low parallax, optimum towards infinity) then no longer keep the damping of
+    the joint step high (on the real 15-view fish-eye sequence of bench/fisheye2_sequence.py: the Cauchy pass
+    159 -> 75 iterations, cost 2046.739 -> 2046.738).
     """
 
     loss: str = "linear"
@@ -90,6 +94,7 @@ class BundleOptions:
     linear_solver: str = "schur"
     refit_inliers: bool = True
     initial_lambda: float = 1e-5
+    point_iterations: int = 0
 
     def __post_init__(self) -> None:
         if self.loss not in LOSSES:
@@ -111,8 +116,10 @@ class BundleOptions:
         if not all(isinstance(i, (int, np.integer)) and not isinstance(i, bool) and i >= 0 for i in indices):
             raise BundleError(f"freeze_params must be parameter indices >= 0, got {self.freeze_params!r}")
         object.__setattr__(self, "freeze_params", tuple(int(i) for i in indices))
-        if not (isinstance(self.max_iterations, int) and self.max_iterations >= 0):
-            raise BundleError(f"max_iterations must be an integer >= 0, got {self.max_iterations!r}")
+        for name in ("max_iterations", "point_iterations"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and not isinstance(v, bool) and v >= 0):
+                raise BundleError(f"{name} must be an integer >= 0, got {v!r}")
         for name in ("cost_tol", "step_tol", "gradient_tol"):
             if not getattr(self, name) >= 0:
                 raise BundleError(f"{name} must be >= 0, got {getattr(self, name)!r}")
@@ -526,7 +533,8 @@ def bundle_adjust(problem: BundleProblem, options: BundleOptions = BundleOptions
                            initial_lambda=options.initial_lambda,
                            loss=_LM_LOSS[options.loss], loss_scale=options.loss_scale_px,
                            linear_solver="schur" if use_schur else "lu",
-                           eliminate="points" if use_schur else None)
+                           eliminate="points" if use_schur else None,
+                           eliminate_iterations=options.point_iterations if use_schur else 0)
     robust = options.loss != "linear"
     refit = robust and options.refit_inliers
     lm = levenberg_marquardt(evaluator, blocks, lm_options, SubReporter(reporter, 0.0, 0.6) if refit else reporter)
@@ -579,7 +587,7 @@ def _refit_inliers(evaluator, blocks, values, inliers, options, lm_options, repo
     squared = replace(lm_options, loss="squared")
     # re-placing the points: a redescending loss, so that a point dragged off by an outlier comes back
     replace_points = replace(lm_options, loss="cauchy", max_iterations=min(lm_options.max_iterations, 15),
-                             cost_tol=max(lm_options.cost_tol, 1e-6))
+                             cost_tol=max(lm_options.cost_tol, 1e-6), eliminate_iterations=0)
     iterations = 0
 
     def with_values(vals, points_frozen, others_frozen=None):

@@ -17,13 +17,19 @@ sparse JᵀJ; other Jacobians go through the assembled sparse matrix,
 and accepts the step when the cost decreases (gain-ratio update of λ after Nielsen; Madsen, Nielsen & Tingleff,
 "Methods for non-linear least squares problems", 2004, §3.2). Robust losses (Huber, Cauchy) are applied by
 iteratively reweighting each scalar residual with sqrt(ρ'(r²)). Items or single coordinates can be frozen.
+With ``eliminate_iterations`` > 0, once an accepted step gains less than :data:`ELIMINATE_AFTER` of the cost,
+every accepted step is followed by up to that many LM iterations on the eliminated block alone, the others fixed
+(embedded point iterations: Jeong, Nistér, Steedly, Szeliski & Kweon,
+"Pushing the envelope of modern methods for bundle adjustment", PAMI 2012, §4.2): points whose depth is weakly
+determined (low parallax, optimum towards infinity) are re-placed by their own cheap, decoupled steps instead of
+holding the damping λ of the joint step up, which else lets the joint step crawl along the soft modes of the cameras.
 Progress and cancellation go through the :mod:`core.jobs` reporter.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable, Mapping
 
 import numpy as np
@@ -109,8 +115,12 @@ class LMOptions:
     damping: "marquardt" (λ diag(JᵀJ)) or "levenberg" (λ I).
     linear_solver: "lu" (sparse LU of the whole system) or "schur" (eliminate the block named ``eliminate``,
     whose items must not share residuals, e.g. the points of a bundle adjustment).
-    Stops when the relative cost decrease of an accepted step < cost_tol, the step norm
-    < step_tol (|x| + step_tol) in local coordinates, max |Jᵀ r| < gradient_tol, or after max_iterations.
+    eliminate_iterations: with linear_solver="schur", up to this many LM iterations on the eliminated block
+    alone (the others fixed) after every accepted step once a step decreased the cost by less than
+    :data:`ELIMINATE_AFTER` (module docstring; 0: none).
+    Stops when the relative cost decrease of an accepted step (with its eliminated-block iterations) < cost_tol,
+    the step norm < step_tol (|x| + step_tol) in local coordinates, max |Jᵀ r| < gradient_tol, or after
+    max_iterations.
     """
 
     max_iterations: int = 100
@@ -124,14 +134,17 @@ class LMOptions:
     max_rejections: int = 30
     linear_solver: str = "lu"
     eliminate: str | None = None
+    eliminate_iterations: int = 0
 
     def __post_init__(self) -> None:
         if self.linear_solver not in ("lu", "schur"):
             raise InputError(f"linear_solver must be 'lu' or 'schur', got {self.linear_solver!r}")
         if (self.linear_solver == "schur") != (self.eliminate is not None):
             raise InputError("linear_solver='schur' needs eliminate=<block name> (and only it)")
-        if not (isinstance(self.max_iterations, int) and self.max_iterations >= 0):
-            raise InputError(f"max_iterations must be an integer >= 0, got {self.max_iterations!r}")
+        for name in ("max_iterations", "eliminate_iterations"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and not isinstance(v, bool) and v >= 0):
+                raise InputError(f"{name} must be an integer >= 0, got {v!r}")
         for name in ("cost_tol", "step_tol", "gradient_tol"):
             if not getattr(self, name) >= 0:
                 raise InputError(f"{name} must be >= 0, got {getattr(self, name)!r}")
@@ -510,6 +523,17 @@ def _assemble(blocks: list[ParameterBlock], jac: Mapping[str, object], m: int) -
     return sp.hstack(parts, format="csc")
 
 
+#: the eliminated-block iterations start after the first accepted step that decreases the cost by less than this
+#: fraction
+ELIMINATE_AFTER = 1e-3
+
+
+def _only_block(blocks: list[ParameterBlock], values: Mapping[str, np.ndarray], name: str) -> list[ParameterBlock]:
+    """The blocks at ``values`` with every block but ``name`` frozen (``name`` keeps its own frozen items)."""
+    return [ParameterBlock(b.name, values[b.name], local_size=b.local_size, plus=b.plus,
+                           frozen=b.frozen if b.name == name else True) for b in blocks]
+
+
 def levenberg_marquardt(residual_fn: ResidualFunction, blocks: list[ParameterBlock],
                         options: LMOptions = LMOptions(), reporter: Reporter = NULL_REPORTER) -> LMResult:
     """Minimise 0.5 Σ ρ(r_i²) over the free local parameters of ``blocks``.
@@ -558,6 +582,7 @@ def levenberg_marquardt(residual_fn: ResidualFunction, blocks: list[ParameterBlo
         if sizes[i]:
             schur_positions = elimination_positions(free[i], blocks[i].local_size, int(offsets[i]))
     stop = "max_iterations"
+    embed = False
     if n_free == 0:
         stop = "no free parameters"
     elif options.max_iterations == 0:
@@ -628,6 +653,18 @@ def levenberg_marquardt(residual_fn: ResidualFunction, blocks: list[ParameterBlo
         if not accepted:
             stop = "no decrease"
             break
+        # the end game only: from a far start (cameras still wrong) a redescending loss could pull points into
+        # a wrong basin
+        embed = embed or decrease <= ELIMINATE_AFTER * cost
+        if embed and schur_positions is not None and options.eliminate_iterations:
+            reporter.check_cancelled()
+            inner = levenberg_marquardt(residual_fn, _only_block(blocks, values, options.eliminate),
+                                        replace(options, max_iterations=options.eliminate_iterations,
+                                                eliminate_iterations=0))
+            evaluations += inner.evaluations
+            if inner.final_cost < cost:
+                decrease += cost - inner.final_cost
+                values, r, jac, cost = inner.values, inner.residuals, inner.jacobian, inner.final_cost
         iterations += 1
         history.append(cost)
         reporter.update(iterations / max(options.max_iterations, 1), f"LM iteration {iterations}: cost {cost:.6g}")

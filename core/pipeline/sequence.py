@@ -48,6 +48,12 @@ from core.pipeline.two_view import TwoViewOptions, TwoViewResult, autocalibrate_
 from core.viewfield.precalibration import ViewField
 
 
+#: points-only LM iterations after each step of the global adjustments (``BundleOptions.point_iterations``): the
+#: low-parallax points of a real sequence otherwise hold the damping up and the adjustment crawls (15 real
+#: fish-eye views: 333 iterations without, see bench/fisheye2_sequence.py)
+SEQUENCE_POINT_ITERATIONS = 3
+
+
 class SequenceInputError(InputError):
     """Bad input to the sequence reconstruction (the message names the value or the pair)."""
 
@@ -243,7 +249,8 @@ def _bundle(cameras: Sequence[Camera], poses: Sequence[Rigid3], tracks: Tracks, 
     else:
         problem = BundleProblem(list(cameras), list(poses), points[keep_ids], ba_obs, share_model=True)
     ba_options = BundleOptions(loss="cauchy", loss_scale_px=options.loss_scale_sigmas * options.two_view.sigma_px,
-                               freeze_intrinsics=freeze, max_iterations=options.max_iterations, pose_std=False)
+                               freeze_intrinsics=freeze, max_iterations=options.max_iterations, pose_std=False,
+                               point_iterations=SEQUENCE_POINT_ITERATIONS)
     try:
         result = bundle_adjust(problem, ba_options, reporter)
     except (BundleError, CameraModelError, GeometryError, np.linalg.LinAlgError) as exc:
