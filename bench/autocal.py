@@ -8,9 +8,13 @@ matches with 50 % outliers, and the real pairs of ../shared/data/omni/ocamcalib_
 OCamCalib calibration (an independent reader of calib_results.txt below).
 
 Run: .venv/bin/python bench/autocal.py [--quick] [--real-only] [--no-real] [--more] [--seeds N]
+[--refine guided|off|drop|keep]
 
 ``--seeds N`` runs every real pair with the seeds 0..N-1 (RANSAC sampling, nothing else changes) and prints
 theta(r) of each run at eight radii next to OCamCalib's: how repeatable the two-view calibration of a pair is.
+``--refine`` chooses the least-squares refinement of the real pairs' matches
+(:class:`core.pipeline.two_view.MatchRefinement`; ``off``, the product's default, or ``guided``, the best
+measured).
 """
 
 from __future__ import annotations
@@ -187,18 +191,18 @@ ISSUE_PAIRS = [(7, 15), (5, 11), (3, 9), (3, 4), (8, 15), (6, 15), (4, 9), (11, 
 MORE_PAIRS = [(1, 2), (4, 5), (9, 10), (12, 13), (13, 14), (10, 12), (2, 6), (14, 15)]
 
 
-def _real_run(im1, im2, seed: int):
+def _real_run(im1, im2, seed: int, refine=None):
     """One fully automatic run on two real images: (result or the exception, wall seconds)."""
     t0 = time.perf_counter()
     try:
         res = autocalibrate_images(im1, im2, fov_deg=180.0, camera="fisheye", seed=seed,
-                                   options=TwoViewOptions(sigma_px=1.0, seed=seed))
+                                   options=TwoViewOptions(sigma_px=1.0, seed=seed), refine=refine)
     except Exception as exc:  # a benchmark reports failures and goes on
         return exc, time.perf_counter() - t0
     return res, time.perf_counter() - t0
 
 
-def run_real(pairs, seeds: int = 1) -> None:
+def run_real(pairs, seeds: int = 1, refine=None) -> None:
     import cv2
 
     calib = FISHEYE2 / "calib_results.txt"
@@ -208,6 +212,7 @@ def run_real(pairs, seeds: int = 1) -> None:
           "(match_two_views) through the first calibration (the final run's input, so its inliers are counted "
           "among them); θ std: standard error "
           "from the final adjustment's covariance, z = |θ err| / θ std (medians over the inlier pixels)")
+    print(f"  matches refined by least-squares matching (core.features.refine): {refine}")
     if seeds > 1:
         r_frac = np.arange(1, 9) / 8.0
         print(f"  seeds 0..{seeds - 1} per pair; θ(r) in degrees at r = {', '.join(f'{v:.3g}' for v in r_frac)} r_max; "
@@ -220,7 +225,7 @@ def run_real(pairs, seeds: int = 1) -> None:
         im1 = cv2.imread(str(FISHEYE2 / f"Fisheye2_{i}.jpg"))
         im2 = cv2.imread(str(FISHEYE2 / f"Fisheye2_{j}.jpg"))
         for seed in range(seeds):
-            res, wall = _real_run(im1, im2, seed)
+            res, wall = _real_run(im1, im2, seed, refine)
             if isinstance(res, Exception):
                 print(f"{i:>2d}-{j:<3d} {seed:4d} FAILED: {type(res).__name__}: {res}")
                 continue
@@ -260,12 +265,21 @@ def main() -> None:
     ap.add_argument("--no-real", action="store_true")
     ap.add_argument("--more", action="store_true", help=f"also the pairs {MORE_PAIRS} of the real images")
     ap.add_argument("--seeds", type=int, default=1, help="run every real pair with the seeds 0..N-1 (repeatability)")
+    ap.add_argument("--refine", choices=("off", "guided", "drop", "keep"), default="off",
+                    help="least-squares refinement of the real pairs' matches (core.features.refine): off (the "
+                         "product's default): none; guided: the guided matches only, flagged ones dropped; "
+                         "drop / keep: the tentative and the guided matches, the flagged ones dropped or kept at "
+                         "their SIFT positions")
     args = ap.parse_args()
     if not args.real_only:
         run_synthetic(args.quick)
         run_command()
     if not args.no_real:
-        run_real(ISSUE_PAIRS + (MORE_PAIRS if args.more else []), max(1, args.seeds))
+        refine = None
+        if args.refine != "off":
+            from core.pipeline.two_view import MatchRefinement
+            refine = MatchRefinement(drop_flagged=args.refine != "keep", tentative=args.refine != "guided")
+        run_real(ISSUE_PAIRS + (MORE_PAIRS if args.more else []), max(1, args.seeds), refine)
 
 
 if __name__ == "__main__":

@@ -85,12 +85,14 @@ class FeatureOptions:
 
 @dataclass
 class Features:
-    """Keypoints (N, 2) in pixels, descriptors (N, D), and the detector name."""
+    """Keypoints (N, 2) in pixels, descriptors (N, D), sizes (N,) in pixels, the detector name, and
+    the keypoint orientations (N,) in OpenCV's degrees (None when unknown)."""
 
     xy: np.ndarray
     descriptors: np.ndarray
     sizes: np.ndarray
     detector: str
+    angles: np.ndarray | None = None
 
 
 @dataclass
@@ -245,13 +247,14 @@ def detect_features(image: np.ndarray, view_field: ViewField,
     if desc is None or len(kps) == 0:
         dim = 128 if options.detector == "sift" else 32
         dtype = np.float32 if options.detector == "sift" else np.uint8
-        return Features(np.zeros((0, 2)), np.zeros((0, dim), dtype), np.zeros(0), options.detector)
+        return Features(np.zeros((0, 2)), np.zeros((0, dim), dtype), np.zeros(0), options.detector, np.zeros(0))
     xy = keypoint_pixels(kps, options)
     sizes = np.array([k.size for k in kps], dtype=float)
+    angles = np.array([k.angle for k in kps], dtype=float)
     if reduced:
         xy = (xy + 0.5) / scale - 0.5 + offset
         sizes = sizes / math.sqrt(scale[0] * scale[1])
-    return Features(xy, postprocess_descriptors(desc, options), sizes, options.detector)
+    return Features(xy, postprocess_descriptors(desc, options), sizes, options.detector, angles)
 
 
 def match_features(f1: Features, f2: Features, options: FeatureOptions = FeatureOptions()) -> Matches:

@@ -32,6 +32,7 @@ import numpy as np
 from core.cameras.base import Camera, CameraModelError
 from core.errors import EstimationError, InputError
 from core.features.guided import GuidedOptions
+from core.features.refine import RefineOptions, refine_matches
 from core.geometry.errors import GeometryError
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
 from core.optim.bundle import BundleError
@@ -375,10 +376,57 @@ def merge_view_fields(vf1: ViewField, vf2: ViewField) -> tuple[ViewField, ViewFi
 GUIDED = GuidedOptions()
 
 
+#: the refinement options measured best on the real pairs (bench/autocal.py --refine guided): more iterations
+#: and looser flags than :class:`core.features.refine.RefineOptions` keep more of the guided matches
+REFINE_OPTIONS = RefineOptions(max_iterations=30, max_shift_px=2.5, max_translation_std_px=0.3, min_ncc=0.7)
+
+
+@dataclass(frozen=True)
+class MatchRefinement:
+    """Sub-pixel refinement of the matches in :func:`autocalibrate_images`: ``options`` of
+    :func:`core.features.refine.refine_matches`; drop_flagged: drop the matches whose refinement is flagged
+    (else they keep their SIFT positions); tentative: refine the tentative matches too (else only the guided
+    ones, and the run on them is kept when it has more inliers than the first run's times the fraction of
+    the guided matches the refinement kept).
+
+    Measured on the ten real fish-eye pairs of bench/autocal.py, seeds 0-2 (``--refine guided`` against
+    ``--refine off``): refining the guided matches only (the defaults here) brings 14 of the 30 runs within
+    1.5 deg of OCamCalib (2 without), with seed 0 five pairs (2 without, both kept), the median of the
+    largest theta error from 2.5 to 1.6 deg and the final RMS from 0.37 to 0.24 px; but the final inliers are
+    fewer (median 252, was 680), pair 1-5 falls under the issue's 150 and the guided matches under the
+    tentative ones on pair 10-12 (tests/core/test_pipeline_real.py), so it is off by default. Refining the
+    tentative matches too makes some runs fail by several degrees. It runs on the full-resolution grey
+    images (about 14 bytes per pixel)."""
+
+    options: RefineOptions = REFINE_OPTIONS
+    drop_flagged: bool = True
+    tentative: bool = False
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.options, RefineOptions):
+            raise PipelineInputError(f"options must be RefineOptions, got {type(self.options).__name__}")
+
+
+def _refine_found(found, f1, f2, grays, vf1: ViewField, vf2: ViewField, refine: MatchRefinement):
+    """Matches (M, 4) with the image-2 points refined by least-squares matching
+    (:func:`core.features.refine.refine_matches`, started from the SIFT pairs' scale and orientation);
+    the flagged ones dropped or kept as found (``refine.drop_flagged``)."""
+    from core.features.points import Matches
+
+    i1, i2 = np.asarray(found.index1, int), np.asarray(found.index2, int)
+    angles1 = None if f1.angles is None else f1.angles[i1]
+    angles2 = None if f2.angles is None else f2.angles[i2]
+    refined = refine_matches(grays[0], grays[1], found.xy, f1.sizes[i1], f2.sizes[i2], angles1, angles2,
+                             refine.options, vf1, vf2)
+    keep = refined.converged_mask if refine.drop_flagged else np.ones(len(found.xy), bool)
+    return Matches(refined.matches[keep], np.asarray(found.scores)[keep], i1[keep], i2[keep])
+
+
 def autocalibrate_images(image1: np.ndarray, image2: np.ndarray, fov_deg: float | None = None,
                          camera: str = "auto", seed: int = 0, reporter: Reporter = NULL_REPORTER,
                          view_field: ViewField | None = None, options: TwoViewOptions | None = None,
-                         feature_options=None, guided: bool = True) -> TwoViewResult:
+                         feature_options=None, guided: bool = True,
+                         refine: MatchRefinement | None = None) -> TwoViewResult:
     """From two images (H, W[, 3]): detect the view field in each (unless given; merged when they agree,
     :func:`merge_view_fields`), detect and match
     features inside them (the matcher's settings measured on real fish-eyes), run
@@ -387,9 +435,11 @@ def autocalibrate_images(image1: np.ndarray, image2: np.ndarray, fov_deg: float 
     calibrated camera with the matcher's two-view search (:func:`core.features.guided.match_two_views`
     with :data:`GUIDED`: first-E candidates in support order with retries on hard pairs, guided matching
     along their epipolar curves, the E with most inliers) and run the autocalibration once more on those
-    matches, keeping the second result when it has more inliers."""
+    matches, keeping the second result when it has more inliers. With ``refine`` (e.g.
+    ``MatchRefinement()``: the guided matches; default None: off) the matches are moved to sub-pixel
+    agreement of their patches first (:func:`_refine_found`)."""
     from core.features.guided import STRONG_FEATURES, match_two_views, support_order
-    from core.features.points import detect_features, match_features
+    from core.features.points import detect_features, match_features, to_gray8
     from core.viewfield.detect import detect_view_field
 
     if image1 is None or image2 is None:
@@ -404,6 +454,9 @@ def autocalibrate_images(image1: np.ndarray, image2: np.ndarray, fov_deg: float 
     fopts = feature_options or STRONG_FEATURES
     f1, f2 = detect_features(image1, vf1, fopts), detect_features(image2, vf2, fopts)
     found = match_features(f1, f2, fopts)
+    grays = (to_gray8(image1), to_gray8(image2)) if refine is not None else None
+    if refine is not None and refine.tentative:
+        found = _refine_found(found, f1, f2, grays, vf1, vf2, refine)
     if len(found.xy) < 16:
         raise EstimationError(f"only {len(found.xy)} tentative matches were found between the images "
                               f"(need at least 16)")
@@ -423,6 +476,14 @@ def autocalibrate_images(image1: np.ndarray, image2: np.ndarray, fov_deg: float 
         return replace(result, warnings=result.warnings + (f"guided matching failed: {exc}",))
     if not again.guided or len(again.matches.xy) < max(16, len(result.inliers)):
         return result
+    kept_fraction = 1.0
+    if refine is not None:
+        n_guided = len(again.matches.xy)
+        again = replace(again, matches=_refine_found(again.matches, f1, f2, grays, vf1, vf2, refine))
+        if not refine.tentative:
+            kept_fraction = len(again.matches.xy) / max(n_guided, 1)
+        if len(again.matches.xy) < 16:
+            return result
     try:
         second = autocalibrate_two_view(again.matches.xy, size, vf1, vf2, fov_deg, camera, seed,
                                         SubReporter(reporter, 0.65, 1.0), scores=again.matches.scores,
@@ -430,7 +491,7 @@ def autocalibrate_images(image1: np.ndarray, image2: np.ndarray, fov_deg: float 
     except EstimationError as exc:
         return replace(result, warnings=result.warnings + (f"the run on the guided matches failed ({exc}); "
                                                            f"the result is that of the tentative matches",))
-    if second.inlier_mask.sum() <= result.inlier_mask.sum():
+    if second.inlier_mask.sum() <= kept_fraction * result.inlier_mask.sum():
         return result
     note = {"name": "guided matching (epipolar curves of the first calibration)", "model": result.camera.model.name,
             "inliers": int(result.inlier_mask.sum()), "seconds": float(result.seconds),
