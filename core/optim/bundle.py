@@ -496,6 +496,14 @@ def gauge_frozen_poses(problem: BundleProblem, options: BundleOptions) -> np.nda
     return frozen
 
 
+def projectable_observations(problem: BundleProblem, residual: str = "pixel") -> np.ndarray:
+    """(M,) bool: the observations whose point projects inside its camera model's domain at the problem's
+    start values (:func:`bundle_adjust` refuses a problem with any other; a caller may drop them first)."""
+    evaluator = BundleEvaluator(problem, residual)
+    r0, _ = evaluator(evaluator.initial_values())
+    return np.isfinite(r0.reshape(-1, 2)).all(axis=1)
+
+
 def bundle_adjust(problem: BundleProblem, options: BundleOptions = BundleOptions(),
                   reporter: Reporter = NULL_REPORTER) -> BundleResult:
     """Refine cameras, poses and points of ``problem`` (module docstring); see :class:`BundleResult`.

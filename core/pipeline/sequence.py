@@ -38,7 +38,8 @@ from core.geometry.transforms import Rigid3
 from core.geometry.triangulation import triangulate_midpoint_n
 from core.io.tracks import Tracks
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
-from core.optim.bundle import BundleError, BundleOptions, BundleProblem, BundleResult, bundle_adjust
+from core.optim.bundle import (BundleError, BundleOptions, BundleProblem, BundleResult, bundle_adjust,
+                               projectable_observations)
 from core.pipeline.averaging import AveragedCamera, average_cameras
 from core.pipeline.chaining import (ChainingError, Gap, PairPose, chain_poses, end_point_gap, pose_with_camera,
                                     relative_scale)
@@ -244,10 +245,29 @@ def _bundle(cameras: Sequence[Camera], poses: Sequence[Rigid3], tracks: Tracks, 
     ba_obs = np.column_stack([obs[rows, 1], p[rows], obs[rows, 2:]])
     same = all(c.view_field == cameras[0].view_field for c in cameras)
     freeze = () if options.refine_centre else ("centre",)
-    if same:
-        problem = BundleProblem(cameras[0], list(poses), points[keep_ids], ba_obs)
-    else:
-        problem = BundleProblem(list(cameras), list(poses), points[keep_ids], ba_obs, share_model=True)
+
+    def problem_of(keep_ids, ba_obs):
+        if same:
+            return BundleProblem(cameras[0], list(poses), points[keep_ids], ba_obs)
+        return BundleProblem(list(cameras), list(poses), points[keep_ids], ba_obs, share_model=True)
+
+    problem = problem_of(keep_ids, ba_obs)
+    # an observation whose point the start geometry puts outside the lens's domain (a wrong match of a weak
+    # pair, a point triangulated behind a view) is an outlier the adjustment cannot even evaluate: dropped,
+    # and then the points seen fewer than twice
+    ok = projectable_observations(problem)
+    if not ok.all():
+        seen = np.bincount(ba_obs[ok, 1].astype(np.int64), minlength=len(keep_ids))
+        ok &= seen[ba_obs[:, 1].astype(np.int64)] >= 2
+        used = np.flatnonzero(seen >= 2)
+        if len(used) < 8:
+            raise EstimationError(f"only {len(used)} tracks remain inside the lens's domain for the bundle adjustment")
+        renumber = np.full(len(keep_ids), -1, np.int64)
+        renumber[used] = np.arange(len(used))
+        rows, ba_obs = rows[ok], ba_obs[ok]
+        ba_obs[:, 1] = renumber[ba_obs[:, 1].astype(np.int64)]
+        keep_ids = keep_ids[used]
+        problem = problem_of(keep_ids, ba_obs)
     ba_options = BundleOptions(loss="cauchy", loss_scale_px=options.loss_scale_sigmas * options.two_view.sigma_px,
                                freeze_intrinsics=freeze, max_iterations=options.max_iterations, pose_std=False,
                                point_iterations=SEQUENCE_POINT_ITERATIONS)
@@ -288,7 +308,8 @@ def _scales_and_chain(pair_poses: Sequence[Rigid3], chain_cams: Sequence[tuple[C
             ratios.append(1.0)
             warnings.append(f"{label} chaining: the scale of views ({a}, {b}, {c}) is unknown ({exc}); "
                             f"the baselines are taken as equal")
-            stats.append({"views": [a, b, c], "ratio": 1.0, "tracks": 0, "spread": math.inf})
+            # unknown scale: no spread (null in RESULT.json, which holds finite numbers only)
+            stats.append({"views": [a, b, c], "ratio": 1.0, "tracks": 0, "spread": None})
     return chain_poses(pair_poses, ratios), stats
 
 

@@ -149,3 +149,44 @@ def test_end_point_gap_of_a_circle():
     g = end_point_gap(shifted)
     assert g.distance == pytest.approx(0.01, rel=1e-9)
     assert g.path_length == pytest.approx(12 * 2 * 0.3 * math.sin(math.radians(15)), rel=1e-2)
+
+
+# ---- the global adjustment's input ------------------------------------------------------------------
+def test_an_observation_outside_the_lens_domain_is_dropped_not_fatal(monkeypatch):
+    """A wrong observation whose point the start geometry puts behind its view (beyond the 128.6 deg the
+    lens model maps at all) made the whole adjustment fail; it is dropped, the rest adjusted."""
+    import core.pipeline.sequence as seq
+    from core.io.tracks import Tracks
+    from core.optim.bundle import BundleError, BundleOptions, BundleProblem, bundle_adjust, projectable_observations
+
+    lens = Camera(make_model("fisheye_asin"), [343.5, 0.7], VF)          # theta = asin(0.7 r / a) / 0.7 <= 128.6 deg
+    poses = [Rigid3.identity(), Rigid3(np.eye(3), np.array([-1.0, 0.0, 0.0])),
+             Rigid3(np.eye(3), np.array([0.0, 0.0, -12.0]))]         # view 2 stands 12 units ahead
+    rng = np.random.default_rng(3)
+    X = np.column_stack([rng.uniform(-3, 3, 40), rng.uniform(-3, 3, 40), rng.uniform(14, 20, 40)])
+    X[0] = [0.5, 0.2, 6.0]                                             # behind view 2
+    X[1] = [-0.4, 0.3, 7.0]                                            # behind view 2
+    rows = []
+    for p in range(len(X)):
+        for k, pose in enumerate(poses):
+            px, vis = lens.rays_to_pixels((X[p] @ pose.R.T + pose.t)[None])
+            if k == 2 and p in (0, 1):
+                px = np.array([[520.0, 480.0]])                        # wrong matches seen by view 2
+            elif not vis[0]:
+                continue
+            rows.append([p, k, *(px[0] + rng.normal(0, 0.3, 2))])
+    tracks = Tracks(np.array(rows))
+    monkeypatch.setattr(seq, "triangulate_tracks", lambda *a, **k: (X.copy(), np.ones(len(X), bool)))
+    obs = tracks.obs
+    ba_obs = np.column_stack([obs[:, 1], obs[:, 0], obs[:, 2:]])
+    full = BundleProblem(lens, poses, X, ba_obs)
+    ok = projectable_observations(full)
+    assert ok.sum() == len(obs) - 2 and not ok[(obs[:, 0] < 2) & (obs[:, 1] == 2)].any()
+    with pytest.raises(BundleError, match="outside the camera model's domain"):
+        bundle_adjust(full, BundleOptions(loss="cauchy", freeze_intrinsics=("centre",)))
+
+    result, keep_ids, used_rows = seq._bundle([lens] * 3, poses, tracks, seq.SequenceOptions(camera="fisheye"),
+                                              seq.NULL_REPORTER)
+    assert set(np.flatnonzero((obs[:, 0] < 2) & (obs[:, 1] == 2))).isdisjoint(used_rows)
+    assert {0, 1} <= set(keep_ids)                                      # still seen by views 0 and 1
+    assert result.rms_px < 1.0
