@@ -13,8 +13,8 @@ Run: .venv/bin/python bench/autocal.py [--quick] [--real-only] [--no-real] [--mo
 ``--seeds N`` runs every real pair with the seeds 0..N-1 (RANSAC sampling, nothing else changes) and prints
 theta(r) of each run at eight radii next to OCamCalib's: how repeatable the two-view calibration of a pair is.
 ``--refine`` chooses the least-squares refinement of the real pairs' matches
-(:class:`core.pipeline.two_view.MatchRefinement`; ``off``, the product's default, or ``guided``, the best
-measured).
+(:class:`core.pipeline.two_view.MatchRefinement`): ``guided`` (the product's default and the best measured),
+``off``, or the tentative matches as well (``drop`` / ``keep`` the flagged ones).
 """
 
 from __future__ import annotations
@@ -265,9 +265,9 @@ def main() -> None:
     ap.add_argument("--no-real", action="store_true")
     ap.add_argument("--more", action="store_true", help=f"also the pairs {MORE_PAIRS} of the real images")
     ap.add_argument("--seeds", type=int, default=1, help="run every real pair with the seeds 0..N-1 (repeatability)")
-    ap.add_argument("--refine", choices=("off", "guided", "drop", "keep"), default="off",
-                    help="least-squares refinement of the real pairs' matches (core.features.refine): off (the "
-                         "product's default): none; guided: the guided matches only, flagged ones dropped; "
+    ap.add_argument("--refine", choices=("off", "guided", "drop", "keep"), default="guided",
+                    help="least-squares refinement of the real pairs' matches (core.features.refine): guided (the "
+                         "product's default): the guided matches only, flagged ones dropped; off: none; "
                          "drop / keep: the tentative and the guided matches, the flagged ones dropped or kept at "
                          "their SIFT positions")
     args = ap.parse_args()

@@ -394,9 +394,9 @@ class MatchRefinement:
     1.5 deg of OCamCalib (2 without), with seed 0 five pairs (2 without, both kept), the median of the
     largest theta error from 2.5 to 1.6 deg and the final RMS from 0.37 to 0.24 px; but the final inliers are
     fewer (median 252, was 680), pair 1-5 falls under the issue's 150 and the guided matches under the
-    tentative ones on pair 10-12 (tests/core/test_pipeline_real.py), so it is off by default. Refining the
-    tentative matches too makes some runs fail by several degrees. It runs on the full-resolution grey
-    images (about 14 bytes per pixel)."""
+    tentative ones on pair 10-12. It is on by default (:data:`REFINEMENT`): theta(r) is what a calibration is
+    for. Refining the tentative matches too makes some runs fail by several degrees. It runs on the
+    full-resolution grey images (about 14 bytes per pixel), so not on images detected on a reduced copy."""
 
     options: RefineOptions = REFINE_OPTIONS
     drop_flagged: bool = True
@@ -405,6 +405,10 @@ class MatchRefinement:
     def __post_init__(self) -> None:
         if not isinstance(self.options, RefineOptions):
             raise PipelineInputError(f"options must be RefineOptions, got {type(self.options).__name__}")
+
+
+#: the refinement of :func:`autocalibrate_images` by default: the guided matches, flagged ones dropped
+REFINEMENT = MatchRefinement()
 
 
 def _refine_found(found, f1, f2, grays, vf1: ViewField, vf2: ViewField, refine: MatchRefinement):
@@ -426,7 +430,7 @@ def autocalibrate_images(image1: np.ndarray, image2: np.ndarray, fov_deg: float 
                          camera: str = "auto", seed: int = 0, reporter: Reporter = NULL_REPORTER,
                          view_field: ViewField | None = None, options: TwoViewOptions | None = None,
                          feature_options=None, guided: bool = True,
-                         refine: MatchRefinement | None = None) -> TwoViewResult:
+                         refine: MatchRefinement | None = REFINEMENT) -> TwoViewResult:
     """From two images (H, W[, 3]): detect the view field in each (unless given; merged when they agree,
     :func:`merge_view_fields`), detect and match
     features inside them (the matcher's settings measured on real fish-eyes), run
@@ -435,11 +439,12 @@ def autocalibrate_images(image1: np.ndarray, image2: np.ndarray, fov_deg: float 
     calibrated camera with the matcher's two-view search (:func:`core.features.guided.match_two_views`
     with :data:`GUIDED`: first-E candidates in support order with retries on hard pairs, guided matching
     along their epipolar curves, the E with most inliers) and run the autocalibration once more on those
-    matches, keeping the second result when it has more inliers. With ``refine`` (e.g.
-    ``MatchRefinement()``: the guided matches; default None: off) the matches are moved to sub-pixel
-    agreement of their patches first (:func:`_refine_found`)."""
+    matches, keeping the second result when it has more inliers. With ``refine`` (default :data:`REFINEMENT`:
+    the guided matches; None: off) the matches are moved to sub-pixel agreement of their patches first
+    (:func:`_refine_found`), unless detection ran on a reduced copy (a view field over
+    ``FeatureOptions.detection_radius_px``): the refinement needs the full-resolution grey images."""
     from core.features.guided import STRONG_FEATURES, match_two_views, support_order
-    from core.features.points import detect_features, match_features, to_gray8
+    from core.features.points import detect_features, detection_scale, match_features, to_gray8
     from core.viewfield.detect import detect_view_field
 
     if image1 is None or image2 is None:
@@ -454,6 +459,8 @@ def autocalibrate_images(image1: np.ndarray, image2: np.ndarray, fov_deg: float 
     fopts = feature_options or STRONG_FEATURES
     f1, f2 = detect_features(image1, vf1, fopts), detect_features(image2, vf2, fopts)
     found = match_features(f1, f2, fopts)
+    if refine is not None and min(detection_scale(vf1, fopts), detection_scale(vf2, fopts)) < 1.0:
+        refine = None  # huge images: detection on a reduced copy, no full-resolution grey copies (memory)
     grays = (to_gray8(image1), to_gray8(image2)) if refine is not None else None
     if refine is not None and refine.tentative:
         found = _refine_found(found, f1, f2, grays, vf1, vf2, refine)
@@ -477,8 +484,8 @@ def autocalibrate_images(image1: np.ndarray, image2: np.ndarray, fov_deg: float 
     if not again.guided or len(again.matches.xy) < max(16, len(result.inliers)):
         return result
     kept_fraction = 1.0
+    n_guided = len(again.matches.xy)
     if refine is not None:
-        n_guided = len(again.matches.xy)
         again = replace(again, matches=_refine_found(again.matches, f1, f2, grays, vf1, vf2, refine))
         if not refine.tentative:
             kept_fraction = len(again.matches.xy) / max(n_guided, 1)
@@ -496,7 +503,8 @@ def autocalibrate_images(image1: np.ndarray, image2: np.ndarray, fov_deg: float 
     note = {"name": "guided matching (epipolar curves of the first calibration)", "model": result.camera.model.name,
             "inliers": int(result.inlier_mask.sum()), "seconds": float(result.seconds),
             "params": {k: float(v) for k, v in zip(result.camera.model.param_names, result.camera.params)},
-            "tentative": int(len(found.xy)), "guided": int(len(again.matches.xy))}
+            "tentative": int(len(found.xy)), "guided": int(n_guided),
+            "refined": int(len(again.matches.xy)) if refine is not None else None}
     return replace(second, steps=(note,) + second.steps, seconds=result.seconds + second.seconds)
 
 

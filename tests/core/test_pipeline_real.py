@@ -35,12 +35,13 @@ def test_ocamcalib_reader_is_plausible(shared_data):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("pair", [(1, 5), (10, 12)])
+@pytest.mark.parametrize("pair", [(3, 9), (8, 15)])
 def test_real_pair_against_ocamcalib(shared_data, pair):
     """Two pairs, from the two images only (view field, features, hierarchy in the matcher's support order,
-    bundle adjustment, the matcher's two-view search through the first calibration, second run), against
-    the issue's goals: >= 150 inliers, RMS reprojection <= 0.6 px after bundle adjustment, theta(r) within
-    1.5 deg of OCamCalib at every inlier pixel. Not every pair reaches them (bench/autocal.py lists 18)."""
+    bundle adjustment, the matcher's two-view search through the first calibration, least-squares refinement
+    of those matches, second run), against the issue's goals: >= 150 inliers, RMS reprojection <= 0.6 px after
+    bundle adjustment, theta(r) within 1.5 deg of OCamCalib at every inlier pixel. Not every pair reaches them
+    (bench/autocal.py lists 18; these two did not before the refinement: 1.65 and 1.86 deg)."""
     folder = shared_data / "omni" / "ocamcalib_fisheye2"
     im1 = cv2.imread(str(folder / f"Fisheye2_{pair[0]}.jpg"))
     im2 = cv2.imread(str(folder / f"Fisheye2_{pair[1]}.jpg"))
@@ -53,3 +54,4 @@ def test_real_pair_against_ocamcalib(shared_data, pair):
     assert err.max() <= 1.5
     guided = res.steps[0]
     assert guided["name"].startswith("guided matching") and guided["guided"] > guided["tentative"]
+    assert 150 <= guided["refined"] < guided["guided"]  # the refinement drops matches it cannot settle
