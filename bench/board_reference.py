@@ -13,6 +13,9 @@ It does not depend on any match or on the two-view pipeline. It assumes the boar
 the shots. On 6-15 and 4-9 it agrees with the rotation of the room's own matches within 0.17 deg; on
 other pairs the two differ by 0.5-1.4 deg. So the board reference tells a right relative pose from a wrong
 one at a few degrees, not at a tenth.
+
+Run on its own (``.venv/bin/python bench/board_reference.py``) it prints, per image, whether the whole grid is
+found and the angular RMS of the board pose fit.
 """
 
 from __future__ import annotations
@@ -74,17 +77,22 @@ def board_pose(rays: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
 
 
 @lru_cache(maxsize=1)
-def board_rotations(folder: Path = FISHEYE2) -> dict[int, np.ndarray]:
-    """Image number -> board rotation R_b (3, 3) under OCamCalib's calibration, for the images where the
-    whole grid is found."""
+def board_poses(folder: Path = FISHEYE2) -> dict[int, tuple[np.ndarray, np.ndarray, float]]:
+    """Image number -> (R_b, t_b, rms deg) of the board under OCamCalib's calibration, for the images where
+    the whole grid is found."""
     ocam = read_ocamcalib(folder / "calib_results.txt")
     out = {}
     for k in range(1, 16):
         gray = cv2.imread(str(folder / f"Fisheye2_{k}.jpg"), cv2.IMREAD_GRAYSCALE)
         corners = None if gray is None else board_corners(gray)
         if corners is not None:
-            out[k] = board_pose(ocam.pixels_to_rays(corners))[0]
+            out[k] = board_pose(ocam.pixels_to_rays(corners))
     return out
+
+
+def board_rotations(folder: Path = FISHEYE2) -> dict[int, np.ndarray]:
+    """Image number -> board rotation R_b (3, 3) (:func:`board_poses`)."""
+    return {k: pose[0] for k, pose in board_poses(folder).items()}
 
 
 def rotation_error_deg(R_ij: np.ndarray, i: int, j: int) -> float:
@@ -95,3 +103,17 @@ def rotation_error_deg(R_ij: np.ndarray, i: int, j: int) -> float:
         return float("nan")
     return min(float(np.degrees(rotation_angle(np.asarray(R_ij).T @ (boards[j] @ F @ boards[i].T))))
                for F in (np.eye(3), FLIP))
+
+
+def main() -> None:
+    poses = board_poses()
+    for k in range(1, 16):
+        if k in poses:
+            print(f"image {k:2d}: 6 x 8 grid found, board pose fit RMS {poses[k][2]:.3f} deg, "
+                  f"camera {np.linalg.norm(poses[k][1]):.1f} squares from the board centre")
+        else:
+            print(f"image {k:2d}: the whole 6 x 8 grid is not found: no reference")
+
+
+if __name__ == "__main__":
+    main()
