@@ -50,7 +50,7 @@ class EditingFeatures:
         vfe.fov_edited.connect(self.set_fov)
         vfe.detect_requested.connect(self.detect_view_field)
         pv = self.pair_view
-        pv.pair_changed.connect(lambda i, j: self.refresh_pair())
+        pv.pair_changed.connect(lambda i, j: (self.refresh_pair(), self._update_guided()))
         pv.add_track_requested.connect(self.add_track)
         pv.extend_requested.connect(self.extend_track)
         pv.point_move_requested.connect(self.move_point)
@@ -58,6 +58,7 @@ class EditingFeatures:
         pv.line_move_requested.connect(self.move_line)
         pv.delete_requested.connect(self.delete_tracks)
         pv.automatch_requested.connect(self.automatch)
+        pv.guided_requested.connect(self.guided_match)
         window.thumbnails.currentRowChanged.connect(self._show_viewfield_image)
         if window.scene_view is not None:  # a point picked in 3D: its observations, table row
             window.scene_view.point_picked.connect(self.show_track)
@@ -93,6 +94,7 @@ class EditingFeatures:
         for mode in ("select", "points", "lines"):
             menu.addAction(self.pair_view.mode_actions[mode])
         menu.addAction(self.pair_view.automatch_action)
+        menu.addAction(self.pair_view.guided_action)
         menu.addSeparator()
         menu.addAction(self.viewfield_editor.detect_action)
         menu.addAction(self.viewfield_editor.collect_action)
@@ -144,10 +146,25 @@ class EditingFeatures:
         self._show_viewfield_image(self.window.thumbnails.currentRow())
         for act in (self.delete_action, self.pair_view.automatch_action, self.viewfield_editor.detect_action):
             act.setEnabled(project is not None)
+        self._update_guided()
+
+    def _update_guided(self) -> None:
+        """Guided matching needs a calibration and a pair of two different images on show."""
+        project, pair = self.project, self.pair_view.pair
+        if project is None or project.folder is None:
+            reason = "open a project first"
+        elif project.calibration is None:
+            reason = "the project has no calibration yet (calibrate it in the walkthrough first)"
+        elif pair is None or pair[0] == pair[1]:
+            reason = "show two different images in the pair view"
+        else:
+            reason = ""
+        self.pair_view.set_guided_available(not reason, reason)
 
     def _on_changed(self, project, what: str) -> None:
         if what in ("points", "lines", "all", "reconstruction"):
             self.refresh_pair()
+        self._update_guided()
         if what in ("view_field", "fov", "all"):
             self._show_viewfield(self.window.thumbnails.currentRow())
 
@@ -292,6 +309,28 @@ class EditingFeatures:
         self.window.jobs.start(edits.automatch, project.image_path(i), project.image_path(j),
                                project.images[i].view_field, project.images[j].view_field,
                                name="Auto-match", on_result=apply)
+
+    def guided_match(self, i: int, j: int) -> None:
+        """Guided matching of images i, j through the project's calibration (:func:`app.edits.guided_match`)
+        as a job; the new matches (not those already in the pair) become one undoable edit."""
+        project = self.project
+        if project is None or project.folder is None or project.calibration is None or i == j:
+            self._update_guided()
+            return
+
+        def apply(matches):
+            new, ids = edits.add_matches(self.project, i, j, matches, duplicate_px=edits.GUIDED_DUPLICATE_PX)
+            skipped = len(matches) - len(ids)
+            note = f" ({skipped} already there)" if skipped else ""
+            if len(ids) == 0:
+                self.window.statusBar().showMessage(f"Guided matching found no new matches{note}", 8000)
+                return
+            self._push(new, "points", f"Guided matching: {len(ids)} points between images {i} and {j}")
+            self.window.statusBar().showMessage(f"Guided matching added {len(ids)} matches{note}", 8000)
+
+        self.window.jobs.start(edits.guided_match, project.image_path(i), project.image_path(j),
+                               project.calibration, project.images[i].view_field, project.images[j].view_field,
+                               name="Guided matching", on_result=apply)
 
     def detect_view_field(self) -> None:
         project, row = self.project, self.window.thumbnails.currentRow()

@@ -87,10 +87,31 @@ def delete_point_tracks(project: Project, track_ids) -> Project:
     return _with_points(project, project.points.obs[keep], inlier)
 
 
-def add_matches(project: Project, i: int, j: int, matches: np.ndarray) -> tuple[Project, np.ndarray]:
+def duplicate_mask(project: Project, i: int, j: int, matches: np.ndarray, tol_px: float) -> np.ndarray:
+    """(N,) True where a match (N, 4) ``[xi, yi, xj, yj]`` lies within ``tol_px`` (in both images) of a
+    track already seen in images i and j, or of an earlier match of ``matches``."""
+    from scipy.spatial import cKDTree
+
+    m = np.asarray(matches, np.float64).reshape(-1, 4)
+    _, xy_i, xy_j = project.points.pair(i, j)
+    existing = np.hstack([xy_i, xy_j]).reshape(-1, 4)
+    dup = np.zeros(len(m), bool)
+    if len(existing) and len(m):
+        dist, _ = cKDTree(existing).query(m, p=np.inf, distance_upper_bound=tol_px)
+        dup = dist <= tol_px
+    if len(m) > 1:  # of two near-identical new matches the earlier one (better scored) stays
+        close = cKDTree(m).query_pairs(tol_px, p=np.inf, output_type="ndarray")
+        dup[close.max(axis=1)] = True
+    return dup
+
+
+def add_matches(project: Project, i: int, j: int, matches: np.ndarray, *,
+                duplicate_px: float | None = None) -> tuple[Project, np.ndarray]:
     """New two-view tracks from tentative matches (N, 4) ``[xi, yi, xj, yj]``; returns (project, ids).
 
-    The inlier mask is dropped: these matches have not been through an estimation yet.
+    With ``duplicate_px`` the matches that :func:`duplicate_mask` flags at that distance are not added
+    (ids are given to the added ones only). The inlier mask is dropped: these matches have not been
+    through an estimation yet.
     """
     i, j = _check_image(project, i), _check_image(project, j)
     if i == j:
@@ -98,6 +119,10 @@ def add_matches(project: Project, i: int, j: int, matches: np.ndarray) -> tuple[
     m = np.asarray(matches, np.float64).reshape(-1, 4)
     if not np.all(np.isfinite(m)):
         raise TrackError("matches must be finite numbers")
+    if duplicate_px is not None:
+        if not (np.isfinite(duplicate_px) and duplicate_px >= 0):
+            raise TrackError(f"duplicate_px must be a distance >= 0, got {duplicate_px!r}")
+        m = m[~duplicate_mask(project, i, j, m, float(duplicate_px))]
     ids = project.points.next_track_id() + np.arange(len(m))
     rows_i = np.column_stack([ids, np.full(len(m), i), m[:, :2]])
     rows_j = np.column_stack([ids, np.full(len(m), j), m[:, 2:]])
@@ -244,8 +269,10 @@ def _whole_image_field(img: np.ndarray) -> ViewField:
 
 def automatch(path_i, path_j, view_field_i: ViewField | None, view_field_j: ViewField | None, *,
               reporter) -> np.ndarray:
-    """Tentative matches (N, 4) [xi, yi, xj, yj] between two image files (SIFT inside the view
-    fields; the whole image where a view field is not known yet), best score first."""
+    """Tentative matches (N, 4) [xi, yi, xj, yj] between two image files (SIFT with the measured
+    STRONG_FEATURES of :mod:`core.features.guided`, docs/matching.md, inside the view fields; the whole
+    image where a view field is not known yet), best score first."""
+    from core.features.guided import STRONG_FEATURES
     from core.features.points import match_images
 
     reporter.update(0.05, "auto-match: reading images")
@@ -253,9 +280,58 @@ def automatch(path_i, path_j, view_field_i: ViewField | None, view_field_j: View
     reporter.check_cancelled()
     reporter.update(0.2, "auto-match: detecting and matching SIFT points")
     matches = match_images(img_i, img_j, view_field_i or _whole_image_field(img_i),
-                           view_field_j or _whole_image_field(img_j))
+                           view_field_j or _whole_image_field(img_j), STRONG_FEATURES)
     reporter.check_cancelled()
     reporter.update(1.0, f"auto-match: {len(matches.xy)} matches")
+    return matches.xy
+
+
+#: guided matches within this distance (px, in both images) of a match already in the pair are not added
+GUIDED_DUPLICATE_PX = 1.0
+
+
+def guided_match(path_i, path_j, camera, view_field_i: ViewField | None, view_field_j: ViewField | None, *,
+                 reporter) -> np.ndarray:
+    """Matches (N, 4) [xi, yi, xj, yj] along the epipolar curves of a calibration, as the second pass of
+    ``omnisfm autocalibrate``: features of STRONG_FEATURES (:mod:`core.features.guided`), the two-view
+    search :func:`core.features.guided.match_two_views` (options ``core.pipeline.two_view.GUIDED``)
+    through ``camera`` with its view field replaced by each image's (the camera's own where one is
+    None), then least-squares refinement of the guided matches
+    (:func:`core.pipeline.two_view.refine_guided`; skipped for images detected on a reduced copy).
+    Raises EstimationError when no essential matrix through the calibration explains the matches."""
+    from core.cameras.base import Camera
+    from core.errors import EstimationError
+    from core.features.guided import STRONG_FEATURES, match_two_views
+    from core.features.points import detect_features, detection_scale, match_features
+    from core.pipeline.two_view import GUIDED, refine_guided
+
+    vf_i = view_field_i or camera.view_field
+    vf_j = view_field_j or camera.view_field
+    cam_i, cam_j = Camera(camera.model, camera.params, vf_i), Camera(camera.model, camera.params, vf_j)
+    reporter.update(0.02, "guided matching: reading images")
+    img_i, img_j = _read_image(path_i), _read_image(path_j)
+    reporter.check_cancelled()
+    reporter.update(0.1, "guided matching: detecting features")
+    f_i = detect_features(img_i, vf_i, STRONG_FEATURES)
+    reporter.check_cancelled()
+    f_j = detect_features(img_j, vf_j, STRONG_FEATURES)
+    reporter.check_cancelled()
+    reporter.update(0.4, "guided matching: tentative matches and the essential matrix")
+    tentative = match_features(f_i, f_j, STRONG_FEATURES)
+    reporter.check_cancelled()
+    found = match_two_views(img_i, img_j, vf_i, cam_i, vf_j, cam_j, GUIDED, features=(f_i, f_j),
+                            tentative=tentative)
+    if not found.guided:
+        raise EstimationError(f"guided matching found no essential matrix through the calibration that "
+                              f"explains the {len(tentative.xy)} tentative matches (is the calibration "
+                              f"of this camera?)")
+    reporter.check_cancelled()
+    matches = found.matches
+    if min(detection_scale(vf_i, STRONG_FEATURES), detection_scale(vf_j, STRONG_FEATURES)) >= 1.0:
+        reporter.update(0.75, f"guided matching: refining {len(matches.xy)} matches")
+        matches = refine_guided(matches, f_i, f_j, img_i, img_j, vf_i, vf_j)
+    reporter.check_cancelled()
+    reporter.update(1.0, f"guided matching: {len(matches.xy)} matches")
     return matches.xy
 
 

@@ -36,6 +36,7 @@ class PairView(QWidget):
     line_move_requested = Signal(int, int, object)  # track id, image, segment (4,)
     delete_requested = Signal(object, object)       # point ids, line ids
     automatch_requested = Signal(int, int)
+    guided_requested = Signal(int, int)
     selection_changed = Signal(object)              # set of point track ids
 
     def __init__(self, parent=None) -> None:
@@ -99,6 +100,14 @@ class PairView(QWidget):
         auto_button = QToolButton()
         auto_button.setDefaultAction(self.automatch_action)
         bar.addWidget(auto_button)
+        self.guided_action = QAction("Guided matching", self)
+        self.guided_action.triggered.connect(
+            lambda: self.guided_requested.emit(*self.pair) if self.pair is not None else None)
+        self.set_guided_available(False, "open a project with two images")
+        guided_button = QToolButton()
+        guided_button.setObjectName("guided_button")
+        guided_button.setDefaultAction(self.guided_action)
+        bar.addWidget(guided_button)
         bar.addWidget(QLabel("show:"))
         bar.addWidget(self.filter_combo)
         self.status = QLabel("")
@@ -120,6 +129,18 @@ class PairView(QWidget):
         layout.addLayout(bar)
         layout.addWidget(splitter, 1)
         layout.addWidget(self.status)
+
+    #: the tooltip of the guided-matching action when it can run
+    GUIDED_TIP = ("Match again along the epipolar curves of the project's calibration (strong SIFT, "
+                  "guided matching, sub-pixel refinement) and add the new matches as tracks "
+                  "(one undoable step); needs a calibration")
+
+    def set_guided_available(self, available: bool, reason: str = "") -> None:
+        """Enable the guided-matching action, or grey it out with ``reason`` in its tooltip."""
+        self.guided_action.setEnabled(bool(available))
+        tip = self.GUIDED_TIP if available else f"{self.GUIDED_TIP}. Not available: {reason}"
+        self.guided_action.setToolTip(tip)
+        self.guided_action.setStatusTip(tip)
 
     # ---- images and pair -------------------------------------------------------------------------
     def set_images(self, paths: list[Path], names: list[str]) -> None:

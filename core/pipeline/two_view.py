@@ -426,6 +426,18 @@ def _refine_found(found, f1, f2, grays, vf1: ViewField, vf2: ViewField, refine: 
     return Matches(refined.matches[keep], np.asarray(found.scores)[keep], i1[keep], i2[keep])
 
 
+def refine_guided(found, f1, f2, image1: np.ndarray, image2: np.ndarray, vf1: ViewField, vf2: ViewField,
+                  refine: MatchRefinement = REFINEMENT):
+    """Guided matches ``found`` (a :class:`core.features.points.Matches` over the features f1, f2) refined by
+    least-squares matching on the full-resolution images (H, W[, 3]) as in :func:`autocalibrate_images`
+    (:func:`_refine_found` with ``refine``, default :data:`REFINEMENT`); returns the refined Matches (M', 4)."""
+    from core.features.points import to_gray8
+
+    if not isinstance(refine, MatchRefinement):
+        raise PipelineInputError(f"refine must be a MatchRefinement, got {type(refine).__name__}")
+    return _refine_found(found, f1, f2, (to_gray8(image1), to_gray8(image2)), vf1, vf2, refine)
+
+
 def autocalibrate_images(image1: np.ndarray, image2: np.ndarray, fov_deg: float | None = None,
                          camera: str = "auto", seed: int = 0, reporter: Reporter = NULL_REPORTER,
                          view_field: ViewField | None = None, options: TwoViewOptions | None = None,
