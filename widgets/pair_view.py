@@ -74,6 +74,7 @@ class PairView(QWidget):
         bar.addWidget(self.combo_j, 1)
         for mode, (text, key, tip) in specs.items():
             act = QAction(text, self)
+            act.setIconText(text.removeprefix("Add ").capitalize())  # the toolbar's short label
             act.setCheckable(True)
             act.setShortcut(QKeySequence(key))
             act.setShortcutContext(Qt.ShortcutContext.WidgetWithChildrenShortcut)
@@ -93,6 +94,7 @@ class PairView(QWidget):
         self.cancel_action.triggered.connect(self.clear_pending)
         self.addAction(self.cancel_action)
         self.automatch_action = QAction("Auto-match points", self)
+        self.automatch_action.setIconText("Auto-match")  # the toolbar's short label (menus show the text)
         self.automatch_action.setToolTip("Detect and match SIFT points inside both view fields; "
                                          "adds the matches as new tracks (one undoable step)")
         self.automatch_action.triggered.connect(
@@ -101,6 +103,7 @@ class PairView(QWidget):
         auto_button.setDefaultAction(self.automatch_action)
         bar.addWidget(auto_button)
         self.guided_action = QAction("Guided matching", self)
+        self.guided_action.setIconText("Guided")
         self.guided_action.triggered.connect(
             lambda: self.guided_requested.emit(*self.pair) if self.pair is not None else None)
         self.set_guided_available(False, "open a project with two images")
