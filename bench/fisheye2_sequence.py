@@ -5,8 +5,8 @@ Fully automatic from the 15 images: view fields detected (one mean view field wh
 :data:`core.pipeline.two_view.MERGE_TOLERANCE`), features detected once per image and matched for all 105
 pairs with the product's matcher (:data:`core.features.guided.STRONG_FEATURES`, as in ``autocalibrate_images``).
 A pair "matches" by the matcher's own coherence count: tentative matches with at least 2 neighbours moving with
-them (:func:`core.features.guided.neighbourhood_support`, radius 0.15 r_max). The image order is the path
-through all images with the largest total count (exact, dynamic programming over subsets); the pairs are the
+them (:func:`core.pipeline.view_graph.coherent_counts`, radius 0.15 r_max). The image order is the path
+through all images with the largest total count (:func:`core.pipeline.view_graph.best_path`); the pairs are the
 consecutive ones plus every (k, k+2) with at least :data:`EXTRA_MIN_SUPPORT` coherent matches (extra tracks).
 Then :func:`core.pipeline.sequence.reconstruct_sequence` (fish-eye, sigma 1 px, open), and the global bundle
 adjustment again from its result for each lens model of the two-view ladder (equisolid, Kannala–Brandt
@@ -33,23 +33,20 @@ sys.path.insert(0, str(REPO))
 
 from bench.autocal import FISHEYE2, ladder_label, ocamcalib_theta  # noqa: E402
 from core.cameras.base import Camera  # noqa: E402
-from core.features.guided import STRONG_FEATURES, neighbourhood_support  # noqa: E402
+from core.features.guided import STRONG_FEATURES  # noqa: E402
 from core.features.points import detect_features, match_features  # noqa: E402
 from core.io.images import read_image  # noqa: E402
 from core.optim.bundle import BundleOptions, BundleProblem, bundle_adjust  # noqa: E402
 from core.pipeline.model_ladder import FISHEYE_LADDER, start_camera  # noqa: E402
 from core.pipeline.sequence import SequenceOptions, SequenceResult, reconstruct_sequence  # noqa: E402
 from core.pipeline.two_view import MERGE_TOLERANCE, TwoViewOptions  # noqa: E402
+from core.pipeline.view_graph import (EXTRA_MIN_SUPPORT, MIN_NEIGHBOURS, SUPPORT_RADIUS, PairChoice,  # noqa: E402
+                                      choose_pairs, coherent_counts)
 from core.viewfield.detect import detect_view_field  # noqa: E402
 from core.viewfield.precalibration import ViewField  # noqa: E402
 
 CALIB = FISHEYE2 / "calib_results.txt"
 IMAGE_SIZE = (748, 480)
-#: neighbours (within SUPPORT_RADIUS r_max in both images) a tentative match needs to count as coherent
-MIN_NEIGHBOURS = 2
-SUPPORT_RADIUS = 0.15
-#: coherent matches a (k, k+2) pair needs to be added for tracks
-EXTRA_MIN_SUPPORT = 150
 #: the lens models compared in the global adjustment (labels of FISHEYE_LADDER)
 MODELS = ("equisolid", "kannala_brandt(f, k1)", "kannala_brandt(f, k1, k2)", "kannala_brandt")
 
@@ -64,51 +61,6 @@ def common_view_field(vfs: list[ViewField]) -> ViewField | list[ViewField]:
     ok = all(math.hypot(v.center[0] - c[0], v.center[1] - c[1]) <= tol
              and np.max(np.abs(np.asarray(v.semi_axes) - ax)) <= tol for v in vfs)
     return mean if ok else vfs
-
-
-def coherent_counts(matches: dict, vf: ViewField, n: int) -> np.ndarray:
-    """(n, n) symmetric: tentative matches of each pair with >= MIN_NEIGHBOURS coherent neighbours."""
-    S = np.zeros((n, n), int)
-    r = SUPPORT_RADIUS * vf.r_max
-    for (i, j), m in matches.items():
-        S[i, j] = S[j, i] = int(np.sum(neighbourhood_support(m.xy, r, r) >= MIN_NEIGHBOURS)) if len(m.xy) else 0
-    return S
-
-
-def best_path(S: np.ndarray) -> list[int]:
-    """The order of all n images maximising the sum of S over consecutive images (Held–Karp over subsets,
-    vectorised over the last image; ties broken by the larger smallest link through the sum itself)."""
-    n = len(S)
-    full = 1 << n
-    dp = np.full((full, n), -np.inf)
-    parent = np.full((full, n), -1, np.int64)
-    for k in range(n):
-        dp[1 << k, k] = 0.0
-    bits = 1 << np.arange(n)
-    for mask in range(1, full):
-        row = dp[mask]
-        if not np.isfinite(row).any():
-            continue
-        free = (mask & bits) == 0
-        if not free.any():
-            continue
-        # best predecessor 'last' for each next image j
-        cand = row[:, None] + S  # (last, next)
-        best_last = np.argmax(cand, axis=0)
-        best = cand[best_last, np.arange(n)]
-        for j in np.flatnonzero(free):
-            m2 = mask | (1 << j)
-            if best[j] > dp[m2, j]:
-                dp[m2, j] = best[j]
-                parent[m2, j] = best_last[j]
-    last = int(np.argmax(dp[full - 1]))
-    order, mask = [], full - 1
-    while last >= 0:
-        order.append(last)
-        prev = int(parent[mask, last])
-        mask &= ~(1 << last)
-        last = prev
-    return order[::-1]
 
 
 def theta_errors_deg(camera: Camera, pixels: np.ndarray) -> np.ndarray:
@@ -193,7 +145,7 @@ def run(file_numbers: list[int], refine_centre: bool = False, max_iterations: in
     feats = [detect_features(im, vf if isinstance(vf, ViewField) else vf[k], STRONG_FEATURES)
              for k, im in enumerate(images)]
     matches = {(i, j): match_features(feats[i], feats[j], STRONG_FEATURES) for i in range(n) for j in range(i + 1, n)}
-    S = coherent_counts(matches, vf0, n)
+    S = coherent_counts({k: m.xy for k, m in matches.items()}, vf0, n)
     t_match = time.perf_counter() - t_start
     print(f"view field: {'one mean' if isinstance(vf, ViewField) else 'per image'}, centre "
           f"({vf0.center[0]:.1f}, {vf0.center[1]:.1f}), r_max {vf0.r_max:.1f} px; features "
@@ -205,13 +157,12 @@ def run(file_numbers: list[int], refine_centre: bool = False, max_iterations: in
           f"min {ranked[0][0]}, median {int(np.median(S[iu]))}, max {ranked[-1][0]}")
     weak = ranked[:min(18, len(ranked))]
     print("  weakest pairs (files): " + ", ".join(f"{file_numbers[i]}-{file_numbers[j]}:{s}" for s, i, j in weak))
-    order = best_path(S)
+    # always the best path (never the file order), open
+    order, chosen = choose_pairs(S, PairChoice(keep_order_min_support=int(S.max()) + 1, closing=False))
     links = [int(S[a, b]) for a, b in zip(order[:-1], order[1:])]
     print(f"image order (files): {[file_numbers[k] for k in order]}; coherent matches of the consecutive pairs "
           f"{links}")
-    pairs = [(k, k + 1, matches[tuple(sorted((order[k], order[k + 1])))]) for k in range(n - 1)]
-    pairs += [(k, k + 2, matches[tuple(sorted((order[k], order[k + 2])))]) for k in range(n - 2)
-              if S[order[k], order[k + 2]] >= EXTRA_MIN_SUPPORT]
+    pairs = [(a, b, matches[tuple(sorted((order[a], order[b])))]) for a, b in chosen]
     seq_pairs = []
     for a, b, m in pairs:
         xy = m.xy if order[a] < order[b] else m.xy[:, [2, 3, 0, 1]]

@@ -1,10 +1,15 @@
 """A sequence reconstruction of a project folder (:mod:`core.io.project`), saved into the project.
 
-Input: the project's images (two or more, in order), their view fields (detected when missing) and point
-tracks. Without tracks the consecutive images (k, k+1) and, for four images or more, the closing pair
-(n-1, 0) are matched automatically (:func:`core.features.points.match_images`); a closing pair with too few
-matches is left out (the sequence is then open). With tracks, the pairs are the consecutive images and the
-closing pair, each with the tracks seen in both images as matches.
+Input: the project's images (two or more), their view fields (detected when missing) and point tracks.
+Without tracks the features are detected once per image (:data:`core.features.guided.STRONG_FEATURES`) and
+matched for every pair (more than :data:`ALL_PAIRS_MAX_IMAGES` images: the :data:`NEIGHBOUR_SPAN` next images
+of the project order); the image order and the pairs come from the pairs' coherent counts
+(:func:`core.pipeline.view_graph.choose_pairs`): the project's order when each of its consecutive links is
+strong, else the best path through the view graph (said in a warning); the closing pair of the order when it
+is strong too (else the sequence is open). The sequence is reconstructed in that order and everything is
+mapped back to the project's image indices (:func:`to_image_order`). With tracks, the pairs are the
+consecutive images and the closing pair of the project order, each with the tracks seen in both images as
+matches.
 
 Output (:func:`reconstruct_project`): the project with the calibration, the reconstruction (poses, points
 with the colour of their first image, track ids), the step log and, when the tracks were made here, the
@@ -14,9 +19,11 @@ holding a reconstructed track's first observation), else those of the new tracks
 
 from __future__ import annotations
 
+import re
 from dataclasses import replace
 from datetime import datetime, timezone
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 
@@ -29,6 +36,10 @@ from core.viewfield.precalibration import ViewField
 
 #: fewest tentative matches of an automatically matched pair
 MIN_PAIR_MATCHES = 16
+#: largest image count for which every pair is matched (else the neighbours of the project order only)
+ALL_PAIRS_MAX_IMAGES = 20
+#: without all pairs: image j is matched with image i when j - i <= NEIGHBOUR_SPAN
+NEIGHBOUR_SPAN = 3
 
 
 def _read(path: Path):
@@ -61,23 +72,102 @@ def _pairs_from_tracks(tracks: Tracks, n: int) -> list[tuple[int, int, np.ndarra
     return pairs
 
 
-def _match_pairs(images, vfs, n: int, reporter: Reporter) -> tuple[list[tuple[int, int, np.ndarray]], list[str]]:
-    from core.features.points import FeatureOptions, match_images
+def _match_all(images, vfs, n: int, reporter: Reporter) -> dict[tuple[int, int], np.ndarray]:
+    """Tentative matches (M, 4) of the image pairs (i, j), i < j: features detected once per image with
+    STRONG_FEATURES; every pair when n <= ALL_PAIRS_MAX_IMAGES, else the neighbours j - i <= NEIGHBOUR_SPAN of
+    the project order. Progress per image detected and per pair matched; cancellable between them."""
+    from core.features.guided import STRONG_FEATURES
+    from core.features.points import detect_features, match_features
 
-    keys = [(k, k + 1) for k in range(n - 1)] + ([(n - 1, 0)] if n >= 4 else [])
-    pairs, notes = [], []
+    keys = [(i, j) for i in range(n) for j in range(i + 1, n)
+            if n <= ALL_PAIRS_MAX_IMAGES or j - i <= NEIGHBOUR_SPAN]
+    steps = n + len(keys)
+    feats = []
+    for k in range(n):
+        reporter.check_cancelled()
+        reporter.update(k / steps, f"detecting the features of image {k}")
+        feats.append(detect_features(images[k], vfs[k], STRONG_FEATURES))
+    matches = {}
     for rank, (i, j) in enumerate(keys):
         reporter.check_cancelled()
-        reporter.update(rank / len(keys), f"matching images {i} and {j}")
-        found = match_images(images[i], images[j], vfs[i], vfs[j], FeatureOptions())
-        if len(found.xy) < MIN_PAIR_MATCHES:
-            if (i, j) == (n - 1, 0):
-                notes.append(f"the closing pair ({i}, {j}) has only {len(found.xy)} matches: the sequence is open")
-                continue
-            raise EstimationError(f"only {len(found.xy)} tentative matches between images {i} and {j} "
+        reporter.update((n + rank) / steps, f"matching images {i} and {j} ({rank + 1} of {len(keys)} pairs)")
+        matches[(i, j)] = np.asarray(match_features(feats[i], feats[j], STRONG_FEATURES).xy, float).reshape(-1, 4)
+    reporter.update(1.0, f"{len(keys)} pairs matched")
+    return matches
+
+
+def _match_pairs(images, vfs, n: int, reporter: Reporter
+                 ) -> tuple[list[int], list[tuple[int, int, np.ndarray]], list[str]]:
+    """(order, pairs, notes): the image order chosen from the coherent counts of the matches
+    (:func:`core.pipeline.view_graph.choose_pairs`; the project's own when all its links are strong) and the
+    pairs in chain positions (a, b, matches (M, 4) of images order[a], order[b])."""
+    from core.pipeline.view_graph import KEEP_ORDER_MIN_SUPPORT, choose_pairs, coherent_counts
+
+    matches = _match_all(images, vfs, n, reporter)
+    S = coherent_counts(matches, vfs)
+    order, chosen = choose_pairs(S)
+    notes = []
+    if order != list(range(n)):
+        links = ", ".join(str(int(S[a, b])) for a, b in zip(order[:-1], order[1:]))
+        weak = min(int(S[k, k + 1]) for k in range(n - 1))
+        notes.append(f"image order chosen from the matches: {order} (coherent matches of the consecutive images "
+                     f"{links}; the project order has a link of only {weak} < {KEEP_ORDER_MIN_SUPPORT})")
+    if n >= 4 and (n - 1, 0) not in chosen:
+        notes.append(f"the closing pair ({order[-1]}, {order[0]}) has only {int(S[order[-1], order[0]])} coherent "
+                     f"matches (< {KEEP_ORDER_MIN_SUPPORT}): the sequence is open")
+    pairs = []
+    for a, b in chosen:
+        i, j = order[a], order[b]
+        xy = matches.get((i, j))
+        xy = matches.get((j, i), np.zeros((0, 4)))[:, [2, 3, 0, 1]] if xy is None else xy
+        if len(xy) < MIN_PAIR_MATCHES:
+            raise EstimationError(f"only {len(xy)} tentative matches between images {i} and {j} "
                                   f"(need {MIN_PAIR_MATCHES})")
-        pairs.append((i, j, np.asarray(found.xy, float)))
-    return pairs, notes
+        pairs.append((a, b, xy))
+    return order, pairs, notes
+
+
+_INDEX_TUPLE = re.compile(r"\((\d+(?:, \d+)+)\)")
+
+
+def _relabel(text: str, order: Sequence[int]) -> str:
+    """``text`` with every integer tuple "(a, b[, c])" (chain positions; n = position 0 again) as image indices."""
+    n = len(order)
+    return _INDEX_TUPLE.sub(lambda m: "(" + ", ".join(str(order[int(v) % n]) for v in m.group(1).split(", "))
+                            + ")", text)
+
+
+def _relabel_step(step: dict, order: Sequence[int]) -> dict:
+    n = len(order)
+    out = {k: (_relabel(v, order) if isinstance(v, str) and k in ("name", "message") else v) for k, v in step.items()}
+    if "pair" in out:
+        out["pair"] = [order[int(v) % n] for v in out["pair"]]
+    if "scales" in out:
+        out["scales"] = [{**s, "views": [order[int(v) % n] for v in s["views"]]} for s in out["scales"]]
+    return out
+
+
+def to_image_order(result: SequenceResult, order: Sequence[int]) -> SequenceResult:
+    """``result`` of views in chain order (view a = image order[a]) with everything per image in the
+    project's image indices: poses, cameras (camera: that of image 0), tracks' image column, pairs, step
+    records and warnings. The world frame stays that of the first view of the chain (image order[0]);
+    ``trajectories`` stay in chain order."""
+    order = [int(v) for v in order]
+    n = len(order)
+    if sorted(order) != list(range(n)) or n != result.n_images:
+        raise InputError(f"order {order} is not a permutation of the {result.n_images} views")
+    if order == list(range(n)):
+        return result
+    position = np.argsort(order)
+    lookup = np.asarray(order, np.int64)
+    obs = result.tracks.obs.copy()
+    obs[:, 1] = lookup[obs[:, 1].astype(np.int64)]
+    cameras = tuple(result.cameras[position[k]] for k in range(n))
+    pairs = tuple(replace(p, i=order[p.i], j=order[p.j]) for p in result.pairs)
+    return replace(result, camera=cameras[0], cameras=cameras, poses=tuple(result.poses[position[k]]
+                                                                            for k in range(n)),
+                   tracks=Tracks(obs), pairs=pairs, steps=tuple(_relabel_step(s, order) for s in result.steps),
+                   warnings=tuple(_relabel(w, order) for w in result.warnings))
 
 
 def _colours(images, tracks: Tracks, track_ids: np.ndarray) -> np.ndarray:
@@ -123,14 +213,21 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
     images = [_read(project.image_path(k)) for k in range(n)]
     vfs = _view_fields(project, images, reporter)
     notes: list[str] = []
+    order = list(range(n))
     own_tracks = len(project.points) > 0
     if own_tracks:
         pairs = _pairs_from_tracks(project.points, n)
     else:
-        pairs, notes = _match_pairs(images, vfs, n, SubReporter(reporter, 0.0, 0.2))
+        order, pairs, notes = _match_pairs(images, vfs, n, SubReporter(reporter, 0.0, 0.2))
     size = project.images[0].size
-    result = reconstruct_sequence(pairs, n, vfs, size, project.fov_deg, options,
-                                  SubReporter(reporter, 0.2 if not own_tracks else 0.0, 1.0))
+    try:
+        result = reconstruct_sequence(pairs, n, [vfs[k] for k in order], size, project.fov_deg, options,
+                                      SubReporter(reporter, 0.2 if not own_tracks else 0.0, 1.0))
+    except EstimationError as exc:
+        if order == list(range(n)):
+            raise
+        raise EstimationError(_relabel(str(exc), order)) from exc
+    result = to_image_order(result, order)
     if notes:
         result = replace(result, warnings=tuple(notes) + result.warnings)
     poses = np.stack([np.hstack([p.R, p.t[:, None]]) for p in result.poses])
