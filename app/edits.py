@@ -302,8 +302,8 @@ def guided_match(path_i, path_j, camera, view_field_i: ViewField | None, view_fi
     from core.cameras.base import Camera
     from core.errors import EstimationError
     from core.features.guided import STRONG_FEATURES, match_two_views
-    from core.features.points import detect_features, detection_scale, match_features
-    from core.pipeline.two_view import GUIDED, refine_guided
+    from core.features.points import detect_features, match_features
+    from core.pipeline.two_view import GUIDED, refine_guided, refinement_possible
 
     vf_i = view_field_i or camera.view_field
     vf_j = view_field_j or camera.view_field
@@ -327,7 +327,7 @@ def guided_match(path_i, path_j, camera, view_field_i: ViewField | None, view_fi
                               f"of this camera?)")
     reporter.check_cancelled()
     matches = found.matches
-    if min(detection_scale(vf_i, STRONG_FEATURES), detection_scale(vf_j, STRONG_FEATURES)) >= 1.0:
+    if refinement_possible(vf_i, vf_j, STRONG_FEATURES):
         reporter.update(0.75, f"guided matching: refining {len(matches.xy)} matches")
         matches = refine_guided(matches, f_i, f_j, img_i, img_j, vf_i, vf_j)
     reporter.check_cancelled()

@@ -33,15 +33,14 @@ sys.path.insert(0, str(REPO))
 
 from bench.autocal import FISHEYE2, ladder_label, ocamcalib_theta  # noqa: E402
 from core.cameras.base import Camera  # noqa: E402
-from core.features.guided import STRONG_FEATURES  # noqa: E402
-from core.features.points import detect_features, match_features  # noqa: E402
 from core.io.images import read_image  # noqa: E402
 from core.optim.bundle import BundleOptions, BundleProblem, bundle_adjust  # noqa: E402
 from core.pipeline.model_ladder import FISHEYE_LADDER, start_camera  # noqa: E402
 from core.pipeline.sequence import SequenceOptions, SequenceResult, reconstruct_sequence  # noqa: E402
+from core.pipeline.sequence_project import match_all_pairs  # noqa: E402
 from core.pipeline.two_view import MERGE_TOLERANCE, TwoViewOptions  # noqa: E402
-from core.pipeline.view_graph import (EXTRA_MIN_SUPPORT, MIN_NEIGHBOURS, SUPPORT_RADIUS, PairChoice,  # noqa: E402
-                                      choose_pairs, coherent_counts)
+from core.pipeline.view_graph import (EXTRA_MIN_SUPPORT, MIN_NEIGHBOURS, SUPPORT_RADIUS,  # noqa: E402
+                                      PairChoice, choose_pairs, coherent_counts, pair_xy)
 from core.viewfield.detect import detect_view_field  # noqa: E402
 from core.viewfield.precalibration import ViewField  # noqa: E402
 
@@ -142,15 +141,13 @@ def run(file_numbers: list[int], refine_centre: bool = False, max_iterations: in
     vfs = [detect_view_field(im).view_field for im in images]
     vf = common_view_field(vfs)
     vf0 = vf if isinstance(vf, ViewField) else vf[0]
-    feats = [detect_features(im, vf if isinstance(vf, ViewField) else vf[k], STRONG_FEATURES)
-             for k, im in enumerate(images)]
-    matches = {(i, j): match_features(feats[i], feats[j], STRONG_FEATURES) for i in range(n) for j in range(i + 1, n)}
-    S = coherent_counts({k: m.xy for k, m in matches.items()}, vf0, n)
+    per_image = [vf] * n if isinstance(vf, ViewField) else list(vf)
+    matches = match_all_pairs(images, per_image, n)
+    S = coherent_counts(matches, per_image)
     t_match = time.perf_counter() - t_start
     print(f"view field: {'one mean' if isinstance(vf, ViewField) else 'per image'}, centre "
-          f"({vf0.center[0]:.1f}, {vf0.center[1]:.1f}), r_max {vf0.r_max:.1f} px; features "
-          f"{min(len(f.xy) for f in feats)}..{max(len(f.xy) for f in feats)} per image; {len(matches)} pairs "
-          f"matched in {t_match:.1f} s")
+          f"({vf0.center[0]:.1f}, {vf0.center[1]:.1f}), r_max {vf0.r_max:.1f} px; {len(matches)} pairs "
+          f"matched in {t_match:.1f} s (features of the product's matcher, once per image)")
     iu = np.triu_indices(n, 1)
     ranked = sorted(zip(S[iu], iu[0], iu[1]))
     print(f"coherent matches per pair (>= {MIN_NEIGHBOURS} neighbours within {SUPPORT_RADIUS} r_max): "
@@ -162,12 +159,9 @@ def run(file_numbers: list[int], refine_centre: bool = False, max_iterations: in
     links = [int(S[a, b]) for a, b in zip(order[:-1], order[1:])]
     print(f"image order (files): {[file_numbers[k] for k in order]}; coherent matches of the consecutive pairs "
           f"{links}")
-    pairs = [(a, b, matches[tuple(sorted((order[a], order[b])))]) for a, b in chosen]
-    seq_pairs = []
-    for a, b, m in pairs:
-        xy = m.xy if order[a] < order[b] else m.xy[:, [2, 3, 0, 1]]
-        seq_pairs.append((a, b, xy))
-    print(f"pairs: {n - 1} consecutive + {len(pairs) - (n - 1)} (k, k+2) with >= {EXTRA_MIN_SUPPORT} coherent")
+    seq_pairs = [(a, b, pair_xy(matches, order[a], order[b])) for a, b in chosen]
+    print(f"pairs: {n - 1} consecutive + {len(seq_pairs) - (n - 1)} (k, k+2) with >= {EXTRA_MIN_SUPPORT} "
+          f"coherent")
     seq_vf = vf if isinstance(vf, ViewField) else [vf[k] for k in order]
     options = SequenceOptions(camera="fisheye", two_view=TwoViewOptions(sigma_px=1.0), closed=False,
                               refine_centre=refine_centre, max_iterations=max_iterations)

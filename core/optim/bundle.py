@@ -496,12 +496,16 @@ def gauge_frozen_poses(problem: BundleProblem, options: BundleOptions) -> np.nda
     return frozen
 
 
+def _projectable(evaluator: BundleEvaluator) -> np.ndarray:
+    """(M,) bool: observations with a finite residual at the problem's start values."""
+    r0, _ = evaluator(evaluator.initial_values())
+    return np.isfinite(r0.reshape(-1, 2)).all(axis=1)
+
+
 def projectable_observations(problem: BundleProblem, residual: str = "pixel") -> np.ndarray:
     """(M,) bool: the observations whose point projects inside its camera model's domain at the problem's
     start values (:func:`bundle_adjust` refuses a problem with any other; a caller may drop them first)."""
-    evaluator = BundleEvaluator(problem, residual)
-    r0, _ = evaluator(evaluator.initial_values())
-    return np.isfinite(r0.reshape(-1, 2)).all(axis=1)
+    return _projectable(BundleEvaluator(problem, residual))
 
 
 def bundle_adjust(problem: BundleProblem, options: BundleOptions = BundleOptions(),
@@ -514,8 +518,7 @@ def bundle_adjust(problem: BundleProblem, options: BundleOptions = BundleOptions
     """
     start = time.perf_counter()
     evaluator = BundleEvaluator(problem, options.residual)
-    V, P = len(problem.poses), len(problem.points3d)
-    counts = np.bincount(evaluator.pt, minlength=P)
+    counts = np.bincount(evaluator.pt, minlength=len(problem.points3d))
     if not options.freeze_points and np.any(counts < 2):
         raise BundleError(f"{int(np.sum(counts < 2))} points are observed fewer than twice; remove them or "
                           f"freeze the points")
@@ -529,8 +532,7 @@ def bundle_adjust(problem: BundleProblem, options: BundleOptions = BundleOptions
         blocks.append(ParameterBlock(name, start_values[name], frozen=frozen[None, :]))
     blocks.append(ParameterBlock("points", problem.points3d, frozen=options.freeze_points))
 
-    r0, _ = evaluator({b.name: b.values for b in blocks})
-    bad = ~np.isfinite(r0.reshape(-1, 2)).all(axis=1)
+    bad = ~_projectable(evaluator)
     if np.any(bad):
         raise BundleError(f"{int(bad.sum())} observations project outside the camera model's domain at the "
                           f"start (e.g. observation {int(np.flatnonzero(bad)[0])}); use residual='angular' "

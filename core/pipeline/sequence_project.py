@@ -72,7 +72,7 @@ def _pairs_from_tracks(tracks: Tracks, n: int) -> list[tuple[int, int, np.ndarra
     return pairs
 
 
-def _match_all(images, vfs, n: int, reporter: Reporter) -> dict[tuple[int, int], np.ndarray]:
+def match_all_pairs(images, vfs, n: int, reporter: Reporter = NULL_REPORTER) -> dict[tuple[int, int], np.ndarray]:
     """Tentative matches (M, 4) of the image pairs (i, j), i < j: features detected once per image with
     STRONG_FEATURES; every pair when n <= ALL_PAIRS_MAX_IMAGES, else the neighbours j - i <= NEIGHBOUR_SPAN of
     the project order. Progress per image detected and per pair matched; cancellable between them."""
@@ -101,9 +101,9 @@ def _match_pairs(images, vfs, n: int, reporter: Reporter
     """(order, pairs, notes): the image order chosen from the coherent counts of the matches
     (:func:`core.pipeline.view_graph.choose_pairs`; the project's own when all its links are strong) and the
     pairs in chain positions (a, b, matches (M, 4) of images order[a], order[b])."""
-    from core.pipeline.view_graph import KEEP_ORDER_MIN_SUPPORT, choose_pairs, coherent_counts
+    from core.pipeline.view_graph import KEEP_ORDER_MIN_SUPPORT, choose_pairs, coherent_counts, pair_xy
 
-    matches = _match_all(images, vfs, n, reporter)
+    matches = match_all_pairs(images, vfs, n, reporter)
     S = coherent_counts(matches, vfs)
     order, chosen = choose_pairs(S)
     notes = []
@@ -118,8 +118,7 @@ def _match_pairs(images, vfs, n: int, reporter: Reporter
     pairs = []
     for a, b in chosen:
         i, j = order[a], order[b]
-        xy = matches.get((i, j))
-        xy = matches.get((j, i), np.zeros((0, 4)))[:, [2, 3, 0, 1]] if xy is None else xy
+        xy = pair_xy(matches, i, j)
         if len(xy) < MIN_PAIR_MATCHES:
             raise EstimationError(f"only {len(xy)} tentative matches between images {i} and {j} "
                                   f"(need {MIN_PAIR_MATCHES})")

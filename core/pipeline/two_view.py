@@ -426,6 +426,15 @@ def _refine_found(found, f1, f2, grays, vf1: ViewField, vf2: ViewField, refine: 
     return Matches(refined.matches[keep], np.asarray(found.scores)[keep], i1[keep], i2[keep])
 
 
+def refinement_possible(vf1: ViewField, vf2: ViewField, feature_options) -> bool:
+    """Whether the matches of images detected with ``feature_options`` in these view fields can be refined:
+    the refinement needs the full-resolution grey images, which images detected on a reduced copy (a view
+    field over ``FeatureOptions.detection_radius_px``) never hold, for memory."""
+    from core.features.points import detection_scale
+
+    return min(detection_scale(vf1, feature_options), detection_scale(vf2, feature_options)) >= 1.0
+
+
 def refine_guided(found, f1, f2, image1: np.ndarray, image2: np.ndarray, vf1: ViewField, vf2: ViewField,
                   refine: MatchRefinement = REFINEMENT):
     """Guided matches ``found`` (a :class:`core.features.points.Matches` over the features f1, f2) refined by
@@ -456,7 +465,7 @@ def autocalibrate_images(image1: np.ndarray, image2: np.ndarray, fov_deg: float 
     (:func:`_refine_found`), unless detection ran on a reduced copy (a view field over
     ``FeatureOptions.detection_radius_px``): the refinement needs the full-resolution grey images."""
     from core.features.guided import STRONG_FEATURES, match_two_views, support_order
-    from core.features.points import detect_features, detection_scale, match_features, to_gray8
+    from core.features.points import detect_features, match_features, to_gray8
     from core.viewfield.detect import detect_view_field
 
     if image1 is None or image2 is None:
@@ -471,8 +480,8 @@ def autocalibrate_images(image1: np.ndarray, image2: np.ndarray, fov_deg: float 
     fopts = feature_options or STRONG_FEATURES
     f1, f2 = detect_features(image1, vf1, fopts), detect_features(image2, vf2, fopts)
     found = match_features(f1, f2, fopts)
-    if refine is not None and min(detection_scale(vf1, fopts), detection_scale(vf2, fopts)) < 1.0:
-        refine = None  # huge images: detection on a reduced copy, no full-resolution grey copies (memory)
+    if refine is not None and not refinement_possible(vf1, vf2, fopts):
+        refine = None
     grays = (to_gray8(image1), to_gray8(image2)) if refine is not None else None
     if refine is not None and refine.tentative:
         found = _refine_found(found, f1, f2, grays, vf1, vf2, refine)

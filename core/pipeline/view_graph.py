@@ -186,3 +186,11 @@ def choose_pairs(S, choice: PairChoice = PairChoice()) -> tuple[list[int], list[
     if choice.closing and n >= 4 and S[o[-1], o[0]] >= choice.keep_order_min_support:
         pairs.append((n - 1, 0))
     return order, pairs
+
+
+def pair_xy(matches: Mapping[tuple[int, int], np.ndarray], i: int, j: int) -> np.ndarray:
+    """The matches (M, 4) [x_i, y_i, x_j, y_j] of images i and j from ``matches`` keyed by (i, j) or (j, i)
+    (then swapped); (0, 4) when the pair was not matched."""
+    if (i, j) in matches:
+        return np.asarray(matches[(i, j)], float).reshape(-1, 4)
+    return np.asarray(matches.get((j, i), np.zeros((0, 4))), float).reshape(-1, 4)[:, [2, 3, 0, 1]]

@@ -2,8 +2,8 @@
 images that match well), against the OCamCalib calibration shipped beside the images.
 
 Measured (bench/fisheye2_sequence.py, all 15 images, 19 pairs, one global bundle adjustment, converged):
-theta(r) - OCamCalib has a median |error| of 0.31 deg over the pixels with r <= 0.95 r_max (max 2.13, in the
-outermost ring), 0.26 deg with max 0.85 deg for r <= 0.85 r_max; RMS reprojection 0.60 px. 4-image subsets
+theta(r) - OCamCalib has a median |error| of 0.36 deg over the pixels with r <= 0.95 r_max (max 2.18, in the
+outermost ring), 0.31 deg with max 0.91 deg for r <= 0.85 r_max; RMS reprojection 0.60 px. 4-image subsets
 (files 2, 3, 9, 4 and 6, 7, 8, 15 in both match directions) gave medians 0.16-0.58 deg and maxima for
 r <= 0.85 r_max of 0.79-1.53 deg; this test's own run: median 0.40 deg, max 0.87 deg, RMS 0.49 px.
 """
@@ -25,10 +25,10 @@ from tests.core.test_pipeline_real import ocamcalib_theta
 #: files in an order whose consecutive images match well (coherent matches 265, 365, 246 in the bench; the
 #: full run's order holds 7-15-6-8 too)
 FILES = (8, 15, 7, 6)
-#: the full run's median |theta error| (0.31 deg) plus a margin of 0.44 deg for 4 views instead of 15: the
+#: the full run's median |theta error| (0.31-0.36 deg) plus a margin of 0.39 deg for 4 views instead of 15: the
 #: largest 4-image subset median measured (0.58 deg) with 0.17 deg to spare
 MEDIAN_TOL_DEG = 0.75
-#: the issue's tolerance, over the radii where the full run meets it with room (max 0.85 deg for r <= 0.85 r_max)
+#: the issue's tolerance, over the radii where the full run meets it with room (max 0.91 deg for r <= 0.85 r_max)
 MAX_TOL_DEG = 1.5
 
 

@@ -144,11 +144,10 @@ def test_eighty_percent_outliers():
 
 def test_a_planar_scene_is_warned_about(equisolid_result):
     """All matches on the floor of the room: the epipolar geometry of uncalibrated views is not determined
-    by a plane, so the result must say so (a warning naming the planar scene) or fail; the room with its
+    by a plane, so the result must say so (a warning naming the planar scene); the room with its
     walls (the fixture) must not get that warning."""
     from dataclasses import replace
 
-    from core.errors import EstimationError
     from core.pipeline.degeneracy import planar_structure_warning
 
     floor = SCENE.point_surface == 2                        # the face Y = -h/2
@@ -156,10 +155,7 @@ def test_a_planar_scene_is_warned_about(equisolid_result):
     plane = replace(SCENE, points=SCENE.points[floor], point_surface=SCENE.point_surface[floor])
     cam = lens("equisolid", 190.0)
     data = make_two_view(cam, plane, kind="general", sigma=0.5, outlier_fraction=0.2, n_inliers=300, seed=4)
-    try:
-        res = autocalibrate_two_view(data.matches, (1040, 1000), VF, fov_deg=190.0, camera="fisheye", seed=0)
-    except EstimationError:
-        return
+    res = autocalibrate_two_view(data.matches, (1040, 1000), VF, fov_deg=190.0, camera="fisheye", seed=0)
     assert any(w.startswith("planar scene") for w in res.warnings), res.warnings
     assert not any(w.startswith("planar scene") for w in equisolid_result[2].warnings)
     # the criterion itself: a noisy plane with 5 % of points off it is planar, the room is not
@@ -173,13 +169,8 @@ def test_a_planar_scene_is_warned_about(equisolid_result):
 def test_a_pure_rotation_is_warned_about_once():
     """Under a pure rotation the result says so in one small-parallax warning with the final model's
     parallax (the triangulation step's own warning is not repeated)."""
-    from core.errors import EstimationError
-
     cam = lens("equisolid", 190.0)
     data = make_two_view(cam, SCENE, kind="rotation", sigma=0.5, outlier_fraction=0.2, n_inliers=300, seed=5)
-    try:
-        res = autocalibrate_two_view(data.matches, (1040, 1000), VF, fov_deg=190.0, camera="fisheye", seed=0)
-    except EstimationError:
-        return
+    res = autocalibrate_two_view(data.matches, (1040, 1000), VF, fov_deg=190.0, camera="fisheye", seed=0)
     assert sum(w.startswith("small parallax") for w in res.warnings) == 1, res.warnings
     assert f"{res.median_parallax_deg:.2f} deg" in next(w for w in res.warnings if w.startswith("small parallax"))
