@@ -7,7 +7,7 @@ whether the issue's goals are met. Then the whole command (``omnisfm autocalibra
 matches with 50 % outliers, and the real pairs of ../shared/data/omni/ocamcalib_fisheye2 against the
 OCamCalib calibration (an independent reader of calib_results.txt below).
 
-Run: .venv/bin/python bench/autocal.py [--quick] [--real-only] [--no-real] [--more] [--seeds N]
+Run: .venv/bin/python bench/autocal.py [--quick] [--real-only] [--no-real] [--more | --all] [--seeds N]
 [--refine guided|off|drop|keep]
 
 ``--seeds N`` runs every real pair with the seeds 0..N-1 (RANSAC sampling, nothing else changes) and prints
@@ -206,19 +206,25 @@ def run_real(pairs, seeds: int = 1, refine=None) -> None:
     import cv2
 
     calib = FISHEYE2 / "calib_results.txt"
+    lines = [ln.strip() for ln in calib.read_text().splitlines() if ln.strip() and not ln.startswith("#")]
+    row_c, col_c = (float(v) for v in lines[2].split())
+    board_rho = board_support_radius(calib)
     print("\nreal: ocamcalib_fisheye2, fully automatic from the two images (view field, SIFT, hierarchy, BA), "
           "--camera fisheye, fov 180, sigma 1 px")
     print("  SIFT: tentative matches of the matcher; guided: matches of the matcher's two-view search "
           "(match_two_views) through the first calibration (the final run's input, so its inliers are counted "
           "among them); θ std: standard error "
-          "from the final adjustment's covariance, z = |θ err| / θ std (medians over the inlier pixels)")
+          "from the final adjustment's covariance, z = |θ err| / θ std (medians over the inlier pixels); "
+          f"'max ≤ board': the largest θ error over the inlier pixels within {board_rho:.0f} px of OCamCalib's "
+          "centre, the farthest checkerboard corner of the 15 images (beyond it OCamCalib extrapolates; the "
+          "goal is judged on all inlier pixels)")
     print(f"  matches refined by least-squares matching (core.features.refine): {refine}")
     if seeds > 1:
         r_frac = np.arange(1, 9) / 8.0
         print(f"  seeds 0..{seeds - 1} per pair; θ(r) in degrees at r = {', '.join(f'{v:.3g}' for v in r_frac)} r_max; "
               f"OCamCalib (r_max 286 px): {' '.join(f'{v:5.1f}' for v in np.degrees(ocamcalib_theta_at_radii(r_frac * 286.0, calib)))}")
     print(f"{'pair':>6s} {'seed':>4s} {'SIFT':>5s} {'guid.':>5s} {'inl.':>5s} {'lens model':26s} {'rms px':>6s} "
-          f"{'θ err med°':>10s} {'θ err max°':>10s} {'θ std°':>6s} {'z med':>6s} {'wall s':>6s}  goals (>=150 inliers, "
+          f"{'θ err med°':>10s} {'θ err max°':>10s} {'max≤board':>9s} {'θ std°':>6s} {'z med':>6s} {'wall s':>6s}  goals (>=150 inliers, "
           f"rms <= 0.6, theta <= 1.5)")
     n_met = 0
     for i, j in pairs:
@@ -233,6 +239,8 @@ def run_real(pairs, seeds: int = 1, refine=None) -> None:
             rays = res.camera.pixels_to_rays(px)
             err = np.degrees(np.abs(np.arccos(np.clip(rays[:, 2], -1, 1)) - ocamcalib_theta(px, calib)))
             std = theta_std_deg(res, px)
+            near = np.hypot(px[:, 0] - col_c, px[:, 1] - row_c) <= board_rho
+            err_board = float(err[near].max()) if near.any() else float("nan")
             guided = [rec for rec in res.steps if rec["name"].startswith("guided matching")]
             sift = guided[0]["tentative"] if guided else len(res.matches)
             n_guided = f"{len(res.matches):5d}" if guided else f"{'-':>5s}"
@@ -240,13 +248,35 @@ def run_real(pairs, seeds: int = 1, refine=None) -> None:
             ok = n_in >= 150 and res.rms_reprojection_px <= 0.6 and err.max() <= 1.5
             n_met += ok and seed == 0
             line = (f"{i:>2d}-{j:<3d} {seed:4d} {sift:5d} {n_guided} {n_in:5d} {ladder_label(res):26s} "
-                    f"{res.rms_reprojection_px:6.3f} {np.median(err):10.2f} {err.max():10.2f} {np.median(std):6.2f} "
+                    f"{res.rms_reprojection_px:6.3f} {np.median(err):10.2f} {err.max():10.2f} {err_board:9.2f} {np.median(std):6.2f} "
                     f"{np.median(err / np.maximum(std, 1e-9)):6.1f} {wall:6.1f}  {'met' if ok else 'NOT met'}")
             if seeds > 1:
                 theta = np.degrees(res.camera.theta_of_r(r_frac * res.camera.r_max))
                 line += "  θ(r) " + " ".join(f"{v:5.1f}" for v in theta)
             print(line, flush=True)
     print(f"{n_met} of {len(pairs)} pairs meet all three goals with seed 0 (the issue needs >= 5)")
+
+
+def board_support_radius(calib: Path) -> float:
+    """Largest distance (px) from OCamCalib's centre of the checkerboard corners in the 15 images
+    (``cv2.findChessboardCornersSB``): how far out OCamCalib's polynomial rests on data (beyond it, it
+    extrapolates)."""
+    from bench.board_reference import board_corners
+
+    lines = [ln.strip() for ln in calib.read_text().splitlines() if ln.strip() and not ln.startswith("#")]
+    row_c, col_c = (float(v) for v in lines[2].split())
+    far = 0.0
+    for k in range(1, 16):
+        corners = board_corners(cv2_gray(FISHEYE2 / f"Fisheye2_{k}.jpg"))
+        if corners is not None:
+            far = max(far, float(np.hypot(corners[:, 0] - col_c, corners[:, 1] - row_c).max()))
+    return far
+
+
+def cv2_gray(path: Path) -> np.ndarray:
+    import cv2
+
+    return cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
 
 
 def ocamcalib_theta_at_radii(rho: np.ndarray, calib: Path) -> np.ndarray:
@@ -264,6 +294,7 @@ def main() -> None:
     ap.add_argument("--real-only", action="store_true")
     ap.add_argument("--no-real", action="store_true")
     ap.add_argument("--more", action="store_true", help=f"also the pairs {MORE_PAIRS} of the real images")
+    ap.add_argument("--all", action="store_true", help="every pair of the 15 real images (105 pairs)")
     ap.add_argument("--seeds", type=int, default=1, help="run every real pair with the seeds 0..N-1 (repeatability)")
     ap.add_argument("--refine", choices=("off", "guided", "drop", "keep"), default="guided",
                     help="least-squares refinement of the real pairs' matches (core.features.refine): guided (the "
@@ -279,7 +310,10 @@ def main() -> None:
         if args.refine != "off":
             from core.pipeline.two_view import MatchRefinement
             refine = MatchRefinement(drop_flagged=args.refine != "keep", tentative=args.refine != "guided")
-        run_real(ISSUE_PAIRS + (MORE_PAIRS if args.more else []), max(1, args.seeds), refine)
+        pairs = ISSUE_PAIRS + (MORE_PAIRS if args.more else [])
+        if args.all:
+            pairs = [(i, j) for i in range(1, 16) for j in range(i + 1, 16)]
+        run_real(pairs, max(1, args.seeds), refine)
 
 
 if __name__ == "__main__":

@@ -5,8 +5,9 @@ SIFT finds each keypoint independently in each image, at the scale-space extremu
 the same surface point (a few tenths of a pixel apart). This module keeps the image-1 point and moves
 the image-2 point so that the patch around it matches the patch around the image-1 point.
 
-Estimated per match, by Gauss–Newton on the grey levels (all matches at once, one batched linear solve
-per iteration): the affine warp W(u) = x2 + d + A u from offsets u (pixels of image 1, around x1) to
+Estimated per match, by Levenberg–Marquardt on the grey levels (all matches at once, one batched linear
+solve per iteration; a step is kept only if it lowers that patch's cost, else it is undone and the damping
+raised): the affine warp W(u) = x2 + d + A u from offsets u (pixels of image 1, around x1) to
 image 2 -- A (2, 2) and the translation d (2,) -- and a gain g and offset b, minimising
 
     sum_u w(u) (g I2(W(u)) + b - I1(x1 + u))^2,     w a Gaussian window over the patch.
@@ -16,7 +17,13 @@ the orientation difference, when the keypoint angles are known) or from the iden
 radius max(min_radius_px, radius_factor x keypoint size of image 1), at most max_radius_px, sampled on a
 fixed grid (bilinear, cv2.remap) so all matches share one array shape.
 
-A match is flagged (``converged_mask`` False) when the iterations do not settle, the point moves more
+Plain Gauss–Newton (before) oscillated between two states or drifted along flat valleys on most real
+fish-eye matches with small keypoints: on the guided matches of ocamcalib_fisheye2 1-5 it settled 147 of
+708 in 30 iterations; with the cost check 210 settle in 60 iterations, at the same epipolar precision
+under OCamCalib's calibration.
+
+A match is flagged (``converged_mask`` False) when the iterations do not settle (the last kept step moved
+no patch sample by ``tolerance_px``, or no step lowers the cost any more), the point moves more
 than ``max_shift_px``, the final normalised cross-correlation (NCC) of the patches is below ``min_ncc``,
 the template is flat (its grey-level spread below ``min_template_std`` or the translation's standard
 error above ``max_translation_std_px``), the warp degenerates, or the patch leaves either image (or
@@ -34,6 +41,8 @@ import numpy as np
 from core.errors import InputError
 from core.viewfield.precalibration import ViewField
 
+#: a rejected step that raises a patch's cost by less than this fraction ends its iterations (a flat minimum)
+_FLAT_COST = 1e-3
 #: most rows of one cv2.remap map (OpenCV limits map dimensions to SHRT_MAX)
 _REMAP_ROWS = 16384
 
@@ -45,8 +54,9 @@ class RefineOptions:
     grid: samples per patch side (odd); min_radius_px / radius_factor / max_radius_px: patch radius
     (image-1 pixels) = clip(radius_factor * keypoint size, min_radius_px, max_radius_px);
     window_sigma: Gaussian weight over the patch, as a fraction of its radius; blur_sigma_px: Gaussian
-    smoothing of both images before sampling (0: none); max_iterations, tolerance_px: Gauss–Newton stops
-    when the largest displacement of a patch corner falls below this; max_shift_px, min_ncc,
+    smoothing of both images before sampling (0: none); max_iterations, tolerance_px: a match settles
+    when a kept step moves no patch corner by more than this; lm_lambda: the starting damping (relative to
+    the normal matrix's diagonal); max_shift_px, min_ncc,
     min_template_std, max_translation_std_px: the flags (module docstring); affine: estimate A (else only
     the translation, A kept at its start); photometric: estimate gain and offset."""
 
@@ -56,7 +66,7 @@ class RefineOptions:
     max_radius_px: float = 15.0
     window_sigma: float = 0.6
     blur_sigma_px: float = 0.7
-    max_iterations: int = 12
+    max_iterations: int = 30
     tolerance_px: float = 0.01
     max_shift_px: float = 1.5
     min_ncc: float = 0.8
@@ -64,6 +74,7 @@ class RefineOptions:
     max_translation_std_px: float = 0.2
     affine: bool = True
     photometric: bool = True
+    lm_lambda: float = 1e-3
 
     def __post_init__(self) -> None:
         if not (isinstance(self.grid, int) and self.grid >= 5 and self.grid % 2 == 1):
@@ -79,7 +90,7 @@ class RefineOptions:
             raise InputError(f"blur_sigma_px must be in [0, 10], got {self.blur_sigma_px!r}")
         if not (isinstance(self.max_iterations, int) and 1 <= self.max_iterations <= 200):
             raise InputError(f"max_iterations must be an integer in 1..200, got {self.max_iterations!r}")
-        for name in ("tolerance_px", "max_shift_px", "max_translation_std_px"):
+        for name in ("tolerance_px", "max_shift_px", "max_translation_std_px", "lm_lambda"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise InputError(f"{name} must be > 0, got {v!r}")
@@ -166,6 +177,27 @@ def _weighted_ncc(a: np.ndarray, b: np.ndarray, w: np.ndarray) -> np.ndarray:
     return np.where(den > 1e-9, num / np.maximum(den, 1e-12), -1.0)
 
 
+def _apply(step: np.ndarray, d, A, gain, offset, idx: np.ndarray, o) -> None:
+    """Add a parameter step (K, n_par) [d, A (row-major, if affine), gain, offset (if photometric)] to the
+    matches idx (K,) in place."""
+    if len(idx) == 0:
+        return
+    d[idx] += step[:, :2]
+    if o.affine:
+        A[idx] += step[:, 2:6].reshape(-1, 2, 2)
+    if o.photometric:
+        gain[idx] += step[:, -2]
+        offset[idx] += step[:, -1]
+
+
+def _corner_move(step: np.ndarray, radius: np.ndarray, o) -> np.ndarray:
+    """(K,) bound on how far a step (K, n_par) moves any sample of a patch of ``radius`` (K,) (pixels)."""
+    move = np.linalg.norm(step[:, :2], axis=1)
+    if o.affine:
+        move = move + np.abs(step[:, 2:6]).sum(axis=1) * radius
+    return move
+
+
 def refine_matches(gray1: np.ndarray, gray2: np.ndarray, matches: np.ndarray, sizes1=None, sizes2=None,
                    angles1_deg=None, angles2_deg=None, options: RefineOptions = RefineOptions(),
                    view_field1: ViewField | None = None, view_field2: ViewField | None = None,
@@ -213,11 +245,16 @@ def refine_matches(gray1: np.ndarray, gray2: np.ndarray, matches: np.ndarray, si
 
     d = np.zeros((n, 2))
     gain, offset = np.ones(n), np.zeros(n)
-    active = ok.copy()
-    settled = np.zeros(n, bool)
     A0 = A.copy()
     n_par = 2 + 4 * o.affine + 2 * o.photometric
-    H_last = np.tile(np.eye(n_par), (n, 1, 1))
+    eye = np.eye(n_par)
+    H_acc = np.tile(eye, (n, 1, 1))  # normal equations at the accepted parameters
+    g_acc = np.zeros((n, n_par))
+    cost = np.full(n, np.inf)  # weighted SSD at the accepted parameters
+    lam = np.full(n, o.lm_lambda)
+    pending = np.zeros((n, n_par))  # the step being tried (applied to d, A, gain, offset)
+    active = ok.copy()
+    settled = np.zeros(n, bool)
     iterations = 0
     for it in range(o.max_iterations):
         idx = np.flatnonzero(active & ~settled)
@@ -232,36 +269,53 @@ def refine_matches(gray1: np.ndarray, gray2: np.ndarray, matches: np.ndarray, si
         S = smp[:, :, 0]
         gi = gain[idx].astype(np.float32)[:, None]
         r = T[idx] - (gi * S + offset[idx].astype(np.float32)[:, None])  # (K, P)
-        J = np.empty(S.shape + (n_par,), np.float32)  # (K, P, n_par)
-        J[:, :, 0], J[:, :, 1] = gi * smp[:, :, 1], gi * smp[:, :, 2]
-        if o.affine:
-            u32, v32 = ui.astype(np.float32), vi.astype(np.float32)
-            J[:, :, 2], J[:, :, 3] = J[:, :, 0] * u32, J[:, :, 0] * v32
-            J[:, :, 4], J[:, :, 5] = J[:, :, 1] * u32, J[:, :, 1] * v32
-        if o.photometric:
-            J[:, :, -2], J[:, :, -1] = S, 1.0
-        JwT = (J * w32[None, :, None]).transpose(0, 2, 1)  # (K, n_par, P)
-        H = np.matmul(JwT, J).astype(np.float64)
-        rhs = np.matmul(JwT, r[:, :, None])[:, :, 0].astype(np.float64)
-        damp = 1e-9 * np.trace(H, axis1=1, axis2=2) + 1e-12
-        step = np.linalg.solve(H + damp[:, None, None] * np.eye(n_par), rhs[..., None])[..., 0]
-        finite = np.all(np.isfinite(step), axis=1)
-        step = np.where(finite[:, None], step, 0.0)
-        # limit a step to one pixel of translation (Gauss–Newton overshoots far from the minimum)
+        c_new = np.where(inside, (r * r) @ w32, np.inf).astype(np.float64)
+        # Levenberg–Marquardt: keep a step only if it lowers the patch's cost, else undo it and damp more
+        better = c_new < cost[idx]
+        worse = idx[~better]
+        _apply(-pending[worse], d, A, gain, offset, worse, o)
+        lam[worse] *= 4.0
+        acc = idx[better]
+        small = (_corner_move(pending[acc], radius[acc], o) < o.tolerance_px) & np.isfinite(cost[acc])
+        cost[acc] = c_new[better]
+        lam[acc] = np.maximum(lam[acc] / 3.0, 1e-12)
+        settled[acc[small]] = True
+        # at a minimum: the step that failed to lower the cost was below the tolerance or changed the cost by
+        # under 0.1 % (the model's linearisation error then decides), or no step lowers it any more
+        move = _corner_move(pending[worse], radius[worse], o)
+        flat = (move < o.tolerance_px) | ((move < 10.0 * o.tolerance_px) & (c_new[~better] <= (1.0 + _FLAT_COST) * cost[worse]))
+        settled[worse[(flat & np.isfinite(cost[worse])) | (lam[worse] > 1e6)]] = True
+        active[idx[~better & ~np.isfinite(cost[idx])]] = False  # the start itself left the image
+        pending[idx] = 0.0
+        if np.any(better):
+            k = np.flatnonzero(better)
+            J = np.empty((len(k), S.shape[1], n_par), np.float32)  # (K', P, n_par)
+            gk = gi[k]
+            J[:, :, 0], J[:, :, 1] = gk * smp[k, :, 1], gk * smp[k, :, 2]
+            if o.affine:
+                u32, v32 = ui[k].astype(np.float32), vi[k].astype(np.float32)
+                J[:, :, 2], J[:, :, 3] = J[:, :, 0] * u32, J[:, :, 0] * v32
+                J[:, :, 4], J[:, :, 5] = J[:, :, 1] * u32, J[:, :, 1] * v32
+            if o.photometric:
+                J[:, :, -2], J[:, :, -1] = S[k], 1.0
+            JwT = (J * w32[None, :, None]).transpose(0, 2, 1)  # (K', n_par, P)
+            H_acc[acc] = np.matmul(JwT, J).astype(np.float64)
+            g_acc[acc] = np.matmul(JwT, r[k][:, :, None])[:, :, 0].astype(np.float64)
+        go = idx[~settled[idx] & active[idx]]
+        if len(go) == 0:
+            continue
+        H = H_acc[go]
+        diag = np.einsum("kii->ki", H)
+        damp = lam[go][:, None] * np.maximum(diag, 1e-9 * diag.sum(axis=1, keepdims=True) + 1e-12)
+        step = np.linalg.solve(H + damp[:, :, None] * eye, g_acc[go][..., None])[..., 0]
+        step = np.where(np.all(np.isfinite(step), axis=1)[:, None], step, 0.0)
+        # limit a step to one pixel of translation (far from the minimum the linearisation does not hold)
         big = np.linalg.norm(step[:, :2], axis=1)
         step *= np.minimum(1.0, 1.0 / np.maximum(big, 1e-12))[:, None]
-        d[idx] += step[:, :2]
-        corner_move = np.linalg.norm(step[:, :2], axis=1)
-        if o.affine:
-            dA = step[:, 2:6].reshape(-1, 2, 2)
-            A[idx] += dA
-            corner_move = corner_move + np.abs(dA).sum(axis=(1, 2)) * radius[idx]
-        if o.photometric:
-            gain[idx] += step[:, -2]
-            offset[idx] += step[:, -1]
-        H_last[idx] = H
-        active[idx] &= inside & finite
-        settled[idx] |= corner_move < o.tolerance_px
+        pending[go] = step
+        _apply(step, d, A, gain, offset, go, o)
+    _apply(-pending, d, A, gain, offset, np.arange(n), o)  # the last steps were never evaluated
+    H_last = H_acc
 
     # final samples, NCC, residual and the translation's standard error
     mx = m[:, 2:3] + d[:, 0:1] + A[:, 0, 0:1] * ux + A[:, 0, 1:2] * uy

@@ -378,7 +378,7 @@ GUIDED = GuidedOptions()
 
 #: the refinement options measured best on the real pairs (bench/autocal.py --refine guided): more iterations
 #: and looser flags than :class:`core.features.refine.RefineOptions` keep more of the guided matches
-REFINE_OPTIONS = RefineOptions(max_iterations=30, max_shift_px=2.5, max_translation_std_px=0.3, min_ncc=0.7)
+REFINE_OPTIONS = RefineOptions(max_iterations=60, max_shift_px=2.5, max_translation_std_px=0.3, min_ncc=0.7)
 
 
 @dataclass(frozen=True)
