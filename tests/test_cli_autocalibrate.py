@@ -150,3 +150,18 @@ def test_failed_estimation_exits_3_without_output(tmp_path):
     assert proc.returncode == 3, proc.stderr
     one_error_line(proc)
     assert not out.exists()
+
+
+@pytest.mark.slow
+def test_real_images_quiet_run_prints_nothing(tmp_path, shared_data):
+    """``--quiet`` on two real fish-eye images (ocamcalib_fisheye190: a board moved before a static camera,
+    where the lens-model choice tries models far outside their domain) writes the result and nothing else:
+    no numpy floating-point warnings from rejected trial steps (there were dozens)."""
+    folder = shared_data / "omni" / "ocamcalib_fisheye190"
+    out = tmp_path / "result.json"
+    proc = run("autocalibrate", folder / "Fisheye190deg1.jpg", folder / "Fisheye190deg2.jpg", "--out", out,
+               "--quiet")
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr.strip() == "" and proc.stdout.strip() == ""
+    doc = json.loads(out.read_text())
+    assert len(doc["inliers"]) >= 50 and math.isfinite(doc["rms_reprojection_px"])

@@ -231,7 +231,9 @@ class Camera:
         # parameters: r(theta; p) implicit, dr/dp = -theta_p / theta_r
         with np.errstate(divide="ignore", invalid="ignore"):
             dr_dp = np.where(valid[:, None], -th_p / th_r[:, None], 0.0)
-        du_dp = np.stack([dirx, diry], 1)[:, :, None] * dr_dp[:, None, :]
+        with np.errstate(invalid="ignore"):
+            du_dp = np.stack([dirx, diry], 1)[:, :, None] * dr_dp[:, None, :]
+        du_dp[~valid] = 0.0  # no derivative where the point has no image (flagged by ``visible``)
         J_model = np.matmul(Ainv, du_dp)
         J_centre = np.broadcast_to(np.eye(2), (len(X), 2, 2))
         J_params = np.concatenate([J_model, J_centre], axis=2)

@@ -551,12 +551,16 @@ def levenberg_marquardt(residual_fn: ResidualFunction, blocks: list[ParameterBlo
     offsets = np.concatenate([[0], np.cumsum(sizes)])
 
     def evaluate(vals, with_jacobian=True):
-        r, jac = residual_fn(vals)
+        # a trial step may leave a model's domain: its non-finite residuals reject the step (below), so the
+        # floating-point warnings of getting there are not the user's concern
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            r, jac = residual_fn(vals)
         r = np.asarray(r, float).ravel()
         return r, jac
 
     def cost_of(r):
-        return 0.5 * float(robust_rho(r * r, options.loss, options.loss_scale)[0].sum())
+        with np.errstate(over="ignore"):  # a wild trial step: an infinite cost, which rejects it
+            return 0.5 * float(robust_rho(r * r, options.loss, options.loss_scale)[0].sum())
 
     def apply(vals, delta):
         out = {}

@@ -117,3 +117,33 @@ def small_parallax_warning(median_parallax_deg: float) -> str | None:
     return (f"small parallax: the median angle between the inlier rays at their points is "
             f"{median_parallax_deg:.2f} deg (< {LOW_PARALLAX_DEG}); the motion is close to a pure rotation "
             f"and the camera model is only weakly determined")
+
+
+#: a cell of the view field (the three equal-area rings of the bucketing, §4.3, times COVERAGE_SECTORS
+#: sectors) is covered when it holds at least this many inliers
+COVERAGE_MIN_PER_CELL = 3
+COVERAGE_SECTORS = 8
+#: fewer covered cells than this fraction of the cells inside the image (in either image) is warned about.
+#: Measured: ocamcalib_fisheye190 1-2 (a board moved before a static camera) covers 6 and 7 of 24; the
+#: ocamcalib_fisheye2 pairs taken around a room cover 11-19 of 24
+COVERAGE_MIN_FRACTION = 1.0 / 3.0
+
+
+def coverage_warning(xy: np.ndarray, view_field1, view_field2, image_size: tuple[int, int]) -> str | None:
+    """A warning when the inliers xy (K, 4) cover little of either image's view field, else None: θ(r) is
+    then extrapolated from a small part of the image (the bucketing needs matches in every ring)."""
+    from core.features.diagnostics import coverage_cells, visible_cells
+
+    xy = np.asarray(xy, float).reshape(-1, 4)
+    for k, (pixels, vf) in enumerate(((xy[:, :2], view_field1), (xy[:, 2:], view_field2)), start=1):
+        visible = visible_cells(vf, image_size, COVERAGE_SECTORS)
+        covered = (coverage_cells(pixels, vf, COVERAGE_SECTORS) >= COVERAGE_MIN_PER_CELL) & visible
+        n_vis, n_cov = int(visible.sum()), int(covered.sum())
+        empty_ring = bool(np.any(visible.any(axis=1) & ~covered.any(axis=1)))
+        if n_vis and (n_cov < COVERAGE_MIN_FRACTION * n_vis or empty_ring):
+            per_ring = "/".join(f"{int(c)}" for c in covered.sum(axis=1))
+            return (f"poor coverage: the inliers cover only {n_cov} of the {n_vis} view-field cells of image {k} "
+                    f"(3 rings x {COVERAGE_SECTORS} sectors, >= {COVERAGE_MIN_PER_CELL} inliers each; per ring "
+                    f"from the centre {per_ring}): the camera model is extrapolated over the rest of the view "
+                    f"field and may be wrong there; use images whose matches fill the view field")
+    return None

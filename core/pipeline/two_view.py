@@ -36,7 +36,7 @@ from core.features.refine import RefineOptions, refine_matches
 from core.geometry.errors import GeometryError
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
 from core.optim.bundle import BundleError
-from core.pipeline.degeneracy import small_parallax_warning
+from core.pipeline.degeneracy import coverage_warning, small_parallax_warning
 from core.pipeline.hierarchy import CAMERA_CHOICES, autocalibrate_hierarchy
 from core.pipeline.influence import INFLUENCE_LIMIT, theta_influence
 from core.pipeline.model_ladder import FISHEYE_LADDER, adjust_candidate, select_lens_model
@@ -333,9 +333,10 @@ def autocalibrate_two_view(matches, image_size, view_field: ViewField, view_fiel
     _, _, parallax = _structure(final, cam, R, t, mask, options.min_parallax_deg, with_parallax=True)
     # the parallax of the final model replaces the triangulation step's (one warning, the final number)
     warnings = [w for w in warnings if not w.startswith("small parallax")]
-    low = small_parallax_warning(parallax)
-    if low is not None:
-        warnings.append(low)
+    for warning in (small_parallax_warning(parallax),
+                    coverage_warning(m[mask], view_field, view_field2 or view_field, size)):
+        if warning is not None:
+            warnings.append(warning)
     rms_ang, rms_px = _statistics(final, cam, R, t, points, idx)
     reporter.update(1.0, f"done: {cam.model.name}, {int(mask.sum())} inliers, RMS {rms_px:.3f} px")
     gric = {} if choice is None else dict(choice.scores)

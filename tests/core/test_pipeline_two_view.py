@@ -174,3 +174,31 @@ def test_a_pure_rotation_is_warned_about_once():
     res = autocalibrate_two_view(data.matches, (1040, 1000), VF, fov_deg=190.0, camera="fisheye", seed=0)
     assert sum(w.startswith("small parallax") for w in res.warnings) == 1, res.warnings
     assert f"{res.median_parallax_deg:.2f} deg" in next(w for w in res.warnings if w.startswith("small parallax"))
+
+
+def test_matches_in_one_corner_of_the_view_field_are_warned_about(equisolid_result):
+    """Inliers that cover a small part of the view field leave theta(r) extrapolated elsewhere: the result
+    says so (a coverage warning naming the image and the cells); the room seen all around does not."""
+    cam, data, full = equisolid_result
+    assert not any(w.startswith("poor coverage") for w in full.warnings), full.warnings
+    u = VF.to_precalibrated(data.matches[:, :2])
+    corner = (u[:, 0] > 0) & (u[:, 1] > 0)                  # a quarter of image 1: 2 sectors per ring
+    res = autocalibrate_two_view(data.matches[corner], (1040, 1000), VF, fov_deg=200.0, camera="fisheye", seed=1)
+    warned = [w for w in res.warnings if w.startswith("poor coverage")]
+    assert len(warned) == 1 and "of image 1" in warned[0], res.warnings
+
+
+def test_the_coverage_criterion_counts_cells_inside_the_image():
+    from core.pipeline.degeneracy import coverage_warning
+
+    rng = np.random.default_rng(2)
+    r = VF.r_max * np.sqrt(rng.uniform(0, 1, 2000))          # uniform over the disc: every cell covered
+    a = rng.uniform(0, 2 * np.pi, 2000)
+    px = VF.from_precalibrated(np.column_stack([r * np.cos(a), r * np.sin(a)]))
+    xy = np.hstack([px, px])
+    assert coverage_warning(xy, VF, VF, (1040, 1000)) is None
+    outer = np.linalg.norm(VF.to_precalibrated(px), axis=1) > 0.6 * VF.r_max   # the central ring (to 0.577) empty
+    assert "per ring from the centre 0/" in coverage_warning(xy[outer], VF, VF, (1040, 1000))
+    # image 2 alone may be the poorly covered one
+    half = a < np.pi / 2
+    assert "of image 2" in coverage_warning(np.hstack([px[: half.sum()], px[half]]), VF, VF, (1040, 1000))
