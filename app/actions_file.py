@@ -25,14 +25,13 @@ from app.cli_io import files_under, remove_new_files
 from app.commands_undo import push_edit
 from core.errors import InputError
 from core.io.images import read_image
-from core.io.project import (PROJECT_FILE, Project, ProjectError, import_images, load_project, missing_images,
-                             new_project, relocate_images, save_project)
+from core.io.project import (IMAGE_SUFFIXES, PROJECT_FILE, Project, ProjectError, images_in_folder, import_images,
+                             load_project, missing_images, new_project, relocate_images, save_project)
 
 RECENT_KEY = "recent_projects"
 RECENT_MAX = 10
 AUTOSAVE_KEY = "autosave/interval_s"
 AUTOSAVE_DEFAULT_S = 60
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".pgm", ".ppm")
 
 
 def create_project(folder, image_paths) -> Project:
@@ -55,11 +54,6 @@ def create_project(folder, image_paths) -> Project:
     except (InputError, OSError):
         remove_new_files(folder, before)
         raise
-
-
-def images_in_folder(folder) -> list[Path]:
-    """The image files directly inside ``folder``, sorted by name."""
-    return sorted(p for p in Path(folder).iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
 
 
 class FileFeatures:

@@ -77,11 +77,15 @@ def synthetic_case(name: str, fov: float, outliers: float, seed: int, camera: st
     th = float(np.degrees(np.abs(res.camera.theta_of_r(r) - cam.theta_of_r(r)).max()))
     rot = float(np.degrees(angle_between_rotations(res.R, data.R)))
     tdir = math.degrees(math.acos(min(1.0, abs(float(res.t @ data.t)))))
+    th_err = np.degrees(np.abs(res.camera.theta_of_r(r) - cam.theta_of_r(r)))
+    std = theta_std_at_radii(res, r)
+    worst = int(np.argmax(th_err))
     tp = int(np.sum(res.inlier_mask & data.inlier_mask))
     f1 = 2 * tp / (res.inlier_mask.sum() + data.inlier_mask.sum())
     return {"lens": name, "fov": fov, "outliers": outliers, "seed": seed, "matches": len(data.matches),
             "model": res.camera.model.name, "theta_err_deg": th, "rot_err_deg": rot, "t_err_deg": tdir,
-            "f1": f1, "wall_s": wall, "cpu_s": cpu, "rms_px": res.rms_reprojection_px}
+            "f1": f1, "wall_s": wall, "cpu_s": cpu, "rms_px": res.rms_reprojection_px,
+            "theta_std_at_worst_deg": float(std[worst]), "theta_std_max_deg": float(np.nanmax(std))}
 
 
 def goals(row: dict) -> str:
@@ -99,7 +103,9 @@ def run_synthetic(quick: bool) -> None:
     seeds = (3,) if quick else (3, 11)
     print("synthetic: sigma 0.5 px, 1000 tentative matches, r_max 480 px, --camera auto")
     print(f"{'lens':15s} {'fov':>5s} {'out':>4s} {'seed':>4s} {'model':18s} {'theta°':>7s} {'rot°':>7s} "
-          f"{'t°':>6s} {'F1':>6s} {'rms px':>6s} {'wall s':>6s} {'cpu s':>6s}  goals")
+          f"{'t°':>6s} {'F1':>6s} {'rms px':>6s} {'wall s':>6s} {'cpu s':>6s} {'std@worst':>9s} {'std max':>7s}  goals")
+    print("  std@worst: the standard error of theta (deg) from the final adjustment's covariance at the radius of "
+          "the largest theta error; std max: its largest value over r <= 0.95 r_max (the two views' own limit)")
     for outliers in (0.5, 0.8):
         for name, fov in (cases if outliers == 0.5 else cases[:3]):
             for seed in seeds:
@@ -111,7 +117,8 @@ def run_synthetic(quick: bool) -> None:
                 print(f"{row['lens']:15s} {row['fov']:5.0f} {row['outliers']:4.1f} {row['seed']:4d} "
                       f"{row['model']:18s} {row['theta_err_deg']:7.3f} {row['rot_err_deg']:7.4f} "
                       f"{row['t_err_deg']:6.3f} {row['f1']:6.4f} {row['rms_px']:6.3f} {row['wall_s']:6.2f} "
-                      f"{row['cpu_s']:6.2f}  {goals(row)}", flush=True)
+                      f"{row['cpu_s']:6.2f} {row['theta_std_at_worst_deg']:9.3f} {row['theta_std_max_deg']:7.3f}  "
+                      f"{goals(row)}", flush=True)
 
 
 def run_command(runs: int = 3) -> None:
@@ -169,6 +176,23 @@ def ladder_label(res) -> str:
     """The lens model of the final choice (e.g. ``kannala_brandt(f, k1, k2)``), else the model name."""
     labels = [rec["label"] for rec in res.steps if "bic" in rec and not rec["name"].startswith("(not chosen)")]
     return labels[-1] if labels else res.camera.model.name
+
+
+def theta_std_at_radii(res, radii: np.ndarray) -> np.ndarray:
+    """Standard error (deg) of theta at precalibrated radii (R,) px from the covariance of the final two-view
+    bundle adjustment (:func:`core.pipeline.influence.theta_influence`, the ladder model's fixed parameters
+    held fixed): what two views with this noise can pin theta(r) to, whatever the estimator."""
+    from core.pipeline.influence import theta_influence
+    from core.pipeline.model_ladder import FISHEYE_LADDER
+
+    fixed = dict((label, z) for label, _, z in FISHEYE_LADDER).get(ladder_label(res), ())
+    m = res.matches[res.point_match_index]
+    try:
+        inf = theta_influence(res.camera, res.R, res.t, res.points3d, m[:, :2], m[:, 2:], fixed, res.camera2(),
+                              radii=np.maximum(np.asarray(radii, float), 1e-6))
+    except (ValueError, np.linalg.LinAlgError):
+        return np.full(len(radii), np.nan)
+    return np.degrees(inf.theta_std)
 
 
 def theta_std_deg(res, pixels: np.ndarray) -> np.ndarray:

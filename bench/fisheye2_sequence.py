@@ -2,7 +2,7 @@
 OCamCalib calibration (issue 3: do many views land on OCamCalib's theta(r)?).
 
 Fully automatic from the 15 images: view fields detected (one mean view field when all agree within
-:data:`core.pipeline.two_view.MERGE_TOLERANCE`), features detected once per image and matched for all 105
+:data:`core.viewfield.precalibration.MERGE_TOLERANCE`), features detected once per image and matched for all 105
 pairs with the product's matcher (:data:`core.features.guided.STRONG_FEATURES`, as in ``autocalibrate_images``).
 A pair "matches" by the matcher's own coherence count: tentative matches with at least 2 neighbours moving with
 them (:func:`core.pipeline.view_graph.coherent_counts`, radius 0.15 r_max). The image order is the path
@@ -38,11 +38,11 @@ from core.optim.bundle import BundleOptions, BundleProblem, bundle_adjust  # noq
 from core.pipeline.model_ladder import FISHEYE_LADDER, start_camera  # noqa: E402
 from core.pipeline.sequence import SequenceOptions, SequenceResult, reconstruct_sequence  # noqa: E402
 from core.pipeline.sequence_project import match_all_pairs  # noqa: E402
-from core.pipeline.two_view import MERGE_TOLERANCE, TwoViewOptions  # noqa: E402
+from core.pipeline.two_view import TwoViewOptions  # noqa: E402
 from core.pipeline.view_graph import (EXTRA_MIN_SUPPORT, MIN_NEIGHBOURS, SUPPORT_RADIUS,  # noqa: E402
                                       PairChoice, choose_pairs, coherent_counts, pair_xy)
 from core.viewfield.detect import detect_view_field  # noqa: E402
-from core.viewfield.precalibration import ViewField  # noqa: E402
+from core.viewfield.precalibration import ViewField, shared_view_fields  # noqa: E402
 
 CALIB = FISHEYE2 / "calib_results.txt"
 IMAGE_SIZE = (748, 480)
@@ -51,15 +51,10 @@ MODELS = ("equisolid", "kannala_brandt(f, k1)", "kannala_brandt(f, k1, k2)", "ka
 
 
 def common_view_field(vfs: list[ViewField]) -> ViewField | list[ViewField]:
-    """The mean of the detected view fields when all lie within MERGE_TOLERANCE r_max of it, else the list."""
-    c = np.mean([v.center for v in vfs], axis=0)
-    ax = np.mean([v.semi_axes for v in vfs], axis=0)
-    mean = ViewField((float(c[0]), float(c[1])), (float(ax[0]), float(ax[1])),
-                     float(np.mean([v.angle_deg for v in vfs])))
-    tol = MERGE_TOLERANCE * mean.r_max
-    ok = all(math.hypot(v.center[0] - c[0], v.center[1] - c[1]) <= tol
-             and np.max(np.abs(np.asarray(v.semi_axes) - ax)) <= tol for v in vfs)
-    return mean if ok else vfs
+    """The merged view field when the product merges all detections into one
+    (:func:`core.viewfield.precalibration.shared_view_fields`), else the list."""
+    merged = shared_view_fields(vfs)
+    return merged[0] if all(v == merged[0] for v in merged) else merged
 
 
 def theta_errors_deg(camera: Camera, pixels: np.ndarray) -> np.ndarray:

@@ -192,3 +192,41 @@ def test_project_folder(tmp_path):
     assert project.calibration is not None and project.calibration.model.name == doc["camera"]["model"]
     assert len(project.points) == len(tracks)                              # the project's tracks are kept
     assert any("bundle adjustment" in s.name for s in project.log)
+
+
+@pytest.mark.slow
+def test_a_folder_of_real_images_becomes_a_project(tmp_path, shared_data):
+    """``omnisfm reconstruct FOLDER`` on a folder holding only images (four real ocamcalib_fisheye2 photographs,
+    named so that plain sorting would put 10 before 2): a project of them is created there, in natural name
+    order, and reconstructed; the camera agrees with OCamCalib's calibration where it has data. A folder
+    with one image is refused with one error line naming it."""
+    import shutil
+
+    from tests.core.test_pipeline_real import ocamcalib_theta
+
+    src = shared_data / "omni" / "ocamcalib_fisheye2"
+    folder = tmp_path / "photos"
+    folder.mkdir()
+    for k in (2, 3, 9, 10):
+        shutil.copy(src / f"Fisheye2_{k}.jpg", folder / f"Fisheye2_{k}.jpg")
+    out = tmp_path / "RESULT.json"
+    proc = run("reconstruct", str(folder), "--out", str(out), "--camera", "fisheye", "--fov-deg", "180")
+    assert proc.returncode == 0, proc.stderr
+    assert "a new project of its 4 images" in proc.stderr
+    doc = json.loads(out.read_text())
+    assert [p["image"] for p in doc["poses"]] == [f"Fisheye2_{k}.jpg" for k in (2, 3, 9, 10)]
+    project = load_project(folder)
+    assert [im.path for im in project.images] == [f"Fisheye2_{k}.jpg" for k in (2, 3, 9, 10)]
+    assert project.reconstruction is not None and project.calibration is not None
+    # theta(r) against OCamCalib along a row through the centre, within the board's radius (254 px)
+    cam = project.calibration
+    cx, cy = cam.view_field.center
+    px = np.column_stack([cx + np.linspace(10, 250, 25), np.full(25, cy)])
+    theta = np.arccos(np.clip(cam.pixels_to_rays(px)[:, 2], -1, 1))
+    err = np.degrees(np.abs(theta - ocamcalib_theta(px, src / "calib_results.txt")))
+    assert np.median(err) < 1.0 and err.max() < 2.0, err
+    lonely = tmp_path / "one"
+    lonely.mkdir()
+    shutil.copy(src / "Fisheye2_2.jpg", lonely / "a.jpg")
+    proc = run("reconstruct", str(lonely))
+    assert proc.returncode == 2 and "one" in one_error_line(proc) and not (lonely / "project.json").exists()

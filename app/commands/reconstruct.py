@@ -24,7 +24,8 @@ def register(subparsers) -> None:
         "reconstruct", help="reconstruct an image sequence (a project folder or PAIRS.json)",
         description="Pairwise autocalibration, parameter averaging, chaining with three-view scales and a "
                     "global bundle adjustment with shared intrinsics (Micusik & Pajdla 2006, sec. 4.1.3).")
-    p.add_argument("project", nargs="?", type=Path, metavar="PROJECT_DIR", help="a project folder")
+    p.add_argument("project", nargs="?", type=Path, metavar="PROJECT_DIR",
+                   help="a project folder, or a folder of images (a project of them is created there)")
     p.add_argument("--pairs", type=Path, metavar="PAIRS.json", help="tentative matches of image pairs instead")
     add_estimation_options(p, "--pairs")
     p.add_argument("--open", action="store_true", help="never close the loop, even when the pair (n-1, 0) is given")
@@ -76,6 +77,23 @@ def read_pairs_file(path: Path):
     return n, size, vf, fov, pairs
 
 
+def _project_or_images(folder: Path, reporter):
+    """The project in ``folder``; a folder of images without ``project.json`` becomes a new project of those
+    images in natural name order (saved there with the result, like COLMAP's image folder)."""
+    from core.errors import InputError
+    from core.io.project import PROJECT_FILE, images_in_folder, load_project, new_project
+
+    if not folder.is_dir() or (folder / PROJECT_FILE).exists():
+        return load_project(folder)
+    images = images_in_folder(folder)
+    if len(images) < 2:
+        raise InputError(f"{folder}: no {PROJECT_FILE} and {len(images)} image(s) in the folder; give a project "
+                         f"folder or a folder of at least two images")
+    reporter.update(0.0, f"no {PROJECT_FILE} in {folder}: a new project of its {len(images)} images "
+                         f"({images[0].name} ... {images[-1].name}) is created there")
+    return new_project(folder, images)
+
+
 def run(args: argparse.Namespace) -> int:
     from app.cli_io import (StderrReporter, check_output_file, check_output_folder, estimation_sigma,
                             write_json_output)
@@ -108,10 +126,10 @@ def run(args: argparse.Namespace) -> int:
     else:
         from dataclasses import replace
 
-        from core.io.project import load_project, save_project
+        from core.io.project import save_project
         from core.pipeline.sequence_project import reconstruct_project
 
-        project = load_project(args.project)
+        project = _project_or_images(args.project, reporter)
         if args.fov_deg is not None:
             project = replace(project, fov_deg=float(args.fov_deg))
         result, updated = reconstruct_project(project, options, reporter)

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import zipfile
 from dataclasses import dataclass, field
 from datetime import datetime
@@ -661,6 +662,21 @@ def import_images(folder: str | Path, paths) -> list[Path]:
         copied.append(dest)
         out.append(dest)
     return out
+
+
+#: image files a project folder may hold (what OpenCV reads)
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".pgm", ".ppm")
+
+
+def _natural_key(path: Path) -> list:
+    """Sort key that orders digit runs by value: ``img_2`` before ``img_10``."""
+    return [int(part) if part.isdigit() else part.lower() for part in re.split(r"(\d+)", path.name)]
+
+
+def images_in_folder(folder) -> list[Path]:
+    """The image files directly inside ``folder``, in natural order of their names (img_2 before img_10)."""
+    return sorted((p for p in Path(folder).iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES),
+                  key=_natural_key)
 
 
 def new_project(folder: str | Path, image_paths, name: str | None = None) -> Project:

@@ -49,15 +49,18 @@ def _read(path: Path):
 
 
 def _view_fields(project: Project, images, reporter: Reporter) -> list[ViewField]:
-    vfs = []
-    for k, info in enumerate(project.images):
-        if info.view_field is not None:
-            vfs.append(info.view_field)
-            continue
-        from core.viewfield.detect import detect_view_field
+    """Each image's view field: the project's where set, else detected; the detected ones of one lens are
+    merged into their mean (:func:`core.viewfield.precalibration.shared_view_fields`)."""
+    from core.viewfield.detect import detect_view_field
+    from core.viewfield.precalibration import shared_view_fields
 
-        reporter.update(0.0, f"detecting the view field of {info.path}")
-        vfs.append(detect_view_field(images[k]).view_field)
+    vfs = [info.view_field for info in project.images]
+    detected = [k for k, vf in enumerate(vfs) if vf is None]
+    for k in detected:
+        reporter.update(0.0, f"detecting the view field of {project.images[k].path}")
+        vfs[k] = detect_view_field(images[k]).view_field
+    for k, vf in zip(detected, shared_view_fields([vfs[k] for k in detected])):
+        vfs[k] = vf
     return vfs
 
 

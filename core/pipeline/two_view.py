@@ -45,7 +45,7 @@ from core.pipeline.steps import StepOptions, theta_range_of
 from core.pipeline.structure import (BundleStepOptions, TriangulationOptions, bundle_step,
                                      reprojection_errors_px, rescore, triangulate_inliers,
                                      triangulation_step)
-from core.viewfield.precalibration import ViewField
+from core.viewfield.precalibration import ViewField, shared_view_fields
 
 #: nominal field of view when none is given (deg): between the fish-eyes (180-220) and mirrors
 DEFAULT_FOV_DEG = 190.0
@@ -350,24 +350,13 @@ def autocalibrate_two_view(matches, image_size, view_field: ViewField, view_fiel
         seconds=time.perf_counter() - t_start, median_parallax_deg=parallax)
 
 
-#: two detected view fields closer than this fraction of r_max (centre and semi-axes) are one lens's
-MERGE_TOLERANCE = 0.02
-
-
 def merge_view_fields(vf1: ViewField, vf2: ViewField) -> tuple[ViewField, ViewField]:
-    """The same camera seen in two images has one view field: when the two detections agree within
-    MERGE_TOLERANCE · r_max, both become their mean (halving the detection noise, and one camera model
-    with one centre serves both images in the bundle adjustment); otherwise they stay apart."""
-    tol = MERGE_TOLERANCE * max(vf1.r_max, vf2.r_max)
-    dc = math.hypot(vf1.center[0] - vf2.center[0], vf1.center[1] - vf2.center[1])
-    da = max(abs(vf1.semi_axes[0] - vf2.semi_axes[0]), abs(vf1.semi_axes[1] - vf2.semi_axes[1]))
-    if dc > tol or da > tol:
-        return vf1, vf2
-    d_angle = ((vf2.angle_deg - vf1.angle_deg + 90.0) % 180.0) - 90.0
-    mean = ViewField(((vf1.center[0] + vf2.center[0]) / 2, (vf1.center[1] + vf2.center[1]) / 2),
-                     ((vf1.semi_axes[0] + vf2.semi_axes[0]) / 2, (vf1.semi_axes[1] + vf2.semi_axes[1]) / 2),
-                     vf1.angle_deg + d_angle / 2)
-    return mean, mean
+    """The same camera seen in two images has one view field: when the two detections agree (within
+    MERGE_TOLERANCE · r_max of their mean, :func:`core.viewfield.precalibration.shared_view_fields`), both
+    become their mean (halving the detection noise, and one camera model with one centre serves both images in
+    the bundle adjustment); otherwise they stay apart."""
+    a, b = shared_view_fields([vf1, vf2])
+    return a, b
 
 
 #: guided matching of :func:`autocalibrate_images` (:func:`core.features.guided.match_two_views` on the

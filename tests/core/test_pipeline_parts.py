@@ -139,3 +139,21 @@ def test_view_fields_of_one_lens_are_merged():
     assert m1 == m2 and m1.center == pytest.approx((400.8, 299.2)) and m1.r_max == pytest.approx(286.5)
     far = ViewField((430.0, 300.0), (286.0, 286.0), 0.0)       # 30 px apart: two different fits
     assert merge_view_fields(a, far) == (a, far)
+
+
+def test_view_fields_of_many_images_of_one_lens_are_merged_and_a_stray_fit_kept():
+    """Fifteen noisy detections of one lens (1.5 px scatter) and one of another lens: the fifteen share
+    their mean, nearer the truth than a typical single detection; the stray one keeps its own."""
+    from core.viewfield.precalibration import shared_view_fields
+
+    rng = np.random.default_rng(4)
+    truth = np.array([385.8, 241.0])
+    dets = [ViewField(tuple(truth + rng.normal(0, 1.5, 2)), (286.0 + rng.normal(0, 1.0),) * 2, 0.0)
+            for _ in range(15)]
+    stray = ViewField((300.0, 241.0), (200.0, 200.0), 0.0)
+    out = shared_view_fields(dets + [stray])
+    assert out[-1] == stray and all(v == out[0] for v in out[:15])
+    err = np.hypot(*(np.array(out[0].center) - truth))
+    single = np.median([np.hypot(*(np.array(v.center) - truth)) for v in dets])
+    assert err < 0.6 < single and err < single / 2
+    assert shared_view_fields([stray]) == [stray]
