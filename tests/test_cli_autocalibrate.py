@@ -165,3 +165,27 @@ def test_real_images_quiet_run_prints_nothing(tmp_path, shared_data):
     assert proc.stderr.strip() == "" and proc.stdout.strip() == ""
     doc = json.loads(out.read_text())
     assert len(doc["inliers"]) >= 50 and math.isfinite(doc["rms_reprojection_px"])
+
+
+@pytest.mark.slow
+def test_images_without_a_view_field_boundary_are_refused(tmp_path, shared_data):
+    """Two cut-outs of the inside of real fish-eye photographs (no view-field boundary in view): the view-field
+    detection is doubtful there and the best two-view model explains nothing (168 px RMS). The command exits 3
+    with one error line and writes no result, rather than a calibration that only looks like one."""
+    import cv2
+
+    from core.viewfield.detect import detect_view_field, low_confidence_warning
+
+    src = shared_data / "omni" / "ocamcalib_fisheye2"
+    paths = []
+    for k in (3, 9):
+        img = cv2.imread(str(src / f"Fisheye2_{k}.jpg"))
+        assert low_confidence_warning(detect_view_field(img), "it") is None       # the whole photograph
+        crop = cv2.resize(img[140:340, 250:520], (748, 480))
+        assert "low confidence" in low_confidence_warning(detect_view_field(crop), f"crop {k}")
+        paths.append(tmp_path / f"crop{k}.png")
+        cv2.imwrite(str(paths[-1]), crop)
+    out = tmp_path / "result.json"
+    proc = run("autocalibrate", *paths, "--out", out)
+    assert proc.returncode == 3
+    assert "no consistent two-view geometry" in one_error_line(proc) and not out.exists()

@@ -48,20 +48,26 @@ def _read(path: Path):
     return read_image(path)
 
 
-def _view_fields(project: Project, images, reporter: Reporter) -> list[ViewField]:
+def _view_fields(project: Project, images, reporter: Reporter) -> tuple[list[ViewField], list[str]]:
     """Each image's view field: the project's where set, else detected; the detected ones of one lens are
-    merged into their mean (:func:`core.viewfield.precalibration.shared_view_fields`)."""
-    from core.viewfield.detect import detect_view_field
+    merged into their mean (:func:`core.viewfield.precalibration.shared_view_fields`). Also the warnings
+    about doubtful detections (:func:`core.viewfield.detect.low_confidence_warning`)."""
+    from core.viewfield.detect import detect_view_field, low_confidence_warning
     from core.viewfield.precalibration import shared_view_fields
 
     vfs = [info.view_field for info in project.images]
     detected = [k for k, vf in enumerate(vfs) if vf is None]
+    warnings = []
     for k in detected:
         reporter.update(0.0, f"detecting the view field of {project.images[k].path}")
-        vfs[k] = detect_view_field(images[k]).view_field
+        found = detect_view_field(images[k])
+        vfs[k] = found.view_field
+        doubt = low_confidence_warning(found, project.images[k].path)
+        if doubt is not None:
+            warnings.append(doubt)
     for k, vf in zip(detected, shared_view_fields([vfs[k] for k in detected])):
         vfs[k] = vf
-    return vfs
+    return vfs, warnings
 
 
 def _pairs_from_tracks(tracks: Tracks, n: int) -> list[tuple[int, int, np.ndarray]]:
@@ -213,14 +219,14 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
     if options.camera == "auto" and project.camera_type in ("fisheye", "paracatadioptric", "hyperbolic"):
         options = replace(options, camera=project.camera_type)
     images = [_read(project.image_path(k)) for k in range(n)]
-    vfs = _view_fields(project, images, reporter)
-    notes: list[str] = []
+    vfs, notes = _view_fields(project, images, reporter)
     order = list(range(n))
     own_tracks = len(project.points) > 0
     if own_tracks:
         pairs = _pairs_from_tracks(project.points, n)
     else:
-        order, pairs, notes = _match_pairs(images, vfs, n, SubReporter(reporter, 0.0, 0.2))
+        order, pairs, order_notes = _match_pairs(images, vfs, n, SubReporter(reporter, 0.0, 0.2))
+        notes += order_notes
     size = project.images[0].size
     try:
         result = reconstruct_sequence(pairs, n, [vfs[k] for k in order], size, project.fov_deg, options,

@@ -266,6 +266,12 @@ def _statistics(state: TwoViewState, camera: Camera, R, t, points, idx):
     return rms_ang, rms_px
 
 
+#: a final RMS reprojection error above this many times the assumed noise (sigma_px) is no result: measured,
+#: results are at 0.1-0.7 sigma on the real and synthetic pairs; 168 px (168 sigma) on two cut-outs of fish-eye
+#: images without a view-field boundary, where a spurious small circle was taken for the view field
+RMS_REFUSE_SIGMAS = 10.0
+
+
 def autocalibrate_two_view(matches, image_size, view_field: ViewField, view_field2: ViewField | None = None,
                            fov_deg: float | None = None, camera: str = "auto", seed: int = 0,
                            reporter: Reporter = NULL_REPORTER, scores=None,
@@ -338,6 +344,10 @@ def autocalibrate_two_view(matches, image_size, view_field: ViewField, view_fiel
         if warning is not None:
             warnings.append(warning)
     rms_ang, rms_px = _statistics(final, cam, R, t, points, idx)
+    if not (math.isfinite(rms_px) and rms_px <= RMS_REFUSE_SIGMAS * options.sigma_px):
+        raise EstimationError(f"no consistent two-view geometry: the final model leaves an RMS reprojection error "
+                              f"of {rms_px:.1f} px over its {int(mask.sum())} inliers (the matches' noise is "
+                              f"taken as {options.sigma_px:g} px)")
     reporter.update(1.0, f"done: {cam.model.name}, {int(mask.sum())} inliers, RMS {rms_px:.3f} px")
     gric = {} if choice is None else dict(choice.scores)
     return TwoViewResult(
@@ -454,18 +464,32 @@ def autocalibrate_images(image1: np.ndarray, image2: np.ndarray, fov_deg: float 
     the guided matches; None: off) the matches are moved to sub-pixel agreement of their patches first
     (:func:`_refine_found`), unless detection ran on a reduced copy (a view field over
     ``FeatureOptions.detection_radius_px``): the refinement needs the full-resolution grey images."""
-    from core.features.guided import STRONG_FEATURES, match_two_views, support_order
-    from core.features.points import detect_features, match_features, to_gray8
-    from core.viewfield.detect import detect_view_field
+    from core.viewfield.detect import detect_view_field, low_confidence_warning
 
     if image1 is None or image2 is None:
         raise InputError("two images are required")
+    vf_warnings: list[str] = []
     if view_field is None:
-        vf1 = detect_view_field(image1, reporter=SubReporter(reporter, 0.0, 0.05)).view_field
-        vf2 = detect_view_field(image2, reporter=SubReporter(reporter, 0.05, 0.1)).view_field
-        vf1, vf2 = merge_view_fields(vf1, vf2)
+        d1 = detect_view_field(image1, reporter=SubReporter(reporter, 0.0, 0.05))
+        d2 = detect_view_field(image2, reporter=SubReporter(reporter, 0.05, 0.1))
+        vf_warnings = [w for w in (low_confidence_warning(d1, "image 1"), low_confidence_warning(d2, "image 2"))
+                       if w is not None]
+        vf1, vf2 = merge_view_fields(d1.view_field, d2.view_field)
     else:
         vf1 = vf2 = view_field
+    result = _calibrate_in_view_fields(image1, image2, vf1, vf2, fov_deg, camera, seed, reporter, options,
+                                       feature_options, guided, refine)
+    return replace(result, warnings=tuple(vf_warnings) + result.warnings) if vf_warnings else result
+
+
+def _calibrate_in_view_fields(image1, image2, vf1: ViewField, vf2: ViewField, fov_deg, camera: str, seed: int,
+                              reporter: Reporter, options, feature_options, guided: bool,
+                              refine: MatchRefinement | None) -> TwoViewResult:
+    """:func:`autocalibrate_images` once the view fields are known: features, the first run, guided matching,
+    the refinement and the second run."""
+    from core.features.guided import STRONG_FEATURES, match_two_views, support_order
+    from core.features.points import detect_features, match_features, to_gray8
+
     reporter.update(0.1, "detecting and matching features")
     fopts = feature_options or STRONG_FEATURES
     f1, f2 = detect_features(image1, vf1, fopts), detect_features(image2, vf2, fopts)

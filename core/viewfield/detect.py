@@ -114,6 +114,21 @@ class DetectionResult:
     candidates: tuple[ViewField, ...] = field(default_factory=tuple)
 
 
+#: below this confidence a detection is doubtful. Measured: the real fish-eye and catadioptric images of
+#: ../shared/data/omni score 0.42-0.95; cut-outs of their interiors (no boundary in view) score 0.10-0.24
+LOW_CONFIDENCE = 0.3
+
+
+def low_confidence_warning(result: DetectionResult, what: str) -> str | None:
+    """A warning naming ``what`` (e.g. "image 1") when ``result`` is doubtful (:data:`LOW_CONFIDENCE`)."""
+    if result.confidence >= LOW_CONFIDENCE:
+        return None
+    vf = result.view_field
+    return (f"the view field of {what} was found with low confidence ({result.confidence:.2f} < {LOW_CONFIDENCE}: "
+            f"centre ({vf.center[0]:.0f}, {vf.center[1]:.0f}), radius {vf.r_max:.0f} px): the image may not show "
+            f"the circular boundary of a fish-eye or mirror view; check it in the app's View field step")
+
+
 # -- image handling ------------------------------------------------------------------------
 def _check_image(image) -> np.ndarray:
     img = np.asarray(image)
