@@ -230,6 +230,28 @@ def triangulate_tracks(tracks: Tracks, poses: Sequence[Rigid3], cameras: Sequenc
     return points, valid
 
 
+def low_parallax_points(points: np.ndarray, track_ids: np.ndarray, obs: np.ndarray, inlier: np.ndarray,
+                        poses: Sequence[Rigid3], min_parallax_deg: float) -> np.ndarray:
+    """(P,) bool: the points (P, 3) of the tracks ``track_ids`` (P,, ascending) whose inlier observations (rows
+    ``obs`` (M, 4) [track, image, x, y] with ``inlier`` (M,)) see them along rays that meet at under
+    ``min_parallax_deg``, or that fewer than two inlier observations see: their depth is not determined. The
+    angle is twice the largest angle between a ray (from its camera's centre) and the rays' mean direction
+    (exact for two rays)."""
+    P = len(points)
+    p = np.searchsorted(track_ids, obs[:, 0].astype(np.int64))[inlier]
+    img = obs[inlier, 1].astype(np.int64)
+    centres = np.array([q.center for q in poses])
+    u = points[p] - centres[img]
+    u /= np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-300)
+    mean = np.zeros((P, 3))
+    np.add.at(mean, p, u)
+    mean /= np.maximum(np.linalg.norm(mean, axis=1, keepdims=True), 1e-300)
+    angle = np.arccos(np.clip(np.einsum("ij,ij->i", u, mean[p]), -1.0, 1.0))
+    widest = np.zeros(P)
+    np.maximum.at(widest, p, angle)
+    return (np.bincount(p, minlength=P) < 2) | (2.0 * np.degrees(widest) < min_parallax_deg)
+
+
 def _bundle(cameras: Sequence[Camera], poses: Sequence[Rigid3], tracks: Tracks, options: SequenceOptions,
             reporter: Reporter) -> tuple[BundleResult, np.ndarray, np.ndarray]:
     """Global adjustment with shared intrinsics: (result, track id of each point (P,), observation rows used)."""
@@ -491,15 +513,27 @@ def reconstruct_sequence(pairs, n_images: int, view_fields, image_size, fov_deg:
                       "iterations": int(final_ba.iterations), "termination": final_ba.termination})
     inlier = np.zeros(len(final_tracks.obs), bool)
     inlier[final_rows] = final_ba.inlier_mask
+    points3d = final_ba.points3d
+    far = low_parallax_points(points3d, final_keep, final_tracks.obs[final_rows], final_ba.inlier_mask,
+                              final_poses[:n], options.min_parallax_deg)
+    if far.any():
+        centres = np.array([q.center for q in final_poses[:n]])
+        spread = max(float(np.linalg.norm(centres - centres.mean(axis=0), axis=1).max()), 1e-12)
+        reach = float(np.linalg.norm(points3d[far] - centres.mean(axis=0), axis=1).max()) / spread
+        warnings.append(f"{int(far.sum())} of {len(points3d)} points were dropped: after the adjustment their inlier "
+                        f"rays meet at under {options.min_parallax_deg:g} deg, so their depth is not determined "
+                        f"(the farthest lay {reach:.3g} times the cameras' spread away)")
+        inlier[np.isin(final_tracks.obs[:, 0].astype(np.int64), final_keep[far])] = False
+        points3d, final_keep = points3d[~far], final_keep[~far]
     rms = float(final_ba.rms_px)
     if not math.isfinite(rms):
         raise EstimationError("the global bundle adjustment left no inlier observation")
     summaries = tuple(PairSummary(pairs_n[p][0], pairs_n[p][1], pairs_n[p][2], results.get(p), avg_pose.get(p),
                                   errors.get(p, "")) for p in range(len(pairs_n)))
-    reporter.update(1.0, f"done: {n} views, {len(final_keep)} points, RMS {rms:.3f} px")
+    reporter.update(1.0, f"done: {n} views, {len(points3d)} points, RMS {rms:.3f} px")
     return SequenceResult(
         camera=ba_cams[0], cameras=tuple(ba_cams[:n]), averaged=avg, poses=tuple(final_poses[:n]),
-        points3d=final_ba.points3d, point_track_ids=final_keep, tracks=final_tracks, observation_inlier=inlier,
+        points3d=points3d, point_track_ids=final_keep, tracks=final_tracks, observation_inlier=inlier,
         rms_reprojection_px=rms, pairs=summaries, closed=closed, gaps=gaps, trajectories=trajectories,
         steps=tuple(steps), warnings=tuple(warnings), seconds=time.perf_counter() - t_start)
 

@@ -190,3 +190,20 @@ def test_an_observation_outside_the_lens_domain_is_dropped_not_fatal(monkeypatch
     assert set(np.flatnonzero((obs[:, 0] < 2) & (obs[:, 1] == 2))).isdisjoint(used_rows)
     assert {0, 1} <= set(keep_ids)                                      # still seen by views 0 and 1
     assert result.rms_px < 1.0
+
+
+def test_points_whose_rays_barely_meet_are_found():
+    """Two cameras 1 m apart: a point 3 m away (rays meeting at ~19 deg) is kept; one a million metres away
+    (1e-4 deg, its depth undetermined: what a real sequence's adjustment leaves of a few low-parallax tracks)
+    and one with a single inlier observation are flagged."""
+    from core.geometry.transforms import Rigid3
+    from core.pipeline.sequence import low_parallax_points
+
+    poses = [Rigid3.identity(), Rigid3(np.eye(3), np.array([-1.0, 0.0, 0.0]))]   # camera 2 at x = 1
+    points = np.array([[0.5, 0.0, 3.0], [0.0, 0.0, 1e6], [0.2, 0.1, 2.0]])
+    track_ids = np.array([4, 7, 9])
+    obs = np.array([[4, 0, 0, 0], [4, 1, 0, 0], [7, 0, 0, 0], [7, 1, 0, 0], [9, 0, 0, 0], [9, 1, 0, 0]], float)
+    inlier = np.array([True, True, True, True, True, False])
+    flagged = low_parallax_points(points, track_ids, obs, inlier, poses, 0.2)
+    assert flagged.tolist() == [False, True, True]
+    assert not low_parallax_points(points, track_ids, obs, np.ones(6, bool), poses, 0.2)[2]
