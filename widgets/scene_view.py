@@ -194,6 +194,26 @@ def project_to_display(renderer, points: np.ndarray) -> tuple[np.ndarray, np.nda
     return display, ndc[:, 2], inside
 
 
+def view_bounds(rec: Reconstruction | None) -> tuple[float, ...] | None:
+    """(xmin, xmax, ymin, ymax, zmin, zmax) around every valid camera centre and the points between their 1st and
+    99th percentiles per axis, padded by 5 %; None (fit everything) without a reconstruction. A few stray far
+    points would otherwise shrink the scene to a dot."""
+    if rec is None:
+        return None
+    parts = [rec.camera_centres()[np.asarray(rec.pose_valid, bool)]]
+    pts = np.asarray(rec.points3d, float)
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    if len(pts):
+        lo, hi = np.percentile(pts, [1.0, 99.0], axis=0)
+        parts.append(pts[np.all((pts >= lo) & (pts <= hi), axis=1)])
+    X = np.concatenate([q for q in parts if len(q)]) if any(len(q) for q in parts) else np.zeros((0, 3))
+    if len(X) == 0:
+        return None
+    lo, hi = X.min(axis=0), X.max(axis=0)
+    pad = 0.05 * max(float(np.max(hi - lo)), 1e-6)
+    return tuple(float(v) for pair in zip(lo - pad, hi + pad) for v in pair)
+
+
 class SceneView(QWidget):
     """The reconstruction in 3D (or the world axes when there is none)."""
 
@@ -314,10 +334,10 @@ class SceneView(QWidget):
         self.plotter.render()
 
     def reset_view(self) -> None:
-        """Fit everything, seen as the contract's camera frame (y down, z forward) from behind
-        and above."""
+        """Fit the cameras and the bulk of the points (:func:`view_bounds`), seen as the contract's camera
+        frame (y down, z forward) from behind and above."""
         self.plotter.view_vector((0.0, -0.4, -1.0), viewup=(0.0, -1.0, 0.0), render=False)
-        self.plotter.reset_camera(render=False)
+        self.plotter.reset_camera(render=False, bounds=view_bounds(self._rec))
         self.plotter.render()  # the only render of a reload: 100k points cost one frame
 
     # ---- picking and highlighting -------------------------------------------------------------

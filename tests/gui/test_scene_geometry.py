@@ -61,3 +61,22 @@ def test_frusta_of_a_dense_camera_loop_do_not_overlap(tmp_path):
     frusta = mesh.points.reshape(6, 16, 3)
     reach = np.linalg.norm(frusta - centres[:, None], axis=2).max()   # apex to farthest corner
     assert reach < 0.5 * 0.4                                          # half the gap to a neighbour
+
+
+def test_the_view_fits_the_cameras_and_the_bulk_of_the_points_not_stray_far_ones(tmp_path):
+    """A reconstruction with three points a million units out (what a real sequence can leave of tracks
+    with no parallax): the fitted view spans the cameras and the room's points, not the stray ones."""
+    from dataclasses import replace
+
+    from widgets.scene_view import view_bounds
+
+    rec = room_project(tmp_path).reconstruction
+    room = view_bounds(rec)
+    far = np.vstack([rec.points3d, [[1e6, 0, 0], [0, -1e6, 0], [0, 0, 1e6]]])
+    stray = view_bounds(replace(rec, points3d=far))
+    size = lambda b: max(b[1] - b[0], b[3] - b[2], b[5] - b[4])  # noqa: E731
+    assert size(stray) < 1.2 * size(room)
+    centres = rec.camera_centres()[rec.pose_valid]
+    lo, hi = np.array(stray[0::2]), np.array(stray[1::2])
+    assert np.all((centres >= lo) & (centres <= hi))
+    assert view_bounds(None) is None
