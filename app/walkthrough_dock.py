@@ -327,7 +327,16 @@ class WalkthroughDock:
             self.panel.show_details(f"<b>{spec.title}</b>: failed<br>{self.failed[k]}")
             return
         if out is None:
-            self.panel.show_details(f"<b>{spec.title}</b>: not run yet. Press Run step.")
+            text = f"<b>{spec.title}</b>: not run yet. Press Run step."
+            saved = self.document.project.calibration if self.document.project is not None else None
+            if saved is not None and all(o is None for o in self.walk.outcomes):
+                # a project calibrated before (the command line, an earlier session): its lens, until a step runs
+                params = ", ".join(f"{n} = {_fmt(v)}" for n, v in zip(saved.model.param_names, saved.params))
+                text += (f"<br>The project already holds a calibration: {saved.model.name} ({params}), field of "
+                         f"view {saved.fov_deg():.1f}°; its θ(r) is plotted. Running the steps estimates it anew.")
+                self.panel.show_details(text, None, None, saved.theta_of_r_table(64), None)
+                return
+            self.panel.show_details(text)
             return
         lines = [f"<b>{spec.title}</b>" + (" <span style='color:#999'>[stale: rerun it]</span>"
                                            if self.walk.stale[k] else "")]

@@ -293,3 +293,27 @@ def test_epipolar_curves_follow_the_estimate(qtbot, room):
     far = np.array(far)
     print(f"distance of true partners to the estimated curves: median {np.median(far):.3f}, max {far.max():.3f} px")
     assert far.max() < 1.0
+
+
+def test_a_project_calibrated_before_shows_its_lens_until_a_step_runs(qtbot, room):
+    """A project that already holds a calibration (from ``omnisfm reconstruct`` or an earlier session): before
+    any step runs, the walkthrough says so, names the model and plots its theta(r); an uncalibrated project
+    says only "not run yet"."""
+    from dataclasses import replace
+
+    from core.io.project import save_project
+
+    folder, truth = room
+    w = make_window(qtbot, folder)
+    panel = w.walkthrough.panel
+    panel.step_list.setCurrentRow(0)
+    assert "not run yet" in panel.details.text() and "already holds" not in panel.details.text()
+    assert not panel.theta_plot.has_data()
+    w.close()
+    save_project(replace(load_project(folder), calibration=truth.camera), folder)
+    w = make_window(qtbot, folder)
+    panel = w.walkthrough.panel
+    panel.step_list.setCurrentRow(1)
+    text = panel.details.text()
+    assert "already holds a calibration" in text and truth.camera.model.name in text
+    assert panel.theta_plot.has_data()
