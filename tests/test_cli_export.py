@@ -46,6 +46,9 @@ def test_export_all_three_formats(project_dir, tmp_path):
     rgb_colmap = np.array([points[j + 1]["rgb"] for j in range(60)])
     np.testing.assert_array_equal(rgb_ply, rgb_colmap)
     assert "PLY:" in out.stdout and "COLMAP:" in out.stdout
+    # the header says how many colours came from the images (it said 0 when the command shared them)
+    head = (tmp_path / "a.ply").read_bytes().split(b"end_header")[0].decode("ascii")
+    assert "colour sampled from the images for 60 of them" in head
 
 
 def test_export_calibration_and_opencv_json(project_dir, tmp_path):

@@ -59,12 +59,12 @@ def run(args: argparse.Namespace) -> int:
     if args.colmap is not None or args.calibration is not None or args.opencv is not None:
         export.require_calibration(project)
 
-    colors = None
+    colors, n_sampled = None, 0
     summaries = []
     if args.ply is not None or args.colmap is not None:
-        colors, _ = export.track_colors(project)
+        colors, n_sampled = export.track_colors(project)
     if args.ply is not None:
-        summaries.append(("PLY", export.write_ply(project, args.ply, colors)))
+        summaries.append(("PLY", export.write_ply(project, args.ply, colors, n_sampled)))
     if args.obj is not None:
         summaries.append(("OBJ", export.write_obj(project, args.obj)))
     if args.colmap is not None:

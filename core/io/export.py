@@ -205,11 +205,12 @@ def _int32(values: np.ndarray, what: str) -> np.ndarray:
     return values.astype(np.int32)
 
 
-def write_ply(project: Project, path: str | Path, colors: np.ndarray | None = None) -> ExportSummary:
-    """Write the 3D points (coloured, see :func:`track_colors`) and the valid camera centres."""
+def write_ply(project: Project, path: str | Path, colors: np.ndarray | None = None,
+              n_from_images: int = 0) -> ExportSummary:
+    """Write the 3D points (coloured, see :func:`track_colors`) and the valid camera centres. Given ``colors``,
+    ``n_from_images`` says how many of them came from the images (the header says so)."""
     rec = require_reconstruction(project)
     path = Path(path)
-    n_from_images = 0
     if colors is None:
         colors, n_from_images = track_colors(project)
     colors = np.asarray(colors, np.uint8).reshape(-1, 3)
