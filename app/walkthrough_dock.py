@@ -334,7 +334,7 @@ class WalkthroughDock:
                 params = ", ".join(f"{n} = {_fmt(v)}" for n, v in zip(saved.model.param_names, saved.params))
                 text += (f"<br>The project already holds a calibration: {saved.model.name} ({params}), field of "
                          f"view {saved.fov_deg():.1f}°; its θ(r) is plotted. Running the steps estimates it anew.")
-                self.panel.show_details(text, None, None, saved.theta_of_r_table(64), None)
+                self.panel.show_details(text, None, None, saved.theta_of_r_table(64), None, "project calibration")
                 return
             self.panel.show_details(text)
             return

@@ -200,16 +200,16 @@ class WalkthroughPanel(QWidget):
         self._loading = False
 
     def show_details(self, text: str, residuals=None, threshold_px: float | None = None,
-                     theta_table=None, reference=None) -> None:
+                     theta_table=None, reference=None, theta_label: str = "current model") -> None:
         """Results of the selected step: text, a residual histogram (px) with the threshold marked,
-        theta(r) (K, 2) rad over px (and a reference table drawn dashed)."""
+        theta(r) (K, 2) rad over px under ``theta_label`` (and a reference table drawn dashed)."""
         self.details.setText(text)
         self.histogram.set_values(np.zeros(0) if residuals is None else residuals,
                                   marker=threshold_px)
         curves = []
         if theta_table is not None and len(theta_table):
             t = np.asarray(theta_table, float)
-            curves.append((t[:, 0], np.degrees(t[:, 1]), "current model"))
+            curves.append((t[:, 0], np.degrees(t[:, 1]), theta_label))
         if reference is not None and len(reference):
             t = np.asarray(reference, float)
             curves.append((t[:, 0], np.degrees(t[:, 1]), "previous step"))

@@ -316,4 +316,4 @@ def test_a_project_calibrated_before_shows_its_lens_until_a_step_runs(qtbot, roo
     panel.step_list.setCurrentRow(1)
     text = panel.details.text()
     assert "already holds a calibration" in text and truth.camera.model.name in text
-    assert panel.theta_plot.has_data()
+    assert panel.theta_plot.has_data() and [c[2] for c in panel.theta_plot.curves] == ["project calibration"]
