@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 
@@ -155,3 +156,27 @@ def test_cancel_after_the_worker_finished_is_still_reported_once(runner, qtbot):
     qtbot.waitUntil(lambda: cancelled == ["quick"], timeout=3000)
     qtbot.wait(50)
     assert applied == [] and cancelled == ["quick"] and not runner.busy
+
+
+def affinity_of_job(*, reporter):
+    cores = os.sched_getaffinity(0)
+    reporter.update(0.5, "running")
+    time.sleep(0.2)  # the GUI thread handles the progress meanwhile
+    return cores
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or len(os.sched_getaffinity(0)) < 2,
+                    reason="needs per-thread processor affinity and two processors")
+def test_the_gui_thread_shares_the_jobs_core_only_while_jobs_run(runner, qtbot):
+    """GUI thread and job threads share one processor while a job runs (on two cores they trade the GIL badly:
+    Run all on the room sample stalled the GUI 60-160 ms, 24-26 ms sharing one), and the GUI thread gets its
+    own processors back when the jobs are over."""
+    before = os.sched_getaffinity(0)
+    during, seen = [], []
+    runner.progress.connect(lambda f, m: during.append(os.sched_getaffinity(0)))
+    with qtbot.waitSignal(runner.finished, timeout=5000):
+        runner.start(affinity_of_job, on_result=seen.append)
+    job_cores = seen[0]
+    assert len(job_cores) == 1 and during and during[0] == job_cores
+    qtbot.waitUntil(lambda: not runner.busy, timeout=2000)
+    assert os.sched_getaffinity(0) == before
