@@ -74,12 +74,11 @@ def synthetic_case(name: str, fov: float, outliers: float, seed: int, camera: st
                                  options=TwoViewOptions(sigma_px=0.5))
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     r = np.linspace(0.0, 0.95 * R_MAX, 200)
-    th = float(np.degrees(np.abs(res.camera.theta_of_r(r) - cam.theta_of_r(r)).max()))
+    th_err = np.degrees(np.abs(res.camera.theta_of_r(r) - cam.theta_of_r(r)))
+    th, worst = float(th_err.max()), int(np.argmax(th_err))
+    std = theta_std_at_radii(res, r)
     rot = float(np.degrees(angle_between_rotations(res.R, data.R)))
     tdir = math.degrees(math.acos(min(1.0, abs(float(res.t @ data.t)))))
-    th_err = np.degrees(np.abs(res.camera.theta_of_r(r) - cam.theta_of_r(r)))
-    std = theta_std_at_radii(res, r)
-    worst = int(np.argmax(th_err))
     tp = int(np.sum(res.inlier_mask & data.inlier_mask))
     f1 = 2 * tp / (res.inlier_mask.sum() + data.inlier_mask.sum())
     return {"lens": name, "fov": fov, "outliers": outliers, "seed": seed, "matches": len(data.matches),
@@ -157,12 +156,24 @@ def run_command(runs: int = 3) -> None:
           f"(goal <= 3 s wall; load average {load:.1f} on {os.cpu_count()} cores)")
 
 
+def ocamcalib_lines(calib: Path) -> list[str]:
+    """The non-comment, non-empty lines of calib_results.txt (polynomial, inverse polynomial, centre
+    (row, col), affine c d e, image size)."""
+    return [ln.strip() for ln in calib.read_text().splitlines() if ln.strip() and not ln.startswith("#")]
+
+
+def ocamcalib_centre(calib: Path) -> tuple[float, float]:
+    """OCamCalib's centre (row, col) in pixels."""
+    row_c, col_c = (float(v) for v in ocamcalib_lines(calib)[2].split())
+    return row_c, col_c
+
+
 def ocamcalib_theta(pixels: np.ndarray, calib: Path) -> np.ndarray:
     """Angle from the optical axis (rad) of pixels (N, 2) [x, y] under calib_results.txt (Scaramuzza's
     cam2world: affine [c d; e 1] about the centre (row, col), DIRECT polynomial f, theta = atan2(rho, -f))."""
-    lines = [ln.strip() for ln in calib.read_text().splitlines() if ln.strip() and not ln.startswith("#")]
+    lines = ocamcalib_lines(calib)
     ss = np.array([float(v) for v in lines[0].split()[1:]])
-    row_c, col_c = (float(v) for v in lines[2].split())
+    row_c, col_c = ocamcalib_centre(calib)
     c, d, e = (float(v) for v in lines[3].split())
     row, col = pixels[:, 1] - row_c, pixels[:, 0] - col_c
     inv = 1.0 / (c - d * e)
@@ -196,18 +207,9 @@ def theta_std_at_radii(res, radii: np.ndarray) -> np.ndarray:
 
 
 def theta_std_deg(res, pixels: np.ndarray) -> np.ndarray:
-    """Standard error (deg) of theta at ``pixels`` (N, 2) of image 1 propagated from the covariance of the
-    final two-view bundle adjustment (:func:`core.pipeline.influence.theta_influence`, the ladder model's
-    fixed parameters held fixed; the view-field centre fixed, as in the adjustment)."""
-    from core.pipeline.influence import theta_influence
-    from core.pipeline.model_ladder import FISHEYE_LADDER
-
-    fixed = dict((label, z) for label, _, z in FISHEYE_LADDER).get(ladder_label(res), ())
-    m = res.matches[res.point_match_index]
-    radii = np.linalg.norm(res.camera.view_field.to_precalibrated(pixels), axis=1)
-    inf = theta_influence(res.camera, res.R, res.t, res.points3d, m[:, :2], m[:, 2:], fixed, res.camera2(),
-                          radii=radii)
-    return np.degrees(inf.theta_std)
+    """:func:`theta_std_at_radii` at ``pixels`` (N, 2) of image 1 (the view-field centre fixed, as in the
+    adjustment)."""
+    return theta_std_at_radii(res, np.linalg.norm(res.camera.view_field.to_precalibrated(pixels), axis=1))
 
 
 #: the pairs of the issue, then more pairs of the 15 images (``--more``), fixed before measuring
@@ -230,8 +232,7 @@ def run_real(pairs, seeds: int = 1, refine=None) -> None:
     import cv2
 
     calib = FISHEYE2 / "calib_results.txt"
-    lines = [ln.strip() for ln in calib.read_text().splitlines() if ln.strip() and not ln.startswith("#")]
-    row_c, col_c = (float(v) for v in lines[2].split())
+    row_c, col_c = ocamcalib_centre(calib)
     board_rho = board_support_radius(calib)
     print("\nreal: ocamcalib_fisheye2, fully automatic from the two images (view field, SIFT, hierarchy, BA), "
           "--camera fisheye, fov 180, sigma 1 px")
@@ -285,29 +286,23 @@ def board_support_radius(calib: Path) -> float:
     """Largest distance (px) from OCamCalib's centre of the checkerboard corners in the 15 images
     (``cv2.findChessboardCornersSB``): how far out OCamCalib's polynomial rests on data (beyond it, it
     extrapolates)."""
+    import cv2
+
     from bench.board_reference import board_corners
 
-    lines = [ln.strip() for ln in calib.read_text().splitlines() if ln.strip() and not ln.startswith("#")]
-    row_c, col_c = (float(v) for v in lines[2].split())
+    row_c, col_c = ocamcalib_centre(calib)
     far = 0.0
     for k in range(1, 16):
-        corners = board_corners(cv2_gray(FISHEYE2 / f"Fisheye2_{k}.jpg"))
+        corners = board_corners(cv2.imread(str(FISHEYE2 / f"Fisheye2_{k}.jpg"), cv2.IMREAD_GRAYSCALE))
         if corners is not None:
             far = max(far, float(np.hypot(corners[:, 0] - col_c, corners[:, 1] - row_c).max()))
     return far
 
 
-def cv2_gray(path: Path) -> np.ndarray:
-    import cv2
-
-    return cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-
-
 def ocamcalib_theta_at_radii(rho: np.ndarray, calib: Path) -> np.ndarray:
     """OCamCalib's theta (rad) at distances rho (N,) from its centre along its column axis (the affine
     correction is ~1e-3 off a rotation, so this is theta(rho) up to that)."""
-    lines = [ln.strip() for ln in calib.read_text().splitlines() if ln.strip() and not ln.startswith("#")]
-    row_c, col_c = (float(v) for v in lines[2].split())
+    row_c, col_c = ocamcalib_centre(calib)
     return ocamcalib_theta(np.column_stack([col_c + np.asarray(rho, float), np.full(len(rho), row_c)]), calib)
 
 

@@ -283,7 +283,8 @@ def refine_matches(gray1: np.ndarray, gray2: np.ndarray, matches: np.ndarray, si
         # at a minimum: the step that failed to lower the cost was below the tolerance or changed the cost by
         # under 0.1 % (the model's linearisation error then decides), or no step lowers it any more
         move = _corner_move(pending[worse], radius[worse], o)
-        flat = (move < o.tolerance_px) | ((move < 10.0 * o.tolerance_px) & (c_new[~better] <= (1.0 + _FLAT_COST) * cost[worse]))
+        barely = c_new[~better] <= (1.0 + _FLAT_COST) * cost[worse]
+        flat = (move < o.tolerance_px) | ((move < 10.0 * o.tolerance_px) & barely)
         settled[worse[(flat & np.isfinite(cost[worse])) | (lam[worse] > 1e6)]] = True
         active[idx[~better & ~np.isfinite(cost[idx])]] = False  # the start itself left the image
         pending[idx] = 0.0

@@ -360,15 +360,6 @@ def autocalibrate_two_view(matches, image_size, view_field: ViewField, view_fiel
         seconds=time.perf_counter() - t_start, median_parallax_deg=parallax)
 
 
-def merge_view_fields(vf1: ViewField, vf2: ViewField) -> tuple[ViewField, ViewField]:
-    """The same camera seen in two images has one view field: when the two detections agree (within
-    MERGE_TOLERANCE · r_max of their mean, :func:`core.viewfield.precalibration.shared_view_fields`), both
-    become their mean (halving the detection noise, and one camera model with one centre serves both images in
-    the bundle adjustment); otherwise they stay apart."""
-    a, b = shared_view_fields([vf1, vf2])
-    return a, b
-
-
 #: guided matching of :func:`autocalibrate_images` (:func:`core.features.guided.match_two_views` on the
 #: rays of the first calibration; its features and seed replaced by the images' feature options and the
 #: seed). On the real pairs a band of 0.8 deg with the tentative matches added did no better than the
@@ -453,7 +444,7 @@ def autocalibrate_images(image1: np.ndarray, image2: np.ndarray, fov_deg: float 
                          feature_options=None, guided: bool = True,
                          refine: MatchRefinement | None = REFINEMENT) -> TwoViewResult:
     """From two images (H, W[, 3]): detect the view field in each (unless given; merged when they agree,
-    :func:`merge_view_fields`), detect and match
+    :func:`core.viewfield.precalibration.shared_view_fields`), detect and match
     features inside them (the matcher's settings measured on real fish-eyes), run
     :func:`autocalibrate_two_view` with PROSAC in the matcher's order (neighbourhood support, ties by
     score: :func:`core.features.guided.support_order`); then (``guided``) match again through the
@@ -474,7 +465,7 @@ def autocalibrate_images(image1: np.ndarray, image2: np.ndarray, fov_deg: float 
         d2 = detect_view_field(image2, reporter=SubReporter(reporter, 0.05, 0.1))
         vf_warnings = [w for w in (low_confidence_warning(d1, "image 1"), low_confidence_warning(d2, "image 2"))
                        if w is not None]
-        vf1, vf2 = merge_view_fields(d1.view_field, d2.view_field)
+        vf1, vf2 = shared_view_fields([d1.view_field, d2.view_field])
     else:
         vf1 = vf2 = view_field
     result = _calibrate_in_view_fields(image1, image2, vf1, vf2, fov_deg, camera, seed, reporter, options,

@@ -131,14 +131,14 @@ def test_zero_parameter_step_on_an_equiangular_camera():
 
 
 def test_view_fields_of_one_lens_are_merged():
-    from core.pipeline.two_view import merge_view_fields
+    from core.viewfield.precalibration import shared_view_fields
 
     a = ViewField((400.0, 300.0), (286.0, 286.0), 0.0)
     b = ViewField((401.6, 298.4), (287.0, 287.0), 0.0)
-    m1, m2 = merge_view_fields(a, b)
+    m1, m2 = shared_view_fields([a, b])
     assert m1 == m2 and m1.center == pytest.approx((400.8, 299.2)) and m1.r_max == pytest.approx(286.5)
     far = ViewField((430.0, 300.0), (286.0, 286.0), 0.0)       # 30 px apart: two different fits
-    assert merge_view_fields(a, far) == (a, far)
+    assert shared_view_fields([a, far]) == [a, far]
 
 
 def test_view_fields_of_many_images_of_one_lens_are_merged_and_a_stray_fit_kept():
