@@ -312,7 +312,8 @@ class EditingFeatures:
 
     def guided_match(self, i: int, j: int) -> None:
         """Guided matching of images i, j through the project's calibration (:func:`app.edits.guided_match`)
-        as a job; the new matches (not those already in the pair) become one undoable edit."""
+        as a job, along the epipolar curves of the reconstruction's poses when it holds both images; the new
+        matches (not those already in the pair) become one undoable edit."""
         project = self.project
         if project is None or project.folder is None or project.calibration is None or i == j:
             self._update_guided()
@@ -330,7 +331,8 @@ class EditingFeatures:
 
         self.window.jobs.start(edits.guided_match, project.image_path(i), project.image_path(j),
                                project.calibration, project.images[i].view_field, project.images[j].view_field,
-                               name="Guided matching", on_result=apply)
+                               pose=edits.reconstruction_pose(project, i, j), name="Guided matching",
+                               on_result=apply)
 
     def detect_view_field(self) -> None:
         project, row = self.project, self.window.thumbnails.currentRow()

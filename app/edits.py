@@ -290,18 +290,33 @@ def automatch(path_i, path_j, view_field_i: ViewField | None, view_field_j: View
 GUIDED_DUPLICATE_PX = 1.0
 
 
+def reconstruction_pose(project: Project, i: int, j: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """(R, t) image j from image i of the project's reconstruction, or None when it lacks a pose of either
+    image or they were taken from one place (a rotation has no epipolar curves:
+    :func:`core.pipeline.posed_matching.posed_pairs`)."""
+    from core.pipeline.posed_matching import posed_pairs, relative_pose
+
+    rec = project.reconstruction
+    if rec is None or len(rec.poses) != len(project.images) or (min(i, j), max(i, j)) not in posed_pairs(rec):
+        return None
+    return relative_pose(rec, i, j)
+
+
 def guided_match(path_i, path_j, camera, view_field_i: ViewField | None, view_field_j: ViewField | None, *,
-                 reporter) -> np.ndarray:
+                 reporter, pose: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """Matches (N, 4) [xi, yi, xj, yj] along the epipolar curves of a calibration, as the second pass of
     ``omnisfm autocalibrate``: features of STRONG_FEATURES (:mod:`core.features.guided`), the two-view
     search :func:`core.features.guided.match_two_views` (options ``core.pipeline.two_view.GUIDED``)
     through ``camera`` with its view field replaced by each image's (the camera's own where one is
     None), then least-squares refinement of the guided matches
     (:func:`core.pipeline.two_view.refine_guided`; skipped for images detected on a reduced copy).
+    pose: (R, t) image j from image i of a reconstruction holding both images: the matching follows its
+    epipolar curves instead of a first E from the pair's tentative matches
+    (:func:`core.features.guided.match_with_pose`; the remedy for pairs those cannot resolve).
     Raises EstimationError when no essential matrix through the calibration explains the matches."""
     from core.cameras.base import Camera
     from core.errors import EstimationError
-    from core.features.guided import STRONG_FEATURES, match_two_views
+    from core.features.guided import STRONG_FEATURES, match_two_views, match_with_pose
     from core.features.points import detect_features, match_features
     from core.pipeline.two_view import GUIDED, refine_guided, refinement_possible
 
@@ -316,15 +331,22 @@ def guided_match(path_i, path_j, camera, view_field_i: ViewField | None, view_fi
     reporter.check_cancelled()
     f_j = detect_features(img_j, vf_j, STRONG_FEATURES)
     reporter.check_cancelled()
-    reporter.update(0.4, "guided matching: tentative matches and the essential matrix")
-    tentative = match_features(f_i, f_j, STRONG_FEATURES)
-    reporter.check_cancelled()
-    found = match_two_views(img_i, img_j, vf_i, cam_i, vf_j, cam_j, GUIDED, features=(f_i, f_j),
-                            tentative=tentative)
-    if not found.guided:
-        raise EstimationError(f"guided matching found no essential matrix through the calibration that "
-                              f"explains the {len(tentative.xy)} tentative matches (is the calibration "
-                              f"of this camera?)")
+    if pose is not None:
+        reporter.update(0.4, "guided matching: along the epipolar curves of the reconstruction's poses")
+        found = match_with_pose((f_i, f_j), cam_i, pose, cam_j, GUIDED)
+        if not found.guided:
+            raise EstimationError("guided matching found no matches along the epipolar curves of the "
+                                  "reconstruction's poses (were these images reconstructed with this calibration?)")
+    else:
+        reporter.update(0.4, "guided matching: tentative matches and the essential matrix")
+        tentative = match_features(f_i, f_j, STRONG_FEATURES)
+        reporter.check_cancelled()
+        found = match_two_views(img_i, img_j, vf_i, cam_i, vf_j, cam_j, GUIDED, features=(f_i, f_j),
+                                tentative=tentative)
+        if not found.guided:
+            raise EstimationError(f"guided matching found no essential matrix through the calibration that "
+                                  f"explains the {len(tentative.xy)} tentative matches (is the calibration "
+                                  f"of this camera?)")
     reporter.check_cancelled()
     matches = found.matches
     if refinement_possible(vf_i, vf_j, STRONG_FEATURES):

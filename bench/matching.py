@@ -9,7 +9,7 @@ inliers at sqrt(eq. 11) <= 0.3 deg, inliers per bucketing ring. Prints a markdow
 ratios strong / baseline.
 
     .venv/bin/python bench/matching.py [--rectified] [--approx-fov-deg F] [--pairs all|chosen|1-2,1-9,...]
-                                       [--pipeline] [--huge] [--huge-size 12000x9000] [--guided-ratio R]
+                                       [--in-set] [--pipeline] [--huge] [--huge-size 12000x9000] [--guided-ratio R]
 
 Pairs: by default all 105 pairs of the 15 images (the camera moves between every two shots, so
 every pair is a genuine two-view case; some overlap little). ``chosen`` is the 14 pairs the first
@@ -34,6 +34,11 @@ process) and time of
 field given, strong detection, autocalibration, guided matching through the autocalibrated
 camera, autocalibration again) and compares the inlier ratio under its own final model with the
 inlier ratio of the same matches under the OCamCalib calibration (default pairs: ``chosen``).
+
+--in-set is the product's path for a set of images: the 15 images are reconstructed together (``omnisfm
+reconstruct`` of a new project in a temporary folder), then every pair is guided along the epipolar curves of
+the reconstruction's relative pose (:func:`core.features.guided.match_with_pose`) instead of a first E from its
+own tentative matches; the reconstruction's time is shared out over the 105 pairs in the time columns.
 
 --rectified detects on perspective cut-outs (core.features.rectify) through the equi-angular camera
 of the nominal field of view; --approx-fov-deg runs guided matching through that approximate camera
@@ -181,6 +186,52 @@ def measure_pipeline(pairs, imgs, ocam) -> None:
     print(f"\npairs: {len(pairs)}; meet issue 6 through the pipeline (inliers of its own final model): {met}")
 
 
+@dataclasses.dataclass
+class InSet:
+    """The product's path for a set of images: ``omnisfm reconstruct`` of the 15 images (a new project in a
+    temporary folder: view fields, matching of every pair, autocalibration, global BA), then each pair guided
+    along the epipolar curves of the reconstruction's relative pose (core.pipeline.posed_matching)."""
+
+    cameras: dict
+    reconstruction: object
+    wall: float
+    cpu: float
+
+    @classmethod
+    def reconstruct(cls, imgs) -> "InSet":
+        import shutil
+        import tempfile
+
+        from core.io.project import images_in_folder, new_project
+        from core.pipeline.sequence_project import reconstruct_project
+
+        with tempfile.TemporaryDirectory() as tmp:
+            for k in imgs:
+                shutil.copy(DATA / f"Fisheye2_{k}.jpg", tmp)
+            t0, c0 = time.perf_counter(), time.process_time()
+            result, project = reconstruct_project(new_project(Path(tmp), images_in_folder(Path(tmp))))
+            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+            number = [int(Path(im.path).stem.split("_")[-1]) for im in project.images]
+        print(f"set reconstruction: {len(number)} views, {len(result.points3d)} points, "
+              f"{result.camera.model.name}, RMS {result.rms_reprojection_px:.3f} px, {wall:.1f} s wall, "
+              f"{cpu:.1f} s CPU\n")
+        if number != list(range(1, 16)):  # natural name order: project index = image number - 1
+            raise SystemExit(f"unexpected image order in the set: {number}")
+        return cls(dict(zip(number, result.cameras)), project.reconstruction, wall, cpu)
+
+    def match(self, i: int, j: int, strong, options):
+        from core.features.guided import match_with_pose
+        from core.pipeline.posed_matching import posed_pairs, relative_pose
+
+        tentative = match_features(strong[i], strong[j], options.features)
+        if (i - 1, j - 1) not in posed_pairs(self.reconstruction):  # a rotation only: as two views alone
+            return match_two_views(None, None, VIEW_FIELD, self.cameras[i], VIEW_FIELD, self.cameras[j],
+                                   options, features=(strong[i], strong[j]), tentative=tentative)
+        pose = relative_pose(self.reconstruction, i - 1, j - 1)
+        return match_with_pose((strong[i], strong[j]), self.cameras[i], pose, self.cameras[j], options,
+                               tentative=tentative)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rectified", action="store_true")
@@ -190,6 +241,8 @@ def main(argv=None) -> int:
     ap.add_argument("--huge", action="store_true", help="only the huge-image measurement")
     ap.add_argument("--pipeline", action="store_true", help="the two-view pipeline's matching instead")
     ap.add_argument("--huge-size", default="12000x9000")
+    ap.add_argument("--in-set", action="store_true",
+                    help="guide each pair by the poses of a reconstruction of all 15 images (omnisfm reconstruct)")
     ap.add_argument("--guided-ratio", type=float, default=None,
                     help="GuidedOptions.guided_ratio (default: GuidedOptions' own)")
     args = ap.parse_args(argv)
@@ -226,6 +279,10 @@ def main(argv=None) -> int:
         return detect_features(img, vf, STRONG_FEATURES)
 
     used = sorted({k for p in pairs for k in p})
+    in_set = InSet.reconstruct(imgs) if args.in_set else None
+    # the set's reconstruction (matching of all pairs, autocalibration, BA) shared out over the pairs
+    share_s, share_cpu = ((in_set.wall / len(ALL_PAIRS), in_set.cpu / len(ALL_PAIRS)) if in_set is not None
+                          else (0.0, 0.0))
     strong, base, detect_s, detect_cpu = {}, {}, {}, {}
     for k in used:
         t0, c0 = time.perf_counter(), time.process_time()
@@ -242,9 +299,12 @@ def main(argv=None) -> int:
         b = match_features(base[i], base[j], base_opt)
         db = match_diagnostics(b.xy, ocam, vf, IMAGE_SIZE, scores=b.scores)
         t0, c0 = time.perf_counter(), time.process_time()
-        res = match_two_views(imgs[i], imgs[j], vf, guide_camera, options=gopt, features=(strong[i], strong[j]))
-        wall = time.perf_counter() - t0 + detect_s[i] + detect_s[j]
-        cpu = time.process_time() - c0 + detect_cpu[i] + detect_cpu[j]
+        if in_set is None:
+            res = match_two_views(imgs[i], imgs[j], vf, guide_camera, options=gopt, features=(strong[i], strong[j]))
+        else:
+            res = in_set.match(i, j, strong, gopt)
+        wall = time.perf_counter() - t0 + detect_s[i] + detect_s[j] + share_s
+        cpu = time.process_time() - c0 + detect_cpu[i] + detect_cpu[j] + share_cpu
         d0 = match_diagnostics(res.tentative.xy, ocam, vf, IMAGE_SIZE, scores=res.tentative.scores)
         d = match_diagnostics(res.matches.xy, ocam, vf, IMAGE_SIZE, scores=res.matches.scores)
         meets = (d.n_tentative >= MIN_MATCHES and d.inlier_ratio >= MIN_INLIER_RATIO and d.all_rings_covered)

@@ -136,7 +136,9 @@ class PairView(QWidget):
     #: the tooltip of the guided-matching action when it can run
     GUIDED_TIP = ("Match again along the epipolar curves of the project's calibration (strong SIFT, "
                   "guided matching, sub-pixel refinement) and add the new matches as tracks "
-                  "(one undoable step); needs a calibration")
+                  "(one undoable step); needs a calibration. When the project's reconstruction holds "
+                  "both images, the curves come from its poses: pairs that cannot be matched on their "
+                  "own (little common texture, repeated patterns) are matched too")
 
     def set_guided_available(self, available: bool, reason: str = "") -> None:
         """Enable the guided-matching action, or grey it out with ``reason`` in its tooltip."""

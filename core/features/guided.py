@@ -27,7 +27,7 @@ from core.errors import InputError
 from core.features.points import (Features, FeatureOptions, Matches, _one_match_per_place, detect_features,
                                   match_features)
 from core.features.diagnostics import DiagnosticsOptions, estimate_first_model
-from core.geometry.essential import normalize_essential, pose_from_essential
+from core.geometry.essential import angular_error, essential_from_pose, normalize_essential, pose_from_essential
 from core.geometry.triangulation import midpoint_depths
 from core.viewfield.precalibration import ViewField
 
@@ -399,6 +399,64 @@ def _reanchor(result: TwoViewMatches, f1: Features, f2: Features, camera, camera
                           _pose_of(E_new, guided.xy[mask_new], camera, camera2))
 
 
+def _guided_rounds(start: TwoViewMatches, f1: Features, f2: Features, camera, camera2, options: GuidedOptions,
+                   final_diag, distances) -> TwoViewMatches:
+    """The guided rounds of :class:`GuidedOptions` from ``start``'s E and pose: guided matches along its
+    curves, E again on them (RANSAC, ``final_diag``), its pose by cheirality; ``options.rounds`` times.
+    A round whose guided matches give no E ends the rounds (the last good result is returned)."""
+    result, E, pose = start, start.E, start.pose
+    for _ in range(options.rounds):
+        guided = guided_matches(f1, f2, camera, E, options.guided_threshold_rad, options.guided_ratio,
+                                mutual=options.guided_mutual, camera2=camera2, pose=pose, distances=distances)
+        E_new, mask_new = estimate_first_model(guided.xy, camera, camera2, guided.scores, final_diag)
+        if E_new is None:
+            break
+        E = E_new
+        pose = _pose_of(E, guided.xy[mask_new], camera, camera2)
+        result = TwoViewMatches(start.tentative, guided, E, mask_new, True, pose)
+    return result
+
+
+def match_with_pose(features: tuple[Features, Features], camera, pose: tuple[np.ndarray, np.ndarray],
+                    camera2=None, options: GuidedOptions = GuidedOptions(), tentative: Matches | None = None,
+                    distances: np.ndarray | None = None) -> TwoViewMatches:
+    """Guided matching from a known relative pose (R, t), cam2_from_cam1 (X2 = R X1 + t), e.g. the poses of a
+    reconstruction of more views: the rounds of :class:`GuidedOptions` from E = [t]x R, without a first-E
+    RANSAC or re-anchoring.
+
+    This is the remedy for pairs whose own tentative matches hold no right E (the checkerboard of
+    ocamcalib_fisheye2 seen from opposite sides: the coherent wrong matches outnumber the right ones,
+    docs/matching.md) when other images link the two views. ``tentative``: reported as the result's
+    tentative matches (empty when not given; they are not used). When the guided matches give no E of their
+    own, the result keeps the pose's E, its inliers being the guided matches within ``final_threshold_rad``
+    of it. ``result.guided`` is False only when no match lies along the curves at all.
+    """
+    R, t = (np.asarray(v, float) for v in pose)
+    if R.shape != (3, 3) or np.shape(t) != (3,) or not (np.all(np.isfinite(R)) and np.all(np.isfinite(t))):
+        raise InputError(f"pose must be a finite rotation (3, 3) and translation (3,), got shapes "
+                         f"{R.shape} and {np.shape(t)}")
+    if not np.linalg.norm(t) > 0:
+        raise InputError("pose: the translation is zero, so the pose has no epipolar geometry")
+    f1, f2 = features
+    tentative = _empty() if tentative is None else tentative
+    E = essential_from_pose(R, t / np.linalg.norm(t))
+    final_diag = DiagnosticsOptions(threshold_rad=options.final_threshold_rad,
+                                    max_iterations=options.max_iterations, seed=options.seed)
+    start = TwoViewMatches(tentative, tentative, E, np.zeros(len(tentative.xy), bool), False, (R, t))
+    result = _guided_rounds(start, f1, f2, camera, camera2, options, final_diag, distances)
+    if result.guided:
+        return result
+    # too few guided matches for an E of their own: those along the pose's curves, judged by its E
+    guided = guided_matches(f1, f2, camera, E, options.guided_threshold_rad, options.guided_ratio,
+                            mutual=options.guided_mutual, camera2=camera2, pose=(R, t), distances=distances)
+    if len(guided.xy) == 0:
+        return start
+    cam2 = camera if camera2 is None else camera2
+    near = np.sqrt(angular_error(E, camera.pixels_to_rays(guided.xy[:, :2]),
+                                 cam2.pixels_to_rays(guided.xy[:, 2:]))) <= options.final_threshold_rad
+    return TwoViewMatches(tentative, guided, E, near, True, (R, t))
+
+
 def match_two_views(image1: np.ndarray, image2: np.ndarray, view_field1: ViewField, camera,
                     view_field2: ViewField | None = None, camera2=None,
                     options: GuidedOptions = GuidedOptions(),
@@ -447,17 +505,7 @@ def match_two_views(image1: np.ndarray, image2: np.ndarray, view_field1: ViewFie
         pose = _pose_of(E, tentative.xy[mask], camera, camera2)
         result = TwoViewMatches(tentative, tentative, E, mask, False, pose)
         if int(mask.sum()) >= options.min_first_inliers:
-            for _ in range(options.rounds):
-                guided = guided_matches(f1, f2, camera, E, options.guided_threshold_rad,
-                                        options.guided_ratio, mutual=options.guided_mutual,
-                                        camera2=camera2, pose=pose, distances=shared)
-                E_new, mask_new = estimate_first_model(guided.xy, camera, camera2, guided.scores,
-                                                       final_diag)
-                if E_new is None:
-                    break
-                E, mask = E_new, mask_new
-                pose = _pose_of(E, guided.xy[mask], camera, camera2)
-                result = TwoViewMatches(tentative, guided, E, mask, True, pose)
+            result = _guided_rounds(result, f1, f2, camera, camera2, options, final_diag, shared)
         if best is None or (result.guided, int(result.inlier_mask.sum())) > (
                 best.guided, int(best.inlier_mask.sum())):
             best = result

@@ -11,20 +11,23 @@ from core.errors import InputError
 from core.features.guided import epipolar_candidates, epipolar_residuals, guided_matches
 from core.features.points import FeatureOptions, Features, match_features
 from core.geometry.essential import angular_error, essential_from_pose
-from core.geometry.rotations import so3_exp
+from core.geometry.rotations import rotation_angle, so3_exp
 from core.viewfield.precalibration import ViewField
 
 VF = ViewField.circle(400.0, 300.0, 300.0)
 CAMERA = Camera(make_model("equiangular", theta_max=math.radians(95.0), r_max=VF.r_max), [], VF)
 
 
+#: the scene's pose cam2_from_cam1
+R_TRUE = so3_exp(np.array([0.1, -0.35, 0.2]))
+T_TRUE = np.array([0.8, 0.1, 0.3]) / np.linalg.norm([0.8, 0.1, 0.3])
+
+
 def _scene(seed=0, n_unique=300, n_groups=40, group_size=4, desc_noise=0.02):
     """Points seen by both cameras; ``n_groups`` groups of ``group_size`` points share one
     descriptor (a checkerboard's corners): only geometry can tell them apart."""
     rng = np.random.default_rng(seed)
-    R = so3_exp(np.array([0.1, -0.35, 0.2]))
-    t = np.array([0.8, 0.1, 0.3])
-    t /= np.linalg.norm(t)
+    R, t = R_TRUE, T_TRUE
     n = n_unique + n_groups * group_size
     pts, rays2_all = [], []
     while sum(len(p) for p in pts) < n:
@@ -288,3 +291,35 @@ def test_reanchoring_pulls_an_essential_matrix_a_little_off_back_to_the_truth():
     assert np.mean(truth[narrow.index1] == narrow.index2) < 0.9  # and wrong matches (86 % right)
     assert err_out < 0.01
     assert np.mean(truth[out.matches.index1] == out.matches.index2) > 0.98
+
+
+def test_a_known_pose_matches_a_pair_whose_own_tentative_matches_hold_no_model():
+    """Mostly repeated texture: the ratio test keeps too few tentative matches for a first E, so two views
+    alone return them unguided; from the pose (e.g. a reconstruction of more views) the guided matching finds
+    most points, right."""
+    from core.features.guided import GuidedOptions, match_two_views, match_with_pose
+
+    f1, f2, _, truth, repeated = _scene(seed=5, n_unique=12, n_groups=100, group_size=4)
+    opts = GuidedOptions(features=FeatureOptions(ratio=0.8), first_threshold_rad=math.radians(0.3))
+    alone = match_two_views(None, None, VF, CAMERA, options=opts, features=(f1, f2))
+    assert not alone.guided and len(alone.matches.xy) < 25
+    posed = match_with_pose((f1, f2), CAMERA, (R_TRUE, 3.0 * T_TRUE), options=opts, tentative=alone.tentative)
+    assert posed.guided and posed.tentative is alone.tentative
+    right = truth[posed.matches.index1] == posed.matches.index2
+    assert len(posed.matches.xy) >= 0.8 * len(truth) and right.mean() > 0.95
+    assert np.isin(posed.matches.index1[right], np.flatnonzero(repeated)).sum() >= 0.8 * repeated.sum()
+    # its final E is the matches' own, close to the pose's
+    assert posed.inlier_mask.mean() > 0.9
+    assert np.degrees(rotation_angle(posed.pose[0] @ R_TRUE.T)) < 0.5
+
+
+def test_match_with_pose_refuses_a_pose_without_epipolar_geometry():
+    from core.features.guided import match_with_pose
+
+    f1, f2, *_ = _scene(seed=6)
+    with pytest.raises(InputError, match="translation is zero"):
+        match_with_pose((f1, f2), CAMERA, (R_TRUE, np.zeros(3)))
+    with pytest.raises(InputError, match="pose must be"):
+        match_with_pose((f1, f2), CAMERA, (R_TRUE[:2], T_TRUE))
+    with pytest.raises(InputError, match="pose must be"):
+        match_with_pose((f1, f2), CAMERA, (R_TRUE, np.array([np.nan, 0.0, 1.0])))

@@ -99,3 +99,75 @@ def test_guided_matching_adds_matches_on_the_true_epipolar_curves_once(qtbot, tm
     assert doc.project.points.n_tracks == n
     np.testing.assert_array_equal(doc.project.points.obs, before.points.obs)
     assert w.editing.table.model().rowCount() == n
+
+
+def _with_true_poses(project, rotation_error_deg: float = 0.0):
+    """The project with a reconstruction holding the sample's true poses (image 0 the world frame), image 1's
+    rotation optionally turned by ``rotation_error_deg`` about the vertical."""
+    from core.geometry.rotations import so3_exp
+    from core.io.project import Reconstruction
+
+    R = so3_exp(np.array([0.0, np.radians(rotation_error_deg), 0.0])) @ np.array(GROUND_TRUTH["relative"]["R"])
+    t = np.array(GROUND_TRUTH["relative"]["t"])
+    poses = np.stack([np.hstack([np.eye(3), np.zeros((3, 1))]), np.hstack([R, t[:, None]])])
+    return replace(project, reconstruction=Reconstruction(poses, np.ones(2, bool)))
+
+
+def test_the_reconstruction_gives_the_pose_of_a_pair_both_ways(tmp_path):
+    from app.edits import reconstruction_pose
+
+    project = load_project(sample_copy(tmp_path))
+    assert reconstruction_pose(project, 0, 1) is None  # no reconstruction yet
+    project = _with_true_poses(project)
+    R, t = reconstruction_pose(project, 0, 1)
+    np.testing.assert_allclose(R, GROUND_TRUTH["relative"]["R"], atol=1e-12)
+    np.testing.assert_allclose(t, GROUND_TRUTH["relative"]["t"], atol=1e-12)
+    R10, t10 = reconstruction_pose(project, 1, 0)
+    np.testing.assert_allclose(R10, R.T, atol=1e-12)
+    np.testing.assert_allclose(t10, -R.T @ t, atol=1e-12)
+    rec = project.reconstruction
+    one_place = replace(rec, poses=np.stack([rec.poses[0], np.hstack([R, np.zeros((3, 1))])]))
+    assert reconstruction_pose(replace(project, reconstruction=one_place), 0, 1) is None  # a rotation
+
+
+@pytest.mark.slow
+def test_guided_matching_follows_the_reconstructions_poses(tmp_path):
+    """With the true poses the matches lie on the true curves; with image 1 turned by 10 deg they follow the
+    wrong curves: the pose, not the pair's own first E, is what guides (measured: 1833 matches, 98 % within
+    0.4 deg of the true curves; 10 deg off: 578, 25 %)."""
+    from app.edits import guided_match, reconstruction_pose
+    from core.jobs import NULL_REPORTER
+
+    folder = _half_size_sample(tmp_path / "half")
+    project = replace(load_project(folder), calibration=_true_camera(0.5))
+    vf0, vf1 = (im.view_field for im in project.images)
+    angles = []
+    for error in (0.0, 10.0):
+        posed = _with_true_poses(project, error)
+        xy = guided_match(project.image_path(0), project.image_path(1), project.calibration, vf0, vf1,
+                          reporter=NULL_REPORTER, pose=reconstruction_pose(posed, 0, 1))
+        angles.append(_epipolar_angle_deg(project.calibration, vf0, vf1, xy))
+    right, wrong = angles
+    assert len(right) > 200 and np.median(right) < 0.04 and np.mean(right < 0.4) > 0.97
+    assert np.mean(wrong < 0.4) < 0.5 and len(wrong) < 0.5 * len(right)
+
+
+def test_the_guided_action_passes_the_reconstructions_pose(qtbot, tmp_path, monkeypatch):
+    from app import edits
+
+    folder = sample_copy(tmp_path)
+    save_project(_with_true_poses(replace(load_project(folder), calibration=_true_camera())), folder)
+    seen = {}
+
+    def fake_guided_match(*args, reporter, pose=None):
+        seen["pose"] = pose
+        return np.zeros((0, 4))
+
+    monkeypatch.setattr(edits, "guided_match", fake_guided_match)
+    w = open_window(qtbot, folder)
+    with qtbot.waitSignal(w.jobs.finished, timeout=10000):
+        w.editing.pair_view.guided_action.trigger()
+    R, t = seen["pose"]
+    np.testing.assert_allclose(R, GROUND_TRUTH["relative"]["R"], atol=1e-9)
+    np.testing.assert_allclose(t, GROUND_TRUTH["relative"]["t"], atol=1e-9)
+    assert "reconstruction" in w.editing.pair_view.guided_action.toolTip()
