@@ -194,29 +194,41 @@ def test_project_folder(tmp_path):
     assert any("bundle adjustment" in s.name for s in project.log)
 
 
+REAL_IMAGES = (6, 13, 14, 15)
+
+
+@pytest.fixture(scope="module")
+def real_folder(tmp_path_factory, shared_data):
+    """(folder, stderr, RESULT.json) of ``omnisfm reconstruct FOLDER`` on a folder of four real
+    ocamcalib_fisheye2 photographs, named so that plain sorting would put 13 before 6."""
+    import shutil
+
+    src = shared_data / "omni" / "ocamcalib_fisheye2"
+    folder = tmp_path_factory.mktemp("real") / "photos"
+    folder.mkdir()
+    for k in REAL_IMAGES:
+        shutil.copy(src / f"Fisheye2_{k}.jpg", folder / f"Fisheye2_{k}.jpg")
+    out = folder.parent / "RESULT.json"
+    proc = run("reconstruct", str(folder), "--out", str(out), "--camera", "fisheye", "--fov-deg", "180")
+    assert proc.returncode == 0, proc.stderr
+    return folder, proc.stderr, json.loads(out.read_text())
+
+
 @pytest.mark.slow
-def test_a_folder_of_real_images_becomes_a_project(tmp_path, shared_data):
-    """``omnisfm reconstruct FOLDER`` on a folder holding only images (four real ocamcalib_fisheye2 photographs,
-    named so that plain sorting would put 10 before 2): a project of them is created there, in natural name
-    order, and reconstructed; the camera agrees with OCamCalib's calibration where it has data. A folder
-    with one image is refused with one error line naming it."""
+def test_a_folder_of_real_images_becomes_a_project(tmp_path, shared_data, real_folder):
+    """``omnisfm reconstruct FOLDER`` on a folder holding only images: a project of them is created there, in
+    natural name order, and reconstructed; the camera agrees with OCamCalib's calibration where it has data.
+    A folder with one image is refused with one error line naming it."""
     import shutil
 
     from tests.core.test_pipeline_real import ocamcalib_theta
 
     src = shared_data / "omni" / "ocamcalib_fisheye2"
-    folder = tmp_path / "photos"
-    folder.mkdir()
-    for k in (2, 3, 9, 10):
-        shutil.copy(src / f"Fisheye2_{k}.jpg", folder / f"Fisheye2_{k}.jpg")
-    out = tmp_path / "RESULT.json"
-    proc = run("reconstruct", str(folder), "--out", str(out), "--camera", "fisheye", "--fov-deg", "180")
-    assert proc.returncode == 0, proc.stderr
-    assert "a new project of its 4 images" in proc.stderr
-    doc = json.loads(out.read_text())
-    assert [p["image"] for p in doc["poses"]] == [f"Fisheye2_{k}.jpg" for k in (2, 3, 9, 10)]
+    folder, stderr, doc = real_folder
+    assert "a new project of its 4 images" in stderr
+    assert [p["image"] for p in doc["poses"]] == [f"Fisheye2_{k}.jpg" for k in REAL_IMAGES]
     project = load_project(folder)
-    assert [im.path for im in project.images] == [f"Fisheye2_{k}.jpg" for k in (2, 3, 9, 10)]
+    assert [im.path for im in project.images] == [f"Fisheye2_{k}.jpg" for k in REAL_IMAGES]
     assert project.reconstruction is not None and project.calibration is not None
     # theta(r) against OCamCalib along a row through the centre, within the board's radius (254 px)
     cam = project.calibration
@@ -230,3 +242,38 @@ def test_a_folder_of_real_images_becomes_a_project(tmp_path, shared_data):
     shutil.copy(src / "Fisheye2_2.jpg", lonely / "a.jpg")
     proc = run("reconstruct", str(lonely))
     assert proc.returncode == 2 and "one" in one_error_line(proc) and not (lonely / "project.json").exists()
+
+
+@pytest.mark.slow
+def test_every_pair_of_the_real_reconstruction_is_matched_through_its_poses(shared_data, real_folder):
+    """Guided by the reconstruction's poses (core.pipeline.posed_matching), each of the six pairs of the four
+    real images gets issue 6's counts under OCamCalib's calibration (>= 300 matches, >= 50 % inliers of the E
+    on its rays, every bucketing ring), with a rotation within 3 deg of the checkerboard's, which is
+    independent of every match (bench/board_reference.py). Alone, 6-14 finds no first E it can trust and
+    13-15 ends 7 deg off the board (docs/matching.md)."""
+    from bench.board_reference import rotation_error_deg
+    from core.features.diagnostics import match_diagnostics
+    from core.features.guided import STRONG_FEATURES
+    from core.features.points import detect_features
+    from core.geometry.essential import pose_from_essential
+    from core.io.images import read_image
+    from core.io.ocamcalib import read_ocamcalib
+    from core.pipeline.posed_matching import match_posed_pairs
+
+    folder, _, _ = real_folder
+    project = load_project(folder)
+    ocam = read_ocamcalib(shared_data / "omni" / "ocamcalib_fisheye2" / "calib_results.txt")
+    cal = project.calibration
+    cams = [Camera(cal.model, cal.params, im.view_field) for im in project.images]
+    feats = [detect_features(read_image(project.image_path(k)), im.view_field, STRONG_FEATURES)
+             for k, im in enumerate(project.images)]
+    found = match_posed_pairs(feats, cams, project.reconstruction)
+    assert sorted(found) == [(a, b) for a in range(4) for b in range(a + 1, 4)]
+    for (a, b), res in found.items():
+        xy = res.matches.xy
+        d = match_diagnostics(xy, ocam, project.images[a].view_field, project.images[a].size, scores=res.matches.scores)
+        pair = (REAL_IMAGES[a], REAL_IMAGES[b])
+        assert d.n_tentative >= 300 and d.inlier_ratio >= 0.5 and d.all_rings_covered, (pair, d)
+        inl = xy[d.inlier_mask]
+        R = pose_from_essential(d.E, ocam.pixels_to_rays(inl[:, :2]), ocam.pixels_to_rays(inl[:, 2:]))[0]
+        assert rotation_error_deg(R, *pair) < 3.0, pair
