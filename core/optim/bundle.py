@@ -444,10 +444,13 @@ class BundleEvaluator:
         J_point = J_X @ R
         if self.weights is not None:
             w = self.weights
+            # a weight of 0 removes the observation, also where it is not finite (outside the lens's domain)
             r = np.where(w[:, None] > 0, r * w[:, None], 0.0)
-            J_pose, J_point = J_pose * w[:, None, None], J_point * w[:, None, None]
+            J_pose = np.where(w[:, None, None] > 0, J_pose * w[:, None, None], 0.0)
+            J_point = np.where(w[:, None, None] > 0, J_point * w[:, None, None], 0.0)
             for name, J in list(jac.items()):
-                jac[name] = BlockJacobian(J.rows, J.items, J.blocks * w[J.rows // 2][:, None, None])
+                wj = w[J.rows // 2][:, None, None]
+                jac[name] = BlockJacobian(J.rows, J.items, np.where(wj > 0, J.blocks * wj, 0.0))
         jac["poses"] = BlockJacobian(rows=rows, items=self.img, blocks=J_pose)
         jac["points"] = BlockJacobian(rows=rows, items=self.pt, blocks=J_point)
         return r.reshape(-1), jac
@@ -620,8 +623,14 @@ def _refit_inliers(evaluator, blocks, values, inliers, options, lm_options, repo
         evaluator.weights = None
         if options.freeze_points:
             break
+        # the refined cameras can put an outlier's point outside the lens's domain: it takes no part in the
+        # re-placement (an observation that cannot be evaluated cannot pull its point back)
+        finite = np.isfinite(_pixel_and_angular_errors(evaluator, evaluator.cameras_of(lm.values), lm.values)[0]
+                             ).all(axis=1)
+        evaluator.weights = None if finite.all() else finite.astype(float)
         moved = levenberg_marquardt(evaluator, with_values(lm.values, False, others_frozen=True), replace_points,
                                     SubReporter(reporter, (round_ + 0.5) / max_rounds, (round_ + 1) / max_rounds))
+        evaluator.weights = None
         new_inliers = _inliers(evaluator, moved.values, options)
         if np.array_equal(new_inliers, inliers):
             break

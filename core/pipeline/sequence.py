@@ -66,7 +66,9 @@ class SequenceOptions:
     loss_scale_sigmas: the Cauchy scale of the bundle adjustments in units of two_view.sigma_px;
     max_iterations: of each bundle adjustment; min_parallax_deg: triangulation; min_scale_tracks: fewest
     three-view tracks for a scale; n_mad: the averaging window; refine_centre: free view-field centre;
-    pair_retries: a pair whose two-view run fails is retried this often with the next seeds."""
+    pair_retries: a pair whose two-view run fails is retried this often with the next seeds; densify: a
+    project matched here (no tracks of its own) is densified after the sequence: every posed pair matched
+    again through the poses, one more global adjustment (:mod:`core.pipeline.densify`)."""
 
     camera: str = "auto"
     seed: int = 0
@@ -79,6 +81,7 @@ class SequenceOptions:
     n_mad: float = 3.0
     refine_centre: bool = False
     pair_retries: int = 2
+    densify: bool = True
 
     def __post_init__(self) -> None:
         if self.camera not in CAMERA_CHOICES:
@@ -230,6 +233,50 @@ def triangulate_tracks(tracks: Tracks, poses: Sequence[Rigid3], cameras: Sequenc
     return points, valid
 
 
+def consistent_observations(tracks: Tracks, poses: Sequence[Rigid3], cameras: Sequence[Camera],
+                            threshold_rad: float, min_parallax_deg: float = 0.2) -> np.ndarray:
+    """(M,) bool over ``tracks.obs``: the observations of each track that agree with its best two-view point.
+
+    Tracks linked over many pairs can chain a wrong match of one pair to right ones of others. Per track, every
+    pair of its observations is triangulated (midpoint, in front of both, with parallax); the point that the
+    most observations see within ``threshold_rad`` (angle between the ray and the direction to the point;
+    ties: the smaller sum of angles) is the track's, and its observations beyond the threshold are not kept.
+    A track with no such point keeps none. Vectorised over the tracks of one length."""
+    obs = tracks.obs
+    ids, img = obs[:, 0].astype(np.int64), obs[:, 1].astype(np.int64)
+    dirs = np.zeros((len(obs), 3))
+    centres = np.zeros((len(obs), 3))
+    for k in np.unique(img):
+        rows = img == k
+        dirs[rows] = cameras[k].pixels_to_rays(obs[rows, 2:]) @ poses[k].R
+        centres[rows] = poses[k].center
+    order = np.lexsort((img, ids))
+    counts = np.bincount(ids, minlength=tracks.n_tracks)
+    start = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    keep = np.zeros(len(obs), bool)
+    cos_thr = math.cos(threshold_rad)
+    for m in np.unique(counts[counts >= 2]):
+        sel = np.flatnonzero(counts == m)
+        rows = order[(start[sel][:, None] + np.arange(m)).reshape(-1)].reshape(-1, m)
+        C, D = centres[rows], dirs[rows]                                        # (T, m, 3)
+        best_n = np.zeros(len(sel), np.int64)
+        best_cost = np.full(len(sel), np.inf)
+        best_ok = np.zeros((len(sel), m), bool)
+        for a in range(m):
+            for b in range(a + 1, m):
+                tri = triangulate_midpoint_n(C[:, [a, b]], D[:, [a, b]], min_parallax_deg)
+                v = tri.points[:, None, :] - C
+                cosang = np.einsum("tmi,tmi->tm", v, D) / np.maximum(np.linalg.norm(v, axis=2), 1e-300)
+                ok = (cosang >= cos_thr) & tri.valid_mask[:, None]
+                n_ok = ok.sum(axis=1)
+                cost = np.where(ok, np.arccos(np.clip(cosang, -1.0, 1.0)), 0.0).sum(axis=1)
+                better = (n_ok > best_n) | ((n_ok == best_n) & (n_ok >= 2) & (cost < best_cost))
+                best_n, best_cost = np.where(better, n_ok, best_n), np.where(better, cost, best_cost)
+                best_ok[better] = ok[better]
+        keep[rows[best_n >= 2]] = best_ok[best_n >= 2]
+    return keep
+
+
 def low_parallax_points(points: np.ndarray, track_ids: np.ndarray, obs: np.ndarray, inlier: np.ndarray,
                         poses: Sequence[Rigid3], min_parallax_deg: float) -> np.ndarray:
     """(P,) bool: the points (P, 3) of the tracks ``track_ids`` (P,, ascending) whose inlier observations (rows
@@ -252,7 +299,7 @@ def low_parallax_points(points: np.ndarray, track_ids: np.ndarray, obs: np.ndarr
     return (np.bincount(p, minlength=P) < 2) | (2.0 * np.degrees(widest) < min_parallax_deg)
 
 
-def _bundle(cameras: Sequence[Camera], poses: Sequence[Rigid3], tracks: Tracks, options: SequenceOptions,
+def global_bundle(cameras: Sequence[Camera], poses: Sequence[Rigid3], tracks: Tracks, options: SequenceOptions,
             reporter: Reporter) -> tuple[BundleResult, np.ndarray, np.ndarray]:
     """Global adjustment with shared intrinsics: (result, track id of each point (P,), observation rows used)."""
     points, valid = triangulate_tracks(tracks, poses, cameras, options.min_parallax_deg)
@@ -300,7 +347,32 @@ def _bundle(cameras: Sequence[Camera], poses: Sequence[Rigid3], tracks: Tracks, 
     return result, keep_ids, rows
 
 
-def _cameras_of(result: BundleResult, view_fields: Sequence[ViewField]) -> tuple[Camera, ...]:
+def final_points(ba: BundleResult, keep_ids: np.ndarray, rows: np.ndarray, tracks: Tracks, poses: Sequence[Rigid3],
+                 options: SequenceOptions, warnings: list[str], label: str = ""
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(points (P, 3), their track ids (P,), inlier flag of every row of ``tracks.obs``) after the global
+    adjustment ``ba`` of :func:`_bundle` (``keep_ids``, ``rows``): the points whose inlier rays meet at under
+    ``options.min_parallax_deg`` are dropped, with a warning (:func:`low_parallax_points`; ``label`` before it). Raises
+    EstimationError when no observation is an inlier."""
+    if not math.isfinite(float(ba.rms_px)):
+        raise EstimationError("the global bundle adjustment left no inlier observation")
+    inlier = np.zeros(len(tracks.obs), bool)
+    inlier[rows] = ba.inlier_mask
+    points3d = ba.points3d
+    far = low_parallax_points(points3d, keep_ids, tracks.obs[rows], ba.inlier_mask, poses, options.min_parallax_deg)
+    if far.any():
+        centres = np.array([q.center for q in poses])
+        spread = max(float(np.linalg.norm(centres - centres.mean(axis=0), axis=1).max()), 1e-12)
+        reach = float(np.linalg.norm(points3d[far] - centres.mean(axis=0), axis=1).max()) / spread
+        warnings.append(f"{label}{int(far.sum())} of {len(points3d)} points were dropped: after the adjustment their inlier "
+                        f"rays meet at under {options.min_parallax_deg:g} deg, so their depth is not determined "
+                        f"(the farthest lay {reach:.3g} times the cameras' spread away)")
+        inlier[np.isin(tracks.obs[:, 0].astype(np.int64), keep_ids[far])] = False
+        points3d, keep_ids = points3d[~far], keep_ids[~far]
+    return points3d, keep_ids, inlier
+
+
+def cameras_of(result: BundleResult, view_fields: Sequence[ViewField]) -> tuple[Camera, ...]:
     """One camera per image: the shared one, or the per-image cameras of a shared-model adjustment."""
     if len(result.cameras) == 1:
         return (result.cameras[0],) * len(view_fields)
@@ -348,7 +420,7 @@ def _two_view_with_retries(m, image_size, vf1, vf2, fov_deg, family, tv: TwoView
     raise EstimationError("no two-view attempt was made")
 
 
-def _record(name: str, camera: Camera, inliers: int, seconds: float, **extra) -> dict:
+def step_record(name: str, camera: Camera, inliers: int, seconds: float, **extra) -> dict:
     rec = {"name": name, "model": camera.model.name, "inliers": int(inliers), "seconds": float(seconds),
            "params": {k: float(v) for k, v in zip(camera.model.param_names, camera.params)}}
     rec.update(extra)
@@ -403,7 +475,7 @@ def reconstruct_sequence(pairs, n_images: int, view_fields, image_size, fov_deg:
             if res.choice:
                 steps.append({"name": "model selection (GRIC, first pair)", "model": res.camera.model.name,
                               "inliers": int(res.inlier_mask.sum()), "seconds": 0.0, "message": res.choice})
-        steps.append(_record(f"pair ({i}, {j}) two-view autocalibration", res.camera, int(res.inlier_mask.sum()),
+        steps.append(step_record(f"pair ({i}, {j}) two-view autocalibration", res.camera, int(res.inlier_mask.sum()),
                              res.seconds, rms_reprojection_px=float(res.rms_reprojection_px), pair=[i, j]))
     if closing is not None and closing not in results:
         closing = None
@@ -442,7 +514,7 @@ def reconstruct_sequence(pairs, n_images: int, view_fields, image_size, fov_deg:
     reporter.update(0.62, "averaging the camera parameters over the pairs")
     avg = average_cameras([results[p].camera for p in used], [int(results[p].inlier_mask.sum()) for p in used],
                           vfs[0], options.n_mad)
-    steps.append({**_record("parameter averaging (robust mean)", avg.camera, int(avg.used_mask.sum()),
+    steps.append({**step_record("parameter averaging (robust mean)", avg.camera, int(avg.used_mask.sum()),
                             time.perf_counter() - t0), **avg.summary()})
     if avg.used_mask.sum() < len(avg.used_mask):
         left = ", ".join(f"({a}, {b})" for a, b in (pairs_n[used[k]][:2] for k in avg.pair_index[~avg.used_mask]))
@@ -476,7 +548,7 @@ def reconstruct_sequence(pairs, n_images: int, view_fields, image_size, fov_deg:
     trajectories["averaged"] = np.array([q.center for q in avg_chain])
     if closed:
         gaps["averaged"] = end_point_gap(avg_chain)
-    steps.append({**_record("poses with the averaged camera, chaining (three-view scales)", avg.camera,
+    steps.append({**step_record("poses with the averaged camera, chaining (three-view scales)", avg.camera,
                             int(tracks_avg.n_tracks), time.perf_counter() - t0),
                   "conflicting_tracks": tracks_avg.n_conflicting, "scales": scale_stats,
                   **({"gap": _gap_dict(gaps["averaged"])} if closed else {})})
@@ -487,12 +559,12 @@ def reconstruct_sequence(pairs, n_images: int, view_fields, image_size, fov_deg:
     # 5. global bundle adjustment (unrolled for a closed sequence, then closed)
     t0 = time.perf_counter()
     reporter.update(0.7, "global bundle adjustment")
-    ba, keep_ids, rows = _bundle(ucams, avg_chain, tracks_avg.tracks, options, SubReporter(reporter, 0.7, 0.85))
-    ba_cams = _cameras_of(ba, [c.view_field for c in ucams])
+    ba, keep_ids, rows = global_bundle(ucams, avg_chain, tracks_avg.tracks, options, SubReporter(reporter, 0.7, 0.85))
+    ba_cams = cameras_of(ba, [c.view_field for c in ucams])
     final_poses = list(ba.poses)
     final_tracks, final_ba, final_keep, final_rows = tracks_avg.tracks, ba, keep_ids, rows
     trajectories["bundle"] = np.array([q.center for q in final_poses])
-    steps.append({**_record("global bundle adjustment" + (" (unrolled loop)" if closed else ""), ba_cams[0],
+    steps.append({**step_record("global bundle adjustment" + (" (unrolled loop)" if closed else ""), ba_cams[0],
                             int(ba.inlier_mask.sum()), time.perf_counter() - t0),
                   "rms_reprojection_px": float(ba.rms_px), "points3d": int(len(keep_ids)),
                   "iterations": int(ba.iterations), "termination": ba.termination})
@@ -503,31 +575,17 @@ def reconstruct_sequence(pairs, n_images: int, view_fields, image_size, fov_deg:
         reporter.update(0.85, "bundle adjustment of the closed loop")
         tracks_closed = build_tracks([pairs_n[p] for p in used], n, masks=[avg_masks[p] for p in used])
         final_tracks = tracks_closed.tracks
-        final_ba, final_keep, final_rows = _bundle(ba_cams[:n], final_poses[:n], final_tracks, options,
+        final_ba, final_keep, final_rows = global_bundle(ba_cams[:n], final_poses[:n], final_tracks, options,
                                                    SubReporter(reporter, 0.85, 0.98))
-        ba_cams = _cameras_of(final_ba, [c.view_field for c in cams])
+        ba_cams = cameras_of(final_ba, [c.view_field for c in cams])
         final_poses = list(final_ba.poses)
-        steps.append({**_record("global bundle adjustment (closed loop)", ba_cams[0],
+        steps.append({**step_record("global bundle adjustment (closed loop)", ba_cams[0],
                                 int(final_ba.inlier_mask.sum()), time.perf_counter() - t0),
                       "rms_reprojection_px": float(final_ba.rms_px), "points3d": int(len(final_keep)),
                       "iterations": int(final_ba.iterations), "termination": final_ba.termination})
-    inlier = np.zeros(len(final_tracks.obs), bool)
-    inlier[final_rows] = final_ba.inlier_mask
-    points3d = final_ba.points3d
-    far = low_parallax_points(points3d, final_keep, final_tracks.obs[final_rows], final_ba.inlier_mask,
-                              final_poses[:n], options.min_parallax_deg)
-    if far.any():
-        centres = np.array([q.center for q in final_poses[:n]])
-        spread = max(float(np.linalg.norm(centres - centres.mean(axis=0), axis=1).max()), 1e-12)
-        reach = float(np.linalg.norm(points3d[far] - centres.mean(axis=0), axis=1).max()) / spread
-        warnings.append(f"{int(far.sum())} of {len(points3d)} points were dropped: after the adjustment their inlier "
-                        f"rays meet at under {options.min_parallax_deg:g} deg, so their depth is not determined "
-                        f"(the farthest lay {reach:.3g} times the cameras' spread away)")
-        inlier[np.isin(final_tracks.obs[:, 0].astype(np.int64), final_keep[far])] = False
-        points3d, final_keep = points3d[~far], final_keep[~far]
+    points3d, final_keep, inlier = final_points(final_ba, final_keep, final_rows, final_tracks, final_poses[:n],
+                                                options, warnings)
     rms = float(final_ba.rms_px)
-    if not math.isfinite(rms):
-        raise EstimationError("the global bundle adjustment left no inlier observation")
     summaries = tuple(PairSummary(pairs_n[p][0], pairs_n[p][1], pairs_n[p][2], results.get(p), avg_pose.get(p),
                                   errors.get(p, "")) for p in range(len(pairs_n)))
     reporter.update(1.0, f"done: {n} views, {len(points3d)} points, RMS {rms:.3f} px")

@@ -81,21 +81,32 @@ def _pairs_from_tracks(tracks: Tracks, n: int) -> list[tuple[int, int, np.ndarra
     return pairs
 
 
-def match_all_pairs(images, vfs, n: int, reporter: Reporter = NULL_REPORTER) -> dict[tuple[int, int], np.ndarray]:
-    """Tentative matches (M, 4) of the image pairs (i, j), i < j: features detected once per image with
-    STRONG_FEATURES; every pair when n <= ALL_PAIRS_MAX_IMAGES, else the neighbours j - i <= NEIGHBOUR_SPAN of
-    the project order. Progress per image detected and per pair matched; cancellable between them."""
+def detect_all(images, vfs, reporter: Reporter = NULL_REPORTER) -> list:
+    """The features of each image (STRONG_FEATURES, inside its view field); progress per image, cancellable."""
     from core.features.guided import STRONG_FEATURES
-    from core.features.points import detect_features, match_features
+    from core.features.points import detect_features
+
+    feats = []
+    for k, (image, vf) in enumerate(zip(images, vfs)):
+        reporter.check_cancelled()
+        reporter.update(k / len(images), f"detecting the features of image {k}")
+        feats.append(detect_features(image, vf, STRONG_FEATURES))
+    return feats
+
+
+def match_all_pairs(images, vfs, n: int, reporter: Reporter = NULL_REPORTER, features=None
+                    ) -> dict[tuple[int, int], np.ndarray]:
+    """Tentative matches (M, 4) of the image pairs (i, j), i < j: features detected once per image with
+    STRONG_FEATURES (or ``features``, as :func:`detect_all` gives them); every pair when n <=
+    ALL_PAIRS_MAX_IMAGES, else the neighbours j - i <= NEIGHBOUR_SPAN of the project order. Progress per image
+    detected and per pair matched; cancellable between them."""
+    from core.features.guided import STRONG_FEATURES
+    from core.features.points import match_features
 
     keys = [(i, j) for i in range(n) for j in range(i + 1, n)
             if n <= ALL_PAIRS_MAX_IMAGES or j - i <= NEIGHBOUR_SPAN]
     steps = n + len(keys)
-    feats = []
-    for k in range(n):
-        reporter.check_cancelled()
-        reporter.update(k / steps, f"detecting the features of image {k}")
-        feats.append(detect_features(images[k], vfs[k], STRONG_FEATURES))
+    feats = detect_all(images, vfs, SubReporter(reporter, 0.0, n / steps)) if features is None else features
     matches = {}
     for rank, (i, j) in enumerate(keys):
         reporter.check_cancelled()
@@ -105,14 +116,14 @@ def match_all_pairs(images, vfs, n: int, reporter: Reporter = NULL_REPORTER) -> 
     return matches
 
 
-def _match_pairs(images, vfs, n: int, reporter: Reporter
+def _match_pairs(images, vfs, n: int, reporter: Reporter, features=None
                  ) -> tuple[list[int], list[tuple[int, int, np.ndarray]], list[str]]:
     """(order, pairs, notes): the image order chosen from the coherent counts of the matches
     (:func:`core.pipeline.view_graph.choose_pairs`; the project's own when all its links are strong) and the
     pairs in chain positions (a, b, matches (M, 4) of images order[a], order[b])."""
     from core.pipeline.view_graph import KEEP_ORDER_MIN_SUPPORT, choose_pairs, coherent_counts, pair_xy
 
-    matches = match_all_pairs(images, vfs, n, reporter)
+    matches = match_all_pairs(images, vfs, n, reporter, features=features)
     S = coherent_counts(matches, vfs)
     order, chosen = choose_pairs(S)
     notes = []
@@ -222,20 +233,28 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
     vfs, notes = _view_fields(project, images, reporter)
     order = list(range(n))
     own_tracks = len(project.points) > 0
+    features = None
     if own_tracks:
         pairs = _pairs_from_tracks(project.points, n)
     else:
-        order, pairs, order_notes = _match_pairs(images, vfs, n, SubReporter(reporter, 0.0, 0.2))
+        features = detect_all(images, vfs, SubReporter(reporter, 0.0, 0.05))
+        order, pairs, order_notes = _match_pairs(images, vfs, n, SubReporter(reporter, 0.05, 0.2), features)
         notes += order_notes
     size = project.images[0].size
+    densify_now = features is not None and options.densify
     try:
         result = reconstruct_sequence(pairs, n, [vfs[k] for k in order], size, project.fov_deg, options,
-                                      SubReporter(reporter, 0.2 if not own_tracks else 0.0, 1.0))
+                                      SubReporter(reporter, 0.2 if not own_tracks else 0.0,
+                                                  0.8 if densify_now else 1.0))
     except EstimationError as exc:
         if order == list(range(n)):
             raise
         raise EstimationError(_relabel(str(exc), order)) from exc
     result = to_image_order(result, order)
+    if densify_now:
+        from core.pipeline.densify import densify
+
+        result = densify(result, features, options, reporter=SubReporter(reporter, 0.8, 1.0))
     if notes:
         result = replace(result, warnings=tuple(notes) + result.warnings)
     poses = np.stack([np.hstack([p.R, p.t[:, None]]) for p in result.poses])

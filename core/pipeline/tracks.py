@@ -6,7 +6,8 @@ reappear bit for bit in every pair they belong to). The connected components of 
 (scipy's ``connected_components``, no Python loop per match). A component that would hold two different pixels
 in one image (a wrong match chaining two scene points) is a *conflict*: the whole component is dropped, since
 no single observation of it can be trusted more than the other, and the number of dropped components is
-reported.
+reported; or, with ``split_conflicts``, it is split by a greedy union of its matches in the order of their
+scores that never joins two pixels of one image.
 """
 
 from __future__ import annotations
@@ -48,14 +49,58 @@ class PairTracks:
         return out
 
 
+def _conflict_free_components(a: np.ndarray, b: np.ndarray, weight: np.ndarray, node_image: np.ndarray,
+                               comp: np.ndarray) -> np.ndarray:
+    """Component labels (n_nodes,) after splitting the conflicting components: their edges (a[k], b[k]) are
+    taken in the order of decreasing ``weight`` and joined by union-find only when the two sides hold no
+    image in common, so no component gets two pixels of one image; a skipped edge is a match that
+    contradicts stronger ones. Labels of nodes outside conflicting components are unchanged; new labels
+    follow comp.max()."""
+    parent = np.arange(len(comp))
+    images: dict[int, set] = {}
+
+    def find(x: int) -> int:
+        root = x
+        while parent[root] != root:
+            root = parent[root]
+        while parent[x] != root:
+            parent[x], x = root, parent[x]
+        return root
+
+    for k in np.argsort(-weight, kind="stable"):
+        ra, rb = find(int(a[k])), find(int(b[k]))
+        if ra == rb:
+            continue
+        ia = images.setdefault(ra, {int(node_image[ra])})
+        ib = images.setdefault(rb, {int(node_image[rb])})
+        if ia & ib:
+            continue
+        if len(ia) < len(ib):
+            ra, rb, ia, ib = rb, ra, ib, ia
+        parent[rb] = ra
+        ia |= ib
+        del images[rb]
+    out = comp.copy()
+    nodes = np.unique(np.concatenate([a, b]))
+    roots = np.array([find(int(x)) for x in nodes], np.int64)
+    _, label = np.unique(roots, return_inverse=True)
+    out[nodes] = comp.max() + 1 + label.reshape(-1)
+    return out
+
+
 def build_tracks(pairs: Sequence[tuple[int, int, np.ndarray]], n_images: int,
-                 masks: Sequence[np.ndarray] | None = None, decimals: int = 2) -> PairTracks:
+                 masks: Sequence[np.ndarray] | None = None, decimals: int = 2,
+                 split_conflicts: bool = False, scores: Sequence[np.ndarray] | None = None) -> PairTracks:
     """Tracks from pairs [(i, j, matches (N, 4) [xi, yi, xj, yj]), ...] of ``n_images`` images.
 
     masks: per pair (N,) bool, the matches to link (e.g. the inliers of the pair's two-view estimate);
-    default all. Returns :class:`PairTracks`.
+    default all. split_conflicts: a conflicting component is split rather than dropped
+    (:func:`_conflict_free_components`, the matches taken by decreasing ``scores``, per pair (N,), default
+    all equal: in the order given); for many pairs of one set (every pair guided by a reconstruction), where
+    one wrong match in any pair would otherwise drop a whole component. n_conflicting then counts the
+    components that were split. Returns :class:`PairTracks`.
     """
-    keys, pix, edges, owners = [], [], [], []
+    keys, pix, edges, owners, weights = [], [], [], [], []
     offset = 0
     for p, (i, j, m) in enumerate(pairs):
         m = np.asarray(m, float)
@@ -73,6 +118,7 @@ def build_tracks(pairs: Sequence[tuple[int, int, np.ndarray]], n_images: int,
             pix.append(xy)
         rows = np.arange(n)
         edges.append(np.column_stack([offset + rows, offset + n + rows])[use])
+        weights.append((np.zeros(n) if scores is None else np.asarray(scores[p], float).reshape(n))[use])
         owners.append((offset, n, use))
         offset += 2 * n
     if offset == 0:
@@ -93,6 +139,15 @@ def build_tracks(pairs: Sequence[tuple[int, int, np.ndarray]], n_images: int,
     # a conflict: two distinct nodes (pixels) of one component in one image
     ci = np.unique(np.column_stack([comp[linked], node_image[linked]]), axis=0, return_counts=True)
     bad_comp = np.unique(ci[0][ci[1] > 1, 0])
+    if split_conflicts and len(bad_comp):
+        in_bad = np.isin(comp[a], bad_comp)
+        comp = _conflict_free_components(a[in_bad], b[in_bad], np.concatenate(weights)[in_bad], node_image, comp)
+        linked = np.zeros(n_nodes, bool)
+        kept = comp[a] == comp[b]
+        linked[a[kept]] = linked[b[kept]] = True
+        bad_comp_count, bad_comp = len(bad_comp), np.zeros(0, np.int64)
+    else:
+        bad_comp_count = len(bad_comp)
     good = linked & ~np.isin(comp, bad_comp)
     labels = np.unique(comp[good])
     track_of_comp = np.full(comp.max() + 1, -1, np.int64)
@@ -104,5 +159,6 @@ def build_tracks(pairs: Sequence[tuple[int, int, np.ndarray]], n_images: int,
     match_track = []
     for off, n, use in owners:
         t = node_track[node_of[off:off + n]]
-        match_track.append(np.where(use, t, -1))
-    return PairTracks(Tracks(obs), tuple(match_track), int(len(bad_comp)))
+        same = t == node_track[node_of[off + n:off + 2 * n]]  # a match skipped by a split joins no track
+        match_track.append(np.where(use & same, t, -1))
+    return PairTracks(Tracks(obs), tuple(match_track), int(bad_comp_count))

@@ -115,7 +115,7 @@ def synthetic_project(tmp_path, n) -> Project:
 
 def test_a_well_ordered_turntable_keeps_its_order(monkeypatch):
     matches, _ = synthetic_matches(list(range(N)))
-    monkeypatch.setattr(sequence_project, "match_all_pairs", lambda images, vfs, n, reporter: matches)
+    monkeypatch.setattr(sequence_project, "match_all_pairs", lambda images, vfs, n, reporter, features=None: matches)
     order, pairs, notes = sequence_project._match_pairs([None] * N, [VF] * N, N, FlagReporter())
     assert order == list(range(N))
     assert [(a, b) for a, b, _ in pairs[:N - 1]] == [(k, k + 1) for k in range(N - 1)]
@@ -128,7 +128,7 @@ def test_a_well_ordered_turntable_keeps_its_order(monkeypatch):
 @pytest.mark.slow
 def test_a_shuffled_turntable_is_reordered_and_its_poses_land_on_the_right_images(tmp_path, monkeypatch):
     matches, poses = synthetic_matches(PERM)
-    monkeypatch.setattr(sequence_project, "match_all_pairs", lambda images, vfs, n, reporter: matches)
+    monkeypatch.setattr(sequence_project, "match_all_pairs", lambda images, vfs, n, reporter, features=None: matches)
     project = synthetic_project(tmp_path, N)
     result, updated = reconstruct_project(project, SequenceOptions(camera="fisheye", seed=3,
                                                                    two_view=TwoViewOptions(polynomial=False)))

@@ -61,6 +61,31 @@ def test_a_track_with_two_pixels_in_one_image_is_dropped_and_masked_matches_are_
     assert got.match_track[1][3] == -1 and got.match_track[0][0] == -1 and got.match_track[0][2] == 0
 
 
+def test_a_conflicting_track_is_split_by_the_stronger_matches_when_asked():
+    """The wrong B1 -> A2 (weakest) would join A and B; split, A and B stay two tracks and only that match
+    joins none; the scores decide which of two contradicting matches wins."""
+    A = np.array([[10.0, 20.0], [11.0, 21.0], [12.0, 22.0]])
+    B = np.array([[300.0, 50.0], [301.0, 51.0], [302.0, 52.0]])
+    pairs = [(0, 1, np.array([[*A[0], *A[1]], [*B[0], *B[1]]])),
+             (1, 2, np.array([[*A[1], *A[2]], [*B[1], *A[2]], [*B[1], *B[2]]]))]
+    scores = [np.array([0.9, 0.9]), np.array([0.8, 0.1, 0.7])]
+    got = build_tracks(pairs, 3, split_conflicts=True, scores=scores)
+    assert got.n_conflicting == 1 and got.n_tracks == 2
+    ta, tb = got.match_track[0]
+    assert ta != tb and list(got.match_track[1]) == [ta, -1, tb]
+    for t, P in ((ta, A), (tb, B)):
+        rows = got.tracks.obs[got.tracks.obs[:, 0] == t]
+        np.testing.assert_array_equal(rows[:, 1], [0, 1, 2])
+        np.testing.assert_allclose(rows[:, 2:], P)
+    # with B1 -> A2 scored above A1 -> A2, A2 goes with B's track and A keeps images 0 and 1 only
+    flipped = build_tracks(pairs, 3, split_conflicts=True, scores=[scores[0], np.array([0.05, 0.8, 0.7])])
+    ta, tb = flipped.match_track[0]
+    assert list(flipped.match_track[1]) == [-1, tb, -1]
+    assert len(flipped.tracks.obs[flipped.tracks.obs[:, 0] == ta]) == 2
+    # without splitting the component is dropped whole (the default)
+    assert build_tracks(pairs, 3).n_tracks == 0
+
+
 def test_tracks_of_a_synthetic_sequence_follow_the_scene_points():
     cam = fisheye()
     poses = turntable(5, 0.3, 30.0)
@@ -185,7 +210,7 @@ def test_an_observation_outside_the_lens_domain_is_dropped_not_fatal(monkeypatch
     with pytest.raises(BundleError, match="outside the camera model's domain"):
         bundle_adjust(full, BundleOptions(loss="cauchy", freeze_intrinsics=("centre",)))
 
-    result, keep_ids, used_rows = seq._bundle([lens] * 3, poses, tracks, seq.SequenceOptions(camera="fisheye"),
+    result, keep_ids, used_rows = seq.global_bundle([lens] * 3, poses, tracks, seq.SequenceOptions(camera="fisheye"),
                                               seq.NULL_REPORTER)
     assert set(np.flatnonzero((obs[:, 0] < 2) & (obs[:, 1] == 2))).isdisjoint(used_rows)
     assert {0, 1} <= set(keep_ids)                                      # still seen by views 0 and 1
