@@ -192,6 +192,8 @@ def test_project_folder(tmp_path):
     assert project.calibration is not None and project.calibration.model.name == doc["camera"]["model"]
     assert len(project.points) == len(tracks)                              # the project's tracks are kept
     assert any("bundle adjustment" in s.name for s in project.log)
+    # the project's own tracks are what it reconstructs from: nothing is matched again
+    assert not any(s["name"].startswith("densified") for s in doc["steps"])
 
 
 REAL_IMAGES = (6, 13, 14, 15)
@@ -230,6 +232,13 @@ def test_a_folder_of_real_images_becomes_a_project(tmp_path, shared_data, real_f
     project = load_project(folder)
     assert [im.path for im in project.images] == [f"Fisheye2_{k}.jpg" for k in REAL_IMAGES]
     assert project.reconstruction is not None and project.calibration is not None
+    # matched here, so densified: every pair matched again through the poses adds points seen in more views
+    chained = next(s for s in doc["steps"] if s["name"].startswith("global bundle adjustment"))
+    dense = doc["steps"][-1]
+    assert dense["name"].startswith("densified") and dense["pairs"] == 6
+    assert dense["points3d"] > 1.5 * chained["points3d"] and doc["points3d"] == len(project.reconstruction.points3d)
+    seen = np.bincount(project.points.obs[:, 0].astype(int))
+    assert np.mean(seen[project.reconstruction.point_track_ids] >= 3) > 0.1  # measured 0.17
     # theta(r) against OCamCalib along a row through the centre, within the board's radius (254 px)
     cam = project.calibration
     cx, cy = cam.view_field.center

@@ -232,3 +232,37 @@ def test_points_whose_rays_barely_meet_are_found():
     flagged = low_parallax_points(points, track_ids, obs, inlier, poses, 0.2)
     assert flagged.tolist() == [False, True, True]
     assert not low_parallax_points(points, track_ids, obs, np.ones(6, bool), poses, 0.2)[2]
+
+
+def test_consistent_observations_cut_a_wrong_match_off_its_track():
+    """Four views of 60 points; in every third track one observation is another point's pixel (a wrong match
+    chained to right ones): exactly those are not kept, and a two-view track whose rays miss each other keeps
+    nothing."""
+    from core.io.tracks import Tracks
+    from core.pipeline.sequence import consistent_observations
+
+    cam = fisheye()
+    poses = [Rigid3(p.R, p.t) for p in turntable(4, 0.3, 15.0)]
+    rng = np.random.default_rng(5)
+    X = rng.uniform([-2, -2, 3], [2, 2, 6], size=(60, 3))
+    rows, wrong = [], []
+    for t in range(60):
+        for k, pose in enumerate(poses):
+            px, ok = cam.rays_to_pixels((X[t] @ pose.R.T + pose.t)[None])
+            assert ok[0]
+            bad = t % 3 == 0 and k == t % 4
+            if bad:
+                other = (t + 30) % 60
+                px, _ = cam.rays_to_pixels((X[other] @ pose.R.T + pose.t)[None])
+            rows.append([t, k, *px[0]])
+            wrong.append(bad)
+    # a two-view track of two unrelated pixels
+    for k, t in ((0, 1), (1, 40)):
+        px, _ = cam.rays_to_pixels((X[t] @ poses[k].R.T + poses[k].t)[None])
+        rows.append([60, k, *px[0]])
+        wrong.append(True)
+    tracks = Tracks(np.array(rows))
+    keep = consistent_observations(tracks, poses, [cam] * 4, threshold_rad=np.radians(0.5))
+    is_wrong = {(int(r[0]), int(r[1])): w for r, w in zip(rows, wrong)}
+    truth = np.array([not is_wrong[(int(t), int(k))] for t, k in tracks.obs[:, :2]])
+    np.testing.assert_array_equal(keep, truth)
