@@ -286,3 +286,23 @@ def test_every_pair_of_the_real_reconstruction_is_matched_through_its_poses(shar
         inl = xy[d.inlier_mask]
         R = pose_from_essential(d.E, ocam.pixels_to_rays(inl[:, :2]), ocam.pixels_to_rays(inl[:, 2:]))[0]
         assert rotation_error_deg(R, *pair) < 3.0, pair
+
+
+@pytest.mark.slow
+def test_a_set_taken_from_one_place_is_said_to_be_rotations(tmp_path, shared_data):
+    """The omnidir_catadioptric shots turn the camera in place (its README: rotation only). The reconstruction
+    still gives a calibration, and its warnings say that the camera positions and points are not determined
+    (the two-view median parallax of these pairs is 0.04-1.5 deg)."""
+    import shutil
+
+    folder = tmp_path / "turning"
+    folder.mkdir()
+    for k in (1, 2, 3):
+        shutil.copy(shared_data / "omni" / "omnidir_catadioptric" / f"{k}.jpg", folder / f"{k}.jpg")
+    out = tmp_path / "RESULT.json"
+    proc = run("reconstruct", str(folder), "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(out.read_text())
+    said = [w for w in doc["warnings"] if "close to a pure rotation" in w]
+    assert said and "camera positions and the 3D points are not determined" in said[0], doc["warnings"]
+    assert "close to a pure rotation" in proc.stderr

@@ -347,6 +347,27 @@ def global_bundle(cameras: Sequence[Camera], poses: Sequence[Rigid3], tracks: Tr
     return result, keep_ids, rows
 
 
+def near_rotation_warning(parallax_deg: dict[tuple[int, int], float]) -> str | None:
+    """A warning naming the pairs (i, j) whose inliers' median parallax (deg) is under
+    :data:`core.pipeline.degeneracy.LOW_PARALLAX_DEG` (a motion close to a pure rotation: its translation, and
+    the depth of what only it sees, are not determined); None when there is none. All of them: only the
+    calibration and the rotations are."""
+    from core.pipeline.degeneracy import LOW_PARALLAX_DEG
+
+    low = {k: v for k, v in parallax_deg.items() if v < LOW_PARALLAX_DEG}
+    if not low:
+        return None
+    names = ", ".join(f"({i}, {j})" for i, j in low)
+    span = f"{min(low.values()):.2f}-{max(low.values()):.2f}" if len(low) > 1 else f"{next(iter(low.values())):.2f}"
+    if len(low) == len(parallax_deg):
+        return (f"every pair is close to a pure rotation (median parallax of its inliers {span} deg < "
+                f"{LOW_PARALLAX_DEG:g}): the camera positions and the 3D points are not determined, only the "
+                f"calibration and the rotations; take the images from different places for a 3D model")
+    return (f"the pairs {names} are close to pure rotations (median parallax of their inliers {span} deg < "
+            f"{LOW_PARALLAX_DEG:g}): their translations, and the depth of the points only they see, are weakly "
+            f"determined")
+
+
 def final_points(ba: BundleResult, keep_ids: np.ndarray, rows: np.ndarray, tracks: Tracks, poses: Sequence[Rigid3],
                  options: SequenceOptions, warnings: list[str], label: str = ""
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -482,6 +503,9 @@ def reconstruct_sequence(pairs, n_images: int, view_fields, image_size, fov_deg:
         warnings.append("the closing pair failed: the sequence is treated as open")
     closed = closing is not None
     used = [p for p in order if p in results]
+    rotation_warning = near_rotation_warning({pairs_n[p][:2]: results[p].median_parallax_deg for p in used})
+    if rotation_warning is not None:
+        warnings.append(rotation_warning)
 
     # 2. pairwise chaining (each pair's own camera), for the gap
     n_unrolled = n + 1 if closed else n

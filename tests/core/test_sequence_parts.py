@@ -266,3 +266,14 @@ def test_consistent_observations_cut_a_wrong_match_off_its_track():
     is_wrong = {(int(r[0]), int(r[1])): w for r, w in zip(rows, wrong)}
     truth = np.array([not is_wrong[(int(t), int(k))] for t, k in tracks.obs[:, :2]])
     np.testing.assert_array_equal(keep, truth)
+
+
+def test_pairs_close_to_pure_rotations_are_named_in_one_warning():
+    from core.pipeline.sequence import near_rotation_warning
+
+    assert near_rotation_warning({(0, 1): 3.0, (1, 2): 1.6}) is None
+    some = near_rotation_warning({(0, 1): 3.0, (1, 2): 0.05, (2, 3): 0.4})
+    assert "(1, 2), (2, 3) are close to pure rotations" in some and "0.05-0.40 deg" in some
+    assert "(0, 1)" not in some
+    every = near_rotation_warning({(0, 1): 0.05, (1, 2): 0.1})
+    assert every.startswith("every pair is close to a pure rotation") and "not determined" in every
