@@ -22,7 +22,7 @@ from widgets.correspondence_table import CorrespondenceTable
 from widgets.correspondence_view import CorrespondenceView
 
 MODES = ("select", "points", "lines")
-FILTERS = ("all", "inliers", "outliers")
+FILTERS = ("all", "inliers", "outliers", "both")
 
 
 class PairView(QWidget):
@@ -58,8 +58,10 @@ class PairView(QWidget):
         self.combo_i.currentIndexChanged.connect(self._on_combo)
         self.combo_j.currentIndexChanged.connect(self._on_combo)
         self.filter_combo = QComboBox()
-        self.filter_combo.addItems(["All", "Inliers", "Outliers"])
-        self.filter_combo.setToolTip("Show all correspondences, only inliers (green) or only outliers (red)")
+        self.filter_combo.addItems(["All", "Inliers", "Outliers", "In both"])
+        self.filter_combo.setToolTip("Show all correspondences, only inliers (green), only outliers (red), or only "
+                                     "the tracks seen in both images (in a project of many images, those seen in "
+                                     "one of the two are shown too under All)")
         self.filter_combo.currentIndexChanged.connect(lambda k: self.set_filter(FILTERS[k]))
 
         self.mode_group = QActionGroup(self)
@@ -207,7 +209,12 @@ class PairView(QWidget):
                       None if inlier is None else np.asarray(inlier, bool), np.asarray(residual, float))
         present = set(self._rows[0].tolist())
         self.selected_points &= present
-        self.filter_combo.setEnabled(inlier is not None)
+        judged = inlier is not None
+        for k in (FILTERS.index("inliers"), FILTERS.index("outliers")):  # need the inlier flags
+            self.filter_combo.model().item(k).setEnabled(judged)
+        if not judged and self.filter in ("inliers", "outliers"):
+            self.set_filter("all")
+            return
         self._show()
 
     def set_cameras(self, camera_i, camera_j) -> None:
@@ -227,10 +234,13 @@ class PairView(QWidget):
         if self._rows is None:
             return (np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 2)), None, np.zeros(0))
         ids, a, b, inlier, res = self._rows
-        if inlier is None or self.filter == "all":
+        if self.filter == "both":
+            keep = np.all(np.isfinite(a), axis=1) & np.all(np.isfinite(b), axis=1)
+        elif inlier is None or self.filter == "all":
             return self._rows
-        keep = inlier if self.filter == "inliers" else ~inlier
-        return ids[keep], a[keep], b[keep], inlier[keep], res[keep]
+        else:
+            keep = inlier if self.filter == "inliers" else ~inlier
+        return ids[keep], a[keep], b[keep], None if inlier is None else inlier[keep], res[keep]
 
     def _show(self, table: bool = True) -> None:
         """Redraw the views (and, with ``table``, reload the linked table's rows)."""

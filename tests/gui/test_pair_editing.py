@@ -274,3 +274,30 @@ def test_actions_have_tooltips_and_zoom_shortcuts(qtbot, window):
     assert left.zoom == pytest.approx(1.0) and right.zoom == pytest.approx(1.0)
     qtbot.keyClick(window, Qt.Key.Key_0, Qt.KeyboardModifier.ControlModifier)
     assert left.zoom == pytest.approx(fitted)
+
+
+def test_the_in_both_filter_hides_tracks_that_the_other_image_does_not_see(window):
+    """In a project of many images a pair shows, under All, the tracks of either image; "In both" keeps those
+    seen in both. Without inlier flags the Inliers / Outliers entries cannot be chosen."""
+    from dataclasses import replace
+
+    from app.commands_undo import push_edit
+    from core.io.tracks import Tracks
+
+    pv, doc = window.editing.pair_view, window.document
+    obs = doc.project.points.obs
+    lone = [3, 7, 11]
+    keep = ~(np.isin(obs[:, 0], lone) & (obs[:, 1] == 1))  # these tracks lose their image-1 observation
+    push_edit(window.undo_stack, doc, replace(doc.project, points=Tracks(obs[keep]), point_inlier=None), "points",
+              "Drop three observations")
+    left, right = pv.views
+    n = doc.project.points.n_tracks
+    assert len(left.point_ids) == n and len(right.point_ids) == n - 3
+    model = pv.filter_combo.model()
+    assert not model.item(1).isEnabled() and not model.item(2).isEnabled() and model.item(3).isEnabled()
+    pv.filter_combo.setCurrentIndex(3)
+    assert pv.filter == "both"
+    assert set(left.point_ids.tolist()) == set(right.point_ids.tolist()) and not set(lone) & set(left.point_ids)
+    assert window.editing.table.model().rowCount() == n - 3
+    pv.filter_combo.setCurrentIndex(0)
+    assert len(left.point_ids) == n
