@@ -132,6 +132,12 @@ def _match_pairs(images, vfs, n: int, reporter: Reporter, features=None
         weak = min(int(S[k, k + 1]) for k in range(n - 1))
         notes.append(f"image order chosen from the matches: {order} (coherent matches of the consecutive images "
                      f"{links}; the project order has a link of only {weak} < {KEEP_ORDER_MIN_SUPPORT})")
+    weak_links = [(a, b) for a, b in zip(order[:-1], order[1:]) if S[a, b] < KEEP_ORDER_MIN_SUPPORT]
+    if weak_links:
+        names = "; ".join(f"images ({a}, {b}): {int(S[a, b])}" for a, b in weak_links)
+        notes.append(f"weak links in the chain (coherent matches < {KEEP_ORDER_MIN_SUPPORT}): {names}; "
+                     f"the relative pose of such a pair may be wrong, and with it the images beyond it (more "
+                     f"images that overlap both sides make the chain stronger)")
     if n >= 4 and (n - 1, 0) not in chosen:
         notes.append(f"the closing pair ({order[-1]}, {order[0]}) has only {int(S[order[-1], order[0]])} coherent "
                      f"matches (< {KEEP_ORDER_MIN_SUPPORT}): the sequence is open")

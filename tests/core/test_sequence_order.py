@@ -119,7 +119,7 @@ def test_a_well_ordered_turntable_keeps_its_order(monkeypatch):
     order, pairs, notes = sequence_project._match_pairs([None] * N, [VF] * N, N, FlagReporter())
     assert order == list(range(N))
     assert [(a, b) for a, b, _ in pairs[:N - 1]] == [(k, k + 1) for k in range(N - 1)]
-    assert not any("image order chosen" in s for s in notes)
+    assert not any("image order chosen" in s for s in notes) and not any("weak links" in s for s in notes)
     S = coherent_counts(matches, [VF] * N)
     # the measured threshold is well below the links of a 30 degree turntable (the test would not be one)
     assert S[np.arange(N - 1), np.arange(1, N)].min() >= 2 * KEEP_ORDER_MIN_SUPPORT
@@ -198,3 +198,19 @@ def test_the_15_real_fisheye_images_in_file_order_reach_ocamcalib(shared_data, t
     err = np.degrees(np.abs(theta - ocamcalib_theta(px, src / "calib_results.txt")))
     assert np.median(err) < MEDIAN_THETA_DEG
     assert sum("unknown" in w for w in result.warnings) <= MAX_UNKNOWN_SCALES
+
+
+def test_an_image_that_matches_the_others_weakly_is_named_as_a_weak_link(monkeypatch):
+    """Every pair of the last image keeps only 40 of its matches: whatever the order, the chain reaches that
+    image through a link under KEEP_ORDER_MIN_SUPPORT, and the notes name it."""
+    matches, _ = synthetic_matches(list(range(N)))
+    last = N - 1
+    thin = {k: (m[:40] if last in k else m) for k, m in matches.items()}
+    monkeypatch.setattr(sequence_project, "match_all_pairs", lambda images, vfs, n, reporter, features=None: thin)
+    order, _, notes = sequence_project._match_pairs([None] * N, [VF] * N, N, FlagReporter())
+    weak = [s for s in notes if s.startswith("weak links in the chain")]
+    assert len(weak) == 1 and (f", {last}): " in weak[0] or f"({last}, " in weak[0]), notes
+    S = coherent_counts(thin, [VF] * N)
+    at = order.index(last)
+    neighbours = [order[k] for k in (at - 1, at + 1) if 0 <= k < N]
+    assert all(S[last, k] < KEEP_ORDER_MIN_SUPPORT for k in neighbours)
