@@ -54,6 +54,12 @@ class DensifyOptions:
             raise InputError(f"min_inlier_ratio must be in [0, 1], got {self.min_inlier_ratio!r}")
 
 
+#: (step name, prefix of its warnings) of the densification
+DENSIFIED = ("densified: every pair matched through the poses, global bundle adjustment", "densification")
+#: (step name, prefix of its warnings) of the final adjustment over all of a project's own tracks
+ALL_TRACKS = ("global bundle adjustment over all the project's tracks", "adjustment over all the project's tracks")
+
+
 def _reconstruction_of(result: SequenceResult) -> Reconstruction:
     poses = np.stack([np.hstack([p.R, np.asarray(p.t, float)[:, None]]) for p in result.poses])
     return Reconstruction(poses, np.ones(len(poses), bool))
@@ -66,50 +72,60 @@ def _renumbered(obs: np.ndarray) -> Tracks:
     return Tracks(obs)
 
 
-def densify(result: SequenceResult, features: Sequence[Features], options: SequenceOptions,
-            densify_options: DensifyOptions = DensifyOptions(), reporter: Reporter = NULL_REPORTER
-            ) -> SequenceResult:
-    """The sequence result with tracks over every posed pair (see the module) and a new global adjustment;
-    ``features``: one set per image, as detected for the sequence's matching. A step is added to the result's
-    steps; when the adjustment fails or keeps under ``min_inlier_ratio`` of the observations, ``result`` comes
-    back with a warning saying so."""
-    t0 = time.perf_counter()
+def adjust_over_tracks(result: SequenceResult, tracks: Tracks, options: SequenceOptions, label: tuple[str, str],
+                       densify_options: DensifyOptions = DensifyOptions(), reporter: Reporter = NULL_REPORTER,
+                       extra: dict | None = None, started: float | None = None) -> SequenceResult:
+    """The sequence result adjusted once more over ``tracks`` (any ids; observations in the result's images):
+    per track the observations that agree with its best two-view point
+    (:func:`core.pipeline.sequence.consistent_observations`), the global bundle adjustment from the result's
+    cameras and poses, the low-parallax filter. ``label``: (step name, prefix of its warnings); ``extra``: more
+    entries of the step's record. When the adjustment fails or keeps under ``min_inlier_ratio`` of the observations, ``result`` comes back
+    with a warning saying so."""
+    t0 = time.perf_counter() if started is None else started
+    name, short = label
     n = len(result.poses)
     cams = list(result.cameras)
-    found = match_posed_pairs(features, cams, _reconstruction_of(result), options=densify_options.guided,
-                              reporter=SubReporter(reporter, 0.0, 0.45))
-    keys = [k for k, r in found.items() if r.guided and r.inlier_mask.any()]
-    pair_tracks = build_tracks([(i, j, found[(i, j)].matches.xy) for i, j in keys], n,
-                               masks=[found[k].inlier_mask for k in keys], split_conflicts=True,
-                               scores=[found[k].matches.scores for k in keys])
     cam = cams[0]
     px_per_rad = cam.r_max / float(cam.theta_of_r(np.array([cam.r_max]))[0])
     warnings = list(result.warnings)
     try:
-        agree = consistent_observations(pair_tracks.tracks, result.poses, cams,
+        agree = consistent_observations(_renumbered(tracks.obs), result.poses, cams,
                                         densify_options.consistency_px / px_per_rad, options.min_parallax_deg)
-        tracks = _renumbered(pair_tracks.tracks.obs[agree])
-        reporter.update(0.5, f"densified tracks: {tracks.n_tracks} over {len(keys)} pairs; global bundle adjustment")
-        ba, keep_ids, rows = global_bundle(cams, list(result.poses), tracks, options, SubReporter(reporter, 0.5, 1.0))
+        kept = _renumbered(_renumbered(tracks.obs).obs[agree])
+        reporter.update(0.1, f"{short}: {kept.n_tracks} tracks; global bundle adjustment")
+        ba, keep_ids, rows = global_bundle(cams, list(result.poses), kept, options, SubReporter(reporter, 0.1, 1.0))
         if ba.inlier_mask.mean() < densify_options.min_inlier_ratio:
             raise EstimationError(f"only {ba.inlier_mask.mean():.0%} of its observations are inliers "
                                   f"(need {densify_options.min_inlier_ratio:.0%})")
         ba_cams = cameras_of(ba, [c.view_field for c in cams])
-        points3d, keep_ids, inlier = final_points(ba, keep_ids, rows, tracks, list(ba.poses), options, warnings,
-                                                  "densification: ")
+        points3d, keep_ids, inlier = final_points(ba, keep_ids, rows, kept, list(ba.poses), options, warnings,
+                                                  f"{short}: ")
     except (EstimationError, GeometryError) as exc:
-        return replace(result, warnings=result.warnings + (f"densification through all {len(found)} posed pairs "
-                                                           f"was not kept: {exc}",))
-    step = {**step_record("densified: every pair matched through the poses, global bundle adjustment", ba_cams[0],
-                      int(ba.inlier_mask.sum()), time.perf_counter() - t0),
-            "pairs": len(keys), "tracks": int(tracks.n_tracks), "observations": int(len(tracks.obs)),
-            "inconsistent_observations": int((~agree).sum()), "split_components": int(pair_tracks.n_conflicting),
-            "rms_reprojection_px": float(ba.rms_px), "points3d": int(len(keep_ids)),
-            "iterations": int(ba.iterations), "termination": ba.termination}
-    reporter.update(1.0, f"densified: {len(points3d)} points over {len(keys)} pairs, RMS {ba.rms_px:.3f} px")
-    trajectories = {**result.trajectories, "densified": np.array([q.center for q in ba.poses[:n]])}
+        return replace(result, warnings=result.warnings + (f"{short} not kept: {exc}",))
+    step = {**step_record(name, ba_cams[0], int(ba.inlier_mask.sum()), time.perf_counter() - t0), **(extra or {}),
+            "tracks": int(kept.n_tracks), "observations": int(len(kept.obs)),
+            "inconsistent_observations": int((~agree).sum()), "rms_reprojection_px": float(ba.rms_px),
+            "points3d": int(len(keep_ids)), "iterations": int(ba.iterations), "termination": ba.termination}
+    reporter.update(1.0, f"{short}: {len(points3d)} points, RMS {ba.rms_px:.3f} px")
+    trajectories = {**result.trajectories, short: np.array([q.center for q in ba.poses[:n]])}
     return replace(result, camera=ba_cams[0], cameras=tuple(ba_cams[:n]), poses=tuple(ba.poses[:n]),
-                   trajectories=trajectories,
-                   points3d=points3d, point_track_ids=keep_ids, tracks=tracks, observation_inlier=inlier,
-                   rms_reprojection_px=float(ba.rms_px), steps=result.steps + (step,), warnings=tuple(warnings),
-                   seconds=result.seconds + time.perf_counter() - t0)
+                   trajectories=trajectories, points3d=points3d, point_track_ids=keep_ids, tracks=kept,
+                   observation_inlier=inlier, rms_reprojection_px=float(ba.rms_px), steps=result.steps + (step,),
+                   warnings=tuple(warnings), seconds=result.seconds + time.perf_counter() - t0)
+
+
+def densify(result: SequenceResult, features: Sequence[Features], options: SequenceOptions,
+            densify_options: DensifyOptions = DensifyOptions(), reporter: Reporter = NULL_REPORTER
+            ) -> SequenceResult:
+    """The sequence result with tracks over every posed pair (see the module) and a new global adjustment
+    (:func:`adjust_over_tracks`); ``features``: one set per image, as detected for the sequence's matching."""
+    t0 = time.perf_counter()
+    found = match_posed_pairs(features, list(result.cameras), _reconstruction_of(result),
+                              options=densify_options.guided, reporter=SubReporter(reporter, 0.0, 0.45))
+    keys = [k for k, r in found.items() if r.guided and r.inlier_mask.any()]
+    pair_tracks = build_tracks([(i, j, found[(i, j)].matches.xy) for i, j in keys], len(result.poses),
+                               masks=[found[k].inlier_mask for k in keys], split_conflicts=True,
+                               scores=[found[k].matches.scores for k in keys])
+    return adjust_over_tracks(result, pair_tracks.tracks, options, DENSIFIED, densify_options,
+                              SubReporter(reporter, 0.45, 1.0),
+                              {"pairs": len(keys), "split_components": int(pair_tracks.n_conflicting)}, t0)

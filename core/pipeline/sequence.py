@@ -66,9 +66,10 @@ class SequenceOptions:
     loss_scale_sigmas: the Cauchy scale of the bundle adjustments in units of two_view.sigma_px;
     max_iterations: of each bundle adjustment; min_parallax_deg: triangulation; min_scale_tracks: fewest
     three-view tracks for a scale; n_mad: the averaging window; refine_centre: free view-field centre;
-    pair_retries: a pair whose two-view run fails is retried this often with the next seeds; densify: a
-    project matched here (no tracks of its own) is densified after the sequence: every posed pair matched
-    again through the poses, one more global adjustment (:mod:`core.pipeline.densify`)."""
+    pair_retries: a pair whose two-view run fails is retried this often with the next seeds; densify: after
+    the sequence of a project, one more global adjustment over every track (:mod:`core.pipeline.densify`): of a
+    project matched here, every posed pair matched again through the poses; of a project with tracks of its
+    own, all of them (the sequence uses those of its chained pairs only)."""
 
     camera: str = "auto"
     seed: int = 0

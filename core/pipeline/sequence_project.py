@@ -247,20 +247,21 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
         order, pairs, order_notes = _match_pairs(images, vfs, n, SubReporter(reporter, 0.05, 0.2), features)
         notes += order_notes
     size = project.images[0].size
-    densify_now = features is not None and options.densify
     try:
         result = reconstruct_sequence(pairs, n, [vfs[k] for k in order], size, project.fov_deg, options,
                                       SubReporter(reporter, 0.2 if not own_tracks else 0.0,
-                                                  0.8 if densify_now else 1.0))
+                                                  0.8 if options.densify else 1.0))
     except EstimationError as exc:
         if order == list(range(n)):
             raise
         raise EstimationError(_relabel(str(exc), order)) from exc
     result = to_image_order(result, order)
-    if densify_now:
-        from core.pipeline.densify import densify
+    if options.densify:
+        from core.pipeline.densify import ALL_TRACKS, adjust_over_tracks, densify
 
-        result = densify(result, features, options, reporter=SubReporter(reporter, 0.8, 1.0))
+        final = SubReporter(reporter, 0.8, 1.0)
+        result = (adjust_over_tracks(result, project.points, options, ALL_TRACKS, reporter=final) if own_tracks
+                  else densify(result, features, options, reporter=final))
     if notes:
         result = replace(result, warnings=tuple(notes) + result.warnings)
     poses = np.stack([np.hstack([p.R, p.t[:, None]]) for p in result.poses])
