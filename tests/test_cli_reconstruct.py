@@ -156,13 +156,14 @@ def test_project_folder(tmp_path):
     scene = box_room(seed=9, n_surface=300, n_clutter=100)
     obs, _ = sequence_pairs(cam, poses, scene, sigma=0.5, outlier_fraction=0.0, seed=10)
     rng = np.random.default_rng(11)
-    rows = []
+    rows, wrong_rows = [], []
     for p in range(len(scene.points)):
         for k in range(3):
             if obs.visible[k, p]:
                 xy = obs.pixels[k, p]
                 if rng.uniform() < 0.1:                                   # a wrong observation
                     xy = VF.from_precalibrated(rng.uniform(-300, 300, size=(1, 2)))[0]
+                    wrong_rows.append(len(rows))
                 rows.append([p, k, *xy])
     tracks = Tracks(np.array(rows))
     folder = tmp_path / "project"
@@ -192,8 +193,13 @@ def test_project_folder(tmp_path):
     assert project.calibration is not None and project.calibration.model.name == doc["camera"]["model"]
     assert len(project.points) == len(tracks)                              # the project's tracks are kept
     assert any("bundle adjustment" in s.name for s in project.log)
-    # the project's own tracks are what it reconstructs from: nothing is matched again
+    # the project's own tracks are what it reconstructs from: nothing is matched again, but the last adjustment
+    # runs over all of them and leaves out at least the planted wrong observations (58 of 514; measured: 146
+    # left out, as a two-view track with a wrong observation, or without parallax, keeps none)
     assert not any(s["name"].startswith("densified") for s in doc["steps"])
+    last = doc["steps"][-1]
+    assert last["name"] == "global bundle adjustment over all the project's tracks"
+    assert len(wrong_rows) <= last["inconsistent_observations"] < 0.4 * len(tracks.obs)
 
 
 REAL_IMAGES = (6, 13, 14, 15)
