@@ -29,7 +29,7 @@ from core.features.points import Features
 from core.io.project import Reconstruction
 from core.io.tracks import Tracks
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
-from core.pipeline.posed_matching import match_posed_pairs
+from core.pipeline.posed_matching import match_posed_pairs, posed_pairs
 from core.pipeline.sequence import (SequenceOptions, SequenceResult, cameras_of, consistent_observations,
                                     final_points, global_bundle, step_record)
 from core.pipeline.tracks import build_tracks
@@ -115,17 +115,21 @@ def adjust_over_tracks(result: SequenceResult, tracks: Tracks, options: Sequence
 
 
 def densify(result: SequenceResult, features: Sequence[Features], options: SequenceOptions,
-            densify_options: DensifyOptions = DensifyOptions(), reporter: Reporter = NULL_REPORTER
-            ) -> SequenceResult:
-    """The sequence result with tracks over every posed pair (see the module) and a new global adjustment
-    (:func:`adjust_over_tracks`); ``features``: one set per image, as detected for the sequence's matching."""
+            densify_options: DensifyOptions = DensifyOptions(), reporter: Reporter = NULL_REPORTER,
+            pairs: Sequence[tuple[int, int]] | None = None) -> SequenceResult:
+    """The sequence result with tracks over the posed pairs (see the module; ``pairs``, i < j: those of them,
+    e.g. the pairs that were matched for the sequence) and a new global adjustment (:func:`adjust_over_tracks`);
+    ``features``: one set per image, as detected for the sequence's matching."""
     t0 = time.perf_counter()
-    found = match_posed_pairs(features, list(result.cameras), _reconstruction_of(result),
-                              options=densify_options.guided, reporter=SubReporter(reporter, 0.0, 0.45))
-    keys = [k for k, r in found.items() if r.guided and r.inlier_mask.any()]
-    pair_tracks = build_tracks([(i, j, found[(i, j)].matches.xy) for i, j in keys], len(result.poses),
-                               masks=[found[k].inlier_mask for k in keys], split_conflicts=True,
-                               scores=[found[k].matches.scores for k in keys])
+    rec = _reconstruction_of(result)
+    wanted = None if pairs is None else {tuple(map(int, k)) for k in pairs}
+    keys = [k for k in posed_pairs(rec) if wanted is None or k in wanted]
+    found = match_posed_pairs(features, list(result.cameras), rec, keys, options=densify_options.guided,
+                              reporter=SubReporter(reporter, 0.0, 0.45))
+    used = [k for k, r in found.items() if r.guided and r.inlier_mask.any()]
+    pair_tracks = build_tracks([(i, j, found[(i, j)].matches.xy) for i, j in used], len(result.poses),
+                               masks=[found[k].inlier_mask for k in used], split_conflicts=True,
+                               scores=[found[k].matches.scores for k in used])
     return adjust_over_tracks(result, pair_tracks.tracks, options, DENSIFIED, densify_options,
                               SubReporter(reporter, 0.45, 1.0),
-                              {"pairs": len(keys), "split_components": int(pair_tracks.n_conflicting)}, t0)
+                              {"pairs": len(used), "split_components": int(pair_tracks.n_conflicting)}, t0)

@@ -94,6 +94,12 @@ def detect_all(images, vfs, reporter: Reporter = NULL_REPORTER) -> list:
     return feats
 
 
+def pairs_to_match(n: int) -> list[tuple[int, int]]:
+    """The image pairs (i, j), i < j, matched automatically: all of them up to ALL_PAIRS_MAX_IMAGES images, else
+    the neighbours j - i <= NEIGHBOUR_SPAN of the project order."""
+    return [(i, j) for i in range(n) for j in range(i + 1, n) if n <= ALL_PAIRS_MAX_IMAGES or j - i <= NEIGHBOUR_SPAN]
+
+
 def match_all_pairs(images, vfs, n: int, reporter: Reporter = NULL_REPORTER, features=None
                     ) -> dict[tuple[int, int], np.ndarray]:
     """Tentative matches (M, 4) of the image pairs (i, j), i < j: features detected once per image with
@@ -103,8 +109,7 @@ def match_all_pairs(images, vfs, n: int, reporter: Reporter = NULL_REPORTER, fea
     from core.features.guided import STRONG_FEATURES
     from core.features.points import match_features
 
-    keys = [(i, j) for i in range(n) for j in range(i + 1, n)
-            if n <= ALL_PAIRS_MAX_IMAGES or j - i <= NEIGHBOUR_SPAN]
+    keys = pairs_to_match(n)
     steps = n + len(keys)
     feats = detect_all(images, vfs, SubReporter(reporter, 0.0, n / steps)) if features is None else features
     matches = {}
@@ -261,7 +266,7 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
 
         final = SubReporter(reporter, 0.8, 1.0)
         result = (adjust_over_tracks(result, project.points, options, ALL_TRACKS, reporter=final) if own_tracks
-                  else densify(result, features, options, reporter=final))
+                  else densify(result, features, options, reporter=final, pairs=pairs_to_match(n)))
     if notes:
         result = replace(result, warnings=tuple(notes) + result.warnings)
     poses = np.stack([np.hstack([p.R, p.t[:, None]]) for p in result.poses])

@@ -214,3 +214,13 @@ def test_an_image_that_matches_the_others_weakly_is_named_as_a_weak_link(monkeyp
     at = order.index(last)
     neighbours = [order[k] for k in (at - 1, at + 1) if 0 <= k < N]
     assert all(S[last, k] < KEEP_ORDER_MIN_SUPPORT for k in neighbours)
+
+
+def test_the_pairs_matched_automatically_are_all_of_a_small_set_and_the_neighbours_of_a_large_one():
+    from core.pipeline.sequence_project import ALL_PAIRS_MAX_IMAGES, NEIGHBOUR_SPAN, pairs_to_match
+
+    assert pairs_to_match(4) == [(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)]
+    n = ALL_PAIRS_MAX_IMAGES + 5
+    many = pairs_to_match(n)
+    assert (0, NEIGHBOUR_SPAN) in many and (0, NEIGHBOUR_SPAN + 1) not in many
+    assert len(many) == sum(min(NEIGHBOUR_SPAN, n - 1 - i) for i in range(n))
