@@ -209,40 +209,20 @@ def triangulate_tracks(tracks: Tracks, poses: Sequence[Rigid3], cameras: Sequenc
                        min_parallax_deg: float = 0.2) -> tuple[np.ndarray, np.ndarray]:
     """Multi-view midpoint of every track (ids 0..T-1) from the poses (cam_from_world) and cameras of its
     images: (points (T, 3), valid (T,) in front of every camera and with parallax)."""
-    obs = tracks.obs
     T = tracks.n_tracks
-    ids, img = obs[:, 0].astype(np.int64), obs[:, 1].astype(np.int64)
-    dirs = np.zeros((len(obs), 3))
-    centres = np.zeros((len(obs), 3))
-    for k in np.unique(img):
-        rows = img == k
-        rays = cameras[k].pixels_to_rays(obs[rows, 2:])
-        dirs[rows] = rays @ poses[k].R
-        centres[rows] = poses[k].center
-    order = np.lexsort((img, ids))
-    counts = np.bincount(ids, minlength=T)
-    start = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    centres, dirs, groups = _track_rays(tracks, poses, cameras)
     points = np.zeros((T, 3))
     valid = np.zeros(T, bool)
-    for m in np.unique(counts[counts >= 2]):
-        sel = np.flatnonzero(counts == m)
-        rows = order[(start[sel][:, None] + np.arange(m)).reshape(-1)]
-        tri = triangulate_midpoint_n(centres[rows].reshape(-1, m, 3), dirs[rows].reshape(-1, m, 3),
-                                     min_parallax_deg)
+    for m, sel, rows in groups:
+        tri = triangulate_midpoint_n(centres[rows], dirs[rows], min_parallax_deg)
         points[sel] = tri.points
         valid[sel] = tri.valid_mask
     return points, valid
 
 
-def consistent_observations(tracks: Tracks, poses: Sequence[Rigid3], cameras: Sequence[Camera],
-                            threshold_rad: float, min_parallax_deg: float = 0.2) -> np.ndarray:
-    """(M,) bool over ``tracks.obs``: the observations of each track that agree with its best two-view point.
-
-    Tracks linked over many pairs can chain a wrong match of one pair to right ones of others. Per track, every
-    pair of its observations is triangulated (midpoint, in front of both, with parallax); the point that the
-    most observations see within ``threshold_rad`` (angle between the ray and the direction to the point;
-    ties: the smaller sum of angles) is the track's, and its observations beyond the threshold are not kept.
-    A track with no such point keeps none. Vectorised over the tracks of one length."""
+def _track_rays(tracks: Tracks, poses: Sequence[Rigid3], cameras: Sequence[Camera]):
+    """(centres (M, 3), world ray directions (M, 3) of the observations ``tracks.obs``, groups): per track length
+    m >= 2, (m, the track ids (T_m,), their observation rows (T_m, m) in image order)."""
     obs = tracks.obs
     ids, img = obs[:, 0].astype(np.int64), obs[:, 1].astype(np.int64)
     dirs = np.zeros((len(obs), 3))
@@ -254,11 +234,26 @@ def consistent_observations(tracks: Tracks, poses: Sequence[Rigid3], cameras: Se
     order = np.lexsort((img, ids))
     counts = np.bincount(ids, minlength=tracks.n_tracks)
     start = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    keep = np.zeros(len(obs), bool)
-    cos_thr = math.cos(threshold_rad)
+    groups = []
     for m in np.unique(counts[counts >= 2]):
         sel = np.flatnonzero(counts == m)
-        rows = order[(start[sel][:, None] + np.arange(m)).reshape(-1)].reshape(-1, m)
+        groups.append((int(m), sel, order[(start[sel][:, None] + np.arange(m)).reshape(-1)].reshape(-1, m)))
+    return centres, dirs, groups
+
+
+def consistent_observations(tracks: Tracks, poses: Sequence[Rigid3], cameras: Sequence[Camera],
+                            threshold_rad: float, min_parallax_deg: float = 0.2) -> np.ndarray:
+    """(M,) bool over ``tracks.obs``: the observations of each track that agree with its best two-view point.
+
+    Tracks linked over many pairs can chain a wrong match of one pair to right ones of others. Per track, every
+    pair of its observations is triangulated (midpoint, in front of both, with parallax); the point that the
+    most observations see within ``threshold_rad`` (angle between the ray and the direction to the point;
+    ties: the smaller sum of angles) is the track's, and its observations beyond the threshold are not kept.
+    A track with no such point keeps none. Vectorised over the tracks of one length."""
+    centres, dirs, groups = _track_rays(tracks, poses, cameras)
+    keep = np.zeros(len(tracks.obs), bool)
+    cos_thr = math.cos(threshold_rad)
+    for m, sel, rows in groups:
         C, D = centres[rows], dirs[rows]                                        # (T, m, 3)
         best_n = np.zeros(len(sel), np.int64)
         best_cost = np.full(len(sel), np.inf)
