@@ -4,6 +4,7 @@ folder with point tracks (saved back into the project), and the contract's error
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 import math
 
 import numpy as np
@@ -312,3 +313,32 @@ def test_a_set_taken_from_one_place_is_said_to_be_rotations(tmp_path, shared_dat
     said = [w for w in doc["warnings"] if "close to a pure rotation" in w]
     assert said and "camera positions and the 3D points are not determined" in said[0], doc["warnings"]
     assert "close to a pure rotation" in proc.stderr
+
+
+@pytest.mark.slow
+def test_tracks_that_link_only_two_of_the_images_are_kept_and_every_pair_is_matched(tmp_path, real_folder):
+    """The walkthrough's two-view steps leave tracks between images 0 and 1 only; the multi-view reconstruction
+    used to fail on them ("pair (1, 2): too few matches: 0"). Now every pair is matched, the warning says why,
+    and the project keeps those tracks beside the new ones."""
+    import shutil
+
+    folder = tmp_path / "walked"
+    src, _, _ = real_folder
+    folder.mkdir()
+    for k in REAL_IMAGES:
+        shutil.copy(src / f"Fisheye2_{k}.jpg", folder / f"Fisheye2_{k}.jpg")
+    from core.io.project import images_in_folder, new_project
+
+    first = load_project(src).points
+    ids, xy0, xy1 = first.pair(0, 1)
+    rows = np.concatenate([np.column_stack([np.arange(len(ids)), np.zeros(len(ids)), xy0]),
+                           np.column_stack([np.arange(len(ids)), np.ones(len(ids)), xy1])])
+    save_project(replace(new_project(folder, images_in_folder(folder)), points=Tracks(rows)), folder)
+    proc = run("reconstruct", str(folder), "--camera", "fisheye", "--fov-deg", "180")
+    assert proc.returncode == 0, proc.stderr
+    assert f"the project's {len(ids)} tracks do not link images 1 and 2" in proc.stderr
+    project = load_project(folder)
+    assert project.reconstruction is not None and len(project.reconstruction.points3d) > 500
+    # the old tracks are still there, with ids past the new ones
+    kept = project.points.obs[np.isin(project.points.obs[:, 0], project.points.obs[:, 0].max() - np.arange(len(ids)))]
+    np.testing.assert_allclose(np.sort(kept[kept[:, 1] == 0, 2]), np.sort(xy0[:, 0]))

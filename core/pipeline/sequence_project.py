@@ -70,6 +70,23 @@ def _view_fields(project: Project, images, reporter: Reporter) -> tuple[list[Vie
     return vfs, warnings
 
 
+def _unlinked(tracks: Tracks, n: int) -> list[tuple[int, int]]:
+    """The consecutive images (k, k + 1) that share fewer than MIN_PAIR_MATCHES of the tracks (the chain a
+    reconstruction from the project's own tracks needs), e.g. a project whose walkthrough matched only its
+    first two images."""
+    return [(k, k + 1) for k in range(n - 1) if len(tracks.pair(k, k + 1)[0]) < MIN_PAIR_MATCHES]
+
+
+def _beside(tracks: Tracks, inlier: np.ndarray, other: Tracks, other_inlier: np.ndarray | None
+            ) -> tuple[Tracks, np.ndarray]:
+    """``tracks`` followed by ``other`` with its ids moved past them (nothing of ``other`` is lost), and the
+    inlier flags of both (``other``'s own, else True)."""
+    moved = other.obs.copy()
+    moved[:, 0] += (int(tracks.obs[:, 0].max()) + 1 if len(tracks.obs) else 0) - int(moved[:, 0].min())
+    flags = np.ones(len(moved), bool) if other_inlier is None else np.asarray(other_inlier, bool)
+    return Tracks(np.concatenate([tracks.obs, moved])), np.concatenate([np.asarray(inlier, bool), flags])
+
+
 def _pairs_from_tracks(tracks: Tracks, n: int) -> list[tuple[int, int, np.ndarray]]:
     keys = [(k, k + 1) for k in range(n - 1)] + ([(n - 1, 0)] if n > 2 else [])
     pairs = []
@@ -243,7 +260,12 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
     images = [_read(project.image_path(k)) for k in range(n)]
     vfs, notes = _view_fields(project, images, reporter)
     order = list(range(n))
-    own_tracks = len(project.points) > 0
+    own_tracks = len(project.points) > 0 and not _unlinked(project.points, n)
+    set_aside = project.points if len(project.points) > 0 and not own_tracks else None
+    if set_aside is not None:
+        a, b = _unlinked(project.points, n)[0]
+        notes.append(f"the project's {set_aside.n_tracks} tracks do not link images {a} and {b}: every pair was "
+                     f"matched here instead; they are kept in the project beside the new tracks")
     features = None
     if own_tracks:
         pairs = _pairs_from_tracks(project.points, n)
@@ -277,6 +299,8 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
     else:
         track_ids = result.point_track_ids.astype(np.int64)
         points, point_inlier = result.tracks, result.observation_inlier
+        if set_aside is not None:
+            points, point_inlier = _beside(points, point_inlier, set_aside, project.point_inlier)
     rec = Reconstruction(poses=poses, pose_valid=np.ones(n, bool), points3d=np.asarray(result.points3d, float),
                          point_colors=colours, point_track_ids=track_ids)
     stamp = datetime.now(timezone.utc).isoformat(timespec="seconds")
