@@ -293,11 +293,11 @@ GUIDED_DUPLICATE_PX = 1.0
 def reconstruction_pose(project: Project, i: int, j: int) -> tuple[np.ndarray, np.ndarray] | None:
     """(R, t) image j from image i of the project's reconstruction, or None when it lacks a pose of either
     image or they were taken from one place (a rotation has no epipolar curves:
-    :func:`core.pipeline.posed_matching.posed_pairs`)."""
-    from core.pipeline.posed_matching import posed_pairs, relative_pose
+    :func:`core.pipeline.posed_matching.has_baseline`)."""
+    from core.pipeline.posed_matching import has_baseline, relative_pose
 
     rec = project.reconstruction
-    if rec is None or len(rec.poses) != len(project.images) or (min(i, j), max(i, j)) not in posed_pairs(rec):
+    if rec is None or len(rec.poses) != len(project.images) or not has_baseline(rec, i, j):
         return None
     return relative_pose(rec, i, j)
 

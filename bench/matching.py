@@ -221,10 +221,10 @@ class InSet:
 
     def match(self, i: int, j: int, strong, options):
         from core.features.guided import match_with_pose
-        from core.pipeline.posed_matching import posed_pairs, relative_pose
+        from core.pipeline.posed_matching import has_baseline, relative_pose
 
         tentative = match_features(strong[i], strong[j], options.features)
-        if (i - 1, j - 1) not in posed_pairs(self.reconstruction):  # a rotation only: as two views alone
+        if not has_baseline(self.reconstruction, i - 1, j - 1):  # a rotation only: as two views alone
             return match_two_views(None, None, VIEW_FIELD, self.cameras[i], VIEW_FIELD, self.cameras[j],
                                    options, features=(strong[i], strong[j]), tentative=tentative)
         pose = relative_pose(self.reconstruction, i - 1, j - 1)

@@ -400,10 +400,11 @@ def _reanchor(result: TwoViewMatches, f1: Features, f2: Features, camera, camera
 
 
 def _guided_rounds(start: TwoViewMatches, f1: Features, f2: Features, camera, camera2, options: GuidedOptions,
-                   final_diag, distances) -> TwoViewMatches:
+                   final_diag, distances) -> tuple[TwoViewMatches, Matches]:
     """The guided rounds of :class:`GuidedOptions` from ``start``'s E and pose: guided matches along its
     curves, E again on them (RANSAC, ``final_diag``), its pose by cheirality; ``options.rounds`` times.
-    A round whose guided matches give no E ends the rounds (the last good result is returned)."""
+    A round whose guided matches give no E ends the rounds. Returns (the last good result, the guided matches
+    of the last round made)."""
     result, E, pose = start, start.E, start.pose
     for _ in range(options.rounds):
         guided = guided_matches(f1, f2, camera, E, options.guided_threshold_rad, options.guided_ratio,
@@ -414,7 +415,7 @@ def _guided_rounds(start: TwoViewMatches, f1: Features, f2: Features, camera, ca
         E = E_new
         pose = _pose_of(E, guided.xy[mask_new], camera, camera2)
         result = TwoViewMatches(start.tentative, guided, E, mask_new, True, pose)
-    return result
+    return result, guided
 
 
 def match_with_pose(features: tuple[Features, Features], camera, pose: tuple[np.ndarray, np.ndarray],
@@ -443,12 +444,10 @@ def match_with_pose(features: tuple[Features, Features], camera, pose: tuple[np.
     final_diag = DiagnosticsOptions(threshold_rad=options.final_threshold_rad,
                                     max_iterations=options.max_iterations, seed=options.seed)
     start = TwoViewMatches(tentative, tentative, E, np.zeros(len(tentative.xy), bool), False, (R, t))
-    result = _guided_rounds(start, f1, f2, camera, camera2, options, final_diag, distances)
+    result, guided = _guided_rounds(start, f1, f2, camera, camera2, options, final_diag, distances)
     if result.guided:
         return result
-    # too few guided matches for an E of their own: those along the pose's curves, judged by its E
-    guided = guided_matches(f1, f2, camera, E, options.guided_threshold_rad, options.guided_ratio,
-                            mutual=options.guided_mutual, camera2=camera2, pose=(R, t), distances=distances)
+    # too few guided matches (of the first round) for an E of their own: they are judged by the pose's E
     if len(guided.xy) == 0:
         return start
     cam2 = camera if camera2 is None else camera2
@@ -505,7 +504,7 @@ def match_two_views(image1: np.ndarray, image2: np.ndarray, view_field1: ViewFie
         pose = _pose_of(E, tentative.xy[mask], camera, camera2)
         result = TwoViewMatches(tentative, tentative, E, mask, False, pose)
         if int(mask.sum()) >= options.min_first_inliers:
-            result = _guided_rounds(result, f1, f2, camera, camera2, options, final_diag, shared)
+            result = _guided_rounds(result, f1, f2, camera, camera2, options, final_diag, shared)[0]
         if best is None or (result.guided, int(result.inlier_mask.sum())) > (
                 best.guided, int(best.inlier_mask.sum())):
             best = result

@@ -119,6 +119,25 @@ def small_parallax_warning(median_parallax_deg: float) -> str | None:
             f"and the camera model is only weakly determined")
 
 
+def near_rotation_warning(parallax_deg: dict[tuple[int, int], float]) -> str | None:
+    """A warning for a sequence, naming the pairs (i, j) whose inliers' median parallax (deg) is under
+    LOW_PARALLAX_DEG (a motion close to a pure rotation: its translation, and the depth of what only it sees,
+    are not determined); None when there is none. When it is every pair, only the calibration and the
+    rotations are determined."""
+    low = {k: v for k, v in parallax_deg.items() if v < LOW_PARALLAX_DEG}
+    if not low:
+        return None
+    names = ", ".join(f"({i}, {j})" for i, j in low)
+    span = f"{min(low.values()):.2f}-{max(low.values()):.2f}" if len(low) > 1 else f"{next(iter(low.values())):.2f}"
+    if len(low) == len(parallax_deg):
+        return (f"every pair is close to a pure rotation (median parallax of its inliers {span} deg < "
+                f"{LOW_PARALLAX_DEG:g}): the camera positions and the 3D points are not determined, only the "
+                f"calibration and the rotations; take the images from different places for a 3D model")
+    return (f"the pairs {names} are close to pure rotations (median parallax of their inliers {span} deg < "
+            f"{LOW_PARALLAX_DEG:g}): their translations, and the depth of the points only they see, are weakly "
+            f"determined")
+
+
 #: a cell of the view field (the three equal-area rings of the bucketing, §4.3, times COVERAGE_SECTORS
 #: sectors) is covered when it holds at least this many inliers
 COVERAGE_MIN_PER_CELL = 3

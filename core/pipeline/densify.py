@@ -38,8 +38,8 @@ from core.pipeline.tracks import build_tracks
 @dataclass(frozen=True)
 class DensifyOptions:
     """guided: of the guided matching of each pair; consistency_px: the largest angle between an observation's
-    ray and its track's point, in pixels at the lens's mean scale (r_max / theta(r_max)); also the bundle
-    adjustment's inlier threshold (3 sigma with the sequence's default Cauchy scale of 2 x 0.5 px);
+    ray and its track's point, in pixels at the lens's mean scale (r_max / theta(r_max)); 3 px is the bundle
+    adjustment's inlier threshold at the library's default noise (3 x the Cauchy scale 2 x 0.5 px);
     min_inlier_ratio: a densified adjustment with fewer inlier observations is not kept (the sequence's
     own result is, with a warning)."""
 
@@ -79,8 +79,8 @@ def adjust_over_tracks(result: SequenceResult, tracks: Tracks, options: Sequence
     per track the observations that agree with its best two-view point
     (:func:`core.pipeline.sequence.consistent_observations`), the global bundle adjustment from the result's
     cameras and poses, the low-parallax filter. ``label``: (step name, prefix of its warnings); ``extra``: more
-    entries of the step's record. When the adjustment fails or keeps under ``min_inlier_ratio`` of the observations, ``result`` comes back
-    with a warning saying so."""
+    entries of the step's record. When the adjustment fails or keeps under ``min_inlier_ratio`` of the
+    observations, ``result`` comes back with a warning saying so."""
     t0 = time.perf_counter() if started is None else started
     name, short = label
     n = len(result.poses)
@@ -89,9 +89,10 @@ def adjust_over_tracks(result: SequenceResult, tracks: Tracks, options: Sequence
     px_per_rad = cam.r_max / float(cam.theta_of_r(np.array([cam.r_max]))[0])
     warnings = list(result.warnings)
     try:
-        agree = consistent_observations(_renumbered(tracks.obs), result.poses, cams,
-                                        densify_options.consistency_px / px_per_rad, options.min_parallax_deg)
-        kept = _renumbered(_renumbered(tracks.obs).obs[agree])
+        tracks = _renumbered(tracks.obs)
+        agree = consistent_observations(tracks, result.poses, cams, densify_options.consistency_px / px_per_rad,
+                                        options.min_parallax_deg)
+        kept = _renumbered(tracks.obs[agree])
         reporter.update(0.1, f"{short}: {kept.n_tracks} tracks; global bundle adjustment")
         ba, keep_ids, rows = global_bundle(cams, list(result.poses), kept, options, SubReporter(reporter, 0.1, 1.0))
         if ba.inlier_mask.mean() < densify_options.min_inlier_ratio:

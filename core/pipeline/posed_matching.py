@@ -39,14 +39,32 @@ def relative_pose(reconstruction: Reconstruction, i: int, j: int) -> tuple[np.nd
     return R, tj - R @ ti
 
 
+def _min_baseline(reconstruction: Reconstruction) -> float:
+    """MIN_BASELINE_FRACTION of the largest distance of a posed centre from their mean."""
+    valid = np.flatnonzero(reconstruction.pose_valid)
+    if not len(valid):
+        return 0.0
+    centres = reconstruction.camera_centres()[valid]
+    return MIN_BASELINE_FRACTION * float(np.linalg.norm(centres - centres.mean(axis=0), axis=1).max())
+
+
+def has_baseline(reconstruction: Reconstruction, i: int, j: int) -> bool:
+    """Whether views i and j are both posed and their centres at least MIN_BASELINE_FRACTION of the cameras'
+    spread apart (a pure rotation has no epipolar geometry)."""
+    if not (reconstruction.pose_valid[i] and reconstruction.pose_valid[j]):
+        return False
+    centres = reconstruction.camera_centres()
+    return bool(np.linalg.norm(centres[i] - centres[j]) > _min_baseline(reconstruction))
+
+
 def posed_pairs(reconstruction: Reconstruction) -> list[tuple[int, int]]:
     """The pairs (i, j), i < j, of posed views whose centres are at least MIN_BASELINE_FRACTION of the
-    cameras' spread apart."""
+    cameras' spread apart (:func:`has_baseline`)."""
     valid = np.flatnonzero(reconstruction.pose_valid)
     centres = reconstruction.camera_centres()
-    spread = float(np.linalg.norm(centres[valid] - centres[valid].mean(axis=0), axis=1).max()) if len(valid) else 0.0
+    least = _min_baseline(reconstruction)
     return [(int(i), int(j)) for a, i in enumerate(valid) for j in valid[a + 1:]
-            if np.linalg.norm(centres[i] - centres[j]) > MIN_BASELINE_FRACTION * spread]
+            if np.linalg.norm(centres[i] - centres[j]) > least]
 
 
 def match_posed_pairs(features: Sequence[Features], cameras: Sequence, reconstruction: Reconstruction,

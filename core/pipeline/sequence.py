@@ -43,6 +43,7 @@ from core.optim.bundle import (BundleError, BundleOptions, BundleProblem, Bundle
 from core.pipeline.averaging import AveragedCamera, average_cameras
 from core.pipeline.chaining import (ChainingError, Gap, PairPose, chain_poses, end_point_gap, pose_with_camera,
                                     relative_scale)
+from core.pipeline.degeneracy import near_rotation_warning
 from core.pipeline.hierarchy import CAMERA_CHOICES
 from core.pipeline.tracks import PairTracks, build_tracks
 from core.pipeline.two_view import TwoViewOptions, TwoViewResult, autocalibrate_two_view
@@ -343,34 +344,13 @@ def global_bundle(cameras: Sequence[Camera], poses: Sequence[Rigid3], tracks: Tr
     return result, keep_ids, rows
 
 
-def near_rotation_warning(parallax_deg: dict[tuple[int, int], float]) -> str | None:
-    """A warning naming the pairs (i, j) whose inliers' median parallax (deg) is under
-    :data:`core.pipeline.degeneracy.LOW_PARALLAX_DEG` (a motion close to a pure rotation: its translation, and
-    the depth of what only it sees, are not determined); None when there is none. All of them: only the
-    calibration and the rotations are."""
-    from core.pipeline.degeneracy import LOW_PARALLAX_DEG
-
-    low = {k: v for k, v in parallax_deg.items() if v < LOW_PARALLAX_DEG}
-    if not low:
-        return None
-    names = ", ".join(f"({i}, {j})" for i, j in low)
-    span = f"{min(low.values()):.2f}-{max(low.values()):.2f}" if len(low) > 1 else f"{next(iter(low.values())):.2f}"
-    if len(low) == len(parallax_deg):
-        return (f"every pair is close to a pure rotation (median parallax of its inliers {span} deg < "
-                f"{LOW_PARALLAX_DEG:g}): the camera positions and the 3D points are not determined, only the "
-                f"calibration and the rotations; take the images from different places for a 3D model")
-    return (f"the pairs {names} are close to pure rotations (median parallax of their inliers {span} deg < "
-            f"{LOW_PARALLAX_DEG:g}): their translations, and the depth of the points only they see, are weakly "
-            f"determined")
-
-
 def final_points(ba: BundleResult, keep_ids: np.ndarray, rows: np.ndarray, tracks: Tracks, poses: Sequence[Rigid3],
                  options: SequenceOptions, warnings: list[str], label: str = ""
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(points (P, 3), their track ids (P,), inlier flag of every row of ``tracks.obs``) after the global
-    adjustment ``ba`` of :func:`_bundle` (``keep_ids``, ``rows``): the points whose inlier rays meet at under
-    ``options.min_parallax_deg`` are dropped, with a warning (:func:`low_parallax_points`; ``label`` before it). Raises
-    EstimationError when no observation is an inlier."""
+    adjustment ``ba`` of :func:`global_bundle` (``keep_ids``, ``rows``): the points whose inlier rays meet at
+    under ``options.min_parallax_deg`` are dropped, with a warning (:func:`low_parallax_points`; ``label``
+    before it). Raises EstimationError when no observation is an inlier."""
     if not math.isfinite(float(ba.rms_px)):
         raise EstimationError("the global bundle adjustment left no inlier observation")
     inlier = np.zeros(len(tracks.obs), bool)
@@ -381,8 +361,8 @@ def final_points(ba: BundleResult, keep_ids: np.ndarray, rows: np.ndarray, track
         centres = np.array([q.center for q in poses])
         spread = max(float(np.linalg.norm(centres - centres.mean(axis=0), axis=1).max()), 1e-12)
         reach = float(np.linalg.norm(points3d[far] - centres.mean(axis=0), axis=1).max()) / spread
-        warnings.append(f"{label}{int(far.sum())} of {len(points3d)} points were dropped: after the adjustment their inlier "
-                        f"rays meet at under {options.min_parallax_deg:g} deg, so their depth is not determined "
+        warnings.append(f"{label}{int(far.sum())} of {len(points3d)} points were dropped: after the adjustment "
+                        f"their inlier rays meet at under {options.min_parallax_deg:g} deg, so their depth is not determined "
                         f"(the farthest lay {reach:.3g} times the cameras' spread away)")
         inlier[np.isin(tracks.obs[:, 0].astype(np.int64), keep_ids[far])] = False
         points3d, keep_ids = points3d[~far], keep_ids[~far]

@@ -260,10 +260,11 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
     images = [_read(project.image_path(k)) for k in range(n)]
     vfs, notes = _view_fields(project, images, reporter)
     order = list(range(n))
-    own_tracks = len(project.points) > 0 and not _unlinked(project.points, n)
-    set_aside = project.points if len(project.points) > 0 and not own_tracks else None
+    unlinked = _unlinked(project.points, n) if len(project.points) > 0 else []
+    own_tracks = len(project.points) > 0 and not unlinked
+    set_aside = project.points if unlinked else None
     if set_aside is not None:
-        a, b = _unlinked(project.points, n)[0]
+        a, b = unlinked[0]
         notes.append(f"the project's {set_aside.n_tracks} tracks do not link images {a} and {b}: every pair was "
                      f"matched here instead; they are kept in the project beside the new tracks")
     features = None

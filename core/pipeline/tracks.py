@@ -139,15 +139,14 @@ def build_tracks(pairs: Sequence[tuple[int, int, np.ndarray]], n_images: int,
     # a conflict: two distinct nodes (pixels) of one component in one image
     ci = np.unique(np.column_stack([comp[linked], node_image[linked]]), axis=0, return_counts=True)
     bad_comp = np.unique(ci[0][ci[1] > 1, 0])
-    if split_conflicts and len(bad_comp):
+    n_conflicting = len(bad_comp)
+    if split_conflicts and n_conflicting:
         in_bad = np.isin(comp[a], bad_comp)
         comp = _conflict_free_components(a[in_bad], b[in_bad], np.concatenate(weights)[in_bad], node_image, comp)
         linked = np.zeros(n_nodes, bool)
-        kept = comp[a] == comp[b]
-        linked[a[kept]] = linked[b[kept]] = True
-        bad_comp_count, bad_comp = len(bad_comp), np.zeros(0, np.int64)
-    else:
-        bad_comp_count = len(bad_comp)
+        joined = comp[a] == comp[b]  # the edges a split skipped link nothing
+        linked[a[joined]] = linked[b[joined]] = True
+        bad_comp = np.zeros(0, np.int64)
     good = linked & ~np.isin(comp, bad_comp)
     labels = np.unique(comp[good])
     track_of_comp = np.full(comp.max() + 1, -1, np.int64)
@@ -161,4 +160,4 @@ def build_tracks(pairs: Sequence[tuple[int, int, np.ndarray]], n_images: int,
         t = node_track[node_of[off:off + n]]
         same = t == node_track[node_of[off + n:off + 2 * n]]  # a match skipped by a split joins no track
         match_track.append(np.where(use & same, t, -1))
-    return PairTracks(Tracks(obs), tuple(match_track), int(bad_comp_count))
+    return PairTracks(Tracks(obs), tuple(match_track), int(n_conflicting))

@@ -13,7 +13,7 @@ from core.features.guided import GuidedOptions, match_two_views
 from core.features.points import FeatureOptions, Features
 from core.geometry.rotations import so3_exp
 from core.io.project import Reconstruction
-from core.pipeline.posed_matching import match_posed_pairs, posed_pairs, relative_pose
+from core.pipeline.posed_matching import has_baseline, match_posed_pairs, posed_pairs, relative_pose
 from core.viewfield.precalibration import ViewField
 
 VF = ViewField.circle(400.0, 300.0, 300.0)
@@ -78,6 +78,7 @@ def test_posed_pairs_leave_out_unposed_views_and_pure_rotations():
     valid = np.array([True, True, False, True])
     rec = Reconstruction(poses, valid)
     assert posed_pairs(rec) == [(0, 1), (1, 3)]
+    assert [has_baseline(rec, i, j) for i, j in ((0, 1), (1, 3), (0, 3), (0, 2))] == [True, True, False, False]
     with pytest.raises(InputError, match="image 2 has no pose"):
         relative_pose(rec, 0, 2)
     with pytest.raises(InputError, match="image 7 is not in the reconstruction"):

@@ -269,7 +269,7 @@ def test_consistent_observations_cut_a_wrong_match_off_its_track():
 
 
 def test_pairs_close_to_pure_rotations_are_named_in_one_warning():
-    from core.pipeline.sequence import near_rotation_warning
+    from core.pipeline.degeneracy import near_rotation_warning
 
     assert near_rotation_warning({(0, 1): 3.0, (1, 2): 1.6}) is None
     some = near_rotation_warning({(0, 1): 3.0, (1, 2): 0.05, (2, 3): 0.4})
