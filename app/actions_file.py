@@ -25,8 +25,8 @@ from app.cli_io import files_under, remove_new_files
 from app.commands_undo import push_edit
 from core.errors import InputError
 from core.io.images import read_image
-from core.io.project import (IMAGE_SUFFIXES, PROJECT_FILE, Project, ProjectError, images_in_folder, import_images,
-                             load_project, missing_images, new_project, relocate_images, save_project)
+from core.scene.project import Project
+from core.io.project import IMAGE_SUFFIXES, PROJECT_FILE, ProjectError, images_in_folder, import_images, load_project, missing_images, new_project, relocate_images, save_project
 
 RECENT_KEY = "recent_projects"
 RECENT_MAX = 10
@@ -199,7 +199,7 @@ class FileFeatures:
         (NaN, malformed, other image size) goes to a message box naming it and changes nothing."""
         from app import edits
         from app.commands.autocalibrate import read_matches_file
-        from core.io.tracks import TrackError
+        from core.scene.tracks import TrackError
 
         project = self.document.project
         try:

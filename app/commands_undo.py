@@ -11,7 +11,7 @@ from dataclasses import replace
 from PySide6.QtGui import QUndoCommand, QUndoStack
 
 from app.document import Document
-from core.io.project import Project
+from core.scene.project import Project
 
 
 class EditProjectCommand(QUndoCommand):

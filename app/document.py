@@ -10,7 +10,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Callable
 
-from core.io.project import Project, load_project, save_project
+from core.scene.project import Project
+
+from core.io.project import load_project, save_project
 
 
 class Event:

@@ -14,8 +14,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from core.io.project import Project
-from core.io.tracks import LineTracks, TrackError, Tracks
+from core.scene.project import Project
+from core.scene.tracks import LineTracks, TrackError, Tracks
 from core.viewfield.precalibration import ViewField
 
 
@@ -293,8 +293,8 @@ GUIDED_DUPLICATE_PX = 1.0
 def reconstruction_pose(project: Project, i: int, j: int) -> tuple[np.ndarray, np.ndarray] | None:
     """(R, t) image j from image i of the project's reconstruction, or None when it lacks a pose of either
     image or they were taken from one place (a rotation has no epipolar curves:
-    :func:`core.pipeline.posed_matching.has_baseline`)."""
-    from core.pipeline.posed_matching import has_baseline, relative_pose
+    :func:`core.pipeline.multi_view.posed_matching.has_baseline`)."""
+    from core.pipeline.multi_view.posed_matching import has_baseline, relative_pose
 
     rec = project.reconstruction
     if rec is None or len(rec.poses) != len(project.images) or not has_baseline(rec, i, j):
@@ -306,10 +306,10 @@ def guided_match(path_i, path_j, camera, view_field_i: ViewField | None, view_fi
                  reporter, pose: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """Matches (N, 4) [xi, yi, xj, yj] along the epipolar curves of a calibration, as the second pass of
     ``omnisfm autocalibrate``: features of STRONG_FEATURES (:mod:`core.features.guided`), the two-view
-    search :func:`core.features.guided.match_two_views` (options ``core.pipeline.two_view.GUIDED``)
+    search :func:`core.features.guided.match_two_views` (options ``core.pipeline.two_view.autocalibrate.GUIDED``)
     through ``camera`` with its view field replaced by each image's (the camera's own where one is
     None), then least-squares refinement of the guided matches
-    (:func:`core.pipeline.two_view.refine_guided`; skipped for images detected on a reduced copy).
+    (:func:`core.pipeline.two_view.autocalibrate.refine_guided`; skipped for images detected on a reduced copy).
     pose: (R, t) image j from image i of a reconstruction holding both images: the matching follows its
     epipolar curves instead of a first E from the pair's tentative matches
     (:func:`core.features.guided.match_with_pose`; the remedy for pairs those cannot resolve).
@@ -318,7 +318,7 @@ def guided_match(path_i, path_j, camera, view_field_i: ViewField | None, view_fi
     from core.errors import EstimationError
     from core.features.guided import STRONG_FEATURES, match_two_views, match_with_pose
     from core.features.points import detect_features, match_features
-    from core.pipeline.two_view import GUIDED, refine_guided, refinement_possible
+    from core.pipeline.two_view.autocalibrate import GUIDED, refine_guided, refinement_possible
 
     vf_i = view_field_i or camera.view_field
     vf_j = view_field_j or camera.view_field

@@ -18,7 +18,7 @@ from app.cli_io import check_not_input
 from core.errors import InputError
 from core.io import export
 from core.io.export import project_files
-from core.io.project import Project
+from core.scene.project import Project
 
 STATUS_MS = 8000
 

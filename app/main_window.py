@@ -27,7 +27,8 @@ from app.document import Document
 from app.job_runner import JobRunner
 from core import __version__
 from core.errors import InputError
-from core.io.project import PROJECT_FILE, Project
+from core.scene.project import Project
+from core.io.project import PROJECT_FILE
 from widgets.pyramid_view import PyramidImageView
 
 APP_NAME = "OmniSfM"

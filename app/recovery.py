@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 
 from core.io.atomic import atomic_write, atomic_write_json
-from core.io.project import (ARRAYS_FILE, PROJECT_FILE, Project, ProjectError, build_project,
-                             migrate, project_arrays, project_to_json)
+from core.scene.project import Project
+from core.io.project import ARRAYS_FILE, PROJECT_FILE, ProjectError, build_project, migrate, project_arrays, project_to_json
 
 RECOVERY_DIR = ".autosave"
 

@@ -1,6 +1,6 @@
 """The calibration walkthrough: the steps of the two-view hierarchy one at a time (no Qt).
 
-The steps are those of :mod:`core.pipeline.hierarchy` (Mičušík–Pajdla §4.2.2, §4.3) with the view
+The steps are those of :mod:`core.pipeline.two_view.hierarchy` (Mičušík–Pajdla §4.2.2, §4.3) with the view
 field, the matches, the triangulation and the two-view bundle adjustment around them:
 
 * fisheye: view field, matching, zero-parameter, one-parameter linear (eq. 16), one-parameter
@@ -9,8 +9,8 @@ field, the matches, the triangulation and the two-view bundle adjustment around 
 * hyperbolic: ... para-catadioptric, hyperbolic (unified model), triangulation, bundle;
 
 then, for every family, the noncentral refinement for mirrors (§5.3, eqs. 24, 25;
-:mod:`core.pipeline.noncentral_step`, catadioptric cameras only) and the multi-view step (consecutive
-pairs, averaging, chaining, global bundle adjustment: :func:`core.pipeline.sequence_project.reconstruct_project`,
+:mod:`core.pipeline.two_view.noncentral`, catadioptric cameras only) and the multi-view step (consecutive
+pairs, averaging, chaining, global bundle adjustment: :func:`core.pipeline.multi_view.sequence_project.reconstruct_project`,
 three images or more). ``unavailable(k)`` says why a step cannot run (None when it can); those steps are
 skipped by Run all and are no prerequisite of the later ones.
 
@@ -33,19 +33,19 @@ import numpy as np
 
 from core.cameras.base import Camera
 from core.errors import EstimationError, InputError
-from core.io.project import Project, Reconstruction, StepRecord
+from core.scene.project import Project, Reconstruction, StepRecord
 from core.jobs import Reporter
 from core.optim.bundle import BundleError
-from core.pipeline import steps as core_steps
-from core.pipeline import structure as core_structure
-from core.pipeline.degeneracy import check_motion
-from core.pipeline.noncentral_step import NoncentralStepOptions, noncentral_refinement
-from core.pipeline.sequence import SequenceOptions
-from core.pipeline.sequence_project import reconstruct_project
-from core.pipeline.state import MIN_MATCHES, TwoViewState
-from core.pipeline.steps import StepOptions
-from core.pipeline.thresholds import CHI2_2DOF_99, match_scales
-from core.pipeline.two_view import DEFAULT_FOV_DEG, TwoViewOptions
+from core.pipeline.two_view import steps as core_steps
+from core.pipeline.two_view import structure as core_structure
+from core.pipeline.two_view.degeneracy import check_motion
+from core.pipeline.two_view.noncentral import NoncentralStepOptions, noncentral_refinement
+from core.pipeline.multi_view.sequence import SequenceOptions
+from core.pipeline.multi_view.sequence_project import reconstruct_project
+from core.pipeline.two_view.state import MIN_MATCHES, TwoViewState
+from core.pipeline.two_view.steps import StepOptions
+from core.cameras.angle_scale import CHI2_2DOF_99, match_scales
+from core.pipeline.two_view.autocalibrate import DEFAULT_FOV_DEG, TwoViewOptions
 from core.viewfield.precalibration import ViewField
 
 FAMILIES = ("fisheye", "paracatadioptric", "hyperbolic")
@@ -304,7 +304,7 @@ def _last_state(prev: dict) -> TwoViewState:
 
 
 def _zero_step(inp: PairInput, settings: StepSettings, prev, reporter: Reporter) -> StepOutcome:
-    """Zero-parameter step and the motion check of :func:`core.pipeline.hierarchy.shared_start`."""
+    """Zero-parameter step and the motion check of :func:`core.pipeline.two_view.hierarchy.shared_start`."""
     t0 = time.perf_counter()
     vf1, vf2 = prev["view_field"].view_fields
     state = TwoViewState(prev["matching"].matches, vf1, vf2, inp.fov_deg, sigma_px=settings.sigma_px)
@@ -334,7 +334,7 @@ def _reprojection(state: TwoViewState, camera: Camera, R, t, points, idx) -> np.
 
 
 def _triangulation_step(inp: PairInput, settings: StepSettings, prev, reporter: Reporter) -> StepOutcome:
-    """Angular-optimal triangulation of the inliers (:func:`core.pipeline.structure.triangulation_step`)."""
+    """Angular-optimal triangulation of the inliers (:func:`core.pipeline.two_view.structure.triangulation_step`)."""
     t0 = time.perf_counter()
     before = _last_state(prev)
     state = core_structure.triangulation_step(before, core_structure.TriangulationOptions(0.2), reporter)
@@ -350,7 +350,7 @@ def _triangulation_step(inp: PairInput, settings: StepSettings, prev, reporter: 
 
 
 def _bundle_step(inp: PairInput, settings: StepSettings, prev, reporter: Reporter) -> StepOutcome:
-    """Two-view bundle adjustment (:func:`core.pipeline.structure.bundle_step`) of the model parameters, the
+    """Two-view bundle adjustment (:func:`core.pipeline.two_view.structure.bundle_step`) of the model parameters, the
     second pose and the points (Cauchy loss, view-field centre and gauge fixed), all matches re-classified
     at the step's threshold; standard deviations of the parameters from the adjustment's covariance."""
     t0 = time.perf_counter()
@@ -374,7 +374,7 @@ def _bundle_step(inp: PairInput, settings: StepSettings, prev, reporter: Reporte
 
 def _noncentral_step(inp: PairInput, settings: StepSettings, prev, reporter: Reporter) -> StepOutcome:
     """Noncentral refinement of the bundle-adjusted central estimate on its inliers
-    (:func:`core.pipeline.noncentral_step.noncentral_refinement`: eq. 25, then the reprojection error of §5.2)."""
+    (:func:`core.pipeline.two_view.noncentral.noncentral_refinement`: eq. 25, then the reprojection error of §5.2)."""
     t0 = time.perf_counter()
     state = prev["bundle"].state
     mirror = (settings.mirror_mm, settings.mirror_b_mm) if state.camera.model.name == "hyperbolic" \
@@ -421,7 +421,7 @@ def _observation_residuals(result) -> np.ndarray:
 
 def _multi_view_step(inp: PairInput, settings: StepSettings, prev, reporter: Reporter) -> StepOutcome:
     """All images: the consecutive pairs (and the closing pair) autocalibrated, their parameters averaged,
-    the poses chained and one global bundle adjustment (:func:`core.pipeline.sequence_project.reconstruct_project`)."""
+    the poses chained and one global bundle adjustment (:func:`core.pipeline.multi_view.sequence_project.reconstruct_project`)."""
     t0 = time.perf_counter()
     family = _last_state(prev).camera.model.family
     camera = family if family in FAMILIES else "auto"

@@ -13,7 +13,7 @@ Run: .venv/bin/python bench/autocal.py [--quick] [--real-only] [--no-real] [--mo
 ``--seeds N`` runs every real pair with the seeds 0..N-1 (RANSAC sampling, nothing else changes) and prints
 theta(r) of each run at eight radii next to OCamCalib's: how repeatable the two-view calibration of a pair is.
 ``--refine`` chooses the least-squares refinement of the real pairs' matches
-(:class:`core.pipeline.two_view.MatchRefinement`): ``guided`` (the product's default and the best measured),
+(:class:`core.pipeline.two_view.autocalibrate.MatchRefinement`): ``guided`` (the product's default and the best measured),
 ``off``, or the tentative matches as well (``drop`` / ``keep`` the flagged ones).
 """
 
@@ -38,7 +38,7 @@ sys.path.insert(0, str(REPO))
 from core.cameras.base import Camera  # noqa: E402
 from core.cameras.registry import make_model  # noqa: E402
 from core.geometry import angle_between_rotations  # noqa: E402
-from core.pipeline.two_view import TwoViewOptions, autocalibrate_images, autocalibrate_two_view  # noqa: E402
+from core.pipeline.two_view.autocalibrate import TwoViewOptions, autocalibrate_images, autocalibrate_two_view  # noqa: E402
 from core.synthetic import box_room, make_two_view, write_matches_json  # noqa: E402
 from core.viewfield.precalibration import ViewField  # noqa: E402
 
@@ -191,10 +191,10 @@ def ladder_label(res) -> str:
 
 def theta_std_at_radii(res, radii: np.ndarray) -> np.ndarray:
     """Standard error (deg) of theta at precalibrated radii (R,) px from the covariance of the final two-view
-    bundle adjustment (:func:`core.pipeline.influence.theta_influence`, the ladder model's fixed parameters
+    bundle adjustment (:func:`core.pipeline.two_view.influence.theta_influence`, the ladder model's fixed parameters
     held fixed): what two views with this noise can pin theta(r) to, whatever the estimator."""
-    from core.pipeline.influence import theta_influence
-    from core.pipeline.model_ladder import FISHEYE_LADDER
+    from core.pipeline.two_view.influence import theta_influence
+    from core.pipeline.two_view.lens_choice import FISHEYE_LADDER
 
     fixed = dict((label, z) for label, _, z in FISHEYE_LADDER).get(ladder_label(res), ())
     m = res.matches[res.point_match_index]
@@ -327,7 +327,7 @@ def main() -> None:
     if not args.no_real:
         refine = None
         if args.refine != "off":
-            from core.pipeline.two_view import MatchRefinement
+            from core.pipeline.two_view.autocalibrate import MatchRefinement
             refine = MatchRefinement(drop_flagged=args.refine != "keep", tentative=args.refine != "guided")
         pairs = ISSUE_PAIRS + (MORE_PAIRS if args.more else [])
         if args.all:

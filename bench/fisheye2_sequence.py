@@ -5,13 +5,13 @@ Fully automatic from the 15 images: view fields detected (one mean view field wh
 :data:`core.viewfield.precalibration.MERGE_TOLERANCE`), features detected once per image and matched for all 105
 pairs with the product's matcher (:data:`core.features.guided.STRONG_FEATURES`, as in ``autocalibrate_images``).
 A pair "matches" by the matcher's own coherence count: tentative matches with at least 2 neighbours moving with
-them (:func:`core.pipeline.view_graph.coherent_counts`, radius 0.15 r_max). The image order is the path
-through all images with the largest total count (:func:`core.pipeline.view_graph.best_path`); the pairs are the
+them (:func:`core.pipeline.multi_view.view_graph.coherent_counts`, radius 0.15 r_max). The image order is the path
+through all images with the largest total count (:func:`core.pipeline.multi_view.view_graph.best_path`); the pairs are the
 consecutive ones plus every (k, k+2) with at least :data:`EXTRA_MIN_SUPPORT` coherent matches (extra tracks).
-Then :func:`core.pipeline.sequence.reconstruct_sequence` (fish-eye, sigma 1 px, open), and the global bundle
+Then :func:`core.pipeline.multi_view.sequence.reconstruct_sequence` (fish-eye, sigma 1 px, open), and the global bundle
 adjustment again from its result for each lens model of the two-view ladder (equisolid, Kannala–Brandt
 (f, k1), (f, k1, k2), the full polynomial) on the final inlier observations, compared by BIC
-(:mod:`core.pipeline.model_ladder`'s definition).
+(:mod:`core.pipeline.two_view.lens_choice`'s definition).
 
 Run: .venv/bin/python bench/fisheye2_sequence.py [--images 1,2,3 (file numbers, a subset)] [--refine-centre]
      [--max-iterations 400]
@@ -35,11 +35,11 @@ from bench.autocal import FISHEYE2, ladder_label, ocamcalib_theta  # noqa: E402
 from core.cameras.base import Camera  # noqa: E402
 from core.io.images import read_image  # noqa: E402
 from core.optim.bundle import BundleOptions, BundleProblem, bundle_adjust  # noqa: E402
-from core.pipeline.model_ladder import FISHEYE_LADDER, start_camera  # noqa: E402
-from core.pipeline.sequence import SequenceOptions, SequenceResult, reconstruct_sequence  # noqa: E402
-from core.pipeline.sequence_project import match_all_pairs  # noqa: E402
-from core.pipeline.two_view import TwoViewOptions  # noqa: E402
-from core.pipeline.view_graph import (EXTRA_MIN_SUPPORT, MIN_NEIGHBOURS, SUPPORT_RADIUS,  # noqa: E402
+from core.pipeline.two_view.lens_choice import FISHEYE_LADDER, start_camera  # noqa: E402
+from core.pipeline.multi_view.sequence import SequenceOptions, SequenceResult, reconstruct_sequence  # noqa: E402
+from core.pipeline.multi_view.sequence_project import match_all_pairs  # noqa: E402
+from core.pipeline.two_view.autocalibrate import TwoViewOptions  # noqa: E402
+from core.pipeline.multi_view.view_graph import (EXTRA_MIN_SUPPORT, MIN_NEIGHBOURS, SUPPORT_RADIUS,  # noqa: E402
                                       PairChoice, choose_pairs, coherent_counts, pair_xy)
 from core.viewfield.detect import detect_view_field  # noqa: E402
 from core.viewfield.precalibration import ViewField, shared_view_fields  # noqa: E402

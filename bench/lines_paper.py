@@ -12,7 +12,7 @@ Fig. 2(b)'s range: the paper's text (our copy has no figure axes) says only that
 meters away" and that Fig. 2(b) varies the scene-to-camera distance; 5-30 m is our choice, so every point
 other than 10 m is our own sweep, and 25-30 m (the 1 m ball spans 67-80 px) is reported as an extension.
 There the MLE at 1 px falls 3-4 % below the bound. The bound is first order (HZ ch. 5): its d is exact (the
-reprojection Jacobian has rank 4 M + 11 V - 15 at every distance, tests/core/test_lines_ba.py), but its
+reprojection Jacobian has rank 4 M + 11 V - 15 at every distance, tests/core/optim/test_line_ba.py), but its
 error grows like sigma^2 times the curvature of the problem, which grows with distance (near-affine
 cameras). The bench shows it: Fig. 2(b) is re-run on the same scenes and the same noise scaled to
 ``--check-noise`` (0.1 px), where the MLE meets the bound at every distance. Fig. 2(b) also runs QLIN2 to
@@ -22,7 +22,7 @@ point's bias, not the stopping rule.
 Plots are drawn with OpenCV (no plotting dependency) into docs/lines/lines_fig1a.png ... lines_fig2b.png
 (linked from docs/lines.md); the raw numbers go to bench/out/lines_paper.json (git-ignored).
 The printed checks are the issue's targets; the VGG tables are printed as Markdown (copied to docs/lines.md):
-the methods with the given cameras, and the cameras from lines alone (§6.2, core.pipeline.lines_from_scratch)
+the methods with the given cameras, and the cameras from lines alone (§6.2, core.pipeline.lines.from_scratch)
 with the plain triplet chain and with the multi-start of the initial triplet (``--scratch-restarts``).
 
     .venv/bin/python bench/lines_paper.py [--trials 20] [--min-dof 6000] [--check-noise 0.1] [--plots docs/lines]
@@ -46,7 +46,7 @@ sys.path.insert(0, str(REPO))
 
 from core.io.vgg import read_vgg_lines  # noqa: E402
 from core.optim.line_ba import LineBAOptions, bundle_adjust_lines, camera_parameter_count, refine_lines  # noqa: E402
-from core.pipeline.lines_from_scratch import LinesFromScratchOptions, lines_from_scratch  # noqa: E402
+from core.pipeline.lines.from_scratch import LinesFromScratchOptions, lines_from_scratch  # noqa: E402
 from core.solvers.line_triangulation import TriangulationOptions, squared_distances, triangulate_lines  # noqa: E402
 from core.synthetic.lines import LineSceneOptions, perturb_cameras, simulate_line_scene  # noqa: E402
 

@@ -30,7 +30,7 @@ process) and time of
 ``match_images`` and of ``omnisfm autocalibrate`` on two synthesised 12000x9000 images
 (Fisheye2_2/3 padded to 4:3 with the black surround and upscaled, written to a temporary folder).
 
---pipeline runs the product's path instead (``core.pipeline.two_view.autocalibrate_images``: view
+--pipeline runs the product's path instead (``core.pipeline.two_view.autocalibrate.autocalibrate_images``: view
 field given, strong detection, autocalibration, guided matching through the autocalibrated
 camera, autocalibration again) and compares the inlier ratio under its own final model with the
 inlier ratio of the same matches under the OCamCalib calibration (default pairs: ``chosen``).
@@ -161,7 +161,7 @@ def measure_huge(size: tuple[int, int]) -> None:
 def measure_pipeline(pairs, imgs, ocam) -> None:
     """The two-view pipeline on each pair: matches, inliers under its final model and under OCamCalib."""
     from core.errors import EstimationError
-    from core.pipeline.two_view import autocalibrate_images
+    from core.pipeline.two_view.autocalibrate import autocalibrate_images
 
     vf = VIEW_FIELD
     print("| pair | model | final matches | inliers (final model) | ratio | inliers (OCamCalib E) | ratio | "
@@ -190,7 +190,7 @@ def measure_pipeline(pairs, imgs, ocam) -> None:
 class InSet:
     """The product's path for a set of images: ``omnisfm reconstruct`` of the 15 images (a new project in a
     temporary folder: view fields, matching of every pair, autocalibration, global BA), then each pair guided
-    along the epipolar curves of the reconstruction's relative pose (core.pipeline.posed_matching)."""
+    along the epipolar curves of the reconstruction's relative pose (core.pipeline.multi_view.posed_matching)."""
 
     cameras: dict
     reconstruction: object
@@ -203,7 +203,7 @@ class InSet:
         import tempfile
 
         from core.io.project import images_in_folder, new_project
-        from core.pipeline.sequence_project import reconstruct_project
+        from core.pipeline.multi_view.sequence_project import reconstruct_project
 
         with tempfile.TemporaryDirectory() as tmp:
             for k in imgs:
@@ -221,7 +221,7 @@ class InSet:
 
     def match(self, i: int, j: int, strong, options):
         from core.features.guided import match_with_pose
-        from core.pipeline.posed_matching import has_baseline, relative_pose
+        from core.pipeline.multi_view.posed_matching import has_baseline, relative_pose
 
         tentative = match_features(strong[i], strong[j], options.features)
         if not has_baseline(self.reconstruction, i - 1, j - 1):  # a rotation only: as two views alone

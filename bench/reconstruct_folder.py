@@ -1,5 +1,5 @@
 """Benchmark: ``omnisfm reconstruct`` of a folder of the 15 real ocamcalib_fisheye2 images, with and without the
-densification (core/pipeline/densify.py), and reconstructed again from the project it saved.
+densification (core/pipeline/multi_view/densify.py), and reconstructed again from the project it saved.
 
 Each run works on a fresh copy of the images in a temporary folder (a new project in natural name order, as
 ``omnisfm reconstruct FOLDER`` makes it), with the command's options for images (pixel noise 1 px). Judged against references independent of the run:
@@ -27,9 +27,9 @@ sys.path.insert(0, str(REPO))
 from bench.board_reference import rotation_error_deg  # noqa: E402
 from core.io.ocamcalib import read_ocamcalib  # noqa: E402
 from core.io.project import images_in_folder, load_project, new_project, save_project  # noqa: E402
-from core.pipeline.sequence import SequenceOptions  # noqa: E402
-from core.pipeline.sequence_project import reconstruct_project  # noqa: E402
-from core.pipeline.two_view import TwoViewOptions  # noqa: E402
+from core.pipeline.multi_view.sequence import SequenceOptions  # noqa: E402
+from core.pipeline.multi_view.sequence_project import reconstruct_project  # noqa: E402
+from core.pipeline.two_view.autocalibrate import TwoViewOptions  # noqa: E402
 
 DATA = REPO.parent / "shared" / "data" / "omni" / "ocamcalib_fisheye2"
 #: as ``omnisfm reconstruct`` runs on images (app.cli_io.estimation_sigma: 1 px without --sigma-px)

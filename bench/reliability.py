@@ -3,7 +3,7 @@
 Prints: (1) 1000 hypothesis-mutated MATCHES.json documents through the reader and ``omnisfm autocalibrate
 --matches`` (in-process): the outcome counts, which must all be exit 0/2/3 (an unhandled exception
 stops the run); (1b) 100 more mutating the whole valid document, so most mutants run the whole
-pipeline; (2) 10 000 mutated project.json files (tests/core/test_project_fuzz.py): all load or raise
+pipeline; (2) 10 000 mutated project.json files (tests/core/io/test_project_fuzz.py): all load or raise
 ProjectError; (3) 200 SIGKILLs of a process saving a project: the folder always loads as the last or
 the next version; (4) 100 consecutive autocalibrations in one process: the growth of the resident
 memory (< 50 MB) and that every result equals the first (same seed).

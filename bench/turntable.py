@@ -27,8 +27,8 @@ sys.path.insert(0, str(REPO))
 
 from core.cameras.base import Camera  # noqa: E402
 from core.cameras.registry import make_model  # noqa: E402
-from core.pipeline.sequence import SequenceOptions, reconstruct_sequence  # noqa: E402
-from core.pipeline.two_view import TwoViewOptions  # noqa: E402
+from core.pipeline.multi_view.sequence import SequenceOptions, reconstruct_sequence  # noqa: E402
+from core.pipeline.two_view.autocalibrate import TwoViewOptions  # noqa: E402
 from core.synthetic import box_room, sequence_pairs, turntable  # noqa: E402
 from core.viewfield.precalibration import ViewField  # noqa: E402
 

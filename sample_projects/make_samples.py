@@ -35,8 +35,9 @@ sys.path.insert(0, str(HERE))
 from core.cameras.base import Camera  # noqa: E402
 from core.cameras.registry import make_model  # noqa: E402
 from core.io.atomic import atomic_write_json  # noqa: E402
-from core.io.project import ImageInfo, Project, save_project  # noqa: E402
-from core.io.tracks import Tracks  # noqa: E402
+from core.scene.project import ImageInfo, Project  # noqa: E402
+from core.io.project import save_project  # noqa: E402
+from core.scene.tracks import Tracks  # noqa: E402
 from core.synthetic import (Pose, RoomGeometry, resample_cubemap, rotation_about, write_matches_json,  # noqa: E402
                             write_pairs_json)
 from core.viewfield.precalibration import ViewField  # noqa: E402

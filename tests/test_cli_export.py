@@ -10,7 +10,7 @@ from plyfile import PlyData
 
 from core.io.project import save_project
 from tests.core.export_samples import export_project
-from tests.core.test_export import parse_colmap, parse_obj
+from tests.core.io.test_export import parse_colmap, parse_obj
 from tests.cli_helpers import run_omnisfm
 from tests.cli_helpers import one_error_line as shared_one_error_line
 

@@ -13,8 +13,9 @@ import pytest
 from core.cameras.base import Camera
 from core.cameras.registry import make_model
 from core.geometry.rotations import angle_between_rotations
-from core.io.project import ImageInfo, Project, load_project, save_project
-from core.io.tracks import Tracks
+from core.scene.project import ImageInfo, Project
+from core.io.project import load_project, save_project
+from core.scene.tracks import Tracks
 from core.synthetic import box_room, relative_pose, sequence_pairs, turntable, write_pairs_json
 from core.viewfield.precalibration import ViewField
 from tests.cli_helpers import one_error_line, run_omnisfm
@@ -230,7 +231,7 @@ def test_a_folder_of_real_images_becomes_a_project(tmp_path, shared_data, real_f
     A folder with one image is refused with one error line naming it."""
     import shutil
 
-    from tests.core.test_pipeline_real import ocamcalib_theta
+    from tests.core.pipeline.two_view.test_real_pairs import ocamcalib_theta
 
     src = shared_data / "omni" / "ocamcalib_fisheye2"
     folder, stderr, doc = real_folder
@@ -262,7 +263,7 @@ def test_a_folder_of_real_images_becomes_a_project(tmp_path, shared_data, real_f
 
 @pytest.mark.slow
 def test_every_pair_of_the_real_reconstruction_is_matched_through_its_poses(shared_data, real_folder):
-    """Guided by the reconstruction's poses (core.pipeline.posed_matching), each of the six pairs of the four
+    """Guided by the reconstruction's poses (core.pipeline.multi_view.posed_matching), each of the six pairs of the four
     real images gets issue 6's counts under OCamCalib's calibration (>= 300 matches, >= 50 % inliers of the E
     on its rays, every bucketing ring), with a rotation within 3 deg of the checkerboard's, which is
     independent of every match (bench/board_reference.py). Alone, 6-14 finds no first E it can trust and
@@ -274,7 +275,7 @@ def test_every_pair_of_the_real_reconstruction_is_matched_through_its_poses(shar
     from core.geometry.essential import pose_from_essential
     from core.io.images import read_image
     from core.io.ocamcalib import read_ocamcalib
-    from core.pipeline.posed_matching import match_posed_pairs
+    from core.pipeline.multi_view.posed_matching import match_posed_pairs
 
     folder, _, _ = real_folder
     project = load_project(folder)

@@ -18,7 +18,7 @@ from PySide6.QtCore import QPoint, QPointF, QRectF, Qt, Signal
 from PySide6.QtGui import QColor, QPainter, QPen, QPixmap, QPolygonF
 from PySide6.QtWidgets import QGraphicsItem, QLabel
 
-from core.pipeline.line_images import segment_images
+from core.cameras.line_images import segment_images
 from widgets.pyramid_view import PyramidImageView
 
 NEUTRAL = QColor(0, 200, 255)
@@ -160,7 +160,7 @@ class CorrespondenceView(PyramidImageView):
 
     def line_paths(self) -> list[np.ndarray]:
         """The drawn path (K, 2) of each line segment: the segment itself without a camera, else the image
-        of the great-circle arc between the end points' rays (:func:`core.pipeline.line_images.segment_images`),
+        of the great-circle arc between the end points' rays (:func:`core.cameras.line_images.segment_images`),
         its visible samples; follows the segments while they are dragged."""
         key = (id(self.camera), self.line_segments.tobytes())
         if key != self._paths_key:

@@ -26,7 +26,7 @@ from PySide6.QtCore import Signal
 from PySide6.QtGui import QAction
 from PySide6.QtWidgets import QLabel, QSpinBox, QToolBar, QVBoxLayout, QWidget
 
-from core.io.project import Reconstruction
+from core.scene.project import Reconstruction
 
 CAMERA_COLOR = "orange"
 LINE_COLOR = "deepskyblue"

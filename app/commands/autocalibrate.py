@@ -1,5 +1,5 @@
 """``omnisfm autocalibrate``: two-view autocalibration from two images or from MATCHES.json
-(``../shared/cli-contract.md``; the pipeline is :mod:`core.pipeline.two_view`).
+(``../shared/cli-contract.md``; the pipeline is :mod:`core.pipeline.two_view.autocalibrate`).
 
 Exit codes: 2 bad input (one ``error:`` line naming the file or value), 3 estimation failed.
 The result goes to ``--out`` (atomically, never over an input file) or stdout; progress lines go to
@@ -78,7 +78,7 @@ def _save_project(result, folder: Path, image_paths) -> None:
     from app.cli_io import files_under, remove_new_files
     from core.errors import InputError
     from core.io.atomic import os_reason
-    from core.pipeline.project_export import save_two_view_project
+    from core.pipeline.two_view.project_export import save_two_view_project
 
     before = files_under(folder)
     try:
@@ -95,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
     from app.cli_io import (StderrReporter, check_output_file, check_output_folder, estimation_sigma,
                             write_json_output)
     from core.errors import InputError
-    from core.pipeline.two_view import (TwoViewOptions, autocalibrate_images, autocalibrate_two_view,
+    from core.pipeline.two_view.autocalibrate import (TwoViewOptions, autocalibrate_images, autocalibrate_two_view,
                                         result_to_json)
 
     images = list(args.images)
@@ -112,7 +112,7 @@ def run(args: argparse.Namespace) -> int:
             if inp is not None and Path(inp).resolve() in (args.save_project.resolve() / "project.json",):
                 raise InputError(f"--save-project {args.save_project}: would overwrite the input {inp}")
         check_output_folder(args.save_project, "--save-project")
-    from core.pipeline.steps import StepOptions
+    from core.pipeline.two_view.steps import StepOptions
     if args.max_iterations is not None and args.max_iterations < 1:
         raise InputError(f"--max-iterations must be >= 1, got {args.max_iterations}")
     steps = StepOptions() if args.max_iterations is None else StepOptions(max_iterations=args.max_iterations)

@@ -1,5 +1,5 @@
 """``omnisfm reconstruct``: many-view reconstruction of a project folder or of PAIRS.json
-(``../shared/cli-contract.md``; the pipeline is :mod:`core.pipeline.sequence`).
+(``../shared/cli-contract.md``; the pipeline is :mod:`core.pipeline.multi_view.sequence`).
 
 From a project the result is saved into the project (calibration, reconstruction, log; atomically per file)
 and, with ``--out``, written as RESULT.json; with ``--pairs`` only to ``--out`` (or stdout). Exit codes: 2 bad
@@ -98,8 +98,8 @@ def run(args: argparse.Namespace) -> int:
     from app.cli_io import (StderrReporter, check_output_file, check_output_folder, estimation_sigma,
                             write_json_output)
     from core.errors import EstimationError, InputError
-    from core.pipeline.sequence import SequenceOptions, reconstruct_sequence, sequence_result_to_json
-    from core.pipeline.two_view import TwoViewOptions
+    from core.pipeline.multi_view.sequence import SequenceOptions, reconstruct_sequence, sequence_result_to_json
+    from core.pipeline.two_view.autocalibrate import TwoViewOptions
 
     if (args.project is None) == (args.pairs is None):
         raise InputError("give either a PROJECT_DIR or --pairs PAIRS.json (exactly one)")
@@ -127,7 +127,7 @@ def run(args: argparse.Namespace) -> int:
         from dataclasses import replace
 
         from core.io.project import save_project
-        from core.pipeline.sequence_project import reconstruct_project
+        from core.pipeline.multi_view.sequence_project import reconstruct_project
 
         project = _project_or_images(args.project, reporter)
         if args.fov_deg is not None:

@@ -172,7 +172,7 @@ def postprocess_descriptors(desc: np.ndarray, options: FeatureOptions) -> np.nda
 
 #: OpenCV's SIFT reports keypoints SIFT_SHIFT_PX too far right and down (its first octave doubles the
 #: image with pixel centres at 2x + 0.5 and halves the result): measured +0.25 px on isolated blobs
-#: (tests/core/test_features_points.py); negligible at full resolution, 1.2 px after a 5x reduction.
+#: (tests/core/features/test_points.py); negligible at full resolution, 1.2 px after a 5x reduction.
 SIFT_SHIFT_PX = 0.25
 
 

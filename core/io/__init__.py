@@ -1,1 +1,1 @@
-"""Project files (project.json + arrays.npz), atomic writes, exporters and readers."""
+"""Reading and writing only: project files (project.json + arrays.npz), atomic writes, exporters, readers."""

@@ -37,7 +37,8 @@ from core.io.images import read_image_or_none
 from core.errors import InputError
 from core.geometry.rotations import quaternion_from_matrix
 from core.io.atomic import atomic_write, atomic_write_json
-from core.io.project import ARRAYS_FILES, PROJECT_FILE, Project, Reconstruction
+from core.scene.project import Project, Reconstruction
+from core.io.project import ARRAYS_FILES, PROJECT_FILE
 
 #: the colour of the camera-centre vertices in the PLY file (magenta: never a sampled point colour
 #: by intent, distinct from the usual greys and browns of a scene)

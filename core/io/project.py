@@ -29,7 +29,8 @@ import numpy as np
 from core.cameras.base import Camera, CameraModelError
 from core.errors import InputError
 from core.io.atomic import atomic_copy, atomic_write, atomic_write_json, os_reason
-from core.io.tracks import LineTracks, Tracks
+from core.scene.project import CAMERA_TYPES, ImageInfo, Project, ProjectError, Reconstruction, StepRecord
+from core.scene.tracks import LineTracks, Tracks
 from core.viewfield.precalibration import ViewField, ViewFieldError
 
 FORMAT_VERSION = 1
@@ -39,87 +40,10 @@ ARRAYS_FILE = "arrays.npz"
 #: complete old side file until the new project.json replaces it.
 ARRAYS_FILES = (ARRAYS_FILE, "arrays_b.npz")
 IMAGES_DIR = "images"
-CAMERA_TYPES = ("auto", "fisheye", "paracatadioptric", "hyperbolic", "spherical", "perspective")
 
 #: ``MIGRATIONS[v]`` turns a parsed project.json of version v into version v + 1.
 #: Version 1 is the first and current version, so there is nothing to migrate yet.
 MIGRATIONS: dict[int, Callable[[dict], dict]] = {}
-
-
-class ProjectError(InputError):
-    """A project folder that cannot be loaded or saved; the message names the file and field."""
-
-
-# ---- the model ---------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class ImageInfo:
-    """One image of the project: path relative to the folder (posix), size (W, H) px, view field."""
-
-    path: str
-    size: tuple[int, int]
-    view_field: ViewField | None = None
-
-
-@dataclass(frozen=True, eq=False)
-class Reconstruction:
-    """Poses (n_images, 3, 4) [R|t] cam_from_world, pose_valid (n_images,), points3d (P, 3),
-    point_colors (P, 3) uint8, point_track_ids (P,), lines3d (L, 6), line_track_ids (L,)."""
-
-    poses: np.ndarray
-    pose_valid: np.ndarray
-    points3d: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
-    point_colors: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.uint8))
-    point_track_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
-    lines3d: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))
-    line_track_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
-
-    def camera_centres(self) -> np.ndarray:
-        """Centres C = -R^T t (n_images, 3) in world coordinates (of every pose, valid or not)."""
-        R, t = self.poses[:, :, :3], self.poses[:, :, 3]
-        return -np.einsum("nji,nj->ni", R, t)
-
-
-@dataclass(frozen=True)
-class StepRecord:
-    """One entry of the project log: a pipeline step and its statistics."""
-
-    name: str
-    model: str
-    inliers: int
-    seconds: float
-    message: str = ""
-    time: str = ""
-    params: dict[str, float] = field(default_factory=dict)
-
-    def to_dict(self) -> dict:
-        return {"name": self.name, "model": self.model, "inliers": int(self.inliers),
-                "seconds": float(self.seconds), "message": self.message, "time": self.time,
-                "params": {k: float(v) for k, v in self.params.items()}}
-
-
-@dataclass(frozen=True, eq=False)
-class Project:
-    name: str
-    images: tuple[ImageInfo, ...] = ()
-    fov_deg: float | None = None
-    camera_type: str = "auto"
-    calibration: Camera | None = None
-    points: Tracks = field(default_factory=Tracks.empty)
-    lines: LineTracks = field(default_factory=LineTracks.empty)
-    point_inlier: np.ndarray | None = None
-    reconstruction: Reconstruction | None = None
-    log: tuple[StepRecord, ...] = ()
-    folder: Path | None = None
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "images", tuple(self.images))
-        object.__setattr__(self, "log", tuple(self.log))
-
-    def image_path(self, i: int) -> Path:
-        """Absolute path of image i (needs ``folder``)."""
-        if self.folder is None:
-            raise ProjectError("the project has no folder yet: save it first")
-        return Path(self.folder) / self.images[i].path
 
 
 # ---- validation helpers ------------------------------------------------------------------------

@@ -2,7 +2,7 @@
 
 Bartoli & Sturm §6.2 ('books'): trifocal tensors of image triplets by the linear method (Hartley & Zisserman
 §15.2 / §16.2), cameras from each tensor (HZ §15.1, Algorithm 15.1), triplets registered into one projective
-frame, then QLIN2 over all views and the projective MLE (:mod:`core.pipeline.lines_from_scratch`).
+frame, then QLIN2 over all views and the projective MLE (:mod:`core.pipeline.lines.from_scratch`).
 
 * Tensor: with cameras P = [I | 0], P' = [A | a4], P'' = [B | b4], T_i = a_i b4ᵀ − a4 b_iᵀ (HZ eq. 15.1) and a
   line seen as l, l', l'' satisfies l_i ∝ l'ᵀ T_i l'' (HZ eq. 15.3). Rather than [l]x (l'ᵀ T_i l'') = 0 with the
@@ -29,7 +29,7 @@ frame, then QLIN2 over all views and the projective MLE (:mod:`core.pipeline.lin
   (two points X of each 3D line give lᵀ P X = 0).
 * The initial triplet's cameras can be given (``initial``), e.g. the best of several tensors of random line
   subsets (:func:`triplet_cameras` with a ``line_mask``; the multi-start of
-  :mod:`core.pipeline.lines_from_scratch`): the 3-view line MLE has several minima.
+  :mod:`core.pipeline.lines.from_scratch`): the 3-view line MLE has several minima.
 * Registration errors accumulate along a chain of triplets (measured on VGG model_house: QLIN2 24.5 px after
   chaining 10 views, MLE stuck at 8.1 px): an optional ``refine`` callback re-estimates the registered cameras
   after every added view.
@@ -212,7 +212,7 @@ def triplet_cameras(segments: np.ndarray, visible: np.ndarray, views: tuple[int,
                     ) -> tuple[np.ndarray, float]:
     """Pixel cameras (3, 3, 4) of ``views`` from the linear tensor (+ algebraic refinement) of the lines seen
     in all three, restricted to ``line_mask`` (M,) if given (a random subset: the multi-start of
-    :mod:`core.pipeline.lines_from_scratch`), and the tensor's RMS algebraic residual. The image
+    :mod:`core.pipeline.lines.from_scratch`), and the tensor's RMS algebraic residual. The image
     normalisations are those of all lines, as in :func:`cameras_from_lines`. Raises EstimationError for fewer
     than ``min_lines`` lines or a rank-deficient system."""
     segments, visible = _check_segments(segments, visible)
@@ -231,7 +231,7 @@ def cameras_from_lines(segments: np.ndarray, visible: np.ndarray, options: Trifo
     """Projective cameras (V, 3, 4) of all views from line segments (M, V, 4) (pixels) and visibility (M, V)
     (module docstring). ``refine(P (n, 3, 4) pixel cameras, views (n,)) -> P (n, 3, 4)``, if given, is called
     after every added view with the registered views (e.g. an incremental bundle adjustment, see
-    :mod:`core.pipeline.lines_from_scratch`), so that registration errors do not accumulate.
+    :mod:`core.pipeline.lines.from_scratch`), so that registration errors do not accumulate.
     ``initial`` = (pixel cameras (3, 3, 4) of ``options.initial_triplet``, their tensor's residual), as
     returned by :func:`triplet_cameras`, replaces the tensor of all its lines (e.g. the best of a multi-start).
     Raises EstimationError when a view cannot be reached through any triplet of >= ``min_lines`` lines,

@@ -17,8 +17,8 @@ import numpy as np
 
 from core.cameras.base import Camera
 from core.cameras.registry import make_model
-from core.io.project import ImageInfo, Project, Reconstruction
-from core.io.tracks import LineTracks, Tracks
+from core.scene.project import ImageInfo, Project, Reconstruction
+from core.scene.tracks import LineTracks, Tracks
 from core.viewfield.precalibration import ViewField
 
 SIZE = (64, 64)

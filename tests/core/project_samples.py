@@ -10,8 +10,8 @@ import pytest
 
 from core.cameras import registry
 from core.cameras.base import Camera, RadialModel
-from core.io.project import ImageInfo, Project, Reconstruction, StepRecord
-from core.io.tracks import LineTracks, Tracks
+from core.scene.project import ImageInfo, Project, Reconstruction, StepRecord
+from core.scene.tracks import LineTracks, Tracks
 from core.viewfield.precalibration import ViewField
 
 

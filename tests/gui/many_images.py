@@ -8,8 +8,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from core.io.project import ImageInfo, Project, save_project
-from core.io.tracks import Tracks
+from core.scene.project import ImageInfo, Project
+
+from core.io.project import save_project
+from core.scene.tracks import Tracks
 from core.viewfield.precalibration import ViewField
 
 

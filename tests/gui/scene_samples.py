@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from core.io.project import ImageInfo, Project, Reconstruction
-from core.io.tracks import Tracks
+from core.scene.project import ImageInfo, Project, Reconstruction
+from core.scene.tracks import Tracks
 from core.viewfield.precalibration import ViewField
 from tests.core.project_samples import write_disk_image
 

@@ -12,8 +12,9 @@ import numpy as np
 
 from core.cameras.base import Camera
 from core.cameras.registry import make_model
-from core.io.project import ImageInfo, Project, save_project
-from core.io.tracks import Tracks
+from core.scene.project import ImageInfo, Project
+from core.io.project import save_project
+from core.scene.tracks import Tracks
 from core.synthetic import box_room, turntable
 from core.synthetic.matches import observe
 from core.viewfield.precalibration import ViewField

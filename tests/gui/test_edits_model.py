@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from app import edits
-from core.io.tracks import TrackError, Tracks
+from core.scene.tracks import TrackError, Tracks
 from tests.core.project_samples import full_project, test_model  # noqa: F401
 
 

@@ -105,7 +105,7 @@ def _with_true_poses(project, rotation_error_deg: float = 0.0):
     """The project with a reconstruction holding the sample's true poses (image 0 the world frame), image 1's
     rotation optionally turned by ``rotation_error_deg`` about the vertical."""
     from core.geometry.rotations import so3_exp
-    from core.io.project import Reconstruction
+    from core.scene.project import Reconstruction
 
     R = so3_exp(np.array([0.0, np.radians(rotation_error_deg), 0.0])) @ np.array(GROUND_TRUTH["relative"]["R"])
     t = np.array(GROUND_TRUTH["relative"]["t"])

@@ -57,7 +57,7 @@ def test_extend_a_selected_track_into_the_other_view(qtbot, tmp_path):
     keep = ~((pts.track_column == 5) & (pts.image_column == 1))  # track 5 only in image 0
     from dataclasses import replace
 
-    from core.io.tracks import Tracks
+    from core.scene.tracks import Tracks
     save_project(replace(project, points=Tracks(pts.obs[keep])))
     w = open_window(qtbot, folder)
     pv = w.editing.pair_view
@@ -209,8 +209,8 @@ def _half_size_sample(folder):
     """The room sample at half resolution (faster SIFT): images, view fields and tracks scaled."""
     import cv2
 
-    from core.io.project import ImageInfo, Project
-    from core.io.tracks import Tracks
+    from core.scene.project import ImageInfo, Project
+    from core.scene.tracks import Tracks
     from tests.gui.editing_helpers import SAMPLE
 
     src = load_project(SAMPLE)
@@ -282,7 +282,7 @@ def test_the_in_both_filter_hides_tracks_that_the_other_image_does_not_see(windo
     from dataclasses import replace
 
     from app.commands_undo import push_edit
-    from core.io.tracks import Tracks
+    from core.scene.tracks import Tracks
 
     pv, doc = window.editing.pair_view, window.document
     obs = doc.project.points.obs

@@ -92,7 +92,8 @@ def test_clicking_a_3d_point_selects_its_track(qtbot, tmp_path):
     """The real signal path: a click in the VTK pane -> point_picked -> table and pair view."""
     from app.document import Document
     from app.main_window import MainWindow
-    from core.io.project import Reconstruction, load_project, save_project
+    from core.scene.project import Reconstruction
+    from core.io.project import load_project, save_project
     from tests.gui.test_scene_view import click, display_of
 
     project = write_project(tmp_path / "p", n_images=4, n_tracks=30, size=256, seed=2)

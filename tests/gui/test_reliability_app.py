@@ -22,7 +22,7 @@ from app import edits
 from app.commands_undo import push_edit
 from core.io import atomic
 from core.io.project import load_project, missing_images, save_project
-from core.io.tracks import Tracks
+from core.scene.tracks import Tracks
 from tests.core.project_samples import full_project, test_model  # noqa: F401
 from tests.gui.editing_helpers import SAMPLE, open_window
 from tests.reliability.faults import full_disk, temporaries

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import vtk
 
-from core.io.project import Reconstruction
+from core.scene.project import Reconstruction
 from tests.conftest import screenshot_folder
 from tests.core.export_samples import stereographic_camera
 from tests.gui.scene_samples import room_project

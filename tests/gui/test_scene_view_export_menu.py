@@ -13,7 +13,7 @@ from app.document import Document
 from app.main_window import MainWindow
 from core.io.project import load_project, save_project
 from tests.core.export_samples import export_project
-from tests.core.test_export import parse_colmap, parse_obj
+from tests.core.io.test_export import parse_colmap, parse_obj
 
 pytestmark = pytest.mark.gui
 

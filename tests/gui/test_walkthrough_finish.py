@@ -18,7 +18,7 @@ from app.main_window import SAMPLES_DIR
 from core.features.curved_segments import interpretation_normals
 from core.geometry.rotations import angle_between_rotations
 from core.io.project import load_project, save_project
-from core.io.tracks import Tracks
+from core.scene.tracks import Tracks
 from tests.conftest import screenshot_folder
 from tests.gui.editing_helpers import click, empty_spot, open_window, sample_copy
 from tests.gui.sequence_samples import write_sequence

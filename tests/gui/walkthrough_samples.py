@@ -14,7 +14,7 @@ from core.cameras.base import Camera
 from core.cameras.registry import make_model
 from core.geometry.rotations import skew
 from core.io.project import load_project, save_project
-from core.io.tracks import Tracks
+from core.scene.tracks import Tracks
 from core.viewfield.precalibration import ViewField
 
 SAMPLE = Path(__file__).resolve().parents[2] / "sample_projects" / "fisheye190_room"

@@ -27,7 +27,7 @@ _RESULTS: dict = {}
 def fast_work(monkeypatch):
     """The two-view autocalibration runs once per session and is then reused: these tests are about
     writing its result, not about computing it again (~2 s each)."""
-    import core.pipeline.two_view as two_view
+    import core.pipeline.two_view.autocalibrate as two_view
 
     real = two_view.autocalibrate_two_view
 
@@ -140,7 +140,7 @@ def test_stand_in_images_on_a_full_disk_are_complete_or_absent(tmp_path, monkeyp
 
     import cv2
 
-    from core.pipeline import project_export
+    from core.pipeline.two_view import project_export
     from core.viewfield.precalibration import ViewField
 
     vf = ViewField.circle(319.5, 239.5, 230.0)

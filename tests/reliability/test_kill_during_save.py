@@ -16,8 +16,9 @@ import numpy as np
 
 from core.cameras.base import Camera
 from core.cameras.registry import make_model
-from core.io.project import Project, load_project, save_project
-from core.io.tracks import Tracks
+from core.scene.project import Project
+from core.io.project import load_project, save_project
+from core.scene.tracks import Tracks
 
 N_POINTS = 300
 

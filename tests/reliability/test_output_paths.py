@@ -20,14 +20,14 @@ def _never(*args, **kwargs):
 @pytest.fixture
 def no_work(monkeypatch):
     import core.io.vgg
-    import core.pipeline.sequence
-    import core.pipeline.sequence_project
-    import core.pipeline.two_view
+    import core.pipeline.multi_view.sequence
+    import core.pipeline.multi_view.sequence_project
+    import core.pipeline.two_view.autocalibrate
 
-    for module, name in ((core.pipeline.two_view, "autocalibrate_two_view"),
-                         (core.pipeline.two_view, "autocalibrate_images"),
-                         (core.pipeline.sequence, "reconstruct_sequence"),
-                         (core.pipeline.sequence_project, "reconstruct_project"),
+    for module, name in ((core.pipeline.two_view.autocalibrate, "autocalibrate_two_view"),
+                         (core.pipeline.two_view.autocalibrate, "autocalibrate_images"),
+                         (core.pipeline.multi_view.sequence, "reconstruct_sequence"),
+                         (core.pipeline.multi_view.sequence_project, "reconstruct_project"),
                          (core.io.vgg, "read_vgg_lines")):
         monkeypatch.setattr(module, name, _never)
 

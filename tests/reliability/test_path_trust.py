@@ -1,7 +1,7 @@
 """Path trust: project.json is data only. Image (and side-file) paths that are absolute or escape the
 project folder (``..``, a symbolic link) are refused on load AND on save, also when missing images are
 allowed; files the user chose elsewhere are copied in, never referenced where they are.
-(tests/core/test_project_io.py covers the basic load refusals.)"""
+(tests/core/io/test_project.py covers the basic load refusals.)"""
 
 from __future__ import annotations
 
@@ -10,8 +10,9 @@ from dataclasses import replace
 
 import pytest
 
-from core.io.project import (ImageInfo, ProjectError, import_images, load_project, missing_images, new_project,
-                             relocate_images, save_project)
+from core.scene.project import ImageInfo
+
+from core.io.project import ProjectError, import_images, load_project, missing_images, new_project, relocate_images, save_project
 from tests.core.project_samples import full_project, test_model, write_disk_image  # noqa: F401
 
 

@@ -1,0 +1,619 @@
+"""Many-view sequences (Mičušík–Pajdla §4.1.3 / §4.2.3, the circle sequences of Figs. 9 and 11):
+``omnisfm reconstruct``.
+
+1. every given pair (i, j) is autocalibrated with the two-view pipeline (:mod:`core.pipeline.two_view.autocalibrate`);
+   with ``camera="auto"`` the family is chosen by GRIC on the first pair and used for all pairs;
+2. the pairs' model parameters are averaged (:mod:`core.pipeline.multi_view.averaging`: one model, robust mean, spread);
+3. each pair's relative pose is recomputed with the averaged camera (8-point on rays on its inliers, then
+   pose refinement; :func:`core.pipeline.multi_view.chaining.pose_with_camera`);
+4. tracks are built from the inliers of all pairs (:mod:`core.pipeline.multi_view.tracks`); the poses of the consecutive
+   pairs (k, k+1) are chained with scales from the tracks seen in three consecutive views
+   (:func:`core.pipeline.multi_view.chaining.relative_scale`);
+5. one global bundle adjustment over all views with shared intrinsics (:mod:`core.optim.bundle`, Cauchy
+   loss, the view-field centre fixed).
+
+Closed sequences (the pair (n-1, 0) is given): the chain is unrolled as views 0..n with view n = image 0
+again, and the end-point gap |C_n - C_0| is reported three times: chaining the pairs' own estimates
+("pairwise"), chaining the poses recomputed with the averaged camera ("averaged"), and after the global
+bundle adjustment of the unrolled chain ("bundle"), each also relative to the path length. The final
+reconstruction then closes the loop: a second bundle adjustment with the tracks joined through image 0,
+started from the unrolled one.
+
+Every sequence needs the pairs (k, k+1) for k = 0..n-2 (in either order); other pairs only add tracks.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+from typing import Sequence
+
+import numpy as np
+
+from core.cameras.base import Camera, CameraModelError
+from core.errors import EstimationError, InputError
+from core.geometry.errors import GeometryError
+from core.geometry.transforms import Rigid3
+from core.geometry.triangulation import triangulate_midpoint_n
+from core.scene.tracks import Tracks
+from core.jobs import NULL_REPORTER, Reporter, SubReporter
+from core.optim.bundle import (BundleError, BundleOptions, BundleProblem, BundleResult, bundle_adjust,
+                               projectable_observations)
+from core.pipeline.multi_view.averaging import AveragedCamera, average_cameras
+from core.pipeline.multi_view.chaining import (ChainingError, Gap, PairPose, chain_poses, end_point_gap, pose_with_camera,
+                                    relative_scale)
+from core.pipeline.two_view.degeneracy import near_rotation_warning
+from core.pipeline.two_view.hierarchy import CAMERA_CHOICES
+from core.pipeline.multi_view.tracks import PairTracks, build_tracks
+from core.pipeline.two_view.autocalibrate import TwoViewOptions, TwoViewResult, autocalibrate_two_view
+from core.viewfield.precalibration import ViewField
+
+
+#: points-only LM iterations after each step of the global adjustments (``BundleOptions.point_iterations``): the
+#: low-parallax points of a real sequence otherwise hold the damping up and the adjustment crawls (15 real
+#: fish-eye views: 333 iterations without, see bench/fisheye2_sequence.py)
+SEQUENCE_POINT_ITERATIONS = 3
+
+
+class SequenceInputError(InputError):
+    """Bad input to the sequence reconstruction (the message names the value or the pair)."""
+
+
+@dataclass(frozen=True)
+class SequenceOptions:
+    """camera: auto|fisheye|paracatadioptric|hyperbolic; seed; two_view: options of each pair's two-view run
+    (its seed is replaced by ``seed``); closed: None = closed when the pair (n-1, 0) is given, False = never;
+    loss_scale_sigmas: the Cauchy scale of the bundle adjustments in units of two_view.sigma_px;
+    max_iterations: of each bundle adjustment; min_parallax_deg: triangulation; min_scale_tracks: fewest
+    three-view tracks for a scale; n_mad: the averaging window; refine_centre: free view-field centre;
+    pair_retries: a pair whose two-view run fails is retried this often with the next seeds; densify: after
+    the sequence of a project, one more global adjustment over every track (:mod:`core.pipeline.multi_view.densify`): of a
+    project matched here, every posed pair matched again through the poses; of a project with tracks of its
+    own, all of them (the sequence uses those of its chained pairs only)."""
+
+    camera: str = "auto"
+    seed: int = 0
+    two_view: TwoViewOptions = field(default_factory=TwoViewOptions)
+    closed: bool | None = None
+    loss_scale_sigmas: float = 2.0
+    max_iterations: int = 50
+    min_parallax_deg: float = 0.2
+    min_scale_tracks: int = 5
+    n_mad: float = 3.0
+    refine_centre: bool = False
+    pair_retries: int = 2
+    densify: bool = True
+
+    def __post_init__(self) -> None:
+        if self.camera not in CAMERA_CHOICES:
+            raise SequenceInputError(f"unknown camera {self.camera!r}; choose one of {', '.join(CAMERA_CHOICES)}")
+        if not (isinstance(self.seed, (int, np.integer)) and not isinstance(self.seed, bool) and self.seed >= 0):
+            raise SequenceInputError(f"seed must be an integer >= 0, got {self.seed!r}")
+        if self.closed not in (None, True, False):
+            raise SequenceInputError(f"closed must be None, True or False, got {self.closed!r}")
+        for name in ("loss_scale_sigmas", "n_mad"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise SequenceInputError(f"{name} must be a number > 0, got {v!r}")
+        for name, lo in (("max_iterations", 1), ("min_scale_tracks", 2), ("pair_retries", 0)):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and not isinstance(v, bool) and v >= lo):
+                raise SequenceInputError(f"{name} must be an integer >= {lo}, got {v!r}")
+        if not (0.0 <= self.min_parallax_deg < 45.0):
+            raise SequenceInputError(f"min_parallax_deg must be in [0, 45), got {self.min_parallax_deg!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class PairSummary:
+    """One pair: images (i, j), matches (N, 4) [xi, yi, xj, yj], the two-view result, and the pose
+    recomputed with the averaged camera (None for a pair whose two-view run failed)."""
+
+    i: int
+    j: int
+    matches: np.ndarray
+    two_view: TwoViewResult | None
+    averaged: PairPose | None
+    error: str = ""
+
+
+@dataclass(frozen=True, eq=False)
+class SequenceResult:
+    """camera: the final camera (view field of image 0); cameras: one per image (its own view field);
+    averaged: the parameter average; poses: n cam_from_world (world = camera 0, first baseline 1);
+    points3d (P, 3) of the tracks ``point_track_ids`` (P,) of ``tracks`` (observations in the real image
+    indices; ``observation_inlier`` (M,) marks those the final adjustment kept); rms_reprojection_px;
+    pairs; closed; gaps: {"pairwise", "averaged", "bundle"} -> Gap (closed sequences only);
+    trajectories: the unrolled centres (n+1, 3) of each chain (closed) or (n, 3) (open);
+    steps: records (dicts with name, model, inliers, seconds, ...); warnings; seconds."""
+
+    camera: Camera
+    cameras: tuple[Camera, ...]
+    averaged: AveragedCamera
+    poses: tuple[Rigid3, ...]
+    points3d: np.ndarray
+    point_track_ids: np.ndarray
+    tracks: Tracks
+    observation_inlier: np.ndarray
+    rms_reprojection_px: float
+    pairs: tuple[PairSummary, ...]
+    closed: bool
+    gaps: dict[str, Gap]
+    trajectories: dict[str, np.ndarray]
+    steps: tuple[dict, ...]
+    warnings: tuple[str, ...]
+    seconds: float
+
+    @property
+    def n_images(self) -> int:
+        return len(self.poses)
+
+
+# ---- input -------------------------------------------------------------------------------------
+def _view_fields(view_fields, n_images: int) -> tuple[ViewField, ...]:
+    if isinstance(view_fields, ViewField):
+        return (view_fields,) * n_images
+    vfs = tuple(view_fields)
+    if len(vfs) != n_images or not all(isinstance(v, ViewField) for v in vfs):
+        raise SequenceInputError(f"view_fields must be one ViewField or {n_images} of them")
+    return vfs
+
+
+def _normalise_pairs(pairs, n_images: int, closed: bool | None):
+    """Pairs oriented (k, k+1) for the chain and (n-1, 0) for the loop; returns (pairs, chain index (n-1,),
+    closing index or None). Raises SequenceInputError for a missing chain pair or a repeated pair."""
+    if not (isinstance(n_images, (int, np.integer)) and n_images >= 2):
+        raise SequenceInputError(f"a sequence needs at least 2 images, got {n_images!r}")
+    out, seen = [], {}
+    for p, item in enumerate(pairs):
+        try:
+            i, j, m = item
+            i, j = int(i), int(j)
+        except (TypeError, ValueError):
+            raise SequenceInputError(f"pairs[{p}] must be (i, j, matches)") from None
+        m = np.asarray(m, float)
+        if not (0 <= i < n_images and 0 <= j < n_images and i != j):
+            raise SequenceInputError(f"pairs[{p}]: ({i}, {j}) is not a pair of distinct images of {n_images}")
+        if m.ndim != 2 or m.shape[1] != 4 or not np.all(np.isfinite(m)):
+            raise SequenceInputError(f"pairs[{p}] ({i}, {j}): matches must be finite (N, 4), got {m.shape}")
+        key = (min(i, j), max(i, j))
+        if key in seen:
+            raise SequenceInputError(f"pairs[{p}]: the pair ({i}, {j}) repeats pairs[{seen[key]}]")
+        seen[key] = p
+        forward = (j == i + 1) or (n_images > 2 and i == n_images - 1 and j == 0)
+        backward = (i == j + 1) or (n_images > 2 and j == n_images - 1 and i == 0)
+        if backward and not forward:
+            i, j, m = j, i, m[:, [2, 3, 0, 1]]
+        out.append((i, j, m))
+    chain = []
+    for k in range(n_images - 1):
+        hit = [p for p, (i, j, _) in enumerate(out) if (i, j) == (k, k + 1)]
+        if not hit:
+            raise SequenceInputError(f"the pair of images ({k}, {k + 1}) is missing: a sequence needs every "
+                                     f"consecutive pair")
+        chain.append(hit[0])
+    closing = None
+    if n_images > 2 and closed is not False:
+        hit = [p for p, (i, j, _) in enumerate(out) if (i, j) == (n_images - 1, 0)]
+        closing = hit[0] if hit else None
+        if closed and closing is None:
+            raise SequenceInputError(f"closed sequence: the pair ({n_images - 1}, 0) is missing")
+    return out, chain, closing
+
+
+# ---- helpers -----------------------------------------------------------------------------------
+def _camera_in(camera: Camera, vf: ViewField) -> Camera:
+    return Camera(camera.model, camera.params, vf)
+
+
+def triangulate_tracks(tracks: Tracks, poses: Sequence[Rigid3], cameras: Sequence[Camera],
+                       min_parallax_deg: float = 0.2) -> tuple[np.ndarray, np.ndarray]:
+    """Multi-view midpoint of every track (ids 0..T-1) from the poses (cam_from_world) and cameras of its
+    images: (points (T, 3), valid (T,) in front of every camera and with parallax)."""
+    T = tracks.n_tracks
+    centres, dirs, groups = _track_rays(tracks, poses, cameras)
+    points = np.zeros((T, 3))
+    valid = np.zeros(T, bool)
+    for m, sel, rows in groups:
+        tri = triangulate_midpoint_n(centres[rows], dirs[rows], min_parallax_deg)
+        points[sel] = tri.points
+        valid[sel] = tri.valid_mask
+    return points, valid
+
+
+def _track_rays(tracks: Tracks, poses: Sequence[Rigid3], cameras: Sequence[Camera]):
+    """(centres (M, 3), world ray directions (M, 3) of the observations ``tracks.obs``, groups): per track length
+    m >= 2, (m, the track ids (T_m,), their observation rows (T_m, m) in image order)."""
+    obs = tracks.obs
+    ids, img = obs[:, 0].astype(np.int64), obs[:, 1].astype(np.int64)
+    dirs = np.zeros((len(obs), 3))
+    centres = np.zeros((len(obs), 3))
+    for k in np.unique(img):
+        rows = img == k
+        dirs[rows] = cameras[k].pixels_to_rays(obs[rows, 2:]) @ poses[k].R
+        centres[rows] = poses[k].center
+    order = np.lexsort((img, ids))
+    counts = np.bincount(ids, minlength=tracks.n_tracks)
+    start = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    groups = []
+    for m in np.unique(counts[counts >= 2]):
+        sel = np.flatnonzero(counts == m)
+        groups.append((int(m), sel, order[(start[sel][:, None] + np.arange(m)).reshape(-1)].reshape(-1, m)))
+    return centres, dirs, groups
+
+
+def consistent_observations(tracks: Tracks, poses: Sequence[Rigid3], cameras: Sequence[Camera],
+                            threshold_rad: float, min_parallax_deg: float = 0.2) -> np.ndarray:
+    """(M,) bool over ``tracks.obs``: the observations of each track that agree with its best two-view point.
+
+    Tracks linked over many pairs can chain a wrong match of one pair to right ones of others. Per track, every
+    pair of its observations is triangulated (midpoint, in front of both, with parallax); the point that the
+    most observations see within ``threshold_rad`` (angle between the ray and the direction to the point;
+    ties: the smaller sum of angles) is the track's, and its observations beyond the threshold are not kept.
+    A track with no such point keeps none. Vectorised over the tracks of one length."""
+    centres, dirs, groups = _track_rays(tracks, poses, cameras)
+    keep = np.zeros(len(tracks.obs), bool)
+    cos_thr = math.cos(threshold_rad)
+    for m, sel, rows in groups:
+        C, D = centres[rows], dirs[rows]                                        # (T, m, 3)
+        best_n = np.zeros(len(sel), np.int64)
+        best_cost = np.full(len(sel), np.inf)
+        best_ok = np.zeros((len(sel), m), bool)
+        for a in range(m):
+            for b in range(a + 1, m):
+                tri = triangulate_midpoint_n(C[:, [a, b]], D[:, [a, b]], min_parallax_deg)
+                v = tri.points[:, None, :] - C
+                cosang = np.einsum("tmi,tmi->tm", v, D) / np.maximum(np.linalg.norm(v, axis=2), 1e-300)
+                ok = (cosang >= cos_thr) & tri.valid_mask[:, None]
+                n_ok = ok.sum(axis=1)
+                cost = np.where(ok, np.arccos(np.clip(cosang, -1.0, 1.0)), 0.0).sum(axis=1)
+                better = (n_ok > best_n) | ((n_ok == best_n) & (n_ok >= 2) & (cost < best_cost))
+                best_n, best_cost = np.where(better, n_ok, best_n), np.where(better, cost, best_cost)
+                best_ok[better] = ok[better]
+        keep[rows[best_n >= 2]] = best_ok[best_n >= 2]
+    return keep
+
+
+def low_parallax_points(points: np.ndarray, track_ids: np.ndarray, obs: np.ndarray, inlier: np.ndarray,
+                        poses: Sequence[Rigid3], min_parallax_deg: float) -> np.ndarray:
+    """(P,) bool: the points (P, 3) of the tracks ``track_ids`` (P,, ascending) whose inlier observations (rows
+    ``obs`` (M, 4) [track, image, x, y] with ``inlier`` (M,)) see them along rays that meet at under
+    ``min_parallax_deg``, or that fewer than two inlier observations see: their depth is not determined. The
+    angle is twice the largest angle between a ray (from its camera's centre) and the rays' mean direction
+    (exact for two rays)."""
+    P = len(points)
+    p = np.searchsorted(track_ids, obs[:, 0].astype(np.int64))[inlier]
+    img = obs[inlier, 1].astype(np.int64)
+    centres = np.array([q.center for q in poses])
+    u = points[p] - centres[img]
+    u /= np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-300)
+    mean = np.zeros((P, 3))
+    np.add.at(mean, p, u)
+    mean /= np.maximum(np.linalg.norm(mean, axis=1, keepdims=True), 1e-300)
+    angle = np.arccos(np.clip(np.einsum("ij,ij->i", u, mean[p]), -1.0, 1.0))
+    widest = np.zeros(P)
+    np.maximum.at(widest, p, angle)
+    return (np.bincount(p, minlength=P) < 2) | (2.0 * np.degrees(widest) < min_parallax_deg)
+
+
+def global_bundle(cameras: Sequence[Camera], poses: Sequence[Rigid3], tracks: Tracks, options: SequenceOptions,
+            reporter: Reporter) -> tuple[BundleResult, np.ndarray, np.ndarray]:
+    """Global adjustment with shared intrinsics: (result, track id of each point (P,), observation rows used)."""
+    points, valid = triangulate_tracks(tracks, poses, cameras, options.min_parallax_deg)
+    keep_ids = np.flatnonzero(valid)
+    if len(keep_ids) < 8:
+        raise EstimationError(f"only {len(keep_ids)} tracks could be triangulated for the bundle adjustment")
+    point_of_track = np.full(tracks.n_tracks, -1, np.int64)
+    point_of_track[keep_ids] = np.arange(len(keep_ids))
+    obs = tracks.obs
+    p = point_of_track[obs[:, 0].astype(np.int64)]
+    rows = np.flatnonzero(p >= 0)
+    ba_obs = np.column_stack([obs[rows, 1], p[rows], obs[rows, 2:]])
+    same = all(c.view_field == cameras[0].view_field for c in cameras)
+    freeze = () if options.refine_centre else ("centre",)
+
+    def problem_of(keep_ids, ba_obs):
+        if same:
+            return BundleProblem(cameras[0], list(poses), points[keep_ids], ba_obs)
+        return BundleProblem(list(cameras), list(poses), points[keep_ids], ba_obs, share_model=True)
+
+    problem = problem_of(keep_ids, ba_obs)
+    # an observation whose point the start geometry puts outside the lens's domain (a wrong match of a weak
+    # pair, a point triangulated behind a view) is an outlier the adjustment cannot even evaluate: dropped,
+    # and then the points seen fewer than twice
+    ok = projectable_observations(problem)
+    if not ok.all():
+        seen = np.bincount(ba_obs[ok, 1].astype(np.int64), minlength=len(keep_ids))
+        ok &= seen[ba_obs[:, 1].astype(np.int64)] >= 2
+        used = np.flatnonzero(seen >= 2)
+        if len(used) < 8:
+            raise EstimationError(f"only {len(used)} tracks remain inside the lens's domain for the bundle adjustment")
+        renumber = np.full(len(keep_ids), -1, np.int64)
+        renumber[used] = np.arange(len(used))
+        rows, ba_obs = rows[ok], ba_obs[ok]
+        ba_obs[:, 1] = renumber[ba_obs[:, 1].astype(np.int64)]
+        keep_ids = keep_ids[used]
+        problem = problem_of(keep_ids, ba_obs)
+    ba_options = BundleOptions(loss="cauchy", loss_scale_px=options.loss_scale_sigmas * options.two_view.sigma_px,
+                               freeze_intrinsics=freeze, max_iterations=options.max_iterations, pose_std=False,
+                               point_iterations=SEQUENCE_POINT_ITERATIONS)
+    try:
+        result = bundle_adjust(problem, ba_options, reporter)
+    except (BundleError, CameraModelError, GeometryError, np.linalg.LinAlgError) as exc:
+        raise EstimationError(f"global bundle adjustment failed: {exc}") from None
+    return result, keep_ids, rows
+
+
+def final_points(ba: BundleResult, keep_ids: np.ndarray, rows: np.ndarray, tracks: Tracks, poses: Sequence[Rigid3],
+                 options: SequenceOptions, warnings: list[str], label: str = ""
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(points (P, 3), their track ids (P,), inlier flag of every row of ``tracks.obs``) after the global
+    adjustment ``ba`` of :func:`global_bundle` (``keep_ids``, ``rows``): the points whose inlier rays meet at
+    under ``options.min_parallax_deg`` are dropped, with a warning (:func:`low_parallax_points`; ``label``
+    before it). Raises EstimationError when no observation is an inlier."""
+    if not math.isfinite(float(ba.rms_px)):
+        raise EstimationError("the global bundle adjustment left no inlier observation")
+    inlier = np.zeros(len(tracks.obs), bool)
+    inlier[rows] = ba.inlier_mask
+    points3d = ba.points3d
+    far = low_parallax_points(points3d, keep_ids, tracks.obs[rows], ba.inlier_mask, poses, options.min_parallax_deg)
+    if far.any():
+        centres = np.array([q.center for q in poses])
+        spread = max(float(np.linalg.norm(centres - centres.mean(axis=0), axis=1).max()), 1e-12)
+        reach = float(np.linalg.norm(points3d[far] - centres.mean(axis=0), axis=1).max()) / spread
+        warnings.append(f"{label}{int(far.sum())} of {len(points3d)} points were dropped: after the adjustment "
+                        f"their inlier rays meet at under {options.min_parallax_deg:g} deg, so their depth is not determined "
+                        f"(the farthest lay {reach:.3g} times the cameras' spread away)")
+        inlier[np.isin(tracks.obs[:, 0].astype(np.int64), keep_ids[far])] = False
+        points3d, keep_ids = points3d[~far], keep_ids[~far]
+    return points3d, keep_ids, inlier
+
+
+def cameras_of(result: BundleResult, view_fields: Sequence[ViewField]) -> tuple[Camera, ...]:
+    """One camera per image: the shared one, or the per-image cameras of a shared-model adjustment."""
+    if len(result.cameras) == 1:
+        return (result.cameras[0],) * len(view_fields)
+    return tuple(result.cameras)
+
+
+def _scales_and_chain(pair_poses: Sequence[Rigid3], chain_cams: Sequence[tuple[Camera, Camera]],
+                      tracks: PairTracks, n_views: int, options: SequenceOptions, warnings: list[str],
+                      label: str) -> tuple[list[Rigid3], list[dict]]:
+    """Scale ratios from three-view tracks, then the chained poses of views 0..n_views-1."""
+    table = tracks.table(n_views)
+    obs = tracks.tracks.obs
+    ratios, stats = [], []
+    for k in range(1, len(pair_poses)):
+        a, b, c = k - 1, k, k + 1
+        sel = np.flatnonzero((table[:, a] >= 0) & (table[:, b] >= 0) & (table[:, c] >= 0))
+        cam_ab, cam_bc = chain_cams[k - 1], chain_cams[k]
+        px_a, px_b, px_c = obs[table[sel, a], 2:], obs[table[sel, b], 2:], obs[table[sel, c], 2:]
+        try:
+            s = relative_scale(cam_ab[0].pixels_to_rays(px_a), cam_ab[1].pixels_to_rays(px_b),
+                               cam_bc[0].pixels_to_rays(px_b), cam_bc[1].pixels_to_rays(px_c),
+                               pair_poses[k - 1], pair_poses[k], options.min_parallax_deg,
+                               options.min_scale_tracks)
+            ratios.append(s.ratio)
+            stats.append({"views": [a, b, c], "ratio": s.ratio, "tracks": s.n_tracks, "spread": s.spread})
+        except ChainingError as exc:
+            ratios.append(1.0)
+            warnings.append(f"{label} chaining: the scale of views ({a}, {b}, {c}) is unknown ({exc}); "
+                            f"the baselines are taken as equal")
+            # unknown scale: no spread (null in RESULT.json, which holds finite numbers only)
+            stats.append({"views": [a, b, c], "ratio": 1.0, "tracks": 0, "spread": None})
+    return chain_poses(pair_poses, ratios), stats
+
+
+def _two_view_with_retries(m, image_size, vf1, vf2, fov_deg, family, tv: TwoViewOptions, retries: int,
+                           reporter: Reporter) -> TwoViewResult:
+    """The two-view run of one pair; an estimation failure is retried with the next seeds (RANSAC draws)."""
+    for attempt in range(retries + 1):
+        try:
+            return autocalibrate_two_view(m, image_size, vf1, vf2, fov_deg, family, tv.seed + attempt, reporter,
+                                          options=replace(tv, seed=tv.seed + attempt))
+        except EstimationError:
+            if attempt == retries:
+                raise
+    raise EstimationError("no two-view attempt was made")
+
+
+def step_record(name: str, camera: Camera, inliers: int, seconds: float, **extra) -> dict:
+    rec = {"name": name, "model": camera.model.name, "inliers": int(inliers), "seconds": float(seconds),
+           "params": {k: float(v) for k, v in zip(camera.model.param_names, camera.params)}}
+    rec.update(extra)
+    return rec
+
+
+def _gap_dict(g: Gap) -> dict:
+    return {"distance": g.distance, "relative": g.relative, "rotation_deg": g.rotation_deg,
+            "path_length": g.path_length}
+
+
+# ---- the driver --------------------------------------------------------------------------------
+def reconstruct_sequence(pairs, n_images: int, view_fields, image_size, fov_deg: float | None = None,
+                         options: SequenceOptions | None = None,
+                         reporter: Reporter = NULL_REPORTER) -> SequenceResult:
+    """Reconstruct a sequence of ``n_images`` images of one camera from tentative matches of image pairs
+    [(i, j, matches (N, 4) [xi, yi, xj, yj]), ...] (outliers allowed). view_fields: one ViewField or one per
+    image; image_size (W, H). Raises SequenceInputError (InputError) for bad input and EstimationError when a
+    consecutive pair or the global adjustment fails."""
+    t_start = time.perf_counter()
+    options = options or SequenceOptions()
+    vfs = _view_fields(view_fields, int(n_images))
+    n = int(n_images)
+    pairs_n, chain, closing = _normalise_pairs(pairs, n, options.closed)
+    tv = replace(options.two_view, seed=int(options.seed))
+    steps: list[dict] = []
+    warnings: list[str] = []
+
+    # 1. two-view autocalibration of every pair
+    family = options.camera
+    order = chain + [p for p in range(len(pairs_n)) if p not in chain]
+    results: dict[int, TwoViewResult] = {}
+    errors: dict[int, str] = {}
+    for rank, p in enumerate(order):
+        reporter.check_cancelled()
+        i, j, m = pairs_n[p]
+        sub = SubReporter(reporter, 0.6 * rank / len(order), 0.6 * (rank + 1) / len(order))
+        reporter.update(0.6 * rank / len(order), f"pair ({i}, {j}): two-view autocalibration")
+        try:
+            res = _two_view_with_retries(m, image_size, vfs[i], vfs[j], fov_deg, family, tv, options.pair_retries,
+                                         sub)
+        except (EstimationError, InputError) as exc:
+            if p in chain:
+                kind = EstimationError if isinstance(exc, EstimationError) else SequenceInputError
+                raise kind(f"pair ({i}, {j}): {exc}") from None
+            errors[p] = str(exc)
+            warnings.append(f"pair ({i}, {j}) is left out: {exc}")
+            continue
+        results[p] = res
+        if family == "auto":
+            family = res.family
+            if res.choice:
+                steps.append({"name": "model selection (GRIC, first pair)", "model": res.camera.model.name,
+                              "inliers": int(res.inlier_mask.sum()), "seconds": 0.0, "message": res.choice})
+        steps.append(step_record(f"pair ({i}, {j}) two-view autocalibration", res.camera, int(res.inlier_mask.sum()),
+                             res.seconds, rms_reprojection_px=float(res.rms_reprojection_px), pair=[i, j]))
+    if closing is not None and closing not in results:
+        closing = None
+        warnings.append("the closing pair failed: the sequence is treated as open")
+    closed = closing is not None
+    used = [p for p in order if p in results]
+    rotation_warning = near_rotation_warning({pairs_n[p][:2]: results[p].median_parallax_deg for p in used})
+    if rotation_warning is not None:
+        warnings.append(rotation_warning)
+
+    # 2. pairwise chaining (each pair's own camera), for the gap
+    n_unrolled = n + 1 if closed else n
+    chain_ids = chain + ([closing] if closed else [])
+
+    def unrolled(j_img: int, p: int) -> int:
+        return n if (closed and p == closing and j_img == 0) else j_img
+
+    def unrolled_pairs(masks: dict[int, np.ndarray]):
+        return ([(pairs_n[p][0], unrolled(pairs_n[p][1], p), pairs_n[p][2]) for p in used],
+                [masks[p] for p in used])
+
+    t0 = time.perf_counter()
+    own_pairs, own_masks = unrolled_pairs({p: results[p].inlier_mask for p in used})
+    tracks_own = build_tracks(own_pairs, n_unrolled, masks=own_masks)
+    own_poses = [Rigid3(results[p].R, results[p].t) for p in chain_ids]
+    own_cams = [(results[p].camera, results[p].camera2()) for p in chain_ids]
+    pairwise_chain, _ = _scales_and_chain(own_poses, own_cams, tracks_own, n_unrolled, options, warnings,
+                                          "pairwise")
+    gaps: dict[str, Gap] = {}
+    trajectories: dict[str, np.ndarray] = {"pairwise": np.array([q.center for q in pairwise_chain])}
+    if closed:
+        gaps["pairwise"] = end_point_gap(pairwise_chain)
+    steps.append({"name": "pairwise chaining", "model": family, "inliers": int(tracks_own.n_tracks),
+                  "seconds": time.perf_counter() - t0,
+                  **({"gap": _gap_dict(gaps["pairwise"])} if closed else {})})
+
+    # 3. averaging the parameters
+    t0 = time.perf_counter()
+    reporter.update(0.62, "averaging the camera parameters over the pairs")
+    avg = average_cameras([results[p].camera for p in used], [int(results[p].inlier_mask.sum()) for p in used],
+                          vfs[0], options.n_mad)
+    steps.append({**step_record("parameter averaging (robust mean)", avg.camera, int(avg.used_mask.sum()),
+                            time.perf_counter() - t0), **avg.summary()})
+    if avg.used_mask.sum() < len(avg.used_mask):
+        left = ", ".join(f"({a}, {b})" for a, b in (pairs_n[used[k]][:2] for k in avg.pair_index[~avg.used_mask]))
+        warnings.append(f"parameter averaging left out the pairs {left} (outside {options.n_mad:g} robust "
+                        f"standard deviations)")
+
+    # 4. poses recomputed with the averaged camera, tracks, chaining
+    t0 = time.perf_counter()
+    cams = tuple(_camera_in(avg.camera, vf) for vf in vfs)
+    avg_pose: dict[int, PairPose] = {}
+    for p in used:
+        reporter.check_cancelled()
+        i, j, m = pairs_n[p]
+        try:
+            avg_pose[p] = pose_with_camera(cams[i], cams[j], m, results[p].inlier_mask, tv.sigma_px,
+                                           tv.steps.inlier_sigmas, start=(results[p].R, results[p].t),
+                                           seed=int(options.seed))
+        except (ChainingError, GeometryError) as exc:
+            if p in chain_ids:
+                raise EstimationError(f"pair ({i}, {j}) with the averaged camera: {exc}") from None
+            warnings.append(f"pair ({i}, {j}) is left out: no pose with the averaged camera ({exc})")
+    used = [p for p in used if p in avg_pose]
+    avg_masks = {p: avg_pose[p].inlier_mask for p in used}
+    up, um = unrolled_pairs(avg_masks)
+    tracks_avg = build_tracks(up, n_unrolled, masks=um)
+    ucams = cams + ((cams[0],) if closed else ())
+    avg_poses = [Rigid3(avg_pose[p].R, avg_pose[p].t) for p in chain_ids]
+    avg_chain, scale_stats = _scales_and_chain(avg_poses, [(ucams[pairs_n[p][0]], ucams[unrolled(pairs_n[p][1], p)])
+                                                            for p in chain_ids], tracks_avg, n_unrolled, options,
+                                               warnings, "averaged")
+    trajectories["averaged"] = np.array([q.center for q in avg_chain])
+    if closed:
+        gaps["averaged"] = end_point_gap(avg_chain)
+    steps.append({**step_record("poses with the averaged camera, chaining (three-view scales)", avg.camera,
+                            int(tracks_avg.n_tracks), time.perf_counter() - t0),
+                  "conflicting_tracks": tracks_avg.n_conflicting, "scales": scale_stats,
+                  **({"gap": _gap_dict(gaps["averaged"])} if closed else {})})
+    if tracks_avg.n_conflicting:
+        warnings.append(f"{tracks_avg.n_conflicting} tracks were dropped: they held two different pixels in "
+                        f"one image")
+
+    # 5. global bundle adjustment (unrolled for a closed sequence, then closed)
+    t0 = time.perf_counter()
+    reporter.update(0.7, "global bundle adjustment")
+    ba, keep_ids, rows = global_bundle(ucams, avg_chain, tracks_avg.tracks, options, SubReporter(reporter, 0.7, 0.85))
+    ba_cams = cameras_of(ba, [c.view_field for c in ucams])
+    final_poses = list(ba.poses)
+    final_tracks, final_ba, final_keep, final_rows = tracks_avg.tracks, ba, keep_ids, rows
+    trajectories["bundle"] = np.array([q.center for q in final_poses])
+    steps.append({**step_record("global bundle adjustment" + (" (unrolled loop)" if closed else ""), ba_cams[0],
+                            int(ba.inlier_mask.sum()), time.perf_counter() - t0),
+                  "rms_reprojection_px": float(ba.rms_px), "points3d": int(len(keep_ids)),
+                  "iterations": int(ba.iterations), "termination": ba.termination})
+    if closed:
+        gaps["bundle"] = end_point_gap(final_poses)
+        steps[-1]["gap"] = _gap_dict(gaps["bundle"])
+        t0 = time.perf_counter()
+        reporter.update(0.85, "bundle adjustment of the closed loop")
+        tracks_closed = build_tracks([pairs_n[p] for p in used], n, masks=[avg_masks[p] for p in used])
+        final_tracks = tracks_closed.tracks
+        final_ba, final_keep, final_rows = global_bundle(ba_cams[:n], final_poses[:n], final_tracks, options,
+                                                   SubReporter(reporter, 0.85, 0.98))
+        ba_cams = cameras_of(final_ba, [c.view_field for c in cams])
+        final_poses = list(final_ba.poses)
+        steps.append({**step_record("global bundle adjustment (closed loop)", ba_cams[0],
+                                int(final_ba.inlier_mask.sum()), time.perf_counter() - t0),
+                      "rms_reprojection_px": float(final_ba.rms_px), "points3d": int(len(final_keep)),
+                      "iterations": int(final_ba.iterations), "termination": final_ba.termination})
+    points3d, final_keep, inlier = final_points(final_ba, final_keep, final_rows, final_tracks, final_poses[:n],
+                                                options, warnings)
+    rms = float(final_ba.rms_px)
+    summaries = tuple(PairSummary(pairs_n[p][0], pairs_n[p][1], pairs_n[p][2], results.get(p), avg_pose.get(p),
+                                  errors.get(p, "")) for p in range(len(pairs_n)))
+    reporter.update(1.0, f"done: {n} views, {len(points3d)} points, RMS {rms:.3f} px")
+    return SequenceResult(
+        camera=ba_cams[0], cameras=tuple(ba_cams[:n]), averaged=avg, poses=tuple(final_poses[:n]),
+        points3d=points3d, point_track_ids=final_keep, tracks=final_tracks, observation_inlier=inlier,
+        rms_reprojection_px=rms, pairs=summaries, closed=closed, gaps=gaps, trajectories=trajectories,
+        steps=tuple(steps), warnings=tuple(warnings), seconds=time.perf_counter() - t_start)
+
+
+def sequence_result_to_json(result: SequenceResult, image_names: Sequence[str] | None = None) -> dict:
+    """The RESULT.json object of ``omnisfm reconstruct`` (``cli-contract.md``) plus closed, gaps, n_tracks,
+    seconds."""
+    names = [str(k) for k in range(result.n_images)] if image_names is None else [str(s) for s in image_names]
+    cam = result.camera
+    return {
+        "camera": cam.to_dict(),
+        "theta_of_r": [[float(r), float(th)] for r, th in cam.theta_of_r_table(64)],
+        "poses": [{"image": name, "R": [[float(v) for v in row] for row in pose.R],
+                   "t": [float(v) for v in pose.t]} for name, pose in zip(names, result.poses)],
+        "points3d": int(len(result.points3d)),
+        "lines3d": 0,
+        "rms_reprojection_px": float(result.rms_reprojection_px),
+        "steps": [dict(s) for s in result.steps],
+        "warnings": list(result.warnings),
+        "closed": bool(result.closed),
+        "gaps": {k: _gap_dict(g) for k, g in result.gaps.items()},
+        "averaging": result.averaged.summary(),
+        "n_tracks": int(result.tracks.n_tracks),
+        "seconds": float(result.seconds),
+    }

@@ -1,0 +1,329 @@
+"""A sequence reconstruction of a project folder (:mod:`core.io.project`), saved into the project.
+
+Input: the project's images (two or more), their view fields (detected when missing) and point tracks.
+Without tracks the features are detected once per image (:data:`core.features.guided.STRONG_FEATURES`) and
+matched for every pair (more than :data:`ALL_PAIRS_MAX_IMAGES` images: the :data:`NEIGHBOUR_SPAN` next images
+of the project order); the image order and the pairs come from the pairs' coherent counts
+(:func:`core.pipeline.multi_view.view_graph.choose_pairs`): the project's order when each of its consecutive links is
+strong, else the best path through the view graph (said in a warning); the closing pair of the order when it
+is strong too (else the sequence is open). The sequence is reconstructed in that order and everything is
+mapped back to the project's image indices (:func:`to_image_order`). With tracks, the pairs are the
+consecutive images and the closing pair of the project order, each with the tracks seen in both images as
+matches.
+
+Output (:func:`reconstruct_project`): the project with the calibration, the reconstruction (poses, points
+with the colour of their first image, track ids), the step log and, when the tracks were made here, the
+tracks with their inlier flags. Track ids: the project's own when it had tracks (the id of the project track
+holding a reconstructed track's first observation), else those of the new tracks.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import replace
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from core.errors import EstimationError, InputError
+from core.scene.project import Project, Reconstruction, StepRecord
+from core.io.project import save_project
+from core.scene.tracks import Tracks
+from core.jobs import NULL_REPORTER, Reporter, SubReporter
+from core.pipeline.multi_view.sequence import SequenceOptions, SequenceResult, reconstruct_sequence
+from core.viewfield.precalibration import ViewField
+
+#: fewest tentative matches of an automatically matched pair
+MIN_PAIR_MATCHES = 16
+#: largest image count for which every pair is matched (else the neighbours of the project order only)
+ALL_PAIRS_MAX_IMAGES = 20
+#: without all pairs: image j is matched with image i when j - i <= NEIGHBOUR_SPAN
+NEIGHBOUR_SPAN = 3
+
+
+def _read(path: Path):
+    from core.io.images import read_image
+
+    return read_image(path)
+
+
+def _view_fields(project: Project, images, reporter: Reporter) -> tuple[list[ViewField], list[str]]:
+    """Each image's view field: the project's where set, else detected; the detected ones of one lens are
+    merged into their mean (:func:`core.viewfield.precalibration.shared_view_fields`). Also the warnings
+    about doubtful detections (:func:`core.viewfield.detect.low_confidence_warning`)."""
+    from core.viewfield.detect import detect_view_field, low_confidence_warning
+    from core.viewfield.precalibration import shared_view_fields
+
+    vfs = [info.view_field for info in project.images]
+    detected = [k for k, vf in enumerate(vfs) if vf is None]
+    warnings = []
+    for k in detected:
+        reporter.update(0.0, f"detecting the view field of {project.images[k].path}")
+        found = detect_view_field(images[k])
+        vfs[k] = found.view_field
+        doubt = low_confidence_warning(found, project.images[k].path)
+        if doubt is not None:
+            warnings.append(doubt)
+    for k, vf in zip(detected, shared_view_fields([vfs[k] for k in detected])):
+        vfs[k] = vf
+    return vfs, warnings
+
+
+def _unlinked(tracks: Tracks, n: int) -> list[tuple[int, int]]:
+    """The consecutive images (k, k + 1) that share fewer than MIN_PAIR_MATCHES of the tracks (the chain a
+    reconstruction from the project's own tracks needs), e.g. a project whose walkthrough matched only its
+    first two images."""
+    return [(k, k + 1) for k in range(n - 1) if len(tracks.pair(k, k + 1)[0]) < MIN_PAIR_MATCHES]
+
+
+def _beside(tracks: Tracks, inlier: np.ndarray, other: Tracks, other_inlier: np.ndarray | None
+            ) -> tuple[Tracks, np.ndarray]:
+    """``tracks`` followed by ``other`` with its ids moved past them (nothing of ``other`` is lost), and the
+    inlier flags of both (``other``'s own, else True)."""
+    moved = other.obs.copy()
+    moved[:, 0] += (int(tracks.obs[:, 0].max()) + 1 if len(tracks.obs) else 0) - int(moved[:, 0].min())
+    flags = np.ones(len(moved), bool) if other_inlier is None else np.asarray(other_inlier, bool)
+    return Tracks(np.concatenate([tracks.obs, moved])), np.concatenate([np.asarray(inlier, bool), flags])
+
+
+def _pairs_from_tracks(tracks: Tracks, n: int) -> list[tuple[int, int, np.ndarray]]:
+    keys = [(k, k + 1) for k in range(n - 1)] + ([(n - 1, 0)] if n > 2 else [])
+    pairs = []
+    for i, j in keys:
+        _, ci, cj = tracks.pair(i, j)
+        if (i, j) == (n - 1, 0) and len(ci) < MIN_PAIR_MATCHES:
+            continue
+        pairs.append((i, j, np.concatenate([ci, cj], axis=1)))
+    return pairs
+
+
+def detect_all(images, vfs, reporter: Reporter = NULL_REPORTER) -> list:
+    """The features of each image (STRONG_FEATURES, inside its view field); progress per image, cancellable."""
+    from core.features.guided import STRONG_FEATURES
+    from core.features.points import detect_features
+
+    feats = []
+    for k, (image, vf) in enumerate(zip(images, vfs)):
+        reporter.check_cancelled()
+        reporter.update(k / len(images), f"detecting the features of image {k}")
+        feats.append(detect_features(image, vf, STRONG_FEATURES))
+    return feats
+
+
+def pairs_to_match(n: int) -> list[tuple[int, int]]:
+    """The image pairs (i, j), i < j, matched automatically: all of them up to ALL_PAIRS_MAX_IMAGES images, else
+    the neighbours j - i <= NEIGHBOUR_SPAN of the project order."""
+    return [(i, j) for i in range(n) for j in range(i + 1, n) if n <= ALL_PAIRS_MAX_IMAGES or j - i <= NEIGHBOUR_SPAN]
+
+
+def match_all_pairs(images, vfs, n: int, reporter: Reporter = NULL_REPORTER, features=None
+                    ) -> dict[tuple[int, int], np.ndarray]:
+    """Tentative matches (M, 4) of the image pairs (i, j), i < j: features detected once per image with
+    STRONG_FEATURES (or ``features``, as :func:`detect_all` gives them); every pair when n <=
+    ALL_PAIRS_MAX_IMAGES, else the neighbours j - i <= NEIGHBOUR_SPAN of the project order. Progress per image
+    detected and per pair matched; cancellable between them."""
+    from core.features.guided import STRONG_FEATURES
+    from core.features.points import match_features
+
+    keys = pairs_to_match(n)
+    steps = n + len(keys)
+    feats = detect_all(images, vfs, SubReporter(reporter, 0.0, n / steps)) if features is None else features
+    matches = {}
+    for rank, (i, j) in enumerate(keys):
+        reporter.check_cancelled()
+        reporter.update((n + rank) / steps, f"matching images {i} and {j} ({rank + 1} of {len(keys)} pairs)")
+        matches[(i, j)] = np.asarray(match_features(feats[i], feats[j], STRONG_FEATURES).xy, float).reshape(-1, 4)
+    reporter.update(1.0, f"{len(keys)} pairs matched")
+    return matches
+
+
+def _match_pairs(images, vfs, n: int, reporter: Reporter, features=None
+                 ) -> tuple[list[int], list[tuple[int, int, np.ndarray]], list[str]]:
+    """(order, pairs, notes): the image order chosen from the coherent counts of the matches
+    (:func:`core.pipeline.multi_view.view_graph.choose_pairs`; the project's own when all its links are strong) and the
+    pairs in chain positions (a, b, matches (M, 4) of images order[a], order[b])."""
+    from core.pipeline.multi_view.view_graph import KEEP_ORDER_MIN_SUPPORT, choose_pairs, coherent_counts, pair_xy
+
+    matches = match_all_pairs(images, vfs, n, reporter, features=features)
+    S = coherent_counts(matches, vfs)
+    order, chosen = choose_pairs(S)
+    notes = []
+    if order != list(range(n)):
+        links = ", ".join(str(int(S[a, b])) for a, b in zip(order[:-1], order[1:]))
+        weak = min(int(S[k, k + 1]) for k in range(n - 1))
+        notes.append(f"image order chosen from the matches: {order} (coherent matches of the consecutive images "
+                     f"{links}; the project order has a link of only {weak} < {KEEP_ORDER_MIN_SUPPORT})")
+    weak_links = [(a, b) for a, b in zip(order[:-1], order[1:]) if S[a, b] < KEEP_ORDER_MIN_SUPPORT]
+    if weak_links:
+        names = "; ".join(f"images ({a}, {b}): {int(S[a, b])}" for a, b in weak_links)
+        notes.append(f"weak links in the chain (coherent matches < {KEEP_ORDER_MIN_SUPPORT}): {names}; "
+                     f"the relative pose of such a pair may be wrong, and with it the images beyond it (more "
+                     f"images that overlap both sides make the chain stronger)")
+    if n >= 4 and (n - 1, 0) not in chosen:
+        notes.append(f"the closing pair ({order[-1]}, {order[0]}) has only {int(S[order[-1], order[0]])} coherent "
+                     f"matches (< {KEEP_ORDER_MIN_SUPPORT}): the sequence is open")
+    pairs = []
+    for a, b in chosen:
+        i, j = order[a], order[b]
+        xy = pair_xy(matches, i, j)
+        if len(xy) < MIN_PAIR_MATCHES:
+            raise EstimationError(f"only {len(xy)} tentative matches between images {i} and {j} "
+                                  f"(need {MIN_PAIR_MATCHES})")
+        pairs.append((a, b, xy))
+    return order, pairs, notes
+
+
+_INDEX_TUPLE = re.compile(r"\((\d+(?:, \d+)+)\)")
+
+
+def _relabel(text: str, order: Sequence[int]) -> str:
+    """``text`` with every integer tuple "(a, b[, c])" (chain positions; n = position 0 again) as image indices."""
+    n = len(order)
+    return _INDEX_TUPLE.sub(lambda m: "(" + ", ".join(str(order[int(v) % n]) for v in m.group(1).split(", "))
+                            + ")", text)
+
+
+def _relabel_step(step: dict, order: Sequence[int]) -> dict:
+    n = len(order)
+    out = {k: (_relabel(v, order) if isinstance(v, str) and k in ("name", "message") else v) for k, v in step.items()}
+    if "pair" in out:
+        out["pair"] = [order[int(v) % n] for v in out["pair"]]
+    if "scales" in out:
+        out["scales"] = [{**s, "views": [order[int(v) % n] for v in s["views"]]} for s in out["scales"]]
+    return out
+
+
+def to_image_order(result: SequenceResult, order: Sequence[int]) -> SequenceResult:
+    """``result`` of views in chain order (view a = image order[a]) with everything per image in the
+    project's image indices: poses, cameras (camera: that of image 0), tracks' image column, pairs, step
+    records and warnings. The world frame stays that of the first view of the chain (image order[0]);
+    ``trajectories`` stay in chain order."""
+    order = [int(v) for v in order]
+    n = len(order)
+    if sorted(order) != list(range(n)) or n != result.n_images:
+        raise InputError(f"order {order} is not a permutation of the {result.n_images} views")
+    if order == list(range(n)):
+        return result
+    position = np.argsort(order)
+    lookup = np.asarray(order, np.int64)
+    obs = result.tracks.obs.copy()
+    obs[:, 1] = lookup[obs[:, 1].astype(np.int64)]
+    cameras = tuple(result.cameras[position[k]] for k in range(n))
+    pairs = tuple(replace(p, i=order[p.i], j=order[p.j]) for p in result.pairs)
+    return replace(result, camera=cameras[0], cameras=cameras, poses=tuple(result.poses[position[k]]
+                                                                            for k in range(n)),
+                   tracks=Tracks(obs), pairs=pairs, steps=tuple(_relabel_step(s, order) for s in result.steps),
+                   warnings=tuple(_relabel(w, order) for w in result.warnings))
+
+
+def _colours(images, tracks: Tracks, track_ids: np.ndarray) -> np.ndarray:
+    """RGB (P, 3) uint8 of each track's first observation."""
+    obs = tracks.obs
+    ids = obs[:, 0].astype(np.int64)
+    first = np.full(tracks.n_tracks, -1, np.int64)
+    first[ids[::-1]] = np.arange(len(obs))[::-1]
+    rows = first[track_ids]
+    out = np.zeros((len(track_ids), 3), np.uint8)
+    img_of = obs[rows, 1].astype(np.int64)
+    for k in np.unique(img_of):
+        sel = img_of == k
+        im = images[k]
+        xy = obs[rows[sel], 2:]
+        x = np.clip(np.round(xy[:, 0]).astype(int), 0, im.shape[1] - 1)
+        y = np.clip(np.round(xy[:, 1]).astype(int), 0, im.shape[0] - 1)
+        out[sel] = im[y, x, ::-1]
+    return out
+
+
+def _project_ids(project_tracks: Tracks, tracks: Tracks, decimals: int = 2) -> np.ndarray:
+    """For each track of ``tracks`` (ids 0..T-1) the project track id holding its first observation."""
+    def key(rows):
+        return [(int(r[1]), int(round(r[2] * 10 ** decimals)), int(round(r[3] * 10 ** decimals))) for r in rows]
+
+    lookup = dict(zip(key(project_tracks.obs), project_tracks.obs[:, 0].astype(np.int64)))
+    obs = tracks.obs
+    first = np.full(tracks.n_tracks, -1, np.int64)
+    first[obs[::-1, 0].astype(np.int64)] = np.arange(len(obs))[::-1]
+    return np.array([lookup.get(k, -1) for k in key(obs[first])], np.int64)
+
+
+def reconstruct_project(project: Project, options: SequenceOptions | None = None,
+                        reporter: Reporter = NULL_REPORTER) -> tuple[SequenceResult, Project]:
+    """Reconstruct the project's image sequence; returns (result, the updated project, not yet saved)."""
+    n = len(project.images)
+    if n < 2:
+        raise InputError(f"project {project.folder}: a reconstruction needs at least 2 images, it has {n}")
+    options = options or SequenceOptions()
+    if options.camera == "auto" and project.camera_type in ("fisheye", "paracatadioptric", "hyperbolic"):
+        options = replace(options, camera=project.camera_type)
+    images = [_read(project.image_path(k)) for k in range(n)]
+    vfs, notes = _view_fields(project, images, reporter)
+    order = list(range(n))
+    unlinked = _unlinked(project.points, n) if len(project.points) > 0 else []
+    own_tracks = len(project.points) > 0 and not unlinked
+    set_aside = project.points if unlinked else None
+    if set_aside is not None:
+        a, b = unlinked[0]
+        notes.append(f"the project's {set_aside.n_tracks} tracks do not link images {a} and {b}: every pair was "
+                     f"matched here instead; they are kept in the project beside the new tracks")
+    features = None
+    if own_tracks:
+        pairs = _pairs_from_tracks(project.points, n)
+    else:
+        features = detect_all(images, vfs, SubReporter(reporter, 0.0, 0.05))
+        order, pairs, order_notes = _match_pairs(images, vfs, n, SubReporter(reporter, 0.05, 0.2), features)
+        notes += order_notes
+    size = project.images[0].size
+    try:
+        result = reconstruct_sequence(pairs, n, [vfs[k] for k in order], size, project.fov_deg, options,
+                                      SubReporter(reporter, 0.2 if not own_tracks else 0.0,
+                                                  0.8 if options.densify else 1.0))
+    except EstimationError as exc:
+        if order == list(range(n)):
+            raise
+        raise EstimationError(_relabel(str(exc), order)) from exc
+    result = to_image_order(result, order)
+    if options.densify:
+        from core.pipeline.multi_view.densify import ALL_TRACKS, adjust_over_tracks, densify
+
+        final = SubReporter(reporter, 0.8, 1.0)
+        result = (adjust_over_tracks(result, project.points, options, ALL_TRACKS, reporter=final) if own_tracks
+                  else densify(result, features, options, reporter=final, pairs=pairs_to_match(n)))
+    if notes:
+        result = replace(result, warnings=tuple(notes) + result.warnings)
+    poses = np.stack([np.hstack([p.R, p.t[:, None]]) for p in result.poses])
+    colours = _colours(images, result.tracks, result.point_track_ids)
+    if own_tracks:
+        track_ids = _project_ids(project.points, result.tracks)[result.point_track_ids]
+        points, point_inlier = project.points, project.point_inlier
+    else:
+        track_ids = result.point_track_ids.astype(np.int64)
+        points, point_inlier = result.tracks, result.observation_inlier
+        if set_aside is not None:
+            points, point_inlier = _beside(points, point_inlier, set_aside, project.point_inlier)
+    rec = Reconstruction(poses=poses, pose_valid=np.ones(n, bool), points3d=np.asarray(result.points3d, float),
+                         point_colors=colours, point_track_ids=track_ids)
+    stamp = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    log = [StepRecord(s["name"], s["model"], int(s["inliers"]), float(s["seconds"]), s.get("message", ""), stamp,
+                      {k: float(v) for k, v in s.get("params", {}).items()}) for s in result.steps]
+    log += [StepRecord("warning", result.camera.model.name, 0, 0.0, w, stamp) for w in result.warnings]
+    vf_images = tuple(replace(im, view_field=cam.view_field if im.view_field is None else im.view_field)
+                      for im, cam in zip(project.images, result.cameras))
+    updated = replace(project, images=vf_images, calibration=result.camera, points=points,
+                      point_inlier=point_inlier, reconstruction=rec, log=project.log + tuple(log),
+                      camera_type=result.camera.model.family
+                      if result.camera.model.family in ("fisheye", "paracatadioptric", "hyperbolic")
+                      else project.camera_type)
+    return result, updated
+
+
+def reconstruct_and_save(folder: str | Path, options: SequenceOptions | None = None,
+                         reporter: Reporter = NULL_REPORTER) -> tuple[SequenceResult, Project]:
+    """Load the project in ``folder``, reconstruct it and save it back (atomically per file)."""
+    from core.io.project import load_project
+
+    project = load_project(folder)
+    result, updated = reconstruct_project(project, options, reporter)
+    return result, save_project(updated, folder)

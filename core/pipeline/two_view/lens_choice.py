@@ -1,0 +1,207 @@
+"""The final choice of the lens model by maximum likelihood over a ladder of models.
+
+Two views determine theta(r) only weakly: the more parameters a model has, the wider its maximum-
+likelihood (ML) estimate scatters (a free Kannala–Brandt polynomial fitted to a stereographic lens from
+500 matches at sigma = 0.5 px ends up 1.6 deg off even when started at the truth), while a model that
+cannot represent the lens is biased (eq. 15 is 0.37 deg off a stereographic lens, which the pose
+absorbs as 1 deg of rotation). So after the two-view bundle adjustment of the hierarchy's model every
+candidate of :data:`FISHEYE_LADDER` -- the classic one-parameter projections, eq. 15, and the
+Kannala–Brandt polynomial of increasing order -- is started from the adjusted camera (least squares on
+theta(r)), adjusted on the same inlier observations (pose and points free, the view-field centre and the
+gauge fixed; the squared loss, or the Cauchy loss at the noise scale c: a few mismatches lying near their
+epipolar curves pass every gate, and their pull on the weakly determined theta(r) is large -- 3 such among
+500 inliers moved an exactly modelled equisolid lens by 0.3 deg), and the one with the lowest
+
+    BIC = χ² / σ² + k ln(n)     (Schwarz 1978; χ² = Σ e², or Σ c² ln(1 + e²/c²) under the Cauchy loss,
+                                 e = pixel reprojection errors, n their count),
+
+is kept, with σ² = χ² / (n - d) of the richest model that converged (whatever the assumed noise) and k
+the number of free lens parameters. Nested models thus differ by a
+likelihood-ratio test at ln(n) per parameter (7.6 for 1000 observations, a 99.4 % chi-square(1) quantile).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from core.cameras.base import Camera, CameraModelError
+from core.cameras.opencv_fisheye import fit_model, fit_radii
+from core.errors import EstimationError
+from core.geometry.errors import GeometryError
+from core.geometry.transforms import Rigid3
+from core.jobs import NULL_REPORTER, Reporter, SubReporter
+from core.optim.bundle import BundleError, BundleOptions, BundleProblem, bundle_adjust
+from core.optim.camera_pose import THETA_RANGE, admissible
+
+#: (label, registry model, indices of its parameters fixed at 0): the fish-eye candidates
+FISHEYE_LADDER: tuple[tuple[str, str, tuple[int, ...]], ...] = (
+    ("equisolid", "equisolid", ()),
+    ("stereographic", "stereographic", ()),
+    ("fisheye_asin", "fisheye_asin", ()),
+    ("kannala_brandt(f, k1)", "kannala_brandt", (2, 3, 4)),
+    ("kannala_brandt(f, k1, k2)", "kannala_brandt", (3, 4)),
+    ("kannala_brandt", "kannala_brandt", ()),
+)
+
+#: a candidate whose best theta(r) fit to the adjusted camera is worse than this (deg) cannot be the lens:
+#: the adjusted camera of a wrong model is a few degrees off the lens (eq. 15 on a stereographic lens: 4),
+#: a candidate further off is a different lens and is not adjusted at all
+MAX_START_ERROR_DEG = 6.0
+#: an adjusted candidate further than this (deg) from the camera it started from has drifted along the flat
+#: two-view valley (small parallax: a free polynomial went 25-50 deg off on a real pair) and is left out
+MAX_DRIFT_DEG = 10.0
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One adjusted candidate: label, camera, pose (R (3, 3), t (3,) unit), points (K, 3) scaled to |t| = 1,
+    chi2 = Σ e² (px², or its Cauchy form) over its observations, n_observations (pixel coordinates), sum_sq
+    = Σ e² (px²), k free lens parameters; the adjustment's iterations and termination."""
+
+    label: str
+    camera: Camera
+    R: np.ndarray
+    t: np.ndarray
+    points: np.ndarray
+    chi2: float
+    n_observations: int
+    sum_sq: float
+    k: int
+    iterations: int
+    termination: str = ""
+
+
+def start_camera(camera: Camera, model_name: str, zero: tuple[int, ...] = ()) -> tuple[Camera, float]:
+    """``camera`` converted to ``model_name`` by least squares on theta(r) over the view field with the
+    parameters ``zero`` fixed at 0; returns (camera, max theta difference over [0, r_max] in deg)."""
+    start, _ = fit_model(camera, model_name)
+    if zero:
+        r = fit_radii(camera.r_max)
+        theta = camera.theta_of_r(r)
+        free = np.setdiff1d(np.arange(len(start.params)), zero)
+        params = np.array(start.params, float)
+        params[list(zero)] = 0.0
+
+        def residuals(p):
+            q = params.copy()
+            q[free] = p
+            return start.model.theta_derivatives(r, q)[0] - theta
+
+        def jacobian(p):
+            q = params.copy()
+            q[free] = p
+            return start.model.theta_derivatives(r, q)[2][:, free]
+
+        sol = least_squares(residuals, params[free], jac=jacobian, method="lm")
+        params[free] = sol.x
+        start = start.with_params(params)
+    r = np.linspace(0.0, camera.r_max, 65)
+    err = float(np.degrees(np.nanmax(np.abs(start.theta_of_r(r) - camera.theta_of_r(r)))))
+    return start, err if math.isfinite(err) else math.inf
+
+
+def adjust_candidate(label: str, start: Camera, zero: tuple[int, ...], R, t, points, matches1, matches2,
+                     view_field2=None, max_iterations: int = 100, reporter: Reporter = NULL_REPORTER,
+                     loss_scale_px: float | None = None) -> Candidate:
+    """Two-view bundle adjustment of ``start`` (one lens for both images, centre fixed; image 2 in
+    ``view_field2`` when given) on the K matches' pixels (K, 2), (K, 2) with points (K, 3) and the pose:
+    squared loss, or with ``loss_scale_px`` = c the Cauchy loss, whose chi2 is then Σ c² ln(1 + e²/c²)
+    (= Σ e² for the small errors of inliers). Raises BundleError when it fails."""
+    K = len(points)
+    obs = np.concatenate([np.column_stack([np.zeros(K), np.arange(K), matches1]),
+                          np.column_stack([np.ones(K), np.arange(K), matches2])])
+    poses = [Rigid3.identity(), Rigid3(R, t)]
+    if view_field2 is None or view_field2 == start.view_field:
+        problem = BundleProblem((start,), poses, points, obs)
+    else:
+        problem = BundleProblem((start, Camera(start.model, start.params, view_field2)), poses, points, obs,
+                                np.array([0, 1]), share_model=True)
+    robust = loss_scale_px is not None
+    options = BundleOptions(loss="cauchy" if robust else "linear", loss_scale_px=loss_scale_px if robust else 1.0,
+                            freeze_intrinsics=("centre",), freeze_params=zero, max_iterations=max_iterations,
+                            cost_tol=1e-10, pose_std=False, refit_inliers=False)
+    res = bundle_adjust(problem, options, reporter)
+    pose = res.poses[1]
+    scale = float(np.linalg.norm(pose.t))
+    e = res.residuals[np.isfinite(res.residuals).all(axis=1)]
+    if not (math.isfinite(scale) and scale > 0) or len(e) < len(obs) // 2:
+        raise BundleError(f"{label}: the adjustment lost the baseline or the observations")
+    cam = Camera(start.model, res.cameras[0].params, start.view_field)
+    chi2 = float(np.sum(loss_scale_px ** 2 * np.log1p((e / loss_scale_px) ** 2))) if robust else float(np.sum(e * e))
+    return Candidate(label, cam, np.asarray(pose.R), np.asarray(pose.t) / scale, res.points3d / scale,
+                     chi2, int(e.size), float(np.sum(e * e)), len(start.params) - len(zero), int(res.iterations),
+                     res.termination)
+
+
+def bic_scores(candidates: list[Candidate], n_points: int) -> tuple[dict[str, float], float]:
+    """BIC (module docstring) of each candidate and the noise estimate σ = sqrt(Σ e² / (n - d)) (px per
+    coordinate), both from the candidate with the most lens parameters."""
+    richest = max(candidates, key=lambda c: (c.k, -c.chi2))
+    dof = richest.n_observations - (3 * n_points + 5 + richest.k)
+    sigma2 = richest.chi2 / max(dof, 1)
+    if not (sigma2 > 0 and math.isfinite(sigma2)):
+        raise EstimationError("model ladder: no usable noise estimate")
+    scores = {c.label: c.chi2 / sigma2 + c.k * math.log(c.n_observations) for c in candidates}
+    return scores, math.sqrt(richest.sum_sq / max(dof, 1))
+
+
+def select_lens_model(camera: Camera, R, t, points, matches1, matches2, view_field2=None, ladder=FISHEYE_LADDER,
+                      reporter: Reporter = NULL_REPORTER, theta_range: tuple[float, float] = THETA_RANGE,
+                      loss_scale_px: float | None = None) -> tuple[Candidate, dict]:
+    """Adjust every ladder model started from the adjusted ``camera`` (see module docstring) on the matches'
+    pixels (K, 2), (K, 2) with their points (K, 3), pose R, t (image 2 in ``view_field2`` when given and
+    different); returns (the lowest-BIC candidate, record with the BIC per model and the noise estimate
+    ``sigma_px``). An adjusted candidate outside the admissible lenses of the hierarchy
+    (:func:`core.optim.camera_pose.admissible`: theta(r_max) in ``theta_range`` rad, the shape of theta(r)) is
+    left out: a free polynomial can fold theta(r) into a spurious fit of the flat two-view valley.
+    ``loss_scale_px``: adjust with the Cauchy loss of that scale (:func:`adjust_candidate`).
+
+    Raises EstimationError when no candidate could be adjusted.
+    """
+    t0 = time.perf_counter()
+    candidates: list[Candidate] = []
+    skipped: dict[str, str] = {}
+    n = len(ladder)
+    for i, (label, model_name, zero) in enumerate(ladder):
+        reporter.check_cancelled()
+        reporter.update(i / n, f"model ladder: {label}")
+        try:
+            start, err = start_camera(camera, model_name, zero)
+            if err > MAX_START_ERROR_DEG:
+                skipped[label] = f"theta(r) fit {err:.2f} deg off the adjusted camera"
+                continue
+            cand = adjust_candidate(label, start, zero, R, t, points, matches1, matches2, view_field2,
+                                    reporter=SubReporter(reporter, i / n, (i + 1) / n), loss_scale_px=loss_scale_px)
+            r = np.linspace(0.0, camera.r_max, 65)
+            drift = float(np.degrees(np.nanmax(np.abs(cand.camera.theta_of_r(r) - camera.theta_of_r(r)))))
+            if not drift <= MAX_DRIFT_DEG:
+                skipped[label] = f"adjusted {drift:.1f} deg away from the start camera"
+                continue
+            if not admissible(cand.camera.model, cand.camera.params, cand.camera.r_max, theta_range):
+                theta_max = math.degrees(float(cand.camera.theta_of_r(np.array([cand.camera.r_max]))[0]))
+                skipped[label] = f"adjusted to an inadmissible lens (theta(r_max) = {theta_max:.1f} deg)"
+                continue
+            candidates.append(cand)
+        except (BundleError, CameraModelError, GeometryError, ValueError, np.linalg.LinAlgError) as exc:
+            skipped[label] = str(exc)[:200]
+    if not candidates:
+        raise EstimationError("model ladder: no candidate lens model could be adjusted: "
+                              + "; ".join(f"{k}: {v}" for k, v in skipped.items()))
+    scores, sigma = bic_scores(candidates, len(points))
+    best = min(candidates, key=lambda c: scores[c.label])
+    record = {"name": "lens model choice (bundle adjustment per model, BIC)", "model": best.camera.model.name,
+              "label": best.label, "inliers": int(len(points)), "sigma_px": float(sigma), "seconds": time.perf_counter() - t0,
+              "params": {k: float(v) for k, v in zip(best.camera.model.param_names, best.camera.params)},
+              "bic": {c.label: float(scores[c.label]) for c in candidates},
+              "rms_px": {c.label: float(math.sqrt(c.chi2 / c.n_observations)) for c in candidates},
+              "adjustments": {c.label: f"{c.iterations} iterations, {c.termination}" for c in candidates},
+              "skipped": skipped}
+    return best, record
+
+
+__all__ = ["FISHEYE_LADDER", "Candidate", "adjust_candidate", "bic_scores", "select_lens_model", "start_camera"]

@@ -1,0 +1,241 @@
+"""Cube-map resampling through registry cameras, the VTK cube-map renderer, and the sample projects."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from core.cameras.base import Camera
+from core.cameras.registry import camera_from_dict, make_model
+from core.io.project import load_project
+from core.synthetic import FACE_FROM_CUBE, Pose, RoomGeometry, random_rotation, resample_cubemap, two_view
+from core.viewfield.precalibration import ViewField
+
+REPO = Path(__file__).resolve().parents[3]
+SAMPLES = REPO / "sample_projects"
+
+
+def camera(name: str, fov_deg: float, vf: ViewField) -> Camera:
+    model = make_model(name)
+    return Camera(model, model.initial_params(vf.r_max, np.radians(fov_deg / 2)), vf)
+
+
+def face_directions(S: int) -> np.ndarray:
+    """(6, S, S, 3) unit directions (cube frame) of the face pixel centres, from the documented convention."""
+    c, f = (S - 1) / 2, S / 2
+    ys, xs = np.mgrid[0:S, 0:S].astype(float)
+    q = np.stack([(xs - c) / f, (ys - c) / f, np.ones_like(xs)], axis=-1)
+    d = np.einsum("kji,yxj->kyxi", FACE_FROM_CUBE, q)          # FACE_FROM_CUBE^T q
+    return d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+
+def random_inside(vf: ViewField, n: int, rng) -> np.ndarray:
+    r = vf.r_max * np.sqrt(rng.uniform(0, 0.98, n))
+    phi = rng.uniform(0, 2 * np.pi, n)
+    return vf.from_precalibrated(np.stack([r * np.cos(phi), r * np.sin(phi)], 1))
+
+
+def sample(image: np.ndarray, px: np.ndarray) -> np.ndarray:
+    """Bilinear samples (N, C) of an image at pixels (N, 2)."""
+    m = px.astype(np.float32).reshape(-1, 1, 2)
+    out = cv2.remap(image.astype(np.float32), m[..., 0], m[..., 1], cv2.INTER_LINEAR)
+    return out.reshape(len(px), -1)
+
+
+VF = ViewField((258.3, 253.9), (240.0, 236.0), 25.0)
+CAMERAS = [("fisheye_asin", 190.0), ("paracatadioptric", 210.0), ("equisolid", 185.0)]
+
+
+@pytest.mark.parametrize("name,fov", CAMERAS)
+def test_resample_puts_the_colour_of_each_direction_at_its_pixel(name, fov):
+    cam = camera(name, fov, VF)
+    dirs = face_directions(192)
+    faces = (127.5 * (1.0 + dirs)).astype(np.float32)           # colour = direction, a smooth cube map
+    R = random_rotation(np.random.default_rng(1), 60.0)
+    out = resample_cubemap(faces, cam, (512, 512), cube_from_cam=R)
+    px = random_inside(VF, 3000, np.random.default_rng(2))
+    expected = 127.5 * (1.0 + cam.pixels_to_rays(px) @ R.T)
+    # the image pixel's colour is the direction seen at its centre: compare at integer pixels
+    ij = np.rint(px).astype(int)
+    got = out.image[ij[:, 1], ij[:, 0]]
+    expected_at = 127.5 * (1.0 + cam.pixels_to_rays(ij.astype(float)) @ R.T)
+    assert np.max(np.abs(got - expected_at)) < 0.05          # a half-pixel slip would be ~0.5
+    assert np.max(np.abs(sample(out.image, px) - expected)) < 0.5      # bilinear between pixel centres
+
+
+@pytest.mark.parametrize("name,fov", CAMERAS)
+def test_resample_direction_checkerboard_and_black_outside(name, fov):
+    cam = camera(name, fov, VF)
+    d = face_directions(256)
+    lon = np.arctan2(d[..., 0], d[..., 2])
+    lat = np.arcsin(np.clip(d[..., 1], -1, 1))
+    board = np.sin(6 * lon) * np.sin(6 * lat)
+    faces = np.where(board[..., None] > 0, [255, 40, 0], [0, 90, 255]).astype(np.uint8)
+    out = resample_cubemap(faces, cam, (512, 512))
+    assert out.image.dtype == np.uint8 and out.image.shape == (512, 512, 3)
+    ys, xs = np.mgrid[0:512, 0:512]
+    centres = np.stack([xs.ravel(), ys.ravel()], 1).astype(float)
+    assert np.array_equal(out.mask.ravel(), VF.contains(centres))
+    assert np.all(out.image[~out.mask] == 0)
+    rays = cam.pixels_to_rays(centres[out.mask.ravel()])
+    rlon = np.arctan2(rays[:, 0], rays[:, 2])
+    rlat = np.arcsin(np.clip(rays[:, 1], -1, 1))
+    value = np.sin(6 * rlon) * np.sin(6 * rlat)
+    clear = np.abs(value) > 0.2                            # away from the checker edges
+    red = out.image[out.mask][:, 0] > 128
+    assert clear.sum() > 50000
+    assert np.array_equal(red[clear], value[clear] > 0)
+    # the pixels past 90 degrees (looking backwards) are there and right, too
+    back = clear & (rays[:, 2] < -0.01)
+    assert back.sum() > 200 and np.array_equal(red[back], value[back] > 0)
+
+
+def test_supersampling_antialiases_the_rim_and_keeps_its_area():
+    cam = camera("fisheye_asin", 190.0, VF)
+    white = np.full((6, 32, 32), 255, np.uint8)
+    out = resample_cubemap(white, cam, (512, 512), supersample=4)
+    a, b = VF.semi_axes
+    area = out.image.astype(float).sum() / 255.0
+    assert abs(area - np.pi * a * b) < 0.002 * np.pi * a * b   # the image's "ink" is the ellipse area
+    grey = (out.image > 10) & (out.image < 245)
+    assert grey.sum() > 500                                     # a soft rim, not a staircase
+    assert np.all(out.image[VF.contains(np.stack(np.mgrid[0:512, 0:512][::-1], -1).reshape(-1, 2).astype(float),
+                                        margin=2.0).reshape(512, 512)] == 255)
+
+
+def box_depth_faces(S: int, centre: np.ndarray, half: np.ndarray) -> np.ndarray:
+    """(6, S, S) exact z-buffer depths of the inside of the box [-half, half] seen from ``centre``."""
+    d = face_directions(S)
+    with np.errstate(divide="ignore"):
+        s = np.where(d != 0, (np.sign(d) * half - centre) / d, np.inf)
+    dist = np.min(np.where(s > 0, s, np.inf), axis=-1)
+    axis_dir = FACE_FROM_CUBE[:, 2, :]                         # each face's optical axis (cube frame)
+    return dist * np.einsum("kyxi,ki->kyx", d, axis_dir)
+
+
+def test_depth_gives_true_correspondences_between_two_renders():
+    cam = camera("fisheye_asin", 190.0, VF)
+    half = RoomGeometry().half_extents
+    pose1, pose2 = two_view("general", 0.8, seed=5, centre=(0.3, 0.2, -0.4))
+    flat = np.zeros((6, 384, 384), np.uint8)
+    renders = [resample_cubemap(flat, cam, (512, 512), cube_from_cam=p.R.T,
+                                depth=box_depth_faces(384, p.centre, half)) for p in (pose1, pose2)]
+    X1 = renders[0].points[renders[0].mask] + pose1.centre
+    # every point is on the box surface and seen along its pixel's ray (within a face pixel)
+    assert np.all(np.min(np.abs(np.abs(X1) - half), axis=1) < 1e-9)
+    ys, xs = np.nonzero(renders[0].mask)
+    rays = cam.pixels_to_rays(np.stack([xs, ys], 1).astype(float))
+    seen = pose1.transform(X1)
+    cosang = np.sum(rays * seen, 1) / np.linalg.norm(seen, axis=1)
+    assert np.degrees(np.arccos(np.clip(cosang.min(), -1, 1))) < np.degrees(1.0 / 192)
+    # transfer to view 2 through the point, look up view 2's point there, reproject: back within a pixel
+    p2, vis = cam.rays_to_pixels(pose2.transform(X1))
+    vis &= VF.contains(p2, margin=1.0)
+    assert vis.mean() > 0.6
+    q = np.rint(p2[vis]).astype(int)
+    X2 = renders[1].points[q[:, 1], q[:, 0]] + pose2.centre
+    back, _ = cam.rays_to_pixels(pose2.transform(X2))
+    assert np.max(np.linalg.norm(back - p2[vis], axis=1)) < 1.5
+
+
+def test_resample_rejects_bad_faces():
+    cam = camera("equisolid", 185.0, VF)
+    with pytest.raises(ValueError, match="faces"):
+        resample_cubemap(np.zeros((5, 8, 8)), cam, (64, 64))
+    with pytest.raises(ValueError, match="supersample"):
+        resample_cubemap(np.zeros((6, 8, 8)), cam, (64, 64), supersample=0)
+
+
+# ---- the VTK renderer (outside core) ----------------------------------------------------------------
+def load_renderer():
+    spec = importlib.util.spec_from_file_location("render_cubemap", SAMPLES / "render_cubemap.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_vtk_cubemap_depth_lies_on_the_room_and_is_not_mirrored():
+    rc = load_renderer()
+    room = RoomGeometry()
+    renderer = rc.CubemapRenderer(rc.room_quads(room, seed=0), face_size=128)
+    centre = np.array([0.2, 0.1, -0.3])
+    try:
+        faces, depth = renderer.render(centre)
+    finally:
+        renderer.close()
+    assert faces.shape == (6, 128, 128, 3) and depth.shape == (6, 128, 128)
+    X = depth[..., None] * face_directions(128) / np.einsum(
+        "kyxi,ki->kyx", face_directions(128), FACE_FROM_CUBE[:, 2, :])[..., None] + centre
+    h = room.half_extents
+    ceiling = X[3]                                   # face "-y" looks up at the bare ceiling
+    assert np.max(np.abs(ceiling[..., 1] + h[1])) < 1e-3
+    floor_part = np.abs(X[2][..., 1] - h[1]) < 1e-3  # face "+y": the floor, except under the table
+    assert floor_part.mean() > 0.8
+    on_box = np.min(np.abs(np.abs(X) - h), axis=-1) < 0.01   # walls (and fixtures 5 mm in front)
+    assert on_box[[0, 1, 4, 5]].mean() > 0.8
+    # the door (Z = +d/2, around X = +door_offset) appears on the right side of the +z face, in its colours
+    door = room.door_corners()
+    q = (door - centre) @ FACE_FROM_CUBE[4].T
+    px = 64 * q[:, :2] / q[:, 2:] + 63.5
+    x0, x1 = int(px[:, 0].min()) + 2, int(px[:, 0].max()) - 2
+    y0, y1 = int(px[:, 1].min()) + 2, int(px[:, 1].max()) - 2
+    region = faces[4, y0:y1, x0:x1].reshape(-1, 3).astype(float)
+    assert x0 > 64 and len(region) > 100
+    assert np.all(np.abs(region.mean(0) - np.array([150, 85, 40]) * 0.85) < 25)
+
+
+# ---- the sample projects --------------------------------------------------------------------------------
+@pytest.mark.parametrize("name,fov,model", [("fisheye190_room", 190.0, "fisheye_asin"),
+                                            ("paracatadioptric_room", 210.0, "paracatadioptric")])
+def test_sample_project_ground_truth_tracks_are_photo_consistent(name, fov, model):
+    folder = SAMPLES / name
+    size = sum(f.stat().st_size for f in folder.rglob("*") if f.is_file())
+    assert size < 3e6
+    project = load_project(folder)
+    truth = json.loads((folder / "ground_truth.json").read_text())
+    cam = camera_from_dict(truth["camera"])
+    assert cam.model.name == model and abs(cam.fov_deg() - fov) < 0.01 and project.fov_deg == fov
+    assert len(project.images) == 2 and all(im.size == (1024, 1024) for im in project.images)
+    assert all(im.view_field == cam.view_field for im in project.images)
+    images = [cv2.cvtColor(cv2.imread(str(project.image_path(k))), cv2.COLOR_BGR2RGB) for k in range(2)]
+    # the stored view field is the image's: black outside, lit inside
+    vf = cam.view_field
+    ys, xs = np.mgrid[0:1024, 0:1024]
+    r = vf.precalibrated_radius(np.stack([xs.ravel(), ys.ravel()], 1).astype(float)).reshape(1024, 1024)
+    for img in images:
+        assert img[(r > vf.r_max + 4) & (r < vf.r_max + 30)].mean() < 4
+        assert img[(r > vf.r_max - 30) & (r < vf.r_max - 4)].mean() > 50
+    poses = [Pose(np.array(p["R"]), np.array(p["t"])) for p in truth["poses"]]
+    X = np.array(truth["points3d"])
+    assert len(X) >= 300
+    ids1, px1 = project.points.in_image(0)
+    ids2, px2 = project.points.in_image(1)
+    assert np.array_equal(ids1, truth["track_ids"]) and np.array_equal(ids2, truth["track_ids"])
+    for pose, px in zip(poses, (px1, px2)):
+        proj, vis = cam.rays_to_pixels(pose.transform(X))
+        assert np.all(vis) and np.allclose(proj, px, atol=1e-6)
+    # the two images show the same surface at corresponding pixels (and not at shuffled ones)
+    blurred = [cv2.GaussianBlur(im.astype(np.float32), (0, 0), 1.5) for im in images]
+    c1, c2 = sample(blurred[0], px1), sample(blurred[1], px2)
+    err = np.mean(np.abs(c1 - c2))
+    shuffled = np.mean(np.abs(c1 - c2[np.random.default_rng(0).permutation(len(c2))]))
+    assert err < 0.3 * shuffled
+    # real features: SIFT matches of the two renders agree with the true epipolar geometry (eq. 9)
+    sift = cv2.SIFT_create(nfeatures=3000)
+    k1, d1 = sift.detectAndCompute(cv2.cvtColor(images[0], cv2.COLOR_RGB2GRAY), None)
+    k2, d2 = sift.detectAndCompute(cv2.cvtColor(images[1], cv2.COLOR_RGB2GRAY), None)
+    pairs = [m for m, n in cv2.BFMatcher().knnMatch(d1, d2, k=2) if m.distance < 0.8 * n.distance]
+    m1 = np.array([k1[m.queryIdx].pt for m in pairs])
+    m2 = np.array([k2[m.trainIdx].pt for m in pairs])
+    R, t = np.array(truth["relative"]["R"]), np.array(truth["relative"]["t"])
+    assert np.isclose(np.linalg.norm(t), 1.0)
+    n_epi = cam.pixels_to_rays(m2) @ (np.cross(np.eye(3), t) @ R)
+    n_epi /= np.linalg.norm(n_epi, axis=1, keepdims=True)
+    err_deg = np.degrees(np.abs(np.arcsin(np.clip(np.sum(n_epi * cam.pixels_to_rays(m1), 1), -1, 1))))
+    good = err_deg < 0.3
+    assert good.sum() > 300 and good.mean() > 0.5
