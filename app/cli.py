@@ -2,14 +2,16 @@
 
 Each command module exposes ``register(subparsers)``, which adds its parser and sets
 ``func=run`` (``run(args) -> int``). Add a command by one line in :data:`COMMANDS`.
-Errors map to the exit codes of ``../shared/cli-contract.md``: InputError and usage errors -> 2,
+Errors map to the exit codes of ``docs/conventions.md``: InputError and usage errors -> 2,
 EstimationError -> 3, KeyboardInterrupt -> 130, each as one ``error: ...`` line on stderr.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+from pathlib import Path
 
 from app.commands import autocalibrate, export, gui, lines, reconstruct
 from core import __version__
@@ -45,6 +47,18 @@ def _error(message: str, code: int) -> int:
     return code
 
 
+def absolute_paths(args: argparse.Namespace) -> argparse.Namespace:
+    """The one path rule: every path of the command line is made absolute against the current folder once,
+    here (links kept, not resolved), so that no later step resolves it against another folder (a project's,
+    an image folder's). ``omnisfm reconstruct imgdir`` failed on 'imgdir/imgdir/...' before."""
+    for name, value in vars(args).items():
+        if isinstance(value, Path):
+            setattr(args, name, Path(os.path.abspath(value)))
+        elif isinstance(value, list) and value and all(isinstance(v, Path) for v in value):
+            setattr(args, name, [Path(os.path.abspath(v)) for v in value])
+    return args
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the command line; returns the exit code."""
     try:
@@ -56,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command is None:
             names = ", ".join(m.__name__.rsplit(".", 1)[-1] for m in COMMANDS)
             raise UsageError(f"a command is required (one of: {names}; see 'omnisfm --help')")
-        return int(args.func(args) or 0)
+        return int(args.func(absolute_paths(args)) or 0)
     except EstimationError as exc:
         return _error(str(exc), EXIT_ESTIMATION)
     except InputError as exc:

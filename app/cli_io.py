@@ -1,5 +1,5 @@
 """JSON input and output for the command line: clear errors naming the file, atomic writes,
-and never overwriting an input file (``../shared/cli-contract.md``)."""
+and never overwriting an input file (``docs/conventions.md``)."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ import json
 import math
 import os
 import shutil
+import stat
 import sys
 import tempfile
 from pathlib import Path
@@ -48,13 +49,23 @@ def read_json_input(path: str | Path, what: str = "input"):
         raise InputError(f"{what} file {path}: not valid JSON: {exc}") from None
 
 
+def _resolved(path: Path, what: str) -> Path:
+    """``path`` with every link followed; a link loop or an over-long name is an InputError naming ``what``."""
+    try:
+        return path.resolve()
+    except RuntimeError:  # Python 3.11 reports a symbolic-link loop this way
+        raise InputError(f"{what}: is a symbolic link loop") from None
+    except OSError as exc:
+        raise InputError(f"{what}: {os_reason(exc)}") from None
+
+
 def _same_file(a: Path, b: Path) -> bool:
     try:
         if a.exists() and b.exists():
             return os.path.samefile(a, b)
     except OSError:
         pass
-    return a.resolve() == b.resolve()
+    return _resolved(a, f"output {a}") == _resolved(b, f"input {b}")
 
 
 def check_not_input(out: str | Path, inputs) -> None:
@@ -66,6 +77,37 @@ def check_not_input(out: str | Path, inputs) -> None:
         inp = Path(inp)
         if _same_file(out, inp):
             raise InputError(f"output {out}: refusing to overwrite the input file {inp}")
+
+
+def check_regular_target(path: str | Path, what: str) -> None:
+    """An output is written by renaming a complete temporary file over it, which would REPLACE a device, a
+    FIFO, a socket or a symbolic link (``/dev/null``, ``/dev/full``, a link to ``/proc/self/fd/1``) by a
+    regular file: such targets are refused (InputError naming ``what``); existing regular files, folders
+    (checked by the caller) and new names pass."""
+    try:
+        st = os.lstat(path)
+    except FileNotFoundError:
+        return
+    except OSError as exc:
+        raise InputError(f"{what}: {os_reason(exc)}") from None
+    if stat.S_ISLNK(st.st_mode):
+        raise InputError(f"{what}: is a symbolic link; give the file it points to (an output is replaced as a "
+                         f"whole, which would replace the link)")
+    if not (stat.S_ISREG(st.st_mode) or stat.S_ISDIR(st.st_mode)):
+        raise InputError(f"{what}: is not a regular file (a device, FIFO or socket): refusing to replace it")
+
+
+def check_distinct_outputs(outputs: dict) -> None:
+    """Two outputs of one run with the same path (``--ply x --obj x``) would leave only the last one: refused.
+    ``outputs`` maps option names to paths (None ignored)."""
+    seen: dict[Path, str] = {}
+    for option, path in outputs.items():
+        if path is None:
+            continue
+        key = _resolved(Path(path), f"{option} {path}")
+        if key in seen:
+            raise InputError(f"{option} {path}: the same path as {seen[key]}; give each output its own path")
+        seen[key] = option
 
 
 def _probe_writable(folder: Path, what: str) -> None:
@@ -81,10 +123,12 @@ def _probe_writable(folder: Path, what: str) -> None:
 
 def check_output_file(path: str | Path, inputs=(), option: str = "output") -> None:
     """Refuse an output file before the work starts: the same file as an input, a folder, in a missing
-    or read-only folder. Raises :class:`InputError` naming ``option`` and the path."""
+    or read-only folder, a device, FIFO or link (:func:`check_regular_target`). Raises :class:`InputError`
+    naming ``option`` and the path."""
     path = Path(path)
     what = f"{option} {path}"
     check_not_input(path, inputs)
+    check_regular_target(path, what)
     if path.is_dir():
         raise InputError(f"{what}: is a folder, not a file")
     if not path.parent.is_dir():
@@ -130,6 +174,7 @@ def write_json_output(path: str | Path, obj, inputs=()) -> None:
     """Write ``obj`` as JSON atomically (complete or absent), never over an input file."""
     path = Path(path)
     check_not_input(path, inputs)
+    check_regular_target(path, f"output {path}")
     if path.is_dir():
         raise InputError(f"output {path}: is a folder, not a file")
     if not path.parent.is_dir():

@@ -31,7 +31,7 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from app.cli_io import check_not_input, check_output_file, check_output_folder
+    from app.cli_io import check_distinct_outputs, check_not_input, check_output_file, check_output_folder
     from core.errors import InputError
     from core.io import export
     from core.io.project import load_project
@@ -41,6 +41,7 @@ def run(args: argparse.Namespace) -> int:
     if all(v is None for v in outputs.values()):
         raise InputError("export: nothing to do: give at least one of --ply, --obj, --colmap, "
                          "--calibration, --opencv")
+    check_distinct_outputs({f"--{k}": v for k, v in outputs.items()})
     project = load_project(args.project_dir)
     own = export.project_files(project)
     for key, out in outputs.items():  # every output is checked before the first one is written

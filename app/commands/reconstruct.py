@@ -1,5 +1,5 @@
 """``omnisfm reconstruct``: many-view reconstruction of a project folder or of PAIRS.json
-(``../shared/cli-contract.md``; the pipeline is :mod:`core.pipeline.multi_view.sequence`).
+(``docs/conventions.md``; the pipeline is :mod:`core.pipeline.multi_view.sequence`).
 
 From a project the result is saved into the project (calibration, reconstruction, log; atomically per file)
 and, with ``--out``, written as RESULT.json; with ``--pairs`` only to ``--out`` (or stdout). Exit codes: 2 bad
@@ -94,6 +94,23 @@ def _project_or_images(folder: Path, reporter):
     return new_project(folder, images)
 
 
+def _input_images(folder: Path) -> list[Path]:
+    """The images a reconstruction of ``folder`` reads (a project's, or a plain folder's), which no output
+    may replace; a project that cannot be read yields none here (its error comes when it is loaded)."""
+    from core.errors import InputError
+    from core.io.project import PROJECT_FILE, images_in_folder, load_project
+
+    if not folder.is_dir():
+        return []
+    if not (folder / PROJECT_FILE).is_file():
+        return images_in_folder(folder)
+    try:
+        project = load_project(folder, allow_missing_images=True)
+    except InputError:
+        return []
+    return [project.image_path(k) for k in range(len(project.images))]
+
+
 def run(args: argparse.Namespace) -> int:
     from app.cli_io import (StderrReporter, check_output_file, check_output_folder, estimation_sigma,
                             write_json_output)
@@ -106,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
     sigma = estimation_sigma(args, args.pairs is not None)
     inputs = [args.pairs]
     if args.project is not None:
-        inputs += [args.project / "project.json"]
+        inputs += [args.project / "project.json", *_input_images(args.project)]
     if args.out is not None:  # every output is refused before the work, not after it
         check_output_file(args.out, inputs)
         if args.project is not None and args.out.resolve().parent == args.project.resolve() \

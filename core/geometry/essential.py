@@ -1,6 +1,6 @@
 """The essential matrix on unit rays (central cameras of any field of view).
 
-Convention (cli-contract): X2 = R X1 + t, E = [t]x R, so q2ᵀ E q1 = 0 for corresponding rays
+Convention (docs/conventions.md): X2 = R X1 + t, E = [t]x R, so q2ᵀ E q1 = 0 for corresponding rays
 q1 (camera 1), q2 (camera 2). Nothing here divides by z: rays past 90° (z < 0) are as valid as
 any other, and cheirality is tested with depths along the rays.
 

@@ -1,4 +1,4 @@
-"""Minimal and least-squares solvers, one problem per module (GUIDE §1).
+"""Minimal and least-squares solvers, one problem per module (the solvers are pure functions: sample in, candidate models out).
 
 * :mod:`core.solvers.pep` -- batched polynomial eigenvalue problems (the shared machinery);
 * :mod:`core.solvers.paracatadioptric_9pt` -- Mičušík–Pajdla eqs. 12–14 (quartic PEP, 9 points);

@@ -10,7 +10,7 @@ by 4a², with p' = 2a p = (2a u, 2a v, a² − r²), gives per correspondence, i
     D3 = [ 0       0       2u2        0       0       2v2        2u1        2v1        0           ]
     D4 = [ 0       0       0          0       0       0          0          0          1           ]
 
-(eq. 14 with u → −u; NOTES.md). The points are scaled by 1/r_max first (§4.3 step 2), a is
+(eq. 14 with u → −u; docs/equations.md). The points are scaled by 1/r_max first (§4.3 step 2), a is
 returned in pixels. The column structure (E11, E12, E21, E22 only at a², E13 … E32 at a and a³,
 E33 at a⁰, a², a⁴) makes the problem even in a after substituting g = a (E13, E23, E31, E32):
 

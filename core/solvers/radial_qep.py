@@ -19,7 +19,7 @@ hyperbolic: a = xi, b = gamma (free=(0,) solves xi alone with gamma fixed at par
 
 * one free parameter: (D0 + alpha D1 + alpha² D2) f = 0, f = vec(E) (9 unknowns, 9 points);
 * two: (D0 + alpha D1 + alpha² D2) l = 0 with l = (E11 … E33, bE13, bE23, bE31, bE32, bE33, b²E33)
-  (eqs. 20–21, NOTES.md; 15 points); beta is read from the lifted entries as the least-squares ratio
+  (eqs. 20–21, re-derived in docs/equations.md; 15 points); beta is read from the lifted entries as the least-squares ratio
   beta = Σ_k (beta E)_k E_k / Σ_k E_k² over the five pairs (the b² E33 entry is not used).
 
 The column structure reduces these to 6 x 6 (resp. 7 x 7) standard eigenproblems (:mod:`core.solvers.pep`).

@@ -1,5 +1,5 @@
 """Synthetic observations with ground truth: projections, noisy tentative matches with outliers, line samples,
-and the MATCHES.json / PAIRS.json files of ``cli-contract.md``.
+and the MATCHES.json / PAIRS.json files of ``docs/conventions.md``.
 
 Projection goes through :meth:`core.cameras.base.Camera.rays_to_pixels` only, so every registry model works.
 """
@@ -232,7 +232,7 @@ def matches_document(matches: np.ndarray, image_size: tuple[int, int], view_fiel
 
 def write_matches_json(path: str | Path, matches: np.ndarray, image_size: tuple[int, int],
                        view_field: ViewField | None, fov_deg: float | None = None) -> Path:
-    """Write MATCHES.json (``cli-contract.md``, ``omnisfm autocalibrate --matches``) atomically."""
+    """Write MATCHES.json (``docs/conventions.md``, ``omnisfm autocalibrate --matches``) atomically."""
     path = Path(path)
     atomic_write_json(path, matches_document(matches, image_size, view_field, fov_deg))
     return path

@@ -115,7 +115,7 @@ class DetectionResult:
 
 
 #: below this confidence a detection is doubtful. Measured: the real fish-eye and catadioptric images of
-#: ../shared/data/omni score 0.42-0.95; cut-outs of their interiors (no boundary in view) score 0.10-0.24
+#: the shared real images (docs/viewfield/) score 0.42-0.95; cut-outs of their interiors (no boundary in view) score 0.10-0.24
 LOW_CONFIDENCE = 0.3
 
 

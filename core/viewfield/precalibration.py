@@ -3,7 +3,7 @@
 A pixel p maps to the precalibrated point u = A (p - c), with
 A = Rot(phi) · diag(1, a/b) · Rot(-phi): the ellipse is stretched along its minor axis
 until it is a circle of radius a, and the image axes keep their directions
-(``../shared/cli-contract.md``). r = |u| is the precalibrated radius in pixels, r_max = a.
+(``docs/conventions.md``). r = |u| is the precalibrated radius in pixels, r_max = a.
 """
 
 from __future__ import annotations

@@ -2,6 +2,8 @@
 the name carrying a version counter; the parent SIGKILLs it at random moments. After every kill the
 folder loads intact, as the last version the child reported saved or the one after it (killed after
 the rename, before the report). The child is forked from the test process (no interpreter start-up).
+The kill moment follows the child's own progress, not the wall clock (a loaded machine slows the saves,
+not the test): after it has reported 1-2 saves, within a random fraction of the time its last save took.
 bench/reliability.py runs 200 kills."""
 
 from __future__ import annotations
@@ -72,11 +74,21 @@ def kill_loop(folder: Path, kills: int, seed: int = 0) -> dict:
             finally:
                 os._exit(1)
         os.close(write_fd)
-        time.sleep(float(rng.uniform(0.0, 0.15)))
+        text, started = b"", time.perf_counter()
+        seen = int(rng.integers(1, 3))           # saves reported before the kill window opens
+        stamps = [started]
+        while text.count(b"\n") < seen:
+            chunk = os.read(read_fd, 4096)
+            if not chunk:
+                break                             # the child died on its own: the assertion below says so
+            text += chunk
+            stamps.append(time.perf_counter())
+        per_save = max(stamps[-1] - stamps[-2], 1e-3) if len(stamps) > 1 else 0.05
+        time.sleep(float(rng.uniform(0.0, 1.5)) * per_save)
         os.kill(pid, signal.SIGKILL)
         os.waitpid(pid, 0)
-        with os.fdopen(read_fd) as pipe:
-            reported = [int(v) for v in pipe.read().split()]
+        with os.fdopen(read_fd, "rb") as pipe:
+            reported = [int(v) for v in (text + pipe.read()).split()]
         last = reported[-1] if reported else int(project.name.split()[-1])
         version = _version(folder)
         assert version in (last, last + 1), (version, reported)
@@ -92,4 +104,4 @@ def test_killed_saves_leave_a_loadable_project(tmp_path):
     out = kill_loop(tmp_path / "project", 20)
     versions = out["versions"]
     assert all(b >= a for a, b in zip(versions, versions[1:]))  # each run saved on top of the last
-    assert versions[-1] > 20  # the children did save (more than once each on average)
+    assert versions[-1] >= 20  # every child saved before it was killed

@@ -97,3 +97,81 @@ def test_export_checks_every_output_before_writing_any(tmp_path, project):
     assert "is a file" in refused(run_cli("export", project, "--ply", good, "--colmap", a_file), a_file)
     assert not good.exists()
     assert run_cli("export", project, "--ply", good).code == 0 and good.stat().st_size > 0
+
+
+def test_reconstruct_out_never_replaces_an_image_it_reads(tmp_path, project, no_work):
+    """Issue 18, defect 1: ``reconstruct P --out P/images/view_0.jpg`` made the image a JSON file (exit 0), and
+    in folder mode ``--out F/photo.jpg`` replaced the user's photograph."""
+    from core.io.project import load_project
+
+    image = load_project(project).image_path(0)
+    before = image.read_bytes()
+    line = refused(run_cli("reconstruct", project, "--out", image), image)
+    assert "input" in line and image.read_bytes() == before
+    folder = tmp_path / "photos"
+    folder.mkdir()
+    for name in ("a.png", "b.png"):
+        (folder / name).write_bytes(image.read_bytes())
+    photo = folder / "b.png"
+    refused(run_cli("reconstruct", folder, "--out", photo), photo)
+    assert photo.read_bytes() == before and not (folder / "project.json").exists()
+
+
+def test_outputs_never_replace_a_fifo_or_a_symbolic_link(tmp_path, matches_doc, project, no_work):
+    """Issue 18, defect 2: an output is renamed over its target, which replaced a device node (/dev/full,
+    /dev/null) or a symbolic link by a regular file with exit 0. A FIFO stands for the device (mknod needs
+    root); both must be refused and stay what they were."""
+    import os
+    import stat
+
+    path, _ = matches_doc
+    fifo = tmp_path / "pipe"
+    os.mkfifo(fifo)
+    link = tmp_path / "link.json"
+    link.symlink_to(tmp_path / "elsewhere.json")
+    for target in (fifo, link):
+        line = refused(run_cli("autocalibrate", "--matches", path, "--out", target), target)
+        assert "symbolic link" in line or "not a regular file" in line
+        refused(run_cli("export", project, "--ply", target), target)
+    assert stat.S_ISFIFO(os.lstat(fifo).st_mode) and link.is_symlink() and not (tmp_path / "elsewhere.json").exists()
+
+
+def test_two_outputs_of_one_export_may_not_share_a_path(tmp_path, project):
+    """Issue 18, defect 14: ``export P --ply same.out --obj same.out`` reported both with exit 0, but the OBJ had
+    overwritten the PLY."""
+    same = tmp_path / "same.out"
+    line = refused(run_cli("export", project, "--ply", same, "--obj", same), same)
+    assert "--obj" in line and "--ply" in line
+    assert not same.exists()
+
+
+def test_gui_without_a_display_is_an_error_line(monkeypatch):
+    """Issue 18, defect 12: ``omnisfm gui`` with no display aborted inside Qt (exit 134)."""
+    from app.commands.gui import display_problem
+
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.delenv("QT_QPA_PLATFORM", raising=False)
+    line = run_cli("gui").error_line()
+    assert "no display" in line and "xvfb-run" in line
+    assert display_problem({"DISPLAY": ":0"}, "linux") is None
+    assert display_problem({"QT_QPA_PLATFORM": "offscreen"}, "linux") is None
+    assert display_problem({}, "darwin") is None
+
+
+def test_relative_paths_work_as_absolute_ones(tmp_path, monkeypatch):
+    """Issue 18, defect 5: inside a folder, ``omnisfm reconstruct imgdir`` failed with 'imgdir/view_0.jpg: image
+    file not found' (the relative folder was resolved again against itself). Every path of the command line is
+    now made absolute once."""
+    import shutil
+    from pathlib import Path
+
+    sample = Path(__file__).resolve().parents[2] / "sample_projects" / "fisheye190_room" / "images"
+    (tmp_path / "imgdir").mkdir()
+    for name in ("view_0.jpg", "view_1.jpg"):
+        shutil.copy(sample / name, tmp_path / "imgdir" / name)
+    monkeypatch.chdir(tmp_path)
+    run = run_cli("reconstruct", "imgdir", "--quiet", "--out", "result.json")
+    assert run.code == 0, run.stderr
+    assert json.loads((tmp_path / "result.json").read_text())["points3d"] > 100
+    assert (tmp_path / "imgdir" / "project.json").is_file()
