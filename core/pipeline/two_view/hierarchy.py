@@ -1,118 +1,745 @@
-"""The hierarchies of steps per camera family and ``--camera auto`` (Mičušík–Pajdla §4.2.2).
+"""The two-view pipeline as ONE declarative table of steps per camera family (Mičušík–Pajdla §4.2.2, §4.3, §5.3).
 
-* shared: zero-parameter (equi-angular) -> one-parameter linear (eq. 16, 9-point QEP);
+:data:`TWO_VIEW_STEPS` is the only list of the steps, their options and what each needs. ``omnisfm
+autocalibrate`` (:func:`core.pipeline.two_view.autocalibrate.autocalibrate_images` and
+``autocalibrate_two_view``) and the app's walkthrough both iterate over it (:func:`steps_for`, :func:`run_step`),
+so they run the same program. Every step is ``run(context, options, reporter) -> context`` over an immutable
+:class:`core.pipeline.two_view.context.TwoViewContext`, with the one :class:`~core.pipeline.two_view.context.TwoViewOptions`.
+
+The hierarchy of each family (§4.2.2; :mod:`core.pipeline.two_view.steps`):
+
+* shared: zero-parameter (equi-angular, 8-point on rays; then the motion check of
+  :mod:`core.pipeline.two_view.degeneracy`: a forward translation adds a warning, a sideways one keeps the
+  central zone out of the later samples) -> one-parameter linear (eq. 16, 9-point QEP);
 * fish-eye: -> one-parameter nonlinear (eq. 17, 9-point QEP) -> two-parameter (eq. 15, 15-point QEP);
 * para-catadioptric: -> para-catadioptric (9-point quartic PEP, §4.1.1);
-* hyperbolic: -> para-catadioptric -> hyperbolic (unified model, 15-point QEP of the linearisation
-  eq. 19 in (xi, gamma)).
+* hyperbolic: -> para-catadioptric -> hyperbolic (unified model, 15-point QEP of the linearisation eq. 19);
+* ``auto`` runs the three and keeps the family with the lowest GRIC (:mod:`core.pipeline.two_view.family_choice`);
+  a family whose steps fail is left out (its error becomes a warning).
 
-The first two steps are shared by all three families, the para-catadioptric step by the last two. After the
-zero-parameter step the motion is checked (:mod:`core.pipeline.two_view.degeneracy`): a forward translation
-adds a warning, a sideways one keeps the central zone out of the later samples. ``auto`` runs all
-three and keeps the one with the lowest GRIC (:mod:`core.pipeline.two_view.family_choice`).
+Then (§4.3) the triangulation of the inliers, for a fish-eye the lens-model choice by BIC
+(:mod:`core.pipeline.two_view.lens_choice`) and the influence check (:mod:`core.pipeline.two_view.influence`), for a
+mirror (or when the choice fails) bundle-adjustment passes, and the statistics of the result. From two images
+the view fields are detected first and the features matched; after the first calibration the matches are found
+again along its epipolar curves (guided matching, with sub-pixel refinement), the calibration rows run again on
+them and the second calibration is kept when it has more inliers. The noncentral refinement of mirrors (§5.3)
+and the multi-view reconstruction (:func:`core.pipeline.multi_view.sequence_project.reconstruct_project`, as
+``omnisfm reconstruct``) follow in the walkthrough; ``omnisfm autocalibrate`` does not run them.
 """
 
 from __future__ import annotations
 
+import math
+import time
+from dataclasses import dataclass, replace
 from typing import Callable
 
-from core.errors import EstimationError
+import numpy as np
+
+from core.cameras.base import Camera, CameraModelError
+from core.errors import EstimationError, InputError
+from core.features.guided import GuidedOptions
+from core.geometry.errors import GeometryError
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
+from core.optim.bundle import BundleError
 from core.pipeline.two_view import steps
-from core.pipeline.two_view.degeneracy import check_motion
-from core.pipeline.two_view.family_choice import Choice, choose_by_gric
-from core.pipeline.two_view.state import TwoViewState
-from core.pipeline.two_view.steps import StepOptions
+from core.pipeline.two_view.context import (Estimate, MatchRefinement, TwoViewContext, TwoViewOptions,
+                                            TwoViewResult)
+from core.pipeline.two_view.degeneracy import check_motion, coverage_warning, small_parallax_warning
+from core.pipeline.two_view.family_choice import choose_by_gric
+from core.pipeline.two_view.influence import INFLUENCE_LIMIT, theta_influence
+from core.pipeline.two_view.lens_choice import FISHEYE_LADDER, adjust_candidate, select_lens_model
+from core.pipeline.two_view.noncentral import NoncentralStepOptions
+from core.pipeline.two_view.state import MIN_MATCHES, PipelineInputError, TwoViewState
+from core.pipeline.two_view.steps import theta_range_of
+from core.pipeline.two_view.structure import (BundleStepOptions, TriangulationOptions, bundle_step,
+                                              reprojection_errors_px, rescore, triangulate_inliers,
+                                              triangulation_step)
+from core.viewfield.precalibration import ViewField
 
 FAMILIES = ("fisheye", "paracatadioptric", "hyperbolic")
 CAMERA_CHOICES = ("auto",) + FAMILIES
+MIRRORS = ("paracatadioptric", "hyperbolic")
 
-Step = Callable[[TwoViewState, StepOptions, Reporter], TwoViewState]
-
-FISHEYE_STEPS: tuple[Step, ...] = (steps.one_parameter_nonlinear_step, steps.two_parameter_step)
-
-
-def run_steps(state: TwoViewState, sequence, options: StepOptions, reporter: Reporter) -> TwoViewState:
-    """Apply the steps in order, each with its share of the progress."""
-    n = max(len(sequence), 1)
-    for i, step in enumerate(sequence):
-        reporter.check_cancelled()
-        state = step(state, options, SubReporter(reporter, i / n, (i + 1) / n))
-        rec = state.steps[-1]
-        reporter.update((i + 1) / n, f"{rec['name']}: {rec['model']}, {rec['inliers']} inliers "
-                                     f"({rec['seconds']:.2f} s)")
-    return state
+Run = Callable[[TwoViewContext, TwoViewOptions, Reporter], TwoViewContext]
 
 
-def shared_start(state: TwoViewState, options: StepOptions, reporter: Reporter = NULL_REPORTER) -> TwoViewState:
-    """The zero-parameter step, the motion check (warnings, sideways flag) and the one-parameter
-    linear step (eq. 16): the common start of every family."""
-    state = steps.zero_parameter_step(state, options, SubReporter(reporter, 0.0, 0.6))
+@dataclass(frozen=True)
+class TwoViewStep:
+    """One row of the table.
+
+    key; title; run(context, options, reporter) -> context; families: the camera choices (a family or
+    "auto") whose pipeline holds the step; options: the :class:`TwoViewOptions` fields it reads ("steps.x" a
+    field of its StepOptions); needs: the context fields it reads; stage: "input" (view field, matching),
+    "calibration" (the rows a calibration of matches runs, again on the guided matches), "guided" (from two
+    images only, after the first calibration) or "after" (the walkthrough and ``omnisfm reconstruct``, not
+    ``omnisfm autocalibrate``); skip(context, options) -> why the step does nothing here (None: it runs)."""
+
+    key: str
+    title: str
+    run: Run
+    families: tuple[str, ...]
+    options: tuple[str, ...]
+    needs: tuple[str, ...]
+    stage: str
+    skip: Callable[[TwoViewContext, TwoViewOptions], str | None] = lambda ctx, options: None
+
+
+# ---- input: view fields and matches -----------------------------------------------------------------------
+def _view_field(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter) -> TwoViewContext:
+    """The view field of each image detected (ellipse fit; merged when they agree,
+    :func:`core.viewfield.precalibration.shared_view_fields`), unless given."""
+    from core.viewfield.detect import detect_view_field, low_confidence_warning
+    from core.viewfield.precalibration import shared_view_fields
+
+    if ctx.view_field1 is not None:
+        return ctx.evolve(view_field2=ctx.view_field1 if ctx.view_field2 is None else ctx.view_field2)
+    if ctx.images is None:
+        raise PipelineInputError("a view field is required (give view_field or images to detect it in)")
+    d1 = detect_view_field(ctx.images[0], reporter=SubReporter(reporter, 0.0, 0.5))
+    d2 = detect_view_field(ctx.images[1], reporter=SubReporter(reporter, 0.5, 1.0))
+    warnings = tuple(w for w in (low_confidence_warning(d1, "image 1"), low_confidence_warning(d2, "image 2"))
+                     if w is not None)
+    vf1, vf2 = shared_view_fields([d1.view_field, d2.view_field])
+    return ctx.evolve(view_field1=vf1, view_field2=vf2, input_warnings=ctx.input_warnings + warnings)
+
+
+#: guided matching of two images (:func:`core.features.guided.match_two_views` on the rays of the first
+#: calibration; its features and seed replaced by the images' feature options and the seed). On the real pairs
+#: a band of 0.8 deg with the tentative matches added did no better than the matcher's 0.4 deg (bench/autocal.py)
+GUIDED = GuidedOptions()
+
+
+def _guided_options(options: TwoViewOptions) -> GuidedOptions:
+    from core.features.guided import STRONG_FEATURES
+
+    return replace(GUIDED, features=options.features or STRONG_FEATURES, seed=int(options.seed))
+
+
+def refinement_possible(vf1: ViewField, vf2: ViewField, feature_options) -> bool:
+    """Whether the matches of images detected with ``feature_options`` in these view fields can be refined:
+    the refinement needs the full-resolution grey images, which images detected on a reduced copy (a view
+    field over ``FeatureOptions.detection_radius_px``) never hold, for memory."""
+    from core.features.points import detection_scale
+
+    return min(detection_scale(vf1, feature_options), detection_scale(vf2, feature_options)) >= 1.0
+
+
+def _refinement(ctx: TwoViewContext, options: TwoViewOptions) -> MatchRefinement | None:
+    """The refinement of ``options`` when these images allow it, else None."""
+    fopts = _guided_options(options).features
+    if options.refine is None or not refinement_possible(ctx.view_field1, ctx.view_field2, fopts):
+        return None
+    return options.refine
+
+
+def _refine_found(found, f1, f2, grays, vf1: ViewField, vf2: ViewField, refine: MatchRefinement):
+    """Matches (M, 4) with the image-2 points refined by least-squares matching
+    (:func:`core.features.refine.refine_matches`, started from the SIFT pairs' scale and orientation);
+    the flagged ones dropped or kept as found (``refine.drop_flagged``)."""
+    from core.features.points import Matches
+    from core.features.refine import refine_matches
+
+    i1, i2 = np.asarray(found.index1, int), np.asarray(found.index2, int)
+    angles1 = None if f1.angles is None else f1.angles[i1]
+    angles2 = None if f2.angles is None else f2.angles[i2]
+    refined = refine_matches(grays[0], grays[1], found.xy, f1.sizes[i1], f2.sizes[i2], angles1, angles2,
+                             refine.options, vf1, vf2)
+    keep = refined.converged_mask if refine.drop_flagged else np.ones(len(found.xy), bool)
+    return Matches(refined.matches[keep], np.asarray(found.scores)[keep], i1[keep], i2[keep])
+
+
+def _grays(ctx: TwoViewContext):
+    from core.features.points import to_gray8
+
+    return to_gray8(ctx.images[0]), to_gray8(ctx.images[1])
+
+
+def _matching(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter) -> TwoViewContext:
+    """SIFT features detected and matched inside the view fields (the matcher's settings measured on real
+    fish-eyes), ordered by neighbourhood support (ties by score: :func:`core.features.guided.support_order`, the
+    PROSAC order of the zero-parameter step), unless the matches are given."""
+    from core.features.guided import support_order
+    from core.features.points import detect_features, match_features
+
+    if ctx.matches is not None:
+        return ctx
+    if ctx.images is None:
+        raise PipelineInputError("matches are required (give matches or images to match)")
+    reporter.update(0.1, "detecting and matching features")
+    gopts = _guided_options(options)
+    vf1, vf2 = ctx.view_field1, ctx.view_field2
+    f1, f2 = detect_features(ctx.images[0], vf1, gopts.features), detect_features(ctx.images[1], vf2, gopts.features)
+    found = match_features(f1, f2, gopts.features)
+    refine = _refinement(ctx, options)
+    if refine is not None and refine.tentative:
+        found = _refine_found(found, f1, f2, _grays(ctx), vf1, vf2, refine)
+    if len(found.xy) < MIN_MATCHES:
+        raise EstimationError(f"only {len(found.xy)} tentative matches were found between the images "
+                              f"(need at least {MIN_MATCHES})")
+    order = support_order(found, vf1, vf2, gopts.support_radius)
+    return ctx.evolve(features=(f1, f2), tentative=found, matches=np.asarray(found.xy, float), scores=order)
+
+
+# ---- the hierarchy (§4.2.2) -------------------------------------------------------------------------------
+def _zero(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter) -> TwoViewContext:
+    """The zero-parameter step, then the motion check (warnings, the sideways flag)."""
+    state = TwoViewState(ctx.matches, ctx.view_field1, ctx.view_field2, ctx.fov_deg, scores=ctx.scores,
+                         sigma_px=options.sigma_px)
+    state = steps.zero_parameter_step(state, options.step_options, reporter)
     mask = state.inlier_mask
     check = check_motion(state.t, state.u1[mask], state.u2[mask], state.r_max)
     for w in check.warnings:
         state = state.with_warning(w)
     state = state.evolve(sideways=check.sideways)
-    return steps.one_parameter_linear_step(state, options, SubReporter(reporter, 0.6, 1.0))
+    return ctx.evolve(hierarchy={"shared": state}, state=state)
 
 
-def run_family(start: TwoViewState, family: str, options: StepOptions, reporter: Reporter = NULL_REPORTER,
-               cache: dict | None = None) -> TwoViewState:
-    """The family's steps after the shared zero-parameter state; ``cache`` shares the para step."""
-    cache = {} if cache is None else cache
-    if family == "fisheye":
-        return run_steps(start, FISHEYE_STEPS, options, reporter)
-    if family in ("paracatadioptric", "hyperbolic"):
-        if "paracatadioptric" not in cache:
-            cache["paracatadioptric"] = run_steps(start, (steps.paracatadioptric_step,), options,
-                                                  reporter if family == "paracatadioptric" else
-                                                  SubReporter(reporter, 0.0, 0.5))
-        para = cache["paracatadioptric"]
-        if family == "paracatadioptric":
-            return para
-        return run_steps(para, (steps.hyperbolic_step,), options, SubReporter(reporter, 0.5, 1.0))
-    raise EstimationError(f"unknown camera family {family!r}; choose one of {', '.join(CAMERA_CHOICES)}")
+def _hierarchy_step(step: Callable, reads: str, writes: str) -> Run:
+    """A step of the hierarchy on the state of ``reads`` (a family, else the shared start), giving ``writes``'s.
+    Under ``auto`` a failure leaves the family out (``failed``); else it is raised."""
 
-
-def autocalibrate_hierarchy(state: TwoViewState, camera: str = "auto", options: StepOptions = StepOptions(),
-                            reporter: Reporter = NULL_REPORTER) -> tuple[TwoViewState, Choice | None]:
-    """Run the hierarchy of ``camera`` (a family or "auto"); returns (final state, GRIC choice or None).
-
-    For "auto" a family whose steps fail is left out (its error becomes a warning); if all fail the
-    last error is raised.
-    """
-    if camera not in CAMERA_CHOICES:
-        raise EstimationError(f"unknown camera {camera!r}; choose one of {', '.join(CAMERA_CHOICES)}")
-    start = shared_start(state, options, SubReporter(reporter, 0.0, 0.25))
-    if camera != "auto":
-        return run_family(start, camera, options, SubReporter(reporter, 0.25, 1.0)), None
-    finals: dict[str, TwoViewState] = {}
-    cache: dict = {}
-    errors = []
-    spans = {"fisheye": (0.25, 0.6), "paracatadioptric": (0.6, 0.75), "hyperbolic": (0.75, 1.0)}
-    for family in FAMILIES:
+    def run(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter) -> TwoViewContext:
+        if ctx.camera == "auto" and (reads in ctx.failed or writes in ctx.failed):
+            return ctx
+        base = ctx.hierarchy.get(reads, ctx.hierarchy.get("shared"))
+        if base is None:
+            raise EstimationError(f"{step.__name__}: needs the result of an earlier step")
         try:
-            finals[family] = run_family(start, family, options, SubReporter(reporter, *spans[family]), cache)
+            state = step(base, options.step_options, reporter)
         except EstimationError as exc:
-            errors.append(f"{family}: {exc}")
+            if ctx.camera != "auto":
+                raise
+            return ctx.evolve(failed={**ctx.failed, writes: f"{writes}: {exc}"})
+        return ctx.evolve(hierarchy={**ctx.hierarchy, writes: state},
+                          state=state if ctx.camera != "auto" else ctx.state)
+
+    run.__doc__ = step.__doc__
+    return run
+
+
+def _family_choice(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter) -> TwoViewContext:
+    """``auto``: the family whose final state has the lowest GRIC; the other families' records are kept
+    (their names prefixed "(not chosen)"), a failed family's error becomes a warning."""
+    failed = dict(ctx.failed)
+    for family in FAMILIES:   # a family whose first step failed has failed as a whole (hyperbolic after para)
+        if family == "hyperbolic" and "paracatadioptric" in failed and family not in failed:
+            failed[family] = failed["paracatadioptric"].replace("paracatadioptric:", "hyperbolic:", 1)
+    finals = {f: ctx.hierarchy[f] for f in FAMILIES if f in ctx.hierarchy and f not in failed}
+    errors = [failed[f] for f in FAMILIES if f in failed]
     if not finals:
         raise EstimationError("every camera family failed: " + "; ".join(errors))
     choice = choose_by_gric(finals)
     final = choice.state
     for e in errors:
         final = final.with_warning(f"camera family left out: {e}")
-    # the record of the other families' steps is kept in the log, the chosen one's in order
-    others = [rec for fam, st in finals.items() if fam != choice.family
-              for rec in st.steps[len(start.steps):]]
-    final = final.evolve(steps=final.steps + tuple(dict(rec, name=f"(not chosen) {rec['name']}")
-                                                   for rec in others))
+    start = ctx.hierarchy["shared"]
+    others = [rec for fam, st in finals.items() if fam != choice.family for rec in st.steps[len(start.steps):]]
+    final = final.evolve(steps=final.steps + tuple(dict(rec, name=f"(not chosen) {rec['name']}") for rec in others))
     reporter.update(1.0, choice.reason)
-    return final, choice
+    return ctx.evolve(state=final, choice=choice, failed=failed)
+
+
+# ---- structure and the lens model (§4.3) --------------------------------------------------------------------
+def _triangulation(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter) -> TwoViewContext:
+    """Angular-optimal triangulation of the hierarchy's inliers
+    (:func:`core.pipeline.two_view.structure.triangulation_step`)."""
+    final = ctx.state
+    try:
+        triangulated = triangulation_step(final, TriangulationOptions(options.min_parallax_deg), reporter)
+    except GeometryError as exc:
+        raise EstimationError(f"triangulation failed: {exc}") from None
+    est = Estimate(final.camera, final.R, final.t, final.inlier_mask, triangulated.points3d,
+                   triangulated.point_inliers)
+    return ctx.evolve(structure=est, estimate=est, records=(triangulated.steps[-1],),
+                      warnings=tuple(triangulated.warnings))
+
+
+def _no_adjustment(ctx: TwoViewContext, options: TwoViewOptions) -> str | None:
+    if not options.bundle:
+        return "the two-view bundle adjustment is off (options.bundle)"
+    if len(ctx.structure.point_match_index) < options.steps.min_inliers:
+        return (f"only {len(ctx.structure.point_match_index)} triangulated inliers "
+                f"(the adjustment needs {options.steps.min_inliers})")
+    return None
+
+
+def _lens_choice_skip(ctx: TwoViewContext, options: TwoViewOptions) -> str | None:
+    if ctx.state.camera.model.family != "fisheye":
+        return f"the lens-model ladder is for fish-eyes; this camera is {ctx.state.camera.model.family}"
+    if not options.polynomial:
+        return "the lens-model choice is off (options.polynomial)"
+    return _no_adjustment(ctx, options)
+
+
+def _failed_adjustment(ctx: TwoViewContext, exc: Exception) -> TwoViewContext:
+    """A failed adjustment keeps the estimate of the hierarchy (said in the warnings)."""
+    return ctx.evolve(estimate=ctx.structure, bundle_failed=True, warnings=ctx.warnings + (
+        f"bundle adjustment failed, the result is the estimate before it: {exc}",))
+
+
+ADJUSTMENT_ERRORS = (BundleError, CameraModelError, GeometryError, ValueError, np.linalg.LinAlgError)
+
+#: the lens-model choice is made again when the re-classification changes this fraction of the inliers
+LADDER_RERUN_FRACTION = 0.02
+#: the re-classification after the lens-model choice uses the noise estimated by its adjustment, but at least
+#: this fraction of the assumed noise (an upper guess within a factor of two: 1 px for real matches at 0.5 px;
+#: a gate much tighter than the matches' spread drops good rim matches and lets a free polynomial drift)
+NOISE_FLOOR = 0.5
+
+
+def _lens_choice(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter) -> TwoViewContext:
+    """The lens model chosen by BIC among the ladder of :mod:`core.pipeline.two_view.lens_choice`, each adjusted by
+    maximum likelihood on the triangulated inliers of the hierarchy's estimate. Then all matches are
+    re-classified with the chosen camera at k sigma, sigma the noise estimated by the adjustment (floored at
+    NOISE_FLOOR of the assumed one: the assumed noise is an upper guess, e.g. 1 px for real matches that
+    reach 0.5 px, and a looser gate lets in mismatches near the epipolar curves whose pull on the weakly
+    determined theta(r) is large); when the inliers changed, the choice is made again on the new ones
+    (more than LADDER_RERUN_FRACTION of them) or the chosen model adjusted on them, at most
+    ``bundle_passes`` times. The influence check follows as its own step."""
+    t0 = time.perf_counter()
+    state, step_options = ctx.state, options.steps
+    base = ctx.structure
+    camera, R, t, mask, idx = base.camera, base.R, base.t, base.inlier_mask, base.point_match_index
+    try:
+        best, rec = select_lens_model(camera, R, t, base.points3d, state.matches[idx, :2], state.matches[idx, 2:],
+                                      state.view_field2, reporter=SubReporter(reporter, 0.0, 0.5),
+                                      theta_range=theta_range_of(state))
+        cam, R, t, points = best.camera, best.R, best.t, best.points
+        termination, iterations = best.termination, best.iterations
+        rerun = False
+        thr = None
+        for k in range(options.bundle_passes):
+            span = SubReporter(reporter, 0.5 + 0.5 * k / options.bundle_passes,
+                               0.5 + 0.5 * (k + 1) / options.bundle_passes)
+            sigma = max(rec["sigma_px"], NOISE_FLOOR * state.sigma_px)
+            new_mask, _, thr = rescore(state, cam, R, t, step_options.inlier_sigmas, sigma)
+            new_points, new_idx, _ = triangulate_inliers(state, cam, R, t, new_mask, options.min_parallax_deg)
+            if np.array_equal(new_idx, idx) or len(new_idx) < step_options.min_inliers:
+                mask = new_mask if len(new_idx) >= step_options.min_inliers else mask
+                break
+            changed = len(np.setxor1d(new_idx, idx)) > LADDER_RERUN_FRACTION * len(idx)
+            if changed and not rerun:
+                rerun = True
+                best, rec = select_lens_model(cam, R, t, new_points, state.matches[new_idx, :2],
+                                              state.matches[new_idx, 2:], state.view_field2, reporter=span,
+                                              theta_range=theta_range_of(state))
+            else:
+                zero = dict((label, z) for label, _, z in FISHEYE_LADDER)[best.label]
+                best = adjust_candidate(best.label, cam, zero, R, t, new_points, state.matches[new_idx, :2],
+                                        state.matches[new_idx, 2:], state.view_field2, reporter=span)
+            cam, R, t, points, idx, mask = best.camera, best.R, best.t, best.points, new_idx, new_mask
+            termination, iterations = best.termination, iterations + best.iterations
+    except EstimationError as exc:
+        return ctx.evolve(lens_failed=True, warnings=ctx.warnings + (
+            f"lens model choice failed, the model is the hierarchy's: {exc}",))
+    except ADJUSTMENT_ERRORS as exc:
+        return _failed_adjustment(ctx, exc)
+    rec = dict(rec, label=best.label, model=cam.model.name, inliers=int(np.asarray(mask).sum()), rerun=rerun,
+               threshold_px=float(thr), params=_params(cam), termination=termination, iterations=int(iterations),
+               seconds=time.perf_counter() - t0)
+    est = Estimate(cam, R, t, np.array(mask, bool), points, idx, float(thr), best)
+    return ctx.evolve(estimate=est, records=ctx.records + (rec,))
+
+
+#: most rounds of the influence check (:func:`_influence`)
+INFLUENCE_ROUNDS = 3
+
+
+def _influence(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter) -> TwoViewContext:
+    """The influence check after the lens-model choice (:mod:`core.pipeline.two_view.influence`): matches whose
+    removal alone would move theta(r) by more than INFLUENCE_LIMIT standard errors are not measurements
+    of one scene point (false matches lying within the noise of their epipolar curves, which no residual
+    gate can reject) and are dropped; the chosen model is adjusted again by maximum likelihood on the
+    rest, at most INFLUENCE_ROUNDS times."""
+    t0 = time.perf_counter()
+    state, est = ctx.state, ctx.estimate
+    best, idx = est.candidate, est.point_match_index
+    zero = dict((label, z) for label, _, z in FISHEYE_LADDER)[best.label]
+    mask = np.array(est.inlier_mask, bool)
+    dropped, iterations = 0, 0
+    try:
+        for _ in range(INFLUENCE_ROUNDS):
+            reporter.check_cancelled()
+            m = state.matches[idx]
+            influence = theta_influence(best.camera, best.R, best.t, best.points, m[:, :2], m[:, 2:], zero,
+                                        state.camera_for(2, best.camera))
+            bad = ~(influence.z <= INFLUENCE_LIMIT)
+            if not bad.any() or len(idx) - int(bad.sum()) < options.steps.min_inliers:
+                break
+            keep = ~bad
+            try:
+                adjusted = adjust_candidate(best.label, best.camera, zero, best.R, best.t, best.points[keep],
+                                            m[keep, :2], m[keep, 2:], state.view_field2)
+            except BundleError:
+                break
+            mask[idx[bad]] = False
+            dropped += int(bad.sum())
+            iterations += adjusted.iterations
+            best, idx = adjusted, idx[keep]
+    except EstimationError as exc:
+        return ctx.evolve(estimate=ctx.structure, lens_failed=True, records=ctx.records[:-1], warnings=ctx.warnings
+                          + (f"lens model choice failed, the model is the hierarchy's: {exc}",))
+    except ADJUSTMENT_ERRORS as exc:
+        return _failed_adjustment(ctx.evolve(records=ctx.records[:-1]), exc)
+    cam = best.camera
+    lens = dict(ctx.records[-1], label=best.label, model=cam.model.name, inliers=int(mask.sum()),
+                params=_params(cam), influence_rejected=int(dropped),
+                iterations=int(ctx.records[-1]["iterations"] + iterations))
+    own = {"name": "influence check (matches that alone move theta(r))", "model": cam.model.name,
+           "inliers": int(mask.sum()), "seconds": time.perf_counter() - t0, "params": _params(cam),
+           "influence_rejected": int(dropped), "limit_std": float(INFLUENCE_LIMIT), "iterations": int(iterations)}
+    summary = _adjustment_record(cam, mask, lens["threshold_px"], lens["termination"], lens["iterations"],
+                                 lens["seconds"] + own["seconds"])
+    est = Estimate(cam, best.R, best.t, mask, best.points, idx, est.threshold_px)
+    return ctx.evolve(estimate=est, records=ctx.records[:-1] + (lens, own, summary))
+
+
+def _adjustment_record(cam: Camera, mask, threshold_px: float, termination: str, iterations: int,
+                       seconds: float) -> dict:
+    return {"name": "two-view bundle adjustment", "model": cam.model.name, "inliers": int(np.sum(mask)),
+            "seconds": float(seconds), "params": _params(cam), "threshold_px": float(threshold_px),
+            "ransac_iterations": 0, "termination": termination, "iterations": int(iterations)}
+
+
+def _params(camera: Camera) -> dict:
+    return {k: float(v) for k, v in zip(camera.model.param_names, camera.params)}
+
+
+def _bundle_skip(ctx: TwoViewContext, options: TwoViewOptions) -> str | None:
+    if ctx.bundle_failed:
+        return "the adjustment failed: the result is the hierarchy's estimate"
+    if ctx.estimate is not ctx.structure:
+        return "the lens-model choice adjusted the camera"
+    if ctx.state.camera.model.family == "fisheye" and options.polynomial and not ctx.lens_failed:
+        return "the lens-model choice adjusts a fish-eye"
+    return _no_adjustment(ctx, options)
+
+
+def _bundle(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter) -> TwoViewContext:
+    """Bundle adjustment passes (at most ``options.bundle_passes``), each a
+    :func:`core.pipeline.two_view.structure.bundle_step` (re-classifying all matches against the spread of the
+    hierarchy's inliers) followed by re-triangulating the inliers optimally with the adjusted camera
+    (:func:`core.pipeline.two_view.structure.triangulate_inliers`): in the flat valley of theta(r) against the
+    pose the points' block step speeds the adjustment up a lot. Stops when theta(r) moves by less
+    than 0.005 deg."""
+    t0 = time.perf_counter()
+    state, est = ctx.state, ctx.structure
+    camera, R, t, mask, points, idx = (est.camera, est.R, est.t, est.inlier_mask, est.points3d,
+                                       est.point_match_index)
+    r = np.linspace(0.0, camera.r_max, 65)
+    bundle_options = BundleStepOptions(sigma_px=options.sigma_px, inlier_sigmas=options.steps.inlier_sigmas)
+    iterations = 0
+    rec = thr = None
+    std: dict = {}
+    try:
+        for k in range(options.bundle_passes):
+            reporter.update(k / options.bundle_passes, f"bundle adjustment pass {k + 1}")
+            adjusted = bundle_step(state.evolve(camera=camera, R=R, t=t, points3d=points, point_inliers=idx),
+                                   bundle_options, reporter)
+            rec = adjusted.steps[-1]
+            iterations += rec["iterations"]
+            moved = float(np.degrees(np.abs(adjusted.camera.theta_of_r(r) - camera.theta_of_r(r)).max()))
+            camera, R, t, mask, thr = (adjusted.camera, adjusted.R, adjusted.t, adjusted.inlier_mask,
+                                       rec["threshold_px"])
+            std = rec["intrinsics_std"]
+            points, idx, _ = triangulate_inliers(state, camera, R, t, mask, options.min_parallax_deg)
+            if len(idx) < options.steps.min_inliers:
+                raise EstimationError(f"only {len(idx)} inliers left after the bundle adjustment")
+            if moved < 0.005:
+                break
+    except ADJUSTMENT_ERRORS as exc:
+        return _failed_adjustment(ctx, exc)
+    summary = dict(_adjustment_record(camera, mask, thr, rec["termination"], iterations, time.perf_counter() - t0),
+                   intrinsics_std=dict(std), rms_px=rec["rms_px"], sigma_px=rec["sigma_px"])
+    return ctx.evolve(estimate=Estimate(camera, R, t, mask, points, idx, float(thr)), records=ctx.records + (summary,))
+
+
+#: a final RMS reprojection error above this many times the assumed noise (sigma_px) is no result: measured,
+#: results are at 0.1-0.7 sigma on the real and synthetic pairs; 168 px (168 sigma) on two cut-outs of fish-eye
+#: images without a view-field boundary, where a spurious small circle was taken for the view field
+RMS_REFUSE_SIGMAS = 10.0
+
+
+def _statistics_of(state: TwoViewState, camera: Camera, R, t, points, idx):
+    """rms_angular_deg and rms_reprojection_px of the points (K, 3) of matches idx (K,)."""
+    if len(idx) == 0:
+        return math.inf, math.inf
+    cam1, cam2 = state.camera_for(1, camera), state.camera_for(2, camera)
+    X2 = points @ R.T + t
+    d1, d2, ok = reprojection_errors_px(state, camera, R, t, points, idx)
+    rms_px = float(np.sqrt(np.mean(np.concatenate([d1[ok], d2[ok]]) ** 2 / 2.0))) if ok.any() else math.inf
+    m1 = cam1.pixels_to_rays(state.matches[idx, :2])
+    m2 = cam2.pixels_to_rays(state.matches[idx, 2:])
+    a1 = np.arccos(np.clip(np.einsum("ij,ij->i", m1, points / np.linalg.norm(points, axis=1, keepdims=True)), -1, 1))
+    a2 = np.arccos(np.clip(np.einsum("ij,ij->i", m2, X2 / np.linalg.norm(X2, axis=1, keepdims=True)), -1, 1))
+    rms_ang = float(np.degrees(np.sqrt(np.mean(np.concatenate([a1, a2]) ** 2))))
+    return rms_ang, rms_px
+
+
+def _statistics(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter) -> TwoViewContext:
+    """The result: the parallax and coverage warnings of the final model, rms_angular_deg (angle between measured
+    rays and the directions to the points) and rms_reprojection_px over the final inliers; a final RMS above
+    RMS_REFUSE_SIGMAS times the assumed noise is refused (no consistent two-view geometry)."""
+    final, est = ctx.state, ctx.estimate
+    cam, R, t, mask, points, idx = (est.camera, est.R, est.t, est.inlier_mask, est.points3d,
+                                    est.point_match_index)
+    if len(idx) == 0:
+        raise EstimationError("no inlier could be triangulated in front of both cameras")
+    _, _, parallax = triangulate_inliers(final, cam, R, t, mask, options.min_parallax_deg)
+    # the parallax of the final model replaces the triangulation step's (one warning, the final number)
+    warnings = [w for w in ctx.warnings if not w.startswith("small parallax")]
+    vf1, vf2 = ctx.view_field1, ctx.view_field2
+    m = ctx.matches
+    for warning in (small_parallax_warning(parallax), coverage_warning(m[mask], vf1, vf2, ctx.image_size)):
+        if warning is not None:
+            warnings.append(warning)
+    rms_ang, rms_px = _statistics_of(final, cam, R, t, points, idx)
+    if not (math.isfinite(rms_px) and rms_px <= RMS_REFUSE_SIGMAS * options.sigma_px):
+        raise EstimationError(f"no consistent two-view geometry: the final model leaves an RMS reprojection error "
+                              f"of {rms_px:.1f} px over its {int(mask.sum())} inliers (the matches' noise is "
+                              f"taken as {options.sigma_px:g} px)")
+    reporter.update(1.0, f"done: {cam.model.name}, {int(mask.sum())} inliers, RMS {rms_px:.3f} px")
+    choice = ctx.choice
+    records = tuple(r for r in final.steps) + tuple(r for r in ctx.records if not r["name"].startswith("triangulation"))
+    result = TwoViewResult(
+        camera=cam, view_field2=None if vf2 == vf1 else vf2, R=np.asarray(R), t=np.asarray(t) / np.linalg.norm(t),
+        matches=m, scores=None if ctx.scores is None else np.asarray(ctx.scores, float),
+        inlier_mask=np.asarray(mask, bool), points3d=points, point_match_index=idx, rms_angular_deg=rms_ang,
+        rms_reprojection_px=rms_px, steps=records, warnings=tuple(warnings), family=cam.model.family,
+        gric={} if choice is None else dict(choice.scores), choice="" if choice is None else choice.reason,
+        fov_deg=ctx.fov_deg, image_size=ctx.image_size, seconds=time.perf_counter() - ctx.t_start,
+        median_parallax_deg=parallax)
+    return ctx.evolve(result=result)
+
+
+# ---- from two images: guided matching and the second calibration ------------------------------------------
+def _guided_skip(ctx: TwoViewContext, options: TwoViewOptions) -> str | None:
+    if not options.guided:
+        return "guided matching is off (options.guided)"
+    if ctx.features is None or ctx.images is None:
+        return "the matches were given: guided matching needs the images and their features"
+    return None
+
+
+def _guided(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter) -> TwoViewContext:
+    """The matcher's two-view search through the first calibration (:func:`core.features.guided.match_two_views`
+    with :data:`GUIDED`: first-E candidates in support order with retries on hard pairs, guided matching along
+    their epipolar curves, the E with most inliers), then the sub-pixel refinement of those matches
+    (``options.refine``, unless detection ran on a reduced copy: it needs the full-resolution grey images)."""
+    from core.features.guided import match_two_views
+
+    first = ctx.result
+    ctx = ctx.evolve(first=first, guided=None, second=None)
+    reporter.update(0.0, f"guided matching along the epipolar curves ({len(first.inliers)} inliers so far)")
+    try:
+        again = match_two_views(ctx.images[0], ctx.images[1], ctx.view_field1, first.camera, ctx.view_field2,
+                                first.camera2(), _guided_options(options), features=ctx.features,
+                                tentative=ctx.tentative)
+    except (InputError, ValueError) as exc:
+        return ctx.evolve(result=replace(first, warnings=first.warnings + (f"guided matching failed: {exc}",)),
+                          first=replace(first, warnings=first.warnings + (f"guided matching failed: {exc}",)))
+    if not again.guided or len(again.matches.xy) < max(MIN_MATCHES, len(first.inliers)):
+        return ctx.evolve(guided_found=len(again.matches.xy) if again.guided else 0)
+    kept_fraction = 1.0
+    n_guided = len(again.matches.xy)
+    found = again.matches
+    refine = _refinement(ctx, options)
+    if refine is not None:
+        reporter.update(0.5, f"refining {n_guided} guided matches")
+        found = _refine_found(found, *ctx.features, _grays(ctx), ctx.view_field1, ctx.view_field2, refine)
+        if not refine.tentative:
+            kept_fraction = len(found.xy) / max(n_guided, 1)
+        if len(found.xy) < MIN_MATCHES:
+            return ctx.evolve(guided_found=n_guided)
+    return ctx.evolve(guided=found, guided_found=n_guided, kept_fraction=kept_fraction)
+
+
+def _second_skip(ctx: TwoViewContext, options: TwoViewOptions) -> str | None:
+    if ctx.guided is None:
+        return "no guided matches to calibrate on (fewer than the first calibration's inliers, or none)"
+    return None
+
+
+def _second(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter) -> TwoViewContext:
+    """The calibration rows of the table run again on the guided matches (their order the matcher's scores);
+    the second calibration is kept when it has more inliers than the first's times the fraction of the guided
+    matches the refinement kept; else the first stays (with a warning when the second failed)."""
+    first = ctx.first
+    scores = None if ctx.guided.scores is None else np.asarray(ctx.guided.scores, float)
+    start = ctx.calibration_start().evolve(matches=np.asarray(ctx.guided.xy, float), scores=scores)
+    try:
+        done = run_steps(start, steps_for(ctx.camera, ("calibration",)), options, reporter)
+    except EstimationError as exc:
+        return ctx.evolve(result=replace(first, warnings=first.warnings + (
+            f"the run on the guided matches failed ({exc}); the result is that of the tentative matches",)))
+    second = done.result
+    kept = ctx.evolve(second=second, result=first)
+    if second.inlier_mask.sum() <= ctx.kept_fraction * first.inlier_mask.sum():
+        return kept
+    note = {"name": "guided matching (epipolar curves of the first calibration)", "model": first.camera.model.name,
+            "inliers": int(first.inlier_mask.sum()), "seconds": float(first.seconds), "params": _params(first.camera),
+            "tentative": int(len(ctx.tentative.xy)), "guided": int(ctx.guided_found),
+            "refined": int(len(ctx.guided.xy)) if _refinement(ctx, options) is not None else None}
+    result = replace(second, steps=(note,) + second.steps, seconds=first.seconds + second.seconds)
+    return done.evolve(second=second, result=result)
+
+
+# ---- after the two views: the walkthrough and omnisfm reconstruct ------------------------------------------
+#: the noncentral refinement's mirror and lens when the options give none: a parabolic mirror of a = 16 mm seen
+#: from 100 mm, a hyperbolic one of A = 28 mm, B = 23 mm seen from 72.5 mm (the sample rigs of make_samples.py)
+NONCENTRAL_DEFAULTS = {
+    "paracatadioptric": NoncentralStepOptions(mirror_mm=(16.0,), lens_distance_mm=100.0, iterations=30),
+    "hyperbolic": NoncentralStepOptions(mirror_mm=(28.0, 23.0), lens_distance_mm=72.5, iterations=30),
+}
+
+
+def noncentral_options(options: TwoViewOptions, family: str) -> NoncentralStepOptions:
+    """The noncentral refinement's options: ``options.noncentral``, else the defaults of the mirror family."""
+    if options.noncentral is not None:
+        return options.noncentral
+    return NONCENTRAL_DEFAULTS.get(family, NONCENTRAL_DEFAULTS["paracatadioptric"])
+
+
+def _noncentral_skip(ctx: TwoViewContext, options: TwoViewOptions) -> str | None:
+    family = ctx.result.family if ctx.result is not None else ctx.family
+    if family not in MIRRORS:
+        return (f"The noncentral refinement models a lens looking at a mirror: it applies to catadioptric "
+                f"cameras (paracatadioptric, hyperbolic) only, not to a {family} camera.")
+    return None
+
+
+def _noncentral(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter) -> TwoViewContext:
+    """The noncentral refinement of the central estimate on its inliers
+    (:func:`core.pipeline.two_view.noncentral.noncentral_refinement`: eq. 25, then the reprojection error of §5.2)."""
+    from core.pipeline.two_view.noncentral import noncentral_refinement
+
+    res = ctx.result
+    refined = noncentral_refinement(res.camera, res.R, res.t, res.matches[res.inlier_mask],
+                                    noncentral_options(options, res.family), reporter)
+    return ctx.evolve(noncentral=refined)
+
+
+#: the fewest images of the multi-view step
+MIN_VIEWS = 3
+
+
+def _multi_view_skip(ctx: TwoViewContext, options: TwoViewOptions) -> str | None:
+    n = 0 if ctx.project is None else len(ctx.project.images)
+    if n < MIN_VIEWS:
+        return f"The multi-view step needs at least {MIN_VIEWS} images; this project has {n}."
+    return None
+
+
+def sequence_options(camera: str, options: TwoViewOptions):
+    """The options of ``omnisfm reconstruct --camera CAMERA --seed SEED --sigma SIGMA``."""
+    from core.pipeline.multi_view.sequence import SequenceOptions
+
+    return SequenceOptions(camera=camera, seed=int(options.seed),
+                           two_view=TwoViewOptions(sigma_px=options.sigma_px, seed=int(options.seed)))
+
+
+def _multi_view(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter) -> TwoViewContext:
+    """All images (as ``omnisfm reconstruct``): the consecutive pairs autocalibrated, their parameters averaged,
+    the poses chained, one global bundle adjustment and the densification
+    (:func:`core.pipeline.multi_view.sequence_project.reconstruct_project`)."""
+    from core.pipeline.multi_view.sequence_project import reconstruct_project
+
+    result, updated = reconstruct_project(ctx.project, sequence_options(ctx.camera, options), reporter)
+    return ctx.evolve(sequence=(result, updated))
+
+
+# ---- the table ----------------------------------------------------------------------------------------------
+ALL = CAMERA_CHOICES
+HIERARCHY_OPTIONS = ("sigma_px", "seed", "steps.inlier_sigmas", "steps.pep_max_iterations")
+
+TWO_VIEW_STEPS: tuple[TwoViewStep, ...] = (
+    TwoViewStep("view_field", "View field", _view_field, ALL, (), ("images", "view_field1"), "input"),
+    TwoViewStep("matching", "Matching", _matching, ALL, ("seed", "features", "refine"),
+                ("images", "view_field1", "view_field2", "matches"), "input"),
+    TwoViewStep("zero", "Zero-parameter (equi-angular, 8-point)", _zero, ALL,
+                ("sigma_px", "seed", "steps.inlier_sigmas", "steps.max_iterations", "steps.zero_step_slack_deg"),
+                ("matches", "scores", "view_field1", "view_field2"), "calibration"),
+    TwoViewStep("linear", "One-parameter linear (eq. 16)",
+                _hierarchy_step(steps.one_parameter_linear_step, "shared", "shared"), ALL, HIERARCHY_OPTIONS,
+                ("hierarchy",), "calibration"),
+    TwoViewStep("nonlinear", "One-parameter nonlinear (eq. 17)",
+                _hierarchy_step(steps.one_parameter_nonlinear_step, "fisheye", "fisheye"), ("auto", "fisheye"),
+                HIERARCHY_OPTIONS, ("hierarchy",), "calibration"),
+    TwoViewStep("two_param", "Two-parameter (eq. 15)",
+                _hierarchy_step(steps.two_parameter_step, "fisheye", "fisheye"), ("auto", "fisheye"),
+                HIERARCHY_OPTIONS, ("hierarchy",), "calibration"),
+    TwoViewStep("para", "Para-catadioptric (§4.1.1)",
+                _hierarchy_step(steps.paracatadioptric_step, "shared", "paracatadioptric"), ("auto",) + MIRRORS,
+                HIERARCHY_OPTIONS, ("hierarchy",), "calibration"),
+    TwoViewStep("hyperbolic", "Hyperbolic (unified model)",
+                _hierarchy_step(steps.hyperbolic_step, "paracatadioptric", "hyperbolic"), ("auto", "hyperbolic"),
+                HIERARCHY_OPTIONS, ("hierarchy",), "calibration"),
+    TwoViewStep("family_choice", "Camera family by GRIC", _family_choice, ("auto",), ("sigma_px",),
+                ("hierarchy", "failed"), "calibration"),
+    TwoViewStep("triangulation", "Triangulation", _triangulation, ALL, ("min_parallax_deg",), ("state",),
+                "calibration"),
+    TwoViewStep("lens_choice", "Lens model (bundle adjustment per model, BIC)", _lens_choice, ("auto", "fisheye"),
+                ("polynomial", "bundle", "bundle_passes", "sigma_px", "steps.inlier_sigmas", "min_parallax_deg"),
+                ("state", "structure"), "calibration", _lens_choice_skip),
+    TwoViewStep("influence", "Influence check", _influence, ("auto", "fisheye"), ("steps.min_inliers",),
+                ("state", "estimate"), "calibration",
+                lambda ctx, options: None if ctx.estimate is not None and ctx.estimate.candidate is not None
+                else "no lens-model choice to check"),
+    TwoViewStep("bundle", "Bundle adjustment", _bundle, ALL,
+                ("bundle", "bundle_passes", "sigma_px", "steps.inlier_sigmas", "min_parallax_deg"),
+                ("state", "structure"), "calibration", _bundle_skip),
+    TwoViewStep("statistics", "Result (RMS, parallax, coverage)", _statistics, ALL, ("sigma_px", "min_parallax_deg"),
+                ("state", "estimate"), "calibration"),
+    TwoViewStep("guided", "Guided matching and sub-pixel refinement", _guided, ALL, ("guided", "refine", "seed"),
+                ("images", "features", "tentative", "result"), "guided", _guided_skip),
+    TwoViewStep("second", "Calibration on the guided matches", _second, ALL, HIERARCHY_OPTIONS,
+                ("guided", "first"), "guided", _second_skip),
+    TwoViewStep("noncentral", "Noncentral refinement for mirrors (not run by omnisfm autocalibrate)", _noncentral,
+                ("auto",) + MIRRORS, ("noncentral",), ("result",), "after", _noncentral_skip),
+    TwoViewStep("multi_view", "Multi-view with densification (omnisfm reconstruct)", _multi_view, ALL,
+                ("sigma_px", "seed"), ("project",), "after", _multi_view_skip),
+)
+
+
+def steps_for(camera: str, stages: tuple[str, ...] = ("input", "calibration", "guided")) -> tuple[TwoViewStep, ...]:
+    """The rows of ``camera`` (a family or "auto") in the given stages, in order (default: what
+    ``omnisfm autocalibrate`` runs from two images)."""
+    if camera not in CAMERA_CHOICES:
+        raise PipelineInputError(f"unknown camera {camera!r}; choose one of {', '.join(CAMERA_CHOICES)}")
+    return tuple(s for s in TWO_VIEW_STEPS if camera in s.families and s.stage in stages)
+
+
+def step_by_key(key: str) -> TwoViewStep:
+    for s in TWO_VIEW_STEPS:
+        if s.key == key:
+            return s
+    raise KeyError(f"no two-view step {key!r}")
+
+
+def run_step(step: TwoViewStep, ctx: TwoViewContext, options: TwoViewOptions,
+             reporter: Reporter = NULL_REPORTER) -> tuple[TwoViewContext, str | None]:
+    """One row on ``ctx``: (the new context, why it did nothing or None)."""
+    reporter.check_cancelled()
+    reason = step.skip(ctx, options)
+    if reason is not None:
+        return ctx, reason
+    return step.run(ctx, options, reporter), None
+
+
+def run_steps(ctx: TwoViewContext, rows, options: TwoViewOptions, reporter: Reporter = NULL_REPORTER) -> TwoViewContext:
+    """The rows in order, each with its share of the progress."""
+    n = max(len(rows), 1)
+    for i, step in enumerate(rows):
+        ctx, _ = run_step(step, ctx, options, SubReporter(reporter, i / n, (i + 1) / n))
+        reporter.update((i + 1) / n, f"{step.title}: done")
+    return ctx
 
 
 def family_of(state: TwoViewState) -> str:
     return state.camera.model.family if state.camera is not None else "unknown"
 
 
-__all__ = ["CAMERA_CHOICES", "FAMILIES", "autocalibrate_hierarchy", "run_family", "shared_start",
-           "family_of"]
+__all__ = ["CAMERA_CHOICES", "FAMILIES", "GUIDED", "MIN_VIEWS", "TWO_VIEW_STEPS", "TwoViewStep", "family_of",
+           "noncentral_options", "refinement_possible", "run_step", "run_steps", "sequence_options", "step_by_key",
+           "steps_for"]
