@@ -1,158 +1,117 @@
-"""The calibration walkthrough: the steps of the two-view hierarchy one at a time (no Qt).
+"""The calibration walkthrough: the rows of the two-view table one at a time (no Qt).
 
-The steps are those of :mod:`core.pipeline.two_view.hierarchy` (Mičušík–Pajdla §4.2.2, §4.3) with the view
-field, the matches, the triangulation and the two-view bundle adjustment around them:
-
-* fisheye: view field, matching, zero-parameter, one-parameter linear (eq. 16), one-parameter
-  nonlinear (eq. 17), two-parameter (eq. 15), triangulation, bundle adjustment;
-* paracatadioptric: ... one-parameter linear, para-catadioptric (§4.1.1), triangulation, bundle;
-* hyperbolic: ... para-catadioptric, hyperbolic (unified model), triangulation, bundle;
-
-then, for every family, the noncentral refinement for mirrors (§5.3, eqs. 24, 25;
-:mod:`core.pipeline.two_view.noncentral`, catadioptric cameras only) and the multi-view step (consecutive
-pairs, averaging, chaining, global bundle adjustment: :func:`core.pipeline.multi_view.sequence_project.reconstruct_project`,
-three images or more). ``unavailable(k)`` says why a step cannot run (None when it can); those steps are
-skipped by Run all and are no prerequisite of the later ones.
-
-:class:`Walkthrough` holds one :class:`StepOutcome` per step (its :class:`TwoViewState` for the
-estimation steps) and a stale flag. ``job(k)`` returns a plain function ``fn(reporter=...)`` over
-immutable inputs for the JobRunner's worker; ``accept(k, outcome)`` (GUI thread) stores the result and
-marks every later step stale. :func:`apply_outcome` returns the project with the calibration, the
-inlier mask of the pair's tracks, the step log and (after triangulation) the reconstruction.
+The steps, their options and their order are those of :data:`core.pipeline.two_view.hierarchy.TWO_VIEW_STEPS`
+(the program ``omnisfm autocalibrate`` runs, then the noncentral refinement of mirrors and the multi-view step of
+``omnisfm reconstruct``); this module keeps only how each step is shown. :class:`Walkthrough` holds one
+:class:`StepOutcome` per row (the core's immutable context after it and the :class:`core.scene.project.StepResult`
+it shows) and a stale flag; all rows share one :class:`~core.pipeline.two_view.context.TwoViewOptions`, as the
+command line does. ``job(k)`` returns a plain function ``fn(reporter=...)`` over immutable inputs for the
+JobRunner's worker; ``accept(k, outcome)`` (GUI thread) stores the result and marks every later step stale.
+:func:`apply_outcome` returns the project with the calibration, the inlier flags of the pair's tracks, the step
+results and (after triangulation) the reconstruction. The step results are saved with the project, so a reopened
+project shows each step as it was (:meth:`Walkthrough.restore`).
 """
 
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, is_dataclass, replace
 from datetime import datetime, timezone
 from typing import Callable
 
 import numpy as np
 
+from core.cameras.angle_scale import match_scales
 from core.cameras.base import Camera
-from core.errors import EstimationError, InputError
-from core.scene.project import Project, Reconstruction, StepRecord
+from core.errors import InputError
+from core.geometry.essential import angular_error
+from core.geometry.rotations import skew
 from core.jobs import Reporter
-from core.optim.bundle import BundleError
-from core.pipeline.two_view import steps as core_steps
-from core.pipeline.two_view import structure as core_structure
-from core.pipeline.two_view.degeneracy import check_motion
-from core.pipeline.two_view.noncentral import NoncentralStepOptions, noncentral_refinement
-from core.pipeline.multi_view.sequence import SequenceOptions
-from core.pipeline.multi_view.sequence_project import reconstruct_project
+from core.pipeline.two_view.context import DEFAULT_FOV_DEG, TwoViewContext, TwoViewOptions
+from core.pipeline.two_view.hierarchy import (FAMILIES, MIN_VIEWS, TwoViewStep, noncentral_options, run_step,
+                                              steps_for)
 from core.pipeline.two_view.state import MIN_MATCHES, TwoViewState
-from core.pipeline.two_view.steps import StepOptions
-from core.cameras.angle_scale import CHI2_2DOF_99, match_scales
-from core.pipeline.two_view.autocalibrate import DEFAULT_FOV_DEG, TwoViewOptions
+from core.scene.project import Project, Reconstruction, StepRecord, StepResult
 from core.viewfield.precalibration import ViewField
 
-FAMILIES = ("fisheye", "paracatadioptric", "hyperbolic")
+#: the camera choices of the walkthrough, its default first
+CAMERAS = FAMILIES + ("auto",)
+#: every row the walkthrough shows: the command line's, then the noncentral and multi-view steps
+STAGES = ("input", "calibration", "guided", "after")
 
 
 class WalkthroughError(InputError):
     """A walkthrough request that cannot be done (bad option, missing earlier step, no pair)."""
 
 
-@dataclass(frozen=True)
-class StepSettings:
-    """Options of one step: threshold_px (inlier threshold, = inlier_sigmas · sigma_px of the core
-    steps), iterations (RANSAC samples, or bundle-adjustment iterations), seed; the noncentral step's
-    mirror_mm (parabola a, or hyperbola A), mirror_b_mm (hyperbola B), lens_distance_mm (lens centre to
-    the mirror focus), baseline_m (distance of the two views: the mirror size fixes the scale)."""
-
-    threshold_px: float = 1.5
-    iterations: int = 3000
-    seed: int = 0
-    mirror_mm: float = 16.0
-    mirror_b_mm: float = 20.0
-    lens_distance_mm: float = 100.0
-    baseline_m: float = 1.0
-
-    def __post_init__(self) -> None:
-        if not (isinstance(self.threshold_px, (int, float)) and math.isfinite(self.threshold_px)
-                and 0.05 <= self.threshold_px <= 100.0):
-            raise WalkthroughError(f"threshold_px must be in [0.05, 100], got {self.threshold_px!r}")
-        for name, hi in (("mirror_mm", 1e4), ("mirror_b_mm", 1e4), ("lens_distance_mm", 1e5), ("baseline_m", 1e4)):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 < v <= hi):
-                raise WalkthroughError(f"{name} must be in (0, {hi:g}], got {v!r}")
-        for name, lo in (("iterations", 1), ("seed", 0)):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= lo):
-                raise WalkthroughError(f"{name} must be an integer >= {lo}, got {v!r}")
-
-    @property
-    def sigma_px(self) -> float:
-        """The pixel noise the core steps assume: threshold / the 99 % chi(2) quantile."""
-        return float(self.threshold_px) / CHI2_2DOF_99
+# ---- the options the panel edits: names -> (how to read, how to write) one TwoViewOptions -----------------
+def _get(options: TwoViewOptions, path: str):
+    if path in ("mirror_mm", "mirror_b_mm", "lens_distance_mm", "baseline_m", "noncentral.iterations"):
+        return None
+    obj = options
+    for part in path.split("."):
+        obj = getattr(obj, part)
+    return obj
 
 
-@dataclass(frozen=True)
-class StepSpec:
-    """key, title, the settings it uses (names of StepSettings fields) and its defaults."""
-
-    key: str
-    title: str
-    uses: tuple[str, ...]
-    defaults: StepSettings = field(default_factory=StepSettings)
+def _set(obj, path: str, value):
+    head, _, rest = path.partition(".")
+    if not rest:
+        return replace(obj, **{head: value})
+    return replace(obj, **{head: _set(getattr(obj, head), rest, value)})
 
 
-_SPECS = {
-    "view_field": StepSpec("view_field", "View field", ()),
-    "matching": StepSpec("matching", "Matching", ()),
-    "zero": StepSpec("zero", "Zero-parameter (equi-angular, 8-point)", ("threshold_px", "iterations", "seed")),
-    "linear": StepSpec("linear", "One-parameter linear (eq. 16)", ("threshold_px", "iterations", "seed"),
-                       StepSettings(iterations=12)),
-    "nonlinear": StepSpec("nonlinear", "One-parameter nonlinear (eq. 17)", ("threshold_px", "iterations", "seed"),
-                          StepSettings(iterations=12)),
-    "two_param": StepSpec("two_param", "Two-parameter (eq. 15)", ("threshold_px", "iterations", "seed"),
-                          StepSettings(iterations=12)),
-    "para": StepSpec("para", "Para-catadioptric (§4.1.1)", ("threshold_px", "iterations", "seed"),
-                     StepSettings(iterations=12)),
-    "hyperbolic": StepSpec("hyperbolic", "Hyperbolic (unified model)", ("threshold_px", "iterations", "seed"),
-                           StepSettings(iterations=12)),
-    "triangulation": StepSpec("triangulation", "Triangulation", ()),
-    "bundle": StepSpec("bundle", "Bundle adjustment", ("threshold_px", "iterations"), StepSettings(iterations=50)),
-    "noncentral": StepSpec("noncentral", "Noncentral refinement for mirrors",
-                           ("iterations", "mirror_mm", "lens_distance_mm", "baseline_m"), StepSettings(iterations=30)),
-    "noncentral_hyperbolic": StepSpec("noncentral_hyperbolic", "Noncentral refinement for mirrors",
-                                      ("iterations", "mirror_mm", "mirror_b_mm", "lens_distance_mm", "baseline_m"),
-                                      StepSettings(iterations=30, mirror_mm=28.0, mirror_b_mm=23.0,
-                                                   lens_distance_mm=72.5)),
-    "multi_view": StepSpec("multi_view", "Multi-view (chaining, global bundle)",
-                           ("threshold_px", "iterations", "seed"), StepSettings(iterations=50)),
-}
-
-_ORDER = {
-    "fisheye": ("view_field", "matching", "zero", "linear", "nonlinear", "two_param", "triangulation", "bundle",
-                "noncentral", "multi_view"),
-    "paracatadioptric": ("view_field", "matching", "zero", "linear", "para", "triangulation", "bundle",
-                         "noncentral", "multi_view"),
-    "hyperbolic": ("view_field", "matching", "zero", "linear", "para", "hyperbolic", "triangulation", "bundle",
-                   "noncentral_hyperbolic", "multi_view"),
-}
-#: the smallest number of images of the multi-view step
-MIN_VIEWS = 3
-
-_RADIAL = {"linear": core_steps.one_parameter_linear_step, "nonlinear": core_steps.one_parameter_nonlinear_step,
-           "two_param": core_steps.two_parameter_step, "para": core_steps.paracatadioptric_step,
-           "hyperbolic": core_steps.hyperbolic_step}
+#: the numeric options of the rows the panel shows (paths into TwoViewOptions; the noncentral mirror separately)
+EDITABLE = ("sigma_px", "seed", "steps.inlier_sigmas", "steps.max_iterations", "steps.pep_max_iterations",
+            "min_parallax_deg", "bundle_passes")
+NONCENTRAL_EDITABLE = ("mirror_mm", "mirror_b_mm", "lens_distance_mm", "baseline_m", "noncentral.iterations")
 
 
-def step_specs(family: str) -> tuple[StepSpec, ...]:
-    """The steps of a camera family, in order."""
-    if family not in _ORDER:
-        raise WalkthroughError(f"unknown camera family {family!r}; choose one of {', '.join(FAMILIES)}")
-    return tuple(_SPECS[k] for k in _ORDER[family])
+def option_values(options: TwoViewOptions, step: TwoViewStep, family: str) -> dict:
+    """The panel's values of the options ``step`` uses ({name: number})."""
+    out = {name: _get(options, name) for name in step.options if name in EDITABLE}
+    if "noncentral" in step.options:
+        nc = noncentral_options(options, family)
+        out["mirror_mm"] = nc.mirror_mm[0]
+        if family == "hyperbolic":
+            out["mirror_b_mm"] = nc.mirror_mm[1] if len(nc.mirror_mm) > 1 else nc.mirror_mm[0]
+        out["lens_distance_mm"] = nc.lens_distance_mm if nc.lens_distance_mm is not None else 100.0
+        out["baseline_m"] = nc.baseline_m
+        out["noncentral.iterations"] = nc.iterations
+    return out
 
 
+def with_option_values(options: TwoViewOptions, values: dict, family: str) -> TwoViewOptions:
+    """``options`` with the panel's ``values`` ({name: number}); the options validate themselves."""
+    try:
+        for name, v in values.items():
+            if name in EDITABLE:
+                options = _set(options, name, type(_get(options, name))(v))
+        nc_values = {k: v for k, v in values.items() if k in NONCENTRAL_EDITABLE}
+        if nc_values:
+            nc = noncentral_options(options, family)
+            mirror = list(nc.mirror_mm)
+            if "mirror_mm" in nc_values:
+                mirror[0] = float(nc_values["mirror_mm"])
+            if "mirror_b_mm" in nc_values and len(mirror) > 1:
+                mirror[1] = float(nc_values["mirror_b_mm"])
+            nc = replace(nc, mirror_mm=tuple(mirror),
+                         lens_distance_mm=float(nc_values.get("lens_distance_mm", nc.lens_distance_mm or 100.0)),
+                         baseline_m=float(nc_values.get("baseline_m", nc.baseline_m)),
+                         iterations=int(nc_values.get("noncentral.iterations", nc.iterations)))
+            options = replace(options, noncentral=nc)
+    except (TypeError, ValueError) as exc:
+        raise WalkthroughError(str(exc)) from None
+    return options
+
+
+# ---- the pair read from the project --------------------------------------------------------------------------
 @dataclass(frozen=True, eq=False)
 class PairInput:
     """What the walkthrough reads from the project: images (i, j), their view fields (or None), the
     image paths, the point tracks seen in both: ids (N,), matches (N, 4) [xi, yi, xj, yj] px; fov_deg;
-    the whole project (for the multi-view step; None without one) and its number of images."""
+    image_size (W, H) of image i; the whole project (for the multi-view step; None without one)."""
 
     pair: tuple[int, int]
     view_fields: tuple[ViewField | None, ViewField | None]
@@ -160,6 +119,7 @@ class PairInput:
     track_ids: np.ndarray
     matches: np.ndarray
     fov_deg: float
+    image_size: tuple[int, int] = (0, 0)
     project: Project | None = None
 
     @property
@@ -192,211 +152,284 @@ def pair_input(project: Project, i: int = 0, j: int = 1) -> PairInput:
     paths = tuple(project.image_path(k) if project.folder is not None else None for k in (i, j))
     return PairInput((i, j), (project.images[i].view_field, project.images[j].view_field), paths,
                      common.astype(np.int64), matches.astype(float),
-                     float(project.fov_deg) if project.fov_deg else DEFAULT_FOV_DEG, project)
+                     float(project.fov_deg) if project.fov_deg else DEFAULT_FOV_DEG,
+                     tuple(project.images[i].size), project)
 
 
+def start_context(inp: PairInput, camera: str) -> TwoViewContext:
+    """The context the first row starts from: the images (read from their files when the view fields or the
+    matches must be found, or for the guided matching), the project's view fields (both, else detected), its
+    matches of the pair (at least 16, else matched automatically) and the project (the multi-view step)."""
+    vf1, vf2 = inp.view_fields
+    if vf1 is None or vf2 is None:
+        vf1 = vf2 = None
+    own = len(inp.matches) >= MIN_MATCHES
+    images = None
+    if inp.paths[0] is not None and (vf1 is None or not own):
+        from core.io.images import read_image
+
+        images = (read_image(inp.paths[0]), read_image(inp.paths[1]))
+    if images is None and (vf1 is None or not own):
+        raise WalkthroughError(f"only {len(inp.matches)} correspondences and no image files to match")
+    size = inp.image_size if inp.image_size != (0, 0) or images is None else \
+        (int(images[0].shape[1]), int(images[0].shape[0]))
+    return TwoViewContext(camera=camera, image_size=tuple(int(v) for v in size), fov_deg=inp.fov_deg,
+                          images=images, view_field1=vf1, view_field2=vf2,
+                          matches=inp.matches if own else None, project=inp.project, t_start=time.perf_counter())
+
+
+# ---- one step's outcome and how it is shown ------------------------------------------------------------------
 @dataclass(frozen=True, eq=False)
 class StepOutcome:
-    """The result of one step: key, summary lines, model name, params {name: value}, std {name: value}
-    (empty where the core gives none), inliers of n, seconds, residuals_px (M,) of the inliers, the
-    theta(r) table (K, 2) of the camera, the TwoViewState after the step (estimation steps and
-    later), view fields and matches (the first two steps), points3d / point_ids (triangulation, bundle)."""
+    """A row's outcome: its :class:`StepResult` (what it shows and what the project keeps), the context after it
+    (None for a result reopened from a file), the track ids (N,) of the context's matches (None: not tracks of
+    the project yet), new_matches: matches found here to add to the project; project: the multi-view result."""
 
-    key: str
-    title: str
-    message: str
-    seconds: float
-    model: str = ""
-    params: dict = field(default_factory=dict)
-    std: dict = field(default_factory=dict)
-    inliers: int = 0
-    n: int = 0
-    residuals_px: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    theta_of_r: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
-    state: TwoViewState | None = None
-    view_fields: tuple | None = None
-    matches: np.ndarray | None = None
+    result: StepResult
+    context: TwoViewContext | None = None
     track_ids: np.ndarray | None = None
-    points3d: np.ndarray | None = None
-    point_ids: np.ndarray | None = None
     new_matches: bool = False
     project: Project | None = None
-    log_only: bool = False
+
+    @property
+    def key(self) -> str:
+        return self.result.key
+
+    @property
+    def title(self) -> str:
+        return self.result.title
+
+    @property
+    def state(self) -> TwoViewState | None:
+        return None if self.context is None else self.context.state
 
     @property
     def camera(self) -> Camera | None:
-        return None if self.state is None else self.state.camera
+        est = None if self.context is None else (self.context.estimate or self.context.state)
+        return None if est is None else est.camera
 
 
-# ---- the step functions (worker thread: pure functions of immutable inputs) ------------------------
-def _view_field_step(inp: PairInput, settings: StepSettings, prev, reporter: Reporter) -> StepOutcome:
-    """The view fields of both images: the project's, or detected in the image (ellipse fit)."""
-    t0 = time.perf_counter()
-    vfs, how = [], []
-    for k, (vf, path) in enumerate(zip(inp.view_fields, inp.paths)):
-        reporter.check_cancelled()
-        if vf is None:
-            if path is None:
-                raise WalkthroughError(f"image {inp.pair[k]} has no view field and no image file to detect it in")
-            from app.edits import detect_in_file
-            from core.jobs import SubReporter
-            vf = detect_in_file(path, reporter=SubReporter(reporter, 0.5 * k, 0.5 * (k + 1))).view_field
-            how.append("detected")
-        else:
-            how.append("from the project")
-        vfs.append(vf)
-    lines = [f"image {inp.pair[k]}: centre ({v.center[0]:.1f}, {v.center[1]:.1f}), semi-axes "
-             f"{v.semi_axes[0]:.1f} x {v.semi_axes[1]:.1f} px, {v.angle_deg:.1f}° ({h})"
-             for k, (v, h) in enumerate(zip(vfs, how))]
-    return StepOutcome("view_field", _SPECS["view_field"].title, "\n".join(lines), time.perf_counter() - t0,
-                       view_fields=tuple(vfs))
+def _params(camera: Camera) -> dict:
+    return {k: float(v) for k, v in zip(camera.model.param_names, camera.params)}
 
 
-def _matching_step(inp: PairInput, settings: StepSettings, prev, reporter: Reporter) -> StepOutcome:
-    """The pair's correspondences from the project; with fewer than 16, SIFT matching inside the view
-    fields (the matches are then added to the project as new tracks)."""
-    t0 = time.perf_counter()
-    vfs = prev["view_field"].view_fields
-    if len(inp.matches) >= MIN_MATCHES:
-        return StepOutcome("matching", _SPECS["matching"].title,
-                           f"{len(inp.matches)} correspondences of images {inp.pair[0]} and {inp.pair[1]} "
-                           "from the project", time.perf_counter() - t0, n=len(inp.matches),
-                           matches=inp.matches, track_ids=inp.track_ids)
-    if inp.paths[0] is None:
-        raise WalkthroughError(f"only {len(inp.matches)} correspondences and no image files to match")
-    from app.edits import automatch
-    found = automatch(inp.paths[0], inp.paths[1], vfs[0], vfs[1], reporter=reporter)
-    if len(found) < MIN_MATCHES:
-        raise EstimationError(f"automatic matching found only {len(found)} matches (need {MIN_MATCHES})")
-    return StepOutcome("matching", _SPECS["matching"].title, f"{len(found)} automatic SIFT matches (added to "
-                       "the project)", time.perf_counter() - t0, n=len(found), matches=np.asarray(found, float),
-                       track_ids=None, new_matches=True)
+def _formula(camera: Camera) -> str:
+    doc = (type(camera.model).__doc__ or camera.model.name).strip().splitlines()[0]
+    return f"{camera.model.name}: {doc}"
 
 
-def _step_options(settings: StepSettings, key: str) -> StepOptions:
-    if key == "zero":
-        return StepOptions(max_iterations=int(settings.iterations), seed=int(settings.seed))
-    return StepOptions(pep_max_iterations=int(settings.iterations), seed=int(settings.seed))
-
-
-def residuals_px(state: TwoViewState, camera: Camera, residuals_rad: np.ndarray) -> np.ndarray:
-    """Angular residuals (N,) rad -> pixels through the local pixel-to-angle scale of each match."""
-    scales = match_scales(state.camera_for(1, camera), state.camera_for(2, camera), state.matches)
-    return residuals_rad / scales
-
-
-def _estimation_outcome(key: str, state: TwoViewState, t0: float, extra: str = "") -> StepOutcome:
-    cam, mask = state.camera, state.inlier_mask
-    res = residuals_px(state, cam, state.residuals)[mask]
-    rec = state.steps[-1]
-    msg = (f"{cam.model.name}: {int(mask.sum())} inliers of {state.n_matches}, threshold "
-           f"{rec.get('threshold_px', 0.0):.2f} px, {rec.get('ransac_iterations', 0)} RANSAC samples")
-    return StepOutcome(key, _SPECS[key].title, msg + extra, time.perf_counter() - t0, cam.model.name,
-                       dict(zip(cam.model.param_names, map(float, cam.params))), {}, int(mask.sum()),
-                       state.n_matches, res[np.isfinite(res)], cam.theta_of_r_table(64), state)
-
-
-def _last_state(prev: dict) -> TwoViewState:
-    for out in reversed(list(prev.values())):
-        if out is not None and out.state is not None:   # None: a step that does not apply
-            return out.state
-    raise WalkthroughError("run the earlier steps first")
-
-
-def _zero_step(inp: PairInput, settings: StepSettings, prev, reporter: Reporter) -> StepOutcome:
-    """Zero-parameter step and the motion check of :func:`core.pipeline.two_view.hierarchy.shared_start`."""
-    t0 = time.perf_counter()
-    vf1, vf2 = prev["view_field"].view_fields
-    state = TwoViewState(prev["matching"].matches, vf1, vf2, inp.fov_deg, sigma_px=settings.sigma_px)
-    state = core_steps.zero_parameter_step(state, _step_options(settings, "zero"), reporter)
-    mask = state.inlier_mask
-    check = check_motion(state.t, state.u1[mask], state.u2[mask], state.r_max)
-    for w in check.warnings:
-        state = state.with_warning(w)
-    state = state.evolve(sideways=check.sideways)
-    extra = "".join(f"\nwarning: {w}" for w in check.warnings)
-    return _estimation_outcome("zero", state, t0, extra)
-
-
-def _radial(key: str):
-    def run(inp: PairInput, settings: StepSettings, prev, reporter: Reporter) -> StepOutcome:
-        t0 = time.perf_counter()
-        state = _last_state(prev).evolve(sigma_px=settings.sigma_px)
-        return _estimation_outcome(key, _RADIAL[key](state, _step_options(settings, key), reporter), t0)
-    run.__doc__ = _RADIAL[key].__doc__
-    return run
-
-
-def _reprojection(state: TwoViewState, camera: Camera, R, t, points, idx) -> np.ndarray:
-    """RMS over both images of the pixel reprojection errors (K,) of points (K, 3) of matches idx."""
-    d1, d2, visible = core_structure.reprojection_errors_px(state, camera, R, t, points, idx)
-    return np.sqrt(0.5 * (d1 ** 2 + d2 ** 2))[visible]
-
-
-def _triangulation_step(inp: PairInput, settings: StepSettings, prev, reporter: Reporter) -> StepOutcome:
-    """Angular-optimal triangulation of the inliers (:func:`core.pipeline.two_view.structure.triangulation_step`)."""
-    t0 = time.perf_counter()
-    before = _last_state(prev)
-    state = core_structure.triangulation_step(before, core_structure.TriangulationOptions(0.2), reporter)
-    extra = "".join(f"\nwarning: {w}" for w in state.warnings if w not in before.warnings)  # parallax, plane
-    points, pidx = state.points3d, state.point_inliers
-    err = _reprojection(state, state.camera, state.R, state.t, points, pidx)
-    cam = state.camera
-    return StepOutcome("triangulation", _SPECS["triangulation"].title,
-                       f"{len(pidx)} points of {state.n_inliers} inliers in front of both cameras, RMS reprojection "
-                       f"{float(np.sqrt(np.mean(err ** 2))):.3f} px{extra}", time.perf_counter() - t0, cam.model.name,
-                       dict(zip(cam.model.param_names, map(float, cam.params))), {}, len(pidx), state.n_matches,
-                       err, cam.theta_of_r_table(64), state, points3d=points, point_ids=pidx)
-
-
-def _bundle_step(inp: PairInput, settings: StepSettings, prev, reporter: Reporter) -> StepOutcome:
-    """Two-view bundle adjustment (:func:`core.pipeline.two_view.structure.bundle_step`) of the model parameters, the
-    second pose and the points (Cauchy loss, view-field centre and gauge fixed), all matches re-classified
-    at the step's threshold; standard deviations of the parameters from the adjustment's covariance."""
-    t0 = time.perf_counter()
-    options = core_structure.BundleStepOptions(sigma_px=settings.sigma_px, max_iterations=int(settings.iterations),
-                                               threshold_px=float(settings.threshold_px))
+def _fov_deg(camera: Camera) -> float | None:
     try:
-        state = core_structure.bundle_step(prev["triangulation"].state, options, reporter)
-    except (BundleError, np.linalg.LinAlgError) as exc:
-        raise EstimationError(f"bundle adjustment failed: {exc}") from None
-    rec, cam, mask = state.steps[-1], state.camera, state.inlier_mask
-    points, pidx = state.points3d, state.point_inliers
-    per_point = _reprojection(state, cam, state.R, state.t, points, pidx)
-    return StepOutcome("bundle", _SPECS["bundle"].title,
-                       f"{rec['termination']} after {rec['iterations']} iterations; RMS {rec['rms_px']:.3f} px "
-                       f"(σ̂ {rec['sigma_px']:.3f} px); {int(mask.sum())} inliers of {state.n_matches} at "
-                       f"{settings.threshold_px:.2f} px", time.perf_counter() - t0, cam.model.name,
-                       dict(zip(cam.model.param_names, map(float, cam.params))), dict(rec["intrinsics_std"]),
-                       int(mask.sum()), state.n_matches, per_point, cam.theta_of_r_table(64), state,
-                       points3d=points, point_ids=pidx)
+        v = float(camera.fov_deg())
+    except (ValueError, ArithmeticError, AttributeError):
+        return None
+    return v if math.isfinite(v) else None
 
 
-def _noncentral_step(inp: PairInput, settings: StepSettings, prev, reporter: Reporter) -> StepOutcome:
-    """Noncentral refinement of the bundle-adjusted central estimate on its inliers
-    (:func:`core.pipeline.two_view.noncentral.noncentral_refinement`: eq. 25, then the reprojection error of §5.2)."""
-    t0 = time.perf_counter()
-    state = prev["bundle"].state
-    mirror = (settings.mirror_mm, settings.mirror_b_mm) if state.camera.model.name == "hyperbolic" \
-        else (settings.mirror_mm,)
-    options = NoncentralStepOptions(mirror_mm=mirror, lens_distance_mm=float(settings.lens_distance_mm),
-                                    baseline_m=float(settings.baseline_m), iterations=int(settings.iterations))
-    inliers = np.flatnonzero(state.inlier_mask)
-    res = noncentral_refinement(state.camera, state.R, state.t, state.matches[inliers], options, reporter)
-    model = res.model
-    central_rms = float(np.sqrt(np.mean(prev["bundle"].residuals_px ** 2))) if len(prev["bundle"].residuals_px) \
-        else float("nan")
-    free = [n for n in model.param_names if n in res.std]
-    msg = (f"noncentral {model.mirror} mirror + {model.lens} lens: RMS reprojection "
-           f"{res.rms_reprojection_px:.3f} px per coordinate over {len(res.match_index)} inliers (central "
-           f"bundle: {central_rms:.3f} px per match)\nRMS transversal (eq. 25) {res.rms_transversal_mm:.3f} mm; "
-           f"rays miss a common viewpoint by {res.viewpoint_spread_mm:.3f} mm RMS (0 for a central camera)\n"
-           f"fixed: aspect, skew, lens roll, mirror {', '.join(f'{v:g}' for v in mirror)} mm; baseline "
-           f"{settings.baseline_m:g} m")
-    return StepOutcome("noncentral", _SPECS["noncentral"].title, msg, time.perf_counter() - t0,
-                       f"noncentral {model.mirror}", {n: res.param_dict[n] for n in free}, dict(res.std),
-                       len(res.match_index), state.n_matches, res.residuals_px, res.theta_of_r, state,
-                       log_only=True)
+def classification_px(state: TwoViewState, camera: Camera, R, t) -> np.ndarray:
+    """The residual every step classifies the matches by: the square root of eq. (11) of each match (N,) converted
+    to pixels through the local pixel-to-angle scale of ``camera`` (:func:`core.pipeline.two_view.structure.rescore`)."""
+    rays1, rays2 = state.rays(camera)
+    res = np.sqrt(angular_error(skew(t) @ R, rays1, rays2))
+    return res / match_scales(state.camera_for(1, camera), state.camera_for(2, camera), state.matches)
+
+
+def _json_numbers(rec: dict) -> dict:
+    """The JSON-safe numbers and words of a core record (nested dicts of numbers kept)."""
+    out = {}
+    for k, v in rec.items():
+        if isinstance(v, bool) or v is None or isinstance(v, str):
+            out[k] = v
+        elif isinstance(v, (int, float, np.integer, np.floating)):
+            out[k] = float(v) if math.isfinite(float(v)) else None
+        elif isinstance(v, dict):
+            out[k] = {str(a): (float(b) if isinstance(b, (int, float, np.floating)) and math.isfinite(float(b))
+                               else str(b)) for a, b in v.items()}
+    return out
+
+
+def _changed_state(before: TwoViewContext, after: TwoViewContext) -> TwoViewState | None:
+    for key, st in after.hierarchy.items():
+        if before.hierarchy.get(key) is not st:
+            return st
+    return None
+
+
+def _model_change(prev: Camera | None, cam: Camera) -> str:
+    if prev is None or prev.model.name == cam.model.name:
+        return ""
+    names = ", ".join(prev.model.param_names) or "none"
+    return (f"new model: its parameters ({', '.join(cam.model.param_names) or 'none'}) are not those of "
+            f"{prev.model.name} ({names}) and mean something else; compare the θ(r) curves, not the numbers")
+
+
+def describe(step: TwoViewStep, before: TwoViewContext, after: TwoViewContext, reason: str | None,
+             seconds: float, options: TwoViewOptions) -> StepResult:
+    """What row ``step`` shows: its words, model, parameters (± standard deviations where the core gives them),
+    the inlier flags it set, the residuals it classified by and its threshold (px), θ(r), warnings and time."""
+    opts = {name: _get(options, name) for name in step.options if _get(options, name) is not None
+            and isinstance(_get(options, name), (int, float))}
+    base = dict(key=step.key, title=step.title, options=opts, seconds=float(seconds))
+    if reason is not None:
+        return StepResult(**base, status="skipped", message=f"skipped: {reason}")
+    lines: list[str] = []
+    numbers: dict = {}
+    cam = mask = px = thr = None
+    std: dict = {}
+    prev_cam = (before.estimate.camera if before.estimate is not None else
+                before.state.camera if before.state is not None else None)
+    new_warnings = [w for w in after.warnings + (after.state.warnings if after.state is not None else ())
+                    if w not in before.warnings + (before.state.warnings if before.state is not None else ())]
+    key = step.key
+    if key == "view_field":
+        for k, (v, given) in enumerate(((after.view_field1, before.view_field1), (after.view_field2, before.view_field2))):
+            lines.append(f"image {k + 1}: centre ({v.center[0]:.1f}, {v.center[1]:.1f}), semi-axes {v.semi_axes[0]:.1f}"
+                         f" x {v.semi_axes[1]:.1f} px, {v.angle_deg:.1f}° ({'from the project' if given else 'detected'})")
+        if after.view_field1 == after.view_field2 and before.view_field1 is None:
+            lines.append("the two detected view fields agree: one view field for both images")
+        lines.append("field of view: not known until a model maps r to θ (the next steps)")
+        new_warnings = list(after.input_warnings)
+    elif key == "matching":
+        n = len(after.matches)
+        lines.append(f"{n} correspondences from the project" if before.matches is not None else
+                     f"{n} automatic SIFT matches inside the view fields, in the matcher's support order (the "
+                     f"PROSAC order of the next step); added to the project")
+    elif key in ("zero", "linear", "nonlinear", "two_param", "para", "hyperbolic"):
+        st = _changed_state(before, after)
+        if st is None:
+            failed = [v for k, v in after.failed.items() if k not in before.failed]
+            return StepResult(**base, status="skipped", message="left out: " + ("; ".join(failed) or "its family failed"))
+        rec = st.steps[-1]
+        cam, mask, thr = st.camera, st.inlier_mask, float(rec["threshold_px"])
+        px = st.residuals / match_scales(st.camera_for(1), st.camera_for(2), st.matches)
+        lines.append(_formula(cam))
+        lines.append(f"{int(mask.sum())} inliers of {st.n_matches}: residual ≤ threshold {thr:.2f} px = "
+                     f"{options.steps.inlier_sigmas:.2f} × σ_eff, σ_eff = max(σ {options.sigma_px:g} px, the inliers' "
+                     f"spread {thr / options.steps.inlier_sigmas:.3f} px); {rec.get('ransac_iterations', 0)} RANSAC samples")
+        if key == "zero":
+            lines.append(f"the motion is {'sideways: the central zone is left out of the later samples' if st.sideways else 'general'}")
+        prev = before.hierarchy.get({"nonlinear": "fisheye", "two_param": "fisheye", "hyperbolic": "paracatadioptric"}
+                                    .get(key, "shared"), before.hierarchy.get("shared"))
+        prev_cam = None if prev is None else prev.camera
+    elif key == "family_choice":
+        ch = after.choice
+        numbers["gric"] = {k: float(v) for k, v in ch.scores.items()}
+        lines.append(ch.reason)
+        st = after.state
+        cam, mask = st.camera, st.inlier_mask
+        px = st.residuals / match_scales(st.camera_for(1), st.camera_for(2), st.matches)
+        thr = float(next(r["threshold_px"] for r in reversed(st.steps) if "threshold_px" in r
+                         and not r["name"].startswith("(not chosen)")))
+    elif key == "triangulation":
+        rec = after.records[-1]
+        est = after.structure
+        cam, mask = est.camera, est.inlier_mask
+        st = after.state
+        px = st.residuals / match_scales(st.camera_for(1), st.camera_for(2), st.matches)
+        thr = float(next(r["threshold_px"] for r in reversed(st.steps) if "threshold_px" in r
+                         and not r["name"].startswith("(not chosen)")))
+        lines.append(f"{rec['points']} points of {int(mask.sum())} inliers in front of both cameras (angular-optimal"
+                     f" triangulation); median parallax {rec['median_parallax_deg']:.2f}°; the inliers are the "
+                     f"hierarchy's")
+    elif key in ("lens_choice", "influence", "bundle"):
+        est = after.estimate
+        if est is after.structure:       # it failed and kept the hierarchy's estimate
+            return StepResult(**base, status="done", message="; ".join(new_warnings) or "no change",
+                              warnings=tuple(new_warnings))
+        rec = [r for r in after.records if r not in before.records]
+        cam, mask = est.camera, est.inlier_mask
+        thr = float(est.threshold_px)
+        px = classification_px(after.state, cam, est.R, est.t)
+        if key == "lens_choice":
+            lr = rec[-1]
+            numbers = {"bic": lr["bic"], "rms_px": lr["rms_px"], "sigma_px": lr["sigma_px"], "label": lr["label"],
+                       "skipped": {k: str(v) for k, v in lr.get("skipped", {}).items()}}
+            ranked = sorted(lr["bic"].items(), key=lambda kv: kv[1])
+            lines.append(f"chosen: {lr['label']} — the lowest BIC = χ²/σ̂² + k ln n, σ̂ = {lr['sigma_px']:.3f} px: "
+                         + ", ".join(f"{k} {v:.1f}" for k, v in ranked))
+            lines.append(_formula(cam))
+            lines.append(f"every candidate adjusted by maximum likelihood on the {lr['inliers']} triangulated inliers, "
+                         f"then all matches re-classified at {thr:.2f} px" + (" (the choice made again on the new "
+                                                                               "inliers)" if lr.get("rerun") else ""))
+        elif key == "influence":
+            own = next(r for r in rec if r["name"].startswith("influence"))
+            numbers = {"influence_rejected": own["influence_rejected"], "limit_std": own["limit_std"]}
+            lines.append(f"{own['influence_rejected']} matches dropped whose removal alone would move θ(r) by more "
+                         f"than {own['limit_std']:g} standard errors (they lie within the noise of their epipolar "
+                         f"curves, below the threshold, yet are not one scene point); the model adjusted again")
+        else:
+            summary = rec[-1]
+            std = dict(summary.get("intrinsics_std", {}))
+            lines.append(f"{summary['termination']} after {summary['iterations']} iterations; RMS "
+                         f"{summary.get('rms_px', float('nan')):.3f} px (σ̂ {summary.get('sigma_px', float('nan')):.3f}"
+                         f" px); all matches re-classified at {thr:.2f} px")
+    elif key == "statistics":
+        res = after.result
+        cam, mask = res.camera, res.inlier_mask
+        est = after.estimate
+        thr = est.threshold_px
+        px = classification_px(after.state, cam, res.R, res.t)
+        if thr is None:
+            thr = float(next(r["threshold_px"] for r in reversed(after.state.steps) if "threshold_px" in r
+                             and not r["name"].startswith("(not chosen)")))
+        lines.append(f"{cam.model.name} ({res.family}): {int(mask.sum())} inliers of {len(mask)}, RMS reprojection "
+                     f"{res.rms_reprojection_px:.3f} px, {res.rms_angular_deg:.4f}° on the sphere; median parallax "
+                     f"{res.median_parallax_deg:.2f}°")
+        numbers = {"rms_reprojection_px": res.rms_reprojection_px, "rms_angular_deg": res.rms_angular_deg}
+        new_warnings = list(res.warnings)
+    elif key == "guided":
+        if after.guided is None:
+            lines.append(f"guided matching found {after.guided_found} matches, not more than the first calibration's "
+                         f"{len(after.first.inliers)} inliers: the first calibration stays")
+        else:
+            lines.append(f"{len(after.tentative.xy)} tentative matches; {after.guided_found} found again along the "
+                         f"epipolar curves of the first calibration; {len(after.guided.xy)} kept by the sub-pixel "
+                         f"refinement (kept fraction {after.kept_fraction:.2f})")
+        numbers = {"tentative": len(after.tentative.xy), "guided": after.guided_found,
+                   "refined": None if after.guided is None else len(after.guided.xy)}
+    elif key == "second":
+        res, first, second = after.result, after.first, after.second
+        if second is None:
+            lines.append("; ".join(w for w in res.warnings if w not in first.warnings) or "the second calibration failed")
+        else:
+            kept = res is not first
+            lines.append(f"on the guided matches: {int(second.inlier_mask.sum())} inliers ({second.camera.model.name}), "
+                         f"against {int(first.inlier_mask.sum())} of the first × kept fraction {after.kept_fraction:.2f}"
+                         f": the {'second' if kept else 'first'} calibration is kept")
+        cam, mask = res.camera, res.inlier_mask
+        st = after.state
+        if res is not first:
+            px = classification_px(st, cam, res.R, res.t)
+            thr = after.estimate.threshold_px
+    elif key == "noncentral":
+        r = after.noncentral
+        model = r.model
+        mirror = noncentral_options(options, after.result.family).mirror_mm
+        lines.append(f"noncentral {model.mirror} mirror + {model.lens} lens: RMS reprojection {r.rms_reprojection_px:.3f}"
+                     f" px per coordinate over {len(r.match_index)} inliers")
+        lines.append(f"RMS transversal (eq. 25) {r.rms_transversal_mm:.3f} mm; rays miss a common viewpoint by "
+                     f"{r.viewpoint_spread_mm:.3f} mm RMS (0 for a central camera)")
+        lines.append(f"fixed: aspect, skew, lens roll, mirror {', '.join(f'{v:g}' for v in mirror)} mm")
+        free = [n for n in model.param_names if n in r.std]
+        return StepResult(**base, status="done", message="\n".join(lines), model=f"noncentral {model.mirror}",
+                          params={n: float(r.param_dict[n]) for n in free}, std={k: float(v) for k, v in r.std.items()},
+                          residuals_px=np.asarray(r.residuals_px, float), theta_of_r=np.asarray(r.theta_of_r, float))
+    elif key == "multi_view":
+        return _describe_multi_view(base, after)
+    if cam is not None and prev_cam is not None and key not in ("view_field", "matching"):
+        change = _model_change(prev_cam, cam)
+        if change:
+            lines.append(change)
+    fov = None if cam is None else _fov_deg(cam)
+    if cam is not None:
+        lines.append(f"field of view {fov:.1f}°" if fov is not None else "field of view: unknown")
+    return StepResult(
+        **base, status="done", message="\n".join(lines), model="" if cam is None else cam.model.name,
+        params={} if cam is None else _params(cam), std={k: float(v) for k, v in std.items()},
+        inlier_mask=None if mask is None else np.asarray(mask, bool),
+        residuals_px=None if px is None else np.asarray(px, float), threshold_px=None if thr is None else float(thr),
+        theta_of_r=None if cam is None else cam.theta_of_r_table(64), fov_deg=fov, warnings=tuple(new_warnings),
+        numbers=numbers)
 
 
 def _observation_residuals(result) -> np.ndarray:
@@ -419,15 +452,8 @@ def _observation_residuals(result) -> np.ndarray:
     return np.concatenate(out) if out else np.zeros(0)
 
 
-def _multi_view_step(inp: PairInput, settings: StepSettings, prev, reporter: Reporter) -> StepOutcome:
-    """All images: the consecutive pairs (and the closing pair) autocalibrated, their parameters averaged,
-    the poses chained and one global bundle adjustment (:func:`core.pipeline.multi_view.sequence_project.reconstruct_project`)."""
-    t0 = time.perf_counter()
-    family = _last_state(prev).camera.model.family
-    camera = family if family in FAMILIES else "auto"
-    options = SequenceOptions(camera=camera, seed=int(settings.seed), max_iterations=int(settings.iterations),
-                              two_view=TwoViewOptions(sigma_px=settings.sigma_px))
-    result, updated = reconstruct_project(inp.project, options, reporter)
+def _describe_multi_view(base: dict, after: TwoViewContext) -> StepResult:
+    result, _ = after.sequence
     cam = result.camera
     lines = [f"{result.n_images} views, {len(result.points3d)} points of {result.tracks.n_tracks} tracks, RMS "
              f"reprojection {result.rms_reprojection_px:.3f} px; the sequence is "
@@ -447,31 +473,29 @@ def _multi_view_step(inp: PairInput, settings: StepSettings, prev, reporter: Rep
     for k, pose in enumerate(result.poses):
         c = pose.center
         lines.append(f"view {k}: centre ({c[0]:.3f}, {c[1]:.3f}, {c[2]:.3f})")
-    lines += [f"warning: {w}" for w in result.warnings]
-    residuals = _observation_residuals(result)
-    return StepOutcome("multi_view", _SPECS["multi_view"].title, "\n".join(lines), time.perf_counter() - t0,
-                       cam.model.name, dict(zip(cam.model.param_names, map(float, cam.params))), {},
-                       int(result.observation_inlier.sum()), len(result.observation_inlier), residuals,
-                       cam.theta_of_r_table(64), None, project=updated)
+    lines.append(_formula(cam))
+    fov = _fov_deg(cam)
+    lines.append(f"field of view {fov:.1f}°" if fov is not None else "field of view: unknown")
+    return StepResult(**base, status="done", message="\n".join(lines), model=cam.model.name, params=_params(cam),
+                      residuals_px=_observation_residuals(result), theta_of_r=cam.theta_of_r_table(64), fov_deg=fov,
+                      warnings=tuple(result.warnings),
+                      numbers={"observation_inliers": int(result.observation_inlier.sum()),
+                               "observations": int(len(result.observation_inlier))})
 
 
-_RUNNERS: dict[str, Callable] = {"view_field": _view_field_step, "matching": _matching_step, "zero": _zero_step,
-                                 "triangulation": _triangulation_step, "bundle": _bundle_step,
-                                 "noncentral": _noncentral_step, "noncentral_hyperbolic": _noncentral_step,
-                                 "multi_view": _multi_view_step, **{k: _radial(k) for k in _RADIAL}}
-
-
-# ---- the walkthrough ---------------------------------------------------------------------------------
+# ---- the walkthrough ---------------------------------------------------------------------------------------------
 class Walkthrough:
-    """The steps of one family for one image pair, their settings, outcomes and stale flags.
+    """The rows of one camera choice for one image pair, the one options object, outcomes and stale flags.
 
-    ``status(k)`` is "done", "stale" (its inputs changed since it ran) or "not run".
+    ``status(k)`` is "done", "skipped", "stale" (its inputs changed since it ran) or "not run".
     """
 
-    def __init__(self, family: str = "fisheye") -> None:
+    def __init__(self, family: str = "fisheye", options: TwoViewOptions | None = None) -> None:
+        if family not in CAMERAS:
+            raise WalkthroughError(f"unknown camera family {family!r}; choose one of {', '.join(CAMERAS)}")
         self.family = family
-        self.specs = step_specs(family)
-        self.settings = [s.defaults for s in self.specs]
+        self.specs = steps_for(family, STAGES)
+        self.options = options or TwoViewOptions()
         self.outcomes: list[StepOutcome | None] = [None] * len(self.specs)
         self.stale = [False] * len(self.specs)
         self.input: PairInput | None = None
@@ -486,80 +510,112 @@ class Walkthrough:
         raise WalkthroughError(f"the {self.family} walkthrough has no step {key!r}")
 
     def set_family(self, family: str) -> None:
-        """Change the family: the shared first steps keep their results, the others are cleared."""
+        """Change the camera: the shared first steps keep their results, the others are cleared."""
         if family == self.family:
             return
-        old = {s.key: (st, o, stl) for s, st, o, stl in zip(self.specs, self.settings, self.outcomes, self.stale)}
-        self.family, self.specs = family, step_specs(family)
-        self.settings = [old[s.key][0] if s.key in old else s.defaults for s in self.specs]
+        if family not in CAMERAS:
+            raise WalkthroughError(f"unknown camera family {family!r}; choose one of {', '.join(CAMERAS)}")
+        old = {s.key: (o, stl) for s, o, stl in zip(self.specs, self.outcomes, self.stale)}
+        self.family, self.specs = family, steps_for(family, STAGES)
         self.outcomes, self.stale = [None] * len(self.specs), [False] * len(self.specs)
         for k, s in enumerate(self.specs):
-            if s.key not in old or old[s.key][1] is None or s.key not in ("view_field", "matching", "zero", "linear"):
+            if s.key not in ("view_field", "matching", "zero", "linear") or old.get(s.key, (None,))[0] is None:
                 break
-            self.outcomes[k], self.stale[k] = old[s.key][1], old[s.key][2]
+            self.outcomes[k], self.stale[k] = old[s.key]
+            if self.outcomes[k].context is not None:   # the camera asked for travels with the context
+                self.outcomes[k] = replace(self.outcomes[k], context=self.outcomes[k].context.evolve(camera=family))
 
     def status(self, k: int) -> str:
-        if self.outcomes[k] is None:
+        out = self.outcomes[k]
+        if out is None:
             return "not run"
-        return "stale" if self.stale[k] else "done"
+        if self.stale[k]:
+            return "stale"
+        return "skipped" if out.result.status == "skipped" else "done"
 
     def fresh(self, k: int) -> bool:
-        return self.outcomes[k] is not None and not self.stale[k]
+        """Step k ran on the current inputs and its context is at hand (not only its saved result)."""
+        return self.outcomes[k] is not None and not self.stale[k] and self.outcomes[k].context is not None
 
     def unavailable(self, k: int) -> str | None:
-        """Why step k cannot run for this camera family or project (None when it can)."""
+        """Why step k cannot run for this project (None when it can)."""
         key = self.specs[k].key
-        if key.startswith("noncentral") and self.family not in ("paracatadioptric", "hyperbolic"):
-            return (f"The noncentral refinement models a lens looking at a mirror: it applies to catadioptric "
-                    f"cameras (paracatadioptric, hyperbolic) only, not to a {self.family} camera.")
         if key == "multi_view":
             n = 0 if self.input is None else self.input.n_images
             if n < MIN_VIEWS:
                 return f"The multi-view step needs at least {MIN_VIEWS} images; this project has {n}."
+        if key in ("guided", "second") and self.input is not None and len(self.input.matches) >= MIN_MATCHES:
+            return ("The matches come from the project (as omnisfm autocalibrate --matches): guided matching "
+                    "follows automatic matching of the two images only.")
+        if key == "noncentral" and self.family == "fisheye":
+            return ("The noncentral refinement models a lens looking at a mirror: it applies to catadioptric "
+                    "cameras (paracatadioptric, hyperbolic) only, not to a fisheye camera.")
         return None
 
     def runnable(self) -> list[int]:
-        """The steps that can run, in order."""
         return [k for k in range(len(self)) if self.unavailable(k) is None]
 
     def first_needed(self) -> int:
-        """The first runnable step that is not done (len(self) when all are)."""
+        """The first runnable step that is not fresh (len(self) when all are)."""
         for k in self.runnable():
             if not self.fresh(k):
                 return k
         return len(self)
 
     def plan_to(self, k: int) -> list[int]:
-        """The runnable steps to run for step k: the first not done up to k."""
+        """The runnable steps to run for step k: the first not fresh up to k."""
         first = self.first_needed()
         return [m for m in self.runnable() if min(first, k) <= m <= k]
 
     def invalidate_from(self, k: int) -> None:
-        """Steps k and later become stale (those that ran)."""
         for m in range(max(k, 0), len(self)):
             if self.outcomes[m] is not None:
                 self.stale[m] = True
 
-    def set_settings(self, k: int, settings: StepSettings) -> None:
-        if settings != self.settings[k]:
-            self.settings[k] = settings
-            self.invalidate_from(k)
+    def option_values(self, k: int) -> dict:
+        return option_values(self.options, self.specs[k], self.family)
+
+    def set_options(self, options: TwoViewOptions) -> None:
+        """New options: every step from the first one that reads a changed option becomes stale."""
+        if options == self.options:
+            return
+        changed = {f.name for f in fields(TwoViewOptions) if getattr(options, f.name) != getattr(self.options, f.name)}
+        for name in list(changed):
+            a, b = getattr(options, name), getattr(self.options, name)
+            if is_dataclass(a) and is_dataclass(b) and type(a) is type(b):
+                changed |= {f"{name}.{f.name}" for f in fields(a) if getattr(a, f.name) != getattr(b, f.name)}
+        self.options = options
+        for k, s in enumerate(self.specs):
+            if any(o in changed for o in s.options):
+                self.invalidate_from(k)
+                return
+
+    def set_option_values(self, k: int, values: dict) -> None:
+        self.set_options(with_option_values(self.options, values, self.family))
 
     def set_input(self, inp: PairInput) -> None:
-        """New project data: a changed view field invalidates from the first step, changed matches
-        from the matching step."""
+        """New project data: a changed view field invalidates from the first step, changed matches from the
+        matching step, other images from the multi-view step."""
         old, self.input = self.input, inp
         if old is None or inp.same_as(old):
             return
         if old.pair != inp.pair or old.view_fields != inp.view_fields or old.fov_deg != inp.fov_deg:
             self.invalidate_from(0)
         elif np.array_equal(old.track_ids, inp.track_ids) and np.array_equal(old.matches, inp.matches):
-            self.invalidate_from(self.index("multi_view"))   # only the other images changed
-        else:
+            if "multi_view" in [s.key for s in self.specs]:
+                self.invalidate_from(self.index("multi_view"))
+        elif not self._own_matches(old, inp):
             self.invalidate_from(self.index("matching"))
 
+    def _own_matches(self, old: PairInput, inp: PairInput) -> bool:
+        """The change is the walkthrough's own: the matches it found and added (the context holds them)."""
+        k = self.index("matching")
+        out = self.outcomes[k]
+        return (out is not None and out.new_matches and len(old.matches) < MIN_MATCHES
+                and out.context is not None and len(inp.matches) >= len(out.context.matches))
+
     def job(self, k: int) -> Callable:
-        """``fn(reporter=...) -> StepOutcome`` of step k over the current input and earlier outcomes."""
+        """``fn(reporter=...) -> StepOutcome`` of step k over the current input and the context before it."""
         if self.input is None:
             raise WalkthroughError("there is no image pair to calibrate")
         reason = self.unavailable(k)
@@ -568,16 +624,33 @@ class Walkthrough:
         missing = [self.specs[m].title for m in self.runnable() if m < k and not self.fresh(m)]
         if missing:
             raise WalkthroughError(f"run the earlier steps first: {', '.join(missing)}")
-        prev = {s.key: o for s, o in zip(self.specs[:k], self.outcomes[:k])}
-        inp, settings, runner = self.input, self.settings[k], _RUNNERS[self.specs[k].key]
+        before = [self.outcomes[m] for m in self.runnable() if m < k]
+        prev = before[-1] if before else None
+        inp, step, options, family = self.input, self.specs[k], self.options, self.family
+        prev_ctx = None if prev is None else prev.context
+        prev_ids = None if prev is None else prev.track_ids
 
         def run(*, reporter: Reporter) -> StepOutcome:
             reporter.check_cancelled()
-            outcome = runner(inp, settings, prev, reporter)
+            ctx = start_context(inp, family) if prev_ctx is None else prev_ctx
+            if step.key == "multi_view":
+                ctx = ctx.evolve(project=inp.project)
+            t0 = time.perf_counter()
+            after, why = run_step(step, ctx, options, reporter)
+            seconds = time.perf_counter() - t0
             reporter.check_cancelled()
-            return outcome
+            result = describe(step, ctx, after, why, seconds, options)
+            ids = prev_ids
+            new = False
+            if step.key == "matching":
+                own = ctx.matches is not None
+                ids, new = (inp.track_ids, False) if own else (None, True)
+            if step.key == "second" and after.result is not after.first:
+                ids, new = None, True      # the kept calibration is of the guided matches: new tracks
+            project = None if after.sequence is None or step.key != "multi_view" else after.sequence[1]
+            return StepOutcome(result, after, ids, new, project)
 
-        run.__name__ = self.specs[k].title
+        run.__name__ = step.title
         return run
 
     def accept(self, k: int, outcome: StepOutcome) -> None:
@@ -586,53 +659,89 @@ class Walkthrough:
         self.stale[k] = False
         self.invalidate_from(k + 1)
 
-    def latest_state(self) -> TwoViewState | None:
-        """The TwoViewState of the last fresh estimation step (None before the zero-parameter step)."""
+    def latest(self) -> StepOutcome | None:
+        """The outcome of the last fresh step with a camera."""
         for k in range(len(self) - 1, -1, -1):
-            if self.fresh(k) and self.outcomes[k].state is not None:
-                return self.outcomes[k].state
+            if self.fresh(k) and self.outcomes[k].camera is not None:
+                return self.outcomes[k]
         return None
 
+    def latest_state(self) -> TwoViewState | None:
+        out = self.latest()
+        return None if out is None else out.state
 
-# ---- applying a result to the project -----------------------------------------------------------------
-def apply_outcome(project: Project, inp: PairInput, outcome: StepOutcome) -> tuple[Project, str]:
-    """The project after an estimation step: calibration, the inlier flags of the pair's tracks in both
-    images, one more log record and, with 3D points, the two-view reconstruction. Returns
-    (project, what changed: "reconstruction", "points", "all" (multi-view) or "log" (noncentral))."""
-    if outcome.project is not None:
-        return outcome.project, "all"
+    def results(self) -> tuple[StepResult, ...]:
+        """The step results to keep in the project (with their stale flags)."""
+        return tuple(replace(o.result, stale=bool(s)) for o, s in zip(self.outcomes, self.stale) if o is not None)
+
+    def restore(self, project: Project) -> None:
+        """Show the step results saved with ``project`` (run by this camera choice): the steps say what they said;
+        running a later step runs them again first (their contexts are not saved)."""
+        if not project.walkthrough or project.walkthrough_camera != self.family:
+            return
+        by_key = {r.key: r for r in project.walkthrough}
+        for k, s in enumerate(self.specs):
+            r = by_key.get(s.key)
+            if r is not None:
+                self.outcomes[k] = StepOutcome(replace(r, stale=False))
+                self.stale[k] = bool(r.stale)
+
+
+# ---- applying a result to the project ------------------------------------------------------------------------------
+def two_view_reconstruction(n_images: int, i: int, j: int, R: np.ndarray, t: np.ndarray, points3d: np.ndarray,
+                            track_ids: np.ndarray) -> Reconstruction:
+    """The reconstruction of a pair: image i at the origin, image j at cam2_from_cam1 (R, t), the points (P, 3)
+    of the tracks ``track_ids`` (P,)."""
+    poses = np.tile(np.hstack([np.eye(3), np.zeros((3, 1))]), (n_images, 1, 1))
+    poses[j] = np.hstack([R, t[:, None]])
+    valid = np.zeros(n_images, bool)
+    valid[[i, j]] = True
+    return Reconstruction(poses=poses, pose_valid=valid, points3d=np.asarray(points3d, float),
+                          point_colors=np.full((len(points3d), 3), 200, np.uint8),
+                          point_track_ids=np.asarray(track_ids, np.int64))
+
+
+def apply_outcome(project: Project, inp: PairInput, outcome: StepOutcome,
+                  results: tuple[StepResult, ...] = (), camera: str = "") -> tuple[Project, str]:
+    """The project after a step: its step results (``results``, of the walkthrough of ``camera``) and one more log
+    record; after an estimation step the calibration, the inlier flags of the pair's tracks in both images (the
+    flags the step set) and, with 3D points, the two-view reconstruction. Returns (project, what changed:
+    "reconstruction", "points", "all" (multi-view) or "log")."""
+    r = outcome.result
     stamp = datetime.now(timezone.utc).isoformat(timespec="seconds")
-    log = project.log + (StepRecord(f"walkthrough: {outcome.title}", outcome.model, int(outcome.inliers),
-                                    float(outcome.seconds), outcome.message.split("\n")[0], stamp,
-                                    dict(outcome.params)),)
-    if outcome.log_only:
-        return replace(project, log=log), "log"
-    state = outcome.state
-    if state is None:
-        raise WalkthroughError(f"{outcome.title} has no estimate to apply")
+    log = project.log + (StepRecord(f"walkthrough: {r.title}", r.model, int(0 if r.inlier_mask is None
+                                                                           else r.inlier_mask.sum()),
+                                    float(r.seconds), r.message.split("\n")[0], stamp, dict(r.params)),)
+    if outcome.project is not None:
+        return replace(outcome.project, log=log, walkthrough=results, walkthrough_camera=camera), "all"
+    new = replace(project, log=log, walkthrough=results, walkthrough_camera=camera)
+    ctx = outcome.context
+    cam = outcome.camera
+    if ctx is None or cam is None or r.status == "skipped" or r.inlier_mask is None or r.key == "noncentral":
+        return new, "log"
     i, j = inp.pair
     pts = project.points
     inlier = np.ones(len(pts), bool) if project.point_inlier is None else project.point_inlier.copy()
-    ids = inp.track_ids
-    if ids is not None and len(ids) == len(state.inlier_mask):
+    ids = outcome.track_ids
+    if ids is not None and len(ids) == len(r.inlier_mask):
+        order = np.argsort(ids)
+        sorted_ids = ids[order]
         track, image = pts.track_column, pts.image_column
         in_pair = np.isin(image, [i, j])
-        pos = np.searchsorted(ids, track)
-        pos = np.minimum(pos, len(ids) - 1)
-        hit = in_pair & (ids[pos] == track)
-        inlier[hit] = state.inlier_mask[pos[hit]]
-    vfs = list(project.images)
-    vfs[i] = replace(vfs[i], view_field=state.view_field1)
-    vfs[j] = replace(vfs[j], view_field=state.view_field2)
-    new = replace(project, calibration=state.camera, point_inlier=inlier, log=log, images=tuple(vfs))
-    if outcome.points3d is None or ids is None:
+        pos = np.minimum(np.searchsorted(sorted_ids, track), len(ids) - 1)
+        hit = in_pair & (sorted_ids[pos] == track)
+        inlier[hit] = r.inlier_mask[order[pos[hit]]]
+    images = list(project.images)
+    images[i] = replace(images[i], view_field=ctx.view_field1)
+    images[j] = replace(images[j], view_field=ctx.view_field2)
+    new = replace(new, calibration=cam, point_inlier=inlier, images=tuple(images))
+    est = ctx.estimate if ctx.result is None or r.key not in ("second", "statistics", "guided") else None
+    res = ctx.result if est is None else None
+    if ids is None or (est is None and res is None):
         return new, "points"
-    n = len(project.images)
-    poses = np.tile(np.hstack([np.eye(3), np.zeros((3, 1))]), (n, 1, 1))
-    poses[j] = np.hstack([state.R, state.t[:, None]])
-    valid = np.zeros(n, bool)
-    valid[[i, j]] = True
-    rec = Reconstruction(poses=poses, pose_valid=valid, points3d=np.asarray(outcome.points3d, float),
-                         point_colors=np.full((len(outcome.points3d), 3), 200, np.uint8),
-                         point_track_ids=ids[outcome.point_ids].astype(np.int64))
+    if res is not None:
+        R, t, points, idx = res.R, res.t, res.points3d, res.point_match_index
+    else:
+        R, t, points, idx = est.R, est.t, est.points3d, est.point_match_index
+    rec = two_view_reconstruction(len(project.images), i, j, np.asarray(R), np.asarray(t), points, ids[idx])
     return replace(new, reconstruction=rec), "reconstruction"

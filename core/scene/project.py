@@ -1,4 +1,5 @@
-"""The project: images, view fields, calibration, tracks, reconstruction and the step log (no file format).
+"""The project: images, view fields, calibration, tracks, reconstruction, the step log and the walkthrough's
+step results (no file format).
 
 A :class:`Project` is immutable: every edit returns a new one (undo commands keep the old). Reading and
 writing the folder (``project.json`` + ``arrays.npz``) is :mod:`core.io.project`.
@@ -70,6 +71,41 @@ class StepRecord:
 
 
 @dataclass(frozen=True, eq=False)
+class StepResult:
+    """What one step of the calibration walkthrough showed, kept with the project (the rows of
+    core/pipeline/two_view/hierarchy.py TWO_VIEW_STEPS): key and title of the row; status "done" or "skipped";
+    message (its words, one line each); options {name: number} it ran with; model, params {name: value}, std
+    {name: standard deviation} (where the step estimates one); inlier_mask (N,) the flags it set on the pair's
+    matches; residuals_px (N,) the residual it classified them by (px); threshold_px its inlier threshold; theta_of_r
+    (K, 2) [r px, theta rad]; fov_deg; warnings; seconds; stale (its inputs changed since); numbers: the criterion's
+    numbers and counts (e.g. BIC per lens model), JSON numbers and words."""
+
+    key: str
+    title: str
+    status: str = "done"
+    message: str = ""
+    options: dict = field(default_factory=dict)
+    model: str = ""
+    params: dict = field(default_factory=dict)
+    std: dict = field(default_factory=dict)
+    inlier_mask: np.ndarray | None = None
+    residuals_px: np.ndarray | None = None
+    threshold_px: float | None = None
+    theta_of_r: np.ndarray | None = None
+    fov_deg: float | None = None
+    warnings: tuple[str, ...] = ()
+    seconds: float = 0.0
+    stale: bool = False
+    numbers: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "warnings", tuple(self.warnings))
+
+    #: the fields that are arrays (kept in the side file)
+    ARRAYS = ("inlier_mask", "residuals_px", "theta_of_r")
+
+
+@dataclass(frozen=True, eq=False)
 class Project:
     name: str
     images: tuple[ImageInfo, ...] = ()
@@ -82,10 +118,13 @@ class Project:
     reconstruction: Reconstruction | None = None
     log: tuple[StepRecord, ...] = ()
     folder: Path | None = None
+    walkthrough: tuple[StepResult, ...] = ()
+    walkthrough_camera: str = ""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "images", tuple(self.images))
         object.__setattr__(self, "log", tuple(self.log))
+        object.__setattr__(self, "walkthrough", tuple(self.walkthrough))
 
     def image_path(self, i: int) -> Path:
         """Absolute path of image i (needs ``folder``)."""

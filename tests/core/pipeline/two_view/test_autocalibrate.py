@@ -12,10 +12,10 @@ from core.cameras.base import Camera
 from core.cameras.registry import make_model
 from core.errors import InputError
 from core.geometry import angle_between_rotations
-from core.pipeline.two_view.hierarchy import shared_start
-from core.pipeline.two_view.state import TwoViewState
+from core.pipeline.two_view.hierarchy import run_steps, steps_for
 from core.pipeline.two_view.steps import StepOptions
-from core.pipeline.two_view.autocalibrate import autocalibrate_two_view, result_to_json
+from core.pipeline.two_view.autocalibrate import (TwoViewOptions, autocalibrate_two_view, matches_context,
+                                                 result_to_json)
 from core.synthetic import box_room, make_two_view
 from core.viewfield.precalibration import ViewField
 
@@ -108,7 +108,9 @@ def test_sideways_motion_keeps_the_centre_out_of_sampling():
     cam = lens("equisolid", 190.0)
     data = make_two_view(cam, SCENE, kind="sideways", sigma=0.5, outlier_fraction=0.2, n_inliers=300, seed=2,
                          max_rotation_deg=3.0)
-    state = shared_start(TwoViewState(data.matches, VF, VF, 190.0), StepOptions(seed=0))
+    shared = [s for s in steps_for("fisheye", ("calibration",)) if s.key in ("zero", "linear")]
+    state = run_steps(matches_context(data.matches, (1040, 1000), VF, fov_deg=190.0, camera="fisheye"), shared,
+                      TwoViewOptions()).state
     assert state.sideways
     from core.pipeline.two_view.steps import make_sampler
 
