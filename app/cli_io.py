@@ -169,7 +169,9 @@ def estimation_sigma(args, matches_given: bool) -> float:
         raise InputError(f"--fov-deg must be in [30, 360), got {args.fov_deg}")
     if args.seed < 0:
         raise InputError(f"--seed must be >= 0, got {args.seed}")
-    sigma = args.sigma_px if args.sigma_px is not None else (0.5 if matches_given else 1.0)
+    from core.pipeline.two_view.context import default_sigma_px
+
+    sigma = args.sigma_px if args.sigma_px is not None else default_sigma_px(not matches_given)
     if not (math.isfinite(sigma) and sigma > 0):
         raise InputError(f"--sigma-px must be > 0, got {sigma}")
     return float(sigma)

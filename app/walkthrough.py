@@ -28,7 +28,7 @@ from core.errors import InputError
 from core.geometry.essential import angular_error
 from core.geometry.rotations import skew
 from core.jobs import Reporter
-from core.pipeline.two_view.context import DEFAULT_FOV_DEG, TwoViewContext, TwoViewOptions
+from core.pipeline.two_view.context import DEFAULT_FOV_DEG, TwoViewContext, TwoViewOptions, default_sigma_px
 from core.pipeline.two_view.hierarchy import (FAMILIES, MIN_VIEWS, TwoViewStep, noncentral_options, run_step,
                                               steps_for)
 from core.pipeline.two_view.state import MIN_MATCHES, TwoViewState
@@ -156,14 +156,15 @@ def pair_input(project: Project, i: int = 0, j: int = 1) -> PairInput:
                      tuple(project.images[i].size), project)
 
 
-def start_context(inp: PairInput, camera: str) -> TwoViewContext:
+def start_context(inp: PairInput, camera: str, from_images: bool) -> TwoViewContext:
     """The context the first row starts from: the images (read from their files when the view fields or the
-    matches must be found, or for the guided matching), the project's view fields (both, else detected), its
-    matches of the pair (at least 16, else matched automatically) and the project (the multi-view step)."""
+    matches must be found), the project's view fields (both, else detected), its matches of the pair (unless
+    ``from_images``: then matched automatically, as ``omnisfm autocalibrate IMAGE1 IMAGE2``) and the project (the
+    multi-view step)."""
     vf1, vf2 = inp.view_fields
     if vf1 is None or vf2 is None:
         vf1 = vf2 = None
-    own = len(inp.matches) >= MIN_MATCHES
+    own = not from_images
     images = None
     if inp.paths[0] is not None and (vf1 is None or not own):
         from core.io.images import read_image
@@ -499,6 +500,8 @@ class Walkthrough:
         self.outcomes: list[StepOutcome | None] = [None] * len(self.specs)
         self.stale = [False] * len(self.specs)
         self.input: PairInput | None = None
+        self.from_images: bool | None = None      # the pair's matches are found in its images (set by set_input)
+        self.sigma_given = options is not None
 
     def __len__(self) -> int:
         return len(self.specs)
@@ -544,7 +547,7 @@ class Walkthrough:
             n = 0 if self.input is None else self.input.n_images
             if n < MIN_VIEWS:
                 return f"The multi-view step needs at least {MIN_VIEWS} images; this project has {n}."
-        if key in ("guided", "second") and self.input is not None and len(self.input.matches) >= MIN_MATCHES:
+        if key in ("guided", "second") and self.input is not None and not self.from_images:
             return ("The matches come from the project (as omnisfm autocalibrate --matches): guided matching "
                     "follows automatic matching of the two images only.")
         if key == "noncentral" and self.family == "fisheye":
@@ -579,6 +582,7 @@ class Walkthrough:
         """New options: every step from the first one that reads a changed option becomes stale."""
         if options == self.options:
             return
+        self.sigma_given = self.sigma_given or options.sigma_px != self.options.sigma_px
         changed = {f.name for f in fields(TwoViewOptions) if getattr(options, f.name) != getattr(self.options, f.name)}
         for name in list(changed):
             a, b = getattr(options, name), getattr(self.options, name)
@@ -597,6 +601,11 @@ class Walkthrough:
         """New project data: a changed view field invalidates from the first step, changed matches from the
         matching step, other images from the multi-view step."""
         old, self.input = self.input, inp
+        if self.from_images is None or (old is not None and old.pair != inp.pair):
+            # a pair without matches of its own is matched in its images (then with that default pixel noise)
+            self.from_images = len(inp.matches) < MIN_MATCHES
+            if not self.sigma_given:
+                self.options = replace(self.options, sigma_px=default_sigma_px(self.from_images))
         if old is None or inp.same_as(old):
             return
         if old.pair != inp.pair or old.view_fields != inp.view_fields or old.fov_deg != inp.fov_deg:
@@ -626,13 +635,14 @@ class Walkthrough:
             raise WalkthroughError(f"run the earlier steps first: {', '.join(missing)}")
         before = [self.outcomes[m] for m in self.runnable() if m < k]
         prev = before[-1] if before else None
-        inp, step, options, family = self.input, self.specs[k], self.options, self.family
+        inp, step, options, family, from_images = self.input, self.specs[k], self.options, self.family, \
+            bool(self.from_images)
         prev_ctx = None if prev is None else prev.context
         prev_ids = None if prev is None else prev.track_ids
 
         def run(*, reporter: Reporter) -> StepOutcome:
             reporter.check_cancelled()
-            ctx = start_context(inp, family) if prev_ctx is None else prev_ctx
+            ctx = start_context(inp, family, from_images) if prev_ctx is None else prev_ctx
             if step.key == "multi_view":
                 ctx = ctx.evolve(project=inp.project)
             t0 = time.perf_counter()
@@ -680,6 +690,11 @@ class Walkthrough:
         if not project.walkthrough or project.walkthrough_camera != self.family:
             return
         by_key = {r.key: r for r in project.walkthrough}
+        self.from_images = "guided" in by_key
+        sigmas = [r.options["sigma_px"] for r in project.walkthrough if "sigma_px" in r.options]
+        if sigmas:        # the saved noise, as the steps ran with it
+            self.options = replace(self.options, sigma_px=float(sigmas[-1]))
+            self.sigma_given = True
         for k, s in enumerate(self.specs):
             r = by_key.get(s.key)
             if r is not None:

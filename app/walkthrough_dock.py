@@ -1,5 +1,8 @@
 """The walkthrough dock of the main window and the epipolar curves of the pair view.
 
+The steps are the rows of the core's table (:mod:`app.walkthrough`); every step's result is applied to the document
+(its step results are saved with the project, so a reopened project shows them).
+
 ``install_walkthrough(window)`` docks a :class:`WalkthroughPanel` on the right and adds a
 "Calibration" menu. The steps run in the window's JobRunner (one step per job; "Run all" and a
 run of a later step chain the jobs), so the GUI thread only applies results: each estimation step's
@@ -12,6 +15,7 @@ fields marks the affected steps stale.
 
 from __future__ import annotations
 
+import html
 from dataclasses import replace
 
 import numpy as np
@@ -21,8 +25,7 @@ from PySide6.QtWidgets import QDockWidget, QFrame, QMenu, QScrollArea
 
 from app import edits
 from app.commands_undo import push_edit
-from app.walkthrough import (FAMILIES, StepSettings, Walkthrough, WalkthroughError, apply_outcome,
-                             pair_input)
+from app.walkthrough import CAMERAS, Walkthrough, WalkthroughError, apply_outcome, pair_input
 from core.cameras.base import Camera
 from core.errors import InputError
 from core.geometry.rotations import skew
@@ -41,6 +44,8 @@ class WalkthroughDock:
         self.window = window
         self.document = window.document
         self.walk = Walkthrough(self._family_of(self.document.project))
+        if self.document.project is not None:
+            self.walk.restore(self.document.project)
         self.panel = WalkthroughPanel()
         self.dock = QDockWidget("Calibration walkthrough", window)
         self.dock.setObjectName("walkthrough_dock")
@@ -61,7 +66,7 @@ class WalkthroughDock:
         self.epipolar = EpipolarController(self.pair_view.views) if self.pair_view is not None else None
 
         p = self.panel
-        p.set_families(FAMILIES, self.walk.family)
+        p.set_families(CAMERAS, self.walk.family)
         p.run_requested.connect(self.run_to)
         p.run_all_requested.connect(self.run_all)
         p.cancel_requested.connect(self.cancel)
@@ -109,7 +114,12 @@ class WalkthroughDock:
     # ---- document -> walkthrough --------------------------------------------------------------------
     @staticmethod
     def _family_of(project) -> str:
-        return project.camera_type if project is not None and project.camera_type in FAMILIES else "fisheye"
+        """The camera of the walkthrough saved with the project, else the project's camera type, else fisheye."""
+        if project is None:
+            return "fisheye"
+        if project.walkthrough_camera in CAMERAS:
+            return project.walkthrough_camera
+        return project.camera_type if project.camera_type in CAMERAS[:-1] else "fisheye"
 
     def pair(self) -> tuple[int, int]:
         if self.pair_view is not None and self.pair_view.pair is not None and \
@@ -130,8 +140,10 @@ class WalkthroughDock:
         if self.window.jobs.busy and self.running is not None:
             self.cancel()
         self.walk = Walkthrough(self._family_of(project))
+        if project is not None:
+            self.walk.restore(project)
         self.failed.clear()
-        self.panel.set_families(FAMILIES, self.walk.family)
+        self.panel.set_families(CAMERAS, self.walk.family)
         self._read_input()
         self._geometry_from_project()
         self.refresh()
@@ -160,7 +172,7 @@ class WalkthroughDock:
         if not 0 <= k < len(self.walk):
             return
         try:
-            self.walk.set_settings(k, replace(self.walk.settings[k], **values))
+            self.walk.set_option_values(k, values)
         except InputError as exc:
             self.window.statusBar().showMessage(f"Not done: {exc}", 8000)
         self.refresh()
@@ -232,8 +244,7 @@ class WalkthroughDock:
         if outcome.new_matches:
             outcome = self._add_matches(outcome)
         self.walk.accept(k, outcome)
-        if outcome.state is not None or outcome.project is not None:
-            self._apply(outcome)
+        self._apply(outcome)
         self._update_geometry()
         self.panel.step_list.setCurrentRow(k)
         if outcome.project is not None and hasattr(self.window, "show_3d_pane"):
@@ -241,18 +252,28 @@ class WalkthroughDock:
         self._next()
 
     def _add_matches(self, outcome):
+        """The matches a step found become tracks of the pair (in the context's order); after the calibration on
+        the guided matches, those replace the automatic matches the walkthrough added before."""
         i, j = self.walk.input.pair
-        new, ids = edits.add_matches(self.document.project, i, j, outcome.matches)
-        self._push(new, "points", f"Walkthrough: add {len(ids)} automatic matches")
-        inp = pair_input(self.document.project, i, j)
-        self.walk.input = inp
-        return replace(outcome, matches=inp.matches, track_ids=inp.track_ids, n=len(inp.matches))
+        ctx = outcome.context
+        project = self.document.project
+        matches = ctx.matches if outcome.key == "matching" else ctx.result.matches
+        for key in ("matching", "second"):   # the matches it added before go (a rerun, or replaced by guided ones)
+            earlier = self.walk.outcomes[self.walk.index(key)] if key in [s.key for s in self.walk.specs] else None
+            if earlier is not None and earlier.new_matches and earlier.track_ids is not None:
+                keep = np.isin(earlier.track_ids, project.points.track_column)
+                project = edits.delete_point_tracks(project, earlier.track_ids[keep])
+        new, ids = edits.add_matches(project, i, j, matches)
+        self._push(new, "points", f"Walkthrough: add {len(ids)} {'guided' if outcome.key == 'second' else 'automatic'}"
+                                  f" matches")
+        self.walk.input = pair_input(self.document.project, i, j)
+        return replace(outcome, track_ids=np.asarray(ids, np.int64))
 
     def _apply(self, outcome) -> None:
         project = self.document.project
         if project is None or self.walk.input is None:
             return
-        new, what = apply_outcome(project, self.walk.input, outcome)
+        new, what = apply_outcome(project, self.walk.input, outcome, self.walk.results(), self.walk.family)
         self._push(new, what, f"Walkthrough: {outcome.title}")
         self.walk.input = pair_input(self.document.project, *self.walk.input.pair)
 
@@ -316,8 +337,9 @@ class WalkthroughDock:
     def _show(self, k: int) -> None:
         if not 0 <= k < len(self.walk):
             return
-        spec, settings = self.walk.specs[k], self.walk.settings[k]
-        self.panel.set_settings(spec.uses, {name: getattr(settings, name) for name in spec.uses})
+        spec = self.walk.specs[k]
+        values = self.walk.option_values(k)
+        self.panel.set_settings(tuple(values), values)
         out = self.walk.outcomes[k]
         reason = self.walk.unavailable(k)
         if reason is not None:
@@ -338,26 +360,31 @@ class WalkthroughDock:
                 return
             self.panel.show_details(text)
             return
-        lines = [f"<b>{spec.title}</b>" + (" <span style='color:#999'>[stale: rerun it]</span>"
-                                           if self.walk.stale[k] else "")]
-        lines += [m for m in out.message.split("\n")]
-        if out.params:
+        r = out.result
+        note = ""
+        if self.walk.stale[k]:
+            note = " <span style='color:#999'>[stale: rerun it]</span>"
+        elif out.context is None:
+            note = " <span style='color:#999'>[saved with the project]</span>"
+        lines = [f"<b>{spec.title}</b>{note}"]
+        lines += [html.escape(m) for m in r.message.split("\n")]
+        if r.params:
             lines.append("parameters: " + ", ".join(
-                f"{name} = {_fmt(v)}" + (f" ± {out.std[name]:.2g}" if name in out.std else "")
-                for name, v in out.params.items()))
-        if out.n:
-            lines.append(f"inliers: {out.inliers} of {out.n}; time {out.seconds:.2f} s")
+                f"{name} = {_fmt(v)}" + (f" ± {r.std[name]:.2g}" if name in r.std else "")
+                for name, v in r.params.items()))
+        if r.inlier_mask is not None:
+            lines.append(f"inliers: {int(r.inlier_mask.sum())} of {len(r.inlier_mask)}; time {r.seconds:.2f} s")
         else:
-            lines.append(f"time {out.seconds:.2f} s")
+            lines.append(f"time {r.seconds:.2f} s")
+        lines += [f"warning: {html.escape(w)}" for w in r.warnings]
         reference = None
         for m in range(k - 1, -1, -1):
             prev = self.walk.outcomes[m]
-            if prev is not None and len(prev.theta_of_r) and prev.model != out.model:
-                reference = prev.theta_of_r
+            if prev is not None and prev.result.theta_of_r is not None and prev.result.model != r.model:
+                reference = prev.result.theta_of_r
                 break
-        self.panel.show_details("<br>".join(lines), out.residuals_px if len(out.residuals_px) else None,
-                                settings.threshold_px if "threshold_px" in spec.uses else None,
-                                out.theta_of_r if len(out.theta_of_r) else None, reference)
+        self.panel.show_details("<br>".join(lines), r.residuals_px, r.threshold_px, r.theta_of_r, reference,
+                                inlier_mask=r.inlier_mask)
 
     # ---- epipolar curves ---------------------------------------------------------------------------------
     def _geometry_from_project(self) -> None:
@@ -388,12 +415,16 @@ class WalkthroughDock:
     def _update_geometry(self) -> None:
         if self.epipolar is None:
             return
-        state = self.walk.latest_state()
-        if state is None or self.walk.input is None or self.walk.input.pair != self.pair():
+        out = self.walk.latest()
+        if out is None or self.walk.input is None or self.walk.input.pair != self.pair():
             self._geometry_from_project()
             return
-        self.epipolar.set_geometry(state.camera_for(1), state.camera_for(2), state.E)
-        self.pair_view.set_cameras(state.camera_for(1), state.camera_for(2))
+        ctx = out.context
+        est = ctx.result if ctx.result is not None else ctx.estimate if ctx.estimate is not None else ctx.state
+        cam = est.camera
+        cams = (Camera(cam.model, cam.params, ctx.view_field1), Camera(cam.model, cam.params, ctx.view_field2))
+        self.epipolar.set_geometry(cams[0], cams[1], skew(np.asarray(est.t)) @ np.asarray(est.R))
+        self.pair_view.set_cameras(*cams)
         self._on_selection(self.pair_view.selected_points)
 
     def _on_selection(self, ids) -> None:

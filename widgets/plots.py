@@ -96,26 +96,35 @@ class _Plot(QWidget):
 
 
 class HistogramPlot(_Plot):
-    """A histogram of values (M,) (e.g. residuals in px) with ``bins`` bins from 0, and a marker line."""
+    """A histogram of values (M,) (e.g. the inliers' residuals in px) from 0 with a marker line (the threshold), and
+    optionally of other values (the outliers', drawn grey on top; those past the range counted in the last bin)."""
 
-    def __init__(self, title: str = "Residuals of the inliers", x_label: str = "px", parent=None) -> None:
+    def __init__(self, title: str = "Residuals (inliers blue, outliers grey)", x_label: str = "px",
+                 parent=None) -> None:
         super().__init__(title, x_label, "count", parent)
         self.counts = np.zeros(0)
+        self.other_counts = np.zeros(0)
         self.edges = np.zeros(0)
         self.marker: float | None = None
 
-    def set_values(self, values, bins: int = 30, marker: float | None = None) -> None:
-        """Bin the finite values (M,) over [0, max(values, marker)]; ``marker`` draws a vertical line."""
+    def set_values(self, values, bins: int = 30, marker: float | None = None, others=None) -> None:
+        """Bin the finite values (M,) over [0, max(values, marker)] (``others`` over the same range, up to three
+        times it, the rest clipped into the last bin); ``marker`` draws a vertical line."""
         v = np.asarray(values, float).ravel()
         v = v[np.isfinite(v)]
+        o = np.zeros(0) if others is None else np.asarray(others, float).ravel()
+        o = o[np.isfinite(o)]
         self.marker = marker
-        if not len(v):
-            self.counts, self.edges = np.zeros(0), np.zeros(0)
+        if not len(v) and not len(o):
+            self.counts, self.other_counts, self.edges = np.zeros(0), np.zeros(0), np.zeros(0)
         else:
-            hi = max(float(v.max()), marker or 0.0, 1e-9)
+            top = max(float(v.max()) if len(v) else 0.0, marker or 0.0, 1e-9)
+            hi = top if not len(o) else max(top, min(float(o.max()), 3.0 * top))
             self.counts, self.edges = np.histogram(v, bins=bins, range=(0.0, hi * 1.02))
+            self.other_counts = np.histogram(np.minimum(o, hi), bins=self.edges)[0] if len(o) \
+                else np.zeros(len(self.counts))
             self.x_range = (0.0, float(self.edges[-1]))
-            self.y_range = (0.0, max(float(self.counts.max()), 1.0) * 1.1)
+            self.y_range = (0.0, max(float((self.counts + self.other_counts).max()), 1.0) * 1.1)
         self.update()
 
     def has_data(self) -> bool:
@@ -124,11 +133,16 @@ class HistogramPlot(_Plot):
     def draw_data(self, p: QPainter) -> None:
         x0, _ = self.to_screen(self.edges[:-1], np.zeros(len(self.counts)))
         x1, top = self.to_screen(self.edges[1:], self.counts)
+        _, top2 = self.to_screen(self.edges[1:], self.counts + self.other_counts)
         _, base = self.to_screen(np.zeros(1), np.zeros(1))
-        p.setPen(QPen(QColor(30, 90, 160), 1))
-        p.setBrush(QColor(70, 140, 220))
-        for a, b, t in zip(x0, x1, top):
+        for a, b, t, t2 in zip(x0, x1, top, top2):
+            p.setPen(QPen(QColor(30, 90, 160), 1))
+            p.setBrush(QColor(70, 140, 220))
             p.drawRect(QRectF(a, t, max(b - a - 1, 1), base[0] - t))
+            if t2 < t:
+                p.setPen(QPen(QColor(120, 120, 120), 1))
+                p.setBrush(QColor(180, 180, 180))
+                p.drawRect(QRectF(a, t2, max(b - a - 1, 1), t - t2))
         if self.marker is not None:
             mx, _ = self.to_screen(np.array([self.marker]), np.zeros(1))
             p.setPen(QPen(QColor(220, 60, 40), 2, Qt.PenStyle.DashLine))

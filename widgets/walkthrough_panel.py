@@ -22,16 +22,24 @@ from PySide6.QtWidgets import (QComboBox, QDoubleSpinBox, QFormLayout, QGroupBox
 from widgets.plots import CurvePlot, HistogramPlot
 
 BADGES = {"done": "✔", "stale": "⚠ stale", "not run": "·", "running": "▶ running", "failed": "✖ failed",
-          "unavailable": "— n/a"}
+          "unavailable": "— n/a", "skipped": "○ skipped"}
 COLORS = {"done": QColor(30, 130, 50), "stale": QColor(150, 150, 150), "not run": None,
-          "running": QColor(30, 90, 200), "failed": QColor(200, 40, 30), "unavailable": QColor(160, 160, 160)}
-#: option name -> (form label, minimum, maximum, decimals (None: integer), step, suffix, tooltip)
+          "running": QColor(30, 90, 200), "failed": QColor(200, 40, 30), "unavailable": QColor(160, 160, 160),
+          "skipped": QColor(110, 110, 110)}
+#: option name (a field of the pipeline's TwoViewOptions, "steps.x" of its StepOptions, or the noncentral mirror)
+#: -> (form label, minimum, maximum, decimals (None: integer), step, suffix, tooltip)
 OPTIONS = {
-    "threshold_px": ("Threshold:", 0.05, 100.0, 2, 0.25, " px",
-                     "Inlier threshold in pixels (3.03 sigma of the assumed pixel noise)"),
-    "iterations": ("Iterations:", 1, 1_000_000, None, 1, "",
-                   "Most RANSAC samples (bundle adjustment and refinements: most iterations)"),
-    "seed": ("Seed:", 0, 2 ** 31 - 1, None, 1, "", "Random seed of the sampler"),
+    "sigma_px": ("Pixel noise σ:", 0.05, 20.0, 2, 0.1, " px",
+                 "The assumed noise of the matches; a step's inlier threshold is k · max(σ, the inliers' spread)"),
+    "steps.inlier_sigmas": ("Threshold k:", 0.5, 20.0, 2, 0.1, " σ",
+                            "The inlier threshold in units of the effective pixel noise (3.03: the 99 % quantile)"),
+    "seed": ("Seed:", 0, 2 ** 31 - 1, None, 1, "", "Random seed of the samplers"),
+    "steps.max_iterations": ("RANSAC samples:", 1, 1_000_000, None, 100, "",
+                             "Most RANSAC samples of the zero-parameter step"),
+    "steps.pep_max_iterations": ("Solver samples:", 1, 100_000, None, 1, "",
+                                 "Most RANSAC samples of the minimal solvers of the later hierarchy steps"),
+    "min_parallax_deg": ("Min parallax:", 0.0, 44.0, 2, 0.1, " °", "Triangulated points need rays this far apart"),
+    "bundle_passes": ("Passes:", 1, 20, None, 1, "", "Most adjustment / re-classification rounds"),
     "mirror_mm": ("Mirror a / A:", 0.1, 1e4, 2, 0.5, " mm",
                   "The mirror from its specification: parabola parameter a (twice the focal length), or the "
                   "hyperbola's semi-axis A; it fixes the scale of the rig"),
@@ -40,6 +48,7 @@ OPTIONS = {
                          "Initial distance of the lens centre from the mirror focus along the axis (refined)"),
     "baseline_m": ("Baseline:", 0.001, 1e4, 3, 0.1, " m",
                    "Distance between the two camera positions (the mirror size makes it observable)"),
+    "noncentral.iterations": ("Iterations:", 1, 10_000, None, 1, "", "Most iterations of each refinement stage"),
 }
 
 
@@ -93,8 +102,7 @@ class WalkthroughPanel(QWidget):
             w.valueChanged.connect(self._on_settings)
             form.addRow(label, w)
             self.option_spins[name] = w
-        self.threshold_spin = self.option_spins["threshold_px"]
-        self.iterations_spin = self.option_spins["iterations"]
+        self.sigma_spin = self.option_spins["sigma_px"]
         self.seed_spin = self.option_spins["seed"]
         self._form = form
         self.reasons: list[str | None] = []
@@ -200,12 +208,15 @@ class WalkthroughPanel(QWidget):
         self._loading = False
 
     def show_details(self, text: str, residuals=None, threshold_px: float | None = None,
-                     theta_table=None, reference=None, theta_label: str = "current model") -> None:
-        """Results of the selected step: text, a residual histogram (px) with the threshold marked,
-        theta(r) (K, 2) rad over px under ``theta_label`` (and a reference table drawn dashed)."""
+                     theta_table=None, reference=None, theta_label: str = "current model", inlier_mask=None) -> None:
+        """Results of the selected step: text, the residuals (px) it classified the matches by with its threshold
+        marked (inliers and outliers apart when ``inlier_mask`` is given), theta(r) (K, 2) rad over px under
+        ``theta_label`` (and a reference table drawn dashed)."""
         self.details.setText(text)
-        self.histogram.set_values(np.zeros(0) if residuals is None else residuals,
-                                  marker=threshold_px)
+        values = np.zeros(0) if residuals is None else np.asarray(residuals, float)
+        mask = None if inlier_mask is None or len(inlier_mask) != len(values) else np.asarray(inlier_mask, bool)
+        self.histogram.set_values(values if mask is None else values[mask], marker=threshold_px,
+                                  others=None if mask is None else values[~mask])
         curves = []
         if theta_table is not None and len(theta_table):
             t = np.asarray(theta_table, float)

@@ -23,6 +23,17 @@ from core.viewfield.precalibration import ViewField
 #: nominal field of view when none is given (deg): between the fish-eyes (180-220) and mirrors
 DEFAULT_FOV_DEG = 190.0
 
+#: the assumed pixel noise when none is given (px): given matches are taken as sub-pixel, SIFT matches found in two
+#: images as 1 px (``omnisfm autocalibrate`` and the walkthrough)
+SIGMA_PX_MATCHES = 0.5
+SIGMA_PX_IMAGES = 1.0
+
+
+def default_sigma_px(from_images: bool) -> float:
+    """The assumed pixel noise of matches found in two images (True) or given (False)."""
+    return SIGMA_PX_IMAGES if from_images else SIGMA_PX_MATCHES
+
+
 #: the refinement options measured best on the real pairs (bench/autocal.py --refine guided): more iterations
 #: and looser flags than :class:`core.features.refine.RefineOptions` keep more of the guided matches
 REFINE_OPTIONS = RefineOptions(max_iterations=60, max_shift_px=2.5, max_translation_std_px=0.3, min_ncc=0.7)
