@@ -430,7 +430,7 @@ def describe(step: TwoViewStep, before: TwoViewContext, after: TwoViewContext, r
         inlier_mask=None if mask is None else np.asarray(mask, bool),
         residuals_px=None if px is None else np.asarray(px, float), threshold_px=None if thr is None else float(thr),
         theta_of_r=None if cam is None else cam.theta_of_r_table(64), fov_deg=fov, warnings=tuple(new_warnings),
-        numbers=numbers)
+        numbers=_json_numbers(numbers))
 
 
 def _observation_residuals(result) -> np.ndarray:

@@ -1,4 +1,7 @@
-"""Project folders: ``project.json`` (format_version 1, relative image paths) plus ``arrays.npz``.
+"""Project folders: ``project.json`` (format_version 2, relative image paths) plus ``arrays.npz``.
+
+Version 2 adds the walkthrough's step results (``walkthrough``: one object per step, its arrays -- inlier flags,
+residuals, theta(r) -- in the side file as ``step<k>_<name>``); a version-1 project migrates to none.
 
 Load = parse -> migrate by version (:data:`MIGRATIONS`) -> validate every field -> build the
 dataclasses. Every problem raises :class:`ProjectError` naming the file and the field, e.g.
@@ -29,11 +32,11 @@ import numpy as np
 from core.cameras.base import Camera, CameraModelError
 from core.errors import InputError
 from core.io.atomic import atomic_copy, atomic_write, atomic_write_json, os_reason
-from core.scene.project import CAMERA_TYPES, ImageInfo, Project, ProjectError, Reconstruction, StepRecord
+from core.scene.project import CAMERA_TYPES, ImageInfo, Project, ProjectError, Reconstruction, StepRecord, StepResult
 from core.scene.tracks import LineTracks, Tracks
 from core.viewfield.precalibration import ViewField, ViewFieldError
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 PROJECT_FILE = "project.json"
 ARRAYS_FILE = "arrays.npz"
 #: Saves alternate between these side-file names, so that the old project.json always names a
@@ -41,9 +44,13 @@ ARRAYS_FILE = "arrays.npz"
 ARRAYS_FILES = (ARRAYS_FILE, "arrays_b.npz")
 IMAGES_DIR = "images"
 
+def _from_version_1(doc: dict) -> dict:
+    """Version 1 -> 2: no walkthrough step results yet."""
+    return {**doc, "walkthrough": {"camera": "", "steps": []}}
+
+
 #: ``MIGRATIONS[v]`` turns a parsed project.json of version v into version v + 1.
-#: Version 1 is the first and current version, so there is nothing to migrate yet.
-MIGRATIONS: dict[int, Callable[[dict], dict]] = {}
+MIGRATIONS: dict[int, Callable[[dict], dict]] = {1: _from_version_1}
 
 
 # ---- validation helpers ------------------------------------------------------------------------
@@ -181,6 +188,82 @@ def _step(d, where: str, what: str) -> StepRecord:
                       values["time"], {k: float(v) for k, v in params.items()})
 
 
+_STEP_ARRAY_KINDS = {"inlier_mask": ((None,), "bool"), "residuals_px": ((None,), "real_or_nan"),
+                     "theta_of_r": ((None, 2), "real_or_nan")}
+_STEP_ARRAY = re.compile(r"^step(\d+)_(inlier_mask|residuals_px|theta_of_r)$")
+
+
+def _step_results(d, where: str, arrays: dict, arrays_name: str) -> tuple[str, tuple[StepResult, ...]]:
+    """The walkthrough's camera and step results of project.json (version 2) with their arrays."""
+    if not isinstance(d, dict):
+        _fail(where, "walkthrough", f"must be an object, got {_short(d)}")
+    camera = d.get("camera", "")
+    if not isinstance(camera, str):
+        _fail(where, "walkthrough.camera", f"must be a string, got {_short(camera)}")
+    steps = d.get("steps", [])
+    if not isinstance(steps, list):
+        _fail(where, "walkthrough.steps", f"must be a list, got {_short(steps)}")
+    out = []
+    for k, sd in enumerate(steps):
+        what = f"walkthrough.steps[{k}]"
+        if not isinstance(sd, dict):
+            _fail(where, what, f"must be an object, got {_short(sd)}")
+        for key in ("key", "title", "status", "message", "model"):
+            if not isinstance(sd.get(key, ""), str):
+                _fail(where, f"{what}.{key}", f"must be a string, got {_short(sd.get(key))}")
+        for key in ("params", "std", "options", "numbers"):
+            if not isinstance(sd.get(key, {}), dict):
+                _fail(where, f"{what}.{key}", f"must be an object, got {_short(sd.get(key))}")
+        for key in ("params", "std"):
+            for name, v in sd.get(key, {}).items():
+                if not _finite_number(v):
+                    _fail(where, f"{what}.{key}.{name}", f"must be a finite number, got {_short(v)}")
+        for key in ("threshold_px", "fov_deg"):
+            v = sd.get(key)
+            if v is not None and not _finite_number(v):
+                _fail(where, f"{what}.{key}", f"must be null or a finite number, got {_short(v)}")
+        seconds = sd.get("seconds", 0.0)
+        if not (_finite_number(seconds) and seconds >= 0):
+            _fail(where, f"{what}.seconds", f"must be a non-negative number, got {_short(seconds)}")
+        warnings = sd.get("warnings", [])
+        if not (isinstance(warnings, list) and all(isinstance(w, str) for w in warnings)):
+            _fail(where, f"{what}.warnings", f"must be a list of strings, got {_short(warnings)}")
+        if not isinstance(sd.get("stale", False), bool):
+            _fail(where, f"{what}.stale", f"must be true or false, got {_short(sd.get('stale'))}")
+        arr = {}
+        for name, (shape, kind) in _STEP_ARRAY_KINDS.items():
+            a = arrays.get(f"step{k}_{name}")
+            if a is None:
+                continue
+            if a.ndim != len(shape) or any(s is not None and s != n for s, n in zip(shape, a.shape)):
+                _fail(arrays_name, f"step{k}_{name}", f"must have shape {shape}, got {a.shape}")
+            if kind == "bool" and a.dtype != np.bool_:
+                _fail(arrays_name, f"step{k}_{name}", f"must be boolean, got dtype {a.dtype}")
+            if kind != "bool":
+                if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
+                    _fail(arrays_name, f"step{k}_{name}", f"must be real numbers, got dtype {a.dtype}")
+                a = a.astype(np.float64)
+            arr[name] = a
+        out.append(StepResult(
+            key=sd.get("key", ""), title=sd.get("title", ""), status=sd.get("status", "done"),
+            message=sd.get("message", ""), options=dict(sd.get("options", {})), model=sd.get("model", ""),
+            params={n: float(v) for n, v in sd.get("params", {}).items()},
+            std={n: float(v) for n, v in sd.get("std", {}).items()},
+            threshold_px=None if sd.get("threshold_px") is None else float(sd["threshold_px"]),
+            fov_deg=None if sd.get("fov_deg") is None else float(sd["fov_deg"]), warnings=tuple(warnings),
+            seconds=float(seconds), stale=bool(sd.get("stale", False)), numbers=dict(sd.get("numbers", {})), **arr))
+    return camera, tuple(out)
+
+
+def _step_result_json(r: StepResult) -> dict:
+    return {"key": r.key, "title": r.title, "status": r.status, "message": r.message, "options": dict(r.options),
+            "model": r.model, "params": {k: float(v) for k, v in r.params.items()},
+            "std": {k: float(v) for k, v in r.std.items()},
+            "threshold_px": None if r.threshold_px is None else float(r.threshold_px),
+            "fov_deg": None if r.fov_deg is None else float(r.fov_deg), "warnings": list(r.warnings),
+            "seconds": float(r.seconds), "stale": bool(r.stale), "numbers": dict(r.numbers)}
+
+
 # ---- the side file -----------------------------------------------------------------------------
 _ARRAY_SHAPES = {  # key -> (shape with None = free, the kind of dtype)
     "point_obs": ((None, 4), "real"), "line_obs": ((None, 6), "real"),
@@ -200,7 +283,7 @@ def _read_arrays(path: Path, name: str) -> dict[str, np.ndarray]:
     try:
         with np.load(path, allow_pickle=False) as npz:
             for key in npz.files:
-                if key not in _ARRAY_SHAPES:
+                if key not in _ARRAY_SHAPES and not _STEP_ARRAY.match(key):
                     continue
                 try:
                     arrays[key] = npz[key]
@@ -372,13 +455,14 @@ def build_project(doc: dict, folder: Path, arrays: dict[str, np.ndarray] | None 
         _check_obs(line_obs, "line_obs", an, n)
     n_points = 0 if point_obs is None else len(point_obs)
     point_inlier = _check_array(arrays, "point_inlier", an, n_points)
+    walk_camera, walk_steps = _step_results(doc.get("walkthrough", {}), w, arrays, an)
     return Project(
         name=name, images=tuple(images), fov_deg=None if fov is None else float(fov),
         camera_type=camera_type, calibration=calibration,
         points=Tracks.empty() if point_obs is None else Tracks(point_obs),
         lines=LineTracks.empty() if line_obs is None else LineTracks(line_obs),
         point_inlier=point_inlier, reconstruction=_reconstruction(arrays, an, n),
-        log=tuple(log), folder=folder)
+        log=tuple(log), folder=folder, walkthrough=walk_steps, walkthrough_camera=walk_camera)
 
 
 def load_project(folder: str | Path, allow_missing_images: bool = False) -> Project:
@@ -441,7 +525,7 @@ def relocate_images(project: Project, search_folder: str | Path) -> tuple[list[i
 
 # ---- save ----------------------------------------------------------------------------------------
 def project_to_json(project: Project, arrays_name: str = ARRAYS_FILE) -> dict:
-    """The project.json object of a project (format_version 1)."""
+    """The project.json object of a project (format_version :data:`FORMAT_VERSION`)."""
     return {
         "format_version": FORMAT_VERSION, "name": project.name,
         "images": [{"path": im.path, "size": [int(im.size[0]), int(im.size[1])],
@@ -452,6 +536,8 @@ def project_to_json(project: Project, arrays_name: str = ARRAYS_FILE) -> dict:
         "calibration": None if project.calibration is None else project.calibration.to_dict(),
         "arrays": arrays_name,
         "log": [s.to_dict() for s in project.log],
+        "walkthrough": {"camera": project.walkthrough_camera,
+                        "steps": [_step_result_json(r) for r in project.walkthrough]},
     }
 
 
@@ -468,6 +554,11 @@ def project_arrays(project: Project) -> dict[str, np.ndarray]:
     if rec is not None:
         for key in _RECONSTRUCTION_KEYS:
             arrays[key] = np.asarray(getattr(rec, key))
+    for k, r in enumerate(project.walkthrough):
+        for name in StepResult.ARRAYS:
+            a = getattr(r, name)
+            if a is not None:
+                arrays[f"step{k}_{name}"] = np.asarray(a, bool if name == "inlier_mask" else np.float64)
     return arrays
 
 
