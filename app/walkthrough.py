@@ -643,6 +643,9 @@ class Walkthrough:
         def run(*, reporter: Reporter) -> StepOutcome:
             reporter.check_cancelled()
             ctx = start_context(inp, family, from_images) if prev_ctx is None else prev_ctx
+            if step.key == "matching":     # the project's current matches of the pair (or none: match the images)
+                ctx = ctx.evolve(matches=None if from_images else inp.matches, scores=None, features=None,
+                                 tentative=None)
             if step.key == "multi_view":
                 ctx = ctx.evolve(project=inp.project)
             t0 = time.perf_counter()

@@ -254,6 +254,9 @@ class WalkthroughPanel(QWidget):
     def _on_settings(self, *args) -> None:
         if self._loading:
             return
+        # only the option the user changed: the others' spins show rounded values that must not be written back
+        changed = [name for name, w in self.option_spins.items() if w is self.sender()]
         values = {name: (int(w.value()) if isinstance(w, QSpinBox) else float(w.value()))
-                  for name, w in self.option_spins.items()}
-        self.settings_changed.emit(self.step_list.currentRow(), {k: values[k] for k in self._uses})
+                  for name, w in self.option_spins.items() if name in changed and name in self._uses}
+        if values:
+            self.settings_changed.emit(self.step_list.currentRow(), values)

@@ -22,9 +22,12 @@ from widgets.epipolar_overlay import distance_to_curves
 pytestmark = pytest.mark.gui
 
 FISHEYE_ROWS = ["View field", "Matching", "Zero-parameter", "One-parameter linear", "One-parameter nonlinear",
-                "Two-parameter", "Triangulation", "Bundle adjustment", "Noncentral refinement", "Multi-view"]
-#: a fish-eye pair: no mirror to refine, no third image
-NA = ["unavailable"] * 2
+                "Two-parameter", "Triangulation", "Lens model", "Influence check", "Bundle adjustment", "Result",
+                "Guided matching", "Calibration on the guided matches", "Multi-view"]
+#: a fish-eye pair with its own matches: the lens-model choice adjusts it (no bundle passes), no guided matching,
+#: no third image
+DONE = ["done"] * 9 + ["skipped", "done"]
+NA = ["unavailable"] * 3
 
 
 @pytest.fixture(autouse=True)
@@ -73,12 +76,13 @@ def test_steps_listed_in_hierarchy_order(qtbot, room):
     w = make_window(qtbot, room[0])
     wt = w.walkthrough
     texts = row_texts(wt)
-    assert len(texts) == 10
+    assert len(texts) == len(FISHEYE_ROWS)
     for text, name in zip(texts, FISHEYE_ROWS):
         assert name in text
     wt.panel.family_combo.setCurrentText("hyperbolic")
     texts = row_texts(wt)
-    assert any("Para-catadioptric" in t for t in texts) and "Hyperbolic" in texts[5]
+    assert any("Para-catadioptric" in t for t in texts) and "Hyperbolic" in texts[5] and \
+        any("Noncentral" in t for t in texts)
     assert wt.panel.cancel_button.isEnabled() is False
 
 
@@ -91,11 +95,15 @@ def test_run_one_step_shows_results_and_applies_them_undoably(qtbot, room):
     wait_idle(qtbot, wt)
     assert wt.statuses()[:4] == ["done", "done", "done", "not run"]
     state = wt.walk.outcomes[2].state
+    shown = wt.walk.outcomes[2].result
     # the zero-parameter step separates the outliers we planted
     assert inlier_f1(state.inlier_mask, ~truth.outlier) > 0.9
     text = panel.details.text()
     assert "equiangular" in text and f"inliers: {state.n_inliers} of 600" in text
-    assert panel.histogram.has_data() and panel.histogram.marker == pytest.approx(1.5)
+    assert panel.histogram.has_data() and panel.histogram.marker == pytest.approx(shown.threshold_px)
+    assert f"threshold {shown.threshold_px:.2f} px" in text
+    assert panel.histogram.counts.sum() == state.n_inliers                 # the inliers left of the line
+    assert panel.histogram.edges[np.searchsorted(panel.histogram.edges, shown.threshold_px) - 1] <= shown.threshold_px
     assert panel.theta_plot.has_data()
     # applied to the document: calibration, per-track inlier flags, a log record; one undo step
     project = w.document.project
@@ -114,25 +122,24 @@ def test_run_all_calibrates_the_fisheye(qtbot, room):
     w = make_window(qtbot, folder)
     wt = w.walkthrough
     run_all(qtbot, w)
-    assert wt.statuses() == ["done"] * 8 + NA and not wt.failed
-    final = wt.walk.outcomes[wt.walk.index("bundle")]
-    cam = final.state.camera
-    assert cam.model.name == "fisheye_asin"
+    assert wt.statuses() == DONE + NA and not wt.failed
+    final = wt.walk.outcomes[wt.walk.index("statistics")]
+    cam = final.context.result.camera
+    assert cam.model.family == "fisheye"
     r = np.linspace(0.0, 0.95 * truth.camera.view_field.r_max, 50)
     err_deg = np.degrees(np.abs(cam.theta_of_r(r) - truth.camera.theta_of_r(r))).max()
     assert err_deg < 0.5
-    assert inlier_f1(final.state.inlier_mask, ~truth.outlier) > 0.95
-    # standard deviations from the bundle adjustment are shown beside the parameters
-    assert set(final.std) == {"a", "b"} and all(0 < s < 0.05 * abs(final.params[k]) + 1 for k, s in final.std.items())
-    wt.panel.step_list.setCurrentRow(7)
-    assert "±" in wt.panel.details.text()
+    assert inlier_f1(final.result.inlier_mask, ~truth.outlier) > 0.95
+    # the lens-model choice says why: the BIC of every candidate
+    wt.panel.step_list.setCurrentRow(wt.walk.index("lens_choice"))
+    assert "lowest BIC" in wt.panel.details.text() and "kannala_brandt" in wt.panel.details.text()
     # the result went into the document with a reconstruction of the inliers
     rec = w.document.project.reconstruction
     assert rec is not None and len(rec.points3d) > 400 and rec.pose_valid[:2].all()
-    assert w.document.project.calibration.model.name == "fisheye_asin"
-    # the RMS reprojection error of the bundle adjustment is at the noise level
-    rms = float(np.sqrt(np.mean(final.residuals_px ** 2)))
-    assert 0.5 * NOISE_PX < rms < 1.5 * NOISE_PX
+    assert w.document.project.calibration.model.name == cam.model.name
+    # the RMS reprojection error of the result is at the ML bound, about sigma / 2 per coordinate
+    rms = final.context.result.rms_reprojection_px
+    assert 0.25 * NOISE_PX < rms < 1.0 * NOISE_PX
 
 
 @pytest.mark.slow
@@ -151,13 +158,13 @@ def test_cancel_in_the_middle_keeps_the_previous_results(qtbot, room):
     assert job.reporter.cancelled and not w.jobs.busy
     assert w.jobs.wait(20000)
     qtbot.wait(50)  # any late result of the worker is delivered (and must be dropped)
-    assert wt.walk.outcomes == before and wt.statuses() == ["done"] * 8 + NA
+    assert wt.walk.outcomes == before and wt.statuses() == DONE + NA
     assert w.undo_stack.count() == undo_count
     assert panel.run_button.isEnabled() and not panel.cancel_button.isEnabled()
     # the walkthrough is still usable
     click(qtbot, panel.run_button)
     wait_idle(qtbot, wt)
-    assert wt.statuses() == ["done"] * 5 + ["stale"] * 3 + NA
+    assert wt.statuses() == ["done"] * 5 + ["stale"] * 6 + NA
 
 
 def test_cancel_a_first_run_leaves_the_step_not_run(qtbot, room):
@@ -179,21 +186,21 @@ def test_rerun_from_an_earlier_step_marks_later_steps_stale(qtbot, room):
     wt, panel = w.walkthrough, w.walkthrough.panel
     run_all(qtbot, w)
     panel.step_list.setCurrentRow(3)
-    panel.threshold_spin.setValue(2.0)  # a changed option: this step and the later ones are stale
-    assert wt.statuses() == ["done"] * 3 + ["stale"] * 5 + NA
+    panel.option_spins["steps.pep_max_iterations"].setValue(8)  # a changed option: this step and the later ones
+    assert wt.statuses() == ["done"] * 3 + ["stale"] * 8 + NA
     texts = row_texts(wt)
-    assert all("stale" in t for t in texts[3:8]) and not any("stale" in t for t in texts[:3])
+    assert all("stale" in t for t in texts[3:11]) and not any("stale" in t for t in texts[:3])
     assert panel.step_list.item(5).foreground().color().name() == "#969696"  # greyed
     kept = wt.walk.outcomes[:4]
     click(qtbot, panel.run_button)
     wait_idle(qtbot, wt)
-    assert wt.statuses() == ["done"] * 4 + ["stale"] * 4 + NA
+    assert wt.statuses() == ["done"] * 4 + ["stale"] * 7 + NA
     assert wt.walk.outcomes[:3] == kept[:3] and wt.walk.outcomes[3] is not kept[3]
-    assert wt.walk.outcomes[3].state.steps[-1]["threshold_px"] >= 2.0 - 1e-9
+    assert wt.walk.outcomes[3].result.options["steps.pep_max_iterations"] == 8
     fourth = wt.walk.outcomes[3]
     click(qtbot, panel.run_all_button)  # runs only what is stale
     wait_idle(qtbot, wt)
-    assert wt.statuses() == ["done"] * 8 + NA and wt.walk.outcomes[3] is fourth
+    assert wt.statuses() == DONE + NA and wt.walk.outcomes[3] is fourth
 
 
 @pytest.mark.slow
@@ -208,8 +215,8 @@ def test_editing_matches_makes_the_steps_after_matching_stale(qtbot, room):
     assert wt.statuses()[:4] == ["done", "stale", "stale", "stale"]
     assert "599" not in panel.pair_label.text() and "598 matches" in panel.pair_label.text()
     run_all(qtbot, w)
-    assert wt.statuses() == ["done"] * 8 + NA
-    assert wt.walk.outcomes[wt.walk.index("bundle")].state.n_matches == 598
+    assert wt.statuses() == DONE + NA
+    assert wt.walk.outcomes[wt.walk.index("statistics")].state.n_matches == 598
 
 
 @pytest.mark.slow
@@ -230,7 +237,7 @@ def test_gui_thread_never_blocked_100ms_during_autocalibration(qtbot, room):
     seconds = time.perf_counter() - t0
     qtbot.wait(50)
     timer.stop()
-    assert wt.statuses() == ["done"] * 8 + NA
+    assert wt.statuses() == DONE + NA
     gaps = np.diff(beats)
     print(f"walkthrough run: {seconds:.2f} s, {len(beats)} beats, largest gap {1000 * gaps.max():.1f} ms")
     assert seconds > 0.5  # a real job ran (not only the bookkeeping)
