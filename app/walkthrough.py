@@ -205,6 +205,27 @@ class StepOutcome:
         return None if self.context is None else self.context.state
 
     @property
+    def inliers(self) -> int:
+        r = self.result
+        return int(r.inlier_mask.sum()) if r.inlier_mask is not None else int(r.numbers.get("inliers", 0) or 0)
+
+    @property
+    def residuals_px(self) -> np.ndarray:
+        return np.zeros(0) if self.result.residuals_px is None else self.result.residuals_px
+
+    @property
+    def theta_of_r(self) -> np.ndarray:
+        return np.zeros((0, 2)) if self.result.theta_of_r is None else self.result.theta_of_r
+
+    @property
+    def std(self) -> dict:
+        return self.result.std
+
+    @property
+    def params(self) -> dict:
+        return self.result.params
+
+    @property
     def camera(self) -> Camera | None:
         est = None if self.context is None else (self.context.estimate or self.context.state)
         return None if est is None else est.camera
@@ -410,11 +431,13 @@ def describe(step: TwoViewStep, before: TwoViewContext, after: TwoViewContext, r
                      f" px per coordinate over {len(r.match_index)} inliers")
         lines.append(f"RMS transversal (eq. 25) {r.rms_transversal_mm:.3f} mm; rays miss a common viewpoint by "
                      f"{r.viewpoint_spread_mm:.3f} mm RMS (0 for a central camera)")
-        lines.append(f"fixed: aspect, skew, lens roll, mirror {', '.join(f'{v:g}' for v in mirror)} mm")
+        lines.append(f"fixed: aspect, skew, lens roll, mirror {', '.join(f'{v:g}' for v in mirror)} mm; baseline "
+                     f"{noncentral_options(options, after.result.family).baseline_m:g} m")
         free = [n for n in model.param_names if n in r.std]
         return StepResult(**base, status="done", message="\n".join(lines), model=f"noncentral {model.mirror}",
                           params={n: float(r.param_dict[n]) for n in free}, std={k: float(v) for k, v in r.std.items()},
-                          residuals_px=np.asarray(r.residuals_px, float), theta_of_r=np.asarray(r.theta_of_r, float))
+                          residuals_px=np.asarray(r.residuals_px, float), theta_of_r=np.asarray(r.theta_of_r, float),
+                          numbers={"inliers": int(len(r.match_index))})
     elif key == "multi_view":
         return _describe_multi_view(base, after)
     if cam is not None and prev_cam is not None and key not in ("view_field", "matching"):

@@ -367,7 +367,7 @@ class WalkthroughDock:
         elif out.context is None:
             note = " <span style='color:#999'>[saved with the project]</span>"
         lines = [f"<b>{spec.title}</b>{note}"]
-        lines += [html.escape(m) for m in r.message.split("\n")]
+        lines += [html.escape(m, quote=False) for m in r.message.split("\n")]
         if r.params:
             lines.append("parameters: " + ", ".join(
                 f"{name} = {_fmt(v)}" + (f" ± {r.std[name]:.2g}" if name in r.std else "")
@@ -376,7 +376,7 @@ class WalkthroughDock:
             lines.append(f"inliers: {int(r.inlier_mask.sum())} of {len(r.inlier_mask)}; time {r.seconds:.2f} s")
         else:
             lines.append(f"time {r.seconds:.2f} s")
-        lines += [f"warning: {html.escape(w)}" for w in r.warnings]
+        lines += [f"warning: {html.escape(w, quote=False)}" for w in r.warnings]
         reference = None
         for m in range(k - 1, -1, -1):
             prev = self.walk.outcomes[m]

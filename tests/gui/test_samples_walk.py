@@ -109,7 +109,9 @@ def test_walkthrough_of_the_walk_sample_reaches_the_multi_view_result(qtbot, tmp
     qtbot.waitUntil(lambda: wt.running is None and not wt.plan, timeout=300000)
     statuses = wt.statuses()
     assert statuses[wt.walk.index("noncentral")] == "unavailable", wt.failed
-    assert statuses.count("done") == len(statuses) - 1, (statuses, wt.failed)
+    # the lens-model choice adjusts the fish-eye (no bundle passes); the matches are the project's (no guided matching)
+    assert statuses[k] == "done" and set(statuses) == {"done", "skipped", "unavailable"}, (statuses, wt.failed)
+    assert statuses.count("skipped") == 1 and statuses.count("unavailable") == 3
     panel.step_list.setCurrentRow(k)
     text = panel.details.text()
     assert f"{N_VIEWS} views" in text and "closed" in text and f"pair {N_VIEWS - 1}–0" in text

@@ -23,11 +23,11 @@ pytestmark = pytest.mark.gui
 
 FISHEYE_ROWS = ["View field", "Matching", "Zero-parameter", "One-parameter linear", "One-parameter nonlinear",
                 "Two-parameter", "Triangulation", "Lens model", "Influence check", "Bundle adjustment", "Result",
-                "Guided matching", "Calibration on the guided matches", "Multi-view"]
+                "Guided matching", "Calibration on the guided matches", "Noncentral refinement", "Multi-view"]
 #: a fish-eye pair with its own matches: the lens-model choice adjusts it (no bundle passes), no guided matching,
-#: no third image
+#: no mirror to refine, no third image
 DONE = ["done"] * 9 + ["skipped", "done"]
-NA = ["unavailable"] * 3
+NA = ["unavailable"] * 4
 
 
 @pytest.fixture(autouse=True)
@@ -81,8 +81,7 @@ def test_steps_listed_in_hierarchy_order(qtbot, room):
         assert name in text
     wt.panel.family_combo.setCurrentText("hyperbolic")
     texts = row_texts(wt)
-    assert any("Para-catadioptric" in t for t in texts) and "Hyperbolic" in texts[5] and \
-        any("Noncentral" in t for t in texts)
+    assert any("Para-catadioptric" in t for t in texts) and "Hyperbolic" in texts[5]
     assert wt.panel.cancel_button.isEnabled() is False
 
 

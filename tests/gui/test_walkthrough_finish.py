@@ -66,7 +66,7 @@ def test_steps_that_do_not_apply_are_disabled_with_the_reason(qtbot, tmp_path):
     # the noncentral options: the mirror, the lens distance and the baseline (no threshold, no seed)
     panel.step_list.setCurrentRow(row_of(wt, "noncentral"))
     visible = {name for name, spin in panel.option_spins.items() if spin.isVisibleTo(panel)}
-    assert visible == {"iterations", "mirror_mm", "lens_distance_mm", "baseline_m"}
+    assert visible == {"noncentral.iterations", "mirror_mm", "lens_distance_mm", "baseline_m"}
 
 
 def _para_copy(tmp_path, n_tracks=200, seed=3):
@@ -92,17 +92,19 @@ def test_noncentral_refinement_of_a_paracatadioptric_pair(qtbot, tmp_path):
     k = row_of(wt, "noncentral")
     panel.step_list.setCurrentRow(k)
     panel.option_spins["baseline_m"].setValue(2.0)        # the user's baseline: the mirror fixes the scale
-    assert wt.walk.settings[k].baseline_m == 2.0
+    assert wt.walk.option_values(k)["baseline_m"] == 2.0
     qtbot.mouseClick(panel.run_button, Qt.MouseButton.LeftButton)   # runs the earlier steps first
     qtbot.waitUntil(lambda: wt.running == k, timeout=60000)
     qtbot.mouseClick(panel.cancel_button, Qt.MouseButton.LeftButton)   # cancel the refinement itself
     wait_idle(qtbot, wt)
     assert wt.statuses()[k] == "not run" and wt.statuses()[row_of(wt, "bundle")] == "done"
-    assert w.undo_stack.undoText().startswith("Walkthrough: Bundle")
+    assert w.undo_stack.undoText().startswith("Walkthrough: Result")
     panel.step_list.setCurrentRow(k)
     qtbot.mouseClick(panel.run_button, Qt.MouseButton.LeftButton)   # rerun: only the refinement runs now
     wait_idle(qtbot, wt)
-    assert wt.statuses() == ["done"] * (len(wt.walk) - 1) + ["unavailable"], wt.failed
+    # the matches are the project's: no guided matching; two images: no multi-view step
+    assert wt.statuses() == ["unavailable" if wt.walk.unavailable(m) else "done" for m in range(len(wt.walk))], \
+        wt.failed
     out = wt.walk.outcomes[k]
     # the data are central with sigma = 0.5 px: the rig fits them to the ML bound sigma sqrt((N - d) / N) per
     # coordinate, N = 4 n measurements, d = 3 n points + 8 rig parameters + 5 pose
@@ -182,7 +184,7 @@ def test_multi_view_step_reconstructs_the_sequence(qtbot, tmp_path):
     keep = project.points.obs[:, 1] != 3
     w.document.set_project(replace(project, points=Tracks(project.points.obs[keep])), "points")
     statuses = wt.statuses()
-    assert statuses[k] == "stale" and statuses[row_of(wt, "bundle")] == "done"
+    assert statuses[k] == "stale" and statuses[row_of(wt, "statistics")] == "done"
 
 
 

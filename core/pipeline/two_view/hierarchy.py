@@ -695,8 +695,8 @@ TWO_VIEW_STEPS: tuple[TwoViewStep, ...] = (
                 ("images", "features", "tentative", "result"), "guided", _guided_skip),
     TwoViewStep("second", "Calibration on the guided matches", _second, ALL, HIERARCHY_OPTIONS,
                 ("guided", "first"), "guided", _second_skip),
-    TwoViewStep("noncentral", "Noncentral refinement for mirrors (not run by omnisfm autocalibrate)", _noncentral,
-                ("auto",) + MIRRORS, ("noncentral",), ("result",), "after", _noncentral_skip),
+    TwoViewStep("noncentral", "Noncentral refinement for mirrors", _noncentral,
+                ALL, ("noncentral",), ("result",), "after", _noncentral_skip),
     TwoViewStep("multi_view", "Multi-view with densification (omnisfm reconstruct)", _multi_view, ALL,
                 ("sigma_px", "seed"), ("project",), "after", _multi_view_skip),
 )
