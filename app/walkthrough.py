@@ -209,26 +209,6 @@ class StepOutcome:
         r = self.result
         return int(r.inlier_mask.sum()) if r.inlier_mask is not None else int(r.numbers.get("inliers", 0) or 0)
 
-    @property
-    def residuals_px(self) -> np.ndarray:
-        return np.zeros(0) if self.result.residuals_px is None else self.result.residuals_px
-
-    @property
-    def theta_of_r(self) -> np.ndarray:
-        return np.zeros((0, 2)) if self.result.theta_of_r is None else self.result.theta_of_r
-
-    @property
-    def std(self) -> dict:
-        return self.result.std
-
-    @property
-    def params(self) -> dict:
-        return self.result.params
-
-    @property
-    def camera(self) -> Camera | None:
-        est = None if self.context is None else (self.context.estimate or self.context.state)
-        return None if est is None else est.camera
 
 
 def _params(camera: Camera) -> dict:

@@ -132,9 +132,9 @@ def test_walkthrough_of_the_walk_sample_reaches_the_multi_view_result(qtbot, tmp
     # the residual histogram: per-coordinate RMS at the ML bound sigma sqrt((N - d) / N), N = 2 observations,
     # d = 3 per point + 6 per view - 7 (gauge) + 2 lens parameters
     out = wt.walk.outcomes[k]
-    n_obs, n_pts = len(out.residuals_px), len(rec.points3d)
+    n_obs, n_pts = len(out.result.residuals_px), len(rec.points3d)
     bound = SIGMA_PX * math.sqrt((2 * n_obs - (3 * n_pts + 6 * N_VIEWS - 7 + 2)) / (2 * n_obs))
-    per_coordinate = math.sqrt(np.mean(out.residuals_px ** 2) / 2)
+    per_coordinate = math.sqrt(np.mean(out.result.residuals_px ** 2) / 2)
     assert 0.9 * bound < per_coordinate < 1.1 * bound, (per_coordinate, bound)
     # the calibration: the 190-degree lens of the truth
     cam = w.document.project.calibration

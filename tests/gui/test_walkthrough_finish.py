@@ -110,12 +110,12 @@ def test_noncentral_refinement_of_a_paracatadioptric_pair(qtbot, tmp_path):
     # coordinate, N = 4 n measurements, d = 3 n points + 8 rig parameters + 5 pose
     n = out.inliers
     assert n >= 190
-    per_coordinate = math.sqrt(np.mean(out.residuals_px ** 2) / 2)
+    per_coordinate = math.sqrt(np.mean(out.result.residuals_px ** 2) / 2)
     bound = SIGMA_PX * math.sqrt((4 * n - 3 * n - 13) / (4 * n))
     assert 0.85 * bound < per_coordinate < 1.15 * bound
     text = panel.details.text()
     assert "noncentral parabolic mirror" in text and "f = " in text and "±" in text
-    assert "t_x" in out.std and np.isfinite(out.std["t_x"]) and out.std["t_x"] > 0
+    assert "t_x" in out.result.std and np.isfinite(out.result.std["t_x"]) and out.result.std["t_x"] > 0
     assert panel.histogram.has_data() and panel.theta_plot.has_data()
     shot = screenshot_folder() / "walkthrough_noncentral.png"
     shot.parent.mkdir(parents=True, exist_ok=True)
@@ -123,15 +123,15 @@ def test_noncentral_refinement_of_a_paracatadioptric_pair(qtbot, tmp_path):
     # theta(r) of the rig (along +x from the axis image: a tilted lens makes it direction dependent) against the
     # central camera of the bundle step: within 3 degrees over most radii
     bundle = wt.walk.outcomes[row_of(wt, "bundle")]
-    r = out.theta_of_r[:, 0]
-    central = np.interp(r, bundle.theta_of_r[:, 0], bundle.theta_of_r[:, 1])
+    r = out.result.theta_of_r[:, 0]
+    central = np.interp(r, bundle.result.theta_of_r[:, 0], bundle.result.theta_of_r[:, 1])
     inner = (r > 0.2 * r.max()) & (r < 0.95 * r.max())
-    assert np.degrees(np.abs(out.theta_of_r[inner, 1] - central[inner])).max() < 3.0
+    assert np.degrees(np.abs(out.result.theta_of_r[inner, 1] - central[inner])).max() < 3.0
     # applied as one undoable log record (the project keeps the central calibration and reconstruction, which
     # the rig's points would not fit); the text names the mirror and the user's 2 m baseline
     project = w.document.project
     assert project.log[-1].name == "walkthrough: Noncentral refinement for mirrors"
-    assert project.log[-1].params["t_x"] == pytest.approx(out.params["t_x"]) and "baseline 2 m" in text
+    assert project.log[-1].params["t_x"] == pytest.approx(out.result.params["t_x"]) and "baseline 2 m" in text
     assert project.calibration.model.name == "paracatadioptric"
     assert np.linalg.norm(project.reconstruction.poses[1][:, 3]) == pytest.approx(1.0, rel=1e-6)
     assert w.undo_stack.undoText().startswith("Walkthrough: Noncentral")
@@ -175,7 +175,7 @@ def test_multi_view_step_reconstructs_the_sequence(qtbot, tmp_path):
     for v in range(5):
         assert math.degrees(angle_between_rotations(rec.poses[v][:, :3], poses[v].R @ p0.R.T)) < 1.0, v
     # per-observation residuals of the histogram: the noise level (no outliers were planted)
-    assert np.median(out.residuals_px) < 3 * SIGMA_PX
+    assert np.median(out.result.residuals_px) < 3 * SIGMA_PX
     assert w.undo_stack.undoText().startswith("Walkthrough: Multi-view")
     w.undo_stack.undo()
     assert w.document.project.reconstruction.pose_valid.sum() == 2
