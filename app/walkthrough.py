@@ -205,6 +205,11 @@ class StepOutcome:
         return None if self.context is None else self.context.state
 
     @property
+    def camera(self) -> Camera | None:
+        est = None if self.context is None else (self.context.estimate or self.context.state)
+        return None if est is None else est.camera
+
+    @property
     def inliers(self) -> int:
         r = self.result
         return int(r.inlier_mask.sum()) if r.inlier_mask is not None else int(r.numbers.get("inliers", 0) or 0)
