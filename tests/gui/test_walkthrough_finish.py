@@ -66,7 +66,7 @@ def test_steps_that_do_not_apply_are_disabled_with_the_reason(qtbot, tmp_path):
     # the noncentral options: the mirror, the lens distance and the baseline (no threshold, no seed)
     panel.step_list.setCurrentRow(row_of(wt, "noncentral"))
     visible = {name for name, spin in panel.option_spins.items() if spin.isVisibleTo(panel)}
-    assert visible == {"iterations", "mirror_mm", "lens_distance_mm", "baseline_m"}
+    assert visible == {"noncentral.iterations", "mirror_mm", "lens_distance_mm", "baseline_m"}
 
 
 def _para_copy(tmp_path, n_tracks=200, seed=3):
@@ -92,28 +92,30 @@ def test_noncentral_refinement_of_a_paracatadioptric_pair(qtbot, tmp_path):
     k = row_of(wt, "noncentral")
     panel.step_list.setCurrentRow(k)
     panel.option_spins["baseline_m"].setValue(2.0)        # the user's baseline: the mirror fixes the scale
-    assert wt.walk.settings[k].baseline_m == 2.0
+    assert wt.walk.option_values(k)["baseline_m"] == 2.0
     qtbot.mouseClick(panel.run_button, Qt.MouseButton.LeftButton)   # runs the earlier steps first
     qtbot.waitUntil(lambda: wt.running == k, timeout=60000)
     qtbot.mouseClick(panel.cancel_button, Qt.MouseButton.LeftButton)   # cancel the refinement itself
     wait_idle(qtbot, wt)
     assert wt.statuses()[k] == "not run" and wt.statuses()[row_of(wt, "bundle")] == "done"
-    assert w.undo_stack.undoText().startswith("Walkthrough: Bundle")
+    assert w.undo_stack.undoText().startswith("Walkthrough: Result")
     panel.step_list.setCurrentRow(k)
     qtbot.mouseClick(panel.run_button, Qt.MouseButton.LeftButton)   # rerun: only the refinement runs now
     wait_idle(qtbot, wt)
-    assert wt.statuses() == ["done"] * (len(wt.walk) - 1) + ["unavailable"], wt.failed
+    # the matches are the project's: no guided matching; two images: no multi-view step
+    assert wt.statuses() == ["unavailable" if wt.walk.unavailable(m) else "done" for m in range(len(wt.walk))], \
+        wt.failed
     out = wt.walk.outcomes[k]
     # the data are central with sigma = 0.5 px: the rig fits them to the ML bound sigma sqrt((N - d) / N) per
     # coordinate, N = 4 n measurements, d = 3 n points + 8 rig parameters + 5 pose
     n = out.inliers
     assert n >= 190
-    per_coordinate = math.sqrt(np.mean(out.residuals_px ** 2) / 2)
+    per_coordinate = math.sqrt(np.mean(out.result.residuals_px ** 2) / 2)
     bound = SIGMA_PX * math.sqrt((4 * n - 3 * n - 13) / (4 * n))
     assert 0.85 * bound < per_coordinate < 1.15 * bound
     text = panel.details.text()
     assert "noncentral parabolic mirror" in text and "f = " in text and "±" in text
-    assert "t_x" in out.std and np.isfinite(out.std["t_x"]) and out.std["t_x"] > 0
+    assert "t_x" in out.result.std and np.isfinite(out.result.std["t_x"]) and out.result.std["t_x"] > 0
     assert panel.histogram.has_data() and panel.theta_plot.has_data()
     shot = screenshot_folder() / "walkthrough_noncentral.png"
     shot.parent.mkdir(parents=True, exist_ok=True)
@@ -121,15 +123,15 @@ def test_noncentral_refinement_of_a_paracatadioptric_pair(qtbot, tmp_path):
     # theta(r) of the rig (along +x from the axis image: a tilted lens makes it direction dependent) against the
     # central camera of the bundle step: within 3 degrees over most radii
     bundle = wt.walk.outcomes[row_of(wt, "bundle")]
-    r = out.theta_of_r[:, 0]
-    central = np.interp(r, bundle.theta_of_r[:, 0], bundle.theta_of_r[:, 1])
+    r = out.result.theta_of_r[:, 0]
+    central = np.interp(r, bundle.result.theta_of_r[:, 0], bundle.result.theta_of_r[:, 1])
     inner = (r > 0.2 * r.max()) & (r < 0.95 * r.max())
-    assert np.degrees(np.abs(out.theta_of_r[inner, 1] - central[inner])).max() < 3.0
+    assert np.degrees(np.abs(out.result.theta_of_r[inner, 1] - central[inner])).max() < 3.0
     # applied as one undoable log record (the project keeps the central calibration and reconstruction, which
     # the rig's points would not fit); the text names the mirror and the user's 2 m baseline
     project = w.document.project
     assert project.log[-1].name == "walkthrough: Noncentral refinement for mirrors"
-    assert project.log[-1].params["t_x"] == pytest.approx(out.params["t_x"]) and "baseline 2 m" in text
+    assert project.log[-1].params["t_x"] == pytest.approx(out.result.params["t_x"]) and "baseline 2 m" in text
     assert project.calibration.model.name == "paracatadioptric"
     assert np.linalg.norm(project.reconstruction.poses[1][:, 3]) == pytest.approx(1.0, rel=1e-6)
     assert w.undo_stack.undoText().startswith("Walkthrough: Noncentral")
@@ -173,7 +175,7 @@ def test_multi_view_step_reconstructs_the_sequence(qtbot, tmp_path):
     for v in range(5):
         assert math.degrees(angle_between_rotations(rec.poses[v][:, :3], poses[v].R @ p0.R.T)) < 1.0, v
     # per-observation residuals of the histogram: the noise level (no outliers were planted)
-    assert np.median(out.residuals_px) < 3 * SIGMA_PX
+    assert np.median(out.result.residuals_px) < 3 * SIGMA_PX
     assert w.undo_stack.undoText().startswith("Walkthrough: Multi-view")
     w.undo_stack.undo()
     assert w.document.project.reconstruction.pose_valid.sum() == 2
@@ -182,7 +184,7 @@ def test_multi_view_step_reconstructs_the_sequence(qtbot, tmp_path):
     keep = project.points.obs[:, 1] != 3
     w.document.set_project(replace(project, points=Tracks(project.points.obs[keep])), "points")
     statuses = wt.statuses()
-    assert statuses[k] == "stale" and statuses[row_of(wt, "bundle")] == "done"
+    assert statuses[k] == "stale" and statuses[row_of(wt, "statistics")] == "done"
 
 
 
