@@ -27,7 +27,7 @@ from core.cameras.base import Camera                                            
 from core.cameras.registry import make_model                                    # noqa: E402
 from core.geometry import so3_exp                                               # noqa: E402
 from core.solvers import radial_qep                                             # noqa: E402
-from core.solvers.estimators import RANSAC_OPTIONS                              # noqa: E402
+from core.robust.estimators import RANSAC_OPTIONS                                 # noqa: E402
 from core.solvers.paracatadioptric_9pt import (STRUCTURE_MU, design_rows,       # noqa: E402
                                                even_form, solve_paracatadioptric_9pt_batch)
 from core.solvers.pep import PepOptions, solve_pep, unreduced_companion_pencil  # noqa: E402

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from core.errors import InputError
-from core.robust.estimators import EssentialOnRaysEstimator
+from core.robust.estimators import EssentialOnRaysEstimator, HomographyOnRaysEstimator
 from core.robust.ransac import RansacOptions, ransac
 from core.robust.samplers import ZONE_BOUNDARIES, ProsacSampler
 from core.viewfield.precalibration import ViewField
@@ -119,43 +119,6 @@ def visible_cells(view_field: ViewField, image_size: tuple[int, int], n_sectors:
             inside = (p[:, 0] >= -0.5) & (p[:, 0] <= w - 0.5) & (p[:, 1] >= -0.5) & (p[:, 1] <= h - 0.5)
             out[ring, k] = inside.mean() >= 0.1
     return out
-
-
-class HomographyOnRaysEstimator:
-    """q2 ∝ H q1 on unit rays (N, 3); residual: the angle (radians) between the line of q2 and
-    H q1 (sign-free, so rays past 90 degrees are fine). DLT on 4 rays: (q2 × H q1) = 0."""
-
-    sample_size = 4
-
-    def __init__(self, rays1: np.ndarray, rays2: np.ndarray) -> None:
-        self.rays1 = np.asarray(rays1, float)
-        self.rays2 = np.asarray(rays2, float)
-
-    def _fit(self, idx: np.ndarray) -> np.ndarray | None:
-        q1, q2 = self.rays1[idx], self.rays2[idx]
-        z = np.zeros_like(q1)
-        # rows of q2 × (H q1) = 0: two independent equations per correspondence
-        r1 = np.concatenate([z, -q2[:, 2:3] * q1, q2[:, 1:2] * q1], axis=1)
-        r2 = np.concatenate([q2[:, 2:3] * q1, z, -q2[:, 0:1] * q1], axis=1)
-        r3 = np.concatenate([-q2[:, 1:2] * q1, q2[:, 0:1] * q1, z], axis=1)
-        _, sv, vt = np.linalg.svd(np.concatenate([r1, r2, r3]))
-        if len(idx) == 4 and sv[7] < 1e-9 * sv[0]:
-            return None
-        H = vt[-1].reshape(3, 3)
-        return H if np.all(np.isfinite(H)) else None
-
-    def generate_models(self, sample_indices: np.ndarray) -> list[np.ndarray]:
-        H = self._fit(sample_indices)
-        return [] if H is None else [H]
-
-    def residuals(self, H: np.ndarray) -> np.ndarray:
-        p = self.rays1 @ np.asarray(H).T
-        c = np.abs(np.einsum("ij,ij->i", p, self.rays2)) / np.maximum(np.linalg.norm(p, axis=1), 1e-300)
-        return np.arccos(np.clip(c, 0.0, 1.0))
-
-    def refine(self, H: np.ndarray, inlier_mask: np.ndarray) -> np.ndarray | None:
-        idx = np.flatnonzero(inlier_mask)
-        return self._fit(idx) if idx.size >= 4 else None
 
 
 def plane_fraction(xy: np.ndarray, camera, threshold_rad: float, camera2=None, seed: int = 0,

@@ -1,4 +1,5 @@
-"""Robust estimation: the generic RANSAC loop, its samplers and the estimators adapting solvers."""
+"""Robust estimation: the generic RANSAC loop, its samplers and the estimators (one protocol,
+:mod:`core.robust.estimator`; every estimator in :mod:`core.robust.estimators`)."""
 
 from core.robust.estimator import Estimator
 from core.robust.estimators import EssentialOnRaysEstimator

@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 
@@ -42,11 +43,11 @@ from core.features.consensus import prosac_scores
 from core.optim.camera_pose import admissible, refine_camera_and_pose
 from core.pipeline.two_view.state import TwoViewState
 from core.cameras.angle_scale import CHI2_2DOF_99, match_scales
-from core.robust.estimators import EssentialOnRaysEstimator
+from core.robust.estimators import (EssentialOnRaysEstimator, ParacatadioptricEstimator, PixelScaledEstimator,
+                                    RadialQepEstimator)
 from core.robust.ransac import RansacOptions, ransac
 from core.robust.samplers import BucketingSampler, ProsacSampler
 from core.solvers.errors import SolverError
-from core.solvers.estimators import ParacatadioptricEstimator, RadialQepEstimator
 from core.solvers.paracatadioptric_9pt import ParacatadioptricOptions
 from core.solvers.radial_qep import RadialProblem, RadialQepOptions
 
@@ -264,49 +265,13 @@ def convert_camera(camera: Camera, model_name: str, theta_max: float) -> Camera:
     return new
 
 
-class PixelScaledEstimator:
-    """Wraps a (params, E) autocalibration estimator so that its residuals are in pixels: the square
-    root of eq. (11) divided by the local pixel-to-angle scale of each match under the CANDIDATE's own
-    camera (:mod:`core.cameras.angle_scale`). A fixed angular threshold would favour candidates that
-    compress theta(r) (smaller angles everywhere, outliers included); pixel residuals do not."""
-
-    def __init__(self, inner, state: TwoViewState, camera: Camera) -> None:
-        self.inner = inner
-        self.state = state
-        self.camera = camera
-        self.sample_size = inner.sample_size
-
-    def is_sample_valid(self, sample_indices):
-        return self.inner.is_sample_valid(sample_indices)
-
-    def is_model_valid(self, model, sample_indices):
-        return (self.inner.is_model_valid(model, sample_indices)
-                and admissible(self.camera.model, model.params, self.state.r_max, theta_range_of(self.state)))
-
-    def generate_models(self, sample_indices):
-        return self.inner.generate_models(sample_indices)
-
-    def generate_models_batch(self, samples):
-        return self.inner.generate_models_batch(samples)
-
-    def residuals(self, model) -> np.ndarray:
-        res = self.inner.residuals(model)
-        try:
-            cam = self.camera.with_params(model.params)
-            scales = match_scales(self.state.camera_for(1, cam), self.state.camera_for(2, cam),
-                                  self.state.matches)
-        except (CameraModelError, ValueError):
-            return np.full(self.state.n_matches, np.inf)
-        return res / scales
-
-
 def theta_range_of(state: TwoViewState) -> tuple[float, float]:
     """Admissible theta(r_max) (rad): the nominal half field of view -30 % / +30 % (below 178 deg)."""
     return (0.7 * state.theta_max, min(1.3 * state.theta_max, math.radians(178.0)))
 
 
 def pep_estimator(state: TwoViewState, camera: Camera):
-    """The minimal-solver RANSAC estimator of the camera's model (core/solvers/estimators.py), or None:
+    """The minimal-solver RANSAC estimator of the camera's model (core/robust/estimators/), or None:
     paracatadioptric -> the 9-point quartic PEP; one free parameter -> the 9-point QEP, two -> the
     15-point QEP (eqs. 19-21), both linearised at the camera's parameters; more parameters -> None."""
     name = camera.model.name
@@ -345,7 +310,9 @@ def radial_step(state: TwoViewState, model_name: str, name: str, options: StepOp
     R, t, mask = state.R, state.t, state.inlier_mask
     estimator = pep_estimator(state, camera)
     if estimator is not None:
-        estimator = PixelScaledEstimator(estimator, state, camera)
+        estimator = PixelScaledEstimator(
+            estimator, state.camera_for(1, camera), state.camera_for(2, camera), state.matches,
+            partial(admissible, camera.model, r_max=state.r_max, theta_range=theta_range_of(state)))
     iterations = 0
     starts = [(camera, R, t, mask)]
     sub = SubReporter(reporter, 0.0, 0.6 if estimator is not None else 0.0)

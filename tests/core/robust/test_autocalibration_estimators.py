@@ -9,7 +9,7 @@ import numpy as np
 from core.cameras.registry import make_model
 from core.robust.estimator import Estimator
 from core.robust.ransac import RansacOptions, ransac
-from core.solvers.estimators import ParacatadioptricEstimator, RadialQepEstimator
+from core.robust.estimators import ParacatadioptricEstimator, RadialQepEstimator
 from core.solvers.radial_qep import RadialProblem
 from tests.core.solver_scenes import crb_std, essential_distance, make_camera, two_view
 

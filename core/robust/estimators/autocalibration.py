@@ -1,4 +1,8 @@
-"""RANSAC estimators (protocol of :mod:`core.robust.estimator`) for the autocalibration solvers.
+"""RANSAC estimators (protocol of :mod:`core.robust.estimator`) over the autocalibration solvers.
+
+The solvers stay pure functions in :mod:`core.solvers` (:mod:`core.solvers.paracatadioptric_9pt`, the
+quartic PEP of eqs. 12-14; :mod:`core.solvers.radial_qep`, the linearised QEP of eqs. 19-21); these
+classes hold the matches and adapt the solvers to the generic loop :func:`core.robust.ransac.ransac`.
 
 A model is a :class:`~core.solvers.candidates.Candidate` (camera parameters, E). Residuals are the
 square root of eq. (11) of Mičušík–Pajdla (≈ the angle in radians between the rays and the best

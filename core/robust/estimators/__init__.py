@@ -1,0 +1,35 @@
+"""The estimators of OmniSfM, one module each, all following the protocol of :mod:`core.robust.estimator`.
+
+* :class:`EssentialOnRaysEstimator` (:mod:`~core.robust.estimators.essential_on_rays`) -- E by the linear
+  8-point algorithm on unit rays (eq. 10), residual the square root of eq. (11), radians;
+* :class:`HomographyOnRaysEstimator` (:mod:`~core.robust.estimators.homography_on_rays`) -- a ray
+  homography q2 ∝ H q1 (a scene plane), residual an angle;
+* :class:`ParacatadioptricEstimator`, :class:`RadialQepEstimator`
+  (:mod:`~core.robust.estimators.autocalibration`) -- camera parameters and E at once from the 9-point
+  PEP (eqs. 12-14) and the 9- / 15-point QEP (eqs. 19-21) of :mod:`core.solvers`;
+* :class:`PixelScaledEstimator` (:mod:`~core.robust.estimators.pixel_scaled`) -- an autocalibration
+  estimator's residuals in pixels under each candidate's own camera.
+
+Each class is imported on first use (PEP 562): the autocalibration estimators pull in the solvers.
+"""
+
+from importlib import import_module
+
+_LAZY = {
+    "EssentialOnRaysEstimator": "essential_on_rays",
+    "HomographyOnRaysEstimator": "homography_on_rays",
+    "ParacatadioptricEstimator": "autocalibration",
+    "RadialQepEstimator": "autocalibration",
+    "RANSAC_OPTIONS": "autocalibration",
+    "PixelScaledEstimator": "pixel_scaled",
+}
+
+__all__ = sorted(_LAZY)
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        value = getattr(import_module(f"core.robust.estimators.{_LAZY[name]}"), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'core.robust.estimators' has no attribute {name!r}")
