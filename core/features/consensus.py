@@ -1,27 +1,40 @@
-"""Neighbourhood consensus of tentative matches: an ordering for PROSAC when outliers dominate.
+"""The PROSAC order of tentative matches: how many other matches agree with each one.
 
-A correct match i has image-1 neighbours (among the tentative matches) whose partners are also near
-its partner in image 2 (the scene and the motion are locally smooth); a wrong match pairs two
-unrelated places, so its neighbourhoods agree only by chance. The score of match i is
+A correct match has neighbours (among the tentative matches) in image 1 whose partners are also near
+its partner in image 2 -- the scene and the motion are locally smooth, and a wide-angle image is
+distorted smoothly -- while a wrong match pairs two unrelated places, so its neighbourhoods agree only
+by chance (the motion-coherence argument of GMS, Bian et al. CVPR 2017, and the "semi-local
+constraints" of Schmid & Mohr 1997). Two criteria count that agreement:
 
-    c_i = |N1_k(i) ∩ N2_k(i)|,
+* :func:`neighbourhood_consensus` -- c_i = |N1_k(i) ∩ N2_k(i)|, the matches among the k nearest
+  neighbours of match i in image 1 that are also among its k nearest in image 2 (k = 8; uniform random
+  outliers get c > 0 with probability ≈ k² / N). It needs no scale: the two-view steps use it on
+  matches of any source (:mod:`core.pipeline.two_view.steps`).
+* :func:`neighbourhood_support` -- the matches starting within a radius of match i in image 1 and
+  ending within a radius of its partner in image 2; the radii follow the view fields
+  (:func:`core.features.guided.support_order`, the multi-view graph's pair check).
 
-the number of matches among its k nearest neighbours in image 1 that are also among its k nearest
-in image 2 (k = 8; the same idea as GMS, Bian et al. CVPR 2017, and the "semi-local constraints" of
-Schmid & Mohr 1997). Uniform random outliers get c > 0 with probability ≈ k² / N. The score only
-orders the samples (PROSAC draws the best first); it rejects nothing.
+:func:`prosac_scores` turns either count into the one PROSAC order key: the count first, ties broken
+by the matcher's score. The key only orders the samples (PROSAC draws the best first,
+:class:`core.robust.samplers.ProsacSampler`); it rejects nothing.
 """
 
 from __future__ import annotations
 
+from typing import Callable
+
 import numpy as np
 from scipy.spatial import cKDTree
 
+from core.errors import InputError
+
 K_NEIGHBOURS = 8
+_CHUNK = 1024  # rows of the (M, M) comparison of neighbourhood_support handled at once
 
 
 def neighbourhood_consensus(matches: np.ndarray, k: int = K_NEIGHBOURS) -> np.ndarray:
-    """c_i (N,) int for matches (N, 4) [x1, y1, x2, y2] (module docstring)."""
+    """c_i (N,) int for matches (N, 4) [x1, y1, x2, y2] px: how many of the k nearest neighbours of
+    match i in image 1 are also among its k nearest in image 2 (module docstring)."""
     m = np.asarray(matches, float)
     n = len(m)
     k = int(min(k, n - 1))
@@ -33,12 +46,48 @@ def neighbourhood_consensus(matches: np.ndarray, k: int = K_NEIGHBOURS) -> np.nd
     return (n1[:, :, None] == n2[:, None, :]).sum(axis=(1, 2))
 
 
-def prosac_scores(matches: np.ndarray, match_scores: np.ndarray | None = None) -> np.ndarray:
-    """The PROSAC order key (N,): the consensus count, ties broken by the matcher's score (scaled
-    into [0, 0.5]) when the matches carry one."""
-    c = neighbourhood_consensus(matches).astype(float)
-    if match_scores is None:
+def neighbourhood_support(xy: np.ndarray, radius1_px: float, radius2_px: float) -> np.ndarray:
+    """(M,) int for matches xy (M, 4) px: how many other matches start within ``radius1_px`` of its
+    image-1 point and end within ``radius2_px`` of its image-2 point (module docstring).
+    Counted in blocks of rows, (M, M) never held at once."""
+    xy = np.asarray(xy, float).reshape(-1, 4)
+    m = len(xy)
+    out = np.zeros(m, dtype=int)
+    r1, r2 = float(radius1_px) ** 2, float(radius2_px) ** 2
+    for s in range(0, m, _CHUNK):
+        blk = xy[s:s + _CHUNK]
+        near = ((np.sum((blk[:, None, :2] - xy[None, :, :2]) ** 2, axis=2) <= r1)
+                & (np.sum((blk[:, None, 2:] - xy[None, :, 2:]) ** 2, axis=2) <= r2))
+        out[s:s + len(blk)] = near.sum(axis=1) - 1  # not itself
+    return out
+
+
+def prosac_scores(matches: np.ndarray, match_scores: np.ndarray | None = None,
+                  support: Callable[[np.ndarray], np.ndarray] | None = neighbourhood_consensus) -> np.ndarray:
+    """The PROSAC order key (N,) of matches (N, 4) px, higher first.
+
+    Parameters
+    ----------
+    matches : ndarray (N, 4)
+        [x1, y1, x2, y2] px.
+    match_scores : ndarray (N,), optional
+        The matcher's scores (higher is better). They break ties of the counts, scaled into [0, 0.5] so
+        that they never outweigh one count.
+    support : callable or None
+        The criterion: ``support(matches) -> (N,)`` counts of the matches agreeing with each one,
+        :func:`neighbourhood_consensus` (default) or :func:`neighbourhood_support` with its radii bound
+        (``functools.partial``). None: the order of ``match_scores`` alone (returned as they are).
+    """
+    m = np.asarray(matches, float).reshape(-1, 4)
+    if support is None:
+        if match_scores is None:
+            raise InputError("prosac_scores: without a support criterion the matches need scores")
+        return np.asarray(match_scores, float)
+    c = np.asarray(support(m), float)
+    if match_scores is None or len(m) == 0:
         return c
     s = np.asarray(match_scores, float)
+    if s.shape != c.shape:
+        raise InputError(f"prosac_scores: {len(s)} scores for {len(c)} matches")
     span = float(s.max() - s.min())
     return c + (0.5 * (s - s.min()) / span if span > 0 else 0.0)

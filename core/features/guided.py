@@ -19,11 +19,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from core.errors import InputError
+from core.features.consensus import neighbourhood_support, prosac_scores
 from core.features.points import (Features, FeatureOptions, Matches, _one_match_per_place, detect_features,
                                   match_features)
 from core.features.diagnostics import DiagnosticsOptions, estimate_first_model
@@ -268,8 +270,9 @@ class GuidedOptions:
     min_first_inliers: a first E with fewer inliers is not trusted to guide (the tentative matches
     are returned): guided matching follows whatever E it is given, also a spurious one;
     max_iterations / seed: of each RANSAC run;
-    support_radius: PROSAC draws the first-E samples in the order of :func:`neighbourhood_support`
-    (radius: this fraction of each view field's r_max; ties by score) instead of the score alone --
+    support_radius: PROSAC draws the first-E samples in the order of :func:`support_order`, the
+    neighbourhood support (radius: this fraction of each view field's r_max; ties by score) instead of
+    the score alone --
     on wide-baseline pairs the score ranks right matches no better than wrong ones near the top,
     the support doubles their share there (docs/matching.md); 0: the score alone.
     anchor_threshold_rad / anchor_ratio: after the rounds, E is re-anchored on distinctive matches: guided
@@ -341,35 +344,17 @@ class TwoViewMatches:
     pose: tuple[np.ndarray, np.ndarray] | None = None
 
 
-def neighbourhood_support(xy: np.ndarray, radius1_px: float, radius2_px: float) -> np.ndarray:
-    """(M,) for matches xy (M, 4): how many other matches start within ``radius1_px`` of its image-1
-    point and end within ``radius2_px`` of its image-2 point.
-
-    A wide-angle image is distorted smoothly, so the neighbours of a right match move with it while a
-    wrong match's neighbours go elsewhere (the motion-coherence argument of GMS, Bian et al.,
-    CVPR 2017).
-    Counted in blocks of rows, (M, M) never held at once."""
-    xy = np.asarray(xy, float).reshape(-1, 4)
-    m = len(xy)
-    out = np.zeros(m, dtype=int)
-    r1, r2 = float(radius1_px) ** 2, float(radius2_px) ** 2
-    for s in range(0, m, _CHUNK):
-        blk = xy[s:s + _CHUNK]
-        near = ((np.sum((blk[:, None, :2] - xy[None, :, :2]) ** 2, axis=2) <= r1)
-                & (np.sum((blk[:, None, 2:] - xy[None, :, 2:]) ** 2, axis=2) <= r2))
-        out[s:s + len(blk)] = near.sum(axis=1) - 1  # not itself
-    return out
-
-
 def support_order(matches: Matches, view_field1: ViewField, view_field2: ViewField | None = None,
                   support_radius: float = 0.15) -> np.ndarray:
-    """(M,) PROSAC order of tentative matches: :func:`neighbourhood_support` (radius: ``support_radius``
-    times each view field's r_max), ties broken by the score (in (0, 1]); ``support_radius`` 0: the score."""
+    """(M,) PROSAC order key of tentative matches: :func:`core.features.consensus.prosac_scores` with the
+    criterion :func:`~core.features.consensus.neighbourhood_support` (radius: ``support_radius`` times each
+    view field's r_max), ties broken by the score; ``support_radius`` 0: the score alone."""
     vf2 = view_field1 if view_field2 is None else view_field2
-    if support_radius <= 0 or len(matches.xy) == 0:
-        return np.asarray(matches.scores, float)
-    return matches.scores + neighbourhood_support(matches.xy, support_radius * view_field1.r_max,
-                                                  support_radius * vf2.r_max)
+    if support_radius <= 0:
+        return prosac_scores(matches.xy, matches.scores, support=None)
+    support = partial(neighbourhood_support, radius1_px=support_radius * view_field1.r_max,
+                      radius2_px=support_radius * vf2.r_max)
+    return prosac_scores(matches.xy, matches.scores, support)
 
 
 def _pose_of(E: np.ndarray, xy: np.ndarray, camera, camera2) -> tuple[np.ndarray, np.ndarray]:

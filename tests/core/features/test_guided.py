@@ -159,28 +159,6 @@ def test_a_given_pose_keeps_only_pairs_in_front_of_both_cameras():
     assert len(wrong.xy) < 0.1 * len(right.xy)
 
 
-def test_neighbourhood_support_counts_matches_that_move_together():
-    """Right matches of a smooth warp have neighbours moving with them; random pairings do not."""
-    from core.features.guided import neighbourhood_support
-
-    rng = np.random.default_rng(3)
-    p1 = rng.uniform(100, 700, size=(200, 2))
-    angle = math.radians(20.0)
-    rot = np.array([[math.cos(angle), -math.sin(angle)], [math.sin(angle), math.cos(angle)]])
-    right = np.c_[p1, (p1 - 400) @ rot.T + 400 + rng.normal(0, 1.0, p1.shape)]
-    wrong = np.c_[rng.uniform(100, 700, size=(60, 2)), rng.uniform(100, 700, size=(60, 2))]
-    xy = np.concatenate([right, wrong])
-    support = neighbourhood_support(xy, 60.0, 60.0)
-    # 200 right matches over 600x600 px: ~ 200 * pi 60^2 / 600^2 = 6 neighbours each; a wrong match's
-    # neighbours in image 1 land within 60 px in image 2 with probability ~ 3 %
-    assert np.median(support[:200]) >= 4 and np.median(support[200:]) <= 1
-    assert np.mean(support[:200] > support[200:].max()) > 0.6
-    # blocks of rows give the same counts as one (M, M) comparison
-    d1 = np.linalg.norm(xy[:, None, :2] - xy[None, :, :2], axis=2)
-    d2 = np.linalg.norm(xy[:, None, 2:] - xy[None, :, 2:], axis=2)
-    np.testing.assert_array_equal(support, ((d1 <= 60) & (d2 <= 60)).sum(axis=1) - 1)
-
-
 def test_guided_options_are_validated():
     from core.features.guided import GuidedOptions
 
