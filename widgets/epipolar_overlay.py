@@ -2,9 +2,9 @@
 
 For a pixel in image 1 with unit ray q1, the epipolar plane has the normal n = E q1 in camera-2
 coordinates (q2ᵀ E q1 = 0, eq. 10 of Mičušík–Pajdla), so every possible match lies on the great circle
-{X : nᵀ X = 0} of the unit sphere. :func:`epipolar_curve` samples that circle densely, projects it
-through the camera of image 2 (:meth:`Camera.rays_to_pixels`) and splits the polyline where the samples
-are invisible: a conic for a para-catadioptric camera, a general closed or open curve for a fish-eye
+{X : nᵀ X = 0} of the unit sphere. :func:`epipolar_curve` samples that circle densely (the great-circle
+helpers of :mod:`core.geometry.sphere_lines`), projects it through the camera of image 2
+(:meth:`Camera.rays_to_pixels`) and splits the polyline where the samples are invisible: a conic for a para-catadioptric camera, a general closed or open curve for a fish-eye
 (beyond 180° both halves of the circle may be seen). ``physical_only`` keeps the arc of directions to
 points in front of camera 1 (between the epipole t and R q1) when R, t are given.
 
@@ -22,21 +22,11 @@ from PySide6.QtGui import QColor, QPainterPath, QPen
 from PySide6.QtWidgets import QGraphicsPathItem
 
 from core.cameras.base import Camera
+from core.geometry.sphere_lines import great_circle_arcs, great_circle_points, great_circle_through
 
 CURVE_SAMPLES = 1440
 #: a jump longer than this fraction of the view-field size splits a curve (wrap-around, domain edge)
 MAX_JUMP_FRACTION = 0.25
-
-
-def great_circle(normal: np.ndarray, n: int = CURVE_SAMPLES) -> np.ndarray:
-    """n unit vectors (n, 3) around the great circle orthogonal to ``normal`` (3,)."""
-    nrm = np.asarray(normal, float) / np.linalg.norm(normal)
-    helper = np.eye(3)[int(np.argmin(np.abs(nrm)))]
-    u = np.cross(nrm, helper)
-    u /= np.linalg.norm(u)
-    v = np.cross(nrm, u)
-    phi = np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
-    return np.cos(phi)[:, None] * u + np.sin(phi)[:, None] * v
 
 
 def _split(pixels: np.ndarray, visible: np.ndarray, max_jump: float, closed: bool) -> list[np.ndarray]:
@@ -76,16 +66,13 @@ def epipolar_curve(E: np.ndarray, ray1: np.ndarray, camera2: Camera, n: int = CU
         a = np.asarray(t, float) / np.linalg.norm(t)
         b = np.asarray(R, float) @ ray1
         b /= np.linalg.norm(b)
-        ang = float(np.arccos(np.clip(a @ b, -1.0, 1.0)))
-        w = b - (a @ b) * a
-        if not np.linalg.norm(w) > 1e-12:
+        if not great_circle_through(a, b, 1e-12)[1]:
             return []
-        w /= np.linalg.norm(w)
-        s = np.linspace(0.0, ang, max(int(n * ang / (2 * np.pi)), 16))
-        dirs = np.cos(s)[:, None] * a + np.sin(s)[:, None] * w
+        ang = float(np.arccos(np.clip(a @ b, -1.0, 1.0)))
+        dirs = great_circle_arcs(a, b, max(int(n * ang / (2 * np.pi)), 16))[0]
         closed = False
     else:
-        dirs = great_circle(normal, n)
+        dirs = great_circle_points(normal / np.linalg.norm(normal), np.linspace(0.0, 2.0 * np.pi, n, endpoint=False))
         closed = True
     pixels, visible = camera2.rays_to_pixels(dirs)
     return _split(np.asarray(pixels, float), np.asarray(visible, bool),

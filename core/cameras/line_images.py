@@ -3,7 +3,8 @@
 A 3D line and the camera centre span its interpretation plane; on the unit sphere of rays the line is the
 great circle of that plane, and the camera maps the circle to a curve in the image (a conic for the
 para-catadioptric camera, a general curve for a fish-eye). Between a segment's end points the image of the
-line is the shorter great-circle arc between their rays (spherical linear interpolation), projected back.
+line is the shorter great-circle arc between their rays (spherical linear interpolation,
+:func:`core.geometry.sphere_lines.great_circle_arcs`), projected back.
 """
 
 from __future__ import annotations
@@ -11,27 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from core.cameras.base import Camera
-from core.errors import InputError
-
-
-def great_circle_arcs(rays0: np.ndarray, rays1: np.ndarray, n: int = 32) -> np.ndarray:
-    """Points (L, n, 3) on the shorter great-circle arcs from the unit rays0 (L, 3) to rays1 (L, 3), evenly
-    spaced in angle (slerp); end points included. Antipodal or equal pairs give the constant ray0."""
-    if n < 2:
-        raise InputError(f"an arc needs n >= 2 samples, got {n}")
-    a = np.atleast_2d(np.asarray(rays0, float))
-    b = np.atleast_2d(np.asarray(rays1, float))
-    a = a / np.linalg.norm(a, axis=1, keepdims=True)
-    b = b / np.linalg.norm(b, axis=1, keepdims=True)
-    omega = np.arccos(np.clip(np.sum(a * b, axis=1), -1.0, 1.0))               # (L,)
-    s = np.linspace(0.0, 1.0, n)                                                 # (n,)
-    sin_omega = np.sin(omega)
-    ok = sin_omega > 1e-9
-    safe = np.where(ok, sin_omega, 1.0)
-    w0 = np.where(ok[:, None], np.sin((1.0 - s)[None] * omega[:, None]) / safe[:, None], 1.0 - s[None])
-    w1 = np.where(ok[:, None], np.sin(s[None] * omega[:, None]) / safe[:, None], s[None])
-    arcs = w0[..., None] * a[:, None] + w1[..., None] * b[:, None]
-    return arcs / np.linalg.norm(arcs, axis=2, keepdims=True)
+from core.geometry.sphere_lines import great_circle_arcs
 
 
 def segment_images(camera: Camera, segments: np.ndarray, n: int = 32) -> tuple[np.ndarray, np.ndarray]:

@@ -32,6 +32,8 @@ from scipy.sparse.csgraph import connected_components
 from core.cameras.base import Camera
 from core.errors import InputError
 from core.features.points import to_gray8, view_field_mask
+from core.geometry.sphere_lines import (fit_great_circle, great_circle_angles, great_circle_points,
+                                        great_circle_through)
 from core.viewfield.precalibration import ViewField
 
 
@@ -118,24 +120,9 @@ def edge_chains(image: np.ndarray, view_field: ViewField,
     return [pts[starts[k]:starts[k + 1]] for k in np.flatnonzero(sizes >= options.min_chain_px)]
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise cross product of (..., 3) arrays (faster than np.cross on small arrays)."""
-    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1], a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
-                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
-
-
-def _plane_fit(rays: np.ndarray) -> np.ndarray:
-    """Unit normal (3,) minimising sum (n . r)^2 over rays (n, 3)."""
-    return np.linalg.svd(rays, full_matrices=False)[2][-1]
-
-
-def _arc_params(normal: np.ndarray, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Angle (n,) of each ray along the circle of ``normal`` from the rays' mean direction, and the basis e1."""
-    m = rays.mean(axis=0)
-    e1 = m - normal * (normal @ m)
-    e1 /= max(np.linalg.norm(e1), 1e-12)
-    e2 = _cross(normal, e1)
-    return np.arctan2(rays @ e2, rays @ e1), e1
+def _arc_angles(normal: np.ndarray, rays: np.ndarray) -> np.ndarray:
+    """Angle (n,) rad of each ray along the circle of ``normal`` from the rays' mean direction."""
+    return great_circle_angles(normal, rays, rays.mean(axis=0))
 
 
 def _runs(phi: np.ndarray, gap: float, min_span: float, min_count: int) -> list[np.ndarray]:
@@ -161,22 +148,20 @@ def fit_chain(rays: np.ndarray, options: CurvedSegmentOptions, rng: np.random.Ge
         r = rays[remaining]
         i = rng.integers(0, len(r), options.hypotheses)
         j = rng.integers(0, len(r), options.hypotheses)
-        n = _cross(r[i], r[j])  # (H, 3), eq. n . r = 0 through two rays
-        norm = np.linalg.norm(n, axis=1)
-        ok = norm > np.sin(np.radians(0.5))  # rays at least 0.5 deg apart
+        n, ok = great_circle_through(r[i], r[j], np.radians(0.5))  # (H, 3): rays at least 0.5 deg apart
         if not ok.any():
             break
-        n = n[ok] / norm[ok, None]
+        n = n[ok]
         support = np.sum(np.abs(r @ n.T) < sin_tol, axis=0)
         best = n[np.argmax(support)]
         inl = np.abs(r @ best) < sin_tol
         if inl.sum() < options.min_chain_px:
             break
-        best = _plane_fit(r[inl])
+        best = fit_great_circle(r[inl])
         inl = np.abs(r @ best) < sin_tol
         if inl.sum() < options.min_chain_px:
             break
-        phi, _ = _arc_params(best, r[inl])
+        phi = _arc_angles(best, r[inl])
         runs = _runs(phi, np.radians(options.split_gap_deg), np.radians(options.min_piece_deg), options.min_chain_px)
         inlier_idx = np.flatnonzero(inl)
         for run in runs:
@@ -189,14 +174,11 @@ def fit_chain(rays: np.ndarray, options: CurvedSegmentOptions, rng: np.random.Ge
 
 def _describe(normal: np.ndarray, rays: np.ndarray, gap: float) -> tuple:
     """(normal, first ray, last ray, arc span, covered span, rms) of one arc's rays (n, 3)."""
-    phi, e1 = _arc_params(normal, rays)
-    e2 = _cross(normal, e1)
-    p = np.sort(phi)
+    p = np.sort(_arc_angles(normal, rays))
     steps = np.diff(p)
     covered = float(np.sum(steps[steps <= gap]))
     lo, hi = p[0], p[-1]
-    first = np.cos(lo) * e1 + np.sin(lo) * e2
-    last = np.cos(hi) * e1 + np.sin(hi) * e2
+    first, last = great_circle_points(normal, np.array([lo, hi]), rays.mean(axis=0))
     rms = float(np.degrees(np.sqrt(np.mean(np.arcsin(np.clip(rays @ normal, -1, 1)) ** 2))))
     return normal, first, last, float(np.degrees(hi - lo)), float(np.degrees(covered)), rms
 
@@ -208,11 +190,9 @@ def _merge_links(normals: np.ndarray, first: np.ndarray, last: np.ndarray, arc: 
     ends = np.stack([first, last], axis=1)  # (K, 2, 3)
     off = np.abs(np.einsum("jec,ic->ije", ends, normals)).max(axis=2)  # (K_i, K_j): j's ends from circle i
     half = 0.5 * np.radians(arc)
-    side = _cross(normals, first)
-    e1 = np.cos(half)[:, None] * first + np.sin(half)[:, None] * side  # arc i's middle ray
-    e2 = _cross(normals, e1)
+    middle = great_circle_points(normals, half, first)  # (K, 3): arc i's middle ray
     # angles of arc j's ends along arc i's circle, measured from i's middle: i spans [-half, half]
-    phi = np.arctan2(np.einsum("jec,ic->ije", ends, e2), np.einsum("jec,ic->ije", ends, e1))  # (K, K, 2)
+    phi = great_circle_angles(normals[:, None, None], ends[None], middle[:, None, None])  # (K, K, 2)
     lo, hi = phi.min(axis=2), phi.max(axis=2)
     gap = np.maximum(lo - half[:, None], -half[:, None] - hi)  # <= 0 where j overlaps i
     longer = arc[:, None] >= arc[None, :]
@@ -245,7 +225,7 @@ def detect_great_circles(image: np.ndarray, camera: Camera,
                             np.zeros(0), [])
     if not piece_rays:
         return empty
-    desc = [_describe(_plane_fit(r), r, gap) for r in piece_rays]
+    desc = [_describe(fit_great_circle(r), r, gap) for r in piece_rays]
     normals = np.array([d[0] for d in desc])
     first = np.array([d[1] for d in desc])
     last = np.array([d[2] for d in desc])
@@ -257,7 +237,7 @@ def detect_great_circles(image: np.ndarray, camera: Camera,
     for lab in np.unique(labels):
         members = np.flatnonzero(labels == lab)
         rays = np.concatenate([piece_rays[k] for k in members])
-        n = _plane_fit(rays)
+        n = fit_great_circle(rays)
         if len(members) > 1 and np.mean(np.abs(rays @ n) < sin_tol) < 0.9:
             groups = [[k] for k in members]  # the merged circle does not fit: keep the pieces
         else:
@@ -265,7 +245,7 @@ def detect_great_circles(image: np.ndarray, camera: Camera,
         for g in groups:
             r = np.concatenate([piece_rays[k] for k in g])
             p = np.concatenate([piece_px[k] for k in g])
-            d = _describe(_plane_fit(r), r, gap)
+            d = _describe(fit_great_circle(r), r, gap)
             if d[4] >= options.min_arc_deg:
                 out.append((d, p))
     if not out:
@@ -275,13 +255,6 @@ def detect_great_circles(image: np.ndarray, camera: Camera,
                            np.array([o[0][2] for o in out]), np.array([o[0][3] for o in out]),
                            np.array([o[0][4] for o in out]), np.array([o[0][5] for o in out]),
                            [o[1] for o in out])
-
-
-def interpretation_normals(points0: np.ndarray, points1: np.ndarray) -> np.ndarray:
-    """Unit normals (L, 3) of the planes through the camera centre (origin) and segments with
-    endpoints points0, points1 (L, 3) in the camera frame."""
-    n = np.cross(points0, points1)
-    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,7 @@ from PySide6.QtCore import Qt
 from PySide6.QtWidgets import QMessageBox
 
 from app.main_window import SAMPLES_DIR
-from core.features.curved_segments import interpretation_normals
+from core.geometry.sphere_lines import great_circle_through
 from core.geometry.rotations import angle_between_rotations
 from core.io.project import load_project, save_project
 from core.scene.tracks import Tracks
@@ -216,7 +216,7 @@ def test_lines_are_straight_before_and_great_circle_images_after_calibration(qtb
         # every drawn point's ray lies on the great circle through the end points' rays
         cam = replace(truth, view_field=doc.project.images[k].view_field)
         ends_rays = cam.pixels_to_rays(seg.reshape(2, 2))
-        normal = interpretation_normals(ends_rays[:1], ends_rays[1:])[0]
+        normal = great_circle_through(ends_rays[0], ends_rays[1])[0]
         assert np.abs(cam.pixels_to_rays(path) @ normal).max() < 1e-6
         # and the path is visibly curved: far from the chord in the middle
         d = seg[2:] - seg[:2]

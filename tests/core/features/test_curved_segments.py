@@ -16,7 +16,8 @@ from core.cameras.base import Camera
 from core.cameras.registry import camera_from_dict, make_model
 from core.errors import InputError
 from core.features.curved_segments import (ConicOptions, CurvedSegmentOptions, conic_distance, detect_conic_arcs,
-                                           detect_great_circles, edge_chains, interpretation_normals)
+                                           detect_great_circles, edge_chains)
+from core.geometry.sphere_lines import great_circle_through
 from core.synthetic.scenes import RoomGeometry, room_segments
 from core.viewfield.precalibration import ViewField
 
@@ -121,7 +122,7 @@ def _room_truth(truth: dict, camera: Camera, view: int, samples: int = 2000):
     vis &= camera.view_field.contains(px.reshape(-1, 2), margin=8.0).reshape(vis.shape) & ~hidden
     steps = np.linalg.norm(np.diff(px, axis=1), axis=2)
     visible_px = np.sum(steps * (vis[:, 1:] & vis[:, :-1]), axis=1)
-    normals = interpretation_normals(seg[:, :3] @ R.T + t, seg[:, 3:] @ R.T + t)
+    normals = great_circle_through(seg[:, :3] @ R.T + t, seg[:, 3:] @ R.T + t)[0]
     return normals, visible_px, Xc / np.linalg.norm(Xc, axis=2, keepdims=True), vis, px
 
 
