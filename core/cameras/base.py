@@ -112,6 +112,19 @@ class RadialModel(ABC):
 class Camera:
     """A radial model with parameters, placed in the image by a view field (precalibration).
 
+    Parameters
+    ----------
+    model : RadialModel
+        theta(r) of the precalibrated radius r (px), radians (:func:`core.cameras.registry.make_model`).
+    params : ndarray (P,)
+        The model's parameters, in its own units (:attr:`RadialModel.param_names`).
+    view_field : ViewField
+        The view-field ellipse, px; it maps pixels to precalibrated points (eq. 4).
+
+    ``pixels_to_rays`` maps pixels (N, 2) to unit rays (N, 3) (also past 90 degrees off-axis),
+    ``rays_to_pixels`` rays (N, 3) to pixels (N, 2) and visibility (N,); ``theta_of_r`` (rad) and
+    ``fov_deg`` describe the lens.
+
     The full parameter vector used by bundle adjustment is ``(model params..., cx, cy)``;
     ``groups`` names its index sets: the model's groups plus "centre".
     """

@@ -34,7 +34,22 @@ def model_class(name: str) -> type[RadialModel]:
 
 
 def make_model(name: str, **constants) -> RadialModel:
-    """Instantiate model ``name`` with its constants (e.g. theta_max, r_max)."""
+    """The camera model ``name`` (one of :func:`model_names`) with its constants.
+
+    Parameters
+    ----------
+    name : str
+        E.g. ``"fisheye_asin"`` (eq. 15), ``"paracatadioptric"``, ``"kannala_brandt"``, ``"equiangular"``.
+    **constants
+        The model's fixed values, e.g. ``theta_max`` (rad) and ``r_max`` (precalibrated px) of the
+        equi-angular and the one-parameter models.
+
+    Returns
+    -------
+    RadialModel
+        theta(r, params) of the precalibrated radius r (px) in radians; combine it with parameters and a
+        view field in a :class:`~core.cameras.base.Camera`. Raises CameraModelError for bad constants.
+    """
     cls = model_class(name)
     try:
         return cls(**constants)

@@ -208,8 +208,10 @@ def _int32(values: np.ndarray, what: str) -> np.ndarray:
 
 def write_ply(project: Project, path: str | Path, colors: np.ndarray | None = None,
               n_from_images: int = 0) -> ExportSummary:
-    """Write the 3D points (coloured, see :func:`track_colors`) and the valid camera centres. Given ``colors``,
-    ``n_from_images`` says how many of them came from the images (the header says so)."""
+    """Write the reconstruction's 3D points (P, 3) (coloured, see :func:`track_colors`) and the valid camera
+    centres to a binary PLY file, in the reconstruction's world frame (camera 0, first baseline 1). Given
+    ``colors`` (P, 3) uint8 RGB (else sampled from the images), ``n_from_images`` says how many of them came from the images (the header
+    says so). Returns an :class:`ExportSummary`; ExportError without a reconstruction."""
     rec = require_reconstruction(project)
     path = Path(path)
     if colors is None:
@@ -256,7 +258,8 @@ def _rows_text(fmt: str, values: np.ndarray) -> str:
 
 
 def write_obj(project: Project, path: str | Path) -> ExportSummary:
-    """Write the points as ``v`` and each 3D line segment as two ``v`` and one ``l``."""
+    """Write the reconstruction's points (P, 3) as ``v`` and each 3D line segment (L, 6) as two ``v`` and
+    one ``l`` to a Wavefront OBJ file (world frame of the reconstruction). Returns an :class:`ExportSummary`."""
     rec = require_reconstruction(project)
     path = Path(path)
     points = np.asarray(rec.points3d, float).reshape(-1, 3)

@@ -382,10 +382,26 @@ def build_project(doc: dict, folder: Path, arrays: dict[str, np.ndarray] | None 
 
 
 def load_project(folder: str | Path, allow_missing_images: bool = False) -> Project:
-    """Read a project folder: parse -> migrate -> validate -> build. Raises :class:`ProjectError`.
+    """Read a project folder: parse -> migrate -> validate -> build.
 
-    ``allow_missing_images``: open a project whose image files are gone (moved, deleted); the app marks
-    them (:func:`missing_images`) and offers to locate them (:func:`relocate_images`)."""
+    Parameters
+    ----------
+    folder : str or Path
+        The folder holding ``project.json`` (and its ``.npz`` side file).
+    allow_missing_images : bool
+        Open a project whose image files are gone (moved, deleted); the app marks them
+        (:func:`missing_images`) and offers to locate them (:func:`relocate_images`).
+
+    Returns
+    -------
+    Project
+        Images (relative paths, sizes (W, H) px, view fields), calibration, tracks, reconstruction, log.
+
+    Raises
+    ------
+    ProjectError
+        Naming the file and the field at fault.
+    """
     folder = Path(folder)
     if not folder.is_dir():
         raise ProjectError(f"{folder}: project folder not found")
@@ -555,7 +571,8 @@ def _image_size(path: Path) -> tuple[int, int]:
 
 
 def import_images(folder: str | Path, paths) -> list[Path]:
-    """Copy images into ``folder/images`` (unless already inside ``folder``); returns their paths.
+    """Copy images (paths) into ``folder/images`` (unless already inside ``folder``); returns their paths
+    in ``folder``, in the given order (ready for :func:`new_project`).
 
     A name already taken by a different file gets a numeric suffix (``a_1.png``). Each copy is atomic;
     if one fails (full disk), the copies made so far are removed and a ProjectError names the image.
@@ -604,8 +621,20 @@ def images_in_folder(folder) -> list[Path]:
 
 
 def new_project(folder: str | Path, image_paths, name: str | None = None) -> Project:
-    """A project of images that already lie in ``folder`` (absolute or relative to it). Copies
-    nothing and writes nothing: call :func:`import_images` first for outside images, then save."""
+    """A new :class:`Project` of images that already lie in ``folder``.
+
+    Parameters
+    ----------
+    folder : str or Path
+        The project folder (it must exist).
+    image_paths : iterable of str or Path
+        Image files inside ``folder`` (absolute or relative to it), in the order of the views.
+    name : str, optional
+        Default: the folder's name.
+
+    Copies nothing and writes nothing: call :func:`import_images` first for outside images, then
+    :func:`save_project`. Raises ProjectError for an image outside the folder or missing.
+    """
     folder = Path(folder).resolve()
     if not folder.is_dir():
         raise ProjectError(f"{folder}: project folder not found")

@@ -152,7 +152,32 @@ def make_two_view(camera: Camera, scene: Scene, kind: str = "general", baseline:
                   sigma: float = 0.5, outlier_fraction: float = 0.3, outlier_kind: OutlierKind = "random",
                   n_inliers: int | None = 300, seed: int | np.random.Generator = 0,
                   max_rotation_deg: float = 20.0, min_inliers: int = 15) -> TwoViewData:
-    """Two views of ``scene`` (poses from :func:`core.synthetic.sequences.two_view`) with tentative matches."""
+    """Two views of ``scene`` through ``camera`` with tentative matches and the ground truth.
+
+    Parameters
+    ----------
+    camera : Camera
+        Both views' camera.
+    scene : Scene
+        E.g. :func:`core.synthetic.scenes.box_room` (metres).
+    kind : {"general", "sideways", "forward", "rotation"}
+        The motion (:func:`core.synthetic.sequences.two_view`); ``baseline`` in metres.
+    sigma : float
+        Gaussian pixel noise (px) of the inliers.
+    outlier_fraction, outlier_kind : float, {"random", "swap", "mixed"}
+        Share and kind of the wrong matches.
+    n_inliers : int or None
+        At most this many of the points both views see (None: all); fewer than ``min_inliers`` raises
+        SyntheticDataError.
+    seed : int or Generator
+    max_rotation_deg : float
+
+    Returns
+    -------
+    TwoViewData
+        matches (N, 4) px, inlier_mask (N,), R (3, 3) and t (3,) of cam2_from_cam1 with |t| = 1, points3d
+        (K, 3) of the inliers in camera 1 (same scale), the noise-free matches.
+    """
     rng = np.random.default_rng(seed)
     pose1, pose2 = two_view(kind, baseline, rng, max_rotation_deg=max_rotation_deg)
     obs = observe(camera, (pose1, pose2), scene.points, sigma, rng)

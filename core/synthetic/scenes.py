@@ -142,8 +142,10 @@ def room_segments(room: RoomGeometry) -> np.ndarray:
 
 def box_room(seed: int | np.random.Generator = 0, room: RoomGeometry | None = None,
              n_surface: int = 1500, n_clutter: int = 300, clutter_margin: float = 0.5) -> Scene:
-    """A box room: ``n_surface`` points uniformly on its six faces (by area), ``n_clutter`` points uniformly
-    inside the box shrunk by ``clutter_margin`` metres, and the segments of :func:`room_segments`."""
+    """A box room (:class:`RoomGeometry`, default 6 x 3 x 5 m, centred on the origin): a :class:`Scene` of
+    ``n_surface`` points uniformly on its six faces (by area) and ``n_clutter`` points uniformly inside the
+    box shrunk by ``clutter_margin`` metres (points (N, 3) m), and the segments (L, 6) m of
+    :func:`room_segments`; ``seed`` or a generator makes it reproducible."""
     rng = np.random.default_rng(seed)
     room = room or RoomGeometry()
     if n_surface < 0 or n_clutter < 0:

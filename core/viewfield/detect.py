@@ -599,7 +599,20 @@ def _trimmed_fit(pts: np.ndarray, shape: str, coverage: float, messages: list[st
 
 # -- the entry point -------------------------------------------------------------------------------
 def detect_view_field(image, options: DetectOptions = DetectOptions(), reporter=NULL_REPORTER) -> DetectionResult:
-    """Detect the view-field ellipse in an image (H, W) or (H, W, 3) (BGR), uint8, uint16 or float.
+    """Detect the view-field ellipse (the boundary of the image of a wide-angle lens or mirror).
+
+    Parameters
+    ----------
+    image : ndarray (H, W) or (H, W, 3)
+        Grey or BGR, uint8, uint16 or float.
+    options : DetectOptions
+    reporter : progress and cancellation (:mod:`core.jobs`)
+
+    Returns
+    -------
+    DetectionResult
+        ``view_field`` (:class:`~core.viewfield.precalibration.ViewField`: centre px, semi-axes px, angle
+        deg), the boundary points (N, 2) px of the fit, its RMS (px) and a ``confidence`` in [0, 1].
 
     Raises InputError for an unusable image and EstimationError when no boundary is found.
     """

@@ -251,7 +251,15 @@ def _project_ids(project_tracks: Tracks, tracks: Tracks, decimals: int = 2) -> n
 
 def reconstruct_project(project: Project, options: SequenceOptions | None = None,
                         reporter: Reporter = NULL_REPORTER) -> tuple[SequenceResult, Project]:
-    """Reconstruct the project's image sequence; returns (result, the updated project, not yet saved)."""
+    """Reconstruct the project's images (at least 2): pairwise autocalibration, parameter averaging,
+    chaining and a global bundle adjustment with shared intrinsics (Mičušík–Pajdla §4.1.3).
+
+    The project's own tracks are used when they link its images, else every pair is matched. Returns
+    (result, the updated project, not yet saved: :func:`core.io.project.save_project`). The result
+    (:class:`~core.pipeline.multi_view.sequence.SequenceResult`) holds the camera, n poses cam_from_world
+    (world = camera 0, first baseline 1), points3d (P, 3) in that world and rms_reprojection_px; the
+    project gets the calibration, the reconstruction (poses (n, 3, 4), points) and the log.
+    """
     n = len(project.images)
     if n < 2:
         raise InputError(f"project {project.folder}: a reconstruction needs at least 2 images, it has {n}")

@@ -276,7 +276,31 @@ def autocalibrate_two_view(matches, image_size, view_field: ViewField, view_fiel
                            fov_deg: float | None = None, camera: str = "auto", seed: int = 0,
                            reporter: Reporter = NULL_REPORTER, scores=None,
                            options: TwoViewOptions | None = None) -> TwoViewResult:
-    """Autocalibrate from tentative matches (N, 4) (or (N, 5) with a score column) in pixels.
+    """Autocalibrate from tentative matches: the hierarchy of Mičušík–Pajdla §4.2.2 for each camera family.
+
+    Parameters
+    ----------
+    matches : array (N, 4) or (N, 5)
+        [x1, y1, x2, y2] px of tentative matches (outliers allowed), optionally a score column.
+    image_size : (W, H)
+        Pixels.
+    view_field, view_field2 : ViewField
+        Of image 1 and 2 (default: the same).
+    fov_deg : float, optional
+        Nominal full field of view, degrees (default 190).
+    camera : str
+        ``"auto"`` (the family by GRIC), ``"fisheye"``, ``"paracatadioptric"`` or ``"hyperbolic"``.
+    seed : int
+    reporter : progress and cancellation (:mod:`core.jobs`)
+    scores : array (N,), optional
+        The matcher's scores; higher first in PROSAC.
+    options : TwoViewOptions, optional
+
+    Returns
+    -------
+    TwoViewResult
+        ``camera`` (a :class:`~core.cameras.base.Camera`), R (3, 3) and t (3,) unit of cam2_from_cam1,
+        ``inlier_mask`` (N,), points3d (K, 3) in camera 1 (|t| = 1), RMS errors (deg, px), the step records.
 
     Raises InputError for bad input (too few matches, non-finite values, bad view field or camera)
     and EstimationError when no model with enough inliers is found.
@@ -443,7 +467,11 @@ def autocalibrate_images(image1: np.ndarray, image2: np.ndarray, fov_deg: float 
                          view_field: ViewField | None = None, options: TwoViewOptions | None = None,
                          feature_options=None, guided: bool = True,
                          refine: MatchRefinement | None = REFINEMENT) -> TwoViewResult:
-    """From two images (H, W[, 3]): detect the view field in each (unless given; merged when they agree,
+    """Autocalibrate from two images (H, W) or (H, W, 3) (BGR): returns a :class:`TwoViewResult`
+    (camera, R (3, 3), t (3,) of cam2_from_cam1, matches (N, 4) px with ``inlier_mask`` (N,), points3d
+    (K, 3)); ``fov_deg`` (degrees), ``camera``, ``seed`` and ``options`` as :func:`autocalibrate_two_view`.
+
+    Detect the view field in each (unless given; merged when they agree,
     :func:`core.viewfield.precalibration.shared_view_fields`), detect and match
     features inside them (the matcher's settings measured on real fish-eyes), run
     :func:`autocalibrate_two_view` with PROSAC in the matcher's order (neighbourhood support, ties by

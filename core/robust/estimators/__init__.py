@@ -13,7 +13,7 @@
 Each class is imported on first use (PEP 562): the autocalibration estimators pull in the solvers.
 """
 
-from importlib import import_module
+from core.lazy_exports import lazy_getattr
 
 _LAZY = {
     "EssentialOnRaysEstimator": "essential_on_rays",
@@ -25,11 +25,4 @@ _LAZY = {
 }
 
 __all__ = sorted(_LAZY)
-
-
-def __getattr__(name: str):
-    if name in _LAZY:
-        value = getattr(import_module(f"core.robust.estimators.{_LAZY[name]}"), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module 'core.robust.estimators' has no attribute {name!r}")
+__getattr__ = lazy_getattr(__name__, _LAZY)
