@@ -26,7 +26,7 @@ def _blocks(language: str) -> list[str]:
 
 
 def test_import_core_loads_no_subpackage():
-    """``import core`` pulls in neither numpy's users nor OpenCV: the entry points load on first use."""
+    """``import core`` loads no subpackage, no scipy and no OpenCV: the entry points load on first use."""
     code = ("import sys, core; print(sorted(m for m in sys.modules if m.startswith(('core.', 'cv2', 'scipy'))))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, check=True)
     assert out.stdout.strip() == "['core.errors', 'core.lazy_exports']"
