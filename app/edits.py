@@ -14,6 +14,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from core.geometry.transforms import Rigid3, relative_pose
 from core.scene.project import Project
 from core.scene.tracks import LineTracks, TrackError, Tracks
 from core.viewfield.precalibration import ViewField
@@ -207,8 +208,7 @@ def reprojection_errors(project: Project, image: int, track_ids: np.ndarray, xy:
     if not has.any():
         return out
     X = rec.points3d[order[pos[has]]]
-    R, t = rec.poses[image, :, :3], rec.poses[image, :, 3]
-    X_cam = X @ R.T + t
+    X_cam = rec.cams_from_world[image].apply(X)
     pixels, visible = cam.rays_to_pixels(X_cam)
     err = np.linalg.norm(pixels - xy[has], axis=1)
     out[np.flatnonzero(has)] = np.where(visible, err, np.nan)
@@ -290,28 +290,28 @@ def automatch(path_i, path_j, view_field_i: ViewField | None, view_field_j: View
 GUIDED_DUPLICATE_PX = 1.0
 
 
-def reconstruction_pose(project: Project, i: int, j: int) -> tuple[np.ndarray, np.ndarray] | None:
-    """(R, t) image j from image i of the project's reconstruction, or None when it lacks a pose of either
-    image or they were taken from one place (a rotation has no epipolar curves:
+def reconstruction_pose(project: Project, i: int, j: int) -> Rigid3 | None:
+    """cam_j_from_cam_i (X_j = R X_i + t) of the project's reconstruction, or None when it lacks a pose of
+    either image or they were taken from one place (a rotation has no epipolar curves:
     :func:`core.pipeline.multi_view.posed_matching.has_baseline`)."""
-    from core.pipeline.multi_view.posed_matching import has_baseline, relative_pose
+    from core.pipeline.multi_view.posed_matching import has_baseline
 
     rec = project.reconstruction
-    if rec is None or len(rec.poses) != len(project.images) or not has_baseline(rec, i, j):
+    if rec is None or len(rec.cams_from_world) != len(project.images) or not has_baseline(rec, i, j):
         return None
-    return relative_pose(rec, i, j)
+    return relative_pose(rec.cam_from_world(i), rec.cam_from_world(j))
 
 
 def guided_match(path_i, path_j, camera, view_field_i: ViewField | None, view_field_j: ViewField | None, *,
-                 reporter, pose: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+                 reporter, pose: Rigid3 | None = None) -> np.ndarray:
     """Matches (N, 4) [xi, yi, xj, yj] along the epipolar curves of a calibration, as the second pass of
     ``omnisfm autocalibrate``: features of STRONG_FEATURES (:mod:`core.features.guided`), the two-view
     search :func:`core.features.guided.match_two_views` (options ``core.pipeline.two_view.autocalibrate.GUIDED``)
     through ``camera`` with its view field replaced by each image's (the camera's own where one is
     None), then least-squares refinement of the guided matches
     (:func:`core.pipeline.two_view.autocalibrate.refine_guided`; skipped for images detected on a reduced copy).
-    pose: (R, t) image j from image i of a reconstruction holding both images: the matching follows its
-    epipolar curves instead of a first E from the pair's tentative matches
+    pose: cam_j_from_cam_i of a reconstruction holding both images (:func:`reconstruction_pose`): the matching
+    follows its epipolar curves instead of a first E from the pair's tentative matches
     (:func:`core.features.guided.match_with_pose`; the remedy for pairs those cannot resolve).
     Raises EstimationError when no essential matrix through the calibration explains the matches."""
     from core.cameras.base import Camera
@@ -333,7 +333,7 @@ def guided_match(path_i, path_j, camera, view_field_i: ViewField | None, view_fi
     reporter.check_cancelled()
     if pose is not None:
         reporter.update(0.4, "guided matching: along the epipolar curves of the reconstruction's poses")
-        found = match_with_pose((f_i, f_j), cam_i, pose, cam_j, GUIDED)
+        found = match_with_pose((f_i, f_j), cam_i, (pose.R, pose.t), cam_j, GUIDED)
         if not found.guided:
             raise EstimationError("guided matching found no matches along the epipolar curves of the "
                                   "reconstruction's poses (were these images reconstructed with this calibration?)")

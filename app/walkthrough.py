@@ -33,6 +33,7 @@ import numpy as np
 
 from core.cameras.base import Camera
 from core.errors import EstimationError, InputError
+from core.geometry.transforms import Rigid3
 from core.scene.project import Project, Reconstruction, StepRecord
 from core.jobs import Reporter
 from core.optim.bundle import BundleError
@@ -628,11 +629,12 @@ def apply_outcome(project: Project, inp: PairInput, outcome: StepOutcome) -> tup
     if outcome.points3d is None or ids is None:
         return new, "points"
     n = len(project.images)
-    poses = np.tile(np.hstack([np.eye(3), np.zeros((3, 1))]), (n, 1, 1))
-    poses[j] = np.hstack([state.R, state.t[:, None]])
+    cams_from_world = [Rigid3.identity()] * n
+    cams_from_world[j] = Rigid3(state.R, state.t)
     valid = np.zeros(n, bool)
     valid[[i, j]] = True
-    rec = Reconstruction(poses=poses, pose_valid=valid, points3d=np.asarray(outcome.points3d, float),
+    rec = Reconstruction(cams_from_world=tuple(cams_from_world), pose_valid=valid,
+                         points3d=np.asarray(outcome.points3d, float),
                          point_colors=np.full((len(outcome.points3d), 3), 200, np.uint8),
                          point_track_ids=ids[outcome.point_ids].astype(np.int64))
     return replace(new, reconstruction=rec), "reconstruction"

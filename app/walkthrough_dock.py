@@ -25,7 +25,8 @@ from app.walkthrough import (FAMILIES, StepSettings, Walkthrough, WalkthroughErr
                              pair_input)
 from core.cameras.base import Camera
 from core.errors import InputError
-from core.geometry.rotations import skew
+from core.geometry.essential import essential_from_pose
+from core.geometry.transforms import relative_pose
 from widgets.epipolar_overlay import EpipolarController
 from widgets.walkthrough_panel import WalkthroughPanel
 
@@ -377,13 +378,10 @@ class WalkthroughDock:
                     project.images[k].view_field is None for k in (i, j)):
             self.epipolar.set_geometry(None, None, None)
             return
-        Ri, ti = rec.poses[i, :, :3], rec.poses[i, :, 3]
-        Rj, tj = rec.poses[j, :, :3], rec.poses[j, :, 3]
-        R = Rj @ Ri.T
-        t = tj - R @ ti
+        cam_j_from_cam_i = relative_pose(rec.cams_from_world[i], rec.cams_from_world[j])
         cam = project.calibration
         cams = [Camera(cam.model, cam.params, project.images[k].view_field) for k in (i, j)]
-        self.epipolar.set_geometry(cams[0], cams[1], skew(t) @ R)
+        self.epipolar.set_geometry(cams[0], cams[1], essential_from_pose(cam_j_from_cam_i.R, cam_j_from_cam_i.t))
 
     def _update_geometry(self) -> None:
         if self.epipolar is None:

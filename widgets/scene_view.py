@@ -26,6 +26,7 @@ from PySide6.QtCore import Signal
 from PySide6.QtGui import QAction
 from PySide6.QtWidgets import QLabel, QSpinBox, QToolBar, QVBoxLayout, QWidget
 
+from core.geometry.transforms import camera_center
 from core.scene.project import Reconstruction
 
 CAMERA_COLOR = "orange"
@@ -57,9 +58,14 @@ def _segments(starts: np.ndarray, ends: np.ndarray) -> pv.PolyData:
     return pv.PolyData(pts, lines=cells)
 
 
-def _to_world(poses: np.ndarray, X_cam: np.ndarray) -> np.ndarray:
-    """Camera-frame points (K, 3) of every pose (n, 3, 4) -> world (n, K, 3): R^T (X - t)."""
-    R, t = poses[:, :, :3], poses[:, :, 3]
+def _valid_poses(rec: Reconstruction) -> tuple[np.ndarray, np.ndarray]:
+    """R (n, 3, 3) and t (n, 3) of the placed images' cam_from_world poses."""
+    return rec.rotations()[rec.pose_valid], rec.translations()[rec.pose_valid]
+
+
+def _to_world(R: np.ndarray, t: np.ndarray, X_cam: np.ndarray) -> np.ndarray:
+    """Camera-frame points (K, 3) of every cam_from_world pose R (n, 3, 3), t (n, 3) -> world (n, K, 3):
+    R^T (X - t)."""
     return np.einsum("nji,nkj->nki", R, X_cam[None, :, :] - t[:, None, :])
 
 
@@ -99,12 +105,12 @@ def _points(rec: Reconstruction, scale: float, theta_max: float | None = None):
 
 def _cameras(rec: Reconstruction, scale: float, theta_max: float | None = None):
     """Frusta: apex at the centre, a 4:3 rectangle one ``scale`` along the optical axis (+z)."""
-    poses = rec.poses[rec.pose_valid]
-    if len(poses) == 0:
+    R, t = _valid_poses(rec)
+    if len(R) == 0:
         return None
     corners_cam = scale * np.array([[-1, -0.75, 1], [1, -0.75, 1], [1, 0.75, 1], [-1, 0.75, 1.0]])
-    corners = _to_world(poses, corners_cam)
-    apex = -np.einsum("nji,nj->ni", poses[:, :, :3], poses[:, :, 3])
+    corners = _to_world(R, t, corners_cam)
+    apex = camera_center(R, t)
     starts = np.concatenate([np.repeat(apex[:, None], 4, 1), corners], axis=1).reshape(-1, 3)
     ends = np.concatenate([corners, np.roll(corners, -1, axis=1)], axis=1).reshape(-1, 3)
     return _segments(starts, ends), dict(color=CAMERA_COLOR, line_width=2)
@@ -112,13 +118,13 @@ def _cameras(rec: Reconstruction, scale: float, theta_max: float | None = None):
 
 def _camera_axes(rec: Reconstruction, scale: float, theta_max: float | None = None):
     """Per camera three segments from the centre along its x, y, z axes (rows of R), RGB."""
-    poses = rec.poses[rec.pose_valid]
-    if len(poses) == 0:
+    R, t = _valid_poses(rec)
+    if len(R) == 0:
         return None
-    ends = _to_world(poses, 0.8 * scale * np.eye(3)).reshape(-1, 3)
-    starts = np.repeat(-np.einsum("nji,nj->ni", poses[:, :, :3], poses[:, :, 3]), 3, axis=0)
+    ends = _to_world(R, t, 0.8 * scale * np.eye(3)).reshape(-1, 3)
+    starts = np.repeat(camera_center(R, t), 3, axis=0)
     mesh = _segments(starts, ends)
-    mesh.cell_data["rgb"] = np.tile(AXIS_RGB, (len(poses), 1))
+    mesh.cell_data["rgb"] = np.tile(AXIS_RGB, (len(R), 1))
     return mesh, dict(scalars="rgb", rgb=True, line_width=3)
 
 
@@ -153,11 +159,11 @@ def field_glyph(theta_max: float, length: float, n_rim: int = 48, n_spokes: int 
 
 
 def _view_cones(rec: Reconstruction, scale: float, theta_max: float | None = None):
-    poses = rec.poses[rec.pose_valid]
-    if len(poses) == 0 or theta_max is None or not theta_max > 0:
+    R, t = _valid_poses(rec)
+    if len(R) == 0 or theta_max is None or not theta_max > 0:
         return None
     s, e = field_glyph(float(theta_max), 0.7 * scale)
-    return (_segments(_to_world(poses, s).reshape(-1, 3), _to_world(poses, e).reshape(-1, 3)),
+    return (_segments(_to_world(R, t, s).reshape(-1, 3), _to_world(R, t, e).reshape(-1, 3)),
             dict(color=FIELD_COLOR, line_width=1))
 
 

@@ -26,6 +26,7 @@ import numpy as np
 from core.errors import InputError
 from core.features.points import to_gray8
 from core.features.segments import segment_lengths
+from core.geometry.rotations import skew
 
 
 @dataclass(frozen=True)
@@ -129,8 +130,7 @@ def fundamental_from_cameras(P1: np.ndarray, P2: np.ndarray) -> np.ndarray:
     P1, P2 = np.asarray(P1, float), np.asarray(P2, float)
     centre = np.linalg.svd(P1)[2][-1]  # null vector of P1
     e2 = P2 @ centre
-    ex = np.array([[0, -e2[2], e2[1]], [e2[2], 0, -e2[0]], [-e2[1], e2[0], 0]])
-    F = ex @ P2 @ np.linalg.pinv(P1)
+    F = skew(e2) @ P2 @ np.linalg.pinv(P1)
     return F / np.linalg.norm(F)
 
 

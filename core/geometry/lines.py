@@ -17,22 +17,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from core.geometry.rotations import skew
+
 
 class LineGeometryError(ValueError):
     """A degenerate line or camera where a line operation needs a proper one."""
 
 
 # ---- basic constructions -------------------------------------------------------------------
-
-def skew(v: np.ndarray) -> np.ndarray:
-    """Cross-product matrices [v]x (..., 3, 3) of vectors (..., 3)."""
-    v = np.asarray(v, float)
-    out = np.zeros(v.shape + (3,))
-    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
-    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
-    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
-    return out
-
 
 def _homogeneous(points: np.ndarray) -> np.ndarray:
     points = np.asarray(points, float)

@@ -26,7 +26,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from core.geometry.lines import LineGeometryError, skew
+from core.geometry.lines import LineGeometryError
+from core.geometry.rotations import skew
 
 
 def line_moments_in_camera(lines: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:

@@ -38,6 +38,14 @@ class Rigid3:
         return cls(np.eye(3), np.zeros(3))
 
     @classmethod
+    def from_axes_and_center(cls, axes, center) -> "Rigid3":
+        """b_from_a of a frame b whose axes are the columns of ``axes`` (3, 3) (a_from_b's rotation) and
+        whose origin is ``center`` (3,) in frame a: R = axesᵀ, t = −R center (a camera placed in the world
+        gives cam_from_world)."""
+        R = np.asarray(axes, dtype=float).T
+        return cls(R, -R @ np.asarray(center, dtype=float))
+
+    @classmethod
     def from_matrix(cls, M) -> "Rigid3":
         """From a (3, 4) or (4, 4) matrix [R | t]."""
         M = np.asarray(M, dtype=float)
@@ -83,8 +91,9 @@ class Rigid3:
 
 
 def relative_pose(cam1_from_world: Rigid3, cam2_from_world: Rigid3) -> Rigid3:
-    """cam2_from_cam1 = cam2_from_world @ world_from_cam1."""
-    return cam2_from_world @ cam1_from_world.inverse()
+    """cam2_from_cam1 = cam2_from_world @ world_from_cam1: R = R2 R1ᵀ, t = t2 − R t1 (X2 = R X1 + t)."""
+    R = cam2_from_world.R @ cam1_from_world.R.T
+    return Rigid3(R, cam2_from_world.t - R @ cam1_from_world.t)
 
 
 def camera_center(R, t) -> np.ndarray:

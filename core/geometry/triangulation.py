@@ -39,14 +39,10 @@ def as_unit_rays(rays, name: str = "rays") -> np.ndarray:
     return arr / norm
 
 
-def _as_pose(cam2_from_cam1) -> Rigid3:
-    if isinstance(cam2_from_cam1, Rigid3):
-        return cam2_from_cam1
-    try:
-        R, t = cam2_from_cam1
-    except (TypeError, ValueError):
-        raise GeometryError("cam2_from_cam1 must be a Rigid3 or a pair (R, t)") from None
-    return Rigid3(R, t)
+def _require_pose(cam2_from_cam1) -> Rigid3:
+    if not isinstance(cam2_from_cam1, Rigid3):
+        raise GeometryError(f"cam2_from_cam1 must be a Rigid3, got {type(cam2_from_cam1).__name__}")
+    return cam2_from_cam1
 
 
 def midpoint_depths(dirs1: np.ndarray, center2: np.ndarray, dirs2: np.ndarray
@@ -116,9 +112,9 @@ def triangulate_midpoint(rays1, rays2, cam2_from_cam1, min_parallax_deg: float =
                          ) -> TwoViewTriangulation:
     """Midpoint triangulation of rays1 (N, 3) in camera 1 and rays2 (N, 3) in camera 2.
 
-    cam2_from_cam1: a :class:`Rigid3` or (R, t) with X2 = R X1 + t.
+    cam2_from_cam1: a :class:`Rigid3`, X2 = R X1 + t.
     """
-    pose = _as_pose(cam2_from_cam1)
+    pose = _require_pose(cam2_from_cam1)
     f1, f2 = as_unit_rays(rays1, "rays1"), as_unit_rays(rays2, "rays2")
     if f1.shape != f2.shape:
         raise GeometryError(f"rays1 and rays2 differ in shape: {f1.shape} vs {f2.shape}")
@@ -162,12 +158,13 @@ def epipolar_correction(f1: np.ndarray, f2_in1: np.ndarray, baseline: np.ndarray
 def triangulate_optimal(rays1, rays2, cam2_from_cam1, min_parallax_deg: float = 0.5
                         ) -> TwoViewTriangulation:
     """Angular-optimal two-view triangulation: correct the rays onto the epipolar plane that
-    minimises eq. (11), then intersect them (midpoint). rays1, rays2 (N, 3); pose X2 = R X1 + t.
+    minimises eq. (11), then intersect them (midpoint). rays1, rays2 (N, 3); cam2_from_cam1 a :class:`Rigid3`,
+    X2 = R X1 + t.
 
     The returned ``rays1``/``rays2`` are the corrected rays; the sum of squared sines of the
     corrections equals the angular error eq. (11) of the pair.
     """
-    pose = _as_pose(cam2_from_cam1)
+    pose = _require_pose(cam2_from_cam1)
     f1, f2 = as_unit_rays(rays1, "rays1"), as_unit_rays(rays2, "rays2")
     if f1.shape != f2.shape:
         raise GeometryError(f"rays1 and rays2 differ in shape: {f1.shape} vs {f2.shape}")

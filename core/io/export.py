@@ -299,7 +299,7 @@ def colmap_camera(camera: Camera) -> ColmapCamera:
 def _reprojection_errors(camera: Camera, rec: Reconstruction, images: np.ndarray,
                          pidx: np.ndarray, xy: np.ndarray) -> np.ndarray:
     """Mean reprojection error (px) per point (P,) over its observations, -1 where none is visible."""
-    R, t = rec.poses[images, :, :3], rec.poses[images, :, 3]
+    R, t = rec.rotations()[images], rec.translations()[images]
     X_cam = np.einsum("nij,nj->ni", R, rec.points3d[pidx]) + t
     pixels, visible = camera.rays_to_pixels(X_cam) if len(X_cam) else (np.zeros((0, 2)),
                                                                        np.zeros(0, bool))
@@ -352,8 +352,8 @@ def colmap_texts(project: Project, colors: np.ndarray | None = None) -> dict[str
     point2d_idx = np.arange(len(order)) - np.repeat(starts, ends - starts)
 
     # images.txt
-    R_cv = np.einsum("ji,njk->nik", cam.cam_from_opencv, rec.poses[valid, :, :3])
-    t_cv = rec.poses[valid, :, 3] @ cam.cam_from_opencv  # cam_from_opencv^T t
+    R_cv = np.einsum("ji,njk->nik", cam.cam_from_opencv, rec.rotations()[valid])
+    t_cv = rec.translations()[valid] @ cam.cam_from_opencv  # cam_from_opencv^T t
     quats = quaternion_from_matrix(R_cv)
     img_lines = [
         "# Image list with two lines of data per image:",

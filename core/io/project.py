@@ -28,6 +28,7 @@ import numpy as np
 
 from core.cameras.base import Camera, CameraModelError
 from core.errors import InputError
+from core.geometry.transforms import Rigid3
 from core.io.atomic import atomic_copy, atomic_write, atomic_write_json, os_reason
 from core.scene.project import CAMERA_TYPES, ImageInfo, Project, ProjectError, Reconstruction, StepRecord
 from core.scene.tracks import LineTracks, Tracks
@@ -255,6 +256,26 @@ def _check_obs(obs: np.ndarray, key: str, name: str, n_images: int) -> None:
         _fail(name, key, "a track has two observations in the same image")
 
 
+def _cams_from_world(poses: np.ndarray, pose_valid: np.ndarray, name: str) -> tuple[Rigid3, ...]:
+    """The side file's ``poses`` (n, 3, 4) rows [R | t] cam_from_world as Rigid3. A valid pose needs a rotation
+    (orthonormal to 1e-6, det +1); an unplaced image's row may hold any finite numbers and, when they are no
+    rotation, loads as the identity (it is not used)."""
+    R = poses[:, :, :3]
+    err = np.abs(np.einsum("nji,njk->nik", R, R) - np.eye(3)).max(axis=(1, 2)) if len(poses) \
+        else np.zeros(0)
+    det = np.linalg.det(R) if len(poses) else np.zeros(0)
+    rotation = (err <= 1e-6) & (det >= 0)
+    bad = np.flatnonzero(pose_valid & ~rotation)
+    if len(bad):
+        _fail(name, f"poses[{bad[0]}]", "the rotation of a valid pose must be orthonormal, det +1")
+    return tuple(Rigid3.from_matrix(M) if ok else Rigid3.identity() for M, ok in zip(poses, rotation))
+
+
+def _pose_rows(rec: Reconstruction) -> np.ndarray:
+    """The side file's ``poses`` (n, 3, 4) rows [R | t] of the reconstruction's cams_from_world."""
+    return np.concatenate([rec.rotations(), rec.translations()[:, :, None]], axis=2)
+
+
 def _reconstruction(arrays: dict, name: str, n_images: int) -> Reconstruction | None:
     present = [k for k in _RECONSTRUCTION_KEYS if k in arrays]
     if not present:
@@ -263,13 +284,7 @@ def _reconstruction(arrays: dict, name: str, n_images: int) -> Reconstruction | 
         _fail(name, present[0], "a reconstruction needs both 'poses' and 'pose_valid'")
     poses = _check_array(arrays, "poses", name, n_images)
     pose_valid = _check_array(arrays, "pose_valid", name, n_images)
-    R = poses[:, :, :3]
-    err = np.abs(np.einsum("nji,njk->nik", R, R) - np.eye(3)).max(axis=(1, 2)) if n_images \
-        else np.zeros(0)
-    det = np.linalg.det(R) if n_images else np.zeros(0)
-    bad = np.flatnonzero(pose_valid & ((err > 1e-6) | (det < 0)))
-    if len(bad):
-        _fail(name, f"poses[{bad[0]}]", "the rotation of a valid pose must be orthonormal, det +1")
+    cams_from_world = _cams_from_world(poses, pose_valid, name)
     points3d = _check_array(arrays, "points3d", name)
     n_p = 0 if points3d is None else len(points3d)
     colors = _check_array(arrays, "point_colors", name, n_p)
@@ -277,9 +292,9 @@ def _reconstruction(arrays: dict, name: str, n_images: int) -> Reconstruction | 
     lines3d = _check_array(arrays, "lines3d", name)
     n_l = 0 if lines3d is None else len(lines3d)
     ln_ids = _check_array(arrays, "line_track_ids", name, n_l)
-    empty = Reconstruction(poses, pose_valid)
+    empty = Reconstruction(cams_from_world, pose_valid)
     return Reconstruction(
-        poses, pose_valid,
+        cams_from_world, pose_valid,
         empty.points3d if points3d is None else points3d,
         np.full((n_p, 3), 255, np.uint8) if colors is None else colors,
         np.arange(n_p, dtype=np.int64) if pt_ids is None else pt_ids,
@@ -467,7 +482,7 @@ def project_arrays(project: Project) -> dict[str, np.ndarray]:
     rec = project.reconstruction
     if rec is not None:
         for key in _RECONSTRUCTION_KEYS:
-            arrays[key] = np.asarray(getattr(rec, key))
+            arrays[key] = _pose_rows(rec) if key == "poses" else np.asarray(getattr(rec, key))
     return arrays
 
 

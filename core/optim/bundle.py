@@ -135,29 +135,20 @@ class BundleOptions:
         return np.inf if self.loss == "linear" else 3.0 * self.loss_scale_px
 
 
-def _as_pose(pose) -> Rigid3:
-    if isinstance(pose, Rigid3):
-        return pose
-    if hasattr(pose, "R") and hasattr(pose, "t"):
-        return Rigid3(pose.R, pose.t)
-    return Rigid3.from_matrix(pose)
-
-
 @dataclass(frozen=True)
 class BundleProblem:
     """Cameras, poses, points and observations.
 
     cameras: one Camera shared by all images, or a sequence of cameras with ``camera_index`` (V,) naming the
     camera of each image (default: one camera per image when len(cameras) == V).
-    poses: V cam_from_world poses (objects with R (3, 3) and t (3,), e.g. Rigid3 or synthetic Pose, or (3, 4)
-    matrices), X_cam = R X_world + t. points3d (P, 3) world points. observations (M, 4) rows
-    [image index, point index, x, y] (pixels as in ``cli-contract.md``).
+    poses: V cam_from_world :class:`~core.geometry.transforms.Rigid3`, X_cam = R X_world + t. points3d (P, 3)
+    world points. observations (M, 4) rows [image index, point index, x, y] (pixels).
     share_model: the cameras (same model) share one set of model parameters (the lens), each keeping its own
     view field and centre (e.g. one lens with a view field fitted per image); the start is cameras[0].params.
     """
 
     cameras: Camera | Sequence[Camera]
-    poses: Sequence
+    poses: Sequence[Rigid3]
     points3d: np.ndarray
     observations: np.ndarray
     camera_index: np.ndarray | None = None
@@ -167,10 +158,11 @@ class BundleProblem:
         cams = (self.cameras,) if isinstance(self.cameras, Camera) else tuple(self.cameras)
         if not cams or not all(isinstance(c, Camera) for c in cams):
             raise BundleError("cameras must be a Camera or a non-empty sequence of Camera")
-        try:
-            poses = tuple(_as_pose(p) for p in self.poses)
-        except (ValueError, TypeError) as exc:
-            raise BundleError(f"bad pose: {exc}") from None
+        poses = tuple(self.poses)
+        bad = [k for k, p in enumerate(poses) if not isinstance(p, Rigid3)]
+        if bad:
+            raise BundleError(f"poses[{bad[0]}] must be a Rigid3 cam_from_world, got "
+                              f"{type(poses[bad[0]]).__name__}")
         V = len(poses)
         if V == 0:
             raise BundleError("a bundle problem needs at least one pose")

@@ -29,8 +29,8 @@ import numpy as np
 import scipy.linalg
 
 from core.errors import EstimationError, InputError
-from core.geometry.lines import (finite_segments, line_projection_matrix, orthonormal_from_vector,
-                                 orthonormal_jacobian, skew)
+from core.geometry.lines import finite_segments, line_projection_matrix, orthonormal_from_vector, orthonormal_jacobian
+from core.geometry.rotations import skew
 from core.jobs import NULL_REPORTER, Reporter
 from core.optim.line_params import check_constraints, is_constrained, line_block, lines_from_values
 from core.optim.lm import BlockJacobian, LMOptions, LMResult, ParameterBlock, levenberg_marquardt

@@ -24,7 +24,8 @@ import numpy as np
 
 from core.cameras.base import Camera
 from core.errors import EstimationError, InputError
-from core.geometry.lines import orthonormal_from_vector, orthonormal_jacobian, skew
+from core.geometry.lines import orthonormal_from_vector, orthonormal_jacobian
+from core.geometry.rotations import skew
 from core.geometry.sphere_lines import pixel_distances
 from core.jobs import NULL_REPORTER, Reporter
 from core.optim.bundle import BundleEvaluator, BundleProblem, pose_plus, rays_with_jacobian

@@ -13,6 +13,7 @@ import numpy as np
 
 from core.cameras.base import Camera
 from core.errors import InputError
+from core.geometry.transforms import Rigid3, camera_center
 from core.scene.tracks import LineTracks, Tracks
 from core.viewfield.precalibration import ViewField
 
@@ -34,10 +35,15 @@ class ImageInfo:
 
 @dataclass(frozen=True, eq=False)
 class Reconstruction:
-    """Poses (n_images, 3, 4) [R|t] cam_from_world, pose_valid (n_images,), points3d (P, 3),
-    point_colors (P, 3) uint8, point_track_ids (P,), lines3d (L, 6), line_track_ids (L,)."""
+    """The poses and the 3D structure of the project's images.
 
-    poses: np.ndarray
+    cams_from_world: one :class:`~core.geometry.transforms.Rigid3` per image (n_images,),
+    X_cam = R X_world + t; pose_valid (n_images,) bool: whether the image is placed (the transform of an
+    unplaced image is not used). points3d (P, 3) world, point_colors (P, 3) uint8, point_track_ids (P,),
+    lines3d (L, 6) segment end points, line_track_ids (L,).
+    """
+
+    cams_from_world: tuple[Rigid3, ...]
     pose_valid: np.ndarray
     points3d: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     point_colors: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.uint8))
@@ -45,10 +51,38 @@ class Reconstruction:
     lines3d: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))
     line_track_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
 
+    def __post_init__(self) -> None:
+        poses = tuple(self.cams_from_world)
+        bad = [k for k, p in enumerate(poses) if not isinstance(p, Rigid3)]
+        if bad:
+            raise InputError(f"cams_from_world[{bad[0]}] must be a Rigid3, got {type(poses[bad[0]]).__name__}")
+        valid = np.asarray(self.pose_valid, dtype=bool)
+        if valid.shape != (len(poses),):
+            raise InputError(f"pose_valid must have shape ({len(poses)},) like cams_from_world, got {valid.shape}")
+        object.__setattr__(self, "cams_from_world", poses)
+        object.__setattr__(self, "pose_valid", valid)
+
+    def cam_from_world(self, image: int) -> Rigid3:
+        """The pose of a placed image; InputError naming the image when it is not in the reconstruction or not
+        placed."""
+        n = len(self.cams_from_world)
+        if not 0 <= image < n:
+            raise InputError(f"image {image} is not in the reconstruction ({n} views)")
+        if not self.pose_valid[image]:
+            raise InputError(f"image {image} has no pose in the reconstruction")
+        return self.cams_from_world[image]
+
+    def rotations(self) -> np.ndarray:
+        """R (n_images, 3, 3) of every cam_from_world pose, valid or not."""
+        return np.array([p.R for p in self.cams_from_world], dtype=float).reshape(-1, 3, 3)
+
+    def translations(self) -> np.ndarray:
+        """t (n_images, 3) of every cam_from_world pose, valid or not."""
+        return np.array([p.t for p in self.cams_from_world], dtype=float).reshape(-1, 3)
+
     def camera_centres(self) -> np.ndarray:
         """Centres C = -R^T t (n_images, 3) in world coordinates (of every pose, valid or not)."""
-        R, t = self.poses[:, :, :3], self.poses[:, :, 3]
-        return -np.einsum("nji,nj->ni", R, t)
+        return camera_center(self.rotations(), self.translations())
 
 
 @dataclass(frozen=True)

@@ -35,7 +35,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from core.errors import EstimationError, InputError
-from core.geometry.lines import line_projection_matrix, plucker_from_planes, point_line_distance, skew
+from core.geometry.lines import line_projection_matrix, plucker_from_planes, point_line_distance
+from core.geometry.rotations import skew
 
 ERROR_FLOOR = 1e-24   # px²: changes below this are converged (noise-free data)
 METHODS = ("lin", "qlin1", "qlin2")

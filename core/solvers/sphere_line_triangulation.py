@@ -29,7 +29,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from core.errors import EstimationError, InputError
-from core.geometry.lines import plucker_from_planes, skew
+from core.geometry.lines import plucker_from_planes
+from core.geometry.rotations import skew
 from core.geometry.sphere_lines import moment_matrix
 from core.solvers.line_triangulation import plucker_correction
 

@@ -14,9 +14,10 @@ import numpy as np
 
 from core.cameras.base import Camera
 from core.errors import InputError
+from core.geometry.transforms import Rigid3, relative_pose
 from core.io.atomic import atomic_write_json
 from core.synthetic.scenes import Scene
-from core.synthetic.sequences import Pose, relative_pose, two_view
+from core.synthetic.sequences import two_view
 from core.viewfield.precalibration import ViewField
 
 
@@ -39,14 +40,15 @@ class Observations:
     sigma: float
 
 
-def project(camera: Camera, pose: Pose, points_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Noise-free pixels (N, 2) of world points (N, 3) seen from ``pose`` and visibility (N,)."""
-    return camera.rays_to_pixels(pose.transform(points_world))
+def project(camera: Camera, cam_from_world: Rigid3, points_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Noise-free pixels (N, 2) of world points (N, 3) seen from ``cam_from_world`` and visibility (N,)."""
+    return camera.rays_to_pixels(cam_from_world.apply(np.atleast_2d(points_world)))
 
 
-def observe(camera: Camera, poses: Sequence[Pose], points_world: np.ndarray, sigma: float = 0.0,
+def observe(camera: Camera, poses: Sequence[Rigid3], points_world: np.ndarray, sigma: float = 0.0,
             seed: int | np.random.Generator = 0) -> Observations:
-    """Project every point into every view and add isotropic Gaussian pixel noise of std ``sigma`` px."""
+    """Project every point into every view (``poses`` cam_from_world) and add isotropic Gaussian pixel noise
+    of std ``sigma`` px."""
     if not (np.isfinite(sigma) and sigma >= 0):
         raise SyntheticDataError(f"noise sigma must be >= 0, got {sigma!r}")
     rng = np.random.default_rng(seed)
@@ -141,7 +143,7 @@ class TwoViewData:
     sigma: float
     matches_true: np.ndarray
     baseline: float
-    poses: tuple[Pose, Pose]
+    poses: tuple[Rigid3, Rigid3]
 
     @property
     def outlier_fraction(self) -> float:
@@ -161,10 +163,11 @@ def make_two_view(camera: Camera, scene: Scene, kind: str = "general", baseline:
     if int(mask.sum()) < min_inliers:
         raise SyntheticDataError(f"only {int(mask.sum())} points are visible in both views "
                                  f"(need {min_inliers})")
-    R, t = relative_pose(pose1, pose2)
+    cam2_from_cam1 = relative_pose(pose1, pose2)
+    R, t = cam2_from_cam1.R, cam2_from_cam1.t
     norm = float(np.linalg.norm(t))
     scale = norm if kind != "rotation" else 1.0
-    pts_cam1 = pose1.transform(scene.points[idx[mask]]) / scale
+    pts_cam1 = pose1.apply(scene.points[idx[mask]]) / scale
     true = matches.copy()
     true[mask] = np.concatenate([obs.pixels_true[0, idx[mask]], obs.pixels_true[1, idx[mask]]], axis=1)
     return TwoViewData(camera, R, t / scale if kind != "rotation" else np.zeros(3), pts_cam1, matches, mask,
@@ -184,7 +187,7 @@ class SegmentObservations:
     samples3d: np.ndarray
 
 
-def observe_segments(camera: Camera, pose: Pose, segments: np.ndarray, n_samples: int = 64,
+def observe_segments(camera: Camera, cam_from_world: Rigid3, segments: np.ndarray, n_samples: int = 64,
                      sigma: float = 0.0, seed: int | np.random.Generator = 0) -> SegmentObservations:
     """Project ``n_samples`` evenly spaced points along each 3D segment (L, 6) and add pixel noise."""
     if n_samples < 2:
@@ -193,7 +196,7 @@ def observe_segments(camera: Camera, pose: Pose, segments: np.ndarray, n_samples
     seg = np.atleast_2d(np.asarray(segments, float))
     s = np.linspace(0.0, 1.0, n_samples)[None, :, None]
     X = seg[:, None, :3] * (1 - s) + seg[:, None, 3:] * s                     # (L, S, 3)
-    obs = observe(camera, [pose], X.reshape(-1, 3), sigma, rng)
+    obs = observe(camera, [cam_from_world], X.reshape(-1, 3), sigma, rng)
     L = len(seg)
     return SegmentObservations(obs.pixels[0].reshape(L, n_samples, 2),
                                obs.pixels_true[0].reshape(L, n_samples, 2),
@@ -254,7 +257,7 @@ def write_pairs_json(path: str | Path, n_images: int, pairs: Sequence[tuple[int,
     return path
 
 
-def sequence_pairs(camera: Camera, poses: Sequence[Pose], scene: Scene, sigma: float = 0.5,
+def sequence_pairs(camera: Camera, poses: Sequence[Rigid3], scene: Scene, sigma: float = 0.5,
                    outlier_fraction: float = 0.2, outlier_kind: OutlierKind = "random",
                    pairs: Sequence[tuple[int, int]] | None = None, max_inliers: int | None = 300,
                    seed: int | np.random.Generator = 0

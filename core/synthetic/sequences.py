@@ -1,52 +1,22 @@
 """Camera poses with ground truth: two views, paths and the turntable circle of Mičušík–Pajdla §4.1.3/§4.2.3.
 
-A pose is (R (3, 3), t (3,)) cam_from_world, X_cam = R X_world + t (``cli-contract.md``); the camera centre
-is C = -R^T t. World frame as in :mod:`core.synthetic.scenes` (Y down).
+Every pose is a :class:`core.geometry.transforms.Rigid3` cam_from_world, X_cam = R X_world + t; the camera
+centre is C = -R^T t (``Rigid3.center``). World frame as in :mod:`core.synthetic.scenes` (Y down).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
 
 from core.errors import InputError
+from core.geometry.rotations import skew
+from core.geometry.transforms import Rigid3
 
 
 class PoseError(InputError):
     """Invalid motion parameters (the message names the value)."""
-
-
-@dataclass(frozen=True)
-class Pose:
-    """cam_from_world: X_cam = R X_world + t. R (3, 3) orthonormal, t (3,)."""
-
-    R: np.ndarray
-    t: np.ndarray
-
-    def __post_init__(self) -> None:
-        R = np.asarray(self.R, float).reshape(3, 3)
-        t = np.asarray(self.t, float).reshape(3)
-        if not np.allclose(R @ R.T, np.eye(3), atol=1e-9) or np.linalg.det(R) < 0:
-            raise PoseError("pose R must be a rotation matrix")
-        object.__setattr__(self, "R", R)
-        object.__setattr__(self, "t", t)
-
-    @property
-    def centre(self) -> np.ndarray:
-        """Camera centre (3,) in world coordinates, C = -R^T t."""
-        return -self.R.T @ self.t
-
-    @classmethod
-    def from_centre(cls, world_from_cam_rotation: np.ndarray, centre: np.ndarray) -> "Pose":
-        """Pose of a camera with axes ``world_from_cam_rotation`` (columns = camera axes in world) at ``centre``."""
-        R = np.asarray(world_from_cam_rotation, float).T
-        return cls(R, -R @ np.asarray(centre, float))
-
-    def transform(self, X_world: np.ndarray) -> np.ndarray:
-        """World points (N, 3) -> camera points (N, 3)."""
-        return np.atleast_2d(X_world) @ self.R.T + self.t
 
 
 def rotation_about(axis: np.ndarray, angle_rad: float) -> np.ndarray:
@@ -56,7 +26,7 @@ def rotation_about(axis: np.ndarray, angle_rad: float) -> np.ndarray:
     if n == 0:
         return np.eye(3)
     k = axis / n
-    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    K = skew(k)
     return np.eye(3) + np.sin(angle_rad) * K + (1 - np.cos(angle_rad)) * (K @ K)
 
 
@@ -66,17 +36,11 @@ def random_rotation(rng: np.random.Generator, max_angle_deg: float) -> np.ndarra
     return rotation_about(axis, np.radians(rng.uniform(0.0, max_angle_deg)))
 
 
-def relative_pose(pose1: Pose, pose2: Pose) -> tuple[np.ndarray, np.ndarray]:
-    """cam2_from_cam1 (R (3, 3), t (3,)): X2 = R X1 + t."""
-    R = pose2.R @ pose1.R.T
-    return R, pose2.t - R @ pose1.t
-
-
 Baseline = Literal["sideways", "forward", "general", "rotation"]
 
 
 def two_view(kind: Baseline = "general", baseline: float = 0.6, seed: int | np.random.Generator = 0,
-             centre: np.ndarray = (0.0, 0.0, 0.0), max_rotation_deg: float = 20.0) -> tuple[Pose, Pose]:
+             centre: np.ndarray = (0.0, 0.0, 0.0), max_rotation_deg: float = 20.0) -> tuple[Rigid3, Rigid3]:
     """Two poses in the room; camera 1 is level at ``centre`` looking along +Z (R1 = I).
 
     ``kind``: "sideways" moves camera 2 along camera 1's x axis, "forward" along its optical axis,
@@ -102,12 +66,12 @@ def two_view(kind: Baseline = "general", baseline: float = 0.6, seed: int | np.r
         R2_wc = rotation_about(rng.normal(size=3), angle)
     else:
         R2_wc = random_rotation(rng, max_rotation_deg)
-    return Pose.from_centre(np.eye(3), c1), Pose.from_centre(R2_wc, c2)
+    return Rigid3.from_axes_and_center(np.eye(3), c1), Rigid3.from_axes_and_center(R2_wc, c2)
 
 
 def sequence(n: int, path: Literal["line", "arc", "random"] = "line", length: float = 2.0,
              seed: int | np.random.Generator = 0, start: np.ndarray = (-1.0, 0.0, -0.5),
-             max_rotation_deg: float = 10.0) -> list[Pose]:
+             max_rotation_deg: float = 10.0) -> list[Rigid3]:
     """``n`` poses along a path of total ``length`` metres starting at ``start``.
 
     "line": straight along +X, cameras looking along +Z; "arc": a quarter circle of the given arc length
@@ -138,13 +102,13 @@ def sequence(n: int, path: Literal["line", "arc", "random"] = "line", length: fl
     poses = []
     for c, yaw in zip(centres, yaws):
         R_wc = rotation_about([0, 1.0, 0], yaw) @ random_rotation(rng, max_rotation_deg)
-        poses.append(Pose.from_centre(R_wc, c))
+        poses.append(Rigid3.from_axes_and_center(R_wc, c))
     return poses
 
 
 def turntable(n: int = 36, radius: float = 0.3, step_deg: float = 10.0,
               axis: Literal["horizontal", "vertical"] = "horizontal",
-              centre: np.ndarray = (0.0, 0.0, 0.0)) -> list[Pose]:
+              centre: np.ndarray = (0.0, 0.0, 0.0)) -> list[Rigid3]:
     """The circular sequence of §4.1.3 / §4.2.3: a camera mounted off-centre on a turntable.
 
     The table turns about the vertical world axis (Y) through ``centre`` by ``step_deg`` per view; the
@@ -173,5 +137,5 @@ def turntable(n: int = 36, radius: float = 0.3, step_deg: float = 10.0,
     for k in range(n):
         # a positive angle about +Y turns +Z towards +X
         Rk = rotation_about([0, 1.0, 0], np.radians(k * step_deg))
-        poses.append(Pose.from_centre(Rk @ R0_wc, c + Rk @ offset))
+        poses.append(Rigid3.from_axes_and_center(Rk @ R0_wc, c + Rk @ offset))
     return poses

@@ -61,8 +61,7 @@ ALL_TRACKS = ("global bundle adjustment over all the project's tracks", "adjustm
 
 
 def _reconstruction_of(result: SequenceResult) -> Reconstruction:
-    poses = np.stack([np.hstack([p.R, np.asarray(p.t, float)[:, None]]) for p in result.poses])
-    return Reconstruction(poses, np.ones(len(poses), bool))
+    return Reconstruction(result.poses, np.ones(len(result.poses), bool))
 
 
 def _renumbered(obs: np.ndarray) -> Tracks:

@@ -17,26 +17,13 @@ import numpy as np
 from core.errors import InputError
 from core.features.guided import GuidedOptions, TwoViewMatches, descriptor_distances, match_with_pose
 from core.features.points import Features
+from core.geometry.transforms import relative_pose
 from core.scene.project import Reconstruction
 from core.jobs import NULL_REPORTER, Reporter
 
 #: a pair whose camera centres are closer than this fraction of the cameras' spread has no usable epipolar
 #: geometry (a pure rotation) and is not matched
 MIN_BASELINE_FRACTION = 1e-3
-
-
-def relative_pose(reconstruction: Reconstruction, i: int, j: int) -> tuple[np.ndarray, np.ndarray]:
-    """(R, t) cam_j_from_cam_i (X_j = R X_i + t) of two views of a reconstruction (poses cam_from_world)."""
-    n = len(reconstruction.poses)
-    for k in (i, j):
-        if not 0 <= k < n:
-            raise InputError(f"image {k} is not in the reconstruction ({n} views)")
-        if not reconstruction.pose_valid[k]:
-            raise InputError(f"image {k} has no pose in the reconstruction")
-    Ri, ti = reconstruction.poses[i, :, :3], reconstruction.poses[i, :, 3]
-    Rj, tj = reconstruction.poses[j, :, :3], reconstruction.poses[j, :, 3]
-    R = Rj @ Ri.T
-    return R, tj - R @ ti
 
 
 def _min_baseline(reconstruction: Reconstruction) -> float:
@@ -73,18 +60,20 @@ def match_posed_pairs(features: Sequence[Features], cameras: Sequence, reconstru
     """Guided matches of each pair (default :func:`posed_pairs`) along the epipolar curves of the
     reconstruction's relative pose: features (one per image, one detector), cameras (one per image, with
     ``pixels_to_rays``; each with its image's view field). Progress per pair; cancellable between pairs."""
-    if len(features) != len(reconstruction.poses) or len(cameras) != len(reconstruction.poses):
+    n = len(reconstruction.cams_from_world)
+    if len(features) != n or len(cameras) != n:
         raise InputError(f"{len(features)} feature sets and {len(cameras)} cameras for a reconstruction of "
-                         f"{len(reconstruction.poses)} views")
+                         f"{n} views")
     keys = posed_pairs(reconstruction) if pairs is None else [tuple(map(int, p)) for p in pairs]
     found: dict[tuple[int, int], TwoViewMatches] = {}
     for rank, (i, j) in enumerate(keys):
         reporter.check_cancelled()
         reporter.update(rank / max(len(keys), 1), f"guided matching of images {i} and {j} through the "
                                                   f"reconstruction ({rank + 1} of {len(keys)} pairs)")
-        pose = relative_pose(reconstruction, i, j)
+        cam_j_from_cam_i = relative_pose(reconstruction.cam_from_world(i), reconstruction.cam_from_world(j))
         distances = descriptor_distances(features[i], features[j]) if options.rounds > 1 else None
-        found[(i, j)] = match_with_pose((features[i], features[j]), cameras[i], pose, cameras[j], options,
+        found[(i, j)] = match_with_pose((features[i], features[j]), cameras[i],
+                                        (cam_j_from_cam_i.R, cam_j_from_cam_i.t), cameras[j], options,
                                         distances=distances)
     reporter.update(1.0, f"{len(keys)} pair{'' if len(keys) == 1 else 's'} matched through the reconstruction")
     return found

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from core.cameras.base import Camera
+from core.geometry.rotations import skew
 from core.optim.camera_pose import tangent_basis
 
 #: a match whose removal would move theta(r) by more than this many standard errors of the estimate
@@ -72,7 +73,7 @@ def theta_influence(camera: Camera, R: np.ndarray, t: np.ndarray, points: np.nda
     A = np.zeros((K, 4, nc))
     A[:, :2, :len(free)] = Jq1[:, :, free]
     A[:, 2:, :len(free)] = Jq2[:, :, free]
-    A[:, 2:, len(free):len(free) + 3] = -Jp2 @ skew_batch(RX)                          # d X2 / d ω = -[R X]x
+    A[:, 2:, len(free):len(free) + 3] = -Jp2 @ skew(RX)                          # d X2 / d ω = -[R X]x
     A[:, 2:, len(free) + 3:] = Jp2 @ tangent_basis(t).T                               # t <- t + a e1 + b e2
     B = np.concatenate([Jp1, Jp2 @ np.asarray(R, float)], axis=1)                       # (K, 4, 3)
     A, B, r = (np.where(ok.reshape((-1,) + (1,) * (v.ndim - 1)), v, 0.0) for v in (A, B, r))
@@ -102,15 +103,6 @@ def theta_influence(camera: Camera, R: np.ndarray, t: np.ndarray, points: np.nda
         z = np.zeros(K)
     z = np.where(ok, z, np.inf)
     return ThetaInfluence(radii, delta, std, z, math.sqrt(sigma2))
-
-
-def skew_batch(v: np.ndarray) -> np.ndarray:
-    """[v]x (K, 3, 3) of vectors (K, 3)."""
-    out = np.zeros(v.shape[:-1] + (3, 3))
-    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
-    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
-    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
-    return out
 
 
 __all__ = ["INFLUENCE_LIMIT", "ThetaInfluence", "theta_influence"]

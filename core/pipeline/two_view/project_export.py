@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from core.geometry.transforms import Rigid3
 from core.io.atomic import atomic_write
 from core.scene.project import ImageInfo, Project, Reconstruction, StepRecord
 from core.io.project import import_images, new_project, save_project
@@ -68,10 +69,9 @@ def two_view_project(result: TwoViewResult, folder: str | Path, image_paths=None
     obs = np.concatenate([np.column_stack([ids, np.zeros(n), result.matches[:, :2]]),
                           np.column_stack([ids, np.ones(n), result.matches[:, 2:]])])
     inlier = np.concatenate([result.inlier_mask, result.inlier_mask])
-    poses = np.stack([np.hstack([np.eye(3), np.zeros((3, 1))]),
-                      np.hstack([result.R, result.t[:, None]])])
     idx = result.point_match_index
-    rec = Reconstruction(poses=poses, pose_valid=np.ones(2, bool), points3d=np.asarray(result.points3d, float),
+    rec = Reconstruction(cams_from_world=(Rigid3.identity(), Rigid3(result.R, result.t)), pose_valid=np.ones(2, bool),
+                         points3d=np.asarray(result.points3d, float),
                          point_colors=_colours(folder / images[0].path, result.matches[idx, :2]),
                          point_track_ids=idx.astype(np.int64))
     stamp = datetime.now(timezone.utc).isoformat(timespec="seconds")

@@ -83,7 +83,7 @@ def triangulate_inliers(state: TwoViewState, camera: Camera, R, t, mask, min_par
     match indices (K,), median parallax of the triangulated matches in deg, 0 when none)."""
     idx = np.flatnonzero(mask)
     rays1, rays2 = state.rays(camera)
-    tri = triangulate_optimal(rays1[idx], rays2[idx], (R, t), min_parallax_deg)
+    tri = triangulate_optimal(rays1[idx], rays2[idx], Rigid3(R, t), min_parallax_deg)
     keep = tri.valid_mask
     parallax = float(np.median(tri.parallax_deg)) if len(idx) else 0.0
     return tri.points[keep], idx[keep], parallax
