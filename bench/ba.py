@@ -44,7 +44,7 @@ from core.geometry.rotations import so3_exp  # noqa: E402
 from core.optim.bundle import (BundleEvaluator, BundleOptions, BundleProblem, bundle_adjust,  # noqa: E402
                                gauge_frozen_poses)
 from core.synthetic import box_room, observe, turntable, two_view  # noqa: E402
-from core.synthetic.sequences import Pose  # noqa: E402
+from core.geometry.transforms import Rigid3  # noqa: E402
 from core.viewfield.precalibration import ViewField  # noqa: E402
 
 SIGMA = 0.5
@@ -73,7 +73,7 @@ def make_problem(kind: str, camera: Camera, seed: int = 0, max_theta_deg: float 
     vis = obs.visible.copy()
     if max_theta_deg < 180:
         for i, p in enumerate(poses):
-            X = p.transform(scene.points)
+            X = p.apply(scene.points)
             vis[i] &= X[:, 2] > np.cos(np.radians(max_theta_deg)) * np.linalg.norm(X, axis=1)
     vis[:, vis.sum(axis=0) < 2] = False
     order = rng.permutation(vis.shape[1])
@@ -100,7 +100,7 @@ def make_problem(kind: str, camera: Camera, seed: int = 0, max_theta_deg: float 
     for p in poses[1:]:
         axis = rng.normal(size=3)
         dR = so3_exp(np.radians(1.5) * axis / np.linalg.norm(axis))
-        start_poses.append(Pose(dR @ p.R, p.t + 0.05 * np.linalg.norm(p.t) * rng.normal(size=3) / np.sqrt(3)))
+        start_poses.append(Rigid3(dR @ p.R, p.t + 0.05 * np.linalg.norm(p.t) * rng.normal(size=3) / np.sqrt(3)))
     full = camera.full_params.copy()
     n = len(camera.params)
     full[:n] *= 1 + 0.05 * rng.choice([-1.0, 1.0], size=n)

@@ -221,14 +221,16 @@ class InSet:
 
     def match(self, i: int, j: int, strong, options):
         from core.features.guided import match_with_pose
-        from core.pipeline.multi_view.posed_matching import has_baseline, relative_pose
+        from core.geometry.transforms import relative_pose
+        from core.pipeline.multi_view.posed_matching import has_baseline
 
         tentative = match_features(strong[i], strong[j], options.features)
         if not has_baseline(self.reconstruction, i - 1, j - 1):  # a rotation only: as two views alone
             return match_two_views(None, None, VIEW_FIELD, self.cameras[i], VIEW_FIELD, self.cameras[j],
                                    options, features=(strong[i], strong[j]), tentative=tentative)
-        pose = relative_pose(self.reconstruction, i - 1, j - 1)
-        return match_with_pose((strong[i], strong[j]), self.cameras[i], pose, self.cameras[j], options,
+        rec = self.reconstruction
+        pose = relative_pose(rec.cam_from_world(i - 1), rec.cam_from_world(j - 1))
+        return match_with_pose((strong[i], strong[j]), self.cameras[i], (pose.R, pose.t), self.cameras[j], options,
                                tentative=tentative)
 
 

@@ -25,6 +25,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from bench.board_reference import rotation_error_deg  # noqa: E402
+from core.geometry.transforms import relative_pose  # noqa: E402
 from core.io.ocamcalib import read_ocamcalib  # noqa: E402
 from core.io.project import images_in_folder, load_project, new_project, save_project  # noqa: E402
 from core.pipeline.multi_view.sequence import SequenceOptions  # noqa: E402
@@ -48,11 +49,11 @@ def theta_errors(camera, ocam, fraction: float) -> np.ndarray:
 def board_errors(project) -> np.ndarray:
     """Rotation error (deg) of every pair of images with a board reference."""
     number = [int(Path(im.path).stem.split("_")[-1]) for im in project.images]
-    P = project.reconstruction.poses
+    poses = project.reconstruction.cams_from_world
     out = []
     for a in range(len(number)):
         for b in range(a + 1, len(number)):
-            R = P[b, :, :3] @ P[a, :, :3].T
+            R = relative_pose(poses[a], poses[b]).R
             i, j = number[a], number[b]
             err = rotation_error_deg(R if i < j else R.T, min(i, j), max(i, j))
             if np.isfinite(err):

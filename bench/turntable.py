@@ -47,7 +47,7 @@ def fisheye_183() -> Camera:
 def to_world(centres: np.ndarray, true_poses, scale: float) -> np.ndarray:
     """Reconstructed centres (world = camera 0, first baseline 1) -> metres in the true world frame."""
     p0 = true_poses[0]
-    return (centres * scale) @ p0.R + p0.centre
+    return (centres * scale) @ p0.R + p0.center
 
 
 def draw(trajectories: dict[str, np.ndarray], truth: np.ndarray, path: Path) -> None:
@@ -102,7 +102,7 @@ def main() -> int:
                                                   two_view=TwoViewOptions(sigma_px=0.5)))
     seconds = time.perf_counter() - t0
     circumference = 2 * math.pi * RADIUS
-    centres_true = np.array([p.centre for p in poses] + [poses[0].centre])
+    centres_true = np.array([p.center for p in poses] + [poses[0].center])
     perimeter_true = float(np.linalg.norm(np.diff(centres_true, axis=0), axis=1).sum())
     print(f"reconstruction: {seconds:.1f} s, camera {result.camera.model.name} "
           f"{dict(zip(result.camera.model.param_names, np.round(result.camera.params, 6)))}, "

@@ -34,11 +34,12 @@ sys.path.insert(0, str(HERE))
 
 from core.cameras.base import Camera  # noqa: E402
 from core.cameras.registry import make_model  # noqa: E402
+from core.geometry.transforms import Rigid3, relative_pose  # noqa: E402
 from core.io.atomic import atomic_write_json  # noqa: E402
 from core.scene.project import ImageInfo, Project  # noqa: E402
 from core.io.project import save_project  # noqa: E402
 from core.scene.tracks import Tracks  # noqa: E402
-from core.synthetic import (Pose, RoomGeometry, resample_cubemap, rotation_about, write_matches_json,  # noqa: E402
+from core.synthetic import (RoomGeometry, resample_cubemap, rotation_about, write_matches_json,  # noqa: E402
                             write_pairs_json)
 from core.viewfield.precalibration import ViewField  # noqa: E402
 from render_cubemap import CubemapRenderer, room_quads  # noqa: E402
@@ -57,7 +58,7 @@ class SampleSpec:
     params: tuple[float, ...]
     view_field: ViewField
     fov_deg: float
-    poses: tuple[Pose, ...]
+    poses: tuple[Rigid3, ...]
     seed: int
     track_noise_px: float = 0.0
     n_tracks: int = 600
@@ -79,8 +80,8 @@ def _fisheye190() -> tuple[tuple[float, float], ViewField]:
 def fisheye_spec() -> SampleSpec:
     """fisheye_asin (eq. 15 second), b = 0.25, theta(480 px) = 95 deg: a 190-degree lens, axis horizontal."""
     params, vf = _fisheye190()
-    p1 = Pose.from_centre(_yaw_pitch(-10.0, -5.0), [-0.5, 0.1, -0.6])
-    p2 = Pose.from_centre(_yaw_pitch(15.0, 3.0), [0.35, 0.2, -0.1])
+    p1 = Rigid3.from_axes_and_center(_yaw_pitch(-10.0, -5.0), [-0.5, 0.1, -0.6])
+    p2 = Rigid3.from_axes_and_center(_yaw_pitch(15.0, 3.0), [0.35, 0.2, -0.1])
     return SampleSpec("fisheye190_room", "fisheye", "fisheye_asin", params, vf, 190.0, (p1, p2), 190)
 
 
@@ -99,7 +100,7 @@ def walk_spec() -> SampleSpec:
         centre = [WALK_RADIUS * np.cos(phi), 0.1 + 0.08 * np.sin(2 * phi), 0.2 + WALK_RADIUS * np.sin(phi)]
         # the tangent of the loop (X, Z) = (-sin, cos) is the axis direction: yaw about Y from +Z
         yaw = np.degrees(np.arctan2(-np.sin(phi), np.cos(phi)))
-        poses.append(Pose.from_centre(_yaw_pitch(yaw, 4.0 * np.cos(3 * phi)), centre))
+        poses.append(Rigid3.from_axes_and_center(_yaw_pitch(yaw, 4.0 * np.cos(3 * phi)), centre))
     return SampleSpec("fisheye_room_walk", "fisheye", "fisheye_asin", params, vf, 190.0, tuple(poses), 1906,
                       track_noise_px=0.5, n_tracks=900, jpeg_quality=85)
 
@@ -110,8 +111,8 @@ def paracatadioptric_spec() -> SampleSpec:
     a = r_max / np.tan(theta_max / 2)
     vf = ViewField((510.8, 514.1), (450.0, 448.0), -35.0)
     up = np.stack([[0, 0, 1.0], [-1.0, 0, 0], [0, -1.0, 0]], axis=1)  # x -> +Z, y -> -X, z -> -Y (up)
-    p1 = Pose.from_centre(rotation_about([0, 1.0, 0], np.radians(5.0)) @ up, [-0.4, 0.3, -0.5])
-    p2 = Pose.from_centre(rotation_about([0, 1.0, 0], np.radians(-20.0)) @ rotation_about([1.0, 0, 0.3], 0.06) @ up,
+    p1 = Rigid3.from_axes_and_center(rotation_about([0, 1.0, 0], np.radians(5.0)) @ up, [-0.4, 0.3, -0.5])
+    p2 = Rigid3.from_axes_and_center(rotation_about([0, 1.0, 0], np.radians(-20.0)) @ rotation_about([1.0, 0, 0.3], 0.06) @ up,
                           [0.45, 0.25, 0.2])
     return SampleSpec("paracatadioptric_room", "paracatadioptric", "paracatadioptric", (float(a),), vf, 210.0,
                       (p1, p2), 210)
@@ -129,13 +130,13 @@ def correspondences(camera: Camera, poses, images, points_world, masks, n_max: i
     X = points_world[0][ij[:, 1], ij[:, 0]]
     keep = masks[0][ij[:, 1], ij[:, 0]]
     X = X[keep]
-    p1, v1 = camera.rays_to_pixels(poses[0].transform(X))
-    p2, v2 = camera.rays_to_pixels(poses[1].transform(X))
+    p1, v1 = camera.rays_to_pixels(poses[0].apply(X))
+    p2, v2 = camera.rays_to_pixels(poses[1].apply(X))
     vf = camera.view_field
     ok = v1 & v2 & vf.contains(p1, margin=3.0) & vf.contains(p2, margin=3.0)
     q = np.rint(p2).astype(int).clip(0, np.array(IMAGE_SIZE) - 1)
     seen2 = points_world[1][q[:, 1], q[:, 0]]
-    dist2 = np.linalg.norm(X - poses[1].centre, axis=1)
+    dist2 = np.linalg.norm(X - poses[1].center, axis=1)
     ok &= masks[1][q[:, 1], q[:, 0]] & (np.linalg.norm(seen2 - X, axis=1) < 0.01 * dist2 + 0.005)
     idx = np.flatnonzero(ok)
     # one track per 3D point, and no two tracks closer than 4 px in image 1
@@ -167,11 +168,11 @@ def walk_tracks(camera: Camera, poses, images, points_world, masks, n_max: int, 
     pixels = np.zeros((len(poses), len(X), 2))
     visible = np.zeros((len(poses), len(X)), bool)
     for v, pose in enumerate(poses):
-        p, ok = camera.rays_to_pixels(pose.transform(X))
+        p, ok = camera.rays_to_pixels(pose.apply(X))
         p = np.where(ok[:, None], p, 0.0)
         ok &= vf.contains(p, margin=3.0)
         q = np.rint(p).astype(int).clip(0, size - 1)
-        dist = np.linalg.norm(X - pose.centre, axis=1)
+        dist = np.linalg.norm(X - pose.center, axis=1)
         ok &= masks[v][q[:, 1], q[:, 0]] & (np.linalg.norm(points_world[v][q[:, 1], q[:, 0]] - X, axis=1)
                                             < 0.01 * dist + 0.005)
         pixels[v], visible[v] = p, ok
@@ -190,11 +191,11 @@ def build(spec: SampleSpec, out_root: Path) -> dict:
     images, points, masks = [], [], []
     try:
         for pose in spec.poses:
-            faces, depth = renderer.render(pose.centre)
+            faces, depth = renderer.render(pose.center)
             out = resample_cubemap(faces, camera, IMAGE_SIZE, cube_from_cam=pose.R.T, depth=depth,
                                    supersample=SUPERSAMPLE)
             images.append(out.image)
-            points.append(np.where(out.mask[..., None], out.points + pose.centre, 0.0))
+            points.append(np.where(out.mask[..., None], out.points + pose.center, 0.0))
             masks.append(out.mask)
     finally:
         renderer.close()
@@ -224,14 +225,14 @@ def build(spec: SampleSpec, out_root: Path) -> dict:
                       points=Tracks(obs), folder=folder)
     save_project(project, folder)
 
-    R12 = spec.poses[1].R @ spec.poses[0].R.T
-    t12 = spec.poses[1].t - R12 @ spec.poses[0].t
+    cam2_from_cam1 = relative_pose(spec.poses[0], spec.poses[1])
+    R12, t12 = cam2_from_cam1.R, cam2_from_cam1.t
     baseline = float(np.linalg.norm(t12))
     truth = {
         "description": "ground truth of the synthetic sample (world: X right, Y down, Z forward, metres)",
         "camera": camera.to_dict(),
         "fov_deg": camera.fov_deg(),
-        "poses": [{"image": info.path, "R": p.R.tolist(), "t": p.t.tolist(), "centre": p.centre.tolist()}
+        "poses": [{"image": info.path, "R": p.R.tolist(), "t": p.t.tolist(), "centre": p.center.tolist()}
                   for info, p in zip(infos, spec.poses)],
         "relative": {"R": R12.tolist(), "t": (t12 / baseline).tolist(), "baseline_m": baseline},
         "track_ids": ids.astype(int).tolist(),
@@ -245,7 +246,7 @@ def build(spec: SampleSpec, out_root: Path) -> dict:
     if len(spec.poses) > 2:
         n = len(spec.poses)
         loop = [(k, (k + 1) % n) for k in range(n)]
-        centres = np.array([p.centre for p in spec.poses])
+        centres = np.array([p.center for p in spec.poses])
         truth["track_noise_px"] = spec.track_noise_px
         truth["loop"] = [list(ij) for ij in loop]
         truth["path_length_m"] = float(sum(np.linalg.norm(centres[j] - centres[i]) for i, j in loop))

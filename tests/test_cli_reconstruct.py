@@ -13,10 +13,11 @@ import pytest
 from core.cameras.base import Camera
 from core.cameras.registry import make_model
 from core.geometry.rotations import angle_between_rotations
+from core.geometry.transforms import relative_pose
 from core.scene.project import ImageInfo, Project
 from core.io.project import load_project, save_project
 from core.scene.tracks import Tracks
-from core.synthetic import box_room, relative_pose, sequence_pairs, turntable, write_pairs_json
+from core.synthetic import box_room, sequence_pairs, turntable, write_pairs_json
 from core.viewfield.precalibration import ViewField
 from tests.cli_helpers import one_error_line, run_omnisfm
 
@@ -40,7 +41,8 @@ def check_poses(doc_poses, true_poses, rot_tol_deg: float, dir_tol_deg: float) -
     for k, (got, truth) in enumerate(zip(doc_poses, true_poses)):
         R = np.array(got["R"])
         np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-9)
-        R_true, t_true = relative_pose(true_poses[0], truth)
+        true_pose = relative_pose(true_poses[0], truth)
+        R_true, t_true = true_pose.R, true_pose.t
         assert math.degrees(angle_between_rotations(R, R_true)) < rot_tol_deg, k
         if k > 0:
             c, c_true = -R.T @ np.array(got["t"]), -R_true.T @ t_true
@@ -186,7 +188,7 @@ def test_project_folder(tmp_path):
     project = load_project(folder)
     rec = project.reconstruction
     assert rec is not None and rec.pose_valid.all() and len(rec.points3d) == doc["points3d"] > 50
-    np.testing.assert_allclose(rec.poses[1, :, :3], np.array(doc["poses"][1]["R"]), atol=1e-9)
+    np.testing.assert_allclose(rec.cams_from_world[1].R, np.array(doc["poses"][1]["R"]), atol=1e-9)
     assert set(rec.point_track_ids.tolist()) <= set(tracks.track_ids.tolist())
     # each point has the colour of an image that observes its track (image k is BGR (40 k, 120, 200))
     assert np.all(rec.point_colors[:, :2] == [200, 120]) and np.all(rec.point_colors[:, 2] % 40 == 0)

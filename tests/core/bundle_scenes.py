@@ -9,9 +9,9 @@ import numpy as np
 from core.cameras.base import Camera
 from core.cameras.registry import make_model
 from core.geometry.rotations import so3_exp
+from core.geometry.transforms import Rigid3
 from core.optim.bundle import BundleProblem
 from core.synthetic import box_room, observe, sequence, two_view
-from core.synthetic.sequences import Pose
 from core.viewfield.precalibration import ViewField
 
 VF = ViewField((515.3, 508.1), (480.0, 474.0), 15.0)
@@ -29,7 +29,7 @@ def registry_camera(name: str = "fisheye_asin", fov_deg: float = 190.0, vf: View
 @dataclass(frozen=True)
 class Truth:
     camera: Camera
-    poses: list[Pose]
+    poses: list[Rigid3]
     points: np.ndarray          # (P, 3) observed at least twice
     observations: np.ndarray    # (M, 4) noisy [image, point, x, y]
     pixels_true: np.ndarray     # (M, 2)
@@ -61,14 +61,14 @@ def make_truth(n_views: int = 2, sigma: float = 0.5, n_points: int = 600, seed: 
     return Truth(camera, poses, scene.points[keep], observations, true, sigma)
 
 
-def perturb_poses(poses, rng, angle_deg: float = 1.5, t_fraction: float = 0.05) -> list[Pose]:
+def perturb_poses(poses, rng, angle_deg: float = 1.5, t_fraction: float = 0.05) -> list[Rigid3]:
     """Pose 0 unchanged; the others rotated by angle_deg about random axes and t scaled by ~(1 ± t_fraction)."""
     out = [poses[0]]
     for p in poses[1:]:
         axis = rng.normal(size=3)
         dR = so3_exp(np.radians(angle_deg) * axis / np.linalg.norm(axis))
         dt = t_fraction * np.linalg.norm(p.t) * rng.normal(size=3) / np.sqrt(3)
-        out.append(Pose(dR @ p.R, p.t + dt))
+        out.append(Rigid3(dR @ p.R, p.t + dt))
     return out
 
 

@@ -17,6 +17,8 @@ import numpy as np
 
 from core.cameras.base import Camera
 from core.cameras.registry import make_model
+from core.geometry.rotations import skew
+from core.geometry.transforms import Rigid3
 from core.scene.project import ImageInfo, Project, Reconstruction
 from core.scene.tracks import LineTracks, Tracks
 from core.viewfield.precalibration import ViewField
@@ -45,7 +47,7 @@ def stereographic_camera(view_field: ViewField | None = None) -> Camera:
 
 def rotation(axis, deg: float) -> np.ndarray:
     axis = np.asarray(axis, float) / np.linalg.norm(axis)
-    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    K = skew(axis)
     a = math.radians(deg)
     return np.eye(3) + math.sin(a) * K + (1 - math.cos(a)) * K @ K
 
@@ -59,12 +61,9 @@ def export_project(folder: Path, n_points: int = 80, sigma: float = 0.0, seed: i
     for k, n in enumerate(names):
         (folder / n).parent.mkdir(parents=True, exist_ok=True)
         assert cv2.imwrite(str(folder / n), gradient_image(k))
-    poses = np.zeros((3, 3, 4))
     rotations = [rotation([0, 1, 0], 0), rotation([0.2, 1, 0.1], 25), rotation([1, 0.3, 0], -30)]
     centres = np.array([[0.0, 0, 0], [0.5, 0.1, 0], [1.0, -0.2, 0.3]])
-    for k in range(3):
-        poses[k, :, :3] = rotations[k]
-        poses[k, :, 3] = -rotations[k] @ centres[k]
+    poses = tuple(Rigid3(R, -R @ c) for R, c in zip(rotations, centres))
     # points in front of and around the cameras, some beyond 90 deg off axis
     dirs = rng.normal(size=(n_points, 3))
     dirs[:, 2] = np.abs(dirs[:, 2]) * 1.5
@@ -72,7 +71,7 @@ def export_project(folder: Path, n_points: int = 80, sigma: float = 0.0, seed: i
     track_ids = 7 + 3 * rng.permutation(n_points)  # not the point index, not sorted
     rows = []
     for k in range(3):
-        X_cam = points @ poses[k, :, :3].T + poses[k, :, 3]
+        X_cam = poses[k].apply(points)
         px, vis = camera.rays_to_pixels(X_cam)
         inside = vis & np.all((px >= 0) & (px <= np.array(SIZE) - 1), axis=1)
         for j in np.flatnonzero(inside):

@@ -10,6 +10,7 @@ import pytest
 
 from core.cameras import registry
 from core.cameras.base import Camera, RadialModel
+from core.geometry.transforms import Rigid3
 from core.scene.project import ImageInfo, Project, Reconstruction, StepRecord
 from core.scene.tracks import LineTracks, Tracks
 from core.viewfield.precalibration import ViewField
@@ -69,12 +70,11 @@ def full_project(folder: Path, seed: int = 0) -> Project:
     line_obs = np.column_stack([np.repeat(np.arange(4), 2), np.tile([0, 2], 4),
                                 rng.uniform(0, 47, (8, 4))])
     angles = rng.normal(size=(3, 3))
-    poses = np.zeros((3, 3, 4))
+    poses = []
     for k in range(3):
         q, _ = np.linalg.qr(angles[k].reshape(3, 1) @ angles[k].reshape(1, 3) + np.eye(3))
-        poses[k, :, :3] = q * np.sign(np.linalg.det(q))
-        poses[k, :, 3] = rng.normal(size=3)
-    rec = Reconstruction(poses, np.array([True, True, False]), rng.normal(size=(10, 3)),
+        poses.append(Rigid3(q * np.sign(np.linalg.det(q)), rng.normal(size=3)))
+    rec = Reconstruction(tuple(poses), np.array([True, True, False]), rng.normal(size=(10, 3)),
                          rng.integers(0, 256, (10, 3)).astype(np.uint8), np.arange(10, dtype=np.int64),
                          rng.normal(size=(4, 6)), np.arange(4, dtype=np.int64))
     log = (StepRecord("view field", "ellipse", 0, 0.25, "fitted", "2026-01-02T03:04:05+00:00", {}),

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from core.geometry.transforms import Rigid3
 from core.scene.project import ImageInfo, Project, Reconstruction
 from core.scene.tracks import Tracks
 from core.viewfield.precalibration import ViewField
@@ -30,12 +31,11 @@ def room_project(folder: Path, n_points: int = 600, seed: int = 3) -> Project:
     rows = np.arange(n_points)
     pts[rows, face] = np.sign(pts[rows, face]) * half[face]
     colors = np.clip(80 + 120 * (pts - pts.min(0)) / np.ptp(pts, 0), 0, 255).astype(np.uint8)
-    poses = np.zeros((3, 3, 4))
-    for k, (yaw, x) in enumerate([(0, -0.6), (20, 0.0), (40, 0.6)]):
+    poses = []
+    for yaw, x in [(0, -0.6), (20, 0.0), (40, 0.6)]:
         R = rotation_y(yaw)
-        poses[k, :, :3] = R
-        poses[k, :, 3] = -R @ np.array([x, 0.0, 0.0])  # centre at (x, 0, 0)
-    rec = Reconstruction(poses, np.array([True, True, True]), pts, colors,
+        poses.append(Rigid3(R, -R @ np.array([x, 0.0, 0.0])))  # centre at (x, 0, 0)
+    rec = Reconstruction(tuple(poses), np.array([True, True, True]), pts, colors,
                          np.arange(n_points, dtype=np.int64))
     obs = np.column_stack([np.arange(10), np.zeros(10), rng.uniform(80, 240, (10, 2))])
     return Project("room3d", tuple(ImageInfo(n, (320, 240), vf) for n in names), 190.0, "fisheye",

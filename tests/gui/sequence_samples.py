@@ -30,7 +30,7 @@ def lens() -> Camera:
 
 def write_sequence(folder: Path, n_views: int = 4, step_deg: float = 90.0, radius: float = 0.3,
                    seed: int = 1, n_points: int = 400):
-    """Write the project; returns (folder, true poses (cam_from_world Pose list), the lens)."""
+    """Write the project; returns (folder, true poses (cam_from_world Rigid3 list), the lens)."""
     folder = Path(folder)
     (folder / "images").mkdir(parents=True, exist_ok=True)
     poses = turntable(n_views, radius, step_deg)

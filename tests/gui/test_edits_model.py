@@ -38,7 +38,7 @@ def test_pair_rows_residuals_are_reprojection_distances(tmp_path, test_model):
     # put every observation of images 0 and 1 at the reprojection of its 3D point plus (3, 4) px
     rows = []
     for image in (0, 1):
-        R, t = rec.poses[image, :, :3], rec.poses[image, :, 3]
+        R, t = rec.cams_from_world[image].R, rec.cams_from_world[image].t
         px, vis = cam.rays_to_pixels(rec.points3d @ R.T + t)
         for k, tid in enumerate(rec.point_track_ids):
             if vis[k]:

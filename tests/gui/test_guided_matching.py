@@ -11,6 +11,7 @@ import pytest
 
 from app.commands_undo import push_edit
 from core.cameras.registry import camera_from_dict
+from core.geometry.transforms import Rigid3
 from core.io.project import load_project, save_project
 from core.viewfield.precalibration import ViewField
 from tests.gui.editing_helpers import SAMPLE, open_window, sample_copy
@@ -109,8 +110,7 @@ def _with_true_poses(project, rotation_error_deg: float = 0.0):
 
     R = so3_exp(np.array([0.0, np.radians(rotation_error_deg), 0.0])) @ np.array(GROUND_TRUTH["relative"]["R"])
     t = np.array(GROUND_TRUTH["relative"]["t"])
-    poses = np.stack([np.hstack([np.eye(3), np.zeros((3, 1))]), np.hstack([R, t[:, None]])])
-    return replace(project, reconstruction=Reconstruction(poses, np.ones(2, bool)))
+    return replace(project, reconstruction=Reconstruction((Rigid3.identity(), Rigid3(R, t)), np.ones(2, bool)))
 
 
 def test_the_reconstruction_gives_the_pose_of_a_pair_both_ways(tmp_path):
@@ -119,14 +119,15 @@ def test_the_reconstruction_gives_the_pose_of_a_pair_both_ways(tmp_path):
     project = load_project(sample_copy(tmp_path))
     assert reconstruction_pose(project, 0, 1) is None  # no reconstruction yet
     project = _with_true_poses(project)
-    R, t = reconstruction_pose(project, 0, 1)
+    cam1_from_cam0 = reconstruction_pose(project, 0, 1)
+    R, t = cam1_from_cam0.R, cam1_from_cam0.t
     np.testing.assert_allclose(R, GROUND_TRUTH["relative"]["R"], atol=1e-12)
     np.testing.assert_allclose(t, GROUND_TRUTH["relative"]["t"], atol=1e-12)
-    R10, t10 = reconstruction_pose(project, 1, 0)
-    np.testing.assert_allclose(R10, R.T, atol=1e-12)
-    np.testing.assert_allclose(t10, -R.T @ t, atol=1e-12)
+    cam0_from_cam1 = reconstruction_pose(project, 1, 0)
+    np.testing.assert_allclose(cam0_from_cam1.R, R.T, atol=1e-12)
+    np.testing.assert_allclose(cam0_from_cam1.t, -R.T @ t, atol=1e-12)
     rec = project.reconstruction
-    one_place = replace(rec, poses=np.stack([rec.poses[0], np.hstack([R, np.zeros((3, 1))])]))
+    one_place = replace(rec, cams_from_world=(rec.cams_from_world[0], Rigid3(R, np.zeros(3))))
     assert reconstruction_pose(replace(project, reconstruction=one_place), 0, 1) is None  # a rotation
 
 

@@ -92,16 +92,16 @@ def test_clicking_a_3d_point_selects_its_track(qtbot, tmp_path):
     """The real signal path: a click in the VTK pane -> point_picked -> table and pair view."""
     from app.document import Document
     from app.main_window import MainWindow
-    from core.scene.project import Reconstruction
+    from core.geometry.transforms import Rigid3
     from core.io.project import load_project, save_project
+    from core.scene.project import Reconstruction
     from tests.gui.test_scene_view import click, display_of
 
     project = write_project(tmp_path / "p", n_images=4, n_tracks=30, size=256, seed=2)
     ids = project.points.track_ids
     rng = np.random.default_rng(0)
     points3d = np.column_stack([rng.uniform(-1, 1, (len(ids), 2)), rng.uniform(3, 5, len(ids))])
-    poses = np.tile(np.hstack([np.eye(3), np.zeros((3, 1))]), (4, 1, 1))
-    poses[:, 0, 3] = -0.3 * np.arange(4)
+    poses = tuple(Rigid3(np.eye(3), [-0.3 * k, 0.0, 0.0]) for k in range(4))
     rec = Reconstruction(poses, np.ones(4, bool), points3d, np.full((len(ids), 3), 200, np.uint8),
                          ids[::-1].astype(np.int64).copy())  # not the point index
     save_project(replace(project, reconstruction=rec))

@@ -123,8 +123,8 @@ def test_walkthrough_of_the_walk_sample_reaches_the_multi_view_result(qtbot, tmp
     # flipped pose is metres and tens of degrees off)
     truth = ground_truth()
     rec = w.document.project.reconstruction
-    assert rec.pose_valid.all() and len(rec.poses) == N_VIEWS and len(rec.points3d) > 700
-    centre_err, rot_err = pose_errors(rec.poses, truth)
+    assert rec.pose_valid.all() and len(rec.cams_from_world) == N_VIEWS and len(rec.points3d) > 700
+    centre_err, rot_err = pose_errors(rec.cams_from_world, truth)
     assert centre_err.max() < 0.0025 * truth["path_length_m"], centre_err
     assert rot_err.max() < 0.25, rot_err
     # the residual histogram: per-coordinate RMS at the ML bound sigma sqrt((N - d) / N), N = 2 observations,

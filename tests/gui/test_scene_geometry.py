@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from core.geometry.transforms import Rigid3
 from tests.gui.scene_samples import room_project
 from widgets.scene_view import ACTOR_BUILDERS, scene_scale
 
@@ -18,7 +19,7 @@ def test_camera_frusta_sit_at_the_centres_and_look_along_z(tmp_path):
     mesh, _ = ACTOR_BUILDERS["cameras"](rec, scale)
     pts = mesh.points.reshape(2, 16, 3)  # two cameras, 8 segments of 2 points each
     for cam, k in zip(pts, [0, 2]):
-        R, t = rec.poses[k, :, :3], rec.poses[k, :, 3]
+        R, t = rec.cams_from_world[k].R, rec.cams_from_world[k].t
         centre = -R.T @ t
         starts, ends = cam[0::2], cam[1::2]
         apex, corners = starts[0], ends[:4]
@@ -40,7 +41,7 @@ def test_points_keep_their_colours(tmp_path):
 
 def test_scale_follows_the_scene(tmp_path):
     rec = room_project(tmp_path).reconstruction
-    big = type(rec)(rec.poses * [1, 1, 1, 10], rec.pose_valid, rec.points3d * 10, rec.point_colors,
+    big = type(rec)(tuple(Rigid3(p.R, 10 * p.t) for p in rec.cams_from_world), rec.pose_valid, rec.points3d * 10, rec.point_colors,
                     rec.point_track_ids)
     assert scene_scale(big) == pytest.approx(10 * scene_scale(rec))
     assert ACTOR_BUILDERS["lines"](rec, 1.0) is None  # no 3D lines: no actor
@@ -52,7 +53,7 @@ def test_frusta_of_a_dense_camera_loop_do_not_overlap(tmp_path):
     rec = room_project(tmp_path).reconstruction
     angles = np.radians(np.arange(6) * 60.0)
     centres = 0.4 * np.column_stack([np.cos(angles), np.zeros(6), np.sin(angles)])
-    poses = np.concatenate([np.repeat(np.eye(3)[None], 6, 0), -centres[:, :, None]], axis=2)
+    poses = tuple(Rigid3(np.eye(3), -c) for c in centres)
     rng = np.random.default_rng(0)
     pts = rng.uniform(-5, 5, (200, 3))
     loop = type(rec)(poses, np.ones(6, bool), pts, np.zeros((200, 3), np.uint8), np.arange(200))

@@ -54,7 +54,7 @@ def view(qtbot):
 def with_lines(rec: Reconstruction) -> Reconstruction:
     lines = np.array([[-2, 1.25, -2, 2, 1.25, -2], [-2, 1.25, 2, 2, 1.25, 2.0],
                       [-2, -1.25, 2, -2, 1.25, 2.0]])
-    return Reconstruction(rec.poses, rec.pose_valid, rec.points3d, rec.point_colors,
+    return Reconstruction(rec.cams_from_world, rec.pose_valid, rec.points3d, rec.point_colors,
                           rec.point_track_ids, lines, np.arange(3))
 
 
@@ -114,7 +114,7 @@ def test_point_size_changes_the_drawn_area(view, tmp_path):
 def test_picking_a_point_emits_its_track_id(view, qtbot, tmp_path):
     rec = room_project(tmp_path, n_points=40, seed=5).reconstruction
     track_ids = np.arange(1000, 1040)[::-1].copy()  # not the point index
-    rec = Reconstruction(rec.poses, rec.pose_valid, rec.points3d, rec.point_colors, track_ids)
+    rec = Reconstruction(rec.cams_from_world, rec.pose_valid, rec.points3d, rec.point_colors, track_ids)
     view.show_reconstruction(rec)
     renderer = view.plotter.renderer
     display = np.array([display_of(renderer, X) for X in rec.points3d])
@@ -143,7 +143,7 @@ def test_hundred_thousand_points_in_one_actor(view, tmp_path):
     rec = room_project(tmp_path, n_points=10).reconstruction
     n = 100_000
     pts = rng.normal(size=(n, 3)) * [2, 1, 2]
-    rec = Reconstruction(rec.poses, rec.pose_valid, pts, rng.integers(0, 256, (n, 3)).astype(np.uint8),
+    rec = Reconstruction(rec.cams_from_world, rec.pose_valid, pts, rng.integers(0, 256, (n, 3)).astype(np.uint8),
                          np.arange(n))
     start = time.perf_counter()
     view.show_reconstruction(rec)

@@ -41,7 +41,7 @@ def test_axes_and_cones_follow_the_poses(tmp_path):
     assert opts["rgb"] is True
     pts = axes.points.reshape(2, 3, 2, 3)  # two cameras, three axes, start/end
     for cam, k in zip(pts, [0, 2]):
-        R, t = rec.poses[k, :, :3], rec.poses[k, :, 3]
+        R, t = rec.cams_from_world[k].R, rec.cams_from_world[k].t
         for axis in range(3):
             start, end = cam[axis]
             np.testing.assert_allclose(start, -R.T @ t, atol=1e-12)
@@ -54,6 +54,6 @@ def test_axes_and_cones_follow_the_poses(tmp_path):
     cones, _ = ACTOR_BUILDERS["view_cones"](rec, scale, math.radians(95.0))
     per_camera = cones.points.reshape(2, -1, 3)
     for cam, k in zip(per_camera, [0, 2]):
-        R, t = rec.poses[k, :, :3], rec.poses[k, :, 3]
+        R, t = rec.cams_from_world[k].R, rec.cams_from_world[k].t
         local = (cam + R.T @ t) @ R.T  # back into the camera frame: R (X - C)
         assert _angles_off_axis(local).max() == pytest.approx(95.0, abs=1e-9)

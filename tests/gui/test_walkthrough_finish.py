@@ -131,7 +131,7 @@ def test_noncentral_refinement_of_a_paracatadioptric_pair(qtbot, tmp_path):
     assert project.log[-1].name == "walkthrough: Noncentral refinement for mirrors"
     assert project.log[-1].params["t_x"] == pytest.approx(out.params["t_x"]) and "baseline 2 m" in text
     assert project.calibration.model.name == "paracatadioptric"
-    assert np.linalg.norm(project.reconstruction.poses[1][:, 3]) == pytest.approx(1.0, rel=1e-6)
+    assert np.linalg.norm(project.reconstruction.cams_from_world[1].t) == pytest.approx(1.0, rel=1e-6)
     assert w.undo_stack.undoText().startswith("Walkthrough: Noncentral")
     n_log = len(project.log)
     w.undo_stack.undo()
@@ -164,14 +164,14 @@ def test_multi_view_step_reconstructs_the_sequence(qtbot, tmp_path):
     # the document: every view posed, within a degree and 2 % of the circumference of the truth (world = view 0,
     # scale from the first baseline)
     rec = w.document.project.reconstruction
-    assert rec.pose_valid.all() and len(rec.poses) == 5 and len(rec.points3d) > 150
+    assert rec.pose_valid.all() and len(rec.cams_from_world) == 5 and len(rec.points3d) > 150
     p0 = poses[0]
-    centres = np.array([-pose[:, :3].T @ pose[:, 3] for pose in rec.poses])
-    true_centres = np.array([p0.R @ (p.centre - p0.centre) for p in poses])
+    centres = np.array([-pose.R.T @ pose.t for pose in rec.cams_from_world])
+    true_centres = np.array([p0.R @ (p.center - p0.center) for p in poses])
     scale = np.linalg.norm(true_centres[1]) / np.linalg.norm(centres[1])
     assert np.linalg.norm(scale * centres - true_centres, axis=1).max() < 0.02 * 2 * math.pi * 0.3
     for v in range(5):
-        assert math.degrees(angle_between_rotations(rec.poses[v][:, :3], poses[v].R @ p0.R.T)) < 1.0, v
+        assert math.degrees(angle_between_rotations(rec.cams_from_world[v].R, poses[v].R @ p0.R.T)) < 1.0, v
     # per-observation residuals of the histogram: the noise level (no outliers were planted)
     assert np.median(out.residuals_px) < 3 * SIGMA_PX
     assert w.undo_stack.undoText().startswith("Walkthrough: Multi-view")

@@ -48,15 +48,15 @@ def similarity(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, np.
     return s, R, mu_d - s * R @ mu_s
 
 
-def pose_errors(poses: np.ndarray, truth: dict) -> tuple[np.ndarray, np.ndarray]:
-    """Centre errors (V,) in metres and rotation errors (V,) in degrees of the cam_from_world poses (V, 3, 4)
+def pose_errors(poses, truth: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Centre errors (V,) in metres and rotation errors (V,) in degrees of the V cam_from_world Rigid3 poses
     against the ground truth, after the similarity that best maps the estimated centres onto the true ones."""
-    centres = np.array([-p[:, :3].T @ p[:, 3] for p in poses])
+    centres = np.array([-p.R.T @ p.t for p in poses])
     true_centres = np.array([p["centre"] for p in truth["poses"]])
     s, R, t = similarity(centres, true_centres)
     centre_err = np.linalg.norm(s * centres @ R.T + t - true_centres, axis=1)
     # X_est = R^T (X_true - t) / s, so cam_from_true = R_est R^T
-    rot_err = np.array([np.degrees(angle_between_rotations(p[:, :3] @ R.T, np.array(g["R"])))
+    rot_err = np.array([np.degrees(angle_between_rotations(p.R @ R.T, np.array(g["R"])))
                         for p, g in zip(poses, truth["poses"])])
     return centre_err, rot_err
 

@@ -59,13 +59,13 @@ def main(out_dir: str) -> int:
     sv.plotter.render()
     wait(app, 0.5)
     rec = w.document.project.reconstruction
-    centres = np.array([-p[:, :3].T @ p[:, 3] for p in rec.poses[rec.pose_valid]])
+    centres = rec.camera_centres()[rec.pose_valid]
     display, _, inside = project_to_display(sv.plotter.renderer, centres)
     cameras = sv.actors.get("cameras")
     info = {"statuses": wt.statuses(), "failed": {str(k): v for k, v in wt.failed.items()},
             "compact": w.compact, "window": [w.frameGeometry().width(), w.frameGeometry().height()],
             "scene": {"visible": sv.isVisible(), "width": sv.width(), "height": sv.height()},
-            "actors": sorted(sv.actors), "posed": int(rec.pose_valid.sum()), "n_views": len(rec.poses),
+            "actors": sorted(sv.actors), "posed": int(rec.pose_valid.sum()), "n_views": len(rec.cams_from_world),
             "camera_segments": 0 if cameras is None else int(cameras.GetMapper().GetInput().GetNumberOfCells()),
             "centres_display": display.round(1).tolist(), "centres_inside": inside.tolist(),
             "pane_size": list(sv.plotter.renderer.GetSize()), "details": wt.panel.details.text()}

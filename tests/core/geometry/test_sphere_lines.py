@@ -15,7 +15,8 @@ from core.optim.sphere_line_ba import (SphereLineBAOptions, SphereLineEvaluator,
                                        bundle_adjust_sphere_lines, pixel_residuals)
 from core.solvers.sphere_line_triangulation import (RayObservations, SphereTriangulationOptions,
                                                     triangulate_lines_from_rays)
-from core.synthetic import Pose, observe_segments
+from core.geometry.transforms import Rigid3
+from core.synthetic import observe_segments
 from tests.core.sphere_line_scenes import fisheye_camera, make_scene, paracatadioptric_camera
 
 CAMERAS = {"fisheye190": fisheye_camera, "para210": paracatadioptric_camera}
@@ -58,7 +59,7 @@ def test_pixel_residual_is_the_distance_to_the_image_curve(name):
     """Move pixels of a line's image off the curve by known amounts; the residual recovers the distance
     (measured independently, to a densely sampled projection of the true line)."""
     camera = CAMERAS[name]()
-    pose = Pose(np.eye(3), np.zeros(3))
+    pose = Rigid3(np.eye(3), np.zeros(3))
     segment = np.array([[-3.0, -0.8, -0.5, 3.0, -0.8, 2.5]])             # passes behind the camera (z < 0)
     dense = observe_segments(camera, pose, segment, n_samples=20000)
     curve = dense.pixels_true[0][dense.visible[0]]
@@ -179,7 +180,7 @@ def test_points_and_lines_together_reach_the_lower_bound(noisy):
     t0 = s.t + 0.01 * rng.normal(size=s.t.shape)
     t0[0] = s.t[0]
     points0 = s.points + 0.02 * rng.normal(size=s.points.shape)
-    problem = BundleProblem(s.camera, [Pose(R, t) for R, t in zip(s.R, t0)], points0, s.point_obs)
+    problem = BundleProblem(s.camera, [Rigid3(R, t) for R, t in zip(s.R, t0)], points0, s.point_obs)
     start = triangulate_lines_from_rays(s.R, t0, s.obs).lines
     res = bundle_adjust_points_and_lines(problem, s.obs, start)
     N = res.n_residuals

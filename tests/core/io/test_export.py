@@ -125,7 +125,7 @@ def test_ply_points_coloured_from_the_images_and_camera_centres(project, tmp_pat
     is_cam = np.asarray(v["is_camera"]) == 1
     np.testing.assert_array_equal(is_cam, np.arange(83) >= 80)
     np.testing.assert_allclose(xyz[:80], rec.points3d, rtol=0, atol=1e-12)
-    centres = np.array([-P[:, :3].T @ P[:, 3] for P in rec.poses])
+    centres = np.array([-P.R.T @ P.t for P in rec.cams_from_world])
     np.testing.assert_allclose(xyz[80:], centres, atol=1e-12)
     np.testing.assert_array_equal(np.asarray(v["track_id"])[:80], rec.point_track_ids)
     np.testing.assert_array_equal(np.asarray(v["image_index"])[80:], [0, 1, 2])
@@ -183,7 +183,7 @@ def test_colmap_model_counts_ids_and_tracks(project, tmp_path):
     for image_id, im in images.items():
         k = image_id - 1
         assert im["name"] == project.images[k].path and im["camera"] == 1
-        R, t = rec.poses[k, :, :3], rec.poses[k, :, 3]
+        R, t = rec.cams_from_world[k].R, rec.cams_from_world[k].t
         np.testing.assert_allclose(quat_to_matrix(im["q"]), R, atol=1e-12)  # world-to-camera
         assert im["q"][0] >= 0
         np.testing.assert_allclose(im["t"], t, atol=1e-12)
@@ -240,7 +240,7 @@ def test_colmap_camera_reprojects_below_90_degrees(tmp_path, view_field):
             checked += 1
     assert checked > 100
     if view_field is not None:  # the OpenCV frame is ours turned about the optical axis
-        R_rel = quat_to_matrix(images[1]["q"]) @ project.reconstruction.poses[0, :, :3].T
+        R_rel = quat_to_matrix(images[1]["q"]) @ project.reconstruction.cams_from_world[0].R.T
         assert abs(R_rel[2, 2] - 1) < 1e-12 and abs(R_rel[0, 0] - 1) > 1e-3
         assert abs(skew) > 0.1
 

@@ -27,7 +27,12 @@ def _assert_same(a, b):
     if a.point_inlier is not None:
         np.testing.assert_array_equal(a.point_inlier, b.point_inlier)
     assert (a.reconstruction is None) == (b.reconstruction is None)
-    for key in project_io._RECONSTRUCTION_KEYS if a.reconstruction is not None else ():
+    if a.reconstruction is not None:
+        ra, rb = a.reconstruction, b.reconstruction
+        np.testing.assert_array_equal(ra.rotations(), rb.rotations())
+        np.testing.assert_array_equal(ra.translations(), rb.translations())
+    for key in ("pose_valid", "points3d", "point_colors", "point_track_ids", "lines3d", "line_track_ids") \
+            if a.reconstruction is not None else ():
         x, y = getattr(a.reconstruction, key), getattr(b.reconstruction, key)
         assert x.dtype.kind == y.dtype.kind
         np.testing.assert_array_equal(x, y)
@@ -218,10 +223,31 @@ def test_corrupt_npz(saved):
 
 
 def test_invalid_pose_allowed_when_flagged_invalid(saved):
-    """An invalid pose (pose_valid False) may hold anything finite; a user sees it as 'not placed'."""
-    _, folder = saved
+    """An invalid pose (pose_valid False) may hold anything finite; a user sees it as 'not placed'. Its
+    rows are no rotation, so it loads as the identity; the valid poses are kept."""
+    project, folder = saved
     _edit_arrays(folder, lambda a: a["poses"].__setitem__((2, 0, 0), 5.0))
-    assert not load_project(folder).reconstruction.pose_valid[2]
+    rec = load_project(folder).reconstruction
+    assert not rec.pose_valid[2]
+    np.testing.assert_array_equal(rec.cams_from_world[2].matrix(), np.eye(4))
+    np.testing.assert_array_equal(rec.rotations()[:2], project.reconstruction.rotations()[:2])
+
+
+def test_side_file_poses_load_as_rigid_transforms_and_save_back_unchanged(saved, tmp_path):
+    """The (n, 3, 4) [R | t] rows of arrays.npz are the cam_from_world of each image, read and written
+    bit for bit (a project saved before the model held Rigid3 poses opens and saves unchanged)."""
+    _, folder = saved
+    with np.load(_arrays_path(folder)) as npz:
+        rows = npz["poses"]
+    rec = load_project(folder).reconstruction
+    assert rows.shape == (3, 3, 4)
+    for k, pose in enumerate(rec.cams_from_world):
+        np.testing.assert_array_equal(pose.R, rows[k, :, :3])
+        np.testing.assert_array_equal(pose.t, rows[k, :, 3])
+    again = save_project(load_project(folder), tmp_path / "again")
+    with np.load(_arrays_path(again.folder)) as npz:
+        assert npz["poses"].dtype == rows.dtype
+        np.testing.assert_array_equal(npz["poses"], rows)
 
 
 @pytest.mark.parametrize("stage", ["arrays", "json"])

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from core.geometry.rotations import angle_between_rotations, so3_exp, so3_log
+from core.geometry.transforms import relative_pose
 from core.jobs import Cancelled, RecordingReporter
 from core.optim.bundle import BundleError, BundleOptions, BundleProblem, bundle_adjust
 from core.synthetic import random_pixels_in_view_field
@@ -128,7 +129,7 @@ def test_per_image_cameras_of_different_models():
     para = registry_camera("paracatadioptric", 210.0)
     truth_f = make_truth(2, SIGMA, n_points=500, seed=16, camera=fish)
     # the same poses and points seen by a paracatadioptric camera in image 1
-    px_para, vis = para.rays_to_pixels(truth_f.poses[1].transform(truth_f.points))
+    px_para, vis = para.rays_to_pixels(truth_f.poses[1].apply(truth_f.points))
     rng = np.random.default_rng(7)
     obs = truth_f.observations.copy()
     in1 = obs[:, 0] == 1
@@ -199,8 +200,8 @@ def test_bad_options_and_problems_are_clear_errors():
     # a point behind a perspective camera cannot be reprojected: asked to use the angular residual
     persp = registry_camera("perspective", 100.0)
     points = truth.points.copy()
-    front = int(np.argmax(truth.poses[0].transform(points)[:, 2]))
-    points[front] = 2 * truth.poses[0].centre - points[front]     # mirrored through camera 0: behind it
+    front = int(np.argmax(truth.poses[0].apply(points)[:, 2]))
+    points[front] = 2 * truth.poses[0].center - points[front]     # mirrored through camera 0: behind it
     with pytest.raises(BundleError, match="angular"):
         bundle_adjust(truth.problem(camera=persp, points=points))
 
@@ -208,9 +209,9 @@ def test_bad_options_and_problems_are_clear_errors():
 def test_two_view_constructor_and_unit_baseline_pose():
     truth = make_truth(2, SIGMA, n_points=400, seed=20)
     p0, p1 = truth.poses
-    R = p1.R @ p0.R.T
-    t = p1.t - R @ p0.t
-    pts_cam1 = p0.transform(truth.points) / np.linalg.norm(t)
+    cam1_from_cam0 = relative_pose(p0, p1)
+    R, t = cam1_from_cam0.R, cam1_from_cam0.t
+    pts_cam1 = p0.apply(truth.points) / np.linalg.norm(t)
     img, pt = truth.observations[:, 0].astype(int), truth.observations[:, 1].astype(int)
     both = np.intersect1d(pt[img == 0], pt[img == 1])
     lookup = {(i, j): k for k, (i, j) in enumerate(zip(img, pt))}
@@ -235,7 +236,7 @@ def test_shared_lens_with_a_view_field_per_image():
     cam1 = registry_camera("fisheye_asin", 190.0)
     truth = make_truth(2, SIGMA, n_points=600, seed=22, camera=cam1)
     cam2 = Camera(cam1.model, cam1.params, ViewField((521.0, 503.5), (480.0, 474.0), 15.0))   # shifted centre
-    px2, vis2 = cam2.rays_to_pixels(truth.poses[1].transform(truth.points))
+    px2, vis2 = cam2.rays_to_pixels(truth.poses[1].apply(truth.points))
     rng = np.random.default_rng(11)
     obs = truth.observations.copy()
     in2 = obs[:, 0] == 1

@@ -12,8 +12,9 @@ import pytest
 
 from core.cameras.base import Camera
 from core.cameras.registry import camera_from_dict, make_model
+from core.geometry.transforms import Rigid3
 from core.io.project import load_project
-from core.synthetic import FACE_FROM_CUBE, Pose, RoomGeometry, random_rotation, resample_cubemap, two_view
+from core.synthetic import FACE_FROM_CUBE, RoomGeometry, random_rotation, resample_cubemap, two_view
 from core.viewfield.precalibration import ViewField
 
 REPO = Path(__file__).resolve().parents[3]
@@ -124,22 +125,22 @@ def test_depth_gives_true_correspondences_between_two_renders():
     pose1, pose2 = two_view("general", 0.8, seed=5, centre=(0.3, 0.2, -0.4))
     flat = np.zeros((6, 384, 384), np.uint8)
     renders = [resample_cubemap(flat, cam, (512, 512), cube_from_cam=p.R.T,
-                                depth=box_depth_faces(384, p.centre, half)) for p in (pose1, pose2)]
-    X1 = renders[0].points[renders[0].mask] + pose1.centre
+                                depth=box_depth_faces(384, p.center, half)) for p in (pose1, pose2)]
+    X1 = renders[0].points[renders[0].mask] + pose1.center
     # every point is on the box surface and seen along its pixel's ray (within a face pixel)
     assert np.all(np.min(np.abs(np.abs(X1) - half), axis=1) < 1e-9)
     ys, xs = np.nonzero(renders[0].mask)
     rays = cam.pixels_to_rays(np.stack([xs, ys], 1).astype(float))
-    seen = pose1.transform(X1)
+    seen = pose1.apply(X1)
     cosang = np.sum(rays * seen, 1) / np.linalg.norm(seen, axis=1)
     assert np.degrees(np.arccos(np.clip(cosang.min(), -1, 1))) < np.degrees(1.0 / 192)
     # transfer to view 2 through the point, look up view 2's point there, reproject: back within a pixel
-    p2, vis = cam.rays_to_pixels(pose2.transform(X1))
+    p2, vis = cam.rays_to_pixels(pose2.apply(X1))
     vis &= VF.contains(p2, margin=1.0)
     assert vis.mean() > 0.6
     q = np.rint(p2[vis]).astype(int)
-    X2 = renders[1].points[q[:, 1], q[:, 0]] + pose2.centre
-    back, _ = cam.rays_to_pixels(pose2.transform(X2))
+    X2 = renders[1].points[q[:, 1], q[:, 0]] + pose2.center
+    back, _ = cam.rays_to_pixels(pose2.apply(X2))
     assert np.max(np.linalg.norm(back - p2[vis], axis=1)) < 1.5
 
 
@@ -210,14 +211,14 @@ def test_sample_project_ground_truth_tracks_are_photo_consistent(name, fov, mode
     for img in images:
         assert img[(r > vf.r_max + 4) & (r < vf.r_max + 30)].mean() < 4
         assert img[(r > vf.r_max - 30) & (r < vf.r_max - 4)].mean() > 50
-    poses = [Pose(np.array(p["R"]), np.array(p["t"])) for p in truth["poses"]]
+    poses = [Rigid3(np.array(p["R"]), np.array(p["t"])) for p in truth["poses"]]
     X = np.array(truth["points3d"])
     assert len(X) >= 300
     ids1, px1 = project.points.in_image(0)
     ids2, px2 = project.points.in_image(1)
     assert np.array_equal(ids1, truth["track_ids"]) and np.array_equal(ids2, truth["track_ids"])
     for pose, px in zip(poses, (px1, px2)):
-        proj, vis = cam.rays_to_pixels(pose.transform(X))
+        proj, vis = cam.rays_to_pixels(pose.apply(X))
         assert np.all(vis) and np.allclose(proj, px, atol=1e-6)
     # the two images show the same surface at corresponding pixels (and not at shuffled ones)
     blurred = [cv2.GaussianBlur(im.astype(np.float32), (0, 0), 1.5) for im in images]

@@ -9,7 +9,8 @@ import pytest
 
 from core.cameras.base import Camera
 from core.cameras.registry import make_model
-from core.synthetic import (Pose, RoomGeometry, SceneError, SyntheticDataError, box_room, make_two_view,
+from core.geometry.transforms import Rigid3
+from core.synthetic import (RoomGeometry, SceneError, SyntheticDataError, box_room, make_two_view,
                             observe, observe_segments, sequence, sequence_pairs, tentative_matches, turntable,
                             two_view, visible_polylines, write_matches_json, write_pairs_json)
 from core.viewfield.precalibration import ViewField
@@ -145,7 +146,7 @@ def test_too_few_points_and_bad_fraction_are_clear_errors():
     with pytest.raises(SyntheticDataError, match="visible"):
         make_two_view(cam, box_room(0, n_surface=5, n_clutter=0), outlier_fraction=0.2)
     with pytest.raises(ValueError, match="sigma"):
-        observe(cam, [Pose(np.eye(3), np.zeros(3))], np.ones((3, 3)), sigma=-1.0)
+        observe(cam, [Rigid3(np.eye(3), np.zeros(3))], np.ones((3, 3)), sigma=-1.0)
 
 
 # ---- motion --------------------------------------------------------------------------------------
@@ -154,7 +155,7 @@ def test_turntable_poses_lie_on_a_circle_with_the_given_step(axis):
     centre = np.array([0.2, 0.4, -0.1])
     radius, step = 0.35, 10.0
     poses = turntable(36, radius, step, axis=axis, centre=centre)
-    C = np.array([p.centre for p in poses])
+    C = np.array([p.center for p in poses])
     assert len(poses) == 36
     assert np.allclose(np.linalg.norm(C - centre, axis=1), radius)
     assert np.allclose(C[:, 1], centre[1])                        # a horizontal circle (Y is vertical)
@@ -179,11 +180,11 @@ def test_turntable_poses_lie_on_a_circle_with_the_given_step(axis):
 
 def test_sequence_line_has_equal_steps_and_the_given_length():
     poses = sequence(6, "line", length=2.5, seed=0, max_rotation_deg=0.0)
-    C = np.array([p.centre for p in poses])
+    C = np.array([p.center for p in poses])
     steps = np.linalg.norm(np.diff(C, axis=0), axis=1)
     assert np.allclose(steps, 0.5) and np.allclose(C[-1] - C[0], [2.5, 0, 0])
     arc = sequence(5, "arc", length=2.0, seed=0, max_rotation_deg=0.0)
-    Ca = np.array([p.centre for p in arc])
+    Ca = np.array([p.center for p in arc])
     # each camera looks along the path's tangent
     tangent = np.gradient(Ca, axis=0)
     assert np.all(angle_deg(np.array([p.R[2] for p in arc])[1:-1], tangent[1:-1]) < 1.0)
@@ -193,7 +194,7 @@ def test_sequence_line_has_equal_steps_and_the_given_length():
 def test_straight_segments_are_curves_in_a_fisheye_and_lines_in_a_perspective_camera():
     # the room's segments plus two whose planes contain the optical axis (their images are straight)
     segments = np.vstack([box_room(0).segments, [[0, -1, 2, 0, 1, 2], [-1, -1, 2, 1, 1, 2]]])
-    pose = Pose(np.eye(3), np.zeros(3))
+    pose = Rigid3(np.eye(3), np.zeros(3))
     fish = observe_segments(camera("fisheye_asin", 190.0), pose, segments, n_samples=80)
     persp = observe_segments(camera("perspective", 100.0), pose, segments, n_samples=80)
 

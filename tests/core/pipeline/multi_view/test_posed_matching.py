@@ -12,8 +12,9 @@ from core.errors import InputError
 from core.features.guided import GuidedOptions, match_two_views
 from core.features.points import FeatureOptions, Features
 from core.geometry.rotations import so3_exp
+from core.geometry.transforms import Rigid3, relative_pose
+from core.pipeline.multi_view.posed_matching import has_baseline, match_posed_pairs, posed_pairs
 from core.scene.project import Reconstruction
-from core.pipeline.multi_view.posed_matching import has_baseline, match_posed_pairs, posed_pairs, relative_pose
 from core.viewfield.precalibration import ViewField
 
 VF = ViewField.circle(400.0, 300.0, 300.0)
@@ -22,14 +23,14 @@ OPTIONS = GuidedOptions(features=FeatureOptions(ratio=0.8), first_threshold_rad=
 
 
 def _poses(n=3, seed=0):
-    """n cam_from_world poses [R|t] (n, 3, 4), the centres about 1 apart."""
+    """n cam_from_world Rigid3 poses, the centres about 1 apart."""
     rng = np.random.default_rng(seed)
     out = []
     for _ in range(n):
         R = so3_exp(rng.normal(scale=0.4, size=3))
         C = rng.normal(scale=0.6, size=3)
-        out.append(np.hstack([R, (-R @ C)[:, None]]))
-    return np.stack(out)
+        out.append(Rigid3(R, -R @ C))
+    return out
 
 
 def _scene(poses, seed=0, n_unique=12, n_groups=100, group_size=4, noise=0.02):
@@ -44,14 +45,14 @@ def _scene(poses, seed=0, n_unique=12, n_groups=100, group_size=4, noise=0.02):
         X = d * rng.uniform(3.0, 8.0, size=(4 * n, 1))
         seen = np.ones(len(X), bool)
         for P in poses:
-            seen &= CAMERA.rays_to_pixels(X @ P[:, :3].T + P[:, 3])[1]
+            seen &= CAMERA.rays_to_pixels(X @ P.R.T + P.t)[1]
         found.append(X[seen])
     X = np.concatenate(found)[:n]
     owner = np.concatenate([np.arange(n_unique), n_unique + np.repeat(np.arange(n_groups), group_size)])
     desc = rng.normal(size=(n_unique + n_groups, 128))[owner]
     feats, truth = [], []
     for P in poses:
-        px, _ = CAMERA.rays_to_pixels(X @ P[:, :3].T + P[:, 3])
+        px, _ = CAMERA.rays_to_pixels(X @ P.R.T + P.t)
         d = np.abs(desc + noise * rng.normal(size=desc.shape)).astype(np.float32)
         d /= np.linalg.norm(d, axis=1, keepdims=True)
         perm = rng.permutation(n)
@@ -60,29 +61,29 @@ def _scene(poses, seed=0, n_unique=12, n_groups=100, group_size=4, noise=0.02):
     return feats, truth
 
 
-def test_relative_pose_maps_points_of_one_camera_into_the_other():
+def test_relative_pose_of_two_views_maps_points_of_one_camera_into_the_other():
     poses = _poses(4, seed=1)
     rec = Reconstruction(poses, np.ones(4, bool))
     X = np.random.default_rng(2).normal(size=(10, 3))
-    R, t = relative_pose(rec, 1, 3)
-    Xi = X @ poses[1, :, :3].T + poses[1, :, 3]
-    Xj = X @ poses[3, :, :3].T + poses[3, :, 3]
-    np.testing.assert_allclose(Xi @ R.T + t, Xj, atol=1e-12)
+    cam3_from_cam1 = relative_pose(rec.cam_from_world(1), rec.cam_from_world(3))
+    Xi = X @ poses[1].R.T + poses[1].t
+    Xj = X @ poses[3].R.T + poses[3].t
+    np.testing.assert_allclose(Xi @ cam3_from_cam1.R.T + cam3_from_cam1.t, Xj, atol=1e-12)
 
 
 def test_posed_pairs_leave_out_unposed_views_and_pure_rotations():
     poses = _poses(4, seed=3)
     # view 3 turns in place at view 0's centre: no baseline, no epipolar geometry
     R3 = so3_exp(np.array([0.0, 0.5, 0.0]))
-    poses[3] = np.hstack([R3, (R3 @ poses[0, :, :3].T @ poses[0, :, 3])[:, None]])
+    poses[3] = Rigid3(R3, R3 @ poses[0].R.T @ poses[0].t)
     valid = np.array([True, True, False, True])
     rec = Reconstruction(poses, valid)
     assert posed_pairs(rec) == [(0, 1), (1, 3)]
     assert [has_baseline(rec, i, j) for i, j in ((0, 1), (1, 3), (0, 3), (0, 2))] == [True, True, False, False]
     with pytest.raises(InputError, match="image 2 has no pose"):
-        relative_pose(rec, 0, 2)
+        rec.cam_from_world(2)
     with pytest.raises(InputError, match="image 7 is not in the reconstruction"):
-        relative_pose(rec, 0, 7)
+        rec.cam_from_world(7)
 
 
 def test_every_pair_of_a_reconstruction_is_matched_where_two_views_alone_fail():

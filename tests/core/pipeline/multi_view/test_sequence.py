@@ -42,7 +42,7 @@ def circle():
 
 
 def _percent_of_circumference(result, poses, name: str) -> float:
-    centres = np.array([p.centre for p in poses] + [poses[0].centre])
+    centres = np.array([p.center for p in poses] + [poses[0].center])
     perimeter = float(np.linalg.norm(np.diff(centres, axis=0), axis=1).sum())
     return 100.0 * result.gaps[name].relative * perimeter / (2 * math.pi * RADIUS)
 
@@ -66,7 +66,7 @@ def test_circle_camera_and_poses_against_the_truth(circle):
     assert np.degrees(np.abs(result.camera.theta_of_r(r) - lens().theta_of_r(r)).max()) < 1.0
     p0 = poses[0]
     centres = np.array([p.center for p in result.poses])
-    true_centres = np.array([p0.R @ (p.centre - p0.centre) for p in poses])
+    true_centres = np.array([p0.R @ (p.center - p0.center) for p in poses])
     scale = np.linalg.norm(true_centres[1]) / np.linalg.norm(centres[1])
     for k, (got, truth) in enumerate(zip(result.poses, poses)):
         assert math.degrees(angle_between_rotations(got.R, truth.R @ p0.R.T)) < 0.5, k

@@ -141,7 +141,7 @@ def test_a_shuffled_turntable_is_reordered_and_its_poses_land_on_the_right_image
     R0, c0 = result.poses[0].R, result.poses[0].center
     T0 = poses[0]
     centres = np.array([p.center for p in result.poses])
-    true = np.array([T0.R @ (p.centre - T0.centre) for p in poses])
+    true = np.array([T0.R @ (p.center - T0.center) for p in poses])
     est = np.array([R0 @ (c - c0) for c in centres])
     scale = np.linalg.norm(true[chain[1]] - true[chain[0]]) / np.linalg.norm(est[chain[1]] - est[chain[0]])
     for k in range(N):

@@ -12,11 +12,11 @@ from core.cameras.base import Camera
 from core.cameras.opencv_fisheye import fit_model
 from core.cameras.registry import make_model
 from core.geometry.rotations import angle_between_rotations
-from core.geometry.transforms import Rigid3
+from core.geometry.transforms import Rigid3, relative_pose
 from core.pipeline.multi_view.averaging import average_cameras
 from core.pipeline.multi_view.chaining import chain_poses, end_point_gap, pose_with_camera, relative_scale
 from core.pipeline.multi_view.tracks import build_tracks
-from core.synthetic import box_room, relative_pose, sequence_pairs, turntable
+from core.synthetic import box_room, sequence_pairs, turntable
 from core.viewfield.precalibration import ViewField
 
 VF = ViewField((500.0, 470.0), (450.0, 450.0), 0.0)
@@ -139,7 +139,8 @@ def test_pose_with_the_true_camera_recovers_the_relative_pose(three_views):
     rough = mask.copy()
     rough[np.flatnonzero(~mask)[:5]] = True                              # a few outliers among the "inliers"
     got = pose_with_camera(cam, cam, m, rough, 0.5)
-    R, t = relative_pose(poses[i], poses[j])
+    true = relative_pose(poses[i], poses[j])
+    R, t = true.R, true.t
     assert math.degrees(angle_between_rotations(got.R, R)) < 0.2
     assert math.degrees(math.acos(np.clip(got.t @ t / np.linalg.norm(t), -1, 1))) < 3.0
     f1 = 2 * np.sum(got.inlier_mask & mask) / (got.inlier_mask.sum() + mask.sum())
@@ -148,8 +149,9 @@ def test_pose_with_the_true_camera_recovers_the_relative_pose(three_views):
 
 def test_three_view_scale_and_chain(three_views):
     cam, poses, obs, _ = three_views
-    R01, t01 = relative_pose(poses[0], poses[1])
-    R12, t12 = relative_pose(poses[1], poses[2])
+    cam1_from_cam0, cam2_from_cam1 = relative_pose(poses[0], poses[1]), relative_pose(poses[1], poses[2])
+    R01, t01 = cam1_from_cam0.R, cam1_from_cam0.t
+    R12, t12 = cam2_from_cam1.R, cam2_from_cam1.t
     both = obs.visible[0] & obs.visible[1] & obs.visible[2]
     rays = [cam.pixels_to_rays(obs.pixels[k, both]) for k in range(3)]
     pab = Rigid3(R01, t01 / np.linalg.norm(t01))
