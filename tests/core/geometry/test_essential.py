@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize_scalar
 
-from core.geometry import (DegenerateConfigurationError, GeometryError, angle_between_rotations,
+from core.geometry import (DegenerateConfigurationError, GeometryError, Rigid3, angle_between_rotations,
                            angular_error, decompose_essential, essential_8point, essential_from_pose,
                            pose_from_essential, project_to_essential, random_rotations,
                            sampson_error, so3_exp, triangulate_midpoint)
@@ -78,7 +78,7 @@ def test_pose_from_essential_with_backward_rays_in_both_images():
     for R_k, t_k in zip(Rs, ts):
         if angle_between_rotations(R_k, R) < 1e-9 and np.allclose(t_k, t):
             continue
-        X1 = triangulate_midpoint(q1, q2, (R_k, t_k))
+        X1 = triangulate_midpoint(q1, q2, Rigid3(R_k, t_k))
         assert X1.cheirality_mask.mean() < 0.9
 
 

@@ -11,7 +11,7 @@ from core.geometry import (GeometryError, angle_between_rotations, matrix_from_q
 def _axis_angle_matrix(axis, angle):
     """Independent reference: R = cos θ I + sin θ [k]x + (1 − cos θ) k kᵀ, in closed form."""
     k = np.asarray(axis, float) / np.linalg.norm(axis)
-    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    K = np.cross(k, np.eye(3)).T              # column j is k × e_j
     return np.cos(angle) * np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * np.outer(k, k)
 
 
@@ -77,6 +77,13 @@ def test_skew_is_cross_product_and_bad_shapes_raise():
     rng = np.random.default_rng(4)
     v, w = rng.standard_normal((5, 3)), rng.standard_normal((5, 3))
     assert np.allclose(np.einsum("nij,nj->ni", skew(v), w), np.cross(v, w))
+    # any leading dimensions: (2, 4, 3) -> (2, 4, 3, 3), and one vector (3,) -> (3, 3)
+    v, w = rng.standard_normal((2, 4, 3)), rng.standard_normal((2, 4, 3))
+    assert skew(v).shape == (2, 4, 3, 3)
+    assert np.allclose(np.einsum("abij,abj->abi", skew(v), w), np.cross(v, w))
+    assert np.allclose(skew(v[0, 0]) @ w[0, 0], np.cross(v[0, 0], w[0, 0]))
+    with pytest.raises(GeometryError):
+        skew(np.zeros((4, 2)))
     with pytest.raises(GeometryError):
         so3_exp(np.zeros((3, 2)))
     with pytest.raises(GeometryError):

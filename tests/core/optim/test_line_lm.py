@@ -7,6 +7,7 @@ import pytest
 import scipy.sparse as sp
 
 from core.errors import InputError
+from core.geometry.rotations import so3_exp
 from core.jobs import Cancelled, RecordingReporter
 from core.optim.lm import BlockJacobian, LMOptions, ParameterBlock, levenberg_marquardt, robust_rho
 
@@ -57,13 +58,7 @@ def test_block_jacobians_and_robust_losses():
 
 def _rotation_plus(values, delta):
     """Rotations (K, 9) updated by R <- exp([δ]x) R (a manifold block)."""
-    out = []
-    for R, d in zip(values.reshape(-1, 3, 3), delta):
-        th = np.linalg.norm(d)
-        Kx = np.array([[0, -d[2], d[1]], [d[2], 0, -d[0]], [-d[1], d[0], 0]])
-        E = np.eye(3) if th == 0 else np.eye(3) + np.sin(th) / th * Kx + (1 - np.cos(th)) / th ** 2 * Kx @ Kx
-        out.append((E @ R).ravel())
-    return np.array(out)
+    return (so3_exp(delta) @ values.reshape(-1, 3, 3)).reshape(-1, 9)
 
 
 def test_manifold_block_and_freezing():

@@ -37,7 +37,7 @@ def _ml_solution(n_inliers: int):
     cam = equisolid(200.0)
     data = make_two_view(cam, SCENE, kind="general", sigma=0.5, outlier_fraction=0.0, n_inliers=n_inliers, seed=5)
     tri = triangulate_optimal(cam.pixels_to_rays(data.matches[:, :2]), cam.pixels_to_rays(data.matches[:, 2:]),
-                              (data.R, data.t), 0.2)
+                              Rigid3(data.R, data.t), 0.2)
     m = data.matches[tri.valid_mask]
     best = adjust_candidate("equisolid", cam, (), data.R, data.t, tri.points[tri.valid_mask], m[:, :2], m[:, 2:])
     return best, m

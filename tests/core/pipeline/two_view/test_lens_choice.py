@@ -13,6 +13,7 @@ import pytest
 from core.cameras.base import Camera
 from core.cameras.registry import make_model
 from core.geometry import angle_between_rotations
+from core.geometry.transforms import Rigid3
 from core.geometry.triangulation import triangulate_optimal
 from core.optim.bundle import BundleError, BundleOptions, BundleProblem, bundle_adjust
 from core.pipeline.two_view.lens_choice import select_lens_model, start_camera
@@ -42,7 +43,7 @@ def stereographic_inliers():
     cam = lens("stereographic", 190.0)
     data = make_two_view(cam, SCENE, kind="general", sigma=SIGMA, outlier_fraction=0.0, n_inliers=500, seed=3)
     rays1, rays2 = cam.pixels_to_rays(data.matches[:, :2]), cam.pixels_to_rays(data.matches[:, 2:])
-    tri = triangulate_optimal(rays1, rays2, (data.R, data.t), 0.2)
+    tri = triangulate_optimal(rays1, rays2, Rigid3(data.R, data.t), 0.2)
     keep = tri.valid_mask
     return cam, data, tri.points[keep], data.matches[keep]
 
