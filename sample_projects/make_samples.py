@@ -112,8 +112,8 @@ def paracatadioptric_spec() -> SampleSpec:
     vf = ViewField((510.8, 514.1), (450.0, 448.0), -35.0)
     up = np.stack([[0, 0, 1.0], [-1.0, 0, 0], [0, -1.0, 0]], axis=1)  # x -> +Z, y -> -X, z -> -Y (up)
     p1 = Rigid3.from_axes_and_center(rotation_about([0, 1.0, 0], np.radians(5.0)) @ up, [-0.4, 0.3, -0.5])
-    p2 = Rigid3.from_axes_and_center(rotation_about([0, 1.0, 0], np.radians(-20.0)) @ rotation_about([1.0, 0, 0.3], 0.06) @ up,
-                          [0.45, 0.25, 0.2])
+    p2 = Rigid3.from_axes_and_center(
+        rotation_about([0, 1.0, 0], np.radians(-20.0)) @ rotation_about([1.0, 0, 0.3], 0.06) @ up, [0.45, 0.25, 0.2])
     return SampleSpec("paracatadioptric_room", "paracatadioptric", "paracatadioptric", (float(a),), vf, 210.0,
                       (p1, p2), 210)
 

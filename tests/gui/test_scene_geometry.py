@@ -41,8 +41,8 @@ def test_points_keep_their_colours(tmp_path):
 
 def test_scale_follows_the_scene(tmp_path):
     rec = room_project(tmp_path).reconstruction
-    big = type(rec)(tuple(Rigid3(p.R, 10 * p.t) for p in rec.cams_from_world), rec.pose_valid, rec.points3d * 10, rec.point_colors,
-                    rec.point_track_ids)
+    big = type(rec)(tuple(Rigid3(p.R, 10 * p.t) for p in rec.cams_from_world), rec.pose_valid, rec.points3d * 10,
+                    rec.point_colors, rec.point_track_ids)
     assert scene_scale(big) == pytest.approx(10 * scene_scale(rec))
     assert ACTOR_BUILDERS["lines"](rec, 1.0) is None  # no 3D lines: no actor
 

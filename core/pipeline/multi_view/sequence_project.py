@@ -302,7 +302,8 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
         points, point_inlier = result.tracks, result.observation_inlier
         if set_aside is not None:
             points, point_inlier = _beside(points, point_inlier, set_aside, project.point_inlier)
-    rec = Reconstruction(cams_from_world=result.poses, pose_valid=np.ones(n, bool), points3d=np.asarray(result.points3d, float),
+    rec = Reconstruction(cams_from_world=result.poses, pose_valid=np.ones(n, bool),
+                         points3d=np.asarray(result.points3d, float),
                          point_colors=colours, point_track_ids=track_ids)
     stamp = datetime.now(timezone.utc).isoformat(timespec="seconds")
     log = [StepRecord(s["name"], s["model"], int(s["inliers"]), float(s["seconds"]), s.get("message", ""), stamp,
