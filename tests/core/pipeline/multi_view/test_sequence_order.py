@@ -148,7 +148,7 @@ def test_a_shuffled_turntable_is_reordered_and_its_poses_land_on_the_right_image
         got = result.poses[k].R @ R0.T
         assert math.degrees(angle_between_rotations(got, poses[k].R @ T0.R.T)) < 0.5, k
     assert np.linalg.norm(est * scale - true, axis=1).max() < 0.02 * 2 * math.pi * 0.3
-    np.testing.assert_allclose(updated.reconstruction.poses[:, :, :3], [p.R for p in result.poses], atol=1e-12)
+    np.testing.assert_allclose(updated.reconstruction.rotations(), [p.R for p in result.poses], atol=1e-12)
     # tracks' image column and colours in project indices: each point has the colour of an image seeing it
     obs = result.tracks.obs
     seen = {(int(t), int(k)) for t, k in obs[:, :2]}
