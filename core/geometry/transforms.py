@@ -1,5 +1,5 @@
 """Rigid transforms named for what they map: ``cam2_from_cam1`` maps camera-1 coordinates to
-camera-2 coordinates, X2 = R X1 + t (the contract's relative pose), and compose like matrices:
+camera-2 coordinates, X2 = R X1 + t (the R, t the command line reports), and compose like matrices:
 ``cam3_from_cam1 = cam3_from_cam2 @ cam2_from_cam1`` (COLMAP's ``Rigid3d``, ``cam_from_world``).
 """
 

@@ -1,5 +1,6 @@
 """Synthetic observations with ground truth: projections, noisy tentative matches with outliers, line samples,
-and the MATCHES.json / PAIRS.json files of ``cli-contract.md``.
+and the MATCHES.json / PAIRS.json files that ``omnisfm autocalibrate --matches`` and ``omnisfm reconstruct --pairs``
+read.
 
 Projection goes through :meth:`core.cameras.base.Camera.rays_to_pixels` only, so every registry model works.
 """

@@ -73,7 +73,7 @@ def theta_influence(camera: Camera, R: np.ndarray, t: np.ndarray, points: np.nda
     A = np.zeros((K, 4, nc))
     A[:, :2, :len(free)] = Jq1[:, :, free]
     A[:, 2:, :len(free)] = Jq2[:, :, free]
-    A[:, 2:, len(free):len(free) + 3] = -Jp2 @ skew(RX)                          # d X2 / d ω = -[R X]x
+    A[:, 2:, len(free):len(free) + 3] = -Jp2 @ skew(RX)                               # d X2 / d ω = -[R X]x
     A[:, 2:, len(free) + 3:] = Jp2 @ tangent_basis(t).T                               # t <- t + a e1 + b e2
     B = np.concatenate([Jp1, Jp2 @ np.asarray(R, float)], axis=1)                       # (K, 4, 3)
     A, B, r = (np.where(ok.reshape((-1,) + (1,) * (v.ndim - 1)), v, 0.0) for v in (A, B, r))

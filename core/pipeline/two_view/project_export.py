@@ -70,8 +70,8 @@ def two_view_project(result: TwoViewResult, folder: str | Path, image_paths=None
                           np.column_stack([ids, np.ones(n), result.matches[:, 2:]])])
     inlier = np.concatenate([result.inlier_mask, result.inlier_mask])
     idx = result.point_match_index
-    rec = Reconstruction(cams_from_world=(Rigid3.identity(), Rigid3(result.R, result.t)), pose_valid=np.ones(2, bool),
-                         points3d=np.asarray(result.points3d, float),
+    rec = Reconstruction(cams_from_world=(Rigid3.identity(), Rigid3(result.R, result.t)),
+                         pose_valid=np.ones(2, bool), points3d=np.asarray(result.points3d, float),
                          point_colors=_colours(folder / images[0].path, result.matches[idx, :2]),
                          point_track_ids=idx.astype(np.int64))
     stamp = datetime.now(timezone.utc).isoformat(timespec="seconds")
