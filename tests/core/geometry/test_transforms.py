@@ -33,6 +33,19 @@ def test_relative_pose_of_two_world_poses():
     assert np.isclose(np.linalg.norm(unit.t), 1) and np.allclose(unit.R, cam2_from_cam1.R)
 
 
+def test_a_camera_placed_by_its_axes_and_centre():
+    """A camera at C whose axes are the columns of A (world coordinates): its centre is C, a point one metre
+    along its third axis lies on its optical axis at depth 1, and a point along its first axis on +x."""
+    rng = np.random.default_rng(2)
+    axes, C = random_rotations(1, rng)[0], rng.standard_normal(3)
+    cam_from_world = Rigid3.from_axes_and_center(axes, C)
+    assert np.allclose(cam_from_world.center, C)
+    assert np.allclose(cam_from_world.apply(C + axes[:, 2]), [0, 0, 1])
+    assert np.allclose(cam_from_world.apply(C + 2 * axes[:, 0]), [2, 0, 0])
+    with pytest.raises(GeometryError):
+        Rigid3.from_axes_and_center(np.diag([1.0, 1.0, -1.0]), C)  # left-handed axes are no rotation
+
+
 def test_invalid_transforms_raise():
     with pytest.raises(GeometryError):
         Rigid3(np.diag([1.0, 1.0, -1.0]), np.zeros(3))  # a reflection

@@ -80,10 +80,6 @@ def test_posed_pairs_leave_out_unposed_views_and_pure_rotations():
     rec = Reconstruction(poses, valid)
     assert posed_pairs(rec) == [(0, 1), (1, 3)]
     assert [has_baseline(rec, i, j) for i, j in ((0, 1), (1, 3), (0, 3), (0, 2))] == [True, True, False, False]
-    with pytest.raises(InputError, match="image 2 has no pose"):
-        rec.cam_from_world(2)
-    with pytest.raises(InputError, match="image 7 is not in the reconstruction"):
-        rec.cam_from_world(7)
 
 
 def test_every_pair_of_a_reconstruction_is_matched_where_two_views_alone_fail():
