@@ -168,7 +168,7 @@ def test_the_guided_action_passes_the_reconstructions_pose(qtbot, tmp_path, monk
     w = open_window(qtbot, folder)
     with qtbot.waitSignal(w.jobs.finished, timeout=10000):
         w.editing.pair_view.guided_action.trigger()
-    R, t = seen["pose"]
-    np.testing.assert_allclose(R, GROUND_TRUTH["relative"]["R"], atol=1e-9)
-    np.testing.assert_allclose(t, GROUND_TRUTH["relative"]["t"], atol=1e-9)
+    cam1_from_cam0 = seen["pose"]
+    np.testing.assert_allclose(cam1_from_cam0.R, GROUND_TRUTH["relative"]["R"], atol=1e-9)
+    np.testing.assert_allclose(cam1_from_cam0.t, GROUND_TRUTH["relative"]["t"], atol=1e-9)
     assert "reconstruction" in w.editing.pair_view.guided_action.toolTip()
