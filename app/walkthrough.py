@@ -27,6 +27,7 @@ from core.cameras.base import Camera
 from core.errors import InputError
 from core.geometry.essential import angular_error
 from core.geometry.rotations import skew
+from core.geometry.transforms import Rigid3
 from core.jobs import Reporter
 from core.pipeline.two_view.context import DEFAULT_FOV_DEG, TwoViewContext, TwoViewOptions, default_sigma_px
 from core.pipeline.two_view.hierarchy import (FAMILIES, MIN_VIEWS, TwoViewStep, noncentral_options, run_step,
@@ -718,11 +719,12 @@ def two_view_reconstruction(n_images: int, i: int, j: int, R: np.ndarray, t: np.
                             track_ids: np.ndarray) -> Reconstruction:
     """The reconstruction of a pair: image i at the origin, image j at cam2_from_cam1 (R, t), the points (P, 3)
     of the tracks ``track_ids`` (P,)."""
-    poses = np.tile(np.hstack([np.eye(3), np.zeros((3, 1))]), (n_images, 1, 1))
-    poses[j] = np.hstack([R, t[:, None]])
+    cams_from_world = [Rigid3.identity()] * n_images
+    cams_from_world[j] = Rigid3(R, t)
     valid = np.zeros(n_images, bool)
     valid[[i, j]] = True
-    return Reconstruction(poses=poses, pose_valid=valid, points3d=np.asarray(points3d, float),
+    return Reconstruction(cams_from_world=tuple(cams_from_world), pose_valid=valid,
+                          points3d=np.asarray(points3d, float),
                           point_colors=np.full((len(points3d), 3), 200, np.uint8),
                           point_track_ids=np.asarray(track_ids, np.int64))
 

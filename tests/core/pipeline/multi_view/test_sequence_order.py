@@ -141,14 +141,14 @@ def test_a_shuffled_turntable_is_reordered_and_its_poses_land_on_the_right_image
     R0, c0 = result.poses[0].R, result.poses[0].center
     T0 = poses[0]
     centres = np.array([p.center for p in result.poses])
-    true = np.array([T0.R @ (p.centre - T0.centre) for p in poses])
+    true = np.array([T0.R @ (p.center - T0.center) for p in poses])
     est = np.array([R0 @ (c - c0) for c in centres])
     scale = np.linalg.norm(true[chain[1]] - true[chain[0]]) / np.linalg.norm(est[chain[1]] - est[chain[0]])
     for k in range(N):
         got = result.poses[k].R @ R0.T
         assert math.degrees(angle_between_rotations(got, poses[k].R @ T0.R.T)) < 0.5, k
     assert np.linalg.norm(est * scale - true, axis=1).max() < 0.02 * 2 * math.pi * 0.3
-    np.testing.assert_allclose(updated.reconstruction.poses[:, :, :3], [p.R for p in result.poses], atol=1e-12)
+    np.testing.assert_allclose(updated.reconstruction.rotations(), [p.R for p in result.poses], atol=1e-12)
     # tracks' image column and colours in project indices: each point has the colour of an image seeing it
     obs = result.tracks.obs
     seen = {(int(t), int(k)) for t, k in obs[:, :2]}
