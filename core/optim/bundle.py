@@ -35,14 +35,15 @@ from dataclasses import dataclass, replace
 from typing import Mapping, Sequence
 
 import numpy as np
-import scipy.sparse as sp
 
 from core.cameras.base import Camera, CameraModelError
 from core.errors import InputError
 from core.geometry.rotations import skew, so3_exp
 from core.geometry.transforms import Rigid3
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
-from core.optim.lm import BlockJacobian, LMOptions, ParameterBlock, levenberg_marquardt, schur_normal_equations
+from core.optim.blocks import BlockJacobian, ParameterBlock, free_layout
+from core.optim.lm import LMOptions, levenberg_marquardt
+from core.optim.schur import NormalEquations
 
 LOSSES = ("linear", "huber", "cauchy")
 RESIDUALS = ("pixel", "angular")
@@ -342,6 +343,28 @@ def tangent_residuals(m: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndar
     return e, np.stack([b1, b2], axis=1), de_dm
 
 
+def pixel_residuals(camera: Camera, X: np.ndarray, pixels: np.ndarray, jacobians: bool = False):
+    """Reprojection residuals r = π(X; q) - p (N, 2) in pixels of points X (N, 3) in the camera frame against
+    pixels p (N, 2) (eq. 1 composed with the precalibration), inf where the model cannot map the ray (a ray it maps
+    past the view field's edge keeps its residual). With ``jacobians`` also dr/dX (N, 2, 3) and dr/d full_params
+    (N, 2, P + 2) (:meth:`Camera.project_with_jacobians`), else None for both."""
+    if jacobians:
+        px, visible, J_X, J_q = camera.project_with_jacobians(X)
+    else:
+        (px, visible), J_X, J_q = camera.rays_to_pixels(X), None, None
+    u = camera.view_field.to_precalibrated(px)
+    in_domain = visible | (np.linalg.norm(u, axis=1) > camera.r_max * (1 + 1e-9))
+    return np.where(in_domain[:, None], px - pixels, np.inf), J_X, J_q
+
+
+def _unit_directions(X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Directions d = X / |X| (N, 3) of points X (N, 3), |X| (N,) and |X| > 0 (N,) (where not: d = 0, |X| = 1)."""
+    nX = np.linalg.norm(X, axis=1)
+    positive = nX > 0
+    norm = np.where(positive, nX, 1.0)
+    return X / norm[:, None], norm, positive
+
+
 class BundleEvaluator:
     """The residual function of :func:`levenberg_marquardt` for a :class:`BundleProblem`.
 
@@ -398,6 +421,22 @@ class BundleEvaluator:
         RX = np.matmul(R, values["points"][self.pt][:, :, None])[:, :, 0]
         return RX + poses[self.img, 9:], R, RX
 
+    def errors(self, values: Mapping[str, np.ndarray], cameras: Sequence[Camera] | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """Pixel residuals (M, 2) (:func:`pixel_residuals`, whatever ``residual`` is; inf outside the model's
+        domain) and angles (M,) in rad between the measured rays and the points at ``values``; ``cameras``: those
+        of ``values`` if already made."""
+        cameras = self.cameras_of(values) if cameras is None else cameras
+        Xc, _, _ = self.points_in_cameras(values)
+        pixel_res = np.empty((self.n_obs, 2))
+        ang = np.empty(self.n_obs)
+        for cam, sel in zip(cameras, self.obs_of_camera):
+            pixel_res[sel] = pixel_residuals(cam, Xc[sel], self.pixels[sel])[0]
+            m = cam.pixels_to_rays(self.pixels[sel])
+            d = _unit_directions(Xc[sel])[0]
+            ang[sel] = np.arctan2(np.linalg.norm(np.cross(m, d), axis=1), np.einsum("ni,ni->n", m, d))
+        return pixel_res, ang
+
     def __call__(self, values: Mapping[str, np.ndarray]):
         M = self.n_obs
         try:
@@ -411,18 +450,13 @@ class BundleEvaluator:
         model_rows, model_blocks = [], []
         for k, (cam, sel, take, f) in enumerate(zip(cams, self.obs_of_camera, self._take, self.px_per_rad)):
             if self.residual == "pixel":
-                px, visible, Jp, Jq = cam.project_with_jacobians(Xc[take])
-                u = cam.view_field.to_precalibrated(px)
-                in_domain = visible | (np.linalg.norm(u, axis=1) > cam.r_max * (1 + 1e-9))
-                r_k = np.where(in_domain[:, None], px - self.pixels[take], np.inf)
+                r_k, Jp, Jq = pixel_residuals(cam, Xc[take], self.pixels[take], jacobians=True)
             else:
                 m, dm_dq = rays_with_jacobian(cam, self.pixels[take])
-                X = Xc[take]
-                nX = np.linalg.norm(X, axis=1)
-                d = X / np.where(nX > 0, nX, 1.0)[:, None]
+                d, norm, positive = _unit_directions(Xc[take])
                 e, de_dd, de_dm = tangent_residuals(m, d)
-                dd_dX = (np.eye(3) - d[:, :, None] * d[:, None, :]) / np.where(nX > 0, nX, 1.0)[:, None, None]
-                r_k = np.where((nX > 0)[:, None], f * e, np.inf)
+                dd_dX = (np.eye(3) - d[:, :, None] * d[:, None, :]) / norm[:, None, None]
+                r_k = np.where(positive[:, None], f * e, np.inf)
                 Jp = f * de_dd @ dd_dX
                 Jq = f * de_dm @ dm_dq
             r[take] = r_k
@@ -553,7 +587,7 @@ def bundle_adjust(problem: BundleProblem, options: BundleOptions = BundleOptions
     lm = levenberg_marquardt(evaluator, blocks, lm_options, SubReporter(reporter, 0.0, 0.6) if refit else reporter)
     values, iterations, termination, final_cost = lm.values, lm.iterations, lm.stop_reason, lm.final_cost
     cameras = tuple(evaluator.cameras_of(values))
-    errors = _pixel_and_angular_errors(evaluator, cameras, values)
+    errors = evaluator.errors(values, cameras)
     inliers = _inliers(evaluator, values, options, errors[0])
     r_final, jac = lm.residuals, lm.jacobian           # unweighted: the residual function's own at the solution
     if refit:
@@ -561,7 +595,7 @@ def bundle_adjust(problem: BundleProblem, options: BundleOptions = BundleOptions
             evaluator, blocks, values, inliers, options, lm_options, SubReporter(reporter, 0.6, 1.0))
         iterations += more
         cameras = tuple(evaluator.cameras_of(values))
-        errors = _pixel_and_angular_errors(evaluator, cameras, values)
+        errors = evaluator.errors(values, cameras)
         evaluator.weights = None
         r_final, jac = evaluator(values)
     poses = tuple(Rigid3(v[:9].reshape(3, 3), v[9:]) for v in values["poses"])
@@ -574,7 +608,7 @@ def bundle_adjust(problem: BundleProblem, options: BundleOptions = BundleOptions
     n_in = int(inliers.sum())
     rms_px = float(np.sqrt(np.mean(pixel_res[inliers] ** 2))) if n_in else float("inf")
     rms_ang = float(np.degrees(np.sqrt(np.mean(ang[inliers] ** 2)))) if n_in else float("inf")
-    std, sigma, n_free = _standard_deviations(blocks, jac, r_final, inliers, options)
+    std, sigma, n_free = _standard_deviations(blocks, jac, r_final, inliers)
     intr_std = tuple(evaluator.full_params_of(std, k) for k in range(len(problem.cameras)))
     pose_std = std["poses"]
     units = np.ones(len(r_final))
@@ -603,14 +637,10 @@ def _refit_inliers(evaluator, blocks, values, inliers, options, lm_options, repo
                              cost_tol=max(lm_options.cost_tol, 1e-6), eliminate_iterations=0)
     iterations = 0
 
-    def with_values(vals, points_frozen, others_frozen=None):
-        out = []
-        for b in blocks:
-            frozen = b.frozen if others_frozen is None else True
-            if b.name == "points":
-                frozen = points_frozen
-            out.append(ParameterBlock(b.name, vals[b.name], local_size=b.local_size, plus=b.plus, frozen=frozen))
-        return out
+    def with_values(vals, points_frozen, others_frozen=False):
+        return [replace(b, values=vals[b.name],
+                        frozen=points_frozen if b.name == "points" else (True if others_frozen else b.frozen))
+                for b in blocks]
 
     for round_ in range(max_rounds):
         reporter.check_cancelled()
@@ -625,8 +655,7 @@ def _refit_inliers(evaluator, blocks, values, inliers, options, lm_options, repo
             break
         # the refined cameras can put an outlier's point outside the lens's domain: it takes no part in the
         # re-placement (an observation that cannot be evaluated cannot pull its point back)
-        finite = np.isfinite(_pixel_and_angular_errors(evaluator, evaluator.cameras_of(lm.values), lm.values)[0]
-                             ).all(axis=1)
+        finite = np.isfinite(evaluator.errors(lm.values)[0]).all(axis=1)
         evaluator.weights = None if finite.all() else finite.astype(float)
         moved = levenberg_marquardt(evaluator, with_values(lm.values, False, others_frozen=True), replace_points,
                                     SubReporter(reporter, (round_ + 0.5) / max_rounds, (round_ + 1) / max_rounds))
@@ -646,48 +675,27 @@ def _refit_inliers(evaluator, blocks, values, inliers, options, lm_options, repo
 
 
 def _inliers(evaluator: BundleEvaluator, values: Mapping[str, np.ndarray], options: BundleOptions,
-             pixel_residuals: np.ndarray | None = None) -> np.ndarray:
+             pixel_res: np.ndarray | None = None) -> np.ndarray:
     """(M,) reprojection error <= threshold, and (for free points) the point has two such observations.
-    pixel_residuals (M, 2): those of ``values`` if already computed."""
-    if pixel_residuals is None:
-        pixel_residuals = _pixel_and_angular_errors(evaluator, evaluator.cameras_of(values), values)[0]
-    reproj = np.linalg.norm(pixel_residuals, axis=1)
+    pixel_res (M, 2): the pixel residuals of ``values`` if already computed."""
+    if pixel_res is None:
+        pixel_res = evaluator.errors(values)[0]
+    reproj = np.linalg.norm(pixel_res, axis=1)
     ok = np.isfinite(reproj) & (reproj <= options.inlier_threshold)
     if not options.freeze_points:
         ok &= (np.bincount(evaluator.pt[ok], minlength=len(values["points"])) >= 2)[evaluator.pt]
     return ok
 
 
-def _pixel_and_angular_errors(evaluator: BundleEvaluator, cameras: Sequence[Camera],
-                              values: Mapping[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """Pixel residuals (M, 2) (inf outside the model's domain) and angles (M,) rad between rays and points."""
-    Xc, _, _ = evaluator.points_in_cameras(values)
-    M = evaluator.n_obs
-    pixel_res = np.full((M, 2), np.inf)
-    ang = np.empty(M)
-    for cam, sel in zip(cameras, evaluator.obs_of_camera):
-        px, visible = cam.rays_to_pixels(Xc[sel])
-        u = cam.view_field.to_precalibrated(px)
-        in_domain = visible | (np.linalg.norm(u, axis=1) > cam.r_max * (1 + 1e-9))
-        pixel_res[sel] = np.where(in_domain[:, None], px - evaluator.pixels[sel], np.inf)
-        m = cam.pixels_to_rays(evaluator.pixels[sel])
-        d = Xc[sel] / np.maximum(np.linalg.norm(Xc[sel], axis=1), 1e-300)[:, None]
-        ang[sel] = np.arctan2(np.linalg.norm(np.cross(m, d), axis=1), np.einsum("ni,ni->n", m, d))
-    return pixel_res, ang
-
-
-def _standard_deviations(blocks, jac, r, inliers, options):
-    """Standard deviations σ̂ sqrt(diag (JᵀJ)⁻¹) over the free parameters (inlier rows only): ({block name:
-    (K, local) std, 0 where frozen} for every block but the points, σ̂, number of free parameters d)."""
-    m = r.size
+def _standard_deviations(blocks, jac, r, inliers):
+    """Standard deviations σ̂ sqrt(diag (JᵀJ)⁻¹) over the free parameters (inlier rows only; the points, the last
+    block, eliminated by the Schur complement): ({block name: (K, local) std, 0 where frozen} for every block but
+    the points, σ̂, number of free parameters d)."""
     rows_in = np.repeat(inliers, 2)
-    frees = [b.free_mask() for b in blocks]
+    frees, offsets = free_layout(blocks)
     r_in = r.reshape(-1)[rows_in]
-    sizes = [int(f.sum()) for f in frees]
-    n_free = int(sum(sizes))
+    n_free = int(offsets[-1])
     N = r_in.size
-    offsets = np.concatenate([[0], np.cumsum(sizes)])
-    zeros = [np.zeros(b.n_items * b.local_size) for b in blocks]
     if N <= n_free:
         sigma = float("nan")
     else:
@@ -695,28 +703,18 @@ def _standard_deviations(blocks, jac, r, inliers, options):
     n_kept = int(offsets[-2])          # every block except the points (last)
     std_kept = np.zeros(n_kept)
     if n_kept and np.isfinite(sigma):
+        weights = None if rows_in.all() else rows_in.astype(float)
+        system = NormalEquations(blocks, "points" if offsets[-1] > n_kept else None)(jac, r, weights)[0]
         try:
-            if not options.freeze_points and sizes[-1]:
-                weights = None if rows_in.all() else rows_in.astype(float)
-                schur = schur_normal_equations(blocks, jac, r.reshape(-1), "points", weights)[0]
-                cov = schur.kept_covariance()
-            else:
-                parts = []
-                for b, f in zip(blocks, frees):
-                    J = jac[b.name]
-                    J = J.to_sparse(m, b.n_items) if isinstance(J, BlockJacobian) else sp.csr_matrix(J)
-                    parts.append(J[:, f])
-                J = sp.hstack(parts, format="csr")[rows_in]
-                H = (J.T @ J).tocsr()
-                cov = np.linalg.inv(H[:n_kept][:, :n_kept].toarray())
-            std_kept = sigma * np.sqrt(np.maximum(np.diag(cov), 0.0))
+            std_kept = sigma * np.sqrt(np.maximum(np.diag(system.kept_covariance()), 0.0))
         except np.linalg.LinAlgError:
             std_kept = np.full(n_kept, np.inf)
     if not np.isfinite(sigma):           # no redundancy: nothing can be estimated
         sigma = float("inf")
         std_kept = np.full(n_kept, np.inf)
     per_block = {}
-    for b, f, z, o0, o1 in zip(blocks[:-1], frees[:-1], zeros[:-1], offsets[:-2], offsets[1:-1]):
+    for b, f, o0, o1 in zip(blocks[:-1], frees[:-1], offsets[:-2], offsets[1:-1]):
+        z = np.zeros(b.n_items * b.local_size)
         z[f] = std_kept[o0:o1]
         per_block[b.name] = z.reshape(b.n_items, b.local_size)
     return per_block, sigma, n_free

@@ -1,13 +1,23 @@
-"""The Schur complement on block-diagonal variables (points in bundle adjustment).
+"""The normal equations of a block-structured least-squares problem: their assembly and their solve.
 
-The damped normal equations (H + diag(d)) δ = -g are split into kept variables c (cameras, poses) and
-eliminated variables e (points) whose block H_ee = V is block diagonal with one small (k, k) block per item
-(each residual sees at most one point):
+For residuals r (m,) with row weights w (m,) and Jacobian J (m, n) over the free local parameters of the
+parameter blocks (:mod:`core.optim.blocks`), :class:`NormalEquations` builds H = JᵀWᵀWJ, g = JᵀWᵀW r and
+diag(H); each Levenberg-Marquardt iteration (:mod:`core.optim.lm`) then solves (H + diag(d)) δ = -g.
+
+Without an eliminated block H is the assembled sparse matrix, solved by sparse LU (:class:`SparseSystem`).
+With one (the points of a bundle adjustment), the variables are split into kept variables c (cameras, poses)
+and eliminated variables e whose block H_ee = V is block diagonal with one small (k, k) block per item (each
+residual sees at most one point), and the system is reduced to the cameras (:class:`SchurSystem`):
 
     [U  W] [δc]   [-g_c]        S = U - W V⁻¹ Wᵀ            (the reduced camera system)
     [Wᵀ V] [δe] = [-g_e]   ->   S δc = -g_c + W V⁻¹ g_e,    δe = V⁻¹ (-g_e - Wᵀ δc)
 
 (Triggs, McLauchlan, Hartley & Fitzgibbon, "Bundle adjustment — a modern synthesis", 2000, §6.1).
+When the Jacobians are dense :class:`core.optim.blocks.BlockJacobian` s aligned with the eliminated blocks (as
+in bundle adjustment: pose, camera and point blocks on the two rows of an observation), U = J_cᵀJ_c,
+W = J_cᵀJ_e, V = J_eᵀJ_e (by item) and g are summed straight from the blocks, without a sparse JᵀJ: one matrix
+product per combination of kept items (e.g. per image) and scatters whose indices are kept between iterations.
+Other Jacobians go through the assembled sparse JᵀJ.
 V⁻¹ is computed for all items at once (:func:`batched_inverse`); S is solved densely (Cholesky, LU fallback) when
 it is small, else by sparse LU. Frozen coordinates of an item are padded with an identity row/column.
 """
@@ -15,6 +25,7 @@ it is small, else by sparse LU. Frozen coordinates of an item are padded with an
 from __future__ import annotations
 
 import warnings
+from typing import Mapping, Sequence
 
 import numpy as np
 import scipy.linalg
@@ -22,6 +33,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from core.errors import InputError
+from core.optim.blocks import BlockJacobian, ParameterBlock, free_layout
 
 #: reduced systems up to this size are solved densely
 DENSE_LIMIT = 3000
@@ -223,6 +235,24 @@ class SchurSystem:
         return np.linalg.inv(0.5 * (S + S.T))
 
 
+class SparseSystem:
+    """H (n, n) sparse symmetric, solved whole: the normal equations without an eliminated block."""
+
+    def __init__(self, H: sp.spmatrix) -> None:
+        self.H = sp.csc_matrix(H)
+
+    def solve(self, damping: np.ndarray, g: np.ndarray) -> np.ndarray:
+        """δ (n,) of (H + diag(damping)) δ = -g by sparse LU; non-finite when the damped system is singular."""
+        try:
+            return spla.splu((self.H + sp.diags(damping)).tocsc()).solve(-g)
+        except RuntimeError:   # exactly singular factor
+            return np.full(self.H.shape[0], np.nan)
+
+    def kept_covariance(self) -> np.ndarray:
+        """H⁻¹ (n, n) dense (every variable is kept). Raises np.linalg.LinAlgError if H is singular."""
+        return np.linalg.inv(self.H.toarray())
+
+
 def _solve_symmetric(S, rhs: np.ndarray) -> np.ndarray:
     """Solve S x = rhs for symmetric S (dense or sparse): dense Cholesky (LU fallback) when small, sparse LU
     otherwise."""
@@ -245,3 +275,333 @@ def _solve_symmetric(S, rhs: np.ndarray) -> np.ndarray:
             return spla.splu(sp.csc_matrix(S)).solve(rhs)
         except RuntimeError:
             return np.full(rhs.shape, np.nan)
+
+
+# ---- assembly ------------------------------------------------------------------------------------------
+
+def _kept_transposed(blocks: list[ParameterBlock], jacs: list, skip: int, m: int, w: np.ndarray
+                     ) -> sp.csr_matrix:
+    """J_cᵀ (n_all, m): the transposed row-weighted Jacobian over all local coordinates (frozen included) of
+    every block but ``skip``, in block order, from the dense blocks in one COO -> CSR pass (duplicates summed)."""
+    rows, cols, data, n_col = [], [], [], 0
+    for i, (b, J) in enumerate(zip(blocks, jacs)):
+        if i == skip:
+            continue
+        if isinstance(J, BlockJacobian):
+            P, n, k = J.blocks.shape
+            r = np.asarray(J.rows, np.int64)[:, None] + np.arange(n)                         # (P, n)
+            c = n_col + np.asarray(J.items, np.int64)[:, None] * k + np.arange(k)            # (P, k)
+            rows.append(np.broadcast_to(r[:, :, None], (P, n, k)).ravel())
+            cols.append(np.broadcast_to(c[:, None, :], (P, n, k)).ravel())
+            data.append((J.blocks * w[r][:, :, None]).ravel())
+        else:
+            Jf = sp.coo_matrix(J)
+            rows.append(Jf.row)
+            cols.append(Jf.col + n_col)
+            data.append(Jf.data * w[Jf.row])
+        n_col += b.n_items * b.local_size
+    if not rows:
+        return sp.csr_matrix((n_col, m))
+    return sp.csr_matrix((np.concatenate(data), (np.concatenate(cols), np.concatenate(rows))), shape=(n_col, m))
+
+
+class _PairSums:
+    """Σ of per-block products by item pair through a sparse indicator matrix, the indicators kept between
+    iterations while the (rows, items) structure of the Jacobian does not change."""
+
+    def __init__(self) -> None:
+        self._cache: dict[tuple, tuple[np.ndarray, np.ndarray, sp.csr_matrix]] = {}
+        self.groupings: dict[str, _Grouping] = {}
+
+    def indicator(self, items_a: np.ndarray, K_a: int, items_b: np.ndarray | None, K_b: int, slot) -> sp.csr_matrix:
+        P = len(items_a)
+        key = (slot, K_a, K_b, P)
+        hit = self._cache.get(key)
+        if hit is not None and np.array_equal(hit[0], items_a) and \
+                (items_b is None or np.array_equal(hit[1], items_b)):
+            return hit[2]
+        pair = items_a * K_b + (0 if items_b is None else items_b)
+        indicator = sp.csr_matrix((np.ones(P), (pair, np.arange(P))), shape=(K_a * K_b, P))
+        self._cache[key] = (items_a.copy(), None if items_b is None else items_b.copy(), indicator)
+        return indicator
+
+    def __call__(self, items_a: np.ndarray, K_a: int, items_b: np.ndarray | None, K_b: int, products: np.ndarray,
+                 slot=None) -> np.ndarray:
+        """Σ of products (P, i, j) per item pair: (K_a * i, K_b * j) dense, rows item-major; items_b None
+        means one item (K_b = 1). ``slot`` names the structure for the cache."""
+        P, i, j = products.shape
+        sums = self.indicator(items_a, K_a, items_b, K_b, slot) @ products.reshape(P, i * j)
+        return sums.reshape(K_a, K_b, i, j).transpose(0, 2, 1, 3).reshape(K_a * i, K_b * j)
+
+
+#: up to this many combos of kept items, their normal-equation sums are one matrix product per combo
+_MAX_COMBO_PRODUCTS = 256
+
+
+class _Grouping:
+    """The observations (eliminated blocks) grouped by the items of the full kept blocks ("combos", e.g.
+    (pose, camera)): the combos (n_combo, e) and the indicator (n_combo, P) of their sums, and the indicator
+    (K, P) of the sums per eliminated item."""
+
+    def __init__(self, combo_items: np.ndarray, items_e: np.ndarray, K: int) -> None:
+        P = len(items_e)
+        self.combo_items_in, self.items_e_in = combo_items.copy(), items_e.copy()
+        if combo_items.shape[1]:
+            dims = tuple(int(d) for d in combo_items.max(axis=0) + 1)
+            keys, combo_of = np.unique(np.ravel_multi_index(tuple(combo_items.T), dims), return_inverse=True)
+            self.combos = np.stack(np.unravel_index(keys, dims), axis=1)
+        else:
+            self.combos, combo_of = np.zeros((1, 0), np.int64), np.zeros(P, np.int64)
+        combo_of = combo_of.ravel()
+        self.to_combos = sp.csr_matrix((np.ones(P), (combo_of, np.arange(P))), shape=(len(self.combos), P))
+        #: observations sorted by combo and the combo boundaries, for one matrix product per combo
+        self.order = np.argsort(combo_of, kind="stable")
+        self.bounds = np.searchsorted(combo_of[self.order], np.arange(len(self.combos) + 1))
+        self.sorted = bool(np.all(self.order == np.arange(P)))
+        #: scatter indices of U, g and W per layout of the kept blocks
+        self.scatter_index: dict[tuple, tuple] = {}
+        self.to_items = sp.csr_matrix((np.ones(P), (items_e, np.arange(P))), shape=(K, P))
+
+    def matches(self, combo_items: np.ndarray, items_e: np.ndarray) -> bool:
+        return (combo_items.shape == self.combo_items_in.shape and np.array_equal(combo_items, self.combo_items_in)
+                and np.array_equal(items_e, self.items_e_in))
+
+
+def _full_block_products(full: list, B_e: np.ndarray, items_e: np.ndarray, K: int, rw_e: np.ndarray,
+                         offsets: dict, U: np.ndarray, W: np.ndarray, g: np.ndarray, cache: dict):
+    """The blocks present on every eliminated block (kept ``full`` = [(block index, block, items, weighted
+    blocks)]) with J_k = [B_a | B_b | ...] (P, n, c) per observation: J_kᵀ[J_k | r] summed per combo of their
+    items gives U and g, J_kᵀ B_e scattered by (item, point) gives W, B_eᵀ[B_e | r] summed per point gives V and
+    g_e. Adds into U, W, g; returns V (K, k, k), g_e (K, k)."""
+    P, n, k = B_e.shape
+    BeT = B_e.transpose(0, 2, 1)
+    VV = np.matmul(BeT, np.concatenate([B_e, rw_e[:, :, None]], axis=2))                     # (P, k, k + 1)
+    grouping = cache.get("grouping")
+    combo_items = np.stack([items for _, _, items, _ in full], axis=1) if full else np.zeros((P, 0), np.int64)
+    if grouping is None or not grouping.matches(combo_items, items_e):
+        grouping = cache["grouping"] = _Grouping(combo_items, items_e, K)
+    by_item = (grouping.to_items @ VV.reshape(P, -1)).reshape(K, k, k + 1)
+    V, g_e = np.ascontiguousarray(by_item[:, :, :k]), np.ascontiguousarray(by_item[:, :, k])
+    if not full:
+        return V, g_e
+    X = np.concatenate([Bw for *_, Bw in full] + [rw_e[:, :, None]], axis=2)                     # (P, n, c + 1)
+    c = X.shape[2] - 1
+    JkT = X[:, :, :c].transpose(0, 2, 1)                                                         # (P, c, n)
+    n_combo = len(grouping.combos)
+    if n_combo <= _MAX_COMBO_PRODUCTS:       # few combos (images): one BLAS product over each combo's rows
+        X_s = X if grouping.sorted else X[grouping.order]
+        by_combo = np.empty((n_combo, c, c + 1))
+        for q, (s0, s1) in enumerate(zip(grouping.bounds[:-1], grouping.bounds[1:])):
+            rows = X_s[s0:s1].reshape(-1, c + 1)                                                 # a view
+            by_combo[q] = (rows.T @ rows)[:c]
+    else:
+        by_combo = (grouping.to_combos @ np.matmul(JkT, X).reshape(P, -1)).reshape(-1, c, c + 1)
+    n_all = U.shape[0]
+    layout = (n_all, K, k) + tuple((offsets[i].start, b.local_size) for i, b, _, _ in full)
+    index = grouping.scatter_index.get(layout)
+    if index is None:
+        # the column of U of each of the c local coordinates per combo; per block: is each (item, point) once?
+        col_combo = np.concatenate([offsets[i].start + grouping.combos[:, a][:, None] * b.local_size
+                                    + np.arange(b.local_size) for a, (i, b, _, _) in enumerate(full)], axis=1)
+        unique = [len(np.unique(items * K + items_e)) == P for _, _, items, _ in full]
+        index = grouping.scatter_index[layout] = (
+            (col_combo[:, :, None] * n_all + col_combo[:, None, :]).ravel(), col_combo.ravel(), unique)
+    U += np.bincount(index[0], by_combo[:, :, :c].ravel(), minlength=n_all * n_all).reshape(n_all, n_all)
+    g += np.bincount(index[1], by_combo[:, :, c].ravel(), minlength=n_all)
+    for (i, b, items, Bw), unique in zip(full, index[2]):
+        kb = b.local_size
+        WW = np.matmul(Bw.transpose(0, 2, 1), B_e)                                               # (P, kb, k)
+        W_block = W[offsets[i]].reshape(b.n_items, kb, K, k)                                     # a view
+        if b.n_items == 1:          # e.g. a shared camera: its W row block is the per-point sum
+            sums = (grouping.to_items @ WW.reshape(P, -1)).reshape(K, kb, k)
+            W_block[0] += sums.transpose(1, 0, 2)
+        elif unique:                # each (item, point) once, e.g. the poses: a plain scatter (rows of no other)
+            W_block[items, :, items_e, :] = WW
+        else:
+            np.add.at(W_block, (items, slice(None), items_e, slice(None)), WW)
+    return V, g_e
+
+
+def _block_products(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Aᵀ B per block: A (P, n, i), B (P, n, j) -> (P, i, j)."""
+    return np.matmul(A.transpose(0, 2, 1), B)
+
+
+def _aligned_products(blocks: list[ParameterBlock], jacs: list, i_elim: int, rows_e: np.ndarray, B_e: np.ndarray,
+                      items_e: np.ndarray, m: int, w: np.ndarray, rw_e: np.ndarray, pair_sums: _PairSums):
+    """U (n_all, n_all), W (n_all, K k), g_c (n_all,) over all local coordinates of the kept blocks, V (K, k, k)
+    and g_e (K, k), when each kept Jacobian is a BlockJacobian whose blocks cover exactly the rows of one
+    eliminated block each (at most one per eliminated block), as in bundle adjustment (observation o: pose,
+    camera and point blocks on rows 2o, 2o + 1). Sums of dense block products per item pair; the blocks
+    present on every eliminated block (e.g. poses, a shared camera) share one product [B_a | ... | B_e]ᵀ[...].
+    None otherwise (or when the dense item-pair tables would be too big). rw_e (P_e, n): the weighted
+    residuals on the eliminated rows."""
+    P_e, n, k = B_e.shape
+    K = blocks[i_elim].n_items
+    pe_of_row = np.full(m, -1, np.int64)
+    pe_of_row[rows_e[:, 0]] = np.arange(P_e)
+    full, partial = [], []          # (block index, block, items, weighted blocks[, pe])
+    for i, (b, J) in enumerate(zip(blocks, jacs)):
+        if i == i_elim:
+            continue
+        if not isinstance(J, BlockJacobian) or J.blocks.shape[1] != n:
+            return None
+        rows = np.asarray(J.rows, np.int64)
+        pe = pe_of_row[rows]
+        if np.any(pe < 0) or (pe.size and np.bincount(pe, minlength=P_e).max() > 1):
+            return None
+        size = b.n_items * b.local_size
+        if size * size > DENSE_W_LIMIT or size * K * k > DENSE_W_LIMIT:
+            return None
+        Bw = J.blocks if w is None else J.blocks * w[rows[:, None] + np.arange(n)][:, :, None]
+        items = np.asarray(J.items, np.int64)
+        if len(pe) == P_e and np.all(pe == np.arange(P_e)):
+            full.append((i, b, items, Bw))
+        else:
+            partial.append((i, b, items, Bw, pe))
+    order = [i for i, *_ in full] + [i for i, *_ in partial]
+    sizes = {i: blocks[i].n_items * blocks[i].local_size for i in order}
+    offsets, o = {}, 0
+    for i in sorted(order):
+        offsets[i] = slice(o, o + sizes[i])
+        o += sizes[i]
+    U = np.zeros((o, o))
+    W = np.zeros((o, K * k))
+    g = np.zeros(o)
+    V, g_e = _full_block_products(full, B_e, items_e, K, rw_e, offsets, U, W, g, pair_sums.groupings)
+    # blocks on a subset of the eliminated blocks: pairwise with every other block
+    for ia, ba, items_a, Ba, pe_a in partial:
+        sa = offsets[ia]
+        W[sa] = pair_sums(items_a, ba.n_items, items_e[pe_a], K, _block_products(Ba, B_e[pe_a]), slot=("W", ia))
+        g[sa] = pair_sums(items_a, ba.n_items, None, 1, _block_products(Ba, rw_e[pe_a][:, :, None]),
+                          slot=("g", ia)).ravel()
+        others = [(ib, bb, items_b, Bb, None) for ib, bb, items_b, Bb in full] + \
+                 [p for p in partial if p[0] >= ia]
+        for ib, bb, items_b, Bb, pe_b in others:
+            if ib == ia:
+                prod, ia_items, ib_items = _block_products(Ba, Ba), items_a, items_a
+            else:
+                index_b = np.full(P_e, -1, np.int64)
+                index_b[np.arange(P_e) if pe_b is None else pe_b] = np.arange(len(items_b))
+                pb = index_b[pe_a]
+                pa = np.flatnonzero(pb >= 0)
+                pb = pb[pa]
+                prod, ia_items, ib_items = _block_products(Ba[pa], Bb[pb]), items_a[pa], items_b[pb]
+            block = pair_sums(ia_items, ba.n_items, ib_items, bb.n_items, prod, slot=("U", ia, ib))
+            U[sa, offsets[ib]] = block
+            if ib != ia:
+                U[offsets[ib], sa] = block.T
+    return U, W, g, V, g_e
+
+
+def _schur_from_blocks(blocks: Sequence[ParameterBlock], jacs: list, free: list[np.ndarray], i_elim: int,
+                       positions: np.ndarray, m: int, r: np.ndarray, w: np.ndarray | None, pair_sums: _PairSums):
+    """(SchurSystem of JᵀJ, g = Jᵀ r, diag(JᵀJ)) of the row-weighted problem (rows scaled by w (m,), None: 1) with
+    block ``i_elim`` eliminated, built from its dense Jacobian blocks without forming JᵀJ: V by item from
+    BᵀB, W = J_cᵀ J_e and U = J_cᵀ J_c from the kept blocks (:func:`_aligned_products`, else through the sparse
+    kept Jacobian J_c).
+
+    Returns None when the eliminated block's Jacobian is not a BlockJacobian with each residual row in at most
+    one block (then the caller assembles the whole sparse matrix).
+    """
+    Je = jacs[i_elim]
+    if not isinstance(Je, BlockJacobian):
+        return None
+    P, n, k = Je.blocks.shape
+    rows_e = np.asarray(Je.rows, np.int64)[:, None] + np.arange(n)                          # (P, n)
+    if P and np.bincount(rows_e.ravel(), minlength=m).max() > 1:
+        return None
+    items = np.asarray(Je.items, np.int64)
+    K = blocks[i_elim].n_items
+    slot_used = positions >= 0
+    if w is None:                                                                            # unit weights
+        B = Je.blocks if slot_used.all() else Je.blocks * slot_used[items][:, None, :]
+        rw = r
+    else:
+        B = Je.blocks * (w[rows_e][:, :, None] * slot_used[items][:, None, :])             # (P, n, k)
+        rw = w * r
+    rw_e = rw[rows_e]
+    kept_free = np.concatenate([f for j, f in enumerate(free) if j != i_elim] or [np.zeros(0, bool)])
+    aligned = _aligned_products(blocks, jacs, i_elim, rows_e, B, items, m, w, rw_e, pair_sums)
+    if aligned is not None:
+        U, W, g_c, V, g_items = aligned
+        U, W, g_c = U[np.ix_(kept_free, kept_free)], W[kept_free], g_c[kept_free]
+    else:
+        V = pair_sums(items, K, None, 1, _block_products(B, B), slot="V").reshape(K, k, k)
+        g_items = pair_sums(items, K, None, 1, _block_products(B, rw_e[:, :, None]), slot="V").reshape(K, k)
+        # J_e (m, K k) in the padded item layout (frozen slots zero): one entry per row and local coordinate
+        Je_sp = sp.csr_matrix((B.reshape(-1, k).ravel(),
+                               (np.broadcast_to(rows_e[:, :, None], (P, n, k)).ravel(),
+                                np.broadcast_to((items[:, None] * k + np.arange(k))[:, None, :], (P, n, k)).ravel())),
+                              shape=(m, K * k))
+        JcT = _kept_transposed(blocks, jacs, i_elim, m, np.ones(m) if w is None else w)
+        U = (JcT @ JcT.T).toarray()[np.ix_(kept_free, kept_free)]
+        W = (JcT @ Je_sp)
+        W = W.toarray()[kept_free] if kept_free.size * K * k <= DENSE_W_LIMIT else W.tocsr()[kept_free]
+        g_c = (JcT @ rw)[kept_free]
+    n_total = int(kept_free.sum() + slot_used.sum())
+    schur = SchurSystem.from_blocks(n_total, positions, U, W, V)
+    g = np.empty(n_total)
+    g[schur.keep], g[schur.elim] = g_c, g_items[slot_used]
+    diag = np.empty(n_total)
+    diag[schur.keep] = np.diag(U)
+    diag[schur.elim] = np.diagonal(V, axis1=1, axis2=2)[slot_used]
+    return schur, g, diag
+
+
+def _free_sparse_jacobian(blocks: Sequence[ParameterBlock], jacs: list, m: int) -> sp.csc_matrix:
+    """J (m, n) over the free local parameters, block after block, from the checked Jacobians."""
+    parts = []
+    for b, J in zip(blocks, jacs):
+        J = J.to_sparse(m, b.n_items) if isinstance(J, BlockJacobian) else J
+        parts.append(J[:, b.free_mask()])
+    return sp.hstack(parts, format="csc")
+
+
+class NormalEquations:
+    """The Gauss-Newton system JᵀJ δ = -Jᵀ r of a residual function over the free local parameters of
+    ``blocks`` (ordered as :func:`core.optim.blocks.free_layout`), for one set of blocks and frozen coordinates.
+
+    eliminate: the name of the block split off for the Schur complement (its items must not share residual
+    rows, e.g. the points of a bundle adjustment), or None to solve the whole system by sparse LU. Calling the
+    object builds the system at one linearisation; the index structures of the block sums are kept between calls
+    while the rows and items of the Jacobian blocks stay the same (one LM run).
+    """
+
+    def __init__(self, blocks: Sequence[ParameterBlock], eliminate: str | None = None) -> None:
+        names = [b.name for b in blocks]
+        if eliminate is not None and eliminate not in names:
+            raise InputError(f"eliminate={eliminate!r} is not a parameter block ({names})")
+        self.blocks = list(blocks)
+        self.free, offsets = free_layout(self.blocks)
+        self.i_elim = None if eliminate is None else names.index(eliminate)
+        self.positions = None
+        if self.i_elim is not None:
+            b = self.blocks[self.i_elim]
+            self.positions = elimination_positions(self.free[self.i_elim], b.local_size, int(offsets[self.i_elim]))
+        self._pair_sums = _PairSums()
+
+    def __call__(self, jac: Mapping[str, object], r: np.ndarray, row_weights: np.ndarray | None = None):
+        """(system, g (n,), diag(JᵀJ) (n,)) of residuals r (m,) and Jacobians ``jac`` (as a residual function
+        returns them) with the rows scaled by row_weights (m,) (None: 1). system: a :class:`SchurSystem` with
+        ``eliminate``, else a :class:`SparseSystem`; both solve (JᵀJ + diag(d)) δ = -g.
+
+        With ``eliminate``, U, W, V and g are summed from the dense Jacobian blocks (no sparse JᵀJ) when the
+        eliminated block's Jacobian is a BlockJacobian touching each residual row at most once; else they are
+        split off the assembled sparse JᵀJ (InputError if the eliminated items share residuals).
+        """
+        r = np.asarray(r, float).ravel()
+        m = r.size
+        row_weights = None if row_weights is None else np.asarray(row_weights, float)
+        jacs = [b.checked_jacobian(jac, m) for b in self.blocks]
+        if self.positions is not None:
+            built = _schur_from_blocks(self.blocks, jacs, self.free, self.i_elim, self.positions, m, r,
+                                       row_weights, self._pair_sums)
+            if built is not None:
+                return built
+        w = np.ones(m) if row_weights is None else row_weights
+        Jw = sp.diags(w) @ _free_sparse_jacobian(self.blocks, jacs, m)
+        JtJ = (Jw.T @ Jw).tocsc()
+        g = Jw.T @ (w * r)
+        system = SparseSystem(JtJ) if self.positions is None else SchurSystem(JtJ, self.positions)
+        return system, g, JtJ.diagonal()

@@ -1,4 +1,4 @@
-"""The Schur system built from dense Jacobian blocks (core.optim.lm.schur_normal_equations) against the dense
+"""The Schur system built from dense Jacobian blocks (core.optim.schur.NormalEquations) against the dense
 normal equations written out by hand, on random block structures: full and partial kept blocks, frozen items
 and coordinates, row weights, and the fall-backs (a sparse kept Jacobian, misaligned rows, shared rows)."""
 
@@ -9,8 +9,8 @@ import pytest
 import scipy.sparse as sp
 
 from core.errors import InputError
-from core.optim.lm import BlockJacobian, ParameterBlock, schur_normal_equations
-from core.optim.schur import SchurSystem, batched_inverse
+from core.optim.blocks import BlockJacobian, ParameterBlock
+from core.optim.schur import NormalEquations, SchurSystem, batched_inverse
 
 
 def _structure(rng, M=60, V=4, K=15, n_cams=2, unique_pairs=False):
@@ -63,7 +63,7 @@ def _problem(rng, frozen_points=None, frozen_poses=None, sparse_lens=False, spli
 
 
 def _check_against_dense(blocks, jac, J, r, w):
-    schur, g, diag = schur_normal_equations(blocks, jac, r, "points", w)
+    schur, g, diag = NormalEquations(blocks, "points")(jac, r, w)
     w = np.ones(r.size) if w is None else w
     Jw = J * w[:, None]
     H = Jw.T @ Jw
@@ -80,7 +80,7 @@ def _check_against_dense(blocks, jac, J, r, w):
 @pytest.mark.parametrize("variant", ["aligned", "unique_pairs", "many_combos", "sparse_lens", "split_rows"])
 def test_block_built_schur_equals_the_dense_normal_equations(variant, monkeypatch):
     if variant == "many_combos":                     # the per-observation products instead of one per combo
-        monkeypatch.setattr("core.optim.lm._MAX_COMBO_PRODUCTS", 0)
+        monkeypatch.setattr("core.optim.schur._MAX_COMBO_PRODUCTS", 0)
     rng = np.random.default_rng(3)
     frozen_points = np.zeros((15, 3), bool)
     frozen_points[2] = True                          # a whole point frozen
@@ -109,7 +109,7 @@ def test_rows_shared_by_two_blocks_of_one_point_fall_back_and_coupled_points_are
     jac["points"] = BlockJacobian(np.concatenate([Jp.rows, Jp.rows]), np.concatenate([Jp.items, other]),
                                   np.concatenate([Jp.blocks, half]))
     with pytest.raises(InputError, match="block diagonal"):
-        schur_normal_equations(blocks, jac, r, "points")
+        NormalEquations(blocks, "points")(jac, r)
 
 
 def test_batched_inverse_of_small_blocks_and_singular_blocks():
@@ -127,10 +127,10 @@ def test_batched_inverse_of_small_blocks_and_singular_blocks():
 def test_schur_solve_reports_a_singular_point_block_as_non_finite():
     rng = np.random.default_rng(6)
     blocks, jac, J, r = _problem(rng)
-    schur, g, _ = schur_normal_equations(blocks, jac, r, "points")
+    schur, g, _ = NormalEquations(blocks, "points")(jac, r)
     assert isinstance(schur, SchurSystem)
     damping = np.zeros(g.size)
     assert np.all(np.isfinite(schur.solve(damping, g)))
     w = np.repeat(jac["points"].items != 14, 2).astype(float)     # every observation of point 14 dropped
-    unseen = schur_normal_equations(blocks, jac, r, "points", w)[0]
+    unseen = NormalEquations(blocks, "points")(jac, r, w)[0]
     assert not np.all(np.isfinite(unseen.solve(damping, g)))
