@@ -21,7 +21,9 @@ def _local_plus(name, values, delta):
     return values + delta
 
 
-def _numeric_jacobian(evaluator, values, name):
+def numeric_jacobian(evaluator, values, name):
+    """Central differences (M * 2, K * local) of the evaluator's residuals over every local coordinate of a block
+    (pose_plus for the poses, Euclidean for the others)."""
     base = values[name]
     K, k = base.shape[0], (6 if name == "poses" else base.shape[1])
     cols = []
@@ -53,7 +55,7 @@ def test_bundle_jacobians_match_central_differences(name, fov, residual):
         assert np.any(wide[:, 2] < 0)
     for block, J in jac.items():
         dense = J.to_sparse(r.size, values[block].shape[0]).toarray()
-        num = _numeric_jacobian(ev, values, block)
+        num = numeric_jacobian(ev, values, block)
         scale = np.abs(num).max(axis=0)          # per column: parameters of very different magnitudes
         assert np.all(np.abs(dense - num).max(axis=0) <= 1e-5 * np.maximum(scale, 1e-6)), block
 
@@ -73,7 +75,7 @@ def test_shared_model_jacobians_match_central_differences(residual):
     r, jac = ev(values)
     for block in ("model", "centre_0", "centre_1"):
         dense = jac[block].to_sparse(r.size, 1).toarray()
-        num = _numeric_jacobian(ev, values, block)
+        num = numeric_jacobian(ev, values, block)
         assert np.all(np.abs(dense - num).max(axis=0) <= 1e-5 * np.maximum(np.abs(num).max(axis=0), 1e-6))
 
 

@@ -1,6 +1,7 @@
 """The Schur system built from dense Jacobian blocks (core.optim.schur.NormalEquations) against the dense
 normal equations written out by hand, on random block structures: full and partial kept blocks, frozen items
-and coordinates, row weights, and the fall-backs (a sparse kept Jacobian, misaligned rows, shared rows)."""
+and coordinates, row weights, and the fall-backs (a sparse kept Jacobian, misaligned rows, shared rows); and on
+a small bundle adjustment against JᵀJ of central-difference Jacobians of its residuals."""
 
 from __future__ import annotations
 
@@ -10,7 +11,12 @@ import scipy.sparse as sp
 
 from core.errors import InputError
 from core.optim.blocks import BlockJacobian, ParameterBlock
+from core.optim.bundle import BundleEvaluator, BundleOptions, BundleProblem, gauge_frozen_poses, pose_plus
+from core.optim.lm import robust_rho
 from core.optim.schur import NormalEquations, SchurSystem, batched_inverse
+from core.viewfield.precalibration import ViewField
+from tests.core.bundle_scenes import make_truth, registry_camera
+from tests.core.optim.test_bundle_jacobians import numeric_jacobian
 
 
 def _structure(rng, M=60, V=4, K=15, n_cams=2, unique_pairs=False):
@@ -134,3 +140,64 @@ def test_schur_solve_reports_a_singular_point_block_as_non_finite():
     w = np.repeat(jac["points"].items != 14, 2).astype(float)     # every observation of point 14 dropped
     unseen = NormalEquations(blocks, "points")(jac, r, w)[0]
     assert not np.all(np.isfinite(unseen.solve(damping, g)))
+
+
+
+def _dense_from_schur(schur: SchurSystem) -> np.ndarray:
+    """H (n, n) put back together from the parts U, W and V of a SchurSystem."""
+    H = np.zeros((schur.n, schur.n))
+    H[np.ix_(schur.keep, schur.keep)] = schur.U.toarray() if sp.issparse(schur.U) else schur.U
+    W = schur.W.toarray()
+    H[np.ix_(schur.keep, schur.elim)] = W
+    H[np.ix_(schur.elim, schur.keep)] = W.T
+    for q in range(schur.K):
+        used = schur.slot_used[q]
+        cols = schur.positions[q, used]
+        H[np.ix_(cols, cols)] = schur.V[q][np.ix_(used, used)]
+    return H
+
+
+@pytest.mark.parametrize("residual,share_model", [("pixel", False), ("angular", True)])
+def test_bundle_normal_equations_equal_those_of_central_difference_jacobians(residual, share_model):
+    """The system that the Levenberg-Marquardt loop solves for a bundle adjustment (3 fish-eye views past
+    90 degrees, the gauge frozen, a frozen centre coordinate, a frozen point and a frozen point coordinate,
+    Cauchy row weights), assembled from the analytic Jacobian blocks, is JᵀWᵀWJ and JᵀWᵀW r of the
+    central-difference Jacobian J of the same residuals."""
+    cam = registry_camera("fisheye_asin", 190.0)
+    truth = make_truth(3, sigma=0.5, n_points=12, seed=7, camera=cam)
+    if share_model:          # one lens, a centre per view field: partial kept blocks
+        cam2 = cam.__class__(cam.model, cam.params, ViewField((530.0, 499.0), (470.0, 466.0), -20.0))
+        problem = BundleProblem([cam, cam2], truth.poses, truth.points, truth.observations,
+                                camera_index=np.array([0, 1, 1]), share_model=True)
+    else:
+        problem = truth.problem()
+    evaluator = BundleEvaluator(problem, residual)
+    values = evaluator.initial_values()
+    values["points"] = values["points"] + np.random.default_rng(1).normal(scale=0.05, size=values["points"].shape)
+    assert np.any(evaluator.points_in_cameras(values)[0][:, 2] < 0)        # rays past 90 degrees
+    frozen_points = np.zeros(values["points"].shape, bool)
+    frozen_points[0] = True
+    frozen_points[3, 2] = True
+    blocks = [ParameterBlock("poses", values["poses"], 6, pose_plus, gauge_frozen_poses(problem, BundleOptions()))]
+    for name, _, _ in evaluator.intrinsic_layout():
+        frozen = np.zeros(values[name].shape, bool)
+        frozen[0, -1] = name != "model"                                        # the centre's y
+        blocks.append(ParameterBlock(name, values[name], frozen=frozen))
+    blocks.append(ParameterBlock("points", values["points"], frozen=frozen_points))
+
+    r, jac = evaluator(values)
+    w = np.sqrt(robust_rho(r * r, "cauchy", 1.0)[1])                           # the loop's reweighting
+    J = np.hstack([numeric_jacobian(evaluator, values, b.name)[:, b.free_mask()] for b in blocks])
+    Jw = J * w[:, None]
+    H, g = Jw.T @ Jw, Jw.T @ (w * r)
+    schur, g_built, diag_built = NormalEquations(blocks, "points")(jac, r, w)
+
+    scale = np.sqrt(np.outer(np.diag(H), np.diag(H)))                         # |H_ij| <= sqrt(H_ii H_jj)
+    H_built = _dense_from_schur(schur)
+    assert np.all(np.abs(H_built - H) <= 1e-6 * scale)
+    assert np.allclose(diag_built, np.diag(H), rtol=1e-6, atol=0)
+    assert np.all(np.abs(g_built - g) <= 1e-6 * np.abs(Jw).T @ np.abs(w * r))
+    # the reduction to the kept variables solves the assembled system
+    damping = 1e-3 * np.diag(H_built)
+    delta = schur.solve(damping, g_built)
+    assert np.allclose(delta, np.linalg.solve(H_built + np.diag(damping), -g_built), rtol=1e-8, atol=1e-12)
