@@ -19,8 +19,8 @@ Measured (2026-12-13, quiet 2-core box, best of 3; "before" = the sparse-JᵀJ S
   vs scipy        2x2000: 11.2x -> 106x faster     36x20000: 24.7x -> 115x faster   (same final cost)
   vs pycolmap     2x2000: 6.5x -> 1.56x its time   36x20000: 4.1x -> 1.02x its time
   (2x2000: 0.218 s / 11 iterations -> 0.054 s / 6; 36x20000: 2.53 s / 19 -> 0.65 s / 13; Ceres: 12 and 30.)
-Per iteration 2.3-3.1x from building U, W, V and g straight from the Jacobian blocks (core/optim/lm.py
-``schur_normal_equations``), the rest from the bundle's initial damping λ₀ = 1e-5 (BundleOptions.initial_lambda).
+Per iteration 2.3-3.1x from building U, W, V and g straight from the Jacobian blocks (core/optim/schur.py
+``NormalEquations``), the rest from the bundle's initial damping λ₀ = 1e-5 (BundleOptions.initial_lambda).
 """
 
 from __future__ import annotations

@@ -688,7 +688,7 @@ def _inliers(evaluator: BundleEvaluator, values: Mapping[str, np.ndarray], optio
 
 
 def _standard_deviations(blocks, jac, r, inliers):
-    """Standard deviations σ̂ sqrt(diag (JᵀJ)⁻¹) over the free parameters (inlier rows only; the points, the last
+    """Standard deviations σ̂ sqrt(diag (JᵀJ)⁻¹) over the free parameters (inlier rows only; free points, the last
     block, eliminated by the Schur complement): ({block name: (K, local) std, 0 where frozen} for every block but
     the points, σ̂, number of free parameters d)."""
     rows_in = np.repeat(inliers, 2)

@@ -87,16 +87,8 @@ class SchurSystem:
     def __init__(self, H: sp.spmatrix, positions: np.ndarray) -> None:
         H = sp.csr_matrix(H)
         n = H.shape[0]
-        positions = np.asarray(positions, np.int64)
-        K, k = positions.shape
-        self.n, self.K, self.k = n, K, k
-        self.positions = positions
-        self.slot_used = positions >= 0
-        elim = positions[self.slot_used]
-        is_elim = np.zeros(n, bool)
-        is_elim[elim] = True
-        self.elim = elim                                   # (n_e,) columns in the order of used slots
-        self.keep = np.flatnonzero(~is_elim)               # (n_c,)
+        self._split(n, positions)
+        K, k, elim = self.K, self.k, self.elim
         item_of = np.full(n, -1, dtype=np.int64)
         slot_of = np.full(n, -1, dtype=np.int64)
         items, slots = np.nonzero(self.slot_used)
@@ -124,15 +116,8 @@ class SchurSystem:
         the padded item layout (zero columns on frozen slots) and V (K, k, k) (frozen slots: zero rows and
         columns); ``positions`` (K, k) as in the constructor, the kept columns being the others of 0..n-1."""
         self = cls.__new__(cls)
-        positions = np.asarray(positions, np.int64)
-        K, k = positions.shape
-        self.n, self.K, self.k = n, K, k
-        self.positions = positions
-        self.slot_used = positions >= 0
-        self.elim = positions[self.slot_used]
-        is_elim = np.zeros(n, bool)
-        is_elim[self.elim] = True
-        self.keep = np.flatnonzero(~is_elim)
+        self._split(n, positions)
+        K, k = self.K, self.k
         if U.shape != (self.keep.size,) * 2 or W.shape != (self.keep.size, K * k) or V.shape != (K, k, k):
             raise InputError(f"Schur parts do not fit: U {U.shape}, W {W.shape}, V {V.shape} for "
                              f"{self.keep.size} kept and {K} x {k} eliminated variables")
@@ -147,6 +132,18 @@ class SchurSystem:
             self._W_dense = W
             self.W = None
         return self
+
+    def _split(self, n: int, positions: np.ndarray) -> None:
+        """The eliminated columns elim (n_e,) in the order of the used slots of ``positions`` (K, k) and the kept
+        columns keep (n_c,), the others of 0..n-1."""
+        positions = np.asarray(positions, np.int64)
+        self.n, (self.K, self.k) = n, positions.shape
+        self.positions = positions
+        self.slot_used = positions >= 0
+        self.elim = positions[self.slot_used]
+        is_elim = np.zeros(n, bool)
+        is_elim[self.elim] = True
+        self.keep = np.flatnonzero(~is_elim)
 
     @property
     def W(self) -> sp.csr_matrix:
