@@ -546,12 +546,14 @@ def _schur_from_blocks(blocks: Sequence[ParameterBlock], jacs: list, free: list[
     return schur, g, diag
 
 
-def _free_sparse_jacobian(blocks: Sequence[ParameterBlock], jacs: list, m: int) -> sp.csc_matrix:
-    """J (m, n) over the free local parameters, block after block, from the checked Jacobians."""
+def _free_sparse_jacobian(blocks: Sequence[ParameterBlock], jacs: list, free: list[np.ndarray], m: int
+                          ) -> sp.csc_matrix:
+    """J (m, n) over the free local parameters (masks ``free`` per block), block after block, from the checked
+    Jacobians."""
     parts = []
-    for b, J in zip(blocks, jacs):
+    for b, J, f in zip(blocks, jacs, free):
         J = J.to_sparse(m, b.n_items) if isinstance(J, BlockJacobian) else J
-        parts.append(J[:, b.free_mask()])
+        parts.append(J[:, f])
     return sp.hstack(parts, format="csc")
 
 
@@ -597,7 +599,7 @@ class NormalEquations:
             if built is not None:
                 return built
         w = np.ones(m) if row_weights is None else row_weights
-        Jw = sp.diags(w) @ _free_sparse_jacobian(self.blocks, jacs, m)
+        Jw = sp.diags(w) @ _free_sparse_jacobian(self.blocks, jacs, self.free, m)
         JtJ = (Jw.T @ Jw).tocsc()
         g = Jw.T @ (w * r)
         system = SparseSystem(JtJ) if self.positions is None else SchurSystem(JtJ, self.positions)
