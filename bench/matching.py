@@ -161,7 +161,7 @@ def measure_huge(size: tuple[int, int]) -> None:
 def measure_pipeline(pairs, imgs, ocam) -> None:
     """The two-view pipeline on each pair: matches, inliers under its final model and under OCamCalib."""
     from core.errors import EstimationError
-    from core.pipeline.two_view.autocalibrate import autocalibrate_images
+    from core.pipeline.two_view.autocalibrate import TwoViewOptions, autocalibrate_images
 
     vf = VIEW_FIELD
     print("| pair | model | final matches | inliers (final model) | ratio | inliers (OCamCalib E) | ratio | "
@@ -171,7 +171,8 @@ def measure_pipeline(pairs, imgs, ocam) -> None:
     for i, j in pairs:
         t0 = time.perf_counter()
         try:
-            res = autocalibrate_images(imgs[i], imgs[j], view_field=vf, seed=0)
+            res = autocalibrate_images(imgs[i], imgs[j], view_field=vf, seed=0,
+                                       options=TwoViewOptions(sigma_px=0.5))  # as measured in docs/matching.md
         except EstimationError as exc:
             print(f"| {i}-{j} | failed: {exc} | | | | | | | {time.perf_counter() - t0:.1f} | no |", flush=True)
             continue

@@ -1,5 +1,5 @@
 """The public API of ``core``: cheap to import, every entry point documented, and the example of
-docs/library.md run as it stands there (two real fish-eye images calibrated, a folder of three reconstructed),
+the README run as it stands there (two real fish-eye images calibrated, a folder of three reconstructed),
 judged against the OCamCalib calibration shipped with the images."""
 
 from __future__ import annotations
@@ -18,11 +18,15 @@ import core
 from tests.conftest import REPO
 from tests.core.pipeline.two_view.test_real_pairs import ocamcalib_theta
 
-LIBRARY_DOC = REPO / "docs" / "library.md"
+README = REPO / "README.md"
 
 
 def _blocks(language: str) -> list[str]:
-    return re.findall(rf"```{language}\n(.*?)```", LIBRARY_DOC.read_text(), flags=re.S)
+    """The ``language`` code blocks of the README's section on the library."""
+    text = README.read_text()
+    section = text[text.index("## The library"):]
+    section = section[:section.index("\n## ", 3)]
+    return re.findall(rf"```{language}\n(.*?)```", section, flags=re.S)
 
 
 def test_import_core_loads_no_subpackage():
@@ -53,7 +57,7 @@ def test_the_library_example_runs_as_documented(shared_data, monkeypatch, tmp_pa
     out = io.StringIO()
     namespace: dict = {}
     with contextlib.redirect_stdout(out):
-        exec(compile(code, str(LIBRARY_DOC), "exec"), namespace)
+        exec(compile(code, str(README), "exec"), namespace)
     # the same lines as the documentation shows, numbers aside
     mask = lambda text: [re.sub(r"\d+(\.\d+)?", "#", ln) for ln in text.strip().splitlines()]  # noqa: E731
     assert mask(out.getvalue()) == mask(printed)

@@ -24,7 +24,7 @@ import numpy as np
 from core.errors import InputError
 from core.jobs import NULL_REPORTER, Reporter
 from core.pipeline.two_view.context import (DEFAULT_FOV_DEG, REFINE_OPTIONS, REFINEMENT, MatchRefinement,
-                                            TwoViewContext, TwoViewOptions, TwoViewResult)
+                                            TwoViewContext, TwoViewOptions, TwoViewResult, default_sigma_px)
 from core.pipeline.two_view.hierarchy import (CAMERA_CHOICES, GUIDED, RMS_REFUSE_SIGMAS, _refine_found,
                                               refinement_possible, run_steps, steps_for)
 from core.pipeline.two_view.state import PipelineInputError
@@ -41,9 +41,11 @@ def _check_image_size(image_size) -> tuple[int, int]:
     return w, h
 
 
-def resolved_options(options: TwoViewOptions | None, seed: int) -> TwoViewOptions:
-    """``options`` (default: TwoViewOptions(seed=seed)) with ``seed`` when one other than 0 is given."""
-    options = options or TwoViewOptions(seed=seed)
+def resolved_options(options: TwoViewOptions | None, seed: int, from_images: bool = False) -> TwoViewOptions:
+    """``options`` (default: TwoViewOptions with ``seed`` and the pixel noise
+    :func:`~core.pipeline.two_view.context.default_sigma_px` of matches found in images or given, as the command
+    line assumes) with ``seed`` when one other than 0 is given."""
+    options = options or TwoViewOptions(seed=seed, sigma_px=default_sigma_px(from_images))
     if options.seed != seed and seed != 0:
         options = replace(options, seed=seed)
     return options
@@ -140,7 +142,7 @@ def autocalibrate_images(image1: np.ndarray, image2: np.ndarray, fov_deg: float 
     (``guided``) the matcher's two-view search through the calibrated camera, the sub-pixel refinement of those
     matches (``refine``, default :data:`REFINEMENT`; None: off) and the calibration rows once more on them,
     kept when it has more inliers. ``feature_options``, ``guided`` and ``refine`` replace those of ``options``."""
-    options = replace(resolved_options(options, seed), features=feature_options, guided=bool(guided), refine=refine)
+    options = replace(resolved_options(options, seed, from_images=True), features=feature_options, guided=bool(guided), refine=refine)
     ctx = images_context(image1, image2, fov_deg, camera, view_field)
     ctx = run_steps(ctx, steps_for(camera), options, reporter)
     return final_result(ctx)
