@@ -421,7 +421,7 @@ class WalkthroughDock:
         est = ctx.result if ctx.result is not None else ctx.estimate if ctx.estimate is not None else ctx.state
         cam = est.camera
         cams = (Camera(cam.model, cam.params, ctx.view_field1), Camera(cam.model, cam.params, ctx.view_field2))
-        self.epipolar.set_geometry(cams[0], cams[1], skew(np.asarray(est.t)) @ np.asarray(est.R))
+        self.epipolar.set_geometry(cams[0], cams[1], essential_from_pose(est.R, est.t))
         self.pair_view.set_cameras(*cams)
         self._on_selection(self.pair_view.selected_points)
 

@@ -77,7 +77,7 @@ def test_the_library_example_runs_as_documented(shared_data, monkeypatch, tmp_pa
     # the folder: every view posed and saved with the points, its shared camera as good as the pair's
     assert result.n_images == 3 and len(result.points3d) > 100
     rec = core.load_project(folder).reconstruction
-    assert rec is not None and rec.pose_valid.all() and np.all(np.isfinite(rec.poses))
+    assert rec is not None and rec.pose_valid.all() and np.all(np.isfinite(rec.translations()))
     assert len(rec.points3d) == len(result.points3d) and np.all(np.isfinite(rec.points3d))
     header = (folder / "points.ply").read_bytes().split(b"end_header")[0].decode("ascii")
     assert f"element vertex {len(rec.points3d) + 3}" in header  # the points and the three camera centres

@@ -349,7 +349,7 @@ def test_a_failing_step_shows_its_error_and_the_undo_history_survives(qtbot, tmp
     assert "running" not in statuses
     if case == "too few matches":
         k = statuses.index("failed")
-        assert wt.walk.specs[k].title == "Matching" and "only 0 matches" in wt.failed[k]
+        assert wt.walk.specs[k].title == "Matching" and "only 0 tentative matches" in wt.failed[k]
         assert statuses[:k] == ["done"] * k
     for k, message in wt.failed.items():  # every failure is shown: in the details and in a dialog
         wt.panel.step_list.setCurrentRow(k)
@@ -357,8 +357,8 @@ def test_a_failing_step_shows_its_error_and_the_undo_history_survives(qtbot, tmp
         assert message and message in wt.panel.details.text()
         assert any(message in text for _, _, text in dialogs)
     if case == "pure rotation" and not wt.failed:  # a degenerate motion must at least be warned about
-        texts = " ".join(o.message for o in wt.walk.outcomes if o is not None)
-        assert "warning:" in texts and ("degenerate" in texts or "rotation" in texts), texts
+        warnings = [w for o in wt.walk.outcomes if o is not None for w in o.result.warnings]
+        assert any("degenerate" in w or "rotation" in w for w in warnings), warnings
     keys = [spec.key for spec in wt.walk.specs]
     tri = keys.index("triangulation")
     if case != "too few matches" and not any(k <= tri for k in wt.failed):

@@ -177,7 +177,10 @@ MEDIAN_THETA_DEG = 0.6
 MAX_UNKNOWN_SCALES = 2
 
 
+#: one reconstruction of 15 real images: about 1.5 min on two idle cores, 9 min measured with both cores shared by
+#: several other test processes (the default timeout of 10 min failed CI on a loaded machine)
 @pytest.mark.slow
+@pytest.mark.timeout(1800)
 def test_the_15_real_fisheye_images_in_file_order_reach_ocamcalib(shared_data, tmp_path):
     src = shared_data / FISHEYE2
     folder = tmp_path / "fisheye2"
