@@ -14,6 +14,8 @@ _LAZY = {
     "DetectionResult": "detect", "DetectOptions": "detect", "detect_view_field": "detect",
     "conic_to_view_field": "fit", "ellipse_distances": "fit", "fit_circle": "fit", "fit_ellipse": "fit",
     "overlay": "overlay", "to_display": "overlay",
+    "JointDetection": "joint", "detect_view_field_jointly": "joint", "lens_envelopes": "joint",
+    "view_fields_to_use": "joint",
 }
 
 __all__ = sorted(["ViewField", "ViewFieldError", *_LAZY])

@@ -1,0 +1,382 @@
+"""The view field of one lens from all its images together (Mičušík–Pajdla §3.2, Fig. 6b).
+
+The image circle of a lens is fixed while the scene moves through it, so per-pixel statistics over the lens's
+images show the lit area better than any one image: where one image has dark content meeting the dark rim, or
+a low-contrast floor running up to it, another image has bright content there. Two envelopes are formed over
+the images (each scaled to its own 99.5th percentile of grey, so exposure changes do not matter):
+
+* the brightness envelope: per pixel the ``percentile``-th percentile of the grey levels (a high percentile, not
+  the maximum, so one flare or one noisy sample does not lift the surround);
+* the edge frequency: per pixel the fraction of the images with a gradient above that image's noise level.
+
+The boundary is detected on the brightness envelope by :func:`core.viewfield.detect.detect_view_field` (its
+radial edges, RANSAC and full-resolution refinement; only edge points away from the frame border are used, so a
+clipped circle is fitted to its visible arcs alone). That ellipse, and the median of the per-image fits, are
+starts: about each, every image's own sub-pixel boundary edges are located, pooled and fitted robustly, and the
+fit with the most support in the images wins. Each image's own detection is then compared with the joint
+ellipse: a fit farther from it than the two fits' uncertainties allow is flagged by name and never used.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from core.errors import EstimationError, InputError
+from core.jobs import NULL_REPORTER, SubReporter
+from core.viewfield.detect import (LOW_CONFIDENCE, DetectionResult, DetectOptions, _check_image, _coverage,
+                                   _refine_full, _sample, _to_grey, _trimmed_fit, detect_view_field)
+from core.viewfield.fit import ellipse_distances, fit_circle, fit_ellipse
+from core.viewfield.precalibration import ViewField, shared_view_fields
+
+#: systematic uncertainty of a detected boundary, as a fraction of r_max, added to the fits' statistical one:
+#: on the shared real images one lens's per-image centres scatter by up to 2 % of r_max (ocamcalib_fisheye2:
+#: 5.6 px on r = 286 px, a soft 10-15 px rim, docs/viewfield/README.md)
+SYSTEMATIC_FRACTION = 0.01
+#: a per-image fit disagrees with the joint one beyond this many standard deviations (chi-square, 2 degrees
+#: of freedom, 99.9 %: sqrt(13.8))
+DISAGREEMENT_SIGMAS = 3.7
+#: the joint view field is uncertain when at least this fraction of the confident per-image fits disagree
+CONFLICT_FRACTION = 0.5
+
+
+@dataclass(frozen=True)
+class ImageAgreement:
+    """How one image's own detection compares with the joint view field.
+
+    name: the image's name (as given, else "image k"); detection: its own DetectionResult, None when the
+    detection failed (``message`` says why); centre_offset_px: distance of its centre from the joint one;
+    radius_offset_px: its r_max minus the joint one; sigmas: the larger of both offsets in units of their
+    combined uncertainty; agrees: sigmas <= DISAGREEMENT_SIGMAS (False when there is no fit).
+    """
+
+    name: str
+    detection: DetectionResult | None
+    centre_offset_px: float
+    radius_offset_px: float
+    sigmas: float
+    agrees: bool
+    message: str = ""
+
+
+@dataclass(frozen=True)
+class JointDetection:
+    """The view field of one lens from its N images.
+
+    view_field: the joint ellipse (pixels); confidence in [0, 1]: the median over the images of the fraction of
+    their visible boundary profiles with an inlier edge x min(1, coverage / 0.5) x min(1, 1 px / RMS), as for
+    one image (:class:`core.viewfield.detect.DetectionResult`); detection: the pooled fit as a DetectionResult;
+    per_image: one ImageAgreement per image, in the order given; envelope (H, W) float32 in [0, 1]: the
+    brightness envelope; edge_frequency (H, W) float32 in [0, 1]; warnings: the flagged images (one warning
+    naming them) and, when the view field is uncertain, one warning saying so and why; uncertain: True when the
+    latter was issued; centre_sigma_px: the pooled fit's statistical standard deviations (x, y) of the centre
+    (:func:`fit_uncertainty`); inner_boundaries: candidate ellipses left out because they are brighter outside
+    than inside (a mirror's camera reflection, :func:`_polarity`).
+    """
+
+    view_field: ViewField
+    confidence: float
+    detection: DetectionResult
+    per_image: tuple[ImageAgreement, ...]
+    envelope: np.ndarray
+    edge_frequency: np.ndarray
+    warnings: tuple[str, ...] = ()
+    uncertain: bool = False
+    centre_sigma_px: tuple[float, float] = field(default=(math.nan, math.nan))
+    inner_boundaries: tuple[ViewField, ...] = ()
+
+
+def _grey_scaled(image) -> np.ndarray:
+    """An image (H, W[, 3]) as grey float32 divided by its 99.5th percentile (exposure-free)."""
+    grey = _to_grey(_check_image(image))
+    hi = float(np.percentile(grey[::4, ::4], 99.5))
+    return grey / hi if hi > 0 else grey
+
+
+def lens_envelopes(images, percentile: float = 90.0, reporter=NULL_REPORTER) -> tuple[np.ndarray, np.ndarray]:
+    """The brightness envelope and the edge frequency of N images (H, W[, 3]) of one lens.
+
+    Returns two (H, W) float32 arrays in [0, 1]: the ``percentile``-th percentile over the images of their grey
+    levels (each divided by its 99.5th percentile), and the fraction of the images whose gradient magnitude (of
+    the image smoothed with sigma 1.2 px) exceeds 4 noise levels (1.4826 x its median). Raises InputError for
+    fewer than one image, images of different sizes or an unusable image.
+    """
+    images = list(images)
+    if not images:
+        raise InputError("a joint view-field detection needs at least one image")
+    if not (isinstance(percentile, (int, float)) and 50.0 <= percentile <= 100.0):
+        raise InputError(f"percentile must lie in [50, 100], got {percentile!r}")
+    size = np.asarray(images[0]).shape[:2]
+    for k, img in enumerate(images):
+        if np.asarray(img).shape[:2] != size:
+            raise InputError(f"the images of one lens must have one size: image {k} is "
+                             f"{np.asarray(img).shape[1]} x {np.asarray(img).shape[0]} px, image 0 "
+                             f"{size[1]} x {size[0]} px")
+    h, w = size
+    greys = np.empty((len(images), h, w), np.float32)
+    edges = np.zeros((h, w), np.float32)
+    for k, img in enumerate(images):
+        reporter.check_cancelled()
+        reporter.update(k / len(images), f"view field: envelope of image {k + 1} of {len(images)}")
+        g = _grey_scaled(img)
+        greys[k] = g
+        blur = cv2.GaussianBlur(g, (0, 0), 1.2)
+        mag = np.hypot(cv2.Sobel(blur, cv2.CV_32F, 1, 0, ksize=3), cv2.Sobel(blur, cv2.CV_32F, 0, 1, ksize=3)) / 8
+        edges += mag > 4.0 * 1.4826 * float(np.median(mag)) + 1e-6
+    envelope = np.empty((h, w), np.float32)
+    rows = max(1, (1 << 22) // max(1, len(images) * w))  # bounded temporary memory
+    for r0 in range(0, h, rows):
+        envelope[r0:r0 + rows] = np.percentile(greys[:, r0:r0 + rows], percentile, axis=0)
+    return np.clip(envelope, 0.0, 1.0), edges / len(images)
+
+
+def fit_uncertainty(view_field: ViewField, points: np.ndarray, rms_px: float) -> np.ndarray:
+    """Standard deviations (3,) of (cx, cy, r_max) of a circle through boundary points (N, 2) with residual RMS
+    ``rms_px``: the Gauss-Newton covariance rms² (JᵀJ)⁻¹ of the orthogonal distances, J rows
+    (-cos t, -sin t, -1). A boundary visible only left and right has a large sigma in y. Pixels."""
+    p = np.asarray(points, float)
+    d = p - np.asarray(view_field.center)
+    n = np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
+    J = np.concatenate([-d / n, -np.ones((len(p), 1))], axis=1)
+    try:
+        cov = max(rms_px, 1e-3) ** 2 * np.linalg.inv(J.T @ J)
+    except np.linalg.LinAlgError:
+        return np.full(3, np.inf)
+    return np.sqrt(np.maximum(np.diag(cov), 0.0))
+
+
+def _polarity(envelope: np.ndarray, vf: ViewField, margin: float) -> int:
+    """The sign of the boundary in the envelope: -1 when it is darker outside on at least 3/4 of the visible
+    boundary, +1 when brighter outside there, else 0 (mixed, e.g. a mirror edge against a wall)."""
+    h, w = envelope.shape
+    t = np.linspace(0, 2 * np.pi, 360, endpoint=False)
+    unit = np.stack([np.cos(t), np.sin(t)], axis=1)
+    step = max(3.0, 0.01 * vf.r_max)
+    inner = vf.from_precalibrated((vf.r_max - step) * unit)
+    outer = vf.from_precalibrated((vf.r_max + step) * unit)
+    ok = np.all([(p[:, 0] >= margin) & (p[:, 0] <= w - 1 - margin) & (p[:, 1] >= margin) & (p[:, 1] <= h - 1 - margin)
+                 for p in (inner, outer)], axis=0)
+    if ok.sum() < 8:
+        return 0
+    darker_out = np.mean(_sample(envelope, inner[ok, 0], inner[ok, 1]) > _sample(envelope, outer[ok, 0], outer[ok, 1]))
+    return -1 if darker_out >= 0.75 else (1 if darker_out <= 0.25 else 0)
+
+
+#: a grey level within this fraction of the image's clipping level counts as clipped
+CLIP_FRACTION = 0.98
+#: an image is clipped when at least this fraction of its pixels lie at its clipping level
+CLIPPED_AREA = 0.002
+#: angular bins (of the refinement's rays) within which a clipped edge is replaced by unclipped ones
+CLIP_BIN_DEG = 5.0
+#: reweighting rounds of the pooled fit, and the floor of an image's edge variance (px²: 0.3 px RMS, the
+#: sharpest rims of the shared real images, so one image cannot outweigh all others)
+PRECISION_ITERATIONS = 3
+MIN_EDGE_VARIANCE_PX2 = 0.1
+
+
+def _clipped_inside(grey: np.ndarray, vf: ViewField, pts: np.ndarray, depth_px: float) -> np.ndarray:
+    """(N,) True where the grey image (H, W) reaches its clipping level (its maximum, when at least
+    CLIPPED_AREA of the pixels lie within CLIP_FRACTION of it) within ``depth_px`` inside the boundary points
+    (N, 2): there the blurred boundary ramp is cut off at the top, and its located edge lies outside the
+    boundary (on the shared fisheye2 images by 2.5 px more than the unclipped edges)."""
+    top = float(grey.max())
+    level = CLIP_FRACTION * top
+    if top <= 0 or np.count_nonzero(grey >= level) < CLIPPED_AREA * grey.size:
+        return np.zeros(len(pts), bool)
+    d = pts - np.asarray(vf.center)
+    u = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
+    depths = np.arange(1.0, depth_px + 0.5, 1.0)
+    inner = np.max([_sample(grey, *(pts - u * s).T) for s in depths], axis=0)
+    return inner >= level
+
+
+def _pooled_fit(images, vf: ViewField, sign: int, options: DetectOptions, messages: list[str]
+                ) -> tuple[ViewField, np.ndarray, np.ndarray, float]:
+    """The joint ellipse refined on the images themselves: each image's sub-pixel boundary edges across ``vf``
+    (the full-resolution profiles of :func:`core.viewfield.detect.detect_view_field`), pooled, and one robust
+    fit to all of them -> (view field, inlier points (M, 2), the fraction of each image's visible profiles
+    that gave an inlier (N,), RMS px). Edges whose inside is clipped (:func:`_clipped_inside`) are left out
+    where another image shows the same arc (within CLIP_BIN_DEG) unclipped."""
+    h, w = np.asarray(images[0]).shape[:2]
+    scale = min(1.0, options.coarse_max_side / max(h, w))
+    n_rays = options.n_refine_rays
+    pts, owner, ray, clipped, visible = [], [], [], [], []
+    for k, img in enumerate(images):
+        img = _check_image(img)
+        p, ok, n_visible = _refine_full(img, vf, sign, scale, options)
+        pts.append(p[ok])
+        owner.append(np.full(int(ok.sum()), k))
+        ray.append(np.flatnonzero(ok))
+        clipped.append(_clipped_inside(_to_grey(img), vf, p[ok], 2.5 / scale + 4.0 + 3 * options.edge_sigma_px))
+        visible.append(max(n_visible, 1))
+    pts, owner, ray, clipped = (np.concatenate(a) for a in (pts, owner, ray, clipped))
+    bins = (ray * (360.0 / n_rays) // CLIP_BIN_DEG).astype(int)
+    unclipped_bins = np.unique(bins[~clipped])
+    use = ~(clipped & np.isin(bins, unclipped_bins))
+    pts, owner = pts[use], owner[use]
+    if len(pts) < 6:
+        raise EstimationError(f"the images show only {len(pts)} boundary edge points near the joint view field")
+    fitted, keep = _trimmed_fit(pts, options.shape, _coverage(vf, w, h, options.border_margin_px), messages,
+                                options.seed)
+    # each image's edges weighted by their precision about the pooled fit: an image whose rim is hidden by
+    # dark content, flare or scene edges scatters more and counts less (weights 1 / its mean squared distance)
+    kind = fit_circle if fitted.semi_axes[0] == fitted.semi_axes[1] else fit_ellipse
+    for _ in range(PRECISION_ITERATIONS):
+        d2 = ellipse_distances(fitted, pts[keep]) ** 2
+        counts = np.maximum(np.bincount(owner[keep], minlength=len(images)), 1)
+        variance = np.bincount(owner[keep], weights=d2, minlength=len(images)) / counts
+        weights = 1.0 / np.maximum(variance, MIN_EDGE_VARIANCE_PX2)
+        fitted = kind(pts[keep], weights=weights[owner[keep]], max_relative_rms=None)
+    support = np.bincount(owner[keep], minlength=len(images)) / np.asarray(visible, float)
+    rms = float(np.sqrt(np.mean(ellipse_distances(fitted, pts[keep]) ** 2)))
+    return fitted, pts[keep], np.minimum(support, 1.0), rms
+
+
+def _compare(joint: ViewField, joint_sigma: np.ndarray, det: DetectionResult) -> tuple[float, float, float]:
+    """(centre offset px, radius offset px, the larger offset in sigmas) of a detection against the joint."""
+    own = det.view_field
+    sigma = fit_uncertainty(own, det.boundary_points, det.rms_px) if len(det.boundary_points) >= 3 \
+        else np.full(3, np.inf)
+    floor = SYSTEMATIC_FRACTION * joint.r_max
+    total = np.sqrt(joint_sigma ** 2 + sigma ** 2 + floor ** 2)
+    dc = np.subtract(own.center, joint.center)
+    dr = own.r_max - joint.r_max
+    z = max(float(np.hypot(dc[0] / total[0], dc[1] / total[1])), abs(dr) / float(total[2]))
+    return float(np.hypot(*dc)), float(dr), z
+
+
+def _names_list(names: list[str], limit: int = 6) -> str:
+    return ", ".join(names[:limit]) + (f" and {len(names) - limit} more" if len(names) > limit else "")
+
+
+def detect_view_field_jointly(images, options: DetectOptions = DetectOptions(), names=None, detections=None,
+                              percentile: float = 90.0, reporter=NULL_REPORTER) -> JointDetection:
+    """The view field of one lens from its images (each (H, W) or (H, W, 3) BGR, one size).
+
+    The ellipse is detected on the brightness envelope (:func:`lens_envelopes`) with ``options``; each image's
+    own detection (``detections``: DetectionResult or None per image, else detected here) is compared with it
+    (:class:`ImageAgreement`). Warnings: one naming the images whose own fit disagrees beyond
+    DISAGREEMENT_SIGMAS (those fits are not used), and one saying that the calibration rests on an uncertain
+    view field when the joint detection is doubtful (confidence < LOW_CONFIDENCE: no boundary in view) or when
+    at least CONFLICT_FRACTION of the confident per-image fits (confidence >= LOW_CONFIDENCE) disagree with it.
+    A candidate brighter outside than inside (:func:`_polarity` +1) is not a view-field boundary (a view field is
+    bright inside and dark outside) and is kept aside in ``inner_boundaries``. Raises InputError for unusable
+    images and EstimationError when neither the envelope nor the images show a boundary that is darker outside.
+    """
+    images = list(images)
+    n = len(images)
+    names = [f"image {k + 1}" for k in range(n)] if names is None else [str(s) for s in names]
+    if len(names) != n:
+        raise InputError(f"names must name each of the {n} images, got {len(names)}")
+    if detections is not None and len(detections) != n:
+        raise InputError(f"detections must hold one result (or None) per image: {n} images, {len(detections)}")
+    envelope, edge_frequency = lens_envelopes(images, percentile, SubReporter(reporter, 0.0, 0.3))
+    dets, failures = [], []
+    for k, img in enumerate(images):
+        reporter.check_cancelled()
+        det, message = None if detections is None else detections[k], ""
+        if detections is None:
+            try:
+                det = detect_view_field(img, options, SubReporter(reporter, 0.3 + 0.5 * k / n, 0.3 + 0.5 * (k + 1) / n))
+            except EstimationError as exc:
+                message = str(exc)
+        dets.append(det)
+        failures.append(message or "no detection")
+    # starting ellipses: the envelope's boundary, and the median of the per-image fits; the one whose pooled
+    # refit has the most support in the images themselves wins (a start is never the result)
+    starts = []
+    try:
+        on_envelope = detect_view_field(envelope, options, SubReporter(reporter, 0.8, 0.9))
+        starts.append((on_envelope.view_field, list(on_envelope.messages)))
+    except EstimationError:
+        on_envelope = None
+    found = [d.view_field for d in dets if d is not None]
+    if found:
+        centre = np.median([v.center for v in found], axis=0)
+        axes = np.median([v.semi_axes for v in found], axis=0)
+        starts.append((ViewField((float(centre[0]), float(centre[1])), (float(axes[0]), float(axes[1])),
+                                 float(np.median([v.angle_deg for v in found]))), []))
+    if not starts:
+        raise EstimationError(f"no view-field boundary in the envelope of the {n} images nor in any one of them")
+    h, w = envelope.shape
+    best, inner = None, []
+    for start, messages in starts:
+        sign = _polarity(envelope, start, options.border_margin_px + 1.0)
+        if sign > 0:  # brighter outside than inside: an inner boundary (a mirror's camera reflection), not the rim
+            inner.append(start)
+            continue
+        try:
+            fitted = _pooled_fit(images, start, sign, options, messages)
+        except (EstimationError, InputError):
+            continue
+        if best is None or np.sum(fitted[2]) > np.sum(best[0][2]):
+            best = (fitted, messages)
+    if best is None and inner:
+        c = inner[0]
+        raise EstimationError(f"no view-field boundary in the {n} images: the circular edge found (centre "
+                              f"({c.center[0]:.1f}, {c.center[1]:.1f}), radius {c.r_max:.1f} px) is brighter "
+                              f"outside than inside, an inner boundary such as the camera's reflection in a "
+                              f"mirror; a view field is bright inside and dark outside")
+    if best is None:
+        raise EstimationError(f"no view-field boundary in the {n} images: no edges along the candidate ellipses")
+    (vf, used, support, rms), messages = best
+    coverage = _coverage(vf, w, h, options.border_margin_px)
+    confidence = float(np.median(support) * min(1.0, coverage / 0.5) * min(1.0, 1.0 / max(rms, 1e-9)))
+    joint = DetectionResult(vf, used, float(np.median(support)), coverage, rms, confidence,
+                            "pooled edges of all images about the envelope's boundary"
+                            if on_envelope is not None and best[1] is starts[0][1] else
+                            "pooled edges of all images about the per-image fits' median", tuple(messages))
+    joint_sigma = fit_uncertainty(vf, used, rms)
+    per_image = []
+    for k, det in enumerate(dets):
+        if det is None:
+            per_image.append(ImageAgreement(names[k], None, math.nan, math.nan, math.inf, False, failures[k]))
+            continue
+        dc, dr, z = _compare(vf, joint_sigma, det)
+        per_image.append(ImageAgreement(names[k], det, dc, dr, z, z <= DISAGREEMENT_SIGMAS))
+    warnings = []
+    stray = [a for a in per_image if a.detection is not None and not a.agrees]
+    if stray:
+        worst = max(stray, key=lambda a: a.centre_offset_px)
+        warnings.append(f"the view fields fitted to {_names_list([a.name for a in stray])} alone disagree with the "
+                        f"one of all {n} images (centre ({vf.center[0]:.1f}, {vf.center[1]:.1f}), radius "
+                        f"{vf.r_max:.1f} px) beyond their uncertainty, by up to {worst.centre_offset_px:.1f} px "
+                        f"({worst.name}); they are not used")
+    reasons = []
+    if joint.confidence < LOW_CONFIDENCE:
+        reasons.append(f"no clear boundary is visible in the {n} images together (confidence "
+                       f"{joint.confidence:.2f} < {LOW_CONFIDENCE})")
+    confident = [a for a in per_image if a.detection is not None and a.detection.confidence >= LOW_CONFIDENCE]
+    conflicting = [a for a in confident if not a.agrees]
+    if confident and len(conflicting) >= CONFLICT_FRACTION * len(confident):
+        far = max(conflicting, key=lambda a: a.centre_offset_px)
+        reasons.append(f"{len(conflicting)} of the {len(confident)} confident per-image fits "
+                       f"({_names_list([a.name for a in conflicting])}) disagree with it, by up to "
+                       f"{far.centre_offset_px:.1f} px in the centre and {abs(far.radius_offset_px):.1f} px in "
+                       f"the radius ({far.name})")
+    if reasons:
+        warnings.append(f"the calibration rests on an uncertain view field (centre ({vf.center[0]:.1f}, "
+                        f"{vf.center[1]:.1f}), radius {vf.r_max:.1f} px): " + "; ".join(reasons)
+                        + "; check it in the app's View field step or give it")
+    reporter.update(1.0, "view field: done")
+    return JointDetection(vf, joint.confidence, joint, tuple(per_image), envelope, edge_frequency,
+                          tuple(warnings), bool(reasons), (float(joint_sigma[0]), float(joint_sigma[1])),
+                          tuple(inner))
+
+
+def view_fields_to_use(joint: JointDetection) -> list[ViewField]:
+    """The view field each image of the lens is calibrated with (one per image, in the order given): the joint
+    one, unless it is uncertain (``joint.uncertain``: no clear boundary in the images together, or most confident
+    per-image fits disagree with it); then each image keeps its own fit, merged with the fits that agree
+    with theirs (:func:`core.viewfield.precalibration.shared_view_fields`), and an image whose own detection
+    failed gets the joint one. The two-view and the many-view paths both follow this rule."""
+    if not joint.uncertain:
+        return [joint.view_field] * len(joint.per_image)
+    own = [k for k, a in enumerate(joint.per_image) if a.detection is not None]
+    vfs = [joint.view_field] * len(joint.per_image)
+    for k, vf in zip(own, shared_view_fields([joint.per_image[k].detection.view_field for k in own])):
+        vfs[k] = vf
+    return vfs
