@@ -1,5 +1,5 @@
 """``omnisfm autocalibrate``: two-view autocalibration from two images or from MATCHES.json
-(``../shared/cli-contract.md``; the pipeline is :mod:`core.pipeline.two_view.autocalibrate`).
+(``docs/conventions.md``; the pipeline is :mod:`core.pipeline.two_view.autocalibrate`).
 
 Exit codes: 2 bad input (one ``error:`` line naming the file or value), 3 estimation failed.
 The result goes to ``--out`` (atomically, never over an input file) or stdout; progress lines go to

@@ -272,7 +272,7 @@ class BundleResult:
         return self.cameras[0]
 
     def two_view_pose(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """cam2_from_cam1 of images 0 and 1 with unit t (``cli-contract.md``): (R (3, 3), t (3,), points (P, 3)
+        """cam2_from_cam1 of images 0 and 1 with unit t (``docs/conventions.md``): (R (3, 3), t (3,), points (P, 3)
         in camera-1 coordinates scaled like t)."""
         p0, p1 = self.poses[0], self.poses[1]
         R = p1.R @ p0.R.T

@@ -597,7 +597,7 @@ def reconstruct_sequence(pairs, n_images: int, view_fields, image_size, fov_deg:
 
 
 def sequence_result_to_json(result: SequenceResult, image_names: Sequence[str] | None = None) -> dict:
-    """The RESULT.json object of ``omnisfm reconstruct`` (``cli-contract.md``) plus closed, gaps, n_tracks,
+    """The RESULT.json object of ``omnisfm reconstruct`` (``docs/conventions.md``) plus closed, gaps, n_tracks,
     seconds."""
     names = [str(k) for k in range(result.n_images)] if image_names is None else [str(s) for s in image_names]
     cam = result.camera
