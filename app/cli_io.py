@@ -196,7 +196,7 @@ CAMERAS = ("auto", "fisheye", "paracatadioptric", "hyperbolic")
 
 
 def add_estimation_options(parser, what: str) -> None:
-    """The options every estimating command shares: --camera, --fov-deg, --seed, --sigma-px.
+    """The options every estimating command shares: --camera, --fov-deg, --seed, --sigma-px, --strict.
 
     ``what`` names the matches input for the --sigma-px default, e.g. "--matches" or "--pairs"."""
     parser.add_argument("--camera", default="auto", choices=CAMERAS,
@@ -205,6 +205,20 @@ def add_estimation_options(parser, what: str) -> None:
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     parser.add_argument("--sigma-px", type=float, default=None, metavar="S",
                         help=f"assumed pixel noise of the matches (default 0.5 for {what}, 1.0 for images)")
+    parser.add_argument("--strict", action="store_true",
+                        help="exit 3 on a doubtful verdict too (a failed one always exits 3)")
+
+
+def verdict_refusal(verdict, strict: bool) -> EstimationError | None:
+    """The EstimationError (exit 3) to raise when ``verdict`` (:class:`core.pipeline.verdict.Verdict`) failed, or
+    is doubtful with ``--strict`` (its message gives the first reasons, the worst first); None otherwise."""
+    from core.pipeline.verdict import DOUBTFUL, FAILED
+
+    if verdict is None or not (verdict.status == FAILED or strict and verdict.status == DOUBTFUL):
+        return None
+    return EstimationError(f"the result is {verdict.status}"
+                          + (" (--strict)" if verdict.status == DOUBTFUL else "") + ": "
+                          + "; ".join(verdict.reasons[:3]))
 
 
 def estimation_sigma(args, matches_given: bool) -> float:

@@ -1,7 +1,8 @@
 """``omnisfm autocalibrate``: two-view autocalibration from two images or from MATCHES.json
 (``../shared/cli-contract.md``; the pipeline is :mod:`core.pipeline.two_view.autocalibrate`).
 
-Exit codes: 2 bad input (one ``error:`` line naming the file or value), 3 estimation failed.
+Exit codes: 2 bad input (one ``error:`` line naming the file or value), 3 estimation failed or its verdict
+failed (doubtful too with ``--strict``; RESULT.json, with ``--out``, is still written with the verdict).
 The result goes to ``--out`` (atomically, never over an input file) or stdout; progress lines go to
 stderr unless ``--quiet``. ``--save-project DIR`` writes a project the GUI opens: the images (copied in
 when given), the matches as point tracks with their inlier flags, the calibration, the two-view
@@ -93,7 +94,7 @@ def _save_project(result, folder: Path, image_paths) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from app.cli_io import (StderrReporter, check_output_file, check_output_folder, estimation_sigma,
-                            write_json_output)
+                            verdict_refusal, write_json_output)
     from core.errors import InputError
     from core.pipeline.two_view.autocalibrate import (TwoViewOptions, autocalibrate_images, autocalibrate_two_view,
                                         result_to_json)
@@ -139,6 +140,9 @@ def run(args: argparse.Namespace) -> int:
         raise EstimationError(f"the result holds a non-finite number ({exc})") from None
     if args.out is not None:
         write_json_output(args.out, doc, inputs)
+    refusal = verdict_refusal(result.verdict, args.strict)
+    if refusal is not None:      # RESULT.json holds the verdict; no project of a refused result
+        raise refusal
     if args.save_project is not None:
         _save_project(result, args.save_project, images if imgs is not None else None)
         reporter.update(1.0, f"project saved to {args.save_project}")

@@ -3,7 +3,8 @@
 
 From a project the result is saved into the project (calibration, reconstruction, log; atomically per file)
 and, with ``--out``, written as RESULT.json; with ``--pairs`` only to ``--out`` (or stdout). Exit codes: 2 bad
-input (one ``error:`` line naming the file or value), 3 estimation failed, 130 interrupted. Progress lines go
+input (one ``error:`` line naming the file or value), 3 estimation failed or its verdict failed (doubtful too
+with ``--strict``; not saved into the project, RESULT.json still written with the verdict), 130 interrupted. Progress lines go
 to stderr unless ``--quiet``.
 """
 
@@ -113,7 +114,7 @@ def _input_images(folder: Path) -> list[Path]:
 
 def run(args: argparse.Namespace) -> int:
     from app.cli_io import (StderrReporter, check_output_file, check_output_folder, estimation_sigma,
-                            write_json_output)
+                            verdict_refusal, write_json_output)
     from core.errors import EstimationError, InputError
     from core.pipeline.multi_view.sequence import SequenceOptions, reconstruct_sequence, sequence_result_to_json
     from core.pipeline.two_view.autocalibrate import TwoViewOptions
@@ -156,11 +157,14 @@ def run(args: argparse.Namespace) -> int:
         json.dumps(doc, allow_nan=False)
     except ValueError as exc:
         raise EstimationError(f"the result holds a non-finite number ({exc})") from None
-    if args.project is not None:
+    refusal = verdict_refusal(result.verdict, args.strict)
+    if args.project is not None and refusal is None:     # a refused result is not saved into the project
         save_project(updated, args.project)
         reporter.update(1.0, f"project saved to {args.project}")
     if args.out is not None:
         write_json_output(args.out, doc, inputs)
+    if refusal is not None:
+        raise refusal
     if not args.quiet:
         gaps = ", ".join(f"{k} {100 * g.relative:.2f} %" for k, g in result.gaps.items())
         print(f"{result.camera.model.name}: {result.n_images} views, {len(result.points3d)} points, RMS "

@@ -43,7 +43,8 @@ from core.optim.bundle import (BundleError, BundleOptions, BundleProblem, Bundle
 from core.pipeline.multi_view.averaging import AveragedCamera, average_cameras
 from core.pipeline.multi_view.chaining import (ChainingError, Gap, PairPose, chain_poses, end_point_gap, pose_with_camera,
                                     relative_scale)
-from core.pipeline.two_view.degeneracy import near_rotation_warning
+from core.pipeline.two_view.degeneracy import LOW_PARALLAX_DEG, near_rotation_warning
+from core.pipeline.verdict import DOUBTFUL, FAILED, GOOD, Verdict, combine, loop_gap
 from core.pipeline.two_view.hierarchy import CAMERA_CHOICES
 from core.pipeline.multi_view.tracks import PairTracks, build_tracks
 from core.pipeline.two_view.autocalibrate import TwoViewOptions, TwoViewResult, autocalibrate_two_view
@@ -125,7 +126,8 @@ class SequenceResult:
     indices; ``observation_inlier`` (M,) marks those the final adjustment kept); rms_reprojection_px;
     pairs; closed; gaps: {"pairwise", "averaged", "bundle"} -> Gap (closed sequences only);
     trajectories: the unrolled centres (n+1, 3) of each chain (closed) or (n, 3) (open);
-    steps: records (dicts with name, model, inliers, seconds, ...); warnings; seconds."""
+    steps: records (dicts with name, model, inliers, seconds, ...); warnings; seconds; verdict: the sequence's
+    (:func:`sequence_verdict`)."""
 
     camera: Camera
     cameras: tuple[Camera, ...]
@@ -143,6 +145,7 @@ class SequenceResult:
     steps: tuple[dict, ...]
     warnings: tuple[str, ...]
     seconds: float
+    verdict: Verdict = field(default_factory=Verdict)
 
     @property
     def n_images(self) -> int:
@@ -406,14 +409,23 @@ def _scales_and_chain(pair_poses: Sequence[Rigid3], chain_cams: Sequence[tuple[C
 
 def _two_view_with_retries(m, image_size, vf1, vf2, fov_deg, family, tv: TwoViewOptions, retries: int,
                            reporter: Reporter) -> TwoViewResult:
-    """The two-view run of one pair; an estimation failure is retried with the next seeds (RANSAC draws)."""
+    """The two-view run of one pair; an estimation failure is retried with the next seeds (RANSAC draws). A run
+    whose verdict failed (:mod:`core.pipeline.two_view.judges`: the matches look random, the camera did not move or
+    only rotated) is an EstimationError with the verdict's reason; it is retried only when its inliers were not
+    more than chance (another draw may find the geometry), not for the motion, which another draw keeps."""
     for attempt in range(retries + 1):
         try:
-            return autocalibrate_two_view(m, image_size, vf1, vf2, fov_deg, family, tv.seed + attempt, reporter,
-                                          options=replace(tv, seed=tv.seed + attempt))
+            res = autocalibrate_two_view(m, image_size, vf1, vf2, fov_deg, family, tv.seed + attempt, reporter,
+                                         options=replace(tv, seed=tv.seed + attempt))
         except EstimationError:
             if attempt == retries:
                 raise
+            continue
+        if res.verdict is None or not res.verdict.failed:
+            return res
+        reason = res.verdict.reasons[0]
+        if attempt == retries or not reason.startswith("the inliers are not more than chance"):
+            raise EstimationError(reason)
     raise EstimationError("no two-view attempt was made")
 
 
@@ -589,11 +601,49 @@ def reconstruct_sequence(pairs, n_images: int, view_fields, image_size, fov_deg:
     summaries = tuple(PairSummary(pairs_n[p][0], pairs_n[p][1], pairs_n[p][2], results.get(p), avg_pose.get(p),
                                   errors.get(p, "")) for p in range(len(pairs_n)))
     reporter.update(1.0, f"done: {n} views, {len(points3d)} points, RMS {rms:.3f} px")
+    verdict = sequence_verdict({pairs_n[p][:2]: results[p] for p in used}, gaps.get("bundle"))
     return SequenceResult(
         camera=ba_cams[0], cameras=tuple(ba_cams[:n]), averaged=avg, poses=tuple(final_poses[:n]),
         points3d=points3d, point_track_ids=final_keep, tracks=final_tracks, observation_inlier=inlier,
         rms_reprojection_px=rms, pairs=summaries, closed=closed, gaps=gaps, trajectories=trajectories,
-        steps=tuple(steps), warnings=tuple(warnings), seconds=time.perf_counter() - t_start)
+        steps=tuple(steps), warnings=tuple(warnings), seconds=time.perf_counter() - t_start, verdict=verdict)
+
+
+def sequence_verdict(pairs: dict, gap: Gap | None) -> Verdict:
+    """The verdict of a sequence: each pair's two-view verdict (``pairs`` (i, j) -> TwoViewResult; a pair's
+    reasons prefixed with it), the parallax of the pairs (every pair close to a pure rotation, under
+    :data:`core.pipeline.two_view.degeneracy.LOW_PARALLAX_DEG`, fails: only the rotations are determined, the
+    camera only rotated; some pairs so are doubtful) and the end-point gap after the global adjustment of a
+    closed sequence (:func:`core.pipeline.verdict.loop_gap`)."""
+    verdicts = []
+    for (i, j), res in pairs.items():
+        v = res.verdict
+        if v is not None and v.status != GOOD:
+            verdicts.append(Verdict(v.status, tuple(f"pair ({i}, {j}): {r}" for r in v.reasons if r)))
+    parallax = {ij: res.median_parallax_deg for ij, res in pairs.items()}
+    low = {ij: v for ij, v in parallax.items() if v < LOW_PARALLAX_DEG}
+    if parallax and len(low) == len(parallax):
+        verdicts.append(Verdict(FAILED, (f"these images cannot calibrate this camera: it only rotated or did not move "
+                                         f"(every pair's median parallax is {min(low.values()):.2f}-"
+                                         f"{max(low.values()):.2f} deg, under {LOW_PARALLAX_DEG:g}): the camera "
+                                         f"positions and the 3D points are not determined; take images from "
+                                         f"different places",)))
+    elif low:
+        verdicts.append(Verdict(DOUBTFUL, (near_rotation_warning(parallax),)))
+    else:
+        verdicts.append(Verdict(GOOD, (f"every pair has parallax: median {min(parallax.values()):.2f} deg or more",)
+                                if parallax else ()))
+    if gap is not None:
+        verdicts.append(loop_gap(gap.relative, gap.distance))
+    return combine(*verdicts)
+
+
+def sequence_verdict_json(result: SequenceResult) -> dict:
+    """RESULT.json's ``"verdict"`` of a sequence: the overall {"status", "reasons"} with "pairs": one
+    {"pair": [i, j], "status", "reasons"} per pair that was autocalibrated (its two-view verdict)."""
+    pairs = [dict(pair=[int(p.i), int(p.j)], **p.two_view.verdict.to_dict()) for p in result.pairs
+             if p.two_view is not None and p.two_view.verdict is not None]
+    return dict(result.verdict.to_dict(), pairs=pairs)
 
 
 def sequence_result_to_json(result: SequenceResult, image_names: Sequence[str] | None = None) -> dict:
@@ -611,6 +661,7 @@ def sequence_result_to_json(result: SequenceResult, image_names: Sequence[str] |
         "rms_reprojection_px": float(result.rms_reprojection_px),
         "steps": [dict(s) for s in result.steps],
         "warnings": list(result.warnings),
+        "verdict": sequence_verdict_json(result),
         "closed": bool(result.closed),
         "gaps": {k: _gap_dict(g) for k, g in result.gaps.items()},
         "averaging": result.averaged.summary(),

@@ -32,6 +32,7 @@ from core.scene.project import Project, Reconstruction, StepRecord
 from core.io.project import save_project
 from core.scene.tracks import Tracks
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
+from core.pipeline.verdict import Verdict
 from core.pipeline.multi_view.sequence import SequenceOptions, SequenceResult, reconstruct_sequence
 from core.viewfield.precalibration import ViewField
 
@@ -198,7 +199,7 @@ def _relabel_step(step: dict, order: Sequence[int]) -> dict:
 def to_image_order(result: SequenceResult, order: Sequence[int]) -> SequenceResult:
     """``result`` of views in chain order (view a = image order[a]) with everything per image in the
     project's image indices: poses, cameras (camera: that of image 0), tracks' image column, pairs, step
-    records and warnings. The world frame stays that of the first view of the chain (image order[0]);
+    records, warnings and the verdict's reasons. The world frame stays that of the first view of the chain (image order[0]);
     ``trajectories`` stay in chain order."""
     order = [int(v) for v in order]
     n = len(order)
@@ -215,7 +216,8 @@ def to_image_order(result: SequenceResult, order: Sequence[int]) -> SequenceResu
     return replace(result, camera=cameras[0], cameras=cameras, poses=tuple(result.poses[position[k]]
                                                                             for k in range(n)),
                    tracks=Tracks(obs), pairs=pairs, steps=tuple(_relabel_step(s, order) for s in result.steps),
-                   warnings=tuple(_relabel(w, order) for w in result.warnings))
+                   warnings=tuple(_relabel(w, order) for w in result.warnings),
+                   verdict=Verdict(result.verdict.status, tuple(_relabel(r, order) for r in result.verdict.reasons)))
 
 
 def _colours(images, tracks: Tracks, track_ids: np.ndarray) -> np.ndarray:

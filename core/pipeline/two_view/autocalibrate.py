@@ -27,6 +27,7 @@ from core.pipeline.two_view.context import (DEFAULT_FOV_DEG, REFINE_OPTIONS, REF
                                             TwoViewContext, TwoViewOptions, TwoViewResult)
 from core.pipeline.two_view.hierarchy import (CAMERA_CHOICES, GUIDED, RMS_REFUSE_SIGMAS, _refine_found,
                                               refinement_possible, run_steps, steps_for)
+from core.pipeline.two_view.judges import overall_verdict
 from core.pipeline.two_view.state import PipelineInputError
 from core.viewfield.precalibration import ViewField
 
@@ -78,11 +79,12 @@ def images_context(image1: np.ndarray, image2: np.ndarray, fov_deg: float | None
 
 
 def final_result(ctx: TwoViewContext) -> TwoViewResult:
-    """The context's calibration, with the warnings of the view-field detection first."""
+    """The context's calibration, with the warnings of the view-field detection first, the verdicts of the rows
+    that ran and the calibration's own (:func:`core.pipeline.two_view.judges.overall_verdict`)."""
     result = ctx.result
     if ctx.input_warnings:
         result = replace(result, warnings=tuple(ctx.input_warnings) + result.warnings)
-    return result
+    return replace(result, verdicts=dict(ctx.verdicts), verdict=overall_verdict(ctx.verdicts, result.family))
 
 
 def autocalibrate_two_view(matches, image_size, view_field: ViewField, view_field2: ViewField | None = None,
@@ -130,6 +132,15 @@ def refine_guided(found, f1, f2, image1: np.ndarray, image2: np.ndarray, vf1: Vi
     return _refine_found(found, f1, f2, (to_gray8(image1), to_gray8(image2)), vf1, vf2, refine)
 
 
+def verdict_json(verdict, verdicts: dict) -> dict:
+    """RESULT.json's ``"verdict"``: the overall {"status", "reasons"} with "steps": one {"key", "title",
+    "status", "reasons"} per row of the two-view table that ran (in the table's order)."""
+    from core.pipeline.two_view.hierarchy import TWO_VIEW_STEPS
+
+    rows = [dict(key=s.key, title=s.title, **verdicts[s.key].to_dict()) for s in TWO_VIEW_STEPS if s.key in verdicts]
+    return dict(verdict.to_dict(), steps=rows)
+
+
 def result_to_json(result: TwoViewResult) -> dict:
     """The RESULT.json object of ``omnisfm autocalibrate`` (plus family, gric, choice, image_size, seconds)."""
     cam = result.camera
@@ -154,6 +165,8 @@ def result_to_json(result: TwoViewResult) -> dict:
         "seconds": float(result.seconds),
         "median_parallax_deg": float(result.median_parallax_deg),
     }
+    if result.verdict is not None:
+        doc["verdict"] = verdict_json(result.verdict, result.verdicts)
     if result.view_field2 is not None:
         doc["view_field_2"] = result.view_field2.to_dict()
     return doc
@@ -161,4 +174,4 @@ def result_to_json(result: TwoViewResult) -> dict:
 
 __all__ = ["DEFAULT_FOV_DEG", "GUIDED", "REFINEMENT", "REFINE_OPTIONS", "RMS_REFUSE_SIGMAS", "MatchRefinement",
            "TwoViewOptions", "TwoViewResult", "autocalibrate_images", "autocalibrate_two_view", "images_context",
-           "matches_context", "refine_guided", "refinement_possible", "result_to_json"]
+           "matches_context", "refine_guided", "refinement_possible", "result_to_json", "verdict_json"]

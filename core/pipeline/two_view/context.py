@@ -17,6 +17,7 @@ from core.features.refine import RefineOptions
 from core.pipeline.two_view.noncentral import NoncentralStepOptions
 from core.pipeline.two_view.state import PipelineInputError, TwoViewState
 from core.pipeline.two_view.steps import StepOptions
+from core.pipeline.verdict import Verdict
 from core.viewfield.precalibration import ViewField
 
 
@@ -118,7 +119,9 @@ class TwoViewResult:
     X2 = R X1 + t; matches (N, 4), scores (N,) or None, inlier_mask (N,); points3d (K, 3) in camera-1
     coordinates (|t| = 1) of the matches ``point_match_index`` (K,); rms_angular_deg, rms_reprojection_px
     over the final inliers; steps (records), warnings; family; gric (family -> value) and choice
-    (the log line) for ``auto``; fov_deg nominal; image_size (W, H); median_parallax_deg of the inliers."""
+    (the log line) for ``auto``; fov_deg nominal; image_size (W, H); median_parallax_deg of the inliers;
+    verdicts: row key of the two-view table -> its :class:`core.pipeline.verdict.Verdict`, verdict: the
+    calibration's (:func:`core.pipeline.two_view.judges.overall_verdict`; None until the run is finished)."""
 
     camera: Camera
     view_field2: ViewField | None
@@ -140,6 +143,8 @@ class TwoViewResult:
     image_size: tuple[int, int]
     seconds: float
     median_parallax_deg: float = 0.0
+    verdicts: dict = field(default_factory=dict)
+    verdict: Verdict | None = None
 
     @property
     def inliers(self) -> np.ndarray:
@@ -182,8 +187,8 @@ class TwoViewContext:
     calibration's :class:`TwoViewResult`; first: the calibration of the tentative matches; guided
     (:class:`core.features.points.Matches`), guided_found (their number before the refinement) and
     kept_fraction: the guided matches; second: the calibration on them; project: the whole project (the
-    multi-view step); noncentral, sequence: the results of the steps after the two views; t_start: when the
-    calibration started (perf_counter s)."""
+    multi-view step); noncentral, sequence: the results of the steps after the two views; verdicts: row key ->
+    the row's :class:`core.pipeline.verdict.Verdict`; t_start: when the calibration started (perf_counter s)."""
 
     camera: str = "auto"
     image_size: tuple[int, int] | None = None
@@ -215,6 +220,7 @@ class TwoViewContext:
     project: object | None = None
     noncentral: object | None = None
     sequence: object | None = None
+    verdicts: dict = field(default_factory=dict)
     t_start: float = 0.0
 
     def evolve(self, **changes) -> "TwoViewContext":

@@ -47,6 +47,7 @@ from core.pipeline.two_view.context import (Estimate, MatchRefinement, TwoViewCo
                                             TwoViewResult)
 from core.pipeline.two_view.degeneracy import check_motion, coverage_warning, small_parallax_warning
 from core.pipeline.two_view.family_choice import choose_by_gric
+from core.pipeline.two_view import judges
 from core.pipeline.two_view.influence import INFLUENCE_LIMIT, theta_influence
 from core.pipeline.two_view.lens_choice import FISHEYE_LADDER, adjust_candidate, select_lens_model
 from core.pipeline.two_view.noncentral import NoncentralStepOptions
@@ -55,6 +56,7 @@ from core.pipeline.two_view.steps import theta_range_of
 from core.pipeline.two_view.structure import (BundleStepOptions, TriangulationOptions, bundle_step,
                                               reprojection_errors_px, rescore, triangulate_inliers,
                                               triangulation_step)
+from core.pipeline.verdict import Verdict
 from core.viewfield.precalibration import ViewField
 
 FAMILIES = ("fisheye", "paracatadioptric", "hyperbolic")
@@ -73,7 +75,9 @@ class TwoViewStep:
     field of its StepOptions); needs: the context fields it reads; stage: "input" (view field, matching),
     "calibration" (the rows a calibration of matches runs, again on the guided matches), "guided" (from two
     images only, after the first calibration) or "after" (the walkthrough and ``omnisfm reconstruct``, not
-    ``omnisfm autocalibrate``); skip(context, options) -> why the step does nothing here (None: it runs)."""
+    ``omnisfm autocalibrate``); skip(context, options) -> why the step does nothing here (None: it runs);
+    judge(before, after, options) -> its :class:`core.pipeline.verdict.Verdict` (:mod:`core.pipeline.two_view.judges`;
+    None: nothing to judge), kept in the context's ``verdicts`` under ``key``."""
 
     key: str
     title: str
@@ -83,6 +87,7 @@ class TwoViewStep:
     needs: tuple[str, ...]
     stage: str
     skip: Callable[[TwoViewContext, TwoViewOptions], str | None] = lambda ctx, options: None
+    judge: Callable[[TwoViewContext, TwoViewContext, TwoViewOptions], Verdict | None] | None = None
 
 
 # ---- input: view fields and matches -----------------------------------------------------------------------
@@ -567,7 +572,8 @@ def _second(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter) ->
     matches the refinement kept; else the first stays (with a warning when the second failed)."""
     first = ctx.first
     scores = None if ctx.guided.scores is None else np.asarray(ctx.guided.scores, float)
-    start = ctx.calibration_start().evolve(matches=np.asarray(ctx.guided.xy, float), scores=scores)
+    start = ctx.calibration_start().evolve(matches=np.asarray(ctx.guided.xy, float), scores=scores, verdicts={
+        k: v for k, v in ctx.verdicts.items() if step_by_key(k).stage in ("input", "guided")})
     try:
         done = run_steps(start, steps_for(ctx.camera, ("calibration",)), options, reporter)
     except EstimationError as exc:
@@ -654,51 +660,53 @@ ALL = CAMERA_CHOICES
 HIERARCHY_OPTIONS = ("sigma_px", "seed", "steps.inlier_sigmas", "steps.pep_max_iterations")
 
 TWO_VIEW_STEPS: tuple[TwoViewStep, ...] = (
-    TwoViewStep("view_field", "View field", _view_field, ALL, (), ("images", "view_field1"), "input"),
+    TwoViewStep("view_field", "View field", _view_field, ALL, (), ("images", "view_field1"), "input",
+                judge=judges.judge_input),
     TwoViewStep("matching", "Matching", _matching, ALL, ("seed", "features", "refine"),
-                ("images", "view_field1", "view_field2", "matches"), "input"),
+                ("images", "view_field1", "view_field2", "matches"), "input", judge=judges.judge_input),
     TwoViewStep("zero", "Zero-parameter (equi-angular, 8-point)", _zero, ALL,
                 ("sigma_px", "seed", "steps.inlier_sigmas", "steps.max_iterations", "steps.zero_step_slack_deg"),
-                ("matches", "scores", "view_field1", "view_field2"), "calibration"),
+                ("matches", "scores", "view_field1", "view_field2"), "calibration",
+                judge=judges.judge_hierarchy("shared")),
     TwoViewStep("linear", "One-parameter linear (eq. 16)",
                 _hierarchy_step(steps.one_parameter_linear_step, "shared", "shared"), ALL, HIERARCHY_OPTIONS,
-                ("hierarchy",), "calibration"),
+                ("hierarchy",), "calibration", judge=judges.judge_hierarchy("shared")),
     TwoViewStep("nonlinear", "One-parameter nonlinear (eq. 17)",
                 _hierarchy_step(steps.one_parameter_nonlinear_step, "fisheye", "fisheye"), ("auto", "fisheye"),
-                HIERARCHY_OPTIONS, ("hierarchy",), "calibration"),
+                HIERARCHY_OPTIONS, ("hierarchy",), "calibration", judge=judges.judge_hierarchy("fisheye")),
     TwoViewStep("two_param", "Two-parameter (eq. 15)",
                 _hierarchy_step(steps.two_parameter_step, "fisheye", "fisheye"), ("auto", "fisheye"),
-                HIERARCHY_OPTIONS, ("hierarchy",), "calibration"),
+                HIERARCHY_OPTIONS, ("hierarchy",), "calibration", judge=judges.judge_hierarchy("fisheye")),
     TwoViewStep("para", "Para-catadioptric (§4.1.1)",
                 _hierarchy_step(steps.paracatadioptric_step, "shared", "paracatadioptric"), ("auto",) + MIRRORS,
-                HIERARCHY_OPTIONS, ("hierarchy",), "calibration"),
+                HIERARCHY_OPTIONS, ("hierarchy",), "calibration", judge=judges.judge_hierarchy("shared")),
     TwoViewStep("hyperbolic", "Hyperbolic (unified model)",
                 _hierarchy_step(steps.hyperbolic_step, "paracatadioptric", "hyperbolic"), ("auto", "hyperbolic"),
-                HIERARCHY_OPTIONS, ("hierarchy",), "calibration"),
+                HIERARCHY_OPTIONS, ("hierarchy",), "calibration", judge=judges.judge_hierarchy("paracatadioptric")),
     TwoViewStep("family_choice", "Camera family by GRIC", _family_choice, ("auto",), ("sigma_px",),
-                ("hierarchy", "failed"), "calibration"),
+                ("hierarchy", "failed"), "calibration", judge=judges.judge_family_choice),
     TwoViewStep("triangulation", "Triangulation", _triangulation, ALL, ("min_parallax_deg",), ("state",),
-                "calibration"),
+                "calibration", judge=judges.judge_triangulation),
     TwoViewStep("lens_choice", "Lens model (bundle adjustment per model, BIC)", _lens_choice, ("auto", "fisheye"),
                 ("polynomial", "bundle", "bundle_passes", "sigma_px", "steps.inlier_sigmas", "min_parallax_deg"),
-                ("state", "structure"), "calibration", _lens_choice_skip),
+                ("state", "structure"), "calibration", _lens_choice_skip, judges.judge_adjustment),
     TwoViewStep("influence", "Influence check", _influence, ("auto", "fisheye"), ("steps.min_inliers",),
                 ("state", "estimate"), "calibration",
                 lambda ctx, options: None if ctx.estimate is not None and ctx.estimate.candidate is not None
-                else "no lens-model choice to check"),
+                else "no lens-model choice to check", judges.judge_adjustment),
     TwoViewStep("bundle", "Bundle adjustment", _bundle, ALL,
                 ("bundle", "bundle_passes", "sigma_px", "steps.inlier_sigmas", "min_parallax_deg"),
-                ("state", "structure"), "calibration", _bundle_skip),
+                ("state", "structure"), "calibration", _bundle_skip, judges.judge_adjustment),
     TwoViewStep("statistics", "Result (RMS, parallax, coverage)", _statistics, ALL, ("sigma_px", "min_parallax_deg"),
-                ("state", "estimate"), "calibration"),
+                ("state", "estimate"), "calibration", judge=judges.judge_result),
     TwoViewStep("guided", "Guided matching and sub-pixel refinement", _guided, ALL, ("guided", "refine", "seed"),
-                ("images", "features", "tentative", "result"), "guided", _guided_skip),
+                ("images", "features", "tentative", "result"), "guided", _guided_skip, judges.judge_guided),
     TwoViewStep("second", "Calibration on the guided matches", _second, ALL, HIERARCHY_OPTIONS,
-                ("guided", "first"), "guided", _second_skip),
+                ("guided", "first"), "guided", _second_skip, judges.judge_second),
     TwoViewStep("noncentral", "Noncentral refinement for mirrors", _noncentral,
-                ALL, ("noncentral",), ("result",), "after", _noncentral_skip),
+                ALL, ("noncentral",), ("result",), "after", _noncentral_skip, judges.judge_noncentral),
     TwoViewStep("multi_view", "Multi-view with densification (omnisfm reconstruct)", _multi_view, ALL,
-                ("sigma_px", "seed"), ("project",), "after", _multi_view_skip),
+                ("sigma_px", "seed"), ("project",), "after", _multi_view_skip, judges.judge_multi_view),
 )
 
 
@@ -719,12 +727,17 @@ def step_by_key(key: str) -> TwoViewStep:
 
 def run_step(step: TwoViewStep, ctx: TwoViewContext, options: TwoViewOptions,
              reporter: Reporter = NULL_REPORTER) -> tuple[TwoViewContext, str | None]:
-    """One row on ``ctx``: (the new context, why it did nothing or None)."""
+    """One row on ``ctx``: (the new context with the row's verdict in its ``verdicts``, why it did nothing or
+    None)."""
     reporter.check_cancelled()
     reason = step.skip(ctx, options)
     if reason is not None:
         return ctx, reason
-    return step.run(ctx, options, reporter), None
+    after = step.run(ctx, options, reporter)
+    verdict = None if step.judge is None else step.judge(ctx, after, options)
+    if verdict is not None:
+        after = after.evolve(verdicts={**after.verdicts, step.key: verdict})
+    return after, None
 
 
 def run_steps(ctx: TwoViewContext, rows, options: TwoViewOptions, reporter: Reporter = NULL_REPORTER) -> TwoViewContext:

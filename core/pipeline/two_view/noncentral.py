@@ -11,6 +11,11 @@ baseline is no gauge any more), then
 2. the matches whose transversal midpoints project into both views are refined by the reprojection error
    through the iterative projection of §5.2 (:func:`core.optim.noncentral_ba.refine_reprojection`).
 
+Groups holding a parameter whose standard deviation exceeds its value (:func:`undetermined_groups`) are held at
+their prior (the central-mimicking start) and the fit is made again without them. :func:`choose_model` then
+compares the central and the noncentral model by BIC with the extra parameters counted and keeps the better
+(:class:`NoncentralChoice`; the other is kept for comparison).
+
 Standard deviations of the free rig parameters come from the covariance σ̂² (JᵀJ)⁻¹ of the eq. 25 fit at the
 final estimate (J over the free parameters and the 5 pose degrees of freedom, σ̂² = Σ d² / (N − p)).
 Poses and points are returned in the contract's camera frames (the mirror frame = MIRROR_FROM_CENTRAL of it).
@@ -20,7 +25,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -32,6 +37,7 @@ from core.errors import EstimationError, InputError
 from core.geometry.rotations import so3_exp
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
 from core.optim.lm import LMOptions
+from core.pipeline.verdict import GOOD, Verdict
 from core.optim.noncentral_ba import (NoncentralBAOptions, reconstruct_transversals, refine_reprojection,
                                       reprojection_residuals, tangent_basis, transversal_residuals)
 
@@ -87,7 +93,9 @@ class NoncentralStepResult:
     the matches ``match_index`` (K,) (indices into the given matches); residuals_px (K,) per-match RMS of
     the reprojection errors over both images; rms_reprojection_px (per coordinate); rms_transversal_mm
     (eq. 25); viewpoint_spread_mm: RMS distance of the reflected rays from their best common point (0 for
-    a central camera); theta_of_r (K, 2) [r px, theta rad] along +x from the image of the mirror axis; seconds."""
+    a central camera); theta_of_r (K, 2) [r px, theta rad] along +x from the image of the mirror axis; seconds;
+    held: {name: (the prior it is held at, the std the free fit gave it)} of the parameters the data did not
+    determine (:func:`undetermined_groups`), fixed in the final fit."""
 
     model: NoncentralCatadioptric
     params: np.ndarray
@@ -102,6 +110,7 @@ class NoncentralStepResult:
     viewpoint_spread_mm: float
     theta_of_r: np.ndarray
     seconds: float
+    held: dict = field(default_factory=dict)
 
     @property
     def param_dict(self) -> dict:
@@ -185,7 +194,48 @@ def noncentral_refinement(camera: Camera, R: np.ndarray, t: np.ndarray, matches:
     R0, t0 = pose_from_central(R, t)
     t0 = t0 * (options.baseline_m / np.linalg.norm(t0))
     m1, m2 = matches[:, :2], matches[:, 2:]
-    ba = NoncentralBAOptions(frozen_groups=FROZEN_GROUPS, refine_reprojection=False,
+    fit = _fit(model, params0, R0, t0, m1, m2, FROZEN_GROUPS, options, SubReporter(reporter, 0.0, 0.6))
+    held = undetermined_groups(model, fit.params, fit.std)
+    held_values = {}
+    if held:
+        # the data do not determine these groups: held at their prior (the central-mimicking start) and fitted again
+        held_values = {model.param_names[k]: (float(params0[k]), fit.std[model.param_names[k]])
+                       for g in held for k in model.groups[g]}
+        reporter.update(0.6, f"noncentral refinement: {', '.join(held)} held at their prior, fitted again")
+        fit = _fit(model, params0, R0, t0, m1, m2, FROZEN_GROUPS + held, options, SubReporter(reporter, 0.6, 0.95))
+    params, used = fit.params, fit.used
+    resid = fit.refined.reprojection_residuals
+    per_match = np.sqrt(0.5 * (resid[:, 0] ** 2 + resid[:, 1] ** 2 + resid[:, 2] ** 2 + resid[:, 3] ** 2))
+    rays = model.backproject(np.concatenate([m1[used], m2[used]]), params, bounded=False)
+    _, spread, _ = viewpoint_spread(rays.points[rays.valid], rays.directions[rays.valid])
+    r = np.linspace(0.0, camera.r_max, 64)
+    axis = model.axis_pixel(params)
+    ray_r = model.backproject(axis + np.stack([r, np.zeros_like(r)], axis=1), params, bounded=False)
+    theta = np.arccos(np.clip(ray_r.directions[:, 2], -1.0, 1.0))
+    table = np.stack([r, theta], axis=1)[ray_r.valid]
+    F = MIRROR_FROM_CENTRAL
+    R_c, t_c = pose_from_central(fit.refined.R, fit.refined.t)   # the conjugation is its own inverse
+    reporter.update(1.0, f"noncentral refinement: RMS {fit.refined.rms_reprojection_px:.3f} px")
+    return NoncentralStepResult(
+        model=model, params=params, std=fit.std, R=R_c, t=t_c, points3d=fit.refined.points @ F.T, match_index=used,
+        residuals_px=per_match, rms_reprojection_px=float(fit.refined.rms_reprojection_px),
+        rms_transversal_mm=1e3 * fit.refined.rms_transversal, viewpoint_spread_mm=1e3 * spread, theta_of_r=table,
+        seconds=time.perf_counter() - t_start, held=held_values)
+
+
+@dataclass(frozen=True, eq=False)
+class _Fit:
+    params: np.ndarray
+    std: dict
+    used: np.ndarray
+    refined: object
+
+
+def _fit(model, params0, R0, t0, m1, m2, frozen_groups: tuple[str, ...], options: NoncentralStepOptions,
+         reporter: Reporter) -> _Fit:
+    """Eq. 25 then the reprojection error of §5.2 with ``frozen_groups`` held at ``params0``; σ of the free
+    parameters from the eq. 25 fit."""
+    ba = NoncentralBAOptions(frozen_groups=frozen_groups, refine_reprojection=False,
                              lm=LMOptions(max_iterations=int(options.iterations), cost_tol=1e-14),
                              reprojection_lm=LMOptions(max_iterations=int(options.iterations), cost_tol=1e-12),
                              min_parallax_deg=options.min_parallax_deg)
@@ -199,35 +249,107 @@ def noncentral_refinement(camera: Camera, R: np.ndarray, t: np.ndarray, matches:
     ok = reprojection_residuals(model, stage1.params, stage1.R, stage1.t, stage1.points[used], m1[used],
                                 m2[used], ba.projection)[1]
     used = used[ok]
-    n_free = int(sum(len(model.groups[g]) for g in model.groups if g not in FROZEN_GROUPS))
+    n_free = int(sum(len(model.groups[g]) for g in model.groups if g not in frozen_groups))
     if len(used) < n_free + 6:
         raise EstimationError(f"noncentral refinement: only {len(used)} matches project into both views "
                               f"after eq. 25 (need {n_free + 6})")
     reporter.update(0.4, f"noncentral refinement: reprojection error of {len(used)} points (§5.2)")
     refined = refine_reprojection(model, stage1.params, stage1.R, stage1.t, stage1.points[used], m1[used],
-                                  m2[used], ba, SubReporter(reporter, 0.4, 0.95))
+                                  m2[used], ba, SubReporter(reporter, 0.4, 1.0))
     reporter.check_cancelled()
     params = refined.params
     frozen = np.zeros(model.n_params, bool)
-    for g in FROZEN_GROUPS:
+    for g in frozen_groups:
         frozen[list(model.groups[g])] = True
     free = np.flatnonzero(~frozen)
     steps = 1e-6 * (np.abs(params) + np.where(np.arange(model.n_params) < 5, abs(params[0]), 1e-2))
     std = _eq25_std(model, params, refined.R, refined.t, m1[used], m2[used], free, steps)
-    resid = refined.reprojection_residuals
-    per_match = np.sqrt(0.5 * (resid[:, 0] ** 2 + resid[:, 1] ** 2 + resid[:, 2] ** 2 + resid[:, 3] ** 2))
-    rays = model.backproject(np.concatenate([m1[used], m2[used]]), params, bounded=False)
-    _, spread, _ = viewpoint_spread(rays.points[rays.valid], rays.directions[rays.valid])
-    r = np.linspace(0.0, camera.r_max, 64)
-    axis = model.axis_pixel(params)
-    ray_r = model.backproject(axis + np.stack([r, np.zeros_like(r)], axis=1), params, bounded=False)
-    theta = np.arccos(np.clip(ray_r.directions[:, 2], -1.0, 1.0))
-    table = np.stack([r, theta], axis=1)[ray_r.valid]
-    F = MIRROR_FROM_CENTRAL
-    R_c, t_c = pose_from_central(refined.R, refined.t)   # the conjugation is its own inverse
-    reporter.update(1.0, f"noncentral refinement: RMS {refined.rms_reprojection_px:.3f} px")
-    return NoncentralStepResult(
-        model=model, params=params, std={model.param_names[k]: float(s) for k, s in zip(free, std)},
-        R=R_c, t=t_c, points3d=refined.points @ F.T, match_index=used, residuals_px=per_match,
-        rms_reprojection_px=float(refined.rms_reprojection_px), rms_transversal_mm=1e3 * refined.rms_transversal,
-        viewpoint_spread_mm=1e3 * spread, theta_of_r=table, seconds=time.perf_counter() - t_start)
+    return _Fit(params, {model.param_names[k]: float(s) for k, s in zip(free, std)}, used, refined)
+
+
+def undetermined_groups(model: NoncentralCatadioptric, params: np.ndarray, std: dict) -> tuple[str, ...]:
+    """The free parameter groups of ``model`` holding a parameter whose standard deviation exceeds its value
+    (the data do not tell it from zero: :func:`core.pipeline.verdict.undetermined_parameters`)."""
+    out = []
+    for g, idx in model.groups.items():
+        names = [model.param_names[k] for k in idx]
+        if any(n in std and not abs(float(params[k])) >= std[n] for n, k in zip(names, idx)):
+            out.append(g)
+    return tuple(out)
+
+
+#: the noise floor (px) of the model comparison: two fits at the noise-free level are told apart by their
+#: parameter counts alone
+BIC_SIGMA_FLOOR_PX = 1e-6
+
+
+@dataclass(frozen=True, eq=False)
+class NoncentralChoice:
+    """The central and the noncentral model compared on the same matches by BIC (:func:`choose_model`): kept
+    "central" or "noncentral" (the model the walkthrough keeps), bic {"central", "noncentral"}, the
+    per-coordinate RMS reprojection errors rms_px {"central", "noncentral"} and the free parameter counts k,
+    n_matches, sigma_px (σ̂ of the comparison), refined (the noncentral fit, kept for comparison either way),
+    verdict (:class:`core.pipeline.verdict.Verdict`: which model is used and why; the held parameters)."""
+
+    kept: str
+    bic: dict
+    rms_px: dict
+    k: dict
+    n_matches: int
+    sigma_px: float
+    refined: NoncentralStepResult
+    verdict: Verdict
+
+
+def central_residuals_sq(result, matches_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Squared reprojection errors (K,) (both images, px²) of the central two-view ``result``
+    (:class:`core.pipeline.two_view.context.TwoViewResult`) at the matches ``matches_index`` (indices into
+    ``result.matches``) it triangulated, and the mask (len(matches_index),) of those it did."""
+    row = np.full(len(result.matches), -1)
+    row[result.point_match_index] = np.arange(len(result.point_match_index))
+    rows = row[matches_index]
+    have = rows >= 0
+    X1 = result.points3d[rows[have]]
+    px1, v1 = result.camera.rays_to_pixels(X1)
+    px2, v2 = result.camera2().rays_to_pixels(X1 @ np.asarray(result.R).T + result.t)
+    m = result.matches[matches_index[have]]
+    d2 = np.sum((px1 - m[:, :2]) ** 2, axis=1) + np.sum((px2 - m[:, 2:]) ** 2, axis=1)
+    ok = v1 & v2 & np.isfinite(d2)
+    have[np.flatnonzero(have)[~ok]] = False
+    return d2[ok], have
+
+
+def choose_model(result, refined: NoncentralStepResult) -> NoncentralChoice:
+    """Central against noncentral by BIC = χ²/σ̂² + k ln n (Schwarz), over the 4 coordinates n of the matches
+    both fits reprojected, χ² each model's sum of squared reprojection errors, k its free camera parameters (the
+    pose's 5 and the points' 3 each are common to both and cancel) and σ̂² = χ²_noncentral / (n − k − 5 − 3 n/4),
+    the noise of the larger model (floored at :data:`BIC_SIGMA_FLOOR_PX`). The lower BIC is kept: the extra
+    parameters of the rig must pay for themselves (on a central camera they fit noise only). ``result`` is the
+    central :class:`core.pipeline.two_view.context.TwoViewResult` whose inliers ``refined`` was fitted on."""
+    inliers = result.inliers
+    global_index = inliers[refined.match_index]
+    central_sq, have = central_residuals_sq(result, global_index)
+    nc_sq = 2.0 * refined.residuals_px[have] ** 2
+    n_matches = int(have.sum())
+    k = {"central": len(result.camera.params), "noncentral": len(refined.std)}
+    if n_matches <= k["noncentral"] + 6:
+        raise EstimationError(f"noncentral refinement: only {n_matches} matches reprojected by both models "
+                              f"(need {k['noncentral'] + 7} to compare them)")
+    n_obs = 4 * n_matches
+    chi2 = {"central": float(central_sq.sum()), "noncentral": float(nc_sq.sum())}
+    dof = max(n_obs - 3 * n_matches - 5 - k["noncentral"], 1)
+    sigma = max(math.sqrt(chi2["noncentral"] / dof), BIC_SIGMA_FLOOR_PX)
+    bic = {m: chi2[m] / sigma ** 2 + k[m] * math.log(n_obs) for m in chi2}
+    rms = {m: math.sqrt(chi2[m] / n_obs) for m in chi2}
+    kept = "noncentral" if bic["noncentral"] < bic["central"] else "central"
+    other = "central" if kept == "noncentral" else "noncentral"
+    words = (f"the project uses the {kept} model: BIC {kept} {bic[kept]:.1f} against {other} {bic[other]:.1f} "
+             f"(χ²/σ̂² + k ln n over {n_obs} coordinates, σ̂ {sigma:.3g} px; RMS {rms[kept]:.3f} px with "
+             f"{k[kept]} camera parameters against {rms[other]:.3f} px with {k[other]}); the {other} one is kept "
+             f"for comparison")
+    reasons = [words]
+    if refined.held:
+        reasons.append("held at their prior, the data do not determine them (standard deviation above the value "
+                       "in the free fit): " + ", ".join(f"{n} = {v:.4g} (± {s:.2g} free)"
+                                                         for n, (v, s) in refined.held.items()))
+    return NoncentralChoice(kept, bic, rms, k, n_matches, sigma, refined, Verdict(GOOD, tuple(reasons)))

@@ -1,0 +1,207 @@
+"""Verdicts on the results of the pipeline's steps: good, doubtful or failed, each with its reasons.
+
+One verdict per row of the two-view table (:data:`core.pipeline.two_view.hierarchy.TWO_VIEW_STEPS`, judged by
+:mod:`core.pipeline.two_view.judges`) and one for the multi-view sequence
+(:func:`core.pipeline.multi_view.sequence.sequence_verdict`), so that ``omnisfm autocalibrate`` /
+``reconstruct`` (RESULT.json's ``"verdict"``, exit 3 on a failed one) and the walkthrough (its marks) agree.
+Each criterion below states its threshold and why; a reason is a sentence that names the numbers.
+
+* :func:`inliers_against_chance` -- the inliers against those a random match gives (a-contrario test);
+* :func:`undetermined_parameters` -- a standard deviation above its parameter's value;
+* :func:`fit_against_previous` -- a step that worsens the fit of the step before it;
+* :func:`loop_gap` -- the end-point gap of a closed sequence;
+* :func:`motion` -- parallax: a static or rotation-only camera cannot be calibrated by the epipolar geometry;
+* :func:`coverage` -- the inliers' coverage of the view field.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from scipy.stats import binom
+
+from core.errors import InputError
+
+GOOD, DOUBTFUL, FAILED = "good", "doubtful", "failed"
+STATUSES = (GOOD, DOUBTFUL, FAILED)
+_SEVERITY = {GOOD: 0, DOUBTFUL: 1, FAILED: 2}
+
+
+class VerdictError(InputError):
+    """A verdict that cannot be made or read (the message names the value)."""
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """status: "good", "doubtful" or "failed"; reasons: sentences naming the numbers, the worst first."""
+
+    status: str = GOOD
+    reasons: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.status not in STATUSES:
+            raise VerdictError(f"a verdict's status must be one of {', '.join(STATUSES)}, got {self.status!r}")
+        reasons = tuple(self.reasons)
+        if not all(isinstance(r, str) for r in reasons):
+            raise VerdictError(f"a verdict's reasons must be strings, got {reasons!r}")
+        object.__setattr__(self, "reasons", reasons)
+
+    @property
+    def failed(self) -> bool:
+        return self.status == FAILED
+
+    def to_dict(self) -> dict:
+        """The JSON object {"status": ..., "reasons": [...]}."""
+        return {"status": self.status, "reasons": list(self.reasons)}
+
+
+def combine(*verdicts: Verdict | None) -> Verdict:
+    """One verdict of several (None ignored): the worst status, the reasons of the failed ones first, then the
+    doubtful, then the good ones (each once)."""
+    given = [v for v in verdicts if v is not None]
+    if not given:
+        return Verdict()
+    status = max((v.status for v in given), key=_SEVERITY.__getitem__)
+    reasons: list[str] = []
+    for level in (FAILED, DOUBTFUL, GOOD):
+        for v in given:
+            if v.status == level:
+                reasons += [r for r in v.reasons if r not in reasons]
+    return Verdict(status, tuple(reasons))
+
+
+# ---- inliers against chance ---------------------------------------------------------------------------------
+#: an a-contrario detection is kept when fewer than this many results as good are expected from random matches
+#: (the number of false alarms, NFA, of Moisan & Stival's a-contrario RANSAC: NFA < 1 means "not expected even
+#: once by chance"); between DOUBTFUL_NFA and 1 the result is doubtful. Measured (sample_projects' MATCHES.json,
+#: the three real fish-eye pairs of /work/baseline/run.sh): real and synthetic results have NFA < 1e-100, and the
+#: random matches that the hierarchy still "calibrated" (16 to 109 inliers of 300 to 1000) NFA > 1
+MAX_NFA = 1.0
+DOUBTFUL_NFA = 1e-6
+
+
+def inliers_against_chance(n_matches: int, n_inliers: int, chance: float, sample_size: int, n_tests: int,
+                           threshold_px: float) -> tuple[Verdict, float]:
+    """The inliers against chance: (verdict, NFA).
+
+    A random match lies within ``threshold_px`` of its epipolar curve with probability ``chance`` (measured on
+    the data, e.g. by pairing the points of image 1 with those of other matches in image 2). The
+    ``sample_size`` matches of a minimal sample fit by construction, so the others are tested:
+    NFA = n_tests · P[Binomial(n_matches − s, chance) ≥ n_inliers − s], n_tests the hypotheses the inliers were
+    the best of (RANSAC's samples). NFA >= :data:`MAX_NFA` fails ("the inliers are not more than chance"),
+    NFA >= :data:`DOUBTFUL_NFA` is doubtful."""
+    n, k, s = int(n_matches), int(n_inliers), int(sample_size)
+    if not (0.0 <= chance <= 1.0) or n <= 0 or not 0 <= k <= n:
+        raise VerdictError(f"inliers_against_chance needs 0 <= inliers <= matches and chance in [0, 1], got "
+                           f"{k} of {n}, chance {chance!r}")
+    extra = k - s
+    tail = 1.0 if extra <= 0 else float(binom.sf(extra - 1, max(n - s, 0), chance))
+    nfa = max(int(n_tests), 1) * tail
+    expected = n * chance
+    nfa_words = f"{nfa:.2g}" if nfa > 0 else "under 1e-300"
+    words = (f"{k} of {n} matches lie within {threshold_px:.2f} px of their epipolar curves, where a random "
+             f"match does with probability {chance:.4f} ({expected:.1f} expected); beyond the {s} of a minimal "
+             f"sample, {nfa_words} results as good are expected by chance among {int(n_tests)} hypotheses")
+    if nfa >= MAX_NFA:
+        return Verdict(FAILED, (f"the inliers are not more than chance: {words} (a result needs fewer than "
+                                f"{MAX_NFA:g}); the matches look random",)), nfa
+    if nfa >= DOUBTFUL_NFA:
+        return Verdict(DOUBTFUL, (f"the inliers are barely more than chance: {words} (a sure result has fewer "
+                                  f"than {DOUBTFUL_NFA:g})",)), nfa
+    return Verdict(GOOD, (f"the inliers are far more than chance: {words}",)), nfa
+
+
+# ---- parameters, fit, loop, motion, coverage ------------------------------------------------------------------
+def undetermined_parameters(params: dict, std: dict, unit: str = "") -> Verdict:
+    """Doubtful when a parameter's standard deviation exceeds its value (|value| < std: the data do not tell it
+    from zero, nor from twice its value, so it is undetermined); ``params`` and ``std`` are {name: number}; a
+    parameter without a std is not judged."""
+    loose = [name for name, s in std.items() if name in params and not (abs(float(params[name])) >= float(s))]
+    if not loose:
+        return Verdict(GOOD, (f"every estimated parameter exceeds its standard deviation "
+                              f"({', '.join(sorted(std)) or 'none given'})",) if std else ())
+    words = ", ".join(f"{n} = {float(params[n]):.4g} ± {float(std[n]):.2g}{unit}" for n in loose)
+    return Verdict(DOUBTFUL, (f"undetermined parameters (their standard deviation exceeds their value): {words}; "
+                              f"the data do not determine them",))
+
+
+#: a step that loses more than this fraction of the previous step's inliers at a threshold no tighter, or whose
+#: RMS error exceeds the previous one's by more than this fraction, worsens the fit (the steps of the hierarchy
+#: add parameters, so a model that fits worse than the simpler one before it has gone astray). Measured: the
+#: steps of the real pairs and samples lose at most 3 % (the linear step of the para-catadioptric sample)
+FIT_LOSS = 0.1
+
+
+def fit_against_previous(what: str, before: float, after: float, previous: str, higher_is_better: bool) -> Verdict:
+    """Doubtful when ``what`` moved from ``before`` (the ``previous`` step) to ``after`` by more than
+    :data:`FIT_LOSS` in the bad direction (fewer inliers, a larger RMS error)."""
+    if not (math.isfinite(before) and math.isfinite(after)):
+        return Verdict(DOUBTFUL, (f"{what}: {before:g} after {previous}, now {after:g}",))
+    worse = after < (1.0 - FIT_LOSS) * before if higher_is_better else after > (1.0 + FIT_LOSS) * before + 1e-9
+    if worse:
+        return Verdict(DOUBTFUL, (f"the fit is worse than that of {previous}: {what} {after:.4g} against "
+                                  f"{before:.4g} (more than {100 * FIT_LOSS:.0f} % worse)",))
+    return Verdict(GOOD, (f"{what} {after:.4g} against {before:.4g} after {previous}",))
+
+
+#: a closed sequence whose end-point gap after the global adjustment exceeds this fraction of the path length is
+#: doubtful: the chained poses do not come back to the first image (the paper's circle sequences close within
+#: about 1 %, Figs. 9 and 11; the real fish-eye loop of bench/fisheye2_sequence.py within a few %)
+LOOP_GAP_DOUBTFUL = 0.05
+
+
+def loop_gap(relative: float, distance: float) -> Verdict:
+    """The end-point gap of a closed sequence after its global adjustment: ``relative`` to the path length,
+    ``distance`` in baselines."""
+    words = f"the loop's end-point gap is {100 * relative:.2f} % of the path ({distance:.3g} baselines)"
+    if not (relative <= LOOP_GAP_DOUBTFUL):
+        return Verdict(DOUBTFUL, (f"{words}, over {100 * LOOP_GAP_DOUBTFUL:.0f} %: the poses do not close the "
+                                  f"loop",))
+    return Verdict(GOOD, (words,))
+
+
+#: an inlier that moved by less than this (px) between the images stayed still
+STILL_PX = 1.0
+#: the camera did not move when at least this fraction of the inliers stayed still: a moving camera moves every
+#: scene point in the image but those on its rotation axis or, without rotation, at its epipoles and at
+#: infinity, so a large still part is the static background of a static camera (the Kaidan images: 29-60 %
+#: of the inliers; the real fish-eye pairs and the samples under 2 %). The epipolar geometry of identical
+#: points holds for any translation, so they calibrate nothing (Theorem 2 with t undefined)
+STILL_FRACTION = 0.2
+#: below this median parallax (deg) of the inliers the motion is a pure rotation: the rays of a match meet
+#: nowhere in particular, so neither the translation nor the camera model's radial profile is constrained by
+#: the epipolar geometry. The real fish-eye pairs have 3.3-13.8 deg, the samples 11-17 deg; under
+#: :data:`core.pipeline.two_view.degeneracy.LOW_PARALLAX_DEG` (1.5 deg) it is only warned about
+ROTATION_PARALLAX_DEG = 0.5
+
+
+def motion(median_parallax_deg: float, still_fraction: float, rotation_deg: float) -> Verdict:
+    """Parallax: failed when the camera did not move (at least :data:`STILL_FRACTION` of the inliers moved by
+    under :data:`STILL_PX`) or only rotated (median parallax of the inliers under :data:`ROTATION_PARALLAX_DEG`)."""
+    if still_fraction >= STILL_FRACTION:
+        return Verdict(FAILED, (f"these images cannot calibrate this camera: it did not move ({100 * still_fraction:.0f} % "
+                                f"of the inliers stayed within {STILL_PX:g} px between the images, at least "
+                                f"{100 * STILL_FRACTION:.0f} % is a static camera); take images from different places",))
+    if median_parallax_deg < ROTATION_PARALLAX_DEG:
+        return Verdict(FAILED, (f"these images cannot calibrate this camera: it only rotated (by "
+                                f"{rotation_deg:.1f} deg; the median parallax of the inliers is "
+                                f"{median_parallax_deg:.2f} deg, under {ROTATION_PARALLAX_DEG:g}); take images "
+                                f"from different places",))
+    return Verdict(GOOD, (f"the camera moved: median parallax {median_parallax_deg:.2f} deg, "
+                          f"{100 * still_fraction:.0f} % of the inliers stayed still",))
+
+
+def coverage(warning: str | None, covered: str = "") -> Verdict:
+    """Doubtful when the inliers cover little of the view field (``warning`` of
+    :func:`core.pipeline.two_view.degeneracy.coverage_warning`: under a third of its cells, or a ring empty, so
+    θ(r) is extrapolated over the rest)."""
+    if warning is not None:
+        return Verdict(DOUBTFUL, (warning,))
+    return Verdict(GOOD, (f"the inliers cover the view field{covered}",))
+
+
+__all__ = ["DOUBTFUL", "DOUBTFUL_NFA", "FAILED", "FIT_LOSS", "GOOD", "LOOP_GAP_DOUBTFUL", "MAX_NFA",
+           "ROTATION_PARALLAX_DEG", "STATUSES", "STILL_FRACTION", "STILL_PX", "Verdict", "VerdictError", "combine",
+           "coverage", "fit_against_previous", "inliers_against_chance", "loop_gap", "motion",
+           "undetermined_parameters"]
