@@ -9,6 +9,8 @@ through the window's JobRunner; their results are applied on the GUI thread as o
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from PySide6.QtCore import Qt
 from PySide6.QtGui import QAction, QKeySequence
@@ -21,6 +23,18 @@ from widgets.correspondence_table import CorrespondenceTable
 from widgets.pair_view import PairView
 from widgets.viewfield_editor import ViewFieldEditor
 
+
+
+def shown_fov(project) -> float | None:
+    """The field of view the View field tab shows (deg): the project's nominal one, else its calibration's
+    (None: unknown)."""
+    if project.fov_deg is not None or project.calibration is None:
+        return project.fov_deg
+    try:
+        fov = float(project.calibration.fov_deg())
+    except (ValueError, ArithmeticError):
+        return None
+    return fov if math.isfinite(fov) else None
 
 class EditingFeatures:
     """Owns the editing widgets of one main window and connects them to its document."""
@@ -165,7 +179,7 @@ class EditingFeatures:
         if what in ("points", "lines", "all", "reconstruction"):
             self.refresh_pair()
         self._update_guided()
-        if what in ("view_field", "fov", "all"):
+        if what in ("view_field", "fov", "all", "points", "reconstruction"):   # the calibration's fov follows too
             self._show_viewfield(self.window.thumbnails.currentRow())
 
     def refresh_pair(self) -> None:
@@ -186,13 +200,13 @@ class EditingFeatures:
             return
         self.viewfield_editor.set_view_field(project.images[row].view_field)
         self.viewfield_editor.set_image(project.image_path(row))
-        self.viewfield_editor.set_fov(project.fov_deg)
+        self.viewfield_editor.set_fov(shown_fov(project))
 
     def _show_viewfield(self, row: int) -> None:
         project = self.project
         if project is not None and 0 <= row < len(project.images):
             self.viewfield_editor.set_view_field(project.images[row].view_field)
-            self.viewfield_editor.set_fov(project.fov_deg)
+            self.viewfield_editor.set_fov(shown_fov(project))
 
     def show_track(self, track_id: int) -> bool:
         """Show point track ``track_id`` (e.g. picked in the 3D pane): switch the pair view to two

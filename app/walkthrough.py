@@ -24,7 +24,7 @@ import numpy as np
 
 from core.cameras.angle_scale import match_scales
 from core.cameras.base import Camera
-from core.errors import InputError
+from core.errors import EstimationError, InputError
 from core.geometry.essential import angular_error
 from core.geometry.rotations import skew
 from core.jobs import Reporter
@@ -273,7 +273,24 @@ def _model_change(prev: Camera | None, cam: Camera) -> str:
 def describe(step: TwoViewStep, before: TwoViewContext, after: TwoViewContext, reason: str | None,
              seconds: float, options: TwoViewOptions) -> StepResult:
     """What row ``step`` shows: its words, model, parameters (± standard deviations where the core gives them),
-    the inlier flags it set, the residuals it classified by and its threshold (px), θ(r), warnings and time."""
+    the inlier flags it set, the residuals it classified by and its threshold (px), θ(r), warnings, time and the
+    row's verdict (the core's, :mod:`core.pipeline.two_view.judges`: the command line gives the same)."""
+    result = _describe(step, before, after, reason, seconds, options)
+    verdict = after.verdicts.get(step.key) if reason is None else None
+    if verdict is None or verdict is before.verdicts.get(step.key):
+        return result
+    return replace(result, verdict=verdict.status, verdict_reasons=verdict.reasons)
+
+
+def failed_result(step: TwoViewStep, message: str, seconds: float, options: TwoViewOptions) -> StepResult:
+    """What a row that raised shows: failed, with the error as its verdict's reason."""
+    opts = {name: _get(options, name) for name in step.options if isinstance(_get(options, name), (int, float))}
+    return StepResult(key=step.key, title=step.title, status="failed", message=message, options=opts,
+                      seconds=float(seconds), verdict="failed", verdict_reasons=(message,))
+
+
+def _describe(step: TwoViewStep, before: TwoViewContext, after: TwoViewContext, reason: str | None,
+              seconds: float, options: TwoViewOptions) -> StepResult:
     opts = {name: _get(options, name) for name in step.options if _get(options, name) is not None
             and isinstance(_get(options, name), (int, float))}
     base = dict(key=step.key, title=step.title, options=opts, seconds=float(seconds))
@@ -409,20 +426,31 @@ def describe(step: TwoViewStep, before: TwoViewContext, after: TwoViewContext, r
             px = classification_px(st, cam, res.R, res.t)
             thr = after.estimate.threshold_px
     elif key == "noncentral":
-        r = after.noncentral
+        choice = after.noncentral
+        r = choice.refined
         model = r.model
-        mirror = noncentral_options(options, after.result.family).mirror_mm
+        nc = noncentral_options(options, after.result.family)
         lines.append(f"noncentral {model.mirror} mirror + {model.lens} lens: RMS reprojection {r.rms_reprojection_px:.3f}"
-                     f" px per coordinate over {len(r.match_index)} inliers")
+                     f" px per coordinate over {len(r.match_index)} inliers (central {choice.rms_px['central']:.3f} px)")
         lines.append(f"RMS transversal (eq. 25) {r.rms_transversal_mm:.3f} mm; rays miss a common viewpoint by "
                      f"{r.viewpoint_spread_mm:.3f} mm RMS (0 for a central camera)")
-        lines.append(f"fixed: aspect, skew, lens roll, mirror {', '.join(f'{v:g}' for v in mirror)} mm; baseline "
-                     f"{noncentral_options(options, after.result.family).baseline_m:g} m")
+        lines.append(f"fixed: aspect, skew, lens roll, mirror {', '.join(f'{v:g}' for v in nc.mirror_mm)} mm; baseline "
+                     f"{nc.baseline_m:g} m" + (f"; held at their prior: {', '.join(r.held)}" if r.held else ""))
+        numbers = {"inliers": int(len(r.match_index)), "kept": choice.kept, "bic": dict(choice.bic),
+                   "rms_px": dict(choice.rms_px)}
+        if choice.kept == "central":      # the central camera stays; the rig's numbers are for comparison
+            cam = after.result.camera
+            lines.append(f"the central {cam.model.name} camera stays; the noncentral fit for comparison: "
+                         + ", ".join(f"{n} = {r.param_dict[n]:.4g} ± {r.std[n]:.2g}" for n in r.std))
+            return StepResult(**base, status="done", message="\n".join(lines), model=cam.model.name,
+                              params=_params(cam), residuals_px=np.asarray(r.residuals_px, float),
+                              theta_of_r=cam.theta_of_r_table(64), fov_deg=_fov_deg(cam),
+                              numbers=_json_numbers(numbers))
         free = [n for n in model.param_names if n in r.std]
         return StepResult(**base, status="done", message="\n".join(lines), model=f"noncentral {model.mirror}",
                           params={n: float(r.param_dict[n]) for n in free}, std={k: float(v) for k, v in r.std.items()},
                           residuals_px=np.asarray(r.residuals_px, float), theta_of_r=np.asarray(r.theta_of_r, float),
-                          numbers={"inliers": int(len(r.match_index))})
+                          numbers=_json_numbers(numbers))
     elif key == "multi_view":
         return _describe_multi_view(base, after)
     if cam is not None and prev_cam is not None and key not in ("view_field", "matching"):
@@ -496,7 +524,8 @@ def _describe_multi_view(base: dict, after: TwoViewContext) -> StepResult:
 class Walkthrough:
     """The rows of one camera choice for one image pair, the one options object, outcomes and stale flags.
 
-    ``status(k)`` is "done", "skipped", "stale" (its inputs changed since it ran) or "not run".
+    ``status(k)`` is "done", "skipped", "failed" (it raised), "stale" (its inputs changed since it ran) or
+    "not run"; ``verdict(k)`` the verdict of a step that ran ("good", "doubtful", "failed" or "").
     """
 
     def __init__(self, family: str = "fisheye", options: TwoViewOptions | None = None) -> None:
@@ -542,11 +571,18 @@ class Walkthrough:
             return "not run"
         if self.stale[k]:
             return "stale"
-        return "skipped" if out.result.status == "skipped" else "done"
+        return out.result.status if out.result.status in ("skipped", "failed") else "done"
+
+    def verdict(self, k: int) -> str:
+        """The verdict of step k ("good", "doubtful", "failed"; "" when it has none or did not run)."""
+        out = self.outcomes[k]
+        return "" if out is None else out.result.verdict
 
     def fresh(self, k: int) -> bool:
-        """Step k ran on the current inputs and its context is at hand (not only its saved result)."""
-        return self.outcomes[k] is not None and not self.stale[k] and self.outcomes[k].context is not None
+        """Step k ran on the current inputs without raising and its context is at hand (not only its saved
+        result)."""
+        out = self.outcomes[k]
+        return out is not None and not self.stale[k] and out.context is not None and out.result.status != "failed"
 
     def unavailable(self, k: int) -> str | None:
         """Why step k cannot run for this project (None when it can)."""
@@ -657,7 +693,10 @@ class Walkthrough:
             if step.key == "multi_view":
                 ctx = ctx.evolve(project=inp.project)
             t0 = time.perf_counter()
-            after, why = run_step(step, ctx, options, reporter)
+            try:
+                after, why = run_step(step, ctx, options, reporter)
+            except EstimationError as exc:      # a failed step, shown as such (the plan stops there)
+                return StepOutcome(failed_result(step, str(exc), time.perf_counter() - t0, options), ctx, prev_ids)
             seconds = time.perf_counter() - t0
             reporter.check_cancelled()
             result = describe(step, ctx, after, why, seconds, options)
@@ -743,7 +782,8 @@ def apply_outcome(project: Project, inp: PairInput, outcome: StepOutcome,
     new = replace(project, log=log, walkthrough=results, walkthrough_camera=camera)
     ctx = outcome.context
     cam = outcome.camera
-    if ctx is None or cam is None or r.status == "skipped" or r.inlier_mask is None or r.key == "noncentral":
+    if ctx is None or cam is None or r.status in ("skipped", "failed") or r.inlier_mask is None \
+            or r.key == "noncentral":
         return new, "log"
     i, j = inp.pair
     pts = project.points

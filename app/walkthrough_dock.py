@@ -33,6 +33,16 @@ from widgets.epipolar_overlay import EpipolarController
 from widgets.walkthrough_panel import WalkthroughPanel
 
 
+#: the verdict's mark and colour in the details text (the step list's badges: widgets/walkthrough_panel.py)
+VERDICT_MARKS = {"good": ("✔", "#1e8232"), "doubtful": ("?", "#b46e00"), "failed": ("✖", "#c8281e")}
+
+
+def _plain(text: str) -> str:
+    """``text`` shown as plain text inside the rich-text details: "<", ">" and "&" escaped (a "<" in a warning
+    is otherwise taken as markup and swallows the text up to the next ">")."""
+    return html.escape(str(text), quote=False)
+
+
 def _fmt(v: float) -> str:
     return f"{v:.6g}"
 
@@ -249,6 +259,10 @@ class WalkthroughDock:
         self.panel.step_list.setCurrentRow(k)
         if outcome.project is not None and hasattr(self.window, "show_3d_pane"):
             self.window.show_3d_pane()          # the multi-view result is the poses and points in 3D
+        if outcome.result.verdict == "failed":  # Run all stops at a failed step, its reason in the panel
+            self.plan = []
+            self.panel.set_progress(1.0, f"Stopped at {outcome.title}: {outcome.result.verdict_reasons[0]}"
+                                    if outcome.result.verdict_reasons else f"Stopped at {outcome.title}")
         self._next()
 
     def _add_matches(self, outcome):
@@ -321,6 +335,8 @@ class WalkthroughDock:
                 out.append("running")
             elif k in self.failed:
                 out.append("failed")
+            elif self.walk.status(k) == "done" and self.walk.verdict(k) in ("doubtful", "failed"):
+                out.append(self.walk.verdict(k))     # no tick on a doubtful or failed result
             else:
                 out.append(self.walk.status(k))
         return out
@@ -343,10 +359,10 @@ class WalkthroughDock:
         out = self.walk.outcomes[k]
         reason = self.walk.unavailable(k)
         if reason is not None:
-            self.panel.show_details(f"<b>{spec.title}</b>: not available<br>{reason}")
+            self.panel.show_details(f"<b>{_plain(spec.title)}</b>: not available<br>{_plain(reason)}")
             return
         if k in self.failed:
-            self.panel.show_details(f"<b>{spec.title}</b>: failed<br>{self.failed[k]}")
+            self.panel.show_details(f"<b>{_plain(spec.title)}</b>: failed<br>{_plain(self.failed[k])}")
             return
         if out is None:
             text = f"<b>{spec.title}</b>: not run yet. Press Run step."
@@ -366,8 +382,12 @@ class WalkthroughDock:
             note = " <span style='color:#999'>[stale: rerun it]</span>"
         elif out.context is None:
             note = " <span style='color:#999'>[saved with the project]</span>"
-        lines = [f"<b>{spec.title}</b>{note}"]
-        lines += [html.escape(m, quote=False) for m in r.message.split("\n")]
+        lines = [f"<b>{_plain(spec.title)}</b>{note}"]
+        if r.verdict:      # the verdict first: its mark, colour and reasons
+            mark, colour = VERDICT_MARKS[r.verdict]
+            lines.append(f"<span style='color:{colour}'><b>{mark} {r.verdict}</b></span>"
+                         + "".join(f"<br><span style='color:{colour}'>{_plain(w)}</span>" for w in r.verdict_reasons))
+        lines += [_plain(m) for m in r.message.split("\n")] if r.status != "failed" else []
         if r.params:
             lines.append("parameters: " + ", ".join(
                 f"{name} = {_fmt(v)}" + (f" ± {r.std[name]:.2g}" if name in r.std else "")
@@ -376,7 +396,7 @@ class WalkthroughDock:
             lines.append(f"inliers: {int(r.inlier_mask.sum())} of {len(r.inlier_mask)}; time {r.seconds:.2f} s")
         else:
             lines.append(f"time {r.seconds:.2f} s")
-        lines += [f"warning: {html.escape(w, quote=False)}" for w in r.warnings]
+        lines += [f"warning: {_plain(w)}" for w in r.warnings]
         reference = None
         for m in range(k - 1, -1, -1):
             prev = self.walk.outcomes[m]

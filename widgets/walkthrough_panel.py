@@ -21,9 +21,11 @@ from PySide6.QtWidgets import (QComboBox, QDoubleSpinBox, QFormLayout, QGroupBox
 
 from widgets.plots import CurvePlot, HistogramPlot
 
+#: a step's badge by its status; "done" is a good result, "doubtful" and "failed" (a result whose verdict failed, or
+#: a step that raised) never get the tick
 BADGES = {"done": "✔", "stale": "⚠ stale", "not run": "·", "running": "▶ running", "failed": "✖ failed",
-          "unavailable": "— n/a", "skipped": "○ skipped"}
-COLORS = {"done": QColor(30, 130, 50), "stale": QColor(150, 150, 150), "not run": None,
+          "unavailable": "— n/a", "skipped": "○ skipped", "doubtful": "? doubtful"}
+COLORS = {"done": QColor(30, 130, 50), "doubtful": QColor(180, 110, 0), "stale": QColor(150, 150, 150), "not run": None,
           "running": QColor(30, 90, 200), "failed": QColor(200, 40, 30), "unavailable": QColor(160, 160, 160),
           "skipped": QColor(110, 110, 110)}
 #: option name (a field of the pipeline's TwoViewOptions, "steps.x" of its StepOptions, or the noncentral mirror)

@@ -208,7 +208,7 @@ def _step_results(d, where: str, arrays: dict, arrays_name: str) -> tuple[str, t
         what = f"walkthrough.steps[{k}]"
         if not isinstance(sd, dict):
             _fail(where, what, f"must be an object, got {_short(sd)}")
-        for key in ("key", "title", "status", "message", "model"):
+        for key in ("key", "title", "status", "message", "model", "verdict"):
             if not isinstance(sd.get(key, ""), str):
                 _fail(where, f"{what}.{key}", f"must be a string, got {_short(sd.get(key))}")
         for key in ("params", "std", "options", "numbers"):
@@ -228,6 +228,11 @@ def _step_results(d, where: str, arrays: dict, arrays_name: str) -> tuple[str, t
         warnings = sd.get("warnings", [])
         if not (isinstance(warnings, list) and all(isinstance(w, str) for w in warnings)):
             _fail(where, f"{what}.warnings", f"must be a list of strings, got {_short(warnings)}")
+        if sd.get("verdict", "") not in ("", "good", "doubtful", "failed"):
+            _fail(where, f"{what}.verdict", f"must be good, doubtful, failed or empty, got {_short(sd.get('verdict'))}")
+        reasons = sd.get("verdict_reasons", [])
+        if not (isinstance(reasons, list) and all(isinstance(w, str) for w in reasons)):
+            _fail(where, f"{what}.verdict_reasons", f"must be a list of strings, got {_short(reasons)}")
         if not isinstance(sd.get("stale", False), bool):
             _fail(where, f"{what}.stale", f"must be true or false, got {_short(sd.get('stale'))}")
         arr = {}
@@ -251,7 +256,8 @@ def _step_results(d, where: str, arrays: dict, arrays_name: str) -> tuple[str, t
             std={n: float(v) for n, v in sd.get("std", {}).items()},
             threshold_px=None if sd.get("threshold_px") is None else float(sd["threshold_px"]),
             fov_deg=None if sd.get("fov_deg") is None else float(sd["fov_deg"]), warnings=tuple(warnings),
-            seconds=float(seconds), stale=bool(sd.get("stale", False)), numbers=dict(sd.get("numbers", {})), **arr))
+            seconds=float(seconds), stale=bool(sd.get("stale", False)), numbers=dict(sd.get("numbers", {})),
+            verdict=sd.get("verdict", ""), verdict_reasons=tuple(reasons), **arr))
     return camera, tuple(out)
 
 
@@ -261,7 +267,8 @@ def _step_result_json(r: StepResult) -> dict:
             "std": {k: float(v) for k, v in r.std.items()},
             "threshold_px": None if r.threshold_px is None else float(r.threshold_px),
             "fov_deg": None if r.fov_deg is None else float(r.fov_deg), "warnings": list(r.warnings),
-            "seconds": float(r.seconds), "stale": bool(r.stale), "numbers": dict(r.numbers)}
+            "seconds": float(r.seconds), "stale": bool(r.stale), "numbers": dict(r.numbers), "verdict": r.verdict,
+            "verdict_reasons": list(r.verdict_reasons)}
 
 
 # ---- the side file -----------------------------------------------------------------------------

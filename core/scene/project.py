@@ -78,7 +78,8 @@ class StepResult:
     {name: standard deviation} (where the step estimates one); inlier_mask (N,) the flags it set on the pair's
     matches; residuals_px (N,) the residual it classified them by (px); threshold_px its inlier threshold; theta_of_r
     (K, 2) [r px, theta rad]; fov_deg; warnings; seconds; stale (its inputs changed since); numbers: the criterion's
-    numbers and counts (e.g. BIC per lens model), JSON numbers and words."""
+    numbers and counts (e.g. BIC per lens model), JSON numbers and words; verdict "good", "doubtful", "failed" or ""
+    (none) and verdict_reasons, its sentences (core/pipeline/verdict.py)."""
 
     key: str
     title: str
@@ -97,9 +98,12 @@ class StepResult:
     seconds: float = 0.0
     stale: bool = False
     numbers: dict = field(default_factory=dict)
+    verdict: str = ""
+    verdict_reasons: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "warnings", tuple(self.warnings))
+        object.__setattr__(self, "verdict_reasons", tuple(self.verdict_reasons))
 
     #: the fields that are arrays (kept in the side file)
     ARRAYS = ("inlier_mask", "residuals_px", "theta_of_r")

@@ -617,13 +617,16 @@ def _noncentral_skip(ctx: TwoViewContext, options: TwoViewOptions) -> str | None
 
 def _noncentral(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter) -> TwoViewContext:
     """The noncentral refinement of the central estimate on its inliers
-    (:func:`core.pipeline.two_view.noncentral.noncentral_refinement`: eq. 25, then the reprojection error of §5.2)."""
-    from core.pipeline.two_view.noncentral import noncentral_refinement
+    (:func:`core.pipeline.two_view.noncentral.noncentral_refinement`: eq. 25, then the reprojection error of §5.2;
+    undetermined parameters held at their prior), then the central and the noncentral model compared by BIC
+    (:func:`core.pipeline.two_view.noncentral.choose_model`): the context's ``noncentral`` is the
+    :class:`~core.pipeline.two_view.noncentral.NoncentralChoice`."""
+    from core.pipeline.two_view.noncentral import choose_model, noncentral_refinement
 
     res = ctx.result
     refined = noncentral_refinement(res.camera, res.R, res.t, res.matches[res.inlier_mask],
                                     noncentral_options(options, res.family), reporter)
-    return ctx.evolve(noncentral=refined)
+    return ctx.evolve(noncentral=choose_model(res, refined))
 
 
 #: the fewest images of the multi-view step
