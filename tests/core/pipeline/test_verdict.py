@@ -1,0 +1,98 @@
+"""The criteria of core.pipeline.verdict, each once where it fires and once where it does not, with the numbers
+of the cases the issues report (issue 23: the Kaidan images, the noise-free para-catadioptric sample; issue 18:
+random matches)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from core.pipeline.two_view.judges import motion_of
+from core.pipeline.verdict import (DOUBTFUL, FAILED, GOOD, Verdict, VerdictError, combine, coverage,
+                                   fit_against_previous, inliers_against_chance, loop_gap, motion,
+                                   undetermined_parameters)
+
+
+def test_random_matches_are_not_more_than_chance():
+    # 23 of 1000 uniform random matches at 1.52 px, where a random pairing lands with probability 0.0084: the
+    # count a 15-point sample plus chance gives (issue 18's noise "calibrated" with exit 0)
+    verdict, nfa = inliers_against_chance(1000, 23, 0.0084, 15, 3000, 1.52)
+    assert verdict.status == FAILED and nfa >= 1
+    assert verdict.reasons[0].startswith("the inliers are not more than chance")
+    assert "23 of 1000" in verdict.reasons[0] and "1.52 px" in verdict.reasons[0]
+
+
+def test_real_inliers_are_far_more_than_chance():
+    # 375 of 398 (a real fish-eye pair) at a chance of 5 %: nothing like it happens by chance
+    verdict, nfa = inliers_against_chance(398, 375, 0.05, 15, 3000, 1.52)
+    assert verdict.status == GOOD and nfa < 1e-100
+
+
+def test_a_count_just_above_chance_is_doubtful():
+    # 1000 matches at chance 1 %: 10 expected by chance; with the 15 of the sample, 47 inliers are rare but not
+    # rare enough for a sure result
+    n, p = 1000, 0.01
+    statuses = {k: inliers_against_chance(n, k, p, 15, 3000, 1.0)[0].status for k in (30, 47, 80)}
+    assert statuses == {30: FAILED, 47: DOUBTFUL, 80: GOOD}
+
+
+def test_bad_chance_inputs_are_refused():
+    with pytest.raises(VerdictError, match="chance"):
+        inliers_against_chance(10, 11, 0.1, 8, 100, 1.0)
+    with pytest.raises(VerdictError, match="chance"):
+        inliers_against_chance(10, 5, 1.5, 8, 100, 1.0)
+
+
+def test_a_standard_deviation_above_its_value_is_undetermined():
+    # the noncentral fit of the noise-free sample: cx = 492 +- 3.8e3 px is not determined, f = 22322 +- 1.9e3 is
+    verdict = undetermined_parameters({"f": 22322.0, "cx": 492.0}, {"f": 1.9e3, "cx": 3.8e3}, " px")
+    assert verdict.status == DOUBTFUL and "cx = 492" in verdict.reasons[0] and "f = " not in verdict.reasons[0]
+    assert undetermined_parameters({"f": 22322.0}, {"f": 1.9e3}).status == GOOD
+    assert undetermined_parameters({"f": 1.0}, {}).status == GOOD      # no std: nothing judged
+
+
+def test_a_step_that_worsens_the_fit_is_doubtful():
+    # issue 23: the Kaidan noncentral step, 1.57 px against the central 0.47 px
+    worse = fit_against_previous("RMS px", 0.47, 1.57, "the central fit", higher_is_better=False)
+    assert worse.status == DOUBTFUL and "1.57" in worse.reasons[0] and "0.47" in worse.reasons[0]
+    assert fit_against_previous("RMS px", 0.47, 0.45, "the central fit", False).status == GOOD
+    assert fit_against_previous("inliers", 576, 300, "the linear step", True).status == DOUBTFUL
+    assert fit_against_previous("inliers", 576, 560, "the linear step", True).status == GOOD
+
+
+def test_a_loop_that_does_not_close_is_doubtful():
+    # issue 23: the Kaidan sequence's loop gap of 21 % of its path after the global adjustment
+    assert loop_gap(0.21, 1.6).status == DOUBTFUL and "21.00 %" in loop_gap(0.21, 1.6).reasons[0]
+    assert loop_gap(0.01, 0.05).status == GOOD
+
+
+def test_a_static_or_rotating_camera_fails_and_says_so():
+    static = motion(0.2, 0.6, 0.8)
+    assert static.status == FAILED and "it did not move" in static.reasons[0]
+    rotating = motion(0.3, 0.0, 12.0)
+    assert rotating.status == FAILED and "it only rotated" in rotating.reasons[0] and "12.0 deg" in rotating.reasons[0]
+    assert motion(5.0, 0.01, 12.0).status == GOOD
+
+
+def test_motion_of_matches_counts_the_points_that_stayed_still():
+    rng = np.random.default_rng(0)
+    x1 = rng.uniform(100, 900, (100, 2))
+    moved = x1 + rng.normal(0, 30, (100, 2))
+    still = x1 + rng.normal(0, 0.2, (100, 2))
+    half = np.vstack([np.hstack([x1[:50], still[:50]]), np.hstack([x1[50:], moved[50:]])])
+    assert "did not move" in motion_of(half, np.eye(3), 5.0).reasons[0]
+    assert motion_of(np.hstack([x1, moved]), np.eye(3), 5.0).status == GOOD
+
+
+def test_poor_coverage_is_doubtful():
+    assert coverage("poor coverage: the inliers cover only 6 of the 24 view-field cells").status == DOUBTFUL
+    assert coverage(None).status == GOOD
+
+
+def test_combine_keeps_the_worst_status_and_its_reasons_first():
+    v = combine(Verdict(GOOD, ("fine",)), Verdict(DOUBTFUL, ("weak",)), None, Verdict(FAILED, ("broken",)))
+    assert v.status == FAILED and v.reasons == ("broken", "weak", "fine")
+    assert combine().status == GOOD and combine(None).reasons == ()
+    assert Verdict(DOUBTFUL, ("x",)).to_dict() == {"status": "doubtful", "reasons": ["x"]}
+    with pytest.raises(VerdictError, match="status"):
+        Verdict("maybe")
