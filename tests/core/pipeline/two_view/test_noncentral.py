@@ -127,3 +127,57 @@ def test_hyperbolic_mirror_from_its_central_approximation():
     assert np.abs(res.params[8:10] - truth[8:10]).max() < 1e-3       # the 3 mm lens offset, to 1 mm
     assert abs(res.params[10] - truth[10]) < 5e-3
     assert res.viewpoint_spread_mm > 0.05
+
+
+@pytest.mark.slow
+def test_the_noise_free_central_sample_keeps_the_central_model():
+    """issue 23: on the noise-free para-catadioptric sample the noncentral fit (0.1 px) is worse than the central
+    one (0.000 px) with more parameters: BIC keeps the central model; the parameters the data do not determine
+    (the image centre, std ~4e3 px) are held at their prior and named."""
+    import json
+    from pathlib import Path
+
+    from core.pipeline.two_view.autocalibrate import TwoViewOptions, autocalibrate_two_view
+    from core.pipeline.two_view.hierarchy import noncentral_options
+    from core.pipeline.two_view.noncentral import choose_model
+
+    doc = json.loads((Path(__file__).resolve().parents[4] / "sample_projects" / "paracatadioptric_room"
+                      / "MATCHES.json").read_text())
+    res = autocalibrate_two_view(np.asarray(doc["matches"])[:, :4], doc["image_size"], ViewField(**doc["view_field"]),
+                                 camera="paracatadioptric", options=TwoViewOptions(sigma_px=0.5))
+    assert res.rms_reprojection_px < 1e-6                        # the sample is exactly central
+    refined = noncentral_refinement(res.camera, res.R, res.t, res.matches[res.inlier_mask],
+                                    noncentral_options(TwoViewOptions(), "paracatadioptric"))
+    choice = choose_model(res, refined)
+    assert choice.kept == "central" and choice.bic["central"] < choice.bic["noncentral"]
+    assert choice.rms_px["central"] < choice.rms_px["noncentral"]
+    assert choice.verdict.reasons[0].startswith("the project uses the central model")
+    assert {"cx", "cy"} <= set(refined.held) and not {"cx", "cy"} & set(refined.std)
+    assert "held at their prior" in choice.verdict.reasons[1] and "cx = " in choice.verdict.reasons[1]
+
+
+@pytest.mark.slow
+def test_the_noncentral_rig_of_fig13_keeps_the_noncentral_model_with_a_lower_3d_error():
+    """The simulated rig of Fig. 13 (a perspective lens tilted and 7 mm off the axis of a parabolic mirror,
+    sigma 0.5 px): calibrated centrally by the pipeline, then refined; BIC keeps the noncentral model and its
+    points are closer to the truth (after a similarity) than the central ones (measured 5.5x with 300 points)."""
+    from core.pipeline.two_view.autocalibrate import TwoViewOptions, autocalibrate_two_view
+    from core.pipeline.two_view.noncentral import choose_model
+
+    cfg = RoomConfig(n_points=300, seed=3, sigma_px=SIGMA)
+    sim = simulate(cfg)
+    vf = sim.model.view_field(sim.params)
+    res = autocalibrate_two_view(np.hstack([sim.pixels1, sim.pixels2]), (1520, 1500), vf,
+                                 fov_deg=2 * cfg.theta_rim_deg, camera="paracatadioptric",
+                                 options=TwoViewOptions(sigma_px=SIGMA))
+    refined = noncentral_refinement(res.camera, res.R, res.t, res.matches[res.inlier_mask], NoncentralStepOptions(
+        mirror_mm=(1e3 * cfg.mirror_a,), lens_distance_mm=1e3 * cfg.lens_distance, baseline_m=cfg.baseline,
+        iterations=40))
+    choice = choose_model(res, refined)
+    assert choice.kept == "noncentral" and choice.bic["noncentral"] < choice.bic["central"] - 10
+    truth = sim.points @ np.diag([1.0, -1.0, 1.0])
+    c = res.point_match_index
+    central_err = np.median(np.linalg.norm(similarity_align(res.points3d, truth[c]) - truth[c], axis=1))
+    g = res.inliers[refined.match_index]
+    nc_err = np.median(np.linalg.norm(similarity_align(refined.points3d, truth[g]) - truth[g], axis=1))
+    assert nc_err < central_err / 3
