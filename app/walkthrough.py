@@ -9,7 +9,8 @@ command line does. ``job(k)`` returns a plain function ``fn(reporter=...)`` over
 JobRunner's worker; ``accept(k, outcome)`` (GUI thread) stores the result and marks every later step stale.
 :func:`apply_outcome` returns the project with the calibration, the inlier flags of the pair's tracks, the step
 results and (after triangulation) the reconstruction. The step results are saved with the project, so a reopened
-project shows each step as it was (:meth:`Walkthrough.restore`).
+project shows each step as it was (:meth:`Walkthrough.restore`). Each result holds its row's verdict from the core
+(:mod:`core.pipeline.two_view.judges`); a step whose core raises is a failed result with the error as its reason.
 """
 
 from __future__ import annotations

@@ -25,6 +25,12 @@ again along its epipolar curves (guided matching, with sub-pixel refinement), th
 them and the second calibration is kept when it has more inliers. The noncentral refinement of mirrors (§5.3)
 and the multi-view reconstruction (:func:`core.pipeline.multi_view.sequence_project.reconstruct_project`, as
 ``omnisfm reconstruct``) follow in the walkthrough; ``omnisfm autocalibrate`` does not run them.
+
+Every row has a judge (:mod:`core.pipeline.two_view.judges`, the criteria of :mod:`core.pipeline.verdict`):
+:func:`run_step` keeps the row's verdict (good, doubtful or failed, with its reasons) in the context, so the
+command line (RESULT.json's ``"verdict"``, exit 3 on a failed one) and the walkthrough (its marks) show the same.
+The noncentral row keeps the central or the noncentral model by BIC
+(:func:`core.pipeline.two_view.noncentral.choose_model`).
 """
 
 from __future__ import annotations
