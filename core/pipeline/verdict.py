@@ -169,27 +169,33 @@ STILL_PX = 1.0
 #: of the inliers; the real fish-eye pairs and the samples under 2 %). The epipolar geometry of identical
 #: points holds for any translation, so they calibrate nothing (Theorem 2 with t undefined)
 STILL_FRACTION = 0.2
-#: below this median parallax (deg) of the inliers the motion is a pure rotation: the rays of a match meet
-#: nowhere in particular, so neither the translation nor the camera model's radial profile is constrained by
-#: the epipolar geometry. The real fish-eye pairs have 3.3-13.8 deg, the samples 11-17 deg; under
-#: :data:`core.pipeline.two_view.degeneracy.LOW_PARALLAX_DEG` (1.5 deg) it is only warned about
-ROTATION_PARALLAX_DEG = 0.5
+#: the motion is a pure rotation when the median parallax of the inliers is under this many times the angular
+#: noise of one ray (σ_px times the camera's degrees per pixel): the rays of a pure rotation meet only through
+#: their noise, with a median parallax of about 1.7 times it (two rays, each off by a 2D Gaussian angle), so
+#: neither the translation nor the radial profile of the camera is constrained by the epipolar geometry.
+#: Measured: a synthetic pure rotation 0.10 deg for a ray noise of 0.10 deg; the synthetic turntable of radius
+#: 0.3 (30 deg steps) 0.46 deg for 0.10; the Kaidan pairs 0.2-0.67 deg for 0.47 deg; the real fish-eye pairs
+#: 3.3-13.8 deg for 0.33 deg, the samples 11-17 deg for 0.10 deg. (Under
+#: :data:`core.pipeline.two_view.degeneracy.LOW_PARALLAX_DEG`, 1.5 deg, it is only warned about.)
+ROTATION_NOISE_FACTOR = 3.0
 
 
-def motion(median_parallax_deg: float, still_fraction: float, rotation_deg: float) -> Verdict:
+def motion(median_parallax_deg: float, still_fraction: float, rotation_deg: float, ray_noise_deg: float) -> Verdict:
     """Parallax: failed when the camera did not move (at least :data:`STILL_FRACTION` of the inliers moved by
-    under :data:`STILL_PX`) or only rotated (median parallax of the inliers under :data:`ROTATION_PARALLAX_DEG`)."""
+    under :data:`STILL_PX`) or only rotated (median parallax of the inliers under :data:`ROTATION_NOISE_FACTOR`
+    times ``ray_noise_deg``, the angular noise of one ray)."""
     if still_fraction >= STILL_FRACTION:
         return Verdict(FAILED, (f"these images cannot calibrate this camera: it did not move ({100 * still_fraction:.0f} % "
                                 f"of the inliers stayed within {STILL_PX:g} px between the images, at least "
                                 f"{100 * STILL_FRACTION:.0f} % is a static camera); take images from different places",))
-    if median_parallax_deg < ROTATION_PARALLAX_DEG:
-        return Verdict(FAILED, (f"these images cannot calibrate this camera: it only rotated (by "
-                                f"{rotation_deg:.1f} deg; the median parallax of the inliers is "
-                                f"{median_parallax_deg:.2f} deg, under {ROTATION_PARALLAX_DEG:g}); take images "
-                                f"from different places",))
-    return Verdict(GOOD, (f"the camera moved: median parallax {median_parallax_deg:.2f} deg, "
-                          f"{100 * still_fraction:.0f} % of the inliers stayed still",))
+    limit = ROTATION_NOISE_FACTOR * ray_noise_deg
+    if median_parallax_deg < limit:
+        return Verdict(FAILED, (f"these images cannot calibrate this camera: it only rotated (by {rotation_deg:.1f} "
+                                f"deg; the median parallax of the inliers is {median_parallax_deg:.2f} deg, under "
+                                f"{limit:.2f} = {ROTATION_NOISE_FACTOR:g} x the rays' noise of {ray_noise_deg:.2f} deg, "
+                                f"what a pure rotation gives); take images from different places",))
+    return Verdict(GOOD, (f"the camera moved: median parallax {median_parallax_deg:.2f} deg (the rays' noise "
+                          f"{ray_noise_deg:.2f} deg), {100 * still_fraction:.0f} % of the inliers stayed still",))
 
 
 def coverage(warning: str | None, covered: str = "") -> Verdict:
@@ -202,6 +208,6 @@ def coverage(warning: str | None, covered: str = "") -> Verdict:
 
 
 __all__ = ["DOUBTFUL", "DOUBTFUL_NFA", "FAILED", "FIT_LOSS", "GOOD", "LOOP_GAP_DOUBTFUL", "MAX_NFA",
-           "ROTATION_PARALLAX_DEG", "STATUSES", "STILL_FRACTION", "STILL_PX", "Verdict", "VerdictError", "combine",
+           "ROTATION_NOISE_FACTOR", "STATUSES", "STILL_FRACTION", "STILL_PX", "Verdict", "VerdictError", "combine",
            "coverage", "fit_against_previous", "inliers_against_chance", "loop_gap", "motion",
            "undetermined_parameters"]

@@ -44,7 +44,7 @@ from core.pipeline.multi_view.averaging import AveragedCamera, average_cameras
 from core.pipeline.multi_view.chaining import (ChainingError, Gap, PairPose, chain_poses, end_point_gap, pose_with_camera,
                                     relative_scale)
 from core.pipeline.two_view.degeneracy import LOW_PARALLAX_DEG, near_rotation_warning
-from core.pipeline.verdict import DOUBTFUL, FAILED, GOOD, Verdict, combine, loop_gap
+from core.pipeline.verdict import DOUBTFUL, GOOD, Verdict, combine, loop_gap
 from core.pipeline.two_view.hierarchy import CAMERA_CHOICES
 from core.pipeline.multi_view.tracks import PairTracks, build_tracks
 from core.pipeline.two_view.autocalibrate import TwoViewOptions, TwoViewResult, autocalibrate_two_view
@@ -611,28 +611,21 @@ def reconstruct_sequence(pairs, n_images: int, view_fields, image_size, fov_deg:
 
 def sequence_verdict(pairs: dict, gap: Gap | None) -> Verdict:
     """The verdict of a sequence: each pair's two-view verdict (``pairs`` (i, j) -> TwoViewResult; a pair's
-    reasons prefixed with it), the parallax of the pairs (every pair close to a pure rotation, under
-    :data:`core.pipeline.two_view.degeneracy.LOW_PARALLAX_DEG`, fails: only the rotations are determined, the
-    camera only rotated; some pairs so are doubtful) and the end-point gap after the global adjustment of a
-    closed sequence (:func:`core.pipeline.verdict.loop_gap`)."""
+    reasons prefixed with it; a pair whose camera did not move or only rotated has already failed, see
+    :func:`_two_view_with_retries`), the parallax of the pairs (every pair under
+    :data:`core.pipeline.two_view.degeneracy.LOW_PARALLAX_DEG` is doubtful: the positions and the points are
+    weakly determined) and the end-point gap after the global adjustment of a closed sequence
+    (:func:`core.pipeline.verdict.loop_gap`)."""
     verdicts = []
     for (i, j), res in pairs.items():
         v = res.verdict
         if v is not None and v.status != GOOD:
             verdicts.append(Verdict(v.status, tuple(f"pair ({i}, {j}): {r}" for r in v.reasons if r)))
     parallax = {ij: res.median_parallax_deg for ij, res in pairs.items()}
-    low = {ij: v for ij, v in parallax.items() if v < LOW_PARALLAX_DEG}
-    if parallax and len(low) == len(parallax):
-        verdicts.append(Verdict(FAILED, (f"these images cannot calibrate this camera: it only rotated or did not move "
-                                         f"(every pair's median parallax is {min(low.values()):.2f}-"
-                                         f"{max(low.values()):.2f} deg, under {LOW_PARALLAX_DEG:g}): the camera "
-                                         f"positions and the 3D points are not determined; take images from "
-                                         f"different places",)))
-    elif low:
+    if parallax and all(v < LOW_PARALLAX_DEG for v in parallax.values()):
         verdicts.append(Verdict(DOUBTFUL, (near_rotation_warning(parallax),)))
-    else:
-        verdicts.append(Verdict(GOOD, (f"every pair has parallax: median {min(parallax.values()):.2f} deg or more",)
-                                if parallax else ()))
+    elif parallax:
+        verdicts.append(Verdict(GOOD, (f"the pairs' median parallax is {min(parallax.values()):.2f} deg or more",)))
     if gap is not None:
         verdicts.append(loop_gap(gap.relative, gap.distance))
     return combine(*verdicts)

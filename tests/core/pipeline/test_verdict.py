@@ -67,11 +67,13 @@ def test_a_loop_that_does_not_close_is_doubtful():
 
 
 def test_a_static_or_rotating_camera_fails_and_says_so():
-    static = motion(0.2, 0.6, 0.8)
+    static = motion(0.2, 0.6, 0.8, 0.47)
     assert static.status == FAILED and "it did not move" in static.reasons[0]
-    rotating = motion(0.3, 0.0, 12.0)
+    # a pure rotation's parallax is the rays' noise (0.10 deg measured for a noise of 0.10 deg)
+    rotating = motion(0.10, 0.0, 12.0, 0.10)
     assert rotating.status == FAILED and "it only rotated" in rotating.reasons[0] and "12.0 deg" in rotating.reasons[0]
-    assert motion(5.0, 0.01, 12.0).status == GOOD
+    # the turntable of radius 0.3: 0.46 deg of parallax for that noise is a motion
+    assert motion(0.46, 0.01, 30.0, 0.10).status == GOOD
 
 
 def test_motion_of_matches_counts_the_points_that_stayed_still():
@@ -80,8 +82,8 @@ def test_motion_of_matches_counts_the_points_that_stayed_still():
     moved = x1 + rng.normal(0, 30, (100, 2))
     still = x1 + rng.normal(0, 0.2, (100, 2))
     half = np.vstack([np.hstack([x1[:50], still[:50]]), np.hstack([x1[50:], moved[50:]])])
-    assert "did not move" in motion_of(half, np.eye(3), 5.0).reasons[0]
-    assert motion_of(np.hstack([x1, moved]), np.eye(3), 5.0).status == GOOD
+    assert "did not move" in motion_of(half, np.eye(3), 5.0, 0.1).reasons[0]
+    assert motion_of(np.hstack([x1, moved]), np.eye(3), 5.0, 0.1).status == GOOD
 
 
 def test_poor_coverage_is_doubtful():
