@@ -10,11 +10,10 @@ import pytest
 from PySide6.QtGui import QTextDocument
 from PySide6.QtWidgets import QMessageBox
 
-from app.document import Document
-from app.main_window import MainWindow
 from app.walkthrough import StepOutcome
 from core.io.project import load_project
 from core.scene.project import StepResult
+from tests.gui.editing_helpers import open_window
 from tests.gui.walkthrough_samples import copy_sample
 
 pytestmark = pytest.mark.gui
@@ -30,12 +29,7 @@ def no_dialogs(monkeypatch):
 
 
 def make_window(qtbot, folder):
-    w = MainWindow(Document(load_project(folder)), show_3d=False, samples_dir=folder.parent)
-    qtbot.addWidget(w)
-    w.resize(1500, 950)
-    w.show()
-    qtbot.waitExposed(w)
-    return w
+    return open_window(qtbot, folder, size=(1500, 950), samples_dir=folder.parent)
 
 
 def shown_text(label) -> str:
