@@ -114,8 +114,12 @@ def test_noncentral_refinement_of_a_paracatadioptric_pair(qtbot, tmp_path):
     bound = SIGMA_PX * math.sqrt((4 * n - 3 * n - 13) / (4 * n))
     assert 0.85 * bound < per_coordinate < 1.15 * bound
     text = panel.details.text()
+    # the data are central: BIC keeps the central model, says so, and shows the rig's numbers for comparison
     assert "noncentral parabolic mirror" in text and "f = " in text and "±" in text
-    assert "t_x" in out.result.std and np.isfinite(out.result.std["t_x"]) and out.result.std["t_x"] > 0
+    assert "the project uses the central model" in text and "held at their prior" in text
+    assert out.result.numbers["kept"] == "central" and out.result.model == "paracatadioptric"
+    assert out.result.numbers["bic"]["central"] < out.result.numbers["bic"]["noncentral"]
+    assert "✔" in panel.step_list.item(k).text()
     assert panel.histogram.has_data() and panel.theta_plot.has_data()
     shot = screenshot_folder() / "walkthrough_noncentral.png"
     shot.parent.mkdir(parents=True, exist_ok=True)
@@ -123,15 +127,16 @@ def test_noncentral_refinement_of_a_paracatadioptric_pair(qtbot, tmp_path):
     # theta(r) of the rig (along +x from the axis image: a tilted lens makes it direction dependent) against the
     # central camera of the bundle step: within 3 degrees over most radii
     bundle = wt.walk.outcomes[row_of(wt, "bundle")]
-    r = out.result.theta_of_r[:, 0]
+    rig = out.context.noncentral.refined.theta_of_r
+    r = rig[:, 0]
     central = np.interp(r, bundle.result.theta_of_r[:, 0], bundle.result.theta_of_r[:, 1])
     inner = (r > 0.2 * r.max()) & (r < 0.95 * r.max())
-    assert np.degrees(np.abs(out.result.theta_of_r[inner, 1] - central[inner])).max() < 3.0
+    assert np.degrees(np.abs(rig[inner, 1] - central[inner])).max() < 3.0
     # applied as one undoable log record (the project keeps the central calibration and reconstruction, which
     # the rig's points would not fit); the text names the mirror and the user's 2 m baseline
     project = w.document.project
     assert project.log[-1].name == "walkthrough: Noncentral refinement for mirrors"
-    assert project.log[-1].params["t_x"] == pytest.approx(out.result.params["t_x"]) and "baseline 2 m" in text
+    assert project.log[-1].params == pytest.approx(out.result.params) and "baseline 2 m" in text
     assert project.calibration.model.name == "paracatadioptric"
     assert np.linalg.norm(project.reconstruction.poses[1][:, 3]) == pytest.approx(1.0, rel=1e-6)
     assert w.undo_stack.undoText().startswith("Walkthrough: Noncentral")
@@ -184,7 +189,9 @@ def test_multi_view_step_reconstructs_the_sequence(qtbot, tmp_path):
     keep = project.points.obs[:, 1] != 3
     w.document.set_project(replace(project, points=Tracks(project.points.obs[keep])), "points")
     statuses = wt.statuses()
-    assert statuses[k] == "stale" and statuses[row_of(wt, "statistics")] == "done"
+    # (the pair's own result is doubtful: its 43 inliers cover 6 of the 24 view-field cells, it says so)
+    assert statuses[k] == "stale" and statuses[row_of(wt, "statistics")] == "doubtful"
+    assert wt.walk.outcomes[row_of(wt, "statistics")].result.verdict_reasons[0].startswith("poor coverage")
 
 
 

@@ -610,17 +610,17 @@ def reconstruct_sequence(pairs, n_images: int, view_fields, image_size, fov_deg:
 
 
 def sequence_verdict(pairs: dict, gap: Gap | None) -> Verdict:
-    """The verdict of a sequence: each pair's two-view verdict (``pairs`` (i, j) -> TwoViewResult; a pair's
-    reasons prefixed with it; a pair whose camera did not move or only rotated has already failed, see
-    :func:`_two_view_with_retries`), the parallax of the pairs (every pair under
+    """The verdict of a sequence (``pairs`` (i, j) -> TwoViewResult of the pairs used): the pairs doubtful on
+    their own are named, not inherited (a pair whose camera did not move or only rotated has already failed,
+    see :func:`_two_view_with_retries`), the parallax of the pairs (every pair under
     :data:`core.pipeline.two_view.degeneracy.LOW_PARALLAX_DEG` is doubtful: the positions and the points are
     weakly determined) and the end-point gap after the global adjustment of a closed sequence
     (:func:`core.pipeline.verdict.loop_gap`)."""
     verdicts = []
-    for (i, j), res in pairs.items():
-        v = res.verdict
-        if v is not None and v.status != GOOD:
-            verdicts.append(Verdict(v.status, tuple(f"pair ({i}, {j}): {r}" for r in v.reasons if r)))
+    doubtful = [ij for ij, res in pairs.items() if res.verdict is not None and res.verdict.status != GOOD]
+    if doubtful:     # a pair's doubt (its coverage, say) is its own: the global adjustment holds all pairs
+        verdicts.append(Verdict(GOOD, ("doubtful on their own (see their verdicts): the pairs "
+                                       + ", ".join(f"({i}, {j})" for i, j in doubtful),)))
     parallax = {ij: res.median_parallax_deg for ij, res in pairs.items()}
     if parallax and all(v < LOW_PARALLAX_DEG for v in parallax.values()):
         verdicts.append(Verdict(DOUBTFUL, (near_rotation_warning(parallax),)))

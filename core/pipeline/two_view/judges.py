@@ -191,11 +191,12 @@ def judge_multi_view(before: TwoViewContext, after: TwoViewContext, options: Two
 def overall_verdict(verdicts: dict, family: str) -> Verdict:
     """The verdict of a calibration: its rows' verdicts (``verdicts`` row key -> Verdict) combined, the rows of
     families other than ``family`` left out (under ``auto`` they are the families not chosen). A good one gives
-    the reasons of the result's row ("statistics") only."""
-    overall = combine(*(v for key, v in verdicts.items() if family in FAMILY_ROWS.get(key, (family,))))
-    if overall.status == GOOD and "statistics" in verdicts:
-        return verdicts["statistics"]
-    return overall
+    the reasons of the result's row ("statistics") only, another the reasons of its doubtful and failed rows."""
+    rows = [v for key, v in verdicts.items() if family in FAMILY_ROWS.get(key, (family,))]
+    overall = combine(*rows)
+    if overall.status == GOOD:
+        return verdicts.get("statistics", overall)
+    return combine(*(v for v in rows if v.status != GOOD))     # only what is doubtful or failed
 
 
 __all__ = ["CHANCE_PERMUTATIONS", "FAMILY_ROWS", "HIERARCHY_SAMPLE", "chance_of", "inliers_verdict", "judge_adjustment",
