@@ -165,9 +165,11 @@ def loop_gap(relative: float, distance: float) -> Verdict:
 STILL_PX = 1.0
 #: the camera did not move when at least this fraction of the inliers stayed still: a moving camera moves every
 #: scene point in the image but those on its rotation axis or, without rotation, at its epipoles and at
-#: infinity, so a large still part is the static background of a static camera (the Kaidan images: 29-60 %
-#: of the inliers; the real fish-eye pairs and the samples under 2 %). The epipolar geometry of identical
-#: points holds for any translation, so they calibrate nothing (Theorem 2 with t undefined)
+#: infinity, so a large still part is the static background of a static camera. Measured: the Kaidan pairs 1-2,
+#: 2-3, 3-4 46-61 % of the inliers, the omnidir_catadioptric pairs 1-2, 2-3, 4-5, 5-6 (shots 0.1-0.2 deg
+#: apart) 64-83 %; the real fish-eye pairs and the samples 0 % (the fisheye190 pairs, a static camera before a
+#: moving board, also 0 %: their inliers are the board's). The epipolar geometry of identical points holds for
+#: any translation, so they calibrate nothing (Theorem 2 with t undefined)
 STILL_FRACTION = 0.2
 #: the motion is a pure rotation when the median parallax of the inliers is under this many times the angular
 #: noise of one ray (σ_px times the camera's degrees per pixel): the rays of a pure rotation meet only through
@@ -175,8 +177,9 @@ STILL_FRACTION = 0.2
 #: neither the translation nor the radial profile of the camera is constrained by the epipolar geometry.
 #: Measured: a synthetic pure rotation 0.10 deg for a ray noise of 0.10 deg; the synthetic turntable of radius
 #: 0.3 (30 deg steps) 0.46 deg for 0.10; the Kaidan pairs 0.2-0.67 deg for 0.47 deg; the real fish-eye pairs
-#: 3.3-13.8 deg for 0.33 deg, the samples 11-17 deg for 0.10 deg. (Under
-#: :data:`core.pipeline.two_view.degeneracy.LOW_PARALLAX_DEG`, 1.5 deg, it is only warned about.)
+#: 3.3-13.8 deg for 0.33 deg, the samples 11-17 deg for 0.10 deg. Not caught: the omnidir_catadioptric pair
+#: 3-4 (an 80 deg turn of a mirror camera), whose estimated camera shows 1.8 deg of parallax for 0.18 deg of
+#: noise. (Under :data:`core.pipeline.two_view.degeneracy.LOW_PARALLAX_DEG`, 1.5 deg, it is only warned about.)
 ROTATION_NOISE_FACTOR = 3.0
 
 
