@@ -298,9 +298,9 @@ def test_every_pair_of_the_real_reconstruction_is_matched_through_its_poses(shar
 
 @pytest.mark.slow
 def test_a_set_taken_from_one_place_is_said_to_be_rotations(tmp_path, shared_data):
-    """The omnidir_catadioptric shots turn the camera in place (its README: rotation only). The reconstruction
-    still gives a calibration, and its warnings say that the camera positions and points are not determined
-    (the two-view median parallax of these pairs is 0.04-1.5 deg)."""
+    """The omnidir_catadioptric shots turn the camera in place (its README: rotation only; shots 1-2 are 0.1 deg
+    apart). They cannot calibrate the camera (issue 23): exit 3, the error line names the cause, and the folder
+    gets no project."""
     import shutil
 
     folder = tmp_path / "turning"
@@ -309,11 +309,10 @@ def test_a_set_taken_from_one_place_is_said_to_be_rotations(tmp_path, shared_dat
         shutil.copy(shared_data / "omni" / "omnidir_catadioptric" / f"{k}.jpg", folder / f"{k}.jpg")
     out = tmp_path / "RESULT.json"
     proc = run("reconstruct", str(folder), "--out", str(out))
-    assert proc.returncode == 0, proc.stderr
-    doc = json.loads(out.read_text())
-    said = [w for w in doc["warnings"] if "close to a pure rotation" in w]
-    assert said and "camera positions and the 3D points are not determined" in said[0], doc["warnings"]
-    assert "close to a pure rotation" in proc.stderr
+    assert proc.returncode == 3, proc.stderr
+    line = one_error_line(proc)
+    assert "these images cannot calibrate this camera" in line and ("did not move" in line or "only rotated" in line)
+    assert not (folder / "project.json").exists()
 
 
 @pytest.mark.slow

@@ -171,26 +171,31 @@ STILL_PX = 1.0
 #: moving board, also 0 %: their inliers are the board's). The epipolar geometry of identical points holds for
 #: any translation, so they calibrate nothing (Theorem 2 with t undefined)
 STILL_FRACTION = 0.2
-#: the motion is a pure rotation when the median parallax of the inliers is under this many times the angular
-#: noise of one ray (σ_px times the camera's degrees per pixel): the rays of a pure rotation meet only through
-#: their noise, with a median parallax of about 1.7 times it (two rays, each off by a 2D Gaussian angle), so
-#: neither the translation nor the radial profile of the camera is constrained by the epipolar geometry.
-#: Measured: a synthetic pure rotation 0.10 deg for a ray noise of 0.10 deg; the synthetic turntable of radius
-#: 0.3 (30 deg steps) 0.46 deg for 0.10; the Kaidan pairs 0.2-0.67 deg for 0.47 deg; the real fish-eye pairs
-#: 3.3-13.8 deg for 0.33 deg, the samples 11-17 deg for 0.10 deg. Not caught: the omnidir_catadioptric pair
-#: 3-4 (an 80 deg turn of a mirror camera), whose estimated camera shows 1.8 deg of parallax for 0.18 deg of
-#: noise. (Under :data:`core.pipeline.two_view.degeneracy.LOW_PARALLAX_DEG`, 1.5 deg, it is only warned about.)
+#: the motion is a pure rotation when the median parallax of the inliers is under this many times the measured
+#: angular noise of the rays (the RMS angle between the rays and their triangulated points under the final
+#: model): the rays of a pure rotation meet only through their noise, with a median parallax of
+#: about 1.7 times it (two rays, each off by a 2D Gaussian angle), so neither the translation nor the radial
+#: profile of the camera is constrained by the epipolar geometry. Measured (noise in parentheses): a synthetic
+#: pure rotation 0.10 deg; synthetic turntables of radius 0.3 in 30 deg steps 0.28-0.47 deg (about 0.08); the
+#: consecutive real fish-eye pairs of the 15-image loop down to 0.36 deg (about 0.08); the samples 11-17 deg.
+#: Not caught: the omnidir_catadioptric pair 3-4 (an 80 deg turn of a mirror camera), whose estimated camera
+#: shows 1.8 deg of parallax. (Under :data:`core.pipeline.two_view.degeneracy.LOW_PARALLAX_DEG`, 1.5 deg, it is
+#: only warned about.)
 ROTATION_NOISE_FACTOR = 3.0
 
 
-def motion(median_parallax_deg: float, still_fraction: float, rotation_deg: float, ray_noise_deg: float) -> Verdict:
+def motion(median_parallax_deg: float, still_fraction: float, rotation_deg: float,
+           ray_noise_deg: float | None) -> Verdict:
     """Parallax: failed when the camera did not move (at least :data:`STILL_FRACTION` of the inliers moved by
     under :data:`STILL_PX`) or only rotated (median parallax of the inliers under :data:`ROTATION_NOISE_FACTOR`
-    times ``ray_noise_deg``, the angular noise of one ray)."""
+    times ``ray_noise_deg``, the measured angular noise of the rays; None: the rotation is not judged here)."""
     if still_fraction >= STILL_FRACTION:
         return Verdict(FAILED, (f"these images cannot calibrate this camera: it did not move ({100 * still_fraction:.0f} % "
                                 f"of the inliers stayed within {STILL_PX:g} px between the images, at least "
                                 f"{100 * STILL_FRACTION:.0f} % is a static camera); take images from different places",))
+    if ray_noise_deg is None:
+        return Verdict(GOOD, (f"the camera moved: {100 * still_fraction:.0f} % of the inliers stayed still; median "
+                              f"parallax {median_parallax_deg:.2f} deg (judged on the final model)",))
     limit = ROTATION_NOISE_FACTOR * ray_noise_deg
     if median_parallax_deg < limit:
         return Verdict(FAILED, (f"these images cannot calibrate this camera: it only rotated (by {rotation_deg:.1f} "

@@ -7,6 +7,8 @@ test answers itself; QMessageBox.critical / warning record their text and answer
 
 from __future__ import annotations
 
+import html
+
 import json
 import shutil
 from dataclasses import replace
@@ -332,10 +334,11 @@ def _scene_matches(kind: str, n: int = 300, seed: int = 1) -> np.ndarray:
 def test_a_failing_step_shows_its_error_and_the_undo_history_survives(qtbot, tmp_path, dialogs, case):
     """Too few matches (6, and blank images: nothing to match automatically) must fail at matching with
     the count in the message. On a plane or under a pure rotation a step may fail or warn (a pure rotation
-    must at least be warned about as a degenerate motion); whichever it does is shown (the failed step's
-    message in the walkthrough and a dialog), and where the triangulation ran, its details warn of the
-    small parallax (rotation) or of the planar scene; nothing crashes, and the edit made before the run
-    is still in the undo history, undoable after the walkthrough's own steps."""
+    must at least be warned about as a degenerate motion); whichever it does is shown (a failed step is a
+    failed row with its reason in the walkthrough's details, and Run all stops there, without a dialog:
+    issue 23), and where the triangulation ran, its details warn of the small parallax (rotation) or of the
+    planar scene; nothing crashes, and the edit made before the run is still in the undo history, undoable
+    after the walkthrough's own steps."""
     matches = {"too few matches": _scene_matches("plane")[:6], "all on one plane": _scene_matches("plane"),
                "pure rotation": _scene_matches("rotation")}[case]
     folder = _sample_with(tmp_path / "p", matches, blank=case == "too few matches")
@@ -347,23 +350,28 @@ def test_a_failing_step_shows_its_error_and_the_undo_history_survives(qtbot, tmp
     qtbot.waitUntil(lambda: wt.running is None and not wt.plan, timeout=120000)
     statuses = wt.statuses()
     assert "running" not in statuses
+    failed = {k: wt.walk.outcomes[k].result.verdict_reasons[0] for k, st in enumerate(statuses) if st == "failed"}
     if case == "too few matches":
         k = statuses.index("failed")
-        assert wt.walk.specs[k].title == "Matching" and "only 0 matches" in wt.failed[k]
+        assert wt.walk.specs[k].title == "Matching" and "only 0 tentative matches" in failed[k]
         assert statuses[:k] == ["done"] * k
-    for k, message in wt.failed.items():  # every failure is shown: in the details and in a dialog
+    assert len(failed) <= 1 and all(st in ("not run", "unavailable") for st in statuses[min(failed, default=99) + 1:])
+    for k, message in failed.items():  # every failure is shown in the details, no dialog
         wt.panel.step_list.setCurrentRow(k)
         wt.refresh()
-        assert message and message in wt.panel.details.text()
-        assert any(message in text for _, _, text in dialogs)
-    if case == "pure rotation" and not wt.failed:  # a degenerate motion must at least be warned about
-        texts = " ".join(o.message for o in wt.walk.outcomes if o is not None)
-        assert "warning:" in texts and ("degenerate" in texts or "rotation" in texts), texts
+        assert message and html.escape(message, quote=False) in wt.panel.details.text()
+    assert dialogs == []
+    if case == "pure rotation" and not failed:  # a degenerate motion must at least be warned about
+        texts = " ".join(o.result.message + " ".join(o.result.warnings) for o in wt.walk.outcomes if o is not None)
+        assert "degenerate" in texts or "rotation" in texts, texts
+    if case == "pure rotation" and failed:
+        assert "it only rotated" in next(iter(failed.values())) or "rotation" in next(iter(failed.values()))
     keys = [spec.key for spec in wt.walk.specs]
     tri = keys.index("triangulation")
-    if case != "too few matches" and not any(k <= tri for k in wt.failed):
+    if case != "too few matches" and not any(k < tri for k in failed) and wt.walk.outcomes[tri] is not None \
+            and wt.walk.outcomes[tri].result.status != "failed":
         # the triangulation ran: its warning (structure.triangulation_step) is in the step's details
-        assert statuses[tri] == "done"
+        assert statuses[tri] in ("done", "doubtful", "failed")
         wt.panel.step_list.setCurrentRow(tri)
         wt.refresh()
         details = wt.panel.details.text()

@@ -44,7 +44,7 @@ from core.pipeline.multi_view.averaging import AveragedCamera, average_cameras
 from core.pipeline.multi_view.chaining import (ChainingError, Gap, PairPose, chain_poses, end_point_gap, pose_with_camera,
                                     relative_scale)
 from core.pipeline.two_view.degeneracy import LOW_PARALLAX_DEG, near_rotation_warning
-from core.pipeline.verdict import DOUBTFUL, GOOD, Verdict, combine, loop_gap
+from core.pipeline.verdict import DOUBTFUL, FAILED, GOOD, Verdict, combine, loop_gap
 from core.pipeline.two_view.hierarchy import CAMERA_CHOICES
 from core.pipeline.multi_view.tracks import PairTracks, build_tracks
 from core.pipeline.two_view.autocalibrate import TwoViewOptions, TwoViewResult, autocalibrate_two_view
@@ -410,9 +410,10 @@ def _scales_and_chain(pair_poses: Sequence[Rigid3], chain_cams: Sequence[tuple[C
 def _two_view_with_retries(m, image_size, vf1, vf2, fov_deg, family, tv: TwoViewOptions, retries: int,
                            reporter: Reporter) -> TwoViewResult:
     """The two-view run of one pair; an estimation failure is retried with the next seeds (RANSAC draws). A run
-    whose verdict failed (:mod:`core.pipeline.two_view.judges`: the matches look random, the camera did not move or
-    only rotated) is an EstimationError with the verdict's reason; it is retried only when its inliers were not
-    more than chance (another draw may find the geometry), not for the motion, which another draw keeps."""
+    whose verdict failed because its matches look random or its camera did not move
+    (:mod:`core.pipeline.two_view.judges`) is an EstimationError with the verdict's reason; it is retried only in
+    the first case (another draw may find the geometry). A pair that only rotated is kept: the other pairs of
+    a sequence may give the translation (:func:`sequence_verdict` fails when none does)."""
     for attempt in range(retries + 1):
         try:
             res = autocalibrate_two_view(m, image_size, vf1, vf2, fov_deg, family, tv.seed + attempt, reporter,
@@ -421,10 +422,11 @@ def _two_view_with_retries(m, image_size, vf1, vf2, fov_deg, family, tv: TwoView
             if attempt == retries:
                 raise
             continue
-        if res.verdict is None or not res.verdict.failed:
+        reason = res.verdict.reasons[0] if res.verdict is not None and res.verdict.failed else ""
+        chance = reason.startswith("the inliers are not more than chance")
+        if not (chance or "it did not move" in reason):
             return res
-        reason = res.verdict.reasons[0]
-        if attempt == retries or not reason.startswith("the inliers are not more than chance"):
+        if attempt == retries or not chance:
             raise EstimationError(reason)
     raise EstimationError("no two-view attempt was made")
 
@@ -611,18 +613,27 @@ def reconstruct_sequence(pairs, n_images: int, view_fields, image_size, fov_deg:
 
 def sequence_verdict(pairs: dict, gap: Gap | None) -> Verdict:
     """The verdict of a sequence (``pairs`` (i, j) -> TwoViewResult of the pairs used): the pairs doubtful on
-    their own are named, not inherited (a pair whose camera did not move or only rotated has already failed,
-    see :func:`_two_view_with_retries`), the parallax of the pairs (every pair under
+    their own are named, not inherited (a pair whose camera did not move has already failed, see
+    :func:`_two_view_with_retries`), a sequence whose every pair is under
+    :data:`core.pipeline.two_view.degeneracy.LOW_PARALLAX_DEG` fails when one of them only rotated, the parallax of the pairs (every pair under
     :data:`core.pipeline.two_view.degeneracy.LOW_PARALLAX_DEG` is doubtful: the positions and the points are
     weakly determined) and the end-point gap after the global adjustment of a closed sequence
     (:func:`core.pipeline.verdict.loop_gap`)."""
     verdicts = []
+    rotated = {ij: res.verdict.reasons[0] for ij, res in pairs.items() if res.verdict is not None
+               and res.verdict.failed and "it only rotated" in res.verdict.reasons[0]}
+    parallax = {ij: res.median_parallax_deg for ij, res in pairs.items()}
+    all_low = bool(parallax) and all(v < LOW_PARALLAX_DEG for v in parallax.values())
+    if rotated and all_low:
+        (i, j), reason = next(iter(rotated.items()))
+        verdicts.append(Verdict(FAILED, (f"these images cannot calibrate this camera: it only rotated (every pair's "
+                                         f"median parallax is under {LOW_PARALLAX_DEG:g} deg; pair ({i}, {j}): "
+                                         f"{reason})",)))
     doubtful = [ij for ij, res in pairs.items() if res.verdict is not None and res.verdict.status != GOOD]
     if doubtful:     # a pair's doubt (its coverage, say) is its own: the global adjustment holds all pairs
         verdicts.append(Verdict(GOOD, ("doubtful on their own (see their verdicts): the pairs "
                                        + ", ".join(f"({i}, {j})" for i, j in doubtful),)))
-    parallax = {ij: res.median_parallax_deg for ij, res in pairs.items()}
-    if parallax and all(v < LOW_PARALLAX_DEG for v in parallax.values()):
+    if all_low:
         verdicts.append(Verdict(DOUBTFUL, (near_rotation_warning(parallax),)))
     elif parallax:
         verdicts.append(Verdict(GOOD, (f"the pairs' median parallax is {min(parallax.values()):.2f} deg or more",)))

@@ -3,9 +3,10 @@
 
 * the hierarchy's rows (§4.2.2): their inliers against chance (:func:`chance_of`, :func:`inliers_verdict`) and
   against the inliers of the step before them at a threshold no tighter (the fit against the previous step);
-* triangulation: the motion (parallax: a camera that did not move or only rotated fails);
+* triangulation: the motion (a camera that did not move fails);
 * the adjustments: undetermined parameters (a standard deviation above its value);
-* the result: its inliers against chance, the motion and the coverage of the view field;
+* the result: its inliers against chance, the motion (a camera that did not move or only rotated fails, the
+  parallax against the final model's measured noise) and the coverage of the view field;
 * the noncentral refinement: the model the comparison of :mod:`core.pipeline.two_view.noncentral` kept and
   its undetermined parameters.
 
@@ -109,16 +110,10 @@ def judge_family_choice(before: TwoViewContext, after: TwoViewContext, options: 
     return Verdict(GOOD, (after.choice.reason,))
 
 
-def ray_noise_deg(camera, sigma_px: float) -> float:
-    """The angular noise (deg) of one ray of ``camera`` for a pixel noise ``sigma_px``: σ times its mean degrees
-    per pixel over the view field (θ at r_max over r_max)."""
-    theta_max = float(camera.theta_of_r(np.array([camera.r_max]))[0])
-    return math.degrees(sigma_px * theta_max / camera.r_max)
-
-
-def motion_of(matches: np.ndarray, R: np.ndarray, median_parallax_deg: float, ray_noise: float) -> Verdict:
+def motion_of(matches: np.ndarray, R: np.ndarray, median_parallax_deg: float, ray_noise: float | None) -> Verdict:
     """The motion verdict of inlier matches (K, 4) px with the rotation R (3, 3), the inliers' median
-    parallax (deg) and the rays' angular noise (deg, :func:`ray_noise_deg`) (:func:`core.pipeline.verdict.motion`)."""
+    parallax (deg) and the rays' measured angular noise (deg; None: the rotation not judged)
+    (:func:`core.pipeline.verdict.motion`)."""
     m = np.asarray(matches, float).reshape(-1, 4)
     still = float(np.mean(np.linalg.norm(m[:, 2:] - m[:, :2], axis=1) < STILL_PX)) if len(m) else 1.0
     rotation = math.degrees(math.acos(min(1.0, max(-1.0, (float(np.trace(R)) - 1.0) / 2.0))))
@@ -127,8 +122,9 @@ def motion_of(matches: np.ndarray, R: np.ndarray, median_parallax_deg: float, ra
 
 def judge_triangulation(before: TwoViewContext, after: TwoViewContext, options: TwoViewOptions) -> Verdict:
     est, rec = after.structure, after.records[-1]
-    return motion_of(after.state.matches[est.inlier_mask], est.R, float(rec["median_parallax_deg"]),
-                     ray_noise_deg(est.camera, options.sigma_px))
+    # the hierarchy's model is not yet adjusted: its residuals overstate the rays' noise, so only the still
+    # points are judged here, the rotation on the final model (judge_result)
+    return motion_of(after.state.matches[est.inlier_mask], est.R, float(rec["median_parallax_deg"]), None)
 
 
 def judge_adjustment(before: TwoViewContext, after: TwoViewContext, options: TwoViewOptions) -> Verdict:
@@ -151,7 +147,8 @@ def judge_result(before: TwoViewContext, after: TwoViewContext, options: TwoView
     thr = est.threshold_px if est.threshold_px is not None else _threshold(after.state)
     mask = res.inlier_mask
     chance = inliers_verdict(after.state, res.camera, res.R, res.t, mask, thr, options)
-    moved = motion_of(res.matches[mask], res.R, res.median_parallax_deg, ray_noise_deg(res.camera, options.sigma_px))
+    # the rays' noise: the RMS angle between the measured rays and their points under the final model
+    moved = motion_of(res.matches[mask], res.R, res.median_parallax_deg, res.rms_angular_deg)
     covered = coverage(coverage_warning(res.matches[mask], after.view_field1, after.view_field2, after.image_size))
     fit = Verdict(GOOD, (f"RMS reprojection {res.rms_reprojection_px:.3f} px over {int(mask.sum())} inliers",))
     return combine(chance, moved, covered, fit)
@@ -201,5 +198,4 @@ def overall_verdict(verdicts: dict, family: str) -> Verdict:
 
 __all__ = ["CHANCE_PERMUTATIONS", "FAMILY_ROWS", "HIERARCHY_SAMPLE", "chance_of", "inliers_verdict", "judge_adjustment",
            "judge_family_choice", "judge_guided", "judge_hierarchy", "judge_input", "judge_multi_view",
-           "judge_noncentral", "judge_result", "judge_second", "judge_triangulation", "motion_of", "overall_verdict",
-           "ray_noise_deg"]
+           "judge_noncentral", "judge_result", "judge_second", "judge_triangulation", "motion_of", "overall_verdict"]

@@ -68,14 +68,13 @@ def test_loop_gap_after_bundle_adjustment_is_within_half_a_percent(circle):
 def test_a_camera_that_only_rotates_fails_and_says_so():
     """The turntable with radius 0 (a camera turning on the spot, 30 deg per view): the first pair's rays meet
     only through their noise, so the sequence is refused with the cause (issue 23)."""
-    from core.errors import EstimationError
-
     poses = turntable(4, 1e-9, 30.0)
     _, pairs = sequence_pairs(lens(), poses, box_room(seed=1, n_surface=300, n_clutter=100), sigma=0.5,
                               outlier_fraction=0.2, pairs=[(k, k + 1) for k in range(3)], max_inliers=None, seed=2)
-    with pytest.raises(EstimationError, match="these images cannot calibrate this camera: it only rotated"):
-        reconstruct_sequence([(i, j, m) for i, j, m, _, _ in pairs], 4, VF, (1000, 940), 183.0,
-                             SequenceOptions(camera="fisheye", two_view=TwoViewOptions(polynomial=False)))
+    result = reconstruct_sequence([(i, j, m) for i, j, m, _, _ in pairs], 4, VF, (1000, 940), 183.0,
+                                  SequenceOptions(camera="fisheye", two_view=TwoViewOptions(polynomial=False)))
+    assert result.verdict.status == "failed"
+    assert "these images cannot calibrate this camera: it only rotated" in result.verdict.reasons[0]
 
 
 @pytest.mark.slow
