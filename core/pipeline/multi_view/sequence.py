@@ -43,7 +43,8 @@ from core.optim.bundle import (BundleError, BundleOptions, BundleProblem, Bundle
 from core.pipeline.multi_view.averaging import AveragedCamera, average_cameras
 from core.pipeline.multi_view.chaining import (ChainingError, Gap, PairPose, chain_poses, end_point_gap, pose_with_camera,
                                     relative_scale)
-from core.pipeline.two_view.degeneracy import near_rotation_warning
+from core.pipeline.two_view.degeneracy import LOW_PARALLAX_DEG, near_rotation_warning
+from core.pipeline.verdict import DOUBTFUL, FAILED, GOOD, Verdict, combine, loop_gap
 from core.pipeline.two_view.hierarchy import CAMERA_CHOICES
 from core.pipeline.multi_view.tracks import PairTracks, build_tracks
 from core.pipeline.two_view.autocalibrate import TwoViewOptions, TwoViewResult, autocalibrate_two_view
@@ -125,7 +126,8 @@ class SequenceResult:
     indices; ``observation_inlier`` (M,) marks those the final adjustment kept); rms_reprojection_px;
     pairs; closed; gaps: {"pairwise", "averaged", "bundle"} -> Gap (closed sequences only);
     trajectories: the unrolled centres (n+1, 3) of each chain (closed) or (n, 3) (open);
-    steps: records (dicts with name, model, inliers, seconds, ...); warnings; seconds."""
+    steps: records (dicts with name, model, inliers, seconds, ...); warnings; seconds; verdict: the sequence's
+    (:func:`sequence_verdict`)."""
 
     camera: Camera
     cameras: tuple[Camera, ...]
@@ -143,6 +145,7 @@ class SequenceResult:
     steps: tuple[dict, ...]
     warnings: tuple[str, ...]
     seconds: float
+    verdict: Verdict = field(default_factory=Verdict)
 
     @property
     def n_images(self) -> int:
@@ -406,14 +409,25 @@ def _scales_and_chain(pair_poses: Sequence[Rigid3], chain_cams: Sequence[tuple[C
 
 def _two_view_with_retries(m, image_size, vf1, vf2, fov_deg, family, tv: TwoViewOptions, retries: int,
                            reporter: Reporter) -> TwoViewResult:
-    """The two-view run of one pair; an estimation failure is retried with the next seeds (RANSAC draws)."""
+    """The two-view run of one pair; an estimation failure is retried with the next seeds (RANSAC draws). A run
+    whose verdict failed because its matches look random or its camera did not move
+    (:mod:`core.pipeline.two_view.judges`) is an EstimationError with the verdict's reason; it is retried only in
+    the first case (another draw may find the geometry). A pair that only rotated is kept: the other pairs of
+    a sequence may give the translation (:func:`sequence_verdict` fails when none does)."""
     for attempt in range(retries + 1):
         try:
-            return autocalibrate_two_view(m, image_size, vf1, vf2, fov_deg, family, tv.seed + attempt, reporter,
-                                          options=replace(tv, seed=tv.seed + attempt))
+            res = autocalibrate_two_view(m, image_size, vf1, vf2, fov_deg, family, tv.seed + attempt, reporter,
+                                         options=replace(tv, seed=tv.seed + attempt))
         except EstimationError:
             if attempt == retries:
                 raise
+            continue
+        reason = res.verdict.reasons[0] if res.verdict is not None and res.verdict.failed else ""
+        chance = reason.startswith("the inliers are not more than chance")
+        if not (chance or "it did not move" in reason):
+            return res
+        if attempt == retries or not chance:
+            raise EstimationError(reason)
     raise EstimationError("no two-view attempt was made")
 
 
@@ -589,11 +603,51 @@ def reconstruct_sequence(pairs, n_images: int, view_fields, image_size, fov_deg:
     summaries = tuple(PairSummary(pairs_n[p][0], pairs_n[p][1], pairs_n[p][2], results.get(p), avg_pose.get(p),
                                   errors.get(p, "")) for p in range(len(pairs_n)))
     reporter.update(1.0, f"done: {n} views, {len(points3d)} points, RMS {rms:.3f} px")
+    verdict = sequence_verdict({pairs_n[p][:2]: results[p] for p in used}, gaps.get("bundle"))
     return SequenceResult(
         camera=ba_cams[0], cameras=tuple(ba_cams[:n]), averaged=avg, poses=tuple(final_poses[:n]),
         points3d=points3d, point_track_ids=final_keep, tracks=final_tracks, observation_inlier=inlier,
         rms_reprojection_px=rms, pairs=summaries, closed=closed, gaps=gaps, trajectories=trajectories,
-        steps=tuple(steps), warnings=tuple(warnings), seconds=time.perf_counter() - t_start)
+        steps=tuple(steps), warnings=tuple(warnings), seconds=time.perf_counter() - t_start, verdict=verdict)
+
+
+def sequence_verdict(pairs: dict, gap: Gap | None) -> Verdict:
+    """The verdict of a sequence (``pairs`` (i, j) -> TwoViewResult of the pairs used): the pairs doubtful on
+    their own are named, not inherited (a pair whose camera did not move has already failed, see
+    :func:`_two_view_with_retries`), a sequence whose every pair is under
+    :data:`core.pipeline.two_view.degeneracy.LOW_PARALLAX_DEG` fails when one of them only rotated, the parallax of the pairs (every pair under
+    :data:`core.pipeline.two_view.degeneracy.LOW_PARALLAX_DEG` is doubtful: the positions and the points are
+    weakly determined) and the end-point gap after the global adjustment of a closed sequence
+    (:func:`core.pipeline.verdict.loop_gap`)."""
+    verdicts = []
+    rotated = {ij: res.verdict.reasons[0] for ij, res in pairs.items() if res.verdict is not None
+               and res.verdict.failed and "it only rotated" in res.verdict.reasons[0]}
+    parallax = {ij: res.median_parallax_deg for ij, res in pairs.items()}
+    all_low = bool(parallax) and all(v < LOW_PARALLAX_DEG for v in parallax.values())
+    if rotated and all_low:
+        (i, j), reason = next(iter(rotated.items()))
+        verdicts.append(Verdict(FAILED, (f"these images cannot calibrate this camera: it only rotated (every pair's "
+                                         f"median parallax is under {LOW_PARALLAX_DEG:g} deg; pair ({i}, {j}): "
+                                         f"{reason})",)))
+    doubtful = [ij for ij, res in pairs.items() if res.verdict is not None and res.verdict.status != GOOD]
+    if doubtful:     # a pair's doubt (its coverage, say) is its own: the global adjustment holds all pairs
+        verdicts.append(Verdict(GOOD, ("doubtful on their own (see their verdicts): the pairs "
+                                       + ", ".join(f"({i}, {j})" for i, j in doubtful),)))
+    if all_low:
+        verdicts.append(Verdict(DOUBTFUL, (near_rotation_warning(parallax),)))
+    elif parallax:
+        verdicts.append(Verdict(GOOD, (f"the pairs' median parallax is {min(parallax.values()):.2f} deg or more",)))
+    if gap is not None:
+        verdicts.append(loop_gap(gap.relative, gap.distance))
+    return combine(*verdicts)
+
+
+def sequence_verdict_json(result: SequenceResult) -> dict:
+    """RESULT.json's ``"verdict"`` of a sequence: the overall {"status", "reasons"} with "pairs": one
+    {"pair": [i, j], "status", "reasons"} per pair that was autocalibrated (its two-view verdict)."""
+    pairs = [dict(pair=[int(p.i), int(p.j)], **p.two_view.verdict.to_dict()) for p in result.pairs
+             if p.two_view is not None and p.two_view.verdict is not None]
+    return dict(result.verdict.to_dict(), pairs=pairs)
 
 
 def sequence_result_to_json(result: SequenceResult, image_names: Sequence[str] | None = None) -> dict:
@@ -611,6 +665,7 @@ def sequence_result_to_json(result: SequenceResult, image_names: Sequence[str] |
         "rms_reprojection_px": float(result.rms_reprojection_px),
         "steps": [dict(s) for s in result.steps],
         "warnings": list(result.warnings),
+        "verdict": sequence_verdict_json(result),
         "closed": bool(result.closed),
         "gaps": {k: _gap_dict(g) for k, g in result.gaps.items()},
         "averaging": result.averaged.summary(),
