@@ -29,7 +29,12 @@ def test_multi_view_screenshot_shows_the_posed_cameras_of_the_loop():
                          capture_output=True, text=True, timeout=400)
     assert run.returncode == 0, run.stderr[-2000:]
     info = json.loads(run.stdout.strip().splitlines()[-1])
-    assert info["statuses"].count("done") == len(info["statuses"]) - 1, info["failed"]
+    # every row that applies ran (the rows of the table that do not apply to a fish-eye project with its own matches
+    # are "unavailable" or "skipped": guided matching, the mirrors' noncentral step, the bundle passes after the
+    # lens-model choice), none failed or was doubtful, the multi-view step last
+    statuses = info["statuses"]
+    assert not info["failed"] and set(statuses) <= {"done", "skipped", "unavailable"}, (statuses, info["failed"])
+    assert statuses[-1] == "done" and statuses.count("done") >= 10, statuses
     assert not info["compact"] and info["scene"]["visible"] and info["scene"]["width"] >= 400
     assert "loop gap after the global bundle adjustment" in info["details"]
     # every view posed and drawn: 8 segments per camera frustum, all six centres inside the 3D pane, spread
