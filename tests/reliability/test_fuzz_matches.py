@@ -63,7 +63,8 @@ def check_document(path: Path, text: str) -> str:
         json.loads(out.read_text())
     else:
         run.error_line()
-        assert not out.exists()
+        # no output, except a result refused by its verdict (exit 3): then RESULT.json is complete and says so
+        assert not out.exists() or (run.code == 3 and json.loads(out.read_text())["verdict"]["status"] == "failed")
     if outcome == "refused":
         assert run.code == 2, run.stderr
     return f"{outcome}/{run.code}"
