@@ -26,8 +26,7 @@ import numpy as np
 from core.cameras.angle_scale import match_scales
 from core.cameras.base import Camera
 from core.errors import EstimationError, InputError
-from core.geometry.essential import angular_error
-from core.geometry.rotations import skew
+from core.geometry.essential import angular_error, essential_from_pose
 from core.geometry.transforms import Rigid3
 from core.jobs import Reporter
 from core.pipeline.two_view.context import DEFAULT_FOV_DEG, TwoViewContext, TwoViewOptions, default_sigma_px
@@ -239,7 +238,7 @@ def classification_px(state: TwoViewState, camera: Camera, R, t) -> np.ndarray:
     """The residual every step classifies the matches by: the square root of eq. (11) of each match (N,) converted
     to pixels through the local pixel-to-angle scale of ``camera`` (:func:`core.pipeline.two_view.structure.rescore`)."""
     rays1, rays2 = state.rays(camera)
-    res = np.sqrt(angular_error(skew(t) @ R, rays1, rays2))
+    res = np.sqrt(angular_error(essential_from_pose(R, t), rays1, rays2))
     return res / match_scales(state.camera_for(1, camera), state.camera_for(2, camera), state.matches)
 
 
