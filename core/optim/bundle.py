@@ -14,13 +14,21 @@ Parameters: per image the pose cam_from_world (R, t), updated as R <- exp([ω]x)
 parameters, :func:`core.geometry.rotations.so3_exp`); per point X (3); per camera its ``full_params`` (model
 parameters, then the view-field centre), whose named ``groups`` can be frozen. All Jacobians are analytic.
 
+Centre prior (``BundleProblem.centre_prior``, as COLMAP's ``ba_refine_principal_point`` with a prior): when the
+view-field centre c_k of camera k is free, two more residuals per camera, r_k = σ_px (c_k - c̄_k) / σ_c,k
+(element-wise), add the prior c_k ~ N(c̄_k, diag σ_c,k²) of the view-field detection to the cost in the same
+pixel units as the reprojection residuals (σ_px the noise of one observation coordinate). Without it a free
+centre of a sequence with little rotation between the views is barely determined: a shift of the centre is
+then almost a common rotation of every view, traded against the lens parameters. The prior residuals are
+always squared, never robustified, and carry no observation.
+
 Gauge (7 dof of a similarity) when both poses and points are free: the pose of image 0 is frozen and so is
 the coordinate k = argmax |t₁₀,k| of image 1's translation t₁, with t₁₀ = t₁ - R₁ R₀ᵀ t₀ the relative
 translation; a similarity that fixes pose 0 changes t₁ by (s - 1) t₁₀, so fixing t₁,k fixes the scale s.
 
 Solver: :func:`core.optim.lm.levenberg_marquardt` with the Schur complement on the points
 (:mod:`core.optim.schur`). Standard deviations come from the covariance σ̂² (JᵀJ)⁻¹ over the free parameters
-(gauge removed by the freezing above), σ̂² = Σ_inliers |r|² / (N - d), restricted to the camera and pose
+(gauge removed by the freezing above), σ̂² = Σ |r|² / (N - d) over the inliers and the prior residuals, restricted to the camera and pose
 blocks through the Schur complement.
 
 Robust losses (Huber, Cauchy with a scale in px) are minimised by the reweighting of lm.py; with
@@ -137,6 +145,42 @@ class BundleOptions:
 
 
 @dataclass(frozen=True)
+class CentrePrior:
+    """A Gaussian prior on the view-field centre of each camera of a :class:`BundleProblem` (module docstring).
+
+    centres_px (C, 2): the prior means c̄ [x, y] in pixels, one row per camera of the problem (e.g. the detected
+    view fields' centres; a chain of adjustments keeps the detection, not the previous result); std_px (C, 2)
+    or (2,) or a scalar: the prior standard deviations σ_c in pixels (e.g. the detection's uncertainty,
+    :func:`core.viewfield.precalibration.centre_std_px`); pixel_sigma_px: the standard deviation σ_px of one
+    observation coordinate, which weighs the prior against the reprojection residuals.
+    """
+
+    centres_px: np.ndarray
+    std_px: np.ndarray | float
+    pixel_sigma_px: float = 1.0
+
+    def __post_init__(self) -> None:
+        centres = np.array(self.centres_px, float, ndmin=2)
+        if centres.ndim != 2 or centres.shape[1] != 2 or not np.all(np.isfinite(centres)):
+            raise BundleError(f"centre prior: centres_px must be finite (C, 2), got {np.shape(self.centres_px)}")
+        std = np.broadcast_to(np.asarray(self.std_px, float), centres.shape).copy() \
+            if np.ndim(self.std_px) <= 1 and np.size(self.std_px) in (1, 2) else np.asarray(self.std_px, float)
+        if std.shape != centres.shape or not np.all(np.isfinite(std) & (std > 0)):
+            raise BundleError(f"centre prior: std_px must be finite and > 0 with the shape of centres_px "
+                              f"{centres.shape}, got {np.asarray(self.std_px).tolist()}")
+        if not (np.isfinite(self.pixel_sigma_px) and self.pixel_sigma_px > 0):
+            raise BundleError(f"centre prior: pixel_sigma_px must be a positive number, got {self.pixel_sigma_px!r}")
+        object.__setattr__(self, "centres_px", centres)
+        object.__setattr__(self, "std_px", std)
+        object.__setattr__(self, "pixel_sigma_px", float(self.pixel_sigma_px))
+
+    @property
+    def weights(self) -> np.ndarray:
+        """(C, 2) σ_px / σ_c: the factor of (c - c̄) in the prior residuals."""
+        return self.pixel_sigma_px / self.std_px
+
+
+@dataclass(frozen=True)
 class BundleProblem:
     """Cameras, poses, points and observations.
 
@@ -146,6 +190,8 @@ class BundleProblem:
     world points. observations (M, 4) rows [image index, point index, x, y] (pixels).
     share_model: the cameras (same model) share one set of model parameters (the lens), each keeping its own
     view field and centre (e.g. one lens with a view field fitted per image); the start is cameras[0].params.
+    centre_prior: a :class:`CentrePrior` with one row per camera, used when the centres are free (module
+    docstring), or None (a free centre is then determined by the observations alone).
     """
 
     cameras: Camera | Sequence[Camera]
@@ -154,6 +200,7 @@ class BundleProblem:
     observations: np.ndarray
     camera_index: np.ndarray | None = None
     share_model: bool = False
+    centre_prior: CentrePrior | None = None
 
     def __post_init__(self) -> None:
         cams = (self.cameras,) if isinstance(self.cameras, Camera) else tuple(self.cameras)
@@ -200,6 +247,12 @@ class BundleProblem:
         if self.share_model and any(type(c.model) is not type(cams[0].model)
                                     or c.model.constants() != cams[0].model.constants() for c in cams):
             raise BundleError("share_model needs cameras of one model with equal constants")
+        if self.centre_prior is not None:
+            if not isinstance(self.centre_prior, CentrePrior):
+                raise BundleError(f"centre_prior must be a CentrePrior or None, got {type(self.centre_prior).__name__}")
+            if len(self.centre_prior.centres_px) != len(cams):
+                raise BundleError(f"centre_prior has {len(self.centre_prior.centres_px)} centres for {len(cams)} "
+                                  f"cameras: give one per camera")
         object.__setattr__(self, "share_model", bool(self.share_model) and len(cams) > 1)
         object.__setattr__(self, "cameras", cams)
         object.__setattr__(self, "poses", poses)
@@ -244,7 +297,7 @@ class BundleResult:
     the inliers. residuals (M, 2) in residual units (px, or rad tangent components for angular);
     reprojection_px (M,) pixel error norms (inf where the point is outside the model's domain); inlier_mask
     (M,). intrinsics_std: per camera (P_k + 2,) over ``full_params`` (0 for frozen); pose_std (V, 6)
-    [ω (rad), t] (0 for frozen) or None; sigma: σ̂ (px); n_residuals N and n_free d of σ̂² = Σ r² / (N - d).
+    [ω (rad), t] (0 for frozen) or None; sigma: σ̂ (px); n_residuals N (inlier and prior residuals) and n_free d of σ̂² = Σ r² / (N - d).
     """
 
     cameras: tuple[Camera, ...]
@@ -362,14 +415,17 @@ class BundleEvaluator:
 
     Blocks: "poses" (V, 12) with 6 local parameters, "points" (P, 3) and the intrinsics: "camera_k"
     (1, P_k + 2) = full_params of camera k, or with ``share_model`` "model" (1, P) and "centre_k" (1, 2).
-    Residual rows 2o, 2o + 1 belong to observation o.
+    Residual rows 2o, 2o + 1 belong to observation o (M observations); with a centre prior (``centre_prior``,
+    default the problem's) rows 2M + 2k, 2M + 2k + 1 are the prior residuals of camera k (module docstring).
     """
 
-    def __init__(self, problem: BundleProblem, residual: str = "pixel") -> None:
+    def __init__(self, problem: BundleProblem, residual: str = "pixel",
+                 centre_prior: CentrePrior | None | str = "problem") -> None:
         if residual not in RESIDUALS:
             raise BundleError(f"residual must be one of {RESIDUALS}, got {residual!r}")
         self.problem = problem
         self.residual = residual
+        self.centre_prior = problem.centre_prior if isinstance(centre_prior, str) else centre_prior
         self.img = problem.image_index
         self.pt = problem.point_index
         self.pixels = problem.pixels
@@ -479,7 +535,31 @@ class BundleEvaluator:
                 jac[name] = BlockJacobian(J.rows, J.items, np.where(wj > 0, J.blocks * wj, 0.0))
         jac["poses"] = BlockJacobian(rows=rows, items=self.img, blocks=J_pose)
         jac["points"] = BlockJacobian(rows=rows, items=self.pt, blocks=J_point)
-        return r.reshape(-1), jac
+        if self.centre_prior is None:
+            return r.reshape(-1), jac
+        return np.concatenate([r.reshape(-1), self._prior_residuals(cams, jac).reshape(-1)]), jac
+
+    @property
+    def n_prior(self) -> int:
+        """The number of cameras with prior residuals (0 without a centre prior)."""
+        return 0 if self.centre_prior is None else len(self.problem.cameras)
+
+    def _prior_residuals(self, cams: Sequence[Camera], jac: dict) -> np.ndarray:
+        """The centre prior's residuals (C, 2) σ_px (c_k - c̄_k) / σ_c,k; their Jacobian rows (identity times
+        the weights on the centre coordinates) are appended to ``jac``'s camera or centre blocks."""
+        prior = self.centre_prior
+        w = prior.weights
+        centres = np.array([c.view_field.center for c in cams], float)
+        rows = 2 * self.n_obs + 2 * np.arange(len(cams))
+        for k, cam in enumerate(cams):
+            name = f"centre_{k}" if self.problem.share_model else f"camera_{k}"
+            at = 0 if self.problem.share_model else len(cam.params)
+            block = np.zeros((1, 2, jac[name].blocks.shape[2]))
+            block[0, :, at:at + 2] = np.diag(w[k])
+            J = jac[name]
+            jac[name] = BlockJacobian(np.append(J.rows, rows[k]), np.append(J.items, 0),
+                                      np.concatenate([J.blocks, block]))
+        return w * (centres - prior.centres_px)
 
 
 def _px_per_rad(camera: Camera) -> float:
@@ -528,7 +608,7 @@ def gauge_frozen_poses(problem: BundleProblem, options: BundleOptions) -> np.nda
 def _projectable(evaluator: BundleEvaluator) -> np.ndarray:
     """(M,) bool: observations with a finite residual at the problem's start values."""
     r0, _ = evaluator(evaluator.initial_values())
-    return np.isfinite(r0.reshape(-1, 2)).all(axis=1)
+    return np.isfinite(r0[:2 * evaluator.n_obs].reshape(-1, 2)).all(axis=1)
 
 
 def projectable_observations(problem: BundleProblem, residual: str = "pixel") -> np.ndarray:
@@ -546,7 +626,11 @@ def bundle_adjust(problem: BundleProblem, options: BundleOptions = BundleOptions
     core.jobs.Cancelled when cancelled.
     """
     start = time.perf_counter()
-    evaluator = BundleEvaluator(problem, options.residual)
+    centre_free = [~_intrinsics_frozen_mask(c, options.freeze_intrinsics, options.freeze_params)[list(c.groups["centre"])]
+                   for c in problem.cameras]
+    # a prior on a frozen centre is a constant: left out, so that freezing the centre is the plain adjustment
+    evaluator = BundleEvaluator(problem, options.residual,
+                                problem.centre_prior if np.any(centre_free) else None)
     counts = np.bincount(evaluator.pt, minlength=len(problem.points3d))
     if not options.freeze_points and np.any(counts < 2):
         raise BundleError(f"{int(np.sum(counts < 2))} points are observed fewer than twice; remove them or "
@@ -573,7 +657,8 @@ def bundle_adjust(problem: BundleProblem, options: BundleOptions = BundleOptions
                            loss=_LM_LOSS[options.loss], loss_scale=options.loss_scale_px,
                            linear_solver="schur" if use_schur else "lu",
                            eliminate="points" if use_schur else None,
-                           eliminate_iterations=options.point_iterations if use_schur else 0)
+                           eliminate_iterations=options.point_iterations if use_schur else 0,
+                           robust_rows=2 * evaluator.n_obs if evaluator.n_prior else None)
     robust = options.loss != "linear"
     refit = robust and options.refit_inliers
     lm = levenberg_marquardt(evaluator, blocks, lm_options, SubReporter(reporter, 0.0, 0.6) if refit else reporter)
@@ -592,17 +677,19 @@ def bundle_adjust(problem: BundleProblem, options: BundleOptions = BundleOptions
         r_final, jac = evaluator(values)
     poses = tuple(Rigid3(v[:9].reshape(3, 3), v[9:]) for v in values["poses"])
 
-    # statistics at the solution, on the inliers
+    # statistics at the solution, on the inliers (and the prior's pseudo-observations)
     r_final = r_final.reshape(-1, 2)
+    with_prior = np.concatenate([inliers, np.ones(evaluator.n_prior, bool)])
     pixel_res, ang = errors
     reproj = np.linalg.norm(pixel_res, axis=1)
     reproj = np.where(np.isfinite(reproj), reproj, np.inf)
     n_in = int(inliers.sum())
     rms_px = float(np.sqrt(np.mean(pixel_res[inliers] ** 2))) if n_in else float("inf")
     rms_ang = float(np.degrees(np.sqrt(np.mean(ang[inliers] ** 2)))) if n_in else float("inf")
-    std, sigma, n_free = _standard_deviations(blocks, jac, r_final, inliers)
+    std, sigma, n_free = _standard_deviations(blocks, jac, r_final, with_prior)
     intr_std = tuple(evaluator.full_params_of(std, k) for k in range(len(problem.cameras)))
     pose_std = std["poses"]
+    r_final = r_final[:evaluator.n_obs]
     units = np.ones(len(r_final))
     if options.residual == "angular":
         units = 1.0 / evaluator.px_per_rad[problem.camera_index[evaluator.img]]
@@ -612,7 +699,8 @@ def bundle_adjust(problem: BundleProblem, options: BundleOptions = BundleOptions
         final_cost=final_cost, rms_px=rms_px, rms_angular_deg=rms_ang, iterations=iterations,
         residuals=r_final * units[:, None], reprojection_px=reproj, inlier_mask=inliers,
         termination=termination, seconds=time.perf_counter() - start, intrinsics_std=intr_std,
-        pose_std=pose_std if options.pose_std else None, sigma=sigma, n_residuals=2 * n_in, n_free=n_free)
+        pose_std=pose_std if options.pose_std else None, sigma=sigma, n_residuals=2 * (n_in + evaluator.n_prior),
+        n_free=n_free)
 
 
 def _refit_inliers(evaluator, blocks, values, inliers, options, lm_options, reporter, max_rounds: int = 3):

@@ -51,6 +51,8 @@ class LMOptions:
     damping: "marquardt" (λ diag(JᵀJ)) or "levenberg" (λ I).
     linear_solver: "lu" (sparse LU of the whole system) or "schur" (eliminate the block named ``eliminate``,
     whose items must not share residuals, e.g. the points of a bundle adjustment).
+    robust_rows: the loss applies to the first ``robust_rows`` residuals only, the rest (priors) stay squared;
+    None: to all of them.
     eliminate_iterations: with linear_solver="schur", up to this many LM iterations on the eliminated block
     alone (the others fixed) after every accepted step once a step decreased the cost by less than
     :data:`ELIMINATE_AFTER` (module docstring; 0: none).
@@ -71,6 +73,7 @@ class LMOptions:
     linear_solver: str = "lu"
     eliminate: str | None = None
     eliminate_iterations: int = 0
+    robust_rows: int | None = None
 
     def __post_init__(self) -> None:
         if self.linear_solver not in ("lu", "schur"):
@@ -92,6 +95,9 @@ class LMOptions:
             raise InputError(f"loss must be 'squared', 'huber' or 'cauchy', got {self.loss!r}")
         if not self.loss_scale > 0:
             raise InputError(f"loss_scale must be > 0, got {self.loss_scale!r}")
+        if self.robust_rows is not None and not (isinstance(self.robust_rows, (int, np.integer))
+                                                 and self.robust_rows >= 0):
+            raise InputError(f"robust_rows must be an integer >= 0 or None, got {self.robust_rows!r}")
 
 
 @dataclass(frozen=True)
@@ -155,9 +161,16 @@ def levenberg_marquardt(residual_fn: ResidualFunction, blocks: list[ParameterBlo
         r = np.asarray(r, float).ravel()
         return r, jac
 
+    def rho_of(r):
+        # ρ(r²) and ρ'(r²): the loss on the first robust_rows residuals, squares on the rest
+        s = r * r
+        n = len(s) if options.robust_rows is None else min(int(options.robust_rows), len(s))
+        rho, drho = robust_rho(s[:n], options.loss, options.loss_scale)
+        return np.concatenate([rho, s[n:]]), np.concatenate([drho, np.ones(len(s) - n)])
+
     def cost_of(r):
         with np.errstate(over="ignore"):  # a wild trial step: an infinite cost, which rejects it
-            return 0.5 * float(robust_rho(r * r, options.loss, options.loss_scale)[0].sum())
+            return 0.5 * float(rho_of(r)[0].sum())
 
     def apply(vals, delta):
         out = {}
@@ -189,7 +202,7 @@ def levenberg_marquardt(residual_fn: ResidualFunction, blocks: list[ParameterBlo
         stop = "max_iterations"
     while n_free and iterations < options.max_iterations:
         reporter.check_cancelled()
-        _, drho = robust_rho(r * r, options.loss, options.loss_scale)
+        _, drho = rho_of(r)
         system, g, diag = normal_equations(jac, r, None if options.loss == "squared" else np.sqrt(drho))
         if np.max(np.abs(g)) <= options.gradient_tol:
             stop = "gradient_tol"

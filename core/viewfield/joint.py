@@ -252,6 +252,14 @@ def _names_list(names: list[str], limit: int = 6) -> str:
     return ", ".join(names[:limit]) + (f" and {len(names) - limit} more" if len(names) > limit else "")
 
 
+def centre_std_px(view_field: ViewField, statistical_px=(0.0, 0.0)) -> np.ndarray:
+    """Standard deviations (2,) in px of a detected view-field centre (x, y): the fit's statistical ones
+    (e.g. ``JointDetection.centre_sigma_px``) and the systematic SYSTEMATIC_FRACTION x r_max in quadrature, the
+    uncertainty a bundle adjustment's prior on the centre takes (:class:`core.optim.bundle.CentrePrior`)."""
+    stat = np.nan_to_num(np.asarray(statistical_px, float), nan=0.0)
+    return np.hypot(stat, SYSTEMATIC_FRACTION * view_field.r_max)
+
+
 def detect_view_field_jointly(images, options: DetectOptions = DetectOptions(), names=None, detections=None,
                               percentile: float = 90.0, reporter=NULL_REPORTER) -> JointDetection:
     """The view field of one lens from its images (each (H, W) or (H, W, 3) BGR, one size).

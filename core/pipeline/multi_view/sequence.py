@@ -10,7 +10,9 @@
    pairs (k, k+1) are chained with scales from the tracks seen in three consecutive views
    (:func:`core.pipeline.multi_view.chaining.relative_scale`);
 5. one global bundle adjustment over all views with shared intrinsics (:mod:`core.optim.bundle`, Cauchy
-   loss, the view-field centre fixed).
+   loss, the view-field centre fixed; with ``refine_centre`` free, with a prior about the view field each
+   adjustment starts from of the detection's systematic uncertainty,
+   :func:`core.viewfield.joint.centre_std_px`).
 
 Closed sequences (the pair (n-1, 0) is given): the chain is unrolled as views 0..n with view n = image 0
 again, and the end-point gap |C_n - C_0| is reported three times: chaining the pairs' own estimates
@@ -38,7 +40,7 @@ from core.geometry.transforms import Rigid3
 from core.geometry.triangulation import triangulate_midpoint_n
 from core.scene.tracks import Tracks
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
-from core.optim.bundle import (BundleError, BundleOptions, BundleProblem, BundleResult, bundle_adjust,
+from core.optim.bundle import (BundleError, BundleOptions, BundleProblem, BundleResult, CentrePrior, bundle_adjust,
                                projectable_observations)
 from core.pipeline.multi_view.averaging import AveragedCamera, average_cameras
 from core.pipeline.multi_view.chaining import (ChainingError, Gap, PairPose, chain_poses, end_point_gap, pose_with_camera,
@@ -67,7 +69,9 @@ class SequenceOptions:
     (its seed is replaced by ``seed``); closed: None = closed when the pair (n-1, 0) is given, False = never;
     loss_scale_sigmas: the Cauchy scale of the bundle adjustments in units of two_view.sigma_px;
     max_iterations: of each bundle adjustment; min_parallax_deg: triangulation; min_scale_tracks: fewest
-    three-view tracks for a scale; n_mad: the averaging window; refine_centre: free view-field centre;
+    three-view tracks for a scale; n_mad: the averaging window; refine_centre: free view-field centre in the
+    global adjustments, held by a prior (step 5 of the module docstring; its shift and standard deviation are in
+    the steps' records);
     pair_retries: a pair whose two-view run fails is retried this often with the next seeds; densify: after
     the sequence of a project, one more global adjustment over every track (:mod:`core.pipeline.multi_view.densify`): of a
     project matched here, every posed pair matched again through the poses; of a project with tracks of its
@@ -315,10 +319,19 @@ def global_bundle(cameras: Sequence[Camera], poses: Sequence[Rigid3], tracks: Tr
     same = all(c.view_field == cameras[0].view_field for c in cameras)
     freeze = () if options.refine_centre else ("centre",)
 
+    prior = None
+    if options.refine_centre:
+        from core.viewfield.joint import centre_std_px
+
+        used = [cameras[0]] if same else list(cameras)
+        prior = CentrePrior([c.view_field.center for c in used], [centre_std_px(c.view_field) for c in used],
+                            options.two_view.sigma_px)
+
     def problem_of(keep_ids, ba_obs):
         if same:
-            return BundleProblem(cameras[0], list(poses), points[keep_ids], ba_obs)
-        return BundleProblem(list(cameras), list(poses), points[keep_ids], ba_obs, share_model=True)
+            return BundleProblem(cameras[0], list(poses), points[keep_ids], ba_obs, centre_prior=prior)
+        return BundleProblem(list(cameras), list(poses), points[keep_ids], ba_obs, share_model=True,
+                             centre_prior=prior)
 
     problem = problem_of(keep_ids, ba_obs)
     # an observation whose point the start geometry puts outside the lens's domain (a wrong match of a weak
@@ -436,6 +449,16 @@ def step_record(name: str, camera: Camera, inliers: int, seconds: float, **extra
            "params": {k: float(v) for k, v in zip(camera.model.param_names, camera.params)}}
     rec.update(extra)
     return rec
+
+
+def centre_record(ba: BundleResult, start: Sequence[Camera]) -> dict:
+    """How far a global adjustment with a free centre moved the first camera's view-field centre from ``start``
+    (px) and its standard deviations (x, y) px; empty when the centre stayed fixed."""
+    std = ba.intrinsics_std[0][-2:]
+    if not np.any(std > 0):
+        return {}
+    shift = np.subtract(ba.cameras[0].view_field.center, start[0].view_field.center)
+    return {"centre_shift_px": float(np.hypot(*shift)), "centre_std_px": [float(v) for v in std]}
 
 
 def _gap_dict(g: Gap) -> dict:
@@ -581,7 +604,7 @@ def reconstruct_sequence(pairs, n_images: int, view_fields, image_size, fov_deg:
     steps.append({**step_record("global bundle adjustment" + (" (unrolled loop)" if closed else ""), ba_cams[0],
                             int(ba.inlier_mask.sum()), time.perf_counter() - t0),
                   "rms_reprojection_px": float(ba.rms_px), "points3d": int(len(keep_ids)),
-                  "iterations": int(ba.iterations), "termination": ba.termination})
+                  "iterations": int(ba.iterations), "termination": ba.termination, **centre_record(ba, cams)})
     if closed:
         gaps["bundle"] = end_point_gap(final_poses)
         steps[-1]["gap"] = _gap_dict(gaps["bundle"])
@@ -596,7 +619,8 @@ def reconstruct_sequence(pairs, n_images: int, view_fields, image_size, fov_deg:
         steps.append({**step_record("global bundle adjustment (closed loop)", ba_cams[0],
                                 int(final_ba.inlier_mask.sum()), time.perf_counter() - t0),
                       "rms_reprojection_px": float(final_ba.rms_px), "points3d": int(len(final_keep)),
-                      "iterations": int(final_ba.iterations), "termination": final_ba.termination})
+                      "iterations": int(final_ba.iterations), "termination": final_ba.termination,
+                      **centre_record(final_ba, cams)})
     points3d, final_keep, inlier = final_points(final_ba, final_keep, final_rows, final_tracks, final_poses[:n],
                                                 options, warnings)
     rms = float(final_ba.rms_px)
