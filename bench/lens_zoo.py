@@ -15,8 +15,17 @@ the radius always, against the hand-measured circle of one image (docs/viewfield
 cases: cut-outs of the inside of the images (no boundary in view), where the joint detector must refuse
 (no boundary found) or warn.
 
+With ``--reconstruct CASE ...`` it prints a second table instead: the many-view reconstruction
+(core.pipeline.multi_view.sequence_project.reconstruct_project, as ``omnisfm reconstruct``) of the named cases
+(zoo names at the first width, or ``fisheye2:6,13,14,15`` for those real images), once per way of giving the
+view field: the old merge of the per-image fits (the product's), the joint view field, and the joint one with the
+centre refined in the global adjustments (``SequenceOptions.refine_centre``, a prior of 1 % of r_max). Columns:
+the final view-field centre error (px), theta(r) error against the truth (the rendering camera; OCamCalib's
+calibration for fisheye2) over a grid of pixels within 0.95 r_max (fisheye2: within the board's 250 px) as
+median / max (deg), the lens model chosen and the seconds.
+
 Rendered images are cached in bench/out/lens_zoo/ (git-ignored). Run: .venv/bin/python bench/lens_zoo.py
-[--views 8] [--widths 480 960] [--no-real]
+[--views 8] [--widths 480 960] [--no-real] [--reconstruct CASE ...]
 """
 
 from __future__ import annotations
@@ -25,6 +34,7 @@ import argparse
 import math
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -114,12 +124,86 @@ def cut_outs(images) -> list[np.ndarray]:
     return out
 
 
+FISHEYE2_CALIB = OMNI / "ocamcalib_fisheye2" / "calib_results.txt"
+VARIANTS = ("old merge", "joint", "joint, centre refined")
+
+
+def reconstruct_row(name: str, images, variant: str, truth_theta, centre, reach_px: float, family: str,
+                    fov_deg: float | None) -> str:
+    """One row of the reconstruction table: ``images`` written to a new project whose view fields follow
+    ``variant``, reconstructed; truth_theta(pixels (N, 2)) -> rad, the true centre (2,) and the radius (px) of
+    the compared disc about it."""
+    import tempfile
+
+    from core.io.project import new_project
+    from core.pipeline.multi_view.sequence import SequenceOptions
+    from core.pipeline.multi_view.sequence_project import reconstruct_project
+    from core.viewfield.joint import view_fields_to_use
+
+    t0 = time.time()
+    with tempfile.TemporaryDirectory() as tmp:
+        paths = []
+        for k, img in enumerate(images):
+            paths.append(Path(tmp) / f"view_{k}.png")
+            cv2.imwrite(str(paths[-1]), img)
+        project = new_project(tmp, paths)
+        dets = [detect_view_field(img) for img in images]
+        if variant == "old merge":
+            vfs = shared_view_fields([d.view_field for d in dets])
+        else:
+            vfs = view_fields_to_use(detect_view_field_jointly(images, detections=dets))
+        project = replace(project, fov_deg=fov_deg,
+                          images=tuple(replace(im, view_field=vf) for im, vf in zip(project.images, vfs)))
+        options = SequenceOptions(camera=family, refine_centre=variant.endswith("refined"))
+        try:
+            _, done = reconstruct_project(project, options)
+        except EstimationError as exc:
+            return f"| {name} | {variant} | failed: {str(exc)[:60]} | | | {time.time() - t0:.0f} |"
+    cam = done.calibration
+    g = np.mgrid[-1:1.0001:0.05, -1:1.0001:0.05].reshape(2, -1).T * reach_px
+    px = g[np.hypot(*g.T) <= reach_px] + centre
+    theta = np.arccos(np.clip(cam.pixels_to_rays(px)[:, 2], -1.0, 1.0))
+    err = np.degrees(np.abs(theta - truth_theta(px)))
+    c_err = float(np.hypot(*np.subtract(cam.view_field.center, centre)))
+    return (f"| {name} | {variant} | {c_err:.2f} | {np.median(err):.2f} / {err.max():.2f} | {cam.model.name} "
+            f"| {time.time() - t0:.0f} |")
+
+
+def reconstruct_cases(names: list[str], width: int, views: int) -> None:
+    print("| case | view field | final centre err px | theta err median / max deg | model | s |")
+    print("|---|---|---|---|---|---|")
+    zoo = {c.name: c for c in lens_zoo(width)}
+    for name in names:
+        if name.startswith("fisheye2:"):
+            numbers = [int(v) for v in name.split(":", 1)[1].split(",")]
+            images = [cv2.imread(str(OMNI / "ocamcalib_fisheye2" / f"Fisheye2_{k}.jpg"), cv2.IMREAD_UNCHANGED)
+                      for k in numbers]
+            row_c, col_c = read_ocamcalib(FISHEYE2_CALIB).center_rc
+            ocam = read_ocamcalib(FISHEYE2_CALIB)
+            truth = lambda px: np.arccos(np.clip(ocam.pixels_to_rays(px)[:, 2], -1.0, 1.0))  # noqa: E731
+            args = (truth, np.array([col_c, row_c]), 250.0, "fisheye", 180.0)
+            label = f"ocamcalib_fisheye2 images {','.join(map(str, numbers))} (vs OCamCalib)"
+        else:
+            case = zoo[name]
+            images = zoo_images(case, width, views)
+            cam = case.camera
+            truth = (lambda c: lambda px: np.arccos(np.clip(c.pixels_to_rays(px)[:, 2], -1.0, 1.0)))(cam)
+            args = (truth, np.array(cam.view_field.center), 0.95 * cam.r_max, cam.model.family, None)
+            label = f"{name}, {width} px, {views} views"
+        for variant in VARIANTS:
+            print(reconstruct_row(label, images, variant, *args), flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--views", type=int, default=8)
     ap.add_argument("--widths", type=int, nargs="+", default=[480, 960])
     ap.add_argument("--no-real", action="store_true")
+    ap.add_argument("--reconstruct", nargs="+", metavar="CASE", help="the reconstruction table of these cases")
     args = ap.parse_args()
+    if args.reconstruct:
+        reconstruct_cases(args.reconstruct, args.widths[0], args.views)
+        return
     print("| case | images | per-image centre err (median / max) px | per-image r err px | old merge centre err px "
           "| old merge r err px | joint centre err px | joint r err px | joint confidence | flagged | uncertain "
           "warning | s |")
