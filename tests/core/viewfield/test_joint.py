@@ -143,3 +143,14 @@ def test_fisheye2_joint_centre_agrees_with_ocamcalib(shared_data):
     assert math.hypot(joint.view_field.center[0] - col, joint.view_field.center[1] - row) < 2.5
     assert 280 < joint.view_field.r_max < 292
     assert not joint.uncertain, joint.warnings
+
+
+def test_centre_uncertainty_adds_the_systematic_part():
+    """The centre's standard deviation for a bundle adjustment's prior: the fit's statistical one and 1 % of r_max
+    in quadrature (3-4-5: 3 px statistical, r_max 400 px); no statistical estimate (nan) leaves the systematic."""
+    from core.viewfield.joint import centre_std_px
+    from core.viewfield.precalibration import ViewField
+
+    vf = ViewField.circle(300.0, 200.0, 400.0)
+    assert np.allclose(centre_std_px(vf, (3.0, 0.0)), [5.0, 4.0])
+    assert np.allclose(centre_std_px(vf, (np.nan, np.nan)), [4.0, 4.0])
