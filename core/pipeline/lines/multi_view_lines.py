@@ -1,0 +1,537 @@
+"""3D line segments of posed, calibrated images: detected, matched, triangulated on the ray sphere and adjusted.
+
+The line stage after the point reconstruction (poses cam_from_world and the lens held fixed):
+
+1. **Arcs.** Per image, the great-circle arcs of :func:`core.features.curved_segments.detect_great_circles`
+   (edge chains inside the view field, grouped on the sphere through the calibrated camera), those of at
+   least ``min_length_px`` edge pixels.
+2. **Pair matching** (every pair of posed images of :func:`core.pipeline.multi_view.sequence_project.pairs_to_match`).
+   An arc of view i with unit normal n (camera frame) spans the world plane (Rᵢᵀ n, n · tᵢ); two arcs of views i
+   and j give the 3D line where their planes meet (Bartoli–Sturm eq. 6). A pair is a candidate when the planes
+   cut at ``min_plane_angle_deg`` or more, the end rays of both arcs hit that line in front of their cameras,
+   and the two arcs' intervals along it overlap by ``min_overlap`` of the shorter (the epipolar constraint on the
+   sphere). Candidates are compared by the image on both sides of the candidate 3D line: at ``n_positions``
+   points along the overlap the rays turned by ``side_offsets`` pixels' worth of angle to either side of the
+   interpretation plane (the plane normal computed from the common 3D line, so its positive side is the same
+   surface in both views) are sampled; the score is the larger of the two sides' median absolute colour
+   differences (grey levels). Mutual best candidates with a score of at most ``max_colour_difference`` match.
+3. **Tracks**: connected components of the matches over all pairs; an image holding several arcs of one
+   component keeps its longest.
+4. **Triangulation** of every track from its arcs' rays (up to ``rays_per_arc`` per arc) with the poses fixed:
+   QLIN2 on rays with pixel residuals (:func:`core.solvers.sphere_line_triangulation.triangulate_lines_from_rays`),
+   the observations whose RMS pixel distance to the line's image exceeds ``max_residual_px`` dropped and the line
+   triangulated again, then the maximum-likelihood line-only adjustment (orthonormal lines, Table 4;
+   :func:`core.optim.sphere_line_ba.bundle_adjust_sphere_lines` with the poses frozen). The points, poses and
+   lens are not changed, so θ(r) and the point residuals stay exactly those of the point reconstruction.
+5. **Rejection** (counted per reason in :attr:`LineReconstruction.rejected`): ``"residual"`` fewer than two
+   observations within ``max_residual_px``; ``"weak_geometry"`` the views' planes cut at less than
+   ``min_plane_angle_deg`` (a line along the baseline); ``"behind_camera"`` an end ray meets the line behind its
+   camera or nearly parallel to it.
+6. **Segments**: each kept observation's end rays meet the line; the segment spans the extreme meeting points.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+from core.cameras.base import Camera
+from core.errors import InputError
+from core.features.curved_segments import CurvedSegmentOptions, GreatCircleArcs, detect_great_circles
+from core.geometry.lines import plucker_from_planes
+from core.geometry.sphere_lines import great_circle_angles, line_moments_in_camera, pixel_distances
+from core.jobs import NULL_REPORTER, Reporter, SubReporter
+from core.optim.sphere_line_ba import SphereLineBAOptions, bundle_adjust_sphere_lines, ray_pixel_jacobians
+from core.scene.tracks import LineTracks
+from core.solvers.sphere_line_triangulation import (RayObservations, SphereTriangulationOptions,
+                                                    triangulate_lines_from_rays)
+
+#: reasons a line track is rejected (keys of :attr:`LineReconstruction.rejected`)
+REJECTION_REASONS = ("residual", "weak_geometry", "behind_camera")
+
+
+@dataclass(frozen=True)
+class LineStageOptions:
+    """Options of the line stage (module docstring; lengths in pixels, angles in degrees), validated."""
+
+    detection: CurvedSegmentOptions = field(default_factory=lambda: CurvedSegmentOptions(min_chain_px=40))
+    min_length_px: int = 40
+    min_plane_angle_deg: float = 2.0
+    min_end_angle_deg: float = 3.0
+    min_overlap: float = 0.5
+    n_positions: int = 16
+    side_offsets: tuple[float, ...] = (2.0, 4.0)
+    max_colour_difference: float = 24.0
+    rays_per_arc: int = 24
+    max_residual_px: float = 1.5
+    max_pairs: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.min_length_px < self.detection.min_chain_px:
+            raise InputError(f"min_length_px {self.min_length_px} is below the detection's min_chain_px "
+                             f"{self.detection.min_chain_px}")
+        for name in ("min_plane_angle_deg", "min_end_angle_deg"):
+            if not 0 < getattr(self, name) < 90:
+                raise InputError(f"{name} must be in (0, 90) degrees, got {getattr(self, name)}")
+        if not 0 < self.min_overlap <= 1:
+            raise InputError(f"min_overlap must be in (0, 1], got {self.min_overlap}")
+        if self.n_positions < 3 or self.rays_per_arc < 4:
+            raise InputError(f"n_positions must be >= 3 and rays_per_arc >= 4, got {self.n_positions}, "
+                             f"{self.rays_per_arc}")
+        if not self.side_offsets or min(self.side_offsets) <= 0:
+            raise InputError(f"side_offsets must be positive pixel offsets, got {self.side_offsets}")
+        if self.max_colour_difference <= 0 or self.max_residual_px <= 0:
+            raise InputError(f"max_colour_difference and max_residual_px must be > 0, got "
+                             f"{self.max_colour_difference}, {self.max_residual_px}")
+
+
+@dataclass(frozen=True, eq=False)
+class LineReconstruction:
+    """The line stage's result. segments (L, 6) [X0, Y0, Z0, X1, Y1, Z1] world; lines (L, 6) unit Plücker
+    (moment | direction, world); track_ids (L,) into ``tracks``; rms_px (L,) RMS pixel distance of each line's
+    measured edge pixels to its image; n_views (L,); tracks: the kept observations (one arc's end pixels per
+    image, rows [track_id, image, x0, y0, x1, y1]); rejected {reason: count}; arcs_per_image (n_images,);
+    pair_matches {(i, j): count}; overall RMS px over every measured ray; seconds."""
+
+    segments: np.ndarray
+    lines: np.ndarray
+    track_ids: np.ndarray
+    rms_px: np.ndarray
+    n_views: np.ndarray
+    tracks: LineTracks
+    rejected: dict
+    arcs_per_image: np.ndarray
+    pair_matches: dict
+    overall_rms_px: float
+    n_candidate_tracks: int
+    seconds: float
+
+    def __len__(self) -> int:
+        return len(self.segments)
+
+    def summary(self) -> dict:
+        """JSON numbers and words for RESULT.json's ``"lines"`` (counts, residuals, rejections)."""
+        return {"lines3d": int(len(self)), "rms_px": float(self.overall_rms_px),
+                "median_line_rms_px": float(np.median(self.rms_px)) if len(self) else 0.0,
+                "views_per_line": float(np.mean(self.n_views)) if len(self) else 0.0,
+                "candidate_tracks": int(self.n_candidate_tracks),
+                "rejected": {k: int(v) for k, v in self.rejected.items()},
+                "arcs_per_image": [int(v) for v in self.arcs_per_image],
+                "pair_matches": int(sum(self.pair_matches.values())), "seconds": float(self.seconds)}
+
+
+# ---- per view ----------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class _ViewArcs:
+    """The arcs of one posed view: normals/first/last (K, 3) camera frame, pixels K arrays, R, t, centre."""
+
+    normals: np.ndarray
+    first: np.ndarray
+    last: np.ndarray
+    pixels: list
+    R: np.ndarray
+    t: np.ndarray
+
+    @property
+    def centre(self) -> np.ndarray:
+        return -self.R.T @ self.t
+
+    def world_planes(self) -> np.ndarray:
+        """(K, 4) planes (Rᵀ n, n · t) of the arcs: (Rᵀ n) · X + n · t = 0 for world points X on them."""
+        return np.concatenate([self.normals @ self.R, (self.normals @ self.t)[:, None]], axis=1)
+
+
+def _long_arcs(arcs: GreatCircleArcs, min_length_px: int, R: np.ndarray, t: np.ndarray) -> _ViewArcs:
+    keep = np.array([len(p) >= min_length_px for p in arcs.pixels], bool) if len(arcs) else np.zeros(0, bool)
+    return _ViewArcs(arcs.normals[keep].reshape(-1, 3), arcs.first_rays[keep].reshape(-1, 3),
+                     arcs.last_rays[keep].reshape(-1, 3), [p for p, k in zip(arcs.pixels, keep) if k],
+                     np.asarray(R, float), np.asarray(t, float))
+
+
+# ---- geometry of candidate lines ------------------------------------------------------------------------
+def _line_points(lines: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The point nearest the origin (..., 3) and the unit direction (..., 3) of Plücker lines (..., 6)."""
+    a, b = lines[..., :3], lines[..., 3:]
+    bb = np.sum(b * b, axis=-1, keepdims=True)
+    return np.cross(b, a) / bb, b / np.sqrt(bb)
+
+
+def ray_line_meeting(centres: np.ndarray, rays: np.ndarray, origins: np.ndarray,
+                     directions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where world rays C + s q (centres, unit rays (..., 3)) come closest to lines P + u d (origins, unit
+    directions (..., 3)), broadcast: s (...) along the ray, u (...) along the line and sin² of the angle
+    between them (...) (near 0: parallel, no meeting point)."""
+    w0 = centres - origins
+    b = np.sum(rays * directions, axis=-1)
+    d = np.sum(rays * w0, axis=-1)
+    e = np.sum(directions * w0, axis=-1)
+    denom = 1.0 - b * b
+    safe = np.where(denom > 1e-12, denom, 1.0)
+    return (b * e - d) / safe, (e - b * d) / safe, denom
+
+
+def _end_parameters(view: _ViewArcs, index: np.ndarray, origins: np.ndarray, directions: np.ndarray,
+                    min_sin2: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Parameters u (..., 2) along the lines (origins, directions (..., 3)) where the end rays of the arcs
+    ``index`` (...) of ``view`` meet them, and whether both meet in front of the camera at an angle whose
+    sine squared is at least ``min_sin2`` (...)."""
+    ends = np.stack([view.first[index], view.last[index]], axis=-2) @ view.R          # (..., 2, 3) world
+    s, u, sin2 = ray_line_meeting(view.centre, ends, origins[..., None, :], directions[..., None, :])
+    ok = np.all((s > 0) & (sin2 >= min_sin2), axis=-1)
+    return u, ok, s
+
+
+# ---- the image on both sides of a line ---------------------------------------------------------------
+def _bilinear(image: np.ndarray, pixels: np.ndarray) -> np.ndarray:
+    """Colours (N, C) float of image (H, W, C) at pixels (N, 2) (the contract's pixel convention)."""
+    img = image if image.ndim == 3 else image[:, :, None]
+    n, cols = len(pixels), 4096
+    rows = max(1, -(-n // cols))
+    mx, my = np.full(rows * cols, -1.0, np.float32), np.full(rows * cols, -1.0, np.float32)
+    mx[:n], my[:n] = pixels[:, 0], pixels[:, 1]
+    out = cv2.remap(img, mx.reshape(rows, cols), my.reshape(rows, cols), cv2.INTER_LINEAR,
+                    borderMode=cv2.BORDER_REPLICATE)
+    return out.reshape(rows * cols, -1)[:n].astype(float)
+
+
+def side_samples(image: np.ndarray, camera: Camera, R: np.ndarray, t: np.ndarray, lines: np.ndarray,
+                 intervals: np.ndarray, n_positions: int, offsets_px: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """The image on both sides of 3D lines seen by one view: colours (M, n_positions, 2, O, C) at ``n_positions``
+    points of each line's interval (M, 2) [u0, u1] (origins and directions of :func:`_line_points`), on the
+    rays turned by each offset's angle (``offsets_px`` pixels at the view field's mean angular scale) to the
+    positive and the negative side of the line's interpretation plane; and a mask (M, n_positions) of the
+    positions whose rays all project into the view field."""
+    M = len(lines)
+    origins, directions = _line_points(lines)
+    s = (np.arange(n_positions) + 0.5) / n_positions
+    u = intervals[:, :1] + s[None] * (intervals[:, 1:] - intervals[:, :1])              # (M, K)
+    X = origins[:, None] + u[..., None] * directions[:, None]                           # (M, K, 3)
+    q = X @ R.T + t
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    n = line_moments_in_camera(lines, R, t)
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    rad_per_px = np.radians(camera.fov_deg()) / 2.0 / camera.r_max
+    off = np.tan(rad_per_px * np.asarray(offsets_px, float))                            # (O,)
+    sides = np.array([1.0, -1.0])
+    rays = (q[:, :, None, None, :] + (sides[:, None, None] * off[None, :, None])[None, None]
+            * n[:, None, None, None, :])                                                # (M, K, 2, O, 3)
+    pixels, visible = camera.rays_to_pixels(rays.reshape(-1, 3))
+    pixels = np.where(np.isfinite(pixels), pixels, -1.0)
+    colours = _bilinear(image, pixels).reshape(M, n_positions, 2, len(off), -1)
+    visible = visible.reshape(M, n_positions, -1).all(axis=2)
+    return colours, visible
+
+
+def colour_differences(colours1: np.ndarray, visible1: np.ndarray, colours2: np.ndarray,
+                       visible2: np.ndarray) -> np.ndarray:
+    """Score (M,) of candidate lines seen in two views (:func:`side_samples`): per side the median over the
+    positions seen by both of the mean absolute colour difference (grey levels), the larger side's; inf where
+    fewer than three positions are seen by both."""
+    diff = np.abs(colours1 - colours2).mean(axis=(3, 4))                                 # (M, K, 2)
+    both = visible1 & visible2
+    diff = np.where(both[..., None], diff, np.nan)
+    enough = both.sum(axis=1) >= 3
+    with np.errstate(all="ignore"), _quiet_nan():
+        per_side = np.nanmedian(np.where(enough[:, None, None], diff, 0.0), axis=1)     # (M, 2)
+    return np.where(enough, per_side.max(axis=1), np.inf)
+
+
+class _quiet_nan:
+    """Silence numpy's all-NaN slice warning inside a block."""
+
+    def __enter__(self):
+        import warnings
+
+        self._ctx = warnings.catch_warnings()
+        self._ctx.__enter__()
+        warnings.simplefilter("ignore", RuntimeWarning)
+
+    def __exit__(self, *exc):
+        return self._ctx.__exit__(*exc)
+
+
+# ---- pair matching --------------------------------------------------------------------------------------
+def match_view_pair(image1: np.ndarray, camera1: Camera, view1: _ViewArcs, image2: np.ndarray,
+                    camera2: Camera, view2: _ViewArcs, options: LineStageOptions) -> np.ndarray:
+    """Matched arc indices (M, 2) of two posed views (module docstring, step 2)."""
+    K1, K2 = len(view1.normals), len(view2.normals)
+    if K1 == 0 or K2 == 0:
+        return np.zeros((0, 2), np.int64)
+    P1, P2 = view1.world_planes(), view2.world_planes()
+    i1, i2 = np.meshgrid(np.arange(K1), np.arange(K2), indexing="ij")
+    i1, i2 = i1.ravel(), i2.ravel()
+    sin_planes = np.linalg.norm(np.cross(P1[i1, :3], P2[i2, :3]), axis=1)
+    keep = sin_planes >= np.sin(np.radians(options.min_plane_angle_deg))
+    i1, i2 = i1[keep], i2[keep]
+    lines = plucker_from_planes(P1[i1], P2[i2])
+    lines /= np.linalg.norm(lines, axis=1, keepdims=True)
+    origins, directions = _line_points(lines)
+    min_sin2 = np.sin(np.radians(options.min_end_angle_deg)) ** 2
+    u1, ok1, _ = _end_parameters(view1, i1, origins, directions, min_sin2)
+    u2, ok2, _ = _end_parameters(view2, i2, origins, directions, min_sin2)
+    lo = np.maximum(u1.min(axis=1), u2.min(axis=1))
+    hi = np.minimum(u1.max(axis=1), u2.max(axis=1))
+    shorter = np.minimum(np.ptp(u1, axis=1), np.ptp(u2, axis=1))
+    keep = ok1 & ok2 & (hi - lo >= options.min_overlap * shorter) & (shorter > 0)
+    if not keep.any():
+        return np.zeros((0, 2), np.int64)
+    i1, i2, lines = i1[keep], i2[keep], lines[keep]
+    intervals = np.stack([lo[keep], hi[keep]], axis=1)
+    c1, v1 = side_samples(image1, camera1, view1.R, view1.t, lines, intervals, options.n_positions,
+                          options.side_offsets)
+    c2, v2 = side_samples(image2, camera2, view2.R, view2.t, lines, intervals, options.n_positions,
+                          options.side_offsets)
+    score = colour_differences(c1, v1, c2, v2)
+    good = score <= options.max_colour_difference
+    i1, i2, score = i1[good], i2[good], score[good]
+    if len(score) == 0:
+        return np.zeros((0, 2), np.int64)
+    best1 = np.full(K1, np.inf)
+    np.minimum.at(best1, i1, score)
+    best2 = np.full(K2, np.inf)
+    np.minimum.at(best2, i2, score)
+    mutual = (score == best1[i1]) & (score == best2[i2])
+    return np.stack([i1[mutual], i2[mutual]], axis=1).astype(np.int64)
+
+
+# ---- tracks, triangulation, segments ---------------------------------------------------------------------
+def _tracks_from_matches(offsets: np.ndarray, matches: dict, views: list[_ViewArcs]) -> list[dict[int, int]]:
+    """Connected components of the pair matches: per track {view: arc index} (the longest arc of a view)."""
+    total = int(offsets[-1])
+    if not matches or total == 0:
+        return []
+    rows = np.concatenate([offsets[i] + m[:, 0] for (i, j), m in matches.items()])
+    cols = np.concatenate([offsets[j] + m[:, 1] for (i, j), m in matches.items()])
+    graph = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(total, total))
+    _, comp = connected_components(graph, directed=False)
+    used = np.zeros(total, bool)
+    used[rows] = used[cols] = True
+    view_of = np.repeat(np.arange(len(views)), np.diff(offsets))
+    out: dict[int, dict[int, int]] = {}
+    for node in np.flatnonzero(used):
+        v, k = int(view_of[node]), int(node - offsets[view_of[node]])
+        track = out.setdefault(int(comp[node]), {})
+        if v not in track or len(views[v].pixels[k]) > len(views[v].pixels[track[v]]):
+            track[v] = k
+    return [t for t in out.values() if len(t) >= 2]
+
+
+def _subsample(pixels: np.ndarray, n: int) -> np.ndarray:
+    """At most n pixels (n, 2) spread over an arc's pixels (k, 2) ordered along it (by the angle about the
+    chord's normal, a proxy of the order along the curve)."""
+    if len(pixels) <= n:
+        return pixels
+    centred = pixels - pixels.mean(axis=0)
+    axis = np.linalg.svd(centred, full_matrices=False)[2][0]
+    order = np.argsort(centred @ axis)
+    return pixels[order[np.linspace(0, len(pixels) - 1, n).round().astype(int)]]
+
+
+def _observation_rms(lines: np.ndarray, obs: RayObservations, R: np.ndarray, t: np.ndarray,
+                     pair_index: np.ndarray, n_pairs: int) -> np.ndarray:
+    """RMS pixel distance (n_pairs,) of each (line, view) observation's rays to the line's image."""
+    n = line_moments_in_camera(lines[obs.line], R[obs.view], t[obs.view])
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    d = pixel_distances(obs.rays, obs.ray_jacobians, n)
+    sq = np.bincount(pair_index, weights=d * d, minlength=n_pairs)
+    cnt = np.bincount(pair_index, minlength=n_pairs)
+    return np.sqrt(sq / np.maximum(cnt, 1))
+
+
+def _ray_observations(tracks: list[dict[int, int]], views: list[_ViewArcs], cameras: list[Camera],
+                      n_rays: int) -> tuple[RayObservations, np.ndarray, list[tuple[int, int, int]]]:
+    """Rays of the tracks' arcs, the (track, view) observation index of each ray, and the observations
+    (track, view, arc) in that index order."""
+    pairs = [(m, v, k) for m, track in enumerate(tracks) for v, k in sorted(track.items())]
+    line, view, rays, jac, index = [], [], [], [], []
+    for p, (m, v, k) in enumerate(pairs):
+        px = _subsample(views[v].pixels[k], n_rays)
+        q, J = ray_pixel_jacobians(cameras[v], px)
+        line.append(np.full(len(q), m))
+        view.append(np.full(len(q), v))
+        index.append(np.full(len(q), p))
+        rays.append(q)
+        jac.append(J)
+    obs = RayObservations(np.concatenate(line), np.concatenate(view), np.concatenate(rays), np.concatenate(jac))
+    return obs, np.concatenate(index), pairs
+
+
+def _triangulate(tracks, views, cameras, R, t, options: LineStageOptions):
+    """(lines (M, 6), observation RMS px (n_obs,), observations [(track, view, arc)], ray observations, their
+    observation index) of tracks with at least two views: QLIN2 on rays."""
+    obs, index, pairs = _ray_observations(tracks, views, cameras, options.rays_per_arc)
+    tri = triangulate_lines_from_rays(R, t, obs, "qlin2", SphereTriangulationOptions(residual="pixel"))
+    rms = _observation_rms(tri.lines, obs, R, t, index, len(pairs))
+    return tri.lines, rms, pairs, obs, index
+
+
+def reconstruct_lines(images: list[np.ndarray], cameras: list[Camera], R: np.ndarray, t: np.ndarray,
+                      options: LineStageOptions = LineStageOptions(), pairs: list[tuple[int, int]] | None = None,
+                      reporter: Reporter = NULL_REPORTER) -> LineReconstruction:
+    """3D line segments of posed images (module docstring).
+
+    images: n BGR or grey arrays; cameras: n calibrated cameras (the same lens, each image's view field);
+    R (n, 3, 3), t (n, 3) poses cam_from_world (fixed); pairs: the image pairs (i, j) to match (default every
+    pair). Returns a :class:`LineReconstruction` (possibly empty); InputError for inconsistent inputs.
+    """
+    start = time.perf_counter()
+    n = len(images)
+    R, t = np.asarray(R, float), np.asarray(t, float)
+    if len(cameras) != n or R.shape != (n, 3, 3) or t.shape != (n, 3) or n < 2:
+        raise InputError(f"the line stage needs n >= 2 images with a camera and a pose each, got {n} images, "
+                         f"{len(cameras)} cameras, poses {R.shape}, {t.shape}")
+    pairs = [(i, j) for i in range(n) for j in range(i + 1, n)] if pairs is None else list(pairs)
+    views = []
+    for k in range(n):
+        reporter.check_cancelled()
+        reporter.update(0.6 * k / n, f"line arcs of image {k}")
+        views.append(_long_arcs(detect_great_circles(images[k], cameras[k], options.detection),
+                                options.min_length_px, R[k], t[k]))
+    matches = {}
+    for rank, (i, j) in enumerate(pairs):
+        reporter.check_cancelled()
+        reporter.update(0.6 + 0.3 * rank / max(len(pairs), 1), f"matching the lines of images {i} and {j}")
+        m = match_view_pair(images[i], cameras[i], views[i], images[j], cameras[j], views[j], options)
+        if len(m):
+            matches[(i, j)] = m
+    offsets = np.concatenate([[0], np.cumsum([len(v.normals) for v in views])])
+    tracks = _tracks_from_matches(offsets, matches, views)
+    rejected = dict.fromkeys(REJECTION_REASONS, 0)
+    empty = LineReconstruction(np.zeros((0, 6)), np.zeros((0, 6)), np.zeros(0, np.int64), np.zeros(0),
+                               np.zeros(0, np.int64), LineTracks.empty(), rejected,
+                               np.array([len(v.normals) for v in views]), {k: len(m) for k, m in matches.items()},
+                               0.0, len(tracks), 0.0)
+    if not tracks:
+        return _with_seconds(empty, start)
+    reporter.update(0.9, f"triangulating {len(tracks)} line tracks")
+    for _ in range(2):                       # triangulate, drop the observations off the line, again
+        lines, rms, obs_pairs, _, _ = _triangulate(tracks, views, cameras, R, t, options)
+        kept: list[dict[int, int]] = [{} for _ in tracks]
+        for (m, v, k), e in zip(obs_pairs, rms):
+            if e <= options.max_residual_px:
+                kept[m][v] = k
+        consistent = [len(k) >= 2 for k in kept]
+        rejected["residual"] += int(np.sum(~np.asarray(consistent)))
+        changed = any(len(a) != len(b) for a, b in zip(kept, tracks))
+        tracks = [k for k, ok in zip(kept, consistent) if ok]
+        if not tracks:
+            return _with_seconds(replace_rejected(empty, rejected), start)
+        if not changed:
+            break
+    lines, rms, obs_pairs, obs, index = _triangulate(tracks, views, cameras, R, t, options)
+    ba = bundle_adjust_sphere_lines(R, t, obs, lines, SphereLineBAOptions(refine_poses=False))
+    lines = ba.lines
+    rms = _observation_rms(lines, obs, R, t, index, len(obs_pairs))
+    origins, directions = _line_points(lines)
+    min_sin2 = np.sin(np.radians(options.min_end_angle_deg)) ** 2
+    lo, hi = np.full(len(tracks), np.inf), np.full(len(tracks), -np.inf)
+    front = np.ones(len(tracks), bool)
+    normals = [[] for _ in tracks]
+    for (m, v, k) in obs_pairs:
+        u, ok, _ = _end_parameters(views[v], np.array([k]), origins[m:m + 1], directions[m:m + 1], min_sin2)
+        front[m] &= bool(ok[0])
+        lo[m], hi[m] = min(lo[m], u.min()), max(hi[m], u.max())
+        normals[m].append(views[v].R.T @ views[v].normals[k])
+    spread = np.array([_largest_plane_angle(np.array(ns)) for ns in normals])
+    strong = spread >= np.radians(options.min_plane_angle_deg)
+    rejected["weak_geometry"] += int(np.sum(~strong))
+    rejected["behind_camera"] += int(np.sum(strong & ~front))
+    good = strong & front
+    keep_idx = np.flatnonzero(good)
+    segments = np.concatenate([origins + lo[:, None] * directions, origins + hi[:, None] * directions], axis=1)
+    rows, line_rms, n_views = [], [], []
+    for new_id, m in enumerate(keep_idx):
+        sel = [p for p, (mm, _, _) in enumerate(obs_pairs) if mm == m]
+        for p in sel:
+            _, v, k = obs_pairs[p]
+            px = views[v].pixels[k]
+            ends = np.array([views[v].first[k], views[v].last[k]])
+            end_px, _ = cameras[v].rays_to_pixels(ends)
+            if not np.all(np.isfinite(end_px)):
+                end_px = px[[0, -1]].astype(float)
+            rows.append([new_id, v, *end_px.reshape(-1)])
+        ray_sel = np.isin(index, sel)
+        line_rms.append(float(np.sqrt(np.mean(_ray_distances(lines[m], obs, ray_sel, R, t) ** 2))))
+        n_views.append(len(sel))
+    all_sel = np.isin(obs.line, keep_idx)
+    overall = float(np.sqrt(np.mean(np.concatenate(
+        [_ray_distances(lines[m], obs, obs.line == m, R, t) for m in keep_idx]) ** 2))) if len(keep_idx) else 0.0
+    del all_sel
+    return LineReconstruction(segments[keep_idx], lines[keep_idx], np.arange(len(keep_idx), dtype=np.int64),
+                              np.array(line_rms), np.array(n_views, np.int64),
+                              LineTracks(np.array(rows, float).reshape(-1, 6)), rejected, empty.arcs_per_image,
+                              empty.pair_matches, overall, empty.n_candidate_tracks, time.perf_counter() - start)
+
+
+def _ray_distances(line: np.ndarray, obs: RayObservations, sel: np.ndarray, R: np.ndarray, t: np.ndarray):
+    n = line_moments_in_camera(line[None], R[obs.view[sel]], t[obs.view[sel]])
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    return pixel_distances(obs.rays[sel], obs.ray_jacobians[sel], n)
+
+
+def _largest_plane_angle(world_normals: np.ndarray) -> float:
+    """Largest angle (rad, up to 90 deg) between the unsigned world plane normals (k, 3) of a line's views."""
+    n = world_normals / np.linalg.norm(world_normals, axis=1, keepdims=True)
+    c = np.abs(n @ n.T)
+    return float(np.arccos(np.clip(c.min(), 0.0, 1.0)))
+
+
+def replace_rejected(result: LineReconstruction, rejected: dict) -> LineReconstruction:
+    from dataclasses import replace
+
+    return replace(result, rejected=dict(rejected))
+
+
+def _with_seconds(result: LineReconstruction, start: float) -> LineReconstruction:
+    from dataclasses import replace
+
+    return replace(result, seconds=time.perf_counter() - start)
+
+
+# ---- a project's lines --------------------------------------------------------------------------------
+def project_cameras(project) -> list[Camera]:
+    """The project's calibrated camera in each image's view field (n_images,)."""
+    from dataclasses import replace
+
+    if project.calibration is None:
+        raise InputError(f"project {project.folder}: the line stage needs a calibration")
+    return [project.calibration if im.view_field is None else replace(project.calibration, view_field=im.view_field)
+            for im in project.images]
+
+
+def reconstruct_project_lines(project, options: LineStageOptions = LineStageOptions(),
+                              reporter: Reporter = NULL_REPORTER, images: list[np.ndarray] | None = None):
+    """The line stage on a reconstructed project (:class:`core.scene.project.Project`): its posed images'
+    arcs matched over the image pairs :func:`core.pipeline.multi_view.sequence_project.pairs_to_match` gives,
+    triangulated with the project's poses and calibration held fixed. Returns (the project with the line tracks
+    and the reconstruction's 3D segments replaced by the new ones (not saved), the
+    :class:`LineReconstruction` in the project's image indices). ``images`` (n,) saves reading them again."""
+    from dataclasses import replace
+
+    from core.io.images import read_image
+    from core.pipeline.multi_view.sequence_project import pairs_to_match
+
+    rec = project.reconstruction
+    if rec is None:
+        raise InputError(f"project {project.folder}: the line stage needs a reconstruction (poses)")
+    placed = np.flatnonzero(rec.pose_valid)
+    if len(placed) < 2:
+        raise InputError(f"project {project.folder}: the line stage needs 2 posed images, it has {len(placed)}")
+    cameras = project_cameras(project)
+    if images is None:
+        images = [read_image(project.image_path(int(k))) for k in placed]
+    else:
+        images = [images[int(k)] for k in placed]
+    result = reconstruct_lines(images, [cameras[int(k)] for k in placed], rec.rotations()[placed],
+                               rec.translations()[placed], options, pairs_to_match(len(placed)), reporter)
+    obs = result.tracks.obs.copy()
+    obs[:, 1] = placed[obs[:, 1].astype(np.int64)]
+    result = replace(result, tracks=LineTracks(obs))
+    updated = replace(project, lines=result.tracks,
+                      reconstruction=replace(rec, lines3d=result.segments, line_track_ids=result.track_ids))
+    return updated, result
