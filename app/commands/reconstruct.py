@@ -1,5 +1,6 @@
 """``omnisfm reconstruct``: many-view reconstruction of a project folder or of PAIRS.json
-(``docs/conventions.md``; the pipeline is :mod:`core.pipeline.multi_view.sequence`).
+(``docs/conventions.md``; the pipeline is :mod:`core.pipeline.multi_view.sequence`, then, from a project and
+unless ``--no-lines``, the line stage of :mod:`core.pipeline.lines.multi_view_lines`).
 
 From a project the result is saved into the project (calibration, reconstruction, log; atomically per file)
 and, with ``--out``, written as RESULT.json; with ``--pairs`` only to ``--out`` (or stdout). Exit codes: 2 bad
@@ -30,6 +31,9 @@ def register(subparsers) -> None:
     p.add_argument("--pairs", type=Path, metavar="PAIRS.json", help="tentative matches of image pairs instead")
     add_estimation_options(p, "--pairs")
     p.add_argument("--open", action="store_true", help="never close the loop, even when the pair (n-1, 0) is given")
+    p.add_argument("--no-lines", action="store_true",
+                   help="skip the 3D line segments (by default a project's lines are matched and triangulated "
+                        "after the points)")
     p.add_argument("--out", type=Path, metavar="RESULT.json", help="write the result here")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     p.set_defaults(func=run)
@@ -153,11 +157,16 @@ def run(args: argparse.Namespace) -> int:
         result, updated = reconstruct_project(project, options, reporter)
         names = [im.path for im in project.images]
     doc = sequence_result_to_json(result, names)
+    refusal = verdict_refusal(result.verdict, args.strict)
+    if args.project is not None and not args.no_lines and refusal is None:
+        from core.pipeline.lines.multi_view_lines import add_project_lines
+
+        updated, lines_json = add_project_lines(updated, reporter)
+        doc.update(lines_json)
     try:
         json.dumps(doc, allow_nan=False)
     except ValueError as exc:
         raise EstimationError(f"the result holds a non-finite number ({exc})") from None
-    refusal = verdict_refusal(result.verdict, args.strict)
     if args.project is not None and refusal is None:     # a refused result is not saved into the project
         save_project(updated, args.project)
         reporter.update(1.0, f"project saved to {args.project}")

@@ -535,3 +535,39 @@ def reconstruct_project_lines(project, options: LineStageOptions = LineStageOpti
     updated = replace(project, lines=result.tracks,
                       reconstruction=replace(rec, lines3d=result.segments, line_track_ids=result.track_ids))
     return updated, result
+
+
+def add_project_lines(project, reporter: Reporter = NULL_REPORTER,
+                      options: LineStageOptions = LineStageOptions()) -> tuple[object, dict]:
+    """The line stage as ``omnisfm reconstruct`` runs it after the points: (the project with the line tracks,
+    the 3D segments and a "lines" step in its log; RESULT.json's line keys: ``lines3d`` (count) and ``lines``
+    (:meth:`LineReconstruction.summary` plus ``segments`` (L, 6) world, ``track_ids``, ``rms_px`` per line)).
+    A line stage that fails to estimate leaves the project without 3D segments and says why in
+    ``lines["error"]`` (the points stand)."""
+    from dataclasses import replace
+    from datetime import datetime, timezone
+
+    from core.errors import EstimationError
+    from core.scene.project import StepRecord
+
+    stamp = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    model = project.calibration.model.name if project.calibration is not None else ""
+    reporter.update(0.0, "lines: arcs, matching, triangulation")
+    try:
+        updated, result = reconstruct_project_lines(project, options, SubReporter(reporter, 0.0, 1.0))
+    except EstimationError as exc:
+        rec = replace(project.reconstruction, lines3d=np.zeros((0, 6)), line_track_ids=np.zeros(0, np.int64))
+        record = StepRecord("lines", model, 0, 0.0, f"line stage failed: {exc}", stamp)
+        return replace(project, reconstruction=rec, log=project.log + (record,)), \
+            {"lines3d": 0, "lines": {"lines3d": 0, "error": str(exc)}}
+    s = result.summary()
+    rejected = ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in s["rejected"].items() if v) or "none"
+    message = (f"{len(result)} 3D line segments from {s['candidate_tracks']} line tracks "
+               f"(rejected: {rejected}), RMS {s['rms_px']:.3f} px")
+    reporter.update(1.0, f"lines: {message}")
+    record = StepRecord("lines", model, len(result), float(result.seconds), message, stamp,
+                        {"rms_px": s["rms_px"], "candidate_tracks": s["candidate_tracks"]})
+    doc = dict(s, segments=[[float(v) for v in row] for row in result.segments],
+               track_ids=[int(v) for v in result.track_ids], line_rms_px=[float(v) for v in result.rms_px])
+    return replace(updated, log=updated.log + (record,)), {"lines3d": len(result), "line_rms_px": s["rms_px"],
+                                                           "lines": doc}
