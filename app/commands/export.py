@@ -1,6 +1,7 @@
 """``omnisfm export PROJECT_DIR [--ply OUT.ply] [--obj OUT.obj] [--colmap OUT_DIR]``.
 
-PLY: the 3D points coloured from the images and the camera centres; OBJ: points as ``v``, 3D line
+PLY: the 3D points coloured from the images, the camera centres and the 3D line segments (end points
+and edges); ``--segments OUT.txt``: the segments as plain text; OBJ: points as ``v``, 3D line
 segments as ``l``; COLMAP: ``cameras.txt``, ``images.txt``, ``points3D.txt`` (the OPENCV_FISHEYE
 approximation, valid below 90 deg). Also ``--calibration OUT.json`` (camera + theta_of_r) and
 ``--opencv OUT.json`` (cv2.fisheye K, D). Formats: :mod:`core.io.export`. Exit 2 with one ``error:``
@@ -21,6 +22,8 @@ def register(subparsers) -> None:
     p.add_argument("--ply", type=Path, metavar="OUT.ply",
                    help="3D points (coloured from the images) and camera centres, binary PLY")
     p.add_argument("--obj", type=Path, metavar="OUT.obj", help="points as v, 3D line segments as l")
+    p.add_argument("--segments", type=Path, metavar="OUT.txt",
+                   help="3D line segments as plain text: track_id X0 Y0 Z0 X1 Y1 Z1 per line")
     p.add_argument("--colmap", type=Path, metavar="OUT_DIR",
                    help="COLMAP text model (cameras.txt, images.txt, points3D.txt) in OUT_DIR")
     p.add_argument("--calibration", type=Path, metavar="OUT.json",
@@ -36,10 +39,10 @@ def run(args: argparse.Namespace) -> int:
     from core.io import export
     from core.io.project import load_project
 
-    outputs = {"ply": args.ply, "obj": args.obj, "colmap": args.colmap,
+    outputs = {"ply": args.ply, "obj": args.obj, "segments": args.segments, "colmap": args.colmap,
                "calibration": args.calibration, "opencv": args.opencv}
     if all(v is None for v in outputs.values()):
-        raise InputError("export: nothing to do: give at least one of --ply, --obj, --colmap, "
+        raise InputError("export: nothing to do: give at least one of --ply, --obj, --segments, --colmap, "
                          "--calibration, --opencv")
     check_distinct_outputs({f"--{k}": v for k, v in outputs.items()})
     project = load_project(args.project_dir)
@@ -54,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
                 check_not_input(target, own)
         else:
             check_output_file(out, own, option)
-    needs_reconstruction = any(outputs[k] is not None for k in ("ply", "obj", "colmap"))
+    needs_reconstruction = any(outputs[k] is not None for k in ("ply", "obj", "segments", "colmap"))
     if needs_reconstruction:
         export.require_reconstruction(project)
     if args.colmap is not None or args.calibration is not None or args.opencv is not None:
@@ -68,6 +71,8 @@ def run(args: argparse.Namespace) -> int:
         summaries.append(("PLY", export.write_ply(project, args.ply, colors, n_sampled)))
     if args.obj is not None:
         summaries.append(("OBJ", export.write_obj(project, args.obj)))
+    if args.segments is not None:
+        summaries.append(("segments", export.write_segments(project, args.segments)))
     if args.colmap is not None:
         summaries.append(("COLMAP", export.write_colmap(project, args.colmap, colors)))
     if args.calibration is not None:

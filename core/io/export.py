@@ -10,7 +10,10 @@ Every file is written atomically (:mod:`core.io.atomic`): it is complete or abse
 * Point colours are sampled from the images (bilinear, the contract's pixel convention) at every
   inlier observation of the point's track and averaged (:func:`track_colors`); a point without a
   readable observation keeps its stored colour.
+* PLY with 3D line segments: their end points follow the cameras as vertices (colour :data:`LINE_RGB`,
+  track_id = the line track) and one ``edge`` element (``int vertex1, vertex2, track_id``, 0-based) joins each pair.
 * OBJ: the points as ``v``, then two ``v`` per 3D line segment and one ``l`` (1-based) per segment.
+* Segment list (:func:`write_segments`): plain text, ``track_id X0 Y0 Z0 X1 Y1 Z1`` per segment.
 * COLMAP text model (``cameras.txt``, ``images.txt``, ``points3D.txt``): COLMAP has no model for a
   field of view >= 180 deg, so the camera is the ``OPENCV_FISHEYE`` (Kannala–Brandt) least-squares
   approximation of :func:`core.cameras.opencv_fisheye.to_opencv_fisheye`, valid below 90 deg off
@@ -43,6 +46,8 @@ from core.io.project import ARRAYS_FILES, PROJECT_FILE
 #: the colour of the camera-centre vertices in the PLY file (magenta: never a sampled point colour
 #: by intent, distinct from the usual greys and browns of a scene)
 CAMERA_RGB = (255, 0, 255)
+#: the colour of the line segments' end-point vertices in the PLY file (yellow)
+LINE_RGB = (255, 220, 0)
 #: COLMAP's pixel origin minus ours: the centre of the top-left pixel is (0.5, 0.5) there
 COLMAP_PIXEL_OFFSET = 0.5
 COLMAP_FILES = ("cameras.txt", "images.txt", "points3D.txt")
@@ -196,6 +201,7 @@ def track_colors(project: Project) -> tuple[np.ndarray, int]:
 PLY_VERTEX_DTYPE = np.dtype([("x", "<f8"), ("y", "<f8"), ("z", "<f8"), ("red", "u1"),
                              ("green", "u1"), ("blue", "u1"), ("is_camera", "u1"),
                              ("track_id", "<i4"), ("image_index", "<i4")])
+PLY_EDGE_DTYPE = np.dtype([("vertex1", "<i4"), ("vertex2", "<i4"), ("track_id", "<i4")])
 _PLY_TYPES = {"<f8": "double", "|u1": "uchar", "<i4": "int"}
 
 
@@ -208,9 +214,10 @@ def _int32(values: np.ndarray, what: str) -> np.ndarray:
 
 def write_ply(project: Project, path: str | Path, colors: np.ndarray | None = None,
               n_from_images: int = 0) -> ExportSummary:
-    """Write the reconstruction's 3D points (P, 3) (coloured, see :func:`track_colors`) and the valid camera
-    centres to a binary PLY file, in the reconstruction's world frame (camera 0, first baseline 1). Given
-    ``colors`` (P, 3) uint8 RGB (else sampled from the images), ``n_from_images`` says how many of them came from the images (the header
+    """Write the reconstruction's 3D points (P, 3) (coloured, see :func:`track_colors`), the valid camera
+    centres and, when there are 3D line segments (L, 6), their 2 L end points and L ``edge`` elements to a binary
+    PLY file, in the reconstruction's world frame (camera 0, first baseline 1). Given ``colors`` (P, 3) uint8
+    RGB (else sampled from the images), ``n_from_images`` says how many of them came from the images (the header
     says so). Returns an :class:`ExportSummary`; ExportError without a reconstruction."""
     rec = require_reconstruction(project)
     path = Path(path)
@@ -219,31 +226,44 @@ def write_ply(project: Project, path: str | Path, colors: np.ndarray | None = No
     colors = np.asarray(colors, np.uint8).reshape(-1, 3)
     cam_index = np.flatnonzero(rec.pose_valid)
     centres = rec.camera_centres()[cam_index]
-    n_p, n_c = len(rec.points3d), len(cam_index)
-    vertices = np.zeros(n_p + n_c, PLY_VERTEX_DTYPE)
-    xyz = np.vstack([np.asarray(rec.points3d, float).reshape(-1, 3), centres])
+    segments = np.asarray(rec.lines3d, float).reshape(-1, 6)
+    n_p, n_c, n_l = len(rec.points3d), len(cam_index), len(segments)
+    vertices = np.zeros(n_p + n_c + 2 * n_l, PLY_VERTEX_DTYPE)
+    xyz = np.vstack([np.asarray(rec.points3d, float).reshape(-1, 3), centres, segments.reshape(-1, 3)])
     for k, name in enumerate("xyz"):
         vertices[name] = xyz[:, k]
-    rgb = np.vstack([colors, np.tile(np.array(CAMERA_RGB, np.uint8), (n_c, 1))])
+    rgb = np.vstack([colors, np.tile(np.array(CAMERA_RGB, np.uint8), (n_c, 1)),
+                     np.tile(np.array(LINE_RGB, np.uint8), (2 * n_l, 1))])
     for k, name in enumerate(("red", "green", "blue")):
         vertices[name] = rgb[:, k]
-    vertices["is_camera"][n_p:] = 1
-    vertices["track_id"] = np.concatenate([_int32(rec.point_track_ids, "track ids"),
-                                           np.full(n_c, -1, np.int32)])
-    vertices["image_index"] = np.concatenate([np.full(n_p, -1, np.int32), cam_index])
+    vertices["is_camera"][n_p:n_p + n_c] = 1
+    vertices["track_id"] = np.concatenate([_int32(rec.point_track_ids, "track ids"), np.full(n_c, -1, np.int32),
+                                           np.repeat(_int32(rec.line_track_ids, "line track ids"), 2)])
+    vertices["image_index"] = np.concatenate([np.full(n_p, -1, np.int32), cam_index, np.full(2 * n_l, -1, np.int32)])
     header = ["ply", "format binary_little_endian 1.0",
               f"comment OmniSfM export of project {_comment_text(project.name)}",
               f"comment the first {n_p} vertices are the 3D points (is_camera = 0, colour sampled "
               f"from the images for {n_from_images} of them), track_id = their track",
-              f"comment the last {n_c} vertices are the camera centres: is_camera = 1, "
-              f"colour {CAMERA_RGB[0]} {CAMERA_RGB[1]} {CAMERA_RGB[2]}, image_index = their image",
-              f"element vertex {n_p + n_c}"]
+              f"comment the next {n_c} vertices are the camera centres: is_camera = 1, "
+              f"colour {CAMERA_RGB[0]} {CAMERA_RGB[1]} {CAMERA_RGB[2]}, image_index = their image"]
+    if n_l:
+        header.append(f"comment the last {2 * n_l} vertices are the end points of the {n_l} 3D line segments "
+                      f"(colour {LINE_RGB[0]} {LINE_RGB[1]} {LINE_RGB[2]}, track_id = their line track), joined "
+                      f"by the edge elements")
+    header.append(f"element vertex {len(vertices)}")
     header += [f"property {_PLY_TYPES[vertices.dtype[name].str]} {name}"
                for name in vertices.dtype.names]
+    edges = np.zeros(n_l, PLY_EDGE_DTYPE)
+    if n_l:
+        first = n_p + n_c + 2 * np.arange(n_l)
+        edges["vertex1"], edges["vertex2"] = first, first + 1
+        edges["track_id"] = _int32(rec.line_track_ids, "line track ids")
+        header.append(f"element edge {n_l}")
+        header += [f"property {_PLY_TYPES[edges.dtype[name].str]} {name}" for name in edges.dtype.names]
     header += ["end_header", ""]
-    data = "\n".join(header).encode("ascii") + vertices.tobytes()
+    data = "\n".join(header).encode("ascii") + vertices.tobytes() + edges.tobytes()
     _write(path, lambda f: f.write(data), binary=True)
-    return ExportSummary((path,), n_p, n_c, 0, f"{n_from_images} point colours from the images")
+    return ExportSummary((path,), n_p, n_c, n_l, f"{n_from_images} point colours from the images")
 
 
 # ---- OBJ ------------------------------------------------------------------------------------------
@@ -273,6 +293,20 @@ def write_obj(project: Project, path: str | Path) -> ExportSummary:
                + _rows_text("l %d %d", np.column_stack([first, first + 1])) if n_l else ""))
     _write(path, lambda f: f.write(text))
     return ExportSummary((path,), n_p, 0, n_l)
+
+
+def write_segments(project: Project, path: str | Path) -> ExportSummary:
+    """Write the reconstruction's 3D line segments as plain text, one per line: ``track_id X0 Y0 Z0 X1 Y1 Z1``
+    (world frame of the reconstruction), after ``#`` comment lines naming the project and the columns."""
+    rec = require_reconstruction(project)
+    path = Path(path)
+    segments = np.asarray(rec.lines3d, float).reshape(-1, 6)
+    rows = np.column_stack([np.asarray(rec.line_track_ids, float), segments]) if len(segments) else np.zeros((0, 7))
+    text = (f"# OmniSfM 3D line segments of project {_comment_text(project.name)}: {len(segments)}\n"
+            "# track_id X0 Y0 Z0 X1 Y1 Z1 (end points, world frame of the reconstruction)\n"
+            + _rows_text("%d %.17g %.17g %.17g %.17g %.17g %.17g", rows))
+    _write(path, lambda f: f.write(text))
+    return ExportSummary((path,), 0, 0, len(segments))
 
 
 # ---- COLMAP text model ------------------------------------------------------------------------------
