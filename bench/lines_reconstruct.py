@@ -65,8 +65,8 @@ def similarity(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, np.
 
 @dataclass(frozen=True)
 class RoomTruth:
-    """The true edges (E, 6), their visible intervals (E, 2) as fractions of each edge (NaN: not visible in
-    two views over MIN_EDGE_PX), and the room's largest side (m)."""
+    """The true edges (E, 6), the extent (E, 2) of the part of each seen by two views as fractions of the edge
+    (NaN: not seen by two views over MIN_EDGE_PX pixels each), and the room's largest side (m)."""
 
     edges: np.ndarray
     visible: np.ndarray
@@ -93,7 +93,7 @@ def room_truth(folder: Path, samples: int = 400) -> RoomTruth:
     twice = seen.sum(axis=0) >= 2
     interval = np.full((len(edges), 2), np.nan)
     for e in np.flatnonzero(twice.any(axis=1)):
-        idx = np.flatnonzero(seen[:, e].any(axis=0))
+        idx = np.flatnonzero(twice[e])
         interval[e] = s[idx[0]], s[idx[-1]]
     return RoomTruth(edges, interval, float(max(room.width, room.height, room.depth)))
 

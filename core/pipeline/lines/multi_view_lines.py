@@ -27,7 +27,8 @@ The line stage after the point reconstruction (poses cam_from_world and the lens
    observations within ``max_residual_px``; ``"weak_geometry"`` the views' planes cut at less than
    ``min_plane_angle_deg`` (a line along the baseline); ``"behind_camera"`` an end ray meets the line behind its
    camera or nearly parallel to it.
-6. **Segments**: each kept observation's end rays meet the line; the segment spans the extreme meeting points.
+6. **Segments**: each kept observation's end rays meet the line; the segment spans the part of the line seen by
+   at least two views (the union of the pairwise overlaps of the views' intervals).
 """
 
 from __future__ import annotations
@@ -59,14 +60,14 @@ REJECTION_REASONS = ("residual", "weak_geometry", "behind_camera")
 class LineStageOptions:
     """Options of the line stage (module docstring; lengths in pixels, angles in degrees), validated."""
 
-    detection: CurvedSegmentOptions = field(default_factory=lambda: CurvedSegmentOptions(min_chain_px=40))
+    detection: CurvedSegmentOptions = field(default_factory=lambda: CurvedSegmentOptions(min_chain_px=20))
     min_length_px: int = 40
-    min_plane_angle_deg: float = 2.0
+    min_plane_angle_deg: float = 4.0
     min_end_angle_deg: float = 3.0
     min_overlap: float = 0.5
     n_positions: int = 16
-    side_offsets: tuple[float, ...] = (2.0, 4.0)
-    max_colour_difference: float = 24.0
+    side_offsets: tuple[float, ...] = (1.5, 3.0)
+    max_colour_difference: float = 32.0
     rays_per_arc: int = 24
     max_residual_px: float = 1.5
     max_pairs: int | None = None
@@ -429,19 +430,21 @@ def reconstruct_lines(images: list[np.ndarray], cameras: list[Camera], R: np.nda
     rms = _observation_rms(lines, obs, R, t, index, len(obs_pairs))
     origins, directions = _line_points(lines)
     min_sin2 = np.sin(np.radians(options.min_end_angle_deg)) ** 2
-    lo, hi = np.full(len(tracks), np.inf), np.full(len(tracks), -np.inf)
     front = np.ones(len(tracks), bool)
     normals = [[] for _ in tracks]
+    intervals = [[] for _ in tracks]
     for (m, v, k) in obs_pairs:
         u, ok, _ = _end_parameters(views[v], np.array([k]), origins[m:m + 1], directions[m:m + 1], min_sin2)
         front[m] &= bool(ok[0])
-        lo[m], hi[m] = min(lo[m], u.min()), max(hi[m], u.max())
+        intervals[m].append((float(u.min()), float(u.max())))
         normals[m].append(views[v].R.T @ views[v].normals[k])
+    lo, hi = np.array([seen_twice(np.array(iv)) for iv in intervals]).T
     spread = np.array([_largest_plane_angle(np.array(ns)) for ns in normals])
     strong = spread >= np.radians(options.min_plane_angle_deg)
     rejected["weak_geometry"] += int(np.sum(~strong))
     rejected["behind_camera"] += int(np.sum(strong & ~front))
-    good = strong & front
+    good = strong & front & (hi > lo)
+    rejected["behind_camera"] += int(np.sum(strong & front & ~(hi > lo)))
     keep_idx = np.flatnonzero(good)
     segments = np.concatenate([origins + lo[:, None] * directions, origins + hi[:, None] * directions], axis=1)
     rows, line_rms, n_views = [], [], []
@@ -472,6 +475,18 @@ def _ray_distances(line: np.ndarray, obs: RayObservations, sel: np.ndarray, R: n
     n = line_moments_in_camera(line[None], R[obs.view[sel]], t[obs.view[sel]])
     n /= np.linalg.norm(n, axis=1, keepdims=True)
     return pixel_distances(obs.rays[sel], obs.ray_jacobians[sel], n)
+
+
+def seen_twice(intervals: np.ndarray) -> tuple[float, float]:
+    """The extent [lo, hi] of the part of a line covered by at least two of the views' intervals (k, 2)
+    [u0, u1] (lo > hi where no two overlap)."""
+    lo, hi = np.inf, -np.inf
+    for a in range(len(intervals)):
+        for b in range(a + 1, len(intervals)):
+            x0, x1 = max(intervals[a, 0], intervals[b, 0]), min(intervals[a, 1], intervals[b, 1])
+            if x1 > x0:
+                lo, hi = min(lo, x0), max(hi, x1)
+    return lo, hi
 
 
 def _largest_plane_angle(world_normals: np.ndarray) -> float:

@@ -1,0 +1,108 @@
+"""The line stage (core/pipeline/lines/multi_view_lines.py) on the rendered room samples, with the renderer's true
+camera and poses (so the segments are in the truth's world frame), and its place in a project (save -> load)."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bench.lines_reconstruct import edge_errors, room_truth
+from core.cameras.registry import camera_from_dict
+from core.geometry.transforms import Rigid3
+from core.io.images import read_image
+from core.io.project import load_project, save_project
+from core.pipeline.lines.multi_view_lines import (LineStageOptions, ray_line_meeting, reconstruct_lines,
+                                                  reconstruct_project_lines)
+from core.scene.project import Reconstruction
+
+SAMPLES = Path(__file__).resolve().parents[4] / "sample_projects"
+
+
+def test_ray_line_meeting_finds_the_crossing_point():
+    """A ray through a known point of a line meets the line there, at the known distance along both."""
+    rng = np.random.default_rng(3)
+    origin, direction = rng.normal(size=3), rng.normal(size=3)
+    direction /= np.linalg.norm(direction)
+    u_true = 1.7
+    hit = origin + u_true * direction
+    centre = rng.normal(size=3) * 4
+    ray = (hit - centre) / np.linalg.norm(hit - centre)
+    s, u, sin2 = ray_line_meeting(centre, ray, origin, direction)
+    assert u == pytest.approx(u_true, abs=1e-9)
+    assert s == pytest.approx(np.linalg.norm(hit - centre), abs=1e-9)
+    assert 0 < sin2 <= 1
+    s_back, _, _ = ray_line_meeting(centre, -ray, origin, direction)
+    assert s_back < 0                                    # the line is behind the opposite ray
+
+
+@pytest.fixture(scope="module", params=["fisheye190_room", "paracatadioptric_room"])
+def sample_lines(request):
+    folder = SAMPLES / request.param
+    gt = json.loads((folder / "ground_truth.json").read_text())
+    camera = camera_from_dict(gt["camera"])
+    R = np.array([p["R"] for p in gt["poses"]])
+    t = np.array([p["t"] for p in gt["poses"]])
+    images = [read_image(folder / p["image"]) for p in gt["poses"]]
+    return folder, reconstruct_lines(images, [camera] * len(images), R, t, LineStageOptions())
+
+
+def test_room_edges_come_out_along_the_true_edges(sample_lines):
+    """Straight room edges (walls, door, window, table) seen by both views are reconstructed along the true
+    edges: the truth comes from the room's geometry, not from the detector."""
+    folder, result = sample_lines
+    errors = edge_errors(result.segments, room_truth(folder))
+    found = [e for e in errors if e["angle_deg"] is not None]
+    assert len(found) >= 0.3 * len(errors), errors
+    angles = np.array([e["angle_deg"] for e in found])
+    assert np.median(angles) < 1.5, angles
+    assert np.mean(angles < 1.0) >= 0.3, angles
+    ends = np.array([e["endpoint"] for e in found])
+    assert np.mean(ends <= 0.02) >= 0.3, ends
+
+
+def test_line_residuals_are_those_of_edge_pixels(sample_lines):
+    """Rendered edges carry the renderer's sub-pixel blur and JPEG: the line residual is a fraction of a pixel,
+    every kept line within the rejection bound, and every kept line seen in two views."""
+    _, result = sample_lines
+    assert len(result) >= 20
+    assert 0.1 < result.overall_rms_px < 0.8
+    assert np.all(result.rms_px <= LineStageOptions().max_residual_px)
+    assert np.all(result.n_views >= 2)
+    assert len(result.tracks) == int(result.n_views.sum())
+    assert set(result.rejected) == {"residual", "weak_geometry", "behind_camera"}
+
+
+def test_segments_lie_in_front_of_both_cameras(sample_lines):
+    """The segments' end points are inside the room (6 x 3 x 5 m around the origin, 10 % margin), but for a few
+    wrong matches between parallel edges (two views cannot tell them apart by geometry)."""
+    _, result = sample_lines
+    inside = np.all(np.abs(result.segments.reshape(-1, 2, 3)) <= np.array([3.0, 1.5, 2.5]) * 1.1, axis=(1, 2))
+    assert np.mean(inside) >= 0.9, result.segments[~inside]
+
+
+def test_project_lines_round_trip(tmp_path):
+    """The line stage on a project posed with the true poses: its 3D segments and line tracks are saved into the
+    side file and read back unchanged; the points and poses are untouched."""
+    folder = SAMPLES / "paracatadioptric_room"
+    gt = json.loads((folder / "ground_truth.json").read_text())
+    project = load_project(folder)
+    poses = tuple(Rigid3(np.array(p["R"]), np.array(p["t"])) for p in gt["poses"])
+    points = np.array(gt["points3d"])
+    project = replace(project, calibration=camera_from_dict(gt["camera"]),
+                      reconstruction=Reconstruction(poses, np.ones(2, bool), points3d=points,
+                                                    point_colors=np.full((len(points), 3), 200, np.uint8),
+                                                    point_track_ids=np.array(gt["track_ids"])))
+    updated, result = reconstruct_project_lines(project)
+    assert len(result) > 0
+    saved = save_project(updated, tmp_path / "copy")
+    loaded = load_project(saved.folder)
+    rec = loaded.reconstruction
+    np.testing.assert_array_equal(rec.lines3d, result.segments)
+    np.testing.assert_array_equal(rec.line_track_ids, result.track_ids)
+    np.testing.assert_array_equal(loaded.lines.obs, result.tracks.obs)
+    np.testing.assert_array_equal(rec.points3d, points)
+    assert set(loaded.lines.track_ids) == set(result.track_ids)
