@@ -1,0 +1,63 @@
+"""``omnisfm reconstruct`` reconstructs 3D line segments after the points (``--no-lines`` skips them) and
+``omnisfm export`` writes them (OBJ ``l`` records, PLY edges, the plain-text segment list)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.cli_helpers import run_omnisfm
+
+SAMPLE = Path(__file__).resolve().parents[1] / "sample_projects" / "paracatadioptric_room"
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    out = {}
+    for name, extra in (("lines", []), ("no_lines", ["--no-lines"])):
+        folder = tmp_path_factory.mktemp(name) / "project"
+        shutil.copytree(SAMPLE, folder)
+        proc = run_omnisfm("reconstruct", str(folder), "--out", str(folder.parent / "RESULT.json"), "--quiet",
+                           *extra, timeout=600)
+        assert proc.returncode == 0, proc.stderr
+        out[name] = (folder, json.loads((folder.parent / "RESULT.json").read_text()))
+    return out
+
+
+def test_lines_are_reconstructed_by_default_and_the_points_do_not_change(runs):
+    _, with_lines = runs["lines"]
+    _, without = runs["no_lines"]
+    assert with_lines["lines3d"] >= 10
+    assert with_lines["lines3d"] == len(with_lines["lines"]["segments"])
+    assert 0 < with_lines["line_rms_px"] < 1.0
+    assert set(with_lines["lines"]["rejected"]) == {"residual", "weak_geometry", "behind_camera"}
+    assert without["lines3d"] == 0 and "lines" not in without
+    for key in ("points3d", "rms_reprojection_px", "theta_of_r", "poses", "camera"):
+        assert with_lines[key] == without[key], key
+
+
+def test_export_writes_the_segments(runs, tmp_path):
+    folder, result = runs["lines"]
+    n = result["lines3d"]
+    proc = run_omnisfm("export", str(folder), "--obj", str(tmp_path / "m.obj"), "--ply", str(tmp_path / "m.ply"),
+                       "--segments", str(tmp_path / "m.txt"))
+    assert proc.returncode == 0, proc.stderr
+    obj = (tmp_path / "m.obj").read_text().splitlines()
+    assert sum(line.startswith("l ") for line in obj) == n
+    header = (tmp_path / "m.ply").read_bytes().split(b"end_header")[0].decode()
+    assert f"element edge {n}" in header
+    rows = np.loadtxt(tmp_path / "m.txt", comments="#").reshape(-1, 7)
+    np.testing.assert_allclose(rows[:, 1:], np.array(result["lines"]["segments"]), rtol=0, atol=1e-12)
+    assert sorted(rows[:, 0].astype(int)) == sorted(result["lines"]["track_ids"])
+
+
+def test_no_lines_project_exports_no_edges(runs, tmp_path):
+    folder, _ = runs["no_lines"]
+    proc = run_omnisfm("export", str(folder), "--ply", str(tmp_path / "m.ply"), "--obj", str(tmp_path / "m.obj"))
+    assert proc.returncode == 0, proc.stderr
+    assert b"element edge" not in (tmp_path / "m.ply").read_bytes().split(b"end_header")[0]
+    assert not any(line.startswith("l ") for line in (tmp_path / "m.obj").read_text().splitlines())
