@@ -33,6 +33,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from bench.noncentral_room import similarity_align  # noqa: E402
 from core.cameras.registry import camera_from_dict  # noqa: E402
 from core.io.images import read_image  # noqa: E402
 from core.io.project import images_in_folder, load_project, new_project  # noqa: E402
@@ -54,13 +55,13 @@ COMMAND = SequenceOptions(two_view=TwoViewOptions(sigma_px=1.0))
 
 
 def similarity(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-    """Least-squares s, R, t with dst ≈ s R src + t for points (N, 3) (Umeyama 1991)."""
-    mu_s, mu_d = src.mean(0), dst.mean(0)
-    U, S, Vt = np.linalg.svd((dst - mu_d).T @ (src - mu_s))
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
-    R = U @ D @ Vt
-    s = float(np.trace(np.diag(S) @ D) / np.sum((src - mu_s) ** 2))
-    return s, R, mu_d - s * R @ mu_s
+    """s, R, t with dst ≈ s R src + t for points (N, 3): the least-squares similarity of
+    bench/noncentral_room.py (Umeyama 1991), read back from the points it maps."""
+    mapped = similarity_align(src, dst)
+    A, *_ = np.linalg.lstsq(np.column_stack([src, np.ones(len(src))]), mapped, rcond=None)
+    sR = A[:3].T
+    s = float(np.cbrt(np.linalg.det(sR)))
+    return s, sR / s, A[3]
 
 
 @dataclass(frozen=True)
@@ -133,3 +134,125 @@ def edge_errors(segments: np.ndarray, truth: RoomTruth) -> list[dict]:
                 best = cand
         out.append(best or {"edge": int(e), "angle_deg": None})
     return out
+
+
+def room_report(name: str) -> None:
+    """Reconstruct a copy of a rendered sample (points from its tracks), then its lines; print the edge scores."""
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp) / name
+        shutil.copytree(SAMPLES / name, folder)
+        project = load_project(folder)
+        t0 = time.perf_counter()
+        _, project = reconstruct_project(project, COMMAND)
+        t_points = time.perf_counter() - t0
+        updated, lines = reconstruct_project_lines(project)
+        truth = room_truth(SAMPLES / name)
+        s, R, t = to_truth_frame(updated)
+        ends = np.concatenate([s * lines.segments[:, :3] @ R.T + t, s * lines.segments[:, 3:] @ R.T + t], axis=1)
+        errors = edge_errors(ends, truth)
+    found = [e for e in errors if e["angle_deg"] is not None]
+    good = [e for e in found if e["angle_deg"] <= DIRECTION_DEG and e["endpoint"] <= ENDPOINT_FRACTION]
+    angles = np.array([e["angle_deg"] for e in found]) if found else np.zeros(0)
+    end_err = np.array([e["endpoint"] for e in found]) if found else np.zeros(0)
+    print(f"{name}: {len(updated.images)} views, {len(lines)} segments, line RMS {lines.overall_rms_px:.3f} px, "
+          f"rejected {lines.rejected}; points {t_points:.1f} s, lines {lines.seconds:.1f} s "
+          f"(+{100 * lines.seconds / t_points:.0f} %)")
+    print(f"  visible true edges (> {MIN_EDGE_PX:.0f} px in two views): {len(errors)}; a segment along it: "
+          f"{len(found)} ({100 * len(found) / max(len(errors), 1):.0f} %); direction <= {DIRECTION_DEG} deg and end "
+          f"points <= {100 * ENDPOINT_FRACTION:.0f} %: {len(good)} ({100 * len(good) / max(len(errors), 1):.0f} %)")
+    if found:
+        print(f"  direction error deg: median {np.median(angles):.2f}, max {angles.max():.2f}; end-point error "
+              f"(of the room's {truth.size_m:.0f} m): median {100 * np.median(end_err):.1f} %, max "
+              f"{100 * end_err.max():.1f} %")
+
+
+def grid_lines_in_images(folder: Path = FISHEYE2) -> dict[int, tuple[np.ndarray, np.ndarray, object]]:
+    """Image number -> (R_b, t_b, OCamCalib camera) of the board (bench/board_reference.py)."""
+    from bench.board_reference import board_poses
+    from core.io.ocamcalib import read_ocamcalib
+
+    ocam = read_ocamcalib(folder / "calib_results.txt")
+    return {k: (R, t, ocam) for k, (R, t, _) in board_poses(folder).items()}
+
+
+#: candidate board lines (point, direction) in grid units, both layouts of OpenCV's corner order covered:
+#: lines x = c (along y) and y = c (along x), c = -4.5 .. 4.5
+GRID_LINES = ([(np.array([c, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]), ("x", c)) for c in np.arange(-4.5, 5.0)]
+              + [(np.array([0.0, c, 0.0]), np.array([1.0, 0.0, 0.0]), ("y", c)) for c in np.arange(-4.5, 5.0)])
+
+
+def identify_grid_lines(project, tracks, boards, tol_deg: float = 0.5) -> dict[int, tuple]:
+    """Line track id -> board line key ("x" or "y", c) when, in at least two of its images with a board pose, both
+    end pixels' rays (OCamCalib) lie within ``tol_deg`` of that board line's interpretation plane."""
+    numbers = [int(Path(im.path).stem.split("_")[-1]) for im in project.images]
+    votes: dict[int, dict] = {}
+    for row in tracks.obs:
+        tid, image = int(row[0]), int(row[1])
+        k = numbers[image]
+        if k not in boards:
+            continue
+        R, t, ocam = boards[k]
+        rays = ocam.pixels_to_rays(row[2:].reshape(2, 2))
+        for P, d, key in GRID_LINES:
+            n = np.cross(R @ P + t, R @ d)
+            n /= np.linalg.norm(n)
+            if np.all(np.degrees(np.abs(np.arcsin(rays @ n))) < tol_deg):
+                votes.setdefault(tid, {}).setdefault(key, 0)
+                votes[tid][key] += 1
+    out = {}
+    for tid, v in votes.items():
+        key, count = max(v.items(), key=lambda kv: kv[1])
+        if count >= 2:
+            out[tid] = key
+    return out
+
+
+def fisheye2_report(n_images: int = 15) -> None:
+    """Reconstruct a fresh folder of the fisheye2 images, then its lines; the board's grid lines among them."""
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp) / "fisheye2"
+        folder.mkdir()
+        for k in range(1, n_images + 1):
+            shutil.copy(FISHEYE2 / f"Fisheye2_{k}.jpg", folder)
+        project = new_project(folder, images_in_folder(folder))
+        t0 = time.perf_counter()
+        _, project = reconstruct_project(project, COMMAND)
+        t_points = time.perf_counter() - t0
+        updated, lines = reconstruct_project_lines(project)
+    boards = grid_lines_in_images()
+    grid = identify_grid_lines(updated, lines.tracks, boards)
+    directions = {tid: (lines.segments[tid, 3:] - lines.segments[tid, :3]) for tid in grid}
+    keys = sorted(set(grid.values()))
+    print(f"fisheye2: {n_images} views, {len(lines)} segments, line RMS {lines.overall_rms_px:.3f} px, rejected "
+          f"{lines.rejected}; points {t_points:.1f} s, lines {lines.seconds:.1f} s "
+          f"(+{100 * lines.seconds / t_points:.0f} %)")
+    print(f"  board grid lines reconstructed: {len(keys)} distinct of 18 ({len(grid)} segments): {keys}")
+    parallel, crossing = [], []
+    tids = list(grid)
+    for a in range(len(tids)):
+        for b in range(a + 1, len(tids)):
+            da, db = directions[tids[a]], directions[tids[b]]
+            ang = np.degrees(np.arccos(min(1.0, abs(da @ db) / np.linalg.norm(da) / np.linalg.norm(db))))
+            (parallel if grid[tids[a]][0] == grid[tids[b]][0] else crossing).append(ang)
+    if parallel:
+        print(f"  parallel pairs: {len(parallel)}, angle median {np.median(parallel):.2f} deg, max "
+              f"{np.max(parallel):.2f} deg")
+    if crossing:
+        dev = np.abs(90.0 - np.array(crossing))
+        print(f"  crossing pairs: {len(crossing)}, |90 - angle| median {np.median(dev):.2f} deg, max "
+              f"{dev.max():.2f} deg")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--only", default="fisheye190_room,paracatadioptric_room,fisheye_room_walk,fisheye2")
+    args = parser.parse_args()
+    for name in args.only.split(","):
+        if name == "fisheye2":
+            fisheye2_report()
+        else:
+            room_report(name)
+
+
+if __name__ == "__main__":
+    main()

@@ -45,7 +45,7 @@ from core.cameras.base import Camera
 from core.errors import InputError
 from core.features.curved_segments import CurvedSegmentOptions, GreatCircleArcs, detect_great_circles
 from core.geometry.lines import plucker_from_planes
-from core.geometry.sphere_lines import great_circle_angles, line_moments_in_camera, pixel_distances
+from core.geometry.sphere_lines import line_moments_in_camera, pixel_distances
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
 from core.optim.sphere_line_ba import SphereLineBAOptions, bundle_adjust_sphere_lines, ray_pixel_jacobians
 from core.scene.tracks import LineTracks
@@ -461,10 +461,8 @@ def reconstruct_lines(images: list[np.ndarray], cameras: list[Camera], R: np.nda
         ray_sel = np.isin(index, sel)
         line_rms.append(float(np.sqrt(np.mean(_ray_distances(lines[m], obs, ray_sel, R, t) ** 2))))
         n_views.append(len(sel))
-    all_sel = np.isin(obs.line, keep_idx)
     overall = float(np.sqrt(np.mean(np.concatenate(
         [_ray_distances(lines[m], obs, obs.line == m, R, t) for m in keep_idx]) ** 2))) if len(keep_idx) else 0.0
-    del all_sel
     return LineReconstruction(segments[keep_idx], lines[keep_idx], np.arange(len(keep_idx), dtype=np.int64),
                               np.array(line_rms), np.array(n_views, np.int64),
                               LineTracks(np.array(rows, float).reshape(-1, 6)), rejected, empty.arcs_per_image,
