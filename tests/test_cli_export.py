@@ -35,8 +35,10 @@ def test_export_all_three_formats(project_dir, tmp_path):
                   "--colmap", tmp_path / "sparse")
     assert out.returncode == 0, out.stderr
     assert out.stderr == ""
-    v = PlyData.read(str(tmp_path / "a.ply"))["vertex"]
-    assert v.count == 60 + 3 and int(np.sum(v["is_camera"])) == 3
+    ply = PlyData.read(str(tmp_path / "a.ply"))
+    v = ply["vertex"]
+    assert v.count == 60 + 3 + 2 * 4 and int(np.sum(v["is_camera"])) == 3   # 4 segments: 8 end points
+    assert ply["edge"].count == 4
     verts, lines = parse_obj(tmp_path / "a.obj")
     assert (len(verts), len(lines)) == (60 + 8, 4)
     cameras, images, points = parse_colmap(tmp_path / "sparse")

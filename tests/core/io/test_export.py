@@ -120,17 +120,25 @@ def test_ply_points_coloured_from_the_images_and_camera_centres(project, tmp_pat
     assert out.read_bytes().startswith(b"ply\nformat binary_little_endian 1.0\n")
     ply = PlyData.read(str(out))
     v = ply["vertex"]
-    assert v.count == 80 + 3 and summary.points == 80 and summary.cameras == 3
+    n_l = len(rec.lines3d)
+    assert n_l > 0 and summary.lines == n_l
+    assert v.count == 80 + 3 + 2 * n_l and summary.points == 80 and summary.cameras == 3
     xyz = np.column_stack([v["x"], v["y"], v["z"]])
     is_cam = np.asarray(v["is_camera"]) == 1
-    np.testing.assert_array_equal(is_cam, np.arange(83) >= 80)
+    np.testing.assert_array_equal(is_cam, (np.arange(v.count) >= 80) & (np.arange(v.count) < 83))
+    # the segments' end points follow the cameras, joined by one edge each
+    np.testing.assert_allclose(xyz[83:], rec.lines3d.reshape(-1, 3), rtol=0, atol=1e-12)
+    e = ply["edge"]
+    np.testing.assert_array_equal(np.column_stack([e["vertex1"], e["vertex2"]]),
+                                  83 + np.arange(2 * n_l).reshape(-1, 2))
+    np.testing.assert_array_equal(np.asarray(e["track_id"]), rec.line_track_ids)
     np.testing.assert_allclose(xyz[:80], rec.points3d, rtol=0, atol=1e-12)
     centres = np.array([-P.R.T @ P.t for P in rec.cams_from_world])
-    np.testing.assert_allclose(xyz[80:], centres, atol=1e-12)
+    np.testing.assert_allclose(xyz[80:83], centres, atol=1e-12)
     np.testing.assert_array_equal(np.asarray(v["track_id"])[:80], rec.point_track_ids)
-    np.testing.assert_array_equal(np.asarray(v["image_index"])[80:], [0, 1, 2])
+    np.testing.assert_array_equal(np.asarray(v["image_index"])[80:83], [0, 1, 2])
     rgb = np.column_stack([v["red"], v["green"], v["blue"]]).astype(float)
-    np.testing.assert_array_equal(rgb[80:], np.tile(export.CAMERA_RGB, (3, 1)))
+    np.testing.assert_array_equal(rgb[80:83], np.tile(export.CAMERA_RGB, (3, 1)))
     total, count = expected_colors(project)
     assert np.all(count > 0)
     # a linear ramp is sampled exactly; only the rounding to uint8 remains (a half-pixel shift of
