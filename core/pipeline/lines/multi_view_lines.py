@@ -94,7 +94,7 @@ class LineStageOptions:
 @dataclass(frozen=True, eq=False)
 class LineReconstruction:
     """The line stage's result. segments (L, 6) [X0, Y0, Z0, X1, Y1, Z1] world; lines (L, 6) unit Plücker
-    (moment | direction, world); track_ids (L,) into ``tracks``; rms_px (L,) RMS pixel distance of each line's
+    (moment | direction, world); track_ids (L,) of ``tracks``; rms_px (L,) RMS pixel distance of each line's
     measured edge pixels to its image; n_views (L,); tracks: the kept observations (one arc's end pixels per
     image, rows [track_id, image, x0, y0, x1, y1]); rejected {reason: count}; arcs_per_image (n_images,);
     pair_matches {(i, j): count}; overall RMS px over every measured ray; seconds."""
@@ -523,7 +523,9 @@ def reconstruct_project_lines(project, options: LineStageOptions = LineStageOpti
     arcs matched over the image pairs :func:`core.pipeline.multi_view.sequence_project.pairs_to_match` gives,
     triangulated with the project's poses and calibration held fixed. Returns (the project with the line tracks
     and the reconstruction's 3D segments replaced by the new ones (not saved), the
-    :class:`LineReconstruction` in the project's image indices). ``images`` (n,) saves reading them again."""
+    :class:`LineReconstruction` in the project's image indices and line track ids). The project's own line
+    tracks (drawn by hand) are kept before the new ones, whose ids follow theirs; tracks that repeat the automatic
+    ones of an earlier run are replaced. ``images`` (n,) saves reading them again."""
     from dataclasses import replace
 
     from core.io.images import read_image
@@ -544,10 +546,25 @@ def reconstruct_project_lines(project, options: LineStageOptions = LineStageOpti
                                rec.translations()[placed], options, pairs_to_match(len(placed)), reporter)
     obs = result.tracks.obs.copy()
     obs[:, 1] = placed[obs[:, 1].astype(np.int64)]
-    result = replace(result, tracks=LineTracks(obs))
-    updated = replace(project, lines=result.tracks,
+    own = _own_line_tracks(project.lines, obs)
+    shift = own.next_track_id()
+    obs[:, 0] += shift
+    result = replace(result, tracks=LineTracks(obs), track_ids=result.track_ids + shift)
+    updated = replace(project, lines=LineTracks(np.vstack([own.obs, obs])),
                       reconstruction=replace(rec, lines3d=result.segments, line_track_ids=result.track_ids))
     return updated, result
+
+
+def _own_line_tracks(tracks: LineTracks, new_obs: np.ndarray) -> LineTracks:
+    """The project's line tracks that are not one of the new automatic ones (``new_obs`` rows [id, image, x0, y0,
+    x1, y1]): a track every observation of which is a new row (the same image and end pixels to 1e-6 px: the
+    automatic tracks of an earlier run with the same calibration) is dropped, every other (e.g. drawn by hand) kept."""
+    if len(tracks) == 0:
+        return tracks
+    new_rows = {tuple(np.round(r[1:], 6)) for r in new_obs}
+    repeated = np.array([tuple(np.round(r[1:], 6)) in new_rows for r in tracks.obs], bool)
+    stale = [tid for tid in tracks.track_ids if repeated[tracks.track_column == tid].all()]
+    return LineTracks(tracks.obs[~np.isin(tracks.track_column, stale)])
 
 
 def add_project_lines(project, reporter: Reporter = NULL_REPORTER,

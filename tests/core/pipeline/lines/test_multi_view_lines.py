@@ -18,6 +18,7 @@ from core.io.project import load_project, save_project
 from core.pipeline.lines.multi_view_lines import (LineStageOptions, ray_line_meeting, reconstruct_lines,
                                                   reconstruct_project_lines)
 from core.scene.project import Reconstruction
+from core.scene.tracks import LineTracks
 
 SAMPLES = Path(__file__).resolve().parents[4] / "sample_projects"
 
@@ -106,3 +107,10 @@ def test_project_lines_round_trip(tmp_path):
     np.testing.assert_array_equal(loaded.lines.obs, result.tracks.obs)
     np.testing.assert_array_equal(rec.points3d, points)
     assert set(loaded.lines.track_ids) == set(result.track_ids)
+    # a hand-drawn line track survives the stage; the automatic tracks of this run are replaced, not repeated
+    hand = np.array([[0, 0, 100.0, 100.0, 150.0, 120.0], [0, 1, 110.0, 100.0, 160.0, 125.0]])
+    earlier = np.column_stack([updated.lines.obs[:, 0] + 1, updated.lines.obs[:, 1:]])   # ids after the hand's
+    again, second = reconstruct_project_lines(replace(updated, lines=LineTracks(np.vstack([hand, earlier]))))
+    assert len(again.lines) == len(hand) + len(second.tracks)
+    np.testing.assert_array_equal(again.lines.obs[:2], hand)
+    assert 0 not in set(second.track_ids)
