@@ -15,6 +15,13 @@ edge pixels lie within 0.5 deg of the image of g. Reported: how many grid lines,
 and the crossing angles; the time of the point reconstruction and of the line stage.
 
     .venv/bin/python bench/lines_reconstruct.py [--only fisheye190_room,paracatadioptric_room,fisheye_room_walk,fisheye2]
+
+Measured (2 loaded cores, commit of this paragraph): visible true edges with a segment along them 9/11
+(fisheye190_room), 7/22 (paracatadioptric_room), 20/27 (fisheye_room_walk); direction error median 1.18, 0.42,
+0.60 deg; end points within 2 % for 1, 3 and 4 of them (median end-point error 6.8, 5.6, 8.5 % of 6 m: the
+segments cover only the parts of an edge the detector found in two views); line RMS 0.41-0.45 px. fisheye2: 21
+segments, 2 of the 18 grid lines (the board's inner lines break into square-long pieces at every corner and are
+not detected as arcs), line stage 30 s against 641 s for the points (+5 %).
 """
 
 from __future__ import annotations
