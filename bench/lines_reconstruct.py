@@ -1,0 +1,265 @@
+"""Benchmark of the line stage (core/pipeline/lines/multi_view_lines.py) after ``omnisfm reconstruct``.
+
+Rendered rooms (sample_projects/fisheye190_room, paracatadioptric_room, fisheye_room_walk), against the room's
+true 3D edges (:func:`core.synthetic.scenes.room_segments`): a true edge is *visible* when at least two views see
+more than ``MIN_EDGE_PX`` pixels of it (sampled along the edge, projected through the true camera into the view
+field); it is *reconstructed* when a 3D segment, after the similarity mapping the reconstructed points onto their
+true 3D points, lies along it (direction within 1 deg, both end points within 2 % of the room's largest side from
+the edge's line). Reported per edge: the direction error and the end-point error against the true edge clipped to
+its visible part.
+
+Real ocamcalib_fisheye2 (15 views): the board's 18 grid lines (the 6 x 8 inner corners' 6 rows and 8 columns and
+the board's border: 8 + 10 lines) are found in each image from the corners (bench/board_reference.py) and
+OCamCalib's calibration; a reconstructed line is grid line g when, in at least two of its images, its measured
+edge pixels lie within 0.5 deg of the image of g. Reported: how many grid lines, the angles between parallel ones
+and the crossing angles; the time of the point reconstruction and of the line stage.
+
+    .venv/bin/python bench/lines_reconstruct.py [--only fisheye190_room,paracatadioptric_room,fisheye_room_walk,fisheye2]
+
+Measured (2 loaded cores, commit of this paragraph): visible true edges with a segment along them 9/11
+(fisheye190_room), 7/22 (paracatadioptric_room), 20/27 (fisheye_room_walk); direction error median 1.18, 0.42,
+0.60 deg; end points within 2 % for 1, 3 and 4 of them (median end-point error 6.8, 5.6, 8.5 % of 6 m: the
+segments cover only the parts of an edge the detector found in two views); line RMS 0.41-0.45 px. fisheye2: 21
+segments, 2 of the 18 grid lines (the board's inner lines break into square-long pieces at every corner and are
+not detected as arcs), line stage 30 s against 641 s for the points (+5 %).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from bench.noncentral_room import similarity_align  # noqa: E402
+from core.cameras.registry import camera_from_dict  # noqa: E402
+from core.io.images import read_image  # noqa: E402
+from core.io.project import images_in_folder, load_project, new_project  # noqa: E402
+from core.pipeline.lines.multi_view_lines import LineStageOptions, reconstruct_project_lines  # noqa: E402
+from core.pipeline.multi_view.sequence import SequenceOptions  # noqa: E402
+from core.pipeline.multi_view.sequence_project import reconstruct_project  # noqa: E402
+from core.pipeline.two_view.autocalibrate import TwoViewOptions  # noqa: E402
+from core.synthetic.scenes import RoomGeometry, room_segments  # noqa: E402
+
+SAMPLES = REPO / "sample_projects"
+FISHEYE2 = REPO.parent / "shared" / "data" / "omni" / "ocamcalib_fisheye2"
+#: a true edge counts when at least two views see more than this many pixels of it
+MIN_EDGE_PX = 40.0
+#: direction and end-point bounds of the issue (deg; fraction of the room's largest side)
+DIRECTION_DEG = 1.0
+ENDPOINT_FRACTION = 0.02
+#: as ``omnisfm reconstruct`` runs on images (app.cli_io.estimation_sigma: 1 px without --sigma-px)
+COMMAND = SequenceOptions(two_view=TwoViewOptions(sigma_px=1.0))
+
+
+def similarity(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """s, R, t with dst ≈ s R src + t for points (N, 3): the least-squares similarity of
+    bench/noncentral_room.py (Umeyama 1991), read back from the points it maps."""
+    mapped = similarity_align(src, dst)
+    A, *_ = np.linalg.lstsq(np.column_stack([src, np.ones(len(src))]), mapped, rcond=None)
+    sR = A[:3].T
+    s = float(np.cbrt(np.linalg.det(sR)))
+    return s, sR / s, A[3]
+
+
+@dataclass(frozen=True)
+class RoomTruth:
+    """The true edges (E, 6), the extent (E, 2) of the part of each seen by two views as fractions of the edge
+    (NaN: not seen by two views over MIN_EDGE_PX pixels each), and the room's largest side (m)."""
+
+    edges: np.ndarray
+    visible: np.ndarray
+    size_m: float
+
+
+def room_truth(folder: Path, samples: int = 400) -> RoomTruth:
+    """The true edges of a rendered room sample and the part of each seen by at least two views."""
+    gt = json.loads((folder / "ground_truth.json").read_text())
+    room = RoomGeometry(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in gt["room"].items()})
+    edges = room_segments(room)
+    camera = camera_from_dict(gt["camera"])
+    s = np.linspace(0.0, 1.0, samples)
+    X = edges[:, None, :3] + s[None, :, None] * (edges[:, None, 3:] - edges[:, None, :3])     # (E, S, 3)
+    seen = []
+    for pose in gt["poses"]:
+        R, t = np.array(pose["R"]), np.array(pose["t"])
+        px, vis = camera.rays_to_pixels((X.reshape(-1, 3) @ R.T + t))
+        px, vis = px.reshape(len(edges), samples, 2), vis.reshape(len(edges), samples)
+        step = np.linalg.norm(np.diff(np.where(vis[..., None], px, 0.0), axis=1), axis=2)
+        length = np.sum(np.where(vis[:, 1:] & vis[:, :-1], step, 0.0), axis=1)
+        seen.append(vis & (length > MIN_EDGE_PX)[:, None])
+    seen = np.array(seen)                                                                # (V, E, S)
+    twice = seen.sum(axis=0) >= 2
+    interval = np.full((len(edges), 2), np.nan)
+    for e in np.flatnonzero(twice.any(axis=1)):
+        idx = np.flatnonzero(twice[e])
+        interval[e] = s[idx[0]], s[idx[-1]]
+    return RoomTruth(edges, interval, float(max(room.width, room.height, room.depth)))
+
+
+def to_truth_frame(project) -> tuple[float, np.ndarray, np.ndarray]:
+    """The similarity (s, R, t) mapping the reconstruction's points onto their true 3D points."""
+    gt = json.loads((Path(project.folder) / "ground_truth.json").read_text())
+    true = dict(zip(gt["track_ids"], np.array(gt["points3d"])))
+    rec = project.reconstruction
+    keep = [k for k, tid in enumerate(rec.point_track_ids) if int(tid) in true]
+    return similarity(rec.points3d[keep], np.array([true[int(rec.point_track_ids[k])] for k in keep]))
+
+
+def edge_errors(segments: np.ndarray, truth: RoomTruth) -> list[dict]:
+    """Per visible true edge: the best segment along it (segments (L, 6) in the truth frame): direction error
+    (deg), the larger distance of its end points from the edge's line and the end-point errors against the
+    visible part of the edge (fractions of the room size); None entries where no segment lies along it."""
+    out = []
+    for e in np.flatnonzero(np.isfinite(truth.visible[:, 0])):
+        a, b = truth.edges[e, :3], truth.edges[e, 3:]
+        d = (b - a) / np.linalg.norm(b - a)
+        lo, hi = truth.visible[e]
+        best = None
+        for seg in segments:
+            p, q = seg[:3], seg[3:]
+            u = (q - p) / np.linalg.norm(q - p)
+            angle = float(np.degrees(np.arccos(min(1.0, abs(u @ d)))))
+            off = max(np.linalg.norm(np.cross(p - a, d)), np.linalg.norm(np.cross(q - a, d))) / truth.size_m
+            if angle > 5.0 or off > ENDPOINT_FRACTION:
+                continue
+            ends = sorted([(p - a) @ d, (q - a) @ d])
+            length = np.linalg.norm(b - a)
+            end_err = max(abs(ends[0] - lo * length), abs(ends[1] - hi * length)) / truth.size_m
+            cand = {"edge": int(e), "angle_deg": angle, "offset": float(off), "endpoint": float(end_err),
+                    "length_m": float(ends[1] - ends[0])}
+            if best is None or cand["length_m"] > best["length_m"]:
+                best = cand
+        out.append(best or {"edge": int(e), "angle_deg": None})
+    return out
+
+
+def room_report(name: str) -> None:
+    """Reconstruct a copy of a rendered sample (points from its tracks), then its lines; print the edge scores."""
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp) / name
+        shutil.copytree(SAMPLES / name, folder)
+        project = load_project(folder)
+        t0 = time.perf_counter()
+        _, project = reconstruct_project(project, COMMAND)
+        t_points = time.perf_counter() - t0
+        updated, lines = reconstruct_project_lines(project)
+        truth = room_truth(SAMPLES / name)
+        s, R, t = to_truth_frame(updated)
+        ends = np.concatenate([s * lines.segments[:, :3] @ R.T + t, s * lines.segments[:, 3:] @ R.T + t], axis=1)
+        errors = edge_errors(ends, truth)
+    found = [e for e in errors if e["angle_deg"] is not None]
+    good = [e for e in found if e["angle_deg"] <= DIRECTION_DEG and e["endpoint"] <= ENDPOINT_FRACTION]
+    angles = np.array([e["angle_deg"] for e in found]) if found else np.zeros(0)
+    end_err = np.array([e["endpoint"] for e in found]) if found else np.zeros(0)
+    print(f"{name}: {len(updated.images)} views, {len(lines)} segments, line RMS {lines.overall_rms_px:.3f} px, "
+          f"rejected {lines.rejected}; points {t_points:.1f} s, lines {lines.seconds:.1f} s "
+          f"(+{100 * lines.seconds / t_points:.0f} %)")
+    print(f"  visible true edges (> {MIN_EDGE_PX:.0f} px in two views): {len(errors)}; a segment along it: "
+          f"{len(found)} ({100 * len(found) / max(len(errors), 1):.0f} %); direction <= {DIRECTION_DEG} deg and end "
+          f"points <= {100 * ENDPOINT_FRACTION:.0f} %: {len(good)} ({100 * len(good) / max(len(errors), 1):.0f} %)")
+    if found:
+        print(f"  direction error deg: median {np.median(angles):.2f}, max {angles.max():.2f}; end-point error "
+              f"(of the room's {truth.size_m:.0f} m): median {100 * np.median(end_err):.1f} %, max "
+              f"{100 * end_err.max():.1f} %")
+
+
+def grid_lines_in_images(folder: Path = FISHEYE2) -> dict[int, tuple[np.ndarray, np.ndarray, object]]:
+    """Image number -> (R_b, t_b, OCamCalib camera) of the board (bench/board_reference.py)."""
+    from bench.board_reference import board_poses
+    from core.io.ocamcalib import read_ocamcalib
+
+    ocam = read_ocamcalib(folder / "calib_results.txt")
+    return {k: (R, t, ocam) for k, (R, t, _) in board_poses(folder).items()}
+
+
+#: candidate board lines (point, direction) in grid units, both layouts of OpenCV's corner order covered:
+#: lines x = c (along y) and y = c (along x), c = -4.5 .. 4.5
+GRID_LINES = ([(np.array([c, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]), ("x", c)) for c in np.arange(-4.5, 5.0)]
+              + [(np.array([0.0, c, 0.0]), np.array([1.0, 0.0, 0.0]), ("y", c)) for c in np.arange(-4.5, 5.0)])
+
+
+def identify_grid_lines(project, tracks, boards, tol_deg: float = 0.5) -> dict[int, tuple]:
+    """Line track id -> board line key ("x" or "y", c) when, in at least two of its images with a board pose, both
+    end pixels' rays (OCamCalib) lie within ``tol_deg`` of that board line's interpretation plane."""
+    numbers = [int(Path(im.path).stem.split("_")[-1]) for im in project.images]
+    votes: dict[int, dict] = {}
+    for row in tracks.obs:
+        tid, image = int(row[0]), int(row[1])
+        k = numbers[image]
+        if k not in boards:
+            continue
+        R, t, ocam = boards[k]
+        rays = ocam.pixels_to_rays(row[2:].reshape(2, 2))
+        for P, d, key in GRID_LINES:
+            n = np.cross(R @ P + t, R @ d)
+            n /= np.linalg.norm(n)
+            if np.all(np.degrees(np.abs(np.arcsin(rays @ n))) < tol_deg):
+                votes.setdefault(tid, {}).setdefault(key, 0)
+                votes[tid][key] += 1
+    out = {}
+    for tid, v in votes.items():
+        key, count = max(v.items(), key=lambda kv: kv[1])
+        if count >= 2:
+            out[tid] = key
+    return out
+
+
+def fisheye2_report(n_images: int = 15) -> None:
+    """Reconstruct a fresh folder of the fisheye2 images, then its lines; the board's grid lines among them."""
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp) / "fisheye2"
+        folder.mkdir()
+        for k in range(1, n_images + 1):
+            shutil.copy(FISHEYE2 / f"Fisheye2_{k}.jpg", folder)
+        project = new_project(folder, images_in_folder(folder))
+        t0 = time.perf_counter()
+        _, project = reconstruct_project(project, COMMAND)
+        t_points = time.perf_counter() - t0
+        updated, lines = reconstruct_project_lines(project)
+    boards = grid_lines_in_images()
+    grid = identify_grid_lines(updated, lines.tracks, boards)
+    directions = {tid: (lines.segments[tid, 3:] - lines.segments[tid, :3]) for tid in grid}
+    keys = sorted(set(grid.values()))
+    print(f"fisheye2: {n_images} views, {len(lines)} segments, line RMS {lines.overall_rms_px:.3f} px, rejected "
+          f"{lines.rejected}; points {t_points:.1f} s, lines {lines.seconds:.1f} s "
+          f"(+{100 * lines.seconds / t_points:.0f} %)")
+    print(f"  board grid lines reconstructed: {len(keys)} distinct of 18 ({len(grid)} segments): {keys}")
+    parallel, crossing = [], []
+    tids = list(grid)
+    for a in range(len(tids)):
+        for b in range(a + 1, len(tids)):
+            da, db = directions[tids[a]], directions[tids[b]]
+            ang = np.degrees(np.arccos(min(1.0, abs(da @ db) / np.linalg.norm(da) / np.linalg.norm(db))))
+            (parallel if grid[tids[a]][0] == grid[tids[b]][0] else crossing).append(ang)
+    if parallel:
+        print(f"  parallel pairs: {len(parallel)}, angle median {np.median(parallel):.2f} deg, max "
+              f"{np.max(parallel):.2f} deg")
+    if crossing:
+        dev = np.abs(90.0 - np.array(crossing))
+        print(f"  crossing pairs: {len(crossing)}, |90 - angle| median {np.median(dev):.2f} deg, max "
+              f"{dev.max():.2f} deg")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--only", default="fisheye190_room,paracatadioptric_room,fisheye_room_walk,fisheye2")
+    args = parser.parse_args()
+    for name in args.only.split(","):
+        if name == "fisheye2":
+            fisheye2_report()
+        else:
+            room_report(name)
+
+
+if __name__ == "__main__":
+    main()
