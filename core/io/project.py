@@ -33,6 +33,8 @@ from core.cameras.base import Camera, CameraModelError
 from core.errors import InputError
 from core.geometry.transforms import Rigid3
 from core.io.atomic import atomic_copy, atomic_write, atomic_write_json, os_reason
+from core.io.images import image_file_size
+from core.io.limits import MAX_ARRAYS_BYTES, MAX_IMAGES, MAX_JSON_BYTES, check_image_pixels, check_view_field_in_image
 from core.scene.project import CAMERA_TYPES, ImageInfo, Project, ProjectError, Reconstruction, StepRecord, StepResult
 from core.scene.tracks import LineTracks, Tracks
 from core.viewfield.precalibration import ViewField, ViewFieldError
@@ -102,8 +104,13 @@ def _relative_path(folder: Path, value, where: str, what: str) -> Path:
         _fail(where, what, f"must be relative to the project folder, got {_short(value)}")
     if ".." in pure.parts:
         _fail(where, what, f"must stay inside the project folder, got {_short(value)}")
-    root = folder.resolve()
-    target = (root / pure).resolve()
+    try:
+        root = folder.resolve()
+        target = (root / pure).resolve()
+    except RuntimeError:  # Python 3.11 reports a symbolic-link loop this way
+        _fail(where, what, f"is a symbolic link loop: {_short(value)}")
+    except OSError as exc:  # e.g. a name too long
+        _fail(where, what, f"{os_reason(exc)}: {_short(value)}")
     if not target.is_relative_to(root):
         _fail(where, what, f"resolves outside the project folder: {_short(value)}")
     return target
@@ -142,7 +149,20 @@ def _image(folder: Path, d, where: str, what: str, allow_missing: bool = False) 
             and all(isinstance(v, int) and not isinstance(v, bool) and 0 < v < 1_000_000
                     for v in size)):
         _fail(where, what + ".size", f"must be two positive integers [W, H], got {_short(size)}")
+    try:
+        check_image_pixels(size[0], size[1], f"{where}: {what}.size")
+        actual = image_file_size(target) if target.is_file() else None
+    except InputError as exc:
+        raise ProjectError(str(exc)) from None
+    if actual is not None and tuple(actual) != tuple(size):
+        _fail(where, what + ".size", f"{_short(size)} is not the size of the image {path} "
+              f"({actual[0]} x {actual[1]} px)")
     vf = _view_field(d.get("view_field"), where, what + ".view_field")
+    if vf is not None:
+        try:
+            check_view_field_in_image(vf.center, vf.semi_axes, tuple(size), f"{where}: {what}.view_field")
+        except InputError as exc:
+            raise ProjectError(str(exc)) from None
     return ImageInfo(str(PurePosixPath(path)), (size[0], size[1]), vf)
 
 
@@ -284,22 +304,55 @@ _RECONSTRUCTION_KEYS = ("poses", "pose_valid", "points3d", "point_colors", "poin
                         "lines3d", "line_track_ids")
 
 
+def _npy_header(member, name: str, key: str) -> tuple[tuple[int, ...], np.dtype]:
+    """(shape, dtype) from the npy header of an open zip member, read without its data."""
+    try:
+        version = np.lib.format.read_magic(member)
+        if version not in ((1, 0), (2, 0)):
+            raise ValueError(f"npy format version {version} is not supported")
+        read_header = np.lib.format.read_array_header_1_0 if version == (1, 0) \
+            else np.lib.format.read_array_header_2_0
+        shape, fortran, dtype = read_header(member)
+    except (ValueError, OSError, EOFError, SyntaxError, TypeError) as exc:
+        _fail(name, key, f"is not a readable .npy array: {exc}")
+    if dtype.hasobject:
+        _fail(name, key, "cannot be read without pickle (refused): it holds Python objects")
+    return shape, dtype
+
+
 def _read_arrays(path: Path, name: str) -> dict[str, np.ndarray]:
+    """The side file's arrays of known names. Each member's npy header is read first: the sizes it states
+    (and the zip's uncompressed sizes) must stay within :data:`core.io.limits.MAX_ARRAYS_BYTES` in all,
+    so a small file claiming a huge array (a zip bomb, a shape of 1e15) is refused before allocation."""
     if not path.is_file():
         _fail(PROJECT_FILE, "arrays", f"side file not found: {name}")
+    if not zipfile.is_zipfile(path):
+        _fail(name, "file", "is not a readable .npz file (not a zip archive of .npy arrays)")
     arrays: dict[str, np.ndarray] = {}
     try:
-        with np.load(path, allow_pickle=False) as npz:
-            for key in npz.files:
-                if key not in _ARRAY_SHAPES and not _STEP_ARRAY.match(key):
-                    continue
-                try:
-                    arrays[key] = npz[key]
-                except ValueError as exc:  # object arrays need pickle: refused
-                    _fail(name, key, f"cannot be read without pickle (refused): {exc}")
+        with zipfile.ZipFile(path) as archive:
+            members = [(info, info.filename.removesuffix(".npy")) for info in archive.infolist()]
+            members = [(info, key) for info, key in members if key in _ARRAY_SHAPES or _STEP_ARRAY.match(key)]
+            total = 0
+            for info, key in members:
+                total += info.file_size
+                if total > MAX_ARRAYS_BYTES:
+                    _fail(name, key, f"the arrays take more than the limit of {MAX_ARRAYS_BYTES >> 20} MiB "
+                          f"uncompressed")
+            total = 0
+            for info, key in members:
+                with archive.open(info) as member:
+                    shape, dtype = _npy_header(member, name, key)
+                    count = math.prod(shape)
+                    total += count * dtype.itemsize
+                    if total > MAX_ARRAYS_BYTES or count * dtype.itemsize > info.file_size:
+                        _fail(name, key, f"its header states shape {shape} of {dtype}: more data than the "
+                              f"file holds or than the limit of {MAX_ARRAYS_BYTES >> 20} MiB")
+                with archive.open(info) as member:
+                    arrays[key] = np.lib.format.read_array(member, allow_pickle=False)
     except ProjectError:
         raise
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError) as exc:
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError, NotImplementedError) as exc:
         _fail(name, "file", f"is not a readable .npz file: {exc}")
     return arrays
 
@@ -397,7 +450,11 @@ def _parse(path: Path) -> dict:
     if not path.is_file():
         _fail(PROJECT_FILE, "file", f"not found in {path.parent}")
     try:
-        text = path.read_text(encoding="utf-8")
+        with open(path, "rb") as f:
+            data = f.read(MAX_JSON_BYTES + 1)
+        if len(data) > MAX_JSON_BYTES:
+            _fail(PROJECT_FILE, "file", f"is larger than the limit of {MAX_JSON_BYTES >> 20} MiB")
+        text = data.decode("utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         _fail(PROJECT_FILE, "file", f"cannot be read: {exc}")
     try:
@@ -444,6 +501,8 @@ def build_project(doc: dict, folder: Path, arrays: dict[str, np.ndarray] | None 
     images_doc = _expect(doc, "images", w)
     if not isinstance(images_doc, list):
         _fail(w, "images", f"must be a list, got {_short(images_doc)}")
+    if len(images_doc) > MAX_IMAGES:
+        _fail(w, "images", f"{len(images_doc)} images are more than the limit of {MAX_IMAGES}")
     images = [_image(folder, d, w, f"images[{i}]", allow_missing_images) for i, d in enumerate(images_doc)]
     seen: dict[str, int] = {}
     for i, im in enumerate(images):
