@@ -1,23 +1,27 @@
 """The ``omnisfm`` command line: argparse with one module per subcommand in app/commands/.
 
 Each command module exposes ``register(subparsers)``, which adds its parser and sets
-``func=run`` (``run(args) -> int``). Add a command by one line in :data:`COMMANDS`.
+``func=run`` (``run(args) -> int``). Add a command by one line in :data:`COMMANDS` (module names, imported
+when the parser is built).
 Errors map to the exit codes of ``docs/conventions.md``: InputError and usage errors -> 2,
-EstimationError -> 3, KeyboardInterrupt -> 130, each as one ``error: ...`` line on stderr.
+EstimationError -> 3, KeyboardInterrupt -> 130, each as one ``error: ...`` line on stderr. A file-system
+error no check foresaw (an OSError, a symbolic-link loop) and exhausted memory are exit 2 with an
+``error:`` line too, never a traceback. This module imports only the standard library at import time,
+so that a Ctrl+C while the commands' modules load is still exit 130.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 from pathlib import Path
 
-from app.commands import autocalibrate, export, gui, lines, reconstruct
-from core import __version__
 from core.errors import EstimationError, InputError
 
-COMMANDS = [gui, lines, export, autocalibrate, reconstruct]
+#: the command modules (names, or modules), in the order of ``omnisfm --help``
+COMMANDS = [f"app.commands.{name}" for name in ("gui", "lines", "export", "autocalibrate", "reconstruct")]
 
 EXIT_OK, EXIT_INPUT, EXIT_ESTIMATION, EXIT_INTERRUPTED = 0, 2, 3, 130
 
@@ -32,12 +36,16 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    import importlib
+
+    from core import __version__
+
     parser = _Parser(prog="omnisfm", description="Autocalibration and structure from motion for "
                      "very wide fish-eye and catadioptric cameras.")
     parser.add_argument("--version", action="version", version=f"omnisfm {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for module in COMMANDS:
-        module.register(sub)
+        (importlib.import_module(module) if isinstance(module, str) else module).register(sub)
     return parser
 
 
@@ -59,8 +67,15 @@ def absolute_paths(args: argparse.Namespace) -> argparse.Namespace:
     return args
 
 
+def _unforeseen_os_error(exc: OSError) -> str:
+    from core.io.atomic import os_reason
+
+    names = [str(n) for n in (exc.filename, exc.filename2) if n is not None]
+    return f"{' -> '.join(names) or 'a file'}: {os_reason(exc)}"
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Run the command line; returns the exit code."""
+    """Run the command line (``argv`` None: the process's own, ``sys.argv[1:]``); returns the exit code."""
     try:
         parser = build_parser()
         try:
@@ -68,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
         except SystemExit as exc:  # --help and --version end here
             return int(exc.code or 0) if not isinstance(exc.code, str) else EXIT_INPUT
         if args.command is None:
-            names = ", ".join(m.__name__.rsplit(".", 1)[-1] for m in COMMANDS)
+            names = ", ".join(getattr(m, "__name__", m).rsplit(".", 1)[-1] for m in COMMANDS)
             raise UsageError(f"a command is required (one of: {names}; see 'omnisfm --help')")
         return int(args.func(absolute_paths(args)) or 0)
     except EstimationError as exc:
@@ -76,8 +91,19 @@ def main(argv: list[str] | None = None) -> int:
     except InputError as exc:
         return _error(str(exc), EXIT_INPUT)
     except KeyboardInterrupt:
+        if argv is None:  # the process ends now: a second Ctrl+C must not break its exit
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
         print("error: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except OSError as exc:
+        return _error(_unforeseen_os_error(exc), EXIT_INPUT)
+    except RuntimeError as exc:
+        if not str(exc).startswith("Symlink loop from"):  # how Python 3.11's Path.resolve reports a loop
+            raise
+        return _error(f"{str(exc).removeprefix('Symlink loop from ').strip(chr(39))}: is a symbolic link loop",
+                      EXIT_INPUT)
+    except MemoryError:
+        return _error("out of memory: the input needs more memory than this machine has", EXIT_INPUT)
 
 
 if __name__ == "__main__":

@@ -12,8 +12,12 @@ import sys
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
 from core.errors import EstimationError, InputError
 from core.io.atomic import atomic_write_json, os_reason
+from core.io.limits import (MAX_JSON_BYTES, MAX_SIGMA_PX, check_coordinates, check_image_pixels,
+                            check_view_field_in_image, subsample_matches)
 
 
 def _refuse_constant(name: str):
@@ -31,15 +35,23 @@ def read_json_input(path: str | Path, what: str = "input"):
     """Parse a JSON file; NaN, Infinity and numbers overflowing a float are refused.
 
     Raises :class:`InputError` naming ``what`` and the file, e.g.
-    ``matches file m.json: not valid JSON: Expecting value at line 3 column 5``.
+    ``matches file m.json: not valid JSON: Expecting value at line 3 column 5``; a file larger than
+    :data:`core.io.limits.MAX_JSON_BYTES` (``/dev/zero``) is refused after reading that many bytes.
     """
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        with open(path, "rb") as f:
+            data = f.read(MAX_JSON_BYTES + 1)
+        if len(data) > MAX_JSON_BYTES:
+            raise InputError(f"{what} file {path}: is larger than the limit of {MAX_JSON_BYTES >> 20} MiB")
+        text = data.decode("utf-8")
     except FileNotFoundError:
         raise InputError(f"{what} file {path}: not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"{what} file {path}: cannot be read: {exc}") from None
+    except OSError as exc:
+        raise InputError(f"{what} file {path}: cannot be read: {os_reason(exc)}") from None
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{what} file {path}: cannot be read: not UTF-8 text ({exc.reason} at byte "
+                         f"{exc.start})") from None
     try:
         return json.loads(text, parse_constant=_refuse_constant, parse_float=_finite_float)
     except json.JSONDecodeError as exc:
@@ -231,8 +243,8 @@ def estimation_sigma(args, matches_given: bool) -> float:
     from core.pipeline.two_view.context import default_sigma_px
 
     sigma = args.sigma_px if args.sigma_px is not None else default_sigma_px(not matches_given)
-    if not (math.isfinite(sigma) and sigma > 0):
-        raise InputError(f"--sigma-px must be > 0, got {sigma}")
+    if not (math.isfinite(sigma) and 0 < sigma <= MAX_SIGMA_PX):
+        raise InputError(f"--sigma-px must be > 0 and at most {MAX_SIGMA_PX:g} px, got {sigma:g}")
     return float(sigma)
 
 
@@ -252,6 +264,11 @@ class StderrReporter:
         self.last = message
         print(f"[{100 * min(max(fraction, 0.0), 1.0):3.0f}%] {message}", file=sys.stderr, flush=True)
 
+    def warn(self, message: str) -> None:
+        """A ``warning:`` line on stderr (unless quiet)."""
+        if not self.quiet:
+            print(f"warning: {message}", file=sys.stderr, flush=True)
+
     def check_cancelled(self) -> None:
         pass
 
@@ -261,6 +278,7 @@ def image_size_field(value, where: str) -> tuple[int, int]:
     size = number_list(value, 2, "image_size", where)
     if any(v <= 0 or v != int(v) for v in size):
         raise InputError(f"{where}: image_size must be two positive integers, got {size}")
+    check_image_pixels(int(size[0]), int(size[1]), f"{where}: image_size")
     return int(size[0]), int(size[1])
 
 
@@ -272,11 +290,24 @@ def view_field_field(value, size: tuple[int, int], where: str):
         vf = ViewField.from_dict(value)
     except (ViewFieldError, TypeError, KeyError, ValueError) as exc:
         raise InputError(f"{where}: view_field: {exc}") from None
-    cx, cy = vf.center
-    if not (-0.5 <= cx <= size[0] - 0.5 and -0.5 <= cy <= size[1] - 0.5):
-        raise InputError(f"{where}: view_field: centre ({cx:g}, {cy:g}) lies outside the "
-                         f"{size[0]} x {size[1]} image")
+    check_view_field_in_image(vf.center, vf.semi_axes, size, f"{where}: view_field")
     return vf
+
+
+def matches_array(rows: list, size: tuple[int, int], what: str, where: str, seed: int, warnings: list):
+    """The checked rows (lists of equal length, numbers checked by :func:`number_list`) of a JSON matches
+    list as an (N, 4 or 5) float array: coordinates far outside the ``size`` image are refused
+    (:func:`core.io.limits.check_coordinates`), and more rows than
+    :data:`core.io.limits.MAX_MATCHES_PER_PAIR` are subsampled with ``seed`` (a warning appended to
+    ``warnings``)."""
+    m = np.asarray(rows, float)
+    check_coordinates(m[:, :4], size, f"{where}: {what}")
+    keep = subsample_matches(len(m), seed)
+    if keep is not None:
+        warnings.append(f"{where}: {what}: {len(m)} matches are more than the limit of {len(keep)}; "
+                        f"a random subsample of {len(keep)} (seed {seed}) is used")
+        m = m[keep]
+    return m
 
 
 def fov_field(value, where: str) -> float | None:

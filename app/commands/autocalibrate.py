@@ -16,8 +16,6 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
-
 from app.cli_io import add_estimation_options
 
 
@@ -37,9 +35,13 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
-def read_matches_file(path: Path):
-    """Parse MATCHES.json -> (matches (N, 4), scores (N,) or None, image_size, view_field or None, fov)."""
-    from app.cli_io import fov_field, image_size_field, number_list, read_json_input, view_field_field
+def read_matches_file(path: Path, seed: int = 0, warnings: list | None = None):
+    """Parse MATCHES.json -> (matches (N, 4), scores (N,) or None, image_size, view_field or None, fov).
+
+    More matches than :data:`core.io.limits.MAX_MATCHES_PER_PAIR` are subsampled with ``seed`` (the
+    warning is appended to ``warnings``)."""
+    from app.cli_io import (fov_field, image_size_field, matches_array, number_list, read_json_input,
+                            view_field_field)
     from core.errors import InputError
 
     doc = read_json_input(path, "matches")
@@ -61,7 +63,7 @@ def read_matches_file(path: Path):
         if not isinstance(row, list) or len(row) != width:
             raise InputError(f"{where}: matches[{i}] must have {width} numbers like matches[0]")
         number_list(row, width, f"matches[{i}]", where)
-    m = np.asarray(rows, float)
+    m = matches_array(rows, size, "matches", where, seed, [] if warnings is None else warnings)
     scores = m[:, 4] if width == 5 else None
     vf = None if doc.get("view_field") is None else view_field_field(doc["view_field"], size, where)
     return m[:, :4], scores, size, vf, fov_field(doc.get("fov_deg"), where)
@@ -121,7 +123,10 @@ def run(args: argparse.Namespace) -> int:
     reporter = StderrReporter(args.quiet)
 
     if args.matches is not None:
-        matches, scores, size, vf, fov = read_matches_file(args.matches)
+        read_warnings: list[str] = []
+        matches, scores, size, vf, fov = read_matches_file(args.matches, args.seed, read_warnings)
+        for w in read_warnings:
+            reporter.warn(w)
         if vf is None:
             raise InputError(f"matches file {args.matches}: missing 'view_field' (needed without images)")
         fov = args.fov_deg if args.fov_deg is not None else fov

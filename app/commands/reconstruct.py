@@ -15,8 +15,6 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
-
 from app.cli_io import add_estimation_options
 
 
@@ -35,9 +33,15 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
-def read_pairs_file(path: Path):
-    """Parse PAIRS.json -> (n_images, image_size, view_field, fov_deg or None, [(i, j, matches (N, 4)), ...])."""
-    from app.cli_io import fov_field, image_size_field, number_list, read_json_input, view_field_field
+def read_pairs_file(path: Path, seed: int = 0, warnings: list | None = None):
+    """Parse PAIRS.json -> (n_images, image_size, view_field, fov_deg or None, [(i, j, matches (N, 4)), ...]).
+
+    n_images is at most :data:`core.io.limits.MAX_IMAGES`; a pair's matches above
+    :data:`core.io.limits.MAX_MATCHES_PER_PAIR` are subsampled with ``seed`` (warnings appended to
+    ``warnings``)."""
+    from app.cli_io import (fov_field, image_size_field, matches_array, number_list, read_json_input,
+                            view_field_field)
+    from core.io.limits import MAX_IMAGES, check_count
     from core.errors import InputError
 
     doc = read_json_input(path, "pairs")
@@ -50,6 +54,7 @@ def read_pairs_file(path: Path):
     n = doc["n_images"]
     if not (isinstance(n, int) and not isinstance(n, bool) and n >= 2):
         raise InputError(f"{where}: n_images must be an integer >= 2, got {json.dumps(n)[:40]}")
+    check_count(n, MAX_IMAGES, f"{where}: n_images")
     size = image_size_field(doc["image_size"], where)
     vf = view_field_field(doc["view_field"], size, where)
     fov = fov_field(doc.get("fov_deg"), where)
@@ -74,7 +79,8 @@ def read_pairs_file(path: Path):
             number_list(row, None, f"pairs[{p}].matches[{r}]", where)
         if len({len(row) for row in rows}) != 1:
             raise InputError(f"{where}: pairs[{p}].matches rows must all have the same length")
-        pairs.append((i, j, np.asarray(rows, float)[:, :4]))
+        m = matches_array(rows, size, f"pairs[{p}].matches", where, seed, [] if warnings is None else warnings)
+        pairs.append((i, j, m[:, :4]))
     return n, size, vf, fov, pairs
 
 
@@ -137,7 +143,10 @@ def run(args: argparse.Namespace) -> int:
     reporter = StderrReporter(args.quiet)
 
     if args.pairs is not None:
-        n, size, vf, fov, pairs = read_pairs_file(args.pairs)
+        read_warnings: list[str] = []
+        n, size, vf, fov, pairs = read_pairs_file(args.pairs, args.seed, read_warnings)
+        for w in read_warnings:
+            reporter.warn(w)
         fov = args.fov_deg if args.fov_deg is not None else fov
         result = reconstruct_sequence(pairs, n, vf, size, fov, options, reporter)
         names = None

@@ -27,6 +27,8 @@ Every file is written atomically (:mod:`core.io.atomic`): it is complete or abse
 from __future__ import annotations
 
 import math
+import os
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,7 +38,7 @@ from core.cameras.base import Camera
 from core.io.images import read_image_or_none
 from core.errors import InputError
 from core.geometry.rotations import quaternion_from_matrix
-from core.io.atomic import atomic_write, atomic_write_json
+from core.io.atomic import atomic_write, atomic_write_json, os_reason
 from core.scene.project import Project, Reconstruction
 from core.io.project import ARRAYS_FILES, PROJECT_FILE
 
@@ -202,7 +204,8 @@ _PLY_TYPES = {"<f8": "double", "|u1": "uchar", "<i4": "int"}
 def _int32(values: np.ndarray, what: str) -> np.ndarray:
     values = np.asarray(values, np.int64)
     if len(values) and (values.max() > _INT32_MAX or values.min() < -1):
-        raise ExportError(f"{what} do not fit a PLY int (range -1 .. {_INT32_MAX})")
+        bad = values[(values > _INT32_MAX) | (values < -1)][0]
+        raise ExportError(f"{what} do not fit a PLY int (range -1 .. {_INT32_MAX}), e.g. {bad}")
     return values.astype(np.int32)
 
 
@@ -228,7 +231,7 @@ def write_ply(project: Project, path: str | Path, colors: np.ndarray | None = No
     for k, name in enumerate(("red", "green", "blue")):
         vertices[name] = rgb[:, k]
     vertices["is_camera"][n_p:] = 1
-    vertices["track_id"] = np.concatenate([_int32(rec.point_track_ids, "track ids"),
+    vertices["track_id"] = np.concatenate([_int32(rec.point_track_ids, f"output {path}: {_where(project)}: point_track_ids"),
                                            np.full(n_c, -1, np.int32)])
     vertices["image_index"] = np.concatenate([np.full(n_p, -1, np.int32), cam_index])
     header = ["ply", "format binary_little_endian 1.0",
@@ -405,26 +408,61 @@ def colmap_texts(project: Project, colors: np.ndarray | None = None) -> dict[str
             "points3D.txt": "\n".join(pt_lines) + "\n"}
 
 
+def _colmap_bytes(project: Project, texts: dict[str, str]) -> dict[str, bytes]:
+    """The COLMAP texts encoded as UTF-8; a name that came from a file name of bytes that are not UTF-8
+    (held as surrogate escapes) is written as those bytes, so that it names the file on disk. A name that
+    cannot be encoded at all is an ExportError naming the image."""
+    try:
+        return {name: text.encode("utf-8", "surrogateescape") for name, text in texts.items()}
+    except UnicodeEncodeError:
+        for i, im in enumerate(project.images):
+            try:
+                im.path.encode("utf-8", "surrogateescape")
+            except UnicodeEncodeError as exc:
+                raise ExportError(f"{_where(project)}: images[{i}].path {im.path!r} cannot be written as a "
+                                  f"COLMAP image name: {exc.reason}") from None
+        raise
+
+
 def write_colmap(project: Project, folder: str | Path,
                  colors: np.ndarray | None = None) -> ExportSummary:
     """Write ``cameras.txt``, ``images.txt``, ``points3D.txt`` into ``folder`` (created if needed,
-    its parent must exist); ``colors`` (P, 3) default to :func:`track_colors`."""
+    its parent must exist); ``colors`` (P, 3) default to :func:`track_colors`.
+
+    Whole or not at all: every text is made and encoded before anything is written; a new folder is
+    written as a temporary sibling and renamed into place, files of an existing folder are each replaced
+    atomically (a failure removes the files this call added)."""
     folder = Path(folder)
-    texts = colmap_texts(project, colors)  # all computed before anything is written
+    data = _colmap_bytes(project, colmap_texts(project, colors))  # all computed before anything is written
     if folder.exists() and not folder.is_dir():
         raise ExportError(f"output {folder}: is a file, not a folder")
     if not folder.parent.is_dir():
         raise ExportError(f"output {folder}: folder {folder.parent} does not exist")
+    target, staging = folder, None
+    if not folder.exists():
+        staging = folder.parent / f".{folder.name}.{os.getpid()}.tmp"
+        shutil.rmtree(staging, ignore_errors=True)
+        folder = staging
+    written = []
     try:
         folder.mkdir(exist_ok=True)
-    except OSError as exc:
-        raise ExportError(f"output {folder}: cannot be created: {exc}") from None
-    paths = []
-    for name in COLMAP_FILES:
-        _write(folder / name, lambda f, text=texts[name]: f.write(text))
-        paths.append(folder / name)
+        for name in COLMAP_FILES:
+            if not (folder / name).exists():
+                written.append(folder / name)
+            _write(folder / name, lambda f, b=data[name]: f.write(b), binary=True)
+        if staging is not None:
+            os.rename(staging, target)
+    except BaseException as exc:
+        if staging is not None:
+            shutil.rmtree(staging, ignore_errors=True)
+        for path in written:
+            path.unlink(missing_ok=True)
+        if isinstance(exc, OSError):
+            raise ExportError(f"output {target}: cannot be written: {os_reason(exc)}") from None
+        raise
     rec = project.reconstruction
-    return ExportSummary(tuple(paths), len(rec.points3d), int(np.sum(rec.pose_valid)), 0)
+    return ExportSummary(tuple(target / name for name in COLMAP_FILES), len(rec.points3d),
+                         int(np.sum(rec.pose_valid)), 0)
 
 
 # ---- calibration JSON -------------------------------------------------------------------------------
