@@ -273,6 +273,22 @@ class StderrReporter:
         pass
 
 
+def image_without_view_field(exc: Exception, paths) -> Exception:
+    """``exc`` (an EstimationError of the pipeline), naming the image when it says that no view-field
+    boundary was found (a black or flat image): the first of ``paths`` whose detection fails is named."""
+    if "no view-field boundary" not in str(exc):
+        return exc
+    from core.io.images import read_image
+    from core.viewfield.detect import detect_view_field
+
+    for path in paths:
+        try:
+            detect_view_field(read_image(path))
+        except EstimationError as found:
+            return EstimationError(f"image {path}: {found}")
+    return exc
+
+
 def image_size_field(value, where: str) -> tuple[int, int]:
     """The ``image_size`` of a JSON input: two positive integers (width, height), else an InputError."""
     size = number_list(value, 2, "image_size", where)

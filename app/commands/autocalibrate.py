@@ -76,28 +76,41 @@ def _read_image(path: Path):
 
 
 def _save_project(result, folder: Path, image_paths) -> None:
-    """--save-project: the project folder complete, or as it was before (a full disk, a read-only
-    folder: what this run wrote is removed and an InputError names the folder)."""
+    """--save-project: the project folder whole or not at all. A new (or empty) folder is made as a
+    temporary sibling and renamed into place, so that an interruption (Ctrl+C, a kill) leaves no half-made
+    project; into a folder with files, what this run wrote is removed again on any failure. A full disk or
+    a read-only folder is an InputError naming the folder."""
+    import os
+    import shutil
+
     from app.cli_io import files_under, remove_new_files
     from core.errors import InputError
     from core.io.atomic import os_reason
     from core.pipeline.two_view.project_export import save_two_view_project
 
-    before = files_under(folder)
+    staged = not folder.exists() or not any(folder.iterdir())
+    target = folder.parent / f".{folder.name}.{os.getpid()}.tmp" if staged else folder
+    before = None if staged else files_under(folder)
     try:
-        save_two_view_project(result, folder, image_paths)
-    except OSError as exc:
-        remove_new_files(folder, before)
-        raise InputError(f"--save-project {folder}: cannot be written: {os_reason(exc)}") from None
-    except InputError as exc:
-        remove_new_files(folder, before)
-        raise InputError(f"--save-project {folder}: {exc}") from None
+        save_two_view_project(result, target, image_paths, name=folder.name)
+        if staged:
+            os.replace(target, folder)  # rename(2) replaces an empty folder
+    except BaseException as exc:
+        if staged:
+            shutil.rmtree(target, ignore_errors=True)
+        else:
+            remove_new_files(folder, before)
+        if isinstance(exc, OSError):
+            raise InputError(f"--save-project {folder}: cannot be written: {os_reason(exc)}") from None
+        if isinstance(exc, InputError):
+            raise InputError(f"--save-project {folder}: {exc}") from None
+        raise
 
 
 def run(args: argparse.Namespace) -> int:
     from app.cli_io import (StderrReporter, check_output_file, check_output_folder, estimation_sigma,
-                            verdict_refusal, write_json_output)
-    from core.errors import InputError
+                            image_without_view_field, verdict_refusal, write_json_output)
+    from core.errors import EstimationError, InputError
     from core.pipeline.two_view.autocalibrate import (TwoViewOptions, autocalibrate_images, autocalibrate_two_view,
                                         result_to_json)
 
@@ -135,13 +148,15 @@ def run(args: argparse.Namespace) -> int:
         imgs = None
     else:
         imgs = [_read_image(p) for p in images]
-        result = autocalibrate_images(imgs[0], imgs[1], args.fov_deg, args.camera, args.seed, reporter,
-                                      options=options)
+        try:
+            result = autocalibrate_images(imgs[0], imgs[1], args.fov_deg, args.camera, args.seed, reporter,
+                                          options=options)
+        except EstimationError as exc:
+            raise image_without_view_field(exc, images) from None
     doc = result_to_json(result)
     try:
         json.dumps(doc, allow_nan=False)
     except ValueError as exc:
-        from core.errors import EstimationError
         raise EstimationError(f"the result holds a non-finite number ({exc})") from None
     if args.out is not None:
         write_json_output(args.out, doc, inputs)

@@ -120,7 +120,7 @@ def _input_images(folder: Path) -> list[Path]:
 
 def run(args: argparse.Namespace) -> int:
     from app.cli_io import (StderrReporter, check_output_file, check_output_folder, estimation_sigma,
-                            verdict_refusal, write_json_output)
+                            image_without_view_field, verdict_refusal, write_json_output)
     from core.errors import EstimationError, InputError
     from core.pipeline.multi_view.sequence import SequenceOptions, reconstruct_sequence, sequence_result_to_json
     from core.pipeline.two_view.autocalibrate import TwoViewOptions
@@ -138,6 +138,8 @@ def run(args: argparse.Namespace) -> int:
             raise InputError(f"output {args.out}: refusing to overwrite a project file")
     if args.project is not None and args.project.is_dir():  # the result is saved into it
         check_output_folder(args.project, "PROJECT_DIR")
+        from core.io.project import ProjectLock
+        lock = ProjectLock(args.project)  # one writer at a time: held until run() returns
     options = SequenceOptions(camera=args.camera, seed=args.seed, closed=False if args.open else None,
                               two_view=TwoViewOptions(sigma_px=sigma, seed=args.seed))
     reporter = StderrReporter(args.quiet)
@@ -159,7 +161,11 @@ def run(args: argparse.Namespace) -> int:
         project = _project_or_images(args.project, reporter)
         if args.fov_deg is not None:
             project = replace(project, fov_deg=float(args.fov_deg))
-        result, updated = reconstruct_project(project, options, reporter)
+        try:
+            result, updated = reconstruct_project(project, options, reporter)
+        except EstimationError as exc:
+            raise image_without_view_field(exc, [project.image_path(k) for k, im in enumerate(project.images)
+                                                 if im.view_field is None]) from None
         names = [im.path for im in project.images]
     doc = sequence_result_to_json(result, names)
     try:

@@ -27,10 +27,27 @@ def fsync_dir(folder: Path) -> None:
         os.close(fd)
 
 
+def _alive(pid: int) -> bool:
+    """Whether a process ``pid`` exists (this one included)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # it exists, owned by another user
+        return True
+    return True
+
+
 def remove_stale_temporaries(path: Path) -> int:
-    """Delete temporary files an earlier, killed write of ``path`` left beside it; returns how many."""
+    """Delete temporary files an earlier, killed write of ``path`` left beside it; returns how many.
+
+    Temporaries are named ``.<name>.<pid>-<random>.tmp`` (:func:`atomic_write`): those of a process that is
+    still running (another writer at work, or this process) are left alone."""
     removed = 0
     for tmp in path.parent.glob(f".{path.name}.*.tmp"):
+        pid = tmp.name[len(path.name) + 2:].split("-", 1)[0]
+        if pid.isdigit() and _alive(int(pid)):
+            continue
         try:
             tmp.unlink()
             removed += 1
@@ -43,12 +60,13 @@ def atomic_write(path: str | Path, write: Callable[[object], None], binary: bool
     """Call ``write(fileobj)`` on a temporary file beside ``path``, then rename it to ``path``.
 
     On any error the temporary file is removed and ``path`` is left as it was; temporaries left by an
-    earlier write that was killed (no chance to clean up) are removed first.
+    earlier write that was killed (no chance to clean up) are removed first, never those of a writer
+    still running (the temporary's name holds its process id).
     """
     path = Path(path)
     folder = path.parent if str(path.parent) else Path(".")
     remove_stale_temporaries(folder / path.name)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}-", suffix=".tmp", dir=folder)
     try:
         # mkstemp creates 0600; keep the target's mode, or the usual 0644 for a new file
         try:

@@ -48,9 +48,11 @@ def check_count(count: int, limit: int, what: str) -> None:
         raise InputError(f"{what} = {count} is more than the limit of {limit}")
 
 
-def subsample_matches(n: int, seed: int = 0, limit: int = MAX_MATCHES_PER_PAIR) -> np.ndarray | None:
-    """Indices (sorted, ``limit`` of them) of a seeded uniform subsample of ``n`` matches, or None when
-    ``n <= limit`` (all are kept). The same ``n`` and ``seed`` give the same subsample."""
+def subsample_matches(n: int, seed: int = 0, limit: int | None = None) -> np.ndarray | None:
+    """Indices (sorted, ``limit`` of them, default :data:`MAX_MATCHES_PER_PAIR`) of a seeded uniform
+    subsample of ``n`` matches, or None when ``n <= limit`` (all are kept). The same ``n`` and ``seed`` give
+    the same subsample."""
+    limit = MAX_MATCHES_PER_PAIR if limit is None else limit
     if n <= limit:
         return None
     return np.sort(np.random.default_rng(seed).choice(n, size=limit, replace=False))

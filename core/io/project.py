@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
 import zipfile
 from dataclasses import dataclass, field
@@ -821,3 +822,51 @@ def new_project(folder: str | Path, image_paths, name: str | None = None) -> Pro
             raise ProjectError(f"{p}: image file not found")
         images.append(ImageInfo(absolute.relative_to(folder).as_posix(), _image_size(absolute)))
     return Project(name=name or folder.name, images=tuple(images), folder=folder)
+
+
+# ---- one writer at a time ------------------------------------------------------------------------------
+LOCK_FILE = ".omnisfm.lock"
+
+
+class ProjectLock:
+    """The advisory write lock of the project ``folder`` (``fcntl.flock`` on ``folder/.omnisfm.lock``, which
+    records the holder's process id), held from construction until :meth:`close` (also on ``with`` exit, on
+    garbage collection, or when the process dies).
+
+    Raises :class:`ProjectError` naming the folder and the holder's pid when another process holds it (two
+    writers would each save over the other's result), or when the lock file cannot be made."""
+
+    def __init__(self, folder: str | Path) -> None:
+        import fcntl
+
+        self.folder = Path(folder)
+        self._fd = None
+        try:
+            fd = os.open(self.folder / LOCK_FILE, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+        except OSError as exc:
+            raise ProjectError(f"{self.folder}: cannot lock the project: {os_reason(exc)}") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 32, 0).decode("ascii", "replace").strip() or "unknown"
+            os.close(fd)
+            raise ProjectError(f"{self.folder}: the project is in use by another omnisfm process (pid "
+                               f"{holder}); try again when it has finished") from None
+        self._fd = fd
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+
+    def close(self) -> None:
+        """Release the lock (closing the file releases the flock)."""
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+    def __enter__(self) -> "ProjectLock":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __del__(self) -> None:
+        self.close()
