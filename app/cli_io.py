@@ -153,6 +153,7 @@ def check_output_folder(path: str | Path, option: str) -> None:
     folder that cannot be written. Raises :class:`InputError` naming ``option`` and the path."""
     path = Path(path)
     what = f"{option} {path}"
+    _resolved(path, what)  # a symbolic-link loop or an over-long name is refused here, before the work
     if path.exists() and not path.is_dir():
         raise InputError(f"{what}: is a file, not a folder")
     if not path.exists() and not path.parent.is_dir():

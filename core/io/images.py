@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import stat
 import struct
 import sys
 import tempfile
@@ -136,10 +137,12 @@ def read_image(path: str | Path) -> np.ndarray:
     or has more pixels than :data:`core.io.limits.MAX_IMAGE_PIXELS` (checked from the header first)."""
     path = Path(path)
     try:
-        if not path.is_file():
-            raise InputError(f"image {path}: not found")
+        if not stat.S_ISREG(path.stat().st_mode):
+            raise InputError(f"image {path}: not found (not a regular file)")
         data = path.read_bytes()
-    except OSError as exc:
+    except FileNotFoundError:
+        raise InputError(f"image {path}: not found") from None
+    except OSError as exc:  # a symbolic-link loop, a name too long, no permission
         raise InputError(f"image {path}: cannot be read: {os_reason(exc)}") from None
     if data[:2] == b"\xff\xd8" and data.rfind(b"\xff\xd9") < data.rfind(b"\xff\xda"):
         raise InputError(f"image {path}: truncated JPEG (no end-of-image marker after the last scan)")
