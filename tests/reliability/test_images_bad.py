@@ -67,6 +67,21 @@ def test_truncated_jpeg_and_png(colour, tmp_path):
         assert not out.exists()
 
 
+def test_a_truncated_jpeg_with_an_end_marker_appended(colour, tmp_path):
+    """Issue 18, defect 13: the cut file ends in FF D9 like a whole one; libjpeg decodes the rest as grey and
+    only prints "Corrupt JPEG data" -- it was accepted and gave exit 3. Now exit 2 naming the file."""
+    folder, imgs = colour
+    ok, jpeg = cv2.imencode(".jpg", imgs[0])
+    assert ok
+    data = jpeg.tobytes()
+    path = tmp_path / "cut_with_eoi.jpg"
+    path.write_bytes(data[: len(data) // 2] + b"\xff\xd9")
+    out = tmp_path / "R.json"
+    run = run_cli("autocalibrate", path, folder / "view_1.png", "--out", out)
+    refused(run, path, "corrupt")
+    assert not out.exists()
+
+
 def test_grayscale_rgba_and_16_bit_decode_to_the_same_pixels(colour, tmp_path):
     _, imgs = colour
     gray = cv2.cvtColor(imgs[0], cv2.COLOR_BGR2GRAY)
