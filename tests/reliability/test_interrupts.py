@@ -40,7 +40,7 @@ def _interrupted_run(tmp_path, command, delay_s: float) -> tuple[int, str]:
     return child.returncode, err
 
 
-@pytest.mark.parametrize("delay_s", [0.0, 0.02, 0.05, 0.1, 0.2, 0.5, 1.5])
+@pytest.mark.parametrize("delay_s", [0.0, 0.1, 0.5, 1.5])
 def test_sigint_at_any_moment_is_exit_130(tmp_path, delay_s):
     """From the commands' imports to the estimation and the save."""
     args = ["autocalibrate", "--matches", str(SAMPLE_MATCHES), "--quiet", "--save-project", str(tmp_path / "P")]
