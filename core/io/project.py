@@ -825,16 +825,27 @@ def new_project(folder: str | Path, image_paths, name: str | None = None) -> Pro
 
 
 # ---- one writer at a time ------------------------------------------------------------------------------
-LOCK_FILE = ".omnisfm.lock"
+def _flock_holder(st: os.stat_result) -> str:
+    """The pid holding a flock on the file of ``st``, from Linux's /proc/locks ("unknown" elsewhere)."""
+    device = f"{os.major(st.st_dev):02x}:{os.minor(st.st_dev):02x}:{st.st_ino}"
+    try:
+        with open("/proc/locks", encoding="ascii", errors="replace") as f:
+            for line in f:
+                fields = line.split()
+                if "FLOCK" in fields and device in fields:
+                    return fields[fields.index(device) - 1]
+    except OSError:
+        pass
+    return "unknown"
 
 
 class ProjectLock:
-    """The advisory write lock of the project ``folder`` (``fcntl.flock`` on ``folder/.omnisfm.lock``, which
-    records the holder's process id), held from construction until :meth:`close` (also on ``with`` exit, on
-    garbage collection, or when the process dies).
+    """The advisory write lock of the project ``folder``: ``fcntl.flock`` on the folder itself (no file is
+    added to it), held from construction until :meth:`close` (also on ``with`` exit, on garbage collection,
+    or when the process dies).
 
     Raises :class:`ProjectError` naming the folder and the holder's pid when another process holds it (two
-    writers would each save over the other's result), or when the lock file cannot be made."""
+    writers would each save over the other's result), or when the folder cannot be opened."""
 
     def __init__(self, folder: str | Path) -> None:
         import fcntl
@@ -842,22 +853,20 @@ class ProjectLock:
         self.folder = Path(folder)
         self._fd = None
         try:
-            fd = os.open(self.folder / LOCK_FILE, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+            fd = os.open(self.folder, os.O_RDONLY | os.O_DIRECTORY)
         except OSError as exc:
             raise ProjectError(f"{self.folder}: cannot lock the project: {os_reason(exc)}") from None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            holder = os.pread(fd, 32, 0).decode("ascii", "replace").strip() or "unknown"
+            holder = _flock_holder(os.fstat(fd))
             os.close(fd)
             raise ProjectError(f"{self.folder}: the project is in use by another omnisfm process (pid "
                                f"{holder}); try again when it has finished") from None
         self._fd = fd
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
 
     def close(self) -> None:
-        """Release the lock (closing the file releases the flock)."""
+        """Release the lock (closing the folder's descriptor releases the flock)."""
         if self._fd is not None:
             os.close(self._fd)
             self._fd = None

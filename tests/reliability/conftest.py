@@ -1,4 +1,5 @@
-"""Fixtures of the reliability tests: the command line run in-process, a small synthetic MATCHES.json."""
+"""Fixtures of the reliability tests: the command line run in-process and its refusals, a small synthetic
+MATCHES.json, a saved project with every field filled."""
 
 from __future__ import annotations
 
@@ -13,8 +14,10 @@ import pytest
 
 from core.cameras.base import Camera
 from core.cameras.registry import make_model
+from core.io.project import save_project
 from core.synthetic import box_room, make_two_view, write_matches_json
 from core.viewfield.precalibration import ViewField
+from tests.core.project_samples import full_project, test_model  # noqa: F401 (the fixture)
 
 #: a 500 x 470 image with a 200 deg equisolid lens (theta = 2 asin(r / 2f), eq. 15 with b = 1/2)
 IMAGE_SIZE = (500, 470)
@@ -47,6 +50,24 @@ def run_cli(*args) -> CliRun:
         except SystemExit as exc:
             code = exc.code if isinstance(exc.code, int) else 2
     return CliRun(int(code), out.getvalue(), err.getvalue())
+
+
+def refused(run: CliRun, *names) -> str:
+    """The ``error:`` line of a run that must be exit 2 and name each of ``names``."""
+    assert run.code == 2, run.stderr
+    line = run.error_line()
+    for name in names:
+        assert str(name) in line, line
+    return line
+
+
+@pytest.fixture
+def project(tmp_path, test_model):  # noqa: F811
+    """A saved project folder of :func:`tests.core.project_samples.full_project` (three images, tracks,
+    a reconstruction, a log)."""
+    folder = tmp_path / "project"
+    save_project(full_project(folder))
+    return folder
 
 
 def synthetic_pair(n_inliers: int = 60, outlier_fraction: float = 0.2, seed: int = 5):

@@ -11,15 +11,7 @@ import pytest
 from core.io import atomic
 from core.io.project import save_project
 from tests.core.project_samples import full_project, test_model  # noqa: F401
-from tests.reliability.conftest import run_cli
-
-
-def refused(run, *names) -> str:
-    assert run.code == 2, run.stderr
-    line = run.error_line()
-    for name in names:
-        assert str(name) in line, line
-    return line
+from tests.reliability.conftest import refused, run_cli
 
 
 def write(tmp_path, name, doc=None, raw=None):

@@ -10,24 +10,8 @@ import cv2
 import numpy as np
 import pytest
 
-from core.io.project import load_project, save_project
-from tests.core.project_samples import full_project, test_model  # noqa: F401
-from tests.reliability.conftest import run_cli
-
-
-def refused(run, *names) -> str:
-    assert run.code == 2, run.stderr
-    line = run.error_line()
-    for name in names:
-        assert str(name) in line, line
-    return line
-
-
-@pytest.fixture
-def project(tmp_path, test_model):  # noqa: F811
-    folder = tmp_path / "project"
-    save_project(full_project(folder))
-    return folder
+from core.io.project import load_project
+from tests.reliability.conftest import refused, run_cli
 
 
 def test_symbolic_link_loops_as_inputs(tmp_path, matches_doc):

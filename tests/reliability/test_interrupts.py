@@ -14,8 +14,6 @@ from pathlib import Path
 import pytest
 
 from core.io.atomic import atomic_write_text
-from core.io.project import LOCK_FILE, save_project
-from tests.core.project_samples import full_project, test_model  # noqa: F401
 from tests.reliability.conftest import run_cli
 
 REPO = Path(__file__).resolve().parents[2]
@@ -92,13 +90,6 @@ def test_ctrl_c_during_save_project_into_a_folder_with_files_keeps_only_them(tmp
     assert [p.name for p in target.rglob("*")] == ["notes.txt"] and (target / "notes.txt").read_text() == "mine"
 
 
-@pytest.fixture
-def project(tmp_path, test_model):  # noqa: F811
-    folder = tmp_path / "project"
-    save_project(full_project(folder))
-    return folder
-
-
 def test_a_second_writer_of_a_project_is_refused_naming_the_holder(project, monkeypatch):
     import core.pipeline.multi_view.sequence_project as sequence_project
 
@@ -122,9 +113,8 @@ def test_a_second_writer_of_a_project_is_refused_naming_the_holder(project, monk
     finally:
         holder.stdin.close()
         holder.wait(timeout=60)
-    assert (project / LOCK_FILE).is_file()  # released with its holder: the next writer may go
     from core.io.project import ProjectLock
-    ProjectLock(project).close()
+    ProjectLock(project).close()  # released with its holder: the next writer may go
 
 
 def test_temporaries_of_a_running_writer_are_not_removed(tmp_path):

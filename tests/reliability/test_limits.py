@@ -18,20 +18,10 @@ import numpy as np
 import pytest
 
 from core.io import limits
-from core.io.project import save_project
-from tests.core.project_samples import full_project, test_model  # noqa: F401
-from tests.reliability.conftest import run_cli
+from tests.reliability.conftest import refused, run_cli
 
 REPO = Path(__file__).resolve().parents[2]
 OMNISFM = REPO / ".venv" / "bin" / "omnisfm"
-
-
-def refused(run, *names) -> str:
-    assert run.code == 2, run.stderr
-    line = run.error_line()
-    for name in names:
-        assert str(name) in line, line
-    return line
 
 
 def _png_header_only(path: Path, width: int, height: int) -> Path:
@@ -52,13 +42,6 @@ def _zip_bomb(path: Path, key: str, n_bytes: int) -> None:
         block = bytes(1 << 22)
         for _ in range(n_bytes // len(block)):
             f.write(block)
-
-
-@pytest.fixture
-def project(tmp_path, test_model):  # noqa: F811
-    folder = tmp_path / "project"
-    save_project(full_project(folder))
-    return folder
 
 
 def _side_file(project: Path) -> Path:

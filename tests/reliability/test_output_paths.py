@@ -8,8 +8,6 @@ import json
 
 import pytest
 
-from core.io.project import save_project
-from tests.core.project_samples import full_project, test_model  # noqa: F401
 from tests.reliability.conftest import run_cli
 
 
@@ -37,13 +35,6 @@ def refused(run, path) -> str:
     line = run.error_line()
     assert str(path) in line, line
     return line
-
-
-@pytest.fixture
-def project(tmp_path, test_model):  # noqa: F811
-    folder = tmp_path / "project"
-    save_project(full_project(folder))
-    return folder
 
 
 @pytest.fixture

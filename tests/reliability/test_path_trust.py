@@ -13,14 +13,7 @@ import pytest
 from core.scene.project import ImageInfo
 
 from core.io.project import ProjectError, import_images, load_project, missing_images, new_project, relocate_images, save_project
-from tests.core.project_samples import full_project, test_model, write_disk_image  # noqa: F401
-
-
-@pytest.fixture
-def project(tmp_path, test_model):  # noqa: F811
-    folder = tmp_path / "project"
-    save_project(full_project(folder))
-    return folder
+from tests.core.project_samples import write_disk_image
 
 
 def _edit(folder, path):
