@@ -16,8 +16,6 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
-
 from app.cli_io import add_estimation_options
 
 
@@ -37,9 +35,13 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
-def read_matches_file(path: Path):
-    """Parse MATCHES.json -> (matches (N, 4), scores (N,) or None, image_size, view_field or None, fov)."""
-    from app.cli_io import fov_field, image_size_field, number_list, read_json_input, view_field_field
+def read_matches_file(path: Path, seed: int = 0, warnings: list | None = None):
+    """Parse MATCHES.json -> (matches (N, 4), scores (N,) or None, image_size, view_field or None, fov).
+
+    More matches than :data:`core.io.limits.MAX_MATCHES_PER_PAIR` are subsampled with ``seed`` (the
+    warning is appended to ``warnings``)."""
+    from app.cli_io import (fov_field, image_size_field, matches_array, number_list, read_json_input,
+                            view_field_field)
     from core.errors import InputError
 
     doc = read_json_input(path, "matches")
@@ -61,7 +63,7 @@ def read_matches_file(path: Path):
         if not isinstance(row, list) or len(row) != width:
             raise InputError(f"{where}: matches[{i}] must have {width} numbers like matches[0]")
         number_list(row, width, f"matches[{i}]", where)
-    m = np.asarray(rows, float)
+    m = matches_array(rows, size, "matches", where, seed, [] if warnings is None else warnings)
     scores = m[:, 4] if width == 5 else None
     vf = None if doc.get("view_field") is None else view_field_field(doc["view_field"], size, where)
     return m[:, :4], scores, size, vf, fov_field(doc.get("fov_deg"), where)
@@ -74,28 +76,41 @@ def _read_image(path: Path):
 
 
 def _save_project(result, folder: Path, image_paths) -> None:
-    """--save-project: the project folder complete, or as it was before (a full disk, a read-only
-    folder: what this run wrote is removed and an InputError names the folder)."""
+    """--save-project: the project folder whole or not at all. A new (or empty) folder is made as a
+    temporary sibling and renamed into place, so that an interruption (Ctrl+C, a kill) leaves no half-made
+    project; into a folder with files, what this run wrote is removed again on any failure. A full disk or
+    a read-only folder is an InputError naming the folder."""
+    import os
+    import shutil
+
     from app.cli_io import files_under, remove_new_files
     from core.errors import InputError
     from core.io.atomic import os_reason
     from core.pipeline.two_view.project_export import save_two_view_project
 
-    before = files_under(folder)
+    staged = not folder.exists() or not any(folder.iterdir())
+    target = folder.parent / f".{folder.name}.{os.getpid()}.tmp" if staged else folder
+    before = None if staged else files_under(folder)
     try:
-        save_two_view_project(result, folder, image_paths)
-    except OSError as exc:
-        remove_new_files(folder, before)
-        raise InputError(f"--save-project {folder}: cannot be written: {os_reason(exc)}") from None
-    except InputError as exc:
-        remove_new_files(folder, before)
-        raise InputError(f"--save-project {folder}: {exc}") from None
+        save_two_view_project(result, target, image_paths, name=folder.name)
+        if staged:
+            os.replace(target, folder)  # rename(2) replaces an empty folder
+    except BaseException as exc:
+        if staged:
+            shutil.rmtree(target, ignore_errors=True)
+        else:
+            remove_new_files(folder, before)
+        if isinstance(exc, OSError):
+            raise InputError(f"--save-project {folder}: cannot be written: {os_reason(exc)}") from None
+        if isinstance(exc, InputError):
+            raise InputError(f"--save-project {folder}: {exc}") from None
+        raise
 
 
 def run(args: argparse.Namespace) -> int:
     from app.cli_io import (StderrReporter, check_output_file, check_output_folder, estimation_sigma,
-                            verdict_refusal, write_json_output)
-    from core.errors import InputError
+                            image_without_view_field, verdict_refusal, write_json_output)
+    from core.errors import EstimationError, InputError
     from core.pipeline.two_view.autocalibrate import (TwoViewOptions, autocalibrate_images, autocalibrate_two_view,
                                         result_to_json)
 
@@ -121,7 +136,10 @@ def run(args: argparse.Namespace) -> int:
     reporter = StderrReporter(args.quiet)
 
     if args.matches is not None:
-        matches, scores, size, vf, fov = read_matches_file(args.matches)
+        read_warnings: list[str] = []
+        matches, scores, size, vf, fov = read_matches_file(args.matches, args.seed, read_warnings)
+        for w in read_warnings:
+            reporter.warn(w)
         if vf is None:
             raise InputError(f"matches file {args.matches}: missing 'view_field' (needed without images)")
         fov = args.fov_deg if args.fov_deg is not None else fov
@@ -130,13 +148,15 @@ def run(args: argparse.Namespace) -> int:
         imgs = None
     else:
         imgs = [_read_image(p) for p in images]
-        result = autocalibrate_images(imgs[0], imgs[1], args.fov_deg, args.camera, args.seed, reporter,
-                                      options=options)
+        try:
+            result = autocalibrate_images(imgs[0], imgs[1], args.fov_deg, args.camera, args.seed, reporter,
+                                          options=options)
+        except EstimationError as exc:
+            raise image_without_view_field(exc, images) from None
     doc = result_to_json(result)
     try:
         json.dumps(doc, allow_nan=False)
     except ValueError as exc:
-        from core.errors import EstimationError
         raise EstimationError(f"the result holds a non-finite number ({exc})") from None
     if args.out is not None:
         write_json_output(args.out, doc, inputs)

@@ -16,8 +16,6 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
-
 from app.cli_io import add_estimation_options
 
 
@@ -39,9 +37,15 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
-def read_pairs_file(path: Path):
-    """Parse PAIRS.json -> (n_images, image_size, view_field, fov_deg or None, [(i, j, matches (N, 4)), ...])."""
-    from app.cli_io import fov_field, image_size_field, number_list, read_json_input, view_field_field
+def read_pairs_file(path: Path, seed: int = 0, warnings: list | None = None):
+    """Parse PAIRS.json -> (n_images, image_size, view_field, fov_deg or None, [(i, j, matches (N, 4)), ...]).
+
+    n_images is at most :data:`core.io.limits.MAX_IMAGES`; a pair's matches above
+    :data:`core.io.limits.MAX_MATCHES_PER_PAIR` are subsampled with ``seed`` (warnings appended to
+    ``warnings``)."""
+    from app.cli_io import (fov_field, image_size_field, matches_array, number_list, read_json_input,
+                            view_field_field)
+    from core.io.limits import MAX_IMAGES, check_count
     from core.errors import InputError
 
     doc = read_json_input(path, "pairs")
@@ -54,6 +58,7 @@ def read_pairs_file(path: Path):
     n = doc["n_images"]
     if not (isinstance(n, int) and not isinstance(n, bool) and n >= 2):
         raise InputError(f"{where}: n_images must be an integer >= 2, got {json.dumps(n)[:40]}")
+    check_count(n, MAX_IMAGES, f"{where}: n_images")
     size = image_size_field(doc["image_size"], where)
     vf = view_field_field(doc["view_field"], size, where)
     fov = fov_field(doc.get("fov_deg"), where)
@@ -78,7 +83,8 @@ def read_pairs_file(path: Path):
             number_list(row, None, f"pairs[{p}].matches[{r}]", where)
         if len({len(row) for row in rows}) != 1:
             raise InputError(f"{where}: pairs[{p}].matches rows must all have the same length")
-        pairs.append((i, j, np.asarray(rows, float)[:, :4]))
+        m = matches_array(rows, size, f"pairs[{p}].matches", where, seed, [] if warnings is None else warnings)
+        pairs.append((i, j, m[:, :4]))
     return n, size, vf, fov, pairs
 
 
@@ -118,7 +124,7 @@ def _input_images(folder: Path) -> list[Path]:
 
 def run(args: argparse.Namespace) -> int:
     from app.cli_io import (StderrReporter, check_output_file, check_output_folder, estimation_sigma,
-                            verdict_refusal, write_json_output)
+                            image_without_view_field, verdict_refusal, write_json_output)
     from core.errors import EstimationError, InputError
     from core.pipeline.multi_view.sequence import SequenceOptions, reconstruct_sequence, sequence_result_to_json
     from core.pipeline.two_view.autocalibrate import TwoViewOptions
@@ -136,12 +142,17 @@ def run(args: argparse.Namespace) -> int:
             raise InputError(f"output {args.out}: refusing to overwrite a project file")
     if args.project is not None and args.project.is_dir():  # the result is saved into it
         check_output_folder(args.project, "PROJECT_DIR")
+        from core.io.project import ProjectLock
+        lock = ProjectLock(args.project)  # one writer at a time: held until run() returns
     options = SequenceOptions(camera=args.camera, seed=args.seed, closed=False if args.open else None,
                               two_view=TwoViewOptions(sigma_px=sigma, seed=args.seed))
     reporter = StderrReporter(args.quiet)
 
     if args.pairs is not None:
-        n, size, vf, fov, pairs = read_pairs_file(args.pairs)
+        read_warnings: list[str] = []
+        n, size, vf, fov, pairs = read_pairs_file(args.pairs, args.seed, read_warnings)
+        for w in read_warnings:
+            reporter.warn(w)
         fov = args.fov_deg if args.fov_deg is not None else fov
         result = reconstruct_sequence(pairs, n, vf, size, fov, options, reporter)
         names = None
@@ -154,7 +165,11 @@ def run(args: argparse.Namespace) -> int:
         project = _project_or_images(args.project, reporter)
         if args.fov_deg is not None:
             project = replace(project, fov_deg=float(args.fov_deg))
-        result, updated = reconstruct_project(project, options, reporter)
+        try:
+            result, updated = reconstruct_project(project, options, reporter)
+        except EstimationError as exc:
+            raise image_without_view_field(exc, [project.image_path(k) for k, im in enumerate(project.images)
+                                                 if im.view_field is None]) from None
         names = [im.path for im in project.images]
     doc = sequence_result_to_json(result, names)
     refusal = verdict_refusal(result.verdict, args.strict)
