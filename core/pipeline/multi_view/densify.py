@@ -93,7 +93,8 @@ def adjust_over_tracks(result: SequenceResult, tracks: Tracks, options: Sequence
                                         options.min_parallax_deg)
         kept = _renumbered(tracks.obs[agree])
         reporter.update(0.1, f"{short}: {kept.n_tracks} tracks; global bundle adjustment")
-        ba, keep_ids, rows = global_bundle(cams, list(result.poses), kept, options, SubReporter(reporter, 0.1, 1.0))
+        ba, keep_ids, rows = global_bundle(cams, list(result.poses), kept, options, SubReporter(reporter, 0.1, 1.0),
+                                           result.lens_frozen)
         if ba.inlier_mask.mean() < densify_options.min_inlier_ratio:
             raise EstimationError(f"only {ba.inlier_mask.mean():.0%} of its observations are inliers "
                                   f"(need {densify_options.min_inlier_ratio:.0%})")

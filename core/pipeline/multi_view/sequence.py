@@ -12,7 +12,11 @@
 5. one global bundle adjustment over all views with shared intrinsics (:mod:`core.optim.bundle`, Cauchy
    loss, the view-field centre fixed; with ``refine_centre`` free, with a prior about the view field each
    adjustment starts from of the detection's systematic uncertainty,
-   :func:`core.viewfield.joint.centre_std_px`).
+   :func:`core.viewfield.joint.centre_std_px`);
+6. the lens model chosen again from all views (:func:`core.pipeline.multi_view.lens_choice.choose_lens_model`:
+   every rung of the fish-eye ladder adjusted over every view's inlier observations, the lowest BIC among those
+   whose added coefficients are determined); when another rung wins, the final global adjustment is run again
+   with it (its fixed coefficients held at 0, ``SequenceResult.lens_frozen``).
 
 Closed sequences (the pair (n-1, 0) is given): the chain is unrolled as views 0..n with view n = image 0
 again, and the end-point gap |C_n - C_0| is reported three times: chaining the pairs' own estimates
@@ -43,6 +47,8 @@ from core.jobs import NULL_REPORTER, Reporter, SubReporter
 from core.optim.bundle import (BundleError, BundleOptions, BundleProblem, BundleResult, CentrePrior, bundle_adjust,
                                projectable_observations)
 from core.pipeline.multi_view.averaging import AveragedCamera, average_cameras
+from core.pipeline.multi_view.lens_choice import choose_lens_model
+from core.scene.project import Reconstruction
 from core.pipeline.multi_view.chaining import (ChainingError, Gap, PairPose, chain_poses, end_point_gap, pose_with_camera,
                                     relative_scale)
 from core.pipeline.two_view.degeneracy import LOW_PARALLAX_DEG, near_rotation_warning
@@ -72,6 +78,7 @@ class SequenceOptions:
     three-view tracks for a scale; n_mad: the averaging window; refine_centre: free view-field centre in the
     global adjustments, held by a prior (step 5 of the module docstring; its shift and standard deviation are in
     the steps' records);
+    lens_choice: step 6 of the module docstring (False: the averaged model is kept, as before it existed);
     pair_retries: a pair whose two-view run fails is retried this often with the next seeds; densify: after
     the sequence of a project, one more global adjustment over every track (:mod:`core.pipeline.multi_view.densify`): of a
     project matched here, every posed pair matched again through the poses; of a project with tracks of its
@@ -87,6 +94,7 @@ class SequenceOptions:
     min_scale_tracks: int = 5
     n_mad: float = 3.0
     refine_centre: bool = False
+    lens_choice: bool = True
     pair_retries: int = 2
     densify: bool = True
 
@@ -131,7 +139,8 @@ class SequenceResult:
     pairs; closed; gaps: {"pairwise", "averaged", "bundle"} -> Gap (closed sequences only);
     trajectories: the unrolled centres (n+1, 3) of each chain (closed) or (n, 3) (open);
     steps: records (dicts with name, model, inliers, seconds, ...); warnings; seconds; verdict: the sequence's
-    (:func:`sequence_verdict`)."""
+    (:func:`sequence_verdict`); lens_frozen: indices of ``camera.params`` held at 0 by the lens model chosen
+    (a lower Kannala–Brandt rung), kept so by any later adjustment."""
 
     camera: Camera
     cameras: tuple[Camera, ...]
@@ -150,6 +159,7 @@ class SequenceResult:
     warnings: tuple[str, ...]
     seconds: float
     verdict: Verdict = field(default_factory=Verdict)
+    lens_frozen: tuple[int, ...] = ()
 
     @property
     def n_images(self) -> int:
@@ -304,8 +314,9 @@ def low_parallax_points(points: np.ndarray, track_ids: np.ndarray, obs: np.ndarr
 
 
 def global_bundle(cameras: Sequence[Camera], poses: Sequence[Rigid3], tracks: Tracks, options: SequenceOptions,
-            reporter: Reporter) -> tuple[BundleResult, np.ndarray, np.ndarray]:
-    """Global adjustment with shared intrinsics: (result, track id of each point (P,), observation rows used)."""
+            reporter: Reporter, freeze_params: tuple[int, ...] = ()) -> tuple[BundleResult, np.ndarray, np.ndarray]:
+    """Global adjustment with shared intrinsics (``freeze_params``: indices of the lens parameters held fixed):
+    (result, track id of each point (P,), observation rows used)."""
     points, valid = triangulate_tracks(tracks, poses, cameras, options.min_parallax_deg)
     keep_ids = np.flatnonzero(valid)
     if len(keep_ids) < 8:
@@ -351,7 +362,8 @@ def global_bundle(cameras: Sequence[Camera], poses: Sequence[Rigid3], tracks: Tr
         keep_ids = keep_ids[used]
         problem = problem_of(keep_ids, ba_obs)
     ba_options = BundleOptions(loss="cauchy", loss_scale_px=options.loss_scale_sigmas * options.two_view.sigma_px,
-                               freeze_intrinsics=freeze, max_iterations=options.max_iterations, pose_std=False,
+                               freeze_intrinsics=freeze, freeze_params=freeze_params,
+                               max_iterations=options.max_iterations, pose_std=False,
                                point_iterations=SEQUENCE_POINT_ITERATIONS)
     try:
         result = bundle_adjust(problem, ba_options, reporter)
@@ -621,6 +633,12 @@ def reconstruct_sequence(pairs, n_images: int, view_fields, image_size, fov_deg:
                       "rms_reprojection_px": float(final_ba.rms_px), "points3d": int(len(final_keep)),
                       "iterations": int(final_ba.iterations), "termination": final_ba.termination,
                       **centre_record(final_ba, cams)})
+    lens_frozen: tuple[int, ...] = ()
+    if options.lens_choice:
+        final_ba, final_keep, final_rows, ba_cams, lens_frozen = _choose_lens(
+            final_ba, final_keep, final_rows, final_tracks, ba_cams[:n], options, steps,
+            SubReporter(reporter, 0.985 if closed else 0.85, 0.995))
+        final_poses = list(final_ba.poses)
     points3d, final_keep, inlier = final_points(final_ba, final_keep, final_rows, final_tracks, final_poses[:n],
                                                 options, warnings)
     rms = float(final_ba.rms_px)
@@ -632,7 +650,34 @@ def reconstruct_sequence(pairs, n_images: int, view_fields, image_size, fov_deg:
         camera=ba_cams[0], cameras=tuple(ba_cams[:n]), averaged=avg, poses=tuple(final_poses[:n]),
         points3d=points3d, point_track_ids=final_keep, tracks=final_tracks, observation_inlier=inlier,
         rms_reprojection_px=rms, pairs=summaries, closed=closed, gaps=gaps, trajectories=trajectories,
-        steps=tuple(steps), warnings=tuple(warnings), seconds=time.perf_counter() - t_start, verdict=verdict)
+        steps=tuple(steps), warnings=tuple(warnings), seconds=time.perf_counter() - t_start, verdict=verdict,
+        lens_frozen=lens_frozen)
+
+
+def _choose_lens(ba: BundleResult, keep_ids: np.ndarray, rows: np.ndarray, tracks: Tracks, cameras: Sequence[Camera],
+                 options: SequenceOptions, steps: list[dict], reporter: Reporter):
+    """Step 6 of the module docstring after the final global adjustment ``ba`` of :func:`global_bundle` (its
+    ``keep_ids``, ``rows`` of ``tracks.obs``, the cameras of its images): (ba, keep_ids, rows, cameras, frozen
+    lens parameters), the input itself when the adjusted model is confirmed, else the global adjustment again
+    from the chosen rung's adjustment. Appends the choice's record to ``steps``."""
+    obs = tracks.obs[rows]
+    observations = np.column_stack([obs[:, 1], np.searchsorted(keep_ids, obs[:, 0].astype(np.int64)), obs[:, 2:]])
+    choice = choose_lens_model(Reconstruction(ba.poses, np.ones(len(ba.poses), bool), ba.points3d),
+                               observations[ba.inlier_mask], cameras, options.loss_scale_sigmas * options.two_view.sigma_px,
+                               max_iterations=options.max_iterations, point_iterations=SEQUENCE_POINT_ITERATIONS,
+                               reporter=SubReporter(reporter, 0.0, 0.8))
+    steps.append(choice.record)
+    if not choice.changed:
+        return ba, keep_ids, rows, tuple(cameras), choice.frozen
+    t0 = time.perf_counter()
+    again, keep_ids, rows = global_bundle(choice.cameras, choice.poses, tracks, options, SubReporter(reporter, 0.8, 1.0),
+                                          choice.frozen)
+    cams = cameras_of(again, [c.view_field for c in cameras])
+    steps.append({**step_record(f"global bundle adjustment ({choice.label})", cams[0], int(again.inlier_mask.sum()),
+                                time.perf_counter() - t0),
+                  "rms_reprojection_px": float(again.rms_px), "points3d": int(len(keep_ids)),
+                  "iterations": int(again.iterations), "termination": again.termination})
+    return again, keep_ids, rows, cams, choice.frozen
 
 
 def sequence_verdict(pairs: dict, gap: Gap | None) -> Verdict:

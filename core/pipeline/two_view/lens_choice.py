@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -35,7 +35,7 @@ from core.errors import EstimationError
 from core.geometry.errors import GeometryError
 from core.geometry.transforms import Rigid3
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
-from core.optim.bundle import BundleError, BundleOptions, BundleProblem, bundle_adjust
+from core.optim.bundle import BundleError, BundleOptions, BundleProblem, BundleResult, bundle_adjust
 from core.optim.camera_pose import THETA_RANGE, admissible
 
 #: (label, registry model, indices of its parameters fixed at 0): the fish-eye candidates
@@ -59,21 +59,36 @@ MAX_DRIFT_DEG = 10.0
 
 @dataclass(frozen=True)
 class Candidate:
-    """One adjusted candidate: label, camera, pose (R (3, 3), t (3,) unit), points (K, 3) scaled to |t| = 1,
-    chi2 = Σ e² (px², or its Cauchy form) over its observations, n_observations (pixel coordinates), sum_sq
-    = Σ e² (px²), k free lens parameters; the adjustment's iterations and termination."""
+    """One adjusted candidate: label, camera, poses (V Rigid3 cam_from_world; two views: pose 0 the identity and
+    |t| of pose 1 = 1), points (K, 3), chi2 = Σ e² (px², or its Cauchy form) over its observations,
+    n_observations (pixel coordinates), sum_sq = Σ e² (px²), k free lens parameters, n_structure free pose and
+    point parameters (3 K + 6 (V - 1) - 1: the similarity gauge removed), lens_std (k,) the standard deviations
+    of the free lens parameters (in the order of ``camera.params`` without the fixed ones); the adjustment's
+    iterations and termination, and its result (``bundle``, the observations' inlier mask and residuals)."""
 
     label: str
     camera: Camera
-    R: np.ndarray
-    t: np.ndarray
+    poses: tuple[Rigid3, ...]
     points: np.ndarray
     chi2: float
     n_observations: int
     sum_sq: float
     k: int
+    n_structure: int
+    lens_std: np.ndarray
     iterations: int
     termination: str = ""
+    bundle: BundleResult | None = None
+
+    @property
+    def R(self) -> np.ndarray:
+        """(3, 3) rotation of pose 1 (two views: cam2_from_cam1)."""
+        return np.asarray(self.poses[1].R)
+
+    @property
+    def t(self) -> np.ndarray:
+        """(3,) translation of pose 1 (two views: unit)."""
+        return np.asarray(self.poses[1].t)
 
 
 def start_camera(camera: Camera, model_name: str, zero: tuple[int, ...] = ()) -> tuple[Camera, float]:
@@ -105,49 +120,120 @@ def start_camera(camera: Camera, model_name: str, zero: tuple[int, ...] = ()) ->
     return start, err if math.isfinite(err) else math.inf
 
 
-def adjust_candidate(label: str, start: Camera, zero: tuple[int, ...], R, t, points, matches1, matches2,
-                     view_field2=None, max_iterations: int = 100, reporter: Reporter = NULL_REPORTER,
-                     loss_scale_px: float | None = None) -> Candidate:
-    """Two-view bundle adjustment of ``start`` (one lens for both images, centre fixed; image 2 in
-    ``view_field2`` when given) on the K matches' pixels (K, 2), (K, 2) with points (K, 3) and the pose:
-    squared loss, or with ``loss_scale_px`` = c the Cauchy loss, whose chi2 is then Σ c² ln(1 + e²/c²)
-    (= Σ e² for the small errors of inliers). Raises BundleError when it fails."""
-    K = len(points)
-    obs = np.concatenate([np.column_stack([np.zeros(K), np.arange(K), matches1]),
-                          np.column_stack([np.ones(K), np.arange(K), matches2])])
-    poses = [Rigid3.identity(), Rigid3(R, t)]
-    if view_field2 is None or view_field2 == start.view_field:
-        problem = BundleProblem((start,), poses, points, obs)
+def adjust_views(label: str, start: Camera, zero: tuple[int, ...], poses, points, observations, view_fields=None,
+                 max_iterations: int = 100, reporter: Reporter = NULL_REPORTER, loss_scale_px: float | None = None,
+                 point_iterations: int = 0) -> Candidate:
+    """Bundle adjustment of ``start`` over V views (one lens for all images, the centre and the parameters
+    ``zero`` fixed; poses V Rigid3 cam_from_world and points (K, 3) free up to the similarity gauge) on the
+    observations (M, 4) [image, point, x, y] (px): squared loss, or with ``loss_scale_px`` = c the Cauchy loss,
+    whose chi2 is then Σ c² ln(1 + e²/c²) (= Σ e² for the small errors of inliers). ``view_fields``: one per
+    image when the images have their own (the lens shared), else None. Raises BundleError when the adjustment
+    fails or keeps under half the observations."""
+    poses = list(poses)
+    V = len(poses)
+    if view_fields is None or all(vf == start.view_field for vf in view_fields):
+        problem = BundleProblem((start,), poses, points, observations)
     else:
-        problem = BundleProblem((start, Camera(start.model, start.params, view_field2)), poses, points, obs,
-                                np.array([0, 1]), share_model=True)
+        problem = BundleProblem(tuple(Camera(start.model, start.params, vf) for vf in view_fields), poses, points,
+                                observations, np.arange(V), share_model=True)
     robust = loss_scale_px is not None
     options = BundleOptions(loss="cauchy" if robust else "linear", loss_scale_px=loss_scale_px if robust else 1.0,
                             freeze_intrinsics=("centre",), freeze_params=zero, max_iterations=max_iterations,
-                            cost_tol=1e-10, pose_std=False, refit_inliers=False)
+                            cost_tol=1e-10, pose_std=False, refit_inliers=False, point_iterations=point_iterations)
     res = bundle_adjust(problem, options, reporter)
-    pose = res.poses[1]
-    scale = float(np.linalg.norm(pose.t))
     e = res.residuals[np.isfinite(res.residuals).all(axis=1)]
-    if not (math.isfinite(scale) and scale > 0) or len(e) < len(obs) // 2:
-        raise BundleError(f"{label}: the adjustment lost the baseline or the observations")
+    if len(e) < len(observations) // 2:
+        raise BundleError(f"{label}: the adjustment lost the observations")
     cam = Camera(start.model, res.cameras[0].params, start.view_field)
     chi2 = float(np.sum(loss_scale_px ** 2 * np.log1p((e / loss_scale_px) ** 2))) if robust else float(np.sum(e * e))
-    return Candidate(label, cam, np.asarray(pose.R), np.asarray(pose.t) / scale, res.points3d / scale,
-                     chi2, int(e.size), float(np.sum(e * e)), len(start.params) - len(zero), int(res.iterations),
-                     res.termination)
+    free = np.setdiff1d(np.arange(len(start.params)), zero)
+    return Candidate(label, cam, tuple(res.poses), res.points3d, chi2, int(e.size), float(np.sum(e * e)),
+                     len(free), 3 * len(points) + 6 * (V - 1) - 1, np.asarray(res.intrinsics_std[0])[free],
+                     int(res.iterations), res.termination, res)
 
 
-def bic_scores(candidates: list[Candidate], n_points: int) -> tuple[dict[str, float], float]:
+def adjust_candidate(label: str, start: Camera, zero: tuple[int, ...], R, t, points, matches1, matches2,
+                     view_field2=None, max_iterations: int = 100, reporter: Reporter = NULL_REPORTER,
+                     loss_scale_px: float | None = None) -> Candidate:
+    """Two-view bundle adjustment of ``start`` (:func:`adjust_views`; image 2 in ``view_field2`` when given) on
+    the K matches' pixels (K, 2), (K, 2) with points (K, 3) and the pose R, t; the result is scaled to |t| = 1.
+    Raises BundleError when it fails."""
+    K = len(points)
+    obs = np.concatenate([np.column_stack([np.zeros(K), np.arange(K), matches1]),
+                          np.column_stack([np.ones(K), np.arange(K), matches2])])
+    view_fields = None if view_field2 is None else (start.view_field, view_field2)
+    cand = adjust_views(label, start, zero, [Rigid3.identity(), Rigid3(R, t)], points, obs, view_fields,
+                        max_iterations, reporter, loss_scale_px)
+    pose = cand.poses[1]
+    scale = float(np.linalg.norm(pose.t))
+    if not (math.isfinite(scale) and scale > 0):
+        raise BundleError(f"{label}: the adjustment lost the baseline or the observations")
+    return replace(cand, poses=(Rigid3.identity(), Rigid3(np.asarray(pose.R), np.asarray(pose.t) / scale)),
+                   points=cand.points / scale)
+
+
+def bic_scores(candidates: list[Candidate]) -> tuple[dict[str, float], float]:
     """BIC (module docstring) of each candidate and the noise estimate σ = sqrt(Σ e² / (n - d)) (px per
-    coordinate), both from the candidate with the most lens parameters."""
+    coordinate), both from the candidate with the most lens parameters (d = its ``n_structure`` + k)."""
     richest = max(candidates, key=lambda c: (c.k, -c.chi2))
-    dof = richest.n_observations - (3 * n_points + 5 + richest.k)
+    dof = richest.n_observations - (richest.n_structure + richest.k)
     sigma2 = richest.chi2 / max(dof, 1)
     if not (sigma2 > 0 and math.isfinite(sigma2)):
         raise EstimationError("model ladder: no usable noise estimate")
     scores = {c.label: c.chi2 / sigma2 + c.k * math.log(c.n_observations) for c in candidates}
     return scores, math.sqrt(richest.sum_sq / max(dof, 1))
+
+
+def ladder_candidates(camera: Camera, adjust, ladder=FISHEYE_LADDER, reporter: Reporter = NULL_REPORTER,
+                      theta_range: tuple[float, float] = THETA_RANGE) -> tuple[list[Candidate], dict[str, str]]:
+    """Every ladder model (label, registry model, fixed indices) started from ``camera``
+    (:func:`start_camera`) and adjusted by ``adjust(label, start, zero, reporter) -> Candidate``; returns the
+    adjusted candidates and {label: why it was left out}: a start further than :data:`MAX_START_ERROR_DEG` from
+    ``camera``, an adjustment that failed, drifted more than :data:`MAX_DRIFT_DEG` away, or ended outside the
+    admissible lenses of the hierarchy (:func:`core.optim.camera_pose.admissible`: theta(r_max) in
+    ``theta_range`` rad, the shape of theta(r)) -- a free polynomial can fold theta(r) into a spurious fit of a
+    flat valley. Raises EstimationError when no candidate could be adjusted."""
+    candidates: list[Candidate] = []
+    skipped: dict[str, str] = {}
+    n = len(ladder)
+    r = np.linspace(0.0, camera.r_max, 65)
+    for i, (label, model_name, zero) in enumerate(ladder):
+        reporter.check_cancelled()
+        reporter.update(i / n, f"model ladder: {label}")
+        try:
+            start, err = start_camera(camera, model_name, zero)
+            if err > MAX_START_ERROR_DEG:
+                skipped[label] = f"theta(r) fit {err:.2f} deg off the adjusted camera"
+                continue
+            cand = adjust(label, start, zero, SubReporter(reporter, i / n, (i + 1) / n))
+            drift = float(np.degrees(np.nanmax(np.abs(cand.camera.theta_of_r(r) - camera.theta_of_r(r)))))
+            if not drift <= MAX_DRIFT_DEG:
+                skipped[label] = f"adjusted {drift:.1f} deg away from the start camera"
+                continue
+            if not admissible(cand.camera.model, cand.camera.params, cand.camera.r_max, theta_range):
+                theta_max = math.degrees(float(cand.camera.theta_of_r(np.array([cand.camera.r_max]))[0]))
+                skipped[label] = f"adjusted to an inadmissible lens (theta(r_max) = {theta_max:.1f} deg)"
+                continue
+            candidates.append(cand)
+        except (BundleError, CameraModelError, GeometryError, ValueError, np.linalg.LinAlgError) as exc:
+            skipped[label] = str(exc)[:200]
+    if not candidates:
+        raise EstimationError("model ladder: no candidate lens model could be adjusted: "
+                              + "; ".join(f"{k}: {v}" for k, v in skipped.items()))
+    return candidates, skipped
+
+
+def ladder_record(name: str, best: Candidate, candidates: list[Candidate], scores: dict[str, float], sigma: float,
+                  skipped: dict[str, str], inliers: int, seconds: float) -> dict:
+    """The step record of a ladder choice: the model kept, its parameters, per candidate the score, the RMS
+    (px) and how its adjustment ended, and why the others were left out."""
+    return {"name": name, "model": best.camera.model.name, "label": best.label, "inliers": int(inliers),
+            "sigma_px": float(sigma), "seconds": seconds,
+            "params": {k: float(v) for k, v in zip(best.camera.model.param_names, best.camera.params)},
+            "bic": {c.label: float(scores[c.label]) for c in candidates},
+            "rms_px": {c.label: float(math.sqrt(c.chi2 / c.n_observations)) for c in candidates},
+            "adjustments": {c.label: f"{c.iterations} iterations, {c.termination}" for c in candidates},
+            "skipped": skipped}
 
 
 def select_lens_model(camera: Camera, R, t, points, matches1, matches2, view_field2=None, ladder=FISHEYE_LADDER,
@@ -164,44 +250,18 @@ def select_lens_model(camera: Camera, R, t, points, matches1, matches2, view_fie
     Raises EstimationError when no candidate could be adjusted.
     """
     t0 = time.perf_counter()
-    candidates: list[Candidate] = []
-    skipped: dict[str, str] = {}
-    n = len(ladder)
-    for i, (label, model_name, zero) in enumerate(ladder):
-        reporter.check_cancelled()
-        reporter.update(i / n, f"model ladder: {label}")
-        try:
-            start, err = start_camera(camera, model_name, zero)
-            if err > MAX_START_ERROR_DEG:
-                skipped[label] = f"theta(r) fit {err:.2f} deg off the adjusted camera"
-                continue
-            cand = adjust_candidate(label, start, zero, R, t, points, matches1, matches2, view_field2,
-                                    reporter=SubReporter(reporter, i / n, (i + 1) / n), loss_scale_px=loss_scale_px)
-            r = np.linspace(0.0, camera.r_max, 65)
-            drift = float(np.degrees(np.nanmax(np.abs(cand.camera.theta_of_r(r) - camera.theta_of_r(r)))))
-            if not drift <= MAX_DRIFT_DEG:
-                skipped[label] = f"adjusted {drift:.1f} deg away from the start camera"
-                continue
-            if not admissible(cand.camera.model, cand.camera.params, cand.camera.r_max, theta_range):
-                theta_max = math.degrees(float(cand.camera.theta_of_r(np.array([cand.camera.r_max]))[0]))
-                skipped[label] = f"adjusted to an inadmissible lens (theta(r_max) = {theta_max:.1f} deg)"
-                continue
-            candidates.append(cand)
-        except (BundleError, CameraModelError, GeometryError, ValueError, np.linalg.LinAlgError) as exc:
-            skipped[label] = str(exc)[:200]
-    if not candidates:
-        raise EstimationError("model ladder: no candidate lens model could be adjusted: "
-                              + "; ".join(f"{k}: {v}" for k, v in skipped.items()))
-    scores, sigma = bic_scores(candidates, len(points))
+
+    def adjust(label, start, zero, sub):
+        return adjust_candidate(label, start, zero, R, t, points, matches1, matches2, view_field2, reporter=sub,
+                                loss_scale_px=loss_scale_px)
+
+    candidates, skipped = ladder_candidates(camera, adjust, ladder, reporter, theta_range)
+    scores, sigma = bic_scores(candidates)
     best = min(candidates, key=lambda c: scores[c.label])
-    record = {"name": "lens model choice (bundle adjustment per model, BIC)", "model": best.camera.model.name,
-              "label": best.label, "inliers": int(len(points)), "sigma_px": float(sigma), "seconds": time.perf_counter() - t0,
-              "params": {k: float(v) for k, v in zip(best.camera.model.param_names, best.camera.params)},
-              "bic": {c.label: float(scores[c.label]) for c in candidates},
-              "rms_px": {c.label: float(math.sqrt(c.chi2 / c.n_observations)) for c in candidates},
-              "adjustments": {c.label: f"{c.iterations} iterations, {c.termination}" for c in candidates},
-              "skipped": skipped}
+    record = ladder_record("lens model choice (bundle adjustment per model, BIC)", best, candidates, scores, sigma,
+                           skipped, len(points), time.perf_counter() - t0)
     return best, record
 
 
-__all__ = ["FISHEYE_LADDER", "Candidate", "adjust_candidate", "bic_scores", "select_lens_model", "start_camera"]
+__all__ = ["FISHEYE_LADDER", "Candidate", "adjust_candidate", "adjust_views", "bic_scores", "ladder_candidates",
+           "ladder_record", "select_lens_model", "start_camera"]
