@@ -15,7 +15,9 @@ the view-field centre fixed, the Cauchy loss of the global adjustment), and comp
 (:func:`core.pipeline.two_view.lens_choice.bic_scores`; σ² from the richest candidate, n the residual count).
 A candidate that adds parameters to a lower rung of the same model (Kannala–Brandt (f, k1, k2) over (f, k1),
 the full polynomial over (f, k1, k2)) is kept only when every added coefficient is determined:
-|p| >= :data:`MIN_ADDED_SIGMAS` standard deviations of the adjustment. With many thousands of observations
+|p| >= :data:`MIN_ADDED_SIGMAS` standard deviations of the adjustment (a singular covariance determines
+nothing). The adjusted camera's own rung, when determined, is replaced only by a rung whose BIC is lower by more
+than :data:`MIN_BIC_GAIN`. With many thousands of observations
 ln(n) is about 10 per parameter, while the systematic errors of a real lens and view field (a centre a pixel
 off) are worth far more than that in χ² / σ², so BIC alone always climbs to the richest polynomial, whose
 high-order coefficients then absorb those errors instead of theta(r).
@@ -42,6 +44,11 @@ from core.scene.project import Reconstruction
 #: a coefficient that a rung adds to a lower rung of the same model must be at least this many standard
 #: deviations from 0, else the rung is the lower one plus noise and is not kept
 MIN_ADDED_SIGMAS = 1.0
+#: the adjusted camera's own rung, when determined, is replaced only by a rung whose BIC is lower by more than
+#: this: "very strong" evidence on the scale of Kass & Raftery (1995, J. Am. Stat. Assoc. 90, §3.2); weaker
+#: preferences flip on sub-pixel changes of the data (the real 4-view fish-eye of docs/viewfield/README.md:
+#: Kannala–Brandt (f, k1) 4.0 under equisolid, theta 0.26 / 0.72 deg off OCamCalib against 0.21 / 0.60)
+MIN_BIC_GAIN = 10.0
 
 STEP_NAME = "lens model choice, all views (bundle adjustment per model, BIC)"
 
@@ -181,29 +188,34 @@ def choose_lens_model(reconstruction: Reconstruction, observations: np.ndarray, 
     zeros = {label: zero for label, _, zero in ladder}
     added = added_parameters(ladder)
     determination = {c.label: _determination(c, zeros[c.label], added[c.label]) for c in candidates}
-    undetermined = [c.label for c in candidates if any(z is not None and z < MIN_ADDED_SIGMAS
+    undetermined = [c.label for c in candidates if any(z is None or z < MIN_ADDED_SIGMAS
                                                          for z in determination[c.label].values())]
-    eligible = [c for c in candidates if c.label not in undetermined]
-    best = min(eligible or candidates, key=lambda c: scores[c.label])
+    eligible = [c for c in candidates if c.label not in undetermined] or candidates
+    best = min(eligible, key=lambda c: scores[c.label])
     by_bic = min(candidates, key=lambda c: scores[c.label])
-    changed = own is None or best.label != own[0]
     why = f"lowest BIC: {best.label}"
     if by_bic.label != best.label:
-        why += (f" ({by_bic.label} has a lower BIC but its added coefficients are under {MIN_ADDED_SIGMAS:g} "
+        why += (f" ({by_bic.label}'s is lower but its added coefficients are under {MIN_ADDED_SIGMAS:g} "
                 f"standard deviations from 0)")
+    own_cand = next((c for c in eligible if own is not None and c.label == own[0]), None)
+    if own_cand is not None and best is not own_cand and scores[own_cand.label] - scores[best.label] <= MIN_BIC_GAIN:
+        why += (f"; {own_cand.label} kept: its BIC is only {scores[own_cand.label] - scores[best.label]:.1f} higher "
+                f"(a change needs more than {MIN_BIC_GAIN:g})")
+        best = own_cand
+    changed = own is None or best.label != own[0]
     why += f"; {'replaces' if changed else 'confirms'} the sequence's {own[0] if own else base.model.name}"
     record = {**ladder_record(STEP_NAME, best, candidates, scores, sigma, skipped, len(kept),
                               time.perf_counter() - t0),
               "message": why, "views": V, "observations": int(use.sum()),
               "start": own[0] if own else base.model.name, "changed": bool(changed),
               "added_sigmas": determination, "undetermined": undetermined,
-              "min_added_sigmas": MIN_ADDED_SIGMAS}
-    if not changed:
-        return unchanged(record)
+              "min_added_sigmas": MIN_ADDED_SIGMAS, "min_bic_gain": MIN_BIC_GAIN}
+    if not changed:      # the input camera itself, not its re-adjustment
+        return unchanged({**record, "params": {k: float(v) for k, v in zip(base.model.param_names, base.params)}})
     cams = tuple(Camera(best.camera.model, best.camera.params, c.view_field) for c in cameras)
     all_points = points.copy()
     all_points[kept] = best.points
     return LensChoice(best.label, cams[0], cams, zeros[best.label], best.poses, all_points, True, record)
 
 
-__all__ = ["LensChoice", "MIN_ADDED_SIGMAS", "added_parameters", "choose_lens_model", "ladder_rung"]
+__all__ = ["LensChoice", "MIN_ADDED_SIGMAS", "MIN_BIC_GAIN", "added_parameters", "choose_lens_model", "ladder_rung"]
