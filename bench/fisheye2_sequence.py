@@ -13,7 +13,7 @@ adjustment again from its result for each lens model of the two-view ladder (equ
 (f, k1), (f, k1, k2), the full polynomial) on the final inlier observations, compared by BIC
 (:mod:`core.pipeline.two_view.lens_choice`'s definition).
 
-Run: .venv/bin/python bench/fisheye2_sequence.py [--images 1,2,3 (file numbers, a subset)] [--refine-centre]
+Run: .venv/bin/python bench/fisheye2_sequence.py [--images 1,2,3 (file numbers, a subset)] [--refine-centre] [--no-lens-choice]
      [--max-iterations 400]
 """
 
@@ -129,7 +129,8 @@ def refit_models(result: SequenceResult, max_iterations: int) -> list[dict]:
     return rows
 
 
-def run(file_numbers: list[int], refine_centre: bool = False, max_iterations: int = 400) -> SequenceResult:
+def run(file_numbers: list[int], refine_centre: bool = False, max_iterations: int = 400,
+        lens_choice: bool = True) -> SequenceResult:
     t_start = time.perf_counter()
     n = len(file_numbers)
     images = [read_image(FISHEYE2 / f"Fisheye2_{k}.jpg") for k in file_numbers]
@@ -159,7 +160,7 @@ def run(file_numbers: list[int], refine_centre: bool = False, max_iterations: in
           f"coherent")
     seq_vf = vf if isinstance(vf, ViewField) else [vf[k] for k in order]
     options = SequenceOptions(camera="fisheye", two_view=TwoViewOptions(sigma_px=1.0), closed=False,
-                              refine_centre=refine_centre, max_iterations=max_iterations)
+                              refine_centre=refine_centre, max_iterations=max_iterations, lens_choice=lens_choice)
     t0 = time.perf_counter()
     result = reconstruct_sequence(seq_pairs, n, seq_vf, IMAGE_SIZE, 180.0, options)
     t_seq = time.perf_counter() - t0
@@ -214,6 +215,12 @@ def run(file_numbers: list[int], refine_centre: bool = False, max_iterations: in
         own = obs[obs[:, 1] == k1, 2:]
         print(f"  over the track pixels of file Fisheye2_1 (view {k1}, {len(own)}): "
               f"{stats(theta_errors_deg(cam, own))}")
+    for st in result.steps:
+        if st["name"].startswith("lens model choice, all views"):
+            best = min(st["bic"].values())
+            print(f"  many-view lens choice: {st['message']}; BIC - min "
+                  + ", ".join(f"{k} {v - best:.1f}" for k, v in st["bic"].items())
+                  + f"; added coefficients' |value| / std {st['added_sigmas']}")
     for w in result.warnings:
         print(f"  warning: {w}")
     print("\ntheta(r) - OCamCalib (deg) by precalibrated radius, final camera (grid pixels; OCamCalib is "
@@ -250,10 +257,12 @@ def main() -> None:
     ap.add_argument("--images", default=",".join(str(k) for k in range(1, 16)),
                     help="file numbers of the images to use (default all 15)")
     ap.add_argument("--refine-centre", action="store_true", help="free view-field centre in the global adjustment")
+    ap.add_argument("--no-lens-choice", action="store_true",
+                    help="keep the averaged lens model (SequenceOptions.lens_choice=False: the baseline)")
     ap.add_argument("--max-iterations", type=int, default=400,
                     help="of each global adjustment (SequenceOptions.max_iterations); the model refits get twice")
     args = ap.parse_args()
-    run([int(v) for v in args.images.split(",")], args.refine_centre, args.max_iterations)
+    run([int(v) for v in args.images.split(",")], args.refine_centre, args.max_iterations, not args.no_lens_choice)
 
 
 if __name__ == "__main__":

@@ -18,11 +18,13 @@ cases: cut-outs of the inside of the images (no boundary in view), where the joi
 With ``--reconstruct CASE ...`` it prints a second table instead: the many-view reconstruction
 (core.pipeline.multi_view.sequence_project.reconstruct_project, as ``omnisfm reconstruct``) of the named cases
 (zoo names at the first width, or ``fisheye2:6,13,14,15`` for those real images), once per way of giving the
-view field: the old merge of the per-image fits (the product's), the joint view field, and the joint one with the
-centre refined in the global adjustments (``SequenceOptions.refine_centre``, a prior of 1 % of r_max). Columns:
+view field: the old merge of the per-image fits (the product's; also without the many-view lens choice,
+``SequenceOptions.lens_choice=False``, "averaged lens": the baseline before it), the joint view field, and the
+joint one with the centre refined in the global adjustments (``SequenceOptions.refine_centre``, a prior of 1 % of
+r_max); ``--variants`` picks some of them. Columns:
 the final view-field centre error (px), theta(r) error against the truth (the rendering camera; OCamCalib's
 calibration for fisheye2) over a grid of pixels within 0.95 r_max (fisheye2: within the board's 250 px) as
-median / max (deg), the lens model chosen and the seconds.
+median / max (deg), the lens model (the ladder rung of the many-view choice and its message) and the seconds.
 
 Rendered images are cached in bench/out/lens_zoo/ (git-ignored). Run: .venv/bin/python bench/lens_zoo.py
 [--views 8] [--widths 480 960] [--no-real] [--reconstruct CASE ...]
@@ -125,7 +127,7 @@ def cut_outs(images) -> list[np.ndarray]:
 
 
 FISHEYE2_CALIB = OMNI / "ocamcalib_fisheye2" / "calib_results.txt"
-VARIANTS = ("old merge", "joint", "joint, centre refined")
+VARIANTS = ("old merge, averaged lens", "old merge", "joint", "joint, centre refined")
 
 
 def reconstruct_row(name: str, images, variant: str, truth_theta, centre, reach_px: float, family: str,
@@ -148,15 +150,16 @@ def reconstruct_row(name: str, images, variant: str, truth_theta, centre, reach_
             cv2.imwrite(str(paths[-1]), img)
         project = new_project(tmp, paths)
         dets = [detect_view_field(img) for img in images]
-        if variant == "old merge":
+        if variant.startswith("old merge"):
             vfs = shared_view_fields([d.view_field for d in dets])
         else:
             vfs = view_fields_to_use(detect_view_field_jointly(images, detections=dets))
         project = replace(project, fov_deg=fov_deg,
                           images=tuple(replace(im, view_field=vf) for im, vf in zip(project.images, vfs)))
-        options = SequenceOptions(camera=family, refine_centre=variant.endswith("refined"))
+        options = SequenceOptions(camera=family, refine_centre=variant.endswith("refined"),
+                                  lens_choice=not variant.endswith("averaged lens"))
         try:
-            _, done = reconstruct_project(project, options)
+            result, done = reconstruct_project(project, options)
         except EstimationError as exc:
             return f"| {name} | {variant} | failed: {str(exc)[:60]} | | | {time.time() - t0:.0f} |"
     cam = done.calibration
@@ -165,11 +168,13 @@ def reconstruct_row(name: str, images, variant: str, truth_theta, centre, reach_
     theta = np.arccos(np.clip(cam.pixels_to_rays(px)[:, 2], -1.0, 1.0))
     err = np.degrees(np.abs(theta - truth_theta(px)))
     c_err = float(np.hypot(*np.subtract(cam.view_field.center, centre)))
-    return (f"| {name} | {variant} | {c_err:.2f} | {np.median(err):.2f} / {err.max():.2f} | {cam.model.name} "
+    choice = [s for s in result.steps if s["name"].startswith("lens model choice, all views")]
+    model = f"{cam.model.name}" + (f" ({choice[-1].get('message', '')})" if choice else "")
+    return (f"| {name} | {variant} | {c_err:.2f} | {np.median(err):.2f} / {err.max():.2f} | {model} "
             f"| {time.time() - t0:.0f} |")
 
 
-def reconstruct_cases(names: list[str], width: int, views: int) -> None:
+def reconstruct_cases(names: list[str], width: int, views: int, variants=VARIANTS) -> None:
     print("| case | view field | final centre err px | theta err median / max deg | model | s |")
     print("|---|---|---|---|---|---|")
     zoo = {c.name: c for c in lens_zoo(width)}
@@ -190,7 +195,7 @@ def reconstruct_cases(names: list[str], width: int, views: int) -> None:
             truth = (lambda c: lambda px: np.arccos(np.clip(c.pixels_to_rays(px)[:, 2], -1.0, 1.0)))(cam)
             args = (truth, np.array(cam.view_field.center), 0.95 * cam.r_max, cam.model.family, None)
             label = f"{name}, {width} px, {views} views"
-        for variant in VARIANTS:
+        for variant in variants:
             print(reconstruct_row(label, images, variant, *args), flush=True)
 
 
@@ -200,9 +205,11 @@ def main() -> None:
     ap.add_argument("--widths", type=int, nargs="+", default=[480, 960])
     ap.add_argument("--no-real", action="store_true")
     ap.add_argument("--reconstruct", nargs="+", metavar="CASE", help="the reconstruction table of these cases")
+    ap.add_argument("--variants", nargs="+", choices=VARIANTS, default=list(VARIANTS),
+                    help="the view-field variants of the reconstruction table")
     args = ap.parse_args()
     if args.reconstruct:
-        reconstruct_cases(args.reconstruct, args.widths[0], args.views)
+        reconstruct_cases(args.reconstruct, args.widths[0], args.views, args.variants)
         return
     print("| case | images | per-image centre err (median / max) px | per-image r err px | old merge centre err px "
           "| old merge r err px | joint centre err px | joint r err px | joint confidence | flagged | uncertain "
