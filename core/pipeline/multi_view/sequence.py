@@ -78,7 +78,9 @@ class SequenceOptions:
     three-view tracks for a scale; n_mad: the averaging window; refine_centre: free view-field centre in the
     global adjustments, held by a prior (step 5 of the module docstring; its shift and standard deviation are in
     the steps' records);
-    lens_choice: step 6 of the module docstring (False: the averaged model is kept, as before it existed);
+    lens_choice: step 6 of the module docstring, off by default: it costs about six more global adjustments and
+    changed no real set measured so far (fisheye2 images 6, 13, 14, 15 and fisheye_room_walk identical; the rendered
+    clipped zoo lens 1.15 -> 1.09 deg); False keeps the averaged model;
     pair_retries: a pair whose two-view run fails is retried this often with the next seeds; densify: after
     the sequence of a project, one more global adjustment over every track (:mod:`core.pipeline.multi_view.densify`): of a
     project matched here, every posed pair matched again through the poses; of a project with tracks of its
@@ -94,7 +96,7 @@ class SequenceOptions:
     min_scale_tracks: int = 5
     n_mad: float = 3.0
     refine_centre: bool = False
-    lens_choice: bool = True
+    lens_choice: bool = False
     pair_retries: int = 2
     densify: bool = True
 
