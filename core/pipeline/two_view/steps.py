@@ -246,13 +246,14 @@ def zero_parameter_step(state: TwoViewState, options: StepOptions = StepOptions(
     return state.evolve(camera=camera, E=E, R=R, t=t, inlier_mask=mask, residuals=res).with_record(rec)
 
 
-def convert_camera(camera: Camera, model_name: str, theta_max: float) -> Camera:
+def convert_camera(camera: Camera, model_name: str, theta_max: float, constants: dict | None = None) -> Camera:
     """The previous camera expressed in ``model_name`` (least squares on theta(r)); eq. (17) models get
-    theta_max = theta(r_max) of the previous camera. Falls back to the model's initial parameters."""
+    theta_max = theta(r_max) of the previous camera unless ``constants`` give it. Falls back to the model's
+    initial parameters."""
     try:
-        new, _ = fit_model(camera, model_name)
+        new, _ = fit_model(camera, model_name, **(constants or {}))
     except (CameraModelError, ValueError, FloatingPointError):
-        model = make_model(model_name)
+        model = make_model(model_name, **(constants or {}))
         return Camera(model, model.initial_params(camera.r_max, theta_max), camera.view_field)
     # a parameter without first-order effect (the arcsine models' b at 0) would never move: restart it
     r = np.linspace(0.0, camera.r_max, 33)
@@ -308,7 +309,8 @@ def pep_estimator(state: TwoViewState, camera: Camera, start_angles_deg: tuple[f
 
 def radial_step(state: TwoViewState, model_name: str, name: str, options: StepOptions = StepOptions(),
                 reporter: Reporter = NULL_REPORTER, slack_deg: float = 0.0,
-                start_angles_deg: tuple[float, ...] = WARM_START_ANGLES_DEG, zones: bool = True) -> TwoViewState:
+                start_angles_deg: tuple[float, ...] = WARM_START_ANGLES_DEG, zones: bool = True,
+                constants: dict | None = None) -> TwoViewState:
     """One step of the hierarchy with the registry model ``model_name`` (module docstring).
 
     With a minimal solver for the model: RANSAC over samples of the previous inliers, scored on all
@@ -317,12 +319,13 @@ def radial_step(state: TwoViewState, model_name: str, name: str, options: StepOp
     previous camera. The solver's hypothesis and the converted previous estimate are both refined and
     the better by MSAC at the noise threshold (pixels) is kept, so a step never makes things worse.
     ``start_angles_deg``: the solver's first linearisation points; ``zones``: sample the previous inliers by
-    the zones of §4.3 (else uniformly, :func:`make_sampler`).
+    the zones of §4.3 (else uniformly, :func:`make_sampler`); ``constants``: of the new model (default: those of
+    :func:`convert_camera`).
     """
     if state.camera is None or state.inlier_mask is None:
         raise EstimationError(f"{name}: needs the result of an earlier step")
     t0 = time.perf_counter()
-    camera = convert_camera(state.camera, model_name, state.theta_max)
+    camera = convert_camera(state.camera, model_name, state.theta_max, constants)
     R, t, mask = state.R, state.t, state.inlier_mask
     estimator = pep_estimator(state, camera, start_angles_deg)
     if estimator is not None:
@@ -389,14 +392,16 @@ def paracatadioptric_step(state, options=StepOptions(), reporter=NULL_REPORTER):
 
 
 def hyperbolic_fov_step(state, options=StepOptions(), reporter=NULL_REPORTER):
-    """The unified model at the field of view of the previous step, xi alone (``hyperbolic_1p``, 9-point QEP
-    searched over the domain of xi: DOMAIN_START_ANGLES_DEG). Its samples are drawn uniformly from the previous
+    """The unified model at the nominal field of view, xi alone (``hyperbolic_1p``, 9-point QEP searched over the
+    domain of xi: DOMAIN_START_ANGLES_DEG); the nominal field of view, not the parabola's theta(r_max), which
+    the parabola bends to fit a mirror it cannot represent (104 deg for a 230 deg mirror of xi = 0.6). Its samples are drawn uniformly from the previous
     inliers: the parabola's inliers are where it was right, and a mirror of small xi bends theta(r) so far from
     it (25 deg at 230 deg, xi = 0.6) that the outer zones of §4.3 hold more of its false inliers than true ones
     (measured: 2 true of 9 there against 331 of 332 in the inner zone), which equal zone quotas would put into
     every sample."""
     return radial_step(state, "hyperbolic_1p", "hyperbolic, xi at the field of view (unified model)", options,
-                       reporter, start_angles_deg=DOMAIN_START_ANGLES_DEG, zones=False)
+                       reporter, start_angles_deg=DOMAIN_START_ANGLES_DEG, zones=False,
+                       constants={"theta_max": state.theta_max})
 
 
 def hyperbolic_step(state, options=StepOptions(), reporter=NULL_REPORTER):
