@@ -41,6 +41,7 @@ from core.geometry.rotations import skew
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
 from core.features.consensus import prosac_scores
 from core.optim.camera_pose import admissible, refine_camera_and_pose
+from core.pipeline.two_view.degeneracy import check_motion, replace_motion_warnings
 from core.pipeline.two_view.state import TwoViewState
 from core.cameras.angle_scale import CHI2_2DOF_99, match_scales
 from core.robust.estimators import (EssentialOnRaysEstimator, ParacatadioptricEstimator, PixelScaledEstimator,
@@ -386,9 +387,19 @@ def two_parameter_step(state, options=StepOptions(), reporter=NULL_REPORTER):
     return radial_step(state, "fisheye_asin", "two-parameter (eq. 15)", options, reporter)
 
 
+def with_motion_check(state: TwoViewState) -> TwoViewState:
+    """The state with the motion check (:func:`core.pipeline.two_view.degeneracy.check_motion`: its warnings and
+    the sideways flag of the sampler) made again with its own translation and inliers. The mirror steps make it:
+    the zero-parameter model is far from a mirror's theta(r) (50 deg at 230 deg, xi = 0.6), and its translation
+    with it (measured 8 deg from the axis where the true one is 60 deg)."""
+    mask = state.inlier_mask
+    check = check_motion(state.t, state.u1[mask], state.u2[mask], state.r_max)
+    return state.evolve(warnings=replace_motion_warnings(state.warnings, check), sideways=check.sideways)
+
+
 def paracatadioptric_step(state, options=StepOptions(), reporter=NULL_REPORTER):
-    """theta = 2 atan(r / a) (§4.1.1)."""
-    return radial_step(state, "paracatadioptric", "para-catadioptric (§4.1.1)", options, reporter)
+    """theta = 2 atan(r / a) (§4.1.1), then the motion check again (:func:`with_motion_check`)."""
+    return with_motion_check(radial_step(state, "paracatadioptric", "para-catadioptric (§4.1.1)", options, reporter))
 
 
 def hyperbolic_fov_step(state, options=StepOptions(), reporter=NULL_REPORTER):
@@ -399,11 +410,12 @@ def hyperbolic_fov_step(state, options=StepOptions(), reporter=NULL_REPORTER):
     it (25 deg at 230 deg, xi = 0.6) that the outer zones of §4.3 hold more of its false inliers than true ones
     (measured: 2 true of 9 there against 331 of 332 in the inner zone), which equal zone quotas would put into
     every sample."""
-    return radial_step(state, "hyperbolic_1p", "hyperbolic, xi at the field of view (unified model)", options,
-                       reporter, start_angles_deg=DOMAIN_START_ANGLES_DEG, zones=False,
-                       constants={"theta_max": state.theta_max})
+    return with_motion_check(radial_step(
+        state, "hyperbolic_1p", "hyperbolic, xi at the field of view (unified model)", options, reporter,
+        start_angles_deg=DOMAIN_START_ANGLES_DEG, zones=False, constants={"theta_max": state.theta_max}))
 
 
 def hyperbolic_step(state, options=StepOptions(), reporter=NULL_REPORTER):
-    """The unified sphere model r = gamma sin theta / (cos theta + xi)."""
-    return radial_step(state, "hyperbolic", "hyperbolic (unified model)", options, reporter)
+    """The unified sphere model r = gamma sin theta / (cos theta + xi) (15-point QEP), then the motion check again
+    (:func:`with_motion_check`)."""
+    return with_motion_check(radial_step(state, "hyperbolic", "hyperbolic (unified model)", options, reporter))
