@@ -19,7 +19,7 @@ from core.synthetic import box_room, make_two_view
 from core.viewfield.precalibration import ViewField
 
 VF = ViewField((520.0, 500.0), (460.0, 460.0), 0.0)
-SCENE = box_room(seed=1, n_surface=3000, n_clutter=600)
+SCENE = box_room(seed=1, n_surface=4000, n_clutter=800)
 
 
 def hyperbolic_mirror(xi: float, fov_deg: float) -> Camera:
@@ -65,9 +65,10 @@ def test_a_strongly_bent_mirror_is_admissible():
 
 @pytest.fixture(scope="module")
 def wide_mirror():
-    """xi = 0.6 at 230 deg, a sideways translation and a rotation of up to 20 deg, 0.5 px, 50 % outliers."""
+    """xi = 0.6 at 230 deg, an oblique translation (79 deg from the axis) and a rotation of up to 20 deg, 0.5 px,
+    50 % outliers."""
     cam = hyperbolic_mirror(0.6, 230.0)
-    data = make_two_view(cam, SCENE, kind="sideways", sigma=0.5, outlier_fraction=0.5, n_inliers=300, seed=3)
+    data = make_two_view(cam, SCENE, kind="general", sigma=0.5, outlier_fraction=0.5, n_inliers=300, seed=5)
     res = autocalibrate_two_view(data.matches, (1040, 1000), VF, fov_deg=230.0, camera="hyperbolic", seed=0,
                                  options=TwoViewOptions(sigma_px=0.5))
     return cam, data, res
@@ -87,7 +88,7 @@ def test_a_wide_hyperbolic_mirror_of_small_xi_is_calibrated(wide_mirror):
     assert math.degrees(math.acos(min(1.0, abs(float(res.t @ data.t))))) < 1.0
 
 
-def test_no_forward_motion_warning_for_a_sideways_mirror(wide_mirror):
+def test_no_forward_motion_warning_for_an_oblique_motion(wide_mirror):
     """The true translation is more than 30 deg from the axis: no degenerate-motion warning."""
     _, data, res = wide_mirror
     assert math.degrees(math.acos(abs(float(data.t[2])))) > 30.0
