@@ -13,7 +13,9 @@ The hierarchy of each family (§4.2.2; :mod:`core.pipeline.two_view.steps`):
   central zone out of the later samples) -> one-parameter linear (eq. 16, 9-point QEP);
 * fish-eye: -> one-parameter nonlinear (eq. 17, 9-point QEP) -> two-parameter (eq. 15, 15-point QEP);
 * para-catadioptric: -> para-catadioptric (9-point quartic PEP, §4.1.1);
-* hyperbolic: -> para-catadioptric -> hyperbolic (unified model, 15-point QEP of the linearisation eq. 19);
+* hyperbolic: -> para-catadioptric -> hyperbolic at the nominal field of view (xi alone, 9-point QEP searched over
+  the domain of xi) -> hyperbolic (unified model, 15-point QEP of the linearisation eq. 19); each mirror step
+  makes the motion check again with its own translation;
 * ``auto`` runs the three and keeps the family with the lowest GRIC (:mod:`core.pipeline.two_view.family_choice`);
   a family whose steps fail is left out (its error becomes a warning).
 
