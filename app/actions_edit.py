@@ -189,6 +189,7 @@ class EditingFeatures:
             self.pair_view.set_lines(np.zeros(0, np.int64), np.zeros((0, 4)), np.zeros((0, 4)))
             return
         rows = edits.pair_rows(project, *pair)
+        self.table.set_residual_source(rows.residual_header, rows.residual_source)
         self.pair_view.set_rows(rows.ids, rows.xy_i, rows.xy_j, rows.inlier, rows.residual)
         self.pair_view.set_lines(*edits.pair_lines(project, *pair))
 

@@ -161,17 +161,26 @@ def delete_line_tracks(project: Project, track_ids) -> Project:
 
 
 # ---- what the pair view and the table show --------------------------------------------------------
+#: what the residual column shows when no walkthrough step set the flags
+REPROJECTION_SOURCE = ("The reprojection error (px) of the reconstruction's 3D point, RMS over the two images "
+                       "(empty without a reconstructed point)")
+
+
 @dataclass(frozen=True)
 class PairRows:
     """The point tracks of an image pair (i, j): ids (N,), xy_i (N, 2), xy_j (N, 2) with NaN where
     a track is not seen in that image (tracks seen in either image are listed), inlier (N,) bool
-    or None without a mask, residual (N,) px (NaN where unknown)."""
+    or None without a mask, residual (N,) px (NaN where unknown); residual_header and residual_source: the
+    residual's column title and what it is (the residual of the step whose flags ``inlier`` are, else the
+    reconstruction's reprojection error)."""
 
     ids: np.ndarray
     xy_i: np.ndarray
     xy_j: np.ndarray
     inlier: np.ndarray | None
     residual: np.ndarray
+    residual_header: str = "reprojection px"
+    residual_source: str = REPROJECTION_SOURCE
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -216,7 +225,9 @@ def reprojection_errors(project: Project, image: int, track_ids: np.ndarray, xy:
 
 
 def pair_rows(project: Project, i: int, j: int) -> PairRows:
-    """The tracks of images i and j (seen in at least one of them), sorted by id."""
+    """The tracks of images i and j (seen in at least one of them), sorted by id. The residual is the one the
+    walkthrough step that set the inlier flags classified the pair's matches by (px, the numbers of its
+    histogram; NaN for tracks it did not judge), else the RMS over both images of the reprojection error."""
     pts = project.points
     in_pair = np.isin(pts.image_column, [i, j])
     ids = np.unique(pts.track_column[in_pair])
@@ -232,6 +243,17 @@ def pair_rows(project: Project, i: int, j: int) -> PairRows:
             ok[found] = project.point_inlier[rows[found]]
             inl.append(ok)
     inlier = None if project.point_inlier is None else inl[0] & inl[1]
+    step = project.inlier_step_result() if inlier is not None else None
+    if step is not None and step.residuals_px is not None and step.track_ids is not None \
+            and step.pair is not None and set(step.pair) == {i, j}:
+        residual = np.full(len(ids), np.nan)
+        judged = np.isin(step.track_ids, ids)
+        residual[np.searchsorted(ids, step.track_ids[judged])] = step.residuals_px[judged]
+        name = step.title.split(" (")[0]
+        threshold = "" if step.threshold_px is None else f"; inliers up to its threshold {step.threshold_px:.2f} px"
+        return PairRows(ids, xy[0], xy[1], inlier, residual, f"residual px ({name})",
+                        f"The residual (px) by which the walkthrough step '{step.title}' set the inlier flags: the "
+                        f"epipolar error of each match (the square root of eq. 11) in pixels{threshold}")
     err_i = reprojection_errors(project, i, ids, xy[0])
     err_j = reprojection_errors(project, j, ids, xy[1])
     with np.errstate(invalid="ignore"):

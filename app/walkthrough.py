@@ -183,15 +183,23 @@ def start_context(inp: PairInput, camera: str, from_images: bool) -> TwoViewCont
 # ---- one step's outcome and how it is shown ------------------------------------------------------------------
 @dataclass(frozen=True, eq=False)
 class StepOutcome:
-    """A row's outcome: its :class:`StepResult` (what it shows and what the project keeps), the context after it
-    (None for a result reopened from a file), the track ids (N,) of the context's matches (None: not tracks of
-    the project yet), new_matches: matches found here to add to the project; project: the multi-view result."""
+    """A row's outcome: its :class:`StepResult` (what it shows and what the project keeps, with the track ids of
+    the context's matches and whether the step found them itself), the context after it (None for a result
+    reopened from a file); project: the multi-view result."""
 
     result: StepResult
     context: TwoViewContext | None = None
-    track_ids: np.ndarray | None = None
-    new_matches: bool = False
     project: Project | None = None
+
+    @property
+    def track_ids(self) -> np.ndarray | None:
+        """The track ids (N,) of the context's matches (None: not tracks of the project yet)."""
+        return self.result.track_ids
+
+    @property
+    def new_matches(self) -> bool:
+        """The step found its matches in the images: they are (to be) added to the project as tracks."""
+        return self.result.added_tracks
 
     @property
     def key(self) -> str:
@@ -240,6 +248,20 @@ def classification_px(state: TwoViewState, camera: Camera, R, t) -> np.ndarray:
     rays1, rays2 = state.rays(camera)
     res = np.sqrt(angular_error(essential_from_pose(R, t), rays1, rays2))
     return res / match_scales(state.camera_for(1, camera), state.camera_for(2, camera), state.matches)
+
+
+def _hierarchy_threshold_px(state: TwoViewState) -> float:
+    """The threshold (px) of the hierarchy's last step (of the family kept)."""
+    return float(next(r["threshold_px"] for r in reversed(state.steps) if "threshold_px" in r
+                      and not r["name"].startswith("(not chosen)")))
+
+
+def _final_threshold_px(ctx: TwoViewContext) -> float:
+    """The threshold (px) the calibration's final flags were set at: the estimate's last classification, else the
+    hierarchy's last step's."""
+    if ctx.estimate.threshold_px is not None:
+        return float(ctx.estimate.threshold_px)
+    return _hierarchy_threshold_px(ctx.state)
 
 
 def _json_numbers(rec: dict) -> dict:
@@ -343,16 +365,14 @@ def _describe(step: TwoViewStep, before: TwoViewContext, after: TwoViewContext, 
         st = after.state
         cam, mask = st.camera, st.inlier_mask
         px = st.residuals / match_scales(st.camera_for(1), st.camera_for(2), st.matches)
-        thr = float(next(r["threshold_px"] for r in reversed(st.steps) if "threshold_px" in r
-                         and not r["name"].startswith("(not chosen)")))
+        thr = _hierarchy_threshold_px(st)
     elif key == "triangulation":
         rec = after.records[-1]
         est = after.structure
         cam, mask = est.camera, est.inlier_mask
         st = after.state
         px = st.residuals / match_scales(st.camera_for(1), st.camera_for(2), st.matches)
-        thr = float(next(r["threshold_px"] for r in reversed(st.steps) if "threshold_px" in r
-                         and not r["name"].startswith("(not chosen)")))
+        thr = _hierarchy_threshold_px(st)
         lines.append(f"{rec['points']} points of {int(mask.sum())} inliers in front of both cameras (angular-optimal"
                      f" triangulation); median parallax {rec['median_parallax_deg']:.2f}°; the inliers are the "
                      f"hierarchy's")
@@ -391,12 +411,7 @@ def _describe(step: TwoViewStep, before: TwoViewContext, after: TwoViewContext, 
     elif key == "statistics":
         res = after.result
         cam, mask = res.camera, res.inlier_mask
-        est = after.estimate
-        thr = est.threshold_px
-        px = classification_px(after.state, cam, res.R, res.t)
-        if thr is None:
-            thr = float(next(r["threshold_px"] for r in reversed(after.state.steps) if "threshold_px" in r
-                             and not r["name"].startswith("(not chosen)")))
+        px, thr = classification_px(after.state, cam, res.R, res.t), _final_threshold_px(after)
         lines.append(f"{cam.model.name} ({res.family}): {int(mask.sum())} inliers of {len(mask)}, RMS reprojection "
                      f"{res.rms_reprojection_px:.3f} px, {res.rms_angular_deg:.4f}° on the sphere; median parallax "
                      f"{res.median_parallax_deg:.2f}°")
@@ -421,11 +436,8 @@ def _describe(step: TwoViewStep, before: TwoViewContext, after: TwoViewContext, 
             lines.append(f"on the guided matches: {int(second.inlier_mask.sum())} inliers ({second.camera.model.name}), "
                          f"against {int(first.inlier_mask.sum())} of the first × kept fraction {after.kept_fraction:.2f}"
                          f": the {'second' if kept else 'first'} calibration is kept")
-        cam, mask = res.camera, res.inlier_mask
-        st = after.state
-        if res is not first:
-            px = classification_px(st, cam, res.R, res.t)
-            thr = after.estimate.threshold_px
+        cam, mask = res.camera, res.inlier_mask    # the kept calibration's flags, by its classification residual
+        px, thr = classification_px(after.state, cam, res.R, res.t), _final_threshold_px(after)
     elif key == "noncentral":
         choice = after.noncentral
         r = choice.refined
@@ -519,6 +531,16 @@ def _describe_multi_view(base: dict, after: TwoViewContext) -> StepResult:
                       warnings=tuple(result.warnings),
                       numbers={"observation_inliers": int(result.observation_inlier.sum()),
                                "observations": int(len(result.observation_inlier))})
+
+
+def with_tracks(result: StepResult, pair: tuple[int, int], track_ids: np.ndarray | None,
+                added: bool) -> StepResult:
+    """``result`` of a step on ``pair`` with the track ids (N,) of its context's matches and whether the step found
+    them itself. The ids name the rows of its inlier flags; a result without flags keeps them only when it has no
+    rows of another kind either (a skipped step: the next step reads them on), not the noncentral step's residuals
+    of its inliers nor the multi-view step's of its observations."""
+    rows = result.inlier_mask is not None or result.residuals_px is None
+    return replace(result, pair=tuple(pair), track_ids=track_ids if rows else None, added_tracks=bool(added))
 
 
 # ---- the walkthrough ---------------------------------------------------------------------------------------------
@@ -697,7 +719,8 @@ class Walkthrough:
             try:
                 after, why = run_step(step, ctx, options, reporter)
             except EstimationError as exc:      # a failed step, shown as such (the plan stops there)
-                return StepOutcome(failed_result(step, str(exc), time.perf_counter() - t0, options), ctx, prev_ids)
+                failed = failed_result(step, str(exc), time.perf_counter() - t0, options)
+                return StepOutcome(replace(failed, pair=inp.pair), ctx)
             seconds = time.perf_counter() - t0
             reporter.check_cancelled()
             result = describe(step, ctx, after, why, seconds, options)
@@ -709,7 +732,7 @@ class Walkthrough:
             if step.key == "second" and after.result is not after.first:
                 ids, new = None, True      # the kept calibration is of the guided matches: new tracks
             project = None if after.sequence is None or step.key != "multi_view" else after.sequence[1]
-            return StepOutcome(result, after, ids, new, project)
+            return StepOutcome(with_tracks(result, inp.pair, ids, new), after, project)
 
         run.__name__ = step.title
         return run
@@ -741,7 +764,8 @@ class Walkthrough:
         if not project.walkthrough or project.walkthrough_camera != self.family:
             return
         by_key = {r.key: r for r in project.walkthrough}
-        self.from_images = "guided" in by_key
+        if "matching" in by_key:     # matched in the images: a rerun matches them again, as the command line
+            self.from_images = by_key["matching"].added_tracks
         sigmas = [r.options["sigma_px"] for r in project.walkthrough if "sigma_px" in r.options]
         if sigmas:        # the saved noise, as the steps ran with it
             self.options = replace(self.options, sigma_px=float(sigmas[-1]))
@@ -772,8 +796,8 @@ def apply_outcome(project: Project, inp: PairInput, outcome: StepOutcome,
                   results: tuple[StepResult, ...] = (), camera: str = "") -> tuple[Project, str]:
     """The project after a step: its step results (``results``, of the walkthrough of ``camera``) and one more log
     record; after an estimation step the calibration, the inlier flags of the pair's tracks in both images (the
-    flags the step set) and, with 3D points, the two-view reconstruction. Returns (project, what changed:
-    "reconstruction", "points", "all" (multi-view) or "log")."""
+    flags the step set, the step named by the project's ``inlier_step``) and, with 3D points, the two-view
+    reconstruction. Returns (project, what changed: "reconstruction", "points", "all" (multi-view) or "log")."""
     r = outcome.result
     stamp = datetime.now(timezone.utc).isoformat(timespec="seconds")
     log = project.log + (StepRecord(f"walkthrough: {r.title}", r.model, int(0 if r.inlier_mask is None
@@ -781,7 +805,10 @@ def apply_outcome(project: Project, inp: PairInput, outcome: StepOutcome,
                                     float(r.seconds), r.message.split("\n")[0], stamp, dict(r.params)),)
     if outcome.project is not None:
         return replace(outcome.project, log=log, walkthrough=results, walkthrough_camera=camera), "all"
-    new = replace(project, log=log, walkthrough=results, walkthrough_camera=camera)
+    # the flags stay those of the step that set them while its result is kept (not when this run replaces it)
+    flagged = project.inlier_step if project.inlier_step != r.key and project.inlier_step in {
+        x.key for x in results} else ""
+    new = replace(project, log=log, walkthrough=results, walkthrough_camera=camera, inlier_step=flagged)
     ctx = outcome.context
     cam = outcome.camera
     if ctx is None or cam is None or r.status in ("skipped", "failed") or r.inlier_mask is None \
@@ -791,7 +818,8 @@ def apply_outcome(project: Project, inp: PairInput, outcome: StepOutcome,
     pts = project.points
     inlier = np.ones(len(pts), bool) if project.point_inlier is None else project.point_inlier.copy()
     ids = outcome.track_ids
-    if ids is not None and len(ids) == len(r.inlier_mask):
+    mapped = ids is not None and len(ids) == len(r.inlier_mask)
+    if mapped:
         order = np.argsort(ids)
         sorted_ids = ids[order]
         track, image = pts.track_column, pts.image_column
@@ -802,7 +830,8 @@ def apply_outcome(project: Project, inp: PairInput, outcome: StepOutcome,
     images = list(project.images)
     images[i] = replace(images[i], view_field=ctx.view_field1)
     images[j] = replace(images[j], view_field=ctx.view_field2)
-    new = replace(new, calibration=cam, point_inlier=inlier, images=tuple(images))
+    new = replace(new, calibration=cam, point_inlier=inlier, images=tuple(images),
+                  inlier_step=r.key if mapped else "")
     est = ctx.estimate if ctx.result is None or r.key not in ("second", "statistics", "guided") else None
     res = ctx.result if est is None else None
     if ids is None or (est is None and res is None):

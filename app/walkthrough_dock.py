@@ -282,7 +282,7 @@ class WalkthroughDock:
         self._push(new, "points", f"Walkthrough: add {len(ids)} {'guided' if outcome.key == 'second' else 'automatic'}"
                                   f" matches")
         self.walk.input = pair_input(self.document.project, i, j)
-        return replace(outcome, track_ids=np.asarray(ids, np.int64))
+        return replace(outcome, result=replace(outcome.result, track_ids=np.asarray(ids, np.int64)))
 
     def _apply(self, outcome) -> None:
         project = self.document.project

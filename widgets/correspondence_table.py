@@ -1,8 +1,10 @@
 """The correspondence table: one row per point track of the pair (id, x/y in each image, inlier
 flag, residual when known), with a selection that the pair view mirrors.
 
-``set_rows`` takes plain arrays; ``selection_changed(ids)`` reports the user's selection (a set of
-track ids); ``set_selection(ids)`` mirrors a selection made elsewhere without echoing it back.
+``set_rows`` takes plain arrays; ``set_residual_source(header, tooltip)`` names what the residual column
+shows (e.g. the residual of the step whose inlier flags the table shows, in px); ``selection_changed(ids)``
+reports the user's selection (a set of track ids); ``set_selection(ids)`` mirrors a selection made elsewhere
+without echoing it back.
 """
 
 from __future__ import annotations
@@ -17,7 +19,10 @@ _OUTLIER_BRUSH = QBrush(QColor(255, 205, 205))
 
 
 class CorrespondenceModel(QAbstractTableModel):
-    """Columns: track, x i, y i, x j, y j, inlier, residual px."""
+    """Columns: track, x i, y i, x j, y j, inlier, residual (titled ``residual_header``, its tooltip
+    ``residual_tooltip``)."""
+
+    RESIDUAL = 6
 
     def __init__(self, parent=None) -> None:
         super().__init__(parent)
@@ -26,6 +31,12 @@ class CorrespondenceModel(QAbstractTableModel):
         self.inlier: np.ndarray | None = None
         self.residual = np.zeros(0)
         self.names = ("i", "j")
+        self.residual_header = "residual px"
+        self.residual_tooltip = ""
+
+    def set_residual_source(self, header: str, tooltip: str) -> None:
+        self.residual_header, self.residual_tooltip = str(header), str(tooltip)
+        self.headerDataChanged.emit(Qt.Orientation.Horizontal, self.RESIDUAL, self.RESIDUAL)
 
     def set_rows(self, ids, xy_i, xy_j, inlier, residual, names=("i", "j")) -> None:
         self.beginResetModel()
@@ -44,10 +55,14 @@ class CorrespondenceModel(QAbstractTableModel):
         return 0 if parent.isValid() else 7
 
     def headerData(self, section, orientation, role=Qt.ItemDataRole.DisplayRole):
-        if role != Qt.ItemDataRole.DisplayRole or orientation != Qt.Orientation.Horizontal:
+        if orientation != Qt.Orientation.Horizontal:
+            return None
+        if role == Qt.ItemDataRole.ToolTipRole and section == self.RESIDUAL:
+            return self.residual_tooltip or None
+        if role != Qt.ItemDataRole.DisplayRole:
             return None
         a, b = self.names
-        return ["track", f"x {a}", f"y {a}", f"x {b}", f"y {b}", "inlier", "residual px"][section]
+        return ["track", f"x {a}", f"y {a}", f"x {b}", f"y {b}", "inlier", self.residual_header][section]
 
     def data(self, index, role=Qt.ItemDataRole.DisplayRole):
         if not index.isValid():
@@ -99,6 +114,10 @@ class CorrespondenceTable(QTableView):
         self.model_.set_rows(ids, xy_i, xy_j, inlier, residual, names)
         self._mirroring = False
         self.set_selection(keep)
+
+    def set_residual_source(self, header: str, tooltip: str) -> None:
+        """Title and tooltip of the residual column: what its numbers are and their unit."""
+        self.model_.set_residual_source(header, tooltip)
 
     def selected_ids(self) -> set[int]:
         rows = {i.row() for i in self.selectionModel().selectedRows()}

@@ -1,7 +1,11 @@
-"""Project folders: ``project.json`` (format_version 2, relative image paths) plus ``arrays.npz``.
+"""Project folders: ``project.json`` (format_version 3, relative image paths) plus ``arrays.npz``.
 
 Version 2 adds the walkthrough's step results (``walkthrough``: one object per step, its arrays -- inlier flags,
-residuals, theta(r) -- in the side file as ``step<k>_<name>``); a version-1 project migrates to none.
+residuals, theta(r) -- in the side file as ``step<k>_<name>``); a version-1 project migrates to none. Version 3
+adds to each step its image pair, the track ids of its matches (``step<k>_track_ids``) and whether it added them
+as tracks (``added_tracks``: found in the images), and to the walkthrough the step whose inlier flags the project
+holds (``inlier_step``); a version-2 project migrates to steps without track ids, its matching step marked as
+having matched the images when the guided step ran (only then was it known), and no inlier step.
 
 Load = parse -> migrate by version (:data:`MIGRATIONS`) -> validate every field -> build the
 dataclasses. Every problem raises :class:`ProjectError` naming the file and the field, e.g.
@@ -37,7 +41,7 @@ from core.scene.project import CAMERA_TYPES, ImageInfo, Project, ProjectError, R
 from core.scene.tracks import LineTracks, Tracks
 from core.viewfield.precalibration import ViewField, ViewFieldError
 
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 PROJECT_FILE = "project.json"
 ARRAYS_FILE = "arrays.npz"
 #: Saves alternate between these side-file names, so that the old project.json always names a
@@ -50,8 +54,21 @@ def _from_version_1(doc: dict) -> dict:
     return {**doc, "walkthrough": {"camera": "", "steps": []}}
 
 
+def _from_version_2(doc: dict) -> dict:
+    """Version 2 -> 3: steps without pair and track ids; the matching step added its matches when the guided
+    step (which follows automatic matching only) ran; no step named for the inlier flags."""
+    walk = doc.get("walkthrough")
+    if not isinstance(walk, dict) or not isinstance(walk.get("steps", []), list):
+        return doc                           # refused with its field named by the validation
+    steps = walk.get("steps", [])
+    guided = any(isinstance(sd, dict) and sd.get("key") == "guided" for sd in steps)
+    steps = [dict(sd, added_tracks=guided) if isinstance(sd, dict) and sd.get("key") == "matching" else sd
+             for sd in steps]
+    return {**doc, "walkthrough": {**walk, "steps": steps, "inlier_step": ""}}
+
+
 #: ``MIGRATIONS[v]`` turns a parsed project.json of version v into version v + 1.
-MIGRATIONS: dict[int, Callable[[dict], dict]] = {1: _from_version_1}
+MIGRATIONS: dict[int, Callable[[dict], dict]] = {1: _from_version_1, 2: _from_version_2}
 
 
 # ---- validation helpers ------------------------------------------------------------------------
@@ -190,12 +207,22 @@ def _step(d, where: str, what: str) -> StepRecord:
 
 
 _STEP_ARRAY_KINDS = {"inlier_mask": ((None,), "bool"), "residuals_px": ((None,), "real_or_nan"),
-                     "theta_of_r": ((None, 2), "real_or_nan")}
-_STEP_ARRAY = re.compile(r"^step(\d+)_(inlier_mask|residuals_px|theta_of_r)$")
+                     "theta_of_r": ((None, 2), "real_or_nan"), "track_ids": ((None,), "int")}
+_STEP_ARRAY = re.compile(r"^step(\d+)_(inlier_mask|residuals_px|theta_of_r|track_ids)$")
 
 
-def _step_results(d, where: str, arrays: dict, arrays_name: str) -> tuple[str, tuple[StepResult, ...]]:
-    """The walkthrough's camera and step results of project.json (version 2) with their arrays."""
+def _step_pair(v, where: str, what: str, n_images: int) -> tuple[int, int] | None:
+    if v is None:
+        return None
+    if not (isinstance(v, list) and len(v) == 2 and all(isinstance(k, int) and not isinstance(k, bool)
+                                                        and 0 <= k < n_images for k in v) and v[0] != v[1]):
+        _fail(where, what, f"must be null or two different image indices in [0, {n_images}), got {_short(v)}")
+    return int(v[0]), int(v[1])
+
+
+def _step_results(d, where: str, arrays: dict, arrays_name: str,
+                  n_images: int) -> tuple[str, str, tuple[StepResult, ...]]:
+    """The walkthrough's camera, inlier step and step results of project.json (version 3) with their arrays."""
     if not isinstance(d, dict):
         _fail(where, "walkthrough", f"must be an object, got {_short(d)}")
     camera = d.get("camera", "")
@@ -204,6 +231,9 @@ def _step_results(d, where: str, arrays: dict, arrays_name: str) -> tuple[str, t
     steps = d.get("steps", [])
     if not isinstance(steps, list):
         _fail(where, "walkthrough.steps", f"must be a list, got {_short(steps)}")
+    inlier_step = d.get("inlier_step", "")
+    if not isinstance(inlier_step, str):
+        _fail(where, "walkthrough.inlier_step", f"must be a string, got {_short(inlier_step)}")
     out = []
     for k, sd in enumerate(steps):
         what = f"walkthrough.steps[{k}]"
@@ -234,8 +264,10 @@ def _step_results(d, where: str, arrays: dict, arrays_name: str) -> tuple[str, t
         reasons = sd.get("verdict_reasons", [])
         if not (isinstance(reasons, list) and all(isinstance(w, str) for w in reasons)):
             _fail(where, f"{what}.verdict_reasons", f"must be a list of strings, got {_short(reasons)}")
-        if not isinstance(sd.get("stale", False), bool):
-            _fail(where, f"{what}.stale", f"must be true or false, got {_short(sd.get('stale'))}")
+        for key in ("stale", "added_tracks"):
+            if not isinstance(sd.get(key, False), bool):
+                _fail(where, f"{what}.{key}", f"must be true or false, got {_short(sd.get(key))}")
+        pair = _step_pair(sd.get("pair"), where, f"{what}.pair", n_images)
         arr = {}
         for name, (shape, kind) in _STEP_ARRAY_KINDS.items():
             a = arrays.get(f"step{k}_{name}")
@@ -245,11 +277,22 @@ def _step_results(d, where: str, arrays: dict, arrays_name: str) -> tuple[str, t
                 _fail(arrays_name, f"step{k}_{name}", f"must have shape {shape}, got {a.shape}")
             if kind == "bool" and a.dtype != np.bool_:
                 _fail(arrays_name, f"step{k}_{name}", f"must be boolean, got dtype {a.dtype}")
-            if kind != "bool":
+            if kind == "int":
+                if not (np.issubdtype(a.dtype, np.integer) and a.dtype != np.uint64):
+                    _fail(arrays_name, f"step{k}_{name}", f"must be integers, got dtype {a.dtype}")
+                if np.any(a < 0):
+                    _fail(arrays_name, f"step{k}_{name}", f"must be track ids >= 0, got {int(a.min())}")
+                a = a.astype(np.int64)
+            elif kind != "bool":
                 if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
                     _fail(arrays_name, f"step{k}_{name}", f"must be real numbers, got dtype {a.dtype}")
                 a = a.astype(np.float64)
             arr[name] = a
+        ids = arr.get("track_ids")
+        for name in ("inlier_mask", "residuals_px"):
+            if ids is not None and name in arr and len(arr[name]) != len(ids):
+                _fail(arrays_name, f"step{k}_track_ids", f"must have the {len(arr[name])} rows of step{k}_{name}, "
+                      f"got {len(ids)}")
         out.append(StepResult(
             key=sd.get("key", ""), title=sd.get("title", ""), status=sd.get("status", "done"),
             message=sd.get("message", ""), options=dict(sd.get("options", {})), model=sd.get("model", ""),
@@ -258,8 +301,9 @@ def _step_results(d, where: str, arrays: dict, arrays_name: str) -> tuple[str, t
             threshold_px=None if sd.get("threshold_px") is None else float(sd["threshold_px"]),
             fov_deg=None if sd.get("fov_deg") is None else float(sd["fov_deg"]), warnings=tuple(warnings),
             seconds=float(seconds), stale=bool(sd.get("stale", False)), numbers=dict(sd.get("numbers", {})),
-            verdict=sd.get("verdict", ""), verdict_reasons=tuple(reasons), **arr))
-    return camera, tuple(out)
+            verdict=sd.get("verdict", ""), verdict_reasons=tuple(reasons), pair=pair,
+            added_tracks=bool(sd.get("added_tracks", False)), **arr))
+    return camera, inlier_step, tuple(out)
 
 
 def _step_result_json(r: StepResult) -> dict:
@@ -269,7 +313,8 @@ def _step_result_json(r: StepResult) -> dict:
             "threshold_px": None if r.threshold_px is None else float(r.threshold_px),
             "fov_deg": None if r.fov_deg is None else float(r.fov_deg), "warnings": list(r.warnings),
             "seconds": float(r.seconds), "stale": bool(r.stale), "numbers": dict(r.numbers), "verdict": r.verdict,
-            "verdict_reasons": list(r.verdict_reasons)}
+            "verdict_reasons": list(r.verdict_reasons), "pair": None if r.pair is None else list(r.pair),
+            "added_tracks": bool(r.added_tracks)}
 
 
 # ---- the side file -----------------------------------------------------------------------------
@@ -477,14 +522,15 @@ def build_project(doc: dict, folder: Path, arrays: dict[str, np.ndarray] | None 
         _check_obs(line_obs, "line_obs", an, n)
     n_points = 0 if point_obs is None else len(point_obs)
     point_inlier = _check_array(arrays, "point_inlier", an, n_points)
-    walk_camera, walk_steps = _step_results(doc.get("walkthrough", {}), w, arrays, an)
+    walk_camera, inlier_step, walk_steps = _step_results(doc.get("walkthrough", {}), w, arrays, an, n)
     return Project(
         name=name, images=tuple(images), fov_deg=None if fov is None else float(fov),
         camera_type=camera_type, calibration=calibration,
         points=Tracks.empty() if point_obs is None else Tracks(point_obs),
         lines=LineTracks.empty() if line_obs is None else LineTracks(line_obs),
         point_inlier=point_inlier, reconstruction=_reconstruction(arrays, an, n),
-        log=tuple(log), folder=folder, walkthrough=walk_steps, walkthrough_camera=walk_camera)
+        log=tuple(log), folder=folder, walkthrough=walk_steps, walkthrough_camera=walk_camera,
+        inlier_step=inlier_step)
 
 
 def load_project(folder: str | Path, allow_missing_images: bool = False) -> Project:
@@ -574,7 +620,7 @@ def project_to_json(project: Project, arrays_name: str = ARRAYS_FILE) -> dict:
         "calibration": None if project.calibration is None else project.calibration.to_dict(),
         "arrays": arrays_name,
         "log": [s.to_dict() for s in project.log],
-        "walkthrough": {"camera": project.walkthrough_camera,
+        "walkthrough": {"camera": project.walkthrough_camera, "inlier_step": project.inlier_step,
                         "steps": [_step_result_json(r) for r in project.walkthrough]},
     }
 
@@ -592,11 +638,12 @@ def project_arrays(project: Project) -> dict[str, np.ndarray]:
     if rec is not None:
         for key in _RECONSTRUCTION_KEYS:
             arrays[key] = _pose_rows(rec) if key == "poses" else np.asarray(getattr(rec, key))
+    dtypes = {"inlier_mask": bool, "track_ids": np.int64}
     for k, r in enumerate(project.walkthrough):
         for name in StepResult.ARRAYS:
             a = getattr(r, name)
             if a is not None:
-                arrays[f"step{k}_{name}"] = np.asarray(a, bool if name == "inlier_mask" else np.float64)
+                arrays[f"step{k}_{name}"] = np.asarray(a, dtypes.get(name, np.float64))
     return arrays
 
 

@@ -113,7 +113,10 @@ class StepResult:
     matches; residuals_px (N,) the residual it classified them by (px); threshold_px its inlier threshold; theta_of_r
     (K, 2) [r px, theta rad]; fov_deg; warnings; seconds; stale (its inputs changed since); numbers: the criterion's
     numbers and counts (e.g. BIC per lens model), JSON numbers and words; verdict "good", "doubtful", "failed" or ""
-    (none) and verdict_reasons, its sentences (core/pipeline/verdict.py)."""
+    (none) and verdict_reasons, its sentences (core/pipeline/verdict.py); pair (i, j) the images it ran on;
+    track_ids (N,) the project's point tracks its matches are (the rows of inlier_mask and residuals_px; None: not
+    tracks of the project); added_tracks: the step found those matches itself (in the images: automatic or guided
+    matching) and added them to the project as tracks, so running it again replaces them."""
 
     key: str
     title: str
@@ -134,17 +137,35 @@ class StepResult:
     numbers: dict = field(default_factory=dict)
     verdict: str = ""
     verdict_reasons: tuple[str, ...] = ()
+    pair: tuple[int, int] | None = None
+    track_ids: np.ndarray | None = None
+    added_tracks: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "warnings", tuple(self.warnings))
         object.__setattr__(self, "verdict_reasons", tuple(self.verdict_reasons))
+        if self.pair is not None:
+            object.__setattr__(self, "pair", (int(self.pair[0]), int(self.pair[1])))
+        if self.track_ids is not None:
+            ids = np.asarray(self.track_ids, np.int64).reshape(-1)
+            for name in ("inlier_mask", "residuals_px"):
+                rows = getattr(self, name)
+                if rows is not None and len(rows) != len(ids):
+                    raise InputError(f"step {self.key!r}: {len(ids)} track_ids for {len(rows)} rows of {name}")
+            object.__setattr__(self, "track_ids", ids)
 
     #: the fields that are arrays (kept in the side file)
-    ARRAYS = ("inlier_mask", "residuals_px", "theta_of_r")
+    ARRAYS = ("inlier_mask", "residuals_px", "theta_of_r", "track_ids")
 
 
 @dataclass(frozen=True, eq=False)
 class Project:
+    """A project: name, images, nominal field of view (deg), camera type, calibration, point and line tracks,
+    point_inlier (n_obs,) inlier flags aligned with the rows of ``points.obs`` (None: not judged), reconstruction,
+    log, folder; walkthrough: the walkthrough's step results (of the camera ``walkthrough_camera``); inlier_step: the
+    key of the walkthrough step whose inlier flags ``point_inlier`` holds on its pair ("" : none, e.g. flags of a
+    reconstruction)."""
+
     name: str
     images: tuple[ImageInfo, ...] = ()
     fov_deg: float | None = None
@@ -158,11 +179,16 @@ class Project:
     folder: Path | None = None
     walkthrough: tuple[StepResult, ...] = ()
     walkthrough_camera: str = ""
+    inlier_step: str = ""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "images", tuple(self.images))
         object.__setattr__(self, "log", tuple(self.log))
         object.__setattr__(self, "walkthrough", tuple(self.walkthrough))
+
+    def inlier_step_result(self) -> StepResult | None:
+        """The walkthrough step result whose inlier flags ``point_inlier`` holds (None when no step's)."""
+        return next((r for r in self.walkthrough if self.inlier_step and r.key == self.inlier_step), None)
 
     def image_path(self, i: int) -> Path:
         """Absolute path of image i (needs ``folder``)."""

@@ -323,6 +323,7 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
                       for im, cam in zip(project.images, result.cameras))
     updated = replace(project, images=vf_images, calibration=result.camera, points=points,
                       point_inlier=point_inlier, reconstruction=rec, log=project.log + tuple(log),
+                      inlier_step=project.inlier_step if own_tracks else "",   # new tracks: flags of no step
                       camera_type=result.camera.model.family
                       if result.camera.model.family in ("fisheye", "paracatadioptric", "hyperbolic")
                       else project.camera_type)
