@@ -27,3 +27,30 @@ def one_error_line(proc, alone: bool = False) -> str:
     if alone:
         assert len(lines) == 1, proc.stderr
     return errors[0]
+
+
+def autocalibrate_json(*args, timeout: float = 600) -> dict:
+    """RESULT.json of ``omnisfm autocalibrate ARGS --seed 0 --quiet --out RESULT.json`` (a temporary file)."""
+    import json
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="omnisfm-cli-") as tmp:
+        out = Path(tmp) / "result.json"
+        proc = run_omnisfm("autocalibrate", *args, "--seed", "0", "--quiet", "--out", out, timeout=timeout)
+        assert proc.returncode == 0, proc.stderr
+        return json.loads(out.read_text())
+
+
+def assert_same_as_cli(result, doc: dict) -> None:
+    """A two-view result (core.pipeline.two_view.context.TwoViewResult) is the calibration of RESULT.json ``doc``:
+    model, parameters, R and t to 1e-9, the same matches and the same inliers."""
+    import numpy as np
+
+    assert result.camera.model.name == doc["camera"]["model"]
+    params = doc["camera"]["params"]
+    params = [params[k] for k in result.camera.model.param_names] if isinstance(params, dict) else params
+    np.testing.assert_allclose(result.camera.params, params, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(result.R, doc["R"], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(result.t, doc["t"], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(result.matches, doc["matches"], rtol=0, atol=1e-9)
+    assert [int(i) for i in result.inliers] == doc["inliers"]

@@ -16,7 +16,7 @@ from core.io.ocamcalib import read_ocamcalib
 from core.io.project import import_images, load_project, new_project, save_project
 from core.jobs import NULL_REPORTER
 from core.pipeline.two_view.autocalibrate import TwoViewOptions, autocalibrate_images, autocalibrate_two_view
-from tests.cli_helpers import REPO, run_omnisfm
+from tests.cli_helpers import REPO, assert_same_as_cli, autocalibrate_json
 from tests.gui.walkthrough_samples import SAMPLE
 
 SAMPLES = REPO / "sample_projects"
@@ -60,18 +60,8 @@ def test_run_all_gives_the_calibration_of_the_command_line(sample, family, tmp_p
     view field and field of view as the project's) with the same camera and seed: the same calibration."""
     walk = walk_of(load_project(SAMPLES / sample), family)
     run(walk)
-    out = tmp_path / "result.json"
-    proc = run_omnisfm("autocalibrate", "--matches", SAMPLES / sample / "MATCHES.json", "--camera", family,
-                       "--seed", "0", "--quiet", "--out", out)
-    assert proc.returncode == 0, proc.stderr
-    doc = json.loads(out.read_text())
-    res = final(walk)
-    assert res.camera.model.name == doc["camera"]["model"]
-    params = doc["camera"]["params"]
-    params = [params[k] for k in res.camera.model.param_names] if isinstance(params, dict) else params
-    np.testing.assert_allclose(res.camera.params, params, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(res.R, doc["R"], rtol=0, atol=1e-9)
-    assert [int(i) for i in res.inliers] == doc["inliers"]
+    assert_same_as_cli(final(walk), autocalibrate_json("--matches", SAMPLES / sample / "MATCHES.json",
+                                                       "--camera", family))
 
 
 def test_auto_on_the_walk_sample_and_one_step_at_a_time(project, tmp_path):
@@ -212,3 +202,17 @@ def test_new_project_of_a_real_pair_reaches_the_command_line(shared_data, tmp_pa
     theta = np.arccos(np.clip(res.camera.pixels_to_rays(px)[:, 2], -1, 1))
     reference = np.arccos(np.clip(read_ocamcalib(data / "calib_results.txt").pixels_to_rays(px)[:, 2], -1, 1))
     assert np.degrees(np.abs(theta - reference)).max() <= 1.5
+
+
+@pytest.mark.slow
+def test_new_project_of_a_third_real_pair_equals_the_command_line(shared_data, tmp_path):
+    """fisheye2 2-3 as a new two-image project: Run all gives what ``omnisfm autocalibrate IMAGE1 IMAGE2`` gives
+    (the same matches, parameters, R and t to 1e-9, the same inliers), the guided matches' calibration."""
+    data = shared_data / "omni" / "ocamcalib_fisheye2"
+    images = [data / "Fisheye2_2.jpg", data / "Fisheye2_3.jpg"]
+    paths = import_images(tmp_path / "pair", images)
+    walk = walk_of(new_project(tmp_path / "pair", paths), "fisheye")
+    run(walk)
+    res = walk.outcomes[walk.index("second")].context.result
+    assert res.steps[0]["name"].startswith("guided matching") and res.inlier_mask.sum() >= 250
+    assert_same_as_cli(res, autocalibrate_json(*images, "--camera", "fisheye"))
