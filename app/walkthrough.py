@@ -8,8 +8,10 @@ it shows) and a stale flag; all rows share one :class:`~core.pipeline.two_view.c
 command line does. ``job(k)`` returns a plain function ``fn(reporter=...)`` over immutable inputs for the
 JobRunner's worker; ``accept(k, outcome)`` (GUI thread) stores the result and marks every later step stale.
 :func:`apply_outcome` returns the project with the calibration, the inlier flags of the pair's tracks, the step
-results and (after triangulation) the reconstruction. The step results are saved with the project, so a reopened
-project shows each step as it was (:meth:`Walkthrough.restore`). Each result holds its row's verdict from the core
+results and (after triangulation) the reconstruction. The step results are saved with the project (with the track
+ids of their matches), so a reopened project shows each step as it was (:meth:`Walkthrough.restore`); when its
+matching step had matched the images, running the steps again matches them again, as the command line does, and
+replaces the tracks it had added. Each result holds its row's verdict from the core
 (:mod:`core.pipeline.two_view.judges`); a step whose core raises is a failed result with the error as its reason.
 """
 
@@ -760,7 +762,8 @@ class Walkthrough:
 
     def restore(self, project: Project) -> None:
         """Show the step results saved with ``project`` (run by this camera choice): the steps say what they said;
-        running a later step runs them again first (their contexts are not saved)."""
+        running a later step runs them again first (their contexts are not saved), from the images when the saved
+        matching step found its matches there (the project's tracks are then its own output, not given matches)."""
         if not project.walkthrough or project.walkthrough_camera != self.family:
             return
         by_key = {r.key: r for r in project.walkthrough}
