@@ -181,6 +181,9 @@ def test_multi_view_step_reconstructs_the_sequence(qtbot, tmp_path):
         assert math.degrees(angle_between_rotations(rec.cams_from_world[v].R, poses[v].R @ p0.R.T)) < 1.0, v
     # per-observation residuals of the histogram: the noise level (no outliers were planted)
     assert np.median(out.result.residuals_px) < 3 * SIGMA_PX
+    # the sequence kept the project's tracks and their flags: the table still shows the pair step's residuals
+    assert w.document.project.inlier_step == "statistics"
+    assert w.editing.table.model_.residual_header == "residual px (Result)"
     assert w.undo_stack.undoText().startswith("Walkthrough: Multi-view")
     w.undo_stack.undo()
     assert w.document.project.reconstruction.pose_valid.sum() == 2
