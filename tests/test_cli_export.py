@@ -36,7 +36,7 @@ def test_export_all_three_formats(project_dir, tmp_path):
     assert out.returncode == 0, out.stderr
     assert out.stderr == ""
     v = PlyData.read(str(tmp_path / "a.ply"))["vertex"]
-    assert v.count == 60 + 3 and int(np.sum(v["is_camera"])) == 3
+    assert v.count == 60 + 3 + 2 * 4 and int(np.sum(v["is_camera"])) == 3  # and the 4 segments' end points
     verts, lines = parse_obj(tmp_path / "a.obj")
     assert (len(verts), len(lines)) == (60 + 8, 4)
     cameras, images, points = parse_colmap(tmp_path / "sparse")
@@ -45,6 +45,8 @@ def test_export_all_three_formats(project_dir, tmp_path):
     rgb_ply = np.column_stack([v["red"], v["green"], v["blue"]])[:60]
     rgb_colmap = np.array([points[j + 1]["rgb"] for j in range(60)])
     np.testing.assert_array_equal(rgb_ply, rgb_colmap)
+    rgb_obj = parse_obj(tmp_path / "a.obj", with_colors=True)[2][:60]  # and in the OBJ, written in [0, 1]
+    np.testing.assert_allclose(255 * rgb_obj, rgb_ply, atol=1e-3)
     assert "PLY:" in out.stdout and "COLMAP:" in out.stdout
     # the header says how many colours came from the images (it said 0 when the command shared them)
     head = (tmp_path / "a.ply").read_bytes().split(b"end_header")[0].decode("ascii")

@@ -1,7 +1,8 @@
 """``omnisfm export PROJECT_DIR [--ply OUT.ply] [--obj OUT.obj] [--colmap OUT_DIR]``.
 
-PLY: the 3D points coloured from the images and the camera centres; OBJ: points as ``v``, 3D line
-segments as ``l``; COLMAP: ``cameras.txt``, ``images.txt``, ``points3D.txt`` (the OPENCV_FISHEYE
+PLY: the 3D points coloured from the images, the camera centres and the 3D line segments as edges; OBJ:
+points as ``v x y z r g b``, 3D line segments as ``l``, with ``--obj-cameras`` the camera frusta as ``l``
+sets; COLMAP: ``cameras.txt``, ``images.txt``, ``points3D.txt`` (the OPENCV_FISHEYE
 approximation, valid below 90 deg). Also ``--calibration OUT.json`` (camera + theta_of_r) and
 ``--opencv OUT.json`` (cv2.fisheye K, D). Formats: :mod:`core.io.export`. Exit 2 with one ``error:``
 line when the project is unreadable, has no reconstruction, or an output would overwrite one of
@@ -20,7 +21,9 @@ def register(subparsers) -> None:
     p.add_argument("project_dir", type=Path, metavar="PROJECT_DIR", help="a project folder")
     p.add_argument("--ply", type=Path, metavar="OUT.ply",
                    help="3D points (coloured from the images) and camera centres, binary PLY")
-    p.add_argument("--obj", type=Path, metavar="OUT.obj", help="points as v, 3D line segments as l")
+    p.add_argument("--obj", type=Path, metavar="OUT.obj", help="points as v x y z r g b, 3D line segments as l")
+    p.add_argument("--obj-cameras", action="store_true",
+                   help="also write each camera into the OBJ file as a frustum (a set of l records)")
     p.add_argument("--colmap", type=Path, metavar="OUT_DIR",
                    help="COLMAP text model (cameras.txt, images.txt, points3D.txt) in OUT_DIR")
     p.add_argument("--calibration", type=Path, metavar="OUT.json",
@@ -62,12 +65,12 @@ def run(args: argparse.Namespace) -> int:
 
     colors, n_sampled = None, 0
     summaries = []
-    if args.ply is not None or args.colmap is not None:
+    if args.ply is not None or args.obj is not None or args.colmap is not None:
         colors, n_sampled = export.track_colors(project)
     if args.ply is not None:
         summaries.append(("PLY", export.write_ply(project, args.ply, colors, n_sampled)))
     if args.obj is not None:
-        summaries.append(("OBJ", export.write_obj(project, args.obj)))
+        summaries.append(("OBJ", export.write_obj(project, args.obj, colors, cameras=args.obj_cameras)))
     if args.colmap is not None:
         summaries.append(("COLMAP", export.write_colmap(project, args.colmap, colors)))
     if args.calibration is not None:

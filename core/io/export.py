@@ -10,7 +10,15 @@ Every file is written atomically (:mod:`core.io.atomic`): it is complete or abse
 * Point colours are sampled from the images (bilinear, the contract's pixel convention) at every
   inlier observation of the point's track and averaged (:func:`track_colors`); a point without a
   readable observation keeps its stored colour.
-* OBJ: the points as ``v``, then two ``v`` per 3D line segment and one ``l`` (1-based) per segment.
+* PLY line segments: two more vertices per 3D line segment (after the camera centres, colour
+  :data:`LINE_RGB`, track_id = the line track, image_index = -1) and one ``edge`` element
+  (``int vertex1, vertex2``, 0-based) per segment.
+* OBJ (MTL-free, read by MeshLab and Blender): the points as ``v x y z r g b`` (colour in [0, 1],
+  the common vertex-colour extension), then two ``v`` per 3D line segment and one ``l`` (1-based) per
+  segment, and optionally each camera as a frustum (apex and four corners, eight ``l``).
+* Filters (:class:`PointFilter`): an export may keep only the points that pass the 3D view's render
+  filters (track length, reprojection error, triangulation angle, distance percentile), measured by
+  :func:`point_quality`.
 * COLMAP text model (``cameras.txt``, ``images.txt``, ``points3D.txt``): COLMAP has no model for a
   field of view >= 180 deg, so the camera is the ``OPENCV_FISHEYE`` (Kannala–Brandt) least-squares
   approximation of :func:`core.cameras.opencv_fisheye.to_opencv_fisheye`, valid below 90 deg off
@@ -43,6 +51,8 @@ from core.io.project import ARRAYS_FILES, PROJECT_FILE
 #: the colour of the camera-centre vertices in the PLY file (magenta: never a sampled point colour
 #: by intent, distinct from the usual greys and browns of a scene)
 CAMERA_RGB = (255, 0, 255)
+#: the colour of the line-segment end points in the PLY file, and of the segments in the OBJ file
+LINE_RGB = (0, 191, 255)
 #: COLMAP's pixel origin minus ours: the centre of the top-left pixel is (0.5, 0.5) there
 COLMAP_PIXEL_OFFSET = 0.5
 COLMAP_FILES = ("cameras.txt", "images.txt", "points3D.txt")
@@ -192,10 +202,132 @@ def track_colors(project: Project) -> tuple[np.ndarray, int]:
     return colors, int(sampled.sum())
 
 
+# ---- point quality and filters -------------------------------------------------------------------------
+@dataclass(frozen=True)
+class PointQuality:
+    """Per reconstructed point (P,): the number of inlier observations of its track, the mean reprojection
+    error (px, through the project's camera; NaN without a calibration or a visible observation), the
+    triangulation angle (deg, :func:`core.pipeline.multi_view.sequence.triangulation_angles_deg`) and the
+    distance (world units) from the median of the valid camera centres."""
+
+    track_length: np.ndarray
+    error_px: np.ndarray
+    angle_deg: np.ndarray
+    distance: np.ndarray
+
+
+def point_quality(project: Project) -> PointQuality:
+    """:class:`PointQuality` of the project's reconstructed points (ExportError without a reconstruction)."""
+    from core.pipeline.multi_view.sequence import triangulation_angles_deg
+
+    rec = require_reconstruction(project)
+    X = np.asarray(rec.points3d, float).reshape(-1, 3)
+    n_p = len(X)
+    rows, pidx = _linked_observations(project, rec)
+    images = project.points.image_column[rows].astype(np.int64)
+    on_pose = np.asarray(rec.pose_valid, bool)[images] if len(images) else np.zeros(0, bool)
+    rows, pidx, images = rows[on_pose], pidx[on_pose], images[on_pose]
+    track_length = np.bincount(pidx, minlength=n_p)
+    error = np.full(n_p, np.nan)
+    if project.calibration is not None and len(rows):
+        mean = _reprojection_errors(project.calibration, rec, images, pidx, project.points.obs[rows, 2:4])
+        error = np.where(mean >= 0, mean, np.nan)
+    centres = rec.camera_centres()
+    angle = triangulation_angles_deg(X, pidx, images, centres)
+    valid = centres[np.asarray(rec.pose_valid, bool)]
+    origin = np.median(valid, axis=0) if len(valid) else np.zeros(3)
+    return PointQuality(track_length, error, angle, np.linalg.norm(X - origin, axis=1))
+
+
+@dataclass(frozen=True)
+class PointFilter:
+    """Which points to show or export: at least ``min_track_length`` inlier observations, a mean reprojection
+    error of at most ``max_error_px`` (points without a measured error pass), a triangulation angle of at
+    least ``min_angle_deg``, and among the nearest ``distance_percentile`` % of the points to the cameras.
+    The default keeps every point."""
+
+    min_track_length: int = 0
+    max_error_px: float = math.inf
+    min_angle_deg: float = 0.0
+    distance_percentile: float = 100.0
+
+    def __post_init__(self) -> None:
+        if int(self.min_track_length) < 0:
+            raise ExportError(f"min_track_length must be >= 0, got {self.min_track_length}")
+        if not self.max_error_px > 0:
+            raise ExportError(f"max_error_px must be > 0, got {self.max_error_px}")
+        if not 0.0 <= self.min_angle_deg < 180.0:
+            raise ExportError(f"min_angle_deg must be in [0, 180), got {self.min_angle_deg}")
+        if not 0.0 < self.distance_percentile <= 100.0:
+            raise ExportError(f"distance_percentile must be in (0, 100], got {self.distance_percentile}")
+
+    @property
+    def keeps_all(self) -> bool:
+        return self == PointFilter()
+
+    def mask(self, quality: PointQuality) -> np.ndarray:
+        """(P,) bool: the points that pass."""
+        keep = quality.track_length >= int(self.min_track_length)
+        keep &= ~(quality.error_px > self.max_error_px)  # NaN passes
+        keep &= quality.angle_deg >= self.min_angle_deg
+        if self.distance_percentile < 100.0 and len(quality.distance):
+            keep &= quality.distance <= np.percentile(quality.distance, self.distance_percentile)
+        return keep
+
+
+def _point_mask(project: Project, point_filter: PointFilter | None) -> np.ndarray:
+    """(P,) bool of the points an export keeps (all without a filter)."""
+    n_p = len(require_reconstruction(project).points3d)
+    if point_filter is None or point_filter.keeps_all:
+        return np.ones(n_p, bool)
+    return point_filter.mask(point_quality(project))
+
+
+# ---- camera glyphs ---------------------------------------------------------------------------------------
+#: camera glyphs are at most this fraction of the median distance from a camera to its nearest
+#: neighbour (a frustum reaches 1.6 x its scale from the centre: under half the gap), so that the
+#: frusta of a dense sequence do not overlap into a star
+GLYPH_SPACING = 0.25
+
+
+def glyph_scale(rec: Reconstruction) -> float:
+    """A length for camera glyphs: a tenth of the robust extent (5th to 95th percentile) of the points and camera
+    centres, and at most GLYPH_SPACING times the median nearest-neighbour distance of the camera centres."""
+    centres = rec.camera_centres()[rec.pose_valid]
+    pts = np.vstack([rec.points3d, centres]) if len(rec.points3d) else centres
+    if len(pts) < 2:
+        return 0.1
+    lo, hi = np.percentile(pts, [5, 95], axis=0)
+    extent = float(np.linalg.norm(hi - lo))
+    scale = 0.1 * extent if extent > 0 else 0.1
+    if len(centres) >= 2:
+        d = np.linalg.norm(centres[:, None] - centres[None], axis=2)
+        np.fill_diagonal(d, np.inf)
+        spacing = float(np.median(d.min(axis=1)))
+        if spacing > 0:
+            scale = min(scale, GLYPH_SPACING * spacing)
+    return scale
+
+
+def frustum_vertices(rec: Reconstruction, scale: float) -> np.ndarray:
+    """(n_valid, 5, 3) world points of each valid camera's frustum: the centre C = -R^T t, then the corners of a
+    4:3 rectangle ``scale`` along the optical axis (+z), in the order x-y- , x+y-, x+y+, x-y+."""
+    valid = np.asarray(rec.pose_valid, bool)
+    R, t = rec.rotations()[valid], rec.translations()[valid]
+    corners_cam = scale * np.array([[-1, -0.75, 1], [1, -0.75, 1], [1, 0.75, 1], [-1, 0.75, 1.0]])
+    corners = np.einsum("nji,kj->nki", R, corners_cam) - np.einsum("nji,nj->ni", R, t)[:, None]
+    return np.concatenate([rec.camera_centres()[valid][:, None], corners], axis=1)
+
+
+#: the eight edges of a frustum over :func:`frustum_vertices` (apex to each corner, then the rectangle)
+FRUSTUM_EDGES = np.array([[0, 1], [0, 2], [0, 3], [0, 4], [1, 2], [2, 3], [3, 4], [4, 1]])
+
+
 # ---- PLY ------------------------------------------------------------------------------------------
 PLY_VERTEX_DTYPE = np.dtype([("x", "<f8"), ("y", "<f8"), ("z", "<f8"), ("red", "u1"),
                              ("green", "u1"), ("blue", "u1"), ("is_camera", "u1"),
                              ("track_id", "<i4"), ("image_index", "<i4")])
+PLY_EDGE_DTYPE = np.dtype([("vertex1", "<i4"), ("vertex2", "<i4")])
 _PLY_TYPES = {"<f8": "double", "|u1": "uchar", "<i4": "int"}
 
 
@@ -207,43 +339,58 @@ def _int32(values: np.ndarray, what: str) -> np.ndarray:
 
 
 def write_ply(project: Project, path: str | Path, colors: np.ndarray | None = None,
-              n_from_images: int = 0) -> ExportSummary:
-    """Write the reconstruction's 3D points (P, 3) (coloured, see :func:`track_colors`) and the valid camera
-    centres to a binary PLY file, in the reconstruction's world frame (camera 0, first baseline 1). Given
-    ``colors`` (P, 3) uint8 RGB (else sampled from the images), ``n_from_images`` says how many of them came from the images (the header
-    says so). Returns an :class:`ExportSummary`; ExportError without a reconstruction."""
+              n_from_images: int = 0, point_filter: PointFilter | None = None) -> ExportSummary:
+    """Write the reconstruction's 3D points (P, 3) (coloured, see :func:`track_colors`), the valid camera
+    centres and the 3D line segments (L, 6) (two vertices and one ``edge`` each) to a binary PLY file, in the
+    reconstruction's world frame (camera 0, first baseline 1). Given ``colors`` (P, 3) uint8 RGB (else sampled
+    from the images), ``n_from_images`` says how many of them came from the images (the header says so).
+    ``point_filter`` keeps only the points that pass it. Returns an :class:`ExportSummary`; ExportError
+    without a reconstruction."""
     rec = require_reconstruction(project)
     path = Path(path)
     if colors is None:
         colors, n_from_images = track_colors(project)
     colors = np.asarray(colors, np.uint8).reshape(-1, 3)
+    keep = _point_mask(project, point_filter)
+    if not keep.all():
+        n_from_images = min(int(n_from_images), int(keep.sum()))
     cam_index = np.flatnonzero(rec.pose_valid)
     centres = rec.camera_centres()[cam_index]
-    n_p, n_c = len(rec.points3d), len(cam_index)
-    vertices = np.zeros(n_p + n_c, PLY_VERTEX_DTYPE)
-    xyz = np.vstack([np.asarray(rec.points3d, float).reshape(-1, 3), centres])
+    segments = np.asarray(rec.lines3d, float).reshape(-1, 6)
+    points = np.asarray(rec.points3d, float).reshape(-1, 3)[keep]
+    n_p, n_c, n_l = len(points), len(cam_index), len(segments)
+    vertices = np.zeros(n_p + n_c + 2 * n_l, PLY_VERTEX_DTYPE)
+    xyz = np.vstack([points, centres, segments.reshape(-1, 3)])
     for k, name in enumerate("xyz"):
         vertices[name] = xyz[:, k]
-    rgb = np.vstack([colors, np.tile(np.array(CAMERA_RGB, np.uint8), (n_c, 1))])
+    rgb = np.vstack([colors[keep], np.tile(np.array(CAMERA_RGB, np.uint8), (n_c, 1)),
+                     np.tile(np.array(LINE_RGB, np.uint8), (2 * n_l, 1))])
     for k, name in enumerate(("red", "green", "blue")):
         vertices[name] = rgb[:, k]
-    vertices["is_camera"][n_p:] = 1
-    vertices["track_id"] = np.concatenate([_int32(rec.point_track_ids, "track ids"),
-                                           np.full(n_c, -1, np.int32)])
-    vertices["image_index"] = np.concatenate([np.full(n_p, -1, np.int32), cam_index])
+    vertices["is_camera"][n_p:n_p + n_c] = 1
+    vertices["track_id"] = np.concatenate([_int32(rec.point_track_ids, "track ids")[keep],
+                                           np.full(n_c, -1, np.int32),
+                                           np.repeat(_int32(rec.line_track_ids, "line track ids"), 2)])
+    vertices["image_index"] = np.concatenate([np.full(n_p, -1, np.int32), cam_index, np.full(2 * n_l, -1, np.int32)])
+    first = n_p + n_c + 2 * np.arange(n_l, dtype=np.int32)
+    edges = np.zeros(n_l, PLY_EDGE_DTYPE)
+    edges["vertex1"], edges["vertex2"] = first, first + 1
     header = ["ply", "format binary_little_endian 1.0",
               f"comment OmniSfM export of project {_comment_text(project.name)}",
               f"comment the first {n_p} vertices are the 3D points (is_camera = 0, colour sampled "
               f"from the images for {n_from_images} of them), track_id = their track",
-              f"comment the last {n_c} vertices are the camera centres: is_camera = 1, "
+              f"comment the next {n_c} vertices are the camera centres: is_camera = 1, "
               f"colour {CAMERA_RGB[0]} {CAMERA_RGB[1]} {CAMERA_RGB[2]}, image_index = their image",
-              f"element vertex {n_p + n_c}"]
+              f"comment the last {2 * n_l} vertices are the end points of the {n_l} 3D line segments "
+              f"(colour {LINE_RGB[0]} {LINE_RGB[1]} {LINE_RGB[2]}, track_id = the line track), one edge each",
+              f"element vertex {len(vertices)}"]
     header += [f"property {_PLY_TYPES[vertices.dtype[name].str]} {name}"
                for name in vertices.dtype.names]
+    header += [f"element edge {n_l}"] + [f"property int {name}" for name in PLY_EDGE_DTYPE.names]
     header += ["end_header", ""]
-    data = "\n".join(header).encode("ascii") + vertices.tobytes()
+    data = "\n".join(header).encode("ascii") + vertices.tobytes() + edges.tobytes()
     _write(path, lambda f: f.write(data), binary=True)
-    return ExportSummary((path,), n_p, n_c, 0, f"{n_from_images} point colours from the images")
+    return ExportSummary((path,), n_p, n_c, n_l, f"{n_from_images} point colours from the images")
 
 
 # ---- OBJ ------------------------------------------------------------------------------------------
@@ -257,22 +404,45 @@ def _rows_text(fmt: str, values: np.ndarray) -> str:
     return ((fmt + "\n") * (len(flat) // width)) % tuple(flat)
 
 
-def write_obj(project: Project, path: str | Path) -> ExportSummary:
-    """Write the reconstruction's points (P, 3) as ``v`` and each 3D line segment (L, 6) as two ``v`` and
-    one ``l`` to a Wavefront OBJ file (world frame of the reconstruction). Returns an :class:`ExportSummary`."""
+def _obj_vertices(xyz: np.ndarray, rgb) -> str:
+    """``v x y z r g b`` lines of points (N, 3) with colours (N, 3) or (3,) uint8, written in [0, 1]."""
+    rgb = np.broadcast_to(np.asarray(rgb, float) / 255.0, (len(xyz), 3))
+    return _rows_text("v %.17g %.17g %.17g %.6g %.6g %.6g", np.column_stack([xyz, rgb]))
+
+
+def write_obj(project: Project, path: str | Path, colors: np.ndarray | None = None, cameras: bool = False,
+              point_filter: PointFilter | None = None) -> ExportSummary:
+    """Write an MTL-free Wavefront OBJ file (world frame of the reconstruction): the points (P, 3) as
+    ``v x y z r g b`` (``colors`` (P, 3) uint8 RGB, default :func:`track_colors`), each 3D line segment (L, 6)
+    as two ``v`` and one ``l``, and with ``cameras`` each valid camera as a frustum (:func:`frustum_vertices`
+    at :func:`glyph_scale`: five ``v``, eight ``l``). ``point_filter`` keeps only the points that pass it.
+    Returns an :class:`ExportSummary`."""
     rec = require_reconstruction(project)
     path = Path(path)
-    points = np.asarray(rec.points3d, float).reshape(-1, 3)
+    if colors is None:
+        colors, _ = track_colors(project)
+    keep = _point_mask(project, point_filter)
+    colors = np.asarray(colors, np.uint8).reshape(-1, 3)[keep]
+    points = np.asarray(rec.points3d, float).reshape(-1, 3)[keep]
     segments = np.asarray(rec.lines3d, float).reshape(-1, 6)
     n_p, n_l = len(points), len(segments)
+    frusta = frustum_vertices(rec, glyph_scale(rec)) if cameras else np.zeros((0, 5, 3))
+    n_c = len(frusta)
     first = n_p + 1 + 2 * np.arange(n_l)
-    text = (f"# OmniSfM export of project {_comment_text(project.name)}\n"
-            f"# {n_p} points (vertices 1..{n_p}), {n_l} line segments (two vertices each, then l)\n"
-            "o points\n" + _rows_text("v %.17g %.17g %.17g", points)
-            + ("o lines\n" + _rows_text("v %.17g %.17g %.17g", segments.reshape(-1, 3))
-               + _rows_text("l %d %d", np.column_stack([first, first + 1])) if n_l else ""))
+    cam_first = n_p + 2 * n_l + 1 + 5 * np.arange(n_c)
+    parts = [f"# OmniSfM export of project {_comment_text(project.name)}\n"
+             f"# {n_p} points (vertices 1..{n_p}, v x y z r g b with colours in [0, 1]), {n_l} line segments "
+             f"(two vertices each, then l), {n_c} camera frusta (five vertices each: centre, four corners)\n",
+             "o points\n", _obj_vertices(points, colors)]
+    if n_l:
+        parts += ["o lines\n", _obj_vertices(segments.reshape(-1, 3), LINE_RGB),
+                  _rows_text("l %d %d", np.column_stack([first, first + 1]))]
+    if n_c:
+        edges = (cam_first[:, None, None] + FRUSTUM_EDGES[None]).reshape(-1, 2)
+        parts += ["o cameras\n", _obj_vertices(frusta.reshape(-1, 3), CAMERA_RGB), _rows_text("l %d %d", edges)]
+    text = "".join(parts)
     _write(path, lambda f: f.write(text))
-    return ExportSummary((path,), n_p, 0, n_l)
+    return ExportSummary((path,), n_p, n_c, n_l)
 
 
 # ---- COLMAP text model ------------------------------------------------------------------------------

@@ -65,7 +65,7 @@ def test_export_menu_items_write_their_files(qtbot, tmp_path, answer, errors):
         ex.actions[key].trigger()
         assert str(tmp_path / target) in w.statusBar().currentMessage()
     assert errors == []
-    assert PlyData.read(str(tmp_path / "c.ply"))["vertex"].count == 53
+    assert PlyData.read(str(tmp_path / "c.ply"))["vertex"].count == 53 + 2 * 4  # and the segments' end points
     assert len(parse_obj(tmp_path / "c.obj")[0]) == 50 + 8
     assert len(parse_colmap(tmp_path / "sparse")[2]) == 50
     assert len(json.loads((tmp_path / "cal.json").read_text())["theta_of_r"]) == 64

@@ -274,26 +274,35 @@ def consistent_observations(tracks: Tracks, poses: Sequence[Rigid3], cameras: Se
     return keep
 
 
+def triangulation_angles_deg(points: np.ndarray, point_index: np.ndarray, image_index: np.ndarray,
+                             centres: np.ndarray) -> np.ndarray:
+    """(P,) the angle (deg) at which the rays of each point (P, 3) meet: observation k sees point
+    ``point_index[k]`` from the centre ``centres[image_index[k]]`` (centres (n_images, 3)). Twice the largest
+    angle between a ray and the rays' mean direction (exact for two rays); 0 for a point seen by under two."""
+    P = len(points)
+    u = points[point_index] - centres[image_index]
+    u /= np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-300)
+    mean = np.zeros((P, 3))
+    np.add.at(mean, point_index, u)
+    mean /= np.maximum(np.linalg.norm(mean, axis=1, keepdims=True), 1e-300)
+    angle = np.arccos(np.clip(np.einsum("ij,ij->i", u, mean[point_index]), -1.0, 1.0))
+    widest = np.zeros(P)
+    np.maximum.at(widest, point_index, angle)
+    return np.where(np.bincount(point_index, minlength=P) >= 2, 2.0 * np.degrees(widest), 0.0)
+
+
 def low_parallax_points(points: np.ndarray, track_ids: np.ndarray, obs: np.ndarray, inlier: np.ndarray,
                         poses: Sequence[Rigid3], min_parallax_deg: float) -> np.ndarray:
     """(P,) bool: the points (P, 3) of the tracks ``track_ids`` (P,, ascending) whose inlier observations (rows
     ``obs`` (M, 4) [track, image, x, y] with ``inlier`` (M,)) see them along rays that meet at under
-    ``min_parallax_deg``, or that fewer than two inlier observations see: their depth is not determined. The
-    angle is twice the largest angle between a ray (from its camera's centre) and the rays' mean direction
-    (exact for two rays)."""
+    ``min_parallax_deg`` (:func:`triangulation_angles_deg`), or that fewer than two inlier observations see:
+    their depth is not determined."""
     P = len(points)
     p = np.searchsorted(track_ids, obs[:, 0].astype(np.int64))[inlier]
     img = obs[inlier, 1].astype(np.int64)
     centres = np.array([q.center for q in poses])
-    u = points[p] - centres[img]
-    u /= np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-300)
-    mean = np.zeros((P, 3))
-    np.add.at(mean, p, u)
-    mean /= np.maximum(np.linalg.norm(mean, axis=1, keepdims=True), 1e-300)
-    angle = np.arccos(np.clip(np.einsum("ij,ij->i", u, mean[p]), -1.0, 1.0))
-    widest = np.zeros(P)
-    np.maximum.at(widest, p, angle)
-    return (np.bincount(p, minlength=P) < 2) | (2.0 * np.degrees(widest) < min_parallax_deg)
+    angle = triangulation_angles_deg(points, p, img, centres)
+    return (np.bincount(p, minlength=P) < 2) | (angle < min_parallax_deg)
 
 
 def global_bundle(cameras: Sequence[Camera], poses: Sequence[Rigid3], tracks: Tracks, options: SequenceOptions,

@@ -26,18 +26,26 @@ def project(tmp_path):
 
 
 # ---- independent readers --------------------------------------------------------------------------
-def parse_obj(path):
-    verts, lines = [], []
+def parse_obj(path, with_colors=False):
+    """A plain OBJ reader: ``v`` (x y z, optionally r g b) and ``l`` records; any other record (an MTL
+    reference, a face) fails the test."""
+    verts, colors, lines, objects = [], [], [], []
     for raw in path.read_text().splitlines():
         parts = raw.split()
         if not parts or parts[0].startswith("#"):
             continue
         if parts[0] == "v":
+            assert len(parts) in (4, 7), raw
             verts.append([float(v) for v in parts[1:4]])
-            assert len(parts) == 4
+            colors.append([float(v) for v in parts[4:7]] if len(parts) == 7 else [math.nan] * 3)
         elif parts[0] == "l":
             lines.append([int(v) for v in parts[1:]])
-    return np.array(verts), np.array(lines, int).reshape(-1, 2)
+        elif parts[0] == "o":
+            objects.append(parts[1])
+        else:
+            raise AssertionError(f"unexpected OBJ record {raw!r}")
+    out = np.array(verts), np.array(lines, int).reshape(-1, 2)
+    return out + (np.array(colors), objects) if with_colors else out
 
 
 def _data_lines(path):
@@ -120,17 +128,18 @@ def test_ply_points_coloured_from_the_images_and_camera_centres(project, tmp_pat
     assert out.read_bytes().startswith(b"ply\nformat binary_little_endian 1.0\n")
     ply = PlyData.read(str(out))
     v = ply["vertex"]
-    assert v.count == 80 + 3 and summary.points == 80 and summary.cameras == 3
+    # 80 points, 3 camera centres, then the two end points of each of the 4 line segments
+    assert v.count == 80 + 3 + 2 * 4 and summary.points == 80 and summary.cameras == 3 and summary.lines == 4
     xyz = np.column_stack([v["x"], v["y"], v["z"]])
     is_cam = np.asarray(v["is_camera"]) == 1
-    np.testing.assert_array_equal(is_cam, np.arange(83) >= 80)
+    np.testing.assert_array_equal(is_cam, (np.arange(91) >= 80) & (np.arange(91) < 83))
     np.testing.assert_allclose(xyz[:80], rec.points3d, rtol=0, atol=1e-12)
     centres = np.array([-P.R.T @ P.t for P in rec.cams_from_world])
-    np.testing.assert_allclose(xyz[80:], centres, atol=1e-12)
+    np.testing.assert_allclose(xyz[80:83], centres, atol=1e-12)
     np.testing.assert_array_equal(np.asarray(v["track_id"])[:80], rec.point_track_ids)
-    np.testing.assert_array_equal(np.asarray(v["image_index"])[80:], [0, 1, 2])
+    np.testing.assert_array_equal(np.asarray(v["image_index"])[80:83], [0, 1, 2])
     rgb = np.column_stack([v["red"], v["green"], v["blue"]]).astype(float)
-    np.testing.assert_array_equal(rgb[80:], np.tile(export.CAMERA_RGB, (3, 1)))
+    np.testing.assert_array_equal(rgb[80:83], np.tile(export.CAMERA_RGB, (3, 1)))
     total, count = expected_colors(project)
     assert np.all(count > 0)
     # a linear ramp is sampled exactly; only the rounding to uint8 remains (a half-pixel shift of
@@ -153,15 +162,59 @@ def test_ply_unreadable_image_keeps_the_stored_colour(project, tmp_path):
 
 
 # ---- OBJ --------------------------------------------------------------------------------------------
-def test_obj_points_and_line_segments(project, tmp_path):
+def test_obj_points_with_colours_line_segments_and_camera_frusta(project, tmp_path):
     out = tmp_path / "scene.obj"
-    export.write_obj(project, out)
+    summary = export.write_obj(project, out, cameras=True)
     rec = project.reconstruction
-    verts, lines = parse_obj(out)
-    assert len(verts) == 80 + 2 * 4 and len(lines) == 4
+    verts, lines, colors, objects = parse_obj(out, with_colors=True)
+    assert objects == ["points", "lines", "cameras"] and "mtllib" not in out.read_text()
+    assert len(verts) == 80 + 2 * 4 + 5 * 3 and len(lines) == 4 + 8 * 3
+    assert (summary.points, summary.lines, summary.cameras) == (80, 4, 3)
     np.testing.assert_allclose(verts[:80], rec.points3d, atol=1e-12)
-    ends = np.hstack([verts[lines[:, 0] - 1], verts[lines[:, 1] - 1]])  # OBJ indices are 1-based
+    # the colours are those sampled from the images (the same ramp as the PLY test), written in [0, 1]
+    total, count = expected_colors(project)
+    np.testing.assert_allclose(255 * colors[:80], total / count[:, None], atol=0.5 + 1e-3)
+    ends = np.hstack([verts[lines[:4, 0] - 1], verts[lines[:4, 1] - 1]])  # OBJ indices are 1-based
     np.testing.assert_allclose(ends, rec.lines3d, atol=1e-12)
+    # each camera: a frustum whose apex is the camera centre, four edges from it, the far rectangle
+    # a plane perpendicular to the optical axis (the third row of R) in front of the camera
+    for k, pose in enumerate(rec.cams_from_world):
+        cam_lines = lines[4 + 8 * k:4 + 8 * (k + 1)] - 1
+        apex = np.bincount(cam_lines.ravel()).argmax()
+        np.testing.assert_allclose(verts[apex], -pose.R.T @ pose.t, atol=1e-9)
+        corners = verts[np.setdiff1d(cam_lines.ravel(), [apex])]
+        depth = (corners - verts[apex]) @ pose.R[2]
+        assert len(corners) == 4 and np.all(depth > 0) and np.ptp(depth) < 1e-9
+
+
+def test_obj_and_ply_follow_a_point_filter(project, tmp_path):
+    """Exports with a filter keep exactly the points the filter passes: with a minimum track length of 3 the
+    points seen in only two of the three images are left out (counted from the observations here)."""
+    rec = project.reconstruction
+    rows, pidx = inlier_links(project)
+    seen = np.bincount(pidx, minlength=len(rec.points3d))
+    assert (seen == 2).any() and (seen == 3).any()
+    flt = export.PointFilter(min_track_length=3)
+    export.write_obj(project, tmp_path / "f.obj", point_filter=flt)
+    verts, _ = parse_obj(tmp_path / "f.obj")
+    np.testing.assert_allclose(verts[:int((seen >= 3).sum())], rec.points3d[seen >= 3], atol=1e-12)
+    assert len(verts) == (seen >= 3).sum() + 2 * 4
+    export.write_ply(project, tmp_path / "f.ply", point_filter=flt)
+    v = PlyData.read(str(tmp_path / "f.ply"))["vertex"]
+    ids = np.asarray(v["track_id"])[np.asarray(v["is_camera"]) == 0][:int((seen >= 3).sum())]
+    np.testing.assert_array_equal(ids, rec.point_track_ids[seen >= 3])
+    with pytest.raises(InputError, match="distance_percentile"):
+        export.PointFilter(distance_percentile=0)
+
+
+def test_ply_holds_the_line_segments_as_edges(project, tmp_path):
+    export.write_ply(project, tmp_path / "l.ply")
+    ply = PlyData.read(str(tmp_path / "l.ply"))
+    v, e = ply["vertex"], ply["edge"]
+    xyz = np.column_stack([v["x"], v["y"], v["z"]])
+    ends = np.hstack([xyz[np.asarray(e["vertex1"])], xyz[np.asarray(e["vertex2"])]])
+    np.testing.assert_allclose(ends, project.reconstruction.lines3d, atol=1e-12)
+    assert np.all(np.asarray(v["is_camera"])[np.asarray(e["vertex1"])] == 0)
 
 
 # ---- COLMAP -----------------------------------------------------------------------------------------
