@@ -28,6 +28,7 @@ from app.job_runner import JobRunner
 from core import __version__
 from core.errors import InputError
 from core.scene.project import Project
+from core.io.export import point_quality
 from core.io.project import PROJECT_FILE
 from widgets.pyramid_view import PyramidImageView
 
@@ -313,11 +314,18 @@ class MainWindow(QMainWindow):
         self.statusBar().showMessage(f"Saved {project.folder}", 5000)
 
     def _show_reconstruction(self) -> None:
-        if self.scene_view is not None:
-            p = self.project
-            self.scene_view.show_reconstruction(None if p is None else p.reconstruction,
-                                                camera=None if p is None else p.calibration,
-                                                fov_deg=None if p is None else p.fov_deg)
+        if self.scene_view is None:
+            return
+        p = self.project
+        if p is None or p.reconstruction is None:
+            self.scene_view.show_reconstruction(None)
+            return
+        try:  # the render filters' measures; an empty reconstruction has none
+            quality = point_quality(p)
+        except InputError:
+            quality = None
+        self.scene_view.show_reconstruction(p.reconstruction, camera=p.calibration, fov_deg=p.fov_deg,
+                                            quality=quality, image_names=[Path(im.path).name for im in p.images])
 
     def show_image(self, row: int) -> None:
         """Show image ``row`` of the project with its view-field ellipse."""

@@ -2,13 +2,20 @@
 
 One mapping from model item type to VTK actor (:data:`ACTOR_BUILDERS`), one actor per type (a
 single PolyData each, so 100 000 points stay one actor with per-point colours): 3D points
-(coloured), cameras (small frusta at the valid poses, cam_from_world [R|t], centre C = -R^T t),
-their axes (x red, y green, z blue), their fields of view (a cone of half-angle theta_max up to
-89 deg, a spherical cap of angular radius theta_max beyond 90 deg) and 3D line segments. With
-nothing reconstructed it shows the world axes.
+(coloured by their image colour, reprojection error or track length, with a colour bar), cameras
+(frusta at the valid poses, cam_from_world [R|t], centre C = -R^T t, sized to the scene by
+:func:`core.io.export.glyph_scale`), their axes (x red, y green, z blue), their fields of view (a
+cone of half-angle theta_max up to 89 deg, a spherical cap of angular radius theta_max beyond 90 deg),
+3D line segments, and the world axes with a ground grid in the scene's dominant plane (when one plane
+holds at least :data:`PLANE_MIN_FRACTION` of the points). With nothing reconstructed it shows the
+world axes.
 
-A toolbar resets the view, shows or hides each kind (:data:`KINDS`) and sets the point size.
-A left click (without dragging) on a point highlights it and emits ``point_picked(track_id)``;
+Two toolbars: the first resets the view, shows or hides each kind (:data:`KINDS`) and sets the point
+size; the second holds the render filters (:class:`core.io.export.PointFilter`: minimum track length,
+maximum reprojection error, minimum triangulation angle, distance percentile) with the live count of
+the points shown, and the colouring. The default view frames the cameras and the bulk of the shown
+points (:func:`view_bounds`); the wheel zooms towards the cursor; hovering a camera shows its image
+name. A left click (without dragging) on a point highlights it and emits ``point_picked(track_id)``;
 :meth:`SceneView.highlight_track` highlights from outside (a table, an image view).
 :meth:`SceneView.save_screenshot` writes the pane to PNG. Always ``close()`` it: that releases the
 render window (pyvistaqt's tests embed and close it the same way).
@@ -23,30 +30,48 @@ import numpy as np
 import pyvista as pv
 from pyvistaqt import QtInteractor
 from PySide6.QtCore import Signal
-from PySide6.QtGui import QAction
-from PySide6.QtWidgets import QLabel, QSpinBox, QToolBar, QVBoxLayout, QWidget
+from PySide6.QtGui import QAction, QCursor
+from PySide6.QtWidgets import (QComboBox, QDoubleSpinBox, QLabel, QSpinBox, QToolBar, QToolTip,
+                               QVBoxLayout, QWidget)
 
-from core.geometry.transforms import camera_center
+from core.io.export import FRUSTUM_EDGES, PointFilter, PointQuality, frustum_vertices, glyph_scale
+from core.robust.ransac import RansacOptions, ransac
 from core.scene.project import Reconstruction
 
 CAMERA_COLOR = "orange"
 LINE_COLOR = "deepskyblue"
 FIELD_COLOR = "yellow"
+GRID_COLOR = "#6a6a6a"
 HIGHLIGHT_COLOR = "magenta"
 AXIS_RGB = np.array([[230, 40, 40], [40, 200, 40], [60, 90, 255]], np.uint8)
 #: a cone is drawn up to this half-angle; a wider field of view gets a spherical cap
 MAX_CONE_DEG = 89.0
 #: the kinds the user can show or hide, and the actors of each
 KINDS = {"points": ("points",), "lines": ("lines",), "cameras": ("cameras", "camera_axes"),
-         "fields": ("view_cones",)}
-KIND_LABELS = {"points": "Points", "lines": "Lines", "cameras": "Cameras", "fields": "Fields of view"}
+         "fields": ("view_cones",), "grid": ("world_axes", "ground_grid")}
+KIND_LABELS = {"points": "Points", "lines": "Lines", "cameras": "Cameras", "fields": "Fields of view",
+               "grid": "Axes, grid"}
+#: how the points are coloured: key -> (menu text, PointQuality field or None for the image colour)
+COLOR_MODES = {"image": ("Image colour", None), "error": ("Reprojection error (px)", "error_px"),
+               "track": ("Track length", "track_length")}
 #: a click within this many pixels of a point's centre picks it (or the point size, if larger)
 PICK_RADIUS_PX = 6.0
-DEFAULT_POINT_SIZE = 5
+#: hovering within this many pixels of a camera centre shows its image name
+HOVER_RADIUS_PX = 12.0
+DEFAULT_POINT_SIZE = 4
 #: up to this many points are drawn as shaded spheres; more as flat squares (a software renderer
 #: drew 100k sphere impostors 4x slower)
 SPHERES_MAX_POINTS = 20_000
 SCREENSHOT_FORMATS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+#: the default view frames the cameras and this percentage of the shown points nearest to them
+FRAMING_PERCENTILE = 85.0
+#: one wheel step zooms by this factor
+WHEEL_ZOOM = 1.2
+#: a ground grid is drawn when one plane holds at least this fraction of the shown points, within
+#: PLANE_TOLERANCE times the framed extent
+PLANE_MIN_FRACTION = 0.3
+PLANE_TOLERANCE = 0.01
+GRID_CELLS = 10
 
 
 def _segments(starts: np.ndarray, ends: np.ndarray) -> pv.PolyData:
@@ -69,50 +94,40 @@ def _to_world(R: np.ndarray, t: np.ndarray, X_cam: np.ndarray) -> np.ndarray:
     return np.einsum("nji,nkj->nki", R, X_cam[None, :, :] - t[:, None, :])
 
 
-#: camera glyphs are at most this fraction of the median distance from a camera to its nearest
-#: neighbour (a frustum reaches 1.6 x its scale from the centre: under half the gap), so that the
-#: frusta of a dense sequence do not overlap into a star
-GLYPH_SPACING = 0.25
-
-
-def scene_scale(rec: Reconstruction) -> float:
-    """A length for glyphs: a tenth of the robust extent of the points and camera centres, and at most
-    GLYPH_SPACING times the median nearest-neighbour distance of the camera centres."""
-    centres = rec.camera_centres()[rec.pose_valid]
-    pts = np.vstack([rec.points3d, centres]) if len(rec.points3d) else centres
-    if len(pts) < 2:
-        return 0.1
-    lo, hi = np.percentile(pts, [5, 95], axis=0)
-    extent = float(np.linalg.norm(hi - lo))
-    scale = 0.1 * extent if extent > 0 else 0.1
-    if len(centres) >= 2:
-        d = np.linalg.norm(centres[:, None] - centres[None], axis=2)
-        np.fill_diagonal(d, np.inf)
-        spacing = float(np.median(d.min(axis=1)))
-        if spacing > 0:
-            scale = min(scale, GLYPH_SPACING * spacing)
-    return scale
-
-
-def _points(rec: Reconstruction, scale: float, theta_max: float | None = None):
-    if len(rec.points3d) == 0:
+def points_mesh(rec: Reconstruction, index: np.ndarray, quality: PointQuality | None = None,
+                color_mode: str = "image") -> tuple[pv.PolyData, dict] | None:
+    """The points ``rec.points3d[index]`` as one PolyData and its add_mesh options: RGB image colours, or a
+    scalar (the :class:`PointQuality` field of ``color_mode``) through a colour map with a colour bar."""
+    if color_mode not in COLOR_MODES:
+        raise KeyError(f"unknown colouring {color_mode!r}; one of {', '.join(COLOR_MODES)}")
+    if len(index) == 0:
         return None
-    cloud = pv.PolyData(np.asarray(rec.points3d, float))
-    cloud.point_data["rgb"] = np.asarray(rec.point_colors, np.uint8)
-    return cloud, dict(scalars="rgb", rgb=True, point_size=DEFAULT_POINT_SIZE,
-                       render_points_as_spheres=len(cloud.points) <= SPHERES_MAX_POINTS)
+    cloud = pv.PolyData(np.asarray(rec.points3d, float)[index])
+    options = dict(point_size=DEFAULT_POINT_SIZE, render_points_as_spheres=len(index) <= SPHERES_MAX_POINTS)
+    field = COLOR_MODES[color_mode][1]
+    if field is None or quality is None:
+        cloud.point_data["rgb"] = np.asarray(rec.point_colors, np.uint8)[index]
+        return cloud, dict(options, scalars="rgb", rgb=True)
+    values = np.asarray(getattr(quality, field), float)[index]
+    title = COLOR_MODES[color_mode][0]
+    cloud.point_data[title] = np.where(np.isfinite(values), values, np.nan)
+    finite = values[np.isfinite(values)]
+    hi = float(np.percentile(finite, 98)) if len(finite) else 1.0
+    lo = float(finite.min()) if len(finite) else 0.0
+    return cloud, dict(options, scalars=title, cmap="viridis", clim=(lo, max(hi, lo + 1e-9)),
+                       nan_color="grey", scalar_bar_args=dict(title=title, vertical=True, position_x=0.88,
+                                                              position_y=0.2, height=0.6, width=0.06,
+                                                              fmt="%.3g", n_labels=4))
 
 
 def _cameras(rec: Reconstruction, scale: float, theta_max: float | None = None):
-    """Frusta: apex at the centre, a 4:3 rectangle one ``scale`` along the optical axis (+z)."""
-    R, t = _valid_poses(rec)
-    if len(R) == 0:
+    """Frusta (:func:`core.io.export.frustum_vertices`): apex at the centre, a 4:3 rectangle one ``scale``
+    along the optical axis (+z)."""
+    if not np.any(rec.pose_valid):
         return None
-    corners_cam = scale * np.array([[-1, -0.75, 1], [1, -0.75, 1], [1, 0.75, 1], [-1, 0.75, 1.0]])
-    corners = _to_world(R, t, corners_cam)
-    apex = camera_center(R, t)
-    starts = np.concatenate([np.repeat(apex[:, None], 4, 1), corners], axis=1).reshape(-1, 3)
-    ends = np.concatenate([corners, np.roll(corners, -1, axis=1)], axis=1).reshape(-1, 3)
+    frusta = frustum_vertices(rec, scale)  # (n, 5, 3)
+    starts = frusta[:, FRUSTUM_EDGES[:, 0]].reshape(-1, 3)
+    ends = frusta[:, FRUSTUM_EDGES[:, 1]].reshape(-1, 3)
     return _segments(starts, ends), dict(color=CAMERA_COLOR, line_width=2)
 
 
@@ -122,7 +137,7 @@ def _camera_axes(rec: Reconstruction, scale: float, theta_max: float | None = No
     if len(R) == 0:
         return None
     ends = _to_world(R, t, 0.8 * scale * np.eye(3)).reshape(-1, 3)
-    starts = np.repeat(camera_center(R, t), 3, axis=0)
+    starts = np.repeat(rec.camera_centres()[rec.pose_valid], 3, axis=0)
     mesh = _segments(starts, ends)
     mesh.cell_data["rgb"] = np.tile(AXIS_RGB, (len(R), 1))
     return mesh, dict(scalars="rgb", rgb=True, line_width=3)
@@ -174,9 +189,79 @@ def _lines(rec: Reconstruction, scale: float, theta_max: float | None = None):
     return _segments(L[:, :3], L[:, 3:]), dict(color=LINE_COLOR, line_width=3)
 
 
-#: model item type -> builder(reconstruction, scale, theta_max) -> (mesh, add_mesh options) or None
-ACTOR_BUILDERS = {"points": _points, "cameras": _cameras, "camera_axes": _camera_axes,
-                  "view_cones": _view_cones, "lines": _lines}
+class PlaneEstimator:
+    """Planes through 3 of the points (N, 3) for :func:`core.robust.ransac.ransac`: a model is (unit normal
+    (3,), offset d) with n . X = d; the residual is the distance to the plane."""
+
+    sample_size = 3
+
+    def __init__(self, points: np.ndarray) -> None:
+        self.points = np.asarray(points, float)
+
+    def generate_models(self, sample: np.ndarray) -> list:
+        a, b, c = self.points[sample]
+        normal = np.cross(b - a, c - a)
+        norm = float(np.linalg.norm(normal))
+        if not norm > 1e-12:
+            return []
+        normal /= norm
+        return [(normal, float(normal @ a))]
+
+    def residuals(self, model) -> np.ndarray:
+        normal, d = model
+        return np.abs(self.points @ normal - d)
+
+    def refine(self, model, inlier_mask: np.ndarray):
+        inl = self.points[inlier_mask]
+        if len(inl) < 3:
+            return None
+        centre = inl.mean(axis=0)
+        normal = np.linalg.svd(inl - centre, full_matrices=False)[2][2]
+        return normal, float(normal @ centre)
+
+
+def dominant_plane(points: np.ndarray, tolerance: float, min_fraction: float = PLANE_MIN_FRACTION,
+                   seed: int = 0) -> tuple[np.ndarray, float, np.ndarray] | None:
+    """(unit normal (3,), offset d, inlier mask (N,)) of the plane n . X = d that holds the most of the points
+    (N, 3) within ``tolerance``, or None when it holds under ``min_fraction`` of them."""
+    points = np.asarray(points, float)
+    if len(points) < 10:
+        return None
+    result = ransac(PlaneEstimator(points), len(points),
+                    RansacOptions(threshold=float(tolerance), max_iterations=500, seed=seed))
+    if result.model is None or result.inlier_mask.mean() < min_fraction:
+        return None
+    return result.model[0], result.model[1], result.inlier_mask
+
+
+def ground_grid(points_in_plane: np.ndarray, normal: np.ndarray, d: float,
+                cells: int = GRID_CELLS) -> tuple[np.ndarray, np.ndarray]:
+    """Segments (starts (K, 3), ends (K, 3)) of a square grid of ``cells`` x ``cells`` in the plane
+    n . X = d, centred on the median of the points (M, 3) that lie in it and spanning their 5th to 95th
+    percentile along the two in-plane axes (their principal directions)."""
+    centre = np.median(points_in_plane, axis=0)
+    centre = centre - (normal @ centre - d) * normal
+    flat = points_in_plane - centre
+    flat -= np.outer(flat @ normal, normal)
+    u = np.linalg.svd(flat, full_matrices=False)[2][0]
+    u -= (u @ normal) * normal
+    u /= np.linalg.norm(u)
+    v = np.cross(normal, u)
+    lo_u, hi_u = np.percentile(flat @ u, [5, 95])
+    lo_v, hi_v = np.percentile(flat @ v, [5, 95])
+    half = 0.5 * max(hi_u - lo_u, hi_v - lo_v)
+    middle = centre + 0.5 * (lo_u + hi_u) * u + 0.5 * (lo_v + hi_v) * v
+    ticks = np.linspace(-half, half, cells + 1)
+    starts = np.concatenate([middle + np.outer(ticks, u) - half * v, middle - half * u + np.outer(ticks, v)])
+    ends = np.concatenate([middle + np.outer(ticks, u) + half * v, middle + half * u + np.outer(ticks, v)])
+    return starts, ends
+
+
+#: model item type -> builder(reconstruction, scale, theta_max) -> (mesh, add_mesh options) or None; the points
+#: are built by :func:`points_mesh` (they follow the filters and the colouring), the ground grid by
+#: :meth:`SceneView.show_reconstruction` (it follows the shown points)
+ACTOR_BUILDERS = {"cameras": _cameras, "camera_axes": _camera_axes, "view_cones": _view_cones,
+                  "lines": _lines}
 
 
 def project_to_display(renderer, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -186,7 +271,7 @@ def project_to_display(renderer, points: np.ndarray) -> tuple[np.ndarray, np.nda
     camera = renderer.GetActiveCamera()
     m = camera.GetCompositeProjectionTransformMatrix(width / max(height, 1), -1, 1)
     M = np.array([[m.GetElement(i, j) for j in range(4)] for i in range(4)])
-    X = np.asarray(points, float)
+    X = np.asarray(points, float).reshape(-1, 3)
     # einsum, not BLAS: a (N, 3) x (3, 4) product gains nothing from threads that busy-wait
     clip = np.einsum("ij,nj->ni", M[:, :3], X) + M[:, 3]
     w = clip[:, 3]
@@ -200,19 +285,38 @@ def project_to_display(renderer, points: np.ndarray) -> tuple[np.ndarray, np.nda
     return display, ndc[:, 2], inside
 
 
-def view_bounds(rec: Reconstruction | None) -> tuple[float, ...] | None:
-    """(xmin, xmax, ymin, ymax, zmin, zmax) around every valid camera centre and the points between their 1st and
-    99th percentiles per axis, padded by 5 %; None (fit everything) without a reconstruction. A few stray far
-    points would otherwise shrink the scene to a dot."""
+def framed_points(rec: Reconstruction, index: np.ndarray | None = None,
+                  percentile: float = FRAMING_PERCENTILE) -> np.ndarray:
+    """Indices into ``rec.points3d`` of the points (among ``index``, default all) the default view frames: the
+    finite ones no farther from the median of the valid camera centres (of the points, without a camera) than
+    the ``percentile``-th percentile of their distances."""
+    index = np.arange(len(rec.points3d)) if index is None else np.asarray(index, np.int64)
+    pts = np.asarray(rec.points3d, float).reshape(-1, 3)[index]
+    finite = np.all(np.isfinite(pts), axis=1)
+    index, pts = index[finite], pts[finite]
+    if len(pts) == 0:
+        return index
+    centres = rec.camera_centres()[np.asarray(rec.pose_valid, bool)]
+    origin = np.median(centres if len(centres) else pts, axis=0)
+    dist = np.linalg.norm(pts - origin, axis=1)
+    return index[dist <= np.percentile(dist, percentile)]
+
+
+def view_bounds(rec: Reconstruction | None, index: np.ndarray | None = None, cameras: bool = True,
+                lines: bool = True) -> tuple[float, ...] | None:
+    """(xmin, xmax, ymin, ymax, zmin, zmax) around the valid camera centres (if ``cameras``), the 3D line
+    segments (if ``lines``) and the bulk of the points ``index`` (default all; :func:`framed_points`), padded
+    by 5 %; None (fit everything) without a reconstruction or anything to frame. A few stray far points would
+    otherwise shrink the scene to a dot."""
     if rec is None:
         return None
-    parts = [rec.camera_centres()[np.asarray(rec.pose_valid, bool)]]
-    pts = np.asarray(rec.points3d, float)
-    pts = pts[np.all(np.isfinite(pts), axis=1)]
-    if len(pts):
-        lo, hi = np.percentile(pts, [1.0, 99.0], axis=0)
-        parts.append(pts[np.all((pts >= lo) & (pts <= hi), axis=1)])
-    X = np.concatenate([q for q in parts if len(q)]) if any(len(q) for q in parts) else np.zeros((0, 3))
+    parts = [np.asarray(rec.points3d, float).reshape(-1, 3)[framed_points(rec, index)]]
+    if cameras:
+        parts.append(rec.camera_centres()[np.asarray(rec.pose_valid, bool)])
+    if lines:
+        parts.append(np.asarray(rec.lines3d, float).reshape(-1, 3))
+    X = np.concatenate(parts)
+    X = X[np.all(np.isfinite(X), axis=1)]
     if len(X) == 0:
         return None
     lo, hi = X.min(axis=0), X.max(axis=0)
@@ -220,11 +324,106 @@ def view_bounds(rec: Reconstruction | None) -> tuple[float, ...] | None:
     return tuple(float(v) for pair in zip(lo - pad, hi + pad) for v in pair)
 
 
+#: the directions the default view chooses from: elevations (deg above the cameras' mean horizon) and azimuths
+#: (deg about their mean down axis, 0 = from behind); it takes the one that spreads the cameras most on the
+#: screen, the first of the list (from behind and above) on a tie
+VIEW_ELEVATIONS_DEG = (25.0, 45.0, 65.0, 85.0)
+VIEW_AZIMUTHS_DEG = (0.0, 45.0, -45.0, 90.0, -90.0, 135.0, -135.0, 180.0)
+#: the default view holds at least this fraction of the framed points (and every camera) inside the pane
+FIT_FRACTION = 0.9
+FIT_MARGIN = 0.92
+
+
+def _fit_along(X: np.ndarray, n_points: int, view_dir: np.ndarray, up: np.ndarray, tan_h: float,
+               tan_v: float) -> tuple[np.ndarray, float]:
+    """(focal point (3,), distance) of a view along ``view_dir`` that holds FIT_FRACTION of the first
+    ``n_points`` rows of X (N, 3) and all the others within the half-angle tangents tan_h, tan_v."""
+    right = np.cross(view_dir, up)
+    uv = np.column_stack([X @ right, X @ up])
+    if n_points:
+        lo, hi = np.percentile(uv[:n_points], [100 * (1 - FIT_FRACTION) / 2, 100 * (1 + FIT_FRACTION) / 2], axis=0)
+    else:
+        lo, hi = uv.min(axis=0), uv.max(axis=0)
+    if len(X) > n_points:  # widened to hold the cameras
+        lo, hi = np.minimum(lo, uv[n_points:].min(axis=0)), np.maximum(hi, uv[n_points:].max(axis=0))
+    depth = X @ view_dir
+    focal = 0.5 * (lo[0] + hi[0]) * right + 0.5 * (lo[1] + hi[1]) * up + float(np.median(depth)) * view_dir
+    rel = X - focal
+    # a point at (u, v) in the view plane and depth w beyond the focal point is inside from a distance D when
+    # |u| <= tan_h (D + w) and |v| <= tan_v (D + w)
+    need = np.maximum(np.abs(rel @ right) / tan_h, np.abs(rel @ up) / tan_v) - rel @ view_dir
+    distance = float(np.percentile(need[:n_points], 100 * FIT_FRACTION)) if n_points else 0.0
+    if len(X) > n_points:
+        distance = max(distance, float(need[n_points:].max()))
+    extent = float(np.linalg.norm(np.ptp(X, axis=0)))
+    return focal, max(distance, 1e-3 * extent, 1e-6) if extent > 0 else 1.0
+
+
+def default_view(points: np.ndarray, cameras_from_world: list, aspect: float, view_angle_deg: float,
+                 frame_cameras: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(position (3,), focal point (3,), view up (3,)) of the default perspective view of ``points`` (N, 3) and
+    the cameras of the cam_from_world poses (R (3, 3), t (3,)) pairs. Of the directions of
+    :data:`VIEW_ELEVATIONS_DEG` x :data:`VIEW_AZIMUTHS_DEG` around the cameras (their mean optical axis, +z rows
+    of R, is forward, their mean y is down), the one whose view puts the camera centres farthest apart on the
+    screen, each from the nearest distance that keeps :data:`FIT_FRACTION` of the points (and, if
+    ``frame_cameras``, every camera) inside the view angle (vertical, deg) of a pane of width / height
+    ``aspect``."""
+    points = np.asarray(points, float).reshape(-1, 3)
+    if cameras_from_world:
+        R = np.array([r for r, _ in cameras_from_world])
+        centres = np.array([-r.T @ t for r, t in cameras_from_world])
+        forward, down = R[:, 2].mean(axis=0), R[:, 1].mean(axis=0)
+    else:
+        centres, forward, down = np.zeros((0, 3)), np.array([0.0, 0.0, 1.0]), np.array([0.0, 1.0, 0.0])
+    forward = forward / max(np.linalg.norm(forward), 1e-12)
+    down = down - (down @ forward) * forward
+    down = down / max(np.linalg.norm(down), 1e-12)
+    side = np.cross(down, forward)
+    X = np.vstack([points, centres if frame_cameras else np.zeros((0, 3))])
+    if len(X) == 0:
+        X = centres if len(centres) else np.zeros((1, 3))
+    n_p = min(len(points), len(X))
+    tan_v = FIT_MARGIN * math.tan(math.radians(view_angle_deg) / 2.0)
+    tan_h = tan_v * aspect
+    best = None
+    for elevation in np.radians(VIEW_ELEVATIONS_DEG):
+        for azimuth in np.radians(VIEW_AZIMUTHS_DEG):
+            level = np.cos(azimuth) * forward + np.sin(azimuth) * side
+            view_dir = np.cos(elevation) * level + np.sin(elevation) * down  # from the eye into the scene
+            up = np.cross(view_dir, np.cross(down, view_dir))
+            up = -up / max(np.linalg.norm(up), 1e-12)  # against "down", square to the view
+            focal, distance = _fit_along(X, n_p, view_dir, up, tan_h, tan_v)
+            position = focal - distance * view_dir
+            score = 0.0
+            if len(centres) >= 2:  # the smallest gap between two cameras, in half pane heights
+                rel = centres - position
+                depth = rel @ view_dir
+                if np.all(depth > 0):  # a camera behind the eye spreads nothing
+                    screen = np.column_stack([rel @ np.cross(view_dir, up), rel @ up]) / depth[:, None] / tan_v
+                    gaps = np.linalg.norm(screen[:, None] - screen[None], axis=2)[np.triu_indices(len(screen), 1)]
+                    score = float(gaps.min())
+            if best is None or score > best[0] * (1 + 1e-9):
+                best = (score, position, focal, up)
+            if len(centres) < 2:
+                return position, focal, up
+    return best[1], best[2], best[3]
+
+
+def zoom_about(camera, anchor: np.ndarray, factor: float) -> None:
+    """Move a VTK camera (position and focal point) towards the world point ``anchor`` (3,) by ``factor`` (> 1
+    nearer): the anchor keeps its place on the screen."""
+    anchor = np.asarray(anchor, float)
+    for get, set_ in ((camera.GetPosition, camera.SetPosition), (camera.GetFocalPoint, camera.SetFocalPoint)):
+        set_(*(anchor + (np.asarray(get()) - anchor) / factor))
+
+
 class SceneView(QWidget):
     """The reconstruction in 3D (or the world axes when there is none)."""
 
     #: the track id of a point the user clicked
     point_picked = Signal(int)
+    #: the number of points shown and the number reconstructed, after each change of the filters
+    points_counted = Signal(int, int)
 
     def __init__(self, parent=None) -> None:
         super().__init__(parent)
@@ -233,6 +432,8 @@ class SceneView(QWidget):
         layout.setSpacing(0)
         self.toolbar = QToolBar("3D view")
         layout.addWidget(self.toolbar)
+        self.filter_bar = QToolBar("3D filters")
+        layout.addWidget(self.filter_bar)
         # no multisampling: on a software renderer 8x MSAA made a 100k-point frame 4x slower;
         # FXAA smooths the lines almost for free
         self.plotter = QtInteractor(self, multi_samples=1)
@@ -243,21 +444,33 @@ class SceneView(QWidget):
         self.actors: dict[str, object] = {}
         self.visible = {kind: True for kind in KINDS}
         self.point_size = DEFAULT_POINT_SIZE
+        self.point_filter = PointFilter()
+        self.color_mode = "image"
         self.highlighted_track: int | None = None
+        self.hovered_image: int | None = None
+        self.shown_points = np.zeros(0, np.int64)  # indices into the reconstruction's points
+        self.plane: tuple[np.ndarray, float] | None = None
         self._highlight_actor = None
         self._rec: Reconstruction | None = None
+        self._quality: PointQuality | None = None
+        self._image_names: list[str] = []
+        self._scale = 0.1
         self._press: tuple[int, int] | None = None
         self._closed = False
         self._shown = False
         self._build_toolbar()
+        self._build_filter_bar()
         # pyvista registers release observers on the interactor style, which would swallow them
         self.plotter.iren.add_observer("LeftButtonPressEvent", self._on_press)
         self.plotter.iren.add_observer("LeftButtonReleaseEvent", self._on_release)
+        self.plotter.iren.add_observer("MouseMoveEvent", self._on_move)
+        self._install_wheel_zoom()
         self.show_reconstruction(None)
 
-    # ---- toolbar ---------------------------------------------------------------------------
+    # ---- toolbars --------------------------------------------------------------------------
     def _build_toolbar(self) -> None:
         self.reset_action = QAction("Reset view", self)
+        self.reset_action.setToolTip("Frame the cameras and the bulk of the shown points")
         self.reset_action.triggered.connect(self.reset_view)
         self.toolbar.addAction(self.reset_action)
         self.toolbar.addSeparator()
@@ -270,41 +483,178 @@ class SceneView(QWidget):
             self.toolbar.addAction(action)
             self.kind_actions[kind] = action
         self.toolbar.addSeparator()
-        self.toolbar.addWidget(QLabel(" Point size "))
+        self.toolbar.addWidget(QLabel(" Size "))
         self.point_size_box = QSpinBox()
+        self.point_size_box.setToolTip("Point size (px)")
         self.point_size_box.setRange(1, 30)
         self.point_size_box.setValue(self.point_size)
         self.point_size_box.valueChanged.connect(self.set_point_size)
         self.toolbar.addWidget(self.point_size_box)
 
+    def _build_filter_bar(self) -> None:
+        bar = self.filter_bar
+
+        def spin(box, label: str, tip: str, lo, hi, value, special: str | None = None):
+            box.setRange(lo, hi)
+            box.setValue(value)
+            box.setToolTip(tip)
+            if special:
+                box.setSpecialValueText(special)
+            box.valueChanged.connect(self._on_filter_edited)
+            bar.addWidget(QLabel(f" {label} "))
+            bar.addWidget(box)
+            return box
+
+        self.min_track_box = spin(QSpinBox(), "Track ≥", "Minimum number of images that see a point", 0, 1000, 0,
+                                  "any")
+        self.max_error_box = spin(QDoubleSpinBox(), "Error ≤", "Maximum mean reprojection error (px); 0: any",
+                                  0.0, 1000.0, 0.0, "any")
+        self.max_error_box.setSingleStep(0.5)
+        self.min_angle_box = spin(QDoubleSpinBox(), "Angle ≥",
+                                  "Minimum triangulation angle (deg) of the rays that see a point", 0.0, 179.0, 0.0,
+                                  "any")
+        self.distance_box = spin(QSpinBox(), "Nearest %",
+                                 "Show only this percentage of the points nearest to the cameras", 1, 100, 100)
+        self.count_label = QLabel()
+        self.count_label.setObjectName("point_count")
+        bar.addWidget(self.count_label)
+        bar.addSeparator()
+        self.color_box = QComboBox()
+        self.color_box.setToolTip("Colour the points by")
+        for key, (text, _) in COLOR_MODES.items():
+            self.color_box.addItem(text, key)
+        self.color_box.currentIndexChanged.connect(lambda _: self.set_color_mode(self.color_box.currentData()))
+        bar.addWidget(self.color_box)
+
+    def _on_filter_edited(self, *_) -> None:
+        error = self.max_error_box.value()
+        self.set_point_filter(PointFilter(min_track_length=self.min_track_box.value(),
+                                          max_error_px=error if error > 0 else math.inf,
+                                          min_angle_deg=self.min_angle_box.value(),
+                                          distance_percentile=float(self.distance_box.value())))
+
+    def set_point_filter(self, point_filter: PointFilter) -> None:
+        """Show only the points that pass ``point_filter`` (kept across reloads); the count label and
+        ``points_counted`` follow."""
+        self.point_filter = point_filter
+        for box, value in ((self.min_track_box, point_filter.min_track_length),
+                           (self.max_error_box, 0.0 if math.isinf(point_filter.max_error_px)
+                            else point_filter.max_error_px),
+                           (self.min_angle_box, point_filter.min_angle_deg),
+                           (self.distance_box, int(round(point_filter.distance_percentile)))):
+            if box.value() != value:
+                box.blockSignals(True)
+                box.setValue(value)
+                box.blockSignals(False)
+        self._rebuild_points()
+        self.plotter.render()
+
+    def set_color_mode(self, mode: str) -> None:
+        """Colour the points by one of :data:`COLOR_MODES`."""
+        if mode not in COLOR_MODES:
+            raise KeyError(f"unknown colouring {mode!r}; one of {', '.join(COLOR_MODES)}")
+        self.color_mode = mode
+        if self.color_box.currentData() != mode:
+            self.color_box.blockSignals(True)
+            self.color_box.setCurrentIndex(list(COLOR_MODES).index(mode))
+            self.color_box.blockSignals(False)
+        self._rebuild_points()
+        self.plotter.render()
+
     # ---- content ---------------------------------------------------------------------------
-    def show_reconstruction(self, rec: Reconstruction | None, camera=None,
-                            fov_deg: float | None = None) -> None:
+    def show_reconstruction(self, rec: Reconstruction | None, camera=None, fov_deg: float | None = None,
+                            quality: PointQuality | None = None, image_names=None) -> None:
         """Replace the displayed items by those of ``rec``. The field-of-view glyphs need the
-        half-angle: from ``camera`` (a :class:`core.cameras.base.Camera`) or else ``fov_deg``."""
+        half-angle: from ``camera`` (a :class:`core.cameras.base.Camera`) or else ``fov_deg``. The filters
+        and the colouring need ``quality`` (:func:`core.io.export.point_quality`; without it every point
+        passes the track, error and angle filters); the hover text names image k ``image_names[k]``."""
         for name in list(self.actors):
             self.plotter.remove_actor(self.actors.pop(name), render=False)
         self._clear_highlight()
         self._rec = rec
+        self._quality = quality
+        self._image_names = [str(n) for n in image_names] if image_names is not None else []
         theta_max = None
         if camera is not None:
             theta_max = math.radians(camera.fov_deg() / 2.0)
         elif fov_deg is not None:
             theta_max = math.radians(float(fov_deg) / 2.0)
         if rec is not None:
-            scale = scene_scale(rec)
+            self._scale = glyph_scale(rec)
             for name, build in ACTOR_BUILDERS.items():
-                built = build(rec, scale, theta_max)
+                built = build(rec, self._scale, theta_max)
                 if built is not None:
                     mesh, options = built
-                    if name == "points":
-                        options = dict(options, point_size=self.point_size)
                     self.actors[name] = self.plotter.add_mesh(mesh, name=name, reset_camera=False,
                                                               render=False, **options)
+        self._rebuild_points()
         if not self.actors:
-            self._add_world_axes()
-        self._apply_visibility()
+            self._add_world_axes(1.0)
         self.reset_view()
+
+    def _filter_mask(self) -> np.ndarray:
+        """(P,) bool: the points that pass the filters; without a quality only the distance percentile."""
+        rec = self._rec
+        n = 0 if rec is None else len(rec.points3d)
+        if n == 0:
+            return np.zeros(0, bool)
+        if self._quality is not None and len(self._quality.track_length) == n:
+            return self.point_filter.mask(self._quality)
+        keep = np.ones(n, bool)
+        if self.point_filter.distance_percentile < 100.0:
+            keep[:] = False
+            keep[framed_points(rec, None, self.point_filter.distance_percentile)] = True
+        return keep
+
+    def _rebuild_points(self) -> None:
+        """The points actor, the ground grid and the world axes for the current filters and colouring."""
+        for name in ("points", "ground_grid", "world_axes"):
+            if name in self.actors:
+                self.plotter.remove_actor(self.actors.pop(name), render=False)
+        if self.plotter.scalar_bars:
+            self.plotter.remove_scalar_bar(render=False)
+        rec = self._rec
+        self.shown_points = np.flatnonzero(self._filter_mask())
+        total = 0 if rec is None else len(rec.points3d)
+        self.count_label.setText(f" {len(self.shown_points)} of {total} points ")
+        self.plane = None
+        if rec is not None and len(self.shown_points):
+            quality = self._quality if self._quality is not None and len(self._quality.track_length) == total else None
+            mesh, options = points_mesh(rec, self.shown_points, quality, self.color_mode)
+            options = dict(options, point_size=self.point_size)
+            show_bar = "scalar_bar_args" in options
+            self.actors["points"] = self.plotter.add_mesh(mesh, name="points", reset_camera=False, render=False,
+                                                          show_scalar_bar=show_bar, **options)
+            self._add_ground_grid(rec)
+        if rec is not None:
+            self._add_world_axes(2.0 * self._scale)
+        if self._highlight_actor is not None and self.highlighted_track is not None:
+            track = self.highlighted_track
+            if not self._track_shown(track):
+                self._clear_highlight()
+        self._apply_visibility()
+        self.points_counted.emit(len(self.shown_points), total)
+
+    def _track_shown(self, track_id: int) -> bool:
+        rec = self._rec
+        ids = np.asarray(rec.point_track_ids)[self.shown_points] if rec is not None else np.zeros(0)
+        return bool(np.any(ids == int(track_id)))
+
+    def _add_ground_grid(self, rec: Reconstruction) -> None:
+        """The grid in the dominant plane of the framed shown points, if one holds enough of them."""
+        framed = np.asarray(rec.points3d, float)[framed_points(rec, self.shown_points)]
+        if len(framed) < 10:
+            return
+        extent = float(np.linalg.norm(np.ptp(framed, axis=0)))
+        found = dominant_plane(framed, PLANE_TOLERANCE * max(extent, 1e-9))
+        if found is None:
+            return
+        normal, d, inliers = found
+        self.plane = (normal, d)
+        starts, ends = ground_grid(framed[inliers], normal, d)
+        self.actors["ground_grid"] = self.plotter.add_mesh(_segments(starts, ends), color=GRID_COLOR, line_width=1,
+                                                           name="ground_grid", reset_camera=False, render=False,
+                                                           pickable=False)
 
     def kind_of(self, actor_name: str) -> str | None:
         return next((k for k, names in KINDS.items() if actor_name in names), None)
@@ -326,6 +676,8 @@ class SceneView(QWidget):
         for name, actor in self.actors.items():
             kind = self.kind_of(name)
             actor.SetVisibility(kind is None or self.visible[kind])
+        for bar in self.plotter.scalar_bars.values():
+            bar.SetVisibility(self.visible["points"])
         if self._highlight_actor is not None:
             self._highlight_actor.SetVisibility(self.visible["points"])
 
@@ -340,11 +692,90 @@ class SceneView(QWidget):
         self.plotter.render()
 
     def reset_view(self) -> None:
-        """Fit the cameras and the bulk of the points (:func:`view_bounds`), seen as the contract's camera
-        frame (y down, z forward) from behind and above."""
-        self.plotter.view_vector((0.0, -0.4, -1.0), viewup=(0.0, -1.0, 0.0), render=False)
-        self.plotter.reset_camera(render=False, bounds=view_bounds(self._rec))
+        """Frame what is shown (:func:`default_view`): the cameras, the lines and the bulk of the shown points
+        (:func:`framed_points`), from behind and above the cameras."""
+        rec = self._rec
+        renderer = self.plotter.renderer
+        if rec is None:
+            self.plotter.view_vector((0.0, -0.4, -1.0), viewup=(0.0, -1.0, 0.0), render=False)
+            self.plotter.reset_camera(render=False)
+            self.plotter.render()
+            return
+        index = self.shown_points if self.visible["points"] else np.zeros(0, np.int64)
+        X = [np.asarray(rec.points3d, float).reshape(-1, 3)[framed_points(rec, index)]]
+        if self.visible["lines"]:
+            X.append(np.asarray(rec.lines3d, float).reshape(-1, 3))
+        X = np.concatenate(X)
+        poses = [(rec.cams_from_world[k].R, rec.cams_from_world[k].t) for k in np.flatnonzero(rec.pose_valid)]
+        frame_cameras = self.visible["cameras"] or len(X) == 0
+        width, height = renderer.GetSize()
+        camera = renderer.GetActiveCamera()
+        position, focal, up = default_view(X, poses, width / max(height, 1), camera.GetViewAngle(), frame_cameras)
+        camera.SetFocalPoint(*focal)
+        camera.SetPosition(*position)
+        camera.SetViewUp(*up)
+        renderer.ResetCameraClippingRange()
         self.plotter.render()  # the only render of a reload: 100k points cost one frame
+
+    # ---- wheel zoom and hover ------------------------------------------------------------------
+    def _install_wheel_zoom(self) -> None:
+        """The wheel zooms towards the point under the cursor (on the focal plane) instead of the view centre:
+        an observer on the interactor style replaces its own wheel handling."""
+        style = self.plotter.iren.interactor.GetInteractorStyle()
+        if style is None:
+            return
+        style.AddObserver("MouseWheelForwardEvent", lambda *_: self.zoom_at_cursor(WHEEL_ZOOM))
+        style.AddObserver("MouseWheelBackwardEvent", lambda *_: self.zoom_at_cursor(1.0 / WHEEL_ZOOM))
+
+    def cursor_anchor(self, x: float, y: float) -> np.ndarray:
+        """The world point (3,) under display pixel (x, y) on the plane through the focal point facing the
+        camera."""
+        renderer = self.plotter.renderer
+        camera = renderer.GetActiveCamera()
+        renderer.SetWorldPoint(*camera.GetFocalPoint(), 1.0)
+        renderer.WorldToDisplay()
+        depth = renderer.GetDisplayPoint()[2]
+        renderer.SetDisplayPoint(float(x), float(y), depth)
+        renderer.DisplayToWorld()
+        world = np.asarray(renderer.GetWorldPoint(), float)
+        return world[:3] / world[3]
+
+    def zoom_at_cursor(self, factor: float, x: float | None = None, y: float | None = None) -> None:
+        """Zoom by ``factor`` (> 1 nearer) towards display pixel (x, y), default the event position."""
+        if x is None or y is None:
+            x, y = self.plotter.iren.interactor.GetEventPosition()
+        camera = self.plotter.renderer.GetActiveCamera()
+        zoom_about(camera, self.cursor_anchor(x, y), factor)
+        self.plotter.renderer.ResetCameraClippingRange()
+        self.plotter.render()
+
+    def camera_at(self, x: float, y: float) -> int | None:
+        """The image index of the valid camera whose centre is drawn within :data:`HOVER_RADIUS_PX` of display
+        pixel (x, y), or None."""
+        rec = self._rec
+        if rec is None or not self.visible["cameras"] or not np.any(rec.pose_valid):
+            return None
+        valid = np.flatnonzero(rec.pose_valid)
+        display, _, inside = project_to_display(self.plotter.renderer, rec.camera_centres()[valid])
+        d2 = np.where(inside, np.sum((display - [x, y]) ** 2, axis=1), np.inf)
+        k = int(np.argmin(d2))
+        return int(valid[k]) if d2[k] <= HOVER_RADIUS_PX ** 2 else None
+
+    def camera_label(self, image: int) -> str:
+        name = self._image_names[image] if image < len(self._image_names) else f"image {image}"
+        return f"{name} (image {image})"
+
+    def _on_move(self, *_) -> None:
+        if self._press is not None:  # rotating
+            return
+        x, y = self.plotter.iren.interactor.GetEventPosition()
+        image = self.camera_at(x, y)
+        if image != self.hovered_image:
+            self.hovered_image = image
+            if image is None:
+                QToolTip.hideText()
+            else:
+                QToolTip.showText(QCursor.pos(), self.camera_label(image), self.plotter.interactor)
 
     # ---- picking and highlighting -------------------------------------------------------------
     def _on_press(self, *_) -> None:
@@ -358,18 +789,18 @@ class SceneView(QWidget):
         self.pick_at(x, y)
 
     def point_at(self, x: float, y: float) -> int | None:
-        """Index into the reconstruction's points of the nearest visible point drawn within the
+        """Index into the reconstruction's points of the nearest shown point drawn within the
         pick radius of display pixel (x, y) (VTK coordinates, origin bottom-left), or None."""
         rec = self._rec
-        if rec is None or len(rec.points3d) == 0 or not self.visible["points"]:
+        if rec is None or len(self.shown_points) == 0 or not self.visible["points"]:
             return None
-        display, depth, inside = project_to_display(self.plotter.renderer, rec.points3d)
+        display, depth, inside = project_to_display(self.plotter.renderer, rec.points3d[self.shown_points])
         radius = max(PICK_RADIUS_PX, 0.5 * self.point_size)
         near = inside & (np.sum((display - [x, y]) ** 2, axis=1) <= radius * radius)
         if not near.any():
             return None
         candidates = np.flatnonzero(near)
-        return int(candidates[np.argmin(depth[candidates])])
+        return int(self.shown_points[candidates[np.argmin(depth[candidates])]])
 
     def pick_at(self, x: float, y: float) -> int | None:
         """Pick at display pixel (x, y): highlight the point and emit ``point_picked(track_id)``;
@@ -439,14 +870,14 @@ class SceneView(QWidget):
             self._shown = True
             self.reset_view()
 
-    def _add_world_axes(self) -> None:
-        origin = np.zeros((3, 3))
-        for k, (name, color) in enumerate((("axis_x", "red"), ("axis_y", "green"), ("axis_z", "blue"))):
-            end = np.zeros((1, 3))
-            end[0, k] = 1.0
-            self.actors[name] = self.plotter.add_mesh(_segments(origin[:1], end), color=color,
-                                                      line_width=4, name=name, reset_camera=False,
-                                                      render=False)
+    def _add_world_axes(self, length: float) -> None:
+        """The world axes from the origin, ``length`` long (x red, y green, z blue)."""
+        ends = length * np.eye(3)
+        mesh = _segments(np.zeros((3, 3)), ends)
+        mesh.cell_data["rgb"] = AXIS_RGB
+        self.actors["world_axes"] = self.plotter.add_mesh(mesh, scalars="rgb", rgb=True, line_width=4,
+                                                          name="world_axes", reset_camera=False, render=False,
+                                                          pickable=False)
 
     def close(self) -> bool:
         if not self._closed:
