@@ -34,7 +34,7 @@ def test_main_window_shows_the_reconstruction(qtbot, tmp_path):
     qtbot.waitExposed(window)
     qtbot.wait(300)
     scene = window.scene_view
-    assert set(scene.actors) == {"points", "cameras", "camera_axes", "view_cones"}
+    assert set(scene.actors) - {"ground_grid"} == {"points", "cameras", "camera_axes", "view_cones", "world_axes"}
     assert scene.actors["points"].GetMapper().GetInput().GetNumberOfPoints() == 600
     rendered = scene.plotter.screenshot(return_img=True)
     assert CAMERA_COLOR == "orange" and _orange_pixels(rendered) > 50  # the camera frusta are drawn
@@ -56,10 +56,10 @@ def test_scene_view_without_reconstruction_shows_axes(qtbot):
     view.resize(400, 300)
     view.show()
     qtbot.waitExposed(view)
-    assert set(view.actors) == {"axis_x", "axis_y", "axis_z"}
+    assert set(view.actors) == {"world_axes"}
     img = view.plotter.screenshot(return_img=True)
     red = np.sum((img[..., 0] > 200) & (img[..., 1] < 80) & (img[..., 2] < 80))
-    blue = np.sum((img[..., 2] > 200) & (img[..., 0] < 80) & (img[..., 1] < 80))
+    blue = np.sum((img[..., 2] > 200) & (img[..., 0] < 100) & (img[..., 1] < 130))  # AXIS_RGB's blue
     assert red > 20 and blue > 20
     view.close()
     assert view.plotter._closed

@@ -7,7 +7,8 @@ import pytest
 
 from core.geometry.transforms import Rigid3
 from tests.gui.scene_samples import room_project
-from widgets.scene_view import ACTOR_BUILDERS, scene_scale
+from core.io.export import glyph_scale
+from widgets.scene_view import ACTOR_BUILDERS, points_mesh
 
 pytestmark = pytest.mark.gui
 
@@ -15,7 +16,7 @@ pytestmark = pytest.mark.gui
 def test_camera_frusta_sit_at_the_centres_and_look_along_z(tmp_path):
     rec = room_project(tmp_path).reconstruction
     rec.pose_valid[1] = False  # an unplaced image gets no camera
-    scale = scene_scale(rec)
+    scale = glyph_scale(rec)
     mesh, _ = ACTOR_BUILDERS["cameras"](rec, scale)
     pts = mesh.points.reshape(2, 16, 3)  # two cameras, 8 segments of 2 points each
     for cam, k in zip(pts, [0, 2]):
@@ -33,7 +34,7 @@ def test_camera_frusta_sit_at_the_centres_and_look_along_z(tmp_path):
 
 def test_points_keep_their_colours(tmp_path):
     rec = room_project(tmp_path, n_points=50).reconstruction
-    mesh, opts = ACTOR_BUILDERS["points"](rec, 1.0)
+    mesh, opts = points_mesh(rec, np.arange(len(rec.points3d)))
     np.testing.assert_array_equal(mesh.points, rec.points3d.astype(mesh.points.dtype))
     np.testing.assert_array_equal(mesh.point_data["rgb"], rec.point_colors)
     assert opts["rgb"] is True
@@ -43,7 +44,7 @@ def test_scale_follows_the_scene(tmp_path):
     rec = room_project(tmp_path).reconstruction
     big = type(rec)(tuple(Rigid3(p.R, 10 * p.t) for p in rec.cams_from_world), rec.pose_valid, rec.points3d * 10,
                     rec.point_colors, rec.point_track_ids)
-    assert scene_scale(big) == pytest.approx(10 * scene_scale(rec))
+    assert glyph_scale(big) == pytest.approx(10 * glyph_scale(rec))
     assert ACTOR_BUILDERS["lines"](rec, 1.0) is None  # no 3D lines: no actor
 
 
@@ -57,7 +58,7 @@ def test_frusta_of_a_dense_camera_loop_do_not_overlap(tmp_path):
     rng = np.random.default_rng(0)
     pts = rng.uniform(-5, 5, (200, 3))
     loop = type(rec)(poses, np.ones(6, bool), pts, np.zeros((200, 3), np.uint8), np.arange(200))
-    scale = scene_scale(loop)
+    scale = glyph_scale(loop)
     mesh, _ = ACTOR_BUILDERS["cameras"](loop, scale)
     frusta = mesh.points.reshape(6, 16, 3)
     reach = np.linalg.norm(frusta - centres[:, None], axis=2).max()   # apex to farthest corner

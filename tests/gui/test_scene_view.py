@@ -78,7 +78,8 @@ def click(view, x, y, release_at=None):
 def test_actors_and_show_hide(view, tmp_path):
     project = room_project(tmp_path)
     view.show_reconstruction(with_lines(project.reconstruction), camera=stereographic_camera())
-    assert set(view.actors) == {"points", "cameras", "camera_axes", "view_cones", "lines"}
+    assert set(view.actors) - {"ground_grid"} == {"points", "cameras", "camera_axes", "view_cones", "lines",
+                                                 "world_axes"}
     img = view.plotter.screenshot(return_img=True)
     assert orange(img) > 50 and yellow(img) > 50
     view.kind_actions["cameras"].trigger()  # the toolbar check box

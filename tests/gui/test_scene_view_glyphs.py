@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from tests.gui.scene_samples import room_project
-from widgets.scene_view import ACTOR_BUILDERS, AXIS_RGB, field_glyph, scene_scale
+from core.io.export import glyph_scale
+from widgets.scene_view import ACTOR_BUILDERS, AXIS_RGB, field_glyph
 
 pytestmark = pytest.mark.gui
 
@@ -36,7 +37,7 @@ def test_field_glyph_rim_at_the_half_angle(theta_deg, drawn_deg):
 def test_axes_and_cones_follow_the_poses(tmp_path):
     rec = room_project(tmp_path).reconstruction
     rec.pose_valid[1] = False
-    scale = scene_scale(rec)
+    scale = glyph_scale(rec)
     axes, opts = ACTOR_BUILDERS["camera_axes"](rec, scale)
     assert opts["rgb"] is True
     pts = axes.points.reshape(2, 3, 2, 3)  # two cameras, three axes, start/end
