@@ -4,7 +4,9 @@
 ``install_export_actions(window)`` adds the submenu before Quit. Each item asks for a file (or a
 folder for COLMAP) and calls :mod:`core.io.export`; an error goes to a message box, success to
 the status bar. An export never overwrites one of the project's own files (project.json, its
-side files, its images). The items are enabled only when the project has what they need.
+side files, its images). The items are enabled only when the project has what they need. Two check
+items: PLY and OBJ keep only the points the 3D view's filters show, and the OBJ holds the camera
+frusta. The dialogs open in the folder of the last export (QSettings ``export/folder``).
 """
 
 from __future__ import annotations
@@ -21,6 +23,8 @@ from core.io.export import project_files
 from core.scene.project import Project
 
 STATUS_MS = 8000
+#: QSettings key of the folder of the last export
+LAST_FOLDER_KEY = "export/folder"
 
 
 class ExportActions:
@@ -48,6 +52,16 @@ class ExportActions:
             self.actions[key] = action
         self.menu.insertSeparator(self.actions["calibration"])
         self.menu.insertSeparator(self.actions["screenshot"])
+        self.menu.addSeparator()
+        self.filtered_action = QAction("PLY, OBJ: only the points the 3D view shows", window)
+        self.filtered_action.setCheckable(True)
+        self.filtered_action.setToolTip("Apply the 3D view's render filters (track length, error, angle, "
+                                        "distance) to the exported points")
+        self.obj_cameras_action = QAction("OBJ: with the camera frusta", window)
+        self.obj_cameras_action.setCheckable(True)
+        self.obj_cameras_action.setChecked(True)
+        self.menu.addAction(self.filtered_action)
+        self.menu.addAction(self.obj_cameras_action)
         window.file_menu.insertMenu(window.quit_action, self.menu)
         window.file_menu.insertSeparator(window.quit_action)
         self.document.project_replaced.connect(self._on_replaced)
@@ -90,10 +104,16 @@ class ExportActions:
 
     # ---- exporting -----------------------------------------------------------------------------
     def _default_path(self, key: str) -> str:
+        """The last export's folder (else the project's parent folder) and a file name after the project."""
         project = self.document.project
         name = self.ITEMS[key][2]
+        if project is not None:
+            name = f"{project.name}_{name}"
+        last = self.window.settings.value(LAST_FOLDER_KEY, "", type=str) if hasattr(self.window, "settings") else ""
+        if last and Path(last).is_dir():
+            return str(Path(last) / name)
         if project is not None and project.folder is not None:
-            return str(Path(project.folder).parent / f"{project.name}_{name}")
+            return str(Path(project.folder).parent / name)
         return name
 
     def export_dialog(self, key: str) -> bool:
@@ -128,7 +148,7 @@ class ExportActions:
                            else [target])
                 for t in targets:
                     check_not_input(t, own)
-                summary = self._write(key, project, target)
+                summary = self._write(key, project, target, self.point_filter())
                 counts = ", ".join(f"{n} {what}" for n, what in (
                     (summary.points, "points"), (summary.cameras, "cameras"),
                     (summary.lines, "line segments")) if n)
@@ -136,13 +156,26 @@ class ExportActions:
         except (InputError, OSError, ValueError) as exc:
             self.window.show_error("Export failed", str(exc))
             return False
+        if hasattr(self.window, "settings"):
+            self.window.settings.setValue(LAST_FOLDER_KEY, str(target.parent))
         self.window.statusBar().showMessage(message, STATUS_MS)
         return True
 
-    @staticmethod
-    def _write(key: str, project: Project, target: Path) -> export.ExportSummary:
-        writers = {"ply": export.write_ply, "obj": export.write_obj, "colmap": export.write_colmap,
-                   "calibration": export.write_calibration_json,
+    def point_filter(self) -> export.PointFilter | None:
+        """The 3D view's filters when the export is asked to follow them, else None (every point)."""
+        scene = self.window.scene_view
+        if not self.filtered_action.isChecked() or scene is None:
+            return None
+        return scene.point_filter
+
+    def _write(self, key: str, project: Project, target: Path,
+               point_filter: export.PointFilter | None) -> export.ExportSummary:
+        if key == "ply":
+            return export.write_ply(project, target, point_filter=point_filter)
+        if key == "obj":
+            return export.write_obj(project, target, cameras=self.obj_cameras_action.isChecked(),
+                                    point_filter=point_filter)
+        writers = {"colmap": export.write_colmap, "calibration": export.write_calibration_json,
                    "opencv": export.write_opencv_fisheye_json}
         return writers[key](project, target)
 

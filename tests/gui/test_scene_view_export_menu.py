@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -55,7 +56,8 @@ def test_export_menu_items_write_their_files(qtbot, tmp_path, answer, errors):
     ex = w.export_actions
     assert menu_texts(ex.menu) == ["PLY point cloud...", "OBJ points and lines...", "COLMAP model...",
                                    "Calibration JSON...", "OpenCV fish-eye JSON...",
-                                   "3D screenshot..."]
+                                   "3D screenshot...", "PLY, OBJ: only the points the 3D view shows",
+                                   "OBJ: with the camera frusta"]
     assert ex.menu.menuAction() in w.file_menu.actions()
     assert not ex.actions["screenshot"].isEnabled()  # no 3D pane in this window
     for key, target in (("ply", "c.ply"), ("obj", "c.obj"), ("colmap", "sparse"),
@@ -66,7 +68,7 @@ def test_export_menu_items_write_their_files(qtbot, tmp_path, answer, errors):
         assert str(tmp_path / target) in w.statusBar().currentMessage()
     assert errors == []
     assert PlyData.read(str(tmp_path / "c.ply"))["vertex"].count == 53 + 2 * 4  # and the segments' end points
-    assert len(parse_obj(tmp_path / "c.obj")[0]) == 50 + 8
+    assert len(parse_obj(tmp_path / "c.obj")[0]) == 50 + 8 + 5 * 3  # points, segments, three frusta
     assert len(parse_colmap(tmp_path / "sparse")[2]) == 50
     assert len(json.loads((tmp_path / "cal.json").read_text())["theta_of_r"]) == 64
     assert np.array(json.loads((tmp_path / "cv.json").read_text())["D"]).shape == (4,)
@@ -104,3 +106,21 @@ def test_items_follow_what_the_project_has(qtbot, tmp_path, errors):
     assert "no reconstruction" in errors[0][1] and not (tmp_path / "a.ply").exists()
     w.document.set_project(p, "reconstruction")
     assert all(ex.actions[k].isEnabled() for k in ("ply", "obj", "colmap", "calibration", "opencv"))
+
+
+def test_export_dialogs_open_in_the_last_export_folder(qtbot, tmp_path, answer, errors, monkeypatch):
+    """After an export into a folder, the next export dialog (of any kind, also in a new window: the folder is
+    a per-user preference) opens there, not beside the project."""
+    w = make_window(qtbot, tmp_path)
+    elsewhere = tmp_path / "exports"
+    elsewhere.mkdir()
+    answer["path"] = elsewhere / "a.ply"
+    assert w.export_actions.export_dialog("ply")
+    offered = []
+    monkeypatch.setattr(QFileDialog, "getSaveFileName",
+                        lambda parent, caption, start, *a, **k: (offered.append(start), ("", ""))[1])
+    w.export_actions.export_dialog("obj")
+    w.close()
+    w2 = make_window(qtbot, tmp_path / "second")
+    w2.export_actions.export_dialog("calibration")
+    assert len(offered) == 2 and all(str(elsewhere) == str(Path(p).parent) for p in offered), offered

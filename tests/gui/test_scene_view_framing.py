@@ -11,6 +11,7 @@ import shutil
 import numpy as np
 import pytest
 import vtk
+from plyfile import PlyData
 
 from app.document import Document
 from app.main_window import MainWindow, fit_to_screen
@@ -104,7 +105,7 @@ def test_default_view_separates_the_cameras_and_holds_the_points(window_1920):
         assert np.max(span / [width, height]) > 1 / 3, (step, span)
 
 
-def test_filters_count_what_they_hide_and_reset_frames_what_is_shown(window_1920):
+def test_filters_count_what_they_hide_and_reset_frames_what_is_shown(window_1920, tmp_path):
     w = window_1920
     scene = w.scene_view
     rec = w.project.reconstruction
@@ -116,6 +117,15 @@ def test_filters_count_what_they_hide_and_reset_frames_what_is_shown(window_1920
     scene.min_track_box.setValue(3)
     assert scene.count_label.text().strip() == f"{expected} of {n} points"
     assert scene.actors["points"].GetMapper().GetInput().GetNumberOfPoints() == expected
+    # asked to, the exports keep what the view shows; otherwise every point
+    ex = w.export_actions
+    ex.filtered_action.setChecked(True)
+    assert ex.export_to("ply", tmp_path / "shown.ply")
+    ex.filtered_action.setChecked(False)
+    assert ex.export_to("ply", tmp_path / "all.ply")
+    for name, n_points in (("shown.ply", expected), ("all.ply", n)):
+        v = PlyData.read(str(tmp_path / name))["vertex"]
+        assert int(np.sum(np.asarray(v["is_camera"]) == 0)) == n_points
     scene.set_point_filter(PointFilter())
     # hiding the points and pressing Reset frames the cameras alone: they fill the pane
     scene.set_kind_visible("points", False)
