@@ -144,8 +144,11 @@ class EditingFeatures:
         self.pair_view.set_images(paths, names)
         self.refresh_pair()
         self._show_viewfield_image(self.window.thumbnails.currentRow())
-        for act in (self.delete_action, self.pair_view.automatch_action, self.viewfield_editor.detect_action):
-            act.setEnabled(project is not None)
+        # editing needs a project (and its images): the modes and the boundary fitting too
+        has_images = project is not None and project.folder is not None
+        for act in (self.delete_action, self.pair_view.automatch_action, self.viewfield_editor.detect_action,
+                    self.viewfield_editor.collect_action, *self.pair_view.mode_actions.values()):
+            act.setEnabled(has_images)
         self._update_guided()
 
     def _update_guided(self) -> None:
@@ -299,12 +302,14 @@ class EditingFeatures:
             return
 
         def apply(matches):
-            if len(matches) == 0:
-                self.window.statusBar().showMessage("Auto-match found no matches", 8000)
-                return
-            new, ids = edits.add_matches(self.project, i, j, matches)
-            self._push(new, "points", f"Auto-match {len(ids)} points between images {i} and {j}")
-            self.window.statusBar().showMessage(f"Added {len(ids)} automatic matches", 8000)
+            message = "Auto-match found no matches"
+            if len(matches):
+                new, ids = edits.add_matches(self.project, i, j, matches)
+                self._push(new, "points", f"Auto-match {len(ids)} points between images {i} and {j}")
+                message = f"Added {len(ids)} automatic matches"
+            self.window.statusBar().showMessage(message, 8000)
+            if self.pair_view.pair == (i, j):
+                self.pair_view.show_result(message)
 
         self.window.jobs.start(edits.automatch, project.image_path(i), project.image_path(j),
                                project.images[i].view_field, project.images[j].view_field,
@@ -320,14 +325,19 @@ class EditingFeatures:
             return
 
         def apply(matches):
-            new, ids = edits.add_matches(self.project, i, j, matches, duplicate_px=edits.GUIDED_DUPLICATE_PX)
+            # guided matches lie on the epipolar curves of the calibration: inliers; the others keep their flags
+            new, ids = edits.add_matches(self.project, i, j, matches, duplicate_px=edits.GUIDED_DUPLICATE_PX,
+                                         inlier=True)
             skipped = len(matches) - len(ids)
             note = f" ({skipped} already there)" if skipped else ""
             if len(ids) == 0:
-                self.window.statusBar().showMessage(f"Guided matching found no new matches{note}", 8000)
-                return
-            self._push(new, "points", f"Guided matching: {len(ids)} points between images {i} and {j}")
-            self.window.statusBar().showMessage(f"Guided matching added {len(ids)} matches{note}", 8000)
+                message = f"Guided matching found no new matches{note}"
+            else:
+                self._push(new, "points", f"Guided matching: {len(ids)} points between images {i} and {j}")
+                message = f"Guided matching added {len(ids)} matches{note} (inliers of the calibration)"
+            self.window.statusBar().showMessage(message, 8000)
+            if self.pair_view.pair == (i, j):  # stays beside the pair until it changes
+                self.pair_view.show_result(message)
 
         self.window.jobs.start(edits.guided_match, project.image_path(i), project.image_path(j),
                                project.calibration, project.images[i].view_field, project.images[j].view_field,

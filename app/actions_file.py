@@ -26,7 +26,7 @@ from app.commands_undo import push_edit
 from core.errors import InputError
 from core.io.images import read_image
 from core.scene.project import Project
-from core.io.project import IMAGE_SUFFIXES, PROJECT_FILE, ProjectError, images_in_folder, import_images, load_project, missing_images, new_project, relocate_images, save_project
+from core.io.project import IMAGE_SUFFIXES, PROJECT_FILE, ProjectError, _natural_key, images_in_folder, import_images, load_project, missing_images, new_project, relocate_images, save_project
 
 RECENT_KEY = "recent_projects"
 RECENT_MAX = 10
@@ -54,6 +54,28 @@ def create_project(folder, image_paths) -> Project:
     except (InputError, OSError):
         remove_new_files(folder, before)
         raise
+
+
+class NewFolderDialog(QFileDialog):
+    """A folder chooser that also accepts the path of a folder that does not exist yet: it makes it (with its
+    missing parents) instead of Qt's "Directory not found"."""
+
+    def __init__(self, parent, caption: str) -> None:
+        super().__init__(parent, caption)
+        self.setObjectName("new_project_folder")
+        self.setFileMode(QFileDialog.FileMode.Directory)
+        self.setOption(QFileDialog.Option.ShowDirsOnly, True)
+        self.setOption(QFileDialog.Option.DontUseNativeDialog, True)  # a native dialog would not call accept()
+
+    def accept(self) -> None:
+        chosen = self.selectedFiles()
+        if chosen and not Path(chosen[0]).exists():
+            try:
+                Path(chosen[0]).mkdir(parents=True)
+            except OSError as exc:
+                QMessageBox.warning(self, "Cannot create the folder", f"{chosen[0]}: {exc}")
+                return
+        super().accept()
 
 
 class FileFeatures:
@@ -126,13 +148,22 @@ class FileFeatures:
         return True
 
     def new_project_dialog(self) -> bool:
+        """Ask for the images (taken in natural name order: 6 before 13) and the project's folder."""
         pattern = " ".join(f"*{s}" for s in IMAGE_SUFFIXES)
         files, _ = QFileDialog.getOpenFileNames(self.window, "Images of the new project", "",
                                                 f"Images ({pattern})")
         if not files:
             return False
-        folder = QFileDialog.getExistingDirectory(self.window, "Folder of the new project (empty)")
-        return self.new_project(folder, files) if folder else False
+        folder = self.ask_project_folder()
+        return self.new_project(folder, sorted(files, key=lambda f: _natural_key(Path(f)))) if folder else False
+
+    def ask_project_folder(self) -> str:
+        """The folder of a new project: an existing (empty) one, or a typed path that does not exist yet
+        (:class:`NewFolderDialog` creates it). "" if cancelled."""
+        dialog = NewFolderDialog(self.window, "Folder of the new project (empty, or type a new one)")
+        if not dialog.exec() or not dialog.selectedFiles():
+            return ""
+        return dialog.selectedFiles()[0]
 
     def new_project_from_folder_dialog(self) -> bool:
         source = QFileDialog.getExistingDirectory(self.window, "Folder with the images")
@@ -142,7 +173,7 @@ class FileFeatures:
         if not images:
             self.window.show_error("Cannot create the project", f"{source}: no images found")
             return False
-        folder = QFileDialog.getExistingDirectory(self.window, "Folder of the new project (empty)")
+        folder = self.ask_project_folder()
         return self.new_project(folder, images) if folder else False
 
     # ---- opening: missing images ---------------------------------------------------------------------

@@ -107,12 +107,13 @@ def duplicate_mask(project: Project, i: int, j: int, matches: np.ndarray, tol_px
 
 
 def add_matches(project: Project, i: int, j: int, matches: np.ndarray, *,
-                duplicate_px: float | None = None) -> tuple[Project, np.ndarray]:
-    """New two-view tracks from tentative matches (N, 4) ``[xi, yi, xj, yj]``; returns (project, ids).
+                duplicate_px: float | None = None, inlier: bool | None = None) -> tuple[Project, np.ndarray]:
+    """New two-view tracks from matches (N, 4) ``[xi, yi, xj, yj]``; returns (project, ids).
 
     With ``duplicate_px`` the matches that :func:`duplicate_mask` flags at that distance are not added
-    (ids are given to the added ones only). The inlier mask is dropped: these matches have not been
-    through an estimation yet.
+    (ids are given to the added ones only). Tentative matches (``inlier`` None) drop the inlier mask: they have
+    not been through an estimation yet. Matches that were (``inlier`` True or False, e.g. guided matches, all
+    on the epipolar curves of the calibration) keep the mask of the other tracks and get that flag.
     """
     i, j = _check_image(project, i), _check_image(project, j)
     if i == j:
@@ -128,7 +129,10 @@ def add_matches(project: Project, i: int, j: int, matches: np.ndarray, *,
     rows_i = np.column_stack([ids, np.full(len(m), i), m[:, :2]])
     rows_j = np.column_stack([ids, np.full(len(m), j), m[:, 2:]])
     obs = np.vstack([project.points.obs, rows_i, rows_j])
-    return _with_points(project, obs, None), ids
+    mask = None
+    if inlier is not None and project.point_inlier is not None:
+        mask = np.concatenate([np.asarray(project.point_inlier, bool), np.full(2 * len(m), bool(inlier))])
+    return _with_points(project, obs, mask), ids
 
 
 # ---- line tracks -----------------------------------------------------------------------------------

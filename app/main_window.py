@@ -12,8 +12,8 @@ import json
 import sys
 from pathlib import Path
 
-from PySide6.QtCore import QSettings, QSize, Qt
-from PySide6.QtGui import QAction, QIcon, QImageReader, QKeySequence, QPixmap, QUndoStack
+from PySide6.QtCore import QSettings, QSize, Qt, QUrl
+from PySide6.QtGui import QAction, QDesktopServices, QIcon, QImageReader, QKeySequence, QPixmap, QUndoStack
 from PySide6.QtWidgets import (QApplication, QDockWidget, QFileDialog, QHBoxLayout, QLabel, QListView,
                                QListWidget, QListWidgetItem, QMainWindow, QMessageBox,
                                QProgressBar, QPushButton, QSplitter, QStackedWidget, QVBoxLayout,
@@ -33,9 +33,16 @@ from core.io.project import PROJECT_FILE
 from widgets.pyramid_view import PyramidImageView
 
 APP_NAME = "OmniSfM"
-SAMPLES_DIR = Path(__file__).resolve().parents[1] / "sample_projects"
+REPO_ROOT = Path(__file__).resolve().parents[1]
+SAMPLES_DIR = REPO_ROOT / "sample_projects"
 THUMB_SIZE = QSize(128, 96)
 SAMPLE_ICON_SIZE = QSize(160, 160)
+
+
+def documentation_files(root: Path = REPO_ROOT) -> list[Path]:
+    """The README and the Markdown pages of docs/ that ship with the program."""
+    docs = sorted((root / "docs").glob("*.md")) if (root / "docs").is_dir() else []
+    return [p for p in [root / "README.md", *docs] if p.is_file()]
 
 
 def sample_projects(samples_dir: Path = SAMPLES_DIR) -> list[Path]:
@@ -69,7 +76,8 @@ def _first_image_thumbnail(folder: Path) -> QPixmap:
 
 
 class StartPage(QWidget):
-    """Shown without a project: the sample projects and an 'Open project...' button."""
+    """Shown without a project: 'New project...' and 'Open project...' buttons, the recent projects
+    (:meth:`set_recent`) and the sample projects."""
 
     def __init__(self, samples_dir: Path, parent=None) -> None:
         super().__init__(parent)
@@ -90,17 +98,40 @@ class StartPage(QWidget):
             item.setData(Qt.ItemDataRole.UserRole, str(folder))
             item.setToolTip(str(folder))
             self.samples.addItem(item)
+        self.new_button = QPushButton("New project...")
+        self.new_button.setToolTip("Create a project from image files (they are copied into it)")
+        self.open_button = QPushButton("Open project...")
+        row = QHBoxLayout()
+        row.addWidget(self.new_button)
+        row.addWidget(self.open_button)
+        row.addStretch(1)
+        layout.addLayout(row)
+        self.recent_label = QLabel("Recent projects (double-click to open):")
+        self.recent = QListWidget()
+        self.recent.setObjectName("recent")
+        self.recent.setMaximumHeight(140)
+        layout.addWidget(self.recent_label)
+        layout.addWidget(self.recent)
         label = QLabel("Sample projects (double-click to open):" if self.samples.count()
                        else f"No sample projects found in {samples_dir}.")
         layout.addWidget(label)
         layout.addWidget(self.samples, 1)
-        self.open_button = QPushButton("Open project...")
-        row = QHBoxLayout()
-        row.addWidget(self.open_button)
-        row.addStretch(1)
-        layout.addLayout(row)
+        self.set_recent([])
+
+    def set_recent(self, folders: list[str]) -> None:
+        """List the project folders ``folders`` (most recent first); hidden when there is none."""
+        self.recent.clear()
+        for folder in folders:
+            item = QListWidgetItem(f"{Path(folder).name}    {folder}")
+            item.setData(Qt.ItemDataRole.UserRole, str(folder))
+            item.setToolTip(str(folder))
+            self.recent.addItem(item)
+        self.recent.setVisible(bool(folders))
+        self.recent_label.setVisible(bool(folders))
 
 
+#: the width (px) of the status bar's progress bar
+PROGRESS_WIDTH = 260
 #: below this available screen width (px) the 3D pane is a tab beside the pair view, not a third column
 COMPACT_WIDTH = 1600
 
@@ -136,6 +167,8 @@ class MainWindow(QMainWindow):
         self.start_page.samples.itemActivated.connect(
             lambda item: self.open_project(item.data(Qt.ItemDataRole.UserRole)))
         self.start_page.open_button.clicked.connect(self.open_project_dialog)
+        self.start_page.recent.itemActivated.connect(
+            lambda item: self.open_project(item.data(Qt.ItemDataRole.UserRole)))
         self.stack.addWidget(self.start_page)
 
         self.thumbnails = QListWidget()
@@ -177,8 +210,17 @@ class MainWindow(QMainWindow):
         install_file_actions(self)
         install_export_actions(self)
         install_walkthrough(self)
+        self.start_page.new_button.clicked.connect(self.file_features.new_project_dialog)
+        self.layout_mode = layout
         self._arrange_panes(layout)
         self._show_docks(self.document.project is not None)
+        self.refresh_start_page()
+
+    def refresh_start_page(self) -> None:
+        """The start page's recent projects: those of File > Recent projects that still exist."""
+        features = getattr(self, "file_features", None)
+        if features is not None:
+            self.start_page.set_recent([f for f in features.recent_projects() if (Path(f) / PROJECT_FILE).is_file()])
 
     def _show_docks(self, on: bool) -> None:
         """The docks (walkthrough, correspondences) only with a project: the start page stands alone."""
@@ -190,20 +232,45 @@ class MainWindow(QMainWindow):
         if layout not in ("auto", "wide", "compact"):
             raise InputError(f"layout must be auto, wide or compact, got {layout!r}")
         self.compact = compact_screen(self.screen()) if layout == "auto" else layout == "compact"
-        tabs = self.editing.tabs
-        if self.scene_view is not None and self.compact:
-            tabs.addTab(self.scene_view, "3D")
-            tabs.setTabToolTip(tabs.indexOf(self.scene_view), "The reconstruction: cameras, points and lines")
+        self._place_scene_view()
         # the walkthrough (right) takes the full height, the correspondence table only the width under the images
         self.setCorner(Qt.Corner.BottomRightCorner, Qt.DockWidgetArea.RightDockWidgetArea)
         splitter = self.project_page
-        splitter.setCollapsible(splitter.indexOf(tabs), False)
+        splitter.setCollapsible(splitter.indexOf(self.editing.tabs), False)
         if self.scene_view is not None:
             self.scene_view.setMinimumWidth(320)
             if not self.compact:
                 splitter.setCollapsible(splitter.indexOf(self.scene_view), False)
                 splitter.setSizes([170, 600, 600])
         self.share_docks()
+
+    def _place_scene_view(self) -> None:
+        """The 3D pane as a "3D" tab (compact) or as the splitter's third column (wide)."""
+        tabs, splitter = self.editing.tabs, self.project_page
+        if self.scene_view is None:
+            return
+        in_tabs = tabs.indexOf(self.scene_view) >= 0
+        if self.compact and not in_tabs:
+            tabs.addTab(self.scene_view, "3D")
+            tabs.setTabToolTip(tabs.indexOf(self.scene_view), "The reconstruction: cameras, points and lines")
+        elif not self.compact and (in_tabs or splitter.indexOf(self.scene_view) < 0):
+            if in_tabs:
+                tabs.removeTab(tabs.indexOf(self.scene_view))
+            splitter.addWidget(self.scene_view)
+            splitter.setCollapsible(splitter.indexOf(self.scene_view), False)
+            self.scene_view.show()
+            width = max(splitter.width() - 170, 2)
+            splitter.setSizes([170, width // 2, width - width // 2])
+
+    def resizeEvent(self, event) -> None:
+        """With the automatic layout, the 3D pane follows the window's width (:data:`COMPACT_WIDTH`)."""
+        super().resizeEvent(event)
+        if getattr(self, "layout_mode", None) == "auto" and hasattr(self, "editing"):
+            compact = self.width() < COMPACT_WIDTH
+            if compact != self.compact:
+                self.compact = compact
+                self._place_scene_view()
+                self.share_docks()
 
     def share_docks(self) -> None:
         """Dock sizes for the current window size: the walkthrough ~340 px wide, the table ~22 % high."""
@@ -245,13 +312,23 @@ class MainWindow(QMainWindow):
         edit_menu.addAction(undo)
         edit_menu.addAction(redo)
         self.undo_action, self.redo_action = undo, redo
-        help_menu = self.menuBar().addMenu("&Help")
+        help_menu = self.help_menu = self.menuBar().addMenu("&Help")
+        self.docs_menu = help_menu.addMenu("&Documentation")
+        for path in documentation_files():
+            title = "README (getting started)" if path.name == "README.md" else path.stem.replace("_", " ")
+            action = self.docs_menu.addAction(title)
+            action.setToolTip(str(path))
+            action.setData(str(path))
+            action.triggered.connect(lambda checked=False, p=path: QDesktopServices.openUrl(QUrl.fromLocalFile(str(p))))
+        self.shortcuts_action = self._action(help_menu, "&Keyboard shortcuts", self.show_shortcuts,
+                                             QKeySequence.StandardKey.HelpContents)
+        help_menu.addSeparator()
         self.about_action = self._action(help_menu, "&About", self.show_about)
 
     def _build_status_bar(self) -> None:
         self.progress = QProgressBar()
         self.progress.setRange(0, 1000)
-        self.progress.setMaximumWidth(220)
+        self.progress.setFixedWidth(PROGRESS_WIDTH)
         self.progress.hide()
         self.cancel_button = QPushButton("Cancel")
         self.cancel_button.hide()
@@ -289,6 +366,7 @@ class MainWindow(QMainWindow):
         self.image_view.clear()
         self._show_docks(project is not None)
         if project is None:
+            self.refresh_start_page()
             self.stack.setCurrentWidget(self.start_page)
         else:
             self.stack.setCurrentWidget(self.project_page)
@@ -340,18 +418,29 @@ class MainWindow(QMainWindow):
     # ---- jobs ------------------------------------------------------------------------------
     def _on_job_started(self, name: str) -> None:
         self.progress.setValue(0)
-        self.progress.setFormat(f"{name} %p%")
+        self.progress.setToolTip(name)
+        # the job's name elided to what the bar holds beside its percentage
+        room = self.progress.maximumWidth() - self.progress.fontMetrics().horizontalAdvance(" 100%") - 16
+        shown = self.progress.fontMetrics().elidedText(name, Qt.TextElideMode.ElideRight, max(room, 20))
+        self.progress.setFormat(shown.replace("%", "%%") + " %p%")
         self.progress.show()
         self.cancel_button.show()
 
     def _on_job_progress(self, fraction: float, message: str) -> None:
-        self.progress.setValue(int(round(1000 * fraction)))
+        # a job reports from its start to its end: the bar never goes back within one job
+        self.progress.setValue(max(self.progress.value(), int(round(1000 * fraction))))
         if message:
+            self._job_message = message
             self.statusBar().showMessage(message)
 
     def _on_job_idle(self) -> None:
+        """No job runs: the bar goes, and so does the last job's progress message (a result message the job
+        showed since stays)."""
         self.progress.hide()
         self.cancel_button.hide()
+        if getattr(self, "_job_message", None) and self.statusBar().currentMessage() == self._job_message:
+            self.statusBar().clearMessage()
+        self._job_message = None
 
     # ---- actions ---------------------------------------------------------------------------
     def show_error(self, title: str, message: str) -> None:
@@ -410,6 +499,39 @@ class MainWindow(QMainWindow):
             return False
         folder = QFileDialog.getExistingDirectory(self, "Save project into folder")
         return self.save_to(folder) if folder else False
+
+    def shortcut_rows(self) -> list[tuple[str, str]]:
+        """(action text, shortcut) of every action of the window that has a shortcut, sorted by text."""
+        rows = {}
+        for action in self.findChildren(QAction):
+            keys = [k.toString(QKeySequence.SequenceFormat.NativeText) for k in action.shortcuts() if not k.isEmpty()]
+            if keys:
+                rows[action.text().replace("&", "").rstrip(".")] = ", ".join(keys)
+        return sorted(rows.items(), key=lambda r: r[0].lower())
+
+    def show_shortcuts(self) -> None:
+        """A dialog listing :meth:`shortcut_rows`."""
+        from PySide6.QtWidgets import QDialog, QDialogButtonBox, QTableWidget, QTableWidgetItem
+
+        rows = self.shortcut_rows()
+        dialog = QDialog(self)
+        dialog.setWindowTitle(f"{APP_NAME} keyboard shortcuts")
+        table = QTableWidget(len(rows), 2, dialog)
+        table.setObjectName("shortcuts")
+        table.setHorizontalHeaderLabels(["Action", "Shortcut"])
+        for r, (text, keys) in enumerate(rows):
+            table.setItem(r, 0, QTableWidgetItem(text))
+            table.setItem(r, 1, QTableWidgetItem(keys))
+        table.resizeColumnsToContents()
+        table.horizontalHeader().setStretchLastSection(True)
+        buttons = QDialogButtonBox(QDialogButtonBox.StandardButton.Close, parent=dialog)
+        buttons.rejected.connect(dialog.reject)
+        layout = QVBoxLayout(dialog)
+        layout.addWidget(table)
+        layout.addWidget(buttons)
+        dialog.resize(520, 520)
+        self.shortcuts_dialog = dialog
+        dialog.open()
 
     def show_about(self) -> None:
         QMessageBox.about(self, f"About {APP_NAME}",

@@ -15,14 +15,75 @@ from pathlib import Path
 import numpy as np
 from PySide6.QtCore import Qt, Signal
 from PySide6.QtGui import QAction, QActionGroup, QKeySequence
-from PySide6.QtWidgets import (QComboBox, QHBoxLayout, QLabel, QSplitter, QToolButton, QVBoxLayout,
-                               QWidget)
+from PySide6.QtWidgets import (QComboBox, QHBoxLayout, QLabel, QSplitter, QStyle, QStyleOptionComboBox,
+                               QStylePainter, QToolButton, QVBoxLayout, QWidget)
 
 from widgets.correspondence_table import CorrespondenceTable
 from widgets.correspondence_view import CorrespondenceView
 
 MODES = ("select", "points", "lines")
 FILTERS = ("all", "inliers", "outliers", "both")
+
+
+def common_prefix(names: list[str]) -> str:
+    """The start all ``names`` share, cut back to just after a separator (``_-. /``) so that a number is never
+    split: ["Fisheye2_13.jpg", "Fisheye2_14.jpg"] -> "Fisheye2_"."""
+    if len(names) < 2:
+        return ""
+    first, last = min(names), max(names)
+    n = 0
+    while n < min(len(first), len(last)) and first[n] == last[n]:
+        n += 1
+    while n > 0 and first[n - 1] not in "_-. /":
+        n -= 1
+    return first[:n]
+
+
+class ElidedComboBox(QComboBox):
+    """A combo box of image names that, when a name does not fit, drops the start all the names share
+    (``…13.jpg`` for Fisheye2_13.jpg among Fisheye2_*.jpg) and elides the rest on the right; the full name is the
+    tooltip of the box and of each item."""
+
+    def __init__(self, tip: str, parent=None) -> None:
+        super().__init__(parent)
+        self.base_tip = tip
+        self.prefix = ""
+        self.setToolTip(tip)
+        self.setSizeAdjustPolicy(QComboBox.SizeAdjustPolicy.AdjustToMinimumContentsLengthWithIcon)
+        self.setMinimumContentsLength(8)
+        self.currentIndexChanged.connect(self._update_tip)
+
+    def set_names(self, names: list[str]) -> None:
+        self.clear()
+        self.prefix = common_prefix(list(names))
+        for name in names:
+            self.addItem(name)
+            self.setItemData(self.count() - 1, name, Qt.ItemDataRole.ToolTipRole)
+
+    def _update_tip(self, *_) -> None:
+        text = self.currentText()
+        self.setToolTip(f"{text}\n{self.base_tip}" if text else self.base_tip)
+
+    def displayed_text(self) -> str:
+        """The current name as drawn in the width of the text field (see the class docstring)."""
+        option = QStyleOptionComboBox()
+        self.initStyleOption(option)
+        width = self.style().subControlRect(QStyle.ComplexControl.CC_ComboBox, option,
+                                            QStyle.SubControl.SC_ComboBoxEditField, self).width()
+        text, metrics = self.currentText(), self.fontMetrics()
+        if metrics.horizontalAdvance(text) <= width:
+            return text
+        if self.prefix and text.startswith(self.prefix):
+            text = "…" + text[len(self.prefix):]
+        return metrics.elidedText(text, Qt.TextElideMode.ElideRight, width)
+
+    def paintEvent(self, event) -> None:
+        painter = QStylePainter(self)
+        option = QStyleOptionComboBox()
+        self.initStyleOption(option)
+        option.currentText = self.displayed_text()
+        painter.drawComplexControl(QStyle.ComplexControl.CC_ComboBox, option)
+        painter.drawControl(QStyle.ControlElement.CE_ComboBoxLabel, option)
 
 
 class PairView(QWidget):
@@ -52,9 +113,8 @@ class PairView(QWidget):
         self._rows = None
         self._lines = (np.zeros(0, np.int64), np.zeros((0, 4)), np.zeros((0, 4)))
 
-        self.combo_i, self.combo_j = QComboBox(), QComboBox()
-        self.combo_i.setToolTip("The image shown on the left (i)")
-        self.combo_j.setToolTip("The image shown on the right (j)")
+        self.combo_i = ElidedComboBox("The image shown on the left (i)")
+        self.combo_j = ElidedComboBox("The image shown on the right (j)")
         self.combo_i.currentIndexChanged.connect(self._on_combo)
         self.combo_j.currentIndexChanged.connect(self._on_combo)
         self.filter_combo = QComboBox()
@@ -117,6 +177,9 @@ class PairView(QWidget):
         bar.addWidget(self.filter_combo)
         self.status = QLabel("")
         self.status.setObjectName("pair_status")
+        self.result_label = QLabel("")
+        self.result_label.setObjectName("pair_result")
+        self.result_label.setWordWrap(True)
 
         self.views = (CorrespondenceView(), CorrespondenceView())
         splitter = QSplitter(Qt.Orientation.Horizontal)
@@ -134,6 +197,7 @@ class PairView(QWidget):
         layout.addLayout(bar)
         layout.addWidget(splitter, 1)
         layout.addWidget(self.status)
+        layout.addWidget(self.result_label)
 
     #: the tooltip of the guided-matching action when it can run
     GUIDED_TIP = ("Match again along the epipolar curves of the project's calibration (strong SIFT, "
@@ -141,6 +205,10 @@ class PairView(QWidget):
                   "(one undoable step); needs a calibration. When the project's reconstruction holds "
                   "both images, the curves come from its poses: pairs that cannot be matched on their "
                   "own (little common texture, repeated patterns) are matched too")
+
+    def show_result(self, text: str) -> None:
+        """The outcome of the last job on this pair (matching), shown until the pair changes."""
+        self.result_label.setText(text)
 
     def set_guided_available(self, available: bool, reason: str = "") -> None:
         """Enable the guided-matching action, or grey it out with ``reason`` in its tooltip."""
@@ -156,8 +224,7 @@ class PairView(QWidget):
         self.paths, self.names = list(paths), list(names)
         for combo in (self.combo_i, self.combo_j):
             combo.blockSignals(True)
-            combo.clear()
-            combo.addItems(self.names)
+            combo.set_names(self.names)
             combo.blockSignals(False)
         n = len(self.names)
         i, j = old if old is not None and max(old) < n else (0, min(1, n - 1))
@@ -167,6 +234,8 @@ class PairView(QWidget):
         self.combo_j.setCurrentIndex(j if n else -1)
         self.combo_i.blockSignals(False)
         self.combo_j.blockSignals(False)
+        for combo in (self.combo_i, self.combo_j):
+            combo._update_tip()
         self._load_images()
 
     @property
@@ -184,6 +253,7 @@ class PairView(QWidget):
 
     def _on_combo(self, *args) -> None:
         self.clear_pending()
+        self.result_label.clear()
         self._load_images()
         if self.pair is not None:
             self.pair_changed.emit(*self.pair)

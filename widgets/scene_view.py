@@ -31,8 +31,8 @@ import pyvista as pv
 from pyvistaqt import QtInteractor
 from PySide6.QtCore import Signal
 from PySide6.QtGui import QAction, QCursor
-from PySide6.QtWidgets import (QComboBox, QDoubleSpinBox, QLabel, QSpinBox, QToolBar, QToolTip,
-                               QVBoxLayout, QWidget)
+from PySide6.QtWidgets import (QComboBox, QDoubleSpinBox, QFormLayout, QLabel, QMenu, QSpinBox, QToolBar,
+                               QToolButton, QToolTip, QVBoxLayout, QWidget, QWidgetAction)
 
 from core.io.export import FRUSTUM_EDGES, PointFilter, PointQuality, frustum_vertices, glyph_scale
 from core.robust.ransac import RansacOptions, ransac
@@ -52,7 +52,7 @@ KINDS = {"points": ("points",), "lines": ("lines",), "cameras": ("cameras", "cam
 KIND_LABELS = {"points": "Points", "lines": "Lines", "cameras": "Cameras", "fields": "Fields of view",
                "grid": "Axes, grid"}
 #: how the points are coloured: key -> (menu text, PointQuality field or None for the image colour)
-COLOR_MODES = {"image": ("Image colour", None), "error": ("Reprojection error (px)", "error_px"),
+COLOR_MODES = {"image": ("Image colour", None), "error": ("Error (px)", "error_px"),
                "track": ("Track length", "track_length")}
 #: a click within this many pixels of a point's centre picks it (or the point size, if larger)
 PICK_RADIUS_PX = 6.0
@@ -482,17 +482,13 @@ class SceneView(QWidget):
             action.toggled.connect(lambda on, k=kind: self.set_kind_visible(k, on))
             self.toolbar.addAction(action)
             self.kind_actions[kind] = action
-        self.toolbar.addSeparator()
-        self.toolbar.addWidget(QLabel(" Size "))
-        self.point_size_box = QSpinBox()
-        self.point_size_box.setToolTip("Point size (px)")
-        self.point_size_box.setRange(1, 30)
-        self.point_size_box.setValue(self.point_size)
-        self.point_size_box.valueChanged.connect(self.set_point_size)
-        self.toolbar.addWidget(self.point_size_box)
 
     def _build_filter_bar(self) -> None:
+        """The second toolbar: the filters (a form in the "Filters" button's popup), the count of the points
+        shown, the colouring and the point size."""
         bar = self.filter_bar
+        form_widget = QWidget()
+        form = QFormLayout(form_widget)
 
         def spin(box, label: str, tip: str, lo, hi, value, special: str | None = None):
             box.setRange(lo, hi)
@@ -501,30 +497,50 @@ class SceneView(QWidget):
             if special:
                 box.setSpecialValueText(special)
             box.valueChanged.connect(self._on_filter_edited)
-            bar.addWidget(QLabel(f" {label} "))
-            bar.addWidget(box)
+            form.addRow(label, box)
             return box
 
-        self.min_track_box = spin(QSpinBox(), "Track ≥", "Minimum number of images that see a point", 0, 1000, 0,
-                                  "any")
-        self.max_error_box = spin(QDoubleSpinBox(), "Error ≤", "Maximum mean reprojection error (px); 0: any",
-                                  0.0, 1000.0, 0.0, "any")
+        self.min_track_box = spin(QSpinBox(), "Track length ≥", "Minimum number of images that see a point", 0,
+                                  1000, 0, "any")
+        self.max_error_box = spin(QDoubleSpinBox(), "Reprojection error ≤",
+                                  "Maximum mean reprojection error (px)", 0.0, 1000.0, 0.0, "any")
+        self.max_error_box.setSuffix(" px")
         self.max_error_box.setSingleStep(0.5)
-        self.min_angle_box = spin(QDoubleSpinBox(), "Angle ≥",
-                                  "Minimum triangulation angle (deg) of the rays that see a point", 0.0, 179.0, 0.0,
-                                  "any")
-        self.distance_box = spin(QSpinBox(), "Nearest %",
+        self.min_angle_box = spin(QDoubleSpinBox(), "Triangulation angle ≥",
+                                  "Minimum angle (deg) between the rays that see a point", 0.0, 179.0, 0.0, "any")
+        self.min_angle_box.setSuffix(" °")
+        self.distance_box = spin(QSpinBox(), "Nearest to the cameras",
                                  "Show only this percentage of the points nearest to the cameras", 1, 100, 100)
+        self.distance_box.setSuffix(" %")
+        menu = QMenu(self)
+        holder = QWidgetAction(menu)
+        holder.setDefaultWidget(form_widget)
+        menu.addAction(holder)
+        self.filter_button = QToolButton()
+        self.filter_button.setText("Filters")
+        self.filter_button.setToolTip("Hide points by track length, reprojection error, triangulation angle or "
+                                      "distance")
+        self.filter_button.setPopupMode(QToolButton.ToolButtonPopupMode.InstantPopup)
+        self.filter_button.setMenu(menu)
+        bar.addWidget(self.filter_button)
         self.count_label = QLabel()
         self.count_label.setObjectName("point_count")
         bar.addWidget(self.count_label)
         bar.addSeparator()
         self.color_box = QComboBox()
-        self.color_box.setToolTip("Colour the points by")
+        self.color_box.setToolTip("Colour the points by their image colour, reprojection error or track length")
         for key, (text, _) in COLOR_MODES.items():
             self.color_box.addItem(text, key)
         self.color_box.currentIndexChanged.connect(lambda _: self.set_color_mode(self.color_box.currentData()))
         bar.addWidget(self.color_box)
+        bar.addSeparator()
+        self.point_size_box = QSpinBox()
+        self.point_size_box.setToolTip("Point size (px)")
+        self.point_size_box.setPrefix("size ")
+        self.point_size_box.setRange(1, 30)
+        self.point_size_box.setValue(self.point_size)
+        self.point_size_box.valueChanged.connect(self.set_point_size)
+        bar.addWidget(self.point_size_box)
 
     def _on_filter_edited(self, *_) -> None:
         error = self.max_error_box.value()
@@ -617,6 +633,8 @@ class SceneView(QWidget):
         self.shown_points = np.flatnonzero(self._filter_mask())
         total = 0 if rec is None else len(rec.points3d)
         self.count_label.setText(f" {len(self.shown_points)} of {total} points ")
+        filtered = not self.point_filter.keeps_all
+        self.filter_button.setText("Filters (on)" if filtered else "Filters")
         self.plane = None
         if rec is not None and len(self.shown_points):
             quality = self._quality if self._quality is not None and len(self._quality.track_length) == total else None

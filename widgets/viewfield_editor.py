@@ -209,6 +209,7 @@ class ViewFieldEditor(QWidget):
         super().__init__(parent)
         self.view = ViewFieldView()
         self.view.view_field_edited.connect(self.view_field_edited)
+        self.view.view_field_edited.connect(lambda _: self.message.clear())  # a report on the old field
         self.view.boundary_clicked.connect(lambda x, y: self._update_fit_button())
         big = 1e6
         self.fields = {
@@ -262,7 +263,9 @@ class ViewFieldEditor(QWidget):
 
     # ---- content ---------------------------------------------------------------------------------
     def set_image(self, path) -> bool:
-        """Show an image (the drawn view field stays); False if it cannot be read."""
+        """Show an image (the drawn view field stays; a message about the previous image goes); False if it
+        cannot be read."""
+        self.message.clear()
         return self.view.set_image(path)
 
     def set_view_field(self, vf: ViewField | None) -> None:
@@ -276,6 +279,8 @@ class ViewFieldEditor(QWidget):
             spin.setEnabled(vf is not None)
             if vf is not None:
                 spin.setValue(values[key])
+            else:  # empty, not the numbers of the image shown before
+                spin.clear()
             spin.blockSignals(False)
 
     def set_fov(self, fov: float | None) -> None:
@@ -306,6 +311,7 @@ class ViewFieldEditor(QWidget):
             self.message.setText(str(exc))
             return
         if new != vf:
+            self.message.clear()  # a detection or fit report was about the old field
             self.view_field_edited.emit(new)
 
     def _on_collect(self, on: bool) -> None:

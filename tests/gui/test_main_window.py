@@ -143,7 +143,7 @@ def test_menus(qtbot, monkeypatch):
              for m in (a.menu() for a in w.menuBar().actions())}
     assert menus["File"] == ["New project...", "New project from folder...", "Open project...", "Save",
                              "Save as...", "Import matches...", "Recent projects", "Sample projects", "Export", "Quit"]
-    assert menus["Help"] == ["About"]
+    assert menus["Help"] == ["Documentation", "Keyboard shortcuts", "About"]
     shown = []
     monkeypatch.setattr(QMessageBox, "about", lambda parent, title, text: shown.append(text))
     w.about_action.trigger()

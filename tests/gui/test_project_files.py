@@ -48,7 +48,7 @@ def test_new_project_copies_the_images(qtbot, tmp_path, settings, monkeypatch):
     target = tmp_path / "new"
     target.mkdir()
     monkeypatch.setattr(QFileDialog, "getOpenFileNames", lambda *a, **k: ([str(p) for p in src], ""))
-    monkeypatch.setattr(QFileDialog, "getExistingDirectory", lambda *a, **k: str(target))
+    monkeypatch.setattr(type(w.file_features), "ask_project_folder", lambda self: str(target))
     w.file_features.new_action.trigger()
     assert w.project is not None and w.project.folder == target.resolve()
     assert [im.path for im in w.project.images] == ["images/view_0.jpg", "images/view_1.jpg"]

@@ -218,7 +218,7 @@ def test_full_disk_while_exporting(qtbot, project, tmp_path, dialogs, monkeypatc
 # ---- adding images --------------------------------------------------------------------------------------
 def _new_project(w, monkeypatch, files, target):
     monkeypatch.setattr(QFileDialog, "getOpenFileNames", lambda *a, **k: ([str(p) for p in files], ""))
-    monkeypatch.setattr(QFileDialog, "getExistingDirectory", lambda *a, **k: str(target))
+    monkeypatch.setattr(type(w.file_features), "ask_project_folder", lambda self: str(target))
     return w.file_features.new_project_dialog()
 
 
