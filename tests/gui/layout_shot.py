@@ -4,8 +4,9 @@
 
 Opens a noisy copy of the fish-eye sample with two line correspondences, fits the window to the screen as the
 app does, runs the whole calibration walkthrough from its "Run all" button, shows the pair view (and, in the
-compact layout, the 3D tab), saves OUT_DIR/main_window_TAG.png (+ _3d.png) and prints the pane geometry as
-one JSON line."""
+compact layout, the 3D tab), saves OUT_DIR/main_window_TAG.png (+ _3d.png), the 3D pane alone as
+OUT_DIR/scene_view_TAG.png, then closes the project and saves the start page as OUT_DIR/start_page_TAG.png, and
+prints the pane geometry as one JSON line. Per-user preferences go to a temporary folder."""
 
 from __future__ import annotations
 
@@ -28,6 +29,12 @@ from tests.gui.shot_common import wait  # noqa: E402
 
 
 def main(out_dir: str, tag: str) -> int:
+    from PySide6.QtCore import QSettings
+
+    settings_dir = tempfile.mkdtemp(prefix="omnisfm-settings-")
+    for fmt in (QSettings.Format.IniFormat, QSettings.Format.NativeFormat):
+        QSettings.setPath(fmt, QSettings.Scope.UserScope, settings_dir)
+    QSettings.setDefaultFormat(QSettings.Format.IniFormat)
     app = QApplication(sys.argv[:1])
     from app import edits
     from app.document import Document
@@ -71,8 +78,14 @@ def main(out_dir: str, tag: str) -> int:
         wait(app, 1.5)
         info["scene_3d_tab"] = geometry()
         w.screen().grabWindow(w.winId()).save(str(out / f"main_window_{tag}_3d.png"))
-    print(json.dumps(info))
+    sv.save_screenshot(out / f"scene_view_{tag}.png")
+    w.file_features.remember(folder)  # a project worked on: the start page lists it
     w.undo_stack.setClean()
+    w.document.replace(None)
+    wait(app, 1.0)
+    info["start_page"] = {"new": w.start_page.new_button.isVisible(), "recent": w.start_page.recent.count()}
+    w.screen().grabWindow(w.winId()).save(str(out / f"start_page_{tag}.png"))
+    print(json.dumps(info))
     w.close()
     return 0
 

@@ -46,7 +46,9 @@ def test_small_screen_gives_the_3d_pane_its_own_tab():
     assert info["scene_3d_tab"]["height"] >= 0.6 * info["window"][1]
     assert info["dock"] >= 300 and info["steps_fit"]          # every step visible without scrolling
     assert info["curved_lines"] and min(info["curved_lines"]) > 2   # calibrated: lines drawn curved
-    for name in ("main_window_1366x768.png", "main_window_1366x768_3d.png"):
+    assert info["start_page"] == {"new": True, "recent": 1}
+    for name in ("main_window_1366x768.png", "main_window_1366x768_3d.png", "scene_view_1366x768.png",
+                 "start_page_1366x768.png"):
         _not_blank(SHOTS / name)
 
 
@@ -56,4 +58,6 @@ def test_full_hd_screen_shows_images_3d_and_walkthrough_side_by_side():
     assert not info["compact"] and info["window"][0] <= sw and info["window"][1] <= sh
     assert info["scene"]["visible"] and info["scene"]["width"] >= 0.25 * info["window"][0]
     assert info["pair"][0] >= 0.3 * info["window"][0] and info["dock"] >= 340 and info["steps_fit"]
-    _not_blank(SHOTS / "main_window_1920x1080.png")
+    assert info["start_page"] == {"new": True, "recent": 1}
+    for name in ("main_window_1920x1080.png", "scene_view_1920x1080.png", "start_page_1920x1080.png"):
+        _not_blank(SHOTS / name)
