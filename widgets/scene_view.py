@@ -384,7 +384,7 @@ def default_view(points: np.ndarray, cameras_from_world: list, aspect: float, vi
         X = centres if len(centres) else np.zeros((1, 3))
     n_p = min(len(points), len(X))
     tan_v = FIT_MARGIN * math.tan(math.radians(view_angle_deg) / 2.0)
-    tan_h = tan_v * aspect
+    tan_h = tan_v * (aspect if aspect > 0 else 1.0)  # a pane not laid out yet has no size
     best = None
     for elevation in np.radians(VIEW_ELEVATIONS_DEG):
         for azimuth in np.radians(VIEW_AZIMUTHS_DEG):
