@@ -42,6 +42,7 @@ CAMERA_COLOR = "orange"
 LINE_COLOR = "deepskyblue"
 FIELD_COLOR = "yellow"
 GRID_COLOR = "#6a6a6a"
+BACKGROUND_COLOR = "#202020"
 HIGHLIGHT_COLOR = "magenta"
 AXIS_RGB = np.array([[230, 40, 40], [40, 200, 40], [60, 90, 255]], np.uint8)
 #: a cone is drawn up to this half-angle; a wider field of view gets a spherical cap
@@ -439,7 +440,7 @@ class SceneView(QWidget):
         self.plotter = QtInteractor(self, multi_samples=1)
         self.plotter.enable_anti_aliasing("fxaa")
         layout.addWidget(self.plotter.interactor, 1)
-        self.plotter.set_background("#202020")
+        self.plotter.set_background(BACKGROUND_COLOR)
         self.plotter.add_axes()  # the orientation marker in the corner
         self.actors: dict[str, object] = {}
         self.visible = {kind: True for kind in KINDS}

@@ -79,6 +79,7 @@ def main(out_dir: str, tag: str) -> int:
         info["scene_3d_tab"] = geometry()
         w.screen().grabWindow(w.winId()).save(str(out / f"main_window_{tag}_3d.png"))
     sv.save_screenshot(out / f"scene_view_{tag}.png")
+    info["scene_background"] = [round(255 * c) for c in sv.plotter.renderer.GetBackground()]  # as drawn
     w.file_features.remember(folder)  # a project worked on: the start page lists it
     w.undo_stack.setClean()
     w.document.replace(None)

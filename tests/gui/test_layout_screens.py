@@ -11,9 +11,12 @@ import sys
 from pathlib import Path
 
 import cv2
+import numpy as np
 import pytest
+from pyvista import Color
 
 from tests.conftest import screenshot_folder
+from widgets.scene_view import CAMERA_COLOR
 
 pytestmark = [pytest.mark.vtk, pytest.mark.slow]
 SCRIPT = Path(__file__).with_name("layout_shot.py")
@@ -30,9 +33,27 @@ def shoot(width: int, height: int) -> dict:
     return json.loads(run.stdout.strip().splitlines()[-1])
 
 
+#: the 3D pane's screenshot shows the scene: at least this fraction of its pixels differ from the pane's background
+#: (with nothing reconstructed, the world axes alone cover about 1 %), and the cameras' frusta are drawn in their
+#: colour on at least this many pixels (none without a reconstruction)
+MIN_DRAWN_FRACTION = 0.025
+MIN_CAMERA_PIXELS = 200
+
+
 def _not_blank(path: Path) -> None:
     img = cv2.imread(str(path))
     assert img is not None and img.std() > 20  # a real picture, not one colour
+
+
+def _scene_drawn(path: Path, background_rgb) -> None:
+    """The 3D pane's screenshot is not its background alone: points and grid cover part of it, cameras are drawn."""
+    img = cv2.imread(str(path))
+    assert img is not None
+    rgb = img[..., ::-1].astype(int)
+    drawn = np.abs(rgb - np.asarray(background_rgb)).max(axis=2) > 24
+    assert drawn.mean() >= MIN_DRAWN_FRACTION, (path.name, drawn.mean())
+    camera = np.abs(rgb - Color(CAMERA_COLOR).int_rgb).max(axis=2) < 40
+    assert camera.sum() >= MIN_CAMERA_PIXELS, (path.name, camera.sum())
 
 
 def test_small_screen_gives_the_3d_pane_its_own_tab():
@@ -47,9 +68,9 @@ def test_small_screen_gives_the_3d_pane_its_own_tab():
     assert info["dock"] >= 300 and info["steps_fit"]          # every step visible without scrolling
     assert info["curved_lines"] and min(info["curved_lines"]) > 2   # calibrated: lines drawn curved
     assert info["start_page"] == {"new": True, "recent": 1}
-    for name in ("main_window_1366x768.png", "main_window_1366x768_3d.png", "scene_view_1366x768.png",
-                 "start_page_1366x768.png"):
+    for name in ("main_window_1366x768.png", "main_window_1366x768_3d.png", "start_page_1366x768.png"):
         _not_blank(SHOTS / name)
+    _scene_drawn(SHOTS / "scene_view_1366x768.png", info["scene_background"])
 
 
 def test_full_hd_screen_shows_images_3d_and_walkthrough_side_by_side():
@@ -59,5 +80,6 @@ def test_full_hd_screen_shows_images_3d_and_walkthrough_side_by_side():
     assert info["scene"]["visible"] and info["scene"]["width"] >= 0.25 * info["window"][0]
     assert info["pair"][0] >= 0.3 * info["window"][0] and info["dock"] >= 340 and info["steps_fit"]
     assert info["start_page"] == {"new": True, "recent": 1}
-    for name in ("main_window_1920x1080.png", "scene_view_1920x1080.png", "start_page_1920x1080.png"):
+    for name in ("main_window_1920x1080.png", "start_page_1920x1080.png"):
         _not_blank(SHOTS / name)
+    _scene_drawn(SHOTS / "scene_view_1920x1080.png", info["scene_background"])

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from tests.conftest import screenshot_folder
+from tests.gui.test_scene_view_framing import MIN_CAMERA_GAP_PX
 
 pytestmark = [pytest.mark.gui, pytest.mark.vtk, pytest.mark.slow]
 SCRIPT = Path(__file__).with_name("walk_shot.py")
@@ -37,13 +38,15 @@ def test_multi_view_screenshot_shows_the_posed_cameras_of_the_loop():
     assert statuses[-1] == "done" and statuses.count("done") >= 10, statuses
     assert not info["compact"] and info["scene"]["visible"] and info["scene"]["width"] >= 400
     assert "loop gap after the global bundle adjustment" in info["details"]
-    # every view posed and drawn: 8 segments per camera frustum, all six centres inside the 3D pane, spread
-    # over a good part of it (a loop, not one dot and not off to a corner)
+    # every view posed and drawn: 8 segments per camera frustum, all six centres inside the 3D pane, each camera
+    # told apart from the others (the framing measure of tests/gui/test_scene_view_framing.py: a loop, not one dot)
+    # and the loop around the middle of the pane (not off to a corner)
     assert info["posed"] == info["n_views"] == N_VIEWS and info["camera_segments"] == 8 * N_VIEWS
     assert all(info["centres_inside"])
     xy = np.array(info["centres_display"])
     w, h = info["pane_size"]
-    assert np.ptp(xy[:, 0]) > 0.15 * w and np.ptp(xy[:, 1]) > 0.15 * h
+    gaps = np.linalg.norm(xy[:, None] - xy[None], axis=2)[np.triu_indices(len(xy), 1)]
+    assert gaps.min() >= MIN_CAMERA_GAP_PX, gaps
     assert np.all(np.abs(xy.mean(axis=0) - [w / 2, h / 2]) < [0.2 * w, 0.2 * h])
     img = cv2.imread(str(shots / "walkthrough_multi_view.png"))
     assert img is not None and img.shape[1] >= 1600 and img.std() > 20    # a real picture, not one colour

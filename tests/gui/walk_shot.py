@@ -5,7 +5,8 @@
 
 Copies sample_projects/fisheye_room_walk into a temporary samples folder, opens it from File > Sample projects,
 runs the whole walkthrough from its "Run all" button, selects the multi-view step, hides the field-of-view
-glyphs and looks down on the loop in the 3D pane, saves
+glyphs and looks down on the loop in the 3D pane (framed on the cameras and the bulk of the points, as Reset view
+frames), saves
 OUT_DIR/walkthrough_multi_view.png and prints one JSON line: statuses, the 3D pane's geometry and actors, the
 camera centres of the reconstruction in the pane's display pixels (and which lie inside the pane)."""
 
@@ -34,7 +35,7 @@ def main(out_dir: str) -> int:
     from app.document import Document
     from app.main_window import MainWindow, fit_to_screen
     from tests.gui.walk_sample import open_from_samples_menu, samples_copy
-    from widgets.scene_view import project_to_display
+    from widgets.scene_view import project_to_display, view_bounds
 
     samples = samples_copy(Path(tempfile.mkdtemp(prefix="omnisfm-walk-")))
     w = MainWindow(Document(), show_3d=True, samples_dir=samples, layout="auto")      # as run_app does
@@ -52,12 +53,12 @@ def main(out_dir: str) -> int:
     # as a user looking at the loop would: hide the field-of-view glyphs (toolbar) and turn the view to look
     # down on the walk (world = camera 0: y down), the room's walls around it
     sv.kind_actions["fields"].trigger()
+    rec = w.document.project.reconstruction
     sv.plotter.view_vector((0.0, -1.0, 0.0), viewup=(0.0, 0.0, 1.0), render=False)
-    sv.plotter.reset_camera(render=False)
+    sv.plotter.reset_camera(render=False, bounds=view_bounds(rec, sv.shown_points))  # as Reset view frames
     sv.plotter.camera.zoom(1.25)          # a turn of the wheel: the loop larger, the walls still in view
     sv.plotter.render()
     wait(app, 0.5)
-    rec = w.document.project.reconstruction
     centres = rec.camera_centres()[rec.pose_valid]
     display, _, inside = project_to_display(sv.plotter.renderer, centres)
     cameras = sv.actors.get("cameras")
