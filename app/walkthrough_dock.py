@@ -16,6 +16,7 @@ fields marks the affected steps stale.
 from __future__ import annotations
 
 import html
+import time
 from dataclasses import replace
 
 import numpy as np
@@ -69,6 +70,9 @@ class WalkthroughDock:
         window.addDockWidget(Qt.DockWidgetArea.RightDockWidgetArea, self.dock)
         self.plan: list[int] = []
         self.running: int | None = None
+        self.run_size = 0          # the number of steps of the current (or last) run, the steps of it that ended
+        self.run_ended: list[int] = []
+        self._run_started = 0.0
         self._job = None
         self.failed: dict[int, str] = {}
         self._applying = False
@@ -213,14 +217,28 @@ class WalkthroughDock:
             self.window.jobs.cancel()
             self.running = None
             self.panel.set_busy(False)
-            self.panel.progress_label.setText("Cancelled; the earlier results are kept")
+            self.panel.progress_label.setText(f"Cancelled after {len(self.run_ended)} of {self.run_size} steps; the "
+                                              f"earlier results are kept")
             self.refresh()
 
     # ---- jobs ---------------------------------------------------------------------------------------
     def _start(self, plan: list[int]) -> None:
         self._read_input()
         self.plan = plan
+        self.run_size, self.run_ended, self._run_started = len(plan), [], time.perf_counter()
         self._next()
+
+    def _run_fraction(self, step_fraction: float) -> float:
+        """The fraction (0..1) of the run done when its current step is at ``step_fraction``: the progress bar
+        counts the run's steps, so it does not fall back to 0 % at each step."""
+        return (len(self.run_ended) + min(max(step_fraction, 0.0), 1.0)) / max(self.run_size, 1)
+
+    def _end_run(self) -> None:
+        """The run's last step ended with a result: the bar full and the text naming what ran (not the last
+        progress message of the last step)."""
+        titles = [self.walk.specs[k].title for k in self.run_ended]
+        what = titles[0] if len(titles) == 1 else f"{len(titles)} steps, {titles[0]} to {titles[-1]}"
+        self.panel.set_progress(1.0, f"Done: {what}, in {time.perf_counter() - self._run_started:.1f} s")
 
     def _next(self) -> None:
         if not self.plan:
@@ -235,13 +253,14 @@ class WalkthroughDock:
             self.plan = []
             self.running = None
             self.failed[k] = str(exc)
+            self.panel.progress_label.setText(f"Not run: {self.walk.specs[k].title}: {exc}")
             self.panel.set_busy(False)
             self.refresh()
             return
         self.running = k
         self.failed.pop(k, None)
         self.panel.set_busy(True)
-        self.panel.set_progress(0.0, f"{self.walk.specs[k].title}: started")
+        self.panel.set_progress(self._run_fraction(0.0), f"{self.walk.specs[k].title}: started")
         walk = self.walk
         self.refresh()  # all GUI work before the worker starts: it then competes only with the event loop
         self._job = None  # (a job of ours that this start supersedes is not "another job")
@@ -252,6 +271,7 @@ class WalkthroughDock:
         if walk is not self.walk:
             return
         self.running = None
+        self.run_ended.append(k)
         if outcome.new_matches:
             outcome = self._add_matches(outcome)
         self.walk.accept(k, outcome)
@@ -262,8 +282,11 @@ class WalkthroughDock:
             self.window.show_3d_pane()          # the multi-view result is the poses and points in 3D
         if outcome.result.verdict == "failed":  # Run all stops at a failed step, its reason in the panel
             self.plan = []
-            self.panel.set_progress(1.0, f"Stopped at {outcome.title}: {outcome.result.verdict_reasons[0]}"
-                                    if outcome.result.verdict_reasons else f"Stopped at {outcome.title}")
+            self.panel.set_progress(self._run_fraction(0.0), f"Stopped at {outcome.title}: "
+                                    f"{outcome.result.verdict_reasons[0]}" if outcome.result.verdict_reasons
+                                    else f"Stopped at {outcome.title}")
+        elif not self.plan:
+            self._end_run()
         self._next()
 
     def _add_matches(self, outcome):
@@ -301,7 +324,7 @@ class WalkthroughDock:
 
     def _on_progress(self, fraction: float, message: str) -> None:
         if self.running is not None:
-            self.panel.set_progress(fraction, message)
+            self.panel.set_progress(self._run_fraction(fraction), message)
 
     def _on_cancelled(self, name: str) -> None:
         # the runner reports only a job that cancel() stopped and no newer job replaced: while a step
@@ -321,6 +344,7 @@ class WalkthroughDock:
     def _on_failed(self, message: str) -> None:
         if self.running is not None:
             self.failed[self.running] = message
+            self.panel.progress_label.setText(f"Failed at {self.walk.specs[self.running].title}: {message}")
             self.plan = []
             self.running = None
             self.panel.set_busy(False)
@@ -346,6 +370,9 @@ class WalkthroughDock:
         inp = self.walk.input
         self.panel.set_pair_text("no image pair" if inp is None else
                                  f"images {inp.pair[0]}–{inp.pair[1]}, {len(inp.matches)} matches")
+        self.panel.pair_label.setToolTip("" if inp is None else
+                                         f"The point tracks seen in both images {inp.pair[0]} and {inp.pair[1]} (the "
+                                         f"pair view lists also the tracks seen in one of them)")
         self.panel.set_steps([s.title for s in self.walk.specs], self.statuses(),
                              [self.walk.unavailable(k) for k in range(len(self.walk))])
         self.run_all_action.setEnabled(inp is not None)

@@ -332,7 +332,10 @@ class PairView(QWidget):
         if self.table is not None:
             self.table.set_selection(self.selected_points)
         n_in = "" if inlier is None else f", {int(inlier.sum())} inliers"
-        self.status.setText(f"{len(ids)} point tracks{n_in}, {len(lids)} line tracks"
+        # the tracks seen in both images are the pair's matches (the walkthrough's count); the others are seen in
+        # one of them and in another image of the project
+        n_both = int(np.sum(np.all(np.isfinite(a), axis=1) & np.all(np.isfinite(b), axis=1)))
+        self.status.setText(f"{len(ids)} point tracks, {n_both} in both images{n_in}, {len(lids)} line tracks"
                             + self._pending_hint())
 
     def _pending_hint(self) -> str:

@@ -128,6 +128,7 @@ class WalkthroughPanel(QWidget):
         self.progress.setTextVisible(True)
         self.progress_label = QLabel("")
         self.progress_label.setWordWrap(True)
+        self.progress_label.setTextFormat(Qt.TextFormat.PlainText)  # a "<" in a reason is text, not markup
 
         self.setMinimumWidth(300)
         self.details = QLabel("Select a step and press Run.")
@@ -229,15 +230,15 @@ class WalkthroughPanel(QWidget):
         self.theta_plot.set_curves(curves)
 
     def set_busy(self, busy: bool) -> None:
+        """Buttons for a running (or an ended) run; the progress bar keeps what the run reached."""
         self._busy = busy
         self._update_run_button()
         self.run_all_button.setEnabled(not busy)
         self.family_combo.setEnabled(not busy)
         self.cancel_button.setEnabled(busy)
-        if not busy:
-            self.progress.setValue(0)
 
     def set_progress(self, fraction: float, message: str) -> None:
+        """The bar at ``fraction`` (0..1) of the run, ``message`` below it (kept when empty)."""
         if math.isfinite(fraction):
             self.progress.setValue(int(round(1000 * min(max(fraction, 0.0), 1.0))))
         if message:
