@@ -1,4 +1,5 @@
-"""The side-by-side pair view: choose images i and j, see and edit their correspondences.
+"""The pair view: choose images i and j, see and edit their correspondences. The two images are shown side by
+side, or one above the other when that draws them larger (a tall pane: :func:`stack_pair`), on every resize.
 
 Modes (the ``mode_actions``): "select" (press a marker to select it, drag it to adjust, drag the
 image to pan), "points" (click a point in one view and its match in the other: a new track; with a
@@ -23,6 +24,16 @@ from widgets.correspondence_view import CorrespondenceView
 
 MODES = ("select", "points", "lines")
 FILTERS = ("all", "inliers", "outliers", "both")
+
+
+def stack_pair(area_w: float, area_h: float, image_w: float, image_h: float) -> bool:
+    """Whether two images of ``image_w`` x ``image_h`` px, each scaled to fit its half of an ``area_w`` x ``area_h``
+    px area, are drawn larger one above the other than side by side."""
+    if min(area_w, area_h, image_w, image_h) <= 0:
+        return False
+    side_by_side = min(area_w / (2.0 * image_w), area_h / image_h)
+    stacked = min(area_w / image_w, area_h / (2.0 * image_h))
+    return stacked > side_by_side
 
 
 def common_prefix(names: list[str]) -> str:
@@ -182,7 +193,7 @@ class PairView(QWidget):
         self.result_label.setWordWrap(True)
 
         self.views = (CorrespondenceView(), CorrespondenceView())
-        splitter = QSplitter(Qt.Orientation.Horizontal)
+        self.splitter = splitter = QSplitter(Qt.Orientation.Horizontal)
         for side, view in enumerate(self.views):
             view.setToolTip("")
             view.clicked.connect(lambda x, y, s=side: self._on_click(s, x, y))
@@ -265,7 +276,25 @@ class PairView(QWidget):
                 view.clear()
             elif not view.set_image(self.paths[pair[side]]):
                 self.status.setText(f"Cannot read {self.paths[pair[side]]}")
+        self._orient_views()
         self._show()
+
+    def _orient_views(self) -> None:
+        """Side by side or one above the other, whichever draws the images larger in the splitter's area."""
+        rects = [v.scene().sceneRect() for v in self.views if v.has_image]
+        if not rects:
+            return
+        w, h = max(r.width() for r in rects), max(r.height() for r in rects)
+        size = self.splitter.size()
+        wanted = Qt.Orientation.Vertical if stack_pair(size.width(), size.height(), w, h) else Qt.Orientation.Horizontal
+        if self.splitter.orientation() != wanted:
+            self.splitter.setOrientation(wanted)
+            half = (size.height() if wanted == Qt.Orientation.Vertical else size.width()) // 2
+            self.splitter.setSizes([half, half])
+
+    def resizeEvent(self, event) -> None:
+        super().resizeEvent(event)
+        self._orient_views()
 
     # ---- data -----------------------------------------------------------------------------------
     def link_table(self, table: CorrespondenceTable) -> None:

@@ -213,3 +213,28 @@ def test_editing_actions_wait_for_a_project(qtbot, tmp_path):
     assert not any(a.isEnabled() for a in actions)
     assert w.open_project(sample_copy(tmp_path))
     assert all(a.isEnabled() for a in actions)
+
+
+# ---- the pair's images ----------------------------------------------------------------------------------
+def test_the_pair_images_stack_in_a_tall_pane_and_sit_side_by_side_in_a_wide_one(qtbot, shared_data):
+    """Two 748 x 480 fisheye2 photographs in a pane as tall as it is wide (the pair column beside the 3D pane at
+    1920x1080) used to be drawn side by side at under half their size; one above the other they are drawn larger.
+    A wide pane keeps them side by side."""
+    from widgets.pair_view import PairView
+
+    paths = [shared_data / "omni" / "ocamcalib_fisheye2" / f"Fisheye2_{k}.jpg" for k in (6, 13)]
+    pv = PairView()
+    qtbot.addWidget(pv)
+    pv.set_images(paths, [p.name for p in paths])
+    for size, above in (((720, 760), True), ((1400, 520), False), ((720, 760), True)):
+        pv.resize(*size)
+        pv.show()
+        qtbot.waitExposed(pv)
+        qtbot.wait(50)
+        v0, v1 = (v.mapTo(pv, v.rect().topLeft()) for v in pv.views)
+        assert (v1.y() > v0.y() and v1.x() == v0.x()) if above else (v1.x() > v0.x() and v1.y() == v0.y()), size
+        area = pv.splitter.size()
+        # each image drawn as large as its half of the pane allows, within the handle's few pixels
+        best = max(min(area.width() / (2 * 748), area.height() / 480), min(area.width() / 748, area.height() / 960))
+        for view in pv.views:
+            assert view.zoom == pytest.approx(best, rel=0.04), (size, view.zoom, best)
