@@ -3,8 +3,8 @@
     python tests/gui/layout_shot.py OUT_DIR TAG
 
 Opens a noisy copy of the fish-eye sample with two line correspondences, fits the window to the screen as the
-app does, runs the whole calibration walkthrough from its "Run all" button, shows the pair view (and, in the
-compact layout, the 3D tab), saves OUT_DIR/main_window_TAG.png (+ _3d.png), the 3D pane alone as
+app does, runs the whole calibration walkthrough from its "Run all" button, selects its result step, shows the
+pair view (and, in the compact layout, the 3D tab), saves OUT_DIR/main_window_TAG.png (+ _3d.png), the 3D pane alone as
 OUT_DIR/scene_view_TAG.png, then closes the project and saves the start page as OUT_DIR/start_page_TAG.png, and
 prints the pane geometry as one JSON line. Per-user preferences go to a temporary folder."""
 
@@ -56,7 +56,7 @@ def main(out_dir: str, tag: str) -> int:
     QTest.mouseClick(wt.panel.run_all_button, Qt.MouseButton.LeftButton)
     wait(app, 120, lambda: wt.running is None and not wt.plan)
     w.editing.tabs.setCurrentWidget(w.editing.pair_view)
-    wt.panel.step_list.setCurrentRow(wt.walk.index("bundle"))
+    wt.panel.step_list.setCurrentRow(wt.walk.index("statistics"))  # the result: its residuals and θ(r)
     wait(app, 1.5)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
