@@ -12,7 +12,7 @@ import json
 import sys
 from pathlib import Path
 
-from PySide6.QtCore import QSettings, QSize, Qt, QUrl
+from PySide6.QtCore import QSettings, QSize, Qt, QTimer, QUrl
 from PySide6.QtGui import QAction, QDesktopServices, QIcon, QImageReader, QKeySequence, QPixmap, QUndoStack
 from PySide6.QtWidgets import (QApplication, QDockWidget, QFileDialog, QHBoxLayout, QLabel, QListView,
                                QListWidget, QListWidgetItem, QMainWindow, QMessageBox,
@@ -271,6 +271,12 @@ class MainWindow(QMainWindow):
                 self.compact = compact
                 self._place_scene_view()
                 self.share_docks()
+        walkthrough = getattr(self, "walkthrough", None)
+        if walkthrough is not None and walkthrough.dock.isVisible() and \
+                walkthrough.dock.width() < walkthrough.panel.minimumWidth():
+            # squeezed while the layout changed (144 px after a live resize to 1366x740, its buttons and pair text
+            # cut, and so it stayed): sized again once the layout has settled
+            QTimer.singleShot(0, self.share_docks)
 
     def share_docks(self) -> None:
         """Dock sizes for the current window size: the walkthrough ~340 px wide, the table ~22 % high."""

@@ -1,11 +1,13 @@
 """The main window's layout follows a live resize (run under ``xvfb-run -a -s "-screen 0 1920x1080x24"``):
-narrower than COMPACT_WIDTH the 3D pane becomes a "3D" tab, wider it is a column again, and the 3D pane's
-toolbars show every item (nothing hidden behind the "»" extension button) at 1920x1080 and at 1366x768."""
+narrower than COMPACT_WIDTH the 3D pane becomes a "3D" tab, wider it is a column again, the 3D pane's
+toolbars show every item (nothing hidden behind the "»" extension button) and the walkthrough dock shows its
+buttons and its pair text whole, the rest reachable by its scrollbar, at 1920x1080 and at 1366x768 and back."""
 
 from __future__ import annotations
 
 import pytest
-from PySide6.QtWidgets import QToolButton
+from PySide6.QtCore import QPoint
+from PySide6.QtWidgets import QScrollArea, QToolButton
 
 from app.document import Document
 from app.main_window import COMPACT_WIDTH, MainWindow
@@ -20,6 +22,26 @@ def hidden_items(toolbar) -> bool:
     return button is not None and button.isVisible()
 
 
+def dock_clipped(w) -> list[str]:
+    """What of the walkthrough dock a user cannot see whole: its buttons or its pair text cut by the dock's
+    width, or a panel taller than the dock without a scrollbar to reach the rest."""
+    scroll = w.walkthrough.dock.findChild(QScrollArea)
+    viewport, panel = scroll.viewport(), w.walkthrough.panel
+    out = []
+    for name in ("run_button", "run_all_button", "cancel_button"):
+        b = getattr(panel, name)
+        right = b.mapTo(viewport, QPoint(b.width(), 0)).x()
+        if right > viewport.width() or b.width() < b.minimumSizeHint().width():
+            out.append(name)
+    label = panel.pair_label
+    if label.fontMetrics().horizontalAdvance(label.text()) > label.width() or \
+            label.mapTo(viewport, QPoint(label.width(), 0)).x() > viewport.width():
+        out.append("pair text")
+    if panel.height() > viewport.height() and not scroll.verticalScrollBar().isVisible():
+        out.append("no scrollbar")
+    return out
+
+
 def test_the_3d_pane_follows_a_live_resize(qtbot, tmp_path):
     folder = tmp_path / "room"
     save_project(room_project(folder))
@@ -28,6 +50,7 @@ def test_the_3d_pane_follows_a_live_resize(qtbot, tmp_path):
     w.resize(1900, 1000)
     w.show()
     qtbot.waitExposed(w)
+    qtbot.wait(1000)          # the window settled, as a user finds it before resizing it
     scene, tabs, splitter = w.scene_view, w.editing.tabs, w.project_page
     sizes = []
     for width, height in ((1900, 1000), (1366, 740), (1900, 1000)):
@@ -36,6 +59,7 @@ def test_the_3d_pane_follows_a_live_resize(qtbot, tmp_path):
         qtbot.wait(100)
         compact = width < COMPACT_WIDTH
         assert w.compact == compact
+        assert dock_clipped(w) == [], width     # as the resize left it, before any other click
         assert (tabs.indexOf(scene) >= 0) == compact and (splitter.indexOf(scene) >= 0) == (not compact)
         if compact:
             tabs.setCurrentWidget(scene)
