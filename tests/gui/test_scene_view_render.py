@@ -11,20 +11,9 @@ from vtkmodules.util.numpy_support import vtk_to_numpy
 from core.geometry.transforms import Rigid3
 from core.io.export import PointQuality
 from core.scene.project import Reconstruction
-from widgets.scene_view import SceneView
+from tests.gui.test_scene_view import view  # noqa: F401  (the pane fixture)
 
 pytestmark = pytest.mark.vtk
-
-
-@pytest.fixture
-def view(qtbot):
-    v = SceneView()
-    qtbot.addWidget(v)
-    v.resize(800, 600)
-    v.show()
-    qtbot.waitExposed(v)
-    yield v
-    v.close()
 
 
 def scene(n_plane: int, n_free: int, seed: int = 0) -> Reconstruction:

@@ -7,29 +7,12 @@ from __future__ import annotations
 import re
 
 import pytest
-from PySide6.QtWidgets import QMessageBox
 
-from app.document import Document
-from app.main_window import MainWindow
-from core.io.project import load_project
+from tests.gui.editing_helpers import open_window
 from tests.gui.walk_sample import open_from_samples_menu, samples_copy
 from tests.gui.walkthrough_samples import copy_sample
 
 pytestmark = pytest.mark.gui
-
-
-@pytest.fixture(autouse=True)
-def discard_on_close(monkeypatch):
-    monkeypatch.setattr(QMessageBox, "question", lambda *a, **k: QMessageBox.StandardButton.Discard)
-
-
-def make_window(qtbot, project=None, **kwargs):
-    w = MainWindow(Document(project), show_3d=False, **kwargs)
-    qtbot.addWidget(w)
-    w.resize(1500, 950)
-    w.show()
-    qtbot.waitExposed(w)
-    return w
 
 
 def wait_idle(qtbot, wt, timeout=120000):
@@ -41,7 +24,7 @@ def test_the_progress_bar_counts_the_run_and_ends_full_with_what_ran(qtbot, tmp_
     """It used to go from 0 to 100 % at every step and drop back to "0%" when Run all ended, under the last
     step's last progress message."""
     folder, _ = copy_sample(tmp_path / "room")
-    w = make_window(qtbot, load_project(folder))
+    w = open_window(qtbot, folder, size=(1500, 950))
     wt, panel = w.walkthrough, w.walkthrough.panel
     seen: list[tuple[int, str]] = []
     w.jobs.progress.connect(lambda *_: seen.append((panel.progress.value(), panel.progress_label.text())))
@@ -62,7 +45,7 @@ def test_the_progress_bar_counts_the_run_and_ends_full_with_what_ran(qtbot, tmp_
 def test_matching_reports_its_matches_not_zero_inliers(qtbot, tmp_path):
     """The Matching step classifies nothing: it used to report "inliers: 0 of 600"."""
     folder, _ = copy_sample(tmp_path / "room")
-    w = make_window(qtbot, load_project(folder))
+    w = open_window(qtbot, folder, size=(1500, 950))
     wt, panel = w.walkthrough, w.walkthrough.panel
     n = len(wt.walk.input.matches)
     k = wt.walk.index("matching")
@@ -85,7 +68,7 @@ def test_the_pairs_matches_are_the_pair_views_tracks_seen_in_both_images(qtbot, 
     """On the six-image walk sample the pair view lists every track seen in image 0 or 1 (652), the walkthrough
     counts the pair's matches (the tracks seen in both, 312): the pair view used to give only its total, so the two
     numbers seemed to disagree."""
-    w = make_window(qtbot, samples_dir=samples_copy(tmp_path))
+    w = open_window(qtbot, None, size=(1500, 950), samples_dir=samples_copy(tmp_path))
     open_from_samples_menu(w)
     project = w.document.project
     seen_in = [set(project.points.track_column[project.points.image_column == k].tolist()) for k in (0, 1)]
