@@ -162,8 +162,8 @@ class WalkthroughPanel(QWidget):
         self.pair_label.setText(text)
 
     def set_steps(self, titles, statuses, reasons=None) -> None:
-        """One row per step: its number, title and status badge (greyed when stale); a step with a
-        reason (why it cannot run) is disabled with the reason as its tooltip."""
+        """One row per step: its number, title and status badge (greyed when stale), its tooltip the whole title
+        with the status; a step with a reason (why it cannot run) is disabled with the reason in its tooltip."""
         row = self.step_list.currentRow()
         self.reasons = list(reasons) if reasons is not None else [None] * len(titles)
         statuses = ["unavailable" if r else s for s, r in zip(statuses, self.reasons)]
@@ -186,7 +186,7 @@ class WalkthroughPanel(QWidget):
             reason = self.reasons[k]
             flags = item.flags()
             item.setFlags(flags & ~Qt.ItemFlag.ItemIsEnabled if reason else flags | Qt.ItemFlag.ItemIsEnabled)
-            item.setToolTip(reason or f"{title}: {status}")
+            item.setToolTip(f"{title}: {reason or status}")   # the whole title: a narrow list elides it
         self.step_list.setCurrentRow(min(max(row, 0), len(titles) - 1))
         self.step_list.blockSignals(False)
         self._update_run_button()

@@ -78,3 +78,17 @@ def test_the_pairs_matches_are_the_pair_views_tracks_seen_in_both_images(qtbot, 
     status = w.editing.pair_view.status.text()
     assert f"{both} matches" in pair_text, pair_text
     assert status.startswith(f"{either} point tracks, {both} in both images"), status
+
+
+def test_every_step_row_names_its_whole_title_on_hover(qtbot, tmp_path):
+    """In a narrow dock (1366x768) the list elides long titles ("Guided matching an…el refinement"); the rows of
+    the steps that do not apply used to show only the reason on hover, not which step it is."""
+    folder, _ = copy_sample(tmp_path / "room")
+    w = open_window(qtbot, folder, size=(1500, 950))
+    wt, lst = w.walkthrough, w.walkthrough.panel.step_list
+    unavailable = [k for k in range(len(wt.walk)) if wt.walk.unavailable(k) is not None]
+    assert unavailable
+    for k, spec in enumerate(wt.walk.specs):
+        assert lst.item(k).toolTip().startswith(f"{spec.title}: "), lst.item(k).toolTip()
+    for k in unavailable:
+        assert wt.walk.unavailable(k) in lst.item(k).toolTip()
