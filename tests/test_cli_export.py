@@ -47,6 +47,8 @@ def test_export_all_three_formats(project_dir, tmp_path):
     rgb_ply = np.column_stack([v["red"], v["green"], v["blue"]])[:60]
     rgb_colmap = np.array([points[j + 1]["rgb"] for j in range(60)])
     np.testing.assert_array_equal(rgb_ply, rgb_colmap)
+    rgb_obj = parse_obj(tmp_path / "a.obj", with_colors=True)[2][:60]  # and in the OBJ, written in [0, 1]
+    np.testing.assert_allclose(255 * rgb_obj, rgb_ply, atol=1e-3)
     assert "PLY:" in out.stdout and "COLMAP:" in out.stdout
     # the header says how many colours came from the images (it said 0 when the command shared them)
     head = (tmp_path / "a.ply").read_bytes().split(b"end_header")[0].decode("ascii")

@@ -128,6 +128,7 @@ class WalkthroughPanel(QWidget):
         self.progress.setTextVisible(True)
         self.progress_label = QLabel("")
         self.progress_label.setWordWrap(True)
+        self.progress_label.setTextFormat(Qt.TextFormat.PlainText)  # a "<" in a reason is text, not markup
 
         self.setMinimumWidth(300)
         self.details = QLabel("Select a step and press Run.")
@@ -161,8 +162,8 @@ class WalkthroughPanel(QWidget):
         self.pair_label.setText(text)
 
     def set_steps(self, titles, statuses, reasons=None) -> None:
-        """One row per step: its number, title and status badge (greyed when stale); a step with a
-        reason (why it cannot run) is disabled with the reason as its tooltip."""
+        """One row per step: its number, title and status badge (greyed when stale), its tooltip the whole title
+        with the status; a step with a reason (why it cannot run) is disabled with the reason in its tooltip."""
         row = self.step_list.currentRow()
         self.reasons = list(reasons) if reasons is not None else [None] * len(titles)
         statuses = ["unavailable" if r else s for s, r in zip(statuses, self.reasons)]
@@ -185,7 +186,7 @@ class WalkthroughPanel(QWidget):
             reason = self.reasons[k]
             flags = item.flags()
             item.setFlags(flags & ~Qt.ItemFlag.ItemIsEnabled if reason else flags | Qt.ItemFlag.ItemIsEnabled)
-            item.setToolTip(reason or f"{title}: {status}")
+            item.setToolTip(f"{title}: {reason or status}")   # the whole title: a narrow list elides it
         self.step_list.setCurrentRow(min(max(row, 0), len(titles) - 1))
         self.step_list.blockSignals(False)
         self._update_run_button()
@@ -229,15 +230,15 @@ class WalkthroughPanel(QWidget):
         self.theta_plot.set_curves(curves)
 
     def set_busy(self, busy: bool) -> None:
+        """Buttons for a running (or an ended) run; the progress bar keeps what the run reached."""
         self._busy = busy
         self._update_run_button()
         self.run_all_button.setEnabled(not busy)
         self.family_combo.setEnabled(not busy)
         self.cancel_button.setEnabled(busy)
-        if not busy:
-            self.progress.setValue(0)
 
     def set_progress(self, fraction: float, message: str) -> None:
+        """The bar at ``fraction`` (0..1) of the run, ``message`` below it (kept when empty)."""
         if math.isfinite(fraction):
             self.progress.setValue(int(round(1000 * min(max(fraction, 0.0), 1.0))))
         if message:
