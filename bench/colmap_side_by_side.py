@@ -1,0 +1,208 @@
+"""COLMAP (pycolmap, the optional extra ``bench``) and ``omnisfm reconstruct`` on the same images, in one run.
+
+For each image set (the 15 images of ../shared/data/omni/ocamcalib_fisheye2 and the four-image subset of
+tests/test_cli_reconstruct.py, files 6, 13, 14, 15) it prints wall time, images registered, 3D points and the
+θ error against OCamCalib's ``calib_results.txt``: |θ(pixel) - θ_OCamCalib(pixel)| over every integer pixel
+within 0.85 r_max of OCamCalib's centre (r_max = :data:`R_MAX_PX`), median and maximum in degrees.
+
+COLMAP runs three ways, each from scratch (SIFT extraction, exhaustive matching, incremental mapping; one
+shared camera of the OPENCV_FISHEYE model, all cores):
+
+* ``defaults``: no camera parameters given;
+* ``focal prior``: f = r_max / (185° / 2) in radians (the nominal field of view of the lens, equidistant), the
+  principal point at the image centre, no distortion, given as a prior;
+* ``prior + principal point``: the same and ``ba_refine_principal_point``.
+
+``omnisfm reconstruct FOLDER --seed 1 --out RESULT.json`` runs as a user runs it (a subprocess on a fresh
+copy of the images, no prior), once per ``--ours`` option string (default: one run with no extra options).
+Speed is the ratio of the wall times of one run: ours / COLMAP's best (the prior + principal point row).
+
+    .venv/bin/python bench/colmap_side_by_side.py [--sets 15,4] [--ours ""] [--ours "--structure pairwise"]
+                                                  [--no-colmap]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import shlex
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from core.cameras.registry import camera_from_dict  # noqa: E402
+from core.io.ocamcalib import read_ocamcalib  # noqa: E402
+
+DATA = REPO.parent / "shared" / "data" / "omni" / "ocamcalib_fisheye2"
+CALIB = DATA / "calib_results.txt"
+#: OCamCalib's view-field radius of this lens (px): the θ error is judged within 0.85 of it
+R_MAX_PX = 289.0
+#: fraction of R_MAX_PX within which the θ error is judged (OCamCalib's board corners reach 0.89)
+JUDGED_FRACTION = 0.85
+#: the lens's nominal field of view (deg), the only prior COLMAP is given
+NOMINAL_FOV_DEG = 185.0
+SETS = {"15": tuple(range(1, 16)), "4": (6, 13, 14, 15)}
+COLMAP_RUNS = (("defaults", False, False), ("focal prior", True, False),
+               ("prior + principal point", True, True))
+BEST_COLMAP = "prior + principal point"
+
+
+@dataclass
+class Row:
+    """One run: label, images registered (of n), points, θ error median / max (deg, NaN without a camera),
+    wall seconds, a note."""
+
+    label: str
+    registered: int
+    n_images: int
+    points: int
+    theta_median: float
+    theta_max: float
+    seconds: float
+    note: str = ""
+
+
+def judged_pixels(ocam) -> np.ndarray:
+    """Every integer pixel (N, 2) [x, y] of the image within JUDGED_FRACTION * R_MAX_PX of OCamCalib's centre."""
+    w, h = ocam.image_size
+    xs, ys = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
+    px = np.column_stack([xs.ravel(), ys.ravel()])
+    row_c, col_c = ocam.center_rc
+    return px[np.hypot(px[:, 0] - col_c, px[:, 1] - row_c) <= JUDGED_FRACTION * R_MAX_PX]
+
+
+def theta_deg(rays: np.ndarray) -> np.ndarray:
+    """Angle from the optical axis (deg) of rays (N, 3)."""
+    return np.degrees(np.arccos(np.clip(rays[:, 2] / np.linalg.norm(rays, axis=1), -1.0, 1.0)))
+
+
+def error_stats(theta: np.ndarray, reference: np.ndarray) -> tuple[float, float]:
+    err = np.abs(theta - reference)
+    if not np.all(np.isfinite(err)):
+        return math.nan, math.nan
+    return float(np.median(err)), float(err.max())
+
+
+def copy_images(numbers, folder: Path) -> None:
+    folder.mkdir(parents=True)
+    for k in numbers:
+        shutil.copy(DATA / f"Fisheye2_{k}.jpg", folder / f"Fisheye2_{k}.jpg")
+
+
+# ---- COLMAP ------------------------------------------------------------------------------------------------
+def colmap_theta_deg(camera, pixels: np.ndarray) -> np.ndarray:
+    """θ (deg) of our pixels (N, 2) under a pycolmap camera: COLMAP's pixel centres are at +0.5 of ours, and
+    ``cam_from_img`` gives the point on the z = 1 plane (fine within 0.85 r_max: θ < 90°)."""
+    xy = np.asarray(camera.cam_from_img(pixels + 0.5), float)
+    return np.degrees(np.arctan(np.linalg.norm(xy, axis=1)))
+
+
+def run_colmap(numbers, work: Path, label: str, prior: bool, refine_pp: bool, reference: np.ndarray,
+               pixels: np.ndarray) -> Row:
+    import pycolmap
+
+    images = work / "images"
+    copy_images(numbers, images)
+    database = work / "database.db"
+    reader = pycolmap.ImageReaderOptions()
+    reader.camera_model = "OPENCV_FISHEYE"
+    if prior:
+        w, h = read_ocamcalib(CALIB).image_size
+        f = R_MAX_PX / math.radians(NOMINAL_FOV_DEG / 2)
+        reader.camera_params = ", ".join(f"{v:g}" for v in (f, f, w / 2, h / 2, 0, 0, 0, 0))
+    options = pycolmap.IncrementalPipelineOptions()
+    options.ba_refine_principal_point = refine_pp
+    pycolmap.set_random_seed(0)
+    t0 = time.perf_counter()
+    pycolmap.extract_features(database, images, camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader)
+    pycolmap.match_exhaustive(database)
+    models = pycolmap.incremental_mapping(database, images, work / "sparse", options)
+    seconds = time.perf_counter() - t0
+    if not models:
+        return Row(f"COLMAP, {label}", 0, len(numbers), 0, math.nan, math.nan, seconds, "no model")
+    rec = max(models.values(), key=lambda r: r.num_reg_images())
+    camera = next(iter(rec.cameras.values()))
+    med, mx = error_stats(colmap_theta_deg(camera, pixels), reference)
+    params = ", ".join(f"{v:.4g}" for v in camera.params)
+    return Row(f"COLMAP, {label}", rec.num_reg_images(), len(numbers), rec.num_points3D(), med, mx, seconds,
+               f"{len(models)} model(s); {camera.model.name} ({params})")
+
+
+# ---- ours --------------------------------------------------------------------------------------------------
+def run_ours(numbers, work: Path, extra: str, reference: np.ndarray, pixels: np.ndarray, seed: int) -> Row:
+    folder = work / "images"
+    copy_images(numbers, folder)
+    out = work / "RESULT.json"
+    command = [str(REPO / ".venv" / "bin" / "omnisfm"), "reconstruct", str(folder), "--seed", str(seed),
+               "--out", str(out), "--quiet", *shlex.split(extra)]
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    t0 = time.perf_counter()
+    done = subprocess.run(command, env=env, capture_output=True, text=True)
+    seconds = time.perf_counter() - t0
+    label = "omnisfm reconstruct" + (f" {extra}" if extra else "")
+    if done.returncode != 0 or not out.exists():
+        last = (done.stderr.strip().splitlines() or ["?"])[-1]
+        return Row(label, 0, len(numbers), 0, math.nan, math.nan, seconds, f"exit {done.returncode}: {last}")
+    doc = json.loads(out.read_text())
+    camera = camera_from_dict(doc["camera"])
+    med, mx = error_stats(theta_deg(camera.pixels_to_rays(pixels)), reference)
+    return Row(label, len(doc["poses"]), len(numbers), int(doc["points3d"]), med, mx, seconds,
+               f"{camera.model.name}; verdict {doc['verdict']['status']}")
+
+
+def print_table(name: str, rows: list[Row]) -> None:
+    best = next((r for r in rows if r.label == f"COLMAP, {BEST_COLMAP}"), None)
+    print(f"\n### {name}\n")
+    print("| run | images registered | points | θ error, median / max (deg) | wall s | wall / COLMAP best | note |")
+    print("|---|---|---|---|---|---|---|")
+    for r in rows:
+        ratio = f"{r.seconds / best.seconds:.2f}" if best is not None and best.registered else "–"
+        theta = "–" if math.isnan(r.theta_median) else f"{r.theta_median:.3f} / {r.theta_max:.3f}"
+        print(f"| {r.label} | {r.registered} / {r.n_images} | {r.points} | {theta} | {r.seconds:.1f} | {ratio} | "
+              f"{r.note} |", flush=True)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sets", default="15,4", help=f"image sets to run, of {', '.join(SETS)}")
+    ap.add_argument("--ours", action="append", default=None, metavar="OPTIONS",
+                    help="extra options of one omnisfm reconstruct run (repeatable; default one run without)")
+    ap.add_argument("--seed", type=int, default=1, help="omnisfm reconstruct --seed")
+    ap.add_argument("--no-colmap", action="store_true", help="only omnisfm (no ratio)")
+    ap.add_argument("--no-ours", action="store_true", help="only COLMAP")
+    args = ap.parse_args()
+    ours = [] if args.no_ours else args.ours if args.ours is not None else [""]
+    ocam = read_ocamcalib(CALIB)
+    pixels = judged_pixels(ocam)
+    reference = theta_deg(ocam.pixels_to_rays(pixels))
+    print(f"θ judged over {len(pixels)} pixels within {JUDGED_FRACTION} x {R_MAX_PX:g} px of OCamCalib's centre "
+          f"(row, col) = ({ocam.center_rc[0]:.1f}, {ocam.center_rc[1]:.1f})")
+    for name in args.sets.split(","):
+        if name not in SETS:
+            raise SystemExit(f"unknown set {name!r}; choose of {', '.join(SETS)}")
+        numbers = SETS[name]
+        rows = []
+        with tempfile.TemporaryDirectory() as tmp:
+            if not args.no_colmap:
+                for k, (label, prior, refine_pp) in enumerate(COLMAP_RUNS):
+                    rows.append(run_colmap(numbers, Path(tmp) / f"colmap{k}", label, prior, refine_pp,
+                                           reference, pixels))
+            for k, extra in enumerate(ours):
+                rows.append(run_ours(numbers, Path(tmp) / f"ours{k}", extra, reference, pixels, args.seed))
+        print_table(f"{len(numbers)} images (files {', '.join(map(str, numbers))})", rows)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
