@@ -55,6 +55,8 @@ from core.viewfield.precalibration import ViewField
 #: low-parallax points of a real sequence otherwise hold the damping up and the adjustment crawls (15 real
 #: fish-eye views: 333 iterations without, see bench/fisheye2_sequence.py)
 SEQUENCE_POINT_ITERATIONS = 3
+#: the structures of a reconstruction of a project matched here (``SequenceOptions.structure``)
+STRUCTURES = ("pairwise", "incremental")
 
 
 class SequenceInputError(InputError):
@@ -71,7 +73,9 @@ class SequenceOptions:
     pair_retries: a pair whose two-view run fails is retried this often with the next seeds; densify: after
     the sequence of a project, one more global adjustment over every track (:mod:`core.pipeline.multi_view.densify`): of a
     project matched here, every posed pair matched again through the poses; of a project with tracks of its
-    own, all of them (the sequence uses those of its chained pairs only)."""
+    own, all of them (the sequence uses those of its chained pairs only); structure: of a project matched here,
+    "pairwise" (this module: every chained pair autocalibrated, averaged, chained) or "incremental" (one pair
+    autocalibrated, the other images registered by absolute pose: :mod:`core.pipeline.multi_view.incremental`)."""
 
     camera: str = "auto"
     seed: int = 0
@@ -85,8 +89,11 @@ class SequenceOptions:
     refine_centre: bool = False
     pair_retries: int = 2
     densify: bool = True
+    structure: str = "pairwise"
 
     def __post_init__(self) -> None:
+        if self.structure not in STRUCTURES:
+            raise SequenceInputError(f"unknown structure {self.structure!r}; choose one of {', '.join(STRUCTURES)}")
         if self.camera not in CAMERA_CHOICES:
             raise SequenceInputError(f"unknown camera {self.camera!r}; choose one of {', '.join(CAMERA_CHOICES)}")
         if not (isinstance(self.seed, (int, np.integer)) and not isinstance(self.seed, bool) and self.seed >= 0):

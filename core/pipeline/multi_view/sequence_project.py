@@ -140,14 +140,14 @@ def match_all_pairs(images, vfs, n: int, reporter: Reporter = NULL_REPORTER, fea
     return matches
 
 
-def _match_pairs(images, vfs, n: int, reporter: Reporter, features=None
+def _match_pairs(matches: dict[tuple[int, int], np.ndarray], vfs, n: int
                  ) -> tuple[list[int], list[tuple[int, int, np.ndarray]], list[str]]:
-    """(order, pairs, notes): the image order chosen from the coherent counts of the matches
-    (:func:`core.pipeline.multi_view.view_graph.choose_pairs`; the project's own when all its links are strong) and the
-    pairs in chain positions (a, b, matches (M, 4) of images order[a], order[b])."""
+    """(order, pairs, notes) of the tentative matches of the image pairs (:func:`match_all_pairs`): the image
+    order chosen from their coherent counts (:func:`core.pipeline.multi_view.view_graph.choose_pairs`; the
+    project's own when all its links are strong) and the pairs in chain positions (a, b, matches (M, 4) of
+    images order[a], order[b])."""
     from core.pipeline.multi_view.view_graph import KEEP_ORDER_MIN_SUPPORT, choose_pairs, coherent_counts, pair_xy
 
-    matches = match_all_pairs(images, vfs, n, reporter, features=features)
     S = coherent_counts(matches, vfs)
     order, chosen = choose_pairs(S)
     notes = []
@@ -279,22 +279,33 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
         notes.append(f"the project's {set_aside.n_tracks} tracks do not link images {a} and {b}: every pair was "
                      f"matched here instead; they are kept in the project beside the new tracks")
     features = None
+    size = project.images[0].size
+    structure_reporter = SubReporter(reporter, 0.2 if not own_tracks else 0.0, 0.8 if options.densify else 1.0)
+    result = None
     if own_tracks:
         pairs = _pairs_from_tracks(project.points, n)
     else:
         features = detect_all(images, vfs, SubReporter(reporter, 0.0, 0.05))
-        order, pairs, order_notes = _match_pairs(images, vfs, n, SubReporter(reporter, 0.05, 0.2), features)
-        notes += order_notes
-    size = project.images[0].size
-    try:
-        result = reconstruct_sequence(pairs, n, [vfs[k] for k in order], size, project.fov_deg, options,
-                                      SubReporter(reporter, 0.2 if not own_tracks else 0.0,
-                                                  0.8 if options.densify else 1.0))
-    except EstimationError as exc:
-        if order == list(range(n)):
-            raise
-        raise EstimationError(_relabel(str(exc), order)) from exc
-    result = to_image_order(result, order)
+        matches = match_all_pairs(images, vfs, n, SubReporter(reporter, 0.05, 0.2), features=features)
+        if options.structure == "incremental":
+            from core.pipeline.multi_view.incremental import IncrementalError, reconstruct_incremental
+
+            try:
+                result = reconstruct_incremental(matches, n, vfs, size, project.fov_deg, options, structure_reporter)
+            except IncrementalError as exc:
+                notes.append(f"the incremental reconstruction stopped ({exc}): the pairwise one was run instead")
+        if result is None:
+            order, pairs, order_notes = _match_pairs(matches, vfs, n)
+            notes += order_notes
+    if result is None:
+        try:
+            result = reconstruct_sequence(pairs, n, [vfs[k] for k in order], size, project.fov_deg, options,
+                                          structure_reporter)
+        except EstimationError as exc:
+            if order == list(range(n)):
+                raise
+            raise EstimationError(_relabel(str(exc), order)) from exc
+        result = to_image_order(result, order)
     if options.densify:
         from core.pipeline.multi_view.densify import ALL_TRACKS, adjust_over_tracks, densify
 

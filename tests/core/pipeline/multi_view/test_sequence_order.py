@@ -114,10 +114,9 @@ def synthetic_project(tmp_path, n) -> Project:
     return load_project(folder)
 
 
-def test_a_well_ordered_turntable_keeps_its_order(monkeypatch):
+def test_a_well_ordered_turntable_keeps_its_order():
     matches, _ = synthetic_matches(list(range(N)))
-    monkeypatch.setattr(sequence_project, "match_all_pairs", lambda images, vfs, n, reporter, features=None: matches)
-    order, pairs, notes = sequence_project._match_pairs([None] * N, [VF] * N, N, FlagReporter())
+    order, pairs, notes = sequence_project._match_pairs(matches, [VF] * N, N)
     assert order == list(range(N))
     assert [(a, b) for a, b, _ in pairs[:N - 1]] == [(k, k + 1) for k in range(N - 1)]
     assert not any("image order chosen" in s for s in notes) and not any("weak links" in s for s in notes)
@@ -204,14 +203,13 @@ def test_the_15_real_fisheye_images_in_file_order_reach_ocamcalib(shared_data, t
     assert sum("unknown" in w for w in result.warnings) <= MAX_UNKNOWN_SCALES
 
 
-def test_an_image_that_matches_the_others_weakly_is_named_as_a_weak_link(monkeypatch):
+def test_an_image_that_matches_the_others_weakly_is_named_as_a_weak_link():
     """Every pair of the last image keeps only 40 of its matches: whatever the order, the chain reaches that
     image through a link under KEEP_ORDER_MIN_SUPPORT, and the notes name it."""
     matches, _ = synthetic_matches(list(range(N)))
     last = N - 1
     thin = {k: (m[:40] if last in k else m) for k, m in matches.items()}
-    monkeypatch.setattr(sequence_project, "match_all_pairs", lambda images, vfs, n, reporter, features=None: thin)
-    order, _, notes = sequence_project._match_pairs([None] * N, [VF] * N, N, FlagReporter())
+    order, _, notes = sequence_project._match_pairs(thin, [VF] * N, N)
     weak = [s for s in notes if s.startswith("weak links in the chain")]
     assert len(weak) == 1 and (f", {last}): " in weak[0] or f"({last}, " in weak[0]), notes
     S = coherent_counts(thin, [VF] * N)

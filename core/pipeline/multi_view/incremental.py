@@ -1,0 +1,273 @@
+"""Incremental reconstruction of a set of images of one camera: calibrate once, register the rest by absolute
+pose on rays (the structure of COLMAP's incremental mapper, with the paper's two-view autocalibration as its
+initialisation; ``omnisfm reconstruct --structure incremental``).
+
+1. the initial pair: the pair with the most coherent matches (:func:`core.pipeline.multi_view.view_graph.coherent_counts`),
+   autocalibrated by the two-view hierarchy (:mod:`core.pipeline.two_view.autocalibrate`, Mičušík–Pajdla §4.2);
+   when it fails, the next pairs by count;
+2. every other matched pair is verified with that camera: RANSAC of the 8-point algorithm on rays (eq. 10, the
+   residual eq. 11; :class:`core.robust.estimators.essential_on_rays.EssentialOnRaysEstimator`), its inliers
+   linked into tracks (:func:`core.pipeline.multi_view.tracks.build_tracks`);
+3. the tracks of the initial pair are triangulated (midpoint on rays); then, repeatedly, the image that sees the
+   most triangulated tracks is registered by P3P / RANSAC on its rays against those points
+   (:class:`core.robust.estimators.absolute_pose_on_rays.AbsolutePoseOnRaysEstimator`) and the tracks seen by
+   two registered images are triangulated;
+4. a global bundle adjustment with the shared intrinsics free (:func:`core.pipeline.multi_view.sequence.global_bundle`)
+   each time the registered images have grown by :data:`GLOBAL_BA_GROWTH`, and a last one over all images.
+
+The result is a :class:`core.pipeline.multi_view.sequence.SequenceResult` in the images' own order, the world
+frame that of image 0 with the baseline of images 0 and 1 of length 1, like the pairwise path's.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import replace
+from typing import Sequence
+
+import numpy as np
+
+from core.cameras.angle_scale import match_scales
+from core.cameras.base import Camera
+from core.errors import EstimationError, InputError
+from core.geometry.transforms import Rigid3
+from core.jobs import NULL_REPORTER, Reporter, SubReporter
+from core.pipeline.multi_view.averaging import average_cameras
+from core.pipeline.multi_view.sequence import (PairSummary, SequenceOptions, SequenceResult, _two_view_with_retries,
+                                               cameras_of, final_points, global_bundle, sequence_verdict,
+                                               step_record, triangulate_tracks)
+from core.pipeline.multi_view.tracks import build_tracks
+from core.pipeline.multi_view.view_graph import coherent_counts
+from core.robust.estimators.absolute_pose_on_rays import AbsolutePoseOnRaysEstimator
+from core.robust.estimators.essential_on_rays import EssentialOnRaysEstimator
+from core.robust.ransac import RansacOptions, ransac
+from core.scene.tracks import Tracks
+from core.viewfield.precalibration import ViewField
+
+#: fewest coherent matches of a pair that is verified and linked into tracks
+MIN_PAIR_SUPPORT = 16
+#: fewest RANSAC inliers of a verified pair, and of a registered image (points seen)
+MIN_PAIR_INLIERS = 16
+MIN_REGISTRATION_INLIERS = 12
+#: initial pairs tried, best coherent count first, before the reconstruction fails
+INITIAL_PAIR_TRIALS = 3
+#: a global bundle adjustment runs when the registered images reach this factor times those of the last one
+GLOBAL_BA_GROWTH = 1.5
+#: iterations of the intermediate global adjustments (the last one runs ``SequenceOptions.max_iterations``)
+INTERMEDIATE_BA_ITERATIONS = 15
+#: RANSAC draws of a pair's verification and of a registration (inlier ratios are high: these are generous)
+PAIR_RANSAC_ITERATIONS = 300
+REGISTRATION_RANSAC_ITERATIONS = 500
+
+
+class IncrementalError(EstimationError):
+    """The incremental reconstruction could not register every image (the message names them)."""
+
+
+def _pair_inliers(camera_i: Camera, camera_j: Camera, xy: np.ndarray, threshold_sigmas: float, sigma_px: float,
+                  seed: int) -> np.ndarray | None:
+    """(N,) inlier mask of the tentative matches (N, 4) of one pair under the calibrated cameras (RANSAC of E on
+    rays; threshold ``threshold_sigmas`` sigma_px in pixels, converted by the median angle per pixel), or None
+    when fewer than MIN_PAIR_INLIERS agree."""
+    rays_i, rays_j = camera_i.pixels_to_rays(xy[:, :2]), camera_j.pixels_to_rays(xy[:, 2:])
+    threshold = threshold_sigmas * sigma_px * float(np.median(match_scales(camera_i, camera_j, xy)))
+    found = ransac(EssentialOnRaysEstimator(rays_i, rays_j), len(xy),
+                   RansacOptions(threshold=threshold, max_iterations=PAIR_RANSAC_ITERATIONS, seed=seed))
+    if not found.found or found.n_inliers < MIN_PAIR_INLIERS:
+        return None
+    return found.inlier_mask
+
+
+def _registered_subset(tracks: Tracks, registered: Sequence[int]) -> tuple[Tracks, np.ndarray, np.ndarray]:
+    """The observations of ``tracks`` in the images ``registered``, with the image column renumbered to positions
+    in ``registered`` and the track ids to 0..T'-1; also the rows of ``tracks.obs`` they are (M,) and the
+    original id of each new track id (T',)."""
+    position = np.full(int(tracks.obs[:, 1].max()) + 1, -1, np.int64)
+    position[np.asarray(registered, np.int64)] = np.arange(len(registered))
+    rows = np.flatnonzero(position[tracks.image_column] >= 0)
+    obs = tracks.obs[rows].copy()
+    obs[:, 1] = position[obs[:, 1].astype(np.int64)]
+    old_ids, obs[:, 0] = np.unique(obs[:, 0].astype(np.int64), return_inverse=True)
+    return Tracks(obs), rows, old_ids
+
+
+def _to_world_of(poses: dict[int, Rigid3], points: np.ndarray, first: int, second: int
+                 ) -> tuple[dict[int, Rigid3], np.ndarray]:
+    """Poses and points (P, 3) re-expressed in the frame of camera ``first``, scaled so that the centre of
+    ``second`` lies at distance 1 (a similarity; the reprojections do not change)."""
+    ref = poses[first]
+    scale = 1.0 / max(float(np.linalg.norm(poses[second].center - ref.center)), 1e-300)
+    out = {}
+    for k, pose in poses.items():
+        R = pose.R @ ref.R.T
+        out[k] = Rigid3(R, scale * (pose.t - R @ ref.t))
+    return out, scale * (points @ ref.R.T + ref.t)
+
+
+def reconstruct_incremental(matches: dict[tuple[int, int], np.ndarray], n_images: int,
+                            view_fields: Sequence[ViewField], image_size, fov_deg: float | None = None,
+                            options: SequenceOptions | None = None,
+                            reporter: Reporter = NULL_REPORTER) -> SequenceResult:
+    """Reconstruct ``n_images`` images of one camera from the tentative matches of image pairs
+    {(i, j): (M, 4) [xi, yi, xj, yj]} (i < j; outliers allowed), one view field per image, image_size (W, H)
+    (module docstring). Raises IncrementalError when an image cannot be registered and EstimationError when no
+    initial pair can be calibrated or the global adjustment fails."""
+    t_start = time.perf_counter()
+    options = options or SequenceOptions()
+    n = int(n_images)
+    vfs = tuple(view_fields)
+    if len(vfs) != n or n < 2:
+        raise InputError(f"an incremental reconstruction needs n_images >= 2 and one view field per image, got "
+                         f"{n} images and {len(vfs)} view fields")
+    tv = replace(options.two_view, seed=int(options.seed))
+    steps: list[dict] = []
+    warnings: list[str] = []
+
+    # 1. the initial pair: the best coherent count that calibrates
+    S = coherent_counts(matches, list(vfs))
+    iu = np.triu_indices(n, 1)
+    ranked = sorted(((int(S[i, j]), int(i), int(j)) for i, j in zip(*iu) if (i, j) in matches), reverse=True)
+    ranked = [(s, i, j) for s, i, j in ranked if s >= MIN_PAIR_SUPPORT]
+    if not ranked:
+        raise EstimationError(f"no image pair has {MIN_PAIR_SUPPORT} coherent matches: nothing to start from")
+    errors = []
+    for s, i0, j0 in ranked[:INITIAL_PAIR_TRIALS]:
+        reporter.check_cancelled()
+        reporter.update(0.0, f"initial pair ({i0}, {j0}) ({s} coherent matches): two-view autocalibration")
+        try:
+            first = _two_view_with_retries(matches[(i0, j0)], image_size, vfs[i0], vfs[j0], fov_deg, options.camera,
+                                           tv, options.pair_retries, SubReporter(reporter, 0.0, 0.4))
+            break
+        except (EstimationError, InputError) as exc:
+            errors.append(f"({i0}, {j0}): {exc}")
+    else:
+        raise EstimationError("no initial pair could be calibrated: " + "; ".join(errors))
+    if errors:
+        warnings.append("initial pairs that failed before (" + f"{i0}, {j0}" + "): " + "; ".join(errors))
+    if first.choice:
+        steps.append({"name": "model selection (GRIC, initial pair)", "model": first.camera.model.name,
+                      "inliers": int(first.inlier_mask.sum()), "seconds": 0.0, "message": first.choice})
+    steps.append(step_record(f"pair ({i0}, {j0}) two-view autocalibration (initial pair)", first.camera,
+                             int(first.inlier_mask.sum()), first.seconds,
+                             rms_reprojection_px=float(first.rms_reprojection_px), pair=[i0, j0]))
+    cams = [Camera(first.camera.model, first.camera.params, vf) for vf in vfs]
+
+    # 2. every other pair verified with the camera, tracks
+    t0 = time.perf_counter()
+    reporter.update(0.4, "verifying the pairs with the calibrated camera")
+    linked, masks = [], []
+    for (i, j), xy in sorted(matches.items()):
+        reporter.check_cancelled()
+        xy = np.asarray(xy, float).reshape(-1, 4)
+        if (i, j) == (i0, j0):
+            linked.append((i, j, xy))
+            masks.append(first.inlier_mask)
+            continue
+        if S[i, j] < MIN_PAIR_SUPPORT:
+            continue
+        mask = _pair_inliers(cams[i], cams[j], xy, tv.steps.inlier_sigmas, tv.sigma_px, int(options.seed))
+        if mask is not None:
+            linked.append((i, j, xy))
+            masks.append(mask)
+    pair_tracks = build_tracks(linked, n, masks=masks)
+    tracks = pair_tracks.tracks
+    steps.append({**step_record("pairs verified with the camera (8-point on rays), tracks", cams[0],
+                                int(tracks.n_tracks), time.perf_counter() - t0),
+                  "pairs": len(linked), "conflicting_tracks": pair_tracks.n_conflicting})
+
+    # 3. registration by absolute pose, triangulation, global adjustments
+    t0 = time.perf_counter()
+    poses: dict[int, Rigid3] = {i0: Rigid3.identity(), j0: Rigid3(first.R, first.t)}
+    order = [i0, j0]
+    threshold_rad = tv.steps.inlier_sigmas * tv.sigma_px / (cams[0].r_max / float(cams[0].theta_of_r(
+        np.array([cams[0].r_max]))[0]))
+    last_ba = 2
+    image_of = tracks.image_column
+    while len(order) < n:
+        reporter.check_cancelled()
+        sub, _, old_ids = _registered_subset(tracks, order)
+        sub_points, valid = triangulate_tracks(sub, [poses[k] for k in order], [cams[k] for k in order],
+                                               options.min_parallax_deg)
+        has_point = np.zeros(tracks.n_tracks, bool)
+        has_point[old_ids[valid]] = True
+        points = np.zeros((tracks.n_tracks, 3))
+        points[old_ids] = sub_points
+        seen = np.array([np.sum(has_point[tracks.track_column[image_of == k]]) if k not in poses else -1
+                         for k in range(n)])
+        failures, chosen = [], None
+        for k in np.argsort(-seen, kind="stable")[:n - len(order)]:   # the best seen first, then the next
+            k = int(k)
+            if seen[k] < MIN_REGISTRATION_INLIERS:
+                failures.append(f"the others see {int(seen[k])} or fewer")
+                break
+            rows = np.flatnonzero((image_of == k) & has_point[tracks.track_column])
+            rays = cams[k].pixels_to_rays(tracks.obs[rows, 2:])
+            found = ransac(AbsolutePoseOnRaysEstimator(rays, points[tracks.track_column[rows]]), len(rows),
+                           RansacOptions(threshold=threshold_rad, seed=int(options.seed),
+                                         max_iterations=REGISTRATION_RANSAC_ITERATIONS))
+            if found.found and found.n_inliers >= MIN_REGISTRATION_INLIERS:
+                chosen = k
+                break
+            failures.append(f"image {k}: {found.n_inliers if found.found else 0} of its {len(rows)} triangulated "
+                            f"points agree with one pose")
+        if chosen is None:
+            left = [v for v in range(n) if v not in poses]
+            raise IncrementalError(f"images {left} cannot be registered (each needs {MIN_REGISTRATION_INLIERS} "
+                                   f"triangulated points that agree with one pose; " + "; ".join(failures) + ")")
+        k = chosen
+        poses[k] = Rigid3(*found.model)
+        order.append(k)
+        reporter.update(0.45 + 0.4 * len(order) / n, f"image {k} registered ({found.n_inliers} of {len(rows)} "
+                                                     f"points), {len(order)} of {n}")
+        steps.append({"name": f"image {k} registered (P3P on rays, RANSAC)", "model": cams[0].model.name,
+                      "inliers": int(found.n_inliers), "seconds": float(found.seconds), "points": int(len(rows))})
+        if len(order) >= GLOBAL_BA_GROWTH * last_ba and len(order) < n:
+            ba = _adjust(cams, poses, order, tracks, replace(options, max_iterations=INTERMEDIATE_BA_ITERATIONS))
+            cams = _cameras_after(ba, cams)
+            poses.update({v: ba.poses[a] for a, v in enumerate(order)})
+            last_ba = len(order)
+    steps.append({"name": "registration of every image (absolute pose on rays)", "model": cams[0].model.name,
+                  "inliers": int(n), "seconds": time.perf_counter() - t0})
+
+    # 4. the last global adjustment, in the frame of image 0
+    t0 = time.perf_counter()
+    reporter.update(0.85, "global bundle adjustment")
+    poses, _ = _to_world_of(poses, np.zeros((0, 3)), 0, 1)
+    everything = list(range(n))
+    sub, _, _ = _registered_subset(tracks, everything)
+    ba, keep_ids, ba_rows = global_bundle([cams[k] for k in everything], [poses[k] for k in everything], sub, options,
+                                          SubReporter(reporter, 0.85, 1.0))
+    cams = list(cameras_of(ba, [c.view_field for c in cams]))
+    final_poses = list(ba.poses)
+    steps.append({**step_record("global bundle adjustment", cams[0], int(ba.inlier_mask.sum()),
+                                time.perf_counter() - t0),
+                  "rms_reprojection_px": float(ba.rms_px), "points3d": int(len(keep_ids)),
+                  "iterations": int(ba.iterations), "termination": ba.termination})
+    points3d, keep_ids, inlier = final_points(ba, keep_ids, ba_rows, sub, final_poses, options, warnings)
+    # the similarity of the adjustment keeps image 0's frame only up to the gauge: re-express once more
+    pose_map, points3d = _to_world_of(dict(enumerate(final_poses)), points3d, 0, 1)
+    final_poses = [pose_map[k] for k in range(n)]
+    avg = average_cameras([first.camera], [int(first.inlier_mask.sum())], vfs[0], options.n_mad)
+    rms = float(ba.rms_px)
+    reporter.update(1.0, f"done: {n} views, {len(points3d)} points, RMS {rms:.3f} px")
+    return SequenceResult(
+        camera=cams[0], cameras=tuple(cams), averaged=avg, poses=tuple(final_poses), points3d=points3d,
+        point_track_ids=keep_ids, tracks=sub, observation_inlier=inlier, rms_reprojection_px=rms,
+        pairs=(PairSummary(i0, j0, matches[(i0, j0)], first, None),), closed=False, gaps={},
+        trajectories={"bundle": np.array([q.center for q in final_poses])}, steps=tuple(steps),
+        warnings=tuple(warnings), seconds=time.perf_counter() - t_start,
+        verdict=sequence_verdict({(i0, j0): first}, None))
+
+
+def _adjust(cams: Sequence[Camera], poses: dict[int, Rigid3], order: Sequence[int], tracks: Tracks,
+            options: SequenceOptions):
+    """The global adjustment of the registered images ``order`` (positions in ``order``)."""
+    sub, _, _ = _registered_subset(tracks, order)
+    return global_bundle([cams[k] for k in order], [poses[k] for k in order], sub, options, NULL_REPORTER)[0]
+
+
+def _cameras_after(ba, cams: Sequence[Camera]) -> list[Camera]:
+    """Every image's camera with the adjusted lens parameters (its own view field)."""
+    lens = ba.cameras[0]
+    return [Camera(lens.model, lens.params, c.view_field) for c in cams]
