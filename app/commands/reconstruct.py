@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from app.cli_io import add_estimation_options
+from core.pipeline.multi_view import STRUCTURES
 
 
 def register(subparsers) -> None:
@@ -30,6 +31,10 @@ def register(subparsers) -> None:
     p.add_argument("--pairs", type=Path, metavar="PAIRS.json", help="tentative matches of image pairs instead")
     add_estimation_options(p, "--pairs")
     p.add_argument("--open", action="store_true", help="never close the loop, even when the pair (n-1, 0) is given")
+    p.add_argument("--structure", choices=STRUCTURES, default=STRUCTURES[0],
+                   help="of images matched here: pairwise (every chained pair autocalibrated, averaged, chained) or "
+                        "incremental (the best pair autocalibrated, the other images registered by absolute pose; "
+                        f"default {STRUCTURES[0]})")
     p.add_argument("--out", type=Path, metavar="RESULT.json", help="write the result here")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     p.set_defaults(func=run)
@@ -133,6 +138,7 @@ def run(args: argparse.Namespace) -> int:
     if args.project is not None and args.project.is_dir():  # the result is saved into it
         check_output_folder(args.project, "PROJECT_DIR")
     options = SequenceOptions(camera=args.camera, seed=args.seed, closed=False if args.open else None,
+                              structure=args.structure,
                               two_view=TwoViewOptions(sigma_px=sigma, seed=args.seed))
     reporter = StderrReporter(args.quiet)
 

@@ -5,7 +5,12 @@
 * :mod:`.averaging` -- the pairs' cameras averaged in one model;
 * :mod:`.chaining` -- relative poses and scales chained into one trajectory;
 * :mod:`.sequence` -- the sequence reconstruction and its global bundle adjustment;
+* :mod:`.incremental` -- one pair calibrated, the other images registered by absolute pose on rays;
 * :mod:`.sequence_project` -- a project folder reconstructed and saved;
 * :mod:`.densify` -- every posed pair matched again, one more global adjustment;
 * :mod:`.posed_matching` -- guided matching of the pairs of a reconstruction.
 """
+
+#: the structures of a reconstruction of a project matched here (``SequenceOptions.structure``): every chained
+#: pair autocalibrated (:mod:`.sequence`), or one pair and the other images registered (:mod:`.incremental`)
+STRUCTURES = ("pairwise", "incremental")

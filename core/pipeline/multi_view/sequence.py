@@ -40,6 +40,7 @@ from core.scene.tracks import Tracks
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
 from core.optim.bundle import (BundleError, BundleOptions, BundleProblem, BundleResult, bundle_adjust,
                                projectable_observations)
+from core.pipeline.multi_view import STRUCTURES
 from core.pipeline.multi_view.averaging import AveragedCamera, average_cameras
 from core.pipeline.multi_view.chaining import (ChainingError, Gap, PairPose, chain_poses, end_point_gap, pose_with_camera,
                                     relative_scale)
@@ -55,8 +56,6 @@ from core.viewfield.precalibration import ViewField
 #: low-parallax points of a real sequence otherwise hold the damping up and the adjustment crawls (15 real
 #: fish-eye views: 333 iterations without, see bench/fisheye2_sequence.py)
 SEQUENCE_POINT_ITERATIONS = 3
-#: the structures of a reconstruction of a project matched here (``SequenceOptions.structure``)
-STRUCTURES = ("pairwise", "incremental")
 
 
 class SequenceInputError(InputError):
@@ -307,8 +306,10 @@ def low_parallax_points(points: np.ndarray, track_ids: np.ndarray, obs: np.ndarr
 
 
 def global_bundle(cameras: Sequence[Camera], poses: Sequence[Rigid3], tracks: Tracks, options: SequenceOptions,
-            reporter: Reporter) -> tuple[BundleResult, np.ndarray, np.ndarray]:
-    """Global adjustment with shared intrinsics: (result, track id of each point (P,), observation rows used)."""
+            reporter: Reporter, refit_inliers: bool = True) -> tuple[BundleResult, np.ndarray, np.ndarray]:
+    """Global adjustment with shared intrinsics: (result, track id of each point (P,), observation rows used).
+    refit_inliers: the squared-loss passes on the inliers after the Cauchy pass (``BundleOptions``); an
+    intermediate adjustment whose result only starts the next step can leave them out."""
     points, valid = triangulate_tracks(tracks, poses, cameras, options.min_parallax_deg)
     keep_ids = np.flatnonzero(valid)
     if len(keep_ids) < 8:
@@ -346,7 +347,7 @@ def global_bundle(cameras: Sequence[Camera], poses: Sequence[Rigid3], tracks: Tr
         problem = problem_of(keep_ids, ba_obs)
     ba_options = BundleOptions(loss="cauchy", loss_scale_px=options.loss_scale_sigmas * options.two_view.sigma_px,
                                freeze_intrinsics=freeze, max_iterations=options.max_iterations, pose_std=False,
-                               point_iterations=SEQUENCE_POINT_ITERATIONS)
+                               point_iterations=SEQUENCE_POINT_ITERATIONS, refit_inliers=refit_inliers)
     try:
         result = bundle_adjust(problem, ba_options, reporter)
     except (BundleError, CameraModelError, GeometryError, np.linalg.LinAlgError) as exc:

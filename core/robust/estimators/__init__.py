@@ -7,6 +7,8 @@
 * :class:`ParacatadioptricEstimator`, :class:`RadialQepEstimator`
   (:mod:`~core.robust.estimators.autocalibration`) -- camera parameters and E at once from the 9-point
   PEP (eqs. 12-14) and the 9- / 15-point QEP (eqs. 19-21) of :mod:`core.solvers`;
+* :class:`AbsolutePoseOnRaysEstimator` (:mod:`~core.robust.estimators.absolute_pose_on_rays`) -- the
+  cam_from_world of a calibrated camera from rays and world points (P3P on rays), residual an angle;
 * :class:`PixelScaledEstimator` (:mod:`~core.robust.estimators.pixel_scaled`) -- an autocalibration
   estimator's residuals in pixels under each candidate's own camera.
 
@@ -16,6 +18,7 @@ Each class is imported on first use (PEP 562): the autocalibration estimators pu
 from core.lazy_exports import lazy_getattr
 
 _LAZY = {
+    "AbsolutePoseOnRaysEstimator": "absolute_pose_on_rays",
     "EssentialOnRaysEstimator": "essential_on_rays",
     "HomographyOnRaysEstimator": "homography_on_rays",
     "ParacatadioptricEstimator": "autocalibration",
