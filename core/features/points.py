@@ -288,10 +288,12 @@ def match_features(f1: Features, f2: Features, options: FeatureOptions = Feature
     ratio = np.where(d2 > 0, d1 / np.maximum(d2, 1e-12), 1.0)
     keep = ratio < options.ratio
     if options.mutual:
-        best21 = np.array([m.trainIdx for m in matcher.match(f2.descriptors, f1.descriptors)])
-        # best21[j] is the best match in image 1 of feature j of image 2
+        # the best match in image 1 of the features of image 2 that a match passing the ratio test points at
+        # (each row of the brute-force matcher is independent of the others: the same as matching them all)
+        targets = np.unique(t[keep])
         lookup = np.full(len(f2.xy), -1)
-        lookup[:len(best21)] = best21
+        if len(targets):
+            lookup[targets] = [m.trainIdx for m in matcher.match(f2.descriptors[targets], f1.descriptors)]
         back = lookup[t]
         same = back == q
         if options.twin_px > 0:
