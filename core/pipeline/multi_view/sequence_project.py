@@ -7,7 +7,10 @@ of the project order); the image order and the pairs come from the pairs' cohere
 (:func:`core.pipeline.multi_view.view_graph.choose_pairs`): the project's order when each of its consecutive links is
 strong, else the best path through the view graph (said in a warning); the closing pair of the order when it
 is strong too (else the sequence is open). The sequence is reconstructed in that order and everything is
-mapped back to the project's image indices (:func:`to_image_order`). With tracks, the pairs are the
+mapped back to the project's image indices (:func:`to_image_order`). With ``SequenceOptions.structure ==
+"incremental"`` the matches of every pair go to :func:`core.pipeline.multi_view.incremental.reconstruct_incremental`
+instead (no image order: one pair calibrated, the other images registered), and when it fails (an image it
+cannot register, no pair that calibrates) the sequence above runs, with a warning. With tracks, the pairs are the
 consecutive images and the closing pair of the project order, each with the tracks seen in both images as
 matches.
 
@@ -288,11 +291,11 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
         features = detect_all(images, vfs, SubReporter(reporter, 0.0, 0.05))
         matches = match_all_pairs(images, vfs, n, SubReporter(reporter, 0.05, 0.2), features=features)
         if options.structure == "incremental":
-            from core.pipeline.multi_view.incremental import IncrementalError, reconstruct_incremental
+            from core.pipeline.multi_view.incremental import reconstruct_incremental
 
             try:
                 result = reconstruct_incremental(matches, n, vfs, size, project.fov_deg, options, structure_reporter)
-            except IncrementalError as exc:
+            except EstimationError as exc:     # e.g. an image it cannot register, or no pair that calibrates
                 notes.append(f"the incremental reconstruction stopped ({exc}): the pairwise one was run instead")
         if result is None:
             order, pairs, order_notes = _match_pairs(matches, vfs, n)
