@@ -72,7 +72,11 @@ class SequenceOptions:
     pair_retries: a pair whose two-view run fails is retried this often with the next seeds; densify: after
     the sequence of a project, one more global adjustment over every track (:mod:`core.pipeline.multi_view.densify`): of a
     project matched here, every posed pair matched again through the poses; of a project with tracks of its
-    own, all of them (the sequence uses those of its chained pairs only); structure: of a project matched here,
+    own, all of them (the sequence uses those of its chained pairs only); not after the incremental structure,
+    which already links the matches of every verified pair (15 fisheye2 images, θ against OCamCalib as in
+    bench/colmap_side_by_side.py:
+    densifying it gave 2.7 times the points but θ error median 0.25 instead of 0.08 deg, max 0.45 instead of 0.48,
+    at twice the time); structure: of a project matched here,
     "pairwise" (this module: every chained pair autocalibrated, averaged, chained) or "incremental" (one pair
     autocalibrated, the other images registered by absolute pose: :mod:`core.pipeline.multi_view.incremental`)."""
 

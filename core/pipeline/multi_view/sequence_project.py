@@ -283,20 +283,23 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
                      f"matched here instead; they are kept in the project beside the new tracks")
     features = None
     size = project.images[0].size
-    structure_reporter = SubReporter(reporter, 0.2 if not own_tracks else 0.0, 0.8 if options.densify else 1.0)
+    incremental = options.structure == "incremental" and not own_tracks
+    densified = options.densify and not incremental
+    structure_reporter = SubReporter(reporter, 0.2 if not own_tracks else 0.0, 0.8 if densified else 1.0)
     result = None
     if own_tracks:
         pairs = _pairs_from_tracks(project.points, n)
     else:
         features = detect_all(images, vfs, SubReporter(reporter, 0.0, 0.05))
         matches = match_all_pairs(images, vfs, n, SubReporter(reporter, 0.05, 0.2), features=features)
-        if options.structure == "incremental":
+        if incremental:
             from core.pipeline.multi_view.incremental import reconstruct_incremental
 
             try:
                 result = reconstruct_incremental(matches, n, vfs, size, project.fov_deg, options, structure_reporter)
             except EstimationError as exc:     # e.g. an image it cannot register, or no pair that calibrates
                 notes.append(f"the incremental reconstruction stopped ({exc}): the pairwise one was run instead")
+                densified = options.densify
         if result is None:
             order, pairs, order_notes = _match_pairs(matches, vfs, n)
             notes += order_notes
@@ -309,7 +312,7 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
                 raise
             raise EstimationError(_relabel(str(exc), order)) from exc
         result = to_image_order(result, order)
-    if options.densify:
+    if densified:
         from core.pipeline.multi_view.densify import ALL_TRACKS, adjust_over_tracks, densify
 
         final = SubReporter(reporter, 0.8, 1.0)
