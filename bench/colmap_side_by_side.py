@@ -161,16 +161,18 @@ def run_ours(numbers, work: Path, extra: str, reference: np.ndarray, pixels: np.
                f"{camera.model.name}; verdict {doc['verdict']['status']}")
 
 
-def print_table(name: str, rows: list[Row]) -> None:
-    best = next((r for r in rows if r.label == f"COLMAP, {BEST_COLMAP}"), None)
+def print_header(name: str) -> None:
     print(f"\n### {name}\n")
     print("| run | images registered | points | θ error, median / max (deg) | wall s | wall / COLMAP best | note |")
-    print("|---|---|---|---|---|---|---|")
-    for r in rows:
-        ratio = f"{r.seconds / best.seconds:.2f}" if best is not None and best.registered else "–"
-        theta = "–" if math.isnan(r.theta_median) else f"{r.theta_median:.3f} / {r.theta_max:.3f}"
-        print(f"| {r.label} | {r.registered} / {r.n_images} | {r.points} | {theta} | {r.seconds:.1f} | {ratio} | "
-              f"{r.note} |", flush=True)
+    print("|---|---|---|---|---|---|---|", flush=True)
+
+
+def print_row(r: Row, best: Row | None) -> None:
+    """One row of the table, as soon as its run is done (``best``: COLMAP's best run of the set, or None)."""
+    ratio = f"{r.seconds / best.seconds:.2f}" if best is not None and best.registered else "–"
+    theta = "–" if math.isnan(r.theta_median) else f"{r.theta_median:.3f} / {r.theta_max:.3f}"
+    print(f"| {r.label} | {r.registered} / {r.n_images} | {r.points} | {theta} | {r.seconds:.1f} | {ratio} | "
+          f"{r.note} |", flush=True)
 
 
 def main() -> int:
@@ -192,15 +194,16 @@ def main() -> int:
         if name not in SETS:
             raise SystemExit(f"unknown set {name!r}; choose of {', '.join(SETS)}")
         numbers = SETS[name]
-        rows = []
+        print_header(f"{len(numbers)} images (files {', '.join(map(str, numbers))})")
+        best = None
         with tempfile.TemporaryDirectory() as tmp:
             if not args.no_colmap:
                 for k, (label, prior, refine_pp) in enumerate(COLMAP_RUNS):
-                    rows.append(run_colmap(numbers, Path(tmp) / f"colmap{k}", label, prior, refine_pp,
-                                           reference, pixels))
+                    row = run_colmap(numbers, Path(tmp) / f"colmap{k}", label, prior, refine_pp, reference, pixels)
+                    best = row if label == BEST_COLMAP else best
+                    print_row(row, best)
             for k, extra in enumerate(ours):
-                rows.append(run_ours(numbers, Path(tmp) / f"ours{k}", extra, reference, pixels, args.seed))
-        print_table(f"{len(numbers)} images (files {', '.join(map(str, numbers))})", rows)
+                print_row(run_ours(numbers, Path(tmp) / f"ours{k}", extra, reference, pixels, args.seed), best)
     return 0
 
 
