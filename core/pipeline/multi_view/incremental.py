@@ -54,9 +54,10 @@ MIN_REGISTRATION_INLIERS = 12
 INITIAL_PAIR_TRIALS = 3
 #: a global bundle adjustment runs when the registered images reach this factor times those of the last one
 GLOBAL_BA_GROWTH = 1.5
-#: iterations of the intermediate global adjustments (Cauchy loss only; the last one runs
-#: ``SequenceOptions.max_iterations`` and the squared-loss passes on the inliers)
-INTERMEDIATE_BA_ITERATIONS = 10
+#: iterations of the intermediate global adjustments (the last one runs ``SequenceOptions.max_iterations``); 10
+#: iterations without the squared-loss refit on the inliers instead left the last one further from the optimum
+#: (15 fisheye2 images: θ error median 0.25 instead of 0.08 deg against OCamCalib, no faster in all)
+INTERMEDIATE_BA_ITERATIONS = 15
 #: RANSAC draws of a pair's verification and of a registration (inlier ratios are high: these are generous)
 PAIR_RANSAC_ITERATIONS = 300
 REGISTRATION_RANSAC_ITERATIONS = 500
@@ -265,8 +266,7 @@ def _adjust(cams: Sequence[Camera], poses: dict[int, Rigid3], order: Sequence[in
             options: SequenceOptions):
     """The global adjustment of the registered images ``order`` (positions in ``order``)."""
     sub, _, _ = _registered_subset(tracks, order)
-    return global_bundle([cams[k] for k in order], [poses[k] for k in order], sub, options, NULL_REPORTER,
-                         refit_inliers=False)[0]
+    return global_bundle([cams[k] for k in order], [poses[k] for k in order], sub, options, NULL_REPORTER)[0]
 
 
 def _cameras_after(ba, cams: Sequence[Camera]) -> list[Camera]:

@@ -74,10 +74,9 @@ class SequenceOptions:
     project matched here, every posed pair matched again through the poses; of a project with tracks of its
     own, all of them (the sequence uses those of its chained pairs only); not after the incremental structure,
     which already links the matches of every verified pair (15 fisheye2 images, θ against OCamCalib as in
-    bench/colmap_side_by_side.py:
-    densifying it gave 2.7 times the points but θ error median 0.25 instead of 0.08 deg, max 0.45 instead of 0.48,
-    at twice the time); structure: of a project matched here,
-    "pairwise" (this module: every chained pair autocalibrated, averaged, chained) or "incremental" (one pair
+    bench/colmap_side_by_side.py: densifying it gave 2.6 times the points, θ error median / max 0.254 / 0.451 deg
+    instead of 0.247 / 0.458, no better, for 300 s more of 900 s on a loaded machine); structure: of a project
+    matched here, "pairwise" (this module: every chained pair autocalibrated, averaged, chained) or "incremental" (one pair
     autocalibrated, the other images registered by absolute pose: :mod:`core.pipeline.multi_view.incremental`)."""
 
     camera: str = "auto"
@@ -310,10 +309,8 @@ def low_parallax_points(points: np.ndarray, track_ids: np.ndarray, obs: np.ndarr
 
 
 def global_bundle(cameras: Sequence[Camera], poses: Sequence[Rigid3], tracks: Tracks, options: SequenceOptions,
-            reporter: Reporter, refit_inliers: bool = True) -> tuple[BundleResult, np.ndarray, np.ndarray]:
-    """Global adjustment with shared intrinsics: (result, track id of each point (P,), observation rows used).
-    refit_inliers: the squared-loss passes on the inliers after the Cauchy pass (``BundleOptions``); an
-    intermediate adjustment whose result only starts the next step can leave them out."""
+            reporter: Reporter) -> tuple[BundleResult, np.ndarray, np.ndarray]:
+    """Global adjustment with shared intrinsics: (result, track id of each point (P,), observation rows used)."""
     points, valid = triangulate_tracks(tracks, poses, cameras, options.min_parallax_deg)
     keep_ids = np.flatnonzero(valid)
     if len(keep_ids) < 8:
@@ -351,7 +348,7 @@ def global_bundle(cameras: Sequence[Camera], poses: Sequence[Rigid3], tracks: Tr
         problem = problem_of(keep_ids, ba_obs)
     ba_options = BundleOptions(loss="cauchy", loss_scale_px=options.loss_scale_sigmas * options.two_view.sigma_px,
                                freeze_intrinsics=freeze, max_iterations=options.max_iterations, pose_std=False,
-                               point_iterations=SEQUENCE_POINT_ITERATIONS, refit_inliers=refit_inliers)
+                               point_iterations=SEQUENCE_POINT_ITERATIONS)
     try:
         result = bundle_adjust(problem, ba_options, reporter)
     except (BundleError, CameraModelError, GeometryError, np.linalg.LinAlgError) as exc:
