@@ -17,6 +17,7 @@ import sys
 from pathlib import Path
 
 from app.cli_io import add_estimation_options
+from core.pipeline.multi_view import STRUCTURES
 
 
 def register(subparsers) -> None:
@@ -32,6 +33,10 @@ def register(subparsers) -> None:
     p.add_argument("--no-lines", action="store_true",
                    help="skip the 3D line segments (by default a project's lines are matched and triangulated "
                         "after the points)")
+    p.add_argument("--structure", choices=STRUCTURES, default=STRUCTURES[0],
+                   help="of images matched here: pairwise (every chained pair autocalibrated, averaged, chained) or "
+                        "incremental (the best pair autocalibrated, the other images registered by absolute pose; "
+                        f"default {STRUCTURES[0]})")
     p.add_argument("--out", type=Path, metavar="RESULT.json", help="write the result here")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     p.set_defaults(func=run)
@@ -145,6 +150,7 @@ def run(args: argparse.Namespace) -> int:
         from core.io.project import ProjectLock
         lock = ProjectLock(args.project)  # one writer at a time: held until run() returns
     options = SequenceOptions(camera=args.camera, seed=args.seed, closed=False if args.open else None,
+                              structure=args.structure,
                               two_view=TwoViewOptions(sigma_px=sigma, seed=args.seed))
     reporter = StderrReporter(args.quiet)
 

@@ -46,6 +46,7 @@ from core.scene.tracks import Tracks
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
 from core.optim.bundle import (BundleError, BundleOptions, BundleProblem, BundleResult, CentrePrior, bundle_adjust,
                                projectable_observations)
+from core.pipeline.multi_view import STRUCTURES
 from core.pipeline.multi_view.averaging import AveragedCamera, average_cameras
 from core.pipeline.multi_view.lens_choice import choose_lens_model
 from core.scene.project import Reconstruction
@@ -84,7 +85,12 @@ class SequenceOptions:
     pair_retries: a pair whose two-view run fails is retried this often with the next seeds; densify: after
     the sequence of a project, one more global adjustment over every track (:mod:`core.pipeline.multi_view.densify`): of a
     project matched here, every posed pair matched again through the poses; of a project with tracks of its
-    own, all of them (the sequence uses those of its chained pairs only)."""
+    own, all of them (the sequence uses those of its chained pairs only); not after the incremental structure,
+    which already links the matches of every verified pair (15 fisheye2 images, θ against OCamCalib as in
+    bench/colmap_side_by_side.py: densifying it gave 2.6 times the points, θ error median / max 0.254 / 0.451 deg
+    instead of 0.247 / 0.458, no better, for 300 s more of 900 s on a loaded machine); structure: of a project
+    matched here, "pairwise" (this module: every chained pair autocalibrated, averaged, chained) or "incremental" (one pair
+    autocalibrated, the other images registered by absolute pose: :mod:`core.pipeline.multi_view.incremental`)."""
 
     camera: str = "auto"
     seed: int = 0
@@ -99,8 +105,11 @@ class SequenceOptions:
     lens_choice: bool = False
     pair_retries: int = 2
     densify: bool = True
+    structure: str = "pairwise"
 
     def __post_init__(self) -> None:
+        if self.structure not in STRUCTURES:
+            raise SequenceInputError(f"unknown structure {self.structure!r}; choose one of {', '.join(STRUCTURES)}")
         if self.camera not in CAMERA_CHOICES:
             raise SequenceInputError(f"unknown camera {self.camera!r}; choose one of {', '.join(CAMERA_CHOICES)}")
         if not (isinstance(self.seed, (int, np.integer)) and not isinstance(self.seed, bool) and self.seed >= 0):
