@@ -69,6 +69,12 @@ def _threshold(state: TwoViewState) -> float:
                       and not r["name"].startswith("(not chosen)")))
 
 
+def chance_verdict(state: TwoViewState, options: TwoViewOptions) -> Verdict:
+    """The inliers of a hierarchy's state against chance (:func:`inliers_verdict` at its last step's threshold):
+    the test by which ``auto`` leaves a family out of the family choice."""
+    return inliers_verdict(state, state.camera, state.R, state.t, state.inlier_mask, _threshold(state), options)
+
+
 def _changed(before: TwoViewContext, after: TwoViewContext) -> tuple[str, TwoViewState] | None:
     for key, st in after.hierarchy.items():
         if before.hierarchy.get(key) is not st:
@@ -196,6 +202,6 @@ def overall_verdict(verdicts: dict, family: str) -> Verdict:
     return combine(*(v for v in rows if v.status != GOOD))     # only what is doubtful or failed
 
 
-__all__ = ["CHANCE_PERMUTATIONS", "FAMILY_ROWS", "HIERARCHY_SAMPLE", "chance_of", "inliers_verdict", "judge_adjustment",
+__all__ = ["CHANCE_PERMUTATIONS", "FAMILY_ROWS", "HIERARCHY_SAMPLE", "chance_of", "chance_verdict", "inliers_verdict", "judge_adjustment",
            "judge_family_choice", "judge_guided", "judge_hierarchy", "judge_input", "judge_multi_view",
            "judge_noncentral", "judge_result", "judge_second", "judge_triangulation", "motion_of", "overall_verdict"]
