@@ -248,8 +248,8 @@ def _family_choice(ctx: TwoViewContext, options: TwoViewOptions, reporter: Repor
         raise EstimationError("every camera family failed: " + "; ".join(errors))
     # a family whose result is not more than chance (its own verdict fails) is left out, unless all are
     by_chance = {f: judges.chance_verdict(st, options) for f, st in finals.items()}
-    if any(not v.failed for v in by_chance.values()):
-        for f, v in by_chance.items():
+    if any(not v.failed for v, _ in by_chance.values()):
+        for f, (v, _) in by_chance.items():
             if v.failed:
                 errors.append(f"{f}: " + "; ".join(v.reasons))
                 del finals[f]
@@ -259,6 +259,17 @@ def _family_choice(ctx: TwoViewContext, options: TwoViewOptions, reporter: Repor
             errors.append(disguised)
             del finals["hyperbolic"]
     choice = choose_by_gric(finals)
+    # the GRIC winner must also be the most significant against chance: a lower GRIC bought with inliers that
+    # random matches also give (a band widened to all rays on one cone) is no better model
+    while len(finals) > 1:
+        nfa = {f: by_chance[f][1] for f in finals}
+        most = min(nfa, key=nfa.__getitem__)
+        if nfa[choice.family] <= nfa[most]:
+            break
+        errors.append(f"{choice.family}: lowest GRIC, but its inliers are less significant against chance than "
+                      f"those of {most} (NFA 10^{nfa[choice.family]:.0f} against 10^{nfa[most]:.0f})")
+        del finals[choice.family]
+        choice = choose_by_gric(finals)
     final = choice.state
     for e in errors:
         final = final.with_warning(f"camera family left out: {e}")

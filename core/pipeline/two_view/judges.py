@@ -25,7 +25,7 @@ from core.pipeline.two_view.degeneracy import coverage_warning
 from core.pipeline.two_view.state import TwoViewState
 from core.pipeline.two_view.structure import rescore
 from core.pipeline.verdict import (DOUBTFUL, GOOD, Verdict, combine, coverage, fit_against_previous,
-                                   inliers_against_chance, motion, undetermined_parameters, STILL_PX)
+                                   inliers_against_chance, log10_nfa, motion, undetermined_parameters, STILL_PX)
 
 #: the matches of the largest minimal sample of the hierarchy (the 15-point QEPs of eq. 15 and of the hyperbolic
 #: step), taken as fitted by construction in the chance test of every step (the conservative choice)
@@ -69,10 +69,15 @@ def _threshold(state: TwoViewState) -> float:
                       and not r["name"].startswith("(not chosen)")))
 
 
-def chance_verdict(state: TwoViewState, options: TwoViewOptions) -> Verdict:
-    """The inliers of a hierarchy's state against chance (:func:`inliers_verdict` at its last step's threshold):
-    the test by which ``auto`` leaves a family out of the family choice."""
-    return inliers_verdict(state, state.camera, state.R, state.t, state.inlier_mask, _threshold(state), options)
+def chance_verdict(state: TwoViewState, options: TwoViewOptions) -> tuple[Verdict, float]:
+    """The inliers of a hierarchy's state against chance at its last step's threshold (as :func:`inliers_verdict`)
+    and the log10 of their NFA (:func:`core.pipeline.verdict.log10_nfa`): the tests by which ``auto`` leaves a
+    family out of the family choice."""
+    thr = _threshold(state)
+    chance = chance_of(state, state.camera, state.R, state.t, thr, int(options.seed))
+    args = (state.n_matches, int(np.sum(state.inlier_mask)), chance, HIERARCHY_SAMPLE, options.steps.max_iterations)
+    verdict, _ = inliers_against_chance(*args, thr)
+    return verdict, log10_nfa(*args)
 
 
 def _changed(before: TwoViewContext, after: TwoViewContext) -> tuple[str, TwoViewState] | None:
