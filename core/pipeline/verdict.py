@@ -82,10 +82,11 @@ DOUBTFUL_NFA = 1e-6
 
 
 def log10_nfa(n_matches: int, n_inliers: int, chance: float, sample_size: int, n_tests: int) -> float:
-    """log10 of the NFA of :func:`inliers_against_chance` (finite also where the NFA underflows: the
-    significance of two results can be compared)."""
-    extra = int(n_inliers) - int(sample_size)
-    tail = 0.0 if extra <= 0 else float(binom.logsf(extra - 1, max(int(n_matches) - int(sample_size), 0), chance))
+    """log10 of the NFA of :func:`inliers_against_chance`, finite also where the NFA underflows (the tail's
+    first term bounds it there), so that the significance of two results can be compared."""
+    extra, rest = int(n_inliers) - int(sample_size), max(int(n_matches) - int(sample_size), 0)
+    # P[X >= extra] >= P[X = extra], whose logarithm stays finite where the tail's underflows (the two agree there)
+    tail = 0.0 if extra <= 0 else max(float(binom.logsf(extra - 1, rest, chance)), float(binom.logpmf(extra, rest, chance)))
     return math.log10(max(int(n_tests), 1)) + tail / math.log(10.0)
 
 
