@@ -54,7 +54,7 @@ from core.pipeline.two_view import steps
 from core.pipeline.two_view.context import (Estimate, MatchRefinement, TwoViewContext, TwoViewOptions,
                                             TwoViewResult)
 from core.pipeline.two_view.degeneracy import check_motion, coverage_warning, small_parallax_warning
-from core.pipeline.two_view.family_choice import choose_by_gric, parabola_in_disguise
+from core.pipeline.two_view.family_choice import choose_by_gric, parabola_in_disguise, state_gric
 from core.pipeline.two_view import judges
 from core.pipeline.two_view.influence import INFLUENCE_LIMIT, theta_influence
 from core.pipeline.two_view.lens_choice import FISHEYE_LADDER, adjust_candidate, select_lens_model
@@ -270,6 +270,8 @@ def _family_choice(ctx: TwoViewContext, options: TwoViewOptions, reporter: Repor
                       f"those of {most} (NFA 10^{nfa[choice.family]:.0f} against 10^{nfa[most]:.0f})")
         del finals[choice.family]
         choice = choose_by_gric(finals)
+    # every candidate's GRIC is reported, also of those left out (the reason names who competed)
+    choice = replace(choice, scores={f: choice.scores.get(f, state_gric(st)) for f, st in candidates.items()})
     final = choice.state
     for e in errors:
         final = final.with_warning(f"camera family left out: {e}")
