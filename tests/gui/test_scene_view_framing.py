@@ -124,11 +124,15 @@ def test_filters_count_what_they_hide_and_reset_frames_what_is_shown(window_1920
     ex.filtered_action.setChecked(False)
     assert ex.export_to("ply", tmp_path / "all.ply")
     for name, n_points in (("shown.ply", expected), ("all.ply", n)):
-        v = PlyData.read(str(tmp_path / name))["vertex"]
-        assert int(np.sum(np.asarray(v["is_camera"]) == 0)) == n_points
+        ply = PlyData.read(str(tmp_path / name))
+        v = ply["vertex"]
+        # the 3D line segments' end points (two per edge) follow the cameras and are not points either
+        n_ends = 2 * ply["edge"].count if "edge" in ply else 0
+        assert int(np.sum(np.asarray(v["is_camera"]) == 0)) - n_ends == n_points
     scene.set_point_filter(PointFilter())
-    # hiding the points and pressing Reset frames the cameras alone: they fill the pane
+    # hiding the points and the 3D line segments and pressing Reset frames the cameras alone: they fill the pane
     scene.set_kind_visible("points", False)
+    scene.set_kind_visible("lines", False)
     scene.reset_action.trigger()
     renderer = scene.plotter.renderer
     width, height = renderer.GetSize()
