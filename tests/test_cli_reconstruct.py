@@ -209,9 +209,8 @@ def test_project_folder(tmp_path):
 REAL_IMAGES = (6, 13, 14, 15)
 
 
-@pytest.fixture(scope="module")
-def real_folder(tmp_path_factory, shared_data):
-    """(folder, stderr, RESULT.json) of ``omnisfm reconstruct FOLDER`` on a folder of four real
+def reconstruct_real_folder(tmp_path_factory, shared_data, *structure_args):
+    """(folder, stderr, RESULT.json) of ``omnisfm reconstruct FOLDER [structure_args]`` on a folder of four real
     ocamcalib_fisheye2 photographs, named so that plain sorting would put 13 before 6."""
     import shutil
 
@@ -221,19 +220,36 @@ def real_folder(tmp_path_factory, shared_data):
     for k in REAL_IMAGES:
         shutil.copy(src / f"Fisheye2_{k}.jpg", folder / f"Fisheye2_{k}.jpg")
     out = folder.parent / "RESULT.json"
-    proc = run("reconstruct", str(folder), "--out", str(out), "--camera", "fisheye", "--fov-deg", "180")
+    proc = run("reconstruct", str(folder), "--out", str(out), "--camera", "fisheye", "--fov-deg", "180",
+               *structure_args)
     assert proc.returncode == 0, proc.stderr
     return folder, proc.stderr, json.loads(out.read_text())
 
 
+@pytest.fixture(scope="module")
+def real_folder(tmp_path_factory, shared_data):
+    """The four real images reconstructed with ``--structure pairwise`` (pinned: its tests check the pairwise
+    path's densified last step)."""
+    return reconstruct_real_folder(tmp_path_factory, shared_data, "--structure", "pairwise")
+
+
+def theta_error_on_a_row(cam: Camera, calib_path) -> np.ndarray:
+    """|theta(r) - OCamCalib's| (deg) along a row through the centre of ``cam``, within the board's radius (254 px)."""
+    from tests.core.pipeline.two_view.test_real_pairs import ocamcalib_theta
+
+    cx, cy = cam.view_field.center
+    px = np.column_stack([cx + np.linspace(10, 250, 25), np.full(25, cy)])
+    theta = np.arccos(np.clip(cam.pixels_to_rays(px)[:, 2], -1, 1))
+    return np.degrees(np.abs(theta - ocamcalib_theta(px, calib_path)))
+
+
 @pytest.mark.slow
 def test_a_folder_of_real_images_becomes_a_project(tmp_path, shared_data, real_folder):
-    """``omnisfm reconstruct FOLDER`` on a folder holding only images: a project of them is created there, in
-    natural name order, and reconstructed; the camera agrees with OCamCalib's calibration where it has data.
-    A folder with one image is refused with one error line naming it."""
+    """``omnisfm reconstruct FOLDER --structure pairwise`` (pinned: the densified last step is the pairwise
+    path's) on a folder holding only images: a project of them is created there, in natural name order, and
+    reconstructed; the camera agrees with OCamCalib's calibration where it has data. A folder with one image is
+    refused with one error line naming it."""
     import shutil
-
-    from tests.core.pipeline.two_view.test_real_pairs import ocamcalib_theta
 
     src = shared_data / "omni" / "ocamcalib_fisheye2"
     folder, stderr, doc = real_folder
@@ -249,12 +265,7 @@ def test_a_folder_of_real_images_becomes_a_project(tmp_path, shared_data, real_f
     assert dense["points3d"] > 1.5 * chained["points3d"] and doc["points3d"] == len(project.reconstruction.points3d)
     seen = np.bincount(project.points.obs[:, 0].astype(int))
     assert np.mean(seen[project.reconstruction.point_track_ids] >= 3) > 0.1  # measured 0.17
-    # theta(r) against OCamCalib along a row through the centre, within the board's radius (254 px)
-    cam = project.calibration
-    cx, cy = cam.view_field.center
-    px = np.column_stack([cx + np.linspace(10, 250, 25), np.full(25, cy)])
-    theta = np.arccos(np.clip(cam.pixels_to_rays(px)[:, 2], -1, 1))
-    err = np.degrees(np.abs(theta - ocamcalib_theta(px, src / "calib_results.txt")))
+    err = theta_error_on_a_row(project.calibration, src / "calib_results.txt")
     assert np.median(err) < 1.0 and err.max() < 2.0, err
     lonely = tmp_path / "one"
     lonely.mkdir()

@@ -17,17 +17,14 @@ import sys
 from pathlib import Path
 
 from app.cli_io import add_estimation_options
-from core.pipeline.multi_view import DEFAULT_STRUCTURE, STRUCTURES
+from core.pipeline.multi_view import STRUCTURES
 
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "reconstruct", help="reconstruct an image sequence (a project folder or PAIRS.json)",
-        description="Images matched here: the best pair autocalibrated (Micusik & Pajdla 2006, sec. 4.2), the "
-                    "other images registered by absolute pose on rays, global bundle adjustments with shared "
-                    "intrinsics (--structure incremental, the default); or pairwise autocalibration, parameter "
-                    "averaging, chaining with three-view scales and a global bundle adjustment (sec. 4.1.3; "
-                    "--structure pairwise, and always for PAIRS.json or a project's own tracks).")
+        description="Pairwise autocalibration, parameter averaging, chaining with three-view scales and a "
+                    "global bundle adjustment with shared intrinsics (Micusik & Pajdla 2006, sec. 4.1.3).")
     p.add_argument("project", nargs="?", type=Path, metavar="PROJECT_DIR",
                    help="a project folder, or a folder of images (a project of them is created there)")
     p.add_argument("--pairs", type=Path, metavar="PAIRS.json", help="tentative matches of image pairs instead")
@@ -36,10 +33,10 @@ def register(subparsers) -> None:
     p.add_argument("--no-lines", action="store_true",
                    help="skip the 3D line segments (by default a project's lines are matched and triangulated "
                         "after the points)")
-    p.add_argument("--structure", choices=STRUCTURES, default=DEFAULT_STRUCTURE,
+    p.add_argument("--structure", choices=STRUCTURES, default=STRUCTURES[0],
                    help="of images matched here: pairwise (every chained pair autocalibrated, averaged, chained) or "
                         "incremental (the best pair autocalibrated, the other images registered by absolute pose; "
-                        f"default {DEFAULT_STRUCTURE})")
+                        f"default {STRUCTURES[0]})")
     p.add_argument("--out", type=Path, metavar="RESULT.json", help="write the result here")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     p.set_defaults(func=run)

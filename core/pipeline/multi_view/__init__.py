@@ -14,8 +14,3 @@
 #: the structures of a reconstruction of a project matched here (``SequenceOptions.structure``): every chained
 #: pair autocalibrated (:mod:`.sequence`), or one pair and the other images registered (:mod:`.incremental`)
 STRUCTURES = ("pairwise", "incremental")
-#: the default structure (``SequenceOptions.structure``, ``omnisfm reconstruct --structure``): incremental, measured
-#: with bench/colmap_side_by_side.py on the 15 ocamcalib_fisheye2 images (θ against OCamCalib, median / max 0.080 /
-#: 0.477 deg in 132 s, pairwise 0.320 / 1.015 deg in 161 s) and on images 6, 13, 14, 15 (0.63 / 1.53 deg in 10.8 s,
-#: pairwise 1.43 / 2.75 deg in 16.4 s)
-DEFAULT_STRUCTURE = "incremental"

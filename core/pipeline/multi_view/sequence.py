@@ -46,7 +46,7 @@ from core.scene.tracks import Tracks
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
 from core.optim.bundle import (BundleError, BundleOptions, BundleProblem, BundleResult, CentrePrior, bundle_adjust,
                                projectable_observations)
-from core.pipeline.multi_view import DEFAULT_STRUCTURE, STRUCTURES
+from core.pipeline.multi_view import STRUCTURES
 from core.pipeline.multi_view.averaging import AveragedCamera, average_cameras
 from core.pipeline.multi_view.lens_choice import choose_lens_model
 from core.scene.project import Reconstruction
@@ -89,10 +89,8 @@ class SequenceOptions:
     which already links the matches of every verified pair (15 fisheye2 images, θ against OCamCalib as in
     bench/colmap_side_by_side.py: densifying it gave 2.6 times the points, θ error median / max 0.254 / 0.451 deg
     instead of 0.247 / 0.458, no better, for 300 s more of 900 s on a loaded machine); structure: of a project
-    matched here, "incremental" (the default, :data:`core.pipeline.multi_view.DEFAULT_STRUCTURE`: one pair
-    autocalibrated, the other images registered by absolute pose: :mod:`core.pipeline.multi_view.incremental`) or
-    "pairwise" (this module: every chained pair autocalibrated, averaged, chained); a project with tracks of its
-    own, and PAIRS.json, always take the pairwise path."""
+    matched here, "pairwise" (this module: every chained pair autocalibrated, averaged, chained) or "incremental" (one pair
+    autocalibrated, the other images registered by absolute pose: :mod:`core.pipeline.multi_view.incremental`)."""
 
     camera: str = "auto"
     seed: int = 0
@@ -107,7 +105,7 @@ class SequenceOptions:
     lens_choice: bool = False
     pair_retries: int = 2
     densify: bool = True
-    structure: str = DEFAULT_STRUCTURE
+    structure: str = "pairwise"
 
     def __post_init__(self) -> None:
         if self.structure not in STRUCTURES:

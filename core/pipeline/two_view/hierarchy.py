@@ -655,10 +655,9 @@ def sequence_options(camera: str, options: TwoViewOptions):
 
 
 def _multi_view(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter) -> TwoViewContext:
-    """All images (as ``omnisfm reconstruct``, :func:`core.pipeline.multi_view.sequence_project.reconstruct_project`):
-    of images matched here, the best pair autocalibrated and the others registered by absolute pose
-    (:mod:`core.pipeline.multi_view.incremental`, the default structure); of a project with its own tracks, the
-    consecutive pairs autocalibrated, averaged and chained, with global bundle adjustments."""
+    """All images (as ``omnisfm reconstruct``): the consecutive pairs autocalibrated, their parameters averaged,
+    the poses chained, one global bundle adjustment and the densification
+    (:func:`core.pipeline.multi_view.sequence_project.reconstruct_project`)."""
     from core.pipeline.multi_view.sequence_project import reconstruct_project
 
     result, updated = reconstruct_project(ctx.project, sequence_options(ctx.camera, options), reporter)
@@ -715,7 +714,7 @@ TWO_VIEW_STEPS: tuple[TwoViewStep, ...] = (
                 ("guided", "first"), "guided", _second_skip, judges.judge_second),
     TwoViewStep("noncentral", "Noncentral refinement for mirrors", _noncentral,
                 ALL, ("noncentral",), ("result",), "after", _noncentral_skip, judges.judge_noncentral),
-    TwoViewStep("multi_view", "Multi-view reconstruction (omnisfm reconstruct)", _multi_view, ALL,
+    TwoViewStep("multi_view", "Multi-view with densification (omnisfm reconstruct)", _multi_view, ALL,
                 ("sigma_px", "seed"), ("project",), "after", _multi_view_skip, judges.judge_multi_view),
 )
 
