@@ -126,16 +126,26 @@ def test_a_well_ordered_turntable_keeps_its_order():
 
 
 @pytest.mark.slow
-def test_a_shuffled_turntable_is_reordered_and_its_poses_land_on_the_right_images(tmp_path, monkeypatch):
+@pytest.mark.parametrize("structure", ["pairwise", pytest.param("incremental", marks=pytest.mark.xfail(
+    strict=True, reason="measured at c2a76dd: rotations within 0.5 deg, but every centre is reflected through "
+                        "image 0's (the antipodal solution on the rays), the verdict doubtful"))])
+def test_a_shuffled_turntable_is_reordered_and_its_poses_land_on_the_right_images(tmp_path, monkeypatch, structure):
+    """Every project image posed where its turntable view is, with a good verdict. The pairwise structure (pinned
+    with ``structure="pairwise"``) chains the images in an order chosen from the matches and says so in a note;
+    the incremental one has no image order, so no such note, and does not reach the poses yet (xfail, strict)."""
     matches, poses = synthetic_matches(PERM)
     monkeypatch.setattr(sequence_project, "match_all_pairs", lambda images, vfs, n, reporter, features=None: matches)
     project = synthetic_project(tmp_path, N)
-    result, updated = reconstruct_project(project, SequenceOptions(camera="fisheye", seed=3,
+    result, updated = reconstruct_project(project, SequenceOptions(camera="fisheye", seed=3, structure=structure,
                                                                    two_view=TwoViewOptions(polynomial=False)))
     chain = np.argsort(PERM).tolist()                  # the project images in turntable order
     note = [w for w in result.warnings if w.startswith("image order chosen from the matches")]
-    assert len(note) == 1 and (str(chain) in note[0] or str(chain[::-1]) in note[0])
-    assert any(s.message == note[0] for s in updated.log)
+    if structure == "pairwise":
+        assert len(note) == 1 and (str(chain) in note[0] or str(chain[::-1]) in note[0])
+        assert any(s.message == note[0] for s in updated.log)
+    else:
+        assert not note and not any("pairwise one was run instead" in w for w in result.warnings), result.warnings
+    assert updated.reconstruction.pose_valid.all()
     # poses: relative to project image 0, against the truth of the image each pose is stored for
     R0, c0 = result.poses[0].R, result.poses[0].center
     T0 = poses[0]
@@ -159,6 +169,7 @@ def test_a_shuffled_turntable_is_reordered_and_its_poses_land_on_the_right_image
         m = matches[(pair.j, pair.i)][:, [2, 3, 0, 1]] if m is None else m
         np.testing.assert_array_equal(pair.matches, m)
     assert len(updated.images) == N and all(im.view_field is not None for im in updated.images)
+    assert result.verdict.status == "good", result.verdict
 
 
 def test_cancel_stops_the_matching(tmp_path):
@@ -181,6 +192,7 @@ MAX_UNKNOWN_SCALES = 2
 @pytest.mark.slow
 @pytest.mark.timeout(1800)
 def test_the_15_real_fisheye_images_in_file_order_reach_ocamcalib(shared_data, tmp_path):
+    """The pairwise structure (pinned with ``structure="pairwise"``: it chooses the image order from the matches)."""
     src = shared_data / FISHEYE2
     folder = tmp_path / "fisheye2"
     (folder / "images").mkdir(parents=True)
@@ -190,7 +202,8 @@ def test_the_15_real_fisheye_images_in_file_order_reach_ocamcalib(shared_data, t
         infos.append(ImageInfo(f"images/Fisheye2_{k}.jpg", (748, 480)))
     save_project(Project(name="fisheye2", images=tuple(infos), fov_deg=180.0, camera_type="fisheye"), folder)
     result, _ = reconstruct_project(load_project(folder),
-                                    SequenceOptions(camera="fisheye", two_view=TwoViewOptions(sigma_px=1.0)))
+                                    SequenceOptions(camera="fisheye", structure="pairwise",
+                                                    two_view=TwoViewOptions(sigma_px=1.0)))
     assert any(w.startswith("image order chosen from the matches") for w in result.warnings)
     cam = result.camera
     vf = cam.view_field
