@@ -187,11 +187,13 @@ def start_context(inp: PairInput, camera: str, from_images: bool) -> TwoViewCont
 class StepOutcome:
     """A row's outcome: its :class:`StepResult` (what it shows and what the project keeps, with the track ids of
     the context's matches and whether the step found them itself), the context after it (None for a result
-    reopened from a file); project: the multi-view result."""
+    reopened from a file); project: the multi-view result; point_colors (K, 3) uint8 RGB of the pair's 3D points
+    (:func:`pair_structure`), sampled from the images in the background job (None: no points or no images)."""
 
     result: StepResult
     context: TwoViewContext | None = None
     project: Project | None = None
+    point_colors: np.ndarray | None = None
 
     @property
     def track_ids(self) -> np.ndarray | None:
@@ -734,7 +736,9 @@ class Walkthrough:
             if step.key == "second" and after.result is not after.first:
                 ids, new = None, True      # the kept calibration is of the guided matches: new tracks
             project = None if after.sequence is None or step.key != "multi_view" else after.sequence[1]
-            return StepOutcome(with_tracks(result, inp.pair, ids, new), after, project)
+            structure = pair_structure(after, step.key)
+            colors = None if structure is None else pair_point_colors(inp.paths, structure[4][structure[3]])
+            return StepOutcome(with_tracks(result, inp.pair, ids, new), after, project, colors)
 
         run.__name__ = step.title
         return run
@@ -835,13 +839,50 @@ def apply_outcome(project: Project, inp: PairInput, outcome: StepOutcome,
     images[j] = replace(images[j], view_field=ctx.view_field2)
     new = replace(new, calibration=cam, point_inlier=inlier, images=tuple(images),
                   inlier_step=r.key if mapped else "")
-    est = ctx.estimate if ctx.result is None or r.key not in ("second", "statistics", "guided") else None
-    res = ctx.result if est is None else None
-    if ids is None or (est is None and res is None):
+    structure = pair_structure(ctx, r.key)
+    if ids is None or structure is None:
         return new, "points"
-    if res is not None:
-        R, t, points, idx = res.R, res.t, res.points3d, res.point_match_index
-    else:
-        R, t, points, idx = est.R, est.t, est.points3d, est.point_match_index
+    R, t, points, idx, _ = structure
     rec = two_view_reconstruction(len(project.images), i, j, np.asarray(R), np.asarray(t), points, ids[idx])
+    if outcome.point_colors is not None and len(outcome.point_colors) == len(points):
+        rec = replace(rec, point_colors=outcome.point_colors)
     return replace(new, reconstruction=rec), "reconstruction"
+
+
+def pair_structure(ctx: TwoViewContext, key: str):
+    """The pair's 3D structure after step ``key``: (R, t, points3d (K, 3), point_match_index (K,), matches
+    (N, 4) px), from the final result after the steps that make it, else from the estimate; None without
+    points."""
+    if ctx is None:
+        return None
+    est = ctx.estimate if ctx.result is None or key not in ("second", "statistics", "guided") else None
+    res = ctx.result if est is None else None
+    if res is not None:
+        return res.R, res.t, res.points3d, res.point_match_index, res.matches
+    if est is None or ctx.matches is None:
+        return None
+    return est.R, est.t, est.points3d, est.point_match_index, ctx.matches
+
+
+def pair_point_colors(paths, matches: np.ndarray) -> np.ndarray | None:
+    """RGB (K, 3) uint8 of the points of ``matches`` (K, 4) [xi, yi, xj, yj] px: the mean of the bilinear image
+    colours at both observations (:func:`core.io.export.sample_colors`, as the exports colour a track), or of the
+    one image that can be read; None when neither can (the points keep their neutral grey)."""
+    from core.io.export import sample_colors
+    from core.io.images import read_image_or_none
+
+    total = np.zeros((len(matches), 3))
+    count = np.zeros(len(matches))
+    for k, path in enumerate(paths):
+        img = None if path is None else read_image_or_none(path)
+        if img is None:
+            continue
+        rgb, inside = sample_colors(img, np.asarray(matches, float)[:, 2 * k:2 * k + 2])
+        total[inside] += rgb[inside]
+        count[inside] += 1
+    if not count.any():
+        return None
+    colors = np.full((len(matches), 3), 200.0)
+    seen = count > 0
+    colors[seen] = total[seen] / count[seen, None]
+    return np.clip(np.round(colors), 0, 255).astype(np.uint8)

@@ -216,3 +216,32 @@ def test_new_project_of_a_third_real_pair_equals_the_command_line(shared_data, t
     res = walk.outcomes[walk.index("second")].context.result
     assert res.steps[0]["name"].startswith("guided matching") and res.inlier_mask.sum() >= 250
     assert_same_as_cli(res, autocalibrate_json(*images, "--camera", "fisheye"))
+
+
+@pytest.mark.parametrize("step", ["triangulation", "statistics"])
+def test_the_two_view_points_take_the_colours_of_the_images(tmp_path, step):
+    """After the walkthrough's triangulation (and its final result) the 3D pane colours the pair's points "by image
+    colour": each point has the colour of the images where its track is seen (the rendered room is colourful), not
+    one grey. The colours are sampled in the background job, so applying a step reads no image."""
+    from core.io.images import read_image
+
+    folder = tmp_path / "room"
+    shutil.copytree(SAMPLE, folder)
+    p = load_project(folder)
+    walk = walk_of(p, "fisheye")
+    run(walk, upto=walk.index(step))
+    p, changed = apply_outcome(p, walk.input, walk.outcomes[walk.index(step)], walk.results(), walk.family)
+    assert changed == "reconstruction"
+    rec = p.reconstruction
+    colors = np.asarray(rec.point_colors, float)
+    assert len(colors) > 100 and colors.std(axis=0).min() > 20          # not a single grey
+    image = read_image(p.image_path(0))[:, :, ::-1].astype(float)         # RGB
+    obs = p.points.obs
+    in0 = obs[:, 1] == 0
+    xy_of_track = dict(zip(obs[in0, 0].astype(int), obs[in0, 2:4]))
+    near = []
+    for track, colour in zip(rec.point_track_ids, colors):
+        x, y = np.round(xy_of_track[int(track)]).astype(int)
+        patch = image[max(y - 1, 0):y + 2, max(x - 1, 0):x + 2].reshape(-1, 3)
+        near.append(np.min(np.abs(patch - colour).max(axis=1)) <= 40)
+    assert np.mean(near) > 0.8           # the mean over both views lies near the pixel of image 0
