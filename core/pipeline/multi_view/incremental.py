@@ -39,6 +39,7 @@ from core.pipeline.multi_view.sequence import (PairSummary, SequenceOptions, Seq
                                                step_record, triangulate_tracks)
 from core.pipeline.multi_view.tracks import build_tracks
 from core.pipeline.multi_view.view_graph import coherent_counts
+from core.pipeline.two_view.degeneracy import LOW_PARALLAX_DEG
 from core.robust.estimators.absolute_pose_on_rays import AbsolutePoseOnRaysEstimator
 from core.robust.estimators.essential_on_rays import EssentialOnRaysEstimator
 from core.robust.ransac import RansacOptions, ransac
@@ -50,8 +51,11 @@ MIN_PAIR_SUPPORT = 16
 #: fewest RANSAC inliers of a verified pair, and of a registered image (points seen)
 MIN_PAIR_INLIERS = 16
 MIN_REGISTRATION_INLIERS = 12
-#: initial pairs tried, best coherent count first, before the reconstruction fails
+#: initial pairs calibrated under the parallax of a translation, best coherent count first, before the one of
+#: largest parallax is taken
 INITIAL_PAIR_TRIALS = 3
+#: initial pairs whose autocalibration fails, besides those, before the reconstruction fails
+INITIAL_PAIR_FAILURES = 3
 #: a global bundle adjustment runs when the registered images reach this factor times those of the last one
 GLOBAL_BA_GROWTH = 1.5
 #: iterations of the intermediate global adjustments (the last one runs ``SequenceOptions.max_iterations``); 10
@@ -107,6 +111,37 @@ def _to_world_of(poses: dict[int, Rigid3], points: np.ndarray, first: int, secon
     return out, scale * (points @ ref.R.T + ref.t)
 
 
+def _initial_pair(ranked, matches, image_size, vfs, fov_deg, options: SequenceOptions, tv, reporter: Reporter):
+    """(two-view result, i0, j0, notes on the pairs tried before it) of the initial pair: the pairs ``ranked``
+    [(coherent count, i, j), ...] are autocalibrated best count first, and the first whose inliers' median
+    parallax reaches :data:`core.pipeline.two_view.degeneracy.LOW_PARALLAX_DEG` is taken; after
+    INITIAL_PAIR_TRIALS calibrated pairs under it, the one of largest parallax. The pair with the most matches
+    is often the one of the smallest baseline, and its autocalibration can settle on a lens and far points of a
+    near pure rotation (shuffled synthetic turntable: 0.46 deg, θ 9 % short at 75 deg; the next pair 2.0 deg,
+    θ within 1.5 deg). Raises EstimationError when no pair calibrates."""
+    errors, low = [], []
+    for s, i0, j0 in ranked:
+        if len(low) >= INITIAL_PAIR_TRIALS or len(errors) + len(low) >= INITIAL_PAIR_TRIALS + INITIAL_PAIR_FAILURES:
+            break
+        reporter.check_cancelled()
+        reporter.update(0.0, f"initial pair ({i0}, {j0}) ({s} coherent matches): two-view autocalibration")
+        try:
+            result = _two_view_with_retries(matches[(i0, j0)], image_size, vfs[i0], vfs[j0], fov_deg,
+                                            options.camera, tv, options.pair_retries,
+                                            SubReporter(reporter, 0.0, 0.4))
+        except (EstimationError, InputError) as exc:
+            errors.append(f"({i0}, {j0}): {exc}")
+            continue
+        if result.median_parallax_deg >= LOW_PARALLAX_DEG:
+            return result, i0, j0, errors
+        low.append((float(result.median_parallax_deg), i0, j0, result))
+        errors.append(f"({i0}, {j0}): median parallax {result.median_parallax_deg:.2f} deg < {LOW_PARALLAX_DEG:g}")
+    if not low:
+        raise EstimationError("no initial pair could be calibrated: " + "; ".join(errors))
+    _, i0, j0, result = max(low, key=lambda item: item[0])
+    return result, i0, j0, [e for e in errors if not e.startswith(f"({i0}, {j0}):")]
+
+
 def reconstruct_incremental(matches: dict[tuple[int, int], np.ndarray], n_images: int,
                             view_fields: Sequence[ViewField], image_size, fov_deg: float | None = None,
                             options: SequenceOptions | None = None,
@@ -133,20 +168,9 @@ def reconstruct_incremental(matches: dict[tuple[int, int], np.ndarray], n_images
     ranked = [(s, i, j) for s, i, j in ranked if s >= MIN_PAIR_SUPPORT]
     if not ranked:
         raise EstimationError(f"no image pair has {MIN_PAIR_SUPPORT} coherent matches: nothing to start from")
-    errors = []
-    for s, i0, j0 in ranked[:INITIAL_PAIR_TRIALS]:
-        reporter.check_cancelled()
-        reporter.update(0.0, f"initial pair ({i0}, {j0}) ({s} coherent matches): two-view autocalibration")
-        try:
-            first = _two_view_with_retries(matches[(i0, j0)], image_size, vfs[i0], vfs[j0], fov_deg, options.camera,
-                                           tv, options.pair_retries, SubReporter(reporter, 0.0, 0.4))
-            break
-        except (EstimationError, InputError) as exc:
-            errors.append(f"({i0}, {j0}): {exc}")
-    else:
-        raise EstimationError("no initial pair could be calibrated: " + "; ".join(errors))
+    first, i0, j0, errors = _initial_pair(ranked, matches, image_size, vfs, fov_deg, options, tv, reporter)
     if errors:
-        warnings.append("initial pairs that failed before (" + f"{i0}, {j0}" + "): " + "; ".join(errors))
+        warnings.append(f"initial pairs tried before ({i0}, {j0}): " + "; ".join(errors))
     if first.choice:
         steps.append({"name": "model selection (GRIC, initial pair)", "model": first.camera.model.name,
                       "inliers": int(first.inlier_mask.sum()), "seconds": 0.0, "message": first.choice})
