@@ -65,6 +65,8 @@ INTERMEDIATE_BA_ITERATIONS = 15
 #: RANSAC draws of a pair's verification and of a registration (inlier ratios are high: these are generous)
 PAIR_RANSAC_ITERATIONS = 300
 REGISTRATION_RANSAC_ITERATIONS = 500
+#: initial pairs whose reconstructions are tried in turn while one of them cannot register every image
+REGISTRATION_INITIAL_PAIRS = 3
 
 
 class IncrementalError(EstimationError):
@@ -168,7 +170,22 @@ def reconstruct_incremental(matches: dict[tuple[int, int], np.ndarray], n_images
     ranked = [(s, i, j) for s, i, j in ranked if s >= MIN_PAIR_SUPPORT]
     if not ranked:
         raise EstimationError(f"no image pair has {MIN_PAIR_SUPPORT} coherent matches: nothing to start from")
-    first, i0, j0, errors = _initial_pair(ranked, matches, image_size, vfs, fov_deg, options, tv, reporter)
+    tried: set[tuple[int, int]] = set()
+    failures: list[str] = []
+    while True:      # an initial pair whose reconstruction cannot register every image: the next pair
+        left = [item for item in ranked if (item[1], item[2]) not in tried]
+        if not left or len(tried) >= REGISTRATION_INITIAL_PAIRS:
+            raise IncrementalError("; ".join(failures))
+        first, i0, j0, errors = _initial_pair(left, matches, image_size, vfs, fov_deg, options, tv, reporter)
+        tried.add((i0, j0))
+        try:
+            cams, poses, tracks, reg_steps, t0 = _register_all(first, i0, j0, matches, S, vfs, n, options, tv,
+                                                               reporter)
+            break
+        except IncrementalError as exc:
+            failures.append(f"initial pair ({i0}, {j0}): {exc}")
+    if failures:
+        warnings.append("initial pairs whose images could not all be registered: " + "; ".join(failures))
     if errors:
         warnings.append(f"initial pairs tried before ({i0}, {j0}): " + "; ".join(errors))
     if first.choice:
@@ -177,6 +194,49 @@ def reconstruct_incremental(matches: dict[tuple[int, int], np.ndarray], n_images
     steps.append(step_record(f"pair ({i0}, {j0}) two-view autocalibration (initial pair)", first.camera,
                              int(first.inlier_mask.sum()), first.seconds,
                              rms_reprojection_px=float(first.rms_reprojection_px), pair=[i0, j0]))
+    steps += reg_steps
+    steps.append({"name": "registration of every image (absolute pose on rays)", "model": cams[0].model.name,
+                  "inliers": int(n), "seconds": time.perf_counter() - t0})
+
+    # 4. the last global adjustment, in the frame of image 0
+    t0 = time.perf_counter()
+    reporter.update(0.85, "global bundle adjustment")
+    poses, _ = _to_world_of(poses, np.zeros((0, 3)), 0, 1)
+    everything = list(range(n))
+    sub, _, _ = _registered_subset(tracks, everything)
+    ba, keep_ids, ba_rows = global_bundle([cams[k] for k in everything], [poses[k] for k in everything], sub, options,
+                                          SubReporter(reporter, 0.85, 1.0))
+    cams = list(cameras_of(ba, [c.view_field for c in cams]))
+    final_poses = list(ba.poses)
+    steps.append({**step_record("global bundle adjustment", cams[0], int(ba.inlier_mask.sum()),
+                                time.perf_counter() - t0),
+                  "rms_reprojection_px": float(ba.rms_px), "points3d": int(len(keep_ids)),
+                  "iterations": int(ba.iterations), "termination": ba.termination})
+    points3d, keep_ids, inlier = final_points(ba, keep_ids, ba_rows, sub, final_poses, options, warnings)
+    # the similarity of the adjustment keeps image 0's frame only up to the gauge: re-express once more
+    pose_map, points3d = _to_world_of(dict(enumerate(final_poses)), points3d, 0, 1)
+    final_poses = [pose_map[k] for k in range(n)]
+    avg = average_cameras([first.camera], [int(first.inlier_mask.sum())], vfs[0], options.n_mad)
+    rms = float(ba.rms_px)
+    reporter.update(1.0, f"done: {n} views, {len(points3d)} points, RMS {rms:.3f} px")
+    return SequenceResult(
+        camera=cams[0], cameras=tuple(cams), averaged=avg, poses=tuple(final_poses), points3d=points3d,
+        point_track_ids=keep_ids, tracks=sub, observation_inlier=inlier, rms_reprojection_px=rms,
+        pairs=(PairSummary(i0, j0, matches[(i0, j0)], first, None),), closed=False, gaps={},
+        trajectories={"bundle": np.array([q.center for q in final_poses])}, steps=tuple(steps),
+        warnings=tuple(warnings), seconds=time.perf_counter() - t_start,
+        verdict=sequence_verdict({(i0, j0): first}, None))
+
+
+def _register_all(first, i0: int, j0: int, matches, S: np.ndarray, vfs, n: int, options: SequenceOptions, tv,
+                  reporter: Reporter):
+    """Steps 2 and 3 of the module docstring from the initial pair (i0, j0) and its two-view result ``first``:
+    (cameras, poses {image: cam_from_world}, tracks, step records, start time of the registration). When no
+    image left can be registered, the registered images are adjusted (if they were not since the last
+    registration: the points are then triangulated again with the adjusted poses and lens) and the images are
+    tried again, as COLMAP's mapper retries after its global adjustment; raises IncrementalError when that
+    does not register one either."""
+    steps: list[dict] = []
     cams = [Camera(first.camera.model, first.camera.params, vf) for vf in vfs]
 
     # 2. every other pair verified with the camera, tracks
@@ -209,6 +269,7 @@ def reconstruct_incremental(matches: dict[tuple[int, int], np.ndarray], n_images
     threshold_rad = tv.steps.inlier_sigmas * tv.sigma_px / (cams[0].r_max / float(cams[0].theta_of_r(
         np.array([cams[0].r_max]))[0]))
     last_ba = 2
+    adjusted = False      # the registered images were adjusted since the last registration
     image_of = tracks.image_column
     while len(order) < n:
         reporter.check_cancelled()
@@ -237,12 +298,22 @@ def reconstruct_incremental(matches: dict[tuple[int, int], np.ndarray], n_images
                 break
             failures.append(f"image {k}: {found.n_inliers if found.found else 0} of its {len(rows)} triangulated "
                             f"points agree with one pose")
+        if chosen is None and not adjusted:
+            ba = _adjust(cams, poses, order, tracks, options)
+            cams = _cameras_after(ba, cams)
+            poses.update({v: ba.poses[a] for a, v in enumerate(order)})
+            last_ba, adjusted = len(order), True
+            steps.append({**step_record(f"global bundle adjustment of the {len(order)} registered images, before "
+                                        f"the others are tried again", cams[0], int(ba.inlier_mask.sum()), 0.0),
+                          "failures": "; ".join(failures)})
+            continue
         if chosen is None:
             left = [v for v in range(n) if v not in poses]
             raise IncrementalError(f"images {left} cannot be registered (each needs {MIN_REGISTRATION_INLIERS} "
                                    f"triangulated points that agree with one pose; " + "; ".join(failures) + ")")
         k = chosen
         poses[k] = Rigid3(*found.model)
+        adjusted = False
         order.append(k)
         reporter.update(0.45 + 0.4 * len(order) / n, f"image {k} registered ({found.n_inliers} of {len(rows)} "
                                                      f"points), {len(order)} of {n}")
@@ -253,37 +324,7 @@ def reconstruct_incremental(matches: dict[tuple[int, int], np.ndarray], n_images
             cams = _cameras_after(ba, cams)
             poses.update({v: ba.poses[a] for a, v in enumerate(order)})
             last_ba = len(order)
-    steps.append({"name": "registration of every image (absolute pose on rays)", "model": cams[0].model.name,
-                  "inliers": int(n), "seconds": time.perf_counter() - t0})
-
-    # 4. the last global adjustment, in the frame of image 0
-    t0 = time.perf_counter()
-    reporter.update(0.85, "global bundle adjustment")
-    poses, _ = _to_world_of(poses, np.zeros((0, 3)), 0, 1)
-    everything = list(range(n))
-    sub, _, _ = _registered_subset(tracks, everything)
-    ba, keep_ids, ba_rows = global_bundle([cams[k] for k in everything], [poses[k] for k in everything], sub, options,
-                                          SubReporter(reporter, 0.85, 1.0))
-    cams = list(cameras_of(ba, [c.view_field for c in cams]))
-    final_poses = list(ba.poses)
-    steps.append({**step_record("global bundle adjustment", cams[0], int(ba.inlier_mask.sum()),
-                                time.perf_counter() - t0),
-                  "rms_reprojection_px": float(ba.rms_px), "points3d": int(len(keep_ids)),
-                  "iterations": int(ba.iterations), "termination": ba.termination})
-    points3d, keep_ids, inlier = final_points(ba, keep_ids, ba_rows, sub, final_poses, options, warnings)
-    # the similarity of the adjustment keeps image 0's frame only up to the gauge: re-express once more
-    pose_map, points3d = _to_world_of(dict(enumerate(final_poses)), points3d, 0, 1)
-    final_poses = [pose_map[k] for k in range(n)]
-    avg = average_cameras([first.camera], [int(first.inlier_mask.sum())], vfs[0], options.n_mad)
-    rms = float(ba.rms_px)
-    reporter.update(1.0, f"done: {n} views, {len(points3d)} points, RMS {rms:.3f} px")
-    return SequenceResult(
-        camera=cams[0], cameras=tuple(cams), averaged=avg, poses=tuple(final_poses), points3d=points3d,
-        point_track_ids=keep_ids, tracks=sub, observation_inlier=inlier, rms_reprojection_px=rms,
-        pairs=(PairSummary(i0, j0, matches[(i0, j0)], first, None),), closed=False, gaps={},
-        trajectories={"bundle": np.array([q.center for q in final_poses])}, steps=tuple(steps),
-        warnings=tuple(warnings), seconds=time.perf_counter() - t_start,
-        verdict=sequence_verdict({(i0, j0): first}, None))
+    return cams, poses, tracks, steps, t0
 
 
 def _adjust(cams: Sequence[Camera], poses: dict[int, Rigid3], order: Sequence[int], tracks: Tracks,
