@@ -65,7 +65,10 @@ INTERMEDIATE_BA_ITERATIONS = 15
 #: RANSAC draws of a pair's verification and of a registration (inlier ratios are high: these are generous)
 PAIR_RANSAC_ITERATIONS = 300
 REGISTRATION_RANSAC_ITERATIONS = 500
-#: initial pairs whose reconstructions are tried in turn while one of them cannot register every image
+#: initial pairs whose reconstructions are tried in turn while one of them cannot register every image. Measured on
+#: fisheye2 images 6, 13, 14, 15: seeds 0 and 2 register image 14 only from the third pair (2, 3), which holds it
+#: (the adjustment-and-retry alone did not: 11 of 19 points); theta error on a row (r <= 254 px) against OCamCalib,
+#: median / max deg: seed 0 0.171 / 0.892, seed 1 0.376 / 0.789 (first pair), seed 2 0.974 / 2.157
 REGISTRATION_INITIAL_PAIRS = 3
 
 
