@@ -39,7 +39,6 @@ from core.pipeline.multi_view.sequence import (PairSummary, SequenceOptions, Seq
                                                step_record, triangulate_tracks)
 from core.pipeline.multi_view.tracks import build_tracks
 from core.pipeline.multi_view.view_graph import coherent_counts
-from core.pipeline.two_view.degeneracy import LOW_PARALLAX_DEG
 from core.robust.estimators.absolute_pose_on_rays import AbsolutePoseOnRaysEstimator
 from core.robust.estimators.essential_on_rays import EssentialOnRaysEstimator
 from core.robust.ransac import RansacOptions, ransac
@@ -51,11 +50,8 @@ MIN_PAIR_SUPPORT = 16
 #: fewest RANSAC inliers of a verified pair, and of a registered image (points seen)
 MIN_PAIR_INLIERS = 16
 MIN_REGISTRATION_INLIERS = 12
-#: initial pairs calibrated under the parallax of a translation, best coherent count first, before the one of
-#: largest parallax is taken
+#: initial pairs tried, best coherent count first, before the reconstruction fails
 INITIAL_PAIR_TRIALS = 3
-#: initial pairs whose autocalibration fails, besides those, before the reconstruction fails
-INITIAL_PAIR_FAILURES = 3
 #: a global bundle adjustment runs when the registered images reach this factor times those of the last one
 GLOBAL_BA_GROWTH = 1.5
 #: iterations of the intermediate global adjustments (the last one runs ``SequenceOptions.max_iterations``); 10
@@ -65,11 +61,6 @@ INTERMEDIATE_BA_ITERATIONS = 15
 #: RANSAC draws of a pair's verification and of a registration (inlier ratios are high: these are generous)
 PAIR_RANSAC_ITERATIONS = 300
 REGISTRATION_RANSAC_ITERATIONS = 500
-#: initial pairs whose reconstructions are tried in turn while one of them cannot register every image. Measured on
-#: fisheye2 images 6, 13, 14, 15: seeds 0 and 2 register image 14 only from the third pair (2, 3), which holds it
-#: (the adjustment-and-retry alone did not: 11 of 19 points); theta error on a row (r <= 254 px) against OCamCalib,
-#: median / max deg: seed 0 0.171 / 0.892, seed 1 0.376 / 0.789 (first pair), seed 2 0.974 / 2.157
-REGISTRATION_INITIAL_PAIRS = 3
 
 
 class IncrementalError(EstimationError):
@@ -116,37 +107,6 @@ def _to_world_of(poses: dict[int, Rigid3], points: np.ndarray, first: int, secon
     return out, scale * (points @ ref.R.T + ref.t)
 
 
-def _initial_pair(ranked, matches, image_size, vfs, fov_deg, options: SequenceOptions, tv, reporter: Reporter):
-    """(two-view result, i0, j0, notes on the pairs tried before it) of the initial pair: the pairs ``ranked``
-    [(coherent count, i, j), ...] are autocalibrated best count first, and the first whose inliers' median
-    parallax reaches :data:`core.pipeline.two_view.degeneracy.LOW_PARALLAX_DEG` is taken; after
-    INITIAL_PAIR_TRIALS calibrated pairs under it, the one of largest parallax. The pair with the most matches
-    is often the one of the smallest baseline, and its autocalibration can settle on a lens and far points of a
-    near pure rotation (shuffled synthetic turntable: 0.46 deg, θ 9 % short at 75 deg; the next pair 2.0 deg,
-    θ within 1.5 deg). Raises EstimationError when no pair calibrates."""
-    errors, low = [], []
-    for s, i0, j0 in ranked:
-        if len(low) >= INITIAL_PAIR_TRIALS or len(errors) + len(low) >= INITIAL_PAIR_TRIALS + INITIAL_PAIR_FAILURES:
-            break
-        reporter.check_cancelled()
-        reporter.update(0.0, f"initial pair ({i0}, {j0}) ({s} coherent matches): two-view autocalibration")
-        try:
-            result = _two_view_with_retries(matches[(i0, j0)], image_size, vfs[i0], vfs[j0], fov_deg,
-                                            options.camera, tv, options.pair_retries,
-                                            SubReporter(reporter, 0.0, 0.4))
-        except (EstimationError, InputError) as exc:
-            errors.append(f"({i0}, {j0}): {exc}")
-            continue
-        if result.median_parallax_deg >= LOW_PARALLAX_DEG:
-            return result, i0, j0, errors
-        low.append((float(result.median_parallax_deg), i0, j0, result))
-        errors.append(f"({i0}, {j0}): median parallax {result.median_parallax_deg:.2f} deg < {LOW_PARALLAX_DEG:g}")
-    if not low:
-        raise EstimationError("no initial pair could be calibrated: " + "; ".join(errors))
-    _, i0, j0, result = max(low, key=lambda item: item[0])
-    return result, i0, j0, [e for e in errors if not e.startswith(f"({i0}, {j0}):")]
-
-
 def reconstruct_incremental(matches: dict[tuple[int, int], np.ndarray], n_images: int,
                             view_fields: Sequence[ViewField], image_size, fov_deg: float | None = None,
                             options: SequenceOptions | None = None,
@@ -173,73 +133,26 @@ def reconstruct_incremental(matches: dict[tuple[int, int], np.ndarray], n_images
     ranked = [(s, i, j) for s, i, j in ranked if s >= MIN_PAIR_SUPPORT]
     if not ranked:
         raise EstimationError(f"no image pair has {MIN_PAIR_SUPPORT} coherent matches: nothing to start from")
-    tried: set[tuple[int, int]] = set()
-    failures: list[str] = []
-    while True:      # an initial pair whose reconstruction cannot register every image: the next pair
-        left = [item for item in ranked if (item[1], item[2]) not in tried]
-        if not left or len(tried) >= REGISTRATION_INITIAL_PAIRS:
-            raise IncrementalError("; ".join(failures))
-        first, i0, j0, errors = _initial_pair(left, matches, image_size, vfs, fov_deg, options, tv, reporter)
-        tried.add((i0, j0))
+    errors = []
+    for s, i0, j0 in ranked[:INITIAL_PAIR_TRIALS]:
+        reporter.check_cancelled()
+        reporter.update(0.0, f"initial pair ({i0}, {j0}) ({s} coherent matches): two-view autocalibration")
         try:
-            cams, poses, tracks, reg_steps, t0 = _register_all(first, i0, j0, matches, S, vfs, n, options, tv,
-                                                               reporter)
+            first = _two_view_with_retries(matches[(i0, j0)], image_size, vfs[i0], vfs[j0], fov_deg, options.camera,
+                                           tv, options.pair_retries, SubReporter(reporter, 0.0, 0.4))
             break
-        except IncrementalError as exc:
-            failures.append(f"initial pair ({i0}, {j0}): {exc}")
-    if failures:
-        warnings.append("initial pairs whose images could not all be registered: " + "; ".join(failures))
+        except (EstimationError, InputError) as exc:
+            errors.append(f"({i0}, {j0}): {exc}")
+    else:
+        raise EstimationError("no initial pair could be calibrated: " + "; ".join(errors))
     if errors:
-        warnings.append(f"initial pairs tried before ({i0}, {j0}): " + "; ".join(errors))
+        warnings.append("initial pairs that failed before (" + f"{i0}, {j0}" + "): " + "; ".join(errors))
     if first.choice:
         steps.append({"name": "model selection (GRIC, initial pair)", "model": first.camera.model.name,
                       "inliers": int(first.inlier_mask.sum()), "seconds": 0.0, "message": first.choice})
     steps.append(step_record(f"pair ({i0}, {j0}) two-view autocalibration (initial pair)", first.camera,
                              int(first.inlier_mask.sum()), first.seconds,
                              rms_reprojection_px=float(first.rms_reprojection_px), pair=[i0, j0]))
-    steps += reg_steps
-    steps.append({"name": "registration of every image (absolute pose on rays)", "model": cams[0].model.name,
-                  "inliers": int(n), "seconds": time.perf_counter() - t0})
-
-    # 4. the last global adjustment, in the frame of image 0
-    t0 = time.perf_counter()
-    reporter.update(0.85, "global bundle adjustment")
-    poses, _ = _to_world_of(poses, np.zeros((0, 3)), 0, 1)
-    everything = list(range(n))
-    sub, _, _ = _registered_subset(tracks, everything)
-    ba, keep_ids, ba_rows = global_bundle([cams[k] for k in everything], [poses[k] for k in everything], sub, options,
-                                          SubReporter(reporter, 0.85, 1.0))
-    cams = list(cameras_of(ba, [c.view_field for c in cams]))
-    final_poses = list(ba.poses)
-    steps.append({**step_record("global bundle adjustment", cams[0], int(ba.inlier_mask.sum()),
-                                time.perf_counter() - t0),
-                  "rms_reprojection_px": float(ba.rms_px), "points3d": int(len(keep_ids)),
-                  "iterations": int(ba.iterations), "termination": ba.termination})
-    points3d, keep_ids, inlier = final_points(ba, keep_ids, ba_rows, sub, final_poses, options, warnings)
-    # the similarity of the adjustment keeps image 0's frame only up to the gauge: re-express once more
-    pose_map, points3d = _to_world_of(dict(enumerate(final_poses)), points3d, 0, 1)
-    final_poses = [pose_map[k] for k in range(n)]
-    avg = average_cameras([first.camera], [int(first.inlier_mask.sum())], vfs[0], options.n_mad)
-    rms = float(ba.rms_px)
-    reporter.update(1.0, f"done: {n} views, {len(points3d)} points, RMS {rms:.3f} px")
-    return SequenceResult(
-        camera=cams[0], cameras=tuple(cams), averaged=avg, poses=tuple(final_poses), points3d=points3d,
-        point_track_ids=keep_ids, tracks=sub, observation_inlier=inlier, rms_reprojection_px=rms,
-        pairs=(PairSummary(i0, j0, matches[(i0, j0)], first, None),), closed=False, gaps={},
-        trajectories={"bundle": np.array([q.center for q in final_poses])}, steps=tuple(steps),
-        warnings=tuple(warnings), seconds=time.perf_counter() - t_start,
-        verdict=sequence_verdict({(i0, j0): first}, None))
-
-
-def _register_all(first, i0: int, j0: int, matches, S: np.ndarray, vfs, n: int, options: SequenceOptions, tv,
-                  reporter: Reporter):
-    """Steps 2 and 3 of the module docstring from the initial pair (i0, j0) and its two-view result ``first``:
-    (cameras, poses {image: cam_from_world}, tracks, step records, start time of the registration). When no
-    image left can be registered, the registered images are adjusted (if they were not since the last
-    registration: the points are then triangulated again with the adjusted poses and lens) and the images are
-    tried again, as COLMAP's mapper retries after its global adjustment; raises IncrementalError when that
-    does not register one either."""
-    steps: list[dict] = []
     cams = [Camera(first.camera.model, first.camera.params, vf) for vf in vfs]
 
     # 2. every other pair verified with the camera, tracks
@@ -272,7 +185,6 @@ def _register_all(first, i0: int, j0: int, matches, S: np.ndarray, vfs, n: int, 
     threshold_rad = tv.steps.inlier_sigmas * tv.sigma_px / (cams[0].r_max / float(cams[0].theta_of_r(
         np.array([cams[0].r_max]))[0]))
     last_ba = 2
-    adjusted = False      # the registered images were adjusted since the last registration
     image_of = tracks.image_column
     while len(order) < n:
         reporter.check_cancelled()
@@ -301,22 +213,12 @@ def _register_all(first, i0: int, j0: int, matches, S: np.ndarray, vfs, n: int, 
                 break
             failures.append(f"image {k}: {found.n_inliers if found.found else 0} of its {len(rows)} triangulated "
                             f"points agree with one pose")
-        if chosen is None and not adjusted:
-            ba = _adjust(cams, poses, order, tracks, options)
-            cams = _cameras_after(ba, cams)
-            poses.update({v: ba.poses[a] for a, v in enumerate(order)})
-            last_ba, adjusted = len(order), True
-            steps.append({**step_record(f"global bundle adjustment of the {len(order)} registered images, before "
-                                        f"the others are tried again", cams[0], int(ba.inlier_mask.sum()), 0.0),
-                          "failures": "; ".join(failures)})
-            continue
         if chosen is None:
             left = [v for v in range(n) if v not in poses]
             raise IncrementalError(f"images {left} cannot be registered (each needs {MIN_REGISTRATION_INLIERS} "
                                    f"triangulated points that agree with one pose; " + "; ".join(failures) + ")")
         k = chosen
         poses[k] = Rigid3(*found.model)
-        adjusted = False
         order.append(k)
         reporter.update(0.45 + 0.4 * len(order) / n, f"image {k} registered ({found.n_inliers} of {len(rows)} "
                                                      f"points), {len(order)} of {n}")
@@ -327,7 +229,37 @@ def _register_all(first, i0: int, j0: int, matches, S: np.ndarray, vfs, n: int, 
             cams = _cameras_after(ba, cams)
             poses.update({v: ba.poses[a] for a, v in enumerate(order)})
             last_ba = len(order)
-    return cams, poses, tracks, steps, t0
+    steps.append({"name": "registration of every image (absolute pose on rays)", "model": cams[0].model.name,
+                  "inliers": int(n), "seconds": time.perf_counter() - t0})
+
+    # 4. the last global adjustment, in the frame of image 0
+    t0 = time.perf_counter()
+    reporter.update(0.85, "global bundle adjustment")
+    poses, _ = _to_world_of(poses, np.zeros((0, 3)), 0, 1)
+    everything = list(range(n))
+    sub, _, _ = _registered_subset(tracks, everything)
+    ba, keep_ids, ba_rows = global_bundle([cams[k] for k in everything], [poses[k] for k in everything], sub, options,
+                                          SubReporter(reporter, 0.85, 1.0))
+    cams = list(cameras_of(ba, [c.view_field for c in cams]))
+    final_poses = list(ba.poses)
+    steps.append({**step_record("global bundle adjustment", cams[0], int(ba.inlier_mask.sum()),
+                                time.perf_counter() - t0),
+                  "rms_reprojection_px": float(ba.rms_px), "points3d": int(len(keep_ids)),
+                  "iterations": int(ba.iterations), "termination": ba.termination})
+    points3d, keep_ids, inlier = final_points(ba, keep_ids, ba_rows, sub, final_poses, options, warnings)
+    # the similarity of the adjustment keeps image 0's frame only up to the gauge: re-express once more
+    pose_map, points3d = _to_world_of(dict(enumerate(final_poses)), points3d, 0, 1)
+    final_poses = [pose_map[k] for k in range(n)]
+    avg = average_cameras([first.camera], [int(first.inlier_mask.sum())], vfs[0], options.n_mad)
+    rms = float(ba.rms_px)
+    reporter.update(1.0, f"done: {n} views, {len(points3d)} points, RMS {rms:.3f} px")
+    return SequenceResult(
+        camera=cams[0], cameras=tuple(cams), averaged=avg, poses=tuple(final_poses), points3d=points3d,
+        point_track_ids=keep_ids, tracks=sub, observation_inlier=inlier, rms_reprojection_px=rms,
+        pairs=(PairSummary(i0, j0, matches[(i0, j0)], first, None),), closed=False, gaps={},
+        trajectories={"bundle": np.array([q.center for q in final_poses])}, steps=tuple(steps),
+        warnings=tuple(warnings), seconds=time.perf_counter() - t_start,
+        verdict=sequence_verdict({(i0, j0): first}, None))
 
 
 def _adjust(cams: Sequence[Camera], poses: dict[int, Rigid3], order: Sequence[int], tracks: Tracks,
