@@ -398,6 +398,7 @@ def _read_arrays(path: Path, name: str) -> dict[str, np.ndarray]:
                     arrays[key] = np.lib.format.read_array(member, allow_pickle=False)
     except ProjectError:
         raise
+    # zipfile raises NotImplementedError for a compression method or zip version it cannot read
     except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError, NotImplementedError) as exc:
         _fail(name, "file", f"is not a readable .npz file: {exc}")
     return arrays
