@@ -31,9 +31,6 @@ THETA_RANGE = (math.radians(20.0), math.radians(178.0))
 #: well inside (equisolid 0.45-0.5, equi-angular 0.5, stereographic and para-catadioptric <= 0.66);
 #: candidates outside have put (almost) every ray on one cone, a spurious near-zero epipolar error
 SHAPE_RANGE = (0.3, 0.72)
-#: ... except for the families that bend theta(r) further: a hyperbolic mirror of xi = 0.6 at 230 deg has 0.89
-#: (core/cameras/models/hyperbolic.py); its spurious roots lie at xi just above -cos theta_max, 0.97 and more
-SHAPE_RANGES = {"hyperbolic": (0.3, 0.95)}
 
 
 @dataclass(frozen=True)
@@ -88,9 +85,8 @@ def admissible(model: RadialModel, params: np.ndarray, r_max: float,
             th_half, th = (float(v) for v in model.theta(np.array([0.5 * r_max, r_max]), params))
     except (CameraModelError, ValueError, ZeroDivisionError, OverflowError):
         return False
-    lo, hi = SHAPE_RANGES.get(model.family, SHAPE_RANGE)
     return (math.isfinite(th) and math.isfinite(th_half) and theta_range[0] <= th <= theta_range[1]
-            and lo * th <= th_half <= hi * th)
+            and SHAPE_RANGE[0] * th <= th_half <= SHAPE_RANGE[1] * th)
 
 
 def refine_camera_and_pose(model: RadialModel, params0: np.ndarray, R0: np.ndarray, t0: np.ndarray,

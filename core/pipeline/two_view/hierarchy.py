@@ -13,9 +13,7 @@ The hierarchy of each family (§4.2.2; :mod:`core.pipeline.two_view.steps`):
   central zone out of the later samples) -> one-parameter linear (eq. 16, 9-point QEP);
 * fish-eye: -> one-parameter nonlinear (eq. 17, 9-point QEP) -> two-parameter (eq. 15, 15-point QEP);
 * para-catadioptric: -> para-catadioptric (9-point quartic PEP, §4.1.1);
-* hyperbolic: -> para-catadioptric -> hyperbolic at the nominal field of view (xi alone, 9-point QEP searched over
-  the domain of xi) -> hyperbolic (unified model, 15-point QEP of the linearisation eq. 19); each mirror step
-  makes the motion check again with its own translation;
+* hyperbolic: -> para-catadioptric -> hyperbolic (unified model, 15-point QEP of the linearisation eq. 19);
 * ``auto`` runs the three and keeps the family with the lowest GRIC (:mod:`core.pipeline.two_view.family_choice`);
   a family whose steps fail is left out (its error becomes a warning).
 
@@ -691,12 +689,9 @@ TWO_VIEW_STEPS: tuple[TwoViewStep, ...] = (
     TwoViewStep("para", "Para-catadioptric (§4.1.1)",
                 _hierarchy_step(steps.paracatadioptric_step, "shared", "paracatadioptric"), ("auto",) + MIRRORS,
                 HIERARCHY_OPTIONS, ("hierarchy",), "calibration", judge=judges.judge_hierarchy("shared")),
-    TwoViewStep("hyperbolic_fov", "Hyperbolic at the field of view (xi, 9-point)",
-                _hierarchy_step(steps.hyperbolic_fov_step, "paracatadioptric", "hyperbolic"), ("auto", "hyperbolic"),
-                HIERARCHY_OPTIONS, ("hierarchy",), "calibration", judge=judges.judge_hierarchy("paracatadioptric")),
     TwoViewStep("hyperbolic", "Hyperbolic (unified model)",
-                _hierarchy_step(steps.hyperbolic_step, "hyperbolic", "hyperbolic"), ("auto", "hyperbolic"),
-                HIERARCHY_OPTIONS, ("hierarchy",), "calibration", judge=judges.judge_hierarchy("hyperbolic")),
+                _hierarchy_step(steps.hyperbolic_step, "paracatadioptric", "hyperbolic"), ("auto", "hyperbolic"),
+                HIERARCHY_OPTIONS, ("hierarchy",), "calibration", judge=judges.judge_hierarchy("paracatadioptric")),
     TwoViewStep("family_choice", "Camera family by GRIC", _family_choice, ("auto",), ("sigma_px",),
                 ("hierarchy", "failed"), "calibration", judge=judges.judge_family_choice),
     TwoViewStep("triangulation", "Triangulation", _triangulation, ALL, ("min_parallax_deg",), ("state",),
