@@ -21,7 +21,8 @@ from pathlib import Path
 from core.errors import EstimationError, InputError
 
 #: the command modules (names, or modules), in the order of ``omnisfm --help``
-COMMANDS = [f"app.commands.{name}" for name in ("gui", "lines", "export", "autocalibrate", "reconstruct")]
+COMMANDS = [f"app.commands.{name}"
+            for name in ("gui", "lines", "export", "autocalibrate", "reconstruct", "undistort")]
 
 EXIT_OK, EXIT_INPUT, EXIT_ESTIMATION, EXIT_INTERRUPTED = 0, 2, 3, 130
 
