@@ -25,6 +25,7 @@ from __future__ import annotations
 import hashlib
 import json
 from dataclasses import dataclass
+from functools import cached_property
 
 import cv2
 import numpy as np
@@ -96,6 +97,11 @@ class RemapTables:
     def output_size(self) -> tuple[int, int]:
         """(W, H) of the output image, pixels."""
         return self.map_x.shape[1], self.map_x.shape[0]
+
+    @cached_property
+    def max_scale(self) -> float:
+        """The largest input pixels per output pixel of the seen pixels (1 where none is seen)."""
+        return float(self.scale.max()) if self.scale.size else 1.0
 
     @property
     def nbytes(self) -> int:
@@ -245,9 +251,9 @@ def remap_tables(camera: Camera | NoncentralCamera, view: View, image_size: tupl
     W, H = _check_image_size(image_size)
     key = tables_key(camera, view, (W, H))
     W_out, H_out = view.output_size
-    map_x = np.full((H_out, W_out), -1.0, np.float32)
-    map_y = np.full((H_out, W_out), -1.0, np.float32)
-    mask = np.zeros((H_out, W_out), bool)
+    map_x = np.empty((H_out, W_out), np.float32)     # every row is filled below
+    map_y = np.empty((H_out, W_out), np.float32)
+    mask = np.empty((H_out, W_out), bool)
     inverse = _RadiusOfTheta(camera) if isinstance(camera, Camera) else None
     for r0 in range(0, H_out, ROWS_PER_CHUNK):
         r1 = min(H_out, r0 + ROWS_PER_CHUNK)

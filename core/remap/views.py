@@ -97,7 +97,13 @@ class _OrientedView(ABC):
         row_stop = H if row_stop is None else min(int(row_stop), H)
         xs = np.arange(W, dtype=float)
         ys = np.arange(int(row_start), row_stop, dtype=float)
-        return self._view_rays(xs, ys) @ self.cam_from_view.T
+        d = self._view_rays(xs, ys)
+        R = self.cam_from_view
+        if np.array_equal(R, np.eye(3)):
+            return d
+        # R d per pixel, written out: a (N, 3) @ (3, 3) product is several times slower on millions of rays
+        x, y, z = d[..., 0], d[..., 1], d[..., 2]
+        return np.stack([R[k, 0] * x + R[k, 1] * y + R[k, 2] * z for k in range(3)], axis=-1)
 
     def to_dict(self) -> dict:
         """The view as JSON: ``{"kind": ..., <its fields>}`` (the key of cached maps)."""
