@@ -152,24 +152,22 @@ def project_to_view(view: PerspectiveView, cam_from_world, X: np.ndarray) -> np.
     return np.array([p0 + t0 * d, p0 + t1 * d])
 
 
-def straightness(image: np.ndarray, view: PerspectiveView, pose, room: RoomGeometry) -> tuple[float, int, int, int]:
-    """(RMS px over all edge points, points, edges measured, points gated out)."""
+def straightness(image: np.ndarray, view: PerspectiveView, pose, room: RoomGeometry) -> dict[str, tuple[int, float]]:
+    """{group: (edges, RMS px over their edge points)} for the groups "fixtures" (door, door frame, window: plain
+    surfaces on either side) and "box" (the room's corners, between walls covered with random patches)."""
     gray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float32)
-    res, n_edges, gated = [], 0, 0
-    for _, X0, X1 in room_edges(room):
+    groups: dict[str, list[np.ndarray]] = {}
+    for name, X0, X1 in room_edges(room):
         seg = project_to_view(view, pose, np.array([X0, X1]))
         if seg is None:
             continue
         pts = edge_points(gray, seg[0], seg[1])
         if len(pts) < 10:
             continue
-        r, dropped = line_residuals(pts)
+        r, _ = line_residuals(pts)
         if len(r):
-            res.append(r)
-            n_edges += 1
-            gated += dropped
-    allr = np.concatenate(res) if res else np.zeros(0)
-    return float(np.sqrt(np.mean(allr ** 2))) if len(allr) else float("nan"), len(allr), n_edges, gated
+            groups.setdefault("box" if name.startswith("box") else "fixtures", []).append(r)
+    return {k: (len(v), float(np.sqrt(np.mean(np.concatenate(v) ** 2)))) for k, v in groups.items()}
 
 
 def bench_room() -> None:
@@ -186,9 +184,12 @@ def bench_room() -> None:
     finally:
         renderer.close()
     fisheye = resample_cubemap(faces, camera, IMAGE_SIZE, cube_from_cam=pose.R.T, supersample=SUPERSAMPLE).image
-    print(f"room: {spec.name} lens ({spec.model}, {camera.fov_deg():.0f} deg), {IMAGE_SIZE[0]} x {IMAGE_SIZE[1]} "
-          f"image rendered from 1024 px cube faces, supersample {SUPERSAMPLE}")
-    print("  view (yaw, pitch, fov)        | edges | points | RMS px view | RMS px pinhole | PSNR all | PSNR off edges")
+    f_native = 1.0 / float(camera.model.theta_derivatives(np.array([1e-6]), camera.params)[1][0])
+    print(f"room: {spec.name} lens ({spec.model}, {camera.fov_deg():.0f} deg, {f_native:.0f} px/rad on the axis), "
+          f"{IMAGE_SIZE[0]} x {IMAGE_SIZE[1]} image rendered from 1024 px cube faces, supersample {SUPERSAMPLE}; "
+          "views 'native' have the lens's resolution at their centre (f = 1 / theta'(0)), '1024' are 1024 px wide")
+    print("  view (yaw, pitch, fov)          size      | fixture edges: RMS px view / pinhole | box edges: RMS px view / "
+          "pinhole | PSNR seen | PSNR off edges")
 
     def towards(X):
         d = pose.apply(np.atleast_2d(X))[0]
@@ -198,26 +199,35 @@ def bench_room() -> None:
     window = room.window_corners().mean(axis=0)
     views = [("ahead", 0.0, 0.0, 100.0), ("door", *towards(door), 70.0), ("window", *towards(window), 70.0),
              ("left 60", -60.0, 0.0, 90.0), ("right 60", 60.0, -10.0, 90.0), ("floor", 0.0, -50.0, 90.0)]
-    worst_rms, worst_psnr = 0.0, math.inf
+    worst = {"native": 0.0, "1024": 0.0}
+    worst_psnr = math.inf
     for name, yaw, pitch, fov in views:
-        view = PerspectiveView(fov_deg=fov, size=(1024, 768), yaw_deg=yaw, pitch_deg=pitch)
-        tables = remap_tables(camera, view, IMAGE_SIZE)
-        out = remap_image(fisheye, tables, method="lanczos")
-        ref = resample_cubemap(faces, pinhole_of(view), view.size, cube_from_cam=pose.R.T @ view.cam_from_view,
-                               supersample=SUPERSAMPLE).image
-        rms, npts, nedges, _ = straightness(out, view, pose, room)
-        rms_ref, _, _, _ = straightness(ref, view, pose, room)
-        edges = cv2.dilate(cv2.Canny(cv2.cvtColor(ref, cv2.COLOR_RGB2GRAY), 40, 120), np.ones((5, 5), np.uint8)) > 0
-        seen = tables.mask
-        p_all, p_off = psnr(out, ref, seen), psnr(out, ref, seen & ~edges)
-        worst_psnr = min(worst_psnr, p_off)
-        if npts:
-            worst_rms = max(worst_rms, rms)
-        print(f"  {name:8s} ({yaw:6.1f}, {pitch:6.1f}, {fov:5.1f}) | {nedges:5d} | {npts:6d} | {rms:11.3f} | "
-              f"{rms_ref:14.3f} | {p_all:6.2f} dB | {p_off:6.2f} dB ({100 * (seen & ~edges).mean():.0f} % of pixels)")
-    print(f"  goals: straight edges <= 0.3 px RMS: worst view {worst_rms:.3f} px -> "
-          f"{'met' if worst_rms <= 0.3 else 'NOT met'}; PSNR off edges >= 30 dB: worst {worst_psnr:.2f} dB -> "
-          f"{'met' if worst_psnr >= 30 else 'NOT met'}")
+        for label in ("native", "1024"):
+            W = 1024 if label == "1024" else int(round(2 * f_native * math.tan(math.radians(fov / 2))))
+            view = PerspectiveView(fov_deg=fov, size=(W, int(round(0.75 * W))), yaw_deg=yaw, pitch_deg=pitch)
+            tables = remap_tables(camera, view, IMAGE_SIZE)
+            out = remap_image(fisheye, tables, method="lanczos")
+            ref = resample_cubemap(faces, pinhole_of(view), view.size, cube_from_cam=pose.R.T @ view.cam_from_view,
+                                   supersample=SUPERSAMPLE).image
+            lines, lines_ref = straightness(out, view, pose, room), straightness(ref, view, pose, room)
+            edges = cv2.dilate(cv2.Canny(cv2.cvtColor(ref, cv2.COLOR_RGB2GRAY), 40, 120), np.ones((5, 5), np.uint8))
+            seen = tables.mask
+            p_all, p_off = psnr(out, ref, seen), psnr(out, ref, seen & (edges == 0))
+            worst_psnr = min(worst_psnr, p_off)
+
+            def cell(group):
+                if group not in lines:
+                    return f"{'-':>33s}"
+                n, rms = lines[group]
+                return f"{n:2d} edges {rms:6.3f} / {lines_ref.get(group, (0, float('nan')))[1]:6.3f}{'':12s}"
+            if "fixtures" in lines:
+                worst[label] = max(worst[label], lines["fixtures"][1])
+            print(f"  {name:8s} ({yaw:6.1f}, {pitch:6.1f}, {fov:5.1f}) {W:5d}x{view.size[1]:<5d} | {cell('fixtures')} | "
+                  f"{cell('box')} | {p_all:6.2f} dB | {p_off:6.2f} dB ({100 * (seen & (edges == 0)).mean():.0f} %)")
+    print(f"  straight fixture edges, goal <= 0.3 px RMS: worst native view {worst['native']:.3f} px -> "
+          f"{'met' if worst['native'] <= 0.3 else 'NOT met'} (1024-wide views, magnified up to "
+          f"{1024 / (2 * f_native * math.tan(math.radians(35))):.1f} x: worst {worst['1024']:.3f} px); PSNR off the "
+          f"texture's edges >= 30 dB: worst {worst_psnr:.2f} dB -> {'met' if worst_psnr >= 30 else 'NOT met'}")
 
 
 # ---- 2. the real fish-eye ----------------------------------------------------------------------------------
@@ -254,51 +264,50 @@ def find_board(image: np.ndarray, pattern) -> np.ndarray | None:
     return corners.reshape(-1, 2) if found else None
 
 
+def board_direction(image: np.ndarray, camera: Camera) -> tuple[float, float]:
+    """(yaw, pitch) deg of the checkerboard: the ray of the Harris-weighted centroid of the strong corners."""
+    gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY).astype(np.float32)
+    h = np.maximum(cv2.cornerHarris(gray, 5, 3, 0.04), 0.0)
+    ys, xs = np.nonzero(h > 0.05 * h.max())
+    keep = camera.view_field.contains(np.stack([xs, ys], axis=1), margin=5.0)
+    w = h[ys, xs][keep]
+    centre = np.array([[np.average(xs[keep], weights=w), np.average(ys[keep], weights=w)]])
+    d = camera.pixels_to_rays(centre)[0]
+    return math.degrees(math.atan2(d[0], d[2])), math.degrees(math.atan2(-d[1], math.hypot(d[0], d[2])))
+
+
 def bench_real(camera: Camera, how: str) -> None:
     from core.io.images import read_image
 
     print(f"real: ocamcalib_fisheye2, calibration {how}: {camera.model.name}, fov {camera.fov_deg():.1f} deg, "
-          f"r_max {camera.r_max:.1f} px")
-    print("  image | view (yaw, pitch, fov) | corners | RMS px view | RMS px fish-eye image")
-    rms_all, found_all = [], 0
+          f"r_max {camera.r_max:.1f} px; {BOARD[0]} x {BOARD[1]} inner corners, a 1400 x 1050 view aimed at the board")
+    print("  image           | view (yaw, pitch, fov) | RMS px view | RMS px in the fish-eye image")
+    rms_all = []
     images = sorted(FISHEYE2.glob("*.jpg"), key=lambda p: int(p.stem.split("_")[-1]))
     for path in images:
         image = read_image(path)
         size = (image.shape[1], image.shape[0])
+        yaw, pitch = board_direction(image, camera)
         hit = None
-        for yaw in (0.0, -40.0, 40.0, -70.0, 70.0):           # look around until the board is found
-            for pitch in (0.0, -35.0, 35.0):
-                view = PerspectiveView(fov_deg=110.0, size=(1200, 900), yaw_deg=yaw, pitch_deg=pitch)
-                corners = find_board(remap_image(image, cached_remap_tables(camera, view, size)), BOARD)
-                if corners is not None:
-                    hit = (view, corners)
-                    break
-            if hit:
+        for fov in (120.0, 140.0, 150.0):     # the boards are close: they span up to about 120 deg
+            view = PerspectiveView(fov_deg=fov, size=(1400, 1050), yaw_deg=yaw, pitch_deg=pitch)
+            corners = find_board(remap_image(image, cached_remap_tables(camera, view, size)), BOARD)
+            if corners is not None:
+                hit = (view, corners)
                 break
         if hit is None:
-            print(f"  {path.name:15s} | board not found")
+            print(f"  {path.name:15s} | board not found (aimed at yaw {yaw:.1f}, pitch {pitch:.1f})")
             continue
         view, corners = hit
-        # aim at the board's centre and narrow the view to it
-        centre = corners.mean(axis=0)
-        K = view.K
-        d = view.cam_from_view @ np.array([(centre[0] - K[0, 2]) / K[0, 0], (centre[1] - K[1, 2]) / K[1, 1], 1.0])
-        yaw = math.degrees(math.atan2(d[0], d[2]))
-        pitch = math.degrees(math.atan2(-d[1], math.hypot(d[0], d[2])))
-        aimed = PerspectiveView(fov_deg=80.0, size=(1200, 900), yaw_deg=yaw, pitch_deg=pitch)
-        corners2 = find_board(remap_image(image, cached_remap_tables(camera, aimed, size)), BOARD)
-        if corners2 is not None:
-            view, corners = aimed, corners2
         raw = find_board(image, BOARD)
         rms = board_rms(corners, BOARD)
         rms_all.append(rms)
-        found_all += 1
         raw_text = f"{board_rms(raw, BOARD):.3f}" if raw is not None else "board not found"
         print(f"  {path.name:15s} | ({view.yaw_deg:6.1f}, {view.pitch_deg:6.1f}, {view.fov_deg:5.1f}) | "
-              f"{len(corners):7d} | {rms:11.3f} | {raw_text}")
+              f"{rms:11.3f} | {raw_text}")
     if rms_all:
         worst = max(rms_all)
-        print(f"  {found_all} of {len(images)} boards found; RMS median {np.median(rms_all):.3f} px, worst "
+        print(f"  {len(rms_all)} of {len(images)} boards found; RMS median {np.median(rms_all):.3f} px, worst "
               f"{worst:.3f} px -> goal <= 1 px {'met' if worst <= 1.0 else 'NOT met'}")
 
 
