@@ -68,10 +68,13 @@ def _check_angle(value, name: str, kind: str, lo: float, hi: float, closed_hi: b
     return v
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class _OrientedView(ABC):
-    """Shared by every view: the orientation angles (degrees) and the ray grid by rows."""
+    """Shared by every view: the orientation angles (degrees, keyword-only) and the ray grid by rows."""
 
+    yaw_deg: float = 0.0
+    pitch_deg: float = 0.0
+    roll_deg: float = 0.0
     kind: ClassVar[str]
 
     def _check_orientation(self) -> None:
@@ -123,9 +126,6 @@ class PerspectiveView(_OrientedView):
 
     fov_deg: float = 90.0
     size: tuple[int, int] = (1024, 768)
-    yaw_deg: float = 0.0
-    pitch_deg: float = 0.0
-    roll_deg: float = 0.0
     kind: ClassVar[str] = "perspective"
 
     def __post_init__(self) -> None:
@@ -160,9 +160,6 @@ class EquirectangularView(_OrientedView):
     size: tuple[int, int] = (4096, 2048)
     lat_min_deg: float = -90.0
     lat_max_deg: float = 90.0
-    yaw_deg: float = 0.0
-    pitch_deg: float = 0.0
-    roll_deg: float = 0.0
     kind: ClassVar[str] = "equirect"
 
     def __post_init__(self) -> None:
@@ -203,9 +200,6 @@ class CylindricalView(_OrientedView):
     size: tuple[int, int] = (2048, 768)
     hfov_deg: float = 360.0
     vfov_deg: float = 90.0
-    yaw_deg: float = 0.0
-    pitch_deg: float = 0.0
-    roll_deg: float = 0.0
     kind: ClassVar[str] = "cylindrical"
 
     def __post_init__(self) -> None:
@@ -246,9 +240,6 @@ class CubemapView(_OrientedView):
 
     face_size: int = 1024
     layout: str = "faces"
-    yaw_deg: float = 0.0
-    pitch_deg: float = 0.0
-    roll_deg: float = 0.0
     kind: ClassVar[str] = "cubemap"
 
     def __post_init__(self) -> None:
