@@ -10,7 +10,7 @@ against aliasing.
 Central cameras (:class:`core.cameras.base.Camera`, any model of ``core/cameras/registry.py``): r(theta) is the
 inverse of the model's own theta(r), tabulated at :data:`RADIUS_SAMPLES` radii from 0 to r_max and interpolated
 linearly (theta(r) is strictly increasing on the view field): 4 M rays cost two array passes instead of an
-iterative inverse per ray, and the pixels agree with ``Camera.rays_to_pixels`` to 1e-4 px
+iterative inverse per ray, and the pixels agree with ``Camera.rays_to_pixels`` to 2e-4 px (float32 rounding)
 (``tests/core/remap/test_tables.py``).
 
 Noncentral cameras (:class:`NoncentralCamera`, the lens + mirror of eq. (24), ``core/cameras/noncentral``) have
@@ -36,7 +36,8 @@ from core.errors import InputError
 from core.io.limits import check_image_pixels
 from core.remap.views import View
 
-#: radii at which theta(r) is tabulated to invert it (linear interpolation error below 1e-5 px for r_max ~ 500 px)
+#: radii at which theta(r) is tabulated to invert it (interpolation error at most 4e-7 px against every model's
+#: r_of_theta, r_max = 500 px)
 RADIUS_SAMPLES = 16385
 #: output rows computed at once (bounds the float64 temporaries to about 80 MB for a 4096-pixel-wide view)
 ROWS_PER_CHUNK = 128
