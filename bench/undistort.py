@@ -188,8 +188,8 @@ def bench_room() -> None:
     print(f"room: {spec.name} lens ({spec.model}, {camera.fov_deg():.0f} deg, {f_native:.0f} px/rad on the axis), "
           f"{IMAGE_SIZE[0]} x {IMAGE_SIZE[1]} image rendered from 1024 px cube faces, supersample {SUPERSAMPLE}; "
           "views 'native' have the lens's resolution at their centre (f = 1 / theta'(0)), '1024' are 1024 px wide")
-    print("  view (yaw, pitch, fov)          size      | fixture edges: RMS px view / pinhole | box edges: RMS px view / "
-          "pinhole | PSNR seen | PSNR off edges")
+    print("  view (yaw, pitch, fov)          size      | fixture edges: RMS px view / pinhole | "
+          "box edges: RMS px view / pinhole | PSNR seen | PSNR off edges")
 
     def towards(X):
         d = pose.apply(np.atleast_2d(X))[0]
@@ -222,8 +222,9 @@ def bench_room() -> None:
                 return f"{n:2d} edges {rms:6.3f} / {lines_ref.get(group, (0, float('nan')))[1]:6.3f}{'':12s}"
             if "fixtures" in lines:
                 worst[label] = max(worst[label], lines["fixtures"][1])
-            print(f"  {name:8s} ({yaw:6.1f}, {pitch:6.1f}, {fov:5.1f}) {W:5d}x{view.size[1]:<5d} | {cell('fixtures')} | "
-                  f"{cell('box')} | {p_all:6.2f} dB | {p_off:6.2f} dB ({100 * (seen & (edges == 0)).mean():.0f} %)")
+            share = 100 * (seen & (edges == 0)).mean()
+            print(f"  {name:8s} ({yaw:6.1f}, {pitch:6.1f}, {fov:5.1f}) {W:5d}x{view.size[1]:<5d} | "
+                  f"{cell('fixtures')} | {cell('box')} | {p_all:6.2f} dB | {p_off:6.2f} dB ({share:.0f} %)")
     print(f"  straight fixture edges, goal <= 0.3 px RMS: worst native view {worst['native']:.3f} px -> "
           f"{'met' if worst['native'] <= 0.3 else 'NOT met'} (1024-wide views, magnified up to "
           f"{1024 / (2 * f_native * math.tan(math.radians(35))):.1f} x: worst {worst['1024']:.3f} px); PSNR off the "

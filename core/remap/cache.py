@@ -37,7 +37,8 @@ def write_tables_npz(path: str | Path, tables: RemapTables, description: dict | 
 
     def write(f) -> None:
         np.savez(f, map_x=tables.map_x, map_y=tables.map_y, mask=tables.mask, scale=tables.scale,
-                 image_size=np.asarray(tables.image_size, np.int64), key=np.array(tables.key), description=np.array(doc))
+                 image_size=np.asarray(tables.image_size, np.int64), key=np.array(tables.key),
+                 description=np.array(doc))
 
     atomic_write(path, write, binary=True)
 
