@@ -97,7 +97,8 @@ class LineReconstruction:
     (moment | direction, world); track_ids (L,) of ``tracks``; rms_px (L,) RMS pixel distance of each line's
     measured edge pixels to its image; n_views (L,); tracks: the kept observations (one arc's end pixels per
     image, rows [track_id, image, x0, y0, x1, y1]); rejected {reason: count}; arcs_per_image (n_images,);
-    pair_matches {(i, j): count}; overall RMS px over every measured ray; seconds."""
+    pair_matches {(i, j): count}; overall RMS px over every measured ray; seconds; source_index (L,) the index of
+    each line's track among the candidate tracks; n_rays (L,) the measured rays of each line."""
 
     segments: np.ndarray
     lines: np.ndarray
@@ -111,6 +112,8 @@ class LineReconstruction:
     overall_rms_px: float
     n_candidate_tracks: int
     seconds: float
+    source_index: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    n_rays: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
 
     def __len__(self) -> int:
         return len(self.segments)
@@ -152,6 +155,41 @@ def _long_arcs(arcs: GreatCircleArcs, min_length_px: int, R: np.ndarray, t: np.n
     return _ViewArcs(arcs.normals[keep].reshape(-1, 3), arcs.first_rays[keep].reshape(-1, 3),
                      arcs.last_rays[keep].reshape(-1, 3), [p for p, k in zip(arcs.pixels, keep) if k],
                      np.asarray(R, float), np.asarray(t, float))
+
+
+def posed_view_arcs(image: np.ndarray, camera: Camera, R: np.ndarray, t: np.ndarray,
+                    options: LineStageOptions) -> _ViewArcs:
+    """The great-circle arcs of one posed image (cam_from_world R (3, 3), t (3,)) of at least
+    ``options.min_length_px`` edge pixels (module docstring, step 1)."""
+    return _long_arcs(detect_great_circles(image, camera, options.detection), options.min_length_px, R, t)
+
+
+def _drawn_arcs(camera: Camera, segments: np.ndarray, n_samples: int, R: np.ndarray, t: np.ndarray) -> _ViewArcs:
+    """Arcs of segments drawn by hand (K, 4) [x0, y0, x1, y1] px: the great circle through the end points'
+    rays, its pixels ``n_samples`` points of its image between them (:func:`core.cameras.line_images.segment_images`)."""
+    from core.cameras.line_images import segment_images
+
+    seg = np.asarray(segments, float).reshape(-1, 4)
+    rays = camera.pixels_to_rays(seg.reshape(-1, 2)).reshape(-1, 2, 3)
+    normals = np.cross(rays[:, 0], rays[:, 1])
+    norm = np.linalg.norm(normals, axis=1)
+    if not (np.all(np.isfinite(rays)) and np.all(norm > 1e-12)):
+        bad = int(np.flatnonzero(~np.isfinite(rays).all(axis=(1, 2)) | ~(norm > 1e-12))[0])
+        raise InputError(f"line segment {seg[bad].tolist()} has an end point outside the view field or two "
+                         f"end points on one ray")
+    curves, visible = segment_images(camera, seg, n_samples)
+    pixels = [c[m] if m.sum() >= 2 else s.reshape(2, 2) for c, m, s in zip(curves, visible, seg)]
+    return _ViewArcs(normals / norm[:, None], rays[:, 0], rays[:, 1], pixels,
+                     np.asarray(R, float), np.asarray(t, float))
+
+
+def arc_end_pixels(view: _ViewArcs, k: int, camera: Camera) -> np.ndarray:
+    """The end pixels (2, 2) of arc k of ``view``: its end rays projected (its first and last edge pixel where
+    they do not project)."""
+    end_px, _ = camera.rays_to_pixels(np.array([view.first[k], view.last[k]]))
+    if not np.all(np.isfinite(end_px)):
+        end_px = view.pixels[k][[0, -1]].astype(float)
+    return np.asarray(end_px, float).reshape(2, 2)
 
 
 # ---- geometry of candidate lines ------------------------------------------------------------------------
@@ -371,6 +409,12 @@ def _triangulate(tracks, views, cameras, R, t, options: LineStageOptions):
     return tri.lines, rms, pairs, obs, index
 
 
+def _check_poses(n: int, cameras: list[Camera], R: np.ndarray, t: np.ndarray) -> None:
+    if len(cameras) != n or R.shape != (n, 3, 3) or t.shape != (n, 3) or n < 2:
+        raise InputError(f"the line stage needs n >= 2 images with a camera and a pose each, got {n} images, "
+                         f"{len(cameras)} cameras, poses {R.shape}, {t.shape}")
+
+
 def reconstruct_lines(images: list[np.ndarray], cameras: list[Camera], R: np.ndarray, t: np.ndarray,
                       options: LineStageOptions = LineStageOptions(), pairs: list[tuple[int, int]] | None = None,
                       reporter: Reporter = NULL_REPORTER) -> LineReconstruction:
@@ -383,16 +427,13 @@ def reconstruct_lines(images: list[np.ndarray], cameras: list[Camera], R: np.nda
     start = time.perf_counter()
     n = len(images)
     R, t = np.asarray(R, float), np.asarray(t, float)
-    if len(cameras) != n or R.shape != (n, 3, 3) or t.shape != (n, 3) or n < 2:
-        raise InputError(f"the line stage needs n >= 2 images with a camera and a pose each, got {n} images, "
-                         f"{len(cameras)} cameras, poses {R.shape}, {t.shape}")
+    _check_poses(n, cameras, R, t)
     pairs = [(i, j) for i in range(n) for j in range(i + 1, n)] if pairs is None else list(pairs)
     views = []
     for k in range(n):
         reporter.check_cancelled()
         reporter.update(0.6 * k / n, f"line arcs of image {k}")
-        views.append(_long_arcs(detect_great_circles(images[k], cameras[k], options.detection),
-                                options.min_length_px, R[k], t[k]))
+        views.append(posed_view_arcs(images[k], cameras[k], R[k], t[k], options))
     matches = {}
     for rank, (i, j) in enumerate(pairs):
         reporter.check_cancelled()
@@ -402,14 +443,48 @@ def reconstruct_lines(images: list[np.ndarray], cameras: list[Camera], R: np.nda
             matches[(i, j)] = m
     offsets = np.concatenate([[0], np.cumsum([len(v.normals) for v in views])])
     tracks = _tracks_from_matches(offsets, matches, views)
+    reporter.update(0.9, f"triangulating {len(tracks)} line tracks")
+    return _lines_of_tracks(views, tracks, cameras, R, t, options, np.array([len(v.normals) for v in views]),
+                            {k: len(m) for k, m in matches.items()}, start)
+
+
+def triangulate_line_tracks(cameras: list[Camera], R: np.ndarray, t: np.ndarray, tracks: list[dict],
+                            options: LineStageOptions = LineStageOptions()) -> LineReconstruction:
+    """3D segments of line tracks drawn by hand, as :func:`reconstruct_lines` triangulates, rejects and bounds
+    its own (steps 4-6 of the module docstring). cameras (n,), R (n, 3, 3), t (n, 3) cam_from_world (fixed);
+    tracks: per track {image index: end points (4,) [x0, y0, x1, y1] px}, each arc the great circle through its
+    end points' rays. The result's ``source_index`` names each kept line's track in ``tracks``."""
+    start = time.perf_counter()
+    R, t = np.asarray(R, float), np.asarray(t, float)
+    n = len(cameras)
+    _check_poses(n, cameras, R, t)
+    per_view: list[list[np.ndarray]] = [[] for _ in range(n)]
+    arc_tracks: list[dict[int, int]] = []
+    for track in tracks:
+        if len(track) < 2:
+            raise InputError(f"a line track needs end points in two posed images, got images {sorted(track)}")
+        arc_tracks.append({})
+        for v, seg in sorted(track.items()):
+            if not 0 <= int(v) < n:
+                raise InputError(f"line track observation in image {v}: there are {n} posed images")
+            arc_tracks[-1][int(v)] = len(per_view[v])
+            per_view[v].append(np.asarray(seg, float).reshape(4))
+    views = [_drawn_arcs(cameras[v], np.array(per_view[v]).reshape(-1, 4), options.rays_per_arc, R[v], t[v])
+             for v in range(n)]
+    return _lines_of_tracks(views, arc_tracks, cameras, R, t, options, np.zeros(n, np.int64), {}, start)
+
+
+def _lines_of_tracks(views, tracks, cameras, R, t, options: LineStageOptions, arcs_per_image: np.ndarray,
+                     pair_matches: dict, start: float) -> LineReconstruction:
+    """Triangulation, rejection and segments of the tracks ({view: arc} over ``views``; module docstring,
+    steps 4-6)."""
     rejected = dict.fromkeys(REJECTION_REASONS, 0)
     empty = LineReconstruction(np.zeros((0, 6)), np.zeros((0, 6)), np.zeros(0, np.int64), np.zeros(0),
-                               np.zeros(0, np.int64), LineTracks.empty(), rejected,
-                               np.array([len(v.normals) for v in views]), {k: len(m) for k, m in matches.items()},
+                               np.zeros(0, np.int64), LineTracks.empty(), rejected, arcs_per_image, pair_matches,
                                0.0, len(tracks), 0.0)
+    source = np.arange(len(tracks))
     if not tracks:
         return _with_seconds(empty, start)
-    reporter.update(0.9, f"triangulating {len(tracks)} line tracks")
     for _ in range(2):                       # triangulate, drop the observations off the line, again
         lines, rms, obs_pairs, _, _ = _triangulate(tracks, views, cameras, R, t, options)
         kept: list[dict[int, int]] = [{} for _ in tracks]
@@ -420,6 +495,7 @@ def reconstruct_lines(images: list[np.ndarray], cameras: list[Camera], R: np.nda
         rejected["residual"] += int(np.sum(~np.asarray(consistent)))
         changed = any(len(a) != len(b) for a, b in zip(kept, tracks))
         tracks = [k for k, ok in zip(kept, consistent) if ok]
+        source = source[np.asarray(consistent, bool)]
         if not tracks:
             return _with_seconds(replace_rejected(empty, rejected), start)
         if not changed:
@@ -447,26 +523,23 @@ def reconstruct_lines(images: list[np.ndarray], cameras: list[Camera], R: np.nda
     rejected["behind_camera"] += int(np.sum(strong & front & ~(hi > lo)))
     keep_idx = np.flatnonzero(good)
     segments = np.concatenate([origins + lo[:, None] * directions, origins + hi[:, None] * directions], axis=1)
-    rows, line_rms, n_views = [], [], []
+    rows, line_rms, n_views, n_rays = [], [], [], []
     for new_id, m in enumerate(keep_idx):
         sel = [p for p, (mm, _, _) in enumerate(obs_pairs) if mm == m]
         for p in sel:
             _, v, k = obs_pairs[p]
-            px = views[v].pixels[k]
-            ends = np.array([views[v].first[k], views[v].last[k]])
-            end_px, _ = cameras[v].rays_to_pixels(ends)
-            if not np.all(np.isfinite(end_px)):
-                end_px = px[[0, -1]].astype(float)
-            rows.append([new_id, v, *end_px.reshape(-1)])
+            rows.append([new_id, v, *arc_end_pixels(views[v], k, cameras[v]).reshape(-1)])
         ray_sel = np.isin(index, sel)
         line_rms.append(float(np.sqrt(np.mean(_ray_distances(lines[m], obs, ray_sel, R, t) ** 2))))
         n_views.append(len(sel))
+        n_rays.append(int(ray_sel.sum()))
     overall = float(np.sqrt(np.mean(np.concatenate(
         [_ray_distances(lines[m], obs, obs.line == m, R, t) for m in keep_idx]) ** 2))) if len(keep_idx) else 0.0
     return LineReconstruction(segments[keep_idx], lines[keep_idx], np.arange(len(keep_idx), dtype=np.int64),
                               np.array(line_rms), np.array(n_views, np.int64),
-                              LineTracks(np.array(rows, float).reshape(-1, 6)), rejected, empty.arcs_per_image,
-                              empty.pair_matches, overall, empty.n_candidate_tracks, time.perf_counter() - start)
+                              LineTracks(np.array(rows, float).reshape(-1, 6)), rejected, arcs_per_image,
+                              pair_matches, overall, empty.n_candidate_tracks, time.perf_counter() - start,
+                              source[keep_idx], np.array(n_rays, np.int64))
 
 
 def _ray_distances(line: np.ndarray, obs: RayObservations, sel: np.ndarray, R: np.ndarray, t: np.ndarray):
@@ -500,6 +573,75 @@ def replace_rejected(result: LineReconstruction, rejected: dict) -> LineReconstr
     return replace(result, rejected=dict(rejected))
 
 
+def joined_lines(first: LineReconstruction, second: LineReconstruction) -> LineReconstruction:
+    """The lines of ``first`` then those of ``second`` (its track ids after ``first``'s, its source indices after
+    ``first``'s candidate tracks); counts and rejections added, the overall RMS over the rays of both."""
+    from dataclasses import replace
+
+    shift = len(first)
+    obs = second.tracks.obs.copy()
+    obs[:, 0] += shift
+    rays = np.concatenate([first.n_rays, second.n_rays])
+    sq = np.concatenate([first.rms_px, second.rms_px]) ** 2
+    overall = float(np.sqrt(np.sum(sq * rays) / np.sum(rays))) if rays.sum() else 0.0
+    return replace(first, segments=np.vstack([first.segments, second.segments]),
+                   lines=np.vstack([first.lines, second.lines]),
+                   track_ids=np.concatenate([first.track_ids, second.track_ids + shift]),
+                   rms_px=np.concatenate([first.rms_px, second.rms_px]),
+                   n_views=np.concatenate([first.n_views, second.n_views]),
+                   tracks=LineTracks(np.vstack([first.tracks.obs, obs])),
+                   rejected={k: first.rejected.get(k, 0) + second.rejected.get(k, 0) for k in REJECTION_REASONS},
+                   overall_rms_px=overall, n_candidate_tracks=first.n_candidate_tracks + second.n_candidate_tracks,
+                   seconds=first.seconds + second.seconds,
+                   source_index=np.concatenate([first.source_index, second.source_index + first.n_candidate_tracks]),
+                   n_rays=rays)
+
+
+def _selected_lines(result: LineReconstruction, keep: np.ndarray) -> LineReconstruction:
+    """The lines ``keep`` (L,) bool of ``result``, renumbered 0..K-1 in order, with their observations."""
+    from dataclasses import replace
+
+    keep = np.asarray(keep, bool)
+    new_id = np.cumsum(keep) - 1
+    obs = result.tracks.obs
+    rows = keep[obs[:, 0].astype(np.int64)] if len(obs) else np.zeros(0, bool)
+    obs = obs[rows].copy()
+    obs[:, 0] = new_id[obs[:, 0].astype(np.int64)]
+    rays = result.n_rays[keep]
+    if keep.all():
+        overall = result.overall_rms_px
+    else:
+        overall = float(np.sqrt(np.sum(result.rms_px[keep] ** 2 * rays) / np.sum(rays))) if rays.sum() else 0.0
+    return replace(result, segments=result.segments[keep], lines=result.lines[keep],
+                   track_ids=np.arange(int(keep.sum()), dtype=np.int64), rms_px=result.rms_px[keep],
+                   n_views=result.n_views[keep], tracks=LineTracks(obs), overall_rms_px=overall,
+                   source_index=result.source_index[keep], n_rays=rays)
+
+
+#: two 3D lines whose directions are within this many degrees of 0° (90°) count as near-parallel
+#: (near-perpendicular) in :func:`line_angle_statistics`
+NEAR_ANGLE_DEG = 10.0
+
+
+def line_angle_statistics(directions: np.ndarray, near_deg: float = NEAR_ANGLE_DEG) -> dict:
+    """How square a set of 3D lines is: over every pair of the directions (L, 3) (world, any length), the
+    unsigned angle between them; the pairs within ``near_deg`` of 0° and of 90° and the median deviation (deg) of
+    each group from 0° and 90° (None when a group is empty). A room's edges give small medians."""
+    d = np.asarray(directions, float).reshape(-1, 3)
+    norm = np.linalg.norm(d, axis=1)
+    if np.any(~(norm > 0)):
+        raise InputError(f"line direction {d[int(np.flatnonzero(~(norm > 0))[0])].tolist()} has no length")
+    d = d / norm[:, None]
+    a, b = np.triu_indices(len(d), 1)
+    angle = np.degrees(np.arccos(np.clip(np.abs(np.sum(d[a] * d[b], axis=1)), 0.0, 1.0)))
+    parallel, perpendicular = angle[angle <= near_deg], 90.0 - angle[angle >= 90.0 - near_deg]
+    return {"pairs": int(len(angle)), "near_parallel_pairs": int(len(parallel)),
+            "near_perpendicular_pairs": int(len(perpendicular)),
+            "median_parallel_deg": float(np.median(parallel)) if len(parallel) else None,
+            "median_perpendicular_deg": float(np.median(perpendicular)) if len(perpendicular) else None,
+            "near_deg": float(near_deg)}
+
+
 def _with_seconds(result: LineReconstruction, start: float) -> LineReconstruction:
     from dataclasses import replace
 
@@ -521,11 +663,13 @@ def reconstruct_project_lines(project, options: LineStageOptions = LineStageOpti
                               reporter: Reporter = NULL_REPORTER, images: list[np.ndarray] | None = None):
     """The line stage on a reconstructed project (:class:`core.scene.project.Project`): its posed images'
     arcs matched over the image pairs :func:`core.pipeline.multi_view.sequence_project.pairs_to_match` gives,
-    triangulated with the project's poses and calibration held fixed. Returns (the project with the line tracks
-    and the reconstruction's 3D segments replaced by the new ones (not saved), the
-    :class:`LineReconstruction` in the project's image indices and line track ids). The project's own line
-    tracks (drawn by hand) are kept before the new ones, whose ids follow theirs; tracks that repeat the automatic
-    ones of an earlier run are replaced. ``images`` (n,) saves reading them again."""
+    triangulated with the project's poses and calibration held fixed, and the project's own line tracks (drawn
+    by hand, or matched in the app) triangulated with them (:func:`triangulate_line_tracks`). Returns (the
+    project with the line tracks and the reconstruction's 3D segments replaced by the new ones (not saved), the
+    :class:`LineReconstruction` in the project's image indices and line track ids: the automatic lines first,
+    then the project's own). The project's own line tracks are kept before the new ones, whose ids follow
+    theirs; tracks that repeat the automatic ones of an earlier run are replaced. ``images`` (n,) saves reading
+    them again."""
     from dataclasses import replace
 
     from core.io.images import read_image
@@ -537,22 +681,56 @@ def reconstruct_project_lines(project, options: LineStageOptions = LineStageOpti
     placed = np.flatnonzero(rec.pose_valid)
     if len(placed) < 2:
         raise InputError(f"project {project.folder}: the line stage needs 2 posed images, it has {len(placed)}")
-    cameras = project_cameras(project)
+    cameras = [project_cameras(project)[int(k)] for k in placed]
     if images is None:
         images = [read_image(project.image_path(int(k))) for k in placed]
     else:
         images = [images[int(k)] for k in placed]
-    result = reconstruct_lines(images, [cameras[int(k)] for k in placed], rec.rotations()[placed],
-                               rec.translations()[placed], options, pairs_to_match(len(placed)), reporter)
+    R, t = rec.rotations()[placed], rec.translations()[placed]
+    result = reconstruct_lines(images, cameras, R, t, options, pairs_to_match(len(placed)), reporter)
     obs = result.tracks.obs.copy()
     obs[:, 1] = placed[obs[:, 1].astype(np.int64)]
     own = _own_line_tracks(project.lines, obs)
     shift = own.next_track_id()
     obs[:, 0] += shift
     result = replace(result, tracks=LineTracks(obs), track_ids=result.track_ids + shift)
+    own_ids, own_tracks = _posed_tracks(own, placed, cameras)
+    if own_tracks:
+        reporter.update(1.0, f"triangulating the project's {len(own_tracks)} own line tracks")
+        drawn = triangulate_line_tracks(cameras, R, t, own_tracks, options)
+        dobs = drawn.tracks.obs.copy()
+        dobs[:, 1] = placed[dobs[:, 1].astype(np.int64)]
+        ids = own_ids[drawn.source_index]
+        dobs[:, 0] = ids[dobs[:, 0].astype(np.int64)] if len(dobs) else dobs[:, 0]
+        joined = joined_lines(result, replace(drawn, tracks=LineTracks(np.zeros((0, 6)))))
+        result = replace(joined, track_ids=np.concatenate([result.track_ids, ids]),
+                         tracks=LineTracks(np.vstack([result.tracks.obs, dobs])))
     updated = replace(project, lines=LineTracks(np.vstack([own.obs, obs])),
                       reconstruction=replace(rec, lines3d=result.segments, line_track_ids=result.track_ids))
     return updated, result
+
+
+def _posed_tracks(tracks: LineTracks, placed: np.ndarray, cameras: list[Camera]) -> tuple[np.ndarray, list[dict]]:
+    """The ids (T,) and the {posed image position: end points (4,)} of the line tracks seen in two or more of the
+    posed images ``placed`` (their project indices; ``cameras`` theirs), an observation counted where both its end
+    points map to two different rays of the view field."""
+    position = {int(k): p for p, k in enumerate(placed)}
+    ids, out = [], []
+    for tid in tracks.track_ids:
+        rows = tracks.obs[tracks.track_column == tid]
+        seen = {}
+        for r in rows:
+            p = position.get(int(r[1]))
+            if p is None:
+                continue
+            q = cameras[p].pixels_to_rays(r[2:6].reshape(2, 2))
+            if np.all(np.isfinite(q)) and cameras[p].rays_to_pixels(q)[1].all() \
+                    and np.linalg.norm(np.cross(q[0], q[1])) > 1e-12:
+                seen[p] = r[2:6]
+        if len(seen) >= 2:
+            ids.append(int(tid))
+            out.append(seen)
+    return np.array(ids, np.int64), out
 
 
 def _own_line_tracks(tracks: LineTracks, new_obs: np.ndarray) -> LineTracks:
