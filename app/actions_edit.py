@@ -72,6 +72,7 @@ class EditingFeatures:
         pv.line_move_requested.connect(self.move_line)
         pv.delete_requested.connect(self.delete_tracks)
         pv.automatch_requested.connect(self.automatch)
+        pv.automatch_lines_requested.connect(self.automatch_lines)
         pv.guided_requested.connect(self.guided_match)
         window.thumbnails.currentRowChanged.connect(self._show_viewfield_image)
         if window.scene_view is not None:  # a point picked in 3D: its observations, table row
@@ -108,6 +109,7 @@ class EditingFeatures:
         for mode in ("select", "points", "lines"):
             menu.addAction(self.pair_view.mode_actions[mode])
         menu.addAction(self.pair_view.automatch_action)
+        menu.addAction(self.pair_view.automatch_lines_action)
         menu.addAction(self.pair_view.guided_action)
         menu.addSeparator()
         menu.addAction(self.viewfield_editor.detect_action)
@@ -160,7 +162,8 @@ class EditingFeatures:
         self._show_viewfield_image(self.window.thumbnails.currentRow())
         # editing needs a project (and its images): the modes and the boundary fitting too
         has_images = project is not None and project.folder is not None
-        for act in (self.delete_action, self.pair_view.automatch_action, self.viewfield_editor.detect_action,
+        for act in (self.delete_action, self.pair_view.automatch_action, self.pair_view.automatch_lines_action,
+                    self.viewfield_editor.detect_action,
                     self.viewfield_editor.collect_action, *self.pair_view.mode_actions.values()):
             act.setEnabled(has_images)
         self._update_guided()
@@ -329,6 +332,41 @@ class EditingFeatures:
         self.window.jobs.start(edits.automatch, project.image_path(i), project.image_path(j),
                                project.images[i].view_field, project.images[j].view_field,
                                name="Auto-match", on_result=apply)
+
+    def automatch_lines(self, i: int, j: int) -> None:
+        """Auto-match the lines of images i, j (:func:`app.edits.automatch_lines`) as a job: with the project's
+        calibration and the poses of its reconstruction when it holds both images, else guided by the pair's point
+        matches; the new line tracks become one undoable edit."""
+        project = self.project
+        if project is None or project.folder is None:
+            return
+        if i == j:
+            self.window.statusBar().showMessage("Choose two different images to match", 5000)
+            return
+        rows = edits.pair_rows(project, i, j)
+        both = np.all(np.isfinite(rows.xy_i), axis=1) & np.all(np.isfinite(rows.xy_j), axis=1)
+        points = np.hstack([rows.xy_i[both], rows.xy_j[both]])
+        poses = edits.pair_poses(project, i, j) if project.calibration is not None else None
+
+        def apply(found):
+            new, ids = edits.add_line_matches(self.project, i, j, found.segments_i, found.segments_j)
+            skipped = len(found) - len(ids)
+            how = ("along the epipolar geometry of the calibration" if found.method == "posed"
+                   else "guided by the point matches")
+            note = f" ({skipped} already there)" if skipped else ""
+            if len(ids):
+                self._push(new, "lines", f"Auto-match {len(ids)} lines between images {i} and {j}")
+                message = f"Added {len(ids)} automatic line matches{note}, {how}"
+            else:
+                message = f"Auto-match lines found no new line matches{note}, {how}"
+            self.window.statusBar().showMessage(message, 8000)
+            if self.pair_view.pair == (i, j):
+                self.pair_view.show_result(message)
+
+        self.window.jobs.start(edits.automatch_lines, project.image_path(i), project.image_path(j),
+                               project.images[i].view_field, project.images[j].view_field, points,
+                               project.calibration if poses is not None else None, poses,
+                               name="Auto-match lines", on_result=apply)
 
     def guided_match(self, i: int, j: int) -> None:
         """Guided matching of images i, j through the project's calibration (:func:`app.edits.guided_match`)

@@ -151,6 +151,38 @@ def add_line_track(project: Project, segments: dict[int, tuple[float, float, flo
     return replace(project, lines=lines), tid
 
 
+#: automatic line matches whose end points lie within this distance (px, both ends, in both images) of a line
+#: track of the pair are not added again
+LINE_DUPLICATE_PX = 1.0
+
+
+def _same_segments(a: np.ndarray, b: np.ndarray, tol_px: float) -> np.ndarray:
+    """(A, B) whether segments a (A, 4) and b (B, 4) have both end points within tol_px (either order)."""
+    def ends(x, y):
+        return np.maximum(np.linalg.norm(x[:, None, :2] - y[None, :, :2], axis=2),
+                          np.linalg.norm(x[:, None, 2:] - y[None, :, 2:], axis=2))
+    return np.minimum(ends(a, b), ends(a, b[:, [2, 3, 0, 1]])) <= tol_px
+
+
+def add_line_matches(project: Project, i: int, j: int, segments_i: np.ndarray, segments_j: np.ndarray,
+                     duplicate_px: float = LINE_DUPLICATE_PX) -> tuple[Project, np.ndarray]:
+    """New two-view line tracks from matched segments (M, 4) [x0, y0, x1, y1] of images i and j; those that repeat a
+    line track of the pair (within ``duplicate_px`` in both images) are left out. Returns (project, new ids)."""
+    i, j = _check_image(project, i), _check_image(project, j)
+    if i == j:
+        raise TrackError("line matches need two different images")
+    a, b = (np.asarray(s, np.float64).reshape(-1, 4) for s in (segments_i, segments_j))
+    if len(a) != len(b) or not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+        raise TrackError(f"line matches need finite segments (M, 4) in both images, got {a.shape} and {b.shape}")
+    ids_old, old_i, old_j = pair_lines(project, i, j)
+    seen = np.all(np.isfinite(old_i), axis=1) & np.all(np.isfinite(old_j), axis=1)
+    repeat = (_same_segments(a, old_i[seen], duplicate_px) & _same_segments(b, old_j[seen], duplicate_px)).any(axis=1)
+    a, b = a[~repeat], b[~repeat]
+    ids = project.lines.next_track_id() + np.arange(len(a))
+    rows = np.vstack([np.column_stack([ids, np.full(len(a), i), a]), np.column_stack([ids, np.full(len(b), j), b])])
+    return replace(project, lines=LineTracks(np.vstack([project.lines.obs, rows]))), ids
+
+
 def move_line(project: Project, track_id: int, image: int, segment) -> Project:
     return replace(project, lines=project.lines.move(track_id, image, segment))
 
@@ -310,6 +342,28 @@ def automatch(path_i, path_j, view_field_i: ViewField | None, view_field_j: View
     reporter.check_cancelled()
     reporter.update(1.0, f"auto-match: {len(matches.xy)} matches")
     return matches.xy
+
+
+def pair_poses(project: Project, i: int, j: int) -> tuple[Rigid3, Rigid3] | None:
+    """cam_from_world of images i and j in the project's reconstruction when it poses both apart (the epipolar
+    geometry of the pair: :func:`reconstruction_pose`), else None."""
+    if reconstruction_pose(project, i, j) is None:
+        return None
+    rec = project.reconstruction
+    return rec.cam_from_world(i), rec.cam_from_world(j)
+
+
+def automatch_lines(path_i, path_j, view_field_i: ViewField | None, view_field_j: ViewField | None,
+                    point_matches: np.ndarray, calibration=None, poses: tuple[Rigid3, Rigid3] | None = None, *,
+                    reporter):
+    """Line correspondences of two image files (:func:`core.pipeline.lines.pair_lines.match_pair_lines`: with the
+    calibration and the poses of the pair when given, else guided by its point matches (N, 4))."""
+    from core.pipeline.lines.pair_lines import match_pair_lines
+
+    reporter.update(0.0, "auto-match lines: reading images")
+    img_i, img_j = _read_image(path_i), _read_image(path_j)
+    reporter.check_cancelled()
+    return match_pair_lines(img_i, img_j, view_field_i, view_field_j, point_matches, calibration, poses, reporter)
 
 
 #: guided matches within this distance (px, in both images) of a match already in the pair are not added

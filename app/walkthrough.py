@@ -187,7 +187,7 @@ def start_context(inp: PairInput, camera: str, from_images: bool) -> TwoViewCont
 class StepOutcome:
     """A row's outcome: its :class:`StepResult` (what it shows and what the project keeps, with the track ids of
     the context's matches and whether the step found them itself), the context after it (None for a result
-    reopened from a file); project: the multi-view result; point_colors (K, 3) uint8 RGB of the pair's 3D points
+    reopened from a file); project: the multi-view or the line step's project; point_colors (K, 3) uint8 RGB of the pair's 3D points
     (:func:`pair_structure`), sampled from the images in the background job (None: no points or no images)."""
 
     result: StepResult
@@ -470,6 +470,8 @@ def _describe(step: TwoViewStep, before: TwoViewContext, after: TwoViewContext, 
                           numbers=_json_numbers(numbers))
     elif key == "multi_view":
         return _describe_multi_view(base, after)
+    elif key == "lines":
+        return _describe_lines(base, after)
     if cam is not None and prev_cam is not None and key not in ("view_field", "matching"):
         change = _model_change(prev_cam, cam)
         if change:
@@ -535,6 +537,47 @@ def _describe_multi_view(base: dict, after: TwoViewContext) -> StepResult:
                       warnings=tuple(result.warnings),
                       numbers={"observation_inliers": int(result.observation_inlier.sum()),
                                "observations": int(len(result.observation_inlier))})
+
+
+def _describe_lines(base: dict, after: TwoViewContext) -> StepResult:
+    """The line step: the count, the rejections and why, the residual of each line (its histogram) and the angles
+    between the 3D lines (:func:`core.pipeline.lines.multi_view_lines.line_angle_statistics`)."""
+    from core.pipeline.lines.multi_view_lines import (REJECTION_TEXT, LineStageOptions, NEAR_ANGLE_DEG,
+                                                      line_angle_statistics)
+
+    updated, doc = after.lines
+    info = doc["lines"]
+    if "error" in info:
+        return StepResult(**base, status="done", message=f"line stage failed: {info['error']}",
+                          numbers={"lines3d": 0})
+    n = int(doc["lines3d"])
+    own = len(set(updated.lines.track_ids) - set(int(v) for v in info["track_ids"])) if n else 0
+    lines = [f"{n} 3D line segments from {info['candidate_tracks']} line tracks, RMS {info['rms_px']:.3f} px over "
+             f"the measured edge pixels (median per line {info['median_line_rms_px']:.3f} px), "
+             f"{info['views_per_line']:.1f} views per line"]
+    lines.append(f"arcs per image: {', '.join(str(v) for v in info['arcs_per_image'])}; "
+                 f"{info['pair_matches']} pair matches")
+    rejected = {k: v for k, v in info["rejected"].items() if v}
+    lines.append("rejected: " + ("none" if not rejected else
+                                 "; ".join(f"{v} ({k.replace('_', ' ')}: {REJECTION_TEXT[k]})"
+                                           for k, v in rejected.items())))
+    if own:
+        lines.append(f"{own} line tracks of the project have no 3D segment (rejected, or seen in fewer than two posed views)")
+    numbers = {"lines3d": n, "rms_px": info["rms_px"], "candidate_tracks": info["candidate_tracks"],
+               **{f"rejected_{k}": v for k, v in info["rejected"].items()}}
+    segments = np.asarray(info["segments"], float).reshape(-1, 6)
+    if n >= 2:
+        angles = line_angle_statistics(segments[:, 3:] - segments[:, :3])
+        par, perp = angles["median_parallel_deg"], angles["median_perpendicular_deg"]
+        lines.append(f"angles between the 3D lines (pairs within {NEAR_ANGLE_DEG:g}°): "
+                     f"{angles['near_parallel_pairs']} near-parallel pairs, "
+                     + (f"median {par:.2f}° from 0°" if par is not None else "none")
+                     + f"; {angles['near_perpendicular_pairs']} near-perpendicular pairs, "
+                     + (f"median {perp:.2f}° from 90°" if perp is not None else "none"))
+        numbers.update({k: v for k, v in angles.items() if v is not None})
+    return StepResult(**base, status="done", message="\n".join(lines),
+                      residuals_px=np.asarray(info["line_rms_px"], float),
+                      threshold_px=float(LineStageOptions().max_residual_px), numbers=_json_numbers(numbers))
 
 
 def with_tracks(result: StepResult, pair: tuple[int, int], track_ids: np.ndarray | None,
@@ -717,7 +760,7 @@ class Walkthrough:
             if step.key == "matching":     # the project's current matches of the pair (or none: match the images)
                 ctx = ctx.evolve(matches=None if from_images else inp.matches, scores=None, features=None,
                                  tentative=None)
-            if step.key == "multi_view":
+            if step.key in ("multi_view", "lines"):   # the project as it is now (the lines drawn by hand too)
                 ctx = ctx.evolve(project=inp.project)
             t0 = time.perf_counter()
             try:
@@ -735,7 +778,11 @@ class Walkthrough:
                 ids, new = (inp.track_ids, False) if own else (None, True)
             if step.key == "second" and after.result is not after.first:
                 ids, new = None, True      # the kept calibration is of the guided matches: new tracks
-            project = None if after.sequence is None or step.key != "multi_view" else after.sequence[1]
+            project = None
+            if step.key == "multi_view" and after.sequence is not None:
+                project = after.sequence[1]
+            elif step.key == "lines" and after.lines is not None:
+                project = after.lines[0]
             structure = pair_structure(after, step.key)
             colors = None if structure is None else pair_point_colors(inp.paths, structure[4][structure[3]])
             return StepOutcome(with_tracks(result, inp.pair, ids, new), after, project, colors)

@@ -109,6 +109,7 @@ class CorrespondenceView(PyramidImageView):
         self.selected_lines: set[int] = set()
         self.pending = np.zeros((0, 2))
         self.camera = None          # calibrated Camera of this image: lines are drawn as great-circle images
+        self.pressable: tuple[str, ...] = ("point", "line")   # the markers a press selects (else it is a click)
         self._paths_key = None
         self._paths: list[np.ndarray] = []
         self._overlay: _Overlay | None = None
@@ -184,15 +185,16 @@ class CorrespondenceView(PyramidImageView):
 
     # ---- hit testing -------------------------------------------------------------------------------
     def hit(self, scene: QPointF) -> tuple[str, int, int, int] | None:
-        """(kind, track id, row, endpoint) of the marker within HIT_PX screen px, nearest first."""
+        """(kind, track id, row, endpoint) of the marker of a ``pressable`` kind within HIT_PX screen px, nearest
+        first."""
         p = np.array([scene.x(), scene.y()])
         best = None
-        if len(self.point_xy):
+        if len(self.point_xy) and "point" in self.pressable:
             d = np.linalg.norm(self.point_xy - p, axis=1) * self.zoom
             k = int(np.argmin(d))
             if d[k] <= HIT_PX:
                 best = (d[k], ("point", int(self.point_ids[k]), k, 0))
-        if len(self.line_segments):
+        if len(self.line_segments) and "line" in self.pressable:
             ends = self.line_segments.reshape(-1, 2)
             d = np.linalg.norm(ends - p, axis=1) * self.zoom
             k = int(np.argmin(d))

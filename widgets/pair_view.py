@@ -97,6 +97,23 @@ class ElidedComboBox(QComboBox):
         painter.drawControl(QStyle.ControlElement.CE_ComboBoxLabel, option)
 
 
+SIDES = ("left", "right")
+
+
+def line_click_hint(n_left: int, n_right: int, last_side: int | None) -> str:
+    """The status text of line mode after a click: which end point it placed ("line endpoint 1 of 2 in the
+    left view") and what is missing, from the end points placed in the left and right views (0, 1 or 2 each) and
+    the view of the last click (0 left, 1 right, None: no click yet)."""
+    counts = (n_left, n_right)
+    if last_side is None or not any(counts):
+        return "line mode: click the two end points of a line in one view, then in the other (Esc cancels)"
+    placed = f"line endpoint {counts[last_side]} of 2 in the {SIDES[last_side]} view"
+    if counts[last_side] < 2:
+        return f"{placed}; click its other end point there (Esc cancels)"
+    other = 1 - last_side
+    return f"{placed}; now endpoint {counts[other] + 1} of 2 in the {SIDES[other]} view (Esc cancels)"
+
+
 class PairView(QWidget):
     """Two :class:`CorrespondenceView` side by side for the pair (i, j)."""
 
@@ -108,6 +125,7 @@ class PairView(QWidget):
     line_move_requested = Signal(int, int, object)  # track id, image, segment (4,)
     delete_requested = Signal(object, object)       # point ids, line ids
     automatch_requested = Signal(int, int)
+    automatch_lines_requested = Signal(int, int)
     guided_requested = Signal(int, int)
     selection_changed = Signal(object)              # set of point track ids
 
@@ -120,6 +138,7 @@ class PairView(QWidget):
         self.selected_points: set[int] = set()
         self.selected_lines: set[int] = set()
         self.pending: list[list[tuple[float, float]]] = [[], []]
+        self._last_side: int | None = None      # the view of the last line end point clicked
         self.table: CorrespondenceTable | None = None
         self._rows = None
         self._lines = (np.zeros(0, np.int64), np.zeros((0, 4)), np.zeros((0, 4)))
@@ -175,6 +194,18 @@ class PairView(QWidget):
         auto_button = QToolButton()
         auto_button.setDefaultAction(self.automatch_action)
         bar.addWidget(auto_button)
+        self.automatch_lines_action = QAction("Auto-match lines", self)
+        self.automatch_lines_action.setIconText("Auto lines")
+        self.automatch_lines_action.setToolTip(
+            "Detect the lines of both images and match them: with the project's calibration along the epipolar "
+            "geometry of the pair's poses when it has them, else guided by the pair's point matches; adds the "
+            "matches as new line tracks (one undoable step), editable like hand-drawn ones")
+        self.automatch_lines_action.triggered.connect(
+            lambda: self.automatch_lines_requested.emit(*self.pair) if self.pair is not None else None)
+        auto_lines_button = QToolButton()
+        auto_lines_button.setObjectName("automatch_lines_button")
+        auto_lines_button.setDefaultAction(self.automatch_lines_action)
+        bar.addWidget(auto_lines_button)
         self.guided_action = QAction("Guided matching", self)
         self.guided_action.setIconText("Guided")
         self.guided_action.triggered.connect(
@@ -370,16 +401,20 @@ class PairView(QWidget):
     def _pending_hint(self) -> str:
         if self.mode == "points" and any(self.pending):
             return " — now click the match in the other view (Esc cancels)"
-        if self.mode == "lines" and any(self.pending):
-            return f" — line endpoints clicked: {len(self.pending[0])} left, {len(self.pending[1])} right"
+        if self.mode == "lines":
+            return " — " + line_click_hint(len(self.pending[0]), len(self.pending[1]), self._last_side)
         return ""
 
     # ---- modes, filter, selection ------------------------------------------------------------------
     def set_mode(self, mode: str) -> None:
+        """Select, add points or add lines; in line mode every click places an end point, also on or near a
+        marker (markers are moved in select mode)."""
         if mode not in MODES:
             raise ValueError(f"unknown mode {mode!r}; choose one of {MODES}")
         self.mode = mode
         self.mode_actions[mode].setChecked(True)
+        for view in self.views:
+            view.pressable = () if mode == "lines" else ("point", "line")
         self.clear_pending()
 
     def set_filter(self, name: str) -> None:
@@ -392,6 +427,7 @@ class PairView(QWidget):
 
     def clear_pending(self) -> None:
         self.pending = [[], []]
+        self._last_side = None
         self._show(table=False)
 
     def set_selection(self, points: set[int], lines: set[int] = frozenset()) -> None:
@@ -450,6 +486,7 @@ class PairView(QWidget):
         if len(self.pending[side]) >= 2:
             self.pending[side] = []
         self.pending[side].append((x, y))
+        self._last_side = side
         if len(self.pending[0]) == 2 and len(self.pending[1]) == 2:
             segs = {pair[s]: tuple(np.ravel(self.pending[s])) for s in (0, 1)}
             self.pending = [[], []]

@@ -1,4 +1,15 @@
-"""``omnisfm lines --vgg DIR``: line triangulation and bundle adjustment on a VGG data set (Bartoli & Sturm).
+"""``omnisfm lines PROJECT_DIR``: the line stage of ``omnisfm reconstruct`` on a reconstructed project; ``omnisfm
+lines --vgg DIR``: line triangulation and bundle adjustment on a VGG data set (Bartoli & Sturm).
+
+PROJECT_DIR: a project with a calibration and two or more posed images (``omnisfm reconstruct`` made them). Its
+images' great-circle arcs are detected, matched and triangulated with its own line tracks, the poses and the lens
+held fixed (:func:`core.pipeline.lines.multi_view_lines.add_project_lines`); the line tracks, the 3D segments and a
+"lines" log record are saved into the project and, with ``--out``, RESULT.json gets ``lines3d``, ``line_rms_px``
+and ``lines`` as ``omnisfm reconstruct`` writes them. Exit codes: 2 bad input (one ``error:`` line: not a project,
+no calibration, fewer than two posed images), 3 the line stage failed to estimate (the project is not changed;
+RESULT.json still written with the error), 130 interrupted. Progress lines go to stderr unless ``--quiet``.
+
+--vgg DIR:
 
 ``lin``, ``qlin1``, ``qlin2`` triangulate with the given cameras fixed; ``nlin`` refines each line from
 ``qlin2`` (LM over the orthonormal representation); ``mle`` starts from ``qlin2`` and refines cameras and
@@ -19,26 +30,89 @@ from pathlib import Path
 import numpy as np
 
 
+#: the options that only the VGG layout reads, and their defaults
+DEFAULTS = {"method": "qlin2", "perturb_cameras": 0.0, "camera_model": "metric", "shared_intrinsics": False,
+            "seed": 0}
+VGG_ONLY = tuple(DEFAULTS)
+
+
 def register(subparsers) -> None:
-    p = subparsers.add_parser("lines", help="triangulate and bundle-adjust lines of a VGG data set",
-                              description="Line structure from motion (Bartoli & Sturm) on the Oxford VGG "
-                              "layout: *.P, *.lines and *nview-lines in DIR.")
-    p.add_argument("--vgg", required=True, type=Path, metavar="DIR", help="folder in the VGG layout")
-    p.add_argument("--method", default="qlin2", choices=("lin", "qlin1", "qlin2", "nlin", "mle"))
-    p.add_argument("--perturb-cameras", type=float, default=0.0, metavar="SIGMA_PX",
+    p = subparsers.add_parser("lines", help="3D line segments of a reconstructed project, or of a VGG data set",
+                              description="The line stage of omnisfm reconstruct on a reconstructed project "
+                              "(PROJECT_DIR), or line structure from motion (Bartoli & Sturm) on the Oxford VGG "
+                              "layout: *.P, *.lines and *nview-lines in --vgg DIR.")
+    p.add_argument("project", nargs="?", type=Path, metavar="PROJECT_DIR",
+                   help="a project with a calibration and posed images (made by omnisfm reconstruct)")
+    p.add_argument("--vgg", type=Path, metavar="DIR", help="folder in the VGG layout")
+    p.add_argument("--method", default=DEFAULTS["method"], choices=("lin", "qlin1", "qlin2", "nlin", "mle"))
+    p.add_argument("--perturb-cameras", type=float, default=DEFAULTS["perturb_cameras"], metavar="SIGMA_PX",
                    help="perturb the cameras first: RMS reprojection displacement of the scene in pixels")
-    p.add_argument("--camera-model", default="metric", choices=("metric", "projective"),
+    p.add_argument("--camera-model", default=DEFAULTS["camera_model"], choices=("metric", "projective"),
                    help="camera parametrisation of mle (default: metric K [R | t] per view)")
     p.add_argument("--shared-intrinsics", action="store_true",
                    help="mle with the metric model: one K for all views (default: K per view)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the camera perturbation")
-    p.add_argument("--out", type=Path, metavar="RESULT.json", help="write the result here (else to stdout)")
+    p.add_argument("--seed", type=int, default=DEFAULTS["seed"], help="seed of the camera perturbation")
+    p.add_argument("--out", type=Path, metavar="RESULT.json",
+                   help="write the result here (else, of --vgg, to stdout)")
+    p.add_argument("--quiet", action="store_true", help="PROJECT_DIR: no progress lines on stderr")
     p.set_defaults(func=run)
+
+
+
+def run_project(args: argparse.Namespace) -> int:
+    """``omnisfm lines PROJECT_DIR`` (module docstring)."""
+    from app.cli_io import StderrReporter, check_output_file, check_output_folder, write_json_output
+    from core.errors import EstimationError, InputError
+    from core.io.project import PROJECT_FILE, ProjectLock, load_project, save_project
+    from core.pipeline.lines.multi_view_lines import add_project_lines
+
+    folder = args.project
+    if not (folder / PROJECT_FILE).is_file():
+        raise InputError(f"PROJECT_DIR {folder}: no {PROJECT_FILE} (give a project folder; omnisfm reconstruct "
+                         f"makes one of a folder of images)")
+    project = load_project(folder)
+    inputs = [folder / PROJECT_FILE, *(project.image_path(k) for k in range(len(project.images)))]
+    if args.out is not None:
+        check_output_file(args.out, inputs)
+        if args.out.resolve().parent == folder.resolve() and args.out.name.startswith("arrays"):
+            raise InputError(f"output {args.out}: refusing to overwrite a project file")
+    if project.calibration is None:
+        raise InputError(f"PROJECT_DIR {folder}: the project has no calibration (run omnisfm reconstruct first)")
+    rec = project.reconstruction
+    posed = 0 if rec is None else int(np.sum(rec.pose_valid))
+    if posed < 2:
+        raise InputError(f"PROJECT_DIR {folder}: the line stage needs 2 posed images, the project has {posed} "
+                         f"(run omnisfm reconstruct first)")
+    check_output_folder(folder, "PROJECT_DIR")
+    lock = ProjectLock(folder)  # noqa: F841  one writer at a time: held until this returns
+    reporter = StderrReporter(args.quiet)
+    updated, doc = add_project_lines(project, reporter)
+    failed = doc["lines"].get("error")
+    if failed is None:
+        save_project(updated, folder)
+        reporter.update(1.0, f"project saved to {folder}")
+    if args.out is not None:
+        write_json_output(args.out, doc, inputs)
+    if failed is not None:
+        raise EstimationError(f"the line stage failed: {failed}")
+    if not args.quiet:
+        print(f"{doc['lines3d']} 3D line segments, RMS {doc['line_rms_px']:.3f} px"
+              + (f" -> {args.out}" if args.out else ""), file=sys.stderr)
+    return 0
 
 
 def run(args: argparse.Namespace) -> int:
     from app.cli_io import check_output_file, write_json_output
     from core.errors import InputError
+
+    if (args.project is None) == (args.vgg is None):
+        raise InputError("give either a PROJECT_DIR or --vgg DIR (exactly one)")
+    if args.project is not None:
+        given = [f"--{name.replace('_', '-')}" for name in VGG_ONLY
+                 if getattr(args, name) != DEFAULTS[name]]
+        if given:
+            raise InputError(f"{', '.join(given)}: only with --vgg DIR, not with a PROJECT_DIR")
+        return run_project(args)
     from core.geometry.lines import finite_segments
     from core.io.vgg import read_vgg_lines
     from core.optim.line_ba import LineBAOptions, bundle_adjust_lines, refine_lines

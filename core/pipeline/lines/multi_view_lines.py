@@ -54,6 +54,12 @@ from core.solvers.sphere_line_triangulation import (RayObservations, SphereTrian
 
 #: reasons a line track is rejected (keys of :attr:`LineReconstruction.rejected`)
 REJECTION_REASONS = ("residual", "weak_geometry", "behind_camera")
+#: what each reason means (module docstring, step 5), for reports
+REJECTION_TEXT = {"residual": "fewer than two views within the residual bound of the line",
+                  "weak_geometry": "the views' interpretation planes cut at too small an angle (a line along the "
+                                   "baseline)",
+                  "behind_camera": "an end ray meets the line behind its camera, nearly parallel to it, or the views "
+                                   "share no part of it"}
 
 
 @dataclass(frozen=True)

@@ -187,7 +187,8 @@ class TwoViewContext:
     calibration's :class:`TwoViewResult`; first: the calibration of the tentative matches; guided
     (:class:`core.features.points.Matches`), guided_found (their number before the refinement) and
     kept_fraction: the guided matches; second: the calibration on them; project: the whole project (the
-    multi-view step); noncentral, sequence: the results of the steps after the two views; verdicts: row key ->
+    multi-view step); noncentral, sequence: the results of the steps after the two views; lines: the line step's
+    (project with the 3D segments, RESULT.json's line keys) (:func:`core.pipeline.lines.multi_view_lines.add_project_lines`); verdicts: row key ->
     the row's :class:`core.pipeline.verdict.Verdict`; t_start: when the calibration started (perf_counter s)."""
 
     camera: str = "auto"
@@ -220,6 +221,7 @@ class TwoViewContext:
     project: object | None = None
     noncentral: object | None = None
     sequence: object | None = None
+    lines: tuple | None = None
     verdicts: dict = field(default_factory=dict)
     t_start: float = 0.0
 

@@ -24,9 +24,9 @@ the view fields are detected first and the features matched; after the first cal
 again along its epipolar curves (guided matching, with sub-pixel refinement), the calibration rows run again on
 them and the second calibration is kept when it has more inliers. The noncentral refinement of mirrors (§5.3)
 and the multi-view reconstruction (:func:`core.pipeline.multi_view.sequence_project.reconstruct_project`, as
-``omnisfm reconstruct``) follow in the walkthrough; ``omnisfm autocalibrate`` does not run them.
+``omnisfm reconstruct``) and its line stage follow in the walkthrough; ``omnisfm autocalibrate`` does not run them.
 
-Every row has a judge (:mod:`core.pipeline.two_view.judges`, the criteria of :mod:`core.pipeline.verdict`):
+Every row but the line step (its counts and rejections are its report) has a judge (:mod:`core.pipeline.two_view.judges`, the criteria of :mod:`core.pipeline.verdict`):
 :func:`run_step` keeps the row's verdict (good, doubtful or failed, with its reasons) in the context, so the
 command line (RESULT.json's ``"verdict"``, exit 3 on a failed one) and the walkthrough (its marks) show the same.
 The noncentral row keeps the central or the noncentral model by BIC
@@ -664,6 +664,24 @@ def _multi_view(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter
     return ctx.evolve(sequence=(result, updated))
 
 
+def _lines_skip(ctx: TwoViewContext, options: TwoViewOptions) -> str | None:
+    p = ctx.project
+    rec = None if p is None else p.reconstruction
+    if p is None or p.calibration is None or rec is None or int(np.sum(rec.pose_valid)) < 2:
+        return ("The line step needs a calibrated project with two posed images: run the calibration or the "
+                "multi-view step first.")
+    return None
+
+
+def _lines(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter) -> TwoViewContext:
+    """The line stage of ``omnisfm reconstruct`` on the project (its calibration and poses, held fixed): arcs
+    detected, matched, triangulated on the sphere with the project's own line tracks
+    (:func:`core.pipeline.lines.multi_view_lines.add_project_lines`)."""
+    from core.pipeline.lines.multi_view_lines import add_project_lines
+
+    return ctx.evolve(lines=add_project_lines(ctx.project, reporter))
+
+
 # ---- the table ----------------------------------------------------------------------------------------------
 ALL = CAMERA_CHOICES
 HIERARCHY_OPTIONS = ("sigma_px", "seed", "steps.inlier_sigmas", "steps.pep_max_iterations")
@@ -716,6 +734,8 @@ TWO_VIEW_STEPS: tuple[TwoViewStep, ...] = (
                 ALL, ("noncentral",), ("result",), "after", _noncentral_skip, judges.judge_noncentral),
     TwoViewStep("multi_view", "Multi-view with densification (omnisfm reconstruct)", _multi_view, ALL,
                 ("sigma_px", "seed"), ("project",), "after", _multi_view_skip, judges.judge_multi_view),
+    TwoViewStep("lines", "Lines (3D segments, omnisfm reconstruct)", _lines, ALL, (), ("project",), "after",
+                _lines_skip),
 )
 
 
