@@ -77,6 +77,7 @@ class EditingFeatures:
         window.thumbnails.currentRowChanged.connect(self._show_viewfield_image)
         if window.scene_view is not None:  # a point picked in 3D: its observations, table row
             window.scene_view.point_picked.connect(self.show_track)
+            window.scene_view.line_picked.connect(self.show_line_track)
         self.document.project_replaced.connect(self._on_replaced)
         self.document.project_changed.connect(self._on_changed)
         window._close_hooks.append(self.close)
@@ -241,6 +242,32 @@ class EditingFeatures:
         for view, xy in zip(self.pair_view.views, (xy_i, xy_j)):
             if len(hit) and np.all(np.isfinite(xy[hit[0]])):
                 view.ensureVisible(float(xy[hit[0], 0]) - 20, float(xy[hit[0], 1]) - 20, 40, 40)
+        return True
+
+    def show_line_track(self, track_id: int) -> bool:
+        """Show line track ``track_id`` (e.g. its segment picked in the 3D pane): the pair view on two images that
+        observe it (as :meth:`show_track`), the line selected there and both of its segments brought into view.
+        False if the track has no observation in the project."""
+        project, tid = self.project, int(track_id)
+        if project is None or project.folder is None:
+            return False
+        seen = np.unique(project.lines.image_column[project.lines.track_column == tid]).tolist()
+        if not seen:
+            self.window.statusBar().showMessage(f"Line track {tid} has no image observations", 5000)
+            return False
+        pair = _pair_showing(self.pair_view.pair or (0, min(1, len(project.images) - 1)), seen,
+                             len(project.images))
+        if pair != self.pair_view.pair:
+            self.pair_view.set_pair(*pair)
+        self.pair_view.set_selection(set(), {tid})
+        self.tabs.setCurrentWidget(self.pair_view)
+        ids, seg_i, seg_j = edits.pair_lines(project, *pair)
+        hit = np.flatnonzero(ids == tid)
+        for view, seg in zip(self.pair_view.views, (seg_i, seg_j)):
+            if len(hit) and np.all(np.isfinite(seg[hit[0]])):
+                x0, y0, x1, y1 = seg[hit[0]]
+                view.ensureVisible(min(x0, x1) - 20, min(y0, y1) - 20, abs(x1 - x0) + 40, abs(y1 - y0) + 40)
+        self.window.statusBar().showMessage(f"Line track {tid} selected in images {pair[0]} and {pair[1]}", 5000)
         return True
 
     # ---- edits (each one undoable command) ---------------------------------------------------------

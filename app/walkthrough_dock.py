@@ -39,6 +39,10 @@ from widgets.walkthrough_panel import WalkthroughPanel
 VERDICT_MARKS = {"good": ("✔", "#1e8232"), "doubtful": ("?", "#b46e00"), "failed": ("✖", "#c8281e")}
 
 
+#: the residual histogram's title of the steps whose residuals are not the matches' (the panel's default)
+RESIDUALS_TITLES = {"lines": "Line residuals: RMS per 3D line (px; the bound marked)"}
+
+
 def _plain(text: str) -> str:
     """``text`` shown as plain text inside the rich-text details: "<", ">" and "&" escaped (a "<" in a warning
     is otherwise taken as markup and swallows the text up to the next ">")."""
@@ -432,7 +436,7 @@ class WalkthroughDock:
                 reference = prev.result.theta_of_r
                 break
         self.panel.show_details("<br>".join(lines), r.residuals_px, r.threshold_px, r.theta_of_r, reference,
-                                inlier_mask=r.inlier_mask)
+                                inlier_mask=r.inlier_mask, residuals_title=RESIDUALS_TITLES.get(r.key))
 
     # ---- epipolar curves ---------------------------------------------------------------------------------
     def _geometry_from_project(self) -> None:

@@ -25,6 +25,9 @@ from core.cameras.base import Camera
 from core.geometry.sphere_lines import great_circle_arcs, great_circle_points, great_circle_through
 
 CURVE_SAMPLES = 1440
+#: the colour of epipolar curves, their own: apart from the line tracks' orange, the points' cyan, green and red,
+#: the pending clicks' magenta and the selection's white (widgets/correspondence_view.py)
+EPIPOLAR_COLOR = QColor(150, 110, 255)
 #: a jump longer than this fraction of the view-field size splits a curve (wrap-around, domain edge)
 MAX_JUMP_FRACTION = 0.25
 
@@ -98,7 +101,7 @@ class EpipolarOverlay:
     The view's ``clear()`` empties its scene; the layer then makes a new item on the next draw.
     """
 
-    def __init__(self, view, color: QColor = QColor(0, 230, 255), width: float = 1.5, z: float = 5.0) -> None:
+    def __init__(self, view, color: QColor = EPIPOLAR_COLOR, width: float = 1.5, z: float = 5.0) -> None:
         self.view = view
         self.color, self.width, self.z = color, width, z
         self.item: QGraphicsPathItem | None = None
@@ -133,14 +136,15 @@ class EpipolarController(QObject):
 
     ``set_geometry(camera1, camera2, E)`` (E maps view 0 to view 1: q2ᵀ E q1 = 0; None clears). Mouse
     hover (or a click) over one view draws the point's curve in the other (``hover`` layer); the
-    selected matches ``set_matches(xy1, xy2)`` draw their curves in both (``selection`` layer).
+    selected matches ``set_matches(xy1, xy2)`` draw their curves in both (``selection`` layer, thinner), both in
+    :data:`EPIPOLAR_COLOR`.
     """
 
     def __init__(self, views, parent=None) -> None:
         super().__init__(parent)
         self.views = tuple(views)
         self.hover = tuple(EpipolarOverlay(v) for v in self.views)
-        self.selection = tuple(EpipolarOverlay(v, QColor(255, 120, 0), 1.2, 4.0) for v in self.views)
+        self.selection = tuple(EpipolarOverlay(v, EPIPOLAR_COLOR, 1.2, 4.0) for v in self.views)
         self.cameras: tuple[Camera, Camera] | None = None
         self.E: np.ndarray | None = None
         self.enabled = True

@@ -15,7 +15,8 @@ size; the second holds the render filters (:class:`core.io.export.PointFilter`: 
 maximum reprojection error, minimum triangulation angle, distance percentile) with the live count of
 the points shown, and the colouring. The default view frames the cameras and the bulk of the shown
 points (:func:`view_bounds`); the wheel zooms towards the cursor; hovering a camera shows its image
-name. A left click (without dragging) on a point highlights it and emits ``point_picked(track_id)``;
+name. A left click (without dragging) on a point highlights it and emits ``point_picked(track_id)``; on a line
+segment (no point there) it highlights the segment and emits ``line_picked(line_track_id)``;
 :meth:`SceneView.highlight_track` highlights from outside (a table, an image view).
 :meth:`SceneView.save_screenshot` writes the pane to PNG. Always ``close()`` it: that releases the
 render window (pyvistaqt's tests embed and close it the same way).
@@ -423,6 +424,7 @@ class SceneView(QWidget):
 
     #: the track id of a point the user clicked
     point_picked = Signal(int)
+    line_picked = Signal(int)
     #: the number of points shown and the number reconstructed, after each change of the filters
     points_counted = Signal(int, int)
 
@@ -452,6 +454,8 @@ class SceneView(QWidget):
         self.shown_points = np.zeros(0, np.int64)  # indices into the reconstruction's points
         self.plane: tuple[np.ndarray, float] | None = None
         self._highlight_actor = None
+        self._line_highlight_actor = None
+        self.highlighted_line: int | None = None
         self._rec: Reconstruction | None = None
         self._quality: PointQuality | None = None
         self._image_names: list[str] = []
@@ -699,6 +703,8 @@ class SceneView(QWidget):
             bar.SetVisibility(self.visible["points"])
         if self._highlight_actor is not None:
             self._highlight_actor.SetVisibility(self.visible["points"])
+        if self._line_highlight_actor is not None:
+            self._line_highlight_actor.SetVisibility(self.visible["lines"])
 
     def set_point_size(self, size: int) -> None:
         self.point_size = int(size)
@@ -821,11 +827,38 @@ class SceneView(QWidget):
         candidates = np.flatnonzero(near)
         return int(self.shown_points[candidates[np.argmin(depth[candidates])]])
 
+    def segment_at(self, x: float, y: float, samples: int = 32) -> int | None:
+        """Index into the reconstruction's 3D segments of the nearest shown one drawn within the pick radius of
+        display pixel (x, y) (VTK coordinates), measured to its image sampled at ``samples`` points, or None."""
+        rec = self._rec
+        if rec is None or len(rec.lines3d) == 0 or not self.visible["lines"]:
+            return None
+        L = np.asarray(rec.lines3d, float).reshape(-1, 6)
+        s = np.linspace(0.0, 1.0, samples)[None, :, None]
+        X = L[:, None, :3] * (1.0 - s) + L[:, None, 3:] * s                                  # (L, K, 3)
+        display, _, inside = project_to_display(self.plotter.renderer, X.reshape(-1, 3))
+        P, inside = display.reshape(len(L), samples, 2), inside.reshape(len(L), samples)
+        a, b = P[:, :-1], P[:, 1:]
+        d = b - a
+        u = np.clip(np.sum((np.array([x, y]) - a) * d, axis=2) / np.maximum(np.sum(d * d, axis=2), 1e-12), 0, 1)
+        dist = np.linalg.norm(a + u[..., None] * d - [x, y], axis=2)
+        dist = np.where(inside[:, :-1] & inside[:, 1:], dist, np.inf).min(axis=1)
+        k = int(np.argmin(dist))
+        return k if dist[k] <= max(PICK_RADIUS_PX, 2.0) else None
+
     def pick_at(self, x: float, y: float) -> int | None:
-        """Pick at display pixel (x, y): highlight the point and emit ``point_picked(track_id)``;
-        clicking empty space clears the highlight. Returns the track id or None."""
+        """Pick at display pixel (x, y): highlight the point and emit ``point_picked(track_id)``, else the line
+        segment there and emit ``line_picked(line_track_id)``; clicking empty space clears the highlight. Returns
+        the point's track id or None."""
         index = self.point_at(x, y)
         if index is None:
+            segment = self.segment_at(x, y)
+            if segment is not None and self._rec.line_track_ids is not None \
+                    and len(self._rec.line_track_ids) == len(self._rec.lines3d):
+                line_id = int(self._rec.line_track_ids[segment])
+                self.highlight_line(line_id)
+                self.line_picked.emit(line_id)
+                return None
             self._clear_highlight()
             self.plotter.render()
             return None
@@ -833,6 +866,23 @@ class SceneView(QWidget):
         self.highlight_track(track_id)
         self.point_picked.emit(track_id)
         return track_id
+
+    def highlight_line(self, line_track_id: int | None) -> bool:
+        """Highlight the 3D segment of line track ``line_track_id`` (None clears); False if it has none."""
+        self._clear_highlight()
+        rec = self._rec
+        hit = np.zeros(0, np.int64) if rec is None or line_track_id is None or rec.line_track_ids is None else \
+            np.flatnonzero(np.asarray(rec.line_track_ids) == int(line_track_id))
+        if len(hit) == 0:
+            self.plotter.render()
+            return False
+        self.highlighted_line = int(line_track_id)
+        L = np.asarray(rec.lines3d, float)[hit[:1]]
+        self._line_highlight_actor = self.plotter.add_mesh(
+            _segments(L[:, :3], L[:, 3:]), color=HIGHLIGHT_COLOR, line_width=7, name="line_highlight",
+            reset_camera=False, pickable=False, render=False)
+        self.plotter.render()
+        return True
 
     def highlight_track(self, track_id: int | None) -> bool:
         """Highlight the 3D point of ``track_id`` (None clears); False if it has no 3D point."""
@@ -855,10 +905,12 @@ class SceneView(QWidget):
         return True
 
     def _clear_highlight(self) -> None:
-        if self._highlight_actor is not None:
-            self.plotter.remove_actor(self._highlight_actor, render=False)
-        self._highlight_actor = None
-        self.highlighted_track = None
+        """No highlighted point nor segment."""
+        for actor in (self._highlight_actor, self._line_highlight_actor):
+            if actor is not None:
+                self.plotter.remove_actor(actor, render=False)
+        self._highlight_actor = self._line_highlight_actor = None
+        self.highlighted_track = self.highlighted_line = None
 
     # ---- screenshot ----------------------------------------------------------------------------
     def save_screenshot(self, path: str | Path) -> Path:

@@ -136,7 +136,7 @@ class WalkthroughPanel(QWidget):
         self.details.setWordWrap(True)
         self.details.setTextInteractionFlags(Qt.TextInteractionFlag.TextSelectableByMouse)
         self.details.setAlignment(Qt.AlignmentFlag.AlignTop | Qt.AlignmentFlag.AlignLeft)
-        self.histogram = HistogramPlot()
+        self.histogram = HistogramPlot(self.RESIDUALS_TITLE)
         self.theta_plot = CurvePlot()
 
         layout = QVBoxLayout(self)
@@ -210,12 +210,18 @@ class WalkthroughPanel(QWidget):
         self.options_box.setTitle("Options" if self._uses else "Options (none for this step)")
         self._loading = False
 
+    #: the histogram's title unless a step names its residuals
+    RESIDUALS_TITLE = "Residuals (inliers blue, outliers grey)"
+
     def show_details(self, text: str, residuals=None, threshold_px: float | None = None,
-                     theta_table=None, reference=None, theta_label: str = "current model", inlier_mask=None) -> None:
+                     theta_table=None, reference=None, theta_label: str = "current model", inlier_mask=None,
+                     residuals_title: str | None = None) -> None:
         """Results of the selected step: text, the residuals (px) it classified the matches by with its threshold
-        marked (inliers and outliers apart when ``inlier_mask`` is given), theta(r) (K, 2) rad over px under
-        ``theta_label`` (and a reference table drawn dashed)."""
+        marked (inliers and outliers apart when ``inlier_mask`` is given) under ``residuals_title`` (default
+        :attr:`RESIDUALS_TITLE`), theta(r) (K, 2) rad over px under ``theta_label`` (and a reference table drawn
+        dashed)."""
         self.details.setText(text)
+        self.histogram.title = residuals_title or self.RESIDUALS_TITLE
         values = np.zeros(0) if residuals is None else np.asarray(residuals, float)
         mask = None if inlier_mask is None or len(inlier_mask) != len(values) else np.asarray(inlier_mask, bool)
         self.histogram.set_values(values if mask is None else values[mask], marker=threshold_px,
