@@ -1,9 +1,11 @@
-"""``omnisfm lines --vgg DIR`` end to end on the real VGG model_house data, and its error handling."""
+"""``omnisfm lines --vgg DIR`` end to end on the real VGG model_house data, ``omnisfm lines PROJECT_DIR`` on the
+reconstructed fish-eye room sample (the line stage of ``omnisfm reconstruct``), and their error handling."""
 
 from __future__ import annotations
 
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -119,3 +121,70 @@ def test_mle_with_shared_intrinsics(shared_data, house_results, tmp_path):
     bad = run("lines", "--vgg", str(shared_data / "vgg" / "model_house"), "--method", "mle",
               "--shared-intrinsics", "--camera-model", "projective")
     assert bad.returncode == 2 and bad.stderr.startswith("error:") and len(bad.stderr.strip().splitlines()) == 1
+
+
+# ---- omnisfm lines PROJECT_DIR ----------------------------------------------------------------------------
+ROOM = Path(__file__).resolve().parents[1] / "sample_projects" / "fisheye190_room"
+
+
+@pytest.fixture(scope="module")
+def room_runs(tmp_path_factory):
+    """The room sample reconstructed with its lines, and again without them, then ``omnisfm lines`` on it."""
+    out = {}
+    for name, extra in (("reconstruct", []), ("lines", ["--no-lines"])):
+        folder = tmp_path_factory.mktemp(name) / "room"
+        shutil.copytree(ROOM, folder)
+        proc = run_omnisfm("reconstruct", folder, "--out", folder.parent / "RESULT.json", "--quiet", *extra,
+                           timeout=600)
+        assert proc.returncode == 0, proc.stderr
+        out[name] = (folder, json.loads((folder.parent / "RESULT.json").read_text()))
+    folder = out["lines"][0]
+    proc = run_omnisfm("lines", folder, "--out", folder.parent / "LINES.json", timeout=600)
+    out["lines_run"] = (proc, json.loads((folder.parent / "LINES.json").read_text()) if proc.returncode == 0 else None)
+    return out
+
+
+def test_lines_of_a_project_are_those_of_reconstruct(room_runs):
+    proc, doc = room_runs["lines_run"]
+    assert proc.returncode == 0, proc.stderr
+    _, reconstructed = room_runs["reconstruct"]
+    assert reconstructed["lines3d"] >= 40
+    for key in ("lines3d", "line_rms_px"):
+        assert doc[key] == pytest.approx(reconstructed[key], rel=1e-9), key
+    np.testing.assert_allclose(doc["lines"]["segments"], reconstructed["lines"]["segments"], atol=1e-9)
+    assert set(doc["lines"]["rejected"]) == {"residual", "weak_geometry", "behind_camera"}
+    assert "3D line segments" in proc.stderr and "project saved" in proc.stderr
+
+
+def test_lines_of_a_project_are_saved_into_it_and_exported(room_runs, tmp_path):
+    folder, _ = room_runs["lines"]
+    _, doc = room_runs["lines_run"]
+    from core.io.project import load_project
+
+    project = load_project(folder)
+    assert len(project.reconstruction.lines3d) == doc["lines3d"]
+    assert project.log[-1].name == "lines"
+    proc = run_omnisfm("export", folder, "--obj", tmp_path / "m.obj")
+    assert proc.returncode == 0, proc.stderr
+    assert sum(line.startswith("l ") for line in (tmp_path / "m.obj").read_text().splitlines()) == doc["lines3d"]
+
+
+@pytest.mark.parametrize("case, words", [
+    ("uncalibrated", "no calibration"),
+    ("not_a_project", "no project.json"),
+    ("both", "exactly one"),
+    ("neither", "exactly one"),
+    ("vgg_option", "--method: only with --vgg"),
+])
+def test_lines_of_a_project_refuses_bad_input(case, words, tmp_path):
+    from tests.cli_helpers import one_error_line
+
+    folder = tmp_path / "room"
+    shutil.copytree(ROOM, folder)
+    args = {"uncalibrated": [folder], "not_a_project": [folder / "images"], "both": [folder, "--vgg", tmp_path],
+            "neither": [], "vgg_option": [folder, "--method", "mle"]}[case]
+    proc = run_omnisfm("lines", *args)
+    assert proc.returncode == 2
+    assert words in one_error_line(proc, alone=True)
+    assert sorted(p.name for p in folder.iterdir()) == sorted(
+        p.name for p in ROOM.iterdir())
