@@ -575,7 +575,9 @@ def _describe_lines(base: dict, after: TwoViewContext) -> StepResult:
                      + f"; {angles['near_perpendicular_pairs']} near-perpendicular pairs, "
                      + (f"median {perp:.2f}° from 90°" if perp is not None else "none"))
         numbers.update({k: v for k, v in angles.items() if v is not None})
-    return StepResult(**base, status="done", message="\n".join(lines),
+    cam = updated.calibration             # the lens the lines were triangulated with (held fixed)
+    return StepResult(**base, status="done", message="\n".join(lines), model=cam.model.name, params=_params(cam),
+                      theta_of_r=cam.theta_of_r_table(64), fov_deg=_fov_deg(cam),
                       residuals_px=np.asarray(info["line_rms_px"], float),
                       threshold_px=float(LineStageOptions().max_residual_px), numbers=_json_numbers(numbers))
 

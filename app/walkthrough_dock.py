@@ -40,7 +40,7 @@ VERDICT_MARKS = {"good": ("✔", "#1e8232"), "doubtful": ("?", "#b46e00"), "fail
 
 
 #: the residual histogram's title of the steps whose residuals are not the matches' (the panel's default)
-RESIDUALS_TITLES = {"lines": "Line residuals: RMS per 3D line (px; the bound marked)"}
+RESIDUALS_TITLES = {"lines": "Line residuals (RMS per 3D line)"}
 
 
 def _plain(text: str) -> str:

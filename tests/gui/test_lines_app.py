@@ -194,3 +194,47 @@ def test_epipolar_curves_have_a_colour_of_their_own():
         return float(np.linalg.norm(np.array(a.getRgb()[:3]) - np.array(b.getRgb()[:3])))
     for name in ("LINE", "NEUTRAL", "INLIER", "OUTLIER", "SELECTED", "PENDING"):
         assert apart(EPIPOLAR_COLOR, getattr(cv, name)) > 100, name
+
+
+@pytest.mark.vtk
+def test_clicking_a_3d_segment_selects_its_line_track(qtbot, tmp_path, reconstructed):
+    """The real signal path: a click in the VTK pane on a segment (away from every point) -> line_picked -> the
+    segment highlighted and its line track selected in both images of the pair view."""
+    from app.document import Document
+    from app.main_window import MainWindow
+    from tests.gui.test_scene_view import click as click_3d, display_of
+
+    folder, _ = reconstructed
+    project = load_project(folder)
+    window = MainWindow(Document(project), show_3d=True)
+    qtbot.addWidget(window, before_close_func=lambda win: win.undo_stack.setClean())
+    window.resize(2000, 900)
+    window.show()
+    qtbot.waitExposed(window)
+    splitter = window.project_page
+    splitter.setSizes([150] + [300] * (splitter.count() - 2) + [700])
+    qtbot.wait(200)
+    sv = window.scene_view
+    sv.reset_view()
+    renderer = sv.plotter.renderer
+    rec = project.reconstruction
+    w, h = renderer.GetSize()
+    points = np.array([display_of(renderer, X)[:2] for X in rec.points3d])
+    chosen = None
+    for k, seg in enumerate(np.asarray(rec.lines3d)):       # a segment's midpoint far from every drawn point
+        mid = np.array(display_of(renderer, 0.5 * (seg[:3] + seg[3:]))[:2])
+        if 20 < mid[0] < w - 20 and 20 < mid[1] < h - 20 and np.min(np.linalg.norm(points - mid, axis=1)) > 15:
+            chosen = (k, mid)
+            break
+    assert chosen is not None
+    k, mid = chosen
+    tid = int(rec.line_track_ids[k])
+    click_3d(sv, *mid)
+    assert sv.highlighted_line == tid and sv.highlighted_track is None
+    pv = window.editing.pair_view
+    assert pv.selected_lines == {tid} and all(v.selected_lines == {tid} for v in pv.views)
+    seen = set(project.lines.image_column[project.lines.track_column == tid].astype(int).tolist())
+    assert set(pv.pair) <= seen
+    # empty space clears the highlight
+    click_3d(sv, 3, 3)
+    assert sv.highlighted_line is None
