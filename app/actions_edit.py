@@ -216,22 +216,32 @@ class EditingFeatures:
             self.viewfield_editor.set_view_field(project.images[row].view_field)
             self.viewfield_editor.set_fov(shown_fov(project))
 
+    def _show_pair_seeing(self, tracks, tid: int, kind: str) -> tuple[int, int] | None:
+        """Switch the pair view to two images that observe track ``tid`` of ``tracks`` (the project's point or line
+        tracks; :func:`_pair_showing`) and return the pair; None (a status message naming the ``kind``) when the
+        project has no images or the track no observation."""
+        project = self.project
+        if tracks is None or project.folder is None:
+            return None
+        seen = np.unique(tracks.image_column[tracks.track_column == tid]).tolist()
+        if not seen:
+            self.window.statusBar().showMessage(f"{kind} {tid} has no image observations", 5000)
+            return None
+        pair = _pair_showing(self.pair_view.pair or (0, min(1, len(project.images) - 1)), seen,
+                             len(project.images))
+        if pair != self.pair_view.pair:
+            self.pair_view.set_pair(*pair)
+        return pair
+
     def show_track(self, track_id: int) -> bool:
         """Show point track ``track_id`` (e.g. picked in the 3D pane): switch the pair view to two
         images that observe it (keeping the current pair, or its side that sees it, when possible),
         select it there and in the correspondence table, and bring both into view. False if the
         track has no observation in the project."""
         project, tid = self.project, int(track_id)
-        if project is None or project.folder is None:
+        pair = self._show_pair_seeing(project.points if project is not None else None, tid, "Track")
+        if pair is None:
             return False
-        seen = np.unique(project.points.image_column[project.points.track_column == tid]).tolist()
-        if not seen:
-            self.window.statusBar().showMessage(f"Track {tid} has no image observations", 5000)
-            return False
-        pair = _pair_showing(self.pair_view.pair or (0, min(1, len(project.images) - 1)), seen,
-                             len(project.images))
-        if pair != self.pair_view.pair:
-            self.pair_view.set_pair(*pair)
         if tid not in set(self.pair_view.filtered_rows()[0].tolist()):  # hidden by the inlier/outlier filter
             self.pair_view.set_filter("all")
         self.pair_view.set_selection({tid})
@@ -249,16 +259,9 @@ class EditingFeatures:
         observe it (as :meth:`show_track`), the line selected there and both of its segments brought into view.
         False if the track has no observation in the project."""
         project, tid = self.project, int(track_id)
-        if project is None or project.folder is None:
+        pair = self._show_pair_seeing(project.lines if project is not None else None, tid, "Line track")
+        if pair is None:
             return False
-        seen = np.unique(project.lines.image_column[project.lines.track_column == tid]).tolist()
-        if not seen:
-            self.window.statusBar().showMessage(f"Line track {tid} has no image observations", 5000)
-            return False
-        pair = _pair_showing(self.pair_view.pair or (0, min(1, len(project.images) - 1)), seen,
-                             len(project.images))
-        if pair != self.pair_view.pair:
-            self.pair_view.set_pair(*pair)
         self.pair_view.set_selection(set(), {tid})
         self.tabs.setCurrentWidget(self.pair_view)
         ids, seg_i, seg_j = edits.pair_lines(project, *pair)
@@ -338,12 +341,20 @@ class EditingFeatures:
             self.window.statusBar().showMessage("Nothing selected to delete", 3000)
 
     # ---- jobs ---------------------------------------------------------------------------------------
-    def automatch(self, i: int, j: int) -> None:
+    def _matchable(self, i: int, j: int):
+        """The project when images i and j can be matched (a project with its images, two different ones; else a
+        status message and None)."""
         project = self.project
         if project is None or project.folder is None:
-            return
+            return None
         if i == j:
             self.window.statusBar().showMessage("Choose two different images to match", 5000)
+            return None
+        return project
+
+    def automatch(self, i: int, j: int) -> None:
+        project = self._matchable(i, j)
+        if project is None:
             return
 
         def apply(matches):
@@ -364,11 +375,8 @@ class EditingFeatures:
         """Auto-match the lines of images i, j (:func:`app.edits.automatch_lines`) as a job: with the project's
         calibration and the poses of its reconstruction when it holds both images, else guided by the pair's point
         matches; the new line tracks become one undoable edit."""
-        project = self.project
-        if project is None or project.folder is None:
-            return
-        if i == j:
-            self.window.statusBar().showMessage("Choose two different images to match", 5000)
+        project = self._matchable(i, j)
+        if project is None:
             return
         rows = edits.pair_rows(project, i, j)
         both = np.all(np.isfinite(rows.xy_i), axis=1) & np.all(np.isfinite(rows.xy_j), axis=1)

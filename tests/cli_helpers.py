@@ -54,3 +54,20 @@ def assert_same_as_cli(result, doc: dict) -> None:
     np.testing.assert_allclose(result.t, doc["t"], rtol=0, atol=1e-9)
     np.testing.assert_allclose(result.matches, doc["matches"], rtol=0, atol=1e-9)
     assert [int(i) for i in result.inliers] == doc["inliers"]
+
+
+def reconstructed_copies(tmp_path_factory, sample: Path, variants: dict) -> dict:
+    """Per variant name, a copy of the project ``sample`` after ``omnisfm reconstruct COPY --out RESULT.json --quiet
+    EXTRA`` (``variants``: name -> extra arguments): (the copy's folder, RESULT.json)."""
+    import json
+    import shutil
+
+    out = {}
+    for name, extra in variants.items():
+        folder = tmp_path_factory.mktemp(name) / "project"
+        shutil.copytree(sample, folder)
+        proc = run_omnisfm("reconstruct", folder, "--out", folder.parent / "RESULT.json", "--quiet", *extra,
+                           timeout=600)
+        assert proc.returncode == 0, proc.stderr
+        out[name] = (folder, json.loads((folder.parent / "RESULT.json").read_text()))
+    return out

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from tests.cli_helpers import run_omnisfm
+from tests.cli_helpers import reconstructed_copies, run_omnisfm
 
 KEYS = {"method", "rms_px", "lines", "views", "iterations", "seconds", "lines3d"}
 
@@ -130,14 +130,7 @@ ROOM = Path(__file__).resolve().parents[1] / "sample_projects" / "fisheye190_roo
 @pytest.fixture(scope="module")
 def room_runs(tmp_path_factory):
     """The room sample reconstructed with its lines, and again without them, then ``omnisfm lines`` on it."""
-    out = {}
-    for name, extra in (("reconstruct", []), ("lines", ["--no-lines"])):
-        folder = tmp_path_factory.mktemp(name) / "room"
-        shutil.copytree(ROOM, folder)
-        proc = run_omnisfm("reconstruct", folder, "--out", folder.parent / "RESULT.json", "--quiet", *extra,
-                           timeout=600)
-        assert proc.returncode == 0, proc.stderr
-        out[name] = (folder, json.loads((folder.parent / "RESULT.json").read_text()))
+    out = reconstructed_copies(tmp_path_factory, ROOM, {"reconstruct": [], "lines": ["--no-lines"]})
     folder = out["lines"][0]
     proc = run_omnisfm("lines", folder, "--out", folder.parent / "LINES.json", timeout=600)
     out["lines_run"] = (proc, json.loads((folder.parent / "LINES.json").read_text()) if proc.returncode == 0 else None)

@@ -3,29 +3,19 @@
 
 from __future__ import annotations
 
-import json
-import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from tests.cli_helpers import run_omnisfm
+from tests.cli_helpers import reconstructed_copies, run_omnisfm
 
 SAMPLE = Path(__file__).resolve().parents[1] / "sample_projects" / "paracatadioptric_room"
 
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    out = {}
-    for name, extra in (("lines", []), ("no_lines", ["--no-lines"])):
-        folder = tmp_path_factory.mktemp(name) / "project"
-        shutil.copytree(SAMPLE, folder)
-        proc = run_omnisfm("reconstruct", str(folder), "--out", str(folder.parent / "RESULT.json"), "--quiet",
-                           *extra, timeout=600)
-        assert proc.returncode == 0, proc.stderr
-        out[name] = (folder, json.loads((folder.parent / "RESULT.json").read_text()))
-    return out
+    return reconstructed_copies(tmp_path_factory, SAMPLE, {"lines": [], "no_lines": ["--no-lines"]})
 
 
 def test_lines_are_reconstructed_by_default_and_the_points_do_not_change(runs):

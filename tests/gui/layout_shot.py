@@ -19,26 +19,17 @@ REPO = Path(__file__).resolve().parents[2]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from PySide6.QtCore import Qt  # noqa: E402
-from PySide6.QtTest import QTest  # noqa: E402
 from PySide6.QtWidgets import QApplication  # noqa: E402
 
-from tests.gui.shot_common import wait  # noqa: E402
+from tests.gui.shot_common import isolate_settings, open_and_run_all, wait  # noqa: E402
 
 
 
 
 def main(out_dir: str, tag: str) -> int:
-    from PySide6.QtCore import QSettings
-
-    settings_dir = tempfile.mkdtemp(prefix="omnisfm-settings-")
-    for fmt in (QSettings.Format.IniFormat, QSettings.Format.NativeFormat):
-        QSettings.setPath(fmt, QSettings.Scope.UserScope, settings_dir)
-    QSettings.setDefaultFormat(QSettings.Format.IniFormat)
+    isolate_settings()
     app = QApplication(sys.argv[:1])
     from app import edits
-    from app.document import Document
-    from app.main_window import MainWindow, fit_to_screen
     from core.io.project import load_project
     from tests.gui.walkthrough_samples import copy_sample
 
@@ -48,13 +39,8 @@ def main(out_dir: str, tag: str) -> int:
     _, xy1 = project.points.in_image(1)
     for a, b in ((3, 250), (40, 410)):       # segments between two scene points: line correspondences
         project, _ = edits.add_line_track(project, {0: (*xy0[a], *xy0[b]), 1: (*xy1[a], *xy1[b])})
-    w = MainWindow(Document(project), show_3d=True, layout="auto")      # as run_app does
-    fit_to_screen(w)
-    w.show()
-    QTest.qWaitForWindowExposed(w)
+    w = open_and_run_all(app, project, 120)
     wt = w.walkthrough
-    QTest.mouseClick(wt.panel.run_all_button, Qt.MouseButton.LeftButton)
-    wait(app, 120, lambda: wt.running is None and not wt.plan)
     w.editing.tabs.setCurrentWidget(w.editing.pair_view)
     wt.panel.step_list.setCurrentRow(wt.walk.index("statistics"))  # the result: its residuals and θ(r)
     wait(app, 1.5)

@@ -21,36 +21,22 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 import numpy as np  # noqa: E402
-from PySide6.QtCore import Qt  # noqa: E402
-from PySide6.QtTest import QTest  # noqa: E402
 from PySide6.QtWidgets import QApplication  # noqa: E402
 
-from tests.gui.shot_common import wait  # noqa: E402
+from tests.gui.shot_common import isolate_settings, open_and_run_all, wait  # noqa: E402
 
 
 def main(out_dir: str) -> int:
-    from PySide6.QtCore import QSettings
-
-    settings_dir = tempfile.mkdtemp(prefix="omnisfm-settings-")
-    for fmt in (QSettings.Format.IniFormat, QSettings.Format.NativeFormat):
-        QSettings.setPath(fmt, QSettings.Scope.UserScope, settings_dir)
-    QSettings.setDefaultFormat(QSettings.Format.IniFormat)
+    isolate_settings()
     app = QApplication(sys.argv[:1])
-    from app.document import Document
-    from app.main_window import MainWindow, fit_to_screen
     from core.io.project import load_project, save_project
     from tests.gui.editing_helpers import SAMPLE
     from widgets.scene_view import project_to_display
 
     folder = Path(tempfile.mkdtemp(prefix="omnisfm-lines-")) / "room"
     save_project(load_project(SAMPLE), folder)
-    w = MainWindow(Document(load_project(folder)), show_3d=True, layout="auto")
-    fit_to_screen(w)
-    w.show()
-    QTest.qWaitForWindowExposed(w)
+    w = open_and_run_all(app, load_project(folder), 300)
     wt = w.walkthrough
-    QTest.mouseClick(wt.panel.run_all_button, Qt.MouseButton.LeftButton)
-    wait(app, 300, lambda: wt.running is None and not wt.plan)
     k = wt.walk.index("lines")
     wt.panel.step_list.setCurrentRow(k)
     w.show_3d_pane()
