@@ -23,11 +23,13 @@ pytestmark = pytest.mark.gui
 
 FISHEYE_ROWS = ["View field", "Matching", "Zero-parameter", "One-parameter linear", "One-parameter nonlinear",
                 "Two-parameter", "Triangulation", "Lens model", "Influence check", "Bundle adjustment", "Result",
-                "Guided matching", "Calibration on the guided matches", "Noncentral refinement", "Multi-view"]
+                "Guided matching", "Calibration on the guided matches", "Noncentral refinement", "Multi-view", "Lines"]
 #: a fish-eye pair with its own matches: the lens-model choice adjusts it (no bundle passes), no guided matching,
 #: no mirror to refine, no third image
 DONE = ["done"] * 9 + ["skipped", "done"]
 NA = ["unavailable"] * 4
+#: the last step, the line stage on the calibrated pair (after Run all; stale after an earlier step ran again)
+LINES, LINES_STALE = ["done"], ["stale"]
 
 
 @pytest.fixture(autouse=True)
@@ -121,7 +123,7 @@ def test_run_all_calibrates_the_fisheye(qtbot, room):
     w = make_window(qtbot, folder)
     wt = w.walkthrough
     run_all(qtbot, w)
-    assert wt.statuses() == DONE + NA and not wt.failed
+    assert wt.statuses() == DONE + NA + LINES and not wt.failed
     final = wt.walk.outcomes[wt.walk.index("statistics")]
     cam = final.context.result.camera
     assert cam.model.family == "fisheye"
@@ -157,13 +159,13 @@ def test_cancel_in_the_middle_keeps_the_previous_results(qtbot, room):
     assert job.reporter.cancelled and not w.jobs.busy
     assert w.jobs.wait(20000)
     qtbot.wait(50)  # any late result of the worker is delivered (and must be dropped)
-    assert wt.walk.outcomes == before and wt.statuses() == DONE + NA
+    assert wt.walk.outcomes == before and wt.statuses() == DONE + NA + LINES
     assert w.undo_stack.count() == undo_count
     assert panel.run_button.isEnabled() and not panel.cancel_button.isEnabled()
     # the walkthrough is still usable
     click(qtbot, panel.run_button)
     wait_idle(qtbot, wt)
-    assert wt.statuses() == ["done"] * 5 + ["stale"] * 6 + NA
+    assert wt.statuses() == ["done"] * 5 + ["stale"] * 6 + NA + LINES_STALE
 
 
 def test_cancel_a_first_run_leaves_the_step_not_run(qtbot, room):
@@ -186,20 +188,20 @@ def test_rerun_from_an_earlier_step_marks_later_steps_stale(qtbot, room):
     run_all(qtbot, w)
     panel.step_list.setCurrentRow(3)
     panel.option_spins["steps.pep_max_iterations"].setValue(8)  # a changed option: this step and the later ones
-    assert wt.statuses() == ["done"] * 3 + ["stale"] * 8 + NA
+    assert wt.statuses() == ["done"] * 3 + ["stale"] * 8 + NA + LINES_STALE
     texts = row_texts(wt)
     assert all("stale" in t for t in texts[3:11]) and not any("stale" in t for t in texts[:3])
     assert panel.step_list.item(5).foreground().color().name() == "#969696"  # greyed
     kept = wt.walk.outcomes[:4]
     click(qtbot, panel.run_button)
     wait_idle(qtbot, wt)
-    assert wt.statuses() == ["done"] * 4 + ["stale"] * 7 + NA
+    assert wt.statuses() == ["done"] * 4 + ["stale"] * 7 + NA + LINES_STALE
     assert wt.walk.outcomes[:3] == kept[:3] and wt.walk.outcomes[3] is not kept[3]
     assert wt.walk.outcomes[3].result.options["steps.pep_max_iterations"] == 8
     fourth = wt.walk.outcomes[3]
     click(qtbot, panel.run_all_button)  # runs only what is stale
     wait_idle(qtbot, wt)
-    assert wt.statuses() == DONE + NA and wt.walk.outcomes[3] is fourth
+    assert wt.statuses() == DONE + NA + LINES and wt.walk.outcomes[3] is fourth
 
 
 @pytest.mark.slow
@@ -214,7 +216,7 @@ def test_editing_matches_makes_the_steps_after_matching_stale(qtbot, room):
     assert wt.statuses()[:4] == ["done", "stale", "stale", "stale"]
     assert "599" not in panel.pair_label.text() and "598 matches" in panel.pair_label.text()
     run_all(qtbot, w)
-    assert wt.statuses() == DONE + NA
+    assert wt.statuses() == DONE + NA + LINES
     assert wt.walk.outcomes[wt.walk.index("statistics")].state.n_matches == 598
 
 
@@ -236,7 +238,7 @@ def test_gui_thread_never_blocked_100ms_during_autocalibration(qtbot, room):
     seconds = time.perf_counter() - t0
     qtbot.wait(50)
     timer.stop()
-    assert wt.statuses() == DONE + NA
+    assert wt.statuses() == DONE + NA + LINES
     gaps = np.diff(beats)
     print(f"walkthrough run: {seconds:.2f} s, {len(beats)} beats, largest gap {1000 * gaps.max():.1f} ms")
     assert seconds > 0.5  # a real job ran (not only the bookkeeping)

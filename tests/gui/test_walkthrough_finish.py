@@ -103,8 +103,9 @@ def test_noncentral_refinement_of_a_paracatadioptric_pair(qtbot, tmp_path):
     qtbot.mouseClick(panel.run_button, Qt.MouseButton.LeftButton)   # rerun: only the refinement runs now
     wait_idle(qtbot, wt)
     # the matches are the project's: no guided matching; two images: no multi-view step
-    assert wt.statuses() == ["unavailable" if wt.walk.unavailable(m) else "done" for m in range(len(wt.walk))], \
-        wt.failed
+    # (and the line step, after it, not run by the step's Run)
+    assert wt.statuses() == ["unavailable" if wt.walk.unavailable(m) else "not run" if wt.walk.specs[m].key == "lines"
+                             else "done" for m in range(len(wt.walk))], wt.failed
     out = wt.walk.outcomes[k]
     # the data are central with sigma = 0.5 px: the rig fits them to the ML bound sigma sqrt((N - d) / N) per
     # coordinate, N = 4 n measurements, d = 3 n points + 8 rig parameters + 5 pose
@@ -184,6 +185,8 @@ def test_multi_view_step_reconstructs_the_sequence(qtbot, tmp_path):
     # the sequence kept the project's tracks and their flags: the table still shows the pair step's residuals
     assert w.document.project.inlier_step == "statistics"
     assert w.editing.table.model_.residual_header == "residual px (Result)"
+    assert w.undo_stack.undoText().startswith("Walkthrough: Lines")       # Run all ends with the line step
+    w.undo_stack.undo()
     assert w.undo_stack.undoText().startswith("Walkthrough: Multi-view")
     w.undo_stack.undo()
     assert w.document.project.reconstruction.pose_valid.sum() == 2
