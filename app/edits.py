@@ -15,6 +15,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from core.geometry.transforms import Rigid3, relative_pose
+from core.pipeline.lines.pair_lines import match_pair_lines
 from core.scene.project import Project
 from core.scene.tracks import LineTracks, TrackError, Tracks
 from core.viewfield.precalibration import ViewField
@@ -358,8 +359,6 @@ def automatch_lines(path_i, path_j, view_field_i: ViewField | None, view_field_j
                     reporter):
     """Line correspondences of two image files (:func:`core.pipeline.lines.pair_lines.match_pair_lines`: with the
     calibration and the poses of the pair when given, else guided by its point matches (N, 4))."""
-    from core.pipeline.lines.pair_lines import match_pair_lines
-
     reporter.update(0.0, "auto-match lines: reading images")
     img_i, img_j = _read_image(path_i), _read_image(path_j)
     reporter.check_cancelled()

@@ -31,6 +31,9 @@ from core.errors import EstimationError, InputError
 from core.geometry.essential import angular_error, essential_from_pose
 from core.geometry.transforms import Rigid3
 from core.jobs import Reporter
+# (imported here, on the GUI thread: a first import in a job's worker would hold the interpreter for ~0.1 s)
+from core.pipeline.lines.multi_view_lines import (NEAR_ANGLE_DEG, REJECTION_TEXT, LineStageOptions,
+                                                  line_angle_statistics)
 from core.pipeline.two_view.context import DEFAULT_FOV_DEG, TwoViewContext, TwoViewOptions, default_sigma_px
 from core.pipeline.two_view.hierarchy import (FAMILIES, MIN_VIEWS, TwoViewStep, noncentral_options, run_step,
                                               steps_for)
@@ -542,9 +545,6 @@ def _describe_multi_view(base: dict, after: TwoViewContext) -> StepResult:
 def _describe_lines(base: dict, after: TwoViewContext) -> StepResult:
     """The line step: the count, the rejections and why, the residual of each line (its histogram) and the angles
     between the 3D lines (:func:`core.pipeline.lines.multi_view_lines.line_angle_statistics`)."""
-    from core.pipeline.lines.multi_view_lines import (REJECTION_TEXT, LineStageOptions, NEAR_ANGLE_DEG,
-                                                      line_angle_statistics)
-
     updated, doc = after.lines
     info = doc["lines"]
     if "error" in info:

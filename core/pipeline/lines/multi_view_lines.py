@@ -42,12 +42,15 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from core.cameras.base import Camera
+from core.cameras.line_images import segment_images
 from core.errors import InputError
 from core.features.curved_segments import CurvedSegmentOptions, GreatCircleArcs, detect_great_circles
 from core.geometry.lines import plucker_from_planes
 from core.geometry.sphere_lines import line_moments_in_camera, pixel_distances
+from core.io.images import read_image
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
 from core.optim.sphere_line_ba import SphereLineBAOptions, bundle_adjust_sphere_lines, ray_pixel_jacobians
+from core.pipeline.multi_view.sequence_project import pairs_to_match
 from core.scene.tracks import LineTracks
 from core.solvers.sphere_line_triangulation import (RayObservations, SphereTriangulationOptions,
                                                     triangulate_lines_from_rays)
@@ -173,8 +176,6 @@ def posed_view_arcs(image: np.ndarray, camera: Camera, R: np.ndarray, t: np.ndar
 def _drawn_arcs(camera: Camera, segments: np.ndarray, n_samples: int, R: np.ndarray, t: np.ndarray) -> _ViewArcs:
     """Arcs of segments drawn by hand (K, 4) [x0, y0, x1, y1] px: the great circle through the end points'
     rays, its pixels ``n_samples`` points of its image between them (:func:`core.cameras.line_images.segment_images`)."""
-    from core.cameras.line_images import segment_images
-
     seg = np.asarray(segments, float).reshape(-1, 4)
     rays = camera.pixels_to_rays(seg.reshape(-1, 2)).reshape(-1, 2, 3)
     normals = np.cross(rays[:, 0], rays[:, 1])
@@ -677,9 +678,6 @@ def reconstruct_project_lines(project, options: LineStageOptions = LineStageOpti
     theirs; tracks that repeat the automatic ones of an earlier run are replaced. ``images`` (n,) saves reading
     them again."""
     from dataclasses import replace
-
-    from core.io.images import read_image
-    from core.pipeline.multi_view.sequence_project import pairs_to_match
 
     rec = project.reconstruction
     if rec is None:
