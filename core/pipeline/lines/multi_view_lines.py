@@ -604,27 +604,6 @@ def joined_lines(first: LineReconstruction, second: LineReconstruction) -> LineR
                    n_rays=rays)
 
 
-def _selected_lines(result: LineReconstruction, keep: np.ndarray) -> LineReconstruction:
-    """The lines ``keep`` (L,) bool of ``result``, renumbered 0..K-1 in order, with their observations."""
-    from dataclasses import replace
-
-    keep = np.asarray(keep, bool)
-    new_id = np.cumsum(keep) - 1
-    obs = result.tracks.obs
-    rows = keep[obs[:, 0].astype(np.int64)] if len(obs) else np.zeros(0, bool)
-    obs = obs[rows].copy()
-    obs[:, 0] = new_id[obs[:, 0].astype(np.int64)]
-    rays = result.n_rays[keep]
-    if keep.all():
-        overall = result.overall_rms_px
-    else:
-        overall = float(np.sqrt(np.sum(result.rms_px[keep] ** 2 * rays) / np.sum(rays))) if rays.sum() else 0.0
-    return replace(result, segments=result.segments[keep], lines=result.lines[keep],
-                   track_ids=np.arange(int(keep.sum()), dtype=np.int64), rms_px=result.rms_px[keep],
-                   n_views=result.n_views[keep], tracks=LineTracks(obs), overall_rms_px=overall,
-                   source_index=result.source_index[keep], n_rays=rays)
-
-
 #: two 3D lines whose directions are within this many degrees of 0° (90°) count as near-parallel
 #: (near-perpendicular) in :func:`line_angle_statistics`
 NEAR_ANGLE_DEG = 10.0
@@ -685,7 +664,8 @@ def reconstruct_project_lines(project, options: LineStageOptions = LineStageOpti
     placed = np.flatnonzero(rec.pose_valid)
     if len(placed) < 2:
         raise InputError(f"project {project.folder}: the line stage needs 2 posed images, it has {len(placed)}")
-    cameras = [project_cameras(project)[int(k)] for k in placed]
+    every_camera = project_cameras(project)
+    cameras = [every_camera[int(k)] for k in placed]
     if images is None:
         images = [read_image(project.image_path(int(k))) for k in placed]
     else:
