@@ -1,8 +1,8 @@
 """The calibration walkthrough: the rows of the two-view table one at a time (no Qt).
 
 The steps, their options and their order are those of :data:`core.pipeline.two_view.hierarchy.TWO_VIEW_STEPS`
-(the program ``omnisfm autocalibrate`` runs, then the noncentral refinement of mirrors and the multi-view step of
-``omnisfm reconstruct``); this module keeps only how each step is shown. :class:`Walkthrough` holds one
+(the program ``omnisfm autocalibrate`` runs, then the noncentral refinement of mirrors, the multi-view step of
+``omnisfm reconstruct`` and its line stage); this module keeps only how each step is shown. :class:`Walkthrough` holds one
 :class:`StepOutcome` per row (the core's immutable context after it and the :class:`core.scene.project.StepResult`
 it shows) and a stale flag; all rows share one :class:`~core.pipeline.two_view.context.TwoViewOptions`, as the
 command line does. ``job(k)`` returns a plain function ``fn(reporter=...)`` over immutable inputs for the
@@ -43,7 +43,7 @@ from core.viewfield.precalibration import ViewField
 
 #: the camera choices of the walkthrough, its default first
 CAMERAS = FAMILIES + ("auto",)
-#: every row the walkthrough shows: the command line's, then the noncentral and multi-view steps
+#: every row the walkthrough shows: the command line's, then the noncentral, multi-view and line steps
 STAGES = ("input", "calibration", "guided", "after")
 
 
