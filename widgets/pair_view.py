@@ -215,8 +215,8 @@ class PairView(QWidget):
         guided_button.setObjectName("guided_button")
         guided_button.setDefaultAction(self.guided_action)
         bar.addWidget(guided_button)
-        bar.addWidget(QLabel("show:"))
-        bar.addWidget(self.filter_combo)
+        bar.addWidget(self.filter_combo)   # (no "show:" label: its items and tooltip say it; the bar has room for
+        #                                     the two auto-match buttons and leaves the 3D pane its width)
         self.status = QLabel("")
         self.status.setObjectName("pair_status")
         self.result_label = QLabel("")
