@@ -139,4 +139,8 @@ def test_walkthrough_of_the_walk_sample_reaches_the_multi_view_result(qtbot, tmp
     # the calibration: the 190-degree lens of the truth
     cam = w.document.project.calibration
     assert cam.model.name == truth["camera"]["model"] and abs(cam.fov_deg() - truth["fov_deg"]) < 1.0
+    # Run all ends with the line step on the six posed views (its segments in the 3D pane), after the multi-view one
+    assert w.undo_stack.undoText().startswith("Walkthrough: Lines")
+    assert statuses[wt.walk.index("lines")] == "done" and len(rec.lines3d) > 0
+    w.undo_stack.undo()
     assert w.undo_stack.undoText().startswith("Walkthrough: Multi-view")
