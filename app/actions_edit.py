@@ -72,10 +72,12 @@ class EditingFeatures:
         pv.line_move_requested.connect(self.move_line)
         pv.delete_requested.connect(self.delete_tracks)
         pv.automatch_requested.connect(self.automatch)
+        pv.automatch_lines_requested.connect(self.automatch_lines)
         pv.guided_requested.connect(self.guided_match)
         window.thumbnails.currentRowChanged.connect(self._show_viewfield_image)
         if window.scene_view is not None:  # a point picked in 3D: its observations, table row
             window.scene_view.point_picked.connect(self.show_track)
+            window.scene_view.line_picked.connect(self.show_line_track)
         self.document.project_replaced.connect(self._on_replaced)
         self.document.project_changed.connect(self._on_changed)
         window._close_hooks.append(self.close)
@@ -108,6 +110,7 @@ class EditingFeatures:
         for mode in ("select", "points", "lines"):
             menu.addAction(self.pair_view.mode_actions[mode])
         menu.addAction(self.pair_view.automatch_action)
+        menu.addAction(self.pair_view.automatch_lines_action)
         menu.addAction(self.pair_view.guided_action)
         menu.addSeparator()
         menu.addAction(self.viewfield_editor.detect_action)
@@ -160,7 +163,8 @@ class EditingFeatures:
         self._show_viewfield_image(self.window.thumbnails.currentRow())
         # editing needs a project (and its images): the modes and the boundary fitting too
         has_images = project is not None and project.folder is not None
-        for act in (self.delete_action, self.pair_view.automatch_action, self.viewfield_editor.detect_action,
+        for act in (self.delete_action, self.pair_view.automatch_action, self.pair_view.automatch_lines_action,
+                    self.viewfield_editor.detect_action,
                     self.viewfield_editor.collect_action, *self.pair_view.mode_actions.values()):
             act.setEnabled(has_images)
         self._update_guided()
@@ -212,22 +216,32 @@ class EditingFeatures:
             self.viewfield_editor.set_view_field(project.images[row].view_field)
             self.viewfield_editor.set_fov(shown_fov(project))
 
+    def _show_pair_seeing(self, tracks, tid: int, kind: str) -> tuple[int, int] | None:
+        """Switch the pair view to two images that observe track ``tid`` of ``tracks`` (the project's point or line
+        tracks; :func:`_pair_showing`) and return the pair; None (a status message naming the ``kind``) when the
+        project has no images or the track no observation."""
+        project = self.project
+        if tracks is None or project.folder is None:
+            return None
+        seen = np.unique(tracks.image_column[tracks.track_column == tid]).tolist()
+        if not seen:
+            self.window.statusBar().showMessage(f"{kind} {tid} has no image observations", 5000)
+            return None
+        pair = _pair_showing(self.pair_view.pair or (0, min(1, len(project.images) - 1)), seen,
+                             len(project.images))
+        if pair != self.pair_view.pair:
+            self.pair_view.set_pair(*pair)
+        return pair
+
     def show_track(self, track_id: int) -> bool:
         """Show point track ``track_id`` (e.g. picked in the 3D pane): switch the pair view to two
         images that observe it (keeping the current pair, or its side that sees it, when possible),
         select it there and in the correspondence table, and bring both into view. False if the
         track has no observation in the project."""
         project, tid = self.project, int(track_id)
-        if project is None or project.folder is None:
+        pair = self._show_pair_seeing(project.points if project is not None else None, tid, "Track")
+        if pair is None:
             return False
-        seen = np.unique(project.points.image_column[project.points.track_column == tid]).tolist()
-        if not seen:
-            self.window.statusBar().showMessage(f"Track {tid} has no image observations", 5000)
-            return False
-        pair = _pair_showing(self.pair_view.pair or (0, min(1, len(project.images) - 1)), seen,
-                             len(project.images))
-        if pair != self.pair_view.pair:
-            self.pair_view.set_pair(*pair)
         if tid not in set(self.pair_view.filtered_rows()[0].tolist()):  # hidden by the inlier/outlier filter
             self.pair_view.set_filter("all")
         self.pair_view.set_selection({tid})
@@ -238,6 +252,25 @@ class EditingFeatures:
         for view, xy in zip(self.pair_view.views, (xy_i, xy_j)):
             if len(hit) and np.all(np.isfinite(xy[hit[0]])):
                 view.ensureVisible(float(xy[hit[0], 0]) - 20, float(xy[hit[0], 1]) - 20, 40, 40)
+        return True
+
+    def show_line_track(self, track_id: int) -> bool:
+        """Show line track ``track_id`` (e.g. its segment picked in the 3D pane): the pair view on two images that
+        observe it (as :meth:`show_track`), the line selected there and both of its segments brought into view.
+        False if the track has no observation in the project."""
+        project, tid = self.project, int(track_id)
+        pair = self._show_pair_seeing(project.lines if project is not None else None, tid, "Line track")
+        if pair is None:
+            return False
+        self.pair_view.set_selection(set(), {tid})
+        self.tabs.setCurrentWidget(self.pair_view)
+        ids, seg_i, seg_j = edits.pair_lines(project, *pair)
+        hit = np.flatnonzero(ids == tid)
+        for view, seg in zip(self.pair_view.views, (seg_i, seg_j)):
+            if len(hit) and np.all(np.isfinite(seg[hit[0]])):
+                x0, y0, x1, y1 = seg[hit[0]]
+                view.ensureVisible(min(x0, x1) - 20, min(y0, y1) - 20, abs(x1 - x0) + 40, abs(y1 - y0) + 40)
+        self.window.statusBar().showMessage(f"Line track {tid} selected in images {pair[0]} and {pair[1]}", 5000)
         return True
 
     # ---- edits (each one undoable command) ---------------------------------------------------------
@@ -308,12 +341,20 @@ class EditingFeatures:
             self.window.statusBar().showMessage("Nothing selected to delete", 3000)
 
     # ---- jobs ---------------------------------------------------------------------------------------
-    def automatch(self, i: int, j: int) -> None:
+    def _matchable(self, i: int, j: int):
+        """The project when images i and j can be matched (a project with its images, two different ones; else a
+        status message and None)."""
         project = self.project
         if project is None or project.folder is None:
-            return
+            return None
         if i == j:
             self.window.statusBar().showMessage("Choose two different images to match", 5000)
+            return None
+        return project
+
+    def automatch(self, i: int, j: int) -> None:
+        project = self._matchable(i, j)
+        if project is None:
             return
 
         def apply(matches):
@@ -329,6 +370,38 @@ class EditingFeatures:
         self.window.jobs.start(edits.automatch, project.image_path(i), project.image_path(j),
                                project.images[i].view_field, project.images[j].view_field,
                                name="Auto-match", on_result=apply)
+
+    def automatch_lines(self, i: int, j: int) -> None:
+        """Auto-match the lines of images i, j (:func:`app.edits.automatch_lines`) as a job: with the project's
+        calibration and the poses of its reconstruction when it holds both images, else guided by the pair's point
+        matches; the new line tracks become one undoable edit."""
+        project = self._matchable(i, j)
+        if project is None:
+            return
+        rows = edits.pair_rows(project, i, j)
+        both = np.all(np.isfinite(rows.xy_i), axis=1) & np.all(np.isfinite(rows.xy_j), axis=1)
+        points = np.hstack([rows.xy_i[both], rows.xy_j[both]])
+        poses = edits.pair_poses(project, i, j) if project.calibration is not None else None
+
+        def apply(found):
+            new, ids = edits.add_line_matches(self.project, i, j, found.segments_i, found.segments_j)
+            skipped = len(found) - len(ids)
+            how = ("along the epipolar geometry of the calibration" if found.method == "posed"
+                   else "guided by the point matches")
+            note = f" ({skipped} already there)" if skipped else ""
+            if len(ids):
+                self._push(new, "lines", f"Auto-match {len(ids)} lines between images {i} and {j}")
+                message = f"Added {len(ids)} automatic line matches{note}, {how}"
+            else:
+                message = f"Auto-match lines found no new line matches{note}, {how}"
+            self.window.statusBar().showMessage(message, 8000)
+            if self.pair_view.pair == (i, j):
+                self.pair_view.show_result(message)
+
+        self.window.jobs.start(edits.automatch_lines, project.image_path(i), project.image_path(j),
+                               project.images[i].view_field, project.images[j].view_field, points,
+                               project.calibration if poses is not None else None, poses,
+                               name="Auto-match lines", on_result=apply)
 
     def guided_match(self, i: int, j: int) -> None:
         """Guided matching of images i, j through the project's calibration (:func:`app.edits.guided_match`)
