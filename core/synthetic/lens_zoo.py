@@ -87,14 +87,40 @@ def _texels(texture: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
 _TEXTURE_AXES = ((2, 1), (0, 2), (0, 1))
 
 
-def room_cubemap(room: RoomGeometry, textures: list[np.ndarray], centre: np.ndarray, face_size: int) -> np.ndarray:
-    """Cube-map faces (6, S, S, 3) uint8 of the room seen from ``centre`` (3,) (the convention of
-    :mod:`core.synthetic.render`), by casting each face pixel's ray to the box's walls (bilinear texels).
-    A wall's texture has its rows running from the ceiling (row 0) to the floor."""
+def room_colours(room: RoomGeometry, textures: list[np.ndarray], centre: np.ndarray,
+                 directions: np.ndarray) -> np.ndarray:
+    """Colours (N, 3) float32 of the room's walls hit by the rays from ``centre`` (3,) along ``directions``
+    (N, 3) (world frame, any length, none zero), by casting each ray to the box's walls (bilinear texels of
+    ``textures``, :func:`room_textures`). A wall's texture has its rows running from the ceiling (row 0) to
+    the floor. InputError if ``centre`` is not inside the room."""
     half = np.array([room.width, room.height, room.depth]) / 2
     c = np.asarray(centre, float)
     if np.any(np.abs(c) >= half):
         raise InputError(f"the cube-map centre {c.tolist()} must lie inside the room (half extents {half.tolist()})")
+    d = np.asarray(directions, float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_axis = np.where(d > 0, (half - c) / d, np.where(d < 0, (-half - c) / d, np.inf))
+    axis = np.argmin(t_axis, axis=1)
+    t = t_axis[np.arange(len(d)), axis]
+    hit = c + t[:, None] * d
+    out = np.zeros((len(d), 3), np.float32)
+    for ax in range(3):
+        for positive in (False, True):
+            sel = (axis == ax) & ((d[:, ax] > 0) == positive)
+            if not np.any(sel):
+                continue
+            tex = textures[2 * ax + int(positive)]
+            th, tw = tex.shape[:2]
+            u_ax, v_ax = _TEXTURE_AXES[ax]
+            mx = ((hit[sel, u_ax] + half[u_ax]) / (2 * half[u_ax]) * (tw - 1)).astype(np.float32)
+            my = ((hit[sel, v_ax] + half[v_ax]) / (2 * half[v_ax]) * (th - 1)).astype(np.float32)
+            out[sel] = _texels(tex, mx, my)
+    return out
+
+
+def room_cubemap(room: RoomGeometry, textures: list[np.ndarray], centre: np.ndarray, face_size: int) -> np.ndarray:
+    """Cube-map faces (6, S, S, 3) uint8 of the room seen from ``centre`` (3,) (the convention of
+    :mod:`core.synthetic.render`): the :func:`room_colours` of each face pixel's ray."""
     S = int(face_size)
     f, pc = S / 2.0, (S - 1) / 2.0
     gx, gy = np.meshgrid(np.arange(S, dtype=float), np.arange(S, dtype=float), indexing="xy")
@@ -102,24 +128,7 @@ def room_cubemap(room: RoomGeometry, textures: list[np.ndarray], centre: np.ndar
     faces = np.zeros((6, S, S, 3), np.uint8)
     for k in range(6):
         d = q @ FACE_FROM_CUBE[k]                      # FACE_FROM_CUBE^T q, row-wise: directions in the cube frame
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t_axis = np.where(d > 0, (half - c) / d, np.where(d < 0, (-half - c) / d, np.inf))
-        axis = np.argmin(t_axis, axis=1)
-        t = t_axis[np.arange(len(d)), axis]
-        hit = c + t[:, None] * d
-        out = np.zeros((len(d), 3), np.float32)
-        for ax in range(3):
-            for positive in (False, True):
-                sel = (axis == ax) & ((d[:, ax] > 0) == positive)
-                if not np.any(sel):
-                    continue
-                tex = textures[2 * ax + int(positive)]
-                th, tw = tex.shape[:2]
-                u_ax, v_ax = _TEXTURE_AXES[ax]
-                mx = ((hit[sel, u_ax] + half[u_ax]) / (2 * half[u_ax]) * (tw - 1)).astype(np.float32)
-                my = ((hit[sel, v_ax] + half[v_ax]) / (2 * half[v_ax]) * (th - 1)).astype(np.float32)
-                out[sel] = _texels(tex, mx, my)
-        faces[k] = out.reshape(S, S, 3).clip(0, 255).astype(np.uint8)
+        faces[k] = room_colours(room, textures, centre, d).reshape(S, S, 3).clip(0, 255).astype(np.uint8)
     return faces
 
 
