@@ -138,7 +138,8 @@ def rotation_compensated_parallax(rays_key: np.ndarray, rays_now: np.ndarray, tr
     keep = np.ones(len(a), bool)
     for _ in range(iterations):
         R = nearest_rotation(b[keep].T @ a[keep])
-        angles = np.degrees(np.arccos(np.clip(np.sum(b * (a @ R.T), axis=1), -1.0, 1.0)))
+        rotated = a @ R.T
+        angles = np.degrees(np.arctan2(np.linalg.norm(np.cross(rotated, b), axis=1), np.sum(b * rotated, axis=1)))
         keep = angles <= np.quantile(angles, trim)
         if keep.sum() < 3:
             break
