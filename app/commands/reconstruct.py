@@ -7,6 +7,13 @@ and, with ``--out``, written as RESULT.json; with ``--pairs`` only to ``--out`` 
 input (one ``error:`` line naming the file or value), 3 estimation failed or its verdict failed (doubtful too
 with ``--strict``; not saved into the project, RESULT.json still written with the verdict), 130 interrupted. Progress lines go
 to stderr unless ``--quiet``.
+
+A video (by its suffix, :data:`core.io.video.VIDEO_SUFFIXES`) in place of PROJECT_DIR: its keyframes
+(:mod:`core.pipeline.keyframes`; ``--every N`` for every N-th sharp frame) are written as images into the
+project folder, ``--save-project DIR`` or else the video's name without its suffix beside it (``walk.mp4`` ->
+``walk/``), which must be new or hold no images; that folder of images is then reconstructed as above. An
+error or Ctrl+C while the frames are chosen leaves no frame behind; once written they stay (a failed
+reconstruction can be rerun on the folder).
 """
 
 from __future__ import annotations
@@ -17,7 +24,10 @@ import sys
 from pathlib import Path
 
 from app.cli_io import add_estimation_options
+from core.pipeline.keyframes import KeyframeOptions
 from core.pipeline.multi_view import STRUCTURES
+
+_KEYFRAME_DEFAULTS = KeyframeOptions()
 
 
 def register(subparsers) -> None:
@@ -26,7 +36,8 @@ def register(subparsers) -> None:
         description="Pairwise autocalibration, parameter averaging, chaining with three-view scales and a "
                     "global bundle adjustment with shared intrinsics (Micusik & Pajdla 2006, sec. 4.1.3).")
     p.add_argument("project", nargs="?", type=Path, metavar="PROJECT_DIR",
-                   help="a project folder, or a folder of images (a project of them is created there)")
+                   help="a project folder, or a folder of images (a project of them is created there), or a video "
+                        "(its keyframes become the images of a new project)")
     p.add_argument("--pairs", type=Path, metavar="PAIRS.json", help="tentative matches of image pairs instead")
     add_estimation_options(p, "--pairs")
     p.add_argument("--open", action="store_true", help="never close the loop, even when the pair (n-1, 0) is given")
@@ -37,6 +48,17 @@ def register(subparsers) -> None:
                    help="of images matched here: pairwise (every chained pair autocalibrated, averaged, chained) or "
                         "incremental (the best pair autocalibrated, the other images registered by absolute pose; "
                         f"default {STRUCTURES[0]})")
+    video = p.add_mutually_exclusive_group()
+    video.add_argument("--keyframes", action="store_true",
+                       help="of a video: take sharp frames with parallax against the last one (the default)")
+    video.add_argument("--every", type=int, metavar="N", help="of a video: take every N-th frame (a blurred one "
+                                                               "is replaced by the next sharp frame)")
+    p.add_argument("--min-parallax-deg", type=float, metavar="D",
+                   help=f"of a video: parallax of a keyframe against the last one (default "
+                        f"{_KEYFRAME_DEFAULTS.min_parallax_deg:g} degrees)")
+    p.add_argument("--save-project", type=Path, metavar="DIR",
+                   help="of a video: the new project folder for its frames (default: the video's name without "
+                        "its suffix, beside it)")
     p.add_argument("--out", type=Path, metavar="RESULT.json", help="write the result here")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     p.set_defaults(func=run)
@@ -127,6 +149,50 @@ def _input_images(folder: Path) -> list[Path]:
     return [project.image_path(k) for k in range(len(project.images))]
 
 
+def _video_input(args: argparse.Namespace) -> Path | None:
+    """The video given as PROJECT_DIR (None for a folder); the video options without a video are refused,
+    and ``args.project`` becomes the project folder of its frames."""
+    from core.errors import InputError
+    from core.io.video import is_video_path
+
+    video = args.project if args.project is not None and is_video_path(args.project) else None
+    if video is None:
+        for option, value in (("--every", args.every), ("--keyframes", args.keyframes or None),
+                              ("--min-parallax-deg", args.min_parallax_deg), ("--save-project", args.save_project)):
+            if value is not None:
+                raise InputError(f"{option} applies to a video input only (PROJECT_DIR "
+                                 f"{args.project if args.project is not None else 'not given'} is no video)")
+        return None
+    if args.every is not None and args.every < 1:
+        raise InputError(f"--every must be an integer >= 1, got {args.every}")
+    args.project = args.save_project if args.save_project is not None else video.with_suffix("")
+    if args.project == video:
+        raise InputError(f"video {video}: has no suffix to drop; give --save-project DIR")
+    return video
+
+
+def _frames_of_video(video: Path, args: argparse.Namespace, reporter) -> None:
+    """Write the keyframes of ``video`` into ``args.project`` (see the module docstring)."""
+    from dataclasses import replace
+
+    from core.errors import InputError
+    from core.pipeline.keyframes import video_keyframes_to_folder
+
+    options = replace(_KEYFRAME_DEFAULTS, every=args.every,
+                      **({} if args.fov_deg is None else {"fov_deg": float(args.fov_deg)}),
+                      **({} if args.min_parallax_deg is None else {"min_parallax_deg": args.min_parallax_deg}))
+    try:
+        paths, selection = video_keyframes_to_folder(video, args.project, options, reporter=reporter)
+    except InputError as exc:
+        if str(exc).startswith(f"project folder {args.project}:"):
+            raise InputError(f"{exc} (--save-project DIR)") from None
+        raise
+    for w in selection.warnings:
+        reporter.warn(f"video {video}: {w}")
+    reporter.update(1.0, f"{len(paths)} keyframes of {selection.n_frames} frames ({len(selection.blurred)} blurred "
+                         f"refused) written to {args.project}")
+
+
 def run(args: argparse.Namespace) -> int:
     from app.cli_io import (StderrReporter, check_output_file, check_output_folder, estimation_sigma,
                             image_without_view_field, verdict_refusal, write_json_output)
@@ -136,8 +202,9 @@ def run(args: argparse.Namespace) -> int:
 
     if (args.project is None) == (args.pairs is None):
         raise InputError("give either a PROJECT_DIR or --pairs PAIRS.json (exactly one)")
+    video = _video_input(args)
     sigma = estimation_sigma(args, args.pairs is not None)
-    inputs = [args.pairs]
+    inputs = [args.pairs, video]
     if args.project is not None:
         inputs += [args.project / "project.json", *_input_images(args.project)]
     if args.out is not None:  # every output is refused before the work, not after it
@@ -145,8 +212,10 @@ def run(args: argparse.Namespace) -> int:
         if args.project is not None and args.out.resolve().parent == args.project.resolve() \
                 and args.out.name.startswith("arrays"):
             raise InputError(f"output {args.out}: refusing to overwrite a project file")
-    if args.project is not None and args.project.is_dir():  # the result is saved into it
-        check_output_folder(args.project, "PROJECT_DIR")
+    lock = None
+    if args.project is not None and (args.project.is_dir() or video is not None):  # the result is saved into it
+        check_output_folder(args.project, "--save-project" if video is not None else "PROJECT_DIR")
+    if args.project is not None and args.project.is_dir():
         from core.io.project import ProjectLock
         lock = ProjectLock(args.project)  # one writer at a time: held until run() returns
     options = SequenceOptions(camera=args.camera, seed=args.seed, closed=False if args.open else None,
@@ -168,6 +237,11 @@ def run(args: argparse.Namespace) -> int:
         from core.io.project import save_project
         from core.pipeline.multi_view.sequence_project import reconstruct_project
 
+        if video is not None:
+            _frames_of_video(video, args, reporter)
+            if lock is None:
+                from core.io.project import ProjectLock
+                lock = ProjectLock(args.project)  # noqa: F841 (held until run() returns)
         project = _project_or_images(args.project, reporter)
         if args.fov_deg is not None:
             project = replace(project, fov_deg=float(args.fov_deg))

@@ -340,7 +340,7 @@ def select_keyframes(frames: Iterable[tuple[int, np.ndarray]], options: Keyframe
 
 
 def video_keyframes_to_folder(video: str | Path, folder: str | Path, options: KeyframeOptions = KeyframeOptions(),
-                              camera: Camera | None = None, reporter=NULL_REPORTER
+                              camera: Camera | None = None, reporter=NULL_REPORTER, min_keyframes: int = 2
                               ) -> tuple[list[Path], KeyframeSelection]:
     """Decode ``video``, choose its keyframes (:func:`select_keyframes`) and write each as
     ``folder/frame_<index>.jpg`` (:func:`core.io.video.write_frame`, atomic), so that ``folder`` is a folder
@@ -348,7 +348,8 @@ def video_keyframes_to_folder(video: str | Path, folder: str | Path, options: Ke
 
     ``folder`` must be new or empty of images and of a project (InputError naming it otherwise; it is made
     with its parents). On any error or cancellation the frames written so far are removed again (and the
-    folder, if it was made here). Returns (image paths in time order, the selection).
+    folder, if it was made here); fewer than ``min_keyframes`` keyframes are such an error (InputError naming the
+    video and why). Returns (image paths in time order, the selection).
     """
     from core.io.project import IMAGE_SUFFIXES, PROJECT_FILE
     from core.io.video import VideoReader, frame_file_name, write_frame
@@ -374,6 +375,10 @@ def video_keyframes_to_folder(video: str | Path, folder: str | Path, options: Ke
         try:
             folder.mkdir(parents=True, exist_ok=True)
             selection = select_keyframes(reader.frames(), options, camera, reader.info.frame_count, write, reporter)
+            if len(written) < min_keyframes:
+                why = "; ".join(selection.warnings) or f"{len(selection.blurred)} of {selection.n_frames} frames blurred"
+                raise InputError(f"video {video}: {len(written)} keyframe(s) of {selection.n_frames} frames, "
+                                 f"{min_keyframes} needed ({why})")
         except BaseException:
             for path in written:
                 path.unlink(missing_ok=True)
