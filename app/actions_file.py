@@ -1,5 +1,5 @@
-"""Project file features of the main window: New project, Recent projects, Sample projects, Import
-matches, autosave, and opening a project whose images are missing.
+"""Project file features of the main window: New project (from images, a folder, or a video), Recent
+projects, Sample projects, Import matches, autosave, and opening a project whose images are missing.
 
 ``install_file_actions(window)`` adds them to the File menu. Recent projects and the autosave
 interval are per-user preferences in the window's QSettings (keys ``recent_projects``,
@@ -56,6 +56,23 @@ def create_project(folder, image_paths) -> Project:
         raise
 
 
+def create_video_project(video, folder, options, reporter) -> Project:
+    """The keyframes of ``video`` written into ``folder`` as images
+    (:func:`core.pipeline.keyframes.video_keyframes_to_folder` with ``options``) and saved as a new project
+    there; returns it. A job of the job runner (``reporter``: progress and cancel); a failure or a cancel
+    leaves the folder as it was."""
+    from core.pipeline.keyframes import video_keyframes_to_folder
+
+    folder = Path(folder)
+    before = files_under(folder)
+    paths, _selection = video_keyframes_to_folder(video, folder, options, reporter=reporter)
+    try:
+        return save_project(new_project(folder, paths))
+    except (InputError, OSError):
+        remove_new_files(folder, before)
+        raise
+
+
 class NewFolderDialog(QFileDialog):
     """A folder chooser that also accepts the path of a folder that does not exist yet: it makes it (with its
     missing parents) instead of Qt's "Directory not found"."""
@@ -89,8 +106,12 @@ class FileFeatures:
                                        "Create a project from image files (they are copied into it)")
         self.new_folder_action = self._action("New project from &folder...", self.new_project_from_folder_dialog,
                                               None, "Create a project from every image in a folder")
+        self.new_video_action = self._action("New project from &video...", self.new_project_from_video_dialog,
+                                             None, "Create a project from the keyframes of a video (sharp frames "
+                                                   "with parallax; written into the project as images)")
         menu.insertAction(first, self.new_action)
         menu.insertAction(first, self.new_folder_action)
+        menu.insertAction(first, self.new_video_action)
         self.import_matches_action = self._action(
             "&Import matches...", self.import_matches_dialog, None,
             "Add tentative matches from a MATCHES.json file to the current image pair (undoable)")
@@ -175,6 +196,34 @@ class FileFeatures:
             return False
         folder = self.ask_project_folder()
         return self.new_project(folder, images) if folder else False
+
+    def new_project_from_video_dialog(self) -> bool:
+        """Ask for the video, the folder and the choice of frames (:class:`app.video_dialog.VideoProjectDialog`),
+        then choose and write the frames as a background job (progress, Cancel); the project opens when done."""
+        from app.video_dialog import VideoProjectDialog
+
+        if not self.window._maybe_save():
+            return False
+        dialog = VideoProjectDialog(self.window)
+        if not dialog.exec():
+            return False
+        try:
+            video, folder, options = dialog.choice()
+        except InputError as exc:
+            self.window.show_error("Cannot create the project", str(exc))
+            return False
+        self.start_video_project(video, folder, options)
+        return True
+
+    def start_video_project(self, video, folder, options):
+        """Start the job that makes a project of ``video``'s frames in ``folder``; returns the job."""
+        def opened(project) -> None:
+            self.document.replace(project)
+            self.window.statusBar().showMessage(
+                f"Created {project.folder} from {len(project.images)} frames of {Path(video).name}", 8000)
+
+        return self.window.jobs.start(create_video_project, Path(video), Path(folder), options,
+                                      name=f"Frames of {Path(video).name}", on_result=opened)
 
     # ---- opening: missing images ---------------------------------------------------------------------
     def load_for_open(self, folder) -> Project | None:
