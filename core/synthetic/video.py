@@ -40,16 +40,16 @@ def render_room_frames(camera: Camera, image_size: tuple[int, int], poses: Seque
     rays = camera.pixels_to_rays(pixels[inside])
     ok = np.all(np.isfinite(rays), axis=1)
     where = np.flatnonzero(inside)[ok]
-    rays = rays[ok]
+    rays_t = np.ascontiguousarray(rays[ok].T)                 # (3, N): R @ rays_t is fast, rays @ R.T is not
     blur = blur_sigma_px or {}
     for k, (centre, world_from_cam) in enumerate(poses):
         image = np.zeros((H * W, 3), np.float32)
-        image[where] = room_colours(room, textures, centre, rays @ np.asarray(world_from_cam, float).T)
+        image[where] = room_colours(room, textures, centre, (np.asarray(world_from_cam, float) @ rays_t).T)
         image = cv2.GaussianBlur(image.reshape(H, W, 3), (0, 0), OPTICAL_BLUR_PX)
         if blur.get(k, 0.0) > 0:
             image = cv2.GaussianBlur(image, (0, 0), float(blur[k]))
         if noise_grey > 0:
-            image += rng.normal(0.0, noise_grey, image.shape).astype(np.float32)
+            image += np.float32(noise_grey) * rng.standard_normal(image.shape, dtype=np.float32)
         yield np.clip(np.rint(image), 0, 255).astype(np.uint8)
 
 
