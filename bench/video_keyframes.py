@@ -4,7 +4,8 @@ The video (rendered once, then cached in ~/.cache/omnisfm/, outside the reposito
 (equidistant, the view-field circle of radius 530 px inside the 1920 x 1080 frame) carried at walking pace
 around the textured room (:mod:`core.synthetic.video`), 30 frames/s; every 10 s it stops and looks around
 for 3 s (a rotation on the spot, +-60 degrees of yaw), and about every 40th frame is shaken (blurred, sigma
-3 px). The bench times ``create_video_project``'s core steps -- decoding, choosing the keyframes
+3 px). To render in minutes on a shared machine, frames are rendered at ``--render-scale`` (default 0.5:
+960 x 540) and enlarged to 1920 x 1080 (bicubic): the decoder and the keyframe choice see 1080p frames. The bench times ``create_video_project``'s core steps -- decoding, choosing the keyframes
 (:func:`core.pipeline.keyframes.video_keyframes_to_folder`), writing them and saving the project -- and, as
 the baseline of the same run, decoding the video alone; it prints both, their ratio, and what was chosen:
 keyframes inside the look-around stretches (should be none) and blurred frames taken (should be none).
@@ -21,6 +22,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -43,9 +45,10 @@ SPEED_M_S = 0.5
 BLUR_EVERY = 40
 
 
-def bench_camera() -> Camera:
+def bench_camera(scale: float = 1.0) -> Camera:
+    """The 190-degree equidistant fish-eye of the 1080p frames, or of frames ``scale`` times that size."""
     model = make_model("fisheye_linear")
-    vf = ViewField.circle(961.3, 538.2, 530.0)
+    vf = ViewField.circle((961.3 + 0.5) * scale - 0.5, (538.2 + 0.5) * scale - 0.5, 530.0 * scale)
     return Camera(model, model.initial_params(vf.r_max, math.radians(95.0)), vf)
 
 
@@ -76,8 +79,8 @@ def bench_poses(seconds: float, fps: float):
     return poses, looking, blur
 
 
-def cached_video(seconds: float, fps: float, rerender: bool) -> Path:
-    path = CACHE / f"video_keyframes_{SIZE[0]}x{SIZE[1]}_{seconds:g}s_{fps:g}fps_v1.mp4"
+def cached_video(seconds: float, fps: float, rerender: bool, scale: float) -> Path:
+    path = CACHE / f"video_keyframes_{SIZE[0]}x{SIZE[1]}_{seconds:g}s_{fps:g}fps_render{scale:g}_v1.mp4"
     if path.is_file() and not rerender:
         return path
     CACHE.mkdir(parents=True, exist_ok=True)
@@ -85,10 +88,12 @@ def cached_video(seconds: float, fps: float, rerender: bool) -> Path:
     t0 = time.perf_counter()
 
     def frames():
-        for k, frame in enumerate(render_room_frames(bench_camera(), SIZE, poses, blur)):
+        small = (round(SIZE[0] * scale), round(SIZE[1] * scale))
+        blur_small = {k: s * scale for k, s in blur.items()}
+        for k, frame in enumerate(render_room_frames(bench_camera(scale), small, poses, blur_small)):
             if k % 100 == 0:
                 print(f"  rendering frame {k} of {len(poses)} ({time.perf_counter() - t0:.0f} s)", flush=True)
-            yield frame
+            yield frame if small == SIZE else cv2.resize(frame, SIZE, interpolation=cv2.INTER_CUBIC)
 
     write_video(path, frames(), fps=fps)
     print(f"rendered {len(poses)} frames in {time.perf_counter() - t0:.0f} s -> {path}")
@@ -100,8 +105,9 @@ def main(argv=None) -> int:
     parser.add_argument("--seconds", type=float, default=60.0)
     parser.add_argument("--fps", type=float, default=30.0)
     parser.add_argument("--rerender", action="store_true")
+    parser.add_argument("--render-scale", type=float, default=0.5)
     args = parser.parse_args(argv)
-    video = cached_video(args.seconds, args.fps, args.rerender)
+    video = cached_video(args.seconds, args.fps, args.rerender, args.render_scale)
     _, looking, blur = bench_poses(args.seconds, args.fps)
 
     t0 = time.perf_counter()

@@ -9,10 +9,11 @@ decoder, and keeps only what the decision needs:
   texture changes slowly along a video, blur changes it at once. A blurred frame is never taken and never
   tracked through.
 * **Parallax.** Corners of the last keyframe (``cv2.goodFeaturesToTrack`` inside the view field) are
-  tracked from sharp frame to sharp frame (pyramidal Lucas-Kanade). Their pixels become unit rays through a
-  camera: the known one, or a nominal fish-eye (theta = r / r_max x fov / 2, eq. 16 of docs/equations.md's
-  fish-eye models, on the detected view field) -- the rays need not be exact, the rotation is fitted to
-  them. The best rotation R between the keyframe's rays f and the current ones f' (least squares, the
+  tracked from sharp frame to sharp frame (pyramidal Lucas-Kanade), each position then refined against the
+  keyframe itself so that frame-to-frame errors do not add up. Their pixels become unit rays through a
+  camera: the known one, or a nominal equidistant fish-eye (theta = a r with a = fov / 2 / r_max, Mičušík &
+  Pajdla eq. 16, ``core/cameras/models/fisheye_linear.py``, on the detected view field) -- the rays need not
+  be exact, the rotation is fitted to them. The best rotation R between the keyframe's rays f and the current ones f' (least squares, the
   worst tracks trimmed) takes out what a pure rotation of the camera would do; the parallax is the median
   angle between f' and R f (degrees), which only a translation of the centre makes large. Frame k becomes
   a keyframe once it is at least ``min_parallax_deg``. Tracks lost on the way (the scene leaves the view)
@@ -46,29 +47,28 @@ from core.viewfield.precalibration import ViewField
 
 #: pixels the view field is shrunk by for sharpness and corners (the rim's own edge is no texture)
 RIM_MARGIN_PX = 6.0
+#: the long side (px) of the grey images that corners are tracked in (1080p frames are tracked at 640 x 360)
+ANALYSIS_SIDE_PX = 640
+#: corners seeded per keyframe; fewer live tracks than MIN_TRACKS are renewed in the current frame
+MAX_CORNERS, MIN_TRACKS = 400, 40
 
 
 @dataclass(frozen=True)
 class KeyframeOptions:
-    """How keyframes are chosen (module docstring).
+    """How keyframes are chosen (module docstring); the values are checked on construction (InputError)."""
 
-    every : None, or take the first sharp frame of each run of N frames (N >= 1) instead of by parallax.
-    min_parallax_deg : parallax (degrees) a keyframe has against the last one.
-    sharpness_ratio : a frame is blurred below this fraction of its neighbours' median sharpness, in (0, 1).
-    neighbours : frames on each side that sharpness is judged against (>= 1).
-    analysis_side : the long side (px) of the grey images that corners are tracked in.
-    fov_deg : nominal field of view (degrees) of the fish-eye used for rays when no camera is known.
-    max_corners, min_tracks : corners per keyframe; fewer live tracks than ``min_tracks`` renew them.
-    """
-
+    #: None: by parallax; N >= 1: the first sharp frame of each run of N frames instead
     every: int | None = None
+    #: parallax (degrees) a keyframe has against the last one, in (0, 90)
     min_parallax_deg: float = 2.0
+
+    #: a frame is blurred below this fraction of its neighbours' median sharpness, in (0, 1)
     sharpness_ratio: float = 0.6
+    #: frames on each side that sharpness is judged against (>= 1)
     neighbours: int = 4
-    analysis_side: int = 640
+
+    #: nominal field of view (degrees) of the fish-eye that gives rays when no camera is known
     fov_deg: float = DEFAULT_FOV_DEG
-    max_corners: int = 400
-    min_tracks: int = 40
 
     def __post_init__(self) -> None:
         if self.every is not None and not (isinstance(self.every, int) and self.every >= 1):
@@ -76,10 +76,7 @@ class KeyframeOptions:
         checks = (("min_parallax_deg", self.min_parallax_deg, 0.0 < self.min_parallax_deg < 90.0, "in (0, 90)"),
                   ("sharpness_ratio", self.sharpness_ratio, 0.0 < self.sharpness_ratio < 1.0, "in (0, 1)"),
                   ("neighbours", self.neighbours, isinstance(self.neighbours, int) and self.neighbours >= 1, ">= 1"),
-                  ("analysis_side", self.analysis_side, 64 <= self.analysis_side <= 8192, "in [64, 8192] px"),
-                  ("fov_deg", self.fov_deg, 30.0 <= self.fov_deg < 360.0, "in [30, 360)"),
-                  ("max_corners", self.max_corners, self.max_corners >= 8, ">= 8"),
-                  ("min_tracks", self.min_tracks, 8 <= self.min_tracks <= self.max_corners, "in [8, max_corners]"))
+                  ("fov_deg", self.fov_deg, 30.0 <= self.fov_deg < 360.0, "in [30, 360)"))
         for name, value, ok, rule in checks:
             if not (ok and math.isfinite(float(value))):
                 raise InputError(f"keyframe option {name} must be {rule}, got {value!r}")
@@ -90,7 +87,8 @@ class KeyframeSelection:
     """The chosen frames and why.
 
     indices : frame indices of the keyframes, increasing.
-    parallax_deg : (K,) parallax of each keyframe against the one before (0 for the first, NaN with ``every``).
+    parallax_deg : (K,) parallax (degrees) of each keyframe against the one before (0 for the first; NaN with
+        ``every``, which measures none).
     blurred : indices of the frames refused as blurred.
     sharpness : (F,) variance of the Laplacian inside the view field of every decoded frame.
     n_frames : frames decoded. view_field : the frames' view field (the camera's, or :func:`frame_view_field`
@@ -196,7 +194,7 @@ class _Tracker:
         return self.camera.pixels_to_rays(full)
 
     def seed(self, small: np.ndarray, carried: float = 0.0) -> None:
-        corners = cv2.goodFeaturesToTrack(small, self.options.max_corners, 0.01,
+        corners = cv2.goodFeaturesToTrack(small, MAX_CORNERS, 0.01,
                                           max(3.0, min(small.shape) / 60.0), mask=self.mask, blockSize=5)
         self.points = np.zeros((0, 1, 2), np.float32) if corners is None else corners.astype(np.float32)
         self.rays0 = self._rays(self.points) if len(self.points) else np.zeros((0, 3))
@@ -227,7 +225,7 @@ class _Tracker:
         if len(self.points) >= 3:
             current, _ = rotation_compensated_parallax(self.rays0, self._rays(self.points))
         total = self.carried + current
-        if len(self.points) < self.options.min_tracks:
+        if len(self.points) < MIN_TRACKS:
             self.seed(small, carried=total)
         return total
 
@@ -266,7 +264,7 @@ def select_keyframes(frames: Iterable[tuple[int, np.ndarray]], options: Keyframe
     def prepare(first: np.ndarray) -> None:
         h, w = first.shape[:2]
         cam = camera if camera is not None else nominal_camera(frame_view_field(first), options.fov_deg)
-        scale = min(1.0, options.analysis_side / max(w, h))
+        scale = min(1.0, ANALYSIS_SIDE_PX / max(w, h))
         small = _grey_small(first, scale)
         state.update(camera=cam, scale=scale, mask_full=_mask(cam.view_field, (w, h), RIM_MARGIN_PX),
                      tracker=_Tracker(options, cam, _mask(cam.view_field, small.shape[::-1], RIM_MARGIN_PX * scale
