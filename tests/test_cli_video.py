@@ -109,3 +109,10 @@ def test_ctrl_c_while_choosing_frames_is_130_and_leaves_no_frame(video, tmp_path
     assert capsys.readouterr().err.strip().splitlines()[-1] == "error: interrupted"
     assert not folder.exists()
     assert len(calls) == 20                              # it stopped while the frames were chosen
+
+
+def test_every_must_be_positive(video, tmp_path):
+    proc = run_omnisfm("reconstruct", video, "--every", "0", "--save-project", tmp_path / "p")
+    assert proc.returncode == 2
+    assert one_error_line(proc, alone=True) == "error: --every must be an integer >= 1, got 0"
+    assert not (tmp_path / "p").exists()

@@ -141,7 +141,8 @@ def test_menus(qtbot, monkeypatch):
     w = make_window(qtbot, Document())
     menus = {m.title().replace("&", ""): [a.text().replace("&", "") for a in m.actions() if a.text()]
              for m in (a.menu() for a in w.menuBar().actions())}
-    assert menus["File"] == ["New project...", "New project from folder...", "Open project...", "Save",
+    assert menus["File"] == ["New project...", "New project from folder...", "New project from video...",
+                             "Open project...", "Save",
                              "Save as...", "Import matches...", "Recent projects", "Sample projects", "Export", "Quit"]
     assert menus["Help"] == ["Documentation", "Keyboard shortcuts", "About"]
     shown = []
