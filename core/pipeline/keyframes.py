@@ -3,8 +3,10 @@
 The choice streams over the frames (:class:`core.io.video.VideoReader`), ``neighbours`` frames behind the
 decoder, and keeps only what the decision needs:
 
-* **Sharpness.** s_k is the variance of the Laplacian of frame k's grey image inside the view field (the
-  ellipse shrunk by a few pixels, so the rim's own edge does not count). Frame k is *blurred* when
+* **Sharpness.** s_k is the variance of the Laplacian of frame k's grey image, at the size corners are
+  tracked in (:data:`ANALYSIS_SIDE_PX`; at full size a compressed video's 8 x 8 block edges and an enlarged
+  video's interpolation dominate it), inside the view field (the ellipse shrunk by a few pixels, so the
+  rim's own edge does not count). Frame k is *blurred* when
   s_k < ``sharpness_ratio`` x the median of s over its ``neighbours`` frames on each side: the scene's own
   texture changes slowly along a video, blur changes it at once. A blurred frame is never taken and never
   tracked through.
@@ -181,7 +183,9 @@ class _Tracker:
 
     REFINE = dict(winSize=(21, 21), maxLevel=1, criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
 
-    def __init__(self, options: KeyframeOptions, camera: Camera, mask: np.ndarray, scale: float) -> None:
+    def __init__(self, options: KeyframeOptions, camera: Camera, mask: np.ndarray, scale: np.ndarray) -> None:
+        """``mask`` (h, w) uint8: where corners may lie in the small images; ``scale`` (2,): their size over
+        the frame's along x and y."""
         self.options, self.camera, self.mask, self.scale = options, camera, mask, scale
         self.carried = 0.0          # parallax reached before the last renewal (degrees)
         self.rays0 = np.zeros((0, 3))
@@ -266,9 +270,13 @@ def select_keyframes(frames: Iterable[tuple[int, np.ndarray]], options: Keyframe
         cam = camera if camera is not None else nominal_camera(frame_view_field(first), options.fov_deg)
         scale = min(1.0, ANALYSIS_SIDE_PX / max(w, h))
         small = _grey_small(first, scale)
-        state.update(camera=cam, scale=scale, mask_full=_mask(cam.view_field, (w, h), RIM_MARGIN_PX),
-                     tracker=_Tracker(options, cam, _mask(cam.view_field, small.shape[::-1], RIM_MARGIN_PX * scale
-                                                          + 2.0), scale))
+        vf = cam.view_field
+        sh, sw = small.shape
+        sx, sy = sw / w, sh / h       # pixel centres: x_small = (x + 0.5) sx - 0.5
+        vf_small = ViewField(((vf.center[0] + 0.5) * sx - 0.5, (vf.center[1] + 0.5) * sy - 0.5),
+                             (vf.semi_axes[0] * sx, vf.semi_axes[1] * sx), vf.angle_deg)
+        mask = _mask(vf_small, (sw, sh), RIM_MARGIN_PX * sx + 2.0)
+        state.update(camera=cam, scale=scale, mask=mask, tracker=_Tracker(options, cam, mask, np.array([sx, sy])))
 
     def take(item: _Frame, parallax: float) -> None:
         if len(keyframes) >= MAX_IMAGES:
@@ -306,8 +314,8 @@ def select_keyframes(frames: Iterable[tuple[int, np.ndarray]], options: Keyframe
         reporter.check_cancelled()
         if not state:
             prepare(frame)
-        grey = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY) if frame.ndim == 3 else frame
-        item = _Frame(index, frame, _grey_small(grey, state["scale"]), sharpness_of(grey, state["mask_full"]))
+        small = _grey_small(frame, state["scale"])
+        item = _Frame(index, frame, small, sharpness_of(small, state["mask"]))
         sharpness.append(item.sharpness)
         window.append(item)
         if len(window) > 2 * W + 1:

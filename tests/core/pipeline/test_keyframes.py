@@ -67,6 +67,20 @@ def test_the_true_camera_gives_the_same_choice_property(video):
         assert true_parallax_deg(i, j) >= KeyframeOptions().min_parallax_deg
 
 
+def test_frames_tracked_at_a_smaller_size_give_the_same_properties(video, monkeypatch):
+    """Large frames are tracked in smaller grey images (1080p at 640 x 360): corners and rays must be mapped
+    between the two sizes. Here the 320 x 240 frames are tracked at 200 x 150."""
+    import core.pipeline.keyframes as keyframes
+
+    monkeypatch.setattr(keyframes, "ANALYSIS_SIDE_PX", 200)
+    small = _select(video)
+    _, turns = sample_poses()
+    assert len(small.indices) >= 4
+    assert not [k for t in turns for k in small.indices if t.start < k < t.stop]
+    for i, j in itertools.combinations(small.indices, 2):
+        assert true_parallax_deg(i, j) >= KeyframeOptions().min_parallax_deg
+
+
 def test_every_nth_takes_the_first_sharp_frame_of_each_run(video):
     sel = _select(video, every=5)
     expected = [next(k for k in range(b, b + 5) if k not in BLURRED) for b in range(0, 40, 5)]
