@@ -52,7 +52,7 @@ RIM_MARGIN_PX = 6.0
 #: the long side (px) of the grey images that corners are tracked in (1080p frames are tracked at 640 x 360)
 ANALYSIS_SIDE_PX = 640
 #: corners seeded per keyframe; fewer live tracks than MIN_TRACKS are renewed in the current frame
-MAX_CORNERS, MIN_TRACKS = 250, 30
+MAX_CORNERS, MIN_TRACKS = 400, 40
 
 
 @dataclass(frozen=True)
@@ -179,9 +179,9 @@ class _Frame:
 class _Tracker:
     """Corners of the last keyframe (or of the renewal frame) tracked to the frames after it."""
 
-    LK = dict(winSize=(15, 15), maxLevel=3, criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03))
+    LK = dict(winSize=(21, 21), maxLevel=3, criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
 
-    REFINE = dict(winSize=(15, 15), maxLevel=1, criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 10, 0.03))
+    REFINE = dict(winSize=(21, 21), maxLevel=1, criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
 
     def __init__(self, options: KeyframeOptions, camera: Camera, mask: np.ndarray, scale: np.ndarray) -> None:
         """``mask`` (h, w) uint8: where corners may lie in the small images; ``scale`` (2,): their size over
