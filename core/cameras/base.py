@@ -155,7 +155,8 @@ class Camera:
     def with_full_params(self, full: np.ndarray) -> "Camera":
         full = np.asarray(full, float)
         n = len(self.params)
-        vf = ViewField((full[n], full[n + 1]), self.view_field.semi_axes, self.view_field.angle_deg)
+        vf = ViewField((full[n], full[n + 1]), self.view_field.semi_axes, self.view_field.angle_deg,
+                       self.view_field.inner)
         return Camera(self.model, full[:n], vf)
 
     def with_params(self, params: np.ndarray) -> "Camera":

@@ -130,13 +130,17 @@ def to_gray8(image: np.ndarray) -> np.ndarray:
 
 def view_field_mask(shape: tuple[int, int], view_field: ViewField, margin_px: float = 0.0,
                     exclude: np.ndarray | None = None) -> np.ndarray:
-    """uint8 mask (H, W): 255 inside the view field shrunk by ``margin_px`` and outside ``exclude``."""
+    """uint8 mask (H, W): 255 inside the view field shrunk by ``margin_px`` (outside its inner ellipse grown by
+    ``margin_px``, :meth:`ViewField.contains`) and outside ``exclude``."""
     h, w = shape
     A = view_field.A
     dx = np.arange(w, dtype=np.float32) - np.float32(view_field.center[0])
     dy = np.arange(h, dtype=np.float32)[:, None] - np.float32(view_field.center[1])
     u0, u1 = A[0, 0] * dx + A[0, 1] * dy, A[1, 0] * dx + A[1, 1] * dy  # eq. (4), (H, W) each
     inside = u0 * u0 + u1 * u1 <= max(view_field.r_max - margin_px, 0.0) ** 2
+    if view_field.inner is not None:  # and outside the inner ellipse grown by the margin (ViewField.contains)
+        grid = np.stack(np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float)), axis=-1).reshape(-1, 2)
+        inside &= ~view_field.in_inner(grid, margin_px).reshape(h, w)
     if exclude is not None:
         if exclude.shape != (h, w):
             raise InputError(f"mask shape {exclude.shape} differs from the image shape {(h, w)}")
@@ -221,7 +225,11 @@ def reduce_for_detection(image: np.ndarray, view_field: ViewField, options: Feat
     offset, scale = np.array([x0, y0], float), np.array([ws / cw, hs / ch])
     cx, cy = (np.asarray(view_field.center, float) - offset + 0.5) * scale - 0.5
     a, b = view_field.semi_axes
-    vf = ViewField((float(cx), float(cy)), (a * f, b * f), view_field.angle_deg)
+    inner = view_field.inner
+    if inner is not None:  # the inner ellipse maps as the outer one does
+        icx, icy = (np.asarray(inner.center, float) - offset + 0.5) * scale - 0.5
+        inner = ViewField((float(icx), float(icy)), (inner.semi_axes[0] * f, inner.semi_axes[1] * f), inner.angle_deg)
+    vf = ViewField((float(cx), float(cy)), (a * f, b * f), view_field.angle_deg, inner)
     return to_gray8(small), vf, offset, scale
 
 

@@ -1,11 +1,13 @@
-"""Project folders: ``project.json`` (format_version 3, relative image paths) plus ``arrays.npz``.
+"""Project folders: ``project.json`` (format_version 4, relative image paths) plus ``arrays.npz``.
 
 Version 2 adds the walkthrough's step results (``walkthrough``: one object per step, its arrays -- inlier flags,
 residuals, theta(r) -- in the side file as ``step<k>_<name>``); a version-1 project migrates to none. Version 3
 adds to each step its image pair, the track ids of its matches (``step<k>_track_ids``) and whether it added them
 as tracks (``added_tracks``: found in the images), and to the walkthrough the step whose inlier flags the project
 holds (``inlier_step``); a version-2 project migrates to steps without track ids, its matching step marked as
-having matched the images when the guided step ran (only then was it known), and no inlier step.
+having matched the images when the guided step ran (only then was it known), and no inlier step. Version 4 adds
+to a view field its optional inner ellipse (``"inner"``: centre, semi-axes, angle, as the view field's own,
+``core.viewfield.precalibration.ViewField.inner``); a version-3 project migrates to view fields without one.
 
 Load = parse -> migrate by version (:data:`MIGRATIONS`) -> validate every field -> build the
 dataclasses. Every problem raises :class:`ProjectError` naming the file and the field, e.g.
@@ -44,7 +46,7 @@ from core.scene.project import CAMERA_TYPES, ImageInfo, Project, ProjectError, R
 from core.scene.tracks import LineTracks, Tracks
 from core.viewfield.precalibration import ViewField, ViewFieldError
 
-FORMAT_VERSION = 3
+FORMAT_VERSION = 4
 PROJECT_FILE = "project.json"
 ARRAYS_FILE = "arrays.npz"
 #: Saves alternate between these side-file names, so that the old project.json always names a
@@ -70,8 +72,18 @@ def _from_version_2(doc: dict) -> dict:
     return {**doc, "walkthrough": {**walk, "steps": steps, "inlier_step": ""}}
 
 
+def _from_version_3(doc: dict) -> dict:
+    """Version 3 -> 4: view fields without an inner ellipse (a version-3 file holds an ``"inner"`` key
+    nowhere, and one found is refused: it was never written by a version-3 OmniSfM)."""
+    for k, im in enumerate(doc.get("images", []) if isinstance(doc.get("images"), list) else []):
+        vf = im.get("view_field") if isinstance(im, dict) else None
+        if isinstance(vf, dict) and "inner" in vf:
+            _fail(PROJECT_FILE, f"images[{k}].view_field.inner", "is not part of format_version 3")
+    return doc
+
+
 #: ``MIGRATIONS[v]`` turns a parsed project.json of version v into version v + 1.
-MIGRATIONS: dict[int, Callable[[dict], dict]] = {1: _from_version_1, 2: _from_version_2}
+MIGRATIONS: dict[int, Callable[[dict], dict]] = {1: _from_version_1, 2: _from_version_2, 3: _from_version_3}
 
 
 # ---- validation helpers ------------------------------------------------------------------------
@@ -134,7 +146,8 @@ def _relative_path(folder: Path, value, where: str, what: str) -> Path:
     return target
 
 
-def _view_field(d, where: str, what: str) -> ViewField | None:
+def _view_field(d, where: str, what: str, inner_allowed: bool = True) -> ViewField | None:
+    """The ``view_field`` object (null: None) with its optional ``inner`` ellipse, checked field by field."""
     if d is None:
         return None
     if not isinstance(d, dict):
@@ -149,9 +162,13 @@ def _view_field(d, where: str, what: str) -> ViewField | None:
     angle = d.get("angle_deg", 0.0)
     if not _finite_number(angle):
         _fail(where, what + ".angle_deg", f"must be a finite number, got {_short(angle)}")
+    inner = d.get("inner")
+    if inner is not None and not inner_allowed:
+        _fail(where, what + ".inner", "an inner ellipse cannot hold an inner ellipse of its own")
+    inner = _view_field(inner, where, what + ".inner", inner_allowed=False)
     try:
-        return ViewField(tuple(center), tuple(axes), float(angle))
-    except ViewFieldError as exc:  # e.g. overflow to infinity inside the normalisation
+        return ViewField(tuple(center), tuple(axes), float(angle), inner)
+    except ViewFieldError as exc:  # e.g. overflow to infinity inside the normalisation, an inner one outside
         _fail(where, what, str(exc))
 
 

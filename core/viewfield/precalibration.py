@@ -4,6 +4,11 @@ A pixel p maps to the precalibrated point u = A (p - c), with
 A = Rot(phi) · diag(1, a/b) · Rot(-phi): the ellipse is stretched along its minor axis
 until it is a circle of radius a, and the image axes keep their directions
 (``docs/conventions.md``). r = |u| is the precalibrated radius in pixels, r_max = a.
+
+A mirror's view field may also hold an inner ellipse (``ViewField.inner``): the camera's own reflection, the
+mirror's holder or a dark ring in the middle of the image, where no scene point is seen
+(``docs/viewfield/inner.md``). :meth:`ViewField.contains` is the one test of "seen by the camera": inside the
+outer ellipse and outside the inner one.
 """
 
 from __future__ import annotations
@@ -28,11 +33,15 @@ class ViewField:
     """The view-field ellipse: centre (cx, cy) px, semi-axes a >= b px, angle of the a axis (degrees).
 
     The angle is measured from the image x axis towards +y (counter-clockwise as seen with y down).
+    ``inner``: an optional ellipse (a ViewField without an inner one of its own) inside which nothing of the
+    scene is seen, e.g. the camera's reflection in a mirror; its centre must lie inside the outer ellipse and
+    its semi-major axis below the outer one's. The precalibration (eq. 4) is the outer ellipse's alone.
     """
 
     center: tuple[float, float]
     semi_axes: tuple[float, float]
     angle_deg: float = 0.0
+    inner: "ViewField | None" = None
 
     def __post_init__(self) -> None:
         cx, cy = (float(v) for v in self.center)
@@ -50,6 +59,29 @@ class ViewField:
         object.__setattr__(self, "center", (cx, cy))
         object.__setattr__(self, "semi_axes", (a, b))
         object.__setattr__(self, "angle_deg", phi)
+        if self.inner is not None:
+            self._check_inner(self.inner)
+
+    def _check_inner(self, inner) -> None:
+        if not isinstance(inner, ViewField):
+            raise ViewFieldError(f"view field inner must be a ViewField or None, got {type(inner).__name__}")
+        if inner.inner is not None:
+            raise ViewFieldError("view field inner ellipse cannot hold an inner ellipse of its own")
+        if inner.semi_axes[0] >= self.semi_axes[0]:
+            raise ViewFieldError(f"view field inner semi-axis {inner.semi_axes[0]:g} px must be below the outer "
+                                 f"one, {self.semi_axes[0]:g} px")
+        if float(self.precalibrated_radius(np.array([inner.center]))[0]) >= self.r_max:
+            raise ViewFieldError(f"view field inner centre ({inner.center[0]:g}, {inner.center[1]:g}) lies outside "
+                                 f"the outer ellipse")
+
+    def with_inner(self, inner: "ViewField | None") -> "ViewField":
+        """The same outer ellipse with the inner ellipse ``inner`` (None: without one)."""
+        return ViewField(self.center, self.semi_axes, self.angle_deg, inner)
+
+    @property
+    def outer(self) -> "ViewField":
+        """The outer ellipse alone (no inner one)."""
+        return self if self.inner is None else ViewField(self.center, self.semi_axes, self.angle_deg)
 
     # -- construction and serialisation -------------------------------------------------
     @classmethod
@@ -58,7 +90,7 @@ class ViewField:
 
     @classmethod
     def from_dict(cls, d: dict) -> "ViewField":
-        """Parse ``{"center": [cx, cy], "semi_axes": [a, b], "angle_deg": phi}``."""
+        """Parse ``{"center": [cx, cy], "semi_axes": [a, b], "angle_deg": phi[, "inner": {same keys}]}``."""
         if not isinstance(d, dict):
             raise ViewFieldError(f"view field must be an object, got {type(d).__name__}")
         try:
@@ -73,15 +105,27 @@ class ViewField:
         angle = d.get("angle_deg", 0.0)
         if not isinstance(angle, (int, float)) or isinstance(angle, bool):
             raise ViewFieldError(f"view field angle_deg must be a number, got {angle!r}")
+        inner = d.get("inner")
+        if inner is not None:
+            if isinstance(inner, dict) and "inner" in inner:
+                raise ViewFieldError("view field inner ellipse cannot hold an inner ellipse of its own")
+            try:
+                inner = cls.from_dict(inner)
+            except ViewFieldError as exc:
+                raise ViewFieldError(f"view field inner: {exc}") from None
         try:
-            return cls(tuple(center), tuple(axes), float(angle))
+            return cls(tuple(center), tuple(axes), float(angle), inner)
         except OverflowError:  # an integer too large for a float, e.g. 1e400 written without a point
             raise ViewFieldError(f"view field has a number out of range: {str(d)[:80]}") from None
 
     def to_dict(self) -> dict:
-        return {"center": [float(self.center[0]), float(self.center[1])],
-                "semi_axes": [float(self.semi_axes[0]), float(self.semi_axes[1])],
-                "angle_deg": float(self.angle_deg)}
+        """The object :meth:`from_dict` reads; ``"inner"`` only when there is an inner ellipse."""
+        d = {"center": [float(self.center[0]), float(self.center[1])],
+             "semi_axes": [float(self.semi_axes[0]), float(self.semi_axes[1])],
+             "angle_deg": float(self.angle_deg)}
+        if self.inner is not None:
+            d["inner"] = self.inner.to_dict()
+        return d
 
     # -- precalibration, eq. (4) ---------------------------------------------------------
     @property
@@ -117,8 +161,20 @@ class ViewField:
         return np.linalg.norm(self.to_precalibrated(pixels), axis=-1)
 
     def contains(self, pixels: np.ndarray, margin: float = 0.0) -> np.ndarray:
-        """Boolean mask (N,) of pixels inside the ellipse shrunk by ``margin`` precalibrated px."""
-        return self.precalibrated_radius(pixels) <= self.r_max - margin
+        """Boolean mask (N,) of pixels seen by the camera: inside the outer ellipse shrunk by ``margin``
+        precalibrated px and outside the inner ellipse (when there is one) grown by ``margin`` of its own
+        precalibrated px (:meth:`in_inner`)."""
+        inside = self.precalibrated_radius(pixels) <= self.r_max - margin
+        if self.inner is not None:
+            inside &= ~self.in_inner(pixels, margin)
+        return inside
+
+    def in_inner(self, pixels: np.ndarray, margin: float = 0.0) -> np.ndarray:
+        """Boolean mask (N,) of pixels inside the inner ellipse grown by ``margin`` (its precalibrated px);
+        all False without an inner ellipse."""
+        if self.inner is None:
+            return np.zeros(np.atleast_2d(np.asarray(pixels, float)).shape[0], bool)
+        return self.inner.precalibrated_radius(pixels) <= self.inner.r_max + margin
 
     def boundary(self, n: int = 256) -> np.ndarray:
         """Points (n, 2) on the ellipse, in pixels."""
@@ -127,9 +183,10 @@ class ViewField:
         return self.from_precalibrated(circle)
 
     def scaled(self, rho: float) -> "ViewField":
-        """The same view field in an image scaled by rho about the pixel origin."""
+        """The same view field (and inner ellipse) in an image scaled by rho about the pixel origin."""
         return ViewField((self.center[0] * rho, self.center[1] * rho),
-                         (self.semi_axes[0] * rho, self.semi_axes[1] * rho), self.angle_deg)
+                         (self.semi_axes[0] * rho, self.semi_axes[1] * rho), self.angle_deg,
+                         None if self.inner is None else self.inner.scaled(rho))
 
 
 #: detected view fields within this fraction of r_max (centre and semi-axes) of their median are one lens's
@@ -143,7 +200,9 @@ def shared_view_fields(view_fields, tolerance: float = MERGE_TOLERANCE) -> list[
     scatter by 1.6 px in x and 1.1 px in y, their mean lies 0.4 px from OCamCalib's, so the calibration
     ``omnisfm reconstruct`` reports has the lens's centre rather than one image's fit, 1.9 px off for the first
     image; theta(r) about it is as good either way, 0.38 / 0.39 deg median); the others (another lens, a
-    failed fit) keep their own. Returns a list as long as ``view_fields``."""
+    failed fit) keep their own. The mean keeps the members' inner ellipse when they all have the same one (the
+    joint detection of :mod:`core.viewfield.inner` gives one lens one), else has none. Returns a list as long
+    as ``view_fields``."""
     vfs = list(view_fields)
     if len(vfs) < 2:
         return vfs
@@ -158,5 +217,7 @@ def shared_view_fields(view_fields, tolerance: float = MERGE_TOLERANCE) -> list[
     first = members[0].angle_deg
     d_angle = np.mean([((v.angle_deg - first + 90.0) % 180.0) - 90.0 for v in members])
     c, a = centres[near].mean(axis=0), axes[near].mean(axis=0)
-    mean = ViewField((float(c[0]), float(c[1])), (float(a[0]), float(a[1])), float(first + d_angle))
+    inners = {v.inner for v in members}
+    mean = ViewField((float(c[0]), float(c[1])), (float(a[0]), float(a[1])), float(first + d_angle),
+                     inners.pop() if len(inners) == 1 else None)
     return [mean if ok else v for v, ok in zip(vfs, near)]
