@@ -268,25 +268,21 @@ def detect_inner_boundary(images, view_field: ViewField, options: InnerOptions =
 
 def with_inner_boundary(view_fields, images, options: InnerOptions = InnerOptions(),
                         reporter=NULL_REPORTER) -> list[ViewField]:
-    """The view fields (one per image, of one camera) with the inner boundary detected jointly over
-    ``images``, when one is found and none is set; the view fields unchanged otherwise. The detection runs
-    about the view fields' median centre and radius (:func:`detect_inner_boundary`)."""
-    vfs = list(view_fields)
-    if not vfs or any(v.inner is not None for v in vfs):
+    """The view fields (one per image) with the inner boundary detected jointly over ``images``
+    (:func:`detect_inner_boundary`), when they are one camera's (all equal, as
+    :func:`core.viewfield.precalibration.shared_view_fields` makes those of one lens), the images have one size,
+    none has an inner ellipse yet and one is found; the view fields unchanged otherwise."""
+    vfs, images = list(view_fields), list(images)
+    if (not vfs or len(images) != len(vfs) or any(v != vfs[0] or v.inner is not None for v in vfs)
+            or len({np.asarray(im).shape[:2] for im in images}) != 1):
         return vfs
-    centre = np.median([v.center for v in vfs], axis=0)
-    axes = np.median([v.semi_axes for v in vfs], axis=0)
-    ref = ViewField((float(centre[0]), float(centre[1])), (float(axes[0]), float(axes[1])), vfs[0].angle_deg)
-    found = detect_inner_boundary(images, ref, options, reporter)
+    found = detect_inner_boundary(images, vfs[0], options, reporter)
     if not found.found:
         return vfs
-    out = []
-    for v in vfs:
-        try:
-            out.append(v.with_inner(found.ellipse))
-        except ViewFieldError:  # an image's own view field that does not hold the camera's inner ellipse
-            out.append(v)
-    return out
+    try:
+        return [v.with_inner(found.ellipse) for v in vfs]
+    except ViewFieldError:  # an inner ellipse the outer one does not hold: none
+        return vfs
 
 
 #: the evidence's confidence in "mirror" grows from 0 at the detection's thresholds to 1 at these values

@@ -55,9 +55,11 @@ def _read(path: Path):
 
 def _view_fields(project: Project, images, reporter: Reporter) -> tuple[list[ViewField], list[str]]:
     """Each image's view field: the project's where set, else detected; the detected ones of one lens are
-    merged into their mean (:func:`core.viewfield.precalibration.shared_view_fields`). Also the warnings
+    merged into their mean (:func:`core.viewfield.precalibration.shared_view_fields`) and given the inner boundary
+    of a mirror found jointly in them (:func:`core.viewfield.inner.with_inner_boundary`). Also the warnings
     about doubtful detections (:func:`core.viewfield.detect.low_confidence_warning`)."""
     from core.viewfield.detect import detect_view_field, low_confidence_warning
+    from core.viewfield.inner import with_inner_boundary
     from core.viewfield.precalibration import shared_view_fields
 
     vfs = [info.view_field for info in project.images]
@@ -70,7 +72,8 @@ def _view_fields(project: Project, images, reporter: Reporter) -> tuple[list[Vie
         doubt = low_confidence_warning(found, project.images[k].path)
         if doubt is not None:
             warnings.append(doubt)
-    for k, vf in zip(detected, shared_view_fields([vfs[k] for k in detected])):
+    merged = with_inner_boundary(shared_view_fields([vfs[k] for k in detected]), [images[k] for k in detected])
+    for k, vf in zip(detected, merged):
         vfs[k] = vf
     return vfs, warnings
 

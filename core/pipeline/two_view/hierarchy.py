@@ -99,8 +99,10 @@ class TwoViewStep:
 # ---- input: view fields and matches -----------------------------------------------------------------------
 def _view_field(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter) -> TwoViewContext:
     """The view field of each image detected (ellipse fit; merged when they agree,
-    :func:`core.viewfield.precalibration.shared_view_fields`), unless given."""
+    :func:`core.viewfield.precalibration.shared_view_fields`; with the inner boundary of a mirror's view field
+    found in both images, :func:`core.viewfield.inner.with_inner_boundary`), unless given."""
     from core.viewfield.detect import detect_view_field, low_confidence_warning
+    from core.viewfield.inner import with_inner_boundary
     from core.viewfield.precalibration import shared_view_fields
 
     if ctx.view_field1 is not None:
@@ -111,7 +113,7 @@ def _view_field(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter
     d2 = detect_view_field(ctx.images[1], reporter=SubReporter(reporter, 0.5, 1.0))
     warnings = tuple(w for w in (low_confidence_warning(d1, "image 1"), low_confidence_warning(d2, "image 2"))
                      if w is not None)
-    vf1, vf2 = shared_view_fields([d1.view_field, d2.view_field])
+    vf1, vf2 = with_inner_boundary(shared_view_fields([d1.view_field, d2.view_field]), ctx.images)
     return ctx.evolve(view_field1=vf1, view_field2=vf2, input_warnings=ctx.input_warnings + warnings)
 
 
