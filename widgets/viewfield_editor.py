@@ -1,11 +1,14 @@
 """The view-field editor: the ellipse over the image with draggable handles, numeric fields, fitting.
 
+A view field has an outer ellipse and, for a mirror, an optional inner one (the camera's reflection,
+:attr:`core.viewfield.precalibration.ViewField.inner`), drawn dashed. "Edit: outer / inner" chooses the ellipse
+the handles, the fields and the fit act on; "Add inner ellipse" / "Remove inner ellipse" are edits too.
 Handles (constant size on screen): the centre (moves the ellipse), the ends of the a and b axes
 (change one semi-axis), and the angle handle on the a axis (turns it). A drag previews live and
-reports ONE ``view_field_edited(ViewField)`` on release. The numeric fields (cx, cy, a, b, angle,
-precalibrated radius r_max = a, Mičušík–Pajdla eq. 4, and the nominal field of view) report one
-edit when editing finishes. "Fit to clicked boundary points" collects clicks on the boundary and
-fits :func:`core.viewfield.fit_ellipse` (>= 5 points); "Detect automatically" only asks
+reports ONE ``view_field_edited(ViewField)`` on release (the whole view field, both ellipses). The numeric
+fields (cx, cy, a, b, angle, precalibrated radius r_max = a, Mičušík–Pajdla eq. 4, and the nominal field of
+view) report one edit when editing finishes. "Fit to clicked boundary points" collects clicks on the boundary
+and fits :func:`core.viewfield.fit_ellipse` (>= 5 points); "Detect automatically" only asks
 (``detect_requested``): the application runs the detection as a job.
 """
 
@@ -16,8 +19,8 @@ import math
 import numpy as np
 from PySide6.QtCore import QPointF, QRectF, Qt, Signal
 from PySide6.QtGui import QAction, QColor, QPainter, QPen, QPolygonF
-from PySide6.QtWidgets import (QDoubleSpinBox, QFormLayout, QGraphicsItem, QHBoxLayout, QLabel,
-                               QPushButton, QToolButton, QVBoxLayout, QWidget)
+from PySide6.QtWidgets import (QButtonGroup, QDoubleSpinBox, QFormLayout, QGraphicsItem, QHBoxLayout, QLabel,
+                               QPushButton, QRadioButton, QToolButton, QVBoxLayout, QWidget)
 
 from core.errors import InputError
 from core.viewfield.fit import fit_ellipse
@@ -29,7 +32,26 @@ HIT_PX = 10.0
 ANGLE_HANDLE_AT = 0.6  # the angle handle sits at this fraction of a along the major axis
 HANDLE_COLOR = QColor(255, 200, 0)
 CLICK_COLOR = QColor(255, 0, 255)
+INNER_COLOR = QColor(0, 220, 255)
 HANDLES = ("centre", "a", "b", "angle")
+TARGETS = ("outer", "inner")
+#: a new inner ellipse: a circle about the outer centre of this fraction of r_max (the zoo's reflection: 0.2)
+NEW_INNER_FRACTION = 0.2
+
+
+def target_ellipse(vf: ViewField | None, target: str) -> ViewField | None:
+    """The ellipse ``target`` ("outer" or "inner") of a view field: the outer one alone, or its inner one."""
+    if vf is None:
+        return None
+    return vf.outer if target == "outer" else vf.inner
+
+
+def with_target(vf: ViewField, target: str, ellipse: ViewField) -> ViewField:
+    """The view field with its ``target`` ellipse replaced by ``ellipse`` (the other one kept); ViewFieldError
+    when the two do not fit together (the inner one not inside the outer one)."""
+    if target == "outer":
+        return ellipse.with_inner(vf.inner)
+    return vf.with_inner(ellipse.outer)
 
 
 def handle_positions(vf: ViewField) -> dict[str, np.ndarray]:
@@ -74,8 +96,15 @@ class _Handles(QGraphicsItem):
     def paint(self, painter: QPainter, option, widget=None) -> None:
         v = self.view
         scale = max(painter.worldTransform().m11(), 1e-9)
-        if v.view_field is not None:
-            pos = handle_positions(v.view_field)
+        if v.view_field is not None and v.view_field.inner is not None:
+            pen = QPen(INNER_COLOR, 2.0, Qt.PenStyle.DashLine)
+            pen.setCosmetic(True)
+            painter.setPen(pen)
+            painter.setBrush(Qt.BrushStyle.NoBrush)
+            painter.drawPolygon(QPolygonF([QPointF(x, y) for x, y in v.view_field.inner.boundary(180)]))
+        edited = target_ellipse(v.view_field, v.target)
+        if edited is not None:
+            pos = handle_positions(edited)
             pen = QPen(HANDLE_COLOR, 1.5)
             pen.setCosmetic(True)
             painter.setPen(pen)
@@ -106,6 +135,7 @@ class ViewFieldView(PyramidImageView):
 
     def __init__(self, parent=None) -> None:
         super().__init__(parent)
+        self.target = "outer"                 # the ellipse the handles act on (TARGETS)
         self.collecting = False
         self.boundary_clicks: list[tuple[float, float]] = []
         self.active_handle: str | None = None
@@ -132,11 +162,21 @@ class ViewFieldView(PyramidImageView):
             self._handles.update()
         self.viewport().update()
 
+    def set_target(self, target: str) -> None:
+        """Choose the ellipse the handles act on: "outer" or "inner"."""
+        if target not in TARGETS:
+            raise ValueError(f"target must be one of {', '.join(TARGETS)}, got {target!r}")
+        self.target = target
+        if self._handles is not None:
+            self._handles.update()
+        self.viewport().update()
+
     def hit_handle(self, scene: QPointF) -> str | None:
-        if self.view_field is None:
+        edited = target_ellipse(self.view_field, self.target)
+        if edited is None:
             return None
         p = np.array([scene.x(), scene.y()])
-        pos = handle_positions(self.view_field)
+        pos = handle_positions(edited)
         d = {name: np.hypot(*(q - p)) * self.zoom for name, q in pos.items()}
         name = min(d, key=d.get)
         return name if d[name] <= HIT_PX else None
@@ -147,7 +187,8 @@ class ViewFieldView(PyramidImageView):
             handle = self.hit_handle(scene)
             if handle is not None and not self.collecting:
                 self.active_handle, self._start = handle, self.view_field
-                self._grab = np.array([scene.x(), scene.y()]) - handle_positions(self.view_field)[handle]
+                self._grab = (np.array([scene.x(), scene.y()])
+                              - handle_positions(target_ellipse(self.view_field, self.target))[handle])
                 event.accept()
                 return
             self._press_at = event.position()
@@ -157,9 +198,10 @@ class ViewFieldView(PyramidImageView):
         if self.active_handle is not None:
             scene = self.mapToScene(event.position().toPoint())
             try:
-                self.set_view_field(dragged(self._start, self.active_handle,
-                                            np.array([scene.x(), scene.y()]), self._grab))
-            except ViewFieldError:
+                moved = dragged(target_ellipse(self._start, self.target), self.active_handle,
+                                np.array([scene.x(), scene.y()]), self._grab)
+                self.set_view_field(with_target(self._start, self.target, moved))
+            except ViewFieldError:  # e.g. the inner ellipse dragged out of the outer one: not shown
                 pass
             event.accept()
             return
@@ -238,10 +280,29 @@ class ViewFieldEditor(QWidget):
         self.fit_button = QPushButton("Fit")
         self.fit_button.setToolTip("Fit an ellipse to the clicked boundary points (at least 5)")
         self.fit_button.clicked.connect(self.fit_clicked_points)
+        self.target_buttons = QButtonGroup(self)
+        targets = QHBoxLayout()
+        targets.addWidget(QLabel("Edit:"))
+        for name, tip in (("outer", "Edit the outer ellipse, the boundary of the view field"),
+                          ("inner", "Edit the inner ellipse of a mirror (the camera's reflection), drawn dashed")):
+            radio = QRadioButton(name)
+            radio.setObjectName(f"vf_target_{name}")
+            radio.setToolTip(tip)
+            radio.setChecked(name == "outer")
+            radio.toggled.connect(lambda on, n=name: on and self.set_target(n))
+            self.target_buttons.addButton(radio)
+            targets.addWidget(radio)
+        self.inner_button = QPushButton("Add inner ellipse")
+        self.inner_button.setObjectName("vf_inner_toggle")
+        self.inner_button.setToolTip("A mirror's view field: add (or remove) the inner ellipse inside which the "
+                                     "camera sees itself; nothing is detected or matched inside it")
+        self.inner_button.clicked.connect(self.toggle_inner)
         self.message = QLabel("")
         self.message.setWordWrap(True)
         self.message.setObjectName("vf_message")
         panel = QVBoxLayout()
+        panel.addLayout(targets)
+        panel.addWidget(self.inner_button)
         panel.addLayout(form)
         for act in (self.detect_action, self.collect_action):
             b = QToolButton()
@@ -271,17 +332,47 @@ class ViewFieldEditor(QWidget):
     def set_view_field(self, vf: ViewField | None) -> None:
         """Show a view field (from the document) in the view and the fields; emits nothing."""
         self.view.set_view_field(vf)
-        values = {} if vf is None else {"cx": vf.center[0], "cy": vf.center[1], "a": vf.semi_axes[0],
-                                        "b": vf.semi_axes[1], "angle": vf.angle_deg, "r_max": vf.r_max}
+        self._show_fields()
+
+    def set_target(self, target: str) -> None:
+        """Edit the "outer" or the "inner" ellipse (handles, fields, fit); emits nothing."""
+        self.view.set_target(target)
+        for radio in self.target_buttons.buttons():
+            radio.blockSignals(True)
+            radio.setChecked(radio.text() == target)
+            radio.blockSignals(False)
+        self._show_fields()
+
+    def _show_fields(self) -> None:
+        vf = self.view.view_field
+        e = target_ellipse(vf, self.view.target)
+        values = {} if e is None else {"cx": e.center[0], "cy": e.center[1], "a": e.semi_axes[0],
+                                       "b": e.semi_axes[1], "angle": e.angle_deg, "r_max": e.r_max}
         for key in ("cx", "cy", "a", "b", "angle", "r_max"):
             spin = self.fields[key]
             spin.blockSignals(True)
-            spin.setEnabled(vf is not None)
-            if vf is not None:
+            spin.setEnabled(e is not None)
+            if e is not None:
                 spin.setValue(values[key])
             else:  # empty, not the numbers of the image shown before
                 spin.clear()
             spin.blockSignals(False)
+        self.inner_button.setEnabled(vf is not None)
+        self.inner_button.setText("Remove inner ellipse" if vf is not None and vf.inner is not None
+                                  else "Add inner ellipse")
+
+    def toggle_inner(self) -> None:
+        """Add an inner ellipse (a circle of NEW_INNER_FRACTION r_max about the outer centre, then edited as
+        the inner one) or remove it: one edit."""
+        vf = self.view.view_field
+        if vf is None:
+            return
+        if vf.inner is not None:
+            self.set_target("outer")
+            self.view_field_edited.emit(vf.outer)
+            return
+        self.set_target("inner")
+        self.view_field_edited.emit(vf.with_inner(ViewField.circle(*vf.center, NEW_INNER_FRACTION * vf.r_max)))
 
     def set_fov(self, fov: float | None) -> None:
         spin = self.fields["fov"]
@@ -298,15 +389,17 @@ class ViewFieldEditor(QWidget):
                 self.fov_edited.emit(value)
             return
         vf = self.view.view_field
-        if vf is None:
+        e = target_ellipse(vf, self.view.target)
+        if e is None:
             return
         f = {k: s.value() for k, s in self.fields.items()}
         try:
             if key == "r_max":
-                k = f["r_max"] / vf.r_max
-                new = ViewField(vf.center, (vf.semi_axes[0] * k, vf.semi_axes[1] * k), vf.angle_deg)
+                k = f["r_max"] / e.r_max
+                new = ViewField(e.center, (e.semi_axes[0] * k, e.semi_axes[1] * k), e.angle_deg)
             else:
                 new = ViewField((f["cx"], f["cy"]), (f["a"], f["b"]), f["angle"])
+            new = with_target(vf, self.view.target, new)
         except ViewFieldError as exc:
             self.message.setText(str(exc))
             return
@@ -329,11 +422,13 @@ class ViewFieldEditor(QWidget):
     def fit_clicked_points(self) -> None:
         """Fit the ellipse to the clicked points and report it as one edit."""
         pts = np.array(self.view.boundary_clicks, float).reshape(-1, 2)
+        target = self.view.target
         try:
-            vf = fit_ellipse(pts)
-        except InputError as exc:
+            fitted = fit_ellipse(pts)
+            vf = fitted if self.view.view_field is None else with_target(self.view.view_field, target, fitted)
+        except (InputError, ViewFieldError) as exc:
             self.message.setText(f"Cannot fit: {exc}")
             return
         self.collect_action.setChecked(False)
-        self.message.setText(f"Fitted to {len(pts)} points")
+        self.message.setText(f"Fitted the {target} ellipse to {len(pts)} points")
         self.view_field_edited.emit(vf)

@@ -173,3 +173,62 @@ def test_large_image_shows_a_small_level_and_clicks_map_to_full_resolution(qtbot
     assert view.zoom == pytest.approx(0.8)
     view.fit()
     assert view.displayed_size == (w, h)
+
+
+def test_inner_ellipse_add_drag_type_remove_each_undoable(qtbot, window, tmp_path):
+    editor = window.editing.viewfield_editor
+    view = editor.view
+    before = _vf(window)
+    assert before.inner is None and editor.inner_button.text() == "Add inner ellipse"
+    qtbot.mouseClick(editor.inner_button, Qt.MouseButton.LeftButton)
+    added = _vf(window)
+    # a circle of 0.2 r_max about the outer centre, now the ellipse the handles and fields act on
+    assert added.outer == before and added.inner == ViewField.circle(*before.center, 0.2 * before.r_max)
+    assert view.target == "inner" and editor.fields["a"].value() == pytest.approx(0.2 * before.r_max)
+    assert editor.inner_button.text() == "Remove inner ellipse"
+    # the dashed inner ellipse is drawn: a pixel on it is cyan-ish, the same pixel without it is not
+    shot = view.viewport().grab().toImage()
+    on = view.mapFromScene(QPointF(before.center[0], before.center[1] - 0.2 * before.r_max))
+    colours = [shot.pixelColor(on.x() + dx, on.y() + dy) for dx in range(-3, 4) for dy in range(-2, 3)]
+    assert any(c.blue() > 200 and c.green() > 180 and c.red() < 90 for c in colours)
+    # drag the inner centre handle: the inner ellipse moves, the outer one stays
+    start = handle_positions(added.inner)["centre"]
+    end = drag(qtbot, view, start, start + [25.0, 10.0], steps=6)
+    moved = _vf(window)
+    assert moved.outer == before
+    np.testing.assert_allclose(moved.inner.center, np.asarray(added.inner.center) + (end - start),
+                               atol=1.5 / view.zoom)
+    # type the inner semi-axis b
+    spin = editor.fields["b"]
+    spin.lineEdit().selectAll()
+    qtbot.keyClicks(spin.lineEdit(), "60")
+    qtbot.keyClick(spin.lineEdit(), Qt.Key.Key_Return)
+    typed = _vf(window)
+    assert typed.inner.semi_axes == pytest.approx((0.2 * before.r_max, 60.0)) and typed.outer == before
+    # editing the outer ellipse keeps the inner one
+    editor.set_target("outer")
+    assert editor.fields["a"].value() == pytest.approx(before.semi_axes[0])
+    spin = editor.fields["cx"]
+    spin.lineEdit().selectAll()
+    qtbot.keyClicks(spin.lineEdit(), f"{before.center[0] + 5:.2f}")
+    qtbot.keyClick(spin.lineEdit(), Qt.Key.Key_Return)
+    assert _vf(window).inner == typed.inner and _vf(window).center[0] == pytest.approx(before.center[0] + 5)
+    qtbot.mouseClick(editor.inner_button, Qt.MouseButton.LeftButton)
+    assert _vf(window).inner is None
+    assert window.undo_stack.count() == 5
+    for expected in (typed.inner, typed.inner, moved.inner, added.inner, None):
+        window.undo_stack.undo()
+        assert _vf(window).inner == expected
+    assert _vf(window) == before and not window.isWindowModified()
+
+
+def test_inner_ellipse_outside_the_outer_is_refused_with_a_message(qtbot, window):
+    editor = window.editing.viewfield_editor
+    qtbot.mouseClick(editor.inner_button, Qt.MouseButton.LeftButton)
+    depth = window.undo_stack.count()
+    spin = editor.fields["a"]
+    spin.lineEdit().selectAll()
+    qtbot.keyClicks(spin.lineEdit(), "900")
+    qtbot.keyClick(spin.lineEdit(), Qt.Key.Key_Return)
+    assert "must be below the outer" in editor.message.text()
+    assert window.undo_stack.count() == depth and _vf(window).inner.r_max == pytest.approx(0.2 * 480)
