@@ -23,6 +23,7 @@ from PySide6.QtWidgets import QFileDialog, QLabel, QMenu, QMessageBox
 from app import recovery
 from app.cli_io import files_under, remove_new_files
 from app.commands_undo import push_edit
+from app.family_default import start_family_evidence
 from core.errors import InputError
 from core.io.images import read_image
 from core.scene.project import Project
@@ -145,6 +146,7 @@ class FileFeatures:
             return False
         self.document.replace(project)
         self.window.statusBar().showMessage(f"Created {project.folder}", 5000)
+        start_family_evidence(self.window)  # the walkthrough starts on the family the images show
         return True
 
     def new_project_dialog(self) -> bool:

@@ -232,3 +232,21 @@ def test_inner_ellipse_outside_the_outer_is_refused_with_a_message(qtbot, window
     qtbot.keyClick(spin.lineEdit(), Qt.Key.Key_Return)
     assert "must be below the outer" in editor.message.text()
     assert window.undo_stack.count() == depth and _vf(window).inner.r_max == pytest.approx(0.2 * 480)
+
+
+@pytest.mark.parametrize("folder, names, family", [
+    ("ocamcalib_kaidan_catadioptric", [f"KaidanOmni{k}.jpg" for k in (1, 5, 9, 13)], "paracatadioptric"),
+    ("ocamcalib_fisheye2", [f"Fisheye2_{k}.jpg" for k in (8, 15)], "fisheye"),
+])
+def test_new_project_starts_the_walkthrough_on_the_family_its_images_show(qtbot, tmp_path, shared_data,
+                                                                          folder, names, family):
+    w = open_window(qtbot)
+    combo = w.walkthrough.panel.family_combo
+    assert combo.currentText() == "fisheye"
+    with qtbot.waitSignal(w.jobs.finished, timeout=120000):
+        assert w.file_features.new_project(tmp_path / "fresh", [shared_data / "omni" / folder / n for n in names])
+    qtbot.waitUntil(lambda: "Camera family" in w.statusBar().currentMessage(), timeout=5000)
+    assert combo.currentText() == family and w.walkthrough.walk.family == family
+    assert ("mirror" if family != "fisheye" else "fisheye") in w.statusBar().currentMessage()
+    combo.setCurrentText("hyperbolic")  # the user can still choose another family
+    assert w.walkthrough.walk.family == "hyperbolic"
