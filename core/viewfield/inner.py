@@ -1,7 +1,7 @@
 """The inner boundary of a mirror's view field, and whether images look like a mirror camera at all.
 
 A catadioptric camera sees itself: in the middle of the mirror's image lies the camera's own reflection (or the
-mirror's holder, or a dark ring), a blob where no scene point is seen (Mičušík–Pajdla §4.1, Fig. 9). The blob is
+mirror's holder, or a dark ring), a blob where no scene point is seen (the mirrors of Mičušík–Pajdla §4.1). The blob is
 fixed while the scene moves through the image, so, as for the outer envelope (:mod:`core.viewfield.joint`), it
 is found on the per-pixel statistics of all images of one camera: on the brightness envelope (the
 ``percentile``-th percentile over the images of their grey levels, :func:`core.viewfield.joint.lens_envelopes`),
@@ -10,15 +10,16 @@ the blob stays dark where every other pixel is lit in some image.
 Detection (:func:`detect_inner_boundary`): rays are cast from the outer view field's centre in the precalibrated
 image (eq. 4). When the envelope about the centre is dark against the image (the median of the disc of radius
 ``CENTRE_FRACTION`` r_max below ``DARK_RATIO`` times the median of the annulus 0.3-0.9 r_max), each ray's first
-crossing of the level ``RISE`` of the way from the centre's level to the ray's surround (the annulus' level, or the
-ray's own where darker) is a coarse edge. The blob's boundary
-is an edge in every image, at one place, and the blob is darker than whatever lies beside it, so the boundary
-is the steepest rise, in a window about the crossing, of the median over the images of their outward grey-level
-derivative (the envelope alone is lifted late where a static dark-grey object touches the blob). Then a robust ellipse (RANSAC circle, then a trimmed fit, :func:`core.viewfield.detect._trimmed_fit`) is
-fitted to those edges. Rays that meet other static dark things (a tripod, the camera's holder) first are left out
-as outliers. The boundary is kept when it is supported (a fraction ``min_support`` of the rays have an edge on
-it), has contrast (the envelope just outside it is at least ``min_contrast`` brighter, relative, than just
-inside), lies about the centre and is of a plausible size.
+crossing of the level ``RISE`` of the way from the centre's level to the ray's surround (the annulus' level, or
+the ray's own where darker) is a coarse edge. The blob's boundary is an edge in every image, at one place, and
+the blob is darker than whatever lies beside it, so the boundary is the steepest rise, in a window about the
+crossing, of the median over the images of their outward grey-level derivative (the envelope alone is lifted
+late where a static dark-grey object touches the blob). A robust ellipse (RANSAC circle, then a trimmed fit,
+:func:`core.viewfield.detect._trimmed_fit`, then refits to the edges on it) is fitted to those edges; rays that
+meet other static dark things first (a tripod, the camera's holder) are left out as outliers. The boundary is
+kept when it is supported (a fraction ``min_support`` of the rays have an edge on it), has contrast (the
+envelope just outside it is at least ``min_contrast`` brighter, relative, than just inside), lies about the
+centre and is of a plausible size.
 
 Evidence (:func:`family_evidence`): an annulus with such a central blob says "mirror"; a lit centre, or no blob
 boundary, says "fisheye". The numbers on the shared images are in ``docs/viewfield/inner.md``.

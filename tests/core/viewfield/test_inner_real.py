@@ -46,7 +46,8 @@ FISHEYE_SETS = ("ocamcalib_fisheye2", "ocamcalib_fisheye190")
 
 
 def _images(shared_data: Path, folder: str) -> list[np.ndarray]:
-    paths = sorted((shared_data / "omni" / folder).glob("*.jpg"), key=lambda p: int("".join(filter(str.isdigit, p.stem))))
+    paths = sorted((shared_data / "omni" / folder).glob("*.jpg"),
+                   key=lambda p: int("".join(filter(str.isdigit, p.stem))))  # by number: 2 before 10
     images = [cv2.imread(str(p)) for p in paths]
     assert paths and all(im is not None for im in images), f"cannot read the images of {folder}"
     return images
