@@ -1,13 +1,15 @@
 """Benchmark of the two-view autocalibration (issue "Two-view autocalibration engine", the numbers).
 
 Prints, per synthetic case (core.synthetic make_two_view, sigma = 0.5 px, 1000 tentative matches, view-field
-radius 480 px, lenses that are not exactly one of the paper's models): the theta(r) error for r <= 0.95 r_max,
-the rotation and translation-direction errors, the inlier F1, the chosen model, wall and CPU seconds, and
-whether the issue's goals are met. Then the whole command (``omnisfm autocalibrate --matches``) on 1000
+radius 480 px; fish-eye lenses that are not exactly one of the paper's models, and the mirrors: hyperbolic
+(the unified model) of several xi, spherical, with sideways, forward and oblique motions): the theta(r) error
+for r <= 0.95 r_max, the rotation and translation-direction errors, the inlier F1, the chosen model, wall and
+CPU seconds, the true translation's angle to the optical axis and whether the degenerate-motion warning fired
+(a false alarm beyond 30 deg), and whether the issue's goals are met. Then the whole command (``omnisfm autocalibrate --matches``) on 1000
 matches with 50 % outliers, and the real pairs of ../shared/data/omni/ocamcalib_fisheye2 against the
 OCamCalib calibration (an independent reader of calib_results.txt below).
 
-Run: .venv/bin/python bench/autocal.py [--quick] [--real-only] [--no-real] [--more | --all] [--seeds N]
+Run: .venv/bin/python bench/autocal.py [--quick] [--real-only] [--no-real] [--mirrors-only] [--more | --all] [--seeds N]
 [--refine guided|off|drop|keep]
 
 ``--seeds N`` runs every real pair with the seeds 0..N-1 (RANSAC sampling, nothing else changes) and prints
@@ -39,6 +41,7 @@ from core.cameras.base import Camera  # noqa: E402
 from core.cameras.registry import make_model  # noqa: E402
 from core.geometry import angle_between_rotations  # noqa: E402
 from core.pipeline.two_view.autocalibrate import TwoViewOptions, autocalibrate_images, autocalibrate_two_view  # noqa: E402
+from core.pipeline.two_view.degeneracy import MOTION_WARNING_PREFIXES  # noqa: E402
 from core.synthetic import box_room, make_two_view, write_matches_json  # noqa: E402
 from core.viewfield.precalibration import ViewField  # noqa: E402
 
@@ -64,10 +67,32 @@ def lens(name: str, fov_deg: float) -> Camera:
     return Camera(model, model.initial_params(R_MAX, tm), VF)
 
 
-def synthetic_case(name: str, fov: float, outliers: float, seed: int, camera: str = "auto") -> dict:
-    cam = lens(name, fov)
+def mirror(name: str, fov_deg: float, xi: float | None = None) -> Camera:
+    """A ground-truth mirror with theta(R_MAX) = fov/2: hyperbolic (the unified model of mirror parameter xi,
+    gamma from the field of view) or spherical (R from it)."""
+    tm = math.radians(fov_deg / 2)
+    model = make_model(name)
+    if name == "hyperbolic":
+        return Camera(model, np.array([xi, R_MAX * (math.cos(tm) + xi) / math.sin(tm)]), VF)
+    return Camera(model, model.initial_params(R_MAX, tm), VF)
+
+
+#: the mirror cases (family, xi, fov, motion), fixed before measuring: xi 0.6-0.9, 200-230 deg; "general" is an
+#: oblique translation in a random direction (47-88 deg from the axis for the seeds 3 and 11)
+MIRROR_CASES = [("hyperbolic", 0.6, 200.0, "sideways"), ("hyperbolic", 0.6, 230.0, "sideways"),
+                ("hyperbolic", 0.75, 215.0, "sideways"), ("hyperbolic", 0.9, 200.0, "sideways"),
+                ("hyperbolic", 0.9, 230.0, "sideways"), ("hyperbolic", 0.6, 215.0, "forward"),
+                ("hyperbolic", 0.9, 215.0, "forward"), ("hyperbolic", 0.75, 200.0, "general"),
+                ("hyperbolic", 0.6, 230.0, "general"), ("hyperbolic", 0.9, 220.0, "general"),
+                ("spherical", None, 200.0, "general"), ("spherical", None, 220.0, "sideways"),
+                ("spherical", None, 230.0, "forward")]
+
+
+def synthetic_case(name: str, fov: float, outliers: float, seed: int, camera: str = "auto",
+                   xi: float | None = None, motion: str = "general") -> dict:
+    cam = mirror(name, fov, xi) if name in ("hyperbolic", "spherical") else lens(name, fov)
     scene = box_room(seed=1, n_surface=4000, n_clutter=800)
-    data = make_two_view(cam, scene, kind="general", sigma=0.5, outlier_fraction=outliers,
+    data = make_two_view(cam, scene, kind=motion, sigma=0.5, outlier_fraction=outliers,
                          n_inliers=int(round(1000 * (1 - outliers))), seed=seed)
     t0, c0 = time.perf_counter(), time.process_time()
     res = autocalibrate_two_view(data.matches, (1280, 1024), VF, fov_deg=fov, camera=camera, seed=0,
@@ -81,7 +106,10 @@ def synthetic_case(name: str, fov: float, outliers: float, seed: int, camera: st
     tdir = math.degrees(math.acos(min(1.0, abs(float(res.t @ data.t)))))
     tp = int(np.sum(res.inlier_mask & data.inlier_mask))
     f1 = 2 * tp / (res.inlier_mask.sum() + data.inlier_mask.sum())
-    return {"lens": name, "fov": fov, "outliers": outliers, "seed": seed, "matches": len(data.matches),
+    motion_warned = any(w.startswith(MOTION_WARNING_PREFIXES) for w in res.warnings)
+    label = name if xi is None else f"{name} {xi:g}"
+    return {"lens": label, "motion": motion, "t_axis_deg": math.degrees(math.acos(min(1.0, abs(float(data.t[2]))))),
+            "motion_warned": motion_warned, "fov": fov, "outliers": outliers, "seed": seed, "matches": len(data.matches),
             "model": res.camera.model.name, "theta_err_deg": th, "rot_err_deg": rot, "t_err_deg": tdir,
             "f1": f1, "wall_s": wall, "cpu_s": cpu, "rms_px": res.rms_reprojection_px,
             "theta_std_at_worst_deg": float(std[worst]), "theta_std_max_deg": float(np.nanmax(std))}
@@ -96,28 +124,41 @@ def goals(row: dict) -> str:
     return "met" if ok else "NOT met"
 
 
-def run_synthetic(quick: bool) -> None:
-    cases = [("equisolid", 200.0), ("stereographic", 190.0), ("stereographic", 220.0),
-             ("kannala_brandt", 180.0), ("kannala_brandt", 200.0), ("equisolid", 220.0)]
+def run_synthetic(quick: bool, mirrors_only: bool = False) -> None:
+    cases = [("equisolid", None, 200.0, "general"), ("stereographic", None, 190.0, "general"),
+             ("stereographic", None, 220.0, "general"), ("kannala_brandt", None, 180.0, "general"),
+             ("kannala_brandt", None, 200.0, "general"), ("equisolid", None, 220.0, "general")]
     seeds = (3,) if quick else (3, 11)
     print("synthetic: sigma 0.5 px, 1000 tentative matches, r_max 480 px, --camera auto")
-    print(f"{'lens':15s} {'fov':>5s} {'out':>4s} {'seed':>4s} {'model':18s} {'theta°':>7s} {'rot°':>7s} "
-          f"{'t°':>6s} {'F1':>6s} {'rms px':>6s} {'wall s':>6s} {'cpu s':>6s} {'std@worst':>9s} {'std max':>7s}  goals")
+    print(f"{'lens':15s} {'motion':8s} {'fov':>5s} {'out':>4s} {'seed':>4s} {'model':18s} {'theta°':>7s} {'rot°':>7s} "
+          f"{'t°':>6s} {'F1':>6s} {'rms px':>6s} {'wall s':>6s} {'cpu s':>6s} {'std@worst':>9s} {'std max':>7s} "
+          f"{'t∠axis':>6s} {'warn':>4s}  goals")
     print("  std@worst: the standard error of theta (deg) from the final adjustment's covariance at the radius of "
-          "the largest theta error; std max: its largest value over r <= 0.95 r_max (the two views' own limit)")
+          "the largest theta error; std max: its largest value over r <= 0.95 r_max (the two views' own limit); "
+          "t∠axis: the true translation's angle to the optical axis (deg); warn: the degenerate-motion warning "
+          "fired (a false alarm when t∠axis > 30)")
+    rows = []
     for outliers in (0.5, 0.8):
-        for name, fov in (cases if outliers == 0.5 else cases[:3]):
+        fisheyes = [] if mirrors_only else (cases if outliers == 0.5 else cases[:3])
+        for name, xi, fov, motion in fisheyes + (MIRROR_CASES if outliers == 0.5 else MIRROR_CASES[1:2] + MIRROR_CASES[8:9]):
             for seed in seeds:
+                label = name if xi is None else f"{name} {xi:g}"
                 try:
-                    row = synthetic_case(name, fov, outliers, seed)
+                    row = synthetic_case(name, fov, outliers, seed, xi=xi, motion=motion)
                 except Exception as exc:  # a benchmark reports failures and goes on
-                    print(f"{name:15s} {fov:5.0f} {outliers:4.1f} {seed:4d} FAILED: {type(exc).__name__}: {exc}")
+                    print(f"{label:15s} {motion:8s} {fov:5.0f} {outliers:4.1f} {seed:4d} FAILED: {type(exc).__name__}: {exc}")
                     continue
-                print(f"{row['lens']:15s} {row['fov']:5.0f} {row['outliers']:4.1f} {row['seed']:4d} "
+                rows.append(row)
+                print(f"{row['lens']:15s} {row['motion']:8s} {row['fov']:5.0f} {row['outliers']:4.1f} {row['seed']:4d} "
                       f"{row['model']:18s} {row['theta_err_deg']:7.3f} {row['rot_err_deg']:7.4f} "
                       f"{row['t_err_deg']:6.3f} {row['f1']:6.4f} {row['rms_px']:6.3f} {row['wall_s']:6.2f} "
-                      f"{row['cpu_s']:6.2f} {row['theta_std_at_worst_deg']:9.3f} {row['theta_std_max_deg']:7.3f}  "
-                      f"{goals(row)}", flush=True)
+                      f"{row['cpu_s']:6.2f} {row['theta_std_at_worst_deg']:9.3f} {row['theta_std_max_deg']:7.3f} "
+                      f"{row['t_axis_deg']:6.1f} {'yes' if row['motion_warned'] else 'no':>4s}  {goals(row)}", flush=True)
+    far = [r for r in rows if r["t_axis_deg"] > 30.0]
+    near = [r for r in rows if r["t_axis_deg"] <= 15.0]
+    print(f"degenerate-motion warning: {sum(r['motion_warned'] for r in far)} false alarms in {len(far)} cases with the "
+          f"translation > 30 deg from the axis; fired in {sum(r['motion_warned'] for r in near)} of {len(near)} cases "
+          f"within 15 deg of it")
 
 
 def run_command(runs: int = 3) -> None:
@@ -312,6 +353,7 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="one seed per case")
     ap.add_argument("--real-only", action="store_true")
     ap.add_argument("--no-real", action="store_true")
+    ap.add_argument("--mirrors-only", action="store_true", help="only the synthetic mirror cases")
     ap.add_argument("--more", action="store_true", help=f"also the pairs {MORE_PAIRS} of the real images")
     ap.add_argument("--all", action="store_true", help="every pair of the 15 real images (105 pairs)")
     ap.add_argument("--seeds", type=int, default=1, help="run every real pair with the seeds 0..N-1 (repeatability)")
@@ -322,8 +364,9 @@ def main() -> None:
                          "their SIFT positions")
     args = ap.parse_args()
     if not args.real_only:
-        run_synthetic(args.quick)
-        run_command()
+        run_synthetic(args.quick, args.mirrors_only)
+        if not args.mirrors_only:
+            run_command()
     if not args.no_real:
         refine = None
         if args.refine != "off":

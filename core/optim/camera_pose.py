@@ -31,6 +31,9 @@ THETA_RANGE = (math.radians(20.0), math.radians(178.0))
 #: well inside (equisolid 0.45-0.5, equi-angular 0.5, stereographic and para-catadioptric <= 0.66);
 #: candidates outside have put (almost) every ray on one cone, a spurious near-zero epipolar error
 SHAPE_RANGE = (0.3, 0.72)
+#: ... except for the families that bend theta(r) further: a hyperbolic mirror of xi = 0.6 at 230 deg has 0.89
+#: (core/cameras/models/hyperbolic.py); its spurious roots lie at xi just above -cos theta_max, 0.97 and more
+SHAPE_RANGES = {"hyperbolic": (0.3, 0.95)}
 
 
 @dataclass(frozen=True)
@@ -85,8 +88,98 @@ def admissible(model: RadialModel, params: np.ndarray, r_max: float,
             th_half, th = (float(v) for v in model.theta(np.array([0.5 * r_max, r_max]), params))
     except (CameraModelError, ValueError, ZeroDivisionError, OverflowError):
         return False
+    lo, hi = SHAPE_RANGES.get(model.family, SHAPE_RANGE)
     return (math.isfinite(th) and math.isfinite(th_half) and theta_range[0] <= th <= theta_range[1]
-            and SHAPE_RANGE[0] * th <= th_half <= SHAPE_RANGE[1] * th)
+            and lo * th <= th_half <= hi * th)
+
+
+class _EpipolarProblem:
+    """The residuals e_i / s_i (K,) px of the module docstring and their Jacobian over
+    x = (the free model parameters, w (3,), a, b) around (params0, R0, t0)."""
+
+    def __init__(self, model: RadialModel, params0: np.ndarray, R0: np.ndarray, t0: np.ndarray,
+                 u1: np.ndarray, u2: np.ndarray, scales: np.ndarray, free: np.ndarray | None = None):
+        self.model = model
+        self.params0 = np.asarray(params0, float)
+        self.R0 = np.asarray(R0, float)
+        self.t0 = np.asarray(t0, float) / np.linalg.norm(t0)
+        P = self.params0.size
+        self.free = np.ones(P, bool) if free is None else np.asarray(free, bool)
+        self.nf = int(self.free.sum())
+        self.basis = tangent_basis(self.t0)
+        self.inv_s = 1.0 / np.asarray(scales, float)
+        u = np.concatenate([u1, u2])
+        self.r = np.linalg.norm(u, axis=1)
+        pos = self.r > 0
+        self.dirs = np.where(pos[:, None], u / np.where(pos, self.r, 1.0)[:, None], 0.0)
+        self.K = len(u1)
+        self.bad = np.full(self.K, 1e3)
+        self._cache: dict = {}
+
+    def x0(self) -> np.ndarray:
+        x = np.zeros(self.nf + 5)
+        x[:self.nf] = self.params0[self.free]
+        return x
+
+    def unpack(self, x: np.ndarray):
+        p = self.params0.copy()
+        p[self.free] = x[:self.nf]
+        R = so3_exp(x[self.nf:self.nf + 3]) @ self.R0
+        t = self.t0 + x[self.nf + 3:self.nf + 5] @ self.basis
+        return p, R, t / np.linalg.norm(t)
+
+    def rays_and_derivatives(self, p: np.ndarray):
+        """Unit rays (2K, 3) and their derivatives (2K, 3, nf) w.r.t. the free parameters, or None."""
+        key = p.tobytes()
+        if key not in self._cache:
+            self._cache.clear()
+            try:
+                with np.errstate(all="ignore"):
+                    theta, _, th_p = self.model.theta_derivatives(self.r, p)
+            except (CameraModelError, ValueError, ZeroDivisionError, OverflowError):
+                theta = None
+            if theta is None or not (np.all(np.isfinite(theta)) and np.all(np.isfinite(th_p))):
+                self._cache[key] = None
+            else:
+                s_t, c_t = np.sin(theta), np.cos(theta)
+                q = np.column_stack([self.dirs * s_t[:, None], c_t])
+                dq_dtheta = np.column_stack([self.dirs * c_t[:, None], -s_t])
+                self._cache[key] = (q, dq_dtheta[:, :, None] * th_p[:, None, self.free])
+        return self._cache[key]
+
+    def residuals(self, x: np.ndarray) -> np.ndarray:
+        p, R, t = self.unpack(x)
+        got = self.rays_and_derivatives(p)
+        if got is None:
+            return self.bad
+        q, K = got[0], self.K
+        return signed_epipolar_angles(skew(t) @ R, q[:K], q[K:]) * self.inv_s
+
+    def jacobian(self, x: np.ndarray) -> np.ndarray:
+        """Model columns: directional differences of e along dq/dp (the rays' analytic derivatives);
+        pose columns: central differences with the rays fixed. Both without re-evaluating theta."""
+        p, R, t = self.unpack(x)
+        got = self.rays_and_derivatives(p)
+        K, nf = self.K, self.nf
+        J = np.zeros((K, nf + 5))
+        if got is None:
+            return J
+        q, dq = got
+        E = skew(t) @ R
+        h = 1e-7
+        for k in range(nf):
+            qp, qm = q + h * dq[:, :, k], q - h * dq[:, :, k]
+            J[:, k] = (signed_epipolar_angles(E, qp[:K], qp[K:])
+                       - signed_epipolar_angles(E, qm[:K], qm[K:])) * self.inv_s / (2 * h)
+        for k in range(5):
+            xp, xm = x.copy(), x.copy()
+            xp[nf + k] += h
+            xm[nf + k] -= h
+            _, Rp, tp = self.unpack(xp)
+            _, Rm, tm = self.unpack(xm)
+            J[:, nf + k] = (signed_epipolar_angles(skew(tp) @ Rp, q[:K], q[K:])
+                            - signed_epipolar_angles(skew(tm) @ Rm, q[:K], q[K:])) * self.inv_s / (2 * h)
+        return J
 
 
 def refine_camera_and_pose(model: RadialModel, params0: np.ndarray, R0: np.ndarray, t0: np.ndarray,
@@ -98,101 +191,43 @@ def refine_camera_and_pose(model: RadialModel, params0: np.ndarray, R0: np.ndarr
     ``free`` (P,) bool selects the model parameters to optimise (default all). Returns the start
     when the optimiser fails or leaves the admissible domain (``success`` False).
     """
-    params0 = np.asarray(params0, float)
-    R0 = np.asarray(R0, float)
-    t0 = np.asarray(t0, float) / np.linalg.norm(t0)
-    P = params0.size
-    free = np.ones(P, bool) if free is None else np.asarray(free, bool)
-    nf = int(free.sum())
-    basis = tangent_basis(t0)
-    inv_s = 1.0 / np.asarray(scales, float)
-    lo_p, hi_p = model_bounds(model, P)
-
-    def unpack(x: np.ndarray):
-        p = params0.copy()
-        p[free] = x[:nf]
-        R = so3_exp(x[nf:nf + 3]) @ R0
-        t = t0 + x[nf + 3:nf + 5] @ basis
-        return p, R, t / np.linalg.norm(t)
-
-    u = np.concatenate([u1, u2])
-    r = np.linalg.norm(u, axis=1)
-    pos = r > 0
-    dirs = np.where(pos[:, None], u / np.where(pos, r, 1.0)[:, None], 0.0)
-    K = len(u1)
-    bad = np.full(K, 1e3)
-    cache: dict = {}
-
-    def rays_and_derivatives(p: np.ndarray):
-        """Unit rays (2K, 3) and their derivatives (2K, 3, nf) w.r.t. the free parameters, or None."""
-        key = p.tobytes()
-        if key not in cache:
-            cache.clear()
-            try:
-                with np.errstate(all="ignore"):
-                    theta, _, th_p = model.theta_derivatives(r, p)
-            except (CameraModelError, ValueError, ZeroDivisionError, OverflowError):
-                theta = None
-            if theta is None or not (np.all(np.isfinite(theta)) and np.all(np.isfinite(th_p))):
-                cache[key] = None
-            else:
-                s_t, c_t = np.sin(theta), np.cos(theta)
-                q = np.column_stack([dirs * s_t[:, None], c_t])
-                dq_dtheta = np.column_stack([dirs * c_t[:, None], -s_t])
-                cache[key] = (q, dq_dtheta[:, :, None] * th_p[:, None, free])
-        return cache[key]
-
-    def residuals(x: np.ndarray) -> np.ndarray:
-        p, R, t = unpack(x)
-        got = rays_and_derivatives(p)
-        if got is None:
-            return bad
-        q = got[0]
-        return signed_epipolar_angles(skew(t) @ R, q[:K], q[K:]) * inv_s
-
-    def jacobian(x: np.ndarray) -> np.ndarray:
-        """Model columns: directional differences of e along dq/dp (the rays' analytic derivatives);
-        pose columns: central differences with the rays fixed. Both without re-evaluating theta."""
-        p, R, t = unpack(x)
-        got = rays_and_derivatives(p)
-        J = np.zeros((K, nf + 5))
-        if got is None:
-            return J
-        q, dq = got
-        E = skew(t) @ R
-        h = 1e-7
-        for k in range(nf):
-            qp, qm = q + h * dq[:, :, k], q - h * dq[:, :, k]
-            J[:, k] = (signed_epipolar_angles(E, qp[:K], qp[K:])
-                       - signed_epipolar_angles(E, qm[:K], qm[K:])) * inv_s / (2 * h)
-        for k in range(5):
-            xp, xm = x.copy(), x.copy()
-            xp[nf + k] += h
-            xm[nf + k] -= h
-            _, Rp, tp = unpack(xp)
-            _, Rm, tm = unpack(xm)
-            J[:, nf + k] = (signed_epipolar_angles(skew(tp) @ Rp, q[:K], q[K:])
-                            - signed_epipolar_angles(skew(tm) @ Rm, q[:K], q[K:])) * inv_s / (2 * h)
-        return J
-
-    x0 = np.zeros(nf + 5)
-    x0[:nf] = params0[free]
-    lo = np.concatenate([lo_p[free], np.full(5, -np.inf)])
-    hi = np.concatenate([hi_p[free], np.full(5, np.inf)])
-    x0 = np.clip(x0, lo, hi)
-    start_cost = float(np.sum(_soft_l1(residuals(x0), f_scale_px)))
+    problem = _EpipolarProblem(model, params0, R0, t0, u1, u2, scales, free)
+    nf = problem.nf
+    lo_p, hi_p = model_bounds(model, problem.params0.size)
+    lo = np.concatenate([lo_p[problem.free], np.full(5, -np.inf)])
+    hi = np.concatenate([hi_p[problem.free], np.full(5, np.inf)])
+    x0 = np.clip(problem.x0(), lo, hi)
+    start_cost = float(np.sum(_soft_l1(problem.residuals(x0), f_scale_px)))
     try:
-        res = least_squares(residuals, x0, jac=jacobian, bounds=(lo, hi), loss="soft_l1",
+        res = least_squares(problem.residuals, x0, jac=problem.jacobian, bounds=(lo, hi), loss="soft_l1",
                             f_scale=f_scale_px, x_scale="jac", max_nfev=max_nfev, method="trf")
         x = res.x
         cost = 2.0 * float(res.cost)
     except (ValueError, np.linalg.LinAlgError):
         x, cost = x0, math.inf
-    p, R, t = unpack(x)
+    p, R, t = problem.unpack(x)
     if not (np.all(np.isfinite(x)) and cost <= start_cost and admissible(model, p, r_max, theta_range)):
-        p, R, t = unpack(x0)
+        p, R, t = problem.unpack(x0)
         return Refined(p, R, t, skew(t) @ R, start_cost, False)
     return Refined(p, R, t, skew(t) @ R, cost, True)
+
+
+def camera_params_std(model: RadialModel, params: np.ndarray, R: np.ndarray, t: np.ndarray,
+                      u1: np.ndarray, u2: np.ndarray, scales: np.ndarray, sigma_px: float) -> np.ndarray:
+    """Standard deviations (P,) of the model parameters ``params`` (P,) at the relative pose (R (3, 3), t (3,))
+    fitted to inlier points u1, u2 (K, 2) with scales (K,) rad/px: the Gauss-Newton covariance
+    sigma_px² (JᵀJ)⁻¹ of the residuals of the module docstring over the parameters and the pose (5), its model
+    block's diagonal. ``inf`` for a parameter the matches do not determine (JᵀJ singular there)."""
+    if not sigma_px > 0:
+        raise ValueError(f"camera_params_std needs a positive sigma_px, got {sigma_px!r}")
+    problem = _EpipolarProblem(model, params, R, t, u1, u2, scales)
+    J = problem.jacobian(problem.x0())
+    if not np.any(J):
+        raise CameraModelError(f"{model.name}: parameters {np.asarray(params).tolist()} give no rays to differentiate")
+    cov = np.linalg.pinv(J.T @ J, rcond=1e-12, hermitian=True)
+    var = np.diag(cov)[:problem.nf]
+    std = sigma_px * np.sqrt(np.maximum(var, 0.0))
+    return np.where(var > 0, std, np.inf)
 
 
 def _soft_l1(e: np.ndarray, f_scale: float) -> np.ndarray:

@@ -81,6 +81,15 @@ MAX_NFA = 1.0
 DOUBTFUL_NFA = 1e-6
 
 
+def log10_nfa(n_matches: int, n_inliers: int, chance: float, sample_size: int, n_tests: int) -> float:
+    """log10 of the NFA of :func:`inliers_against_chance`, finite also where the NFA underflows (the tail's
+    first term bounds it there), so that the significance of two results can be compared."""
+    extra, rest = int(n_inliers) - int(sample_size), max(int(n_matches) - int(sample_size), 0)
+    # P[X >= extra] >= P[X = extra], whose logarithm stays finite where the tail's underflows (the two agree there)
+    tail = 0.0 if extra <= 0 else max(float(binom.logsf(extra - 1, rest, chance)), float(binom.logpmf(extra, rest, chance)))
+    return math.log10(max(int(n_tests), 1)) + tail / math.log(10.0)
+
+
 def inliers_against_chance(n_matches: int, n_inliers: int, chance: float, sample_size: int, n_tests: int,
                            threshold_px: float) -> tuple[Verdict, float]:
     """The inliers against chance: (verdict, NFA).
@@ -95,9 +104,7 @@ def inliers_against_chance(n_matches: int, n_inliers: int, chance: float, sample
     if not (0.0 <= chance <= 1.0) or n <= 0 or not 0 <= k <= n:
         raise VerdictError(f"inliers_against_chance needs 0 <= inliers <= matches and chance in [0, 1], got "
                            f"{k} of {n}, chance {chance!r}")
-    extra = k - s
-    tail = 1.0 if extra <= 0 else float(binom.sf(extra - 1, max(n - s, 0), chance))
-    nfa = max(int(n_tests), 1) * tail
+    nfa = 10.0 ** log10_nfa(n, k, chance, s, n_tests)
     expected = n * chance
     nfa_words = f"{nfa:.2g}" if nfa > 0 else "under 1e-300"
     words = (f"{k} of {n} matches lie within {threshold_px:.2f} px of their epipolar curves, where a random "

@@ -31,6 +31,10 @@ SIDEWAYS_ANGLE_DEG = 30.0
 EQ23_RATIO = 0.1
 
 
+#: the first words of the warnings of :func:`check_motion` (a later check replaces an earlier one's)
+MOTION_WARNING_PREFIXES = ("degenerate motion:", "near-degenerate motion:")
+
+
 @dataclass(frozen=True)
 class MotionCheck:
     """axis_angle_deg: angle between t and the optical axis (0..90, sign-free); forward, sideways;
@@ -68,6 +72,11 @@ def check_motion(t: np.ndarray, u1: np.ndarray, u2: np.ndarray, r_max: float) ->
         warnings.append(f"near-degenerate motion: eq. (23) holds for the inliers (relative RMS {ratio:.3f} "
                         f"< {EQ23_RATIO}): the camera model may be determined only up to an additive constant")
     return MotionCheck(axis_angle, forward, sideways, ratio, tuple(warnings))
+
+
+def replace_motion_warnings(warnings: tuple[str, ...], check: MotionCheck) -> tuple[str, ...]:
+    """``warnings`` without those of an earlier :func:`check_motion`, followed by those of ``check``."""
+    return tuple(w for w in warnings if not w.startswith(MOTION_WARNING_PREFIXES)) + check.warnings
 
 
 #: the triangulated scene is "planar" when 90 % of its points lie within this fraction of their

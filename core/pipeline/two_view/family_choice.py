@@ -12,6 +12,13 @@ Lower is better. Here e_i is the square root of eq. (11) converted to pixels by 
 pixel-to-angle scale of the candidate's own camera (:mod:`core.cameras.angle_scale`); the cap ρ makes
 outliers cost the same under every model, so the criterion compares how well each model explains the
 inliers against its number of parameters.
+
+The hyperbolic family contains the para-catadioptric one (xi = 1, gamma = a,
+:mod:`core.cameras.models.hyperbolic`), and a stereographic fish-eye has the same theta(r). A hyperbolic result
+whose xi is not distinguishable from 1 (|1 - xi| within XI_SIGMAS standard deviations, the Gauss-Newton ones of
+:func:`core.optim.camera_pose.camera_params_std` at the assumed noise) is the para-catadioptric model, already a
+candidate: it is no evidence of a mirror and is left out (:func:`parabola_in_disguise`), so that the simpler
+families compete on their own.
 """
 
 from __future__ import annotations
@@ -21,11 +28,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from core.pipeline.two_view.state import TwoViewState
 from core.cameras.angle_scale import match_scales
+from core.optim.camera_pose import camera_params_std
+from core.pipeline.two_view.state import TwoViewState
 
 R_DIM, D_DIM, LAMBDA3 = 4, 3, 2.0
 POSE_PARAMS = 5
+#: standard deviations within which a hyperbolic xi counts as 1 (the para-catadioptric model): the two-sided
+#: 95 % test of the nested hypothesis xi = 1
+XI_SIGMAS = 2.0
 
 
 def gric(residuals_px: np.ndarray, sigma_px: float, n_params: int) -> float:
@@ -53,6 +64,24 @@ def state_gric(state: TwoViewState) -> float:
     cam = state.camera
     scales = match_scales(state.camera_for(1), state.camera_for(2), state.matches)
     return gric(state.residuals / scales, state.sigma_px, POSE_PARAMS + len(cam.params))
+
+
+def parabola_in_disguise(state: TwoViewState) -> str | None:
+    """Why the hyperbolic ``state`` is the para-catadioptric model (module docstring), or None when its xi differs
+    from 1 by more than XI_SIGMAS standard deviations (or the state is not of the hyperbolic family)."""
+    cam = state.camera
+    if cam.model.family != "hyperbolic" or "xi" not in cam.model.param_names:
+        return None
+    mask = state.inlier_mask
+    scales = match_scales(state.camera_for(1), state.camera_for(2), state.matches)
+    i = cam.model.param_names.index("xi")
+    xi = float(cam.params[i])
+    std = float(camera_params_std(cam.model, cam.params, state.R, state.t, state.u1[mask], state.u2[mask],
+                                  scales[mask], state.sigma_px)[i])
+    if abs(1.0 - xi) > XI_SIGMAS * std:
+        return None
+    return (f"hyperbolic: xi = {xi:.4f} +- {std:.4f} is within {XI_SIGMAS:g} standard deviations of 1, "
+            f"the para-catadioptric model (already a candidate)")
 
 
 def choose_by_gric(states: dict[str, TwoViewState]) -> Choice:

@@ -13,7 +13,9 @@ The hierarchy of each family (§4.2.2; :mod:`core.pipeline.two_view.steps`):
   central zone out of the later samples) -> one-parameter linear (eq. 16, 9-point QEP);
 * fish-eye: -> one-parameter nonlinear (eq. 17, 9-point QEP) -> two-parameter (eq. 15, 15-point QEP);
 * para-catadioptric: -> para-catadioptric (9-point quartic PEP, §4.1.1);
-* hyperbolic: -> para-catadioptric -> hyperbolic (unified model, 15-point QEP of the linearisation eq. 19);
+* hyperbolic: -> para-catadioptric -> hyperbolic at the nominal field of view (xi alone, 9-point QEP searched over
+  the domain of xi) -> hyperbolic (unified model, 15-point QEP of the linearisation eq. 19); each mirror step
+  makes the motion check again with its own translation;
 * ``auto`` runs the three and keeps the family with the lowest GRIC (:mod:`core.pipeline.two_view.family_choice`);
   a family whose steps fail is left out (its error becomes a warning).
 
@@ -52,7 +54,7 @@ from core.pipeline.two_view import steps
 from core.pipeline.two_view.context import (Estimate, MatchRefinement, TwoViewContext, TwoViewOptions,
                                             TwoViewResult)
 from core.pipeline.two_view.degeneracy import check_motion, coverage_warning, small_parallax_warning
-from core.pipeline.two_view.family_choice import choose_by_gric
+from core.pipeline.two_view.family_choice import choose_by_gric, parabola_in_disguise, state_gric
 from core.pipeline.two_view import judges
 from core.pipeline.two_view.influence import INFLUENCE_LIMIT, theta_influence
 from core.pipeline.two_view.lens_choice import FISHEYE_LADDER, adjust_candidate, select_lens_model
@@ -231,21 +233,50 @@ def _hierarchy_step(step: Callable, reads: str, writes: str) -> Run:
 
 def _family_choice(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter) -> TwoViewContext:
     """``auto``: the family whose final state has the lowest GRIC; the other families' records are kept
-    (their names prefixed "(not chosen)"), a failed family's error becomes a warning."""
+    (their names prefixed "(not chosen)"), a failed family's error becomes a warning. Left out of the choice,
+    with a warning: a family whose inliers are not more than chance (:func:`judges.chance_verdict`; unless every
+    family's are not) and a hyperbolic result whose xi is 1 within its uncertainty
+    (:func:`core.pipeline.two_view.family_choice.parabola_in_disguise`)."""
     failed = dict(ctx.failed)
     for family in FAMILIES:   # a family whose first step failed has failed as a whole (hyperbolic after para)
         if family == "hyperbolic" and "paracatadioptric" in failed and family not in failed:
             failed[family] = failed["paracatadioptric"].replace("paracatadioptric:", "hyperbolic:", 1)
     finals = {f: ctx.hierarchy[f] for f in FAMILIES if f in ctx.hierarchy and f not in failed}
+    candidates = dict(finals)
     errors = [failed[f] for f in FAMILIES if f in failed]
     if not finals:
         raise EstimationError("every camera family failed: " + "; ".join(errors))
+    # a family whose result is not more than chance (its own verdict fails) is left out, unless all are
+    by_chance = {f: judges.chance_verdict(st, options) for f, st in finals.items()}
+    if any(not v.failed for v, _ in by_chance.values()):
+        for f, (v, _) in by_chance.items():
+            if v.failed:
+                errors.append(f"{f}: " + "; ".join(v.reasons))
+                del finals[f]
+    if "hyperbolic" in finals and len(finals) > 1:
+        disguised = parabola_in_disguise(finals["hyperbolic"])
+        if disguised is not None:
+            errors.append(disguised)
+            del finals["hyperbolic"]
     choice = choose_by_gric(finals)
+    # the GRIC winner must also be the most significant against chance: a lower GRIC bought with inliers that
+    # random matches also give (a band widened to all rays on one cone) is no better model
+    while len(finals) > 1:
+        nfa = {f: by_chance[f][1] for f in finals}
+        most = min(nfa, key=nfa.__getitem__)
+        if nfa[choice.family] <= nfa[most]:
+            break
+        errors.append(f"{choice.family}: lowest GRIC, but its inliers are less significant against chance than "
+                      f"those of {most} (NFA 10^{nfa[choice.family]:.0f} against 10^{nfa[most]:.0f})")
+        del finals[choice.family]
+        choice = choose_by_gric(finals)
+    # every candidate's GRIC is reported, also of those left out (the reason names who competed)
+    choice = replace(choice, scores={f: choice.scores.get(f, state_gric(st)) for f, st in candidates.items()})
     final = choice.state
     for e in errors:
         final = final.with_warning(f"camera family left out: {e}")
     start = ctx.hierarchy["shared"]
-    others = [rec for fam, st in finals.items() if fam != choice.family for rec in st.steps[len(start.steps):]]
+    others = [rec for fam, st in candidates.items() if fam != choice.family for rec in st.steps[len(start.steps):]]
     final = final.evolve(steps=final.steps + tuple(dict(rec, name=f"(not chosen) {rec['name']}") for rec in others))
     reporter.update(1.0, choice.reason)
     return ctx.evolve(state=final, choice=choice, failed=failed)
@@ -689,9 +720,12 @@ TWO_VIEW_STEPS: tuple[TwoViewStep, ...] = (
     TwoViewStep("para", "Para-catadioptric (§4.1.1)",
                 _hierarchy_step(steps.paracatadioptric_step, "shared", "paracatadioptric"), ("auto",) + MIRRORS,
                 HIERARCHY_OPTIONS, ("hierarchy",), "calibration", judge=judges.judge_hierarchy("shared")),
-    TwoViewStep("hyperbolic", "Hyperbolic (unified model)",
-                _hierarchy_step(steps.hyperbolic_step, "paracatadioptric", "hyperbolic"), ("auto", "hyperbolic"),
+    TwoViewStep("hyperbolic_fov", "Hyperbolic at the field of view (xi, 9-point)",
+                _hierarchy_step(steps.hyperbolic_fov_step, "paracatadioptric", "hyperbolic"), ("auto", "hyperbolic"),
                 HIERARCHY_OPTIONS, ("hierarchy",), "calibration", judge=judges.judge_hierarchy("paracatadioptric")),
+    TwoViewStep("hyperbolic", "Hyperbolic (unified model)",
+                _hierarchy_step(steps.hyperbolic_step, "hyperbolic", "hyperbolic"), ("auto", "hyperbolic"),
+                HIERARCHY_OPTIONS, ("hierarchy",), "calibration", judge=judges.judge_hierarchy("hyperbolic")),
     TwoViewStep("family_choice", "Camera family by GRIC", _family_choice, ("auto",), ("sigma_px",),
                 ("hierarchy", "failed"), "calibration", judge=judges.judge_family_choice),
     TwoViewStep("triangulation", "Triangulation", _triangulation, ALL, ("min_parallax_deg",), ("state",),

@@ -25,7 +25,7 @@ from core.pipeline.two_view.degeneracy import coverage_warning
 from core.pipeline.two_view.state import TwoViewState
 from core.pipeline.two_view.structure import rescore
 from core.pipeline.verdict import (DOUBTFUL, GOOD, Verdict, combine, coverage, fit_against_previous,
-                                   inliers_against_chance, motion, undetermined_parameters, STILL_PX)
+                                   inliers_against_chance, log10_nfa, motion, undetermined_parameters, STILL_PX)
 
 #: the matches of the largest minimal sample of the hierarchy (the 15-point QEPs of eq. 15 and of the hyperbolic
 #: step), taken as fitted by construction in the chance test of every step (the conservative choice)
@@ -67,6 +67,17 @@ def inliers_verdict(state: TwoViewState, camera, R, t, mask, threshold_px: float
 def _threshold(state: TwoViewState) -> float:
     return float(next(r["threshold_px"] for r in reversed(state.steps) if "threshold_px" in r
                       and not r["name"].startswith("(not chosen)")))
+
+
+def chance_verdict(state: TwoViewState, options: TwoViewOptions) -> tuple[Verdict, float]:
+    """The inliers of a hierarchy's state against chance at its last step's threshold (as :func:`inliers_verdict`)
+    and the log10 of their NFA (:func:`core.pipeline.verdict.log10_nfa`): the tests by which ``auto`` leaves a
+    family out of the family choice."""
+    thr = _threshold(state)
+    chance = chance_of(state, state.camera, state.R, state.t, thr, int(options.seed))
+    args = (state.n_matches, int(np.sum(state.inlier_mask)), chance, HIERARCHY_SAMPLE, options.steps.max_iterations)
+    verdict, _ = inliers_against_chance(*args, thr)
+    return verdict, log10_nfa(*args)
 
 
 def _changed(before: TwoViewContext, after: TwoViewContext) -> tuple[str, TwoViewState] | None:
@@ -196,6 +207,6 @@ def overall_verdict(verdicts: dict, family: str) -> Verdict:
     return combine(*(v for v in rows if v.status != GOOD))     # only what is doubtful or failed
 
 
-__all__ = ["CHANCE_PERMUTATIONS", "FAMILY_ROWS", "HIERARCHY_SAMPLE", "chance_of", "inliers_verdict", "judge_adjustment",
+__all__ = ["CHANCE_PERMUTATIONS", "FAMILY_ROWS", "HIERARCHY_SAMPLE", "chance_of", "chance_verdict", "inliers_verdict", "judge_adjustment",
            "judge_family_choice", "judge_guided", "judge_hierarchy", "judge_input", "judge_multi_view",
            "judge_noncentral", "judge_result", "judge_second", "judge_triangulation", "motion_of", "overall_verdict"]

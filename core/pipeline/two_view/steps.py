@@ -41,12 +41,13 @@ from core.geometry.rotations import skew
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
 from core.features.consensus import prosac_scores
 from core.optim.camera_pose import admissible, refine_camera_and_pose
+from core.pipeline.two_view.degeneracy import check_motion, replace_motion_warnings
 from core.pipeline.two_view.state import TwoViewState
 from core.cameras.angle_scale import CHI2_2DOF_99, match_scales
 from core.robust.estimators import (EssentialOnRaysEstimator, ParacatadioptricEstimator, PixelScaledEstimator,
                                     RadialQepEstimator)
 from core.robust.ransac import RansacOptions, ransac
-from core.robust.samplers import BucketingSampler, ProsacSampler
+from core.robust.samplers import BucketingSampler, ProsacSampler, UniformSampler
 from core.solvers.errors import SolverError
 from core.solvers.paracatadioptric_9pt import ParacatadioptricOptions
 from core.solvers.radial_qep import RadialProblem, RadialQepOptions
@@ -123,16 +124,19 @@ class SubsetSampler:
 
 
 def make_sampler(state: TwoViewState, options: StepOptions, candidates: np.ndarray | None = None,
-                 prosac: bool = False):
+                 prosac: bool = False, zones: bool = True):
     """The sampler over ``candidates`` (indices, default all matches).
 
     ``prosac``: PROSAC ordered by the neighbourhood consensus (and the matcher's scores, if any;
     :mod:`core.features.consensus`) -- for the outlier-heavy first step. Otherwise the bucketing sampler
-    of §4.3: three equal-area zones, the central disc left out for sideways motion (Theorem 2).
+    of §4.3: three equal-area zones, the central disc left out for sideways motion (Theorem 2); without
+    ``zones``, uniform over the candidates.
     """
     idx = np.arange(state.n_matches) if candidates is None else np.asarray(candidates, int)
     m = state.matches[idx]
-    if prosac:
+    if not zones:
+        inner = UniformSampler(len(idx))
+    elif prosac:
         scores = None if state.scores is None else state.scores[idx]
         inner = ProsacSampler(prosac_scores(m, scores))
     else:
@@ -243,13 +247,14 @@ def zero_parameter_step(state: TwoViewState, options: StepOptions = StepOptions(
     return state.evolve(camera=camera, E=E, R=R, t=t, inlier_mask=mask, residuals=res).with_record(rec)
 
 
-def convert_camera(camera: Camera, model_name: str, theta_max: float) -> Camera:
+def convert_camera(camera: Camera, model_name: str, theta_max: float, constants: dict | None = None) -> Camera:
     """The previous camera expressed in ``model_name`` (least squares on theta(r)); eq. (17) models get
-    theta_max = theta(r_max) of the previous camera. Falls back to the model's initial parameters."""
+    theta_max = theta(r_max) of the previous camera unless ``constants`` give it. Falls back to the model's
+    initial parameters."""
     try:
-        new, _ = fit_model(camera, model_name)
+        new, _ = fit_model(camera, model_name, **(constants or {}))
     except (CameraModelError, ValueError, FloatingPointError):
-        model = make_model(model_name)
+        model = make_model(model_name, **(constants or {}))
         return Camera(model, model.initial_params(camera.r_max, theta_max), camera.view_field)
     # a parameter without first-order effect (the arcsine models' b at 0) would never move: restart it
     r = np.linspace(0.0, camera.r_max, 33)
@@ -270,10 +275,20 @@ def theta_range_of(state: TwoViewState) -> tuple[float, float]:
     return (0.7 * state.theta_max, min(1.3 * state.theta_max, math.radians(178.0)))
 
 
-def pep_estimator(state: TwoViewState, camera: Camera):
+#: the first linearisation points of a QEP besides the previous step's estimate (deg of theta(r) change,
+#: :class:`core.solvers.radial_qep.RadialQepOptions`): a warm start needs two near ones
+WARM_START_ANGLES_DEG = (-3.0, 3.0)
+#: ... and a parameter the previous model held fixed (the mirror's xi, fixed at 1 by the parabola) is
+#: searched over its domain: the theta(r) of a 230 deg hyperbolic mirror of xi = 0.6 is 25 deg from the
+#: parabola's of the same field of view
+DOMAIN_START_ANGLES_DEG = (-48.0, -24.0, -12.0, -6.0, -3.0, 3.0, 6.0, 12.0, 24.0, 48.0)
+
+
+def pep_estimator(state: TwoViewState, camera: Camera, start_angles_deg: tuple[float, ...] = WARM_START_ANGLES_DEG):
     """The minimal-solver RANSAC estimator of the camera's model (core/robust/estimators/), or None:
     paracatadioptric -> the 9-point quartic PEP; one free parameter -> the 9-point QEP, two -> the
-    15-point QEP (eqs. 19-21), both linearised at the camera's parameters; more parameters -> None."""
+    15-point QEP (eqs. 19-21), both linearised at the camera's parameters and at the points
+    ``start_angles_deg`` away; more parameters -> None."""
     name = camera.model.name
     u1, u2 = state.u1, state.u2
     if name == "paracatadioptric":
@@ -290,11 +305,13 @@ def pep_estimator(state: TwoViewState, camera: Camera):
         return None
     # linearised at the previous step's estimate: two extra start points suffice (the solver's default
     # four serve a cold start)
-    return RadialQepEstimator(problem, u1, u2, RadialQepOptions(start_angles_deg=(-3.0, 3.0), iterations=6))
+    return RadialQepEstimator(problem, u1, u2, RadialQepOptions(start_angles_deg=start_angles_deg, iterations=6))
 
 
 def radial_step(state: TwoViewState, model_name: str, name: str, options: StepOptions = StepOptions(),
-                reporter: Reporter = NULL_REPORTER, slack_deg: float = 0.0) -> TwoViewState:
+                reporter: Reporter = NULL_REPORTER, slack_deg: float = 0.0,
+                start_angles_deg: tuple[float, ...] = WARM_START_ANGLES_DEG, zones: bool = True,
+                constants: dict | None = None) -> TwoViewState:
     """One step of the hierarchy with the registry model ``model_name`` (module docstring).
 
     With a minimal solver for the model: RANSAC over samples of the previous inliers, scored on all
@@ -302,13 +319,16 @@ def radial_step(state: TwoViewState, model_name: str, name: str, options: StepOp
     Without one (models of three or more parameters): ``refine_and_rescore`` from the converted
     previous camera. The solver's hypothesis and the converted previous estimate are both refined and
     the better by MSAC at the noise threshold (pixels) is kept, so a step never makes things worse.
+    ``start_angles_deg``: the solver's first linearisation points; ``zones``: sample the previous inliers by
+    the zones of §4.3 (else uniformly, :func:`make_sampler`); ``constants``: of the new model (default: those of
+    :func:`convert_camera`).
     """
     if state.camera is None or state.inlier_mask is None:
         raise EstimationError(f"{name}: needs the result of an earlier step")
     t0 = time.perf_counter()
-    camera = convert_camera(state.camera, model_name, state.theta_max)
+    camera = convert_camera(state.camera, model_name, state.theta_max, constants)
     R, t, mask = state.R, state.t, state.inlier_mask
-    estimator = pep_estimator(state, camera)
+    estimator = pep_estimator(state, camera, start_angles_deg)
     if estimator is not None:
         estimator = PixelScaledEstimator(
             estimator, state.camera_for(1, camera), state.camera_for(2, camera), state.matches,
@@ -324,7 +344,7 @@ def radial_step(state: TwoViewState, model_name: str, name: str, options: StepOp
                               max_iterations=options.pep_max_iterations, seed=options.seed,
                               time_limit_seconds=options.pep_time_limit_seconds, local_optimization=False)
         result = ransac(estimator, state.n_matches, ropts,
-                        make_sampler(state, options, np.flatnonzero(state.inlier_mask)), sub)
+                        make_sampler(state, options, np.flatnonzero(state.inlier_mask), zones=zones), sub)
         iterations = result.iterations
         if result.found and result.n_inliers >= options.min_inliers:
             try:
@@ -367,11 +387,35 @@ def two_parameter_step(state, options=StepOptions(), reporter=NULL_REPORTER):
     return radial_step(state, "fisheye_asin", "two-parameter (eq. 15)", options, reporter)
 
 
+def with_motion_check(state: TwoViewState) -> TwoViewState:
+    """The state with the motion check (:func:`core.pipeline.two_view.degeneracy.check_motion`: its warnings and
+    the sideways flag of the sampler) made again with its own translation and inliers. The mirror steps make it:
+    the zero-parameter model is far from a mirror's theta(r) (50 deg at 230 deg, xi = 0.6), and its translation
+    with it (measured 8 deg from the axis where the true one is 60 deg)."""
+    mask = state.inlier_mask
+    check = check_motion(state.t, state.u1[mask], state.u2[mask], state.r_max)
+    return state.evolve(warnings=replace_motion_warnings(state.warnings, check), sideways=check.sideways)
+
+
 def paracatadioptric_step(state, options=StepOptions(), reporter=NULL_REPORTER):
-    """theta = 2 atan(r / a) (§4.1.1)."""
-    return radial_step(state, "paracatadioptric", "para-catadioptric (§4.1.1)", options, reporter)
+    """theta = 2 atan(r / a) (§4.1.1), then the motion check again (:func:`with_motion_check`)."""
+    return with_motion_check(radial_step(state, "paracatadioptric", "para-catadioptric (§4.1.1)", options, reporter))
+
+
+def hyperbolic_fov_step(state, options=StepOptions(), reporter=NULL_REPORTER):
+    """The unified model at the nominal field of view, xi alone (``hyperbolic_1p``, 9-point QEP searched over the
+    domain of xi: DOMAIN_START_ANGLES_DEG); the nominal field of view, not the parabola's theta(r_max), which
+    the parabola bends to fit a mirror it cannot represent (104 deg for a 230 deg mirror of xi = 0.6). Its samples are drawn uniformly from the previous
+    inliers: the parabola's inliers are where it was right, and a mirror of small xi bends theta(r) so far from
+    it (25 deg at 230 deg, xi = 0.6) that the outer zones of §4.3 hold more of its false inliers than true ones
+    (measured: 2 true of 9 there against 331 of 332 in the inner zone), which equal zone quotas would put into
+    every sample."""
+    return with_motion_check(radial_step(
+        state, "hyperbolic_1p", "hyperbolic, xi at the field of view (unified model)", options, reporter,
+        start_angles_deg=DOMAIN_START_ANGLES_DEG, zones=False, constants={"theta_max": state.theta_max}))
 
 
 def hyperbolic_step(state, options=StepOptions(), reporter=NULL_REPORTER):
-    """The unified sphere model r = gamma sin theta / (cos theta + xi)."""
-    return radial_step(state, "hyperbolic", "hyperbolic (unified model)", options, reporter)
+    """The unified sphere model r = gamma sin theta / (cos theta + xi) (15-point QEP), then the motion check again
+    (:func:`with_motion_check`)."""
+    return with_motion_check(radial_step(state, "hyperbolic", "hyperbolic (unified model)", options, reporter))

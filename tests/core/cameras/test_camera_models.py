@@ -33,6 +33,7 @@ CASES = {
     "kannala_brandt": ({}, [300.0, -0.02, 0.003, -1e-4, 1e-5]),  # ~98.7 deg
     "paracatadioptric": ({}, [442.0]),                  # 2 atan(500 / 442) = 97.0 deg
     "hyperbolic": ({}, [0.8, 342.0]),                   # ~97 deg
+    "hyperbolic_1p": (dict(theta_max=TH97, r_max=R_MAX), [0.8]),
     "spherical": ({}, [668.0]),                         # 2 asin(500 / 668) = 96.9 deg
     "perspective": ({}, [288.7]),                       # atan(500 / 288.7) = 60 deg
     "division": ({}, [400.0, -1e-6]),                   # atan2(500, 300) = 59 deg
@@ -49,6 +50,7 @@ EXTRA_CASES = {
     "fisheye_rational_1p b<0": ("fisheye_rational_1p", dict(theta_max=TH97, r_max=R_MAX), [-5e-7]),
     "division k>0": ("division", {}, [400.0, 5e-7]),
     "hyperbolic xi=1": ("hyperbolic", {}, [1.0, 442.0]),
+    "hyperbolic_1p xi=0.6 at 230 deg": ("hyperbolic_1p", dict(theta_max=math.radians(115.0), r_max=R_MAX), [0.6]),
 }
 
 # Theorem 1 (eq. 7): scaling the image by rho is absorbed by these parameter (and constant) changes,
@@ -66,6 +68,7 @@ SCALING = {
     "kannala_brandt": lambda c, p, rho: (c, [p[0] * rho, *p[1:]]),
     "paracatadioptric": lambda c, p, rho: (c, [p[0] * rho]),
     "hyperbolic": lambda c, p, rho: (c, [p[0], p[1] * rho]),
+    "hyperbolic_1p": lambda c, p, rho: ({**c, "r_max": rho * c["r_max"]}, [p[0]]),
     "spherical": lambda c, p, rho: (c, [p[0] * rho]),
     "perspective": lambda c, p, rho: (c, [p[0] * rho]),
     "division": lambda c, p, rho: (c, [p[0] * rho, p[1] / rho ** 2]),

@@ -98,3 +98,13 @@ def test_combine_keeps_the_worst_status_and_its_reasons_first():
     assert Verdict(DOUBTFUL, ("x",)).to_dict() == {"status": "doubtful", "reasons": ["x"]}
     with pytest.raises(VerdictError, match="status"):
         Verdict("maybe")
+
+
+def test_log10_nfa_orders_results_beyond_underflow():
+    """The family choice compares significances: log10 NFA agrees with the NFA where that is representable
+    (the binomial tail by hand: 3000 tests x P[Binomial(10, 0.5) >= 10] = 3000 / 1024) and stays finite and
+    ordered where the NFA itself underflows to 0."""
+    from core.pipeline.verdict import log10_nfa
+    assert log10_nfa(25, 25, 0.5, 15, 3000) == pytest.approx(np.log10(3000 / 1024))
+    strong, stronger = log10_nfa(5000, 4000, 0.02, 15, 3000), log10_nfa(5000, 4500, 0.02, 15, 3000)
+    assert np.isfinite(strong) and np.isfinite(stronger) and stronger < strong < -300

@@ -1,0 +1,103 @@
+"""The mirror families end to end on synthetic scenes (core.synthetic): hyperbolic mirrors (the unified model)
+whose theta(r) is far from the equi-angular start and from the parabola, and the motion check made again with the
+mirror's own estimate."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from core.cameras.base import Camera
+from core.cameras.registry import make_model
+from core.geometry import angle_between_rotations
+from core.optim.camera_pose import admissible
+from core.pipeline.two_view.autocalibrate import TwoViewOptions, autocalibrate_two_view
+from core.pipeline.two_view.degeneracy import MOTION_WARNING_PREFIXES
+from core.synthetic import box_room, make_two_view
+from core.viewfield.precalibration import ViewField
+
+VF = ViewField((520.0, 500.0), (460.0, 460.0), 0.0)
+SCENE = box_room(seed=1, n_surface=4000, n_clutter=800)
+
+
+def hyperbolic_mirror(xi: float, fov_deg: float) -> Camera:
+    """The unified model with theta(r_max) = fov / 2: gamma = r_max (cos theta_max + xi) / sin theta_max, from
+    r = gamma sin(theta) / (cos(theta) + xi) at r = r_max."""
+    tm = math.radians(fov_deg / 2)
+    return Camera(make_model("hyperbolic"), np.array([xi, VF.r_max * (math.cos(tm) + xi) / math.sin(tm)]), VF)
+
+
+def theta_error_deg(camera: Camera, truth: Camera) -> float:
+    r = np.linspace(0.0, 0.95 * VF.r_max, 100)
+    return float(np.degrees(np.abs(camera.theta_of_r(r) - truth.theta_of_r(r)).max()))
+
+
+def f1_score(found: np.ndarray, truth: np.ndarray) -> float:
+    return 2 * np.sum(found & truth) / (found.sum() + truth.sum())
+
+
+def test_the_one_parameter_hyperbolic_model_keeps_the_field_of_view():
+    """hyperbolic_1p is the unified model with gamma tied to xi by theta(r_max) = theta_max: theta(r_max) is
+    theta_max for every xi, and theta(r) equals the two-parameter model's at that gamma."""
+    tm = math.radians(115.0)
+    model = make_model("hyperbolic_1p", theta_max=tm, r_max=VF.r_max)
+    r = np.linspace(0.0, VF.r_max, 50)
+    for xi in (0.5, 0.6, 0.9, 1.0):
+        assert model.theta(np.array([VF.r_max]), [xi])[0] == pytest.approx(tm, abs=1e-12)
+        two = hyperbolic_mirror(xi, 230.0)
+        assert np.allclose(model.theta(r, [xi]), two.model.theta(r, two.params), atol=1e-12)
+    lo, hi = model.param_bounds()
+    assert lo[0] == pytest.approx(-math.cos(tm)) and hi[0] == 1.0     # gamma > 0 needs xi > -cos theta_max
+    with pytest.raises(ValueError, match="theta_max"):
+        make_model("hyperbolic_1p", theta_max=math.pi, r_max=VF.r_max)
+
+
+def test_a_strongly_bent_mirror_is_admissible():
+    """A 230 deg mirror of xi = 0.6 has theta(r_max / 2) = 102.6 deg, 0.89 of theta(r_max): a real mirror, not a
+    candidate that put every ray on one cone (xi just above -cos theta_max: 0.99 and more)."""
+    cam = hyperbolic_mirror(0.6, 230.0)
+    assert admissible(cam.model, cam.params, VF.r_max)
+    cone = hyperbolic_mirror(-math.cos(math.radians(115.0)) + 0.003, 230.0)
+    assert not admissible(cone.model, cone.params, VF.r_max)
+
+
+@pytest.fixture(scope="module")
+def wide_mirror():
+    """xi = 0.6 at 230 deg, an oblique translation (79 deg from the axis) and a rotation of up to 20 deg, 0.5 px,
+    50 % outliers."""
+    cam = hyperbolic_mirror(0.6, 230.0)
+    data = make_two_view(cam, SCENE, kind="general", sigma=0.5, outlier_fraction=0.5, n_inliers=300, seed=5)
+    res = autocalibrate_two_view(data.matches, (1040, 1000), VF, fov_deg=230.0, camera="hyperbolic", seed=0,
+                                 options=TwoViewOptions(sigma_px=0.5))
+    return cam, data, res
+
+
+def test_a_wide_hyperbolic_mirror_of_small_xi_is_calibrated(wide_mirror):
+    """Its theta(r) is 53 deg from the equi-angular start and 24 deg from the best parabola. The issue's goals are
+    theta 0.2 deg, R 0.05 deg, t 0.5 deg, F1 0.97 on 500 inliers; with 300 here and both xi and gamma free, whose
+    two-view ML estimate scatters by about 0.3 deg (the adjustment's covariance), theta within 1 deg, R within 0.2
+    deg and t within 1 deg; the inliers found (F1 >= 0.97) and xi within 0.05 of the truth."""
+    cam, data, res = wide_mirror
+    assert res.camera.model.name == "hyperbolic"
+    assert f1_score(res.inlier_mask, data.inlier_mask) >= 0.97
+    assert abs(res.camera.params[0] - 0.6) < 0.05
+    assert theta_error_deg(res.camera, cam) < 1.0
+    assert float(np.degrees(angle_between_rotations(res.R, data.R))) < 0.2
+    assert math.degrees(math.acos(min(1.0, abs(float(res.t @ data.t))))) < 1.0
+
+
+def test_no_forward_motion_warning_for_an_oblique_motion(wide_mirror):
+    """The true translation is more than 30 deg from the axis: no degenerate-motion warning."""
+    _, data, res = wide_mirror
+    assert math.degrees(math.acos(abs(float(data.t[2])))) > 30.0
+    assert not any(w.startswith(MOTION_WARNING_PREFIXES) for w in res.warnings), res.warnings
+
+
+def test_forward_motion_of_a_mirror_is_still_warned_about():
+    cam = hyperbolic_mirror(0.8, 210.0)
+    data = make_two_view(cam, SCENE, kind="forward", sigma=0.5, outlier_fraction=0.2, n_inliers=300, seed=2,
+                         max_rotation_deg=2.0)
+    res = autocalibrate_two_view(data.matches, (1040, 1000), VF, fov_deg=210.0, camera="hyperbolic", seed=0)
+    assert any("forward" in w for w in res.warnings), res.warnings
