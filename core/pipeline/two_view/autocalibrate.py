@@ -27,6 +27,7 @@ from core.pipeline.two_view.context import (DEFAULT_FOV_DEG, REFINE_OPTIONS, REF
                                             TwoViewContext, TwoViewOptions, TwoViewResult, default_sigma_px)
 from core.pipeline.two_view.hierarchy import (CAMERA_CHOICES, GUIDED, RMS_REFUSE_SIGMAS, _refine_found,
                                               refinement_possible, run_steps, steps_for)
+from core.pipeline.two_view.family_choice import check_evidence
 from core.pipeline.two_view.judges import overall_verdict
 from core.pipeline.two_view.state import PipelineInputError
 from core.viewfield.precalibration import ViewField
@@ -53,8 +54,10 @@ def resolved_options(options: TwoViewOptions | None, seed: int, from_images: boo
 
 
 def matches_context(matches, image_size, view_field: ViewField, view_field2: ViewField | None = None,
-                    fov_deg: float | None = None, camera: str = "auto", scores=None) -> TwoViewContext:
-    """The context of a calibration from matches (N, 4) (or (N, 5) with a score column) in pixels."""
+                    fov_deg: float | None = None, camera: str = "auto", scores=None,
+                    family_evidence: str | None = None) -> TwoViewContext:
+    """The context of a calibration from matches (N, 4) (or (N, 5) with a score column) in pixels;
+    ``family_evidence`` as :class:`~core.pipeline.two_view.context.TwoViewContext`'s."""
     if camera not in CAMERA_CHOICES:
         raise PipelineInputError(f"unknown camera {camera!r}; choose one of {', '.join(CAMERA_CHOICES)}")
     if not isinstance(view_field, ViewField):
@@ -62,20 +65,23 @@ def matches_context(matches, image_size, view_field: ViewField, view_field2: Vie
     m = np.asarray(matches, float)
     if m.ndim == 2 and m.shape[1] == 5 and scores is None:
         m, scores = m[:, :4], m[:, 4]
-    return TwoViewContext(camera=camera, image_size=_check_image_size(image_size),
+    return TwoViewContext(camera=camera, family_evidence=check_evidence(family_evidence),
+                          image_size=_check_image_size(image_size),
                           fov_deg=DEFAULT_FOV_DEG if fov_deg is None else float(fov_deg),
                           view_field1=view_field, view_field2=view_field if view_field2 is None else view_field2,
                           matches=m, scores=scores, t_start=time.perf_counter())
 
 
 def images_context(image1: np.ndarray, image2: np.ndarray, fov_deg: float | None = None, camera: str = "auto",
-                   view_field: ViewField | None = None) -> TwoViewContext:
-    """The context of a calibration from two images (H, W[, 3]) (the view field given, or detected)."""
+                   view_field: ViewField | None = None, family_evidence: str | None = None) -> TwoViewContext:
+    """The context of a calibration from two images (H, W[, 3]) (the view field given, or detected);
+    ``family_evidence`` as :class:`~core.pipeline.two_view.context.TwoViewContext`'s."""
     if image1 is None or image2 is None:
         raise InputError("two images are required")
     if camera not in CAMERA_CHOICES:
         raise PipelineInputError(f"unknown camera {camera!r}; choose one of {', '.join(CAMERA_CHOICES)}")
-    return TwoViewContext(camera=camera, image_size=(int(image1.shape[1]), int(image1.shape[0])),
+    return TwoViewContext(camera=camera, family_evidence=check_evidence(family_evidence),
+                          image_size=(int(image1.shape[1]), int(image1.shape[0])),
                           fov_deg=DEFAULT_FOV_DEG if fov_deg is None else float(fov_deg), images=(image1, image2),
                           view_field1=view_field, view_field2=view_field, t_start=time.perf_counter())
 
@@ -92,7 +98,7 @@ def final_result(ctx: TwoViewContext) -> TwoViewResult:
 def autocalibrate_two_view(matches, image_size, view_field: ViewField, view_field2: ViewField | None = None,
                            fov_deg: float | None = None, camera: str = "auto", seed: int = 0,
                            reporter: Reporter = NULL_REPORTER, scores=None,
-                           options: TwoViewOptions | None = None) -> TwoViewResult:
+                           options: TwoViewOptions | None = None, family_evidence: str | None = None) -> TwoViewResult:
     """Autocalibrate from tentative matches: the "calibration" rows of ``camera`` in
     :data:`core.pipeline.two_view.hierarchy.TWO_VIEW_STEPS` (the hierarchy of Mičušík–Pajdla §4.2.2, §4.3).
 
@@ -113,6 +119,9 @@ def autocalibrate_two_view(matches, image_size, view_field: ViewField, view_fiel
     scores : array (N,), optional
         The matcher's scores; higher first in PROSAC.
     options : TwoViewOptions, optional
+    family_evidence : {"mirror", "fisheye", None}
+        What the images show of the camera: under ``"auto"`` only the families it admits are candidates
+        (:func:`core.pipeline.two_view.family_choice.admits`); None: the GRIC choice among all.
 
     Returns
     -------
@@ -124,7 +133,7 @@ def autocalibrate_two_view(matches, image_size, view_field: ViewField, view_fiel
     and EstimationError when no model with enough inliers is found.
     """
     options = resolved_options(options, seed)
-    ctx = matches_context(matches, image_size, view_field, view_field2, fov_deg, camera, scores)
+    ctx = matches_context(matches, image_size, view_field, view_field2, fov_deg, camera, scores, family_evidence)
     ctx = run_steps(ctx, steps_for(camera, ("calibration",)), options, reporter)
     return final_result(ctx)
 
@@ -133,7 +142,8 @@ def autocalibrate_images(image1: np.ndarray, image2: np.ndarray, fov_deg: float 
                          camera: str = "auto", seed: int = 0, reporter: Reporter = NULL_REPORTER,
                          view_field: ViewField | None = None, options: TwoViewOptions | None = None,
                          feature_options=None, guided: bool = True,
-                         refine: MatchRefinement | None = REFINEMENT) -> TwoViewResult:
+                         refine: MatchRefinement | None = REFINEMENT,
+                         family_evidence: str | None = None) -> TwoViewResult:
     """Autocalibrate from two images (H, W) or (H, W, 3) (BGR): returns a :class:`TwoViewResult`
     (camera, R (3, 3), t (3,) of cam2_from_cam1, matches (N, 4) px with ``inlier_mask`` (N,), points3d
     (K, 3)); ``fov_deg`` (degrees), ``camera``, ``seed`` and ``options`` as :func:`autocalibrate_two_view`.
@@ -143,9 +153,10 @@ def autocalibrate_images(image1: np.ndarray, image2: np.ndarray, fov_deg: float 
     features detected and matched inside them, the calibration rows with PROSAC in the matcher's order, then
     (``guided``) the matcher's two-view search through the calibrated camera, the sub-pixel refinement of those
     matches (``refine``, default :data:`REFINEMENT`; None: off) and the calibration rows once more on them,
-    kept when it has more inliers. ``feature_options``, ``guided`` and ``refine`` replace those of ``options``."""
+    kept when it has more inliers. ``feature_options``, ``guided`` and ``refine`` replace those of ``options``;
+    ``family_evidence`` as :func:`autocalibrate_two_view`'s."""
     options = replace(resolved_options(options, seed, from_images=True), features=feature_options, guided=bool(guided), refine=refine)
-    ctx = images_context(image1, image2, fov_deg, camera, view_field)
+    ctx = images_context(image1, image2, fov_deg, camera, view_field, family_evidence)
     ctx = run_steps(ctx, steps_for(camera), options, reporter)
     return final_result(ctx)
 
@@ -197,6 +208,8 @@ def result_to_json(result: TwoViewResult) -> dict:
     }
     if result.verdict is not None:
         doc["verdict"] = verdict_json(result.verdict, result.verdicts)
+    if result.family_choice is not None:
+        doc["family_choice"] = result.family_choice
     if result.view_field2 is not None:
         doc["view_field_2"] = result.view_field2.to_dict()
     return doc

@@ -121,7 +121,9 @@ class TwoViewResult:
     over the final inliers; steps (records), warnings; family; gric (family -> value) and choice
     (the log line) for ``auto``; fov_deg nominal; image_size (W, H); median_parallax_deg of the inliers;
     verdicts: row key of the two-view table -> its :class:`core.pipeline.verdict.Verdict`, verdict: the
-    calibration's (:func:`core.pipeline.two_view.judges.overall_verdict`; None until the run is finished)."""
+    calibration's (:func:`core.pipeline.two_view.judges.overall_verdict`; None until the run is finished);
+    family_choice: the family-choice record of ``auto`` (:meth:`core.pipeline.two_view.family_choice.Choice.to_dict`:
+    the evidence, every candidate's GRIC, why families were left out, hyperbolic against parabolic), else None."""
 
     camera: Camera
     view_field2: ViewField | None
@@ -145,6 +147,7 @@ class TwoViewResult:
     median_parallax_deg: float = 0.0
     verdicts: dict = field(default_factory=dict)
     verdict: Verdict | None = None
+    family_choice: dict | None = None
 
     @property
     def inliers(self) -> np.ndarray:
@@ -176,7 +179,9 @@ class Estimate:
 class TwoViewContext:
     """What the steps of the table pass on (never mutated: ``evolve`` returns a new one).
 
-    camera: the family asked for or "auto"; images: the two images (H, W[, 3]) or None (from matches);
+    camera: the family asked for or "auto"; family_evidence: what the images show of the camera ("mirror",
+    "fisheye" or None: unknown), which decides the candidates of ``auto``
+    (:func:`core.pipeline.two_view.family_choice.admits`; a family asked for is run whatever it says); images: the two images (H, W[, 3]) or None (from matches);
     image_size (W, H); fov_deg; view_field1/2; input_warnings: of the view-field detection; features (f1, f2)
     and tentative (:class:`core.features.points.Matches`) when matched here; matches (N, 4) px, scores (N,) or
     None; hierarchy: family (or "shared") -> its latest :class:`TwoViewState`; failed: family -> why it was
@@ -191,6 +196,7 @@ class TwoViewContext:
     the row's :class:`core.pipeline.verdict.Verdict`; t_start: when the calibration started (perf_counter s)."""
 
     camera: str = "auto"
+    family_evidence: str | None = None
     image_size: tuple[int, int] | None = None
     fov_deg: float = DEFAULT_FOV_DEG
     images: tuple | None = None

@@ -14,29 +14,54 @@ outliers cost the same under every model, so the criterion compares how well eac
 inliers against its number of parameters.
 
 The hyperbolic family contains the para-catadioptric one (xi = 1, gamma = a,
-:mod:`core.cameras.models.hyperbolic`), and a stereographic fish-eye has the same theta(r). A hyperbolic result
-whose xi is not distinguishable from 1 (|1 - xi| within XI_SIGMAS standard deviations, the Gauss-Newton ones of
-:func:`core.optim.camera_pose.camera_params_std` at the assumed noise) is the para-catadioptric model, already a
-candidate: it is no evidence of a mirror and is left out (:func:`parabola_in_disguise`), so that the simpler
-families compete on their own.
+:mod:`core.cameras.models.hyperbolic`), and a stereographic fish-eye has the same theta(r). Hyperbolic against
+parabolic is a test of the nested hypothesis xi = 1 (:func:`hyperbola_against_parabola`): the data prefer the
+hyperbola when xi differs from 1 by more than XI_SIGMAS standard deviations (the Gauss-Newton ones of
+:func:`core.optim.camera_pose.camera_params_std` at the assumed noise), its GRIC is lower than the parabola's, and
+its inliers are at least as significant against chance as the parabola's (the log10 NFA of
+:func:`core.pipeline.verdict.log10_nfa`): a hyperbola contains the parabola, so a hyperbolic result whose inliers
+random matches explain better than the parabola's (xi just above -cos theta_max puts every ray near one cone, a
+band that holds random matches) is a spurious root, not a mirror. Otherwise xi = 1 is kept: the hyperbolic
+candidate is left out and the para-catadioptric one stands for the mirror.
+
+What the images show of the camera (``evidence``: "mirror" for an inner boundary, the camera's reflection in the
+mirror; "fisheye"; None when nothing is known) decides which families are candidates at all
+(:func:`admits`); among the candidates the lowest GRIC wins.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
 from core.cameras.angle_scale import match_scales
 from core.optim.camera_pose import camera_params_std
-from core.pipeline.two_view.state import TwoViewState
+from core.pipeline.two_view.state import PipelineInputError, TwoViewState
 
 R_DIM, D_DIM, LAMBDA3 = 4, 3, 2.0
 POSE_PARAMS = 5
 #: standard deviations within which a hyperbolic xi counts as 1 (the para-catadioptric model): the two-sided
 #: 95 % test of the nested hypothesis xi = 1
 XI_SIGMAS = 2.0
+#: what the images may say of the camera (:func:`admits`)
+FAMILY_EVIDENCE = ("mirror", "fisheye")
+
+
+def check_evidence(evidence: str | None) -> str | None:
+    """``evidence`` if it is one of FAMILY_EVIDENCE or None, else a PipelineInputError naming it."""
+    if evidence is not None and evidence not in FAMILY_EVIDENCE:
+        raise PipelineInputError(f"family evidence must be one of {', '.join(FAMILY_EVIDENCE)} or None, got {evidence!r}")
+    return evidence
+
+
+def admits(family: str, evidence: str | None) -> bool:
+    """Whether a camera ``family`` is a candidate under the images' ``evidence``: "fisheye" admits the fish-eye
+    family only, "mirror" the mirror families only (para-catadioptric, hyperbolic), None every family."""
+    if check_evidence(evidence) is None:
+        return True
+    return (family == "fisheye") == (evidence == "fisheye")
 
 
 def gric(residuals_px: np.ndarray, sigma_px: float, n_params: int) -> float:
@@ -51,12 +76,23 @@ def gric(residuals_px: np.ndarray, sigma_px: float, n_params: int) -> float:
 
 @dataclass(frozen=True)
 class Choice:
-    """The chosen family and its state; ``scores`` maps family -> GRIC; ``reason`` is a log line."""
+    """The chosen family and its state; ``scores`` maps family -> GRIC (of every candidate, also those left out);
+    ``reason`` is a log line; ``evidence`` the images' (:func:`admits`); ``left_out`` family -> why it was not a
+    candidate or was left out; ``hyperbola_test`` the :class:`HyperbolaTest` when both mirror results competed."""
 
     family: str
     state: TwoViewState
     scores: dict[str, float]
     reason: str
+    evidence: str | None = None
+    left_out: dict[str, str] = field(default_factory=dict)
+    hyperbola_test: "HyperbolaTest | None" = None
+
+    def to_dict(self) -> dict:
+        """The family-choice record of RESULT.json (without the state)."""
+        return {"family": self.family, "evidence": self.evidence, "gric": {k: float(v) for k, v in self.scores.items()},
+                "reason": self.reason, "left_out": dict(self.left_out),
+                "hyperbolic_against_parabolic": None if self.hyperbola_test is None else self.hyperbola_test.to_dict()}
 
 
 def state_gric(state: TwoViewState) -> float:
@@ -66,22 +102,52 @@ def state_gric(state: TwoViewState) -> float:
     return gric(state.residuals / scales, state.sigma_px, POSE_PARAMS + len(cam.params))
 
 
-def parabola_in_disguise(state: TwoViewState) -> str | None:
-    """Why the hyperbolic ``state`` is the para-catadioptric model (module docstring), or None when its xi differs
-    from 1 by more than XI_SIGMAS standard deviations (or the state is not of the hyperbolic family)."""
-    cam = state.camera
+@dataclass(frozen=True)
+class HyperbolaTest:
+    """Hyperbolic against parabolic (module docstring): xi and its standard deviation xi_std; the GRIC and the
+    log10 NFA of both results; prefers_hyperbola; reason (a log line)."""
+
+    xi: float
+    xi_std: float
+    gric_hyperbolic: float
+    gric_parabolic: float
+    log10_nfa_hyperbolic: float
+    log10_nfa_parabolic: float
+    prefers_hyperbola: bool
+    reason: str
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def hyperbola_against_parabola(hyperbolic: TwoViewState, parabolic: TwoViewState, log10_nfa_hyperbolic: float,
+                               log10_nfa_parabolic: float) -> HyperbolaTest:
+    """The test of the hyperbolic result against the para-catadioptric one it extends (module docstring), given
+    the log10 NFA of each (:func:`core.pipeline.two_view.judges.chance_verdict`)."""
+    cam = hyperbolic.camera
     if cam.model.family != "hyperbolic" or "xi" not in cam.model.param_names:
-        return None
-    mask = state.inlier_mask
-    scales = match_scales(state.camera_for(1), state.camera_for(2), state.matches)
+        raise ValueError(f"the hyperbola test needs a hyperbolic result, got {cam.model.name!r}")
+    mask = hyperbolic.inlier_mask
+    scales = match_scales(hyperbolic.camera_for(1), hyperbolic.camera_for(2), hyperbolic.matches)
     i = cam.model.param_names.index("xi")
     xi = float(cam.params[i])
-    std = float(camera_params_std(cam.model, cam.params, state.R, state.t, state.u1[mask], state.u2[mask],
-                                  scales[mask], state.sigma_px)[i])
-    if abs(1.0 - xi) > XI_SIGMAS * std:
-        return None
-    return (f"hyperbolic: xi = {xi:.4f} +- {std:.4f} is within {XI_SIGMAS:g} standard deviations of 1, "
-            f"the para-catadioptric model (already a candidate)")
+    std = float(camera_params_std(cam.model, cam.params, hyperbolic.R, hyperbolic.t, hyperbolic.u1[mask],
+                                  hyperbolic.u2[mask], scales[mask], hyperbolic.sigma_px)[i])
+    g_h, g_p = state_gric(hyperbolic), state_gric(parabolic)
+    nfa_h, nfa_p = float(log10_nfa_hyperbolic), float(log10_nfa_parabolic)
+    numbers = (f"xi = {xi:.4f} +- {std:.4f}, GRIC {g_h:.1f} against the parabola's {g_p:.1f}, NFA 10^{nfa_h:.0f} "
+               f"against 10^{nfa_p:.0f}")
+    if not abs(1.0 - xi) > XI_SIGMAS * std:
+        why = f"xi is within {XI_SIGMAS:g} standard deviations of 1"
+    elif not g_h < g_p:
+        why = "the hyperbola's GRIC is not lower"
+    elif not nfa_h <= nfa_p:
+        why = "its inliers are less significant against chance than the parabola's (a spurious root)"
+    else:
+        return HyperbolaTest(xi, std, g_h, g_p, nfa_h, nfa_p, True, f"hyperbolic against parabolic: the data prefer "
+                             f"the hyperbola ({numbers})")
+    return HyperbolaTest(xi, std, g_h, g_p, nfa_h, nfa_p, False, f"hyperbolic against parabolic: xi = 1 kept, {why} "
+                         f"({numbers})")
 
 
 def choose_by_gric(states: dict[str, TwoViewState]) -> Choice:

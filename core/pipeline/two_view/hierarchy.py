@@ -16,8 +16,9 @@ The hierarchy of each family (§4.2.2; :mod:`core.pipeline.two_view.steps`):
 * hyperbolic: -> para-catadioptric -> hyperbolic at the nominal field of view (xi alone, 9-point QEP searched over
   the domain of xi) -> hyperbolic (unified model, 15-point QEP of the linearisation eq. 19); each mirror step
   makes the motion check again with its own translation;
-* ``auto`` runs the three and keeps the family with the lowest GRIC (:mod:`core.pipeline.two_view.family_choice`);
-  a family whose steps fail is left out (its error becomes a warning).
+* ``auto`` runs the three (only those the images' evidence admits, ``TwoViewContext.family_evidence``) and keeps
+  the family with the lowest GRIC (:mod:`core.pipeline.two_view.family_choice`; a hyperbolic result only when the
+  data prefer it to the parabola); a family whose steps fail is left out (its error becomes a warning).
 
 Then (§4.3) the triangulation of the inliers, for a fish-eye the lens-model choice by BIC
 (:mod:`core.pipeline.two_view.lens_choice`) and the influence check (:mod:`core.pipeline.two_view.influence`), for a
@@ -54,7 +55,7 @@ from core.pipeline.two_view import steps
 from core.pipeline.two_view.context import (Estimate, MatchRefinement, TwoViewContext, TwoViewOptions,
                                             TwoViewResult)
 from core.pipeline.two_view.degeneracy import check_motion, coverage_warning, small_parallax_warning
-from core.pipeline.two_view.family_choice import choose_by_gric, parabola_in_disguise, state_gric
+from core.pipeline.two_view.family_choice import admits, choose_by_gric, hyperbola_against_parabola, state_gric
 from core.pipeline.two_view import judges
 from core.pipeline.two_view.influence import INFLUENCE_LIMIT, theta_influence
 from core.pipeline.two_view.lens_choice import FISHEYE_LADDER, adjust_candidate, select_lens_model
@@ -231,50 +232,62 @@ def _hierarchy_step(step: Callable, reads: str, writes: str) -> Run:
     return run
 
 
+def _excluded_by_evidence(family: str) -> Callable[[TwoViewContext, TwoViewOptions], str | None]:
+    """The skip of a hierarchy row of ``family``: under ``auto``, why the images' evidence leaves the family out
+    (:func:`core.pipeline.two_view.family_choice.admits`), else None."""
+
+    def skip(ctx: TwoViewContext, options: TwoViewOptions) -> str | None:
+        if ctx.camera != "auto" or admits(family, ctx.family_evidence):
+            return None
+        return f"the images show a {ctx.family_evidence}: the {family} family is not a candidate"
+
+    return skip
+
+
 def _family_choice(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter) -> TwoViewContext:
-    """``auto``: the family whose final state has the lowest GRIC; the other families' records are kept
-    (their names prefixed "(not chosen)"), a failed family's error becomes a warning. Left out of the choice,
-    with a warning: a family whose inliers are not more than chance (:func:`judges.chance_verdict`; unless every
-    family's are not) and a hyperbolic result whose xi is 1 within its uncertainty
-    (:func:`core.pipeline.two_view.family_choice.parabola_in_disguise`)."""
+    """``auto``: the family whose final state has the lowest GRIC among the candidates; the other families'
+    records are kept (their names prefixed "(not chosen)"), a failed family's error becomes a warning. Not
+    candidates: the families the images' evidence excludes (``ctx.family_evidence``,
+    :func:`core.pipeline.two_view.family_choice.admits`). Left out, with a warning: a family whose inliers are not
+    more than chance (:func:`judges.chance_verdict`; unless every family's are not) and a hyperbolic result the
+    data do not prefer to the parabola (:func:`core.pipeline.two_view.family_choice.hyperbola_against_parabola`,
+    reported in the choice)."""
+    evidence = ctx.family_evidence
     failed = dict(ctx.failed)
     for family in FAMILIES:   # a family whose first step failed has failed as a whole (hyperbolic after para)
         if family == "hyperbolic" and "paracatadioptric" in failed and family not in failed:
             failed[family] = failed["paracatadioptric"].replace("paracatadioptric:", "hyperbolic:", 1)
-    finals = {f: ctx.hierarchy[f] for f in FAMILIES if f in ctx.hierarchy and f not in failed}
+    left_out = {f: f"{f}: not a candidate, the images show a {evidence}" for f in FAMILIES if not admits(f, evidence)}
+    finals = {f: ctx.hierarchy[f] for f in FAMILIES
+              if f in ctx.hierarchy and f not in failed and f not in left_out}
     candidates = dict(finals)
-    errors = [failed[f] for f in FAMILIES if f in failed]
+    left_out.update({f: failed[f] for f in FAMILIES if f in failed and f not in left_out})
     if not finals:
-        raise EstimationError("every camera family failed: " + "; ".join(errors))
+        raise EstimationError("every camera family failed: " + "; ".join(left_out.values()))
     # a family whose result is not more than chance (its own verdict fails) is left out, unless all are
     by_chance = {f: judges.chance_verdict(st, options) for f, st in finals.items()}
     if any(not v.failed for v, _ in by_chance.values()):
         for f, (v, _) in by_chance.items():
             if v.failed:
-                errors.append(f"{f}: " + "; ".join(v.reasons))
+                left_out[f] = f"{f}: " + "; ".join(v.reasons)
                 del finals[f]
-    if "hyperbolic" in finals and len(finals) > 1:
-        disguised = parabola_in_disguise(finals["hyperbolic"])
-        if disguised is not None:
-            errors.append(disguised)
+    test = None
+    if "hyperbolic" in finals and "paracatadioptric" in ctx.hierarchy:
+        para = ctx.hierarchy["paracatadioptric"]
+        nfa_para = by_chance["paracatadioptric"][1] if "paracatadioptric" in by_chance else \
+            judges.chance_verdict(para, options)[1]
+        test = hyperbola_against_parabola(finals["hyperbolic"], para, by_chance["hyperbolic"][1], nfa_para)
+        if not test.prefers_hyperbola and len(finals) > 1:
+            left_out["hyperbolic"] = test.reason
             del finals["hyperbolic"]
     choice = choose_by_gric(finals)
-    # the GRIC winner must also be the most significant against chance: a lower GRIC bought with inliers that
-    # random matches also give (a band widened to all rays on one cone) is no better model
-    while len(finals) > 1:
-        nfa = {f: by_chance[f][1] for f in finals}
-        most = min(nfa, key=nfa.__getitem__)
-        if nfa[choice.family] <= nfa[most]:
-            break
-        errors.append(f"{choice.family}: lowest GRIC, but its inliers are less significant against chance than "
-                      f"those of {most} (NFA 10^{nfa[choice.family]:.0f} against 10^{nfa[most]:.0f})")
-        del finals[choice.family]
-        choice = choose_by_gric(finals)
     # every candidate's GRIC is reported, also of those left out (the reason names who competed)
-    choice = replace(choice, scores={f: choice.scores.get(f, state_gric(st)) for f, st in candidates.items()})
+    choice = replace(choice, scores={f: choice.scores.get(f, state_gric(st)) for f, st in candidates.items()},
+                     evidence=evidence, left_out=left_out, hyperbola_test=test)
     final = choice.state
-    for e in errors:
-        final = final.with_warning(f"camera family left out: {e}")
+    for f, why in left_out.items():     # the failed families first; those the evidence excludes are no candidates
+        if admits(f, evidence):
+            final = final.with_warning(f"camera family left out: {why}")
     start = ctx.hierarchy["shared"]
     others = [rec for fam, st in candidates.items() if fam != choice.family for rec in st.steps[len(start.steps):]]
     final = final.evolve(steps=final.steps + tuple(dict(rec, name=f"(not chosen) {rec['name']}") for rec in others))
@@ -551,7 +564,7 @@ def _statistics(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter
         rms_reprojection_px=rms_px, steps=records, warnings=tuple(warnings), family=cam.model.family,
         gric={} if choice is None else dict(choice.scores), choice="" if choice is None else choice.reason,
         fov_deg=ctx.fov_deg, image_size=ctx.image_size, seconds=time.perf_counter() - ctx.t_start,
-        median_parallax_deg=parallax)
+        median_parallax_deg=parallax, family_choice=None if choice is None else choice.to_dict())
     return ctx.evolve(result=result)
 
 
@@ -713,21 +726,26 @@ TWO_VIEW_STEPS: tuple[TwoViewStep, ...] = (
                 ("hierarchy",), "calibration", judge=judges.judge_hierarchy("shared")),
     TwoViewStep("nonlinear", "One-parameter nonlinear (eq. 17)",
                 _hierarchy_step(steps.one_parameter_nonlinear_step, "fisheye", "fisheye"), ("auto", "fisheye"),
-                HIERARCHY_OPTIONS, ("hierarchy",), "calibration", judge=judges.judge_hierarchy("fisheye")),
+                HIERARCHY_OPTIONS, ("hierarchy",), "calibration",
+                skip=_excluded_by_evidence("fisheye"), judge=judges.judge_hierarchy("fisheye")),
     TwoViewStep("two_param", "Two-parameter (eq. 15)",
                 _hierarchy_step(steps.two_parameter_step, "fisheye", "fisheye"), ("auto", "fisheye"),
-                HIERARCHY_OPTIONS, ("hierarchy",), "calibration", judge=judges.judge_hierarchy("fisheye")),
+                HIERARCHY_OPTIONS, ("hierarchy",), "calibration",
+                skip=_excluded_by_evidence("fisheye"), judge=judges.judge_hierarchy("fisheye")),
     TwoViewStep("para", "Para-catadioptric (§4.1.1)",
                 _hierarchy_step(steps.paracatadioptric_step, "shared", "paracatadioptric"), ("auto",) + MIRRORS,
-                HIERARCHY_OPTIONS, ("hierarchy",), "calibration", judge=judges.judge_hierarchy("shared")),
+                HIERARCHY_OPTIONS, ("hierarchy",), "calibration",
+                skip=_excluded_by_evidence("paracatadioptric"), judge=judges.judge_hierarchy("shared")),
     TwoViewStep("hyperbolic_fov", "Hyperbolic at the field of view (xi, 9-point)",
                 _hierarchy_step(steps.hyperbolic_fov_step, "paracatadioptric", "hyperbolic"), ("auto", "hyperbolic"),
-                HIERARCHY_OPTIONS, ("hierarchy",), "calibration", judge=judges.judge_hierarchy("paracatadioptric")),
+                HIERARCHY_OPTIONS, ("hierarchy",), "calibration",
+                skip=_excluded_by_evidence("hyperbolic"), judge=judges.judge_hierarchy("paracatadioptric")),
     TwoViewStep("hyperbolic", "Hyperbolic (unified model)",
                 _hierarchy_step(steps.hyperbolic_step, "hyperbolic", "hyperbolic"), ("auto", "hyperbolic"),
-                HIERARCHY_OPTIONS, ("hierarchy",), "calibration", judge=judges.judge_hierarchy("hyperbolic")),
+                HIERARCHY_OPTIONS, ("hierarchy",), "calibration",
+                skip=_excluded_by_evidence("hyperbolic"), judge=judges.judge_hierarchy("hyperbolic")),
     TwoViewStep("family_choice", "Camera family by GRIC", _family_choice, ("auto",), ("sigma_px",),
-                ("hierarchy", "failed"), "calibration", judge=judges.judge_family_choice),
+                ("hierarchy", "failed", "family_evidence"), "calibration", judge=judges.judge_family_choice),
     TwoViewStep("triangulation", "Triangulation", _triangulation, ALL, ("min_parallax_deg",), ("state",),
                 "calibration", judge=judges.judge_triangulation),
     TwoViewStep("lens_choice", "Lens model (bundle adjustment per model, BIC)", _lens_choice, ("auto", "fisheye"),

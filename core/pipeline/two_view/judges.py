@@ -35,7 +35,7 @@ CHANCE_PERMUTATIONS = 5
 #: the rows of a family under ``auto`` (the others are shared); a row outside the chosen family is not judged
 #: in the overall verdict
 FAMILY_ROWS = {"nonlinear": ("fisheye",), "two_param": ("fisheye",), "para": ("paracatadioptric", "hyperbolic"),
-               "hyperbolic": ("hyperbolic",), "lens_choice": ("fisheye",), "influence": ("fisheye",)}
+               "hyperbolic_fov": ("hyperbolic",), "hyperbolic": ("hyperbolic",), "lens_choice": ("fisheye",), "influence": ("fisheye",)}
 
 
 def chance_of(state: TwoViewState, camera, R, t, threshold_px: float, seed: int = 0) -> float:
