@@ -345,7 +345,7 @@ def _describe(step: TwoViewStep, before: TwoViewContext, after: TwoViewContext, 
         lines.append(f"{n} correspondences from the project" if before.matches is not None else
                      f"{n} automatic SIFT matches inside the view fields, in the matcher's support order (the "
                      f"PROSAC order of the next step); added to the project")
-    elif key in ("zero", "linear", "nonlinear", "two_param", "para", "hyperbolic"):
+    elif key in ("zero", "linear", "nonlinear", "two_param", "para", "hyperbolic_fov", "hyperbolic"):
         st = _changed_state(before, after)
         if st is None:
             failed = [v for k, v in after.failed.items() if k not in before.failed]
@@ -359,13 +359,15 @@ def _describe(step: TwoViewStep, before: TwoViewContext, after: TwoViewContext, 
                      f"spread {thr / options.steps.inlier_sigmas:.3f} px); {rec.get('ransac_iterations', 0)} RANSAC samples")
         if key == "zero":
             lines.append(f"the motion is {'sideways: the central zone is left out of the later samples' if st.sideways else 'general'}")
-        prev = before.hierarchy.get({"nonlinear": "fisheye", "two_param": "fisheye", "hyperbolic": "paracatadioptric"}
-                                    .get(key, "shared"), before.hierarchy.get("shared"))
+        prev = before.hierarchy.get({"nonlinear": "fisheye", "two_param": "fisheye", "hyperbolic_fov": "paracatadioptric",
+                                     "hyperbolic": "hyperbolic"}.get(key, "shared"), before.hierarchy.get("shared"))
         prev_cam = None if prev is None else prev.camera
     elif key == "family_choice":
         ch = after.choice
         numbers["gric"] = {k: float(v) for k, v in ch.scores.items()}
         lines.append(ch.reason)
+        if ch.hyperbola_test is not None:
+            lines.append(ch.hyperbola_test.reason)
         st = after.state
         cam, mask = st.camera, st.inlier_mask
         px = st.residuals / match_scales(st.camera_for(1), st.camera_for(2), st.matches)

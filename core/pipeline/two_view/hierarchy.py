@@ -712,6 +712,13 @@ def _multi_view(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter
 ALL = CAMERA_CHOICES
 HIERARCHY_OPTIONS = ("sigma_px", "seed", "steps.inlier_sigmas", "steps.pep_max_iterations")
 
+
+def _family_row(key: str, title: str, step: Callable, reads: str, writes: str, families: tuple[str, ...]) -> TwoViewStep:
+    """The row of a family's hierarchy step (:func:`_hierarchy_step` from ``reads`` to ``writes``), skipped under
+    ``auto`` when the images' evidence excludes ``writes`` and judged against the step before (``reads``)."""
+    return TwoViewStep(key, title, _hierarchy_step(step, reads, writes), families, HIERARCHY_OPTIONS, ("hierarchy",),
+                       "calibration", skip=_excluded_by_evidence(writes), judge=judges.judge_hierarchy(reads))
+
 TWO_VIEW_STEPS: tuple[TwoViewStep, ...] = (
     TwoViewStep("view_field", "View field", _view_field, ALL, (), ("images", "view_field1"), "input",
                 judge=judges.judge_input),
@@ -724,26 +731,16 @@ TWO_VIEW_STEPS: tuple[TwoViewStep, ...] = (
     TwoViewStep("linear", "One-parameter linear (eq. 16)",
                 _hierarchy_step(steps.one_parameter_linear_step, "shared", "shared"), ALL, HIERARCHY_OPTIONS,
                 ("hierarchy",), "calibration", judge=judges.judge_hierarchy("shared")),
-    TwoViewStep("nonlinear", "One-parameter nonlinear (eq. 17)",
-                _hierarchy_step(steps.one_parameter_nonlinear_step, "fisheye", "fisheye"), ("auto", "fisheye"),
-                HIERARCHY_OPTIONS, ("hierarchy",), "calibration",
-                skip=_excluded_by_evidence("fisheye"), judge=judges.judge_hierarchy("fisheye")),
-    TwoViewStep("two_param", "Two-parameter (eq. 15)",
-                _hierarchy_step(steps.two_parameter_step, "fisheye", "fisheye"), ("auto", "fisheye"),
-                HIERARCHY_OPTIONS, ("hierarchy",), "calibration",
-                skip=_excluded_by_evidence("fisheye"), judge=judges.judge_hierarchy("fisheye")),
-    TwoViewStep("para", "Para-catadioptric (§4.1.1)",
-                _hierarchy_step(steps.paracatadioptric_step, "shared", "paracatadioptric"), ("auto",) + MIRRORS,
-                HIERARCHY_OPTIONS, ("hierarchy",), "calibration",
-                skip=_excluded_by_evidence("paracatadioptric"), judge=judges.judge_hierarchy("shared")),
-    TwoViewStep("hyperbolic_fov", "Hyperbolic at the field of view (xi, 9-point)",
-                _hierarchy_step(steps.hyperbolic_fov_step, "paracatadioptric", "hyperbolic"), ("auto", "hyperbolic"),
-                HIERARCHY_OPTIONS, ("hierarchy",), "calibration",
-                skip=_excluded_by_evidence("hyperbolic"), judge=judges.judge_hierarchy("paracatadioptric")),
-    TwoViewStep("hyperbolic", "Hyperbolic (unified model)",
-                _hierarchy_step(steps.hyperbolic_step, "hyperbolic", "hyperbolic"), ("auto", "hyperbolic"),
-                HIERARCHY_OPTIONS, ("hierarchy",), "calibration",
-                skip=_excluded_by_evidence("hyperbolic"), judge=judges.judge_hierarchy("hyperbolic")),
+    _family_row("nonlinear", "One-parameter nonlinear (eq. 17)", steps.one_parameter_nonlinear_step, "fisheye",
+                "fisheye", ("auto", "fisheye")),
+    _family_row("two_param", "Two-parameter (eq. 15)", steps.two_parameter_step, "fisheye", "fisheye",
+                ("auto", "fisheye")),
+    _family_row("para", "Para-catadioptric (§4.1.1)", steps.paracatadioptric_step, "shared", "paracatadioptric",
+                ("auto",) + MIRRORS),
+    _family_row("hyperbolic_fov", "Hyperbolic at the field of view (xi, 9-point)", steps.hyperbolic_fov_step,
+                "paracatadioptric", "hyperbolic", ("auto", "hyperbolic")),
+    _family_row("hyperbolic", "Hyperbolic (unified model)", steps.hyperbolic_step, "hyperbolic", "hyperbolic",
+                ("auto", "hyperbolic")),
     TwoViewStep("family_choice", "Camera family by GRIC", _family_choice, ("auto",), ("sigma_px",),
                 ("hierarchy", "failed", "family_evidence"), "calibration", judge=judges.judge_family_choice),
     TwoViewStep("triangulation", "Triangulation", _triangulation, ALL, ("min_parallax_deg",), ("state",),
