@@ -109,7 +109,8 @@ def _view_field(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter
     from core.viewfield.precalibration import shared_view_fields
 
     if ctx.view_field1 is not None:
-        return ctx.evolve(view_field2=ctx.view_field1 if ctx.view_field2 is None else ctx.view_field2)
+        return _mirror_evidence(ctx.evolve(view_field2=ctx.view_field1 if ctx.view_field2 is None
+                                           else ctx.view_field2))
     if ctx.images is None:
         raise PipelineInputError("a view field is required (give view_field or images to detect it in)")
     d1 = detect_view_field(ctx.images[0], reporter=SubReporter(reporter, 0.0, 0.5))
@@ -117,7 +118,19 @@ def _view_field(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter
     warnings = tuple(w for w in (low_confidence_warning(d1, "image 1"), low_confidence_warning(d2, "image 2"))
                      if w is not None)
     vf1, vf2 = with_inner_boundary(shared_view_fields([d1.view_field, d2.view_field]), ctx.images)
-    return ctx.evolve(view_field1=vf1, view_field2=vf2, input_warnings=ctx.input_warnings + warnings)
+    return _mirror_evidence(ctx.evolve(view_field1=vf1, view_field2=vf2,
+                                       input_warnings=ctx.input_warnings + warnings))
+
+
+def _mirror_evidence(ctx: TwoViewContext) -> TwoViewContext:
+    """Under ``auto``, a view field with an inner boundary (the camera's own reflection in a mirror,
+    :func:`core.viewfield.inner.detect_inner_boundary`) is the evidence "mirror" of the family choice, unless
+    evidence was given. Its absence is no evidence: a mirror whose reflection is not in view (rendered, masked)
+    looks like a fish-eye, so the families' fits decide."""
+    if (ctx.camera == "auto" and ctx.family_evidence is None
+            and any(vf is not None and vf.inner is not None for vf in (ctx.view_field1, ctx.view_field2))):
+        return ctx.evolve(family_evidence="mirror")
+    return ctx
 
 
 #: guided matching of two images (:func:`core.features.guided.match_two_views` on the rays of the first
