@@ -127,7 +127,30 @@ def cut_outs(images) -> list[np.ndarray]:
 
 
 FISHEYE2_CALIB = OMNI / "ocamcalib_fisheye2" / "calib_results.txt"
-VARIANTS = ("old merge, averaged lens", "old merge", "joint", "joint, centre refined")
+VARIANTS = ("old merge, averaged lens", "old merge", "joint", "joint, centre refined", "product")
+#: broken inputs on which the wrong-answer warning must fire: the view field given 100 px off the detected one,
+#: the wrong camera family, and dark occluders over a different part of the rim in each image (the per-image fits
+#: scatter; the 90th-percentile envelope does not see them)
+BROKEN = ("product, view field shifted 100 px", "product, wrong family", "product, scattered per-image fits")
+WRONG_FAMILY = {"fisheye": "paracatadioptric", "paracatadioptric": "fisheye", "hyperbolic": "fisheye"}
+
+
+def occluded_rims(images, seed: int = SEED) -> list[np.ndarray]:
+    """Each image with a dark occluder (grey 10) over a random sector of 70-110 deg of its outer third (about the
+    frame centre): a hand, a strap or a shadow at the rim of one image, which moves its own view-field fit."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for img in images:
+        h, w = img.shape[:2]
+        y, x = np.mgrid[0:h, 0:w]
+        r = np.hypot(x - (w - 1) / 2, y - (h - 1) / 2)
+        a0, width = rng.uniform(0, 360), rng.uniform(70, 110)
+        angle = (np.degrees(np.arctan2(y - (h - 1) / 2, x - (w - 1) / 2)) - a0) % 360
+        dark = (angle < width) & (r > 0.3 * min(h, w))
+        img = img.copy()
+        img[dark] = 10
+        out.append(img)
+    return out
 
 
 def reconstruct_row(name: str, images, variant: str, truth_theta, centre, reach_px: float, family: str,
@@ -148,20 +171,26 @@ def reconstruct_row(name: str, images, variant: str, truth_theta, centre, reach_
         for k, img in enumerate(images):
             paths.append(Path(tmp) / f"view_{k}.png")
             cv2.imwrite(str(paths[-1]), img)
-        project = new_project(tmp, paths)
-        dets = [detect_view_field(img) for img in images]
-        if variant.startswith("old merge"):
-            vfs = shared_view_fields([d.view_field for d in dets])
+        project = replace(new_project(tmp, paths), fov_deg=fov_deg)
+        if variant.startswith("product"):      # the view fields as omnisfm reconstruct finds them
+            options = SequenceOptions(camera=WRONG_FAMILY[family] if variant.endswith("family") else family)
+            if variant.endswith("100 px"):
+                vf = shared_view_fields([detect_view_field(img).view_field for img in images])[0]
+                vf = replace(vf, center=(vf.center[0] + 100.0, vf.center[1]))
+                project = replace(project, images=tuple(replace(im, view_field=vf) for im in project.images))
         else:
-            vfs = view_fields_to_use(detect_view_field_jointly(images, detections=dets))
-        project = replace(project, fov_deg=fov_deg,
-                          images=tuple(replace(im, view_field=vf) for im, vf in zip(project.images, vfs)))
-        options = SequenceOptions(camera=family, refine_centre=variant.endswith("refined"),
-                                  lens_choice=not variant.endswith("averaged lens"))
+            dets = [detect_view_field(img) for img in images]
+            if variant.startswith("old merge"):
+                vfs = shared_view_fields([d.view_field for d in dets])
+            else:
+                vfs = view_fields_to_use(detect_view_field_jointly(images, detections=dets)).view_fields
+            project = replace(project, images=tuple(replace(im, view_field=vf) for im, vf in zip(project.images, vfs)))
+            options = SequenceOptions(camera=family, refine_centre=variant.endswith("refined"),
+                                      lens_choice=not variant.endswith("averaged lens"))
         try:
             result, done = reconstruct_project(project, options)
         except EstimationError as exc:
-            return f"| {name} | {variant} | failed: {str(exc)[:60]} | | | {time.time() - t0:.0f} |"
+            return f"| {name} | {variant} | failed: {str(exc)[:60]} | | | | | {time.time() - t0:.0f} |"
     cam = done.calibration
     g = np.mgrid[-1:1.0001:0.05, -1:1.0001:0.05].reshape(2, -1).T * reach_px
     px = g[np.hypot(*g.T) <= reach_px] + centre
@@ -170,19 +199,22 @@ def reconstruct_row(name: str, images, variant: str, truth_theta, centre, reach_
     c_err = float(np.hypot(*np.subtract(cam.view_field.center, centre)))
     choice = [s for s in result.steps if s["name"].startswith("lens model choice, all views")]
     model = f"{cam.model.name}" + (f" ({choice[-1].get('message', '')})" if choice else "")
-    return (f"| {name} | {variant} | {c_err:.2f} | {np.median(err):.2f} / {err.max():.2f} | {model} "
-            f"| {time.time() - t0:.0f} |")
+    source = next((s.get("source", "") for s in result.steps if s["name"] == "view field (all images)"), "")
+    fired = "yes" if any(w.startswith("the calibration is not trustworthy") for w in result.warnings) else "no"
+    return (f"| {name} | {variant} | {c_err:.2f} | {np.median(err):.2f} / {err.max():.2f} | {model} | {source} "
+            f"| {fired} ({result.verdict.status}) | {time.time() - t0:.0f} |")
 
 
 def reconstruct_cases(names: list[str], width: int, views: int, variants=VARIANTS) -> None:
-    print("| case | view field | final centre err px | theta err median / max deg | model | s |")
-    print("|---|---|---|---|---|---|")
+    print("| case | view field | final centre err px | theta err median / max deg | model | view field source "
+          "| not-trustworthy warning (verdict) | s |")
+    print("|---|---|---|---|---|---|---|---|")
     zoo = {c.name: c for c in lens_zoo(width)}
     for name in names:
         if name.startswith("fisheye2:"):
-            numbers = [int(v) for v in name.split(":", 1)[1].split(",")]
+            numbers = [int(v) for v in name.split(":", 1)[1].split(",") if v]
             images = [cv2.imread(str(OMNI / "ocamcalib_fisheye2" / f"Fisheye2_{k}.jpg"), cv2.IMREAD_UNCHANGED)
-                      for k in numbers]
+                      for k in (numbers or range(1, 16))]
             row_c, col_c = read_ocamcalib(FISHEYE2_CALIB).center_rc
             ocam = read_ocamcalib(FISHEYE2_CALIB)
             truth = lambda px: np.arccos(np.clip(ocam.pixels_to_rays(px)[:, 2], -1.0, 1.0))  # noqa: E731
@@ -196,7 +228,8 @@ def reconstruct_cases(names: list[str], width: int, views: int, variants=VARIANT
             args = (truth, np.array(cam.view_field.center), 0.95 * cam.r_max, cam.model.family, None)
             label = f"{name}, {width} px, {views} views"
         for variant in variants:
-            print(reconstruct_row(label, images, variant, *args), flush=True)
+            shown = occluded_rims(images) if variant.endswith("scattered per-image fits") else images
+            print(reconstruct_row(label, shown, variant, *args), flush=True)
 
 
 def main() -> None:
@@ -205,7 +238,7 @@ def main() -> None:
     ap.add_argument("--widths", type=int, nargs="+", default=[480, 960])
     ap.add_argument("--no-real", action="store_true")
     ap.add_argument("--reconstruct", nargs="+", metavar="CASE", help="the reconstruction table of these cases")
-    ap.add_argument("--variants", nargs="+", choices=VARIANTS, default=list(VARIANTS),
+    ap.add_argument("--variants", nargs="+", choices=VARIANTS + BROKEN, default=list(VARIANTS),
                     help="the view-field variants of the reconstruction table")
     args = ap.parse_args()
     if args.reconstruct:

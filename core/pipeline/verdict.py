@@ -11,7 +11,9 @@ Each criterion below states its threshold and why; a reason is a sentence that n
 * :func:`fit_against_previous` -- a step that worsens the fit of the step before it;
 * :func:`loop_gap` -- the end-point gap of a closed sequence;
 * :func:`motion` -- parallax: a static or rotation-only camera cannot be calibrated by the epipolar geometry;
-* :func:`coverage` -- the inliers' coverage of the view field.
+* :func:`coverage` -- the inliers' coverage of the view field;
+* :func:`theta_against_pairs` -- a many-view θ(r) that the pairs' own calibrations do not support;
+* :func:`not_trustworthy` -- the one verdict that gathers the evidence against a calibration.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
 from scipy.stats import binom
 
 from core.errors import InputError
@@ -215,7 +218,50 @@ def coverage(warning: str | None, covered: str = "") -> Verdict:
     return Verdict(GOOD, (f"the inliers cover the view field{covered}",))
 
 
+# ---- many-view θ(r) against the pairs, and trust -------------------------------------------------------------
+#: the many-view θ(r) disagrees with the pairs' own calibrations when, at some r, it lies farther from their
+#: median than PAIRS_THETA_SIGMAS times their standard deviation there and at least PAIRS_THETA_FLOOR_DEG: each
+#: pair is an independent calibration, so a final curve outside their scatter was not made by their data but by
+#: the many-view adjustment (a lens model it cannot determine, a wrong view field). The floor is above the
+#: difference of correct results measured on the shared fish-eye sets (docs/viewfield/README.md)
+PAIRS_THETA_SIGMAS = 3.0
+PAIRS_THETA_FLOOR_DEG = 1.0
+
+
+def theta_against_pairs(r_px: np.ndarray, final_deg: np.ndarray, pairs_deg: np.ndarray, pair_names) -> Verdict:
+    """Doubtful when the final θ(r) (R,) deg at the precalibrated radii ``r_px`` (R,) lies beyond the pairs'
+    scatter: ``pairs_deg`` (K, R) the θ(r) of the K pairs' own calibrations (``pair_names`` K labels), their
+    median and standard deviation (ddof 1; 0 for one pair) at each r; the limit is max(PAIRS_THETA_FLOOR_DEG,
+    PAIRS_THETA_SIGMAS x the standard deviation)."""
+    r, final, pairs = np.asarray(r_px, float), np.asarray(final_deg, float), np.atleast_2d(np.asarray(pairs_deg, float))
+    if pairs.shape[1:] != final.shape or r.shape != final.shape or len(pairs) == 0 or len(pair_names) != len(pairs):
+        raise VerdictError(f"theta_against_pairs needs r (R,), final (R,), pairs (K, R) and K names, got "
+                           f"{r.shape}, {final.shape}, {pairs.shape}, {len(pair_names)}")
+    centre = np.median(pairs, axis=0)
+    spread = pairs.std(axis=0, ddof=1) if len(pairs) > 1 else np.zeros_like(final)
+    limit = np.maximum(PAIRS_THETA_FLOOR_DEG, PAIRS_THETA_SIGMAS * spread)
+    off = np.abs(final - centre)
+    k = int(np.argmax(off - limit))
+    words = (f"at r = {r[k]:.0f} px the final θ is {final[k]:.2f} deg, the median of the {len(pairs)} pairs' own "
+             f"calibrations ({', '.join(pair_names)}) {centre[k]:.2f} deg, standard deviation {spread[k]:.2f} deg")
+    if off[k] > limit[k]:
+        return Verdict(DOUBTFUL, (f"the final θ(r) disagrees with the pairs' own calibrations: {words} (a difference of "
+                                  f"{off[k]:.2f} deg, over {limit[k]:.2f})",))
+    return Verdict(GOOD, (f"the final θ(r) lies within the pairs' scatter: at most {float(np.max(off)):.2f} deg from "
+                          f"their median",))
+
+
+def not_trustworthy(reasons) -> Verdict:
+    """The one verdict on the evidence against a calibration (sentences, each naming its numbers): doubtful with
+    the reason "the calibration is not trustworthy: <why>", or good when there is none."""
+    reasons = [str(r) for r in reasons]
+    if not reasons:
+        return Verdict(GOOD, ("the view field and the pairs' calibrations agree with the result",))
+    return Verdict(DOUBTFUL, ("the calibration is not trustworthy: " + "; ".join(reasons),))
+
+
 __all__ = ["DOUBTFUL", "DOUBTFUL_NFA", "FAILED", "FIT_LOSS", "GOOD", "LOOP_GAP_DOUBTFUL", "MAX_NFA",
            "ROTATION_NOISE_FACTOR", "STATUSES", "STILL_FRACTION", "STILL_PX", "Verdict", "VerdictError", "combine",
            "coverage", "fit_against_previous", "inliers_against_chance", "loop_gap", "motion",
-           "undetermined_parameters"]
+           "not_trustworthy", "theta_against_pairs", "undetermined_parameters", "PAIRS_THETA_FLOOR_DEG",
+           "PAIRS_THETA_SIGMAS"]

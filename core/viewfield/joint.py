@@ -357,11 +357,11 @@ def detect_view_field_jointly(images, options: DetectOptions = DetectOptions(), 
     if joint.confidence < LOW_CONFIDENCE:
         reasons.append(f"no clear boundary is visible in the {n} images together (confidence "
                        f"{joint.confidence:.2f} < {LOW_CONFIDENCE})")
-    confident = [a for a in per_image if a.detection is not None and a.detection.confidence >= LOW_CONFIDENCE]
-    conflicting = [a for a in confident if not a.agrees]
-    if confident and len(conflicting) >= CONFLICT_FRACTION * len(confident):
+    conflicting = conflicting_fits(per_image)
+    if conflicting:
         far = max(conflicting, key=lambda a: a.centre_offset_px)
-        reasons.append(f"{len(conflicting)} of the {len(confident)} confident per-image fits "
+        confident = sum(1 for a in per_image if a.detection is not None and a.detection.confidence >= LOW_CONFIDENCE)
+        reasons.append(f"{len(conflicting)} of the {confident} confident per-image fits "
                        f"({_names_list([a.name for a in conflicting])}) disagree with it, by up to "
                        f"{far.centre_offset_px:.1f} px in the centre and {abs(far.radius_offset_px):.1f} px in "
                        f"the radius ({far.name})")
@@ -375,16 +375,102 @@ def detect_view_field_jointly(images, options: DetectOptions = DetectOptions(), 
                           tuple(inner))
 
 
-def view_fields_to_use(joint: JointDetection) -> list[ViewField]:
-    """The view field each image of the lens is calibrated with (one per image, in the order given): the joint
-    one, unless it is uncertain (``joint.uncertain``: no clear boundary in the images together, or most confident
-    per-image fits disagree with it); then each image keeps its own fit, merged with the fits that agree
-    with theirs (:func:`core.viewfield.precalibration.shared_view_fields`), and an image whose own detection
-    failed gets the joint one. The two-view and the many-view paths both follow this rule."""
-    if not joint.uncertain:
-        return [joint.view_field] * len(joint.per_image)
-    own = [k for k, a in enumerate(joint.per_image) if a.detection is not None]
-    vfs = [joint.view_field] * len(joint.per_image)
-    for k, vf in zip(own, shared_view_fields([joint.per_image[k].detection.view_field for k in own])):
-        vfs[k] = vf
-    return vfs
+#: what the view fields of a lens's images are (:class:`LensViewFields`): the mean of the per-image fits (they
+#: agree, and the joint one lies within their spread of it), the joint view field, or none in view (the image
+#: centre and the half diagonal, with the centre to be refined over the views)
+PER_IMAGE_MERGE, JOINT, NO_BOUNDARY = "per-image merge", "joint", "no boundary"
+
+
+@dataclass(frozen=True)
+class LensViewFields:
+    """The view field each image of one lens is calibrated with, and why.
+
+    view_fields: one per image, in the order given; source: PER_IMAGE_MERGE, JOINT or NO_BOUNDARY; message: one
+    sentence saying which and why (numbers in px); refine_centre: True when the centre is a guess that the
+    many-view adjustment must refine (NO_BOUNDARY); joint: the joint detection (None when it was refused)."""
+
+    view_fields: tuple[ViewField, ...]
+    source: str
+    message: str
+    refine_centre: bool = False
+    joint: JointDetection | None = None
+
+
+def nominal_view_field(width: int, height: int) -> ViewField:
+    """The view field of a lens whose boundary is not in view (a full-frame, "diagonal" fish-eye): a circle about
+    the image centre ((W - 1) / 2, (H - 1) / 2) through the corners (r_max = half the diagonal, px), the frame
+    being the largest rectangle inside the image circle."""
+    if not (int(width) >= 1 and int(height) >= 1):
+        raise InputError(f"an image size must be positive, got {width!r} x {height!r}")
+    return ViewField.circle((width - 1) / 2.0, (height - 1) / 2.0, math.hypot(width, height) / 2.0)
+
+
+def conflicting_fits(per_image) -> list[ImageAgreement]:
+    """Of the images' ImageAgreement (``JointDetection.per_image``), the confident fits (confidence >=
+    LOW_CONFIDENCE) that disagree with the joint view field, when they are at least CONFLICT_FRACTION of the
+    confident ones (else none): the images' own boundaries contradict the joint one, as on a lens whose rim one
+    image alone does not show."""
+    confident = [a for a in per_image if a.detection is not None and a.detection.confidence >= LOW_CONFIDENCE]
+    conflicting = [a for a in confident if not a.agrees]
+    return conflicting if confident and len(conflicting) >= CONFLICT_FRACTION * len(confident) else []
+
+
+def view_fields_to_use(joint: JointDetection) -> LensViewFields:
+    """The view field each image of the lens is calibrated with (the many-view path follows this rule):
+
+    * no boundary in view (joint confidence < LOW_CONFIDENCE): :func:`nominal_view_field` for every image, the
+      centre to be refined over the views;
+    * every image has its own fit, they all merge into one (:func:`core.viewfield.precalibration.shared_view_fields`),
+      none disagrees with the joint view field, and the joint one lies within the fits' spread of their mean
+      (centre: within the standard deviation of the fits' centres, sqrt(sx² + sy²); radius: within that of their
+      r_max): the mean of the per-image fits, as before the joint detection existed, so the results of sets like
+      ocamcalib_fisheye2 stay what they were;
+    * else the joint view field for every image: a stray per-image fit is never the lens's view field."""
+    n = len(joint.per_image)
+    h, w = joint.envelope.shape
+    if joint.confidence < LOW_CONFIDENCE:
+        vf = nominal_view_field(w, h)
+        return LensViewFields((vf,) * n, NO_BOUNDARY, (
+            f"no view-field boundary is visible in the {n} images (joint confidence {joint.confidence:.2f} < "
+            f"{LOW_CONFIDENCE}): the calibration starts from the image centre ({vf.center[0]:.1f}, "
+            f"{vf.center[1]:.1f}) with r_max = half the diagonal, {vf.r_max:.1f} px, and refines the centre over "
+            f"the views"), True, joint)
+    vf = joint.view_field
+    own = [a.detection.view_field for a in joint.per_image if a.detection is not None]
+    where = f"centre ({vf.center[0]:.1f}, {vf.center[1]:.1f}), radius {vf.r_max:.1f} px"
+    if len(own) == n >= 2 and all(a.agrees for a in joint.per_image):
+        merged = shared_view_fields(own)
+        if all(m == merged[0] for m in merged):
+            centres = np.array([v.center for v in own], float)
+            spread_c = float(np.hypot(*centres.std(axis=0, ddof=1)))
+            spread_r = float(np.std([v.r_max for v in own], ddof=1))
+            d_c = float(np.hypot(*np.subtract(vf.center, merged[0].center)))
+            d_r = abs(vf.r_max - merged[0].r_max)
+            if d_c <= spread_c and d_r <= spread_r:
+                m = merged[0]
+                return LensViewFields(tuple(merged), PER_IMAGE_MERGE, (
+                    f"the view field is the mean of the {n} images' own fits (centre ({m.center[0]:.1f}, "
+                    f"{m.center[1]:.1f}), radius {m.r_max:.1f} px): the one of all images together ({where}) lies "
+                    f"within their spread of it ({d_c:.2f} <= {spread_c:.2f} px in the centre, {d_r:.2f} <= "
+                    f"{spread_r:.2f} px in the radius)"), False, joint)
+    return LensViewFields((vf,) * n, JOINT, f"the view field is the one of all {n} images together ({where})",
+                          False, joint)
+
+
+def lens_view_fields(images, names=None, options: DetectOptions = DetectOptions(),
+                     reporter=NULL_REPORTER) -> LensViewFields:
+    """The view fields of N >= 2 images (H, W[, 3], one size) of one lens: :func:`detect_view_field_jointly`, then
+    :func:`view_fields_to_use`; when the joint detection is refused (no boundary darker outside than inside in the
+    images, EstimationError) the images have no boundary in view (NO_BOUNDARY, the message says why). Raises
+    InputError for unusable images or images of different sizes."""
+    images = list(images)
+    try:
+        joint = detect_view_field_jointly(images, options, names=names, reporter=reporter)
+    except EstimationError as exc:
+        h, w = np.asarray(images[0]).shape[:2]
+        vf = nominal_view_field(w, h)
+        return LensViewFields((vf,) * len(images), NO_BOUNDARY, (
+            f"no view-field boundary was found in the {len(images)} images ({exc}): the calibration starts from the "
+            f"image centre ({vf.center[0]:.1f}, {vf.center[1]:.1f}) with r_max = half the diagonal, {vf.r_max:.1f} "
+            f"px, and refines the centre over the views"), True, None)
+    return view_fields_to_use(joint)

@@ -78,7 +78,8 @@ class SequenceOptions:
     max_iterations: of each bundle adjustment; min_parallax_deg: triangulation; min_scale_tracks: fewest
     three-view tracks for a scale; n_mad: the averaging window; refine_centre: free view-field centre in the
     global adjustments, held by a prior (step 5 of the module docstring; its shift and standard deviation are in
-    the steps' records);
+    the steps' records); centre_prior_px: the standard deviation (px) of that prior, None: the detection's
+    systematic uncertainty (:func:`core.viewfield.joint.centre_std_px`), larger for a centre that is a guess;
     lens_choice: step 6 of the module docstring, off by default: it costs about six more global adjustments and
     changed no real set measured so far (fisheye2 images 6, 13, 14, 15 and fisheye_room_walk identical; the rendered
     clipped zoo lens 1.15 -> 1.09 deg); False keeps the averaged model;
@@ -102,6 +103,7 @@ class SequenceOptions:
     min_scale_tracks: int = 5
     n_mad: float = 3.0
     refine_centre: bool = False
+    centre_prior_px: float | None = None
     lens_choice: bool = False
     pair_retries: int = 2
     densify: bool = True
@@ -124,6 +126,10 @@ class SequenceOptions:
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= lo):
                 raise SequenceInputError(f"{name} must be an integer >= {lo}, got {v!r}")
+        if self.centre_prior_px is not None and not (isinstance(self.centre_prior_px, (int, float))
+                                                     and math.isfinite(self.centre_prior_px)
+                                                     and self.centre_prior_px > 0):
+            raise SequenceInputError(f"centre_prior_px must be None or a number > 0, got {self.centre_prior_px!r}")
         if not (0.0 <= self.min_parallax_deg < 45.0):
             raise SequenceInputError(f"min_parallax_deg must be in [0, 45), got {self.min_parallax_deg!r}")
 
@@ -355,8 +361,9 @@ def global_bundle(cameras: Sequence[Camera], poses: Sequence[Rigid3], tracks: Tr
         from core.viewfield.joint import centre_std_px
 
         used = [cameras[0]] if same else list(cameras)
-        prior = CentrePrior([c.view_field.center for c in used], [centre_std_px(c.view_field) for c in used],
-                            options.two_view.sigma_px)
+        stds = [centre_std_px(c.view_field) if options.centre_prior_px is None
+                else np.full(2, float(options.centre_prior_px)) for c in used]
+        prior = CentrePrior([c.view_field.center for c in used], stds, options.two_view.sigma_px)
 
     def problem_of(keep_ids, ba_obs):
         if same:

@@ -35,7 +35,7 @@ from core.scene.project import Project, Reconstruction, StepRecord
 from core.io.project import save_project
 from core.scene.tracks import Tracks
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
-from core.pipeline.verdict import Verdict
+from core.pipeline.verdict import GOOD, Verdict, combine, not_trustworthy, theta_against_pairs
 from core.pipeline.multi_view.sequence import SequenceOptions, SequenceResult, reconstruct_sequence
 from core.viewfield.precalibration import ViewField
 
@@ -53,26 +53,127 @@ def _read(path: Path):
     return read_image(path)
 
 
-def _view_fields(project: Project, images, reporter: Reporter) -> tuple[list[ViewField], list[str]]:
-    """Each image's view field: the project's where set, else detected; the detected ones of one lens are
-    merged into their mean (:func:`core.viewfield.precalibration.shared_view_fields`). Also the warnings
-    about doubtful detections (:func:`core.viewfield.detect.low_confidence_warning`)."""
+def _view_fields(project: Project, images, reporter: Reporter
+                 ) -> tuple[list[ViewField], list[str], "LensViewFields | None"]:
+    """Each image's view field: the project's where set, else detected (and the lens's view fields of all images,
+    :func:`core.viewfield.joint.lens_view_fields`, None for one image or images of several sizes, which the
+    trust check compares the result with). Detected ones follow :func:`core.viewfield.joint.view_fields_to_use`:
+    the mean of the per-image fits where they agree with the joint view field, else the joint one, else (no
+    boundary in view) the image centre and the half diagonal. Also the warnings about the detection: per image
+    (:func:`core.viewfield.detect.low_confidence_warning`) with the per-image mean, else the joint detection's."""
     from core.viewfield.detect import detect_view_field, low_confidence_warning
+    from core.viewfield.joint import PER_IMAGE_MERGE, lens_view_fields
     from core.viewfield.precalibration import shared_view_fields
 
     vfs = [info.view_field for info in project.images]
     detected = [k for k, vf in enumerate(vfs) if vf is None]
+    names = [info.path for info in project.images]
+    lens = None
+    if len(images) >= 2 and len({np.asarray(im).shape[:2] for im in images}) == 1:
+        reporter.update(0.0, f"detecting the view field of the {len(images)} images together")
+        lens = lens_view_fields(images, names)
     warnings = []
+    if lens is None:
+        for k in detected:
+            reporter.update(0.0, f"detecting the view field of {project.images[k].path}")
+            found = detect_view_field(images[k])
+            vfs[k] = found.view_field
+            doubt = low_confidence_warning(found, project.images[k].path)
+            if doubt is not None:
+                warnings.append(doubt)
+        for k, vf in zip(detected, shared_view_fields([vfs[k] for k in detected])):
+            vfs[k] = vf
+        return vfs, warnings, None
     for k in detected:
-        reporter.update(0.0, f"detecting the view field of {project.images[k].path}")
-        found = detect_view_field(images[k])
-        vfs[k] = found.view_field
-        doubt = low_confidence_warning(found, project.images[k].path)
-        if doubt is not None:
-            warnings.append(doubt)
-    for k, vf in zip(detected, shared_view_fields([vfs[k] for k in detected])):
-        vfs[k] = vf
-    return vfs, warnings
+        vfs[k] = lens.view_fields[k]
+    if detected and lens.source == PER_IMAGE_MERGE:
+        warnings += [w for w in (low_confidence_warning(lens.joint.per_image[k].detection, names[k]) for k in detected)
+                     if w is not None]
+    elif detected:
+        warnings.append(lens.message)
+        if lens.joint is not None and not lens.refine_centre:
+            warnings += list(lens.joint.warnings)
+    return vfs, warnings, lens
+
+
+def _centre_refined(result: SequenceResult) -> dict | None:
+    """The record of the last global adjustment that refined the view-field centre (centre_shift_px,
+    centre_std_px), None when it stayed fixed."""
+    return next((s for s in reversed(result.steps) if "centre_std_px" in s), None)
+
+
+#: the centre is undetermined when its standard deviation moves θ near the axis by more than this (deg): the
+#: accuracy the many-view calibration of a lens without a boundary is to reach
+CENTRE_UNDETERMINED_DEG = 0.3
+#: the prior standard deviation of a centre that is a guess (the image centre of a lens without a boundary in view),
+#: as a fraction of the half diagonal: lens mounts put the optical axis within a few per cent of the frame centre
+GUESSED_CENTRE_STD_FRACTION = 0.05
+
+
+def _no_boundary_note(message: str, result: SequenceResult, fov_deg: float | None, options: SequenceOptions) -> str:
+    """The plain warning of a lens without a boundary in view: ``message`` (where the calibration started), the
+    nominal field of view it assumed and how far the views moved the centre (:func:`_centre_refined`)."""
+    from core.pipeline.two_view.context import DEFAULT_FOV_DEG
+
+    fov = (f"a nominal field of view of {fov_deg:g} deg (given)" if fov_deg is not None else
+           f"the default nominal field of view of {DEFAULT_FOV_DEG:g} deg (give --fov-deg if it is known)")
+    refined = _centre_refined(result)
+    moved = "" if refined is None else (
+        f"; the {result.n_images} views moved the centre by {refined['centre_shift_px']:.1f} px to "
+        f"({result.camera.view_field.center[0]:.1f}, {result.camera.view_field.center[1]:.1f}), standard "
+        f"deviation ({refined['centre_std_px'][0]:.2f}, {refined['centre_std_px'][1]:.2f}) px, with a prior of "
+        f"{options.centre_prior_px:.1f} px about the image centre")
+    return f"{message}, with {fov}{moved}; the calibration rests on no boundary at all: give the view field if it is known"
+
+
+def _trust(result: SequenceResult, lens, given: bool) -> tuple[Verdict, list[str]]:
+    """The evidence against the calibration of ``result``: (:func:`core.pipeline.verdict.not_trustworthy` of the
+    reasons, its warnings). Reasons: the images' own view-field fits contradict the joint one
+    (:func:`core.viewfield.joint.conflicting_fits`); the final view field (given, or with its centre refined)
+    lies beyond the uncertainties from the joint one; a refined centre the views do not determine
+    (CENTRE_UNDETERMINED_DEG); the final θ(r) beyond the pairs' own (:func:`core.pipeline.verdict.theta_against_pairs`)."""
+    from core.viewfield.joint import DISAGREEMENT_SIGMAS, SYSTEMATIC_FRACTION, centre_std_px, conflicting_fits
+
+    reasons = []
+    cam = result.camera
+    final = cam.view_field
+    refined = _centre_refined(result)
+    refined_std = np.asarray(refined["centre_std_px"], float) if refined is not None else np.zeros(2)
+    joint = None if lens is None or lens.refine_centre else lens.joint
+    if joint is not None:
+        conflicting = conflicting_fits(joint.per_image)
+        if conflicting:
+            far = max(conflicting, key=lambda a: a.centre_offset_px)
+            reasons.append(f"the images' own view fields contradict the one of all images: {len(conflicting)} "
+                           f"confident fits disagree with it, by up to {far.centre_offset_px:.1f} px ({far.name})")
+        vf = joint.view_field
+        std = np.hypot(centre_std_px(vf, joint.centre_sigma_px), refined_std)
+        d = np.subtract(final.center, vf.center)
+        z = float(np.hypot(*(d / std)))
+        dr = final.r_max - vf.r_max
+        zr = abs(dr) / (SYSTEMATIC_FRACTION * vf.r_max)
+        what = "the given view field" if given else ("the refined centre" if refined is not None else "the view field")
+        if z > DISAGREEMENT_SIGMAS or zr > DISAGREEMENT_SIGMAS:
+            reasons.append(f"{what} (centre ({final.center[0]:.1f}, {final.center[1]:.1f}), radius {final.r_max:.1f} "
+                           f"px) lies {float(np.hypot(*d)):.1f} px in the centre and {dr:+.1f} px in the radius from the "
+                           f"one found in all images ({vf.center[0]:.1f}, {vf.center[1]:.1f}), {vf.r_max:.1f} px: "
+                           f"{max(z, zr):.1f} standard deviations, over {DISAGREEMENT_SIGMAS}")
+    if refined is not None:
+        slope = float(np.degrees(cam.theta_of_r(np.array([1.0]))[0]))     # deg per px near the axis
+        moves = float(np.hypot(*refined_std)) * slope
+        if moves > CENTRE_UNDETERMINED_DEG:
+            reasons.append(f"the views do not determine the view-field centre: its standard deviation "
+                           f"({refined_std[0]:.2f}, {refined_std[1]:.2f}) px moves θ by {moves:.2f} deg near the axis "
+                           f"(over {CENTRE_UNDETERMINED_DEG})")
+    own = [p for p in result.pairs if p.two_view is not None]
+    if own:
+        r = np.linspace(0.0, 0.95 * cam.r_max, 39)[1:]
+        pairs_deg = np.degrees([p.two_view.camera.theta_of_r(r) for p in own])
+        against = theta_against_pairs(r, np.degrees(cam.theta_of_r(r)), pairs_deg, [f"({p.i}, {p.j})" for p in own])
+        if against.status != GOOD:
+            reasons.append(against.reasons[0])
+    verdict = not_trustworthy(reasons)
+    return verdict, ([verdict.reasons[0]] if reasons else [])
 
 
 def _unlinked(tracks: Tracks, n: int) -> list[tuple[int, int]]:
@@ -272,7 +373,12 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
     if options.camera == "auto" and project.camera_type in ("fisheye", "paracatadioptric", "hyperbolic"):
         options = replace(options, camera=project.camera_type)
     images = [_read(project.image_path(k)) for k in range(n)]
-    vfs, notes = _view_fields(project, images, reporter)
+    given = all(info.view_field is not None for info in project.images)
+    vfs, notes, lens = _view_fields(project, images, reporter)
+    guessed = lens is not None and lens.refine_centre and not given
+    if guessed:    # no boundary in view: the image centre is a guess the views must correct
+        options = replace(options, refine_centre=True,
+                          centre_prior_px=options.centre_prior_px or GUESSED_CENTRE_STD_FRACTION * vfs[0].r_max)
     order = list(range(n))
     unlinked = _unlinked(project.points, n) if len(project.points) > 0 else []
     own_tracks = len(project.points) > 0 and not unlinked
@@ -318,8 +424,15 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
         final = SubReporter(reporter, 0.8, 1.0)
         result = (adjust_over_tracks(result, project.points, options, ALL_TRACKS, reporter=final) if own_tracks
                   else densify(result, features, options, reporter=final, pairs=pairs_to_match(n)))
-    if notes:
-        result = replace(result, warnings=tuple(notes) + result.warnings)
+    if guessed:
+        notes = [_no_boundary_note(notes[0], result, project.fov_deg, options)] + notes[1:]
+    trust, doubts = _trust(result, lens, given)
+    view_field_step = () if lens is None else ({
+        "name": "view field (all images)", "model": result.camera.model.name, "inliers": 0, "seconds": 0.0,
+        "message": notes[0] if guessed else ("given in the project" if given else lens.message),
+        "source": "given" if given else lens.source},)
+    result = replace(result, warnings=tuple(notes) + result.warnings + tuple(doubts), steps=view_field_step + result.steps,
+                     verdict=combine(result.verdict, trust))
     colours = _colours(images, result.tracks, result.point_track_ids)
     if own_tracks:
         track_ids = _project_ids(project.points, result.tracks)[result.point_track_ids]
