@@ -10,7 +10,7 @@ import pytest
 from core.pipeline.two_view.judges import motion_of
 from core.pipeline.verdict import (DOUBTFUL, FAILED, GOOD, Verdict, VerdictError, combine, coverage,
                                    fit_against_previous, inliers_against_chance, loop_gap, motion,
-                                   undetermined_parameters)
+                                   not_trustworthy, theta_against_pairs, undetermined_parameters)
 
 
 def test_random_matches_are_not_more_than_chance():
@@ -98,3 +98,29 @@ def test_combine_keeps_the_worst_status_and_its_reasons_first():
     assert Verdict(DOUBTFUL, ("x",)).to_dict() == {"status": "doubtful", "reasons": ["x"]}
     with pytest.raises(VerdictError, match="status"):
         Verdict("maybe")
+
+
+def test_a_final_theta_outside_the_pairs_scatter_is_doubtful():
+    """Four pairs calibrate θ(r) = 0.3 deg/px · r with ±0.1 deg of scatter. A final curve 0.5 deg off lies within
+    the floor of 1 deg: good. A final curve 2 deg too steep at the rim (a lens model the adjustment did not
+    determine) is doubtful, naming the radius. Pairs that scatter by 2 deg themselves support a 3 deg difference."""
+    r = np.linspace(10.0, 300.0, 30)
+    truth = 0.3 * r
+    tight = truth + np.array([[-0.1], [0.0], [0.05], [0.1]])
+    names = ["(0, 1)", "(1, 2)", "(2, 3)", "(3, 0)"]
+    assert theta_against_pairs(r, truth + 0.5, tight, names).status == GOOD
+    bent = truth + 2.0 * (r / 300.0) ** 2
+    v = theta_against_pairs(r, bent, tight, names)
+    assert v.status == DOUBTFUL and "at r = 300 px" in v.reasons[0] and "(2, 3)" in v.reasons[0]
+    loose = truth + np.array([[-2.0], [0.0], [2.0], [-1.0]])
+    assert theta_against_pairs(r, truth + 3.0, loose, names).status == GOOD
+    with pytest.raises(VerdictError):
+        theta_against_pairs(r, truth, tight[:, :5], names)
+
+
+def test_the_evidence_against_a_calibration_is_one_reason():
+    assert not_trustworthy([]).status == GOOD
+    v = not_trustworthy(["the refined centre lies 12 px from the joint one", "the pairs disagree"])
+    assert v.status == DOUBTFUL and len(v.reasons) == 1
+    assert v.reasons[0] == ("the calibration is not trustworthy: the refined centre lies 12 px from the joint one; "
+                            "the pairs disagree")

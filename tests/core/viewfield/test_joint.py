@@ -18,7 +18,8 @@ from core.errors import EstimationError, InputError
 from core.io.ocamcalib import read_ocamcalib
 from core.synthetic.lens_zoo import lens_zoo, render_lens_views
 from core.viewfield.detect import DetectionResult, DetectOptions, detect_view_field
-from core.viewfield.joint import ImageAgreement, JointDetection, detect_view_field_jointly, view_fields_to_use
+from core.viewfield.joint import (JOINT, NO_BOUNDARY, PER_IMAGE_MERGE, ImageAgreement, JointDetection,
+                                  conflicting_fits, detect_view_field_jointly, lens_view_fields, view_fields_to_use)
 from core.viewfield.precalibration import ViewField
 
 
@@ -75,9 +76,18 @@ def test_no_boundary_in_view_is_refused_or_warned():
         return
     assert joint.uncertain
     assert sum("rests on an uncertain view field" in x for x in joint.warnings) == 1
-    # uncertain: each image is calibrated with its own fit, not with the joint one
-    for a, vf in zip(joint.per_image, view_fields_to_use(joint)):
-        assert (vf == joint.view_field) == (a.detection is None)
+
+
+def test_without_a_boundary_the_calibration_starts_from_the_image_centre():
+    """The same cut-outs through the pipeline's rule: no image's own fit is taken; every image starts from the
+    image centre with r_max = half the diagonal (a full-frame lens), and the centre is to be refined."""
+    case = _case("circle inside")
+    crops = _cut_outs(render_lens_views(case, n_views=3, seed=7))
+    lens = lens_view_fields(crops)
+    w, h = case.image_size
+    assert lens.source == NO_BOUNDARY and lens.refine_centre
+    assert all(vf == ViewField.circle((w - 1) / 2, (h - 1) / 2, math.hypot(w, h) / 2) for vf in lens.view_fields)
+    assert "no view-field boundary" in lens.message and "refines the centre" in lens.message
 
 
 def _cut_outs(images):
@@ -107,23 +117,43 @@ def _agreement(vf, agrees=True):
                           0.0, 0.0, 0.0, agrees)
 
 
-def _joint(vf, per_image, uncertain):
-    return JointDetection(vf, 0.9, None, tuple(per_image), np.zeros((2, 2)), np.zeros((2, 2)), (), uncertain)
+def _joint(vf, per_image, confidence=0.9):
+    return JointDetection(vf, confidence, None, tuple(per_image), np.zeros((480, 640)), np.zeros((480, 640)))
 
 
 def test_view_fields_to_use_follow_one_rule():
-    """A certain joint view field is used for every image, also for a stray one; an uncertain one only for images
-    without a fit of their own, the others keep their own fits (two that agree are averaged: one lens)."""
-    joint_vf = ViewField.circle(320, 240, 300)
-    a, b = ViewField.circle(330, 250, 290), ViewField.circle(331, 251, 291)
+    """Per-image fits that agree, with the joint view field within their spread of their mean: their mean (what
+    the pipeline used before the joint detection). The joint one farther than their spread, or a stray fit, or an
+    image without a fit: the joint one for every image, never a per-image fit. No boundary in view (confidence
+    under 0.3): the image centre and the half diagonal of the 640 x 480 frame, 400 px."""
+    a, b, c = ViewField.circle(330, 250, 290), ViewField.circle(331, 251, 291), ViewField.circle(329.5, 249, 290.5)
+    near = ViewField.circle(330.3, 250.1, 290.6)  # 0.3 px from their mean; their centres scatter by 1.3 px
+    lens = view_fields_to_use(_joint(near, [_agreement(a), _agreement(b), _agreement(c)]))
+    assert lens.source == PER_IMAGE_MERGE and not lens.refine_centre
+    assert all(vf.center == pytest.approx((330.1667, 250.0), abs=1e-3) and vf.r_max == pytest.approx(290.5)
+               for vf in lens.view_fields)
+    far = ViewField.circle(333, 250, 290.5)      # 2.8 px from their mean: beyond their spread
+    lens = view_fields_to_use(_joint(far, [_agreement(a), _agreement(b), _agreement(c)]))
+    assert lens.source == JOINT and lens.view_fields == (far,) * 3
     stray = ViewField.circle(100, 100, 80)
-    certain = _joint(joint_vf, [_agreement(a), _agreement(stray, False), _agreement(None, False)], False)
-    assert view_fields_to_use(certain) == [joint_vf] * 3
-    uncertain = _joint(joint_vf, [_agreement(a), _agreement(b), _agreement(None, False), _agreement(stray, False)],
-                       True)
-    vfs = view_fields_to_use(uncertain)
-    assert vfs[0] == vfs[1] and vfs[0].center == pytest.approx((330.5, 250.5)) and vfs[0].r_max == pytest.approx(290.5)
-    assert vfs[2] == joint_vf and vfs[3] == stray
+    for per_image in ([_agreement(a), _agreement(stray, False), _agreement(c)],
+                      [_agreement(a), _agreement(None, False), _agreement(c)]):
+        lens = view_fields_to_use(_joint(near, per_image))
+        assert lens.source == JOINT and lens.view_fields == (near,) * 3
+    lens = view_fields_to_use(_joint(near, [_agreement(a), _agreement(b)], confidence=0.2))
+    assert lens.source == NO_BOUNDARY and lens.refine_centre
+    assert lens.view_fields == (ViewField.circle(319.5, 239.5, 400.0),) * 2
+
+
+def test_images_own_fits_that_contradict_the_joint_one_are_a_conflict():
+    """Half or more of the confident per-image fits disagree with the joint view field: a conflict (the trust
+    check names it); fewer, or only unconfident ones: none."""
+    vf = ViewField.circle(320, 240, 300)
+    ok, bad = _agreement(vf), _agreement(vf, False)
+    assert conflicting_fits([ok, bad]) == [bad]
+    assert conflicting_fits([ok, ok, bad]) == []
+    faint = ImageAgreement("y", DetectionResult(vf, np.zeros((0, 2)), 0.2, 1.0, 0.5, 0.1, "t"), 0.0, 0.0, 9.0, False)
+    assert conflicting_fits([ok, faint]) == []
 
 
 def test_images_of_different_sizes_are_refused():
