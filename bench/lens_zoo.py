@@ -21,10 +21,15 @@ With ``--reconstruct CASE ...`` it prints a second table instead: the many-view 
 view field: the old merge of the per-image fits (the product's; also without the many-view lens choice,
 ``SequenceOptions.lens_choice=False``, "averaged lens": the baseline before it), the joint view field, and the
 joint one with the centre refined in the global adjustments (``SequenceOptions.refine_centre``, a prior of 1 % of
-r_max); ``--variants`` picks some of them. Columns:
+r_max), and "product": the project without view fields, as ``omnisfm reconstruct`` finds them
+(core.viewfield.joint.lens_view_fields); ``--variants`` picks some of them, also the broken inputs (BROKEN: the
+view field given 100 px off, the wrong camera family, dark occluders over a different part of each image's rim),
+where the not-trustworthy warning must fire. ``fisheye2:`` alone names all 15 fisheye2 images. Columns:
 the final view-field centre error (px), theta(r) error against the truth (the rendering camera; OCamCalib's
 calibration for fisheye2) over a grid of pixels within 0.95 r_max (fisheye2: within the board's 250 px) as
-median / max (deg), the lens model (the ladder rung of the many-view choice and its message) and the seconds.
+median / max (deg), the same over the grid's pixels inside the frame, the lens model (the ladder rung of the
+many-view choice and its message), where the view field came from (the step "view field (all images)"), whether
+the result says "the calibration is not trustworthy" (and its verdict) and the seconds.
 
 Rendered images are cached in bench/out/lens_zoo/ (git-ignored). Run: .venv/bin/python bench/lens_zoo.py
 [--views 8] [--widths 480 960] [--no-real] [--reconstruct CASE ...]
@@ -190,25 +195,30 @@ def reconstruct_row(name: str, images, variant: str, truth_theta, centre, reach_
         try:
             result, done = reconstruct_project(project, options)
         except EstimationError as exc:
-            return f"| {name} | {variant} | failed: {str(exc)[:60]} | | | | | {time.time() - t0:.0f} |"
+            fired = "yes" if "not trustworthy" in str(exc) else "no"
+            return (f"| {name} | {variant} | failed: {str(exc)[:60]} | | | | | {fired} (failed) "
+                    f"| {time.time() - t0:.0f} |")
     cam = done.calibration
     g = np.mgrid[-1:1.0001:0.05, -1:1.0001:0.05].reshape(2, -1).T * reach_px
     px = g[np.hypot(*g.T) <= reach_px] + centre
     theta = np.arccos(np.clip(cam.pixels_to_rays(px)[:, 2], -1.0, 1.0))
     err = np.degrees(np.abs(theta - truth_theta(px)))
+    w, h = done.images[0].size
+    in_frame = (px[:, 0] >= 0) & (px[:, 0] <= w - 1) & (px[:, 1] >= 0) & (px[:, 1] <= h - 1)
+    frame = f"{np.median(err[in_frame]):.2f} / {err[in_frame].max():.2f}"
     c_err = float(np.hypot(*np.subtract(cam.view_field.center, centre)))
     choice = [s for s in result.steps if s["name"].startswith("lens model choice, all views")]
     model = f"{cam.model.name}" + (f" ({choice[-1].get('message', '')})" if choice else "")
     source = next((s.get("source", "") for s in result.steps if s["name"] == "view field (all images)"), "")
     fired = "yes" if any(w.startswith("the calibration is not trustworthy") for w in result.warnings) else "no"
-    return (f"| {name} | {variant} | {c_err:.2f} | {np.median(err):.2f} / {err.max():.2f} | {model} | {source} "
+    return (f"| {name} | {variant} | {c_err:.2f} | {np.median(err):.2f} / {err.max():.2f} | {frame} | {model} | {source} "
             f"| {fired} ({result.verdict.status}) | {time.time() - t0:.0f} |")
 
 
 def reconstruct_cases(names: list[str], width: int, views: int, variants=VARIANTS) -> None:
-    print("| case | view field | final centre err px | theta err median / max deg | model | view field source "
-          "| not-trustworthy warning (verdict) | s |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| case | view field | final centre err px | theta err median / max deg | the same in the frame | model "
+          "| view field source | not-trustworthy warning (verdict) | s |")
+    print("|---|---|---|---|---|---|---|---|---|")
     zoo = {c.name: c for c in lens_zoo(width)}
     for name in names:
         if name.startswith("fisheye2:"):

@@ -5,8 +5,9 @@ unless ``--no-lines``, the line stage of :mod:`core.pipeline.lines.multi_view_li
 From a project the result is saved into the project (calibration, reconstruction, log; atomically per file)
 and, with ``--out``, written as RESULT.json; with ``--pairs`` only to ``--out`` (or stdout). Exit codes: 2 bad
 input (one ``error:`` line naming the file or value), 3 estimation failed or its verdict failed (doubtful too
-with ``--strict``; not saved into the project, RESULT.json still written with the verdict), 130 interrupted. Progress lines go
-to stderr unless ``--quiet``.
+with ``--strict``, e.g. "the calibration is not trustworthy": the view fields, the centre or the pairs' own
+calibrations disagree with the result; not saved into the project, RESULT.json still written with the verdict),
+130 interrupted. Progress lines go to stderr unless ``--quiet``.
 """
 
 from __future__ import annotations
@@ -37,6 +38,9 @@ def register(subparsers) -> None:
                    help="of images matched here: pairwise (every chained pair autocalibrated, averaged, chained) or "
                         "incremental (the best pair autocalibrated, the other images registered by absolute pose; "
                         f"default {STRUCTURES[0]})")
+    p.add_argument("--refine-centre", action="store_true",
+                   help="free the view-field centre in the global adjustments, held by a prior of the detection's "
+                        "uncertainty (always so for a lens without a boundary in view, whose centre is a guess)")
     p.add_argument("--out", type=Path, metavar="RESULT.json", help="write the result here")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     p.set_defaults(func=run)
@@ -150,7 +154,7 @@ def run(args: argparse.Namespace) -> int:
         from core.io.project import ProjectLock
         lock = ProjectLock(args.project)  # one writer at a time: held until run() returns
     options = SequenceOptions(camera=args.camera, seed=args.seed, closed=False if args.open else None,
-                              structure=args.structure,
+                              structure=args.structure, refine_centre=args.refine_centre,
                               two_view=TwoViewOptions(sigma_px=sigma, seed=args.seed))
     reporter = StderrReporter(args.quiet)
 

@@ -1,6 +1,8 @@
 """A sequence reconstruction of a project folder (:mod:`core.io.project`), saved into the project.
 
-Input: the project's images (two or more), their view fields (detected when missing) and point tracks.
+Input: the project's images (two or more), their view fields (detected when missing, from all images of the
+lens together: :func:`core.viewfield.joint.lens_view_fields`; without a boundary in view, the image centre and
+the half diagonal, the centre then refined over the views) and point tracks.
 Without tracks the features are detected once per image (:data:`core.features.guided.STRONG_FEATURES`) and
 matched for every pair (more than :data:`ALL_PAIRS_MAX_IMAGES` images: the :data:`NEIGHBOUR_SPAN` next images
 of the project order); the image order and the pairs come from the pairs' coherent counts
@@ -13,6 +15,10 @@ instead (no image order: one pair calibrated, the other images registered), and 
 cannot register, no pair that calibrates) the sequence above runs, with a warning. With tracks, the pairs are the
 consecutive images and the closing pair of the project order, each with the tracks seen in both images as
 matches.
+
+The result is checked against the evidence it did not use (:func:`_trust`): the joint view field, the refined
+centre and the pairs' own calibrations; when they disagree beyond their uncertainties the result carries one
+warning "the calibration is not trustworthy: <why>" and its verdict is doubtful.
 
 Output (:func:`reconstruct_project`): the project with the calibration, the reconstruction (poses, points
 with the colour of their first image, track ids), the step log and, when the tracks were made here, the
@@ -126,38 +132,48 @@ def _no_boundary_note(message: str, result: SequenceResult, fov_deg: float | Non
     return f"{message}, with {fov}{moved}; the calibration rests on no boundary at all: give the view field if it is known"
 
 
-def _trust(result: SequenceResult, lens, given: bool) -> tuple[Verdict, list[str]]:
-    """The evidence against the calibration of ``result``: (:func:`core.pipeline.verdict.not_trustworthy` of the
-    reasons, its warnings). Reasons: the images' own view-field fits contradict the joint one
-    (:func:`core.viewfield.joint.conflicting_fits`); the final view field (given, or with its centre refined)
-    lies beyond the uncertainties from the joint one; a refined centre the views do not determine
-    (CENTRE_UNDETERMINED_DEG); the final θ(r) beyond the pairs' own (:func:`core.pipeline.verdict.theta_against_pairs`)."""
+def _view_field_reasons(final: ViewField, lens, given: bool, refined_std=None) -> list[str]:
+    """The evidence of the view fields against a calibration with the view field ``final``: the images' own fits
+    contradict the joint one (:func:`core.viewfield.joint.conflicting_fits`), and ``final`` (given, or with its
+    centre refined: ``refined_std`` (2,) px, its standard deviations) lies farther from the joint one than
+    DISAGREEMENT_SIGMAS of their uncertainties (:func:`core.viewfield.joint.centre_std_px`; the radius: 1 % of
+    r_max). None without a joint view field (one image, or no boundary in view)."""
     from core.viewfield.joint import DISAGREEMENT_SIGMAS, SYSTEMATIC_FRACTION, centre_std_px, conflicting_fits
 
+    joint = None if lens is None or lens.refine_centre else lens.joint
+    if joint is None:
+        return []
     reasons = []
+    conflicting = conflicting_fits(joint.per_image)
+    if conflicting:
+        far = max(conflicting, key=lambda a: a.centre_offset_px)
+        reasons.append(f"the images' own view fields contradict the one of all images: {len(conflicting)} "
+                       f"confident fits disagree with it, by up to {far.centre_offset_px:.1f} px ({far.name})")
+    vf = joint.view_field
+    refined_std = np.zeros(2) if refined_std is None else np.asarray(refined_std, float)
+    d = np.subtract(final.center, vf.center)
+    z = float(np.hypot(*(d / np.hypot(centre_std_px(vf, joint.centre_sigma_px), refined_std))))
+    dr = final.r_max - vf.r_max
+    zr = abs(dr) / (SYSTEMATIC_FRACTION * vf.r_max)
+    if z > DISAGREEMENT_SIGMAS or zr > DISAGREEMENT_SIGMAS:
+        what = ("the given view field" if given else
+                "the refined centre" if np.any(refined_std > 0) else "the view field")
+        reasons.append(f"{what} (centre ({final.center[0]:.1f}, {final.center[1]:.1f}), radius {final.r_max:.1f} px) "
+                       f"lies {float(np.hypot(*d)):.1f} px in the centre and {dr:+.1f} px in the radius from the one "
+                       f"found in all images ({vf.center[0]:.1f}, {vf.center[1]:.1f}), {vf.r_max:.1f} px: "
+                       f"{max(z, zr):.1f} standard deviations, over {DISAGREEMENT_SIGMAS}")
+    return reasons
+
+
+def _trust(result: SequenceResult, lens, given: bool) -> tuple[Verdict, list[str]]:
+    """The evidence against the calibration of ``result``: (:func:`core.pipeline.verdict.not_trustworthy` of the
+    reasons, its warnings). Reasons: those of the view fields (:func:`_view_field_reasons`); a refined centre
+    the views do not determine (CENTRE_UNDETERMINED_DEG); the final θ(r) beyond the pairs' own
+    (:func:`core.pipeline.verdict.theta_against_pairs`)."""
     cam = result.camera
-    final = cam.view_field
     refined = _centre_refined(result)
     refined_std = np.asarray(refined["centre_std_px"], float) if refined is not None else np.zeros(2)
-    joint = None if lens is None or lens.refine_centre else lens.joint
-    if joint is not None:
-        conflicting = conflicting_fits(joint.per_image)
-        if conflicting:
-            far = max(conflicting, key=lambda a: a.centre_offset_px)
-            reasons.append(f"the images' own view fields contradict the one of all images: {len(conflicting)} "
-                           f"confident fits disagree with it, by up to {far.centre_offset_px:.1f} px ({far.name})")
-        vf = joint.view_field
-        std = np.hypot(centre_std_px(vf, joint.centre_sigma_px), refined_std)
-        d = np.subtract(final.center, vf.center)
-        z = float(np.hypot(*(d / std)))
-        dr = final.r_max - vf.r_max
-        zr = abs(dr) / (SYSTEMATIC_FRACTION * vf.r_max)
-        what = "the given view field" if given else ("the refined centre" if refined is not None else "the view field")
-        if z > DISAGREEMENT_SIGMAS or zr > DISAGREEMENT_SIGMAS:
-            reasons.append(f"{what} (centre ({final.center[0]:.1f}, {final.center[1]:.1f}), radius {final.r_max:.1f} "
-                           f"px) lies {float(np.hypot(*d)):.1f} px in the centre and {dr:+.1f} px in the radius from the "
-                           f"one found in all images ({vf.center[0]:.1f}, {vf.center[1]:.1f}), {vf.r_max:.1f} px: "
-                           f"{max(z, zr):.1f} standard deviations, over {DISAGREEMENT_SIGMAS}")
+    reasons = _view_field_reasons(cam.view_field, lens, given, refined_std)
     if refined is not None:
         slope = float(np.degrees(cam.theta_of_r(np.array([1.0]))[0]))     # deg per px near the axis
         moves = float(np.hypot(*refined_std)) * slope
@@ -414,9 +430,13 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
             result = reconstruct_sequence(pairs, n, [vfs[k] for k in order], size, project.fov_deg, options,
                                           structure_reporter)
         except EstimationError as exc:
-            if order == list(range(n)):
+            message = str(exc) if order == list(range(n)) else _relabel(str(exc), order)
+            doubts = _view_field_reasons(vfs[0], lens, given)
+            if doubts:     # a failure the view field explains says so
+                message += "; " + not_trustworthy(doubts).reasons[0]
+            if message == str(exc):
                 raise
-            raise EstimationError(_relabel(str(exc), order)) from exc
+            raise EstimationError(message) from exc
         result = to_image_order(result, order)
     if densified:
         from core.pipeline.multi_view.densify import ALL_TRACKS, adjust_over_tracks, densify
