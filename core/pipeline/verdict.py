@@ -245,8 +245,8 @@ def theta_against_pairs(r_px: np.ndarray, final_deg: np.ndarray, pairs_deg: np.n
     words = (f"at r = {r[k]:.0f} px the final θ is {final[k]:.2f} deg, the median of the {len(pairs)} pairs' own "
              f"calibrations ({', '.join(pair_names)}) {centre[k]:.2f} deg, standard deviation {spread[k]:.2f} deg")
     if off[k] > limit[k]:
-        return Verdict(DOUBTFUL, (f"the final θ(r) disagrees with the pairs' own calibrations: {words} (a difference of "
-                                  f"{off[k]:.2f} deg, over {limit[k]:.2f})",))
+        return Verdict(DOUBTFUL, (f"the final θ(r) disagrees with the pairs' own calibrations: {words} (a "
+                                  f"difference of {off[k]:.2f} deg, over {limit[k]:.2f})",))
     return Verdict(GOOD, (f"the final θ(r) lies within the pairs' scatter: at most {float(np.max(off)):.2f} deg from "
                           f"their median",))
 

@@ -129,7 +129,8 @@ def _no_boundary_note(message: str, result: SequenceResult, fov_deg: float | Non
         f"({result.camera.view_field.center[0]:.1f}, {result.camera.view_field.center[1]:.1f}), standard "
         f"deviation ({refined['centre_std_px'][0]:.2f}, {refined['centre_std_px'][1]:.2f}) px, with a prior of "
         f"{options.centre_prior_px:.1f} px about the image centre")
-    return f"{message}, with {fov}{moved}; the calibration rests on no boundary at all: give the view field if it is known"
+    return (f"{message}, with {fov}{moved}; the calibration rests on no boundary at all: give the view field if it "
+            f"is known")
 
 
 def _view_field_reasons(final: ViewField, lens, given: bool, refined_std=None) -> list[str]:
@@ -451,8 +452,8 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
         "name": "view field (all images)", "model": result.camera.model.name, "inliers": 0, "seconds": 0.0,
         "message": notes[0] if guessed else ("given in the project" if given else lens.message),
         "source": "given" if given else lens.source},)
-    result = replace(result, warnings=tuple(notes) + result.warnings + tuple(doubts), steps=view_field_step + result.steps,
-                     verdict=combine(result.verdict, trust))
+    result = replace(result, warnings=tuple(notes) + result.warnings + tuple(doubts),
+                     steps=view_field_step + result.steps, verdict=combine(result.verdict, trust))
     colours = _colours(images, result.tracks, result.point_track_ids)
     if own_tracks:
         track_ids = _project_ids(project.points, result.tracks)[result.point_track_ids]
