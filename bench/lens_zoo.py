@@ -211,11 +211,6 @@ def reconstruct_row(name: str, images, variant: str, truth_theta, centre, reach_
     model = f"{cam.model.name}" + (f" ({choice[-1].get('message', '')})" if choice else "")
     source = next((s.get("source", "") for s in result.steps if s["name"] == "view field (all images)"), "")
     fired = "yes" if any(w.startswith("the calibration is not trustworthy") for w in result.warnings) else "no"
-    from core.pipeline.multi_view.sequence_project import radial_residuals
-    from core.pipeline.verdict import radial_misfit
-
-    radial = radial_misfit(*radial_residuals(result)).reasons[0]
-    fired += "; radial: " + (radial.split("(worst: ")[-1].rstrip(")") if "worst" in radial else radial[:150])
     return (f"| {name} | {variant} | {c_err:.2f} | {np.median(err):.2f} / {err.max():.2f} | {frame} | {model} "
             f"| {source} "
             f"| {fired} ({result.verdict.status}) | {time.time() - t0:.0f} |")

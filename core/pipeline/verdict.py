@@ -13,7 +13,6 @@ Each criterion below states its threshold and why; a reason is a sentence that n
 * :func:`motion` -- parallax: a static or rotation-only camera cannot be calibrated by the epipolar geometry;
 * :func:`coverage` -- the inliers' coverage of the view field;
 * :func:`theta_against_pairs` -- a many-view θ(r) that the pairs' own calibrations do not support;
-* :func:`radial_misfit` -- a lens model that leaves whole rings of the view field pushed in or out;
 * :func:`not_trustworthy` -- the one verdict that gathers the evidence against a calibration.
 """
 
@@ -252,49 +251,6 @@ def theta_against_pairs(r_px: np.ndarray, final_deg: np.ndarray, pairs_deg: np.n
                           f"their median",))
 
 
-#: the lens model leaves a systematic radial misfit when, in a ring of the view field holding at least
-#: RADIAL_MIN_OBSERVATIONS inlier observations, the mean radial residual exceeds RADIAL_MISFIT_SIGMAS of its
-#: standard error and RADIAL_MISFIT_FRACTION of the residuals' robust standard deviation: a θ(r) of the right
-#: shape leaves residuals of zero mean at every radius, a wrong one (a wrong camera family) pushes the points of
-#: whole rings inwards or outwards
-RADIAL_RINGS = 6
-RADIAL_MIN_OBSERVATIONS = 30
-RADIAL_MISFIT_SIGMAS = 5.0
-RADIAL_MISFIT_FRACTION = 0.25
-
-
-def radial_misfit(r_fraction: np.ndarray, radial_px: np.ndarray) -> Verdict:
-    """Doubtful when the radial residuals ``radial_px`` (M,) px (observed minus reprojected radius) of the inlier
-    observations at the radii ``r_fraction`` (M,) of r_max have a mean in one of RADIAL_RINGS equal rings that is
-    systematic (see RADIAL_MISFIT_SIGMAS and RADIAL_MISFIT_FRACTION)."""
-    r, e = np.asarray(r_fraction, float), np.asarray(radial_px, float)
-    if r.shape != e.shape or r.ndim != 1:
-        raise VerdictError(f"radial_misfit needs r (M,) and residuals (M,), got {r.shape}, {e.shape}")
-    ok = np.isfinite(r) & np.isfinite(e)
-    r, e = r[ok], e[ok]
-    if len(e) < RADIAL_MIN_OBSERVATIONS:
-        return Verdict(GOOD, (f"only {len(e)} observations: the radial residuals are not judged",))
-    spread = 1.4826 * float(np.median(np.abs(e - np.median(e))))
-    ring = np.minimum((np.clip(r, 0.0, 1.0) * RADIAL_RINGS).astype(int), RADIAL_RINGS - 1)
-    worst, words = 0.0, ""
-    for k in range(RADIAL_RINGS):
-        sel = e[ring == k]
-        if len(sel) < RADIAL_MIN_OBSERVATIONS:
-            continue
-        mean, se = float(sel.mean()), float(sel.std(ddof=1)) / math.sqrt(len(sel))
-        limit = max(RADIAL_MISFIT_SIGMAS * se, RADIAL_MISFIT_FRACTION * spread)
-        if abs(mean) / limit > worst:
-            worst = abs(mean) / limit
-            words = (f"the {len(sel)} observations at {k / RADIAL_RINGS:.2f}-{(k + 1) / RADIAL_RINGS:.2f} r_max lie "
-                     f"{mean:+.2f} px off radially on average (standard error {se:.2f} px, the residuals' spread "
-                     f"{spread:.2f} px)")
-    if worst > 1.0:
-        return Verdict(DOUBTFUL, (f"the lens model does not fit the image radially: {words}; a wrong camera family "
-                                  f"or lens model",))
-    return Verdict(GOOD, ("the radial residuals have no systematic part in any ring" + (f" (worst: {words})"
-                                                                                         if words else ""),))
-
-
 def not_trustworthy(reasons) -> Verdict:
     """The one verdict on the evidence against a calibration (sentences, each naming its numbers): doubtful with
     the reason "the calibration is not trustworthy: <why>", or good when there is none."""
@@ -307,5 +263,5 @@ def not_trustworthy(reasons) -> Verdict:
 __all__ = ["DOUBTFUL", "DOUBTFUL_NFA", "FAILED", "FIT_LOSS", "GOOD", "LOOP_GAP_DOUBTFUL", "MAX_NFA",
            "ROTATION_NOISE_FACTOR", "STATUSES", "STILL_FRACTION", "STILL_PX", "Verdict", "VerdictError", "combine",
            "coverage", "fit_against_previous", "inliers_against_chance", "loop_gap", "motion",
-           "not_trustworthy", "radial_misfit", "theta_against_pairs", "undetermined_parameters", "PAIRS_THETA_FLOOR_DEG",
+           "not_trustworthy", "theta_against_pairs", "undetermined_parameters", "PAIRS_THETA_FLOOR_DEG",
            "PAIRS_THETA_SIGMAS"]

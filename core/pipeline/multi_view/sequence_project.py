@@ -41,7 +41,7 @@ from core.scene.project import Project, Reconstruction, StepRecord
 from core.io.project import save_project
 from core.scene.tracks import Tracks
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
-from core.pipeline.verdict import GOOD, Verdict, combine, not_trustworthy, radial_misfit, theta_against_pairs
+from core.pipeline.verdict import GOOD, Verdict, combine, not_trustworthy, theta_against_pairs
 from core.pipeline.multi_view.sequence import SequenceOptions, SequenceResult, reconstruct_sequence
 from core.viewfield.precalibration import ViewField
 
@@ -170,8 +170,7 @@ def _trust(result: SequenceResult, lens, given: bool) -> tuple[Verdict, list[str
     """The evidence against the calibration of ``result``: (:func:`core.pipeline.verdict.not_trustworthy` of the
     reasons, its warnings). Reasons: those of the view fields (:func:`_view_field_reasons`); a refined centre
     the views do not determine (CENTRE_UNDETERMINED_DEG); the final θ(r) beyond the pairs' own
-    (:func:`core.pipeline.verdict.theta_against_pairs`); a systematic radial misfit of the final lens model
-    (:func:`core.pipeline.verdict.radial_misfit` of :func:`radial_residuals`)."""
+    (:func:`core.pipeline.verdict.theta_against_pairs`)."""
     cam = result.camera
     refined = _centre_refined(result)
     refined_std = np.asarray(refined["centre_std_px"], float) if refined is not None else np.zeros(2)
@@ -190,36 +189,8 @@ def _trust(result: SequenceResult, lens, given: bool) -> tuple[Verdict, list[str
         against = theta_against_pairs(r, np.degrees(cam.theta_of_r(r)), pairs_deg, [f"({p.i}, {p.j})" for p in own])
         if against.status != GOOD:
             reasons.append(against.reasons[0])
-    r_fraction, radial = radial_residuals(result)
-    misfit = radial_misfit(r_fraction, radial)
-    if misfit.status != GOOD:
-        reasons.append(misfit.reasons[0])
     verdict = not_trustworthy(reasons)
     return verdict, ([verdict.reasons[0]] if reasons else [])
-
-
-def radial_residuals(result: SequenceResult) -> tuple[np.ndarray, np.ndarray]:
-    """(r / r_max (M,), observed minus reprojected precalibrated radius (M,) px) of the inlier observations of the
-    result's points, each in its image's camera (eq. 4's precalibrated radius); observations whose point does not
-    reproject into the view field are left out."""
-    obs = result.tracks.obs[result.observation_inlier]
-    ids = np.asarray(result.point_track_ids, np.int64)
-    if len(obs) == 0 or len(ids) == 0:
-        return np.zeros(0), np.zeros(0)
-    order = np.argsort(ids)
-    at = np.clip(np.searchsorted(ids[order], obs[:, 0].astype(np.int64)), 0, len(ids) - 1)
-    known = ids[order][at] == obs[:, 0].astype(np.int64)
-    point = order[at]
-    r_fraction, radial = [], []
-    for k in np.unique(obs[known, 1].astype(np.int64)):
-        rows = known & (obs[:, 1].astype(np.int64) == k)
-        cam, pose = result.cameras[k], result.poses[k]
-        pixels, visible = cam.rays_to_pixels(result.points3d[point[rows]] @ pose.R.T + pose.t)
-        vf = cam.view_field
-        r_obs = vf.precalibrated_radius(obs[rows, 2:])
-        r_fraction.append((r_obs / vf.r_max)[visible])
-        radial.append((r_obs - vf.precalibrated_radius(pixels))[visible])
-    return (np.concatenate(r_fraction), np.concatenate(radial)) if radial else (np.zeros(0), np.zeros(0))
 
 
 def _unlinked(tracks: Tracks, n: int) -> list[tuple[int, int]]:

@@ -10,7 +10,7 @@ import pytest
 from core.pipeline.two_view.judges import motion_of
 from core.pipeline.verdict import (DOUBTFUL, FAILED, GOOD, Verdict, VerdictError, combine, coverage,
                                    fit_against_previous, inliers_against_chance, loop_gap, motion,
-                                   not_trustworthy, radial_misfit, theta_against_pairs, undetermined_parameters)
+                                   not_trustworthy, theta_against_pairs, undetermined_parameters)
 
 
 def test_random_matches_are_not_more_than_chance():
@@ -124,15 +124,3 @@ def test_the_evidence_against_a_calibration_is_one_reason():
     assert v.status == DOUBTFUL and len(v.reasons) == 1
     assert v.reasons[0] == ("the calibration is not trustworthy: the refined centre lies 12 px from the joint one; "
                             "the pairs disagree")
-
-
-def test_a_ring_pushed_outwards_is_a_radial_misfit():
-    """4000 residuals of 0.5 px noise spread over the view field: no systematic part. The same with the
-    observations beyond 0.8 r_max pushed outwards by 0.4 px on average (a θ(r) too flat at the rim): doubtful,
-    naming the ring."""
-    rng = np.random.default_rng(3)
-    r = np.sqrt(rng.uniform(0, 1, 4000))
-    e = rng.normal(0, 0.5, 4000)
-    assert radial_misfit(r, e).status == GOOD
-    v = radial_misfit(r, e + np.where(r > 0.8, 0.4, 0.0))
-    assert v.status == DOUBTFUL and "0.83-1.00 r_max" in v.reasons[0]
