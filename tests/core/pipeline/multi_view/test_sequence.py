@@ -127,3 +127,11 @@ def test_bad_sequences_are_input_errors_and_cancel_stops():
     with pytest.raises(Cancelled):
         reconstruct_sequence([(0, 1, pairs[0][2])], 2, VF, (1000, 940), 183.0, SequenceOptions(camera="fisheye"),
                              RecordingReporter(cancel_after=3))
+
+
+def test_the_centre_prior_of_a_guessed_centre_is_a_positive_number():
+    """``centre_prior_px`` (the prior's standard deviation for a centre that is a guess) is None or > 0 px."""
+    assert SequenceOptions(refine_centre=True, centre_prior_px=15.0).centre_prior_px == 15.0
+    for bad in (0.0, -3.0, float("nan"), "15"):
+        with pytest.raises(SequenceInputError, match="centre_prior_px"):
+            SequenceOptions(centre_prior_px=bad)
