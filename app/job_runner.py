@@ -118,6 +118,10 @@ def _pin(core: set[int] | None) -> None:
         pass
 
 
+#: the GUI thread's own affinity while the jobs of any runner run, and how many runners have jobs running
+_GUI_PINNING: dict = {"affinity": None, "runners": 0}
+
+
 class JobRunner(QObject):
     """Runs one job at a time off the GUI thread.
 
@@ -138,7 +142,7 @@ class JobRunner(QObject):
     def __init__(self, parent: QObject | None = None, pool: QThreadPool | None = None) -> None:
         super().__init__(parent)
         self._core = _gui_core()
-        self._gui_affinity: set[int] | None = None  # the GUI thread's own while it shares the job's core
+        self._pinning = False  # whether this runner's jobs hold the GUI thread on their core
         if self._core is not None:
             _warm_opencv_threads()
         self._pool = pool or QThreadPool(self)
@@ -182,18 +186,26 @@ class JobRunner(QObject):
         return job
 
     def _share_core(self) -> None:
-        """While jobs run, the GUI thread shares their core (:func:`_gui_core`)."""
-        if self._core is not None and self._gui_affinity is None:
-            try:
-                self._gui_affinity = os.sched_getaffinity(0)
-            except OSError:
-                return
-            _pin(self._core)
+        """While jobs run, the GUI thread shares their core (:func:`_gui_core`); with several runners (the main
+        one and the View tab's previews) the GUI thread's own affinity is saved by the first and given back by
+        the last (:data:`_GUI_PINNING`)."""
+        if self._core is not None and not self._pinning:
+            if not _GUI_PINNING["runners"]:
+                try:
+                    _GUI_PINNING["affinity"] = os.sched_getaffinity(0)
+                except OSError:
+                    return
+                _pin(self._core)
+            _GUI_PINNING["runners"] += 1
+            self._pinning = True
 
     def _release_core(self) -> None:
-        if self._gui_affinity is not None:
-            _pin(self._gui_affinity)
-            self._gui_affinity = None
+        if self._pinning:
+            self._pinning = False
+            _GUI_PINNING["runners"] -= 1
+            if not _GUI_PINNING["runners"]:
+                _pin(_GUI_PINNING["affinity"])
+                _GUI_PINNING["affinity"] = None
 
     def cancel(self) -> None:
         """Ask the running job to stop; its result (if it still comes) is dropped."""

@@ -22,6 +22,7 @@ from PySide6.QtWidgets import (QApplication, QDockWidget, QFileDialog, QHBoxLayo
 from app.actions_edit import install_editing
 from app.actions_file import install_file_actions
 from app.export_actions import install_export_actions
+from app.view_tab import install_view_tab
 from app.walkthrough_dock import install_walkthrough
 from app.document import Document
 from app.job_runner import JobRunner
@@ -210,6 +211,7 @@ class MainWindow(QMainWindow):
         install_file_actions(self)
         install_export_actions(self)
         install_walkthrough(self)
+        install_view_tab(self)
         self.start_page.new_button.clicked.connect(self.file_features.new_project_dialog)
         self.layout_mode = layout
         self._arrange_panes(layout)

@@ -169,15 +169,51 @@ def write_image(path: Path, image, fmt: str) -> None:
         raise InputError(f"output {path}: cannot be written: {os_reason(exc)}") from None
 
 
-def run(args: argparse.Namespace) -> int:
+def undistort_image(path, camera, view, expected_size=None, interpolation: str = "bilinear",
+                    antialias: bool = True, alpha: bool = False, cache=None, image=None):
+    """Read the image ``path`` (or take its decoded pixels ``image``, (H, W, 3) uint8 BGR), check it against the
+    calibration and resample it into ``view`` through the tables of ``cache`` (default: the process's).
+
+    Returns (the view image (H_out, W_out, 3) uint8 BGR, or (H_out, W_out, 4) with the mask as alpha; the
+    :class:`core.remap.RemapTables` used). InputError naming the image when its size is not ``expected_size``
+    (W, H) or the calibration's view field does not fit in it."""
     import numpy as np
 
-    from app.cli_io import (StderrReporter, check_distinct_outputs, check_not_input, check_output_file,
-                            check_output_folder, files_under, remove_new_files)
     from core.errors import InputError
     from core.io.images import read_image
     from core.io.limits import check_view_field_in_image
-    from core.remap import cached_remap_tables, remap_image, write_tables_npz
+    from core.remap import cached_remap_tables, remap_image
+
+    image = read_image(path) if image is None else image
+    size = (image.shape[1], image.shape[0])
+    if expected_size is not None and size != tuple(expected_size):
+        raise InputError(f"image {path}: is {size[0]} x {size[1]} px, the calibration is for "
+                         f"{expected_size[0]} x {expected_size[1]} px images")
+    vf = camera.view_field
+    check_view_field_in_image(vf.center, vf.semi_axes, size, f"image {path}: the calibration's view field")
+    tables = cached_remap_tables(camera, view, size, cache)
+    out = remap_image(image, tables, method=interpolation, antialias=antialias)
+    if alpha:
+        out = np.dstack([out, np.where(tables.mask, 255, 0).astype(np.uint8)])
+    return out, tables
+
+
+def write_view_files(folder: Path, files, out, view, fmt: str) -> list[Path]:
+    """Write the view image ``out`` as the files ``files`` of :func:`output_names` (the six faces of a cube map
+    of layout "faces") into ``folder``; the paths written."""
+    pieces = view.face_images(out) if view.kind == "cubemap" and view.layout == "faces" else None
+    written = []
+    for name, face in files:
+        write_image(folder / name, out if face is None else pieces[face], fmt)
+        written.append(folder / name)
+    return written
+
+
+def run(args: argparse.Namespace) -> int:
+    from app.cli_io import (StderrReporter, check_distinct_outputs, check_not_input, check_output_file,
+                            check_output_folder, files_under, remove_new_files)
+    from core.errors import InputError
+    from core.remap import write_tables_npz
     from core.remap.cache import tables_description
 
     if args.alpha and args.format != "png":
@@ -201,21 +237,9 @@ def run(args: argparse.Namespace) -> int:
     try:
         for k, (path, files) in enumerate(zip(images, names)):
             reporter.update(k / len(images), f"{view.kind} view of {path}")
-            image = read_image(path)
-            size = (image.shape[1], image.shape[0])
-            if expected_size is not None and size != expected_size:
-                raise InputError(f"image {path}: is {size[0]} x {size[1]} px, the calibration is for "
-                                 f"{expected_size[0]} x {expected_size[1]} px images")
-            vf = camera.view_field
-            check_view_field_in_image(vf.center, vf.semi_axes, size, f"image {path}: the calibration's view field")
-            tables = cached_remap_tables(camera, view, size)
-            out = remap_image(image, tables, method=args.interpolation, antialias=not args.no_antialias)
-            if args.alpha:
-                out = np.dstack([out, np.where(tables.mask, 255, 0).astype(np.uint8)])
-            pieces = view.face_images(out) if view.kind == "cubemap" and view.layout == "faces" else None
-            for name, face in files:
-                write_image(args.out / name, out if face is None else pieces[face], args.format)
-                written.append(args.out / name)
+            out, tables = undistort_image(path, camera, view, expected_size, args.interpolation,
+                                          not args.no_antialias, args.alpha)
+            written += write_view_files(args.out, files, out, view, args.format)
         if args.maps is not None:
             write_tables_npz(args.maps, tables, tables_description(camera, view, tables.image_size))
     except BaseException:
