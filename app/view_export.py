@@ -86,8 +86,8 @@ def export_images(camera, view, images, names, folder, expected_size=None, inter
     try:
         for k, (path, files) in enumerate(zip(images, names)):
             if reporter is not None:
-                reporter.check_cancelled()
                 reporter.update(k / len(images), f"{view.kind} view of {Path(path).name} ({k + 1} of {len(images)})")
+                reporter.check_cancelled()
             out, _ = undistort_image(path, camera, view, expected_size, interpolation)
             written += write_view_files(folder, files, out, view, fmt)
         if reporter is not None:
