@@ -145,8 +145,10 @@ class ViewTabFeatures:
         angles = f"yaw {view.yaw_deg:.1f}°, pitch {view.pitch_deg:.1f}°, roll {view.roll_deg:.1f}°"
         if view.kind == "perspective":
             angles = f"field of view {view.fov_deg:.1f}°, " + angles
+        seen = mask.sum() / (6 * view.face_size ** 2) if view.kind == "cubemap" else mask.mean()   # cross: 6 faces
         text = (f"{name}: {view.kind} {W} × {H}{' (preview)' if preview else ''}, {angles}; "
-                f"{100.0 * mask.mean():.0f} % of the view seen by the camera (the rest is chequered)")
+                f"{100.0 * seen:.0f} % of the view seen by the camera"
+                + (" (the rest is chequered)" if not mask.all() else ""))
         self.tab.show_rendered(out, mask, text)
 
     def _on_render_failed(self, message: str) -> None:

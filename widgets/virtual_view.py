@@ -18,12 +18,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from PySide6.QtCore import QPointF, QRectF, QSize, Qt, QTimer, Signal
-from PySide6.QtGui import QImage, QPainter
+from PySide6.QtCore import QPoint, QPointF, QRectF, QSize, Qt, QTimer, Signal
+from PySide6.QtGui import QColor, QImage, QPainter, QPen
 from PySide6.QtWidgets import (QComboBox, QDoubleSpinBox, QHBoxLayout, QLabel, QMenu, QPushButton, QSizePolicy,
-                               QSpinBox, QStackedWidget, QToolButton, QVBoxLayout, QWidget)
+                               QSpinBox, QStackedWidget, QVBoxLayout, QWidget)
 
 from core.remap import CubemapView, EquirectangularView, PerspectiveView
+from core.remap.views import CROSS_CELLS
 
 #: the modes of the tab: key -> (combo text, tooltip)
 MODES = {
@@ -44,6 +45,8 @@ WHEEL_FOV_FACTOR = 0.9
 #: after the last wheel step, the full-size view is asked for this late (ms)
 WHEEL_SETTLE_MS = 250
 MAX_SIZE = 8192
+#: what the faces of the cube cross (``core/remap/views.py``'s CROSS_CELLS) show, for their labels
+FACE_NAMES = {"+z": "front", "+x": "right", "-z": "back", "-x": "left", "-y": "up", "+y": "down"}
 #: unseen pixels: a checkerboard of these two greys, squares of this size (screen px)
 MASK_GREYS = (70, 100)
 MASK_SQUARE = 8
@@ -75,6 +78,8 @@ class ViewCanvas(QWidget):
         self._image: QImage | None = None
         self._pixels: np.ndarray | None = None  # keeps the QImage's buffer alive
         self._last: QPointF | None = None
+        self.cells: list[tuple[QRectF, str]] = []   # outlined, labelled rectangles in image pixels
+        self.empty_cells: list[QRectF] = []          # image rectangles that are not part of the picture
         self.setMinimumSize(240, 180)
         self.setSizePolicy(QSizePolicy.Policy.Expanding, QSizePolicy.Policy.Expanding)
         self.setCursor(Qt.CursorShape.OpenHandCursor)
@@ -110,7 +115,24 @@ class ViewCanvas(QWidget):
         painter.fillRect(self.rect(), self.palette().window())
         if self._image is not None:
             painter.setRenderHint(QPainter.RenderHint.SmoothPixmapTransform)
-            painter.drawImage(self.image_rect(), self._image)
+            rect = self.image_rect()
+            painter.drawImage(rect, self._image)
+            k = rect.width() / self._image.width()
+
+            def on_screen(r: QRectF) -> QRectF:
+                return QRectF(rect.x() + k * r.x(), rect.y() + k * r.y(), k * r.width(), k * r.height())
+
+            for r in self.empty_cells:
+                painter.fillRect(on_screen(r), self.palette().window())
+            outline = QPen(QColor(255, 255, 255, 200), 1)
+            for r, label in self.cells:
+                box = on_screen(r)
+                painter.setPen(outline)
+                painter.drawRect(box)
+                tag = painter.fontMetrics().boundingRect(label).adjusted(-3, -1, 3, 1)
+                tag.moveTopLeft(box.topLeft().toPoint() + QPoint(2, 2))
+                painter.fillRect(tag, QColor(0, 0, 0, 150))      # readable over any texture
+                painter.drawText(tag, Qt.AlignmentFlag.AlignCenter, label)
         painter.end()
 
     def _image_per_widget(self) -> float:
@@ -231,11 +253,9 @@ class VirtualViewTab(QWidget):
                                             "Lanczos is sharper")
         self.reset_button = QPushButton("Reset")
         self.reset_button.setToolTip("Look along the optical axis again (yaw, pitch, roll 0, field of view 90°)")
-        self.export_button = QToolButton()
-        self.export_button.setText("Export")
+        self.export_button = QPushButton("Export")
         self.export_button.setToolTip("Write the current view, the views of all the project's images, or the "
                                       "remap tables (as omnisfm undistort does)")
-        self.export_button.setPopupMode(QToolButton.ToolButtonPopupMode.InstantPopup)
         menu = QMenu(self.export_button)
         self.export_actions = {}
         for key, text, tip in (("view", "This view...", "The view of this image as a PNG or JPEG file"),
@@ -389,6 +409,14 @@ class VirtualViewTab(QWidget):
     def show_rendered(self, image_bgr: np.ndarray, mask: np.ndarray, text: str) -> None:
         """Show a rendered view (H, W, 3) uint8 BGR with its mask (H, W) bool, and ``text`` below it."""
         self.shown_bgr = image_bgr
+        H = image_bgr.shape[0]
+        cross = image_bgr.shape[1] * 3 == H * 4 and self.mode == "cubemap"
+        S = H / 3.0
+        self.canvas.cells = [(QRectF(col * S, row * S, S, S), f"{FACE_NAMES[name]} ({name})")
+                             for name, (col, row) in CROSS_CELLS.items()] if cross else []
+        used = set(CROSS_CELLS.values())
+        self.canvas.empty_cells = [QRectF(col * S, row * S, S, S) for col in range(4) for row in range(3)
+                                   if (col, row) not in used] if cross else []
         self.canvas.set_image(masked_rgb(image_bgr, mask))
         self.status.setText(text)
 
