@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -281,3 +283,28 @@ def test_refused_targets_are_named(qtbot, tmp_path, monkeypatch):
     assert str(image) in errors[0] and "view.tiff" in errors[1] and ".npz" in errors[2]
     assert "project.json" in errors[3]
     assert image.read_bytes() == before
+
+
+def sleeping_job(seconds, *, reporter):
+    time.sleep(seconds)
+    return seconds
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or len(os.sched_getaffinity(0)) < 2,
+                    reason="needs per-thread processor affinity and two processors")
+def test_the_gui_thread_gets_its_processors_back_after_two_runners(qtbot):
+    """The window's runner and the View tab's each pin the GUI thread to the jobs' core while their jobs run;
+    overlapping jobs that end in either order leave it with all its processors again."""
+    from app.job_runner import JobRunner
+
+    before = os.sched_getaffinity(0)
+    window_jobs, view_renders = JobRunner(), JobRunner()
+    for first_to_end in (0, 1):
+        durations = (0.1, 0.4) if first_to_end == 0 else (0.4, 0.1)
+        window_jobs.start(sleeping_job, durations[0])
+        view_renders.start(sleeping_job, durations[1])
+        assert len(os.sched_getaffinity(0)) == 1
+        qtbot.waitUntil(lambda: not window_jobs.busy and not view_renders.busy, timeout=10_000)
+        assert os.sched_getaffinity(0) == before
+    window_jobs.shutdown()
+    view_renders.shutdown()
