@@ -63,12 +63,14 @@ def check_images_folder(project: Project, folder: Path, view, fmt: str = "png") 
     return names
 
 
-def export_view(camera, view, image_path, target, interpolation: str = "bilinear", reporter=None) -> Path:
-    """Write the view of ``image_path`` to ``target`` (.png or .jpg), as ``omnisfm undistort`` does."""
+def export_view(camera, view, image_path, target, interpolation: str = "bilinear", cache=None,
+                reporter=None) -> Path:
+    """Write the view of ``image_path`` to ``target`` (.png or .jpg), as ``omnisfm undistort`` does (tables from
+    ``cache``, a :class:`core.remap.TablesCache`, default the process's)."""
     fmt = image_format(target)
     if reporter is not None:
         reporter.update(0.0, f"{view.kind} view of {Path(image_path).name}")
-    out, _ = undistort_image(image_path, camera, view, interpolation=interpolation)
+    out, _ = undistort_image(image_path, camera, view, interpolation=interpolation, cache=cache)
     if reporter is not None:
         reporter.check_cancelled()
     write_image(Path(target), out, fmt)
@@ -98,12 +100,12 @@ def export_images(camera, view, images, names, folder, expected_size=None, inter
     return written
 
 
-def export_maps(camera, view, image_size, target, reporter=None) -> Path:
+def export_maps(camera, view, image_size, target, cache=None, reporter=None) -> Path:
     """Write the remap tables of ``view`` for ``image_size`` (W, H) images to ``target`` (.npz), the file of
     ``omnisfm undistort --maps``."""
     if reporter is not None:
         reporter.update(0.0, f"remap tables of the {view.kind} view")
-    tables = cached_remap_tables(camera, view, image_size)
+    tables = cached_remap_tables(camera, view, image_size, cache)
     if reporter is not None:
         reporter.check_cancelled()
     write_tables_npz(target, tables, tables_description(camera, view, tables.image_size))

@@ -156,13 +156,13 @@ class ViewTabFeatures:
         self.tab.show_status(f"Cannot show the view: {message}")
 
     # ---- exports -------------------------------------------------------------------------------------
-    def _start_export(self, fn, *args, name: str, done: str) -> bool:
+    def _start_export(self, fn, *args, name: str, done: str, **kwargs) -> bool:
         jobs = self.window.jobs
         if jobs.busy:
             self.window.show_error("Export", f"{jobs.current.name} is running: wait for it or cancel it first")
             return False
         jobs.start(fn, *args, name=name,
-                   on_result=lambda result: self.window.statusBar().showMessage(done, STATUS_MS))
+                   on_result=lambda result: self.window.statusBar().showMessage(done, STATUS_MS), **kwargs)
         return True
 
     def export_dialog(self, what: str) -> bool:
@@ -204,9 +204,11 @@ class ViewTabFeatures:
             check_view_target(p, target, maps=what == "maps")
             if what == "maps":
                 return self._start_export(export_maps, camera, view, tuple(p.images[i].size), target,
-                                          name="Export the remap tables", done=f"Exported the maps {target}")
+                                          name="Export the remap tables", done=f"Exported the maps {target}",
+                                          cache=VIEW_TABLES)
             return self._start_export(export_view, camera, view, p.image_path(i), target, self.tab.interpolation,
-                                      name=f"Export the {view.kind} view", done=f"Exported {target}")
+                                      name=f"Export the {view.kind} view", done=f"Exported {target}",
+                                      cache=VIEW_TABLES)
         except InputError as exc:
             self.window.show_error("Export failed", str(exc))
             return False

@@ -269,13 +269,19 @@ class VirtualViewTab(QWidget):
             self.export_actions[key] = action
         menu.setToolTipsVisible(True)
         self.export_button.setMenu(menu)
+        # two rows, so that the tab is no wider than the others need (the window's minimum width)
         for w in (self.mode_combo, self.fov_label, self.fov_spin, QLabel("Yaw"), self.yaw_spin, QLabel("Pitch"),
-                  self.pitch_spin, QLabel("Roll"), self.roll_spin, self.size_label, self.width_spin,
-                  self.times_label, self.height_spin, self.interpolation_combo, self.reset_button):
+                  self.pitch_spin, QLabel("Roll"), self.roll_spin):
             bar.addWidget(w)
         bar.addStretch(1)
-        bar.addWidget(self.export_button)
+        bar2 = QHBoxLayout()
+        for w in (self.size_label, self.width_spin, self.times_label, self.height_spin, self.interpolation_combo,
+                  self.reset_button):
+            bar2.addWidget(w)
+        bar2.addStretch(1)
+        bar2.addWidget(self.export_button)
         vbox.addLayout(bar)
+        vbox.addLayout(bar2)
         self.canvas = ViewCanvas()
         self.canvas.setToolTip("Drag to look around, wheel to zoom (perspective)")
         vbox.addWidget(self.canvas, 1)
