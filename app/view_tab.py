@@ -133,6 +133,11 @@ class ViewTabFeatures:
         self.renders.start(render_view, p.calibration, view, path, self.tab.interpolation, self._decoded,
                            name="View tab", on_result=lambda result: self._on_rendered(result, preview, name))
 
+    @property
+    def settled(self) -> bool:
+        """No render runs and none waits: the shown view is the last one asked for."""
+        return not self.renders.busy and self._pending is None
+
     def _render_pending(self) -> None:
         if self._pending is not None:
             preview, self._pending = self._pending, None

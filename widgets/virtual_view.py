@@ -98,6 +98,11 @@ class ViewCanvas(QWidget):
         self.update()
 
     @property
+    def shown_rgb(self) -> np.ndarray | None:
+        """The shown image (H, W, 3) uint8 RGB, unseen pixels chequered; None without one."""
+        return self._pixels
+
+    @property
     def shown_width(self) -> int | None:
         """Width (px) of the shown image, None without one."""
         return None if self._image is None else self._image.width()
@@ -193,6 +198,7 @@ class VirtualViewTab(QWidget):
     def __init__(self, parent=None) -> None:
         super().__init__(parent)
         self.sizes = dict(DEFAULT_SIZES)
+        self.shown_bgr: np.ndarray | None = None     # the view shown last, (H, W, 3) uint8 BGR
         self.pages = QStackedWidget()
         layout = QVBoxLayout(self)
         layout.setContentsMargins(0, 0, 0, 0)

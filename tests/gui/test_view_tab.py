@@ -70,7 +70,7 @@ def wait_rendered(qtbot, features, **expected):
     """Wait until the full-size view with these fields has been rendered and shown; the shown view."""
     def done():
         v = features.rendered_view
-        assert v is not None and not features.renders.busy and features._pending is None
+        assert v is not None and features.settled
         assert "(preview)" not in features.tab.status.text()
         for k, value in expected.items():
             assert getattr(v, k) == pytest.approx(value, abs=1e-9), k
@@ -176,7 +176,7 @@ def test_panorama_masks_what_the_camera_does_not_see(qtbot, tmp_path):
     lat = math.pi / 2 - (np.arange(256) + 0.5) * math.pi / 256
     z = np.cos(lat)[:, None] * np.cos(lon)[None, :]
     cap = z >= math.cos(math.radians(95.0))
-    shown = tab.canvas._pixels
+    shown = tab.canvas.shown_rgb
     chequered = np.all(shown == 70, axis=2) | np.all(shown == 100, axis=2)
     assert np.mean(chequered != ~cap) < 0.01
     tab.mode_combo.setCurrentIndex(tab.mode_combo.findData("cubemap"))

@@ -36,7 +36,7 @@ def shoot(app, w, out: Path, tag: str, modes=("perspective", "equirect", "cubema
             tab.set_orientation(yaw_deg=0.0, pitch_deg=0.0, roll_deg=0.0)
         wait(app, 1.0)
         wait(app, 120, lambda: (features.rendered_view is not None and features.rendered_view.kind == mode
-                                and not features.renders.busy and "(preview)" not in tab.status.text()))
+                                and features.settled and "(preview)" not in tab.status.text()))
         wait(app, 0.5)
         path = out / f"view_tab_{tag}_{mode}.png"
         w.screen().grabWindow(w.winId()).save(str(path))
