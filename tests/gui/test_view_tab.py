@@ -206,7 +206,8 @@ def test_exports_equal_the_command_line(qtbot, tmp_path):
     cli = cv2.imread(str(tmp_path / "cli" / "view_0_perspective.png"), cv2.IMREAD_UNCHANGED)
     assert cli.shape == (300, 400, 3)
     assert np.array_equal(cv2.imread(str(tmp_path / "app_view.png"), cv2.IMREAD_UNCHANGED), cli)
-    assert sorted(p.name for p in (tmp_path / "app_all").iterdir()) == sorted(p.name for p in (tmp_path / "cli").iterdir())
+    cli_names = sorted(p.name for p in (tmp_path / "cli").iterdir())
+    assert sorted(p.name for p in (tmp_path / "app_all").iterdir()) == cli_names
     for p in (tmp_path / "cli").iterdir():
         assert np.array_equal(cv2.imread(str(tmp_path / "app_all" / p.name), cv2.IMREAD_UNCHANGED),
                               cv2.imread(str(p), cv2.IMREAD_UNCHANGED)), p.name
