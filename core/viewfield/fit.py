@@ -211,6 +211,13 @@ def _refine_ellipse(vf: ViewField, p: np.ndarray, w: np.ndarray) -> ViewField:
         raise InputError(f"the geometric ellipse refinement failed: {exc}") from None
 
 
+def _check_axis_ratio(vf: ViewField) -> None:
+    ratio = vf.semi_axes[1] / vf.semi_axes[0]
+    if ratio < MIN_AXIS_RATIO:
+        raise InputError(f"the fitted ellipse has axis ratio b/a = {ratio:.2g} < {MIN_AXIS_RATIO}: the points "
+                         f"lie nearly on a straight line, not around a view field")
+
+
 def fit_ellipse(points: np.ndarray, weights: np.ndarray | None = None, refine: bool = True,
                 max_relative_rms: float | None = _MAX_RELATIVE_RMS) -> ViewField:
     """Fit the view-field ellipse to boundary points (N, 2), N >= 5, pixels; optional weights (N,) >= 0.
@@ -235,12 +242,10 @@ def fit_ellipse(points: np.ndarray, weights: np.ndarray | None = None, refine: b
     F2 = (A2 * mx * mx + B2 * mx * my + C2 * my * my - D / s * mx - E / s * my + F)
     vf = conic_to_view_field(np.array([A2, B2, C2, D2, E2, F2]))
     _reject_other_conics(q, w, conic_q)
+    _check_axis_ratio(vf)  # before the refinement too: its bounds refuse a start thinner than 1e-6
     if refine:
         vf = _refine_ellipse(vf, p, w)
-    ratio = vf.semi_axes[1] / vf.semi_axes[0]
-    if ratio < MIN_AXIS_RATIO:
-        raise InputError(f"the fitted ellipse has axis ratio b/a = {ratio:.2g} < {MIN_AXIS_RATIO}: the points "
-                         f"lie nearly on a straight line, not around a view field")
+        _check_axis_ratio(vf)
     if max_relative_rms is None:
         return vf
     rms = math.sqrt(np.average(ellipse_distances(vf, p) ** 2, weights=w))

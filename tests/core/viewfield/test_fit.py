@@ -367,3 +367,13 @@ def test_nearly_collinear_rounded_clicks_are_refused():
     line = np.array([(300, 300), (310, 305), (320, 310), (330, 315), (340, 320)], float)
     with pytest.raises(InputError, match="straight line"):
         fit_ellipse(np.round(line * 1.13))
+
+
+@pytest.mark.parametrize("b", [1e-5, 1e-3, 0.5])
+def test_points_nearly_on_a_line_are_refused_by_name(b):
+    """Clicks almost on a straight line (an ellipse 100 px long and b px wide) give the InputError a user reads
+    ("nearly on a straight line"), not scipy's "initial guess is outside of provided bounds" from the refinement."""
+    t = np.linspace(0.0, 2.0 * np.pi, 30, endpoint=False)
+    points = np.c_[300.0 + 100.0 * np.cos(t), 200.0 + b * np.sin(t)]
+    with pytest.raises(InputError, match="straight line|degenerate"):
+        fit_ellipse(points)
