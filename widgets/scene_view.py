@@ -287,6 +287,14 @@ def project_to_display(renderer, points: np.ndarray) -> tuple[np.ndarray, np.nda
     return display, ndc[:, 2], inside
 
 
+def _framing_sphere(rec: Reconstruction, pts: np.ndarray, percentile: float) -> tuple[np.ndarray, np.ndarray]:
+    """(origin (3,), distances (N,)) of the points ``pts`` (N, 3) from the median of the valid camera centres (of
+    the points, without a camera)."""
+    centres = rec.camera_centres()[np.asarray(rec.pose_valid, bool)]
+    origin = np.median(centres if len(centres) else pts, axis=0)
+    return origin, np.linalg.norm(pts - origin, axis=1)
+
+
 def framed_points(rec: Reconstruction, index: np.ndarray | None = None,
                   percentile: float = FRAMING_PERCENTILE) -> np.ndarray:
     """Indices into ``rec.points3d`` of the points (among ``index``, default all) the default view frames: the
@@ -298,16 +306,31 @@ def framed_points(rec: Reconstruction, index: np.ndarray | None = None,
     index, pts = index[finite], pts[finite]
     if len(pts) == 0:
         return index
-    centres = rec.camera_centres()[np.asarray(rec.pose_valid, bool)]
-    origin = np.median(centres if len(centres) else pts, axis=0)
-    dist = np.linalg.norm(pts - origin, axis=1)
+    dist = _framing_sphere(rec, pts, percentile)[1]
     return index[dist <= np.percentile(dist, percentile)]
+
+
+def framed_segment_ends(rec: Reconstruction, percentile: float = FRAMING_PERCENTILE) -> np.ndarray:
+    """The end points (M, 3) of the 3D line segments the default view frames: those within the sphere of the
+    framed points (:func:`framed_points`, all points), so that a segment whose ends the views determine badly (a
+    long extrapolation along its line) does not shrink the scene as a stray point would; all of them without
+    points."""
+    ends = np.asarray(rec.lines3d, float).reshape(-1, 3)
+    ends = ends[np.all(np.isfinite(ends), axis=1)]
+    pts = np.asarray(rec.points3d, float).reshape(-1, 3)
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    if len(pts) == 0 or len(ends) == 0:
+        return ends
+    origin, dist = _framing_sphere(rec, pts, percentile)
+    radius = np.percentile(dist, percentile)
+    return ends[np.linalg.norm(ends - origin, axis=1) <= radius]
 
 
 def view_bounds(rec: Reconstruction | None, index: np.ndarray | None = None, cameras: bool = True,
                 lines: bool = True) -> tuple[float, ...] | None:
     """(xmin, xmax, ymin, ymax, zmin, zmax) around the valid camera centres (if ``cameras``), the 3D line
-    segments (if ``lines``) and the bulk of the points ``index`` (default all; :func:`framed_points`), padded
+    segments (if ``lines``; :func:`framed_segment_ends`) and the bulk of the points ``index`` (default all;
+    :func:`framed_points`), padded
     by 5 %; None (fit everything) without a reconstruction or anything to frame. A few stray far points would
     otherwise shrink the scene to a dot."""
     if rec is None:
@@ -316,7 +339,7 @@ def view_bounds(rec: Reconstruction | None, index: np.ndarray | None = None, cam
     if cameras:
         parts.append(rec.camera_centres()[np.asarray(rec.pose_valid, bool)])
     if lines:
-        parts.append(np.asarray(rec.lines3d, float).reshape(-1, 3))
+        parts.append(framed_segment_ends(rec))
     X = np.concatenate(parts)
     X = X[np.all(np.isfinite(X), axis=1)]
     if len(X) == 0:
@@ -729,7 +752,7 @@ class SceneView(QWidget):
         index = self.shown_points if self.visible["points"] else np.zeros(0, np.int64)
         X = [np.asarray(rec.points3d, float).reshape(-1, 3)[framed_points(rec, index)]]
         if self.visible["lines"]:
-            X.append(np.asarray(rec.lines3d, float).reshape(-1, 3))
+            X.append(framed_segment_ends(rec))
         X = np.concatenate(X)
         poses = [(rec.cams_from_world[k].R, rec.cams_from_world[k].t) for k in np.flatnonzero(rec.pose_valid)]
         frame_cameras = self.visible["cameras"] or len(X) == 0

@@ -82,3 +82,21 @@ def test_the_view_fits_the_cameras_and_the_bulk_of_the_points_not_stray_far_ones
     lo, hi = np.array(stray[0::2]), np.array(stray[1::2])
     assert np.all((centres >= lo) & (centres <= hi))
     assert view_bounds(None) is None
+
+
+def test_a_segment_reaching_far_out_does_not_shrink_the_scene_but_the_room_s_segments_are_framed(tmp_path):
+    """A segment triangulated from nearly parallel planes has its ends far along its line: like stray points, it
+    must not shrink the room to a dot in the default view, while a segment inside the room is framed."""
+    from dataclasses import replace
+
+    from widgets.scene_view import framed_segment_ends, view_bounds
+
+    rec = room_project(tmp_path).reconstruction
+    size = lambda b: max(b[1] - b[0], b[3] - b[2], b[5] - b[4])  # noqa: E731
+    room = view_bounds(rec, lines=False)
+    inside = np.median(rec.points3d, axis=0)
+    segments = np.array([np.r_[inside, inside + 0.01], np.r_[inside, inside + [1e4, 0.0, 0.0]]])
+    with_lines = replace(rec, lines3d=segments, line_track_ids=np.arange(2))
+    assert size(view_bounds(with_lines)) < 1.2 * size(room)
+    ends = framed_segment_ends(with_lines)
+    assert len(ends) == 3 and not np.any(np.all(np.isclose(ends, inside + [1e4, 0.0, 0.0]), axis=1))
