@@ -147,6 +147,39 @@ def near_rotation_warning(parallax_deg: dict[tuple[int, int], float]) -> str | N
             f"determined")
 
 
+#: below this median change (deg) of the inliers' angle off the optical axis between the images the matches do not
+#: constrain θ(r): a turn about the optical axis keeps every ray's angle θ off the axis (r2 = r1 for every
+#: match), so any θ(r) fits it, and a small translation or tilt added to the turn changes θ by only a little
+#: more. The median parallax and the rays' noise do not see it: the hierarchy then fits a translation, with
+#: parallax, to the camera model it cannot determine. Measured under the final model: the omnidir_catadioptric
+#: pair 3-4 (an 80 deg turn of a mirror camera about its axis) 0.95 deg; the real fish-eye pairs 5-17 deg
+#: (ocamcalib_fisheye190 1-2 5.6, 5-6 8.9; ocamcalib_fisheye2 8-15 16.6, 1-2 16.4)
+AXIAL_TURN_DTHETA_DEG = 2.0
+
+
+def off_axis_change_deg(camera1, camera2, matches: np.ndarray) -> float:
+    """The median change |θ2 − θ1| (deg) of the angle off the optical axis of the matches (K, 4) px between
+    image 1 (``camera1``) and image 2 (``camera2``, :class:`core.cameras.base.Camera`); 0 without matches."""
+    m = np.asarray(matches, float).reshape(-1, 4)
+    if not len(m):
+        return 0.0
+    r1 = np.linalg.norm(camera1.view_field.to_precalibrated(m[:, :2]), axis=1)
+    r2 = np.linalg.norm(camera2.view_field.to_precalibrated(m[:, 2:]), axis=1)
+    return float(np.degrees(np.median(np.abs(camera2.theta_of_r(r2) - camera1.theta_of_r(r1)))))
+
+
+def axial_turn_warning(median_change_deg: float, rotation_deg: float) -> str | None:
+    """Why the images cannot calibrate the camera when the median change of the inliers' angle off the optical
+    axis (:func:`off_axis_change_deg`) is under :data:`AXIAL_TURN_DTHETA_DEG` (a turn about the optical axis,
+    ``rotation_deg`` the estimated rotation), else None."""
+    if median_change_deg >= AXIAL_TURN_DTHETA_DEG:
+        return None
+    return (f"these images cannot calibrate this camera: it turned about its optical axis (by {rotation_deg:.1f} "
+            f"deg) and the inliers' angles off the axis changed by a median of only {median_change_deg:.2f} deg "
+            f"(< {AXIAL_TURN_DTHETA_DEG:g}); such a turn keeps every ray's angle off the axis, so any camera model "
+            f"fits it; take images from different places")
+
+
 #: a cell of the view field (the three equal-area rings of the bucketing, §4.3, times COVERAGE_SECTORS
 #: sectors) is covered when it holds at least this many inliers
 COVERAGE_MIN_PER_CELL = 3

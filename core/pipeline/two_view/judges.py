@@ -6,7 +6,8 @@
 * triangulation: the motion (a camera that did not move fails);
 * the adjustments: undetermined parameters (a standard deviation above its value);
 * the result: its inliers against chance, the motion (a camera that did not move or only rotated fails, the
-  parallax against the final model's measured noise) and the coverage of the view field;
+  parallax against the final model's measured noise; a turn about the optical axis, which keeps the rays'
+  angles off the axis, fails too) and the coverage of the view field;
 * the noncentral refinement: the model the comparison of :mod:`core.pipeline.two_view.noncentral` kept and
   its undetermined parameters.
 
@@ -21,10 +22,10 @@ import math
 import numpy as np
 
 from core.pipeline.two_view.context import TwoViewContext, TwoViewOptions
-from core.pipeline.two_view.degeneracy import coverage_warning
+from core.pipeline.two_view.degeneracy import axial_turn_warning, coverage_warning, off_axis_change_deg
 from core.pipeline.two_view.state import TwoViewState
 from core.pipeline.two_view.structure import rescore
-from core.pipeline.verdict import (DOUBTFUL, GOOD, Verdict, combine, coverage, fit_against_previous,
+from core.pipeline.verdict import (DOUBTFUL, FAILED, GOOD, Verdict, combine, coverage, fit_against_previous,
                                    inliers_against_chance, log10_nfa, motion, undetermined_parameters, STILL_PX)
 
 #: the matches of the largest minimal sample of the hierarchy (the 15-point QEPs of eq. 15 and of the hyperbolic
@@ -121,14 +122,27 @@ def judge_family_choice(before: TwoViewContext, after: TwoViewContext, options: 
     return Verdict(GOOD, (after.choice.reason,))
 
 
+def _rotation_deg(R: np.ndarray) -> float:
+    return math.degrees(math.acos(min(1.0, max(-1.0, (float(np.trace(R)) - 1.0) / 2.0))))
+
+
 def motion_of(matches: np.ndarray, R: np.ndarray, median_parallax_deg: float, ray_noise: float | None) -> Verdict:
     """The motion verdict of inlier matches (K, 4) px with the rotation R (3, 3), the inliers' median
     parallax (deg) and the rays' measured angular noise (deg; None: the rotation not judged)
     (:func:`core.pipeline.verdict.motion`)."""
     m = np.asarray(matches, float).reshape(-1, 4)
     still = float(np.mean(np.linalg.norm(m[:, 2:] - m[:, :2], axis=1) < STILL_PX)) if len(m) else 1.0
-    rotation = math.degrees(math.acos(min(1.0, max(-1.0, (float(np.trace(R)) - 1.0) / 2.0))))
-    return motion(median_parallax_deg, still, rotation, ray_noise)
+    return motion(median_parallax_deg, still, _rotation_deg(R), ray_noise)
+
+
+def axial_turn_of(result) -> Verdict:
+    """Failed when the inliers of the two-view ``result`` keep their angles off the optical axis (a turn about
+    it: :func:`core.pipeline.two_view.degeneracy.axial_turn_warning`), else good with that change."""
+    change = off_axis_change_deg(result.camera, result.camera2(), result.matches[result.inlier_mask])
+    warning = axial_turn_warning(change, _rotation_deg(result.R))
+    if warning is not None:
+        return Verdict(FAILED, (warning,))
+    return Verdict(GOOD, (f"the inliers' angles off the optical axis change by a median of {change:.2f} deg",))
 
 
 def judge_triangulation(before: TwoViewContext, after: TwoViewContext, options: TwoViewOptions) -> Verdict:
@@ -153,7 +167,8 @@ def judge_adjustment(before: TwoViewContext, after: TwoViewContext, options: Two
 
 
 def judge_result(before: TwoViewContext, after: TwoViewContext, options: TwoViewOptions) -> Verdict:
-    """The calibration's result: its inliers against chance, the motion and the coverage of the view field."""
+    """The calibration's result: its inliers against chance, the motion (:func:`motion_of`, :func:`axial_turn_of`)
+    and the coverage of the view field."""
     res, est = after.result, after.estimate
     thr = est.threshold_px if est.threshold_px is not None else _threshold(after.state)
     mask = res.inlier_mask
@@ -162,7 +177,7 @@ def judge_result(before: TwoViewContext, after: TwoViewContext, options: TwoView
     moved = motion_of(res.matches[mask], res.R, res.median_parallax_deg, res.rms_angular_deg)
     covered = coverage(coverage_warning(res.matches[mask], after.view_field1, after.view_field2, after.image_size))
     fit = Verdict(GOOD, (f"RMS reprojection {res.rms_reprojection_px:.3f} px over {int(mask.sum())} inliers",))
-    return combine(chance, moved, covered, fit)
+    return combine(chance, moved, axial_turn_of(res), covered, fit)
 
 
 def judge_guided(before: TwoViewContext, after: TwoViewContext, options: TwoViewOptions) -> Verdict:
@@ -207,6 +222,6 @@ def overall_verdict(verdicts: dict, family: str) -> Verdict:
     return combine(*(v for v in rows if v.status != GOOD))     # only what is doubtful or failed
 
 
-__all__ = ["CHANCE_PERMUTATIONS", "FAMILY_ROWS", "HIERARCHY_SAMPLE", "chance_of", "chance_verdict", "inliers_verdict", "judge_adjustment",
+__all__ = ["CHANCE_PERMUTATIONS", "FAMILY_ROWS", "HIERARCHY_SAMPLE", "axial_turn_of", "chance_of", "chance_verdict", "inliers_verdict", "judge_adjustment",
            "judge_family_choice", "judge_guided", "judge_hierarchy", "judge_input", "judge_multi_view",
            "judge_noncentral", "judge_result", "judge_second", "judge_triangulation", "motion_of", "overall_verdict"]
