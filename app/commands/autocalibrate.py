@@ -7,6 +7,12 @@ The result goes to ``--out`` (atomically, never over an input file) or stdout; p
 stderr unless ``--quiet``. ``--save-project DIR`` writes a project the GUI opens: the images (copied in
 when given), the matches as point tracks with their inlier flags, the calibration, the two-view
 reconstruction and the step log.
+
+A catadioptric result is compared with the noncentral lens + mirror rig refined from it (the walkthrough's
+"noncentral" row, :func:`core.pipeline.two_view.noncentral.compare_with_noncentral`; ``--no-noncentral`` skips
+it): RESULT.json's ``"model_used"`` says which model the result uses ("central": ``"camera"``, R, t; or
+"noncentral": the rig of ``"noncentral"`` with its own R, t) and the other is kept for comparison; the saved
+project records the same (``core.scene.project.NoncentralCalibration``).
 """
 
 from __future__ import annotations
@@ -14,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 from app.cli_io import add_estimation_options
@@ -31,6 +38,8 @@ def register(subparsers) -> None:
                    help="most RANSAC samples of the zero-parameter step (default 3000)")
     p.add_argument("--out", type=Path, metavar="RESULT.json", help="write the result here (else to stdout)")
     p.add_argument("--save-project", type=Path, metavar="DIR", help="also save a project folder")
+    p.add_argument("--no-noncentral", action="store_true",
+                   help="do not compare a catadioptric camera with the noncentral lens + mirror rig")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     p.set_defaults(func=run)
 
@@ -75,7 +84,36 @@ def _read_image(path: Path):
     return read_image(path)
 
 
-def _save_project(result, folder: Path, image_paths) -> None:
+def noncentral_comparison(result, options, reporter, skip: bool = False):
+    """The noncentral comparison of a catadioptric two-view ``result`` (a
+    :class:`core.pipeline.two_view.noncentral.NoncentralChoice`, or None: not a mirror camera, a failed result,
+    ``skip``, or a refinement that failed) and the warning of a failed one (else None)."""
+    from core.errors import EstimationError
+    from core.pipeline.two_view.hierarchy import noncentral_options
+    from core.pipeline.two_view.noncentral import applies_to, compare_with_noncentral
+    from core.pipeline.verdict import FAILED
+
+    if skip or not applies_to(result.camera.model.name) or result.verdict is None or result.verdict.status == FAILED:
+        return None, None
+    try:
+        return compare_with_noncentral(result, noncentral_options(options, result.family), reporter), None
+    except EstimationError as exc:
+        return None, f"{exc}; the central model is used"
+
+
+def noncentral_json(choice) -> dict:
+    """RESULT.json's ``"noncentral"``: the comparison and the rig
+    (:meth:`core.scene.project.NoncentralCalibration.to_dict`) with the rig's relative pose R (3, 3), t (3,)
+    (|t| the baseline, m), its RMS reprojection error (px per coordinate), how far its rays miss one viewpoint
+    (mm), its θ(r) table [[r px, θ rad], ...] and the matches it reprojected."""
+    r = choice.refined
+    return dict(choice.calibration().to_dict(), R=[[float(v) for v in row] for row in r.R],
+                t=[float(v) for v in r.t], rms_reprojection_px=float(r.rms_reprojection_px),
+                viewpoint_spread_mm=float(r.viewpoint_spread_mm),
+                theta_of_r=[[float(a), float(b)] for a, b in r.theta_of_r], matches_used=int(len(r.match_index)))
+
+
+def _save_project(result, folder: Path, image_paths, noncentral=None) -> None:
     """--save-project: the project folder whole or not at all. A new (or empty) folder is made as a
     temporary sibling and renamed into place, so that an interruption (Ctrl+C, a kill) leaves no half-made
     project; into a folder with files, what this run wrote is removed again on any failure. A full disk or
@@ -86,13 +124,15 @@ def _save_project(result, folder: Path, image_paths) -> None:
     from app.cli_io import files_under, remove_new_files
     from core.errors import InputError
     from core.io.atomic import os_reason
-    from core.pipeline.two_view.project_export import save_two_view_project
+    from core.io.project import save_project
+    from core.pipeline.two_view.project_export import two_view_project
 
     staged = not folder.exists() or not any(folder.iterdir())
     target = folder.parent / f".{folder.name}.{os.getpid()}.tmp" if staged else folder
     before = None if staged else files_under(folder)
     try:
-        save_two_view_project(result, target, image_paths, name=folder.name)
+        project = two_view_project(result, target, image_paths, name=folder.name)
+        save_project(replace(project, noncentral=noncentral), target)
         if staged:
             os.replace(target, folder)  # rename(2) replaces an empty folder
     except BaseException as exc:
@@ -153,7 +193,15 @@ def run(args: argparse.Namespace) -> int:
                                           options=options)
         except EstimationError as exc:
             raise image_without_view_field(exc, images) from None
+    choice, failure = noncentral_comparison(result, options, reporter, args.no_noncentral)
+    if failure is not None:
+        result = replace(result, warnings=result.warnings + (failure,))
+    if choice is not None:
+        result = replace(result, verdicts={**result.verdicts, "noncentral": choice.verdict})
     doc = result_to_json(result)
+    doc["model_used"] = "central" if choice is None else choice.kept
+    if choice is not None:
+        doc["noncentral"] = noncentral_json(choice)
     try:
         json.dumps(doc, allow_nan=False)
     except ValueError as exc:
@@ -164,12 +212,15 @@ def run(args: argparse.Namespace) -> int:
     if refusal is not None:      # RESULT.json holds the verdict; no project of a refused result
         raise refusal
     if args.save_project is not None:
-        _save_project(result, args.save_project, images if imgs is not None else None)
+        _save_project(result, args.save_project, images if imgs is not None else None,
+                      None if choice is None else choice.calibration(pair=(0, 1)))
         reporter.update(1.0, f"project saved to {args.save_project}")
     if not args.quiet:
         print(f"{result.camera.model.name} ({result.family}): {len(result.inliers)} inliers of "
               f"{len(result.matches)}, RMS {result.rms_reprojection_px:.3f} px, {result.seconds:.2f} s"
               + (f" -> {args.out}" if args.out else ""), file=sys.stderr)
+        if choice is not None:
+            print(choice.verdict.reasons[0], file=sys.stderr)
         for w in result.warnings:
             print(f"warning: {w}", file=sys.stderr)
     if args.out is None:

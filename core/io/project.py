@@ -1,4 +1,4 @@
-"""Project folders: ``project.json`` (format_version 4, relative image paths) plus ``arrays.npz``.
+"""Project folders: ``project.json`` (format_version 5, relative image paths) plus ``arrays.npz``.
 
 Version 2 adds the walkthrough's step results (``walkthrough``: one object per step, its arrays -- inlier flags,
 residuals, theta(r) -- in the side file as ``step<k>_<name>``); a version-1 project migrates to none. Version 3
@@ -8,6 +8,9 @@ holds (``inlier_step``); a version-2 project migrates to steps without track ids
 having matched the images when the guided step ran (only then was it known), and no inlier step. Version 4 adds
 to a view field its optional inner ellipse (``"inner"``: centre, semi-axes, angle, as the view field's own,
 ``core.viewfield.precalibration.ViewField.inner``); a version-3 project migrates to view fields without one.
+Version 5 adds the noncentral rig compared with the calibration and which of the two the project uses
+(``"noncentral"``: :meth:`core.scene.project.NoncentralCalibration.to_dict`, or null); a version-4 project
+migrates to none (its calibration is the central one it used).
 
 Load = parse -> migrate by version (:data:`MIGRATIONS`) -> validate every field -> build the
 dataclasses. Every problem raises :class:`ProjectError` naming the file and the field, e.g.
@@ -42,11 +45,12 @@ from core.geometry.transforms import Rigid3
 from core.io.atomic import atomic_copy, atomic_write, atomic_write_json, os_reason
 from core.io.images import image_file_size
 from core.io.limits import MAX_ARRAYS_BYTES, MAX_IMAGES, MAX_JSON_BYTES, check_image_pixels, check_view_field_in_image
-from core.scene.project import CAMERA_TYPES, ImageInfo, Project, ProjectError, Reconstruction, StepRecord, StepResult
+from core.scene.project import (CAMERA_TYPES, MODELS_USED, ImageInfo, NoncentralCalibration, Project, ProjectError,
+                                Reconstruction, StepRecord, StepResult)
 from core.scene.tracks import LineTracks, Tracks
 from core.viewfield.precalibration import ViewField, ViewFieldError
 
-FORMAT_VERSION = 4
+FORMAT_VERSION = 5
 PROJECT_FILE = "project.json"
 ARRAYS_FILE = "arrays.npz"
 #: Saves alternate between these side-file names, so that the old project.json always names a
@@ -82,8 +86,17 @@ def _from_version_3(doc: dict) -> dict:
     return doc
 
 
+def _from_version_4(doc: dict) -> dict:
+    """Version 4 -> 5: no noncentral rig compared (a version-4 project used its central calibration; a
+    ``"noncentral"`` key found is refused: no version-4 OmniSfM wrote one)."""
+    if "noncentral" in doc:
+        _fail(PROJECT_FILE, "noncentral", "is not part of format_version 4")
+    return {**doc, "noncentral": None}
+
+
 #: ``MIGRATIONS[v]`` turns a parsed project.json of version v into version v + 1.
-MIGRATIONS: dict[int, Callable[[dict], dict]] = {1: _from_version_1, 2: _from_version_2, 3: _from_version_3}
+MIGRATIONS: dict[int, Callable[[dict], dict]] = {1: _from_version_1, 2: _from_version_2, 3: _from_version_3,
+                                                 4: _from_version_4}
 
 
 # ---- validation helpers ------------------------------------------------------------------------
@@ -212,6 +225,70 @@ def _calibration(d, where: str) -> Camera | None:
         return camera_from_dict(d)
     except (CameraModelError, ViewFieldError, TypeError, ValueError, ArithmeticError) as exc:
         _fail(where, "calibration", str(exc) or type(exc).__name__)
+
+
+def _number_map(d, where: str, what: str, keys, integer: bool = False) -> dict:
+    """{name: finite number} with names among ``keys``."""
+    if not isinstance(d, dict):
+        _fail(where, what, f"must be an object, got {_short(d)}")
+    for k, v in d.items():
+        if k not in keys:
+            _fail(where, f"{what}.{k}", f"is not one of {', '.join(keys)}")
+        if not _finite_number(v) or (integer and not isinstance(v, int)):
+            _fail(where, f"{what}.{k}", f"must be a finite {'integer' if integer else 'number'}, got {_short(v)}")
+    return {k: int(v) if integer else float(v) for k, v in d.items()}
+
+
+def _noncentral(d, where: str, n_images: int) -> NoncentralCalibration | None:
+    """The ``"noncentral"`` object (:meth:`core.scene.project.NoncentralCalibration.to_dict`) or null."""
+    if d is None:
+        return None
+    w = "noncentral"
+    if not isinstance(d, dict):
+        _fail(where, w, f"must be an object or null, got {_short(d)}")
+    from core.cameras.noncentral.model import NoncentralCatadioptric, NoncentralModelError
+
+    kept = _expect(d, "kept", where, w + ".")
+    if kept not in MODELS_USED:
+        _fail(where, f"{w}.kept", f"must be one of {', '.join(MODELS_USED)}, got {_short(kept)}")
+    m = _expect(d, "model", where, w + ".")
+    if not isinstance(m, dict) or not isinstance(m.get("mirror"), str) or not isinstance(m.get("lens"), str) \
+            or not (_finite_number(m.get("rim_radius")) and m["rim_radius"] > 0):
+        _fail(where, f"{w}.model", f"must be {{\"mirror\", \"lens\", \"rim_radius\" > 0}}, got {_short(m)}")
+    try:
+        model = NoncentralCatadioptric(m["mirror"], m["lens"], float(m["rim_radius"]))
+    except NoncentralModelError as exc:
+        _fail(where, f"{w}.model", str(exc))
+    names = model.param_names
+    params = _number_map(_expect(d, "params", where, w + "."), where, f"{w}.params", names)
+    if set(params) != set(names):
+        _fail(where, f"{w}.params", f"must name every parameter {', '.join(names)}, got {', '.join(params)}")
+    std = _number_map(d.get("std", {}), where, f"{w}.std", names)
+    held_doc = d.get("held", {})
+    if not isinstance(held_doc, dict):
+        _fail(where, f"{w}.held", f"must be an object, got {_short(held_doc)}")
+    held = {}
+    for n, h in held_doc.items():
+        v = _number_map(h, where, f"{w}.held.{n}", ("prior", "free_std"))
+        if n not in names or set(v) != {"prior", "free_std"}:
+            _fail(where, f"{w}.held.{n}", f"must be a parameter of the rig with a prior and a free_std, got {_short(h)}")
+        held[n] = (v["prior"], v["free_std"])
+    n_matches = d.get("n_matches", 0)
+    if not isinstance(n_matches, int) or isinstance(n_matches, bool) or n_matches < 0:
+        _fail(where, f"{w}.n_matches", f"must be an integer >= 0, got {_short(n_matches)}")
+    reason = d.get("reason", "")
+    if not isinstance(reason, str):
+        _fail(where, f"{w}.reason", f"must be a string, got {_short(reason)}")
+    pair = _step_pair(d.get("pair"), where, f"{w}.pair", n_images)
+    try:
+        return NoncentralCalibration(
+            kept=kept, model=model, params=np.array([params[n] for n in names]), std=std, held=held,
+            bic=_number_map(d.get("bic", {}), where, f"{w}.bic", MODELS_USED),
+            rms_px=_number_map(d.get("rms_px", {}), where, f"{w}.rms_px", MODELS_USED),
+            k=_number_map(d.get("k", {}), where, f"{w}.k", MODELS_USED, integer=True), n_matches=n_matches,
+            reason=reason, pair=pair)
+    except InputError as exc:
+        _fail(where, w, str(exc))
 
 
 def _step(d, where: str, what: str) -> StepRecord:
@@ -608,7 +685,7 @@ def build_project(doc: dict, folder: Path, arrays: dict[str, np.ndarray] | None 
         lines=LineTracks.empty() if line_obs is None else LineTracks(line_obs),
         point_inlier=point_inlier, reconstruction=_reconstruction(arrays, an, n),
         log=tuple(log), folder=folder, walkthrough=walk_steps, walkthrough_camera=walk_camera,
-        inlier_step=inlier_step)
+        inlier_step=inlier_step, noncentral=_noncentral(doc.get("noncentral"), w, n))
 
 
 def load_project(folder: str | Path, allow_missing_images: bool = False) -> Project:
@@ -696,6 +773,7 @@ def project_to_json(project: Project, arrays_name: str = ARRAYS_FILE) -> dict:
         "fov_deg": None if project.fov_deg is None else float(project.fov_deg),
         "camera_type": project.camera_type,
         "calibration": None if project.calibration is None else project.calibration.to_dict(),
+        "noncentral": None if project.noncentral is None else project.noncentral.to_dict(),
         "arrays": arrays_name,
         "log": [s.to_dict() for s in project.log],
         "walkthrough": {"camera": project.walkthrough_camera, "inlier_step": project.inlier_step,

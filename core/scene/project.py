@@ -1,5 +1,5 @@
-"""The project: images, view fields, calibration, tracks, reconstruction, the step log and the walkthrough's
-step results (no file format).
+"""The project: images, view fields, calibration (central, and the noncentral rig when one was compared with it),
+tracks, reconstruction, the step log and the walkthrough's step results (no file format).
 
 A :class:`Project` is immutable: every edit returns a new one (undo commands keep the old). Reading and
 writing the folder (``project.json`` + ``arrays.npz``) is :mod:`core.io.project`.
@@ -13,12 +13,15 @@ from pathlib import Path
 import numpy as np
 
 from core.cameras.base import Camera
+from core.cameras.noncentral.model import NoncentralCatadioptric
 from core.errors import InputError
 from core.geometry.transforms import Rigid3, camera_center
 from core.scene.tracks import LineTracks, Tracks
 from core.viewfield.precalibration import ViewField
 
 CAMERA_TYPES = ("auto", "fisheye", "paracatadioptric", "hyperbolic", "spherical", "perspective")
+#: the camera models a project can use: its central calibration, or the noncentral rig compared with it
+MODELS_USED = ("central", "noncentral")
 
 
 class ProjectError(InputError):
@@ -159,8 +162,71 @@ class StepResult:
 
 
 @dataclass(frozen=True, eq=False)
+class NoncentralCalibration:
+    """The noncentral lens + mirror rig of eq. (24) (``core/cameras/noncentral/model.py``) fitted on the pair of
+    a central catadioptric calibration, and the comparison of the two (``core/pipeline/two_view/noncentral.py``,
+    BIC): kept "central" or "noncentral" (the model the project uses; the other is kept for comparison); model
+    and params (P,) (names ``model.param_names``: px for the lens, m for its pose and the mirror); std {name: σ}
+    of the free parameters; held {name: (prior, σ of the free fit)} of those the data did not determine, held at
+    their prior; bic, rms_px (per coordinate, px) and k (free camera parameters) per model {"central",
+    "noncentral"}; n_matches compared; reason (the comparison's words); pair (i, j) of the project's images it was
+    fitted on (None: not a project's pair)."""
+
+    kept: str
+    model: NoncentralCatadioptric
+    params: np.ndarray
+    std: dict
+    held: dict = field(default_factory=dict)
+    bic: dict = field(default_factory=dict)
+    rms_px: dict = field(default_factory=dict)
+    k: dict = field(default_factory=dict)
+    n_matches: int = 0
+    reason: str = ""
+    pair: tuple[int, int] | None = None
+
+    def __post_init__(self) -> None:
+        if self.kept not in MODELS_USED:
+            raise InputError(f"noncentral calibration: kept must be one of {', '.join(MODELS_USED)}, got {self.kept!r}")
+        params = np.array(self.model.validate(self.params), float)
+        params.setflags(write=False)
+        object.__setattr__(self, "params", params)
+        names = set(self.model.param_names)
+        for what in ("std", "held"):
+            unknown = sorted(set(getattr(self, what)) - names)
+            if unknown:
+                raise InputError(f"noncentral calibration: {what} names {', '.join(unknown)}, not parameters of "
+                                 f"the {self.model.mirror} rig ({', '.join(self.model.param_names)})")
+        for what in ("bic", "rms_px", "k"):
+            unknown = sorted(set(getattr(self, what)) - set(MODELS_USED))
+            if unknown:
+                raise InputError(f"noncentral calibration: {what} has {', '.join(unknown)}; its keys are "
+                                 f"{', '.join(MODELS_USED)}")
+        if self.pair is not None:
+            object.__setattr__(self, "pair", (int(self.pair[0]), int(self.pair[1])))
+
+    @property
+    def param_dict(self) -> dict[str, float]:
+        return dict(zip(self.model.param_names, map(float, self.params)))
+
+    def to_dict(self) -> dict:
+        """JSON: {"kept", "model": {"mirror", "lens", "rim_radius" (m)}, "params": {name: value}, "std", "held":
+        {name: {"prior", "free_std"}}, "bic", "rms_px", "k", "n_matches", "reason", "pair"}."""
+        m = self.model
+        return {"kept": self.kept, "model": {"mirror": m.mirror, "lens": m.lens, "rim_radius": float(m.rim_radius)},
+                "params": self.param_dict, "std": {n: float(v) for n, v in self.std.items()},
+                "held": {n: {"prior": float(v), "free_std": float(s)} for n, (v, s) in self.held.items()},
+                "bic": {n: float(v) for n, v in self.bic.items()},
+                "rms_px": {n: float(v) for n, v in self.rms_px.items()},
+                "k": {n: int(v) for n, v in self.k.items()}, "n_matches": int(self.n_matches),
+                "reason": self.reason, "pair": None if self.pair is None else list(self.pair)}
+
+
+@dataclass(frozen=True, eq=False)
 class Project:
-    """A project: name, images, nominal field of view (deg), camera type, calibration, point and line tracks,
+    """A project: name, images, nominal field of view (deg), camera type, calibration (the central camera the
+    multi-view, line and export steps use), noncentral (:class:`NoncentralCalibration`: the noncentral rig compared
+    with that calibration on its pair and which of the two the project uses, :attr:`model_used`; None: none
+    compared), point and line tracks,
     point_inlier (n_obs,) inlier flags aligned with the rows of ``points.obs`` (None: not judged), reconstruction,
     log, folder; walkthrough: the walkthrough's step results (of the camera ``walkthrough_camera``); inlier_step: the
     key of the walkthrough step whose inlier flags ``point_inlier`` holds on its pair ("" : none, e.g. flags of a
@@ -180,11 +246,17 @@ class Project:
     walkthrough: tuple[StepResult, ...] = ()
     walkthrough_camera: str = ""
     inlier_step: str = ""
+    noncentral: NoncentralCalibration | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "images", tuple(self.images))
         object.__setattr__(self, "log", tuple(self.log))
         object.__setattr__(self, "walkthrough", tuple(self.walkthrough))
+
+    @property
+    def model_used(self) -> str:
+        """"noncentral" when the noncentral rig was compared with the calibration and kept, else "central"."""
+        return "noncentral" if self.noncentral is not None and self.noncentral.kept == "noncentral" else "central"
 
     def inlier_step_result(self) -> StepResult | None:
         """The walkthrough step result whose inlier flags ``point_inlier`` holds (None when no step's)."""

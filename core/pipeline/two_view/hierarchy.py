@@ -686,12 +686,10 @@ def _noncentral(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter
     undetermined parameters held at their prior), then the central and the noncentral model compared by BIC
     (:func:`core.pipeline.two_view.noncentral.choose_model`): the context's ``noncentral`` is the
     :class:`~core.pipeline.two_view.noncentral.NoncentralChoice`."""
-    from core.pipeline.two_view.noncentral import choose_model, noncentral_refinement
+    from core.pipeline.two_view.noncentral import compare_with_noncentral
 
     res = ctx.result
-    refined = noncentral_refinement(res.camera, res.R, res.t, res.matches[res.inlier_mask],
-                                    noncentral_options(options, res.family), reporter)
-    return ctx.evolve(noncentral=choose_model(res, refined))
+    return ctx.evolve(noncentral=compare_with_noncentral(res, noncentral_options(options, res.family), reporter))
 
 
 #: the fewest images of the multi-view step

@@ -14,7 +14,9 @@ baseline is no gauge any more), then
 Groups holding a parameter whose standard deviation exceeds its value (:func:`undetermined_groups`) are held at
 their prior (the central-mimicking start) and the fit is made again without them. :func:`choose_model` then
 compares the central and the noncentral model by BIC with the extra parameters counted and keeps the better
-(:class:`NoncentralChoice`; the other is kept for comparison).
+(:class:`NoncentralChoice`; the other is kept for comparison); :func:`compare_with_noncentral` does both on a
+central two-view result, and :meth:`NoncentralChoice.calibration` is what a project records of it
+(:class:`core.scene.project.NoncentralCalibration`: which model it uses, the rig with its standard deviations).
 
 Standard deviations of the free rig parameters come from the covariance σ̂² (JᵀJ)⁻¹ of the eq. 25 fit at the
 final estimate (J over the free parameters and the 5 pose degrees of freedom, σ̂² = Σ d² / (N − p)).
@@ -38,6 +40,7 @@ from core.geometry.rotations import so3_exp
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
 from core.optim.lm import LMOptions
 from core.pipeline.verdict import GOOD, Verdict
+from core.scene.project import NoncentralCalibration
 from core.optim.noncentral_ba import (NoncentralBAOptions, reconstruct_transversals, refine_reprojection,
                                       reprojection_residuals, tangent_basis, transversal_residuals)
 
@@ -300,6 +303,14 @@ class NoncentralChoice:
     refined: NoncentralStepResult
     verdict: Verdict
 
+    def calibration(self, pair: tuple[int, int] | None = None) -> NoncentralCalibration:
+        """What a project records of the comparison: the kept model, the rig with its standard deviations and
+        held parameters, the criterion's numbers and words; ``pair`` the project's images it was fitted on."""
+        r = self.refined
+        return NoncentralCalibration(kept=self.kept, model=r.model, params=r.params, std=dict(r.std),
+                                     held=dict(r.held), bic=dict(self.bic), rms_px=dict(self.rms_px), k=dict(self.k),
+                                     n_matches=self.n_matches, reason=self.verdict.reasons[0], pair=pair)
+
 
 def central_residuals_sq(result, matches_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Squared reprojection errors (K,) (both images, px²) of the central two-view ``result``
@@ -353,3 +364,13 @@ def choose_model(result, refined: NoncentralStepResult) -> NoncentralChoice:
                        "in the free fit): " + ", ".join(f"{n} = {v:.4g} (± {s:.2g} free)"
                                                          for n, (v, s) in refined.held.items()))
     return NoncentralChoice(kept, bic, rms, k, n_matches, sigma, refined, Verdict(GOOD, tuple(reasons)))
+
+
+def compare_with_noncentral(result, options: NoncentralStepOptions,
+                            reporter: Reporter = NULL_REPORTER) -> NoncentralChoice:
+    """The noncentral refinement (:func:`noncentral_refinement`) of the central catadioptric two-view ``result``
+    (:class:`core.pipeline.two_view.context.TwoViewResult`) on its inliers, compared with it by BIC
+    (:func:`choose_model`). Raises as those two do."""
+    refined = noncentral_refinement(result.camera, result.R, result.t, result.matches[result.inlier_mask], options,
+                                    reporter)
+    return choose_model(result, refined)
