@@ -468,6 +468,10 @@ def _describe(step: TwoViewStep, before: TwoViewContext, after: TwoViewContext, 
                               params=_params(cam), residuals_px=np.asarray(r.residuals_px, float),
                               theta_of_r=cam.theta_of_r_table(64), fov_deg=_fov_deg(cam),
                               numbers=_json_numbers(numbers))
+        lines.append(f"the project uses the noncentral rig (saved with it, the central {after.result.camera.model.name} "
+                     f"camera kept for comparison); the multi-view step, the line step and the exports model central "
+                     f"cameras only, so they continue with the central camera, and the multi-view step replaces the "
+                     f"calibration by its own central one")
         free = [n for n in model.param_names if n in r.std]
         return StepResult(**base, status="done", message="\n".join(lines), model=f"noncentral {model.mirror}",
                           params={n: float(r.param_dict[n]) for n in free}, std={k: float(v) for k, v in r.std.items()},
@@ -861,16 +865,20 @@ def apply_outcome(project: Project, inp: PairInput, outcome: StepOutcome,
     log = project.log + (StepRecord(f"walkthrough: {r.title}", r.model, int(0 if r.inlier_mask is None
                                                                            else r.inlier_mask.sum()),
                                     float(r.seconds), r.message.split("\n")[0], stamp, dict(r.params)),)
-    if outcome.project is not None:
-        return replace(outcome.project, log=log, walkthrough=results, walkthrough_camera=camera), "all"
+    if outcome.project is not None:      # the noncentral rig stays only with the calibration it was compared with
+        kept = project.noncentral if _same_camera(outcome.project.calibration, project.calibration) else None
+        return replace(outcome.project, log=log, walkthrough=results, walkthrough_camera=camera,
+                       noncentral=kept), "all"
     # the flags stay those of the step that set them while its result is kept (not when this run replaces it)
     flagged = project.inlier_step if project.inlier_step != r.key and project.inlier_step in {
         x.key for x in results} else ""
     new = replace(project, log=log, walkthrough=results, walkthrough_camera=camera, inlier_step=flagged)
     ctx = outcome.context
     cam = outcome.camera
-    if ctx is None or cam is None or r.status in ("skipped", "failed") or r.inlier_mask is None \
-            or r.key == "noncentral":
+    if r.key == "noncentral":            # which model the project uses: the comparison's choice, or the central
+        choice = ctx.noncentral if ctx is not None and r.status == "done" else None
+        return replace(new, noncentral=None if choice is None else choice.calibration(pair=inp.pair)), "log"
+    if ctx is None or cam is None or r.status in ("skipped", "failed") or r.inlier_mask is None:
         return new, "log"
     i, j = inp.pair
     pts = project.points
@@ -889,7 +897,8 @@ def apply_outcome(project: Project, inp: PairInput, outcome: StepOutcome,
     images[i] = replace(images[i], view_field=ctx.view_field1)
     images[j] = replace(images[j], view_field=ctx.view_field2)
     new = replace(new, calibration=cam, point_inlier=inlier, images=tuple(images),
-                  inlier_step=r.key if mapped else "")
+                  inlier_step=r.key if mapped else "",
+                  noncentral=project.noncentral if _same_camera(cam, project.calibration) else None)
     structure = pair_structure(ctx, r.key)
     if ids is None or structure is None:
         return new, "points"
@@ -898,6 +907,14 @@ def apply_outcome(project: Project, inp: PairInput, outcome: StepOutcome,
     if outcome.point_colors is not None and len(outcome.point_colors) == len(points):
         rec = replace(rec, point_colors=outcome.point_colors)
     return replace(new, reconstruction=rec), "reconstruction"
+
+
+def _same_camera(a: Camera | None, b: Camera | None) -> bool:
+    """Whether two calibrations are the same camera (model, parameters and view field)."""
+    if a is None or b is None:
+        return a is b
+    return (a.model.name == b.model.name and a.view_field == b.view_field
+            and np.array_equal(a.full_params, b.full_params))
 
 
 def pair_structure(ctx: TwoViewContext, key: str):

@@ -152,9 +152,10 @@ def near_rotation_warning(parallax_deg: dict[tuple[int, int], float]) -> str | N
 #: match), so any θ(r) fits it, and a small translation or tilt added to the turn changes θ by only a little
 #: more. The median parallax and the rays' noise do not see it: the hierarchy then fits a translation, with
 #: parallax, to the camera model it cannot determine. Measured under the final model: the omnidir_catadioptric
-#: pair 3-4 (an 80 deg turn of a mirror camera about its axis) 0.95 deg; the real fish-eye pairs 5-17 deg
-#: (ocamcalib_fisheye190 1-2 5.6, 5-6 8.9; ocamcalib_fisheye2 8-15 16.6, 1-2 16.4)
-AXIAL_TURN_DTHETA_DEG = 2.0
+#: pair 3-4 (an 80 deg turn of a mirror camera about its axis) 0.95 deg; the real fish-eye pairs 2.4-19 deg
+#: (ocamcalib_fisheye2: the consecutive pairs 5.0 and more, 8-15 16.6; ocamcalib_fisheye190, a board moved before
+#: a static camera: 1-2 5.6, 3-4 6.2, 4-5 6.6, 5-6 8.9, 7-8 2.4). The limit is about their geometric mean
+AXIAL_TURN_DTHETA_DEG = 1.5
 
 
 def off_axis_change_deg(camera1, camera2, matches: np.ndarray) -> float:
