@@ -245,3 +245,44 @@ def test_the_two_view_points_take_the_colours_of_the_images(tmp_path, step):
         patch = image[max(y - 1, 0):y + 2, max(x - 1, 0):x + 2].reshape(-1, 3)
         near.append(np.min(np.abs(patch - colour).max(axis=1)) <= 40)
     assert np.mean(near) > 0.8           # the mean over both views lies near the pixel of image 0
+
+
+@pytest.mark.slow
+def test_the_noncentral_step_sets_the_model_the_project_uses(tmp_path):
+    """The simulated rig of Fig. 13 (bench/noncentral_room.py) as a project: the walkthrough's noncentral step keeps
+    the noncentral rig, the project records it (and keeps it over a save and reopen), the step says which camera
+    the later steps use, and a step that replaces the calibration drops the rig (it was compared with another)."""
+    from bench.noncentral_room import RoomConfig, simulate
+    from tests.cli_helpers import run_omnisfm
+
+    cfg = RoomConfig(n_points=300, seed=3, sigma_px=0.5)
+    sim = simulate(cfg)
+    matches = tmp_path / "MATCHES.json"
+    matches.write_text(json.dumps({"image_size": [1520, 1500], "view_field": sim.model.view_field(sim.params).to_dict(),
+                                   "fov_deg": 2 * cfg.theta_rim_deg,
+                                   "matches": np.hstack([sim.pixels1, sim.pixels2]).tolist()}))
+    folder = tmp_path / "rig"
+    proc = run_omnisfm("autocalibrate", "--matches", matches, "--camera", "paracatadioptric", "--no-noncentral",
+                       "--quiet", "--save-project", folder, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    p = load_project(folder)
+    assert p.model_used == "central" and p.noncentral is None
+    walk = walk_of(p, "paracatadioptric")
+    k = walk.index("noncentral")
+    run(walk, upto=k)
+    for out in walk.outcomes[:k + 1]:
+        if out is not None:
+            p, _ = apply_outcome(p, walk.input, out, walk.results(), walk.family)
+    result = walk.outcomes[k].result
+    assert result.numbers["kept"] == "noncentral" and result.model == "noncentral parabolic"
+    assert "they continue with the central camera" in result.message
+    assert p.model_used == "noncentral" and p.noncentral.pair == (0, 1)
+    assert p.calibration.model.name == "paracatadioptric"           # the central camera the later steps use
+    assert {n: p.noncentral.param_dict[n] for n in result.params} == pytest.approx(result.params)
+    save_project(p, folder)
+    again = load_project(folder)
+    assert again.model_used == "noncentral" and again.noncentral.std == pytest.approx(p.noncentral.std)
+    # the para-catadioptric step's own camera replaces the calibration: the rig no longer describes it
+    para = walk.outcomes[walk.index("para")]
+    replaced, _ = apply_outcome(again, walk.input, para, walk.results(), walk.family)
+    assert replaced.noncentral is None and replaced.model_used == "central"
