@@ -99,3 +99,26 @@ def test_the_static_kaidan_camera_cannot_be_reconstructed(tmp_path, shared_data)
     line = one_error_line(proc)
     assert "these images cannot calibrate this camera: it did not move" in line or "it only rotated" in line, line
     assert not (folder / "project.json").exists()
+
+
+@pytest.mark.slow
+def test_a_turn_about_the_mirror_axis_fails_and_the_fisheye_pairs_stay_good(tmp_path, shared_data):
+    """The omnidir_catadioptric pair 3-4 (the camera turned 80 deg about its mirror's axis between the shots, README
+    of the data): exit 3, the reason names the turn about the optical axis. The fish-eye pairs of a moving camera
+    (ocamcalib_fisheye2 8-15) and of a board moved before a static one (ocamcalib_fisheye190 1-2, 5-6): good."""
+    omni = shared_data / "omni"
+    out = tmp_path / "RESULT.json"
+    proc = run_omnisfm("autocalibrate", omni / "omnidir_catadioptric" / "3.jpg", omni / "omnidir_catadioptric" / "4.jpg",
+                       "--out", out, "--quiet", timeout=600)
+    assert proc.returncode == 3, proc.stderr
+    assert "turned about its optical axis" in one_error_line(proc)
+    assert json.loads(out.read_text())["verdict"]["status"] == "failed"
+    for folder, a, b in (("ocamcalib_fisheye2", "Fisheye2_8", "Fisheye2_15"),
+                         ("ocamcalib_fisheye190", "Fisheye190deg1", "Fisheye190deg2"),
+                         ("ocamcalib_fisheye190", "Fisheye190deg5", "Fisheye190deg6")):
+        proc = run_omnisfm("autocalibrate", omni / folder / f"{a}.jpg", omni / folder / f"{b}.jpg", "--out", out,
+                           "--quiet", timeout=600)
+        assert proc.returncode == 0, proc.stderr
+        doc = json.loads(out.read_text())
+        assert doc["verdict"]["status"] == "good", (a, b, doc["verdict"]["reasons"])
+        assert doc["model_used"] == "central"
