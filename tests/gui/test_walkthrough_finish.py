@@ -139,6 +139,9 @@ def test_noncentral_refinement_of_a_paracatadioptric_pair(qtbot, tmp_path):
     assert project.log[-1].name == "walkthrough: Noncentral refinement for mirrors"
     assert project.log[-1].params == pytest.approx(out.result.params) and "baseline 2 m" in text
     assert project.calibration.model.name == "paracatadioptric"
+    # the project records the comparison: it uses the central model, the rig kept for comparison
+    assert project.model_used == "central" and project.noncentral.kept == "central"
+    assert project.noncentral.pair == (0, 1) and set(project.noncentral.std) == set(out.result.std)
     assert np.linalg.norm(project.reconstruction.cams_from_world[1].t) == pytest.approx(1.0, rel=1e-6)
     assert w.undo_stack.undoText().startswith("Walkthrough: Noncentral")
     n_log = len(project.log)

@@ -483,7 +483,9 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
     log += [StepRecord("warning", result.camera.model.name, 0, 0.0, w, stamp) for w in result.warnings]
     vf_images = tuple(replace(im, view_field=cam.view_field if im.view_field is None else im.view_field)
                       for im, cam in zip(project.images, result.cameras))
-    updated = replace(project, images=vf_images, calibration=result.camera, points=points,
+    # the many-view calibration (central cameras only) replaces the pair's: a noncentral rig compared with that
+    # one no longer describes the project's camera
+    updated = replace(project, images=vf_images, calibration=result.camera, noncentral=None, points=points,
                       point_inlier=point_inlier, reconstruction=rec, log=project.log + tuple(log),
                       inlier_step=project.inlier_step if own_tracks else "",   # new tracks: flags of no step
                       camera_type=result.camera.model.family
