@@ -69,6 +69,11 @@ def test_the_saved_project_records_the_noncentral_model(fig13):
     assert project.noncentral.param_dict == pytest.approx(doc["noncentral"]["params"], rel=1e-12)
     assert project.noncentral.std == pytest.approx(doc["noncentral"]["std"], rel=1e-12)
     assert set(project.noncentral.held) == set(doc["noncentral"]["held"])
+    # an export of the camera says that it writes the central one
+    proc = run_omnisfm("export", folder, "--calibration", folder.parent / "calibration.json")
+    assert proc.returncode == 0, proc.stderr
+    assert "noncentral lens + mirror rig" in proc.stderr and "get its central camera" in proc.stderr
+    assert json.loads((folder.parent / "calibration.json").read_text())["camera"]["model"] == "paracatadioptric"
 
 
 @pytest.mark.slow

@@ -13,6 +13,7 @@ the project's own files.
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 
@@ -66,6 +67,9 @@ def run(args: argparse.Namespace) -> int:
     if args.colmap is not None or args.calibration is not None or args.opencv is not None:
         export.require_calibration(project)
 
+    if project.model_used == "noncentral" and (args.colmap or args.calibration or args.opencv) is not None:
+        print("warning: the project uses a noncentral lens + mirror rig (project.json \"noncentral\"); these "
+              "formats describe central cameras only, so they get its central camera", file=sys.stderr)
     colors, n_sampled = None, 0
     summaries = []
     if args.ply is not None or args.obj is not None or args.colmap is not None:
