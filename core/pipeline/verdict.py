@@ -188,9 +188,10 @@ STILL_FRACTION = 0.2
 #: profile of the camera is constrained by the epipolar geometry. Measured (noise in parentheses): a synthetic
 #: pure rotation 0.10 deg; synthetic turntables of radius 0.3 in 30 deg steps 0.28-0.47 deg (about 0.08); the
 #: consecutive real fish-eye pairs of the 15-image loop down to 0.36 deg (about 0.08); the samples 11-17 deg.
-#: Not caught: the omnidir_catadioptric pair 3-4 (an 80 deg turn of a mirror camera), whose estimated camera
-#: shows 1.8 deg of parallax. (Under :data:`core.pipeline.two_view.degeneracy.LOW_PARALLAX_DEG`, 1.5 deg, it is
-#: only warned about.)
+#: Not caught here: the omnidir_catadioptric pair 3-4 (an 80 deg turn of a mirror camera about its axis), to which
+#: the hierarchy fits a translation with 4.35 deg of parallax; the turn about the optical axis fails by
+#: :data:`core.pipeline.two_view.degeneracy.AXIAL_TURN_DTHETA_DEG` instead. (Under
+#: :data:`core.pipeline.two_view.degeneracy.LOW_PARALLAX_DEG`, 1.5 deg, a pair is only warned about.)
 ROTATION_NOISE_FACTOR = 3.0
 
 
