@@ -88,8 +88,8 @@ def _from_version_3(doc: dict) -> dict:
 
 def _from_version_4(doc: dict) -> dict:
     """Version 4 -> 5: no noncentral rig compared (a version-4 project used its central calibration; a
-    ``"noncentral"`` key found is refused: no version-4 OmniSfM wrote one)."""
-    if "noncentral" in doc:
+    ``"noncentral"`` rig found is refused: no version-4 OmniSfM wrote one)."""
+    if doc.get("noncentral") is not None:
         _fail(PROJECT_FILE, "noncentral", "is not part of format_version 4")
     return {**doc, "noncentral": None}
 
