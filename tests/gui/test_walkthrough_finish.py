@@ -141,7 +141,7 @@ def test_noncentral_refinement_of_a_paracatadioptric_pair(qtbot, tmp_path):
     assert project.calibration.model.name == "paracatadioptric"
     # the project records the comparison: it uses the central model, the rig kept for comparison
     assert project.model_used == "central" and project.noncentral.kept == "central"
-    assert project.noncentral.pair == (0, 1) and set(project.noncentral.std) == set(out.result.std)
+    assert project.noncentral.pair == (0, 1) and project.noncentral.std == out.context.noncentral.refined.std
     assert np.linalg.norm(project.reconstruction.cams_from_world[1].t) == pytest.approx(1.0, rel=1e-6)
     assert w.undo_stack.undoText().startswith("Walkthrough: Noncentral")
     n_log = len(project.log)
