@@ -57,13 +57,13 @@ def test_sigint_to_the_installed_command(tmp_path):
 
 def _interrupt_after_the_images(monkeypatch):
     """Ctrl+C in the middle of the project's save: after its images are copied, before project.json."""
-    import core.pipeline.two_view.project_export as project_export
+    import core.io.project as project_io
 
     def interrupted(project, folder=None, *args, **kwargs):
         assert any(Path(project.folder).rglob("*.png")), "the images should be copied by now"
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(project_export, "save_project", interrupted)
+    monkeypatch.setattr(project_io, "save_project", interrupted)  # the writer of project.json (imported on call)
 
 
 def test_ctrl_c_during_save_project_leaves_no_half_project(tmp_path, matches_doc, monkeypatch):
