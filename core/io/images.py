@@ -115,7 +115,7 @@ def image_file_size(path: str | Path) -> tuple[int, int] | None:
 
 
 @contextlib.contextmanager
-def _decoder_messages(out: list[bytes]):
+def decoder_messages(out: list[bytes]):
     """Collect what C decoders print on the process's stderr (file descriptor 2) while the block runs."""
     with _STDERR_LOCK, tempfile.TemporaryFile() as tmp:
         sys.stderr.flush()
@@ -153,7 +153,7 @@ def read_image(path: str | Path) -> np.ndarray:
         check_image_pixels(size[0], size[1], f"image {path}")
     messages: list[bytes] = []
     try:
-        with _decoder_messages(messages):
+        with decoder_messages(messages):
             img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR) if data else None
     except cv2.error:
         img = None

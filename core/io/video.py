@@ -19,7 +19,7 @@ import numpy as np
 
 from core.errors import InputError
 from core.io.atomic import atomic_write, os_reason
-from core.io.images import _decoder_messages
+from core.io.images import decoder_messages
 from core.io.limits import check_image_pixels
 
 #: the suffixes (lower case) of the video files ``omnisfm reconstruct`` and the app take
@@ -69,7 +69,7 @@ class VideoReader:
         except OSError as exc:
             raise InputError(f"{what}: cannot be read: {os_reason(exc)}") from None
         messages: list[bytes] = []
-        with _decoder_messages(messages):
+        with decoder_messages(messages):
             cap = cv2.VideoCapture(str(self.path), cv2.CAP_FFMPEG)
             ok, first = cap.read() if cap.isOpened() else (False, None)
         said = _ffmpeg_words(messages[0])
