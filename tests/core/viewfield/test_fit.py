@@ -7,7 +7,6 @@ blurred like a lens, on a background, with radial vignetting, Gaussian noise and
 from __future__ import annotations
 
 import math
-import time
 import tracemalloc
 
 import cv2
@@ -322,15 +321,12 @@ def test_detect_large_image_in_bounded_memory():
         img[row, i0 + 1:i1] = 200
         img[row, i0] = round(10 + 190 * (i0 + 0.5 - xl))
         img[row, i1] = round(10 + 190 * (xr - (i1 - 0.5)))
-    t0 = time.perf_counter()
     tracemalloc.start()
     res = detect_view_field(img)
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
-    elapsed = time.perf_counter() - t0
     # the image itself is 108 MB; any full-resolution float copy would need >= 432 MB
-    assert peak < 60e6, f"peak traced memory {peak / 1e6:.0f} MB"
-    assert elapsed < 20
+    assert peak < 60e6, f"peak traced memory {peak / 1e6:.0f} MB"  # its time is measured in bench/, not here
     # a sharp, noise-free edge: 0.3 px in the centre and 1e-4 of the radius (0.5 px)
     assert_view_field_close(res.view_field, ViewField.circle(cx, cy, r), centre_px=0.3, radius_rel=1e-4)
 
