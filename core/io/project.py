@@ -1,4 +1,4 @@
-"""Project folders: ``project.json`` (format_version 5, relative image paths) plus ``arrays.npz``.
+"""Project folders: ``project.json`` (format_version 6, relative image paths) plus ``arrays.npz``.
 
 Version 2 adds the walkthrough's step results (``walkthrough``: one object per step, its arrays -- inlier flags,
 residuals, theta(r) -- in the side file as ``step<k>_<name>``); a version-1 project migrates to none. Version 3
@@ -10,7 +10,11 @@ to a view field its optional inner ellipse (``"inner"``: centre, semi-axes, angl
 ``core.viewfield.precalibration.ViewField.inner``); a version-3 project migrates to view fields without one.
 Version 5 adds the noncentral rig compared with the calibration and which of the two the project uses
 (``"noncentral"``: :meth:`core.scene.project.NoncentralCalibration.to_dict`, or null); a version-4 project
-migrates to none (its calibration is the central one it used).
+migrates to none (its calibration is the central one it used). Version 6 adds the camera rig whose frames the
+images are (``"rig"``: ``{"layout", "sensors": [{"name", "region": [x0, y0, width, height], "view_field",
+"sensor_from_rig": {"R": 3 x 3, "t": [3]}, "camera"}], "frames": [[file, ...], ...]}``, or null;
+``core/scene/rig.py``; view fields and cameras in each sensor region's own pixels, frame files among the images'
+paths); a version-5 project migrates to none (one lens).
 
 Load = parse -> migrate by version (:data:`MIGRATIONS`) -> validate every field -> build the
 dataclasses. Every problem raises :class:`ProjectError` naming the file and the field, e.g.
@@ -45,12 +49,13 @@ from core.geometry.transforms import Rigid3
 from core.io.atomic import atomic_copy, atomic_write, atomic_write_json, os_reason
 from core.io.images import image_file_size
 from core.io.limits import MAX_ARRAYS_BYTES, MAX_IMAGES, MAX_JSON_BYTES, check_image_pixels, check_view_field_in_image
+from core.scene.rig import RIG_LAYOUTS, Rig, RigError, RigFrame, RigSensor
 from core.scene.project import (CAMERA_TYPES, MODELS_USED, ImageInfo, NoncentralCalibration, Project, ProjectError,
                                 Reconstruction, StepRecord, StepResult)
 from core.scene.tracks import LineTracks, Tracks
 from core.viewfield.precalibration import ViewField, ViewFieldError
 
-FORMAT_VERSION = 5
+FORMAT_VERSION = 6
 PROJECT_FILE = "project.json"
 ARRAYS_FILE = "arrays.npz"
 #: Saves alternate between these side-file names, so that the old project.json always names a
@@ -94,9 +99,17 @@ def _from_version_4(doc: dict) -> dict:
     return {**doc, "noncentral": None}
 
 
+def _from_version_5(doc: dict) -> dict:
+    """Version 5 -> 6: no camera rig (every image is an exposure of one lens; a ``"rig"`` found is refused: no
+    version-5 OmniSfM wrote one)."""
+    if doc.get("rig") is not None:
+        _fail(PROJECT_FILE, "rig", "is not part of format_version 5")
+    return {**doc, "rig": None}
+
+
 #: ``MIGRATIONS[v]`` turns a parsed project.json of version v into version v + 1.
 MIGRATIONS: dict[int, Callable[[dict], dict]] = {1: _from_version_1, 2: _from_version_2, 3: _from_version_3,
-                                                 4: _from_version_4}
+                                                 4: _from_version_4, 5: _from_version_5}
 
 
 # ---- validation helpers ------------------------------------------------------------------------
@@ -214,17 +227,17 @@ def _image(folder: Path, d, where: str, what: str, allow_missing: bool = False) 
     return ImageInfo(str(PurePosixPath(path)), (size[0], size[1]), vf)
 
 
-def _calibration(d, where: str) -> Camera | None:
+def _calibration(d, where: str, what: str = "calibration") -> Camera | None:
     if d is None:
         return None
     if not isinstance(d, dict):
-        _fail(where, "calibration", f"must be an object or null, got {_short(d)}")
+        _fail(where, what, f"must be an object or null, got {_short(d)}")
     from core.cameras.registry import camera_from_dict
 
     try:
         return camera_from_dict(d)
     except (CameraModelError, ViewFieldError, TypeError, ValueError, ArithmeticError) as exc:
-        _fail(where, "calibration", str(exc) or type(exc).__name__)
+        _fail(where, what, str(exc) or type(exc).__name__)
 
 
 def _number_map(d, where: str, what: str, keys, integer: bool = False) -> dict:
@@ -289,6 +302,90 @@ def _noncentral(d, where: str, n_images: int) -> NoncentralCalibration | None:
             reason=reason, pair=pair)
     except InputError as exc:
         _fail(where, w, str(exc))
+
+
+def _rigid3(d, where: str, what: str) -> Rigid3:
+    """``{"R": 3 x 3 rotation, "t": [3]}`` -> Rigid3."""
+    if not isinstance(d, dict):
+        _fail(where, what, f"must be an object {{\"R\": 3 x 3, \"t\": [3]}}, got {_short(d)}")
+    R, t = _expect(d, "R", where, what + "."), _expect(d, "t", where, what + ".")
+    if not (isinstance(R, list) and len(R) == 3 and all(isinstance(row, list) and len(row) == 3
+                                                        and all(map(_finite_number, row)) for row in R)):
+        _fail(where, what + ".R", f"must be 3 x 3 finite numbers, got {_short(R)}")
+    if not (isinstance(t, list) and len(t) == 3 and all(map(_finite_number, t))):
+        _fail(where, what + ".t", f"must be three finite numbers, got {_short(t)}")
+    try:
+        return Rigid3(np.array(R, float), np.array(t, float))
+    except InputError as exc:
+        _fail(where, what + ".R", str(exc))
+
+
+def _rigid3_json(pose: Rigid3) -> dict:
+    return {"R": pose.R.tolist(), "t": pose.t.tolist()}
+
+
+def _rig(d, where: str) -> tuple[Rig | None, tuple[RigFrame, ...]]:
+    """The ``"rig"`` object (module docstring) or null -> (Rig, its frames); the frames' files are checked against
+    the images by :class:`core.scene.project.Project`."""
+    if d is None:
+        return None, ()
+    w = "rig"
+    if not isinstance(d, dict):
+        _fail(where, w, f"must be an object or null, got {_short(d)}")
+    layout = _expect(d, "layout", where, w + ".")
+    if layout not in RIG_LAYOUTS:
+        _fail(where, f"{w}.layout", f"must be one of {', '.join(RIG_LAYOUTS)}, got {_short(layout)}")
+    sensors_doc = _expect(d, "sensors", where, w + ".")
+    if not isinstance(sensors_doc, list) or len(sensors_doc) < 2:
+        _fail(where, f"{w}.sensors", f"must be a list of two or more sensors, got {_short(sensors_doc)}")
+    sensors = []
+    for k, sd in enumerate(sensors_doc):
+        what = f"{w}.sensors[{k}]"
+        if not isinstance(sd, dict):
+            _fail(where, what, f"must be an object, got {_short(sd)}")
+        name = _expect(sd, "name", where, what + ".")
+        if not isinstance(name, str) or not name.strip():
+            _fail(where, what + ".name", f"must be a non-empty string, got {_short(name)}")
+        region = _expect(sd, "region", where, what + ".")
+        if not (isinstance(region, list) and len(region) == 4
+                and all(isinstance(v, int) and not isinstance(v, bool) and 0 <= v < 1_000_000 for v in region)
+                and region[2] > 0 and region[3] > 0):
+            _fail(where, what + ".region", f"must be four integers [x0, y0, width > 0, height > 0] px, got "
+                  f"{_short(region)}")
+        vf = _view_field(sd.get("view_field"), where, what + ".view_field")
+        camera = _calibration(sd.get("camera"), where, what + ".camera")
+        pose = _rigid3(_expect(sd, "sensor_from_rig", where, what + "."), where, what + ".sensor_from_rig")
+        try:
+            sensors.append(RigSensor(name, tuple(region), vf, pose, camera))
+        except RigError as exc:
+            _fail(where, what, str(exc))
+    frames_doc = d.get("frames", [])
+    if not isinstance(frames_doc, list) or len(frames_doc) > MAX_IMAGES:
+        _fail(where, f"{w}.frames", f"must be a list of at most {MAX_IMAGES} frames, got {_short(frames_doc)}")
+    frames = []
+    for k, fd in enumerate(frames_doc):
+        if not (isinstance(fd, list) and fd and all(isinstance(f, str) and f for f in fd)):
+            _fail(where, f"{w}.frames[{k}]", f"must be a list of image paths, got {_short(fd)}")
+        try:
+            frames.append(RigFrame(tuple(str(PurePosixPath(f)) for f in fd)))
+        except RigError as exc:
+            _fail(where, f"{w}.frames[{k}]", str(exc))
+    try:
+        return Rig(layout, tuple(sensors)), tuple(frames)
+    except RigError as exc:
+        _fail(where, w, str(exc))
+
+
+def _rig_json(project: Project) -> dict | None:
+    rig = project.rig
+    if rig is None:
+        return None
+    return {"layout": rig.layout,
+            "sensors": [{"name": s.name, "region": [int(v) for v in s.region],
+                         "view_field": None if s.view_field is None else s.view_field.to_dict(),
+                         "sensor_from_rig": _rigid3_json(s.sensor_from_rig),
+                         "camera": None if s.camera is None else s.camera.to_dict()} for s in rig.sensors],
+            "frames": [list(f.files) for f in project.rig_frames]}
 
 
 def _step(d, where: str, what: str) -> StepRecord:
@@ -678,14 +775,19 @@ def build_project(doc: dict, folder: Path, arrays: dict[str, np.ndarray] | None 
     n_points = 0 if point_obs is None else len(point_obs)
     point_inlier = _check_array(arrays, "point_inlier", an, n_points)
     walk_camera, inlier_step, walk_steps = _step_results(doc.get("walkthrough", {}), w, arrays, an, n)
-    return Project(
-        name=name, images=tuple(images), fov_deg=None if fov is None else float(fov),
-        camera_type=camera_type, calibration=calibration,
-        points=Tracks.empty() if point_obs is None else Tracks(point_obs),
-        lines=LineTracks.empty() if line_obs is None else LineTracks(line_obs),
-        point_inlier=point_inlier, reconstruction=_reconstruction(arrays, an, n),
-        log=tuple(log), folder=folder, walkthrough=walk_steps, walkthrough_camera=walk_camera,
-        inlier_step=inlier_step, noncentral=_noncentral(doc.get("noncentral"), w, n))
+    rig, rig_frames = _rig(doc.get("rig"), w)
+    reconstruction, noncentral = _reconstruction(arrays, an, n), _noncentral(doc.get("noncentral"), w, n)
+    try:
+        return Project(
+            name=name, images=tuple(images), fov_deg=None if fov is None else float(fov),
+            camera_type=camera_type, calibration=calibration,
+            points=Tracks.empty() if point_obs is None else Tracks(point_obs),
+            lines=LineTracks.empty() if line_obs is None else LineTracks(line_obs),
+            point_inlier=point_inlier, reconstruction=reconstruction,
+            log=tuple(log), folder=folder, walkthrough=walk_steps, walkthrough_camera=walk_camera,
+            inlier_step=inlier_step, noncentral=noncentral, rig=rig, rig_frames=rig_frames)
+    except RigError as exc:
+        _fail(w, "rig", str(exc))
 
 
 def load_project(folder: str | Path, allow_missing_images: bool = False) -> Project:
@@ -774,6 +876,7 @@ def project_to_json(project: Project, arrays_name: str = ARRAYS_FILE) -> dict:
         "camera_type": project.camera_type,
         "calibration": None if project.calibration is None else project.calibration.to_dict(),
         "noncentral": None if project.noncentral is None else project.noncentral.to_dict(),
+        "rig": _rig_json(project),
         "arrays": arrays_name,
         "log": [s.to_dict() for s in project.log],
         "walkthrough": {"camera": project.walkthrough_camera, "inlier_step": project.inlier_step,

@@ -1,5 +1,6 @@
 """The project: images, view fields, calibration (central, and the noncentral rig when one was compared with it),
-tracks, reconstruction, the step log and the walkthrough's step results (no file format).
+the camera rig its images are frames of (``core/scene/rig.py``), tracks, reconstruction, the step log and the
+walkthrough's step results (no file format).
 
 A :class:`Project` is immutable: every edit returns a new one (undo commands keep the old). Reading and
 writing the folder (``project.json`` + ``arrays.npz``) is :mod:`core.io.project`.
@@ -16,6 +17,7 @@ from core.cameras.base import Camera
 from core.cameras.noncentral.model import NoncentralCatadioptric
 from core.errors import InputError
 from core.geometry.transforms import Rigid3, camera_center
+from core.scene.rig import Rig, RigError, RigFrame, check_frames
 from core.scene.tracks import LineTracks, Tracks
 from core.viewfield.precalibration import ViewField
 
@@ -230,7 +232,9 @@ class Project:
     point_inlier (n_obs,) inlier flags aligned with the rows of ``points.obs`` (None: not judged), reconstruction,
     log, folder; walkthrough: the walkthrough's step results (of the camera ``walkthrough_camera``); inlier_step: the
     key of the walkthrough step whose inlier flags ``point_inlier`` holds on its pair ("" : none, e.g. flags of a
-    reconstruction)."""
+    reconstruction); rig: the camera rig (:class:`core.scene.rig.Rig`) whose frames the images are (None: every
+    image is its own exposure of one lens), rig_frames: its frames (:class:`core.scene.rig.RigFrame`, files among
+    the images' paths, each image in at most one frame)."""
 
     name: str
     images: tuple[ImageInfo, ...] = ()
@@ -247,11 +251,34 @@ class Project:
     walkthrough_camera: str = ""
     inlier_step: str = ""
     noncentral: NoncentralCalibration | None = None
+    rig: Rig | None = None
+    rig_frames: tuple[RigFrame, ...] = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "images", tuple(self.images))
         object.__setattr__(self, "log", tuple(self.log))
         object.__setattr__(self, "walkthrough", tuple(self.walkthrough))
+        object.__setattr__(self, "rig_frames", tuple(self.rig_frames))
+        if self.rig is None:
+            if self.rig_frames:
+                raise RigError(f"the project has {len(self.rig_frames)} rig frames but no rig")
+            return
+        if not isinstance(self.rig, Rig):
+            raise RigError(f"the project's rig must be a Rig or None, got {type(self.rig).__name__}")
+        check_frames(self.rig, self.rig_frames)
+        sizes = {im.path: im.size for im in self.images}
+        for k, frame in enumerate(self.rig_frames):
+            for s, path in enumerate(frame.files):
+                if path not in sizes:
+                    raise RigError(f"rig frame {k}: file {path} is not an image of the project")
+                self.rig.check_frame_size(sizes[path], None if len(frame.files) == 1 else s)
+
+    def rig_frame_images(self, frame: int) -> list[int]:
+        """The indices of the project's images holding rig frame ``frame`` (one, or one per sensor)."""
+        if not 0 <= frame < len(self.rig_frames):
+            raise RigError(f"rig frame {frame} is not among the project's {len(self.rig_frames)} rig frames")
+        index = {im.path: i for i, im in enumerate(self.images)}
+        return [index[f] for f in self.rig_frames[frame].files]
 
     @property
     def model_used(self) -> str:

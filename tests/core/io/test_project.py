@@ -94,7 +94,7 @@ def test_image_path_is_relative_posix(saved):
     doc = json.loads((folder / "project.json").read_text())
     assert [im["path"] for im in doc["images"]] == ["images/a.png", "images/b.png",
                                                     "images/sub/c.png"]
-    assert doc["format_version"] == 5
+    assert doc["format_version"] == 6
 
 
 @pytest.mark.parametrize("edit, needle", [
