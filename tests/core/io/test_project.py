@@ -108,7 +108,7 @@ def test_image_path_is_relative_posix(saved):
     (lambda d: d["log"][1].update(inliers="27"), "project.json: log[1].inliers:"),
     (lambda d: d["log"][0].update(time="yesterday"), "project.json: log[0].time:"),
     (lambda d: d.update(camera_type="pinhole"), "project.json: camera_type:"),
-    (lambda d: d.update(format_version=6), "project.json: format_version: 6 is newer"),
+    (lambda d: d.update(format_version=7), "project.json: format_version: 7 is newer"),
     (lambda d: d.update(walkthrough={"camera": "fisheye", "steps": [{"key": "zero", "params": {"a": "x"}}]}),
      "project.json: walkthrough.steps[0].params.a: must be a finite number"),
     (lambda d: d.update(format_version=0), "project.json: format_version: unknown version 0"),
