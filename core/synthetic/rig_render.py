@@ -53,7 +53,9 @@ STEREO_BASELINE_M = 0.12
 DUAL_BASELINE_M = 0.03
 #: the cache of the benches' renderings (outside the repository)
 CACHE = Path.home() / ".cache" / "omnisfm"
-RIG_KINDS = ("stereo", "dual-fisheye")
+#: the rendered rigs: :func:`stereo_rig` (its circles inside their halves, or clipped by their top and bottom) and
+#: :func:`dual_fisheye_rig`
+RIG_KINDS = ("stereo", "dual-fisheye", "stereo-clipped")
 
 
 def _lens(vf: ViewField) -> Camera:
@@ -74,14 +76,17 @@ def _sensor_from_rig(centre_in_rig, R) -> Rigid3:
     return Rigid3(R, -R @ np.asarray(centre_in_rig, float))
 
 
-def stereo_rig(lens_width: int = 320) -> Rig:
+def stereo_rig(lens_width: int = 320, clipped: bool = False) -> Rig:
     """The side-by-side stereo rig (module docstring) of frames 2 ``lens_width`` x 3/4 ``lens_width`` px, the truth
-    in every sensor (region, view field, camera, sensor_from_rig)."""
+    in every sensor (region, view field, camera, sensor_from_rig). ``clipped``: halves of 5:8 (2 ``lens_width`` x
+    5/8 ``lens_width`` frames) whose top and bottom cut each lens's circle (r = 0.4 ``lens_width``), as on a
+    200-degree module with a short sensor."""
     _check_width(lens_width)
-    w, h = lens_width, round(0.75 * lens_width)
+    w, h = lens_width, round((0.625 if clipped else 0.75) * lens_width)
     s = lens_width / 320.0
-    left = ViewField.circle((w - 1) / 2 + 2.3 * s, (h - 1) / 2 - 1.7 * s, 0.355 * w)
-    right = ViewField.circle((w - 1) / 2 - 1.9 * s, (h - 1) / 2 + 1.2 * s, 0.352 * w)
+    r = (0.4, 0.397) if clipped else (0.355, 0.352)
+    left = ViewField.circle((w - 1) / 2 + 2.3 * s, (h - 1) / 2 - 1.7 * s, r[0] * w)
+    right = ViewField.circle((w - 1) / 2 - 1.9 * s, (h - 1) / 2 + 1.2 * s, r[1] * w)
     R = so3_exp(np.radians([0.5, -1.4, 0.6]))
     return Rig("side-by-side", (
         RigSensor("left", (0, 0, w, h), left, Rigid3.identity(), _lens(left)),
@@ -104,8 +109,8 @@ def dual_fisheye_rig(lens_width: int = 240) -> Rig:
 def rig_poses(n_frames: int, step_m: float = 0.18, room: RoomGeometry = RoomGeometry()) -> list[Rigid3]:
     """``n_frames`` rig_from_world poses along a curve through the room: the rig walks ``step_m`` per frame while
     it turns 9 degrees per frame, pitches (+-12 degrees) and rolls (+-5 degrees), 1.2-1.4 m above the floor."""
-    if not (isinstance(n_frames, int) and n_frames >= 2):
-        raise InputError(f"n_frames must be an integer >= 2, got {n_frames!r}")
+    if not (isinstance(n_frames, int) and not isinstance(n_frames, bool) and n_frames >= 1):
+        raise InputError(f"n_frames must be an integer >= 1, got {n_frames!r}")
     if not (math.isfinite(step_m) and 0 < step_m <= 0.5):
         raise InputError(f"step_m must lie in (0, 0.5] m, got {step_m!r}")
     poses = []
@@ -183,13 +188,19 @@ def render_rig(rig: Rig, rigs_from_world, noise_grey: float = 2.0, seed: int = 0
     return RenderedRig(kind, rig, tuple(out), poses)
 
 
+def _rig_of_kind(kind: str, lens_width: int | None) -> Rig:
+    if kind not in RIG_KINDS:
+        raise InputError(f"kind must be one of {', '.join(RIG_KINDS)}, got {kind!r}")
+    if kind == "dual-fisheye":
+        return dual_fisheye_rig(lens_width or 240)
+    return stereo_rig(lens_width or 320, clipped=kind == "stereo-clipped")
+
+
 def rendered_rig(kind: str = "stereo", n_frames: int = 10, lens_width: int | None = None, seed: int = 0,
                  noise_grey: float = 2.0) -> RenderedRig:
     """``n_frames`` frames of the ``kind`` rig (:data:`RIG_KINDS`) moving along :func:`rig_poses`; small by default
-    (stereo 640 x 240, dual-fisheye 480 x 240 px: seconds to render, for tests)."""
-    if kind not in RIG_KINDS:
-        raise InputError(f"kind must be one of {', '.join(RIG_KINDS)}, got {kind!r}")
-    rig = stereo_rig(lens_width or 320) if kind == "stereo" else dual_fisheye_rig(lens_width or 240)
+    (stereo 640 x 240, dual-fisheye 480 x 240, stereo-clipped 640 x 200 px: seconds to render, for tests)."""
+    rig = _rig_of_kind(kind, lens_width)
     return render_rig(rig, rig_poses(n_frames), noise_grey, seed, kind)
 
 
@@ -198,7 +209,7 @@ def cached_rendered_rig(kind: str = "stereo", n_frames: int = 10, lens_width: in
     """:func:`rendered_rig` at a bench's size, its frames kept in ``~/.cache/omnisfm`` (the truth is rebuilt from
     the same arguments; a cache file of other frames is rendered again)."""
     path = CACHE / f"rig_{kind}_{lens_width}px_{n_frames}frames_seed{seed}_v1.npz"
-    rig = stereo_rig(lens_width) if kind == "stereo" else dual_fisheye_rig(lens_width)
+    rig = _rig_of_kind(kind, lens_width)
     poses = rig_poses(n_frames)
     if path.is_file() and not rerender:
         with np.load(path, allow_pickle=False) as data:

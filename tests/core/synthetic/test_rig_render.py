@@ -25,7 +25,7 @@ def _epipolar_deg(cam_i, cam_j, j_from_i, xy: np.ndarray) -> np.ndarray:
 def test_each_lens_is_seen_inside_its_own_view_field(kind):
     rendered = rendered_rig(kind, 2)
     W, H = rendered.frame_size
-    assert (W, H) == ((640, 240) if kind == "stereo" else (480, 240))            # dual-fisheye: a 2:1 frame
+    assert (W, H) == {"stereo": (640, 240), "dual-fisheye": (480, 240), "stereo-clipped": (640, 200)}[kind]
     gx, gy = np.meshgrid(np.arange(W), np.arange(H))
     grey = rendered.frames[0].astype(float).mean(axis=2)
     inside_any = np.zeros((H, W), bool)
@@ -60,7 +60,7 @@ def test_the_rig_walks_and_turns():
     assert np.linalg.norm(centres[-1] - centres[0]) > 1.0
 
 
-@pytest.mark.parametrize("kind", RIG_KINDS)
+@pytest.mark.parametrize("kind", ["stereo", "dual-fisheye"])
 def test_the_real_matcher_agrees_with_the_rendered_truth(kind):
     rendered = rendered_rig(kind, 3)
     matches = rig_matches(rendered)

@@ -9,11 +9,8 @@ import numpy as np
 import pytest
 
 from core.errors import InputError
-from core.geometry.transforms import Rigid3
-from core.scene.rig import Rig, RigSensor
-from core.synthetic.rig_render import _lens, render_rig, rendered_rig, rig_poses
+from core.synthetic.rig_render import rendered_rig
 from core.viewfield.multi import detect_rig_view_fields, view_field_errors_px
-from core.viewfield.precalibration import ViewField
 
 #: the issue's goal: a view field found within 2 px of the true boundary
 GOAL_PX = 2.0
@@ -42,13 +39,8 @@ def test_two_circles_are_found_in_a_dual_fisheye_frame_of_the_given_layout():
 
 def test_stereo_lenses_clipped_by_their_halves_are_found():
     """Each lens's circle is cut by the top and bottom of its half (a 200-degree module on a short sensor)."""
-    w, h = 320, 200
-    left, right = ViewField.circle(161.0, 98.5, 128.0), ViewField.circle(158.2, 100.4, 127.0)
-    rig = Rig("side-by-side", (RigSensor("left", (0, 0, w, h), left, Rigid3.identity(), _lens(left)),
-                               RigSensor("right", (w, 0, w, h), right, Rigid3(np.eye(3), [-0.12, 0, 0]),
-                                         _lens(right))))
-    rendered = render_rig(rig, rig_poses(2)[1:])
-    _assert_found(detect_rig_view_fields(rendered.frames), rig)
+    rendered = rendered_rig("stereo-clipped", 1)
+    _assert_found(detect_rig_view_fields(rendered.frames), rendered.rig)
 
 
 def test_unusable_frames_are_named():
