@@ -149,6 +149,14 @@ def _expect(doc: dict, key: str, where: str, prefix: str = ""):
     return doc[key]
 
 
+def _expect_one_of(doc: dict, key: str, where: str, prefix: str, allowed):
+    """``doc[key]``, which must be one of ``allowed`` (the field named ``prefix + key``)."""
+    value = _expect(doc, key, where, prefix)
+    if value not in allowed:
+        _fail(where, prefix + key, f"must be one of {', '.join(allowed)}, got {_short(value)}")
+    return value
+
+
 def _relative_path(folder: Path, value, where: str, what: str) -> Path:
     """A posix path relative to ``folder`` that stays inside it; returns the absolute path."""
     if not isinstance(value, str) or not value:
@@ -261,9 +269,7 @@ def _noncentral(d, where: str, n_images: int) -> NoncentralCalibration | None:
         _fail(where, w, f"must be an object or null, got {_short(d)}")
     from core.cameras.noncentral.model import NoncentralCatadioptric, NoncentralModelError
 
-    kept = _expect(d, "kept", where, w + ".")
-    if kept not in MODELS_USED:
-        _fail(where, f"{w}.kept", f"must be one of {', '.join(MODELS_USED)}, got {_short(kept)}")
+    kept = _expect_one_of(d, "kept", where, w + ".", MODELS_USED)
     m = _expect(d, "model", where, w + ".")
     if not isinstance(m, dict) or not isinstance(m.get("mirror"), str) or not isinstance(m.get("lens"), str) \
             or not (_finite_number(m.get("rim_radius")) and m["rim_radius"] > 0):
@@ -332,9 +338,7 @@ def _rig(d, where: str) -> tuple[Rig | None, tuple[RigFrame, ...]]:
     w = "rig"
     if not isinstance(d, dict):
         _fail(where, w, f"must be an object or null, got {_short(d)}")
-    layout = _expect(d, "layout", where, w + ".")
-    if layout not in RIG_LAYOUTS:
-        _fail(where, f"{w}.layout", f"must be one of {', '.join(RIG_LAYOUTS)}, got {_short(layout)}")
+    layout = _expect_one_of(d, "layout", where, w + ".", RIG_LAYOUTS)
     sensors_doc = _expect(d, "sensors", where, w + ".")
     if not isinstance(sensors_doc, list) or len(sensors_doc) < 2:
         _fail(where, f"{w}.sensors", f"must be a list of two or more sensors, got {_short(sensors_doc)}")

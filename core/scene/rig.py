@@ -109,15 +109,6 @@ class RigSensor:
         """(width, height) px of its region."""
         return self.region[2], self.region[3]
 
-    def replace(self, **changes) -> "RigSensor":
-        """A copy with ``changes`` (e.g. ``view_field=``, ``camera=``, ``sensor_from_rig=``)."""
-        values = {"name": self.name, "region": self.region, "view_field": self.view_field,
-                  "sensor_from_rig": self.sensor_from_rig, "camera": self.camera}
-        unknown = sorted(set(changes) - set(values))
-        if unknown:
-            raise RigError(f"a sensor has no field {', '.join(unknown)}")
-        return RigSensor(**{**values, **changes})
-
 
 def _is_identity(pose: Rigid3) -> bool:
     return bool(np.abs(pose.R - np.eye(3)).max() <= IDENTITY_TOLERANCE
