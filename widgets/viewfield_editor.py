@@ -10,6 +10,11 @@ fields (cx, cy, a, b, angle, precalibrated radius r_max = a, Mičušík–Pajdla
 view) report one edit when editing finishes. "Fit to clicked boundary points" collects clicks on the boundary
 and fits :func:`core.viewfield.fit_ellipse` (>= 5 points); "Detect automatically" only asks
 (``detect_requested``): the application runs the detection as a job.
+
+A rig frame (:func:`ViewFieldEditor.set_rig`, ``core/scene/rig.py``) holds several view fields, one per lens in its
+region of the frame file: "Lens" chooses the one the handles, fields and fit act on; the others are drawn dashed.
+The editor shows them in the frame's pixels and reports an edit of lens k as ONE
+``sensor_view_field_edited(k, ViewField)`` in that lens's region pixels (as the rig keeps it).
 """
 
 from __future__ import annotations
@@ -19,10 +24,11 @@ import math
 import numpy as np
 from PySide6.QtCore import QPointF, QRectF, Qt, Signal
 from PySide6.QtGui import QAction, QColor, QPainter, QPen, QPolygonF
-from PySide6.QtWidgets import (QButtonGroup, QDoubleSpinBox, QFormLayout, QGraphicsItem, QHBoxLayout, QLabel,
-                               QPushButton, QRadioButton, QToolButton, QVBoxLayout, QWidget)
+from PySide6.QtWidgets import (QButtonGroup, QComboBox, QDoubleSpinBox, QFormLayout, QGraphicsItem, QHBoxLayout,
+                               QLabel, QPushButton, QRadioButton, QToolButton, QVBoxLayout, QWidget)
 
 from core.errors import InputError
+from core.scene.rig import SHARED_FILE_LAYOUTS, Rig
 from core.viewfield.fit import fit_ellipse
 from core.viewfield.precalibration import ViewField, ViewFieldError
 from widgets.pyramid_view import PyramidImageView
@@ -33,6 +39,8 @@ ANGLE_HANDLE_AT = 0.6  # the angle handle sits at this fraction of a along the m
 HANDLE_COLOR = QColor(255, 200, 0)
 CLICK_COLOR = QColor(255, 0, 255)
 INNER_COLOR = QColor(0, 220, 255)
+#: the view fields of a rig frame's other lenses (not edited), drawn dashed
+OTHER_LENS_COLOR = QColor(120, 255, 120)
 HANDLES = ("centre", "a", "b", "angle")
 TARGETS = ("outer", "inner")
 #: a new inner ellipse: a circle about the outer centre of this fraction of r_max (the zoo's reflection: 0.2)
@@ -52,6 +60,15 @@ def with_target(vf: ViewField, target: str, ellipse: ViewField) -> ViewField:
     if target == "outer":
         return ellipse.with_inner(vf.inner)
     return vf.with_inner(ellipse.outer)
+
+
+def shifted(vf: ViewField | None, dx: float, dy: float) -> ViewField | None:
+    """The view field (and its inner ellipse) moved by (dx, dy) px: a lens's region pixels -> the frame's, with
+    (dx, dy) the region's (x0, y0), and back with (-x0, -y0)."""
+    if vf is None:
+        return None
+    inner = None if vf.inner is None else shifted(vf.inner, dx, dy)
+    return ViewField((vf.center[0] + dx, vf.center[1] + dy), vf.semi_axes, vf.angle_deg, inner)
 
 
 def handle_positions(vf: ViewField) -> dict[str, np.ndarray]:
@@ -96,6 +113,13 @@ class _Handles(QGraphicsItem):
     def paint(self, painter: QPainter, option, widget=None) -> None:
         v = self.view
         scale = max(painter.worldTransform().m11(), 1e-9)
+        if v.other_view_fields:
+            pen = QPen(OTHER_LENS_COLOR, 1.5, Qt.PenStyle.DashLine)
+            pen.setCosmetic(True)
+            painter.setPen(pen)
+            painter.setBrush(Qt.BrushStyle.NoBrush)
+            for other in v.other_view_fields:
+                painter.drawPolygon(QPolygonF([QPointF(x, y) for x, y in other.boundary(180)]))
         if v.view_field is not None and v.view_field.inner is not None:
             pen = QPen(INNER_COLOR, 2.0, Qt.PenStyle.DashLine)
             pen.setCosmetic(True)
@@ -136,6 +160,7 @@ class ViewFieldView(PyramidImageView):
     def __init__(self, parent=None) -> None:
         super().__init__(parent)
         self.target = "outer"                 # the ellipse the handles act on (TARGETS)
+        self.other_view_fields: tuple[ViewField, ...] = ()   # a rig frame's other lenses, frame pixels
         self.collecting = False
         self.boundary_clicks: list[tuple[float, float]] = []
         self.active_handle: str | None = None
@@ -158,6 +183,13 @@ class ViewFieldView(PyramidImageView):
 
     def set_view_field(self, view_field: ViewField | None) -> None:
         super().set_view_field(view_field)
+        if self._handles is not None:
+            self._handles.update()
+        self.viewport().update()
+
+    def set_other_view_fields(self, view_fields) -> None:
+        """The view fields (frame pixels) of a rig frame's other lenses, drawn dashed and not edited."""
+        self.other_view_fields = tuple(view_fields)
         if self._handles is not None:
             self._handles.update()
         self.viewport().update()
@@ -243,14 +275,17 @@ def _spin(lo: float, hi: float, decimals: int, tip: str, suffix: str = "") -> QD
 class ViewFieldEditor(QWidget):
     """The view and its panel: numeric fields, detection and fitting buttons."""
 
-    view_field_edited = Signal(object)   # ViewField: one undoable edit
+    view_field_edited = Signal(object)   # ViewField: one undoable edit (a single-lens image)
+    sensor_view_field_edited = Signal(int, object)   # lens k of a rig frame, ViewField in its region's pixels
     fov_edited = Signal(float)
     detect_requested = Signal()
 
     def __init__(self, parent=None) -> None:
         super().__init__(parent)
         self.view = ViewFieldView()
-        self.view.view_field_edited.connect(self.view_field_edited)
+        self.rig: Rig | None = None
+        self.sensor = 0
+        self.view.view_field_edited.connect(self._report)
         self.view.view_field_edited.connect(lambda _: self.message.clear())  # a report on the old field
         self.view.boundary_clicked.connect(lambda x, y: self._update_fit_button())
         big = 1e6
@@ -300,7 +335,18 @@ class ViewFieldEditor(QWidget):
         self.message = QLabel("")
         self.message.setWordWrap(True)
         self.message.setObjectName("vf_message")
+        self.lens_box = QComboBox()
+        self.lens_box.setObjectName("vf_lens")
+        self.lens_box.setToolTip("The lens of the rig frame whose view field is edited (the others are dashed)")
+        self.lens_box.currentIndexChanged.connect(lambda k: k >= 0 and self.set_sensor(k))
+        self.lens_row = QWidget()
+        lens_layout = QHBoxLayout(self.lens_row)
+        lens_layout.setContentsMargins(0, 0, 0, 0)
+        lens_layout.addWidget(QLabel("Lens:"))
+        lens_layout.addWidget(self.lens_box, 1)
+        self.lens_row.setVisible(False)
         panel = QVBoxLayout()
+        panel.addWidget(self.lens_row)
         panel.addLayout(targets)
         panel.addWidget(self.inner_button)
         panel.addLayout(form)
@@ -330,9 +376,55 @@ class ViewFieldEditor(QWidget):
         return self.view.set_image(path)
 
     def set_view_field(self, vf: ViewField | None) -> None:
-        """Show a view field (from the document) in the view and the fields; emits nothing."""
+        """Show a view field (from the document) in the view and the fields; emits nothing. Showing a single-lens
+        image's view field leaves a rig frame (:meth:`set_rig`)."""
+        if self.rig is not None:
+            self.set_rig(None)
         self.view.set_view_field(vf)
         self._show_fields()
+
+    def set_rig(self, rig: Rig | None, sensor: int | None = None) -> None:
+        """Show the view fields of a rig frame (``rig`` sharing one frame file; the image shown is the frame) and edit
+        lens ``sensor`` (default: the one edited before, else 0); None: back to one view field (none shown).
+        Emits nothing."""
+        if rig is not None and rig.layout not in SHARED_FILE_LAYOUTS:
+            raise ValueError(f"the editor shows the lenses of one frame file; a {rig.layout!r} rig has a file per lens")
+        self.rig = rig
+        self.lens_row.setVisible(rig is not None)
+        self.lens_box.blockSignals(True)
+        self.lens_box.clear()
+        if rig is not None:
+            self.lens_box.addItems([s.name for s in rig.sensors])
+        self.lens_box.blockSignals(False)
+        if rig is None:
+            self.sensor = 0
+            self.view.set_other_view_fields(())
+            self.view.set_view_field(None)
+            self._show_fields()
+            return
+        self.set_sensor(self.sensor if sensor is None and self.sensor < len(rig.sensors) else sensor or 0)
+
+    def set_sensor(self, sensor: int) -> None:
+        """Edit lens ``sensor`` of the rig frame shown; emits nothing."""
+        if self.rig is None or not 0 <= sensor < len(self.rig.sensors):
+            raise ValueError(f"lens {sensor} is not a lens of the rig frame shown")
+        self.sensor = sensor
+        self.lens_box.blockSignals(True)
+        self.lens_box.setCurrentIndex(sensor)
+        self.lens_box.blockSignals(False)
+        frame = [shifted(s.view_field, s.region[0], s.region[1]) for s in self.rig.sensors]
+        self.view.set_other_view_fields([vf for k, vf in enumerate(frame) if k != sensor and vf is not None])
+        self.view.set_view_field(frame[sensor])
+        self._show_fields()
+
+    def _report(self, vf: ViewField) -> None:
+        """One edit of the view field shown (frame pixels): ``view_field_edited``, or for a rig frame
+        ``sensor_view_field_edited`` of the lens edited, in its region's pixels."""
+        if self.rig is None:
+            self.view_field_edited.emit(vf)
+            return
+        x0, y0 = self.rig.sensors[self.sensor].region[:2]
+        self.sensor_view_field_edited.emit(self.sensor, shifted(vf, -x0, -y0))
 
     def set_target(self, target: str) -> None:
         """Edit the "outer" or the "inner" ellipse (handles, fields, fit); emits nothing."""
@@ -369,10 +461,10 @@ class ViewFieldEditor(QWidget):
             return
         if vf.inner is not None:
             self.set_target("outer")
-            self.view_field_edited.emit(vf.outer)
+            self._report(vf.outer)
             return
         self.set_target("inner")
-        self.view_field_edited.emit(vf.with_inner(ViewField.circle(*vf.center, NEW_INNER_FRACTION * vf.r_max)))
+        self._report(vf.with_inner(ViewField.circle(*vf.center, NEW_INNER_FRACTION * vf.r_max)))
 
     def set_fov(self, fov: float | None) -> None:
         spin = self.fields["fov"]
@@ -405,7 +497,7 @@ class ViewFieldEditor(QWidget):
             return
         if new != vf:
             self.message.clear()  # a detection or fit report was about the old field
-            self.view_field_edited.emit(new)
+            self._report(new)
 
     def _on_collect(self, on: bool) -> None:
         self.view.collecting = on
@@ -431,4 +523,4 @@ class ViewFieldEditor(QWidget):
             return
         self.collect_action.setChecked(False)
         self.message.setText(f"Fitted the {target} ellipse to {len(pts)} points")
-        self.view_field_edited.emit(vf)
+        self._report(vf)
