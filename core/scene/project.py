@@ -234,7 +234,8 @@ class Project:
     key of the walkthrough step whose inlier flags ``point_inlier`` holds on its pair ("" : none, e.g. flags of a
     reconstruction); rig: the camera rig (:class:`core.scene.rig.Rig`) whose frames the images are (None: every
     image is its own exposure of one lens), rig_frames: its frames (:class:`core.scene.rig.RigFrame`, files among
-    the images' paths, each image in at most one frame)."""
+    the images' paths, each image in at most one frame); the view fields of a rig's lenses are its sensors' (in
+    their regions' pixels), not the frame images' own ``view_field``."""
 
     name: str
     images: tuple[ImageInfo, ...] = ()

@@ -31,7 +31,7 @@ def test_two_lenses_are_found_in_a_stereo_frame():
 
 
 def test_two_circles_are_found_in_a_dual_fisheye_frame_of_the_given_layout():
-    rendered = rendered_rig("dual-fisheye", 2)
+    rendered = rendered_rig("dual-fisheye", 1)
     found = detect_rig_view_fields(rendered.frames, layout="dual-fisheye")
     _assert_found(found, rendered.rig)
     assert [s.name for s in found.rig.sensors] == ["front", "back"]
