@@ -173,18 +173,19 @@ def render_rig(rig: Rig, rigs_from_world, noise_grey: float = 2.0, seed: int = 0
         raise InputError(f"render_rig needs every sensor's camera; {', '.join(missing)} has none")
     poses = tuple(rigs_from_world)
     W, H = _frame_size(rig)
-    frames = np.zeros((len(poses), H, W, 3), np.float32)
-    for sensor in rig.sensors:
-        x0, y0, w, h = sensor.region
-        cams = [sensor.sensor_from_rig @ p for p in poses]
-        rendered = render_room_frames(sensor.camera, (w, h), [(c.center, c.R.T) for c in cams], noise_grey=0.0,
-                                      seed=seed, room=room)
-        for k, image in enumerate(rendered):
-            frames[k, y0:y0 + h, x0:x0 + w] = image
+    per_sensor = [render_room_frames(s.camera, s.size, [(c.center, c.R.T) for c in
+                                                        (s.sensor_from_rig @ p for p in poses)],
+                                     noise_grey=0.0, seed=seed, room=room) for s in rig.sensors]
     rng = np.random.default_rng(seed + 7)
-    if noise_grey > 0:
-        frames += np.float32(noise_grey) * rng.standard_normal(frames.shape, dtype=np.float32)
-    out = np.clip(np.rint(frames), 0, 255).astype(np.uint8)
+    out = []
+    for images in zip(*per_sensor):                        # one frame at a time: the sensors' images of it
+        frame = np.zeros((H, W, 3), np.float32)
+        for sensor, image in zip(rig.sensors, images):
+            x0, y0, w, h = sensor.region
+            frame[y0:y0 + h, x0:x0 + w] = image
+        if noise_grey > 0:
+            frame += np.float32(noise_grey) * rng.standard_normal(frame.shape, dtype=np.float32)
+        out.append(np.clip(np.rint(frame), 0, 255).astype(np.uint8))
     return RenderedRig(kind, rig, tuple(out), poses)
 
 
@@ -208,7 +209,7 @@ def cached_rendered_rig(kind: str = "stereo", n_frames: int = 10, lens_width: in
                         rerender: bool = False) -> RenderedRig:
     """:func:`rendered_rig` at a bench's size, its frames kept in ``~/.cache/omnisfm`` (the truth is rebuilt from
     the same arguments; a cache file of other frames is rendered again)."""
-    path = CACHE / f"rig_{kind}_{lens_width}px_{n_frames}frames_seed{seed}_v1.npz"
+    path = CACHE / f"rig_{kind}_{lens_width}px_{n_frames}frames_seed{seed}_v2.npz"
     rig = _rig_of_kind(kind, lens_width)
     poses = rig_poses(n_frames)
     if path.is_file() and not rerender:
