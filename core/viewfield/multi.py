@@ -9,9 +9,10 @@ in the region's own pixels.
 
 With ``layout="auto"`` the frame is split only when both halves show a lens of their own
 (:data:`MIN_CUT_DISTANCE_FRACTION`), first on each half's brightness envelope alone (one detection per half, so
-a single-lens frame costs two detections), then on the joint detection: a confident boundary (confidence >= ``LOW_CONFIDENCE`` of
-``core/viewfield/detect.py``) whose centre lies inside its half, away from the middle line. One lens cut in two
-fails this: each half shows an arc of the same circle, whose centre lies on or near the cut. A 2:1 frame
+a single-lens frame costs two detections), then on the joint detection: a confident boundary (confidence >=
+``LOW_CONFIDENCE`` of ``core/viewfield/detect.py``) whose centre lies inside its half, away from the middle line.
+One lens cut in two fails this: each half shows an arc of the same circle, whose centre lies on or near the cut.
+A 2:1 frame
 (within :data:`TWO_TO_ONE_TOLERANCE`) of two lenses is called "dual-fisheye", any other "side-by-side" (a stereo
 module of square halves is named dual-fisheye by "auto": give its layout).
 """
@@ -48,7 +49,8 @@ class RigViewFields:
     n_lenses: 1 (an ordinary single-lens frame, not split) or 2; rig: the :class:`core.scene.rig.Rig` of the two
     lenses (regions, view fields in the region's pixels or None when a region shows no boundary, identity
     transforms), None for one lens; lenses: each region's :class:`core.viewfield.joint.LensViewFields` (None for a
-    region whose edges fit no ellipse; () for one lens); message: one sentence per lens saying what was found and why (numbers in px)."""
+    region whose edges fit no ellipse; () for one lens); message: one sentence per lens saying what was found and
+    why (numbers in px)."""
 
     n_lenses: int
     rig: Rig | None
@@ -154,7 +156,8 @@ def detect_rig_view_fields(frames, layout: str = "auto", options: DetectOptions 
             return RigViewFields(1, None, (), f"one lens in the {W} x {H} px frames: {why}")
     lenses, verdicts = [], []
     for k, region in enumerate(regions):
-        lens, reason = _region_lens(images[k], len(frames), options, SubReporter(reporter, 0.2 + 0.4 * k, 0.6 + 0.4 * k))
+        lens, reason = _region_lens(images[k], len(frames), options,
+                                    SubReporter(reporter, 0.2 + 0.4 * k, 0.6 + 0.4 * k))
         lenses.append(lens)
         if lens is None or lens.source == NO_BOUNDARY or lens.joint is None:
             verdicts.append(_own_lens(None, 0.0, region, k == 0, reason or lens.message))
