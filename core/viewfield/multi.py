@@ -12,9 +12,8 @@ With ``layout="auto"`` the frame is split only when both halves show a lens of t
 a single-lens frame costs two detections), then on the joint detection: a confident boundary (confidence >=
 ``LOW_CONFIDENCE`` of ``core/viewfield/detect.py``) whose centre lies inside its half, away from the middle line.
 One lens cut in two fails this: each half shows an arc of the same circle, whose centre lies on or near the cut.
-A 2:1 frame
-(within :data:`TWO_TO_ONE_TOLERANCE`) of two lenses is called "dual-fisheye", any other "side-by-side" (a stereo
-module of square halves is named dual-fisheye by "auto": give its layout).
+A 2:1 frame (within :data:`TWO_TO_ONE_TOLERANCE`) of two lenses is called "dual-fisheye", any other
+"side-by-side" (a stereo module of square halves is named dual-fisheye by "auto": give its layout).
 """
 
 from __future__ import annotations
