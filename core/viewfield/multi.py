@@ -159,7 +159,9 @@ def detect_rig_view_fields(frames, layout: str = "auto", options: DetectOptions 
                                     SubReporter(reporter, 0.2 + 0.4 * k, 0.6 + 0.4 * k))
         lenses.append(lens)
         if lens is None or lens.source == NO_BOUNDARY or lens.joint is None:
-            verdicts.append(_own_lens(None, 0.0, region, k == 0, reason or lens.message))
+            confidence = "" if lens is None or lens.joint is None else f" (confidence {lens.joint.confidence:.2f})"
+            verdicts.append(_own_lens(None, 0.0, region, k == 0, reason or (
+                f"no view-field boundary in view{confidence}; its view field is left unset")))
         else:
             verdicts.append(_own_lens(lens.view_fields[0], lens.joint.confidence, region, k == 0))
     if layout == "auto":

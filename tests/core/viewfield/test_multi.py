@@ -59,3 +59,14 @@ def test_a_single_lens_image_is_not_split(shared_data, folder):
     found = detect_rig_view_fields([cv2.imread(str(p)) for p in paths])
     assert found.n_lenses == 1 and found.rig is None, found.message
     assert found.message.startswith("one lens")
+
+
+def test_a_given_layout_splits_the_frame_and_leaves_a_lens_without_boundary_unset():
+    rendered = rendered_rig("stereo", 1)
+    frame = rendered.frames[0].copy()
+    frame[:, 320:] = np.random.default_rng(0).integers(60, 200, frame[:, 320:].shape)   # no lens on the right
+    found = detect_rig_view_fields([frame], layout="side-by-side")
+    left, right = found.rig.sensors
+    assert right.view_field is None and "right lens in region [320, 0, 320, 240]: no view-field boundary" in found.message
+    dc, da = view_field_errors_px(left.view_field, rendered.rig.sensors[0].view_field)
+    assert dc < GOAL_PX and da < GOAL_PX
