@@ -49,7 +49,7 @@ from core.geometry.transforms import Rigid3
 from core.io.atomic import atomic_copy, atomic_write, atomic_write_json, os_reason
 from core.io.images import image_file_size
 from core.io.limits import MAX_ARRAYS_BYTES, MAX_IMAGES, MAX_JSON_BYTES, check_image_pixels, check_view_field_in_image
-from core.scene.rig import RIG_LAYOUTS, Rig, RigError, RigFrame, RigSensor
+from core.scene.rig import MAX_SENSORS, RIG_LAYOUTS, Rig, RigError, RigFrame, RigSensor
 from core.scene.project import (CAMERA_TYPES, MODELS_USED, ImageInfo, NoncentralCalibration, Project, ProjectError,
                                 Reconstruction, StepRecord, StepResult)
 from core.scene.tracks import LineTracks, Tracks
@@ -340,8 +340,8 @@ def _rig(d, where: str) -> tuple[Rig | None, tuple[RigFrame, ...]]:
         _fail(where, w, f"must be an object or null, got {_short(d)}")
     layout = _expect_one_of(d, "layout", where, w + ".", RIG_LAYOUTS)
     sensors_doc = _expect(d, "sensors", where, w + ".")
-    if not isinstance(sensors_doc, list) or len(sensors_doc) < 2:
-        _fail(where, f"{w}.sensors", f"must be a list of two or more sensors, got {_short(sensors_doc)}")
+    if not isinstance(sensors_doc, list) or not 2 <= len(sensors_doc) <= MAX_SENSORS:
+        _fail(where, f"{w}.sensors", f"must be a list of two to {MAX_SENSORS} sensors, got {_short(sensors_doc)}")
     sensors = []
     for k, sd in enumerate(sensors_doc):
         what = f"{w}.sensors[{k}]"

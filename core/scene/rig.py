@@ -1,8 +1,8 @@
 """Camera rigs: several lenses (sensors) fixed to one body, exposed together (no file format).
 
-A :class:`Rig` has two or more :class:`RigSensor`. Each sensor sees its ``region`` of the frame file (x0, y0,
-width, height) px: its half of a side-by-side stereo frame, its circle's square of a dual-fisheye 2:1 frame, or
-the whole file when each lens writes its own file (layout "files"). A sensor's view field and camera are in its
+A :class:`Rig` has two to :data:`MAX_SENSORS` :class:`RigSensor`. Each sensor sees its ``region`` of the frame
+file (x0, y0, width, height) px: its half of a side-by-side stereo frame, its circle's square of a dual-fisheye
+2:1 frame, or the whole file when each lens writes its own file (layout "files"). A sensor's view field and camera are in its
 REGION's own pixel coordinates (pixel (0, 0) is the region's top-left pixel), so every single-lens function of
 the library (detection, matching, calibration) runs unchanged on :func:`sensor_image`.
 
@@ -37,6 +37,9 @@ RIG_LAYOUTS = ("side-by-side", "dual-fisheye", "files")
 SHARED_FILE_LAYOUTS = ("side-by-side", "dual-fisheye")
 #: the placeholder of the sensor in a "files" pattern (:func:`frames_from_files`)
 SENSOR_FIELD = "{sensor}"
+#: the most sensors a rig may have (a multi-camera robot has a handful; the bound keeps a hostile project file's
+#: pairwise region checks small)
+MAX_SENSORS = 64
 #: sensor 0's sensor_from_rig must be the identity to this tolerance (rotation entries, translation in metres)
 IDENTITY_TOLERANCE = 1e-9
 
@@ -121,7 +124,7 @@ def _overlap(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> bool
 
 @dataclass(frozen=True, eq=False)
 class Rig:
-    """A rig: layout (:data:`RIG_LAYOUTS`) and sensors (two or more, sensor 0 the reference).
+    """A rig: layout (:data:`RIG_LAYOUTS`) and sensors (two to :data:`MAX_SENSORS`, sensor 0 the reference).
 
     With a shared frame file ("side-by-side", "dual-fisheye") the sensors' regions must not overlap; with
     "files" each region starts at (0, 0) of its own file. Sensor 0's ``sensor_from_rig`` must be the identity
@@ -138,8 +141,8 @@ class Rig:
         bad = [k for k, s in enumerate(sensors) if not isinstance(s, RigSensor)]
         if bad:
             raise RigError(f"rig sensors[{bad[0]}] must be a RigSensor, got {type(sensors[bad[0]]).__name__}")
-        if len(sensors) < 2:
-            raise RigError(f"a rig has two or more sensors, got {len(sensors)}")
+        if not 2 <= len(sensors) <= MAX_SENSORS:
+            raise RigError(f"a rig has two to {MAX_SENSORS} sensors, got {len(sensors)}")
         names = [s.name for s in sensors]
         repeated = sorted({n for n in names if names.count(n) > 1})
         if repeated:

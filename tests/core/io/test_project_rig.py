@@ -92,7 +92,7 @@ def _rig_doc(tmp_path, test_model):
 
 @pytest.mark.parametrize("edit, needle", [
     (lambda r: r.update(layout="quad"), "rig.layout: must be one of"),
-    (lambda r: r["sensors"].pop(), "rig.sensors: must be a list of two or more"),
+    (lambda r: r["sensors"].pop(), "rig.sensors: must be a list of two to 64 sensors"),
     (lambda r: r["sensors"][1].update(region=[32, 0, 0, 48]), r"rig.sensors\[1\].region"),
     (lambda r: r["sensors"][1].update(region=[20, 0, 32, 48]), "overlap in the shared frame"),
     (lambda r: r["sensors"][1].update(name="left"), "names must be unique"),

@@ -48,7 +48,7 @@ def test_sensor_poses_compose_with_the_rig_pose():
 
 @pytest.mark.parametrize("make, needle", [
     (lambda: Rig("triple", _side_by_side().sensors), "layout must be one of"),
-    (lambda: Rig("side-by-side", _side_by_side().sensors[:1]), "two or more sensors, got 1"),
+    (lambda: Rig("side-by-side", _side_by_side().sensors[:1]), "two to 64 sensors, got 1"),
     (lambda: Rig("side-by-side", (_side_by_side().sensors[1], _side_by_side().sensors[0])), "must be the identity"),
     (lambda: Rig("side-by-side", (RigSensor("a", (0, 0, 40, 30)), RigSensor("a", (40, 0, 40, 30)))), "'a' repeats"),
     (lambda: Rig("dual-fisheye", (RigSensor("a", (0, 0, 40, 30)), RigSensor("b", (39, 0, 40, 30)))), "overlap"),
