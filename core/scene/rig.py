@@ -2,9 +2,9 @@
 
 A :class:`Rig` has two to :data:`MAX_SENSORS` :class:`RigSensor`. Each sensor sees its ``region`` of the frame
 file (x0, y0, width, height) px: its half of a side-by-side stereo frame, its circle's square of a dual-fisheye
-2:1 frame, or the whole file when each lens writes its own file (layout "files"). A sensor's view field and camera are in its
-REGION's own pixel coordinates (pixel (0, 0) is the region's top-left pixel), so every single-lens function of
-the library (detection, matching, calibration) runs unchanged on :func:`sensor_image`.
+2:1 frame, or the whole file when each lens writes its own file (layout "files"). A sensor's view field and camera
+are in its REGION's own pixel coordinates (pixel (0, 0) is the region's top-left pixel), so every single-lens
+function of the library (detection, matching, calibration) runs unchanged on :func:`sensor_image`.
 
 Poses follow ``core/geometry/transforms.py``: ``sensor_from_rig`` maps rig coordinates to the sensor's,
 X_sensor = R X_rig + t; sensor 0 is the reference (R = I, t = 0), so the rig frame is sensor 0's camera frame. A
