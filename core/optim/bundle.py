@@ -56,7 +56,7 @@ from core.optim.schur import NormalEquations
 LOSSES = ("linear", "huber", "cauchy")
 RESIDUALS = ("pixel", "angular")
 LINEAR_SOLVERS = ("schur", "lu")
-_LM_LOSS = {"linear": "squared", "huber": "huber", "cauchy": "cauchy"}
+LM_LOSS = {"linear": "squared", "huber": "huber", "cauchy": "cauchy"}
 
 
 class BundleError(InputError):
@@ -571,7 +571,7 @@ def _px_per_rad(camera: Camera) -> float:
 
 # ---- the adjustment ---------------------------------------------------------------------------------
 
-def _intrinsics_frozen_mask(camera: Camera, groups: tuple[str, ...], indices: tuple[int, ...] = ()) -> np.ndarray:
+def intrinsics_frozen_mask(camera: Camera, groups: tuple[str, ...], indices: tuple[int, ...] = ()) -> np.ndarray:
     n = len(camera.full_params)
     mask = np.zeros(n, bool)
     if any(i >= n for i in indices):
@@ -626,7 +626,7 @@ def bundle_adjust(problem: BundleProblem, options: BundleOptions = BundleOptions
     core.jobs.Cancelled when cancelled.
     """
     start = time.perf_counter()
-    centre_free = [~_intrinsics_frozen_mask(c, options.freeze_intrinsics, options.freeze_params)[list(c.groups["centre"])]
+    centre_free = [~intrinsics_frozen_mask(c, options.freeze_intrinsics, options.freeze_params)[list(c.groups["centre"])]
                    for c in problem.cameras]
     # a prior on a frozen centre is a constant: left out, so that freezing the centre is the plain adjustment
     evaluator = BundleEvaluator(problem, options.residual,
@@ -641,7 +641,7 @@ def bundle_adjust(problem: BundleProblem, options: BundleOptions = BundleOptions
     for name, k, idx in evaluator.intrinsic_layout():
         cam = problem.cameras[max(k, 0)]
         unseen = k >= 0 and len(evaluator.obs_of_camera[k]) == 0                 # an unused camera is kept
-        frozen = _intrinsics_frozen_mask(cam, options.freeze_intrinsics, options.freeze_params)[idx] | unseen
+        frozen = intrinsics_frozen_mask(cam, options.freeze_intrinsics, options.freeze_params)[idx] | unseen
         blocks.append(ParameterBlock(name, start_values[name], frozen=frozen[None, :]))
     blocks.append(ParameterBlock("points", problem.points3d, frozen=options.freeze_points))
 
@@ -654,7 +654,7 @@ def bundle_adjust(problem: BundleProblem, options: BundleOptions = BundleOptions
     lm_options = LMOptions(max_iterations=options.max_iterations, cost_tol=options.cost_tol,
                            step_tol=options.step_tol, gradient_tol=options.gradient_tol,
                            initial_lambda=options.initial_lambda,
-                           loss=_LM_LOSS[options.loss], loss_scale=options.loss_scale_px,
+                           loss=LM_LOSS[options.loss], loss_scale=options.loss_scale_px,
                            linear_solver="schur" if use_schur else "lu",
                            eliminate="points" if use_schur else None,
                            eliminate_iterations=options.point_iterations if use_schur else 0,
@@ -665,10 +665,10 @@ def bundle_adjust(problem: BundleProblem, options: BundleOptions = BundleOptions
     values, iterations, termination, final_cost = lm.values, lm.iterations, lm.stop_reason, lm.final_cost
     cameras = tuple(evaluator.cameras_of(values))
     errors = evaluator.errors(values, cameras)
-    inliers = _inliers(evaluator, values, options, errors[0])
+    inliers = inlier_observations(evaluator, values, options, errors[0])
     r_final, jac = lm.residuals, lm.jacobian           # unweighted: the residual function's own at the solution
     if refit:
-        values, blocks, inliers, final_cost, more, termination = _refit_inliers(
+        values, blocks, inliers, final_cost, more, termination = refit_on_inliers(
             evaluator, blocks, values, inliers, options, lm_options, SubReporter(reporter, 0.6, 1.0))
         iterations += more
         cameras = tuple(evaluator.cameras_of(values))
@@ -686,7 +686,7 @@ def bundle_adjust(problem: BundleProblem, options: BundleOptions = BundleOptions
     n_in = int(inliers.sum())
     rms_px = float(np.sqrt(np.mean(pixel_res[inliers] ** 2))) if n_in else float("inf")
     rms_ang = float(np.degrees(np.sqrt(np.mean(ang[inliers] ** 2)))) if n_in else float("inf")
-    std, sigma, n_free = _standard_deviations(blocks, jac, r_final, with_prior)
+    std, sigma, n_free = standard_deviations(blocks, jac, r_final, with_prior)
     intr_std = tuple(evaluator.full_params_of(std, k) for k in range(len(problem.cameras)))
     pose_std = std["poses"]
     r_final = r_final[:evaluator.n_obs]
@@ -703,12 +703,14 @@ def bundle_adjust(problem: BundleProblem, options: BundleOptions = BundleOptions
         n_free=n_free)
 
 
-def _refit_inliers(evaluator, blocks, values, inliers, options, lm_options, reporter, max_rounds: int = 3):
+def refit_on_inliers(evaluator, blocks, values, inliers, options, lm_options, reporter, max_rounds: int = 3):
     """Squared-loss refinement on the inliers, alternated with a robust (Cauchy) re-placement of every point
     under the refined cameras (so that points pulled by outliers in the robust pass get their inliers back),
     until the inlier set is stable (at most ``max_rounds``). Points with fewer than two inliers are frozen.
 
-    Returns (values, blocks, inliers, final cost, iterations, stop reason) of the last squared-loss pass.
+    Returns (values, blocks, inliers, final cost, iterations, stop reason) of the last squared-loss pass. Any
+    evaluator with ``weights``, ``pt`` and ``errors`` as :class:`BundleEvaluator` and a "points" block will do
+    (the rig adjustment of :mod:`core.optim.rig_ba` uses it too).
     """
     P = len(values["points"])
     squared = replace(lm_options, loss="squared")
@@ -740,7 +742,7 @@ def _refit_inliers(evaluator, blocks, values, inliers, options, lm_options, repo
         moved = levenberg_marquardt(evaluator, with_values(lm.values, False, others_frozen=True), replace_points,
                                     SubReporter(reporter, (round_ + 0.5) / max_rounds, (round_ + 1) / max_rounds))
         evaluator.weights = None
-        new_inliers = _inliers(evaluator, moved.values, options)
+        new_inliers = inlier_observations(evaluator, moved.values, options)
         if np.array_equal(new_inliers, inliers):
             break
         values, inliers = moved.values, new_inliers
@@ -754,8 +756,8 @@ def _refit_inliers(evaluator, blocks, values, inliers, options, lm_options, repo
     return lm.values, refit_blocks, inliers, lm.final_cost, iterations, lm.stop_reason
 
 
-def _inliers(evaluator: BundleEvaluator, values: Mapping[str, np.ndarray], options: BundleOptions,
-             pixel_res: np.ndarray | None = None) -> np.ndarray:
+def inlier_observations(evaluator: BundleEvaluator, values: Mapping[str, np.ndarray], options: BundleOptions,
+                        pixel_res: np.ndarray | None = None) -> np.ndarray:
     """(M,) reprojection error <= threshold, and (for free points) the point has two such observations.
     pixel_res (M, 2): the pixel residuals of ``values`` if already computed."""
     if pixel_res is None:
@@ -767,7 +769,7 @@ def _inliers(evaluator: BundleEvaluator, values: Mapping[str, np.ndarray], optio
     return ok
 
 
-def _standard_deviations(blocks, jac, r, inliers):
+def standard_deviations(blocks, jac, r, inliers):
     """Standard deviations σ̂ sqrt(diag (JᵀJ)⁻¹) over the free parameters (inlier rows only; free points, the last
     block, eliminated by the Schur complement): ({block name: (K, local) std, 0 where frozen} for every block but
     the points, σ̂, number of free parameters d)."""

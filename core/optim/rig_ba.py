@@ -1,0 +1,402 @@
+"""Bundle adjustment of a camera rig: K lenses (sensors) fixed to one body, seen in F frames (exposures).
+
+Observation o = (frame f, sensor k, point j, pixel p) has the reprojection residual of :mod:`core.optim.bundle`,
+
+    r_o = π_k(R_k (R_f X_j + t_f) + t_k; q_k) - p,
+
+with the rig's pose in frame f, rig_from_world (R_f, t_f), the sensor's fixed sensor_from_rig (R_k, t_k)
+(X_sensor = R_k X_rig + t_k; sensor 0 is the rig's reference frame, R_0 = I, t_0 = 0) and the lens q_k of sensor
+k (its model parameters and view-field centre, :attr:`core.cameras.base.Camera.full_params`). A point seen by
+two sensors of one frame (a match between the lenses where their view fields overlap) is one point of both.
+
+Evaluation: the F x K products cam_from_world = sensor_from_rig @ rig_from_world are the "images" of a
+:class:`core.optim.bundle.BundleEvaluator` (image v = f K + k with camera k), whose residuals, Jacobians, robust
+weights and centre prior are used as they are; its pose Jacobian J_v = ∂r/∂(ω_v, δt_v) of the product is carried
+to the rig's parameters by the chain rule of the updates R <- exp([ω]x) R, t <- t + δt:
+
+* frame f:   ω_v = R_k ω_f, δt_v = R_k δt_f                     ->  ∂r/∂(ω_f, δt_f) = J_v diag(R_k, R_k);
+* sensor k:  ω_v = ω_k,     δt_v = δt_k - [R_k t_f]x ω_k        ->  ∂r/∂ω_k = J_ω - J_t [R_k t_f]x, ∂r/∂δt_k = J_t.
+
+Gauge (7 dof of a similarity): frame 0's rig_from_world is fixed (6), and sensor 1's translation keeps its length
+(the baseline: the length the user gives, or 1 for a rig known up to scale): t_1 <- |t_1| (t_1 + B δ) / |t_1 + B δ|
+with B (3, 2) an orthonormal basis of the plane orthogonal to t_1, so sensor 1 has 5 local parameters
+(ω_1, δ) with ∂t_1/∂δ = B at δ = 0. Sensors k >= 2 have 6.
+
+Solver, robust loss, inlier refit and σ̂ as :func:`core.optim.bundle.bundle_adjust` (:mod:`core.optim.lm`, the
+Schur complement on the points, :func:`core.optim.bundle.refit_on_inliers`). The covariance of the rig's
+parameters is σ̂² (JᵀJ)⁻¹ restricted to the non-point blocks through the Schur complement; from it
+:func:`sensor_std` gives the standard deviations of a sensor's rotation, of its baseline's direction and length.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from core.cameras.base import Camera
+from core.geometry.rotations import skew, so3_exp
+from core.geometry.transforms import Rigid3
+from core.jobs import NULL_REPORTER, Reporter, SubReporter
+from core.optim.blocks import BlockJacobian, ParameterBlock, free_layout
+from core.optim.bundle import (LM_LOSS, BundleError, BundleEvaluator, BundleOptions, BundleProblem, CentrePrior,
+                               inlier_observations, intrinsics_frozen_mask, pose_plus, refit_on_inliers,
+                               standard_deviations)
+from core.optim.lm import LMOptions, levenberg_marquardt
+from core.optim.schur import NormalEquations
+
+
+class RigBundleError(BundleError):
+    """A rig adjustment problem that cannot be used (the message names the value)."""
+
+
+def tangent_basis(t: np.ndarray) -> np.ndarray:
+    """(3, 2) orthonormal columns spanning the plane orthogonal to t (3,), t != 0 (a function of t alone)."""
+    u = t / np.linalg.norm(t)
+    a = np.zeros(3)
+    a[int(np.argmin(np.abs(u)))] = 1.0
+    b1 = np.cross(u, a)
+    b1 /= np.linalg.norm(b1)
+    return np.stack([b1, np.cross(u, b1)], axis=1)
+
+
+def fixed_length_plus(values: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    """Update of poses (n, 12) [R row-major, t] with δ (n, 5) [ω, δ_B] keeping |t|: R <- exp([ω]x) R,
+    t <- |t| (t + B δ_B) / |t + B δ_B| (:func:`tangent_basis`; module docstring)."""
+    out = np.empty_like(values)
+    R = so3_exp(delta[:, :3]) @ values[:, :9].reshape(-1, 3, 3)
+    out[:, :9] = R.reshape(-1, 9)
+    for i, (t, d) in enumerate(zip(values[:, 9:], delta[:, 3:])):
+        moved = t + tangent_basis(t) @ d
+        out[i, 9:] = np.linalg.norm(t) * moved / np.linalg.norm(moved)
+    return out
+
+
+@dataclass(frozen=True)
+class RigBundleProblem:
+    """The cameras, rig transforms, frame poses, points and observations of a rig adjustment.
+
+    cameras: K >= 2 cameras, one per sensor, each in its own image coordinates. sensor_from_rig: K
+    :class:`~core.geometry.transforms.Rigid3` (X_sensor = R X_rig + t), [0] the identity, |t_1| > 0 (the
+    baseline, kept by the adjustment: the scale). rig_from_world: F frame poses (F >= 2). points3d (P, 3) world
+    points. observations (M, 5) rows [frame, sensor, point, x, y] (pixels of that sensor). centre_prior: a
+    :class:`~core.optim.bundle.CentrePrior` with one row per sensor, used when the centres are free, or None.
+    """
+
+    cameras: Sequence[Camera]
+    sensor_from_rig: Sequence[Rigid3]
+    rig_from_world: Sequence[Rigid3]
+    points3d: np.ndarray
+    observations: np.ndarray
+    centre_prior: CentrePrior | None = None
+
+    def __post_init__(self) -> None:
+        cams, sensors, frames = tuple(self.cameras), tuple(self.sensor_from_rig), tuple(self.rig_from_world)
+        if len(cams) < 2 or not all(isinstance(c, Camera) for c in cams):
+            raise RigBundleError(f"a rig needs at least 2 cameras (one per sensor), got {len(cams)}")
+        if len(sensors) != len(cams) or not all(isinstance(s, Rigid3) for s in sensors):
+            raise RigBundleError(f"sensor_from_rig must be {len(cams)} Rigid3 (one per sensor), got {len(sensors)}")
+        if not (np.allclose(sensors[0].R, np.eye(3), atol=1e-9) and np.allclose(sensors[0].t, 0.0, atol=1e-12)):
+            raise RigBundleError("sensor 0 is the rig's reference: its sensor_from_rig must be the identity")
+        if not np.linalg.norm(sensors[1].t) > 0:
+            raise RigBundleError("sensor 1 has no baseline (t = 0): the rig's scale gauge is undefined")
+        if len(frames) < 2 or not all(isinstance(p, Rigid3) for p in frames):
+            raise RigBundleError(f"rig_from_world must be at least 2 Rigid3 frame poses, got {len(frames)}")
+        obs = np.array(self.observations, float)
+        if obs.ndim != 2 or obs.shape[1] != 5 or len(obs) == 0 or not np.all(np.isfinite(obs)):
+            raise RigBundleError(f"observations must be finite (M, 5) [frame, sensor, point, x, y] with M > 0, got "
+                                 f"{obs.shape}")
+        idx = obs[:, :3]
+        if np.any(idx != np.round(idx)) or idx.min() < 0:
+            raise RigBundleError("observation frame, sensor and point indices must be integers >= 0")
+        for col, name, n in ((0, "frame", len(frames)), (1, "sensor", len(cams))):
+            if idx[:, col].max() >= n:
+                raise RigBundleError(f"observation {name} indices must be < {n}, got {int(idx[:, col].max())}")
+        object.__setattr__(self, "cameras", cams)
+        object.__setattr__(self, "sensor_from_rig", sensors)
+        object.__setattr__(self, "rig_from_world", frames)
+        object.__setattr__(self, "observations", obs)
+        # the points, their count against the observations and the prior are checked by BundleProblem
+        object.__setattr__(self, "points3d", self.image_problem().points3d)
+
+    @property
+    def n_sensors(self) -> int:
+        return len(self.cameras)
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.rig_from_world)
+
+    def image_problem(self) -> BundleProblem:
+        """The :class:`~core.optim.bundle.BundleProblem` of the F K images v = f K + k (camera k,
+        cam_from_world = sensor_from_rig[k] @ rig_from_world[f]) with the same points and observations."""
+        K = self.n_sensors
+        obs = self.observations
+        poses = [s @ p for p in self.rig_from_world for s in self.sensor_from_rig]
+        image_obs = np.column_stack([obs[:, 0] * K + obs[:, 1], obs[:, 2:]])
+        return BundleProblem(list(self.cameras), poses, self.points3d, image_obs,
+                             camera_index=np.tile(np.arange(K), self.n_frames), centre_prior=self.centre_prior)
+
+
+class RigBundleEvaluator:
+    """The residual function of :func:`core.optim.lm.levenberg_marquardt` for a :class:`RigBundleProblem`.
+
+    Blocks: "frames" (F, 12) rig_from_world with 6 local parameters, "baseline" (1, 12) sensor 1's
+    sensor_from_rig with 5 (:func:`fixed_length_plus`), "sensors" (K - 2, 12) those of sensors 2.. with 6 (only
+    when K > 2), "camera_k" (1, P_k + 2) the full parameters of sensor k's camera, "points" (P, 3). Residual rows
+    as :class:`core.optim.bundle.BundleEvaluator`'s of :meth:`RigBundleProblem.image_problem`.
+    """
+
+    def __init__(self, problem: RigBundleProblem, centre_prior: CentrePrior | None | str = "problem") -> None:
+        self.problem = problem
+        self.images = BundleEvaluator(problem.image_problem(), "pixel", centre_prior)
+        obs = problem.observations
+        self.frame = obs[:, 0].astype(np.int64)
+        self.sensor = obs[:, 1].astype(np.int64)
+        self.pt = self.images.pt
+        self.n_obs = self.images.n_obs
+        self.n_prior = self.images.n_prior
+
+    @property
+    def weights(self) -> np.ndarray | None:
+        """(M,) weight of each observation (0 drops it), or None: those of the image evaluator."""
+        return self.images.weights
+
+    @weights.setter
+    def weights(self, value: np.ndarray | None) -> None:
+        self.images.weights = value
+
+    def block_names(self) -> list[str]:
+        """The rig's pose blocks, in order (the camera blocks and "points" follow)."""
+        return ["frames", "baseline"] + (["sensors"] if self.problem.n_sensors > 2 else [])
+
+    def initial_values(self) -> dict[str, np.ndarray]:
+        p = self.problem
+
+        def flat(poses):
+            return np.stack([np.concatenate([q.R.ravel(), q.t]) for q in poses])
+
+        vals = {"frames": flat(p.rig_from_world), "baseline": flat(p.sensor_from_rig[1:2])}
+        if p.n_sensors > 2:
+            vals["sensors"] = flat(p.sensor_from_rig[2:])
+        inner = self.images.initial_values()
+        vals.update({k: v for k, v in inner.items() if k != "poses"})
+        return vals
+
+    def sensor_values(self, values: Mapping[str, np.ndarray]) -> np.ndarray:
+        """(K, 12) sensor_from_rig of every sensor, sensor 0's the identity."""
+        rows = [np.concatenate([np.eye(3).ravel(), np.zeros(3)])[None], values["baseline"]]
+        if self.problem.n_sensors > 2:
+            rows.append(values["sensors"])
+        return np.concatenate(rows)
+
+    def image_values(self, values: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The image evaluator's values: "poses" (F K, 12) = sensor_from_rig @ rig_from_world, the rest as given."""
+        S, T = self.sensor_values(values), values["frames"]
+        RS, tS = S[:, :9].reshape(-1, 3, 3), S[:, 9:]
+        RT, tT = T[:, :9].reshape(-1, 3, 3), T[:, 9:]
+        R = RS[None] @ RT[:, None]                                                   # (F, K, 3, 3)
+        t = np.einsum("kij,fj->fki", RS, tT) + tS[None]
+        poses = np.concatenate([R.reshape(-1, 9), t.reshape(-1, 3)], axis=1)
+        out = {k: v for k, v in values.items() if k not in ("frames", "baseline", "sensors")}
+        out["poses"] = poses
+        return out
+
+    def cameras_of(self, values: Mapping[str, np.ndarray]) -> list[Camera]:
+        return self.images.cameras_of(values)
+
+    def errors(self, values: Mapping[str, np.ndarray], cameras: Sequence[Camera] | None = None):
+        """Pixel residuals (M, 2) and angles (M,) rad (:meth:`core.optim.bundle.BundleEvaluator.errors`)."""
+        return self.images.errors(self.image_values(values), cameras)
+
+    def __call__(self, values: Mapping[str, np.ndarray]):
+        r, jac = self.images(self.image_values(values))
+        if not jac:
+            return r, {}
+        jac = dict(jac)
+        J_pose = jac.pop("poses")
+        S, T = self.sensor_values(values), values["frames"]
+        R_k = S[:, :9].reshape(-1, 3, 3)[self.sensor]                                   # (M, 3, 3)
+        J = J_pose.blocks                                                              # (M, 2, 6) in row order
+        J_w, J_t = J[:, :, :3], J[:, :, 3:]
+        rows = J_pose.rows
+        jac["frames"] = BlockJacobian(rows, self.frame, np.concatenate([J_w @ R_k, J_t @ R_k], axis=2))
+        Rt = np.einsum("mij,mj->mi", R_k, T[self.frame, 9:])
+        J_ws = J_w - J_t @ skew(Rt)
+        one = self.sensor == 1
+        B = tangent_basis(values["baseline"][0, 9:])
+        jac["baseline"] = BlockJacobian(rows[one], np.zeros(int(one.sum()), np.int64),
+                                        np.concatenate([J_ws[one], J_t[one] @ B], axis=2))
+        if self.problem.n_sensors > 2:
+            more = self.sensor >= 2
+            jac["sensors"] = BlockJacobian(rows[more], self.sensor[more] - 2,
+                                           np.concatenate([J_ws[more], J_t[more]], axis=2))
+        return r, jac
+
+
+@dataclass(frozen=True)
+class RigBundleResult:
+    """The adjusted rig and its statistics.
+
+    cameras (K), sensor_from_rig (K Rigid3, [0] the identity), rig_from_world (F), points3d (P, 3);
+    rms_px over the inliers' pixel residuals (x and y); reprojection_px (M,) error norms (inf outside the model's
+    domain); inlier_mask (M,); sensor_covariance (K, 6, 6): σ̂² (JᵀJ)⁻¹ of [ω, δt] of each sensor_from_rig
+    (updates R <- exp([ω]x) R, t <- t + δt; sensor 0 zero; sensor 1's δt has rank 2, its length is the gauge);
+    intrinsics_std: per sensor (P_k + 2,) over ``full_params`` (0 for frozen); frame_std (F, 6) [ω (rad), t]
+    (frame 0 is the gauge, 0); sigma σ̂ (px), n_residuals, n_free; costs 0.5 Σ ρ(|r|²) px² as
+    :class:`core.optim.bundle.BundleResult`'s.
+    """
+
+    cameras: tuple[Camera, ...]
+    sensor_from_rig: tuple[Rigid3, ...]
+    rig_from_world: tuple[Rigid3, ...]
+    points3d: np.ndarray
+    rms_px: float
+    reprojection_px: np.ndarray
+    inlier_mask: np.ndarray
+    sensor_covariance: np.ndarray
+    intrinsics_std: tuple[np.ndarray, ...]
+    frame_std: np.ndarray
+    sigma: float
+    n_residuals: int
+    n_free: int
+    initial_cost: float
+    final_cost: float
+    iterations: int
+    termination: str
+    seconds: float
+
+
+def sensor_std(sensor_from_rig: Rigid3, covariance: np.ndarray) -> dict[str, float]:
+    """Standard deviations of one sensor's rig transform from its covariance (6, 6) of [ω, δt]
+    (:class:`RigBundleResult`): "rotation_deg" sqrt(tr Σ_ω) (the RMS angle of the rotation's error),
+    "baseline_direction_deg" and "baseline_length" of the sensor's centre in the rig, c = -Rᵀ t, with
+    Σ_c = J Σ Jᵀ, J = ∂c/∂(ω, δt) = [-Rᵀ [t]x, -Rᵀ]: sqrt(tr (P Σ_c P)) / |c| rad with P = I - ĉ ĉᵀ, and
+    sqrt(ĉᵀ Σ_c ĉ) (the rig's length unit)."""
+    cov = np.asarray(covariance, float)
+    R, t = sensor_from_rig.R, sensor_from_rig.t
+    c = sensor_from_rig.center
+    rot = math.degrees(math.sqrt(max(float(np.trace(cov[:3, :3])), 0.0)))
+    length = float(np.linalg.norm(c))
+    if not length > 0:
+        return {"rotation_deg": rot, "baseline_direction_deg": 0.0, "baseline_length": 0.0}
+    J = np.concatenate([-R.T @ skew(t), -R.T], axis=1)
+    cov_c = J @ cov @ J.T
+    u = c / length
+    P = np.eye(3) - np.outer(u, u)
+    return {"rotation_deg": rot,
+            "baseline_direction_deg": math.degrees(math.sqrt(max(float(np.trace(P @ cov_c @ P)), 0.0)) / length),
+            "baseline_length": math.sqrt(max(float(u @ cov_c @ u), 0.0))}
+
+
+def _kept_covariance(blocks, jac, r, rows_in, sigma: float) -> np.ndarray:
+    """σ̂² (JᵀJ)⁻¹ over the free parameters of every block but the points (the last), on the inlier rows."""
+    system = NormalEquations(blocks, "points")(jac, r, None if rows_in.all() else rows_in.astype(float))[0]
+    return sigma ** 2 * system.kept_covariance()
+
+
+def _block_covariance(blocks, kept_cov: np.ndarray, name: str, item: int) -> np.ndarray:
+    """(local, local) covariance of one item of block ``name`` from the kept covariance (0 where frozen)."""
+    frees, offsets = free_layout(blocks)
+    b = [k for k, blk in enumerate(blocks) if blk.name == name][0]
+    k = blocks[b].local_size
+    free = frees[b]
+    at = offsets[b] + np.cumsum(free) - 1                               # index of each free local coordinate
+    sel = np.arange(item * k, (item + 1) * k)
+    out = np.zeros((k, k))
+    f = free[sel]
+    idx = at[sel][f]
+    out[np.ix_(f, f)] = kept_cov[np.ix_(idx, idx)]
+    return out
+
+
+def rig_bundle_adjust(problem: RigBundleProblem, options: BundleOptions = BundleOptions(loss="cauchy"),
+                      reporter: Reporter = NULL_REPORTER) -> RigBundleResult:
+    """Refine the rig of ``problem`` (module docstring) with ``options`` as :func:`core.optim.bundle.bundle_adjust`
+    reads them (loss, freeze_intrinsics / freeze_params per camera, refit_inliers, point_iterations, ...; pixel
+    residuals; freeze_poses / freeze_points are not used). Raises RigBundleError for a point seen fewer than twice or
+    an observation whose point projects outside its lens's domain at the start, core.jobs.Cancelled when
+    cancelled."""
+    start = time.perf_counter()
+    if options.residual != "pixel" or options.freeze_poses or options.freeze_points:
+        raise RigBundleError("the rig adjustment uses pixel residuals with free poses and points")
+    centre_free = [~intrinsics_frozen_mask(c, options.freeze_intrinsics, options.freeze_params)[list(c.groups["centre"])]
+                   for c in problem.cameras]
+    evaluator = RigBundleEvaluator(problem, problem.centre_prior if np.any(centre_free) else None)
+    counts = np.bincount(evaluator.pt, minlength=len(problem.points3d))
+    if np.any(counts < 2):
+        raise RigBundleError(f"{int(np.sum(counts < 2))} points are observed fewer than twice; remove them")
+    values0 = evaluator.initial_values()
+    r0, _ = evaluator(values0)
+    bad = ~np.isfinite(r0[:2 * evaluator.n_obs].reshape(-1, 2)).all(axis=1)
+    if bad.any():
+        raise RigBundleError(f"{int(bad.sum())} observations project outside their lens's domain at the start (e.g. "
+                             f"observation {int(np.flatnonzero(bad)[0])}); remove them")
+    frame_frozen = np.zeros((problem.n_frames, 6), bool)
+    frame_frozen[0] = True
+    blocks = [ParameterBlock("frames", values0["frames"], local_size=6, plus=pose_plus, frozen=frame_frozen),
+              ParameterBlock("baseline", values0["baseline"], local_size=5, plus=fixed_length_plus)]
+    if problem.n_sensors > 2:
+        blocks.append(ParameterBlock("sensors", values0["sensors"], local_size=6, plus=pose_plus))
+    for name, k, idx in evaluator.images.intrinsic_layout():
+        unseen = not np.any(evaluator.sensor == k)
+        frozen = intrinsics_frozen_mask(problem.cameras[k], options.freeze_intrinsics, options.freeze_params)[idx]
+        blocks.append(ParameterBlock(name, values0[name], frozen=(frozen | unseen)[None, :]))
+    blocks.append(ParameterBlock("points", values0["points"]))
+    lm_options = LMOptions(max_iterations=options.max_iterations, cost_tol=options.cost_tol, step_tol=options.step_tol,
+                           gradient_tol=options.gradient_tol, initial_lambda=options.initial_lambda,
+                           loss=LM_LOSS[options.loss], loss_scale=options.loss_scale_px, linear_solver="schur",
+                           eliminate="points", eliminate_iterations=options.point_iterations,
+                           robust_rows=2 * evaluator.n_obs if evaluator.n_prior else None)
+    refit = options.loss != "linear" and options.refit_inliers
+    lm = levenberg_marquardt(evaluator, blocks, lm_options, SubReporter(reporter, 0.0, 0.6) if refit else reporter)
+    values, iterations, termination, final_cost = lm.values, lm.iterations, lm.stop_reason, lm.final_cost
+    pixel_res = evaluator.errors(values)[0]
+    inliers = inlier_observations(evaluator, values, options, pixel_res)
+    r_final, jac = lm.residuals, lm.jacobian
+    if refit:
+        values, blocks, inliers, final_cost, more, termination = refit_on_inliers(
+            evaluator, blocks, values, inliers, options, lm_options, SubReporter(reporter, 0.6, 1.0))
+        iterations += more
+        pixel_res = evaluator.errors(values)[0]
+        evaluator.weights = None
+        r_final, jac = evaluator(values)
+    with_prior = np.concatenate([inliers, np.ones(evaluator.n_prior, bool)])
+    std, sigma, n_free = standard_deviations(blocks, jac, r_final, with_prior)
+    K = problem.n_sensors
+    sensor_cov = np.zeros((K, 6, 6))
+    if math.isfinite(sigma):
+        try:
+            kept = _kept_covariance(blocks, jac, r_final, np.repeat(with_prior, 2), sigma)
+        except np.linalg.LinAlgError:
+            kept = None
+        if kept is None:
+            sensor_cov[1:] = np.inf
+        else:
+            c5 = _block_covariance(blocks, kept, "baseline", 0)
+            B = tangent_basis(values["baseline"][0, 9:])
+            J = np.zeros((6, 5))
+            J[:3, :3], J[3:, 3:] = np.eye(3), B
+            sensor_cov[1] = J @ c5 @ J.T
+            for k in range(2, K):
+                sensor_cov[k] = _block_covariance(blocks, kept, "sensors", k - 2)
+    else:
+        sensor_cov[1:] = np.inf
+    reproj = np.linalg.norm(pixel_res, axis=1)
+    n_in = int(inliers.sum())
+    rms_px = float(np.sqrt(np.mean(pixel_res[inliers] ** 2))) if n_in else float("inf")
+    S = evaluator.sensor_values(values)
+    reporter.update(1.0, f"rig bundle adjustment: {termination}, RMS {rms_px:.3g} px")
+    return RigBundleResult(
+        cameras=tuple(evaluator.cameras_of(values)),
+        sensor_from_rig=(Rigid3.identity(),) + tuple(Rigid3(s[:9].reshape(3, 3), s[9:]) for s in S[1:]),
+        rig_from_world=tuple(Rigid3(v[:9].reshape(3, 3), v[9:]) for v in values["frames"]),
+        points3d=values["points"].copy(), rms_px=rms_px, reprojection_px=np.where(np.isfinite(reproj), reproj, np.inf),
+        inlier_mask=inliers, sensor_covariance=sensor_cov,
+        intrinsics_std=tuple(evaluator.images.full_params_of(std, k) for k in range(K)), frame_std=std["frames"],
+        sigma=float(sigma), n_residuals=2 * (n_in + evaluator.n_prior), n_free=int(n_free),
+        initial_cost=float(lm.initial_cost), final_cost=float(final_cost), iterations=int(iterations),
+        termination=termination, seconds=time.perf_counter() - start)
