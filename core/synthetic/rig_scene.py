@@ -47,7 +47,8 @@ class RigScene:
     sensor_from_rig: K :class:`~core.geometry.transforms.Rigid3`, X_sensor = R X_rig + t, [0] the identity;
     rig_from_world: F poses of the rig body (the frames); points (P, 3) m, the room's points;
     lens_matches: per sensor, {(frame i, frame j): (N, 4) [x_i, y_i, x_j, y_j] px} with outliers;
-    lens_inliers: the same keys -> (N,) True for a true match; cross_matches: {frame f: (N, 4) [x_0, y_0, x_1, y_1]},
+    lens_inliers: the same keys -> (N,) True for a true match; cross_matches: {(frame f, 0, 1): (N, 4) [x_0, y_0, x_1,
+    y_1]},
     sensor 0's pixel then sensor 1's pixel of one exposure, with outliers (frames with too few shared points left
     out); cross_inliers likewise; observations: per sensor the :class:`~core.synthetic.matches.Observations` of
     every point in every frame (the matches take their noisy pixels from them, so tracks agree); sigma_px: the
@@ -177,6 +178,6 @@ def rig_scene(name: str = "stereo", n_frames: int = 10, seed: int = 0, sigma_px:
         got = _cross_matches(*observations, cams[0].view_field, cams[1].view_field, f, outlier_fraction,
                              max_inliers, rng)
         if got is not None:
-            cross[f], cross_in[f] = got
+            cross[(f, 0, 1)], cross_in[(f, 0, 1)] = got
     return RigScene(name, cams, LENS_IMAGE_SIZE, sensors, tuple(rig_from_world), scene.points, tuple(lens_matches),
                     tuple(lens_inliers), cross, cross_in, observations, float(sigma_px))
