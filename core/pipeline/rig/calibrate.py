@@ -269,7 +269,10 @@ def _rig_problem(cameras, sensors, frames, tracks, points, valid, K: int, prior)
     raise RigCalibrationError("the rig's tracks keep projecting outside the lenses' domains at the start")
 
 
-def _motion_verdict(transforms: Sequence[RigTransform]) -> Verdict:
+def rig_motion_verdict(transforms: Sequence[RigTransform]) -> Verdict:
+    """The verdict on the frames' motion for each sensor's :class:`RigTransform` (k = 1, 2, ...): doubtful when the
+    largest rotation between two frames is under :data:`MIN_FRAME_ROTATION_DEG` or the rotation axes' spread under
+    :data:`MIN_AXIS_SPREAD` (the rig's rotation is then weakly determined), else good."""
     verdicts = []
     for k, tr in enumerate(transforms, start=1):
         if tr.max_relative_rotation_deg < MIN_FRAME_ROTATION_DEG:
@@ -407,7 +410,7 @@ def calibrate_rig(sensors: Sequence[RigSensorInput], lens_matches: Sequence[Mapp
                   "inliers": int(ba.inlier_mask.sum()), "points3d": int(len(ba.points3d)),
                   "iterations": ba.iterations, "termination": ba.termination,
                   "rotation_change_deg": [float(v) for v in turned[1:]]})
-    verdict = combine(*lens_verdicts, _motion_verdict(transforms), _std_verdict(stds))
+    verdict = combine(*lens_verdicts, rig_motion_verdict(transforms), _std_verdict(stds))
     sensors_out = tuple(SensorCalibration(k, ba.cameras[k], ba.sensor_from_rig[k], stds[k], lenses[k])
                         for k in range(K))
     reporter.update(1.0, f"rig calibrated: {K} sensors, {F} frames, RMS {ba.rms_px:.3f} px")
