@@ -1,0 +1,91 @@
+"""Rig autocalibration end to end (core/pipeline/rig/calibrate.py) on a small synthetic side-by-side stereo rig of
+two 200 deg lenses 12 cm apart (5 frames, sigma 0.5 px, 15 % outliers; the 10-frame numbers of both rigs are in
+bench/rig_calibration.py), its RESULT.json list, and a lens that cannot calibrate itself."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from core.geometry.rotations import angle_between_rotations
+from core.pipeline.multi_view.sequence import SequenceOptions
+from core.pipeline.rig.calibrate import RigCalibrationError, RigOptions, RigSensorInput, calibrate_rig, rig_json
+from core.pipeline.two_view.autocalibrate import TwoViewOptions
+from core.synthetic.matches import random_pixels_in_view_field
+from core.synthetic.rig_scene import rig_scene
+
+OPTIONS = RigOptions(SequenceOptions(structure="incremental", two_view=TwoViewOptions(sigma_px=0.5)), baseline=0.12)
+
+
+def sensors_of(scene):
+    return [RigSensorInput(c.view_field, scene.image_size, "fisheye") for c in scene.cameras]
+
+
+@pytest.fixture(scope="module")
+def stereo():
+    scene = rig_scene("stereo", n_frames=5, seed=0, max_inliers=70, frame_gap=2, n_surface=600, n_clutter=100)
+    return scene, calibrate_rig(sensors_of(scene), scene.lens_matches, scene.n_frames, scene.cross_matches, OPTIONS)
+
+
+def theta_error_deg(camera, truth) -> float:
+    r = np.linspace(0.0, truth.r_max, 200)
+    return float(np.degrees(np.abs(camera.theta_of_r(r) - truth.theta_of_r(r))).max())
+
+
+@pytest.mark.slow
+def test_the_stereo_rig_is_calibrated_from_its_own_frames(stereo):
+    scene, cal = stereo
+    truth, found = scene.sensor_from_rig[1], cal.sensors[1].sensor_from_rig
+    rotation_err = math.degrees(float(angle_between_rotations(found.R, truth.R)))
+    cos = found.center @ truth.center / (np.linalg.norm(found.center) * np.linalg.norm(truth.center))
+    direction_err = math.degrees(math.acos(min(1.0, float(cos))))
+    std = cal.sensors[1].std
+    # issue 21's goal is 0.05 deg for the rotation; the 1.5 deg the rig is turned by could not hide below it
+    assert rotation_err < 0.05
+    # the baseline's direction from 6 frames of a 12 cm rig: within three of its reported deviations (about 0.4 deg)
+    assert direction_err < 3 * std["baseline_direction_deg"] < 2.0
+    assert rotation_err < 4 * std["rotation_deg"]
+    # the scale is the baseline given; sensor 0 the reference
+    assert abs(np.linalg.norm(found.t) - 0.12) < 1e-12
+    assert np.allclose(cal.sensors[0].sensor_from_rig.R, np.eye(3)) and np.allclose(cal.sensors[0].sensor_from_rig.t, 0)
+    # each lens within 0.2 deg over its whole view field (its own many-view run alone reaches 0.07 / 0.24 deg here)
+    for k in range(2):
+        assert theta_error_deg(cal.sensors[k].camera, scene.cameras[k]) < 0.2, k
+    # sigma 0.5 px: the RMS of a maximum-likelihood fit is sigma sqrt((N - d) / N) (short tracks: d is large)
+    ba = cal.adjustment
+    expected = 0.5 * math.sqrt((ba.n_residuals - ba.n_free) / ba.n_residuals)
+    assert 0.85 * expected < cal.rms_reprojection_px < 1.15 * expected
+    assert cal.verdict.status == "good", cal.verdict
+    # the frame poses in the rig's unit: frame f's rig centre against the truth's, relative to frame 0
+    est = np.array([p.center for p in cal.rig_from_world])
+    true = np.array([p.center for p in scene.rig_from_world])
+    est_rel = (est - est[0]) @ cal.rig_from_world[0].R.T
+    true_rel = (true - true[0]) @ scene.rig_from_world[0].R.T
+    assert np.abs(est_rel - true_rel).max() < 0.01                      # metres, over a path of about 1.5 m
+
+
+def test_the_rig_json_carries_every_sensor_as_result_json_writes_cameras(stereo):
+    _, cal = stereo
+    rig = json.loads(json.dumps(rig_json(cal), allow_nan=False))
+    assert [s["sensor"] for s in rig] == [0, 1]
+    for s, sensor in zip(rig, cal.sensors):
+        R = np.array(s["R"])
+        assert R.shape == (3, 3) and np.allclose(R.T @ R, np.eye(3), atol=1e-9) and len(s["t"]) == 3
+        assert s["camera"] == sensor.camera.to_dict() and "view_field" in s["camera"]
+        assert np.array(s["theta_of_r"]).shape == (64, 2)
+        assert {"rotation_deg", "baseline_direction_deg", "baseline_length", "params"} <= set(s["std"])
+    assert rig[0]["R"] == np.eye(3).tolist() and rig[0]["t"] == [0.0, 0.0, 0.0]
+    assert 0 < rig[1]["std"]["rotation_deg"] < 0.05
+
+
+def test_a_lens_that_cannot_calibrate_itself_fails_the_rig_by_name():
+    scene = rig_scene("stereo", n_frames=4, seed=1, max_inliers=60, frame_gap=1, n_surface=300, n_clutter=50)
+    rng = np.random.default_rng(0)
+    vf = scene.cameras[0].view_field
+    noise = {key: np.concatenate([random_pixels_in_view_field(vf, 60, rng), random_pixels_in_view_field(vf, 60, rng)],
+                                 axis=1) for key in scene.lens_matches[0]}
+    with pytest.raises(RigCalibrationError, match="sensor 0: its own calibration failed"):
+        calibrate_rig(sensors_of(scene), [noise, scene.lens_matches[1]], scene.n_frames, None, OPTIONS)
