@@ -269,37 +269,34 @@ def _rig_problem(cameras, sensors, frames, tracks, points, valid, K: int, prior)
     raise RigCalibrationError("the rig's tracks keep projecting outside the lenses' domains at the start")
 
 
-def rig_motion_verdict(transforms: Sequence[RigTransform]) -> Verdict:
-    """The verdict on the frames' motion for each sensor's :class:`RigTransform` (k = 1, 2, ...): doubtful when the
-    largest rotation between two frames is under :data:`MIN_FRAME_ROTATION_DEG` or the rotation axes' spread under
-    :data:`MIN_AXIS_SPREAD` (the rig's rotation is then weakly determined), else good."""
+def rig_verdict(transforms: Sequence[RigTransform], stds: Sequence[dict] | None = None) -> Verdict:
+    """The verdict on each sensor k >= 1's rig transform from its :class:`RigTransform` (the frames' motion) and,
+    after the adjustment, its standard deviations ``stds[k]`` (:func:`core.optim.rig_ba.sensor_std`): doubtful when
+    the largest rotation between two frames is under :data:`MIN_FRAME_ROTATION_DEG`, when the rotation axes'
+    spread is under :data:`MIN_AXIS_SPREAD` (the rig's rotation is then weakly determined), or when the deviations
+    exceed :data:`DOUBTFUL_ROTATION_STD_DEG` / :data:`DOUBTFUL_DIRECTION_STD_DEG`; else good."""
     verdicts = []
     for k, tr in enumerate(transforms, start=1):
-        if tr.max_relative_rotation_deg < MIN_FRAME_ROTATION_DEG:
-            verdicts.append(Verdict(DOUBTFUL, (f"the frames barely rotate (at most {tr.max_relative_rotation_deg:.2f} "
-                                               f"deg between two frames, under {MIN_FRAME_ROTATION_DEG:g}): the rig "
-                                               f"transform of sensor {k} is weakly determined",)))
-        elif tr.axis_spread < MIN_AXIS_SPREAD:
-            verdicts.append(Verdict(DOUBTFUL, (f"the frames turn about one axis only (axis spread {tr.axis_spread:.3f},"
-                                               f" under {MIN_AXIS_SPREAD:g}): the rotation of sensor {k} about it is "
-                                               f"weakly determined",)))
+        turn, spread = tr.max_relative_rotation_deg, tr.axis_spread
+        if turn < MIN_FRAME_ROTATION_DEG:
+            reason = (f"the frames barely rotate (at most {turn:.2f} deg between two frames, under "
+                      f"{MIN_FRAME_ROTATION_DEG:g}): the rig transform of sensor {k} is weakly determined")
+        elif spread < MIN_AXIS_SPREAD:
+            reason = (f"the frames turn about one axis only (axis spread {spread:.3f}, under {MIN_AXIS_SPREAD:g}): the "
+                      f"rotation of sensor {k} about it is weakly determined")
         else:
-            verdicts.append(Verdict(GOOD, (f"the frames rotate by up to {tr.max_relative_rotation_deg:.1f} deg about "
-                                           f"axes of spread {tr.axis_spread:.2f}",)))
-    return combine(*verdicts)
-
-
-def _std_verdict(stds: Sequence[dict]) -> Verdict:
-    verdicts = []
-    for k, s in enumerate(stds[1:], start=1):
-        rot, direction = s["rotation_deg"], s["baseline_direction_deg"]
-        if not (rot <= DOUBTFUL_ROTATION_STD_DEG and direction <= DOUBTFUL_DIRECTION_STD_DEG):
-            verdicts.append(Verdict(DOUBTFUL, (f"sensor {k}'s rig transform is weakly determined: standard deviations "
-                                               f"{rot:.3g} deg (rotation) and {direction:.3g} deg (baseline direction), "
-                                               f"above {DOUBTFUL_ROTATION_STD_DEG:g} and {DOUBTFUL_DIRECTION_STD_DEG:g}",)))
-        else:
-            verdicts.append(Verdict(GOOD, (f"sensor {k}'s rig transform: standard deviations {rot:.3g} deg (rotation), "
-                                           f"{direction:.3g} deg (baseline direction)",)))
+            reason = ""
+        verdicts.append(Verdict(DOUBTFUL, (reason,)) if reason else
+                        Verdict(GOOD, (f"the frames rotate by up to {turn:.1f} deg about axes of spread {spread:.2f}",)))
+        if stds is None:
+            continue
+        rot, direction = stds[k]["rotation_deg"], stds[k]["baseline_direction_deg"]
+        words = (f"sensor {k}'s rig transform: standard deviations {rot:.3g} deg (rotation), {direction:.3g} deg "
+                 f"(baseline direction)")
+        weak = not (rot <= DOUBTFUL_ROTATION_STD_DEG and direction <= DOUBTFUL_DIRECTION_STD_DEG)
+        verdicts.append(Verdict(DOUBTFUL, (f"{words}, above {DOUBTFUL_ROTATION_STD_DEG:g} and "
+                                           f"{DOUBTFUL_DIRECTION_STD_DEG:g}: weakly determined",)) if weak
+                        else Verdict(GOOD, (words,)))
     return combine(*verdicts)
 
 
@@ -410,7 +407,7 @@ def calibrate_rig(sensors: Sequence[RigSensorInput], lens_matches: Sequence[Mapp
                   "inliers": int(ba.inlier_mask.sum()), "points3d": int(len(ba.points3d)),
                   "iterations": ba.iterations, "termination": ba.termination,
                   "rotation_change_deg": [float(v) for v in turned[1:]]})
-    verdict = combine(*lens_verdicts, rig_motion_verdict(transforms), _std_verdict(stds))
+    verdict = combine(*lens_verdicts, rig_verdict(transforms, stds))
     sensors_out = tuple(SensorCalibration(k, ba.cameras[k], ba.sensor_from_rig[k], stds[k], lenses[k])
                         for k in range(K))
     reporter.update(1.0, f"rig calibrated: {K} sensors, {F} frames, RMS {ba.rms_px:.3f} px")

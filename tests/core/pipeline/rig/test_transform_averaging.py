@@ -11,7 +11,7 @@ import pytest
 
 from core.geometry.rotations import angle_between_rotations, random_rotations, so3_exp, so3_log
 from core.geometry.transforms import Rigid3
-from core.pipeline.rig.calibrate import rig_motion_verdict
+from core.pipeline.rig.calibrate import rig_verdict
 from core.pipeline.rig.transform_averaging import RigTransformError, rig_transform, rotation_mean
 from core.synthetic.rig_scene import rig_scene
 
@@ -47,7 +47,7 @@ def test_the_rig_comes_back_from_poses_in_two_worlds_and_scales(name):
     assert np.allclose(found.t / 2.5, truth.t, atol=1e-9)               # in lens 0's unit
     assert found.mu == pytest.approx(2.5 / 0.3, rel=1e-9)
     assert found.rotation_residual_deg.max() < 1e-9
-    assert rig_motion_verdict([found]).status == "good"
+    assert rig_verdict([found]).status == "good"
 
 
 def test_noisy_lens_poses_give_the_rig_within_their_noise():
@@ -76,10 +76,10 @@ def test_frames_turning_about_one_axis_or_not_at_all_are_called_so():
     yaw = [Rigid3(so3_exp([0.0, a, 0.0]), rng.normal(size=3)) for a in np.radians([0, 15, 30, 45, 60])]
     found = rig_transform(yaw, [X @ p for p in yaw])
     assert found.axis_spread < 1e-6
-    verdict = rig_motion_verdict([found])
+    verdict = rig_verdict([found])
     assert verdict.status == "doubtful" and "one axis" in verdict.reasons[0]
     small = [Rigid3(so3_exp(np.radians(0.5) * rng.normal(size=3)), rng.normal(size=3)) for _ in range(5)]
-    assert "barely rotate" in rig_motion_verdict([rig_transform(small, [X @ p for p in small])]).reasons[0]
+    assert "barely rotate" in rig_verdict([rig_transform(small, [X @ p for p in small])]).reasons[0]
     still = [Rigid3(np.eye(3), rng.normal(size=3)) for _ in range(4)]
     with pytest.raises(RigTransformError, match="did not rotate"):
         rig_transform(still, [X @ p for p in still])
