@@ -158,10 +158,14 @@ def _checked_matches(lens_matches, cross_matches, K: int, F: int):
         for key, m in dict(d).items():
             i, j = (int(v) for v in key)
             m = np.asarray(m, float)
-            if not (0 <= i < j < F):
-                raise InputError(f"sensor {k}: the frame pair {key!r} is not (i, j) with 0 <= i < j < {F}")
+            if not (0 <= i < F and 0 <= j < F and i != j):
+                raise InputError(f"sensor {k}: the frame pair {key!r} is not two distinct frames of {F}")
             if m.ndim != 2 or m.shape[1] != 4 or not np.all(np.isfinite(m)):
                 raise InputError(f"sensor {k}, frames ({i}, {j}): matches must be finite (N, 4), got {m.shape}")
+            if i > j:                                           # the engines take (i, j) with i < j
+                i, j, m = j, i, m[:, [2, 3, 0, 1]]
+            if (i, j) in out:
+                raise InputError(f"sensor {k}: the frame pair ({i}, {j}) is given twice")
             out[(i, j)] = m
         lens.append(out)
     cross = {}
@@ -305,8 +309,8 @@ def calibrate_rig(sensors: Sequence[RigSensorInput], lens_matches: Sequence[Mapp
                   n_frames: int, cross_matches: Mapping[tuple[int, int, int], np.ndarray] | None = None,
                   options: RigOptions | None = None, reporter: Reporter = NULL_REPORTER) -> RigCalibration:
     """Calibrate a rig of K >= 2 sensors from ``n_frames`` frames (module docstring): ``sensors`` K
-    :class:`RigSensorInput`, ``lens_matches`` per sensor {(frame i, frame j): (N, 4) px} (i < j, outliers
-    allowed), ``cross_matches`` {(frame, sensor a, sensor b): (N, 4) [x_a, y_a, x_b, y_b]} (optional). Returns a
+    :class:`RigSensorInput`, ``lens_matches`` per sensor {(frame i, frame j): (N, 4) [x_i, y_i, x_j, y_j] px}
+    (outliers allowed), ``cross_matches`` {(frame, sensor a, sensor b): (N, 4) [x_a, y_a, x_b, y_b]} (optional). Returns a
     :class:`RigCalibration`; raises InputError for bad input and RigCalibrationError when a lens's own calibration,
     the rig transform or the adjustment fails (the message names the sensor)."""
     t_start = time.perf_counter()
@@ -418,13 +422,15 @@ def calibrate_rig(sensors: Sequence[RigSensorInput], lens_matches: Sequence[Mapp
 
 def rig_json(calibration: RigCalibration) -> list[dict]:
     """The ``"rig"`` list of RESULT.json: per sensor {"sensor": k, "R": 3x3, "t": [3] (sensor_from_rig, X_sensor =
-    R X_rig + t; sensor 0 the identity), "camera": the camera dict of RESULT.json (with its view field),
+    R X_rig + t; sensor 0 the identity), "view_field": the sensor's view field (its own image coordinates, after
+    the adjustment), "camera": the camera dict of RESULT.json (with that view field),
     "theta_of_r": [[r, theta], ...] (64 samples, px and rad, as RESULT.json's), "std": {"rotation_deg",
     "baseline_direction_deg", "baseline_length", "params"}}."""
     out = []
     for s in calibration.sensors:
         out.append({"sensor": int(s.sensor), "R": [[float(v) for v in row] for row in s.sensor_from_rig.R],
-                    "t": [float(v) for v in s.sensor_from_rig.t], "camera": s.camera.to_dict(),
+                    "t": [float(v) for v in s.sensor_from_rig.t], "view_field": s.camera.view_field.to_dict(),
+                    "camera": s.camera.to_dict(),
                     "theta_of_r": [[float(r), float(th)] for r, th in s.camera.theta_of_r_table(64)],
                     "std": {k: (dict(v) if isinstance(v, dict) else float(v)) for k, v in s.std.items()}})
     return out

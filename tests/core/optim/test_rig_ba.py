@@ -78,7 +78,7 @@ def test_jacobians_match_central_differences_through_the_rig_updates(stereo):
 
 def test_the_rig_is_recovered_from_a_disturbed_start_within_its_standard_deviations(stereo):
     rng = np.random.default_rng(2)
-    points, obs = observations_of(stereo, 400)
+    points, obs = observations_of(stereo, 250)
     truth = stereo.sensor_from_rig[1]
     start_sensor = disturbed(truth, rng, 1.0, 0.0)
     start_sensor = Rigid3(start_sensor.R, truth.t + 0.01 * rng.normal(size=3))

@@ -74,7 +74,7 @@ def test_the_rig_json_carries_every_sensor_as_result_json_writes_cameras(stereo)
     for s, sensor in zip(rig, cal.sensors):
         R = np.array(s["R"])
         assert R.shape == (3, 3) and np.allclose(R.T @ R, np.eye(3), atol=1e-9) and len(s["t"]) == 3
-        assert s["camera"] == sensor.camera.to_dict() and "view_field" in s["camera"]
+        assert s["camera"] == sensor.camera.to_dict() and s["view_field"] == s["camera"]["view_field"]
         assert np.array(s["theta_of_r"]).shape == (64, 2)
         assert {"rotation_deg", "baseline_direction_deg", "baseline_length", "params"} <= set(s["std"])
     assert rig[0]["R"] == np.eye(3).tolist() and rig[0]["t"] == [0.0, 0.0, 0.0]
