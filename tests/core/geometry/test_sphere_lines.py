@@ -8,10 +8,10 @@ import pytest
 from core.errors import InputError
 from core.geometry.lines import LineGeometryError
 from core.geometry.sphere_lines import angular_residuals, fit_great_circle, interpretation_normals
-from core.optim.bundle import BundleProblem
+from core.optim.bundle import BundleOptions, BundleProblem
 from core.optim.line_params import line_plus, line_values
 from core.optim.bundle import pose_plus
-from core.optim.sphere_line_ba import (SphereLineBAOptions, SphereLineEvaluator, bundle_adjust_points_and_lines,
+from core.optim.sphere_line_ba import (LinePixels, SphereLineBAOptions, SphereLineEvaluator, adjust_points_and_lines,
                                        bundle_adjust_sphere_lines, pixel_residuals)
 from core.solvers.sphere_line_triangulation import (RayObservations, SphereTriangulationOptions,
                                                     triangulate_lines_from_rays)
@@ -174,18 +174,45 @@ def test_angular_mle_is_not_below_the_pixel_mle(noisy):
     assert ang_px >= px.rms * (1 - 1e-9)
 
 
-def test_points_and_lines_together_reach_the_lower_bound(noisy):
+def test_points_lines_and_lens_together_reach_the_lower_bound(noisy):
+    """The joint adjustment (lens, poses, points, lines) from perturbed poses, points and lens: the RMS over every
+    residual is the ML lower bound sigma sqrt((N - d) / N), and the lens comes back near the truth."""
     s = noisy
     rng = np.random.default_rng(8)
     t0 = s.t + 0.01 * rng.normal(size=s.t.shape)
     t0[0] = s.t[0]
     points0 = s.points + 0.02 * rng.normal(size=s.points.shape)
-    problem = BundleProblem(s.camera, [Rigid3(R, t) for R, t in zip(s.R, t0)], points0, s.point_obs)
+    n_lens = len(s.camera.params)
+    lens0 = s.camera.with_full_params(s.camera.full_params * np.r_[np.full(n_lens, 1.02), 1.0, 1.0])
+    problem = BundleProblem(lens0, [Rigid3(R, t) for R, t in zip(s.R, t0)], points0, s.point_obs)
     start = triangulate_lines_from_rays(s.R, t0, s.obs).lines
-    res = bundle_adjust_points_and_lines(problem, s.obs, start)
-    N = res.n_residuals
-    d = 4 * len(s.lines) + 3 * len(s.points) + 6 * len(s.R) - 7
-    assert N == 2 * len(s.point_obs) + s.obs.line.size and res.n_free == d
-    rms_all = np.sqrt(np.mean(res.lm.residuals ** 2))
+    options = BundleOptions(loss="linear", freeze_intrinsics=("centre",), pose_std=False)
+    res = adjust_points_and_lines(problem, LinePixels(s.obs.line, s.obs.view, s.pixels), start, options)
+    N = 2 * len(s.point_obs) + s.obs.line.size
+    d = 4 * len(s.lines) + 3 * len(s.points) + 6 * len(s.R) - 7 + n_lens
+    rms_all = np.sqrt((res.rms_points_px ** 2 * 2 * len(s.point_obs) + res.rms_lines_px ** 2 * s.obs.line.size) / N)
+    assert res.point_inliers.all() and res.line_inliers.all()
     assert abs(rms_all / (s.sigma * np.sqrt((N - d) / N)) - 1) < 0.05
-    assert res.rms_points_px < 1.1 * s.sigma and res.rms < 1.1 * s.sigma
+    r = np.linspace(0.0, s.camera.r_max, 50)
+    theta_error = np.degrees(np.abs(res.cameras[0].theta_of_r(r) - s.camera.theta_of_r(r))).max()
+    start_error = np.degrees(np.abs(lens0.theta_of_r(r) - s.camera.theta_of_r(r))).max()
+    assert theta_error < 0.2 < start_error
+
+
+def test_joint_adjustment_of_exact_data_is_exact(exact):
+    """Noise-free points and lines seen through the true lens: the joint adjustment stays at the truth (no bias of
+    the line residual's normalisation), with the lens free."""
+    s = exact
+    problem = BundleProblem(s.camera, [Rigid3(R, t) for R, t in zip(s.R, s.t)], s.points, s.point_obs)
+    res = adjust_points_and_lines(problem, LinePixels(s.obs.line, s.obs.view, s.pixels), s.lines,
+                                  BundleOptions(loss="cauchy", freeze_intrinsics=("centre",)))
+    assert res.rms_points_px < 1e-8 and res.rms_lines_px < 1e-8
+    assert np.allclose(res.cameras[0].params, s.camera.params, rtol=1e-8)
+    assert _same_line(res.lines, s.lines).max() < 1e-7      # a sine: sqrt of the rounding of its square
+
+
+def test_joint_adjustment_rejects_lines_of_the_wrong_shape(exact):
+    s = exact
+    problem = BundleProblem(s.camera, [Rigid3(R, t) for R, t in zip(s.R, s.t)], s.points, s.point_obs)
+    with pytest.raises(InputError, match="lines0"):
+        adjust_points_and_lines(problem, LinePixels(s.obs.line, s.obs.view, s.pixels), s.lines[:-1])
