@@ -548,9 +548,15 @@ def _describe_multi_view(base: dict, after: TwoViewContext) -> StepResult:
                                "observations": int(len(result.observation_inlier))})
 
 
+#: the joint adjustment's numbers the line step keeps (its record in RESULT.json's ``lines.joint``)
+_JOINT_NUMBERS = ("kept", "points_rms_px_before", "points_rms_px_after", "theta_change_deg", "line_rms_px_before",
+                  "line_rms_px_after")
+
+
 def _describe_lines(base: dict, after: TwoViewContext) -> StepResult:
-    """The line step: the count, the rejections and why, the residual of each line (its histogram) and the angles
-    between the 3D lines (:func:`core.pipeline.lines.multi_view_lines.line_angle_statistics`)."""
+    """The line step: the count, the rejections and why, the joint adjustment with the points (kept or why not, the
+    points' RMS before and after), the residual of each line (its histogram) and the angles between the 3D lines
+    (:func:`core.pipeline.lines.multi_view_lines.line_angle_statistics`)."""
     updated, doc = after.lines
     info = doc["lines"]
     if "error" in info:
@@ -569,8 +575,12 @@ def _describe_lines(base: dict, after: TwoViewContext) -> StepResult:
                                            for k, v in rejected.items())))
     if own:
         lines.append(f"{own} line tracks of the project have no 3D segment (rejected, or seen in fewer than two posed views)")
+    joint = info.get("joint", {})
+    if joint.get("reason"):
+        lines.append(f"joint adjustment with the points: {joint['reason']}")
     numbers = {"lines3d": n, "rms_px": info["rms_px"], "candidate_tracks": info["candidate_tracks"],
-               **{f"rejected_{k}": v for k, v in info["rejected"].items()}}
+               **{f"rejected_{k}": v for k, v in info["rejected"].items()},
+               **{f"joint_{k}": v for k, v in joint.items() if k in _JOINT_NUMBERS and v is not None}}
     segments = np.asarray(info["segments"], float).reshape(-1, 6)
     if n >= 2:
         angles = line_angle_statistics(segments[:, 3:] - segments[:, :3])
@@ -581,7 +591,7 @@ def _describe_lines(base: dict, after: TwoViewContext) -> StepResult:
                      + f"; {angles['near_perpendicular_pairs']} near-perpendicular pairs, "
                      + (f"median {perp:.2f}° from 90°" if perp is not None else "none"))
         numbers.update({k: v for k, v in angles.items() if v is not None})
-    cam = updated.calibration             # the lens the lines were triangulated with (held fixed)
+    cam = updated.calibration             # the lens of the lines: the joint one where it was kept
     return StepResult(**base, status="done", message="\n".join(lines), model=cam.model.name, params=_params(cam),
                       theta_of_r=cam.theta_of_r_table(64), fov_deg=_fov_deg(cam),
                       residuals_px=np.asarray(info["line_rms_px"], float),

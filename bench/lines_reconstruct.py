@@ -28,23 +28,25 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import sys
 import tempfile
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")   # one BLAS thread, as bench/ba.py (a shared 2-core box)
+
+import numpy as np  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from bench.noncentral_room import similarity_align  # noqa: E402
 from core.cameras.registry import camera_from_dict  # noqa: E402
-from core.io.images import read_image  # noqa: E402
 from core.io.project import images_in_folder, load_project, new_project  # noqa: E402
-from core.pipeline.lines.multi_view_lines import LineStageOptions, reconstruct_project_lines  # noqa: E402
+from core.pipeline.lines.multi_view_lines import PointAdjustment, add_project_lines  # noqa: E402
 from core.pipeline.multi_view.sequence import SequenceOptions  # noqa: E402
 from core.pipeline.multi_view.sequence_project import reconstruct_project  # noqa: E402
 from core.pipeline.two_view.autocalibrate import TwoViewOptions  # noqa: E402
@@ -143,27 +145,63 @@ def edge_errors(segments: np.ndarray, truth: RoomTruth) -> list[dict]:
     return out
 
 
+def theta_error_deg(camera, truth) -> float:
+    """Largest |θ(r) - θ_true(r)| (deg) over r in [0, r_max] of the true camera (its precalibrated radii)."""
+    r = np.linspace(0.0, truth.r_max, 200)
+    return float(np.degrees(np.max(np.abs(camera.theta_of_r(r) - truth.theta_of_r(r)))))
+
+
+def run_lines(project, result) -> tuple[object, dict, float]:
+    """The line stage as ``omnisfm reconstruct`` runs it after the points (add_project_lines with the point
+    adjustment of COMMAND and ``result``): (the project, RESULT.json's line keys, seconds)."""
+    t0 = time.perf_counter()
+    updated, doc = add_project_lines(project, adjustment=PointAdjustment.of_sequence(COMMAND, result))
+    return updated, doc, time.perf_counter() - t0
+
+
+def joint_lines(joint: dict, bound_px: float) -> list[str]:
+    """The joint adjustment's numbers: kept or not, the points' RMS before / after, the lines' RMS against the
+    points' noise bound (their RMS after the points-only adjustment)."""
+    ratio = joint["line_rms_px_after"] / bound_px if bound_px > 0 else float("inf")
+    return [f"  joint adjustment kept: {joint['kept']} ({joint['reason']}); {joint['iterations']} iterations, "
+            f"{joint['seconds']:.1f} s",
+            f"  points RMS points-only {joint['points_rms_px_before']:.4f} px -> joint "
+            f"{joint['points_rms_px_after']:.4f} px; theta(r) moved by {joint['theta_change_deg']:.3f} deg",
+            f"  line RMS (poses fixed) {joint['line_rms_px_before']:.4f} px -> joint {joint['line_rms_px_after']:.4f} "
+            f"px = {ratio:.2f} x the points' noise bound {bound_px:.4f} px"]
+
+
 def room_report(name: str) -> None:
-    """Reconstruct a copy of a rendered sample (points from its tracks), then its lines; print the edge scores."""
+    """Reconstruct a copy of a rendered sample (points from its tracks), then its lines (with the joint
+    adjustment); print θ(r) and the point RMS points-only against joint, and the edge scores."""
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp) / name
         shutil.copytree(SAMPLES / name, folder)
         project = load_project(folder)
         t0 = time.perf_counter()
-        _, project = reconstruct_project(project, COMMAND)
+        result, project = reconstruct_project(project, COMMAND)
         t_points = time.perf_counter() - t0
-        updated, lines = reconstruct_project_lines(project)
+        updated, doc, t_lines = run_lines(project, result)
+        info, joint = doc["lines"], doc["lines"]["joint"]
         truth = room_truth(SAMPLES / name)
+        true_camera = camera_from_dict(json.loads((SAMPLES / name / "ground_truth.json").read_text())["camera"])
         s, R, t = to_truth_frame(updated)
-        ends = np.concatenate([s * lines.segments[:, :3] @ R.T + t, s * lines.segments[:, 3:] @ R.T + t], axis=1)
+        segments = np.asarray(info["segments"], float).reshape(-1, 6)
+        ends = np.concatenate([s * segments[:, :3] @ R.T + t, s * segments[:, 3:] @ R.T + t], axis=1)
         errors = edge_errors(ends, truth)
     found = [e for e in errors if e["angle_deg"] is not None]
     good = [e for e in found if e["angle_deg"] <= DIRECTION_DEG and e["endpoint"] <= ENDPOINT_FRACTION]
     angles = np.array([e["angle_deg"] for e in found]) if found else np.zeros(0)
     end_err = np.array([e["endpoint"] for e in found]) if found else np.zeros(0)
-    print(f"{name}: {len(updated.images)} views, {len(lines)} segments, line RMS {lines.overall_rms_px:.3f} px, "
-          f"rejected {lines.rejected}; points {t_points:.1f} s, lines {lines.seconds:.1f} s "
-          f"(+{100 * lines.seconds / t_points:.0f} %)")
+    print(f"{name}: {len(updated.images)} views, {info['lines3d']} segments, line RMS {info['rms_px']:.3f} px, "
+          f"rejected {info['rejected']}; points {t_points:.1f} s, lines {t_lines:.1f} s "
+          f"(+{100 * t_lines / t_points:.0f} %)")
+    if "kept" in joint and "camera" in joint:
+        print("\n".join(joint_lines(joint, joint["points_rms_px_before"])))
+        print(f"  theta(r) error against the truth: points-only {theta_error_deg(project.calibration, true_camera):.3f}"
+              f" deg, joint {theta_error_deg(camera_from_dict(joint['camera']), true_camera):.3f} deg")
+    else:
+        print(f"  joint adjustment: {joint}")
     print(f"  visible true edges (> {MIN_EDGE_PX:.0f} px in two views): {len(errors)}; a segment along it: "
           f"{len(found)} ({100 * len(found) / max(len(errors), 1):.0f} %); direction <= {DIRECTION_DEG} deg and end "
           f"points <= {100 * ENDPOINT_FRACTION:.0f} %: {len(good)} ({100 * len(good) / max(len(errors), 1):.0f} %)")
@@ -215,7 +253,12 @@ def identify_grid_lines(project, tracks, boards, tol_deg: float = 0.5) -> dict[i
 
 
 def fisheye2_report(n_images: int = 15) -> None:
-    """Reconstruct a fresh folder of the fisheye2 images, then its lines; the board's grid lines among them."""
+    """Reconstruct a fresh folder of the fisheye2 images, then its lines (with the joint adjustment); θ(r)
+    points-only and joint against OCamCalib's, and the board's grid lines among the lines."""
+    from bench.colmap_side_by_side import error_stats, judged_pixels, theta_deg
+    from core.io.ocamcalib import read_ocamcalib
+    from core.scene.tracks import LineTracks
+
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp) / "fisheye2"
         folder.mkdir()
@@ -223,16 +266,29 @@ def fisheye2_report(n_images: int = 15) -> None:
             shutil.copy(FISHEYE2 / f"Fisheye2_{k}.jpg", folder)
         project = new_project(folder, images_in_folder(folder))
         t0 = time.perf_counter()
-        _, project = reconstruct_project(project, COMMAND)
+        result, project = reconstruct_project(project, COMMAND)
         t_points = time.perf_counter() - t0
-        updated, lines = reconstruct_project_lines(project)
+        updated, doc, t_lines = run_lines(project, result)
+    info, joint = doc["lines"], doc["lines"]["joint"]
+    segments = np.asarray(info["segments"], float).reshape(-1, 6)
+    row = {tid: m for m, tid in enumerate(info["track_ids"])}
+    tracks = LineTracks(updated.lines.obs[np.isin(updated.lines.obs[:, 0], info["track_ids"])])
     boards = grid_lines_in_images()
-    grid = identify_grid_lines(updated, lines.tracks, boards)
-    directions = {tid: (lines.segments[tid, 3:] - lines.segments[tid, :3]) for tid in grid}
+    grid = identify_grid_lines(updated, tracks, boards)
+    directions = {tid: (segments[row[tid], 3:] - segments[row[tid], :3]) for tid in grid}
     keys = sorted(set(grid.values()))
-    print(f"fisheye2: {n_images} views, {len(lines)} segments, line RMS {lines.overall_rms_px:.3f} px, rejected "
-          f"{lines.rejected}; points {t_points:.1f} s, lines {lines.seconds:.1f} s "
-          f"(+{100 * lines.seconds / t_points:.0f} %)")
+    print(f"fisheye2: {n_images} views, {info['lines3d']} segments, line RMS {info['rms_px']:.3f} px, rejected "
+          f"{info['rejected']}; points {t_points:.1f} s, lines {t_lines:.1f} s (+{100 * t_lines / t_points:.0f} %)")
+    if "camera" in joint:
+        ocam = read_ocamcalib(FISHEYE2 / "calib_results.txt")
+        pixels = judged_pixels(ocam)
+        reference = theta_deg(ocam.pixels_to_rays(pixels))
+        print("\n".join(joint_lines(joint, joint["points_rms_px_before"])))
+        for label, cam in (("points-only", project.calibration), ("joint", camera_from_dict(joint["camera"]))):
+            med, mx = error_stats(theta_deg(cam.pixels_to_rays(pixels)), reference)
+            print(f"  theta against OCamCalib, {label}: median {med:.3f} deg, max {mx:.3f} deg")
+    else:
+        print(f"  joint adjustment: {joint}")
     print(f"  board grid lines reconstructed: {len(keys)} distinct of 18 ({len(grid)} segments): {keys}")
     parallel, crossing = [], []
     tids = list(grid)

@@ -2,7 +2,9 @@
 (``docs/conventions.md``; the pipeline is :mod:`core.pipeline.multi_view.sequence`, then, from a project and
 unless ``--no-lines``, the line stage of :mod:`core.pipeline.lines.multi_view_lines`).
 
-From a project the result is saved into the project (calibration, reconstruction, log; atomically per file)
+From a project the result is saved into the project (calibration, reconstruction, log; atomically per file; where
+the joint adjustment of the points and the lines is kept, RESULT.json's camera, theta_of_r, poses and
+rms_reprojection_px are its, the points-only RMS in ``lines.joint``)
 and, with ``--out``, written as RESULT.json; with ``--pairs`` only to ``--out`` (or stdout). Exit codes: 2 bad
 input (one ``error:`` line naming the file or value), 3 estimation failed or its verdict failed (doubtful too
 with ``--strict``, e.g. "the calibration is not trustworthy": the view fields, the centre or the pairs' own
@@ -258,10 +260,20 @@ def run(args: argparse.Namespace) -> int:
     doc = sequence_result_to_json(result, names)
     refusal = verdict_refusal(result.verdict, args.strict)
     if args.project is not None and not args.no_lines and refusal is None:
-        from core.pipeline.lines.multi_view_lines import add_project_lines
+        from core.pipeline.lines.multi_view_lines import PointAdjustment, add_project_lines
 
-        updated, lines_json = add_project_lines(updated, reporter)
+        updated, lines_json = add_project_lines(updated, reporter,
+                                                adjustment=PointAdjustment.of_sequence(options, result))
         doc.update(lines_json)
+        joint = lines_json["lines"].get("joint", {})
+        if joint.get("kept"):          # the lens, poses and points the project now holds
+            from dataclasses import replace
+
+            rec = updated.reconstruction
+            joint_result = replace(result, camera=updated.calibration, poses=rec.cams_from_world,
+                                   rms_reprojection_px=float(joint["points_rms_px_after"]))
+            doc.update({k: v for k, v in sequence_result_to_json(joint_result, names).items()
+                        if k in ("camera", "theta_of_r", "poses", "rms_reprojection_px")})
     try:
         json.dumps(doc, allow_nan=False)
     except ValueError as exc:

@@ -13,7 +13,9 @@ Each criterion below states its threshold and why; a reason is a sentence that n
 * :func:`motion` -- parallax: a static or rotation-only camera cannot be calibrated by the epipolar geometry;
 * :func:`coverage` -- the inliers' coverage of the view field;
 * :func:`theta_against_pairs` -- a many-view θ(r) that the pairs' own calibrations do not support;
-* :func:`not_trustworthy` -- the one verdict that gathers the evidence against a calibration.
+* :func:`not_trustworthy` -- the one verdict that gathers the evidence against a calibration;
+* :func:`lines_verdict` -- the 3D lines: their count, the fraction rejected, their residuals against the points'
+  noise and whether the joint adjustment with the points was kept.
 """
 
 from __future__ import annotations
@@ -268,8 +270,57 @@ def not_trustworthy(reasons) -> Verdict:
     return Verdict(DOUBTFUL, ("the calibration is not trustworthy: " + "; ".join(reasons),))
 
 
+# ---- 3D lines ----------------------------------------------------------------------------------------------
+#: a line stage that rejects more than this fraction of its candidate line tracks is doubtful: most of what was
+#: matched is not one 3D line (a wrong calibration or poses make true matches disagree); measured: the rendered
+#: samples and the real fish-eye sequence reject under a third
+LINES_REJECTED_DOUBTFUL = 0.5
+#: the lines are doubtful when their RMS pixel distance exceeds this many times the points' noise bound (the
+#: points' RMS reprojection error, the ML estimate of their noise): edge pixels located as well as the points lie
+#: at about the bound (bench/lines_reconstruct.py), arcs that are not the image of one 3D line lie further
+LINE_RMS_FACTOR = 2.0
+#: a points' RMS under this fraction of the assumed pixel noise measures no noise (noise-free tracks, e.g. of a
+#: rendered sample); the assumed noise is then the bound
+MEASURED_NOISE_FRACTION = 0.1
+
+
+def lines_verdict(n_lines: int, n_candidates: int, n_rejected: int, line_rms_px: float, point_rms_px: float,
+                  sigma_px: float, joint_kept: bool | None = None, joint_reason: str = "") -> Verdict:
+    """The 3D lines of a reconstruction: failed without any (``n_candidates`` line tracks, ``n_rejected`` of them
+    rejected); doubtful when more than :data:`LINES_REJECTED_DOUBTFUL` of the candidates were rejected, when the
+    lines' RMS ``line_rms_px`` exceeds :data:`LINE_RMS_FACTOR` times the points' noise bound (``point_rms_px``,
+    or the assumed noise ``sigma_px`` where the points measure none: :data:`MEASURED_NOISE_FRACTION`), or when
+    the joint adjustment with the points was refused (``joint_kept`` False; None: not run) for ``joint_reason``."""
+    if n_candidates < 0 or not 0 <= n_rejected <= max(n_candidates, 0) or n_lines < 0:
+        raise VerdictError(f"lines_verdict needs 0 <= rejected <= candidates and lines >= 0, got {n_lines} lines, "
+                           f"{n_rejected} of {n_candidates} rejected")
+    if n_lines == 0:
+        return Verdict(FAILED, (f"no 3D line: {n_rejected} of {n_candidates} line tracks were rejected"
+                                if n_candidates else "no 3D line: no line was matched between the images",))
+    verdicts = []
+    fraction = n_rejected / n_candidates if n_candidates else 0.0
+    words = f"{n_lines} 3D lines; {n_rejected} of {n_candidates} line tracks rejected ({100 * fraction:.0f} %)"
+    verdicts.append(Verdict(DOUBTFUL, (f"{words}, over {100 * LINES_REJECTED_DOUBTFUL:.0f} %: most matched lines "
+                                       f"are not one 3D line",)) if fraction > LINES_REJECTED_DOUBTFUL
+                    else Verdict(GOOD, (words,)))
+    measured = point_rms_px >= MEASURED_NOISE_FRACTION * sigma_px
+    bound = point_rms_px if measured else sigma_px
+    source = "the points' RMS" if measured else "the assumed noise (the points measure none)"
+    ratio = line_rms_px / bound
+    fit = (f"the lines' RMS {line_rms_px:.3f} px is {ratio:.2f} x the points' noise bound {bound:.3f} px "
+           f"({source})")
+    verdicts.append(Verdict(DOUBTFUL, (f"{fit}, over {LINE_RMS_FACTOR:g} x: the edges do not lie on the lines' "
+                                       f"images",)) if not ratio <= LINE_RMS_FACTOR else Verdict(GOOD, (fit,)))
+    if joint_kept is False:
+        verdicts.append(Verdict(DOUBTFUL, (f"the lines disagree with the points: {joint_reason}",)))
+    elif joint_kept:
+        verdicts.append(Verdict(GOOD, (joint_reason,)))
+    return combine(*verdicts)
+
+
 __all__ = ["DOUBTFUL", "DOUBTFUL_NFA", "FAILED", "FIT_LOSS", "GOOD", "LOOP_GAP_DOUBTFUL", "MAX_NFA",
            "ROTATION_NOISE_FACTOR", "STATUSES", "STILL_FRACTION", "STILL_PX", "Verdict", "VerdictError", "combine",
-           "coverage", "fit_against_previous", "inliers_against_chance", "loop_gap", "motion",
+           "coverage", "fit_against_previous", "inliers_against_chance", "lines_verdict", "loop_gap", "motion",
+           "LINES_REJECTED_DOUBTFUL", "LINE_RMS_FACTOR", "MEASURED_NOISE_FRACTION",
            "not_trustworthy", "theta_against_pairs", "undetermined_parameters", "PAIRS_THETA_FLOOR_DEG",
            "PAIRS_THETA_SIGMAS"]

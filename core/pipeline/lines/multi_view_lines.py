@@ -1,6 +1,7 @@
 """3D line segments of posed, calibrated images: detected, matched, triangulated on the ray sphere and adjusted.
 
-The line stage after the point reconstruction (poses cam_from_world and the lens held fixed):
+The line stage after the point reconstruction (steps 1-6 with its poses cam_from_world and lens held fixed, step 7
+adjusting them with the points):
 
 1. **Arcs.** Per image, the great-circle arcs of :func:`core.features.curved_segments.detect_great_circles`
    (edge chains inside the view field, grouped on the sphere through the calibrated camera), those of at
@@ -21,14 +22,19 @@ The line stage after the point reconstruction (poses cam_from_world and the lens
    QLIN2 on rays with pixel residuals (:func:`core.solvers.sphere_line_triangulation.triangulate_lines_from_rays`),
    the observations whose RMS pixel distance to the line's image exceeds ``max_residual_px`` dropped and the line
    triangulated again, then the maximum-likelihood line-only adjustment (orthonormal lines, Table 4;
-   :func:`core.optim.sphere_line_ba.bundle_adjust_sphere_lines` with the poses frozen). The points, poses and
-   lens are not changed, so θ(r) and the point residuals stay exactly those of the point reconstruction.
+   :func:`core.optim.sphere_line_ba.bundle_adjust_sphere_lines` with the poses frozen).
 5. **Rejection** (counted per reason in :attr:`LineReconstruction.rejected`): ``"residual"`` fewer than two
    observations within ``max_residual_px``; ``"weak_geometry"`` the views' planes cut at less than
    ``min_plane_angle_deg`` (a line along the baseline); ``"behind_camera"`` an end ray meets the line behind its
    camera or nearly parallel to it.
 6. **Segments**: each kept observation's end rays meet the line; the segment spans the part of the line seen by
    at least two views (the union of the pairwise overlaps of the views' intervals).
+7. **Joint adjustment** (:func:`adjust_with_points`): one bundle adjustment of the project's points and the lines
+   together (:func:`core.optim.sphere_line_ba.adjust_points_and_lines`: orthonormal lines, the lens, its
+   view-field centre where the point adjustment freed it, and the poses shared; the point adjustment's Cauchy loss,
+   gauge and squared refit on the inliers), then the segments of step 6 again. It is kept only when it does not
+   worsen the points by their own criteria (their RMS on the points-only inliers, θ(r)); else the points-only
+   result stays and the step's record says why.
 """
 
 from __future__ import annotations
@@ -107,7 +113,9 @@ class LineReconstruction:
     measured edge pixels to its image; n_views (L,); tracks: the kept observations (one arc's end pixels per
     image, rows [track_id, image, x0, y0, x1, y1]); rejected {reason: count}; arcs_per_image (n_images,);
     pair_matches {(i, j): count}; overall RMS px over every measured ray; seconds; source_index (L,) the index of
-    each line's track among the candidate tracks; n_rays (L,) the measured rays of each line."""
+    each line's track among the candidate tracks; n_rays (L,) the measured rays of each line; measured (n, 4)
+    the measured edge pixels [line (row of ``segments``), image, x, y] px behind those rays; joint: the record of
+    the joint adjustment with the points (:func:`adjust_with_points`; empty: not run)."""
 
     segments: np.ndarray
     lines: np.ndarray
@@ -123,6 +131,8 @@ class LineReconstruction:
     seconds: float
     source_index: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     n_rays: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    measured: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
+    joint: dict = field(default_factory=dict)
 
     def __len__(self) -> int:
         return len(self.segments)
@@ -391,10 +401,10 @@ def _observation_rms(lines: np.ndarray, obs: RayObservations, R: np.ndarray, t: 
 
 def _ray_observations(tracks: list[dict[int, int]], views: list[_ViewArcs], cameras: list[Camera],
                       n_rays: int) -> tuple[RayObservations, np.ndarray, list[tuple[int, int, int]]]:
-    """Rays of the tracks' arcs, the (track, view) observation index of each ray, and the observations
-    (track, view, arc) in that index order."""
+    """Rays of the tracks' arcs, the (track, view) observation index of each ray, the observations
+    (track, view, arc) in that index order and the pixels (n, 2) of the rays."""
     pairs = [(m, v, k) for m, track in enumerate(tracks) for v, k in sorted(track.items())]
-    line, view, rays, jac, index = [], [], [], [], []
+    line, view, rays, jac, index, pixels = [], [], [], [], [], []
     for p, (m, v, k) in enumerate(pairs):
         px = _subsample(views[v].pixels[k], n_rays)
         q, J = ray_pixel_jacobians(cameras[v], px)
@@ -403,17 +413,18 @@ def _ray_observations(tracks: list[dict[int, int]], views: list[_ViewArcs], came
         index.append(np.full(len(q), p))
         rays.append(q)
         jac.append(J)
+        pixels.append(np.asarray(px, float))
     obs = RayObservations(np.concatenate(line), np.concatenate(view), np.concatenate(rays), np.concatenate(jac))
-    return obs, np.concatenate(index), pairs
+    return obs, np.concatenate(index), pairs, np.concatenate(pixels)
 
 
 def _triangulate(tracks, views, cameras, R, t, options: LineStageOptions):
     """(lines (M, 6), observation RMS px (n_obs,), observations [(track, view, arc)], ray observations, their
-    observation index) of tracks with at least two views: QLIN2 on rays."""
-    obs, index, pairs = _ray_observations(tracks, views, cameras, options.rays_per_arc)
+    observation index, their pixels (n, 2)) of tracks with at least two views: QLIN2 on rays."""
+    obs, index, pairs, pixels = _ray_observations(tracks, views, cameras, options.rays_per_arc)
     tri = triangulate_lines_from_rays(R, t, obs, "qlin2", SphereTriangulationOptions(residual="pixel"))
     rms = _observation_rms(tri.lines, obs, R, t, index, len(pairs))
-    return tri.lines, rms, pairs, obs, index
+    return tri.lines, rms, pairs, obs, index, pixels
 
 
 def _check_poses(n: int, cameras: list[Camera], R: np.ndarray, t: np.ndarray) -> None:
@@ -493,7 +504,7 @@ def _lines_of_tracks(views, tracks, cameras, R, t, options: LineStageOptions, ar
     if not tracks:
         return _with_seconds(empty, start)
     for _ in range(2):                       # triangulate, drop the observations off the line, again
-        lines, rms, obs_pairs, _, _ = _triangulate(tracks, views, cameras, R, t, options)
+        lines, rms, obs_pairs, _, _, _ = _triangulate(tracks, views, cameras, R, t, options)
         kept: list[dict[int, int]] = [{} for _ in tracks]
         for (m, v, k), e in zip(obs_pairs, rms):
             if e <= options.max_residual_px:
@@ -507,7 +518,7 @@ def _lines_of_tracks(views, tracks, cameras, R, t, options: LineStageOptions, ar
             return _with_seconds(replace_rejected(empty, rejected), start)
         if not changed:
             break
-    lines, rms, obs_pairs, obs, index = _triangulate(tracks, views, cameras, R, t, options)
+    lines, rms, obs_pairs, obs, index, pixels = _triangulate(tracks, views, cameras, R, t, options)
     ba = bundle_adjust_sphere_lines(R, t, obs, lines, SphereLineBAOptions(refine_poses=False))
     lines = ba.lines
     rms = _observation_rms(lines, obs, R, t, index, len(obs_pairs))
@@ -542,11 +553,15 @@ def _lines_of_tracks(views, tracks, cameras, R, t, options: LineStageOptions, ar
         n_rays.append(int(ray_sel.sum()))
     overall = float(np.sqrt(np.mean(np.concatenate(
         [_ray_distances(lines[m], obs, obs.line == m, R, t) for m in keep_idx]) ** 2))) if len(keep_idx) else 0.0
+    row_of = np.full(len(tracks), -1, np.int64)
+    row_of[keep_idx] = np.arange(len(keep_idx))
+    on_kept = row_of[obs.line] >= 0
+    measured = np.column_stack([row_of[obs.line][on_kept], obs.view[on_kept], pixels[on_kept]]).astype(float)
     return LineReconstruction(segments[keep_idx], lines[keep_idx], np.arange(len(keep_idx), dtype=np.int64),
                               np.array(line_rms), np.array(n_views, np.int64),
                               LineTracks(np.array(rows, float).reshape(-1, 6)), rejected, arcs_per_image,
                               pair_matches, overall, empty.n_candidate_tracks, time.perf_counter() - start,
-                              source[keep_idx], np.array(n_rays, np.int64))
+                              source[keep_idx], np.array(n_rays, np.int64), measured)
 
 
 def _ray_distances(line: np.ndarray, obs: RayObservations, sel: np.ndarray, R: np.ndarray, t: np.ndarray):
@@ -588,6 +603,8 @@ def joined_lines(first: LineReconstruction, second: LineReconstruction) -> LineR
     shift = len(first)
     obs = second.tracks.obs.copy()
     obs[:, 0] += shift
+    measured = second.measured.copy()
+    measured[:, 0] += shift
     rays = np.concatenate([first.n_rays, second.n_rays])
     sq = np.concatenate([first.rms_px, second.rms_px]) ** 2
     overall = float(np.sqrt(np.sum(sq * rays) / np.sum(rays))) if rays.sum() else 0.0
@@ -601,7 +618,7 @@ def joined_lines(first: LineReconstruction, second: LineReconstruction) -> LineR
                    overall_rms_px=overall, n_candidate_tracks=first.n_candidate_tracks + second.n_candidate_tracks,
                    seconds=first.seconds + second.seconds,
                    source_index=np.concatenate([first.source_index, second.source_index + first.n_candidate_tracks]),
-                   n_rays=rays)
+                   n_rays=rays, measured=np.vstack([first.measured, measured]))
 
 
 #: two 3D lines whose directions are within this many degrees of 0° (90°) count as near-parallel
@@ -672,6 +689,7 @@ def reconstruct_project_lines(project, options: LineStageOptions = LineStageOpti
         images = [images[int(k)] for k in placed]
     R, t = rec.rotations()[placed], rec.translations()[placed]
     result = reconstruct_lines(images, cameras, R, t, options, pairs_to_match(len(placed)), reporter)
+    result = replace(result, measured=_in_project_images(result.measured, placed))
     obs = result.tracks.obs.copy()
     obs[:, 1] = placed[obs[:, 1].astype(np.int64)]
     own = _own_line_tracks(project.lines, obs)
@@ -682,6 +700,7 @@ def reconstruct_project_lines(project, options: LineStageOptions = LineStageOpti
     if own_tracks:
         reporter.update(1.0, f"triangulating the project's {len(own_tracks)} own line tracks")
         drawn = triangulate_line_tracks(cameras, R, t, own_tracks, options)
+        drawn = replace(drawn, measured=_in_project_images(drawn.measured, placed))
         dobs = drawn.tracks.obs.copy()
         dobs[:, 1] = placed[dobs[:, 1].astype(np.int64)]
         ids = own_ids[drawn.source_index]
@@ -692,6 +711,13 @@ def reconstruct_project_lines(project, options: LineStageOptions = LineStageOpti
     updated = replace(project, lines=LineTracks(np.vstack([own.obs, obs])),
                       reconstruction=replace(rec, lines3d=result.segments, line_track_ids=result.track_ids))
     return updated, result
+
+
+def _in_project_images(measured: np.ndarray, placed: np.ndarray) -> np.ndarray:
+    """Measured pixels (n, 4) [line, posed image position, x, y] with the positions made project image indices."""
+    out = measured.copy()
+    out[:, 1] = placed[out[:, 1].astype(np.int64)] if len(out) else out[:, 1]
+    return out
 
 
 def _posed_tracks(tracks: LineTracks, placed: np.ndarray, cameras: list[Camera]) -> tuple[np.ndarray, list[dict]]:
@@ -729,12 +755,253 @@ def _own_line_tracks(tracks: LineTracks, new_obs: np.ndarray) -> LineTracks:
     return LineTracks(tracks.obs[~np.isin(tracks.track_column, stale)])
 
 
-def add_project_lines(project, reporter: Reporter = NULL_REPORTER,
-                      options: LineStageOptions = LineStageOptions()) -> tuple[object, dict]:
-    """The line stage as ``omnisfm reconstruct`` runs it after the points: (the project with the line tracks,
-    the 3D segments and a "lines" step in its log; RESULT.json's line keys: ``lines3d`` (count) and ``lines``
-    (:meth:`LineReconstruction.summary` plus ``segments`` (L, 6) world, ``track_ids``, ``rms_px`` per line)).
-    A line stage that fails to estimate leaves the project without 3D segments and says why in
+# ---- the joint adjustment with the points ------------------------------------------------------------------
+#: the joint adjustment is kept when the points' RMS over the inliers of the points-only result grows by at most
+#: this fraction: lines that agree with the points move them by their noise only (the synthetic 5-view rooms of
+#: tests/core/sphere_line_scenes.py, sigma 0.5 px: +0.2 to +0.5 %), lines that disagree pull them further
+JOINT_POINT_RMS_SLACK = 0.02
+#: ... and when θ(r) moves by at most this many degrees anywhere in the view field (those rooms: up to 0.09 deg,
+#: either way against the truth, the noise of a 5-view calibration)
+JOINT_THETA_SLACK_DEG = 0.1
+
+
+@dataclass(frozen=True)
+class PointAdjustment:
+    """How the point reconstruction adjusted its points, which the joint adjustment repeats
+    (:func:`core.pipeline.multi_view.sequence.global_bundle`): the Cauchy scale ``loss_scale_sigmas`` x
+    ``sigma_px`` (px), the view-field centre free (``refine_centre``) with a prior of ``centre_std_px`` (None:
+    the detection's uncertainty, :func:`core.viewfield.joint.centre_std_px`), the lens parameters held at 0
+    (``lens_frozen``, indices of the calibration's params) and the iterations of each pass."""
+
+    sigma_px: float = 1.0
+    loss_scale_sigmas: float = 2.0
+    refine_centre: bool = False
+    centre_std_px: float | None = None
+    lens_frozen: tuple[int, ...] = ()
+    max_iterations: int = 50
+
+    def __post_init__(self) -> None:
+        for name in ("sigma_px", "loss_scale_sigmas"):
+            if not (np.isfinite(getattr(self, name)) and getattr(self, name) > 0):
+                raise InputError(f"{name} must be a number > 0, got {getattr(self, name)!r}")
+        if self.centre_std_px is not None and not (np.isfinite(self.centre_std_px) and self.centre_std_px > 0):
+            raise InputError(f"centre_std_px must be None or a number > 0, got {self.centre_std_px!r}")
+
+    @classmethod
+    def of_sequence(cls, options, result=None) -> "PointAdjustment":
+        """The adjustment of ``omnisfm reconstruct`` with :class:`core.pipeline.multi_view.sequence.SequenceOptions`
+        ``options``; ``result`` (its :class:`~core.pipeline.multi_view.sequence.SequenceResult`, None: unknown)
+        tells whether the centre was freed although the options did not ask (a lens without a boundary in view,
+        whose centre is a guess: :data:`core.pipeline.multi_view.sequence_project.GUESSED_CENTRE_STD_FRACTION`)."""
+        from core.pipeline.multi_view.sequence_project import GUESSED_CENTRE_STD_FRACTION
+
+        freed = result is not None and any("centre_std_px" in step for step in result.steps)
+        guessed = freed and not options.refine_centre and options.centre_prior_px is None
+        std = (GUESSED_CENTRE_STD_FRACTION * result.camera.view_field.r_max) if guessed else options.centre_prior_px
+        return cls(float(options.two_view.sigma_px), float(options.loss_scale_sigmas),
+                   bool(options.refine_centre or freed), None if std is None else float(std),
+                   tuple(result.lens_frozen) if result is not None else (), int(options.max_iterations))
+
+
+def _point_problem(project, placed: np.ndarray, adjustment: PointAdjustment):
+    """The project's points as a :class:`core.optim.bundle.BundleProblem` over the posed images ``placed``: the
+    observations of its reconstructed points flagged inliers (``point_inlier``, when it holds one flag per
+    observation), the points seen twice; and the indices (P',) of those points in ``reconstruction.points3d``."""
+    from core.optim.bundle import BundleProblem, CentrePrior, projectable_observations
+    from core.viewfield.joint import centre_std_px
+
+    rec = project.reconstruction
+    obs = project.points.obs
+    position = np.full(len(project.images), -1, np.int64)
+    position[placed] = np.arange(len(placed))
+    point_of_track = {int(tid): p for p, tid in enumerate(rec.point_track_ids)}
+    p_idx = np.array([point_of_track.get(int(tid), -1) for tid in obs[:, 0]], np.int64) if len(obs) else \
+        np.zeros(0, np.int64)
+    use = (p_idx >= 0) & (position[obs[:, 1].astype(np.int64)] >= 0) if len(obs) else np.zeros(0, bool)
+    if project.point_inlier is not None and len(project.point_inlier) == len(obs):
+        use &= np.asarray(project.point_inlier, bool)
+    cameras = [project_cameras(project)[int(k)] for k in placed]
+    same = all(c.view_field == cameras[0].view_field for c in cameras)
+    poses = [rec.cams_from_world[int(k)] for k in placed]
+    for _ in range(2):     # the observations the lens can evaluate, then the points seen twice
+        counts = np.bincount(p_idx[use], minlength=len(rec.points3d))
+        use &= counts[np.maximum(p_idx, 0)] >= 2
+        if not use.any():
+            raise EstimationError("no reconstructed point is seen twice by the posed images: no joint adjustment")
+        used_points = np.flatnonzero(np.bincount(p_idx[use], minlength=len(rec.points3d)) >= 2)
+        renumber = np.full(len(rec.points3d), -1, np.int64)
+        renumber[used_points] = np.arange(len(used_points))
+        rows = np.flatnonzero(use)
+        ba_obs = np.column_stack([position[obs[rows, 1].astype(np.int64)], renumber[p_idx[rows]], obs[rows, 2:4]])
+        used_cams = cameras[:1] if same else cameras
+        prior = None
+        if adjustment.refine_centre:
+            stds = [centre_std_px(c.view_field) if adjustment.centre_std_px is None
+                    else np.full(2, adjustment.centre_std_px) for c in used_cams]
+            prior = CentrePrior([c.view_field.center for c in used_cams], stds, adjustment.sigma_px)
+        problem = BundleProblem(used_cams[0] if same else used_cams, poses, rec.points3d[used_points], ba_obs,
+                                share_model=not same, centre_prior=prior)
+        inside = projectable_observations(problem)
+        if inside.all():
+            return problem, used_points
+        use[rows[~inside]] = False
+    return problem, used_points
+
+
+def _line_pixels(result: LineReconstruction, placed: np.ndarray):
+    """The measured edge pixels of the lines as :class:`core.optim.sphere_line_ba.LinePixels` over the posed
+    images ``placed``."""
+    from core.optim.sphere_line_ba import LinePixels
+
+    position = np.full(int(max(placed.max(), result.measured[:, 1].max())) + 1, -1, np.int64)
+    position[placed] = np.arange(len(placed))
+    m = result.measured
+    return LinePixels(m[:, 0].astype(np.int64), position[m[:, 1].astype(np.int64)], m[:, 2:4])
+
+
+def line_segments(lines: np.ndarray, ends: np.ndarray, cameras: list[Camera], R: np.ndarray, t: np.ndarray,
+                  min_end_angle_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """Segments (L, 6) of lines (L, 6) Plücker (world) from their observations' end pixels ``ends`` rows [line,
+    image, x0, y0, x1, y1] (cameras, R (n, 3, 3), t (n, 3) of the images): the part seen by two views
+    (step 6 of the module docstring), and (L,) whether every end ray meets its line in front of its camera at
+    ``min_end_angle_deg`` or more and two views overlap."""
+    origins, directions = _line_points(lines)
+    min_sin2 = np.sin(np.radians(min_end_angle_deg)) ** 2
+    intervals = [[] for _ in lines]
+    ok = np.ones(len(lines), bool)
+    for row in ends:
+        m, v = int(row[0]), int(row[1])
+        rays = cameras[v].pixels_to_rays(row[2:6].reshape(2, 2)) @ R[v]
+        s_, u, sin2 = ray_line_meeting(-R[v].T @ t[v], rays, origins[m], directions[m])
+        ok[m] &= bool(np.all((s_ > 0) & (sin2 >= min_sin2)) and np.all(np.isfinite(rays)))
+        intervals[m].append((float(u.min()), float(u.max())))
+    lo, hi = np.array([seen_twice(np.array(iv).reshape(-1, 2)) for iv in intervals]).reshape(-1, 2).T
+    ok &= hi > lo
+    lo, hi = np.where(ok, lo, 0.0), np.where(ok, hi, 0.0)
+    return np.concatenate([origins + lo[:, None] * directions, origins + hi[:, None] * directions], axis=1), ok
+
+
+def adjust_with_points(project, result: LineReconstruction, adjustment: PointAdjustment = PointAdjustment(),
+                       options: LineStageOptions = LineStageOptions(), reporter: Reporter = NULL_REPORTER):
+    """Step 7: one bundle adjustment of the project's points and the lines of ``result`` together
+    (:func:`core.optim.sphere_line_ba.adjust_points_and_lines`: orthonormal lines, the lens, its view-field
+    centre where the point adjustment freed it, and the poses shared; the Cauchy loss, gauge and squared refit on
+    the inliers of the point adjustment ``adjustment``), from the points-only result the project holds.
+
+    Guard: the joint result is kept only when, on the observations the points-only result counts as inliers,
+    the points' RMS grows by at most :data:`JOINT_POINT_RMS_SLACK`, θ(r) moves by at most
+    :data:`JOINT_THETA_SLACK_DEG` and every line keeps a segment seen twice; else the points-only result stays
+    and the lines keep their adjustment with the poses fixed. Returns (the project: with the joint poses, points,
+    calibration (and view fields) and segments when kept, else unchanged; ``result`` with its ``joint`` record:
+    kept, reason, points_rms_px_before / after, theta_change_deg, line_rms_px_before / after, points,
+    observations, iterations, termination, camera (the joint lens of the first posed image, kept or not), seconds;
+    with the joint segments, lines and residuals when kept)."""
+    from dataclasses import replace
+
+    from core.cameras.base import CameraModelError
+    from core.geometry.errors import GeometryError
+    from core.geometry.transforms import Rigid3
+    from core.optim.bundle import BundleError, BundleOptions
+    from core.optim.sphere_line_ba import adjust_points_and_lines
+    from core.pipeline.multi_view.sequence import SEQUENCE_POINT_ITERATIONS
+
+    start = time.perf_counter()
+    if len(result) == 0:
+        return project, replace(result, joint={"kept": False, "reason": "no 3D line to adjust with the points"})
+    rec = project.reconstruction
+    placed = np.flatnonzero(rec.pose_valid)
+    ba_options = BundleOptions(loss="cauchy", loss_scale_px=adjustment.loss_scale_sigmas * adjustment.sigma_px,
+                               freeze_intrinsics=() if adjustment.refine_centre else ("centre",),
+                               freeze_params=adjustment.lens_frozen, max_iterations=adjustment.max_iterations,
+                               pose_std=False, point_iterations=SEQUENCE_POINT_ITERATIONS)
+    try:
+        problem, used_points = _point_problem(project, placed, adjustment)
+        joint = adjust_points_and_lines(problem, _line_pixels(result, placed), result.lines, ba_options, reporter)
+    except (BundleError, CameraModelError, GeometryError, EstimationError, np.linalg.LinAlgError) as exc:
+        return project, replace(result, joint={"kept": False, "reason": f"the joint adjustment failed: {exc}",
+                                               "seconds": time.perf_counter() - start})
+    adjusted = replace(problem, cameras=joint.cameras, poses=[Rigid3(R, t) for R, t in zip(joint.R, joint.t)],
+                       points3d=joint.points3d)
+    before_px = _point_errors(problem)
+    after_px = _point_errors(adjusted)
+    reproj = np.linalg.norm(before_px, axis=1)
+    inliers = np.isfinite(reproj) & (reproj <= ba_options.inlier_threshold)
+    inliers &= (np.bincount(problem.point_index[inliers], minlength=len(used_points)) >= 2)[problem.point_index]
+    rms_before = float(np.sqrt(np.mean(before_px[inliers] ** 2)))
+    rms_after = float(np.sqrt(np.mean(after_px[inliers] ** 2))) if np.all(np.isfinite(after_px[inliers])) \
+        else float("inf")
+    r = np.linspace(0.0, problem.cameras[0].r_max, 64)
+    theta_change = float(np.degrees(np.max(np.abs(joint.cameras[0].theta_of_r(r) - problem.cameras[0].theta_of_r(r)))))
+    cameras = [joint.cameras[0] if len(joint.cameras) == 1 else joint.cameras[k] for k in range(len(placed))]
+    position = np.full(len(project.images), -1, np.int64)
+    position[placed] = np.arange(len(placed))
+    row_of = {int(tid): m for m, tid in enumerate(result.track_ids)}
+    ends = result.tracks.obs[np.isin(result.tracks.obs[:, 0], result.track_ids)].copy()
+    ends[:, 0] = [row_of[int(v)] for v in ends[:, 0]]
+    ends[:, 1] = position[ends[:, 1].astype(np.int64)]
+    segments, seen = line_segments(joint.lines, ends, cameras, joint.R, joint.t, options.min_end_angle_deg)
+    line_sq = np.bincount(result.measured[:, 0].astype(np.int64), weights=joint.line_residuals_px ** 2,
+                          minlength=len(result))
+    line_rms = np.sqrt(line_sq / np.maximum(np.bincount(result.measured[:, 0].astype(np.int64),
+                                                        minlength=len(result)), 1))
+    line_after = float(np.sqrt(np.mean(joint.line_residuals_px ** 2)))
+    record = {"points_rms_px_before": rms_before, "points_rms_px_after": rms_after, "theta_change_deg": theta_change,
+              "line_rms_px_before": float(result.overall_rms_px), "line_rms_px_after": line_after,
+              "points": int(len(used_points)), "observations": int(inliers.sum()), "iterations": int(joint.iterations),
+              "termination": joint.termination, "camera": joint.cameras[0].to_dict()}
+    refusals = []
+    if not rms_after <= (1.0 + JOINT_POINT_RMS_SLACK) * rms_before:
+        refusals.append(f"the points' RMS would grow from {rms_before:.4f} to {rms_after:.4f} px (more than "
+                        f"{100 * JOINT_POINT_RMS_SLACK:g} %)")
+    if not theta_change <= JOINT_THETA_SLACK_DEG:
+        refusals.append(f"θ(r) would move by {theta_change:.3f} deg (more than {JOINT_THETA_SLACK_DEG:g} deg)")
+    if not seen.all():
+        refusals.append(f"{int(np.sum(~seen))} lines would lose their segment seen by two views")
+    if refusals:
+        reason = ("the points-only result is kept and the lines keep their adjustment with the poses fixed: "
+                  + "; ".join(refusals))
+        return project, replace(result, joint=dict(record, kept=False, reason=reason,
+                                                   seconds=time.perf_counter() - start))
+    reason = (f"points and lines adjusted together: the points' RMS {rms_before:.4f} -> {rms_after:.4f} px, θ(r) "
+              f"moved by at most {theta_change:.3f} deg, the lines' RMS {result.overall_rms_px:.4f} -> "
+              f"{line_after:.4f} px")
+    poses = list(rec.cams_from_world)
+    for k, p in enumerate(placed):
+        poses[int(p)] = Rigid3(joint.R[k], joint.t[k])
+    points3d = rec.points3d.copy()
+    points3d[used_points] = joint.points3d
+    calibration = replace(project.calibration, params=np.asarray(joint.cameras[0].params, float))
+    images = list(project.images)
+    if adjustment.refine_centre:          # the centres moved with the lines: each posed image's view field
+        calibration = replace(calibration, view_field=cameras[0].view_field)
+        for k, p in enumerate(placed):
+            images[int(p)] = replace(images[int(p)], view_field=cameras[k].view_field)
+    updated = replace(project, calibration=calibration, images=tuple(images),
+                      reconstruction=replace(rec, cams_from_world=tuple(poses), points3d=points3d,
+                                             lines3d=segments))
+    return updated, replace(result, lines=joint.lines, segments=segments, rms_px=line_rms, overall_rms_px=line_after,
+                            joint=dict(record, kept=True, reason=reason, seconds=time.perf_counter() - start))
+
+
+def _point_errors(problem) -> np.ndarray:
+    """Pixel reprojection residuals (M, 2) of a point problem at its own values (inf outside the lens's domain)."""
+    from core.optim.bundle import BundleEvaluator
+
+    evaluator = BundleEvaluator(problem, "pixel")
+    return evaluator.errors(evaluator.initial_values())[0]
+
+
+def add_project_lines(project, reporter: Reporter = NULL_REPORTER, options: LineStageOptions = LineStageOptions(),
+                      adjustment: PointAdjustment | None = PointAdjustment()) -> tuple[object, dict]:
+    """The line stage as ``omnisfm reconstruct`` and the walkthrough's Lines step run it after the points: the
+    lines detected, matched, triangulated and adjusted with the poses fixed (:func:`reconstruct_project_lines`),
+    then adjusted together with the points (:func:`adjust_with_points` with ``adjustment``, the point
+    adjustment's settings; None: not run). Returns (the project with the line tracks, the 3D segments, the joint
+    poses, points and lens where the joint result is kept, and a "lines" step in its log; RESULT.json's line
+    keys: ``lines3d`` (count), ``line_rms_px`` and ``lines`` (:meth:`LineReconstruction.summary` plus
+    ``segments`` (L, 6) world, ``track_ids``, ``line_rms_px`` per line and ``joint``, the joint adjustment's
+    record: whether it was kept and why, the points' RMS before / after, θ(r)'s change, the lines' RMS before /
+    after)). A line stage that fails to estimate leaves the project without 3D segments and says why in
     ``lines["error"]`` (the points stand)."""
     from dataclasses import replace
     from datetime import datetime, timezone
@@ -746,20 +1013,49 @@ def add_project_lines(project, reporter: Reporter = NULL_REPORTER,
     model = project.calibration.model.name if project.calibration is not None else ""
     reporter.update(0.0, "lines: arcs, matching, triangulation")
     try:
-        updated, result = reconstruct_project_lines(project, options, SubReporter(reporter, 0.0, 1.0))
+        updated, result = reconstruct_project_lines(project, options, SubReporter(reporter, 0.0, 0.6))
     except EstimationError as exc:
         rec = replace(project.reconstruction, lines3d=np.zeros((0, 6)), line_track_ids=np.zeros(0, np.int64))
         record = StepRecord("lines", model, 0, 0.0, f"line stage failed: {exc}", stamp)
         return replace(project, reconstruction=rec, log=project.log + (record,)), \
             {"lines3d": 0, "lines": {"lines3d": 0, "error": str(exc)}}
+    if adjustment is not None:
+        reporter.update(0.6, f"lines: adjusting {len(result)} lines with the points")
+        updated, result = adjust_with_points(updated, result, adjustment, options, SubReporter(reporter, 0.6, 1.0))
+        result = replace(result, seconds=result.seconds + float(result.joint.get("seconds", 0.0)))
     s = result.summary()
     rejected = ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in s["rejected"].items() if v) or "none"
     message = (f"{len(result)} 3D line segments from {s['candidate_tracks']} line tracks "
-               f"(rejected: {rejected}), RMS {s['rms_px']:.3f} px")
+               f"(rejected: {rejected}), RMS {s['rms_px']:.3f} px"
+               + (f"; {result.joint['reason']}" if result.joint else ""))
     reporter.update(1.0, f"lines: {message}")
-    record = StepRecord("lines", model, len(result), float(result.seconds), message, stamp,
-                        {"rms_px": s["rms_px"], "candidate_tracks": s["candidate_tracks"]})
+    numbers = {"rms_px": s["rms_px"], "candidate_tracks": s["candidate_tracks"]}
+    numbers.update({k: v for k, v in result.joint.items() if isinstance(v, float) and np.isfinite(v)})
+    if result.joint:
+        numbers["joint_kept"] = float(bool(result.joint["kept"]))
+    record = StepRecord("lines", model, len(result), float(result.seconds), message, stamp, numbers)
     doc = dict(s, segments=[[float(v) for v in row] for row in result.segments],
-               track_ids=[int(v) for v in result.track_ids], line_rms_px=[float(v) for v in result.rms_px])
+               track_ids=[int(v) for v in result.track_ids], line_rms_px=[float(v) for v in result.rms_px],
+               joint=_json_record(result.joint), verdict=stage_verdict(result, adjustment).to_dict())
+    updated = replace(updated, reconstruction=replace(updated.reconstruction, lines3d=result.segments))
     return replace(updated, log=updated.log + (record,)), {"lines3d": len(result), "line_rms_px": s["rms_px"],
                                                            "lines": doc}
+
+
+def stage_verdict(result: LineReconstruction, adjustment: PointAdjustment | None):
+    """The line stage's :func:`core.pipeline.verdict.lines_verdict`: its count, rejections and RMS against the
+    points' RMS (after the joint adjustment where it was kept, else before it; unknown without one: the assumed
+    noise ``adjustment.sigma_px`` is the bound then) and whether the joint adjustment was kept."""
+    from core.pipeline.verdict import lines_verdict
+
+    joint = result.joint
+    points_rms = joint.get("points_rms_px_after" if joint.get("kept") else "points_rms_px_before", 0.0)
+    sigma = (adjustment or PointAdjustment()).sigma_px
+    return lines_verdict(len(result), result.n_candidate_tracks, int(sum(result.rejected.values())),
+                         float(result.overall_rms_px), float(points_rms), sigma,
+                         joint.get("kept") if "points_rms_px_before" in joint else None, joint.get("reason", ""))
+
+
+def _json_record(record: dict) -> dict:
+    """A joint record with JSON values (a non-finite number as None)."""
+    return {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in record.items()}

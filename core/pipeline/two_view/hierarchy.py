@@ -29,7 +29,7 @@ them and the second calibration is kept when it has more inliers. The noncentral
 and the multi-view reconstruction (:func:`core.pipeline.multi_view.sequence_project.reconstruct_project`, as
 ``omnisfm reconstruct``) and its line stage follow in the walkthrough; ``omnisfm autocalibrate`` does not run them.
 
-Every row but the line step (its counts and rejections are its report) has a judge (:mod:`core.pipeline.two_view.judges`, the criteria of :mod:`core.pipeline.verdict`):
+Every row has a judge (:mod:`core.pipeline.two_view.judges`, the criteria of :mod:`core.pipeline.verdict`):
 :func:`run_step` keeps the row's verdict (good, doubtful or failed, with its reasons) in the context, so the
 command line (RESULT.json's ``"verdict"``, exit 3 on a failed one) and the walkthrough (its marks) show the same.
 The noncentral row keeps the central or the noncentral model by BIC
@@ -731,12 +731,14 @@ def _lines_skip(ctx: TwoViewContext, options: TwoViewOptions) -> str | None:
 
 
 def _lines(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter) -> TwoViewContext:
-    """The line stage of ``omnisfm reconstruct`` on the project (its calibration and poses, held fixed): arcs
-    detected, matched, triangulated on the sphere with the project's own line tracks
+    """The line stage of ``omnisfm reconstruct`` on the project: arcs detected, matched, triangulated on the
+    sphere with the project's own line tracks, then adjusted with the points as the multi-view step adjusted them
     (:func:`core.pipeline.lines.multi_view_lines.add_project_lines`)."""
-    from core.pipeline.lines.multi_view_lines import add_project_lines
+    from core.pipeline.lines.multi_view_lines import PointAdjustment, add_project_lines
 
-    return ctx.evolve(lines=add_project_lines(ctx.project, reporter))
+    adjustment = PointAdjustment.of_sequence(sequence_options(ctx.camera, options),
+                                             None if ctx.sequence is None else ctx.sequence[0])
+    return ctx.evolve(lines=add_project_lines(ctx.project, reporter, adjustment=adjustment))
 
 
 # ---- the table ----------------------------------------------------------------------------------------------
@@ -796,8 +798,8 @@ TWO_VIEW_STEPS: tuple[TwoViewStep, ...] = (
                 ALL, ("noncentral",), ("result",), "after", _noncentral_skip, judges.judge_noncentral),
     TwoViewStep("multi_view", "Multi-view with densification (omnisfm reconstruct)", _multi_view, ALL,
                 ("sigma_px", "seed"), ("project",), "after", _multi_view_skip, judges.judge_multi_view),
-    TwoViewStep("lines", "Lines (3D segments, omnisfm reconstruct)", _lines, ALL, (), ("project",), "after",
-                _lines_skip),
+    TwoViewStep("lines", "Lines (3D segments, omnisfm reconstruct)", _lines, ALL, ("sigma_px",), ("project",),
+                "after", _lines_skip, judges.judge_lines),
 )
 
 

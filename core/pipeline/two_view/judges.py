@@ -9,7 +9,8 @@
   parallax against the final model's measured noise; a turn about the optical axis, which keeps the rays'
   angles off the axis, fails too) and the coverage of the view field;
 * the noncentral refinement: the model the comparison of :mod:`core.pipeline.two_view.noncentral` kept and
-  its undetermined parameters.
+  its undetermined parameters;
+* the lines: :func:`core.pipeline.verdict.lines_verdict` of the line stage.
 
 :func:`overall_verdict` combines the rows of the calibration a result holds (the chosen family's under
 ``auto``).
@@ -211,6 +212,15 @@ def judge_multi_view(before: TwoViewContext, after: TwoViewContext, options: Two
     return result.verdict
 
 
+def judge_lines(before: TwoViewContext, after: TwoViewContext, options: TwoViewOptions) -> Verdict:
+    """The line step: the verdict of its stage (:func:`core.pipeline.lines.multi_view_lines.stage_verdict`, in its
+    RESULT.json keys), failed with the error of a stage that failed."""
+    info = after.lines[1]["lines"]
+    if "error" in info:
+        return Verdict(FAILED, (f"the line stage failed: {info['error']}",))
+    return Verdict(info["verdict"]["status"], tuple(info["verdict"]["reasons"]))
+
+
 def overall_verdict(verdicts: dict, family: str) -> Verdict:
     """The verdict of a calibration: its rows' verdicts (``verdicts`` row key -> Verdict) combined, the rows of
     families other than ``family`` left out (under ``auto`` they are the families not chosen). A good one gives
@@ -223,5 +233,5 @@ def overall_verdict(verdicts: dict, family: str) -> Verdict:
 
 
 __all__ = ["CHANCE_PERMUTATIONS", "FAMILY_ROWS", "HIERARCHY_SAMPLE", "axial_turn_of", "chance_of", "chance_verdict", "inliers_verdict", "judge_adjustment",
-           "judge_family_choice", "judge_guided", "judge_hierarchy", "judge_input", "judge_multi_view",
+           "judge_family_choice", "judge_guided", "judge_hierarchy", "judge_input", "judge_lines", "judge_multi_view",
            "judge_noncentral", "judge_result", "judge_second", "judge_triangulation", "motion_of", "overall_verdict"]
