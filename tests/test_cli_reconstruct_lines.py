@@ -18,7 +18,7 @@ def runs(tmp_path_factory):
     return reconstructed_copies(tmp_path_factory, SAMPLE, {"lines": [], "no_lines": ["--no-lines"]})
 
 
-def test_lines_are_reconstructed_by_default_and_the_points_do_not_change(runs):
+def test_lines_are_reconstructed_by_default_and_adjusted_with_the_points_under_a_guard(runs):
     _, with_lines = runs["lines"]
     _, without = runs["no_lines"]
     assert with_lines["lines3d"] >= 10
@@ -26,6 +26,17 @@ def test_lines_are_reconstructed_by_default_and_the_points_do_not_change(runs):
     assert 0 < with_lines["line_rms_px"] < 1.0
     assert set(with_lines["lines"]["rejected"]) == {"residual", "weak_geometry", "behind_camera"}
     assert without["lines3d"] == 0 and "lines" not in without
+    # the joint adjustment ran on the sample's points: their RMS before it is the points-only reconstruction's.
+    # The sample's point tracks are noise-free (RMS ~1e-12 px), so any pull of the lines worsens them: the guard
+    # keeps the points-only result, says so in RESULT.json and in the verdict, and the points, lens and poses are
+    # exactly those of --no-lines
+    joint = with_lines["lines"]["joint"]
+    assert joint["points_rms_px_before"] == pytest.approx(without["rms_reprojection_px"], abs=1e-9)
+    assert joint["points_rms_px_after"] > 1e3 * max(joint["points_rms_px_before"], 1e-12)
+    assert joint["kept"] is False and "the points-only result is kept" in joint["reason"]
+    assert joint["line_rms_px_before"] == pytest.approx(with_lines["line_rms_px"], rel=1e-12)
+    verdict = with_lines["lines"]["verdict"]
+    assert verdict["status"] == "doubtful" and any("disagree with the points" in r for r in verdict["reasons"])
     for key in ("points3d", "rms_reprojection_px", "theta_of_r", "poses", "camera"):
         assert with_lines[key] == without[key], key
 

@@ -134,3 +134,31 @@ def test_the_evidence_against_a_calibration_is_one_reason():
     assert v.status == DOUBTFUL and len(v.reasons) == 1
     assert v.reasons[0] == ("the calibration is not trustworthy: the refined centre lies 12 px from the joint one; "
                             "the pairs disagree")
+
+
+# ---- 3D lines ----------------------------------------------------------------------------------------------
+def test_lines_verdict_good_doubtful_failed():
+    from core.pipeline.verdict import LINE_RMS_FACTOR, lines_verdict
+
+    good = lines_verdict(40, 50, 10, 0.45, 0.40, 1.0, True, "points and lines adjusted together")
+    assert good.status == "good" and "1.12 x the points' noise bound 0.400 px" in good.reasons[1]
+    # no line at all fails, naming the rejections
+    assert lines_verdict(0, 12, 12, 0.0, 0.4, 1.0).status == "failed"
+    assert "12 of 12 line tracks were rejected" in lines_verdict(0, 12, 12, 0.0, 0.4, 1.0).reasons[0]
+    # most candidates rejected, or edges far off the lines' images (against the points' measured noise)
+    assert lines_verdict(10, 30, 20, 0.45, 0.40, 1.0).status == "doubtful"
+    off = lines_verdict(40, 50, 5, (LINE_RMS_FACTOR + 0.1) * 0.4, 0.40, 1.0)
+    assert off.status == "doubtful" and "the edges do not lie on the lines' images" in off.reasons[0]
+    # noise-free points measure no noise: the assumed noise is the bound then
+    exact = lines_verdict(40, 50, 5, 0.45, 1e-12, 1.0)
+    assert exact.status == "good" and "the assumed noise" in exact.reasons[-1]
+    # a joint adjustment refused by its guard is doubtful, with its reason
+    refused = lines_verdict(40, 50, 5, 0.45, 0.40, 1.0, False, "θ(r) would move by 0.48 deg")
+    assert refused.status == "doubtful" and "θ(r) would move by 0.48 deg" in refused.reasons[0]
+
+
+def test_lines_verdict_rejects_impossible_counts():
+    from core.pipeline.verdict import VerdictError, lines_verdict
+
+    with pytest.raises(VerdictError, match="rejected"):
+        lines_verdict(3, 5, 6, 0.4, 0.4, 1.0)
