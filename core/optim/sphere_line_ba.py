@@ -102,6 +102,35 @@ def _gauge(R: np.ndarray, t: np.ndarray, refine: bool) -> np.ndarray:
     return frozen
 
 
+def _camera_moments(values, line: np.ndarray, view: np.ndarray):
+    """Per observation (n,): R (n, 3, 3), t (n, 3) of its view, R a and R b (n, 3) of its line (moment a,
+    direction b) and the moment in the camera a_c = R a + [t]x R b (n, 3), from the "poses" and "lines" blocks."""
+    poses = values["poses"]
+    R = poses[:, :9].reshape(-1, 3, 3)[view]
+    t = poses[view, 9:]
+    L = lines_from_values(values["lines"])[line]
+    Ra, Rb = np.einsum("nij,nj->ni", R, L[:, :3]), np.einsum("nij,nj->ni", R, L[:, 3:])
+    return R, t, Ra, Rb, Ra + np.cross(t, Rb)
+
+
+def _pixel_distances(q: np.ndarray, Jp: np.ndarray, a_c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The pixel residuals r = (qᵀ a_c) / |J_pᵀ a_c| (n,) of rays q (n, 3) with pixel Jacobians J_p (n, 3, 2) and
+    camera moments a_c (n, 3) (module docstring), and dr/da_c (n, 3)."""
+    s = np.einsum("ni,ni->n", q, a_c)
+    g = np.einsum("nij,ni->nj", Jp, a_c)                                         # J_pᵀ a_c (n, 2)
+    ng = np.linalg.norm(g, axis=1)
+    return s / ng, q / ng[:, None] - (s / ng ** 3)[:, None] * np.einsum("nij,nj->ni", Jp, g)
+
+
+def _line_and_pose_jacobians(dr: np.ndarray, x: np.ndarray, line: np.ndarray, moment) -> tuple[np.ndarray, np.ndarray]:
+    """dr/d(line) (n, 1, 4) in the orthonormal update (eq. 18) and dr/d(pose) (n, 1, 6) [ω, δt] from dr/da_c
+    (n, 1, 3) and the moments of :func:`_camera_moments`."""
+    R, t, Ra, Rb, _ = moment
+    U, W = orthonormal_from_vector(x)
+    J_lines = dr @ np.concatenate([R, skew(t) @ R], axis=2) @ orthonormal_jacobian(U, W)[line]
+    return J_lines, dr @ np.concatenate([-skew(Ra) - skew(t) @ skew(Rb), -skew(Rb)], axis=2)
+
+
 class SphereLineEvaluator:
     """Residuals and Jacobians of the line observations: blocks "lines" (M, 11; 4 local) and "poses"."""
 
@@ -113,31 +142,18 @@ class SphereLineEvaluator:
 
     def __call__(self, values):
         obs = self.obs
-        poses, x = values["poses"], values["lines"]
-        R = poses[:, :9].reshape(-1, 3, 3)[obs.view]
-        t = poses[obs.view, 9:]
-        L = lines_from_values(x)[obs.line]
-        Ra, Rb = np.einsum("nij,nj->ni", R, L[:, :3]), np.einsum("nij,nj->ni", R, L[:, 3:])
-        a_c = Ra + np.cross(t, Rb)
-        q = obs.rays
-        s = np.einsum("ni,ni->n", q, a_c)
+        moment = _camera_moments(values, obs.line, obs.view)
+        q, a_c = obs.rays, moment[-1]
         if self.residual == "pixel":
-            g = np.einsum("nij,ni->nj", obs.ray_jacobians, a_c)                 # J_pᵀ a_c (n, 2)
-            ng = np.linalg.norm(g, axis=1)
-            r = s / ng
-            dr = q / ng[:, None] - (s / ng ** 3)[:, None] * np.einsum("nij,nj->ni", obs.ray_jacobians, g)
+            r, dr = _pixel_distances(q, obs.ray_jacobians, a_c)
         else:
+            s = np.einsum("ni,ni->n", q, a_c)
             na = np.linalg.norm(a_c, axis=1)
             c = np.clip(s / na, -1.0, 1.0)
             r = np.arcsin(c)
             n = a_c / na[:, None]
             dr = (q - c[:, None] * n) / (na * np.sqrt(np.maximum(1.0 - c * c, 1e-300)))[:, None]
-        dr = dr[:, None, :]                                                       # (n, 1, 3)
-        dac_dL = np.concatenate([R, skew(t) @ R], axis=2)                         # (n, 3, 6)
-        U, W = orthonormal_from_vector(x)
-        J_lines = dr @ dac_dL @ orthonormal_jacobian(U, W)[obs.line]              # (n, 1, 4)
-        dac_dpose = np.concatenate([-skew(Ra) - skew(t) @ skew(Rb), -skew(Rb)], axis=2)   # (n, 3, 6)
-        J_poses = dr @ dac_dpose
+        J_lines, J_poses = _line_and_pose_jacobians(dr[:, None, :], values["lines"], obs.line, moment)
         return r, {"lines": BlockJacobian(self.rows, obs.line, J_lines),
                    "poses": BlockJacobian(self.rows, obs.view, J_poses)}
 
@@ -196,19 +212,16 @@ class LinePixels:
     pixels: np.ndarray
 
     def __post_init__(self) -> None:
-        line, image = np.asarray(self.line), np.asarray(self.image)
         pixels = np.asarray(self.pixels, float)
         n = len(pixels)
-        if pixels.shape != (n, 2) or line.shape != (n,) or image.shape != (n,) or n == 0:
-            raise InputError(f"line pixels need line (n,), image (n,), pixels (n, 2) with n > 0; got {line.shape}, "
-                             f"{image.shape}, {pixels.shape}")
-        if not (np.issubdtype(line.dtype, np.integer) and np.issubdtype(image.dtype, np.integer)) \
-                or line.min() < 0 or image.min() < 0:
-            raise InputError("line and image indices of line pixels must be integers >= 0")
-        if not np.all(np.isfinite(pixels)):
-            raise InputError(f"line pixel {int(np.flatnonzero(~np.isfinite(pixels).all(axis=1))[0])} is not finite")
-        object.__setattr__(self, "line", line.astype(np.int64))
-        object.__setattr__(self, "image", image.astype(np.int64))
+        index = {name: np.asarray(getattr(self, name)) for name in ("line", "image")}
+        for name, v in index.items():
+            if v.shape != (n,) or not np.issubdtype(v.dtype, np.integer) or (n and v.min() < 0):
+                raise InputError(f"line pixels: {name} must be (n,) integers >= 0 for n = {n} pixels, got "
+                                 f"{v.shape} {v.dtype}")
+            object.__setattr__(self, name, v.astype(np.int64))
+        if pixels.shape != (n, 2) or n == 0 or not np.all(np.isfinite(pixels)):
+            raise InputError(f"line pixels must be finite (n, 2) with n > 0, got {pixels.shape}")
         object.__setattr__(self, "pixels", pixels)
 
     @property
@@ -262,22 +275,12 @@ class LinePixelEvaluator:
                 q[sel], dq = rays_with_jacobian(cam, obs.pixels[sel])
                 Jp[sel] = -dq[:, :, -2:]
                 dq_dfull[k] = dq
-        poses, x = values["poses"], values["lines"]
-        R = poses[:, :9].reshape(-1, 3, 3)[obs.image]
-        t = poses[obs.image, 9:]
-        L = lines_from_values(x)[obs.line]
-        Ra, Rb = np.einsum("nij,nj->ni", R, L[:, :3]), np.einsum("nij,nj->ni", R, L[:, 3:])
-        a_c = Ra + np.cross(t, Rb)
-        s = np.einsum("ni,ni->n", q, a_c)
-        g = np.einsum("nij,ni->nj", Jp, a_c)
-        ng = np.linalg.norm(g, axis=1)
-        r = s / ng
-        dr = (q / ng[:, None] - (s / ng ** 3)[:, None] * np.einsum("nij,nj->ni", Jp, g))[:, None, :]   # dr/da_c
-        U, W = orthonormal_from_vector(x)
-        jac = {"lines": BlockJacobian(self.rows, obs.line,
-                                      dr @ np.concatenate([R, skew(t) @ R], axis=2) @ orthonormal_jacobian(U, W)[obs.line]),
-               "poses": BlockJacobian(self.rows, obs.image,
-                                      dr @ np.concatenate([-skew(Ra) - skew(t) @ skew(Rb), -skew(Rb)], axis=2))}
+        moment = _camera_moments(values, obs.line, obs.image)
+        a_c = moment[-1]
+        r, dr = _pixel_distances(q, Jp, a_c)
+        J_lines, J_poses = _line_and_pose_jacobians(dr[:, None, :], values["lines"], obs.line, moment)
+        jac = {"lines": BlockJacobian(self.rows, obs.line, J_lines), "poses": BlockJacobian(self.rows, obs.image, J_poses)}
+        ng = np.linalg.norm(np.einsum("nij,ni->nj", Jp, a_c), axis=1)
         dr_dq = (a_c / ng[:, None])[:, None, :]                                                     # (n, 1, 3)
         layout = self.points.intrinsic_layout()
         for name, k, idx in layout:
