@@ -992,11 +992,11 @@ def _point_errors(problem) -> np.ndarray:
 
 
 def add_project_lines(project, reporter: Reporter = NULL_REPORTER, options: LineStageOptions = LineStageOptions(),
-                      adjustment: PointAdjustment | None = PointAdjustment()) -> tuple[object, dict]:
+                      adjustment: PointAdjustment | None = None) -> tuple[object, dict]:
     """The line stage as ``omnisfm reconstruct`` and the walkthrough's Lines step run it after the points: the
     lines detected, matched, triangulated and adjusted with the poses fixed (:func:`reconstruct_project_lines`),
     then adjusted together with the points (:func:`adjust_with_points` with ``adjustment``, the point
-    adjustment's settings; None: not run). Returns (the project with the line tracks, the 3D segments, the joint
+    adjustment's settings; None: not run, the poses and the lens stay as ``omnisfm lines`` keeps them). Returns (the project with the line tracks, the 3D segments, the joint
     poses, points and lens where the joint result is kept, and a "lines" step in its log; RESULT.json's line
     keys: ``lines3d`` (count), ``line_rms_px`` and ``lines`` (:meth:`LineReconstruction.summary` plus
     ``segments`` (L, 6) world, ``track_ids``, ``line_rms_px`` per line and ``joint``, the joint adjustment's
