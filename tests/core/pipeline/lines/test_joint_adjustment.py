@@ -109,3 +109,19 @@ def test_no_lines_no_joint_adjustment(scene):
     updated, result = adjust_with_points(project, empty, ADJUSTMENT)
     assert updated is project and not result.joint["kept"]
     assert stage_verdict(result, ADJUSTMENT).status == "failed"
+
+
+def test_the_lines_row_of_the_table_is_judged_by_the_stage_verdict():
+    """The walkthrough's Lines row (the step table's last) carries the stage's verdict, as RESULT.json does."""
+    from types import SimpleNamespace
+
+    from core.pipeline.two_view.hierarchy import TWO_VIEW_STEPS, step_by_key
+    from core.pipeline.two_view.judges import judge_lines
+    from core.pipeline.verdict import Verdict
+
+    assert TWO_VIEW_STEPS[-1].key == "lines" and step_by_key("lines").judge is judge_lines
+    after = SimpleNamespace(lines=(None, {"lines3d": 3, "lines": {"verdict": {"status": "doubtful",
+                                                                              "reasons": ["the lines disagree"]}}}))
+    assert judge_lines(None, after, None) == Verdict("doubtful", ("the lines disagree",))
+    failed = SimpleNamespace(lines=(None, {"lines3d": 0, "lines": {"lines3d": 0, "error": "no arcs"}}))
+    assert judge_lines(None, failed, None) == Verdict("failed", ("the line stage failed: no arcs",))
