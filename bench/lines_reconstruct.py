@@ -16,12 +16,29 @@ and the crossing angles; the time of the point reconstruction and of the line st
 
     .venv/bin/python bench/lines_reconstruct.py [--only fisheye190_room,paracatadioptric_room,fisheye_room_walk,fisheye2]
 
-Measured (2 loaded cores, commit of this paragraph): visible true edges with a segment along them 9/11
-(fisheye190_room), 7/22 (paracatadioptric_room), 20/27 (fisheye_room_walk); direction error median 1.18, 0.42,
-0.60 deg; end points within 2 % for 1, 3 and 4 of them (median end-point error 6.8, 5.6, 8.5 % of 6 m: the
-segments cover only the parts of an edge the detector found in two views); line RMS 0.41-0.45 px. fisheye2: 21
-segments, 2 of the 18 grid lines (the board's inner lines break into square-long pieces at every corner and are
-not detected as arcs), line stage 30 s against 641 s for the points (+5 %).
+The line stage runs as ``omnisfm reconstruct`` runs it (add_project_lines with the point adjustment of the
+reconstruction): the lines adjusted with the poses fixed, then the joint adjustment of points and lines, kept only
+when the points are not worse (core/pipeline/lines/multi_view_lines.py, step 7). Printed: whether it was kept,
+the points' RMS points-only and joint, θ(r) of both against the truth (rooms) or OCamCalib (fisheye2), the lines'
+RMS against the points' noise bound (their RMS), and the time of the lines against that of the points.
+
+Measured (2 loaded cores, one BLAS thread, commit of this paragraph):
+
+* fisheye2, 15 views: joint kept; points RMS 0.8198 -> 0.8214 px (+0.2 %), θ(r) moved by 0.027 deg, θ against
+  OCamCalib median / max 0.217 / 0.891 deg points-only, 0.214 / 0.882 deg joint; lines RMS 0.460 (poses fixed)
+  -> 0.432 px, 0.53 x the points' RMS (the edges are located better than the SIFT points); 21 segments, 2 of the
+  18 grid lines (the board's inner lines break into square-long pieces at every corner and are not detected as
+  arcs); lines 74.6 s (of which the joint adjustment 44.9 s, 17 iterations) against 685.7 s for the points (+11 %).
+* fisheye190_room, paracatadioptric_room (2 views, noise-free point tracks): the joint adjustment is refused,
+  θ(r) would move by 0.418 / 0.481 deg (against the truth: the exact points-only θ(r) 0.000 deg) for 0.03 / 0.02
+  px of point RMS, the lines' RMS barely changing (0.4357 -> 0.4354, 0.4142 -> 0.4131 px): θ(r) is weakly held by
+  two views, and the rendered edges' pixels carry a bias that pulls it; the points-only result stays. Segments
+  along the visible true edges 9/11 and 7/22, direction error median 1.18 and 0.42 deg, end points within 2 % for
+  1 and 3 of them (median end-point error 6.8 and 5.6 % of 6 m: the segments cover only the parts of an edge the
+  detector found in two views); line RMS 0.44 and 0.41 px; lines +88 % and +76 % of the points' time (the arcs'
+  detection and matching on 1024 px images against a 2-view point reconstruction of 20-40 s).
+* fisheye_room_walk (6 views, noisy point tracks, measured through ``omnisfm reconstruct``): joint kept, points
+  0.3724 -> 0.3743 px, θ(r) moved 0.016 deg, lines 0.446 -> 0.441 px (1.18 x the points' RMS), 148 segments.
 """
 
 from __future__ import annotations
@@ -162,13 +179,14 @@ def run_lines(project, result) -> tuple[object, dict, float]:
 def joint_lines(joint: dict, bound_px: float) -> list[str]:
     """The joint adjustment's numbers: kept or not, the points' RMS before / after, the lines' RMS against the
     points' noise bound (their RMS after the points-only adjustment)."""
-    ratio = joint["line_rms_px_after"] / bound_px if bound_px > 0 else float("inf")
+    noise = (f"{joint['line_rms_px_after'] / bound_px:.2f} x the points' noise bound {bound_px:.4f} px"
+             if bound_px > 1e-6 else "the points are noise-free here (no noise bound to compare with)")
     return [f"  joint adjustment kept: {joint['kept']} ({joint['reason']}); {joint['iterations']} iterations, "
             f"{joint['seconds']:.1f} s",
             f"  points RMS points-only {joint['points_rms_px_before']:.4f} px -> joint "
             f"{joint['points_rms_px_after']:.4f} px; theta(r) moved by {joint['theta_change_deg']:.3f} deg",
             f"  line RMS (poses fixed) {joint['line_rms_px_before']:.4f} px -> joint {joint['line_rms_px_after']:.4f} "
-            f"px = {ratio:.2f} x the points' noise bound {bound_px:.4f} px"]
+            f"px: {noise}"]
 
 
 def room_report(name: str) -> None:
