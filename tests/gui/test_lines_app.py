@@ -111,12 +111,17 @@ def test_walkthrough_line_step_reports_the_count_of_omnisfm_reconstruct(qtbot, t
     assert k == len(wt.walk) - 1 and wt.walk.index("multi_view") == k - 1    # after the multi-view step
     qtbot.mouseClick(panel.run_all_button, Qt.MouseButton.LeftButton)
     qtbot.waitUntil(lambda: wt.running is None and not wt.plan, timeout=300000)
-    assert wt.statuses()[k] == "done", (wt.statuses(), wt.failed)
+    # the row's verdict is the command line's: the sample's point tracks are noise-free, so the joint adjustment
+    # with the lines (which would move θ(r)) is refused, and the row is marked doubtful saying why
+    assert wt.statuses()[k] == "doubtful", (wt.statuses(), wt.failed)
     out = wt.walk.outcomes[k]
-    assert out.result.numbers["lines3d"] == result["lines3d"]
+    assert out.result.verdict == result["lines"]["verdict"]["status"] == "doubtful"
+    assert any("the lines disagree with the points" in r for r in out.result.verdict_reasons)
+    assert out.result.numbers["lines3d"] == result["lines3d"] and out.result.numbers["joint_kept"] is False
     panel.step_list.setCurrentRow(k)
     text = panel.details.text()
     assert f"{result['lines3d']} 3D line segments" in text and "rejected:" in text
+    assert "joint adjustment with the points: the points-only result is kept" in text
     assert "near-parallel pairs" in text and "near-perpendicular pairs" in text
     # a box room: its edges are parallel or square to each other (the renderer's geometry); with each direction
     # within the goal of 1 deg of the truth (issue 22), the angle of two is within sqrt(2) deg
