@@ -224,10 +224,6 @@ class LinePixels:
             raise InputError(f"line pixels must be finite (n, 2) with n > 0, got {pixels.shape}")
         object.__setattr__(self, "pixels", pixels)
 
-    @property
-    def n_lines(self) -> int:
-        return int(self.line.max()) + 1
-
 
 @dataclass(frozen=True)
 class JointResult:
@@ -316,9 +312,9 @@ def adjust_points_and_lines(problem: BundleProblem, line_pixels: LinePixels, lin
     (a point needs two). Raises InputError for unusable input, EstimationError when the result is not finite.
     """
     lines0 = np.asarray(lines0, float)
-    if lines0.shape != (line_pixels.n_lines, 6) or not np.all(np.isfinite(lines0)):
-        raise InputError(f"lines0 must be finite ({line_pixels.n_lines}, 6) for the observed lines, got "
-                         f"{lines0.shape}")
+    n_lines = int(line_pixels.line.max()) + 1
+    if lines0.shape != (n_lines, 6) or not np.all(np.isfinite(lines0)):
+        raise InputError(f"lines0 must be finite ({n_lines}, 6) for the observed lines, got {lines0.shape}")
     frozen_masks = [_intrinsics_frozen_mask(c, options.freeze_intrinsics, options.freeze_params)
                     for c in problem.cameras]
     centre_free = any(np.any(~m[list(c.groups["centre"])]) for m, c in zip(frozen_masks, problem.cameras))
