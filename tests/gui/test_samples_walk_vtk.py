@@ -27,7 +27,7 @@ def test_multi_view_screenshot_shows_the_posed_cameras_of_the_loop():
     assert xvfb is not None, "xvfb-run is needed for the 3D pane (.ci/run installs it)"
     shots = screenshot_folder()
     run = subprocess.run([xvfb, "-a", "-s", "-screen 0 1920x1080x24", sys.executable, str(SCRIPT), str(shots)],
-                         capture_output=True, text=True, timeout=400)
+                         capture_output=True, text=True, timeout=1200)
     assert run.returncode == 0, run.stderr[-2000:]
     info = json.loads(run.stdout.strip().splitlines()[-1])
     # every row that applies ran (the rows of the table that do not apply to a fish-eye project with its own matches

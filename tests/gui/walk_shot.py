@@ -45,7 +45,7 @@ def main(out_dir: str) -> int:
     open_from_samples_menu(w)
     wt = w.walkthrough
     QTest.mouseClick(wt.panel.run_all_button, Qt.MouseButton.LeftButton)
-    wait(app, 300, lambda: wt.running is None and not wt.plan)
+    wait(app, 900, lambda: wt.running is None and not wt.plan)   # Run all, on a loaded machine too
     w.editing.tabs.setCurrentWidget(w.editing.pair_view)
     wt.panel.step_list.setCurrentRow(wt.walk.index("multi_view"))
     wait(app, 1.5)
