@@ -36,7 +36,7 @@ from core.geometry.lines import orthonormal_from_vector, orthonormal_jacobian
 from core.geometry.rotations import skew
 from core.geometry.sphere_lines import pixel_distances
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
-from core.optim.bundle import (_LM_LOSS, BundleEvaluator, BundleOptions, BundleProblem, _intrinsics_frozen_mask,
+from core.optim.bundle import (LM_LOSS, BundleEvaluator, BundleOptions, BundleProblem, intrinsics_frozen_mask,
                                gauge_frozen_poses, pose_plus, rays_with_jacobian)
 from core.optim.line_params import line_block, lines_from_values
 from core.optim.lm import BlockJacobian, LMOptions, LMResult, ParameterBlock, levenberg_marquardt
@@ -315,7 +315,7 @@ def adjust_points_and_lines(problem: BundleProblem, line_pixels: LinePixels, lin
     n_lines = int(line_pixels.line.max()) + 1
     if lines0.shape != (n_lines, 6) or not np.all(np.isfinite(lines0)):
         raise InputError(f"lines0 must be finite ({n_lines}, 6) for the observed lines, got {lines0.shape}")
-    frozen_masks = [_intrinsics_frozen_mask(c, options.freeze_intrinsics, options.freeze_params)
+    frozen_masks = [intrinsics_frozen_mask(c, options.freeze_intrinsics, options.freeze_params)
                     for c in problem.cameras]
     centre_free = any(np.any(~m[list(c.groups["centre"])]) for m, c in zip(frozen_masks, problem.cameras))
     points_eval = BundleEvaluator(problem, "pixel", problem.centre_prior if centre_free else None)
@@ -350,7 +350,7 @@ def adjust_points_and_lines(problem: BundleProblem, line_pixels: LinePixels, lin
 
     lm_options = LMOptions(max_iterations=options.max_iterations, cost_tol=options.cost_tol,
                            step_tol=options.step_tol, gradient_tol=options.gradient_tol,
-                           initial_lambda=options.initial_lambda, loss=_LM_LOSS[options.loss],
+                           initial_lambda=options.initial_lambda, loss=LM_LOSS[options.loss],
                            loss_scale=options.loss_scale_px, linear_solver="schur", eliminate="points",
                            eliminate_iterations=options.point_iterations, robust_rows=M2 + n_line)
     refit = options.loss != "linear" and options.refit_inliers
