@@ -259,6 +259,35 @@ def theta_against_pairs(r_px: np.ndarray, final_deg: np.ndarray, pairs_deg: np.n
                           f"their median",))
 
 
+#: the pairs' fits of a camera family lose inliers against the shared one-parameter start systematically when a
+#: one-sided sign test over the pairs (ties dropped) gives a probability under this of as many losses by chance
+FAMILY_SIGN_P = 0.05
+
+
+def family_against_start(start_inliers, family_inliers, pair_names) -> Verdict:
+    """Doubtful when the camera family of a sequence fits its pairs worse than the family-free start does:
+    ``start_inliers`` (K,) the inliers of each pair's one-parameter linear start (eq. 16), ``family_inliers`` (K,)
+    those of the same pair's last fit of the final family at no tighter threshold (``pair_names`` K labels).
+    Every family's hierarchy starts from that start (§4.2.2) and its model can follow any lens the start can
+    approximate, so a right family keeps at least the start's inliers; a wrong one (a parabolic mirror's model
+    on a fish-eye) loses some in most pairs. The sign test: with L pairs losing and W gaining, doubtful when
+    P(at least L losses of L + W | 1/2 each) < FAMILY_SIGN_P (never with fewer than 5 pairs that differ)."""
+    start, fam = np.asarray(start_inliers, float).ravel(), np.asarray(family_inliers, float).ravel()
+    if start.shape != fam.shape or len(pair_names) != len(start):
+        raise VerdictError(f"family_against_start needs K start counts, K family counts and K names, got "
+                           f"{start.shape}, {fam.shape}, {len(pair_names)}")
+    lost, gained = int(np.sum(fam < start)), int(np.sum(fam > start))
+    p = float(binom.sf(lost - 1, lost + gained, 0.5)) if lost else 1.0
+    words = (f"in {lost} of {len(start)} pairs the family's fit keeps fewer inliers than the one-parameter start "
+             f"(eq. 16) it began from, in {gained} more ({int(fam.sum())} against {int(start.sum())} in all)")
+    if lost and p < FAMILY_SIGN_P:
+        worst = int(np.argmax((start - fam) / np.maximum(start, 1)))
+        return Verdict(DOUBTFUL, (f"the camera family does not fit the pairs: {words}, by chance with probability "
+                                  f"{p:.3f} (under {FAMILY_SIGN_P}); e.g. {pair_names[worst]}: {int(fam[worst])} "
+                                  f"against {int(start[worst])}",))
+    return Verdict(GOOD, (f"the camera family fits the pairs: {words}",))
+
+
 def not_trustworthy(reasons) -> Verdict:
     """The one verdict on the evidence against a calibration (sentences, each naming its numbers): doubtful with
     the reason "the calibration is not trustworthy: <why>", or good when there is none."""
@@ -270,6 +299,6 @@ def not_trustworthy(reasons) -> Verdict:
 
 __all__ = ["DOUBTFUL", "DOUBTFUL_NFA", "FAILED", "FIT_LOSS", "GOOD", "LOOP_GAP_DOUBTFUL", "MAX_NFA",
            "ROTATION_NOISE_FACTOR", "STATUSES", "STILL_FRACTION", "STILL_PX", "Verdict", "VerdictError", "combine",
-           "coverage", "fit_against_previous", "inliers_against_chance", "loop_gap", "motion",
+           "FAMILY_SIGN_P", "coverage", "family_against_start", "fit_against_previous", "inliers_against_chance", "loop_gap", "motion",
            "not_trustworthy", "theta_against_pairs", "undetermined_parameters", "PAIRS_THETA_FLOOR_DEG",
            "PAIRS_THETA_SIGMAS"]

@@ -41,7 +41,8 @@ from core.scene.project import Project, Reconstruction, StepRecord
 from core.io.project import save_project
 from core.scene.tracks import Tracks
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
-from core.pipeline.verdict import GOOD, Verdict, combine, not_trustworthy, theta_against_pairs
+from core.pipeline.verdict import (GOOD, Verdict, combine, family_against_start, not_trustworthy,
+                                   theta_against_pairs)
 from core.pipeline.multi_view.sequence import SequenceOptions, SequenceResult, reconstruct_sequence
 from core.viewfield.precalibration import ViewField
 
@@ -177,6 +178,35 @@ def _view_field_reasons(final: ViewField, lens, given: bool, refined_std=None) -
     return reasons
 
 
+#: the name of the two-view step record of the one-parameter linear start of every family (eq. 16)
+LINEAR_START_MODEL = "fisheye_linear"
+
+
+def _family_fits(result: SequenceResult) -> tuple[list[int], list[int], list[str]]:
+    """Per pair with a two-view result: the inliers of its one-parameter linear start (the first step record of
+    model LINEAR_START_MODEL), those of its last later step record of the final camera's family at a threshold
+    no tighter than the start's, and the pair's label; pairs without both are left out."""
+    from core.cameras.registry import model_class
+
+    family = result.camera.model.family
+    start, fitted, names = [], [], []
+    for pair in result.pairs:
+        if pair.two_view is None:
+            continue
+        records = [s for s in pair.two_view.steps if "threshold_px" in s and "inliers" in s]
+        first = next((k for k, s in enumerate(records) if s.get("model") == LINEAR_START_MODEL), None)
+        if first is None:
+            continue
+        limit = float(records[first]["threshold_px"])
+        later = [s for s in records[first + 1:] if float(s["threshold_px"]) >= limit * (1 - 1e-9)
+                 and model_class(s["model"]).family == family]
+        if later:
+            start.append(int(records[first]["inliers"]))
+            fitted.append(int(later[-1]["inliers"]))
+            names.append(f"({pair.i}, {pair.j})")
+    return start, fitted, names
+
+
 def _trust(result: SequenceResult, lens, given: bool) -> tuple[Verdict, list[str]]:
     """The evidence against the calibration of ``result``: (:func:`core.pipeline.verdict.not_trustworthy` of the
     reasons, its warnings). Reasons: those of the view fields (:func:`_view_field_reasons`); a refined centre
@@ -200,6 +230,9 @@ def _trust(result: SequenceResult, lens, given: bool) -> tuple[Verdict, list[str
         against = theta_against_pairs(r, np.degrees(cam.theta_of_r(r)), pairs_deg, [f"({p.i}, {p.j})" for p in own])
         if against.status != GOOD:
             reasons.append(against.reasons[0])
+    fits = family_against_start(*_family_fits(result))
+    if fits.status != GOOD:
+        reasons.append(fits.reasons[0])
     verdict = not_trustworthy(reasons)
     return verdict, ([verdict.reasons[0]] if reasons else [])
 

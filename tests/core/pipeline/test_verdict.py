@@ -11,6 +11,7 @@ from core.pipeline.two_view.judges import motion_of
 from core.pipeline.verdict import (DOUBTFUL, FAILED, GOOD, Verdict, VerdictError, combine, coverage,
                                    fit_against_previous, inliers_against_chance, loop_gap, motion,
                                    not_trustworthy, theta_against_pairs, undetermined_parameters)
+from core.pipeline.verdict import family_against_start
 
 
 def test_random_matches_are_not_more_than_chance():
@@ -126,6 +127,24 @@ def test_a_final_theta_outside_the_pairs_scatter_is_doubtful():
     assert theta_against_pairs(r, truth + 3.0, loose, names).status == GOOD
     with pytest.raises(VerdictError):
         theta_against_pairs(r, truth, tight[:, :5], names)
+
+
+def test_a_family_that_loses_inliers_in_most_pairs_is_doubtful():
+    """The inlier counts of the rendered clipped fish-eye of bench/lens_zoo.py forced to the parabolic mirror's model
+    (the one-parameter start, then the mirror's fit, per pair): 6 of 7 pairs lose inliers, a sign-test probability
+    of 1/64 by chance, so the family is doubtful and the worst pair is named. The same pairs with the fish-eye
+    family (none loses), or with 4 of 7 pairs losing and 2 gaining (22/64 by chance), are good; five pairs that all
+    lose are the fewest that can be doubtful (1/32); a tie counts for neither side."""
+    start = [77, 47, 77, 48, 85, 242, 87]
+    names = [f"({k}, {k + 1})" for k in range(7)]
+    wrong = family_against_start(start, [69, 41, 71, 48, 79, 199, 86], names)
+    assert wrong.status == DOUBTFUL and "6 of 7 pairs" in wrong.reasons[0] and "(5, 6): 199 against 242" in wrong.reasons[0]
+    assert family_against_start(start, [81, 47, 78, 48, 85, 244, 88], names).status == GOOD
+    assert family_against_start(start, [69, 41, 71, 48, 80, 250, 90], names).status == GOOD
+    assert family_against_start([10] * 5, [9] * 5, names[:5]).status == DOUBTFUL
+    assert family_against_start([10] * 4, [9] * 4, names[:4]).status == GOOD
+    with pytest.raises(VerdictError):
+        family_against_start(start, start[:3], names)
 
 
 def test_the_evidence_against_a_calibration_is_one_reason():
