@@ -17,8 +17,9 @@ consecutive images and the closing pair of the project order, each with the trac
 matches.
 
 The result is checked against the evidence it did not use (:func:`_trust`): the joint view field, the refined
-centre and the pairs' own calibrations; when they disagree beyond their uncertainties the result carries one
-warning "the calibration is not trustworthy: <why>" and its verdict is doubtful.
+centre, the pairs' own calibrations and, for the camera family, the pairs' inliers against their family-free
+start; when they disagree beyond their uncertainties the result carries one warning "the calibration is not
+trustworthy: <why>" and its verdict is doubtful.
 
 Output (:func:`reconstruct_project`): the project with the calibration, the reconstruction (poses, points
 with the colour of their first image, track ids), the step log and, when the tracks were made here, the

@@ -279,3 +279,27 @@ def test_pairs_close_to_pure_rotations_are_named_in_one_warning():
     assert "(0, 1)" not in some
     every = near_rotation_warning({(0, 1): 0.05, (1, 2): 0.1})
     assert every.startswith("every pair is close to a pure rotation") and "not determined" in every
+
+
+def test_the_family_fits_compare_each_pair_with_its_linear_start_at_no_tighter_threshold():
+    """_family_fits reads each pair's two-view step records: the one-parameter linear start (eq. 16) against the
+    last later record of the final camera's family whose threshold is not tighter (a lens-model choice at a
+    tighter threshold keeps fewer inliers for that reason alone and is not compared); a pair without a two-view
+    result, or without a linear start, is left out."""
+    from types import SimpleNamespace
+
+    from core.pipeline.multi_view.sequence_project import _family_fits
+
+    def rec(model, inliers, threshold):
+        return {"name": model, "model": model, "inliers": inliers, "threshold_px": threshold}
+
+    para = Camera(make_model("paracatadioptric"), np.array([200.0]), ViewField.circle(320.0, 240.0, 210.0))
+    pairs = (SimpleNamespace(i=0, j=1, two_view=SimpleNamespace(steps=(
+                 rec("equiangular", 77, 1.5), rec("fisheye_linear", 77, 1.5), rec("paracatadioptric", 62, 2.1),
+                 rec("paracatadioptric", 71, 1.5), rec("paracatadioptric", 60, 1.2)))),
+             SimpleNamespace(i=1, j=2, two_view=None),
+             SimpleNamespace(i=2, j=3, two_view=SimpleNamespace(steps=(rec("paracatadioptric", 50, 1.5),))),
+             SimpleNamespace(i=3, j=4, two_view=SimpleNamespace(steps=(
+                 rec("fisheye_linear", 40, 1.5), rec("equisolid", 45, 1.5)))))
+    start, fitted, names = _family_fits(SimpleNamespace(camera=para, pairs=pairs))
+    assert (start, fitted, names) == ([77], [71], ["(0, 1)"])
