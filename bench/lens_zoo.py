@@ -31,7 +31,9 @@ median / max (deg), the same over the grid's pixels inside the frame, the lens m
 many-view choice and its message), where the view field came from (the step "view field (all images)"), whether
 the result says "the calibration is not trustworthy" (and its verdict) and the seconds.
 
-Rendered images are cached in bench/out/lens_zoo/ (git-ignored). Run: .venv/bin/python bench/lens_zoo.py
+Rendered images are cached in bench/out/lens_zoo/ (git-ignored), per cube-map face size
+(core.synthetic.lens_zoo.cubemap_face_size: as fine as the lens; the 128-256 px faces before it put the
+clipped lenses' many-view theta about 1 deg off, an error of the renderer, not of the calibration). Run: .venv/bin/python bench/lens_zoo.py
 [--views 8] [--widths 480 960] [--no-real] [--reconstruct CASE ...]
 """
 
@@ -52,7 +54,7 @@ sys.path.insert(0, str(REPO))
 
 from core.errors import EstimationError  # noqa: E402
 from core.io.ocamcalib import read_ocamcalib  # noqa: E402
-from core.synthetic.lens_zoo import lens_zoo, render_lens_views  # noqa: E402
+from core.synthetic.lens_zoo import cubemap_face_size, lens_zoo, render_lens_views  # noqa: E402
 from core.viewfield.detect import detect_view_field  # noqa: E402
 from core.viewfield.joint import detect_view_field_jointly  # noqa: E402
 from core.viewfield.precalibration import shared_view_fields  # noqa: E402
@@ -66,7 +68,8 @@ HAND = {"ocamcalib_fisheye2": ((384.9, 239.7), 285.5), "ocamcalib_fisheye190": (
 
 
 def zoo_images(case, width: int, views: int) -> list[np.ndarray]:
-    folder = CACHE / f"{case.name.replace(' ', '_').replace('/', '-').replace(',', '')}_{width}_{views}v_seed{SEED}"
+    folder = (CACHE / f"{case.name.replace(' ', '_').replace('/', '-').replace(',', '')}_{width}_{views}v_seed{SEED}"
+                      f"_face{cubemap_face_size(case.camera)}")
     paths = [folder / f"view_{k}.png" for k in range(views)]
     if all(p.is_file() for p in paths):
         return [cv2.imread(str(p), cv2.IMREAD_COLOR) for p in paths]

@@ -196,14 +196,38 @@ def zoo_poses(n_views: int, seed: int, room: RoomGeometry = RoomGeometry()) -> l
     return out
 
 
+#: the smallest and the largest cube-map face (px) of :func:`cubemap_face_size`
+MIN_FACE, MAX_FACE = 128, 2048
+
+
+def cubemap_face_size(camera: Camera) -> int:
+    """The cube-map face size S (px, a power of 2 in [MIN_FACE, MAX_FACE]) that samples the scene at least as
+    finely as ``camera``'s image does: a face of S px spans 90 deg with S / 2 px per radian at its centre, the lens
+    has 1 / θ'(r) px per radian along the radius and r / sin θ(r) across it (eq. 18), largest at the rim of a
+    fish-eye beyond 180 deg. A coarser cube map makes the image a magnified interpolation of it, whose features
+    the detector places off their true rays: the clipped 200 deg lens of :func:`lens_zoo` at 480 px (up to 213
+    px/rad) rendered from 128 px faces (64 px/rad) gave a many-view θ(r) 1.15 / 1.55 deg off (median / max
+    within 0.95 r_max), from 512 px faces 0.06 / 0.13 deg, the view field alike."""
+    r = np.linspace(0.02, 1.0, 200) * camera.r_max
+    theta = camera.theta_of_r(r)
+    radial = np.gradient(r) / np.maximum(np.gradient(theta), 1e-12)
+    across = r / np.maximum(np.sin(np.minimum(theta, math.radians(175.0))), 1e-12)
+    finest = float(np.max(np.maximum(radial, across)))
+    return int(min(MAX_FACE, max(MIN_FACE, 2 ** math.ceil(math.log2(2.0 * finest)))))
+
+
 def render_lens_views(case: LensCase, n_views: int = 8, seed: int = 0, noise_grey: float = 3.0,
-                      room: RoomGeometry = RoomGeometry()) -> list[np.ndarray]:
+                      room: RoomGeometry = RoomGeometry(), face_size: int | None = None) -> list[np.ndarray]:
     """``n_views`` images (H, W, 3) uint8 BGR of the room through ``case``'s lens (see the module docstring);
-    seeded: the same seed gives the same images."""
+    seeded: the same seed gives the same images. ``face_size``: of the cube maps (px), None: as fine as the
+    lens (:func:`cubemap_face_size`); a coarser one is faster and serves tests of the view field, whose rim it
+    does not move, but not a calibration."""
     textures = room_textures(room, seed)
     W, H = case.image_size
     vf = case.camera.view_field
-    face = int(2 ** round(math.log2(max(128.0, 0.8 * vf.r_max))))
+    face = cubemap_face_size(case.camera) if face_size is None else int(face_size)
+    if face < 8:
+        raise InputError(f"face_size must be an integer >= 8 px, got {face_size!r}")
     rng = np.random.default_rng(seed + 1)
     gx, gy = np.meshgrid(np.arange(W, dtype=float), np.arange(H, dtype=float), indexing="xy")
     r = vf.precalibrated_radius(np.stack([gx.ravel(), gy.ravel()], axis=1)).reshape(H, W) / vf.r_max

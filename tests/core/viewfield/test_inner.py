@@ -127,7 +127,7 @@ def test_version_3_project_migrates_and_a_bad_inner_ellipse_is_named(tmp_path, t
 # ---- detection on rendered images: the zoo's truth is known ------------------------------------------------
 @pytest.fixture(scope="module")
 def zoo_views():
-    return {case.name: (case, render_lens_views(case, n_views=4, seed=0)) for case in lens_zoo(640)}
+    return {case.name: (case, render_lens_views(case, n_views=4, seed=0, face_size=128)) for case in lens_zoo(640)}
 
 
 def test_rendered_mirror_reflection_is_found_and_fish_eyes_have_none(zoo_views):

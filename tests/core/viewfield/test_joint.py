@@ -32,7 +32,7 @@ def test_clipped_circle_with_carpet_at_the_rim():
     rim. The joint view field matches the rendering camera's; an image is flagged exactly when its own fit is
     more than 2 px off the truth (at this size one of the three is: the rim is too faint in it alone)."""
     case = _case("clipped top/bottom")
-    images = render_lens_views(case, n_views=3, seed=5)
+    images = render_lens_views(case, n_views=3, seed=5, face_size=128)
     truth = case.camera.view_field
     h = case.image_size[1]
     assert 2 * truth.r_max > h  # the circle really is clipped
@@ -51,7 +51,7 @@ def test_a_stray_per_image_fit_is_flagged_and_not_used():
     """A hyperbolic mirror with the camera's dark reflection in the middle; image 2's own fit is the edge of that
     disc (prefer="innermost"), 80 % of r_max off. It is flagged by name and the joint view field is the mirror's."""
     case = _case("hyperbolic")
-    images = render_lens_views(case, n_views=3, seed=2)
+    images = render_lens_views(case, n_views=3, seed=2, face_size=128)
     dets = [detect_view_field(img) for img in images]
     dets[1] = detect_view_field(images[1], DetectOptions(prefer="innermost", min_radius_fraction=0.1))
     truth = case.camera.view_field
@@ -68,7 +68,7 @@ def test_no_boundary_in_view_is_refused_or_warned():
     """Cut-outs of the inside of the images (the middle 40 %, enlarged): no boundary anywhere. The result is
     either refused or carries the uncertain-view-field warning."""
     case = _case("circle inside")
-    images = render_lens_views(case, n_views=3, seed=7)
+    images = render_lens_views(case, n_views=3, seed=7, face_size=128)
     crops = _cut_outs(images)
     try:
         joint = detect_view_field_jointly(crops)
@@ -82,7 +82,7 @@ def test_without_a_boundary_the_calibration_starts_from_the_image_centre():
     """The same cut-outs through the pipeline's rule: no image's own fit is taken; every image starts from the
     image centre with r_max = half the diagonal (a full-frame lens), and the centre is to be refined."""
     case = _case("circle inside")
-    crops = _cut_outs(render_lens_views(case, n_views=3, seed=7))
+    crops = _cut_outs(render_lens_views(case, n_views=3, seed=7, face_size=128))
     lens = lens_view_fields(crops)
     w, h = case.image_size
     assert lens.source == NO_BOUNDARY and lens.refine_centre
@@ -100,7 +100,7 @@ def test_the_mirror_s_camera_reflection_is_not_a_view_field():
     brighter outside than inside. Each image alone takes it for the boundary; together they are refused, naming
     the circle as an inner boundary. On the full images the mirror's rim is still found."""
     case = _case("hyperbolic")
-    images = render_lens_views(case, n_views=3, seed=3)
+    images = render_lens_views(case, n_views=3, seed=3, face_size=128)
     crops = _cut_outs(images)
     dets = [detect_view_field(c) for c in crops]
     assert all(d.confidence > 0.5 for d in dets)  # the per-image detector is confidently wrong here
