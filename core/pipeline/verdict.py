@@ -234,24 +234,32 @@ def coverage(warning: str | None, covered: str = "") -> Verdict:
 #: difference of correct results measured on the shared fish-eye sets (docs/viewfield/README.md)
 PAIRS_THETA_SIGMAS = 3.0
 PAIRS_THETA_FLOOR_DEG = 1.0
+#: from this many pairs on, their spread is the robust one (1.4826 x the median absolute deviation): a few pairs
+#: of a wrong rung (equisolid among Kannala–Brandt pairs) inflate the standard deviation until a final curve
+#: of that rung passes (the rendered para-catadioptric mirror forced to a fish-eye: final 12.5 deg from the pairs'
+#: median at 78 px, standard deviation 8.1 deg, robust spread 1.5); with fewer, the MAD of one pair decides
+PAIRS_ROBUST_MIN = 5
 
 
 def theta_against_pairs(r_px: np.ndarray, final_deg: np.ndarray, pairs_deg: np.ndarray, pair_names) -> Verdict:
     """Doubtful when the final θ(r) (R,) deg at the precalibrated radii ``r_px`` (R,) lies beyond the pairs'
     scatter: ``pairs_deg`` (K, R) the θ(r) of the K pairs' own calibrations (``pair_names`` K labels), their
     median and standard deviation (ddof 1; 0 for one pair) at each r; the limit is max(PAIRS_THETA_FLOOR_DEG,
-    PAIRS_THETA_SIGMAS x the standard deviation)."""
+    PAIRS_THETA_SIGMAS x the standard deviation; from PAIRS_ROBUST_MIN pairs on the robust one, 1.4826 MAD)."""
     r, final, pairs = np.asarray(r_px, float), np.asarray(final_deg, float), np.atleast_2d(np.asarray(pairs_deg, float))
     if pairs.shape[1:] != final.shape or r.shape != final.shape or len(pairs) == 0 or len(pair_names) != len(pairs):
         raise VerdictError(f"theta_against_pairs needs r (R,), final (R,), pairs (K, R) and K names, got "
                            f"{r.shape}, {final.shape}, {pairs.shape}, {len(pair_names)}")
     centre = np.median(pairs, axis=0)
-    spread = pairs.std(axis=0, ddof=1) if len(pairs) > 1 else np.zeros_like(final)
+    if len(pairs) >= PAIRS_ROBUST_MIN:
+        spread = 1.4826 * np.median(np.abs(pairs - centre), axis=0)
+    else:
+        spread = pairs.std(axis=0, ddof=1) if len(pairs) > 1 else np.zeros_like(final)
     limit = np.maximum(PAIRS_THETA_FLOOR_DEG, PAIRS_THETA_SIGMAS * spread)
     off = np.abs(final - centre)
     k = int(np.argmax(off - limit))
     words = (f"at r = {r[k]:.0f} px the final θ is {final[k]:.2f} deg, the median of the {len(pairs)} pairs' own "
-             f"calibrations ({', '.join(pair_names)}) {centre[k]:.2f} deg, standard deviation {spread[k]:.2f} deg")
+             f"calibrations ({', '.join(pair_names)}) {centre[k]:.2f} deg, spread {spread[k]:.2f} deg")
     if off[k] > limit[k]:
         return Verdict(DOUBTFUL, (f"the final θ(r) disagrees with the pairs' own calibrations: {words} (a "
                                   f"difference of {off[k]:.2f} deg, over {limit[k]:.2f})",))
@@ -301,4 +309,4 @@ __all__ = ["DOUBTFUL", "DOUBTFUL_NFA", "FAILED", "FIT_LOSS", "GOOD", "LOOP_GAP_D
            "ROTATION_NOISE_FACTOR", "STATUSES", "STILL_FRACTION", "STILL_PX", "Verdict", "VerdictError", "combine",
            "FAMILY_SIGN_P", "coverage", "family_against_start", "fit_against_previous", "inliers_against_chance", "loop_gap", "motion",
            "not_trustworthy", "theta_against_pairs", "undetermined_parameters", "PAIRS_THETA_FLOOR_DEG",
-           "PAIRS_THETA_SIGMAS"]
+           "PAIRS_ROBUST_MIN", "PAIRS_THETA_SIGMAS"]

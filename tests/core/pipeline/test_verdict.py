@@ -147,6 +147,19 @@ def test_a_family_that_loses_inliers_in_most_pairs_is_doubtful():
         family_against_start(start, start[:3], names)
 
 
+def test_two_pairs_of_a_wrong_rung_do_not_widen_the_pairs_scatter():
+    """Seven pairs (the rendered para-catadioptric mirror forced to a fish-eye, bench/lens_zoo.py): five agree on
+    θ(78 px) within about 1.5 deg around 53.7 deg, two of the equisolid rung say 38 deg. Their standard deviation
+    (8 deg) would pass a final curve of that rung at 41 deg; the robust spread of seven pairs does not, while a
+    final curve among the five is good."""
+    r = np.array([78.0])
+    pairs = np.array([[54.5], [53.7], [38.1], [53.9], [56.0], [52.5], [38.6]])
+    names = [f"({k}, {k + 1})" for k in range(7)]
+    v = theta_against_pairs(r, np.array([41.2]), pairs, names)
+    assert v.status == DOUBTFUL and "53.70 deg" in v.reasons[0]
+    assert theta_against_pairs(r, np.array([54.0]), pairs, names).status == GOOD
+
+
 def test_the_evidence_against_a_calibration_is_one_reason():
     assert not_trustworthy([]).status == GOOD
     v = not_trustworthy(["the refined centre lies 12 px from the joint one", "the pairs disagree"])
