@@ -138,7 +138,9 @@ FISHEYE2_CALIB = OMNI / "ocamcalib_fisheye2" / "calib_results.txt"
 VARIANTS = ("old merge, averaged lens", "old merge", "joint", "joint, centre refined", "product")
 #: broken inputs on which the wrong-answer warning must fire: the view field given 100 px off the detected one,
 #: the wrong camera family, and dark occluders over a different part of the rim in each image (the per-image fits
-#: scatter; the 90th-percentile envelope does not see them)
+#: scatter; the 90th-percentile envelope does not see them). Measured on the clipped and the inside circle at
+#: 480 px: the per-image detector copes, every fit stays within 0.1 px of the joint one, and the clipped lens's
+#: reconstruction fails at a pair (too few inliers), no answer rather than a wrong one
 BROKEN = ("product, view field shifted 100 px", "product, wrong family", "product, scattered per-image fits")
 WRONG_FAMILY = {"fisheye": "paracatadioptric", "paracatadioptric": "fisheye", "hyperbolic": "fisheye"}
 
