@@ -236,29 +236,66 @@ def coverage(warning: str | None, covered: str = "") -> Verdict:
 #: difference of correct results measured on the shared fish-eye sets (docs/viewfield/README.md)
 PAIRS_THETA_SIGMAS = 3.0
 PAIRS_THETA_FLOOR_DEG = 1.0
+#: from this many pairs on, their spread is the robust one (1.4826 x the median absolute deviation): a few pairs
+#: of a wrong rung (equisolid among Kannala–Brandt pairs) inflate the standard deviation until a final curve
+#: of that rung passes (the rendered para-catadioptric mirror forced to a fish-eye: final 12.5 deg from the pairs'
+#: median at 78 px, standard deviation 8.1 deg, robust spread 1.5); with fewer, the MAD of one pair decides
+PAIRS_ROBUST_MIN = 5
 
 
 def theta_against_pairs(r_px: np.ndarray, final_deg: np.ndarray, pairs_deg: np.ndarray, pair_names) -> Verdict:
     """Doubtful when the final θ(r) (R,) deg at the precalibrated radii ``r_px`` (R,) lies beyond the pairs'
     scatter: ``pairs_deg`` (K, R) the θ(r) of the K pairs' own calibrations (``pair_names`` K labels), their
     median and standard deviation (ddof 1; 0 for one pair) at each r; the limit is max(PAIRS_THETA_FLOOR_DEG,
-    PAIRS_THETA_SIGMAS x the standard deviation)."""
+    PAIRS_THETA_SIGMAS x the standard deviation; from PAIRS_ROBUST_MIN pairs on the robust one, 1.4826 MAD)."""
     r, final, pairs = np.asarray(r_px, float), np.asarray(final_deg, float), np.atleast_2d(np.asarray(pairs_deg, float))
     if pairs.shape[1:] != final.shape or r.shape != final.shape or len(pairs) == 0 or len(pair_names) != len(pairs):
         raise VerdictError(f"theta_against_pairs needs r (R,), final (R,), pairs (K, R) and K names, got "
                            f"{r.shape}, {final.shape}, {pairs.shape}, {len(pair_names)}")
     centre = np.median(pairs, axis=0)
-    spread = pairs.std(axis=0, ddof=1) if len(pairs) > 1 else np.zeros_like(final)
+    if len(pairs) >= PAIRS_ROBUST_MIN:
+        spread = 1.4826 * np.median(np.abs(pairs - centre), axis=0)
+    else:
+        spread = pairs.std(axis=0, ddof=1) if len(pairs) > 1 else np.zeros_like(final)
     limit = np.maximum(PAIRS_THETA_FLOOR_DEG, PAIRS_THETA_SIGMAS * spread)
     off = np.abs(final - centre)
     k = int(np.argmax(off - limit))
     words = (f"at r = {r[k]:.0f} px the final θ is {final[k]:.2f} deg, the median of the {len(pairs)} pairs' own "
-             f"calibrations ({', '.join(pair_names)}) {centre[k]:.2f} deg, standard deviation {spread[k]:.2f} deg")
+             f"calibrations ({', '.join(pair_names)}) {centre[k]:.2f} deg, spread {spread[k]:.2f} deg")
     if off[k] > limit[k]:
         return Verdict(DOUBTFUL, (f"the final θ(r) disagrees with the pairs' own calibrations: {words} (a "
                                   f"difference of {off[k]:.2f} deg, over {limit[k]:.2f})",))
     return Verdict(GOOD, (f"the final θ(r) lies within the pairs' scatter: at most {float(np.max(off)):.2f} deg from "
                           f"their median",))
+
+
+#: the pairs' fits of a camera family lose inliers against the shared one-parameter start systematically when a
+#: one-sided sign test over the pairs (ties dropped) gives a probability under this of as many losses by chance
+FAMILY_SIGN_P = 0.05
+
+
+def family_against_start(start_inliers, family_inliers, pair_names) -> Verdict:
+    """Doubtful when the camera family of a sequence fits its pairs worse than the family-free start does:
+    ``start_inliers`` (K,) the inliers of each pair's one-parameter linear start (eq. 16), ``family_inliers`` (K,)
+    those of the same pair's last fit of the final family at no tighter threshold (``pair_names`` K labels).
+    Every family's hierarchy starts from that start (§4.2.2) and its model can follow any lens the start can
+    approximate, so a right family keeps at least the start's inliers; a wrong one (a parabolic mirror's model
+    on a fish-eye) loses some in most pairs. The sign test: with L pairs losing and W gaining, doubtful when
+    P(at least L losses of L + W | 1/2 each) < FAMILY_SIGN_P (never with fewer than 5 pairs that differ)."""
+    start, fam = np.asarray(start_inliers, float).ravel(), np.asarray(family_inliers, float).ravel()
+    if start.shape != fam.shape or len(pair_names) != len(start):
+        raise VerdictError(f"family_against_start needs K start counts, K family counts and K names, got "
+                           f"{start.shape}, {fam.shape}, {len(pair_names)}")
+    lost, gained = int(np.sum(fam < start)), int(np.sum(fam > start))
+    p = float(binom.sf(lost - 1, lost + gained, 0.5)) if lost else 1.0
+    words = (f"in {lost} of {len(start)} pairs the family's fit keeps fewer inliers than the one-parameter start "
+             f"(eq. 16) it began from, in {gained} more ({int(fam.sum())} against {int(start.sum())} in all)")
+    if lost and p < FAMILY_SIGN_P:
+        worst = int(np.argmax((start - fam) / np.maximum(start, 1)))
+        return Verdict(DOUBTFUL, (f"the camera family does not fit the pairs: {words}, by chance with probability "
+                                  f"{p:.3f} (under {FAMILY_SIGN_P}); e.g. {pair_names[worst]}: {int(fam[worst])} "
+                                  f"against {int(start[worst])}",))
+    return Verdict(GOOD, (f"the camera family fits the pairs: {words}",))
 
 
 def not_trustworthy(reasons) -> Verdict:
@@ -320,7 +357,7 @@ def lines_verdict(n_lines: int, n_candidates: int, n_rejected: int, line_rms_px:
 
 __all__ = ["DOUBTFUL", "DOUBTFUL_NFA", "FAILED", "FIT_LOSS", "GOOD", "LOOP_GAP_DOUBTFUL", "MAX_NFA",
            "ROTATION_NOISE_FACTOR", "STATUSES", "STILL_FRACTION", "STILL_PX", "Verdict", "VerdictError", "combine",
-           "coverage", "fit_against_previous", "inliers_against_chance", "lines_verdict", "loop_gap", "motion",
-           "LINES_REJECTED_DOUBTFUL", "LINE_RMS_FACTOR", "MEASURED_NOISE_FRACTION",
+           "FAMILY_SIGN_P", "coverage", "family_against_start", "fit_against_previous", "inliers_against_chance",
+           "lines_verdict", "loop_gap", "motion", "LINES_REJECTED_DOUBTFUL", "LINE_RMS_FACTOR", "MEASURED_NOISE_FRACTION",
            "not_trustworthy", "theta_against_pairs", "undetermined_parameters", "PAIRS_THETA_FLOOR_DEG",
-           "PAIRS_THETA_SIGMAS"]
+           "PAIRS_ROBUST_MIN", "PAIRS_THETA_SIGMAS"]
