@@ -566,7 +566,10 @@ def _trimmed_fit(pts: np.ndarray, shape: str, coverage: float, messages: list[st
     def fit(p):
         if shape == "circle":
             return fit_circle(p, max_relative_rms=None)
-        return fit_ellipse(p, max_relative_rms=None)
+        try:
+            return fit_ellipse(p, max_relative_rms=None)
+        except InputError as exc:  # edge points on a hyperbola or parabola: no lens boundary, not bad input
+            raise EstimationError(f"the boundary's edge points are no ellipse: {exc}") from exc
 
     first = fit_circle(pts, max_relative_rms=None)
     d = ellipse_distances(first, pts)

@@ -164,6 +164,17 @@ def test_fit_ellipse_rejects_a_hyperbola():
         fit_ellipse(pts)
 
 
+def test_boundary_fit_of_a_detection_on_hyperbola_edges_is_no_detection():
+    """Edge points on a hyperbola (a half of a frame can show one) are no lens boundary: the detector's fit says it
+    cannot estimate (EstimationError, which the joint detection passes over), not that the user's input is bad."""
+    from core.viewfield.detect import _trimmed_fit
+
+    t = np.linspace(-1.5, 1.5, 60)
+    branch = np.stack([np.cosh(t), np.sinh(t)], axis=1) * 50 + 300
+    with pytest.raises(EstimationError, match="no ellipse"):
+        _trimmed_fit(branch, "auto", 0.9, [], seed=0)
+
+
 def test_fit_ellipse_rejects_bad_weights():
     pts = ellipse_points(0, 0, 5, 4, 0, np.linspace(0, 6, 8))
     with pytest.raises(InputError, match="weights"):
