@@ -44,9 +44,10 @@ from bench.noncentral_room import similarity_align  # noqa: E402
 from core.cameras.registry import camera_from_dict  # noqa: E402
 from core.io.images import read_image  # noqa: E402
 from core.io.project import images_in_folder, load_project, new_project  # noqa: E402
-from core.pipeline.lines.multi_view_lines import LineStageOptions, reconstruct_project_lines  # noqa: E402
+from core.pipeline.lines.multi_view_lines import (LineStageOptions, lines_of_tracks, match_arcs,  # noqa: E402
+                                                  project_cameras, reconstruct_project_lines)
 from core.pipeline.multi_view.sequence import SequenceOptions  # noqa: E402
-from core.pipeline.multi_view.sequence_project import reconstruct_project  # noqa: E402
+from core.pipeline.multi_view.sequence_project import pairs_to_match, reconstruct_project  # noqa: E402
 from core.pipeline.two_view.autocalibrate import TwoViewOptions  # noqa: E402
 from core.synthetic.scenes import RoomGeometry, room_segments  # noqa: E402
 
@@ -250,10 +251,305 @@ def fisheye2_report(n_images: int = 15) -> None:
               f"{dev.max():.2f} deg")
 
 
+# ---- where the edges are lost, stage by stage (detection and matching) -------------------------------------
+#: an arc lies on a true line when this fraction of its edge pixels lie within ON_LINE_PX pixels of the line's
+#: image (the board: within ON_LINE_DEG of its interpretation plane and inside its extent)
+ON_LINE_FRACTION = 0.7
+ON_LINE_PX = 2.0
+ON_LINE_DEG = 0.35
+#: the board's 18 lines in a canonical board frame (grid units, 8 inner corners along x): 10 lines x = c
+#: (c = -4.5 .. 4.5, border included) spanning y in [-3.5, 3.5] and 8 lines y = c spanning x in [-4.5, 4.5]
+BOARD_LINES = ([(("x", c), np.array([c, -3.5, 0.0]), np.array([c, 3.5, 0.0])) for c in np.arange(-4.5, 5.0)]
+               + [(("y", c), np.array([-4.5, c, 0.0]), np.array([4.5, c, 0.0])) for c in np.arange(-3.5, 4.0)])
+
+
+@dataclass(frozen=True, eq=False)
+class ViewTruth:
+    """The true lines seen by one posed view: ``label(pixels)`` -> (n,) index of the true line each pixel lies on
+    (-1: none); visible_px (E,) the length of each line's image inside the view field (px)."""
+
+    label: object
+    visible_px: np.ndarray
+
+
+def _pixel_truth(samples_px: np.ndarray, visible: np.ndarray, tol_px: float = ON_LINE_PX) -> ViewTruth:
+    """ViewTruth of lines sampled densely in the image: samples (E, S, 2) px, visible (E, S)."""
+    from scipy.spatial import cKDTree
+
+    E, S = visible.shape
+    step = np.linalg.norm(np.diff(np.where(visible[..., None], samples_px, 0.0), axis=1), axis=2)
+    length = np.sum(np.where(visible[:, 1:] & visible[:, :-1], step, 0.0), axis=1)
+    pts = samples_px[visible]
+    owner = np.repeat(np.arange(E), S).reshape(E, S)[visible]
+    tree = cKDTree(pts) if len(pts) else None
+
+    def label(pixels: np.ndarray) -> np.ndarray:
+        if tree is None:
+            return np.full(len(pixels), -1)
+        d, k = tree.query(np.asarray(pixels, float), distance_upper_bound=tol_px)
+        return np.where(np.isfinite(d), owner[np.minimum(k, len(owner) - 1)], -1)
+
+    return ViewTruth(label, length)
+
+
+def room_view_truths(folder: Path, placed: np.ndarray, samples: int = 3000) -> tuple[list[ViewTruth], list]:
+    """Per posed view (project indices ``placed``) of a rendered room sample, its true edges' images through the
+    renderer's camera and poses (ground_truth.json); and the edges' names."""
+    gt = json.loads((folder / "ground_truth.json").read_text())
+    room = RoomGeometry(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in gt["room"].items()})
+    edges = room_segments(room)
+    camera = camera_from_dict(gt["camera"])
+    s = np.linspace(0.0, 1.0, samples)
+    X = edges[:, None, :3] + s[None, :, None] * (edges[:, None, 3:] - edges[:, None, :3])
+    out = []
+    for k in placed:
+        pose = gt["poses"][int(k)]
+        R, t = np.array(pose["R"]), np.array(pose["t"])
+        px, vis = camera.rays_to_pixels(X.reshape(-1, 3) @ R.T + t)
+        out.append(_pixel_truth(px.reshape(len(edges), samples, 2), vis.reshape(len(edges), samples)))
+    return out, [f"edge {e}" for e in range(len(edges))]
+
+
+def board_view_truths(project, placed: np.ndarray, cameras: list, samples: int = 600) -> tuple[list[ViewTruth], list]:
+    """Per posed view of the fisheye2 set, the board's 18 lines (:data:`BOARD_LINES`) from OpenCV's corners and
+    OCamCalib's calibration (bench/board_reference.py): a pixel lies on a line when its OCamCalib ray is within
+    ``ON_LINE_DEG`` of the line's interpretation plane and between its end rays; the lines' lengths in pixels
+    through the project's camera. Both OpenCV corner layouts and the board turned by 180 deg are brought to one
+    board frame (the one of the first view with a board pose, compared through the reconstruction's rotations),
+    so a line keeps its name over the views. Views without a board pose see no line."""
+    from bench.board_reference import FLIP, _grids, board_corners
+    from core.features.points import to_gray8
+
+    boards = grid_lines_in_images()
+    numbers = [int(Path(project.images[int(k)].path).stem.split("_")[-1]) for k in placed]
+    R_rec = project.reconstruction.rotations()[placed]
+    quarter = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])   # canonical -> layout b
+    canonical: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    for p, k in enumerate(numbers):
+        if k not in boards:
+            continue
+        R, t, ocam = boards[k]
+        corners = board_corners(to_gray8(read_image(project.image_path(int(placed[p])))))
+        rays = ocam.pixels_to_rays(corners)
+        fit = []
+        for grid, M in zip(_grids(), (np.eye(3), quarter)):
+            q = grid @ R.T + t
+            fit.append((np.mean(np.linalg.norm(np.cross(q / np.linalg.norm(q, axis=1, keepdims=True), rays),
+                                               axis=1)), M))
+        canonical[p] = (R @ min(fit, key=lambda f: f[0])[1], t)
+    ref = min(canonical) if canonical else None
+    s = np.linspace(0.0, 1.0, samples)
+    out = []
+    for p in range(len(placed)):
+        if p not in canonical:
+            out.append(ViewTruth(lambda px: np.full(len(px), -1), np.zeros(len(BOARD_LINES))))
+            continue
+        R, t = canonical[p]
+        # board_from_world must agree with the reference view's, up to the board turned by 180 deg
+        Bp, Br = R.T @ R_rec[p], canonical[ref][0].T @ R_rec[ref]
+        if np.linalg.norm(FLIP @ Bp - Br) < np.linalg.norm(Bp - Br):
+            R = R @ FLIP
+        ocam = boards[numbers[p]][2]
+        planes, firsts, lasts, lengths = [], [], [], []
+        for _, a, b in BOARD_LINES:
+            A, B = R @ a + t, R @ b + t
+            n = np.cross(A, B)
+            planes.append(n / np.linalg.norm(n))
+            firsts.append(A / np.linalg.norm(A))
+            lasts.append(B / np.linalg.norm(B))
+            X = A[None] + s[:, None] * (B - A)[None]
+            px, vis = cameras[p].rays_to_pixels(X)
+            step = np.linalg.norm(np.diff(np.where(vis[:, None], px, 0.0), axis=0), axis=1)
+            lengths.append(float(np.sum(np.where(vis[1:] & vis[:-1], step, 0.0))))
+        planes, firsts, lasts = np.array(planes), np.array(firsts), np.array(lasts)
+        sin_tol = np.sin(np.radians(ON_LINE_DEG))
+
+        def label(pixels, ocam=ocam, planes=planes, firsts=firsts, lasts=lasts):
+            q = ocam.pixels_to_rays(np.asarray(pixels, float))
+            on = np.abs(q @ planes.T) < sin_tol                                     # (n, E)
+            # between the end rays: on the same side of the planes through each end ray and the normal
+            inside = (np.einsum("nc,ec->ne", q, np.cross(planes, firsts)) >= 0) \
+                & (np.einsum("nc,ec->ne", q, np.cross(lasts, planes)) >= 0)
+            ok = on & inside
+            dist = np.where(ok, np.abs(q @ planes.T), np.inf)
+            return np.where(ok.any(axis=1), np.argmin(dist, axis=1), -1)
+
+        out.append(ViewTruth(label, np.array(lengths)))
+    return out, [f"{k[0]} = {k[1]:+.1f}" for k, _, _ in BOARD_LINES]
+
+
+def _majority(labels: np.ndarray) -> int:
+    """The true line most of ``labels`` (n,) name when at least ON_LINE_FRACTION of them do, else -1."""
+    if len(labels) == 0:
+        return -1
+    values, counts = np.unique(labels, return_counts=True)
+    best = int(np.argmax(counts))
+    return int(values[best]) if values[best] >= 0 and counts[best] >= ON_LINE_FRACTION * len(labels) else -1
+
+
+def stage_losses(project, truths: list[ViewTruth], options: LineStageOptions = LineStageOptions()) -> dict:
+    """Per stage of the line stage (core/pipeline/lines/multi_view_lines.py) on a reconstructed project, which of
+    the true lines seen over MIN_EDGE_PX pixels in two posed views survive: detected as an arc in two views,
+    matched in a pair (both arcs on it), in a track (most of its arcs on it), triangulated and kept. Also the wrong
+    matches (two arcs on different true lines) and the seconds of steps 1-3 and 4-6."""
+    rec = project.reconstruction
+    placed = np.flatnonzero(rec.pose_valid)
+    cameras = [project_cameras(project)[int(k)] for k in placed]
+    images = [read_image(project.image_path(int(k))) for k in placed]
+    R, t = rec.rotations()[placed], rec.translations()[placed]
+    t0 = time.perf_counter()
+    found = match_arcs(images, cameras, R, t, options, pairs_to_match(len(placed)))
+    t1 = time.perf_counter()
+    result = lines_of_tracks(found, cameras, R, t, options)
+    t2 = time.perf_counter()
+    E = len(truths[0].visible_px)
+    seen = np.array([tr.visible_px > MIN_EDGE_PX for tr in truths])                        # (V, E)
+    arc_line = [np.array([_majority(tr.label(px)) for px in view.pixels], np.int64)
+                for view, tr in zip(found.views, truths)]
+    detected = np.zeros_like(seen)
+    for v, lab in enumerate(arc_line):
+        detected[v, lab[lab >= 0]] = True
+    detected &= seen
+    matched, wrong, n_matches = np.zeros(E, bool), 0, 0
+    for (i, j), m in found.matches.items():
+        a, b = arc_line[i][m[:, 0]], arc_line[j][m[:, 1]]
+        matched[a[(a == b) & (a >= 0)]] = True
+        wrong += int(np.sum((a != b) & (a >= 0) & (b >= 0)))
+        n_matches += len(m)
+
+    def track_line(track: dict) -> int:
+        return _majority(np.array([arc_line[v][k] for v, k in track.items()])) \
+            if sum(arc_line[v][k] >= 0 for v, k in track.items()) >= 2 else -1
+
+    track_lines = np.array([track_line(tr) for tr in found.tracks], np.int64)
+    tracked = np.zeros(E, bool)
+    tracked[track_lines[track_lines >= 0]] = True
+    kept = np.zeros(E, bool)
+    kl = track_lines[result.source_index] if len(result) else np.zeros(0, np.int64)
+    kept[kl[kl >= 0]] = True
+    target = seen.sum(axis=0) >= 2
+    return {"lines": int(target.sum()), "view_lines": int(seen.sum()), "view_detected": int(detected.sum()),
+            "detected_twice": int(np.sum(target & (detected.sum(axis=0) >= 2))),
+            "matched": int(np.sum(target & matched)), "tracked": int(np.sum(target & tracked)),
+            "kept": int(np.sum(target & kept)), "arcs": int(sum(len(v.normals) for v in found.views)),
+            "matches": n_matches, "wrong_matches": wrong, "tracks": len(found.tracks), "kept_lines": len(result),
+            "kept_on_no_line": int(np.sum(kl < 0)), "seconds_match": t1 - t0, "seconds_triangulate": t2 - t1,
+            "result": result, "project": project}
+
+
+def reconstructed(name: str, cache: Path | None):
+    """The project of a set after the point reconstruction (``omnisfm reconstruct``'s points), saved in and
+    read back from ``cache`` / name when given (the points take minutes on fisheye2), and its points' seconds."""
+    from core.io.project import save_project
+
+    if cache is not None and (cache / name / "project.json").exists() and (cache / name / "points_seconds.txt").exists():
+        return load_project(cache / name), float((cache / name / "points_seconds.txt").read_text())
+    folder = (cache / name) if cache is not None else Path(tempfile.mkdtemp()) / name
+    if folder.exists():
+        shutil.rmtree(folder)
+    if name == "fisheye2":
+        folder.mkdir(parents=True)
+        for k in range(1, 16):
+            shutil.copy(FISHEYE2 / f"Fisheye2_{k}.jpg", folder)
+        project = new_project(folder, images_in_folder(folder))
+    else:
+        shutil.copytree(SAMPLES / name, folder)
+        project = load_project(folder)
+    t0 = time.perf_counter()
+    _, project = reconstruct_project(project, COMMAND)
+    seconds = time.perf_counter() - t0
+    save_project(project, folder)
+    (folder / "points_seconds.txt").write_text(f"{seconds:.1f}\n")
+    return project, seconds
+
+
+def stages_report(name: str, cache: Path | None = None, options: LineStageOptions = LineStageOptions()) -> dict:
+    """Print one row of the per-stage table of a set (:func:`stage_losses`) and the final score of its lines."""
+    project, t_points = reconstructed(name, cache)
+    placed = np.flatnonzero(project.reconstruction.pose_valid)
+    if name == "fisheye2":
+        truths, _ = board_view_truths(project, placed, [project_cameras(project)[int(k)] for k in placed])
+    else:
+        truths, _ = room_view_truths(SAMPLES / name, placed)
+    row = stage_losses(project, truths, options)
+    lines = row.pop("result")
+    row.pop("project")
+    if name == "fisheye2":
+        final = _board_final(project, lines, truths)
+    else:
+        truth = room_truth(SAMPLES / name)
+        s, R, t = to_truth_frame(project)
+        ends = np.concatenate([s * lines.segments[:, :3] @ R.T + t, s * lines.segments[:, 3:] @ R.T + t], axis=1)
+        errors = [e for e in edge_errors(ends, truth) if e["angle_deg"] is not None]
+        final = sum(1 for e in errors if e["angle_deg"] <= DIRECTION_DEG and e["endpoint"] <= ENDPOINT_FRACTION)
+        row["along"] = len(errors)
+        row["direction_ok"] = sum(1 for e in errors if e["angle_deg"] <= DIRECTION_DEG)
+        row["ends_ok"] = sum(1 for e in errors if e["endpoint"] <= ENDPOINT_FRACTION)
+    row["good"] = final
+    row["points_seconds"] = t_points
+    seconds = row["seconds_match"] + row["seconds_triangulate"]
+    print(f"{name}: true lines seen twice {row['lines']} | per view {row['view_detected']}/{row['view_lines']} "
+          f"detected | detected in 2 views {row['detected_twice']} | matched {row['matched']} | tracked "
+          f"{row['tracked']} | kept {row['kept']} | good {final} "
+          + (f"(a segment along it {row['along']}, direction ok {row['direction_ok']}, end points ok "
+             f"{row['ends_ok']}) " if "along" in row else "") + f"|| arcs {row['arcs']}, matches {row['matches']} "
+          f"({row['wrong_matches']} wrong), tracks {row['tracks']}, lines {row['kept_lines']} "
+          f"({row['kept_on_no_line']} on no true line); lines {seconds:.1f} s "
+          f"(match {row['seconds_match']:.1f}) vs points {t_points:.1f} s (+{100 * seconds / t_points:.0f} %)",
+          flush=True)
+    return row
+
+
+def _board_final(project, lines, truths: list[ViewTruth]) -> int:
+    """The board lines reconstructed to the issue's bounds: a kept line is board line g when most of its
+    observations' edge pixels lie on g; g counts when its directions are within 1 deg of every other counted
+    parallel line's and within 1 deg of 90 deg of every crossing one's (greedy: the line worst off dropped first)."""
+    placed = np.flatnonzero(project.reconstruction.pose_valid)
+    position = {int(k): p for p, k in enumerate(placed)}
+    names = {}
+    for tid in np.unique(lines.tracks.obs[:, 0]).astype(int) if len(lines) else []:
+        rows = lines.tracks.obs[lines.tracks.obs[:, 0] == tid]
+        labels = []
+        for r in rows:
+            p = position[int(r[1])]
+            ends = r[2:].reshape(2, 2)
+            labels.append(_majority(truths[p].label(ends)))
+        lab = _majority(np.array(labels))
+        if lab >= 0:
+            names[tid] = lab
+    dirs = {tid: lines.segments[tid, 3:] - lines.segments[tid, :3] for tid in names}
+    family = {tid: BOARD_LINES[g][0][0] for tid, g in names.items()}
+    ids = list(names)
+    while ids:
+        worst, worst_err = None, 0.0
+        for a in ids:
+            err = 0.0
+            for b in ids:
+                if a == b:
+                    continue
+                c = abs(dirs[a] @ dirs[b]) / np.linalg.norm(dirs[a]) / np.linalg.norm(dirs[b])
+                ang = np.degrees(np.arccos(min(1.0, c)))
+                err = max(err, ang if family[a] == family[b] else abs(90.0 - ang))
+            if err > worst_err:
+                worst, worst_err = a, err
+        if worst_err <= DIRECTION_DEG:
+            break
+        ids.remove(worst)
+    return len({names[tid] for tid in ids})
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--only", default="fisheye190_room,paracatadioptric_room,fisheye_room_walk,fisheye2")
+    parser.add_argument("--stages", action="store_true",
+                        help="where the true lines are lost, stage by stage (detection and matching)")
+    parser.add_argument("--cache", type=Path, default=None,
+                        help="with --stages: keep the point reconstructions in this folder and reuse them")
     args = parser.parse_args()
+    if args.stages:
+        for name in args.only.split(","):
+            stages_report(name, args.cache)
+        return
     for name in args.only.split(","):
         if name == "fisheye2":
             fisheye2_report()

@@ -39,7 +39,10 @@ from core.viewfield.precalibration import ViewField
 
 @dataclass(frozen=True)
 class CurvedSegmentOptions:
-    """Edge, chain, fit and merge options (validated). Angles in degrees on the ray sphere."""
+    """Edge, chain, fit, merge and growth options (validated). Angles in degrees on the ray sphere; the growth's
+    ``grow_px`` (distance from the arc's circle), ``grow_gap_px`` (largest gap along it) in pixels of the image
+    at each edge pixel (module docstring), ``grow_orientation_deg`` the largest angle between an edge pixel's
+    edge direction and the circle's image there."""
 
     blur_sigma: float = 1.0
     canny_low: float = 40.0
@@ -54,9 +57,17 @@ class CurvedSegmentOptions:
     min_arc_deg: float = 6.0
     hypotheses: int = 48
     max_pieces_per_chain: int = 4
+    grow_px: float = 1.0
+    grow_gap_px: float = 4.0
+    grow_orientation_deg: float = 20.0
     seed: int = 0
 
     def __post_init__(self) -> None:
+        if self.grow_px < 0 or self.grow_gap_px < 0:
+            raise InputError(f"grow_px and grow_gap_px must be >= 0 (0: arcs not grown), got {self.grow_px}, "
+                             f"{self.grow_gap_px}")
+        if not 0 < self.grow_orientation_deg < 90:
+            raise InputError(f"grow_orientation_deg must be in (0, 90) degrees, got {self.grow_orientation_deg}")
         if self.blur_sigma < 0:
             raise InputError(f"blur_sigma must be >= 0, got {self.blur_sigma}")
         if not 0 < self.canny_low <= self.canny_high:
@@ -90,6 +101,21 @@ class GreatCircleArcs:
         return len(self.normals)
 
 
+def colour8(image: np.ndarray) -> np.ndarray:
+    """The image as Canny's edges see it: uint8 BGR (H, W, 3) for a colour image (BGR or BGRA, any depth, scaled
+    as :func:`core.features.points.to_gray8` scales grey), uint8 grey (H, W) otherwise. On colour, OpenCV's Canny
+    takes at each pixel the gradient of the channel where it is largest, so an edge between two surfaces of one
+    brightness but different colours (a grey floor against a beige wall) is found."""
+    img = np.asarray(image)
+    if img.ndim != 3 or img.shape[2] not in (3, 4):
+        return to_gray8(img)
+    img = img[:, :, :3]
+    if img.dtype == np.uint8:
+        return np.ascontiguousarray(img)
+    # one scaling for the three channels (to_gray8's percentiles over all of them), so colours keep their ratios
+    return to_gray8(img.reshape(img.shape[0], -1)).reshape(img.shape)
+
+
 def _crossing_number(edges: np.ndarray) -> np.ndarray:
     """(H, W) number of background -> edge transitions around each pixel's 8-neighbour ring; a pixel
     where three or more edge branches meet has 3 or more (a staircase step of a thin curve has 2)."""
@@ -100,14 +126,41 @@ def _crossing_number(edges: np.ndarray) -> np.ndarray:
     return sum(((nb[k] == 0) & (nb[(k + 1) % 8] == 1)).astype(np.int8) for k in range(8))
 
 
+@dataclass(frozen=True, eq=False)
+class EdgeMap:
+    """Canny's edge pixels inside the view field: edges (H, W) bool and the unit gradient direction
+    (H, W, 2) [gx, gy] of the blurred image there (of the channel where the gradient is largest)."""
+
+    edges: np.ndarray
+    gradient: np.ndarray
+
+
+def edge_map(image: np.ndarray, view_field: ViewField, options: CurvedSegmentOptions = CurvedSegmentOptions()) -> EdgeMap:
+    """Canny edges (on colour, :func:`colour8`) of the blurred image inside the view field shrunk by
+    ``margin_px``, with their gradient directions."""
+    levels = colour8(image)
+    if options.blur_sigma > 0:
+        levels = cv2.GaussianBlur(levels, (0, 0), options.blur_sigma)
+    edges = cv2.Canny(levels, options.canny_low, options.canny_high, L2gradient=True) > 0
+    edges &= view_field_mask(levels.shape[:2], view_field, options.margin_px) > 0
+    chan = levels.reshape(levels.shape[0], levels.shape[1], -1).astype(np.float32)
+    gx = np.dstack([cv2.Sobel(chan[:, :, c], cv2.CV_32F, 1, 0, ksize=3) for c in range(chan.shape[2])])
+    gy = np.dstack([cv2.Sobel(chan[:, :, c], cv2.CV_32F, 0, 1, ksize=3) for c in range(chan.shape[2])])
+    strongest = np.argmax(gx * gx + gy * gy, axis=2)[..., None]
+    g = np.concatenate([np.take_along_axis(gx, strongest, 2), np.take_along_axis(gy, strongest, 2)], axis=2)
+    g /= np.maximum(np.linalg.norm(g, axis=2, keepdims=True), 1e-6)
+    return EdgeMap(edges, g)
+
+
 def edge_chains(image: np.ndarray, view_field: ViewField,
                 options: CurvedSegmentOptions = CurvedSegmentOptions()) -> list[np.ndarray]:
     """Simple edge chains inside the view field: a list of pixel arrays (n, 2) (x, y), n >= min_chain_px."""
-    gray = to_gray8(image)
-    if options.blur_sigma > 0:
-        gray = cv2.GaussianBlur(gray, (0, 0), options.blur_sigma)
-    edges = cv2.Canny(gray, options.canny_low, options.canny_high, L2gradient=True) > 0
-    edges &= view_field_mask(gray.shape, view_field, options.margin_px) > 0
+    return _chains(edge_map(image, view_field, options).edges, options.min_chain_px)
+
+
+def _chains(edges: np.ndarray, min_chain_px: int) -> list[np.ndarray]:
+    """The simple chains (junction pixels removed, 8-connected components) of an edge map (H, W) bool of at
+    least ``min_chain_px`` pixels (n, 2) (x, y)."""
     simple = (edges & (_crossing_number(edges) <= 2)).astype(np.uint8)
     count, labels = cv2.connectedComponents(simple, connectivity=8)
     ys, xs = np.nonzero(labels)
@@ -117,7 +170,7 @@ def edge_chains(image: np.ndarray, view_field: ViewField,
     starts = np.searchsorted(lab, np.arange(1, count + 1))
     sizes = np.diff(starts)
     pts = np.stack([xs, ys], axis=1).astype(float)
-    return [pts[starts[k]:starts[k + 1]] for k in np.flatnonzero(sizes >= options.min_chain_px)]
+    return [pts[starts[k]:starts[k + 1]] for k in np.flatnonzero(sizes >= min_chain_px)]
 
 
 def _arc_angles(normal: np.ndarray, rays: np.ndarray) -> np.ndarray:
@@ -202,29 +255,12 @@ def _merge_links(normals: np.ndarray, first: np.ndarray, last: np.ndarray, arc: 
     return link
 
 
-def detect_great_circles(image: np.ndarray, camera: Camera,
-                         options: CurvedSegmentOptions = CurvedSegmentOptions()) -> GreatCircleArcs:
-    """Great-circle arcs (images of straight 3D lines) in an image of a calibrated central camera.
-
-    Arcs covering less than ``min_arc_deg`` are dropped; arcs are sorted by decreasing covered span.
-    """
-    rng = np.random.default_rng(options.seed)
-    chains = edge_chains(image, camera.view_field, options)
-    gap = np.radians(options.split_gap_deg)
-    piece_px, piece_rays = [], []
-    if not chains:
-        chain_rays = []
-    else:
-        all_rays = camera.pixels_to_rays(np.concatenate(chains))
-        chain_rays = np.split(all_rays, np.cumsum([len(c) for c in chains])[:-1])
-    for px, rays in zip(chains, chain_rays):
-        for idx in fit_chain(rays, options, rng):
-            piece_px.append(px[idx])
-            piece_rays.append(rays[idx])
-    empty = GreatCircleArcs(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0),
-                            np.zeros(0), [])
+def _merged(piece_px: list, piece_rays: list, options: CurvedSegmentOptions) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Arcs (pixels (n, 2), rays (n, 3)) of pieces merged along common circles (:func:`_merge_links`); a
+    connected group whose common circle does not fit 90 % of its rays within ``inlier_deg`` stays in pieces."""
     if not piece_rays:
-        return empty
+        return []
+    gap = np.radians(options.split_gap_deg)
     desc = [_describe(fit_great_circle(r), r, gap) for r in piece_rays]
     normals = np.array([d[0] for d in desc])
     first = np.array([d[1] for d in desc])
@@ -243,13 +279,125 @@ def detect_great_circles(image: np.ndarray, camera: Camera,
         else:
             groups = [list(members)]
         for g in groups:
-            r = np.concatenate([piece_rays[k] for k in g])
-            p = np.concatenate([piece_px[k] for k in g])
-            d = _describe(fit_great_circle(r), r, gap)
-            if d[4] >= options.min_arc_deg:
-                out.append((d, p))
+            p, r = np.concatenate([piece_px[k] for k in g]), np.concatenate([piece_rays[k] for k in g])
+            if len(g) > 1:                    # grown arcs overlap: one pixel once
+                p, keep = np.unique(p, axis=0, return_index=True)
+                r = r[keep]
+            out.append((p, r))
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class _EdgeRays:
+    """Every edge pixel of an image on the sphere: pixels (N, 2), rays (N, 3), along (N, 3) the change of the ray
+    over one pixel along the edge (perpendicular to the gradient) and along_len (N,) its length (rad), across
+    (N,) the angle (rad) of one pixel across it."""
+
+    pixels: np.ndarray
+    rays: np.ndarray
+    along: np.ndarray
+    along_len: np.ndarray
+    across: np.ndarray
+
+
+def _edge_rays(edges: EdgeMap, camera: Camera) -> _EdgeRays:
+    ys, xs = np.nonzero(edges.edges)
+    px = np.stack([xs, ys], axis=1).astype(float)
+    g = edges.gradient[ys, xs].astype(float)
+    tangent = np.stack([-g[:, 1], g[:, 0]], axis=1)
+    q = camera.pixels_to_rays(px)
+    along = camera.pixels_to_rays(px + tangent) - q
+    across = np.linalg.norm(camera.pixels_to_rays(px + g) - q, axis=1)
+    ok = np.all(np.isfinite(q), axis=1) & np.all(np.isfinite(along), axis=1) & np.isfinite(across) \
+        & (np.linalg.norm(along, axis=1) > 0)
+    return _EdgeRays(px[ok], q[ok], along[ok], np.linalg.norm(along[ok], axis=1), across[ok])
+
+
+def _grown(arcs: list[tuple[np.ndarray, np.ndarray]], pool: _EdgeRays, options: CurvedSegmentOptions,
+           rounds: int = 2, chunk: int = 64) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Arcs (pixels (n, 2), rays (n, 3)) grown along their great circles over the image's edge pixels ``pool``:
+    those within ``grow_px`` pixels of the circle whose edge runs within ``grow_orientation_deg`` of it, taken
+    outwards from the arc's ends while no gap along the circle exceeds ``grow_gap_px`` pixels (and those inside
+    its extent); the circle refitted and the growth repeated ``rounds`` times. A line's edge broken by texture
+    crossing it, a junction or a corner of a chequerboard joins again; the pixels of edges that cross it are
+    not taken (their edge direction is across the circle)."""
+    sin_turn = np.sin(np.radians(options.grow_orientation_deg))
+    arcs = list(arcs)
+    active = np.arange(len(arcs))
+    for _ in range(rounds):
+        if len(active) == 0:
+            break
+        normals = np.array([fit_great_circle(arcs[a][1]) for a in active])
+        grew = []
+        for c0 in range(0, len(active), chunk):
+            n = normals[c0:c0 + chunk]
+            pix, which = np.nonzero(np.abs(pool.rays @ n.T) < options.grow_px * pool.across[:, None])
+            along = np.abs(np.sum(pool.along[pix] * n[which], axis=1)) < sin_turn * pool.along_len[pix]
+            pix, which = pix[along], which[along]
+            order = np.argsort(which, kind="stable")
+            pix, which = pix[order], which[order]
+            bounds = np.searchsorted(which, np.arange(len(n) + 1))
+            for w in range(len(n)):
+                idx = pix[bounds[w]:bounds[w + 1]]
+                a = int(active[c0 + w])
+                if len(idx) == 0:
+                    continue
+                pixels, rays = arcs[a]
+                start = rays.mean(axis=0)
+                phi_arc = great_circle_angles(n[w], rays, start)
+                phi = great_circle_angles(n[w], pool.rays[idx], start)
+                gap = options.grow_gap_px * pool.along_len[idx]
+                lo, hi = phi_arc.min(), phi_arc.max()
+                take = (phi >= lo) & (phi <= hi)
+                for side, end in ((1.0, hi), (-1.0, lo)):     # outwards from each end to the first gap too wide
+                    out = np.flatnonzero(side * phi > side * end)
+                    out = out[np.argsort(side * phi[out])]
+                    wide = np.abs(np.diff(np.concatenate([[end], phi[out]]))) > gap[out]
+                    take[out[:int(np.argmax(wide)) if wide.any() else len(out)]] = True
+                new_px, first = np.unique(np.concatenate([pixels, pool.pixels[idx[take]]]), axis=0,
+                                          return_index=True)
+                if len(new_px) > len(pixels):
+                    arcs[a] = (new_px, np.concatenate([rays, pool.rays[idx[take]]])[first])
+                    grew.append(a)
+        active = np.array(grew, np.int64)
+    return arcs
+
+
+def detect_great_circles(image: np.ndarray, camera: Camera,
+                         options: CurvedSegmentOptions = CurvedSegmentOptions()) -> GreatCircleArcs:
+    """Great-circle arcs (images of straight 3D lines) in an image of a calibrated central camera.
+
+    Chains' pieces merged along common circles, then (``grow_px`` > 0) grown along their circles over all the
+    image's edge pixels (:func:`_grown`) and merged again. Arcs covering less than ``min_arc_deg`` are dropped;
+    arcs are sorted by decreasing covered span.
+    """
+    rng = np.random.default_rng(options.seed)
+    edges = edge_map(image, camera.view_field, options)
+    chains = _chains(edges.edges, options.min_chain_px)
+    gap = np.radians(options.split_gap_deg)
+    piece_px, piece_rays = [], []
+    if not chains:
+        chain_rays = []
+    else:
+        all_rays = camera.pixels_to_rays(np.concatenate(chains))
+        chain_rays = np.split(all_rays, np.cumsum([len(c) for c in chains])[:-1])
+    for px, rays in zip(chains, chain_rays):
+        for idx in fit_chain(rays, options, rng):
+            piece_px.append(px[idx])
+            piece_rays.append(rays[idx])
+    arcs = _merged(piece_px, piece_rays, options)
+    if arcs and options.grow_px > 0:
+        pool = _edge_rays(edges, camera)
+        arcs = _grown(arcs, pool, options)
+        arcs = _merged([a[0] for a in arcs], [a[1] for a in arcs], options)
+    out = []
+    for p, r in arcs:
+        d = _describe(fit_great_circle(r), r, gap)
+        if d[4] >= options.min_arc_deg:
+            out.append((d, p))
     if not out:
-        return empty
+        return GreatCircleArcs(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0),
+                               np.zeros(0), [])
     out.sort(key=lambda item: -item[0][4])
     return GreatCircleArcs(np.array([o[0][0] for o in out]), np.array([o[0][1] for o in out]),
                            np.array([o[0][2] for o in out]), np.array([o[0][3] for o in out]),

@@ -15,8 +15,9 @@ The line stage after the point reconstruction (poses cam_from_world and the lens
    interpretation plane (the plane normal computed from the common 3D line, so its positive side is the same
    surface in both views) are sampled; the score is the larger of the two sides' median absolute colour
    differences (grey levels). Mutual best candidates with a score of at most ``max_colour_difference`` match.
-3. **Tracks**: connected components of the matches over all pairs; an image holding several arcs of one
-   component keeps its longest.
+3. **Tracks**: the matches over all pairs, the most alike first, join the tracks of their arcs unless the
+   joined track would hold two arcs of one image or, in three images or more, would not lie on one 3D line (an
+   arc's end rays farther than ``track_residual_px`` from the plane of the line its views' planes meet in).
 4. **Triangulation** of every track from its arcs' rays (up to ``rays_per_arc`` per arc) with the poses fixed:
    QLIN2 on rays with pixel residuals (:func:`core.solvers.sphere_line_triangulation.triangulate_lines_from_rays`),
    the observations whose RMS pixel distance to the line's image exceeds ``max_residual_px`` dropped and the line
@@ -38,8 +39,6 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
 from core.cameras.base import Camera
 from core.cameras.line_images import segment_images
@@ -79,6 +78,7 @@ class LineStageOptions:
     max_colour_difference: float = 32.0
     rays_per_arc: int = 24
     max_residual_px: float = 1.5
+    track_residual_px: float = 2.0
     max_pairs: int | None = None
 
     def __post_init__(self) -> None:
@@ -95,6 +95,8 @@ class LineStageOptions:
                              f"{self.rays_per_arc}")
         if not self.side_offsets or min(self.side_offsets) <= 0:
             raise InputError(f"side_offsets must be positive pixel offsets, got {self.side_offsets}")
+        if self.track_residual_px <= 0:
+            raise InputError(f"track_residual_px must be > 0, got {self.track_residual_px}")
         if self.max_colour_difference <= 0 or self.max_residual_px <= 0:
             raise InputError(f"max_colour_difference and max_residual_px must be > 0, got "
                              f"{self.max_colour_difference}, {self.max_residual_px}")
@@ -304,10 +306,17 @@ class _quiet_nan:
 # ---- pair matching --------------------------------------------------------------------------------------
 def match_view_pair(image1: np.ndarray, camera1: Camera, view1: _ViewArcs, image2: np.ndarray,
                     camera2: Camera, view2: _ViewArcs, options: LineStageOptions) -> np.ndarray:
-    """Matched arc indices (M, 2) of two posed views (module docstring, step 2)."""
+    """Matched arc indices (M, 2) of two posed views (module docstring, step 2), the most alike first."""
+    return scored_view_pair(image1, camera1, view1, image2, camera2, view2, options)[0]
+
+
+def scored_view_pair(image1: np.ndarray, camera1: Camera, view1: _ViewArcs, image2: np.ndarray,
+                     camera2: Camera, view2: _ViewArcs, options: LineStageOptions) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`match_view_pair`'s matches (M, 2) and their colour differences (M,) (grey levels, ascending)."""
     K1, K2 = len(view1.normals), len(view2.normals)
+    none = (np.zeros((0, 2), np.int64), np.zeros(0))
     if K1 == 0 or K2 == 0:
-        return np.zeros((0, 2), np.int64)
+        return none
     P1, P2 = view1.world_planes(), view2.world_planes()
     i1, i2 = np.meshgrid(np.arange(K1), np.arange(K2), indexing="ij")
     i1, i2 = i1.ravel(), i2.ravel()
@@ -325,7 +334,7 @@ def match_view_pair(image1: np.ndarray, camera1: Camera, view1: _ViewArcs, image
     shorter = np.minimum(np.ptp(u1, axis=1), np.ptp(u2, axis=1))
     keep = ok1 & ok2 & (hi - lo >= options.min_overlap * shorter) & (shorter > 0)
     if not keep.any():
-        return np.zeros((0, 2), np.int64)
+        return none
     i1, i2, lines = i1[keep], i2[keep], lines[keep]
     intervals = np.stack([lo[keep], hi[keep]], axis=1)
     c1, v1 = side_samples(image1, camera1, view1.R, view1.t, lines, intervals, options.n_positions,
@@ -336,35 +345,75 @@ def match_view_pair(image1: np.ndarray, camera1: Camera, view1: _ViewArcs, image
     good = score <= options.max_colour_difference
     i1, i2, score = i1[good], i2[good], score[good]
     if len(score) == 0:
-        return np.zeros((0, 2), np.int64)
+        return none
     best1 = np.full(K1, np.inf)
     np.minimum.at(best1, i1, score)
     best2 = np.full(K2, np.inf)
     np.minimum.at(best2, i2, score)
     mutual = (score == best1[i1]) & (score == best2[i2])
-    return np.stack([i1[mutual], i2[mutual]], axis=1).astype(np.int64)
+    order = np.argsort(score[mutual], kind="stable")
+    return np.stack([i1[mutual], i2[mutual]], axis=1).astype(np.int64)[order], score[mutual][order]
 
 
 # ---- tracks, triangulation, segments ---------------------------------------------------------------------
-def _tracks_from_matches(offsets: np.ndarray, matches: dict, views: list[_ViewArcs]) -> list[dict[int, int]]:
-    """Connected components of the pair matches: per track {view: arc index} (the longest arc of a view)."""
-    total = int(offsets[-1])
-    if not matches or total == 0:
-        return []
-    rows = np.concatenate([offsets[i] + m[:, 0] for (i, j), m in matches.items()])
-    cols = np.concatenate([offsets[j] + m[:, 1] for (i, j), m in matches.items()])
-    graph = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(total, total))
-    _, comp = connected_components(graph, directed=False)
-    used = np.zeros(total, bool)
-    used[rows] = used[cols] = True
-    view_of = np.repeat(np.arange(len(views)), np.diff(offsets))
-    out: dict[int, dict[int, int]] = {}
-    for node in np.flatnonzero(used):
-        v, k = int(view_of[node]), int(node - offsets[view_of[node]])
-        track = out.setdefault(int(comp[node]), {})
-        if v not in track or len(views[v].pixels[k]) > len(views[v].pixels[track[v]]):
-            track[v] = k
-    return [t for t in out.values() if len(t) >= 2]
+def _tracks_from_matches(views: list[_ViewArcs], matches: dict, scores: dict, tolerances: np.ndarray
+                         ) -> list[dict[int, int]]:
+    """Line tracks {view: arc index} of the pair matches (step 3): the matches taken the most alike first
+    (``scores`` {(i, j): (M,)} colour differences), each joining the tracks of its two arcs unless the joined
+    track would hold two arcs of one view, or, seen in three views or more, the 3D line its planes meet in
+    (:func:`_line_of_planes`) leaves an end ray of one of its arcs farther than that view's ``tolerances`` (n,)
+    (sine of the angle) from the line's interpretation plane. A wrong match between two arcs of neighbouring
+    parallel lines (a board's) then stays a track of two views instead of chaining lines into one."""
+    planes = [v.world_planes() for v in views]
+    edges = sorted((float(sc), i, int(a), j, int(b)) for (i, j), m in matches.items()
+                   for (a, b), sc in zip(m, scores[(i, j)]))
+    owner: dict[tuple[int, int], int] = {}
+    tracks: list[dict[int, int] | None] = []
+    for _, i, a, j, b in edges:
+        ta, tb = owner.get((i, a)), owner.get((j, b))
+        if ta is not None and ta == tb:
+            continue
+        A = tracks[ta] if ta is not None else {i: a}
+        B = tracks[tb] if tb is not None else {j: b}
+        if any(v in B and B[v] != k for v, k in A.items()):
+            continue
+        joined = {**A, **B}
+        if len(joined) >= 3 and not _consistent_track(joined, views, planes, tolerances):
+            continue
+        tracks.append(joined)
+        for ref in (ta, tb):
+            if ref is not None:
+                tracks[ref] = None
+        for v, k in joined.items():
+            owner[(v, k)] = len(tracks) - 1
+    return [t for t in tracks if t is not None]
+
+
+def _line_of_planes(planes: np.ndarray) -> np.ndarray | None:
+    """The Plücker line (6,) (moment | direction) that the world planes (k, 4) (unit normals) meet in, in the
+    least-squares sense: the two smallest right singular vectors of the planes span its points; None when they
+    give no finite line."""
+    _, _, Vt = np.linalg.svd(planes)
+    p, q = Vt[-1], Vt[-2]
+    direction = p[3] * q[:3] - q[3] * p[:3]
+    if not np.linalg.norm(direction) > 1e-12:
+        return None
+    return np.concatenate([np.cross(p[:3], q[:3]), direction])
+
+
+def _consistent_track(track: dict[int, int], views: list[_ViewArcs], planes: list[np.ndarray],
+                      tolerances: np.ndarray) -> bool:
+    """Whether the arcs of a track lie on one 3D line: every arc's end rays within its view's tolerance (sine of
+    the angle) of the interpretation plane of the line its planes meet in."""
+    line = _line_of_planes(np.array([planes[v][k] for v, k in track.items()]))
+    if line is None:
+        return False
+    for v, k in track.items():
+        n = line_moments_in_camera(line, views[v].R, views[v].t)
+        n = n / np.linalg.norm(n)
+        if max(abs(n @ views[v].first[k]), abs(n @ views[v].last[k])) > tolerances[v]:
+            return False
+    return True
 
 
 def _subsample(pixels: np.ndarray, n: int) -> np.ndarray:
@@ -422,6 +471,42 @@ def _check_poses(n: int, cameras: list[Camera], R: np.ndarray, t: np.ndarray) ->
                          f"{len(cameras)} cameras, poses {R.shape}, {t.shape}")
 
 
+@dataclass(frozen=True, eq=False)
+class ArcTracks:
+    """Steps 1-3 of the line stage: views (n,) the posed arcs of each image; matches {(i, j): (M, 2) arc indices};
+    tracks: per candidate track {view: arc index}."""
+
+    views: list
+    matches: dict
+    tracks: list
+
+
+def match_arcs(images: list[np.ndarray], cameras: list[Camera], R: np.ndarray, t: np.ndarray,
+               options: LineStageOptions = LineStageOptions(), pairs: list[tuple[int, int]] | None = None,
+               reporter: Reporter = NULL_REPORTER) -> ArcTracks:
+    """Arcs, pair matches and line tracks of posed images (module docstring, steps 1-3); arguments as
+    :func:`reconstruct_lines`."""
+    n = len(images)
+    R, t = np.asarray(R, float), np.asarray(t, float)
+    _check_poses(n, cameras, R, t)
+    pairs = [(i, j) for i in range(n) for j in range(i + 1, n)] if pairs is None else list(pairs)
+    views = []
+    for k in range(n):
+        reporter.check_cancelled()
+        reporter.update(0.6 * k / n, f"line arcs of image {k}")
+        views.append(posed_view_arcs(images[k], cameras[k], R[k], t[k], options))
+    matches, scores = {}, {}
+    for rank, (i, j) in enumerate(pairs):
+        reporter.check_cancelled()
+        reporter.update(0.6 + 0.3 * rank / max(len(pairs), 1), f"matching the lines of images {i} and {j}")
+        m, sc = scored_view_pair(images[i], cameras[i], views[i], images[j], cameras[j], views[j], options)
+        if len(m):
+            matches[(i, j)], scores[(i, j)] = m, sc
+    tolerances = np.sin(np.array([np.radians(c.fov_deg()) / 2.0 / c.r_max for c in cameras])
+                        * options.track_residual_px)
+    return ArcTracks(views, matches, _tracks_from_matches(views, matches, scores, tolerances))
+
+
 def reconstruct_lines(images: list[np.ndarray], cameras: list[Camera], R: np.ndarray, t: np.ndarray,
                       options: LineStageOptions = LineStageOptions(), pairs: list[tuple[int, int]] | None = None,
                       reporter: Reporter = NULL_REPORTER) -> LineReconstruction:
@@ -432,27 +517,20 @@ def reconstruct_lines(images: list[np.ndarray], cameras: list[Camera], R: np.nda
     pair). Returns a :class:`LineReconstruction` (possibly empty); InputError for inconsistent inputs.
     """
     start = time.perf_counter()
-    n = len(images)
     R, t = np.asarray(R, float), np.asarray(t, float)
-    _check_poses(n, cameras, R, t)
-    pairs = [(i, j) for i in range(n) for j in range(i + 1, n)] if pairs is None else list(pairs)
-    views = []
-    for k in range(n):
-        reporter.check_cancelled()
-        reporter.update(0.6 * k / n, f"line arcs of image {k}")
-        views.append(posed_view_arcs(images[k], cameras[k], R[k], t[k], options))
-    matches = {}
-    for rank, (i, j) in enumerate(pairs):
-        reporter.check_cancelled()
-        reporter.update(0.6 + 0.3 * rank / max(len(pairs), 1), f"matching the lines of images {i} and {j}")
-        m = match_view_pair(images[i], cameras[i], views[i], images[j], cameras[j], views[j], options)
-        if len(m):
-            matches[(i, j)] = m
-    offsets = np.concatenate([[0], np.cumsum([len(v.normals) for v in views])])
-    tracks = _tracks_from_matches(offsets, matches, views)
-    reporter.update(0.9, f"triangulating {len(tracks)} line tracks")
-    return _lines_of_tracks(views, tracks, cameras, R, t, options, np.array([len(v.normals) for v in views]),
-                            {k: len(m) for k, m in matches.items()}, start)
+    found = match_arcs(images, cameras, R, t, options, pairs, reporter)
+    reporter.update(0.9, f"triangulating {len(found.tracks)} line tracks")
+    return lines_of_tracks(found, cameras, R, t, options, start)
+
+
+def lines_of_tracks(found: ArcTracks, cameras: list[Camera], R: np.ndarray, t: np.ndarray,
+                    options: LineStageOptions = LineStageOptions(), start: float | None = None) -> LineReconstruction:
+    """Steps 4-6 (triangulation, rejection, segments) of the tracks of :func:`match_arcs`; ``start`` the
+    perf_counter time the stage's seconds count from (default now)."""
+    start = time.perf_counter() if start is None else start
+    return _lines_of_tracks(found.views, found.tracks, cameras, np.asarray(R, float), np.asarray(t, float), options,
+                            np.array([len(v.normals) for v in found.views]),
+                            {k: len(m) for k, m in found.matches.items()}, start)
 
 
 def triangulate_line_tracks(cameras: list[Camera], R: np.ndarray, t: np.ndarray, tracks: list[dict],
