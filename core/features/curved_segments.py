@@ -58,7 +58,7 @@ class CurvedSegmentOptions:
     hypotheses: int = 48
     max_pieces_per_chain: int = 4
     grow_px: float = 1.0
-    grow_gap_px: float = 4.0
+    grow_gap_px: float = 8.0
     grow_orientation_deg: float = 20.0
     seed: int = 0
 
@@ -257,7 +257,8 @@ def _merge_links(normals: np.ndarray, first: np.ndarray, last: np.ndarray, arc: 
 
 def _merged(piece_px: list, piece_rays: list, options: CurvedSegmentOptions) -> list[tuple[np.ndarray, np.ndarray]]:
     """Arcs (pixels (n, 2), rays (n, 3)) of pieces merged along common circles (:func:`_merge_links`); a
-    connected group whose common circle does not fit 90 % of its rays within ``inlier_deg`` stays in pieces."""
+    connected group whose common circle does not fit 90 % of its rays within ``inlier_deg`` is split into groups
+    grown from its longest piece: a piece joins when 90 % of its rays fit the group's circle, refitted."""
     if not piece_rays:
         return []
     gap = np.radians(options.split_gap_deg)
@@ -274,16 +275,39 @@ def _merged(piece_px: list, piece_rays: list, options: CurvedSegmentOptions) -> 
         members = np.flatnonzero(labels == lab)
         rays = np.concatenate([piece_rays[k] for k in members])
         n = fit_great_circle(rays)
-        if len(members) > 1 and np.mean(np.abs(rays @ n) < sin_tol) < 0.9:
-            groups = [[k] for k in members]  # the merged circle does not fit: keep the pieces
-        else:
+        if len(members) == 1 or np.mean(np.abs(rays @ n) < sin_tol) >= 0.9:
             groups = [list(members)]
+        else:                                 # the common circle does not fit: grow groups from the longest piece
+            groups, left = [], sorted(members, key=lambda k: -len(piece_rays[k]))
+            while left:
+                group, n = [left[0]], fit_great_circle(piece_rays[left[0]])
+                for k in left[1:]:
+                    if np.mean(np.abs(piece_rays[k] @ n) < sin_tol) >= 0.9:
+                        group.append(k)
+                        n = fit_great_circle(np.concatenate([piece_rays[m] for m in group]))
+                left = [k for k in left if k not in group]
+                groups.append(group)
         for g in groups:
             p, r = np.concatenate([piece_px[k] for k in g]), np.concatenate([piece_rays[k] for k in g])
             if len(g) > 1:                    # grown arcs overlap: one pixel once
                 p, keep = np.unique(p, axis=0, return_index=True)
                 r = r[keep]
             out.append((p, r))
+    return out
+
+
+def _distinct(arcs: list[tuple[np.ndarray, np.ndarray]], shape: tuple[int, int],
+              max_shared: float = 0.5) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The arcs (pixels (n, 2), rays (n, 3)), longest first, without those more than ``max_shared`` of whose
+    pixels a longer arc already holds (two pieces of one edge grown into the same arc)."""
+    taken = np.zeros(shape, bool)
+    out = []
+    for p, r in sorted(arcs, key=lambda a: -len(a[0])):
+        ij = p.astype(np.int64)
+        if np.mean(taken[ij[:, 1], ij[:, 0]]) > max_shared:
+            continue
+        taken[ij[:, 1], ij[:, 0]] = True
+        out.append((p, r))
     return out
 
 
@@ -318,7 +342,8 @@ def _grown(arcs: list[tuple[np.ndarray, np.ndarray]], pool: _EdgeRays, options: 
     """Arcs (pixels (n, 2), rays (n, 3)) grown along their great circles over the image's edge pixels ``pool``:
     those within ``grow_px`` pixels of the circle whose edge runs within ``grow_orientation_deg`` of it, taken
     outwards from the arc's ends while no gap along the circle exceeds ``grow_gap_px`` pixels (and those inside
-    its extent); the circle refitted and the growth repeated ``rounds`` times. A line's edge broken by texture
+    its extent), kept when 90 % of the pixels taken stay within ``grow_px`` of the refitted circle; the growth
+    repeated ``rounds`` times. A line's edge broken by texture
     crossing it, a junction or a corner of a chequerboard joins again; the pixels of edges that cross it are
     not taken (their edge direction is across the circle)."""
     sin_turn = np.sin(np.radians(options.grow_orientation_deg))
@@ -356,8 +381,11 @@ def _grown(arcs: list[tuple[np.ndarray, np.ndarray]], pool: _EdgeRays, options: 
                     take[out[:int(np.argmax(wide)) if wide.any() else len(out)]] = True
                 new_px, first = np.unique(np.concatenate([pixels, pool.pixels[idx[take]]]), axis=0,
                                           return_index=True)
-                if len(new_px) > len(pixels):
-                    arcs[a] = (new_px, np.concatenate([rays, pool.rays[idx[take]]])[first])
+                new_rays = np.concatenate([rays, pool.rays[idx[take]]])[first]
+                added = idx[take]
+                if len(new_px) > len(pixels) and np.mean(np.abs(pool.rays[added] @ fit_great_circle(new_rays))
+                                                          < options.grow_px * pool.across[added]) >= 0.9:
+                    arcs[a] = (new_px, new_rays)
                     grew.append(a)
         active = np.array(grew, np.int64)
     return arcs
@@ -368,7 +396,8 @@ def detect_great_circles(image: np.ndarray, camera: Camera,
     """Great-circle arcs (images of straight 3D lines) in an image of a calibrated central camera.
 
     Chains' pieces merged along common circles, then (``grow_px`` > 0) grown along their circles over all the
-    image's edge pixels (:func:`_grown`) and merged again. Arcs covering less than ``min_arc_deg`` are dropped;
+    image's edge pixels (:func:`_grown`), merged again and an arc most of whose pixels a longer one holds
+    dropped. Arcs covering less than ``min_arc_deg`` are dropped;
     arcs are sorted by decreasing covered span.
     """
     rng = np.random.default_rng(options.seed)
@@ -389,7 +418,7 @@ def detect_great_circles(image: np.ndarray, camera: Camera,
     if arcs and options.grow_px > 0:
         pool = _edge_rays(edges, camera)
         arcs = _grown(arcs, pool, options)
-        arcs = _merged([a[0] for a in arcs], [a[1] for a in arcs], options)
+        arcs = _distinct(_merged([a[0] for a in arcs], [a[1] for a in arcs], options), edges.edges.shape)
     out = []
     for p, r in arcs:
         d = _describe(fit_great_circle(r), r, gap)

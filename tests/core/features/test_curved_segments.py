@@ -89,6 +89,64 @@ def test_edge_chains_have_no_branch_points():
             assert ndimage.label(ring, structure=np.ones((3, 3)))[1] <= 2
 
 
+def _crossed_circle_image(camera: Camera, normal: np.ndarray, seed: int = 2) -> tuple[np.ndarray, float]:
+    """A bright/dark step on the great circle of ``normal``, crossed every ~20 px of its image by a stroke 1 px
+    wide of a random grey level: a line whose edge breaks into chains at every crossing (junctions) and hides
+    under the stroke for a few pixels (like a room's edge under the textures crossing it). Also the span (deg)
+    of the circle inside the image's view field."""
+    img = _sphere_image(camera, normal[None])
+    rng = np.random.default_rng(seed)
+    phi = np.linspace(0, 2 * np.pi, 4000, endpoint=False)
+    e1 = np.cross(normal, [0.3, 0.1, 1.0])
+    e1 /= np.linalg.norm(e1)
+    rays = np.cos(phi)[:, None] * e1 + np.sin(phi)[:, None] * np.cross(normal, e1)
+    px, vis = camera.rays_to_pixels(rays)
+    vis &= np.all((px >= 0) & (px < np.array(img.shape[::-1]) - 1), axis=1)
+    span_deg = 360.0 * vis.mean()                # one run: the circle leaves the image once
+    px = px[vis]
+    step = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(px, axis=0), axis=1))])
+    for s in np.arange(10.0, step[-1] - 10.0, 20.0):
+        k = np.searchsorted(step, s)
+        tangent = px[k + 5] - px[k - 5]
+        across = np.array([-tangent[1], tangent[0]]) / np.linalg.norm(tangent) * 8.0
+        a, b = np.rint(px[k] - across).astype(int), np.rint(px[k] + across).astype(int)
+        cv2.line(img, (int(a[0]), int(a[1])), (int(b[0]), int(b[1])), int(rng.integers(0, 255)), 1)
+    return img, span_deg
+
+
+def test_an_edge_broken_by_texture_grows_back_into_one_arc():
+    """Strokes crossing a line every 20 px split its edge into short chains at each crossing; grown along the
+    fitted great circle over the edge pixels (gaps up to grow_gap_px), one arc spans most of the circle's
+    part in the image, and once: the pieces grown into the same arc are not kept twice. Without the growth the
+    merged pieces cover less than half of it."""
+    camera = _fisheye()
+    normal = np.array([0.2, 1.0, 0.15])
+    normal /= np.linalg.norm(normal)
+    img, span_deg = _crossed_circle_image(camera, normal)
+    grown = detect_great_circles(img, camera)
+    pieces = detect_great_circles(img, camera, CurvedSegmentOptions(grow_px=0))
+    on = lambda arcs: arcs.arc_deg[_angle_deg(arcs.normals, normal[None])[:, 0] < 0.5 * DEG_PER_PX]  # noqa: E731
+    assert len(on(grown)) == 1 and on(grown).max() >= 0.8 * span_deg, (on(grown), span_deg)
+    assert len(on(pieces)) == 0 or on(pieces).max() < 0.5 * span_deg, on(pieces)
+
+
+def test_an_edge_between_two_colours_of_one_brightness_is_found():
+    """A step between two colours of the same grey level (a grey floor against a coloured wall) has no grey
+    gradient; the colour edges find its great circle."""
+    camera = _fisheye()
+    normal = np.array([0.1, 1.0, 0.05])
+    normal /= np.linalg.norm(normal)
+    side = _sphere_image(camera, normal[None]) > 100
+    a, b = np.array([60, 140, 200], np.uint8), np.array([200, 184, 60], np.uint8)
+    assert abs(cv2.cvtColor(a[None, None], cv2.COLOR_BGR2GRAY)[0, 0].astype(int)
+               - cv2.cvtColor(b[None, None], cv2.COLOR_BGR2GRAY)[0, 0].astype(int)) <= 2
+    img = np.where(side[..., None], a, b).astype(np.uint8)
+    arcs = detect_great_circles(img, camera)
+    assert len(arcs) and _angle_deg(arcs.normals, normal[None]).min() < 0.5 * DEG_PER_PX
+    grey = detect_great_circles(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), camera)
+    assert len(grey) == 0 or _angle_deg(grey.normals, normal[None]).min() > 0.5 * DEG_PER_PX
+
+
 def test_options_validate():
     with pytest.raises(InputError):
         CurvedSegmentOptions(inlier_deg=0)
@@ -96,6 +154,10 @@ def test_options_validate():
         CurvedSegmentOptions(canny_low=200, canny_high=100)
     with pytest.raises(InputError):
         ConicOptions(min_pixels=3)
+    with pytest.raises(InputError, match="grow_px"):
+        CurvedSegmentOptions(grow_px=-1)
+    with pytest.raises(InputError, match="grow_orientation_deg"):
+        CurvedSegmentOptions(grow_orientation_deg=0)
 
 
 # ---- the rendered sample room ---------------------------------------------------------------------------
