@@ -16,6 +16,16 @@ and the crossing angles; the time of the point reconstruction and of the line st
 
     .venv/bin/python bench/lines_reconstruct.py [--only fisheye190_room,paracatadioptric_room,fisheye_room_walk,fisheye2]
 
+``--stages`` (:func:`stages_report`) says where the true lines are lost, stage by stage: of the true lines seen over
+``MIN_EDGE_PX`` pixels by two posed views (the rooms' edges through the renderer's camera and poses; the board's
+18 lines from OpenCV's corners and OCamCalib), how many lie under an arc in each view and in two views (an arc
+lies on a line when 70 % of its edge pixels are within 2 px of its image; the board: within 0.35 deg of its
+plane), under a pair match of two such arcs, under a track, under a kept line, and reconstructed to the bounds
+above ("good"; the board: parallel ones within 1 deg of each other, crossing ones within 1 deg of 90 deg).
+``--cache DIR`` keeps the point reconstructions (minutes on fisheye2) for the next run.
+
+    .venv/bin/python bench/lines_reconstruct.py --stages --cache /tmp/lines_cache [--only ...]
+
 Measured (2 loaded cores, commit of this paragraph): visible true edges with a segment along them 9/11
 (fisheye190_room), 7/22 (paracatadioptric_room), 20/27 (fisheye_room_walk); direction error median 1.18, 0.42,
 0.60 deg; end points within 2 % for 1, 3 and 4 of them (median end-point error 6.8, 5.6, 8.5 % of 6 m: the

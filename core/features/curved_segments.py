@@ -6,12 +6,19 @@ the line satisfies n . r = 0 (Mičušík & Pajdla 2006 and Bartoli & Sturm: line
 interpretation planes). The image curve is a conic arc for the para-catadioptric and hyperbolic
 models and a more general curve for fish-eye lenses, but on the sphere it is always a great circle.
 
-Pipeline: Canny edges inside the view field -> junction pixels (more than two edge neighbours)
-removed, so edges fall apart into simple chains (8-connected components) -> every chain's pixels
-back-projected with ``Camera.pixels_to_rays`` -> RANSAC great circles per chain (two rays give
-n = r1 x r2, the residual is the angle asin|n . r|), refitted by total least squares (the smallest
-right singular vector of the inlier rays), split at gaps along the circle -> arcs of different
-chains merged when their normals agree and they are adjacent along the common circle, refitted.
+Pipeline: Canny edges inside the view field (on colour: at each pixel the channel of the largest
+gradient, so a step between two colours of one brightness counts) -> junction pixels (more than two
+edge neighbours) removed, so edges fall apart into simple chains (8-connected components) -> every
+chain's pixels back-projected with ``Camera.pixels_to_rays`` -> RANSAC great circles per chain (two
+rays give n = r1 x r2, the residual is the angle asin|n . r|), refitted by total least squares (the
+smallest right singular vector of the inlier rays), split at gaps along the circle -> arcs of
+different chains merged when their normals agree and they are adjacent along the common circle,
+refitted -> each arc grown along its great circle over all the edge pixels (junctions included)
+that lie within ``grow_px`` pixels of it with their edge along it, across gaps up to
+``grow_gap_px`` pixels (tolerances in pixels, turned into angles at each pixel through the camera:
+a mirror's or a fish-eye's pixel covers very different angles from centre to rim) -> merged again.
+Texture crossing a line, a junction or a chequerboard's corner breaks its chain; the growth joins
+it again.
 
 Before calibration (no Camera yet) :func:`detect_conic_arcs` fits conics to the same chains in the
 image: for central catadioptric cameras the image of a line is a conic (Geyer & Daniilidis; a circle

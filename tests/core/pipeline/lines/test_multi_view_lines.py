@@ -15,8 +15,8 @@ from core.cameras.registry import camera_from_dict
 from core.geometry.transforms import Rigid3
 from core.io.images import read_image
 from core.io.project import load_project, save_project
-from core.pipeline.lines.multi_view_lines import (LineStageOptions, ray_line_meeting, reconstruct_lines,
-                                                  reconstruct_project_lines)
+from core.pipeline.lines.multi_view_lines import (LineStageOptions, _tracks_from_matches, _ViewArcs,
+                                                  ray_line_meeting, reconstruct_lines, reconstruct_project_lines)
 from core.scene.project import Reconstruction
 from core.scene.tracks import LineTracks
 
@@ -38,6 +38,38 @@ def test_ray_line_meeting_finds_the_crossing_point():
     assert 0 < sin2 <= 1
     s_back, _, _ = ray_line_meeting(centre, -ray, origin, direction)
     assert s_back < 0                                    # the line is behind the opposite ray
+
+
+def _parallel_line_views() -> list[_ViewArcs]:
+    """Three views (identity rotations, centres apart) of two parallel 3D lines 0.3 m apart at 5 m (arc 0: the
+    line y = 0, arc 1: y = 0.3), their arcs exact."""
+    lines = [(np.array([-1.0, 0.0, 5.0]), np.array([1.0, 0.0, 5.0])), (np.array([-1.0, 0.3, 5.0]),
+                                                                      np.array([1.0, 0.3, 5.0]))]
+    views = []
+    for centre in ([-0.5, 0.0, 0.0], [0.0, 0.4, 0.0], [0.5, -0.2, 0.3]):
+        t = -np.array(centre)
+        ends = [((a + t) / np.linalg.norm(a + t), (b + t) / np.linalg.norm(b + t)) for a, b in lines]
+        first, last = np.array([e[0] for e in ends]), np.array([e[1] for e in ends])
+        normals = np.cross(first, last)
+        views.append(_ViewArcs(normals / np.linalg.norm(normals, axis=1, keepdims=True), first, last,
+                               [np.zeros((50, 2))] * 2, np.eye(3), t))
+    return views
+
+
+def test_a_wrong_match_between_parallel_lines_does_not_chain_them():
+    """Two parallel lines (a board's neighbouring grid lines) matched right in every pair but once wrongly, the
+    wrong match the most alike of all: the tracks of three views hold one line each, the wrong pair stays a
+    track of two views; with the right matches only, each line is one track over the three views."""
+    views = _parallel_line_views()
+    right = {(0, 1): np.array([[0, 0], [1, 1]]), (1, 2): np.array([[0, 0], [1, 1]])}
+    scores = {(0, 1): np.array([5.0, 5.0]), (1, 2): np.array([5.0, 5.0]), (0, 2): np.array([1.0])}
+    tolerances = np.full(3, np.sin(np.radians(0.5)))
+    tracks = _tracks_from_matches(views, {**right, (0, 2): np.array([[0, 1]])}, scores, tolerances)
+    assert {0: 0, 2: 1} in tracks
+    assert all(len(set(track.values())) == 1 for track in tracks if len(track) >= 3), tracks
+    clean = _tracks_from_matches(views, {**right, (0, 2): np.array([[0, 0], [1, 1]])},
+                                 {**scores, (0, 2): np.array([5.0, 5.0])}, tolerances)
+    assert sorted(sorted(t.items()) for t in clean) == [[(0, 0), (1, 0), (2, 0)], [(0, 1), (1, 1), (2, 1)]]
 
 
 @pytest.fixture(scope="module", params=["fisheye190_room", "paracatadioptric_room"])
