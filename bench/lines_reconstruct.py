@@ -26,6 +26,15 @@ above ("good"; the board: parallel ones within 1 deg of each other, crossing one
 
     .venv/bin/python bench/lines_reconstruct.py --stages --cache /tmp/lines_cache [--only ...]
 
+Measured with --stages (heavily loaded machine; "before" = main 0842f6b's detection and tracks on the same point
+reconstructions): true lines seen twice / detected per view / in two views / matched / tracked / kept / good:
+fisheye190_room 11 / 22 of 25 / 9 / 8 / 8 / 8 / 1 before, 11 / 22 of 25 / 9 / 8 / 8 / 8 / 3 after;
+paracatadioptric_room 22 / 28 of 44 / 11 / 8 / 8 / 8 / 3 before, 22 / 31 of 44 / 14 / 10 / 10 / 10 / 3 after;
+fisheye2 18 / 165 of 252 / 18 / 18 / 2 / 2 / 1 before (1473 pair matches, 140 of them between two different
+board lines, chained into 26 tracks), 18 / 183 of 252 / 18 / 18 / 17 / 17 / 8 after (1923 matches, 137 wrong,
+146 tracks). The rooms' pairs lose the rest at detection (edges under texture, the table's edges 4 cm apart)
+and at two-view geometry (planes cutting at < 4 deg); "good" fails mostly on the end points (2 % of 6 m).
+
 Measured (2 loaded cores, commit of this paragraph): visible true edges with a segment along them 9/11
 (fisheye190_room), 7/22 (paracatadioptric_room), 20/27 (fisheye_room_walk); direction error median 1.18, 0.42,
 0.60 deg; end points within 2 % for 1, 3 and 4 of them (median end-point error 6.8, 5.6, 8.5 % of 6 m: the

@@ -83,16 +83,23 @@ def test_auto_match_lines_finds_the_edges_of_the_cli_stage_and_undo_restores(qtb
     qtbot.waitUntil(lambda: "no new line matches" in pv.result_label.text(), timeout=120000)
     assert len(edits.pair_lines(w.document.project, 0, 1)[0]) == n
     # editable like a drawn line: drag an end point in select mode, then delete the track
-    tid = int(ids[0])
     view = pv.views[0]
     view.fit()
-    start = seg_0[0, :2]
+    # a track whose first end point no other marker (point or line end) shares within two hit radii, so the press
+    # takes that one (a press takes the nearest marker)
+    _, point_xy = project.points.in_image(0)
+    others = [np.concatenate([np.delete(seg_0.reshape(-1, 2), 2 * k, axis=0), point_xy.reshape(-1, 2)])
+              for k in range(len(ids))]
+    k = next(k for k in range(len(ids))
+             if np.min(np.linalg.norm(others[k] - seg_0[k, :2], axis=1)) * view.zoom > 2 * cv.HIT_PX)
+    tid = int(ids[k])
+    start = seg_0[k, :2]
     end = start + np.array([12.0, 9.0]) / view.zoom          # 15 screen px away
     pv.set_mode("select")
     released = drag(qtbot, view, start, end)
     moved = w.document.project.lines.obs
     row = moved[(moved[:, 0] == tid) & (moved[:, 1] == 0)][0]
-    assert np.linalg.norm(row[2:4] - released) < 1e-6 and np.allclose(row[4:6], seg_0[0, 2:])
+    assert np.linalg.norm(row[2:4] - released) < 1e-6 and np.allclose(row[4:6], seg_0[k, 2:])
     pv.set_selection(set(), {tid})
     w.editing.delete_selected()
     assert tid not in set(w.document.project.lines.track_ids)
