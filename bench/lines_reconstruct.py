@@ -453,7 +453,7 @@ def stage_losses(project, truths: list[ViewTruth], options: LineStageOptions = L
             "kept": int(np.sum(target & kept)), "arcs": int(sum(len(v.normals) for v in found.views)),
             "matches": n_matches, "wrong_matches": wrong, "tracks": len(found.tracks), "kept_lines": len(result),
             "kept_on_no_line": int(np.sum(kl < 0)), "seconds_match": t1 - t0, "seconds_triangulate": t2 - t1,
-            "result": result, "project": project}
+            "result": result}
 
 
 def reconstructed(name: str, cache: Path | None):
@@ -492,7 +492,6 @@ def stages_report(name: str, cache: Path | None = None, options: LineStageOption
         truths, _ = room_view_truths(SAMPLES / name, placed)
     row = stage_losses(project, truths, options)
     lines = row.pop("result")
-    row.pop("project")
     if name == "fisheye2":
         final = _board_final(project, lines, truths)
     else:
