@@ -671,7 +671,7 @@ def reconstruct_project_lines(project, options: LineStageOptions = LineStageOpti
     else:
         images = [images[int(k)] for k in placed]
     R, t = rec.rotations()[placed], rec.translations()[placed]
-    result = reconstruct_lines(images, cameras, R, t, options, pairs_to_match(len(placed)), reporter)
+    result = reconstruct_lines(images, cameras, R, t, options, pairs_to_match(len(placed)).keys, reporter)
     obs = result.tracks.obs.copy()
     obs[:, 1] = placed[obs[:, 1].astype(np.int64)]
     own = _own_line_tracks(project.lines, obs)

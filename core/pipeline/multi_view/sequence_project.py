@@ -4,8 +4,9 @@ Input: the project's images (two or more), their view fields (detected when miss
 lens together: :func:`core.viewfield.joint.lens_view_fields`; without a boundary in view, the image centre and
 the half diagonal, the centre then refined over the views) and point tracks.
 Without tracks the features are detected once per image (:data:`core.features.guided.STRONG_FEATURES`) and
-matched for every pair (more than :data:`ALL_PAIRS_MAX_IMAGES` images: the :data:`NEIGHBOUR_SPAN` next images
-of the project order); the image order and the pairs come from the pairs' coherent counts
+matched for the pairs of :mod:`core.pipeline.multi_view.pair_selection` (every pair of a small set; of a large one
+the next images of the project order and the most similar ones by image retrieval), detection and matching as
+tasks of one executor (:mod:`core.parallel`); the image order and the pairs come from the pairs' coherent counts
 (:func:`core.pipeline.multi_view.view_graph.choose_pairs`): the project's order when each of its consecutive links is
 strong, else the best path through the view graph (said in a warning); the closing pair of the order when it
 is strong too (else the sequence is open). The sequence is reconstructed in that order and everything is
@@ -41,16 +42,14 @@ from core.scene.project import Project, Reconstruction, StepRecord
 from core.io.project import save_project
 from core.scene.tracks import Tracks
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
+from core.parallel import Executor, default_executor
+from core.pipeline.multi_view.pair_selection import PairSelection, PairSelectionOptions, select_pairs
 from core.pipeline.verdict import GOOD, Verdict, combine, not_trustworthy, theta_against_pairs
 from core.pipeline.multi_view.sequence import SequenceOptions, SequenceResult, reconstruct_sequence
 from core.viewfield.precalibration import ViewField
 
 #: fewest tentative matches of an automatically matched pair
 MIN_PAIR_MATCHES = 16
-#: largest image count for which every pair is matched (else the neighbours of the project order only)
-ALL_PAIRS_MAX_IMAGES = 20
-#: without all pairs: image j is matched with image i when j - i <= NEIGHBOUR_SPAN
-NEIGHBOUR_SPAN = 3
 
 
 def _read(path: Path):
@@ -232,44 +231,56 @@ def _pairs_from_tracks(tracks: Tracks, n: int) -> list[tuple[int, int, np.ndarra
     return pairs
 
 
-def detect_all(images, vfs, reporter: Reporter = NULL_REPORTER) -> list:
-    """The features of each image (STRONG_FEATURES, inside its view field); progress per image, cancellable."""
+def _detect_one(image_and_view_field):
+    """The STRONG_FEATURES of one (image, view field) (a task of :func:`detect_all`)."""
     from core.features.guided import STRONG_FEATURES
     from core.features.points import detect_features
 
-    feats = []
-    for k, (image, vf) in enumerate(zip(images, vfs)):
-        reporter.check_cancelled()
-        reporter.update(k / len(images), f"detecting the features of image {k}")
-        feats.append(detect_features(image, vf, STRONG_FEATURES))
-    return feats
+    image, vf = image_and_view_field
+    return detect_features(image, vf, STRONG_FEATURES)
 
 
-def pairs_to_match(n: int) -> list[tuple[int, int]]:
-    """The image pairs (i, j), i < j, matched automatically: all of them up to ALL_PAIRS_MAX_IMAGES images, else
-    the neighbours j - i <= NEIGHBOUR_SPAN of the project order."""
-    return [(i, j) for i in range(n) for j in range(i + 1, n) if n <= ALL_PAIRS_MAX_IMAGES or j - i <= NEIGHBOUR_SPAN]
-
-
-def match_all_pairs(images, vfs, n: int, reporter: Reporter = NULL_REPORTER, features=None
-                    ) -> dict[tuple[int, int], np.ndarray]:
-    """Tentative matches (M, 4) of the image pairs (i, j), i < j: features detected once per image with
-    STRONG_FEATURES (or ``features``, as :func:`detect_all` gives them); every pair when n <=
-    ALL_PAIRS_MAX_IMAGES, else the neighbours j - i <= NEIGHBOUR_SPAN of the project order. Progress per image
-    detected and per pair matched; cancellable between them."""
+def _match_one(features1, features2) -> np.ndarray:
+    """Tentative matches (M, 4) [x1, y1, x2, y2] of two images' features (a task of :func:`match_all_pairs`)."""
     from core.features.guided import STRONG_FEATURES
     from core.features.points import match_features
 
-    keys = pairs_to_match(n)
-    steps = n + len(keys)
-    feats = detect_all(images, vfs, SubReporter(reporter, 0.0, n / steps)) if features is None else features
-    matches = {}
-    for rank, (i, j) in enumerate(keys):
-        reporter.check_cancelled()
-        reporter.update((n + rank) / steps, f"matching images {i} and {j} ({rank + 1} of {len(keys)} pairs)")
-        matches[(i, j)] = np.asarray(match_features(feats[i], feats[j], STRONG_FEATURES).xy, float).reshape(-1, 4)
-    reporter.update(1.0, f"{len(keys)} pairs matched")
-    return matches
+    return np.asarray(match_features(features1, features2, STRONG_FEATURES).xy, float).reshape(-1, 4)
+
+
+def detect_all(images, vfs, reporter: Reporter = NULL_REPORTER, executor: Executor | None = None) -> list:
+    """The features of each image (STRONG_FEATURES, inside its view field), one task per image on ``executor``
+    (None: :func:`core.parallel.default_executor`); progress per image detected, cancellable."""
+    executor = default_executor() if executor is None else executor
+    return executor.map(_detect_one, [(k,) for k in range(len(images))], list(zip(images, vfs)), reporter,
+                        f"features of {len(images)} images detected")
+
+
+def pairs_to_match(n: int, features=None, options: PairSelectionOptions = PairSelectionOptions()) -> PairSelection:
+    """The image pairs matched automatically (:func:`core.pipeline.multi_view.pair_selection.select_pairs`): every
+    pair up to ``options.exhaustive_max_images`` images, else the neighbours in the project order and, given the
+    images' ``features`` (:func:`detect_all`), the most similar images by retrieval; each pair with its reason."""
+    return select_pairs(n, None if features is None else [f.descriptors for f in features], options)
+
+
+def match_all_pairs(images, vfs, n: int, reporter: Reporter = NULL_REPORTER, features=None,
+                    selection: PairSelection | None = None, executor: Executor | None = None
+                    ) -> dict[tuple[int, int], np.ndarray]:
+    """Tentative matches (M, 4) of the image pairs (i, j), i < j, of ``selection`` (None: :func:`pairs_to_match`
+    of the features): features detected once per image with STRONG_FEATURES (or ``features``, as
+    :func:`detect_all` gives them); one task per pair on ``executor`` (None:
+    :func:`core.parallel.default_executor`). Progress per image detected and per pair matched ("d done, l
+    left"); cancellable between them."""
+    executor = default_executor() if executor is None else executor
+    feats = features
+    if feats is None:
+        feats = detect_all(images, vfs, SubReporter(reporter, 0.0, 0.3), executor)
+    selection = pairs_to_match(n, feats) if selection is None else selection
+    keys = selection.keys
+    start = 0.0 if features is not None else 0.3
+    found = executor.map(_match_one, keys, feats, SubReporter(reporter, start, 1.0),
+                         f"pairs matched ({', '.join(f'{r} {c}' for r, c in selection.counts().items())})")
+    return dict(zip(keys, found))
 
 
 def _match_pairs(matches: dict[tuple[int, int], np.ndarray], vfs, n: int
@@ -383,8 +394,21 @@ def _project_ids(project_tracks: Tracks, tracks: Tracks, decimals: int = 2) -> n
     return np.array([lookup.get(k, -1) for k in key(obs[first])], np.int64)
 
 
+#: the name of the step record of the pairs chosen for matching (:func:`view_graph_step`)
+VIEW_GRAPH_STEP = "view graph (pairs matched)"
+
+
+def view_graph_step(selection: PairSelection, model_name: str) -> dict:
+    """The step record of the pairs matched and why: ``message`` :meth:`PairSelection.summary`, ``pair_selection``
+    :meth:`PairSelection.to_json`."""
+    return {"name": VIEW_GRAPH_STEP, "model": model_name, "inliers": 0, "seconds": 0.0,
+            "message": selection.summary(), "pair_selection": selection.to_json()}
+
+
 def reconstruct_project(project: Project, options: SequenceOptions | None = None,
-                        reporter: Reporter = NULL_REPORTER) -> tuple[SequenceResult, Project]:
+                        reporter: Reporter = NULL_REPORTER, executor: Executor | None = None,
+                        pair_options: PairSelectionOptions = PairSelectionOptions()
+                        ) -> tuple[SequenceResult, Project]:
     """Reconstruct the project's images (at least 2): pairwise autocalibration, parameter averaging,
     chaining and a global bundle adjustment with shared intrinsics (Mičušík–Pajdla §4.1.3).
 
@@ -392,7 +416,10 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
     (result, the updated project, not yet saved: :func:`core.io.project.save_project`). The result
     (:class:`~core.pipeline.multi_view.sequence.SequenceResult`) holds the camera, n poses cam_from_world
     (world = camera 0, first baseline 1), points3d (P, 3) in that world and rms_reprojection_px; the
-    project gets the calibration, the reconstruction (poses (n, 3, 4), points) and the log.
+    project gets the calibration, the reconstruction (poses (n, 3, 4), points) and the log. Feature detection
+    and pair matching run as tasks on ``executor`` (None: :func:`core.parallel.default_executor`); the pairs
+    matched are those of :func:`pairs_to_match` with ``pair_options``, recorded in the step
+    :data:`VIEW_GRAPH_STEP`.
     """
     n = len(project.images)
     if n < 2:
@@ -415,7 +442,7 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
         a, b = unlinked[0]
         notes.append(f"the project's {set_aside.n_tracks} tracks do not link images {a} and {b}: every pair was "
                      f"matched here instead; they are kept in the project beside the new tracks")
-    features = None
+    features = selection = None
     size = project.images[0].size
     incremental = options.structure == "incremental" and not own_tracks
     densified = options.densify and not incremental
@@ -424,8 +451,11 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
     if own_tracks:
         pairs = _pairs_from_tracks(project.points, n)
     else:
-        features = detect_all(images, vfs, SubReporter(reporter, 0.0, 0.05))
-        matches = match_all_pairs(images, vfs, n, SubReporter(reporter, 0.05, 0.2), features=features)
+        features = detect_all(images, vfs, SubReporter(reporter, 0.0, 0.05), executor)
+        selection = pairs_to_match(n, features, pair_options)
+        reporter.update(0.05, selection.summary())
+        matches = match_all_pairs(images, vfs, n, SubReporter(reporter, 0.05, 0.2), features=features,
+                                  selection=selection, executor=executor)
         if incremental:
             from core.pipeline.multi_view.incremental import reconstruct_incremental
 
@@ -455,7 +485,7 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
 
         final = SubReporter(reporter, 0.8, 1.0)
         result = (adjust_over_tracks(result, project.points, options, ALL_TRACKS, reporter=final) if own_tracks
-                  else densify(result, features, options, reporter=final, pairs=pairs_to_match(n)))
+                  else densify(result, features, options, reporter=final, pairs=selection.keys))
     if guessed:
         notes = [_no_boundary_note(notes[0], result, project.fov_deg, options)] + notes[1:]
     trust, doubts = _trust(result, lens, given)
@@ -463,6 +493,8 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
         "name": "view field (all images)", "model": result.camera.model.name, "inliers": 0, "seconds": 0.0,
         "message": notes[0] if guessed else ("given in the project" if given else lens.message),
         "source": "given" if given else lens.source},)
+    if selection is not None:
+        view_field_step += (view_graph_step(selection, result.camera.model.name),)
     result = replace(result, warnings=tuple(notes) + result.warnings + tuple(doubts),
                      steps=view_field_step + result.steps, verdict=combine(result.verdict, trust))
     colours = _colours(images, result.tracks, result.point_track_ids)

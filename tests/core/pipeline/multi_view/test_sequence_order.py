@@ -134,7 +134,7 @@ def test_a_shuffled_turntable_is_reordered_and_its_poses_land_on_the_right_image
     with ``structure="pairwise"``) chains the images in an order chosen from the matches and says so in a note;
     the incremental one has no image order, so no such note, and does not reach the poses yet (xfail, strict)."""
     matches, poses = synthetic_matches(PERM)
-    monkeypatch.setattr(sequence_project, "match_all_pairs", lambda images, vfs, n, reporter, features=None: matches)
+    monkeypatch.setattr(sequence_project, "match_all_pairs", lambda images, vfs, n, reporter, **kw: matches)
     project = synthetic_project(tmp_path, N)
     result, updated = reconstruct_project(project, SequenceOptions(camera="fisheye", seed=3, structure=structure,
                                                                    two_view=TwoViewOptions(polynomial=False)))
@@ -232,10 +232,11 @@ def test_an_image_that_matches_the_others_weakly_is_named_as_a_weak_link():
 
 
 def test_the_pairs_matched_automatically_are_all_of_a_small_set_and_the_neighbours_of_a_large_one():
-    from core.pipeline.multi_view.sequence_project import ALL_PAIRS_MAX_IMAGES, NEIGHBOUR_SPAN, pairs_to_match
+    from core.pipeline.multi_view.pair_selection import EXHAUSTIVE_MAX_IMAGES, SEQUENTIAL_SPAN
+    from core.pipeline.multi_view.sequence_project import pairs_to_match
 
-    assert pairs_to_match(4) == [(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)]
-    n = ALL_PAIRS_MAX_IMAGES + 5
-    many = pairs_to_match(n)
-    assert (0, NEIGHBOUR_SPAN) in many and (0, NEIGHBOUR_SPAN + 1) not in many
-    assert len(many) == sum(min(NEIGHBOUR_SPAN, n - 1 - i) for i in range(n))
+    assert pairs_to_match(4).keys == [(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)]
+    n = EXHAUSTIVE_MAX_IMAGES + 5
+    many = pairs_to_match(n).keys              # no features: no retrieval, the neighbours in order only
+    assert (0, SEQUENTIAL_SPAN) in many and (0, SEQUENTIAL_SPAN + 1) not in many
+    assert len(many) == sum(min(SEQUENTIAL_SPAN, n - 1 - i) for i in range(n))
