@@ -23,6 +23,7 @@ from PySide6.QtCore import QObject, QRunnable, QThreadPool, Signal, Slot
 
 from core.errors import OmniSfmError
 from core.jobs import Cancelled, FlagReporter
+from core.parallel import default_executor
 
 log = logging.getLogger(__name__)
 
@@ -145,6 +146,10 @@ class JobRunner(QObject):
         self._pinning = False  # whether this runner's jobs hold the GUI thread on their core
         if self._core is not None:
             _warm_opencv_threads()
+        # the jobs' parallel tasks (feature detection, pair matching: core.parallel) run on worker processes of
+        # every core, recorded here on the GUI thread before a job thread is pinned to one; their progress
+        # ("pairs matched: 12 done, 93 left") arrives as the job's progress messages
+        default_executor()
         self._pool = pool or QThreadPool(self)
         if pool is None:
             self._pool.setMaxThreadCount(2)  # the current job plus a cancelled one winding down

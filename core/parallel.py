@@ -24,6 +24,7 @@ import abc
 import concurrent.futures as cf
 import multiprocessing
 import os
+import signal
 import threading
 from typing import Any, Callable, Sequence
 
@@ -133,7 +134,9 @@ def _sleep_on(futures: list, pending: set[int]) -> None:
 
 def _worker_start(cores: frozenset[int]) -> None:
     """A worker process takes the cores recorded by its executor (a pinned job thread's fork server would give
-    it one) and runs OpenCV on one thread: the processes are the parallelism."""
+    it one), runs OpenCV on one thread (the processes are the parallelism) and leaves Ctrl+C to the calling process,
+    which stops the work (a terminal sends it to every process of its group)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     if cores and hasattr(os, "sched_setaffinity"):
         try:
             os.sched_setaffinity(0, cores)

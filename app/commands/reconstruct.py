@@ -7,7 +7,10 @@ and, with ``--out``, written as RESULT.json; with ``--pairs`` only to ``--out`` 
 input (one ``error:`` line naming the file or value), 3 estimation failed or its verdict failed (doubtful too
 with ``--strict``, e.g. "the calibration is not trustworthy": the view fields, the centre or the pairs' own
 calibrations disagree with the result; not saved into the project, RESULT.json still written with the verdict),
-130 interrupted. Progress lines go to stderr unless ``--quiet``.
+130 interrupted. Progress lines go to stderr unless ``--quiet``, and a last "view graph:" line says which pairs
+were matched and why (:mod:`core.pipeline.multi_view.pair_selection`). The feature detection and the pair matching
+run on ``--jobs N`` local processes (default one per core) or, with ``--scheduler ADDRESS``, on a Dask cluster
+(:mod:`core.parallel`).
 
 A video (by its suffix, :data:`core.io.video.VIDEO_SUFFIXES`) in place of PROJECT_DIR: its keyframes
 (:mod:`core.pipeline.keyframes`; ``--every N`` for every N-th sharp frame) are written as images into the
@@ -63,6 +66,12 @@ def register(subparsers) -> None:
     p.add_argument("--refine-centre", action="store_true",
                    help="free the view-field centre in the global adjustments, held by a prior of the detection's "
                         "uncertainty (always so for a lens without a boundary in view, whose centre is a guess)")
+    p.add_argument("--jobs", type=int, metavar="N",
+                   help="local worker processes for the feature detection and the pair matching (default: one per "
+                        "core; 1: all in this process)")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="a Dask distributed scheduler (e.g. tcp://host:8786): the same tasks go to its workers "
+                        "(needs the 'cluster' extra); the bundle adjustments stay here")
     p.add_argument("--out", type=Path, metavar="RESULT.json", help="write the result here")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     p.set_defaults(func=run)
@@ -202,10 +211,17 @@ def run(args: argparse.Namespace) -> int:
                             image_without_view_field, verdict_refusal, write_json_output)
     from core.errors import EstimationError, InputError
     from core.pipeline.multi_view.sequence import SequenceOptions, reconstruct_sequence, sequence_result_to_json
+    from core.pipeline.multi_view.sequence_project import VIEW_GRAPH_STEP
+    from core.parallel import make_executor
     from core.pipeline.two_view.autocalibrate import TwoViewOptions
 
     if (args.project is None) == (args.pairs is None):
         raise InputError("give either a PROJECT_DIR or --pairs PAIRS.json (exactly one)")
+    if args.pairs is not None and (args.jobs is not None or args.scheduler is not None):
+        raise InputError("--jobs and --scheduler apply to a PROJECT_DIR, whose images are matched here (--pairs "
+                         "has its matches)")
+    if args.jobs is not None and args.jobs < 1:
+        raise InputError(f"--jobs must be an integer >= 1, got {args.jobs}")
     video = _video_input(args)
     sigma = estimation_sigma(args, args.pairs is not None)
     inputs = [args.pairs, video]
@@ -250,7 +266,8 @@ def run(args: argparse.Namespace) -> int:
         if args.fov_deg is not None:
             project = replace(project, fov_deg=float(args.fov_deg))
         try:
-            result, updated = reconstruct_project(project, options, reporter)
+            with make_executor(args.jobs, args.scheduler) as executor:
+                result, updated = reconstruct_project(project, options, reporter, executor)
         except EstimationError as exc:
             raise image_without_view_field(exc, [project.image_path(k) for k, im in enumerate(project.images)
                                                  if im.view_field is None]) from None
@@ -279,6 +296,9 @@ def run(args: argparse.Namespace) -> int:
               f"{result.rms_reprojection_px:.3f} px, {result.seconds:.1f} s"
               + (f"; end-point gap (of the path) {gaps}" if gaps else "")
               + (f" -> {args.out}" if args.out else ""), file=sys.stderr)
+        graph = next((s for s in result.steps if s["name"] == VIEW_GRAPH_STEP), None)
+        if graph is not None:
+            print(f"view graph: {graph['message']}", file=sys.stderr)
         for w in result.warnings:
             print(f"warning: {w}", file=sys.stderr)
     if args.out is None and args.pairs is not None:
