@@ -136,6 +136,10 @@ def test_pairs_errors_exit_2(tmp_path, pairs_case, capsys):
     assert code == 2 and "PROJECT_DIR" in line
     code, line = cli(capsys, "reconstruct", str(tmp_path / "nowhere"))
     assert code == 2 and "nowhere" in line
+    code, line = cli(capsys, "reconstruct", "--pairs", str(path), "--jobs", "2")   # nothing to match here
+    assert code == 2 and "--jobs and --scheduler apply to a PROJECT_DIR" in line
+    code, line = cli(capsys, "reconstruct", str(tmp_path), "--jobs", "0")
+    assert code == 2 and "--jobs must be an integer >= 1, got 0" in line
 
 
 @pytest.mark.slow
@@ -254,6 +258,11 @@ def test_a_folder_of_real_images_becomes_a_project(tmp_path, shared_data, real_f
     src = shared_data / "omni" / "ocamcalib_fisheye2"
     folder, stderr, doc = real_folder
     assert "a new project of its 4 images" in stderr
+    # 4 images: every pair matched, as before pair selection, and said so in the last lines and in the view graph
+    assert "view graph: pairs matched: 6 of 6 (exhaustive 6)" in stderr.splitlines()
+    graph = next(s for s in doc["steps"] if s["name"] == "view graph (pairs matched)")["pair_selection"]
+    assert graph["reasons"] == {"exhaustive": 6} and [[p["i"], p["j"]] for p in graph["pairs"]] == [
+        [0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]]
     assert [p["image"] for p in doc["poses"]] == [f"Fisheye2_{k}.jpg" for k in REAL_IMAGES]
     project = load_project(folder)
     assert [im.path for im in project.images] == [f"Fisheye2_{k}.jpg" for k in REAL_IMAGES]

@@ -66,12 +66,12 @@ def register(subparsers) -> None:
     p.add_argument("--refine-centre", action="store_true",
                    help="free the view-field centre in the global adjustments, held by a prior of the detection's "
                         "uncertainty (always so for a lens without a boundary in view, whose centre is a guess)")
-    p.add_argument("--jobs", type=int, metavar="N",
-                   help="local worker processes for the feature detection and the pair matching (default: one per "
-                        "core; 1: all in this process)")
-    p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="a Dask distributed scheduler (e.g. tcp://host:8786): the same tasks go to its workers "
-                        "(needs the 'cluster' extra); the bundle adjustments stay here")
+    parallel = p.add_argument_group("parallel work", "where the feature detection and the pair matching of a "
+                                    "project's images run").add_mutually_exclusive_group()
+    parallel.add_argument("--jobs", type=int, metavar="N", help="local worker processes (default: one per core; 1: "
+                                                                "all in this process)")
+    parallel.add_argument("--scheduler", metavar="ADDRESS", help="a Dask distributed scheduler (tcp://host:8786), "
+                          "whose workers run them (the 'cluster' extra); the bundle adjustments stay here")
     p.add_argument("--out", type=Path, metavar="RESULT.json", help="write the result here")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     p.set_defaults(func=run)
