@@ -87,7 +87,8 @@ def run_one(n: int, jobs: int | None, structure: str) -> dict:
     from core.io.project import new_project
     from core.parallel import make_executor
     from core.pipeline.multi_view.sequence import SequenceOptions
-    from core.pipeline.multi_view.sequence_project import VIEW_GRAPH_STEP, reconstruct_project
+    from core.pipeline.multi_view.sequence_project import reconstruct_project
+    from core.pipeline.multi_view.view_graph import VIEW_GRAPH_STEP
 
     source = walk_folder()
     truth_camera = walk_camera()

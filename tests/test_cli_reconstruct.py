@@ -259,10 +259,13 @@ def test_a_folder_of_real_images_becomes_a_project(tmp_path, shared_data, real_f
     folder, stderr, doc = real_folder
     assert "a new project of its 4 images" in stderr
     # 4 images: every pair matched, as before pair selection, and said so in the last lines and in the view graph
-    assert "view graph: pairs matched: 6 of 6 (exhaustive 6)" in stderr.splitlines()
-    graph = next(s for s in doc["steps"] if s["name"] == "view graph (pairs matched)")["pair_selection"]
+    assert any(line.startswith("view graph: pairs matched: 6 of 6 (exhaustive 6); ") for line in stderr.splitlines())
+    step = next(s for s in doc["steps"] if s["name"] == "view graph (pairs matched)")
+    graph = step["pair_selection"]
     assert graph["reasons"] == {"exhaustive": 6} and [[p["i"], p["j"]] for p in graph["pairs"]] == [
         [0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]]
+    assert len(step["chained_pairs"]) >= 3 and all(sorted(p) in [[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]]
+                                                   for p in step["chained_pairs"])
     assert [p["image"] for p in doc["poses"]] == [f"Fisheye2_{k}.jpg" for k in REAL_IMAGES]
     project = load_project(folder)
     assert [im.path for im in project.images] == [f"Fisheye2_{k}.jpg" for k in REAL_IMAGES]

@@ -211,7 +211,7 @@ def run(args: argparse.Namespace) -> int:
                             image_without_view_field, verdict_refusal, write_json_output)
     from core.errors import EstimationError, InputError
     from core.pipeline.multi_view.sequence import SequenceOptions, reconstruct_sequence, sequence_result_to_json
-    from core.pipeline.multi_view.sequence_project import VIEW_GRAPH_STEP
+    from core.pipeline.multi_view.view_graph import VIEW_GRAPH_STEP
     from core.parallel import make_executor
     from core.pipeline.two_view.autocalibrate import TwoViewOptions
 

@@ -394,17 +394,6 @@ def _project_ids(project_tracks: Tracks, tracks: Tracks, decimals: int = 2) -> n
     return np.array([lookup.get(k, -1) for k in key(obs[first])], np.int64)
 
 
-#: the name of the step record of the pairs chosen for matching (:func:`view_graph_step`)
-VIEW_GRAPH_STEP = "view graph (pairs matched)"
-
-
-def view_graph_step(selection: PairSelection, model_name: str) -> dict:
-    """The step record of the pairs matched and why: ``message`` :meth:`PairSelection.summary`, ``pair_selection``
-    :meth:`PairSelection.to_json`."""
-    return {"name": VIEW_GRAPH_STEP, "model": model_name, "inliers": 0, "seconds": 0.0,
-            "message": selection.summary(), "pair_selection": selection.to_json()}
-
-
 def reconstruct_project(project: Project, options: SequenceOptions | None = None,
                         reporter: Reporter = NULL_REPORTER, executor: Executor | None = None,
                         pair_options: PairSelectionOptions = PairSelectionOptions()
@@ -419,7 +408,7 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
     project gets the calibration, the reconstruction (poses (n, 3, 4), points) and the log. Feature detection
     and pair matching run as tasks on ``executor`` (None: :func:`core.parallel.default_executor`); the pairs
     matched are those of :func:`pairs_to_match` with ``pair_options``, recorded in the step
-    :data:`VIEW_GRAPH_STEP`.
+    :data:`core.pipeline.multi_view.view_graph.VIEW_GRAPH_STEP` with the pairs the sequence chained.
     """
     n = len(project.images)
     if n < 2:
@@ -442,7 +431,7 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
         a, b = unlinked[0]
         notes.append(f"the project's {set_aside.n_tracks} tracks do not link images {a} and {b}: every pair was "
                      f"matched here instead; they are kept in the project beside the new tracks")
-    features = selection = None
+    features = selection = pairs = None
     size = project.images[0].size
     incremental = options.structure == "incremental" and not own_tracks
     densified = options.densify and not incremental
@@ -494,7 +483,10 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
         "message": notes[0] if guessed else ("given in the project" if given else lens.message),
         "source": "given" if given else lens.source},)
     if selection is not None:
-        view_field_step += (view_graph_step(selection, result.camera.model.name),)
+        from core.pipeline.multi_view.view_graph import view_graph_step
+
+        chained = None if pairs is None else [(order[a], order[b]) for a, b, _ in pairs]
+        view_field_step += (view_graph_step(selection, result.camera.model.name, chained),)
     result = replace(result, warnings=tuple(notes) + result.warnings + tuple(doubts),
                      steps=view_field_step + result.steps, verdict=combine(result.verdict, trust))
     colours = _colours(images, result.tracks, result.point_track_ids)

@@ -6,7 +6,9 @@ in image 2 (:func:`core.features.guided.neighbourhood_support`, the motion-coher
 wide-angle image is distorted smoothly, so right matches move with their neighbours and wrong ones do not.
 The sequence reconstruction (Mičušík–Pajdla §4.1.3, chained pairs (k, k+1)) needs a path through all the
 images; the order used is the path with the largest sum of coherent counts of consecutive images
-(:func:`best_path`), a travelling-salesman path problem.
+(:func:`best_path`), a travelling-salesman path problem. The record of a project's view graph
+(:func:`view_graph_step`): the pairs matched and why (:mod:`core.pipeline.multi_view.pair_selection`) and the
+pairs the sequence chained.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from core.features.guided import neighbourhood_support
+from core.pipeline.multi_view.pair_selection import PairSelection
 from core.viewfield.precalibration import ViewField
 
 #: neighbours a tentative match needs to count as coherent
@@ -194,3 +197,20 @@ def pair_xy(matches: Mapping[tuple[int, int], np.ndarray], i: int, j: int) -> np
     if (i, j) in matches:
         return np.asarray(matches[(i, j)], float).reshape(-1, 4)
     return np.asarray(matches.get((j, i), np.zeros((0, 4))), float).reshape(-1, 4)[:, [2, 3, 0, 1]]
+
+
+#: the name of the step record of the view graph (:func:`view_graph_step`)
+VIEW_GRAPH_STEP = "view graph (pairs matched)"
+
+
+def view_graph_step(selection: PairSelection, model_name: str,
+                    chained: Sequence[tuple[int, int]] | None = None) -> dict:
+    """The step record of a project's view graph: ``message`` the pairs matched and why
+    (:meth:`~core.pipeline.multi_view.pair_selection.PairSelection.summary`, with the number chained),
+    ``pair_selection`` (:meth:`~core.pipeline.multi_view.pair_selection.PairSelection.to_json`) and
+    ``chained_pairs`` [[i, j], ...] the image pairs the sequence was reconstructed from (None: the incremental
+    structure, which uses every pair matched)."""
+    message = selection.summary() + ("" if chained is None else f"; {len(chained)} of them chained")
+    return {"name": VIEW_GRAPH_STEP, "model": model_name, "inliers": 0, "seconds": 0.0, "message": message,
+            "pair_selection": selection.to_json(),
+            "chained_pairs": None if chained is None else [[int(i), int(j)] for i, j in chained]}
