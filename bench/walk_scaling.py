@@ -5,7 +5,8 @@ The walk is rendered once and cached under ``~/.cache/omnisfm/walk-<W>x<H>-<view
 runs in its own process (a fresh peak memory), as ``omnisfm reconstruct`` of a new project of those images runs
 it (:func:`core.pipeline.multi_view.sequence_project.reconstruct_project`, the CLI's defaults, ``--jobs``
 processes). Printed per size: wall time, peak memory (the run's process and its worker processes, getrusage
-maxrss), the views registered, the pairs matched and why, the rotation error of every view against the truth
+maxrss, /proc VmHWM of the workers), CPU seconds (the run's process, its workers: the measure that holds on a
+shared machine), the views registered, the pairs matched and why, the rotation error of every view against the truth
 (relative to view 0), the θ(r) error over r <= 0.95 r_max against the true lens, and where the time went (feature
 detection, pair matching, the per-pair two-view runs, the rest: averaging, chaining, bundle adjustments,
 densification); then the growth factor of the time per doubling of the views (goal <= 2.3) and the goals of
@@ -54,18 +55,26 @@ def walk_folder(n_total: int = VIEWS_PER_LAP * LAPS, size=WALK_SIZE) -> Path:
 
 
 class PhaseClock:
-    """A reporter that adds the wall time between two progress messages to the phase of the first."""
+    """A reporter that adds the wall time (and this process's CPU time) between two progress messages to the
+    phase of the first; the messages also go to stderr with their time."""
 
     def __init__(self) -> None:
-        self.t = time.perf_counter()
+        self.t, self.cpu = time.perf_counter(), time.process_time()
+        self.start = self.t
         self.phase = "setup"
         self.seconds: dict[str, float] = {}
+        self.cpu_seconds: dict[str, float] = {}
+        self.last = ""
 
     def update(self, fraction: float, message: str = "") -> None:
-        now = time.perf_counter()
+        now, cpu = time.perf_counter(), time.process_time()
         self.seconds[self.phase] = self.seconds.get(self.phase, 0.0) + now - self.t
-        self.t = now
+        self.cpu_seconds[self.phase] = self.cpu_seconds.get(self.phase, 0.0) + cpu - self.cpu
+        self.t, self.cpu = now, cpu
         self.phase = next((name for key, name in PHASES if key in message), "rest")
+        if message.split(":")[0] != self.last:
+            print(f"[{now - self.start:7.1f} s] {message}", file=sys.stderr, flush=True)
+            self.last = message.split(":")[0]
 
     def check_cancelled(self) -> None:
         pass
@@ -112,9 +121,13 @@ def run_one(n: int, jobs: int | None, structure: str) -> dict:
             except Exception as exc:          # the failure is a measurement too
                 out["error"] = f"{type(exc).__name__}: {exc}"
                 result = None
+            workers = [_worker_usage(pid) for pid in getattr(executor, "worker_pids", list)()]
         clock.update(1.0, "end")
         out["seconds"] = time.perf_counter() - t0
         out["phases"] = {k: round(v, 1) for k, v in clock.seconds.items()}
+        out["cpu_phases"] = {k: round(v, 1) for k, v in clock.cpu_seconds.items()}
+        out["cpu_seconds"] = {"process": round(time.process_time(), 1),
+                              "workers": round(sum(w[0] for w in workers), 1)}
     if result is not None:
         out["registered"] = len(result.poses)
         rot = _rotation_errors_deg(result.poses, truth)
@@ -126,9 +139,20 @@ def run_one(n: int, jobs: int | None, structure: str) -> dict:
         out["pairs"] = None if step is None else step["message"]
         out["warnings"] = len(result.warnings)
     self_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    children_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    out["peak_mb"] = {"process": self_kb / 1024, "largest_worker": children_kb / 1024}
+    out["peak_mb"] = {"process": round(self_kb / 1024), "workers": round(sum(w[1] for w in workers) / 1024)}
     return out
+
+
+def _worker_usage(pid: int) -> tuple[float, float]:
+    """(CPU seconds, peak resident kB) of a worker process so far (Linux /proc; zeros elsewhere)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        cpu = (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        hwm = next(int(line.split()[1]) for line in Path(f"/proc/{pid}/status").read_text().splitlines()
+                   if line.startswith("VmHWM:"))
+        return cpu, float(hwm)
+    except (OSError, StopIteration, IndexError, ValueError):
+        return 0.0, 0.0
 
 
 def main(argv=None) -> int:
@@ -152,25 +176,28 @@ def main(argv=None) -> int:
         if args.jobs is not None:
             cmd += ["--jobs", str(args.jobs)]
         t = time.perf_counter()
-        try:
-            done = subprocess.run(cmd, capture_output=True, text=True, timeout=args.timeout)
+        try:         # the run's progress lines pass through to stderr
+            done = subprocess.run(cmd, stdout=subprocess.PIPE, text=True, timeout=args.timeout)
             row = json.loads(done.stdout.strip().splitlines()[-1]) if done.returncode == 0 else {
-                "views": n, "error": done.stderr.strip().splitlines()[-1:]}
+                "views": n, "error": f"exit {done.returncode}"}
         except subprocess.TimeoutExpired:
             row = {"views": n, "error": f"stopped after {args.timeout:.0f} s", "seconds": time.perf_counter() - t}
         rows.append(row)
         print(json.dumps(row), flush=True)
-    print(f"\n{'views':>5} {'wall s':>8} {'growth':>6} {'peak MB':>8} {'reg':>4} {'rot med/max deg':>16} "
-          f"{'theta med/max deg':>18}  where the time went (s)")
+    print(f"\n{'views':>5} {'wall s':>8} {'growth':>6} {'CPU s':>8} {'growth':>6} {'peak MB':>8} {'reg':>4} "
+          f"{'rot med/max deg':>16} {'theta med/max deg':>18}  where the wall time went (s)")
     prev = None
     for row in rows:
-        growth = ("" if prev is None or "seconds" not in prev or "seconds" not in row else
-                  f"{row['seconds'] / prev['seconds']:.2f}")
+        cpu = sum(row.get("cpu_seconds", {}).values()) or float("nan")
+        growth, cpu_growth = ("" if prev is None or not (key(prev) > 0 and key(row) > 0) else
+                              f"{key(row) / key(prev):.2f}"
+                              for key in (lambda r: r.get("seconds", 0.0),
+                                          lambda r: sum(r.get("cpu_seconds", {}).values())))
         peak = row.get("peak_mb", {})
         rot, th = (("" if v is None else "{median:.3f}/{max:.3f}".format(**v))
                    for v in (row.get("rotation_deg"), row.get("theta_deg")))
-        print(f"{row['views']:>5} {row.get('seconds', float('nan')):>8.1f} {growth:>6} "
-              f"{peak.get('process', 0) + peak.get('largest_worker', 0):>8.0f} {row.get('registered', 0):>4} "
+        print(f"{row['views']:>5} {row.get('seconds', float('nan')):>8.1f} {growth:>6} {cpu:>8.1f} {cpu_growth:>6} "
+              f"{peak.get('process', 0) + peak.get('workers', 0):>8.0f} {row.get('registered', 0):>4} "
               f"{rot:>16} {th:>18}  {row.get('phases', row.get('error'))}")
         prev = row
     return 0

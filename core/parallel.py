@@ -186,6 +186,11 @@ class ProcessExecutor(Executor):
             self.close()
             raise
 
+    def worker_pids(self) -> list[int]:
+        """The process ids of the running workers (none before the first map or after :meth:`close`)."""
+        with self._lock:
+            return [] if self._pool is None else sorted(self._pool._processes or {})
+
     def close(self) -> None:
         with self._lock:
             pool, self._pool = self._pool, None

@@ -97,7 +97,7 @@ class PairSelection:
         return {r: c for r, c in out.items() if c}
 
     def summary(self) -> str:
-        """One line: how many pairs of all, and why, e.g. "pairs matched: 597 of 19900 (sequential 597)"."""
+        """One line: how many pairs of all, and why, e.g. "pairs matched: 594 of 19900 (sequential 594)"."""
         total = self.n_images * (self.n_images - 1) // 2
         why = ", ".join(f"{r} {c}" for r, c in self.counts().items())
         retrieval = [p.score for p in self.pairs if p.reason == RETRIEVAL]
