@@ -36,6 +36,10 @@ POLL_SECONDS = 0.1
 
 Task = tuple[int, ...]
 
+#: modules the fork server imports once, so that each worker forked from it starts with them; not ``__main__``
+#: (Python's default), whose top level (a script, the app) must not run again in the server
+FORKSERVER_PRELOAD = ("numpy", "cv2", "core.features.points", "core.pipeline.multi_view.sequence_project")
+
 
 def available_cores() -> set[int]:
     """The processors this thread may run on (all of ``os.cpu_count()`` where affinity is unknown)."""
@@ -168,8 +172,10 @@ class ProcessExecutor(Executor):
     def _get_pool(self) -> cf.ProcessPoolExecutor:
         with self._lock:
             if self._pool is None:
-                self._pool = cf.ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("forkserver"),
-                                                    initializer=_worker_start, initargs=(self.cores,))
+                context = multiprocessing.get_context("forkserver")
+                context.set_forkserver_preload(list(FORKSERVER_PRELOAD))   # (ignored once the server runs)
+                self._pool = cf.ProcessPoolExecutor(self.workers, mp_context=context, initializer=_worker_start,
+                                                    initargs=(self.cores,))
             return self._pool
 
     def _run(self, fn, tasks, table, reporter, label) -> list:

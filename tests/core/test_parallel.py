@@ -33,6 +33,13 @@ def _refuse(x):
 
 
 @pytest.fixture(scope="module")
+def processes():
+    """Two local worker processes, started once for the module's tests."""
+    with ProcessExecutor(2) as executor:
+        yield executor
+
+
+@pytest.fixture(scope="module")
 def walk_features():
     n, size = 5, (320, 240)
     frames = list(render_walk(n, size, views_per_lap=12))
@@ -54,16 +61,15 @@ def _assert_same(one, other):
     assert s1 == s2 and list(m1) == list(m2) and all(np.array_equal(m1[k], m2[k]) for k in m1)
 
 
-def test_local_processes_and_a_dask_cluster_equal_the_serial_run(walk_features):
+def test_local_processes_and_a_dask_cluster_equal_the_serial_run(walk_features, processes):
     """Feature detection, pair selection (with retrieval) and pair matching of 5 rendered views: identical
     features, pairs and matches on 2 local processes and on a distributed.LocalCluster."""
     distributed = pytest.importorskip("distributed")
     frames, vfs = walk_features
     serial = _detect_and_match(frames, vfs, SerialExecutor())
     assert sum(len(m) for m in serial[2].values()) > 100 * len(serial[2])    # a real matching, not empty
-    with ProcessExecutor(2) as local:
-        _assert_same(serial, _detect_and_match(frames, vfs, local))
-        assert local.map(_slow_square, [(k,) for k in range(7)], list(range(7))) == [k * k for k in range(7)]
+    _assert_same(serial, _detect_and_match(frames, vfs, processes))
+    assert processes.map(_slow_square, [(k,) for k in range(7)], list(range(7))) == [k * k for k in range(7)]
     with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None) \
             as cluster, distributed.Client(cluster) as client:
         dask = DaskExecutor(client)
@@ -71,20 +77,19 @@ def test_local_processes_and_a_dask_cluster_equal_the_serial_run(walk_features):
         assert dask.map(_slow_square, [(k,) for k in range(7)], list(range(7))) == [k * k for k in range(7)]
 
 
-@pytest.mark.parametrize("executor", [SerialExecutor, lambda: ProcessExecutor(2)], ids=["serial", "processes"])
-def test_a_cancel_stops_the_tasks_left_and_a_failure_is_raised(tmp_path, executor):
-    ex = executor()
+@pytest.mark.parametrize("kind", ["serial", "processes"])
+def test_a_cancel_stops_the_tasks_left_and_a_failure_is_raised(tmp_path, kind, processes):
+    ex = SerialExecutor() if kind == "serial" else processes
     n = 30
     reporter = RecordingReporter(cancel_after=3)
     with pytest.raises(Cancelled):
         ex.map(_mark_and_wait, [(0, k) for k in range(1, n + 1)], [str(tmp_path)] + list(range(n)), reporter,
                "pairs matched")
-    ex.close()                                      # the running tasks end; the others were dropped
-    assert len(list(tmp_path.glob("*.done"))) < n / 2
     assert "pairs matched:" in reporter.updates[0][1] and f"{n} left" in reporter.updates[0][1]
+    # the next map runs after the tasks that were running (the others were dropped) and raises a task's failure
     with pytest.raises(InputError, match="task refused 0"):
         ex.map(_refuse, [(0,), (1,)], [0, 1])
-    ex.close()
+    assert len(list(tmp_path.glob("*.done"))) < n / 2
 
 
 def test_the_executor_options_are_checked():
