@@ -12,8 +12,12 @@ detection, pair matching, the per-pair two-view runs, the rest: averaging, chain
 densification); then the growth factor of the time per doubling of the views (goal <= 2.3) and the goals of
 issue 17 for 200 views (all registered, rotations within 0.2 deg, θ within 0.1 deg, <= 10 min, <= 4 GB).
 
+``--stage matching`` times only the part that pair selection and the executor change (features, selection,
+matching, with the true view field) and counts the retrieval pairs whose true centres are within 0.5 m.
+
     python bench/walk_scaling.py                     # 25, 50, 100, 200 views
     python bench/walk_scaling.py --views 25 50 --jobs 2 --timeout 1800
+    python bench/walk_scaling.py --stage matching
 """
 
 from __future__ import annotations
@@ -91,6 +95,47 @@ def _rotation_errors_deg(poses, truth) -> np.ndarray:
     return np.array(out)
 
 
+#: a retrieval pair is "near" when its true camera centres are closer than this (m; neighbours in order are 0.14 m
+#: apart)
+NEAR_M = 0.5
+
+
+def match_one(n: int, jobs: int | None) -> dict:
+    """The matching stage only (this change's part) of the first ``n`` views: features, pair selection and pair
+    matching with the true view field, timed; and how many retrieval pairs are near in truth (NEAR_M)."""
+    from core.io.images import read_image
+    from core.parallel import make_executor
+    from core.pipeline.multi_view.pair_selection import RETRIEVAL
+    from core.pipeline.multi_view.sequence_project import detect_all, match_all_pairs, pairs_to_match
+
+    source = walk_folder()
+    images = [read_image(source / f"walk_{k:03d}.png") for k in range(n)]
+    vfs = [walk_camera().view_field] * n
+    centres = np.array([p.center for p in walk_poses(n)])
+    clock = PhaseClock()
+    t0, c0 = time.perf_counter(), time.process_time()
+    with make_executor(jobs) as executor:
+        features = detect_all(images, vfs, clock, executor)
+        t_select = time.perf_counter()
+        selection = pairs_to_match(n, features)
+        t_select = time.perf_counter() - t_select
+        matches = match_all_pairs(images, vfs, n, clock, features=features, selection=selection, executor=executor)
+        workers = [_worker_usage(pid) for pid in getattr(executor, "worker_pids", list)()]
+    clock.update(1.0, "end")
+    retrieved = [(p.i, p.j) for p in selection.pairs if p.reason == RETRIEVAL]
+    near = [np.linalg.norm(centres[i] - centres[j]) < NEAR_M for i, j in retrieved]
+    closures = [k for k, (i, j) in zip(near, retrieved) if j - i > 10]
+    return {"views": n, "seconds": time.perf_counter() - t0, "select_seconds": round(t_select, 2),
+            "phases": {k: round(v, 1) for k, v in clock.seconds.items()},
+            "cpu_seconds": {"process": round(time.process_time() - c0, 1),
+                            "workers": round(sum(w[0] for w in workers), 1)},
+            "pairs": selection.summary(), "matches_per_pair": float(np.mean([len(m) for m in matches.values()])),
+            "retrieval_near": f"{sum(near)} of {len(near)}",
+            "loop_closures_near": f"{sum(closures)} of {len(closures)} retrieval pairs more than 10 views apart",
+            "peak_mb": {"process": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024),
+                        "workers": round(sum(w[1] for w in workers) / 1024)}}
+
+
 def run_one(n: int, jobs: int | None, structure: str) -> dict:
     """Reconstruct the first ``n`` views in a fresh project (this process) and measure it."""
     from core.io.project import new_project
@@ -161,10 +206,14 @@ def main(argv=None) -> int:
     ap.add_argument("--jobs", type=int, default=None, help="worker processes (default: one per core)")
     ap.add_argument("--structure", default="pairwise", choices=("pairwise", "incremental"))
     ap.add_argument("--timeout", type=float, default=3600.0, help="seconds per size before it is stopped")
+    ap.add_argument("--stage", default="all", choices=("all", "matching"),
+                    help="all: the whole reconstruction; matching: features, pair selection and matching only")
     ap.add_argument("--one", type=int, help=argparse.SUPPRESS)      # internal: one size in this process
     args = ap.parse_args(argv)
     if args.one is not None:
-        print(json.dumps(run_one(args.one, args.jobs, args.structure)))
+        row = match_one(args.one, args.jobs) if args.stage == "matching" else run_one(args.one, args.jobs,
+                                                                                       args.structure)
+        print(json.dumps(row))
         return 0
     t0 = time.perf_counter()
     folder = walk_folder()
@@ -172,7 +221,7 @@ def main(argv=None) -> int:
           f"({(folder / 'complete').read_text().strip()}; this call {time.perf_counter() - t0:.0f} s)")
     rows = []
     for n in args.views:
-        cmd = [sys.executable, __file__, "--one", str(n), "--structure", args.structure]
+        cmd = [sys.executable, __file__, "--one", str(n), "--structure", args.structure, "--stage", args.stage]
         if args.jobs is not None:
             cmd += ["--jobs", str(args.jobs)]
         t = time.perf_counter()
