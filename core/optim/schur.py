@@ -39,6 +39,9 @@ from core.optim.blocks import BlockJacobian, ParameterBlock, free_layout
 DENSE_LIMIT = 3000
 #: W (kept x eliminated) is formed densely up to this many entries (8 bytes each)
 DENSE_W_LIMIT = 20_000_000
+#: a kept row of W touching more than this fraction of the eliminated items is a dense row of S's assembly; the
+#: others are grouped by the items they touch when that costs at most this fraction of the dense product
+SPARSE_ROW_FRACTION = 0.5
 
 
 def batched_inverse(M: np.ndarray) -> np.ndarray:
@@ -76,6 +79,20 @@ def elimination_positions(free_mask: np.ndarray, local_size: int, offset: int) -
     pos = np.full(free_mask.size, -1, dtype=np.int64)
     pos[free_mask] = offset + np.arange(int(free_mask.sum()))
     return pos.reshape(-1, local_size)
+
+
+def _as_slice(rows: np.ndarray):
+    """Increasing indices (n,) as a slice when they are contiguous (indexing is then a view), else themselves."""
+    if rows.size and rows[-1] - rows[0] + 1 == rows.size:
+        return slice(int(rows[0]), int(rows[-1]) + 1)
+    return rows
+
+
+def _block(rows, cols):
+    """The index of the block S[rows x cols] for rows and cols each a slice or an index array."""
+    if isinstance(rows, slice) or isinstance(cols, slice):
+        return rows, cols
+    return np.ix_(rows, cols)
 
 
 class SchurSystem:
@@ -139,6 +156,7 @@ class SchurSystem:
         positions = np.asarray(positions, np.int64)
         self.n, (self.K, self.k) = n, positions.shape
         self.positions = positions
+        self._groups = None
         self.slot_used = positions >= 0
         self.elim = positions[self.slot_used]
         is_elim = np.zeros(n, bool)
@@ -181,12 +199,77 @@ class SchurSystem:
         padded[self.slot_used] = x_e
         return np.matmul(Vinv, padded[:, :, None])[:, :, 0][self.slot_used]
 
-    def _dense_reduced(self, Vinv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Y = W V⁻¹ by item (n_c, K, k) and S = U - W V⁻¹ Wᵀ (n_c, n_c) dense, from W_items."""
+    def _row_groups(self):
+        """The kept rows of W_items grouped by the eliminated items they touch, built once per system (None: no
+        grouping pays, S is one dense product). Rows touching more than :data:`SPARSE_ROW_FRACTION` of the items
+        (e.g. a shared camera's) are the dense rows; the others are grouped by identical item support (e.g. the
+        free coordinates of one pose: the points its image sees). Returns (dense rows (d,), W_items of them
+        (d, K, k), [(rows (g,), items (p,), their blocks (g, p, k))], {(a, b): (positions in group a's items,
+        in group b's) of their common items, for a <= b sharing any})."""
+        if self._groups is not None:
+            return self._groups or None
         n_c, Wi = self.keep.size, self.W_items
-        Y = np.einsum("cki,kij->ckj", Wi, Vinv, optimize=True)
-        U = self.U.toarray() if sp.issparse(self.U) else self.U
-        return Y, U - Y.reshape(n_c, -1) @ Wi.reshape(n_c, -1).T
+        support = np.any(Wi != 0, axis=2)                                       # (n_c, K)
+        counts = support.sum(axis=1)
+        dense = counts > SPARSE_ROW_FRACTION * self.K
+        sparse_rows = np.flatnonzero(~dense)
+        self._groups = ()
+        if sparse_rows.size == 0 or np.sum(counts[sparse_rows]) + np.sum(dense) * self.K \
+                > SPARSE_ROW_FRACTION * n_c * self.K:
+            return None
+        rows_d = np.flatnonzero(dense)
+        patterns, which = np.unique(np.packbits(support[sparse_rows], axis=1), axis=0, return_inverse=True)
+        groups, position = [], []
+        for q in range(len(patterns)):
+            rows = sparse_rows[which.ravel() == q]
+            items = np.flatnonzero(support[rows[0]])
+            rows = _as_slice(rows)
+            groups.append((rows, items, Wi[rows][:, items]))
+            pos = np.full(self.K, -1, np.int64)
+            pos[items] = np.arange(items.size)
+            position.append(pos)
+        common = {}
+        for a, (_, items_a, _) in enumerate(groups):
+            for b in range(a, len(groups)):
+                in_b = position[b][items_a]
+                ia = np.flatnonzero(in_b >= 0)
+                if ia.size:
+                    common[(a, b)] = (ia, in_b[ia])
+        self._groups = (_as_slice(rows_d), Wi[rows_d], groups, common)
+        return self._groups
+
+    def _reduced(self, Vinv: np.ndarray) -> np.ndarray:
+        """S = U - W V⁻¹ Wᵀ (n_c, n_c) dense from W_items, by the row groups of :meth:`_row_groups` when they
+        pay: the block of two groups sums over their common items only (W_e = 0 on the others), so a pose pair
+        costs the points both images see."""
+        n_c, Wi = self.keep.size, self.W_items
+        U = self.U.toarray() if sp.issparse(self.U) else np.asarray(self.U)
+        grouped = self._row_groups()
+        if grouped is None:
+            Y = np.matmul(Wi.transpose(1, 0, 2), Vinv)                          # (K, n_c, k)
+            return U - Y.transpose(1, 0, 2).reshape(n_c, -1) @ Wi.reshape(n_c, -1).T
+        rows_d, W_d, groups, common = grouped
+        S = np.array(U, float)
+        d = W_d.shape[0]
+        Y_d = None
+        if d:
+            Y_d = np.matmul(W_d.transpose(1, 0, 2), Vinv).transpose(1, 0, 2)    # (d, K, k)
+            S[_block(rows_d, rows_d)] -= Y_d.reshape(d, -1) @ W_d.reshape(d, -1).T
+        Ys = []
+        for rows, items, W_g in groups:                                         # W_g (g, p, k)
+            g = W_g.shape[0]
+            Ys.append(np.ascontiguousarray(np.matmul(W_g.transpose(1, 0, 2), Vinv[items]).transpose(1, 0, 2)))
+            if Y_d is not None:
+                block = Y_d[:, items].reshape(d, -1) @ W_g.reshape(g, -1).T
+                S[_block(rows_d, rows)] -= block
+                S[_block(rows, rows_d)] -= block.T
+        for (a, b), (ia, ib) in common.items():
+            (rows_a, _, W_a), (rows_b, _, W_b) = groups[a], groups[b]
+            block = Ys[a][:, ia].reshape(W_a.shape[0], -1) @ W_b[:, ib].reshape(W_b.shape[0], -1).T
+            S[_block(rows_a, rows_b)] -= block
+            if a != b:
+                S[_block(rows_b, rows_a)] -= block.T
+        return S
 
     def solve(self, damping: np.ndarray, g: np.ndarray) -> np.ndarray:
         """δ (n,) of (H + diag(damping)) δ = -g; non-finite when the damped system is singular."""
@@ -200,12 +283,12 @@ class SchurSystem:
         if self.W_items is not None:
             n_c = self.keep.size
             Wi = self.W_items
-            Y, S = self._dense_reduced(Vinv)
+            S = self._reduced(Vinv)
             S[np.diag_indices(n_c)] += damping[self.keep]
             S = sp.csr_matrix(S) if n_c > DENSE_LIMIT else S
             g_pad = np.zeros((self.K, self.k))
             g_pad[self.slot_used] = g_e
-            rhs = -g_c + Y.reshape(n_c, -1) @ g_pad.reshape(-1)
+            rhs = -g_c + Wi.reshape(n_c, -1) @ np.matmul(Vinv, g_pad[:, :, None]).reshape(-1)
             d_c = _solve_symmetric(S, rhs)
             Wt_d = (d_c @ Wi.reshape(n_c, -1)).reshape(self.K, self.k)[self.slot_used]
         else:
@@ -225,7 +308,7 @@ class SchurSystem:
         """
         Vinv = np.linalg.inv(self._padded(np.zeros(self.n)))
         if self.W_items is not None:
-            S = self._dense_reduced(Vinv)[1]
+            S = self._reduced(Vinv)
         else:
             S = self.U - (self.W @ self._vinv_sparse(Vinv)) @ self.W.T
             S = S.toarray() if sp.issparse(S) else np.asarray(S)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import scipy.linalg
 import scipy.sparse as sp
 
 from core.errors import InputError
@@ -201,3 +202,36 @@ def test_bundle_normal_equations_equal_those_of_central_difference_jacobians(res
     damping = 1e-3 * np.diag(H_built)
     delta = schur.solve(damping, g_built)
     assert np.allclose(delta, np.linalg.solve(H_built + np.diag(damping), -g_built), rtol=1e-8, atol=1e-12)
+
+
+@pytest.mark.parametrize("dense_rows", [0, 5])
+def test_reduced_system_by_row_groups_equals_the_dense_product(dense_rows):
+    """S = U - W V⁻¹ Wᵀ summed by row groups (rows of one pose see the points of its image; two poses with one
+    support share a group and are not contiguous; a shared lens touches every point) against the product
+    written out over all points, and the solve of the damped system against a dense solve of the full H."""
+    rng = np.random.default_rng(7)
+    K, k, n_img = 300, 3, 8
+    n_c = 6 * n_img + dense_rows
+    W = np.zeros((n_c, K, k))
+    seen = [rng.choice(K, 60, replace=False) for _ in range(n_img)]
+    seen[5] = seen[2]                                  # images 2 and 5 see the same points: one group
+    for im, points in enumerate(seen):
+        W[6 * im:6 * im + 6, points] = rng.normal(size=(6, len(points), k))
+    W[6 * n_img:, :] = rng.normal(size=(dense_rows, K, k))
+    A = rng.normal(size=(K, k, k))
+    V = A @ A.transpose(0, 2, 1) + np.eye(k)
+    B = rng.normal(size=(n_c, n_c))
+    U = B @ B.T + n_c * K * np.eye(n_c)
+    positions = n_c + np.arange(K * k).reshape(K, k)
+    system = SchurSystem.from_blocks(n_c + K * k, positions, U, W.reshape(n_c, -1), V)
+    assert system._row_groups() is not None             # the grouped path is the one tested
+    Vinv = np.linalg.inv(V)
+    expected = U - np.einsum("cpi,pij,dpj->cd", W, Vinv, W)
+    assert np.allclose(system._reduced(Vinv), expected, rtol=1e-12, atol=1e-9 * np.abs(expected).max())
+    H = np.zeros((n_c + K * k,) * 2)
+    H[:n_c, :n_c] = U
+    H[:n_c, n_c:] = W.reshape(n_c, -1)
+    H[n_c:, :n_c] = W.reshape(n_c, -1).T
+    H[n_c:, n_c:] = scipy.linalg.block_diag(*V)
+    damping, g = np.full(len(H), 0.1), rng.normal(size=len(H))
+    assert np.allclose(system.solve(damping, g), np.linalg.solve(H + np.diag(damping), -g), rtol=1e-8, atol=1e-10)
