@@ -64,18 +64,20 @@ class KannalaBrandt(BoundedModel):
         lo = np.zeros_like(r)
         hi = np.full_like(r, t_hi)
         theta = np.clip(target, 0.0, t_hi)
+        active = np.arange(theta.size)      # the radii still iterating: each stops when its own step is tiny
         for _ in range(_NEWTON_ITERS):
-            d, dp, _ = _d(theta, k)
-            g = d - target
-            lo = np.where(g < 0, theta, lo)
-            hi = np.where(g > 0, theta, hi)
+            th, tg = theta[active], target[active]
+            d, dp, _ = _d(th, k)
+            g = d - tg
+            lo_a = np.where(g < 0, th, lo[active])
+            hi_a = np.where(g > 0, th, hi[active])
             with np.errstate(divide="ignore", invalid="ignore"):
-                new = theta - g / dp
-            bad = ~np.isfinite(new) | (new < lo) | (new > hi)
-            new = np.where(bad, 0.5 * (lo + hi), new)
-            done = np.all(np.abs(new - theta) <= 1e-15 * max(1.0, t_hi))
-            theta = new
-            if done:
+                new = th - g / dp
+            bad = ~np.isfinite(new) | (new < lo_a) | (new > hi_a)
+            new = np.where(bad, 0.5 * (lo_a + hi_a), new)
+            theta[active], lo[active], hi[active] = new, lo_a, hi_a
+            active = active[np.abs(new - th) > 1e-15 * max(1.0, t_hi)]
+            if active.size == 0:
                 break
         d, dp, powers = _d(theta, k)
         dp = np.maximum(dp, 1e-300)
