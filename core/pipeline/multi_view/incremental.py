@@ -31,6 +31,8 @@ import numpy as np
 from core.cameras.angle_scale import match_scales
 from core.cameras.base import Camera
 from core.errors import EstimationError, InputError
+from core.geometry.errors import GeometryError
+from core.geometry.essential import essential_8point, pose_from_essential
 from core.geometry.transforms import Rigid3
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
 from core.pipeline.multi_view.averaging import average_cameras
@@ -61,6 +63,9 @@ INTERMEDIATE_BA_ITERATIONS = 15
 #: RANSAC draws of a pair's verification and of a registration (inlier ratios are high: these are generous)
 PAIR_RANSAC_ITERATIONS = 300
 REGISTRATION_RANSAC_ITERATIONS = 500
+#: candidate baseline lengths tried (one per triangulated point, evenly picked) by the registration of an image from
+#: a verified pair when too few points register it by absolute pose
+MAX_SCALE_CANDIDATES = 200
 
 
 class IncrementalError(EstimationError):
@@ -79,6 +84,39 @@ def _pair_inliers(camera_i: Camera, camera_j: Camera, xy: np.ndarray, threshold_
     if not found.found or found.n_inliers < MIN_PAIR_INLIERS:
         return None
     return found.inlier_mask
+
+
+def _pose_from_pair(camera_k: Camera, camera_j: Camera, pose_j: Rigid3, xy_jk: np.ndarray, pixels_k: np.ndarray,
+                    points: np.ndarray, threshold_rad: float, min_points: int) -> tuple[Rigid3, int] | None:
+    """The pose cam_from_world of image k from the verified matches (N, 4) [xj, yj, xk, yk] of a registered image
+    j (pose ``pose_j``): the relative pose cam_k_from_cam_j (R, t̂) of E by the 8-point algorithm on their rays
+    (eq. 10; t̂ by cheirality; the adjustments that follow refine it), and the one unknown left, the length s of the baseline, from the triangulated
+    points (P, 3) that k sees at ``pixels_k`` (P, 2): per point the s that puts it on k's ray, their median over
+    the points in front. Returns (pose, points within ``threshold_rad`` of their rays), or None when fewer than
+    ``min_points`` agree."""
+    rays_j, rays_k = camera_j.pixels_to_rays(xy_jk[:, :2]), camera_k.pixels_to_rays(xy_jk[:, 2:])
+    try:
+        R, t, _ = pose_from_essential(essential_8point(rays_j, rays_k), rays_j, rays_k)
+    except GeometryError:
+        return None
+    m = camera_k.pixels_to_rays(pixels_k)
+    a = (points @ pose_j.R.T + pose_j.t) @ R.T              # the points in k's frame, before the baseline s t̂
+    mt, ma = np.cross(m, t), np.cross(m, a)
+    s_point = -np.einsum("ij,ij->i", mt, ma) / np.maximum(np.einsum("ij,ij->i", mt, mt), 1e-300)
+    candidates = s_point[np.unique(np.linspace(0, len(s_point) - 1, min(len(s_point), MAX_SCALE_CANDIDATES)
+                                               ).astype(np.int64))]
+    X = a[:, None, :] + candidates[None, :, None] * t                                  # (P, C, 3) per candidate s
+    ok = np.einsum("pci,pi->pc", X, m) > 0
+    angle = np.arccos(np.clip(np.einsum("pci,pi->pc", X, m) / np.maximum(np.linalg.norm(X, axis=2), 1e-300),
+                              -1.0, 1.0))
+    support = (ok & (angle <= threshold_rad)).sum(axis=0)                              # per candidate s
+    best = int(np.argmax(support))
+    if support[best] < min_points:
+        return None
+    agree = ok[:, best] & (angle[:, best] <= threshold_rad)
+    s = float(np.median(s_point[agree]))
+    pose = Rigid3(R @ pose_j.R, R @ pose_j.t + s * t)
+    return pose, int(agree.sum())
 
 
 def _registered_subset(tracks: Tracks, registered: Sequence[int]) -> tuple[Tracks, np.ndarray, np.ndarray]:
@@ -172,6 +210,7 @@ def reconstruct_incremental(matches: dict[tuple[int, int], np.ndarray], n_images
         if mask is not None:
             linked.append((i, j, xy))
             masks.append(mask)
+    verified = {(i, j): xy[mask] for (i, j, xy), mask in zip(linked, masks)}
     pair_tracks = build_tracks(linked, n, masks=masks)
     tracks = pair_tracks.tracks
     steps.append({**step_record("pairs verified with the camera (8-point on rays), tracks", cams[0],
@@ -197,7 +236,7 @@ def reconstruct_incremental(matches: dict[tuple[int, int], np.ndarray], n_images
         points[old_ids] = sub_points
         seen = np.array([np.sum(has_point[tracks.track_column[image_of == k]]) if k not in poses else -1
                          for k in range(n)])
-        failures, chosen = [], None
+        failures, chosen, pose_by_pair = [], None, None
         for k in np.argsort(-seen, kind="stable")[:n - len(order)]:   # the best seen first, then the next
             k = int(k)
             if seen[k] < MIN_REGISTRATION_INLIERS:
@@ -213,17 +252,40 @@ def reconstruct_incremental(matches: dict[tuple[int, int], np.ndarray], n_images
                 break
             failures.append(f"image {k}: {found.n_inliers if found.found else 0} of its {len(rows)} triangulated "
                             f"points agree with one pose")
+        if chosen is None:      # too few points for an absolute pose: the relative pose of a verified pair
+            for k in np.argsort(-seen, kind="stable")[:n - len(order)]:
+                k = int(k)
+                if seen[k] < options.min_scale_tracks:
+                    break
+                shared = [(int(verified[key].shape[0]), v, key) for v in order
+                          for key in ((min(v, k), max(v, k)),) if key in verified]
+                if not shared:
+                    continue
+                _, j, key = max(shared)
+                xy = verified[key] if key[0] == j else verified[key][:, [2, 3, 0, 1]]
+                rows = np.flatnonzero((image_of == k) & has_point[tracks.track_column])
+                by_pair = _pose_from_pair(cams[k], cams[j], poses[j], xy, tracks.obs[rows, 2:],
+                                          points[tracks.track_column[rows]], threshold_rad, options.min_scale_tracks)
+                if by_pair is not None:
+                    chosen, (pose_by_pair, n_agree) = k, by_pair
+                    break
+                failures.append(f"image {k}: the relative pose of pair {key} puts fewer than "
+                                f"{options.min_scale_tracks} of its {len(rows)} triangulated points on their rays")
         if chosen is None:
             left = [v for v in range(n) if v not in poses]
             raise IncrementalError(f"images {left} cannot be registered (each needs {MIN_REGISTRATION_INLIERS} "
                                    f"triangulated points that agree with one pose; " + "; ".join(failures) + ")")
         k = chosen
-        poses[k] = Rigid3(*found.model)
+        if pose_by_pair is None:
+            poses[k], n_agree, how = Rigid3(*found.model), int(found.n_inliers), "P3P on rays, RANSAC"
+        else:
+            poses[k], how = pose_by_pair, f"relative pose of pair {key} on rays, scale from its points"
         order.append(k)
-        reporter.update(0.45 + 0.4 * len(order) / n, f"image {k} registered ({found.n_inliers} of {len(rows)} "
-                                                     f"points), {len(order)} of {n}")
-        steps.append({"name": f"image {k} registered (P3P on rays, RANSAC)", "model": cams[0].model.name,
-                      "inliers": int(found.n_inliers), "seconds": float(found.seconds), "points": int(len(rows))})
+        reporter.update(0.45 + 0.4 * len(order) / n, f"image {k} registered ({n_agree} of {len(rows)} "
+                                                     f"points, {how}), {len(order)} of {n}")
+        steps.append({"name": f"image {k} registered ({how})", "model": cams[0].model.name,
+                      "inliers": n_agree, "seconds": float(found.seconds) if pose_by_pair is None else 0.0,
+                      "points": int(len(rows))})
         if len(order) >= GLOBAL_BA_GROWTH * last_ba and len(order) < n:
             ba = _adjust(cams, poses, order, tracks, replace(options, max_iterations=INTERMEDIATE_BA_ITERATIONS))
             cams = _cameras_after(ba, cams)

@@ -42,3 +42,41 @@ def test_every_turntable_view_is_registered_with_the_true_pose_and_lens():
     assert err.max() < 0.6, err.max()
     assert result.rms_reprojection_px < 0.6              # sigma 0.5 px
     assert result.observation_inlier.sum() >= 0.7 * len(result.tracks.obs)
+
+
+def test_an_image_seeing_few_points_is_registered_by_the_relative_pose_of_a_verified_pair():
+    """_pose_from_pair: image k's pose from 200 matches with a registered image j (sigma 0.5 px) and only 6
+    triangulated points seen by k (too few for the absolute pose's 12), one of them a wrong point; the truth is
+    recovered, and refused when the points cannot fix the baseline (fewer than min_points agree)."""
+    from core.geometry.rotations import so3_exp
+    from core.geometry.transforms import Rigid3
+    from core.pipeline.multi_view.incremental import _pose_from_pair
+
+    rng = np.random.default_rng(3)
+    camera = lens()
+    pose_j = Rigid3(so3_exp(np.array([0.05, -0.1, 0.02])), np.array([0.3, -0.1, 0.2]))
+    pose_k = Rigid3(so3_exp(np.array([-0.1, 0.3, 0.05])), np.array([-0.8, 0.2, 0.4]))
+    world = rng.uniform(-4.0, 4.0, (600, 3))
+    world[:, 2] = rng.uniform(-3.0, 3.0, 600) + 6.0 * rng.choice([-1.0, 1.0], 600)    # in front and behind
+
+    def pixels(pose, X):
+        px, visible = camera.rays_to_pixels(X @ pose.R.T + pose.t)
+        return px + rng.normal(0.0, 0.5, px.shape), visible
+
+    pj, vj = pixels(pose_j, world)
+    pk, vk = pixels(pose_k, world)
+    both = np.flatnonzero(vj & vk)
+    assert len(both) >= 206
+    xy = np.hstack([pj[both[:200]], pk[both[:200]]])
+    points = world[both[200:206]] + rng.normal(0.0, 0.002, (6, 3))
+    points[5] += 1.0                                                                  # a wrong point
+    threshold = 3 * 0.5 / (camera.r_max / float(camera.theta_of_r(np.array([camera.r_max]))[0]))
+    found = _pose_from_pair(camera, camera, pose_j, xy, pk[both[200:206]], points, threshold, 5)
+    assert found is not None
+    pose, agree = found
+    assert agree == 5
+    # the linear 8-point on 200 rays of 0.5 px noise (0.1 deg each) is 0.17 deg off here, before any adjustment;
+    # a wrong registration (a mirrored t, a wrong baseline) is off by degrees and by the baseline itself
+    assert math.degrees(float(angle_between_rotations(pose.R, pose_k.R))) < 0.5
+    assert np.linalg.norm(pose.center - pose_k.center) < 0.05 * np.linalg.norm(pose_k.center - pose_j.center)
+    assert _pose_from_pair(camera, camera, pose_j, xy, pk[both[200:206]], points, threshold, 6) is None
