@@ -11,7 +11,9 @@ initialisation; ``omnisfm reconstruct --structure incremental``).
 3. the tracks of the initial pair are triangulated (midpoint on rays); then, repeatedly, the image that sees the
    most triangulated tracks is registered by P3P / RANSAC on its rays against those points
    (:class:`core.robust.estimators.absolute_pose_on_rays.AbsolutePoseOnRaysEstimator`) and the tracks seen by
-   two registered images are triangulated;
+   two registered images are triangulated; when no image has enough points for that, an image is registered from
+   its verified pair with a registered image (:func:`_pose_from_pair`: the relative pose of E on the pair's rays,
+   the baseline length from the few points it sees);
 4. a global bundle adjustment with the shared intrinsics free (:func:`core.pipeline.multi_view.sequence.global_bundle`)
    each time the registered images have grown by :data:`GLOBAL_BA_GROWTH`, and a last one over all images.
 
