@@ -77,6 +77,9 @@ def _unforeseen_os_error(exc: OSError) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the command line (``argv`` None: the process's own, ``sys.argv[1:]``); returns the exit code."""
+    from core.parallel import one_numeric_thread_per_process
+
+    one_numeric_thread_per_process()   # before numpy is imported: it is not, at this point (test_cli)
     try:
         parser = build_parser()
         try:

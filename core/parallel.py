@@ -41,6 +41,25 @@ Task = tuple[int, ...]
 FORKSERVER_PRELOAD = ("numpy", "cv2", "core.features.points", "core.pipeline.multi_view.sequence_project")
 
 
+#: the thread counts of the linear-algebra libraries numpy and scipy load (OpenBLAS, MKL, OpenMP)
+NUMERIC_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS")
+
+
+def one_numeric_thread_per_process() -> None:
+    """Let the linear algebra of this process, and of the workers it starts, run on one thread.
+
+    The dense problems here are small (a reduced camera system of a few hundred rows, 3 x 3 to 9 x 9 blocks), so
+    threaded BLAS gains nothing on them, and on a busy machine its spinning threads make them slower by two orders
+    of magnitude (a 158 x 158 Cholesky with a product: 0.75 ms on one thread, 157 ms median with OpenBLAS's
+    default threads, at a load average of 13 on 2 cores). The parallel work is the executor's processes instead.
+    The results then no longer depend on the machine's core count (threaded BLAS sums in another order). It sets
+    each variable of :data:`NUMERIC_THREAD_VARIABLES` that the user has not set to 1, and takes effect only when
+    called before numpy is first imported (the command line's entry point does; so do the workers, which inherit
+    the environment)."""
+    for name in NUMERIC_THREAD_VARIABLES:
+        os.environ.setdefault(name, "1")
+
+
 def available_cores() -> set[int]:
     """The processors this thread may run on (all of ``os.cpu_count()`` where affinity is unknown)."""
     try:
@@ -271,5 +290,6 @@ def default_executor() -> Executor:
         return _DEFAULT["local"]
 
 
-__all__ = ["DaskExecutor", "Executor", "ProcessExecutor", "SerialExecutor", "available_cores",
+__all__ = ["DaskExecutor", "Executor", "NUMERIC_THREAD_VARIABLES", "ProcessExecutor", "SerialExecutor", "available_cores",
+           "one_numeric_thread_per_process",
            "default_executor", "make_executor"]

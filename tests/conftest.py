@@ -6,6 +6,10 @@ from pathlib import Path
 
 import pytest
 
+from core.parallel import one_numeric_thread_per_process
+
+one_numeric_thread_per_process()   # the tests' numpy runs as the command line's and the app's (before it loads)
+
 REPO = Path(__file__).resolve().parents[1]
 SHARED_DATA = (REPO.parent / "shared" / "data").resolve()
 
