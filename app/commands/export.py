@@ -5,9 +5,11 @@ and edges); ``--segments OUT.txt``: the segments as plain text; OBJ: points as `
 segments as ``l``, with ``--obj-cameras`` the camera frusta as ``l`` sets; COLMAP: ``cameras.txt``,
 ``images.txt``, ``points3D.txt`` (the OPENCV_FISHEYE
 approximation, valid below 90 deg). Also ``--calibration OUT.json`` (camera + theta_of_r) and
-``--opencv OUT.json`` (cv2.fisheye K, D). Formats: :mod:`core.io.export`. Exit 2 with one ``error:``
-line when the project is unreadable, has no reconstruction, or an output would overwrite one of
-the project's own files.
+``--opencv OUT.json`` (cv2.fisheye K, D). A project with a calibrated camera rig (``omnisfm reconstruct FOLDER
+--rig ...``): ``--colmap-rig OUT_DIR`` (COLMAP's ``rig_config.json``, and each lens's images cut out of shared
+frame files) and ``--opencv-stereo OUT.yaml`` (K1 D1 K2 D2 R T, lenses under 180 deg). Formats:
+:mod:`core.io.export`. Exit 2 with one ``error:`` line when the project is unreadable, has no reconstruction (no
+calibrated rig for the rig formats), or an output would overwrite one of the project's own files.
 """
 
 from __future__ import annotations
@@ -34,6 +36,12 @@ def register(subparsers) -> None:
                    help="the camera and its theta(r) table as JSON")
     p.add_argument("--opencv", type=Path, metavar="OUT.json",
                    help="OpenCV fish-eye approximation (K, D, image size, rms) as JSON")
+    p.add_argument("--colmap-rig", type=Path, metavar="OUT_DIR",
+                   help="the camera rig as COLMAP 3.12+ reads it: OUT_DIR/rig_config.json (and, for a shared frame "
+                        "file, each lens's images in OUT_DIR/<lens>/)")
+    p.add_argument("--opencv-stereo", type=Path, metavar="OUT.yaml",
+                   help="the rig's two lenses as an OpenCV stereo calibration (cv2.FileStorage YAML: K1 D1 K2 D2 "
+                        "R T); lenses under 180 deg only")
     p.set_defaults(func=run)
 
 
@@ -44,10 +52,11 @@ def run(args: argparse.Namespace) -> int:
     from core.io.project import load_project
 
     outputs = {"ply": args.ply, "obj": args.obj, "segments": args.segments, "colmap": args.colmap,
-               "calibration": args.calibration, "opencv": args.opencv}
+               "calibration": args.calibration, "opencv": args.opencv, "colmap-rig": args.colmap_rig,
+               "opencv-stereo": args.opencv_stereo}
     if all(v is None for v in outputs.values()):
         raise InputError("export: nothing to do: give at least one of --ply, --obj, --segments, --colmap, "
-                         "--calibration, --opencv")
+                         "--calibration, --opencv, --colmap-rig, --opencv-stereo")
     check_distinct_outputs({f"--{k}": v for k, v in outputs.items()})
     project = load_project(args.project_dir)
     own = export.project_files(project)
@@ -55,9 +64,10 @@ def run(args: argparse.Namespace) -> int:
         if out is None:
             continue
         option = f"--{key}"
-        if key == "colmap":
+        if key in ("colmap", "colmap-rig"):
             check_output_folder(out, option)
-            for target in (out / name for name in export.COLMAP_FILES):
+            for target in (out / name for name in (export.COLMAP_FILES if key == "colmap"
+                                                   else (export.RIG_CONFIG_FILE,))):
                 check_not_input(target, own)
         else:
             check_output_file(out, own, option)
@@ -67,6 +77,8 @@ def run(args: argparse.Namespace) -> int:
     if args.colmap is not None or args.calibration is not None or args.opencv is not None:
         export.require_calibration(project)
 
+    if args.colmap_rig is not None or args.opencv_stereo is not None:
+        export.require_calibrated_rig(project)
     if project.model_used == "noncentral" and (args.colmap or args.calibration or args.opencv) is not None:
         print("warning: the project uses a noncentral lens + mirror rig (project.json \"noncentral\"); these "
               "formats describe central cameras only, so they get its central camera", file=sys.stderr)
@@ -87,10 +99,14 @@ def run(args: argparse.Namespace) -> int:
     if args.opencv is not None:
         summaries.append(("OpenCV fish-eye", export.write_opencv_fisheye_json(project,
                                                                                   args.opencv)))
+    if args.colmap_rig is not None:
+        summaries.append(("COLMAP rig", export.write_colmap_rig(project, args.colmap_rig)))
+    if args.opencv_stereo is not None:
+        summaries.append(("OpenCV stereo", export.write_opencv_stereo_yaml(project, args.opencv_stereo)))
     for kind, s in summaries:
         counts = ", ".join(f"{n} {what}" for n, what in ((s.points, "points"),
                                                          (s.cameras, "cameras"),
                                                          (s.lines, "line segments")) if n)
-        where = s.paths[0].parent if kind == "COLMAP" else s.paths[0]
+        where = s.paths[0].parent if kind in ("COLMAP", "COLMAP rig") else s.paths[0]
         print(f"{kind}: {where}" + (f" ({counts})" if counts else ""))
     return 0

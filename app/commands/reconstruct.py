@@ -59,12 +59,16 @@ def register(subparsers) -> None:
                         f"{_KEYFRAME_DEFAULTS.min_parallax_deg:g} degrees)")
     p.add_argument("--save-project", type=Path, metavar="DIR",
                    help="of a video: the new project folder for its frames (default: the video's name without "
-                        "its suffix, beside it)")
+                        "its suffix, beside it); with --rig: the folder the project with its rig is saved to "
+                        "(default: PROJECT_DIR)")
     p.add_argument("--refine-centre", action="store_true",
                    help="free the view-field centre in the global adjustments, held by a prior of the detection's "
                         "uncertainty (always so for a lens without a boundary in view, whose centre is a guess)")
     p.add_argument("--out", type=Path, metavar="RESULT.json", help="write the result here")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    from app.commands.rig_reconstruct import add_rig_options
+
+    add_rig_options(p)
     p.set_defaults(func=run)
 
 
@@ -204,6 +208,12 @@ def run(args: argparse.Namespace) -> int:
     from core.pipeline.multi_view.sequence import SequenceOptions, reconstruct_sequence, sequence_result_to_json
     from core.pipeline.two_view.autocalibrate import TwoViewOptions
 
+    if args.rig is not None:                              # a camera rig: app/commands/rig_reconstruct.py
+        from app.commands.rig_reconstruct import run_rig
+
+        return run_rig(args)
+    if args.baseline_m is not None:
+        raise InputError("--baseline-m applies to --rig only")
     if (args.project is None) == (args.pairs is None):
         raise InputError("give either a PROJECT_DIR or --pairs PAIRS.json (exactly one)")
     video = _video_input(args)

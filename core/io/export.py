@@ -1,4 +1,4 @@
-"""Export a reconstructed project: PLY, OBJ, COLMAP text model, calibration and OpenCV fish-eye JSON.
+"""Export a reconstructed project: PLY, OBJ, COLMAP text model, calibration and OpenCV fish-eye JSON, camera rigs.
 
 Every file is written atomically (:mod:`core.io.atomic`): it is complete or absent. Conventions:
 
@@ -31,6 +31,11 @@ Every file is written atomically (:mod:`core.io.atomic`): it is complete or abse
   IMAGE_ID = image index + 1, CAMERA_ID = 1 + index of the distinct image size,
   POINT3D_ID = 1 + index of the point in the reconstruction, ERROR = mean reprojection error (px)
   of the point through the project's own camera model (-1 if it projects into none of its images).
+* Camera rigs (``core/scene/rig.py``): COLMAP's rig configuration ``rig_config.json`` (COLMAP 3.12+,
+  ``colmap rig_configurator --rig_config_path``; :func:`colmap_rig_config`), sensor 0 the reference, the other
+  sensors' ``cam_from_rig`` in the OpenCV camera frames as in the text model, each sensor's OPENCV_FISHEYE camera;
+  and an OpenCV stereo calibration YAML (``K1 D1 K2 D2 R T``, :func:`opencv_stereo_yaml`) for two lenses under
+  180 deg only (cv2.fisheye maps rays under 90 deg off axis).
 """
 
 from __future__ import annotations
@@ -49,6 +54,7 @@ from core.errors import InputError
 from core.geometry.rotations import quaternion_from_matrix
 from core.io.atomic import atomic_write, atomic_write_json, os_reason
 from core.scene.project import Project, Reconstruction
+from core.scene.rig import SHARED_FILE_LAYOUTS, Rig
 from core.io.project import ARRAYS_FILES, PROJECT_FILE
 
 #: the colour of the camera-centre vertices in the PLY file (magenta: never a sampled point colour
@@ -707,3 +713,151 @@ def write_calibration_json(project: Project, path: str | Path) -> ExportSummary:
 def write_opencv_fisheye_json(project: Project, path: str | Path) -> ExportSummary:
     """Write :func:`opencv_fisheye_json` atomically."""
     return _write_json(Path(path), opencv_fisheye_json(project))
+
+
+# ---- camera rigs: COLMAP's rig configuration, OpenCV stereo calibration ------------------------------
+#: the file COLMAP's ``rig_configurator`` reads (COLMAP 3.12+, ``--rig_config_path``)
+RIG_CONFIG_FILE = "rig_config.json"
+#: the widest lens an OpenCV (cv2.fisheye) stereo calibration describes: it maps rays under 90 deg off axis only
+OPENCV_STEREO_MAX_FOV_DEG = 180.0
+
+
+def require_calibrated_rig(project: Project) -> Rig:
+    """The project's rig when every sensor has its camera; ExportError naming the sensor otherwise."""
+    rig = project.rig
+    if rig is None:
+        raise ExportError(f"{_where(project)}: has no camera rig (calibrate one: omnisfm reconstruct FOLDER --rig ...)")
+    missing = [s.name for s in rig.sensors if s.camera is None]
+    if missing:
+        raise ExportError(f"{_where(project)}: rig sensor {missing[0]!r} has no calibration yet")
+    return rig
+
+
+def _opencv_rig(rig: Rig) -> tuple[list[ColmapCamera], list[tuple[np.ndarray, np.ndarray]]]:
+    """Per sensor its OPENCV_FISHEYE camera and (R, t) of opencv_k_from_opencv_0: X_cv_k = R X_cv_0 + t, the
+    rig frame being sensor 0's OpenCV frame (R = C_k^T R_k C_0, t = C_k^T t_k with C = cam_from_opencv)."""
+    cams = [colmap_camera(s.camera) for s in rig.sensors]
+    C0 = cams[0].cam_from_opencv
+    poses = [(c.cam_from_opencv.T @ s.sensor_from_rig.R @ C0, c.cam_from_opencv.T @ s.sensor_from_rig.t)
+             for s, c in zip(rig.sensors, cams)]
+    return cams, poses
+
+
+def _image_prefix(project: Project, rig: Rig, k: int) -> str:
+    """The image-name prefix COLMAP gives sensor k's images: ``"<name>/"`` for a shared frame file (whose sensor
+    images :func:`write_colmap_rig` cuts out into that folder), else the common prefix of the sensor's files."""
+    if rig.layout in SHARED_FILE_LAYOUTS:
+        return f"{rig.sensors[k].name}/"
+    prefix = os.path.commonprefix([f.files[k] for f in project.rig_frames])
+    others = [f.files[j] for f in project.rig_frames for j in range(len(rig.sensors)) if j != k]
+    clash = next((f for f in others if f.startswith(prefix)), None)
+    if not prefix or clash is not None:
+        raise ExportError(f"{_where(project)}: rig sensor {rig.sensors[k].name!r}: its files share no name prefix "
+                          f"that no other sensor's file has ({clash or 'no common prefix'}); COLMAP's rig "
+                          f"configuration tells the sensors apart by prefix")
+    return prefix
+
+
+def colmap_rig_config(project: Project) -> list[dict]:
+    """COLMAP's rig configuration (``rig_config.json``): ``[{"cameras": [{"image_prefix", "ref_sensor": true
+    (sensor 0) | "cam_from_rig_rotation": [QW, QX, QY, QZ], "cam_from_rig_translation": [3] (the rig's unit),
+    "camera_model_name": "OPENCV_FISHEYE", "camera_params": [fx, fy, cx, cy, k1..k4] (COLMAP pixels)}, ...]}]``,
+    in the OpenCV camera frames and pixel origin of the COLMAP text export (module docstring)."""
+    rig = require_calibrated_rig(project)
+    cams, poses = _opencv_rig(rig)
+    out = []
+    for k, (cam, (R, t)) in enumerate(zip(cams, poses)):
+        entry = {"image_prefix": _image_prefix(project, rig, k), "camera_model_name": "OPENCV_FISHEYE",
+                 "camera_params": [float(v) for v in cam.params]}
+        if k == 0:
+            entry["ref_sensor"] = True
+        else:
+            entry["cam_from_rig_rotation"] = [float(v) for v in quaternion_from_matrix(R)]
+            entry["cam_from_rig_translation"] = [float(v) for v in t]
+        out.append(entry)
+    return [{"cameras": out}]
+
+
+def write_colmap_rig(project: Project, folder: str | Path) -> ExportSummary:
+    """Write :func:`colmap_rig_config` as ``folder/rig_config.json`` (``folder`` created if needed, its parent must
+    exist) and, for a shared frame file, each sensor's image of every frame as ``folder/<sensor>/<frame file
+    name>`` (its region cut out, lossless PNG: COLMAP reads one image per sensor). Each file atomically."""
+    import cv2
+
+    from core.io.images import read_image
+    from core.scene.rig import sensor_image
+
+    folder = Path(folder)
+    doc = colmap_rig_config(project)
+    if not folder.parent.is_dir():
+        raise ExportError(f"output {folder}: folder {folder.parent} does not exist")
+    rig = project.rig
+    paths = []
+    try:
+        folder.mkdir(exist_ok=True)
+        if rig.layout in SHARED_FILE_LAYOUTS:
+            for frame in project.rig_frames:
+                image = read_image(Path(project.folder) / frame.files[0])
+                for sensor in rig.sensors:
+                    (folder / sensor.name).mkdir(exist_ok=True)
+                    ok, data = cv2.imencode(".png", np.ascontiguousarray(sensor_image(image, sensor)))
+                    if not ok:
+                        raise ExportError(f"output {folder}: the image of sensor {sensor.name!r} of {frame.files[0]} "
+                                          f"cannot be encoded")
+                    path = folder / sensor.name / (Path(frame.files[0]).stem + ".png")
+                    _write(path, lambda f, b=data.tobytes(): f.write(b), binary=True)
+                    paths.append(path)
+        summary = _write_json(folder / RIG_CONFIG_FILE, doc)
+    except OSError as exc:
+        raise ExportError(f"output {folder}: cannot be written: {os_reason(exc)}") from None
+    return ExportSummary(summary.paths + tuple(paths), 0, len(rig.sensors), 0)
+
+
+def opencv_stereo_yaml(project: Project) -> str:
+    """The rig's two lenses as an OpenCV stereo calibration (the names of ``cv2.fisheye.stereoCalibrate``), YAML
+    text of ``cv2.FileStorage``: ``image_width``, ``image_height`` (sensor 0's region, px), ``K1``, ``D1``, ``K2``,
+    ``D2`` (cv2.fisheye K 3x3, D 4x1, our pixel origin), ``R`` (3x3), ``T`` (3x1, the rig's unit): X_2 = R X_1 + T
+    in the OpenCV camera frames, ``rms_deg_1``, ``rms_deg_2`` (the Kannala-Brandt fits' error), ``fov_deg_1``,
+    ``fov_deg_2``. ExportError for a rig of other than two lenses, or a lens of :data:`OPENCV_STEREO_MAX_FOV_DEG`
+    or more (named with its field)."""
+    import cv2
+
+    from core.cameras.opencv_fisheye import to_opencv_fisheye
+
+    rig = require_calibrated_rig(project)
+    if len(rig.sensors) != 2:
+        raise ExportError(f"{_where(project)}: an OpenCV stereo calibration holds two lenses, the rig has "
+                          f"{len(rig.sensors)}")
+    for s in rig.sensors:
+        fov = s.camera.fov_deg()
+        if fov >= OPENCV_STEREO_MAX_FOV_DEG:
+            raise ExportError(f"{_where(project)}: rig sensor {s.name!r} sees {fov:.1f} deg; an OpenCV stereo "
+                              f"calibration (cv2.fisheye) maps rays under 90 deg off axis only, so lenses of "
+                              f"{OPENCV_STEREO_MAX_FOV_DEG:g} deg or more are not exported (use --colmap-rig or "
+                              f"RESULT.json's rig)")
+    fits = [to_opencv_fisheye(s.camera) for s in rig.sensors]
+    _, poses = _opencv_rig(rig)
+    fs = cv2.FileStorage(".yaml", cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_MEMORY)
+    w, h = rig.sensors[0].size
+    fs.write("image_width", int(w))
+    fs.write("image_height", int(h))
+    for k, (K, D, rms) in enumerate(fits, start=1):
+        fs.write(f"K{k}", np.asarray(K, np.float64))
+        fs.write(f"D{k}", np.asarray(D, np.float64).reshape(4, 1))
+    fs.write("R", np.asarray(poses[1][0], np.float64))
+    fs.write("T", np.asarray(poses[1][1], np.float64).reshape(3, 1))
+    for k, ((_, _, rms), s) in enumerate(zip(fits, rig.sensors), start=1):
+        fs.write(f"rms_deg_{k}", float(rms))
+        fs.write(f"fov_deg_{k}", float(s.camera.fov_deg()))
+    return fs.releaseAndGetString()
+
+
+def write_opencv_stereo_yaml(project: Project, path: str | Path) -> ExportSummary:
+    """Write :func:`opencv_stereo_yaml` atomically."""
+    path = _output_path(Path(path))
+    text = opencv_stereo_yaml(project)
+    try:
+        atomic_write(path, lambda f: f.write(text))
+    except OSError as exc:
+        raise ExportError(f"output {path}: cannot be written: {os_reason(exc)}") from None
+    return ExportSummary((path,), 0, 2, 0)

@@ -19,7 +19,8 @@ turns, pitches and rolls; never a pure rotation). Each lens's image is ray-cast 
 whole frame gets Gaussian noise (one generator for the rig, so the lenses' noise is independent) and 8-bit
 quantisation. :func:`cached_rendered_rig` keeps larger renderings under ``~/.cache/omnisfm`` for the benches.
 
-:func:`rig_matches` runs the project's own detector and matcher (:func:`core.features.points.detect_features`,
+:func:`rig_matches` runs the project's own detector and matcher (:func:`core.pipeline.rig.rig_project.match_rig`:
+:func:`core.features.points.detect_features`,
 :func:`core.features.points.match_features` with :data:`core.features.guided.STRONG_FEATURES`, as
 :func:`core.pipeline.multi_view.sequence_project.match_all_pairs` does) on the rendered sensor images.
 """
@@ -225,12 +226,6 @@ def cached_rendered_rig(kind: str = "stereo", n_frames: int = 10, lens_width: in
     return rendered
 
 
-#: cross-lens matches of a dual-fisheye rig are sought only beyond this fraction of each lens's r_max: the ring
-#: past 90 degrees off-axis where back-to-back lenses of more than 180 degrees see the same scene (the nominal
-#: field of view, not the truth, sets it: 90 / 100 of r_max for an equidistant 200-degree lens, less a margin)
-DUAL_OVERLAP_RADIUS_FRACTION = 0.85
-
-
 @dataclass(frozen=True)
 class RigMatches:
     """Tentative matches of a rig's frames by the real matcher, pixels in each sensor's region.
@@ -245,28 +240,10 @@ class RigMatches:
 def rig_matches(rendered: RenderedRig, cross_lens: bool = True) -> RigMatches:
     """The project's own features (STRONG_FEATURES, inside each sensor's true view field) matched between every pair
     of frames per sensor and, with ``cross_lens``, between sensors 0 and 1 of each frame where their view fields
-    overlap (the whole view field for side by side; the outer ring beyond :data:`DUAL_OVERLAP_RADIUS_FRACTION` of
-    r_max for dual-fisheye). Tentative: outliers included, as the matcher gives them."""
-    from core.features.guided import STRONG_FEATURES
-    from core.features.points import Features, detect_features, match_features
+    overlap (the whole view field for side by side; for dual-fisheye the outer ring of
+    :data:`core.pipeline.rig.rig_project.DUAL_OVERLAP_RADIUS_FRACTION`), by
+    :func:`core.pipeline.rig.rig_project.match_rig`. Tentative: outliers included, as the matcher gives them."""
+    from core.pipeline.rig.rig_project import match_rig
 
-    images = rendered.sensor_images()
-    n = len(rendered.frames)
-    feats = [[detect_features(img, s.view_field, STRONG_FEATURES) for img in imgs]
-             for s, imgs in zip(rendered.rig.sensors, images)]
-    per_sensor = tuple({(i, j): np.asarray(match_features(f[i], f[j], STRONG_FEATURES).xy, float).reshape(-1, 4)
-                        for i in range(n) for j in range(i + 1, n)} for f in feats)
-    cross: dict[int, np.ndarray] = {}
-    if cross_lens:
-        fraction = DUAL_OVERLAP_RADIUS_FRACTION if rendered.rig.layout == "dual-fisheye" else 0.0
-
-        def ring(f: Features, vf: ViewField) -> Features:
-            keep = vf.precalibrated_radius(f.xy) >= fraction * vf.r_max
-            return Features(f.xy[keep], f.descriptors[keep], f.sizes[keep], f.detector,
-                            None if f.angles is None else f.angles[keep])
-
-        vf0, vf1 = rendered.rig.sensors[0].view_field, rendered.rig.sensors[1].view_field
-        for k in range(n):
-            m = match_features(ring(feats[0][k], vf0), ring(feats[1][k], vf1), STRONG_FEATURES)
-            cross[k] = np.asarray(m.xy, float).reshape(-1, 4)
-    return RigMatches(per_sensor, cross)
+    per_sensor, cross = match_rig(rendered.rig, rendered.sensor_images(), cross_lens=cross_lens)
+    return RigMatches(tuple(per_sensor), {f: m for (f, _, _), m in cross.items()})
