@@ -1,6 +1,12 @@
 """Project file features of the main window: New project (from images, a folder, or a video), Recent
 projects, Sample projects, Import matches, autosave, and opening a project whose images are missing.
 
+New project (from images or a folder) asks what camera took the images (:data:`RIG_CHOICES`): a single lens,
+or the frames of a camera rig (side by side, dual fisheye, one file per lens with a pattern); a rig is recorded
+in the project (:func:`core.pipeline.rig.rig_project.rig_of_layout`) and "Calibrate the camera rig" runs
+:func:`core.pipeline.rig.rig_project.calibrate_project_rig` (the function of ``omnisfm reconstruct --rig``) as a
+background job with progress and Cancel; its result is one undoable edit.
+
 ``install_file_actions(window)`` adds them to the File menu. Recent projects and the autosave
 interval are per-user preferences in the window's QSettings (keys ``recent_projects``,
 ``autosave/interval_s``), never in the project. While the project is modified, a timer writes a
@@ -18,7 +24,7 @@ from pathlib import Path
 
 from PySide6.QtCore import QTimer
 from PySide6.QtGui import QAction, QKeySequence
-from PySide6.QtWidgets import QFileDialog, QLabel, QMenu, QMessageBox
+from PySide6.QtWidgets import QFileDialog, QInputDialog, QLabel, QMenu, QMessageBox
 
 from app import recovery
 from app.cli_io import files_under, remove_new_files
@@ -33,10 +39,19 @@ RECENT_KEY = "recent_projects"
 RECENT_MAX = 10
 AUTOSAVE_KEY = "autosave/interval_s"
 AUTOSAVE_DEFAULT_S = 60
+#: New project's question "what camera took the images": menu text -> rig layout (None: a single lens)
+RIG_CHOICES = {"Single lens": None,
+               "Side by side: a stereo module, both lenses in the halves of one frame": "side-by-side",
+               "Dual fisheye: a 360-degree camera, two circles in a 2:1 frame": "dual-fisheye",
+               "One file per lens: a rig writing a file per lens and frame": "files"}
+#: the default pattern offered for one file per lens ({sensor}: the lens's name; *: the frame)
+DEFAULT_RIG_PATTERN = "cam{sensor}_*"
 
 
-def create_project(folder, image_paths) -> Project:
-    """Copy the images into ``folder/images`` and save a new project there; returns it.
+def create_project(folder, image_paths, rig_layout: str | None = None, rig_pattern: str | None = None) -> Project:
+    """Copy the images into ``folder/images`` and save a new project there; returns it. With ``rig_layout``
+    (:data:`core.scene.rig.RIG_LAYOUTS`; "files" with ``rig_pattern``) the images are a rig's frames
+    (:func:`core.pipeline.rig.rig_project.rig_of_layout`).
 
     Every image is read first (strictly: a file that is no image or a truncated JPEG is refused naming
     it), so a refused or failed creation (full disk) leaves the folder as it was."""
@@ -51,7 +66,12 @@ def create_project(folder, image_paths) -> Project:
     try:
         folder.mkdir(parents=True, exist_ok=True)
         copied = import_images(folder, image_paths)
-        return save_project(new_project(folder, copied))
+        project = new_project(folder, copied)
+        if rig_layout is not None:
+            from core.pipeline.rig.rig_project import rig_of_layout
+
+            project = rig_of_layout(project, rig_layout, rig_pattern)
+        return save_project(project)
     except (InputError, OSError):
         remove_new_files(folder, before)
         raise
@@ -113,6 +133,10 @@ class FileFeatures:
         menu.insertAction(first, self.new_action)
         menu.insertAction(first, self.new_folder_action)
         menu.insertAction(first, self.new_video_action)
+        self.rig_action = self._action("Calibrate the camera &rig", self.calibrate_rig, None,
+                                       "Autocalibrate the project's camera rig from its frames: its lenses and the "
+                                       "transforms between them (a background job)")
+        menu.insertAction(first, self.rig_action)
         self.import_matches_action = self._action(
             "&Import matches...", self.import_matches_dialog, None,
             "Add tentative matches from a MATCHES.json file to the current image pair (undoable)")
@@ -157,18 +181,59 @@ class FileFeatures:
         return action
 
     # ---- new projects ----------------------------------------------------------------------------
-    def new_project(self, folder, image_paths) -> bool:
+    def new_project(self, folder, image_paths, rig_layout: str | None = None, rig_pattern: str | None = None) -> bool:
         if not self.window._maybe_save():
             return False
         try:
-            project = create_project(folder, image_paths)
+            project = create_project(folder, image_paths, rig_layout, rig_pattern)
         except (InputError, OSError) as exc:
             self.window.show_error("Cannot create the project", str(exc))
             return False
         self.document.replace(project)
-        self.window.statusBar().showMessage(f"Created {project.folder}", 5000)
-        start_family_evidence(self.window)  # the walkthrough starts on the family the images show
+        self.window.statusBar().showMessage(f"Created {project.folder}" + (
+            f" with a {rig_layout} rig of {len(project.rig.sensors)} lenses ({len(project.rig_frames)} frames): "
+            f"File > Calibrate the camera rig" if project.rig is not None else ""), 8000)
+        if project.rig is None:
+            start_family_evidence(self.window)  # the walkthrough starts on the family the images show
         return True
+
+    def ask_rig_choice(self) -> tuple[str | None, str | None] | None:
+        """Ask what camera took the images (:data:`RIG_CHOICES`) and, for one file per lens, the pattern:
+        (layout or None, pattern or None), or None if cancelled."""
+        item, ok = QInputDialog.getItem(self.window, "Camera of the new project", "The images are:",
+                                        list(RIG_CHOICES), 0, False)
+        if not ok:
+            return None
+        layout = RIG_CHOICES[item]
+        if layout != "files":
+            return layout, None
+        pattern, ok = QInputDialog.getText(self.window, "Files of the lenses",
+                                           "File name pattern ({sensor}: the lens's name, *: the frame):",
+                                           text=DEFAULT_RIG_PATTERN)
+        return (layout, pattern) if ok and pattern else None
+
+    def calibrate_rig(self):
+        """Start the rig calibration job of the project (progress, Cancel); its result replaces the rig and the
+        reconstruction as one undoable edit. Returns the job, or None when the project has no rig."""
+        from core.pipeline.rig.rig_project import calibrate_project_rig
+
+        project = self.document.project
+        if project is None or project.rig is None or project.folder is None:
+            self.window.show_error("No camera rig", "The project has no camera rig: choose one in File > New "
+                                                    "project (side by side, dual fisheye, one file per lens)")
+            return None
+
+        def done(run) -> None:
+            if self.document.project is None:
+                return
+            push_edit(self.window.undo_stack, self.document, run.project, "all", "Calibrate the camera rig")
+            cal = run.calibration
+            self.window.statusBar().showMessage(
+                f"Rig calibrated: {len(cal.sensors)} lenses, {cal.n_frames} frames, RMS "
+                f"{cal.rms_reprojection_px:.3f} px, verdict {cal.verdict.status}", 10000)
+
+        return self.window.jobs.start(calibrate_project_rig, project, project.rig.layout,
+                                      name="Calibrate the camera rig", on_result=done)
 
     def new_project_dialog(self) -> bool:
         """Ask for the images (taken in natural name order: 6 before 13) and the project's folder."""
@@ -177,8 +242,12 @@ class FileFeatures:
                                                 f"Images ({pattern})")
         if not files:
             return False
+        choice = self.ask_rig_choice()
+        if choice is None:
+            return False
         folder = self.ask_project_folder()
-        return self.new_project(folder, sorted(files, key=lambda f: _natural_key(Path(f)))) if folder else False
+        return self.new_project(folder, sorted(files, key=lambda f: _natural_key(Path(f))), *choice) if folder \
+            else False
 
     def ask_project_folder(self) -> str:
         """The folder of a new project: an existing (empty) one, or a typed path that does not exist yet
@@ -196,8 +265,11 @@ class FileFeatures:
         if not images:
             self.window.show_error("Cannot create the project", f"{source}: no images found")
             return False
+        choice = self.ask_rig_choice()
+        if choice is None:
+            return False
         folder = self.ask_project_folder()
-        return self.new_project(folder, images) if folder else False
+        return self.new_project(folder, images, *choice) if folder else False
 
     def new_project_from_video_dialog(self) -> bool:
         """Ask for the video, the folder and the choice of frames (:class:`app.video_dialog.VideoProjectDialog`),

@@ -410,8 +410,11 @@ class MainWindow(QMainWindow):
             quality = point_quality(p)
         except InputError:
             quality = None
+        from core.pipeline.rig.rig_project import rig_bodies
+
         self.scene_view.show_reconstruction(p.reconstruction, camera=p.calibration, fov_deg=p.fov_deg,
-                                            quality=quality, image_names=[Path(im.path).name for im in p.images])
+                                            quality=quality, image_names=[Path(im.path).name for im in p.images],
+                                            rig_bodies=rig_bodies(p))
 
     def show_image(self, row: int) -> None:
         """Show image ``row`` of the project with its view-field ellipse."""

@@ -6,7 +6,8 @@ single PolyData each, so 100 000 points stay one actor with per-point colours): 
 (frusta at the valid poses, cam_from_world [R|t], centre C = -R^T t, sized to the scene by
 :func:`core.io.export.glyph_scale`), their axes (x red, y green, z blue), their fields of view (a
 cone of half-angle theta_max up to 89 deg, a spherical cap of angular radius theta_max beyond 90 deg),
-3D line segments, and the world axes with a ground grid in the scene's dominant plane (when one plane
+3D line segments, a camera rig as one body per frame (its lenses' frusta joined by the baselines,
+:func:`rig_body_segments`), and the world axes with a ground grid in the scene's dominant plane (when one plane
 holds at least :data:`PLANE_MIN_FRACTION` of the points). With nothing reconstructed it shows the
 world axes.
 
@@ -45,11 +46,13 @@ FIELD_COLOR = "yellow"
 GRID_COLOR = "#6a6a6a"
 BACKGROUND_COLOR = "#202020"
 HIGHLIGHT_COLOR = "magenta"
+#: a camera rig's bodies: its lenses' frusta joined by the baselines, one body per frame
+RIG_COLOR = "#ff5a36"
 AXIS_RGB = np.array([[230, 40, 40], [40, 200, 40], [60, 90, 255]], np.uint8)
 #: a cone is drawn up to this half-angle; a wider field of view gets a spherical cap
 MAX_CONE_DEG = 89.0
 #: the kinds the user can show or hide, and the actors of each
-KINDS = {"points": ("points",), "lines": ("lines",), "cameras": ("cameras", "camera_axes"),
+KINDS = {"points": ("points",), "lines": ("lines",), "cameras": ("cameras", "camera_axes", "rig_bodies"),
          "fields": ("view_cones",), "grid": ("world_axes", "ground_grid")}
 KIND_LABELS = {"points": "Points", "lines": "Lines", "cameras": "Cameras", "fields": "Fields of view",
                "grid": "Axes, grid"}
@@ -257,6 +260,22 @@ def ground_grid(points_in_plane: np.ndarray, normal: np.ndarray, d: float,
     starts = np.concatenate([middle + np.outer(ticks, u) - half * v, middle - half * u + np.outer(ticks, v)])
     ends = np.concatenate([middle + np.outer(ticks, u) + half * v, middle + half * u + np.outer(ticks, v)])
     return starts, ends
+
+
+def rig_body_segments(bodies, scale: float) -> tuple[np.ndarray, np.ndarray]:
+    """Segments (starts (S, 3), ends (S, 3)) world of a camera rig drawn as one body per frame: ``bodies`` per frame
+    the cam_from_world :class:`~core.geometry.transforms.Rigid3` of each of its K lenses (sensor_from_rig @
+    rig_from_world); each lens's frustum (:func:`core.io.export.frustum_vertices`, ``scale`` deep) and the baseline
+    from lens 0's centre to every other lens's."""
+    starts, ends = [], []
+    for poses in bodies:
+        rec = Reconstruction(tuple(poses), np.ones(len(poses), bool))
+        frusta = frustum_vertices(rec, scale)                      # (K, 5, 3), apex first
+        starts += [frusta[:, FRUSTUM_EDGES[:, 0]].reshape(-1, 3), np.repeat(frusta[:1, 0], len(poses) - 1, axis=0)]
+        ends += [frusta[:, FRUSTUM_EDGES[:, 1]].reshape(-1, 3), frusta[1:, 0]]
+    if not starts:
+        return np.zeros((0, 3)), np.zeros((0, 3))
+    return np.concatenate(starts), np.concatenate(ends)
 
 
 #: model item type -> builder(reconstruction, scale, theta_max) -> (mesh, add_mesh options) or None; the points
@@ -607,11 +626,13 @@ class SceneView(QWidget):
 
     # ---- content ---------------------------------------------------------------------------
     def show_reconstruction(self, rec: Reconstruction | None, camera=None, fov_deg: float | None = None,
-                            quality: PointQuality | None = None, image_names=None) -> None:
+                            quality: PointQuality | None = None, image_names=None, rig_bodies=None) -> None:
         """Replace the displayed items by those of ``rec``. The field-of-view glyphs need the
         half-angle: from ``camera`` (a :class:`core.cameras.base.Camera`) or else ``fov_deg``. The filters
         and the colouring need ``quality`` (:func:`core.io.export.point_quality`; without it every point
-        passes the track, error and angle filters); the hover text names image k ``image_names[k]``."""
+        passes the track, error and angle filters); the hover text names image k ``image_names[k]``. A camera
+        rig's frames: ``rig_bodies`` per frame its lenses' cam_from_world (:func:`rig_body_segments`), drawn as
+        one body each (kind "cameras")."""
         for name in list(self.actors):
             self.plotter.remove_actor(self.actors.pop(name), render=False)
         self._clear_highlight()
@@ -631,6 +652,11 @@ class SceneView(QWidget):
                     mesh, options = built
                     self.actors[name] = self.plotter.add_mesh(mesh, name=name, reset_camera=False,
                                                               render=False, **options)
+            if rig_bodies:
+                starts, ends = rig_body_segments(rig_bodies, self._scale)
+                self.actors["rig_bodies"] = self.plotter.add_mesh(_segments(starts, ends), name="rig_bodies",
+                                                                  color=RIG_COLOR, line_width=3, reset_camera=False,
+                                                                  render=False, pickable=False)
         self._rebuild_points()
         if not self.actors:
             self._add_world_axes(1.0)

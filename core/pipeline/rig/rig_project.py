@@ -74,6 +74,25 @@ def _check_sizes(project: Project, frames, layout: str) -> None:
                                f"{sizes[first][0]} x {sizes[first][1]} px (as {first})")
 
 
+def rig_of_layout(project: Project, layout: str, pattern: str | None = None) -> Project:
+    """The project with the rig its images are frames of, its view fields not detected yet (None): for a shared
+    frame file the two halves (:func:`core.viewfield.multi.halves`, the sensors named as
+    :data:`core.viewfield.multi.SENSOR_NAMES`), for "files" one sensor per name the pattern finds, its whole file.
+    What File > New project records; :func:`project_with_rig` detects the view fields later. RigError naming the
+    file for files the layout cannot group."""
+    from core.viewfield.multi import SENSOR_NAMES, halves
+
+    frames, names = frames_from_files([im.path for im in project.images], layout, pattern)
+    sizes = {im.path: tuple(im.size) for im in project.images}
+    _check_sizes(project, frames, layout)
+    if layout in SHARED_FILE_LAYOUTS:
+        w, h = sizes[frames[0].files[0]]
+        sensors = tuple(RigSensor(n, r) for n, r in zip(SENSOR_NAMES[layout], halves(w, h)))
+    else:
+        sensors = tuple(RigSensor(n, (0, 0) + sizes[frames[0].files[k]]) for k, n in enumerate(names))
+    return replace(project, rig=Rig(layout, sensors), rig_frames=frames)
+
+
 def project_with_rig(project: Project, layout: str, pattern: str | None = None,
                      reporter: Reporter = NULL_REPORTER) -> tuple[Project, str]:
     """Step 1 (module docstring): the project with its rig and frames, and a sentence on the view fields.
@@ -95,14 +114,17 @@ def project_with_rig(project: Project, layout: str, pattern: str | None = None,
     """
     if project.folder is None:
         raise InputError("the project has no folder: save it before calibrating its rig")
-    if project.rig is not None and project.rig_frames:
-        if project.rig.layout != layout:
-            raise RigError(f"the project's rig is {project.rig.layout}, not {layout}: give --rig "
-                           f"{project.rig.layout} or a folder without a rig")
+    if project.rig is not None and project.rig_frames and project.rig.layout != layout:
+        raise RigError(f"the project's rig is {project.rig.layout}, not {layout}: give --rig "
+                       f"{project.rig.layout} or a folder without a rig")
+    if project.rig is not None and project.rig_frames and all(s.view_field is not None for s in project.rig.sensors):
         rig, frames, words = project.rig, project.rig_frames, "the view fields of the project's rig"
         _check_sizes(project, frames, layout)
     else:
-        frames, names = frames_from_files([im.path for im in project.images], layout, pattern)
+        if project.rig is not None and project.rig_frames and project.rig.layout == layout:
+            frames, names = project.rig_frames, tuple(s.name for s in project.rig.sensors)  # as New project made it
+        else:
+            frames, names = frames_from_files([im.path for im in project.images], layout, pattern)
         if len(frames) < 3:
             raise RigError(f"a rig calibration needs at least 3 frames, the folder holds {len(frames)}")
         _check_sizes(project, frames, layout)
@@ -208,6 +230,22 @@ def calibrated_project(project: Project, calibration: RigCalibration) -> Project
     return replace(project, rig=rig, reconstruction=rec)
 
 
+def rig_bodies(project: Project) -> list[list]:
+    """Per rig frame with a pose, its lenses' cam_from_world (:meth:`core.scene.rig.Rig.sensors_from_world` of its
+    rig_from_world, the pose of its sensor-0 image: the rig frame is sensor 0's); [] without a rig or a
+    reconstruction. What the 3D pane draws as one body per frame."""
+    rec = project.reconstruction
+    if project.rig is None or rec is None or len(rec.cams_from_world) != len(project.images):
+        return []
+    index = {im.path: i for i, im in enumerate(project.images)}
+    bodies = []
+    for frame in project.rig_frames:
+        i = index.get(frame.files[0])
+        if i is not None and rec.pose_valid[i]:
+            bodies.append(project.rig.sensors_from_world(rec.cams_from_world[i]))
+    return bodies
+
+
 def calibrate_project_rig(project: Project, layout: str, pattern: str | None = None,
                           options: RigOptions | None = None, reporter: Reporter = NULL_REPORTER) -> RigRun:
     """Calibrate the rig whose frames are the project's images (module docstring, steps 1-3): view fields (found,
@@ -240,4 +278,4 @@ def rig_result_json(run: RigRun) -> dict:
 
 
 __all__ = ["RigRun", "RigCalibrationError", "project_with_rig", "match_rig", "calibrated_project",
-           "calibrate_project_rig", "rig_result_json", "DUAL_OVERLAP_RADIUS_FRACTION"]
+           "calibrate_project_rig", "rig_result_json", "rig_bodies", "DUAL_OVERLAP_RADIUS_FRACTION"]
