@@ -366,8 +366,12 @@ def frames_from_files(paths, layout: str, pattern: str | None = None) -> tuple[t
                        f"a rig has two or more")
     counts = {n: len(by_sensor[n]) for n in names}
     if len(set(counts.values())) > 1:
+        most = max(names, key=lambda n: counts[n])
+        alone = next((f, [n for n in names if key not in by_sensor[n]]) for key, f in sorted(by_sensor[most].items())
+                     if any(key not in by_sensor[n] for n in names))
         raise RigError("the sensors have unequal numbers of files: "
-                       + ", ".join(f"{n}: {c}" for n, c in counts.items()))
+                       + ", ".join(f"{n}: {c}" for n, c in counts.items())
+                       + f" ({alone[0]} has no file of sensor {', '.join(alone[1])})")
     keys = sorted(by_sensor[names[0]], key=lambda k: _natural_key("/".join(k)))
     frames = []
     for key in keys:
