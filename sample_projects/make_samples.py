@@ -14,6 +14,9 @@ The walk (more than two poses, :func:`walk_tracks`): SIFT spots of every image, 
 that sees the 3D point agrees with the depth map (no occlusion); a track is the point's projections into all
 the images that see it, plus Gaussian noise of ``track_noise_px``; PAIRS.json holds the consecutive and the
 closing pairs (``omnisfm reconstruct --pairs``).
+
+The camera rig (:func:`build_rig_sample`, ``stereo_rig_room``): the side-by-side stereo of two 200-degree lenses
+of :mod:`core.synthetic.rig_render`, ten frames of a walk through the room, its truth in ground_truth.json.
 """
 
 from __future__ import annotations
@@ -266,11 +269,55 @@ SPECS = {"fisheye190_room": fisheye_spec, "paracatadioptric_room": paracatadiopt
          "fisheye_room_walk": walk_spec}
 
 
+#: the rendered camera rig sample: the side-by-side stereo of two 200-degree lenses 12 cm apart
+RIG_SAMPLE = "stereo_rig_room"
+RIG_FRAMES = 10
+RIG_LENS_WIDTH = 480
+
+
+def build_rig_sample(out_dir: Path, name: str = RIG_SAMPLE) -> dict:
+    """The side-by-side stereo rig of ``core.synthetic.rig_render`` (two 200-degree Kannala-Brandt lenses 12 cm
+    apart, :data:`RIG_LENS_WIDTH` px per lens) walking through the room for :data:`RIG_FRAMES` frames, ray-cast by
+    the project's renderer: ``images/frame_NN.jpg``, project.json with the rig's layout and frames (view fields
+    left for the calibration to detect: File > Calibrate the camera rig, or ``omnisfm reconstruct DIR --rig
+    side-by-side --baseline-m 0.12``), ground_truth.json (each lens's camera, region and sensor_from_rig, each
+    frame's rig_from_world)."""
+    from core.io.project import new_project
+    from core.pipeline.rig.rig_project import rig_of_layout
+    from core.synthetic.rig_render import rendered_rig
+
+    t0 = time.perf_counter()
+    folder = out_dir / name
+    if folder.exists():
+        shutil.rmtree(folder)
+    (folder / "images").mkdir(parents=True)
+    rendered = rendered_rig("stereo", RIG_FRAMES, RIG_LENS_WIDTH)
+    paths = []
+    for k, frame in enumerate(rendered.frames):
+        path = f"images/frame_{k:02d}.jpg"
+        cv2.imwrite(str(folder / path), frame, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+        paths.append(path)
+    project = rig_of_layout(new_project(folder, paths, name), "side-by-side")
+    save_project(project, folder)
+    truth = {"layout": "side-by-side", "baseline_m": 0.12,
+             "sensors": [{"name": s.name, "region": list(s.region), "camera": s.camera.to_dict(),
+                          "sensor_from_rig": {"R": s.sensor_from_rig.R.tolist(), "t": s.sensor_from_rig.t.tolist()}}
+                         for s in rendered.rig.sensors],
+             "rigs_from_world": [{"R": p.R.tolist(), "t": p.t.tolist()} for p in rendered.rigs_from_world],
+             "note": "X_sensor = R X_rig + t; X_rig = R X_world + t (metres); cameras in each region's own pixels"}
+    atomic_write_json(folder / "ground_truth.json", truth)
+    size = sum(f.stat().st_size for f in folder.rglob("*") if f.is_file())
+    return {"name": name, "frames": len(paths), "bytes": size, "seconds": time.perf_counter() - t0}
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--only", choices=sorted(SPECS))
+    parser.add_argument("--only", choices=sorted(SPECS) + [RIG_SAMPLE])
     parser.add_argument("--out", type=Path, default=HERE)
     args = parser.parse_args(argv)
+    if args.only in (None, RIG_SAMPLE):
+        info = build_rig_sample(args.out)
+        print(f"{info['name']}: {info['frames']} frames, {info['bytes'] / 1e6:.2f} MB, {info['seconds']:.1f} s")
     for name, make_spec in SPECS.items():
         if args.only and name != args.only:
             continue

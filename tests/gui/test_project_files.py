@@ -75,7 +75,7 @@ def test_recent_and_sample_projects(qtbot, tmp_path, settings):
     w2 = open_window(qtbot, settings=settings)
     assert _menu_texts(w2.file_features.recent_menu)[:2] == ["a", "b"]
     samples = _menu_texts(w.file_features.samples_menu)
-    assert samples == ["fisheye190_room", "fisheye_room_walk", "paracatadioptric_room"]
+    assert samples == ["fisheye190_room", "fisheye_room_walk", "paracatadioptric_room", "stereo_rig_room"]
     next(act for act in w.file_features.samples_menu.actions() if act.text() == "paracatadioptric_room").trigger()
     assert w.project.name == "paracatadioptric_room"
 
