@@ -1,8 +1,8 @@
 """Project file features of the main window: New project (from images, a folder, or a video), Recent
 projects, Sample projects, Import matches, autosave, and opening a project whose images are missing.
 
-New project (from images or a folder) asks what camera took the images (:data:`RIG_CHOICES`): a single lens,
-or the frames of a camera rig (side by side, dual fisheye, one file per lens with a pattern); a rig is recorded
+New project of a camera rig asks what camera took the images (:data:`RIG_CHOICES`): a single lens, or the
+frames of a camera rig (side by side, dual fisheye, one file per lens with a pattern); a rig is recorded
 in the project (:func:`core.pipeline.rig.rig_project.rig_of_layout`) and "Calibrate the camera rig" runs
 :func:`core.pipeline.rig.rig_project.calibrate_project_rig` (the function of ``omnisfm reconstruct --rig``) as a
 background job with progress and Cancel; its result is one undoable edit.
@@ -133,6 +133,10 @@ class FileFeatures:
         menu.insertAction(first, self.new_action)
         menu.insertAction(first, self.new_folder_action)
         menu.insertAction(first, self.new_video_action)
+        self.new_rig_action = self._action("New project of a camera &rig...", self.new_rig_project_dialog, None,
+                                           "Create a project of a camera's frames, choosing the camera: single lens, "
+                                           "side by side, dual fisheye, one file per lens")
+        menu.insertAction(first, self.new_rig_action)
         self.rig_action = self._action("Calibrate the camera &rig", self.calibrate_rig, None,
                                        "Autocalibrate the project's camera rig from its frames: its lenses and the "
                                        "transforms between them (a background job)")
@@ -242,8 +246,17 @@ class FileFeatures:
                                                 f"Images ({pattern})")
         if not files:
             return False
+        folder = self.ask_project_folder()
+        return self.new_project(folder, sorted(files, key=lambda f: _natural_key(Path(f)))) if folder else False
+
+    def new_rig_project_dialog(self) -> bool:
+        """Ask what camera took the images (:meth:`ask_rig_choice`), then the images and the project's folder."""
         choice = self.ask_rig_choice()
         if choice is None:
+            return False
+        pattern = " ".join(f"*{s}" for s in IMAGE_SUFFIXES)
+        files, _ = QFileDialog.getOpenFileNames(self.window, "Frames of the camera rig", "", f"Images ({pattern})")
+        if not files:
             return False
         folder = self.ask_project_folder()
         return self.new_project(folder, sorted(files, key=lambda f: _natural_key(Path(f))), *choice) if folder \
@@ -265,11 +278,8 @@ class FileFeatures:
         if not images:
             self.window.show_error("Cannot create the project", f"{source}: no images found")
             return False
-        choice = self.ask_rig_choice()
-        if choice is None:
-            return False
         folder = self.ask_project_folder()
-        return self.new_project(folder, images, *choice) if folder else False
+        return self.new_project(folder, images) if folder else False
 
     def new_project_from_video_dialog(self) -> bool:
         """Ask for the video, the folder and the choice of frames (:class:`app.video_dialog.VideoProjectDialog`),

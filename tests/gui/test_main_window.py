@@ -142,7 +142,7 @@ def test_menus(qtbot, monkeypatch):
     menus = {m.title().replace("&", ""): [a.text().replace("&", "") for a in m.actions() if a.text()]
              for m in (a.menu() for a in w.menuBar().actions())}
     assert menus["File"] == ["New project...", "New project from folder...", "New project from video...",
-                             "Open project...", "Save",
+                             "New project of a camera rig...", "Calibrate the camera rig", "Open project...", "Save",
                              "Save as...", "Import matches...", "Recent projects", "Sample projects", "Export", "Quit"]
     assert menus["Help"] == ["Documentation", "Keyboard shortcuts", "About"]
     shown = []
