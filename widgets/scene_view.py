@@ -48,6 +48,8 @@ BACKGROUND_COLOR = "#202020"
 HIGHLIGHT_COLOR = "magenta"
 #: a camera rig's bodies: its lenses' frusta joined by the baselines, one body per frame
 RIG_COLOR = "#ff5a36"
+#: a rig body's frusta are at most this fraction of its baseline deep, so that the lenses stay apart on screen
+RIG_FRUSTUM_FRACTION = 0.25
 AXIS_RGB = np.array([[230, 40, 40], [40, 200, 40], [60, 90, 255]], np.uint8)
 #: a cone is drawn up to this half-angle; a wider field of view gets a spherical cap
 MAX_CONE_DEG = 89.0
@@ -632,7 +634,7 @@ class SceneView(QWidget):
         and the colouring need ``quality`` (:func:`core.io.export.point_quality`; without it every point
         passes the track, error and angle filters); the hover text names image k ``image_names[k]``. A camera
         rig's frames: ``rig_bodies`` per frame its lenses' cam_from_world (:func:`rig_body_segments`), drawn as
-        one body each (kind "cameras")."""
+        one body each (kind "cameras", in place of the images' frusta)."""
         for name in list(self.actors):
             self.plotter.remove_actor(self.actors.pop(name), render=False)
         self._clear_highlight()
@@ -647,13 +649,17 @@ class SceneView(QWidget):
         if rec is not None:
             self._scale = glyph_scale(rec)
             for name, build in ACTOR_BUILDERS.items():
+                if name == "cameras" and rig_bodies:              # the rig bodies hold every lens's frustum
+                    continue
                 built = build(rec, self._scale, theta_max)
                 if built is not None:
                     mesh, options = built
                     self.actors[name] = self.plotter.add_mesh(mesh, name=name, reset_camera=False,
                                                               render=False, **options)
             if rig_bodies:
-                starts, ends = rig_body_segments(rig_bodies, self._scale)
+                baseline = float(np.median([np.linalg.norm(b[-1].center - b[0].center) for b in rig_bodies]))
+                starts, ends = rig_body_segments(rig_bodies, min(self._scale, RIG_FRUSTUM_FRACTION * baseline)
+                                                 if baseline > 0 else self._scale)
                 self.actors["rig_bodies"] = self.plotter.add_mesh(_segments(starts, ends), name="rig_bodies",
                                                                   color=RIG_COLOR, line_width=3, reset_camera=False,
                                                                   render=False, pickable=False)
