@@ -81,7 +81,7 @@ def test_reconstruct_rig_finds_the_rendered_rig(stereo_run):
     project = load_project(root / "project")                  # the project with its rig, format 6
     assert project.rig is not None and project.rig.layout == "side-by-side" and len(project.rig_frames) == 5
     assert all(s.camera is not None for s in project.rig.sensors)
-    assert _rotation_deg(project.rig.sensors[1].sensor_from_rig.R, R) < 1e-9
+    np.testing.assert_allclose(project.rig.sensors[1].sensor_from_rig.R, R, atol=1e-12)
 
 
 @pytest.mark.slow
@@ -179,7 +179,7 @@ def test_opencv_stereo_yaml_reads_back_with_filestorage(narrow_rig_project, tmp_
     fs.release()
     assert size == (200, 150) and D1.shape == (4, 1) and D2.shape == (4, 1)
     truth = rig.sensors[1].sensor_from_rig                       # circles: the OpenCV frames are ours
-    assert _rotation_deg(R, truth.R) < 1e-9
+    np.testing.assert_allclose(R, truth.R, atol=1e-12)
     np.testing.assert_allclose(T.ravel(), truth.t, atol=1e-12)
     np.testing.assert_allclose(K1[:2, 2], rig.sensors[0].view_field.center, atol=1e-9)
     np.testing.assert_allclose(K2[:2, 2], rig.sensors[1].view_field.center, atol=1e-9)
@@ -198,7 +198,7 @@ def test_colmap_rig_config_of_given_rig(narrow_rig_project, tmp_path):
     assert out.returncode == 0, out.stderr
     cams = json.loads((tmp_path / "c" / "rig_config.json").read_text())[0]["cameras"]
     truth = rig.sensors[1].sensor_from_rig
-    assert _rotation_deg(_matrix_of_wxyz(cams[1]["cam_from_rig_rotation"]), truth.R) < 1e-9
+    np.testing.assert_allclose(_matrix_of_wxyz(cams[1]["cam_from_rig_rotation"]), truth.R, atol=1e-12)
     np.testing.assert_allclose(cams[1]["cam_from_rig_translation"], truth.t, atol=1e-12)
     # COLMAP puts the top-left pixel's centre at (0.5, 0.5): the principal point moves by +0.5
     np.testing.assert_allclose(cams[0]["camera_params"][2:4], np.array(rig.sensors[0].view_field.center) + 0.5,
