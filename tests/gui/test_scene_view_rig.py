@@ -14,6 +14,7 @@ from core.scene.project import ImageInfo, Project, Reconstruction
 from core.scene.rig import RigFrame
 from core.synthetic.rig_render import rig_poses, stereo_rig
 from tests.conftest import screenshot_folder
+from tests.gui.test_scene_view import view  # noqa: F401  (the pane fixture)
 from widgets.scene_view import rig_body_segments
 
 pytestmark = pytest.mark.gui
@@ -56,23 +57,13 @@ def test_a_project_without_a_rig_has_no_bodies():
 
 
 @pytest.mark.vtk
-def test_the_pane_draws_the_rig_and_hides_it_with_the_cameras(qtbot):
-    from widgets.scene_view import SceneView
-
-    v = SceneView()
-    qtbot.addWidget(v)
-    v.resize(900, 600)
-    v.show()
-    qtbot.waitExposed(v)
-    try:
-        project = rig_project(6)
-        v.show_reconstruction(project.reconstruction, fov_deg=200.0, rig_bodies=rig_bodies(project))
-        actor = v.actors["rig_bodies"]
-        assert actor.GetMapper().GetInput().GetNumberOfCells() == 6 * (2 * len(FRUSTUM_EDGES) + 1)
-        assert actor.GetVisibility()
-        path = v.save_screenshot(screenshot_folder() / "rig_scene.png")
-        assert path.stat().st_size > 10_000
-        v.set_kind_visible("cameras", False)
-        assert not actor.GetVisibility()
-    finally:
-        v.close()
+def test_the_pane_draws_the_rig_and_hides_it_with_the_cameras(view):
+    project = rig_project(6)
+    view.show_reconstruction(project.reconstruction, fov_deg=200.0, rig_bodies=rig_bodies(project))
+    actor = view.actors["rig_bodies"]
+    assert actor.GetMapper().GetInput().GetNumberOfCells() == 6 * (2 * len(FRUSTUM_EDGES) + 1)
+    assert actor.GetVisibility() and "cameras" not in view.actors       # the bodies hold the lenses' frusta
+    path = view.save_screenshot(screenshot_folder() / "rig_scene_truth.png")
+    assert path.stat().st_size > 10_000
+    view.set_kind_visible("cameras", False)
+    assert not actor.GetVisibility()
