@@ -214,3 +214,23 @@ def test_rig_exports_need_a_calibrated_rig(tmp_path):
     out = run_omnisfm("export", folder, "--colmap-rig", tmp_path / "c")
     assert out.returncode == 2
     assert "has no camera rig" in one_error_line(out, alone=True)
+
+
+def test_the_rig_sample_project_loads_and_round_trips(tmp_path):
+    """sample_projects/stereo_rig_room: the rig's layout, regions and ten frames, as its ground truth says."""
+    from core.io.project import PROJECT_FILE
+    from tests.cli_helpers import REPO
+
+    folder = REPO / "sample_projects" / "stereo_rig_room"
+    project = load_project(folder)
+    truth = json.loads((folder / "ground_truth.json").read_text())
+    assert project.rig.layout == truth["layout"] == "side-by-side"
+    assert [list(s.region) for s in project.rig.sensors] == [s["region"] for s in truth["sensors"]]
+    assert len(project.rig_frames) == len(truth["rigs_from_world"]) == 10
+    assert math.dist(np.array(truth["sensors"][1]["sensor_from_rig"]["R"]).T
+                     @ -np.array(truth["sensors"][1]["sensor_from_rig"]["t"]), [0, 0, 0]) == pytest.approx(0.12)
+    save_project(project, tmp_path / "copy")
+    again = load_project(tmp_path / "copy")
+    assert (tmp_path / "copy" / PROJECT_FILE).is_file()
+    assert [f.files for f in again.rig_frames] == [f.files for f in project.rig_frames]
+    assert [s.region for s in again.rig.sensors] == [s.region for s in project.rig.sensors]
