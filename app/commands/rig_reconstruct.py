@@ -26,7 +26,7 @@ def add_rig_options(parser) -> None:
                         help="the frames are a camera rig's: side-by-side (two lenses in the halves of one frame), "
                              "dual-fisheye (two circles in a 2:1 frame) or files:PATTERN (one file per lens, "
                              "PATTERN holding {sensor}, e.g. files:cam{sensor}_*.png); the rig is calibrated "
-                             "(lenses and sensor_from_rig transforms)")
+                             "(lenses and sensor_from_rig transforms; each lens by the incremental structure)")
     parser.add_argument("--baseline-m", type=float, metavar="L",
                         help="with --rig: the distance between lens 0 and lens 1 in metres (the rig's scale; "
                              "default: up to scale, |t_1| = 1)")
