@@ -62,7 +62,7 @@ def _read(project: Project, path: str) -> np.ndarray:
 
 
 def _check_sizes(project: Project, frames, layout: str) -> None:
-    """InputError naming the first frame file whose size differs from the first frame's (per sensor for files)."""
+    """RigError naming the first frame file whose size differs from the first frame's (per sensor for files)."""
     sizes = {im.path: tuple(im.size) for im in project.images}
     for s in range(len(frames[0].files)):
         first = frames[0].files[s]
@@ -78,8 +78,8 @@ def rig_of_layout(project: Project, layout: str, pattern: str | None = None) -> 
     """The project with the rig its images are frames of, its view fields not detected yet (None): for a shared
     frame file the two halves (:func:`core.viewfield.multi.halves`, the sensors named as
     :data:`core.viewfield.multi.SENSOR_NAMES`), for "files" one sensor per name the pattern finds, its whole file.
-    What File > New project records; :func:`project_with_rig` detects the view fields later. RigError naming the
-    file for files the layout cannot group."""
+    What File > New project of a camera rig records; :func:`project_with_rig` detects the view fields later.
+    RigError naming the file for files the layout cannot group."""
     from core.viewfield.multi import SENSOR_NAMES, halves
 
     frames, names = frames_from_files([im.path for im in project.images], layout, pattern)
