@@ -19,6 +19,7 @@ import sys
 from pathlib import Path
 
 from core.errors import EstimationError, InputError
+from core.parallel import one_numeric_thread_per_process
 
 #: the command modules (names, or modules), in the order of ``omnisfm --help``
 COMMANDS = [f"app.commands.{name}"
@@ -77,10 +78,8 @@ def _unforeseen_os_error(exc: OSError) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the command line (``argv`` None: the process's own, ``sys.argv[1:]``); returns the exit code."""
-    from core.parallel import one_numeric_thread_per_process
-
-    one_numeric_thread_per_process()   # before numpy is imported: it is not, at this point (test_cli)
     try:
+        one_numeric_thread_per_process()   # before numpy is imported: it is not, at this point (test_cli_threads)
         parser = build_parser()
         try:
             args = parser.parse_args(argv)

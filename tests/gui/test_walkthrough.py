@@ -28,8 +28,10 @@ FISHEYE_ROWS = ["View field", "Matching", "Zero-parameter", "One-parameter linea
 #: no mirror to refine, no third image
 DONE = ["done"] * 9 + ["skipped", "done"]
 NA = ["unavailable"] * 4
-#: the last step, the line stage on the calibrated pair (after Run all; stale after an earlier step ran again)
-LINES, LINES_STALE = ["done"], ["stale"]
+#: the last step, the line stage on the calibrated pair (after Run all; stale after an earlier step ran again):
+#: doubtful, as two views hold θ(r) too weakly for the joint adjustment with the lines, which would move it beyond
+#: its 0.1° guard and is refused (the row's reasons: tests/gui/test_lines_app.py)
+LINES, LINES_STALE = ["doubtful"], ["stale"]
 
 
 @pytest.fixture(autouse=True)

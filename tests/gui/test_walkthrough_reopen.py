@@ -47,7 +47,9 @@ def test_a_reopened_project_runs_on_to_the_command_lines_calibration(qtbot, shar
     assert reopened.message == shown.message and np.array_equal(reopened.inlier_mask, shown.inlier_mask)
     click(qtbot, wt.panel.run_all_button)
     wait_idle(qtbot, wt, timeout=900_000)
-    assert all(s in ("done", "skipped", "unavailable") for s in wt.statuses()), wt.statuses()
+    *points, lines = wt.statuses()
+    assert all(s in ("done", "skipped", "unavailable") for s in points), wt.statuses()
+    assert lines in ("done", "doubtful"), wt.statuses()   # a pair's lines may not hold θ(r) with the points
     res = wt.walk.outcomes[wt.walk.index("second")].context.result
     assert_same_as_cli(res, autocalibrate_json(*images, "--camera", "fisheye"))
     # the pair's tracks are the guided matches of the kept calibration, once each

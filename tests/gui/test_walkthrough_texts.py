@@ -30,7 +30,7 @@ def test_the_progress_bar_counts_the_run_and_ends_full_with_what_ran(qtbot, tmp_
     w.jobs.progress.connect(lambda *_: seen.append((panel.progress.value(), panel.progress_label.text())))
     panel.run_all_button.click()
     wait_idle(qtbot, wt)
-    ran = [k for k, s in enumerate(wt.statuses()) if s == "done"]
+    ran = [k for k, s in enumerate(wt.statuses()) if s in ("done", "doubtful")]   # a doubtful step ran too
     assert len(ran) >= 9
     values = [v for v, _ in seen]
     assert len(values) > len(ran)          # progress was reported within the steps, not only between them
