@@ -19,6 +19,7 @@ from PySide6.QtWidgets import QDockWidget, QMenu, QTabWidget
 from app import edits
 from app.commands_undo import push_edit
 from core.errors import InputError
+from core.scene.rig import SHARED_FILE_LAYOUTS
 from widgets.correspondence_table import CorrespondenceTable
 from widgets.pair_view import PairView
 from widgets.viewfield_editor import ViewFieldEditor
@@ -61,6 +62,7 @@ class EditingFeatures:
 
         vfe = self.viewfield_editor
         vfe.view_field_edited.connect(self.set_view_field)
+        vfe.sensor_view_field_edited.connect(self.set_sensor_view_field)
         vfe.fov_edited.connect(self.set_fov)
         vfe.detect_requested.connect(self.detect_view_field)
         pv = self.pair_view
@@ -206,14 +208,17 @@ class EditingFeatures:
             self.viewfield_editor.view.clear()
             self.viewfield_editor.set_view_field(None)
             return
-        self.viewfield_editor.set_view_field(project.images[row].view_field)
         self.viewfield_editor.set_image(project.image_path(row))
-        self.viewfield_editor.set_fov(shown_fov(project))
+        self._show_viewfield(row)
 
     def _show_viewfield(self, row: int) -> None:
+        """The image's view field, or for a rig sharing one frame file its lenses' (the lens chooser)."""
         project = self.project
         if project is not None and 0 <= row < len(project.images):
-            self.viewfield_editor.set_view_field(project.images[row].view_field)
+            rig = project.rig if project.rig is not None and project.rig.layout in SHARED_FILE_LAYOUTS else None
+            self.viewfield_editor.set_rig(rig)
+            if rig is None:
+                self.viewfield_editor.set_view_field(project.images[row].view_field)
             self.viewfield_editor.set_fov(shown_fov(project))
 
     def _show_pair_seeing(self, tracks, tid: int, kind: str) -> tuple[int, int] | None:
@@ -292,6 +297,11 @@ class EditingFeatures:
         row = self.window.thumbnails.currentRow()
         self._guard(lambda: self._push(edits.with_view_field(self.project, row, vf), "view_field",
                                        f"Change the view field of image {row}"))
+
+    def set_sensor_view_field(self, sensor: int, vf) -> None:
+        name = self.project.rig.sensors[sensor].name if self.project is not None and self.project.rig else sensor
+        self._guard(lambda: self._push(edits.with_sensor_view_field(self.project, sensor, vf), "view_field",
+                                       f"Change the view field of lens {name}"))
 
     def set_fov(self, fov: float) -> None:
         if self.project is not None and self.project.fov_deg == fov:
@@ -446,8 +456,23 @@ class EditingFeatures:
                 f"Detected ({result.method}); confidence {result.confidence:.2f}, "
                 f"RMS {result.rms_px:.2f} px")
 
+        if project.rig is not None and project.rig.layout in SHARED_FILE_LAYOUTS:
+            self._detect_rig_view_fields(row)
+            return
         self.window.jobs.start(edits.detect_in_file, project.image_path(row), name="Detect view field",
                                on_result=apply)
+
+    def _detect_rig_view_fields(self, row: int) -> None:
+        """Detect automatically on a rig's frame file: every lens's view field in its region, one undoable edit."""
+        def apply(found):
+            if self.project is None or self.project.rig is None or found.rig is None:
+                return
+            self._push(edits.with_detected_rig_view_fields(self.project, found.rig), "view_field",
+                       f"Detect the view fields of the rig's lenses on image {row}")
+            self.viewfield_editor.message.setText(found.message)
+
+        self.window.jobs.start(edits.detect_rig_in_file, self.project.image_path(row), self.project.rig.layout,
+                               name="Detect view field", on_result=apply)
 
     def close(self) -> None:
         self.document.project_replaced.disconnect(self._on_replaced)

@@ -29,6 +29,15 @@ def with_view_field(project: Project, image: int, view_field: ViewField | None) 
     return replace(project, images=tuple(images))
 
 
+def with_sensor_view_field(project: Project, sensor: int, view_field: ViewField | None) -> Project:
+    """The project with lens ``sensor`` of its rig given ``view_field`` (in that lens's region pixels, as
+    :class:`core.scene.rig.RigSensor` keeps it): what the rig calibration takes instead of detecting it."""
+    rig = project.rig
+    if rig is None:
+        raise TrackError("the project has no camera rig: there is no lens view field to set")
+    return replace(project, rig=rig.with_sensor(sensor, replace(rig.sensors[sensor], view_field=view_field)))
+
+
 def with_fov(project: Project, fov_deg: float | None) -> Project:
     """The project with the nominal field of view (degrees, in (0, 360]) replaced."""
     if fov_deg is not None and not 0.0 < float(fov_deg) <= 360.0:
@@ -442,3 +451,21 @@ def detect_in_file(path, *, reporter):
 
     reporter.update(0.02, "view field: reading the image")
     return detect_view_field(_read_image(path), reporter=reporter)
+
+
+def detect_rig_in_file(path, layout: str, *, reporter):
+    """:func:`core.viewfield.multi.detect_rig_view_fields` of a rig's ``layout`` on one frame file; returns its
+    RigViewFields (each lens's view field in its region's pixels, None where no boundary was found)."""
+    from core.viewfield.multi import detect_rig_view_fields
+
+    reporter.update(0.02, "view fields of the rig's lenses: reading the frame")
+    return detect_rig_view_fields([_read_image(path)], layout, reporter=reporter)
+
+
+def with_detected_rig_view_fields(project: Project, found_rig) -> Project:
+    """The project with each lens's view field taken from ``found_rig`` (a detected Rig of the same regions);
+    a lens where nothing was found keeps its own."""
+    for k, sensor in enumerate(found_rig.sensors):
+        if sensor.view_field is not None:
+            project = with_sensor_view_field(project, k, sensor.view_field)
+    return project
