@@ -234,3 +234,18 @@ def test_the_rig_sample_project_loads_and_round_trips(tmp_path):
     assert (tmp_path / "copy" / PROJECT_FILE).is_file()
     assert [f.files for f in again.rig_frames] == [f.files for f in project.rig_frames]
     assert [s.region for s in again.rig.sensors] == [s.region for s in project.rig.sensors]
+
+
+def test_a_refused_opencv_stereo_export_writes_no_other_output(narrow_rig_project, tmp_path):
+    """The README's ``export --colmap-rig DIR --opencv-stereo stereo.yaml`` on a rig of a 200-degree lens: the
+    stereo file is refused (cv2.fisheye holds rays under 90 deg), and so nothing is written, not half the outputs."""
+    from dataclasses import replace
+
+    folder, rig = narrow_rig_project
+    left = rig.sensors[0]
+    project = load_project(folder)
+    save_project(replace(project, rig=rig.with_sensor(0, replace(left, camera=_lens(200.0, left.view_field)))))
+    out = run_omnisfm("export", folder, "--colmap-rig", tmp_path / "c", "--opencv-stereo", tmp_path / "stereo.yaml")
+    assert out.returncode == 2
+    assert "'left'" in one_error_line(out) and "200.0 deg" in one_error_line(out)
+    assert not (tmp_path / "c").exists() and not (tmp_path / "stereo.yaml").exists()

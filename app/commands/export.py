@@ -79,6 +79,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.colmap_rig is not None or args.opencv_stereo is not None:
         export.require_calibrated_rig(project)
+    if args.opencv_stereo is not None:  # a rig it cannot hold is refused before any other output is written
+        export.opencv_stereo_yaml(project)
     if project.model_used == "noncentral" and (args.colmap or args.calibration or args.opencv) is not None:
         print("warning: the project uses a noncentral lens + mirror rig (project.json \"noncentral\"); these "
               "formats describe central cameras only, so they get its central camera", file=sys.stderr)
