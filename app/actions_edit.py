@@ -217,8 +217,10 @@ class EditingFeatures:
         if project is not None and 0 <= row < len(project.images):
             rig = project.rig if project.rig is not None and project.rig.layout in SHARED_FILE_LAYOUTS else None
             self.viewfield_editor.set_rig(rig)
+            lens = edits.lens_of_image(project, row)          # one file per lens: that lens's view field
             if rig is None:
-                self.viewfield_editor.set_view_field(project.images[row].view_field)
+                self.viewfield_editor.set_view_field(project.images[row].view_field if lens is None
+                                                     else project.rig.sensors[lens].view_field)
             self.viewfield_editor.set_fov(shown_fov(project))
 
     def _show_pair_seeing(self, tracks, tid: int, kind: str) -> tuple[int, int] | None:
@@ -295,6 +297,10 @@ class EditingFeatures:
 
     def set_view_field(self, vf) -> None:
         row = self.window.thumbnails.currentRow()
+        lens = edits.lens_of_image(self.project, row) if self.project is not None else None
+        if lens is not None:                                 # one file per lens: the edit is that lens's
+            self.set_sensor_view_field(lens, vf)
+            return
         self._guard(lambda: self._push(edits.with_view_field(self.project, row, vf), "view_field",
                                        f"Change the view field of image {row}"))
 
@@ -450,8 +456,10 @@ class EditingFeatures:
         def apply(result):
             if self.project is None or row >= len(self.project.images):
                 return
-            self._push(edits.with_view_field(self.project, row, result.view_field), "view_field",
-                       f"Detect the view field of image {row}")
+            lens = edits.lens_of_image(self.project, row)
+            new = (edits.with_view_field(self.project, row, result.view_field) if lens is None else
+                   edits.with_sensor_view_field(self.project, lens, result.view_field))
+            self._push(new, "view_field", f"Detect the view field of image {row}")
             self.viewfield_editor.message.setText(
                 f"Detected ({result.method}); confidence {result.confidence:.2f}, "
                 f"RMS {result.rms_px:.2f} px")

@@ -38,6 +38,14 @@ def with_sensor_view_field(project: Project, sensor: int, view_field: ViewField 
     return replace(project, rig=rig.with_sensor(sensor, replace(rig.sensors[sensor], view_field=view_field)))
 
 
+def lens_of_image(project: Project, image: int) -> int | None:
+    """The rig lens whose own file image ``image`` is (a rig of one file per lens), else None."""
+    rig, path = project.rig, project.images[image].path
+    if rig is None or rig.layout != "files":
+        return None
+    return next((frame.files.index(path) for frame in project.rig_frames if path in frame.files), None)
+
+
 def with_fov(project: Project, fov_deg: float | None) -> Project:
     """The project with the nominal field of view (degrees, in (0, 360]) replaced."""
     if fov_deg is not None and not 0.0 < float(fov_deg) <= 360.0:

@@ -52,3 +52,31 @@ def test_the_lens_chooser_edits_the_rigs_lens(qtbot, window):
     assert w.project.rig.sensors[1].view_field.r_max == pytest.approx(detected.r_max, abs=1e-9)
     w.undo_stack.undo()
     assert [s.view_field for s in w.project.rig.sensors] == [None, None]
+
+
+def test_one_file_per_lens_edits_that_lens(qtbot, tmp_path):
+    import cv2
+
+    from app.actions_file import create_project
+    from core.viewfield.precalibration import ViewField
+
+    src = tmp_path / "src"
+    src.mkdir()
+    rng = np.random.default_rng(0)
+    files = []
+    for name in ("camL_0.png", "camR_0.png", "camL_1.png", "camR_1.png", "camL_2.png", "camR_2.png"):
+        cv2.imwrite(str(src / name), rng.integers(0, 255, (150, 200, 3), dtype=np.uint8))
+        files.append(src / name)
+    project = create_project(tmp_path / "lenses", files, "files", "cam{sensor}_*.png")
+    w = open_window(qtbot, project.folder)
+    row = [im.path for im in w.project.images].index("images/camR_1.png")
+    w.thumbnails.setCurrentRow(row)
+    w.editing.tabs.setCurrentWidget(w.editing.viewfield_editor)
+    circle = ViewField.circle(101.0, 74.0, 70.0)
+    w.editing.viewfield_editor.view_field_edited.emit(circle)      # the user's edit of this file's ellipse
+    assert w.project.rig.sensors[1].view_field is circle            # lens R, what its rig calibration takes
+    assert w.project.rig.sensors[0].view_field is None and all(im.view_field is None for im in w.project.images)
+    w.thumbnails.setCurrentRow([im.path for im in w.project.images].index("images/camR_0.png"))
+    assert w.editing.viewfield_editor.view.view_field is circle     # every file of lens R shows it
+    w.undo_stack.undo()
+    assert w.project.rig.sensors[1].view_field is None
