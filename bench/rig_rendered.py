@@ -1,0 +1,193 @@
+"""Rig autocalibration on rendered rig IMAGES through the real matcher, against the truth (issue 21).
+
+The rendered side-by-side stereo (two 200 deg lenses 12 cm apart) and the back-to-back dual 200 deg rig of
+:mod:`core.synthetic.rig_render`, 10 frames at lens_width 960 px (stereo frames 1920 x 720, dual 1920 x 960 px;
+cached in ~/.cache/omnisfm by :func:`core.synthetic.rig_render.cached_rendered_rig`), go the command line's way
+(``omnisfm reconstruct FOLDER --rig ...``, :func:`core.pipeline.rig.rig_project.calibrate_project_rig`) step by
+step: view fields detected (:func:`core.viewfield.multi.detect_rig_view_fields`), features matched by the real
+matcher (:func:`core.pipeline.rig.rig_project.match_rig`), the rig calibrated by
+:func:`core.pipeline.rig.calibrate.calibrate_rig` with the command line's options (sigma 1 px for images, camera
+auto, seed 0) and the baseline given; then once more up to scale (no baseline) on the same matches.
+
+Per rig: the view-field error (centre distance / largest semi-axis difference, px), the matches' epipolar error
+against the truth (true cameras and poses; median deg and the share within 0.1 deg), the rig rotation and baseline
+direction errors (deg) of the lenses' poses alone (hand-eye start) and after the rig adjustment, the reported
+standard deviations, the theta error per lens (|off-axis angle of the found camera - the truth's| at the same
+pixel, deg, median / max) over the pixels with matches and over the whole true view field, of each lens's own
+calibration ("alone") and after the rig adjustment, the verdict and the time. Goals: rotation <= 0.05 deg,
+baseline direction <= 0.5 deg, theta <= 0.1 deg.
+
+Run: .venv/bin/python bench/rig_rendered.py [--rigs stereo,dual-fisheye] [--lens-width 960] [--rerender]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from bench.rig_calibration import GOALS, rig_errors  # noqa: E402
+from core.pipeline.multi_view.sequence import SequenceOptions  # noqa: E402
+from core.pipeline.rig.calibrate import RigOptions, RigSensorInput, calibrate_rig  # noqa: E402
+from core.pipeline.rig.rig_project import match_rig  # noqa: E402
+from core.pipeline.two_view.autocalibrate import TwoViewOptions  # noqa: E402
+from core.scene.rig import sensor_images  # noqa: E402
+from core.synthetic.rig_render import cached_rendered_rig  # noqa: E402
+from core.viewfield.multi import detect_rig_view_fields, view_field_errors_px  # noqa: E402
+
+#: the command line's pixel noise for images (app/cli_io.py estimation_sigma)
+CLI_SIGMA_PX = 1.0
+
+
+def off_axis_deg(camera, pixels: np.ndarray) -> np.ndarray:
+    """The angle (deg) of each pixel's ray (N, 2) px from the camera's optical axis."""
+    rays = camera.pixels_to_rays(pixels)
+    return np.degrees(np.arccos(np.clip(rays[:, 2], -1.0, 1.0)))
+
+
+def theta_errors(camera, truth, pixels: np.ndarray) -> tuple[float, float]:
+    """(median, max) |theta_found - theta_true| (deg) at ``pixels`` (N, 2)."""
+    e = np.abs(off_axis_deg(camera, pixels) - off_axis_deg(truth, pixels))
+    return float(np.median(e)), float(e.max())
+
+
+def view_field_pixels(truth, step: float = 4.0) -> np.ndarray:
+    """A grid of pixels (N, 2) inside the true view field, ``step`` px apart."""
+    (cx, cy), r = truth.view_field.center, truth.r_max
+    g = np.arange(-r, r + step, step)
+    xy = np.stack(np.meshgrid(cx + g, cy + g), -1).reshape(-1, 2)
+    return xy[truth.view_field.contains(xy, margin=1.0)]
+
+
+def epipolar_errors_deg(cam_a, cam_b, b_from_a, m: np.ndarray) -> np.ndarray:
+    """The angle (deg) of each match's ray b off the epipolar plane of its ray a (truth cameras and pose)."""
+    ra, rb = cam_a.pixels_to_rays(m[:, :2]), cam_b.pixels_to_rays(m[:, 2:4])
+    t = b_from_a.t / np.linalg.norm(b_from_a.t)
+    n = np.cross(t, ra @ b_from_a.R.T)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    return np.degrees(np.abs(np.arcsin(np.clip(np.sum(n * rb, axis=1), -1.0, 1.0))))
+
+
+def match_quality(rendered, lens_matches, cross) -> list[str]:
+    """One sentence per lens (and for the cross-lens matches): count, median epipolar error, share within 0.1 deg
+    and beyond 1 deg (the outliers)."""
+    rig = rendered.rig
+    words = []
+    for k, matches in enumerate(lens_matches):
+        cam = rig.sensors[k].camera
+        errs = np.concatenate([epipolar_errors_deg(cam, cam, rendered.sensor_from_world(k, j)
+                                                   @ rendered.sensor_from_world(k, i).inverse(), m)
+                               for (i, j), m in matches.items() if len(m)])
+        words.append(_sentence(f"lens {k}", errs, cam))
+    errs = [epipolar_errors_deg(rig.sensors[0].camera, rig.sensors[b].camera,
+                                rig.sensors[b].sensor_from_rig @ rig.sensors[0].sensor_from_rig.inverse(), m)
+            for (f, a, b), m in cross.items() if len(m)]
+    if errs:
+        words.append(_sentence("cross", np.concatenate(errs), rig.sensors[0].camera))
+    return words
+
+
+def _sentence(what: str, errs: np.ndarray, cam) -> str:
+    px_per_deg = math.radians(1.0) * float(cam.params[0])           # Kannala-Brandt f: dr/dtheta at the centre
+    good = errs[errs < 1.0]
+    return (f"{what}: {len(errs)} matches, epipolar median {np.median(errs):.3f} deg ({np.median(errs) * px_per_deg:.2f}"
+            f" px), within 0.1 deg {np.mean(errs < 0.1):.0%}, beyond 1 deg {np.mean(errs >= 1.0):.0%}; RMS of those "
+            f"within 1 deg {np.sqrt(np.mean(good ** 2)):.3f} deg ({np.sqrt(np.mean(good ** 2)) * px_per_deg:.2f} px)")
+
+
+def calibrate(rendered, rig, lens_matches, cross, baseline):
+    """calibrate_rig with the command line's options (rig_reconstruct) on the detected rig's sensors."""
+    inputs = [RigSensorInput(s.view_field, s.size, "auto", None, s.name) for s in rig.sensors]
+    options = RigOptions(SequenceOptions(camera="auto", seed=0, structure="incremental",
+                                         two_view=TwoViewOptions(sigma_px=CLI_SIGMA_PX, seed=0)), baseline=baseline)
+    t0 = time.perf_counter()
+    cal = calibrate_rig(inputs, lens_matches, len(rendered.frames), cross, options)
+    return cal, time.perf_counter() - t0
+
+
+def report(name: str, rendered, cal, seconds: float, lens_matches) -> dict:
+    truth_rig = rendered.rig
+    start = rig_errors(cal.start[1], truth_rig.sensors[1].sensor_from_rig)
+    final = rig_errors(cal.sensors[1].sensor_from_rig, truth_rig.sensors[1].sensor_from_rig)
+    std = cal.sensors[1].std
+    print(f"  {name}: rotation start {start[0]:.4f} -> rig {final[0]:.4f} deg (std {std['rotation_deg']:.4f}), "
+          f"baseline direction start {start[1]:.3f} -> rig {final[1]:.3f} deg (std "
+          f"{std['baseline_direction_deg']:.3f}), baseline length {np.linalg.norm(cal.sensors[1].sensor_from_rig.center):.4f}"
+          f" (true {np.linalg.norm(truth_rig.sensors[1].sensor_from_rig.center):.4f}), RMS "
+          f"{cal.rms_reprojection_px:.3f} px, {len(cal.points3d)} points, verdict {cal.verdict.status}, {seconds:.0f} s")
+    thetas = []
+    for k, (s, t) in enumerate(zip(cal.sensors, truth_rig.sensors)):
+        matched = np.concatenate([np.concatenate([m[:, :2], m[:, 2:4]]) for m in lens_matches[k].values() if len(m)])
+        grid = view_field_pixels(t.camera)
+        rows = {w: (theta_errors(c, t.camera, matched), theta_errors(c, t.camera, grid))
+                for w, c in (("alone", s.lens.camera), ("rig", s.camera))}
+        thetas.append(rows["rig"])
+        print(f"    lens {k} ({s.camera.model.name}): theta error median/max (deg) over matched pixels: alone "
+              f"{rows['alone'][0][0]:.4f}/{rows['alone'][0][1]:.4f} -> rig {rows['rig'][0][0]:.4f}/"
+              f"{rows['rig'][0][1]:.4f}; over the view field: alone {rows['alone'][1][0]:.4f}/"
+              f"{rows['alone'][1][1]:.4f} -> rig {rows['rig'][1][0]:.4f}/{rows['rig'][1][1]:.4f}")
+    return {"rot": final[0], "dir": final[1], "theta_matched": max(t[0][1] for t in thetas),
+            "theta_field": max(t[1][1] for t in thetas), "sensor_from_rig": cal.sensors[1].sensor_from_rig}
+
+
+def bench_rig(kind: str, lens_width: int, rerender: bool, up_to_scale: bool) -> dict:
+    t0 = time.perf_counter()
+    rendered = cached_rendered_rig(kind, 10, lens_width, rerender=rerender)
+    W, H = rendered.frame_size
+    print(f"{kind}: {len(rendered.frames)} frames {W} x {H} px ({time.perf_counter() - t0:.0f} s to load/render)",
+          flush=True)
+    t0 = time.perf_counter()
+    found = detect_rig_view_fields(list(rendered.frames), rendered.rig.layout)
+    t_vf = time.perf_counter() - t0
+    if found.rig is None or any(s.view_field is None for s in found.rig.sensors):
+        raise SystemExit(f"{kind}: view fields not found: {found.message}")
+    for k, (s, t) in enumerate(zip(found.rig.sensors, rendered.rig.sensors)):
+        dc, da = view_field_errors_px(s.view_field, t.view_field)
+        print(f"  view field lens {k}: centre {dc:.2f} px, semi-axes {da:.2f} px (goal 2 px)")
+    print(f"  view fields {t_vf:.0f} s", flush=True)
+    t0 = time.perf_counter()
+    lens_matches, cross = match_rig(found.rig, sensor_images(found.rig, rendered.frames))
+    print(f"  matching {time.perf_counter() - t0:.0f} s", flush=True)
+    for line in match_quality(rendered, lens_matches, cross):
+        print("  " + line)
+    baseline = float(np.linalg.norm(rendered.rig.sensors[1].sensor_from_rig.center))
+    cal, seconds = calibrate(rendered, found.rig, lens_matches, cross, baseline)
+    row = report("baseline given", rendered, cal, seconds, lens_matches)
+    if up_to_scale:
+        cal0, seconds0 = calibrate(rendered, found.rig, lens_matches, cross, None)
+        row0 = report("up to scale", rendered, cal0, seconds0, lens_matches)
+        a, b = row["sensor_from_rig"], row0["sensor_from_rig"]
+        rot, direction = rig_errors(b, a)
+        print(f"  up to scale vs baseline given: rotation {rot:.5f} deg, baseline direction {direction:.5f} deg apart")
+    return row
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--rigs", default="stereo,dual-fisheye")
+    ap.add_argument("--lens-width", type=int, default=960)
+    ap.add_argument("--up-to-scale", default="stereo", help="rigs also run without the baseline")
+    ap.add_argument("--rerender", action="store_true")
+    args = ap.parse_args()
+    print(f"load average at start {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; goals: rotation "
+          f"{GOALS['rotation_deg']} deg, baseline direction {GOALS['direction_deg']} deg, theta {GOALS['theta_deg']} deg")
+    rows = {}
+    for kind in args.rigs.split(","):
+        rows[kind] = bench_rig(kind, args.lens_width, args.rerender, kind in args.up_to_scale.split(","))
+    print()
+    for kind, r in rows.items():
+        print(f"{kind}: rotation {r['rot']:.4f} deg, baseline direction {r['dir']:.3f} deg, theta max over matched "
+              f"pixels {r['theta_matched']:.4f} deg, over the view field {r['theta_field']:.4f} deg")
+    print(f"load average at end {os.getloadavg()[0]:.2f}")
+
+
+if __name__ == "__main__":
+    main()
