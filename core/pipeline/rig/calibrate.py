@@ -425,12 +425,18 @@ def rig_json(calibration: RigCalibration) -> list[dict]:
     R X_rig + t; sensor 0 the identity), "view_field": the sensor's view field (its own image coordinates, after
     the adjustment), "camera": the camera dict of RESULT.json (with that view field),
     "theta_of_r": [[r, theta], ...] (64 samples, px and rad, as RESULT.json's), "std": {"rotation_deg",
-    "baseline_direction_deg", "baseline_length", "params"}}."""
+    "baseline_direction_deg", "baseline_length", "params"}} (null where the adjustment left a deviation
+    undetermined: an infinite or NaN one from a singular covariance, as JSON holds no such number)."""
+
+    def finite_or_none(v) -> float | None:
+        return float(v) if math.isfinite(float(v)) else None
+
     out = []
     for s in calibration.sensors:
         out.append({"sensor": int(s.sensor), "R": [[float(v) for v in row] for row in s.sensor_from_rig.R],
                     "t": [float(v) for v in s.sensor_from_rig.t], "view_field": s.camera.view_field.to_dict(),
                     "camera": s.camera.to_dict(),
                     "theta_of_r": [[float(r), float(th)] for r, th in s.camera.theta_of_r_table(64)],
-                    "std": {k: (dict(v) if isinstance(v, dict) else float(v)) for k, v in s.std.items()}})
+                    "std": {k: ({n: finite_or_none(x) for n, x in v.items()} if isinstance(v, dict)
+                                else finite_or_none(v)) for k, v in s.std.items()}})
     return out

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -80,6 +81,21 @@ def test_the_rig_json_carries_every_sensor_as_result_json_writes_cameras(stereo)
     assert rig[0]["R"] == np.eye(3).tolist() and rig[0]["t"] == [0.0, 0.0, 0.0]
     assert 0 < rig[1]["std"]["rotation_deg"] < 0.05
 
+
+
+def test_an_undetermined_deviation_is_written_as_null_not_as_a_number_json_cannot_hold(stereo):
+    # a singular covariance (the rendered 640 x 240 stereo's adjustment gives one) leaves sensor_std inf and NaN;
+    # RESULT.json must still be written (the command line refuses non-finite numbers), saying "undetermined"
+    _, cal = stereo
+    s1 = cal.sensors[1]
+    std = {"rotation_deg": math.inf, "baseline_direction_deg": math.nan, "baseline_length": 0.01,
+           "params": {name: math.inf for name in s1.std["params"]}}
+    undetermined = replace(cal, sensors=(cal.sensors[0], replace(s1, std=std)))
+    rig = json.loads(json.dumps(rig_json(undetermined), allow_nan=False))
+    assert rig[1]["std"]["rotation_deg"] is None and rig[1]["std"]["baseline_direction_deg"] is None
+    assert rig[1]["std"]["baseline_length"] == 0.01
+    assert rig[1]["std"]["params"] and all(v is None for v in rig[1]["std"]["params"].values())
+    assert rig[0]["std"] == json.loads(json.dumps(rig_json(cal)))[0]["std"]
 
 def test_a_lens_that_cannot_calibrate_itself_fails_the_rig_by_name():
     scene = rig_scene("stereo", n_frames=4, seed=1, max_inliers=60, frame_gap=1, n_surface=300, n_clutter=50)
