@@ -204,6 +204,23 @@ def write_json_output(path: str | Path, obj, inputs=()) -> None:
         raise InputError(f"output {path}: cannot be written: {os_reason(exc)}") from None
 
 
+def finish_result(doc: dict, out, inputs, refusal: EstimationError | None, save=None) -> None:
+    """The end of a command that saves a project and writes RESULT.json ``doc``, in the command line's order: a
+    result holding a non-finite number is a failed estimation before anything is written; then the project is
+    saved (``save()``, when given) unless the result is refused (``refusal``, :func:`verdict_refusal`); ``out`` is
+    written, a refused result too (it says why); then the refusal is raised (exit 3)."""
+    try:
+        json.dumps(doc, allow_nan=False)
+    except ValueError as exc:
+        raise EstimationError(f"the result holds a non-finite number ({exc})") from None
+    if save is not None and refusal is None:
+        save()
+    if out is not None:
+        write_json_output(out, doc, inputs)
+    if refusal is not None:
+        raise refusal
+
+
 #: the camera families ``--camera`` accepts (auto chooses by GRIC)
 CAMERAS = ("auto", "fisheye", "paracatadioptric", "hyperbolic")
 

@@ -214,7 +214,7 @@ def _frames_of_video(video: Path, args: argparse.Namespace, reporter) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from app.cli_io import (StderrReporter, check_output_file, check_output_folder, estimation_sigma,
-                            image_without_view_field, verdict_refusal, write_json_output)
+                            finish_result, image_without_view_field, verdict_refusal)
     from core.errors import EstimationError, InputError
     from core.pipeline.multi_view.sequence import SequenceOptions, reconstruct_sequence, sequence_result_to_json
     from core.pipeline.multi_view.view_graph import VIEW_GRAPH_STEP
@@ -301,17 +301,11 @@ def run(args: argparse.Namespace) -> int:
                                    rms_reprojection_px=float(joint["points_rms_px_after"]))
             doc.update({k: v for k, v in sequence_result_to_json(joint_result, names).items()
                         if k in ("camera", "theta_of_r", "poses", "rms_reprojection_px")})
-    try:
-        json.dumps(doc, allow_nan=False)
-    except ValueError as exc:
-        raise EstimationError(f"the result holds a non-finite number ({exc})") from None
-    if args.project is not None and refusal is None:     # a refused result is not saved into the project
+    def save() -> None:
         save_project(updated, args.project)
         reporter.update(1.0, f"project saved to {args.project}")
-    if args.out is not None:
-        write_json_output(args.out, doc, inputs)
-    if refusal is not None:
-        raise refusal
+
+    finish_result(doc, args.out, inputs, refusal, save if args.project is not None else None)
     if not args.quiet:
         gaps = ", ".join(f"{k} {100 * g.relative:.2f} %" for k, g in result.gaps.items())
         print(f"{result.camera.model.name}: {result.n_images} views, {len(result.points3d)} points, RMS "

@@ -36,8 +36,8 @@ def run_rig(args: argparse.Namespace) -> int:
     """The ``--rig`` path of ``omnisfm reconstruct`` (module docstring)."""
     from dataclasses import replace
 
-    from app.cli_io import (StderrReporter, check_output_file, check_output_folder, estimation_sigma,
-                            verdict_refusal, write_json_output)
+    from app.cli_io import (StderrReporter, check_output_file, check_output_folder, estimation_sigma, finish_result,
+                            verdict_refusal)
     from app.commands.reconstruct import _input_images, _project_or_images
     from core.errors import InputError
     from core.io.project import ProjectLock, save_project
@@ -79,15 +79,13 @@ def run_rig(args: argparse.Namespace) -> int:
     run = calibrate_project_rig(project, layout, pattern, options, reporter)
     doc = rig_result_json(run)
     refusal = verdict_refusal(run.calibration.verdict, args.strict)
-    if refusal is None:                                 # a refused result is not saved into the project
+    def save() -> None:
         if args.save_project is not None:
             Path(args.save_project).mkdir(exist_ok=True)
         save_project(run.project, target)
         reporter.update(1.0, f"project with its rig saved to {target}")
-    if args.out is not None:
-        write_json_output(args.out, doc, inputs)
-    if refusal is not None:
-        raise refusal
+
+    finish_result(doc, args.out, inputs, refusal, save)
     if not args.quiet:
         cal = run.calibration
         s1 = cal.sensors[1]
