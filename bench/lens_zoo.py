@@ -163,6 +163,13 @@ def occluded_rims(images, seed: int = SEED) -> list[np.ndarray]:
     return out
 
 
+def compared_pixels(centre, reach_px: float) -> np.ndarray:
+    """The pixels (N, 2) where theta(r) is compared with the truth: a grid of 41 x 41 over the square of half
+    side ``reach_px`` about ``centre`` (2,), those within ``reach_px`` of it."""
+    g = np.mgrid[-1:1.0001:0.05, -1:1.0001:0.05].reshape(2, -1).T * reach_px
+    return g[np.hypot(*g.T) <= reach_px] + np.asarray(centre, float)
+
+
 def reconstruct_row(name: str, images, variant: str, truth_theta, centre, reach_px: float, family: str,
                     fov_deg: float | None) -> str:
     """One row of the reconstruction table: ``images`` written to a new project whose view fields follow
@@ -204,8 +211,7 @@ def reconstruct_row(name: str, images, variant: str, truth_theta, centre, reach_
             return (f"| {name} | {variant} | failed: {str(exc)[:60]} | | | | | {fired} (failed) "
                     f"| {time.time() - t0:.0f} |")
     cam = done.calibration
-    g = np.mgrid[-1:1.0001:0.05, -1:1.0001:0.05].reshape(2, -1).T * reach_px
-    px = g[np.hypot(*g.T) <= reach_px] + centre
+    px = compared_pixels(centre, reach_px)
     theta = np.arccos(np.clip(cam.pixels_to_rays(px)[:, 2], -1.0, 1.0))
     err = np.degrees(np.abs(theta - truth_theta(px)))
     w, h = done.images[0].size
@@ -219,6 +225,62 @@ def reconstruct_row(name: str, images, variant: str, truth_theta, centre, reach_
     return (f"| {name} | {variant} | {c_err:.2f} | {np.median(err):.2f} / {err.max():.2f} | {frame} | {model} "
             f"| {source} "
             f"| {fired} ({result.verdict.status}) | {time.time() - t0:.0f} |")
+
+
+def theta_errors_deg(camera, truth, reach: float) -> tuple[np.ndarray, np.ndarray]:
+    """|theta error| (deg) of ``camera`` against the truth camera ``truth`` over a grid of pixels within ``reach``
+    (px) of the true centre, and which of those pixels lie inside the frame (the same grid as the reconstruction
+    table)."""
+    px = compared_pixels(np.array(truth.view_field.center), reach)
+    theta = np.arccos(np.clip(camera.pixels_to_rays(px)[:, 2], -1.0, 1.0))
+    true = np.arccos(np.clip(truth.pixels_to_rays(px)[:, 2], -1.0, 1.0))
+    return np.degrees(np.abs(theta - true)), px
+
+
+#: two-view goal of issue 16: theta within this (deg), else a warning saying why not
+TWO_VIEW_GOAL_DEG = 0.5
+
+
+def pair_cases(names: list[str], widths: list[int], views: int, n_pairs: int) -> None:
+    """The two-view table: per zoo case and width, the ``n_pairs`` image pairs with the most tentative matches
+    (those a user would pick), each through ``omnisfm autocalibrate --camera auto``'s route
+    (:func:`core.pipeline.two_view.autocalibrate.autocalibrate_images`, seed 0): inliers, centre error, theta error
+    within 0.95 r_max (median / max, deg), the verdict and whether it is within TWO_VIEW_GOAL_DEG or warned."""
+    from core.features.guided import STRONG_FEATURES
+    from core.features.points import detect_features, match_features
+    from core.pipeline.two_view.autocalibrate import autocalibrate_images
+
+    print("| case | pair | tentative | inliers | model | centre err px | theta err median / max deg | verdict "
+          "| warnings | goal (theta <= 0.5 or warned) | s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for width in widths:
+        zoo = {c.name: c for c in lens_zoo(width)}
+        for name in names:
+            case = zoo[name]
+            images = zoo_images(case, width, views)
+            vf = case.camera.view_field
+            feats = [detect_features(img, vf, STRONG_FEATURES) for img in images]
+            counts = {(i, j): len(match_features(feats[i], feats[j], STRONG_FEATURES).xy)
+                      for i in range(views) for j in range(i + 1, views)}
+            for (i, j) in sorted(counts, key=lambda k: -counts[k])[:n_pairs]:
+                t0 = time.time()
+                label = f"| {name}, {width} px | ({i}, {j}) | {counts[(i, j)]} |"
+                try:
+                    res = autocalibrate_images(images[i], images[j], camera="auto", seed=0)
+                except EstimationError as exc:
+                    print(f"{label} failed: {str(exc)[:80]} | | | | | | yes (failed) | {time.time() - t0:.0f} |",
+                          flush=True)
+                    continue
+                err, _px = theta_errors_deg(res.camera, case.camera, 0.95 * case.camera.r_max)
+                c_err = float(np.hypot(*np.subtract(res.camera.view_field.center, vf.center)))
+                # a result off the goal must say so: a verdict other than good, whose reasons name why
+                goal = ("yes" if float(err.max()) <= TWO_VIEW_GOAL_DEG else
+                        f"yes ({res.verdict.status}: {res.verdict.reasons[0][:80]})" if res.verdict.status != "good"
+                        else "NO")
+                print(f"{label} {len(res.inliers)} | {res.camera.model.name} | {c_err:.2f} "
+                      f"| {np.median(err):.2f} / {err.max():.2f} | {res.verdict.status} | {len(res.warnings)}: "
+                      f"{'; '.join(w[:90] for w in res.warnings)[:240]} | {goal} | {time.time() - t0:.0f} |",
+                      flush=True)
 
 
 def reconstruct_cases(names: list[str], width: int, views: int, variants=VARIANTS) -> None:
@@ -254,11 +316,17 @@ def main() -> None:
     ap.add_argument("--widths", type=int, nargs="+", default=[480, 960])
     ap.add_argument("--no-real", action="store_true")
     ap.add_argument("--reconstruct", nargs="+", metavar="CASE", help="the reconstruction table of these cases")
+    ap.add_argument("--pairs", nargs="+", metavar="CASE", help="the two-view table of these zoo cases")
+    ap.add_argument("--n-pairs", type=int, default=2, help="pairs per case and width of the two-view table")
     ap.add_argument("--variants", nargs="+", choices=VARIANTS + BROKEN, default=list(VARIANTS),
                     help="the view-field variants of the reconstruction table")
     args = ap.parse_args()
+    if args.pairs:
+        pair_cases(args.pairs, args.widths, args.views, args.n_pairs)
+        return
     if args.reconstruct:
-        reconstruct_cases(args.reconstruct, args.widths[0], args.views, args.variants)
+        for width in args.widths:
+            reconstruct_cases(args.reconstruct, width, args.views, args.variants)
         return
     print("| case | images | per-image centre err (median / max) px | per-image r err px | old merge centre err px "
           "| old merge r err px | joint centre err px | joint r err px | joint confidence | flagged | uncertain "
