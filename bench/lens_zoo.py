@@ -237,6 +237,22 @@ def theta_errors_deg(camera, truth, reach: float) -> tuple[np.ndarray, np.ndarra
     return np.degrees(np.abs(theta - true)), px
 
 
+def rim_theta_std_deg(result) -> float:
+    """The standard error (deg) of a two-view result's theta at 0.95 r_max, from the covariance of its
+    adjustment over its inliers (:func:`core.pipeline.two_view.influence.theta_influence`; the coefficients its
+    ladder rung holds at 0 fixed)."""
+    from core.pipeline.multi_view.lens_choice import ladder_rung
+    from core.pipeline.two_view.influence import theta_influence
+
+    cam = result.camera
+    rung = ladder_rung(cam)
+    m = result.matches[result.point_match_index]
+    influence = theta_influence(cam, result.R, result.t, result.points3d, m[:, :2], m[:, 2:],
+                                () if rung is None else rung[1], result.camera2(),
+                                radii=np.array([0.95 * cam.r_max]))
+    return float(np.degrees(influence.theta_std[0]))
+
+
 #: two-view goal of issue 16: theta within this (deg), else a warning saying why not
 TWO_VIEW_GOAL_DEG = 0.5
 
@@ -250,9 +266,9 @@ def pair_cases(names: list[str], widths: list[int], views: int, n_pairs: int) ->
     from core.features.points import detect_features, match_features
     from core.pipeline.two_view.autocalibrate import autocalibrate_images
 
-    print("| case | pair | tentative | inliers | model | centre err px | theta err median / max deg | verdict "
-          "| warnings | goal (theta <= 0.5 or warned) | s |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| case | pair | tentative | inliers | model | centre err px | theta err median / max deg "
+          "| theta std at 0.95 r_max deg | verdict | warnings | goal (theta <= 0.5 or warned) | s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for width in widths:
         zoo = {c.name: c for c in lens_zoo(width)}
         for name in names:
@@ -268,19 +284,123 @@ def pair_cases(names: list[str], widths: list[int], views: int, n_pairs: int) ->
                 try:
                     res = autocalibrate_images(images[i], images[j], camera="auto", seed=0)
                 except EstimationError as exc:
-                    print(f"{label} failed: {str(exc)[:80]} | | | | | | yes (failed) | {time.time() - t0:.0f} |",
+                    print(f"{label} failed: {str(exc)[:80]} | | | | | | | yes (failed) | {time.time() - t0:.0f} |",
                           flush=True)
                     continue
                 err, _px = theta_errors_deg(res.camera, case.camera, 0.95 * case.camera.r_max)
+                se = rim_theta_std_deg(res)
                 c_err = float(np.hypot(*np.subtract(res.camera.view_field.center, vf.center)))
                 # a result off the goal must say so: a verdict other than good, whose reasons name why
                 goal = ("yes" if float(err.max()) <= TWO_VIEW_GOAL_DEG else
                         f"yes ({res.verdict.status}: {res.verdict.reasons[0][:80]})" if res.verdict.status != "good"
                         else "NO")
                 print(f"{label} {len(res.inliers)} | {res.camera.model.name} | {c_err:.2f} "
-                      f"| {np.median(err):.2f} / {err.max():.2f} | {res.verdict.status} | {len(res.warnings)}: "
+                      f"| {np.median(err):.2f} / {err.max():.2f} | {se:.2f} | {res.verdict.status} | {len(res.warnings)}: "
                       f"{'; '.join(w[:90] for w in res.warnings)[:240]} | {goal} | {time.time() - t0:.0f} |",
                       flush=True)
+
+def true_matches(case, width: int, views: int):
+    """The product's tentative matches of every pair of a zoo case's images against the truth: each match's pixel in
+    the first image cast along the rendering camera's ray to the room's box (the true 3D point), projected into
+    the second image through its true pose. Returns the images' true cam_from_world poses (V Rigid3), and per
+    pair (i, j, matches (M, 4), true points (M, 3), the distance (M,) px of the second pixel from the true
+    projection, its component (M,) px away from the centre, visible (M,) bool)."""
+    from core.geometry.transforms import Rigid3
+    from core.parallel import SerialExecutor
+    from core.pipeline.multi_view.sequence_project import detect_all, match_all_pairs
+    from core.synthetic.lens_zoo import zoo_poses
+    from core.synthetic.scenes import RoomGeometry
+
+    room = RoomGeometry()
+    half = np.array([room.width, room.height, room.depth]) / 2
+    images = zoo_images(case, width, views)
+    cam = case.camera
+    vfs = [cam.view_field] * views
+    feats = detect_all(images, vfs, executor=SerialExecutor())
+    matches = match_all_pairs(images, vfs, views, features=feats, executor=SerialExecutor())
+    poses = zoo_poses(views, SEED, room)
+    out = []
+    for (i, j), m in matches.items():
+        if len(m) == 0:
+            continue
+        (ci, Ri), (cj, Rj) = poses[i], poses[j]
+        d = cam.pixels_to_rays(m[:, :2]) @ Ri.T                        # world directions of image i's rays
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t_axis = np.where(d > 0, (half - ci) / d, np.where(d < 0, (-half - ci) / d, np.inf))
+        X = ci + t_axis.min(axis=1)[:, None] * d
+        px, visible = cam.rays_to_pixels((X - cj) @ Rj)                 # Rj^T (X - cj), row-wise
+        outward = m[:, 2:] - np.asarray(cam.view_field.center)
+        outward /= np.maximum(np.linalg.norm(outward, axis=1, keepdims=True), 1e-12)
+        out.append((i, j, m, X, np.hypot(*(m[:, 2:] - px).T), np.sum((m[:, 2:] - px) * outward, axis=1), visible))
+    return [Rigid3(R.T, -R.T @ c) for c, R in poses], out
+
+
+def floor_case(name: str, width: int, views: int, inlier_px: float = 2.0) -> None:
+    """What the images support, without the pipeline: the renderer and matcher against the truth
+    (:func:`true_matches`: the share of the tentative matches within ``inlier_px`` of their true projection, their
+    median error and mean outward offset per ring of r / r_max), then the many-view adjustment of those matches
+    started from the truth (true poses and points; fisheye_asin, which holds the zoo's equi-angular lenses at
+    b = 0, started at b = 0.02; a lens without a boundary from the product's start instead: the image centre,
+    half the diagonal and the default nominal field of view), with the centre fixed and free (prior 1 % of r_max,
+    or the product's guessed-centre prior), Cauchy loss at 1 px. theta against the truth over the pixels of
+    :func:`compared_pixels` (within 0.95 r_max; a lens without a boundary: over the frame)."""
+    from core.cameras.base import Camera
+    from core.cameras.registry import make_model
+    from core.optim.bundle import BundleOptions, BundleProblem, CentrePrior, bundle_adjust
+    from core.pipeline.multi_view.sequence_project import GUESSED_CENTRE_STD_FRACTION
+    from core.pipeline.two_view.context import DEFAULT_FOV_DEG
+    from core.viewfield.joint import SYSTEMATIC_FRACTION, nominal_view_field
+
+    case = {c.name: c for c in lens_zoo(width)}[name]
+    cam = case.camera
+    poses, pairs = true_matches(case, width, views)
+    error = np.concatenate([p[4] for p in pairs])
+    outward = np.concatenate([p[5] for p in pairs])
+    visible = np.concatenate([p[6] for p in pairs])
+    ring = cam.view_field.precalibrated_radius(np.concatenate([p[2][:, 2:] for p in pairs])) / cam.r_max
+    good = visible & (error < inlier_px)
+    print(f"{name}, {width} px: {len(error)} tentative matches, {good.mean():.2f} within {inlier_px:g} px of the "
+          f"truth; of those median {np.median(error[good]):.3f} px, {np.mean(error[good] < 1.0):.2f} within 1 px")
+    for lo, hi in ((0.0, 0.5), (0.5, 0.8), (0.8, 0.9), (0.9, 0.95), (0.95, 1.01)):
+        sel = good & (ring >= lo) & (ring < hi)
+        if sel.sum() > 1:
+            print(f"  r / r_max {lo:.2f}-{hi:.2f}: {sel.sum()} matches, median {np.median(error[sel]):.3f} px, "
+                  f"mean outward {outward[sel].mean():+.3f} +- {outward[sel].std() / np.sqrt(sel.sum()):.3f} px")
+    points, obs, n_points = [], [], 0
+    for i, j, m, X, e, _, vis in pairs:         # each true match is a point seen by its two images
+        ok = vis & (e < inlier_px)
+        k = n_points + np.arange(int(ok.sum()))
+        n_points += len(k)
+        points.append(X[ok])
+        obs.append(np.column_stack([np.full(len(k), i), k, m[ok, :2]]))
+        obs.append(np.column_stack([np.full(len(k), j), k, m[ok, 2:]]))
+    points, obs = np.concatenate(points), np.concatenate(obs)
+    if case.boundary_visible:
+        theta_max = float(cam.theta_of_r(np.array([cam.r_max]))[0])
+        start = Camera(make_model("fisheye_asin"), np.array([cam.r_max / theta_max, 0.02]), cam.view_field)
+        prior_px, reach = SYSTEMATIC_FRACTION * cam.r_max, 0.95 * cam.r_max
+    else:
+        vf = nominal_view_field(*case.image_size)
+        start = Camera(make_model("fisheye_asin"), np.array([vf.r_max / math.radians(DEFAULT_FOV_DEG / 2), 0.02]), vf)
+        prior_px, reach = GUESSED_CENTRE_STD_FRACTION * vf.r_max, None
+    for free in (False, True):
+        prior = CentrePrior([start.view_field.center], prior_px, 0.5) if free else None
+        res = bundle_adjust(BundleProblem(start, poses, points, obs, centre_prior=prior),
+                            BundleOptions(loss="cauchy", loss_scale_px=1.0, pose_std=False,
+                                          freeze_intrinsics=() if free else ("centre",)))
+        fitted = res.cameras[0]
+        if reach is None:
+            W, H = case.image_size
+            px = np.mgrid[0:W:4, 0:H:4].reshape(2, -1).T.astype(float)
+            err = np.degrees(np.abs(np.arccos(np.clip(fitted.pixels_to_rays(px)[:, 2], -1, 1))
+                                    - np.arccos(np.clip(cam.pixels_to_rays(px)[:, 2], -1, 1))))
+        else:
+            err, _px = theta_errors_deg(fitted, cam, reach)
+        c_err = float(np.hypot(*np.subtract(fitted.view_field.center, cam.view_field.center)))
+        print(f"  adjusted from the truth, centre {'free (prior %.1f px)' % prior_px if free else 'fixed'}: "
+              f"{len(obs)} observations, RMS {res.rms_px:.3f} px, centre err {c_err:.2f} px, theta err median / max "
+              f"{np.median(err):.3f} / {err.max():.3f} deg {'over the frame' if reach is None else 'within 0.95 r_max'}"
+              f", {fitted.model.name} {np.round(fitted.params, 4).tolist()}")
 
 
 def reconstruct_cases(names: list[str], width: int, views: int, variants=VARIANTS) -> None:
@@ -317,10 +437,17 @@ def main() -> None:
     ap.add_argument("--no-real", action="store_true")
     ap.add_argument("--reconstruct", nargs="+", metavar="CASE", help="the reconstruction table of these cases")
     ap.add_argument("--pairs", nargs="+", metavar="CASE", help="the two-view table of these zoo cases")
+    ap.add_argument("--floor", nargs="+", metavar="CASE", help="what the images of these zoo cases support "
+                    "(the renderer and matcher against the truth, the adjustment started from the truth)")
     ap.add_argument("--n-pairs", type=int, default=2, help="pairs per case and width of the two-view table")
     ap.add_argument("--variants", nargs="+", choices=VARIANTS + BROKEN, default=list(VARIANTS),
                     help="the view-field variants of the reconstruction table")
     args = ap.parse_args()
+    if args.floor:
+        for width in args.widths:
+            for name in args.floor:
+                floor_case(name, width, args.views)
+        return
     if args.pairs:
         pair_cases(args.pairs, args.widths, args.views, args.n_pairs)
         return
