@@ -170,8 +170,18 @@ def compared_pixels(centre, reach_px: float) -> np.ndarray:
     return g[np.hypot(*g.T) <= reach_px] + np.asarray(centre, float)
 
 
+def relative_rotation_errors_deg(poses, true_poses) -> np.ndarray:
+    """The rotation errors (deg) of every pair's relative rotation R_i R_j^T of ``poses`` (V Rigid3
+    cam_from_world) against those of ``true_poses`` (V Rigid3), i < j: a wrong pose shows in every pair it is in."""
+    from core.geometry.rotations import angle_between_rotations
+
+    V = len(poses)
+    return np.degrees([angle_between_rotations(poses[i].R @ poses[j].R.T, true_poses[i].R @ true_poses[j].R.T)
+                       for i in range(V) for j in range(i + 1, V)])
+
+
 def reconstruct_row(name: str, images, variant: str, truth_theta, centre, reach_px: float, family: str,
-                    fov_deg: float | None) -> str:
+                    fov_deg: float | None, true_poses=None) -> str:
     """One row of the reconstruction table: ``images`` written to a new project whose view fields follow
     ``variant``, reconstructed; truth_theta(pixels (N, 2)) -> rad, the true centre (2,) and the radius (px) of
     the compared disc about it."""
@@ -208,7 +218,7 @@ def reconstruct_row(name: str, images, variant: str, truth_theta, centre, reach_
             result, done = reconstruct_project(project, options)
         except EstimationError as exc:
             fired = "yes" if "not trustworthy" in str(exc) else "no"
-            return (f"| {name} | {variant} | failed: {str(exc)[:60]} | | | | | {fired} (failed) "
+            return (f"| {name} | {variant} | failed: {str(exc)[:60]} | | | | | | {fired} (failed) "
                     f"| {time.time() - t0:.0f} |")
     cam = done.calibration
     px = compared_pixels(centre, reach_px)
@@ -222,8 +232,12 @@ def reconstruct_row(name: str, images, variant: str, truth_theta, centre, reach_
     model = f"{cam.model.name}" + (f" ({choice[-1].get('message', '')})" if choice else "")
     source = next((s.get("source", "") for s in result.steps if s["name"] == "view field (all images)"), "")
     fired = "yes" if any(w.startswith("the calibration is not trustworthy") for w in result.warnings) else "no"
-    return (f"| {name} | {variant} | {c_err:.2f} | {np.median(err):.2f} / {err.max():.2f} | {frame} | {model} "
-            f"| {source} "
+    rotations = "-"
+    if true_poses is not None and len(result.poses) == len(true_poses):
+        rot = relative_rotation_errors_deg(result.poses, true_poses)
+        rotations = f"{np.median(rot):.2f} / {rot.max():.2f}"
+    return (f"| {name} | {variant} | {c_err:.2f} | {np.median(err):.2f} / {err.max():.2f} | {frame} | {rotations} "
+            f"| {model} | {source} "
             f"| {fired} ({result.verdict.status}) | {time.time() - t0:.0f} |")
 
 
@@ -404,9 +418,10 @@ def floor_case(name: str, width: int, views: int, inlier_px: float = 2.0) -> Non
 
 
 def reconstruct_cases(names: list[str], width: int, views: int, variants=VARIANTS) -> None:
-    print("| case | view field | final centre err px | theta err median / max deg | the same in the frame | model "
-          "| view field source | not-trustworthy warning (verdict) | s |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("| case | view field | final centre err px | theta err median / max deg | the same in the frame "
+          "| relative rotations err median / max deg | model | view field source | not-trustworthy warning (verdict) "
+          "| s |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     zoo = {c.name: c for c in lens_zoo(width)}
     for name in names:
         if name.startswith("fisheye2:"):
@@ -423,7 +438,11 @@ def reconstruct_cases(names: list[str], width: int, views: int, variants=VARIANT
             images = zoo_images(case, width, views)
             cam = case.camera
             truth = (lambda c: lambda px: np.arccos(np.clip(c.pixels_to_rays(px)[:, 2], -1.0, 1.0)))(cam)
-            args = (truth, np.array(cam.view_field.center), 0.95 * cam.r_max, cam.model.family, None)
+            from core.geometry.transforms import Rigid3
+            from core.synthetic.lens_zoo import zoo_poses
+
+            true_poses = [Rigid3(R.T, -R.T @ c) for c, R in zoo_poses(views, SEED)]
+            args = (truth, np.array(cam.view_field.center), 0.95 * cam.r_max, cam.model.family, None, true_poses)
             label = f"{name}, {width} px, {views} views"
         for variant in variants:
             shown = occluded_rims(images) if variant.endswith("scattered per-image fits") else images
