@@ -22,6 +22,8 @@ TRUE_VF = ViewField((500.0, 470.0), (450.0, 450.0), 0.0)
 OFFSET = np.array([8.0, -6.0])          # px: the given view field's centre error, 2.2 % of r_max
 N = 5
 
+pytestmark = pytest.mark.slow          # four two-view autocalibrations and the sequence's adjustments
+
 
 @pytest.fixture(scope="module")
 def refined():
