@@ -146,11 +146,20 @@ def decompose_essential(E) -> tuple[np.ndarray, np.ndarray]:
     return np.stack([Ra, Ra, Rb, Rb]), np.stack([t, -t, t, -t])
 
 
-def pose_from_essential(E, rays1, rays2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+#: fewest correspondences of parallax above ``min_parallax_rad`` that :func:`pose_from_essential` lets vote alone
+MIN_PARALLAX_VOTES = 8
+
+
+def pose_from_essential(E, rays1, rays2, min_parallax_rad: float = 0.0
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Relative pose from E and the rays: (R (3, 3), t (3,) unit, cheirality mask (N,)).
 
     Of the four decompositions the one with the most correspondences at positive depth along
     both rays (midpoint triangulation) is chosen; the mask marks those correspondences.
+    With ``min_parallax_rad`` > 0 only the correspondences whose rays meet at more than that angle
+    under a decomposition vote for it, when at least MIN_PARALLAX_VOTES do for one of them: the
+    depth sign of a point of lower parallax is the noise's, so a pair close to a pure rotation
+    otherwise picks -t about as often as t.
     """
     q1, q2 = as_unit_rays(rays1, "rays1"), as_unit_rays(rays2, "rays2")
     if q1.shape != q2.shape:
@@ -161,7 +170,11 @@ def pose_from_essential(E, rays1, rays2) -> tuple[np.ndarray, np.ndarray, np.nda
     dirs1 = np.broadcast_to(q1, dirs2.shape)
     d1, d2, sin2 = midpoint_depths(dirs1, centers2, dirs2)
     front = (d1 > 0) & (d2 > 0) & (sin2 > 1e-12)
-    k = int(np.argmax(front.sum(axis=1)))
+    votes = front.sum(axis=1)
+    if min_parallax_rad > 0:
+        wide = (front & (sin2 > np.sin(min(float(min_parallax_rad), np.pi / 2)) ** 2)).sum(axis=1)
+        votes = wide if wide.max() >= MIN_PARALLAX_VOTES else votes
+    k = int(np.argmax(votes))
     return Rs[k], ts[k], front[k]
 
 

@@ -35,6 +35,7 @@ from core.cameras.base import Camera
 from core.errors import EstimationError, InputError
 from core.geometry.errors import GeometryError
 from core.geometry.essential import essential_8point, pose_from_essential
+from core.geometry.rotations import skew
 from core.geometry.transforms import Rigid3
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
 from core.pipeline.multi_view.averaging import average_cameras
@@ -43,6 +44,7 @@ from core.pipeline.multi_view.sequence import (PairSummary, SequenceOptions, Seq
                                                step_record, triangulate_tracks)
 from core.pipeline.multi_view.tracks import build_tracks
 from core.pipeline.multi_view.view_graph import coherent_counts
+from core.pipeline.two_view.context import TwoViewResult
 from core.robust.estimators.absolute_pose_on_rays import AbsolutePoseOnRaysEstimator
 from core.robust.estimators.essential_on_rays import EssentialOnRaysEstimator
 from core.robust.ransac import RansacOptions, ransac
@@ -56,6 +58,9 @@ MIN_PAIR_INLIERS = 16
 MIN_REGISTRATION_INLIERS = 12
 #: initial pairs tried, best coherent count first, before the reconstruction fails
 INITIAL_PAIR_TRIALS = 3
+#: the initial pair's translation sign is voted by the inliers whose rays meet at over this many inlier thresholds
+#: (:func:`_initial_pose`; the threshold is about 3 sigma of one ray, so 9 sigma of the parallax noise)
+CHEIRALITY_PARALLAX_THRESHOLDS = 3.0
 #: a global bundle adjustment runs when the registered images reach this factor times those of the last one
 GLOBAL_BA_GROWTH = 1.5
 #: iterations of the intermediate global adjustments (the last one runs ``SequenceOptions.max_iterations``); 10
@@ -86,6 +91,21 @@ def _pair_inliers(camera_i: Camera, camera_j: Camera, xy: np.ndarray, threshold_
     if not found.found or found.n_inliers < MIN_PAIR_INLIERS:
         return None
     return found.inlier_mask
+
+
+def _initial_pose(first: TwoViewResult, camera_i: Camera, camera_j: Camera, min_parallax_rad: float) -> Rigid3:
+    """cam_j_from_cam_i of the initial pair: the two-view result's (R, t) with the sign of t decided by the
+    cheirality of its inliers whose rays meet at over ``min_parallax_rad``
+    (:func:`core.geometry.essential.pose_from_essential`). The two-view run counts every inlier, and the depth
+    sign of a point of lower parallax is the noise's: of a pair close to a pure rotation (a turntable's neighbours,
+    0.5 deg median parallax) its -t won 257 to 216, where the 63 inliers above 1 deg chose t 60 to 3."""
+    xy = first.matches[first.inlier_mask]
+    rays_i, rays_j = camera_i.pixels_to_rays(xy[:, :2]), camera_j.pixels_to_rays(xy[:, 2:])
+    try:
+        R, t, _ = pose_from_essential(skew(first.t) @ first.R, rays_i, rays_j, min_parallax_rad)
+    except GeometryError:
+        return Rigid3(first.R, first.t)
+    return Rigid3(R, t)
 
 
 def _pose_from_pair(camera_k: Camera, camera_j: Camera, pose_j: Rigid3, xy_jk: np.ndarray, pixels_k: np.ndarray,
@@ -194,6 +214,12 @@ def reconstruct_incremental(matches: dict[tuple[int, int], np.ndarray], n_images
                              int(first.inlier_mask.sum()), first.seconds,
                              rms_reprojection_px=float(first.rms_reprojection_px), pair=[i0, j0]))
     cams = [Camera(first.camera.model, first.camera.params, vf) for vf in vfs]
+    threshold_rad = tv.steps.inlier_sigmas * tv.sigma_px / (cams[0].r_max / float(cams[0].theta_of_r(
+        np.array([cams[0].r_max]))[0]))
+    initial_pose = _initial_pose(first, cams[i0], cams[j0], CHEIRALITY_PARALLAX_THRESHOLDS * threshold_rad)
+    if initial_pose.t @ first.t < 0:
+        steps[-1]["message"] = (f"the translation's sign decided again by the inliers whose rays meet at over "
+                                f"{math.degrees(CHEIRALITY_PARALLAX_THRESHOLDS * threshold_rad):.2f} deg: -t")
 
     # 2. every other pair verified with the camera, tracks
     t0 = time.perf_counter()
@@ -221,10 +247,8 @@ def reconstruct_incremental(matches: dict[tuple[int, int], np.ndarray], n_images
 
     # 3. registration by absolute pose, triangulation, global adjustments
     t0 = time.perf_counter()
-    poses: dict[int, Rigid3] = {i0: Rigid3.identity(), j0: Rigid3(first.R, first.t)}
+    poses: dict[int, Rigid3] = {i0: Rigid3.identity(), j0: initial_pose}
     order = [i0, j0]
-    threshold_rad = tv.steps.inlier_sigmas * tv.sigma_px / (cams[0].r_max / float(cams[0].theta_of_r(
-        np.array([cams[0].r_max]))[0]))
     last_ba = 2
     image_of = tracks.image_column
     while len(order) < n:
@@ -289,10 +313,14 @@ def reconstruct_incremental(matches: dict[tuple[int, int], np.ndarray], n_images
                       "inliers": n_agree, "seconds": float(found.seconds) if pose_by_pair is None else 0.0,
                       "points": int(len(rows))})
         if len(order) >= GLOBAL_BA_GROWTH * last_ba and len(order) < n:
+            t_ba = time.perf_counter()
             ba = _adjust(cams, poses, order, tracks, replace(options, max_iterations=INTERMEDIATE_BA_ITERATIONS))
             cams = _cameras_after(ba, cams)
             poses.update({v: ba.poses[a] for a, v in enumerate(order)})
             last_ba = len(order)
+            steps.append({**step_record(f"intermediate global bundle adjustment ({len(order)} images)", cams[0],
+                                        int(ba.inlier_mask.sum()), time.perf_counter() - t_ba),
+                          "points3d": int(len(ba.points3d)), "iterations": int(ba.iterations)})
     steps.append({"name": "registration of every image (absolute pose on rays)", "model": cams[0].model.name,
                   "inliers": int(n), "seconds": time.perf_counter() - t0})
 
@@ -322,8 +350,20 @@ def reconstruct_incremental(matches: dict[tuple[int, int], np.ndarray], n_images
         point_track_ids=keep_ids, tracks=sub, observation_inlier=inlier, rms_reprojection_px=rms,
         pairs=(PairSummary(i0, j0, matches[(i0, j0)], first, None),), closed=False, gaps={},
         trajectories={"bundle": np.array([q.center for q in final_poses])}, steps=tuple(steps),
-        warnings=tuple(warnings), seconds=time.perf_counter() - t_start,
-        verdict=sequence_verdict({(i0, j0): first}, None))
+        warnings=tuple(warnings), seconds=time.perf_counter() - t_start, structure="incremental",
+        verdict=sequence_verdict({(i0, j0): first}, None, {
+            (i, j): _median_parallax_deg(cams[i], cams[j], final_poses[i], final_poses[j], xy)
+            for (i, j), xy in verified.items()}))
+
+
+def _median_parallax_deg(camera_i: Camera, camera_j: Camera, pose_i: Rigid3, pose_j: Rigid3, xy: np.ndarray
+                         ) -> float:
+    """The median angle (deg) between the world rays of the matches (N, 4) [xi, yi, xj, yj] of images i and j
+    (poses cam_from_world): the parallax of the pair's inliers under the final reconstruction, what the two-view
+    runs of the pairwise structure report per pair."""
+    world_i = camera_i.pixels_to_rays(xy[:, :2]) @ pose_i.R
+    world_j = camera_j.pixels_to_rays(xy[:, 2:]) @ pose_j.R
+    return float(np.degrees(np.median(np.arccos(np.clip(np.einsum("ij,ij->i", world_i, world_j), -1.0, 1.0)))))
 
 
 def _adjust(cams: Sequence[Camera], poses: dict[int, Rigid3], order: Sequence[int], tracks: Tracks,

@@ -157,7 +157,8 @@ class SequenceResult:
     trajectories: the unrolled centres (n+1, 3) of each chain (closed) or (n, 3) (open);
     steps: records (dicts with name, model, inliers, seconds, ...); warnings; seconds; verdict: the sequence's
     (:func:`sequence_verdict`); lens_frozen: indices of ``camera.params`` held at 0 by the lens model chosen
-    (a lower Kannala–Brandt rung), kept so by any later adjustment."""
+    (a lower Kannala–Brandt rung), kept so by any later adjustment; structure: how it was reconstructed (one of
+    :data:`core.pipeline.multi_view.STRUCTURES`: "incremental" has one pair, the initial one, autocalibrated)."""
 
     camera: Camera
     cameras: tuple[Camera, ...]
@@ -177,6 +178,7 @@ class SequenceResult:
     seconds: float
     verdict: Verdict = field(default_factory=Verdict)
     lens_frozen: tuple[int, ...] = ()
+    structure: str = "pairwise"
 
     @property
     def n_images(self) -> int:
@@ -707,18 +709,20 @@ def _choose_lens(ba: BundleResult, keep_ids: np.ndarray, rows: np.ndarray, track
     return again, keep_ids, rows, cams, choice.frozen
 
 
-def sequence_verdict(pairs: dict, gap: Gap | None) -> Verdict:
+def sequence_verdict(pairs: dict, gap: Gap | None, parallax_deg: dict | None = None) -> Verdict:
     """The verdict of a sequence (``pairs`` (i, j) -> TwoViewResult of the pairs used): the pairs doubtful on
     their own are named, not inherited (a pair whose camera did not move has already failed, see
     :func:`_two_view_with_retries`), a sequence whose every pair is under
     :data:`core.pipeline.two_view.degeneracy.LOW_PARALLAX_DEG` fails when one of them only rotated, the parallax of the pairs (every pair under
     :data:`core.pipeline.two_view.degeneracy.LOW_PARALLAX_DEG` is doubtful: the positions and the points are
     weakly determined) and the end-point gap after the global adjustment of a closed sequence
-    (:func:`core.pipeline.verdict.loop_gap`)."""
+    (:func:`core.pipeline.verdict.loop_gap`). ``parallax_deg``: (i, j) -> the median parallax (deg) of the inliers
+    of every pair the reconstruction linked, judged instead of the two-view runs' own (None: theirs)."""
     verdicts = []
     rotated = {ij: res.verdict.reasons[0] for ij, res in pairs.items() if res.verdict is not None
                and res.verdict.failed and "it only rotated" in res.verdict.reasons[0]}
-    parallax = {ij: res.median_parallax_deg for ij, res in pairs.items()}
+    parallax = ({ij: res.median_parallax_deg for ij, res in pairs.items()} if parallax_deg is None
+                else dict(parallax_deg))
     all_low = bool(parallax) and all(v < LOW_PARALLAX_DEG for v in parallax.values())
     if rotated and all_low:
         (i, j), reason = next(iter(rotated.items()))

@@ -211,7 +211,10 @@ def _trust(result: SequenceResult, lens, given: bool) -> tuple[Verdict, list[str
     """The evidence against the calibration of ``result``: (:func:`core.pipeline.verdict.not_trustworthy` of the
     reasons, its warnings). Reasons: those of the view fields (:func:`_view_field_reasons`); a refined centre
     the views do not determine (CENTRE_UNDETERMINED_DEG); the final θ(r) beyond the pairs' own
-    (:func:`core.pipeline.verdict.theta_against_pairs`)."""
+    (:func:`core.pipeline.verdict.theta_against_pairs`), of the pairwise structure only: the one pair of the
+    incremental structure is the start that the other views refine, not a scatter of calibrations (its two-view
+    calibration of a shuffled turntable's nearly rotating pair lay 8 deg from the lens at the rim, the final one
+    within 0.26 deg of the lens over r <= 0.95 r_max)."""
     cam = result.camera
     refined = _centre_refined(result)
     refined_std = np.asarray(refined["centre_std_px"], float) if refined is not None else np.zeros(2)
@@ -223,7 +226,7 @@ def _trust(result: SequenceResult, lens, given: bool) -> tuple[Verdict, list[str
             reasons.append(f"the views do not determine the view-field centre: its standard deviation "
                            f"({refined_std[0]:.2f}, {refined_std[1]:.2f}) px moves θ by {moves:.2f} deg near the axis "
                            f"(over {CENTRE_UNDETERMINED_DEG})")
-    own = [p for p in result.pairs if p.two_view is not None]
+    own = [p for p in result.pairs if p.two_view is not None] if result.structure == "pairwise" else []
     if own:
         r = np.linspace(0.0, 0.95 * cam.r_max, 39)[1:]
         pairs_deg = np.degrees([p.two_view.camera.theta_of_r(r) for p in own])

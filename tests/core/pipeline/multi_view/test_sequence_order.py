@@ -126,13 +126,13 @@ def test_a_well_ordered_turntable_keeps_its_order():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("structure", ["pairwise", pytest.param("incremental", marks=pytest.mark.xfail(
-    strict=True, reason="measured at c2a76dd: rotations within 0.5 deg, but every centre is reflected through "
-                        "image 0's (the antipodal solution on the rays), the verdict doubtful"))])
+@pytest.mark.parametrize("structure", ["pairwise", "incremental"])
 def test_a_shuffled_turntable_is_reordered_and_its_poses_land_on_the_right_images(tmp_path, monkeypatch, structure):
     """Every project image posed where its turntable view is, with a good verdict. The pairwise structure (pinned
     with ``structure="pairwise"``) chains the images in an order chosen from the matches and says so in a note;
-    the incremental one has no image order, so no such note, and does not reach the poses yet (xfail, strict)."""
+    the incremental one has no image order, so no such note. Its initial pair is close to a pure rotation (median
+    parallax 0.5 deg under its two-view estimate): the sign of its translation must come from the inliers of
+    real parallax, else every centre lands reflected through image 0's."""
     matches, poses = synthetic_matches(PERM)
     monkeypatch.setattr(sequence_project, "match_all_pairs", lambda images, vfs, n, reporter, **kw: matches)
     project = synthetic_project(tmp_path, N)
