@@ -58,6 +58,14 @@ class RadialModel(ABC):
     def theta(self, r: np.ndarray, params: np.ndarray) -> np.ndarray:
         return self.theta_derivatives(np.asarray(r, float), np.asarray(params, float))[0]
 
+    def derivatives_at(self, theta: np.ndarray, r: np.ndarray, params: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray]:
+        """dtheta/dr (N,) and dtheta/dparams (N, P) at the radii r (N,) px of known angles theta (N,) =
+        theta(r) (what :meth:`r_of_theta` returned them for). Default: :meth:`theta_derivatives` of r; a model
+        that finds theta(r) iteratively but has r(theta) in closed form evaluates them at theta directly."""
+        _, th_r, th_p = self.theta_derivatives(r, params)
+        return th_r, th_p
+
     def validate_params(self, params: np.ndarray) -> None:
         params = np.asarray(params, float)
         if params.shape != (len(self.param_names),):
@@ -210,7 +218,7 @@ class Camera:
         n2 = rho2 + z * z
         theta = np.arctan2(rho, z)
         r, valid = self.model.r_of_theta(theta, self.params, r_hint=self.r_max)
-        _, th_r, th_p = self.model.theta_derivatives(r, self.params)
+        th_r, th_p = self.model.derivatives_at(np.where(valid, theta, 0.0), r, self.params)
         with np.errstate(divide="ignore", invalid="ignore"):
             dr_dtheta = np.where(valid, 1.0 / th_r, 0.0)
         # unit direction in the image plane; on the axis use the limit of (x, y)/rho

@@ -34,6 +34,13 @@ def _d(theta: np.ndarray, k: np.ndarray):
     return d, d_prime, powers
 
 
+def _derivatives(theta: np.ndarray, f: float, k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """dtheta/dr (N,) and dtheta/d(f, k1..k4) (N, 5) at the angles theta (N,) (module docstring)."""
+    d, dp, powers = _d(theta, k)
+    dp = np.maximum(dp, 1e-300)
+    return 1.0 / (f * dp), np.concatenate([(-d / (f * dp))[:, None], -powers / dp[:, None]], axis=1)
+
+
 def theta_lim(k: np.ndarray) -> float:
     """First angle where d'(theta) = 0 (d stops increasing), capped at pi."""
     # d'(theta) = 1 + 3 k1 t + 5 k2 t^2 + 7 k3 t^3 + 9 k4 t^4 in t = theta^2
@@ -79,11 +86,11 @@ class KannalaBrandt(BoundedModel):
             active = active[np.abs(new - th) > 1e-15 * max(1.0, t_hi)]
             if active.size == 0:
                 break
-        d, dp, powers = _d(theta, k)
-        dp = np.maximum(dp, 1e-300)
-        th_r = 1.0 / (f * dp)
-        th_p = np.concatenate([(-d / (f * dp))[:, None], -powers / dp[:, None]], axis=1)
-        return theta, th_r, th_p
+        return (theta,) + _derivatives(theta, f, k)
+
+    def derivatives_at(self, theta, r, params):
+        """The derivatives of the module docstring at theta itself (r = f d(theta) in closed form: no Newton)."""
+        return _derivatives(np.asarray(theta, float), float(params[0]), np.asarray(params[1:], float))
 
     def r_limit(self, params) -> float:
         f = float(params[0])

@@ -243,6 +243,20 @@ def test_theta_derivatives_match_central_differences(name, constants, params):
 
 
 @all_cases()
+def test_derivatives_at_a_known_angle_are_those_of_its_radius(name, constants, params):
+    """The projection's shortcut (derivatives at the angle r_of_theta was given) equals theta_derivatives of r."""
+    model = make_model(name, **constants)
+    p = np.array(params, float)
+    theta = model.theta(np.linspace(0.0, 0.999 * R_MAX, 30), p)
+    r, valid = model.r_of_theta(theta, p, r_hint=R_MAX)
+    assert valid.all()
+    _, th_r, th_p = model.theta_derivatives(r, p)
+    at_r, at_p = model.derivatives_at(theta, r, p)
+    np.testing.assert_allclose(at_r, th_r, rtol=1e-9)
+    np.testing.assert_allclose(at_p, th_p, rtol=1e-9, atol=1e-12 * np.abs(th_p).max(initial=1.0))
+
+
+@all_cases()
 def test_project_with_jacobians_matches_central_differences(name, constants, params):
     cam = Camera(make_model(name, **constants), np.array(params, float), VF)
     rng = np.random.default_rng(RNG_SEED + 3)
