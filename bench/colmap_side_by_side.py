@@ -158,7 +158,21 @@ def run_ours(numbers, work: Path, extra: str, reference: np.ndarray, pixels: np.
     camera = camera_from_dict(doc["camera"])
     med, mx = error_stats(theta_deg(camera.pixels_to_rays(pixels)), reference)
     return Row(label, len(doc["poses"]), len(numbers), int(doc["points3d"]), med, mx, seconds,
-               f"{camera.model.name}; verdict {doc['verdict']['status']}")
+               f"{camera.model.name}; verdict {doc['verdict']['status']}; stages (wall s) {stage_seconds(doc)}")
+
+
+def stage_seconds(doc: dict) -> str:
+    """The wall seconds of the steps of RESULT.json ``doc`` (the pipeline's own records), summed per stage: the
+    two-view runs, the registrations, each global or densified adjustment, the lines, in their order."""
+    stages: dict[str, float] = {}
+    for step in doc["steps"]:
+        name = step["name"]
+        key = ("two-view" if "two-view autocalibration" in name else "registration" if " registered (" in name
+               else name.split(" (")[0])
+        stages[key] = stages.get(key, 0.0) + float(step["seconds"])
+    if "lines" in doc and "seconds" in doc["lines"]:
+        stages["lines"] = float(doc["lines"]["seconds"])
+    return ", ".join(f"{k} {v:.1f}" for k, v in stages.items() if v >= 0.05)
 
 
 def print_header(name: str) -> None:
