@@ -61,8 +61,10 @@ INITIAL_PAIR_TRIALS = 3
 #: the initial pair's translation sign is voted by the inliers whose rays meet at over this many inlier thresholds
 #: (:func:`_initial_pose`; the threshold is about 3 sigma of one ray, so 9 sigma of the parallax noise)
 CHEIRALITY_PARALLAX_THRESHOLDS = 3.0
-#: a global bundle adjustment runs when the registered images reach this factor times those of the last one
-GLOBAL_BA_GROWTH = 1.5
+#: a global bundle adjustment runs when the registered images reach this factor times those of the last one; 15
+#: fisheye2 images (seed 1, no lines): 2 intermediate adjustments (at 4 and 8 images) instead of 4 (at 3, 5, 8, 12)
+#: with 1.5, 106 instead of 124 CPU s in all, θ error median / max 0.079 / 0.472 deg instead of 0.080 / 0.483
+GLOBAL_BA_GROWTH = 2.0
 #: iterations of the intermediate global adjustments (the last one runs ``SequenceOptions.max_iterations``); 10
 #: iterations without the squared-loss refit on the inliers instead left the last one further from the optimum
 #: (15 fisheye2 images: θ error median 0.25 instead of 0.08 deg against OCamCalib, no faster in all)
