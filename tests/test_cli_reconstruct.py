@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from core.cameras.base import Camera
-from core.cameras.registry import make_model
+from core.cameras.registry import camera_from_dict, make_model
 from core.geometry.rotations import angle_between_rotations
 from core.geometry.transforms import relative_pose
 from core.scene.project import ImageInfo, Project
@@ -288,6 +288,22 @@ def test_a_folder_of_real_images_becomes_a_project(tmp_path, shared_data, real_f
     shutil.copy(src / "Fisheye2_2.jpg", lonely / "a.jpg")
     proc = run("reconstruct", str(lonely))
     assert proc.returncode == 2 and "one" in one_error_line(proc) and not (lonely / "project.json").exists()
+
+
+@pytest.mark.slow
+def test_a_folder_of_real_images_is_reconstructed_incrementally_by_default(tmp_path_factory, shared_data):
+    """``omnisfm reconstruct FOLDER`` without ``--structure``: one pair autocalibrated, the other two images
+    registered (no fall-back to the pairwise structure), and the camera agrees with OCamCalib's calibration where
+    it has data within the bounds the pairwise structure meets on these images."""
+    _, stderr, doc = reconstruct_real_folder(tmp_path_factory, shared_data)
+    names = [s["name"] for s in doc["steps"]]
+    assert sum("two-view autocalibration" in s for s in names) == 1 and any("(initial pair)" in s for s in names)
+    assert sum(" registered (" in s for s in names) == len(REAL_IMAGES) - 2, names
+    assert not any("pairwise one was run instead" in w for w in doc["warnings"]), doc["warnings"]
+    assert [p["image"] for p in doc["poses"]] == [f"Fisheye2_{k}.jpg" for k in REAL_IMAGES]
+    camera = camera_from_dict(doc["camera"])
+    err = theta_error_on_a_row(camera, shared_data / "omni" / "ocamcalib_fisheye2" / "calib_results.txt")
+    assert np.median(err) < 1.0 and err.max() < 2.0, err
 
 
 @pytest.mark.slow

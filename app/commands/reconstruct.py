@@ -39,8 +39,11 @@ _KEYFRAME_DEFAULTS = KeyframeOptions()
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "reconstruct", help="reconstruct an image sequence (a project folder or PAIRS.json)",
-        description="Pairwise autocalibration, parameter averaging, chaining with three-view scales and a "
-                    "global bundle adjustment with shared intrinsics (Micusik & Pajdla 2006, sec. 4.1.3).")
+        description="Of images matched here, by default the best pair autocalibrated (Micusik & Pajdla 2006, "
+                    "sec. 4.2) and the other images registered by absolute pose on rays, with global bundle "
+                    "adjustments with shared intrinsics; --structure pairwise: every chained pair autocalibrated, "
+                    "parameter averaging, chaining with three-view scales and a global bundle adjustment (sec. "
+                    "4.1.3), as for PAIRS.json and a project's own tracks.")
     p.add_argument("project", nargs="?", type=Path, metavar="PROJECT_DIR",
                    help="a project folder, or a folder of images (a project of them is created there), or a video "
                         "(its keyframes become the images of a new project)")
@@ -51,9 +54,10 @@ def register(subparsers) -> None:
                    help="skip the 3D line segments (by default a project's lines are matched and triangulated "
                         "after the points)")
     p.add_argument("--structure", choices=STRUCTURES, default=STRUCTURES[0],
-                   help="of images matched here: pairwise (every chained pair autocalibrated, averaged, chained) or "
-                        "incremental (the best pair autocalibrated, the other images registered by absolute pose; "
-                        f"default {STRUCTURES[0]})")
+                   help="of images matched here: incremental (the best pair autocalibrated, the other images "
+                        "registered by absolute pose; when an image cannot be registered, the pairwise one runs "
+                        "with a warning) or pairwise (every chained pair autocalibrated, averaged, chained); "
+                        f"default {STRUCTURES[0]}")
     video = p.add_mutually_exclusive_group()
     video.add_argument("--keyframes", action="store_true",
                        help="of a video: take sharp frames with parallax against the last one (the default)")

@@ -11,6 +11,7 @@
 * :mod:`.posed_matching` -- guided matching of the pairs of a reconstruction.
 """
 
-#: the structures of a reconstruction of a project matched here (``SequenceOptions.structure``): every chained
-#: pair autocalibrated (:mod:`.sequence`), or one pair and the other images registered (:mod:`.incremental`)
-STRUCTURES = ("pairwise", "incremental")
+#: the structures of a reconstruction of a project matched here (``SequenceOptions.structure``), the default first:
+#: one pair autocalibrated and the other images registered (:mod:`.incremental`), or every chained pair
+#: autocalibrated, averaged and chained (:mod:`.sequence`)
+STRUCTURES = ("incremental", "pairwise")

@@ -90,8 +90,9 @@ class SequenceOptions:
     which already links the matches of every verified pair (15 fisheye2 images, θ against OCamCalib as in
     bench/colmap_side_by_side.py: densifying it gave 2.6 times the points, θ error median / max 0.254 / 0.451 deg
     instead of 0.247 / 0.458, no better, for 300 s more of 900 s on a loaded machine); structure: of a project
-    matched here, "pairwise" (this module: every chained pair autocalibrated, averaged, chained) or "incremental" (one pair
-    autocalibrated, the other images registered by absolute pose: :mod:`core.pipeline.multi_view.incremental`)."""
+    matched here, "incremental" (the default: one pair autocalibrated, the other images registered by absolute pose:
+    :mod:`core.pipeline.multi_view.incremental`) or "pairwise" (this module: every chained pair autocalibrated,
+    averaged, chained)."""
 
     camera: str = "auto"
     seed: int = 0
@@ -107,7 +108,7 @@ class SequenceOptions:
     lens_choice: bool = False
     pair_retries: int = 2
     densify: bool = True
-    structure: str = "pairwise"
+    structure: str = STRUCTURES[0]
 
     def __post_init__(self) -> None:
         if self.structure not in STRUCTURES:

@@ -435,8 +435,10 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
                         reporter: Reporter = NULL_REPORTER, executor: Executor | None = None,
                         pair_options: PairSelectionOptions = PairSelectionOptions()
                         ) -> tuple[SequenceResult, Project]:
-    """Reconstruct the project's images (at least 2): pairwise autocalibration, parameter averaging,
-    chaining and a global bundle adjustment with shared intrinsics (Mičušík–Pajdla §4.1.3).
+    """Reconstruct the project's images (at least 2): of images matched here, by ``options.structure`` (the default
+    "incremental": :func:`core.pipeline.multi_view.incremental.reconstruct_incremental`, falling back to the
+    pairwise one with a warning), else pairwise autocalibration, parameter averaging, chaining and a global bundle
+    adjustment with shared intrinsics (Mičušík–Pajdla §4.1.3).
 
     The project's own tracks are used when they link its images, else every pair is matched. Returns
     (result, the updated project, not yet saved: :func:`core.io.project.save_project`). The result
