@@ -5,9 +5,10 @@ initialisation; ``omnisfm reconstruct --structure incremental``).
 1. the initial pair: the pair with the most coherent matches (:func:`core.pipeline.multi_view.view_graph.coherent_counts`),
    autocalibrated by the two-view hierarchy (:mod:`core.pipeline.two_view.autocalibrate`, Mičušík–Pajdla §4.2);
    when it fails, the next pairs by count;
-2. every other matched pair is verified with that camera: RANSAC of the 8-point algorithm on rays (eq. 10, the
-   residual eq. 11; :class:`core.robust.estimators.essential_on_rays.EssentialOnRaysEstimator`), its inliers
-   linked into tracks (:func:`core.pipeline.multi_view.tracks.build_tracks`);
+2. every other matched pair is verified with that camera, one task per pair (:mod:`core.parallel`): RANSAC of
+   the 8-point algorithm on rays (eq. 10, the residual eq. 11;
+   :class:`core.robust.estimators.essential_on_rays.EssentialOnRaysEstimator`), its inliers linked into tracks
+   (:func:`core.pipeline.multi_view.tracks.build_tracks`);
 3. the tracks of the initial pair are triangulated (midpoint on rays); then, repeatedly, the image that sees the
    most triangulated tracks is registered by P3P / RANSAC on its rays against those points
    (:class:`core.robust.estimators.absolute_pose_on_rays.AbsolutePoseOnRaysEstimator`) and the tracks seen by
@@ -38,6 +39,7 @@ from core.geometry.essential import essential_8point, pose_from_essential
 from core.geometry.rotations import skew
 from core.geometry.transforms import Rigid3
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
+from core.parallel import Executor, SerialExecutor
 from core.pipeline.multi_view.averaging import average_cameras
 from core.pipeline.multi_view.sequence import (PairSummary, SequenceOptions, SequenceResult, _two_view_with_retries,
                                                cameras_of, final_points, global_bundle, sequence_verdict,
@@ -81,11 +83,12 @@ class IncrementalError(EstimationError):
     """The incremental reconstruction could not register every image (the message names them)."""
 
 
-def _pair_inliers(camera_i: Camera, camera_j: Camera, xy: np.ndarray, threshold_sigmas: float, sigma_px: float,
-                  seed: int) -> np.ndarray | None:
+def _pair_inliers(arguments: tuple[Camera, Camera, np.ndarray, float, float, int]) -> np.ndarray | None:
     """(N,) inlier mask of the tentative matches (N, 4) of one pair under the calibrated cameras (RANSAC of E on
     rays; threshold ``threshold_sigmas`` sigma_px in pixels, converted by the median angle per pixel), or None
-    when fewer than MIN_PAIR_INLIERS agree."""
+    when fewer than MIN_PAIR_INLIERS agree. ``arguments``: (camera_i, camera_j, xy, threshold_sigmas, sigma_px,
+    seed), one entry of the executor's table (a task of :func:`reconstruct_incremental`)."""
+    camera_i, camera_j, xy, threshold_sigmas, sigma_px, seed = arguments
     rays_i, rays_j = camera_i.pixels_to_rays(xy[:, :2]), camera_j.pixels_to_rays(xy[:, 2:])
     threshold = threshold_sigmas * sigma_px * float(np.median(match_scales(camera_i, camera_j, xy)))
     found = ransac(EssentialOnRaysEstimator(rays_i, rays_j), len(xy),
@@ -172,10 +175,11 @@ def _to_world_of(poses: dict[int, Rigid3], points: np.ndarray, first: int, secon
 def reconstruct_incremental(matches: dict[tuple[int, int], np.ndarray], n_images: int,
                             view_fields: Sequence[ViewField], image_size, fov_deg: float | None = None,
                             options: SequenceOptions | None = None,
-                            reporter: Reporter = NULL_REPORTER) -> SequenceResult:
+                            reporter: Reporter = NULL_REPORTER, executor: Executor | None = None) -> SequenceResult:
     """Reconstruct ``n_images`` images of one camera from the tentative matches of image pairs
     {(i, j): (M, 4) [xi, yi, xj, yj]} (i < j; outliers allowed), one view field per image, image_size (W, H)
-    (module docstring). Raises IncrementalError when an image cannot be registered and EstimationError when no
+    (module docstring). The pairs' verifications (step 2) are tasks of ``executor`` (None: in this process; the
+    result is the same on any executor, each task seeded alike). Raises IncrementalError when an image cannot be registered and EstimationError when no
     initial pair can be calibrated or the global adjustment fails."""
     t_start = time.perf_counter()
     options = options or SequenceOptions()
@@ -223,23 +227,23 @@ def reconstruct_incremental(matches: dict[tuple[int, int], np.ndarray], n_images
         steps[-1]["message"] = (f"the translation's sign decided again by the inliers whose rays meet at over "
                                 f"{math.degrees(CHEIRALITY_PARALLAX_THRESHOLDS * threshold_rad):.2f} deg: -t")
 
-    # 2. every other pair verified with the camera, tracks
+    # 2. every other pair verified with the camera (one task per pair on the executor), tracks
     t0 = time.perf_counter()
     reporter.update(0.4, "verifying the pairs with the calibrated camera")
+    pairs = [((i, j), np.asarray(xy, float).reshape(-1, 4)) for (i, j), xy in sorted(matches.items())
+             if (i, j) == (i0, j0) or S[i, j] >= MIN_PAIR_SUPPORT]
+    others = [(key, xy) for key, xy in pairs if key != (i0, j0)]
+    found_masks = (SerialExecutor() if executor is None else executor).map(
+        _pair_inliers, [(k,) for k in range(len(others))],
+        [(cams[i], cams[j], xy, tv.steps.inlier_sigmas, tv.sigma_px, int(options.seed)) for (i, j), xy in others],
+        SubReporter(reporter, 0.4, 0.45), "pairs verified with the camera")
+    mask_of = dict(zip([key for key, _ in others], found_masks))
+    mask_of[(i0, j0)] = first.inlier_mask
     linked, masks = [], []
-    for (i, j), xy in sorted(matches.items()):
-        reporter.check_cancelled()
-        xy = np.asarray(xy, float).reshape(-1, 4)
-        if (i, j) == (i0, j0):
+    for (i, j), xy in pairs:
+        if mask_of[(i, j)] is not None:
             linked.append((i, j, xy))
-            masks.append(first.inlier_mask)
-            continue
-        if S[i, j] < MIN_PAIR_SUPPORT:
-            continue
-        mask = _pair_inliers(cams[i], cams[j], xy, tv.steps.inlier_sigmas, tv.sigma_px, int(options.seed))
-        if mask is not None:
-            linked.append((i, j, xy))
-            masks.append(mask)
+            masks.append(mask_of[(i, j)])
     verified = {(i, j): xy[mask] for (i, j, xy), mask in zip(linked, masks)}
     pair_tracks = build_tracks(linked, n, masks=masks)
     tracks = pair_tracks.tracks

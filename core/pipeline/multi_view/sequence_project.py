@@ -488,7 +488,8 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
             from core.pipeline.multi_view.incremental import reconstruct_incremental
 
             try:
-                result = reconstruct_incremental(matches, n, vfs, size, project.fov_deg, options, structure_reporter)
+                result = reconstruct_incremental(matches, n, vfs, size, project.fov_deg, options, structure_reporter,
+                                                 default_executor() if executor is None else executor)
             except EstimationError as exc:     # e.g. an image it cannot register, or no pair that calibrates
                 notes.append(f"the incremental reconstruction stopped ({exc}): the pairwise one was run instead")
                 densified = options.densify

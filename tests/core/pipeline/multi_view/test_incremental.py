@@ -80,3 +80,22 @@ def test_an_image_seeing_few_points_is_registered_by_the_relative_pose_of_a_veri
     assert math.degrees(float(angle_between_rotations(pose.R, pose_k.R))) < 0.5
     assert np.linalg.norm(pose.center - pose_k.center) < 0.05 * np.linalg.norm(pose_k.center - pose_j.center)
     assert _pose_from_pair(camera, camera, pose_j, xy, pk[both[200:206]], points, threshold, 6) is None
+
+
+def test_the_pairs_verified_on_worker_processes_are_those_verified_here():
+    """Step 2 as executor tasks (core/parallel.py): two worker processes give every pair's inlier mask bit for bit
+    as this process does, and each keeps about the 80 % of its matches that are not outliers."""
+    from core.parallel import ProcessExecutor, SerialExecutor
+    from core.pipeline.multi_view.incremental import _pair_inliers
+
+    matches, _ = synthetic_matches(list(range(N)))
+    camera = lens()
+    keys = [key for key in sorted(matches) if len(matches[key]) >= 100][:6]
+    table = [(camera, camera, matches[key], 3.0, 0.5, 0) for key in keys]
+    tasks = [(k,) for k in range(len(keys))]
+    here = SerialExecutor().map(_pair_inliers, tasks, table)
+    with ProcessExecutor(2) as executor:
+        there = executor.map(_pair_inliers, tasks, table)
+    for key, a, b in zip(keys, here, there):
+        assert a is not None and np.array_equal(a, b), key
+        assert 0.7 <= a.mean() <= 0.9, (key, a.mean())
