@@ -5,9 +5,10 @@ initialisation; ``omnisfm reconstruct --structure incremental``).
 1. the initial pair: the pair with the most coherent matches (:func:`core.pipeline.multi_view.view_graph.coherent_counts`),
    autocalibrated by the two-view hierarchy (:mod:`core.pipeline.two_view.autocalibrate`, Mičušík–Pajdla §4.2);
    when it fails, the next pairs by count;
-2. every other matched pair is verified with that camera: RANSAC of the 8-point algorithm on rays (eq. 10, the
-   residual eq. 11; :class:`core.robust.estimators.essential_on_rays.EssentialOnRaysEstimator`), its inliers
-   linked into tracks (:func:`core.pipeline.multi_view.tracks.build_tracks`);
+2. every other matched pair is verified with that camera, one task per pair (:mod:`core.parallel`): RANSAC of
+   the 8-point algorithm on rays (eq. 10, the residual eq. 11;
+   :class:`core.robust.estimators.essential_on_rays.EssentialOnRaysEstimator`), its inliers linked into tracks
+   (:func:`core.pipeline.multi_view.tracks.build_tracks`);
 3. the tracks of the initial pair are triangulated (midpoint on rays); then, repeatedly, the image that sees the
    most triangulated tracks is registered by P3P / RANSAC on its rays against those points
    (:class:`core.robust.estimators.absolute_pose_on_rays.AbsolutePoseOnRaysEstimator`) and the tracks seen by
@@ -35,14 +36,17 @@ from core.cameras.base import Camera
 from core.errors import EstimationError, InputError
 from core.geometry.errors import GeometryError
 from core.geometry.essential import essential_8point, pose_from_essential
+from core.geometry.rotations import skew
 from core.geometry.transforms import Rigid3
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
+from core.parallel import Executor, SerialExecutor
 from core.pipeline.multi_view.averaging import average_cameras
 from core.pipeline.multi_view.sequence import (PairSummary, SequenceOptions, SequenceResult, _two_view_with_retries,
                                                cameras_of, final_points, global_bundle, sequence_verdict,
                                                step_record, triangulate_tracks)
 from core.pipeline.multi_view.tracks import build_tracks
 from core.pipeline.multi_view.view_graph import coherent_counts
+from core.pipeline.two_view.context import TwoViewResult
 from core.robust.estimators.absolute_pose_on_rays import AbsolutePoseOnRaysEstimator
 from core.robust.estimators.essential_on_rays import EssentialOnRaysEstimator
 from core.robust.ransac import RansacOptions, ransac
@@ -56,8 +60,13 @@ MIN_PAIR_INLIERS = 16
 MIN_REGISTRATION_INLIERS = 12
 #: initial pairs tried, best coherent count first, before the reconstruction fails
 INITIAL_PAIR_TRIALS = 3
-#: a global bundle adjustment runs when the registered images reach this factor times those of the last one
-GLOBAL_BA_GROWTH = 1.5
+#: the initial pair's translation sign is voted by the inliers whose rays meet at over this many inlier thresholds
+#: (:func:`_initial_pose`; the threshold is about 3 sigma of one ray, so 9 sigma of the parallax noise)
+CHEIRALITY_PARALLAX_THRESHOLDS = 3.0
+#: a global bundle adjustment runs when the registered images reach this factor times those of the last one; 15
+#: fisheye2 images (seed 1, no lines): 2 intermediate adjustments (at 4 and 8 images) instead of 4 (at 3, 5, 8, 12)
+#: with 1.5, 106 instead of 124 CPU s in all, θ error median / max 0.079 / 0.472 deg instead of 0.080 / 0.483
+GLOBAL_BA_GROWTH = 2.0
 #: iterations of the intermediate global adjustments (the last one runs ``SequenceOptions.max_iterations``); 10
 #: iterations without the squared-loss refit on the inliers instead left the last one further from the optimum
 #: (15 fisheye2 images: θ error median 0.25 instead of 0.08 deg against OCamCalib, no faster in all)
@@ -74,11 +83,12 @@ class IncrementalError(EstimationError):
     """The incremental reconstruction could not register every image (the message names them)."""
 
 
-def _pair_inliers(camera_i: Camera, camera_j: Camera, xy: np.ndarray, threshold_sigmas: float, sigma_px: float,
-                  seed: int) -> np.ndarray | None:
+def _pair_inliers(arguments: tuple[Camera, Camera, np.ndarray, float, float, int]) -> np.ndarray | None:
     """(N,) inlier mask of the tentative matches (N, 4) of one pair under the calibrated cameras (RANSAC of E on
     rays; threshold ``threshold_sigmas`` sigma_px in pixels, converted by the median angle per pixel), or None
-    when fewer than MIN_PAIR_INLIERS agree."""
+    when fewer than MIN_PAIR_INLIERS agree. ``arguments``: (camera_i, camera_j, xy, threshold_sigmas, sigma_px,
+    seed), one entry of the executor's table (a task of :func:`reconstruct_incremental`)."""
+    camera_i, camera_j, xy, threshold_sigmas, sigma_px, seed = arguments
     rays_i, rays_j = camera_i.pixels_to_rays(xy[:, :2]), camera_j.pixels_to_rays(xy[:, 2:])
     threshold = threshold_sigmas * sigma_px * float(np.median(match_scales(camera_i, camera_j, xy)))
     found = ransac(EssentialOnRaysEstimator(rays_i, rays_j), len(xy),
@@ -86,6 +96,21 @@ def _pair_inliers(camera_i: Camera, camera_j: Camera, xy: np.ndarray, threshold_
     if not found.found or found.n_inliers < MIN_PAIR_INLIERS:
         return None
     return found.inlier_mask
+
+
+def _initial_pose(first: TwoViewResult, camera_i: Camera, camera_j: Camera, min_parallax_rad: float) -> Rigid3:
+    """cam_j_from_cam_i of the initial pair: the two-view result's (R, t) with the sign of t decided by the
+    cheirality of its inliers whose rays meet at over ``min_parallax_rad``
+    (:func:`core.geometry.essential.pose_from_essential`). The two-view run counts every inlier, and the depth
+    sign of a point of lower parallax is the noise's: of a pair close to a pure rotation (a turntable's neighbours,
+    0.5 deg median parallax) its -t won 257 to 216, where the 63 inliers above 1 deg chose t 60 to 3."""
+    xy = first.matches[first.inlier_mask]
+    rays_i, rays_j = camera_i.pixels_to_rays(xy[:, :2]), camera_j.pixels_to_rays(xy[:, 2:])
+    try:
+        R, t, _ = pose_from_essential(skew(first.t) @ first.R, rays_i, rays_j, min_parallax_rad)
+    except GeometryError:
+        return Rigid3(first.R, first.t)
+    return Rigid3(R, t)
 
 
 def _pose_from_pair(camera_k: Camera, camera_j: Camera, pose_j: Rigid3, xy_jk: np.ndarray, pixels_k: np.ndarray,
@@ -150,10 +175,11 @@ def _to_world_of(poses: dict[int, Rigid3], points: np.ndarray, first: int, secon
 def reconstruct_incremental(matches: dict[tuple[int, int], np.ndarray], n_images: int,
                             view_fields: Sequence[ViewField], image_size, fov_deg: float | None = None,
                             options: SequenceOptions | None = None,
-                            reporter: Reporter = NULL_REPORTER) -> SequenceResult:
+                            reporter: Reporter = NULL_REPORTER, executor: Executor | None = None) -> SequenceResult:
     """Reconstruct ``n_images`` images of one camera from the tentative matches of image pairs
     {(i, j): (M, 4) [xi, yi, xj, yj]} (i < j; outliers allowed), one view field per image, image_size (W, H)
-    (module docstring). Raises IncrementalError when an image cannot be registered and EstimationError when no
+    (module docstring). The pairs' verifications (step 2) are tasks of ``executor`` (None: in this process; the
+    result is the same on any executor, each task seeded alike). Raises IncrementalError when an image cannot be registered and EstimationError when no
     initial pair can be calibrated or the global adjustment fails."""
     t_start = time.perf_counter()
     options = options or SequenceOptions()
@@ -194,24 +220,30 @@ def reconstruct_incremental(matches: dict[tuple[int, int], np.ndarray], n_images
                              int(first.inlier_mask.sum()), first.seconds,
                              rms_reprojection_px=float(first.rms_reprojection_px), pair=[i0, j0]))
     cams = [Camera(first.camera.model, first.camera.params, vf) for vf in vfs]
+    threshold_rad = tv.steps.inlier_sigmas * tv.sigma_px / (cams[0].r_max / float(cams[0].theta_of_r(
+        np.array([cams[0].r_max]))[0]))
+    initial_pose = _initial_pose(first, cams[i0], cams[j0], CHEIRALITY_PARALLAX_THRESHOLDS * threshold_rad)
+    if initial_pose.t @ first.t < 0:
+        steps[-1]["message"] = (f"the translation's sign decided again by the inliers whose rays meet at over "
+                                f"{math.degrees(CHEIRALITY_PARALLAX_THRESHOLDS * threshold_rad):.2f} deg: -t")
 
-    # 2. every other pair verified with the camera, tracks
+    # 2. every other pair verified with the camera (one task per pair on the executor), tracks
     t0 = time.perf_counter()
     reporter.update(0.4, "verifying the pairs with the calibrated camera")
+    pairs = [((i, j), np.asarray(xy, float).reshape(-1, 4)) for (i, j), xy in sorted(matches.items())
+             if (i, j) == (i0, j0) or S[i, j] >= MIN_PAIR_SUPPORT]
+    others = [(key, xy) for key, xy in pairs if key != (i0, j0)]
+    found_masks = (SerialExecutor() if executor is None else executor).map(
+        _pair_inliers, [(k,) for k in range(len(others))],
+        [(cams[i], cams[j], xy, tv.steps.inlier_sigmas, tv.sigma_px, int(options.seed)) for (i, j), xy in others],
+        SubReporter(reporter, 0.4, 0.45), "pairs verified with the camera")
+    mask_of = dict(zip([key for key, _ in others], found_masks))
+    mask_of[(i0, j0)] = first.inlier_mask
     linked, masks = [], []
-    for (i, j), xy in sorted(matches.items()):
-        reporter.check_cancelled()
-        xy = np.asarray(xy, float).reshape(-1, 4)
-        if (i, j) == (i0, j0):
+    for (i, j), xy in pairs:
+        if mask_of[(i, j)] is not None:
             linked.append((i, j, xy))
-            masks.append(first.inlier_mask)
-            continue
-        if S[i, j] < MIN_PAIR_SUPPORT:
-            continue
-        mask = _pair_inliers(cams[i], cams[j], xy, tv.steps.inlier_sigmas, tv.sigma_px, int(options.seed))
-        if mask is not None:
-            linked.append((i, j, xy))
-            masks.append(mask)
+            masks.append(mask_of[(i, j)])
     verified = {(i, j): xy[mask] for (i, j, xy), mask in zip(linked, masks)}
     pair_tracks = build_tracks(linked, n, masks=masks)
     tracks = pair_tracks.tracks
@@ -221,10 +253,8 @@ def reconstruct_incremental(matches: dict[tuple[int, int], np.ndarray], n_images
 
     # 3. registration by absolute pose, triangulation, global adjustments
     t0 = time.perf_counter()
-    poses: dict[int, Rigid3] = {i0: Rigid3.identity(), j0: Rigid3(first.R, first.t)}
+    poses: dict[int, Rigid3] = {i0: Rigid3.identity(), j0: initial_pose}
     order = [i0, j0]
-    threshold_rad = tv.steps.inlier_sigmas * tv.sigma_px / (cams[0].r_max / float(cams[0].theta_of_r(
-        np.array([cams[0].r_max]))[0]))
     last_ba = 2
     image_of = tracks.image_column
     while len(order) < n:
@@ -289,10 +319,14 @@ def reconstruct_incremental(matches: dict[tuple[int, int], np.ndarray], n_images
                       "inliers": n_agree, "seconds": float(found.seconds) if pose_by_pair is None else 0.0,
                       "points": int(len(rows))})
         if len(order) >= GLOBAL_BA_GROWTH * last_ba and len(order) < n:
+            t_ba = time.perf_counter()
             ba = _adjust(cams, poses, order, tracks, replace(options, max_iterations=INTERMEDIATE_BA_ITERATIONS))
             cams = _cameras_after(ba, cams)
             poses.update({v: ba.poses[a] for a, v in enumerate(order)})
             last_ba = len(order)
+            steps.append({**step_record(f"intermediate global bundle adjustment ({len(order)} images)", cams[0],
+                                        int(ba.inlier_mask.sum()), time.perf_counter() - t_ba),
+                          "points3d": int(len(ba.points3d)), "iterations": int(ba.iterations)})
     steps.append({"name": "registration of every image (absolute pose on rays)", "model": cams[0].model.name,
                   "inliers": int(n), "seconds": time.perf_counter() - t0})
 
@@ -322,8 +356,20 @@ def reconstruct_incremental(matches: dict[tuple[int, int], np.ndarray], n_images
         point_track_ids=keep_ids, tracks=sub, observation_inlier=inlier, rms_reprojection_px=rms,
         pairs=(PairSummary(i0, j0, matches[(i0, j0)], first, None),), closed=False, gaps={},
         trajectories={"bundle": np.array([q.center for q in final_poses])}, steps=tuple(steps),
-        warnings=tuple(warnings), seconds=time.perf_counter() - t_start,
-        verdict=sequence_verdict({(i0, j0): first}, None))
+        warnings=tuple(warnings), seconds=time.perf_counter() - t_start, structure="incremental",
+        verdict=sequence_verdict({(i0, j0): first}, None, {
+            (i, j): _median_parallax_deg(cams[i], cams[j], final_poses[i], final_poses[j], xy)
+            for (i, j), xy in verified.items()}))
+
+
+def _median_parallax_deg(camera_i: Camera, camera_j: Camera, pose_i: Rigid3, pose_j: Rigid3, xy: np.ndarray
+                         ) -> float:
+    """The median angle (deg) between the world rays of the matches (N, 4) [xi, yi, xj, yj] of images i and j
+    (poses cam_from_world): the parallax of the pair's inliers under the final reconstruction, what the two-view
+    runs of the pairwise structure report per pair."""
+    world_i = camera_i.pixels_to_rays(xy[:, :2]) @ pose_i.R
+    world_j = camera_j.pixels_to_rays(xy[:, 2:]) @ pose_j.R
+    return float(np.degrees(np.median(np.arccos(np.clip(np.einsum("ij,ij->i", world_i, world_j), -1.0, 1.0)))))
 
 
 def _adjust(cams: Sequence[Camera], poses: dict[int, Rigid3], order: Sequence[int], tracks: Tracks,

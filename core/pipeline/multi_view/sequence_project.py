@@ -211,7 +211,10 @@ def _trust(result: SequenceResult, lens, given: bool) -> tuple[Verdict, list[str
     """The evidence against the calibration of ``result``: (:func:`core.pipeline.verdict.not_trustworthy` of the
     reasons, its warnings). Reasons: those of the view fields (:func:`_view_field_reasons`); a refined centre
     the views do not determine (CENTRE_UNDETERMINED_DEG); the final θ(r) beyond the pairs' own
-    (:func:`core.pipeline.verdict.theta_against_pairs`)."""
+    (:func:`core.pipeline.verdict.theta_against_pairs`), of the pairwise structure only: the one pair of the
+    incremental structure is the start that the other views refine, not a scatter of calibrations (its two-view
+    calibration of a shuffled turntable's nearly rotating pair lay 8 deg from the lens at the rim, the final one
+    within 0.26 deg of the lens over r <= 0.95 r_max)."""
     cam = result.camera
     refined = _centre_refined(result)
     refined_std = np.asarray(refined["centre_std_px"], float) if refined is not None else np.zeros(2)
@@ -223,7 +226,7 @@ def _trust(result: SequenceResult, lens, given: bool) -> tuple[Verdict, list[str
             reasons.append(f"the views do not determine the view-field centre: its standard deviation "
                            f"({refined_std[0]:.2f}, {refined_std[1]:.2f}) px moves θ by {moves:.2f} deg near the axis "
                            f"(over {CENTRE_UNDETERMINED_DEG})")
-    own = [p for p in result.pairs if p.two_view is not None]
+    own = [p for p in result.pairs if p.two_view is not None] if result.structure == "pairwise" else []
     if own:
         r = np.linspace(0.0, 0.95 * cam.r_max, 39)[1:]
         pairs_deg = np.degrees([p.two_view.camera.theta_of_r(r) for p in own])
@@ -432,8 +435,10 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
                         reporter: Reporter = NULL_REPORTER, executor: Executor | None = None,
                         pair_options: PairSelectionOptions = PairSelectionOptions()
                         ) -> tuple[SequenceResult, Project]:
-    """Reconstruct the project's images (at least 2): pairwise autocalibration, parameter averaging,
-    chaining and a global bundle adjustment with shared intrinsics (Mičušík–Pajdla §4.1.3).
+    """Reconstruct the project's images (at least 2): of images matched here, by ``options.structure`` (the default
+    "incremental": :func:`core.pipeline.multi_view.incremental.reconstruct_incremental`, falling back to the
+    pairwise one with a warning), else pairwise autocalibration, parameter averaging, chaining and a global bundle
+    adjustment with shared intrinsics (Mičušík–Pajdla §4.1.3).
 
     The project's own tracks are used when they link its images, else every pair is matched. Returns
     (result, the updated project, not yet saved: :func:`core.io.project.save_project`). The result
@@ -483,7 +488,8 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
             from core.pipeline.multi_view.incremental import reconstruct_incremental
 
             try:
-                result = reconstruct_incremental(matches, n, vfs, size, project.fov_deg, options, structure_reporter)
+                result = reconstruct_incremental(matches, n, vfs, size, project.fov_deg, options, structure_reporter,
+                                                 default_executor() if executor is None else executor)
             except EstimationError as exc:     # e.g. an image it cannot register, or no pair that calibrates
                 notes.append(f"the incremental reconstruction stopped ({exc}): the pairwise one was run instead")
                 densified = options.densify
