@@ -82,6 +82,7 @@ sys.path.insert(0, str(REPO))
 
 from bench.noncentral_room import similarity_align  # noqa: E402
 from core.cameras.registry import camera_from_dict  # noqa: E402
+from core.io.images import read_image  # noqa: E402
 from core.io.project import images_in_folder, load_project, new_project  # noqa: E402
 from core.pipeline.lines.multi_view_lines import (LineStageOptions, PointAdjustment,  # noqa: E402
                                                   add_project_lines, lines_of_tracks, match_arcs,
@@ -493,7 +494,7 @@ def stage_losses(project, truths: list[ViewTruth], options: LineStageOptions = L
     images = [read_image(project.image_path(int(k))) for k in placed]
     R, t = rec.rotations()[placed], rec.translations()[placed]
     t0 = time.perf_counter()
-    found = match_arcs(images, cameras, R, t, options, pairs_to_match(len(placed)))
+    found = match_arcs(images, cameras, R, t, options, pairs_to_match(len(placed)).keys)
     t1 = time.perf_counter()
     result = lines_of_tracks(found, cameras, R, t, options)
     t2 = time.perf_counter()
@@ -595,20 +596,14 @@ def stages_report(name: str, cache: Path | None = None, options: LineStageOption
 
 
 def _board_final(project, lines, truths: list[ViewTruth]) -> int:
-    """The board lines reconstructed to the issue's bounds: a kept line is board line g when most of its
-    observations' edge pixels lie on g; g counts when its directions are within 1 deg of every other counted
+    """The board lines reconstructed to the issue's bounds: a kept line is board line g when, in most of its
+    views, most of its measured edge pixels (``lines.measured``, posed-view indices as ``truths``) lie on g; g counts when its directions are within 1 deg of every other counted
     parallel line's and within 1 deg of 90 deg of every crossing one's (greedy: the line worst off dropped first)."""
-    placed = np.flatnonzero(project.reconstruction.pose_valid)
-    position = {int(k): p for p, k in enumerate(placed)}
     names = {}
-    for tid in np.unique(lines.tracks.obs[:, 0]).astype(int) if len(lines) else []:
-        rows = lines.tracks.obs[lines.tracks.obs[:, 0] == tid]
-        labels = []
-        for r in rows:
-            p = position[int(r[1])]
-            ends = r[2:].reshape(2, 2)
-            labels.append(_majority(truths[p].label(ends)))
-        lab = _majority(np.array(labels))
+    for tid in range(len(lines)):
+        m = lines.measured[lines.measured[:, 0] == tid]
+        labels = [_majority(truths[int(v)].label(m[m[:, 1] == v, 2:])) for v in np.unique(m[:, 1])]
+        lab = _majority(np.array(labels, np.int64))
         if lab >= 0:
             names[tid] = lab
     dirs = {tid: lines.segments[tid, 3:] - lines.segments[tid, :3] for tid in names}

@@ -135,11 +135,29 @@ def _crossing_number(edges: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class EdgeMap:
-    """Canny's edge pixels inside the view field: edges (H, W) bool and the unit gradient direction
-    (H, W, 2) [gx, gy] of the blurred image there (of the channel where the gradient is largest)."""
+    """Canny's edge pixels inside the view field: edges (H, W) bool, the unit gradient direction (H, W, 2)
+    [gx, gy] of the blurred image there and its magnitude (H, W) (of the channel where the gradient is
+    largest)."""
 
     edges: np.ndarray
     gradient: np.ndarray
+    magnitude: np.ndarray
+
+    def subpixel(self, pixels: np.ndarray) -> np.ndarray:
+        """Edge pixels (n, 2) (x, y) moved along their gradient direction to the maximum of the gradient
+        magnitude: the parabola through the magnitudes one pixel before, at and after the pixel (bilinear),
+        its vertex at most half a pixel away (Canny's pixel grid puts a step edge half a pixel to one side;
+        two views of one line see it on different sides, which tilts the triangulated line)."""
+        px = np.asarray(pixels, float).reshape(-1, 2)
+        ij = np.rint(px).astype(np.int64)
+        g = self.gradient[ij[:, 1], ij[:, 0]].astype(float)
+        samples = np.concatenate([px - g, px, px + g]).astype(np.float32)
+        m = cv2.remap(self.magnitude, samples[:, 0].reshape(1, -1), samples[:, 1].reshape(1, -1),
+                      cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).reshape(3, -1).astype(float)
+        curvature = m[0] - 2.0 * m[1] + m[2]
+        safe = np.where(curvature < 0, curvature, -1.0)
+        offset = np.where(curvature < 0, np.clip(0.5 * (m[0] - m[2]) / safe, -0.5, 0.5), 0.0)
+        return px + offset[:, None] * g
 
 
 def edge_map(image: np.ndarray, view_field: ViewField, options: CurvedSegmentOptions = CurvedSegmentOptions()) -> EdgeMap:
@@ -155,8 +173,9 @@ def edge_map(image: np.ndarray, view_field: ViewField, options: CurvedSegmentOpt
     gy = np.dstack([cv2.Sobel(chan[:, :, c], cv2.CV_32F, 0, 1, ksize=3) for c in range(chan.shape[2])])
     strongest = np.argmax(gx * gx + gy * gy, axis=2)[..., None]
     g = np.concatenate([np.take_along_axis(gx, strongest, 2), np.take_along_axis(gy, strongest, 2)], axis=2)
-    g /= np.maximum(np.linalg.norm(g, axis=2, keepdims=True), 1e-6)
-    return EdgeMap(edges, g)
+    magnitude = np.linalg.norm(g, axis=2)
+    g /= np.maximum(magnitude, 1e-6)[..., None]
+    return EdgeMap(edges, g, magnitude.astype(np.float32))
 
 
 def edge_chains(image: np.ndarray, view_field: ViewField,
@@ -404,7 +423,8 @@ def detect_great_circles(image: np.ndarray, camera: Camera,
 
     Chains' pieces merged along common circles, then (``grow_px`` > 0) grown along their circles over all the
     image's edge pixels (:func:`_grown`), merged again and an arc most of whose pixels a longer one holds
-    dropped. Arcs covering less than ``min_arc_deg`` are dropped;
+    dropped; the arcs' pixels then moved to the gradient's maximum across the edge (:meth:`EdgeMap.subpixel`)
+    and their circles refitted. Arcs covering less than ``min_arc_deg`` are dropped;
     arcs are sorted by decreasing covered span.
     """
     rng = np.random.default_rng(options.seed)
@@ -428,6 +448,12 @@ def detect_great_circles(image: np.ndarray, camera: Camera,
         arcs = _distinct(_merged([a[0] for a in arcs], [a[1] for a in arcs], options), edges.edges.shape)
     out = []
     for p, r in arcs:
+        p = edges.subpixel(p)
+        r = camera.pixels_to_rays(p)
+        inside = np.all(np.isfinite(r), axis=1)
+        if inside.sum() < 2:
+            continue
+        p, r = p[inside], r[inside]
         d = _describe(fit_great_circle(r), r, gap)
         if d[4] >= options.min_arc_deg:
             out.append((d, p))
