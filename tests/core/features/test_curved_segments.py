@@ -73,6 +73,28 @@ def test_synthetic_great_circles_are_found_with_their_normals():
         assert best >= 120, (k, best)
 
 
+def test_edge_pixels_lie_on_the_true_circles_to_a_fraction_of_a_pixel():
+    """Canny marks the pixel next to a step edge, up to half a pixel to one side (0.29 px RMS for edges spread
+    evenly over the grid, and a whole arc can sit 0.5 px off); moved along the gradient to its maximum, the arcs'
+    pixels lie within 0.2 px RMS of the true circles' images (first-order pixel distance through the camera) and
+    their mean offset, which tilts a triangulated line, is under 0.05 px."""
+    from core.optim.sphere_line_ba import pixel_residuals
+
+    camera = _fisheye()
+    rng = np.random.default_rng(4)
+    normals = rng.normal(size=(3, 3))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    arcs = detect_great_circles(_sphere_image(camera, normals), camera)
+    ang = _angle_deg(arcs.normals, normals)
+    long = np.flatnonzero(arcs.covered_deg >= 30)
+    assert len(long) >= 3
+    for k in long:
+        true = normals[np.argmin(ang[k])]
+        d = pixel_residuals(camera, arcs.pixels[k], np.repeat(true[None], len(arcs.pixels[k]), axis=0))
+        assert np.sqrt(np.mean(d ** 2)) < 0.2, (k, np.sqrt(np.mean(d ** 2)))
+        assert abs(np.mean(d)) < 0.05, (k, np.mean(d))
+
+
 def test_edge_chains_have_no_branch_points():
     camera = _fisheye()
     img = _sphere_image(camera, np.array([[1.0, 0, 0], [0, 1.0, 0]]))  # two circles crossing at the centre
