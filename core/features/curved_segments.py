@@ -16,7 +16,8 @@ different chains merged when their normals agree and they are adjacent along the
 refitted -> each arc grown along its great circle over all the edge pixels (junctions included)
 that lie within ``grow_px`` pixels of it with their edge along it, across gaps up to
 ``grow_gap_px`` pixels (tolerances in pixels, turned into angles at each pixel through the camera:
-a mirror's or a fish-eye's pixel covers very different angles from centre to rim) -> merged again.
+a mirror's or a fish-eye's pixel covers very different angles from centre to rim) -> merged again
+-> each arc's pixels moved along the gradient to its maximum (sub-pixel) and its circle refitted.
 Texture crossing a line, a junction or a chequerboard's corner breaks its chain; the growth joins
 it again.
 

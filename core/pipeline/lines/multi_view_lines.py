@@ -22,7 +22,13 @@ adjusting them with the points):
 4. **Triangulation** of every track from its arcs' rays (up to ``rays_per_arc`` per arc) with the poses fixed:
    QLIN2 on rays with pixel residuals (:func:`core.solvers.sphere_line_triangulation.triangulate_lines_from_rays`),
    the observations whose RMS pixel distance to the line's image exceeds ``max_residual_px`` dropped and the line
-   triangulated again, then the maximum-likelihood line-only adjustment (orthonormal lines, Table 4;
+   triangulated again. Then (automatic tracks) each track is completed with every arc of its line: an arc of any
+   view fits a line when its rays lie within ``max_residual_px`` RMS of the line's image and its end rays meet
+   the line in front of the camera; two tracks whose lines take every arc of each other are one 3D line and merge
+   (a line broken into pieces in one view by texture or a board's corners, each piece matched on its own); an arc
+   of no track goes to the line it fits best; a track's arcs in one view become one arc (their pixels together,
+   the circle refitted, the outermost end rays). The completed tracks pass the residual test again, then the
+   maximum-likelihood line-only adjustment (orthonormal lines, Table 4;
    :func:`core.optim.sphere_line_ba.bundle_adjust_sphere_lines` with the poses frozen).
 5. **Rejection** (counted per reason in :attr:`LineReconstruction.rejected`): ``"residual"`` fewer than two
    observations within ``max_residual_px``; ``"weak_geometry"`` the views' planes cut at less than
