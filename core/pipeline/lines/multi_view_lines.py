@@ -22,13 +22,7 @@ adjusting them with the points):
 4. **Triangulation** of every track from its arcs' rays (up to ``rays_per_arc`` per arc) with the poses fixed:
    QLIN2 on rays with pixel residuals (:func:`core.solvers.sphere_line_triangulation.triangulate_lines_from_rays`),
    the observations whose RMS pixel distance to the line's image exceeds ``max_residual_px`` dropped and the line
-   triangulated again. Then (automatic tracks) each track is completed with every arc of its line: an arc of any
-   view fits a line when its rays lie within ``max_residual_px`` RMS of the line's image and its end rays meet
-   the line in front of the camera; two tracks whose lines take every arc of each other are one 3D line and merge
-   (a line broken into pieces in one view by texture or a board's corners, each piece matched on its own); an arc
-   of no track goes to the line it fits best; a track's arcs in one view become one arc (their pixels together,
-   the circle refitted, the outermost end rays). The completed tracks pass the residual test again, then the
-   maximum-likelihood line-only adjustment (orthonormal lines, Table 4;
+   triangulated again, then the maximum-likelihood line-only adjustment (orthonormal lines, Table 4;
    :func:`core.optim.sphere_line_ba.bundle_adjust_sphere_lines` with the poses frozen).
 5. **Rejection** (counted per reason in :attr:`LineReconstruction.rejected`): ``"residual"`` fewer than two
    observations within ``max_residual_px``; ``"weak_geometry"`` the views' planes cut at less than
@@ -141,7 +135,6 @@ class LineReconstruction:
     n_rays: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     measured: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
     joint: dict = field(default_factory=dict)
-    merged_tracks: int = 0
 
     def __len__(self) -> int:
         return len(self.segments)
@@ -151,7 +144,7 @@ class LineReconstruction:
         return {"lines3d": int(len(self)), "rms_px": float(self.overall_rms_px),
                 "median_line_rms_px": float(np.median(self.rms_px)) if len(self) else 0.0,
                 "views_per_line": float(np.mean(self.n_views)) if len(self) else 0.0,
-                "candidate_tracks": int(self.n_candidate_tracks), "merged_tracks": int(self.merged_tracks),
+                "candidate_tracks": int(self.n_candidate_tracks),
                 "rejected": {k: int(v) for k, v in self.rejected.items()},
                 "arcs_per_image": [int(v) for v in self.arcs_per_image],
                 "pair_matches": int(sum(self.pair_matches.values())), "seconds": float(self.seconds)}
@@ -548,7 +541,7 @@ def lines_of_tracks(found: ArcTracks, cameras: list[Camera], R: np.ndarray, t: n
     start = time.perf_counter() if start is None else start
     return _lines_of_tracks(found.views, found.tracks, cameras, np.asarray(R, float), np.asarray(t, float), options,
                             np.array([len(v.normals) for v in found.views]),
-                            {k: len(m) for k, m in found.matches.items()}, start, absorb=True)
+                            {k: len(m) for k, m in found.matches.items()}, start)
 
 
 def triangulate_line_tracks(cameras: list[Camera], R: np.ndarray, t: np.ndarray, tracks: list[dict],
@@ -578,11 +571,9 @@ def triangulate_line_tracks(cameras: list[Camera], R: np.ndarray, t: np.ndarray,
 
 
 def _lines_of_tracks(views, tracks, cameras, R, t, options: LineStageOptions, arcs_per_image: np.ndarray,
-                     pair_matches: dict, start: float, absorb: bool = False) -> LineReconstruction:
+                     pair_matches: dict, start: float) -> LineReconstruction:
     """Triangulation, rejection and segments of the tracks ({view: arc} over ``views``; module docstring,
-    steps 4-6); ``absorb``: the tracks completed with every arc of their lines and merged (step 4)."""
-    from dataclasses import replace
-
+    steps 4-6)."""
     rejected = dict.fromkeys(REJECTION_REASONS, 0)
     empty = LineReconstruction(np.zeros((0, 6)), np.zeros((0, 6)), np.zeros(0, np.int64), np.zeros(0),
                                np.zeros(0, np.int64), LineTracks.empty(), rejected, arcs_per_image, pair_matches,
@@ -590,13 +581,21 @@ def _lines_of_tracks(views, tracks, cameras, R, t, options: LineStageOptions, ar
     source = np.arange(len(tracks))
     if not tracks:
         return _with_seconds(empty, start)
-    tracks, source, lines = _on_line_observations(tracks, source, views, cameras, R, t, options, rejected)
-    merged = 0
-    if tracks and absorb:
-        views, tracks, source, merged = _absorbed_arcs(views, tracks, source, lines, cameras, R, t, options)
-        tracks, source, lines = _on_line_observations(tracks, source, views, cameras, R, t, options, rejected)
-    if not tracks:
-        return _with_seconds(replace(empty, rejected=dict(rejected), merged_tracks=merged), start)
+    for _ in range(2):                       # triangulate, drop the observations off the line, again
+        lines, rms, obs_pairs, _, _, _ = _triangulate(tracks, views, cameras, R, t, options)
+        kept: list[dict[int, int]] = [{} for _ in tracks]
+        for (m, v, k), e in zip(obs_pairs, rms):
+            if e <= options.max_residual_px:
+                kept[m][v] = k
+        consistent = [len(k) >= 2 for k in kept]
+        rejected["residual"] += int(np.sum(~np.asarray(consistent)))
+        changed = any(len(a) != len(b) for a, b in zip(kept, tracks))
+        tracks = [k for k, ok in zip(kept, consistent) if ok]
+        source = source[np.asarray(consistent, bool)]
+        if not tracks:
+            return _with_seconds(replace_rejected(empty, rejected), start)
+        if not changed:
+            break
     lines, rms, obs_pairs, obs, index, pixels = _triangulate(tracks, views, cameras, R, t, options)
     ba = bundle_adjust_sphere_lines(R, t, obs, lines, SphereLineBAOptions(refine_poses=False))
     lines = ba.lines
@@ -640,133 +639,7 @@ def _lines_of_tracks(views, tracks, cameras, R, t, options: LineStageOptions, ar
                               np.array(line_rms), np.array(n_views, np.int64),
                               LineTracks(np.array(rows, float).reshape(-1, 6)), rejected, arcs_per_image,
                               pair_matches, overall, empty.n_candidate_tracks, time.perf_counter() - start,
-                              source[keep_idx], np.array(n_rays, np.int64), measured, merged_tracks=merged)
-
-
-def _on_line_observations(tracks: list[dict[int, int]], source: np.ndarray, views, cameras, R, t,
-                          options: LineStageOptions, rejected: dict):
-    """Step 4's residual test: the tracks triangulated (QLIN2), the observations whose RMS pixel distance to the
-    line's image exceeds ``max_residual_px`` dropped and the rest triangulated again (twice at most); tracks left
-    with fewer than two views counted in ``rejected["residual"]``. Returns (the tracks, their ``source`` indices,
-    their lines (M, 6) as last triangulated: from the observations before the last drop)."""
-    lines = np.zeros((0, 6))
-    for _ in range(2):                       # triangulate, drop the observations off the line, again
-        lines, rms, obs_pairs, _, _, _ = _triangulate(tracks, views, cameras, R, t, options)
-        kept: list[dict[int, int]] = [{} for _ in tracks]
-        for (m, v, k), e in zip(obs_pairs, rms):
-            if e <= options.max_residual_px:
-                kept[m][v] = k
-        consistent = np.array([len(k) >= 2 for k in kept], bool)
-        rejected["residual"] += int(np.sum(~consistent))
-        changed = any(len(a) != len(b) for a, b in zip(kept, tracks))
-        tracks = [k for k, ok in zip(kept, consistent) if ok]
-        source, lines = source[consistent], lines[consistent]
-        if not tracks or not changed:
-            break
-    return tracks, source, lines
-
-
-def _arc_fits(view: _ViewArcs, camera: Camera, lines: np.ndarray, R: np.ndarray, t: np.ndarray,
-              options: LineStageOptions) -> tuple[np.ndarray, np.ndarray]:
-    """Which arcs of one view lie on which lines (L, 6) (world Plücker; the view's pose R, t): (L, K) whether
-    the arc's rays (up to ``rays_per_arc``) lie within ``max_residual_px`` RMS (and twice that at most) of the
-    line's image and its end rays meet the line in front of the camera; and (L, K) that RMS (px)."""
-    K, L = len(view.normals), len(lines)
-    if K == 0 or L == 0:
-        return np.zeros((L, K), bool), np.full((L, K), np.inf)
-    px = [_subsample(p, options.rays_per_arc) for p in view.pixels]
-    arc = np.repeat(np.arange(K), [len(p) for p in px])
-    q, J = ray_pixel_jacobians(camera, np.concatenate(px).astype(float))
-    n = line_moments_in_camera(lines, R, t)
-    n /= np.linalg.norm(n, axis=1, keepdims=True)
-    d = (q @ n.T) / np.linalg.norm(np.einsum("nij,li->nlj", J, n), axis=-1)             # (N, L) px
-    sq, worst = np.zeros((K, L)), np.zeros((K, L))
-    np.add.at(sq, arc, d * d)
-    np.maximum.at(worst, arc, np.abs(d))
-    rms = np.sqrt(sq / np.bincount(arc, minlength=K)[:, None]).T                        # (L, K)
-    origins, directions = _line_points(lines)
-    min_sin2 = np.sin(np.radians(options.min_end_angle_deg)) ** 2
-    index = np.broadcast_to(np.arange(K), (L, K))
-    _, front, _ = _end_parameters(view, index, origins[:, None, :], directions[:, None, :], min_sin2)
-    fits = (rms <= options.max_residual_px) & (worst.T <= 2.0 * options.max_residual_px) & front
-    return fits, np.where(fits, rms, np.inf)
-
-
-def _absorbed_arcs(views: list[_ViewArcs], tracks: list[dict[int, int]], source: np.ndarray, lines: np.ndarray,
-                   cameras, R, t, options: LineStageOptions):
-    """Step 4's completion of the tracks with every arc of their lines (module docstring): tracks whose lines
-    take each other's arcs (:func:`_arc_fits`) are one 3D line and merge; the arcs of no track go to the line
-    they fit best; per view, a track's arcs become one arc (their pixels together, the great circle refitted,
-    the outermost end rays). Returns (the views with those joined arcs appended, the tracks over them, their
-    ``source`` indices (the merged track of most views'), the number of tracks merged into others)."""
-    M = len(tracks)
-    fits, rms = zip(*[_arc_fits(v, c, lines, Rv, tv, options) for v, c, Rv, tv in zip(views, cameras, R, t)])
-    accepts = np.ones((M, M), bool)                       # accepts[a, b]: line a takes every arc of track b
-    for b, track in enumerate(tracks):
-        for v, k in track.items():
-            accepts[:, b] &= fits[v][:, k]
-    parent = np.arange(M)
-
-    def root(a: int) -> int:
-        while parent[a] != a:
-            parent[a] = parent[parent[a]]
-            a = parent[a]
-        return a
-
-    size = np.array([len(tr) for tr in tracks])
-    for a, b in zip(*np.nonzero(np.triu(accepts & accepts.T, 1))):
-        ra, rb = root(int(a)), root(int(b))
-        if ra != rb:
-            ra, rb = (ra, rb) if (size[ra], -ra) >= (size[rb], -rb) else (rb, ra)
-            parent[rb] = ra
-    group = np.array([root(a) for a in range(M)])
-    members: dict[int, dict[int, set]] = {}
-    owned = [np.zeros(len(v.normals), bool) for v in views]
-    for m, track in enumerate(tracks):
-        for v, k in track.items():
-            members.setdefault(int(group[m]), {}).setdefault(v, set()).add(k)
-            owned[v][k] = True
-    reps = np.array(sorted(members))
-    for v in range(len(views)):
-        free = np.flatnonzero(~owned[v])
-        if len(free) == 0:
-            continue
-        best = np.argmin(rms[v][reps][:, free], axis=0)
-        for k, g in zip(free, best):
-            if np.isfinite(rms[v][reps[g], k]):
-                members[int(reps[g])].setdefault(v, set()).add(int(k))
-    new_views, new_tracks = [], [{} for _ in reps]
-    for v, view in enumerate(views):
-        normals, first, last, pixels = [view.normals], [view.first], [view.last], list(view.pixels)
-        for g, rep in enumerate(reps):
-            arcs = sorted(members[int(rep)].get(v, ()))
-            if len(arcs) == 1:
-                new_tracks[g][v] = arcs[0]
-            elif arcs:
-                n, a, b, px = _joined_arc(view, arcs, cameras[v])
-                new_tracks[g][v] = len(pixels)
-                normals.append(n[None])
-                first.append(a[None])
-                last.append(b[None])
-                pixels.append(px)
-        new_views.append(_ViewArcs(np.concatenate(normals), np.concatenate(first), np.concatenate(last), pixels,
-                                   view.R, view.t))
-    return new_views, new_tracks, source[reps], int(M - len(reps))
-
-
-def _joined_arc(view: _ViewArcs, arcs: list[int], camera: Camera):
-    """One arc of several arcs of a view on one great circle: (its unit normal (3,) refitted on all their pixels'
-    rays, its first and last rays (3,) (the outermost of their end rays along the circle), their pixels (n, 2))."""
-    from core.geometry.sphere_lines import fit_great_circle, great_circle_angles
-
-    pixels = np.concatenate([view.pixels[k] for k in arcs])
-    rays = camera.pixels_to_rays(pixels.astype(float))
-    normal = fit_great_circle(rays[np.all(np.isfinite(rays), axis=1)])
-    ends = np.concatenate([view.first[arcs], view.last[arcs]])
-    ends = ends - np.outer(ends @ normal, normal)
-    ends /= np.linalg.norm(ends, axis=1, keepdims=True)
-    phi = great_circle_angles(normal, ends, ends.mean(axis=0))
-    return normal, ends[np.argmin(phi)], ends[np.argmax(phi)], pixels
+                              source[keep_idx], np.array(n_rays, np.int64), measured)
 
 
 def _ray_distances(line: np.ndarray, obs: RayObservations, sel: np.ndarray, R: np.ndarray, t: np.ndarray):
@@ -794,6 +667,12 @@ def _largest_plane_angle(world_normals: np.ndarray) -> float:
     return float(np.arccos(np.clip(c.min(), 0.0, 1.0)))
 
 
+def replace_rejected(result: LineReconstruction, rejected: dict) -> LineReconstruction:
+    from dataclasses import replace
+
+    return replace(result, rejected=dict(rejected))
+
+
 def joined_lines(first: LineReconstruction, second: LineReconstruction) -> LineReconstruction:
     """The lines of ``first`` then those of ``second`` (its track ids after ``first``'s, its source indices after
     ``first``'s candidate tracks); counts and rejections added, the overall RMS over the rays of both."""
@@ -815,7 +694,6 @@ def joined_lines(first: LineReconstruction, second: LineReconstruction) -> LineR
                    tracks=LineTracks(np.vstack([first.tracks.obs, obs])),
                    rejected={k: first.rejected.get(k, 0) + second.rejected.get(k, 0) for k in REJECTION_REASONS},
                    overall_rms_px=overall, n_candidate_tracks=first.n_candidate_tracks + second.n_candidate_tracks,
-                   merged_tracks=first.merged_tracks + second.merged_tracks,
                    seconds=first.seconds + second.seconds,
                    source_index=np.concatenate([first.source_index, second.source_index + first.n_candidate_tracks]),
                    n_rays=rays, measured=np.vstack([first.measured, measured]))

@@ -12,13 +12,11 @@ import pytest
 
 from bench.lines_reconstruct import edge_errors, room_truth
 from core.cameras.registry import camera_from_dict
-from core.geometry.rotations import so3_exp
 from core.geometry.transforms import Rigid3
 from core.io.images import read_image
 from core.io.project import load_project, save_project
-from core.pipeline.lines.multi_view_lines import (ArcTracks, LineStageOptions, _drawn_arcs, _tracks_from_matches,
-                                                  _ViewArcs, lines_of_tracks, ray_line_meeting, reconstruct_lines,
-                                                  reconstruct_project_lines)
+from core.pipeline.lines.multi_view_lines import (LineStageOptions, _tracks_from_matches, _ViewArcs,
+                                                  ray_line_meeting, reconstruct_lines, reconstruct_project_lines)
 from core.scene.project import Reconstruction
 from core.scene.tracks import LineTracks
 
@@ -72,43 +70,6 @@ def test_a_wrong_match_between_parallel_lines_does_not_chain_them():
     clean = _tracks_from_matches(views, {**right, (0, 2): np.array([[0, 0], [1, 1]])},
                                  {**scores, (0, 2): np.array([5.0, 5.0])}, tolerances)
     assert sorted(sorted(t.items()) for t in clean) == [[(0, 0), (1, 0), (2, 0)], [(0, 1), (1, 1), (2, 1)]]
-
-
-def _broken_line_views():
-    """Three views of the fisheye190_room lens (true poses of no sample: centres 0.6 m apart, small turns) of one
-    3D line 2.4 m long at 3 m and of a second line crossing it: views 0 and 1 see the first line whole (their arc 0),
-    view 2 sees it in two pieces (arcs 0 and 1: its first and last 40 %, the middle hidden); the second line is arc
-    1 of view 1 and arc 2 of view 2. Returns the cameras, R (3, 3, 3), t (3, 3) and the views' arcs."""
-    camera = camera_from_dict(json.loads((SAMPLES / "fisheye190_room" / "ground_truth.json").read_text())["camera"])
-    A, B = np.array([-1.2, 0.3, 3.0]), np.array([1.2, 0.5, 3.2])
-    C, D = np.array([0.2, -1.0, 2.5]), np.array([0.4, 1.0, 2.8])
-    rotations = [so3_exp(np.array(w)) for w in ([0.0, 0.0, 0.0], [0.05, -0.1, 0.02], [-0.04, 0.12, 0.0])]
-    centres = [np.array([0.0, 0.0, 0.0]), np.array([0.6, -0.1, 0.0]), np.array([-0.3, 0.5, 0.2])]
-    R = np.array(rotations)
-    t = np.array([-Rk @ c for Rk, c in zip(rotations, centres)])
-    pieces = [[(A, B)], [(A, B), (C, D)], [(A, A + 0.4 * (B - A)), (A + 0.6 * (B - A), B), (C, D)]]
-    views = []
-    for k, segs in enumerate(pieces):
-        ends = np.array([camera.rays_to_pixels(np.array([P, Q]) @ R[k].T + t[k])[0].reshape(4) for P, Q in segs])
-        views.append(_drawn_arcs(camera, ends, 60, R[k], t[k]))
-    return [camera] * 3, R, t, views
-
-
-def test_a_line_broken_in_one_view_comes_out_whole_from_its_two_tracks():
-    """The pair matches gave the line's two pieces in view 2 two tracks (with views 0 and 1): each line takes
-    every arc of the other's track, so they merge into one line over the three views, its two pieces in view 2
-    one observation, and the segment spans the whole line (each track alone spans only its piece); the crossing
-    line's arcs, on no track, are taken by neither."""
-    cameras, R, t, views = _broken_line_views()
-    found = ArcTracks(views, {}, [{0: 0, 2: 0}, {1: 0, 2: 1}])
-    result = lines_of_tracks(found, cameras, R, t)
-    assert len(result) == 1 and result.merged_tracks == 1
-    assert result.n_views[0] == 3
-    assert result.rms_px[0] < 0.05                       # the arcs are drawn exactly on the line's image
-    A, B = np.array([-1.2, 0.3, 3.0]), np.array([1.2, 0.5, 3.2])
-    ends = sorted(result.segments[0].reshape(2, 3), key=lambda X: X[0])
-    np.testing.assert_allclose(ends[0], A, atol=1e-3)
-    np.testing.assert_allclose(ends[1], B, atol=1e-3)
 
 
 @pytest.fixture(scope="module", params=["fisheye190_room", "paracatadioptric_room"])
