@@ -59,6 +59,17 @@ fisheye2 18 / 165 of 252 / 18 / 18 / 2 / 2 / 1 before (1473 pair matches, 140 of
 board lines, chained into 26 tracks), 18 / 183 of 252 / 18 / 18 / 17 / 17 / 8 after (1923 matches, 137 wrong,
 146 tracks). The rooms' pairs lose the rest at detection (edges under texture, the table's edges 4 cm apart)
 and at two-view geometry (planes cutting at < 4 deg); "good" fails mostly on the end points (2 % of 6 m).
+
+Sub-pixel edge pixels (:meth:`core.features.curved_segments.EdgeMap.subpixel`), measured against main 3f57484 on
+one loaded machine (``--stages`` on the same cached point reconstructions; the board's lines named by their measured
+edge pixels, as the paragraph above says, where main's bench named them by both end pixels, which fall outside the
+board's extent at its border and gave 8): good fisheye2 16 -> 16 of 18 (tracked 17 -> 18), fisheye190_room 3 -> 4
+of 11 (direction within 1 deg 4 -> 6 of 9), paracatadioptric_room 3 -> 3 of 22 (direction 7 -> 7 of 11; the
+room's edges are lost at detection: low-contrast parts of edges, edges in one view only), fisheye_room_walk 7 -> 8
+of 27. Through ``omnisfm reconstruct``'s route (this script without ``--stages``): the walk's line RMS after the
+joint adjustment 0.4727 -> 0.3902 px, 1.27 -> 1.05 x the points' RMS 0.3724 px (points 0.3724 -> 0.3750 / 0.3746 px
+joint, θ(r) against the truth 0.006 / 0.004 deg joint, 0.014 deg points-only); the rooms' line RMS 0.430 -> 0.327
+and 0.482 -> 0.401 px (joint still refused there).
 """
 
 from __future__ import annotations
