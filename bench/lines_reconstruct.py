@@ -69,7 +69,13 @@ room's edges are lost at detection: low-contrast parts of edges, edges in one vi
 of 27. Through ``omnisfm reconstruct``'s route (this script without ``--stages``): the walk's line RMS after the
 joint adjustment 0.4727 -> 0.3902 px, 1.27 -> 1.05 x the points' RMS 0.3724 px (points 0.3724 -> 0.3750 / 0.3746 px
 joint, θ(r) against the truth 0.006 / 0.004 deg joint, 0.014 deg points-only); the rooms' line RMS 0.430 -> 0.327
-and 0.482 -> 0.401 px (joint still refused there).
+and 0.482 -> 0.401 px (joint still refused there). fisheye2, 15 views: the lines now pull θ(r) by 0.180 deg (main:
+0.027) and the points' RMS by +2.1 % (0.8198 -> 0.8371 px), so the guard refuses the joint adjustment and the
+points-only result stays: θ against OCamCalib 0.217 / 0.891 deg (median / max) where main kept the joint 0.214 /
+0.882 deg (the refused joint would give 0.134 / 0.772 deg); line RMS 0.510 (poses fixed) -> 0.442 px joint; 146
+segments, all 18 grid lines named (20 segments, parallel pairs median 0.41 deg, crossing median 0.32 deg from 90);
+lines 387 s against the points' 1225 s (+32 %, on a machine at load 20; the refused joint adjustment took 258 s,
+31 iterations).
 """
 
 from __future__ import annotations
