@@ -59,6 +59,23 @@ fisheye2 18 / 165 of 252 / 18 / 18 / 2 / 2 / 1 before (1473 pair matches, 140 of
 board lines, chained into 26 tracks), 18 / 183 of 252 / 18 / 18 / 17 / 17 / 8 after (1923 matches, 137 wrong,
 146 tracks). The rooms' pairs lose the rest at detection (edges under texture, the table's edges 4 cm apart)
 and at two-view geometry (planes cutting at < 4 deg); "good" fails mostly on the end points (2 % of 6 m).
+
+Sub-pixel edge pixels (:meth:`core.features.curved_segments.EdgeMap.subpixel`), measured against main 3f57484 on
+one loaded machine (``--stages`` on the same cached point reconstructions; the board's lines named by their measured
+edge pixels, as the paragraph above says, where main's bench named them by both end pixels, which fall outside the
+board's extent at its border and gave 8): good fisheye2 16 -> 16 of 18 (tracked 17 -> 18), fisheye190_room 3 -> 4
+of 11 (direction within 1 deg 4 -> 6 of 9), paracatadioptric_room 3 -> 3 of 22 (direction 7 -> 7 of 11; the
+room's edges are lost at detection: low-contrast parts of edges, edges in one view only), fisheye_room_walk 7 -> 8
+of 27. Through ``omnisfm reconstruct``'s route (this script without ``--stages``): the walk's line RMS after the
+joint adjustment 0.4727 -> 0.3902 px, 1.27 -> 1.05 x the points' RMS 0.3724 px (points 0.3724 -> 0.3750 / 0.3746 px
+joint, θ(r) against the truth 0.006 / 0.004 deg joint, 0.014 deg points-only); the rooms' line RMS 0.430 -> 0.327
+and 0.482 -> 0.401 px (joint still refused there). fisheye2, 15 views: the lines now pull θ(r) by 0.180 deg (main:
+0.027) and the points' RMS by +2.1 % (0.8198 -> 0.8371 px), so the guard refuses the joint adjustment and the
+points-only result stays: θ against OCamCalib 0.217 / 0.891 deg (median / max) where main kept the joint 0.214 /
+0.882 deg (the refused joint would give 0.134 / 0.772 deg); line RMS 0.510 (poses fixed) -> 0.442 px joint; 146
+segments, all 18 grid lines named (20 segments, parallel pairs median 0.41 deg, crossing median 0.32 deg from 90);
+lines 387 s against the points' 1225 s (+32 %, on a machine at load 20; the refused joint adjustment took 258 s,
+31 iterations).
 """
 
 from __future__ import annotations
@@ -82,6 +99,7 @@ sys.path.insert(0, str(REPO))
 
 from bench.noncentral_room import similarity_align  # noqa: E402
 from core.cameras.registry import camera_from_dict  # noqa: E402
+from core.io.images import read_image  # noqa: E402
 from core.io.project import images_in_folder, load_project, new_project  # noqa: E402
 from core.pipeline.lines.multi_view_lines import (LineStageOptions, PointAdjustment,  # noqa: E402
                                                   add_project_lines, lines_of_tracks, match_arcs,
@@ -493,7 +511,7 @@ def stage_losses(project, truths: list[ViewTruth], options: LineStageOptions = L
     images = [read_image(project.image_path(int(k))) for k in placed]
     R, t = rec.rotations()[placed], rec.translations()[placed]
     t0 = time.perf_counter()
-    found = match_arcs(images, cameras, R, t, options, pairs_to_match(len(placed)))
+    found = match_arcs(images, cameras, R, t, options, pairs_to_match(len(placed)).keys)
     t1 = time.perf_counter()
     result = lines_of_tracks(found, cameras, R, t, options)
     t2 = time.perf_counter()
@@ -595,20 +613,14 @@ def stages_report(name: str, cache: Path | None = None, options: LineStageOption
 
 
 def _board_final(project, lines, truths: list[ViewTruth]) -> int:
-    """The board lines reconstructed to the issue's bounds: a kept line is board line g when most of its
-    observations' edge pixels lie on g; g counts when its directions are within 1 deg of every other counted
+    """The board lines reconstructed to the issue's bounds: a kept line is board line g when, in most of its
+    views, most of its measured edge pixels (``lines.measured``, posed-view indices as ``truths``) lie on g; g counts when its directions are within 1 deg of every other counted
     parallel line's and within 1 deg of 90 deg of every crossing one's (greedy: the line worst off dropped first)."""
-    placed = np.flatnonzero(project.reconstruction.pose_valid)
-    position = {int(k): p for p, k in enumerate(placed)}
     names = {}
-    for tid in np.unique(lines.tracks.obs[:, 0]).astype(int) if len(lines) else []:
-        rows = lines.tracks.obs[lines.tracks.obs[:, 0] == tid]
-        labels = []
-        for r in rows:
-            p = position[int(r[1])]
-            ends = r[2:].reshape(2, 2)
-            labels.append(_majority(truths[p].label(ends)))
-        lab = _majority(np.array(labels))
+    for tid in range(len(lines)):
+        m = lines.measured[lines.measured[:, 0] == tid]
+        labels = [_majority(truths[int(v)].label(m[m[:, 1] == v, 2:])) for v in np.unique(m[:, 1])]
+        lab = _majority(np.array(labels, np.int64))
         if lab >= 0:
             names[tid] = lab
     dirs = {tid: lines.segments[tid, 3:] - lines.segments[tid, :3] for tid in names}
