@@ -373,12 +373,23 @@ class EditingFeatures:
         if project is None:
             return
 
-        def apply(matches):
+        def apply(found):
+            new, what, detected, n = self.project, "points", [], 0
+            for k, vf in zip((i, j), found.detected):   # the fields the matches were found inside: shown and kept
+                if vf is not None and new.images[k].view_field is None:
+                    new, what = edits.with_view_field(new, k, vf), "all"
+                    detected.append(k)
+            fields = ("image " if len(detected) == 1 else "images ") + " and ".join(map(str, detected))
             message = "Auto-match found no matches"
-            if len(matches):
-                new, ids = edits.add_matches(self.project, i, j, matches)
-                self._push(new, "points", f"Auto-match {len(ids)} points between images {i} and {j}")
-                message = f"Added {len(ids)} automatic matches"
+            if len(found.xy):
+                new, ids = edits.add_matches(new, i, j, found.xy)
+                n = len(ids)
+                message = f"Added {n} automatic matches"
+            if detected:
+                message += f", inside the view field detected for {fields} (View field tab)"
+            if new is not self.project:
+                self._push(new, what, f"Auto-match {n} points between images {i} and {j}"
+                           + (f", with the view field of {fields}" if detected else ""))
             self.window.statusBar().showMessage(message, 8000)
             if self.pair_view.pair == (i, j):
                 self.pair_view.show_result(message)

@@ -343,23 +343,45 @@ def _whole_image_field(img: np.ndarray) -> ViewField:
     return ViewField.circle((w - 1) / 2.0, (h - 1) / 2.0, 0.5 * float(np.hypot(w, h)))
 
 
+@dataclass(frozen=True)
+class AutoMatch:
+    """What :func:`automatch` found: ``xy`` (N, 4) tentative matches ``[xi, yi, xj, yj]`` px, best score first, and
+    ``detected``: the view fields detected for the images that had none (None for an image that had one, or where
+    no boundary was found and the whole image was searched)."""
+
+    xy: np.ndarray
+    detected: tuple[ViewField | None, ViewField | None]
+
+
 def automatch(path_i, path_j, view_field_i: ViewField | None, view_field_j: ViewField | None, *,
-              reporter) -> np.ndarray:
-    """Tentative matches (N, 4) [xi, yi, xj, yj] between two image files (SIFT with the measured
-    STRONG_FEATURES of :mod:`core.features.guided`, docs/matching.md, inside the view fields; the whole
-    image where a view field is not known yet), best score first."""
+              reporter) -> AutoMatch:
+    """Tentative matches between two image files (SIFT with the measured STRONG_FEATURES of
+    :mod:`core.features.guided`, docs/matching.md) inside the view fields. An image without a view field gets
+    one detected here (:func:`core.viewfield.detect_view_field`), so no match lands in the dark outside the lens's
+    circle; the whole image only where no boundary is found."""
+    from core.errors import EstimationError
     from core.features.guided import STRONG_FEATURES
     from core.features.points import match_images
+    from core.viewfield import detect_view_field
 
     reporter.update(0.05, "auto-match: reading images")
-    img_i, img_j = _read_image(path_i), _read_image(path_j)
+    images = (_read_image(path_i), _read_image(path_j))
     reporter.check_cancelled()
+    detected, fields = [None, None], []
+    for k, (img, given) in enumerate(zip(images, (view_field_i, view_field_j))):
+        if given is None:
+            reporter.update(0.1, f"auto-match: detecting the view field of image {'ij'[k]}")
+            try:
+                detected[k] = detect_view_field(img).view_field
+            except EstimationError:
+                pass
+            reporter.check_cancelled()
+        fields.append(given or detected[k] or _whole_image_field(img))
     reporter.update(0.2, "auto-match: detecting and matching SIFT points")
-    matches = match_images(img_i, img_j, view_field_i or _whole_image_field(img_i),
-                           view_field_j or _whole_image_field(img_j), STRONG_FEATURES)
+    matches = match_images(images[0], images[1], fields[0], fields[1], STRONG_FEATURES)
     reporter.check_cancelled()
     reporter.update(1.0, f"auto-match: {len(matches.xy)} matches")
-    return matches.xy
+    return AutoMatch(matches.xy, (detected[0], detected[1]))
 
 
 def pair_poses(project: Project, i: int, j: int) -> tuple[Rigid3, Rigid3] | None:
