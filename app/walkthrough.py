@@ -301,11 +301,12 @@ def _model_change(prev: Camera | None, cam: Camera) -> str:
 
 
 def describe(step: TwoViewStep, before: TwoViewContext, after: TwoViewContext, reason: str | None,
-             seconds: float, options: TwoViewOptions) -> StepResult:
-    """What row ``step`` shows: its words, model, parameters (± standard deviations where the core gives them),
-    the inlier flags it set, the residuals it classified by and its threshold (px), θ(r), warnings, time and the
-    row's verdict (the core's, :mod:`core.pipeline.two_view.judges`: the command line gives the same)."""
-    result = _describe(step, before, after, reason, seconds, options)
+             seconds: float, options: TwoViewOptions, pair: tuple[int, int]) -> StepResult:
+    """What row ``step`` of the images ``pair`` (the project's indices, as the pair view numbers them) shows: its
+    words, model, parameters (± standard deviations where the core gives them), the inlier flags it set, the
+    residuals it classified by and its threshold (px), θ(r), warnings, time and the row's verdict (the core's,
+    :mod:`core.pipeline.two_view.judges`: the command line gives the same)."""
+    result = _describe(step, before, after, reason, seconds, options, pair)
     verdict = after.verdicts.get(step.key) if reason is None else None
     if verdict is None or verdict is before.verdicts.get(step.key):
         return result
@@ -320,7 +321,7 @@ def failed_result(step: TwoViewStep, message: str, seconds: float, options: TwoV
 
 
 def _describe(step: TwoViewStep, before: TwoViewContext, after: TwoViewContext, reason: str | None,
-              seconds: float, options: TwoViewOptions) -> StepResult:
+              seconds: float, options: TwoViewOptions, pair: tuple[int, int]) -> StepResult:
     opts = {name: _get(options, name) for name in step.options if _get(options, name) is not None
             and isinstance(_get(options, name), (int, float))}
     base = dict(key=step.key, title=step.title, options=opts, seconds=float(seconds))
@@ -336,8 +337,8 @@ def _describe(step: TwoViewStep, before: TwoViewContext, after: TwoViewContext, 
                     if w not in before.warnings + (before.state.warnings if before.state is not None else ())]
     key = step.key
     if key == "view_field":
-        for k, (v, given) in enumerate(((after.view_field1, before.view_field1), (after.view_field2, before.view_field2))):
-            lines.append(f"image {k + 1}: centre ({v.center[0]:.1f}, {v.center[1]:.1f}), semi-axes {v.semi_axes[0]:.1f}"
+        for k, v, given in zip(pair, (after.view_field1, after.view_field2), (before.view_field1, before.view_field2)):
+            lines.append(f"image {k}: centre ({v.center[0]:.1f}, {v.center[1]:.1f}), semi-axes {v.semi_axes[0]:.1f}"
                          f" x {v.semi_axes[1]:.1f} px, {v.angle_deg:.1f}° ({'from the project' if given else 'detected'})")
         if after.view_field1 == after.view_field2 and before.view_field1 is None:
             lines.append("the two detected view fields agree: one view field for both images")
@@ -788,7 +789,7 @@ class Walkthrough:
                 return StepOutcome(replace(failed, pair=inp.pair), ctx)
             seconds = time.perf_counter() - t0
             reporter.check_cancelled()
-            result = describe(step, ctx, after, why, seconds, options)
+            result = describe(step, ctx, after, why, seconds, options, inp.pair)
             ids = prev_ids
             new = False
             if step.key == "matching":

@@ -104,6 +104,7 @@ class CorrespondenceTable(QTableView):
         self.horizontalHeader().setSectionResizeMode(QHeaderView.ResizeMode.Interactive)
         self.horizontalHeader().setDefaultSectionSize(self.fontMetrics().horizontalAdvance("00000.00") + 16)
         self.horizontalHeader().setMinimumSectionSize(self.fontMetrics().horizontalAdvance("residual px") + 16)
+        self.horizontalHeader().setStretchLastSection(True)   # the residual column takes the table's spare width
         self.setToolTip("Point tracks of the pair: select rows to select the points in both views")
         self._mirroring = False
         self.selectionModel().selectionChanged.connect(self._on_selection)
@@ -116,8 +117,13 @@ class CorrespondenceTable(QTableView):
         self.set_selection(keep)
 
     def set_residual_source(self, header: str, tooltip: str) -> None:
-        """Title and tooltip of the residual column: what its numbers are and their unit."""
+        """Title and tooltip of the residual column: what its numbers are and their unit. The column is made wide
+        enough for its whole title."""
         self.model_.set_residual_source(header, tooltip)
+        bar = self.horizontalHeader()
+        title = bar.fontMetrics().horizontalAdvance(self.model_.residual_header) + 24
+        if bar.sectionSize(CorrespondenceModel.RESIDUAL) < title:
+            bar.resizeSection(CorrespondenceModel.RESIDUAL, title)
 
     def selected_ids(self) -> set[int]:
         rows = {i.row() for i in self.selectionModel().selectedRows()}

@@ -3,10 +3,12 @@ fisheye190, ocamcalib_fisheye2 and the Kaidan mirror), each reproduced on a smal
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import cv2
 import numpy as np
 import pytest
-from dataclasses import replace
+from PySide6.QtCore import Qt
 
 from core.io.project import load_project, save_project
 from tests.gui.editing_helpers import open_window
@@ -61,3 +63,40 @@ def test_auto_match_before_any_view_field_matches_only_inside_the_lens_circle(qt
     w.undo_stack.undo()                                                  # one step: matches and fields
     assert len(doc.project.points) == 0
     assert all(im.view_field is None for im in doc.project.images)
+
+
+def test_the_view_field_row_names_the_images_of_the_pair_as_the_pair_view_does(qtbot, tmp_path):
+    """The walkthrough's header says "images 2–3" (the pair view's numbers) but its View field row said "image 1"
+    and "image 2" whatever the pair: a user comparing the fields with the View field tab looked at the wrong
+    images."""
+    import shutil
+
+    from tests.gui.walk_sample import WALK_DIR
+
+    folder = tmp_path / "walk"
+    shutil.copytree(WALK_DIR, folder)
+    w = open_window(qtbot, folder)
+    wt = w.walkthrough
+    w.editing.pair_view.set_pair(2, 3)
+    assert "images 2–3" in wt.panel.pair_label.text()
+    wt.panel.step_list.setCurrentRow(0)
+    qtbot.mouseClick(wt.panel.run_button, Qt.MouseButton.LeftButton)
+    qtbot.waitUntil(lambda: wt.running is None and not wt.plan and not w.jobs.busy, timeout=60000)
+    text = wt.panel.details.text()
+    assert "image 2: centre" in text and "image 3: centre" in text and "image 1: centre" not in text, text
+
+
+def test_the_residual_columns_title_is_shown_whole(qtbot, tmp_path):
+    """After the walkthrough the table's last column is titled "residual px (Calibration on the guided matches)";
+    it read "ration on the", cut at both ends, in a column of a tenth of the table's width."""
+    from tests.gui.editing_helpers import sample_copy
+
+    w = open_window(qtbot, sample_copy(tmp_path))
+    table = w.editing.table
+    title = "residual px (Calibration on the guided matches)"
+    table.set_residual_source(title, "the residual of that step's calibration")
+    qtbot.wait(50)
+    bar = table.horizontalHeader()
+    column = table.model().RESIDUAL
+    assert table.model().headerData(column, Qt.Orientation.Horizontal) == title
+    assert bar.sectionSize(column) >= bar.fontMetrics().horizontalAdvance(title) + 8
