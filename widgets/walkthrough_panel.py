@@ -76,10 +76,9 @@ class WalkthroughPanel(QWidget):
         self.family_combo.currentTextChanged.connect(self._on_family)
         self.pair_label = QLabel("")
         self.pair_label.setObjectName("walkthrough_pair")
-        top = QHBoxLayout()
+        top = QHBoxLayout()   # the camera's whole name ("paracatadioptric"); the pair and its matches below it
         top.addWidget(QLabel("Camera:"))
         top.addWidget(self.family_combo, 1)
-        top.addWidget(self.pair_label)
 
         self.step_list = QListWidget()
         self.step_list.setObjectName("walkthrough_steps")
@@ -141,6 +140,7 @@ class WalkthroughPanel(QWidget):
 
         layout = QVBoxLayout(self)
         layout.addLayout(top)
+        layout.addWidget(self.pair_label)
         layout.addWidget(self.step_list)
         layout.addWidget(self.options_box)
         layout.addLayout(buttons)

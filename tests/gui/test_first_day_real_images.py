@@ -100,3 +100,20 @@ def test_the_residual_columns_title_is_shown_whole(qtbot, tmp_path):
     column = table.model().RESIDUAL
     assert table.model().headerData(column, Qt.Orientation.Horizontal) == title
     assert bar.sectionSize(column) >= bar.fontMetrics().horizontalAdvance(title) + 8
+
+
+def test_the_walkthroughs_camera_chooser_shows_the_whole_family_name(qtbot, tmp_path):
+    """On the Kaidan mirror pair the chooser beside "images 0–1, 754 matches" read "paracatadiop": the pair's text
+    took the row's width from the camera's name."""
+    from tests.gui.editing_helpers import sample_copy
+
+    w = open_window(qtbot, sample_copy(tmp_path), size=(1400, 900))
+    panel = w.walkthrough.panel
+    panel.family_combo.setCurrentText("paracatadioptric")      # as a user picks it
+    panel.set_pair_text("images 0–1, 754 matches")
+    w.resizeDocks([w.walkthrough.dock], [310], Qt.Orientation.Horizontal)   # the dock's width in the app at 1600 px
+    qtbot.wait(50)
+    combo, label = panel.family_combo, panel.pair_label
+    assert combo.currentText() == "paracatadioptric"
+    assert combo.width() >= combo.fontMetrics().horizontalAdvance("paracatadioptric") + 20
+    assert label.width() >= label.fontMetrics().horizontalAdvance(label.text())
