@@ -1,6 +1,7 @@
 """The camera family a new project starts on, from its images (:func:`core.viewfield.inner.family_evidence`).
 
-File > New project runs :func:`project_family_evidence` as a job; its result sets the walkthrough's camera
+File > New project and opening a project whose family is unknown (:func:`family_unknown`) run
+:func:`project_family_evidence` as a job; its result sets the walkthrough's camera
 family (the combo box), which the user can still change: an annulus about the camera's dark reflection starts
 the walkthrough on the para-catadioptric mirror (the hierarchy's mirror with the fewest parameters, Mičušík–
 Pajdla §4.1.1), anything else on the fish-eye.
@@ -47,6 +48,12 @@ def _evidence(project, reporter):
         outer = detect_view_field(images[0]).view_field
     reporter.check_cancelled()
     return family_evidence(images, outer)
+
+
+def family_unknown(project) -> bool:
+    """Nothing in ``project`` says its camera family: a single lens (no rig) of camera type "auto" whose walkthrough
+    never ran. Such a project is started on its images' evidence when created and again whenever it is opened."""
+    return project.rig is None and project.camera_type == "auto" and not project.walkthrough_camera
 
 
 def start_family_evidence(window) -> None:

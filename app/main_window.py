@@ -22,6 +22,7 @@ from PySide6.QtWidgets import (QApplication, QDockWidget, QFileDialog, QHBoxLayo
 from app.actions_edit import install_editing
 from app.actions_file import install_file_actions
 from app.export_actions import install_export_actions
+from app.family_default import family_unknown, start_family_evidence
 from app.view_tab import install_view_tab
 from app.walkthrough_dock import install_walkthrough
 from app.document import Document
@@ -473,6 +474,8 @@ class MainWindow(QMainWindow):
             return False
         self.document.replace(project)
         self.statusBar().showMessage(f"Opened {folder}", 5000)
+        if family_unknown(project):      # the family the images show, as File > New project found it
+            start_family_evidence(self)
         return True
 
     def open_project_dialog(self) -> None:

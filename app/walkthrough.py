@@ -628,6 +628,9 @@ class Walkthrough:
         self.input: PairInput | None = None
         self.from_images: bool | None = None      # the pair's matches are found in its images (set by set_input)
         self.sigma_given = options is not None
+        # the input the stale flags were right for before the project last changed under them, with those flags
+        # (and from_images, options): an undo or a switch back to it makes them right again (None once a step ran)
+        self._synced: tuple[PairInput, list[bool], bool | None, TwoViewOptions] | None = None
 
     def __len__(self) -> int:
         return len(self.specs)
@@ -645,6 +648,7 @@ class Walkthrough:
         if family not in CAMERAS:
             raise WalkthroughError(f"unknown camera family {family!r}; choose one of {', '.join(CAMERAS)}")
         old = {s.key: (o, stl) for s, o, stl in zip(self.specs, self.outcomes, self.stale)}
+        self._synced = None
         self.family, self.specs = family, steps_for(family, STAGES)
         self.outcomes, self.stale = [None] * len(self.specs), [False] * len(self.specs)
         for k, s in enumerate(self.specs):
@@ -722,6 +726,7 @@ class Walkthrough:
             if is_dataclass(a) and is_dataclass(b) and type(a) is type(b):
                 changed |= {f"{name}.{f.name}" for f in fields(a) if getattr(a, f.name) != getattr(b, f.name)}
         self.options = options
+        self._synced = None
         for k, s in enumerate(self.specs):
             if any(o in changed for o in s.options):
                 self.invalidate_from(k)
@@ -732,8 +737,14 @@ class Walkthrough:
 
     def set_input(self, inp: PairInput) -> None:
         """New project data: a changed view field invalidates from the first step, changed matches from the
-        matching step, other images from the multi-view step."""
+        matching step, other images from the multi-view step. Back on the input of the last run (an undo, the
+        pair shown again), the steps are as fresh as they were then."""
         old, self.input = self.input, inp
+        if self._synced is not None and inp.same_as(self._synced[0]):
+            _, stale, self.from_images, self.options = self._synced
+            self.stale, self._synced = list(stale), None
+            return
+        synced = (old, list(self.stale), self.from_images, self.options)
         if self.from_images is None or (old is not None and old.pair != inp.pair):
             # a pair without matches of its own is matched in its images (then with that default pixel noise)
             self.from_images = len(inp.matches) < MIN_MATCHES
@@ -742,12 +753,16 @@ class Walkthrough:
         if old is None or inp.same_as(old):
             return
         if old.pair != inp.pair or old.view_fields != inp.view_fields or old.fov_deg != inp.fov_deg:
-            self.invalidate_from(0)
+            first = 0
         elif np.array_equal(old.track_ids, inp.track_ids) and np.array_equal(old.matches, inp.matches):
-            if "multi_view" in [s.key for s in self.specs]:
-                self.invalidate_from(self.index("multi_view"))
+            first = self.index("multi_view") if "multi_view" in [s.key for s in self.specs] else len(self)
         elif not self._own_matches(old, inp):
-            self.invalidate_from(self.index("matching"))
+            first = self.index("matching")
+        else:
+            return
+        if self._synced is None:
+            self._synced = synced
+        self.invalidate_from(first)
 
     def _own_matches(self, old: PairInput, inp: PairInput) -> bool:
         """The change is the walkthrough's own: the matches it found and added (the context holds them)."""
@@ -813,6 +828,7 @@ class Walkthrough:
         """Store the outcome of step k; every later step that ran becomes stale."""
         self.outcomes[k] = outcome
         self.stale[k] = False
+        self._synced = None
         self.invalidate_from(k + 1)
 
     def latest(self) -> StepOutcome | None:

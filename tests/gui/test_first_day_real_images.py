@@ -117,3 +117,44 @@ def test_the_walkthroughs_camera_chooser_shows_the_whole_family_name(qtbot, tmp_
     assert combo.currentText() == "paracatadioptric"
     assert combo.width() >= combo.fontMetrics().horizontalAdvance("paracatadioptric") + 20
     assert label.width() >= label.fontMetrics().horizontalAdvance(label.text())
+
+
+def test_undoing_an_edit_gives_back_the_walkthroughs_results(qtbot, tmp_path):
+    """A point dragged by mistake in the pair view and put back with Ctrl+Z left every step "stale": on the
+    fisheye2 project that was minutes of Run all to redo for a project just as it was. Now the steps are as fresh
+    as before the edit, and the next step runs without rerunning them."""
+    from tests.gui.editing_helpers import drag, sample_copy
+
+    w = open_window(qtbot, sample_copy(tmp_path))
+    wt, pv = w.walkthrough, w.editing.pair_view
+    w.editing.tabs.setCurrentWidget(pv)
+    wt.panel.step_list.setCurrentRow(1)                                  # View field and Matching
+    qtbot.mouseClick(wt.panel.run_button, Qt.MouseButton.LeftButton)
+    qtbot.waitUntil(lambda: wt.running is None and not wt.plan and not w.jobs.busy, timeout=60000)
+    assert wt.statuses()[:2] == ["done", "done"]
+    start = w.project.points.observation(7, 0)
+    drag(qtbot, pv.views[0], start, start + np.array([25.0, -15.0]))
+    assert wt.statuses()[:2] == ["done", "stale"]                        # the matches changed: Matching is stale
+    w.undo_stack.undo()
+    assert wt.statuses()[:2] == ["done", "done"]
+    assert wt.walk.plan_to(2) == [2]                                     # the next step alone, on the same matches
+
+
+def test_a_reopened_mirror_project_starts_the_walkthrough_on_the_mirror(qtbot, tmp_path):
+    """File > New project on the Kaidan mirror pair chose "paracatadioptric" from the camera's dark reflection; the
+    project closed before any step ran and opened again started on "fisheye", and Run all calibrated the mirror as
+    a fish-eye. Opening a project whose family nothing records now looks at its images as New project does."""
+    folder = tmp_path / "mirror"
+    _half_size_sample(folder)
+    project = load_project(folder)
+    vf = project.images[0].view_field
+    for k in range(2):                                     # the camera's dark reflection in the mirror's centre
+        img = cv2.imread(str(project.image_path(k)))
+        cv2.circle(img, (round(vf.center[0]), round(vf.center[1])), round(0.3 * vf.semi_axes[0]), (8, 8, 8), -1)
+        cv2.imwrite(str(project.image_path(k)), img)
+    save_project(replace(project, camera_type="auto"), folder)
+    w = open_window(qtbot)
+    assert w.open_project(folder)
+    qtbot.waitUntil(lambda: w.walkthrough.walk.family == "paracatadioptric", timeout=30000)
+    assert w.walkthrough.panel.family_combo.currentText() == "paracatadioptric"
+    assert "Camera family paracatadioptric" in w.statusBar().currentMessage()
