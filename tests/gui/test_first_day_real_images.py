@@ -138,6 +138,10 @@ def test_undoing_an_edit_gives_back_the_walkthroughs_results(qtbot, tmp_path):
     w.undo_stack.undo()
     assert wt.statuses()[:2] == ["done", "done"]
     assert wt.walk.plan_to(2) == [2]                                     # the next step alone, on the same matches
+    pv.set_pair(1, 0)                                                    # another pair shown, then this one again
+    assert wt.statuses()[:2] == ["stale", "stale"]
+    pv.set_pair(0, 1)
+    assert wt.statuses()[:2] == ["done", "done"]
 
 
 def test_a_reopened_mirror_project_starts_the_walkthrough_on_the_mirror(qtbot, tmp_path):
