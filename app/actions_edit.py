@@ -396,7 +396,7 @@ class EditingFeatures:
 
         self.window.jobs.start(edits.automatch, project.image_path(i), project.image_path(j),
                                project.images[i].view_field, project.images[j].view_field,
-                               name="Auto-match", on_result=apply)
+                               detect_missing=project.rig is None, name="Auto-match", on_result=apply)
 
     def automatch_lines(self, i: int, j: int) -> None:
         """Auto-match the lines of images i, j (:func:`app.edits.automatch_lines`) as a job: with the project's

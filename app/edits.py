@@ -354,11 +354,12 @@ class AutoMatch:
 
 
 def automatch(path_i, path_j, view_field_i: ViewField | None, view_field_j: ViewField | None, *,
-              reporter) -> AutoMatch:
+              detect_missing: bool = True, reporter) -> AutoMatch:
     """Tentative matches between two image files (SIFT with the measured STRONG_FEATURES of
-    :mod:`core.features.guided`, docs/matching.md) inside the view fields. An image without a view field gets
-    one detected here (:func:`core.viewfield.detect_view_field`), so no match lands in the dark outside the lens's
-    circle; the whole image only where no boundary is found."""
+    :mod:`core.features.guided`, docs/matching.md) inside the view fields. With ``detect_missing`` (one lens per
+    image: not a rig's frames, whose lenses share a file) an image without a view field gets one detected here
+    (:func:`core.viewfield.detect_view_field`), so no match lands in the dark outside the lens's circle; the
+    whole image where none is known or found."""
     from core.errors import EstimationError
     from core.features.guided import STRONG_FEATURES
     from core.features.points import match_images
@@ -369,7 +370,7 @@ def automatch(path_i, path_j, view_field_i: ViewField | None, view_field_j: View
     reporter.check_cancelled()
     detected, fields = [None, None], []
     for k, (img, given) in enumerate(zip(images, (view_field_i, view_field_j))):
-        if given is None:
+        if given is None and detect_missing:
             reporter.update(0.1, f"auto-match: detecting the view field of image {'ij'[k]}")
             try:
                 detected[k] = detect_view_field(img).view_field
