@@ -385,6 +385,10 @@ class PairView(QWidget):
             view.set_selection(self.selected_points, self.selected_lines)
         for side, view in enumerate(self.views):
             view.set_pending(np.array(self.pending[side]).reshape(-1, 2))
+            # what a press selects: nothing in line mode (every click an end point), nothing in the view a point
+            # waits for its match in (the click is the match, also among the markers of a densely matched image)
+            waits = self.mode == "points" and bool(self.pending[1 - side])
+            view.pressable = () if self.mode == "lines" or waits else ("point", "line")
         if self.table is not None and table:
             pair = self.pair
             names = ("i", "j") if pair is None else (str(pair[0]), str(pair[1]))
@@ -408,13 +412,11 @@ class PairView(QWidget):
     # ---- modes, filter, selection ------------------------------------------------------------------
     def set_mode(self, mode: str) -> None:
         """Select, add points or add lines; in line mode every click places an end point, also on or near a
-        marker (markers are moved in select mode)."""
+        marker (markers are moved in select mode), and so does the click of a point's match in points mode."""
         if mode not in MODES:
             raise ValueError(f"unknown mode {mode!r}; choose one of {MODES}")
         self.mode = mode
         self.mode_actions[mode].setChecked(True)
-        for view in self.views:
-            view.pressable = () if mode == "lines" else ("point", "line")
         self.clear_pending()
 
     def set_filter(self, name: str) -> None:

@@ -162,3 +162,26 @@ def test_a_reopened_mirror_project_starts_the_walkthrough_on_the_mirror(qtbot, t
     qtbot.waitUntil(lambda: w.walkthrough.walk.family == "paracatadioptric", timeout=30000)
     assert w.walkthrough.panel.family_combo.currentText() == "paracatadioptric"
     assert "Camera family paracatadioptric" in w.statusBar().currentMessage()
+
+
+def test_the_match_of_a_clicked_point_can_be_placed_among_dense_markers(qtbot, tmp_path):
+    """On the reconstructed fisheye2 project (1492 tracks) a point clicked in the left image could not get its match
+    in the right one: nearly every click there landed within a marker's reach and selected that marker instead.
+    While a point waits for its match, the click in the other view is the match."""
+    from tests.gui.editing_helpers import click, empty_spot, sample_copy
+
+    w = open_window(qtbot, sample_copy(tmp_path))
+    pv, doc = w.editing.pair_view, w.document
+    w.editing.tabs.setCurrentWidget(pv)
+    qtbot.wait(20)
+    pv.mode_actions["points"].trigger()
+    left, right = pv.views
+    n = doc.project.points.n_tracks
+    click(qtbot, left, *empty_spot(left, doc.project, 0, (300, 700)))
+    near = doc.project.points.observation(7, 1) + 3.0 / right.zoom        # 3 screen px off an existing marker
+    at = click(qtbot, right, *near)
+    assert doc.project.points.n_tracks == n + 1 and 7 not in pv.selected_points
+    tid = int(doc.project.points.track_ids.max())
+    np.testing.assert_allclose(doc.project.points.observation(tid, 1), at, atol=1.0 / right.zoom)
+    click(qtbot, right, *doc.project.points.observation(7, 1))            # nothing waits: a press selects again
+    assert pv.selected_points == {7} and doc.project.points.n_tracks == n + 1
