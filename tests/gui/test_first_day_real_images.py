@@ -3,6 +3,7 @@ fisheye190, ocamcalib_fisheye2 and the Kaidan mirror), each reproduced on a smal
 
 from __future__ import annotations
 
+import shutil
 from dataclasses import replace
 
 import cv2
@@ -11,8 +12,9 @@ import pytest
 from PySide6.QtCore import Qt
 
 from core.io.project import load_project, save_project
-from tests.gui.editing_helpers import open_window
+from tests.gui.editing_helpers import click, drag, empty_spot, open_window, sample_copy
 from tests.gui.test_pair_editing import _half_size_sample
+from tests.gui.walk_sample import WALK_DIR
 
 pytestmark = pytest.mark.gui
 
@@ -69,10 +71,6 @@ def test_the_view_field_row_names_the_images_of_the_pair_as_the_pair_view_does(q
     """The walkthrough's header says "images 2–3" (the pair view's numbers) but its View field row said "image 1"
     and "image 2" whatever the pair: a user comparing the fields with the View field tab looked at the wrong
     images."""
-    import shutil
-
-    from tests.gui.walk_sample import WALK_DIR
-
     folder = tmp_path / "walk"
     shutil.copytree(WALK_DIR, folder)
     w = open_window(qtbot, folder)
@@ -89,8 +87,6 @@ def test_the_view_field_row_names_the_images_of_the_pair_as_the_pair_view_does(q
 def test_the_residual_columns_title_is_shown_whole(qtbot, tmp_path):
     """After the walkthrough the table's last column is titled "residual px (Calibration on the guided matches)";
     it read "ration on the", cut at both ends, in a column of a tenth of the table's width."""
-    from tests.gui.editing_helpers import sample_copy
-
     w = open_window(qtbot, sample_copy(tmp_path))
     table = w.editing.table
     title = "residual px (Calibration on the guided matches)"
@@ -105,8 +101,6 @@ def test_the_residual_columns_title_is_shown_whole(qtbot, tmp_path):
 def test_the_walkthroughs_camera_chooser_shows_the_whole_family_name(qtbot, tmp_path):
     """On the Kaidan mirror pair the chooser beside "images 0–1, 754 matches" read "paracatadiop": the pair's text
     took the row's width from the camera's name."""
-    from tests.gui.editing_helpers import sample_copy
-
     w = open_window(qtbot, sample_copy(tmp_path), size=(1400, 900))
     panel = w.walkthrough.panel
     panel.family_combo.setCurrentText("paracatadioptric")      # as a user picks it
@@ -123,8 +117,6 @@ def test_undoing_an_edit_gives_back_the_walkthroughs_results(qtbot, tmp_path):
     """A point dragged by mistake in the pair view and put back with Ctrl+Z left every step "stale": on the
     fisheye2 project that was minutes of Run all to redo for a project just as it was. Now the steps are as fresh
     as before the edit, and the next step runs without rerunning them."""
-    from tests.gui.editing_helpers import drag, sample_copy
-
     w = open_window(qtbot, sample_copy(tmp_path))
     wt, pv = w.walkthrough, w.editing.pair_view
     w.editing.tabs.setCurrentWidget(pv)
@@ -168,8 +160,6 @@ def test_the_match_of_a_clicked_point_can_be_placed_among_dense_markers(qtbot, t
     """On the reconstructed fisheye2 project (1492 tracks) a point clicked in the left image could not get its match
     in the right one: nearly every click there landed within a marker's reach and selected that marker instead.
     While a point waits for its match, the click in the other view is the match."""
-    from tests.gui.editing_helpers import click, empty_spot, sample_copy
-
     w = open_window(qtbot, sample_copy(tmp_path))
     pv, doc = w.editing.pair_view, w.document
     w.editing.tabs.setCurrentWidget(pv)
