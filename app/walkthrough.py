@@ -301,11 +301,12 @@ def _model_change(prev: Camera | None, cam: Camera) -> str:
 
 
 def describe(step: TwoViewStep, before: TwoViewContext, after: TwoViewContext, reason: str | None,
-             seconds: float, options: TwoViewOptions) -> StepResult:
-    """What row ``step`` shows: its words, model, parameters (± standard deviations where the core gives them),
-    the inlier flags it set, the residuals it classified by and its threshold (px), θ(r), warnings, time and the
-    row's verdict (the core's, :mod:`core.pipeline.two_view.judges`: the command line gives the same)."""
-    result = _describe(step, before, after, reason, seconds, options)
+             seconds: float, options: TwoViewOptions, pair: tuple[int, int]) -> StepResult:
+    """What row ``step`` of the images ``pair`` (the project's indices, as the pair view numbers them) shows: its
+    words, model, parameters (± standard deviations where the core gives them), the inlier flags it set, the
+    residuals it classified by and its threshold (px), θ(r), warnings, time and the row's verdict (the core's,
+    :mod:`core.pipeline.two_view.judges`: the command line gives the same)."""
+    result = _describe(step, before, after, reason, seconds, options, pair)
     verdict = after.verdicts.get(step.key) if reason is None else None
     if verdict is None or verdict is before.verdicts.get(step.key):
         return result
@@ -320,7 +321,7 @@ def failed_result(step: TwoViewStep, message: str, seconds: float, options: TwoV
 
 
 def _describe(step: TwoViewStep, before: TwoViewContext, after: TwoViewContext, reason: str | None,
-              seconds: float, options: TwoViewOptions) -> StepResult:
+              seconds: float, options: TwoViewOptions, pair: tuple[int, int]) -> StepResult:
     opts = {name: _get(options, name) for name in step.options if _get(options, name) is not None
             and isinstance(_get(options, name), (int, float))}
     base = dict(key=step.key, title=step.title, options=opts, seconds=float(seconds))
@@ -336,8 +337,8 @@ def _describe(step: TwoViewStep, before: TwoViewContext, after: TwoViewContext, 
                     if w not in before.warnings + (before.state.warnings if before.state is not None else ())]
     key = step.key
     if key == "view_field":
-        for k, (v, given) in enumerate(((after.view_field1, before.view_field1), (after.view_field2, before.view_field2))):
-            lines.append(f"image {k + 1}: centre ({v.center[0]:.1f}, {v.center[1]:.1f}), semi-axes {v.semi_axes[0]:.1f}"
+        for k, v, given in zip(pair, (after.view_field1, after.view_field2), (before.view_field1, before.view_field2)):
+            lines.append(f"image {k}: centre ({v.center[0]:.1f}, {v.center[1]:.1f}), semi-axes {v.semi_axes[0]:.1f}"
                          f" x {v.semi_axes[1]:.1f} px, {v.angle_deg:.1f}° ({'from the project' if given else 'detected'})")
         if after.view_field1 == after.view_field2 and before.view_field1 is None:
             lines.append("the two detected view fields agree: one view field for both images")
@@ -627,6 +628,9 @@ class Walkthrough:
         self.input: PairInput | None = None
         self.from_images: bool | None = None      # the pair's matches are found in its images (set by set_input)
         self.sigma_given = options is not None
+        # the input the stale flags were right for before the project last changed under them, with those flags
+        # (and from_images, options): an undo or a switch back to it makes them right again (None once a step ran)
+        self._synced: tuple[PairInput, list[bool], bool | None, TwoViewOptions] | None = None
 
     def __len__(self) -> int:
         return len(self.specs)
@@ -644,6 +648,7 @@ class Walkthrough:
         if family not in CAMERAS:
             raise WalkthroughError(f"unknown camera family {family!r}; choose one of {', '.join(CAMERAS)}")
         old = {s.key: (o, stl) for s, o, stl in zip(self.specs, self.outcomes, self.stale)}
+        self._synced = None
         self.family, self.specs = family, steps_for(family, STAGES)
         self.outcomes, self.stale = [None] * len(self.specs), [False] * len(self.specs)
         for k, s in enumerate(self.specs):
@@ -721,6 +726,7 @@ class Walkthrough:
             if is_dataclass(a) and is_dataclass(b) and type(a) is type(b):
                 changed |= {f"{name}.{f.name}" for f in fields(a) if getattr(a, f.name) != getattr(b, f.name)}
         self.options = options
+        self._synced = None
         for k, s in enumerate(self.specs):
             if any(o in changed for o in s.options):
                 self.invalidate_from(k)
@@ -731,8 +737,14 @@ class Walkthrough:
 
     def set_input(self, inp: PairInput) -> None:
         """New project data: a changed view field invalidates from the first step, changed matches from the
-        matching step, other images from the multi-view step."""
+        matching step, other images from the multi-view step. Back on the input of the last run (an undo, the
+        pair shown again), the steps are as fresh as they were then."""
         old, self.input = self.input, inp
+        if self._synced is not None and inp.same_as(self._synced[0]):
+            _, stale, self.from_images, self.options = self._synced
+            self.stale, self._synced = list(stale), None
+            return
+        synced = (old, list(self.stale), self.from_images, self.options)
         if self.from_images is None or (old is not None and old.pair != inp.pair):
             # a pair without matches of its own is matched in its images (then with that default pixel noise)
             self.from_images = len(inp.matches) < MIN_MATCHES
@@ -741,12 +753,16 @@ class Walkthrough:
         if old is None or inp.same_as(old):
             return
         if old.pair != inp.pair or old.view_fields != inp.view_fields or old.fov_deg != inp.fov_deg:
-            self.invalidate_from(0)
+            first = 0
         elif np.array_equal(old.track_ids, inp.track_ids) and np.array_equal(old.matches, inp.matches):
-            if "multi_view" in [s.key for s in self.specs]:
-                self.invalidate_from(self.index("multi_view"))
+            first = self.index("multi_view") if "multi_view" in [s.key for s in self.specs] else len(self)
         elif not self._own_matches(old, inp):
-            self.invalidate_from(self.index("matching"))
+            first = self.index("matching")
+        else:
+            return
+        if self._synced is None:
+            self._synced = synced
+        self.invalidate_from(first)
 
     def _own_matches(self, old: PairInput, inp: PairInput) -> bool:
         """The change is the walkthrough's own: the matches it found and added (the context holds them)."""
@@ -788,7 +804,7 @@ class Walkthrough:
                 return StepOutcome(replace(failed, pair=inp.pair), ctx)
             seconds = time.perf_counter() - t0
             reporter.check_cancelled()
-            result = describe(step, ctx, after, why, seconds, options)
+            result = describe(step, ctx, after, why, seconds, options, inp.pair)
             ids = prev_ids
             new = False
             if step.key == "matching":
@@ -812,6 +828,7 @@ class Walkthrough:
         """Store the outcome of step k; every later step that ran becomes stale."""
         self.outcomes[k] = outcome
         self.stale[k] = False
+        self._synced = None
         self.invalidate_from(k + 1)
 
     def latest(self) -> StepOutcome | None:
