@@ -48,7 +48,7 @@ import numpy as np
 
 from core.cameras.base import Camera
 from core.cameras.line_images import segment_images
-from core.errors import InputError
+from core.errors import EstimationError, InputError
 from core.features.curved_segments import CurvedSegmentOptions, GreatCircleArcs, detect_great_circles
 from core.geometry.lines import plucker_from_planes
 from core.geometry.sphere_lines import line_moments_in_camera, pixel_distances
@@ -1084,7 +1084,6 @@ def add_project_lines(project, reporter: Reporter = NULL_REPORTER, options: Line
     from dataclasses import replace
     from datetime import datetime, timezone
 
-    from core.errors import EstimationError
     from core.scene.project import StepRecord
 
     stamp = datetime.now(timezone.utc).isoformat(timespec="seconds")

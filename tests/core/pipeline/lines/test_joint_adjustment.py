@@ -125,3 +125,16 @@ def test_the_lines_row_of_the_table_is_judged_by_the_stage_verdict():
     assert judge_lines(None, after, None) == Verdict("doubtful", ("the lines disagree",))
     failed = SimpleNamespace(lines=(None, {"lines3d": 0, "lines": {"lines3d": 0, "error": "no arcs"}}))
     assert judge_lines(None, failed, None) == Verdict("failed", ("the line stage failed: no arcs",))
+
+
+def test_points_seen_once_refuse_the_joint_adjustment_by_name(scene):
+    """Every point observed in one view only (e.g. a project whose point tracks were cut to singletons): the
+    joint adjustment is refused with the reason, and the project stays as it was (before, the reason's exception
+    was not imported and the app showed a NameError)."""
+    project = _project(scene)
+    obs = project.points.obs
+    first = np.unique(obs[:, 0], return_index=True)[1]          # one observation per track
+    single = replace(project, points=Tracks(obs[np.sort(first)]))
+    updated, result = adjust_with_points(single, _lines_of(scene, scene.camera), ADJUSTMENT)
+    assert updated is single and not result.joint["kept"]
+    assert "no reconstructed point is seen twice" in result.joint["reason"], result.joint["reason"]
