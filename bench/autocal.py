@@ -42,6 +42,7 @@ from core.cameras.registry import make_model  # noqa: E402
 from core.geometry import angle_between_rotations  # noqa: E402
 from core.pipeline.two_view.autocalibrate import TwoViewOptions, autocalibrate_images, autocalibrate_two_view  # noqa: E402
 from core.pipeline.two_view.degeneracy import MOTION_WARNING_PREFIXES  # noqa: E402
+from core.pipeline.two_view.steps import StepOptions  # noqa: E402
 from core.synthetic import box_room, make_two_view, write_matches_json  # noqa: E402
 from core.viewfield.precalibration import ViewField  # noqa: E402
 
@@ -88,6 +89,13 @@ MIRROR_CASES = [("hyperbolic", 0.6, 200.0, "sideways"), ("hyperbolic", 0.6, 230.
                 ("spherical", None, 230.0, "forward")]
 
 
+#: the synthetic cases' RANSAC bounded by its iteration counts alone (StepOptions.max_iterations,
+#: pep_max_iterations): the product's wall-clock limits (30 s, 20 s per RANSAC) cut the mirror rows' 9- and 15-point
+#: searches short on a loaded machine (measured 20-70 s wall for 3-7 s CPU at a load average of 24 on 2 cores), so
+#: the rows would depend on the load
+ITERATION_BOUND = StepOptions(time_limit_seconds=1e9, pep_time_limit_seconds=1e9)
+
+
 def synthetic_case(name: str, fov: float, outliers: float, seed: int, camera: str = "auto",
                    xi: float | None = None, motion: str = "general") -> dict:
     cam = mirror(name, fov, xi) if name in ("hyperbolic", "spherical") else lens(name, fov)
@@ -96,7 +104,7 @@ def synthetic_case(name: str, fov: float, outliers: float, seed: int, camera: st
                          n_inliers=int(round(1000 * (1 - outliers))), seed=seed)
     t0, c0 = time.perf_counter(), time.process_time()
     res = autocalibrate_two_view(data.matches, (1280, 1024), VF, fov_deg=fov, camera=camera, seed=0,
-                                 options=TwoViewOptions(sigma_px=0.5))
+                                 options=TwoViewOptions(sigma_px=0.5, steps=ITERATION_BOUND))
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     r = np.linspace(0.0, 0.95 * R_MAX, 200)
     th_err = np.degrees(np.abs(res.camera.theta_of_r(r) - cam.theta_of_r(r)))

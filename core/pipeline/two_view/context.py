@@ -76,8 +76,8 @@ class TwoViewOptions:
 
     sigma_px: assumed pixel noise of the matches (px); seed; steps: per-step options of the hierarchy (their seed
     is replaced by ``seed``); bundle: run the two-view bundle adjustment; min_parallax_deg: triangulation;
-    polynomial: for fish-eyes choose the lens model among the ladder of :mod:`core.pipeline.two_view.lens_choice`
-    (BIC); bundle_passes: most adjustment / re-triangulation rounds. From two images only: features (the
+    polynomial: for fish-eyes and mirrors choose the lens model among the family's ladder of
+    :mod:`core.pipeline.two_view.lens_choice` (BIC); bundle_passes: most adjustment / re-triangulation rounds. From two images only: features (the
     matcher's :class:`core.features.points.FeatureOptions`, None: its measured STRONG_FEATURES), guided (match
     again along the epipolar curves of the first calibration and calibrate once more), refine (sub-pixel
     refinement of the matches, None: off). After the two views (the walkthrough): noncentral (the mirror and

@@ -20,9 +20,10 @@ The hierarchy of each family (§4.2.2; :mod:`core.pipeline.two_view.steps`):
   the family with the lowest GRIC (:mod:`core.pipeline.two_view.family_choice`; a hyperbolic result only when the
   data prefer it to the parabola); a family whose steps fail is left out (its error becomes a warning).
 
-Then (§4.3) the triangulation of the inliers, for a fish-eye the lens-model choice by BIC
-(:mod:`core.pipeline.two_view.lens_choice`) and the influence check (:mod:`core.pipeline.two_view.influence`), for a
-mirror (or when the choice fails) bundle-adjustment passes, and the statistics of the result. From two images
+Then (§4.3) the triangulation of the inliers, the lens-model choice by BIC of the family's ladder (fish-eyes,
+and mirrors: the parabola, the unified model at the nominal field of view and free;
+:mod:`core.pipeline.two_view.lens_choice`) and the influence check (:mod:`core.pipeline.two_view.influence`),
+bundle-adjustment passes when the choice fails or is off, and the statistics of the result. From two images
 the view fields are detected first and the features matched; after the first calibration the matches are found
 again along its epipolar curves (guided matching, with sub-pixel refinement), the calibration rows run again on
 them and the second calibration is kept when it has more inliers. The noncentral refinement of mirrors (§5.3)
@@ -58,7 +59,7 @@ from core.pipeline.two_view.degeneracy import check_motion, coverage_warning, sm
 from core.pipeline.two_view.family_choice import admits, choose_by_gric, hyperbola_against_parabola, state_gric
 from core.pipeline.two_view import judges
 from core.pipeline.two_view.influence import INFLUENCE_LIMIT, theta_influence
-from core.pipeline.two_view.lens_choice import FISHEYE_LADDER, adjust_candidate, select_lens_model
+from core.pipeline.two_view.lens_choice import adjust_candidate, as_unified, fixed_of, ladder_for, select_lens_model
 from core.pipeline.two_view.noncentral import NoncentralStepOptions
 from core.pipeline.two_view.state import MIN_MATCHES, PipelineInputError, TwoViewState
 from core.pipeline.two_view.steps import theta_range_of
@@ -334,9 +335,14 @@ def _no_adjustment(ctx: TwoViewContext, options: TwoViewOptions) -> str | None:
     return None
 
 
+#: the camera families that have a lens-model ladder (:func:`core.pipeline.two_view.lens_choice.ladder_for`)
+LADDER_FAMILIES = ("fisheye",) + MIRRORS
+
+
 def _lens_choice_skip(ctx: TwoViewContext, options: TwoViewOptions) -> str | None:
-    if ctx.state.camera.model.family != "fisheye":
-        return f"the lens-model ladder is for fish-eyes; this camera is {ctx.state.camera.model.family}"
+    if ctx.state.camera.model.family not in LADDER_FAMILIES:
+        return (f"the lens-model ladders are for fish-eyes and mirrors ({', '.join(LADDER_FAMILIES)}); this camera "
+                f"is {ctx.state.camera.model.family}")
     if not options.polynomial:
         return "the lens-model choice is off (options.polynomial)"
     return _no_adjustment(ctx, options)
@@ -358,8 +364,23 @@ LADDER_RERUN_FRACTION = 0.02
 NOISE_FLOOR = 0.5
 
 
+#: the mirror ladder adjusts with the Cauchy loss at this many times the assumed noise: the few false matches the
+#: hierarchy's inliers keep near their epipolar curves (F1 0.989) dominate the squared loss's chi2 and there favour
+#: the free unified model (its RMS 0.295 px against 0.319 at the field of view, on a 200 deg mirror of xi = 0.6;
+#: on the true inliers alone 0.254 against 0.255, the one-parameter fit 0.03 deg from the truth)
+MIRROR_LOSS_SIGMAS = 1.0
+
+
+def ladder_loss_px(family: str, sigma_px: float) -> float | None:
+    """The Cauchy loss scale (px) of the ladder adjustments of ``family``: None (the squared loss) for a fish-eye,
+    MIRROR_LOSS_SIGMAS sigma_px for a mirror."""
+    return None if family == "fisheye" else MIRROR_LOSS_SIGMAS * sigma_px
+
+
 def _lens_choice(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter) -> TwoViewContext:
-    """The lens model chosen by BIC among the ladder of :mod:`core.pipeline.two_view.lens_choice`, each adjusted by
+    """The lens model chosen by BIC among the ladder of the family (:func:`core.pipeline.two_view.lens_choice.ladder_for`:
+    the fish-eye ladder, or the mirror models the camera choice allows, the unified one also at the nominal field of
+    view), each adjusted by
     maximum likelihood on the triangulated inliers of the hierarchy's estimate. Then all matches are
     re-classified with the chosen camera at k sigma, sigma the noise estimated by the adjustment (floored at
     NOISE_FLOOR of the assumed one: the assumed noise is an upper guess, e.g. 1 px for real matches that
@@ -371,10 +392,13 @@ def _lens_choice(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporte
     state, step_options = ctx.state, options.steps
     base = ctx.structure
     camera, R, t, mask, idx = base.camera, base.R, base.t, base.inlier_mask, base.point_match_index
+    ladder = ladder_for(ctx.camera, camera.model.family)
+    nominal = {"theta_max": state.theta_max}
+    loss = ladder_loss_px(camera.model.family, state.sigma_px)
     try:
         best, rec = select_lens_model(camera, R, t, base.points3d, state.matches[idx, :2], state.matches[idx, 2:],
-                                      state.view_field2, reporter=SubReporter(reporter, 0.0, 0.5),
-                                      theta_range=theta_range_of(state))
+                                      state.view_field2, ladder, SubReporter(reporter, 0.0, 0.5),
+                                      theta_range_of(state), loss, nominal)
         cam, R, t, points = best.camera, best.R, best.t, best.points
         termination, iterations = best.termination, best.iterations
         rerun = False
@@ -392,12 +416,13 @@ def _lens_choice(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporte
             if changed and not rerun:
                 rerun = True
                 best, rec = select_lens_model(cam, R, t, new_points, state.matches[new_idx, :2],
-                                              state.matches[new_idx, 2:], state.view_field2, reporter=span,
-                                              theta_range=theta_range_of(state))
+                                              state.matches[new_idx, 2:], state.view_field2, ladder, span,
+                                              theta_range_of(state), loss, nominal)
             else:
-                zero = dict((label, z) for label, _, z in FISHEYE_LADDER)[best.label]
+                zero = fixed_of(best.label)
                 best = adjust_candidate(best.label, cam, zero, R, t, new_points, state.matches[new_idx, :2],
-                                        state.matches[new_idx, 2:], state.view_field2, reporter=span)
+                                        state.matches[new_idx, 2:], state.view_field2, reporter=span,
+                                        loss_scale_px=loss)
             cam, R, t, points, idx, mask = best.camera, best.R, best.t, best.points, new_idx, new_mask
             termination, iterations = best.termination, iterations + best.iterations
     except EstimationError as exc:
@@ -421,11 +446,12 @@ def _influence(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter)
     removal alone would move theta(r) by more than INFLUENCE_LIMIT standard errors are not measurements
     of one scene point (false matches lying within the noise of their epipolar curves, which no residual
     gate can reject) and are dropped; the chosen model is adjusted again by maximum likelihood on the
-    rest, at most INFLUENCE_ROUNDS times."""
+    rest, at most INFLUENCE_ROUNDS times. A mirror chosen at the nominal field of view is returned as the unified
+    model of the same theta(r) (:func:`core.pipeline.two_view.lens_choice.as_unified`)."""
     t0 = time.perf_counter()
     state, est = ctx.state, ctx.estimate
     best, idx = est.candidate, est.point_match_index
-    zero = dict((label, z) for label, _, z in FISHEYE_LADDER)[best.label]
+    zero = fixed_of(best.label)
     mask = np.array(est.inlier_mask, bool)
     dropped, iterations = 0, 0
     try:
@@ -440,7 +466,8 @@ def _influence(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter)
             keep = ~bad
             try:
                 adjusted = adjust_candidate(best.label, best.camera, zero, best.R, best.t, best.points[keep],
-                                            m[keep, :2], m[keep, 2:], state.view_field2)
+                                            m[keep, :2], m[keep, 2:], state.view_field2,
+                                            loss_scale_px=ladder_loss_px(best.camera.model.family, state.sigma_px))
             except BundleError:
                 break
             mask[idx[bad]] = False
@@ -452,7 +479,7 @@ def _influence(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter)
                           + (f"lens model choice failed, the model is the hierarchy's: {exc}",))
     except ADJUSTMENT_ERRORS as exc:
         return _failed_adjustment(ctx.evolve(records=ctx.records[:-1]), exc)
-    cam = best.camera
+    cam = as_unified(best.camera)
     lens = dict(ctx.records[-1], label=best.label, model=cam.model.name, inliers=int(mask.sum()),
                 params=_params(cam), influence_rejected=int(dropped),
                 iterations=int(ctx.records[-1]["iterations"] + iterations))
@@ -481,8 +508,8 @@ def _bundle_skip(ctx: TwoViewContext, options: TwoViewOptions) -> str | None:
         return "the adjustment failed: the result is the hierarchy's estimate"
     if ctx.estimate is not ctx.structure:
         return "the lens-model choice adjusted the camera"
-    if ctx.state.camera.model.family == "fisheye" and options.polynomial and not ctx.lens_failed:
-        return "the lens-model choice adjusts a fish-eye"
+    if ctx.state.camera.model.family in LADDER_FAMILIES and options.polynomial and not ctx.lens_failed:
+        return f"the lens-model choice adjusts a {ctx.state.camera.model.family} camera"
     return _no_adjustment(ctx, options)
 
 
@@ -778,10 +805,10 @@ TWO_VIEW_STEPS: tuple[TwoViewStep, ...] = (
                 ("hierarchy", "failed", "family_evidence"), "calibration", judge=judges.judge_family_choice),
     TwoViewStep("triangulation", "Triangulation", _triangulation, ALL, ("min_parallax_deg",), ("state",),
                 "calibration", judge=judges.judge_triangulation),
-    TwoViewStep("lens_choice", "Lens model (bundle adjustment per model, BIC)", _lens_choice, ("auto", "fisheye"),
+    TwoViewStep("lens_choice", "Lens model (bundle adjustment per model, BIC)", _lens_choice, ALL,
                 ("polynomial", "bundle", "bundle_passes", "sigma_px", "steps.inlier_sigmas", "min_parallax_deg"),
                 ("state", "structure"), "calibration", _lens_choice_skip, judges.judge_adjustment),
-    TwoViewStep("influence", "Influence check", _influence, ("auto", "fisheye"), ("steps.min_inliers",),
+    TwoViewStep("influence", "Influence check", _influence, ALL, ("steps.min_inliers",),
                 ("state", "estimate"), "calibration",
                 lambda ctx, options: None if ctx.estimate is not None and ctx.estimate.candidate is not None
                 else "no lens-model choice to check", judges.judge_adjustment),

@@ -18,10 +18,20 @@ epipolar curves pass every gate, and their pull on the weakly determined theta(r
 is kept, with σ² = χ² / (n - d) of the richest model that converged (whatever the assumed noise) and k
 the number of free lens parameters. Nested models thus differ by a
 likelihood-ratio test at ln(n) per parameter (7.6 for 1000 observations, a 99.4 % chi-square(1) quantile).
+
+Mirrors have their own ladder (:func:`ladder_for`, :data:`MIRROR_LADDER`): the para-catadioptric mirror (a), the
+unified model at the nominal field of view (``hyperbolic_1p``: xi alone, theta(r_max) = the given half field of
+view, the rim of the mirror) and the unified model (xi, gamma). Two views pin the two-parameter mirror weakly: a
+200 deg mirror of xi = 0.6 moved sideways, 500 matches at sigma = 0.5 px, has its maximum-likelihood theta(r)
+0.94 deg off the truth when adjusted on the true inliers from the truth, the one-parameter form 0.03 deg (its
+chi2 is 1.0 px^2 higher, 18 in units of sigma^2, against ln(n) = 7.6 for the extra parameter). A field of view
+given 4 deg off raises that chi2 by 3.2 px^2 (57 units): the data then choose the two-parameter mirror. The
+one-parameter winner is returned as the unified model of the same theta(r) (:func:`as_unified`).
 """
 
 from __future__ import annotations
 
+import inspect
 import math
 import time
 from dataclasses import dataclass, replace
@@ -31,6 +41,7 @@ from scipy.optimize import least_squares
 
 from core.cameras.base import Camera, CameraModelError
 from core.cameras.opencv_fisheye import fit_model, fit_radii
+from core.cameras.registry import make_model, model_class
 from core.errors import EstimationError
 from core.geometry.errors import GeometryError
 from core.geometry.transforms import Rigid3
@@ -47,6 +58,46 @@ FISHEYE_LADDER: tuple[tuple[str, str, tuple[int, ...]], ...] = (
     ("kannala_brandt(f, k1, k2)", "kannala_brandt", (3, 4)),
     ("kannala_brandt", "kannala_brandt", ()),
 )
+
+#: the mirror candidates (the module docstring), the same form; the unified model at the field of view gets the
+#: nominal theta_max (``constants`` of :func:`start_camera`)
+MIRROR_LADDER: tuple[tuple[str, str, tuple[int, ...]], ...] = (
+    ("paracatadioptric", "paracatadioptric", ()),
+    ("hyperbolic at the field of view", "hyperbolic_1p", ()),
+    ("hyperbolic", "hyperbolic", ()),
+)
+
+
+def ladder_for(camera_choice: str, family: str) -> tuple[tuple[str, str, tuple[int, ...]], ...]:
+    """The ladder of a result of ``family`` under the camera choice ``camera_choice`` ("auto" or a family): the
+    fish-eye ladder for a fish-eye; for a mirror the mirror models the choice allows ("auto": all of
+    :data:`MIRROR_LADDER`, "paracatadioptric" the parabola alone, "hyperbolic" the unified models). ValueError
+    naming a family without a ladder."""
+    if family == "fisheye":
+        return FISHEYE_LADDER
+    allowed = {"paracatadioptric": ("paracatadioptric",), "hyperbolic": ("hyperbolic_1p", "hyperbolic")}
+    if family not in allowed:
+        raise ValueError(f"no lens-model ladder for the camera family {family!r}")
+    names = allowed[camera_choice] if camera_choice in allowed else tuple(m for _, m, _ in MIRROR_LADDER)
+    return tuple(rung for rung in MIRROR_LADDER if rung[1] in names)
+
+
+def fixed_of(label: str) -> tuple[int, ...]:
+    """The indices fixed at 0 of the ladder rung ``label`` (of either ladder). KeyError naming an unknown one."""
+    for rung_label, _, zero in FISHEYE_LADDER + MIRROR_LADDER:
+        if rung_label == label:
+            return zero
+    raise KeyError(f"no lens-model ladder rung {label!r}")
+
+
+def as_unified(camera: Camera) -> Camera:
+    """A ``hyperbolic_1p`` camera as the unified model ``hyperbolic`` of the same theta(r) (xi, gamma(xi)); any
+    other camera unchanged."""
+    if camera.model.name != "hyperbolic_1p":
+        return camera
+    xi = float(camera.params[0])
+    return Camera(make_model("hyperbolic"), np.array([xi, camera.model.gamma(xi)]), camera.view_field)
+
 
 #: a candidate whose best theta(r) fit to the adjusted camera is worse than this (deg) cannot be the lens:
 #: the adjusted camera of a wrong model is a few degrees off the lens (eq. 15 on a stereographic lens: 4),
@@ -91,10 +142,13 @@ class Candidate:
         return np.asarray(self.poses[1].t)
 
 
-def start_camera(camera: Camera, model_name: str, zero: tuple[int, ...] = ()) -> tuple[Camera, float]:
+def start_camera(camera: Camera, model_name: str, zero: tuple[int, ...] = (),
+                 constants: dict | None = None) -> tuple[Camera, float]:
     """``camera`` converted to ``model_name`` by least squares on theta(r) over the view field with the
-    parameters ``zero`` fixed at 0; returns (camera, max theta difference over [0, r_max] in deg)."""
-    start, _ = fit_model(camera, model_name)
+    parameters ``zero`` fixed at 0; ``constants`` (e.g. ``theta_max``) are given to the models that take them;
+    returns (camera, max theta difference over [0, r_max] in deg)."""
+    accepted = inspect.signature(model_class(model_name).__init__).parameters
+    start, _ = fit_model(camera, model_name, **{k: v for k, v in (constants or {}).items() if k in accepted})
     if zero:
         r = fit_radii(camera.r_max)
         theta = camera.theta_of_r(r)
@@ -185,9 +239,10 @@ def bic_scores(candidates: list[Candidate]) -> tuple[dict[str, float], float]:
 
 
 def ladder_candidates(camera: Camera, adjust, ladder=FISHEYE_LADDER, reporter: Reporter = NULL_REPORTER,
-                      theta_range: tuple[float, float] = THETA_RANGE) -> tuple[list[Candidate], dict[str, str]]:
+                      theta_range: tuple[float, float] = THETA_RANGE,
+                      constants: dict | None = None) -> tuple[list[Candidate], dict[str, str]]:
     """Every ladder model (label, registry model, fixed indices) started from ``camera``
-    (:func:`start_camera`) and adjusted by ``adjust(label, start, zero, reporter) -> Candidate``; returns the
+    (:func:`start_camera`, with ``constants``) and adjusted by ``adjust(label, start, zero, reporter) -> Candidate``; returns the
     adjusted candidates and {label: why it was left out}: a start further than :data:`MAX_START_ERROR_DEG` from
     ``camera``, an adjustment that failed, drifted more than :data:`MAX_DRIFT_DEG` away, or ended outside the
     admissible lenses of the hierarchy (:func:`core.optim.camera_pose.admissible`: theta(r_max) in
@@ -201,7 +256,7 @@ def ladder_candidates(camera: Camera, adjust, ladder=FISHEYE_LADDER, reporter: R
         reporter.check_cancelled()
         reporter.update(i / n, f"model ladder: {label}")
         try:
-            start, err = start_camera(camera, model_name, zero)
+            start, err = start_camera(camera, model_name, zero, constants)
             if err > MAX_START_ERROR_DEG:
                 skipped[label] = f"theta(r) fit {err:.2f} deg off the adjusted camera"
                 continue
@@ -238,14 +293,15 @@ def ladder_record(name: str, best: Candidate, candidates: list[Candidate], score
 
 def select_lens_model(camera: Camera, R, t, points, matches1, matches2, view_field2=None, ladder=FISHEYE_LADDER,
                       reporter: Reporter = NULL_REPORTER, theta_range: tuple[float, float] = THETA_RANGE,
-                      loss_scale_px: float | None = None) -> tuple[Candidate, dict]:
+                      loss_scale_px: float | None = None, constants: dict | None = None) -> tuple[Candidate, dict]:
     """Adjust every ladder model started from the adjusted ``camera`` (see module docstring) on the matches'
     pixels (K, 2), (K, 2) with their points (K, 3), pose R, t (image 2 in ``view_field2`` when given and
     different); returns (the lowest-BIC candidate, record with the BIC per model and the noise estimate
     ``sigma_px``). An adjusted candidate outside the admissible lenses of the hierarchy
     (:func:`core.optim.camera_pose.admissible`: theta(r_max) in ``theta_range`` rad, the shape of theta(r)) is
     left out: a free polynomial can fold theta(r) into a spurious fit of the flat two-view valley.
-    ``loss_scale_px``: adjust with the Cauchy loss of that scale (:func:`adjust_candidate`).
+    ``loss_scale_px``: adjust with the Cauchy loss of that scale (:func:`adjust_candidate`); ``constants``: of the
+    ladder's models (:func:`start_camera`).
 
     Raises EstimationError when no candidate could be adjusted.
     """
@@ -255,7 +311,7 @@ def select_lens_model(camera: Camera, R, t, points, matches1, matches2, view_fie
         return adjust_candidate(label, start, zero, R, t, points, matches1, matches2, view_field2, reporter=sub,
                                 loss_scale_px=loss_scale_px)
 
-    candidates, skipped = ladder_candidates(camera, adjust, ladder, reporter, theta_range)
+    candidates, skipped = ladder_candidates(camera, adjust, ladder, reporter, theta_range, constants)
     scores, sigma = bic_scores(candidates)
     best = min(candidates, key=lambda c: scores[c.label])
     record = ladder_record("lens model choice (bundle adjustment per model, BIC)", best, candidates, scores, sigma,
@@ -263,5 +319,5 @@ def select_lens_model(camera: Camera, R, t, points, matches1, matches2, view_fie
     return best, record
 
 
-__all__ = ["FISHEYE_LADDER", "Candidate", "adjust_candidate", "adjust_views", "bic_scores", "ladder_candidates",
+__all__ = ["FISHEYE_LADDER", "MIRROR_LADDER", "Candidate", "as_unified", "fixed_of", "ladder_for", "adjust_candidate", "adjust_views", "bic_scores", "ladder_candidates",
            "ladder_record", "select_lens_model", "start_camera"]
