@@ -489,7 +489,12 @@ def _influence(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter)
     summary = _adjustment_record(cam, mask, lens["threshold_px"], lens["termination"], lens["iterations"],
                                  lens["seconds"] + own["seconds"])
     est = Estimate(cam, best.R, best.t, mask, best.points, idx, est.threshold_px)
-    return ctx.evolve(estimate=est, records=ctx.records[:-1] + (lens, own, summary))
+    # the ladder may end in another mirror family than the family choice (the unified model over the parabola):
+    # the choice's warning that the family was left out no longer holds
+    stale = f"camera family left out: {cam.model.family}"
+    warnings = ctx.warnings if cam.model.family == ctx.state.camera.model.family else tuple(
+        w for w in ctx.warnings if not w.startswith(stale))
+    return ctx.evolve(estimate=est, records=ctx.records[:-1] + (lens, own, summary), warnings=warnings)
 
 
 def _adjustment_record(cam: Camera, mask, threshold_px: float, termination: str, iterations: int,

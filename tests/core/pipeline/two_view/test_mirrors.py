@@ -101,3 +101,67 @@ def test_forward_motion_of_a_mirror_is_still_warned_about():
                          max_rotation_deg=2.0)
     res = autocalibrate_two_view(data.matches, (1040, 1000), VF, fov_deg=210.0, camera="hyperbolic", seed=0)
     assert any("forward" in w for w in res.warnings), res.warnings
+
+
+def test_the_mirror_ladder_holds_the_models_the_camera_choice_allows():
+    """auto: the parabola, the unified model at the field of view and free; --camera paracatadioptric the
+    parabola alone; --camera hyperbolic the two unified models; a fish-eye its own ladder; no ladder for others."""
+    from core.pipeline.two_view.lens_choice import FISHEYE_LADDER, ladder_for
+
+    def models(choice, family):
+        return [m for _, m, _ in ladder_for(choice, family)]
+
+    assert models("auto", "paracatadioptric") == ["paracatadioptric", "hyperbolic_1p", "hyperbolic"]
+    assert models("auto", "hyperbolic") == models("auto", "paracatadioptric")
+    assert models("paracatadioptric", "paracatadioptric") == ["paracatadioptric"]
+    assert models("hyperbolic", "hyperbolic") == ["hyperbolic_1p", "hyperbolic"]
+    assert ladder_for("auto", "fisheye") == FISHEYE_LADDER
+    with pytest.raises(ValueError, match="spherical"):
+        ladder_for("auto", "spherical")
+
+
+def test_a_mirror_at_its_field_of_view_becomes_the_unified_model_of_the_same_theta():
+    from core.pipeline.two_view.lens_choice import as_unified
+
+    tm = math.radians(100.0)
+    one = Camera(make_model("hyperbolic_1p", theta_max=tm, r_max=VF.r_max), np.array([0.6]), VF)
+    two = as_unified(one)
+    assert two.model.name == "hyperbolic" and two.params[0] == 0.6
+    r = np.linspace(0.0, VF.r_max, 50)
+    assert np.allclose(two.theta_of_r(r), one.theta_of_r(r), atol=1e-12)
+    assert two.theta_of_r(np.array([VF.r_max]))[0] == pytest.approx(tm, abs=1e-12)
+
+
+@pytest.fixture(scope="module")
+def narrow_mirror():
+    """xi = 0.6 at 200 deg moved sideways (90 deg from the axis), 500 inliers at 0.5 px, 50 % outliers: the case
+    whose free unified model two views leave about 1 deg off the truth even from the true inliers."""
+    cam = hyperbolic_mirror(0.6, 200.0)
+    data = make_two_view(cam, SCENE, kind="sideways", sigma=0.5, outlier_fraction=0.5, n_inliers=500, seed=11)
+    return cam, data
+
+
+def test_a_narrow_mirror_moved_sideways_meets_the_goals(narrow_mirror):
+    """The issue's goals: theta within 0.2 deg (r <= 0.95 r_max), R within 0.05 deg, t within 0.5 deg, F1 >= 0.97,
+    with --camera auto; the result is a unified model of xi within 0.02 of the truth."""
+    cam, data = narrow_mirror
+    res = autocalibrate_two_view(data.matches, (1040, 1000), VF, fov_deg=200.0, camera="auto", seed=0,
+                                 options=TwoViewOptions(sigma_px=0.5))
+    assert res.camera.model.name == "hyperbolic"
+    assert abs(res.camera.params[0] - 0.6) < 0.02
+    assert theta_error_deg(res.camera, cam) <= 0.2
+    assert float(np.degrees(angle_between_rotations(res.R, data.R))) <= 0.05
+    assert math.degrees(math.acos(min(1.0, abs(float(res.t @ data.t))))) <= 0.5
+    assert f1_score(res.inlier_mask, data.inlier_mask) >= 0.97
+
+
+def test_a_wrong_nominal_field_of_view_is_not_forced_on_the_mirror(narrow_mirror):
+    """The field of view given 10 deg too wide: the ladder keeps the free unified model (the one at the nominal
+    field of view would be 5 deg off), so theta(r_max) follows the data, not the nominal 105 deg."""
+    cam, data = narrow_mirror
+    res = autocalibrate_two_view(data.matches, (1040, 1000), VF, fov_deg=210.0, camera="hyperbolic", seed=0,
+                                 options=TwoViewOptions(sigma_px=0.5))
+    lens = [s for s in res.steps if s["name"].startswith("lens model choice")]
+    assert lens and lens[-1]["label"] == "hyperbolic", lens
+    theta_max = math.degrees(res.camera.theta_of_r(np.array([VF.r_max]))[0])
+    assert abs(theta_max - 100.0) < abs(theta_max - 105.0), theta_max
