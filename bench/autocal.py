@@ -9,7 +9,7 @@ CPU seconds, the true translation's angle to the optical axis and whether the de
 matches with 50 % outliers, and the real pairs of ../shared/data/omni/ocamcalib_fisheye2 against the
 OCamCalib calibration (an independent reader of calib_results.txt below).
 
-Run: .venv/bin/python bench/autocal.py [--quick] [--real-only] [--no-real] [--mirrors-only] [--more | --all] [--seeds N]
+Run: .venv/bin/python bench/autocal.py [--quick] [--real-only] [--no-real] [--mirrors-only | --fisheyes-only] [--more | --all] [--seeds N]
 [--refine guided|off|drop|keep]
 
 ``--seeds N`` runs every real pair with the seeds 0..N-1 (RANSAC sampling, nothing else changes) and prints
@@ -132,7 +132,7 @@ def goals(row: dict) -> str:
     return "met" if ok else "NOT met"
 
 
-def run_synthetic(quick: bool, mirrors_only: bool = False) -> None:
+def run_synthetic(quick: bool, mirrors_only: bool = False, fisheyes_only: bool = False) -> None:
     cases = [("equisolid", None, 200.0, "general"), ("stereographic", None, 190.0, "general"),
              ("stereographic", None, 220.0, "general"), ("kannala_brandt", None, 180.0, "general"),
              ("kannala_brandt", None, 200.0, "general"), ("equisolid", None, 220.0, "general")]
@@ -148,7 +148,8 @@ def run_synthetic(quick: bool, mirrors_only: bool = False) -> None:
     rows = []
     for outliers in (0.5, 0.8):
         fisheyes = [] if mirrors_only else (cases if outliers == 0.5 else cases[:3])
-        for name, xi, fov, motion in fisheyes + (MIRROR_CASES if outliers == 0.5 else MIRROR_CASES[1:2] + MIRROR_CASES[8:9]):
+        mirrors = [] if fisheyes_only else (MIRROR_CASES if outliers == 0.5 else MIRROR_CASES[1:2] + MIRROR_CASES[8:9])
+        for name, xi, fov, motion in fisheyes + mirrors:
             for seed in seeds:
                 label = name if xi is None else f"{name} {xi:g}"
                 try:
@@ -362,6 +363,7 @@ def main() -> None:
     ap.add_argument("--real-only", action="store_true")
     ap.add_argument("--no-real", action="store_true")
     ap.add_argument("--mirrors-only", action="store_true", help="only the synthetic mirror cases")
+    ap.add_argument("--fisheyes-only", action="store_true", help="only the synthetic fish-eye cases (no command run)")
     ap.add_argument("--more", action="store_true", help=f"also the pairs {MORE_PAIRS} of the real images")
     ap.add_argument("--all", action="store_true", help="every pair of the 15 real images (105 pairs)")
     ap.add_argument("--seeds", type=int, default=1, help="run every real pair with the seeds 0..N-1 (repeatability)")
@@ -372,8 +374,8 @@ def main() -> None:
                          "their SIFT positions")
     args = ap.parse_args()
     if not args.real_only:
-        run_synthetic(args.quick, args.mirrors_only)
-        if not args.mirrors_only:
+        run_synthetic(args.quick, args.mirrors_only, args.fisheyes_only)
+        if not (args.mirrors_only or args.fisheyes_only):
             run_command()
     if not args.no_real:
         refine = None
