@@ -116,11 +116,38 @@ def synthetic_case(name: str, fov: float, outliers: float, seed: int, camera: st
     f1 = 2 * tp / (res.inlier_mask.sum() + data.inlier_mask.sum())
     motion_warned = any(w.startswith(MOTION_WARNING_PREFIXES) for w in res.warnings)
     label = name if xi is None else f"{name} {xi:g}"
-    return {"lens": label, "motion": motion, "t_axis_deg": math.degrees(math.acos(min(1.0, abs(float(data.t[2]))))),
+    floor = ml_floor(cam, data, fov) if name in ("hyperbolic", "spherical") else {}
+    return {**floor, "lens": label, "motion": motion, "t_axis_deg": math.degrees(math.acos(min(1.0, abs(float(data.t[2]))))),
             "motion_warned": motion_warned, "fov": fov, "outliers": outliers, "seed": seed, "matches": len(data.matches),
             "model": res.camera.model.name, "theta_err_deg": th, "rot_err_deg": rot, "t_err_deg": tdir,
             "f1": f1, "wall_s": wall, "cpu_s": cpu, "rms_px": res.rms_reprojection_px,
             "theta_std_at_worst_deg": float(std[worst]), "theta_std_max_deg": float(np.nanmax(std))}
+
+
+def ml_floor(cam: Camera, data, fov: float) -> dict:
+    """What two views of these matches can give at best: the true model adjusted by maximum likelihood
+    (core.pipeline.two_view.lens_choice.adjust_candidate, squared loss) on the TRUE inliers, started from the truth
+    (camera, pose, points): its theta(r) error (deg, r <= 0.95 r_max) and rotation error (deg), free (every
+    parameter of the truth's model) and, for the unified model, at the field of view (``hyperbolic_1p``, xi alone,
+    theta(r_max) = fov / 2 as in the data). NaN when an adjustment fails."""
+    from core.pipeline.two_view.lens_choice import adjust_candidate
+
+    m = data.matches[data.inlier_mask]
+    r = np.linspace(0.0, 0.95 * R_MAX, 200)
+    starts = {"free": cam}
+    if cam.model.name == "hyperbolic":
+        starts["fov"] = Camera(make_model("hyperbolic_1p", theta_max=math.radians(fov / 2), r_max=R_MAX),
+                               cam.params[:1], VF)
+    out = {"floor_theta_fov_deg": math.nan, "floor_rot_fov_deg": math.nan}
+    for key, start in starts.items():
+        try:
+            c = adjust_candidate(key, start, (), data.R, data.t, data.points3d, m[:, :2], m[:, 2:])
+        except Exception:  # a benchmark reports failures and goes on
+            out[f"floor_theta_{key}_deg"] = out[f"floor_rot_{key}_deg"] = math.nan
+            continue
+        out[f"floor_theta_{key}_deg"] = float(np.degrees(np.abs(c.camera.theta_of_r(r) - cam.theta_of_r(r)).max()))
+        out[f"floor_rot_{key}_deg"] = float(np.degrees(angle_between_rotations(c.R, data.R)))
+    return out
 
 
 def goals(row: dict) -> str:
@@ -132,6 +159,13 @@ def goals(row: dict) -> str:
     return "met" if ok else "NOT met"
 
 
+def _floor(row: dict, what: str, digits: int) -> str:
+    """The floor columns 'free / fov' of a row ('-' for a fish-eye)."""
+    if f"floor_{what}_free_deg" not in row:
+        return "-"
+    return f"{row[f'floor_{what}_free_deg']:.{digits}f} / {row[f'floor_{what}_fov_deg']:.{digits}f}"
+
+
 def run_synthetic(quick: bool, mirrors_only: bool = False, fisheyes_only: bool = False) -> None:
     cases = [("equisolid", None, 200.0, "general"), ("stereographic", None, 190.0, "general"),
              ("stereographic", None, 220.0, "general"), ("kannala_brandt", None, 180.0, "general"),
@@ -140,11 +174,13 @@ def run_synthetic(quick: bool, mirrors_only: bool = False, fisheyes_only: bool =
     print("synthetic: sigma 0.5 px, 1000 tentative matches, r_max 480 px, --camera auto")
     print(f"{'lens':15s} {'motion':8s} {'fov':>5s} {'out':>4s} {'seed':>4s} {'model':18s} {'theta°':>7s} {'rot°':>7s} "
           f"{'t°':>6s} {'F1':>6s} {'rms px':>6s} {'wall s':>6s} {'cpu s':>6s} {'std@worst':>9s} {'std max':>7s} "
-          f"{'t∠axis':>6s} {'warn':>4s}  goals")
+          f"{'t∠axis':>6s} {'warn':>4s} {'floor θ° free/fov':>17s} {'floor rot° free/fov':>19s}  goals")
     print("  std@worst: the standard error of theta (deg) from the final adjustment's covariance at the radius of "
           "the largest theta error; std max: its largest value over r <= 0.95 r_max (the two views' own limit); "
           "t∠axis: the true translation's angle to the optical axis (deg); warn: the degenerate-motion warning "
-          "fired (a false alarm when t∠axis > 30)")
+          "fired (a false alarm when t∠axis > 30); floor (mirrors): the theta and rotation errors of the true "
+          "model adjusted by maximum likelihood on the TRUE inliers from the truth, free and (unified model) at the "
+          "field of view: what two views of these matches allow at best")
     rows = []
     for outliers in (0.5, 0.8):
         fisheyes = [] if mirrors_only else (cases if outliers == 0.5 else cases[:3])
@@ -162,7 +198,8 @@ def run_synthetic(quick: bool, mirrors_only: bool = False, fisheyes_only: bool =
                       f"{row['model']:18s} {row['theta_err_deg']:7.3f} {row['rot_err_deg']:7.4f} "
                       f"{row['t_err_deg']:6.3f} {row['f1']:6.4f} {row['rms_px']:6.3f} {row['wall_s']:6.2f} "
                       f"{row['cpu_s']:6.2f} {row['theta_std_at_worst_deg']:9.3f} {row['theta_std_max_deg']:7.3f} "
-                      f"{row['t_axis_deg']:6.1f} {'yes' if row['motion_warned'] else 'no':>4s}  {goals(row)}", flush=True)
+                      f"{row['t_axis_deg']:6.1f} {'yes' if row['motion_warned'] else 'no':>4s} "
+                      f"{_floor(row, 'theta', 3):>17s} {_floor(row, 'rot', 4):>19s}  {goals(row)}", flush=True)
     far = [r for r in rows if r["t_axis_deg"] > 30.0]
     near = [r for r in rows if r["t_axis_deg"] <= 15.0]
     print(f"degenerate-motion warning: {sum(r['motion_warned'] for r in far)} false alarms in {len(far)} cases with the "
