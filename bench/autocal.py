@@ -151,8 +151,10 @@ def ml_floor(cam: Camera, data, fov: float) -> dict:
 
 
 def goals(row: dict) -> str:
+    """The issue's goals of a row: at 80 % outliers F1 >= 0.95 within 10 s of CPU (the wall time follows the
+    machine's load), else theta <= 0.2 deg, R <= 0.05 deg, t <= 0.5 deg and F1 >= 0.97."""
     if row["outliers"] >= 0.8:
-        ok = row["f1"] >= 0.95 and row["wall_s"] <= 10.0
+        ok = row["f1"] >= 0.95 and row["cpu_s"] <= 10.0
     else:
         ok = (row["theta_err_deg"] <= 0.2 and row["rot_err_deg"] <= 0.05 and row["t_err_deg"] <= 0.5
               and row["f1"] >= 0.97)
