@@ -364,11 +364,13 @@ LADDER_RERUN_FRACTION = 0.02
 NOISE_FLOOR = 0.5
 
 
-#: the mirror ladder adjusts with the Cauchy loss at this many times the assumed noise: the few false matches the
-#: hierarchy's inliers keep near their epipolar curves (F1 0.989) dominate the squared loss's chi2 and there favour
-#: the free unified model (its RMS 0.295 px against 0.319 at the field of view, on a 200 deg mirror of xi = 0.6;
-#: on the true inliers alone 0.254 against 0.255, the one-parameter fit 0.03 deg from the truth)
-MIRROR_LOSS_SIGMAS = 1.0
+#: the mirror ladder adjusts with the Cauchy loss of the two-view bundle adjustment (BundleStepOptions.loss_sigmas
+#: times the assumed noise): the few false matches the hierarchy's inliers keep near their epipolar curves (F1 0.989)
+#: dominate the squared loss's chi2 and there favour the free unified model (its RMS 0.295 px against 0.319 at the
+#: field of view, on a 200 deg mirror of xi = 0.6; on the true inliers alone 0.254 against 0.255, the one-parameter
+#: fit 0.03 deg from the truth). Measured at 1 and 2 sigma: that mirror 0.007 and 0.198 deg off, the parabola of a
+#: 220 deg stereographic lens 0.154 and 0.003 deg (both within the two views' standard error, 0.2-0.6 deg)
+MIRROR_LOSS_SIGMAS = BundleStepOptions().loss_sigmas
 
 
 def ladder_loss_px(family: str, sigma_px: float) -> float | None:
