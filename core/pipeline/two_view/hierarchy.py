@@ -345,7 +345,15 @@ def _lens_choice_skip(ctx: TwoViewContext, options: TwoViewOptions) -> str | Non
                 f"is {ctx.state.camera.model.family}")
     if not options.polynomial:
         return "the lens-model choice is off (options.polynomial)"
-    return _no_adjustment(ctx, options)
+    no_adjustment = _no_adjustment(ctx, options)
+    if no_adjustment is not None:
+        return no_adjustment
+    # a model chosen on inliers that are not more than chance would only fit the noise of random matches (and its
+    # re-classification at the fitted noise take hundreds of them in): the hierarchy's result goes on to be refused
+    chance, _ = judges.chance_verdict(ctx.state, options)
+    if chance.failed:
+        return "the hierarchy's inliers are not more than chance: no lens model is chosen on them"
+    return None
 
 
 def _failed_adjustment(ctx: TwoViewContext, exc: Exception) -> TwoViewContext:
