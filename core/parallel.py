@@ -21,6 +21,7 @@ results are discarded). The global bundle adjustment is no task: it stays in the
 from __future__ import annotations
 
 import abc
+import atexit
 import concurrent.futures as cf
 import multiprocessing
 import os
@@ -288,6 +289,19 @@ def default_executor() -> Executor:
         if "local" not in _DEFAULT:
             _DEFAULT["local"] = make_executor()
         return _DEFAULT["local"]
+
+
+@atexit.register
+def _close_default_executor() -> None:
+    """End the workers of :func:`default_executor` at interpreter exit, before the modules are torn down.
+
+    Left to the teardown, the pool would be collected after ``concurrent.futures.process`` lost its globals
+    whenever this module outlives it (a pytest-xdist worker, a daemon thread holding it), and Python printed
+    "Exception ignored in ... weakref_cb: 'NoneType' object has no attribute 'util'" on the way out."""
+    with _DEFAULT_LOCK:
+        executor = _DEFAULT.pop("local", None)
+    if executor is not None:
+        executor.close()
 
 
 __all__ = ["DaskExecutor", "Executor", "NUMERIC_THREAD_VARIABLES", "ProcessExecutor", "SerialExecutor", "available_cores",
