@@ -14,7 +14,8 @@
 4. One bundle adjustment over all frames with the rig's constraints (:mod:`core.optim.rig_ba`): a rig_from_world
    pose per frame, sensor_from_rig per sensor k >= 1, each lens's parameters (and view-field centre when the
    many-view adjustment frees it), the points; Cauchy loss as the many-view adjustment's; the standard
-   deviations of the rig's parameters from its covariance (:func:`core.optim.rig_ba.sensor_std`).
+   deviations of the rig's parameters from its covariance (:func:`core.optim.rig_ba.sensor_std`). The points
+   without parallax after it (rays meeting at under ``min_parallax_deg``) are dropped.
 
 Inputs are plain: per sensor a :class:`RigSensorInput` (its view field in its own image coordinates, the image
 size, a camera family), per sensor the matches {(frame i, frame j): (N, 4) [x_i, y_i, x_j, y_j]}, optionally
@@ -46,7 +47,8 @@ from core.optim.bundle import BundleError, BundleOptions, CentrePrior
 from core.optim.rig_ba import RigBundleEvaluator, RigBundleProblem, RigBundleResult, rig_bundle_adjust, sensor_std
 from core.pipeline.multi_view.incremental import reconstruct_incremental
 from core.pipeline.multi_view.sequence import (SEQUENCE_POINT_ITERATIONS, SequenceOptions, SequenceResult,
-                                               consistent_observations, reconstruct_sequence, triangulate_tracks)
+                                               consistent_observations, final_points, reconstruct_sequence,
+                                               triangulate_tracks)
 from core.pipeline.multi_view.tracks import build_tracks
 from core.pipeline.rig.transform_averaging import RigTransform, RigTransformError, rig_transform
 from core.pipeline.two_view.hierarchy import CAMERA_CHOICES
@@ -125,7 +127,9 @@ class SensorCalibration:
 @dataclass(frozen=True, eq=False)
 class RigCalibration:
     """sensors: K :class:`SensorCalibration`; rig_from_world: F frame poses (world = frame 0's rig frame);
-    points3d (P, 3) in the rig's unit; rms_reprojection_px over the adjustment's inliers; start: the sensors'
+    points3d (P, 3) in the rig's unit, those of determined depth (a point whose inlier rays meet at under
+    ``min_parallax_deg`` is dropped, as :func:`core.pipeline.multi_view.sequence.final_points` drops it for one
+    lens; the count in the adjustment's step record and a warning); rms_reprojection_px over the adjustment's inliers; start: the sensors'
     sensor_from_rig of step 2 (before the adjustment); transforms: the :class:`RigTransform` of each sensor k >= 1;
     scale_given: the baseline was given (else |t_1| = 1); steps (records: name, seconds, ...), warnings, verdict,
     seconds; adjustment: the :class:`core.optim.rig_ba.RigBundleResult`."""
@@ -248,8 +252,9 @@ def _rig_tracks(cameras, poses_of, lens_matches, cross, K: int, F: int, options:
 
 
 def _rig_problem(cameras, sensors, frames, tracks, points, valid, K: int, prior):
-    """The :class:`RigBundleProblem` of the kept observations of the valid tracks, without the observations whose
-    point projects outside its lens's domain at the start (and then the points seen fewer than twice)."""
+    """(the :class:`RigBundleProblem` of the kept observations of the valid tracks, without the observations whose
+    point projects outside its lens's domain at the start (and then the points seen fewer than twice); the track id
+    of each of its points (P,), ascending; the row of ``tracks.obs`` of each of its observations (M,))."""
     obs = tracks.obs
     use = valid[obs[:, 0].astype(np.int64)].copy()
     for _ in range(2):
@@ -268,7 +273,7 @@ def _rig_problem(cameras, sensors, frames, tracks, points, valid, K: int, prior)
         r0, _ = evaluator(evaluator.initial_values())
         inside = np.isfinite(r0[:2 * len(rows)].reshape(-1, 2)).all(axis=1)
         if inside.all():
-            return problem, ids
+            return problem, ids, rows
         use[rows[~inside]] = False
     raise RigCalibrationError("the rig's tracks keep projecting outside the lenses' domains at the start")
 
@@ -393,13 +398,20 @@ def calibrate_rig(sensors: Sequence[RigSensorInput], lens_matches: Sequence[Mapp
                             [centre_std_px(c.view_field) if seq.centre_prior_px is None
                              else np.full(2, float(seq.centre_prior_px)) for c in cams], seq.two_view.sigma_px)
     try:
-        problem, _ = _rig_problem(cams, start, frames, tracks, points, valid, K, prior)
+        problem, track_ids, rows = _rig_problem(cams, start, frames, tracks, points, valid, K, prior)
         ba = rig_bundle_adjust(problem, BundleOptions(
             loss="cauchy", loss_scale_px=seq.loss_scale_sigmas * seq.two_view.sigma_px,
             freeze_intrinsics=() if seq.refine_centre else ("centre",), max_iterations=seq.max_iterations,
             pose_std=False, point_iterations=SEQUENCE_POINT_ITERATIONS), SubReporter(reporter, 0.7, 1.0))
     except (BundleError, CameraModelError, GeometryError, np.linalg.LinAlgError) as exc:
         raise RigCalibrationError(f"the rig bundle adjustment failed: {exc}") from None
+    # points whose inlier rays meet at under min_parallax_deg have no determined depth (far, or a baseline of
+    # a few cm): dropped as the single-lens path drops them, else they frame the 3D pane millions of metres away
+    images_from_world = [s @ p for p in ba.rig_from_world for s in ba.sensor_from_rig]
+    try:
+        points3d, _, _ = final_points(ba, track_ids, rows, tracks, images_from_world, seq, warnings, "rig: ")
+    except EstimationError as exc:
+        raise RigCalibrationError(f"the rig bundle adjustment: {exc}") from None
     stds = []
     for k in range(K):
         s = sensor_std(ba.sensor_from_rig[k], ba.sensor_covariance[k])
@@ -408,14 +420,15 @@ def calibrate_rig(sensors: Sequence[RigSensorInput], lens_matches: Sequence[Mapp
     turned = [math.degrees(float(angle_between_rotations(a.R, b.R))) for a, b in zip(start, ba.sensor_from_rig)]
     steps.append({"name": "rig bundle adjustment", "seconds": time.perf_counter() - t0,
                   "rms_reprojection_px": float(ba.rms_px), "observations": int(len(ba.inlier_mask)),
-                  "inliers": int(ba.inlier_mask.sum()), "points3d": int(len(ba.points3d)),
+                  "inliers": int(ba.inlier_mask.sum()), "points3d": int(len(points3d)),
+                  "points_dropped_low_parallax": int(len(ba.points3d) - len(points3d)),
                   "iterations": ba.iterations, "termination": ba.termination,
                   "rotation_change_deg": [float(v) for v in turned[1:]]})
     verdict = combine(*lens_verdicts, rig_verdict(transforms, stds))
     sensors_out = tuple(SensorCalibration(k, ba.cameras[k], ba.sensor_from_rig[k], stds[k], lenses[k])
                         for k in range(K))
     reporter.update(1.0, f"rig calibrated: {K} sensors, {F} frames, RMS {ba.rms_px:.3f} px")
-    return RigCalibration(sensors_out, ba.rig_from_world, ba.points3d, float(ba.rms_px), start, tuple(transforms),
+    return RigCalibration(sensors_out, ba.rig_from_world, points3d, float(ba.rms_px), start, tuple(transforms),
                           options.baseline is not None, tuple(steps), tuple(warnings), verdict,
                           time.perf_counter() - t_start, ba)
 
