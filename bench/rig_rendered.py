@@ -17,7 +17,10 @@ pixel, deg, median / max) over the pixels with matches and over the whole true v
 calibration ("alone") and after the rig adjustment, the verdict and the time. Goals: rotation <= 0.05 deg,
 baseline direction <= 0.5 deg, theta <= 0.1 deg.
 
-Run: .venv/bin/python bench/rig_rendered.py [--rigs stereo,dual-fisheye] [--lens-width 960] [--rerender]
+With ``--sample`` also ``sample_projects/stereo_rig_room`` (JPEG frames of the stereo rig at 480 px per lens) by
+the command line's route, against its truth (theta over the view field only: its matches are not kept).
+
+Run: .venv/bin/python bench/rig_rendered.py [--rigs stereo,dual-fisheye] [--lens-width 960] [--rerender] [--sample]
 """
 
 from __future__ import annotations
@@ -113,29 +116,74 @@ def calibrate(rendered, rig, lens_matches, cross, baseline):
     return cal, time.perf_counter() - t0
 
 
-def report(name: str, rendered, cal, seconds: float, lens_matches) -> dict:
-    truth_rig = rendered.rig
+def step_of(cal, prefix: str) -> dict:
+    """The calibration's first step record whose name starts with ``prefix`` ({} if none)."""
+    return next((s for s in cal.steps if s["name"].startswith(prefix)), {})
+
+
+def report(name: str, truth_rig, cal, seconds: float, lens_pixels) -> dict:
+    """Print and return the errors of ``cal`` against ``truth_rig`` (:class:`core.scene.rig.Rig` with the true
+    cameras and sensor_from_rig); ``lens_pixels`` per lens the matched pixels (N, 2)."""
     start = rig_errors(cal.start[1], truth_rig.sensors[1].sensor_from_rig)
     final = rig_errors(cal.sensors[1].sensor_from_rig, truth_rig.sensors[1].sensor_from_rig)
     std = cal.sensors[1].std
+    ba = step_of(cal, "rig bundle adjustment")
+    choice = step_of(cal, "rig lens model")
+    centres = np.array([p.center for p in cal.rig_from_world])
+    reach = (np.linalg.norm(cal.points3d - centres.mean(axis=0), axis=1).max() if len(cal.points3d) else 0.0)
     print(f"  {name}: rotation start {start[0]:.4f} -> rig {final[0]:.4f} deg (std {std['rotation_deg']:.4f}), "
           f"baseline direction start {start[1]:.3f} -> rig {final[1]:.3f} deg (std "
-          f"{std['baseline_direction_deg']:.3f}), baseline length {np.linalg.norm(cal.sensors[1].sensor_from_rig.center):.4f}"
+          f"{std['baseline_direction_deg']:.3f}: adjustment {std['adjustment']['baseline_direction_deg']:.3f}, lens "
+          f"model {std['lens_model']['baseline_direction_deg']:.3f}), baseline length "
+          f"{np.linalg.norm(cal.sensors[1].sensor_from_rig.center):.4f}"
           f" (true {np.linalg.norm(truth_rig.sensors[1].sensor_from_rig.center):.4f}), RMS "
-          f"{cal.rms_reprojection_px:.3f} px, {len(cal.points3d)} points, verdict {cal.verdict.status}, {seconds:.0f} s")
+          f"{cal.rms_reprojection_px:.3f} px, {len(cal.points3d)} points ({ba.get('points_dropped_low_parallax')} "
+          f"without parallax dropped; the farthest {reach:.3g} rig units from the path's centre), verdict "
+          f"{cal.verdict.status}, {seconds:.0f} s")
+    print(f"    lens model of the rig: {choice.get('model')} (one make {choice.get('one_make')}; BIC "
+          f"{ {k: (None if v is None else round(v, 1)) for k, v in (choice.get('bic') or {}).items()} }; not told apart "
+          f"{choice.get('not_told_apart')})")
+    print(f"    verdict: {' | '.join(cal.verdict.reasons)}")
     thetas = []
     for k, (s, t) in enumerate(zip(cal.sensors, truth_rig.sensors)):
-        matched = np.concatenate([np.concatenate([m[:, :2], m[:, 2:4]]) for m in lens_matches[k].values() if len(m)])
         grid = view_field_pixels(t.camera)
-        rows = {w: (theta_errors(c, t.camera, matched), theta_errors(c, t.camera, grid))
+        rows = {w: (theta_errors(c, t.camera, lens_pixels[k]), theta_errors(c, t.camera, grid))
                 for w, c in (("alone", s.lens.camera), ("rig", s.camera))}
         thetas.append(rows["rig"])
-        print(f"    lens {k} ({s.camera.model.name}): theta error median/max (deg) over matched pixels: alone "
+        print(f"    lens {k} ({s.lens.camera.model.name} alone, {s.camera.model.name} in the rig): theta error "
+              f"median/max (deg) over matched pixels: alone "
               f"{rows['alone'][0][0]:.4f}/{rows['alone'][0][1]:.4f} -> rig {rows['rig'][0][0]:.4f}/"
               f"{rows['rig'][0][1]:.4f}; over the view field: alone {rows['alone'][1][0]:.4f}/"
               f"{rows['alone'][1][1]:.4f} -> rig {rows['rig'][1][0]:.4f}/{rows['rig'][1][1]:.4f}")
     return {"rot": final[0], "dir": final[1], "theta_matched": max(t[0][1] for t in thetas),
-            "theta_field": max(t[1][1] for t in thetas), "sensor_from_rig": cal.sensors[1].sensor_from_rig}
+            "theta_field": max(t[1][1] for t in thetas), "sensor_from_rig": cal.sensors[1].sensor_from_rig,
+            "verdict": cal.verdict.status, "seconds": seconds, "std_dir": std["baseline_direction_deg"]}
+
+
+def matched_pixels(lens_matches) -> list[np.ndarray]:
+    """Per lens the pixels (N, 2) of its frame-to-frame matches."""
+    return [np.concatenate([np.concatenate([m[:, :2], m[:, 2:4]]) for m in d.values() if len(m)])
+            for d in lens_matches]
+
+
+def bench_sample() -> dict:
+    """sample_projects/stereo_rig_room through :func:`core.pipeline.rig.rig_project.calibrate_project_rig` (the
+    command line's route: its JPEG frames, the project's rig, auto camera, sigma 1 px, baseline 0.12 m) against
+    its truth (the rig of :func:`core.synthetic.rig_render.stereo_rig` at 480 px per lens that made it)."""
+    from core.io.project import load_project
+    from core.pipeline.rig.rig_project import calibrate_project_rig
+    from core.synthetic.rig_render import stereo_rig
+
+    project = load_project(REPO / "sample_projects" / "stereo_rig_room")
+    truth = stereo_rig(480)
+    print(f"sample stereo_rig_room: {len(project.rig_frames)} frames", flush=True)
+    t0 = time.perf_counter()
+    run = calibrate_project_rig(project, "side-by-side", None, RigOptions(SequenceOptions(
+        camera="auto", seed=0, structure="incremental", two_view=TwoViewOptions(sigma_px=CLI_SIGMA_PX, seed=0)),
+        baseline=0.12))
+    seconds = time.perf_counter() - t0
+    cal = run.calibration
+    return report("sample", truth, cal, seconds, [view_field_pixels(s.camera) for s in truth.sensors])
 
 
 def bench_rig(kind: str, lens_width: int, rerender: bool, up_to_scale: bool) -> dict:
@@ -160,10 +208,10 @@ def bench_rig(kind: str, lens_width: int, rerender: bool, up_to_scale: bool) -> 
         print("  " + line)
     baseline = float(np.linalg.norm(rendered.rig.sensors[1].sensor_from_rig.center))
     cal, seconds = calibrate(rendered, found.rig, lens_matches, cross, baseline)
-    row = report("baseline given", rendered, cal, seconds, lens_matches)
+    row = report("baseline given", rendered.rig, cal, seconds, matched_pixels(lens_matches))
     if up_to_scale:
         cal0, seconds0 = calibrate(rendered, found.rig, lens_matches, cross, None)
-        row0 = report("up to scale", rendered, cal0, seconds0, lens_matches)
+        row0 = report("up to scale", rendered.rig, cal0, seconds0, matched_pixels(lens_matches))
         a, b = row["sensor_from_rig"], row0["sensor_from_rig"]
         rot, direction = rig_errors(b, a)
         print(f"  up to scale vs baseline given: rotation {rot:.5f} deg, baseline direction {direction:.5f} deg apart")
@@ -176,16 +224,20 @@ def main() -> None:
     ap.add_argument("--lens-width", type=int, default=960)
     ap.add_argument("--up-to-scale", default="stereo", help="rigs also run without the baseline")
     ap.add_argument("--rerender", action="store_true")
+    ap.add_argument("--sample", action="store_true", help="also sample_projects/stereo_rig_room (its truth known)")
     args = ap.parse_args()
     print(f"load average at start {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; goals: rotation "
           f"{GOALS['rotation_deg']} deg, baseline direction {GOALS['direction_deg']} deg, theta {GOALS['theta_deg']} deg")
     rows = {}
-    for kind in args.rigs.split(","):
+    for kind in [k for k in args.rigs.split(",") if k]:
         rows[kind] = bench_rig(kind, args.lens_width, args.rerender, kind in args.up_to_scale.split(","))
+    if args.sample:
+        rows["sample"] = bench_sample()
     print()
     for kind, r in rows.items():
         print(f"{kind}: rotation {r['rot']:.4f} deg, baseline direction {r['dir']:.3f} deg, theta max over matched "
-              f"pixels {r['theta_matched']:.4f} deg, over the view field {r['theta_field']:.4f} deg")
+              f"pixels {r['theta_matched']:.4f} deg, over the view field {r['theta_field']:.4f} deg; reported direction std "
+              f"{r['std_dir']:.3f} deg; verdict {r['verdict']}, {r['seconds']:.0f} s")
     print(f"load average at end {os.getloadavg()[0]:.2f}")
 
 

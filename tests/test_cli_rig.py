@@ -69,7 +69,11 @@ def test_reconstruct_rig_finds_the_rendered_rig(stereo_run):
     centre = -R.T @ t                                       # lens 1's centre in the rig frame
     assert np.linalg.norm(centre) == pytest.approx(0.12, rel=1e-6)
     cos = centre @ truth.center / (np.linalg.norm(centre) * np.linalg.norm(truth.center))
-    assert math.degrees(math.acos(min(1.0, cos))) < 4.0
+    direction_err = math.degrees(math.acos(min(1.0, cos)))
+    assert direction_err < 4.0
+    # an honest verdict: "good" only when the truth lies within three of the reported deviations
+    if doc["verdict"]["status"] == "good":
+        assert direction_err < 3 * rig[1]["std"]["baseline_direction_deg"], (direction_err, rig[1]["std"])
     for entry, sensor in zip(rig, rendered.rig.sensors):
         table = np.array(entry["theta_of_r"])               # [r, theta] in the lens's own region
         true_theta = sensor.camera.theta_of_r(table[:, 0])

@@ -14,8 +14,14 @@
 4. One bundle adjustment over all frames with the rig's constraints (:mod:`core.optim.rig_ba`): a rig_from_world
    pose per frame, sensor_from_rig per sensor k >= 1, each lens's parameters (and view-field centre when the
    many-view adjustment frees it), the points; Cauchy loss as the many-view adjustment's; the standard
-   deviations of the rig's parameters from its covariance (:func:`core.optim.rig_ba.sensor_std`). The points
-   without parallax after it (rays meeting at under ``min_parallax_deg``) are dropped.
+   deviations of the rig's parameters from its covariance (:func:`core.optim.rig_ba.sensor_std`). Lenses of one
+   make (:func:`one_make`) get one lens model: the adjustment is run with every lens on each rung of the fish-eye
+   ladder (:data:`core.pipeline.two_view.lens_choice.FISHEYE_LADDER`) that a lens chose alone, and on
+   :data:`RIG_EXTRA_RUNGS`, and the lowest BIC over all the rig's observations wins (:func:`rig_lens_choice`):
+   two identical lenses calibrated alone can end on different models, one of them degrees off. The rig
+   transform's spread over the models the data do not tell apart (BIC within
+   :data:`core.pipeline.multi_view.lens_choice.MIN_BIC_GAIN`) is part of its reported standard deviations. The
+   points without parallax after it (rays meeting at under ``min_parallax_deg``) are dropped.
 
 Inputs are plain: per sensor a :class:`RigSensorInput` (its view field in its own image coordinates, the image
 size, a camera family), per sensor the matches {(frame i, frame j): (N, 4) [x_i, y_i, x_j, y_j]}, optionally
@@ -46,12 +52,14 @@ from core.jobs import NULL_REPORTER, Reporter, SubReporter
 from core.optim.bundle import BundleError, BundleOptions, CentrePrior
 from core.optim.rig_ba import RigBundleEvaluator, RigBundleProblem, RigBundleResult, rig_bundle_adjust, sensor_std
 from core.pipeline.multi_view.incremental import reconstruct_incremental
+from core.pipeline.multi_view.lens_choice import MIN_BIC_GAIN, ladder_rung
 from core.pipeline.multi_view.sequence import (SEQUENCE_POINT_ITERATIONS, SequenceOptions, SequenceResult,
                                                consistent_observations, final_points, reconstruct_sequence,
                                                triangulate_tracks)
 from core.pipeline.multi_view.tracks import build_tracks
 from core.pipeline.rig.transform_averaging import RigTransform, RigTransformError, rig_transform
 from core.pipeline.two_view.hierarchy import CAMERA_CHOICES
+from core.pipeline.two_view.lens_choice import FISHEYE_LADDER, MAX_START_ERROR_DEG, start_camera
 from core.scene.tracks import Tracks
 from core.pipeline.verdict import DOUBTFUL, FAILED, GOOD, Verdict, combine
 from core.viewfield.precalibration import ViewField
@@ -61,9 +69,22 @@ MIN_FRAME_ROTATION_DEG = 5.0
 #: below this spread of the frames' rotation axes (second over first singular value) the frames turned about one
 #: axis only and the rig's rotation about it is weakly determined (doubtful)
 MIN_AXIS_SPREAD = 0.05
-#: standard deviations above which the adjusted rig is doubtful: rotation (deg), baseline direction (deg)
-DOUBTFUL_ROTATION_STD_DEG = 0.5
-DOUBTFUL_DIRECTION_STD_DEG = 5.0
+#: standard deviations above which the adjusted rig is doubtful: rotation (deg), baseline direction (deg); three of
+#: them reach the accuracy a real stereo module needs (issue 21: rotation 0.5 deg, baseline direction 3 deg)
+DOUBTFUL_ROTATION_STD_DEG = 0.5 / 3
+DOUBTFUL_DIRECTION_STD_DEG = 3.0 / 3
+#: lenses of one make (one lens model for the rig, :func:`rig_lens_choice`): the same camera family and view-field
+#: radii (r_max) within this ratio
+ONE_MAKE_RADIUS_RATIO = 1.1
+#: the rungs of :data:`core.pipeline.two_view.lens_choice.FISHEYE_LADDER` a rig of one make tries besides its
+#: lenses' own: the first polynomial, which every smooth lens of the ladder approximates to a fraction of a degree
+RIG_EXTRA_RUNGS = ("kannala_brandt(f, k1)",)
+#: the tracks are built again from the adjusted rig (and the rig adjusted again, once) when the adjustment turned
+#: sensor k's rotation by more than this (deg) from the start of the lenses' poses, or its baseline direction
+#: by more than :data:`REROUND_DIRECTION_DEG`: the epipolar check of the tracks (cross-lens matches above all)
+#: assumed the start
+REROUND_ROTATION_DEG = 0.1
+REROUND_DIRECTION_DEG = 1.0
 
 
 class RigCalibrationError(EstimationError):
@@ -97,10 +118,12 @@ class RigOptions:
     """sequence: the options of each lens's many-view run (its ``camera`` is replaced by the sensor's, its
     structure "incremental" by default) and of the rig adjustment (sigma_px, loss_scale_sigmas, max_iterations,
     refine_centre, centre_prior_px, min_parallax_deg, inlier_sigmas of its two-view options); baseline: the length
-    of sensor 1's baseline (any unit; None: 1, the rig up to scale)."""
+    of sensor 1's baseline (any unit; None: 1, the rig up to scale); one_make: the lenses are of one make and get
+    one lens model, chosen for the rig (True), each keeps its own (False), or None: decided by :func:`one_make`."""
 
     sequence: SequenceOptions = field(default_factory=lambda: SequenceOptions(structure="incremental"))
     baseline: float | None = None
+    one_make: bool | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.sequence, SequenceOptions):
@@ -108,13 +131,18 @@ class RigOptions:
         if self.baseline is not None and not (isinstance(self.baseline, (int, float)) and math.isfinite(self.baseline)
                                               and self.baseline > 0):
             raise InputError(f"baseline must be None or a length > 0, got {self.baseline!r}")
+        if self.one_make not in (None, True, False):
+            raise InputError(f"one_make must be None, True or False, got {self.one_make!r}")
 
 
 @dataclass(frozen=True, eq=False)
 class SensorCalibration:
     """One calibrated sensor: camera (after the rig adjustment), sensor_from_rig (X_sensor = R X_rig + t),
-    std: {"rotation_deg", "baseline_direction_deg", "baseline_length", "params": {name: std}} (zero for sensor 0,
-    the reference; sensor 1's baseline length is the scale), lens: the lens's own many-view result (its camera
+    std: {"rotation_deg", "baseline_direction_deg", "baseline_length", "params": {name: std}, "adjustment":
+    {"rotation_deg", "baseline_direction_deg"}, "lens_model": {the same}} (zero for sensor 0, the reference; sensor
+    1's baseline length is the scale): the rotation and direction deviations are those of the adjustment's
+    covariance ("adjustment") and the spread over the lens models the data do not tell apart ("lens_model",
+    :func:`model_spread_deg`) added in quadrature, lens: the lens's own many-view result (its camera
     before the rig adjustment: ``lens.camera``)."""
 
     sensor: int
@@ -280,7 +308,8 @@ def _rig_problem(cameras, sensors, frames, tracks, points, valid, K: int, prior)
 
 def rig_verdict(transforms: Sequence[RigTransform], stds: Sequence[dict] | None = None) -> Verdict:
     """The verdict on each sensor k >= 1's rig transform from its :class:`RigTransform` (the frames' motion) and,
-    after the adjustment, its standard deviations ``stds[k]`` (:func:`core.optim.rig_ba.sensor_std`): doubtful when
+    after the adjustment, its standard deviations ``stds[k]`` (:class:`SensorCalibration`'s ``std``: the
+    adjustment's covariance and the spread over the lens models the data do not tell apart): doubtful when
     the largest rotation between two frames is under :data:`MIN_FRAME_ROTATION_DEG`, when the rotation axes'
     spread is under :data:`MIN_AXIS_SPREAD` (the rig's rotation is then weakly determined), or when the deviations
     exceed :data:`DOUBTFUL_ROTATION_STD_DEG` / :data:`DOUBTFUL_DIRECTION_STD_DEG`; else good."""
@@ -302,11 +331,92 @@ def rig_verdict(transforms: Sequence[RigTransform], stds: Sequence[dict] | None 
         rot, direction = stds[k]["rotation_deg"], stds[k]["baseline_direction_deg"]
         words = (f"sensor {k}'s rig transform: standard deviations {rot:.3g} deg (rotation), {direction:.3g} deg "
                  f"(baseline direction)")
+        model = stds[k].get("lens_model", {})
+        if model.get("rotation_deg", 0.0) > 0 or model.get("baseline_direction_deg", 0.0) > 0:
+            words += (f", of which the lens models the data do not tell apart differ by {model['rotation_deg']:.3g} "
+                      f"and {model['baseline_direction_deg']:.3g} deg")
         weak = not (rot <= DOUBTFUL_ROTATION_STD_DEG and direction <= DOUBTFUL_DIRECTION_STD_DEG)
         verdicts.append(Verdict(DOUBTFUL, (f"{words}, above {DOUBTFUL_ROTATION_STD_DEG:g} and "
                                            f"{DOUBTFUL_DIRECTION_STD_DEG:g}: weakly determined",)) if weak
                         else Verdict(GOOD, (words,)))
     return combine(*verdicts)
+
+
+@dataclass(frozen=True, eq=False)
+class RigLensCandidate:
+    """One lens model tried for the whole rig (:func:`rig_lens_choice`): ``label`` its rung of
+    :data:`core.pipeline.two_view.lens_choice.FISHEYE_LADDER` (or "each lens its own" for lenses of different
+    makes), ``zero`` the indices of the lens parameters it holds at 0, ``adjustment`` the rig adjustment with
+    every lens on it, its ``problem``, the track id of each of its points (``track_ids``, (P,)) and the row of the
+    tracks' observations of each of its observations (``rows``, (M,)), ``bic`` (:func:`rig_bic`; inf when not
+    compared)."""
+
+    label: str
+    zero: tuple[int, ...]
+    adjustment: RigBundleResult
+    problem: RigBundleProblem
+    track_ids: np.ndarray
+    rows: np.ndarray
+    bic: float = math.inf
+
+
+def one_make(sensors: Sequence[RigSensorInput], cameras: Sequence[Camera]) -> bool:
+    """Whether the rig's lenses are of one make: the same camera option, the same fish-eye family, a ladder rung
+    each (:func:`core.pipeline.multi_view.lens_choice.ladder_rung`) and view-field radii within
+    :data:`ONE_MAKE_RADIUS_RATIO`."""
+    radii = [c.r_max for c in cameras]
+    return (len({s.camera for s in sensors}) == 1 and all(c.model.family == "fisheye" for c in cameras)
+            and all(ladder_rung(c) is not None for c in cameras) and max(radii) <= ONE_MAKE_RADIUS_RATIO * min(radii))
+
+
+def rig_bic(adjustment: RigBundleResult, loss_scale_px: float, sigma_px: float, n_lens_params: int) -> float:
+    """BIC = Σ_o c² ln(1 + e_o² / c²) / σ² + k ln(n) of a rig adjustment over ALL its observations (so that models
+    whose inlier sets differ are compared on the same residuals): e_o the reprojection error (px) of observation
+    o (one outside the lens's domain counts as an error of 100 c), c the Cauchy scale ``loss_scale_px``, σ
+    ``sigma_px``, k ``n_lens_params`` (the free lens parameters of all lenses), n the residual count (2 per
+    observation). As :func:`core.pipeline.two_view.lens_choice.bic_scores` (Schwarz 1978), lower is better."""
+    c = float(loss_scale_px)
+    e = np.where(np.isfinite(adjustment.reprojection_px), adjustment.reprojection_px, 100.0 * c)
+    n = 2 * len(e)
+    return float(np.sum(c * c * np.log1p((e / c) ** 2)) / sigma_px ** 2 + n_lens_params * math.log(n))
+
+
+def rig_lens_choice(candidates: Sequence[RigLensCandidate], loss_scale_px: float
+                    ) -> tuple[RigLensCandidate, list[RigLensCandidate], dict]:
+    """The rig's lens model among ``candidates`` (each a rig adjustment with every lens on one ladder rung): the
+    lowest :func:`rig_bic` (σ the richest candidate's σ̂); returns (the chosen, the candidates the data do not tell
+    apart from it: BIC within :data:`core.pipeline.multi_view.lens_choice.MIN_BIC_GAIN`, the chosen included, each
+    with its BIC, the record {label: BIC}). One candidate is returned as it is."""
+    if len(candidates) == 1:
+        return candidates[0], [candidates[0]], {candidates[0].label: None}
+    richest = max(candidates, key=lambda c: (len(c.adjustment.cameras[0].params) - len(c.zero), -c.adjustment.sigma))
+    sigma = richest.adjustment.sigma if math.isfinite(richest.adjustment.sigma) and richest.adjustment.sigma > 0 else 1.0
+    scored = [replace(c, bic=rig_bic(c.adjustment, loss_scale_px, sigma, sum(len(cam.params) - len(c.zero)
+                                                                             for cam in c.adjustment.cameras)))
+              for c in candidates]
+    best = min(scored, key=lambda c: c.bic)
+    close = [c for c in scored if c.bic - best.bic <= MIN_BIC_GAIN]
+    return best, close, {c.label: c.bic for c in scored}
+
+
+def rig_errors_deg(found: Rigid3, other: Rigid3) -> tuple[float, float]:
+    """(rotation angle, angle between the baseline directions) in degrees between two sensor_from_rig."""
+    rot = math.degrees(float(angle_between_rotations(found.R, other.R)))
+    ca, cb = found.center, other.center
+    norm = float(np.linalg.norm(ca) * np.linalg.norm(cb))
+    if not norm > 0:
+        return rot, 0.0
+    return rot, math.degrees(math.acos(max(-1.0, min(1.0, float(ca @ cb) / norm))))
+
+
+def model_spread_deg(chosen: RigBundleResult, others: Sequence[RigBundleResult], k: int) -> tuple[float, float]:
+    """(rotation, baseline direction) in degrees: the largest difference of sensor k's sensor_from_rig between the
+    chosen rig adjustment and ``others`` (lens models the data do not tell apart): what the data cannot fix."""
+    rot, direction = 0.0, 0.0
+    for other in others:
+        r, d = rig_errors_deg(chosen.sensor_from_rig[k], other.sensor_from_rig[k])
+        rot, direction = max(rot, r), max(direction, d)
+    return rot, direction
 
 
 # ---- the driver --------------------------------------------------------------------------------------------
@@ -372,58 +482,134 @@ def calibrate_rig(sensors: Sequence[RigSensorInput], lens_matches: Sequence[Mapp
                                "translation_condition": tr.translation_condition}
                               for k, tr in enumerate(transforms, start=1)]})
 
-    # 3. tracks over every sensor of every frame
-    t0 = time.perf_counter()
-    reporter.update(0.65, "tracks over the rig's sensors and frames")
+    # 3.-4. tracks checked against the rig, the rig adjustment per lens model; again once from the adjusted rig when
+    # the adjustment moved it beyond what the tracks' epipolar check assumed
     cams = [res.camera for res in lenses]
+    same_make = one_make(sensors, cams) if options.one_make is None else options.one_make
+    rungs = {label: zero for label, _, zero in FISHEYE_LADDER}
+    models = {label: name for label, name, _ in FISHEYE_LADDER}
+    labels = (list(dict.fromkeys([r[0] for r in map(ladder_rung, cams) if r is not None] + list(RIG_EXTRA_RUNGS)))
+              if same_make else [])
+    loss_scale = seq.loss_scale_sigmas * seq.two_view.sigma_px
 
-    def poses_of(f: int, k: int) -> Rigid3:
-        return start[k] @ frames[f]
+    def ba_options(zero: tuple[int, ...]) -> BundleOptions:
+        return BundleOptions(loss="cauchy", loss_scale_px=loss_scale,
+                             freeze_intrinsics=() if seq.refine_centre else ("centre",), freeze_params=zero,
+                             max_iterations=seq.max_iterations, pose_std=False,
+                             point_iterations=SEQUENCE_POINT_ITERATIONS)
 
-    tracks, points, valid, counts, conflicting = _rig_tracks(cams, poses_of, lens_matches, cross, K, F, seq)
-    steps.append({"name": "rig tracks (epipolar check, per-track consistency)", "seconds": time.perf_counter() - t0,
-                  "tracks": int(tracks.n_tracks), "triangulated": int(valid.sum()), "conflicting_tracks": conflicting,
-                  "lens_matches_kept": counts["lens"], "cross_matches_kept": counts["cross"]})
+    def on_rungs(cameras) -> list[tuple[str, list[Camera], tuple[int, ...]]]:
+        """(label, the cameras moved onto the rung, its fixed indices) of every rung all lenses reach."""
+        tried = []
+        for label in labels:
+            moved = []
+            for c in cameras:
+                if ladder_rung(c) is not None and ladder_rung(c)[0] == label:
+                    moved.append(c)
+                    continue
+                try:
+                    cam, err = start_camera(c, models[label], rungs[label])
+                except (CameraModelError, ValueError, np.linalg.LinAlgError):
+                    break
+                if not err <= MAX_START_ERROR_DEG:
+                    break
+                moved.append(cam)
+            if len(moved) == K:
+                tried.append((label, moved, rungs[label]))
+        return tried or [("each lens its own model", list(cameras), ())]
+
+    def one_round(cameras, start_, frames_, share: tuple[float, float]):
+        t0 = time.perf_counter()
+        reporter.update(share[0], "tracks over the rig's sensors and frames")
+
+        def poses_of(f: int, k: int) -> Rigid3:
+            return start_[k] @ frames_[f]
+
+        tracks, points, valid, counts, conflicting = _rig_tracks(cameras, poses_of, lens_matches, cross, K, F, seq)
+        steps.append({"name": "rig tracks (epipolar check, per-track consistency)",
+                      "seconds": time.perf_counter() - t0, "tracks": int(tracks.n_tracks),
+                      "triangulated": int(valid.sum()), "conflicting_tracks": conflicting,
+                      "lens_matches_kept": counts["lens"], "cross_matches_kept": counts["cross"]})
+        prior = None
+        if seq.refine_centre:
+            from core.viewfield.joint import centre_std_px
+
+            prior = CentrePrior([c.view_field.center for c in cameras],
+                                [centre_std_px(c.view_field) if seq.centre_prior_px is None
+                                 else np.full(2, float(seq.centre_prior_px)) for c in cameras], seq.two_view.sigma_px)
+        tried = on_rungs(cameras)
+        candidates, failures = [], []
+        for n, (label, cams_n, zero) in enumerate(tried):
+            reporter.check_cancelled()
+            sub = SubReporter(reporter, share[0] + (share[1] - share[0]) * n / len(tried),
+                              share[0] + (share[1] - share[0]) * (n + 1) / len(tried))
+            try:
+                problem, track_ids, rows = _rig_problem(cams_n, start_, frames_, tracks, points, valid, K, prior)
+                ba = rig_bundle_adjust(problem, ba_options(zero), sub)
+                candidates.append(RigLensCandidate(label, zero, ba, problem, track_ids, rows))
+            except (BundleError, CameraModelError, GeometryError, np.linalg.LinAlgError, RigCalibrationError) as exc:
+                failures.append(f"{label}: {exc}")
+        if not candidates:
+            raise RigCalibrationError("the rig bundle adjustment failed: " + "; ".join(failures))
+        chosen, close, scores = rig_lens_choice(candidates, loss_scale)
+        steps.append({"name": "rig lens model (one for lenses of one make: rig adjustment per model, BIC)",
+                      "one_make": bool(same_make), "model": chosen.label, "bic": scores,
+                      "not_told_apart": [c.label for c in close if c is not chosen], "failed": failures,
+                      "min_bic_gain": MIN_BIC_GAIN})
+        return tracks, counts, chosen, close
+
+    t0 = time.perf_counter()
+    tracks, counts, chosen, close = one_round(cams, start, frames, (0.65, 0.8))
+    moved = [rig_errors_deg(chosen.adjustment.sensor_from_rig[k], start[k]) for k in range(1, K)]
+    rounds = 1
+    if max(max(r / REROUND_ROTATION_DEG, d / REROUND_DIRECTION_DEG) for r, d in moved) > 1.0:
+        ba0, rounds = chosen.adjustment, 2
+        tracks, counts, chosen, close = one_round(list(ba0.cameras), ba0.sensor_from_rig, ba0.rig_from_world,
+                                                  (0.8, 0.95))
     if cross and counts["cross"][0] == 0:
         warnings.append("no match between the sensors agrees with the rig transform of the lenses' poses")
-
-    # 4. the rig adjustment
-    t0 = time.perf_counter()
-    reporter.update(0.7, "rig bundle adjustment")
-    prior = None
-    if seq.refine_centre:
-        from core.viewfield.joint import centre_std_px
-
-        prior = CentrePrior([c.view_field.center for c in cams],
-                            [centre_std_px(c.view_field) if seq.centre_prior_px is None
-                             else np.full(2, float(seq.centre_prior_px)) for c in cams], seq.two_view.sigma_px)
-    try:
-        problem, track_ids, rows = _rig_problem(cams, start, frames, tracks, points, valid, K, prior)
-        ba = rig_bundle_adjust(problem, BundleOptions(
-            loss="cauchy", loss_scale_px=seq.loss_scale_sigmas * seq.two_view.sigma_px,
-            freeze_intrinsics=() if seq.refine_centre else ("centre",), max_iterations=seq.max_iterations,
-            pose_std=False, point_iterations=SEQUENCE_POINT_ITERATIONS), SubReporter(reporter, 0.7, 1.0))
-    except (BundleError, CameraModelError, GeometryError, np.linalg.LinAlgError) as exc:
-        raise RigCalibrationError(f"the rig bundle adjustment failed: {exc}") from None
+    ba, track_ids, rows = chosen.adjustment, chosen.track_ids, chosen.rows
     # points whose inlier rays meet at under min_parallax_deg have no determined depth (far, or a baseline of
-    # a few cm): dropped as the single-lens path drops them, else they frame the 3D pane millions of metres away
+    # a few cm): dropped as the single-lens path drops them, else they frame the 3D pane millions of metres away;
+    # their singular blocks also leave the covariance undetermined, so the rig is adjusted once more without them
     images_from_world = [s @ p for p in ba.rig_from_world for s in ba.sensor_from_rig]
+    n_adjusted = len(ba.points3d)
     try:
-        points3d, _, _ = final_points(ba, track_ids, rows, tracks, images_from_world, seq, warnings, "rig: ")
+        points3d, kept_ids, _ = final_points(ba, track_ids, rows, tracks, images_from_world, seq, warnings, "rig: ")
     except EstimationError as exc:
         raise RigCalibrationError(f"the rig bundle adjustment: {exc}") from None
+    if len(kept_ids) < len(track_ids):
+        keep_point = np.isin(track_ids, kept_ids)
+        obs = chosen.problem.observations
+        keep_obs = keep_point[obs[:, 2].astype(np.int64)]
+        renumber = np.cumsum(keep_point) - 1
+        again = RigBundleProblem(ba.cameras, ba.sensor_from_rig, ba.rig_from_world, ba.points3d[keep_point],
+                                 np.column_stack([obs[keep_obs, :2], renumber[obs[keep_obs, 2].astype(np.int64)],
+                                                  obs[keep_obs, 3:]]), chosen.problem.centre_prior)
+        try:
+            ba = rig_bundle_adjust(again, ba_options(chosen.zero), SubReporter(reporter, 0.95, 1.0))
+        except (BundleError, CameraModelError, GeometryError, np.linalg.LinAlgError) as exc:
+            raise RigCalibrationError(f"the rig bundle adjustment without the points of no parallax failed: "
+                                      f"{exc}") from None
+        points3d = ba.points3d
     stds = []
+    others = [c.adjustment for c in close if c is not chosen]
     for k in range(K):
         s = sensor_std(ba.sensor_from_rig[k], ba.sensor_covariance[k])
+        model_rot, model_dir = model_spread_deg(ba, others, k) if k else (0.0, 0.0)
+        s["adjustment"] = {"rotation_deg": s["rotation_deg"], "baseline_direction_deg": s["baseline_direction_deg"]}
+        s["lens_model"] = {"rotation_deg": model_rot, "baseline_direction_deg": model_dir}
+        s["rotation_deg"] = math.hypot(s["rotation_deg"], model_rot)
+        s["baseline_direction_deg"] = math.hypot(s["baseline_direction_deg"], model_dir)
         s["params"] = {n: float(v) for n, v in zip(ba.cameras[k].model.param_names, ba.intrinsics_std[k])}
         stds.append(s)
     turned = [math.degrees(float(angle_between_rotations(a.R, b.R))) for a, b in zip(start, ba.sensor_from_rig)]
     steps.append({"name": "rig bundle adjustment", "seconds": time.perf_counter() - t0,
                   "rms_reprojection_px": float(ba.rms_px), "observations": int(len(ba.inlier_mask)),
                   "inliers": int(ba.inlier_mask.sum()), "points3d": int(len(points3d)),
-                  "points_dropped_low_parallax": int(len(ba.points3d) - len(points3d)),
+                  "points_dropped_low_parallax": int(n_adjusted - len(points3d)),
                   "iterations": ba.iterations, "termination": ba.termination,
-                  "rotation_change_deg": [float(v) for v in turned[1:]]})
+                  "rotation_change_deg": [float(v) for v in turned[1:]], "rounds": 1 + int(rounds > 1)})
     verdict = combine(*lens_verdicts, rig_verdict(transforms, stds))
     sensors_out = tuple(SensorCalibration(k, ba.cameras[k], ba.sensor_from_rig[k], stds[k], lenses[k])
                         for k in range(K))

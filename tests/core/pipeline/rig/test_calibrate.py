@@ -13,7 +13,8 @@ import pytest
 
 from core.geometry.rotations import angle_between_rotations
 from core.pipeline.multi_view.sequence import SequenceOptions
-from core.pipeline.rig.calibrate import RigCalibrationError, RigOptions, RigSensorInput, calibrate_rig, rig_json
+from core.pipeline.rig.calibrate import (RigCalibrationError, RigOptions, RigSensorInput, calibrate_rig, rig_json,
+                                         rig_verdict)
 from core.pipeline.two_view.autocalibrate import TwoViewOptions
 from core.synthetic.matches import random_pixels_in_view_field
 from core.synthetic.rig_scene import rig_scene
@@ -105,3 +106,43 @@ def test_a_lens_that_cannot_calibrate_itself_fails_the_rig_by_name():
                                  axis=1) for key in scene.lens_matches[0]}
     with pytest.raises(RigCalibrationError, match="sensor 0: its own calibration failed"):
         calibrate_rig(sensors_of(scene), [noise, scene.lens_matches[1]], scene.n_frames, None, OPTIONS)
+
+
+@pytest.mark.slow
+def test_the_rig_keeps_only_points_of_determined_depth_inside_the_room(stereo):
+    # the scene is a room of 6 x 3 x 5 m around the rig's path (core/synthetic/rig_scene.py): a point the rig
+    # kept far outside it had no parallax (its depth undetermined) and would frame the 3D pane around nothing
+    scene, cal = stereo
+    centres = np.array([p.center for p in cal.rig_from_world])
+    reach = np.linalg.norm(cal.points3d - centres.mean(axis=0), axis=1)
+    assert len(cal.points3d) > 100
+    assert reach.max() < math.hypot(6.0, 3.0, 5.0)
+    step = next(s for s in cal.steps if s["name"] == "rig bundle adjustment")
+    assert step["points3d"] == len(cal.points3d) and step["points_dropped_low_parallax"] >= 0
+
+
+def test_the_rig_reports_which_lens_model_it_chose_for_its_lenses_of_one_make(stereo):
+    # two lenses of one make (the same 200-degree design) get one model; what the models the data cannot tell
+    # apart make of the rig transform is part of its reported deviation, never below the adjustment's own
+    _, cal = stereo
+    step = next(s for s in cal.steps if s["name"].startswith("rig lens model"))
+    assert step["one_make"] is True
+    assert cal.sensors[0].camera.model.name == cal.sensors[1].camera.model.name
+    std = cal.sensors[1].std
+    for key in ("rotation_deg", "baseline_direction_deg"):
+        assert std[key] >= std["adjustment"][key] and std[key] >= std["lens_model"][key]
+        assert std[key] == pytest.approx(math.hypot(std["adjustment"][key], std["lens_model"][key]))
+
+
+def test_a_rig_whose_lens_models_disagree_on_its_baseline_is_doubtful_by_name(stereo):
+    # the adjustment alone is confident (0.1 deg) but two lens models the data cannot tell apart put the baseline
+    # 4 deg apart: a user reading "good" would trust a direction that may be 4 deg off
+    _, cal = stereo
+    std = {"rotation_deg": 0.01, "baseline_direction_deg": math.hypot(0.1, 4.0), "baseline_length": 0.0,
+           "adjustment": {"rotation_deg": 0.01, "baseline_direction_deg": 0.1},
+           "lens_model": {"rotation_deg": 0.0, "baseline_direction_deg": 4.0}}
+    verdict = rig_verdict(cal.transforms, [cal.sensors[0].std, std])
+    assert verdict.status == "doubtful"
+    assert any("lens models" in r and "4 deg" in r for r in verdict.reasons), verdict.reasons
+    confident = dict(std, baseline_direction_deg=0.1, lens_model={"rotation_deg": 0.0, "baseline_direction_deg": 0.0})
+    assert rig_verdict(cal.transforms, [cal.sensors[0].std, confident]).status == "good"
