@@ -143,7 +143,8 @@ def report(name: str, truth_rig, cal, seconds: float, lens_pixels) -> dict:
     print(f"    lens model of the rig: {choice.get('model')} (one make {choice.get('one_make')}; BIC "
           f"{ {k: (None if v is None else round(v, 1)) for k, v in (choice.get('bic') or {}).items()} }; not told apart "
           f"{choice.get('not_told_apart')})")
-    print(f"    verdict: {' | '.join(cal.verdict.reasons)}")
+    print(f"    lenses' theta(r) disagreement (one make): {ba.get('lens_disagreement')}; rounds {ba.get('rounds')}")
+    print(f"    verdict: {' | '.join(cal.verdict.reasons)}", flush=True)
     thetas = []
     for k, (s, t) in enumerate(zip(cal.sensors, truth_rig.sensors)):
         grid = view_field_pixels(t.camera)

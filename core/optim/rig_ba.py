@@ -245,7 +245,8 @@ class RigBundleResult:
     rms_px over the inliers' pixel residuals (x and y); reprojection_px (M,) error norms (inf outside the model's
     domain); inlier_mask (M,); sensor_covariance (K, 6, 6): σ̂² (JᵀJ)⁻¹ of [ω, δt] of each sensor_from_rig
     (updates R <- exp([ω]x) R, t <- t + δt; sensor 0 zero; sensor 1's δt has rank 2, its length is the gauge);
-    intrinsics_std: per sensor (P_k + 2,) over ``full_params`` (0 for frozen); frame_std (F, 6) [ω (rad), t]
+    intrinsics_std: per sensor (P_k + 2,) over ``full_params`` (0 for frozen); intrinsics_covariance: per sensor
+    (P_k + 2, P_k + 2) σ̂² (JᵀJ)⁻¹ over ``full_params`` (0 for frozen, inf when singular); frame_std (F, 6) [ω (rad), t]
     (frame 0 is the gauge, 0); sigma σ̂ (px), n_residuals, n_free; costs 0.5 Σ ρ(|r|²) px² as
     :class:`core.optim.bundle.BundleResult`'s.
     """
@@ -259,6 +260,7 @@ class RigBundleResult:
     inlier_mask: np.ndarray
     sensor_covariance: np.ndarray
     intrinsics_std: tuple[np.ndarray, ...]
+    intrinsics_covariance: tuple[np.ndarray, ...]
     frame_std: np.ndarray
     sigma: float
     n_residuals: int
@@ -368,6 +370,7 @@ def rig_bundle_adjust(problem: RigBundleProblem, options: BundleOptions = Bundle
     std, sigma, n_free = standard_deviations(blocks, jac, r_final, with_prior)
     K = problem.n_sensors
     sensor_cov = np.zeros((K, 6, 6))
+    lens_cov = [np.full((len(c.full_params),) * 2, np.inf) for c in problem.cameras]
     if math.isfinite(sigma):
         try:
             kept = _kept_covariance(blocks, jac, r_final, np.repeat(with_prior, 2), sigma)
@@ -383,6 +386,8 @@ def rig_bundle_adjust(problem: RigBundleProblem, options: BundleOptions = Bundle
             sensor_cov[1] = J @ c5 @ J.T
             for k in range(2, K):
                 sensor_cov[k] = _block_covariance(blocks, kept, "sensors", k - 2)
+            for name, k, _ in evaluator.images.intrinsic_layout():
+                lens_cov[k] = _block_covariance(blocks, kept, name, 0)
     else:
         sensor_cov[1:] = np.inf
     reproj = np.linalg.norm(pixel_res, axis=1)
@@ -396,7 +401,8 @@ def rig_bundle_adjust(problem: RigBundleProblem, options: BundleOptions = Bundle
         rig_from_world=tuple(Rigid3(v[:9].reshape(3, 3), v[9:]) for v in values["frames"]),
         points3d=values["points"].copy(), rms_px=rms_px, reprojection_px=np.where(np.isfinite(reproj), reproj, np.inf),
         inlier_mask=inliers, sensor_covariance=sensor_cov,
-        intrinsics_std=tuple(evaluator.images.full_params_of(std, k) for k in range(K)), frame_std=std["frames"],
+        intrinsics_std=tuple(evaluator.images.full_params_of(std, k) for k in range(K)),
+        intrinsics_covariance=tuple(lens_cov), frame_std=std["frames"],
         sigma=float(sigma), n_residuals=2 * (n_in + evaluator.n_prior), n_free=int(n_free),
         initial_cost=float(lm.initial_cost), final_cost=float(final_cost), iterations=int(iterations),
         termination=termination, seconds=time.perf_counter() - start)

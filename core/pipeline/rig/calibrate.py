@@ -79,6 +79,12 @@ ONE_MAKE_RADIUS_RATIO = 1.1
 #: the rungs of :data:`core.pipeline.two_view.lens_choice.FISHEYE_LADDER` a rig of one make tries besides its
 #: lenses' own: the first polynomial, which every smooth lens of the ladder approximates to a fraction of a degree
 RIG_EXTRA_RUNGS = ("kannala_brandt(f, k1)",)
+#: lenses of one make whose theta at the same fraction of their view-field radius differs by more than this (deg)
+#: and by more than :data:`ONE_MAKE_THETA_SIGMAS` standard deviations make the rig doubtful: the lens parameters
+#: then absorbed what the rig transform should explain (the rendered 640 x 240 stereo: 0.6 deg apart, its
+#: baseline direction 12 deg off)
+ONE_MAKE_THETA_DEG = 0.25
+ONE_MAKE_THETA_SIGMAS = 3.0
 #: the tracks are built again from the adjusted rig (and the rig adjusted again, once) when the adjustment turned
 #: sensor k's rotation by more than this (deg) from the start of the lenses' poses, or its baseline direction
 #: by more than :data:`REROUND_DIRECTION_DEG`: the epipolar check of the tracks (cross-lens matches above all)
@@ -306,13 +312,17 @@ def _rig_problem(cameras, sensors, frames, tracks, points, valid, K: int, prior)
     raise RigCalibrationError("the rig's tracks keep projecting outside the lenses' domains at the start")
 
 
-def rig_verdict(transforms: Sequence[RigTransform], stds: Sequence[dict] | None = None) -> Verdict:
+def rig_verdict(transforms: Sequence[RigTransform], stds: Sequence[dict] | None = None,
+                disagreements: Sequence[tuple[float, float, float] | None] | None = None) -> Verdict:
     """The verdict on each sensor k >= 1's rig transform from its :class:`RigTransform` (the frames' motion) and,
     after the adjustment, its standard deviations ``stds[k]`` (:class:`SensorCalibration`'s ``std``: the
     adjustment's covariance and the spread over the lens models the data do not tell apart): doubtful when
     the largest rotation between two frames is under :data:`MIN_FRAME_ROTATION_DEG`, when the rotation axes'
     spread is under :data:`MIN_AXIS_SPREAD` (the rig's rotation is then weakly determined), or when the deviations
-    exceed :data:`DOUBTFUL_ROTATION_STD_DEG` / :data:`DOUBTFUL_DIRECTION_STD_DEG`; else good."""
+    exceed :data:`DOUBTFUL_ROTATION_STD_DEG` / :data:`DOUBTFUL_DIRECTION_STD_DEG`, or when lens k of a rig of one make
+    disagrees with lens 0 on theta(r) (``disagreements[k]``: :func:`lens_disagreement`, None when the lenses are
+    not of one make) by more than :data:`ONE_MAKE_THETA_DEG` and :data:`ONE_MAKE_THETA_SIGMAS` standard
+    deviations; else good."""
     verdicts = []
     for k, tr in enumerate(transforms, start=1):
         turn, spread = tr.max_relative_rotation_deg, tr.axis_spread
@@ -336,9 +346,17 @@ def rig_verdict(transforms: Sequence[RigTransform], stds: Sequence[dict] | None 
             words += (f", of which the lens models the data do not tell apart differ by {model['rotation_deg']:.3g} "
                       f"and {model['baseline_direction_deg']:.3g} deg")
         weak = not (rot <= DOUBTFUL_ROTATION_STD_DEG and direction <= DOUBTFUL_DIRECTION_STD_DEG)
-        verdicts.append(Verdict(DOUBTFUL, (f"{words}, above {DOUBTFUL_ROTATION_STD_DEG:g} and "
-                                           f"{DOUBTFUL_DIRECTION_STD_DEG:g}: weakly determined",)) if weak
+        verdicts.append(Verdict(DOUBTFUL, (f"{words}, above {DOUBTFUL_ROTATION_STD_DEG:.3g} and "
+                                           f"{DOUBTFUL_DIRECTION_STD_DEG:.3g}: weakly determined",)) if weak
                         else Verdict(GOOD, (words,)))
+        if disagreements is None or disagreements[k] is None:
+            continue
+        diff, sigmas, rho = disagreements[k]
+        if diff > ONE_MAKE_THETA_DEG and sigmas > ONE_MAKE_THETA_SIGMAS:
+            verdicts.append(Verdict(DOUBTFUL, (
+                f"lenses 0 and {k} are of one make but their theta(r) differ by {diff:.2f} deg ({sigmas:.0f} standard "
+                f"deviations) at {rho:.0%} of the view-field radius: the lens models absorbed what the rig transform "
+                f"does not explain, so its baseline direction may be off by far more than its deviation says",)))
     return combine(*verdicts)
 
 
@@ -397,6 +415,28 @@ def rig_lens_choice(candidates: Sequence[RigLensCandidate], loss_scale_px: float
     best = min(scored, key=lambda c: c.bic)
     close = [c for c in scored if c.bic - best.bic <= MIN_BIC_GAIN]
     return best, close, {c.label: c.bic for c in scored}
+
+
+def lens_disagreement(cameras: Sequence[Camera], covariances: Sequence[np.ndarray], k: int,
+                      n: int = 40) -> tuple[float, float, float]:
+    """How far lens k's theta(r) lies from lens 0's at the same fraction ρ = r / r_max of their view-field radii:
+    (largest |θ_k - θ_0| in degrees, that difference in standard deviations, its ρ), over ρ in (0, 1]. The deviation
+    of θ(r) is sqrt(∂θ/∂q Σ_q ∂θ/∂qᵀ) from each lens's covariance (:class:`core.optim.rig_ba.RigBundleResult`'s
+    ``intrinsics_covariance``, over ``full_params``; the lens parameters q come first), the two added in
+    quadrature; a singular covariance gives 0 standard deviations (nothing is claimed)."""
+    rho = np.linspace(1.0 / n, 1.0, n)
+    thetas, variances = [], []
+    for cam, cov in ((cameras[0], covariances[0]), (cameras[k], covariances[k])):
+        theta, _, d_theta = cam.model.theta_derivatives(rho * cam.r_max, cam.params)
+        P = len(cam.params)
+        c = np.asarray(cov, float)[:P, :P]
+        thetas.append(theta)
+        variances.append(np.einsum("np,pq,nq->n", d_theta, c, d_theta) if np.all(np.isfinite(c))
+                         else np.full(n, np.inf))
+    diff = np.abs(thetas[1] - thetas[0])
+    sigmas = diff / np.sqrt(np.maximum(variances[0] + variances[1], 1e-30))
+    i = int(np.argmax(diff))
+    return math.degrees(float(diff[i])), float(sigmas[i]), float(rho[i])
 
 
 def rig_errors_deg(found: Rigid3, other: Rigid3) -> tuple[float, float]:
@@ -483,7 +523,8 @@ def calibrate_rig(sensors: Sequence[RigSensorInput], lens_matches: Sequence[Mapp
                               for k, tr in enumerate(transforms, start=1)]})
 
     # 3.-4. tracks checked against the rig, the rig adjustment per lens model; again once from the adjusted rig when
-    # the adjustment moved it beyond what the tracks' epipolar check assumed
+    # the adjustment moved it beyond what the tracks' epipolar check assumed (with the models the first round could
+    # not tell apart from the chosen one, the chosen included)
     cams = [res.camera for res in lenses]
     same_make = one_make(sensors, cams) if options.one_make is None else options.one_make
     rungs = {label: zero for label, _, zero in FISHEYE_LADDER}
@@ -498,10 +539,11 @@ def calibrate_rig(sensors: Sequence[RigSensorInput], lens_matches: Sequence[Mapp
                              max_iterations=seq.max_iterations, pose_std=False,
                              point_iterations=SEQUENCE_POINT_ITERATIONS)
 
-    def on_rungs(cameras) -> list[tuple[str, list[Camera], tuple[int, ...]]]:
-        """(label, the cameras moved onto the rung, its fixed indices) of every rung all lenses reach."""
+    def on_rungs(cameras, only) -> list[tuple[str, list[Camera], tuple[int, ...]]]:
+        """(label, the cameras moved onto the rung, its fixed indices) of every rung of ``only`` (None: of
+        ``labels``) all lenses reach."""
         tried = []
-        for label in labels:
+        for label in (labels if only is None else [v for v in labels if v in only]):
             moved = []
             for c in cameras:
                 if ladder_rung(c) is not None and ladder_rung(c)[0] == label:
@@ -518,7 +560,7 @@ def calibrate_rig(sensors: Sequence[RigSensorInput], lens_matches: Sequence[Mapp
                 tried.append((label, moved, rungs[label]))
         return tried or [("each lens its own model", list(cameras), ())]
 
-    def one_round(cameras, start_, frames_, share: tuple[float, float]):
+    def one_round(cameras, start_, frames_, share: tuple[float, float], only=None):
         t0 = time.perf_counter()
         reporter.update(share[0], "tracks over the rig's sensors and frames")
 
@@ -537,7 +579,7 @@ def calibrate_rig(sensors: Sequence[RigSensorInput], lens_matches: Sequence[Mapp
             prior = CentrePrior([c.view_field.center for c in cameras],
                                 [centre_std_px(c.view_field) if seq.centre_prior_px is None
                                  else np.full(2, float(seq.centre_prior_px)) for c in cameras], seq.two_view.sigma_px)
-        tried = on_rungs(cameras)
+        tried = on_rungs(cameras, only)
         candidates, failures = [], []
         for n, (label, cams_n, zero) in enumerate(tried):
             reporter.check_cancelled()
@@ -565,7 +607,7 @@ def calibrate_rig(sensors: Sequence[RigSensorInput], lens_matches: Sequence[Mapp
     if max(max(r / REROUND_ROTATION_DEG, d / REROUND_DIRECTION_DEG) for r, d in moved) > 1.0:
         ba0, rounds = chosen.adjustment, 2
         tracks, counts, chosen, close = one_round(list(ba0.cameras), ba0.sensor_from_rig, ba0.rig_from_world,
-                                                  (0.8, 0.95))
+                                                  (0.8, 0.95), {c.label for c in close})
     if cross and counts["cross"][0] == 0:
         warnings.append("no match between the sensors agrees with the rig transform of the lenses' poses")
     ba, track_ids, rows = chosen.adjustment, chosen.track_ids, chosen.rows
@@ -604,13 +646,17 @@ def calibrate_rig(sensors: Sequence[RigSensorInput], lens_matches: Sequence[Mapp
         s["params"] = {n: float(v) for n, v in zip(ba.cameras[k].model.param_names, ba.intrinsics_std[k])}
         stds.append(s)
     turned = [math.degrees(float(angle_between_rotations(a.R, b.R))) for a, b in zip(start, ba.sensor_from_rig)]
+    disagreements = [None] + [lens_disagreement(ba.cameras, ba.intrinsics_covariance, k) if same_make else None
+                              for k in range(1, K)]
     steps.append({"name": "rig bundle adjustment", "seconds": time.perf_counter() - t0,
                   "rms_reprojection_px": float(ba.rms_px), "observations": int(len(ba.inlier_mask)),
                   "inliers": int(ba.inlier_mask.sum()), "points3d": int(len(points3d)),
                   "points_dropped_low_parallax": int(n_adjusted - len(points3d)),
                   "iterations": ba.iterations, "termination": ba.termination,
-                  "rotation_change_deg": [float(v) for v in turned[1:]], "rounds": 1 + int(rounds > 1)})
-    verdict = combine(*lens_verdicts, rig_verdict(transforms, stds))
+                  "rotation_change_deg": [float(v) for v in turned[1:]], "rounds": rounds,
+                  "lens_disagreement": [None if v is None else {"theta_deg": v[0], "sigmas": v[1], "radius_fraction": v[2]}
+                                        for v in disagreements[1:]]})
+    verdict = combine(*lens_verdicts, rig_verdict(transforms, stds, disagreements))
     sensors_out = tuple(SensorCalibration(k, ba.cameras[k], ba.sensor_from_rig[k], stds[k], lenses[k])
                         for k in range(K))
     reporter.update(1.0, f"rig calibrated: {K} sensors, {F} frames, RMS {ba.rms_px:.3f} px")

@@ -13,8 +13,8 @@ import pytest
 
 from core.geometry.rotations import angle_between_rotations
 from core.pipeline.multi_view.sequence import SequenceOptions
-from core.pipeline.rig.calibrate import (RigCalibrationError, RigOptions, RigSensorInput, calibrate_rig, rig_json,
-                                         rig_verdict)
+from core.pipeline.rig.calibrate import (RigCalibrationError, RigOptions, RigSensorInput, calibrate_rig,
+                                         lens_disagreement, rig_json, rig_verdict)
 from core.pipeline.two_view.autocalibrate import TwoViewOptions
 from core.synthetic.matches import random_pixels_in_view_field
 from core.synthetic.rig_scene import rig_scene
@@ -146,3 +146,23 @@ def test_a_rig_whose_lens_models_disagree_on_its_baseline_is_doubtful_by_name(st
     assert any("lens models" in r and "4 deg" in r for r in verdict.reasons), verdict.reasons
     confident = dict(std, baseline_direction_deg=0.1, lens_model={"rotation_deg": 0.0, "baseline_direction_deg": 0.0})
     assert rig_verdict(cal.transforms, [cal.sensors[0].std, confident]).status == "good"
+
+
+def test_two_lenses_of_one_make_that_disagree_on_theta_make_the_rig_doubtful(stereo):
+    # lens 1 with a focal length 1 % longer: theta(r) at the rim of a 200-degree lens then differs by about
+    # 1 % of its slope-weighted angle; with tight deviations that is many sigmas, the rig doubtful
+    _, cal = stereo
+    lens = cal.sensors[0].camera
+    longer = lens.with_params(np.concatenate([[1.01 * lens.params[0]], lens.params[1:]]))
+    tight = [np.zeros((len(c.full_params),) * 2) + 1e-12 * np.eye(len(c.full_params)) for c in (lens, longer)]
+    diff, sigmas, rho = lens_disagreement([lens, longer], tight, 1)
+    r = lens.r_max
+    expected = math.degrees(abs(float(lens.theta_of_r(np.array([r]))[0] - longer.theta_of_r(np.array([r]))[0])))
+    assert rho == pytest.approx(1.0) and diff == pytest.approx(expected, rel=1e-6) and diff > 0.5
+    assert lens_disagreement([lens, lens], tight, 1)[0] == 0.0
+    std = cal.sensors[1].std
+    doubtful = rig_verdict(cal.transforms, [cal.sensors[0].std, std], [None, (diff, sigmas, rho)])
+    assert doubtful.status == "doubtful" and any("one make" in r for r in doubtful.reasons), doubtful.reasons
+    # the same disagreement within the lenses' deviations claims nothing
+    loose = rig_verdict(cal.transforms, [cal.sensors[0].std, std], [None, (diff, 1.0, rho)])
+    assert not any("one make" in r for r in loose.reasons)
