@@ -40,7 +40,7 @@ sys.path.insert(0, str(REPO))
 from bench.rig_calibration import GOALS, rig_errors  # noqa: E402
 from core.pipeline.multi_view.sequence import SequenceOptions  # noqa: E402
 from core.pipeline.rig.calibrate import RigOptions, RigSensorInput, calibrate_rig  # noqa: E402
-from core.pipeline.rig.rig_project import match_rig  # noqa: E402
+from core.pipeline.rig.rig_project import lenses_of_one_make, match_rig  # noqa: E402
 from core.pipeline.two_view.autocalibrate import TwoViewOptions  # noqa: E402
 from core.scene.rig import sensor_images  # noqa: E402
 from core.synthetic.rig_render import cached_rendered_rig  # noqa: E402
@@ -110,7 +110,8 @@ def calibrate(rendered, rig, lens_matches, cross, baseline):
     """calibrate_rig with the command line's options (rig_reconstruct) on the detected rig's sensors."""
     inputs = [RigSensorInput(s.view_field, s.size, "auto", None, s.name) for s in rig.sensors]
     options = RigOptions(SequenceOptions(camera="auto", seed=0, structure="incremental",
-                                         two_view=TwoViewOptions(sigma_px=CLI_SIGMA_PX, seed=0)), baseline=baseline)
+                                         two_view=TwoViewOptions(sigma_px=CLI_SIGMA_PX, seed=0)), baseline=baseline,
+                         one_make=lenses_of_one_make(rig.layout))
     t0 = time.perf_counter()
     cal = calibrate_rig(inputs, lens_matches, len(rendered.frames), cross, options)
     return cal, time.perf_counter() - t0

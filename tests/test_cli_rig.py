@@ -71,6 +71,9 @@ def test_reconstruct_rig_finds_the_rendered_rig(stereo_run):
     cos = centre @ truth.center / (np.linalg.norm(centre) * np.linalg.norm(truth.center))
     direction_err = math.degrees(math.acos(min(1.0, cos)))
     assert direction_err < 4.0
+    # the two lenses of one frame file are of one make: one lens model chosen for the rig
+    choice = next(s for s in doc["steps"] if s["name"].startswith("rig lens model"))
+    assert choice["one_make"] is True and rig[0]["camera"]["model"] == rig[1]["camera"]["model"]
     # an honest verdict: "good" only when the truth lies within three of the reported deviations
     if doc["verdict"]["status"] == "good":
         assert direction_err < 3 * rig[1]["std"]["baseline_direction_deg"], (direction_err, rig[1]["std"])

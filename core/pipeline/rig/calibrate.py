@@ -15,7 +15,7 @@
    pose per frame, sensor_from_rig per sensor k >= 1, each lens's parameters (and view-field centre when the
    many-view adjustment frees it), the points; Cauchy loss as the many-view adjustment's; the standard
    deviations of the rig's parameters from its covariance (:func:`core.optim.rig_ba.sensor_std`). Lenses of one
-   make (:func:`one_make`) get one lens model: the adjustment is run with every lens on each rung of the fish-eye
+   make (``RigOptions.one_make``) get one lens model: the adjustment is run with every lens on each rung of the fish-eye
    ladder (:data:`core.pipeline.two_view.lens_choice.FISHEYE_LADDER`) that a lens chose alone, and on
    :data:`RIG_EXTRA_RUNGS`, and the lowest BIC over all the rig's observations wins (:func:`rig_lens_choice`):
    two identical lenses calibrated alone can end on different models, one of them degrees off. The rig
@@ -73,9 +73,6 @@ MIN_AXIS_SPREAD = 0.05
 #: them reach the accuracy a real stereo module needs (issue 21: rotation 0.5 deg, baseline direction 3 deg)
 DOUBTFUL_ROTATION_STD_DEG = 0.5 / 3
 DOUBTFUL_DIRECTION_STD_DEG = 3.0 / 3
-#: lenses of one make (one lens model for the rig, :func:`rig_lens_choice`): the same camera family and view-field
-#: radii (r_max) within this ratio
-ONE_MAKE_RADIUS_RATIO = 1.1
 #: the rungs of :data:`core.pipeline.two_view.lens_choice.FISHEYE_LADDER` a rig of one make tries besides its
 #: lenses' own: the first polynomial, which every smooth lens of the ladder approximates to a fraction of a degree
 RIG_EXTRA_RUNGS = ("kannala_brandt(f, k1)",)
@@ -124,12 +121,14 @@ class RigOptions:
     """sequence: the options of each lens's many-view run (its ``camera`` is replaced by the sensor's, its
     structure "incremental" by default) and of the rig adjustment (sigma_px, loss_scale_sigmas, max_iterations,
     refine_centre, centre_prior_px, min_parallax_deg, inlier_sigmas of its two-view options); baseline: the length
-    of sensor 1's baseline (any unit; None: 1, the rig up to scale); one_make: the lenses are of one make and get
-    one lens model, chosen for the rig (True), each keeps its own (False), or None: decided by :func:`one_make`."""
+    of sensor 1's baseline (any unit; None: 1, the rig up to scale); one_make: the lenses are of one make (the
+    same optics) and get one lens model, chosen for the rig, and the verdict checks that their theta(r) agree;
+    else each lens keeps its own model (lenses of the same size and field of view may still differ in theta(r):
+    only the user, or the layout, :func:`core.pipeline.rig.rig_project.lenses_of_one_make`, knows)."""
 
     sequence: SequenceOptions = field(default_factory=lambda: SequenceOptions(structure="incremental"))
     baseline: float | None = None
-    one_make: bool | None = None
+    one_make: bool = False
 
     def __post_init__(self) -> None:
         if not isinstance(self.sequence, SequenceOptions):
@@ -137,8 +136,8 @@ class RigOptions:
         if self.baseline is not None and not (isinstance(self.baseline, (int, float)) and math.isfinite(self.baseline)
                                               and self.baseline > 0):
             raise InputError(f"baseline must be None or a length > 0, got {self.baseline!r}")
-        if self.one_make not in (None, True, False):
-            raise InputError(f"one_make must be None, True or False, got {self.one_make!r}")
+        if not isinstance(self.one_make, bool):
+            raise InputError(f"one_make must be True or False, got {self.one_make!r}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -378,15 +377,6 @@ class RigLensCandidate:
     bic: float = math.inf
 
 
-def one_make(sensors: Sequence[RigSensorInput], cameras: Sequence[Camera]) -> bool:
-    """Whether the rig's lenses are of one make: the same camera option, the same fish-eye family, a ladder rung
-    each (:func:`core.pipeline.multi_view.lens_choice.ladder_rung`) and view-field radii within
-    :data:`ONE_MAKE_RADIUS_RATIO`."""
-    radii = [c.r_max for c in cameras]
-    return (len({s.camera for s in sensors}) == 1 and all(c.model.family == "fisheye" for c in cameras)
-            and all(ladder_rung(c) is not None for c in cameras) and max(radii) <= ONE_MAKE_RADIUS_RATIO * min(radii))
-
-
 def rig_bic(adjustment: RigBundleResult, loss_scale_px: float, sigma_px: float, n_lens_params: int) -> float:
     """BIC = Σ_o c² ln(1 + e_o² / c²) / σ² + k ln(n) of a rig adjustment over ALL its observations (so that models
     whose inlier sets differ are compared on the same residuals): e_o the reprojection error (px) of observation
@@ -526,7 +516,7 @@ def calibrate_rig(sensors: Sequence[RigSensorInput], lens_matches: Sequence[Mapp
     # the adjustment moved it beyond what the tracks' epipolar check assumed (with the models the first round could
     # not tell apart from the chosen one, the chosen included)
     cams = [res.camera for res in lenses]
-    same_make = one_make(sensors, cams) if options.one_make is None else options.one_make
+    same_make = options.one_make and all(ladder_rung(c) is not None for c in cams)
     rungs = {label: zero for label, _, zero in FISHEYE_LADDER}
     models = {label: name for label, name, _ in FISHEYE_LADDER}
     labels = (list(dict.fromkeys([r[0] for r in map(ladder_rung, cams) if r is not None] + list(RIG_EXTRA_RUNGS)))

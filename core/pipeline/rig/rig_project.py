@@ -44,6 +44,13 @@ from core.viewfield.precalibration import ViewField
 DUAL_OVERLAP_RADIUS_FRACTION = 0.85
 
 
+def lenses_of_one_make(layout: str) -> bool:
+    """Whether the lenses of a rig of ``layout`` are taken to be of one make (``RigOptions.one_make``): those that
+    share one frame file ("side-by-side", "dual-fisheye": one product, one sensor behind both lenses) are; one file
+    per lens ("files": a multi-camera robot may mix lenses) are not."""
+    return layout in SHARED_FILE_LAYOUTS
+
+
 @dataclass(frozen=True, eq=False)
 class RigRun:
     """What :func:`calibrate_project_rig` returns: ``calibration`` (:class:`RigCalibration`), ``project`` (the
@@ -250,7 +257,8 @@ def calibrate_project_rig(project: Project, layout: str, pattern: str | None = N
                           options: RigOptions | None = None, reporter: Reporter = NULL_REPORTER) -> RigRun:
     """Calibrate the rig whose frames are the project's images (module docstring, steps 1-3): view fields (found,
     or the project rig's), matches, :func:`calibrate_rig` with ``options`` (each lens's camera family from its
-    ``sequence.camera``). Returns a :class:`RigRun`; raises RigError / InputError for bad input (naming the file
+    ``sequence.camera``; lenses of one make when ``options.one_make`` or :func:`lenses_of_one_make`). Returns a
+    :class:`RigRun`; raises RigError / InputError for bad input (naming the file
     or sensor) and RigCalibrationError when the calibration fails. Progress and cancel through ``reporter``."""
     options = options or RigOptions()
     project, words = project_with_rig(project, layout, pattern, SubReporter(reporter, 0.0, 0.25))
@@ -260,6 +268,7 @@ def calibrate_project_rig(project: Project, layout: str, pattern: str | None = N
     lens_matches, cross = match_rig(rig, images, SubReporter(reporter, 0.25, 0.4))
     inputs = [RigSensorInput(s.view_field, s.size, options.sequence.camera, project.fov_deg, s.name)
               for s in rig.sensors]
+    options = replace(options, one_make=options.one_make or lenses_of_one_make(layout))
     calibration = calibrate_rig(inputs, lens_matches, len(project.rig_frames), cross, options,
                                 SubReporter(reporter, 0.4, 1.0))
     return RigRun(calibration, calibrated_project(project, calibration), words)
@@ -277,5 +286,6 @@ def rig_result_json(run: RigRun) -> dict:
             "verdict": cal.verdict.to_dict(), "seconds": float(cal.seconds)}
 
 
-__all__ = ["RigRun", "RigCalibrationError", "project_with_rig", "match_rig", "calibrated_project",
+__all__ = ["RigRun", "RigCalibrationError", "lenses_of_one_make", "project_with_rig", "match_rig",
+           "calibrated_project",
            "calibrate_project_rig", "rig_result_json", "rig_bodies", "DUAL_OVERLAP_RADIUS_FRACTION"]

@@ -121,17 +121,16 @@ def test_the_rig_keeps_only_points_of_determined_depth_inside_the_room(stereo):
     assert step["points3d"] == len(cal.points3d) and step["points_dropped_low_parallax"] >= 0
 
 
-def test_the_rig_reports_which_lens_model_it_chose_for_its_lenses_of_one_make(stereo):
-    # two lenses of one make (the same 200-degree design) get one model; what the models the data cannot tell
-    # apart make of the rig transform is part of its reported deviation, never below the adjustment's own
+def test_lenses_not_said_to_be_of_one_make_keep_their_own_models_and_deviations(stereo):
+    # the synthetic rig's two lenses have the same size and field of view but different theta(r)
+    # (core/synthetic/rig_scene.py: b_rel 0.04 and 0.03): nothing may force them onto one model or compare them
     _, cal = stereo
     step = next(s for s in cal.steps if s["name"].startswith("rig lens model"))
-    assert step["one_make"] is True
-    assert cal.sensors[0].camera.model.name == cal.sensors[1].camera.model.name
+    assert step["one_make"] is False and step["model"] == "each lens its own model"
     std = cal.sensors[1].std
-    for key in ("rotation_deg", "baseline_direction_deg"):
-        assert std[key] >= std["adjustment"][key] and std[key] >= std["lens_model"][key]
-        assert std[key] == pytest.approx(math.hypot(std["adjustment"][key], std["lens_model"][key]))
+    assert std["lens_model"] == {"rotation_deg": 0.0, "baseline_direction_deg": 0.0}
+    assert std["rotation_deg"] == std["adjustment"]["rotation_deg"] > 0
+    assert not any("one make" in r for r in cal.verdict.reasons)
 
 
 def test_a_rig_whose_lens_models_disagree_on_its_baseline_is_doubtful_by_name(stereo):
