@@ -13,7 +13,8 @@ import pytest
 
 from core.geometry.rotations import angle_between_rotations
 from core.pipeline.multi_view.sequence import SequenceOptions
-from core.pipeline.rig.calibrate import RigCalibrationError, RigOptions, RigSensorInput, calibrate_rig, rig_json
+from core.pipeline.rig.calibrate import (RigCalibrationError, RigOptions, RigSensorInput, calibrate_rig,
+                                         lens_disagreement, rig_json, rig_verdict)
 from core.pipeline.two_view.autocalibrate import TwoViewOptions
 from core.synthetic.matches import random_pixels_in_view_field
 from core.synthetic.rig_scene import rig_scene
@@ -105,3 +106,62 @@ def test_a_lens_that_cannot_calibrate_itself_fails_the_rig_by_name():
                                  axis=1) for key in scene.lens_matches[0]}
     with pytest.raises(RigCalibrationError, match="sensor 0: its own calibration failed"):
         calibrate_rig(sensors_of(scene), [noise, scene.lens_matches[1]], scene.n_frames, None, OPTIONS)
+
+
+@pytest.mark.slow
+def test_the_rig_keeps_only_points_of_determined_depth_inside_the_room(stereo):
+    # the scene is a room of 6 x 3 x 5 m around the rig's path (core/synthetic/rig_scene.py): a point the rig
+    # kept far outside it had no parallax (its depth undetermined) and would frame the 3D pane around nothing
+    scene, cal = stereo
+    centres = np.array([p.center for p in cal.rig_from_world])
+    reach = np.linalg.norm(cal.points3d - centres.mean(axis=0), axis=1)
+    assert len(cal.points3d) > 100
+    assert reach.max() < math.hypot(6.0, 3.0, 5.0)
+    step = next(s for s in cal.steps if s["name"] == "rig bundle adjustment")
+    assert step["points3d"] == len(cal.points3d) and step["points_dropped_low_parallax"] >= 0
+
+
+def test_lenses_not_said_to_be_of_one_make_keep_their_own_models_and_deviations(stereo):
+    # the synthetic rig's two lenses have the same size and field of view but different theta(r)
+    # (core/synthetic/rig_scene.py: b_rel 0.04 and 0.03): nothing may force them onto one model or compare them
+    _, cal = stereo
+    step = next(s for s in cal.steps if s["name"].startswith("rig lens model"))
+    assert step["one_make"] is False and step["model"] == "each lens its own model"
+    std = cal.sensors[1].std
+    assert std["lens_model"] == {"rotation_deg": 0.0, "baseline_direction_deg": 0.0}
+    assert std["rotation_deg"] == std["adjustment"]["rotation_deg"] > 0
+    assert not any("one make" in r for r in cal.verdict.reasons)
+
+
+def test_a_rig_whose_lens_models_disagree_on_its_baseline_is_doubtful_by_name(stereo):
+    # the adjustment alone is confident (0.1 deg) but two lens models the data cannot tell apart put the baseline
+    # 4 deg apart: a user reading "good" would trust a direction that may be 4 deg off
+    _, cal = stereo
+    std = {"rotation_deg": 0.01, "baseline_direction_deg": math.hypot(0.1, 4.0), "baseline_length": 0.0,
+           "adjustment": {"rotation_deg": 0.01, "baseline_direction_deg": 0.1},
+           "lens_model": {"rotation_deg": 0.0, "baseline_direction_deg": 4.0}}
+    verdict = rig_verdict(cal.transforms, [cal.sensors[0].std, std])
+    assert verdict.status == "doubtful"
+    assert any("lens models" in r and "4 deg" in r for r in verdict.reasons), verdict.reasons
+    confident = dict(std, baseline_direction_deg=0.1, lens_model={"rotation_deg": 0.0, "baseline_direction_deg": 0.0})
+    assert rig_verdict(cal.transforms, [cal.sensors[0].std, confident]).status == "good"
+
+
+def test_two_lenses_of_one_make_that_disagree_on_theta_make_the_rig_doubtful(stereo):
+    # lens 1 with a focal length 1 % longer: theta(r) at the rim of a 200-degree lens then differs by about
+    # 1 % of its slope-weighted angle; with tight deviations that is many sigmas, the rig doubtful
+    _, cal = stereo
+    lens = cal.sensors[0].camera
+    longer = lens.with_params(np.concatenate([[1.01 * lens.params[0]], lens.params[1:]]))
+    tight = [np.zeros((len(c.full_params),) * 2) + 1e-12 * np.eye(len(c.full_params)) for c in (lens, longer)]
+    diff, sigmas, rho = lens_disagreement([lens, longer], tight, 1)
+    r = lens.r_max
+    expected = math.degrees(abs(float(lens.theta_of_r(np.array([r]))[0] - longer.theta_of_r(np.array([r]))[0])))
+    assert rho == pytest.approx(1.0) and diff == pytest.approx(expected, rel=1e-6) and diff > 0.5
+    assert lens_disagreement([lens, lens], tight, 1)[0] == 0.0
+    std = cal.sensors[1].std
+    doubtful = rig_verdict(cal.transforms, [cal.sensors[0].std, std], [None, (diff, sigmas, rho)])
+    assert doubtful.status == "doubtful" and any("one make" in r for r in doubtful.reasons), doubtful.reasons
+    # the same disagreement within the lenses' deviations claims nothing
+    loose = rig_verdict(cal.transforms, [cal.sensors[0].std, std], [None, (diff, 1.0, rho)])
+    assert not any("one make" in r for r in loose.reasons)
