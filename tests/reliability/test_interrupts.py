@@ -28,8 +28,11 @@ CONSOLE_SCRIPT = "import sys\nfrom app.cli import main\nprint('up', flush=True)\
 
 
 def _interrupted_run(tmp_path, command, delay_s: float) -> tuple[int, str]:
+    # the child starts as from a terminal, Ctrl+C at its default action: a test runner started in the background
+    # (nohup ... &) ignores SIGINT, and a process that starts with it ignored keeps ignoring it
     child = subprocess.Popen(command, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                             env=dict(os.environ, PYTHONPATH=str(REPO)))
+                             env=dict(os.environ, PYTHONPATH=str(REPO)),
+                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     if command[0] == sys.executable:
         assert child.stdout.readline().strip() == "up"
     time.sleep(delay_s)
