@@ -383,7 +383,9 @@ def test_tracks_that_link_only_two_of_the_images_are_kept_and_every_pair_is_matc
     assert proc.returncode == 0, proc.stderr
     assert f"the project's {len(ids)} tracks do not link images 1 and 2" in proc.stderr
     project = load_project(folder)
-    assert project.reconstruction is not None and len(project.reconstruction.points3d) > 500
+    # hundreds of points from four images (the incremental structure, the default, does not densify: the pairwise
+    # one's densification gave more than 500 here)
+    assert project.reconstruction is not None and len(project.reconstruction.points3d) > 300
     # the old tracks are still there, with ids past the new ones
     kept = project.points.obs[np.isin(project.points.obs[:, 0], project.points.obs[:, 0].max() - np.arange(len(ids)))]
     np.testing.assert_allclose(np.sort(kept[kept[:, 1] == 0, 2]), np.sort(xy0[:, 0]))

@@ -97,7 +97,9 @@ def test_noncentral_refinement_of_a_paracatadioptric_pair(qtbot, tmp_path):
     qtbot.waitUntil(lambda: wt.running == k, timeout=60000)
     qtbot.mouseClick(panel.cancel_button, Qt.MouseButton.LeftButton)   # cancel the refinement itself
     wait_idle(qtbot, wt)
-    assert wt.statuses()[k] == "not run" and wt.statuses()[row_of(wt, "bundle")] == "done"
+    # the mirror's lens model is chosen by its ladder (adjusted per model): the bundle-adjustment passes are skipped
+    assert wt.statuses()[k] == "not run" and wt.statuses()[row_of(wt, "lens_choice")] == "done"
+    assert wt.statuses()[row_of(wt, "bundle")] == "skipped"
     assert w.undo_stack.undoText().startswith("Walkthrough: Result")
     panel.step_list.setCurrentRow(k)
     qtbot.mouseClick(panel.run_button, Qt.MouseButton.LeftButton)   # rerun: only the refinement runs now
@@ -105,7 +107,8 @@ def test_noncentral_refinement_of_a_paracatadioptric_pair(qtbot, tmp_path):
     # the matches are the project's: no guided matching; two images: no multi-view step
     # (and the line step, after it, not run by the step's Run)
     assert wt.statuses() == ["unavailable" if wt.walk.unavailable(m) else "not run" if wt.walk.specs[m].key == "lines"
-                             else "done" for m in range(len(wt.walk))], wt.failed
+                             else "skipped" if wt.walk.specs[m].key == "bundle" else "done"
+                             for m in range(len(wt.walk))], wt.failed
     out = wt.walk.outcomes[k]
     # the data are central with sigma = 0.5 px: the rig fits them to the ML bound sigma sqrt((N - d) / N) per
     # coordinate, N = 4 n measurements, d = 3 n points + 8 rig parameters + 5 pose
@@ -126,8 +129,9 @@ def test_noncentral_refinement_of_a_paracatadioptric_pair(qtbot, tmp_path):
     shot.parent.mkdir(parents=True, exist_ok=True)
     assert w.grab().save(str(shot))
     # theta(r) of the rig (along +x from the axis image: a tilted lens makes it direction dependent) against the
-    # central camera of the bundle step: within 3 degrees over most radii
-    bundle = wt.walk.outcomes[row_of(wt, "bundle")]
+    # central camera of the result (the lens-model choice's; the bundle passes are skipped): within 3 degrees over
+    # most radii
+    bundle = wt.walk.outcomes[row_of(wt, "statistics")]
     rig = out.context.noncentral.refined.theta_of_r
     r = rig[:, 0]
     central = np.interp(r, bundle.result.theta_of_r[:, 0], bundle.result.theta_of_r[:, 1])

@@ -6,7 +6,9 @@ resident memory (VmHWM). The bound follows from the size of one full-resolution 
 pixel, 81 MB here): the two images shown, each once however many views show it, with its pyramid
 (2 x 4/3), the two arrays auto-match decodes (2), the matcher's working copies (<= 2) and the decoding
 transient of the image being opened (<= 2), plus one for the window's own buffers and the allocator's
-slack: 9 image sizes above the child's baseline (Python, Qt and the app imported); about 7.5 are used.
+slack: 9 image sizes above the child's baseline (Python, Qt and the app imported); about 7.5 are used. The
+project's images have no view field, so Auto-match detects them first (the field kept in the same undoable
+step): its working copies add up to 2 more, 11 in all (measured: 9.5, 928 MiB).
 Before the views shared one decoded pyramid per file, every view (main, two pair views, view-field
 editor) held its own 4-byte-a-pixel copy: about 12 image sizes here (1064 MiB), and a 12000 x 9000
 JPEG was refused outright by Qt's 256 MB image-allocation limit.
@@ -22,7 +24,7 @@ W, H = 6000, 4500
 
 
 @pytest.mark.slow
-def test_the_app_shows_and_matches_a_6000_by_4500_image_within_9_image_sizes(tmp_path):
+def test_the_app_shows_and_matches_a_6000_by_4500_image_within_11_image_sizes(tmp_path):
     report = measure(make_huge_project(tmp_path, W, H), timeout_s=300)
     image_mib = W * H * 3 / 2**20
     # shown at full resolution (scene = full-resolution pixels), painted from a smaller pyramid level
@@ -31,7 +33,9 @@ def test_the_app_shows_and_matches_a_6000_by_4500_image_within_9_image_sizes(tmp
     # matched: the new tracks are undoable, announced, and in full-resolution pixels
     n_new = (report["observations"] - report["observations_before"]) // 2
     assert n_new >= 200, report
-    assert report["undo_text"] == f"Auto-match {n_new} points between images 0 and 1"
-    assert report["status"] == f"Added {n_new} automatic matches"
+    # the images had no view field: it is detected first, in the same undoable step
+    assert report["undo_text"] == f"Auto-match {n_new} points between images 0 and 1, with the view field of images 0 and 1"
+    assert report["status"] == (f"Added {n_new} automatic matches, inside the view field detected for images 0 "
+                                f"and 1 (View field tab)")
     assert report["obs_max_xy"][0] > 0.6 * W and report["obs_max_xy"][1] > 0.6 * H, report
-    assert report["vm_hwm_mib"] < report["baseline_mib"] + 9 * image_mib, report
+    assert report["vm_hwm_mib"] < report["baseline_mib"] + 11 * image_mib, report
