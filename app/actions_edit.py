@@ -478,8 +478,39 @@ class EditingFeatures:
         if project.rig is not None and project.rig.layout in SHARED_FILE_LAYOUTS:
             self._detect_rig_view_fields(row)
             return
+        lens_images = edits.images_of_lens(project, row)
+        if len(lens_images) >= 2:
+            self._detect_lens_view_field(lens_images)
+            return
         self.window.jobs.start(edits.detect_in_file, project.image_path(row), name="Detect view field",
                                on_result=apply)
+
+    def _detect_lens_view_field(self, images: list[int]) -> None:
+        """Detect automatically over the images of one lens (the joint detection of ``omnisfm reconstruct``): the
+        view field of every one of them, one undoable edit."""
+        project = self.project
+        names = [project.images[k].path for k in images]
+        numbers = f"{images[0]}–{images[-1]}" if images == list(range(images[0], images[-1] + 1)) else \
+            ", ".join(map(str, images))
+
+        def apply(found):
+            lens, view_fields = found
+            if self.project is None or any(k >= len(self.project.images) for k in images):
+                return
+            self._push(edits.with_lens_view_fields(self.project, images, view_fields), "view_field",
+                       f"Detect the view field of the lens over images {numbers}")
+            joint = lens.joint
+            words = [f"Detected over the {len(images)} images {numbers} of this lens and set for all of them "
+                     f"(Edit > Undo restores the earlier fields): {lens.message}"]
+            if joint is not None:
+                words.append(f"joint confidence {joint.confidence:.2f}, RMS {joint.detection.rms_px:.2f} px")
+                words += list(joint.warnings)
+            if view_fields[0].inner is not None:
+                words.append("with the inner boundary of a mirror found over the images")
+            self.viewfield_editor.message.setText("; ".join(words))
+
+        self.window.jobs.start(edits.detect_lens_in_files, [project.image_path(k) for k in images], names,
+                               name="Detect view field", on_result=apply)
 
     def _detect_rig_view_fields(self, row: int) -> None:
         """Detect automatically on a rig's frame file: every lens's view field in its region, one undoable edit."""

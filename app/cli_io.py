@@ -222,7 +222,7 @@ def finish_result(doc: dict, out, inputs, refusal: EstimationError | None, save=
 
 
 #: the camera families ``--camera`` accepts (auto chooses by GRIC)
-CAMERAS = ("auto", "fisheye", "paracatadioptric", "hyperbolic")
+CAMERAS = ("auto", "fisheye", "paracatadioptric", "hyperbolic", "spherical")
 
 
 def add_estimation_options(parser, what: str) -> None:

@@ -15,6 +15,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from core.geometry.transforms import Rigid3, relative_pose
+from core.jobs import SubReporter
 from core.pipeline.lines.pair_lines import match_pair_lines
 from core.scene.project import Project
 from core.scene.tracks import LineTracks, TrackError, Tracks
@@ -482,6 +483,45 @@ def detect_in_file(path, *, reporter):
 
     reporter.update(0.02, "view field: reading the image")
     return detect_view_field(_read_image(path), reporter=reporter)
+
+
+def images_of_lens(project: Project, image: int) -> list[int]:
+    """The images (project indices, sorted) taken with the lens of image ``image``: the other files of its rig lens
+    (a rig of one file per lens), else the images of its size (one lens, as ``omnisfm reconstruct`` detects)."""
+    lens = lens_of_image(project, image)
+    if lens is not None:
+        return [k for k in range(len(project.images)) if lens_of_image(project, k) == lens]
+    size = tuple(project.images[image].size)
+    return [k for k, im in enumerate(project.images) if tuple(im.size) == size]
+
+
+def detect_lens_in_files(paths, names, *, reporter):
+    """The view field of one lens over its image files (N >= 2, one size), as ``omnisfm reconstruct`` detects it:
+    :func:`core.viewfield.joint.lens_view_fields` (the images' own fits where they agree with the joint one, else
+    the joint one, else the image centre and the half diagonal), with a mirror's inner boundary found over them
+    (:func:`core.viewfield.inner.with_inner_boundary`). Returns (LensViewFields, view fields (N,) to use)."""
+    from core.viewfield.inner import with_inner_boundary
+    from core.viewfield.joint import lens_view_fields
+
+    images = []
+    for k, path in enumerate(paths):
+        reporter.check_cancelled()
+        reporter.update(0.1 * k / len(paths), f"view field: reading image {k + 1} of {len(paths)}")
+        images.append(_read_image(path))
+    lens = lens_view_fields(images, names, reporter=SubReporter(reporter, 0.1, 0.9))
+    reporter.update(0.9, "view field: the inner boundary of a mirror")
+    return lens, tuple(with_inner_boundary(list(lens.view_fields), images))
+
+
+def with_lens_view_fields(project: Project, images, view_fields) -> Project:
+    """The project with the view field of each of ``images`` (project indices) replaced by ``view_fields``; a rig
+    lens of one file per lens (the images' lens) takes the first of them."""
+    lens = lens_of_image(project, images[0])
+    if lens is not None:
+        return with_sensor_view_field(project, lens, view_fields[0])
+    for k, vf in zip(images, view_fields):
+        project = with_view_field(project, k, vf)
+    return project
 
 
 def detect_rig_in_file(path, layout: str, *, reporter):

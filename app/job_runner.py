@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import itertools
 import logging
+from concurrent.futures import BrokenExecutor
 import os
 import traceback
 from dataclasses import dataclass, field
@@ -53,6 +54,14 @@ class Job:
         self.reporter.cancel()
 
 
+def worker_lost_message(name: str, exc: BaseException) -> str:
+    """What the user reads when a worker process of job ``name`` ended abruptly (``exc``, a BrokenExecutor such as
+    concurrent.futures' BrokenProcessPool): what failed, the likely cause and what to do."""
+    return (f"{name} stopped: one of its worker processes ended abruptly ({type(exc).__name__}), most likely killed "
+            f"by the system for lack of memory or by another program; nothing of this run was kept. Close other "
+            f"programs or use fewer or smaller images, and run it again")
+
+
 class _Task(QRunnable):
     def __init__(self, job: Job, relay: _Relay, fn: Callable, args, kwargs, core: set[int] | None = None) -> None:
         super().__init__()
@@ -70,6 +79,9 @@ class _Task(QRunnable):
             relay.cancelled.emit(job.id)
         except (OmniSfmError, ValueError) as exc:
             relay.failed.emit(job.id, str(exc) or type(exc).__name__)
+        except BrokenExecutor as exc:   # a worker process died under the job: no bug of the job's own
+            log.error("job %r lost a worker process:\n%s", job.name, traceback.format_exc())
+            relay.failed.emit(job.id, worker_lost_message(job.name, exc))
         except Exception as exc:  # a bug: log the traceback, tell the user in one line
             log.error("job %r crashed:\n%s", job.name, traceback.format_exc())
             relay.failed.emit(job.id, f"{type(exc).__name__}: {exc}")

@@ -18,6 +18,7 @@ replaces the tracks it had added. Each result holds its row's verdict from the c
 from __future__ import annotations
 
 import math
+import re
 import time
 from dataclasses import dataclass, field, fields, is_dataclass, replace
 from datetime import datetime, timezone
@@ -300,21 +301,39 @@ def _model_change(prev: Camera | None, cam: Camera) -> str:
             f"{prev.model.name} ({names}) and mean something else; compare the θ(r) curves, not the numbers")
 
 
+#: "image 1" / "image 2" in the two-view pipeline's texts: the first and the second image of its pair
+_PAIR_LOCAL_IMAGE = re.compile(r"\bimage ([12])\b")
+#: the rows whose texts are about the whole project (its image indices already), not about the pair
+PROJECT_ROWS = ("multi_view", "lines")
+
+
+def in_project_numbers(text: str, pair: tuple[int, int]) -> str:
+    """A two-view text (a warning, a verdict's reason, an error) that numbers the images of its pair "image 1" and
+    "image 2" with the project's indices of ``pair`` instead, as the pair view and the View field row number them."""
+    return _PAIR_LOCAL_IMAGE.sub(lambda m: f"image {pair[int(m.group(1)) - 1]}", text)
+
+
 def describe(step: TwoViewStep, before: TwoViewContext, after: TwoViewContext, reason: str | None,
              seconds: float, options: TwoViewOptions, pair: tuple[int, int]) -> StepResult:
     """What row ``step`` of the images ``pair`` (the project's indices, as the pair view numbers them) shows: its
     words, model, parameters (± standard deviations where the core gives them), the inlier flags it set, the
     residuals it classified by and its threshold (px), θ(r), warnings, time and the row's verdict (the core's,
-    :mod:`core.pipeline.two_view.judges`: the command line gives the same)."""
+    :mod:`core.pipeline.two_view.judges`: the command line gives the same; its images named by the project's
+    indices, :func:`in_project_numbers`)."""
     result = _describe(step, before, after, reason, seconds, options, pair)
     verdict = after.verdicts.get(step.key) if reason is None else None
     if verdict is None or verdict is before.verdicts.get(step.key):
         return result
-    return replace(result, verdict=verdict.status, verdict_reasons=verdict.reasons)
+    reasons = verdict.reasons if step.key in PROJECT_ROWS else \
+        tuple(in_project_numbers(r, pair) for r in verdict.reasons)
+    return replace(result, verdict=verdict.status, verdict_reasons=reasons)
 
 
-def failed_result(step: TwoViewStep, message: str, seconds: float, options: TwoViewOptions) -> StepResult:
-    """What a row that raised shows: failed, with the error as its verdict's reason."""
+def failed_result(step: TwoViewStep, message: str, seconds: float, options: TwoViewOptions,
+                  pair: tuple[int, int]) -> StepResult:
+    """What a row of the images ``pair`` that raised shows: failed, with the error as its verdict's reason."""
+    if step.key not in PROJECT_ROWS:
+        message = in_project_numbers(message, pair)
     opts = {name: _get(options, name) for name in step.options if isinstance(_get(options, name), (int, float))}
     return StepResult(key=step.key, title=step.title, status="failed", message=message, options=opts,
                       seconds=float(seconds), verdict="failed", verdict_reasons=(message,))
@@ -333,8 +352,9 @@ def _describe(step: TwoViewStep, before: TwoViewContext, after: TwoViewContext, 
     std: dict = {}
     prev_cam = (before.estimate.camera if before.estimate is not None else
                 before.state.camera if before.state is not None else None)
-    new_warnings = [w for w in after.warnings + (after.state.warnings if after.state is not None else ())
-                    if w not in before.warnings + (before.state.warnings if before.state is not None else ())]
+    new_warnings = [in_project_numbers(w, pair) for w in after.warnings + (after.state.warnings if after.state
+                    is not None else ()) if w not in before.warnings + (before.state.warnings if before.state
+                                                                         is not None else ())]
     key = step.key
     if key == "view_field":
         for k, v, given in zip(pair, (after.view_field1, after.view_field2), (before.view_field1, before.view_field2)):
@@ -343,7 +363,7 @@ def _describe(step: TwoViewStep, before: TwoViewContext, after: TwoViewContext, 
         if after.view_field1 == after.view_field2 and before.view_field1 is None:
             lines.append("the two detected view fields agree: one view field for both images")
         lines.append("field of view: not known until a model maps r to θ (the next steps)")
-        new_warnings = list(after.input_warnings)
+        new_warnings = [in_project_numbers(w, pair) for w in after.input_warnings]
     elif key == "matching":
         n = len(after.matches)
         lines.append(f"{n} correspondences from the project" if before.matches is not None else
@@ -426,7 +446,7 @@ def _describe(step: TwoViewStep, before: TwoViewContext, after: TwoViewContext, 
                      f"{res.rms_reprojection_px:.3f} px, {res.rms_angular_deg:.4f}° on the sphere; median parallax "
                      f"{res.median_parallax_deg:.2f}°")
         numbers = {"rms_reprojection_px": res.rms_reprojection_px, "rms_angular_deg": res.rms_angular_deg}
-        new_warnings = list(res.warnings)
+        new_warnings = [in_project_numbers(w, pair) for w in res.warnings]
     elif key == "guided":
         if after.guided is None:
             lines.append(f"guided matching found {after.guided_found} matches, not more than the first calibration's "
@@ -440,7 +460,8 @@ def _describe(step: TwoViewStep, before: TwoViewContext, after: TwoViewContext, 
     elif key == "second":
         res, first, second = after.result, after.first, after.second
         if second is None:
-            lines.append("; ".join(w for w in res.warnings if w not in first.warnings) or "the second calibration failed")
+            lines.append("; ".join(in_project_numbers(w, pair) for w in res.warnings if w not in first.warnings)
+                         or "the second calibration failed")
         else:
             kept = res is not first
             lines.append(f"on the guided matches: {int(second.inlier_mask.sum())} inliers ({second.camera.model.name}), "
@@ -745,8 +766,10 @@ class Walkthrough:
             self.stale, self._synced = list(stale), None
             return
         synced = (old, list(self.stale), self.from_images, self.options)
-        if self.from_images is None or (old is not None and old.pair != inp.pair):
-            # a pair without matches of its own is matched in its images (then with that default pixel noise)
+        if self.from_images is None or (old is not None and old.pair != inp.pair) or \
+                all(out is None for out in self.outcomes):
+            # a pair without matches of its own is matched in its images (then with that default pixel noise);
+            # decided again until a step ran: matches added before (Auto-match) are the pair's own, not matched twice
             self.from_images = len(inp.matches) < MIN_MATCHES
             if not self.sigma_given:
                 self.options = replace(self.options, sigma_px=default_sigma_px(self.from_images))
@@ -800,7 +823,7 @@ class Walkthrough:
             try:
                 after, why = run_step(step, ctx, options, reporter)
             except EstimationError as exc:      # a failed step, shown as such (the plan stops there)
-                failed = failed_result(step, str(exc), time.perf_counter() - t0, options)
+                failed = failed_result(step, str(exc), time.perf_counter() - t0, options, inp.pair)
                 return StepOutcome(replace(failed, pair=inp.pair), ctx)
             seconds = time.perf_counter() - t0
             reporter.check_cancelled()

@@ -89,6 +89,12 @@ MIRROR_CASES = [("hyperbolic", 0.6, 200.0, "sideways"), ("hyperbolic", 0.6, 230.
                 ("spherical", None, 230.0, "forward")]
 
 
+#: what the images of a case show of the camera (``family_evidence``): a spherical mirror's image holds the
+#: camera's own reflection (the inner boundary that makes the evidence "mirror"); without it its central theta(r)
+#: is the equisolid fish-eye's and is calibrated as that (rows identical to the equisolid lens's)
+MIRROR_EVIDENCE = {"spherical": "mirror"}
+
+
 #: the synthetic cases' RANSAC bounded by its iteration counts alone (StepOptions.max_iterations,
 #: pep_max_iterations): the product's wall-clock limits (30 s, 20 s per RANSAC) cut the mirror rows' 9- and 15-point
 #: searches short on a loaded machine (measured 20-70 s wall for 3-7 s CPU at a load average of 24 on 2 cores), so
@@ -104,7 +110,8 @@ def synthetic_case(name: str, fov: float, outliers: float, seed: int, camera: st
                          n_inliers=int(round(1000 * (1 - outliers))), seed=seed)
     t0, c0 = time.perf_counter(), time.process_time()
     res = autocalibrate_two_view(data.matches, (1280, 1024), VF, fov_deg=fov, camera=camera, seed=0,
-                                 options=TwoViewOptions(sigma_px=0.5, steps=ITERATION_BOUND))
+                                 options=TwoViewOptions(sigma_px=0.5, steps=ITERATION_BOUND),
+                                 family_evidence=MIRROR_EVIDENCE.get(name))
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     r = np.linspace(0.0, 0.95 * R_MAX, 200)
     th_err = np.degrees(np.abs(res.camera.theta_of_r(r) - cam.theta_of_r(r)))

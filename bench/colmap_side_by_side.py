@@ -15,10 +15,20 @@ shared camera of the OPENCV_FISHEYE model, all cores):
 
 ``omnisfm reconstruct FOLDER --seed 1 --out RESULT.json`` runs as a user runs it (a subprocess on a fresh
 copy of the images, no prior), once per ``--ours`` option string (default: one run with no extra options).
-Speed is the ratio of the wall times of one run: ours / COLMAP's best (the prior + principal point row).
+Speed is the ratio of the wall times of one run: ours / COLMAP's best (the prior + principal point row). A run with
+``--jobs 1`` among its options also gives its CPU seconds (user + system of the subprocess, which then does all the
+work itself; the workers of a process pool start from a fork server whose children's CPU time no ``getrusage`` of
+this process counts).
+
+``--stage-cpu`` adds one more row per ``--ours`` option string: the same reconstruction in this process on one core
+(``--jobs 1``), with the CPU seconds (``time.process_time``) of each stage: the view fields
+(:func:`core.viewfield.joint.lens_view_fields`), the features (:func:`~core.pipeline.multi_view.sequence_project.detect_all`),
+the matching of the pairs (:func:`~core.pipeline.multi_view.sequence_project.match_all_pairs`), the initial pair's
+two-view autocalibration, the verification of the other pairs, the intermediate and the final bundle adjustments
+(:mod:`core.pipeline.multi_view.incremental`), and the rest (tracks, registration, reading, writing).
 
     .venv/bin/python bench/colmap_side_by_side.py [--sets 15,4] [--ours ""] [--ours "--structure pairwise"]
-                                                  [--no-colmap]
+                                                  [--no-colmap] [--seed 1] [--stage-cpu]
 """
 
 from __future__ import annotations
@@ -27,6 +37,7 @@ import argparse
 import json
 import math
 import os
+import resource
 import shlex
 import shutil
 import subprocess
@@ -71,6 +82,7 @@ class Row:
     theta_max: float
     seconds: float
     note: str = ""
+    cpu_seconds: float = math.nan
 
 
 def judged_pixels(ocam) -> np.ndarray:
@@ -140,25 +152,99 @@ def run_colmap(numbers, work: Path, label: str, prior: bool, refine_pp: bool, re
 
 
 # ---- ours --------------------------------------------------------------------------------------------------
+def children_cpu_seconds() -> float:
+    """User + system CPU seconds of the children of this process that have ended (and of those they waited for)."""
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def ours_command(folder: Path, out: Path, seed: int, extra: str) -> list[str]:
+    """The arguments of ``omnisfm reconstruct`` after the program name, as a user runs it."""
+    return ["reconstruct", str(folder), "--seed", str(seed), "--out", str(out), "--quiet", *shlex.split(extra)]
+
+
+def result_row(label: str, numbers, out: Path, reference: np.ndarray, pixels: np.ndarray, seconds: float,
+               note: str, cpu_seconds: float = math.nan) -> Row:
+    """The row of one RESULT.json ``out`` of ours."""
+    doc = json.loads(out.read_text())
+    camera = camera_from_dict(doc["camera"])
+    med, mx = error_stats(theta_deg(camera.pixels_to_rays(pixels)), reference)
+    note = note or f"stages (wall s) {stage_seconds(doc)}"
+    trust = "yes" if any(w.startswith("the calibration is not trustworthy") for w in doc["warnings"]) else "no"
+    return Row(label, len(doc["poses"]), len(numbers), int(doc["points3d"]), med, mx, seconds,
+               f"{camera.model.name}; verdict {doc['verdict']['status']}; not-trustworthy warning {trust}; {note}",
+               cpu_seconds)
+
+
 def run_ours(numbers, work: Path, extra: str, reference: np.ndarray, pixels: np.ndarray, seed: int) -> Row:
     folder = work / "images"
     copy_images(numbers, folder)
     out = work / "RESULT.json"
-    command = [str(REPO / ".venv" / "bin" / "omnisfm"), "reconstruct", str(folder), "--seed", str(seed),
-               "--out", str(out), "--quiet", *shlex.split(extra)]
+    command = [str(REPO / ".venv" / "bin" / "omnisfm"), *ours_command(folder, out, seed, extra)]
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    t0 = time.perf_counter()
+    cpu0, t0 = children_cpu_seconds(), time.perf_counter()
     done = subprocess.run(command, env=env, capture_output=True, text=True)
-    seconds = time.perf_counter() - t0
+    seconds, cpu = time.perf_counter() - t0, children_cpu_seconds() - cpu0
+    if "--jobs 1" not in " ".join(shlex.split(extra)):
+        cpu = math.nan
     label = "omnisfm reconstruct" + (f" {extra}" if extra else "")
     if done.returncode != 0 or not out.exists():
         last = (done.stderr.strip().splitlines() or ["?"])[-1]
-        return Row(label, 0, len(numbers), 0, math.nan, math.nan, seconds, f"exit {done.returncode}: {last}")
-    doc = json.loads(out.read_text())
-    camera = camera_from_dict(doc["camera"])
-    med, mx = error_stats(theta_deg(camera.pixels_to_rays(pixels)), reference)
-    return Row(label, len(doc["poses"]), len(numbers), int(doc["points3d"]), med, mx, seconds,
-               f"{camera.model.name}; verdict {doc['verdict']['status']}; stages (wall s) {stage_seconds(doc)}")
+        return Row(label, 0, len(numbers), 0, math.nan, math.nan, seconds, f"exit {done.returncode}: {last}", cpu)
+    return result_row(label, numbers, out, reference, pixels, seconds, "", cpu)
+
+
+#: the stages whose CPU seconds ``--stage-cpu`` reports: (name, module, function); a function called inside
+#: another one listed (the intermediate adjustments call the global one) is subtracted from it
+STAGES = (("view fields", "core.viewfield.joint", "lens_view_fields"),
+          ("features", "core.pipeline.multi_view.sequence_project", "detect_all"),
+          ("matching", "core.pipeline.multi_view.sequence_project", "match_all_pairs"),
+          ("initial pair", "core.pipeline.multi_view.incremental", "_two_view_with_retries"),
+          ("verification", "core.pipeline.multi_view.incremental", "_pair_inliers"),
+          ("intermediate BAs", "core.pipeline.multi_view.incremental", "_adjust"),
+          ("final BA", "core.pipeline.multi_view.incremental", "global_bundle"))
+
+
+def run_ours_stages(numbers, work: Path, extra: str, reference: np.ndarray, pixels: np.ndarray, seed: int) -> Row:
+    """``omnisfm reconstruct`` in this process with ``--jobs 1``, each of STAGES timed in CPU seconds (the module
+    attributes are wrapped for the run and restored after it)."""
+    import importlib
+
+    from app.cli import main as cli_main
+
+    folder = work / "images"
+    copy_images(numbers, folder)
+    out = work / "RESULT.json"
+    spent: dict[str, float] = {name: 0.0 for name, _, _ in STAGES}
+    saved = []
+
+    def timed(name, fn):
+        def wrapper(*args, **kwargs):
+            t = time.process_time()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                spent[name] += time.process_time() - t
+        return wrapper
+
+    for name, module_name, attribute in STAGES:
+        module = importlib.import_module(module_name)
+        saved.append((module, attribute, getattr(module, attribute)))
+        setattr(module, attribute, timed(name, getattr(module, attribute)))
+    cpu0, t0 = time.process_time(), time.perf_counter()
+    try:
+        code = cli_main(ours_command(folder, out, seed, extra + " --jobs 1"))
+    finally:
+        for module, attribute, fn in saved:
+            setattr(module, attribute, fn)
+    seconds, cpu = time.perf_counter() - t0, time.process_time() - cpu0
+    spent["final BA"] -= spent["intermediate BAs"]
+    spent["rest"] = cpu - sum(spent.values())
+    label = "omnisfm reconstruct" + (f" {extra}" if extra else "") + " --jobs 1, in this process"
+    if code != 0 or not out.exists():
+        return Row(label, 0, len(numbers), 0, math.nan, math.nan, seconds, f"exit {code}", cpu)
+    stages = ", ".join(f"{k} {v:.1f}" for k, v in spent.items())
+    return result_row(label, numbers, out, reference, pixels, seconds, f"stages (CPU s) {stages}", cpu)
 
 
 def stage_seconds(doc: dict) -> str:
@@ -177,15 +263,17 @@ def stage_seconds(doc: dict) -> str:
 
 def print_header(name: str) -> None:
     print(f"\n### {name}\n")
-    print("| run | images registered | points | θ error, median / max (deg) | wall s | wall / COLMAP best | note |")
-    print("|---|---|---|---|---|---|---|", flush=True)
+    print("| run | images registered | points | θ error, median / max (deg) | wall s | CPU s | wall / COLMAP best | "
+          "note |")
+    print("|---|---|---|---|---|---|---|---|", flush=True)
 
 
 def print_row(r: Row, best: Row | None) -> None:
     """One row of the table, as soon as its run is done (``best``: COLMAP's best run of the set, or None)."""
     ratio = f"{r.seconds / best.seconds:.2f}" if best is not None and best.registered else "–"
     theta = "–" if math.isnan(r.theta_median) else f"{r.theta_median:.3f} / {r.theta_max:.3f}"
-    print(f"| {r.label} | {r.registered} / {r.n_images} | {r.points} | {theta} | {r.seconds:.1f} | {ratio} | "
+    cpu = "–" if math.isnan(r.cpu_seconds) else f"{r.cpu_seconds:.1f}"
+    print(f"| {r.label} | {r.registered} / {r.n_images} | {r.points} | {theta} | {r.seconds:.1f} | {cpu} | {ratio} | "
           f"{r.note} |", flush=True)
 
 
@@ -197,6 +285,8 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=1, help="omnisfm reconstruct --seed")
     ap.add_argument("--no-colmap", action="store_true", help="only omnisfm (no ratio)")
     ap.add_argument("--no-ours", action="store_true", help="only COLMAP")
+    ap.add_argument("--stage-cpu", action="store_true",
+                    help="also each --ours run in this process on one core, with the CPU seconds of each stage")
     args = ap.parse_args()
     ours = [] if args.no_ours else args.ours if args.ours is not None else [""]
     ocam = read_ocamcalib(CALIB)
@@ -218,6 +308,9 @@ def main() -> int:
                     print_row(row, best)
             for k, extra in enumerate(ours):
                 print_row(run_ours(numbers, Path(tmp) / f"ours{k}", extra, reference, pixels, args.seed), best)
+                if args.stage_cpu:
+                    print_row(run_ours_stages(numbers, Path(tmp) / f"stages{k}", extra, reference, pixels, args.seed),
+                              best)
     return 0
 
 

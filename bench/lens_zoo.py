@@ -218,7 +218,7 @@ def reconstruct_row(name: str, images, variant: str, truth_theta, centre, reach_
             result, done = reconstruct_project(project, options)
         except EstimationError as exc:
             fired = "yes" if "not trustworthy" in str(exc) else "no"
-            return (f"| {name} | {variant} | failed: {str(exc)[:60]} | | | | | | {fired} (failed) "
+            return (f"| {name} | {variant} | failed: {str(exc)[:60]} | | | | | | {fired} (failed) | "
                     f"| {time.time() - t0:.0f} |")
     cam = done.calibration
     px = compared_pixels(centre, reach_px)
@@ -232,13 +232,29 @@ def reconstruct_row(name: str, images, variant: str, truth_theta, centre, reach_
     model = f"{cam.model.name}" + (f" ({choice[-1].get('message', '')})" if choice else "")
     source = next((s.get("source", "") for s in result.steps if s["name"] == "view field (all images)"), "")
     fired = "yes" if any(w.startswith("the calibration is not trustworthy") for w in result.warnings) else "no"
+    poses = pose_check(result.steps)
     rotations = "-"
     if true_poses is not None and len(result.poses) == len(true_poses):
         rot = relative_rotation_errors_deg(result.poses, true_poses)
         rotations = f"{np.median(rot):.2f} / {rot.max():.2f}"
     return (f"| {name} | {variant} | {c_err:.2f} | {np.median(err):.2f} / {err.max():.2f} | {frame} | {rotations} "
             f"| {model} | {source} "
-            f"| {fired} ({result.verdict.status}) | {time.time() - t0:.0f} |")
+            f"| {fired} ({result.verdict.status}) | {poses} | {time.time() - t0:.0f} |")
+
+
+def pose_check(steps) -> str:
+    """The pose check's outcome of a reconstruction's step records
+    (:data:`core.pipeline.multi_view.sequence_project.POSES_STEP`): "fired" or "silent" with its pairs' counts
+    (agree / disagree / fit both of those measured)."""
+    import re
+
+    from core.pipeline.multi_view.sequence_project import POSES_STEP
+
+    message = next((s.get("message", "") for s in steps if s["name"] == POSES_STEP), "")
+    counts = re.search(r"of the (\d+) pairs measured on their own, (\d+) agree with the final poses, (\d+) disagree "
+                       r"and (\d+) fit both", message)
+    words = f"{counts[2]}/{counts[3]}/{counts[4]} of {counts[1]}" if counts else "no pair measured"
+    return ("fired: " if message.startswith("the poses disagree") else "silent: ") + words
 
 
 def theta_errors_deg(camera, truth, reach: float) -> tuple[np.ndarray, np.ndarray]:
@@ -252,9 +268,9 @@ def theta_errors_deg(camera, truth, reach: float) -> tuple[np.ndarray, np.ndarra
 
 
 def rim_theta_std_deg(result) -> float:
-    """The standard error (deg) of a two-view result's theta at 0.95 r_max, from the covariance of its
-    adjustment over its inliers (:func:`core.pipeline.two_view.influence.theta_influence`; the coefficients its
-    ladder rung holds at 0 fixed)."""
+    """The standard error (deg) of a two-view result's theta at 0.95 r_max over its inliers, the larger of its
+    adjustment's and the block jackknife's (:func:`core.pipeline.two_view.influence.theta_influence`; the
+    coefficients its ladder rung holds at 0 fixed)."""
     from core.pipeline.multi_view.lens_choice import ladder_rung
     from core.pipeline.two_view.influence import theta_influence
 
@@ -304,10 +320,12 @@ def pair_cases(names: list[str], widths: list[int], views: int, n_pairs: int) ->
                 err, _px = theta_errors_deg(res.camera, case.camera, 0.95 * case.camera.r_max)
                 se = rim_theta_std_deg(res)
                 c_err = float(np.hypot(*np.subtract(res.camera.view_field.center, vf.center)))
-                # a result off the goal must say so: a verdict other than good, whose reasons name why
+                # a result off the goal must say so: a verdict other than good, whose reasons name why, or the warning
+        # that two views do not determine theta(r) to the goal (core.pipeline.two_view.influence)
+                precision = next((w for w in res.warnings if w.startswith("two views do not determine")), None)
                 goal = ("yes" if float(err.max()) <= TWO_VIEW_GOAL_DEG else
                         f"yes ({res.verdict.status}: {res.verdict.reasons[0][:80]})" if res.verdict.status != "good"
-                        else "NO")
+                        else f"yes (warned: {precision[:70]})" if precision is not None else "NO")
                 print(f"{label} {len(res.inliers)} | {res.camera.model.name} | {c_err:.2f} "
                       f"| {np.median(err):.2f} / {err.max():.2f} | {se:.2f} | {res.verdict.status} | {len(res.warnings)}: "
                       f"{'; '.join(w[:90] for w in res.warnings)[:240]} | {goal} | {time.time() - t0:.0f} |",
@@ -420,8 +438,8 @@ def floor_case(name: str, width: int, views: int, inlier_px: float = 2.0) -> Non
 def reconstruct_cases(names: list[str], width: int, views: int, variants=VARIANTS) -> None:
     print("| case | view field | final centre err px | theta err median / max deg | the same in the frame "
           "| relative rotations err median / max deg | model | view field source | not-trustworthy warning (verdict) "
-          "| s |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+          "| pose check (pairs agree / disagree / fit both) | s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     zoo = {c.name: c for c in lens_zoo(width)}
     for name in names:
         if name.startswith("fisheye2:"):

@@ -550,13 +550,24 @@ def stage_losses(project, truths: list[ViewTruth], options: LineStageOptions = L
             "result": result}
 
 
-def reconstructed(name: str, cache: Path | None):
+def reconstructed(name: str, cache: Path | None, cpu: bool = False):
     """The project of a set after the point reconstruction (``omnisfm reconstruct``'s points), saved in and
-    read back from ``cache`` / name when given (the points take minutes on fisheye2), and its points' seconds."""
-    from core.io.project import save_project
+    read back from ``cache`` / name when given (the points take minutes on fisheye2), and its points' seconds
+    (wall clock; with ``cpu``: the CPU seconds of this process, the features detected and matched in it, and the
+    :class:`PointAdjustment` of the reconstruction as a third value)."""
+    from dataclasses import asdict
 
-    if cache is not None and (cache / name / "project.json").exists() and (cache / name / "points_seconds.txt").exists():
-        return load_project(cache / name), float((cache / name / "points_seconds.txt").read_text())
+    from core.io.project import save_project
+    from core.parallel import SerialExecutor
+
+    done = cache is not None and all((cache / name / f).exists() for f in
+                                     ("project.json", "points_seconds.txt", "points_cpu.txt", "adjustment.json"))
+    if done:
+        folder = cache / name
+        seconds = float((folder / ("points_cpu.txt" if cpu else "points_seconds.txt")).read_text())
+        adjustment = json.loads((folder / "adjustment.json").read_text())
+        adjustment = PointAdjustment(**dict(adjustment, lens_frozen=tuple(adjustment["lens_frozen"])))
+        return (load_project(folder), seconds, adjustment) if cpu else (load_project(folder), seconds)
     folder = (cache / name) if cache is not None else Path(tempfile.mkdtemp()) / name
     if folder.exists():
         shutil.rmtree(folder)
@@ -568,12 +579,15 @@ def reconstructed(name: str, cache: Path | None):
     else:
         shutil.copytree(SAMPLES / name, folder)
         project = load_project(folder)
-    t0 = time.perf_counter()
-    _, project = reconstruct_project(project, COMMAND)
-    seconds = time.perf_counter() - t0
+    t0, c0 = time.perf_counter(), time.process_time()
+    result, project = reconstruct_project(project, COMMAND, executor=SerialExecutor())
+    seconds, cpu_seconds = time.perf_counter() - t0, time.process_time() - c0
+    adjustment = PointAdjustment.of_sequence(COMMAND, result)
     save_project(project, folder)
     (folder / "points_seconds.txt").write_text(f"{seconds:.1f}\n")
-    return project, seconds
+    (folder / "points_cpu.txt").write_text(f"{cpu_seconds:.1f}\n")
+    (folder / "adjustment.json").write_text(json.dumps(asdict(adjustment)))
+    return (project, cpu_seconds, adjustment) if cpu else (project, seconds)
 
 
 def stages_report(name: str, cache: Path | None = None, options: LineStageOptions = LineStageOptions()) -> dict:

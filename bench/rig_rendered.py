@@ -144,7 +144,10 @@ def report(name: str, truth_rig, cal, seconds: float, lens_pixels) -> dict:
     print(f"    lens model of the rig: {choice.get('model')} (one make {choice.get('one_make')}; BIC "
           f"{ {k: (None if v is None else round(v, 1)) for k, v in (choice.get('bic') or {}).items()} }; not told apart "
           f"{choice.get('not_told_apart')})")
-    print(f"    lenses' theta(r) disagreement (one make): {ba.get('lens_disagreement')}; rounds {ba.get('rounds')}")
+    print(f"    one theta(r) shared by the lenses: {ba.get('shared_lens')}; rounds {ba.get('rounds')}; theta std at the "
+          f"rim (deg) per lens: {[round(s.std['theta_rim_deg'], 3) for s in cal.sensors]} (adjustment "
+          f"{[round(s.std['adjustment']['theta_rim_deg'], 3) for s in cal.sensors]}, lens models "
+          f"{[round(s.std['lens_model']['theta_rim_deg'], 3) for s in cal.sensors]})")
     print(f"    verdict: {' | '.join(cal.verdict.reasons)}", flush=True)
     thetas = []
     for k, (s, t) in enumerate(zip(cal.sensors, truth_rig.sensors)):

@@ -4,19 +4,32 @@ rendered 190-degree walk with loops (:mod:`core.synthetic.walk`), ground truth k
 The walk is rendered once and cached under ``~/.cache/omnisfm/walk-<W>x<H>-<views>`` (never in git). Each size
 runs in its own process (a fresh peak memory), as ``omnisfm reconstruct`` of a new project of those images runs
 it (:func:`core.pipeline.multi_view.sequence_project.reconstruct_project`, the CLI's defaults, ``--jobs``
-processes). Printed per size: wall time, peak memory (the run's process and its worker processes, getrusage
-maxrss, /proc VmHWM of the workers), CPU seconds (the run's process, its workers: the measure that holds on a
-shared machine), the views registered, the pairs matched and why, the rotation error of every view against the truth
-(relative to view 0), the θ(r) error over r <= 0.95 r_max against the true lens, and where the time went (feature
-detection, pair matching, the per-pair two-view runs, the rest: averaging, chaining, bundle adjustments,
-densification); then the growth factor of the time per doubling of the views (goal <= 2.3) and the goals of
-issue 17 for 200 views (all registered, rotations within 0.2 deg, θ within 0.1 deg, <= 10 min, <= 4 GB).
+processes). Printed per size (one JSON row, then a table): wall time, peak memory (the run's process and its worker processes,
+getrusage maxrss, /proc VmHWM of the workers, summed), CPU seconds (the run's process and its workers: the measure
+that holds on a shared machine) in all and per stage (view field, features, matching, the initial pair's two-view
+autocalibration, the verification of the pairs, the registration loop with its intermediate global
+adjustments, the final global adjustment; :data:`PHASES`), the structure that ran (the incremental default falls
+back to the pairwise one when it cannot register an image), the views registered, the pairs matched and why, the
+rotation error of every view against the truth (relative to view 0), the θ(r) error over r <= 0.95 r_max against
+the true lens; then the growth factor of the CPU time per doubling of the views (goal <= 2.3) and the goals of
+issue 17 for 200 views (all registered, rotations within 0.2 deg, θ within 0.1 deg, <= 10 min on 2 cores, taken
+as <= 1200 CPU s, <= 4 GB).
+
+Measured (incremental default, --jobs 2, 2 shared cores; CPU s of the process and its workers):
+
+    views pairs  view field features matching init.pair verification registration final BA  CPU s  growth peak MB
+       25   143        18.6      6.1     40.1       3.7          5.4         15.5     30.4  121.4           738
+       50   288        40.7     12.6     93.2       6.4         10.9         36.5     58.8  260.9   2.15    971
+      100   567        81.3     26.4    189.6       3.9         34.5        139.5    224.1  701.7   2.69   1586
+    every view registered; rotation error max 0.096 / 0.071 / 0.071 deg, θ error max 0.054 / 0.013 / 0.038 deg;
+    from 50 to 100 the adjustments grow 3.8 times (registration with its intermediate ones, final), the rest 2.0-2.1
 
 ``--stage matching`` times only the part that pair selection and the executor change (features, selection,
 matching, with the true view field) and counts the retrieval pairs whose true centres are within 0.5 m.
 
     python bench/walk_scaling.py                     # 25, 50, 100, 200 views
-    python bench/walk_scaling.py --views 25 50 --jobs 2 --timeout 1800
+    python bench/walk_scaling.py --views 25 50 --jobs 2 --timeout 1800 > rows.txt
+    python bench/walk_scaling.py --table rows.txt    # the table of rows printed before
     python bench/walk_scaling.py --stage matching
 """
 
@@ -41,8 +54,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from core.synthetic.walk import LAPS, VIEWS_PER_LAP, WALK_SIZE, render_walk, walk_camera, walk_poses  # noqa: E402
 
 CACHE = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "omnisfm"
-#: phases of the run, by the first words of the progress messages (core.parallel labels, sequence.py's steps)
-PHASES = (("features", "detect"), ("pairs matched", "match"), ("two-view autocalibration", "two-view"))
+#: stages of the run, by words of the progress messages that start them (core.parallel's labels, the steps of
+#: sequence_project.py, incremental.py and sequence.py), the first that a message contains; a message with none of
+#: them (an LM iteration, "done") leaves the stage as it was
+PHASES = (("view field", "view field"), ("features", "features"), ("pairs matched", "matching"),
+          ("initial pair", "initial pair"), ("two-view autocalibration", "two-view"),
+          ("verif", "verification"), ("registered", "registration"), ("global bundle adjustment", "final BA"),
+          ("densif", "densification"), ("posed pairs", "densification"))
 
 
 def walk_folder(n_total: int = VIEWS_PER_LAP * LAPS, size=WALK_SIZE) -> Path:
@@ -59,26 +77,28 @@ def walk_folder(n_total: int = VIEWS_PER_LAP * LAPS, size=WALK_SIZE) -> Path:
 
 
 class PhaseClock:
-    """A reporter that adds the wall time (and this process's CPU time) between two progress messages to the
-    phase of the first; the messages also go to stderr with their time."""
+    """A reporter that adds the wall time and the CPU time (this process's and, through ``worker_cpu``, its worker
+    processes') between two progress messages to the stage of the first (:data:`PHASES`); the messages that
+    change the stage also go to stderr with their time."""
 
-    def __init__(self) -> None:
-        self.t, self.cpu = time.perf_counter(), time.process_time()
+    def __init__(self, worker_cpu=lambda: 0.0) -> None:
+        self.worker_cpu = worker_cpu
+        self.t, self.cpu = time.perf_counter(), time.process_time() + worker_cpu()
         self.start = self.t
         self.phase = "setup"
         self.seconds: dict[str, float] = {}
         self.cpu_seconds: dict[str, float] = {}
-        self.last = ""
 
     def update(self, fraction: float, message: str = "") -> None:
-        now, cpu = time.perf_counter(), time.process_time()
+        phase = next((name for key, name in PHASES if key in message), self.phase)
+        if phase == self.phase and message != "end":
+            return
+        now, cpu = time.perf_counter(), time.process_time() + self.worker_cpu()
         self.seconds[self.phase] = self.seconds.get(self.phase, 0.0) + now - self.t
         self.cpu_seconds[self.phase] = self.cpu_seconds.get(self.phase, 0.0) + cpu - self.cpu
         self.t, self.cpu = now, cpu
-        self.phase = next((name for key, name in PHASES if key in message), "rest")
-        if message.split(":")[0] != self.last:
-            print(f"[{now - self.start:7.1f} s] {message}", file=sys.stderr, flush=True)
-            self.last = message.split(":")[0]
+        self.phase = phase
+        print(f"[{now - self.start:7.1f} s, CPU {cpu:7.1f} s] {message}", file=sys.stderr, flush=True)
 
     def check_cancelled(self) -> None:
         pass
@@ -157,24 +177,29 @@ def run_one(n: int, jobs: int | None, structure: str) -> dict:
                 shutil.copy(source / name, Path(tmp) / name)
             names.append(name)
         project = new_project(tmp, names)
-        clock = PhaseClock()
         t0 = time.perf_counter()
         out: dict = {"views": n}
         with make_executor(jobs) as executor:
+            pids = getattr(executor, "worker_pids", list)
+            clock = PhaseClock(lambda: sum(_worker_usage(pid)[0] for pid in pids()))
             try:
                 result, _ = reconstruct_project(project, SequenceOptions(structure=structure), clock, executor)
             except Exception as exc:          # the failure is a measurement too
                 out["error"] = f"{type(exc).__name__}: {exc}"
                 result = None
-            workers = [_worker_usage(pid) for pid in getattr(executor, "worker_pids", list)()]
-        clock.update(1.0, "end")
+            clock.update(1.0, "end")
+            workers = [_worker_usage(pid) for pid in pids()]
         out["seconds"] = time.perf_counter() - t0
         out["phases"] = {k: round(v, 1) for k, v in clock.seconds.items()}
         out["cpu_phases"] = {k: round(v, 1) for k, v in clock.cpu_seconds.items()}
         out["cpu_seconds"] = {"process": round(time.process_time(), 1),
                               "workers": round(sum(w[0] for w in workers), 1)}
     if result is not None:
-        out["registered"] = len(result.poses)
+        out["structure"] = result.structure
+        fell_back = [w for w in result.warnings if "incremental reconstruction stopped" in w]
+        if fell_back:
+            out["fell_back"] = fell_back[0]
+        out["registered"] = len(result.poses) if result.structure == structure else 0
         rot = _rotation_errors_deg(result.poses, truth)
         out["rotation_deg"] = {"median": float(np.median(rot)), "max": float(np.max(rot))}
         r = np.linspace(0.0, 0.95 * truth_camera.r_max, 60)[1:]
@@ -182,6 +207,12 @@ def run_one(n: int, jobs: int | None, structure: str) -> dict:
         out["theta_deg"] = {"median": float(np.median(dth)), "max": float(np.max(dth))}
         step = next((s for s in result.steps if s["name"] == VIEW_GRAPH_STEP), None)
         out["pairs"] = None if step is None else step["message"]
+        out["points"] = int(len(result.points3d))
+        kinds = {"intermediate BA": "intermediate global bundle",
+                 "final BA": "global bundle adjustment", "initial pair": "(initial pair)"}
+        out["step_seconds"] = {kind: round(sum(s["seconds"] for s in result.steps if words in s["name"]
+                                               and (kind != "final BA" or s["name"] == words)), 1)
+                               for kind, words in kinds.items()}
         out["warnings"] = len(result.warnings)
     self_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     out["peak_mb"] = {"process": round(self_kb / 1024), "workers": round(sum(w[1] for w in workers) / 1024)}
@@ -200,16 +231,61 @@ def _worker_usage(pid: int) -> tuple[float, float]:
         return 0.0, 0.0
 
 
+STAGES = ("view field", "features", "matching", "initial pair", "verification", "registration", "final BA")
+
+
+def _pairs_matched(row: dict) -> str:
+    """The pair count of the view graph's message "pairs matched: 143 of 300 (...)"."""
+    message = row.get("pairs") or ""
+    return message.split(":", 1)[1].split("(")[0].strip().split(" ")[0] if ":" in message else ""
+
+
+def print_table(rows: list[dict]) -> None:
+    """The table of issue 17: per size the pairs, the CPU seconds per stage (this process and its workers), their
+    total, the wall time (not comparable on a shared machine), the peak memory, the views registered, the largest
+    rotation and θ errors, and the growth of the CPU time per doubling of the views; then the goals."""
+    head = " ".join(f"{name[:9]:>9}" for name in STAGES)
+    print(f"\nCPU seconds (process + workers) per stage; wall seconds depend on the machine's load\n"
+          f"{'views':>5} {'pairs':>5} {head} {'other':>7} {'CPU s':>8} {'growth':>6} {'wall s':>8} {'peak MB':>8} "
+          f"{'reg':>4} {'rot max':>8} {'θ max':>7}")
+    prev = None
+    for row in rows:
+        cpu = sum(row.get("cpu_seconds", {}).values())
+        phases = row.get("cpu_phases", {})
+        other = sum(v for k, v in phases.items() if k not in STAGES)
+        growth = f"{cpu / prev:.2f}" if prev and cpu else ""
+        peak = row.get("peak_mb", {})
+        rot, th = (row.get(key, {}).get("max", float("nan")) for key in ("rotation_deg", "theta_deg"))
+        stages = " ".join(f"{phases.get(name, 0.0):>9.1f}" for name in STAGES)
+        print(f"{row['views']:>5} {_pairs_matched(row):>5} {stages} {other:>7.1f} {cpu:>8.1f} {growth:>6} "
+              f"{row.get('seconds', float('nan')):>8.1f} {peak.get('process', 0) + peak.get('workers', 0):>8.0f} "
+              f"{row.get('registered', 0):>4} {rot:>8.3f} {th:>7.3f}" + (f"  {row['error']}" if "error" in row else ""))
+        prev = cpu if cpu else None
+    last = rows[-1]
+    if last.get("views") == VIEWS_PER_LAP * LAPS:
+        cpu = sum(last.get("cpu_seconds", {}).values())
+        peak = sum(last.get("peak_mb", {}).values())
+        print(f"goals at {last['views']} views: all registered {last.get('registered') == last['views']}, rotations "
+              f"<= 0.2 deg {last.get('rotation_deg', {}).get('max', 1e9) <= 0.2}, θ <= 0.1 deg "
+              f"{last.get('theta_deg', {}).get('max', 1e9) <= 0.1}, CPU <= 2 cores x 10 min {cpu <= 1200}, peak "
+              f"<= 4 GB {peak <= 4096}")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--views", type=int, nargs="+", default=[25, 50, 100, 200])
     ap.add_argument("--jobs", type=int, default=None, help="worker processes (default: one per core)")
-    ap.add_argument("--structure", default="pairwise", choices=("pairwise", "incremental"))
+    ap.add_argument("--structure", default="incremental", choices=("pairwise", "incremental"))
     ap.add_argument("--timeout", type=float, default=3600.0, help="seconds per size before it is stopped")
     ap.add_argument("--stage", default="all", choices=("all", "matching"),
                     help="all: the whole reconstruction; matching: features, pair selection and matching only")
+    ap.add_argument("--table", type=Path, help="print the table of the JSON rows (one a line) of earlier runs")
     ap.add_argument("--one", type=int, help=argparse.SUPPRESS)      # internal: one size in this process
     args = ap.parse_args(argv)
+    if args.table is not None:
+        rows = [json.loads(line) for line in args.table.read_text().splitlines() if line.startswith("{")]
+        print_table(sorted(rows, key=lambda r: r["views"]))
+        return 0
     if args.one is not None:
         row = match_one(args.one, args.jobs) if args.stage == "matching" else run_one(args.one, args.jobs,
                                                                                        args.structure)
@@ -233,22 +309,7 @@ def main(argv=None) -> int:
             row = {"views": n, "error": f"stopped after {args.timeout:.0f} s", "seconds": time.perf_counter() - t}
         rows.append(row)
         print(json.dumps(row), flush=True)
-    print(f"\n{'views':>5} {'wall s':>8} {'growth':>6} {'CPU s':>8} {'growth':>6} {'peak MB':>8} {'reg':>4} "
-          f"{'rot med/max deg':>16} {'theta med/max deg':>18}  where the wall time went (s)")
-    prev = None
-    for row in rows:
-        cpu = sum(row.get("cpu_seconds", {}).values()) or float("nan")
-        growth, cpu_growth = ("" if prev is None or not (key(prev) > 0 and key(row) > 0) else
-                              f"{key(row) / key(prev):.2f}"
-                              for key in (lambda r: r.get("seconds", 0.0),
-                                          lambda r: sum(r.get("cpu_seconds", {}).values())))
-        peak = row.get("peak_mb", {})
-        rot, th = (("" if v is None else "{median:.3f}/{max:.3f}".format(**v))
-                   for v in (row.get("rotation_deg"), row.get("theta_deg")))
-        print(f"{row['views']:>5} {row.get('seconds', float('nan')):>8.1f} {growth:>6} {cpu:>8.1f} {cpu_growth:>6} "
-              f"{peak.get('process', 0) + peak.get('workers', 0):>8.0f} {row.get('registered', 0):>4} "
-              f"{rot:>16} {th:>18}  {row.get('phases', row.get('error'))}")
-        prev = row
+    print_table(rows)
     return 0
 
 

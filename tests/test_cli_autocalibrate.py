@@ -101,6 +101,21 @@ def test_saved_project_opens(result, synthetic):
     assert len(project.log) >= 4
 
 
+def test_the_camera_can_be_named_a_spherical_mirror(synthetic, tmp_path):
+    """``--camera spherical``: the spherical mirror's central approximation theta = 2 asin(r / R) is the equisolid
+    theta(r) with R = 2 f, so these matches calibrate as a spherical mirror of R near 2 f with the same theta(r)."""
+    _, path, data, cam = synthetic
+    out = tmp_path / "RESULT.json"
+    proc = run("autocalibrate", "--matches", str(path), "--camera", "spherical", "--no-noncentral", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(out.read_text())
+    assert doc["camera"]["model"] == "spherical" and doc["camera"]["type"] == "spherical"
+    assert abs(doc["camera"]["params"]["R"] / (2 * cam.params[0]) - 1) < 0.02
+    table = np.array(doc["theta_of_r"])
+    keep = table[:, 0] <= 0.95 * VF.r_max
+    assert np.degrees(np.abs(table[keep, 1] - cam.theta_of_r(table[keep, 0])).max()) < 0.5
+
+
 def _write(path: Path, doc) -> Path:
     path.write_text(json.dumps(doc) if not isinstance(doc, str) else doc)
     return path

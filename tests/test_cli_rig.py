@@ -71,9 +71,11 @@ def test_reconstruct_rig_finds_the_rendered_rig(stereo_run):
     cos = centre @ truth.center / (np.linalg.norm(centre) * np.linalg.norm(truth.center))
     direction_err = math.degrees(math.acos(min(1.0, cos)))
     assert direction_err < 4.0
-    # the two lenses of one frame file are of one make: one lens model chosen for the rig
+    # the two lenses of one frame file are of one make: one lens model chosen for the rig, one theta at the same
+    # fraction of their view-field radii (their tables sample r from 0 to each lens's r_max)
     choice = next(s for s in doc["steps"] if s["name"].startswith("rig lens model"))
     assert choice["one_make"] is True and rig[0]["camera"]["model"] == rig[1]["camera"]["model"]
+    np.testing.assert_allclose(np.array(rig[0]["theta_of_r"])[:, 1], np.array(rig[1]["theta_of_r"])[:, 1], atol=1e-9)
     # an honest verdict: "good" only when the truth lies within three of the reported deviations
     if doc["verdict"]["status"] == "good":
         assert direction_err < 3 * rig[1]["std"]["baseline_direction_deg"], (direction_err, rig[1]["std"])
@@ -83,7 +85,11 @@ def test_reconstruct_rig_finds_the_rendered_rig(stereo_run):
         # up to 0.95 of the detected r_max, as the lens zoo measures: the outer 5 % of 5 small frames is barely
         # matched (there the full Kannala-Brandt model the rig's BIC chose was 0.7-2.3 deg off, measured)
         inside = table[:, 0] <= 0.95 * max(entry["view_field"]["semi_axes"])
-        assert np.degrees(np.abs(table[inside, 1] - true_theta[inside])).max() < 1.5
+        error = np.degrees(np.abs(table[:, 1] - true_theta))
+        assert error[inside].max() < 1.5
+        # the outer 5 %: a "good" verdict only where the truth lies within three deviations reported at the rim
+        if doc["verdict"]["status"] == "good":
+            assert error[~inside].max() < 3 * entry["std"]["theta_rim_deg"], (error[~inside].max(), entry["std"])
         vf = entry["view_field"]                              # detected within 2 px of the true circle
         assert math.dist(vf["center"], sensor.view_field.center) < 2.0
         assert entry["std"]["rotation_deg"] >= 0.0

@@ -66,6 +66,10 @@ PICK_RADIUS_PX = 6.0
 #: hovering within this many pixels of a camera centre shows its image name
 HOVER_RADIUS_PX = 12.0
 DEFAULT_POINT_SIZE = 4
+#: the points' image colours are shown lifted to at least this grey level (of 255), in proportion: a point of a
+#: black image region stays visible on the dark background (BACKGROUND_COLOR, 32; on the grey ocamcalib_fisheye2
+#: images a third of the points were near black and could not be seen). The exports keep the true colours
+POINT_COLOR_FLOOR = 90
 #: up to this many points are drawn as shaded spheres; more as flat squares (a software renderer
 #: drew 100k sphere impostors 4x slower)
 SPHERES_MAX_POINTS = 20_000
@@ -101,6 +105,14 @@ def _to_world(R: np.ndarray, t: np.ndarray, X_cam: np.ndarray) -> np.ndarray:
     return np.einsum("nji,nkj->nki", R, X_cam[None, :, :] - t[:, None, :])
 
 
+def shown_colors(rgb: np.ndarray) -> np.ndarray:
+    """Image colours (N, 3) uint8 as the 3D pane shows them: each channel mapped linearly from [0, 255] onto
+    [:data:`POINT_COLOR_FLOOR`, 255] (black is a grey that stands out of the background; the order of brightness
+    and the hues are kept)."""
+    c = np.asarray(rgb, float)
+    return np.round(POINT_COLOR_FLOOR + (255.0 - POINT_COLOR_FLOOR) * c / 255.0).astype(np.uint8)
+
+
 def points_mesh(rec: Reconstruction, index: np.ndarray, quality: PointQuality | None = None,
                 color_mode: str = "image") -> tuple[pv.PolyData, dict] | None:
     """The points ``rec.points3d[index]`` as one PolyData and its add_mesh options: RGB image colours, or a
@@ -113,7 +125,7 @@ def points_mesh(rec: Reconstruction, index: np.ndarray, quality: PointQuality | 
     options = dict(point_size=DEFAULT_POINT_SIZE, render_points_as_spheres=len(index) <= SPHERES_MAX_POINTS)
     field = COLOR_MODES[color_mode][1]
     if field is None or quality is None:
-        cloud.point_data["rgb"] = np.asarray(rec.point_colors, np.uint8)[index]
+        cloud.point_data["rgb"] = shown_colors(np.asarray(rec.point_colors, np.uint8)[index])
         return cloud, dict(options, scalars="rgb", rgb=True)
     values = np.asarray(getattr(quality, field), float)[index]
     title = COLOR_MODES[color_mode][0]
@@ -377,6 +389,10 @@ VIEW_ELEVATIONS_DEG = (25.0, 45.0, 65.0, 85.0)
 VIEW_AZIMUTHS_DEG = (0.0, 45.0, -45.0, 90.0, -90.0, 135.0, -135.0, 180.0)
 #: the default view holds at least this fraction of the framed points (and every camera) inside the pane
 FIT_FRACTION = 0.9
+#: the default view looks at the points' dominant plane (the ground grid's) from at least this angle (deg) and from
+#: the cameras' side: fish-eyes looking down at a floor put the camera spread's best view 0.1-8 deg from the floor
+#: (the fisheye2 room: 8 deg), where the floor's points and the grid collapse into one band
+MIN_PLANE_VIEW_DEG = 25.0
 FIT_MARGIN = 0.92
 
 
@@ -406,14 +422,16 @@ def _fit_along(X: np.ndarray, n_points: int, view_dir: np.ndarray, up: np.ndarra
 
 
 def default_view(points: np.ndarray, cameras_from_world: list, aspect: float, view_angle_deg: float,
-                 frame_cameras: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                 frame_cameras: bool = True, plane: tuple[np.ndarray, float] | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(position (3,), focal point (3,), view up (3,)) of the default perspective view of ``points`` (N, 3) and
     the cameras of the cam_from_world poses (R (3, 3), t (3,)) pairs. Of the directions of
     :data:`VIEW_ELEVATIONS_DEG` x :data:`VIEW_AZIMUTHS_DEG` around the cameras (their mean optical axis, +z rows
     of R, is forward, their mean y is down), the one whose view puts the camera centres farthest apart on the
     screen, each from the nearest distance that keeps :data:`FIT_FRACTION` of the points (and, if
     ``frame_cameras``, every camera) inside the view angle (vertical, deg) of a pane of width / height
-    ``aspect``."""
+    ``aspect``. With the points' dominant ``plane`` (unit normal (3,), offset d: n . X = d), the directions that
+    see it from at least :data:`MIN_PLANE_VIEW_DEG` and from the cameras' side come first."""
     points = np.asarray(points, float).reshape(-1, 3)
     if cameras_from_world:
         R = np.array([r for r, _ in cameras_from_world])
@@ -432,6 +450,7 @@ def default_view(points: np.ndarray, cameras_from_world: list, aspect: float, vi
     tan_v = FIT_MARGIN * math.tan(math.radians(view_angle_deg) / 2.0)
     tan_h = tan_v * (aspect if aspect > 0 else 1.0)  # a pane not laid out yet has no size
     best = None
+    min_sine = math.sin(math.radians(MIN_PLANE_VIEW_DEG))
     for elevation in np.radians(VIEW_ELEVATIONS_DEG):
         for azimuth in np.radians(VIEW_AZIMUTHS_DEG):
             level = np.cos(azimuth) * forward + np.sin(azimuth) * side
@@ -448,11 +467,17 @@ def default_view(points: np.ndarray, cameras_from_world: list, aspect: float, vi
                     screen = np.column_stack([rel @ np.cross(view_dir, up), rel @ up]) / depth[:, None] / tan_v
                     gaps = np.linalg.norm(screen[:, None] - screen[None], axis=2)[np.triu_indices(len(screen), 1)]
                     score = float(gaps.min())
-            if best is None or score > best[0] * (1 + 1e-9):
-                best = (score, position, focal, up)
-            if len(centres) < 2:
+            readable = True
+            if plane is not None:
+                normal, offset = np.asarray(plane[0], float), float(plane[1])
+                cameras_side = float(np.mean(centres @ normal)) - offset if len(centres) else 0.0
+                readable = abs(float(view_dir @ normal)) >= min_sine and \
+                    (float(position @ normal) - offset) * cameras_side >= 0.0
+            if best is None or (readable, score) > (best[0], best[1] * (1 + 1e-9)):
+                best = (readable, score, position, focal, up)
+            if len(centres) < 2 and readable:
                 return position, focal, up
-    return best[1], best[2], best[3]
+    return best[2], best[3], best[4]
 
 
 def zoom_about(camera, anchor: np.ndarray, factor: float) -> None:
@@ -790,7 +815,8 @@ class SceneView(QWidget):
         frame_cameras = self.visible["cameras"] or len(X) == 0
         width, height = renderer.GetSize()
         camera = renderer.GetActiveCamera()
-        position, focal, up = default_view(X, poses, width / max(height, 1), camera.GetViewAngle(), frame_cameras)
+        position, focal, up = default_view(X, poses, width / max(height, 1), camera.GetViewAngle(), frame_cameras,
+                                           self.plane)
         camera.SetFocalPoint(*focal)
         camera.SetPosition(*position)
         camera.SetViewUp(*up)

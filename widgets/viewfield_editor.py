@@ -306,7 +306,8 @@ class ViewFieldEditor(QWidget):
             form.addRow(labels[key], spin)
             spin.editingFinished.connect(lambda k=key: self._on_field(k))
         self.detect_action = QAction("Detect automatically", self)
-        self.detect_action.setToolTip("Find the view-field ellipse in the image (runs in the background)")
+        self.detect_action.setToolTip("Find the view-field ellipse of the lens over all its images and set it for all "
+                                       "of them (runs in the background; one Undo)")
         self.detect_action.triggered.connect(self.detect_requested)
         self.collect_action = QAction("Fit to clicked boundary points", self)
         self.collect_action.setCheckable(True)

@@ -26,8 +26,8 @@ from scipy.spatial import cKDTree
 
 from core.errors import InputError
 from core.features.consensus import neighbourhood_support, prosac_scores
-from core.features.points import (Features, FeatureOptions, Matches, _one_match_per_place, detect_features,
-                                  match_features)
+from core.features.points import (Features, FeatureOptions, Matches, _one_match_per_place,
+                                  descriptor_distance_matrix, detect_features, match_features)
 from core.features.diagnostics import DiagnosticsOptions, estimate_first_model
 from core.geometry.essential import angular_error, essential_from_pose, normalize_essential, pose_from_essential
 from core.geometry.triangulation import midpoint_depths
@@ -46,20 +46,6 @@ def _empty() -> Matches:
     return Matches(np.zeros((0, 4)), np.zeros(0), np.zeros(0, int), np.zeros(0, int))
 
 
-def _descriptor_distances(d1: np.ndarray, d2: np.ndarray, detector: str) -> np.ndarray:
-    """(n1, n2) L2 (SIFT, float descriptors) or Hamming (ORB, packed uint8 bits) distances."""
-    if detector == "sift":
-        a, b = d1.astype(np.float32), d2.astype(np.float32)
-        sq = a @ (-2.0 * b).T  # in place from here: one (n1, n2) array
-        sq += np.einsum("ij,ij->i", a, a)[:, None]
-        sq += np.einsum("ij,ij->i", b, b)[None, :]
-        np.maximum(sq, 0.0, out=sq)
-        return np.sqrt(sq, out=sq)
-    a = np.unpackbits(d1.astype(np.uint8), axis=1).astype(np.float32)
-    b = np.unpackbits(d2.astype(np.uint8), axis=1).astype(np.float32)
-    return a.sum(axis=1)[:, None] + b.sum(axis=1)[None, :] - 2.0 * (a @ b.T)
-
-
 #: the most (N1, N2) entries :func:`match_two_views` keeps as one distance matrix (64 MB of float32)
 MAX_SHARED_DISTANCES = 1 << 24
 
@@ -70,7 +56,7 @@ def descriptor_distances(features1: Features, features2: Features) -> np.ndarray
     n1, n2 = len(features1.xy), len(features2.xy)
     if n1 * n2 > MAX_SHARED_DISTANCES or n1 == 0 or n2 == 0:
         return None
-    return _descriptor_distances(features1.descriptors, features2.descriptors, features1.detector).astype(
+    return descriptor_distance_matrix(features1.descriptors, features2.descriptors, features1.detector).astype(
         np.float32, copy=False)
 
 
@@ -203,7 +189,7 @@ def guided_matches(features1: Features, features2: Features, camera, E: np.ndarr
     twin_ptr, twin_idx = twin_lists(xy2, twin_px)
     for s in range(0, n1, _CHUNK):
         rows = slice(s, min(s + _CHUNK, n1))
-        dist = (_descriptor_distances(features1.descriptors[rows], features2.descriptors, features1.detector)
+        dist = (descriptor_distance_matrix(features1.descriptors[rows], features2.descriptors, features1.detector)
                 if distances is None else distances[rows])
         cost = np.where(epipolar_candidates(E, rays1[rows], rays2, threshold_rad), dist, np.inf)
         jb = np.argmin(cost, axis=1)

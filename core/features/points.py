@@ -265,26 +265,82 @@ def detect_features(image: np.ndarray, view_field: ViewField,
     return Features(xy, postprocess_descriptors(desc, options), sizes, options.detector, angles)
 
 
+#: the most (n1, n2) entries of one block of the descriptor distance matrix :func:`match_features` holds
+#: (64 MB of float32): larger feature sets are matched in blocks of rows
+MAX_DISTANCE_BLOCK = 1 << 24
+
+
+def descriptor_distance_matrix(d1: np.ndarray, d2: np.ndarray, detector: str, squared: bool = False) -> np.ndarray:
+    """(n1, n2) float32 distances between the descriptors d1 (n1, D) and d2 (n2, D): L2 (SIFT, float
+    descriptors; its square with ``squared``, one matrix product |a|² + |b|² - 2 a·b, to about 1e-6 of |a|²) or
+    Hamming (ORB, packed uint8 bits; exact integers, ``squared`` not applied)."""
+    if detector == "sift":
+        a, b = d1.astype(np.float32, copy=False), d2.astype(np.float32, copy=False)
+        sq = a @ (-2.0 * b).T  # in place from here: one (n1, n2) array
+        sq += np.einsum("ij,ij->i", a, a)[:, None]
+        sq += np.einsum("ij,ij->i", b, b)[None, :]
+        np.maximum(sq, 0.0, out=sq)
+        return sq if squared else np.sqrt(sq, out=sq)
+    a = np.unpackbits(d1.astype(np.uint8), axis=1).astype(np.float32)
+    b = np.unpackbits(d2.astype(np.uint8), axis=1).astype(np.float32)
+    return a.sum(axis=1)[:, None] + b.sum(axis=1)[None, :] - 2.0 * (a @ b.T)
+
+
+def _exact_distances(d1: np.ndarray, d2: np.ndarray, detector: str) -> np.ndarray:
+    """Distances (M,) of the rows of d1 (M, D) and d2 (M, D) computed on their differences (L2 in float64, or
+    Hamming): the ranking of a few candidates without the matrix product's cancellation."""
+    if detector == "sift":
+        diff = d1.astype(np.float64) - d2.astype(np.float64)
+        return np.sqrt(np.einsum("ij,ij->i", diff, diff))
+    return np.unpackbits(np.bitwise_xor(d1.astype(np.uint8), d2.astype(np.uint8)), axis=1).sum(axis=1).astype(float)
+
+
+def nearest_descriptors(f1: Features, f2: Features, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The ``k`` nearest descriptors of f2 of each descriptor of f1, and the nearest of f1 of each of f2.
+
+    Returns (nn (n1, k) indices into f2, nearest first; their distances (n1, k); back (n2,) the index into f1
+    of each f2 descriptor's nearest). The candidates come from blocks of the distance matrix
+    (:func:`descriptor_distance_matrix`, at most MAX_DISTANCE_BLOCK entries at once); the k of a row are then
+    ordered by their exact distances (:func:`_exact_distances`), as a brute-force matcher orders them. Needs
+    1 <= k <= n2."""
+    n1, n2 = len(f1.xy), len(f2.xy)
+    if not 1 <= k <= n2:
+        raise InputError(f"k must lie in [1, {n2}] (the features of image 2), got {k}")
+    nn = np.empty((n1, k), np.int64)
+    back_d = np.full(n2, np.inf, np.float32)
+    back = np.zeros(n2, np.int64)
+    block = max(1, MAX_DISTANCE_BLOCK // max(n2, 1))
+    for r0 in range(0, n1, block):
+        sq = descriptor_distance_matrix(f1.descriptors[r0:r0 + block], f2.descriptors, f1.detector, squared=True)
+        rows = np.arange(len(sq))
+        best_i = np.argmin(sq, axis=0)
+        best = sq[best_i, np.arange(n2)]
+        closer = best < back_d
+        back_d[closer], back[closer] = best[closer], best_i[closer] + r0
+        for c in range(k):    # k passes of a row minimum: far cheaper than a partition of each row
+            j = np.argmin(sq, axis=1)
+            nn[r0 + rows, c] = j
+            sq[rows, j] = np.inf
+    dist = _exact_distances(np.repeat(f1.descriptors, k, axis=0), f2.descriptors[nn.ravel()], f1.detector
+                            ).reshape(n1, k)
+    order = np.argsort(dist, axis=1, kind="stable")
+    return np.take_along_axis(nn, order, axis=1), np.take_along_axis(dist, order, axis=1), back
+
+
 def match_features(f1: Features, f2: Features, options: FeatureOptions = FeatureOptions()) -> Matches:
     """Ratio test (Lowe) + mutual check; score = 1 - d1/d2 (higher is better).
 
     With ``twin_px`` > 0 the second neighbour is the nearest descriptor *at another place* than the
     first (more than ``twin_px`` away: SIFT puts one keypoint per dominant orientation at the same
-    place, and such a twin would fail every ratio test), and the mutual check accepts a twin.
+    place, and such a twin would fail every ratio test), and the mutual check accepts a twin. The
+    neighbours are those of :func:`nearest_descriptors` (brute force over every descriptor pair).
     """
     empty = Matches(np.zeros((0, 4)), np.zeros(0), np.zeros(0, int), np.zeros(0, int))
     if len(f1.xy) < 2 or len(f2.xy) < 2:
         return empty
-    norm = cv2.NORM_L2 if f1.detector == "sift" else cv2.NORM_HAMMING
-    matcher = cv2.BFMatcher(norm)
     k = 2 if options.twin_px <= 0 else min(4, len(f2.xy))
-    knn12 = matcher.knnMatch(f1.descriptors, f2.descriptors, k=k)
-    rows = [m for m in knn12 if len(m) == k]
-    if not rows:
-        return empty
-    q = np.array([m[0].queryIdx for m in rows], dtype=int)
-    nn = np.array([[x.trainIdx for x in m] for m in rows], dtype=int)  # (M, k)
-    dist = np.array([[x.distance for x in m] for m in rows], dtype=float)
+    nn, dist, back_of = nearest_descriptors(f1, f2, k)
+    q = np.arange(len(f1.xy))
     t, d1 = nn[:, 0], dist[:, 0]
     if options.twin_px > 0:
         # the first neighbour that is not a twin of the best; none among k: no ratio test possible
@@ -296,16 +352,11 @@ def match_features(f1: Features, f2: Features, options: FeatureOptions = Feature
     ratio = np.where(d2 > 0, d1 / np.maximum(d2, 1e-12), 1.0)
     keep = ratio < options.ratio
     if options.mutual:
-        # the best match in image 1 of the features of image 2 that a match passing the ratio test points at
-        # (each row of the brute-force matcher is independent of the others: the same as matching them all)
-        targets = np.unique(t[keep])
-        lookup = np.full(len(f2.xy), -1)
-        if len(targets):
-            lookup[targets] = [m.trainIdx for m in matcher.match(f2.descriptors[targets], f1.descriptors)]
-        back = lookup[t]
+        # the best match in image 1 of the feature of image 2 that a match points at is that match's feature
+        back = back_of[t]
         same = back == q
         if options.twin_px > 0:
-            same |= (back >= 0) & (np.sum((f1.xy[back] - f1.xy[q]) ** 2, axis=1) <= options.twin_px ** 2)
+            same |= np.sum((f1.xy[back] - f1.xy[q]) ** 2, axis=1) <= options.twin_px ** 2
         keep &= same
     q, t, ratio = q[keep], t[keep], ratio[keep]
     scores = np.clip(1.0 - ratio, 1e-6, 1.0)

@@ -8,6 +8,11 @@ with the rig's pose in frame f, rig_from_world (R_f, t_f), the sensor's fixed se
 (X_sensor = R_k X_rig + t_k; sensor 0 is the rig's reference frame, R_0 = I, t_0 = 0) and the lens q_k of sensor
 k (its model parameters and view-field centre, :attr:`core.cameras.base.Camera.full_params`). A point seen by
 two sensors of one frame (a match between the lenses where their view fields overlap) is one point of both.
+Lenses of one make (``RigBundleProblem.share_model``) share one theta(r) as a function of the fraction of their
+view-field radius: one set of model parameters q, lens k's the same with its scale parameter (the model's "scale"
+group, through which theta depends on r / q_scale) times s_k = r_max,k / r_max,0, so that theta_k(r) =
+theta_0(r / s_k): the same angle at the same fraction of each view field's radius, as one lens design imaged with
+focal lengths that differ by the lenses' tolerance. Each lens keeps its own view field and centre.
 
 Evaluation: the F x K products cam_from_world = sensor_from_rig @ rig_from_world are the "images" of a
 :class:`core.optim.bundle.BundleEvaluator` (image v = f K + k with camera k), whose residuals, Jacobians, robust
@@ -75,6 +80,35 @@ def fixed_length_plus(values: np.ndarray, delta: np.ndarray) -> np.ndarray:
     return out
 
 
+def shared_model_scales(cameras: Sequence[Camera]) -> np.ndarray:
+    """(K, P) factors of the shared parameters (:attr:`RigBundleProblem.model_scales`); raises RigBundleError for
+    cameras of different models or a model without a single scale parameter through which theta depends on
+    r / q_scale (checked: theta(s r; q with q_scale s) = theta(r; q))."""
+    model = cameras[0].model
+    if any(type(c.model) is not type(model) or c.model.constants() != model.constants() for c in cameras):
+        raise RigBundleError("lenses sharing one theta(r) need one camera model with equal constants, got "
+                             + ", ".join(c.model.name for c in cameras))
+    scale = tuple(model.groups.get("scale", ()))
+    q = cameras[0].params
+    factors = np.ones((len(cameras), len(q)))
+    if len(scale) != 1:
+        raise RigBundleError(f"the {model.name} model has no single scale parameter: its lenses cannot share theta(r)")
+    r = np.linspace(0.1, 0.9, 5) * cameras[0].r_max
+    stretched = q.copy()
+    stretched[scale[0]] *= 2.0
+    if not np.allclose(model.theta(2.0 * r, stretched), model.theta(r, q), rtol=1e-9, atol=1e-12):
+        raise RigBundleError(f"the {model.name} model's theta does not depend on r / {model.param_names[scale[0]]}: "
+                             f"its lenses cannot share theta(r / r_max)")
+    factors[:, scale[0]] = [c.r_max / cameras[0].r_max for c in cameras]
+    return factors
+
+
+def _shared_cameras(cameras: Sequence[Camera]) -> tuple[Camera, ...]:
+    """The cameras with cameras[0]'s parameters, each scaled by its :func:`shared_model_scales` row."""
+    factors = shared_model_scales(cameras)
+    return tuple(c.with_params(cameras[0].params * f) for c, f in zip(cameras, factors))
+
+
 @dataclass(frozen=True)
 class RigBundleProblem:
     """The cameras, rig transforms, frame poses, points and observations of a rig adjustment.
@@ -84,6 +118,9 @@ class RigBundleProblem:
     baseline, kept by the adjustment: the scale). rig_from_world: F frame poses (F >= 2). points3d (P, 3) world
     points. observations (M, 5) rows [frame, sensor, point, x, y] (pixels of that sensor). centre_prior: a
     :class:`~core.optim.bundle.CentrePrior` with one row per sensor, used when the centres are free, or None.
+    share_model: the lenses (one model, on which theta depends on r / q_scale) share one theta(r / r_max)
+    (module docstring; :attr:`model_scales`), each keeping its own view field and centre; the start is
+    cameras[0].params (the other cameras are set to it, scaled).
     """
 
     cameras: Sequence[Camera]
@@ -92,6 +129,7 @@ class RigBundleProblem:
     points3d: np.ndarray
     observations: np.ndarray
     centre_prior: CentrePrior | None = None
+    share_model: bool = False
 
     def __post_init__(self) -> None:
         cams, sensors, frames = tuple(self.cameras), tuple(self.sensor_from_rig), tuple(self.rig_from_world)
@@ -115,6 +153,8 @@ class RigBundleProblem:
         for col, name, n in ((0, "frame", len(frames)), (1, "sensor", len(cams))):
             if idx[:, col].max() >= n:
                 raise RigBundleError(f"observation {name} indices must be < {n}, got {int(idx[:, col].max())}")
+        if self.share_model:
+            cams = _shared_cameras(cams)
         object.__setattr__(self, "cameras", cams)
         object.__setattr__(self, "sensor_from_rig", sensors)
         object.__setattr__(self, "rig_from_world", frames)
@@ -125,6 +165,12 @@ class RigBundleProblem:
     @property
     def n_sensors(self) -> int:
         return len(self.cameras)
+
+    @property
+    def model_scales(self) -> np.ndarray:
+        """(K, P) the factor of each shared model parameter per lens (``share_model``): 1, and s_k = r_max,k /
+        r_max,0 at the model's scale parameter."""
+        return shared_model_scales(self.cameras)
 
     @property
     def n_frames(self) -> int:
@@ -146,8 +192,10 @@ class RigBundleEvaluator:
 
     Blocks: "frames" (F, 12) rig_from_world with 6 local parameters, "baseline" (1, 12) sensor 1's
     sensor_from_rig with 5 (:func:`fixed_length_plus`), "sensors" (K - 2, 12) those of sensors 2.. with 6 (only
-    when K > 2), "camera_k" (1, P_k + 2) the full parameters of sensor k's camera, "points" (P, 3). Residual rows
-    as :class:`core.optim.bundle.BundleEvaluator`'s of :meth:`RigBundleProblem.image_problem`.
+    when K > 2), "camera_k" (1, P_k + 2) the full parameters of sensor k's camera (with ``share_model`` "model"
+    (1, P), the shared parameters q, and "centre_k" (1, 2) instead: camera k's parameters are q times its row of
+    :attr:`RigBundleProblem.model_scales`), "points" (P, 3). Residual rows as
+    :class:`core.optim.bundle.BundleEvaluator`'s of :meth:`RigBundleProblem.image_problem`.
     """
 
     def __init__(self, problem: RigBundleProblem, centre_prior: CentrePrior | None | str = "problem") -> None:
@@ -159,6 +207,22 @@ class RigBundleEvaluator:
         self.pt = self.images.pt
         self.n_obs = self.images.n_obs
         self.n_prior = self.images.n_prior
+        self.model_scales = problem.model_scales if problem.share_model else None
+
+    def intrinsic_layout(self) -> list[tuple[str, int, np.ndarray]]:
+        """(block name, camera k (-1: the shared model), indices into camera k's full_params) per lens block."""
+        if self.model_scales is None:
+            return self.images.intrinsic_layout()
+        n = self.model_scales.shape[1]
+        return [("model", -1, np.arange(n))] + [(f"centre_{k}", k, np.array([n, n + 1]))
+                                               for k in range(self.problem.n_sensors)]
+
+    def full_params_of(self, values: Mapping[str, np.ndarray], k: int) -> np.ndarray:
+        """Camera k's full parameters (P_k + 2,) at ``values`` (also its standard deviations at ``values`` of
+        standard deviations: the scaling is linear)."""
+        if self.model_scales is None:
+            return values[f"camera_{k}"][0]
+        return np.concatenate([values["model"][0] * self.model_scales[k], values[f"centre_{k}"][0]])
 
     @property
     def weights(self) -> np.ndarray | None:
@@ -182,8 +246,12 @@ class RigBundleEvaluator:
         vals = {"frames": flat(p.rig_from_world), "baseline": flat(p.sensor_from_rig[1:2])}
         if p.n_sensors > 2:
             vals["sensors"] = flat(p.sensor_from_rig[2:])
-        inner = self.images.initial_values()
-        vals.update({k: v for k, v in inner.items() if k != "poses"})
+        vals.update({name: v for name, v in self.images.initial_values().items()
+                     if name != "poses" and not (self.model_scales is not None and name.startswith("camera_"))})
+        if self.model_scales is not None:
+            n = self.model_scales.shape[1]
+            vals["model"] = p.cameras[0].params[None, :].copy()
+            vals.update({f"centre_{k}": c.full_params[None, n:n + 2].copy() for k, c in enumerate(p.cameras)})
         return vals
 
     def sensor_values(self, values: Mapping[str, np.ndarray]) -> np.ndarray:
@@ -203,10 +271,12 @@ class RigBundleEvaluator:
         poses = np.concatenate([R.reshape(-1, 9), t.reshape(-1, 3)], axis=1)
         out = {k: v for k, v in values.items() if k not in ("frames", "baseline", "sensors")}
         out["poses"] = poses
+        if self.model_scales is not None:
+            out.update({f"camera_{k}": self.full_params_of(values, k)[None] for k in range(self.problem.n_sensors)})
         return out
 
     def cameras_of(self, values: Mapping[str, np.ndarray]) -> list[Camera]:
-        return self.images.cameras_of(values)
+        return [cam.with_full_params(self.full_params_of(values, k)) for k, cam in enumerate(self.problem.cameras)]
 
     def errors(self, values: Mapping[str, np.ndarray], cameras: Sequence[Camera] | None = None):
         """Pixel residuals (M, 2) and angles (M,) rad (:meth:`core.optim.bundle.BundleEvaluator.errors`)."""
@@ -234,6 +304,14 @@ class RigBundleEvaluator:
             more = self.sensor >= 2
             jac["sensors"] = BlockJacobian(rows[more], self.sensor[more] - 2,
                                            np.concatenate([J_ws[more], J_t[more]], axis=2))
+        if self.model_scales is not None:                  # camera k's parameters = q * model_scales[k]
+            n = self.model_scales.shape[1]
+            lens = [jac.pop(f"camera_{k}") for k in range(self.problem.n_sensors)]
+            model_rows = np.concatenate([J.rows for J in lens])
+            jac["model"] = BlockJacobian(model_rows, np.zeros(len(model_rows), np.int64),
+                                         np.concatenate([J.blocks[:, :, :n] * f for J, f in zip(lens, self.model_scales)]))
+            for k, J in enumerate(lens):
+                jac[f"centre_{k}"] = BlockJacobian(J.rows, J.items, J.blocks[:, :, n:])
         return r, jac
 
 
@@ -300,17 +378,21 @@ def _kept_covariance(blocks, jac, r, rows_in, sigma: float) -> np.ndarray:
     return sigma ** 2 * system.kept_covariance()
 
 
-def _block_covariance(blocks, kept_cov: np.ndarray, name: str, item: int) -> np.ndarray:
-    """(local, local) covariance of one item of block ``name`` from the kept covariance (0 where frozen)."""
+def _block_covariance(blocks, kept_cov: np.ndarray, *items: tuple[str, int]) -> np.ndarray:
+    """The joint covariance (n, n) of the local coordinates of ``items`` ((block name, item), in that order: n
+    their local sizes added) from the kept covariance, cross terms included (0 where frozen)."""
     frees, offsets = free_layout(blocks)
-    b = [k for k, blk in enumerate(blocks) if blk.name == name][0]
-    k = blocks[b].local_size
-    free = frees[b]
-    at = offsets[b] + np.cumsum(free) - 1                               # index of each free local coordinate
-    sel = np.arange(item * k, (item + 1) * k)
-    out = np.zeros((k, k))
-    f = free[sel]
-    idx = at[sel][f]
+    free_parts, index_parts = [], []
+    for name, item in items:
+        b = [k for k, blk in enumerate(blocks) if blk.name == name][0]
+        k = blocks[b].local_size
+        at = offsets[b] + np.cumsum(frees[b]) - 1                       # index of each free local coordinate
+        sel = np.arange(item * k, (item + 1) * k)
+        free_parts.append(frees[b][sel])
+        index_parts.append(at[sel])
+    f = np.concatenate(free_parts)
+    idx = np.concatenate(index_parts)[f]
+    out = np.zeros((len(f), len(f)))
     out[np.ix_(f, f)] = kept_cov[np.ix_(idx, idx)]
     return out
 
@@ -343,9 +425,10 @@ def rig_bundle_adjust(problem: RigBundleProblem, options: BundleOptions = Bundle
               ParameterBlock("baseline", values0["baseline"], local_size=5, plus=fixed_length_plus)]
     if problem.n_sensors > 2:
         blocks.append(ParameterBlock("sensors", values0["sensors"], local_size=6, plus=pose_plus))
-    for name, k, idx in evaluator.images.intrinsic_layout():
-        unseen = not np.any(evaluator.sensor == k)
-        frozen = intrinsics_frozen_mask(problem.cameras[k], options.freeze_intrinsics, options.freeze_params)[idx]
+    for name, k, idx in evaluator.intrinsic_layout():                    # k = -1: the shared model
+        unseen = k >= 0 and not np.any(evaluator.sensor == k)
+        frozen = intrinsics_frozen_mask(problem.cameras[max(k, 0)], options.freeze_intrinsics,
+                                        options.freeze_params)[idx]
         blocks.append(ParameterBlock(name, values0[name], frozen=(frozen | unseen)[None, :]))
     blocks.append(ParameterBlock("points", values0["points"]))
     lm_options = LMOptions(max_iterations=options.max_iterations, cost_tol=options.cost_tol, step_tol=options.step_tol,
@@ -379,15 +462,19 @@ def rig_bundle_adjust(problem: RigBundleProblem, options: BundleOptions = Bundle
         if kept is None:
             sensor_cov[1:] = np.inf
         else:
-            c5 = _block_covariance(blocks, kept, "baseline", 0)
+            c5 = _block_covariance(blocks, kept, ("baseline", 0))
             B = tangent_basis(values["baseline"][0, 9:])
             J = np.zeros((6, 5))
             J[:3, :3], J[3:, 3:] = np.eye(3), B
             sensor_cov[1] = J @ c5 @ J.T
             for k in range(2, K):
-                sensor_cov[k] = _block_covariance(blocks, kept, "sensors", k - 2)
-            for name, k, _ in evaluator.images.intrinsic_layout():
-                lens_cov[k] = _block_covariance(blocks, kept, name, 0)
+                sensor_cov[k] = _block_covariance(blocks, kept, ("sensors", k - 2))
+            for k in range(K):
+                if evaluator.model_scales is None:
+                    lens_cov[k] = _block_covariance(blocks, kept, (f"camera_{k}", 0))
+                else:                                      # of q * model_scales[k] and the centre
+                    f = np.concatenate([evaluator.model_scales[k], [1.0, 1.0]])
+                    lens_cov[k] = f[:, None] * _block_covariance(blocks, kept, ("model", 0), (f"centre_{k}", 0)) * f
     else:
         sensor_cov[1:] = np.inf
     reproj = np.linalg.norm(pixel_res, axis=1)
@@ -401,7 +488,7 @@ def rig_bundle_adjust(problem: RigBundleProblem, options: BundleOptions = Bundle
         rig_from_world=tuple(Rigid3(v[:9].reshape(3, 3), v[9:]) for v in values["frames"]),
         points3d=values["points"].copy(), rms_px=rms_px, reprojection_px=np.where(np.isfinite(reproj), reproj, np.inf),
         inlier_mask=inliers, sensor_covariance=sensor_cov,
-        intrinsics_std=tuple(evaluator.images.full_params_of(std, k) for k in range(K)),
+        intrinsics_std=tuple(evaluator.full_params_of(std, k) for k in range(K)),
         intrinsics_covariance=tuple(lens_cov), frame_std=std["frames"],
         sigma=float(sigma), n_residuals=2 * (n_in + evaluator.n_prior), n_free=int(n_free),
         initial_cost=float(lm.initial_cost), final_cost=float(final_cost), iterations=int(iterations),

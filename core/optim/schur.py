@@ -335,7 +335,12 @@ class SparseSystem:
 
 def _solve_symmetric(S, rhs: np.ndarray) -> np.ndarray:
     """Solve S x = rhs for symmetric S (dense or sparse): dense Cholesky (LU fallback) when small, sparse LU
-    otherwise."""
+    otherwise.
+
+    The dense factorisations are numpy's, which release the GIL: scipy.linalg's f2py wrappers of potrf and sysv
+    hold it for the whole factorisation (0.35 s for n = 800), and a bundle adjustment in a worker thread then froze
+    the app's GUI thread (tests/gui/test_walkthrough.py's heartbeat saw gaps of 130-190 ms in the Lines step).
+    The triangular solves are O(n^2) and stay scipy's."""
     if S.shape[0] == 0:
         return np.zeros(0)
     with np.errstate(all="ignore"), warnings.catch_warnings():
@@ -344,11 +349,12 @@ def _solve_symmetric(S, rhs: np.ndarray) -> np.ndarray:
             Sd = S.toarray() if sp.issparse(S) else S
             Sd = 0.5 * (Sd + Sd.T)
             try:
-                return scipy.linalg.cho_solve(scipy.linalg.cho_factor(Sd, check_finite=False), rhs,
-                                              check_finite=False)
+                L = np.linalg.cholesky(Sd)
+                y = scipy.linalg.solve_triangular(L, rhs, lower=True, check_finite=False)
+                return scipy.linalg.solve_triangular(L, y, lower=True, trans="T", check_finite=False)
             except (np.linalg.LinAlgError, ValueError):
                 try:
-                    return scipy.linalg.solve(Sd, rhs, assume_a="sym", check_finite=False)
+                    return np.linalg.solve(Sd, rhs)
                 except (np.linalg.LinAlgError, ValueError):
                     return np.full(rhs.shape, np.nan)
         try:

@@ -22,6 +22,14 @@ intrinsics, q = q(p; lens, centre) (eq. 1 after the precalibration), so the line
 intrinsic part (∂r/∂q) (∂q/∂intrinsics) (:func:`core.optim.bundle.rays_with_jacobian`; J_p in the
 denominator is re-evaluated at every step but not differentiated, a normalisation of second order). Robust
 loss, gauge and the squared refit on the inliers are those of :func:`core.optim.bundle.bundle_adjust`.
+
+Weights of the edge pixels (``line_weighting="measured"``, :class:`LineNoise`). The point residuals count with
+weight 1, i.e. in units of the points' noise; an edge pixel's residual is ML only when divided by its own noise
+in those units. Its noise has two parts, measured on the data: one independent from pixel to pixel (the scatter
+about the arc's own great circle) and one shared by all the pixels of an arc (the arc's circle off its line's
+image: an edge displaced by blur or a lens the points see otherwise). n pixels of one arc then carry the
+information of one great circle of variance pixel² / n + arc², not that of n independent pixels; each pixel is
+weighted point / sqrt(pixel² + n arc²), so that the arc's weight in the adjustment is what it is worth.
 """
 
 from __future__ import annotations
@@ -38,7 +46,7 @@ from core.geometry.sphere_lines import pixel_distances
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
 from core.optim.bundle import (LM_LOSS, BundleEvaluator, BundleOptions, BundleProblem, intrinsics_frozen_mask,
                                gauge_frozen_poses, pose_plus, rays_with_jacobian)
-from core.optim.line_params import line_block, lines_from_values
+from core.optim.line_params import line_block, line_values, lines_from_values
 from core.optim.lm import BlockJacobian, LMOptions, LMResult, ParameterBlock, levenberg_marquardt
 from core.solvers.sphere_line_triangulation import RESIDUALS, RayObservations
 
@@ -231,7 +239,8 @@ class JointResult:
     R (V, 3, 3), t (V, 3) cam_from_world, points3d (P, 3), lines (L, 6) unit Plücker (world); point_inliers (M,)
     and line_inliers (n,) the observations of the last (squared) pass; rms_points_px over the point inliers' x
     and y residuals, rms_lines_px over the line inliers' pixel distances; line_residuals_px (n,) the pixel
-    distance of every edge pixel; iterations; termination."""
+    distance of every edge pixel; iterations; termination; line_noise: the :class:`LineNoise` the edge pixels were
+    weighted by (None: unit weights)."""
 
     cameras: tuple[Camera, ...]
     R: np.ndarray
@@ -245,6 +254,7 @@ class JointResult:
     line_residuals_px: np.ndarray
     iterations: int
     termination: str
+    line_noise: "LineNoise | None" = None
 
 
 class LinePixelEvaluator:
@@ -262,7 +272,9 @@ class LinePixelEvaluator:
         cam_of = problem.camera_index[obs.image]
         self.of_camera = [np.flatnonzero(cam_of == k) for k in range(len(problem.cameras))]
 
-    def __call__(self, values, cameras: list[Camera]):
+    def rays(self, cameras: list[Camera]) -> tuple[np.ndarray, np.ndarray, list]:
+        """The edge pixels' rays q (n, 3), pixel Jacobians J_p (n, 3, 2) and, per camera, dq/d(full params) of its
+        pixels (None for a camera without any)."""
         obs, n = self.obs, len(self.obs.line)
         q, Jp = np.empty((n, 3)), np.empty((n, 3, 2))
         dq_dfull = [None] * len(cameras)
@@ -271,6 +283,11 @@ class LinePixelEvaluator:
                 q[sel], dq = rays_with_jacobian(cam, obs.pixels[sel])
                 Jp[sel] = -dq[:, :, -2:]
                 dq_dfull[k] = dq
+        return q, Jp, dq_dfull
+
+    def __call__(self, values, cameras: list[Camera]):
+        obs = self.obs
+        q, Jp, dq_dfull = self.rays(cameras)
         moment = _camera_moments(values, obs.line, obs.image)
         a_c = moment[-1]
         r, dr = _pixel_distances(q, Jp, a_c)
@@ -298,9 +315,14 @@ def _weighted(J: BlockJacobian, rows: np.ndarray, w: np.ndarray) -> BlockJacobia
     return BlockJacobian(J.rows, J.items, J.blocks * w[J.rows - rows[0]][:, None, None])
 
 
+#: how :func:`adjust_points_and_lines` weighs the edge pixels' residuals against the points': "unit" (each pixel
+#: as one point coordinate) or "measured" (:class:`LineNoise`, measured at the start and again before the refit)
+LINE_WEIGHTINGS = ("unit", "measured")
+
+
 def adjust_points_and_lines(problem: BundleProblem, line_pixels: LinePixels, lines0: np.ndarray,
                             options: BundleOptions = BundleOptions(),
-                            reporter: Reporter = NULL_REPORTER) -> JointResult:
+                            reporter: Reporter = NULL_REPORTER, line_weighting: str = "unit") -> JointResult:
     """Joint ML adjustment of points, lines (orthonormal), poses and the intrinsics (module docstring).
 
     problem: the point problem (cameras, poses cam_from_world, points, observations, centre prior) as
@@ -309,8 +331,15 @@ def adjust_points_and_lines(problem: BundleProblem, line_pixels: LinePixels, lin
     (loss and scale in px, frozen intrinsic groups and parameters, iterations, point iterations,
     refit_inliers); the robust loss applies to the point and the line residuals alike, the centre prior stays
     squared. An observation is an inlier of the refit when its error is within ``options.inlier_threshold``
-    (a point needs two). Raises InputError for unusable input, EstimationError when the result is not finite.
+    (a point needs two). ``line_weighting`` (:data:`LINE_WEIGHTINGS`): "measured" weighs each edge pixel by
+    the noise of the lines against the points' (:func:`measure_line_noise`): at the start (the points at the
+    points-only result, the edge pixels with the lines and poses adjusted to them alone,
+    :func:`_lines_with_their_poses`) for the robust pass, at the robust pass's result for the refit, using of
+    each arc the pixels :meth:`LineNoise.subset` keeps; the result's ``line_noise`` is the last measurement.
+    Raises InputError for unusable input, EstimationError when the result is not finite.
     """
+    if line_weighting not in LINE_WEIGHTINGS:
+        raise InputError(f"line_weighting must be one of {LINE_WEIGHTINGS}, got {line_weighting!r}")
     lines0 = np.asarray(lines0, float)
     n_lines = int(line_pixels.line.max()) + 1
     if lines0.shape != (n_lines, 6) or not np.all(np.isfinite(lines0)):
@@ -326,8 +355,17 @@ def adjust_points_and_lines(problem: BundleProblem, line_pixels: LinePixels, lin
     for name, k, idx in points_eval.intrinsic_layout():
         blocks.append(ParameterBlock(name, start[name], frozen=frozen_masks[max(k, 0)][idx][None, :]))
     blocks += [ParameterBlock("points", start["points"]), line_block(lines0)]
+    full_eval, subset, noise = lines_eval, np.arange(n_line), None
+    if line_weighting == "measured":
+        start_values = {b.name: b.values for b in blocks}
+        noise = measure_line_noise(points_eval, full_eval, start_values, options,
+                                   _lines_with_their_poses(points_eval, full_eval, start_values))
+        subset = noise.subset(line_pixels)
+        lines_eval = LinePixelEvaluator(points_eval, LinePixels(line_pixels.line[subset], line_pixels.image[subset],
+                                                                line_pixels.pixels[subset]), M2)
+        n_line = len(subset)
     m = M2 + n_line + 2 * points_eval.n_prior
-    line_weights = np.ones(n_line)
+    line_weights = np.ones(n_line) if noise is None else noise.pixel_weights(lines_eval.obs)
 
     def residual_fn(values):
         try:
@@ -356,10 +394,12 @@ def adjust_points_and_lines(problem: BundleProblem, line_pixels: LinePixels, lin
     refit = options.loss != "linear" and options.refit_inliers
     res = levenberg_marquardt(residual_fn, blocks, lm_options, SubReporter(reporter, 0.0, 0.7) if refit else reporter)
     values, iterations, termination = res.values, res.iterations, res.stop_reason
-    point_in, line_in = _joint_inliers(points_eval, lines_eval, values, options)
+    point_in, line_in = _joint_inliers(points_eval, full_eval, values, options)
     if refit:
+        if noise is not None:
+            noise = measure_line_noise(points_eval, full_eval, values, options)
         points_eval.weights = point_in.astype(float)
-        line_weights[:] = line_in
+        line_weights[:] = line_in[subset] * (1.0 if noise is None else noise.pixel_weights(lines_eval.obs))
         P = len(values["points"])
         few = np.bincount(points_eval.pt[point_in], minlength=P) < 2
         refit_blocks = [ParameterBlock(b.name, values[b.name], b.local_size, b.plus, few if b.name == "points"
@@ -371,7 +411,7 @@ def adjust_points_and_lines(problem: BundleProblem, line_pixels: LinePixels, lin
         values, iterations, termination = res.values, iterations + res.iterations, res.stop_reason
     cameras = tuple(points_eval.cameras_of(values))
     pixel_res = points_eval.errors(values, cameras)[0]
-    line_res = lines_eval(values, list(cameras))[0]
+    line_res = full_eval(values, list(cameras))[0]
     lines, R, t = lines_from_values(values["lines"]), values["poses"][:, :9].reshape(-1, 3, 3), values["poses"][:, 9:]
     if not (np.all(np.isfinite(lines)) and np.all(np.isfinite(t)) and np.all(np.isfinite(values["points"]))):
         raise EstimationError("the joint point and line bundle adjustment produced non-finite values")
@@ -380,17 +420,180 @@ def adjust_points_and_lines(problem: BundleProblem, line_pixels: LinePixels, lin
     reporter.update(1.0, f"joint point and line adjustment: {termination}, RMS points {rms_points:.3g} px, "
                          f"lines {rms_lines:.3g} px")
     return JointResult(cameras, R.copy(), t.copy(), values["points"].copy(), lines, point_in, line_in, rms_points,
-                       rms_lines, line_res, iterations, termination)
+                       rms_lines, line_res, iterations, termination, noise)
 
 
-def _joint_inliers(points_eval: BundleEvaluator, lines_eval: LinePixelEvaluator, values,
-                   options: BundleOptions) -> tuple[np.ndarray, np.ndarray]:
-    """(M,) point observations within the inlier threshold whose point has two of them, and (n,) edge pixels
-    within it (:attr:`core.optim.bundle.BundleOptions.inlier_threshold`)."""
+def _residuals_and_inliers(points_eval: BundleEvaluator, lines_eval: LinePixelEvaluator, values,
+                           options: BundleOptions):
+    """The point residuals (M, 2) px, the edge pixels' residuals (n,) px, the point observations (M,) within the
+    inlier threshold whose point has two of them and the edge pixels (n,) within it
+    (:attr:`core.optim.bundle.BundleOptions.inlier_threshold`), at ``values``."""
     cams = points_eval.cameras_of(values)
-    reproj = np.linalg.norm(points_eval.errors(values, cams)[0], axis=1)
+    point_res = points_eval.errors(values, cams)[0]
+    reproj = np.linalg.norm(point_res, axis=1)
     thr = options.inlier_threshold
     ok = np.isfinite(reproj) & (reproj <= thr)
     ok &= (np.bincount(points_eval.pt[ok], minlength=len(values["points"])) >= 2)[points_eval.pt]
     r_lin = lines_eval(values, cams)[0]
-    return ok, np.isfinite(r_lin) & (np.abs(r_lin) <= thr)
+    return point_res, r_lin, ok, np.isfinite(r_lin) & (np.abs(r_lin) <= thr)
+
+
+def _joint_inliers(points_eval: BundleEvaluator, lines_eval: LinePixelEvaluator, values,
+                   options: BundleOptions) -> tuple[np.ndarray, np.ndarray]:
+    """(M,) point observations and (n,) edge pixels within the inlier threshold (:func:`_residuals_and_inliers`)."""
+    return _residuals_and_inliers(points_eval, lines_eval, values, options)[2:]
+
+
+@dataclass(frozen=True)
+class LineNoise:
+    """The noise of the edge pixels measured against the points' (px), which weighs them in the joint adjustment.
+
+    point_px: the points' per-axis residual standard deviation (their sum of squares over N - d, N the inlier
+    residuals, d = 3 per point and 6 per pose); pixel_px: the scatter of an arc's edge pixels about the arc's own
+    great circle (fitted to them, 2 parameters per arc): the part independent from pixel to pixel; arc_px: the
+    error an arc's pixels share (its own great circle off the image of its 3D line beyond what pixel_px explains,
+    e.g. an edge displaced by blur or a lens the points do not see the same way), from the arcs' distances to
+    their lines over 2 K - 4 L degrees of freedom (K arcs, L lines): the independent part adds pixel_px² to each
+    of them, the shared one, an offset of the arc's curve (the model the weights assume), n arc_px² to one of an
+    arc's two (per degree of freedom n̄ arc_px² / 2, n̄ the mean pixels of an arc). n pixels of an arc are then
+    worth one measurement of variance pixel_px² / n + arc_px² of its great circle, so each pixel's residual is
+    weighted
+    point_px / sqrt(pixel_px² + n arc_px²) against the points' (:meth:`pixel_weights`; 1 where the edge pixels
+    show no noise or the points have no degrees of freedom left). arcs: the arcs (line, image) measured, dof_arcs
+    their 2 K - 4 L, dof_points the points' N - d."""
+
+    point_px: float
+    pixel_px: float
+    arc_px: float
+    arcs: int
+    dof_arcs: int
+    dof_points: int
+
+    def pixels_per_arc(self, n: np.ndarray) -> np.ndarray:
+        """The fewest pixels (K,) of arcs of n (K,) pixels worth :data:`ARC_INFORMATION` of the n: k with
+        pixel² / k + arc² <= (pixel² / n + arc²) / ARC_INFORMATION (at least MIN_ARC_PIXELS, at most n)."""
+        n = np.asarray(n, np.int64)
+        p2, a2 = self.pixel_px ** 2, self.arc_px ** 2
+        room = (p2 / np.maximum(n, 1) + a2) / ARC_INFORMATION - a2
+        k = np.ceil(p2 / np.where(room > 0, room, 1.0)) if p2 > 0 else np.zeros(len(n))
+        return np.minimum(n, np.maximum(k.astype(np.int64), MIN_ARC_PIXELS))
+
+    def subset(self, pixels: LinePixels) -> np.ndarray:
+        """Indices of the edge pixels the adjustment uses: of each arc (its pixels in their order, e.g. along it)
+        :meth:`pixels_per_arc` of them, evenly spread."""
+        arc = arc_index(pixels)
+        n = np.bincount(arc)
+        order = np.argsort(arc, kind="stable")
+        rank = np.empty(len(arc), np.int64)
+        rank[order] = np.arange(len(arc)) - np.searchsorted(arc[order], arc[order])
+        k = self.pixels_per_arc(n)[arc]
+        span = np.maximum(n[arc] - 1, 1)
+        step = np.maximum(k - 1, 1)
+        nearest = np.rint(np.rint(rank * step / span) * span / step).astype(np.int64)
+        return np.flatnonzero((nearest == rank) | (k >= n[arc]))
+
+    def pixel_weights(self, pixels: LinePixels) -> np.ndarray:
+        """Weights (n,) of edge pixels against the point residuals: point_px / sqrt(pixel_px² + k arc_px²), k the
+        pixels of its arc among ``pixels``."""
+        arc = arc_index(pixels)
+        sd = np.sqrt(self.pixel_px ** 2 + np.bincount(arc)[arc] * self.arc_px ** 2)
+        if self.dof_points > 0 and np.all(sd > 0):
+            return self.point_px / sd
+        return np.ones(len(arc))
+
+    def record(self, pixels: LinePixels | None = None) -> dict:
+        """JSON numbers of the measurement (and, given the edge pixels, the pixels used per arc and the weights)."""
+        out = {"point_noise_px": self.point_px, "line_pixel_noise_px": self.pixel_px,
+               "line_arc_noise_px": self.arc_px, "arcs": self.arcs, "dof_arcs": self.dof_arcs}
+        if pixels is not None:
+            used = self.subset(pixels)
+            w = self.pixel_weights(LinePixels(pixels.line[used], pixels.image[used], pixels.pixels[used]))
+            out.update(line_pixels_used=int(len(used)), line_pixels=int(len(pixels.line)),
+                       line_weight_median=float(np.median(w)), line_weight_min=float(w.min()),
+                       line_weight_max=float(w.max()))
+        return out
+
+
+#: an arc's noise is measured from arcs of at least this many inlier edge pixels (its own great circle has 2), and
+#: the joint adjustment uses at least this many of an arc's pixels
+MIN_ARC_PIXELS = 4
+#: the joint adjustment uses the fewest pixels of an arc that carry this fraction of the information of all of them
+#: (:meth:`LineNoise.pixels_per_arc`): with an error shared along the arc, more pixels add little
+ARC_INFORMATION = 0.9
+
+
+def arc_index(pixels: LinePixels) -> np.ndarray:
+    """The arc (n,) of each edge pixel: one number per (line, image) pair."""
+    return np.unique(np.column_stack([pixels.line, pixels.image]), axis=0, return_inverse=True)[1].ravel()
+
+
+#: the adjustment of the lines with the poses that the noise is first measured at (:func:`_lines_with_their_poses`)
+START_LM = LMOptions(max_iterations=30, cost_tol=1e-5)
+
+
+def _lines_with_their_poses(points_eval: BundleEvaluator, lines_eval: LinePixelEvaluator, values) -> dict:
+    """``values`` with the lines and the poses adjusted to the edge pixels alone, the lens held
+    (:func:`bundle_adjust_sphere_lines`): where the lines' noise is first measured, so that the poses' errors
+    from the points do not count as the lines' (a pose off moves every arc of its view)."""
+    obs = lines_eval.obs
+    q, Jp, _ = lines_eval.rays(points_eval.cameras_of(values))
+    poses = values["poses"]
+    R, t = poses[:, :9].reshape(-1, 3, 3), poses[:, 9:]
+    try:
+        ba = bundle_adjust_sphere_lines(R, t, RayObservations(obs.line, obs.image, q, Jp),
+                                        lines_from_values(values["lines"]), SphereLineBAOptions(lm=START_LM))
+    except (InputError, EstimationError):           # no baseline for the gauge: the poses as they are
+        return dict(values)
+    return dict(values, poses=_pose_values(ba.R, ba.t), lines=line_values(ba.lines))
+
+
+def measure_line_noise(points_eval: BundleEvaluator, lines_eval: LinePixelEvaluator, values,
+                       options: BundleOptions, line_values_at: dict | None = None) -> LineNoise:
+    """:class:`LineNoise` of the points at ``values`` and of the edge pixels at ``line_values_at`` (default
+    ``values``; their inliers only).
+
+    Each arc's own great circle is the smallest eigenvector of Σ q qᵀ / s² over its pixels' rays q, s = |J_pᵀ n|
+    the pixel scale of the line's plane n there (the pixel residual of :func:`_pixel_distances` made linear)."""
+    point_res, r_lin, point_in, line_in = _residuals_and_inliers(points_eval, lines_eval, values, options)
+    values_lines = values if line_values_at is None else line_values_at
+    if line_values_at is not None:
+        _, r_lin, _, line_in = _residuals_and_inliers(points_eval, lines_eval, values_lines, options)
+    n_points = int(np.sum(np.bincount(points_eval.pt[point_in], minlength=len(values["points"])) >= 2))
+    N_pts = 2 * int(point_in.sum())
+    dof_pts = N_pts - 3 * n_points - 6 * len(values["poses"])
+    point_px = float(np.sqrt(np.sum(point_res[point_in] ** 2) / dof_pts)) if dof_pts > 0 else 0.0
+    obs = lines_eval.obs
+    q, Jp, _ = lines_eval.rays(points_eval.cameras_of(values_lines))
+    a_c = _camera_moments(values_lines, obs.line, obs.image)[-1]
+    a_c = a_c / np.linalg.norm(a_c, axis=1, keepdims=True)
+    arc = arc_index(obs)
+    G = int(arc.max()) + 1 if len(arc) else 0
+    use = line_in.copy()
+    count = np.bincount(arc[use], minlength=G)
+    use &= (count >= MIN_ARC_PIXELS)[arc]
+    scale = np.linalg.norm(np.einsum("nij,ni->nj", Jp, a_c), axis=1)
+    qs = q[use] / scale[use, None]
+    C = np.zeros((G, 9))
+    outer = np.einsum("ni,nj->nij", qs, qs).reshape(-1, 9)
+    for c in range(9):
+        C[:, c] = np.bincount(arc[use], weights=outer[:, c], minlength=G)
+    measured = count >= MIN_ARC_PIXELS
+    own = np.zeros((G, 3))
+    own[measured] = np.linalg.eigh(C[measured].reshape(-1, 3, 3))[1][:, :, 0]
+    n_own = own[arc[use]]
+    r_own = np.einsum("ni,ni->n", q[use], n_own) / np.linalg.norm(np.einsum("nij,ni->nj", Jp[use], n_own), axis=1)
+    s_own = np.bincount(arc[use], weights=r_own ** 2, minlength=G)
+    s_line = np.bincount(arc[use], weights=r_lin[use] ** 2, minlength=G)
+    dof_pixels = int(np.sum(count[measured] - 2))
+    pixel_px = float(np.sqrt(np.sum(s_own) / dof_pixels)) if dof_pixels > 0 else 0.0
+    line_of_arc = np.zeros(G, np.int64)
+    line_of_arc[arc] = obs.line
+    arcs_per_line = np.bincount(line_of_arc[measured], minlength=int(obs.line.max()) + 1)
+    K = int(np.sum(arcs_per_line[arcs_per_line >= 2]))
+    dof_arcs = 2 * K - 4 * int(np.sum(arcs_per_line >= 2))
+    arc_px = 0.0
+    if dof_arcs > 0:
+        several = measured & (arcs_per_line[line_of_arc] >= 2)
+        per_dof = float(np.sum(np.maximum(s_line - s_own, 0.0)[several])) / dof_arcs   # pixel_px² + n̄ arc_px² / 2
+        arc_px = float(np.sqrt(max(0.0, 2.0 * (per_dof - pixel_px ** 2) / np.mean(count[several]))))
+    return LineNoise(point_px, pixel_px, arc_px, int(measured.sum()), int(dof_arcs), int(dof_pts))

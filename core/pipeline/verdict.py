@@ -13,6 +13,7 @@ Each criterion below states its threshold and why; a reason is a sentence that n
 * :func:`motion` -- parallax: a static or rotation-only camera cannot be calibrated by the epipolar geometry;
 * :func:`coverage` -- the inliers' coverage of the view field;
 * :func:`theta_against_pairs` -- a many-view θ(r) that the pairs' own calibrations do not support;
+* :func:`poses_against_pairs` -- final poses that the pairs' own relative motions do not support;
 * :func:`not_trustworthy` -- the one verdict that gathers the evidence against a calibration;
 * :func:`lines_verdict` -- the 3D lines: their count, the fraction rejected, their residuals against the points'
   noise and whether the joint adjustment with the points was kept.
@@ -298,6 +299,117 @@ def family_against_start(start_inliers, family_inliers, pair_names) -> Verdict:
     return Verdict(GOOD, (f"the camera family fits the pairs: {words}",))
 
 
+#: a pair's own relative motion differs from the final poses' when the angle between the two rotations, or between
+#: the two translation directions, exceeds POSE_SIGMAS times the pair's standard deviation of it and its floor:
+#: the floors stand above what a right reconstruction's weakly linked views show (the rendered zoo at 480 px:
+#: relative rotations up to 3.1 deg off the truth in the final poses)
+POSE_SIGMAS = 3.0
+POSE_ROTATION_FLOOR_DEG = 2.0
+POSE_DIRECTION_FLOOR_DEG = 5.0
+#: ... and it disagrees when, besides, the final poses' motion keeps under this fraction of the matches that the
+#: better of the two motions keeps within the pair's threshold; when both keep at least that fraction the pair fits
+#: both (a wall that fills both images: the rendered full-frame lens's pair (4, 6) kept 235, 228 and 231 of 360
+#: matches under its own motion, the final poses' 45 deg from it, and the truth), and when only the final one
+#: does, the pair's own RANSAC missed the better motion (8-point samples at a quarter of inliers) and it agrees
+POSE_SUPPORT_FRACTION = 0.8
+#: the final poses are doubtful only when at least this many disagreeing pairs run between a group of images and the
+#: others, and more of them than agreeing ones: one pair that contradicts a pose no other pair supports is as likely
+#: its own wrong motion, and a pair whose matches fit motions far apart may agree with a wrong pose
+POSE_MIN_DISAGREEING = 2
+#: up to this many images every split into two groups is tried (2^(n-1) of them); beyond, the groups that the
+#: agreeing pairs link and the single images
+POSE_EXHAUSTIVE_IMAGES = 16
+
+
+def _splits(n: int, agree_edges) -> np.ndarray:
+    """Candidate groups (S, n) bool of ``n`` images: every split (the last image outside) for n up to
+    POSE_EXHAUSTIVE_IMAGES, else the groups of the graph of ``agree_edges`` and every single image."""
+    if n <= POSE_EXHAUSTIVE_IMAGES:
+        masks = np.arange(1, 2 ** (n - 1), dtype=np.int64)
+        return ((masks[:, None] >> np.arange(n)) & 1).astype(bool)
+    parent = list(range(n))
+
+    def root(a: int) -> int:
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    for a, b in agree_edges:
+        parent[root(a)] = root(b)
+    roots = np.array([root(a) for a in range(n)])
+    groups = [roots == r for r in np.unique(roots)] + [np.arange(n) == k for k in range(n)]
+    return np.array([g for g in groups if 0 < g.sum() < n], bool).reshape(-1, n)
+
+
+def pair_against_poses(d) -> str:
+    """"agrees", "disagrees" or "fits both" of one pair's own motion against the final poses' (``d`` a
+    :class:`core.pipeline.multi_view.pose_consistency.MotionDisagreement`): agrees within POSE_SIGMAS of its
+    standard deviations and the floors, or when the final motion keeps more matches than its own by over
+    1 / POSE_SUPPORT_FRACTION; beyond them, disagrees when the final motion keeps under POSE_SUPPORT_FRACTION of
+    the better one's, else fits both (its matches do not tell the two motions apart)."""
+    if (d.rotation_deg <= max(POSE_SIGMAS * d.rotation_std_deg, POSE_ROTATION_FLOOR_DEG)
+            and d.direction_deg <= max(POSE_SIGMAS * d.direction_std_deg, POSE_DIRECTION_FLOOR_DEG)):
+        return "agrees"
+    best = max(d.n_inliers, d.final_support)
+    if d.final_support < POSE_SUPPORT_FRACTION * best:
+        return "disagrees"
+    return "fits both" if d.n_inliers >= POSE_SUPPORT_FRACTION * best else "agrees"
+
+
+def poses_against_pairs(disagreements, n_images: int) -> Verdict:
+    """Doubtful when a group of the ``n_images`` images is held to the others by pairs that mostly disagree with
+    the final poses: each pair measured on its own (``disagreements``,
+    :class:`core.pipeline.multi_view.pose_consistency.MotionDisagreement`) agrees, disagrees or fits both motions
+    (:func:`pair_against_poses`; the last tell nothing and are left out); of the splits of the images that those
+    pairs link into two groups (:func:`_splits`), the one with the most disagreeing pairs across it over the
+    agreeing ones is doubtful when at least POSE_MIN_DISAGREEING disagreeing pairs and more than agreeing ones
+    cross it: the relative poses between the two groups are not what the images show."""
+    items = list(disagreements)
+    for d in items:
+        if not (0 <= d.i < n_images and 0 <= d.j < n_images):
+            raise VerdictError(f"poses_against_pairs: pair ({d.i}, {d.j}) is not a pair of {n_images} images")
+    kind = [pair_against_poses(d) for d in items]
+    agree = [d for d, k in zip(items, kind) if k == "agrees"]
+    bad = [d for d, k in zip(items, kind) if k == "disagrees"]
+    words = (f"of the {len(items)} pairs measured on their own, {len(agree)} agree with the final poses, "
+             f"{len(bad)} disagree and {len(items) - len(agree) - len(bad)} fit both")
+    linked = sorted({v for d in agree + bad for v in (d.i, d.j)})
+    if len(bad) < POSE_MIN_DISAGREEING or len(linked) < 2:
+        return Verdict(GOOD, (words + (" (disagreeing: " + ", ".join(f"({d.i}, {d.j})" for d in bad) + ")"
+                                       if bad else ""),))
+    index = {v: k for k, v in enumerate(linked)}
+    groups = _splits(len(linked), [(index[d.i], index[d.j]) for d in agree])
+
+    def crossing(pairs) -> np.ndarray:
+        if not pairs:
+            return np.zeros((len(groups), 0), bool)
+        a = np.array([index[d.i] for d in pairs])
+        b = np.array([index[d.j] for d in pairs])
+        return groups[:, a] != groups[:, b]
+
+    n_bad, n_agree = crossing(bad).sum(axis=1), crossing(agree).sum(axis=1)
+    score = np.where((n_bad >= POSE_MIN_DISAGREEING) & (n_bad > n_agree), n_bad - n_agree, -1)
+    if score.max() < 0:
+        return Verdict(GOOD, (words + " (disagreeing: " + ", ".join(f"({d.i}, {d.j})" for d in bad)
+                              + "; no group of images is held to the others mostly by them)",))
+    size = np.minimum(groups.sum(axis=1), len(linked) - groups.sum(axis=1))
+    k = int(np.lexsort((size, -score))[0])          # the most disagreement, then the smaller group
+    side = groups[k] if groups[k].sum() <= len(linked) / 2 else ~groups[k]
+    group = [v for v in linked if side[index[v]]]
+    rest = [v for v in linked if not side[index[v]]]
+    across = [d for d, x in zip(bad, crossing(bad)[k]) if x]
+    worst = max(across, key=lambda d: max(d.n_inliers, d.final_support) - d.final_support)
+    return Verdict(DOUBTFUL, (f"the poses disagree with the pairs' own relative motions: images "
+                              f"{', '.join(map(str, group))} and images {', '.join(map(str, rest))} are linked by "
+                              f"{int(n_bad[k])} pairs that disagree with their final relative poses and "
+                              f"{int(n_agree[k])} that agree; e.g. pair ({worst.i}, {worst.j}): its own motion keeps "
+                              f"{worst.n_inliers} of its matches, the final poses' {worst.final_support}, "
+                              f"{worst.rotation_deg:.1f} deg in rotation (standard deviation "
+                              f"{worst.rotation_std_deg:.2f}) and {worst.direction_deg:.1f} deg in translation "
+                              f"direction (standard deviation {worst.direction_std_deg:.2f}) from it; {words}",))
+
+
 def not_trustworthy(reasons) -> Verdict:
     """The one verdict on the evidence against a calibration (sentences, each naming its numbers): doubtful with
     the reason "the calibration is not trustworthy: <why>", or good when there is none."""
@@ -360,4 +472,5 @@ __all__ = ["DOUBTFUL", "DOUBTFUL_NFA", "FAILED", "FIT_LOSS", "GOOD", "LOOP_GAP_D
            "FAMILY_SIGN_P", "coverage", "family_against_start", "fit_against_previous", "inliers_against_chance",
            "lines_verdict", "loop_gap", "motion", "LINES_REJECTED_DOUBTFUL", "LINE_RMS_FACTOR", "MEASURED_NOISE_FRACTION",
            "not_trustworthy", "theta_against_pairs", "undetermined_parameters", "PAIRS_THETA_FLOOR_DEG",
-           "PAIRS_ROBUST_MIN", "PAIRS_THETA_SIGMAS"]
+           "PAIRS_ROBUST_MIN", "PAIRS_THETA_SIGMAS", "POSE_DIRECTION_FLOOR_DEG", "POSE_ROTATION_FLOOR_DEG", "POSE_SIGMAS",
+           "POSE_MIN_DISAGREEING", "POSE_SUPPORT_FRACTION", "pair_against_poses", "poses_against_pairs"]

@@ -140,17 +140,28 @@ def _reject_other_conics(q: np.ndarray, w: np.ndarray, ellipse_conic: np.ndarray
         raise InputError(f"the points lie on a {kind}, not on an ellipse")
 
 
+#: the Newton iterations of :func:`_foot_parameters` stop once no step exceeds this (rad): a step of 1e-12 leaves
+#: an error of the order of its square, below the resolution of a float64 angle
+FOOT_STEP_TOL_RAD = 1e-12
+
+
 def _foot_parameters(q: np.ndarray, a: float, b: float, iterations: int = 12) -> np.ndarray:
-    """Parameter t (N,) of the nearest point (a cos t, b sin t) to q (N, 2) in the ellipse frame (Newton)."""
+    """Parameter t (N,) of the nearest point (a cos t, b sin t) to q (N, 2) in the ellipse frame (Newton, at most
+    ``iterations`` steps, fewer once every step is below FOOT_STEP_TOL_RAD)."""
     qx, qy = q[:, 0], q[:, 1]
     t = np.arctan2(a * qy, b * qx)
     d = b * b - a * a
+    aqx, bqy = a * qx, b * qy
     for _ in range(iterations):
         s, c = np.sin(t), np.cos(t)
-        f = d * s * c + a * qx * s - b * qy * c
-        fp = d * (c * c - s * s) + a * qx * c + b * qy * s
+        f = d * s * c + aqx * s - bqy * c
+        fp = d * (c * c - s * s) + aqx * c + bqy * s
         step = np.where(np.abs(fp) > 1e-12, f / np.where(fp == 0, 1.0, fp), 0.0)
-        t = t - np.clip(step, -0.5, 0.5)
+        np.minimum(step, 0.5, out=step)
+        np.maximum(step, -0.5, out=step)
+        t = t - step
+        if not np.any(np.abs(step) > FOOT_STEP_TOL_RAD):
+            break
     return t
 
 
@@ -195,15 +206,28 @@ def _refine_ellipse(vf: ViewField, p: np.ndarray, w: np.ndarray) -> ViewField:
     theta0 = _vf_params(vf)
     a0 = vf.semi_axes[0]
 
+    last: dict = {}     # the residuals and Jacobian of the last parameters asked for (jac follows fun at one x)
+
+    def evaluate(theta):
+        if "theta" not in last or not np.array_equal(last["theta"], theta):
+            last["theta"] = np.array(theta, copy=True)
+            last["r"], last["J"] = _ellipse_residuals_and_jacobian(theta, p)
+        return last["r"], last["J"]
+
     def fun(theta):
-        return _ellipse_residuals_and_jacobian(theta, p, jac=False)[0] * sw
+        return evaluate(theta)[0] * sw
 
     def jac(theta):
-        return _ellipse_residuals_and_jacobian(theta, p)[1] * sw[:, None]
+        return evaluate(theta)[1] * sw[:, None]
 
     lower = np.array([-np.inf, -np.inf, 1e-6 * a0, 1e-6 * a0, -np.inf])
-    res = least_squares(fun, theta0, jac=jac, method="trf", bounds=(lower, np.inf),
-                        x_scale=np.array([a0, a0, a0, a0, 1.0]), xtol=1e-12, ftol=1e-12, max_nfev=200)
+    scale = np.array([a0, a0, a0, a0, 1.0])
+    # MINPACK's Levenberg-Marquardt (a third of the bounded trust region's cost); the bounded one when it leaves
+    # the positive semi-axes (a start near a degenerate ellipse)
+    res = least_squares(fun, theta0, jac=jac, method="lm", x_scale=scale, xtol=1e-12, ftol=1e-12, max_nfev=200)
+    if not (np.all(np.isfinite(res.x)) and np.all(res.x[2:4] > lower[2:4])):
+        res = least_squares(fun, theta0, jac=jac, method="trf", bounds=(lower, np.inf), x_scale=scale, xtol=1e-12,
+                            ftol=1e-12, max_nfev=200)
     cx, cy, a, b, phi = res.x
     try:
         return ViewField((cx, cy), (a, b), math.degrees(phi))

@@ -180,3 +180,22 @@ def test_the_gui_thread_shares_the_jobs_core_only_while_jobs_run(runner, qtbot):
     assert len(job_cores) == 1 and during and during[0] == job_cores
     qtbot.waitUntil(lambda: not runner.busy, timeout=2000)
     assert os.sched_getaffinity(0) == before
+
+
+def _lose_a_worker(*, reporter):
+    """A job whose process pool loses its worker (it exits at once, as one the system kills for memory does)."""
+    import concurrent.futures as cf
+    import multiprocessing
+
+    with cf.ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("forkserver")) as pool:
+        return pool.submit(os._exit, 9).result()
+
+
+def test_a_worker_process_that_dies_is_said_in_words(runner, qtbot):
+    """A multi-view step on the real fisheye2 images whose worker died showed only "BrokenProcessPool: A process in
+    the process pool was terminated abruptly while the future was running or pending"."""
+    with qtbot.waitSignal(runner.failed, timeout=60000) as failed:
+        runner.start(_lose_a_worker, name="Multi-view")
+    message = failed.args[0]
+    assert message.startswith("Multi-view stopped: one of its worker processes ended abruptly"), message
+    assert "memory" in message and "run it again" in message, message

@@ -33,10 +33,17 @@ def test_camera_frusta_sit_at_the_centres_and_look_along_z(tmp_path):
 
 
 def test_points_keep_their_colours(tmp_path):
+    """Shown in their image colours, lifted in proportion into [POINT_COLOR_FLOOR, 255] so that a black point
+    stays visible on the dark background: the order of the colours kept, white still white."""
+    from widgets.scene_view import POINT_COLOR_FLOOR
+
     rec = room_project(tmp_path, n_points=50).reconstruction
     mesh, opts = points_mesh(rec, np.arange(len(rec.points3d)))
     np.testing.assert_array_equal(mesh.points, rec.points3d.astype(mesh.points.dtype))
-    np.testing.assert_array_equal(mesh.point_data["rgb"], rec.point_colors)
+    true = rec.point_colors.astype(float)
+    shown = np.asarray(mesh.point_data["rgb"], float)
+    np.testing.assert_allclose(shown, POINT_COLOR_FLOOR + true * (255 - POINT_COLOR_FLOOR) / 255, atol=1.0)
+    assert shown.min() >= POINT_COLOR_FLOOR
     assert opts["rgb"] is True
 
 

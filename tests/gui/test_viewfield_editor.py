@@ -250,3 +250,42 @@ def test_new_project_starts_the_walkthrough_on_the_family_its_images_show(qtbot,
     assert ("mirror" if family != "fisheye" else "fisheye") in w.statusBar().currentMessage()
     combo.setCurrentText("hyperbolic")  # the user can still choose another family
     assert w.walkthrough.walk.family == "hyperbolic"
+
+
+
+def test_detect_automatically_sets_the_lens_view_field_of_all_its_images_in_one_undo(qtbot, tmp_path):
+    """A new project of three images of the walk sample (at half size) has no view fields: Detect automatically on
+    image 2 found image 2's field only, so the other two stayed undetected (the command line detects the lens
+    over all its images). Now every image gets the lens's field, the renderer's ellipse, and one Undo takes them
+    all back."""
+    import cv2
+
+    from tests.gui.walk_sample import WALK_DIR, ground_truth
+
+    src = []
+    for k in range(3):
+        img = cv2.imread(str(WALK_DIR / "images" / f"view_{k}.jpg"))
+        path = tmp_path / f"half_{k}.png"
+        cv2.imwrite(str(path), cv2.resize(img, (img.shape[1] // 2, img.shape[0] // 2), interpolation=cv2.INTER_AREA))
+        src.append(path)
+    w = open_window(qtbot)
+    assert w.file_features.new_project(tmp_path / "lens", src)
+    editor = w.editing.viewfield_editor
+    w.editing.tabs.setCurrentWidget(editor)
+    w.thumbnails.setCurrentRow(2)
+    depth = w.undo_stack.count()
+    with qtbot.waitSignal(w.jobs.finished, timeout=60000):
+        editor.detect_action.trigger()
+    full = ground_truth()["camera"]["view_field"]
+    # pixel centres: x_half = (x_full + 0.5) / 2 - 0.5
+    centre = (np.asarray(full["center"]) + 0.5) / 2 - 0.5
+    fields = [_vf(w, k) for k in range(3)]
+    assert all(vf is not None for vf in fields), fields
+    for vf in fields:
+        np.testing.assert_allclose(vf.center, centre, atol=2.0)
+        np.testing.assert_allclose(sorted(vf.semi_axes), sorted(np.asarray(full["semi_axes"]) / 2), atol=2.5)
+    assert w.undo_stack.count() == depth + 1
+    text = editor.message.text()
+    assert "3 images" in text and "confidence" in text, text
+    w.undo_stack.undo()
+    assert all(_vf(w, k) is None for k in range(3))

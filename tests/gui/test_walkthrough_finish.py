@@ -22,7 +22,7 @@ from core.scene.tracks import Tracks
 from tests.conftest import screenshot_folder
 from tests.gui.editing_helpers import click, empty_spot, open_window, sample_copy
 from tests.gui.sequence_samples import write_sequence
-from tests.gui.walkthrough_samples import ground_truth, pair_matches
+from tests.gui.walkthrough_samples import ground_truth, pair_matches, wait_idle
 
 pytestmark = pytest.mark.gui
 SIGMA_PX = 0.5
@@ -36,9 +36,6 @@ def no_modal_dialogs(monkeypatch):
     monkeypatch.setattr(QMessageBox, "critical", fail)
     monkeypatch.setattr(QMessageBox, "question", lambda *a, **k: QMessageBox.StandardButton.Discard)
 
-
-def wait_idle(qtbot, wt, timeout=120000):
-    qtbot.waitUntil(lambda: wt.running is None and not wt.plan, timeout=timeout)
 
 
 def row_of(wt, key):

@@ -10,13 +10,10 @@ import pytest
 
 from tests.gui.editing_helpers import open_window
 from tests.gui.walk_sample import open_from_samples_menu, samples_copy
-from tests.gui.walkthrough_samples import copy_sample
+from tests.gui.walkthrough_samples import copy_sample, wait_idle
 
 pytestmark = pytest.mark.gui
 
-
-def wait_idle(qtbot, wt, timeout=120000):
-    qtbot.waitUntil(lambda: wt.running is None and not wt.plan, timeout=timeout)
 
 
 @pytest.mark.slow

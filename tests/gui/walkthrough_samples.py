@@ -20,6 +20,14 @@ from core.viewfield.precalibration import ViewField
 SAMPLE = Path(__file__).resolve().parents[2] / "sample_projects" / "fisheye190_room"
 NOISE_PX = 0.5
 OUTLIER_FRACTION = 0.2
+#: how long a walkthrough test waits for its steps before it fails as hung (ms): a guard, not a timing (a run of
+#: every step took 75-80 s at a load average of 20 on 2 cores, beyond the 60 s some tests waited)
+IDLE_GUARD_MS = 300_000
+
+
+def wait_idle(qtbot, wt, timeout: int = IDLE_GUARD_MS) -> None:
+    """Wait until the walkthrough ``wt`` runs no step and has none planned."""
+    qtbot.waitUntil(lambda: wt.running is None and not wt.plan, timeout=timeout)
 
 
 @dataclass(frozen=True, eq=False)

@@ -33,7 +33,9 @@ adjusting them with the points):
 7. **Joint adjustment** (:func:`adjust_with_points`): one bundle adjustment of the project's points and the lines
    together (:func:`core.optim.sphere_line_ba.adjust_points_and_lines`: orthonormal lines, the lens, its
    view-field centre where the point adjustment freed it, and the poses shared; the point adjustment's Cauchy loss,
-   gauge and squared refit on the inliers), then the segments of step 6 again. It is kept only when it does not
+   gauge and squared refit on the inliers; with ``joint_line_weighting="measured"`` each edge pixel weighted by
+   the lines' noise measured against the points', :class:`core.optim.sphere_line_ba.LineNoise`), then the
+   segments of step 6 again. It is kept only when it does not
    worsen the points by their own criteria (their RMS on the points-only inliers, θ(r)); else the points-only
    result stays and the step's record says why.
 """
@@ -54,7 +56,8 @@ from core.geometry.lines import plucker_from_planes
 from core.geometry.sphere_lines import line_moments_in_camera, pixel_distances
 from core.io.images import read_image
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
-from core.optim.sphere_line_ba import SphereLineBAOptions, bundle_adjust_sphere_lines, ray_pixel_jacobians
+from core.optim.sphere_line_ba import (LINE_WEIGHTINGS, SphereLineBAOptions, bundle_adjust_sphere_lines,
+                                       ray_pixel_jacobians)
 from core.pipeline.multi_view.sequence_project import pairs_to_match
 from core.scene.tracks import LineTracks
 from core.solvers.sphere_line_triangulation import (RayObservations, SphereTriangulationOptions,
@@ -72,7 +75,10 @@ REJECTION_TEXT = {"residual": "fewer than two views within the residual bound of
 
 @dataclass(frozen=True)
 class LineStageOptions:
-    """Options of the line stage (module docstring; lengths in pixels, angles in degrees), validated."""
+    """Options of the line stage (module docstring; lengths in pixels, angles in degrees), validated.
+    joint_line_weighting: how step 7 weighs the edge pixels against the points
+    (:data:`core.optim.sphere_line_ba.LINE_WEIGHTINGS`; "measured": by their noise measured against the points',
+    :class:`core.optim.sphere_line_ba.LineNoise`; not the default, see docs/lines.md)."""
 
     detection: CurvedSegmentOptions = field(default_factory=lambda: CurvedSegmentOptions(min_chain_px=20))
     min_length_px: int = 40
@@ -86,6 +92,7 @@ class LineStageOptions:
     max_residual_px: float = 1.5
     track_residual_px: float = 2.0
     max_pairs: int | None = None
+    joint_line_weighting: str = "unit"
 
     def __post_init__(self) -> None:
         if self.min_length_px < self.detection.min_chain_px:
@@ -103,6 +110,9 @@ class LineStageOptions:
             raise InputError(f"side_offsets must be positive pixel offsets, got {self.side_offsets}")
         if self.track_residual_px <= 0:
             raise InputError(f"track_residual_px must be > 0, got {self.track_residual_px}")
+        if self.joint_line_weighting not in LINE_WEIGHTINGS:
+            raise InputError(f"joint_line_weighting must be one of {LINE_WEIGHTINGS}, got "
+                             f"{self.joint_line_weighting!r}")
         if self.max_colour_difference <= 0 or self.max_residual_px <= 0:
             raise InputError(f"max_colour_difference and max_residual_px must be > 0, got "
                              f"{self.max_colour_difference}, {self.max_residual_px}")
@@ -200,6 +210,21 @@ def _drawn_arcs(camera: Camera, segments: np.ndarray, n_samples: int, R: np.ndar
     pixels = [c[m] if m.sum() >= 2 else s.reshape(2, 2) for c, m, s in zip(curves, visible, seg)]
     return _ViewArcs(normals / norm[:, None], rays[:, 0], rays[:, 1], pixels,
                      np.asarray(R, float), np.asarray(t, float))
+
+
+def _end_pixels(arcs: list[tuple[int, int]], views: list[_ViewArcs], cameras: list[Camera]) -> np.ndarray:
+    """:func:`arc_end_pixels` (n, 4) [x0, y0, x1, y1] of the arcs (view, arc), one camera call per view."""
+    out = np.zeros((len(arcs), 4))
+    by_view: dict[int, list[int]] = {}
+    for p, (v, _) in enumerate(arcs):
+        by_view.setdefault(int(v), []).append(p)
+    for v, ps in by_view.items():
+        ks = np.array([arcs[p][1] for p in ps], np.int64)
+        px, _ = cameras[v].rays_to_pixels(np.stack([views[v].first[ks], views[v].last[ks]], axis=1).reshape(-1, 3))
+        px = np.asarray(px, float).reshape(-1, 4)
+        for row, p, k in zip(px, ps, ks):
+            out[p] = row if np.all(np.isfinite(row)) else views[v].pixels[k][[0, -1]].astype(float).reshape(4)
+    return out
 
 
 def arc_end_pixels(view: _ViewArcs, k: int, camera: Camera) -> np.ndarray:
@@ -448,29 +473,46 @@ def _observation_rms(lines: np.ndarray, obs: RayObservations, R: np.ndarray, t: 
     return np.sqrt(sq / np.maximum(cnt, 1))
 
 
+def _arc_rays(arcs: list[tuple[int, int]], views: list[_ViewArcs], cameras: list[Camera], n_rays: int,
+              cache: dict) -> None:
+    """Fill ``cache`` {(view, arc): (pixels (k, 2), rays (k, 3), pixel Jacobians (k, 3, 2))} for the arcs
+    (view, arc) not in it: up to ``n_rays`` pixels spread over each arc (:func:`_subsample`), their rays and
+    dq/dp, one camera call per view."""
+    todo: dict[int, list[int]] = {}
+    for v, k in arcs:
+        if (v, k) not in cache:
+            todo.setdefault(v, []).append(k)
+    for v, ks in todo.items():
+        px = [np.asarray(_subsample(views[v].pixels[k], n_rays), float) for k in ks]
+        q, J = ray_pixel_jacobians(cameras[v], np.concatenate(px))
+        bounds = np.cumsum([0] + [len(p) for p in px])
+        for k, p, a, b in zip(ks, px, bounds[:-1], bounds[1:]):
+            cache[(v, k)] = (p, q[a:b], J[a:b])
+
+
 def _ray_observations(tracks: list[dict[int, int]], views: list[_ViewArcs], cameras: list[Camera],
-                      n_rays: int) -> tuple[RayObservations, np.ndarray, list[tuple[int, int, int]]]:
+                      n_rays: int, cache: dict | None = None
+                      ) -> tuple[RayObservations, np.ndarray, list[tuple[int, int, int]], np.ndarray]:
     """Rays of the tracks' arcs, the (track, view) observation index of each ray, the observations
-    (track, view, arc) in that index order and the pixels (n, 2) of the rays."""
+    (track, view, arc) in that index order and the pixels (n, 2) of the rays; ``cache`` (:func:`_arc_rays`) keeps
+    the arcs' rays for the next call."""
     pairs = [(m, v, k) for m, track in enumerate(tracks) for v, k in sorted(track.items())]
-    line, view, rays, jac, index, pixels = [], [], [], [], [], []
-    for p, (m, v, k) in enumerate(pairs):
-        px = _subsample(views[v].pixels[k], n_rays)
-        q, J = ray_pixel_jacobians(cameras[v], px)
-        line.append(np.full(len(q), m))
-        view.append(np.full(len(q), v))
-        index.append(np.full(len(q), p))
-        rays.append(q)
-        jac.append(J)
-        pixels.append(np.asarray(px, float))
-    obs = RayObservations(np.concatenate(line), np.concatenate(view), np.concatenate(rays), np.concatenate(jac))
-    return obs, np.concatenate(index), pairs, np.concatenate(pixels)
+    cache = {} if cache is None else cache
+    _arc_rays([(v, k) for _, v, k in pairs], views, cameras, n_rays, cache)
+    arcs = [cache[(v, k)] for _, v, k in pairs]
+    sizes = np.array([len(a[0]) for a in arcs], np.int64)
+    index = np.repeat(np.arange(len(pairs)), sizes)
+    pair_arr = np.array(pairs, np.int64).reshape(-1, 3)
+    obs = RayObservations(pair_arr[index, 0], pair_arr[index, 1], np.concatenate([a[1] for a in arcs]),
+                          np.concatenate([a[2] for a in arcs]))
+    return obs, index, pairs, np.concatenate([a[0] for a in arcs])
 
 
-def _triangulate(tracks, views, cameras, R, t, options: LineStageOptions):
+def _triangulate(tracks, views, cameras, R, t, options: LineStageOptions, cache: dict | None = None):
     """(lines (M, 6), observation RMS px (n_obs,), observations [(track, view, arc)], ray observations, their
-    observation index, their pixels (n, 2)) of tracks with at least two views: QLIN2 on rays."""
-    obs, index, pairs, pixels = _ray_observations(tracks, views, cameras, options.rays_per_arc)
+    observation index, their pixels (n, 2)) of tracks with at least two views: QLIN2 on rays; ``cache`` as
+    :func:`_ray_observations`."""
+    obs, index, pairs, pixels = _ray_observations(tracks, views, cameras, options.rays_per_arc, cache)
     tri = triangulate_lines_from_rays(R, t, obs, "qlin2", SphereTriangulationOptions(residual="pixel"))
     rms = _observation_rms(tri.lines, obs, R, t, index, len(pairs))
     return tri.lines, rms, pairs, obs, index, pixels
@@ -581,8 +623,9 @@ def _lines_of_tracks(views, tracks, cameras, R, t, options: LineStageOptions, ar
     source = np.arange(len(tracks))
     if not tracks:
         return _with_seconds(empty, start)
+    cache: dict = {}
     for _ in range(2):                       # triangulate, drop the observations off the line, again
-        lines, rms, obs_pairs, _, _, _ = _triangulate(tracks, views, cameras, R, t, options)
+        lines, rms, obs_pairs, _, _, _ = _triangulate(tracks, views, cameras, R, t, options, cache)
         kept: list[dict[int, int]] = [{} for _ in tracks]
         for (m, v, k), e in zip(obs_pairs, rms):
             if e <= options.max_residual_px:
@@ -596,7 +639,7 @@ def _lines_of_tracks(views, tracks, cameras, R, t, options: LineStageOptions, ar
             return _with_seconds(replace_rejected(empty, rejected), start)
         if not changed:
             break
-    lines, rms, obs_pairs, obs, index, pixels = _triangulate(tracks, views, cameras, R, t, options)
+    lines, rms, obs_pairs, obs, index, pixels = _triangulate(tracks, views, cameras, R, t, options, cache)
     ba = bundle_adjust_sphere_lines(R, t, obs, lines, SphereLineBAOptions(refine_poses=False))
     lines = ba.lines
     rms = _observation_rms(lines, obs, R, t, index, len(obs_pairs))
@@ -619,20 +662,22 @@ def _lines_of_tracks(views, tracks, cameras, R, t, options: LineStageOptions, ar
     rejected["behind_camera"] += int(np.sum(strong & front & ~(hi > lo)))
     keep_idx = np.flatnonzero(good)
     segments = np.concatenate([origins + lo[:, None] * directions, origins + hi[:, None] * directions], axis=1)
-    rows, line_rms, n_views, n_rays = [], [], [], []
-    for new_id, m in enumerate(keep_idx):
-        sel = [p for p, (mm, _, _) in enumerate(obs_pairs) if mm == m]
-        for p in sel:
-            _, v, k = obs_pairs[p]
-            rows.append([new_id, v, *arc_end_pixels(views[v], k, cameras[v]).reshape(-1)])
-        ray_sel = np.isin(index, sel)
-        line_rms.append(float(np.sqrt(np.mean(_ray_distances(lines[m], obs, ray_sel, R, t) ** 2))))
-        n_views.append(len(sel))
-        n_rays.append(int(ray_sel.sum()))
-    overall = float(np.sqrt(np.mean(np.concatenate(
-        [_ray_distances(lines[m], obs, obs.line == m, R, t) for m in keep_idx]) ** 2))) if len(keep_idx) else 0.0
     row_of = np.full(len(tracks), -1, np.int64)
     row_of[keep_idx] = np.arange(len(keep_idx))
+    pair_arr = np.array(obs_pairs, np.int64).reshape(-1, 3)
+    kept_pairs = np.flatnonzero(row_of[pair_arr[:, 0]] >= 0)
+    kept_pairs = kept_pairs[np.argsort(row_of[pair_arr[kept_pairs, 0]], kind="stable")]
+    ends = _end_pixels([tuple(pair_arr[p, 1:]) for p in kept_pairs], views, cameras)
+    rows = np.column_stack([row_of[pair_arr[kept_pairs, 0]], pair_arr[kept_pairs, 1], ends]) if len(kept_pairs) \
+        else np.zeros((0, 6))
+    n = line_moments_in_camera(lines[obs.line], R[obs.view], t[obs.view])
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    distances = pixel_distances(obs.rays, obs.ray_jacobians, n)            # rays in the order of their lines
+    bounds = np.searchsorted(obs.line, np.arange(len(tracks) + 1))
+    line_rms = [float(np.sqrt(np.mean(distances[bounds[m]:bounds[m + 1]] ** 2))) for m in keep_idx]
+    n_views = np.bincount(pair_arr[:, 0], minlength=len(tracks))[keep_idx]
+    n_rays = np.diff(bounds)[keep_idx]
+    overall = float(np.sqrt(np.mean(distances[row_of[obs.line] >= 0] ** 2))) if len(keep_idx) else 0.0
     on_kept = row_of[obs.line] >= 0
     measured = np.column_stack([row_of[obs.line][on_kept], obs.view[on_kept], pixels[on_kept]]).astype(float)
     return LineReconstruction(segments[keep_idx], lines[keep_idx], np.arange(len(keep_idx), dtype=np.int64),
@@ -640,12 +685,6 @@ def _lines_of_tracks(views, tracks, cameras, R, t, options: LineStageOptions, ar
                               LineTracks(np.array(rows, float).reshape(-1, 6)), rejected, arcs_per_image,
                               pair_matches, overall, empty.n_candidate_tracks, time.perf_counter() - start,
                               source[keep_idx], np.array(n_rays, np.int64), measured)
-
-
-def _ray_distances(line: np.ndarray, obs: RayObservations, sel: np.ndarray, R: np.ndarray, t: np.ndarray):
-    n = line_moments_in_camera(line[None], R[obs.view[sel]], t[obs.view[sel]])
-    n /= np.linalg.norm(n, axis=1, keepdims=True)
-    return pixel_distances(obs.rays[sel], obs.ray_jacobians[sel], n)
 
 
 def seen_twice(intervals: np.ndarray) -> tuple[float, float]:
@@ -841,6 +880,11 @@ JOINT_POINT_RMS_SLACK = 0.02
 #: ... and when θ(r) moves by at most this many degrees anywhere in the view field (those rooms: up to 0.09 deg,
 #: either way against the truth, the noise of a 5-view calibration)
 JOINT_THETA_SLACK_DEG = 0.1
+#: the joint adjustment's passes end when an iteration lowers the cost by less than this fraction of it (the point
+#: adjustment's 1e-9 let fisheye2's 15 views crawl through the 2 x 50 iterations allowed, lowering the cost by
+#: 1e-6 of it in the last 85; stopped here after 19, θ against OCamCalib is the same to 0.001 deg, the points' RMS
+#: to 1e-4 px, 10 s instead of 230 s; the rendered walk: 6 iterations instead of 12, its printed numbers the same)
+JOINT_COST_TOL = 1e-5
 
 
 @dataclass(frozen=True)
@@ -991,10 +1035,12 @@ def adjust_with_points(project, result: LineReconstruction, adjustment: PointAdj
     ba_options = BundleOptions(loss="cauchy", loss_scale_px=adjustment.loss_scale_sigmas * adjustment.sigma_px,
                                freeze_intrinsics=() if adjustment.refine_centre else ("centre",),
                                freeze_params=adjustment.lens_frozen, max_iterations=adjustment.max_iterations,
-                               pose_std=False, point_iterations=SEQUENCE_POINT_ITERATIONS)
+                               pose_std=False, point_iterations=SEQUENCE_POINT_ITERATIONS, cost_tol=JOINT_COST_TOL)
     try:
         problem, used_points = _point_problem(project, placed, adjustment)
-        joint = adjust_points_and_lines(problem, _line_pixels(result, placed), result.lines, ba_options, reporter)
+        line_pixels = _line_pixels(result, placed)
+        joint = adjust_points_and_lines(problem, line_pixels, result.lines, ba_options, reporter,
+                                        line_weighting=options.joint_line_weighting)
     except (BundleError, CameraModelError, GeometryError, EstimationError, np.linalg.LinAlgError) as exc:
         return project, replace(result, joint={"kept": False, "reason": f"the joint adjustment failed: {exc}",
                                                "seconds": time.perf_counter() - start})
@@ -1026,7 +1072,8 @@ def adjust_with_points(project, result: LineReconstruction, adjustment: PointAdj
     record = {"points_rms_px_before": rms_before, "points_rms_px_after": rms_after, "theta_change_deg": theta_change,
               "line_rms_px_before": float(result.overall_rms_px), "line_rms_px_after": line_after,
               "points": int(len(used_points)), "observations": int(inliers.sum()), "iterations": int(joint.iterations),
-              "termination": joint.termination, "camera": joint.cameras[0].to_dict()}
+              "termination": joint.termination, "camera": joint.cameras[0].to_dict(),
+              **(joint.line_noise.record(line_pixels) if joint.line_noise is not None else {})}
     refusals = []
     if not rms_after <= (1.0 + JOINT_POINT_RMS_SLACK) * rms_before:
         refusals.append(f"the points' RMS would grow from {rms_before:.4f} to {rms_after:.4f} px (more than "

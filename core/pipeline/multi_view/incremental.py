@@ -11,12 +11,18 @@ initialisation; ``omnisfm reconstruct --structure incremental``).
    (:func:`core.pipeline.multi_view.tracks.build_tracks`);
 3. the tracks of the initial pair are triangulated (midpoint on rays); then, repeatedly, the image that sees the
    most triangulated tracks is registered by P3P / RANSAC on its rays against those points
-   (:class:`core.robust.estimators.absolute_pose_on_rays.AbsolutePoseOnRaysEstimator`) and the tracks seen by
-   two registered images are triangulated; when no image has enough points for that, an image is registered from
-   its verified pair with a registered image (:func:`_pose_from_pair`: the relative pose of E on the pair's rays,
-   the baseline length from the few points it sees);
+   (:class:`core.robust.estimators.absolute_pose_on_rays.AbsolutePoseOnRaysEstimator`); when no image has enough
+   points for that, an image is registered from its verified pair with a registered image (:func:`_pose_from_pair`:
+   the relative pose of E on the pair's rays, the baseline length from the few points it sees). Only the tracks the
+   new image sees are triangulated (those with two registered views, again those with a point): the map
+   (:class:`_MapState`) is updated for the affected tracks only, so a step costs what the new image sees, not what
+   the map holds (COLMAP's incremental mapper). No local adjustment follows: one of the new image and the 5 sharing
+   the most points with it, the lens and the other images held (COLMAP's), left the 15 fisheye2 images of
+   bench/colmap_side_by_side.py (seed 1, no lines) at a θ error of 0.132 / 0.645 deg against OCamCalib instead of
+   0.079 / 0.476: the lens of the initial pair that it holds bends the poses, and the last adjustment starts off;
 4. a global bundle adjustment with the shared intrinsics free (:func:`core.pipeline.multi_view.sequence.global_bundle`)
-   each time the registered images have grown by :data:`GLOBAL_BA_GROWTH`, and a last one over all images.
+   each time the registered images have grown by :data:`GLOBAL_BA_GROWTH` (then every track is triangulated again
+   from its poses), and a last one over all images.
 
 The result is a :class:`core.pipeline.multi_view.sequence.SequenceResult` in the images' own order, the world
 frame that of image 0 with the baseline of images 0 and 1 of length 1, like the pairwise path's.
@@ -251,32 +257,27 @@ def reconstruct_incremental(matches: dict[tuple[int, int], np.ndarray], n_images
                                 int(tracks.n_tracks), time.perf_counter() - t0),
                   "pairs": len(linked), "conflicting_tracks": pair_tracks.n_conflicting})
 
-    # 3. registration by absolute pose, triangulation, global adjustments
+    # 3. registration by absolute pose, triangulation of the new image's tracks, global adjustments
     t0 = time.perf_counter()
     poses: dict[int, Rigid3] = {i0: Rigid3.identity(), j0: initial_pose}
     order = [i0, j0]
     last_ba = 2
-    image_of = tracks.image_column
+    state = _MapState(tracks, n)
+    state.register(i0)
+    state.register(j0)
+    state.triangulate(state.tracks_of_image(j0), poses, cams, options.min_parallax_deg)
     while len(order) < n:
         reporter.check_cancelled()
-        sub, _, old_ids = _registered_subset(tracks, order)
-        sub_points, valid = triangulate_tracks(sub, [poses[k] for k in order], [cams[k] for k in order],
-                                               options.min_parallax_deg)
-        has_point = np.zeros(tracks.n_tracks, bool)
-        has_point[old_ids[valid]] = True
-        points = np.zeros((tracks.n_tracks, 3))
-        points[old_ids] = sub_points
-        seen = np.array([np.sum(has_point[tracks.track_column[image_of == k]]) if k not in poses else -1
-                         for k in range(n)])
+        seen = np.where(state.registered, -1, state.seen)
         failures, chosen, pose_by_pair = [], None, None
         for k in np.argsort(-seen, kind="stable")[:n - len(order)]:   # the best seen first, then the next
             k = int(k)
             if seen[k] < MIN_REGISTRATION_INLIERS:
                 failures.append(f"the others see {int(seen[k])} or fewer")
                 break
-            rows = np.flatnonzero((image_of == k) & has_point[tracks.track_column])
+            rows = state.rows_with_point(k)
             rays = cams[k].pixels_to_rays(tracks.obs[rows, 2:])
-            found = ransac(AbsolutePoseOnRaysEstimator(rays, points[tracks.track_column[rows]]), len(rows),
+            found = ransac(AbsolutePoseOnRaysEstimator(rays, state.points[state.track_of[rows]]), len(rows),
                            RansacOptions(threshold=threshold_rad, seed=int(options.seed),
                                          max_iterations=REGISTRATION_RANSAC_ITERATIONS))
             if found.found and found.n_inliers >= MIN_REGISTRATION_INLIERS:
@@ -295,9 +296,9 @@ def reconstruct_incremental(matches: dict[tuple[int, int], np.ndarray], n_images
                     continue
                 _, j, key = max(shared)
                 xy = verified[key] if key[0] == j else verified[key][:, [2, 3, 0, 1]]
-                rows = np.flatnonzero((image_of == k) & has_point[tracks.track_column])
+                rows = state.rows_with_point(k)
                 by_pair = _pose_from_pair(cams[k], cams[j], poses[j], xy, tracks.obs[rows, 2:],
-                                          points[tracks.track_column[rows]], threshold_rad, options.min_scale_tracks)
+                                          state.points[state.track_of[rows]], threshold_rad, options.min_scale_tracks)
                 if by_pair is not None:
                     chosen, (pose_by_pair, n_agree) = k, by_pair
                     break
@@ -313,16 +314,21 @@ def reconstruct_incremental(matches: dict[tuple[int, int], np.ndarray], n_images
         else:
             poses[k], how = pose_by_pair, f"relative pose of pair {key} on rays, scale from its points"
         order.append(k)
+        state.register(k)
+        n_new = state.triangulate(state.tracks_of_image(k), poses, cams, options.min_parallax_deg)
         reporter.update(0.45 + 0.4 * len(order) / n, f"image {k} registered ({n_agree} of {len(rows)} "
                                                      f"points, {how}), {len(order)} of {n}")
         steps.append({"name": f"image {k} registered ({how})", "model": cams[0].model.name,
                       "inliers": n_agree, "seconds": float(found.seconds) if pose_by_pair is None else 0.0,
-                      "points": int(len(rows))})
+                      "points": int(len(rows)), "new_points": int(n_new)})
         if len(order) >= GLOBAL_BA_GROWTH * last_ba and len(order) < n:
             t_ba = time.perf_counter()
-            ba = _adjust(cams, poses, order, tracks, replace(options, max_iterations=INTERMEDIATE_BA_ITERATIONS))
+            sub, _, old_ids = _registered_subset(tracks, order)
+            ba = global_bundle([cams[v] for v in order], [poses[v] for v in order], sub,
+                               replace(options, max_iterations=INTERMEDIATE_BA_ITERATIONS), NULL_REPORTER)[0]
             cams = _cameras_after(ba, cams)
             poses.update({v: ba.poses[a] for a, v in enumerate(order)})
+            state.triangulate(old_ids, poses, cams, options.min_parallax_deg)     # every track, from the new poses
             last_ba = len(order)
             steps.append({**step_record(f"intermediate global bundle adjustment ({len(order)} images)", cams[0],
                                         int(ba.inlier_mask.sum()), time.perf_counter() - t_ba),
@@ -372,11 +378,81 @@ def _median_parallax_deg(camera_i: Camera, camera_j: Camera, pose_i: Rigid3, pos
     return float(np.degrees(np.median(np.arccos(np.clip(np.einsum("ij,ij->i", world_i, world_j), -1.0, 1.0)))))
 
 
-def _adjust(cams: Sequence[Camera], poses: dict[int, Rigid3], order: Sequence[int], tracks: Tracks,
-            options: SequenceOptions):
-    """The global adjustment of the registered images ``order`` (positions in ``order``)."""
-    sub, _, _ = _registered_subset(tracks, order)
-    return global_bundle([cams[k] for k in order], [poses[k] for k in order], sub, options, NULL_REPORTER)[0]
+class _MapState:
+    """The map of the registration: which images are registered, which tracks have a point (and where), and per
+    image how many of its observations see a point (the next image's score). Every update touches the rows of the
+    affected tracks or images only, found through per-track and per-image indexes of ``tracks.obs`` (M, 4), so a
+    step costs what the new image sees, not what the map holds."""
+
+    def __init__(self, tracks: Tracks, n_images: int) -> None:
+        self.obs = tracks.obs
+        self.track_of, self.image_of = tracks.track_column, tracks.image_column
+        T = int(self.track_of.max()) + 1 if len(self.obs) else 0
+        self.by_track = np.argsort(self.track_of, kind="stable")
+        self.track_start = np.searchsorted(self.track_of[self.by_track], np.arange(T + 1))
+        self.by_image = np.argsort(self.image_of, kind="stable")
+        self.image_start = np.searchsorted(self.image_of[self.by_image], np.arange(n_images + 1))
+        self.registered = np.zeros(n_images, bool)
+        self.points = np.zeros((T, 3))
+        self.has_point = np.zeros(T, bool)
+        self.registered_views = np.zeros(T, np.int64)        # per track: its observations in registered images
+        self.seen = np.zeros(n_images, np.int64)             # per image: its observations of tracks with a point
+
+    def rows_of_image(self, k: int) -> np.ndarray:
+        return self.by_image[self.image_start[k]:self.image_start[k + 1]]
+
+    def rows_of_tracks(self, ids: np.ndarray) -> np.ndarray:
+        """(R,) the rows of ``obs`` of the tracks ``ids`` (distinct), in registered and other images."""
+        first, last = self.track_start[ids], self.track_start[ids + 1]
+        length = last - first
+        offset = np.repeat(first - np.concatenate([[0], np.cumsum(length)[:-1]]), length)
+        return self.by_track[np.arange(int(length.sum())) + offset]
+
+    def registered_rows_of_tracks(self, ids: np.ndarray) -> np.ndarray:
+        rows = self.rows_of_tracks(ids)
+        return rows[self.registered[self.image_of[rows]]]
+
+    def tracks_of_image(self, k: int) -> np.ndarray:
+        return self.track_of[self.rows_of_image(k)]
+
+    def rows_with_point(self, k: int) -> np.ndarray:
+        """(R,) the rows of image k's observations whose track has a point."""
+        rows = self.rows_of_image(k)
+        return rows[self.has_point[self.track_of[rows]]]
+
+    def register(self, k: int) -> None:
+        self.registered[k] = True
+        self.registered_views[self.tracks_of_image(k)] += 1      # one observation per image and track
+
+    def update_points(self, ids: np.ndarray, points: np.ndarray, keep: np.ndarray) -> None:
+        """The tracks ``ids`` (distinct) get the points (len(ids), 3) where ``keep``, and lose theirs elsewhere."""
+        ids, keep = np.asarray(ids, np.int64), np.asarray(keep, bool)
+        self.points[ids[keep]] = points[keep]
+        changed = ids[self.has_point[ids] != keep]
+        if len(changed):
+            rows = self.rows_of_tracks(changed)
+            sign = np.where(self.has_point[self.track_of[rows]], -1, 1)
+            self.seen += np.bincount(self.image_of[rows], weights=sign, minlength=len(self.seen)).astype(np.int64)
+            self.has_point[changed] = ~self.has_point[changed]
+
+    def triangulate(self, ids: np.ndarray, poses: dict[int, Rigid3], cams: Sequence[Camera],
+                    min_parallax_deg: float) -> int:
+        """Triangulate the tracks ``ids`` that have two registered views, again for those with a point (midpoint on
+        the rays of all their registered views, :func:`core.pipeline.multi_view.sequence.triangulate_tracks`; a
+        track whose point is no longer in front of its views or without parallax loses it); returns how many got
+        a point that had none."""
+        ids = np.unique(ids)
+        ids = ids[self.registered_views[ids] >= 2]
+        if not len(ids):
+            return 0
+        before = int(self.has_point[ids].sum())
+        rows = self.registered_rows_of_tracks(ids)
+        obs = self.obs[rows].copy()
+        obs[:, 0] = np.searchsorted(ids, self.track_of[rows])
+        pose_list = [poses.get(v) for v in range(len(self.registered))]
+        points, valid = triangulate_tracks(Tracks(obs), pose_list, cams, min_parallax_deg)
+        self.update_points(ids, points, valid)
+        return int(valid.sum()) - before
 
 
 def _cameras_after(ba, cams: Sequence[Camera]) -> list[Camera]:

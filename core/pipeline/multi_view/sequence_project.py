@@ -18,7 +18,8 @@ consecutive images and the closing pair of the project order, each with the trac
 matches.
 
 The result is checked against the evidence it did not use (:func:`_trust`): the joint view field, the refined
-centre, the pairs' own calibrations and, for the camera family, the pairs' inliers against their family-free
+centre, every matched pair's own relative motion (:mod:`core.pipeline.multi_view.pose_consistency`), the pairs'
+own calibrations and, for the camera family, the pairs' inliers against their family-free
 start; when they disagree beyond their uncertainties the result carries one warning "the calibration is not
 trustworthy: <why>" and its verdict is doubtful.
 
@@ -31,6 +32,7 @@ holding a reconstructed track's first observation), else those of the new tracks
 from __future__ import annotations
 
 import re
+import time
 from dataclasses import replace
 from datetime import datetime, timezone
 from pathlib import Path
@@ -46,7 +48,7 @@ from core.jobs import NULL_REPORTER, Reporter, SubReporter
 from core.parallel import Executor, default_executor
 from core.pipeline.multi_view.pair_selection import PairSelection, PairSelectionOptions, select_pairs
 from core.pipeline.verdict import (GOOD, Verdict, combine, family_against_start, not_trustworthy,
-                                   theta_against_pairs)
+                                   poses_against_pairs, theta_against_pairs)
 from core.pipeline.multi_view.sequence import SequenceOptions, SequenceResult, reconstruct_sequence
 from core.viewfield.precalibration import ViewField
 
@@ -207,10 +209,42 @@ def _family_fits(result: SequenceResult) -> tuple[list[int], list[int], list[str
     return start, fitted, names
 
 
-def _trust(result: SequenceResult, lens, given: bool) -> tuple[Verdict, list[str]]:
+def _pair_matches(matches: dict | None, tracks: Tracks | None, n: int) -> dict[tuple[int, int], np.ndarray]:
+    """The matches (M, 4) of every image pair (i, j), i < j, with at least MIN_PAIR_MATCHES: the tentative
+    ``matches`` of a project matched here, else those the project's own ``tracks`` give (None: none)."""
+    if matches is not None:
+        return {key: xy for key, xy in matches.items() if len(xy) >= MIN_PAIR_MATCHES}
+    out = {}
+    for i in range(n if tracks is not None else 0):
+        for j in range(i + 1, n):
+            _, ci, cj = tracks.pair(i, j)
+            if len(ci) >= MIN_PAIR_MATCHES:
+                out[(i, j)] = np.concatenate([ci[:, :2], cj[:, :2]], axis=1)
+    return out
+
+
+#: the name of the step record of the final poses against the pairs' own relative motions (:func:`_poses_reason`)
+POSES_STEP = "poses against every matched pair's own relative motion"
+
+
+def _poses_reason(result: SequenceResult, pair_matches: dict, options: SequenceOptions,
+                  executor: Executor | None = None, reporter: Reporter = NULL_REPORTER) -> Verdict:
+    """The final poses against every matched pair's own relative motion under the final cameras
+    (:mod:`core.pipeline.multi_view.pose_consistency`, one task per pair on ``executor``, None: in this process;
+    judged by :func:`core.pipeline.verdict.poses_against_pairs`)."""
+    from core.pipeline.multi_view.pose_consistency import motion_disagreements, pair_motions
+
+    tv = options.two_view
+    motions = pair_motions(result.cameras, pair_matches, tv.sigma_px, tv.steps.inlier_sigmas, options.seed,
+                           executor, reporter)
+    return poses_against_pairs(motion_disagreements(result.poses, motions), result.n_images)
+
+
+def _trust(result: SequenceResult, lens, given: bool, poses: Verdict | None = None) -> tuple[Verdict, list[str]]:
     """The evidence against the calibration of ``result``: (:func:`core.pipeline.verdict.not_trustworthy` of the
     reasons, its warnings). Reasons: those of the view fields (:func:`_view_field_reasons`); a refined centre
-    the views do not determine (CENTRE_UNDETERMINED_DEG); the final θ(r) beyond the pairs' own
+    the views do not determine (CENTRE_UNDETERMINED_DEG); ``poses``, the final poses against the pairs' own
+    relative motions (:func:`_poses_reason`; None: not judged), when not good; the final θ(r) beyond the pairs' own
     (:func:`core.pipeline.verdict.theta_against_pairs`), of the pairwise structure only: the one pair of the
     incremental structure is the start that the other views refine, not a scatter of calibrations (its two-view
     calibration of a shuffled turntable's nearly rotating pair lay 8 deg from the lens at the rim, the final one
@@ -226,6 +260,8 @@ def _trust(result: SequenceResult, lens, given: bool) -> tuple[Verdict, list[str
             reasons.append(f"the views do not determine the view-field centre: its standard deviation "
                            f"({refined_std[0]:.2f}, {refined_std[1]:.2f}) px moves θ by {moves:.2f} deg near the axis "
                            f"(over {CENTRE_UNDETERMINED_DEG})")
+    if poses is not None and poses.status != GOOD:
+        reasons.append(poses.reasons[0])
     own = [p for p in result.pairs if p.two_view is not None] if result.structure == "pairwise" else []
     if own:
         r = np.linspace(0.0, 0.95 * cam.r_max, 39)[1:]
@@ -470,7 +506,7 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
         a, b = unlinked[0]
         notes.append(f"the project's {set_aside.n_tracks} tracks do not link images {a} and {b}: every pair was "
                      f"matched here instead; they are kept in the project beside the new tracks")
-    features = selection = pairs = None
+    features = selection = pairs = matches = None
     size = project.images[0].size
     incremental = options.structure == "incremental" and not own_tracks
     densified = options.densify and not incremental
@@ -517,7 +553,16 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
                   else densify(result, features, options, reporter=final, pairs=selection.keys))
     if guessed:
         notes = [_no_boundary_note(notes[0], result, project.fov_deg, options)] + notes[1:]
-    trust, doubts = _trust(result, lens, given)
+    t_poses = time.perf_counter()
+    pair_matches = _pair_matches(matches, project.points if own_tracks else None, n)
+    poses_verdict = _poses_reason(result, pair_matches, options, default_executor() if executor is None else executor,
+                                  SubReporter(reporter, 0.99, 1.0))
+    trust, doubts = _trust(result, lens, given, poses_verdict)
+    # recorded beside the view field's and the view graph's records, before the reconstruction's own steps (whose
+    # last one stays the last adjustment)
+    poses_step = (({"name": POSES_STEP, "model": result.camera.model.name, "inliers": 0,
+                    "seconds": time.perf_counter() - t_poses, "message": poses_verdict.reasons[0]},)
+                  if poses_verdict.reasons else ())
     view_field_step = () if lens is None else ({
         "name": "view field (all images)", "model": result.camera.model.name, "inliers": 0, "seconds": 0.0,
         "message": notes[0] if guessed else ("given in the project" if given else lens.message),
@@ -528,7 +573,7 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
         chained = None if pairs is None else [(order[a], order[b]) for a, b, _ in pairs]
         view_field_step += (view_graph_step(selection, result.camera.model.name, chained),)
     result = replace(result, warnings=tuple(notes) + result.warnings + tuple(doubts),
-                     steps=view_field_step + result.steps, verdict=combine(result.verdict, trust))
+                     steps=view_field_step + poses_step + result.steps, verdict=combine(result.verdict, trust))
     colours = _colours(images, result.tracks, result.point_track_ids)
     if own_tracks:
         track_ids = _project_ids(project.points, result.tracks)[result.point_track_ids]

@@ -88,6 +88,19 @@ def _conflict_free_components(a: np.ndarray, b: np.ndarray, weight: np.ndarray, 
     return out
 
 
+def _flat_keys(keys: np.ndarray) -> np.ndarray:
+    """(N,) int64 of the integer rows (N, 3) [image, qx, qy], equal exactly when the rows are: a mixed-radix number
+    over the columns' ranges, so that one 1-D sort finds the nodes (sorting the rows themselves, np.unique with
+    axis=0, took 60 % of build_tracks: 2.2 million keys, 56 of 130 s in its argsort). Rows too wide for 63 bits
+    keep a row sort."""
+    low = keys.min(axis=0)
+    span = keys.max(axis=0) - low + 1
+    if float(np.prod(span.astype(float))) >= 2.0 ** 62:
+        return np.unique(keys, axis=0, return_inverse=True)[1].reshape(-1)
+    shifted = keys - low
+    return (shifted[:, 0] * span[1] + shifted[:, 1]) * span[2] + shifted[:, 2]
+
+
 def build_tracks(pairs: Sequence[tuple[int, int, np.ndarray]], n_images: int,
                  masks: Sequence[np.ndarray] | None = None, decimals: int = 2,
                  split_conflicts: bool = False, scores: Sequence[np.ndarray] | None = None) -> PairTracks:
@@ -126,7 +139,7 @@ def build_tracks(pairs: Sequence[tuple[int, int, np.ndarray]], n_images: int,
         return PairTracks(empty, tuple(np.zeros(0, np.int64) for _ in pairs), 0)
     keys_all = np.concatenate(keys)
     pix_all = np.concatenate(pix)
-    _, first, node_of = np.unique(keys_all, axis=0, return_index=True, return_inverse=True)
+    _, first, node_of = np.unique(_flat_keys(keys_all), return_index=True, return_inverse=True)
     node_of = node_of.reshape(-1)
     n_nodes = len(first)
     e = np.concatenate(edges) if edges else np.zeros((0, 2), np.int64)
@@ -137,8 +150,8 @@ def build_tracks(pairs: Sequence[tuple[int, int, np.ndarray]], n_images: int,
     linked[a] = linked[b] = True
     node_image = keys_all[first, 0]
     # a conflict: two distinct nodes (pixels) of one component in one image
-    ci = np.unique(np.column_stack([comp[linked], node_image[linked]]), axis=0, return_counts=True)
-    bad_comp = np.unique(ci[0][ci[1] > 1, 0])
+    comp_image, count = np.unique(comp[linked].astype(np.int64) * n_images + node_image[linked], return_counts=True)
+    bad_comp = np.unique(comp_image[count > 1] // n_images)
     n_conflicting = len(bad_comp)
     if split_conflicts and n_conflicting:
         in_bad = np.isin(comp[a], bad_comp)

@@ -15,10 +15,13 @@
    pose per frame, sensor_from_rig per sensor k >= 1, each lens's parameters (and view-field centre when the
    many-view adjustment frees it), the points; Cauchy loss as the many-view adjustment's; the standard
    deviations of the rig's parameters from its covariance (:func:`core.optim.rig_ba.sensor_std`). Lenses of one
-   make (``RigOptions.one_make``) get one lens model: the adjustment is run with every lens on each rung of the fish-eye
-   ladder (:data:`core.pipeline.two_view.lens_choice.FISHEYE_LADDER`) that a lens chose alone, and on
-   :data:`RIG_EXTRA_RUNGS`, and the lowest BIC over all the rig's observations wins (:func:`rig_lens_choice`):
-   two identical lenses calibrated alone can end on different models, one of them degrees off. The rig
+   make (``RigOptions.one_make``) share one theta(r): one set of lens parameters for all of them, each lens keeping
+   its own view field and centre (``RigBundleProblem.share_model``), so that lens parameters fitted apart cannot
+   trade off against the baseline direction (the rendered 640 x 240 stereo: lenses fitted apart 0.6 deg from each
+   other, the direction 12 deg off). That one lens model is chosen for the rig: the adjustment is run on each
+   rung of the fish-eye ladder (:data:`core.pipeline.two_view.lens_choice.FISHEYE_LADDER`) that a lens chose
+   alone, and on :data:`RIG_EXTRA_RUNGS`, and the lowest BIC over all the rig's observations wins
+   (:func:`rig_lens_choice`): two identical lenses calibrated alone can end on different models. The rig
    transform's spread over the models the data do not tell apart (BIC within
    :data:`core.pipeline.multi_view.lens_choice.MIN_BIC_GAIN`) is part of its reported standard deviations. The
    points without parallax after it (rays meeting at under ``min_parallax_deg``) are dropped.
@@ -30,8 +33,9 @@ size, a camera family), per sensor the matches {(frame i, frame j): (N, 4) [x_i,
 the result as it is.
 
 The verdict (:mod:`core.pipeline.verdict`) fails when a lens's own calibration failed, and is doubtful when the
-frames barely rotate or turn about one axis only (the rig's rotation is then weakly determined) or when the
-adjustment's standard deviations leave the rig undetermined; it never reports a confident rig from such frames.
+frames barely rotate or turn about one axis only (the rig's rotation is then weakly determined), when the
+adjustment's standard deviations leave the rig undetermined, or a lens's theta(r) at its view-field rim; it never
+reports a confident rig from such frames.
 """
 
 from __future__ import annotations
@@ -50,12 +54,12 @@ from core.geometry.rotations import angle_between_rotations
 from core.geometry.transforms import Rigid3
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
 from core.optim.bundle import BundleError, BundleOptions, CentrePrior
-from core.optim.rig_ba import RigBundleEvaluator, RigBundleProblem, RigBundleResult, rig_bundle_adjust, sensor_std
+from core.optim.rig_ba import (RigBundleError, RigBundleEvaluator, RigBundleProblem, RigBundleResult, rig_bundle_adjust,
+                               sensor_std, shared_model_scales)
 from core.pipeline.multi_view.incremental import reconstruct_incremental
 from core.pipeline.multi_view.lens_choice import MIN_BIC_GAIN, ladder_rung
-from core.pipeline.multi_view.sequence import (SEQUENCE_POINT_ITERATIONS, SequenceOptions, SequenceResult,
-                                               consistent_observations, final_points, reconstruct_sequence,
-                                               triangulate_tracks)
+from core.pipeline.multi_view.sequence import (SequenceOptions, SequenceResult, consistent_observations, final_points,
+                                               reconstruct_sequence, triangulate_tracks)
 from core.pipeline.multi_view.tracks import build_tracks
 from core.pipeline.rig.transform_averaging import RigTransform, RigTransformError, rig_transform
 from core.pipeline.two_view.hierarchy import CAMERA_CHOICES
@@ -73,21 +77,24 @@ MIN_AXIS_SPREAD = 0.05
 #: them reach the accuracy a real stereo module needs (issue 21: rotation 0.5 deg, baseline direction 3 deg)
 DOUBTFUL_ROTATION_STD_DEG = 0.5 / 3
 DOUBTFUL_DIRECTION_STD_DEG = 3.0 / 3
+#: the standard deviation of a lens's theta at its view-field rim (deg, :func:`theta_rim_std_deg`) above which the
+#: rig is doubtful: three of them reach issue 21's 1 deg for theta(r) of a real lens (the rim is matched least, and
+#: a rich lens model extrapolates there: 5 small frames put it 0.7-2.3 deg off)
+DOUBTFUL_THETA_RIM_STD_DEG = 1.0 / 3
 #: the rungs of :data:`core.pipeline.two_view.lens_choice.FISHEYE_LADDER` a rig of one make tries besides its
 #: lenses' own: the first polynomial, which every smooth lens of the ladder approximates to a fraction of a degree
 RIG_EXTRA_RUNGS = ("kannala_brandt(f, k1)",)
-#: lenses of one make whose theta at the same fraction of their view-field radius differs by more than this (deg)
-#: and by more than :data:`ONE_MAKE_THETA_SIGMAS` standard deviations make the rig doubtful: the lens parameters
-#: then absorbed what the rig transform should explain (the rendered 640 x 240 stereo: 0.6 deg apart, its
-#: baseline direction 12 deg off)
-ONE_MAKE_THETA_DEG = 0.25
-ONE_MAKE_THETA_SIGMAS = 3.0
 #: the tracks are built again from the adjusted rig (and the rig adjusted again, once) when the adjustment turned
 #: sensor k's rotation by more than this (deg) from the start of the lenses' poses, or its baseline direction
 #: by more than :data:`REROUND_DIRECTION_DEG`: the epipolar check of the tracks (cross-lens matches above all)
 #: assumed the start
 REROUND_ROTATION_DEG = 0.1
 REROUND_DIRECTION_DEG = 1.0
+#: points-only LM iterations after each step of the rig adjustment (``BundleOptions.point_iterations``; the
+#: many-view adjustment's :data:`core.pipeline.multi_view.sequence.SEQUENCE_POINT_ITERATIONS` is 3): none, as each
+#: such iteration evaluates every block's Jacobians for the points alone; the rendered 640 x 240 stereo's six rig
+#: adjustments then take 503 evaluations instead of 915 (the rig adjustment's time -45 %) and end on the same rig
+RIG_POINT_ITERATIONS = 0
 
 
 class RigCalibrationError(EstimationError):
@@ -284,8 +291,8 @@ def _rig_tracks(cameras, poses_of, lens_matches, cross, K: int, F: int, options:
     return tracks, points, valid, counts, built.n_conflicting
 
 
-def _rig_problem(cameras, sensors, frames, tracks, points, valid, K: int, prior):
-    """(the :class:`RigBundleProblem` of the kept observations of the valid tracks, without the observations whose
+def _rig_problem(cameras, sensors, frames, tracks, points, valid, K: int, prior, share_model: bool):
+    """(the :class:`RigBundleProblem` (lens parameters shared when ``share_model``) of the kept observations of the valid tracks, without the observations whose
     point projects outside its lens's domain at the start (and then the points seen fewer than twice); the track id
     of each of its points (P,), ascending; the row of ``tracks.obs`` of each of its observations (M,))."""
     obs = tracks.obs
@@ -301,7 +308,7 @@ def _rig_problem(cameras, sensors, frames, tracks, points, valid, K: int, prior)
                                   obs[rows, 2:]])
         if len(ids) < 8:
             raise RigCalibrationError(f"only {len(ids)} tracks of the rig could be triangulated for its adjustment")
-        problem = RigBundleProblem(cameras, sensors, frames, points[ids], ba_obs, prior)
+        problem = RigBundleProblem(cameras, sensors, frames, points[ids], ba_obs, prior, share_model)
         evaluator = RigBundleEvaluator(problem)
         r0, _ = evaluator(evaluator.initial_values())
         inside = np.isfinite(r0[:2 * len(rows)].reshape(-1, 2)).all(axis=1)
@@ -311,17 +318,15 @@ def _rig_problem(cameras, sensors, frames, tracks, points, valid, K: int, prior)
     raise RigCalibrationError("the rig's tracks keep projecting outside the lenses' domains at the start")
 
 
-def rig_verdict(transforms: Sequence[RigTransform], stds: Sequence[dict] | None = None,
-                disagreements: Sequence[tuple[float, float, float] | None] | None = None) -> Verdict:
+def rig_verdict(transforms: Sequence[RigTransform], stds: Sequence[dict] | None = None) -> Verdict:
     """The verdict on each sensor k >= 1's rig transform from its :class:`RigTransform` (the frames' motion) and,
     after the adjustment, its standard deviations ``stds[k]`` (:class:`SensorCalibration`'s ``std``: the
     adjustment's covariance and the spread over the lens models the data do not tell apart): doubtful when
     the largest rotation between two frames is under :data:`MIN_FRAME_ROTATION_DEG`, when the rotation axes'
     spread is under :data:`MIN_AXIS_SPREAD` (the rig's rotation is then weakly determined), or when the deviations
-    exceed :data:`DOUBTFUL_ROTATION_STD_DEG` / :data:`DOUBTFUL_DIRECTION_STD_DEG`, or when lens k of a rig of one make
-    disagrees with lens 0 on theta(r) (``disagreements[k]``: :func:`lens_disagreement`, None when the lenses are
-    not of one make) by more than :data:`ONE_MAKE_THETA_DEG` and :data:`ONE_MAKE_THETA_SIGMAS` standard
-    deviations; else good."""
+    exceed :data:`DOUBTFUL_ROTATION_STD_DEG` / :data:`DOUBTFUL_DIRECTION_STD_DEG`, or when a lens's theta at its
+    view-field rim (``stds[k]["theta_rim_deg"]``, every sensor k) deviates by more than
+    :data:`DOUBTFUL_THETA_RIM_STD_DEG`; else good."""
     verdicts = []
     for k, tr in enumerate(transforms, start=1):
         turn, spread = tr.max_relative_rotation_deg, tr.axis_spread
@@ -348,14 +353,14 @@ def rig_verdict(transforms: Sequence[RigTransform], stds: Sequence[dict] | None 
         verdicts.append(Verdict(DOUBTFUL, (f"{words}, above {DOUBTFUL_ROTATION_STD_DEG:.3g} and "
                                            f"{DOUBTFUL_DIRECTION_STD_DEG:.3g}: weakly determined",)) if weak
                         else Verdict(GOOD, (words,)))
-        if disagreements is None or disagreements[k] is None:
+    for k, s in enumerate(stds or ()):
+        rim = s.get("theta_rim_deg")
+        if rim is None:
             continue
-        diff, sigmas, rho = disagreements[k]
-        if diff > ONE_MAKE_THETA_DEG and sigmas > ONE_MAKE_THETA_SIGMAS:
-            verdicts.append(Verdict(DOUBTFUL, (
-                f"lenses 0 and {k} are of one make but their theta(r) differ by {diff:.2f} deg ({sigmas:.0f} standard "
-                f"deviations) at {rho:.0%} of the view-field radius: the lens models absorbed what the rig transform "
-                f"does not explain, so its baseline direction may be off by far more than its deviation says",)))
+        words = f"lens {k}'s theta at its view-field rim: standard deviation {rim:.2g} deg"
+        verdicts.append(Verdict(DOUBTFUL, (f"{words}, above {DOUBTFUL_THETA_RIM_STD_DEG:.2g}: theta(r) is weakly "
+                                           f"determined near the rim (few matches there), it may be off by degrees",))
+                        if not rim <= DOUBTFUL_THETA_RIM_STD_DEG else Verdict(GOOD, (words,)))
     return combine(*verdicts)
 
 
@@ -364,7 +369,8 @@ class RigLensCandidate:
     """One lens model tried for the whole rig (:func:`rig_lens_choice`): ``label`` its rung of
     :data:`core.pipeline.two_view.lens_choice.FISHEYE_LADDER` (or "each lens its own" for lenses of different
     makes), ``zero`` the indices of the lens parameters it holds at 0, ``adjustment`` the rig adjustment with
-    every lens on it, its ``problem``, the track id of each of its points (``track_ids``, (P,)) and the row of the
+    every lens on it (one set of lens parameters for all when ``problem.share_model``), its ``problem``, the track
+    id of each of its points (``track_ids``, (P,)) and the row of the
     tracks' observations of each of its observations (``rows``, (M,)), ``bic`` (:func:`rig_bic`; inf when not
     compared)."""
 
@@ -381,8 +387,8 @@ def rig_bic(adjustment: RigBundleResult, loss_scale_px: float, sigma_px: float, 
     """BIC = Σ_o c² ln(1 + e_o² / c²) / σ² + k ln(n) of a rig adjustment over ALL its observations (so that models
     whose inlier sets differ are compared on the same residuals): e_o the reprojection error (px) of observation
     o (one outside the lens's domain counts as an error of 100 c), c the Cauchy scale ``loss_scale_px``, σ
-    ``sigma_px``, k ``n_lens_params`` (the free lens parameters of all lenses), n the residual count (2 per
-    observation). As :func:`core.pipeline.two_view.lens_choice.bic_scores` (Schwarz 1978), lower is better."""
+    ``sigma_px``, k ``n_lens_params`` (the free lens parameters of all lenses, shared ones once), n the residual
+    count (2 per observation). As :func:`core.pipeline.two_view.lens_choice.bic_scores` (Schwarz 1978), lower is better."""
     c = float(loss_scale_px)
     e = np.where(np.isfinite(adjustment.reprojection_px), adjustment.reprojection_px, 100.0 * c)
     n = 2 * len(e)
@@ -399,34 +405,39 @@ def rig_lens_choice(candidates: Sequence[RigLensCandidate], loss_scale_px: float
         return candidates[0], [candidates[0]], {candidates[0].label: None}
     richest = max(candidates, key=lambda c: (len(c.adjustment.cameras[0].params) - len(c.zero), -c.adjustment.sigma))
     sigma = richest.adjustment.sigma if math.isfinite(richest.adjustment.sigma) and richest.adjustment.sigma > 0 else 1.0
-    scored = [replace(c, bic=rig_bic(c.adjustment, loss_scale_px, sigma, sum(len(cam.params) - len(c.zero)
-                                                                             for cam in c.adjustment.cameras)))
+    scored = [replace(c, bic=rig_bic(c.adjustment, loss_scale_px, sigma, (1 if c.problem.share_model else
+                                                                         len(c.adjustment.cameras)) *
+                                     (len(c.adjustment.cameras[0].params) - len(c.zero))))
               for c in candidates]
     best = min(scored, key=lambda c: c.bic)
     close = [c for c in scored if c.bic - best.bic <= MIN_BIC_GAIN]
     return best, close, {c.label: c.bic for c in scored}
 
 
-def lens_disagreement(cameras: Sequence[Camera], covariances: Sequence[np.ndarray], k: int,
-                      n: int = 40) -> tuple[float, float, float]:
-    """How far lens k's theta(r) lies from lens 0's at the same fraction ρ = r / r_max of their view-field radii:
-    (largest |θ_k - θ_0| in degrees, that difference in standard deviations, its ρ), over ρ in (0, 1]. The deviation
-    of θ(r) is sqrt(∂θ/∂q Σ_q ∂θ/∂qᵀ) from each lens's covariance (:class:`core.optim.rig_ba.RigBundleResult`'s
-    ``intrinsics_covariance``, over ``full_params``; the lens parameters q come first), the two added in
-    quadrature; a singular covariance gives 0 standard deviations (nothing is claimed)."""
-    rho = np.linspace(1.0 / n, 1.0, n)
-    thetas, variances = [], []
-    for cam, cov in ((cameras[0], covariances[0]), (cameras[k], covariances[k])):
-        theta, _, d_theta = cam.model.theta_derivatives(rho * cam.r_max, cam.params)
-        P = len(cam.params)
-        c = np.asarray(cov, float)[:P, :P]
-        thetas.append(theta)
-        variances.append(np.einsum("np,pq,nq->n", d_theta, c, d_theta) if np.all(np.isfinite(c))
-                         else np.full(n, np.inf))
-    diff = np.abs(thetas[1] - thetas[0])
-    sigmas = diff / np.sqrt(np.maximum(variances[0] + variances[1], 1e-30))
-    i = int(np.argmax(diff))
-    return math.degrees(float(diff[i])), float(sigmas[i]), float(rho[i])
+def theta_rim_std_deg(chosen: RigBundleResult, others: Sequence[RigBundleResult], k: int) -> tuple[float, float]:
+    """How well lens k's theta at its view-field rim (r = r_max, where the fewest matches lie and a rich model
+    extrapolates) is determined, in degrees: (the adjustment's deviation sqrt(∂θ/∂q Σ_q ∂θ/∂qᵀ) from the lens's
+    covariance (:class:`core.optim.rig_ba.RigBundleResult`'s ``intrinsics_covariance``, the lens parameters q
+    first; inf when singular), the largest |θ(r_max)| difference to ``others``, the adjustments of the lens models
+    the data do not tell apart)."""
+    cam = chosen.cameras[k]
+    r = np.array([cam.r_max])
+    theta, _, d_theta = cam.model.theta_derivatives(r, cam.params)
+    P = len(cam.params)
+    cov = np.asarray(chosen.intrinsics_covariance[k], float)[:P, :P]
+    variance = float(d_theta[0] @ cov @ d_theta[0]) if np.all(np.isfinite(cov)) else math.inf
+    spread = max((abs(float(o.cameras[k].theta_of_r(r)[0] - theta[0])) for o in others), default=0.0)
+    return math.degrees(math.sqrt(max(variance, 0.0))), math.degrees(spread)
+
+
+def shared_start(cameras: Sequence[Camera]) -> list[Camera]:
+    """The cameras (one model, lenses of one make) with the mean of their model parameters as one theta(r / r_max)
+    (each lens's divided by its :func:`core.optim.rig_ba.shared_model_scales` row, averaged, scaled back), each
+    keeping its view field: the start of an adjustment whose lenses share theta(r / r_max)
+    (``RigBundleProblem.share_model``). Raises RigBundleError for lenses that cannot share one."""
+    factors = shared_model_scales(cameras)
+    params = np.mean([c.params / f for c, f in zip(cameras, factors)], axis=0)
+    return [c.with_params(params * f) for c, f in zip(cameras, factors)]
 
 
 def rig_errors_deg(found: Rigid3, other: Rigid3) -> tuple[float, float]:
@@ -527,11 +538,11 @@ def calibrate_rig(sensors: Sequence[RigSensorInput], lens_matches: Sequence[Mapp
         return BundleOptions(loss="cauchy", loss_scale_px=loss_scale,
                              freeze_intrinsics=() if seq.refine_centre else ("centre",), freeze_params=zero,
                              max_iterations=seq.max_iterations, pose_std=False,
-                             point_iterations=SEQUENCE_POINT_ITERATIONS)
+                             point_iterations=RIG_POINT_ITERATIONS)
 
     def on_rungs(cameras, only) -> list[tuple[str, list[Camera], tuple[int, ...]]]:
-        """(label, the cameras moved onto the rung, its fixed indices) of every rung of ``only`` (None: of
-        ``labels``) all lenses reach."""
+        """(label, the cameras moved onto the rung (for lenses of one make with the mean of their parameters:
+        the shared start), its fixed indices) of every rung of ``only`` (None: of ``labels``) all lenses reach."""
         tried = []
         for label in (labels if only is None else [v for v in labels if v in only]):
             moved = []
@@ -546,7 +557,12 @@ def calibrate_rig(sensors: Sequence[RigSensorInput], lens_matches: Sequence[Mapp
                 if not err <= MAX_START_ERROR_DEG:
                     break
                 moved.append(cam)
-            if len(moved) == K:
+            if len(moved) == K and same_make:
+                try:
+                    tried.append((label, shared_start(moved), rungs[label]))
+                except RigBundleError:                 # a model without one scale parameter: not shared
+                    continue
+            elif len(moved) == K:
                 tried.append((label, moved, rungs[label]))
         return tried or [("each lens its own model", list(cameras), ())]
 
@@ -576,7 +592,8 @@ def calibrate_rig(sensors: Sequence[RigSensorInput], lens_matches: Sequence[Mapp
             sub = SubReporter(reporter, share[0] + (share[1] - share[0]) * n / len(tried),
                               share[0] + (share[1] - share[0]) * (n + 1) / len(tried))
             try:
-                problem, track_ids, rows = _rig_problem(cams_n, start_, frames_, tracks, points, valid, K, prior)
+                problem, track_ids, rows = _rig_problem(cams_n, start_, frames_, tracks, points, valid, K, prior,
+                                                        same_make and label != "each lens its own model")
                 ba = rig_bundle_adjust(problem, ba_options(zero), sub)
                 candidates.append(RigLensCandidate(label, zero, ba, problem, track_ids, rows))
             except (BundleError, CameraModelError, GeometryError, np.linalg.LinAlgError, RigCalibrationError) as exc:
@@ -617,7 +634,8 @@ def calibrate_rig(sensors: Sequence[RigSensorInput], lens_matches: Sequence[Mapp
         renumber = np.cumsum(keep_point) - 1
         again = RigBundleProblem(ba.cameras, ba.sensor_from_rig, ba.rig_from_world, ba.points3d[keep_point],
                                  np.column_stack([obs[keep_obs, :2], renumber[obs[keep_obs, 2].astype(np.int64)],
-                                                  obs[keep_obs, 3:]]), chosen.problem.centre_prior)
+                                                  obs[keep_obs, 3:]]), chosen.problem.centre_prior,
+                                 chosen.problem.share_model)
         try:
             ba = rig_bundle_adjust(again, ba_options(chosen.zero), SubReporter(reporter, 0.95, 1.0))
         except (BundleError, CameraModelError, GeometryError, np.linalg.LinAlgError) as exc:
@@ -629,24 +647,24 @@ def calibrate_rig(sensors: Sequence[RigSensorInput], lens_matches: Sequence[Mapp
     for k in range(K):
         s = sensor_std(ba.sensor_from_rig[k], ba.sensor_covariance[k])
         model_rot, model_dir = model_spread_deg(ba, others, k) if k else (0.0, 0.0)
-        s["adjustment"] = {"rotation_deg": s["rotation_deg"], "baseline_direction_deg": s["baseline_direction_deg"]}
-        s["lens_model"] = {"rotation_deg": model_rot, "baseline_direction_deg": model_dir}
+        rim, model_rim = theta_rim_std_deg(ba, others, k)
+        s["adjustment"] = {"rotation_deg": s["rotation_deg"], "baseline_direction_deg": s["baseline_direction_deg"],
+                           "theta_rim_deg": rim}
+        s["lens_model"] = {"rotation_deg": model_rot, "baseline_direction_deg": model_dir, "theta_rim_deg": model_rim}
         s["rotation_deg"] = math.hypot(s["rotation_deg"], model_rot)
         s["baseline_direction_deg"] = math.hypot(s["baseline_direction_deg"], model_dir)
+        s["theta_rim_deg"] = math.hypot(rim, model_rim)
         s["params"] = {n: float(v) for n, v in zip(ba.cameras[k].model.param_names, ba.intrinsics_std[k])}
         stds.append(s)
     turned = [math.degrees(float(angle_between_rotations(a.R, b.R))) for a, b in zip(start, ba.sensor_from_rig)]
-    disagreements = [None] + [lens_disagreement(ba.cameras, ba.intrinsics_covariance, k) if same_make else None
-                              for k in range(1, K)]
     steps.append({"name": "rig bundle adjustment", "seconds": time.perf_counter() - t0,
                   "rms_reprojection_px": float(ba.rms_px), "observations": int(len(ba.inlier_mask)),
                   "inliers": int(ba.inlier_mask.sum()), "points3d": int(len(points3d)),
                   "points_dropped_low_parallax": int(n_adjusted - len(points3d)),
                   "iterations": ba.iterations, "termination": ba.termination,
                   "rotation_change_deg": [float(v) for v in turned[1:]], "rounds": rounds,
-                  "lens_disagreement": [None if v is None else {"theta_deg": v[0], "sigmas": v[1], "radius_fraction": v[2]}
-                                        for v in disagreements[1:]]})
-    verdict = combine(*lens_verdicts, rig_verdict(transforms, stds, disagreements))
+                  "shared_lens": bool(chosen.problem.share_model)})
+    verdict = combine(*lens_verdicts, rig_verdict(transforms, stds))
     sensors_out = tuple(SensorCalibration(k, ba.cameras[k], ba.sensor_from_rig[k], stds[k], lenses[k])
                         for k in range(K))
     reporter.update(1.0, f"rig calibrated: {K} sensors, {F} frames, RMS {ba.rms_px:.3f} px")

@@ -26,7 +26,7 @@ candidate is left out and the para-catadioptric one stands for the mirror.
 
 What the images show of the camera (``evidence``: "mirror" for an inner boundary, the camera's reflection in the
 mirror; "fisheye"; None when nothing is known) decides which families are candidates at all
-(:func:`admits`); among the candidates the lowest GRIC wins.
+(:func:`admits`; the spherical mirror only under "mirror"); among the candidates the lowest GRIC wins.
 """
 
 from __future__ import annotations
@@ -56,12 +56,29 @@ def check_evidence(evidence: str | None) -> str | None:
     return evidence
 
 
+#: the families that are candidates only when the images show a mirror: the spherical mirror's central theta(r)
+#: (2 asin(r / R), :mod:`core.cameras.models.spherical`) is the equisolid fish-eye's (f = R / 2), so without that
+#: evidence the fish-eye family stands for it and two views cannot tell them apart
+MIRROR_EVIDENCE_ONLY = ("spherical",)
+
+
 def admits(family: str, evidence: str | None) -> bool:
     """Whether a camera ``family`` is a candidate under the images' ``evidence``: "fisheye" admits the fish-eye
-    family only, "mirror" the mirror families only (para-catadioptric, hyperbolic), None every family."""
+    family only, "mirror" the mirror families only (para-catadioptric, hyperbolic, spherical), None every family
+    but those of MIRROR_EVIDENCE_ONLY."""
     if check_evidence(evidence) is None:
-        return True
+        return family not in MIRROR_EVIDENCE_ONLY
     return (family == "fisheye") == (evidence == "fisheye")
+
+
+def why_not_candidate(family: str, evidence: str | None) -> str | None:
+    """Why ``family`` is no candidate under ``evidence`` (:func:`admits`; e.g. "the images show a mirror"), None
+    when it is one."""
+    if admits(family, evidence):
+        return None
+    if evidence is None:
+        return "the images show no mirror (without one a spherical mirror's theta(r) is an equisolid fish-eye's)"
+    return f"the images show a {evidence}"
 
 
 def gric(residuals_px: np.ndarray, sigma_px: float, n_params: int) -> float:

@@ -14,9 +14,12 @@ The hierarchy of each family (§4.2.2; :mod:`core.pipeline.two_view.steps`):
 * fish-eye: -> one-parameter nonlinear (eq. 17, 9-point QEP) -> two-parameter (eq. 15, 15-point QEP);
 * para-catadioptric: -> para-catadioptric (9-point quartic PEP, §4.1.1);
 * hyperbolic: -> para-catadioptric -> hyperbolic at the nominal field of view (xi alone, 9-point QEP searched over
-  the domain of xi) -> hyperbolic (unified model, 15-point QEP of the linearisation eq. 19); each mirror step
-  makes the motion check again with its own translation;
-* ``auto`` runs the three (only those the images' evidence admits, ``TwoViewContext.family_evidence``) and keeps
+  the domain of xi) -> hyperbolic (unified model, 15-point QEP of the linearisation eq. 19);
+* spherical: -> the spherical mirror's central approximation (theta = 2 asin(r / R), §5.1, 9-point QEP), a
+  candidate under ``auto`` only when the images show a mirror (its theta(r) is the equisolid fish-eye's:
+  without that evidence the fish-eye stands for it); each mirror step makes the motion check again with its own
+  translation;
+* ``auto`` runs the four (only those the images' evidence admits, ``TwoViewContext.family_evidence``) and keeps
   the family with the lowest GRIC (:mod:`core.pipeline.two_view.family_choice`; a hyperbolic result only when the
   data prefer it to the parabola); a family whose steps fail is left out (its error becomes a warning).
 
@@ -56,9 +59,11 @@ from core.pipeline.two_view import steps
 from core.pipeline.two_view.context import (Estimate, MatchRefinement, TwoViewContext, TwoViewOptions,
                                             TwoViewResult)
 from core.pipeline.two_view.degeneracy import check_motion, coverage_warning, small_parallax_warning
-from core.pipeline.two_view.family_choice import admits, choose_by_gric, hyperbola_against_parabola, state_gric
+from core.pipeline.two_view.family_choice import (admits, choose_by_gric, hyperbola_against_parabola, state_gric,
+                                                  why_not_candidate)
 from core.pipeline.two_view import judges
-from core.pipeline.two_view.influence import INFLUENCE_LIMIT, theta_influence
+from core.pipeline.two_view.influence import (INFLUENCE_LIMIT, theta_influence, theta_precision,
+                                              theta_precision_warning)
 from core.pipeline.two_view.lens_choice import adjust_candidate, as_unified, fixed_of, ladder_for, select_lens_model
 from core.pipeline.two_view.noncentral import NoncentralStepOptions
 from core.pipeline.two_view.state import MIN_MATCHES, PipelineInputError, TwoViewState
@@ -69,9 +74,9 @@ from core.pipeline.two_view.structure import (BundleStepOptions, TriangulationOp
 from core.pipeline.verdict import Verdict
 from core.viewfield.precalibration import ViewField
 
-FAMILIES = ("fisheye", "paracatadioptric", "hyperbolic")
+FAMILIES = ("fisheye", "paracatadioptric", "hyperbolic", "spherical")
 CAMERA_CHOICES = ("auto",) + FAMILIES
-MIRRORS = ("paracatadioptric", "hyperbolic")
+MIRRORS = ("paracatadioptric", "hyperbolic", "spherical")
 
 Run = Callable[[TwoViewContext, TwoViewOptions, Reporter], TwoViewContext]
 
@@ -253,9 +258,8 @@ def _excluded_by_evidence(family: str) -> Callable[[TwoViewContext, TwoViewOptio
     (:func:`core.pipeline.two_view.family_choice.admits`), else None."""
 
     def skip(ctx: TwoViewContext, options: TwoViewOptions) -> str | None:
-        if ctx.camera != "auto" or admits(family, ctx.family_evidence):
-            return None
-        return f"the images show a {ctx.family_evidence}: the {family} family is not a candidate"
+        why = None if ctx.camera != "auto" else why_not_candidate(family, ctx.family_evidence)
+        return None if why is None else f"{why}: the {family} family is not a candidate"
 
     return skip
 
@@ -273,7 +277,8 @@ def _family_choice(ctx: TwoViewContext, options: TwoViewOptions, reporter: Repor
     for family in FAMILIES:   # a family whose first step failed has failed as a whole (hyperbolic after para)
         if family == "hyperbolic" and "paracatadioptric" in failed and family not in failed:
             failed[family] = failed["paracatadioptric"].replace("paracatadioptric:", "hyperbolic:", 1)
-    left_out = {f: f"{f}: not a candidate, the images show a {evidence}" for f in FAMILIES if not admits(f, evidence)}
+    left_out = {f: f"{f}: not a candidate, {why_not_candidate(f, evidence)}" for f in FAMILIES
+                if not admits(f, evidence)}
     finals = {f: ctx.hierarchy[f] for f in FAMILIES
               if f in ctx.hierarchy and f not in failed and f not in left_out}
     candidates = dict(finals)
@@ -356,10 +361,17 @@ def _lens_choice_skip(ctx: TwoViewContext, options: TwoViewOptions) -> str | Non
     return None
 
 
-def _failed_adjustment(ctx: TwoViewContext, exc: Exception) -> TwoViewContext:
-    """A failed adjustment keeps the estimate of the hierarchy (said in the warnings)."""
+def _failed_adjustment(ctx: TwoViewContext, exc: Exception, what: str) -> TwoViewContext:
+    """A failed adjustment (``what``: which one) keeps the estimate of the hierarchy; its warning says what failed
+    on which images, why it likely did (a singular system: parameters the inliers do not determine) and what to
+    do."""
+    why = (": its equations are singular, the inliers do not determine every parameter of the camera and the "
+           "pose (a camera that hardly moved, few inliers or inliers over a small part of the view field)"
+           if isinstance(exc, np.linalg.LinAlgError) else "")
     return ctx.evolve(estimate=ctx.structure, bundle_failed=True, warnings=ctx.warnings + (
-        f"bundle adjustment failed, the result is the estimate before it: {exc}",))
+        f"bundle adjustment failed: {what} of image 1 and image 2 stopped ({exc}){why}; the result is the "
+        f"hierarchy's estimate before it, not adjusted; take the images from places farther apart, with matches "
+        f"over the whole view field",))
 
 
 ADJUSTMENT_ERRORS = (BundleError, CameraModelError, GeometryError, ValueError, np.linalg.LinAlgError)
@@ -402,7 +414,7 @@ def _lens_choice(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporte
     state, step_options = ctx.state, options.steps
     base = ctx.structure
     camera, R, t, mask, idx = base.camera, base.R, base.t, base.inlier_mask, base.point_match_index
-    ladder = ladder_for(ctx.camera, camera.model.family)
+    ladder = ladder_for(ctx.camera, camera.model.family, ctx.family_evidence)
     nominal = {"theta_max": state.theta_max}
     loss = ladder_loss_px(camera.model.family, state.sigma_px)
     try:
@@ -439,7 +451,7 @@ def _lens_choice(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporte
         return ctx.evolve(lens_failed=True, warnings=ctx.warnings + (
             f"lens model choice failed, the model is the hierarchy's: {exc}",))
     except ADJUSTMENT_ERRORS as exc:
-        return _failed_adjustment(ctx, exc)
+        return _failed_adjustment(ctx, exc, "the adjustment of the lens-model choice")
     rec = dict(rec, label=best.label, model=cam.model.name, inliers=int(np.asarray(mask).sum()), rerun=rerun,
                threshold_px=float(thr), params=_params(cam), termination=termination, iterations=int(iterations),
                seconds=time.perf_counter() - t0)
@@ -488,7 +500,7 @@ def _influence(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter)
         return ctx.evolve(estimate=ctx.structure, lens_failed=True, records=ctx.records[:-1], warnings=ctx.warnings
                           + (f"lens model choice failed, the model is the hierarchy's: {exc}",))
     except ADJUSTMENT_ERRORS as exc:
-        return _failed_adjustment(ctx.evolve(records=ctx.records[:-1]), exc)
+        return _failed_adjustment(ctx.evolve(records=ctx.records[:-1]), exc, "the adjustment of the influence check")
     cam = as_unified(best.camera)
     lens = dict(ctx.records[-1], label=best.label, model=cam.model.name, inliers=int(mask.sum()),
                 params=_params(cam), influence_rejected=int(dropped),
@@ -561,7 +573,7 @@ def _bundle(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter) ->
             if moved < 0.005:
                 break
     except ADJUSTMENT_ERRORS as exc:
-        return _failed_adjustment(ctx, exc)
+        return _failed_adjustment(ctx, exc, "the two-view bundle adjustment")
     summary = dict(_adjustment_record(camera, mask, thr, rec["termination"], iterations, time.perf_counter() - t0),
                    intrinsics_std=dict(std), rms_px=rec["rms_px"], sigma_px=rec["sigma_px"])
     return ctx.evolve(estimate=Estimate(camera, R, t, mask, points, idx, float(thr)), records=ctx.records + (summary,))
@@ -611,6 +623,11 @@ def _statistics(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter
         raise EstimationError(f"no consistent two-view geometry: the final model leaves an RMS reprojection error "
                               f"of {rms_px:.1f} px over its {int(mask.sum())} inliers (the matches' noise is "
                               f"taken as {options.sigma_px:g} px)")
+    baseline = float(np.linalg.norm(t))     # the points in units of the baseline, as the warning's covariance needs
+    precision = theta_precision_warning(theta_precision(cam, R, np.asarray(t) / baseline, points / baseline,
+                                                        m[idx, :2], m[idx, 2:], final.camera_for(2, cam)))
+    if precision is not None:
+        warnings.append(precision)
     reporter.update(1.0, f"done: {cam.model.name}, {int(mask.sum())} inliers, RMS {rms_px:.3f} px")
     choice = ctx.choice
     records = tuple(r for r in final.steps) + tuple(r for r in ctx.records if not r["name"].startswith("triangulation"))
@@ -700,10 +717,13 @@ def _second(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter) ->
 
 # ---- after the two views: the walkthrough and omnisfm reconstruct ------------------------------------------
 #: the noncentral refinement's mirror and lens when the options give none: a parabolic mirror of a = 16 mm seen
-#: from 100 mm, a hyperbolic one of A = 28 mm, B = 23 mm seen from 72.5 mm (the sample rigs of make_samples.py)
+#: from 100 mm, a hyperbolic one of A = 28 mm, B = 23 mm seen from 72.5 mm (the sample rigs of make_samples.py), a
+#: spherical one of R = 30 mm seen from 300 mm (ten radii: the distant camera of its central approximation,
+#: core/cameras/models/spherical.py)
 NONCENTRAL_DEFAULTS = {
     "paracatadioptric": NoncentralStepOptions(mirror_mm=(16.0,), lens_distance_mm=100.0, iterations=30),
     "hyperbolic": NoncentralStepOptions(mirror_mm=(28.0, 23.0), lens_distance_mm=72.5, iterations=30),
+    "spherical": NoncentralStepOptions(mirror_mm=(30.0,), lens_distance_mm=300.0, iterations=30),
 }
 
 
@@ -718,7 +738,7 @@ def _noncentral_skip(ctx: TwoViewContext, options: TwoViewOptions) -> str | None
     family = ctx.result.family if ctx.result is not None else ctx.family
     if family not in MIRRORS:
         return (f"The noncentral refinement models a lens looking at a mirror: it applies to catadioptric "
-                f"cameras (paracatadioptric, hyperbolic) only, not to a {family} camera.")
+                f"cameras ({', '.join(MIRRORS)}) only, not to a {family} camera.")
     return None
 
 
@@ -811,11 +831,13 @@ TWO_VIEW_STEPS: tuple[TwoViewStep, ...] = (
     _family_row("two_param", "Two-parameter (eq. 15)", steps.two_parameter_step, "fisheye", "fisheye",
                 ("auto", "fisheye")),
     _family_row("para", "Para-catadioptric (§4.1.1)", steps.paracatadioptric_step, "shared", "paracatadioptric",
-                ("auto",) + MIRRORS),
+                ("auto", "paracatadioptric", "hyperbolic")),
     _family_row("hyperbolic_fov", "Hyperbolic at the field of view (xi, 9-point)", steps.hyperbolic_fov_step,
                 "paracatadioptric", "hyperbolic", ("auto", "hyperbolic")),
     _family_row("hyperbolic", "Hyperbolic (unified model)", steps.hyperbolic_step, "hyperbolic", "hyperbolic",
                 ("auto", "hyperbolic")),
+    _family_row("spherical", "Spherical mirror (central approximation, §5.1)", steps.spherical_step, "shared",
+                "spherical", ("auto", "spherical")),
     TwoViewStep("family_choice", "Camera family by GRIC", _family_choice, ("auto",), ("sigma_px",),
                 ("hierarchy", "failed", "family_evidence"), "calibration", judge=judges.judge_family_choice),
     TwoViewStep("triangulation", "Triangulation", _triangulation, ALL, ("min_parallax_deg",), ("state",),

@@ -15,7 +15,20 @@ with r_i (4,) the pixel reprojection errors of match i in both images, A_i (4, c
 shared parameters c = (free lens parameters, rotation ω (3), translation direction (2)) and B_i (4, 3)
 in the match's point, eliminated by the projection Q_i (the Schur complement on the points).
 Then Δθ_i(r) = ∂θ/∂p(r) Δp_i and the standard error SE(r) = σ̂ sqrt(∂θ/∂p S⁻¹ ∂θ/∂pᵀ) (lens block of
-S⁻¹), σ̂² = Σ |r|² / (K - c). The match's influence is z_i = max_r |Δθ_i(r)| / SE(r) (over the radii
+S⁻¹), σ̂² = Σ |r|² / (K - c).
+
+That standard error holds for independent noise of one size. Errors that nearby matches share (the same
+texture, the same local distortion of the patches) and a noise that grows towards the rim are not in it, so it
+is compared with the block jackknife over G spatial cells of image 1 (BLOCK_SECTORS sectors x BLOCK_RINGS rings
+of equal area about the centre; the linearised deletion of cell g is the sum of its matches' Δθ_i):
+
+    SE_blocks(r)² = (G − 1) / G Σ_g (Δθ_g(r) − mean_g Δθ_g(r))²,
+
+and the larger of the two is ``theta_std`` (Efron & Tibshirani 1993, §11; the cluster-robust "sandwich"
+covariance). Measured on the rendered zoo's clipped lens at 480 px, pair (3, 4) of 433 inliers at σ̂ 0.17 px:
+θ 1.2 deg off at 0.95 r_max where SE says 0.24 deg and SE_blocks 0.40 deg; the truth's own lens fits those
+matches 26 χ² units worse than the estimate, so the matches themselves hold an error that no resampling of them
+shows in full. The match's influence is z_i = max_r |Δθ_i(r)| / SE(r) (over the radii
 where SE is at least a fifth of its largest value: near r = 0 every model pins theta to 0). Under the
 model n similar matches each move theta(r) by about SE / sqrt(n) (z ~ 0.05 for 500 matches; the largest
 of 500 rim matches in the synthetic benchmarks stays below 0.3); one match worth half the whole
@@ -35,18 +48,47 @@ from core.optim.camera_pose import tangent_basis
 
 #: a match whose removal would move theta(r) by more than this many standard errors of the estimate
 INFLUENCE_LIMIT = 0.5
+#: the spatial cells of the block jackknife (module docstring): sectors about the view-field centre and rings of
+#: equal area; a cell with fewer than MIN_BLOCK_MATCHES matches joins its sector's next ring
+BLOCK_SECTORS = 8
+BLOCK_RINGS = 3
+MIN_BLOCK_MATCHES = 5
 
 
 @dataclass(frozen=True)
 class ThetaInfluence:
-    """radii (R,) px; delta_theta (K, R) rad: change of theta(radii) when match k is removed; theta_std (R,) rad: standard error of theta(radii); z (K,): the influence of each
-    match (module docstring); sigma_px: σ̂ per pixel coordinate."""
+    """radii (R,) px; delta_theta (K, R) rad: change of theta(radii) when match k is removed; theta_std (R,) rad:
+    standard error of theta(radii), the larger of the model's and the block jackknife's (module docstring);
+    z (K,): the influence of each match, in the model's standard errors; sigma_px: σ̂ per pixel coordinate;
+    model_std (R,) rad, blocks_std (R,) rad: the two standard errors; n_blocks: the cells G."""
 
     radii: np.ndarray
     delta_theta: np.ndarray
     theta_std: np.ndarray
     z: np.ndarray
     sigma_px: float
+    model_std: np.ndarray | None = None
+    blocks_std: np.ndarray | None = None
+    n_blocks: int = 0
+
+
+def spatial_blocks(camera: Camera, pixels: np.ndarray) -> np.ndarray:
+    """The cell (K,) int of each pixel (K, 2) of the block jackknife (module docstring): its sector about the view
+    field's centre and its ring of equal area by precalibrated radius / r_max; a cell with fewer than
+    MIN_BLOCK_MATCHES pixels is merged into the next ring inwards of its sector (the innermost into the next
+    outwards)."""
+    vf = camera.view_field
+    u = np.asarray(pixels, float) - np.asarray(vf.center, float)
+    sector = np.floor((np.arctan2(u[:, 1], u[:, 0]) + math.pi) / (2 * math.pi) * BLOCK_SECTORS).astype(int)
+    sector = np.clip(sector, 0, BLOCK_SECTORS - 1)
+    rho = np.clip(vf.precalibrated_radius(pixels) / camera.r_max, 0.0, 1.0)
+    ring = np.minimum((rho ** 2 * BLOCK_RINGS).astype(int), BLOCK_RINGS - 1)
+    for s in range(BLOCK_SECTORS):
+        for g in list(range(BLOCK_RINGS - 1, 0, -1)) + [0]:
+            here = (sector == s) & (ring == g)
+            if 0 < here.sum() < MIN_BLOCK_MATCHES:
+                ring[here] = g - 1 if g > 0 else 1
+    return sector * BLOCK_RINGS + ring
 
 
 def theta_influence(camera: Camera, R: np.ndarray, t: np.ndarray, points: np.ndarray, matches1: np.ndarray,
@@ -96,13 +138,58 @@ def theta_influence(camera: Camera, R: np.ndarray, t: np.ndarray, points: np.nda
     lens = slice(0, len(free))
     delta = dc[:, lens] @ G.T                                                           # (K, R)
     std = np.sqrt(np.maximum(np.einsum("ri,ij,rj->r", G, S_inv[lens, lens], G) * sigma2, 0.0))
+    _, cell = np.unique(spatial_blocks(camera, np.asarray(matches1, float)[ok]), return_inverse=True)
+    n_blocks = int(cell.max()) + 1 if len(cell) else 0
+    by_cell = np.zeros((n_blocks, len(radii)))
+    np.add.at(by_cell, cell, delta[ok])
+    blocks = (np.sqrt((n_blocks - 1) / n_blocks * np.sum((by_cell - by_cell.mean(axis=0)) ** 2, axis=0))
+              if n_blocks >= 2 else np.zeros(len(radii)))
     use = std >= 0.2 * std.max() if std.max() > 0 else np.zeros(len(std), bool)
     if use.any():
         z = np.max(np.abs(delta[:, use]) / std[use], axis=1)
     else:
         z = np.zeros(K)
     z = np.where(ok, z, np.inf)
-    return ThetaInfluence(radii, delta, std, z, math.sqrt(sigma2))
+    return ThetaInfluence(radii, delta, np.maximum(std, blocks), z, math.sqrt(sigma2), std, blocks, n_blocks)
 
 
-__all__ = ["INFLUENCE_LIMIT", "ThetaInfluence", "theta_influence"]
+#: the accuracy (deg) a two-view θ(r) is to reach for r <= PRECISION_REACH r_max; with THETA_PRECISION_SIGMAS
+#: standard errors beyond it the result says so (:func:`theta_precision_warning`). Three, not two: measured, the
+#: errors of two-view results reach 1.1-4 times the standard error even with the block jackknife (rendered zoo at
+#: 480 px: clipped lens 1.2 deg at 0.30, elliptical mirror 0.68 deg at 0.24; real fisheye2 8-15 against
+#: OCamCalib 0.74 deg at 0.19)
+THETA_GOAL_DEG = 0.5
+THETA_PRECISION_SIGMAS = 3.0
+PRECISION_REACH = 0.95
+
+
+def theta_precision(camera: Camera, R: np.ndarray, t: np.ndarray, points: np.ndarray, matches1: np.ndarray,
+                    matches2: np.ndarray, camera2: Camera | None = None) -> ThetaInfluence:
+    """:func:`theta_influence` of a result at 12 radii from 0.05 to PRECISION_REACH r_max, the lens parameters
+    that are exactly 0 held fixed (those a lower rung of a model ladder holds: a fitted parameter is never exactly
+    0)."""
+    fixed = tuple(int(k) for k in np.flatnonzero(np.asarray(camera.params, float) == 0.0))
+    radii = np.linspace(0.05, PRECISION_REACH, 12) * camera.r_max
+    return theta_influence(camera, R, t, points, matches1, matches2, fixed, camera2, radii=radii)
+
+
+def theta_precision_warning(influence: ThetaInfluence, goal_deg: float = THETA_GOAL_DEG) -> str | None:
+    """The warning that θ(r) is not determined to ``goal_deg`` (deg): THETA_PRECISION_SIGMAS times its standard
+    error (``influence.theta_std``, the larger of the model's and the block jackknife's) exceeds it at some radius;
+    None when it does not."""
+    spread = THETA_PRECISION_SIGMAS * np.degrees(influence.theta_std)
+    beyond = np.flatnonzero(spread > goal_deg)
+    if len(beyond) == 0:
+        return None
+    r, k = influence.radii, int(beyond[0])
+    return (f"two views do not determine θ(r) to {goal_deg:g} deg: {THETA_PRECISION_SIGMAS:g} standard errors of "
+            f"θ are {spread[k]:.2f} deg at r = {r[k]:.0f} px and {spread[-1]:.2f} deg at {r[-1]:.0f} px (the larger "
+            f"of the adjustment's, {THETA_PRECISION_SIGMAS * np.degrees(influence.model_std[-1]):.2f}, and that of "
+            f"the spread over {influence.n_blocks} parts of the image, "
+            f"{THETA_PRECISION_SIGMAS * np.degrees(influence.blocks_std[-1]):.2f}); from r = {r[k]:.0f} px on θ may "
+            f"be off by more: more images (omnisfm reconstruct) or matches nearer the rim determine it")
+
+
+__all__ = ["BLOCK_RINGS", "BLOCK_SECTORS", "INFLUENCE_LIMIT", "MIN_BLOCK_MATCHES", "PRECISION_REACH", "THETA_GOAL_DEG",
+           "THETA_PRECISION_SIGMAS", "ThetaInfluence", "spatial_blocks", "theta_influence", "theta_precision",
+           "theta_precision_warning"]

@@ -1,8 +1,10 @@
 """The verdict of each row of the two-view table (:data:`core.pipeline.two_view.hierarchy.TWO_VIEW_STEPS`, its
 ``judge``), from the context before and after the row, with the criteria of :mod:`core.pipeline.verdict`.
 
-* the hierarchy's rows (§4.2.2): their inliers against chance (:func:`chance_of`, :func:`inliers_verdict`) and
-  against the inliers of the step before them at a threshold no tighter (the fit against the previous step);
+* the hierarchy's rows (§4.2.2): their inliers against chance (:func:`chance_of`, :func:`inliers_verdict`),
+  against the inliers of the step before them at a threshold no tighter (the fit against the previous step), and
+  failed when the camera did not move (:func:`still_fraction`: any model fits a static camera's matches, so the
+  first row already says so);
 * triangulation: the motion (a camera that did not move fails);
 * the adjustments: undetermined parameters (a standard deviation above its value);
 * the result: its inliers against chance, the motion (a camera that did not move or only rotated fails, the
@@ -27,7 +29,8 @@ from core.pipeline.two_view.degeneracy import axial_turn_warning, coverage_warni
 from core.pipeline.two_view.state import TwoViewState
 from core.pipeline.two_view.structure import rescore
 from core.pipeline.verdict import (DOUBTFUL, FAILED, GOOD, Verdict, combine, coverage, fit_against_previous,
-                                   inliers_against_chance, log10_nfa, motion, undetermined_parameters, STILL_PX)
+                                   inliers_against_chance, log10_nfa, motion, undetermined_parameters, STILL_FRACTION,
+                                   STILL_PX)
 
 #: the matches of the largest minimal sample of the hierarchy (the 15-point QEPs of eq. 15 and of the hyperbolic
 #: step), taken as fitted by construction in the chance test of every step (the conservative choice)
@@ -99,6 +102,9 @@ def judge_hierarchy(reads: str):
         _, st = changed
         thr = _threshold(st)
         verdicts = [inliers_verdict(st, st.camera, st.R, st.t, st.inlier_mask, thr, options)]
+        still = still_fraction(st.matches[st.inlier_mask])
+        if still >= STILL_FRACTION:        # a static camera fits any model: said from the first row on
+            verdicts.append(motion(math.nan, still, _rotation_deg(st.R), None))
         prev = before.hierarchy.get(reads, before.hierarchy.get("shared"))
         if prev is not None and prev.inlier_mask is not None and thr >= _threshold(prev) * (1 - 1e-9):
             verdicts.append(fit_against_previous("inliers", float(prev.n_inliers), float(st.n_inliers),
@@ -127,13 +133,18 @@ def _rotation_deg(R: np.ndarray) -> float:
     return math.degrees(math.acos(min(1.0, max(-1.0, (float(np.trace(R)) - 1.0) / 2.0))))
 
 
+def still_fraction(matches: np.ndarray) -> float:
+    """The fraction (0..1) of the inlier matches (K, 4) px that moved by under
+    :data:`core.pipeline.verdict.STILL_PX` between the images (1 without matches)."""
+    m = np.asarray(matches, float).reshape(-1, 4)
+    return float(np.mean(np.linalg.norm(m[:, 2:] - m[:, :2], axis=1) < STILL_PX)) if len(m) else 1.0
+
+
 def motion_of(matches: np.ndarray, R: np.ndarray, median_parallax_deg: float, ray_noise: float | None) -> Verdict:
     """The motion verdict of inlier matches (K, 4) px with the rotation R (3, 3), the inliers' median
     parallax (deg) and the rays' measured angular noise (deg; None: the rotation not judged)
     (:func:`core.pipeline.verdict.motion`)."""
-    m = np.asarray(matches, float).reshape(-1, 4)
-    still = float(np.mean(np.linalg.norm(m[:, 2:] - m[:, :2], axis=1) < STILL_PX)) if len(m) else 1.0
-    return motion(median_parallax_deg, still, _rotation_deg(R), ray_noise)
+    return motion(median_parallax_deg, still_fraction(matches), _rotation_deg(R), ray_noise)
 
 
 def axial_turn_of(result) -> Verdict:
@@ -234,4 +245,5 @@ def overall_verdict(verdicts: dict, family: str) -> Verdict:
 
 __all__ = ["CHANCE_PERMUTATIONS", "FAMILY_ROWS", "HIERARCHY_SAMPLE", "axial_turn_of", "chance_of", "chance_verdict", "inliers_verdict", "judge_adjustment",
            "judge_family_choice", "judge_guided", "judge_hierarchy", "judge_input", "judge_lines", "judge_multi_view",
-           "judge_noncentral", "judge_result", "judge_second", "judge_triangulation", "motion_of", "overall_verdict"]
+           "judge_noncentral", "judge_result", "judge_second", "judge_triangulation", "motion_of", "overall_verdict",
+           "still_fraction"]

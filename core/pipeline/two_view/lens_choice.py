@@ -21,7 +21,9 @@ likelihood-ratio test at ln(n) per parameter (7.6 for 1000 observations, a 99.4 
 
 Mirrors have their own ladder (:func:`ladder_for`, :data:`MIRROR_LADDER`): the para-catadioptric mirror (a), the
 unified model at the nominal field of view (``hyperbolic_1p``: xi alone, theta(r_max) = the given half field of
-view, the rim of the mirror) and the unified model (xi, gamma). Two views pin the two-parameter mirror weakly: a
+view, the rim of the mirror), the unified model (xi, gamma) and, when the images show a mirror, the spherical
+mirror's central approximation (R; §5.1, its theta(r) is no unified model's: the best unified fit of a 200-230 deg
+spherical mirror is 8.5-12.6 deg off). Two views pin the two-parameter mirror weakly: a
 200 deg mirror of xi = 0.6 moved sideways, 500 matches at sigma = 0.5 px, has its maximum-likelihood theta(r)
 0.94 deg off the truth when adjusted on the true inliers from the truth, the one-parameter form 0.03 deg (its
 chi2 is 1.0 px^2 higher, 18 in units of sigma^2, against ln(n) = 7.6 for the extra parameter). A field of view
@@ -48,6 +50,7 @@ from core.geometry.transforms import Rigid3
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
 from core.optim.bundle import BundleError, BundleOptions, BundleProblem, BundleResult, bundle_adjust
 from core.optim.camera_pose import THETA_RANGE, admissible
+from core.pipeline.two_view.family_choice import admits
 
 #: (label, registry model, indices of its parameters fixed at 0): the fish-eye candidates
 FISHEYE_LADDER: tuple[tuple[str, str, tuple[int, ...]], ...] = (
@@ -65,21 +68,27 @@ MIRROR_LADDER: tuple[tuple[str, str, tuple[int, ...]], ...] = (
     ("paracatadioptric", "paracatadioptric", ()),
     ("hyperbolic at the field of view", "hyperbolic_1p", ()),
     ("hyperbolic", "hyperbolic", ()),
+    ("spherical", "spherical", ()),
 )
 
 
-def ladder_for(camera_choice: str, family: str) -> tuple[tuple[str, str, tuple[int, ...]], ...]:
+def ladder_for(camera_choice: str, family: str, evidence: str | None = None
+               ) -> tuple[tuple[str, str, tuple[int, ...]], ...]:
     """The ladder of a result of ``family`` under the camera choice ``camera_choice`` ("auto" or a family): the
-    fish-eye ladder for a fish-eye; for a mirror the mirror models the choice allows ("auto": all of
-    :data:`MIRROR_LADDER`, "paracatadioptric" the parabola alone, "hyperbolic" the unified models). ValueError
-    naming a family without a ladder."""
+    fish-eye ladder for a fish-eye; for a mirror the mirror models the choice allows ("paracatadioptric" the
+    parabola alone, "hyperbolic" the unified models, "spherical" the spherical mirror; "auto": those of
+    :data:`MIRROR_LADDER` whose family the images' ``evidence`` admits,
+    :func:`core.pipeline.two_view.family_choice.admits`: the spherical mirror only when they show a mirror).
+    ValueError naming a family without a ladder."""
     if family == "fisheye":
         return FISHEYE_LADDER
-    allowed = {"paracatadioptric": ("paracatadioptric",), "hyperbolic": ("hyperbolic_1p", "hyperbolic")}
+    allowed = {"paracatadioptric": ("paracatadioptric",), "hyperbolic": ("hyperbolic_1p", "hyperbolic"),
+               "spherical": ("spherical",)}
     if family not in allowed:
         raise ValueError(f"no lens-model ladder for the camera family {family!r}")
-    names = allowed[camera_choice] if camera_choice in allowed else tuple(m for _, m, _ in MIRROR_LADDER)
-    return tuple(rung for rung in MIRROR_LADDER if rung[1] in names)
+    if camera_choice in allowed:
+        return tuple(rung for rung in MIRROR_LADDER if rung[1] in allowed[camera_choice])
+    return tuple(rung for rung in MIRROR_LADDER if admits(model_class(rung[1]).family, evidence))
 
 
 def fixed_of(label: str) -> tuple[int, ...]:

@@ -1,6 +1,7 @@
 """Noncentral refinement of a central catadioptric two-view result (Mičušík–Pajdla §5.3–5.4, eqs. 24, 25).
 
-The central autocalibration (para-catadioptric §4.1.1 or hyperbolic) is the start: the lens + mirror rig of
+The central autocalibration (para-catadioptric §4.1.1, hyperbolic, or the spherical mirror's central
+approximation §5.1, whose real mirror has no single viewpoint, Fig. 12) is the start: the lens + mirror rig of
 eq. (24) is initialised ideally aligned to mimic the central camera (:func:`params_from_central`, the mirror
 from its specification, the lens on the mirror axis), the relative pose goes to the mirror frames
 (:func:`pose_from_central`) with the baseline set to the user's value (the mirror size fixes the scale, so the
@@ -45,7 +46,7 @@ from core.optim.noncentral_ba import (NoncentralBAOptions, reconstruct_transvers
                                       reprojection_residuals, tangent_basis, transversal_residuals)
 
 #: central registry model -> mirror of eq. (24)
-MIRROR_OF_CENTRAL = {"paracatadioptric": "parabolic", "hyperbolic": "hyperbolic"}
+MIRROR_OF_CENTRAL = {"paracatadioptric": "parabolic", "hyperbolic": "hyperbolic", "spherical": "spherical"}
 #: fixed: square pixels, the roll gauge, and the mirror (its specification sets the scale)
 FROZEN_GROUPS = ("aspect_skew", "lens_roll", "mirror")
 
@@ -55,13 +56,13 @@ class NoncentralStepError(InputError):
 
 
 def applies_to(camera_model_name: str) -> bool:
-    """Whether a central camera model has a mirror to refine (para-catadioptric or hyperbolic)."""
+    """Whether a central camera model has a mirror to refine (para-catadioptric, hyperbolic or spherical)."""
     return camera_model_name in MIRROR_OF_CENTRAL
 
 
 @dataclass(frozen=True)
 class NoncentralStepOptions:
-    """mirror_mm: the mirror's parameters in mm (parabolic: (a,); hyperbolic: (A, B)); lens_distance_mm:
+    """mirror_mm: the mirror's parameters in mm (parabolic: (a,); hyperbolic: (A, B); spherical: (R,)); lens_distance_mm:
     lens centre to the mirror focus (None: 2e for a hyperbolic mirror, which makes the rig central; 100 mm
     for a parabolic one); baseline_m: the distance between the two views; iterations of each LM stage;
     min_parallax_deg of a usable match."""
@@ -121,8 +122,13 @@ class NoncentralStepResult:
 
 
 def _rim_radius(mirror_kind: str, mirror_m: tuple[float, ...], theta_max: float) -> float:
-    """Radius (m) of the mirror point seen from the focus at theta_max off the axis (+2 % margin)."""
+    """Radius (m) of the mirror point seen from the focus at theta_max off the axis (+2 % margin); a spherical
+    mirror, which has no focus, reflects a distant camera's ray at theta = 2 alpha off the axis from the point whose
+    normal is alpha off it (:mod:`core.cameras.models.spherical`): R sin(theta_max / 2) (+2 %, at most R)."""
     mirror = make_mirror(mirror_kind, mirror_m)
+    if mirror_kind == "spherical":
+        R = float(mirror_m[0])
+        return min(1.02 * R * math.sin(0.5 * theta_max), R * (1.0 - 1e-9))
     d = np.array([[math.sin(theta_max), 0.0, math.cos(theta_max)]])
     x, _, hit = mirror.intersect(np.zeros((1, 3)), d, bounded=False)
     if not hit[0]:

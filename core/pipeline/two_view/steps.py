@@ -9,7 +9,7 @@ more record ``{"name", "model", "inliers", "seconds", "params", "threshold_px", 
   their scores when they carry some; :mod:`core.features.consensus`).
   Its threshold allows the model error of the fixed model (``zero_step_slack_deg``).
 * :func:`radial_step` -- a richer model (fisheye_linear eq. 16, fisheye_asin_1p eq. 17,
-  fisheye_asin eq. 15, paracatadioptric §4.1.1, hyperbolic): it starts from the
+  fisheye_asin eq. 15, paracatadioptric §4.1.1, hyperbolic, spherical §5.1): it starts from the
   previous camera converted to the new model by least squares on theta(r)
   (:func:`core.cameras.opencv_fisheye.fit_model`), samples only from the previous step's inliers
   (gradual outlier rejection, §4.2.2) with the bucketing sampler of §4.3 when a minimal solver is
@@ -419,3 +419,12 @@ def hyperbolic_step(state, options=StepOptions(), reporter=NULL_REPORTER):
     """The unified sphere model r = gamma sin theta / (cos theta + xi) (15-point QEP), then the motion check again
     (:func:`with_motion_check`)."""
     return with_motion_check(radial_step(state, "hyperbolic", "hyperbolic (unified model)", options, reporter))
+
+
+def spherical_step(state, options=StepOptions(), reporter=NULL_REPORTER):
+    """The spherical mirror's central approximation theta = 2 asin(r / R) (§5.1, one parameter,
+    :mod:`core.cameras.models.spherical`; 9-point QEP) from the one-parameter linear step, then the motion check
+    again (:func:`with_motion_check`). The real mirror is noncentral (its caustic, Fig. 12); the noncentral
+    refinement of §5.3 follows in the walkthrough."""
+    return with_motion_check(radial_step(state, "spherical", "spherical mirror (central approximation, §5.1)",
+                                         options, reporter))

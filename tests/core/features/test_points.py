@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from core.errors import InputError
-from core.features.points import FeatureOptions, detect_features, match_images, to_gray8
+from core.features.points import (FeatureOptions, Features, detect_features, match_images, nearest_descriptors,
+                                  to_gray8)
 from core.viewfield.precalibration import ViewField
 
 
@@ -153,3 +154,41 @@ def test_a_large_image_is_matched_in_full_resolution_pixels_with_bounded_memory(
     image_mib = w * h * 3 / 2**20  # one BGR image: 77 MiB
     bound_mib = 512 + 8 * image_mib
     assert res["hwm_mib"] < bound_mib, f"peak {res['hwm_mib']:.0f} MiB, bound {bound_mib:.0f} MiB"
+
+
+def _features(descriptors: np.ndarray, detector: str, rng) -> Features:
+    n = len(descriptors)
+    return Features(rng.uniform(0, 500, (n, 2)), descriptors, np.ones(n), detector)
+
+
+@pytest.mark.parametrize("detector", ["sift", "orb"])
+@pytest.mark.parametrize("block", [1 << 24, 700])
+def test_nearest_descriptors_are_those_of_opencvs_brute_force_matcher(detector, block, monkeypatch):
+    """The k nearest of each row and the nearest of each column, as cv2.BFMatcher finds them (an independent
+    brute force), also when the distance matrix is split into blocks of rows."""
+    import core.features.points as points
+
+    monkeypatch.setattr(points, "MAX_DISTANCE_BLOCK", block)
+    rng = np.random.default_rng(3)
+    if detector == "sift":     # unit-norm, non-negative: RootSIFT-like, where |a|² + |b|² - 2 a·b cancels most
+        d1, d2 = (np.sqrt(rng.dirichlet(np.full(128, 0.3), n)).astype(np.float32) for n in (300, 260))
+        norm = cv2.NORM_L2
+    else:
+        d1, d2 = (rng.integers(0, 256, (n, 32), dtype=np.uint8) for n in (300, 260))
+        norm = cv2.NORM_HAMMING
+    f1, f2 = _features(d1, detector, rng), _features(d2, detector, rng)
+    nn, dist, back = nearest_descriptors(f1, f2, 4)
+    matcher = cv2.BFMatcher(norm)
+    knn = matcher.knnMatch(d1, d2, k=4)
+    cv_dist = np.array([[m.distance for m in row] for row in knn])
+    np.testing.assert_allclose(dist, cv_dist, rtol=1e-5, atol=1e-5)
+    if detector == "sift":     # distinct real distances: the same neighbours in the same order
+        assert np.array_equal(nn, [[m.trainIdx for m in row] for row in knn])
+    else:                      # integer distances tie: the neighbours' distances are those of the matcher's
+        assert np.array_equal(np.take_along_axis(points.descriptor_distance_matrix(d1, d2, "orb"), nn, axis=1),
+                              cv_dist)
+    back_cv = np.array([m.trainIdx for m in matcher.match(d2, d1)])
+    d_back = points.descriptor_distance_matrix(d2, d1, detector)
+    np.testing.assert_allclose(d_back[np.arange(len(d2)), back], d_back[np.arange(len(d2)), back_cv], atol=1e-5)
+    with pytest.raises(InputError, match="k must lie"):
+        nearest_descriptors(f1, f2, 261)

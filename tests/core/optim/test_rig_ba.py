@@ -9,26 +9,36 @@ import math
 import numpy as np
 import pytest
 
+from core.cameras.base import Camera
+from core.cameras.registry import make_model
 from core.geometry.rotations import angle_between_rotations, so3_exp
 from core.geometry.transforms import Rigid3
-from core.optim.bundle import BundleOptions
+from core.optim.bundle import BundleOptions, CentrePrior
 from core.optim.rig_ba import (RigBundleError, RigBundleEvaluator, RigBundleProblem, fixed_length_plus,
                                rig_bundle_adjust, sensor_std)
+from core.synthetic.matches import observe
 from core.synthetic.rig_scene import rig_scene
+from core.viewfield.precalibration import ViewField
 
 
-def observations_of(scene, n_points: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """(points (P, 3), observations (M, 5)) of ``n_points`` random room points seen in at least 2 images."""
+def observations_of(scene, n_points: int, seed: int = 0, lenses=None) -> tuple[np.ndarray, np.ndarray]:
+    """(points (P, 3), observations (M, 5)) of ``n_points`` random room points seen in at least 2 images: the
+    scene's own observations, or those through ``lenses`` (one camera per sensor) on the scene's rig, 0.5 px noise."""
     rng = np.random.default_rng(seed)
     chosen = np.sort(rng.choice(len(scene.points), n_points, replace=False))
     rows = []
-    for k, obs in enumerate(scene.observations):
-        f, j = np.nonzero(obs.visible[:, chosen])
-        rows.append(np.column_stack([f, np.full(len(f), k), j, obs.pixels[f, chosen[j]]]))
+    for k, sensor in enumerate(scene.sensor_from_rig):
+        if lenses is None:
+            visible, pixels = scene.observations[k].visible[:, chosen], scene.observations[k].pixels[:, chosen]
+        else:
+            seen = observe(lenses[k], [sensor @ p for p in scene.rig_from_world], scene.points[chosen], 0.5, rng)
+            visible, pixels = seen.visible, seen.pixels
+        f, j = np.nonzero(visible)
+        rows.append(np.column_stack([f, np.full(len(f), k), j, pixels[f, j]]))
     rows = np.concatenate(rows)
-    seen = np.bincount(rows[:, 2].astype(int), minlength=n_points)
-    used = np.flatnonzero(seen >= 2)
-    rows = rows[seen[rows[:, 2].astype(int)] >= 2]
+    seen_by = np.bincount(rows[:, 2].astype(int), minlength=n_points)
+    used = np.flatnonzero(seen_by >= 2)
+    rows = rows[seen_by[rows[:, 2].astype(int)] >= 2]
     rows[:, 2] = np.searchsorted(used, rows[:, 2])
     return scene.points[chosen[used]], rows
 
@@ -117,3 +127,78 @@ def test_a_rig_whose_sensor_0_is_not_the_reference_is_refused(stereo):
                          stereo.rig_from_world, points, obs)
     with pytest.raises(RigBundleError, match="no baseline"):
         RigBundleProblem(stereo.cameras, (Rigid3.identity(), Rigid3.identity()), stereo.rig_from_world, points, obs)
+
+
+def one_make_lenses(r_max=(400.0, 404.0)) -> tuple:
+    """Two 200-degree Kannala-Brandt lenses of one design (r = f (theta - 0.02 theta^3)) whose focal lengths differ
+    by 1 %, so their view-field circles do (the rim at 100 deg in both), centres a little off, as on a stereo module."""
+    theta_max = math.radians(100.0)
+    cams = []
+    for r, (cx, cy) in zip(r_max, ((413.8, 406.4), (407.8, 411.1))):
+        f = r / (theta_max - 0.02 * theta_max ** 3)
+        cams.append(Camera(make_model("kannala_brandt"), np.array([f, -0.02, 0.0, 0.0, 0.0]), ViewField.circle(cx, cy, r)))
+    return tuple(cams)
+
+
+def test_the_shared_lens_blocks_match_central_differences(stereo):
+    lenses = one_make_lenses()
+    points, obs = observations_of(stereo, 40, 5, lenses)
+    prior = CentrePrior([c.view_field.center for c in lenses], [[4.0, 4.0], [4.0, 4.0]], 0.5)
+    problem = RigBundleProblem(lenses, stereo.sensor_from_rig, stereo.rig_from_world, points, obs, prior,
+                               share_model=True)
+    ev = RigBundleEvaluator(problem)
+    values = ev.initial_values()
+    assert set(values) >= {"model", "centre_0", "centre_1"} and "camera_0" not in values
+    r0, jac = ev(values)
+    finite = np.isfinite(r0)
+    for name in ("model", "centre_0", "centre_1"):
+        J = jac[name].to_sparse(len(r0), values[name].shape[1]).toarray()
+        for c in range(values[name].shape[1]):
+            h = 1e-6 * max(1.0, abs(values[name][0, c]))
+            d = np.zeros_like(values[name])
+            d[0, c] = h
+            numeric = (ev({**values, name: values[name] + d})[0] - ev({**values, name: values[name] - d})[0]) / (2 * h)
+            scale = max(1.0, np.abs(numeric[finite]).max())
+            assert np.abs(J[finite, c] - numeric[finite]).max() < 1e-4 * scale, (name, c)
+
+
+def test_lenses_of_one_make_share_one_theta_and_fix_the_baseline_direction_better(stereo):
+    # two lenses of one design whose circles differ by 1 % (their focal lengths do) seen through the synthetic rig:
+    # sharing theta(r / r_max) leaves P fewer free parameters, both lenses end on one theta at the same fraction of
+    # their radius, and the baseline direction, which separately fitted lenses trade off against, is better determined
+    rng = np.random.default_rng(4)
+    lenses = one_make_lenses()
+    points, rows = observations_of(stereo, 250, 4, lenses)
+    # the start: each lens a little off the truth, differently
+    starts = [c.with_params(c.params * (1 + 0.01 * rng.normal(size=len(c.params)))) for c in lenses]
+    options = BundleOptions(loss="cauchy", loss_scale_px=1.0, freeze_intrinsics=("centre",))
+    results = {share: rig_bundle_adjust(RigBundleProblem(starts, stereo.sensor_from_rig, stereo.rig_from_world,
+                                                         points, rows, share_model=share), options)
+               for share in (False, True)}
+    shared, apart = results[True], results[False]
+    P = len(lenses[0].params)
+    assert shared.n_free == apart.n_free - P
+    rho = np.linspace(0.0, 1.0, 50)
+    np.testing.assert_allclose(shared.cameras[1].theta_of_r(rho * shared.cameras[1].r_max),
+                               shared.cameras[0].theta_of_r(rho * shared.cameras[0].r_max), atol=1e-12)
+    for cam, truth in zip(shared.cameras, lenses):                 # each keeps its own view field
+        assert cam.view_field.center == truth.view_field.center
+        r = rho * truth.r_max
+        assert np.degrees(np.abs(cam.theta_of_r(r) - truth.theta_of_r(r))).max() < 0.1
+    # one shared lens: lens 1's covariance is lens 0's scaled by the ratio of their radii at the focal length
+    ratio = lenses[1].r_max / lenses[0].r_max
+    np.testing.assert_allclose(shared.intrinsics_covariance[1][0, 0], ratio ** 2 * shared.intrinsics_covariance[0][0, 0])
+    np.testing.assert_allclose(shared.intrinsics_covariance[1][1:P, 1:P], shared.intrinsics_covariance[0][1:P, 1:P])
+    assert np.all(np.isfinite(shared.intrinsics_covariance[0][:P, :P]))
+    std = {share: sensor_std(r.sensor_from_rig[1], r.sensor_covariance[1]) for share, r in results.items()}
+    assert std[True]["baseline_direction_deg"] < std[False]["baseline_direction_deg"]
+    est, truth = shared.sensor_from_rig[1], stereo.sensor_from_rig[1]
+    cos = float(est.center @ truth.center) / (np.linalg.norm(est.center) * np.linalg.norm(truth.center))
+    assert math.degrees(math.acos(min(1.0, cos))) < 4 * std[True]["baseline_direction_deg"]
+
+
+def test_lenses_whose_theta_does_not_scale_with_the_radius_cannot_share_it(stereo):
+    # eq. (15)'s rational lens theta = a r / (1 + b r^2) has no single parameter that r scales: refused by name
+    points, obs = observations_of(stereo, 30)
+    with pytest.raises(RigBundleError, match="fisheye_rational"):
+        RigBundleProblem(stereo.cameras, stereo.sensor_from_rig, stereo.rig_from_world, points, obs, share_model=True)

@@ -100,6 +100,23 @@ def test_fit_ellipse_recovers_exact_ellipse(cx, cy, a, b, phi):
         assert (vf.angle_deg - phi + 90) % 180 - 90 == pytest.approx(0, abs=1e-6)
 
 
+def test_ellipse_distances_are_those_of_a_dense_sampling_of_the_ellipse():
+    """The orthogonal distances (whose foot-point iterations stop early once converged) equal the distance to the
+    nearest of 200000 points on the ellipse (to 0.01 px, their spacing), for points inside and outside it and far
+    away (not near the centre, where the nearest point is not the one the Newton iterations start towards)."""
+    rng = np.random.default_rng(5)
+    for cx, cy, a, b, phi in ((400.0, 250.0, 290.0, 270.0, 20.0), (0.0, 0.0, 100.0, 80.0, -70.0)):
+        vf = ViewField((cx, cy), (a, b), phi)
+        dense = ellipse_points(cx, cy, a, b, phi, np.linspace(0, 2 * np.pi, 200_000, endpoint=False))
+        p = np.concatenate([ellipse_points(cx, cy, a * s, b * s, phi, rng.uniform(0, 2 * np.pi, 20))
+                            for s in (0.8, 0.97, 1.0, 1.03, 3.0)])
+        scale = np.repeat([0.8, 0.97, 1.0, 1.03, 3.0], 20)
+        nearest = np.array([np.min(np.hypot(*(dense - q).T)) for q in p])
+        distances = ellipse_distances(vf, p)
+        np.testing.assert_allclose(np.abs(distances), nearest, atol=0.01)
+        assert np.all(distances[scale < 1] < 0) and np.all(distances[scale > 1] > 0)
+
+
 def test_fit_ellipse_five_points_and_arc():
     t = np.array([0.1, 0.5, 0.9, 1.3, 1.7])
     vf = fit_ellipse(ellipse_points(10, 20, 8, 5, 30, t))

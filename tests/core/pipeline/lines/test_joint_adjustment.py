@@ -138,3 +138,30 @@ def test_points_seen_once_refuse_the_joint_adjustment_by_name(scene):
     updated, result = adjust_with_points(single, _lines_of(scene, scene.camera), ADJUSTMENT)
     assert updated is single and not result.joint["kept"]
     assert "no reconstructed point is seen twice" in result.joint["reason"], result.joint["reason"]
+
+
+def test_measured_weights_give_lines_through_another_lens_less_weight(scene):
+    """With ``joint_line_weighting="measured"`` the edge pixels are weighted by their noise measured against the
+    points': the right lines weigh as a point coordinate (independent noise SIGMA on both), lines seen through a
+    lens 3 % longer carry an error shared along each arc (the lens's) and weigh less; still refused by the guard."""
+    from core.cameras.base import Camera as _Camera
+    from core.pipeline.lines.multi_view_lines import LineStageOptions
+
+    measured = LineStageOptions(joint_line_weighting="measured")
+    project = _project(scene)
+    _, right = adjust_with_points(project, _lines_of(scene, scene.camera), ADJUSTMENT, measured)
+    wrong = _Camera(scene.camera.model, scene.camera.params * np.array([1.03, 1.0]), scene.camera.view_field)
+    _, result = adjust_with_points(project, _lines_of(make_scene(wrong, sigma=SIGMA), scene.camera), ADJUSTMENT,
+                                   measured)
+    assert right.joint["kept"] and 0.9 < right.joint["line_weight_min"] <= right.joint["line_weight_max"] < 1.1
+    assert result.joint["line_arc_noise_px"] > 0.3 > right.joint["line_arc_noise_px"]
+    assert result.joint["line_weight_max"] < 0.6
+    assert not result.joint["kept"] and "θ(r) would move" in result.joint["reason"]
+
+
+def test_unknown_joint_weighting_is_refused_by_name():
+    from core.errors import InputError
+    from core.pipeline.lines.multi_view_lines import LineStageOptions
+
+    with pytest.raises(InputError, match="joint_line_weighting"):
+        LineStageOptions(joint_line_weighting="guessed")

@@ -99,3 +99,47 @@ def test_the_pairs_verified_on_worker_processes_are_those_verified_here():
     for key, a, b in zip(keys, here, there):
         assert a is not None and np.array_equal(a, b), key
         assert 0.7 <= a.mean() <= 0.9, (key, a.mean())
+
+
+def test_the_map_counts_what_a_direct_count_gives_after_each_registration_and_loss():
+    """_MapState: after registrations, triangulations and points lost (a local adjustment's outliers), each image's
+    count of observations with a point (the next image's score) and each track's registered views equal a direct
+    count over the whole table; the points triangulated from the true poses lie on the true scene (0.5 px noise)."""
+    from core.pipeline.multi_view.incremental import _MapState
+    from core.pipeline.multi_view.tracks import build_tracks
+
+    matches, truth = synthetic_matches(list(range(N)))
+    tracks = build_tracks([(i, j, xy) for (i, j), xy in sorted(matches.items())], N).tracks
+    camera = lens()
+    state = _MapState(tracks, N)
+    poses = {}
+    rng = np.random.default_rng(0)
+
+    def direct_counts():
+        image, track = tracks.image_column, tracks.track_column
+        registered_views = np.bincount(track[state.registered[image]], minlength=len(state.has_point))
+        seen = np.bincount(image[state.has_point[track]], minlength=N)
+        return registered_views, seen
+
+    for k in (2, 3, 0, 5):
+        poses[k] = truth[k]
+        state.register(k)
+        made = state.triangulate(tracks.track_column[tracks.image_column == k], poses, [camera] * N, 0.2)
+        assert (made > 0) == (len(poses) >= 2)
+        lost = rng.choice(np.flatnonzero(state.has_point), min(20, int(state.has_point.sum())), replace=False)
+        state.update_points(lost, state.points[lost], np.zeros(len(lost), bool))
+        registered_views, seen = direct_counts()
+        assert np.array_equal(state.registered_views, registered_views)
+        assert np.array_equal(state.seen, seen)
+        assert not state.has_point[lost].any()
+    # the points from the true poses: their rays meet near them (the tracks are linked from unverified matches,
+    # 20 % of them outliers, so only most of the rays do: median 0.075 deg, 93 % within 2 deg; a point off by a
+    # wrong observation row would miss by tens of degrees for nearly all)
+    ids = np.flatnonzero(state.has_point)
+    assert len(ids) > 100
+    rows = np.flatnonzero(state.has_point[tracks.track_column] & state.registered[tracks.image_column])
+    towards = np.array([truth[int(k)].R @ state.points[int(t)] + truth[int(k)].t for t, k in tracks.obs[rows, :2]])
+    rays = camera.pixels_to_rays(tracks.obs[rows, 2:])
+    angle = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", rays, towards) / np.linalg.norm(towards, axis=1),
+                                         -1.0, 1.0)))
+    assert np.median(angle) < 0.5 and np.mean(angle < 2.0) > 0.7, (np.median(angle), np.mean(angle < 2.0))

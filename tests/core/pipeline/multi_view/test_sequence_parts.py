@@ -46,6 +46,23 @@ def test_a_point_in_three_pairs_is_one_track_of_four_views():
     assert got.table(4).shape == (3, 4)
 
 
+@pytest.mark.parametrize("offset", [(-5000.0, 3.0), (1e15, -1e15)])
+def test_tracks_link_the_same_pixels_far_from_the_image_and_beyond_63_bit_keys(offset):
+    """Pixels outside the image (negative, as a ray beyond the frame projects) and coordinates whose keys would not
+    fit 63 bits (the row-sort fallback of the nodes) link as they do inside: one track of four views, another of
+    two, and the 0.001 px apart observation of image 2 stays one node (the decimals' rounding)."""
+    A = np.array([[10.0, 20.0], [11.0, 21.0], [12.5, 22.5], [14.0, 24.0]]) + offset
+    B = np.array([[100.0, 50.0], [101.0, 51.0]]) - offset         # 1e15: keys spanning 2e17 in x and in y
+    pairs = [(0, 1, np.array([[*A[0], *A[1]], [*B[0], *B[1]]])),
+             (1, 2, np.array([[*A[1], *A[2]]])),
+             (2, 3, np.array([[*A[2] + 1e-3, *A[3]]]))]
+    got = build_tracks(pairs, 4)
+    assert got.n_tracks == 2 and got.n_conflicting == 0
+    ta = got.match_track[0][0]
+    assert got.match_track[1][0] == ta and got.match_track[2][0] == ta and got.match_track[0][1] != ta
+    np.testing.assert_array_equal(got.tracks.obs[got.tracks.obs[:, 0] == ta, 1], [0, 1, 2, 3])
+
+
 def test_a_track_with_two_pixels_in_one_image_is_dropped_and_masked_matches_are_ignored():
     A = np.array([[10.0, 20.0], [11.0, 21.0], [12.0, 22.0]])
     B = np.array([[300.0, 50.0], [301.0, 51.0], [302.0, 52.0]])

@@ -13,8 +13,8 @@ import pytest
 
 from core.geometry.rotations import angle_between_rotations
 from core.pipeline.multi_view.sequence import SequenceOptions
-from core.pipeline.rig.calibrate import (RigCalibrationError, RigOptions, RigSensorInput, calibrate_rig,
-                                         lens_disagreement, rig_json, rig_verdict)
+from core.pipeline.rig.calibrate import (RigCalibrationError, RigOptions, RigSensorInput, calibrate_rig, rig_json,
+                                         rig_verdict)
 from core.pipeline.two_view.autocalibrate import TwoViewOptions
 from core.synthetic.matches import random_pixels_in_view_field
 from core.synthetic.rig_scene import rig_scene
@@ -56,6 +56,10 @@ def test_the_stereo_rig_is_calibrated_from_its_own_frames(stereo):
     # each lens within 0.2 deg over its whole view field (its own many-view run alone reaches 0.07 / 0.24 deg here)
     for k in range(2):
         assert theta_error_deg(cal.sensors[k].camera, scene.cameras[k]) < 0.2, k
+        # its theta at the rim within three of the deviation reported there, which says it is determined
+        rim = np.array([scene.cameras[k].r_max])
+        rim_err = math.degrees(abs(float(cal.sensors[k].camera.theta_of_r(rim)[0] - scene.cameras[k].theta_of_r(rim)[0])))
+        assert rim_err < 3 * cal.sensors[k].std["theta_rim_deg"] < 1.0, (k, rim_err, cal.sensors[k].std)
     # sigma 0.5 px: the RMS of a maximum-likelihood fit is sigma sqrt((N - d) / N) (short tracks: d is large)
     ba = cal.adjustment
     expected = 0.5 * math.sqrt((ba.n_residuals - ba.n_free) / ba.n_residuals)
@@ -128,7 +132,7 @@ def test_lenses_not_said_to_be_of_one_make_keep_their_own_models_and_deviations(
     step = next(s for s in cal.steps if s["name"].startswith("rig lens model"))
     assert step["one_make"] is False and step["model"] == "each lens its own model"
     std = cal.sensors[1].std
-    assert std["lens_model"] == {"rotation_deg": 0.0, "baseline_direction_deg": 0.0}
+    assert std["lens_model"] == {"rotation_deg": 0.0, "baseline_direction_deg": 0.0, "theta_rim_deg": 0.0}
     assert std["rotation_deg"] == std["adjustment"]["rotation_deg"] > 0
     assert not any("one make" in r for r in cal.verdict.reasons)
 
@@ -147,21 +151,13 @@ def test_a_rig_whose_lens_models_disagree_on_its_baseline_is_doubtful_by_name(st
     assert rig_verdict(cal.transforms, [cal.sensors[0].std, confident]).status == "good"
 
 
-def test_two_lenses_of_one_make_that_disagree_on_theta_make_the_rig_doubtful(stereo):
-    # lens 1 with a focal length 1 % longer: theta(r) at the rim of a 200-degree lens then differs by about
-    # 1 % of its slope-weighted angle; with tight deviations that is many sigmas, the rig doubtful
+def test_a_lens_whose_theta_at_the_rim_is_weakly_determined_makes_the_rig_doubtful_by_name(stereo):
+    # 5 small frames barely match the outer 5 % of a lens: a rich model put theta there 0.7-2.3 deg off while the
+    # rest was right; a deviation of 0.5 deg at the rim (three of them beyond the 1 deg a real lens needs) says so
     _, cal = stereo
-    lens = cal.sensors[0].camera
-    longer = lens.with_params(np.concatenate([[1.01 * lens.params[0]], lens.params[1:]]))
-    tight = [np.zeros((len(c.full_params),) * 2) + 1e-12 * np.eye(len(c.full_params)) for c in (lens, longer)]
-    diff, sigmas, rho = lens_disagreement([lens, longer], tight, 1)
-    r = lens.r_max
-    expected = math.degrees(abs(float(lens.theta_of_r(np.array([r]))[0] - longer.theta_of_r(np.array([r]))[0])))
-    assert rho == pytest.approx(1.0) and diff == pytest.approx(expected, rel=1e-6) and diff > 0.5
-    assert lens_disagreement([lens, lens], tight, 1)[0] == 0.0
-    std = cal.sensors[1].std
-    doubtful = rig_verdict(cal.transforms, [cal.sensors[0].std, std], [None, (diff, sigmas, rho)])
-    assert doubtful.status == "doubtful" and any("one make" in r for r in doubtful.reasons), doubtful.reasons
-    # the same disagreement within the lenses' deviations claims nothing
-    loose = rig_verdict(cal.transforms, [cal.sensors[0].std, std], [None, (diff, 1.0, rho)])
-    assert not any("one make" in r for r in loose.reasons)
+    loose = [dict(s.std, theta_rim_deg=0.5) if s.sensor == 0 else s.std for s in cal.sensors]
+    verdict = rig_verdict(cal.transforms, loose)
+    assert verdict.status == "doubtful"
+    assert any("lens 0" in r and "rim" in r and "0.5 deg" in r for r in verdict.reasons), verdict.reasons
+    tight = [dict(s.std, theta_rim_deg=0.1) for s in cal.sensors]
+    assert not any("rim" in r and "weakly" in r for r in rig_verdict(cal.transforms, tight).reasons)

@@ -20,7 +20,7 @@ from core.viewfield.precalibration import ViewField
 
 VF = ViewField((520.0, 500.0), (460.0, 460.0), 0.0)
 SCENE = box_room(seed=3, n_surface=3000, n_clutter=600)
-MIRRORS = {"paracatadioptric", "hyperbolic"}
+MIRRORS = {"paracatadioptric", "hyperbolic", "spherical"}
 
 
 def lens(name: str, fov_deg: float) -> Camera:
@@ -53,7 +53,7 @@ def test_fisheye_evidence_leaves_the_mirror_families_out(para_matches):
                                  family_evidence="fisheye")
     assert res.family == "fisheye"
     assert set(res.gric) == {"fisheye"}
-    assert not hierarchy_models(res) & {"paracatadioptric", "hyperbolic", "hyperbolic_1p"}   # their rows never ran
+    assert not hierarchy_models(res) & {"paracatadioptric", "hyperbolic", "hyperbolic_1p", "spherical"}   # never ran
     record = result_to_json(res)["family_choice"]
     assert record["evidence"] == "fisheye" and set(record["left_out"]) == MIRRORS
     assert record["hyperbolic_against_parabolic"] is None

@@ -104,20 +104,25 @@ def test_forward_motion_of_a_mirror_is_still_warned_about():
 
 
 def test_the_mirror_ladder_holds_the_models_the_camera_choice_allows():
-    """auto: the parabola, the unified model at the field of view and free; --camera paracatadioptric the
-    parabola alone; --camera hyperbolic the two unified models; a fish-eye its own ladder; no ladder for others."""
+    """auto: the parabola, the unified model at the field of view and free, and the spherical mirror only when the
+    images show a mirror (without that its theta(r) is the equisolid fish-eye's); --camera paracatadioptric the
+    parabola alone; --camera hyperbolic the two unified models; --camera spherical the sphere; a fish-eye its own
+    ladder; no ladder for others."""
     from core.pipeline.two_view.lens_choice import FISHEYE_LADDER, ladder_for
 
-    def models(choice, family):
-        return [m for _, m, _ in ladder_for(choice, family)]
+    def models(choice, family, evidence=None):
+        return [m for _, m, _ in ladder_for(choice, family, evidence)]
 
     assert models("auto", "paracatadioptric") == ["paracatadioptric", "hyperbolic_1p", "hyperbolic"]
     assert models("auto", "hyperbolic") == models("auto", "paracatadioptric")
+    for family in ("paracatadioptric", "hyperbolic", "spherical"):
+        assert models("auto", family, "mirror") == ["paracatadioptric", "hyperbolic_1p", "hyperbolic", "spherical"]
     assert models("paracatadioptric", "paracatadioptric") == ["paracatadioptric"]
     assert models("hyperbolic", "hyperbolic") == ["hyperbolic_1p", "hyperbolic"]
+    assert models("spherical", "spherical", "mirror") == models("spherical", "spherical") == ["spherical"]
     assert ladder_for("auto", "fisheye") == FISHEYE_LADDER
-    with pytest.raises(ValueError, match="spherical"):
-        ladder_for("auto", "spherical")
+    with pytest.raises(ValueError, match="perspective"):
+        ladder_for("auto", "perspective")
 
 
 def test_a_mirror_at_its_field_of_view_becomes_the_unified_model_of_the_same_theta():
@@ -167,3 +172,65 @@ def test_a_wrong_nominal_field_of_view_is_not_forced_on_the_mirror(narrow_mirror
     assert lens and lens[-1]["label"] == "hyperbolic", lens
     theta_max = math.degrees(res.camera.theta_of_r(np.array([VF.r_max]))[0])
     assert abs(theta_max - 100.0) < abs(theta_max - 105.0), theta_max
+
+
+def spherical_mirror(fov_deg: float) -> Camera:
+    """The spherical mirror's central approximation theta = 2 asin(r / R) with theta(r_max) = fov / 2: R = r_max /
+    sin(fov / 4)."""
+    return Camera(make_model("spherical"), np.array([VF.r_max / math.sin(math.radians(fov_deg / 4))]), VF)
+
+
+@pytest.fixture(scope="module")
+def sphere():
+    """A 220 deg spherical mirror, an oblique translation, 300 inliers at 0.5 px, 50 % outliers."""
+    cam = spherical_mirror(220.0)
+    data = make_two_view(cam, SCENE, kind="general", sigma=0.5, outlier_fraction=0.5, n_inliers=300, seed=5)
+    return cam, data
+
+
+def test_no_unified_model_is_a_spherical_mirror(sphere):
+    """Why the sphere needs its own family: the unified model fitted to its theta(r) by least squares (from the
+    parabola and from xi = 0.6) stays degrees off (it ends at the parabola, xi = 1, 11 deg off at 220 deg), many
+    times the two-view goal of 0.2 deg."""
+    from core.cameras.opencv_fisheye import fit_model
+
+    cam, _ = sphere
+    best = min(theta_error_deg(fit_model(start, "hyperbolic")[0], cam)
+               for start in (cam, hyperbolic_mirror(0.6, 220.0), hyperbolic_mirror(0.95, 220.0)))
+    assert best > 5.0, best
+
+
+def test_a_spherical_mirror_under_mirror_evidence_is_calibrated_as_one(sphere):
+    """The images show a mirror (the camera's reflection), so the fish-eye family is no candidate: the spherical
+    family is chosen by GRIC over the parabola and the unified model (the best unified fit is degrees off), and
+    the result is within the two-view zoo goal of 0.5 deg (a one-parameter lens's theta at the rim has a two-view
+    standard error of 0.12-0.24 deg at 500 inliers, docs/autocal_synthetic.md; 300 here), R within 0.1 deg, t
+    within 0.5 deg and the inliers found (F1 >= 0.97)."""
+    cam, data = sphere
+    res = autocalibrate_two_view(data.matches, (1040, 1000), VF, fov_deg=220.0, camera="auto", seed=0,
+                                 options=TwoViewOptions(sigma_px=0.5), family_evidence="mirror")
+    assert res.family == "spherical" and res.camera.model.name == "spherical", res.family_choice
+    assert res.gric["spherical"] < min(v for f, v in res.gric.items() if f != "spherical")
+    assert theta_error_deg(res.camera, cam) <= 0.5
+    assert float(np.degrees(angle_between_rotations(res.R, data.R))) <= 0.1
+    assert math.degrees(math.acos(min(1.0, abs(float(res.t @ data.t))))) <= 0.5
+    assert f1_score(res.inlier_mask, data.inlier_mask) >= 0.97
+
+
+def test_without_mirror_evidence_the_sphere_is_no_candidate(sphere):
+    """Nothing shows a mirror: under auto the spherical row does not run and says why (its theta(r) is the
+    equisolid fish-eye's, which two views cannot tell apart: the fish-eye family stands for it); asked for by
+    name (--camera spherical) it runs."""
+    from core.pipeline.two_view.autocalibrate import matches_context
+    from core.pipeline.two_view.hierarchy import step_by_key, steps_for
+
+    _, data = sphere
+    row = step_by_key("spherical")
+    options = TwoViewOptions(sigma_px=0.5)
+    for evidence, runs in ((None, False), ("fisheye", False), ("mirror", True)):
+        ctx = matches_context(data.matches, (1040, 1000), VF, fov_deg=220.0, camera="auto", family_evidence=evidence)
+        why = row.skip(ctx, options)
+        assert (why is None) == runs, (evidence, why)
+    assert "no mirror" in row.skip(matches_context(data.matches, (1040, 1000), VF, camera="auto"), options)
+    assert row.skip(matches_context(data.matches, (1040, 1000), VF, camera="spherical"), options) is None
+    assert row in steps_for("spherical") and row in steps_for("auto")

@@ -181,3 +181,19 @@ def test_the_noncentral_rig_of_fig13_keeps_the_noncentral_model_with_a_lower_3d_
     g = res.inliers[refined.match_index]
     nc_err = np.median(np.linalg.norm(similarity_align(refined.points3d, truth[g]) - truth[g], axis=1))
     assert nc_err < central_err / 3
+
+
+@pytest.mark.parametrize("theta_max_deg", [95.0, 100.0, 115.0, 126.0])
+def test_a_spherical_mirror_rim_lies_on_the_sphere_and_reflects_the_rim_ray(theta_max_deg):
+    """A distant camera's ray (parallel to the axis) meets the sphere of radius R where the normal is alpha off the
+    axis, sin alpha = rho / R, and leaves at 2 alpha (core/cameras/models/spherical.py): the rim that shows
+    theta_max lies inside the sphere's silhouette (rho < R, also past 90 deg, where a ray from the centre at
+    theta_max would meet it at R sin theta_max) and reflects at least theta_max."""
+    from core.pipeline.two_view.noncentral import _rim_radius
+
+    R = 0.03
+    rho = _rim_radius("spherical", (R,), math.radians(theta_max_deg))
+    assert 0 < rho < R
+    assert math.degrees(2 * math.asin(rho / R)) >= theta_max_deg
+    assert math.degrees(2 * math.asin(rho / R)) < theta_max_deg + 5.0
+    assert applies_to("spherical")

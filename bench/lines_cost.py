@@ -1,0 +1,98 @@
+"""CPU cost of the line stage of ``omnisfm reconstruct`` against that of its points, in one run (issue 22: lines
+add at most 30 % to the reconstruction).
+
+The points are reconstructed as ``omnisfm reconstruct`` does (incremental default, 1 px; feature detection and
+matching in this process, so that ``time.process_time`` counts all of it), then the line stage runs as the command
+runs it after them (:func:`core.pipeline.lines.multi_view_lines.add_project_lines` with the point adjustment of the
+reconstruction: the lines with the poses fixed, then the joint adjustment). Printed: CPU seconds of the points and
+of the lines, the lines' share; then (``--profile``) the line stage once more under cProfile (CPU seconds) split
+by its steps (arcs, pair matching, tracks, triangulation, joint adjustment) and the functions that take the most.
+
+    .venv/bin/python bench/lines_cost.py [--set fisheye2] [--cache /tmp/lines_cache] [--joint-weighting measured]
+        [--profile [--top 25]]
+
+With ``--cache`` the point reconstruction (its project, the point adjustment and its CPU seconds) is kept and read
+back by the next run (bench/lines_reconstruct.py's cache), so the line stage can be profiled again alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import io
+import os
+import pstats
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")   # one BLAS thread, as bench/ba.py (a shared 2-core box)
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from bench.lines_reconstruct import reconstructed  # noqa: E402
+from core.optim.sphere_line_ba import LINE_WEIGHTINGS  # noqa: E402
+from core.pipeline.lines.multi_view_lines import LineStageOptions, add_project_lines  # noqa: E402
+
+#: the line stage's steps and the function whose cumulative time is each (core/pipeline/lines/multi_view_lines.py)
+STEPS = (("arcs (detection)", "posed_view_arcs"), ("pair matching", "scored_view_pair"),
+         ("tracks", "_tracks_from_matches"), ("triangulation, rejection, segments", "_lines_of_tracks"),
+         ("joint adjustment with the points", "adjust_with_points"))
+
+
+def cumulative(stats: pstats.Stats, name: str) -> float:
+    """Cumulative seconds of the function ``name`` (all its definitions) in a profile."""
+    return sum(v[3] for (_, _, fn), v in stats.stats.items() if fn == name)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--set", default="fisheye2", help="fisheye2 (15 views) or a sample project's name")
+    parser.add_argument("--cache", type=Path, default=None, help="keep / reuse the point reconstruction here")
+    parser.add_argument("--profile", action="store_true", help="run the line stage again under cProfile")
+    parser.add_argument("--joint-weighting", choices=LINE_WEIGHTINGS, default=LineStageOptions().joint_line_weighting,
+                        help="how the joint adjustment weighs the edge pixels (LineStageOptions.joint_line_weighting)")
+    parser.add_argument("--top", type=int, default=25, help="with --profile: functions printed by their own time")
+    args = parser.parse_args()
+    project, points_cpu, adjustment = reconstructed(args.set, args.cache, cpu=True)
+    wall, cpu = time.perf_counter(), time.process_time()
+    options = LineStageOptions(joint_line_weighting=args.joint_weighting)
+    _, doc = add_project_lines(project, options=options, adjustment=adjustment)
+    cpu, wall = time.process_time() - cpu, time.perf_counter() - wall
+    info, joint = doc["lines"], doc["lines"].get("joint", {})
+    print(f"{args.set}: {info['lines3d']} lines of {info.get('candidate_tracks', 0)} tracks; line RMS "
+          f"{info.get('rms_px', 0.0):.3f} px; joint kept {joint.get('kept')} ({joint.get('iterations')} iterations): "
+          f"{joint.get('reason')}")
+    print("  joint: " + ", ".join(f"{k} {v:.4g}" for k, v in joint.items() if isinstance(v, (int, float))))
+    if args.set == "fisheye2" and "camera" in joint:
+        from bench.colmap_side_by_side import error_stats, judged_pixels, theta_deg
+        from bench.lines_reconstruct import FISHEYE2
+        from core.cameras.registry import camera_from_dict
+        from core.io.ocamcalib import read_ocamcalib
+
+        ocam = read_ocamcalib(FISHEYE2 / "calib_results.txt")
+        pixels = judged_pixels(ocam)
+        reference = theta_deg(ocam.pixels_to_rays(pixels))
+        for label, cam in (("points-only", project.calibration), ("joint", camera_from_dict(joint["camera"]))):
+            med, mx = error_stats(theta_deg(cam.pixels_to_rays(pixels)), reference)
+            print(f"  theta against OCamCalib, {label}: median {med:.3f} deg, max {mx:.3f} deg")
+    print(f"CPU s: points {points_cpu:.1f}, lines {cpu:.1f} (+{100 * cpu / points_cpu:.1f} %; wall {wall:.1f} s)",
+          flush=True)
+    if not args.profile:
+        return
+    profile = cProfile.Profile(time.process_time)          # again, under the profiler, in CPU seconds
+    profile.enable()
+    add_project_lines(project, options=options, adjustment=adjustment)
+    profile.disable()
+    stats = pstats.Stats(profile)
+    print(f"under the profiler (CPU s, with its overhead): {sum(v[2] for v in stats.stats.values()):.1f}")
+    for label, name in STEPS:
+        print(f"  {label}: {cumulative(stats, name):.1f} s")
+    out = io.StringIO()
+    pstats.Stats(profile, stream=out).sort_stats("tottime").print_stats(args.top)
+    print(out.getvalue())
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,240 @@
+"""The poses of a reconstruction against the relative motions of its verified pairs, each measured on its own.
+
+Every matched image pair (i, j) holds its own estimate of cam_j_from_cam_i, also the pairs the structure did not
+use: with the final camera fixed, RANSAC of the 8-point algorithm on rays (eq. 10, residual the square root of
+eq. 11; :class:`core.robust.estimators.essential_on_rays.EssentialOnRaysEstimator`) on the pair's tentative
+matches, the decomposition with the most points in front (:func:`core.geometry.essential.pose_from_essential`).
+Its uncertainty is the Gauss-Newton covariance of the signed angular epipolar errors in pixels
+(:func:`core.optim.camera_pose.signed_epipolar_angles` over the matches' pixel-to-angle scales) in the five
+degrees of freedom of the motion, R = exp([ω]x) R̂ and t = normalise(t̂ + a e1 + b e2), at the noise measured
+by the pair's own inliers, σ̂² = Σ e² / (N − 5), at the maximum-likelihood motion (Gauss-Newton from the linear
+solution on the RANSAC's inliers), or the robust (sandwich) covariance where it is larger:
+
+    C = σ̂² (Jᵀ J)⁻¹,   C_s = N/(N − 5) (Jᵀ J)⁻¹ (Σ_k e_k² J_kᵀ J_k) (Jᵀ J)⁻¹,
+    σ_R = sqrt(max(tr C_ω, tr C_s,ω)),   σ_t = sqrt(max(tr C_ab, tr C_s,ab))   (rad).
+
+Measured on a synthetic room (6 views, 15 pairs, 0.5 px noise, the true camera): the linear solution's errors
+were 3 to 8 times these; the ML motion's rotation errors 1.35 and direction errors 1.8 times them in RMS (an
+angle of 3 or 2 Gaussian components measured in sqrt(tr C) is about 1 in RMS).
+
+A pair's inliers must be far more than chance (the a-contrario NFA of :func:`core.pipeline.verdict.log10_nfa`
+under DOUBTFUL_NFA, the chance measured by pairing its rays at random), else it has no motion of its own.
+
+The final poses' relative motion R_ij = R_j R_iᵀ, t_ij = t_j − R_ij t_i (cam_from_world) is compared with it
+(:func:`motion_disagreements`): the angles between the rotations and between the translation directions, and the
+final motion's support, the pair's matches within its threshold under it (:func:`support`). The angles alone do
+not decide: on the rendered zoo at 480 px the 8-point RANSAC (about a quarter of inliers) often
+ends at a motion 20-47 deg from the truth that keeps fewer matches than the truth does, and matches on one wall
+fit motions 45 deg apart alike. :func:`core.pipeline.verdict.poses_against_pairs` judges the differences.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from core.cameras.angle_scale import match_scales
+from core.cameras.base import Camera
+from core.geometry.errors import GeometryError
+from core.geometry.essential import angular_error_unit_rays, pose_from_essential
+from core.geometry.rotations import angle_between_rotations, skew, so3_exp
+from core.geometry.transforms import Rigid3
+from core.jobs import NULL_REPORTER, Reporter
+from core.optim.camera_pose import signed_epipolar_angles, tangent_basis
+from core.parallel import Executor, SerialExecutor
+from core.robust.estimators import EssentialOnRaysEstimator
+from core.pipeline.verdict import DOUBTFUL_NFA, log10_nfa
+from core.robust.ransac import RansacOptions, ransac
+
+#: fewest RANSAC inliers of a pair whose own motion is compared (as a pair the incremental structure verifies)
+MIN_MOTION_INLIERS = 16
+#: RANSAC draws per pair (adaptive: a pair with many inliers stops far earlier), as many as the incremental
+#: structure's verification of a pair: the support decides, so a motion the RANSAC misses makes no false alarm
+#: (rendered zoo at 480 px, circle inside and full-frame: the same verdicts as with 1000 draws, 3.5 x faster; the
+#: 105 pairs of the 15 fisheye2 images took 57 of 511 s with 1000 under a load of 20)
+MOTION_RANSAC_ITERATIONS = 300
+#: random pairings of image 1's rays with image 2's per match in the chance of a random match lying within the
+#: threshold; a pair whose inliers are not far more than chance (NFA of core.pipeline.verdict.log10_nfa at or
+#: above DOUBTFUL_NFA) has no motion of its own
+CHANCE_PERMUTATIONS = 5
+#: Gauss-Newton iterations from the RANSAC's linear solution to the ML motion on its inliers
+GAUSS_NEWTON_ITERATIONS = 5
+#: the numerical step (rad) of the Jacobian
+_STEP = 1e-6
+
+
+@dataclass(frozen=True, eq=False)
+class PairMotion:
+    """Pair (i, j): R (3, 3), t (3,) unit of cam_j_from_cam_i measured on the pair alone; n_inliers of its
+    n_matches within threshold_rad (the RANSAC threshold on the square root of eq. 11); rotation_std_deg,
+    direction_std_deg: the standard deviations of its rotation and its translation direction (module
+    docstring); rays_i, rays_j (M, 3): the unit rays of its matches under the cameras, for the support of other
+    motions (:func:`support`)."""
+
+    i: int
+    j: int
+    R: np.ndarray
+    t: np.ndarray
+    n_inliers: int
+    rotation_std_deg: float
+    direction_std_deg: float
+    n_matches: int
+    threshold_rad: float
+    rays_i: np.ndarray
+    rays_j: np.ndarray
+
+
+@dataclass(frozen=True)
+class MotionDisagreement:
+    """A pair's own motion against the final poses: rotation_deg, direction_deg (the angles between the two
+    rotations and the two translation directions), the pair's standard deviations (deg), its own inliers
+    n_inliers and final_support: of its matches, those within its threshold under the final poses' motion."""
+
+    i: int
+    j: int
+    rotation_deg: float
+    direction_deg: float
+    rotation_std_deg: float
+    direction_std_deg: float
+    n_inliers: int
+    final_support: int
+
+
+def support(motion: PairMotion, R: np.ndarray, t: np.ndarray) -> int:
+    """How many of the pair's matches lie within its threshold under the motion (R (3, 3), t (3,)) of
+    cam_j_from_cam_i: the square root of eq. (11) on its rays, as its RANSAC counted them."""
+    E = skew(np.asarray(t, float)) @ np.asarray(R, float)
+    if not np.linalg.norm(E) > 0:
+        return 0
+    err = np.sqrt(angular_error_unit_rays(E[None], motion.rays_i, motion.rays_j)[0])
+    return int(np.sum(err <= motion.threshold_rad))
+
+
+def _residuals_px(R: np.ndarray, t: np.ndarray, rays1: np.ndarray, rays2: np.ndarray, scales: np.ndarray
+                  ) -> np.ndarray:
+    return signed_epipolar_angles(skew(t) @ R, rays1, rays2) / scales
+
+
+def _residuals_and_jacobian(R: np.ndarray, t: np.ndarray, q1: np.ndarray, q2: np.ndarray, s: np.ndarray
+                            ) -> tuple[np.ndarray, np.ndarray]:
+    """The residuals (N,) px and their Jacobian (N, 5) in (ω, a, b) of the module docstring (forward differences of step
+    _STEP)."""
+    e0 = _residuals_px(R, t, q1, q2, s)
+    basis = tangent_basis(t)
+    J = np.empty((len(q1), 5))
+    for k in range(3):
+        w = np.zeros(3)
+        w[k] = _STEP
+        J[:, k] = (_residuals_px(so3_exp(w) @ R, t, q1, q2, s) - e0) / _STEP
+    for k in range(2):
+        moved = t + _STEP * basis[k]
+        J[:, 3 + k] = (_residuals_px(R, moved / np.linalg.norm(moved), q1, q2, s) - e0) / _STEP
+    return e0, J
+
+
+def pair_motion(camera_i: Camera, camera_j: Camera, i: int, j: int, matches: np.ndarray, sigma_px: float,
+                inlier_sigmas: float, seed: int = 0) -> PairMotion | None:
+    """The motion cam_j_from_cam_i of the matches (M, 4) [xi, yi, xj, yj] under the fixed cameras, with its
+    standard deviations (module docstring); the RANSAC threshold is ``inlier_sigmas`` x ``sigma_px`` (px) at the
+    median pixel-to-angle scale. None when fewer than MIN_MOTION_INLIERS matches agree with one motion or the
+    motion is undetermined (a singular normal matrix)."""
+    m = np.asarray(matches, float).reshape(-1, 4)
+    if len(m) < MIN_MOTION_INLIERS:
+        return None
+    rays1, rays2 = camera_i.pixels_to_rays(m[:, :2]), camera_j.pixels_to_rays(m[:, 2:])
+    ok = np.all(np.isfinite(rays1), axis=1) & np.all(np.isfinite(rays2), axis=1)
+    m, rays1, rays2 = m[ok], rays1[ok], rays2[ok]
+    if len(m) < MIN_MOTION_INLIERS:
+        return None
+    scales = match_scales(camera_i, camera_j, m)
+    threshold = float(inlier_sigmas) * float(sigma_px) * float(np.median(scales))
+    found = ransac(EssentialOnRaysEstimator(rays1, rays2), len(m),
+                   RansacOptions(threshold=threshold, max_iterations=MOTION_RANSAC_ITERATIONS, seed=int(seed)))
+    if not found.found or found.n_inliers < MIN_MOTION_INLIERS:
+        return None
+    # the inliers against chance: image 1's rays paired at random with image 2's (an a-contrario count, as
+    # core.pipeline.two_view.judges.chance_of does for the hierarchy's models)
+    rng = np.random.default_rng(int(seed))
+    shuffled = np.concatenate([rays2[rng.permutation(len(m))] for _ in range(CHANCE_PERMUTATIONS)])
+    hits = np.sum(np.sqrt(angular_error_unit_rays(np.asarray(found.model)[None], np.tile(rays1, (CHANCE_PERMUTATIONS, 1)),
+                                                  shuffled)[0]) <= threshold)
+    chance = (float(hits) + 1.0) / (len(shuffled) + 1.0)
+    if log10_nfa(len(m), int(found.n_inliers), chance, EssentialOnRaysEstimator.sample_size,
+                 MOTION_RANSAC_ITERATIONS) >= math.log10(DOUBTFUL_NFA):
+        return None
+    q1, q2, s = rays1[found.inlier_mask], rays2[found.inlier_mask], scales[found.inlier_mask]
+    try:
+        R, t, _ = pose_from_essential(found.model, q1, q2)
+    except GeometryError:
+        return None
+    t = t / np.linalg.norm(t)
+    for _ in range(GAUSS_NEWTON_ITERATIONS):     # the linear solution is not the ML one its covariance is of
+        e0, J = _residuals_and_jacobian(R, t, q1, q2, s)
+        normal = J.T @ J
+        if not np.all(np.isfinite(normal)) or np.linalg.cond(normal) > 1e12:
+            return None
+        step = -np.linalg.solve(normal, J.T @ e0)
+        R_new = so3_exp(step[:3]) @ R
+        t_new = t + tangent_basis(t).T @ step[3:]
+        t_new /= np.linalg.norm(t_new)
+        if np.sum(_residuals_px(R_new, t_new, q1, q2, s) ** 2) > np.sum(e0 ** 2):
+            break
+        R, t = R_new, t_new
+    e0, J = _residuals_and_jacobian(R, t, q1, q2, s)
+    n = len(e0)
+    sigma2 = float(np.sum(e0 ** 2)) / max(n - 5, 1)
+    normal = J.T @ J
+    if not np.all(np.isfinite(normal)) or np.linalg.cond(normal) > 1e12:
+        return None
+    inv = np.linalg.inv(normal)
+    # the larger of the model's covariance and the robust (sandwich) one, whose "meat" is the inliers' own
+    # squared residuals: a few inliers of large residual and leverage widen it where they move the motion
+    sandwich = inv @ ((J * (e0 ** 2)[:, None]).T @ J) @ inv * (n / max(n - 5, 1))
+    rotation_var = max(sigma2 * np.trace(inv[:3, :3]), np.trace(sandwich[:3, :3]))
+    direction_var = max(sigma2 * np.trace(inv[3:, 3:]), np.trace(sandwich[3:, 3:]))
+    return PairMotion(int(i), int(j), R, t, int(n), math.degrees(math.sqrt(max(rotation_var, 0.0))),
+                      math.degrees(math.sqrt(max(direction_var, 0.0))), len(m), threshold, rays1, rays2)
+
+
+def _pair_motion_task(arguments: tuple) -> PairMotion | None:
+    """:func:`pair_motion` of one entry (camera_i, camera_j, i, j, matches, sigma_px, inlier_sigmas, seed) of the
+    executor's table (a task of :func:`pair_motions`)."""
+    return pair_motion(*arguments)
+
+
+def pair_motions(cameras: Sequence[Camera], matches: Mapping[tuple[int, int], np.ndarray], sigma_px: float,
+                 inlier_sigmas: float, seed: int = 0, executor: Executor | None = None,
+                 reporter: Reporter = NULL_REPORTER) -> list[PairMotion]:
+    """:func:`pair_motion` of every pair {(i, j): matches (M, 4)} under the cameras of its images (one per
+    image), those measured, in the order of the pairs; one task per pair on ``executor`` (None: in this process;
+    the result is the same on any executor, each task seeded alike)."""
+    keys = list(matches)
+    table = [(cameras[i], cameras[j], i, j, np.asarray(matches[(i, j)], float), float(sigma_px),
+              float(inlier_sigmas), int(seed)) for i, j in keys]
+    found = (SerialExecutor() if executor is None else executor).map(
+        _pair_motion_task, [(k,) for k in range(len(keys))], table, reporter, "pairs' own relative motions")
+    return [motion for motion in found if motion is not None]
+
+
+def motion_disagreements(poses: Sequence[Rigid3], motions: Sequence[PairMotion]) -> list[MotionDisagreement]:
+    """Each pair's own motion against the relative motion of the poses (cam_from_world, one per image): the
+    rotation angle between R_j R_iᵀ and the pair's R, the angle between the direction of t_j − R_j R_iᵀ t_i and
+    the pair's t (deg). A pair whose poses coincide in position (no direction) gets direction 0."""
+    out = []
+    for mo in motions:
+        pi, pj = poses[mo.i], poses[mo.j]
+        R_ij = pj.R @ pi.R.T
+        t_ij = pj.t - R_ij @ pi.t
+        norm = float(np.linalg.norm(t_ij))
+        direction = 0.0 if norm == 0.0 else math.degrees(math.acos(float(np.clip(t_ij @ mo.t / norm, -1.0, 1.0))))
+        out.append(MotionDisagreement(mo.i, mo.j, float(np.degrees(angle_between_rotations(R_ij, mo.R))), direction,
+                                      mo.rotation_std_deg, mo.direction_std_deg, mo.n_inliers,
+                                      support(mo, R_ij, t_ij)))
+    return out
+
+
+__all__ = ["CHANCE_PERMUTATIONS", "MIN_MOTION_INLIERS", "support", "MOTION_RANSAC_ITERATIONS", "MotionDisagreement", "PairMotion",
+           "motion_disagreements", "pair_motion", "pair_motions"]

@@ -1,0 +1,152 @@
+"""The final poses against the pairs' own relative motions: a consistent set of poses is left alone, a pose (or a
+group of poses) that the pairs' own motions contradict is named."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from core.cameras.base import Camera
+from core.cameras.registry import make_model
+from core.geometry.rotations import angle_between_rotations
+from core.geometry.transforms import Rigid3
+from core.pipeline.multi_view.pose_consistency import motion_disagreements, pair_motion, pair_motions
+from core.pipeline.verdict import DOUBTFUL, GOOD, poses_against_pairs
+from core.synthetic import box_room, sequence, sequence_pairs
+from core.synthetic.sequences import rotation_about
+from core.viewfield.precalibration import ViewField
+
+VF = ViewField((400.0, 300.0), (280.0, 280.0), 0.0)
+N = 6
+SIGMA_PX = 0.5
+#: the inlier threshold in noise standard deviations (the chi-square 99 % of 2 dof, as the pipeline's)
+INLIER_SIGMAS = math.sqrt(9.21)
+
+
+def lens() -> Camera:
+    return Camera(make_model("fisheye_linear"), [math.radians(95.0) / 280.0], VF)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    poses = sequence(N, "random", length=2.5, seed=3, start=(-1.0, 0.0, 0.0))
+    every = [(i, j) for i in range(N) for j in range(i + 1, N)]
+    _, pairs = sequence_pairs(lens(), poses, box_room(seed=4, n_surface=500, n_clutter=150), sigma=SIGMA_PX,
+                              outlier_fraction=0.3, pairs=every, max_inliers=200, seed=5)
+    matches = {(i, j): m for i, j, m, _, _ in pairs}
+    motions = pair_motions([lens()] * N, matches, SIGMA_PX, INLIER_SIGMAS, seed=0)
+    return poses, matches, motions
+
+
+def test_a_pairs_own_motion_lies_within_its_standard_deviations_of_the_truth(scene):
+    poses, matches, motions = scene
+    assert len(motions) == len(matches)      # every pair of the small room sees enough points
+    z_rot, z_dir = [], []
+    for mo in motions:
+        R_true = poses[mo.j].R @ poses[mo.i].R.T
+        t_true = poses[mo.j].t - R_true @ poses[mo.i].t
+        t_true /= np.linalg.norm(t_true)
+        z_rot.append(math.degrees(float(angle_between_rotations(R_true, mo.R))) / mo.rotation_std_deg)
+        z_dir.append(math.degrees(math.acos(np.clip(t_true @ mo.t, -1, 1))) / mo.direction_std_deg)
+        assert 0.0 < mo.rotation_std_deg < 0.5 and 0.0 < mo.direction_std_deg < 5.0
+    # an angle of 3 (rotation) or 2 (direction) Gaussian components in units of sqrt(tr C) is about 1 in RMS;
+    # a standard deviation several times too small (the linear solution's: 3-8 x) fails this
+    assert 0.5 < float(np.sqrt(np.mean(np.square(z_rot)))) < 2.0
+    assert 0.5 < float(np.sqrt(np.mean(np.square(z_dir)))) < 2.5
+
+
+def test_the_true_poses_agree_with_every_pair(scene):
+    poses, _, motions = scene
+    verdict = poses_against_pairs(motion_disagreements(poses, motions), N)
+    assert verdict.status == GOOD, verdict.reasons
+    assert verdict.reasons[0].startswith(f"of the {len(motions)} pairs measured on their own, {len(motions)} agree")
+
+
+def _turned(poses, images, angle_deg: float):
+    """``poses`` with the cameras of ``images`` turned together, as one rigid body, by ``angle_deg`` about the
+    vertical through their mean centre (what a reconstruction that chained one wrong relative pose gives: the
+    group's own relative motions stay right)."""
+    pivot = np.mean([poses[k].center for k in images], axis=0)
+    turn = rotation_about([0, 1.0, 0], math.radians(angle_deg))
+    out = list(poses)
+    for k in images:
+        c = pivot + turn @ (poses[k].center - pivot)
+        R = poses[k].R @ turn.T            # world_from_cam turned with the group
+        out[k] = Rigid3(R, -R @ c)
+    return out
+
+
+def test_a_group_of_poses_turned_against_the_others_is_named(scene):
+    poses, _, motions = scene
+    split = _turned(poses, [3, 4, 5], 47.0)
+    verdict = poses_against_pairs(motion_disagreements(split, motions), N)
+    assert verdict.status == DOUBTFUL
+    reason = verdict.reasons[0]
+    assert reason.startswith("the poses disagree with the pairs' own relative motions: images ")
+    # the two sides of the split, held by the 3 x 3 pairs across it
+    assert ("images 0, 1, 2 and images 3, 4, 5 are linked by 9 pairs that disagree with their final relative poses "
+            "and 0 that agree" in reason or "images 3, 4, 5 and images 0, 1, 2 are linked by 9" in reason)
+
+
+def test_one_pose_off_by_a_few_degrees_is_named_and_half_a_degree_is_not(scene):
+    poses, _, motions = scene
+    one = poses_against_pairs(motion_disagreements(_turned(poses, [2], 4.0), motions), N)
+    assert one.status == DOUBTFUL
+    assert "relative motions: images 2 and images 0, 1, 3, 4, 5 are linked by 5 pairs that disagree" in one.reasons[0]
+    small = poses_against_pairs(motion_disagreements(_turned(poses, [2], 0.5), motions), N)
+    assert small.status == GOOD
+
+
+def test_a_pair_without_a_motion_of_its_own_is_left_out():
+    rng = np.random.default_rng(0)
+    random = np.column_stack([rng.uniform(200, 600, (40, 2)), rng.uniform(200, 600, (40, 2))])
+    assert pair_motion(lens(), lens(), 0, 1, random[:10], SIGMA_PX, INLIER_SIGMAS) is None   # too few matches
+    assert pair_motion(lens(), lens(), 0, 1, random, SIGMA_PX, INLIER_SIGMAS) is None        # no motion agrees
+
+
+def test_the_split_makes_the_reconstruction_not_trustworthy_and_the_truth_does_not(scene):
+    """Through the trust check of omnisfm reconstruct (core.pipeline.multi_view.sequence_project): the poses'
+    reason becomes the one "not trustworthy" warning (a doubtful verdict, exit 3 with --strict)."""
+    from types import SimpleNamespace
+
+    from core.pipeline.multi_view.sequence import SequenceOptions
+    from core.pipeline.multi_view.sequence_project import _poses_reason, _trust
+    from core.pipeline.two_view.autocalibrate import TwoViewOptions
+
+    poses, matches, _ = scene
+    options = SequenceOptions(two_view=TwoViewOptions(sigma_px=SIGMA_PX))
+    # the pairs of image 0 and of image 5: 9 pairs, 5 of them across the split below (the test's time halved)
+    matches = {key: xy for key, xy in matches.items() if 0 in key or 5 in key}
+    for given, status in ((poses, GOOD), (_turned(poses, [3, 4, 5], 47.0), DOUBTFUL)):
+        result = SimpleNamespace(camera=lens(), cameras=(lens(),) * N, poses=tuple(given), n_images=N, steps=(),
+                                 pairs=(), structure="incremental")
+        verdict, warnings = _trust(result, None, False, _poses_reason(result, matches, options))
+        assert verdict.status == status
+        if status == DOUBTFUL:
+            assert warnings == [verdict.reasons[0]]
+            assert warnings[0].startswith("the calibration is not trustworthy: the poses disagree with the pairs' "
+                                          "own relative motions: images ")
+        else:
+            assert warnings == []
+
+
+def _pair(i, j, kind):
+    """A pair's comparison of one of the three kinds (rotation within its floor; far off and the final motion
+    keeping few of its matches; far off and both keeping them)."""
+    from core.pipeline.multi_view.pose_consistency import MotionDisagreement
+
+    angle, support = {"agrees": (0.5, 100), "disagrees": (30.0, 10), "fits both": (30.0, 98)}[kind]
+    return MotionDisagreement(i, j, angle, angle, 0.2, 0.5, 100, support)
+
+
+def test_one_agreeing_pair_across_a_split_does_not_hide_it_and_one_disagreeing_pair_is_not_a_split():
+    within = [_pair(0, 1, "agrees"), _pair(1, 2, "agrees"), _pair(3, 4, "agrees"), _pair(4, 5, "agrees")]
+    # a pair whose matches fit a wrong pose too (a wall filling both images) agrees across the split
+    across = [_pair(0, 3, "disagrees"), _pair(1, 4, "disagrees"), _pair(2, 5, "disagrees"), _pair(2, 3, "agrees")]
+    verdict = poses_against_pairs(within + across + [_pair(0, 5, "fits both")], N)
+    assert verdict.status == DOUBTFUL
+    assert "are linked by 3 pairs that disagree with their final relative poses and 1 that agree" in verdict.reasons[0]
+    alone = poses_against_pairs(within + [_pair(0, 3, "disagrees"), _pair(2, 5, "fits both")], N)
+    assert alone.status == GOOD and "disagreeing: (0, 3)" in alone.reasons[0]
