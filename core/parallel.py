@@ -126,9 +126,11 @@ class SerialExecutor(Executor):
 
 def _wait_all(futures: list, reporter: Reporter, label: str, cancel: Callable[[], None]) -> list:
     """Results of ``futures`` (concurrent.futures or Dask) in their order, polling cancellation; ``cancel`` drops
-    the unfinished ones when waiting stops early (a cancel, a failed task)."""
+    the unfinished ones when waiting stops early (a cancel, a failed task). Of several failed tasks, the first in
+    the table's order is raised, as the serial executor would (it is raised once every task before it is done)."""
     pending = set(range(len(futures)))
     out: list = [None] * len(futures)
+    failures: dict[int, BaseException] = {}
     total = len(futures)
     reporter.update(0.0, _describe(0, total, label))
     try:
@@ -139,8 +141,13 @@ def _wait_all(futures: list, reporter: Reporter, label: str, cancel: Callable[[]
                 _sleep_on(futures, pending)
                 continue
             for k in sorted(finished):
-                out[k] = futures[k].result()
+                try:
+                    out[k] = futures[k].result()
+                except Exception as exc:        # noqa: BLE001 - raised below, in the table's order
+                    failures[k] = exc
                 pending.discard(k)
+            if failures and not any(j < min(failures) for j in pending):
+                raise failures[min(failures)]
             reporter.update((total - len(pending)) / total, _describe(total - len(pending), total, label))
     except BaseException:
         cancel()

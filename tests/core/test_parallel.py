@@ -32,6 +32,11 @@ def _refuse(x):
     raise InputError(f"task refused {x}")
 
 
+def _refuse_late(x):
+    time.sleep(0.5 if x == 0 else 0.0)       # the first task fails last
+    raise InputError(f"task refused {x}")
+
+
 @pytest.fixture(scope="module")
 def processes():
     """Two local worker processes, started once for the module's tests."""
@@ -90,6 +95,13 @@ def test_a_cancel_stops_the_tasks_left_and_a_failure_is_raised(tmp_path, kind, p
     with pytest.raises(InputError, match="task refused 0"):
         ex.map(_refuse, [(0,), (1,)], [0, 1])
     assert len(list(tmp_path.glob("*.done"))) < n / 2
+
+
+def test_of_several_failures_the_first_task_s_is_raised_as_in_the_serial_run(processes):
+    """Task 1 fails at once, task 0 half a second later: the error a user sees is task 0's on every executor."""
+    for ex in (SerialExecutor(), processes):
+        with pytest.raises(InputError, match="task refused 0"):
+            ex.map(_refuse_late, [(0,), (1,)], [0, 1])
 
 
 def test_the_executor_options_are_checked():
