@@ -26,7 +26,7 @@ SIZE = (1000, 940)
 KEYS = {"camera", "theta_of_r", "poses", "points3d", "lines3d", "rms_reprojection_px", "steps", "warnings"}
 
 
-def run(*args, timeout=300):
+def run(*args, timeout=900):    # a guard against a hang, with room for a machine loaded 8 times over
     return run_omnisfm(*args, timeout=timeout)
 
 
