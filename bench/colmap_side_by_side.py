@@ -194,15 +194,15 @@ def run_ours(numbers, work: Path, extra: str, reference: np.ndarray, pixels: np.
     return result_row(label, numbers, out, reference, pixels, seconds, "", cpu)
 
 
-#: the stages whose CPU seconds ``--stage-cpu`` reports: (name, module, function); a function called inside
-#: another one listed (the intermediate adjustments call the global one) is subtracted from it
+#: the stages whose CPU seconds ``--stage-cpu`` reports: (name, module, function); the global adjustments of the
+#: incremental structure are one function, its last call the final adjustment and the others the intermediate ones
 STAGES = (("view fields", "core.viewfield.joint", "lens_view_fields"),
           ("features", "core.pipeline.multi_view.sequence_project", "detect_all"),
           ("matching", "core.pipeline.multi_view.sequence_project", "match_all_pairs"),
           ("initial pair", "core.pipeline.multi_view.incremental", "_two_view_with_retries"),
           ("verification", "core.pipeline.multi_view.incremental", "_pair_inliers"),
-          ("intermediate BAs", "core.pipeline.multi_view.incremental", "_adjust"),
-          ("final BA", "core.pipeline.multi_view.incremental", "global_bundle"))
+          ("intermediate BAs", "core.pipeline.multi_view.incremental", "global_bundle"),
+          ("pose check", "core.pipeline.multi_view.pose_consistency", "pair_motions"))
 
 
 def run_ours_stages(numbers, work: Path, extra: str, reference: np.ndarray, pixels: np.ndarray, seed: int) -> Row:
@@ -216,6 +216,7 @@ def run_ours_stages(numbers, work: Path, extra: str, reference: np.ndarray, pixe
     copy_images(numbers, folder)
     out = work / "RESULT.json"
     spent: dict[str, float] = {name: 0.0 for name, _, _ in STAGES}
+    spent["final BA"] = 0.0
     saved = []
 
     def timed(name, fn):
@@ -225,6 +226,8 @@ def run_ours_stages(numbers, work: Path, extra: str, reference: np.ndarray, pixe
                 return fn(*args, **kwargs)
             finally:
                 spent[name] += time.process_time() - t
+                if name == "intermediate BAs":   # the last call is the final one
+                    spent["final BA"] = time.process_time() - t
         return wrapper
 
     for name, module_name, attribute in STAGES:
@@ -238,7 +241,7 @@ def run_ours_stages(numbers, work: Path, extra: str, reference: np.ndarray, pixe
         for module, attribute, fn in saved:
             setattr(module, attribute, fn)
     seconds, cpu = time.perf_counter() - t0, time.process_time() - cpu0
-    spent["final BA"] -= spent["intermediate BAs"]
+    spent["intermediate BAs"] -= spent["final BA"]
     spent["rest"] = cpu - sum(spent.values())
     label = "omnisfm reconstruct" + (f" {extra}" if extra else "") + " --jobs 1, in this process"
     if code != 0 or not out.exists():
