@@ -510,7 +510,7 @@ class EditingFeatures:
             self.viewfield_editor.message.setText("; ".join(words))
 
         self.window.jobs.start(edits.detect_lens_in_files, [project.image_path(k) for k in images], names,
-                               name="Detect view field", on_result=apply)
+                               cache_folder=project.folder, name="Detect view field", on_result=apply)
 
     def _detect_rig_view_fields(self, row: int) -> None:
         """Detect automatically on a rig's frame file: every lens's view field in its region, one undoable edit."""

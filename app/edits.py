@@ -495,11 +495,14 @@ def images_of_lens(project: Project, image: int) -> list[int]:
     return [k for k, im in enumerate(project.images) if tuple(im.size) == size]
 
 
-def detect_lens_in_files(paths, names, *, reporter):
+def detect_lens_in_files(paths, names, *, reporter, cache_folder=None):
     """The view field of one lens over its image files (N >= 2, one size), as ``omnisfm reconstruct`` detects it:
     :func:`core.viewfield.joint.lens_view_fields` (the images' own fits where they agree with the joint one, else
     the joint one, else the image centre and the half diagonal), with a mirror's inner boundary found over them
-    (:func:`core.viewfield.inner.with_inner_boundary`). Returns (LensViewFields, view fields (N,) to use)."""
+    (:func:`core.viewfield.inner.with_inner_boundary`); the images' own detections from the cache of the project
+    folder ``cache_folder`` where it holds them (:mod:`core.io.image_cache`; None: no cache). Returns
+    (LensViewFields, view fields (N,) to use)."""
+    from core.io.image_cache import ImageCache
     from core.viewfield.inner import with_inner_boundary
     from core.viewfield.joint import lens_view_fields
 
@@ -508,7 +511,8 @@ def detect_lens_in_files(paths, names, *, reporter):
         reporter.check_cancelled()
         reporter.update(0.1 * k / len(paths), f"view field: reading image {k + 1} of {len(paths)}")
         images.append(_read_image(path))
-    lens = lens_view_fields(images, names, reporter=SubReporter(reporter, 0.1, 0.9))
+    cache = None if cache_folder is None else ImageCache(cache_folder)
+    lens = lens_view_fields(images, names, reporter=SubReporter(reporter, 0.1, 0.9), cache=cache)
     reporter.update(0.9, "view field: the inner boundary of a mirror")
     return lens, tuple(with_inner_boundary(list(lens.view_fields), images))
 

@@ -10,7 +10,9 @@ input (one ``error:`` line naming the file or value), 3 estimation failed or its
 with ``--strict``, e.g. "the calibration is not trustworthy": the view fields, the centre or the pairs' own
 calibrations disagree with the result; not saved into the project, RESULT.json still written with the verdict),
 130 interrupted. Progress lines go to stderr unless ``--quiet``, and a last "view graph:" line says which pairs
-were matched and why (:mod:`core.pipeline.multi_view.pair_selection`). The feature detection and the pair matching
+were matched and why (:mod:`core.pipeline.multi_view.pair_selection`). Each image's own view-field detection and
+its features are kept in the project's cache (:mod:`core.io.image_cache`, unless ``--no-cache``), which a later run
+on the same images and options reads instead of detecting again. The feature detection and the pair matching
 run on ``--jobs N`` local processes (default one per core) or, with ``--scheduler ADDRESS``, on a Dask cluster
 (:mod:`core.parallel`).
 
@@ -79,6 +81,10 @@ def register(subparsers) -> None:
                                                                 "all in this process)")
     parallel.add_argument("--scheduler", metavar="ADDRESS", help="a Dask distributed scheduler (tcp://host:8786), "
                           "whose workers run them (the 'cluster' extra); the bundle adjustments stay here")
+    p.add_argument("--no-cache", action="store_true",
+                   help="neither read nor write the project's cache of each image's view-field detection and "
+                        "features (PROJECT_DIR/cache/, keyed by the image's pixels and the options; by default a "
+                        "second run on the same images takes them from there)")
     p.add_argument("--out", type=Path, metavar="RESULT.json", help="write the result here")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     from app.commands.rig_reconstruct import add_rig_options
@@ -281,9 +287,12 @@ def run(args: argparse.Namespace) -> int:
         project = _project_or_images(args.project, reporter)
         if args.fov_deg is not None:
             project = replace(project, fov_deg=float(args.fov_deg))
+        from core.io.image_cache import ImageCache
+
+        cache = None if args.no_cache else ImageCache(project.folder)
         try:
             with make_executor(args.jobs, args.scheduler) as executor:
-                result, updated = reconstruct_project(project, options, reporter, executor)
+                result, updated = reconstruct_project(project, options, reporter, executor, cache=cache)
         except EstimationError as exc:
             raise image_without_view_field(exc, [project.image_path(k) for k, im in enumerate(project.images)
                                                  if im.view_field is None]) from None

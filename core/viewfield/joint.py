@@ -265,7 +265,8 @@ def detect_view_field_jointly(images, options: DetectOptions = DetectOptions(), 
     """The view field of one lens from its images (each (H, W) or (H, W, 3) BGR, one size).
 
     The ellipse is detected on the brightness envelope (:func:`lens_envelopes`) with ``options``; each image's
-    own detection (``detections``: DetectionResult or None per image, else detected here) is compared with it
+    own detection (``detections``: per image a DetectionResult, None or the message of a failed detection (str),
+    e.g. from a project's cache, :mod:`core.io.image_cache`; else detected here) is compared with it
     (:class:`ImageAgreement`). Warnings: one naming the images whose own fit disagrees beyond
     DISAGREEMENT_SIGMAS (those fits are not used), and one saying that the calibration rests on an uncertain
     view field when the joint detection is doubtful (confidence < LOW_CONFIDENCE: no boundary in view) or when
@@ -286,6 +287,8 @@ def detect_view_field_jointly(images, options: DetectOptions = DetectOptions(), 
     for k, img in enumerate(images):
         reporter.check_cancelled()
         det, message = None if detections is None else detections[k], ""
+        if isinstance(det, str):
+            det, message = None, det
         if detections is None:
             try:
                 det = detect_view_field(img, options, SubReporter(reporter, 0.3 + 0.5 * k / n, 0.3 + 0.5 * (k + 1) / n))
@@ -457,15 +460,45 @@ def view_fields_to_use(joint: JointDetection) -> LensViewFields:
                           False, joint)
 
 
+def own_detections(images, options: DetectOptions = DetectOptions(), cache=None, digests=None,
+                   reporter=NULL_REPORTER) -> list:
+    """Each image's own :func:`core.viewfield.detect.detect_view_field` with ``options``: a DetectionResult, or the
+    message (str) of a detection that failed. With ``cache`` (:class:`core.io.image_cache.ImageCache`; ``digests``:
+    the images' :func:`core.io.image_cache.image_digest`, computed here when None) a detection it holds for the same
+    pixels and options is taken from it, and the others are stored in it."""
+    if cache is not None and digests is None:
+        from core.io.image_cache import image_digest
+
+        digests = [image_digest(im) for im in images]
+    out = []
+    for k, image in enumerate(images):
+        reporter.check_cancelled()
+        found = None if cache is None else cache.detection(digests[k], options)
+        if found is None:
+            try:
+                found = detect_view_field(image, options, SubReporter(reporter, k / len(images),
+                                                                      (k + 1) / len(images)))
+            except EstimationError as exc:
+                found = str(exc)
+            if cache is not None:
+                cache.put_detection(digests[k], options, found)
+        out.append(found)
+    return out
+
+
 def lens_view_fields(images, names=None, options: DetectOptions = DetectOptions(),
-                     reporter=NULL_REPORTER) -> LensViewFields:
-    """The view fields of N >= 2 images (H, W[, 3], one size) of one lens: :func:`detect_view_field_jointly`, then
+                     reporter=NULL_REPORTER, cache=None, digests=None) -> LensViewFields:
+    """The view fields of N >= 2 images (H, W[, 3], one size) of one lens: :func:`detect_view_field_jointly` (the
+    images' own detections from ``cache`` where it holds them, :func:`own_detections`), then
     :func:`view_fields_to_use`; when the joint detection is refused (no boundary darker outside than inside in the
     images, EstimationError) the images have no boundary in view (NO_BOUNDARY, the message says why). Raises
     InputError for unusable images or images of different sizes."""
     images = list(images)
     try:
-        joint = detect_view_field_jointly(images, options, names=names, reporter=reporter)
+        detections = None if cache is None else own_detections(images, options, cache, digests,
+                                                               SubReporter(reporter, 0.0, 0.5))
+        joint = detect_view_field_jointly(images, options, names=names, detections=detections,
+                                          reporter=reporter if cache is None else SubReporter(reporter, 0.5, 1.0))
     except EstimationError as exc:
         h, w = np.asarray(images[0]).shape[:2]
         vf = nominal_view_field(w, h)

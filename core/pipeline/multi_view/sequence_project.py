@@ -36,7 +36,7 @@ import time
 from dataclasses import replace
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 
@@ -52,6 +52,10 @@ from core.pipeline.verdict import (GOOD, Verdict, combine, family_against_start,
 from core.pipeline.multi_view.sequence import SequenceOptions, SequenceResult, reconstruct_sequence
 from core.viewfield.precalibration import ViewField
 
+if TYPE_CHECKING:
+    from core.io.image_cache import ImageCache
+    from core.viewfield.joint import LensViewFields
+
 #: fewest tentative matches of an automatically matched pair
 MIN_PAIR_MATCHES = 16
 
@@ -62,16 +66,18 @@ def _read(path: Path):
     return read_image(path)
 
 
-def _view_fields(project: Project, images, reporter: Reporter
+def _view_fields(project: Project, images, reporter: Reporter, cache: "ImageCache | None" = None, digests=None
                  ) -> tuple[list[ViewField], list[str], "LensViewFields | None"]:
     """Each image's view field: the project's where set, else detected (and the lens's view fields of all images,
     :func:`core.viewfield.joint.lens_view_fields`, None for one image or images of several sizes, which the
     trust check compares the result with). Detected ones follow :func:`core.viewfield.joint.view_fields_to_use`:
     the mean of the per-image fits where they agree with the joint view field, else the joint one, else (no
     boundary in view) the image centre and the half diagonal. Also the warnings about the detection: per image
-    (:func:`core.viewfield.detect.low_confidence_warning`) with the per-image mean, else the joint detection's."""
-    from core.viewfield.detect import detect_view_field, low_confidence_warning
-    from core.viewfield.joint import PER_IMAGE_MERGE, lens_view_fields
+    (:func:`core.viewfield.detect.low_confidence_warning`) with the per-image mean, else the joint detection's. The
+    images' own detections come from ``cache`` where it holds them (:func:`core.viewfield.joint.own_detections`;
+    ``digests``: the images' :func:`core.io.image_cache.image_digest`)."""
+    from core.viewfield.detect import low_confidence_warning
+    from core.viewfield.joint import PER_IMAGE_MERGE, lens_view_fields, own_detections
     from core.viewfield.precalibration import shared_view_fields
 
     vfs = [info.view_field for info in project.images]
@@ -80,12 +86,14 @@ def _view_fields(project: Project, images, reporter: Reporter
     lens = None
     if len(images) >= 2 and len({np.asarray(im).shape[:2] for im in images}) == 1:
         reporter.update(0.0, f"detecting the view field of the {len(images)} images together")
-        lens = lens_view_fields(images, names)
+        lens = lens_view_fields(images, names, cache=cache, digests=digests)
     warnings = []
     if lens is None:
         for k in detected:
             reporter.update(0.0, f"detecting the view field of {project.images[k].path}")
-            found = detect_view_field(images[k])
+            found = own_detections([images[k]], cache=cache, digests=None if digests is None else [digests[k]])[0]
+            if isinstance(found, str):
+                raise EstimationError(found)
             vfs[k] = found.view_field
             doubt = low_confidence_warning(found, project.images[k].path)
             if doubt is not None:
@@ -321,12 +329,30 @@ def _match_one(features1, features2) -> np.ndarray:
     return np.asarray(match_features(features1, features2, STRONG_FEATURES).xy, float).reshape(-1, 4)
 
 
-def detect_all(images, vfs, reporter: Reporter = NULL_REPORTER, executor: Executor | None = None) -> list:
+def detect_all(images, vfs, reporter: Reporter = NULL_REPORTER, executor: Executor | None = None,
+               cache: "ImageCache | None" = None, digests=None) -> list:
     """The features of each image (STRONG_FEATURES, inside its view field), one task per image on ``executor``
-    (None: :func:`core.parallel.default_executor`); progress per image detected, cancellable."""
+    (None: :func:`core.parallel.default_executor`); progress per image detected, cancellable. With ``cache``
+    (:class:`core.io.image_cache.ImageCache`; ``digests``: the images' :func:`core.io.image_cache.image_digest`)
+    the features it holds for an image, its view field and the options are taken from it, and only the others
+    detected (and stored)."""
+    from core.features.guided import STRONG_FEATURES
+
     executor = default_executor() if executor is None else executor
-    return executor.map(_detect_one, [(k,) for k in range(len(images))], list(zip(images, vfs)), reporter,
-                        f"features of {len(images)} images detected")
+    n = len(images)
+    feats = [None] * n if cache is None else [cache.features(digests[k], vfs[k], STRONG_FEATURES) for k in range(n)]
+    todo = [k for k in range(n) if feats[k] is None]
+    if todo:
+        found = executor.map(_detect_one, [(t,) for t in range(len(todo))], [(images[k], vfs[k]) for k in todo],
+                             reporter, f"features of {len(todo)} images detected"
+                             + (f" ({n - len(todo)} more from the project's cache)" if len(todo) < n else ""))
+        for k, f in zip(todo, found):
+            feats[k] = f
+            if cache is not None:
+                cache.put_features(digests[k], vfs[k], STRONG_FEATURES, f)
+    else:
+        reporter.update(1.0, f"features of {n} images from the project's cache")
+    return feats
 
 
 def pairs_to_match(n: int, features=None, options: PairSelectionOptions = PairSelectionOptions()) -> PairSelection:
@@ -469,8 +495,8 @@ def _project_ids(project_tracks: Tracks, tracks: Tracks, decimals: int = 2) -> n
 
 def reconstruct_project(project: Project, options: SequenceOptions | None = None,
                         reporter: Reporter = NULL_REPORTER, executor: Executor | None = None,
-                        pair_options: PairSelectionOptions = PairSelectionOptions()
-                        ) -> tuple[SequenceResult, Project]:
+                        pair_options: PairSelectionOptions = PairSelectionOptions(),
+                        cache: "ImageCache | None" = None) -> tuple[SequenceResult, Project]:
     """Reconstruct the project's images (at least 2): of images matched here, by ``options.structure`` (the default
     "incremental": :func:`core.pipeline.multi_view.incremental.reconstruct_incremental`, falling back to the
     pairwise one with a warning), else pairwise autocalibration, parameter averaging, chaining and a global bundle
@@ -483,7 +509,10 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
     project gets the calibration, the reconstruction (poses (n, 3, 4), points) and the log. Feature detection
     and pair matching run as tasks on ``executor`` (None: :func:`core.parallel.default_executor`); the pairs
     matched are those of :func:`pairs_to_match` with ``pair_options``, recorded in the step
-    :data:`core.pipeline.multi_view.view_graph.VIEW_GRAPH_STEP` with the pairs the sequence chained.
+    :data:`core.pipeline.multi_view.view_graph.VIEW_GRAPH_STEP` with the pairs the sequence chained. With ``cache``
+    (:class:`core.io.image_cache.ImageCache`, e.g. of the project's folder) the images' own view-field detections and
+    features are taken from it where it holds them for the same pixels and options, and stored there otherwise; what
+    went wrong with it (a damaged entry, a folder that cannot be written) is in the result's warnings.
     """
     n = len(project.images)
     if n < 2:
@@ -492,8 +521,13 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
     if options.camera == "auto" and project.camera_type in ("fisheye", "paracatadioptric", "hyperbolic"):
         options = replace(options, camera=project.camera_type)
     images = [_read(project.image_path(k)) for k in range(n)]
+    digests = None
+    if cache is not None:
+        from core.io.image_cache import image_digest
+
+        digests = [image_digest(im) for im in images]
     given = all(info.view_field is not None for info in project.images)
-    vfs, notes, lens = _view_fields(project, images, reporter)
+    vfs, notes, lens = _view_fields(project, images, reporter, cache, digests)
     guessed = lens is not None and lens.refine_centre and not given
     if guessed:    # no boundary in view: the image centre is a guess the views must correct
         options = replace(options, refine_centre=True,
@@ -515,7 +549,7 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
     if own_tracks:
         pairs = _pairs_from_tracks(project.points, n)
     else:
-        features = detect_all(images, vfs, SubReporter(reporter, 0.0, 0.05), executor)
+        features = detect_all(images, vfs, SubReporter(reporter, 0.0, 0.05), executor, cache, digests)
         selection = pairs_to_match(n, features, pair_options)
         reporter.update(0.05, selection.summary())
         matches = match_all_pairs(images, vfs, n, SubReporter(reporter, 0.05, 0.2), features=features,
@@ -572,7 +606,8 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
 
         chained = None if pairs is None else [(order[a], order[b]) for a, b, _ in pairs]
         view_field_step += (view_graph_step(selection, result.camera.model.name, chained),)
-    result = replace(result, warnings=tuple(notes) + result.warnings + tuple(doubts),
+    cache_notes = () if cache is None else tuple(cache.warnings)
+    result = replace(result, warnings=cache_notes + tuple(notes) + result.warnings + tuple(doubts),
                      steps=view_field_step + poses_step + result.steps, verdict=combine(result.verdict, trust))
     colours = _colours(images, result.tracks, result.point_track_ids)
     if own_tracks:

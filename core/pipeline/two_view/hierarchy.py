@@ -776,10 +776,13 @@ def sequence_options(camera: str, options: TwoViewOptions):
 def _multi_view(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter) -> TwoViewContext:
     """All images (as ``omnisfm reconstruct``): the consecutive pairs autocalibrated, their parameters averaged,
     the poses chained, one global bundle adjustment and the densification
-    (:func:`core.pipeline.multi_view.sequence_project.reconstruct_project`)."""
+    (:func:`core.pipeline.multi_view.sequence_project.reconstruct_project`), with the project folder's cache of each
+    image's view-field detection and features (:mod:`core.io.image_cache`) when the project has a folder."""
+    from core.io.image_cache import ImageCache
     from core.pipeline.multi_view.sequence_project import reconstruct_project
 
-    result, updated = reconstruct_project(ctx.project, sequence_options(ctx.camera, options), reporter)
+    cache = None if ctx.project.folder is None else ImageCache(ctx.project.folder)
+    result, updated = reconstruct_project(ctx.project, sequence_options(ctx.camera, options), reporter, cache=cache)
     return ctx.evolve(sequence=(result, updated))
 
 
