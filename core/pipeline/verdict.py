@@ -25,7 +25,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import binom
+from scipy.special import bdtrc, gammaln
 
 from core.errors import InputError
 
@@ -87,12 +87,31 @@ MAX_NFA = 1.0
 DOUBTFUL_NFA = 1e-6
 
 
+def _binomial_sf(k: int, n: int, p: float) -> float:
+    """P[X > k] for X ~ Binomial(n, p) (scipy.special.bdtrc, as scipy.stats.binom.sf, without loading
+    scipy.stats: 0.6 CPU s of every command's start)."""
+    return 1.0 if k < 0 else float(bdtrc(k, n, p))
+
+
+def _binomial_log_pmf(k: int, n: int, p: float) -> float:
+    """log P[X = k] for X ~ Binomial(n, p), 0 <= k <= n (as scipy.stats.binom.logpmf)."""
+    if p <= 0.0 or p >= 1.0:
+        return 0.0 if k == (0 if p <= 0.0 else n) else -math.inf
+    return float(gammaln(n + 1) - gammaln(k + 1) - gammaln(n - k + 1) + k * math.log(p) + (n - k) * math.log1p(-p))
+
+
 def log10_nfa(n_matches: int, n_inliers: int, chance: float, sample_size: int, n_tests: int) -> float:
     """log10 of the NFA of :func:`inliers_against_chance`, finite also where the NFA underflows (the tail's
     first term bounds it there), so that the significance of two results can be compared."""
     extra, rest = int(n_inliers) - int(sample_size), max(int(n_matches) - int(sample_size), 0)
     # P[X >= extra] >= P[X = extra], whose logarithm stays finite where the tail's underflows (the two agree there)
-    tail = 0.0 if extra <= 0 else max(float(binom.logsf(extra - 1, rest, chance)), float(binom.logpmf(extra, rest, chance)))
+    if extra <= 0:
+        tail = 0.0
+    elif extra > rest:      # more inliers than matches beyond the sample: impossible by chance
+        tail = -math.inf
+    else:
+        sf = _binomial_sf(extra - 1, rest, chance)
+        tail = max(math.log(sf) if sf > 0 else -math.inf, _binomial_log_pmf(extra, rest, chance))
     return math.log10(max(int(n_tests), 1)) + tail / math.log(10.0)
 
 
@@ -288,7 +307,7 @@ def family_against_start(start_inliers, family_inliers, pair_names) -> Verdict:
         raise VerdictError(f"family_against_start needs K start counts, K family counts and K names, got "
                            f"{start.shape}, {fam.shape}, {len(pair_names)}")
     lost, gained = int(np.sum(fam < start)), int(np.sum(fam > start))
-    p = float(binom.sf(lost - 1, lost + gained, 0.5)) if lost else 1.0
+    p = _binomial_sf(lost - 1, lost + gained, 0.5) if lost else 1.0
     words = (f"in {lost} of {len(start)} pairs the family's fit keeps fewer inliers than the one-parameter start "
              f"(eq. 16) it began from, in {gained} more ({int(fam.sum())} against {int(start.sum())} in all)")
     if lost and p < FAMILY_SIGN_P:
