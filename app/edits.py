@@ -513,6 +513,8 @@ def detect_lens_in_files(paths, names, *, reporter, cache_folder=None):
         images.append(_read_image(path))
     cache = None if cache_folder is None else ImageCache(cache_folder)
     lens = lens_view_fields(images, names, reporter=SubReporter(reporter, 0.1, 0.9), cache=cache)
+    if cache is not None and cache.warnings:      # a damaged entry, an unwritable folder: said with the result
+        lens = replace(lens, message="; ".join([lens.message, *cache.warnings]))
     reporter.update(0.9, "view field: the inner boundary of a mirror")
     return lens, tuple(with_inner_boundary(list(lens.view_fields), images))
 

@@ -307,6 +307,32 @@ def test_a_folder_of_real_images_is_reconstructed_incrementally_by_default(tmp_p
 
 
 @pytest.mark.slow
+def test_the_real_folder_keeps_each_image_s_view_field_and_features_for_the_next_run(real_folder):
+    """``omnisfm reconstruct`` leaves the project's cache (core/io/image_cache.py): for each of the four images its
+    own view-field detection, near the view field the project holds (the images' fits agree within a few px), and
+    its features inside that view field, which a run on the same pixels and options reads instead of detecting."""
+    from core.features.guided import STRONG_FEATURES
+    from core.io.image_cache import CACHE_DIR, ImageCache, image_digest
+    from core.io.images import read_image
+    from core.viewfield.detect import DetectOptions
+
+    folder, _, _ = real_folder
+    project = load_project(folder)
+    assert len(list((folder / CACHE_DIR).glob("viewfield-*.npz"))) == len(REAL_IMAGES)
+    assert len(list((folder / CACHE_DIR).glob("features-*.npz"))) == len(REAL_IMAGES)
+    cache = ImageCache(folder)
+    for k, info in enumerate(project.images):
+        digest = image_digest(read_image(project.image_path(k)))
+        own = cache.detection(digest, DetectOptions())
+        assert np.hypot(*np.subtract(own.view_field.center, info.view_field.center)) < 5.0
+        assert abs(own.view_field.r_max - info.view_field.r_max) < 5.0
+        features = cache.features(digest, info.view_field, STRONG_FEATURES)
+        assert features is not None and len(features.xy) > 500
+        assert np.all(info.view_field.contains(features.xy))
+    assert (cache.hits, cache.warnings) == (2 * len(REAL_IMAGES), [])
+
+
+@pytest.mark.slow
 def test_every_pair_of_the_real_reconstruction_is_matched_through_its_poses(shared_data, real_folder):
     """Guided by the reconstruction's poses (core.pipeline.multi_view.posed_matching), each of the six pairs of the four
     real images gets issue 6's counts under OCamCalib's calibration (>= 300 matches, >= 50 % inliers of the E
