@@ -284,11 +284,24 @@ def _trust(result: SequenceResult, lens, given: bool, poses: Verdict | None = No
     return verdict, ([verdict.reasons[0]] if reasons else [])
 
 
-def _unlinked(tracks: Tracks, n: int) -> list[tuple[int, int]]:
-    """The consecutive images (k, k + 1) that share fewer than MIN_PAIR_MATCHES of the tracks (the chain a
-    reconstruction from the project's own tracks needs), e.g. a project whose walkthrough matched only its
-    first two images."""
-    return [(k, k + 1) for k in range(n - 1) if len(tracks.pair(k, k + 1)[0]) < MIN_PAIR_MATCHES]
+def _unlinked(tracks: Tracks, n: int, structure: str) -> list[tuple[int, int]]:
+    """Where the project's own tracks do not link its images, e.g. a project whose walkthrough matched only its
+    first two images: for the pairwise structure, the consecutive images (k, k + 1) that share fewer than
+    MIN_PAIR_MATCHES tracks (the chain it needs); for the incremental one, which starts from any pair, one pair
+    (a, b) across the cut when the pairs sharing MIN_PAIR_MATCHES tracks do not connect every image."""
+    if structure != "incremental":
+        return [(k, k + 1) for k in range(n - 1) if len(tracks.pair(k, k + 1)[0]) < MIN_PAIR_MATCHES]
+    linked = _pair_matches(None, tracks, n)
+    reached, frontier = {0}, [0]
+    while frontier:
+        k = frontier.pop()
+        for i, j in linked:
+            for a, b in ((i, j), (j, i)):
+                if a == k and b not in reached:
+                    reached.add(b)
+                    frontier.append(b)
+    left = [k for k in range(n) if k not in reached]
+    return [(max(k for k in reached if k < left[0]), left[0])] if left else []
 
 
 def _beside(tracks: Tracks, inlier: np.ndarray, other: Tracks, other_inlier: np.ndarray | None
@@ -533,7 +546,7 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
         options = replace(options, refine_centre=True,
                           centre_prior_px=options.centre_prior_px or GUESSED_CENTRE_STD_FRACTION * vfs[0].r_max)
     order = list(range(n))
-    unlinked = _unlinked(project.points, n) if len(project.points) > 0 else []
+    unlinked = _unlinked(project.points, n, options.structure) if len(project.points) > 0 else []
     own_tracks = len(project.points) > 0 and not unlinked
     set_aside = project.points if unlinked else None
     if set_aside is not None:
@@ -542,30 +555,33 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
                      f"matched here instead; they are kept in the project beside the new tracks")
     features = selection = pairs = matches = None
     size = project.images[0].size
-    incremental = options.structure == "incremental" and not own_tracks
-    densified = options.densify and not incremental
+    incremental = options.structure == "incremental"
+    # the incremental structure does not densify, but the project's own tracks are all judged by a last adjustment
+    densified = options.densify and (own_tracks or not incremental)
     structure_reporter = SubReporter(reporter, 0.2 if not own_tracks else 0.0, 0.8 if densified else 1.0)
     result = None
-    if own_tracks:
+    if own_tracks and not incremental:
         pairs = _pairs_from_tracks(project.points, n)
+    elif own_tracks:        # the pairs' matches are the tracks' (nothing is detected or matched again)
+        matches = _pair_matches(None, project.points, n)
     else:
         features = detect_all(images, vfs, SubReporter(reporter, 0.0, 0.05), executor, cache, digests)
         selection = pairs_to_match(n, features, pair_options)
         reporter.update(0.05, selection.summary())
         matches = match_all_pairs(images, vfs, n, SubReporter(reporter, 0.05, 0.2), features=features,
                                   selection=selection, executor=executor)
-        if incremental:
-            from core.pipeline.multi_view.incremental import reconstruct_incremental
+    if matches is not None and incremental:
+        from core.pipeline.multi_view.incremental import reconstruct_incremental
 
-            try:
-                result = reconstruct_incremental(matches, n, vfs, size, project.fov_deg, options, structure_reporter,
-                                                 default_executor() if executor is None else executor)
-            except EstimationError as exc:     # e.g. an image it cannot register, or no pair that calibrates
-                notes.append(f"the incremental reconstruction stopped ({exc}): the pairwise one was run instead")
-                densified = options.densify
-        if result is None:
-            order, pairs, order_notes = _match_pairs(matches, vfs, n)
-            notes += order_notes
+        try:
+            result = reconstruct_incremental(matches, n, vfs, size, project.fov_deg, options, structure_reporter,
+                                             default_executor() if executor is None else executor)
+        except EstimationError as exc:     # e.g. an image it cannot register, or no pair that calibrates
+            notes.append(f"the incremental reconstruction stopped ({exc}): the pairwise one was run instead")
+            densified = options.densify
+    if matches is not None and result is None:
+        order, pairs, order_notes = _match_pairs(matches, vfs, n)
+        notes += order_notes
     if result is None:
         try:
             result = reconstruct_sequence(pairs, n, [vfs[k] for k in order], size, project.fov_deg, options,
