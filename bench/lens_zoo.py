@@ -28,7 +28,8 @@ where the not-trustworthy warning must fire. ``fisheye2:`` alone names all 15 fi
 the final view-field centre error (px), theta(r) error against the truth (the rendering camera; OCamCalib's
 calibration for fisheye2) over a grid of pixels within 0.95 r_max (fisheye2: within the board's 250 px) as
 median / max (deg), the same over the grid's pixels inside the frame, the lens model (the ladder rung of the
-many-view choice and its message), where the view field came from (the step "view field (all images)"), whether
+many-view choice and its message), the relative rotations and translation directions of every pair
+against the truth (zoo), where the view field came from (the step "view field (all images)"), whether
 the result says "the calibration is not trustworthy" (and its verdict) and the seconds.
 
 Rendered images are cached in bench/out/lens_zoo/ (git-ignored), per cube-map face size
@@ -180,6 +181,22 @@ def relative_rotation_errors_deg(poses, true_poses) -> np.ndarray:
                        for i in range(V) for j in range(i + 1, V)])
 
 
+def relative_direction_errors_deg(poses, true_poses) -> np.ndarray:
+    """The angles (deg) between the translation directions of every pair's relative motion, t_j - R_j R_i^T t_i
+    (cam_from_world, i < j), of ``poses`` (V Rigid3) and of ``true_poses`` (V Rigid3): what the relative rotations
+    do not show, a camera put in the wrong place (the circle inside at 480 px: rotations 3.1 deg off at most,
+    the directions of pairs (2, 3) and (4, 5) over 120 deg)."""
+    def directions(ps):
+        out = []
+        for i in range(len(ps)):
+            for j in range(i + 1, len(ps)):
+                t = ps[j].t - (ps[j].R @ ps[i].R.T) @ ps[i].t
+                out.append(t / max(float(np.linalg.norm(t)), 1e-300))
+        return np.array(out)
+
+    return np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", directions(poses), directions(true_poses)), -1.0, 1.0)))
+
+
 def reconstruct_row(name: str, images, variant: str, truth_theta, centre, reach_px: float, family: str,
                     fov_deg: float | None, true_poses=None) -> str:
     """One row of the reconstruction table: ``images`` written to a new project whose view fields follow
@@ -236,7 +253,8 @@ def reconstruct_row(name: str, images, variant: str, truth_theta, centre, reach_
     rotations = "-"
     if true_poses is not None and len(result.poses) == len(true_poses):
         rot = relative_rotation_errors_deg(result.poses, true_poses)
-        rotations = f"{np.median(rot):.2f} / {rot.max():.2f}"
+        direction = relative_direction_errors_deg(result.poses, true_poses)
+        rotations = f"{np.median(rot):.2f} / {rot.max():.2f}; {np.median(direction):.1f} / {direction.max():.1f}"
     return (f"| {name} | {variant} | {c_err:.2f} | {np.median(err):.2f} / {err.max():.2f} | {frame} | {rotations} "
             f"| {model} | {source} "
             f"| {fired} ({result.verdict.status}) | {poses} | {time.time() - t0:.0f} |")
@@ -437,7 +455,7 @@ def floor_case(name: str, width: int, views: int, inlier_px: float = 2.0) -> Non
 
 def reconstruct_cases(names: list[str], width: int, views: int, variants=VARIANTS) -> None:
     print("| case | view field | final centre err px | theta err median / max deg | the same in the frame "
-          "| relative rotations err median / max deg | model | view field source | not-trustworthy warning (verdict) "
+          "| relative rotations; translation directions err median / max deg | model | view field source | not-trustworthy warning (verdict) "
           "| pose check (pairs agree / disagree / fit both) | s |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     zoo = {c.name: c for c in lens_zoo(width)}
