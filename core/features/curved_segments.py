@@ -419,17 +419,19 @@ def _grown(arcs: list[tuple[np.ndarray, np.ndarray]], pool: _EdgeRays, options: 
 
 
 def detect_great_circles(image: np.ndarray, camera: Camera,
-                         options: CurvedSegmentOptions = CurvedSegmentOptions()) -> GreatCircleArcs:
+                         options: CurvedSegmentOptions = CurvedSegmentOptions(),
+                         edges: EdgeMap | None = None) -> GreatCircleArcs:
     """Great-circle arcs (images of straight 3D lines) in an image of a calibrated central camera.
 
     Chains' pieces merged along common circles, then (``grow_px`` > 0) grown along their circles over all the
     image's edge pixels (:func:`_grown`), merged again and an arc most of whose pixels a longer one holds
     dropped; the arcs' pixels then moved to the gradient's maximum across the edge (:meth:`EdgeMap.subpixel`)
     and their circles refitted. Arcs covering less than ``min_arc_deg`` are dropped;
-    arcs are sorted by decreasing covered span.
+    arcs are sorted by decreasing covered span. ``edges``: the image's :func:`edge_map` with ``options`` when the
+    caller already holds it (None: computed here).
     """
     rng = np.random.default_rng(options.seed)
-    edges = edge_map(image, camera.view_field, options)
+    edges = edge_map(image, camera.view_field, options) if edges is None else edges
     chains = _chains(edges.edges, options.min_chain_px)
     gap = np.radians(options.split_gap_deg)
     piece_px, piece_rays = [], []

@@ -51,7 +51,9 @@ import numpy as np
 from core.cameras.base import Camera
 from core.cameras.line_images import segment_images
 from core.errors import EstimationError, InputError
-from core.features.curved_segments import CurvedSegmentOptions, GreatCircleArcs, detect_great_circles
+from core.features.curved_segments import (CurvedSegmentOptions, EdgeMap, GreatCircleArcs, detect_great_circles,
+                                           edge_map)
+from core.features.points import view_field_mask
 from core.geometry.lines import plucker_from_planes
 from core.geometry.sphere_lines import line_moments_in_camera, pixel_distances
 from core.io.images import read_image
@@ -78,7 +80,10 @@ class LineStageOptions:
     """Options of the line stage (module docstring; lengths in pixels, angles in degrees), validated.
     joint_line_weighting: how step 7 weighs the edge pixels against the points
     (:data:`core.optim.sphere_line_ba.LINE_WEIGHTINGS`; "measured": by their noise measured against the points',
-    :class:`core.optim.sphere_line_ba.LineNoise`; not the default, see docs/lines.md)."""
+    :class:`core.optim.sphere_line_ba.LineNoise`; not the default, see docs/lines.md). guided_*: the guided
+    support of step 6 (the largest gap along a line's image, the gradient an edge needs there, the search's half
+    width across it; ``guided_gap_px`` 0: the segments span the arcs alone); corner_px: how near (pixels' worth
+    of angle) two lines pass for a corner to stop that growth (:func:`corner_bounds`)."""
 
     detection: CurvedSegmentOptions = field(default_factory=lambda: CurvedSegmentOptions(min_chain_px=20))
     min_length_px: int = 40
@@ -93,6 +98,10 @@ class LineStageOptions:
     track_residual_px: float = 2.0
     max_pairs: int | None = None
     joint_line_weighting: str = "unit"
+    guided_gap_px: float = 12.0
+    guided_min_gradient: float = 20.0
+    guided_window_px: float = 2.0
+    corner_px: float = 3.0
 
     def __post_init__(self) -> None:
         if self.min_length_px < self.detection.min_chain_px:
@@ -110,6 +119,11 @@ class LineStageOptions:
             raise InputError(f"side_offsets must be positive pixel offsets, got {self.side_offsets}")
         if self.track_residual_px <= 0:
             raise InputError(f"track_residual_px must be > 0, got {self.track_residual_px}")
+        if self.guided_gap_px < 0 or self.guided_min_gradient <= 0 or self.guided_window_px < 1 \
+                or self.corner_px <= 0:
+            raise InputError(f"need guided_gap_px >= 0 (0: segments from the arcs alone), guided_min_gradient > 0 "
+                             f"guided_window_px >= 1 and corner_px > 0, got {self.guided_gap_px}, "
+                             f"{self.guided_min_gradient}, {self.guided_window_px}, {self.corner_px}")
         if self.joint_line_weighting not in LINE_WEIGHTINGS:
             raise InputError(f"joint_line_weighting must be one of {LINE_WEIGHTINGS}, got "
                              f"{self.joint_line_weighting!r}")
@@ -163,7 +177,9 @@ class LineReconstruction:
 # ---- per view ----------------------------------------------------------------------------------------
 @dataclass(frozen=True, eq=False)
 class _ViewArcs:
-    """The arcs of one posed view: normals/first/last (K, 3) camera frame, pixels K arrays, R, t, centre."""
+    """The arcs of one posed view: normals/first/last (K, 3) camera frame, pixels K arrays, R, t, centre; support
+    (H, W) the gradient magnitude of its image inside the view field (0 outside; None: arcs drawn by hand, no
+    image) and edges its :class:`core.features.curved_segments.EdgeMap`, for the guided support of step 6."""
 
     normals: np.ndarray
     first: np.ndarray
@@ -171,6 +187,8 @@ class _ViewArcs:
     pixels: list
     R: np.ndarray
     t: np.ndarray
+    support: np.ndarray | None = None
+    edges: EdgeMap | None = None
 
     @property
     def centre(self) -> np.ndarray:
@@ -181,18 +199,23 @@ class _ViewArcs:
         return np.concatenate([self.normals @ self.R, (self.normals @ self.t)[:, None]], axis=1)
 
 
-def _long_arcs(arcs: GreatCircleArcs, min_length_px: int, R: np.ndarray, t: np.ndarray) -> _ViewArcs:
+def _long_arcs(arcs: GreatCircleArcs, min_length_px: int, R: np.ndarray, t: np.ndarray,
+               edges: EdgeMap | None = None, support: np.ndarray | None = None) -> _ViewArcs:
     keep = np.array([len(p) >= min_length_px for p in arcs.pixels], bool) if len(arcs) else np.zeros(0, bool)
     return _ViewArcs(arcs.normals[keep].reshape(-1, 3), arcs.first_rays[keep].reshape(-1, 3),
                      arcs.last_rays[keep].reshape(-1, 3), [p for p, k in zip(arcs.pixels, keep) if k],
-                     np.asarray(R, float), np.asarray(t, float))
+                     np.asarray(R, float), np.asarray(t, float), support, edges)
 
 
 def posed_view_arcs(image: np.ndarray, camera: Camera, R: np.ndarray, t: np.ndarray,
                     options: LineStageOptions) -> _ViewArcs:
     """The great-circle arcs of one posed image (cam_from_world R (3, 3), t (3,)) of at least
-    ``options.min_length_px`` edge pixels (module docstring, step 1)."""
-    return _long_arcs(detect_great_circles(image, camera, options.detection), options.min_length_px, R, t)
+    ``options.min_length_px`` edge pixels (module docstring, step 1), with the image's edge map and gradient
+    magnitude inside the view field for the guided support of step 6."""
+    edges = edge_map(image, camera.view_field, options.detection)
+    inside = view_field_mask(edges.edges.shape, camera.view_field, options.detection.margin_px) > 0
+    return _long_arcs(detect_great_circles(image, camera, options.detection, edges), options.min_length_px, R, t,
+                      edges, np.where(inside, edges.magnitude, np.float32(0.0)))
 
 
 def _drawn_arcs(camera: Camera, segments: np.ndarray, n_samples: int, R: np.ndarray, t: np.ndarray) -> _ViewArcs:
@@ -647,19 +670,39 @@ def _lines_of_tracks(views, tracks, cameras, R, t, options: LineStageOptions, ar
     min_sin2 = np.sin(np.radians(options.min_end_angle_deg)) ** 2
     front = np.ones(len(tracks), bool)
     normals = [[] for _ in tracks]
-    intervals = [[] for _ in tracks]
+    arc_intervals = [[] for _ in tracks]
+    guided_intervals = [[] for _ in tracks]
     for (m, v, k) in obs_pairs:
         u, ok, _ = _end_parameters(views[v], np.array([k]), origins[m:m + 1], directions[m:m + 1], min_sin2)
         front[m] &= bool(ok[0])
-        intervals[m].append((float(u.min()), float(u.max())))
+        arc_intervals[m].append((float(u.min()), float(u.max())))
+        _, u, _ = ray_line_meeting(views[v].centre, guided_extent(lines[m], views[v], k, cameras[v], options)
+                                   @ views[v].R, origins[m], directions[m])
+        guided_intervals[m].append((float(min(u.min(), arc_intervals[m][-1][0])),
+                                    float(max(u.max(), arc_intervals[m][-1][1]))))
         normals[m].append(views[v].R.T @ views[v].normals[k])
-    lo, hi = np.array([seen_twice(np.array(iv)) for iv in intervals]).T
+    arc_lo, arc_hi = np.array([seen_twice(np.array(iv)) for iv in arc_intervals]).T
     spread = np.array([_largest_plane_angle(np.array(ns)) for ns in normals])
     strong = spread >= np.radians(options.min_plane_angle_deg)
     rejected["weak_geometry"] += int(np.sum(~strong))
     rejected["behind_camera"] += int(np.sum(strong & ~front))
-    good = strong & front & (hi > lo)
-    rejected["behind_camera"] += int(np.sum(strong & front & ~(hi > lo)))
+    good = strong & front & (arc_hi > arc_lo)
+    rejected["behind_camera"] += int(np.sum(strong & front & ~(arc_hi > arc_lo)))
+    centres = {m: [views[v].centre for (mm, v, _) in obs_pairs if mm == m] for m in range(len(tracks))}
+    depth = np.array([min(np.linalg.norm(c - origins[m] - 0.5 * (arc_lo[m] + arc_hi[m]) * directions[m])
+                          for c in centres[m]) if good[m] else 0.0 for m in range(len(tracks))])
+    rad_per_px = float(np.mean([np.radians(c.fov_deg()) / 2.0 / c.r_max for c in cameras]))
+    cut_lo, cut_hi = corner_bounds(origins, directions, np.array([seen_twice(np.array(iv)) for iv in
+                                                                   guided_intervals]), np.stack([arc_lo, arc_hi], 1),
+                                   good, np.tan(options.corner_px * rad_per_px) * depth)
+    intervals = [[(min(a0, max(a, cut_lo[m])), max(b0, min(b, cut_hi[m])))
+                  for (a0, b0), (a, b) in zip(arc_intervals[m], guided_intervals[m])] for m in range(len(tracks))]
+    lo, hi = np.array([seen_twice(np.array(iv)) for iv in intervals]).T
+    extents = []                                     # the end rays (2, 3) camera frame of each observation's part
+    for (m, v, _), (a, b) in zip(obs_pairs, [iv for m in range(len(tracks)) for iv in intervals[m]]):
+        X = origins[m] + np.array([a, b])[:, None] * directions[m]
+        q = X @ views[v].R.T + views[v].t
+        extents.append(q / np.linalg.norm(q, axis=1, keepdims=True))
     keep_idx = np.flatnonzero(good)
     segments = np.concatenate([origins + lo[:, None] * directions, origins + hi[:, None] * directions], axis=1)
     row_of = np.full(len(tracks), -1, np.int64)
@@ -668,6 +711,10 @@ def _lines_of_tracks(views, tracks, cameras, R, t, options: LineStageOptions, ar
     kept_pairs = np.flatnonzero(row_of[pair_arr[:, 0]] >= 0)
     kept_pairs = kept_pairs[np.argsort(row_of[pair_arr[kept_pairs, 0]], kind="stable")]
     ends = _end_pixels([tuple(pair_arr[p, 1:]) for p in kept_pairs], views, cameras)
+    for row, p in enumerate(kept_pairs):             # the guided extents' end pixels where they project
+        px, _ = cameras[pair_arr[p, 1]].rays_to_pixels(extents[p])
+        if np.all(np.isfinite(px)):
+            ends[row] = np.asarray(px, float).reshape(4)
     rows = np.column_stack([row_of[pair_arr[kept_pairs, 0]], pair_arr[kept_pairs, 1], ends]) if len(kept_pairs) \
         else np.zeros((0, 6))
     n = line_moments_in_camera(lines[obs.line], R[obs.view], t[obs.view])
@@ -685,6 +732,102 @@ def _lines_of_tracks(views, tracks, cameras, R, t, options: LineStageOptions, ar
                               LineTracks(np.array(rows, float).reshape(-1, 6)), rejected, arcs_per_image,
                               pair_matches, overall, empty.n_candidate_tracks, time.perf_counter() - start,
                               source[keep_idx], np.array(n_rays, np.int64), measured)
+
+
+def guided_extent(line: np.ndarray, view: _ViewArcs, k: int, camera: Camera, options: LineStageOptions
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """The end rays (2, 3) camera frame of the part of a 3D line (6,) Plücker (world) that view ``view`` sees as
+    an edge around its arc ``k``: the guided support of step 6. The line's image is the half great circle of its
+    interpretation plane from the vanishing ray -d to +d (d its direction in the camera), q(φ) = -cos φ d +
+    sin φ w, φ in [min_end_angle, 180 deg - min_end_angle] (w towards the line's nearest point); at every half
+    pixel of it, the gradient magnitude (``view.support``) is searched over ``guided_window_px`` pixels across the
+    image of the circle: the sample supports the line where the largest magnitude is inside the window, at least
+    ``guided_min_gradient`` and its gradient runs across the circle (within the detection's
+    ``grow_orientation_deg``). The extent is the arc's, grown over the runs of supporting samples whose gaps along
+    the image are at most ``guided_gap_px`` pixels: the parts of the edge the detector missed (low contrast,
+    texture crossing it, pieces of it in other arcs). The arc's own end rays where the view has no image."""
+    arc_ends = np.array([view.first[k], view.last[k]])
+    if view.support is None or options.guided_gap_px <= 0:
+        return arc_ends
+    n = line_moments_in_camera(line, view.R, view.t)
+    n = n / np.linalg.norm(n)
+    origin, direction = _line_points(line)
+    d = view.R @ direction
+    x0 = view.R @ origin + view.t
+    w = x0 - (x0 @ d) * d
+    w = w / np.linalg.norm(w)
+    rad_per_px = np.radians(camera.fov_deg()) / 2.0 / camera.r_max
+    phi_min = np.radians(options.min_end_angle_deg)
+    phi = np.arange(phi_min, np.pi - phi_min, 0.5 * rad_per_px)
+    q = -np.cos(phi)[:, None] * d + np.sin(phi)[:, None] * w
+    px, visible = camera.rays_to_pixels(np.concatenate([q, q + np.tan(rad_per_px) * n]))
+    px, across = np.asarray(px[:len(q)], float), np.asarray(px[len(q):], float) - np.asarray(px[:len(q)], float)
+    visible = visible[:len(q)] & visible[len(q):] & np.all(np.isfinite(across), axis=1)
+    norm = np.linalg.norm(np.where(visible[:, None], across, 1.0), axis=1)
+    visible &= norm > 1e-9
+    across = np.where(visible[:, None], across, 0.0) / np.where(visible, norm, 1.0)[:, None]
+    px = np.where(visible[:, None], px, -1.0)
+    offsets = np.arange(-options.guided_window_px, options.guided_window_px + 1e-9, 0.5)
+    samples = px[:, None] + offsets[None, :, None] * across[:, None]                    # (S, O, 2)
+    magnitude = _bilinear(view.support, samples.reshape(-1, 2)).reshape(len(q), len(offsets))
+    best = np.argmax(magnitude, axis=1)
+    peak = samples[np.arange(len(q)), best]
+    h, wd = view.support.shape
+    ij = np.clip(np.rint(peak).astype(np.int64), 0, [wd - 1, h - 1])
+    gradient = view.edges.gradient[ij[:, 1], ij[:, 0]].astype(float)
+    aligned = np.abs(np.sum(gradient * across, axis=1)) >= np.cos(np.radians(options.detection.grow_orientation_deg))
+    support = visible & (best > 0) & (best < len(offsets) - 1) & aligned \
+        & (magnitude[np.arange(len(q)), best] >= options.guided_min_gradient)
+    linked = visible[1:] & visible[:-1]
+    along = np.concatenate([[0.0], np.cumsum(np.where(linked, np.linalg.norm(np.diff(px, axis=0), axis=1), 0.0))])
+    piece = np.concatenate([[0], np.cumsum(~linked)])                 # the visible stretch each sample is on
+    arc_phi = np.arctan2(arc_ends @ w, -(arc_ends @ d))
+    lo_i, hi_i = np.clip(np.searchsorted(phi, [arc_phi.min(), arc_phi.max()]), 0, len(phi) - 1)
+    if not (visible[lo_i] and visible[hi_i]):
+        return arc_ends
+    index = np.arange(len(phi))
+    first, last = lo_i, hi_i
+    for outward, end in ((index > hi_i, hi_i), (index < lo_i, lo_i)):
+        idx = np.flatnonzero(support & outward & (piece == piece[end]))
+        idx = idx if end == hi_i else idx[::-1]
+        gaps = np.abs(np.diff(np.concatenate([[along[end]], along[idx]])))
+        cut = int(np.argmax(gaps > options.guided_gap_px)) if np.any(gaps > options.guided_gap_px) else len(idx)
+        if cut:
+            first, last = (first, idx[cut - 1]) if end == hi_i else (idx[cut - 1], last)
+    lo_phi, hi_phi = min(phi[first], arc_phi.min()), max(phi[last], arc_phi.max())
+    return np.array([-np.cos(lo_phi) * d + np.sin(lo_phi) * w, -np.cos(hi_phi) * d + np.sin(hi_phi) * w])
+
+
+#: two lines meet in a corner (:func:`corner_bounds`) when their directions are at least this far from parallel
+CORNER_MIN_ANGLE_DEG = 20.0
+
+
+def corner_bounds(origins: np.ndarray, directions: np.ndarray, extents: np.ndarray, arc_extents: np.ndarray,
+                  usable: np.ndarray, tolerances: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where the guided growth of each line (origins, unit directions (L, 3)) has to stop: the parameters (L,),
+    (L,) below and above its arcs' extent ``arc_extents`` (L, 2) [u0, u1] at which it meets another usable
+    line (``usable`` (L,)) at a corner: their directions at least :data:`CORNER_MIN_ANGLE_DEG` apart, the two
+    lines within ``tolerances`` (L,) (m, the first line's) of each other, the meeting point inside the other
+    line's grown extent ``extents`` (L, 2) (with that tolerance) and inside the first line's. A room's edge then
+    ends where the walls' other edges meet it instead of running on over the texture beyond the corner;
+    -inf / inf where no corner bounds it."""
+    L = len(origins)
+    lo, hi = np.full(L, -np.inf), np.full(L, np.inf)
+    if L < 2:
+        return lo, hi
+    u, v, sin2 = ray_line_meeting(origins[:, None], directions[:, None], origins[None], directions[None])
+    gap = np.linalg.norm((origins[:, None] + u[..., None] * directions[:, None])
+                         - (origins[None] + v[..., None] * directions[None]), axis=-1)
+    tol = tolerances[:, None]
+    meets = (sin2 >= np.sin(np.radians(CORNER_MIN_ANGLE_DEG)) ** 2) & (gap <= tol) & usable[:, None] \
+        & usable[None] & (v >= extents[None, :, 0] - tol) & (v <= extents[None, :, 1] + tol) \
+        & (u >= extents[:, None, 0]) & (u <= extents[:, None, 1])
+    np.fill_diagonal(meets, False)
+    above = meets & (u > arc_extents[:, None, 1])
+    below = meets & (u < arc_extents[:, None, 0])
+    hi = np.where(above, u, np.inf).min(axis=1)
+    lo = np.where(below, u, -np.inf).max(axis=1)
+    return lo, hi
 
 
 def seen_twice(intervals: np.ndarray) -> tuple[float, float]:
