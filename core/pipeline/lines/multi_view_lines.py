@@ -28,8 +28,13 @@ adjusting them with the points):
    observations within ``max_residual_px``; ``"weak_geometry"`` the views' planes cut at less than
    ``min_plane_angle_deg`` (a line along the baseline); ``"behind_camera"`` an end ray meets the line behind its
    camera or nearly parallel to it.
-6. **Segments**: each kept observation's end rays meet the line; the segment spans the part of the line seen by
-   at least two views (the union of the pairwise overlaps of the views' intervals).
+6. **Segments**: each kept observation's part of the line is its arc grown by the guided support
+   (:func:`guided_extent`: the image gradient searched across the line's great circle at every half pixel, the
+   runs of edge joined over gaps of at most ``guided_gap_px``; the parts of an edge the detector missed: low
+   contrast, texture crossing it, its other pieces) and stopped where the line meets another kept line at a
+   corner (:func:`corner_bounds`); with ``guided_refit`` the line is adjusted once more on the edge pixels of
+   those parts (within ``guided_refit_px`` of its image) and the parts found again. The segment spans the part
+   of the line seen by at least two views (the union of the pairwise overlaps of the views' parts).
 7. **Joint adjustment** (:func:`adjust_with_points`): one bundle adjustment of the project's points and the lines
    together (:func:`core.optim.sphere_line_ba.adjust_points_and_lines`: orthonormal lines, the lens, its
    view-field centre where the point adjustment freed it, and the poses shared; the point adjustment's Cauchy loss,
@@ -83,7 +88,8 @@ class LineStageOptions:
     :class:`core.optim.sphere_line_ba.LineNoise`; not the default, see docs/lines.md). guided_*: the guided
     support of step 6 (the largest gap along a line's image, the gradient an edge needs there, the search's half
     width across it; ``guided_gap_px`` 0: the segments span the arcs alone); corner_px: how near (pixels' worth
-    of angle) two lines pass for a corner to stop that growth (:func:`corner_bounds`)."""
+    of angle) two lines pass for a corner to stop that growth (:func:`corner_bounds`); guided_refit,
+    guided_refit_px: the line adjusted again on the guided edge pixels within that distance of its image (step 6)."""
 
     detection: CurvedSegmentOptions = field(default_factory=lambda: CurvedSegmentOptions(min_chain_px=20))
     min_length_px: int = 40
@@ -102,6 +108,8 @@ class LineStageOptions:
     guided_min_gradient: float = 20.0
     guided_window_px: float = 2.0
     corner_px: float = 3.0
+    guided_refit: bool = True
+    guided_refit_px: float = 1.0
 
     def __post_init__(self) -> None:
         if self.min_length_px < self.detection.min_chain_px:
@@ -120,10 +128,11 @@ class LineStageOptions:
         if self.track_residual_px <= 0:
             raise InputError(f"track_residual_px must be > 0, got {self.track_residual_px}")
         if self.guided_gap_px < 0 or self.guided_min_gradient <= 0 or self.guided_window_px < 1 \
-                or self.corner_px <= 0:
+                or self.corner_px <= 0 or self.guided_refit_px <= 0:
             raise InputError(f"need guided_gap_px >= 0 (0: segments from the arcs alone), guided_min_gradient > 0 "
-                             f"guided_window_px >= 1 and corner_px > 0, got {self.guided_gap_px}, "
-                             f"{self.guided_min_gradient}, {self.guided_window_px}, {self.corner_px}")
+                             f"guided_window_px >= 1, corner_px > 0 and guided_refit_px > 0, got "
+                             f"{self.guided_gap_px}, {self.guided_min_gradient}, {self.guided_window_px}, "
+                             f"{self.corner_px}, {self.guided_refit_px}")
         if self.joint_line_weighting not in LINE_WEIGHTINGS:
             raise InputError(f"joint_line_weighting must be one of {LINE_WEIGHTINGS}, got "
                              f"{self.joint_line_weighting!r}")
@@ -666,40 +675,46 @@ def _lines_of_tracks(views, tracks, cameras, R, t, options: LineStageOptions, ar
     ba = bundle_adjust_sphere_lines(R, t, obs, lines, SphereLineBAOptions(refine_poses=False))
     lines = ba.lines
     rms = _observation_rms(lines, obs, R, t, index, len(obs_pairs))
-    origins, directions = _line_points(lines)
     min_sin2 = np.sin(np.radians(options.min_end_angle_deg)) ** 2
-    front = np.ones(len(tracks), bool)
-    normals = [[] for _ in tracks]
-    arc_intervals = [[] for _ in tracks]
-    guided_intervals = [[] for _ in tracks]
-    for (m, v, k) in obs_pairs:
-        u, ok, _ = _end_parameters(views[v], np.array([k]), origins[m:m + 1], directions[m:m + 1], min_sin2)
-        front[m] &= bool(ok[0])
-        arc_intervals[m].append((float(u.min()), float(u.max())))
-        _, u, _ = ray_line_meeting(views[v].centre, guided_extent(lines[m], views[v], k, cameras[v], options)
-                                   @ views[v].R, origins[m], directions[m])
-        guided_intervals[m].append((float(min(u.min(), arc_intervals[m][-1][0])),
-                                    float(max(u.max(), arc_intervals[m][-1][1]))))
-        normals[m].append(views[v].R.T @ views[v].normals[k])
-    arc_lo, arc_hi = np.array([seen_twice(np.array(iv)) for iv in arc_intervals]).T
-    spread = np.array([_largest_plane_angle(np.array(ns)) for ns in normals])
-    strong = spread >= np.radians(options.min_plane_angle_deg)
+    rad_per_px = float(np.mean([np.radians(c.fov_deg()) / 2.0 / c.r_max for c in cameras]))
+    centres = [[views[v].centre for v in sorted(track)] for track in tracks]
+    for refit in range(2 if options.guided_refit else 1):
+        origins, directions = _line_points(lines)
+        front, normals = np.ones(len(tracks), bool), [[] for _ in tracks]
+        arc_intervals, guided_intervals, guided_pixels = [[] for _ in tracks], [[] for _ in tracks], []
+        for (m, v, k) in obs_pairs:
+            u, ok, _ = _end_parameters(views[v], np.array([k]), origins[m:m + 1], directions[m:m + 1], min_sin2)
+            front[m] &= bool(ok[0])
+            arc_intervals[m].append((float(u.min()), float(u.max())))
+            ends_g, px_g = guided_extent(lines[m], views[v], k, cameras[v], options)
+            _, u, _ = ray_line_meeting(views[v].centre, ends_g @ views[v].R, origins[m], directions[m])
+            guided_intervals[m].append((float(min(u.min(), arc_intervals[m][-1][0])),
+                                        float(max(u.max(), arc_intervals[m][-1][1]))))
+            guided_pixels.append(px_g)
+            normals[m].append(views[v].R.T @ views[v].normals[k])
+        arc_lo, arc_hi = np.array([seen_twice(np.array(iv)) for iv in arc_intervals]).T
+        spread = np.array([_largest_plane_angle(np.array(ns)) for ns in normals])
+        strong = spread >= np.radians(options.min_plane_angle_deg)
+        good = strong & front & (arc_hi > arc_lo)
+        depth = np.array([min(np.linalg.norm(c - origins[m] - 0.5 * (arc_lo[m] + arc_hi[m]) * directions[m])
+                              for c in centres[m]) if good[m] else 0.0 for m in range(len(tracks))])
+        cut_lo, cut_hi = corner_bounds(origins, directions, np.array([seen_twice(np.array(iv)) for iv in
+                                                                       guided_intervals]),
+                                       np.stack([arc_lo, arc_hi], 1), good,
+                                       np.tan(options.corner_px * rad_per_px) * depth)
+        intervals = [[(min(a0, max(a, cut_lo[m])), max(b0, min(b, cut_hi[m])))
+                      for (a0, b0), (a, b) in zip(arc_intervals[m], guided_intervals[m])] for m in range(len(tracks))]
+        flat = [iv for m in range(len(tracks)) for iv in intervals[m]]
+        if refit == 0 and options.guided_refit:      # the line adjusted again on the edge pixels of its parts
+            obs, index, pixels = _guided_observations(obs_pairs, flat, guided_pixels, views, cameras, lines, cache,
+                                                      2 * options.rays_per_arc, options.guided_refit_px)
+            lines = bundle_adjust_sphere_lines(R, t, obs, lines, SphereLineBAOptions(refine_poses=False)).lines
     rejected["weak_geometry"] += int(np.sum(~strong))
     rejected["behind_camera"] += int(np.sum(strong & ~front))
-    good = strong & front & (arc_hi > arc_lo)
     rejected["behind_camera"] += int(np.sum(strong & front & ~(arc_hi > arc_lo)))
-    centres = {m: [views[v].centre for (mm, v, _) in obs_pairs if mm == m] for m in range(len(tracks))}
-    depth = np.array([min(np.linalg.norm(c - origins[m] - 0.5 * (arc_lo[m] + arc_hi[m]) * directions[m])
-                          for c in centres[m]) if good[m] else 0.0 for m in range(len(tracks))])
-    rad_per_px = float(np.mean([np.radians(c.fov_deg()) / 2.0 / c.r_max for c in cameras]))
-    cut_lo, cut_hi = corner_bounds(origins, directions, np.array([seen_twice(np.array(iv)) for iv in
-                                                                   guided_intervals]), np.stack([arc_lo, arc_hi], 1),
-                                   good, np.tan(options.corner_px * rad_per_px) * depth)
-    intervals = [[(min(a0, max(a, cut_lo[m])), max(b0, min(b, cut_hi[m])))
-                  for (a0, b0), (a, b) in zip(arc_intervals[m], guided_intervals[m])] for m in range(len(tracks))]
     lo, hi = np.array([seen_twice(np.array(iv)) for iv in intervals]).T
     extents = []                                     # the end rays (2, 3) camera frame of each observation's part
-    for (m, v, _), (a, b) in zip(obs_pairs, [iv for m in range(len(tracks)) for iv in intervals[m]]):
+    for (m, v, _), (a, b) in zip(obs_pairs, flat):
         X = origins[m] + np.array([a, b])[:, None] * directions[m]
         q = X @ views[v].R.T + views[v].t
         extents.append(q / np.linalg.norm(q, axis=1, keepdims=True))
@@ -734,6 +749,41 @@ def _lines_of_tracks(views, tracks, cameras, R, t, options: LineStageOptions, ar
                               source[keep_idx], np.array(n_rays, np.int64), measured)
 
 
+def _guided_observations(obs_pairs: list, intervals: list, guided_pixels: list, views: list, cameras: list,
+                         lines: np.ndarray, cache: dict, n_rays: int, max_px: float):
+    """Ray observations (with their observation index and pixels, as :func:`_ray_observations`) of each observation
+    (line, view, arc) ``obs_pairs``: up to ``n_rays`` of its guided edge pixels (:func:`guided_extent`) whose rays
+    meet the line (``lines`` (L, 6)) inside its part ``intervals`` [u0, u1] within ``max_px`` pixels of its image,
+    the arc's own rays (``cache``) where fewer than half of ``n_rays`` are there."""
+    origins, directions = _line_points(lines)
+    px_all, rays_all, jac_all, index = [], [], [], []
+    for p, ((m, v, k), (a, b), px) in enumerate(zip(obs_pairs, intervals, guided_pixels)):
+        use = None
+        if len(px) >= n_rays // 2:
+            q, J = ray_pixel_jacobians(cameras[v], np.asarray(px, float))
+            ok = np.all(np.isfinite(q), axis=1)
+            _, u, _ = ray_line_meeting(views[v].centre, np.where(ok[:, None], q, 0.0) @ views[v].R, origins[m],
+                                       directions[m])
+            n = line_moments_in_camera(lines[m], views[v].R, views[v].t)
+            near = np.zeros(len(q), bool)
+            near[ok] = np.abs(pixel_distances(q[ok], J[ok], np.broadcast_to(n / np.linalg.norm(n), q[ok].shape))) \
+                <= max_px
+            ok &= (u >= a) & (u <= b) & near
+            if ok.sum() >= n_rays // 2:
+                pick = np.flatnonzero(ok)[np.linspace(0, ok.sum() - 1, min(n_rays, int(ok.sum()))).round().astype(int)]
+                use = (px[pick], q[pick], J[pick])
+        if use is None:
+            use = cache[(v, k)]
+        px_all.append(use[0])
+        rays_all.append(use[1])
+        jac_all.append(use[2])
+        index.append(np.full(len(use[0]), p))
+    index = np.concatenate(index)
+    pair_arr = np.array(obs_pairs, np.int64).reshape(-1, 3)
+    obs = RayObservations(pair_arr[index, 0], pair_arr[index, 1], np.concatenate(rays_all), np.concatenate(jac_all))
+    return obs, index, np.concatenate(px_all)
+
+
 def guided_extent(line: np.ndarray, view: _ViewArcs, k: int, camera: Camera, options: LineStageOptions
                   ) -> tuple[np.ndarray, np.ndarray]:
     """The end rays (2, 3) camera frame of the part of a 3D line (6,) Plücker (world) that view ``view`` sees as
@@ -745,10 +795,13 @@ def guided_extent(line: np.ndarray, view: _ViewArcs, k: int, camera: Camera, opt
     ``guided_min_gradient`` and its gradient runs across the circle (within the detection's
     ``grow_orientation_deg``). The extent is the arc's, grown over the runs of supporting samples whose gaps along
     the image are at most ``guided_gap_px`` pixels: the parts of the edge the detector missed (low contrast,
-    texture crossing it, pieces of it in other arcs). The arc's own end rays where the view has no image."""
+    texture crossing it, pieces of it in other arcs). The arc's own end rays where the view has no image. Also
+    returned: the supporting edge pixels (p, 2) inside the extent, each at the parabola's vertex through the
+    magnitudes around its sample's largest (sub-pixel; empty where the view has no image)."""
     arc_ends = np.array([view.first[k], view.last[k]])
+    none = np.zeros((0, 2))
     if view.support is None or options.guided_gap_px <= 0:
-        return arc_ends
+        return arc_ends, none
     n = line_moments_in_camera(line, view.R, view.t)
     n = n / np.linalg.norm(n)
     origin, direction = _line_points(line)
@@ -784,7 +837,7 @@ def guided_extent(line: np.ndarray, view: _ViewArcs, k: int, camera: Camera, opt
     arc_phi = np.arctan2(arc_ends @ w, -(arc_ends @ d))
     lo_i, hi_i = np.clip(np.searchsorted(phi, [arc_phi.min(), arc_phi.max()]), 0, len(phi) - 1)
     if not (visible[lo_i] and visible[hi_i]):
-        return arc_ends
+        return arc_ends, none
     index = np.arange(len(phi))
     first, last = lo_i, hi_i
     for outward, end in ((index > hi_i, hi_i), (index < lo_i, lo_i)):
@@ -794,8 +847,15 @@ def guided_extent(line: np.ndarray, view: _ViewArcs, k: int, camera: Camera, opt
         cut = int(np.argmax(gaps > options.guided_gap_px)) if np.any(gaps > options.guided_gap_px) else len(idx)
         if cut:
             first, last = (first, idx[cut - 1]) if end == hi_i else (idx[cut - 1], last)
-    lo_phi, hi_phi = min(phi[first], arc_phi.min()), max(phi[last], arc_phi.max())
-    return np.array([-np.cos(lo_phi) * d + np.sin(lo_phi) * w, -np.cos(hi_phi) * d + np.sin(hi_phi) * w])
+    lo_phi = min(phi[first], arc_phi.min()) if first < lo_i else arc_phi.min()
+    hi_phi = max(phi[last], arc_phi.max()) if last > hi_i else arc_phi.max()
+    taken = np.flatnonzero(support & (index >= first) & (index <= last))
+    m = magnitude[taken[:, None], best[taken, None] + np.arange(-1, 2)[None]]          # (p, 3) around the peak
+    curvature = m[:, 0] - 2.0 * m[:, 1] + m[:, 2]
+    vertex = np.where(curvature < 0, np.clip(0.5 * (m[:, 0] - m[:, 2]) / np.where(curvature < 0, curvature, -1.0),
+                                             -0.5, 0.5), 0.0)
+    pixels = px[taken] + ((offsets[best[taken]] + 0.5 * vertex)[:, None] * across[taken])
+    return np.array([-np.cos(lo_phi) * d + np.sin(lo_phi) * w, -np.cos(hi_phi) * d + np.sin(hi_phi) * w]), pixels
 
 
 #: two lines meet in a corner (:func:`corner_bounds`) when their directions are at least this far from parallel
