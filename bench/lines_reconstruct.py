@@ -177,7 +177,10 @@ def to_truth_frame(project) -> tuple[float, np.ndarray, np.ndarray]:
 def edge_errors(segments: np.ndarray, truth: RoomTruth) -> list[dict]:
     """Per visible true edge: the best segment along it (segments (L, 6) in the truth frame): direction error
     (deg), the larger distance of its end points from the edge's line and the end-point errors against the
-    visible part of the edge (fractions of the room size); None entries where no segment lies along it."""
+    visible part of the edge (fractions of the room size); None entries where no segment lies along it. The best
+    is the longest of those within both bounds (direction, end points) when one is, else the longest: a
+    segment along a parallel edge a few cm away (the window's frame, the table's 4 cm slab) does not hide the
+    right one."""
     out = []
     for e in np.flatnonzero(np.isfinite(truth.visible[:, 0])):
         a, b = truth.edges[e, :3], truth.edges[e, 3:]
@@ -196,10 +199,45 @@ def edge_errors(segments: np.ndarray, truth: RoomTruth) -> list[dict]:
             end_err = max(abs(ends[0] - lo * length), abs(ends[1] - hi * length)) / truth.size_m
             cand = {"edge": int(e), "angle_deg": angle, "offset": float(off), "endpoint": float(end_err),
                     "length_m": float(ends[1] - ends[0])}
-            if best is None or cand["length_m"] > best["length_m"]:
+            within = cand["angle_deg"] <= DIRECTION_DEG and cand["endpoint"] <= ENDPOINT_FRACTION
+            best_within = best is not None and best["angle_deg"] <= DIRECTION_DEG \
+                and best["endpoint"] <= ENDPOINT_FRACTION
+            if best is None or (within, cand["length_m"]) > (best_within, best["length_m"]):
                 best = cand
         out.append(best or {"edge": int(e), "angle_deg": None})
     return out
+
+
+def off_the_room(segments: np.ndarray, folder: Path) -> tuple[int, int]:
+    """Of segments (L, 6) in the truth frame: how many lie along no true edge (direction within 5 deg, both end
+    points within ENDPOINT_FRACTION of the room size of its line), and how many of those are *wrong*: not both
+    end points within that distance of one of the room's six faces or the table's top (a segment along no edge
+    but on a face is a line of the walls' texture: a poster's side, a parquet joint)."""
+    gt = json.loads((folder / "ground_truth.json").read_text())
+    room = RoomGeometry(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in gt["room"].items()})
+    edges, h = room_segments(room), room.half_extents
+    size = float(max(room.width, room.height, room.depth))
+    tol = ENDPOINT_FRACTION * size
+    planes = [(axis, sign * h[axis]) for axis in range(3) for sign in (-1.0, 1.0)]
+    lo, hi = room.table_box()
+    planes += [(1, lo[1]), (1, hi[1])]
+    along_none = off = 0
+    for seg in segments:
+        p, q = seg[:3], seg[3:]
+        u = (q - p) / np.linalg.norm(q - p)
+        along = False
+        for a, b in zip(edges[:, :3], edges[:, 3:]):
+            d = (b - a) / np.linalg.norm(b - a)
+            if np.degrees(np.arccos(min(1.0, abs(u @ d)))) <= 5.0 and \
+                    max(np.linalg.norm(np.cross(p - a, d)), np.linalg.norm(np.cross(q - a, d))) <= tol:
+                along = True
+                break
+        if along:
+            continue
+        along_none += 1
+        if not any(abs(p[axis] - c) <= tol and abs(q[axis] - c) <= tol for axis, c in planes):
+            off += 1
+    return along_none, off
 
 
 def theta_error_deg(camera, truth) -> float:
@@ -607,6 +645,7 @@ def stages_report(name: str, cache: Path | None = None, options: LineStageOption
         s, R, t = to_truth_frame(project)
         ends = np.concatenate([s * lines.segments[:, :3] @ R.T + t, s * lines.segments[:, 3:] @ R.T + t], axis=1)
         errors = [e for e in edge_errors(ends, truth) if e["angle_deg"] is not None]
+        row["on_no_edge"], row["wrong"] = off_the_room(ends, SAMPLES / name)
         final = sum(1 for e in errors if e["angle_deg"] <= DIRECTION_DEG and e["endpoint"] <= ENDPOINT_FRACTION)
         row["along"] = len(errors)
         row["direction_ok"] = sum(1 for e in errors if e["angle_deg"] <= DIRECTION_DEG)
@@ -620,7 +659,9 @@ def stages_report(name: str, cache: Path | None = None, options: LineStageOption
           + (f"(a segment along it {row['along']}, direction ok {row['direction_ok']}, end points ok "
              f"{row['ends_ok']}) " if "along" in row else "") + f"|| arcs {row['arcs']}, matches {row['matches']} "
           f"({row['wrong_matches']} wrong), tracks {row['tracks']}, lines {row['kept_lines']} "
-          f"({row['kept_on_no_line']} on no true line); lines {seconds:.1f} s "
+          f"({row['kept_on_no_line']} on no true line" + (f"; segments along no true edge {row['on_no_edge']}, "
+                                                            f"off every face of the room (wrong) {row['wrong']}"
+                                                            if "wrong" in row else "") + f"); lines {seconds:.1f} s "
           f"(match {row['seconds_match']:.1f}) vs points {t_points:.1f} s (+{100 * seconds / t_points:.0f} %)",
           flush=True)
     return row
@@ -665,10 +706,14 @@ def main() -> None:
                         help="where the true lines are lost, stage by stage (detection and matching)")
     parser.add_argument("--cache", type=Path, default=None,
                         help="with --stages: keep the point reconstructions in this folder and reuse them")
+    parser.add_argument("--no-guided", action="store_true",
+                        help="with --stages: the line stage without the guided support of its step 6 (the segments "
+                             "from the arcs alone, the lines adjusted on the arcs' pixels: the stage before it)")
     args = parser.parse_args()
     if args.stages:
+        options = LineStageOptions(guided_gap_px=0.0, guided_refit=False) if args.no_guided else LineStageOptions()
         for name in args.only.split(","):
-            stages_report(name, args.cache)
+            stages_report(name, args.cache, options)
         return
     for name in args.only.split(","):
         if name == "fisheye2":
