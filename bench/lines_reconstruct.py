@@ -76,6 +76,29 @@ points-only result stays: θ against OCamCalib 0.217 / 0.891 deg (median / max) 
 segments, all 18 grid lines named (20 segments, parallel pairs median 0.41 deg, crossing median 0.32 deg from 90);
 lines 387 s against the points' 1225 s (+32 %, on a machine at load 20; the refused joint adjustment took 258 s,
 31 iterations).
+
+Guided support (step 6 of core/pipeline/lines/multi_view_lines.py: each line's parts grown along its image over
+the edge the detector missed and stopped at corners with other kept lines; as an option, ``guided_refit``, the line
+adjusted again on those edge pixels), ``--stages`` on the same cached point reconstructions, ``--no-guided`` (the
+stage before it) against the default and against ``guided_refit=True``, the best segment of an edge the longest
+within both bounds (the rule above: before it, arcs only, 3 instead of 4 on paracatadioptric_room and 8 instead of
+10 on the walk). Good / direction within 1 deg / end points within 2 % / wrong (along no true edge, off every face):
+
+* fisheye190_room (11 edges, 9 along): arcs only 4 / 6 / 5 / 3; default 4 / 6 / 6 / 3; refit 8 / 8 / 8 / 3-4.
+* paracatadioptric_room (22 edges, 11 along): 4 / 7 / 6 / 1; default 4 / 7 / 6 / 2; refit 5 / 10 / 5 / 2.
+* fisheye_room_walk (27 edges, 19-20 along): 10 / 16 / 11 / 18; default 10 / 16 / 11 / 20; refit 8 / 13 / 12 / 19
+  (the refit turns the table's two 0.8 m edges 4 cm apart from 0.97 to 2.0 deg and the window's top from 0.48 to
+  1.59 deg while it brings 9 other edges closer).
+* fisheye2's board: 18 of 18; default 18; refit 17. Through bench/lines_cost.py (CPU s, points 62.9): lines 13.2 s
+  (+21.1 %) arcs only, 15.1 s (+24.0 %) default, 23.7 s (+37.7 %) refit; the joint adjustment kept (points 0.8002
+  -> 0.8061 px, θ(r) moved 0.022 deg) arcs only and default alike, refused with the refit (the points would go to
+  1.996 px, θ(r) move 0.257 deg). So the refit stays off.
+
+The default's end points on the rooms, per edge (kept tracks): fisheye190_room's shortfalls of 13.5 / 10.5 / 12.0 %
+of the room's 6 m become 0.3 / 3.2 / 7.1 %, paracatadioptric_room's 56 / 33 / 28 % become 42 / 1 / 9 %; most
+kept edges then miss the bound by direction (1.0-1.8 deg, two views of exact points), which only the refit brought
+within 1 deg. The rooms' remaining losses are at detection and matching (paracatadioptric_room: 22 edges seen
+twice, 14 detected in both views, 10 matched): 70 % is not reached.
 """
 
 from __future__ import annotations

@@ -89,7 +89,9 @@ class LineStageOptions:
     support of step 6 (the largest gap along a line's image, the gradient an edge needs there, the search's half
     width across it; ``guided_gap_px`` 0: the segments span the arcs alone); corner_px: how near (pixels' worth
     of angle) two lines pass for a corner to stop that growth (:func:`corner_bounds`); guided_refit,
-    guided_refit_px: the line adjusted again on the guided edge pixels within that distance of its image (step 6)."""
+    guided_refit_px: the line adjusted again on the guided edge pixels within that distance of its image (step 6; off
+    by default: it brings the rendered two-view rooms' directions within 1 deg, 4 -> 8 of 11 edges good, but on
+    fisheye2 its lines pull the joint adjustment's points from 0.80 to 2.0 px, bench/lines_reconstruct.py)."""
 
     detection: CurvedSegmentOptions = field(default_factory=lambda: CurvedSegmentOptions(min_chain_px=20))
     min_length_px: int = 40
@@ -108,7 +110,7 @@ class LineStageOptions:
     guided_min_gradient: float = 20.0
     guided_window_px: float = 2.0
     corner_px: float = 3.0
-    guided_refit: bool = True
+    guided_refit: bool = False
     guided_refit_px: float = 1.0
 
     def __post_init__(self) -> None:
