@@ -76,6 +76,29 @@ points-only result stays: θ against OCamCalib 0.217 / 0.891 deg (median / max) 
 segments, all 18 grid lines named (20 segments, parallel pairs median 0.41 deg, crossing median 0.32 deg from 90);
 lines 387 s against the points' 1225 s (+32 %, on a machine at load 20; the refused joint adjustment took 258 s,
 31 iterations).
+
+Guided support (step 6 of core/pipeline/lines/multi_view_lines.py: each line's parts grown along its image over
+the edge the detector missed and stopped at corners with other kept lines; as an option, ``guided_refit``, the line
+adjusted again on those edge pixels), ``--stages`` on the same cached point reconstructions, ``--no-guided`` (the
+stage before it) against the default and against ``guided_refit=True``, the best segment of an edge the longest
+within both bounds (the rule above: before it, arcs only, 3 instead of 4 on paracatadioptric_room and 8 instead of
+10 on the walk). Good / direction within 1 deg / end points within 2 % / wrong (along no true edge, off every face):
+
+* fisheye190_room (11 edges, 9 along): arcs only 4 / 6 / 5 / 3; default 4 / 6 / 6 / 3; refit 8 / 8 / 8 / 3-4.
+* paracatadioptric_room (22 edges, 11 along): 4 / 7 / 6 / 1; default 4 / 7 / 6 / 2; refit 5 / 10 / 5 / 2.
+* fisheye_room_walk (27 edges, 19-20 along): 10 / 16 / 11 / 18; default 10 / 16 / 11 / 20; refit 8 / 13 / 12 / 19
+  (the refit turns the table's two 0.8 m edges 4 cm apart from 0.97 to 2.0 deg and the window's top from 0.48 to
+  1.59 deg while it brings 9 other edges closer).
+* fisheye2's board: 18 of 18; default 18; refit 17. Through bench/lines_cost.py (CPU s, points 62.9): lines 13.2 s
+  (+21.1 %) arcs only, 15.1 s (+24.0 %) default, 23.7 s (+37.7 %) refit; the joint adjustment kept (points 0.8002
+  -> 0.8061 px, θ(r) moved 0.022 deg) arcs only and default alike, refused with the refit (the points would go to
+  1.996 px, θ(r) move 0.257 deg). So the refit stays off.
+
+The default's end points on the rooms, per edge (kept tracks): fisheye190_room's shortfalls of 13.5 / 10.5 / 12.0 %
+of the room's 6 m become 0.3 / 3.2 / 7.1 %, paracatadioptric_room's 56 / 33 / 28 % become 42 / 1 / 9 %; most
+kept edges then miss the bound by direction (1.0-1.8 deg, two views of exact points), which only the refit brought
+within 1 deg. The rooms' remaining losses are at detection and matching (paracatadioptric_room: 22 edges seen
+twice, 14 detected in both views, 10 matched): 70 % is not reached.
 """
 
 from __future__ import annotations
@@ -177,7 +200,10 @@ def to_truth_frame(project) -> tuple[float, np.ndarray, np.ndarray]:
 def edge_errors(segments: np.ndarray, truth: RoomTruth) -> list[dict]:
     """Per visible true edge: the best segment along it (segments (L, 6) in the truth frame): direction error
     (deg), the larger distance of its end points from the edge's line and the end-point errors against the
-    visible part of the edge (fractions of the room size); None entries where no segment lies along it."""
+    visible part of the edge (fractions of the room size); None entries where no segment lies along it. The best
+    is the longest of those within both bounds (direction, end points) when one is, else the longest: a
+    segment along a parallel edge a few cm away (the window's frame, the table's 4 cm slab) does not hide the
+    right one."""
     out = []
     for e in np.flatnonzero(np.isfinite(truth.visible[:, 0])):
         a, b = truth.edges[e, :3], truth.edges[e, 3:]
@@ -196,10 +222,45 @@ def edge_errors(segments: np.ndarray, truth: RoomTruth) -> list[dict]:
             end_err = max(abs(ends[0] - lo * length), abs(ends[1] - hi * length)) / truth.size_m
             cand = {"edge": int(e), "angle_deg": angle, "offset": float(off), "endpoint": float(end_err),
                     "length_m": float(ends[1] - ends[0])}
-            if best is None or cand["length_m"] > best["length_m"]:
+            within = cand["angle_deg"] <= DIRECTION_DEG and cand["endpoint"] <= ENDPOINT_FRACTION
+            best_within = best is not None and best["angle_deg"] <= DIRECTION_DEG \
+                and best["endpoint"] <= ENDPOINT_FRACTION
+            if best is None or (within, cand["length_m"]) > (best_within, best["length_m"]):
                 best = cand
         out.append(best or {"edge": int(e), "angle_deg": None})
     return out
+
+
+def off_the_room(segments: np.ndarray, folder: Path) -> tuple[int, int]:
+    """Of segments (L, 6) in the truth frame: how many lie along no true edge (direction within 5 deg, both end
+    points within ENDPOINT_FRACTION of the room size of its line), and how many of those are *wrong*: not both
+    end points within that distance of one of the room's six faces or the table's top (a segment along no edge
+    but on a face is a line of the walls' texture: a poster's side, a parquet joint)."""
+    gt = json.loads((folder / "ground_truth.json").read_text())
+    room = RoomGeometry(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in gt["room"].items()})
+    edges, h = room_segments(room), room.half_extents
+    size = float(max(room.width, room.height, room.depth))
+    tol = ENDPOINT_FRACTION * size
+    planes = [(axis, sign * h[axis]) for axis in range(3) for sign in (-1.0, 1.0)]
+    lo, hi = room.table_box()
+    planes += [(1, lo[1]), (1, hi[1])]
+    along_none = off = 0
+    for seg in segments:
+        p, q = seg[:3], seg[3:]
+        u = (q - p) / np.linalg.norm(q - p)
+        along = False
+        for a, b in zip(edges[:, :3], edges[:, 3:]):
+            d = (b - a) / np.linalg.norm(b - a)
+            if np.degrees(np.arccos(min(1.0, abs(u @ d)))) <= 5.0 and \
+                    max(np.linalg.norm(np.cross(p - a, d)), np.linalg.norm(np.cross(q - a, d))) <= tol:
+                along = True
+                break
+        if along:
+            continue
+        along_none += 1
+        if not any(abs(p[axis] - c) <= tol and abs(q[axis] - c) <= tol for axis, c in planes):
+            off += 1
+    return along_none, off
 
 
 def theta_error_deg(camera, truth) -> float:
@@ -607,6 +668,7 @@ def stages_report(name: str, cache: Path | None = None, options: LineStageOption
         s, R, t = to_truth_frame(project)
         ends = np.concatenate([s * lines.segments[:, :3] @ R.T + t, s * lines.segments[:, 3:] @ R.T + t], axis=1)
         errors = [e for e in edge_errors(ends, truth) if e["angle_deg"] is not None]
+        row["on_no_edge"], row["wrong"] = off_the_room(ends, SAMPLES / name)
         final = sum(1 for e in errors if e["angle_deg"] <= DIRECTION_DEG and e["endpoint"] <= ENDPOINT_FRACTION)
         row["along"] = len(errors)
         row["direction_ok"] = sum(1 for e in errors if e["angle_deg"] <= DIRECTION_DEG)
@@ -620,7 +682,9 @@ def stages_report(name: str, cache: Path | None = None, options: LineStageOption
           + (f"(a segment along it {row['along']}, direction ok {row['direction_ok']}, end points ok "
              f"{row['ends_ok']}) " if "along" in row else "") + f"|| arcs {row['arcs']}, matches {row['matches']} "
           f"({row['wrong_matches']} wrong), tracks {row['tracks']}, lines {row['kept_lines']} "
-          f"({row['kept_on_no_line']} on no true line); lines {seconds:.1f} s "
+          f"({row['kept_on_no_line']} on no true line" + (f"; segments along no true edge {row['on_no_edge']}, "
+                                                            f"off every face of the room (wrong) {row['wrong']}"
+                                                            if "wrong" in row else "") + f"); lines {seconds:.1f} s "
           f"(match {row['seconds_match']:.1f}) vs points {t_points:.1f} s (+{100 * seconds / t_points:.0f} %)",
           flush=True)
     return row
@@ -665,10 +729,14 @@ def main() -> None:
                         help="where the true lines are lost, stage by stage (detection and matching)")
     parser.add_argument("--cache", type=Path, default=None,
                         help="with --stages: keep the point reconstructions in this folder and reuse them")
+    parser.add_argument("--no-guided", action="store_true",
+                        help="with --stages: the line stage without the guided support of its step 6 (the segments "
+                             "from the arcs alone, the lines adjusted on the arcs' pixels: the stage before it)")
     args = parser.parse_args()
     if args.stages:
+        options = LineStageOptions(guided_gap_px=0.0, guided_refit=False) if args.no_guided else LineStageOptions()
         for name in args.only.split(","):
-            stages_report(name, args.cache)
+            stages_report(name, args.cache, options)
         return
     for name in args.only.split(","):
         if name == "fisheye2":
