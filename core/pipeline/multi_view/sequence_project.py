@@ -248,7 +248,32 @@ def _poses_reason(result: SequenceResult, pair_matches: dict, options: SequenceO
     return poses_against_pairs(motion_disagreements(result.poses, motions), result.n_images)
 
 
-def _trust(result: SequenceResult, lens, given: bool, poses: Verdict | None = None) -> tuple[Verdict, list[str]]:
+def _unfixed_scales(result: SequenceResult, min_tracks: int) -> list[str]:
+    """The triples of views of the pairwise chain whose scale its chaining could not measure (the baselines taken as
+    equal: no three-view tracks that triangulate) and that the final adjustment does not fix either: fewer than
+    ``min_tracks`` of its points seen in all three images, and fewer than MIN_PAIR_MATCHES in the outer two (whose
+    direction would close the triangle and fix the ratio). Their images' positions then rest on that assumption
+    (the zoo's circle-inside lens at 480 px: translation directions up to 131 deg off, 4 points in all of (1, 6, 3))."""
+    unknown = [s for step in result.steps for s in step.get("scales", ()) if s.get("spread") is None]
+    if not unknown:
+        return []
+    obs = result.tracks.obs[np.asarray(result.observation_inlier, bool)]
+    obs = obs[np.isin(obs[:, 0].astype(np.int64), np.asarray(result.point_track_ids, np.int64))]
+    seen = {int(k): set(obs[obs[:, 1] == k, 0].astype(np.int64).tolist()) for k in np.unique(obs[:, 1])}
+    reasons = []
+    for s in unknown:
+        a, b, c = (int(v) for v in s["views"])
+        common = len(seen.get(a, set()) & seen.get(b, set()) & seen.get(c, set()))
+        outer = len(seen.get(a, set()) & seen.get(c, set()))
+        if common < min_tracks and outer < MIN_PAIR_MATCHES:
+            reasons.append(f"the scale of images ({a}, {b}, {c}) rests on an assumption: the chaining took their "
+                           f"baselines as equal, and after the adjustment {common} points are seen in all three "
+                           f"(need {min_tracks}) and {outer} in images {a} and {c} (need {MIN_PAIR_MATCHES})")
+    return reasons
+
+
+def _trust(result: SequenceResult, lens, given: bool, poses: Verdict | None = None,
+           min_scale_tracks: int = 5) -> tuple[Verdict, list[str]]:
     """The evidence against the calibration of ``result``: (:func:`core.pipeline.verdict.not_trustworthy` of the
     reasons, its warnings). Reasons: those of the view fields (:func:`_view_field_reasons`); a refined centre
     the views do not determine (CENTRE_UNDETERMINED_DEG); ``poses``, the final poses against the pairs' own
@@ -256,7 +281,8 @@ def _trust(result: SequenceResult, lens, given: bool, poses: Verdict | None = No
     (:func:`core.pipeline.verdict.theta_against_pairs`), of the pairwise structure only: the one pair of the
     incremental structure is the start that the other views refine, not a scatter of calibrations (its two-view
     calibration of a shuffled turntable's nearly rotating pair lay 8 deg from the lens at the rim, the final one
-    within 0.26 deg of the lens over r <= 0.95 r_max)."""
+    within 0.26 deg of the lens over r <= 0.95 r_max); a chain's scale that rests on an assumption
+    (:func:`_unfixed_scales`)."""
     cam = result.camera
     refined = _centre_refined(result)
     refined_std = np.asarray(refined["centre_std_px"], float) if refined is not None else np.zeros(2)
@@ -280,6 +306,7 @@ def _trust(result: SequenceResult, lens, given: bool, poses: Verdict | None = No
     fits = family_against_start(*_family_fits(result))
     if fits.status != GOOD:
         reasons.append(fits.reasons[0])
+    reasons += _unfixed_scales(result, min_scale_tracks)
     verdict = not_trustworthy(reasons)
     return verdict, ([verdict.reasons[0]] if reasons else [])
 
@@ -607,7 +634,7 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
     pair_matches = _pair_matches(matches, project.points if own_tracks else None, n)
     poses_verdict = _poses_reason(result, pair_matches, options, default_executor() if executor is None else executor,
                                   SubReporter(reporter, 0.99, 1.0))
-    trust, doubts = _trust(result, lens, given, poses_verdict)
+    trust, doubts = _trust(result, lens, given, poses_verdict, options.min_scale_tracks)
     # recorded beside the view field's and the view graph's records, before the reconstruction's own steps (whose
     # last one stays the last adjustment)
     poses_step = (({"name": POSES_STEP, "model": result.camera.model.name, "inliers": 0,

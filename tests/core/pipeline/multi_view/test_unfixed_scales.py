@@ -1,0 +1,49 @@
+"""A pairwise chain whose scale the chaining had to assume (no three-view tracks) is not trustworthy unless the final
+adjustment's points fix it: seen in all three images, or linking the outer two (whose direction closes the triangle)."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+
+from core.pipeline.multi_view.sequence_project import MIN_PAIR_MATCHES, _unfixed_scales
+from core.scene.tracks import Tracks
+
+
+def _result(in_all_three: int, in_outer_two: int, spread, kept_fraction: float = 1.0):
+    """A result of 4 images whose chain took the scale of images (2, 0, 3) as unknown (``spread`` None) or measured;
+    its points: ``in_all_three`` seen in 2, 0, 3, ``in_outer_two`` in 2 and 3 only, 40 in 0 and 1 only."""
+    rows, t = [], 0
+    for views, count in (((2, 0, 3), in_all_three), ((2, 3), in_outer_two), ((0, 1), 40)):
+        for _ in range(count):
+            rows += [[t, k, 100.0 + t, 50.0 + k] for k in views]
+            t += 1
+    tracks = Tracks(np.array(rows, float))
+    kept = np.arange(int(round(t * kept_fraction)))
+    steps = ({"name": "pair (0, 1) two-view autocalibration"},
+             {"name": "poses with the averaged camera, chaining (three-view scales)",
+              "scales": [{"views": [2, 0, 3], "ratio": 1.0, "tracks": 0, "spread": spread}]})
+    return SimpleNamespace(steps=steps, tracks=tracks, observation_inlier=np.ones(len(tracks.obs), bool),
+                           point_track_ids=kept)
+
+
+def test_a_scale_the_chain_assumed_and_the_points_do_not_fix_is_named():
+    reasons = _unfixed_scales(_result(3, 4, None), 5)
+    assert reasons == ["the scale of images (2, 0, 3) rests on an assumption: the chaining took their baselines as "
+                       "equal, and after the adjustment 3 points are seen in all three (need 5) and 7 in images 2 and "
+                       f"3 (need {MIN_PAIR_MATCHES})"]
+
+
+def test_points_in_all_three_or_in_the_outer_two_fix_it():
+    assert _unfixed_scales(_result(5, 0, None), 5) == []                       # seen in all three
+    assert _unfixed_scales(_result(0, MIN_PAIR_MATCHES, None), 5) == []        # the triangle closed
+    assert _unfixed_scales(_result(0, 0, 0.01), 5) == []                       # the chain measured it
+
+
+def test_only_the_adjustment_s_points_count():
+    """Tracks whose points the adjustment dropped (no 3D point) do not fix the scale."""
+    # 10 in all three, but only the first 3 of the tracks have points
+    result = _result(10, 0, None)
+    result.point_track_ids = np.arange(3)
+    assert "3 points are seen in all three" in _unfixed_scales(result, 5)[0]
