@@ -355,12 +355,16 @@ def sensor_std(sensor_from_rig: Rigid3, covariance: np.ndarray) -> dict[str, flo
     (:class:`RigBundleResult`): "rotation_deg" sqrt(tr Σ_ω) (the RMS angle of the rotation's error),
     "baseline_direction_deg" and "baseline_length" of the sensor's centre in the rig, c = -Rᵀ t, with
     Σ_c = J Σ Jᵀ, J = ∂c/∂(ω, δt) = [-Rᵀ [t]x, -Rᵀ]: sqrt(tr (P Σ_c P)) / |c| rad with P = I - ĉ ĉᵀ, and
-    sqrt(ĉᵀ Σ_c ĉ) (the rig's length unit)."""
+    sqrt(ĉᵀ Σ_c ĉ) (the rig's length unit). A covariance that is not finite (a singular adjustment: inf) gives
+    inf for all three, never NaN."""
     cov = np.asarray(covariance, float)
     R, t = sensor_from_rig.R, sensor_from_rig.t
     c = sensor_from_rig.center
-    rot = math.degrees(math.sqrt(max(float(np.trace(cov[:3, :3])), 0.0)))
     length = float(np.linalg.norm(c))
+    if not np.all(np.isfinite(cov)):
+        return {"rotation_deg": math.inf, "baseline_direction_deg": math.inf if length > 0 else 0.0,
+                "baseline_length": math.inf if length > 0 else 0.0}
+    rot = math.degrees(math.sqrt(max(float(np.trace(cov[:3, :3])), 0.0)))
     if not length > 0:
         return {"rotation_deg": rot, "baseline_direction_deg": 0.0, "baseline_length": 0.0}
     J = np.concatenate([-R.T @ skew(t), -R.T], axis=1)

@@ -120,6 +120,18 @@ def test_the_rig_is_recovered_from_a_disturbed_start_within_its_standard_deviati
     assert theta_err < 0.1
 
 
+def test_an_undetermined_rig_transform_has_infinite_deviations_not_nan():
+    """A singular adjustment leaves the covariance infinite (RigBundleResult): every deviation of the rig transform
+    is then inf, which the verdict calls weakly determined and RESULT.json writes as null, never NaN (which would
+    print as "nan deg" and pass no comparison)."""
+    sensor = Rigid3(so3_exp(np.radians([0.5, -1.4, 0.6])), np.array([-0.12, 0.0, 0.0]))
+    std = sensor_std(sensor, np.full((6, 6), np.inf))
+    assert set(std) == {"rotation_deg", "baseline_direction_deg", "baseline_length"}
+    assert all(v == math.inf for v in std.values())
+    finite = sensor_std(sensor, np.diag([1e-6] * 3 + [1e-8] * 3))
+    assert all(0 < v < 1 for v in finite.values())
+
+
 def test_a_rig_whose_sensor_0_is_not_the_reference_is_refused(stereo):
     points, obs = observations_of(stereo, 30)
     with pytest.raises(RigBundleError, match="sensor 0"):
