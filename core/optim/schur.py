@@ -150,6 +150,56 @@ class SchurSystem:
             self.W = None
         return self
 
+    @classmethod
+    def from_groups(cls, n: int, positions: np.ndarray, U: np.ndarray, V: np.ndarray, dense_rows: np.ndarray,
+                    W_dense: np.ndarray, groups: list) -> "SchurSystem":
+        """The system from U (n_c, n_c) dense, V (K, k, k) and W by rows without its dense (n_c, K, k) form (a
+        bundle of many images and points, where that form would cost images x points): the kept rows
+        ``dense_rows`` (d,) touching most items (a shared camera's) with their W_dense (d, K, k), and per kept
+        item (an image's pose) a group (rows (g,), items (p,) distinct, blocks (g, p, k)) of the rows touching
+        only ``items`` (the points the image sees). The reduced system is then summed by
+        :meth:`_reduced`'s groups, a pair of images costing the points both see."""
+        self = cls.__new__(cls)
+        self._split(n, positions)
+        if U.shape != (self.keep.size,) * 2 or V.shape != (self.K, self.k, self.k):
+            raise InputError(f"Schur parts do not fit: U {U.shape}, V {V.shape} for {self.keep.size} kept and "
+                             f"{self.K} x {self.k} eliminated variables")
+        self.V, self.U, self.W_items, self._W, self.by_rows = V, U, None, None, True
+        groups = [(_as_slice(rows), items, blocks) for rows, items, blocks in groups if len(rows) and len(items)]
+        incidence = sp.csr_matrix((np.ones(sum(len(items) for _, items, _ in groups)),
+                                   (np.repeat(np.arange(len(groups)), [len(items) for _, items, _ in groups]),
+                                    np.concatenate([items for _, items, _ in groups] or [np.zeros(0, np.int64)]))),
+                                  shape=(len(groups), self.K))
+        sharing = sp.triu(incidence @ incidence.T).tocoo()
+        common = {}
+        for a, b in zip(sharing.row.tolist(), sharing.col.tolist()):
+            _, ia, ib = np.intersect1d(groups[a][1], groups[b][1], assume_unique=True, return_indices=True)
+            common[(a, b)] = (ia, ib)
+        self._groups = (_as_slice(np.asarray(dense_rows, np.int64)), W_dense, groups, common)
+        return self
+
+    def _w_times(self, x_items: np.ndarray) -> np.ndarray:
+        """W x (n_c,) for x (K, k) in the padded item layout (zero on frozen slots)."""
+        n_c = self.keep.size
+        if self.W_items is not None:
+            return self.W_items.reshape(n_c, -1) @ x_items.reshape(-1)
+        rows_d, W_d, groups, _ = self._groups
+        out = np.zeros(n_c)
+        out[rows_d] = W_d.reshape(W_d.shape[0], self.K * self.k) @ x_items.reshape(-1)
+        for rows, items, W_g in groups:
+            out[rows] += np.einsum("gpk,pk->g", W_g, x_items[items])
+        return out
+
+    def _wt_times(self, d_c: np.ndarray) -> np.ndarray:
+        """Wᵀ d (K, k) in the padded item layout for d (n_c,)."""
+        if self.W_items is not None:
+            return (d_c @ self.W_items.reshape(self.keep.size, -1)).reshape(self.K, self.k)
+        rows_d, W_d, groups, _ = self._groups
+        out = np.einsum("dKk,d->Kk", W_d, d_c[rows_d])
+        for rows, items, W_g in groups:
+            out[items] += np.einsum("gpk,g->pk", W_g, d_c[rows])
+        return out
+
     def _split(self, n: int, positions: np.ndarray) -> None:
         """The eliminated columns elim (n_e,) in the order of the used slots of ``positions`` (K, k) and the kept
         columns keep (n_c,), the others of 0..n-1."""
@@ -157,6 +207,7 @@ class SchurSystem:
         self.n, (self.K, self.k) = n, positions.shape
         self.positions = positions
         self._groups = None
+        self.by_rows = False            # W given by rows (:meth:`from_groups`), never whole
         self.slot_used = positions >= 0
         self.elim = positions[self.slot_used]
         is_elim = np.zeros(n, bool)
@@ -280,17 +331,16 @@ class SchurSystem:
         if not np.all(np.isfinite(Vinv)):
             return np.full(self.n, np.nan)
         g_c, g_e = g[self.keep], g[self.elim]
-        if self.W_items is not None:
+        if self.W_items is not None or self.by_rows:
             n_c = self.keep.size
-            Wi = self.W_items
             S = self._reduced(Vinv)
             S[np.diag_indices(n_c)] += damping[self.keep]
             S = sp.csr_matrix(S) if n_c > DENSE_LIMIT else S
             g_pad = np.zeros((self.K, self.k))
             g_pad[self.slot_used] = g_e
-            rhs = -g_c + Wi.reshape(n_c, -1) @ np.matmul(Vinv, g_pad[:, :, None]).reshape(-1)
+            rhs = -g_c + self._w_times(np.matmul(Vinv, g_pad[:, :, None])[:, :, 0])
             d_c = _solve_symmetric(S, rhs)
-            Wt_d = (d_c @ Wi.reshape(n_c, -1)).reshape(self.K, self.k)[self.slot_used]
+            Wt_d = self._wt_times(d_c)[self.slot_used]
         else:
             Y = self.W @ self._vinv_sparse(Vinv)                          # W V⁻¹ (n_c, n_e)
             S = self.U + sp.diags(damping[self.keep]) - Y @ self.W.T
@@ -307,7 +357,7 @@ class SchurSystem:
         Raises np.linalg.LinAlgError if S is singular (a gauge freedom left in the kept variables).
         """
         Vinv = np.linalg.inv(self._padded(np.zeros(self.n)))
-        if self.W_items is not None:
+        if self.W_items is not None or self.by_rows:
             S = self._reduced(Vinv)
         else:
             S = self.U - (self.W @ self._vinv_sparse(Vinv)) @ self.W.T
@@ -458,7 +508,8 @@ def _full_block_products(full: list, B_e: np.ndarray, items_e: np.ndarray, K: in
     """The blocks present on every eliminated block (kept ``full`` = [(block index, block, items, weighted
     blocks)]) with J_k = [B_a | B_b | ...] (P, n, c) per observation: J_kᵀ[J_k | r] summed per combo of their
     items gives U and g, J_kᵀ B_e scattered by (item, point) gives W, B_eᵀ[B_e | r] summed per point gives V and
-    g_e. Adds into U, W, g; returns V (K, k, k), g_e (K, k)."""
+    g_e. Adds into U, W (None: not formed), g; returns V (K, k, k), g_e (K, k) and, when W is None, the products
+    [(block index, block, items, J_kᵀ B_e (P, kb, k), each (item, point) once)] W is made of."""
     P, n, k = B_e.shape
     BeT = B_e.transpose(0, 2, 1)
     VV = np.matmul(BeT, np.concatenate([B_e, rw_e[:, :, None]], axis=2))                     # (P, k, k + 1)
@@ -469,7 +520,7 @@ def _full_block_products(full: list, B_e: np.ndarray, items_e: np.ndarray, K: in
     by_item = (grouping.to_items @ VV.reshape(P, -1)).reshape(K, k, k + 1)
     V, g_e = np.ascontiguousarray(by_item[:, :, :k]), np.ascontiguousarray(by_item[:, :, k])
     if not full:
-        return V, g_e
+        return V, g_e, []
     X = np.concatenate([Bw for *_, Bw in full] + [rw_e[:, :, None]], axis=2)                     # (P, n, c + 1)
     c = X.shape[2] - 1
     JkT = X[:, :, :c].transpose(0, 2, 1)                                                         # (P, c, n)
@@ -494,9 +545,13 @@ def _full_block_products(full: list, B_e: np.ndarray, items_e: np.ndarray, K: in
             (col_combo[:, :, None] * n_all + col_combo[:, None, :]).ravel(), col_combo.ravel(), unique)
     U += np.bincount(index[0], by_combo[:, :, :c].ravel(), minlength=n_all * n_all).reshape(n_all, n_all)
     g += np.bincount(index[1], by_combo[:, :, c].ravel(), minlength=n_all)
+    products = []
     for (i, b, items, Bw), unique in zip(full, index[2]):
         kb = b.local_size
         WW = np.matmul(Bw.transpose(0, 2, 1), B_e)                                               # (P, kb, k)
+        if W is None:
+            products.append((i, b, items, WW, unique))
+            continue
         W_block = W[offsets[i]].reshape(b.n_items, kb, K, k)                                     # a view
         if b.n_items == 1:          # e.g. a shared camera: its W row block is the per-point sum
             sums = (grouping.to_items @ WW.reshape(P, -1)).reshape(K, kb, k)
@@ -505,7 +560,38 @@ def _full_block_products(full: list, B_e: np.ndarray, items_e: np.ndarray, K: in
             W_block[items, :, items_e, :] = WW
         else:
             np.add.at(W_block, (items, slice(None), items_e, slice(None)), WW)
-    return V, g_e
+    return V, g_e, products
+
+
+def _w_by_rows(products: list, items_e: np.ndarray, K: int, k: int, offsets: dict, kept_free: np.ndarray,
+               to_items: sp.csr_matrix):
+    """W = J_cᵀ J_e by rows, in the numbering of the free kept coordinates, from the products of
+    :func:`_full_block_products`: (dense rows (d,), their W (d, K, k), groups [(rows (g,), items (p,), blocks
+    (g, p, k))] one per item of a block of many items (an image's pose: the points it sees)) for
+    :meth:`SchurSystem.from_groups`; a block of one item (a shared camera) gives dense rows. None when a block of
+    many items meets a point twice (no group then holds distinct items)."""
+    free_index = np.cumsum(kept_free) - 1
+    dense_rows, dense_W, groups = [], [], []
+    for i, b, items, WW, unique in products:
+        kb, start = b.local_size, offsets[i].start
+        if b.n_items == 1:
+            rows = start + np.arange(kb)
+            f = kept_free[rows]
+            dense_rows.append(free_index[rows[f]])
+            dense_W.append((to_items @ WW.reshape(len(WW), -1)).reshape(K, kb, k).transpose(1, 0, 2)[f])
+            continue
+        if not unique:
+            return None
+        order = np.argsort(items, kind="stable")
+        bounds = np.searchsorted(items[order], np.arange(b.n_items + 1))
+        WW_sorted, points = WW[order], items_e[order]
+        for v, (s0, s1) in enumerate(zip(bounds[:-1], bounds[1:])):
+            rows = start + v * kb + np.arange(kb)
+            f = kept_free[rows]
+            if s1 > s0 and f.any():
+                groups.append((free_index[rows[f]], points[s0:s1], WW_sorted[s0:s1][:, f].transpose(1, 0, 2)))
+    return (np.concatenate(dense_rows or [np.zeros(0, np.int64)]),
+            np.concatenate(dense_W) if dense_W else np.zeros((0, K, k)), groups)
 
 
 def _block_products(A: np.ndarray, B: np.ndarray) -> np.ndarray:
@@ -514,14 +600,16 @@ def _block_products(A: np.ndarray, B: np.ndarray) -> np.ndarray:
 
 
 def _aligned_products(blocks: list[ParameterBlock], jacs: list, i_elim: int, rows_e: np.ndarray, B_e: np.ndarray,
-                      items_e: np.ndarray, m: int, w: np.ndarray, rw_e: np.ndarray, pair_sums: _PairSums):
+                      items_e: np.ndarray, m: int, w: np.ndarray, rw_e: np.ndarray, pair_sums: _PairSums,
+                      kept_free: np.ndarray):
     """U (n_all, n_all), W (n_all, K k), g_c (n_all,) over all local coordinates of the kept blocks, V (K, k, k)
     and g_e (K, k), when each kept Jacobian is a BlockJacobian whose blocks cover exactly the rows of one
     eliminated block each (at most one per eliminated block), as in bundle adjustment (observation o: pose,
     camera and point blocks on rows 2o, 2o + 1). Sums of dense block products per item pair; the blocks
     present on every eliminated block (e.g. poses, a shared camera) share one product [B_a | ... | B_e]ᵀ[...].
     None otherwise (or when the dense item-pair tables would be too big). rw_e (P_e, n): the weighted
-    residuals on the eliminated rows."""
+    residuals on the eliminated rows. When W whole would exceed :data:`DENSE_W_LIMIT` entries, W is returned by
+    rows (:func:`_w_by_rows`, over the free kept coordinates ``kept_free`` (n_all,)) instead."""
     P_e, n, k = B_e.shape
     K = blocks[i_elim].n_items
     pe_of_row = np.full(m, -1, np.int64)
@@ -537,7 +625,7 @@ def _aligned_products(blocks: list[ParameterBlock], jacs: list, i_elim: int, row
         if np.any(pe < 0) or (pe.size and np.bincount(pe, minlength=P_e).max() > 1):
             return None
         size = b.n_items * b.local_size
-        if size * size > DENSE_W_LIMIT or size * K * k > DENSE_W_LIMIT:
+        if size * size > DENSE_W_LIMIT:
             return None
         Bw = J.blocks if w is None else J.blocks * w[rows[:, None] + np.arange(n)][:, :, None]
         items = np.asarray(J.items, np.int64)
@@ -551,10 +639,17 @@ def _aligned_products(blocks: list[ParameterBlock], jacs: list, i_elim: int, row
     for i in sorted(order):
         offsets[i] = slice(o, o + sizes[i])
         o += sizes[i]
+    # W whole (o, K k) while it is small; else by rows (per image: the points it sees), without partial blocks
+    by_rows = o * K * k > DENSE_W_LIMIT
+    if by_rows and partial:
+        return None
     U = np.zeros((o, o))
-    W = np.zeros((o, K * k))
+    W = None if by_rows else np.zeros((o, K * k))
     g = np.zeros(o)
-    V, g_e = _full_block_products(full, B_e, items_e, K, rw_e, offsets, U, W, g, pair_sums.groupings)
+    V, g_e, products = _full_block_products(full, B_e, items_e, K, rw_e, offsets, U, W, g, pair_sums.groupings)
+    if by_rows:
+        W = _w_by_rows(products, items_e, K, k, offsets, kept_free, pair_sums.groupings["grouping"].to_items)
+        return None if W is None else (U, W, g, V, g_e)
     # blocks on a subset of the eliminated blocks: pairwise with every other block
     for ia, ba, items_a, Ba, pe_a in partial:
         sa = offsets[ia]
@@ -608,10 +703,11 @@ def _schur_from_blocks(blocks: Sequence[ParameterBlock], jacs: list, free: list[
         rw = w * r
     rw_e = rw[rows_e]
     kept_free = np.concatenate([f for j, f in enumerate(free) if j != i_elim] or [np.zeros(0, bool)])
-    aligned = _aligned_products(blocks, jacs, i_elim, rows_e, B, items, m, w, rw_e, pair_sums)
+    aligned = _aligned_products(blocks, jacs, i_elim, rows_e, B, items, m, w, rw_e, pair_sums, kept_free)
     if aligned is not None:
         U, W, g_c, V, g_items = aligned
-        U, W, g_c = U[np.ix_(kept_free, kept_free)], W[kept_free], g_c[kept_free]
+        U, g_c = U[np.ix_(kept_free, kept_free)], g_c[kept_free]
+        W = W if isinstance(W, tuple) else W[kept_free]
     else:
         V = pair_sums(items, K, None, 1, _block_products(B, B), slot="V").reshape(K, k, k)
         g_items = pair_sums(items, K, None, 1, _block_products(B, rw_e[:, :, None]), slot="V").reshape(K, k)
@@ -626,7 +722,8 @@ def _schur_from_blocks(blocks: Sequence[ParameterBlock], jacs: list, free: list[
         W = W.toarray()[kept_free] if kept_free.size * K * k <= DENSE_W_LIMIT else W.tocsr()[kept_free]
         g_c = (JcT @ rw)[kept_free]
     n_total = int(kept_free.sum() + slot_used.sum())
-    schur = SchurSystem.from_blocks(n_total, positions, U, W, V)
+    schur = SchurSystem.from_groups(n_total, positions, U, V, *W) if isinstance(W, tuple) else \
+        SchurSystem.from_blocks(n_total, positions, U, W, V)
     g = np.empty(n_total)
     g[schur.keep], g[schur.elim] = g_c, g_items[slot_used]
     diag = np.empty(n_total)

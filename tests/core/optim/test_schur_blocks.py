@@ -235,3 +235,37 @@ def test_reduced_system_by_row_groups_equals_the_dense_product(dense_rows):
     H[n_c:, n_c:] = scipy.linalg.block_diag(*V)
     damping, g = np.full(len(H), 0.1), rng.normal(size=len(H))
     assert np.allclose(system.solve(damping, g), np.linalg.solve(H + np.diag(damping), -g), rtol=1e-8, atol=1e-10)
+
+
+def test_w_by_rows_equals_w_whole(monkeypatch):
+    """A bundle whose W = J_cᵀ J_e would be too big whole (images x points) is formed by rows, an image's pose
+    with the points it sees and the shared camera's rows dense (SchurSystem.from_groups): on 5 fish-eye views past
+    90 degrees (the gauge frozen, a frozen point coordinate, Cauchy row weights) the damped solve, the gradient
+    and the kept covariance equal those of W whole, and both solve the assembled system."""
+    cam = registry_camera("fisheye_asin", 190.0)
+    truth = make_truth(5, sigma=0.5, n_points=80, seed=3, camera=cam)
+    evaluator = BundleEvaluator(truth.problem(), "pixel")
+    values = evaluator.initial_values()
+    values["points"] = values["points"] + np.random.default_rng(2).normal(scale=0.02, size=values["points"].shape)
+    frozen_points = np.zeros(values["points"].shape, bool)
+    frozen_points[3, 2] = True
+    blocks = [ParameterBlock("poses", values["poses"], 6, pose_plus,
+                             gauge_frozen_poses(truth.problem(), BundleOptions()))]
+    blocks += [ParameterBlock(name, values[name]) for name, _, _ in evaluator.intrinsic_layout()]
+    blocks.append(ParameterBlock("points", values["points"], frozen=frozen_points))
+    r, jac = evaluator(values)
+    w = np.sqrt(robust_rho(r * r, "cauchy", 1.0)[1])
+    whole, g_whole, diag_whole = NormalEquations(blocks, "points")(jac, r, w)
+    assert not whole.by_rows
+    monkeypatch.setattr("core.optim.schur.DENSE_W_LIMIT", 6 * len(truth.poses) * 6 * len(truth.poses))
+    by_rows, g_rows, diag_rows = NormalEquations(blocks, "points")(jac, r, w)
+    assert by_rows.by_rows                                       # the path tested
+    assert np.allclose(g_rows, g_whole, rtol=1e-12, atol=1e-12 * np.abs(g_whole).max())
+    assert np.allclose(diag_rows, diag_whole, rtol=1e-12, atol=0)
+    H = _dense_from_schur(whole)
+    damping = 1e-3 * np.diag(H)
+    delta = by_rows.solve(damping, g_rows)
+    assert np.allclose(delta, np.linalg.solve(H + np.diag(damping), -g_whole), rtol=1e-7, atol=1e-12)
+    assert np.allclose(delta, whole.solve(damping, g_whole), rtol=1e-9, atol=1e-14)
+    cov = whole.kept_covariance()
+    assert np.allclose(by_rows.kept_covariance(), cov, rtol=1e-7, atol=1e-9 * np.abs(cov).max())
