@@ -46,10 +46,14 @@ import tempfile
 import time
 from pathlib import Path
 
-import cv2
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from core.parallel import one_numeric_thread_per_process  # noqa: E402
+
+one_numeric_thread_per_process()   # before numpy loads: the linear algebra as the command line runs it
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
 
 from core.synthetic.walk import LAPS, VIEWS_PER_LAP, WALK_SIZE, render_walk, walk_camera, walk_poses  # noqa: E402
 

@@ -17,7 +17,10 @@ When the Jacobians are dense :class:`core.optim.blocks.BlockJacobian` s aligned 
 in bundle adjustment: pose, camera and point blocks on the two rows of an observation), U = J_cᵀJ_c,
 W = J_cᵀJ_e, V = J_eᵀJ_e (by item) and g are summed straight from the blocks, without a sparse JᵀJ: one matrix
 product per combination of kept items (e.g. per image) and scatters whose indices are kept between iterations.
-Other Jacobians go through the assembled sparse JᵀJ.
+Other Jacobians go through the assembled sparse JᵀJ. W whole is (cameras x points): past :data:`DENSE_W_LIMIT`
+entries (a walk of 100 views) it is kept by rows instead, per image its pose's rows over the points it sees and a
+shared camera's rows dense (:meth:`SchurSystem.from_groups`), so that S and the products with W cost what the
+images see (a pair of images the points both see), not images x points.
 V⁻¹ is computed for all items at once (:func:`batched_inverse`); S is solved densely (Cholesky, LU fallback) when
 it is small, else by sparse LU. Frozen coordinates of an item are padded with an identity row/column.
 """
@@ -37,7 +40,7 @@ from core.optim.blocks import BlockJacobian, ParameterBlock, free_layout
 
 #: reduced systems up to this size are solved densely
 DENSE_LIMIT = 3000
-#: W (kept x eliminated) is formed densely up to this many entries (8 bytes each)
+#: W (kept x eliminated) is formed densely up to this many entries (8 bytes each), by rows beyond
 DENSE_W_LIMIT = 20_000_000
 #: a kept row of W touching more than this fraction of the eliminated items is a dense row of S's assembly; the
 #: others are grouped by the items they touch when that costs at most this fraction of the dense product
