@@ -467,6 +467,14 @@ def _project_ids(project_tracks: Tracks, tracks: Tracks, decimals: int = 2) -> n
     return np.array([lookup.get(k, -1) for k in key(obs[first])], np.int64)
 
 
+def both_structures_failed(incremental: str, pairwise: str) -> str:
+    """The message of a reconstruction whose incremental structure stopped (``incremental``: its reason, e.g. the
+    images it could not register) and whose pairwise fallback then failed (``pairwise``: its reason, e.g. the
+    weak link of its chain): both, the first first (the pairwise chain only runs because of it)."""
+    return (f"the incremental reconstruction stopped: {incremental}; the pairwise one run instead failed too: "
+            f"{pairwise}")
+
+
 def reconstruct_project(project: Project, options: SequenceOptions | None = None,
                         reporter: Reporter = NULL_REPORTER, executor: Executor | None = None,
                         pair_options: PairSelectionOptions = PairSelectionOptions()
@@ -512,6 +520,7 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
     densified = options.densify and not incremental
     structure_reporter = SubReporter(reporter, 0.2 if not own_tracks else 0.0, 0.8 if densified else 1.0)
     result = None
+    stopped = None     # why the incremental reconstruction stopped, when it did
     if own_tracks:
         pairs = _pairs_from_tracks(project.points, n)
     else:
@@ -527,6 +536,7 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
                 result = reconstruct_incremental(matches, n, vfs, size, project.fov_deg, options, structure_reporter,
                                                  default_executor() if executor is None else executor)
             except EstimationError as exc:     # e.g. an image it cannot register, or no pair that calibrates
+                stopped = str(exc)
                 notes.append(f"the incremental reconstruction stopped ({exc}): the pairwise one was run instead")
                 densified = options.densify
         if result is None:
@@ -541,6 +551,8 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
             doubts = _view_field_reasons(vfs[0], lens, given)
             if doubts:     # a failure the view field explains says so
                 message += "; " + not_trustworthy(doubts).reasons[0]
+            if stopped is not None:     # the first failure is the one to fix: say both
+                message = both_structures_failed(stopped, message)
             if message == str(exc):
                 raise
             raise EstimationError(message) from exc
