@@ -12,6 +12,7 @@ import pytest
 from core.cameras.base import Camera
 from core.cameras.registry import make_model
 from core.geometry import angle_between_rotations
+from core.jobs import NULL_REPORTER
 from core.optim.camera_pose import admissible
 from core.pipeline.two_view.autocalibrate import TwoViewOptions, autocalibrate_two_view
 from core.pipeline.two_view.degeneracy import MOTION_WARNING_PREFIXES
@@ -234,3 +235,24 @@ def test_without_mirror_evidence_the_sphere_is_no_candidate(sphere):
     assert "no mirror" in row.skip(matches_context(data.matches, (1040, 1000), VF, camera="auto"), options)
     assert row.skip(matches_context(data.matches, (1040, 1000), VF, camera="spherical"), options) is None
     assert row in steps_for("spherical") and row in steps_for("auto")
+
+
+def test_an_inner_ellipse_in_the_view_field_is_the_mirror_evidence(sphere):
+    """The route of a many-view reconstruction's pairs (matches and the lens's view fields, no images): the view
+    field that carries the camera's reflection (an inner ellipse, found jointly over the lens's images) is the
+    evidence "mirror" under auto, so the spherical row runs; the same view field without it is no evidence, and a
+    family asked for by name, or evidence given, is not overridden."""
+    from core.pipeline.two_view.autocalibrate import matches_context
+    from core.pipeline.two_view.hierarchy import step_by_key
+
+    _, data = sphere
+    reflection = VF.with_inner(ViewField.circle(*VF.center, 0.2 * VF.r_max))
+    view_field, sphere_row, options = step_by_key("view_field"), step_by_key("spherical"), TwoViewOptions(sigma_px=0.5)
+    for vf, camera, given, expected in ((reflection, "auto", None, "mirror"), (VF, "auto", None, None),
+                                        (reflection, "hyperbolic", None, None),
+                                        (reflection, "auto", "fisheye", "fisheye")):
+        ctx = matches_context(data.matches, (1040, 1000), vf, fov_deg=220.0, camera=camera, family_evidence=given)
+        ctx = view_field.run(ctx, options, NULL_REPORTER)
+        assert ctx.family_evidence == expected, (camera, given, ctx.family_evidence)
+        if camera == "auto":
+            assert (sphere_row.skip(ctx, options) is None) == (expected == "mirror")
