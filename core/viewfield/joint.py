@@ -11,8 +11,8 @@ the images (each scaled to its own 99.5th percentile of grey, so exposure change
 
 The boundary is detected on the brightness envelope by :func:`core.viewfield.detect.detect_view_field` (its
 radial edges, RANSAC and full-resolution refinement; only edge points away from the frame border are used, so a
-clipped circle is fitted to its visible arcs alone). That ellipse, and the median of the per-image fits, are
-starts: about each, every image's own sub-pixel boundary edges are located, pooled and fitted robustly, and the
+clipped circle is fitted to its visible arcs alone). That ellipse, the median of the per-image fits and the most
+confident of them are starts: about each, every image's own sub-pixel boundary edges are located, pooled and fitted robustly, and the
 fit with the most support in the images wins. Each image's own detection is then compared with the joint
 ellipse: a fit farther from it than the two fits' uncertainties allow is flagged by name and never used.
 """
@@ -260,6 +260,21 @@ def centre_std_px(view_field: ViewField, statistical_px=(0.0, 0.0)) -> np.ndarra
     return np.hypot(stat, SYSTEMATIC_FRACTION * view_field.r_max)
 
 
+def _most_confident_fit(detections, starts: list[ViewField]) -> ViewField | None:
+    """The most confident per-image fit (confidence at least LOW_CONFIDENCE) as one more start of the pooled
+    refit, None when there is none or it is one of ``starts`` already. A start, not a result: the pooled refit
+    about it must win on the images' support like the others. Where the envelope and most images show another
+    edge (the elliptical mirror's zoo case at 960 px: six of eight per-image fits, and the envelope's, are circles
+    of the minor axis, 12-18 px off, confidence 0.25-0.37), a few images that show the rim cleanly (two of eight,
+    confidence 0.98) still give the start whose pooled refit the images support best (median support 0.97
+    against 0.62)."""
+    confident = [d for d in detections if d is not None and d.confidence >= LOW_CONFIDENCE]
+    if not confident:
+        return None
+    best = max(confident, key=lambda d: d.confidence).view_field
+    return None if any(best == s for s in starts) else best
+
+
 def detect_view_field_jointly(images, options: DetectOptions = DetectOptions(), names=None, detections=None,
                               percentile: float = 90.0, reporter=NULL_REPORTER) -> JointDetection:
     """The view field of one lens from its images (each (H, W) or (H, W, 3) BGR, one size).
@@ -293,8 +308,8 @@ def detect_view_field_jointly(images, options: DetectOptions = DetectOptions(), 
                 message = str(exc)
         dets.append(det)
         failures.append(message or "no detection")
-    # starting ellipses: the envelope's boundary, and the median of the per-image fits; the one whose pooled
-    # refit has the most support in the images themselves wins (a start is never the result)
+    # starting ellipses: the envelope's boundary, the median of the per-image fits and the most confident of them;
+    # the one whose pooled refit has the most support in the images themselves wins (a start is never the result)
     starts = []
     try:
         on_envelope = detect_view_field(envelope, options, SubReporter(reporter, 0.8, 0.9))
@@ -307,6 +322,9 @@ def detect_view_field_jointly(images, options: DetectOptions = DetectOptions(), 
         axes = np.median([v.semi_axes for v in found], axis=0)
         starts.append((ViewField((float(centre[0]), float(centre[1])), (float(axes[0]), float(axes[1])),
                                  float(np.median([v.angle_deg for v in found]))), []))
+    confident = _most_confident_fit(dets, [start for start, _ in starts])
+    if confident is not None:
+        starts.append((confident, []))
     if not starts:
         raise EstimationError(f"no view-field boundary in the envelope of the {n} images nor in any one of them")
     h, w = envelope.shape
