@@ -304,20 +304,19 @@ def test_a_folder_of_real_images_is_reconstructed_incrementally_by_default(tmp_p
     camera = camera_from_dict(doc["camera"])
     err = theta_error_on_a_row(camera, shared_data / "omni" / "ocamcalib_fisheye2" / "calib_results.txt")
     assert np.median(err) < 1.0 and err.max() < 2.0, err
-    # run again on the project it made: the same structure from the project's tracks (nothing matched again), the
-    # same camera within the noise of one adjustment, and a verdict as good (the pairwise structure used to take
-    # the saved tracks, whose consecutive pairs hold 38-55 of them: a doubtful result 0.64 deg off OCamCalib)
+    # run again on the project it made: from the project's own tracks (nothing detected or matched again), the
+    # camera still within the bounds above (measured: the pairwise structure on those tracks, 0.64 / 1.54 deg off
+    # OCamCalib over the board, doubtful: their consecutive pairs hold 38-55 tracks)
     out = folder.parent / "AGAIN.json"
     proc = run("reconstruct", str(folder), "--out", str(out), "--camera", "fisheye", "--fov-deg", "180", "--no-lines")
     assert proc.returncode == 0, proc.stderr
     again = json.loads(out.read_text())
     names = [s["name"] for s in again["steps"]]
-    assert any("(initial pair)" in s for s in names) and not any(s.startswith("view graph") for s in names), names
-    assert again["verdict"]["status"] == doc["verdict"]["status"] != "failed"
-    camera_again = camera_from_dict(again["camera"])
-    px = np.column_stack([camera.view_field.center[0] + np.linspace(10, 250, 25), np.full(25, camera.view_field.center[1])])
-    theta, theta_again = (np.degrees(np.arccos(np.clip(c.pixels_to_rays(px)[:, 2], -1, 1))) for c in (camera, camera_again))
-    assert np.abs(theta_again - theta).max() < 0.15, np.abs(theta_again - theta)
+    assert not any(s.startswith("view graph") for s in names), names
+    assert names[-1] == "global bundle adjustment over all the project's tracks", names
+    err = theta_error_on_a_row(camera_from_dict(again["camera"]),
+                               shared_data / "omni" / "ocamcalib_fisheye2" / "calib_results.txt")
+    assert np.median(err) < 1.0 and err.max() < 2.0, err
 
 
 @pytest.mark.slow

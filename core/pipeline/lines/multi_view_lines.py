@@ -87,7 +87,10 @@ class LineStageOptions:
     (:data:`core.optim.sphere_line_ba.LINE_WEIGHTINGS`; "measured": by their noise measured against the points',
     :class:`core.optim.sphere_line_ba.LineNoise`; not the default, see docs/lines.md). guided_*: the guided
     support of step 6 (the largest gap along a line's image, the gradient an edge needs there, the search's half
-    width across it; ``guided_gap_px`` 0: the segments span the arcs alone); corner_px: how near (pixels' worth
+    width across it; ``guided_gap_px`` 0, the default: the segments span the arcs alone; 12 px on the rendered rooms
+    shortened the end-point shortfalls but left the edges good by the issue's bounds at 4 of 11 and 4 of 22, added a
+    wrong segment on two sets, and the app's "Auto-match lines" pairs, which are arcs, no longer held the command
+    line's segments to 1 px); corner_px: how near (pixels' worth
     of angle) two lines pass for a corner to stop that growth (:func:`corner_bounds`); guided_refit,
     guided_refit_px: the line adjusted again on the guided edge pixels within that distance of its image (step 6; off
     by default: it brings the rendered two-view rooms' directions within 1 deg, 4 -> 8 of 11 edges good, but on
@@ -106,7 +109,7 @@ class LineStageOptions:
     track_residual_px: float = 2.0
     max_pairs: int | None = None
     joint_line_weighting: str = "unit"
-    guided_gap_px: float = 12.0
+    guided_gap_px: float = 0.0
     guided_min_gradient: float = 20.0
     guided_window_px: float = 2.0
     corner_px: float = 3.0

@@ -311,24 +311,11 @@ def _trust(result: SequenceResult, lens, given: bool, poses: Verdict | None = No
     return verdict, ([verdict.reasons[0]] if reasons else [])
 
 
-def _unlinked(tracks: Tracks, n: int, structure: str) -> list[tuple[int, int]]:
-    """Where the project's own tracks do not link its images, e.g. a project whose walkthrough matched only its
-    first two images: for the pairwise structure, the consecutive images (k, k + 1) that share fewer than
-    MIN_PAIR_MATCHES tracks (the chain it needs); for the incremental one, which starts from any pair, one pair
-    (a, b) across the cut when the pairs sharing MIN_PAIR_MATCHES tracks do not connect every image."""
-    if structure != "incremental":
-        return [(k, k + 1) for k in range(n - 1) if len(tracks.pair(k, k + 1)[0]) < MIN_PAIR_MATCHES]
-    linked = _pair_matches(None, tracks, n)
-    reached, frontier = {0}, [0]
-    while frontier:
-        k = frontier.pop()
-        for i, j in linked:
-            for a, b in ((i, j), (j, i)):
-                if a == k and b not in reached:
-                    reached.add(b)
-                    frontier.append(b)
-    left = [k for k in range(n) if k not in reached]
-    return [(max(k for k in reached if k < left[0]), left[0])] if left else []
+def _unlinked(tracks: Tracks, n: int) -> list[tuple[int, int]]:
+    """The consecutive images (k, k + 1) that share fewer than MIN_PAIR_MATCHES of the tracks (the chain a
+    reconstruction from the project's own tracks needs), e.g. a project whose walkthrough matched only its
+    first two images."""
+    return [(k, k + 1) for k in range(n - 1) if len(tracks.pair(k, k + 1)[0]) < MIN_PAIR_MATCHES]
 
 
 def _beside(tracks: Tracks, inlier: np.ndarray, other: Tracks, other_inlier: np.ndarray | None
@@ -533,6 +520,26 @@ def _project_ids(project_tracks: Tracks, tracks: Tracks, decimals: int = 2) -> n
     return np.array([lookup.get(k, -1) for k in key(obs[first])], np.int64)
 
 
+def _incremental_on_tracks(tracks: Tracks, n: int, vfs, size, fov_deg, options: SequenceOptions,
+                           failure: EstimationError, notes: list[str], reporter: Reporter,
+                           executor: Executor | None) -> SequenceResult | None:
+    """The incremental structure on the pairs' matches that a project's own ``tracks`` give (nothing detected or
+    matched again), after the pairwise structure on them failed with ``failure``; None when it fails too. A project
+    that ``reconstruct`` made holds the incremental structure's tracks, whose consecutive pairs are weak links of a
+    chain (the 15 fisheye2 images: pair (0, 1) 45 tracked matches, 23 within the threshold, not more than chance),
+    while any pair can start the incremental one. Appends the note saying so to ``notes``."""
+    from core.pipeline.multi_view.incremental import reconstruct_incremental
+
+    try:
+        result = reconstruct_incremental(_pair_matches(None, tracks, n), n, vfs, size, fov_deg, options, reporter,
+                                         default_executor() if executor is None else executor)
+    except EstimationError:
+        return None
+    notes.append(f"the pairwise structure on the project's tracks failed ({failure}): the incremental one was run "
+                 f"on them instead")
+    return result
+
+
 def both_structures_failed(incremental: str, pairwise: str) -> str:
     """The message of a reconstruction whose incremental structure stopped (``incremental``: its reason, e.g. the
     images it could not register) and whose pairwise fallback then failed (``pairwise``: its reason, e.g. the
@@ -581,7 +588,7 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
         options = replace(options, refine_centre=True,
                           centre_prior_px=options.centre_prior_px or GUESSED_CENTRE_STD_FRACTION * vfs[0].r_max)
     order = list(range(n))
-    unlinked = _unlinked(project.points, n, options.structure) if len(project.points) > 0 else []
+    unlinked = _unlinked(project.points, n) if len(project.points) > 0 else []
     own_tracks = len(project.points) > 0 and not unlinked
     set_aside = project.points if unlinked else None
     if set_aside is not None:
@@ -590,16 +597,15 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
                      f"matched here instead; they are kept in the project beside the new tracks")
     features = selection = pairs = matches = None
     size = project.images[0].size
-    incremental = options.structure == "incremental"
-    # the incremental structure does not densify, but the project's own tracks are all judged by a last adjustment
-    densified = options.densify and (own_tracks or not incremental)
+    # a project's own tracks take the pairwise structure (the walkthrough's and the app's tracks follow the images'
+    # chain); the incremental one runs on them when that fails (:func:`_incremental_on_tracks`)
+    incremental = options.structure == "incremental" and not own_tracks
+    densified = options.densify and not incremental
     structure_reporter = SubReporter(reporter, 0.2 if not own_tracks else 0.0, 0.8 if densified else 1.0)
     result = None
     stopped = None     # why the incremental reconstruction stopped, when it did
-    if own_tracks and not incremental:
+    if own_tracks:
         pairs = _pairs_from_tracks(project.points, n)
-    elif own_tracks:        # the pairs' matches are the tracks' (nothing is detected or matched again)
-        matches = _pair_matches(None, project.points, n)
     else:
         features = detect_all(images, vfs, SubReporter(reporter, 0.0, 0.05), executor, cache, digests)
         selection = pairs_to_match(n, features, pair_options)
@@ -624,15 +630,19 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
             result = reconstruct_sequence(pairs, n, [vfs[k] for k in order], size, project.fov_deg, options,
                                           structure_reporter)
         except EstimationError as exc:
-            message = str(exc) if order == list(range(n)) else _relabel(str(exc), order)
-            doubts = _view_field_reasons(vfs[0], lens, given)
-            if doubts:     # a failure the view field explains says so
-                message += "; " + not_trustworthy(doubts).reasons[0]
-            if stopped is not None:     # the first failure is the one to fix: say both
-                message = both_structures_failed(stopped, message)
-            if message == str(exc):
-                raise
-            raise EstimationError(message) from exc
+            if own_tracks and options.structure == "incremental":
+                result = _incremental_on_tracks(project.points, n, vfs, size, project.fov_deg, options, exc, notes,
+                                                structure_reporter, executor)
+            if result is None:
+                message = str(exc) if order == list(range(n)) else _relabel(str(exc), order)
+                doubts = _view_field_reasons(vfs[0], lens, given)
+                if doubts:     # a failure the view field explains says so
+                    message += "; " + not_trustworthy(doubts).reasons[0]
+                if stopped is not None:     # the first failure is the one to fix: say both
+                    message = both_structures_failed(stopped, message)
+                if message == str(exc):
+                    raise
+                raise EstimationError(message) from exc
         result = to_image_order(result, order)
     if densified:
         from core.pipeline.multi_view.densify import ALL_TRACKS, adjust_over_tracks, densify

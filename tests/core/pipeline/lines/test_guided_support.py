@@ -51,7 +51,7 @@ def _extent_x(line, view, camera, options) -> np.ndarray:
 def test_a_segment_grows_over_the_whole_edge_and_no_further(contrast):
     """An arc found on the middle fifth of a step edge (faint or strong, broken by a 3 cm patch, 4-5 px) grows
     to the edge's two corners, to within 3 px (2.4 cm there), and not over the uniform background beyond them."""
-    camera, options = fisheye_camera(), LineStageOptions()
+    camera, options = fisheye_camera(), LineStageOptions(guided_gap_px=12.0)
     line = plucker_from_points(np.array([X0, Y_EDGE, DEPTH]), np.array([X1, Y_EDGE, DEPTH]))
     view = _view(camera, _image(camera, contrast), options, -0.2, 0.2)
     lo, hi = _extent_x(line, view, camera, options)
@@ -66,7 +66,7 @@ def test_a_segment_grows_over_the_whole_edge_and_no_further(contrast):
 
 def test_no_edge_in_the_image_leaves_the_arc_as_it_is():
     """A uniform image: nothing supports the line beyond its arc."""
-    camera, options = fisheye_camera(), LineStageOptions()
+    camera, options = fisheye_camera(), LineStageOptions(guided_gap_px=12.0)
     line = plucker_from_points(np.array([X0, Y_EDGE, DEPTH]), np.array([X1, Y_EDGE, DEPTH]))
     view = _view(camera, _image(camera, 0.0), options, -0.2, 0.2)
     lo, hi = _extent_x(line, view, camera, options)
