@@ -54,13 +54,13 @@ def main() -> None:
     parser.add_argument("--joint-weighting", choices=LINE_WEIGHTINGS, default=LineStageOptions().joint_line_weighting,
                         help="how the joint adjustment weighs the edge pixels (LineStageOptions.joint_line_weighting)")
     parser.add_argument("--top", type=int, default=25, help="with --profile: functions printed by their own time")
-    parser.add_argument("--no-guided", action="store_true",
-                        help="the line stage without the guided support of its step 6 (the stage before it)")
+    parser.add_argument("--guided", action="store_true",
+                        help="the line stage with the guided support of its step 6 (guided_gap_px 12; off by default)")
     args = parser.parse_args()
     project, points_cpu, adjustment = reconstructed(args.set, args.cache, cpu=True)
     wall, cpu = time.perf_counter(), time.process_time()
     options = LineStageOptions(joint_line_weighting=args.joint_weighting,
-                               **(dict(guided_gap_px=0.0, guided_refit=False) if args.no_guided else {}))
+                               **(dict(guided_gap_px=12.0) if args.guided else {}))
     _, doc = add_project_lines(project, options=options, adjustment=adjustment)
     cpu, wall = time.process_time() - cpu, time.perf_counter() - wall
     info, joint = doc["lines"], doc["lines"].get("joint", {})

@@ -79,8 +79,8 @@ lines 387 s against the points' 1225 s (+32 %, on a machine at load 20; the refu
 
 Guided support (step 6 of core/pipeline/lines/multi_view_lines.py: each line's parts grown along its image over
 the edge the detector missed and stopped at corners with other kept lines; as an option, ``guided_refit``, the line
-adjusted again on those edge pixels), ``--stages`` on the same cached point reconstructions, ``--no-guided`` (the
-stage before it) against the default and against ``guided_refit=True``, the best segment of an edge the longest
+adjusted again on those edge pixels), ``--stages`` on the same cached point reconstructions: arcs only (the
+stage before it, the default again since) against the growth (``--guided``) and against ``guided_refit=True``, the best segment of an edge the longest
 within both bounds (the rule above: before it, arcs only, 3 instead of 4 on paracatadioptric_room and 8 instead of
 10 on the walk). Good / direction within 1 deg / end points within 2 % / wrong (along no true edge, off every face):
 
@@ -729,12 +729,12 @@ def main() -> None:
                         help="where the true lines are lost, stage by stage (detection and matching)")
     parser.add_argument("--cache", type=Path, default=None,
                         help="with --stages: keep the point reconstructions in this folder and reuse them")
-    parser.add_argument("--no-guided", action="store_true",
-                        help="with --stages: the line stage without the guided support of its step 6 (the segments "
-                             "from the arcs alone, the lines adjusted on the arcs' pixels: the stage before it)")
+    parser.add_argument("--guided", action="store_true",
+                        help="with --stages: the line stage with the guided support of its step 6 (guided_gap_px 12; "
+                             "the default, 0, takes the segments from the arcs alone)")
     args = parser.parse_args()
     if args.stages:
-        options = LineStageOptions(guided_gap_px=0.0, guided_refit=False) if args.no_guided else LineStageOptions()
+        options = LineStageOptions(guided_gap_px=12.0) if args.guided else LineStageOptions()
         for name in args.only.split(","):
             stages_report(name, args.cache, options)
         return
