@@ -82,7 +82,8 @@ the edge the detector missed and stopped at corners with other kept lines; as an
 adjusted again on those edge pixels), ``--stages`` on the same cached point reconstructions: arcs only (the
 stage before it, the default again since) against the growth (``--guided``) and against ``guided_refit=True``, the best segment of an edge the longest
 within both bounds (the rule above: before it, arcs only, 3 instead of 4 on paracatadioptric_room and 8 instead of
-10 on the walk). Good / direction within 1 deg / end points within 2 % / wrong (along no true edge, off every face):
+10 on the walk). Good / direction within 1 deg / end points within 2 % / wrong (along no true edge, off every face;
+"default" is the growth, ``--guided`` now):
 
 * fisheye190_room (11 edges, 9 along): arcs only 4 / 6 / 5 / 3; default 4 / 6 / 6 / 3; refit 8 / 8 / 8 / 3-4.
 * paracatadioptric_room (22 edges, 11 along): 4 / 7 / 6 / 1; default 4 / 7 / 6 / 2; refit 5 / 10 / 5 / 2.
