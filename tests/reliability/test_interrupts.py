@@ -21,10 +21,14 @@ OMNISFM = REPO / ".venv" / "bin" / "omnisfm"
 SAMPLE_MATCHES = REPO / "sample_projects" / "fisheye190_room" / "MATCHES.json"
 
 
-#: the console script's own lines (``.venv/bin/omnisfm``), with a line on stdout once ``app.cli`` is imported:
-#: the delays count from there, so that they hold on a busy machine. Before it, the interpreter's own start
-#: (its ``site`` import) runs no code of the repository; a Ctrl+C there is Python's "Fatal Python error".
-CONSOLE_SCRIPT = "import sys\nfrom app.cli import main\nprint('up', flush=True)\nsys.exit(main())\n"
+#: the console script's lines (``.venv/bin/omnisfm``), with a line on stdout once ``main`` has begun (its parser
+#: is built): the delays count from there, so that they hold on a busy machine. Before ``main``'s first line, a
+#: Ctrl+C is the interpreter's (its ``site`` import: "Fatal Python error") or the console script's own few lines;
+#: a line printed there and a signal sent on reading it landed in the script (CI, session 12), not in OmniSfM.
+CONSOLE_SCRIPT = (
+    "import sys\nimport app.cli as cli\nbuild_parser = cli.build_parser\n"
+    "def announced():\n    print('up', flush=True)\n    return build_parser()\n"
+    "cli.build_parser = announced\nsys.exit(cli.main())\n")
 
 
 def _interrupted_run(tmp_path, command, delay_s: float) -> tuple[int, str]:
