@@ -48,6 +48,28 @@ RIG_CHOICES = {"Single lens": None,
 DEFAULT_RIG_PATTERN = "cam{sensor}_*"
 
 
+def screen_images(image_paths) -> tuple[list, list[str]]:
+    """The images of a folder a new project can take, and why each other file was left out: files that are not
+    readable images (:func:`core.io.images.read_image`'s message), then images of another size than the most
+    common one (a project holds one camera). Returns (usable paths in their order, one sentence per file left
+    out)."""
+    readable, left_out = [], []
+    for path in image_paths:
+        try:
+            image = read_image(path)
+        except InputError as exc:
+            left_out.append(str(exc))
+            continue
+        readable.append((path, image.shape[1], image.shape[0]))
+    sizes = [(w, h) for _, w, h in readable]
+    common = max(set(sizes), key=lambda wh: (sizes.count(wh), -sizes.index(wh))) if sizes else None
+    usable = [p for p, w, h in readable if (w, h) == common]
+    left_out += [f"{Path(p).name}: {w} x {h} px, the other {len(usable)} images {common[0]} x {common[1]} px (a "
+                 f"project holds one camera: give other cameras' images a project of their own)"
+                 for p, w, h in readable if (w, h) != common]
+    return usable, left_out
+
+
 def create_project(folder, image_paths, rig_layout: str | None = None, rig_pattern: str | None = None) -> Project:
     """Copy the images into ``folder/images`` and save a new project there; returns it. With ``rig_layout``
     (:data:`core.scene.rig.RIG_LAYOUTS`; "files" with ``rig_pattern``) the images are a rig's frames
@@ -60,8 +82,15 @@ def create_project(folder, image_paths, rig_layout: str | None = None, rig_patte
         raise ProjectError(f"{folder} already holds a project; open it or choose another folder")
     if not image_paths:
         raise ProjectError("a new project needs at least one image")
+    sizes = {}
     for path in image_paths:
-        read_image(path)
+        image = read_image(path)
+        sizes.setdefault((image.shape[1], image.shape[0]), []).append(Path(path).name)
+    if rig_layout is None and len(sizes) > 1:   # (a rig's lenses, one file each, may differ)
+        (w0, h0), first = max(sizes.items(), key=lambda kv: len(kv[1]))
+        (w1, h1), other = next((wh, names) for wh, names in sizes.items() if names is not first)
+        raise ProjectError(f"{other[0]}: {w1} x {h1} px, but {first[0]} is {w0} x {h0} px: the images of a project "
+                           f"are of one camera, of one size")
     before = files_under(folder)
     try:
         folder.mkdir(parents=True, exist_ok=True)
@@ -278,6 +307,20 @@ class FileFeatures:
         if not images:
             self.window.show_error("Cannot create the project", f"{source}: no images found")
             return False
+        images, left_out = screen_images(images)
+        if not images:
+            self.window.show_error("Cannot create the project", f"{source}: no readable images:\n"
+                                   + "\n".join(left_out[:10]))
+            return False
+        if left_out:  # the rest is usable: say what is left out rather than refuse the folder
+            more = f"\n(and {len(left_out) - 10} more)" if len(left_out) > 10 else ""
+            answer = QMessageBox.warning(
+                self.window, "Some files are left out",
+                f"{len(left_out)} of the folder's files are left out of the new project:\n"
+                + "\n".join(left_out[:10]) + more + f"\n\nCreate the project with the other {len(images)} images?",
+                QMessageBox.StandardButton.Ok | QMessageBox.StandardButton.Cancel)
+            if answer != QMessageBox.StandardButton.Ok:
+                return False
         folder = self.ask_project_folder()
         return self.new_project(folder, images) if folder else False
 

@@ -244,7 +244,7 @@ class MainWindow(QMainWindow):
             self.scene_view.setMinimumWidth(320)
             if not self.compact:
                 splitter.setCollapsible(splitter.indexOf(self.scene_view), False)
-                splitter.setSizes([170, 600, 600])
+                self._share_columns()
         self.share_docks()
 
     def _place_scene_view(self) -> None:
@@ -262,8 +262,22 @@ class MainWindow(QMainWindow):
             splitter.addWidget(self.scene_view)
             splitter.setCollapsible(splitter.indexOf(self.scene_view), False)
             self.scene_view.show()
-            width = max(splitter.width() - 170, 2)
-            splitter.setSizes([170, width // 2, width - width // 2])
+            self._share_columns()
+
+    def _share_columns(self) -> None:
+        """The wide layout's columns: the thumbnails, then the images and the 3D pane sharing the rest alike."""
+        splitter = self.project_page
+        width = max(splitter.width() - 170, 2)
+        splitter.setSizes([170, width // 2, width - width // 2])
+
+    def showEvent(self, event) -> None:
+        """Once the window has its size, the wide layout's columns are shared again (they were set at a
+        splitter's default size)."""
+        super().showEvent(event)
+        if not getattr(self, "_shown_once", False):
+            self._shown_once = True
+            if self.scene_view is not None and not self.compact:
+                QTimer.singleShot(0, self._share_columns)
 
     def resizeEvent(self, event) -> None:
         """With the automatic layout, the 3D pane follows the window's width (:data:`COMPACT_WIDTH`)."""

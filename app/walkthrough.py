@@ -326,7 +326,7 @@ def describe(step: TwoViewStep, before: TwoViewContext, after: TwoViewContext, r
         return result
     reasons = verdict.reasons if step.key in PROJECT_ROWS else \
         tuple(in_project_numbers(r, pair) for r in verdict.reasons)
-    return replace(result, verdict=verdict.status, verdict_reasons=reasons)
+    return replace(result, verdict=verdict.status, verdict_reasons=reasons, verdict_levels=verdict.levels)
 
 
 def failed_result(step: TwoViewStep, message: str, seconds: float, options: TwoViewOptions,
@@ -420,7 +420,8 @@ def _describe(step: TwoViewStep, before: TwoViewContext, after: TwoViewContext, 
             numbers = {"bic": lr["bic"], "rms_px": lr["rms_px"], "sigma_px": lr["sigma_px"], "label": lr["label"],
                        "skipped": {k: str(v) for k, v in lr.get("skipped", {}).items()}}
             ranked = sorted(lr["bic"].items(), key=lambda kv: kv[1])
-            lines.append(f"chosen: {lr['label']} — the lowest BIC = χ²/σ̂² + k ln n, σ̂ = {lr['sigma_px']:.3f} px: "
+            lines.append(f"chosen: {lr['label']} — the lowest BIC = χ²/s² + k ln n, with s = {lr['sigma_px']:.3f} px the "
+                         f"estimated noise: "
                          + ", ".join(f"{k} {v:.1f}" for k, v in ranked))
             lines.append(_formula(cam))
             lines.append(f"every candidate adjusted by maximum likelihood on the {lr['inliers']} triangulated inliers, "
@@ -436,8 +437,8 @@ def _describe(step: TwoViewStep, before: TwoViewContext, after: TwoViewContext, 
             summary = rec[-1]
             std = dict(summary.get("intrinsics_std", {}))
             lines.append(f"{summary['termination']} after {summary['iterations']} iterations; RMS "
-                         f"{summary.get('rms_px', float('nan')):.3f} px (σ̂ {summary.get('sigma_px', float('nan')):.3f}"
-                         f" px); all matches re-classified at {thr:.2f} px")
+                         f"{summary.get('rms_px', float('nan')):.3f} px (estimated noise "
+                         f"{summary.get('sigma_px', float('nan')):.3f} px); all matches re-classified at {thr:.2f} px")
     elif key == "statistics":
         res = after.result
         cam, mask = res.camera, res.inlier_mask
@@ -706,8 +707,10 @@ class Walkthrough:
             if n < MIN_VIEWS:
                 return f"The multi-view step needs at least {MIN_VIEWS} images; this project has {n}."
         if key in ("guided", "second") and self.input is not None and not self.from_images:
-            return ("The matches come from the project (as omnisfm autocalibrate --matches): guided matching "
-                    "follows automatic matching of the two images only.")
+            return ("The pair's matches are the project's own (drawn by hand or added by the Pair tab's "
+                    "Auto-match), and this step would replace them: once calibrated, the Pair tab's Guided button "
+                    "matches again along the epipolar curves and keeps them; or delete the pair's matches, and the "
+                    "walkthrough's Matching step finds its own.")
         if key == "noncentral" and self.family == "fisheye":
             return ("The noncentral refinement models a lens looking at a mirror: it applies to catadioptric "
                     "cameras (paracatadioptric, hyperbolic) only, not to a fisheye camera.")

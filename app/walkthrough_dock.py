@@ -39,6 +39,12 @@ from widgets.walkthrough_panel import WalkthroughPanel
 VERDICT_MARKS = {"good": ("✔", "#1e8232"), "doubtful": ("?", "#b46e00"), "failed": ("✖", "#c8281e")}
 
 
+#: the share of a run's time a step takes, relative to one two-view step (a few seconds): the many-view steps
+#: per image of the project. Measured on the 15 fisheye2 images (the app's Run all, session 13): the multi-view
+#: step took about 600 of 740 s, the twelve two-view steps about 5 s each; the lines about 1 s per image.
+STEP_COST_PER_IMAGE = {"multi_view": 8.0, "lines": 1.0}
+
+
 #: the residual histogram's title of the steps whose residuals are not the matches' (the panel's default)
 RESIDUALS_TITLES = {"lines": "Line residuals (RMS per 3D line)"}
 
@@ -163,6 +169,12 @@ class WalkthroughDock:
             self.walk.restore(project)
         self.failed.clear()
         self.panel.set_families(CAMERAS, self.walk.family)
+        runnable = self.walk.runnable()
+        saved = [k for k in runnable if self.walk.outcomes[k] is not None]
+        # the bar says how much of the walkthrough the project holds (not 0 % on a project whose steps all ran)
+        self.panel.set_progress(len(saved) / max(len(runnable), 1),
+                                f"{len(saved)} of {len(runnable)} steps' results saved with the project"
+                                if saved else "No step has run on this project yet")
         self._read_input()
         self._geometry_from_project()
         self.refresh()
@@ -221,8 +233,8 @@ class WalkthroughDock:
             self.window.jobs.cancel()
             self.running = None
             self.panel.set_busy(False)
-            self.panel.progress_label.setText(f"Cancelled after {len(self.run_ended)} of {self.run_size} steps; the "
-                                              f"earlier results are kept")
+            self.panel.set_progress(0.0, f"Cancelled after {len(self.run_ended)} of {self.run_size} steps; the "
+                                         f"earlier results are kept")
             self.refresh()
 
     # ---- jobs ---------------------------------------------------------------------------------------
@@ -230,12 +242,26 @@ class WalkthroughDock:
         self._read_input()
         self.plan = plan
         self.run_size, self.run_ended, self._run_started = len(plan), [], time.perf_counter()
+        self._run_costs = {k: self._step_cost(k) for k in plan}
         self._next()
 
+    def _step_cost(self, k: int) -> float:
+        """Step k's expected share of a run (:data:`STEP_COST_PER_IMAGE`; 1 for a two-view step)."""
+        project = self.document.project
+        per_image = STEP_COST_PER_IMAGE.get(self.walk.specs[k].key)
+        return 1.0 if per_image is None else per_image * max(len(project.images) if project else 2, 2)
+
     def _run_fraction(self, step_fraction: float) -> float:
-        """The fraction (0..1) of the run done when its current step is at ``step_fraction``: the progress bar
-        counts the run's steps, so it does not fall back to 0 % at each step."""
-        return (len(self.run_ended) + min(max(step_fraction, 0.0), 1.0)) / max(self.run_size, 1)
+        """The fraction (0..1) of the run done when its current step is at ``step_fraction``: the steps ended
+        and the current one, each weighted by its expected cost (:meth:`_step_cost`), so that the bar neither
+        falls back to 0 % at each step nor reads 86 % when the long many-view step begins."""
+        costs = getattr(self, "_run_costs", {})
+        total = sum(costs.values())
+        if not costs or total <= 0:
+            return (len(self.run_ended) + min(max(step_fraction, 0.0), 1.0)) / max(self.run_size, 1)
+        done = sum(costs.get(k, 1.0) for k in self.run_ended)
+        current = costs.get(self.running, 1.0) if self.running is not None else 0.0
+        return min((done + current * min(max(step_fraction, 0.0), 1.0)) / total, 1.0)
 
     def _end_run(self) -> None:
         """The run's last step ended with a result: the bar full and the text naming what ran (not the last
@@ -415,10 +441,12 @@ class WalkthroughDock:
         elif out.context is None:
             note = " <span style='color:#999'>[saved with the project]</span>"
         lines = [f"<b>{_plain(spec.title)}</b>{note}"]
-        if r.verdict:      # the verdict first: its mark, colour and reasons
+        if r.verdict:      # the verdict first: its mark, colour and reasons (each in its own check's colour)
             mark, colour = VERDICT_MARKS[r.verdict]
-            lines.append(f"<span style='color:{colour}'><b>{mark} {r.verdict}</b></span>"
-                         + "".join(f"<br><span style='color:{colour}'>{_plain(w)}</span>" for w in r.verdict_reasons))
+            levels = r.verdict_levels or (r.verdict,) * len(r.verdict_reasons)
+            lines.append(f"<span style='color:{colour}'><b>{mark} {r.verdict}</b></span>" + "".join(
+                f"<br><span style='color:{VERDICT_MARKS[lv][1]}'>{_plain(w)}</span>"
+                for w, lv in zip(r.verdict_reasons, levels)))
         lines += [_plain(m) for m in r.message.split("\n")] if r.status != "failed" else []
         if r.params:
             lines.append("parameters: " + ", ".join(

@@ -159,11 +159,11 @@ class PairView(QWidget):
         specs = {"select": ("Select", "S", "Select and drag correspondences; drag the image to pan (S)"),
                  "points": ("Add points", "P", "Click a point in one view and its match in the other (P)"),
                  "lines": ("Add lines", "L", "Click two endpoints of a line in each view (L)")}
-        bar = QHBoxLayout()
-        bar.addWidget(QLabel("i:"))
-        bar.addWidget(self.combo_i, 1)
-        bar.addWidget(QLabel("j:"))
-        bar.addWidget(self.combo_j, 1)
+        choosers, bar = QHBoxLayout(), QHBoxLayout()
+        choosers.addWidget(QLabel("i:"))
+        choosers.addWidget(self.combo_i, 1)
+        choosers.addWidget(QLabel("j:"))
+        choosers.addWidget(self.combo_j, 1)
         for mode, (text, key, tip) in specs.items():
             act = QAction(text, self)
             act.setIconText(text.removeprefix("Add ").capitalize())  # the toolbar's short label
@@ -215,8 +215,10 @@ class PairView(QWidget):
         guided_button.setObjectName("guided_button")
         guided_button.setDefaultAction(self.guided_action)
         bar.addWidget(guided_button)
-        bar.addWidget(self.filter_combo)   # (no "show:" label: its items and tooltip say it; the bar has room for
-        #                                     the two auto-match buttons and leaves the 3D pane its width)
+        # (no "show:" label: its items and tooltip say it). The bar is two rows, the images and the filter above,
+        # the tools below: in one row it was 757 px at its narrowest, which held the 3D pane beside it to its
+        # 320 px minimum in a 1600 px window (a new user's trial, session 13)
+        choosers.addWidget(self.filter_combo)
         self.status = QLabel("")
         self.status.setObjectName("pair_status")
         self.result_label = QLabel("")
@@ -236,6 +238,8 @@ class PairView(QWidget):
             splitter.addWidget(view)
         layout = QVBoxLayout(self)
         layout.setContentsMargins(0, 0, 0, 0)
+        bar.addStretch(1)
+        layout.addLayout(choosers)
         layout.addLayout(bar)
         layout.addWidget(splitter, 1)
         layout.addWidget(self.status)

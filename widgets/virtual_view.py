@@ -275,19 +275,22 @@ class VirtualViewTab(QWidget):
             self.export_actions[key] = action
         menu.setToolTipsVisible(True)
         self.export_button.setMenu(menu)
-        # two rows, so that the tab is no wider than the others need (the window's minimum width)
-        for w in (self.mode_combo, self.fov_label, self.fov_spin, QLabel("Yaw"), self.yaw_spin, QLabel("Pitch"),
-                  self.pitch_spin, QLabel("Roll"), self.roll_spin):
+        # three rows, so that the tab is no wider than the others need: in two rows it was 533 px at its
+        # narrowest, which narrowed the 3D pane beside it in a 1600 px window
+        for w in (self.mode_combo, self.fov_label, self.fov_spin):
             bar.addWidget(w)
         bar.addStretch(1)
-        bar2 = QHBoxLayout()
-        for w in (self.size_label, self.width_spin, self.times_label, self.height_spin, self.interpolation_combo,
-                  self.reset_button):
+        bar.addWidget(self.reset_button)
+        angles, bar2 = QHBoxLayout(), QHBoxLayout()
+        for w in (QLabel("Yaw"), self.yaw_spin, QLabel("Pitch"), self.pitch_spin, QLabel("Roll"), self.roll_spin):
+            angles.addWidget(w)
+        angles.addStretch(1)
+        for w in (self.size_label, self.width_spin, self.times_label, self.height_spin, self.interpolation_combo):
             bar2.addWidget(w)
         bar2.addStretch(1)
         bar2.addWidget(self.export_button)
-        vbox.addLayout(bar)
-        vbox.addLayout(bar2)
+        for row in (bar, angles, bar2):
+            vbox.addLayout(row)
         self.canvas = ViewCanvas()
         self.canvas.setToolTip("Drag to look around, wheel to zoom (perspective)")
         vbox.addWidget(self.canvas, 1)

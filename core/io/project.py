@@ -480,6 +480,11 @@ def _step_results(d, where: str, arrays: dict, arrays_name: str,
         reasons = sd.get("verdict_reasons", [])
         if not (isinstance(reasons, list) and all(isinstance(w, str) for w in reasons)):
             _fail(where, f"{what}.verdict_reasons", f"must be a list of strings, got {_short(reasons)}")
+        levels = sd.get("verdict_levels", [])   # (absent before session 13: every reason at the verdict's)
+        if not (isinstance(levels, list) and (not levels or len(levels) == len(reasons))
+                and all(v in ("good", "doubtful", "failed") for v in levels)):
+            _fail(where, f"{what}.verdict_levels", f"must be good, doubtful or failed for each of the "
+                  f"{len(reasons)} verdict_reasons, got {_short(levels)}")
         for key in ("stale", "added_tracks"):
             if not isinstance(sd.get(key, False), bool):
                 _fail(where, f"{what}.{key}", f"must be true or false, got {_short(sd.get(key))}")
@@ -517,7 +522,8 @@ def _step_results(d, where: str, arrays: dict, arrays_name: str,
             threshold_px=None if sd.get("threshold_px") is None else float(sd["threshold_px"]),
             fov_deg=None if sd.get("fov_deg") is None else float(sd["fov_deg"]), warnings=tuple(warnings),
             seconds=float(seconds), stale=bool(sd.get("stale", False)), numbers=dict(sd.get("numbers", {})),
-            verdict=sd.get("verdict", ""), verdict_reasons=tuple(reasons), pair=pair,
+            verdict=sd.get("verdict", ""), verdict_reasons=tuple(reasons),
+            verdict_levels=tuple(levels), pair=pair,
             added_tracks=bool(sd.get("added_tracks", False)), **arr))
     return camera, inlier_step, tuple(out)
 
@@ -529,7 +535,7 @@ def _step_result_json(r: StepResult) -> dict:
             "threshold_px": None if r.threshold_px is None else float(r.threshold_px),
             "fov_deg": None if r.fov_deg is None else float(r.fov_deg), "warnings": list(r.warnings),
             "seconds": float(r.seconds), "stale": bool(r.stale), "numbers": dict(r.numbers), "verdict": r.verdict,
-            "verdict_reasons": list(r.verdict_reasons), "pair": None if r.pair is None else list(r.pair),
+            "verdict_reasons": list(r.verdict_reasons), "verdict_levels": list(r.verdict_levels), "pair": None if r.pair is None else list(r.pair),
             "added_tracks": bool(r.added_tracks)}
 
 

@@ -40,10 +40,13 @@ class VerdictError(InputError):
 
 @dataclass(frozen=True)
 class Verdict:
-    """status: "good", "doubtful" or "failed"; reasons: sentences naming the numbers, the worst first."""
+    """status: "good", "doubtful" or "failed"; reasons: sentences naming the numbers, the worst first; levels: the
+    status of the check each reason comes from (a combined verdict's passed checks stay "good"; default: every
+    reason at ``status``)."""
 
     status: str = GOOD
     reasons: tuple[str, ...] = ()
+    levels: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if self.status not in STATUSES:
@@ -51,7 +54,11 @@ class Verdict:
         reasons = tuple(self.reasons)
         if not all(isinstance(r, str) for r in reasons):
             raise VerdictError(f"a verdict's reasons must be strings, got {reasons!r}")
+        levels = tuple(self.levels) or (self.status,) * len(reasons)
+        if len(levels) != len(reasons) or not all(v in STATUSES for v in levels):
+            raise VerdictError(f"a verdict's levels must be one of {', '.join(STATUSES)} per reason, got {levels!r}")
         object.__setattr__(self, "reasons", reasons)
+        object.__setattr__(self, "levels", levels)
 
     @property
     def failed(self) -> bool:
@@ -70,11 +77,14 @@ def combine(*verdicts: Verdict | None) -> Verdict:
         return Verdict()
     status = max((v.status for v in given), key=_SEVERITY.__getitem__)
     reasons: list[str] = []
+    levels: list[str] = []
     for level in (FAILED, DOUBTFUL, GOOD):
         for v in given:
-            if v.status == level:
-                reasons += [r for r in v.reasons if r not in reasons]
-    return Verdict(status, tuple(reasons))
+            for r, lv in zip(v.reasons, v.levels):
+                if lv == level and r not in reasons:
+                    reasons.append(r)
+                    levels.append(lv)
+    return Verdict(status, tuple(reasons), tuple(levels))
 
 
 # ---- inliers against chance ---------------------------------------------------------------------------------

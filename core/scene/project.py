@@ -118,7 +118,8 @@ class StepResult:
     matches; residuals_px (N,) the residual it classified them by (px); threshold_px its inlier threshold; theta_of_r
     (K, 2) [r px, theta rad]; fov_deg; warnings; seconds; stale (its inputs changed since); numbers: the criterion's
     numbers and counts (e.g. BIC per lens model), JSON numbers and words; verdict "good", "doubtful", "failed" or ""
-    (none) and verdict_reasons, its sentences (core/pipeline/verdict.py); pair (i, j) the images it ran on;
+    (none) and verdict_reasons, its sentences (core/pipeline/verdict.py), verdict_levels the status of the check
+    each sentence comes from (empty: all at the verdict's); pair (i, j) the images it ran on;
     track_ids (N,) the project's point tracks its matches are (the rows of inlier_mask and residuals_px; None: not
     tracks of the project); added_tracks: the step found those matches itself (in the images: automatic or guided
     matching) and added them to the project as tracks, so running it again replaces them."""
@@ -142,6 +143,7 @@ class StepResult:
     numbers: dict = field(default_factory=dict)
     verdict: str = ""
     verdict_reasons: tuple[str, ...] = ()
+    verdict_levels: tuple[str, ...] = ()
     pair: tuple[int, int] | None = None
     track_ids: np.ndarray | None = None
     added_tracks: bool = False
@@ -149,6 +151,7 @@ class StepResult:
     def __post_init__(self) -> None:
         object.__setattr__(self, "warnings", tuple(self.warnings))
         object.__setattr__(self, "verdict_reasons", tuple(self.verdict_reasons))
+        object.__setattr__(self, "verdict_levels", tuple(self.verdict_levels))
         if self.pair is not None:
             object.__setattr__(self, "pair", (int(self.pair[0]), int(self.pair[1])))
         if self.track_ids is not None:

@@ -128,3 +128,27 @@ class _Quiet:
 
     def check_cancelled(self):
         pass
+
+
+def test_a_doubtful_verdict_shows_its_passed_checks_in_green(qtbot, tmp_path):
+    """A doubtful result's passed checks (its RMS, the camera moved) are not amber like the failing one (a new
+    user's trial, session 13), and the colours come back with the saved project."""
+    from core.io.project import save_project
+    from app.walkthrough_dock import VERDICT_MARKS
+
+    folder, _ = copy_sample(tmp_path / "room")
+    w = make_window(qtbot, folder)
+    wt = w.walkthrough
+    k = wt.walk.index("statistics")
+    result = replace(_fake("statistics", wt.walk.specs[k].title, "doubtful",
+                           ("poor coverage: 12 % of the view field", "RMS 0.29 px")).result,
+                     verdict_levels=("doubtful", "good"))
+    wt.walk.outcomes[k] = StepOutcome(result)
+    wt.panel.step_list.setCurrentRow(k)
+    wt._show(k)
+    html = wt.panel.details.text()
+    amber, green = VERDICT_MARKS["doubtful"][1], VERDICT_MARKS["good"][1]
+    assert f"color:{amber}'>poor coverage" in html and f"color:{green}'>RMS 0.29 px" in html
+    project = replace(load_project(folder), walkthrough=(result,))
+    save_project(project, folder)
+    assert load_project(folder).walkthrough[0].verdict_levels == ("doubtful", "good")

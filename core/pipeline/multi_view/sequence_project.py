@@ -486,7 +486,8 @@ def to_image_order(result: SequenceResult, order: Sequence[int]) -> SequenceResu
                                                                             for k in range(n)),
                    tracks=Tracks(obs), pairs=pairs, steps=tuple(_relabel_step(s, order) for s in result.steps),
                    warnings=tuple(_relabel(w, order) for w in result.warnings),
-                   verdict=Verdict(result.verdict.status, tuple(_relabel(r, order) for r in result.verdict.reasons)))
+                   verdict=Verdict(result.verdict.status, tuple(_relabel(r, order) for r in result.verdict.reasons),
+                                   result.verdict.levels))
 
 
 def _colours(images, tracks: Tracks, track_ids: np.ndarray) -> np.ndarray:

@@ -95,7 +95,11 @@ def test_poor_coverage_is_doubtful():
 def test_combine_keeps_the_worst_status_and_its_reasons_first():
     v = combine(Verdict(GOOD, ("fine",)), Verdict(DOUBTFUL, ("weak",)), None, Verdict(FAILED, ("broken",)))
     assert v.status == FAILED and v.reasons == ("broken", "weak", "fine")
+    assert v.levels == (FAILED, DOUBTFUL, GOOD)   # a passed check stays good in the combined verdict
     assert combine().status == GOOD and combine(None).reasons == ()
+    assert combine(Verdict(DOUBTFUL, ("weak", "thin"), (DOUBTFUL, GOOD))).levels == (DOUBTFUL, GOOD)
+    with pytest.raises(VerdictError, match="levels"):
+        Verdict(DOUBTFUL, ("weak",), (DOUBTFUL, GOOD))
     assert Verdict(DOUBTFUL, ("x",)).to_dict() == {"status": "doubtful", "reasons": ["x"]}
     with pytest.raises(VerdictError, match="status"):
         Verdict("maybe")
