@@ -31,6 +31,7 @@ from app.cli_io import files_under, remove_new_files
 from app.commands_undo import push_edit
 from app.family_default import start_family_evidence
 from core.errors import InputError
+from core.io.atomic import os_error_text
 from core.io.images import read_image
 from core.scene.project import Project
 from core.io.project import IMAGE_SUFFIXES, PROJECT_FILE, ProjectError, _natural_key, images_in_folder, import_images, load_project, missing_images, new_project, relocate_images, save_project
@@ -219,8 +220,11 @@ class FileFeatures:
             return False
         try:
             project = create_project(folder, image_paths, rig_layout, rig_pattern)
-        except (InputError, OSError) as exc:
+        except InputError as exc:
             self.window.show_error("Cannot create the project", str(exc))
+            return False
+        except OSError as exc:   # (not the raw "[Errno 30] ..." text)
+            self.window.show_error("Cannot create the project", os_error_text(exc))
             return False
         self.document.replace(project)
         self.window.statusBar().showMessage(f"Created {project.folder}" + (

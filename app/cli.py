@@ -69,13 +69,6 @@ def absolute_paths(args: argparse.Namespace) -> argparse.Namespace:
     return args
 
 
-def _unforeseen_os_error(exc: OSError) -> str:
-    from core.io.atomic import os_reason
-
-    names = [str(n) for n in (exc.filename, exc.filename2) if n is not None]
-    return f"{' -> '.join(names) or 'a file'}: {os_reason(exc)}"
-
-
 def main(argv: list[str] | None = None) -> int:
     """Run the command line (``argv`` None: the process's own, ``sys.argv[1:]``); returns the exit code."""
     try:
@@ -99,7 +92,9 @@ def main(argv: list[str] | None = None) -> int:
         print("error: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
     except OSError as exc:
-        return _error(_unforeseen_os_error(exc), EXIT_INPUT)
+        from core.io.atomic import os_error_text
+
+        return _error(os_error_text(exc), EXIT_INPUT)
     except RuntimeError as exc:
         if not str(exc).startswith("Symlink loop from"):  # how Python 3.11's Path.resolve reports a loop
             raise

@@ -31,7 +31,8 @@ from core import __version__
 from core.errors import InputError
 from core.scene.project import Project
 from core.io.export import point_quality
-from core.io.project import PROJECT_FILE
+from core.io.atomic import os_error_text
+from core.io.project import PROJECT_FILE, images_in_folder
 from widgets.pyramid_view import PyramidImageView
 
 APP_NAME = "OmniSfM"
@@ -476,13 +477,20 @@ class MainWindow(QMainWindow):
         """Open a project folder; on error show the message and keep the current state."""
         if not self._maybe_save():
             return False
+        if not (Path(folder) / PROJECT_FILE).exists() and Path(folder).is_dir():
+            images = images_in_folder(folder)
+            if images:  # a folder of photographs, not a project: say how to make one of them
+                self.show_error("Cannot open project", f"{folder} is not a project (it has no {PROJECT_FILE}); it "
+                                f"holds {len(images)} images: File > New project from folder makes a project of "
+                                f"them")
+                return False
         try:  # missing images: the file features offer to locate them, or open them marked missing
             project = self.file_features.load_for_open(Path(folder))
         except InputError as exc:
             self.show_error("Cannot open project", str(exc))
             return False
         except OSError as exc:
-            self.show_error("Cannot open project", f"{folder}: {exc}")
+            self.show_error("Cannot open project", os_error_text(exc))
             return False
         if project is None:  # the user cancelled
             return False
@@ -510,15 +518,16 @@ class MainWindow(QMainWindow):
         try:
             self.document.save(folder)
         except (InputError, OSError) as exc:
+            text = os_error_text(exc) if isinstance(exc, OSError) else str(exc)
             if folder is None:
                 answer = QMessageBox.critical(
-                    self, "Cannot save project", f"{exc}\n\nYour changes are kept in the open project. "
+                    self, "Cannot save project", f"{text}\n\nYour changes are kept in the open project. "
                     "Save it into another folder instead?",
                     QMessageBox.StandardButton.Yes | QMessageBox.StandardButton.No)
                 if answer == QMessageBox.StandardButton.Yes:
                     return self.save_as_dialog()
             else:
-                self.show_error("Cannot save project", str(exc))
+                self.show_error("Cannot save project", text)
             return False
         return True
 

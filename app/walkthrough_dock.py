@@ -424,6 +424,11 @@ class WalkthroughDock:
             return
         if out is None:
             text = f"<b>{spec.title}</b>: not run yet. Press Run step."
+            inp = self.walk.input
+            if spec.key == "view_field" and inp is not None and all(v is not None for v in inp.view_fields):
+                # (detected or edited in the View field tab: the step takes them, it does not detect them again)
+                text += (f"<br>The project holds the view fields of images {inp.pair[0]} and {inp.pair[1]} (the "
+                         f"View field tab's): this step takes them as they are.")
             saved = self.document.project.calibration if self.document.project is not None else None
             if saved is not None and all(o is None for o in self.walk.outcomes):
                 # a project calibrated before (the command line, an earlier session): its lens, until a step runs

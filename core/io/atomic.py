@@ -104,6 +104,12 @@ def os_reason(exc: OSError) -> str:
     return exc.strerror or str(exc) or type(exc).__name__
 
 
+def os_error_text(exc: OSError) -> str:
+    """An OSError as one line naming its file(s) and the reason, e.g. '/data/P: Read-only file system'."""
+    names = [str(n) for n in (exc.filename, exc.filename2) if n is not None]
+    return f"{' -> '.join(names) or 'a file'}: {os_reason(exc)}"
+
+
 def atomic_write_text(path: str | Path, text: str) -> None:
     atomic_write(path, lambda f: f.write(text))
 

@@ -54,3 +54,13 @@ def test_new_project_from_folder_leaves_out_the_odd_files(qtbot, tmp_path, monke
     assert w.file_features.new_project_from_folder_dialog()
     assert len(asked) == 1 and "notes.jpg" in asked[0] and "b.png" in asked[0]
     assert len(w.document.project.images) == 3
+
+
+def test_opening_a_folder_of_photographs_says_how_to_make_a_project(qtbot, tmp_path, monkeypatch):
+    src = _folder(tmp_path)
+    shown = []
+    monkeypatch.setattr(QMessageBox, "question", lambda *a, **k: QMessageBox.StandardButton.Discard)
+    w = open_window(qtbot)
+    monkeypatch.setattr(w, "show_error", lambda title, text: shown.append((title, text)))
+    assert not w.open_project(src)
+    assert len(shown) == 1 and "is not a project" in shown[0][1] and "New project from folder" in shown[0][1]

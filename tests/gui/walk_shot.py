@@ -25,12 +25,13 @@ from PySide6.QtCore import Qt  # noqa: E402
 from PySide6.QtTest import QTest  # noqa: E402
 from PySide6.QtWidgets import QApplication  # noqa: E402
 
-from tests.gui.shot_common import wait  # noqa: E402
+from tests.gui.shot_common import isolate_settings, wait  # noqa: E402
 
 
 
 
 def main(out_dir: str) -> int:
+    isolate_settings()  # (it wrote the recent projects of the user's own settings: a new user's trial)
     app = QApplication(sys.argv[:1])
     from app.document import Document
     from app.main_window import MainWindow, fit_to_screen
