@@ -40,6 +40,11 @@ reconstruct`` of a new project in a temporary folder), then every pair is guided
 the reconstruction's relative pose (:func:`core.features.guided.match_with_pose`) instead of a first E from its
 own tentative matches; the reconstruction's time is shared out over the 105 pairs in the time columns.
 
+--nearest times the tentative matching alone (:func:`core.features.points.match_features` with STRONG_FEATURES
+on every pair of the 15 images, features detected once) in CPU seconds, and the same with the whole distance
+matrix of a pair held at once (the baseline, ``MAX_DISTANCE_BLOCK`` raised to hold it), and checks that both give
+the same matches and scores.
+
 --rectified detects on perspective cut-outs (core.features.rectify) through the equi-angular camera
 of the nominal field of view; --approx-fov-deg runs guided matching through that approximate camera
 instead of the calibration (thresholds 2 / 1.5 deg), as before autocalibration.
@@ -235,6 +240,31 @@ class InSet:
                                tentative=tentative)
 
 
+def measure_nearest() -> None:
+    """CPU seconds of the tentative matching of all pairs (features detected once), the distance matrix in blocks
+    of rows (the product's) against the whole matrix at once, and whether both give the same matches."""
+    import core.features.points as points
+
+    imgs = load_images()
+    feats = {k: detect_features(imgs[k], VIEW_FIELD, STRONG_FEATURES) for k in sorted(imgs)}
+    print(f"features per image: {min(len(f.xy) for f in feats.values())}-{max(len(f.xy) for f in feats.values())}")
+    runs = {}
+    blocked = points.MAX_DISTANCE_BLOCK
+    for label, block in (("whole matrix (baseline)", max(len(f.xy) for f in feats.values()) ** 2), ("blocks", blocked)):
+        points.MAX_DISTANCE_BLOCK = block
+        try:
+            c0 = time.process_time()
+            runs[label] = [match_features(feats[i], feats[j], STRONG_FEATURES) for i, j in ALL_PAIRS]
+            cpu = time.process_time() - c0
+        finally:
+            points.MAX_DISTANCE_BLOCK = blocked
+        print(f"| {label} | {len(ALL_PAIRS)} pairs | {sum(len(m.xy) for m in runs[label])} matches | {cpu:.2f} CPU s |",
+              flush=True)
+    same = all(np.array_equal(a.index1, b.index1) and np.array_equal(a.index2, b.index2)
+               and np.array_equal(a.scores, b.scores) for a, b in zip(*runs.values()))
+    print(f"same matches and scores: {same}")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rectified", action="store_true")
@@ -248,7 +278,12 @@ def main(argv=None) -> int:
                     help="guide each pair by the poses of a reconstruction of all 15 images (omnisfm reconstruct)")
     ap.add_argument("--guided-ratio", type=float, default=None,
                     help="GuidedOptions.guided_ratio (default: GuidedOptions' own)")
+    ap.add_argument("--nearest", action="store_true",
+                    help="only the tentative matching's CPU time, blocked against the whole distance matrix")
     args = ap.parse_args(argv)
+    if args.nearest:
+        measure_nearest()
+        return 0
     if args.huge:
         measure_huge(tuple(int(v) for v in args.huge_size.lower().split("x")))
         return 0

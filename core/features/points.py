@@ -265,9 +265,28 @@ def detect_features(image: np.ndarray, view_field: ViewField,
     return Features(xy, postprocess_descriptors(desc, options), sizes, options.detector, angles)
 
 
-#: the most (n1, n2) entries of one block of the descriptor distance matrix :func:`match_features` holds
-#: (64 MB of float32): larger feature sets are matched in blocks of rows
-MAX_DISTANCE_BLOCK = 1 << 24
+#: the (n1, n2) entries of one block of rows of the descriptor distance matrix that :func:`nearest_descriptors`
+#: holds at once (2 MB of float32): the block stays in the processor's cache while its row minima and column
+#: minima are taken, which makes those passes several times cheaper than over the whole matrix (measured in
+#: bench/matching.py --nearest)
+MAX_DISTANCE_BLOCK = 1 << 19
+
+
+class _SquaredL2:
+    """Squared L2 distances of float descriptors to the fixed descriptors ``d2`` (n2, D), one matrix product per
+    block of rows, |a|² + |b|² - 2 a·b (to about 1e-6 of |a|²), with -2 b and |b|² computed once."""
+
+    def __init__(self, d2: np.ndarray):
+        b = d2.astype(np.float32, copy=False)
+        self.minus_2b_t = (-2.0 * b).T
+        self.b_norms = np.einsum("ij,ij->i", b, b)
+
+    def __call__(self, d1: np.ndarray) -> np.ndarray:
+        a = d1.astype(np.float32, copy=False)
+        sq = a @ self.minus_2b_t  # in place from here: one (n1, n2) array
+        sq += np.einsum("ij,ij->i", a, a)[:, None]
+        sq += self.b_norms[None, :]
+        return np.maximum(sq, 0.0, out=sq)
 
 
 def descriptor_distance_matrix(d1: np.ndarray, d2: np.ndarray, detector: str, squared: bool = False) -> np.ndarray:
@@ -275,11 +294,7 @@ def descriptor_distance_matrix(d1: np.ndarray, d2: np.ndarray, detector: str, sq
     descriptors; its square with ``squared``, one matrix product |a|² + |b|² - 2 a·b, to about 1e-6 of |a|²) or
     Hamming (ORB, packed uint8 bits; exact integers, ``squared`` not applied)."""
     if detector == "sift":
-        a, b = d1.astype(np.float32, copy=False), d2.astype(np.float32, copy=False)
-        sq = a @ (-2.0 * b).T  # in place from here: one (n1, n2) array
-        sq += np.einsum("ij,ij->i", a, a)[:, None]
-        sq += np.einsum("ij,ij->i", b, b)[None, :]
-        np.maximum(sq, 0.0, out=sq)
+        sq = _SquaredL2(d2)(d1)
         return sq if squared else np.sqrt(sq, out=sq)
     a = np.unpackbits(d1.astype(np.uint8), axis=1).astype(np.float32)
     b = np.unpackbits(d2.astype(np.uint8), axis=1).astype(np.float32)
@@ -287,22 +302,22 @@ def descriptor_distance_matrix(d1: np.ndarray, d2: np.ndarray, detector: str, sq
 
 
 def _exact_distances(d1: np.ndarray, d2: np.ndarray, detector: str) -> np.ndarray:
-    """Distances (M,) of the rows of d1 (M, D) and d2 (M, D) computed on their differences (L2 in float64, or
-    Hamming): the ranking of a few candidates without the matrix product's cancellation."""
+    """Distances (...) of the descriptors d1 (..., D) and d2 (..., D) (broadcast) computed on their differences (L2
+    in float64, or Hamming): the ranking of a few candidates without the matrix product's cancellation."""
     if detector == "sift":
         diff = d1.astype(np.float64) - d2.astype(np.float64)
-        return np.sqrt(np.einsum("ij,ij->i", diff, diff))
-    return np.unpackbits(np.bitwise_xor(d1.astype(np.uint8), d2.astype(np.uint8)), axis=1).sum(axis=1).astype(float)
+        return np.sqrt(np.einsum("...j,...j->...", diff, diff))
+    return np.unpackbits(np.bitwise_xor(d1.astype(np.uint8), d2.astype(np.uint8)), axis=-1).sum(axis=-1).astype(float)
 
 
 def nearest_descriptors(f1: Features, f2: Features, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The ``k`` nearest descriptors of f2 of each descriptor of f1, and the nearest of f1 of each of f2.
 
     Returns (nn (n1, k) indices into f2, nearest first; their distances (n1, k); back (n2,) the index into f1
-    of each f2 descriptor's nearest). The candidates come from blocks of the distance matrix
-    (:func:`descriptor_distance_matrix`, at most MAX_DISTANCE_BLOCK entries at once); the k of a row are then
-    ordered by their exact distances (:func:`_exact_distances`), as a brute-force matcher orders them. Needs
-    1 <= k <= n2."""
+    of each f2 descriptor's nearest). The candidates come from blocks of rows of the distance matrix
+    (:func:`descriptor_distance_matrix`, MAX_DISTANCE_BLOCK entries at once, each block's minima taken while it is
+    in the cache); the k of a row are then ordered by their exact distances (:func:`_exact_distances`), as a
+    brute-force matcher orders them. Needs 1 <= k <= n2."""
     n1, n2 = len(f1.xy), len(f2.xy)
     if not 1 <= k <= n2:
         raise InputError(f"k must lie in [1, {n2}] (the features of image 2), got {k}")
@@ -310,19 +325,24 @@ def nearest_descriptors(f1: Features, f2: Features, k: int) -> tuple[np.ndarray,
     back_d = np.full(n2, np.inf, np.float32)
     back = np.zeros(n2, np.int64)
     block = max(1, MAX_DISTANCE_BLOCK // max(n2, 1))
+    if f1.detector == "sift":
+        distances_to_f2 = _SquaredL2(f2.descriptors)
+    else:
+        def distances_to_f2(d1):
+            return descriptor_distance_matrix(d1, f2.descriptors, f1.detector)
+    columns = np.arange(n2)
     for r0 in range(0, n1, block):
-        sq = descriptor_distance_matrix(f1.descriptors[r0:r0 + block], f2.descriptors, f1.detector, squared=True)
+        sq = distances_to_f2(f1.descriptors[r0:r0 + block])
         rows = np.arange(len(sq))
         best_i = np.argmin(sq, axis=0)
-        best = sq[best_i, np.arange(n2)]
+        best = sq[best_i, columns]
         closer = best < back_d
         back_d[closer], back[closer] = best[closer], best_i[closer] + r0
         for c in range(k):    # k passes of a row minimum: far cheaper than a partition of each row
             j = np.argmin(sq, axis=1)
             nn[r0 + rows, c] = j
             sq[rows, j] = np.inf
-    dist = _exact_distances(np.repeat(f1.descriptors, k, axis=0), f2.descriptors[nn.ravel()], f1.detector
-                            ).reshape(n1, k)
+    dist = _exact_distances(f1.descriptors[:, None, :], f2.descriptors[nn], f1.detector)
     order = np.argsort(dist, axis=1, kind="stable")
     return np.take_along_axis(nn, order, axis=1), np.take_along_axis(dist, order, axis=1), back
 
