@@ -44,6 +44,13 @@ class Sampler(Protocol):
     def sample(self, sample_size: int, rng: np.random.Generator) -> np.ndarray: ...
 
 
+def all_distinct(indices: np.ndarray) -> bool:
+    """True when the integers ``indices`` (k,) are pairwise distinct (through a Python set: for a minimal sample a
+    tenth of the cost of np.unique, which the RANSAC loop would pay twice per sample)."""
+    values = np.asarray(indices).tolist()
+    return len(set(values)) == len(values)
+
+
 def draw_distinct(rng: np.random.Generator, n: int, k: int) -> np.ndarray:
     """k distinct integers (k,) uniform in 0..n-1 (rejection for k << n, else a permutation)."""
     if k > n:
@@ -51,7 +58,7 @@ def draw_distinct(rng: np.random.Generator, n: int, k: int) -> np.ndarray:
     if 4 * k <= n:
         for _ in range(8):
             idx = rng.integers(0, n, size=k)
-            if np.unique(idx).size == k:
+            if all_distinct(idx):
                 return idx
     return rng.permutation(n)[:k]
 

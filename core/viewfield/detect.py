@@ -289,21 +289,26 @@ def _centre_ok(c: np.ndarray, image_size: tuple[int, int], opts: DetectOptions) 
 
 def _ray_scores(edges: _Edges, available: np.ndarray, rays: np.ndarray, c: np.ndarray, r: np.ndarray,
                 sg: np.ndarray, tol: float) -> np.ndarray:
-    """Number of the given rays (M,) with an available edge of sign sg within tol of each circle (H,)."""
-    pts = edges.pts[rays].reshape(1, -1, 2).astype(np.float32)
-    sign = edges.sign[rays].reshape(1, -1)
-    avail = available[rays].reshape(1, -1)
-    k = edges.sign.shape[1]
-    out = np.empty(len(r), int)
-    for start in range(0, len(r), 512):
-        cc = c[start:start + 512].astype(np.float32)
-        rr = r[start:start + 512].astype(np.float32)
-        ss = sg[start:start + 512]
-        tt = np.maximum(tol[0], tol[1] * rr)
-        d = np.abs(np.hypot(pts[..., 0] - cc[:, :1], pts[..., 1] - cc[:, 1:]) - rr[:, None])
-        with np.errstate(invalid="ignore"):
-            m = (d < tt[:, None]) & (sign == ss[:, None]) & avail
-        out[start:start + 512] = m.reshape(len(rr), len(rays), k).any(axis=2).sum(axis=1)
+    """Number of the given rays (M,) with an available edge of sign sg within tol of each circle (H,).
+
+    The circles of each sign are scored on the available edges of that sign alone (the others can never count),
+    512 circles at a time."""
+    out = np.zeros(len(r), int)
+    for sign in (-1, 1):
+        circles = np.flatnonzero(sg == sign)
+        usable = (edges.sign[rays] == sign) & available[rays]          # (M, K)
+        ray_of, edge_of = np.nonzero(usable)                            # ray-major: each ray's edges together
+        if len(circles) == 0 or len(ray_of) == 0:
+            continue
+        pts = edges.pts[rays[ray_of], edge_of].astype(np.float32)      # (P, 2)
+        ray_starts = np.flatnonzero(np.r_[True, ray_of[1:] != ray_of[:-1]])
+        for start in range(0, len(circles), 512):
+            h = circles[start:start + 512]
+            cc, rr = c[h].astype(np.float32), r[h].astype(np.float32)
+            tt = np.maximum(tol[0], tol[1] * rr)
+            d = np.abs(np.hypot(pts[None, :, 0] - cc[:, :1], pts[None, :, 1] - cc[:, 1:]) - rr[:, None])
+            near = (d < tt[:, None]).view(np.uint8)                    # (h, P)
+            out[h] = (np.maximum.reduceat(near, ray_starts, axis=1) > 0).sum(axis=1)
     return out
 
 
@@ -372,7 +377,9 @@ def _extract_candidates(edges: _Edges, r_min: float, r_max: float, image_size: t
                     and _centre_ok(np.array([vf.center]), image_size, opts)[0]):
                 vf = None
                 break
-            mask = _support(vf, edges, sign, tol_px, available)
+            fitted_mask, mask = mask, _support(vf, edges, sign, tol_px, available)
+            if np.array_equal(mask, fitted_mask):   # the same edges again: the same fit, a fixed point
+                break
         available &= ~_support(model, edges, sign, 2 * tol_px, available)
         if vf is None:
             continue

@@ -48,7 +48,7 @@ def _check_points(points, weights, minimum: int, what: str) -> tuple[np.ndarray,
     sv = np.linalg.svd(centred * np.sqrt(w)[:, None], compute_uv=False)
     if sv[0] <= 1e-12 or sv[1] <= 1e-9 * sv[0]:
         raise InputError(f"{what}: the points are collinear or coincident")
-    if len(np.unique(np.round(p, 9), axis=0)) < minimum:
+    if len(set(map(tuple, np.round(p, 9).tolist()))) < minimum:   # distinct points (np.unique(axis=0): 10x slower)
         raise InputError(f"{what} needs at least {minimum} distinct points")
     return p, w
 

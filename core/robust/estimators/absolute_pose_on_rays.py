@@ -16,6 +16,7 @@ import numpy as np
 from core.geometry.errors import GeometryError
 from core.geometry.rotations import skew, so3_exp
 from core.geometry.triangulation import as_unit_rays
+from core.robust.samplers import all_distinct
 from core.solvers.p3p_rays import p3p_rays
 
 #: Gauss–Newton iterations of ``refine``
@@ -47,7 +48,7 @@ class AbsolutePoseOnRaysEstimator:
         return len(self.rays)
 
     def is_sample_valid(self, sample_indices: np.ndarray) -> bool:
-        return np.unique(sample_indices).size == 3
+        return len(sample_indices) == 3 and all_distinct(sample_indices)
 
     def generate_models(self, sample_indices: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
         return p3p_rays(self.rays[sample_indices], self.points[sample_indices])

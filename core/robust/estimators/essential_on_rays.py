@@ -14,6 +14,7 @@ import numpy as np
 from core.geometry.errors import GeometryError
 from core.geometry.essential import angular_error_unit_rays, essential_8point, essential_8point_batch
 from core.geometry.triangulation import as_unit_rays
+from core.robust.samplers import all_distinct
 
 
 class EssentialOnRaysEstimator:
@@ -41,7 +42,7 @@ class EssentialOnRaysEstimator:
         return len(self.rays1)
 
     def is_sample_valid(self, sample_indices: np.ndarray) -> bool:
-        return np.unique(sample_indices).size == self.sample_size
+        return len(sample_indices) == self.sample_size and all_distinct(sample_indices)
 
     def generate_models(self, sample_indices: np.ndarray) -> list[np.ndarray]:
         try:
