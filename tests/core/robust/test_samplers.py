@@ -109,3 +109,12 @@ def test_uniform_sampler_respects_candidates_and_is_deterministic():
     assert np.all(s % 2 == 0) and np.unique(s).size == 25
     with pytest.raises(SamplerError):
         sampler.sample(26, rng)
+
+
+def test_all_distinct_counts_repeated_indices_as_np_unique_does():
+    from core.robust.samplers import all_distinct
+
+    rng = np.random.default_rng(5)
+    for _ in range(500):
+        idx = rng.integers(0, 12, size=int(rng.integers(1, 9)))   # small range: repeats are frequent
+        assert all_distinct(idx) == (np.unique(idx).size == idx.size)
