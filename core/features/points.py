@@ -305,7 +305,7 @@ def _exact_distances(d1: np.ndarray, d2: np.ndarray, detector: str) -> np.ndarra
     """Distances (...) of the descriptors d1 (..., D) and d2 (..., D) (broadcast) computed on their differences (L2
     in float64, or Hamming): the ranking of a few candidates without the matrix product's cancellation."""
     if detector == "sift":
-        diff = d1.astype(np.float64) - d2.astype(np.float64)
+        diff = d1.astype(np.float64, copy=False) - d2.astype(np.float64, copy=False)
         return np.sqrt(np.einsum("...j,...j->...", diff, diff))
     return np.unpackbits(np.bitwise_xor(d1.astype(np.uint8), d2.astype(np.uint8)), axis=-1).sum(axis=-1).astype(float)
 
@@ -342,7 +342,8 @@ def nearest_descriptors(f1: Features, f2: Features, k: int) -> tuple[np.ndarray,
             j = np.argmin(sq, axis=1)
             nn[r0 + rows, c] = j
             sq[rows, j] = np.inf
-    dist = _exact_distances(f1.descriptors[:, None, :], f2.descriptors[nn], f1.detector)
+    d2 = f2.descriptors.astype(np.float64) if f1.detector == "sift" else f2.descriptors   # one (n2, D) copy
+    dist = _exact_distances(f1.descriptors[:, None, :], d2[nn], f1.detector)
     order = np.argsort(dist, axis=1, kind="stable")
     return np.take_along_axis(nn, order, axis=1), np.take_along_axis(dist, order, axis=1), back
 
