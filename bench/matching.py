@@ -42,8 +42,8 @@ own tentative matches; the reconstruction's time is shared out over the 105 pair
 
 --nearest times the tentative matching alone (:func:`core.features.points.match_features` with STRONG_FEATURES
 on every pair of the 15 images, features detected once) in CPU seconds, and the same with the whole distance
-matrix of a pair held at once (the baseline, ``MAX_DISTANCE_BLOCK`` raised to hold it), and checks that both give
-the same matches and scores.
+matrix of a pair held at once (the baseline, ``MAX_DISTANCE_BLOCK`` raised to hold it), the two alternated pair by
+pair, and checks that both give the same matches and scores.
 
 --rectified detects on perspective cut-outs (core.features.rectify) through the equi-angular camera
 of the nominal field of view; --approx-fov-deg runs guided matching through that approximate camera
@@ -242,27 +242,32 @@ class InSet:
 
 def measure_nearest() -> None:
     """CPU seconds of the tentative matching of all pairs (features detected once), the distance matrix in blocks
-    of rows (the product's) against the whole matrix at once, and whether both give the same matches."""
+    of rows (the product's) against the whole matrix at once, alternated pair by pair (so a changing load on the
+    machine falls on both alike), and whether both give the same matches."""
     import core.features.points as points
 
     imgs = load_images()
     feats = {k: detect_features(imgs[k], VIEW_FIELD, STRONG_FEATURES) for k in sorted(imgs)}
     print(f"features per image: {min(len(f.xy) for f in feats.values())}-{max(len(f.xy) for f in feats.values())}")
-    runs = {}
     blocked = points.MAX_DISTANCE_BLOCK
-    for label, block in (("whole matrix (baseline)", max(len(f.xy) for f in feats.values()) ** 2), ("blocks", blocked)):
-        points.MAX_DISTANCE_BLOCK = block
-        try:
-            c0 = time.process_time()
-            runs[label] = [match_features(feats[i], feats[j], STRONG_FEATURES) for i, j in ALL_PAIRS]
-            cpu = time.process_time() - c0
-        finally:
-            points.MAX_DISTANCE_BLOCK = blocked
-        print(f"| {label} | {len(ALL_PAIRS)} pairs | {sum(len(m.xy) for m in runs[label])} matches | {cpu:.2f} CPU s |",
-              flush=True)
+    runs = {"whole matrix (baseline)": max(len(f.xy) for f in feats.values()) ** 2, "blocks": blocked}
+    cpu = dict.fromkeys(runs, 0.0)
+    found: dict[str, list] = {label: [] for label in runs}
+    try:
+        for n, (i, j) in enumerate(ALL_PAIRS):
+            for label in (list(runs) if n % 2 == 0 else list(runs)[::-1]):
+                points.MAX_DISTANCE_BLOCK = runs[label]
+                c0 = time.process_time()
+                found[label].append(match_features(feats[i], feats[j], STRONG_FEATURES))
+                cpu[label] += time.process_time() - c0
+    finally:
+        points.MAX_DISTANCE_BLOCK = blocked
+    for label in runs:
+        print(f"| {label} | {len(ALL_PAIRS)} pairs | {sum(len(m.xy) for m in found[label])} matches | "
+              f"{cpu[label]:.2f} CPU s |")
     same = all(np.array_equal(a.index1, b.index1) and np.array_equal(a.index2, b.index2)
-               and np.array_equal(a.scores, b.scores) for a, b in zip(*runs.values()))
-    print(f"same matches and scores: {same}")
+               and np.array_equal(a.scores, b.scores) for a, b in zip(*found.values()))
+    print(f"blocks / whole matrix: {cpu['blocks'] / cpu['whole matrix (baseline)']:.2f}; same matches and scores: {same}")
 
 
 def main(argv=None) -> int:

@@ -267,8 +267,8 @@ def detect_features(image: np.ndarray, view_field: ViewField,
 
 #: the (n1, n2) entries of one block of rows of the descriptor distance matrix that :func:`nearest_descriptors`
 #: holds at once (2 MB of float32): the block stays in the processor's cache while its row minima and column
-#: minima are taken, which makes those passes several times cheaper than over the whole matrix (measured in
-#: bench/matching.py --nearest)
+#: minima are taken; the tentative matching of the 105 fisheye2 pairs takes 0.72-0.83 of the CPU time of the whole
+#: matrix at once (bench/matching.py --nearest; 2^16-2^17 entries are slower again)
 MAX_DISTANCE_BLOCK = 1 << 19
 
 
