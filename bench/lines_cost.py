@@ -33,7 +33,7 @@ sys.path.insert(0, str(REPO))
 
 from bench.lines_reconstruct import reconstructed  # noqa: E402
 from core.optim.sphere_line_ba import LINE_WEIGHTINGS  # noqa: E402
-from core.pipeline.lines.multi_view_lines import LineStageOptions, add_project_lines  # noqa: E402
+from core.pipeline.lines.multi_view_lines import JOIN_PIECES, LineStageOptions, add_project_lines  # noqa: E402
 
 #: the line stage's steps and the function whose cumulative time is each (core/pipeline/lines/multi_view_lines.py)
 STEPS = (("arcs (detection)", "posed_view_arcs"), ("pair matching", "scored_view_pair"),
@@ -56,11 +56,13 @@ def main() -> None:
     parser.add_argument("--top", type=int, default=25, help="with --profile: functions printed by their own time")
     parser.add_argument("--guided", action="store_true",
                         help="the line stage with the guided support of its step 6 (guided_gap_px 12; off by default)")
+    parser.add_argument("--join", choices=JOIN_PIECES, default=LineStageOptions().join_pieces,
+                        help="what a line's other arcs in a view join (LineStageOptions.join_pieces)")
     args = parser.parse_args()
     project, points_cpu, adjustment = reconstructed(args.set, args.cache, cpu=True)
     wall, cpu = time.perf_counter(), time.process_time()
     options = LineStageOptions(joint_line_weighting=args.joint_weighting,
-                               **(dict(guided_gap_px=12.0) if args.guided else {}))
+                               join_pieces=args.join, **(dict(guided_gap_px=12.0) if args.guided else {}))
     _, doc = add_project_lines(project, options=options, adjustment=adjustment)
     cpu, wall = time.process_time() - cpu, time.perf_counter() - wall
     info, joint = doc["lines"], doc["lines"].get("joint", {})

@@ -125,7 +125,7 @@ from bench.noncentral_room import similarity_align  # noqa: E402
 from core.cameras.registry import camera_from_dict  # noqa: E402
 from core.io.images import read_image  # noqa: E402
 from core.io.project import images_in_folder, load_project, new_project  # noqa: E402
-from core.pipeline.lines.multi_view_lines import (LineStageOptions, PointAdjustment,  # noqa: E402
+from core.pipeline.lines.multi_view_lines import (JOIN_PIECES, LineStageOptions, PointAdjustment,  # noqa: E402
                                                   add_project_lines, lines_of_tracks, match_arcs,
                                                   project_cameras, reconstruct_project_lines)
 from core.pipeline.multi_view.sequence import SequenceOptions  # noqa: E402
@@ -603,7 +603,9 @@ def stage_losses(project, truths: list[ViewTruth], options: LineStageOptions = L
     kl = track_lines[result.source_index] if len(result) else np.zeros(0, np.int64)
     kept[kl[kl >= 0]] = True
     target = seen.sum(axis=0) >= 2
-    return {"lines": int(target.sum()), "view_lines": int(seen.sum()), "view_detected": int(detected.sum()),
+    per_edge = {"seen": seen, "detected": detected, "matched": matched, "tracked": tracked, "kept": kept,
+                "target": target, "arc_line": arc_line, "arc_pixels": [view.pixels for view in found.views]}
+    return {"per_edge": per_edge, "lines": int(target.sum()), "view_lines": int(seen.sum()), "view_detected": int(detected.sum()),
             "detected_twice": int(np.sum(target & (detected.sum(axis=0) >= 2))),
             "matched": int(np.sum(target & matched)), "tracked": int(np.sum(target & tracked)),
             "kept": int(np.sum(target & kept)), "arcs": int(sum(len(v.normals) for v in found.views)),
@@ -662,13 +664,16 @@ def stages_report(name: str, cache: Path | None = None, options: LineStageOption
         truths, _ = room_view_truths(SAMPLES / name, placed)
     row = stage_losses(project, truths, options)
     lines = row.pop("result")
+    per_edge = row.pop("per_edge")
     if name == "fisheye2":
         final = _board_final(project, lines, truths)
     else:
         truth = room_truth(SAMPLES / name)
         s, R, t = to_truth_frame(project)
         ends = np.concatenate([s * lines.segments[:, :3] @ R.T + t, s * lines.segments[:, 3:] @ R.T + t], axis=1)
-        errors = [e for e in edge_errors(ends, truth) if e["angle_deg"] is not None]
+        all_errors = edge_errors(ends, truth)
+        print("\n".join(edge_loss_table(name, per_edge, all_errors, truths, placed)))
+        errors = [e for e in all_errors if e["angle_deg"] is not None]
         row["on_no_edge"], row["wrong"] = off_the_room(ends, SAMPLES / name)
         final = sum(1 for e in errors if e["angle_deg"] <= DIRECTION_DEG and e["endpoint"] <= ENDPOINT_FRACTION)
         row["along"] = len(errors)
@@ -689,6 +694,90 @@ def stages_report(name: str, cache: Path | None = None, options: LineStageOption
           f"(match {row['seconds_match']:.1f}) vs points {t_points:.1f} s (+{100 * seconds / t_points:.0f} %)",
           flush=True)
     return row
+
+
+def edge_loss_stage(e: int, per_edge: dict, error: dict) -> str:
+    """The stage at which true edge ``e`` is lost (:func:`stage_losses`' per-edge arrays, its
+    :func:`edge_errors` entry): "not detected" (an arc on it in fewer than two views), "not matched", "not
+    tracked", "rejected" (tracked, no kept line on it), "no segment" (kept, but no segment along it within 5 deg
+    and 2 % off its line), "off" (a segment along it misses a bound) or "good"; "good by a neighbour's segment"
+    when a segment of a parallel edge a few cm away (the table's two edges 4 cm apart) is within the bounds of an
+    edge lost before (:func:`edge_errors` counts it as good)."""
+    within = error["angle_deg"] is not None and error["angle_deg"] <= DIRECTION_DEG \
+        and error["endpoint"] <= ENDPOINT_FRACTION
+    lost = None
+    if per_edge["detected"][:, e].sum() < 2:
+        lost = "not detected"
+    else:
+        for stage, label in (("matched", "not matched"), ("tracked", "not tracked"), ("kept", "rejected")):
+            if not per_edge[stage][e]:
+                lost = label
+                break
+    if lost is not None:
+        return "good by a neighbour's segment" if within else lost
+    if error["angle_deg"] is None:
+        return "no segment"
+    if error["angle_deg"] > DIRECTION_DEG or error["endpoint"] > ENDPOINT_FRACTION:
+        return "off"
+    return "good"
+
+
+def true_edge_geometry(folder: Path, placed: np.ndarray) -> tuple[object, np.ndarray, np.ndarray]:
+    """The renderer's camera of a room sample and the unit normals (V, E, 3) of its true edges' interpretation
+    planes in each posed view's camera frame and in the room frame."""
+    gt = json.loads((folder / "ground_truth.json").read_text())
+    room = RoomGeometry(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in gt["room"].items()})
+    edges = room_segments(room)
+    normals, world = [], []
+    for k in placed:
+        R, t = np.array(gt["poses"][int(k)]["R"]), np.array(gt["poses"][int(k)]["t"])
+        n = np.cross(edges[:, :3] @ R.T + t, edges[:, 3:] @ R.T + t)
+        normals.append(n / np.linalg.norm(n, axis=1, keepdims=True))
+        world.append(normals[-1] @ R)
+    return camera_from_dict(gt["camera"]), np.array(normals), np.array(world)
+
+
+def edge_loss_table(name: str, per_edge: dict, errors: list[dict], truths: list[ViewTruth],
+                    placed: np.ndarray) -> list[str]:
+    """A markdown table, one row per true edge seen over MIN_EDGE_PX pixels by two views: its pixels in each
+    posed view (a star: an arc lies on it there; then the mean signed pixel distance of those arcs' edge pixels to
+    the true edge's image through the renderer's camera: the images' own offset, the detector being unbiased to
+    0.05 px on exactly rendered edges, tests/core/features/test_curved_segments.py), the largest angle between
+    the edge's interpretation planes of two views that see it (a two-view line's direction error is about the
+    planes' error over the sine of that angle; the pair matching needs ``min_plane_angle_deg``), the stage it is
+    lost at (:func:`edge_loss_stage`), and the best segment's direction and end-point errors (the end point's
+    as a percentage of the room size)."""
+    from core.optim.sphere_line_ba import pixel_residuals
+
+    camera, normals, world = true_edge_geometry(SAMPLES / name, placed)
+    views = " | ".join(f"view {int(k)} px (offset)" for k in placed)
+    out = [f"{name}, per edge:",
+           f"| edge | {views} | plane angle deg | lost at | direction deg | end points % | off line % |",
+           "|---" * (6 + len(placed)) + "|"]
+    for err in errors:
+        e = err["edge"]
+        cells = []
+        for v, tr in enumerate(truths):
+            cell = f"{tr.visible_px[e]:.0f}"
+            ks = np.flatnonzero(per_edge["arc_line"][v] == e)
+            if per_edge["detected"][v, e] and len(ks):
+                px = np.concatenate([per_edge["arc_pixels"][v][k] for k in ks]).astype(float)
+                d = pixel_residuals(camera, px, np.repeat(normals[v, e][None], len(px), axis=0))
+                cell += f"* ({np.mean(d):+.2f})"
+            cells.append(cell)
+        sees = np.flatnonzero([tr.visible_px[e] > MIN_EDGE_PX for tr in truths])
+        angle = max(np.degrees(np.arcsin(min(1.0, np.linalg.norm(np.cross(world[a, e], world[b, e])))))
+                    for a in sees for b in sees if a < b) if len(sees) >= 2 else 0.0
+        stage = edge_loss_stage(e, per_edge, err)
+        nums = (f"{err['angle_deg']:.2f} | {100 * err['endpoint']:.1f} | {100 * err['offset']:.2f}"
+                if err["angle_deg"] is not None else "- | - | -")
+        out.append(f"| {e} | {' | '.join(cells)} | {angle:.1f} | {stage} | {nums} |")
+    counts = {}
+    for err in errors:
+        stage = edge_loss_stage(err["edge"], per_edge, err)
+        counts[stage] = counts.get(stage, 0) + 1
+    out.append(f"{name}: edges by stage {counts}")
+    return out
 
 
 def _board_final(project, lines, truths: list[ViewTruth]) -> int:
@@ -733,9 +822,11 @@ def main() -> None:
     parser.add_argument("--guided", action="store_true",
                         help="with --stages: the line stage with the guided support of its step 6 (guided_gap_px 12; "
                              "the default, 0, takes the segments from the arcs alone)")
+    parser.add_argument("--join", choices=JOIN_PIECES, default=LineStageOptions().join_pieces,
+                        help="with --stages: what a line's other arcs in a view join (LineStageOptions.join_pieces)")
     args = parser.parse_args()
     if args.stages:
-        options = LineStageOptions(guided_gap_px=12.0) if args.guided else LineStageOptions()
+        options = LineStageOptions(join_pieces=args.join, **(dict(guided_gap_px=12.0) if args.guided else {}))
         for name in args.only.split(","):
             stages_report(name, args.cache, options)
         return

@@ -17,6 +17,24 @@ from core.synthetic import box_room, observe, observe_segments, sequence
 from core.viewfield.precalibration import ViewField
 
 
+def rectangle_image(camera: Camera, x_range: tuple[float, float], y_range: tuple[float, float], depth: float,
+                    hole_x: tuple[float, float], hole_y: tuple[float, float] | None, level: float,
+                    background: float, shape: tuple[int, int] = (1024, 1024)) -> np.ndarray:
+    """A grey image (H, W) uint8 of a rectangle of brightness ``level`` on a ``background``, x and y in the
+    ranges on the plane z = depth (camera frame), seen through ``camera`` (one ray per pixel centre); a patch
+    x in ``hole_x``, y in ``hole_y`` (None: all of the rectangle's height) of the background's brightness."""
+    h, w = shape
+    grid = np.stack(np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float)), axis=-1).reshape(-1, 2)
+    q = camera.pixels_to_rays(grid)
+    hole_y = y_range if hole_y is None else hole_y
+    with np.errstate(all="ignore"):
+        x, y = (q[:, :2] * (depth / q[:, 2:3])).T
+        inside = np.isfinite(x) & np.isfinite(y) & (q[:, 2] > 0) & (x >= x_range[0]) & (x <= x_range[1]) \
+            & (y >= y_range[0]) & (y <= y_range[1]) \
+            & ~((x >= hole_x[0]) & (x <= hole_x[1]) & (y >= hole_y[0]) & (y <= hole_y[1]))
+    return np.clip(np.where(inside, level, background).reshape(h, w), 0, 255).astype(np.uint8)
+
+
 def fisheye_camera() -> Camera:
     """fisheye_asin, theta(480 px) = 95 deg (190 degrees), an elliptic view field."""
     b, r_max, theta_max = 0.25, 480.0, np.radians(95.0)

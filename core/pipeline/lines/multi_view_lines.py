@@ -48,7 +48,7 @@ adjusting them with the points):
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -60,7 +60,7 @@ from core.features.curved_segments import (CurvedSegmentOptions, EdgeMap, GreatC
                                            edge_map)
 from core.features.points import view_field_mask
 from core.geometry.lines import plucker_from_planes
-from core.geometry.sphere_lines import line_moments_in_camera, pixel_distances
+from core.geometry.sphere_lines import fit_great_circle, line_moments_in_camera, pixel_distances
 from core.io.images import read_image
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
 from core.optim.sphere_line_ba import (LINE_WEIGHTINGS, SphereLineBAOptions, bundle_adjust_sphere_lines,
@@ -80,6 +80,10 @@ REJECTION_TEXT = {"residual": "fewer than two views within the residual bound of
                                    "share no part of it"}
 
 
+#: what the other arcs of a line in a view join (:attr:`LineStageOptions.join_pieces`, :func:`join_line_pieces`)
+JOIN_PIECES = ("extent", "rays", "off")
+
+
 @dataclass(frozen=True)
 class LineStageOptions:
     """Options of the line stage (module docstring; lengths in pixels, angles in degrees), validated.
@@ -94,7 +98,11 @@ class LineStageOptions:
     of angle) two lines pass for a corner to stop that growth (:func:`corner_bounds`); guided_refit,
     guided_refit_px: the line adjusted again on the guided edge pixels within that distance of its image (step 6; off
     by default: it brings the rendered two-view rooms' directions within 1 deg, 4 -> 8 of 11 edges good, but on
-    fisheye2 its lines pull the joint adjustment's points from 0.80 to 2.0 px, bench/lines_reconstruct.py)."""
+    fisheye2 its lines pull the joint adjustment's points from 0.80 to 2.0 px, bench/lines_reconstruct.py);
+    join_pieces: the arcs of no track that lie on a line's image in one of its views join that view's observation
+    (:func:`join_line_pieces`, step 4; :data:`JOIN_PIECES`): "extent" (default) its extent, the segment's and the
+    track's end pixels, "rays" also its rays in the line-only and the joint adjustments (not the default: on fisheye2
+    the longer lines pull the joint adjustment's lens 1.3 deg and it is refused), "off" neither."""
 
     detection: CurvedSegmentOptions = field(default_factory=lambda: CurvedSegmentOptions(min_chain_px=20))
     min_length_px: int = 40
@@ -115,6 +123,7 @@ class LineStageOptions:
     corner_px: float = 3.0
     guided_refit: bool = False
     guided_refit_px: float = 1.0
+    join_pieces: str = "extent"
 
     def __post_init__(self) -> None:
         if self.min_length_px < self.detection.min_chain_px:
@@ -138,6 +147,8 @@ class LineStageOptions:
                              f"guided_window_px >= 1, corner_px > 0 and guided_refit_px > 0, got "
                              f"{self.guided_gap_px}, {self.guided_min_gradient}, {self.guided_window_px}, "
                              f"{self.corner_px}, {self.guided_refit_px}")
+        if self.join_pieces not in JOIN_PIECES:
+            raise InputError(f"join_pieces must be one of {JOIN_PIECES}, got {self.join_pieces!r}")
         if self.joint_line_weighting not in LINE_WEIGHTINGS:
             raise InputError(f"joint_line_weighting must be one of {LINE_WEIGHTINGS}, got "
                              f"{self.joint_line_weighting!r}")
@@ -677,8 +688,19 @@ def _lines_of_tracks(views, tracks, cameras, R, t, options: LineStageOptions, ar
         if not changed:
             break
     lines, rms, obs_pairs, obs, index, pixels = _triangulate(tracks, views, cameras, R, t, options, cache)
-    ba = bundle_adjust_sphere_lines(R, t, obs, lines, SphereLineBAOptions(refine_poses=False))
-    lines = ba.lines
+    lines = bundle_adjust_sphere_lines(R, t, obs, lines, SphereLineBAOptions(refine_poses=False)).lines
+    if options.join_pieces != "off":
+        joined_views, joined_tracks, joined = join_line_pieces(views, tracks, lines, cameras, options)
+        if joined:
+            if options.join_pieces == "extent":      # the observations' rays stay those of the matched arcs
+                for old, new in zip(tracks, joined_tracks):
+                    for v, k in new.items():
+                        if k != old[v]:
+                            cache[(v, k)] = cache[(v, old[v])]
+            views, tracks = joined_views, joined_tracks
+            obs, index, obs_pairs, pixels = _ray_observations(tracks, views, cameras, options.rays_per_arc, cache)
+            if options.join_pieces == "rays":
+                lines = bundle_adjust_sphere_lines(R, t, obs, lines, SphereLineBAOptions(refine_poses=False)).lines
     rms = _observation_rms(lines, obs, R, t, index, len(obs_pairs))
     min_sin2 = np.sin(np.radians(options.min_end_angle_deg)) ** 2
     rad_per_px = float(np.mean([np.radians(c.fov_deg()) / 2.0 / c.r_max for c in cameras]))
@@ -752,6 +774,68 @@ def _lines_of_tracks(views, tracks, cameras, R, t, options: LineStageOptions, ar
                               LineTracks(np.array(rows, float).reshape(-1, 6)), rejected, arcs_per_image,
                               pair_matches, overall, empty.n_candidate_tracks, time.perf_counter() - start,
                               source[keep_idx], np.array(n_rays, np.int64), measured)
+
+
+def join_line_pieces(views: list[_ViewArcs], tracks: list[dict[int, int]], lines: np.ndarray, cameras: list[Camera],
+                     options: LineStageOptions) -> tuple[list[_ViewArcs], list[dict[int, int]], int]:
+    """The other pieces of each line in the views that see it (step 4): an edge that texture, a junction or a
+    low-contrast stretch breaks into several arcs is matched through one of them, and its other arcs belong to no
+    track. Every arc of a detected view (not drawn by hand) that is in no track joins the observation of the line
+    (L, 6) of ``tracks`` in that view whose image it lies on: the RMS pixel distance of its rays
+    (``rays_per_arc`` spread over it) to the image of the line (the great circle of its interpretation plane,
+    Bartoli-Sturm eq. 7 on the sphere) at most ``max_residual_px`` and the largest at most twice that, and its
+    end rays meeting the line in front of the camera (``min_end_angle_deg``); of several lines, the nearest.
+    The observation becomes one arc: the pieces' edge pixels, their great circle refitted (total least
+    squares), the extreme end rays along the line. Returns the views with the joined arcs appended, the tracks
+    pointing at them and how many pieces joined."""
+    owned = {(v, k) for track in tracks for v, k in track.items()}
+    origins, directions = _line_points(lines)
+    min_sin2 = np.sin(np.radians(options.min_end_angle_deg)) ** 2
+    new_views, new_tracks, joined = list(views), [dict(track) for track in tracks], 0
+    for v, view in enumerate(views):
+        members = np.array([m for m, track in enumerate(tracks) if v in track], np.int64)
+        free = np.array([k for k in range(len(view.normals)) if (v, k) not in owned], np.int64)
+        if view.edges is None or len(members) == 0 or len(free) == 0:
+            continue
+        px = [np.asarray(_subsample(view.pixels[k], options.rays_per_arc), float) for k in free]
+        q, J = ray_pixel_jacobians(cameras[v], np.concatenate(px))
+        arc_of = np.repeat(np.arange(len(free)), [len(p) for p in px])
+        n = line_moments_in_camera(lines[members], view.R, view.t)
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        d = (q @ n.T) / np.maximum(np.linalg.norm(np.einsum("rck,lc->rlk", J, n), axis=2), 1e-300)   # (rays, L)
+        d = np.where(np.isfinite(d), d, np.inf)
+        ssq = np.zeros((len(free), len(members)))
+        np.add.at(ssq, arc_of, d * d)
+        largest = np.zeros((len(free), len(members)))
+        np.maximum.at(largest, arc_of, np.abs(d))
+        rms = np.sqrt(ssq / np.bincount(arc_of, minlength=len(free))[:, None])
+        _, front, _ = _end_parameters(view, np.broadcast_to(free[:, None], rms.shape),
+                                      np.broadcast_to(origins[members][None], rms.shape + (3,)),
+                                      np.broadcast_to(directions[members][None], rms.shape + (3,)), min_sin2)
+        fits = (rms <= options.max_residual_px) & (largest <= 2.0 * options.max_residual_px) & front
+        best = np.argmin(np.where(fits, rms, np.inf), axis=1)
+        pieces: dict[int, list[int]] = {}
+        for f in np.flatnonzero(fits.any(axis=1)):
+            pieces.setdefault(int(best[f]), []).append(int(free[f]))
+        if not pieces:
+            continue
+        normals, first, last, pixels = list(view.normals), list(view.first), list(view.last), list(view.pixels)
+        for b, extra in pieces.items():
+            m = int(members[b])
+            ks = [tracks[m][v]] + extra
+            arc_pixels = np.concatenate([view.pixels[k] for k in ks])
+            rays = cameras[v].pixels_to_rays(np.asarray(arc_pixels, float))
+            ends = np.concatenate([[view.first[k], view.last[k]] for k in ks])
+            _, u, _ = ray_line_meeting(view.centre, ends @ view.R, origins[m], directions[m])
+            normals.append(fit_great_circle(rays[np.all(np.isfinite(rays), axis=1)]))
+            first.append(ends[int(np.argmin(u))])
+            last.append(ends[int(np.argmax(u))])
+            pixels.append(arc_pixels)
+            new_tracks[m][v] = len(normals) - 1
+            joined += len(extra)
+        new_views[v] = replace(view, normals=np.array(normals), first=np.array(first), last=np.array(last),
+                               pixels=pixels)
+    return new_views, new_tracks, joined
 
 
 def _guided_observations(obs_pairs: list, intervals: list, guided_pixels: list, views: list, cameras: list,

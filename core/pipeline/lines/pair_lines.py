@@ -6,7 +6,9 @@ Two ways, the first that the data allow:
   great-circle arcs of both images matched by the line stage's pair matching
   (:func:`core.pipeline.lines.multi_view_lines.match_view_pair`: the interpretation planes cut in a 3D line
   seen in front of both cameras over overlapping intervals (the epipolar constraint on the sphere), the image on
-  both sides of it alike). The same detection and matching as ``omnisfm reconstruct``'s line stage for that pair.
+  both sides of it alike), each match with the line's other arcs in either image joined
+  (:func:`core.pipeline.lines.multi_view_lines.join_line_pieces`, on the line its two planes meet in). The same
+  detection and matching as ``omnisfm reconstruct``'s line stage for that pair.
 * **point-guided** (no calibration, or no poses of the pair): straight segments (LSD,
   :func:`core.features.segments.detect_segments`, inside the view fields) matched by their band descriptors
   among the pairs that at least ``min_support`` of the pair's point matches lie near both
@@ -26,8 +28,9 @@ from core.cameras.base import Camera
 from core.errors import InputError
 from core.geometry.transforms import Rigid3
 from core.jobs import NULL_REPORTER, Reporter
-from core.pipeline.lines.multi_view_lines import (LineStageOptions, arc_end_pixels, match_view_pair,
-                                                  posed_view_arcs)
+from core.geometry.lines import plucker_from_planes
+from core.pipeline.lines.multi_view_lines import (LineStageOptions, arc_end_pixels, join_line_pieces,
+                                                  match_view_pair, posed_view_arcs)
 from core.viewfield.precalibration import ViewField
 
 #: the ways :func:`match_pair_lines` matches
@@ -61,8 +64,14 @@ def match_posed_pair(image_i: np.ndarray, camera_i: Camera, pose_i: Rigid3, imag
     reporter.check_cancelled()
     reporter.update(0.75, f"auto-match lines: matching {len(view_i.normals)} and {len(view_j.normals)} arcs")
     m = match_view_pair(image_i, camera_i, view_i, image_j, camera_j, view_j, options)
-    seg_i = np.array([arc_end_pixels(view_i, int(k), camera_i).reshape(4) for k in m[:, 0]]).reshape(-1, 4)
-    seg_j = np.array([arc_end_pixels(view_j, int(k), camera_j).reshape(4) for k in m[:, 1]]).reshape(-1, 4)
+    tracks = [{0: int(a), 1: int(b)} for a, b in m]
+    if options.join_pieces != "off" and len(m):              # the line stage's step 4: a line's other arcs join its match
+        lines = plucker_from_planes(view_i.world_planes()[m[:, 0]], view_j.world_planes()[m[:, 1]])
+        (view_i, view_j), tracks, _ = join_line_pieces([view_i, view_j], tracks,
+                                                       lines / np.linalg.norm(lines, axis=1, keepdims=True),
+                                                       [camera_i, camera_j], options)
+    seg_i = np.array([arc_end_pixels(view_i, tr[0], camera_i).reshape(4) for tr in tracks]).reshape(-1, 4)
+    seg_j = np.array([arc_end_pixels(view_j, tr[1], camera_j).reshape(4) for tr in tracks]).reshape(-1, 4)
     reporter.update(1.0, f"auto-match lines: {len(m)} line matches")
     return PairLineMatches(seg_i, seg_j, "posed", (len(view_i.normals), len(view_j.normals)))
 

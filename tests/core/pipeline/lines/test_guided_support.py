@@ -11,7 +11,7 @@ from core.features.points import view_field_mask
 from core.geometry.lines import plucker_from_points
 from core.pipeline.lines.multi_view_lines import (LineStageOptions, _ViewArcs, corner_bounds, guided_extent,
                                                   ray_line_meeting)
-from tests.core.sphere_line_scenes import fisheye_camera
+from tests.core.sphere_line_scenes import fisheye_camera, rectangle_image
 
 #: the bright rectangle x in [-1, 1], y in [0.3, 1.0] on the plane z = 2 m (camera frame = world frame); its top
 #: edge y = 0.3 is the line under test, broken at x in [0.40, 0.43] by a patch of the background's grey
@@ -19,15 +19,7 @@ X0, X1, Y_EDGE, DEPTH, HOLE = -1.0, 1.0, 0.3, 2.0, (0.40, 0.43)
 
 
 def _image(camera, contrast: float) -> np.ndarray:
-    h, w = 1024, 1024
-    grid = np.stack(np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float)), axis=-1).reshape(-1, 2)
-    q = camera.pixels_to_rays(grid)
-    with np.errstate(all="ignore"):
-        hit = q[:, :2] * (DEPTH / q[:, 2:3])
-    inside = np.isfinite(hit).all(axis=1) & (q[:, 2] > 0) & (hit[:, 0] >= X0) & (hit[:, 0] <= X1) \
-        & (hit[:, 1] >= Y_EDGE) & (hit[:, 1] <= 1.0) & ~((hit[:, 0] >= HOLE[0]) & (hit[:, 0] <= HOLE[1]))
-    img = np.where(inside, 100.0 + contrast, 100.0).reshape(h, w)
-    return np.clip(img, 0, 255).astype(np.uint8)
+    return rectangle_image(camera, (X0, X1), (Y_EDGE, 1.0), DEPTH, HOLE, None, 100.0 + contrast, 100.0)
 
 
 def _view(camera, image, options, x_from: float, x_to: float) -> _ViewArcs:
