@@ -32,6 +32,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from bench.lines_reconstruct import reconstructed  # noqa: E402
+from core.features.curved_segments import CurvedSegmentOptions  # noqa: E402
 from core.optim.sphere_line_ba import LINE_WEIGHTINGS  # noqa: E402
 from core.pipeline.lines.multi_view_lines import JOIN_PIECES, LineStageOptions, add_project_lines  # noqa: E402
 
@@ -58,10 +59,14 @@ def main() -> None:
                         help="the line stage with the guided support of its step 6 (guided_gap_px 12; off by default)")
     parser.add_argument("--join", choices=JOIN_PIECES, default=LineStageOptions().join_pieces,
                         help="what a line's other arcs in a view join (LineStageOptions.join_pieces)")
+    parser.add_argument("--contrast-gain", type=float, default=1.0,
+                        help="the arcs' detection with Canny's thresholds relative to the local contrast, up to this "
+                             "gain (CurvedSegmentOptions.contrast_gain_max; 1: global thresholds)")
     args = parser.parse_args()
     project, points_cpu, adjustment = reconstructed(args.set, args.cache, cpu=True)
     wall, cpu = time.perf_counter(), time.process_time()
     options = LineStageOptions(joint_line_weighting=args.joint_weighting,
+                               detection=CurvedSegmentOptions(min_chain_px=20, contrast_gain_max=args.contrast_gain),
                                join_pieces=args.join, **(dict(guided_gap_px=12.0) if args.guided else {}))
     _, doc = add_project_lines(project, options=options, adjustment=adjustment)
     cpu, wall = time.process_time() - cpu, time.perf_counter() - wall

@@ -100,6 +100,13 @@ of the room's 6 m become 0.3 / 3.2 / 7.1 %, paracatadioptric_room's 56 / 33 / 28
 kept edges then miss the bound by direction (1.0-1.8 deg, two views of exact points), which only the refit brought
 within 1 deg. The rooms' remaining losses are at detection and matching (paracatadioptric_room: 22 edges seen
 twice, 14 detected in both views, 10 matched): 70 % is not reached.
+
+``--stages`` also prints a table per room, one row per true edge (:func:`edge_loss_table`): its pixels in each view
+with the arcs' mean signed offset from the true edge's image, the largest angle between its interpretation planes
+in two views, the stage it is lost at (:func:`edge_loss_stage`) and the best segment's errors. ``--join`` chooses
+what a line's other arcs in a view join (``LineStageOptions.join_pieces``), ``--contrast-gain`` the detection's
+thresholds relative to the local contrast (``CurvedSegmentOptions.contrast_gain_max``); the numbers of both, and
+what the table says about each lost edge, are in docs/lines.md ("Where the rooms' edges are lost").
 """
 
 from __future__ import annotations
@@ -123,6 +130,7 @@ sys.path.insert(0, str(REPO))
 
 from bench.noncentral_room import similarity_align  # noqa: E402
 from core.cameras.registry import camera_from_dict  # noqa: E402
+from core.features.curved_segments import CurvedSegmentOptions  # noqa: E402
 from core.io.images import read_image  # noqa: E402
 from core.io.project import images_in_folder, load_project, new_project  # noqa: E402
 from core.pipeline.lines.multi_view_lines import (JOIN_PIECES, LineStageOptions, PointAdjustment,  # noqa: E402
@@ -824,9 +832,13 @@ def main() -> None:
                              "the default, 0, takes the segments from the arcs alone)")
     parser.add_argument("--join", choices=JOIN_PIECES, default=LineStageOptions().join_pieces,
                         help="with --stages: what a line's other arcs in a view join (LineStageOptions.join_pieces)")
+    parser.add_argument("--contrast-gain", type=float, default=1.0,
+                        help="with --stages: the arcs' detection with Canny's thresholds relative to the local "
+                             "contrast, up to this gain (CurvedSegmentOptions.contrast_gain_max; 1: global)")
     args = parser.parse_args()
     if args.stages:
-        options = LineStageOptions(join_pieces=args.join, **(dict(guided_gap_px=12.0) if args.guided else {}))
+        options = LineStageOptions(join_pieces=args.join, detection=CurvedSegmentOptions(
+            min_chain_px=20, contrast_gain_max=args.contrast_gain), **(dict(guided_gap_px=12.0) if args.guided else {}))
         for name in args.only.split(","):
             stages_report(name, args.cache, options)
         return

@@ -50,7 +50,9 @@ class CurvedSegmentOptions:
     """Edge, chain, fit, merge and growth options (validated). Angles in degrees on the ray sphere; the growth's
     ``grow_px`` (distance from the arc's circle), ``grow_gap_px`` (largest gap along it) in pixels of the image
     at each edge pixel (module docstring), ``grow_orientation_deg`` the largest angle between an edge pixel's
-    edge direction and the circle's image there."""
+    edge direction and the circle's image there. ``contrast_gain_max`` > 1: Canny's thresholds relative to the
+    local contrast (:func:`contrast_gain`, over a Gaussian window of ``contrast_window_px``), a faint edge on a
+    plain surface amplified up to that factor; 1 (default): the global thresholds alone."""
 
     blur_sigma: float = 1.0
     canny_low: float = 40.0
@@ -68,6 +70,8 @@ class CurvedSegmentOptions:
     grow_px: float = 1.0
     grow_gap_px: float = 8.0
     grow_orientation_deg: float = 20.0
+    contrast_gain_max: float = 1.0
+    contrast_window_px: float = 8.0
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -76,6 +80,9 @@ class CurvedSegmentOptions:
                              f"{self.grow_gap_px}")
         if not 0 < self.grow_orientation_deg < 90:
             raise InputError(f"grow_orientation_deg must be in (0, 90) degrees, got {self.grow_orientation_deg}")
+        if self.contrast_gain_max < 1 or self.contrast_window_px <= 0:
+            raise InputError(f"need contrast_gain_max >= 1 (1: global thresholds) and contrast_window_px > 0, got "
+                             f"{self.contrast_gain_max}, {self.contrast_window_px}")
         if self.blur_sigma < 0:
             raise InputError(f"blur_sigma must be >= 0, got {self.blur_sigma}")
         if not 0 < self.canny_low <= self.canny_high:
@@ -167,16 +174,44 @@ def edge_map(image: np.ndarray, view_field: ViewField, options: CurvedSegmentOpt
     levels = colour8(image)
     if options.blur_sigma > 0:
         levels = cv2.GaussianBlur(levels, (0, 0), options.blur_sigma)
-    edges = cv2.Canny(levels, options.canny_low, options.canny_high, L2gradient=True) > 0
-    edges &= view_field_mask(levels.shape[:2], view_field, options.margin_px) > 0
     chan = levels.reshape(levels.shape[0], levels.shape[1], -1).astype(np.float32)
     gx = np.dstack([cv2.Sobel(chan[:, :, c], cv2.CV_32F, 1, 0, ksize=3) for c in range(chan.shape[2])])
     gy = np.dstack([cv2.Sobel(chan[:, :, c], cv2.CV_32F, 0, 1, ksize=3) for c in range(chan.shape[2])])
     strongest = np.argmax(gx * gx + gy * gy, axis=2)[..., None]
     g = np.concatenate([np.take_along_axis(gx, strongest, 2), np.take_along_axis(gy, strongest, 2)], axis=2)
+    if options.contrast_gain_max > 1:
+        scaled = g * contrast_gain(chan, strongest[..., 0], options)[..., None]
+        d = np.clip(np.rint(scaled), -32767, 32767).astype(np.int16)
+        edges = cv2.Canny(np.ascontiguousarray(d[..., 0]), np.ascontiguousarray(d[..., 1]), options.canny_low,
+                          options.canny_high, L2gradient=True) > 0
+    else:
+        edges = cv2.Canny(levels, options.canny_low, options.canny_high, L2gradient=True) > 0
+    edges &= view_field_mask(levels.shape[:2], view_field, options.margin_px) > 0
     magnitude = np.linalg.norm(g, axis=2)
     g /= np.maximum(magnitude, 1e-6)[..., None]
     return EdgeMap(edges, g, magnitude.astype(np.float32))
+
+
+#: a step edge of contrast C, blurred by sigma 1 px, has a 3 x 3 Sobel gradient of about 2.73 C at its centre and
+#: a local standard deviation of C / 2 there (half of a wide window on either side): gradient / std = 5.46
+STEP_SOBEL_PER_STD = 5.46
+
+
+def contrast_gain(channels: np.ndarray, strongest: np.ndarray, options: CurvedSegmentOptions) -> np.ndarray:
+    """(H, W) the factor on the gradient that Canny's thresholds see: the local standard deviation σ of the
+    channel of the largest gradient (``strongest`` (H, W) indices into ``channels`` (H, W, C)), over a Gaussian
+    window of ``contrast_window_px``, against the σ of a step edge that reaches twice ``canny_high``
+    (2 canny_high / :data:`STEP_SOBEL_PER_STD`): (that σ) / σ, clipped to [1, ``contrast_gain_max``]. A step edge
+    on plain surfaces then passes the thresholds down to 1 / contrast_gain_max of the contrast the global
+    thresholds need, with a margin of 2 wherever the factor is not clipped; in texture (σ large) and on strong
+    edges the factor is 1, the global thresholds'."""
+    w = options.contrast_window_px
+    mean = cv2.GaussianBlur(channels, (0, 0), w)
+    square = cv2.GaussianBlur(channels * channels, (0, 0), w)
+    mean, square = mean.reshape(channels.shape), square.reshape(channels.shape)
+    std = np.sqrt(np.maximum(np.take_along_axis(square - mean * mean, strongest[..., None], 2)[..., 0], 0.0))
+    reference = 2.0 * options.canny_high / STEP_SOBEL_PER_STD
+    return np.clip(reference / np.maximum(std, 1e-6), 1.0, options.contrast_gain_max).astype(np.float32)
 
 
 def edge_chains(image: np.ndarray, view_field: ViewField,

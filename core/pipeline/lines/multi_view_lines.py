@@ -23,7 +23,10 @@ adjusting them with the points):
    QLIN2 on rays with pixel residuals (:func:`core.solvers.sphere_line_triangulation.triangulate_lines_from_rays`),
    the observations whose RMS pixel distance to the line's image exceeds ``max_residual_px`` dropped and the line
    triangulated again, then the maximum-likelihood line-only adjustment (orthonormal lines, Table 4;
-   :func:`core.optim.sphere_line_ba.bundle_adjust_sphere_lines` with the poses frozen).
+   :func:`core.optim.sphere_line_ba.bundle_adjust_sphere_lines` with the poses frozen). Then the arcs of no
+   track that lie on a line's image join its observation in that view (:func:`join_line_pieces`; with
+   ``join_pieces="extent"``, the default, they widen the observation, with ``"rays"`` the line is adjusted again
+   on their pixels too).
 5. **Rejection** (counted per reason in :attr:`LineReconstruction.rejected`): ``"residual"`` fewer than two
    observations within ``max_residual_px``; ``"weak_geometry"`` the views' planes cut at less than
    ``min_plane_angle_deg`` (a line along the baseline); ``"behind_camera"`` an end ray meets the line behind its

@@ -169,6 +169,46 @@ def test_an_edge_between_two_colours_of_one_brightness_is_found():
     assert len(grey) == 0 or _angle_deg(grey.normals, normal[None]).min() > 0.5 * DEG_PER_PX
 
 
+def _step_image(camera: Camera, normal: np.ndarray, low: float, high: float, seed: int = 0) -> np.ndarray:
+    """Grey ``low`` on one side of the great circle of ``normal``, ``high`` on the other (2 x 2 supersampled),
+    with Gaussian noise of 1 grey level (a camera's), as uint8."""
+    h, w, ss = 420, 430, 2
+    ys, xs = np.mgrid[0:h * ss, 0:w * ss]
+    px = np.stack([(xs + 0.5) / ss - 0.5, (ys + 0.5) / ss - 0.5], axis=-1).reshape(-1, 2)
+    side = camera.pixels_to_rays(px) @ normal > 0
+    img = np.where(side, high, low).reshape(h * ss, w * ss).reshape(h, ss, w, ss).mean(axis=(1, 3))
+    img += np.random.default_rng(seed).normal(0.0, 1.0, img.shape)
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+
+
+def test_a_faint_edge_on_plain_surfaces_is_found_with_thresholds_relative_to_the_local_contrast():
+    """A step of 18 grey levels (a wall's edge against a wall of nearly its shade) stays under Canny's global
+    high threshold (a step needs about 100 / 2.73 = 37 levels); relative to the local contrast (gain up to 3:
+    down to about 12 levels) it is found on its true circle."""
+    camera = _fisheye()
+    normal = np.array([0.3, -0.8, 0.2])
+    normal /= np.linalg.norm(normal)
+    img = _step_image(camera, normal, 120.0, 138.0)
+    plain = detect_great_circles(img, camera)
+    assert len(plain) == 0 or _angle_deg(plain.normals, normal[None]).min() > 0.5 * DEG_PER_PX
+    relative = detect_great_circles(img, camera, CurvedSegmentOptions(contrast_gain_max=3.0))
+    assert len(relative) and _angle_deg(relative.normals, normal[None]).min() < 0.5 * DEG_PER_PX
+    # the noise of the plain surfaces (1 level, amplified 3 times) makes no arcs of its own
+    assert np.all(_angle_deg(relative.normals, normal[None])[:, 0] < 0.5 * DEG_PER_PX)
+
+
+def test_strong_edges_see_the_global_thresholds():
+    """On a step of 80 levels the local contrast is high: the relative thresholds find the same edge pixels."""
+    from core.features.curved_segments import edge_map
+
+    camera = _fisheye()
+    normal = np.array([0.3, -0.8, 0.2])
+    img = _step_image(camera, normal / np.linalg.norm(normal), 60.0, 140.0)
+    plain = edge_map(img, camera.view_field).edges
+    relative = edge_map(img, camera.view_field, CurvedSegmentOptions(contrast_gain_max=3.0)).edges
+    assert plain.sum() > 300 and np.array_equal(plain, relative)
+
+
 def test_options_validate():
     with pytest.raises(InputError):
         CurvedSegmentOptions(inlier_deg=0)
@@ -180,6 +220,8 @@ def test_options_validate():
         CurvedSegmentOptions(grow_px=-1)
     with pytest.raises(InputError, match="grow_orientation_deg"):
         CurvedSegmentOptions(grow_orientation_deg=0)
+    with pytest.raises(InputError, match="contrast_gain_max"):
+        CurvedSegmentOptions(contrast_gain_max=0.5)
 
 
 # ---- the rendered sample room ---------------------------------------------------------------------------
