@@ -287,6 +287,17 @@ def arc_end_pixels(view: _ViewArcs, k: int, camera: Camera) -> np.ndarray:
     return np.asarray(end_px, float).reshape(2, 2)
 
 
+def line_end_pixels(line: np.ndarray, view: _ViewArcs, k: int, camera: Camera) -> np.ndarray:
+    """The end pixels (2, 2) of arc k of ``view`` on the image of a 3D line (6,) Plücker (world): the points of the
+    line nearest its end rays, projected (as the line stage's tracks hold them); the arc's own end pixels
+    (:func:`arc_end_pixels`) where they do not project."""
+    origin, direction = _line_points(np.asarray(line, float))
+    _, u, _ = ray_line_meeting(view.centre, np.array([view.first[k], view.last[k]]) @ view.R, origin, direction)
+    q = (origin + u[:, None] * direction) @ view.R.T + view.t
+    px, _ = camera.rays_to_pixels(q / np.linalg.norm(q, axis=1, keepdims=True))
+    return np.asarray(px, float).reshape(2, 2) if np.all(np.isfinite(px)) else arc_end_pixels(view, k, camera)
+
+
 # ---- geometry of candidate lines ------------------------------------------------------------------------
 def _line_points(lines: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The point nearest the origin (..., 3) and the unit direction (..., 3) of Plücker lines (..., 6)."""
@@ -674,6 +685,7 @@ def _lines_of_tracks(views, tracks, cameras, R, t, options: LineStageOptions, ar
     source = np.arange(len(tracks))
     if not tracks:
         return _with_seconds(empty, start)
+    owned = {(v, k) for track in tracks for v, k in track.items()}      # the candidates' arcs join no other line
     cache: dict = {}
     for _ in range(2):                       # triangulate, drop the observations off the line, again
         lines, rms, obs_pairs, _, _, _ = _triangulate(tracks, views, cameras, R, t, options, cache)
@@ -692,8 +704,12 @@ def _lines_of_tracks(views, tracks, cameras, R, t, options: LineStageOptions, ar
             break
     lines, rms, obs_pairs, obs, index, pixels = _triangulate(tracks, views, cameras, R, t, options, cache)
     lines = bundle_adjust_sphere_lines(R, t, obs, lines, SphereLineBAOptions(refine_poses=False)).lines
-    if options.join_pieces != "off":
-        joined_views, joined_tracks, joined = join_line_pieces(views, tracks, lines, cameras, options)
+    if options.join_pieces != "off":                 # on the line its planes meet in, as the app's pairs do
+        planes = [v.world_planes() for v in views]
+        of_planes = [_line_of_planes(np.array([planes[v][k] for v, k in track.items()])) for track in tracks]
+        joined_views, joined_tracks, joined = join_line_pieces(
+            views, tracks, np.array([line if p is None else p / np.linalg.norm(p) for line, p in zip(lines, of_planes)]),
+            cameras, options, owned)
         if joined:
             if options.join_pieces == "extent":      # the observations' rays stay those of the matched arcs
                 for old, new in zip(tracks, joined_tracks):
@@ -780,7 +796,8 @@ def _lines_of_tracks(views, tracks, cameras, R, t, options: LineStageOptions, ar
 
 
 def join_line_pieces(views: list[_ViewArcs], tracks: list[dict[int, int]], lines: np.ndarray, cameras: list[Camera],
-                     options: LineStageOptions) -> tuple[list[_ViewArcs], list[dict[int, int]], int]:
+                     options: LineStageOptions, owned: set[tuple[int, int]] | None = None
+                     ) -> tuple[list[_ViewArcs], list[dict[int, int]], int]:
     """The other pieces of each line in the views that see it (step 4): an edge that texture, a junction or a
     low-contrast stretch breaks into several arcs is matched through one of them, and its other arcs belong to no
     track. Every arc of a detected view (not drawn by hand) that is in no track joins the observation of the line
@@ -789,9 +806,11 @@ def join_line_pieces(views: list[_ViewArcs], tracks: list[dict[int, int]], lines
     Bartoli-Sturm eq. 7 on the sphere) at most ``max_residual_px`` and the largest at most twice that, and its
     end rays meeting the line in front of the camera (``min_end_angle_deg``); of several lines, the nearest.
     The observation becomes one arc: the pieces' edge pixels, their great circle refitted (total least
-    squares), the extreme end rays along the line. Returns the views with the joined arcs appended, the tracks
-    pointing at them and how many pieces joined."""
-    owned = {(v, k) for track in tracks for v, k in track.items()}
+    squares), the extreme end rays along the line (in the order of the matched arc's). ``owned``: the (view, arc)
+    that may not join (default: those of ``tracks``; the line stage passes its candidate tracks', rejected ones
+    included, as the app's pair matching owns every matched arc). Returns the views with the joined arcs appended,
+    the tracks pointing at them and how many pieces joined."""
+    owned = {(v, k) for track in tracks for v, k in track.items()} if owned is None else owned
     origins, directions = _line_points(lines)
     min_sin2 = np.sin(np.radians(options.min_end_angle_deg)) ** 2
     new_views, new_tracks, joined = list(views), [dict(track) for track in tracks], 0
@@ -830,9 +849,12 @@ def join_line_pieces(views: list[_ViewArcs], tracks: list[dict[int, int]], lines
             rays = cameras[v].pixels_to_rays(np.asarray(arc_pixels, float))
             ends = np.concatenate([[view.first[k], view.last[k]] for k in ks])
             _, u, _ = ray_line_meeting(view.centre, ends @ view.R, origins[m], directions[m])
+            lo, hi = int(np.argmin(u)), int(np.argmax(u))
+            if u[0] > u[1]:                          # the matched arc runs against the line's direction
+                lo, hi = hi, lo
             normals.append(fit_great_circle(rays[np.all(np.isfinite(rays), axis=1)]))
-            first.append(ends[int(np.argmin(u))])
-            last.append(ends[int(np.argmax(u))])
+            first.append(ends[lo])
+            last.append(ends[hi])
             pixels.append(arc_pixels)
             new_tracks[m][v] = len(normals) - 1
             joined += len(extra)

@@ -30,7 +30,7 @@ from core.geometry.transforms import Rigid3
 from core.jobs import NULL_REPORTER, Reporter
 from core.geometry.lines import plucker_from_planes
 from core.pipeline.lines.multi_view_lines import (LineStageOptions, arc_end_pixels, join_line_pieces,
-                                                  match_view_pair, posed_view_arcs)
+                                                  line_end_pixels, match_view_pair, posed_view_arcs)
 from core.viewfield.precalibration import ViewField
 
 #: the ways :func:`match_pair_lines` matches
@@ -65,13 +65,17 @@ def match_posed_pair(image_i: np.ndarray, camera_i: Camera, pose_i: Rigid3, imag
     reporter.update(0.75, f"auto-match lines: matching {len(view_i.normals)} and {len(view_j.normals)} arcs")
     m = match_view_pair(image_i, camera_i, view_i, image_j, camera_j, view_j, options)
     tracks = [{0: int(a), 1: int(b)} for a, b in m]
-    if options.join_pieces != "off" and len(m):              # the line stage's step 4: a line's other arcs join its match
-        lines = plucker_from_planes(view_i.world_planes()[m[:, 0]], view_j.world_planes()[m[:, 1]])
-        (view_i, view_j), tracks, _ = join_line_pieces([view_i, view_j], tracks,
-                                                       lines / np.linalg.norm(lines, axis=1, keepdims=True),
-                                                       [camera_i, camera_j], options)
-    seg_i = np.array([arc_end_pixels(view_i, tr[0], camera_i).reshape(4) for tr in tracks]).reshape(-1, 4)
-    seg_j = np.array([arc_end_pixels(view_j, tr[1], camera_j).reshape(4) for tr in tracks]).reshape(-1, 4)
+    views, joined = [view_i, view_j], tracks
+    lines = plucker_from_planes(view_i.world_planes()[m[:, 0]], view_j.world_planes()[m[:, 1]]).reshape(-1, 6)
+    lines = lines / np.linalg.norm(lines, axis=1, keepdims=True) if len(m) else lines
+    if options.join_pieces != "off" and len(m):     # the line stage's step 4: a line's other arcs join its match
+        views, joined, _ = join_line_pieces(views, tracks, lines, [camera_i, camera_j], options)
+    # an arc as matched: its end pixels; one with other arcs joined: its ends on the line, as the line stage's tracks
+    segments = [np.array([(arc_end_pixels(views[s], new[s], cam) if new[s] == old[s] else
+                           line_end_pixels(line, views[s], new[s], cam)).reshape(4)
+                          for old, new, line in zip(tracks, joined, lines)]).reshape(-1, 4)
+                for s, cam in enumerate((camera_i, camera_j))]
+    seg_i, seg_j = segments
     reporter.update(1.0, f"auto-match lines: {len(m)} line matches")
     return PairLineMatches(seg_i, seg_j, "posed", (len(view_i.normals), len(view_j.normals)))
 
