@@ -50,7 +50,8 @@ class ImageAgreement:
     name: the image's name (as given, else "image k"); detection: its own DetectionResult, None when the
     detection failed (``message`` says why); centre_offset_px: distance of its centre from the joint one;
     radius_offset_px: its r_max minus the joint one; sigmas: the larger of both offsets in units of their
-    combined uncertainty; agrees: sigmas <= DISAGREEMENT_SIGMAS (False when there is no fit).
+    combined uncertainty; agrees: sigmas <= DISAGREEMENT_SIGMAS (False when there is no fit); joint_support: the
+    fraction of the image's visible boundary profiles that gave an inlier edge of the joint fit (NaN: not measured).
     """
 
     name: str
@@ -60,6 +61,7 @@ class ImageAgreement:
     sigmas: float
     agrees: bool
     message: str = ""
+    joint_support: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -362,10 +364,11 @@ def detect_view_field_jointly(images, options: DetectOptions = DetectOptions(), 
     per_image = []
     for k, det in enumerate(dets):
         if det is None:
-            per_image.append(ImageAgreement(names[k], None, math.nan, math.nan, math.inf, False, failures[k]))
+            per_image.append(ImageAgreement(names[k], None, math.nan, math.nan, math.inf, False, failures[k],
+                                            float(support[k])))
             continue
         dc, dr, z = _compare(vf, joint_sigma, det)
-        per_image.append(ImageAgreement(names[k], det, dc, dr, z, z <= DISAGREEMENT_SIGMAS))
+        per_image.append(ImageAgreement(names[k], det, dc, dr, z, z <= DISAGREEMENT_SIGMAS, "", float(support[k])))
     warnings = []
     stray = [a for a in per_image if a.detection is not None and not a.agrees]
     if stray:
@@ -426,13 +429,26 @@ def nominal_view_field(width: int, height: int) -> ViewField:
     return ViewField.circle((width - 1) / 2.0, (height - 1) / 2.0, math.hypot(width, height) / 2.0)
 
 
+def contradicts(agreement: ImageAgreement) -> bool:
+    """Whether one image's own fit (an :class:`ImageAgreement`) contradicts the joint view field: it is confident
+    (confidence >= LOW_CONFIDENCE), disagrees with it, and the image's own edges support it at least as well as
+    they support the joint fit (its inlier fraction >= ``joint_support``; not measured: it does). A fit that the
+    image's own edges support less than the joint one is a weaker reading of the same rim, not evidence against
+    it: the elliptical mirror's zoo case at 960 px, six per-image circles of the minor axis 14-21 px off with
+    0.59-0.67 of their profiles inliers, where the joint ellipse has 0.93-1.00 of the same images' profiles."""
+    det = agreement.detection
+    if det is None or det.confidence < LOW_CONFIDENCE or agreement.agrees:
+        return False
+    return not det.inlier_fraction < agreement.joint_support
+
+
 def conflicting_fits(per_image) -> list[ImageAgreement]:
     """Of the images' ImageAgreement (``JointDetection.per_image``), the confident fits (confidence >=
-    LOW_CONFIDENCE) that disagree with the joint view field, when they are at least CONFLICT_FRACTION of the
-    confident ones (else none): the images' own boundaries contradict the joint one, as on a lens whose rim one
-    image alone does not show."""
+    LOW_CONFIDENCE) that contradict the joint view field (:func:`contradicts`), when they are at least
+    CONFLICT_FRACTION of the confident ones (else none): the images' own boundaries contradict the joint one, as
+    on a lens whose rim one image alone does not show."""
     confident = [a for a in per_image if a.detection is not None and a.detection.confidence >= LOW_CONFIDENCE]
-    conflicting = [a for a in confident if not a.agrees]
+    conflicting = [a for a in confident if contradicts(a)]
     return conflicting if confident and len(conflicting) >= CONFLICT_FRACTION * len(confident) else []
 
 

@@ -9,6 +9,7 @@ fit that picks a wrong edge (those are tens of pixels off).
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -154,6 +155,32 @@ def test_images_own_fits_that_contradict_the_joint_one_are_a_conflict():
     assert conflicting_fits([ok, ok, bad]) == []
     faint = ImageAgreement("y", DetectionResult(vf, np.zeros((0, 2)), 0.2, 1.0, 0.5, 0.1, "t"), 0.0, 0.0, 9.0, False)
     assert conflicting_fits([ok, faint]) == []
+    # a confident fit that its image's own edges support less than the joint one is no contradiction
+    weak = replace(bad, detection=replace(bad.detection, inlier_fraction=0.6, confidence=0.35))
+    assert conflicting_fits([ok, replace(weak, joint_support=0.99)]) == []
+    assert conflicting_fits([ok, replace(weak, joint_support=0.5)]) != []
+
+
+def test_a_weaker_reading_of_the_same_rim_is_no_contradiction():
+    """Two of three images come with their own fits 5 % of r_max off the rim, confident (0.35) but with only 60 %
+    of their profiles on them: the images' own edges lie on the joint view field (support near 1 in each), so the
+    fits are flagged and not used, yet they do not contradict it (the elliptical mirror's zoo case at 960 px, whose
+    minor-axis circles made a false not-trustworthy warning). The same fits with every profile on them do."""
+    case = _case("circle inside")
+    images = render_lens_views(case, n_views=3, seed=5, face_size=128)
+    truth = case.camera.view_field
+    off = ViewField.circle(truth.center[0] + 0.05 * truth.r_max, truth.center[1], truth.r_max)
+    angles = np.linspace(0.0, 2 * np.pi, 90, endpoint=False)
+    rim = np.column_stack([off.center[0] + off.r_max * np.cos(angles), off.center[1] + off.r_max * np.sin(angles)])
+    own = detect_view_field(images[0])
+    for inliers, conflict in ((0.6, False), (1.0, True)):
+        weak = DetectionResult(off, rim, inliers, 1.0, 0.5, 0.35, "t")
+        joint = detect_view_field_jointly(images, detections=[own, weak, weak])
+        assert [a.agrees for a in joint.per_image] == [True, False, False]
+        assert all(a.joint_support > 0.9 for a in joint.per_image), [a.joint_support for a in joint.per_image]
+        assert bool(conflicting_fits(joint.per_image)) == conflict
+        assert joint.uncertain == conflict
+        assert math.hypot(*np.subtract(joint.view_field.center, truth.center)) < 0.5
 
 
 def test_images_of_different_sizes_are_refused():
