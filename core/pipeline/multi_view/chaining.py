@@ -9,6 +9,8 @@
   ray in the shared image b is d_ab |t_ab| = d_bc |t_bc|, so |t_bc| / |t_ab| = median(d_ab / d_bc)
   (the median of the log-ratios, robust to the few wrong tracks).
 * :func:`chain_poses` -- cam_{k+1}_from_world = (R_k, s_k t_k) ∘ cam_k_from_world, world = the first camera.
+* :func:`centres_from_directions` -- the camera centres from pairs' translation directions under known rotations
+  (translation averaging): each pair (i, j) asks c_j − c_i ∥ u_ij, least squares with Cauchy reweighting.
 * :func:`end_point_gap` -- for a closed sequence unrolled as views 0..n with view n = image 0 again: the
   distance between the chained centres of views n and 0, also relative to the path length.
 """
@@ -147,6 +149,59 @@ def chain_poses(relative: Sequence[Rigid3], ratios: Sequence[float]) -> list[Rig
             s *= float(ratios[k - 1])
         poses.append(Rigid3(rel.R, s * np.asarray(rel.t)) @ poses[-1])
     return poses
+
+
+#: the Cauchy scale (deg) of the reweighting of :func:`centres_from_directions`: a pair whose direction lies this far
+#: from the centres' counts half; its rounds
+DIRECTION_CAUCHY_DEG = 5.0
+DIRECTION_ROUNDS = 10
+
+
+def centres_from_directions(n_views: int, directions: Sequence[tuple[int, int, np.ndarray]],
+                            weights: Sequence[float]) -> np.ndarray:
+    """Centres (n_views, 3) in the world frame from the directions u_ij (3,) (world frame, any length) of
+    c_j − c_i of pairs (i, j), with ``weights`` (e.g. their inliers): minimise Σ w |(I − û ûᵀ)(c_j − c_i)|² with
+    c_0 = 0 and Σ |c|² = 1 (the smallest right singular vector), the sign that puts most pairs along +u, then
+    DIRECTION_ROUNDS rounds of weights w / (1 + (angle / DIRECTION_CAUCHY_DEG)²) by each pair's angle to the
+    centres (a wrong pair's direction counts little). The scale is arbitrary (the caller fixes it). Raises
+    ChainingError when the pairs do not link every view or leave the centres undetermined (a null space of more
+    than one dimension, e.g. views joined through one view only along one line)."""
+    n = int(n_views)
+    items = [(int(i), int(j), np.asarray(u, float) / np.linalg.norm(u)) for i, j, u in directions]
+    base = np.asarray(weights, float)
+    if len(base) != len(items) or n < 2:
+        raise ChainingError(f"{len(items)} directions need as many weights and 2 or more views, got "
+                            f"{len(base)} weights, {n} views")
+    root = list(range(n))
+
+    def find(a: int) -> int:
+        while root[a] != a:
+            root[a] = root[root[a]]
+            a = root[a]
+        return a
+
+    for i, j, _ in items:
+        root[find(i)] = find(j)
+    if len({find(k) for k in range(n)}) > 1:
+        raise ChainingError(f"the {len(items)} pairs' directions do not link all {n} views")
+    w = base.copy()
+    for _ in range(DIRECTION_ROUNDS):
+        A = np.zeros((3 * len(items), 3 * n))
+        for k, (i, j, u) in enumerate(items):
+            P = math.sqrt(max(w[k], 0.0)) * (np.eye(3) - np.outer(u, u))
+            A[3 * k:3 * k + 3, 3 * j:3 * j + 3] = P
+            A[3 * k:3 * k + 3, 3 * i:3 * i + 3] = -P
+        _, sv, Vt = np.linalg.svd(A[:, 3:])
+        if len(sv) < 3 * (n - 1) or not sv[-2] > 1e-6 * sv[0]:
+            raise ChainingError(f"the {len(items)} pairs' directions leave the {n} centres undetermined")
+        c = np.vstack([np.zeros(3), Vt[-1].reshape(n - 1, 3)])
+        along = np.array([u @ (c[j] - c[i]) for i, j, u in items])
+        if np.sum(base * np.sign(along)) < 0:
+            c, along = -c, -along
+        length = np.array([np.linalg.norm(c[j] - c[i]) for i, j, _ in items])
+        angle = np.degrees(np.arccos(np.clip(along / np.maximum(length, 1e-300), -1.0, 1.0)))
+        w = base / (1.0 + (angle / DIRECTION_CAUCHY_DEG) ** 2)
+    return c
 
 
 @dataclass(frozen=True)

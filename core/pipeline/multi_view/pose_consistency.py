@@ -17,6 +17,14 @@ Measured on a synthetic room (6 views, 15 pairs, 0.5 px noise, the true camera):
 were 3 to 8 times these; the ML motion's rotation errors 1.35 and direction errors 1.8 times them in RMS (an
 angle of 3 or 2 Gaussian components measured in sqrt(tr C) is about 1 in RMS).
 
+The 8-point samples need 8 inliers at once, one sample in 65000 at a quarter of inliers: on the rendered zoo's
+circle inside at 480 px (70 % of the tentative matches wrong) 300 draws measured 9 of its 28 pairs, and none of the
+pairs across the two groups of images its chain had placed at a wrong relative scale (their translation directions
+19-131 deg off). So each pair also starts from the final poses' relative rotation, under which the translation
+direction needs only 2 matches (:class:`TranslationUnderRotationEstimator`); the start with more inliers is refined
+with the rotation free, so the rotation is a start and not an assumption (the same case: 18 pairs measured,
+their directions within 1.5 deg of the truth but one, 14.8 deg off at a standard deviation of 7.5).
+
 A pair's inliers must be far more than chance (the a-contrario NFA of :func:`core.pipeline.verdict.log10_nfa`
 under DOUBTFUL_NFA, the chance measured by pairing its rays at random), else it has no motion of its own.
 
@@ -113,6 +121,41 @@ def support(motion: PairMotion, R: np.ndarray, t: np.ndarray) -> int:
     return int(np.sum(err <= motion.threshold_rad))
 
 
+class TranslationUnderRotationEstimator:
+    """The translation direction t of cam_j_from_cam_i under a fixed rotation R (3, 3), from unit rays1 / rays2
+    (N, 3): the epipolar constraint q2ᵀ [t]x R q1 = 0 of eq. (10) is t · n = 0 with n = R q1 × q2, so two matches
+    give t = n_a × n_b (a 2-point sample, where the 8-point one needs 8 inliers: at a quarter of inliers one good
+    sample in 16 against one in 65000). Models are E = [t]x R (3, 3); the residual is the square root of eq. (11)
+    in radians, as :class:`~core.robust.estimators.essential_on_rays.EssentialOnRaysEstimator`'s; refine: t the
+    least-squares null direction of the inliers' n."""
+
+    sample_size = 2
+
+    def __init__(self, rays1: np.ndarray, rays2: np.ndarray, R: np.ndarray) -> None:
+        self.rays1, self.rays2, self.R = rays1, rays2, np.asarray(R, float)
+        normals = np.cross(rays1 @ self.R.T, rays2)
+        self.normals = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
+
+    def _model(self, t: np.ndarray) -> np.ndarray | None:
+        norm = float(np.linalg.norm(t))
+        return None if not norm > 1e-12 else skew(t / norm) @ self.R
+
+    def generate_models(self, sample_indices: np.ndarray) -> list[np.ndarray]:
+        a, b = self.normals[np.asarray(sample_indices, int)]
+        E = self._model(np.cross(a, b))
+        return [] if E is None else [E]
+
+    def residuals(self, model: np.ndarray) -> np.ndarray:
+        """sqrt of eq. (11) (N,), radians."""
+        return np.sqrt(angular_error_unit_rays(np.asarray(model)[None], self.rays1, self.rays2)[0])
+
+    def refine(self, model: np.ndarray, inlier_mask: np.ndarray) -> np.ndarray | None:
+        n = self.normals[np.asarray(inlier_mask, bool)]
+        if len(n) < self.sample_size:
+            return None
+        return self._model(np.linalg.eigh(n.T @ n)[1][:, 0])
+
+
 def _residuals_px(R: np.ndarray, t: np.ndarray, rays1: np.ndarray, rays2: np.ndarray, scales: np.ndarray
                   ) -> np.ndarray:
     return signed_epipolar_angles(skew(t) @ R, rays1, rays2) / scales
@@ -136,11 +179,14 @@ def _residuals_and_jacobian(R: np.ndarray, t: np.ndarray, q1: np.ndarray, q2: np
 
 
 def pair_motion(camera_i: Camera, camera_j: Camera, i: int, j: int, matches: np.ndarray, sigma_px: float,
-                inlier_sigmas: float, seed: int = 0) -> PairMotion | None:
+                inlier_sigmas: float, seed: int = 0, rotation: np.ndarray | None = None) -> PairMotion | None:
     """The motion cam_j_from_cam_i of the matches (M, 4) [xi, yi, xj, yj] under the fixed cameras, with its
     standard deviations (module docstring); the RANSAC threshold is ``inlier_sigmas`` x ``sigma_px`` (px) at the
-    median pixel-to-angle scale. None when fewer than MIN_MOTION_INLIERS matches agree with one motion or the
-    motion is undetermined (a singular normal matrix)."""
+    median pixel-to-angle scale. With ``rotation`` (3, 3), a rotation of cam_j_from_cam_i to start from (the final
+    poses'), the translation direction under it is found too (:class:`TranslationUnderRotationEstimator`) and the
+    start with more inliers is refined: the rotation is a start, the Gauss-Newton refinement frees it. None when
+    fewer than MIN_MOTION_INLIERS matches agree with one motion or the motion is undetermined (a singular normal
+    matrix)."""
     m = np.asarray(matches, float).reshape(-1, 4)
     if len(m) < MIN_MOTION_INLIERS:
         return None
@@ -151,8 +197,13 @@ def pair_motion(camera_i: Camera, camera_j: Camera, i: int, j: int, matches: np.
         return None
     scales = match_scales(camera_i, camera_j, m)
     threshold = float(inlier_sigmas) * float(sigma_px) * float(np.median(scales))
-    found = ransac(EssentialOnRaysEstimator(rays1, rays2), len(m),
-                   RansacOptions(threshold=threshold, max_iterations=MOTION_RANSAC_ITERATIONS, seed=int(seed)))
+    options = RansacOptions(threshold=threshold, max_iterations=MOTION_RANSAC_ITERATIONS, seed=int(seed))
+    found, sample_size = ransac(EssentialOnRaysEstimator(rays1, rays2), len(m), options), \
+        EssentialOnRaysEstimator.sample_size
+    if rotation is not None:
+        under = ransac(TranslationUnderRotationEstimator(rays1, rays2, rotation), len(m), options)
+        if under.found and (not found.found or under.n_inliers > found.n_inliers):
+            found, sample_size = under, TranslationUnderRotationEstimator.sample_size
     if not found.found or found.n_inliers < MIN_MOTION_INLIERS:
         return None
     # the inliers against chance: image 1's rays paired at random with image 2's (an a-contrario count, as
@@ -162,8 +213,7 @@ def pair_motion(camera_i: Camera, camera_j: Camera, i: int, j: int, matches: np.
     hits = np.sum(np.sqrt(angular_error_unit_rays(np.asarray(found.model)[None], np.tile(rays1, (CHANCE_PERMUTATIONS, 1)),
                                                   shuffled)[0]) <= threshold)
     chance = (float(hits) + 1.0) / (len(shuffled) + 1.0)
-    if log10_nfa(len(m), int(found.n_inliers), chance, EssentialOnRaysEstimator.sample_size,
-                 MOTION_RANSAC_ITERATIONS) >= math.log10(DOUBTFUL_NFA):
+    if log10_nfa(len(m), int(found.n_inliers), chance, sample_size, MOTION_RANSAC_ITERATIONS) >= math.log10(DOUBTFUL_NFA):
         return None
     q1, q2, s = rays1[found.inlier_mask], rays2[found.inlier_mask], scales[found.inlier_mask]
     try:
@@ -200,20 +250,22 @@ def pair_motion(camera_i: Camera, camera_j: Camera, i: int, j: int, matches: np.
 
 
 def _pair_motion_task(arguments: tuple) -> PairMotion | None:
-    """:func:`pair_motion` of one entry (camera_i, camera_j, i, j, matches, sigma_px, inlier_sigmas, seed) of the
-    executor's table (a task of :func:`pair_motions`)."""
+    """:func:`pair_motion` of one entry (camera_i, camera_j, i, j, matches, sigma_px, inlier_sigmas, seed,
+    rotation) of the executor's table (a task of :func:`pair_motions`)."""
     return pair_motion(*arguments)
 
 
 def pair_motions(cameras: Sequence[Camera], matches: Mapping[tuple[int, int], np.ndarray], sigma_px: float,
                  inlier_sigmas: float, seed: int = 0, executor: Executor | None = None,
-                 reporter: Reporter = NULL_REPORTER) -> list[PairMotion]:
+                 reporter: Reporter = NULL_REPORTER, poses: Sequence[Rigid3] | None = None) -> list[PairMotion]:
     """:func:`pair_motion` of every pair {(i, j): matches (M, 4)} under the cameras of its images (one per
-    image), those measured, in the order of the pairs; one task per pair on ``executor`` (None: in this process;
+    image), those measured, in the order of the pairs; with ``poses`` (cam_from_world, one per image) each pair
+    also starts from their relative rotation R_j R_iᵀ. One task per pair on ``executor`` (None: in this process;
     the result is the same on any executor, each task seeded alike)."""
     keys = list(matches)
     table = [(cameras[i], cameras[j], i, j, np.asarray(matches[(i, j)], float), float(sigma_px),
-              float(inlier_sigmas), int(seed)) for i, j in keys]
+              float(inlier_sigmas), int(seed), None if poses is None else poses[j].R @ poses[i].R.T)
+             for i, j in keys]
     found = (SerialExecutor() if executor is None else executor).map(
         _pair_motion_task, [(k,) for k in range(len(keys))], table, reporter, "pairs' own relative motions")
     return [motion for motion in found if motion is not None]
@@ -237,4 +289,4 @@ def motion_disagreements(poses: Sequence[Rigid3], motions: Sequence[PairMotion])
 
 
 __all__ = ["CHANCE_PERMUTATIONS", "MIN_MOTION_INLIERS", "support", "MOTION_RANSAC_ITERATIONS", "MotionDisagreement", "PairMotion",
-           "motion_disagreements", "pair_motion", "pair_motions"]
+           "TranslationUnderRotationEstimator", "motion_disagreements", "pair_motion", "pair_motions"]

@@ -235,17 +235,63 @@ def _pair_matches(matches: dict | None, tracks: Tracks | None, n: int) -> dict[t
 POSES_STEP = "poses against every matched pair's own relative motion"
 
 
-def _poses_reason(result: SequenceResult, pair_matches: dict, options: SequenceOptions,
-                  executor: Executor | None = None, reporter: Reporter = NULL_REPORTER) -> Verdict:
-    """The final poses against every matched pair's own relative motion under the final cameras
-    (:mod:`core.pipeline.multi_view.pose_consistency`, one task per pair on ``executor``, None: in this process;
-    judged by :func:`core.pipeline.verdict.poses_against_pairs`)."""
-    from core.pipeline.multi_view.pose_consistency import motion_disagreements, pair_motions
+def _own_motions(result: SequenceResult, pair_matches: dict, options: SequenceOptions,
+                 executor: Executor | None = None, reporter: Reporter = NULL_REPORTER) -> list:
+    """Every matched pair's own relative motion under the final cameras
+    (:func:`core.pipeline.multi_view.pose_consistency.pair_motions`, each pair also started from the final relative
+    rotation, one task per pair on ``executor``, None: in this process)."""
+    from core.pipeline.multi_view.pose_consistency import pair_motions
 
     tv = options.two_view
-    motions = pair_motions(result.cameras, pair_matches, tv.sigma_px, tv.steps.inlier_sigmas, options.seed,
-                           executor, reporter)
+    return pair_motions(result.cameras, pair_matches, tv.sigma_px, tv.steps.inlier_sigmas, options.seed,
+                        executor, reporter, poses=result.poses)
+
+
+def _poses_reason(result: SequenceResult, pair_matches: dict, options: SequenceOptions,
+                  executor: Executor | None = None, reporter: Reporter = NULL_REPORTER, motions=None) -> Verdict:
+    """The final poses against every matched pair's own relative motion (``motions``, None: :func:`_own_motions`),
+    judged by :func:`core.pipeline.verdict.poses_against_pairs`."""
+    from core.pipeline.multi_view.pose_consistency import motion_disagreements
+
+    if motions is None:
+        motions = _own_motions(result, pair_matches, options, executor, reporter)
     return poses_against_pairs(motion_disagreements(result.poses, motions), result.n_images)
+
+
+def _repositioned(result: SequenceResult, motions, features, pairs, pair_matches: dict, options: SequenceOptions,
+                  executor: Executor | None = None, reporter: Reporter = NULL_REPORTER
+                  ) -> tuple[SequenceResult, Verdict, str] | None:
+    """The reconstruction with its camera centres re-estimated, when the pairs' own motions (``motions``) disagree
+    with its poses: the centres from the pairs' own translation directions under the final rotations
+    (:func:`core.pipeline.multi_view.chaining.centres_from_directions`, weighted by their inliers; the spread of
+    the old centres about image 0 kept), then every pair of ``pairs`` matched again through those poses and one
+    global adjustment (:func:`core.pipeline.multi_view.densify.densify` on the images' ``features``). Kept only when
+    the densification is and every pair's own motion then agrees (:func:`_poses_reason`, good): (result, that
+    verdict, a sentence saying so); else None. A chain whose three-view scale was unknown has right rotations and
+    wrong positions (the rendered zoo's circle inside at 480 px: translation directions up to 131 deg off)."""
+    from core.geometry.transforms import Rigid3
+    from core.pipeline.multi_view.chaining import ChainingError, centres_from_directions
+    from core.pipeline.multi_view.densify import DENSIFIED, densify
+
+    rotations = [p.R for p in result.poses]
+    try:
+        centres = centres_from_directions(result.n_images, [(m.i, m.j, -rotations[m.j].T @ m.t) for m in motions],
+                                          [m.n_inliers for m in motions])
+    except ChainingError:
+        return None
+    old = np.array([p.center for p in result.poses])
+    spread = float(np.sqrt(np.sum((old - old[0]) ** 2)))
+    centres = old[0] + centres * spread / max(float(np.sqrt(np.sum(centres ** 2))), 1e-300)
+    moved = replace(result, poses=tuple(Rigid3(R, -R @ c) for R, c in zip(rotations, centres)))
+    candidate = densify(moved, features, options, reporter=reporter, pairs=pairs)
+    if candidate.steps[-1:] == result.steps[-1:] or not candidate.steps or candidate.steps[-1]["name"] != DENSIFIED[0]:
+        return None
+    verdict = _poses_reason(candidate, pair_matches, options, executor, reporter)
+    if verdict.status != GOOD:
+        return None
+    note = (f"the camera positions were re-estimated from {len(motions)} pairs' own translation directions under the "
+            f"final rotations and adjusted again, because the poses had disagreed with them; now {verdict.reasons[0]}")
+    return candidate, verdict, note
 
 
 def _unfixed_scales(result: SequenceResult, min_tracks: int) -> list[str]:
@@ -551,7 +597,7 @@ def both_structures_failed(incremental: str, pairwise: str) -> str:
 def reconstruct_project(project: Project, options: SequenceOptions | None = None,
                         reporter: Reporter = NULL_REPORTER, executor: Executor | None = None,
                         pair_options: PairSelectionOptions = PairSelectionOptions(),
-                        cache: "ImageCache | None" = None) -> tuple[SequenceResult, Project]:
+                        cache: "ImageCache | None" = None, reposition: bool = False) -> tuple[SequenceResult, Project]:
     """Reconstruct the project's images (at least 2): of images matched here, by ``options.structure`` (the default
     "incremental": :func:`core.pipeline.multi_view.incremental.reconstruct_incremental`, falling back to the
     pairwise one with a warning), else pairwise autocalibration, parameter averaging, chaining and a global bundle
@@ -567,7 +613,9 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
     :data:`core.pipeline.multi_view.view_graph.VIEW_GRAPH_STEP` with the pairs the sequence chained. With ``cache``
     (:class:`core.io.image_cache.ImageCache`, e.g. of the project's folder) the images' own view-field detections and
     features are taken from it where it holds them for the same pixels and options, and stored there otherwise; what
-    went wrong with it (a damaged entry, a folder that cannot be written) is in the result's warnings.
+    went wrong with it (a damaged entry, a folder that cannot be written) is in the result's warnings. With
+    ``reposition``, poses that the pairs' own motions contradict get their centres re-estimated from those motions
+    and adjusted again, kept when every pair then agrees (:func:`_repositioned`, said in a warning).
     """
     n = len(project.images)
     if n < 2:
@@ -654,8 +702,15 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
         notes = [_no_boundary_note(notes[0], result, project.fov_deg, options)] + notes[1:]
     t_poses = time.perf_counter()
     pair_matches = _pair_matches(matches, project.points if own_tracks else None, n)
-    poses_verdict = _poses_reason(result, pair_matches, options, default_executor() if executor is None else executor,
-                                  SubReporter(reporter, 0.99, 1.0))
+    check_executor = default_executor() if executor is None else executor
+    motions = _own_motions(result, pair_matches, options, check_executor, SubReporter(reporter, 0.99, 1.0))
+    poses_verdict = _poses_reason(result, pair_matches, options, motions=motions)
+    if poses_verdict.status != GOOD and features is not None and reposition:
+        found = _repositioned(result, motions, features, selection.keys, pair_matches, options, check_executor,
+                              SubReporter(reporter, 0.99, 1.0))
+        if found is not None:
+            result, poses_verdict, note = found
+            result = replace(result, warnings=result.warnings + (note,))
     trust, doubts = _trust(result, lens, given, poses_verdict, options.min_scale_tracks)
     # recorded beside the view field's and the view graph's records, before the reconstruction's own steps (whose
     # last one stays the last adjustment)

@@ -150,3 +150,70 @@ def test_one_agreeing_pair_across_a_split_does_not_hide_it_and_one_disagreeing_p
     assert "are linked by 3 pairs that disagree with their final relative poses and 1 that agree" in verdict.reasons[0]
     alone = poses_against_pairs(within + [_pair(0, 3, "disagrees"), _pair(2, 5, "fits both")], N)
     assert alone.status == GOOD and "disagreeing: (0, 3)" in alone.reasons[0]
+
+
+def test_the_translation_under_a_rotation_comes_from_two_matches():
+    """Two noise-free matches under the true rotation give the true translation direction (up to sign, which E
+    does not hold); its residuals vanish on every match of the motion."""
+    from core.pipeline.multi_view.pose_consistency import TranslationUnderRotationEstimator
+
+    rng = np.random.default_rng(7)
+    R = rotation_about([0.3, 1.0, 0.1], math.radians(25.0))
+    t = np.array([0.6, -0.2, 0.77]) / np.linalg.norm([0.6, -0.2, 0.77])
+    X = rng.normal(size=(30, 3)) * 2.0 + np.array([0.0, 0.0, 1.0])
+    q1 = X / np.linalg.norm(X, axis=1, keepdims=True)
+    X2 = X @ R.T + t
+    q2 = X2 / np.linalg.norm(X2, axis=1, keepdims=True)
+    estimator = TranslationUnderRotationEstimator(q1, q2, R)
+    (E,) = estimator.generate_models(np.array([3, 17]))
+    E_true = np.cross(np.eye(3), t) @ R      # [t]x R, columns t x e_k
+    cosine = abs(float(np.sum(E * E_true)) / (np.linalg.norm(E) * np.linalg.norm(E_true)))
+    assert cosine == pytest.approx(1.0, abs=1e-9)
+    assert np.max(estimator.residuals(E)) < 1e-9
+    assert estimator.generate_models(np.array([4, 4])) == []        # one match twice: no direction
+
+
+#: the images of the group that the chain placed at a wrong scale (its link to image 2 assumed equal baselines)
+SCALED = (3, 4, 5)
+
+
+def _rescaled(poses, images, factor: float):
+    """``poses`` with the centres of ``images`` moved away from image 2's centre by ``factor`` (rotations kept):
+    a chain whose three-view scale at image 2 was unknown and taken as 1, so the directions from image 2 and within
+    the group stay right while those between the group and images 0, 1 are wrong."""
+    pivot = poses[2].center
+    out = list(poses)
+    for k in images:
+        c = pivot + factor * (poses[k].center - pivot)
+        out[k] = Rigid3(poses[k].R, -poses[k].R @ c)
+    return out
+
+
+@pytest.fixture(scope="module")
+def mostly_wrong():
+    """The room's 15 pairs with 70 % wrong tentative matches (the rendered zoo's circle inside at 480 px had
+    about that)."""
+    poses = sequence(N, "random", length=2.5, seed=3, start=(-1.0, 0.0, 0.0))
+    every = [(i, j) for i in range(N) for j in range(i + 1, N)]
+    _, pairs = sequence_pairs(lens(), poses, box_room(seed=4, n_surface=500, n_clutter=150), sigma=SIGMA_PX,
+                              outlier_fraction=0.7, pairs=every, max_inliers=60, seed=5)
+    return poses, {(i, j): m for i, j, m, _, _ in pairs}
+
+
+def test_a_group_at_a_wrong_scale_is_named_among_mostly_wrong_matches_and_the_truth_is_not(mostly_wrong):
+    """With 70 % wrong matches the 8-point samples rarely draw 8 inliers, so the pairs across the wrongly scaled
+    group have no motion of their own and the wrong positions pass; started from the final rotations, the pairs'
+    own translation directions name the group. The true poses stay good."""
+    poses, matches = mostly_wrong
+    wrong = _rescaled(poses, SCALED, 2.5)
+    blind = pair_motions([lens()] * N, matches, SIGMA_PX, INLIER_SIGMAS, seed=0)
+    for given, status in ((poses, GOOD), (wrong, DOUBTFUL)):
+        motions = pair_motions([lens()] * N, matches, SIGMA_PX, INLIER_SIGMAS, seed=0, poses=given)
+        assert len(motions) == len(matches)          # every pair measured, where the 8-point alone misses some
+        verdict = poses_against_pairs(motion_disagreements(given, motions), N)
+        assert verdict.status == status, verdict.reasons
+        if status == DOUBTFUL:
+            assert ("images 0, 1 and images 2, 3, 4, 5 are linked by" in verdict.reasons[0]
+                    or "images 3, 4, 5 and images 0, 1, 2 are linked by" in verdict.reasons[0]), verdict.reasons
+    assert len(blind) < len(matches)
+    assert poses_against_pairs(motion_disagreements(wrong, blind), N).status == GOOD     # what the check missed

@@ -320,3 +320,25 @@ def test_the_family_fits_compare_each_pair_with_its_linear_start_at_no_tighter_t
                  rec("fisheye_linear", 40, 1.5), rec("equisolid", 45, 1.5)))))
     start, fitted, names = _family_fits(SimpleNamespace(camera=para, pairs=pairs))
     assert (start, fitted, names) == ([77], [71], ["(0, 1)"])
+
+
+def test_centres_come_back_from_the_pairs_directions_and_a_wrong_pair_counts_little():
+    """Eight centres and the directions of 20 of their pairs, one of them 60 deg off: the centres come back up to
+    scale (and c_0 = 0) within 1e-3 of their spread; pairs that do not link every view are refused."""
+    from core.pipeline.multi_view.chaining import ChainingError, centres_from_directions
+
+    rng = np.random.default_rng(11)
+    true = rng.uniform(-3.0, 3.0, (8, 3))
+    true -= true[0]
+    keys = [(i, j) for i in range(8) for j in range(i + 1, 8)]
+    keys = [keys[k] for k in rng.choice(len(keys), 20, replace=False)] + [(k, k + 1) for k in range(7)]
+    directions = [(i, j, true[j] - true[i]) for i, j in keys]
+    i, j, u = directions[0]
+    turn = np.array([[0.5, -math.sqrt(3) / 2, 0.0], [math.sqrt(3) / 2, 0.5, 0.0], [0.0, 0.0, 1.0]])   # 60 deg
+    directions[0] = (i, j, turn @ u if abs(u[2]) < 0.9 * np.linalg.norm(u) else u[[1, 2, 0]])
+    centres = centres_from_directions(8, directions, [50.0] * len(directions))
+    scale = float(np.sum(centres * true) / np.sum(centres * centres))
+    assert scale > 0
+    assert np.max(np.linalg.norm(scale * centres - true, axis=1)) < 1e-3 * np.sqrt(np.sum(true ** 2))
+    with pytest.raises(ChainingError, match="do not link"):
+        centres_from_directions(4, [(0, 1, true[1]), (2, 3, true[3] - true[2])], [1.0, 1.0])
