@@ -143,6 +143,9 @@ VARIANTS = ("old merge, averaged lens", "old merge", "joint", "joint, centre ref
 #: 480 px: the per-image detector copes, every fit stays within 0.1 px of the joint one, and the clipped lens's
 #: reconstruction fails at a pair (too few inliers), no answer rather than a wrong one
 BROKEN = ("product, view field shifted 100 px", "product, wrong family", "product, scattered per-image fits")
+#: experiments, off in the product: "product, repositioned" re-estimates the camera centres from the pairs' own
+#: translation directions when the pose check fires (sequence_project.reconstruct_project(reposition=True))
+EXPERIMENTS = ("product, repositioned",)
 WRONG_FAMILY = {"fisheye": "paracatadioptric", "paracatadioptric": "fisheye", "hyperbolic": "fisheye"}
 
 
@@ -232,7 +235,7 @@ def reconstruct_row(name: str, images, variant: str, truth_theta, centre, reach_
             options = SequenceOptions(camera=family, refine_centre=variant.endswith("refined"),
                                       lens_choice=not variant.endswith("averaged lens"))
         try:
-            result, done = reconstruct_project(project, options)
+            result, done = reconstruct_project(project, options, reposition=variant in EXPERIMENTS)
         except EstimationError as exc:
             fired = "yes" if "not trustworthy" in str(exc) else "no"
             return (f"| {name} | {variant} | failed: {str(exc)[:60]} | | | | | | {fired} (failed) | "
@@ -495,7 +498,7 @@ def main() -> None:
     ap.add_argument("--floor", nargs="+", metavar="CASE", help="what the images of these zoo cases support "
                     "(the renderer and matcher against the truth, the adjustment started from the truth)")
     ap.add_argument("--n-pairs", type=int, default=2, help="pairs per case and width of the two-view table")
-    ap.add_argument("--variants", nargs="+", choices=VARIANTS + BROKEN, default=list(VARIANTS),
+    ap.add_argument("--variants", nargs="+", choices=VARIANTS + BROKEN + EXPERIMENTS, default=list(VARIANTS),
                     help="the view-field variants of the reconstruction table")
     args = ap.parse_args()
     if args.floor:
