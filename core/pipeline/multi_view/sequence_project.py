@@ -299,7 +299,9 @@ def _unfixed_scales(result: SequenceResult, min_tracks: int) -> list[str]:
     equal: no three-view tracks that triangulate) and that the final adjustment does not fix either: fewer than
     ``min_tracks`` of its points seen in all three images, and fewer than MIN_PAIR_MATCHES in the outer two (whose
     direction would close the triangle and fix the ratio). Their images' positions then rest on that assumption
-    (the zoo's circle-inside lens at 480 px: translation directions up to 131 deg off, 4 points in all of (1, 6, 3))."""
+    (the zoo's circle-inside lens at 480 px: translation directions up to 131 deg off, 4 points in all of (1, 6, 3)).
+    A closed chain's views are unrolled, view n being image 0 again: views are images modulo n (the zoo's clipped
+    top/bottom lens at 960 px: its closing triple (6, 7, 8) counted no point of image "8" and made a false alarm)."""
     unknown = [s for step in result.steps for s in step.get("scales", ()) if s.get("spread") is None]
     if not unknown:
         return []
@@ -308,7 +310,7 @@ def _unfixed_scales(result: SequenceResult, min_tracks: int) -> list[str]:
     seen = {int(k): set(obs[obs[:, 1] == k, 0].astype(np.int64).tolist()) for k in np.unique(obs[:, 1])}
     reasons = []
     for s in unknown:
-        a, b, c = (int(v) for v in s["views"])
+        a, b, c = (int(v) % result.n_images for v in s["views"])
         common = len(seen.get(a, set()) & seen.get(b, set()) & seen.get(c, set()))
         outer = len(seen.get(a, set()) & seen.get(c, set()))
         if common < min_tracks and outer < MIN_PAIR_MATCHES:

@@ -25,7 +25,7 @@ def _result(in_all_three: int, in_outer_two: int, spread, kept_fraction: float =
              {"name": "poses with the averaged camera, chaining (three-view scales)",
               "scales": [{"views": [2, 0, 3], "ratio": 1.0, "tracks": 0, "spread": spread}]})
     return SimpleNamespace(steps=steps, tracks=tracks, observation_inlier=np.ones(len(tracks.obs), bool),
-                           point_track_ids=kept)
+                           point_track_ids=kept, n_images=4)
 
 
 def test_a_scale_the_chain_assumed_and_the_points_do_not_fix_is_named():
@@ -47,3 +47,18 @@ def test_only_the_adjustment_s_points_count():
     result = _result(10, 0, None)
     result.point_track_ids = np.arange(3)
     assert "3 points are seen in all three" in _unfixed_scales(result, 5)[0]
+
+
+def test_a_closed_chain_s_last_view_is_image_0():
+    """A closed chain is unrolled with view n = image 0 again: the scale of views (2, 3, 4) of 4 images is that of
+    images (2, 3, 0), and image 0's points count (here the 40 in images 0 and 1 do not link 2 and 3; 16 seen in
+    2 and 0 close the triangle)."""
+    result = _result(0, 0, None)
+    result.steps = result.steps[:1] + ({**result.steps[1], "scales": [{"views": [2, 3, 4], "ratio": 1.0, "tracks": 0,
+                                                                        "spread": None}]},)
+    assert "images (2, 3, 0) rests on an assumption" in _unfixed_scales(result, 5)[0]
+    rows = np.array([[100 + t, k, 1.0, 2.0] for t in range(MIN_PAIR_MATCHES) for k in (2, 0)], float)
+    result.tracks = Tracks(np.concatenate([result.tracks.obs, rows]))
+    result.observation_inlier = np.ones(len(result.tracks.obs), bool)
+    result.point_track_ids = np.concatenate([result.point_track_ids, 100 + np.arange(MIN_PAIR_MATCHES)])
+    assert _unfixed_scales(result, 5) == []
