@@ -266,12 +266,12 @@ def _repositioned(result: SequenceResult, motions, features, pairs, pair_matches
     (:func:`core.pipeline.multi_view.chaining.centres_from_directions`, weighted by their inliers; the spread of
     the old centres about image 0 kept), then every pair of ``pairs`` matched again through those poses and one
     global adjustment (:func:`core.pipeline.multi_view.densify.densify` on the images' ``features``). Kept only when
-    the densification is and every pair's own motion then agrees (:func:`_poses_reason`, good): (result, that
-    verdict, a sentence saying so); else None. A chain whose three-view scale was unknown has right rotations and
+    the densification is and the pose check then passes (:func:`_poses_reason`, good): (result, that verdict, a
+    sentence saying so); else None. A chain whose three-view scale was unknown has right rotations and
     wrong positions (the rendered zoo's circle inside at 480 px: translation directions up to 131 deg off)."""
     from core.geometry.transforms import Rigid3
     from core.pipeline.multi_view.chaining import ChainingError, centres_from_directions
-    from core.pipeline.multi_view.densify import DENSIFIED, densify
+    from core.pipeline.multi_view.densify import densify
 
     rotations = [p.R for p in result.poses]
     try:
@@ -284,7 +284,7 @@ def _repositioned(result: SequenceResult, motions, features, pairs, pair_matches
     centres = old[0] + centres * spread / max(float(np.sqrt(np.sum(centres ** 2))), 1e-300)
     moved = replace(result, poses=tuple(Rigid3(R, -R @ c) for R, c in zip(rotations, centres)))
     candidate = densify(moved, features, options, reporter=reporter, pairs=pairs)
-    if candidate.steps[-1:] == result.steps[-1:] or not candidate.steps or candidate.steps[-1]["name"] != DENSIFIED[0]:
+    if len(candidate.steps) == len(moved.steps):     # the densification was not kept
         return None
     verdict = _poses_reason(candidate, pair_matches, options, executor, reporter)
     if verdict.status != GOOD:
@@ -617,7 +617,8 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
     features are taken from it where it holds them for the same pixels and options, and stored there otherwise; what
     went wrong with it (a damaged entry, a folder that cannot be written) is in the result's warnings. With
     ``reposition``, poses that the pairs' own motions contradict get their centres re-estimated from those motions
-    and adjusted again, kept when every pair then agrees (:func:`_repositioned`, said in a warning).
+    and adjusted again, kept when the pose check then passes (:func:`_repositioned`, said in a warning; off by
+    default: on the zoo's circle inside at 480 px it left directions 15 deg off and passed, docs/autocal_synthetic.md).
     """
     n = len(project.images)
     if n < 2:
