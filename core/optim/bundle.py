@@ -71,7 +71,9 @@ class BundleOptions:
     residual: "pixel" | "angular". freeze_intrinsics: names of ``Camera.groups`` ("scale", "distortion",
     "centre", ...) or "all"; freeze_params: indices into each camera's ``full_params`` also kept fixed (e.g. the
     higher Kannala–Brandt coefficients, for a lower-order polynomial). freeze_poses / freeze_points: keep every pose / point fixed (then no gauge is
-    needed). inlier_threshold_px: an observation is an inlier when its reprojection error is at most this
+    needed). held_poses: indices of the poses kept fixed, the others free (COLMAP's constant poses of a local
+    adjustment: the images that see its points but are not adjusted); two or more held poses with distinct centres
+    fix the similarity, and no other gauge is added. inlier_threshold_px: an observation is an inlier when its reprojection error is at most this
     (default: 3 loss_scale_px for robust losses, every observation for "linear"). pose_std: also compute pose
     standard deviations. linear_solver: "schur" (points eliminated) or "lu" (whole sparse system).
     refit_inliers: after a robust pass, refine once more with the squared loss on the inliers only (the
@@ -94,6 +96,7 @@ class BundleOptions:
     freeze_params: tuple[int, ...] = ()
     freeze_poses: bool = False
     freeze_points: bool = False
+    held_poses: tuple[int, ...] = ()
     max_iterations: int = 100
     cost_tol: float = 1e-9
     step_tol: float = 1e-12
@@ -125,6 +128,10 @@ class BundleOptions:
         if not all(isinstance(i, (int, np.integer)) and not isinstance(i, bool) and i >= 0 for i in indices):
             raise BundleError(f"freeze_params must be parameter indices >= 0, got {self.freeze_params!r}")
         object.__setattr__(self, "freeze_params", tuple(int(i) for i in indices))
+        held = tuple(self.held_poses)
+        if not all(isinstance(i, (int, np.integer)) and not isinstance(i, bool) and i >= 0 for i in held):
+            raise BundleError(f"held_poses must be pose indices >= 0, got {self.held_poses!r}")
+        object.__setattr__(self, "held_poses", tuple(sorted({int(i) for i in held})))
         for name in ("max_iterations", "point_iterations"):
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 0):
@@ -589,10 +596,18 @@ def intrinsics_frozen_mask(camera: Camera, groups: tuple[str, ...], indices: tup
 
 
 def gauge_frozen_poses(problem: BundleProblem, options: BundleOptions) -> np.ndarray:
-    """(V, 6) frozen local pose coordinates: everything if freeze_poses, else the gauge of the module doc."""
+    """(V, 6) frozen local pose coordinates: everything if freeze_poses, else the held poses and, unless two of
+    them with distinct centres fix the similarity, the gauge of the module doc."""
     V = len(problem.poses)
     frozen = np.full((V, 6), options.freeze_poses)
     if options.freeze_poses or options.freeze_points:
+        return frozen
+    held = list(options.held_poses)
+    if held and held[-1] >= V:
+        raise BundleError(f"held_poses names pose {held[-1]}, but the problem has {V}")
+    frozen[held] = True
+    centres = np.array([problem.poses[k].center for k in held]).reshape(-1, 3)
+    if len(held) >= 2 and np.ptp(centres, axis=0).max() > 1e-12 * max(1.0, float(np.abs(centres).max())):
         return frozen
     if V < 2:
         raise BundleError("free poses and points need at least two images (or freeze_poses / freeze_points)")

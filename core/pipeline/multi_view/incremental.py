@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import Sequence
 
 import numpy as np
@@ -45,11 +45,12 @@ from core.geometry.essential import essential_8point, pose_from_essential
 from core.geometry.rotations import skew
 from core.geometry.transforms import Rigid3
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
+from core.optim.bundle import BundleError, BundleOptions, BundleProblem, bundle_adjust, projectable_observations
 from core.parallel import Executor, SerialExecutor
 from core.pipeline.multi_view.averaging import average_cameras
-from core.pipeline.multi_view.sequence import (PairSummary, SequenceOptions, SequenceResult, _two_view_with_retries,
-                                               cameras_of, final_points, global_bundle, sequence_verdict,
-                                               step_record, triangulate_tracks)
+from core.pipeline.multi_view.sequence import (SEQUENCE_POINT_ITERATIONS, PairSummary, SequenceOptions,
+                                               SequenceResult, _two_view_with_retries, cameras_of, final_points,
+                                               global_bundle, sequence_verdict, step_record, triangulate_tracks)
 from core.pipeline.multi_view.tracks import build_tracks
 from core.pipeline.multi_view.view_graph import coherent_counts
 from core.pipeline.two_view.context import TwoViewResult
@@ -69,14 +70,55 @@ INITIAL_PAIR_TRIALS = 3
 #: the initial pair's translation sign is voted by the inliers whose rays meet at over this many inlier thresholds
 #: (:func:`_initial_pose`; the threshold is about 3 sigma of one ray, so 9 sigma of the parallax noise)
 CHEIRALITY_PARALLAX_THRESHOLDS = 3.0
-#: a global bundle adjustment runs when the registered images reach this factor times those of the last one; 15
-#: fisheye2 images (seed 1, no lines): 2 intermediate adjustments (at 4 and 8 images) instead of 4 (at 3, 5, 8, 12)
-#: with 1.5, 106 instead of 124 CPU s in all, θ error median / max 0.079 / 0.472 deg instead of 0.080 / 0.483
-GLOBAL_BA_GROWTH = 2.0
-#: iterations of the intermediate global adjustments (the last one runs ``SequenceOptions.max_iterations``); 10
-#: iterations without the squared-loss refit on the inliers instead left the last one further from the optimum
-#: (15 fisheye2 images: θ error median 0.25 instead of 0.08 deg against OCamCalib, no faster in all)
-INTERMEDIATE_BA_ITERATIONS = 15
+
+
+@dataclass(frozen=True)
+class BundleSchedule:
+    """When the incremental mapper adjusts, after COLMAP's ``IncrementalPipelineOptions`` (its ``ba_*`` options).
+
+    After each registration either a global adjustment with the shared lens free
+    (:func:`core.pipeline.multi_view.sequence.global_bundle`, ``intermediate_iterations``), when the registered images
+    reached ``global_images_ratio`` times, or the triangulated points ``global_points_ratio`` times, those of the last
+    global one (``ba_global_images_ratio``, ``ba_global_points_ratio``; :meth:`global_due`), or else a local one
+    (:func:`local_bundle`, ``IterativeLocalRefinement``): the new image and the ``local_images`` - 1 registered images
+    sharing the most points with it free (:func:`local_images`, ``ba_local_num_images``), the points they see, the
+    other images that see those points held, the lens held (COLMAP holds a camera shared with images outside the
+    local set), at most ``local_iterations`` (``ba_local_max_num_iterations``) of the robust loss, no squared refit;
+    ``local_images`` 0: none. The last global adjustment, over all images, runs ``SequenceOptions.max_iterations``.
+    ``global_points_ratio`` inf: the images alone decide (2.0 and inf with no local adjustment: the schedule before
+    issue 17, 2 intermediate adjustments at 4 and 8 of the 15 fisheye2 images).
+    """
+
+    local_images: int = 6
+    local_iterations: int = 25
+    global_images_ratio: float = 1.1
+    global_points_ratio: float = 1.1
+    intermediate_iterations: int = 15
+
+    def __post_init__(self) -> None:
+        for name, lo in (("local_images", 0), ("local_iterations", 1), ("intermediate_iterations", 1)):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and not isinstance(v, bool) and v >= lo):
+                raise InputError(f"{name} must be an integer >= {lo}, got {v!r}")
+        if self.local_images == 1:
+            raise InputError("local_images must be 0 (no local adjustment) or at least 2 (the new image and a neighbour)")
+        for name in ("global_images_ratio", "global_points_ratio"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and v > 1.0):
+                raise InputError(f"{name} must be a number > 1 (inf: never), got {v!r}")
+
+    def global_due(self, n_images: int, n_points: int, last_images: int, last_points: int) -> bool:
+        """True when ``n_images`` registered images or ``n_points`` triangulated points have grown by their ratio
+        since the last global adjustment (``last_images``, ``last_points``; 11 images after 10 have grown by 1.1,
+        although 1.1 * 10 is 11.000000000000002 in floating point)."""
+        slack = 1e-9
+        return (n_images >= self.global_images_ratio * last_images - slack
+                or n_points >= self.global_points_ratio * last_points - slack)
+
+
+#: the schedule before issue 17: a global adjustment at each doubling of the registered images, nothing between
+DOUBLING_SCHEDULE = BundleSchedule(local_images=0, global_images_ratio=2.0, global_points_ratio=math.inf)
+DEFAULT_SCHEDULE = DOUBLING_SCHEDULE
 #: RANSAC draws of a pair's verification and of a registration (inlier ratios are high: these are generous)
 PAIR_RANSAC_ITERATIONS = 300
 REGISTRATION_RANSAC_ITERATIONS = 500
@@ -178,17 +220,73 @@ def _to_world_of(poses: dict[int, Rigid3], points: np.ndarray, first: int, secon
     return out, scale * (points @ ref.R.T + ref.t)
 
 
+def local_images(state: "_MapState", k: int, n_local: int) -> list[int]:
+    """Image k and the (at most) ``n_local`` - 1 other registered images that see the most of the triangulated
+    tracks k sees (ties: the lower image index), best first: the free images of a local adjustment (COLMAP's
+    ``FindLocalBundle``, without its triangulation-angle tie-break)."""
+    tracks_k = np.unique(state.track_of[state.rows_with_point(k)])
+    rows = state.registered_rows_of_tracks(tracks_k)
+    shared = np.bincount(state.image_of[rows], minlength=len(state.registered))
+    shared[k] = 0
+    ranked = np.argsort(-shared, kind="stable")
+    return [int(k)] + [int(v) for v in ranked[:n_local - 1] if shared[v] > 0]
+
+
+def local_bundle(state: "_MapState", free: Sequence[int], poses: dict[int, Rigid3], cams: Sequence[Camera],
+                 options: SequenceOptions, schedule: BundleSchedule) -> dict | None:
+    """Adjust the poses of the images ``free`` and the triangulated points they see, the other registered images that
+    see those points held and the lens held (:class:`BundleSchedule`; Cauchy loss of the global adjustments, no
+    squared refit). ``poses`` and the map's points are updated in place; a point left with fewer than two inlier
+    observations loses its point. Returns the step's record, or None when there is nothing to adjust (no point, or
+    an adjustment that fails: the map is then left as it was)."""
+    t0 = time.perf_counter()
+    ids = np.unique(np.concatenate([state.track_of[state.rows_with_point(v)] for v in free]))
+    rows = state.registered_rows_of_tracks(ids)
+    image = state.image_of[rows]
+    held = [int(v) for v in np.unique(image) if v not in set(free)]
+    views = held + list(free)                       # held first: with one held, it is also the gauge's pose 0
+    index = np.full(len(state.registered), -1, np.int64)
+    index[views] = np.arange(len(views))
+    point = np.searchsorted(ids, state.track_of[rows])
+    obs = np.column_stack([index[image], point, state.obs[rows, 2:]])
+    problem = BundleProblem([cams[v] for v in views], [poses[v] for v in views], state.points[ids], obs)
+    ok = projectable_observations(problem)
+    ok &= np.bincount(point[ok], minlength=len(ids))[point] >= 2
+    if ok.sum() < 8:
+        return None
+    used, point_used = np.unique(point[ok], return_inverse=True)
+    problem = BundleProblem(problem.cameras, problem.poses, state.points[ids[used]],
+                            np.column_stack([obs[ok, :1], point_used, obs[ok, 2:]]))
+    ba_options = BundleOptions(loss="cauchy", loss_scale_px=options.loss_scale_sigmas * options.two_view.sigma_px,
+                               freeze_intrinsics=("all",), held_poses=tuple(range(len(held))),
+                               max_iterations=schedule.local_iterations, pose_std=False, refit_inliers=False,
+                               point_iterations=SEQUENCE_POINT_ITERATIONS)
+    try:
+        ba = bundle_adjust(problem, ba_options)
+    except (BundleError, GeometryError, np.linalg.LinAlgError):
+        return None
+    poses.update({v: ba.poses[len(held) + a] for a, v in enumerate(free)})
+    inliers_per_point = np.bincount(point_used[ba.inlier_mask], minlength=len(used))
+    state.update_points(ids[used], ba.points3d, inliers_per_point >= 2)
+    return {"name": f"local bundle adjustment (images {', '.join(map(str, free))}; {len(held)} held)",
+            "model": cams[0].model.name, "inliers": int(ba.inlier_mask.sum()), "seconds": time.perf_counter() - t0,
+            "points3d": int(len(used)), "iterations": int(ba.iterations)}
+
+
 def reconstruct_incremental(matches: dict[tuple[int, int], np.ndarray], n_images: int,
                             view_fields: Sequence[ViewField], image_size, fov_deg: float | None = None,
                             options: SequenceOptions | None = None,
-                            reporter: Reporter = NULL_REPORTER, executor: Executor | None = None) -> SequenceResult:
+                            reporter: Reporter = NULL_REPORTER, executor: Executor | None = None,
+                            schedule: BundleSchedule | None = None) -> SequenceResult:
     """Reconstruct ``n_images`` images of one camera from the tentative matches of image pairs
     {(i, j): (M, 4) [xi, yi, xj, yj]} (i < j; outliers allowed), one view field per image, image_size (W, H)
     (module docstring). The pairs' verifications (step 2) are tasks of ``executor`` (None: in this process; the
-    result is the same on any executor, each task seeded alike). Raises IncrementalError when an image cannot be registered and EstimationError when no
+    result is the same on any executor, each task seeded alike); ``schedule``: when the adjustments run while the map
+grows (:class:`BundleSchedule`; None: :data:`DEFAULT_SCHEDULE`). Raises IncrementalError when an image cannot be registered and EstimationError when no
     initial pair can be calibrated or the global adjustment fails."""
     t_start = time.perf_counter()
     options = options or SequenceOptions()
+    schedule = schedule or DEFAULT_SCHEDULE
     n = int(n_images)
     vfs = tuple(view_fields)
     if len(vfs) != n or n < 2:
@@ -261,11 +359,11 @@ def reconstruct_incremental(matches: dict[tuple[int, int], np.ndarray], n_images
     t0 = time.perf_counter()
     poses: dict[int, Rigid3] = {i0: Rigid3.identity(), j0: initial_pose}
     order = [i0, j0]
-    last_ba = 2
     state = _MapState(tracks, n)
     state.register(i0)
     state.register(j0)
     state.triangulate(state.tracks_of_image(j0), poses, cams, options.min_parallax_deg)
+    last_images, last_points = 2, int(state.has_point.sum())
     while len(order) < n:
         reporter.check_cancelled()
         seen = np.where(state.registered, -1, state.seen)
@@ -321,18 +419,25 @@ def reconstruct_incremental(matches: dict[tuple[int, int], np.ndarray], n_images
         steps.append({"name": f"image {k} registered ({how})", "model": cams[0].model.name,
                       "inliers": n_agree, "seconds": float(found.seconds) if pose_by_pair is None else 0.0,
                       "points": int(len(rows)), "new_points": int(n_new)})
-        if len(order) >= GLOBAL_BA_GROWTH * last_ba and len(order) < n:
+        if len(order) == n:
+            continue                                # the last global adjustment follows
+        if schedule.global_due(len(order), int(state.has_point.sum()), last_images, last_points):
             t_ba = time.perf_counter()
             sub, _, old_ids = _registered_subset(tracks, order)
             ba = global_bundle([cams[v] for v in order], [poses[v] for v in order], sub,
-                               replace(options, max_iterations=INTERMEDIATE_BA_ITERATIONS), NULL_REPORTER)[0]
+                               replace(options, max_iterations=schedule.intermediate_iterations), NULL_REPORTER)[0]
             cams = _cameras_after(ba, cams)
             poses.update({v: ba.poses[a] for a, v in enumerate(order)})
             state.triangulate(old_ids, poses, cams, options.min_parallax_deg)     # every track, from the new poses
-            last_ba = len(order)
+            last_images, last_points = len(order), int(state.has_point.sum())
             steps.append({**step_record(f"intermediate global bundle adjustment ({len(order)} images)", cams[0],
                                         int(ba.inlier_mask.sum()), time.perf_counter() - t_ba),
                           "points3d": int(len(ba.points3d)), "iterations": int(ba.iterations)})
+        elif schedule.local_images:
+            record = local_bundle(state, local_images(state, k, schedule.local_images), poses, cams, options,
+                                  schedule)
+            if record is not None:
+                steps.append(record)
     steps.append({"name": "registration of every image (absolute pose on rays)", "model": cams[0].model.name,
                   "inliers": int(n), "seconds": time.perf_counter() - t0})
 

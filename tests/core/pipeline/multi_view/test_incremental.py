@@ -7,12 +7,15 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
+from core.errors import InputError
 from core.geometry.rotations import angle_between_rotations
 from core.geometry.transforms import relative_pose
 from core.pipeline.multi_view.incremental import reconstruct_incremental
 from core.pipeline.multi_view.sequence import SequenceOptions
 from core.pipeline.two_view.autocalibrate import TwoViewOptions
+from core.scene.tracks import Tracks
 from tests.core.pipeline.multi_view.test_sequence_order import N, SIZE, VF, lens, synthetic_matches
 
 OPTIONS = SequenceOptions(camera="fisheye", seed=0, two_view=TwoViewOptions(sigma_px=0.5), structure="incremental")
@@ -143,3 +146,95 @@ def test_the_map_counts_what_a_direct_count_gives_after_each_registration_and_lo
     angle = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", rays, towards) / np.linalg.norm(towards, axis=1),
                                          -1.0, 1.0)))
     assert np.median(angle) < 0.5 and np.mean(angle < 2.0) > 0.7, (np.median(angle), np.mean(angle < 2.0))
+
+
+def test_a_global_adjustment_is_due_when_the_images_or_the_points_have_grown_by_their_ratio():
+    """BundleSchedule.global_due, COLMAP's rule (ba_global_images_ratio, ba_global_points_ratio): growth by the
+    ratio since the last global adjustment, of either count, and not short of it; the schedule before issue 17
+    (DOUBLING_SCHEDULE) at each doubling of the images, whatever the points do."""
+    from core.pipeline.multi_view.incremental import DOUBLING_SCHEDULE, BundleSchedule
+
+    colmap = BundleSchedule(global_images_ratio=1.1, global_points_ratio=1.1)
+    assert colmap.global_due(11, 1000, 10, 1000) and not colmap.global_due(10, 1000, 10, 1000)
+    assert colmap.global_due(10, 1100, 10, 1000) and not colmap.global_due(10, 1099, 10, 1000)
+    # 20 images and the points not growing: every image while one more is 10 % more (up to 11 = 1.1 x 10), then
+    # every second; the points growing by 20 % per image: every image
+    for growth, expected in ((1.0, [3, 4, 5, 6, 7, 8, 9, 10, 11, 13, 15, 17, 19]), (1.2, list(range(3, 21)))):
+        last_images, last_points, due = 2, 100, []
+        for n in range(3, 21):
+            points = int(round(100 * growth ** (n - 2)))
+            if colmap.global_due(n, points, last_images, last_points):
+                due.append(n)
+                last_images, last_points = n, points
+        assert due == expected, (growth, due)
+    assert [n for n in range(3, 20) if DOUBLING_SCHEDULE.global_due(n, 10 ** n, 2, 1)][:1] == [4]
+    assert not DOUBLING_SCHEDULE.global_due(7, 10 ** 9, 4, 1) and DOUBLING_SCHEDULE.global_due(8, 1, 4, 10 ** 9)
+    for bad in ({"global_images_ratio": 1.0}, {"local_images": 1}, {"local_iterations": 0}):
+        with pytest.raises(InputError):
+            BundleSchedule(**bad)
+
+
+def _shared_points_map(shared: dict[int, int], n: int):
+    """A _MapState of n registered images in which image 0 sees ``shared[v]`` triangulated points with image v
+    (each also seen by image n - 1 so that every point has two views; image n - 1 is left unregistered), plus
+    points of the others alone."""
+    from core.pipeline.multi_view.incremental import _MapState
+
+    rows, t = [], 0
+    for v, count in shared.items():
+        for _ in range(count):
+            rows += [(t, 0, 0.0, 0.0), (t, v, 0.0, 0.0), (t, n - 1, 0.0, 0.0)]
+            t += 1
+    for _ in range(30):                                      # points image 0 does not see
+        rows += [(t, 1, 0.0, 0.0), (t, 2, 0.0, 0.0)]
+        t += 1
+    state = _MapState(Tracks(np.array(rows, float)), n)
+    for v in range(n - 1):
+        state.register(v)
+    state.update_points(np.arange(t), np.zeros((t, 3)), np.ones(t, bool))
+    return state
+
+
+def test_a_local_adjustment_takes_the_new_image_and_the_registered_ones_sharing_the_most_points_with_it():
+    """local_images (COLMAP's FindLocalBundle): the new image first, then the others by the triangulated points they
+    share with it, at most n_local in all, no image sharing none, no unregistered image however many it shares."""
+    from core.pipeline.multi_view.incremental import local_images
+
+    state = _shared_points_map({4: 50, 1: 40, 5: 30, 2: 20, 3: 10}, 8)      # image 7: unregistered, sees all 150
+    assert local_images(state, 0, 4) == [0, 4, 1, 5]
+    assert local_images(state, 0, 10) == [0, 4, 1, 5, 2, 3]                  # 6 shares nothing, 7 not registered
+
+
+def test_a_local_adjustment_brings_a_disturbed_image_back_and_holds_the_others_and_the_lens():
+    """local_bundle on the turntable's points triangulated from the true poses: image 3's pose disturbed by 1 deg
+    and 5 % of the baseline of images 0 and 1 comes back to where the adjustment from the true pose puts it (the
+    same optimum: 0.05 % of that baseline, a tenth of the disturbance's remaining 0.5 %) and near the truth (sigma
+    0.5 px over hundreds of points: hundredths of a degree, half a percent of the baseline); the held images do not
+    move at all."""
+    from core.geometry.rotations import so3_exp
+    from core.geometry.transforms import Rigid3
+    from core.pipeline.multi_view.incremental import BundleSchedule, _MapState, local_bundle
+    from core.pipeline.multi_view.tracks import build_tracks
+
+    matches, truth = synthetic_matches(list(range(N)))
+    tracks = build_tracks([(i, j, xy) for (i, j), xy in sorted(matches.items())], N).tracks
+    cams = [lens()] * N
+    baseline = float(np.linalg.norm(truth[1].center - truth[0].center))
+    disturbed = Rigid3(so3_exp(np.radians([0.6, -0.5, 0.6])) @ truth[3].R,
+                       truth[3].t + 0.05 * baseline * np.ones(3) / 3 ** 0.5)
+    adjusted = []
+    for start in (truth[3], disturbed):
+        state = _MapState(tracks, N)
+        poses = {k: truth[k] for k in range(5)}
+        for k in poses:
+            state.register(k)
+        state.triangulate(np.unique(tracks.track_column), poses, cams, 0.2)
+        poses[3] = start
+        record = local_bundle(state, [3, 2], poses, cams, OPTIONS, BundleSchedule())
+        assert record is not None and record["name"].endswith("3 held)") and state.has_point.sum() > 100
+        for k in (0, 1, 4):
+            assert poses[k] is truth[k]
+        assert math.degrees(float(angle_between_rotations(poses[3].R, truth[3].R))) < 0.05
+        assert np.linalg.norm(poses[3].center - truth[3].center) < 0.01 * baseline
+        adjusted.append(poses[3])
+    assert np.linalg.norm(adjusted[1].center - adjusted[0].center) < 5e-4 * baseline, (adjusted[1].center - adjusted[0].center) / baseline
