@@ -24,7 +24,8 @@ this process counts).
 (``--jobs 1``), with the CPU seconds (``time.process_time``) of each stage: the view fields
 (:func:`core.viewfield.joint.lens_view_fields`), the features (:func:`~core.pipeline.multi_view.sequence_project.detect_all`),
 the matching of the pairs (:func:`~core.pipeline.multi_view.sequence_project.match_all_pairs`), the initial pair's
-two-view autocalibration, the verification of the other pairs, the intermediate and the final bundle adjustments
+two-view autocalibration, the verification of the other pairs, the intermediate, the local (when its
+:class:`~core.pipeline.multi_view.incremental.BundleSchedule` has them) and the final bundle adjustments
 (:mod:`core.pipeline.multi_view.incremental`), and the rest (tracks, registration, reading, writing).
 
     .venv/bin/python bench/colmap_side_by_side.py [--sets 15,4] [--ours ""] [--ours "--structure pairwise"]
@@ -202,6 +203,7 @@ STAGES = (("view fields", "core.viewfield.joint", "lens_view_fields"),
           ("initial pair", "core.pipeline.multi_view.incremental", "_two_view_with_retries"),
           ("verification", "core.pipeline.multi_view.incremental", "_pair_inliers"),
           ("intermediate BAs", "core.pipeline.multi_view.incremental", "global_bundle"),
+          ("local BAs", "core.pipeline.multi_view.incremental", "local_bundle"),
           ("pose check", "core.pipeline.multi_view.pose_consistency", "pair_motions"))
 
 

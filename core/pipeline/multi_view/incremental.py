@@ -16,13 +16,12 @@ initialisation; ``omnisfm reconstruct --structure incremental``).
    the relative pose of E on the pair's rays, the baseline length from the few points it sees). Only the tracks the
    new image sees are triangulated (those with two registered views, again those with a point): the map
    (:class:`_MapState`) is updated for the affected tracks only, so a step costs what the new image sees, not what
-   the map holds (COLMAP's incremental mapper). No local adjustment follows: one of the new image and the 5 sharing
-   the most points with it, the lens and the other images held (COLMAP's), left the 15 fisheye2 images of
-   bench/colmap_side_by_side.py (seed 1, no lines) at a θ error of 0.132 / 0.645 deg against OCamCalib instead of
-   0.079 / 0.476: the lens of the initial pair that it holds bends the poses, and the last adjustment starts off;
-4. a global bundle adjustment with the shared intrinsics free (:func:`core.pipeline.multi_view.sequence.global_bundle`)
-   each time the registered images have grown by :data:`GLOBAL_BA_GROWTH` (then every track is triangulated again
-   from its poses), and a last one over all images.
+   the map holds (COLMAP's incremental mapper);
+4. the adjustments of :class:`BundleSchedule` (COLMAP's rule: a global one with the shared intrinsics free,
+   :func:`core.pipeline.multi_view.sequence.global_bundle`, when the map has grown by a ratio, else a local one of the
+   new image and its neighbours, :func:`local_bundle`; then every track is triangulated again from its poses); by
+   default (:data:`DEFAULT_SCHEDULE`, measured there against COLMAP's own numbers) a global one of 5 iterations at
+   each doubling of the registered images and no local one, and a last one over all images.
 
 The result is a :class:`core.pipeline.multi_view.sequence.SequenceResult` in the images' own order, the world
 frame that of image 0 with the baseline of images 0 and 1 of length 1, like the pairwise path's.
@@ -116,9 +115,35 @@ class BundleSchedule:
                 or n_points >= self.global_points_ratio * last_points - slack)
 
 
-#: the schedule before issue 17: a global adjustment at each doubling of the registered images, nothing between
+#: COLMAP's own numbers (IncrementalPipelineOptions' defaults), measured against the others in :data:`DEFAULT_SCHEDULE`
+COLMAP_SCHEDULE = BundleSchedule()
+#: the schedule before issue 17: a global adjustment at each doubling of the registered images (15 intermediate
+#: iterations), nothing between; with 1.5 instead of 2.0 the 15 fisheye2 images (seed 1, no lines) had 4 intermediate
+#: adjustments (at 3, 5, 8, 12) instead of 2, 124 instead of 106 CPU s in all, θ error 0.080 / 0.483 instead of
+#: 0.079 / 0.472 deg
 DOUBLING_SCHEDULE = BundleSchedule(local_images=0, global_images_ratio=2.0, global_points_ratio=math.inf)
-DEFAULT_SCHEDULE = DOUBLING_SCHEDULE
+#: the schedule of :func:`reconstruct_incremental`: the doubling one with 5 intermediate iterations instead of 15
+#: (COLMAP's "fewer iterations while growing, a full adjustment at the end"). On the matches of the 15 fisheye2 images
+#: (``omnisfm reconstruct --no-lines --jobs 1``, seeds 1 / 2 / 3; CPU s of :func:`reconstruct_incremental`, of it the
+#: adjustments; θ error median / max in deg against OCamCalib as bench/colmap_side_by_side.py measures it):
+#:
+#: ====================================  ====================  ===============================================
+#: schedule                              CPU s (adjustments)    θ error, seeds 1 / 2 / 3
+#: ====================================  ====================  ===============================================
+#: doubling, 15 iterations (before)      38.7 (27.2) seed 1     0.079/0.471, 0.349/0.547, 0.324/0.525
+#: doubling, 5 iterations (this)         23.5 (15.7) seed 1     0.159/0.371, 0.315/0.513, 0.317/0.518
+#: COLMAP's (local 6 images, 1.1, 1.1)   91.0 (83.3) seed 1     0.084/0.527
+#: COLMAP's with 5 global iterations     45.4 (36.0) seed 1     0.182/0.396
+#: doubling and local adjustments        65.1 (54.6) seed 1     0.085/0.545
+#: local adjustments only                55.2 (44.8) seed 1     0.149/0.668
+#: ====================================  ====================  ===============================================
+#:
+#: Our adjustments cost about the same per iteration whatever their size (0.1 s for a local one of 6 images, 0.15 s
+#: for the global one of 15), so COLMAP's many small ones cost more than they save, and a local one with the lens
+#: held leaves the lens of the initial pair in the poses (the max error grows). The last adjustment is most of what
+#: remains: about 115 iterations, of them 98 in four squared-loss refits on the inliers (``refit_on_inliers`` runs its 3
+#: rounds and one more, the inlier set not yet stable), whatever the schedule before it.
+DEFAULT_SCHEDULE = replace(DOUBLING_SCHEDULE, intermediate_iterations=5)
 #: RANSAC draws of a pair's verification and of a registration (inlier ratios are high: these are generous)
 PAIR_RANSAC_ITERATIONS = 300
 REGISTRATION_RANSAC_ITERATIONS = 500
