@@ -18,7 +18,9 @@ radial residual of the keypoints against the true lenses and poses (the points a
 r_max (+ outward, px). Errors: rig rotation and baseline direction (deg), theta max (deg) over the true view field.
 
 With ``--jackknife`` also the delete-one-frame jackknife of theta(r_max) and of the baseline direction, for the real
-keypoints and for seed 0's noise alone: whether the adjustment's covariance states the error the keypoints hold.
+keypoints and for seed 0's noise alone, next to the covariance's and the frames' sandwich deviations
+(:func:`core.pipeline.rig.calibrate.adjustment_std`): whether the reported deviations state the error the keypoints
+hold.
 
 Run: .venv/bin/python bench/rig_floor.py [--lens-width 320,960] [--sample] [--seeds 2] [--jackknife]
 """
@@ -40,9 +42,9 @@ sys.path.insert(0, str(REPO))
 from bench.rig_calibration import rig_errors  # noqa: E402
 from bench.rig_rendered import epipolar_errors_deg, off_axis_deg, view_field_pixels  # noqa: E402
 from core.optim.bundle import BundleOptions, BundleProblem, bundle_adjust  # noqa: E402
-from core.optim.rig_ba import RigBundleProblem, rig_bundle_adjust, sensor_std  # noqa: E402
+from core.optim.rig_ba import RigBundleProblem, rig_bundle_adjust  # noqa: E402
 from core.pipeline.multi_view.sequence import SequenceOptions  # noqa: E402
-from core.pipeline.rig.calibrate import _rig_problem, _rig_tracks, theta_rim_std_deg  # noqa: E402
+from core.pipeline.rig.calibrate import _rig_problem, _rig_tracks, adjustment_std  # noqa: E402
 from core.pipeline.rig.rig_project import match_rig  # noqa: E402
 from core.pipeline.two_view.autocalibrate import TwoViewOptions  # noqa: E402
 from core.pipeline.two_view.lens_choice import FISHEYE_LADDER  # noqa: E402
@@ -67,12 +69,13 @@ def adjust(problem: RigBundleProblem, lenses_fixed: bool = False):
 
 def describe(label: str, ba, truth) -> None:
     rot, direction = rig_errors(ba.sensor_from_rig[1], truth.sensors[1].sensor_from_rig)
-    std = sensor_std(ba.sensor_from_rig[1], ba.sensor_covariance[1])
+    _, std, frames = adjustment_std(ba, 1)
     theta = [float(np.abs(off_axis_deg(c, view_field_pixels(t.camera)) - off_axis_deg(t.camera, view_field_pixels(
         t.camera))).max()) for c, t in zip(ba.cameras, truth.sensors)]
-    rim = theta_rim_std_deg(ba, [], 0)[0]
-    print(f"    {label}: rotation {rot:.4f} deg (std {std['rotation_deg']:.4f}), direction {direction:.3f} deg (std "
-          f"{std['baseline_direction_deg']:.3f}), theta max {theta[0]:.3f} / {theta[1]:.3f} deg (rim std {rim:.3f}); "
+    rim = adjustment_std(ba, 0)[1]["theta_rim_deg"]
+    print(f"    {label}: rotation {rot:.4f} deg (std {std['rotation_deg']:.4f}, frames' {frames['rotation_deg']:.4f}), "
+          f"direction {direction:.3f} deg (std {std['baseline_direction_deg']:.3f}, frames' "
+          f"{frames['baseline_direction_deg']:.3f}), theta max {theta[0]:.3f} / {theta[1]:.3f} deg (rim std {rim:.3f}); "
           f"sigma {ba.sigma:.3f} px, {int(ba.inlier_mask.sum())} of {len(ba.inlier_mask)} observations inliers",
           flush=True)
 
@@ -81,6 +84,7 @@ def frame_jackknife(ba, problem: RigBundleProblem, truth) -> str:
     """The delete-one-frame jackknife (Efron & Tibshirani 1993, §11) of lens 0's theta(r_max) and of the baseline
     direction, next to the adjustment's covariance: each frame f >= 1 (frame 0 is the gauge) left out in turn, the
     adjustment ``ba`` of ``problem`` refitted from its own result, SE² = (G - 1) / G Σ_g (v_g - mean v)²."""
+    t0 = time.process_time()
     obs = problem.observations
     r_max = np.array([ba.cameras[0].r_max])
     thetas, directions = [], []
@@ -100,11 +104,15 @@ def frame_jackknife(ba, problem: RigBundleProblem, truth) -> str:
     G = len(thetas)
     se_theta = math.sqrt((G - 1) / G * np.sum((np.array(thetas) - np.mean(thetas)) ** 2))
     se_direction = math.sqrt((G - 1) / G * np.sum(np.square(directions)))     # about the full estimate
-    std = sensor_std(ba.sensor_from_rig[1], ba.sensor_covariance[1])["baseline_direction_deg"]
+    _, covariance, frames = adjustment_std(ba, 0)
+    _, covariance1, frames1 = adjustment_std(ba, 1)
+    direction_off = rig_errors(ba.sensor_from_rig[1], truth.sensors[1].sensor_from_rig)[1]
     off = math.degrees(float(ba.cameras[0].theta_of_r(r_max)[0] - truth.sensors[0].camera.theta_of_r(r_max)[0]))
-    return (f"theta(r_max) {off:+.3f} deg off: rim std of the covariance {theta_rim_std_deg(ba, [], 0)[0]:.3f}, "
-            f"delete-one-frame jackknife {se_theta:.3f} deg; direction std: covariance {std:.3f}, jackknife "
-            f"{se_direction:.3f} deg")
+    return (f"theta(r_max) {off:+.3f} deg off: rim std of the covariance {covariance['theta_rim_deg']:.3f}, frames' "
+            f"sandwich {frames['theta_rim_deg']:.3f}, delete-one-frame jackknife {se_theta:.3f} deg; direction "
+            f"{direction_off:.3f} deg off: std of the covariance {covariance1['baseline_direction_deg']:.3f}, frames' "
+            f"sandwich {frames1['baseline_direction_deg']:.3f}, jackknife {se_direction:.3f} deg (jackknife CPU "
+            f"{time.process_time() - t0:.0f} s)")
 
 
 def radial_residuals(problem: RigBundleProblem, truth, frames) -> str:

@@ -21,6 +21,7 @@ With ``--sample`` also ``sample_projects/stereo_rig_room`` (JPEG frames of the s
 the command line's route, against its truth (theta over the view field only: its matches are not kept).
 
 Run: .venv/bin/python bench/rig_rendered.py [--rigs stereo,dual-fisheye] [--lens-width 960] [--rerender] [--sample]
+[--jobs 1] (times: CPU seconds of the calibration, this process; --jobs 1 the default)
 """
 
 from __future__ import annotations
@@ -112,9 +113,9 @@ def calibrate(rendered, rig, lens_matches, cross, baseline):
     options = RigOptions(SequenceOptions(camera="auto", seed=0, structure="incremental",
                                          two_view=TwoViewOptions(sigma_px=CLI_SIGMA_PX, seed=0)), baseline=baseline,
                          one_make=lenses_of_one_make(rig.layout))
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     cal = calibrate_rig(inputs, lens_matches, len(rendered.frames), cross, options)
-    return cal, time.perf_counter() - t0
+    return cal, time.process_time() - t0
 
 
 def step_of(cal, prefix: str) -> dict:
@@ -140,7 +141,11 @@ def report(name: str, truth_rig, cal, seconds: float, lens_pixels) -> dict:
           f" (true {np.linalg.norm(truth_rig.sensors[1].sensor_from_rig.center):.4f}), RMS "
           f"{cal.rms_reprojection_px:.3f} px, {len(cal.points3d)} points ({ba.get('points_dropped_low_parallax')} "
           f"without parallax dropped; the farthest {reach:.3g} rig units from the path's centre), verdict "
-          f"{cal.verdict.status}, {seconds:.0f} s")
+          f"{cal.verdict.status}, {seconds:.0f} CPU s")
+    for part in ("covariance", "frames"):
+        print(f"    the adjustment's {part} deviations: rotation {std[part]['rotation_deg']:.4f}, direction "
+              f"{std[part]['baseline_direction_deg']:.3f}, theta at the rim per lens "
+              f"{[round(s.std[part]['theta_rim_deg'], 4) for s in cal.sensors]} deg")
     print(f"    lens model of the rig: {choice.get('model')} (one make {choice.get('one_make')}; BIC "
           f"{ {k: (None if v is None else round(v, 1)) for k, v in (choice.get('bic') or {}).items()} }; not told apart "
           f"{choice.get('not_told_apart')})")
@@ -162,7 +167,9 @@ def report(name: str, truth_rig, cal, seconds: float, lens_pixels) -> dict:
               f"{rows['alone'][1][1]:.4f} -> rig {rows['rig'][1][0]:.4f}/{rows['rig'][1][1]:.4f}")
     return {"rot": final[0], "dir": final[1], "theta_matched": max(t[0][1] for t in thetas),
             "theta_field": max(t[1][1] for t in thetas), "sensor_from_rig": cal.sensors[1].sensor_from_rig,
-            "verdict": cal.verdict.status, "seconds": seconds, "std_dir": std["baseline_direction_deg"]}
+            "verdict": cal.verdict.status, "seconds": seconds, "std_dir": std["baseline_direction_deg"],
+            "std_rot": std["rotation_deg"], "std_rim": [s.std["theta_rim_deg"] for s in cal.sensors],
+            "theta_per_lens": [t[0][1] for t in thetas]}
 
 
 def matched_pixels(lens_matches) -> list[np.ndarray]:
@@ -182,11 +189,11 @@ def bench_sample() -> dict:
     project = load_project(REPO / "sample_projects" / "stereo_rig_room")
     truth = stereo_rig(480)
     print(f"sample stereo_rig_room: {len(project.rig_frames)} frames", flush=True)
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     run = calibrate_project_rig(project, "side-by-side", None, RigOptions(SequenceOptions(
         camera="auto", seed=0, structure="incremental", two_view=TwoViewOptions(sigma_px=CLI_SIGMA_PX, seed=0)),
         baseline=0.12))
-    seconds = time.perf_counter() - t0
+    seconds = time.process_time() - t0
     cal = run.calibration
     return report("sample", truth, cal, seconds, [view_field_pixels(s.camera) for s in truth.sensors])
 
@@ -230,7 +237,12 @@ def main() -> None:
     ap.add_argument("--up-to-scale", default="stereo", help="rigs also run without the baseline")
     ap.add_argument("--rerender", action="store_true")
     ap.add_argument("--sample", action="store_true", help="also sample_projects/stereo_rig_room (its truth known)")
+    ap.add_argument("--jobs", type=int, default=1, help="processes for the matching and the lenses (1: this one)")
     args = ap.parse_args()
+    if args.jobs == 1:
+        import core.parallel as parallel
+
+        parallel._DEFAULT["local"] = parallel.SerialExecutor()          # one process: its CPU time is the run's
     print(f"load average at start {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; goals: rotation "
           f"{GOALS['rotation_deg']} deg, baseline direction {GOALS['direction_deg']} deg, theta {GOALS['theta_deg']} deg")
     rows = {}
@@ -242,7 +254,9 @@ def main() -> None:
     for kind, r in rows.items():
         print(f"{kind}: rotation {r['rot']:.4f} deg, baseline direction {r['dir']:.3f} deg, theta max over matched "
               f"pixels {r['theta_matched']:.4f} deg, over the view field {r['theta_field']:.4f} deg; reported direction std "
-              f"{r['std_dir']:.3f} deg; verdict {r['verdict']}, {r['seconds']:.0f} s")
+              f"{r['std_dir']:.3f} deg; rotation std {r['std_rot']:.4f} deg; theta max per lens (matched pixels) "
+              f"{[round(v, 4) for v in r['theta_per_lens']]} deg, rim std {[round(v, 4) for v in r['std_rim']]} deg; "
+              f"verdict {r['verdict']}, {r['seconds']:.0f} CPU s (calibration)")
     print(f"load average at end {os.getloadavg()[0]:.2f}")
 
 

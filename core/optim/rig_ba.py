@@ -31,6 +31,9 @@ Solver, robust loss, inlier refit and σ̂ as :func:`core.optim.bundle.bundle_ad
 Schur complement on the points, :func:`core.optim.bundle.refit_on_inliers`). The covariance of the rig's
 parameters is σ̂² (JᵀJ)⁻¹ restricted to the non-point blocks through the Schur complement; from it
 :func:`sensor_std` gives the standard deviations of a sensor's rotation, of its baseline's direction and length.
+As the keypoints' errors are correlated within a frame (one frame's matches share its blur, its exposure, its
+part of the room), the covariance, which takes every residual as independent, states too little; the frames'
+cluster-robust covariance (:func:`frames_covariance`, the frame the cluster) holds that correlation as well.
 """
 
 from __future__ import annotations
@@ -41,6 +44,8 @@ from dataclasses import dataclass
 from typing import Mapping, Sequence
 
 import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 
 from core.cameras.base import Camera
 from core.geometry.rotations import skew, so3_exp
@@ -51,7 +56,7 @@ from core.optim.bundle import (LM_LOSS, BundleError, BundleEvaluator, BundleOpti
                                inlier_observations, intrinsics_frozen_mask, pose_plus, refit_on_inliers,
                                standard_deviations)
 from core.optim.lm import LMOptions, levenberg_marquardt
-from core.optim.schur import NormalEquations
+from core.optim.schur import NormalEquations, _free_sparse_jacobian
 
 
 class RigBundleError(BundleError):
@@ -325,8 +330,9 @@ class RigBundleResult:
     (updates R <- exp([ω]x) R, t <- t + δt; sensor 0 zero; sensor 1's δt has rank 2, its length is the gauge);
     intrinsics_std: per sensor (P_k + 2,) over ``full_params`` (0 for frozen); intrinsics_covariance: per sensor
     (P_k + 2, P_k + 2) σ̂² (JᵀJ)⁻¹ over ``full_params`` (0 for frozen, inf when singular); frame_std (F, 6) [ω (rad), t]
-    (frame 0 is the gauge, 0); sigma σ̂ (px), n_residuals, n_free; costs 0.5 Σ ρ(|r|²) px² as
-    :class:`core.optim.bundle.BundleResult`'s.
+    (frame 0 is the gauge, 0); frames_sensor_covariance, frames_intrinsics_covariance: the same two from the
+    frames' cluster-robust covariance (:func:`frames_covariance`; inf when singular, or with fewer than 2 frames);
+    sigma σ̂ (px), n_residuals, n_free; costs 0.5 Σ ρ(|r|²) px² as :class:`core.optim.bundle.BundleResult`'s.
     """
 
     cameras: tuple[Camera, ...]
@@ -340,6 +346,8 @@ class RigBundleResult:
     intrinsics_std: tuple[np.ndarray, ...]
     intrinsics_covariance: tuple[np.ndarray, ...]
     frame_std: np.ndarray
+    frames_sensor_covariance: np.ndarray
+    frames_intrinsics_covariance: tuple[np.ndarray, ...]
     sigma: float
     n_residuals: int
     n_free: int
@@ -380,6 +388,66 @@ def _kept_covariance(blocks, jac, r, rows_in, sigma: float) -> np.ndarray:
     """σ̂² (JᵀJ)⁻¹ over the free parameters of every block but the points (the last), on the inlier rows."""
     system = NormalEquations(blocks, "points")(jac, r, None if rows_in.all() else rows_in.astype(float))[0]
     return sigma ** 2 * system.kept_covariance()
+
+
+def frames_covariance(blocks, jac, r: np.ndarray, rows_in: np.ndarray, row_frame: np.ndarray,
+                      kept_inverse: np.ndarray) -> np.ndarray:
+    """The frames' cluster-robust (sandwich) covariance of the free parameters of every block but the points (the
+    last), the points eliminated as in :func:`_kept_covariance`:
+
+        Σ_F = F / (F - 1) S⁻¹ (Σ_f s_f s_fᵀ) S⁻¹,   s_f = g_c,f - W V⁻¹ g_e,f,
+
+    with g_f = J_fᵀ r_f frame f's share of the gradient at the optimum (its inlier rows; c the kept parameters, e
+    the points), S = U - W V⁻¹ Wᵀ the reduced system (``kept_inverse`` = S⁻¹, (n_c, n_c)) and F the frames with
+    inlier rows: s_f is frame f's share of the reduced gradient, S⁻¹ s_f the change of the estimate when frame f
+    is left out (the infinitesimal jackknife: Efron & Tibshirani 1993, §21.3; the cluster-robust covariance of
+    Liang & Zeger 1986, eq. 2, with the few-clusters factor F / (F - 1): Cameron & Miller 2015, §II.C). Rows of
+    no frame (``row_frame`` -1: the centre prior) are in S but in no cluster. With independent residuals of one
+    σ it is about σ̂² S⁻¹, the covariance; errors shared within a frame make it larger. Returns inf (n_c, n_c)
+    with fewer than 2 such frames; raises np.linalg.LinAlgError when the points' blocks are singular."""
+    free, offsets = free_layout(blocks)
+    r = np.asarray(r, float).ravel()
+    m, n_c = r.size, int(offsets[-2])
+    w = rows_in.astype(float)
+    J = (sp.diags(w) @ _free_sparse_jacobian(blocks, [b.checked_jacobian(jac, m) for b in blocks], free, m)).tocsc()
+    in_frame = (row_frame >= 0) & (w > 0)
+    clusters, cluster_of_row = np.unique(row_frame[in_frame], return_inverse=True)
+    F = len(clusters)
+    if F < 2:
+        return np.full((n_c, n_c), np.inf)
+    scores_by_row = sp.csc_matrix(((w * r)[in_frame], (np.flatnonzero(in_frame), cluster_of_row)), shape=(m, F))
+    J_c, J_e = J[:, :n_c], J[:, n_c:]
+    g_c = (J_c.T @ scores_by_row).toarray()                                    # (n_c, F)
+    g_e = (J_e.T @ scores_by_row).toarray()                                    # (n_e, F)
+    try:                                           # V block diagonal (one block per point): its LU is the blocks'
+        vinv_g_e = spla.splu((J_e.T @ J_e).tocsc()).solve(g_e)
+    except RuntimeError:
+        raise np.linalg.LinAlgError("a point's block of the normal equations is singular") from None
+    scores = g_c - (J_c.T @ J_e) @ vinv_g_e                                    # (n_c, F): s_f
+    half = kept_inverse @ scores
+    return F / (F - 1) * (half @ half.T)
+
+
+def _rig_covariances(blocks, kept_cov: np.ndarray, evaluator: "RigBundleEvaluator", baseline: np.ndarray
+                     ) -> tuple[np.ndarray, list[np.ndarray]]:
+    """(sensor covariances (K, 6, 6) of [ω, δt], lens covariances per sensor over ``full_params``) from a
+    covariance of the kept parameters (:class:`RigBundleResult`'s ``sensor_covariance``, ``intrinsics_covariance``)."""
+    K = evaluator.problem.n_sensors
+    sensor_cov = np.zeros((K, 6, 6))
+    c5 = _block_covariance(blocks, kept_cov, ("baseline", 0))
+    J = np.zeros((6, 5))
+    J[:3, :3], J[3:, 3:] = np.eye(3), tangent_basis(baseline)
+    sensor_cov[1] = J @ c5 @ J.T
+    for k in range(2, K):
+        sensor_cov[k] = _block_covariance(blocks, kept_cov, ("sensors", k - 2))
+    lens_cov = []
+    for k in range(K):
+        if evaluator.model_scales is None:
+            lens_cov.append(_block_covariance(blocks, kept_cov, (f"camera_{k}", 0)))
+        else:                                              # of q * model_scales[k] and the centre
+            f = np.concatenate([evaluator.model_scales[k], [1.0, 1.0]])
+            lens_cov.append(f[:, None] * _block_covariance(blocks, kept_cov, ("model", 0), (f"centre_{k}", 0)) * f)
+    return sensor_cov, lens_cov
 
 
 def _block_covariance(blocks, kept_cov: np.ndarray, *items: tuple[str, int]) -> np.ndarray:
@@ -456,31 +524,25 @@ def rig_bundle_adjust(problem: RigBundleProblem, options: BundleOptions = Bundle
     with_prior = np.concatenate([inliers, np.ones(evaluator.n_prior, bool)])
     std, sigma, n_free = standard_deviations(blocks, jac, r_final, with_prior)
     K = problem.n_sensors
-    sensor_cov = np.zeros((K, 6, 6))
-    lens_cov = [np.full((len(c.full_params),) * 2, np.inf) for c in problem.cameras]
+    undetermined = (np.full((K, 6, 6), np.inf), [np.full((len(c.full_params),) * 2, np.inf) for c in problem.cameras])
+    undetermined[0][0] = 0.0
+    (sensor_cov, lens_cov), (frames_sensor_cov, frames_lens_cov) = undetermined, undetermined
     if math.isfinite(sigma):
+        rows_in = np.repeat(with_prior, 2)
         try:
-            kept = _kept_covariance(blocks, jac, r_final, np.repeat(with_prior, 2), sigma)
+            kept = _kept_covariance(blocks, jac, r_final, rows_in, sigma)
         except np.linalg.LinAlgError:
             kept = None
-        if kept is None:
-            sensor_cov[1:] = np.inf
-        else:
-            c5 = _block_covariance(blocks, kept, ("baseline", 0))
-            B = tangent_basis(values["baseline"][0, 9:])
-            J = np.zeros((6, 5))
-            J[:3, :3], J[3:, 3:] = np.eye(3), B
-            sensor_cov[1] = J @ c5 @ J.T
-            for k in range(2, K):
-                sensor_cov[k] = _block_covariance(blocks, kept, ("sensors", k - 2))
-            for k in range(K):
-                if evaluator.model_scales is None:
-                    lens_cov[k] = _block_covariance(blocks, kept, (f"camera_{k}", 0))
-                else:                                      # of q * model_scales[k] and the centre
-                    f = np.concatenate([evaluator.model_scales[k], [1.0, 1.0]])
-                    lens_cov[k] = f[:, None] * _block_covariance(blocks, kept, ("model", 0), (f"centre_{k}", 0)) * f
-    else:
-        sensor_cov[1:] = np.inf
+        if kept is not None:
+            sensor_cov, lens_cov = _rig_covariances(blocks, kept, evaluator, values["baseline"][0, 9:])
+            row_frame = np.concatenate([np.repeat(evaluator.frame, 2), np.full(2 * evaluator.n_prior, -1)])
+            try:
+                frames_cov = frames_covariance(blocks, jac, r_final, rows_in, row_frame, kept / sigma ** 2)
+            except np.linalg.LinAlgError:
+                frames_cov = None
+            if frames_cov is not None and np.all(np.isfinite(frames_cov)):
+                frames_sensor_cov, frames_lens_cov = _rig_covariances(blocks, frames_cov, evaluator,
+                                                                      values["baseline"][0, 9:])
     reproj = np.linalg.norm(pixel_res, axis=1)
     n_in = int(inliers.sum())
     rms_px = float(np.sqrt(np.mean(pixel_res[inliers] ** 2))) if n_in else float("inf")
@@ -494,6 +556,7 @@ def rig_bundle_adjust(problem: RigBundleProblem, options: BundleOptions = Bundle
         inlier_mask=inliers, sensor_covariance=sensor_cov,
         intrinsics_std=tuple(evaluator.full_params_of(std, k) for k in range(K)),
         intrinsics_covariance=tuple(lens_cov), frame_std=std["frames"],
+        frames_sensor_covariance=frames_sensor_cov, frames_intrinsics_covariance=tuple(frames_lens_cov),
         sigma=float(sigma), n_residuals=2 * (n_in + evaluator.n_prior), n_free=int(n_free),
         initial_cost=float(lm.initial_cost), final_cost=float(final_cost), iterations=int(iterations),
         termination=termination, seconds=time.perf_counter() - start)

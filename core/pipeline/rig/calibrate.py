@@ -14,7 +14,8 @@
 4. One bundle adjustment over all frames with the rig's constraints (:mod:`core.optim.rig_ba`): a rig_from_world
    pose per frame, sensor_from_rig per sensor k >= 1, each lens's parameters (and view-field centre when the
    many-view adjustment frees it), the points; Cauchy loss as the many-view adjustment's; the standard
-   deviations of the rig's parameters from its covariance (:func:`core.optim.rig_ba.sensor_std`). Lenses of one
+   deviations of the rig's parameters from its covariance and, as the keypoints' errors are correlated within a
+   frame, from the frames' cluster-robust covariance, the larger of the two (:func:`adjustment_std`). Lenses of one
    make (``RigOptions.one_make``) share one theta(r): one set of lens parameters for all of them, each lens keeping
    its own view field and centre (``RigBundleProblem.share_model``), so that lens parameters fitted apart cannot
    trade off against the baseline direction (the rendered 640 x 240 stereo: lenses fitted apart 0.6 deg from each
@@ -150,12 +151,13 @@ class RigOptions:
 @dataclass(frozen=True, eq=False)
 class SensorCalibration:
     """One calibrated sensor: camera (after the rig adjustment), sensor_from_rig (X_sensor = R X_rig + t),
-    std: {"rotation_deg", "baseline_direction_deg", "baseline_length", "params": {name: std}, "adjustment":
-    {"rotation_deg", "baseline_direction_deg"}, "lens_model": {the same}} (zero for sensor 0, the reference; sensor
-    1's baseline length is the scale): the rotation and direction deviations are those of the adjustment's
-    covariance ("adjustment") and the spread over the lens models the data do not tell apart ("lens_model",
-    :func:`model_spread_deg`) added in quadrature, lens: the lens's own many-view result (its camera
-    before the rig adjustment: ``lens.camera``)."""
+    std: {"rotation_deg", "baseline_direction_deg", "baseline_length", "theta_rim_deg", "params": {name: std},
+    "adjustment": {the same four}, "covariance": {the same}, "frames": {the same}, "lens_model": {the same but the
+    length}} (zero for sensor 0's rig transform, the reference; sensor 1's baseline length is the scale): the
+    rotation, direction and rim deviations are those of the adjustment ("adjustment", :func:`adjustment_std`: the
+    larger of its covariance's and the frames' cluster-robust ones) and the spread over the lens models the data do
+    not tell apart ("lens_model", :func:`model_spread_deg`) added in quadrature; "params" from the covariance
+    alone. lens: the lens's own many-view result (its camera before the rig adjustment: ``lens.camera``)."""
 
     sensor: int
     camera: Camera
@@ -414,20 +416,43 @@ def rig_lens_choice(candidates: Sequence[RigLensCandidate], loss_scale_px: float
     return best, close, {c.label: c.bic for c in scored}
 
 
-def theta_rim_std_deg(chosen: RigBundleResult, others: Sequence[RigBundleResult], k: int) -> tuple[float, float]:
-    """How well lens k's theta at its view-field rim (r = r_max, where the fewest matches lie and a rich model
-    extrapolates) is determined, in degrees: (the adjustment's deviation sqrt(∂θ/∂q Σ_q ∂θ/∂qᵀ) from the lens's
-    covariance (:class:`core.optim.rig_ba.RigBundleResult`'s ``intrinsics_covariance``, the lens parameters q
-    first; inf when singular), the largest |θ(r_max)| difference to ``others``, the adjustments of the lens models
-    the data do not tell apart)."""
-    cam = chosen.cameras[k]
-    r = np.array([cam.r_max])
-    theta, _, d_theta = cam.model.theta_derivatives(r, cam.params)
-    P = len(cam.params)
-    cov = np.asarray(chosen.intrinsics_covariance[k], float)[:P, :P]
+def theta_rim_std_deg(camera: Camera, covariance: np.ndarray) -> float:
+    """The deviation of ``camera``'s theta at its view-field rim (r = r_max, where the fewest matches lie and a rich
+    model extrapolates), sqrt(∂θ/∂q Σ_q ∂θ/∂qᵀ) in degrees, from a covariance over its ``full_params`` (the lens
+    parameters q first: :class:`core.optim.rig_ba.RigBundleResult`'s ``intrinsics_covariance`` or
+    ``frames_intrinsics_covariance``); inf when the covariance is not finite."""
+    r = np.array([camera.r_max])
+    _, _, d_theta = camera.model.theta_derivatives(r, camera.params)
+    P = len(camera.params)
+    cov = np.asarray(covariance, float)[:P, :P]
     variance = float(d_theta[0] @ cov @ d_theta[0]) if np.all(np.isfinite(cov)) else math.inf
-    spread = max((abs(float(o.cameras[k].theta_of_r(r)[0] - theta[0])) for o in others), default=0.0)
-    return math.degrees(math.sqrt(max(variance, 0.0))), math.degrees(spread)
+    return math.degrees(math.sqrt(max(variance, 0.0)))
+
+
+def theta_rim_spread_deg(chosen: RigBundleResult, others: Sequence[RigBundleResult], k: int) -> float:
+    """The largest |θ(r_max)| difference (deg) of lens k between ``chosen`` and ``others``, the adjustments of the
+    lens models the data do not tell apart."""
+    r = np.array([chosen.cameras[k].r_max])
+    theta = chosen.cameras[k].theta_of_r(r)[0]
+    return math.degrees(max((abs(float(o.cameras[k].theta_of_r(r)[0] - theta)) for o in others), default=0.0))
+
+
+def adjustment_std(adjustment: RigBundleResult, k: int) -> tuple[dict, dict, dict]:
+    """The standard deviations of sensor k's rig transform and lens from the rig adjustment alone, each {"rotation_deg",
+    "baseline_direction_deg", "baseline_length" (:func:`core.optim.rig_ba.sensor_std`), "theta_rim_deg"
+    (:func:`theta_rim_std_deg`)}: (the reported ones, each the larger of the two others, the covariance's (σ̂² (JᵀJ)⁻¹:
+    independent residuals), the frames' (the cluster-robust covariance, :func:`core.optim.rig_ba.frames_covariance`:
+    residuals correlated within a frame, as the keypoints' are)), so that a deviation never falls below the
+    covariance's. The rendered 1920 x 720 stereo's frames' jackknife (9 refits) put θ(r_max)
+    at 0.139 deg and the direction at 0.25 deg where the covariance said 0.053 and 0.137."""
+    parts = {}
+    for name, sensor_cov, lens_cov in (
+            ("covariance", adjustment.sensor_covariance[k], adjustment.intrinsics_covariance[k]),
+            ("frames", adjustment.frames_sensor_covariance[k], adjustment.frames_intrinsics_covariance[k])):
+        parts[name] = sensor_std(adjustment.sensor_from_rig[k], sensor_cov)
+        parts[name]["theta_rim_deg"] = theta_rim_std_deg(adjustment.cameras[k], lens_cov)
+    return ({q: max(v, parts["frames"][q]) for q, v in parts["covariance"].items()}, parts["covariance"],
+            parts["frames"])
 
 
 def shared_start(cameras: Sequence[Camera]) -> list[Camera]:
@@ -645,15 +670,15 @@ def calibrate_rig(sensors: Sequence[RigSensorInput], lens_matches: Sequence[Mapp
     stds = []
     others = [c.adjustment for c in close if c is not chosen]
     for k in range(K):
-        s = sensor_std(ba.sensor_from_rig[k], ba.sensor_covariance[k])
+        adjustment, covariance, frames = adjustment_std(ba, k)
         model_rot, model_dir = model_spread_deg(ba, others, k) if k else (0.0, 0.0)
-        rim, model_rim = theta_rim_std_deg(ba, others, k)
-        s["adjustment"] = {"rotation_deg": s["rotation_deg"], "baseline_direction_deg": s["baseline_direction_deg"],
-                           "theta_rim_deg": rim}
-        s["lens_model"] = {"rotation_deg": model_rot, "baseline_direction_deg": model_dir, "theta_rim_deg": model_rim}
-        s["rotation_deg"] = math.hypot(s["rotation_deg"], model_rot)
-        s["baseline_direction_deg"] = math.hypot(s["baseline_direction_deg"], model_dir)
-        s["theta_rim_deg"] = math.hypot(rim, model_rim)
+        model_rim = theta_rim_spread_deg(ba, others, k)
+        s = {"rotation_deg": math.hypot(adjustment["rotation_deg"], model_rot),
+             "baseline_direction_deg": math.hypot(adjustment["baseline_direction_deg"], model_dir),
+             "baseline_length": adjustment["baseline_length"],
+             "theta_rim_deg": math.hypot(adjustment["theta_rim_deg"], model_rim),
+             "adjustment": adjustment, "covariance": covariance, "frames": frames,
+             "lens_model": {"rotation_deg": model_rot, "baseline_direction_deg": model_dir, "theta_rim_deg": model_rim}}
         s["params"] = {n: float(v) for n, v in zip(ba.cameras[k].model.param_names, ba.intrinsics_std[k])}
         stds.append(s)
     turned = [math.degrees(float(angle_between_rotations(a.R, b.R))) for a, b in zip(start, ba.sensor_from_rig)]
