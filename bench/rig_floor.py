@@ -69,15 +69,13 @@ def adjust(problem: RigBundleProblem, lenses_fixed: bool = False):
 
 def describe(label: str, ba, truth) -> None:
     rot, direction = rig_errors(ba.sensor_from_rig[1], truth.sensors[1].sensor_from_rig)
-    parts = adjustment_std(ba, 1)[1]
-    std, frames, jack = parts["covariance"], parts["frames"], parts["jackknife"]
+    _, std, frames = adjustment_std(ba, 1)
     theta = [float(np.abs(off_axis_deg(c, view_field_pixels(t.camera)) - off_axis_deg(t.camera, view_field_pixels(
         t.camera))).max()) for c, t in zip(ba.cameras, truth.sensors)]
-    rim = adjustment_std(ba, 0)[1]["covariance"]["theta_rim_deg"]
-    print(f"    {label}: rotation {rot:.4f} deg (std {std['rotation_deg']:.4f}, sandwich {frames['rotation_deg']:.4f}, "
-          f"one-step jackknife {jack['rotation_deg']:.4f}), direction {direction:.3f} deg (std "
-          f"{std['baseline_direction_deg']:.3f}, sandwich {frames['baseline_direction_deg']:.3f}, one-step jackknife "
-          f"{jack['baseline_direction_deg']:.3f}), theta max {theta[0]:.3f} / {theta[1]:.3f} deg (rim std {rim:.3f}); "
+    rim = adjustment_std(ba, 0)[1]["theta_rim_deg"]
+    print(f"    {label}: rotation {rot:.4f} deg (std {std['rotation_deg']:.4f}, frames' {frames['rotation_deg']:.4f}), "
+          f"direction {direction:.3f} deg (std {std['baseline_direction_deg']:.3f}, frames' "
+          f"{frames['baseline_direction_deg']:.3f}), theta max {theta[0]:.3f} / {theta[1]:.3f} deg (rim std {rim:.3f}); "
           f"sigma {ba.sigma:.3f} px, {int(ba.inlier_mask.sum())} of {len(ba.inlier_mask)} observations inliers",
           flush=True)
 
@@ -106,14 +104,15 @@ def frame_jackknife(ba, problem: RigBundleProblem, truth) -> str:
     G = len(thetas)
     se_theta = math.sqrt((G - 1) / G * np.sum((np.array(thetas) - np.mean(thetas)) ** 2))
     se_direction = math.sqrt((G - 1) / G * np.sum(np.square(directions)))     # about the full estimate
-    lens0, sensor1 = adjustment_std(ba, 0)[1], adjustment_std(ba, 1)[1]
+    _, covariance, frames = adjustment_std(ba, 0)
+    _, covariance1, frames1 = adjustment_std(ba, 1)
     direction_off = rig_errors(ba.sensor_from_rig[1], truth.sensors[1].sensor_from_rig)[1]
     off = math.degrees(float(ba.cameras[0].theta_of_r(r_max)[0] - truth.sensors[0].camera.theta_of_r(r_max)[0]))
-    words = [f"{name} {lens0[name]['theta_rim_deg']:.3f} / {sensor1[name]['baseline_direction_deg']:.3f}"
-             for name in ("covariance", "frames", "jackknife")]
-    return (f"theta(r_max) {off:+.3f} deg off, direction {direction_off:.3f} deg off; their deviations: "
-            f"{', '.join(words)} (frames: the sandwich, jackknife: the one-step one), delete-one-frame refits "
-            f"{se_theta:.3f} / {se_direction:.3f} deg (refits CPU {time.process_time() - t0:.0f} s)")
+    return (f"theta(r_max) {off:+.3f} deg off: rim std of the covariance {covariance['theta_rim_deg']:.3f}, frames' "
+            f"sandwich {frames['theta_rim_deg']:.3f}, delete-one-frame jackknife {se_theta:.3f} deg; direction "
+            f"{direction_off:.3f} deg off: std of the covariance {covariance1['baseline_direction_deg']:.3f}, frames' "
+            f"sandwich {frames1['baseline_direction_deg']:.3f}, jackknife {se_direction:.3f} deg (jackknife CPU "
+            f"{time.process_time() - t0:.0f} s)")
 
 
 def radial_residuals(problem: RigBundleProblem, truth, frames) -> str:

@@ -142,7 +142,7 @@ def report(name: str, truth_rig, cal, seconds: float, lens_pixels) -> dict:
           f"{cal.rms_reprojection_px:.3f} px, {len(cal.points3d)} points ({ba.get('points_dropped_low_parallax')} "
           f"without parallax dropped; the farthest {reach:.3g} rig units from the path's centre), verdict "
           f"{cal.verdict.status}, {seconds:.0f} CPU s")
-    for part in ("covariance", "frames", "jackknife"):
+    for part in ("covariance", "frames"):
         print(f"    the adjustment's {part} deviations: rotation {std[part]['rotation_deg']:.4f}, direction "
               f"{std[part]['baseline_direction_deg']:.3f}, theta at the rim per lens "
               f"{[round(s.std[part]['theta_rim_deg'], 4) for s in cal.sensors]} deg")

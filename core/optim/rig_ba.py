@@ -348,8 +348,6 @@ class RigBundleResult:
     frame_std: np.ndarray
     frames_sensor_covariance: np.ndarray
     frames_intrinsics_covariance: tuple[np.ndarray, ...]
-    jackknife_sensor_covariance: np.ndarray
-    jackknife_intrinsics_covariance: tuple[np.ndarray, ...]
     sigma: float
     n_residuals: int
     n_free: int
@@ -428,74 +426,6 @@ def frames_covariance(blocks, jac, r: np.ndarray, rows_in: np.ndarray, row_frame
     scores = g_c - (J_c.T @ J_e) @ vinv_g_e                                    # (n_c, F): s_f
     half = kept_inverse @ scores
     return F / (F - 1) * (half @ half.T)
-
-
-def _item_columns(blocks, name: str, item: int) -> np.ndarray:
-    """The indices, among the free parameters of every block, of the free local coordinates of ``item`` of the
-    block ``name``."""
-    frees, offsets = free_layout(blocks)
-    b = [k for k, blk in enumerate(blocks) if blk.name == name][0]
-    k = blocks[b].local_size
-    at = offsets[b] + np.cumsum(frees[b]) - 1
-    sel = np.arange(item * k, (item + 1) * k)
-    return at[sel][frees[b][sel]]
-
-
-def frames_jackknife_covariance(blocks, jac, r: np.ndarray, rows_in: np.ndarray, row_frame: np.ndarray,
-                                point_of_row: np.ndarray) -> np.ndarray:
-    """The frames' one-step jackknife covariance of the free parameters of every block but the points (the last):
-
-        Σ_J = (F - 1) / F Σ_f (δ_f - δ̄)(δ_f - δ̄)ᵀ,   H_(-f) δ_f = g_f,
-
-    δ_f the Gauss-Newton step from the optimum when frame f's inlier rows are left out (the normal equations
-    H_(-f) of the other rows, the points eliminated by the Schur complement, at the gradient g_f = J_fᵀ r_f frame
-    f's share: the others' sum is -g_f at the optimum), i.e. the delete-one-frame jackknife (Efron & Tibshirani
-    1993, §11.2, eq. 11.5) with one Newton step for each refit: the frames' cluster-robust covariance with each
-    frame's leverage (the CR3 form of Cameron & Miller 2015, §VI.B). Left out with frame f: its pose, the points
-    left with fewer than 2 observations (they then only take up their own rows), and, for the gauge frame (the
-    first with a frozen pose), the gauge moved to the next frame. Rows of no frame (``row_frame`` -1: the centre
-    prior) stay in every H_(-f). Costs F reduced systems (no refit). Returns inf (n_c, n_c) with fewer than 3
-    frames; raises np.linalg.LinAlgError when a reduced system is singular."""
-    free, offsets = free_layout(blocks)
-    if not free[-1].all():
-        raise RigBundleError("the frames' jackknife needs every point free")
-    r = np.asarray(r, float).ravel()
-    m, n_c = r.size, int(offsets[-2])
-    w = rows_in.astype(float)
-    J = (sp.diags(w) @ _free_sparse_jacobian(blocks, [b.checked_jacobian(jac, m) for b in blocks], free, m)).tocsr()
-    wr = w * r
-    used = (w > 0)
-    frames = np.unique(row_frame[used & (row_frame >= 0)])
-    F = len(frames)
-    if F < 3:
-        return np.full((n_c, n_c), np.inf)
-    n_points = blocks[-1].n_items
-    steps = np.zeros((F, n_c))
-    for i, f in enumerate(frames):
-        out = row_frame == f
-        rows = np.flatnonzero(used & ~out)
-        seen = np.bincount(point_of_row[rows][point_of_row[rows] >= 0], minlength=n_points)
-        keep_point = seen >= 4                                                    # 2 observations, 2 rows each
-        rows = rows[(point_of_row[rows] < 0) | keep_point[np.maximum(point_of_row[rows], 0)]]
-        drop = _item_columns(blocks, "frames", int(f))
-        if len(drop) == 0:                              # the gauge frame: the gauge moves to another frame
-            drop = _item_columns(blocks, "frames", int(frames[1] if i == 0 else frames[0]))
-        keep_c = np.setdiff1d(np.arange(n_c), drop)
-        keep_e = n_c + np.flatnonzero(np.repeat(keep_point, 3))
-        A, out_rows = J[rows], J[np.flatnonzero(out & used)]
-        A_c, A_e = A[:, keep_c], A[:, keep_e]
-        g = out_rows.T @ wr[out & used]
-        g_c, g_e = g[keep_c], g[keep_e]
-        W = (A_c.T @ A_e).toarray()                                               # (n_c', n_e')
-        try:
-            lu = spla.splu((A_e.T @ A_e).tocsc())
-        except RuntimeError:
-            raise np.linalg.LinAlgError(f"a point's block is singular without frame {int(f)}") from None
-        vinv_wt = lu.solve(W.T)
-        S = (A_c.T @ A_c).toarray() - W @ vinv_wt
-        steps[i, keep_c] = np.linalg.solve(0.5 * (S + S.T), g_c - vinv_wt.T @ g_e)
-    centred = steps - steps.mean(axis=0)
-    return (F - 1) / F * (centred.T @ centred)
 
 
 def _rig_covariances(blocks, kept_cov: np.ndarray, evaluator: "RigBundleEvaluator", baseline: np.ndarray
@@ -597,7 +527,6 @@ def rig_bundle_adjust(problem: RigBundleProblem, options: BundleOptions = Bundle
     undetermined = (np.full((K, 6, 6), np.inf), [np.full((len(c.full_params),) * 2, np.inf) for c in problem.cameras])
     undetermined[0][0] = 0.0
     (sensor_cov, lens_cov), (frames_sensor_cov, frames_lens_cov) = undetermined, undetermined
-    jack_sensor_cov, jack_lens_cov = undetermined
     if math.isfinite(sigma):
         rows_in = np.repeat(with_prior, 2)
         try:
@@ -614,13 +543,6 @@ def rig_bundle_adjust(problem: RigBundleProblem, options: BundleOptions = Bundle
             if frames_cov is not None and np.all(np.isfinite(frames_cov)):
                 frames_sensor_cov, frames_lens_cov = _rig_covariances(blocks, frames_cov, evaluator,
                                                                       values["baseline"][0, 9:])
-            point_of_row = np.concatenate([np.repeat(evaluator.pt, 2), np.full(2 * evaluator.n_prior, -1)])
-            try:
-                jack_cov = frames_jackknife_covariance(blocks, jac, r_final, rows_in, row_frame, point_of_row)
-            except np.linalg.LinAlgError:
-                jack_cov = None
-            if jack_cov is not None and np.all(np.isfinite(jack_cov)):
-                jack_sensor_cov, jack_lens_cov = _rig_covariances(blocks, jack_cov, evaluator, values["baseline"][0, 9:])
     reproj = np.linalg.norm(pixel_res, axis=1)
     n_in = int(inliers.sum())
     rms_px = float(np.sqrt(np.mean(pixel_res[inliers] ** 2))) if n_in else float("inf")
@@ -635,7 +557,6 @@ def rig_bundle_adjust(problem: RigBundleProblem, options: BundleOptions = Bundle
         intrinsics_std=tuple(evaluator.full_params_of(std, k) for k in range(K)),
         intrinsics_covariance=tuple(lens_cov), frame_std=std["frames"],
         frames_sensor_covariance=frames_sensor_cov, frames_intrinsics_covariance=tuple(frames_lens_cov),
-        jackknife_sensor_covariance=jack_sensor_cov, jackknife_intrinsics_covariance=tuple(jack_lens_cov),
         sigma=float(sigma), n_residuals=2 * (n_in + evaluator.n_prior), n_free=int(n_free),
         initial_cost=float(lm.initial_cost), final_cost=float(final_cost), iterations=int(iterations),
         termination=termination, seconds=time.perf_counter() - start)

@@ -15,7 +15,7 @@
    pose per frame, sensor_from_rig per sensor k >= 1, each lens's parameters (and view-field centre when the
    many-view adjustment frees it), the points; Cauchy loss as the many-view adjustment's; the standard
    deviations of the rig's parameters from its covariance and, as the keypoints' errors are correlated within a
-   frame, from the frames' sandwich and jackknife, the largest (:func:`adjustment_std`). Lenses of one
+   frame, from the frames' cluster-robust covariance, the larger of the two (:func:`adjustment_std`). Lenses of one
    make (``RigOptions.one_make``) share one theta(r): one set of lens parameters for all of them, each lens keeping
    its own view field and centre (``RigBundleProblem.share_model``), so that lens parameters fitted apart cannot
    trade off against the baseline direction (the rendered 640 x 240 stereo: lenses fitted apart 0.6 deg from each
@@ -35,8 +35,8 @@ the result as it is.
 
 The verdict (:mod:`core.pipeline.verdict`) fails when a lens's own calibration failed, and is doubtful when the
 frames barely rotate or turn about one axis only (the rig's rotation is then weakly determined), when the
-adjustment's standard deviations (the frames' correlated error included) leave the rig undetermined, or a lens's
-theta(r) at its view-field rim; it never reports a confident rig from such frames.
+adjustment's standard deviations leave the rig undetermined, or a lens's theta(r) at its view-field rim; it never
+reports a confident rig from such frames.
 """
 
 from __future__ import annotations
@@ -152,10 +152,10 @@ class RigOptions:
 class SensorCalibration:
     """One calibrated sensor: camera (after the rig adjustment), sensor_from_rig (X_sensor = R X_rig + t),
     std: {"rotation_deg", "baseline_direction_deg", "baseline_length", "theta_rim_deg", "params": {name: std},
-    "adjustment": {the same four}, "covariance", "frames", "jackknife": {the same}, "lens_model": {the same but the
+    "adjustment": {the same four}, "covariance": {the same}, "frames": {the same}, "lens_model": {the same but the
     length}} (zero for sensor 0's rig transform, the reference; sensor 1's baseline length is the scale): the
     rotation, direction and rim deviations are those of the adjustment ("adjustment", :func:`adjustment_std`: the
-    largest of its covariance's and the frames' sandwich and jackknife ones) and the spread over the lens models the data do
+    larger of its covariance's and the frames' cluster-robust ones) and the spread over the lens models the data do
     not tell apart ("lens_model", :func:`model_spread_deg`) added in quadrature; "params" from the covariance
     alone. lens: the lens's own many-view result (its camera before the rig adjustment: ``lens.camera``)."""
 
@@ -323,8 +323,7 @@ def _rig_problem(cameras, sensors, frames, tracks, points, valid, K: int, prior,
 def rig_verdict(transforms: Sequence[RigTransform], stds: Sequence[dict] | None = None) -> Verdict:
     """The verdict on each sensor k >= 1's rig transform from its :class:`RigTransform` (the frames' motion) and,
     after the adjustment, its standard deviations ``stds[k]`` (:class:`SensorCalibration`'s ``std``: the
-    adjustment's, the largest of its covariance's and the frames' (:func:`adjustment_std`), and the spread over the
-    lens models the data do not tell apart): doubtful when
+    adjustment's covariance and the spread over the lens models the data do not tell apart): doubtful when
     the largest rotation between two frames is under :data:`MIN_FRAME_ROTATION_DEG`, when the rotation axes'
     spread is under :data:`MIN_AXIS_SPREAD` (the rig's rotation is then weakly determined), or when the deviations
     exceed :data:`DOUBTFUL_ROTATION_STD_DEG` / :data:`DOUBTFUL_DIRECTION_STD_DEG`, or when a lens's theta at its
@@ -438,25 +437,22 @@ def theta_rim_spread_deg(chosen: RigBundleResult, others: Sequence[RigBundleResu
     return math.degrees(max((abs(float(o.cameras[k].theta_of_r(r)[0] - theta)) for o in others), default=0.0))
 
 
-def adjustment_std(adjustment: RigBundleResult, k: int) -> tuple[dict, dict]:
+def adjustment_std(adjustment: RigBundleResult, k: int) -> tuple[dict, dict, dict]:
     """The standard deviations of sensor k's rig transform and lens from the rig adjustment alone, each {"rotation_deg",
     "baseline_direction_deg", "baseline_length" (:func:`core.optim.rig_ba.sensor_std`), "theta_rim_deg"
-    (:func:`theta_rim_std_deg`)}: (the reported ones, each the largest of the parts; the parts {"covariance": σ̂²
-    (JᵀJ)⁻¹'s (independent residuals), "frames": the frames' cluster-robust (sandwich) covariance's
-    (:func:`core.optim.rig_ba.frames_covariance`), "jackknife": the frames' one-step jackknife's
-    (:func:`core.optim.rig_ba.frames_jackknife_covariance`)}), so that a deviation never falls below the covariance's
-    and holds the keypoints' errors shared within a frame. The sandwich alone does not: on the rendered 1920 x 720
-    stereo's keypoints the refitted frames' jackknife put θ(r_max) at 0.139 deg and the direction at 0.25 deg, the
-    covariance at 0.053 and 0.137 (``bench/rig_floor.py --jackknife``), the sandwich about at the covariance: each
-    frame's leverage on the points it sees (2-3 frames each) is large, and only the jackknife holds it."""
+    (:func:`theta_rim_std_deg`)}: (the reported ones, each the larger of the two others, the covariance's (σ̂² (JᵀJ)⁻¹:
+    independent residuals), the frames' (the cluster-robust covariance, :func:`core.optim.rig_ba.frames_covariance`:
+    residuals correlated within a frame, as the keypoints' are)), so that a deviation never falls below the
+    covariance's. The rendered 1920 x 720 stereo's frames' jackknife (9 refits) put θ(r_max)
+    at 0.139 deg and the direction at 0.25 deg where the covariance said 0.053 and 0.137."""
     parts = {}
     for name, sensor_cov, lens_cov in (
             ("covariance", adjustment.sensor_covariance[k], adjustment.intrinsics_covariance[k]),
-            ("frames", adjustment.frames_sensor_covariance[k], adjustment.frames_intrinsics_covariance[k]),
-            ("jackknife", adjustment.jackknife_sensor_covariance[k], adjustment.jackknife_intrinsics_covariance[k])):
+            ("frames", adjustment.frames_sensor_covariance[k], adjustment.frames_intrinsics_covariance[k])):
         parts[name] = sensor_std(adjustment.sensor_from_rig[k], sensor_cov)
         parts[name]["theta_rim_deg"] = theta_rim_std_deg(adjustment.cameras[k], lens_cov)
-    return {q: max(p[q] for p in parts.values()) for q in parts["covariance"]}, parts
+    return ({q: max(v, parts["frames"][q]) for q, v in parts["covariance"].items()}, parts["covariance"],
+            parts["frames"])
 
 
 def shared_start(cameras: Sequence[Camera]) -> list[Camera]:
@@ -674,14 +670,14 @@ def calibrate_rig(sensors: Sequence[RigSensorInput], lens_matches: Sequence[Mapp
     stds = []
     others = [c.adjustment for c in close if c is not chosen]
     for k in range(K):
-        adjustment, parts = adjustment_std(ba, k)
+        adjustment, covariance, frames = adjustment_std(ba, k)
         model_rot, model_dir = model_spread_deg(ba, others, k) if k else (0.0, 0.0)
         model_rim = theta_rim_spread_deg(ba, others, k)
         s = {"rotation_deg": math.hypot(adjustment["rotation_deg"], model_rot),
              "baseline_direction_deg": math.hypot(adjustment["baseline_direction_deg"], model_dir),
              "baseline_length": adjustment["baseline_length"],
              "theta_rim_deg": math.hypot(adjustment["theta_rim_deg"], model_rim),
-             "adjustment": adjustment, **parts,
+             "adjustment": adjustment, "covariance": covariance, "frames": frames,
              "lens_model": {"rotation_deg": model_rot, "baseline_direction_deg": model_dir, "theta_rim_deg": model_rim}}
         s["params"] = {n: float(v) for n, v in zip(ba.cameras[k].model.param_names, ba.intrinsics_std[k])}
         stds.append(s)

@@ -216,15 +216,15 @@ def test_lenses_whose_theta_does_not_scale_with_the_radius_cannot_share_it(stere
         RigBundleProblem(stereo.cameras, stereo.sensor_from_rig, stereo.rig_from_world, points, obs, share_model=True)
 
 
-def test_the_frames_deviations_hold_an_error_a_frame_shares_and_equal_the_covariance_without_one(stereo):
-    """The frames' sandwich and one-step jackknife (RigBundleResult.frames_sensor_covariance,
-    jackknife_sensor_covariance) against the covariance σ̂² (JᵀJ)⁻¹, on the synthetic stereo rig's 10 frames with
-    0.5 px independent noise, then with each frame's observations in each lens moved by one offset of 0.5 px more (as
-    a frame's blur or compression shifts its keypoints together). Independent noise: they agree within the spread of
-    a variance summed over 10 frames (the rotation's sums 3 coordinates: sqrt(χ²_27 / 27) is within 0.62-1.39 at
-    1 % either side). Shared offsets: the lens's offset in a frame moves the rig rotation as a whole frame's worth of
-    matches would, ~ 0.5 px / sqrt(10 frames), many times the covariance's share of ~ 0.5 px / sqrt(the
-    observations); the rig's error is within 3 of the frames' deviations, as a user reading them expects."""
+def test_the_frames_deviation_holds_an_error_a_frame_shares_and_equals_the_covariance_without_one(stereo):
+    """The frames' cluster-robust covariance (RigBundleResult.frames_sensor_covariance) against the covariance
+    σ̂² (JᵀJ)⁻¹, on the synthetic stereo rig's 10 frames with 0.5 px independent noise, then with each frame's
+    observations in each lens moved by one offset of 0.5 px more (as a frame's blur or compression shifts its
+    keypoints together). Independent noise: the two agree within the spread of a variance summed over 10 frames (the
+    rotation's sums 3 coordinates: sqrt(χ²_27 / 27) is within 0.62-1.39 at 1 % either side). Shared offsets: the lens's
+    offset in a frame moves the rig rotation as a whole frame's worth of matches would, ~ 0.5 px / sqrt(10 frames),
+    many times the covariance's share of ~ 0.5 px / sqrt(the observations); the rig's error is within 3 of the
+    frames' deviations, as a user reading the reported deviation expects."""
     points, obs = observations_of(stereo, 250)
     offsets = 0.5 * np.random.default_rng(7).standard_normal((stereo.n_frames, 2, 2))
     shared = obs.copy()
@@ -236,13 +236,10 @@ def test_the_frames_deviations_hold_an_error_a_frame_shares_and_equal_the_covari
         result = rig_bundle_adjust(RigBundleProblem(stereo.cameras, stereo.sensor_from_rig, stereo.rig_from_world,
                                                     points, rows), options)
         est = result.sensor_from_rig[1]
-        covariance = sensor_std(est, result.sensor_covariance[1])["rotation_deg"]
+        covariance = sensor_std(est, result.sensor_covariance[1])
+        frames = sensor_std(est, result.frames_sensor_covariance[1])
+        ratio[name] = frames["rotation_deg"] / covariance["rotation_deg"]
         rot_err = math.degrees(float(angle_between_rotations(est.R, truth.R)))
-        for part, cov in (("sandwich", result.frames_sensor_covariance[1]),
-                          ("jackknife", result.jackknife_sensor_covariance[1])):
-            frames = sensor_std(est, cov)["rotation_deg"]
-            ratio[name, part] = frames / covariance
-            assert rot_err < 3 * frames, (name, part, rot_err, frames)
-    for part in ("sandwich", "jackknife"):
-        assert 0.62 < ratio["independent", part] < 1.39, ratio
-        assert ratio["shared", part] > 2.0, ratio
+        assert rot_err < 3 * frames["rotation_deg"], (name, rot_err, frames)
+    assert 0.62 < ratio["independent"] < 1.39, ratio
+    assert ratio["shared"] > 2.0, ratio
