@@ -45,7 +45,6 @@ from typing import Mapping, Sequence
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
 from core.cameras.base import Camera
 from core.geometry.rotations import skew, so3_exp
@@ -390,6 +389,26 @@ def _kept_covariance(blocks, jac, r, rows_in, sigma: float) -> np.ndarray:
     return sigma ** 2 * system.kept_covariance()
 
 
+def _points_block_solve(points: ParameterBlock, free: np.ndarray, V: sp.coo_matrix, rhs: np.ndarray) -> np.ndarray:
+    """V⁻¹ rhs for V (n_e, n_e) the points' block-diagonal normal matrix over their free coordinates ``free``
+    (P * k,), one (k, k) block per point (frozen coordinates padded with the identity, as the Schur complement pads
+    them: :class:`core.optim.schur.SchurSystem`), rhs (n_e, F); a singular block (the rendered sample's keypoints
+    hold one) by its pseudo-inverse."""
+    P, k = points.n_items, points.local_size
+    full_index = np.flatnonzero(free)                                           # free column -> P * k coordinate
+    blocks = np.zeros((P, k, k))
+    blocks[:, np.arange(k), np.arange(k)] = (~free).reshape(P, k)
+    i, j = full_index[V.row], full_index[V.col]
+    np.add.at(blocks, (i // k, i % k, j % k), V.data)
+    padded = np.zeros((P * k, rhs.shape[1]))
+    padded[full_index] = rhs
+    try:
+        solved = np.linalg.solve(blocks, padded.reshape(P, k, -1))
+    except np.linalg.LinAlgError:              # a point without information along a direction (its rays parallel):
+        solved = np.linalg.pinv(blocks) @ padded.reshape(P, k, -1)       # rhs = J_eᵀ r has none along it either
+    return solved.reshape(P * k, -1)[full_index]
+
+
 def frames_covariance(blocks, jac, r: np.ndarray, rows_in: np.ndarray, row_frame: np.ndarray,
                       kept_inverse: np.ndarray) -> np.ndarray:
     """The frames' cluster-robust (sandwich) covariance of the free parameters of every block but the points (the
@@ -404,7 +423,7 @@ def frames_covariance(blocks, jac, r: np.ndarray, rows_in: np.ndarray, row_frame
     Liang & Zeger 1986, eq. 2, with the few-clusters factor F / (F - 1): Cameron & Miller 2015, §II.C). Rows of
     no frame (``row_frame`` -1: the centre prior) are in S but in no cluster. With independent residuals of one
     σ it is about σ̂² S⁻¹, the covariance; errors shared within a frame make it larger. Returns inf (n_c, n_c)
-    with fewer than 2 such frames; raises np.linalg.LinAlgError when the points' blocks are singular."""
+    with fewer than 2 such frames."""
     free, offsets = free_layout(blocks)
     r = np.asarray(r, float).ravel()
     m, n_c = r.size, int(offsets[-2])
@@ -419,10 +438,7 @@ def frames_covariance(blocks, jac, r: np.ndarray, rows_in: np.ndarray, row_frame
     J_c, J_e = J[:, :n_c], J[:, n_c:]
     g_c = (J_c.T @ scores_by_row).toarray()                                    # (n_c, F)
     g_e = (J_e.T @ scores_by_row).toarray()                                    # (n_e, F)
-    try:                                           # V block diagonal (one block per point): its LU is the blocks'
-        vinv_g_e = spla.splu((J_e.T @ J_e).tocsc()).solve(g_e)
-    except RuntimeError:
-        raise np.linalg.LinAlgError("a point's block of the normal equations is singular") from None
+    vinv_g_e = _points_block_solve(blocks[-1], free[-1], (J_e.T @ J_e).tocoo(), g_e)
     scores = g_c - (J_c.T @ J_e) @ vinv_g_e                                    # (n_c, F): s_f
     half = kept_inverse @ scores
     return F / (F - 1) * (half @ half.T)

@@ -443,8 +443,7 @@ def adjustment_std(adjustment: RigBundleResult, k: int) -> tuple[dict, dict, dic
     (:func:`theta_rim_std_deg`)}: (the reported ones, each the larger of the two others, the covariance's (σ̂² (JᵀJ)⁻¹:
     independent residuals), the frames' (the cluster-robust covariance, :func:`core.optim.rig_ba.frames_covariance`:
     residuals correlated within a frame, as the keypoints' are)), so that a deviation never falls below the
-    covariance's. The rendered 1920 x 720 stereo's frames' jackknife (9 refits) put θ(r_max)
-    at 0.139 deg and the direction at 0.25 deg where the covariance said 0.053 and 0.137."""
+    covariance's (``bench/rig_floor.py --jackknife`` sets both beside the refitted delete-one-frame jackknife)."""
     parts = {}
     for name, sensor_cov, lens_cov in (
             ("covariance", adjustment.sensor_covariance[k], adjustment.intrinsics_covariance[k]),
