@@ -50,25 +50,32 @@ DEFAULT_RIG_PATTERN = "cam{sensor}_*"
 
 
 def screen_images(image_paths) -> tuple[list, list[str]]:
-    """The images of a folder a new project can take, and why each other file was left out: files that are not
-    readable images (:func:`core.io.images.read_image`'s message), then images of another size than the most
-    common one (a project holds one camera). Returns (usable paths in their order, one sentence per file left
-    out)."""
-    readable, left_out = [], []
+    """The files of a folder a new project can take, and why each other was left out (not a readable image:
+    :func:`core.io.images.read_image`'s message). Returns (usable paths in their order, one sentence per file
+    left out)."""
+    usable, left_out = [], []
     for path in image_paths:
         try:
-            image = read_image(path)
+            read_image(path)
         except InputError as exc:
             left_out.append(str(exc))
             continue
-        readable.append((path, image.shape[1], image.shape[0]))
-    sizes = [(w, h) for _, w, h in readable]
-    common = max(set(sizes), key=lambda wh: (sizes.count(wh), -sizes.index(wh))) if sizes else None
-    usable = [p for p, w, h in readable if (w, h) == common]
-    left_out += [f"{Path(p).name}: {w} x {h} px, the other {len(usable)} images {common[0]} x {common[1]} px (a "
-                 f"project holds one camera: give other cameras' images a project of their own)"
-                 for p, w, h in readable if (w, h) != common]
+        usable.append(path)
     return usable, left_out
+
+
+def size_note(project: Project) -> str | None:
+    """A sentence when the project's images are not all of one size (a project is meant for one camera: images
+    of another size are often of another camera), naming the first odd image; None when they are."""
+    sizes = [tuple(im.size) for im in project.images]
+    common = max(set(sizes), key=lambda wh: (sizes.count(wh), -sizes.index(wh)))
+    odd = [k for k, wh in enumerate(sizes) if wh != common]
+    if not odd:
+        return None
+    w, h = sizes[odd[0]]
+    more = f" and {len(odd) - 1} more" if len(odd) > 1 else ""
+    return (f"images of {len(set(sizes))} sizes: {Path(project.images[odd[0]].path).name} is {w} x {h} px{more}, "
+            f"the other {sizes.count(common)} {common[0]} x {common[1]} px (a project is meant for one camera)")
 
 
 def create_project(folder, image_paths, rig_layout: str | None = None, rig_pattern: str | None = None) -> Project:
@@ -83,15 +90,8 @@ def create_project(folder, image_paths, rig_layout: str | None = None, rig_patte
         raise ProjectError(f"{folder} already holds a project; open it or choose another folder")
     if not image_paths:
         raise ProjectError("a new project needs at least one image")
-    sizes = {}
     for path in image_paths:
-        image = read_image(path)
-        sizes.setdefault((image.shape[1], image.shape[0]), []).append(Path(path).name)
-    if rig_layout is None and len(sizes) > 1:   # (a rig's lenses, one file each, may differ)
-        (w0, h0), first = max(sizes.items(), key=lambda kv: len(kv[1]))
-        (w1, h1), other = next((wh, names) for wh, names in sizes.items() if names is not first)
-        raise ProjectError(f"{other[0]}: {w1} x {h1} px, but {first[0]} is {w0} x {h0} px: the images of a project "
-                           f"are of one camera, of one size")
+        read_image(path)
     before = files_under(folder)
     try:
         folder.mkdir(parents=True, exist_ok=True)
@@ -227,9 +227,11 @@ class FileFeatures:
             self.window.show_error("Cannot create the project", os_error_text(exc))
             return False
         self.document.replace(project)
+        note = size_note(project) if project.rig is None else None   # (a rig's lenses, one file each, may differ)
         self.window.statusBar().showMessage(f"Created {project.folder}" + (
             f" with a {rig_layout} rig of {len(project.rig.sensors)} lenses ({len(project.rig_frames)} frames): "
-            f"File > Calibrate the camera rig" if project.rig is not None else ""), 8000)
+            f"File > Calibrate the camera rig" if project.rig is not None else "") + (f"; note: {note}" if note
+                                                                                     else ""), 15000)
         if project.rig is None:
             start_family_evidence(self.window)  # the walkthrough starts on the family the images show
         return True

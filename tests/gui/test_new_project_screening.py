@@ -1,6 +1,6 @@
-"""A new user's folder (session 13's trial): a text file named .jpg and an image of another camera's size are
-left out of a project made from a folder, each named, instead of refusing the folder or taking the odd image in
-silently; a project made from chosen files refuses images of two sizes, naming both."""
+"""A new user's folder (session 13's trial): a text file named .jpg is left out of a project made from a folder,
+named, instead of refusing the folder; an image of another size is taken (tests/gui/test_reliability_app.py: images
+of different sizes make a project) but not silently: the status bar names it."""
 
 from __future__ import annotations
 
@@ -9,8 +9,7 @@ import numpy as np
 import pytest
 from PySide6.QtWidgets import QFileDialog, QMessageBox
 
-from app.actions_file import create_project, screen_images
-from core.io.project import ProjectError
+from app.actions_file import screen_images
 from tests.gui.editing_helpers import open_window
 
 pytestmark = pytest.mark.gui
@@ -30,17 +29,8 @@ def _folder(tmp_path):
 def test_screening_names_each_file_left_out(tmp_path):
     src = _folder(tmp_path)
     usable, left_out = screen_images(sorted(src.iterdir()))
-    assert [p.name for p in usable] == ["a0.png", "a1.png", "a2.png"]
-    assert len(left_out) == 2
-    assert any("notes.jpg" in s for s in left_out)
-    assert any(s.startswith("b.png: 80 x 64 px") and "80 x 60 px" in s for s in left_out)
-
-
-def test_chosen_images_of_two_sizes_are_refused_naming_them(tmp_path):
-    src = _folder(tmp_path)
-    with pytest.raises(ProjectError, match=r"b.png: 80 x 64 px, but a0.png is 80 x 60 px"):
-        create_project(tmp_path / "P", [src / "a0.png", src / "a1.png", src / "b.png"])
-    assert not (tmp_path / "P").exists() or list((tmp_path / "P").iterdir()) == []
+    assert [p.name for p in usable] == ["a0.png", "a1.png", "a2.png", "b.png"]
+    assert len(left_out) == 1 and "notes.jpg" in left_out[0]
 
 
 def test_new_project_from_folder_leaves_out_the_odd_files(qtbot, tmp_path, monkeypatch):
@@ -52,8 +42,10 @@ def test_new_project_from_folder_leaves_out_the_odd_files(qtbot, tmp_path, monke
     w = open_window(qtbot)
     monkeypatch.setattr(w.file_features, "ask_project_folder", lambda: str(tmp_path / "P"))
     assert w.file_features.new_project_from_folder_dialog()
-    assert len(asked) == 1 and "notes.jpg" in asked[0] and "b.png" in asked[0]
-    assert len(w.document.project.images) == 3
+    assert len(asked) == 1 and "notes.jpg" in asked[0] and "b.png" not in asked[0]
+    assert len(w.document.project.images) == 4
+    message = w.statusBar().currentMessage()
+    assert "b.png is 80 x 64 px" in message and "the other 3 80 x 60 px" in message
 
 
 def test_opening_a_folder_of_photographs_says_how_to_make_a_project(qtbot, tmp_path, monkeypatch):
