@@ -82,6 +82,7 @@ class WalkthroughDock:
         self.running: int | None = None
         self.run_size = 0          # the number of steps of the current (or last) run, the steps of it that ended
         self.run_ended: list[int] = []
+        self._run_costs: dict[int, float] = {}   # each planned step's expected cost (_step_cost)
         self._run_started = 0.0
         self._job = None
         self.failed: dict[int, str] = {}
@@ -255,10 +256,10 @@ class WalkthroughDock:
         """The fraction (0..1) of the run done when its current step is at ``step_fraction``: the steps ended
         and the current one, each weighted by its expected cost (:meth:`_step_cost`), so that the bar neither
         falls back to 0 % at each step nor reads 86 % when the long many-view step begins."""
-        costs = getattr(self, "_run_costs", {})
+        costs = self._run_costs
         total = sum(costs.values())
-        if not costs or total <= 0:
-            return (len(self.run_ended) + min(max(step_fraction, 0.0), 1.0)) / max(self.run_size, 1)
+        if total <= 0:
+            return 0.0
         done = sum(costs.get(k, 1.0) for k in self.run_ended)
         current = costs.get(self.running, 1.0) if self.running is not None else 0.0
         return min((done + current * min(max(step_fraction, 0.0), 1.0)) / total, 1.0)

@@ -22,6 +22,8 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 
 from core.cameras.base import Camera
 from core.errors import EstimationError
@@ -172,17 +174,8 @@ def centres_from_directions(n_views: int, directions: Sequence[tuple[int, int, n
     if len(base) != len(items) or n < 2:
         raise ChainingError(f"{len(items)} directions need as many weights and 2 or more views, got "
                             f"{len(base)} weights, {n} views")
-    root = list(range(n))
-
-    def find(a: int) -> int:
-        while root[a] != a:
-            root[a] = root[root[a]]
-            a = root[a]
-        return a
-
-    for i, j, _ in items:
-        root[find(i)] = find(j)
-    if len({find(k) for k in range(n)}) > 1:
+    links = coo_matrix((np.ones(len(items)), ([i for i, _, _ in items], [j for _, j, _ in items])), shape=(n, n))
+    if connected_components(links, directed=False)[0] > 1:
         raise ChainingError(f"the {len(items)} pairs' directions do not link all {n} views")
     w = base.copy()
     for _ in range(DIRECTION_ROUNDS):
