@@ -16,7 +16,7 @@ import numpy as np
 from PySide6.QtCore import Qt, Signal
 from PySide6.QtGui import QBrush, QColor, QFont
 from PySide6.QtWidgets import (QComboBox, QDoubleSpinBox, QFormLayout, QGroupBox, QHBoxLayout, QLabel,
-                               QListWidget, QListWidgetItem, QProgressBar, QPushButton, QSpinBox,
+                               QListView, QListWidget, QListWidgetItem, QProgressBar, QPushButton, QSpinBox,
                                QVBoxLayout, QWidget)
 
 from widgets.plots import CurvePlot, HistogramPlot
@@ -84,9 +84,13 @@ class WalkthroughPanel(QWidget):
         self.step_list.setObjectName("walkthrough_steps")
         self.step_list.currentRowChanged.connect(self._on_row)
         self.step_list.setMinimumHeight(150)
-        self.step_list.setTextElideMode(Qt.TextElideMode.ElideMiddle)     # long titles: full text in the tooltip
+        # a long title wraps at its words in a narrow dock (it was elided mid-word: "Two-v…justment"); the whole
+        # title is in the tooltip too
+        self.step_list.setWordWrap(True)
+        self.step_list.setTextElideMode(Qt.TextElideMode.ElideNone)
+        self.step_list.setResizeMode(QListView.ResizeMode.Adjust)
+        self.step_list.setUniformItemSizes(False)
         self.step_list.setHorizontalScrollBarPolicy(Qt.ScrollBarPolicy.ScrollBarAlwaysOff)
-        self.step_list.setWordWrap(False)
 
         self.options_box = QGroupBox("Options")
         form = QFormLayout(self.options_box)
@@ -190,8 +194,18 @@ class WalkthroughPanel(QWidget):
         self.step_list.setCurrentRow(min(max(row, 0), len(titles) - 1))
         self.step_list.blockSignals(False)
         self._update_run_button()
-        rows = self.step_list.sizeHintForRow(0) * max(len(titles), 1)   # all steps visible, no empty space
-        self.step_list.setFixedHeight(rows + 2 * self.step_list.frameWidth() + 4)
+        self._fit_step_list()
+
+    def _fit_step_list(self) -> None:
+        """The list as high as its rows (wrapped at the list's width): all steps visible, no empty space."""
+        lst = self.step_list
+        lst.doItemsLayout()
+        rows = sum(max(lst.sizeHintForRow(k), lst.visualItemRect(lst.item(k)).height()) for k in range(lst.count()))
+        lst.setFixedHeight(max(rows, lst.fontMetrics().height()) + 2 * lst.frameWidth() + 4)
+
+    def resizeEvent(self, event) -> None:  # noqa: N802 (Qt's name)
+        super().resizeEvent(event)
+        self._fit_step_list()   # wrapped rows change height with the width
 
     def _update_run_button(self) -> None:
         row = self.step_list.currentRow()

@@ -89,3 +89,26 @@ def test_every_step_row_names_its_whole_title_on_hover(qtbot, tmp_path):
         assert lst.item(k).toolTip().startswith(f"{spec.title}: "), lst.item(k).toolTip()
     for k in unavailable:
         assert wt.walk.unavailable(k) in lst.item(k).toolTip()
+
+
+def test_a_narrow_dock_wraps_the_step_titles_whole(qtbot, tmp_path):
+    """At 1366 x 768 the dock is narrow: the step list elided long titles mid-word ("Two-v…justment", a new user's
+    trial); each row now holds its whole title, wrapped at its words, and every row is in view without a scroll
+    bar."""
+    from PySide6.QtCore import QRect, Qt
+
+    folder, _ = copy_sample(tmp_path / "room")
+    w = open_window(qtbot, folder, size=(1366, 768))
+    lst = w.walkthrough.panel.step_list
+    qtbot.waitUntil(lambda: lst.count() > 0)
+    width = lst.viewport().width()
+    metrics = lst.fontMetrics()
+    wrapped = 0
+    for k in range(lst.count()):
+        item = lst.item(k)
+        needed = metrics.boundingRect(QRect(0, 0, width, 10_000), int(Qt.TextFlag.TextWordWrap), item.text())
+        one_line = metrics.height()
+        wrapped += needed.height() > one_line
+        assert lst.visualItemRect(item).height() >= needed.height(), (item.text(), width)
+    assert wrapped > 0, "no title is long enough to wrap at this width: the test proves nothing"
+    assert lst.verticalScrollBar().maximum() == 0
