@@ -133,6 +133,12 @@ class RansacResult:
         return self.n_inliers / max(self.inlier_mask.size, 1)
 
 
+def _progress_text(iterations: int, best_mask: np.ndarray) -> str:
+    """The progress line of a RANSAC run: the best hypothesis's inliers, which its refinement (and the step after
+    it) then changes, so the finished step may report another count."""
+    return f"RANSAC: {iterations} samples, best hypothesis {int(best_mask.sum())} inliers (before its refinement)"
+
+
 def required_iterations(inlier_ratio: float, sample_size: int, confidence: float) -> float:
     """log(1 − confidence) / log(1 − w^s): samples needed to draw an all-inlier one (inf if w = 0)."""
     return iterations_for_probability(inlier_ratio ** sample_size, confidence)
@@ -237,7 +243,7 @@ def ransac(estimator: Estimator, n_data: int, options: RansacOptions,
         if iterations % options.check_every == 0:
             reporter.check_cancelled()
             reporter.update(iterations / max(required, options.min_iterations, 1),
-                            f"RANSAC: {iterations} samples, {int(best_mask.sum())} inliers")
+                            _progress_text(iterations, best_mask))
         if (options.time_limit_seconds is not None
                 and time.perf_counter() - t0 > options.time_limit_seconds):
             termination = "time_limit"
@@ -266,7 +272,7 @@ def ransac(estimator: Estimator, n_data: int, options: RansacOptions,
     else:
         termination = "converged" if required < options.max_iterations else "max_iterations"
 
-    reporter.update(1.0, f"RANSAC: {iterations} samples, {int(best_mask.sum())} inliers")
+    reporter.update(1.0, _progress_text(iterations, best_mask))
     return RansacResult(model=best_model, inlier_mask=best_mask, score=best_cost,
                         iterations=iterations, n_models_tried=n_models, termination=termination,
                         seconds=time.perf_counter() - t0, n_refinements=n_refinements,
