@@ -19,7 +19,7 @@ whose ends are not uniform (another edge, a corner) or whose contrast is below 2
 Every renderer setting the bench compares (``--face-supersample``, the renderer's anti-aliasing) runs in the same
 process. Run (about a minute of CPU per setting at S = 1024):
 
-    .venv/bin/python bench/render_truth.py [--face-size 1024] [--face-supersample 1,3]
+    .venv/bin/python bench/render_truth.py [--face-size 1024] [--face-supersample 1,8]
 """
 
 from __future__ import annotations
@@ -55,7 +55,7 @@ def grey_room_quads(room: RoomGeometry) -> list[TexturedQuad]:
     """The sample projects' room geometry, each quad one uniform grey (GREYS, then 110 for the table's legs)."""
     quads = room_quads(room, seed=0)
     greys = list(GREYS) + [110] * (len(quads) - len(GREYS))
-    return [TexturedQuad(q.origin, q.u, q.v, np.full((4, 4, 3), g, np.uint8)) for q, g in zip(quads, greys)]
+    return [TexturedQuad(q.origin, q.u, q.v, np.full((4, 4, 3), g, np.uint8), q.layer) for q, g in zip(quads, greys)]
 
 
 def _bilinear_grey(image: np.ndarray, xy: np.ndarray) -> np.ndarray:
@@ -92,7 +92,7 @@ def edge_offsets(image: np.ndarray, pixels: np.ndarray, normals: np.ndarray) -> 
 
 
 def edge_samples(room: RoomGeometry, per_metre: float = 100.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Points (N, 3) along the true edges (away from their ends by 3 cm), their unit directions (N, 3), edge ids (N,)."""
+    """Points (N, 3) along the true edges (3 cm from their ends), their unit directions (N, 3), edge ids (N,)."""
     pts, dirs, ids = [], [], []
     for e, seg in enumerate(room_segments(room)):
         a, b = seg[:3], seg[3:]
@@ -233,7 +233,7 @@ def _stats(v: np.ndarray) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--face-size", type=int, default=1024)
-    parser.add_argument("--face-supersample", default="1",
+    parser.add_argument("--face-supersample", default="1,8",
                         help="comma-separated anti-aliasing factors of the VTK faces to compare")
     args = parser.parse_args()
     room = RoomGeometry()
@@ -242,7 +242,7 @@ def main() -> None:
     centre = specs[0].poses[0].center
     for k_aa in (int(v) for v in args.face_supersample.split(",")):
         t0 = time.process_time()
-        renderer = CubemapRenderer(quads, args.face_size, **({"supersample": k_aa} if k_aa != 1 else {}))
+        renderer = CubemapRenderer(quads, args.face_size, supersample=k_aa)
         try:
             rendered = {spec.name: [renderer.render(p.center) for p in spec.poses] for spec in specs}
         finally:

@@ -8,6 +8,18 @@ The room is :class:`core.synthetic.scenes.RoomGeometry` (world frame X right, Y 
 walls (random patches, posters, text), a parquet floor, a door with its frame, a window with a mullion cross
 and a table. Every surface is drawn unlit (``lighting=False``) so its colour does not depend on the viewpoint,
 which keeps the renders photo-consistent between camera positions.
+
+Sub-pixel truth (measured by bench/render_truth.py against the room's true edges and the walls' exact depth):
+VTK's 90-degree face with focal S / 2 puts its pixel centres where the convention says (principal point within
+0.005 px, focal within 3e-5, not flipped), but a face rendered with one sample per pixel places every geometric
+edge on the pixel boundary nearest to it. The room's edges are parallel to the cube's axes, so their images in
+the faces are straight lines along the pixel grid (or through the face centre) and that rounding is the same all
+along an edge: up to half a face pixel, the whole edge shifted. :class:`CubemapRenderer` therefore averages
+``supersample`` renders per face whose pixel centres are moved by sub-pixel offsets in an n-rooks pattern (no two
+offsets share a column or a row, so an edge along the grid is placed to 1 / ``supersample`` px); the depth face
+comes from one more render at the pixel centres themselves. The door, its frame and the window lie exactly in
+their wall's plane (the true edges of :func:`core.synthetic.scenes.room_segments` are there), drawn in front of
+it by a depth-buffer polygon offset (:attr:`TexturedQuad.layer`) instead of a few millimetres in front of it.
 """
 
 from __future__ import annotations
@@ -17,22 +29,30 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 import pyvista as pv
+from vtkmodules.vtkRenderingCore import vtkMapper
 
 from core.synthetic.render import FACE_FROM_CUBE
 from core.synthetic.scenes import RoomGeometry
 
 PX_PER_METRE = 200  # texture resolution (5 mm per texel)
+#: the polygon offset (factor, units) of one layer of coplanar quads (OpenGL glPolygonOffset; negative: nearer)
+LAYER_OFFSET = (-1.0, -4.0)
+#: renders averaged per face pixel by default (sub-pixel offsets, see the module docstring)
+FACE_SUPERSAMPLE = 8
 
 
 @dataclass
 class TexturedQuad:
     """A planar rectangle: corner ``origin`` (3,), edge vectors ``u`` (3,) and ``v`` (3,), texture (H, W, 3)
-    uint8 whose row 0 is at origin + v, column 0 at origin (texture t runs along v, s along u)."""
+    uint8 whose row 0 is at origin + v, column 0 at origin (texture t runs along v, s along u). ``layer`` > 0:
+    the quad lies in the plane of a quad of a lower layer (a door on its wall) and is drawn in front of it by a
+    depth offset of ``layer`` steps (:data:`LAYER_OFFSET`), its geometry unmoved."""
 
     origin: np.ndarray
     u: np.ndarray
     v: np.ndarray
     texture: np.ndarray
+    layer: int = 0
 
     def mesh(self) -> pv.PolyData:
         o, u, v = (np.asarray(a, float) for a in (self.origin, self.u, self.v))
@@ -194,17 +214,17 @@ def room_quads(room: RoomGeometry, seed: int = 0) -> list[TexturedQuad]:
         TexturedQuad(np.array([-hx, hy, -hz]), 2 * hx * X, 2 * hz * Z, floor_texture(rng, 2 * hx, 2 * hz)),
         TexturedQuad(np.array([-hx, -hy, -hz]), 2 * hx * X, 2 * hz * Z, ceiling_texture(rng, 2 * hx, 2 * hz)),
     ]
-    eps = 0.005  # fixtures float 5 mm in front of their wall (no z-fighting)
+    # the fixtures lie in their wall's plane, drawn in front of it by their layer (no z-fighting, no parallax)
     door = room.door_corners()  # bottom-left, top-left, top-right, bottom-right on Z = +hz
     frame = 0.08
-    quads.append(TexturedQuad(door[0] + np.array([-frame, 0, -eps / 2]), (room.door_width + 2 * frame) * X,
+    quads.append(TexturedQuad(door[0] + np.array([-frame, 0, 0]), (room.door_width + 2 * frame) * X,
                               (room.door_height + frame) * -Y,
-                              np.full((8, 8, 3), (245, 245, 240), np.uint8)))
-    quads.append(TexturedQuad(door[0] + np.array([0, 0, -eps]), room.door_width * X, room.door_height * -Y,
-                              door_texture(rng, room.door_width, room.door_height)))
+                              np.full((8, 8, 3), (245, 245, 240), np.uint8), layer=1))
+    quads.append(TexturedQuad(door[0], room.door_width * X, room.door_height * -Y,
+                              door_texture(rng, room.door_width, room.door_height), layer=2))
     win = room.window_corners()  # on X = -hx
-    quads.append(TexturedQuad(win[0] + np.array([eps, 0, 0]), room.window_width * Z,
-                              room.window_height * -Y, window_texture(rng, room.window_width, room.window_height)))
+    quads.append(TexturedQuad(win[0], room.window_width * Z, room.window_height * -Y,
+                              window_texture(rng, room.window_width, room.window_height), layer=1))
     lo, hi = room.table_box()
     quads += box_quads(lo, hi, rng)
     leg = 0.05
@@ -222,12 +242,28 @@ def box_quads(lo: np.ndarray, hi: np.ndarray, rng: np.random.Generator) -> list[
     return [TexturedQuad(o, u, v, wood_texture(rng, np.linalg.norm(u), np.linalg.norm(v))) for o, u, v in faces]
 
 
-class CubemapRenderer:
-    """Off-screen pyvista plotter holding the room; :meth:`render` gives the 6 faces at a centre."""
+def subpixel_offsets(n: int) -> np.ndarray:
+    """``n`` sub-pixel offsets (n, 2) px in (-1/2, 1/2) forming an n-rooks pattern: the x offsets are the n
+    centres of 1/n-wide bins, and so are the y offsets, paired by a stride coprime to n near sqrt(n) (spread
+    over the pixel's square); centred: their mean is (0, 0). n = 1: the pixel centre."""
+    if not (isinstance(n, int) and n >= 1):
+        raise ValueError(f"supersample must be an integer >= 1, got {n!r}")
+    centres = (np.arange(n) + 0.5) / n - 0.5
+    stride = next(a for a in range(max(1, round(np.sqrt(n))), n + 1) if np.gcd(a, n) == 1)
+    return np.stack([centres, centres[(np.arange(n) * stride) % n]], axis=1)
 
-    def __init__(self, quads: list[TexturedQuad], face_size: int = 768, near: float = 0.02, far: float = 20.0):
+
+class CubemapRenderer:
+    """Off-screen pyvista plotter holding the room; :meth:`render` gives the 6 faces at a centre, each face pixel
+    the mean of ``supersample`` renders at :func:`subpixel_offsets` (module docstring)."""
+
+    def __init__(self, quads: list[TexturedQuad], face_size: int = 768, near: float = 0.02, far: float = 20.0,
+                 supersample: int = FACE_SUPERSAMPLE):
         self.face_size = int(face_size)
         self.near, self.far = near, far
+        self.offsets = subpixel_offsets(supersample)
+        # coplanar layers need the mappers' polygon offset, a global VTK switch: set per render, restored by close()
+        self._resolve = vtkMapper.GetResolveCoincidentTopology()
         self.plotter = pv.Plotter(off_screen=True, window_size=(self.face_size, self.face_size))
         # no multi-sampling: with MSAA the z-buffer holds one sub-pixel sample, (-1/8, +3/8) px off the centre
         self.plotter.ren_win.SetMultiSamples(0)
@@ -236,7 +272,35 @@ class CubemapRenderer:
             tex = pv.Texture(np.ascontiguousarray(q.texture))
             tex.interpolate = True
             tex.mipmap = True
-            self.plotter.add_mesh(q.mesh(), texture=tex, lighting=False)
+            actor = self.plotter.add_mesh(q.mesh(), texture=tex, lighting=False)
+            mapper = actor.GetMapper()
+            mapper.SetRelativeCoincidentTopologyPolygonOffsetParameters(q.layer * LAYER_OFFSET[0],
+                                                                       q.layer * LAYER_OFFSET[1])
+
+    def _colour(self, offset: np.ndarray) -> np.ndarray:
+        """One render's colour (S, S, 3), the pixel centres moved by ``offset`` (2,) px (x right, y down), the
+        layers of coplanar quads resolved by their polygon offsets."""
+        S = self.face_size
+        # vtkCamera's window centre translates normalised device coordinates (y up, 2 / S per pixel): with the
+        # window centre at (2 dx / S, -2 dy / S) each pixel sees the scene at its centre + offset
+        self.plotter.camera.SetWindowCenter(2.0 * offset[0] / S, -2.0 * offset[1] / S)
+        vtkMapper.SetResolveCoincidentTopologyToPolygonOffset()
+        self.plotter.render()
+        img = self.plotter.screenshot(return_img=True)
+        if img.shape[:2] != (S, S):
+            raise RuntimeError(f"VTK rendered {img.shape[:2]} instead of {(S, S)}")
+        return img[..., :3]
+
+    def _depth(self) -> np.ndarray:
+        """The depth (S, S) (metres along the face axis) at the pixel centres. Rendered without the layers'
+        polygon offsets, which VTK applies to the z-buffer itself (a few cm at 3 m with ``near`` = 2 cm):
+        coplanar quads have the same true depth, whichever of them wins the depth test."""
+        self.plotter.camera.SetWindowCenter(0.0, 0.0)
+        vtkMapper.SetResolveCoincidentTopologyToOff()
+        self.plotter.render()
+        self.plotter.screenshot(return_img=True)
+        z = self.plotter.get_image_depth(fill_value=np.nan, reset_camera_clipping_range=False)
+        return -np.asarray(z, float)
 
     def render(self, centre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Faces (6, S, S, 3) uint8 and depth faces (6, S, S) (metres along each face's axis) at ``centre``."""
@@ -251,16 +315,16 @@ class CubemapRenderer:
             cam.up = tuple(-R[1])
             cam.view_angle = 90.0
             cam.clipping_range = (self.near, self.far)
-            self.plotter.render()
-            img = self.plotter.screenshot(return_img=True)
-            z = self.plotter.get_image_depth(fill_value=np.nan, reset_camera_clipping_range=False)
-            if img.shape[:2] != (S, S):
-                raise RuntimeError(f"VTK rendered {img.shape[:2]} instead of {(S, S)}")
-            faces[k] = img[..., :3]
-            depth[k] = -np.asarray(z, float)
+            depth[k] = self._depth()
+            total = np.zeros((S, S, 3))
+            for offset in self.offsets:
+                total += self._colour(offset)
+            faces[k] = np.clip(np.rint(total / len(self.offsets)), 0, 255).astype(np.uint8)
+        cam.SetWindowCenter(0.0, 0.0)
         if not np.all(np.isfinite(depth)):
             raise RuntimeError("the cube map sees outside the room (depth without surface)")
         return faces, depth
 
     def close(self) -> None:
         self.plotter.close()
+        vtkMapper.SetResolveCoincidentTopology(self._resolve)

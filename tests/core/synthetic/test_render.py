@@ -1,8 +1,8 @@
-"""Cube-map resampling through registry cameras, the VTK cube-map renderer, and the sample projects."""
+"""Cube-map resampling through registry cameras and the sample projects (the VTK renderer:
+tests/gui/test_render_cubemap_vtk.py)."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
@@ -150,44 +150,6 @@ def test_resample_rejects_bad_faces():
         resample_cubemap(np.zeros((5, 8, 8)), cam, (64, 64))
     with pytest.raises(ValueError, match="supersample"):
         resample_cubemap(np.zeros((6, 8, 8)), cam, (64, 64), supersample=0)
-
-
-# ---- the VTK renderer (outside core) ----------------------------------------------------------------
-def load_renderer():
-    spec = importlib.util.spec_from_file_location("render_cubemap", SAMPLES / "render_cubemap.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_vtk_cubemap_depth_lies_on_the_room_and_is_not_mirrored():
-    rc = load_renderer()
-    room = RoomGeometry()
-    renderer = rc.CubemapRenderer(rc.room_quads(room, seed=0), face_size=128)
-    centre = np.array([0.2, 0.1, -0.3])
-    try:
-        faces, depth = renderer.render(centre)
-    finally:
-        renderer.close()
-    assert faces.shape == (6, 128, 128, 3) and depth.shape == (6, 128, 128)
-    X = depth[..., None] * face_directions(128) / np.einsum(
-        "kyxi,ki->kyx", face_directions(128), FACE_FROM_CUBE[:, 2, :])[..., None] + centre
-    h = room.half_extents
-    ceiling = X[3]                                   # face "-y" looks up at the bare ceiling
-    assert np.max(np.abs(ceiling[..., 1] + h[1])) < 1e-3
-    floor_part = np.abs(X[2][..., 1] - h[1]) < 1e-3  # face "+y": the floor, except under the table
-    assert floor_part.mean() > 0.8
-    on_box = np.min(np.abs(np.abs(X) - h), axis=-1) < 0.01   # walls (and fixtures 5 mm in front)
-    assert on_box[[0, 1, 4, 5]].mean() > 0.8
-    # the door (Z = +d/2, around X = +door_offset) appears on the right side of the +z face, in its colours
-    door = room.door_corners()
-    q = (door - centre) @ FACE_FROM_CUBE[4].T
-    px = 64 * q[:, :2] / q[:, 2:] + 63.5
-    x0, x1 = int(px[:, 0].min()) + 2, int(px[:, 0].max()) - 2
-    y0, y1 = int(px[:, 1].min()) + 2, int(px[:, 1].max()) - 2
-    region = faces[4, y0:y1, x0:x1].reshape(-1, 3).astype(float)
-    assert x0 > 64 and len(region) > 100
-    assert np.all(np.abs(region.mean(0) - np.array([150, 85, 40]) * 0.85) < 25)
 
 
 # ---- the sample projects --------------------------------------------------------------------------------
