@@ -15,6 +15,8 @@ whose ends are not uniform (another edge, a corner) or whose contrast is below 2
    normal, per edge mean; "centre" within half the face's half-width of its centre, "rim" beyond 0.8 of it).
 2. The images resampled through the sample projects' cameras and poses (fisheye190_room, paracatadioptric_room)
    with their supersampling: the per edge-and-view mean offsets of the true edges' images.
+3. The VTK-free renderers of the lens zoo (core/synthetic/lens_zoo.py) and of the rigs
+   (core/synthetic/video.py), the walls one grey each: the room's edges through two of the zoo's lenses.
 
 Every renderer setting the bench compares (``--face-supersample``, the renderer's anti-aliasing) runs in the same
 process. Run (about a minute of CPU per setting at S = 1024):
@@ -222,6 +224,47 @@ def image_edge_offsets(room: RoomGeometry, spec, faces_per_view: list, depth_per
     return np.concatenate(means), np.concatenate(samples)
 
 
+#: the greys of the numpy renderers' six walls (X-, X+, Y- ceiling, Y+ floor, Z-, Z+), adjacent ones >= 40 apart
+WALL_GREYS = (70, 110, 230, 180, 150, 20)
+
+
+def numpy_renderer_offsets(width: int = 480, n_views: int = 8) -> list[tuple[str, str, np.ndarray]]:
+    """The numpy renderers that the lens zoo and the rigs use (core.synthetic.lens_zoo: a cube map ray-cast at
+    its face pixels' centres, resampled; core.synthetic.video.render_room_frames, which the rigs render with: every
+    image pixel's ray cast), both with their 0.7 px optical blur, no noise, the walls one grey each: per (edge, view)
+    mean offsets of the room's 12 edges through the zoo's circle-inside and clipped top/bottom lenses at ``width``
+    px and the zoo's poses."""
+    from core.synthetic import lens_zoo, video
+    room = RoomGeometry()
+    textures = [np.full((8, 8, 3), g, np.uint8) for g in WALL_GREYS]
+    X, D, ids = edge_samples(room)
+    room_edges = ids < 12
+    X, D, ids = X[room_edges], D[room_edges], ids[room_edges]
+    poses = lens_zoo.zoo_poses(n_views, 0, room)
+    original = lens_zoo.room_textures, video.room_textures
+    lens_zoo.room_textures = video.room_textures = lambda room, seed: textures
+    rows = []
+    try:
+        for case in lens_zoo.lens_zoo(width)[:2]:
+            camera = case.camera
+            renders = {"zoo's cube map": lens_zoo.render_lens_views(case, n_views, seed=0, noise_grey=0.0, room=room),
+                       "rigs' ray cast": list(video.render_room_frames(camera, case.image_size, poses,
+                                                                       noise_grey=0.0, room=room))}
+            for name, images in renders.items():
+                means = []
+                for image, (centre, world_from_cam) in zip(images, poses):
+                    p0, v0 = camera.rays_to_pixels((X - centre) @ world_from_cam)
+                    p1, v1 = camera.rays_to_pixels((X + 0.01 * D - centre) @ world_from_cam)
+                    ok = v0 & v1 & camera.view_field.contains(p0, margin=2 * HALF_PROFILE_PX + 2)
+                    offsets = np.full(len(X), np.nan)
+                    offsets[ok] = edge_offsets(image.astype(float).mean(axis=2), p0[ok], _normals(p0[ok], p1[ok]))
+                    means.append(_grouped_means(offsets, np.ones(len(X), bool), ids))
+                rows.append((case.name, name, np.concatenate(means)))
+    finally:
+        lens_zoo.room_textures, video.room_textures = original
+    return rows
+
+
 def _stats(v: np.ndarray) -> str:
     if len(v) == 0:
         return "none measured"
@@ -235,7 +278,13 @@ def main() -> None:
     parser.add_argument("--face-size", type=int, default=1024)
     parser.add_argument("--face-supersample", default="1,8",
                         help="comma-separated anti-aliasing factors of the VTK faces to compare")
+    parser.add_argument("--zoo-width", type=int, default=480, help="image width of the numpy renderers' part (c)")
     args = parser.parse_args()
+    t0 = time.process_time()
+    print(f"(c) the numpy renderers (VTK-free) through the lens zoo's lenses at {args.zoo_width} px, the room's edges:")
+    for case, renderer, means in numpy_renderer_offsets(args.zoo_width):
+        print(f"    {case:>38} {renderer}: per edge and view {_stats(means)}")
+    print(f"    ({time.process_time() - t0:.1f} CPU s)", flush=True)
     room = RoomGeometry()
     quads = grey_room_quads(room)
     specs = [fisheye_spec(), paracatadioptric_spec()]
