@@ -21,7 +21,8 @@ whose ends are not uniform (another edge, a corner) or whose contrast is below 2
 Every renderer setting the bench compares (``--face-supersample``, the renderer's anti-aliasing) runs in the same
 process. Run (about a minute of CPU per setting at S = 1024):
 
-    .venv/bin/python bench/render_truth.py [--face-size 1024] [--face-supersample 1,8]
+    .venv/bin/python bench/render_truth.py [--face-size 1024] [--face-supersample 1,8] [--zoo-width 480]
+        [--zoo-face-supersample 1,4] [--only-numpy]
 """
 
 from __future__ import annotations
@@ -228,12 +229,13 @@ def image_edge_offsets(room: RoomGeometry, spec, faces_per_view: list, depth_per
 WALL_GREYS = (70, 110, 230, 180, 150, 20)
 
 
-def numpy_renderer_offsets(width: int = 480, n_views: int = 8) -> list[tuple[str, str, np.ndarray]]:
+def numpy_renderer_offsets(width: int = 480, n_views: int = 8, zoo_supersamples: tuple[int, ...] = (1,)
+                           ) -> list[tuple[str, str, np.ndarray]]:
     """The numpy renderers that the lens zoo and the rigs use (core.synthetic.lens_zoo: a cube map ray-cast at
     its face pixels' centres, resampled; core.synthetic.video.render_room_frames, which the rigs render with: every
     image pixel's ray cast), both with their 0.7 px optical blur, no noise, the walls one grey each: per (edge, view)
     mean offsets of the room's 12 edges through the zoo's circle-inside and clipped top/bottom lenses at ``width``
-    px and the zoo's poses."""
+    px and the zoo's poses; the zoo's cube maps with each of ``zoo_supersamples`` rays per face pixel."""
     from core.synthetic import lens_zoo, video
     room = RoomGeometry()
     textures = [np.full((8, 8, 3), g, np.uint8) for g in WALL_GREYS]
@@ -247,9 +249,11 @@ def numpy_renderer_offsets(width: int = 480, n_views: int = 8) -> list[tuple[str
     try:
         for case in lens_zoo.lens_zoo(width)[:2]:
             camera = case.camera
-            renders = {"zoo's cube map": lens_zoo.render_lens_views(case, n_views, seed=0, noise_grey=0.0, room=room),
-                       "rigs' ray cast": list(video.render_room_frames(camera, case.image_size, poses,
-                                                                       noise_grey=0.0, room=room))}
+            renders = {f"zoo's cube map x{n}": lens_zoo.render_lens_views(case, n_views, seed=0, noise_grey=0.0,
+                                                                         room=room, face_supersample=n)
+                       for n in zoo_supersamples}
+            renders["rigs' ray cast"] = list(video.render_room_frames(camera, case.image_size, poses, noise_grey=0.0,
+                                                                      room=room))
             for name, images in renders.items():
                 means = []
                 for image, (centre, world_from_cam) in zip(images, poses):
@@ -279,12 +283,18 @@ def main() -> None:
     parser.add_argument("--face-supersample", default="1,8",
                         help="comma-separated anti-aliasing factors of the VTK faces to compare")
     parser.add_argument("--zoo-width", type=int, default=480, help="image width of the numpy renderers' part (c)")
+    parser.add_argument("--zoo-face-supersample", default="1,4",
+                        help="comma-separated rays per face pixel of the zoo's cube maps to compare in part (c)")
+    parser.add_argument("--only-numpy", action="store_true", help="part (c) only")
     args = parser.parse_args()
     t0 = time.process_time()
     print(f"(c) the numpy renderers (VTK-free) through the lens zoo's lenses at {args.zoo_width} px, the room's edges:")
-    for case, renderer, means in numpy_renderer_offsets(args.zoo_width):
+    zoo_supersamples = tuple(int(v) for v in args.zoo_face_supersample.split(","))
+    for case, renderer, means in numpy_renderer_offsets(args.zoo_width, zoo_supersamples=zoo_supersamples):
         print(f"    {case:>38} {renderer}: per edge and view {_stats(means)}")
     print(f"    ({time.process_time() - t0:.1f} CPU s)", flush=True)
+    if args.only_numpy:
+        return
     room = RoomGeometry()
     quads = grey_room_quads(room)
     specs = [fisheye_spec(), paracatadioptric_spec()]

@@ -31,7 +31,7 @@ import numpy as np
 import pyvista as pv
 from vtkmodules.vtkRenderingCore import vtkMapper
 
-from core.synthetic.render import FACE_FROM_CUBE
+from core.synthetic.render import FACE_FROM_CUBE, subpixel_offsets
 from core.synthetic.scenes import RoomGeometry
 
 PX_PER_METRE = 200  # texture resolution (5 mm per texel)
@@ -240,17 +240,6 @@ def box_quads(lo: np.ndarray, hi: np.ndarray, rng: np.random.Generator) -> list[
     X, Y, Z = np.eye(3) * d[:, None]
     faces = [(lo, X, Z), (lo + Y, X, Z), (lo, X, Y), (lo + Z, X, Y), (lo, Z, Y), (lo + X, Z, Y)]
     return [TexturedQuad(o, u, v, wood_texture(rng, np.linalg.norm(u), np.linalg.norm(v))) for o, u, v in faces]
-
-
-def subpixel_offsets(n: int) -> np.ndarray:
-    """``n`` sub-pixel offsets (n, 2) px in (-1/2, 1/2) forming an n-rooks pattern: the x offsets are the n
-    centres of 1/n-wide bins, and so are the y offsets, paired by a stride coprime to n near sqrt(n) (spread
-    over the pixel's square); centred: their mean is (0, 0). n = 1: the pixel centre."""
-    if not (isinstance(n, int) and n >= 1):
-        raise ValueError(f"supersample must be an integer >= 1, got {n!r}")
-    centres = (np.arange(n) + 0.5) / n - 0.5
-    stride = next(a for a in range(max(1, round(np.sqrt(n))), n + 1) if np.gcd(a, n) == 1)
-    return np.stack([centres, centres[(np.arange(n) * stride) % n]], axis=1)
 
 
 class CubemapRenderer:

@@ -23,7 +23,7 @@ import numpy as np
 from core.cameras.base import Camera
 from core.cameras.registry import make_model
 from core.errors import InputError
-from core.synthetic.render import FACE_FROM_CUBE, resample_cubemap
+from core.synthetic.render import FACE_FROM_CUBE, resample_cubemap, subpixel_offsets
 from core.synthetic.scenes import RoomGeometry
 from core.synthetic.sequences import rotation_about
 from core.viewfield.precalibration import ViewField
@@ -118,17 +118,23 @@ def room_colours(room: RoomGeometry, textures: list[np.ndarray], centre: np.ndar
     return out
 
 
-def room_cubemap(room: RoomGeometry, textures: list[np.ndarray], centre: np.ndarray, face_size: int) -> np.ndarray:
+def room_cubemap(room: RoomGeometry, textures: list[np.ndarray], centre: np.ndarray, face_size: int,
+                 supersample: int = 1) -> np.ndarray:
     """Cube-map faces (6, S, S, 3) uint8 of the room seen from ``centre`` (3,) (the convention of
-    :mod:`core.synthetic.render`): the :func:`room_colours` of each face pixel's ray."""
+    :mod:`core.synthetic.render`): the :func:`room_colours` of each face pixel's ray, or with ``supersample`` n > 1
+    the mean over the rays of n sub-pixel offsets (:func:`core.synthetic.render.subpixel_offsets`): one ray per
+    pixel puts the room's edges, along the faces' pixel grid, on the nearest pixel boundary."""
     S = int(face_size)
     f, pc = S / 2.0, (S - 1) / 2.0
     gx, gy = np.meshgrid(np.arange(S, dtype=float), np.arange(S, dtype=float), indexing="xy")
-    q = np.stack([(gx - pc) / f, (gy - pc) / f, np.ones_like(gx)], axis=-1).reshape(-1, 3)
+    offsets = subpixel_offsets(supersample)
     faces = np.zeros((6, S, S, 3), np.uint8)
     for k in range(6):
-        d = q @ FACE_FROM_CUBE[k]                      # FACE_FROM_CUBE^T q, row-wise: directions in the cube frame
-        faces[k] = room_colours(room, textures, centre, d).reshape(S, S, 3).clip(0, 255).astype(np.uint8)
+        total = np.zeros((S * S, 3), np.float32)
+        for dx, dy in offsets:
+            q = np.stack([(gx + dx - pc) / f, (gy + dy - pc) / f, np.ones_like(gx)], axis=-1).reshape(-1, 3)
+            total += room_colours(room, textures, centre, q @ FACE_FROM_CUBE[k])   # FACE_FROM_CUBE^T q, row-wise
+        faces[k] = np.rint(total / len(offsets)).reshape(S, S, 3).clip(0, 255).astype(np.uint8)
     return faces
 
 
@@ -217,11 +223,13 @@ def cubemap_face_size(camera: Camera) -> int:
 
 
 def render_lens_views(case: LensCase, n_views: int = 8, seed: int = 0, noise_grey: float = 3.0,
-                      room: RoomGeometry = RoomGeometry(), face_size: int | None = None) -> list[np.ndarray]:
+                      room: RoomGeometry = RoomGeometry(), face_size: int | None = None,
+                      face_supersample: int = 1) -> list[np.ndarray]:
     """``n_views`` images (H, W, 3) uint8 BGR of the room through ``case``'s lens (see the module docstring);
     seeded: the same seed gives the same images. ``face_size``: of the cube maps (px), None: as fine as the
     lens (:func:`cubemap_face_size`); a coarser one is faster and serves tests of the view field, whose rim it
-    does not move, but not a calibration."""
+    does not move, but not a calibration. ``face_supersample``: the faces' rays per pixel (:func:`room_cubemap`;
+    1, the default, keeps the zoo's images as they were)."""
     textures = room_textures(room, seed)
     W, H = case.image_size
     vf = case.camera.view_field
@@ -234,7 +242,7 @@ def render_lens_views(case: LensCase, n_views: int = 8, seed: int = 0, noise_gre
     gain = 1.0 - (1.0 - case.vignetting) * np.minimum(r, 1.0) ** 2
     images = []
     for centre, R in zoo_poses(n_views, seed, room):
-        faces = room_cubemap(room, textures, centre, face)
+        faces = room_cubemap(room, textures, centre, face, face_supersample)
         img = resample_cubemap(faces, case.camera, (W, H), cube_from_cam=R).image.astype(np.float32)
         img = cv2.GaussianBlur(img, (0, 0), 0.7) * gain[..., None]
         if case.dark_disc > 0:

@@ -44,6 +44,19 @@ class CubemapImage:
     points: np.ndarray | None
 
 
+def subpixel_offsets(n: int) -> np.ndarray:
+    """``n`` sub-pixel offsets (n, 2) px in (-1/2, 1/2) forming an n-rooks pattern: the x offsets are the n
+    centres of 1/n-wide bins, and so are the y offsets, paired by a stride coprime to n near sqrt(n) (spread
+    over the pixel's square); centred: their mean is (0, 0). n = 1: the pixel centre. A face rendered as the mean
+    of its images at these offsets places an edge along its pixel grid (the room's edges in cube faces aligned
+    with the room) to 1 / n px, where one sample per pixel rounds it to the nearest pixel boundary."""
+    if not (isinstance(n, int) and n >= 1):
+        raise RenderError(f"supersample must be an integer >= 1, got {n!r}")
+    centres = (np.arange(n) + 0.5) / n - 0.5
+    stride = next(a for a in range(max(1, round(np.sqrt(n))), n + 1) if np.gcd(a, n) == 1)
+    return np.stack([centres, centres[(np.arange(n) * stride) % n]], axis=1)
+
+
 def face_coordinates(directions: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Directions (N, 3) in the cube frame -> face index (N,), face pixels (N, 2), face-axis component q_z (N,)."""
     d = np.asarray(directions, float)

@@ -138,14 +138,3 @@ def test_door_and_window_lie_in_their_walls_plane_and_win_its_depth_test(grey_ro
         assert np.max(np.abs(depth[k, y0:y1 + 1, x0:x1 + 1] - exact)) < 1e-3
         region = grey[k, y0:y1 + 1, x0:x1 + 1]
         assert np.ptp(region) < 1.0
-
-
-def test_subpixel_offsets_are_an_n_rooks_pattern_centred_on_the_pixel():
-    rc = load_renderer()
-    for n in (1, 2, 5, 8, 16):
-        off = rc.subpixel_offsets(n)
-        assert off.shape == (n, 2) and np.allclose(off.mean(axis=0), 0.0)
-        for column in off.T:                                   # every 1/n bin of x and of y holds one offset
-            assert np.array_equal(np.sort(np.floor((column + 0.5) * n).astype(int)), np.arange(n))
-    with pytest.raises(ValueError, match="supersample"):
-        rc.subpixel_offsets(0)

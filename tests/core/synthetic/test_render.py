@@ -15,6 +15,8 @@ from core.cameras.registry import camera_from_dict, make_model
 from core.geometry.transforms import Rigid3
 from core.io.project import load_project
 from core.synthetic import FACE_FROM_CUBE, RoomGeometry, random_rotation, resample_cubemap, two_view
+from core.synthetic.lens_zoo import room_cubemap
+from core.synthetic.render import subpixel_offsets
 from core.viewfield.precalibration import ViewField
 
 REPO = Path(__file__).resolve().parents[3]
@@ -150,6 +152,37 @@ def test_resample_rejects_bad_faces():
         resample_cubemap(np.zeros((5, 8, 8)), cam, (64, 64))
     with pytest.raises(ValueError, match="supersample"):
         resample_cubemap(np.zeros((6, 8, 8)), cam, (64, 64), supersample=0)
+
+
+def test_subpixel_offsets_are_an_n_rooks_pattern_centred_on_the_pixel():
+    for n in (1, 2, 5, 8, 16):
+        off = subpixel_offsets(n)
+        assert off.shape == (n, 2) and np.allclose(off.mean(axis=0), 0.0)
+        for column in off.T:                                   # every 1/n bin of x and of y holds one offset
+            assert np.array_equal(np.sort(np.floor((column + 0.5) * n).astype(int)), np.arange(n))
+    with pytest.raises(ValueError, match="supersample"):
+        subpixel_offsets(0)
+
+
+def test_zoo_cubemap_supersampled_puts_the_room_corner_on_its_true_column():
+    """The zoo's ray-cast cube map of two walls in two greys: the vertical corner X = -w/2, Z = +d/2 is a vertical
+    line of the -x face; per row the step's coverage gives its column. One ray per pixel rounds it to a pixel
+    boundary (here 0.3 px off); 8 sub-pixel rays place it to 1/16 px."""
+    room = RoomGeometry()
+    textures = [np.full((8, 8, 3), g, np.uint8) for g in (40, 60, 90, 120, 150, 200)]
+    centre, S = np.array([0.3, 0.2, 0.1]), 64
+    h = room.half_extents
+    q = FACE_FROM_CUBE[1] @ (np.array([-h[0], 0.0, h[2]]) - centre)
+    x_true = S / 2 * q[0] / q[2] + (S - 1) / 2
+    a = int(np.floor(x_true)) - 3
+
+    def measured(supersample: int) -> float:
+        grey = room_cubemap(room, textures, centre, S, supersample)[1, 28:36, a:a + 8].astype(float).mean(axis=2)
+        left, right = grey[:, 0:1], grey[:, -1:]
+        return float(np.mean(a - 0.5 + np.sum((grey - right) / (left - right), axis=1)))
+
+    assert abs(measured(1) - x_true) > 0.2                  # the rounding this guards against is there
+    assert abs(measured(8) - x_true) < 0.07
 
 
 # ---- the sample projects --------------------------------------------------------------------------------
