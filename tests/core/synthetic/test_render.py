@@ -1,8 +1,8 @@
-"""Cube-map resampling through registry cameras, the VTK cube-map renderer, and the sample projects."""
+"""Cube-map resampling through registry cameras and the sample projects (the VTK renderer:
+tests/gui/test_render_cubemap_vtk.py)."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
@@ -15,6 +15,8 @@ from core.cameras.registry import camera_from_dict, make_model
 from core.geometry.transforms import Rigid3
 from core.io.project import load_project
 from core.synthetic import FACE_FROM_CUBE, RoomGeometry, random_rotation, resample_cubemap, two_view
+from core.synthetic.lens_zoo import room_cubemap
+from core.synthetic.render import subpixel_offsets
 from core.viewfield.precalibration import ViewField
 
 REPO = Path(__file__).resolve().parents[3]
@@ -152,42 +154,35 @@ def test_resample_rejects_bad_faces():
         resample_cubemap(np.zeros((6, 8, 8)), cam, (64, 64), supersample=0)
 
 
-# ---- the VTK renderer (outside core) ----------------------------------------------------------------
-def load_renderer():
-    spec = importlib.util.spec_from_file_location("render_cubemap", SAMPLES / "render_cubemap.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+def test_subpixel_offsets_are_an_n_rooks_pattern_centred_on_the_pixel():
+    for n in (1, 2, 5, 8, 16):
+        off = subpixel_offsets(n)
+        assert off.shape == (n, 2) and np.allclose(off.mean(axis=0), 0.0)
+        for column in off.T:                                   # every 1/n bin of x and of y holds one offset
+            assert np.array_equal(np.sort(np.floor((column + 0.5) * n).astype(int)), np.arange(n))
+    with pytest.raises(ValueError, match="supersample"):
+        subpixel_offsets(0)
 
 
-def test_vtk_cubemap_depth_lies_on_the_room_and_is_not_mirrored():
-    rc = load_renderer()
+def test_zoo_cubemap_supersampled_puts_the_room_corner_on_its_true_column():
+    """The zoo's ray-cast cube map of two walls in two greys: the vertical corner X = -w/2, Z = +d/2 is a vertical
+    line of the -x face; per row the step's coverage gives its column. One ray per pixel rounds it to a pixel
+    boundary (here 0.3 px off); 8 sub-pixel rays place it to 1/16 px."""
     room = RoomGeometry()
-    renderer = rc.CubemapRenderer(rc.room_quads(room, seed=0), face_size=128)
-    centre = np.array([0.2, 0.1, -0.3])
-    try:
-        faces, depth = renderer.render(centre)
-    finally:
-        renderer.close()
-    assert faces.shape == (6, 128, 128, 3) and depth.shape == (6, 128, 128)
-    X = depth[..., None] * face_directions(128) / np.einsum(
-        "kyxi,ki->kyx", face_directions(128), FACE_FROM_CUBE[:, 2, :])[..., None] + centre
+    textures = [np.full((8, 8, 3), g, np.uint8) for g in (40, 60, 90, 120, 150, 200)]
+    centre, S = np.array([0.3, 0.2, 0.1]), 64
     h = room.half_extents
-    ceiling = X[3]                                   # face "-y" looks up at the bare ceiling
-    assert np.max(np.abs(ceiling[..., 1] + h[1])) < 1e-3
-    floor_part = np.abs(X[2][..., 1] - h[1]) < 1e-3  # face "+y": the floor, except under the table
-    assert floor_part.mean() > 0.8
-    on_box = np.min(np.abs(np.abs(X) - h), axis=-1) < 0.01   # walls (and fixtures 5 mm in front)
-    assert on_box[[0, 1, 4, 5]].mean() > 0.8
-    # the door (Z = +d/2, around X = +door_offset) appears on the right side of the +z face, in its colours
-    door = room.door_corners()
-    q = (door - centre) @ FACE_FROM_CUBE[4].T
-    px = 64 * q[:, :2] / q[:, 2:] + 63.5
-    x0, x1 = int(px[:, 0].min()) + 2, int(px[:, 0].max()) - 2
-    y0, y1 = int(px[:, 1].min()) + 2, int(px[:, 1].max()) - 2
-    region = faces[4, y0:y1, x0:x1].reshape(-1, 3).astype(float)
-    assert x0 > 64 and len(region) > 100
-    assert np.all(np.abs(region.mean(0) - np.array([150, 85, 40]) * 0.85) < 25)
+    q = FACE_FROM_CUBE[1] @ (np.array([-h[0], 0.0, h[2]]) - centre)
+    x_true = S / 2 * q[0] / q[2] + (S - 1) / 2
+    a = int(np.floor(x_true)) - 3
+
+    def measured(supersample: int) -> float:
+        grey = room_cubemap(room, textures, centre, S, supersample)[1, 28:36, a:a + 8].astype(float).mean(axis=2)
+        left, right = grey[:, 0:1], grey[:, -1:]
+        return float(np.mean(a - 0.5 + np.sum((grey - right) / (left - right), axis=1)))
+
+    assert abs(measured(1) - x_true) > 0.2                  # the rounding this guards against is there
+    assert abs(measured(8) - x_true) < 0.07
 
 
 # ---- the sample projects --------------------------------------------------------------------------------
