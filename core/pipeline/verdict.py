@@ -13,6 +13,7 @@ Each criterion below states its threshold and why; a reason is a sentence that n
 * :func:`motion` -- parallax: a static or rotation-only camera cannot be calibrated by the epipolar geometry;
 * :func:`coverage` -- the inliers' coverage of the view field;
 * :func:`theta_against_pairs` -- a many-view θ(r) that the pairs' own calibrations do not support;
+* :func:`theta_undetermined` -- a many-view θ(r) whose standard deviation does not exclude missing the goal;
 * :func:`poses_against_pairs` -- final poses that the pairs' own relative motions do not support;
 * :func:`not_trustworthy` -- the one verdict that gathers the evidence against a calibration;
 * :func:`lines_verdict` -- the 3D lines: their count, the fraction rejected, their residuals against the points'
@@ -299,6 +300,34 @@ def theta_against_pairs(r_px: np.ndarray, final_deg: np.ndarray, pairs_deg: np.n
                           f"their median",))
 
 
+#: the views do not determine θ(r) when THETA_SIGMAS of its standard deviation exceed THETA_GOAL_DEG somewhere over
+#: r <= THETA_JUDGED_FRACTION r_max: the many-view goal of issue 16 for real cameras (θ within 1 deg of an
+#: independent calibration in the median), so a result that cannot be told from one that misses it is doubtful;
+#: 0.85 r_max is where the fisheye2 lens's OCamCalib calibration has its board corners (bench/colmap_side_by_side.py)
+THETA_GOAL_DEG = 1.0
+THETA_SIGMAS = 3.0
+THETA_JUDGED_FRACTION = 0.85
+
+
+def theta_undetermined(r_px: np.ndarray, std_deg: np.ndarray, r_max: float, source: str = "") -> Verdict:
+    """Doubtful when THETA_SIGMAS x θ(r)'s standard deviation ``std_deg`` (R,) at the radii ``r_px`` (R,) exceeds
+    THETA_GOAL_DEG at some r <= THETA_JUDGED_FRACTION ``r_max`` (``source``: how the deviation was found, said in
+    the reason). A deviation that is not finite (an undetermined lens) is doubtful too."""
+    r, std = np.asarray(r_px, float).ravel(), np.asarray(std_deg, float).ravel()
+    judged = r <= THETA_JUDGED_FRACTION * r_max + 1e-9
+    if r.shape != std.shape or not judged.any():
+        raise VerdictError(f"theta_undetermined needs radii and deviations of one shape, some within "
+                           f"{THETA_JUDGED_FRACTION} r_max, got {r.shape}, {std.shape}, r_max {r_max!r}")
+    r, std = r[judged], std[judged]
+    k = int(np.argmax(np.where(np.isfinite(std), std, np.inf)))
+    words = (f"θ(r)'s standard deviation reaches {std[k]:.2f} deg at r = {r[k]:.0f} px "
+             f"({r[k] / r_max:.2f} r_max){source}")
+    if not THETA_SIGMAS * std[k] <= THETA_GOAL_DEG:
+        return Verdict(DOUBTFUL, (f"the views do not determine the lens: {words}; {THETA_SIGMAS:g} of it exceed "
+                                  f"the {THETA_GOAL_DEG:g} deg a many-view calibration is to reach",))
+    return Verdict(GOOD, (f"the views determine the lens: {words}",))
+
+
 #: the pairs' fits of a camera family lose inliers against the shared one-parameter start systematically when a
 #: one-sided sign test over the pairs (ties dropped) gives a probability under this of as many losses by chance
 FAMILY_SIGN_P = 0.05
@@ -502,4 +531,5 @@ __all__ = ["DOUBTFUL", "DOUBTFUL_NFA", "FAILED", "FIT_LOSS", "GOOD", "LOOP_GAP_D
            "lines_verdict", "loop_gap", "motion", "LINES_REJECTED_DOUBTFUL", "LINE_RMS_FACTOR", "MEASURED_NOISE_FRACTION",
            "not_trustworthy", "theta_against_pairs", "undetermined_parameters", "PAIRS_THETA_FLOOR_DEG",
            "PAIRS_ROBUST_MIN", "PAIRS_THETA_SIGMAS", "POSE_DIRECTION_FLOOR_DEG", "POSE_ROTATION_FLOOR_DEG", "POSE_SIGMAS",
-           "POSE_MIN_DISAGREEING", "POSE_SUPPORT_FRACTION", "pair_against_poses", "poses_against_pairs"]
+           "POSE_MIN_DISAGREEING", "POSE_SUPPORT_FRACTION", "pair_against_poses", "poses_against_pairs",
+           "THETA_GOAL_DEG", "THETA_JUDGED_FRACTION", "THETA_SIGMAS", "theta_undetermined"]

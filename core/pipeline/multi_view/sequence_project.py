@@ -48,7 +48,7 @@ from core.jobs import NULL_REPORTER, Reporter, SubReporter
 from core.parallel import Executor, default_executor
 from core.pipeline.multi_view.pair_selection import PairSelection, PairSelectionOptions, select_pairs
 from core.pipeline.verdict import (GOOD, Verdict, combine, family_against_start, not_trustworthy,
-                                   poses_against_pairs, theta_against_pairs)
+                                   poses_against_pairs, theta_against_pairs, theta_undetermined)
 from core.pipeline.multi_view.sequence import SequenceOptions, SequenceResult, reconstruct_sequence
 from core.viewfield.precalibration import ViewField
 
@@ -294,14 +294,37 @@ def _repositioned(result: SequenceResult, motions, features, pairs, pair_matches
     return candidate, verdict, note
 
 
-def _unfixed_scales(result: SequenceResult, min_tracks: int) -> list[str]:
+#: a chain's three-view scale is fixed by the final adjustment when SCALE_SIGMAS standard deviations of the log of
+#: its baseline ratio turn the outer two images' direction by under the pose check's floor
+#: (:data:`core.pipeline.verdict.POSE_DIRECTION_FLOOR_DEG`): a change ε of ln(|C_a - C_b| / |C_b - C_c|) turns the
+#: direction from C_a to C_c by at most about ε / 2 rad (legs at right angles; less as they straighten)
+SCALE_SIGMAS = 3.0
+
+
+def _scale_fixed_by_adjustment(covariances, views: tuple[int, int, int]) -> float | None:
+    """The standard deviation of the log baseline ratio of images ``views`` in the final adjustment
+    (:func:`core.pipeline.multi_view.lens_uncertainty.baseline_ratio_std`) when it fixes their scale (SCALE_SIGMAS
+    of it turn the outer direction by under the pose check's floor), else None; None also without ``covariances``
+    (a str: they could not be computed)."""
+    from core.pipeline.multi_view.lens_uncertainty import baseline_ratio_std
+    from core.pipeline.verdict import POSE_DIRECTION_FLOOR_DEG
+
+    if covariances is None or isinstance(covariances, str):
+        return None
+    std = baseline_ratio_std(covariances, views)
+    return std if SCALE_SIGMAS * std / 2.0 <= np.radians(POSE_DIRECTION_FLOOR_DEG) else None
+
+
+def _unfixed_scales(result: SequenceResult, min_tracks: int, covariances=None) -> list[str]:
     """The triples of views of the pairwise chain whose scale its chaining could not measure (the baselines taken as
     equal: no three-view tracks that triangulate) and that the final adjustment does not fix either: fewer than
     ``min_tracks`` of its points seen in all three images, and fewer than MIN_PAIR_MATCHES in the outer two (whose
     direction would close the triangle and fix the ratio). Their images' positions then rest on that assumption
     (the zoo's circle-inside lens at 480 px: translation directions up to 131 deg off, 4 points in all of (1, 6, 3)).
     A closed chain's views are unrolled, view n being image 0 again: views are images modulo n (the zoo's clipped
-    top/bottom lens at 960 px: its closing triple (6, 7, 8) counted no point of image "8" and made a false alarm)."""
+    top/bottom lens at 960 px: its closing triple (6, 7, 8) counted no point of image "8" and made a false alarm).
+    Nor when the final adjustment fixes the ratio of their baselines through the points of the other images
+    (``covariances`` of :func:`_final_covariances`, :func:`_scale_fixed_by_adjustment`; None: not asked)."""
     unknown = [s for step in result.steps for s in step.get("scales", ()) if s.get("spread") is None]
     if not unknown:
         return []
@@ -313,15 +336,54 @@ def _unfixed_scales(result: SequenceResult, min_tracks: int) -> list[str]:
         a, b, c = (int(v) % result.n_images for v in s["views"])
         common = len(seen.get(a, set()) & seen.get(b, set()) & seen.get(c, set()))
         outer = len(seen.get(a, set()) & seen.get(c, set()))
-        if common < min_tracks and outer < MIN_PAIR_MATCHES:
+        if common < min_tracks and outer < MIN_PAIR_MATCHES and _scale_fixed_by_adjustment(covariances, (a, b, c)) is None:
             reasons.append(f"the scale of images ({a}, {b}, {c}) rests on an assumption: the chaining took their "
                            f"baselines as equal, and after the adjustment {common} points are seen in all three "
                            f"(need {min_tracks}) and {outer} in images {a} and {c} (need {MIN_PAIR_MATCHES})")
     return reasons
 
 
+#: the name of the step record of θ(r)'s standard deviation (:func:`_theta_deviation_step`)
+THETA_STD_STEP = "θ(r)'s standard deviation (the final adjustment's covariance and the images' sandwich)"
+
+
+def _final_covariances(result: SequenceResult):
+    """The final adjustment's covariances (:func:`core.pipeline.multi_view.lens_uncertainty.final_covariances`), or
+    the message of why they cannot be computed (str)."""
+    from core.pipeline.multi_view.lens_uncertainty import final_covariances
+
+    try:
+        return final_covariances(result)
+    except EstimationError as exc:
+        return str(exc)
+
+
+def _theta_deviation(result: SequenceResult, covariances):
+    """θ(r)'s standard deviations (:func:`core.pipeline.multi_view.lens_uncertainty.theta_deviation`) at 20 radii up
+    to r_max from ``covariances`` (of :func:`_final_covariances`; a str passed on)."""
+    from core.pipeline.multi_view.lens_uncertainty import theta_deviation
+
+    if isinstance(covariances, str):
+        return covariances
+    return theta_deviation(covariances, np.linspace(0.0, result.camera.r_max, 21)[1:])
+
+
+def _theta_deviation_step(result: SequenceResult, deviation, seconds: float) -> dict:
+    """The step record of θ(r)'s standard deviation (``deviation`` of :func:`_theta_deviation`): the deviations in
+    degrees at the radii (px), the covariance's and the images' apart, and a message with the rim's."""
+    record = {"name": THETA_STD_STEP, "model": result.camera.model.name, "inliers": 0, "seconds": float(seconds)}
+    if isinstance(deviation, str):
+        return {**record, "message": deviation}
+    rim = float(deviation.std_deg[-1])
+    return {**record, "r_px": deviation.r_px.tolist(), "theta_std_deg": deviation.std_deg.tolist(),
+            "covariance_deg": deviation.covariance_deg.tolist(), "images_deg": deviation.images_deg.tolist(),
+            "message": f"θ at the rim (r = {deviation.r_px[-1]:.0f} px): standard deviation {rim:.3f} deg (the "
+                       f"adjustment's covariance {deviation.covariance_deg[-1]:.3f}, the {deviation.n_images} images' "
+                       f"sandwich {deviation.images_deg[-1]:.3f})"}
+
+
 def _trust(result: SequenceResult, lens, given: bool, poses: Verdict | None = None,
-           min_scale_tracks: int = 5) -> tuple[Verdict, list[str]]:
+           min_scale_tracks: int = 5, theta_std=None, covariances=None) -> tuple[Verdict, list[str]]:
     """The evidence against the calibration of ``result``: (:func:`core.pipeline.verdict.not_trustworthy` of the
     reasons, its warnings). Reasons: those of the view fields (:func:`_view_field_reasons`); a refined centre
     the views do not determine (CENTRE_UNDETERMINED_DEG); ``poses``, the final poses against the pairs' own
@@ -330,7 +392,8 @@ def _trust(result: SequenceResult, lens, given: bool, poses: Verdict | None = No
     incremental structure is the start that the other views refine, not a scatter of calibrations (its two-view
     calibration of a shuffled turntable's nearly rotating pair lay 8 deg from the lens at the rim, the final one
     within 0.26 deg of the lens over r <= 0.95 r_max); a chain's scale that rests on an assumption
-    (:func:`_unfixed_scales`)."""
+    (:func:`_unfixed_scales`, with the final adjustment's ``covariances``); θ(r)'s standard deviation ``theta_std`` (of :func:`_theta_deviation`; None: not
+    judged) that does not exclude missing the many-view goal (:func:`core.pipeline.verdict.theta_undetermined`)."""
     cam = result.camera
     refined = _centre_refined(result)
     refined_std = np.asarray(refined["centre_std_px"], float) if refined is not None else np.zeros(2)
@@ -354,7 +417,13 @@ def _trust(result: SequenceResult, lens, given: bool, poses: Verdict | None = No
     fits = family_against_start(*_family_fits(result))
     if fits.status != GOOD:
         reasons.append(fits.reasons[0])
-    reasons += _unfixed_scales(result, min_scale_tracks)
+    reasons += _unfixed_scales(result, min_scale_tracks, covariances)
+    if theta_std is not None and not isinstance(theta_std, str):     # a str: not computed (said in its step)
+        determined = theta_undetermined(theta_std.r_px, theta_std.std_deg, cam.r_max,
+                                        f" (the larger of the final adjustment's covariance and the "
+                                        f"{theta_std.n_images} images' sandwich)")
+        if determined.status != GOOD:
+            reasons.append(determined.reasons[0])
     verdict = not_trustworthy(reasons)
     return verdict, ([verdict.reasons[0]] if reasons else [])
 
@@ -715,7 +784,11 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
         if found is not None:
             result, poses_verdict, note = found
             result = replace(result, warnings=result.warnings + (note,))
-    trust, doubts = _trust(result, lens, given, poses_verdict, options.min_scale_tracks)
+    t_theta = time.perf_counter()
+    covariances = _final_covariances(result)
+    theta_std = _theta_deviation(result, covariances)
+    theta_step = (_theta_deviation_step(result, theta_std, time.perf_counter() - t_theta),)
+    trust, doubts = _trust(result, lens, given, poses_verdict, options.min_scale_tracks, theta_std, covariances)
     # recorded beside the view field's and the view graph's records, before the reconstruction's own steps (whose
     # last one stays the last adjustment)
     poses_step = (({"name": POSES_STEP, "model": result.camera.model.name, "inliers": 0,
@@ -732,7 +805,8 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
         view_field_step += (view_graph_step(selection, result.camera.model.name, chained),)
     cache_notes = () if cache is None else tuple(cache.warnings)
     result = replace(result, warnings=cache_notes + tuple(notes) + result.warnings + tuple(doubts),
-                     steps=view_field_step + poses_step + result.steps, verdict=combine(result.verdict, trust))
+                     steps=view_field_step + poses_step + theta_step + result.steps,
+                     verdict=combine(result.verdict, trust))
     colours = _colours(images, result.tracks, result.point_track_ids)
     if own_tracks:
         track_ids = _project_ids(project.points, result.tracks)[result.point_track_ids]

@@ -62,3 +62,53 @@ def test_a_closed_chain_s_last_view_is_image_0():
     result.observation_inlier = np.ones(len(result.tracks.obs), bool)
     result.point_track_ids = np.concatenate([result.point_track_ids, 100 + np.arange(MIN_PAIR_MATCHES)])
     assert _unfixed_scales(result, 5) == []
+
+
+def _adjusted_pairs(pairs, n_views: int = 4, seed: int = 0):
+    """A turntable of ``n_views`` (the last lifted off its plane) whose points are each seen by one pair of ``pairs`` only (two-view tracks, σ 0.5
+    px), bundle-adjusted; the chain's step says it assumed the scale of images (0, 1, 2)."""
+    import math
+
+    from core.cameras.base import Camera
+    from core.cameras.registry import make_model
+    from core.geometry.transforms import Rigid3
+    from core.optim.bundle import BundleOptions, BundleProblem, bundle_adjust
+    from core.synthetic import box_room, turntable
+    from core.synthetic.matches import observe
+    from core.viewfield.precalibration import ViewField
+
+    rng = np.random.default_rng(seed)
+    cam = Camera(make_model("fisheye_linear"), [math.radians(95.0) / 450.0],
+                 ViewField((500.0, 470.0), (450.0, 450.0), 0.0))
+    poses = turntable(n_views, 0.3, 40.0)
+    lift = np.array([0.0, 0.6, 0.0])                     # the last camera off the others' plane
+    poses[-1] = Rigid3(poses[-1].R, poses[-1].t - poses[-1].R @ lift)
+    points = box_room(seed=seed, n_surface=1500, n_clutter=0).points
+    o = observe(cam, poses, points, 0.5, rng)
+    rows, kept = [], []
+    for p in range(len(points)):
+        i, j = pairs[p % len(pairs)]
+        if o.visible[i, p] and o.visible[j, p]:
+            rows += [[len(kept), k, *o.pixels[k, p]] for k in (i, j)]
+            kept.append(p)
+    obs = np.array(rows, float)
+    ba = bundle_adjust(BundleProblem(cam, poses, points[kept], obs[:, [1, 0, 2, 3]]),
+                       BundleOptions(loss="linear", freeze_intrinsics=("centre",), pose_std=False))
+    steps = ({"name": "poses with the averaged camera, chaining (three-view scales)",
+              "scales": [{"views": [0, 1, 2], "ratio": 1.0, "tracks": 0, "spread": None}]},)
+    return SimpleNamespace(steps=steps, tracks=Tracks(obs), observation_inlier=np.ones(len(obs), bool),
+                           point_track_ids=np.arange(len(kept)), n_images=n_views, camera=ba.camera,
+                           cameras=(ba.camera,) * n_views, poses=ba.poses, points3d=ba.points3d, lens_frozen=())
+
+
+def test_a_loop_of_two_view_tracks_fixes_the_scale_in_the_adjustment():
+    """No point in all of (0, 1, 2) nor in 0 and 2, but the loop 0-1-2-3-0 closes: the four baselines' directions
+    (not in one plane) determine their lengths up to the one scale, so the final adjustment fixes the ratio and nothing is said; a
+    chain 0-1-2-3 that does not close leaves it free, and it is named."""
+    from core.pipeline.multi_view.sequence_project import _final_covariances
+
+    loop = _adjusted_pairs([(0, 1), (1, 2), (2, 3), (0, 3)])
+    assert "rests on an assumption" in _unfixed_scales(loop, 5)[0]              # the counts alone
+    assert _unfixed_scales(loop, 5, _final_covariances(loop)) == []
+    chain = _adjusted_pairs([(0, 1), (1, 2), (2, 3)])
+    assert "images (0, 1, 2) rests on an assumption" in _unfixed_scales(chain, 5, _final_covariances(chain))[0]
