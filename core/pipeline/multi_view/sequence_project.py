@@ -336,7 +336,8 @@ def _unfixed_scales(result: SequenceResult, min_tracks: int, covariances=None) -
         a, b, c = (int(v) % result.n_images for v in s["views"])
         common = len(seen.get(a, set()) & seen.get(b, set()) & seen.get(c, set()))
         outer = len(seen.get(a, set()) & seen.get(c, set()))
-        if common < min_tracks and outer < MIN_PAIR_MATCHES and _scale_fixed_by_adjustment(covariances, (a, b, c)) is None:
+        if (common < min_tracks and outer < MIN_PAIR_MATCHES
+                and _scale_fixed_by_adjustment(covariances, (a, b, c)) is None):
             reasons.append(f"the scale of images ({a}, {b}, {c}) rests on an assumption: the chaining took their "
                            f"baselines as equal, and after the adjustment {common} points are seen in all three "
                            f"(need {min_tracks}) and {outer} in images {a} and {c} (need {MIN_PAIR_MATCHES})")
@@ -392,8 +393,9 @@ def _trust(result: SequenceResult, lens, given: bool, poses: Verdict | None = No
     incremental structure is the start that the other views refine, not a scatter of calibrations (its two-view
     calibration of a shuffled turntable's nearly rotating pair lay 8 deg from the lens at the rim, the final one
     within 0.26 deg of the lens over r <= 0.95 r_max); a chain's scale that rests on an assumption
-    (:func:`_unfixed_scales`, with the final adjustment's ``covariances``); θ(r)'s standard deviation ``theta_std`` (of :func:`_theta_deviation`; None: not
-    judged) that does not exclude missing the many-view goal (:func:`core.pipeline.verdict.theta_undetermined`)."""
+    (:func:`_unfixed_scales`, with the final adjustment's ``covariances``); θ(r)'s standard deviation ``theta_std``
+    (of :func:`_theta_deviation`; None: not judged) that does not exclude missing the many-view goal
+    (:func:`core.pipeline.verdict.theta_undetermined`)."""
     cam = result.camera
     refined = _centre_refined(result)
     refined_std = np.asarray(refined["centre_std_px"], float) if refined is not None else np.zeros(2)

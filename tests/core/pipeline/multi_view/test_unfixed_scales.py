@@ -103,12 +103,12 @@ def _adjusted_pairs(pairs, n_views: int = 4, seed: int = 0):
 
 def test_a_loop_of_two_view_tracks_fixes_the_scale_in_the_adjustment():
     """No point in all of (0, 1, 2) nor in 0 and 2, but the loop 0-1-2-3-0 closes: the four baselines' directions
-    (not in one plane) determine their lengths up to the one scale, so the final adjustment fixes the ratio and nothing is said; a
-    chain 0-1-2-3 that does not close leaves it free, and it is named."""
+    (not in one plane) determine their lengths up to the one scale, so the final adjustment fixes the ratio and
+    nothing is said; a chain 0-1-2-3 that does not close leaves it free (a singular system), and it is named."""
     from core.pipeline.multi_view.sequence_project import _final_covariances
 
     loop = _adjusted_pairs([(0, 1), (1, 2), (2, 3), (0, 3)])
-    assert "rests on an assumption" in _unfixed_scales(loop, 5)[0]              # the counts alone
+    assert "rests on an assumption" in _unfixed_scales(loop, 5)[0]      # the counts alone
     assert _unfixed_scales(loop, 5, _final_covariances(loop)) == []
     chain = _adjusted_pairs([(0, 1), (1, 2), (2, 3)])
     assert "images (0, 1, 2) rests on an assumption" in _unfixed_scales(chain, 5, _final_covariances(chain))[0]
