@@ -1,12 +1,14 @@
-"""How well the views of a many-view reconstruction determine its lens: θ(r)'s standard deviation.
+"""How well the final adjustment of a many-view reconstruction determines its lens and its chain's scales.
 
 The final adjustment's covariance σ̂² (JᵀJ)⁻¹ takes the keypoints' errors as independent; they are not: the
 errors of one image's keypoints share its blur, its compression and its share of the wrong matches that fit,
-so with few images the lens moves with them more than the covariance says (the four fisheye2 images 6, 13, 14,
-15: θ(r) 1.2° / 3.9° off OCamCalib, README's verdict section). The image is then the cluster: the images'
-cluster-robust (sandwich) covariance :func:`core.optim.rig_ba.frames_covariance` (Liang & Zeger 1986, eq. 2,
-with the points eliminated by the Schur complement) of the lens parameters, propagated to θ(r) (eq. 1 of
-Mičušík & Pajdla 2006, θ = θ(r; q) of the precalibrated radius r). The larger of the two is reported.
+so with few images the lens moves with them more than the covariance says (the four fisheye2 images in name
+order 13, 14, 15, 6 at seed 0: θ(r) 3.4° off OCamCalib, 0.33° of covariance at 0.85 r_max, 0.77° of the images'
+sandwich; docs/autocal_synthetic.md, session 14). The image is then the cluster: the images' cluster-robust
+(sandwich) covariance :func:`core.optim.rig_ba.frames_covariance` (Liang & Zeger 1986, eq. 2, with the points
+eliminated by the Schur complement), of the lens parameters propagated to θ(r) (eq. 1 of Mičušík & Pajdla 2006,
+θ = θ(r; q) of the precalibrated radius r, :func:`theta_deviation`), of the poses to the ratio of two baselines
+(:func:`baseline_ratio_std`). The larger of the covariance's and the sandwich's is what counts.
 """
 
 from __future__ import annotations
