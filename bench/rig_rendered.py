@@ -1,7 +1,9 @@
 """Rig autocalibration on rendered rig IMAGES through the real matcher, against the truth (issue 21).
 
-The rendered side-by-side stereo (two 200 deg lenses 12 cm apart) and the back-to-back dual 200 deg rig of
-:mod:`core.synthetic.rig_render`, 10 frames at lens_width 960 px (stereo frames 1920 x 720, dual 1920 x 960 px;
+The rendered side-by-side stereo (two 200 deg lenses 12 cm apart), the back-to-back dual 200 deg rig and the proxy of
+issue 21's real module (``stereo-module``: two 200 deg lenses 12.5 cm apart side by side, their circles clipped top
+and bottom, the zoo's sensor and JPEG) of :mod:`core.synthetic.rig_render`, 10 frames at :data:`LENS_WIDTH` px per
+lens (stereo frames 1920 x 720, dual 1920 x 960, module 1280 x 480 px, half the real module's 1280 x 960 per lens;
 cached in ~/.cache/omnisfm by :func:`core.synthetic.rig_render.cached_rendered_rig`), go the command line's way
 (``omnisfm reconstruct FOLDER --rig ...``, :func:`core.pipeline.rig.rig_project.calibrate_project_rig`) step by
 step: view fields detected (:func:`core.viewfield.multi.detect_rig_view_fields`), features matched by the real
@@ -20,7 +22,7 @@ baseline direction <= 0.5 deg, theta <= 0.1 deg.
 With ``--sample`` also ``sample_projects/stereo_rig_room`` (JPEG frames of the stereo rig at 480 px per lens) by
 the command line's route, against its truth (theta over the view field only: its matches are not kept).
 
-Run: .venv/bin/python bench/rig_rendered.py [--rigs stereo,dual-fisheye] [--lens-width 960] [--rerender] [--sample]
+Run: .venv/bin/python bench/rig_rendered.py [--rigs stereo,dual-fisheye,stereo-module] [--lens-width W] [--rerender] [--sample]
 [--jobs 1] (times: CPU seconds of the calibration, this process; --jobs 1 the default)
 """
 
@@ -49,6 +51,8 @@ from core.viewfield.multi import detect_rig_view_fields, view_field_errors_px  #
 
 #: the command line's pixel noise for images (app/cli_io.py estimation_sigma)
 CLI_SIGMA_PX = 1.0
+#: the lens width (px) of each rig's case (``--lens-width`` sets all)
+LENS_WIDTH = {"stereo": 960, "dual-fisheye": 960, "stereo-module": 640}
 
 
 def off_axis_deg(camera, pixels: np.ndarray) -> np.ndarray:
@@ -232,8 +236,8 @@ def bench_rig(kind: str, lens_width: int, rerender: bool, up_to_scale: bool) -> 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--rigs", default="stereo,dual-fisheye")
-    ap.add_argument("--lens-width", type=int, default=960)
+    ap.add_argument("--rigs", default="stereo,dual-fisheye,stereo-module")
+    ap.add_argument("--lens-width", type=int, default=None, help="px per lens, all rigs (default: LENS_WIDTH's)")
     ap.add_argument("--up-to-scale", default="stereo", help="rigs also run without the baseline")
     ap.add_argument("--rerender", action="store_true")
     ap.add_argument("--sample", action="store_true", help="also sample_projects/stereo_rig_room (its truth known)")
@@ -247,7 +251,8 @@ def main() -> None:
           f"{GOALS['rotation_deg']} deg, baseline direction {GOALS['direction_deg']} deg, theta {GOALS['theta_deg']} deg")
     rows = {}
     for kind in [k for k in args.rigs.split(",") if k]:
-        rows[kind] = bench_rig(kind, args.lens_width, args.rerender, kind in args.up_to_scale.split(","))
+        rows[kind] = bench_rig(kind, args.lens_width or LENS_WIDTH[kind], args.rerender,
+                               kind in args.up_to_scale.split(","))
     if args.sample:
         rows["sample"] = bench_sample()
     print()

@@ -3,8 +3,9 @@ single-lens sets (each must stay one lens).
 
 Rigs (:mod:`core.synthetic.rig_render`, 10 frames each, rendered once per size; the large ones cached in
 ~/.cache/omnisfm): the side-by-side stereo module (circles inside their halves), the same with circles clipped by
-the halves' top and bottom, and the back-to-back dual-fisheye 2:1 camera, each at two resolutions (lens_width 320
-or 240 px, and 960 px). :func:`core.viewfield.multi.detect_rig_view_fields` runs with ``layout="auto"`` on all 10
+the halves' top and bottom, the back-to-back dual-fisheye 2:1 camera, and the proxy of issue 21's real module
+(stereo-module: 4:3 halves clipping each circle top and bottom, radius 1.17 x half the height, the zoo's sensor,
+JPEG), each at two resolutions (lens_width 320 or 240 px, and 960 px; the module 1280 px, the real one's size). :func:`core.viewfield.multi.detect_rig_view_fields` runs with ``layout="auto"`` on all 10
 frames; per lens the table gives the centre distance and the largest semi-axis difference (px) from the truth.
 The baseline of the same run is the single-lens detection on the whole frames (what a rig frame got before:
 :func:`core.viewfield.joint.lens_view_fields`), one ellipse for two lenses, compared with the nearer true lens (in
@@ -36,7 +37,7 @@ N_FRAMES = 10
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "omni"
 REAL_SETS = ("ocamcalib_fisheye2", "ocamcalib_fisheye190", "ocamcalib_kaidan_catadioptric", "omnidir_catadioptric")
 #: (kind, small lens width, large lens width)
-RIGS = (("stereo", 320, 960), ("stereo-clipped", 320, 960), ("dual-fisheye", 240, 960))
+RIGS = (("stereo", 320, 960), ("stereo-clipped", 320, 960), ("dual-fisheye", 240, 960), ("stereo-module", 320, 1280))
 
 
 def _in_frame(vf: ViewField, region) -> ViewField:

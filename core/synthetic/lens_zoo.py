@@ -229,17 +229,34 @@ def render_lens_views(case: LensCase, n_views: int = 8, seed: int = 0, noise_gre
     if face < 8:
         raise InputError(f"face_size must be an integer >= 8 px, got {face_size!r}")
     rng = np.random.default_rng(seed + 1)
-    gx, gy = np.meshgrid(np.arange(W, dtype=float), np.arange(H, dtype=float), indexing="xy")
-    r = vf.precalibrated_radius(np.stack([gx.ravel(), gy.ravel()], axis=1)).reshape(H, W) / vf.r_max
-    gain = 1.0 - (1.0 - case.vignetting) * np.minimum(r, 1.0) ** 2
+    gain = vignetting_gain(vf, (W, H), case.vignetting)
+    if case.dark_disc > 0:
+        gx, gy = np.meshgrid(np.arange(W, dtype=float), np.arange(H, dtype=float), indexing="xy")
+        r = vf.precalibrated_radius(np.stack([gx.ravel(), gy.ravel()], axis=1)).reshape(H, W) / vf.r_max
+        disc = r < case.dark_disc
     images = []
     for centre, R in zoo_poses(n_views, seed, room):
         faces = room_cubemap(room, textures, centre, face)
         img = resample_cubemap(faces, case.camera, (W, H), cube_from_cam=R).image.astype(np.float32)
         img = cv2.GaussianBlur(img, (0, 0), 0.7) * gain[..., None]
         if case.dark_disc > 0:
-            disc = r < case.dark_disc
             img[disc] = 18.0
-        img += GLARE_GREY + rng.normal(0, noise_grey, img.shape)
-        images.append(np.clip(np.rint(img), 0, 255).astype(np.uint8))
+        images.append(sensor_readout(img, rng, noise_grey))
     return images
+
+
+def vignetting_gain(view_field: ViewField, image_size: tuple[int, int], vignetting: float) -> np.ndarray:
+    """The sensor's vignetting (H, W) for an image of ``image_size`` (W, H) px: 1 at the view field's centre,
+    falling quadratically in the precalibrated radius (eq. 4) to ``vignetting`` at r_max and beyond."""
+    W, H = (int(v) for v in image_size)
+    gx, gy = np.meshgrid(np.arange(W, dtype=float), np.arange(H, dtype=float), indexing="xy")
+    r = view_field.precalibrated_radius(np.stack([gx.ravel(), gy.ravel()], axis=1)).reshape(H, W) / view_field.r_max
+    return 1.0 - (1.0 - float(vignetting)) * np.minimum(r, 1.0) ** 2
+
+
+def sensor_readout(image: np.ndarray, rng: np.random.Generator, noise_grey: float) -> np.ndarray:
+    """The sensor's last steps on an image (H, W, 3) float of the light it receives (blurred and vignetted):
+    veiling glare (GLARE_GREY everywhere), Gaussian noise of ``noise_grey`` grey levels from ``rng`` and 8-bit
+    quantisation (uint8)."""
+    img = np.asarray(image, float) + (GLARE_GREY + rng.normal(0, noise_grey, np.shape(image)))
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8)

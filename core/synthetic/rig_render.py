@@ -11,7 +11,11 @@ theta(r) is not linear) whose circles lie a little off their region's centre, ea
   turned by about 1.6 degrees, as the lenses of a real module are never exactly parallel;
 * dual-fisheye: a 2:1 frame file with two circles, one per square half; lens 1 looks backwards (turned 180 degrees
   about the vertical, plus 0.6 degrees of misalignment), 3 cm behind lens 0, so past 180 degrees the two view
-  fields overlap in a ring of about 10 degrees on each side.
+  fields overlap in a ring of about 10 degrees on each side;
+* stereo-module (:func:`module_rig`): the proxy of issue 21's real stereo module, two lenses side by side, each in
+  a 4:3 half whose top and bottom clip its circle (radius 1.17 x half the height, as issue 16's camera: only the
+  circle's left and right arcs are in view), 12.5 cm apart, seen through the sensor of
+  :mod:`core.synthetic.lens_zoo` (optical blur, vignetting, veiling glare, noise, 8 bits) and saved as JPEG.
 
 The rig moves through the room of :mod:`core.synthetic.lens_zoo` along a curve (:func:`rig_poses`: it walks and
 turns, pitches and rolls; never a pure rotation). Each lens's image is ray-cast by
@@ -31,6 +35,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from core.cameras.base import Camera
@@ -39,6 +44,7 @@ from core.errors import InputError
 from core.geometry.rotations import so3_exp
 from core.geometry.transforms import Rigid3
 from core.scene.rig import Rig, RigSensor, sensor_images
+from core.synthetic.lens_zoo import sensor_readout, vignetting_gain
 from core.synthetic.scenes import RoomGeometry
 from core.synthetic.sequences import rotation_about
 from core.synthetic.video import render_room_frames
@@ -52,11 +58,19 @@ LENS_K1 = -0.02
 STEREO_BASELINE_M = 0.12
 #: the distance between the dual-fisheye rig's lens centres (m)
 DUAL_BASELINE_M = 0.03
+#: issue 21's real module: the distance between its lens centres (m), its circle's radius over half the lens
+#: region's height (the circle clipped top and bottom, as issue 16's camera), the brightness at r_max relative to
+#: the centre (the zoo's clipped lens's), the noise (grey levels) and the JPEG quality of its frames
+MODULE_BASELINE_M = 0.125
+MODULE_RADIUS_OVER_HALF_HEIGHT = 1.17
+MODULE_VIGNETTING = 0.35
+MODULE_NOISE_GREY = 3.0
+MODULE_JPEG_QUALITY = 90
 #: the cache of the benches' renderings (outside the repository)
 CACHE = Path.home() / ".cache" / "omnisfm"
 #: the rendered rigs: :func:`stereo_rig` (its circles inside their halves, or clipped by their top and bottom) and
 #: :func:`dual_fisheye_rig`
-RIG_KINDS = ("stereo", "dual-fisheye", "stereo-clipped")
+RIG_KINDS = ("stereo", "dual-fisheye", "stereo-clipped", "stereo-module")
 
 
 def _lens(vf: ViewField) -> Camera:
@@ -92,6 +106,23 @@ def stereo_rig(lens_width: int = 320, clipped: bool = False) -> Rig:
     return Rig("side-by-side", (
         RigSensor("left", (0, 0, w, h), left, Rigid3.identity(), _lens(left)),
         RigSensor("right", (w, 0, w, h), right, _sensor_from_rig([STEREO_BASELINE_M, 0.0, 0.0], R), _lens(right))))
+
+
+def module_rig(lens_width: int = 320) -> Rig:
+    """The proxy of issue 21's real stereo module (module docstring) of frames 2 ``lens_width`` x 3/4 ``lens_width``
+    px (the real one: ``lens_width`` 1280): each lens's circle of radius MODULE_RADIUS_OVER_HALF_HEIGHT x half the
+    region's height, clipped by its top and bottom; the right lens MODULE_BASELINE_M to the right, turned by about
+    1.4 degrees."""
+    _check_width(lens_width)
+    w, h = lens_width, round(0.75 * lens_width)
+    s = lens_width / 640.0
+    r = MODULE_RADIUS_OVER_HALF_HEIGHT * h / 2
+    left = ViewField.circle((w - 1) / 2 - 3.1 * s, (h - 1) / 2 + 2.2 * s, r)
+    right = ViewField.circle((w - 1) / 2 + 2.4 * s, (h - 1) / 2 - 1.6 * s, 0.994 * r)
+    R = so3_exp(np.radians([-0.4, 1.2, 0.7]))
+    return Rig("side-by-side", (
+        RigSensor("left", (0, 0, w, h), left, Rigid3.identity(), _lens(left)),
+        RigSensor("right", (w, 0, w, h), right, _sensor_from_rig([MODULE_BASELINE_M, 0.0, 0.0], R), _lens(right))))
 
 
 def dual_fisheye_rig(lens_width: int = 240) -> Rig:
@@ -162,31 +193,49 @@ def _frame_size(rig: Rig) -> tuple[int, int]:
 
 
 def render_rig(rig: Rig, rigs_from_world, noise_grey: float = 2.0, seed: int = 0, kind: str = "",
-               room: RoomGeometry = RoomGeometry()) -> RenderedRig:
+               room: RoomGeometry = RoomGeometry(), vignetting: float | None = None,
+               jpeg_quality: int | None = None) -> RenderedRig:
     """The frames of a shared-file rig whose sensors all have a camera (the truth), one per rig pose.
 
     Each sensor's region is ray-cast through its camera from its centre (``sensor_from_rig @ rig_from_world``),
-    black outside its view field; then the frame gets Gaussian noise of ``noise_grey`` grey levels. Seeded."""
+    black outside its view field; then the frame gets Gaussian noise of ``noise_grey`` grey levels. With
+    ``vignetting`` (the brightness at r_max relative to the centre) the sensor is :mod:`core.synthetic.lens_zoo`'s
+    instead: each region darkened by :func:`core.synthetic.lens_zoo.vignetting_gain` about its own lens, then the
+    frame's glare, noise and 8 bits by :func:`core.synthetic.lens_zoo.sensor_readout`. With ``jpeg_quality`` each
+    frame is JPEG-compressed and decoded again (OpenCV's quality 0-100). Seeded."""
     if rig.layout not in ("side-by-side", "dual-fisheye"):
         raise InputError(f"render_rig renders rigs sharing one frame file, not layout {rig.layout!r}")
     missing = [s.name for s in rig.sensors if s.camera is None]
     if missing:
         raise InputError(f"render_rig needs every sensor's camera; {', '.join(missing)} has none")
+    if vignetting is not None and not 0 < vignetting <= 1:
+        raise InputError(f"vignetting must lie in (0, 1], got {vignetting!r}")
+    if jpeg_quality is not None and not (isinstance(jpeg_quality, int) and 1 <= jpeg_quality <= 100):
+        raise InputError(f"jpeg_quality must be an integer in [1, 100] or None, got {jpeg_quality!r}")
     poses = tuple(rigs_from_world)
     W, H = _frame_size(rig)
     per_sensor = [render_room_frames(s.camera, s.size, [(c.center, c.R.T) for c in
                                                         (s.sensor_from_rig @ p for p in poses)],
                                      noise_grey=0.0, seed=seed, room=room) for s in rig.sensors]
+    gains = None if vignetting is None else [vignetting_gain(s.view_field, s.size, vignetting)[..., None]
+                                             for s in rig.sensors]
     rng = np.random.default_rng(seed + 7)
     out = []
     for images in zip(*per_sensor):                        # one frame at a time: the sensors' images of it
-        frame = np.zeros((H, W, 3), np.float32)
-        for sensor, image in zip(rig.sensors, images):
+        frame = np.zeros((H, W, 3), np.float32 if gains is None else float)
+        for k, (sensor, image) in enumerate(zip(rig.sensors, images)):
             x0, y0, w, h = sensor.region
-            frame[y0:y0 + h, x0:x0 + w] = image
-        if noise_grey > 0:
-            frame += np.float32(noise_grey) * rng.standard_normal(frame.shape, dtype=np.float32)
-        out.append(np.clip(np.rint(frame), 0, 255).astype(np.uint8))
+            frame[y0:y0 + h, x0:x0 + w] = image if gains is None else image * gains[k]
+        if gains is not None:
+            frame = sensor_readout(frame, rng, noise_grey)
+        else:
+            if noise_grey > 0:
+                frame += np.float32(noise_grey) * rng.standard_normal(frame.shape, dtype=np.float32)
+            frame = np.clip(np.rint(frame), 0, 255).astype(np.uint8)
+        if jpeg_quality is not None:
+            ok, data = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality])
+            frame = cv2.imdecode(data, cv2.IMREAD_COLOR)
+        out.append(frame)
     return RenderedRig(kind, rig, tuple(out), poses)
 
 
@@ -195,15 +244,26 @@ def _rig_of_kind(kind: str, lens_width: int | None) -> Rig:
         raise InputError(f"kind must be one of {', '.join(RIG_KINDS)}, got {kind!r}")
     if kind == "dual-fisheye":
         return dual_fisheye_rig(lens_width or 240)
+    if kind == "stereo-module":
+        return module_rig(lens_width or 320)
     return stereo_rig(lens_width or 320, clipped=kind == "stereo-clipped")
 
 
 def rendered_rig(kind: str = "stereo", n_frames: int = 10, lens_width: int | None = None, seed: int = 0,
                  noise_grey: float = 2.0) -> RenderedRig:
     """``n_frames`` frames of the ``kind`` rig (:data:`RIG_KINDS`) moving along :func:`rig_poses`; small by default
-    (stereo 640 x 240, dual-fisheye 480 x 240, stereo-clipped 640 x 200 px: seconds to render, for tests)."""
+    (stereo 640 x 240, dual-fisheye 480 x 240, stereo-clipped 640 x 200, stereo-module 640 x 240 px: seconds to
+    render, for tests). The stereo-module's frames get :func:`_sensor_of_kind`'s sensor (``noise_grey`` unused)."""
     rig = _rig_of_kind(kind, lens_width)
-    return render_rig(rig, rig_poses(n_frames), noise_grey, seed, kind)
+    return render_rig(rig, rig_poses(n_frames), seed=seed, kind=kind, **{"noise_grey": noise_grey,
+                                                                        **_sensor_of_kind(kind)})
+
+
+def _sensor_of_kind(kind: str) -> dict:
+    """render_rig's sensor arguments of a rig kind: the stereo-module's zoo sensor and JPEG, the others' plain noise."""
+    if kind == "stereo-module":
+        return {"noise_grey": MODULE_NOISE_GREY, "vignetting": MODULE_VIGNETTING, "jpeg_quality": MODULE_JPEG_QUALITY}
+    return {}
 
 
 def cached_rendered_rig(kind: str = "stereo", n_frames: int = 10, lens_width: int = 960, seed: int = 0,
@@ -218,7 +278,7 @@ def cached_rendered_rig(kind: str = "stereo", n_frames: int = 10, lens_width: in
             frames = data["frames"]
         if frames.shape[0] == n_frames and frames.shape[1:3][::-1] == _frame_size(rig):
             return RenderedRig(kind, rig, tuple(frames), tuple(poses))
-    rendered = render_rig(rig, poses, seed=seed, kind=kind)
+    rendered = render_rig(rig, poses, seed=seed, kind=kind, **_sensor_of_kind(kind))
     CACHE.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.npz")
     np.savez_compressed(tmp, frames=np.stack(rendered.frames))

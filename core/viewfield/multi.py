@@ -12,6 +12,9 @@ With ``layout="auto"`` the frame is split only when both halves show a lens of t
 a single-lens frame costs two detections), then on the joint detection: a confident boundary (confidence >=
 ``LOW_CONFIDENCE`` of ``core/viewfield/detect.py``) whose centre lies inside its half, away from the middle line.
 One lens cut in two fails this: each half shows an arc of the same circle, whose centre lies on or near the cut.
+A doubtful boundary on the envelope decides nothing: the joint detection, which pools every frame's own edges,
+decides that half (the envelope of one frame of issue 21's module proxy, its clipped circle dark at the rim over
+the carpet, gave a wrong arc of confidence 0.22, the frame's own detection the lens within 0.1 px).
 A 2:1 frame (within :data:`TWO_TO_ONE_TOLERANCE`) of two lenses is called "dual-fisheye", any other
 "side-by-side" (a stereo module of square halves is named dual-fisheye by "auto": give its layout).
 """
@@ -77,15 +80,20 @@ def halves(width: int, height: int) -> tuple[tuple[int, int, int, int], tuple[in
     return (0, 0, half, int(height)), (half, 0, int(width) - half, int(height))
 
 
+#: :func:`_own_lens`'s sentence on a boundary too doubtful to decide with
+DOUBTFUL = "a doubtful boundary"
+
+
 def _own_lens(vf: ViewField | None, confidence: float, region: tuple[int, int, int, int], cut_at_right: bool,
               reason: str = "no view-field boundary") -> tuple[bool, str]:
     """Whether a half shows a lens of its own (module docstring) by its view field ``vf`` (None: none found, for
-    ``reason``) of detection ``confidence``, and why in words."""
+    ``reason``) of detection ``confidence``, and why in words (starting with :data:`DOUBTFUL` when the boundary's
+    confidence is too low to tell)."""
     if vf is None:
         return False, reason
     w, h = region[2], region[3]
     if confidence < LOW_CONFIDENCE:
-        return False, f"a doubtful boundary (confidence {confidence:.2f} < {LOW_CONFIDENCE})"
+        return False, f"{DOUBTFUL} (confidence {confidence:.2f} < {LOW_CONFIDENCE})"
     cx, cy = vf.center
     cut_distance = (w - cx) if cut_at_right else cx
     if not (0 <= cx <= w - 1 and 0 <= cy <= h - 1):
@@ -150,7 +158,7 @@ def detect_rig_view_fields(frames, layout: str = "auto", options: DetectOptions 
     if layout == "auto":
         quick = [_envelope_lens(images[k], regions[k], k == 0, options, SubReporter(reporter, 0.1 * k, 0.1 * k + 0.1))
                  for k in range(2)]
-        if not all(ok for ok, _ in quick):
+        if any(not ok and not text.startswith(DOUBTFUL) for ok, text in quick):     # a doubtful half: the joint's
             why = "; ".join(f"the {side} half shows {text}" for side, (ok, text) in zip(("left", "right"), quick))
             return RigViewFields(1, None, (), f"one lens in the {W} x {H} px frames: {why}")
     lenses, verdicts = [], []

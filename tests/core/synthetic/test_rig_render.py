@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from core.geometry.rotations import rotation_angle
+from core.synthetic.lens_zoo import GLARE_GREY
 from core.synthetic.rig_render import RIG_KINDS, rendered_rig, rig_matches, rig_poses
 
 
@@ -25,7 +26,8 @@ def _epipolar_deg(cam_i, cam_j, j_from_i, xy: np.ndarray) -> np.ndarray:
 def test_each_lens_is_seen_inside_its_own_view_field(kind):
     rendered = rendered_rig(kind, 2)
     W, H = rendered.frame_size
-    assert (W, H) == {"stereo": (640, 240), "dual-fisheye": (480, 240), "stereo-clipped": (640, 200)}[kind]
+    assert (W, H) == {"stereo": (640, 240), "dual-fisheye": (480, 240), "stereo-clipped": (640, 200),
+                      "stereo-module": (640, 240)}[kind]
     gx, gy = np.meshgrid(np.arange(W), np.arange(H))
     grey = rendered.frames[0].astype(float).mean(axis=2)
     inside_any = np.zeros((H, W), bool)
@@ -37,7 +39,19 @@ def test_each_lens_is_seen_inside_its_own_view_field(kind):
         inside_any |= vf.contains(local, margin=-2.0).reshape(H, W) & (gx >= x0) & (gx < x0 + w)
         assert sensor.camera.fov_deg() == pytest.approx(200.0, abs=0.01)
         assert grey[inside].mean() > 30                                        # the room (walls and carpet) in view
-    assert np.abs(grey[~inside_any]).mean() < 3                                # noise of 2 grey levels on black
+    glare = GLARE_GREY if kind == "stereo-module" else 0.0                     # the zoo's sensor: veiling glare
+    assert np.abs(grey[~inside_any]).mean() < 3 + glare                        # noise of 2-3 grey levels on black
+
+
+def test_the_module_proxy_shows_only_the_side_arcs_of_its_clipped_circles():
+    """Issue 21's module: 12.5 cm baseline, each circle (radius 1.17 x half its region's height) clipped by the top and
+    bottom of its region and inside it left and right."""
+    rig = rendered_rig("stereo-module", 1).rig
+    assert np.linalg.norm(rig.sensors[1].sensor_from_rig.center) == pytest.approx(0.125, abs=1e-12)
+    for sensor in rig.sensors:
+        (cx, cy), r, (_, _, w, h) = sensor.view_field.center, sensor.view_field.r_max, sensor.region
+        assert r == pytest.approx(1.17 * h / 2, rel=0.01)
+        assert cy - r < 0 and cy + r > h - 1 and cx - r > 0 and cx + r < w - 1
 
 
 def test_the_stereo_lenses_are_12_cm_apart_and_the_dual_lenses_back_to_back():

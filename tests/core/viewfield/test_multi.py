@@ -43,6 +43,13 @@ def test_stereo_lenses_clipped_by_their_halves_are_found():
     _assert_found(detect_rig_view_fields(rendered.frames), rendered.rig)
 
 
+def test_the_real_modules_clipped_lenses_are_found_in_one_frame():
+    """Issue 21's module at a quarter of its size: each 4:3 half clips its lens's circle (radius 1.17 x half the
+    height) top and bottom, so only the left and right arcs are in view; vignetting, glare, noise and JPEG."""
+    rendered = rendered_rig("stereo-module", 1)
+    _assert_found(detect_rig_view_fields(rendered.frames), rendered.rig)
+
+
 def test_unusable_frames_are_named():
     rendered = rendered_rig("stereo", 2)
     with pytest.raises(InputError, match="frame 1 has shape"):
