@@ -1,7 +1,8 @@
 """The floor of rig autocalibration on rendered rig images: what the real matcher's keypoints allow (issue 21).
 
 For the rendered side-by-side stereo (:func:`core.synthetic.rig_render.stereo_rig`) at each ``--lens-width`` (PNG
-frames, no compression) and, with ``--sample``, for ``sample_projects/stereo_rig_room`` (the same rig at 480 px per
+frames, no compression), issue 21's module proxy (:func:`core.synthetic.rig_render.module_rig`, JPEG) at each
+``--module-width`` and, with ``--sample``, for ``sample_projects/stereo_rig_room`` (the same rig at 480 px per
 lens, JPEG frames), the real matcher's matches (:func:`core.pipeline.rig.rig_project.match_rig` on the view fields
 detected, :func:`core.viewfield.multi.detect_rig_view_fields`) are linked into tracks checked against the TRUTH
 (true cameras, rig and frame poses: :func:`core.pipeline.rig.calibrate._rig_tracks`), and the rig adjustment of the
@@ -18,11 +19,11 @@ radial residual of the keypoints against the true lenses and poses (the points a
 r_max (+ outward, px). Errors: rig rotation and baseline direction (deg), theta max (deg) over the true view field.
 
 With ``--jackknife`` also the delete-one-frame jackknife of theta(r_max) and of the baseline direction, for the real
-keypoints and for seed 0's noise alone, next to the covariance's and the frames' sandwich deviations
-(:func:`core.pipeline.rig.calibrate.adjustment_std`): whether the reported deviations state the error the keypoints
-hold.
+keypoints and for seed 0's noise alone, next to the covariance's, the frames' sandwich and its leverage-corrected
+(CR3) deviations (:func:`core.pipeline.rig.calibrate.adjustment_std`): whether the reported deviations state the
+error the keypoints hold.
 
-Run: .venv/bin/python bench/rig_floor.py [--lens-width 320,960] [--sample] [--seeds 2] [--jackknife]
+Run: .venv/bin/python bench/rig_floor.py [--lens-width 320,960] [--module-width 640] [--sample] [--seeds 2] [--jackknife]
 """
 
 from __future__ import annotations
@@ -49,7 +50,7 @@ from core.pipeline.rig.rig_project import match_rig  # noqa: E402
 from core.pipeline.two_view.autocalibrate import TwoViewOptions  # noqa: E402
 from core.pipeline.two_view.lens_choice import FISHEYE_LADDER  # noqa: E402
 from core.scene.rig import sensor_images  # noqa: E402
-from core.synthetic.rig_render import rendered_rig, rig_poses, stereo_rig  # noqa: E402
+from core.synthetic.rig_render import cached_rendered_rig, module_rig, rendered_rig, rig_poses, stereo_rig  # noqa: E402
 from core.viewfield.multi import detect_rig_view_fields, view_field_errors_px  # noqa: E402
 
 #: the truth's lens family on the fish-eye ladder (the fixed parameter indices of Kannala-Brandt (f, k1))
@@ -59,12 +60,13 @@ SEQUENCE = SequenceOptions(camera="auto", seed=0, structure="incremental", two_v
 RINGS = np.linspace(0.0, 1.0001, 6)
 
 
-def adjust(problem: RigBundleProblem, lenses_fixed: bool = False):
-    """The pipeline's rig adjustment of ``problem`` on the truth's lens family (lenses fixed: only poses, rig, points)."""
+def adjust(problem: RigBundleProblem, lenses_fixed: bool = False, leverage: bool = False):
+    """The pipeline's rig adjustment of ``problem`` on the truth's lens family (lenses fixed: only poses, rig, points;
+    ``leverage``: the frames' covariance leverage-corrected)."""
     return rig_bundle_adjust(problem, BundleOptions(
         loss="cauchy", loss_scale_px=SEQUENCE.loss_scale_sigmas * SEQUENCE.two_view.sigma_px,
         freeze_intrinsics=("all",) if lenses_fixed else ("centre",), freeze_params=TRUE_RUNG,
-        max_iterations=SEQUENCE.max_iterations, pose_std=False, point_iterations=0))
+        max_iterations=SEQUENCE.max_iterations, pose_std=False, point_iterations=0), frames_leverage=leverage)
 
 
 def describe(label: str, ba, truth) -> None:
@@ -82,13 +84,16 @@ def describe(label: str, ba, truth) -> None:
 
 def frame_jackknife(ba, problem: RigBundleProblem, truth) -> str:
     """The delete-one-frame jackknife (Efron & Tibshirani 1993, §11) of lens 0's theta(r_max) and of the baseline
-    direction, next to the adjustment's covariance: each frame f >= 1 (frame 0 is the gauge) left out in turn, the
-    adjustment ``ba`` of ``problem`` refitted from its own result, SE² = (G - 1) / G Σ_g (v_g - mean v)²."""
+    direction, next to the adjustment's covariance, the frames' sandwich and its leverage-corrected form
+    (:func:`core.optim.rig_ba.frames_covariance` with ``row_point``, CR3): each frame f left out in turn (the frames
+    renumbered, the first one left the gauge), the adjustment ``ba`` of ``problem`` refitted from its own result,
+    SE² = (G - 1) / G Σ_g (v_g - v)² about the full estimate v, as CR3 is."""
     t0 = time.process_time()
     obs = problem.observations
     r_max = np.array([ba.cameras[0].r_max])
+    theta_full = math.degrees(float(ba.cameras[0].theta_of_r(r_max)[0]))
     thetas, directions = [], []
-    for g in range(1, problem.n_frames):
+    for g in range(problem.n_frames):
         keep = obs[:, 0] != g
         seen = np.bincount(obs[keep, 2].astype(np.int64), minlength=len(ba.points3d))
         keep &= seen[obs[:, 2].astype(np.int64)] >= 2
@@ -97,22 +102,31 @@ def frame_jackknife(ba, problem: RigBundleProblem, truth) -> str:
         renumber[points] = np.arange(len(points))
         o = obs[keep].copy()
         o[:, 2] = renumber[o[:, 2].astype(np.int64)]
-        left_out = adjust(RigBundleProblem(ba.cameras, ba.sensor_from_rig, ba.rig_from_world, ba.points3d[points], o,
-                                           None, True))
+        o[:, 0] -= o[:, 0] > g
+        frames = [p for f, p in enumerate(ba.rig_from_world) if f != g]
+        left_out = adjust(RigBundleProblem(ba.cameras, ba.sensor_from_rig, frames, ba.points3d[points], o, None, True))
         thetas.append(math.degrees(float(left_out.cameras[0].theta_of_r(r_max)[0])))
         directions.append(rig_errors(left_out.sensor_from_rig[1], ba.sensor_from_rig[1])[1])
     G = len(thetas)
-    se_theta = math.sqrt((G - 1) / G * np.sum((np.array(thetas) - np.mean(thetas)) ** 2))
-    se_direction = math.sqrt((G - 1) / G * np.sum(np.square(directions)))     # about the full estimate
+    se_theta = math.sqrt((G - 1) / G * np.sum((np.array(thetas) - theta_full) ** 2))
+    se_direction = math.sqrt((G - 1) / G * np.sum(np.square(directions)))
+    jackknife_s = time.process_time() - t0
+    t0 = time.process_time()
+    corrected = adjust(RigBundleProblem(ba.cameras, ba.sensor_from_rig, ba.rig_from_world, ba.points3d, obs, None,
+                                        True), leverage=True)
+    lev_s = time.process_time() - t0
     _, covariance, frames = adjustment_std(ba, 0)
     _, covariance1, frames1 = adjustment_std(ba, 1)
+    cr3, cr3_1 = adjustment_std(corrected, 0)[2], adjustment_std(corrected, 1)[2]
     direction_off = rig_errors(ba.sensor_from_rig[1], truth.sensors[1].sensor_from_rig)[1]
     off = math.degrees(float(ba.cameras[0].theta_of_r(r_max)[0] - truth.sensors[0].camera.theta_of_r(r_max)[0]))
     return (f"theta(r_max) {off:+.3f} deg off: rim std of the covariance {covariance['theta_rim_deg']:.3f}, frames' "
-            f"sandwich {frames['theta_rim_deg']:.3f}, delete-one-frame jackknife {se_theta:.3f} deg; direction "
-            f"{direction_off:.3f} deg off: std of the covariance {covariance1['baseline_direction_deg']:.3f}, frames' "
-            f"sandwich {frames1['baseline_direction_deg']:.3f}, jackknife {se_direction:.3f} deg (jackknife CPU "
-            f"{time.process_time() - t0:.0f} s)")
+            f"sandwich {frames['theta_rim_deg']:.3f}, leverage-corrected (CR3) {cr3['theta_rim_deg']:.3f}, "
+            f"delete-one-frame jackknife {se_theta:.3f} deg; direction {direction_off:.3f} deg off: std of the "
+            f"covariance {covariance1['baseline_direction_deg']:.3f}, frames' sandwich "
+            f"{frames1['baseline_direction_deg']:.3f}, CR3 {cr3_1['baseline_direction_deg']:.3f}, jackknife "
+            f"{se_direction:.3f} deg; rotation: sandwich {frames1['rotation_deg']:.4f}, CR3 {cr3_1['rotation_deg']:.4f} "
+            f"deg (jackknife CPU {jackknife_s:.0f} s, the adjustment with CR3 from the optimum {lev_s:.0f} s)")
 
 
 def radial_residuals(problem: RigBundleProblem, truth, frames) -> str:
@@ -188,7 +202,9 @@ def main() -> None:
     ap.add_argument("--lens-width", default="320", help="stereo lens widths (px), comma separated; '' for none")
     ap.add_argument("--sample", action="store_true", help="also sample_projects/stereo_rig_room (JPEG, 480 px)")
     ap.add_argument("--seeds", type=int, default=2)
-    ap.add_argument("--jackknife", action="store_true", help="also the delete-one-frame jackknife (9 refits each)")
+    ap.add_argument("--module-width", default="", help="issue 21's module proxy (stereo-module, JPEG) at these lens "
+                    "widths (px), comma separated")
+    ap.add_argument("--jackknife", action="store_true", help="also the delete-one-frame jackknife (10 refits each)")
     args = ap.parse_args()
     import core.parallel as parallel
 
@@ -197,6 +213,9 @@ def main() -> None:
     for width in [int(w) for w in args.lens_width.split(",") if w]:
         floor(f"stereo {2 * width} x {round(0.75 * width)} (PNG)", rendered_rig("stereo", 10, width).frames,
               stereo_rig(width), args.seeds, args.jackknife)
+    for width in [int(w) for w in args.module_width.split(",") if w]:
+        floor(f"stereo-module {2 * width} x {round(0.75 * width)} (JPEG)",
+              cached_rendered_rig("stereo-module", 10, width).frames, module_rig(width), args.seeds, args.jackknife)
     if args.sample:
         from core.io.images import read_image
         from core.io.project import load_project

@@ -410,7 +410,7 @@ def _points_block_solve(points: ParameterBlock, free: np.ndarray, V: sp.coo_matr
 
 
 def frames_covariance(blocks, jac, r: np.ndarray, rows_in: np.ndarray, row_frame: np.ndarray,
-                      kept_inverse: np.ndarray) -> np.ndarray:
+                      kept_inverse: np.ndarray, row_point: np.ndarray | None = None) -> np.ndarray:
     """The frames' cluster-robust (sandwich) covariance of the free parameters of every block but the points (the
     last), the points eliminated as in :func:`_kept_covariance`:
 
@@ -422,8 +422,18 @@ def frames_covariance(blocks, jac, r: np.ndarray, rows_in: np.ndarray, row_frame
     is left out (the infinitesimal jackknife: Efron & Tibshirani 1993, §21.3; the cluster-robust covariance of
     Liang & Zeger 1986, eq. 2, with the few-clusters factor F / (F - 1): Cameron & Miller 2015, §II.C). Rows of
     no frame (``row_frame`` -1: the centre prior) are in S but in no cluster. With independent residuals of one
-    σ it is about σ̂² S⁻¹, the covariance; errors shared within a frame make it larger. Returns inf (n_c, n_c)
-    with fewer than 2 such frames."""
+    σ it is about σ̂² S⁻¹, the covariance; errors shared within a frame make it larger.
+
+    With ``row_point`` (M,) (each row's point, -1 for none) the leverage-corrected sandwich instead (CR3:
+    MacKinnon & White 1985; Bell & McCaffrey 2002, eq. 8), the jackknife's one Gauss-Newton step from the optimum:
+
+        Σ_F = (F - 1) / F Σ_f δ_f δ_fᵀ,   δ_f = S₋f⁻¹ (g_c,f - W₋f V₋f⁻¹ g_e,f),
+
+    the score s_f corrected for frame f's leverage (with the points' elimination unchanged, S₋f = S - S_f and
+    δ_f = S⁻¹ (I - S_f S⁻¹)⁻¹ s_f), S₋f, W₋f, V₋f the system without frame f's rows (a point left with fewer than 2 observations dropped, as a
+    refit without the frame drops it), frame f's pose left out of δ_f (when f is the gauge frame, the next frame
+    with rows is held in its place; the rig's and lenses' parameters do not depend on which frame is held; the
+    frames' own entries of Σ_F are not meaningful). Returns inf (n_c, n_c) with fewer than 2 such frames."""
     free, offsets = free_layout(blocks)
     r = np.asarray(r, float).ravel()
     m, n_c = r.size, int(offsets[-2])
@@ -438,10 +448,47 @@ def frames_covariance(blocks, jac, r: np.ndarray, rows_in: np.ndarray, row_frame
     J_c, J_e = J[:, :n_c], J[:, n_c:]
     g_c = (J_c.T @ scores_by_row).toarray()                                    # (n_c, F)
     g_e = (J_e.T @ scores_by_row).toarray()                                    # (n_e, F)
-    vinv_g_e = _points_block_solve(blocks[-1], free[-1], (J_e.T @ J_e).tocoo(), g_e)
-    scores = g_c - (J_c.T @ J_e) @ vinv_g_e                                    # (n_c, F): s_f
-    half = kept_inverse @ scores
-    return F / (F - 1) * (half @ half.T)
+    if row_point is None:
+        vinv_g_e = _points_block_solve(blocks[-1], free[-1], (J_e.T @ J_e).tocoo(), g_e)
+        scores = g_c - (J_c.T @ J_e) @ vinv_g_e                                # (n_c, F): s_f
+        half = kept_inverse @ scores
+        return F / (F - 1) * (half @ half.T)
+    steps = np.column_stack([_frame_deleted_step(blocks, free, offsets, J, g_c[:, i], g_e[:, i], row_frame,
+                                                 np.asarray(row_point), in_frame, clusters, i) for i in range(F)])
+    return (F - 1) / F * (steps @ steps.T)
+
+
+def _frame_deleted_step(blocks, free, offsets, J, g_c_f, g_e_f, row_frame, row_point, in_frame, clusters,
+                        i: int) -> np.ndarray:
+    """δ_f (n_c,) of :func:`frames_covariance`'s leverage-corrected form for frame ``clusters[i]``: the reduced
+    system without that frame's rows solved for its gradient share, 0 at the left-out frame's pose."""
+    n_c = int(offsets[-2])
+    points = blocks[-1]
+    k = points.local_size
+    kept_rows = in_frame & (row_frame != clusters[i])
+    rows_per_point = np.bincount(row_point[kept_rows & (row_point >= 0)], minlength=points.n_items)
+    kept_rows |= ~in_frame & (row_frame < 0)                                   # the centre prior stays
+    kept_rows &= (row_point < 0) | (rows_per_point[np.maximum(row_point, 0)] >= 4)   # 2 observations of 2 rows
+    J_k = sp.diags(kept_rows.astype(float)) @ J
+    J_c, J_e = J_k[:, :n_c], J_k[:, n_c:]
+    W = (J_c.T @ J_e).tocsr()                                                  # (n_c, n_e)
+    dropped = np.repeat(rows_per_point < 4, k)[free[-1]]                       # their V blocks: the identity
+    V = (J_e.T @ J_e + sp.diags(dropped.astype(float))).tocoo()
+    g_e = np.where(dropped, 0.0, g_e_f)
+    solved = _points_block_solve(points, free[-1], V, np.column_stack([W.T.toarray(), g_e]))
+    S = (J_c.T @ J_c).toarray() - W @ solved[:, :n_c]
+    s = g_c_f - W @ solved[:, n_c]
+    frames = [b.name for b in blocks].index("frames")
+    pose_free = free[frames].reshape(-1, 6)
+    columns = (offsets[frames] + np.cumsum(free[frames]) - 1).reshape(-1, 6)       # the frames' free columns
+    left_out = int(clusters[i])
+    if not pose_free[left_out].any():               # the gauge frame: the next frame with rows held in its place
+        left_out = int(next(f for f in clusters if pose_free[f].any()))
+    pose = np.zeros(n_c, bool)
+    pose[columns[left_out][pose_free[left_out]]] = True
+    step = np.zeros(n_c)
+    step[~pose] = np.linalg.solve(S[np.ix_(~pose, ~pose)], s[~pose])
+    return step
 
 
 def _rig_covariances(blocks, kept_cov: np.ndarray, evaluator: "RigBundleEvaluator", baseline: np.ndarray
@@ -486,10 +533,12 @@ def _block_covariance(blocks, kept_cov: np.ndarray, *items: tuple[str, int]) -> 
 
 
 def rig_bundle_adjust(problem: RigBundleProblem, options: BundleOptions = BundleOptions(loss="cauchy"),
-                      reporter: Reporter = NULL_REPORTER) -> RigBundleResult:
+                      reporter: Reporter = NULL_REPORTER, frames_leverage: bool = False) -> RigBundleResult:
     """Refine the rig of ``problem`` (module docstring) with ``options`` as :func:`core.optim.bundle.bundle_adjust`
     reads them (loss, freeze_intrinsics / freeze_params per camera, refit_inliers, point_iterations, ...; pixel
-    residuals; freeze_poses / freeze_points are not used). Raises RigBundleError for a point seen fewer than twice or
+    residuals; freeze_poses / freeze_points are not used); ``frames_leverage``: the frames' covariance
+    leverage-corrected (:func:`frames_covariance` with ``row_point``; off by default). Raises RigBundleError for a
+    point seen fewer than twice or
     an observation whose point projects outside its lens's domain at the start, core.jobs.Cancelled when
     cancelled."""
     start = time.perf_counter()
@@ -553,7 +602,9 @@ def rig_bundle_adjust(problem: RigBundleProblem, options: BundleOptions = Bundle
             sensor_cov, lens_cov = _rig_covariances(blocks, kept, evaluator, values["baseline"][0, 9:])
             row_frame = np.concatenate([np.repeat(evaluator.frame, 2), np.full(2 * evaluator.n_prior, -1)])
             try:
-                frames_cov = frames_covariance(blocks, jac, r_final, rows_in, row_frame, kept / sigma ** 2)
+                row_point = (np.concatenate([np.repeat(evaluator.pt, 2), np.full(2 * evaluator.n_prior, -1)])
+                             if frames_leverage else None)
+                frames_cov = frames_covariance(blocks, jac, r_final, rows_in, row_frame, kept / sigma ** 2, row_point)
             except np.linalg.LinAlgError:
                 frames_cov = None
             if frames_cov is not None and np.all(np.isfinite(frames_cov)):

@@ -243,3 +243,38 @@ def test_the_frames_deviation_holds_an_error_a_frame_shares_and_equals_the_covar
         assert rot_err < 3 * frames["rotation_deg"], (name, rot_err, frames)
     assert 0.62 < ratio["independent"] < 1.39, ratio
     assert ratio["shared"] > 2.0, ratio
+
+
+def test_the_leverage_corrected_frames_deviation_is_the_refitted_delete_one_frame_jackknife(stereo):
+    """frames_covariance with row_point (CR3: each frame's score corrected for its leverage, one Gauss-Newton step of
+    the frame-deleted problem) against the jackknife that refits the adjustment without each frame in turn, on the
+    synthetic stereo rig's 10 frames with each frame's observations in each lens shifted by one 0.5 px offset. The
+    one step and the refit differ only by the second order of steps of ~0.05 deg: the rotation's deviations within
+    2 % and the baseline direction's within 7 % (the plain infinitesimal sandwich is 5 % and 11 % short here)."""
+    points, obs = observations_of(stereo, 120)
+    offsets = 0.5 * np.random.default_rng(7).standard_normal((stereo.n_frames, 2, 2))
+    obs[:, 3:5] += offsets[obs[:, 0].astype(int), obs[:, 1].astype(int)]
+    options = BundleOptions(loss="cauchy", loss_scale_px=1.0, freeze_intrinsics=("centre",))
+    full = rig_bundle_adjust(RigBundleProblem(stereo.cameras, stereo.sensor_from_rig, stereo.rig_from_world, points,
+                                              obs), options, frames_leverage=True)
+    est = full.sensor_from_rig[1]
+    rotations, directions = [], []
+    for g in range(stereo.n_frames):
+        keep = obs[:, 0] != g
+        seen = np.bincount(obs[keep, 2].astype(int), minlength=len(points))
+        keep &= seen[obs[:, 2].astype(int)] >= 2
+        used = np.unique(obs[keep, 2].astype(int))
+        rows = obs[keep].copy()
+        rows[:, 2] = np.searchsorted(used, rows[:, 2])
+        rows[:, 0] -= rows[:, 0] > g
+        left_out = rig_bundle_adjust(RigBundleProblem(
+            full.cameras, full.sensor_from_rig, [p for f, p in enumerate(full.rig_from_world) if f != g],
+            full.points3d[used], rows), options).sensor_from_rig[1]
+        rotations.append(math.degrees(float(angle_between_rotations(left_out.R, est.R))))
+        c, c0 = left_out.center, est.center
+        directions.append(math.degrees(math.acos(min(1.0, float(c @ c0) / np.linalg.norm(c) / np.linalg.norm(c0)))))
+    G = stereo.n_frames
+    jackknife = [math.sqrt((G - 1) / G * np.sum(np.square(v))) for v in (rotations, directions)]
+    cr3 = sensor_std(est, full.frames_sensor_covariance[1])
+    assert cr3["rotation_deg"] == pytest.approx(jackknife[0], rel=0.02), (cr3, jackknife)
+    assert cr3["baseline_direction_deg"] == pytest.approx(jackknife[1], rel=0.07), (cr3, jackknife)
