@@ -425,15 +425,15 @@ def frames_covariance(blocks, jac, r: np.ndarray, rows_in: np.ndarray, row_frame
     σ it is about σ̂² S⁻¹, the covariance; errors shared within a frame make it larger.
 
     With ``row_point`` (M,) (each row's point, -1 for none) the leverage-corrected sandwich instead (CR3:
-    MacKinnon & White 1985; Bell & McCaffrey 2002, eq. 8), the jackknife's one Gauss-Newton step from the optimum:
+    MacKinnon & White 1985; Bell & McCaffrey 2002), the jackknife's one Gauss-Newton step from the optimum:
 
         Σ_F = (F - 1) / F Σ_f δ_f δ_fᵀ,   δ_f = S₋f⁻¹ (g_c,f - W₋f V₋f⁻¹ g_e,f),
 
     the score s_f corrected for frame f's leverage (with the points' elimination unchanged, S₋f = S - S_f and
-    δ_f = S⁻¹ (I - S_f S⁻¹)⁻¹ s_f), S₋f, W₋f, V₋f the system without frame f's rows (a point left with fewer than 2 observations dropped, as a
-    refit without the frame drops it), frame f's pose left out of δ_f (when f is the gauge frame, the next frame
-    with rows is held in its place; the rig's and lenses' parameters do not depend on which frame is held; the
-    frames' own entries of Σ_F are not meaningful). Returns inf (n_c, n_c) with fewer than 2 such frames."""
+    δ_f = S⁻¹ (I - S_f S⁻¹)⁻¹ s_f), S₋f, W₋f, V₋f the system without frame f's rows (a point left with fewer than 2
+    observations dropped, as a refit without the frame drops it), frame f's pose left out of δ_f (when f is the
+    gauge frame, the next frame with rows is held in its place; the rig's and lenses' parameters do not depend on
+    which frame is held; the frames' own entries of Σ_F are not meaningful). Returns inf (n_c, n_c) with fewer than 2 such frames."""
     free, offsets = free_layout(blocks)
     r = np.asarray(r, float).ravel()
     m, n_c = r.size, int(offsets[-2])
