@@ -433,7 +433,8 @@ def frames_covariance(blocks, jac, r: np.ndarray, rows_in: np.ndarray, row_frame
     δ_f = S⁻¹ (I - S_f S⁻¹)⁻¹ s_f), S₋f, W₋f, V₋f the system without frame f's rows (a point left with fewer than 2
     observations dropped, as a refit without the frame drops it), frame f's pose left out of δ_f (when f is the
     gauge frame, the next frame with rows is held in its place; the rig's and lenses' parameters do not depend on
-    which frame is held; the frames' own entries of Σ_F are not meaningful). Returns inf (n_c, n_c) with fewer than 2 such frames."""
+    which frame is held; the frames' own entries of Σ_F are not meaningful). Returns inf (n_c, n_c) with fewer
+    than 2 such frames."""
     free, offsets = free_layout(blocks)
     r = np.asarray(r, float).ravel()
     m, n_c = r.size, int(offsets[-2])
