@@ -12,9 +12,10 @@ With ``layout="auto"`` the frame is split only when both halves show a lens of t
 a single-lens frame costs two detections), then on the joint detection: a confident boundary (confidence >=
 ``LOW_CONFIDENCE`` of ``core/viewfield/detect.py``) whose centre lies inside its half, away from the middle line.
 One lens cut in two fails this: each half shows an arc of the same circle, whose centre lies on or near the cut.
-A doubtful boundary on the envelope decides nothing: the joint detection, which pools every frame's own edges,
-decides that half (the envelope of one frame of issue 21's module proxy, its clipped circle dark at the rim over
-the carpet, gave a wrong arc of confidence 0.22, the frame's own detection the lens within 0.1 px).
+A doubtful boundary on one half's envelope, the other half's lens found, decides nothing: the joint detection,
+which pools every frame's own edges, decides that half (the envelope of one frame of issue 21's module proxy, its
+clipped circle dark at the rim over the carpet, gave a wrong arc of confidence 0.22, the frame's own detection
+the lens within 0.1 px); two doubtful halves are one lens (a single-lens frame costs no joint detection).
 A 2:1 frame (within :data:`TWO_TO_ONE_TOLERANCE`) of two lenses is called "dual-fisheye", any other
 "side-by-side" (a stereo module of square halves is named dual-fisheye by "auto": give its layout).
 """
@@ -158,7 +159,7 @@ def detect_rig_view_fields(frames, layout: str = "auto", options: DetectOptions 
     if layout == "auto":
         quick = [_envelope_lens(images[k], regions[k], k == 0, options, SubReporter(reporter, 0.1 * k, 0.1 * k + 0.1))
                  for k in range(2)]
-        if any(not ok and not text.startswith(DOUBTFUL) for ok, text in quick):     # a doubtful half: the joint's
+        if not any(ok for ok, _ in quick) or any(not ok and not text.startswith(DOUBTFUL) for ok, text in quick):
             why = "; ".join(f"the {side} half shows {text}" for side, (ok, text) in zip(("left", "right"), quick))
             return RigViewFields(1, None, (), f"one lens in the {W} x {H} px frames: {why}")
     lenses, verdicts = [], []
