@@ -3,7 +3,7 @@
 The rendered side-by-side stereo (two 200 deg lenses 12 cm apart), the back-to-back dual 200 deg rig and the proxy of
 issue 21's real module (``stereo-module``: two 200 deg lenses 12.5 cm apart side by side, their circles clipped top
 and bottom, the zoo's sensor and JPEG) of :mod:`core.synthetic.rig_render`, 10 frames at :data:`LENS_WIDTH` px per
-lens (stereo frames 1920 x 720, dual 1920 x 960, module 1280 x 480 px, half the real module's 1280 x 960 per lens;
+lens (stereo frames 1920 x 720, dual 1920 x 960, module 1280 x 480 px: 640 x 480 per lens, half the real one's size;
 cached in ~/.cache/omnisfm by :func:`core.synthetic.rig_render.cached_rendered_rig`), go the command line's way
 (``omnisfm reconstruct FOLDER --rig ...``, :func:`core.pipeline.rig.rig_project.calibrate_project_rig`) step by
 step: view fields detected (:func:`core.viewfield.multi.detect_rig_view_fields`), features matched by the real
