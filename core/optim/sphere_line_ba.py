@@ -240,7 +240,8 @@ class JointResult:
     and line_inliers (n,) the observations of the last (squared) pass; rms_points_px over the point inliers' x
     and y residuals, rms_lines_px over the line inliers' pixel distances; line_residuals_px (n,) the pixel
     distance of every edge pixel; iterations; termination; line_noise: the :class:`LineNoise` the edge pixels were
-    weighted by (None: unit weights)."""
+    weighted by (None: unit weights); converged: every pass stopped before its iteration cap (False: the robust
+    pass reached it, the refit was not run and the values are not the joint optimum)."""
 
     cameras: tuple[Camera, ...]
     R: np.ndarray
@@ -255,6 +256,7 @@ class JointResult:
     iterations: int
     termination: str
     line_noise: "LineNoise | None" = None
+    converged: bool = True
 
 
 class LinePixelEvaluator:
@@ -336,6 +338,9 @@ def adjust_points_and_lines(problem: BundleProblem, line_pixels: LinePixels, lin
     points-only result, the edge pixels with the lines and poses adjusted to them alone,
     :func:`_lines_with_their_poses`) for the robust pass, at the robust pass's result for the refit, using of
     each arc the pixels :meth:`LineNoise.subset` keeps; the result's ``line_noise`` is the last measurement.
+    A robust pass that reaches ``options.max_iterations`` is not refitted (the result says ``converged=False``:
+    from the points' optimum, lines that agree with the points converge in a few iterations, lines that pull
+    them away do not, and their refit would cost as much again for a result that is not kept).
     Raises InputError for unusable input, EstimationError when the result is not finite.
     """
     if line_weighting not in LINE_WEIGHTINGS:
@@ -394,8 +399,9 @@ def adjust_points_and_lines(problem: BundleProblem, line_pixels: LinePixels, lin
     refit = options.loss != "linear" and options.refit_inliers
     res = levenberg_marquardt(residual_fn, blocks, lm_options, SubReporter(reporter, 0.0, 0.7) if refit else reporter)
     values, iterations, termination = res.values, res.iterations, res.stop_reason
+    converged = res.stop_reason != "max_iterations"
     point_in, line_in = _joint_inliers(points_eval, full_eval, values, options)
-    if refit:
+    if refit and converged:
         if noise is not None:
             noise = measure_line_noise(points_eval, full_eval, values, options)
         points_eval.weights = point_in.astype(float)
@@ -409,6 +415,7 @@ def adjust_points_and_lines(problem: BundleProblem, line_pixels: LinePixels, lin
         points_eval.weights = None
         line_weights[:] = 1.0
         values, iterations, termination = res.values, iterations + res.iterations, res.stop_reason
+        converged = res.stop_reason != "max_iterations"
     cameras = tuple(points_eval.cameras_of(values))
     pixel_res = points_eval.errors(values, cameras)[0]
     line_res = full_eval(values, list(cameras))[0]
@@ -420,7 +427,7 @@ def adjust_points_and_lines(problem: BundleProblem, line_pixels: LinePixels, lin
     reporter.update(1.0, f"joint point and line adjustment: {termination}, RMS points {rms_points:.3g} px, "
                          f"lines {rms_lines:.3g} px")
     return JointResult(cameras, R.copy(), t.copy(), values["points"].copy(), lines, point_in, line_in, rms_points,
-                       rms_lines, line_res, iterations, termination, noise)
+                       rms_lines, line_res, iterations, termination, noise, converged)
 
 
 def _residuals_and_inliers(points_eval: BundleEvaluator, lines_eval: LinePixelEvaluator, values,

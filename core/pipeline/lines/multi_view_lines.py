@@ -43,7 +43,7 @@ adjusting them with the points):
    view-field centre where the point adjustment freed it, and the poses shared; the point adjustment's Cauchy loss,
    gauge and squared refit on the inliers; with ``joint_line_weighting="measured"`` each edge pixel weighted by
    the lines' noise measured against the points', :class:`core.optim.sphere_line_ba.LineNoise`), then the
-   segments of step 6 again. It is kept only when it does not
+   segments of step 6 again. It is kept only when it converges within :data:`JOINT_MAX_ITERATIONS` and does not
    worsen the points by their own criteria (their RMS on the points-only inliers, θ(r)); else the points-only
    result stays and the step's record says why.
 """
@@ -1202,6 +1202,12 @@ JOINT_THETA_SLACK_DEG = 0.1
 #: 1e-6 of it in the last 85; stopped here after 19, θ against OCamCalib is the same to 0.001 deg, the points' RMS
 #: to 1e-4 px, 10 s instead of 230 s; the rendered walk: 6 iterations instead of 12, its printed numbers the same)
 JOINT_COST_TOL = 1e-5
+#: ... and each pass (robust, refit) takes at most this many iterations (fewer when the point adjustment allowed
+#: fewer); a robust pass that needs more is not refitted and the joint result is refused as not converged. It starts
+#: at the points' optimum: lines that agree with the points converge in a few iterations (the rendered walk 6 in
+#: both passes, the two-view rooms 4-5), lines that pull the points away crawl (fisheye2's 15 views: 44 iterations,
+#: 13 CPU s, to a result the guard refuses: points 0.81 -> 2.46 px, θ(r) moved 1.0 deg)
+JOINT_MAX_ITERATIONS = 10
 
 
 @dataclass(frozen=True)
@@ -1327,13 +1333,14 @@ def adjust_with_points(project, result: LineReconstruction, adjustment: PointAdj
     centre where the point adjustment freed it, and the poses shared; the Cauchy loss, gauge and squared refit on
     the inliers of the point adjustment ``adjustment``), from the points-only result the project holds.
 
-    Guard: the joint result is kept only when, on the observations the points-only result counts as inliers,
+    Guard: the joint result is kept only when its passes converged within :data:`JOINT_MAX_ITERATIONS` each and,
+    on the observations the points-only result counts as inliers,
     the points' RMS grows by at most :data:`JOINT_POINT_RMS_SLACK`, θ(r) moves by at most
     :data:`JOINT_THETA_SLACK_DEG` and every line keeps a segment seen twice; else the points-only result stays
     and the lines keep their adjustment with the poses fixed. Returns (the project: with the joint poses, points,
     calibration (and view fields) and segments when kept, else unchanged; ``result`` with its ``joint`` record:
     kept, reason, points_rms_px_before / after, theta_change_deg, line_rms_px_before / after, points,
-    observations, iterations, termination, camera (the joint lens of the first posed image, kept or not), seconds;
+    observations, iterations, termination, converged, camera (the joint lens of the first posed image, kept or not), seconds;
     with the joint segments, lines and residuals when kept)."""
     from dataclasses import replace
 
@@ -1351,7 +1358,8 @@ def adjust_with_points(project, result: LineReconstruction, adjustment: PointAdj
     placed = np.flatnonzero(rec.pose_valid)
     ba_options = BundleOptions(loss="cauchy", loss_scale_px=adjustment.loss_scale_sigmas * adjustment.sigma_px,
                                freeze_intrinsics=() if adjustment.refine_centre else ("centre",),
-                               freeze_params=adjustment.lens_frozen, max_iterations=adjustment.max_iterations,
+                               freeze_params=adjustment.lens_frozen,
+                               max_iterations=min(adjustment.max_iterations, JOINT_MAX_ITERATIONS),
                                pose_std=False, point_iterations=SEQUENCE_POINT_ITERATIONS, cost_tol=JOINT_COST_TOL)
     try:
         problem, used_points = _point_problem(project, placed, adjustment)
@@ -1389,9 +1397,13 @@ def adjust_with_points(project, result: LineReconstruction, adjustment: PointAdj
     record = {"points_rms_px_before": rms_before, "points_rms_px_after": rms_after, "theta_change_deg": theta_change,
               "line_rms_px_before": float(result.overall_rms_px), "line_rms_px_after": line_after,
               "points": int(len(used_points)), "observations": int(inliers.sum()), "iterations": int(joint.iterations),
-              "termination": joint.termination, "camera": joint.cameras[0].to_dict(),
+              "termination": joint.termination, "converged": bool(joint.converged),
+              "camera": joint.cameras[0].to_dict(),
               **(joint.line_noise.record(line_pixels) if joint.line_noise is not None else {})}
     refusals = []
+    if not joint.converged:
+        refusals.append(f"the joint adjustment did not converge within {ba_options.max_iterations} iterations (the "
+                        f"lines pull the points away from their optimum)")
     if not rms_after <= (1.0 + JOINT_POINT_RMS_SLACK) * rms_before:
         refusals.append(f"the points' RMS would grow from {rms_before:.4f} to {rms_after:.4f} px (more than "
                         f"{100 * JOINT_POINT_RMS_SLACK:g} %)")

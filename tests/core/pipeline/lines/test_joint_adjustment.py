@@ -102,6 +102,21 @@ def test_lines_seen_through_another_lens_are_refused_and_the_points_stay(scene):
     assert any("the lines disagree with the points" in r for r in verdict.reasons)
 
 
+def test_a_joint_adjustment_that_does_not_converge_is_refused_without_its_refit(scene):
+    """Allowed one iteration per pass, the robust pass stops at its cap away from the joint optimum: the refit is
+    not run (one iteration in all), the record says it did not converge and the points-only result stays."""
+    project = _project(scene)
+    lines = _lines_of(scene, scene.camera)
+    updated, result = adjust_with_points(project, lines, replace(ADJUSTMENT, max_iterations=1))
+    joint = result.joint
+    assert joint["iterations"] == 1 and joint["converged"] is False
+    assert not joint["kept"] and "did not converge within 1 iterations" in joint["reason"]
+    assert updated is project and result.lines is lines.lines
+    # with the default cap the same lines converge and are kept (test above)
+    _, default = adjust_with_points(project, lines, ADJUSTMENT)
+    assert default.joint["converged"] is True and default.joint["kept"]
+
+
 def test_no_lines_no_joint_adjustment(scene):
     project = _project(scene)
     empty = replace(_lines_of(scene, scene.camera), segments=np.zeros((0, 6)), lines=np.zeros((0, 6)),
