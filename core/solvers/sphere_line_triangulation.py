@@ -157,21 +157,42 @@ def view_planes(R: np.ndarray, t: np.ndarray, obs: RayObservations) -> tuple[np.
     return planes, counts >= 3
 
 
-def _best_two_view(R, t, obs, B_obs, residual, M):
-    """The meet of two view planes per line over the view pair of lowest error: lines (M, 6), errors (M,)."""
+def _best_two_view(R, t, obs, residual, M):
+    """The meet of two view planes per line over the view pair of lowest error: lines (M, 6), errors (M,) (inf
+    and zeros for a line no two of whose views hold 3 rays each). Only the pairs of views that see a line are
+    tried, each on that line's rays alone, all (line, pair) candidates at once; of equal errors the first pair
+    in the order of ``np.triu_indices`` wins."""
     planes, ok = view_planes(R, t, obs)
-    V = R.shape[0]
+    first, second = np.triu_indices(R.shape[0], 1)
+    line_of, pair_of = np.nonzero(ok[:, first] & ok[:, second])          # by line, then in the pairs' order
+    cand = plucker_from_planes(planes[line_of, first[pair_of]], planes[line_of, second[pair_of]])
+    norm = np.linalg.norm(cand, axis=1)
+    valid = norm > 1e-12
+    line_of, cand = line_of[valid], cand[valid] / norm[valid, None]
     best, best_err = np.zeros((M, 6)), np.full(M, np.inf)
-    for i, j in zip(*np.triu_indices(V, 1)):          # view pairs (few), vectorised over lines
-        cand = plucker_from_planes(planes[:, i], planes[:, j])
-        norm = np.linalg.norm(cand, axis=1)
-        valid = ok[:, i] & ok[:, j] & (norm > 1e-12)
-        cand = cand / np.where(norm > 1e-12, norm, 1.0)[:, None]
-        cand[~valid] = np.array([1.0, 0, 0, 0, 1.0, 0])
-        with np.errstate(all="ignore"):
-            err = np.where(valid, _errors(obs, B_obs, cand, residual, M), np.inf)
-        take = np.isfinite(err) & (err < best_err)
-        best[take], best_err[take] = cand[take], err[take]
+    if len(line_of) == 0:
+        return best, best_err
+    by_line = np.argsort(obs.line, kind="stable")                         # each line's rays, contiguous
+    starts = np.searchsorted(obs.line[by_line], np.arange(M + 1))
+    counts = np.diff(starts)[line_of]
+    cand_of_ray = np.repeat(np.arange(len(line_of)), counts)
+    within = np.arange(len(cand_of_ray)) - np.repeat(np.cumsum(counts) - counts, counts)
+    ray = by_line[starts[line_of][cand_of_ray] + within]
+    # the moment a_c = B_i L of each (candidate, view) once; a ray's residual (q · a_c) / |J_pᵀ a_c| (pixels) or
+    # (q · a_c) / |a_c| (angular), as _errors computes it
+    V = R.shape[0]
+    key, at = np.unique(cand_of_ray * V + obs.view[ray], return_inverse=True)
+    moments = np.einsum("kij,kj->ki", moment_matrix(R, t)[key % V], cand[key // V])[at]
+    with np.errstate(all="ignore"):
+        scale = (np.linalg.norm(np.einsum("nij,ni->nj", obs.ray_jacobians[ray], moments), axis=1)
+                 if residual == "pixel" else np.linalg.norm(moments, axis=1))
+        r = np.einsum("ni,ni->n", obs.rays[ray], moments) / np.where(scale > 1e-300, scale, 1.0)
+        err = np.bincount(cand_of_ray, weights=r * r, minlength=len(line_of))
+    err = np.where(np.isfinite(err), err, np.inf)
+    pick = np.lexsort((np.arange(len(err)), err, line_of))                # per line: the lowest, the first of ties
+    head = pick[np.r_[True, line_of[pick][1:] != line_of[pick][:-1]]]
+    head = head[np.isfinite(err[head])]
+    best[line_of[head]], best_err[line_of[head]] = cand[head], err[head]
     return best, best_err
 
 
@@ -211,7 +232,7 @@ def triangulate_lines_from_rays(R: np.ndarray, t: np.ndarray, obs: RayObservatio
     if method == "qlin2":
         error = _errors(obs, B_obs, Ln, options.residual, M)
         if options.two_view_init:
-            L2, err2 = _best_two_view(R, t, obs, moment_matrix(R, t)[obs.view], options.residual, M)
+            L2, err2 = _best_two_view(R, t, obs, options.residual, M)
             L2n = L2 @ np.linalg.inv(D).T
             L2n /= np.linalg.norm(L2n, axis=1, keepdims=True)
             use = err2 < error
