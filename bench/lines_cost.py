@@ -62,12 +62,16 @@ def main() -> None:
     parser.add_argument("--contrast-gain", type=float, default=1.0,
                         help="the arcs' detection with Canny's thresholds relative to the local contrast, up to this "
                              "gain (CurvedSegmentOptions.contrast_gain_max; 1: global thresholds)")
+    parser.add_argument("--extend-tracks", action="store_true",
+                        help="tracks extended to the views where an arc of no track lies on the line's image "
+                             "(LineStageOptions.extend_tracks)")
     args = parser.parse_args()
     project, points_cpu, adjustment = reconstructed(args.set, args.cache, cpu=True)
     wall, cpu = time.perf_counter(), time.process_time()
     options = LineStageOptions(joint_line_weighting=args.joint_weighting,
                                detection=CurvedSegmentOptions(min_chain_px=20, contrast_gain_max=args.contrast_gain),
-                               join_pieces=args.join, **(dict(guided_gap_px=12.0) if args.guided else {}))
+                               join_pieces=args.join, extend_tracks=args.extend_tracks,
+                               **(dict(guided_gap_px=12.0) if args.guided else {}))
     _, doc = add_project_lines(project, options=options, adjustment=adjustment)
     cpu, wall = time.process_time() - cpu, time.perf_counter() - wall
     info, joint = doc["lines"], doc["lines"].get("joint", {})

@@ -835,9 +835,12 @@ def main() -> None:
     parser.add_argument("--contrast-gain", type=float, default=1.0,
                         help="with --stages: the arcs' detection with Canny's thresholds relative to the local "
                              "contrast, up to this gain (CurvedSegmentOptions.contrast_gain_max; 1: global)")
+    parser.add_argument("--extend-tracks", action="store_true",
+                        help="with --stages: tracks extended to the views where an arc of no track lies on the "
+                             "line's image (LineStageOptions.extend_tracks)")
     args = parser.parse_args()
     if args.stages:
-        options = LineStageOptions(join_pieces=args.join, detection=CurvedSegmentOptions(
+        options = LineStageOptions(join_pieces=args.join, extend_tracks=args.extend_tracks, detection=CurvedSegmentOptions(
             min_chain_px=20, contrast_gain_max=args.contrast_gain), **(dict(guided_gap_px=12.0) if args.guided else {}))
         for name in args.only.split(","):
             stages_report(name, args.cache, options)

@@ -160,8 +160,12 @@ class EdgeMap:
         ij = np.rint(px).astype(np.int64)
         g = self.gradient[ij[:, 1], ij[:, 0]].astype(float)
         samples = np.concatenate([px - g, px, px + g]).astype(np.float32)
-        m = cv2.remap(self.magnitude, samples[:, 0].reshape(1, -1), samples[:, 1].reshape(1, -1),
-                      cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).reshape(3, -1).astype(float)
+        cols = 4096                           # cv2.remap's maps are under 32767 columns: rows of 4096 samples
+        padded = np.full((-(-len(samples) // cols) * cols, 2), -1.0, np.float32)
+        padded[:len(samples)] = samples
+        m = cv2.remap(self.magnitude, padded[:, 0].reshape(-1, cols), padded[:, 1].reshape(-1, cols),
+                      cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).reshape(-1)[:len(samples)]
+        m = m.reshape(3, -1).astype(float)
         curvature = m[0] - 2.0 * m[1] + m[2]
         safe = np.where(curvature < 0, curvature, -1.0)
         offset = np.where(curvature < 0, np.clip(0.5 * (m[0] - m[2]) / safe, -0.5, 0.5), 0.0)
@@ -485,9 +489,11 @@ def detect_great_circles(image: np.ndarray, camera: Camera,
         arcs = _grown(arcs, pool, options)
         arcs = _distinct(_merged([a[0] for a in arcs], [a[1] for a in arcs], options), edges.edges.shape)
     out = []
+    if arcs:                                  # all arcs' pixels moved and back-projected in one call each
+        sizes = np.cumsum([len(p) for p, _ in arcs])[:-1]
+        moved = edges.subpixel(np.concatenate([p for p, _ in arcs]))
+        arcs = list(zip(np.split(moved, sizes), np.split(camera.pixels_to_rays(moved), sizes)))
     for p, r in arcs:
-        p = edges.subpixel(p)
-        r = camera.pixels_to_rays(p)
         inside = np.all(np.isfinite(r), axis=1)
         if inside.sum() < 2:
             continue

@@ -105,7 +105,9 @@ class LineStageOptions:
     join_pieces: the arcs of no track that lie on a line's image in one of its views join that view's observation
     (:func:`join_line_pieces`, step 4; :data:`JOIN_PIECES`): "extent" (default) its extent, the segment's and the
     track's end pixels, "rays" also its rays in the line-only and the joint adjustments (not the default: on fisheye2
-    the longer lines pull the joint adjustment's lens 1.3 deg and it is refused), "off" neither."""
+    the longer lines pull the joint adjustment's lens 1.3 deg and it is refused), "off" neither. extend_tracks:
+    with join_pieces on, an arc of no track on a line's image in a view its track lacks extends the track to that
+    view (:func:`join_line_pieces` with ``extend``) and the line is adjusted again on all its views' rays."""
 
     detection: CurvedSegmentOptions = field(default_factory=lambda: CurvedSegmentOptions(min_chain_px=20))
     min_length_px: int = 40
@@ -127,6 +129,7 @@ class LineStageOptions:
     guided_refit: bool = False
     guided_refit_px: float = 1.0
     join_pieces: str = "extent"
+    extend_tracks: bool = False
 
     def __post_init__(self) -> None:
         if self.min_length_px < self.detection.min_chain_px:
@@ -709,16 +712,17 @@ def _lines_of_tracks(views, tracks, cameras, R, t, options: LineStageOptions, ar
         of_planes = [_line_of_planes(np.array([planes[v][k] for v, k in track.items()])) for track in tracks]
         joined_views, joined_tracks, joined = join_line_pieces(
             views, tracks, np.array([line if p is None else p / np.linalg.norm(p) for line, p in zip(lines, of_planes)]),
-            cameras, options, owned)
+            cameras, options, owned, extend=options.extend_tracks)
         if joined:
+            extended = any(v not in old for old, new in zip(tracks, joined_tracks) for v in new)
             if options.join_pieces == "extent":      # the observations' rays stay those of the matched arcs
                 for old, new in zip(tracks, joined_tracks):
                     for v, k in new.items():
-                        if k != old[v]:
+                        if v in old and k != old[v]:
                             cache[(v, k)] = cache[(v, old[v])]
             views, tracks = joined_views, joined_tracks
             obs, index, obs_pairs, pixels = _ray_observations(tracks, views, cameras, options.rays_per_arc, cache)
-            if options.join_pieces == "rays":
+            if options.join_pieces == "rays" or extended:    # new rays: the lines adjusted on them
                 lines = bundle_adjust_sphere_lines(R, t, obs, lines, SphereLineBAOptions(refine_poses=False)).lines
     rms = _observation_rms(lines, obs, R, t, index, len(obs_pairs))
     min_sin2 = np.sin(np.radians(options.min_end_angle_deg)) ** 2
@@ -796,7 +800,7 @@ def _lines_of_tracks(views, tracks, cameras, R, t, options: LineStageOptions, ar
 
 
 def join_line_pieces(views: list[_ViewArcs], tracks: list[dict[int, int]], lines: np.ndarray, cameras: list[Camera],
-                     options: LineStageOptions, owned: set[tuple[int, int]] | None = None
+                     options: LineStageOptions, owned: set[tuple[int, int]] | None = None, extend: bool = False
                      ) -> tuple[list[_ViewArcs], list[dict[int, int]], int]:
     """The other pieces of each line in the views that see it (step 4): an edge that texture, a junction or a
     low-contrast stretch breaks into several arcs is matched through one of them, and its other arcs belong to no
@@ -808,14 +812,17 @@ def join_line_pieces(views: list[_ViewArcs], tracks: list[dict[int, int]], lines
     The observation becomes one arc: the pieces' edge pixels, their great circle refitted (total least
     squares), the extreme end rays along the line (in the order of the matched arc's). ``owned``: the (view, arc)
     that may not join (default: those of ``tracks``; the line stage passes its candidate tracks', rejected ones
-    included, as the app's pair matching owns every matched arc). Returns the views with the joined arcs appended,
-    the tracks pointing at them and how many pieces joined."""
+    included, as the app's pair matching owns every matched arc). ``extend``: the arcs that lie on the image of a
+    line in a view its track does not hold become that view's observation of it (the track extended to every view
+    that sees the line as an arc, also views whose planes cut the track's at less than ``min_plane_angle_deg``,
+    which no pair match can add; the pieces of one line in such a view make one arc, ordered along the line).
+    Returns the views with the joined arcs appended, the tracks pointing at them and how many pieces joined."""
     owned = {(v, k) for track in tracks for v, k in track.items()} if owned is None else owned
     origins, directions = _line_points(lines)
     min_sin2 = np.sin(np.radians(options.min_end_angle_deg)) ** 2
     new_views, new_tracks, joined = list(views), [dict(track) for track in tracks], 0
     for v, view in enumerate(views):
-        members = np.array([m for m, track in enumerate(tracks) if v in track], np.int64)
+        members = np.array([m for m, track in enumerate(tracks) if extend or v in track], np.int64)
         free = np.array([k for k in range(len(view.normals)) if (v, k) not in owned], np.int64)
         if view.edges is None or len(members) == 0 or len(free) == 0:
             continue
@@ -844,13 +851,13 @@ def join_line_pieces(views: list[_ViewArcs], tracks: list[dict[int, int]], lines
         normals, first, last, pixels = list(view.normals), list(view.first), list(view.last), list(view.pixels)
         for b, extra in pieces.items():
             m = int(members[b])
-            ks = [tracks[m][v]] + extra
+            ks = ([tracks[m][v]] if v in tracks[m] else []) + extra
             arc_pixels = np.concatenate([view.pixels[k] for k in ks])
             rays = cameras[v].pixels_to_rays(np.asarray(arc_pixels, float))
             ends = np.concatenate([[view.first[k], view.last[k]] for k in ks])
             _, u, _ = ray_line_meeting(view.centre, ends @ view.R, origins[m], directions[m])
             lo, hi = int(np.argmin(u)), int(np.argmax(u))
-            if u[0] > u[1]:                          # the matched arc runs against the line's direction
+            if v in tracks[m] and u[0] > u[1]:       # the matched arc runs against the line's direction
                 lo, hi = hi, lo
             normals.append(fit_great_circle(rays[np.all(np.isfinite(rays), axis=1)]))
             first.append(ends[lo])

@@ -56,6 +56,33 @@ def test_the_other_piece_of_a_broken_edge_joins_its_observation_and_other_edges_
     assert joined_tracks[1] == tracks[1]
 
 
+def test_an_extended_track_takes_the_line_in_a_view_it_lacks():
+    """A second view (here the same image from the same place) whose arcs no pair match holds: with ``extend`` the
+    track of the top edge gains that view, its observation spanning both pieces on the edge's plane, and the bottom
+    edge's track gains its own arc there; without it, neither track changes views."""
+    camera, options = fisheye_camera(), LineStageOptions()
+    view = posed_view_arcs(_image(camera), camera, np.eye(3), np.zeros(3), options)
+    top = plucker_from_points(np.array([X0, Y_EDGE, DEPTH]), np.array([X1, Y_EDGE, DEPTH]))
+    bottom = plucker_from_points(np.array([X0, Y_LOW, DEPTH]), np.array([X1, Y_LOW, DEPTH]))
+    mid_y = [np.mean(np.stack([f, l])[:, 1] * DEPTH / np.stack([f, l])[:, 2]) for f, l in zip(view.first, view.last)]
+    left = [k for k in range(len(view.normals)) if abs(mid_y[k] - Y_EDGE) < 0.02
+            and np.sort(_x_on_plane(np.stack([view.first[k], view.last[k]])))[1] < HOLE[0] + 0.02]
+    low = [k for k in range(len(view.normals)) if abs(mid_y[k] - Y_LOW) < 0.02]
+    tracks = [{0: left[0]}, {0: low[0]}]
+    lines = np.array([top, bottom]) / np.linalg.norm([top, bottom], axis=1, keepdims=True)
+    _, kept, _ = join_line_pieces([view, view], tracks, lines, [camera, camera], options)
+    assert [sorted(t) for t in kept] == [[0], [0]]
+    views, extended, _ = join_line_pieces([view, view], tracks, lines, [camera, camera], options, extend=True)
+    assert [sorted(t) for t in extended] == [[0, 1], [0, 1]]
+    arc = extended[0][1]
+    x = np.sort(_x_on_plane(np.stack([views[1].first[arc], views[1].last[arc]])))
+    assert x[0] < X0 + 0.1 and x[1] > X1 - 0.1
+    for m, line in enumerate((top, bottom)):
+        n_true = line[:3] / np.linalg.norm(line[:3])
+        n = views[1].normals[extended[m][1]]
+        assert np.degrees(np.arcsin(min(1.0, np.linalg.norm(np.cross(n, n_true))))) < 0.05
+
+
 def test_without_free_arcs_nothing_changes():
     """Every arc in a track: the views and tracks come back as they were."""
     camera, options = fisheye_camera(), LineStageOptions()
