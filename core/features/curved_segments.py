@@ -339,9 +339,8 @@ def _merged(piece_px: list, piece_rays: list, options: CurvedSegmentOptions) -> 
     out = []
     for lab in np.unique(labels):
         members = np.flatnonzero(labels == lab)
-        rays = np.concatenate([piece_rays[k] for k in members])
-        n = fit_great_circle(rays)
-        if len(members) == 1 or np.mean(np.abs(rays @ n) < sin_tol) >= 0.9:
+        rays = np.concatenate([piece_rays[k] for k in members]) if len(members) > 1 else None
+        if rays is None or np.mean(np.abs(rays @ fit_great_circle(rays)) < sin_tol) >= 0.9:
             groups = [list(members)]
         else:                                 # the common circle does not fit: grow groups from the longest piece
             groups, left = [], sorted(members, key=lambda k: -len(piece_rays[k]))

@@ -1211,9 +1211,10 @@ JOINT_THETA_SLACK_DEG = 0.1
 JOINT_COST_TOL = 1e-5
 #: ... and each pass (robust, refit) takes at most this many iterations (fewer when the point adjustment allowed
 #: fewer); a robust pass that needs more is not refitted and the joint result is refused as not converged. It starts
-#: at the points' optimum: lines that agree with the points converge in a few iterations (the rendered walk 6 in
-#: both passes, the two-view rooms 4-5), lines that pull the points away crawl (fisheye2's 15 views: 44 iterations,
-#: 13 CPU s, to a result the guard refuses: points 0.81 -> 2.46 px, θ(r) moved 1.0 deg)
+#: at the points' optimum: lines that agree with the points converge in a few iterations (the synthetic 5-view rooms
+#: of tests/core/sphere_line_scenes.py, σ 0.5 px, seeds 1-3: 4-9 in the robust pass, 2-7 in the refit; the rendered
+#: walk 6 in both passes, the two-view rooms 4-5), lines that pull the points away crawl (fisheye2's 15 views: 44
+#: iterations, 13 CPU s, to a result the guard refuses: points 0.81 -> 2.46 px, θ(r) moved 1.0 deg)
 JOINT_MAX_ITERATIONS = 10
 
 
