@@ -291,15 +291,28 @@ def fit_chain(rays: np.ndarray, options: CurvedSegmentOptions, rng: np.random.Ge
     return pieces
 
 
-def _describe(normal: np.ndarray, rays: np.ndarray, gap: float) -> tuple:
-    """(normal, first ray, last ray, arc span, covered span, rms) of one arc's rays (n, 3)."""
-    p = np.sort(_arc_angles(normal, rays))
+def _describe(normals: np.ndarray, rays: list[np.ndarray], gap: float) -> tuple:
+    """(normals, first rays, last rays (K, 3), arc spans, covered spans (K,) deg, rms (K,) deg) of K arcs with unit
+    normals (K, 3) and rays (K arrays (n_k, 3)): the rays' angles along each circle from their mean direction, the
+    span between the extreme ones, the part covered by steps of at most ``gap`` rad, the RMS angle off the circle;
+    all arcs in one pass."""
+    K = len(rays)
+    sizes = np.array([len(r) for r in rays], np.int64)
+    arc = np.repeat(np.arange(K), sizes)
+    q = np.concatenate(rays)
+    starts = np.array([r.mean(axis=0) for r in rays])
+    phi = great_circle_angles(normals[arc], q, starts[arc])
+    order = np.lexsort((phi, arc))
+    p, sorted_arc = phi[order], arc[order]
+    bounds = np.concatenate([[0], np.cumsum(sizes)])
+    lo, hi = p[bounds[:-1]], p[bounds[1:] - 1]
     steps = np.diff(p)
-    covered = float(np.sum(steps[steps <= gap]))
-    lo, hi = p[0], p[-1]
-    first, last = great_circle_points(normal, np.array([lo, hi]), rays.mean(axis=0))
-    rms = float(np.degrees(np.sqrt(np.mean(np.arcsin(np.clip(rays @ normal, -1, 1)) ** 2))))
-    return normal, first, last, float(np.degrees(hi - lo)), float(np.degrees(covered)), rms
+    steps = np.where((sorted_arc[1:] == sorted_arc[:-1]) & (steps <= gap), steps, 0.0)
+    covered = np.bincount(sorted_arc[1:], weights=steps, minlength=K)
+    ends = great_circle_points(normals[:, None], np.stack([lo, hi], axis=1), starts[:, None])
+    sines = np.arcsin(np.clip(np.sum(q * normals[arc], axis=1), -1, 1))
+    rms = np.degrees(np.sqrt(np.bincount(arc, weights=sines * sines, minlength=K) / sizes))
+    return normals, ends[:, 0], ends[:, 1], np.degrees(hi - lo), np.degrees(covered), rms
 
 
 def _merge_links(normals: np.ndarray, first: np.ndarray, last: np.ndarray, arc: np.ndarray,
@@ -328,11 +341,7 @@ def _merged(piece_px: list, piece_rays: list, options: CurvedSegmentOptions) -> 
     if not piece_rays:
         return []
     gap = np.radians(options.split_gap_deg)
-    desc = [_describe(fit_great_circle(r), r, gap) for r in piece_rays]
-    normals = np.array([d[0] for d in desc])
-    first = np.array([d[1] for d in desc])
-    last = np.array([d[2] for d in desc])
-    arc = np.array([d[3] for d in desc])
+    normals, first, last, arc, _, _ = _describe(np.array([fit_great_circle(r) for r in piece_rays]), piece_rays, gap)
     link = _merge_links(normals, first, last, arc, options.merge_angle_deg, options.merge_gap_deg)
     labels = connected_components(csr_matrix(link), directed=False)[1]
     sin_tol = np.sin(np.radians(options.inlier_deg))
@@ -492,22 +501,20 @@ def detect_great_circles(image: np.ndarray, camera: Camera,
         sizes = np.cumsum([len(p) for p, _ in arcs])[:-1]
         moved = edges.subpixel(np.concatenate([p for p, _ in arcs]))
         arcs = list(zip(np.split(moved, sizes), np.split(camera.pixels_to_rays(moved), sizes)))
+    kept = []
     for p, r in arcs:
         inside = np.all(np.isfinite(r), axis=1)
-        if inside.sum() < 2:
-            continue
-        p, r = p[inside], r[inside]
-        d = _describe(fit_great_circle(r), r, gap)
-        if d[4] >= options.min_arc_deg:
-            out.append((d, p))
+        if inside.sum() >= 2:
+            kept.append((p[inside], r[inside]))
+    if kept:
+        normals, first, last, span, covered, rms = _describe(np.array([fit_great_circle(r) for _, r in kept]),
+                                                              [r for _, r in kept], gap)
+        out = [k for k in np.argsort(-covered, kind="stable") if covered[k] >= options.min_arc_deg]
     if not out:
         return GreatCircleArcs(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0),
                                np.zeros(0), [])
-    out.sort(key=lambda item: -item[0][4])
-    return GreatCircleArcs(np.array([o[0][0] for o in out]), np.array([o[0][1] for o in out]),
-                           np.array([o[0][2] for o in out]), np.array([o[0][3] for o in out]),
-                           np.array([o[0][4] for o in out]), np.array([o[0][5] for o in out]),
-                           [o[1] for o in out])
+    return GreatCircleArcs(normals[out], first[out], last[out], span[out], covered[out], rms[out],
+                           [kept[k][0] for k in out])
 
 
 @dataclass(frozen=True)
