@@ -330,14 +330,15 @@ def nearest_descriptors(f1: Features, f2: Features, k: int) -> tuple[np.ndarray,
     else:
         def distances_to_f2(d1):
             return descriptor_distance_matrix(d1, f2.descriptors, f1.detector)
-    columns = np.arange(n2)
     for r0 in range(0, n1, block):
         sq = distances_to_f2(f1.descriptors[r0:r0 + block])
         rows = np.arange(len(sq))
-        best_i = np.argmin(sq, axis=0)
-        best = sq[best_i, columns]
-        closer = best < back_d
-        back_d[closer], back[closer] = best[closer], best_i[closer] + r0
+        # the nearest row of each column: its minimum over the block's rows is a contiguous reduction, the row
+        # index (a strided argmin, a copy of the block) is looked for only in the columns the block brings closer
+        closer = np.flatnonzero(np.min(sq, axis=0) < back_d)
+        if len(closer):
+            best_i = np.argmin(sq[:, closer], axis=0)
+            back_d[closer], back[closer] = sq[best_i, closer], best_i + r0
         for c in range(k):    # k passes of a row minimum: far cheaper than a partition of each row
             j = np.argmin(sq, axis=1)
             nn[r0 + rows, c] = j
