@@ -387,44 +387,53 @@ def _pairs_from_tracks(tracks: Tracks, n: int) -> list[tuple[int, int, np.ndarra
     return pairs
 
 
-def _detect_one(image_and_view_field):
-    """The STRONG_FEATURES of one (image, view field) (a task of :func:`detect_all`)."""
+def _detect_one(image_and_view_field, options=None):
+    """The features of one (image, view field) (a task of :func:`detect_all`) with ``options``
+    (:class:`core.features.points.FeatureOptions`; None: STRONG_FEATURES)."""
     from core.features.guided import STRONG_FEATURES
     from core.features.points import detect_features
 
     image, vf = image_and_view_field
-    return detect_features(image, vf, STRONG_FEATURES)
+    return detect_features(image, vf, STRONG_FEATURES if options is None else options)
 
 
-def _match_one(features1, features2) -> np.ndarray:
-    """Tentative matches (M, 4) [x1, y1, x2, y2] of two images' features (a task of :func:`match_all_pairs`)."""
+def _match_one(features1, features2, options=None) -> np.ndarray:
+    """Tentative matches (M, 4) [x1, y1, x2, y2] of two images' features (a task of :func:`match_all_pairs`) with
+    ``options`` (None: STRONG_FEATURES)."""
     from core.features.guided import STRONG_FEATURES
     from core.features.points import match_features
 
-    return np.asarray(match_features(features1, features2, STRONG_FEATURES).xy, float).reshape(-1, 4)
+    return np.asarray(match_features(features1, features2, STRONG_FEATURES if options is None else options).xy,
+                      float).reshape(-1, 4)
 
 
 def detect_all(images, vfs, reporter: Reporter = NULL_REPORTER, executor: Executor | None = None,
-               cache: "ImageCache | None" = None, digests=None) -> list:
-    """The features of each image (STRONG_FEATURES, inside its view field), one task per image on ``executor``
+               cache: "ImageCache | None" = None, digests=None, options=None) -> list:
+    """The features of each image (``options``, a :class:`core.features.points.FeatureOptions`; None:
+    STRONG_FEATURES, every keypoint SIFT finds up to its 8000, docs/matching.md "Fewer keypoints per image" for
+    a cap; inside its view field), one task per image on ``executor``
     (None: :func:`core.parallel.default_executor`); progress per image detected, cancellable. With ``cache``
     (:class:`core.io.image_cache.ImageCache`; ``digests``: the images' :func:`core.io.image_cache.image_digest`)
     the features it holds for an image, its view field and the options are taken from it, and only the others
     detected (and stored)."""
+    from functools import partial
+
     from core.features.guided import STRONG_FEATURES
 
+    options = STRONG_FEATURES if options is None else options
     executor = default_executor() if executor is None else executor
     n = len(images)
-    feats = [None] * n if cache is None else [cache.features(digests[k], vfs[k], STRONG_FEATURES) for k in range(n)]
+    feats = [None] * n if cache is None else [cache.features(digests[k], vfs[k], options) for k in range(n)]
     todo = [k for k in range(n) if feats[k] is None]
     if todo:
-        found = executor.map(_detect_one, [(t,) for t in range(len(todo))], [(images[k], vfs[k]) for k in todo],
+        detect = _detect_one if options == STRONG_FEATURES else partial(_detect_one, options=options)
+        found = executor.map(detect, [(t,) for t in range(len(todo))], [(images[k], vfs[k]) for k in todo],
                              reporter, f"features of {len(todo)} images detected"
                              + (f" ({n - len(todo)} more from the project's cache)" if len(todo) < n else ""))
         for k, f in zip(todo, found):
             feats[k] = f
             if cache is not None:
-                cache.put_features(digests[k], vfs[k], STRONG_FEATURES, f)
+                cache.put_features(digests[k], vfs[k], options, f)
     else:
         reporter.update(1.0, f"features of {n} images from the project's cache")
     return feats
@@ -438,21 +447,24 @@ def pairs_to_match(n: int, features=None, options: PairSelectionOptions = PairSe
 
 
 def match_all_pairs(images, vfs, n: int, reporter: Reporter = NULL_REPORTER, features=None,
-                    selection: PairSelection | None = None, executor: Executor | None = None
+                    selection: PairSelection | None = None, executor: Executor | None = None, options=None
                     ) -> dict[tuple[int, int], np.ndarray]:
     """Tentative matches (M, 4) of the image pairs (i, j), i < j, of ``selection`` (None: :func:`pairs_to_match`
-    of the features): features detected once per image with STRONG_FEATURES (or ``features``, as
-    :func:`detect_all` gives them); one task per pair on ``executor`` (None:
+    of the features): features detected once per image with ``options`` (None: STRONG_FEATURES; or ``features``,
+    as :func:`detect_all` gives them), matched with the same options; one task per pair on ``executor`` (None:
     :func:`core.parallel.default_executor`). Progress per image detected and per pair matched ("d done, l
     left"); cancellable between them."""
+    from functools import partial
+
     executor = default_executor() if executor is None else executor
     feats = features
     if feats is None:
-        feats = detect_all(images, vfs, SubReporter(reporter, 0.0, 0.3), executor)
+        feats = detect_all(images, vfs, SubReporter(reporter, 0.0, 0.3), executor, options=options)
     selection = pairs_to_match(n, feats) if selection is None else selection
     keys = selection.keys
     start = 0.0 if features is not None else 0.3
-    found = executor.map(_match_one, keys, feats, SubReporter(reporter, start, 1.0),
+    match = _match_one if options is None else partial(_match_one, options=options)
+    found = executor.map(match, keys, feats, SubReporter(reporter, start, 1.0),
                          f"pairs matched ({', '.join(f'{r} {c}' for r, c in selection.counts().items())})")
     return dict(zip(keys, found))
 

@@ -150,3 +150,28 @@ def test_the_digest_depends_on_every_pixel_and_the_shape(shape):
     assert image_digest(a) != image_digest(b)
     assert image_digest(a) != image_digest(a.reshape(-1))
     assert image_digest(a) == image_digest(a.copy())
+
+
+def test_features_of_other_options_are_detected_and_cached_apart(tmp_path):
+    """detect_all with a keypoint cap (``options``, FeatureOptions.max_features) keeps at most that many per image,
+    a subset of the uncapped ones (SIFT keeps the strongest), matches with them, and its cache entries never stand
+    in for the default's."""
+    from dataclasses import replace
+
+    from core.pipeline.multi_view.sequence_project import match_all_pairs
+
+    images = _images()
+    digests = [image_digest(im) for im in images]
+    vfs = [VIEW_FIELD] * len(images)
+    capped = replace(STRONG_FEATURES, max_features=40)
+    few = detect_all(images, vfs, executor=SerialExecutor(), cache=ImageCache(tmp_path), digests=digests,
+                     options=capped)
+    cache = ImageCache(tmp_path)
+    full = detect_all(images, vfs, executor=SerialExecutor(), cache=cache, digests=digests)
+    assert (cache.hits, cache.misses) == (0, len(images))
+    for a, b in zip(few, full):
+        assert 0 < len(a.xy) <= 40 < len(b.xy)
+        assert {tuple(p) for p in np.round(a.xy, 6)} <= {tuple(p) for p in np.round(b.xy, 6)}
+    matches = match_all_pairs(images, vfs, len(images), features=few, executor=SerialExecutor(), options=capped)
+    for (i, j), xy in matches.items():
+        assert len(xy) <= 40 and {tuple(p) for p in np.round(xy[:, :2], 6)} <= {tuple(p) for p in np.round(few[i].xy, 6)}
