@@ -56,7 +56,6 @@ from core.pipeline.two_view.context import TwoViewResult
 from core.robust.estimators.absolute_pose_on_rays import AbsolutePoseOnRaysEstimator
 from core.robust.estimators.essential_on_rays import EssentialOnRaysEstimator
 from core.robust.ransac import RansacOptions, ransac
-from core.robust.samplers import ProsacSampler
 from core.scene.tracks import Tracks
 from core.viewfield.precalibration import ViewField
 
@@ -145,11 +144,8 @@ DOUBLING_SCHEDULE = BundleSchedule(local_images=0, global_images_ratio=2.0, glob
 #: remains: about 115 iterations, of them 98 in four squared-loss refits on the inliers (``refit_on_inliers`` runs its 3
 #: rounds and one more, the inlier set not yet stable), whatever the schedule before it.
 DEFAULT_SCHEDULE = replace(DOUBLING_SCHEDULE, intermediate_iterations=5)
-#: RANSAC draws of a pair's verification (PROSAC in the matches' order, best first: on the 15 fisheye2 images the
-#: tentative matches are a median 9 % inliers, so uniform 8-point samples are all inliers with a probability of
-#: 1e-8 and every pair ran all its 300 draws; PROSAC's top-scored ones hold most of the right matches,
-#: docs/matching.md "The verification's samples") and of a registration
-PAIR_RANSAC_ITERATIONS = 150
+#: RANSAC draws of a pair's verification and of a registration (inlier ratios are high: these are generous)
+PAIR_RANSAC_ITERATIONS = 300
 REGISTRATION_RANSAC_ITERATIONS = 500
 #: candidate baseline lengths tried (one per triangulated point, evenly picked) by the registration of an image from
 #: a verified pair when too few points register it by absolute pose
@@ -161,18 +157,15 @@ class IncrementalError(EstimationError):
 
 
 def _pair_inliers(arguments: tuple[Camera, Camera, np.ndarray, float, float, int]) -> np.ndarray | None:
-    """(N,) inlier mask of the tentative matches (N, 4) of one pair, best first (as
-    :func:`core.pipeline.multi_view.sequence_project.match_all_pairs` gives them; another order only samples less
-    well), under the calibrated cameras (RANSAC of E on rays, PROSAC samples in the matches' order; threshold
-    ``threshold_sigmas`` sigma_px in pixels, converted by the median angle per pixel), or None when fewer than
-    MIN_PAIR_INLIERS agree. ``arguments``: (camera_i, camera_j, xy, threshold_sigmas, sigma_px,
+    """(N,) inlier mask of the tentative matches (N, 4) of one pair under the calibrated cameras (RANSAC of E on
+    rays; threshold ``threshold_sigmas`` sigma_px in pixels, converted by the median angle per pixel), or None
+    when fewer than MIN_PAIR_INLIERS agree. ``arguments``: (camera_i, camera_j, xy, threshold_sigmas, sigma_px,
     seed), one entry of the executor's table (a task of :func:`reconstruct_incremental`)."""
     camera_i, camera_j, xy, threshold_sigmas, sigma_px, seed = arguments
     rays_i, rays_j = camera_i.pixels_to_rays(xy[:, :2]), camera_j.pixels_to_rays(xy[:, 2:])
     threshold = threshold_sigmas * sigma_px * float(np.median(match_scales(camera_i, camera_j, xy)))
     found = ransac(EssentialOnRaysEstimator(rays_i, rays_j), len(xy),
-                   RansacOptions(threshold=threshold, max_iterations=PAIR_RANSAC_ITERATIONS, seed=seed),
-                   ProsacSampler(-np.arange(len(xy), dtype=float)))
+                   RansacOptions(threshold=threshold, max_iterations=PAIR_RANSAC_ITERATIONS, seed=seed))
     if not found.found or found.n_inliers < MIN_PAIR_INLIERS:
         return None
     return found.inlier_mask

@@ -450,8 +450,7 @@ def match_all_pairs(images, vfs, n: int, reporter: Reporter = NULL_REPORTER, fea
                     selection: PairSelection | None = None, executor: Executor | None = None, options=None
                     ) -> dict[tuple[int, int], np.ndarray]:
     """Tentative matches (M, 4) of the image pairs (i, j), i < j, of ``selection`` (None: :func:`pairs_to_match`
-    of the features), each pair's best first (the ratio test's score, :func:`core.features.points.match_features`;
-    the verification samples them in that order): features detected once per image with ``options`` (None: STRONG_FEATURES; or ``features``,
+    of the features): features detected once per image with ``options`` (None: STRONG_FEATURES; or ``features``,
     as :func:`detect_all` gives them), matched with the same options; one task per pair on ``executor`` (None:
     :func:`core.parallel.default_executor`). Progress per image detected and per pair matched ("d done, l
     left"); cancellable between them."""

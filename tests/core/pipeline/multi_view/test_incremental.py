@@ -238,29 +238,3 @@ def test_a_local_adjustment_brings_a_disturbed_image_back_and_holds_the_others_a
         assert np.linalg.norm(poses[3].center - truth[3].center) < 0.01 * baseline
         adjusted.append(poses[3])
     assert np.linalg.norm(adjusted[1].center - adjusted[0].center) < 5e-4 * baseline, (adjusted[1].center - adjusted[0].center) / baseline
-
-
-def test_a_pair_of_mostly_wrong_matches_is_verified_from_its_best_scored_ones():
-    """_pair_inliers samples the tentative matches in their order, best first (PROSAC; match_all_pairs returns
-    them so): 30 right matches (sigma 0.3 px) ahead of 270 wrong ones (random pixels of both view fields) are found,
-    where uniform 8-point samples at 10 % inliers are all right once in 10^8 draws (the verification draws 150)."""
-    from core.geometry.rotations import so3_exp
-    from core.geometry.transforms import Rigid3
-    from core.pipeline.multi_view.incremental import _pair_inliers
-
-    rng = np.random.default_rng(5)
-    camera = lens()
-    pose = Rigid3(so3_exp(np.array([0.05, -0.2, 0.1])), np.array([1.0, 0.2, -0.1]))
-    world = rng.uniform(-4.0, 4.0, (400, 3))
-    world[:, 2] = rng.uniform(-3.0, 3.0, 400) + 6.0 * rng.choice([-1.0, 1.0], 400)
-    p1, v1 = camera.rays_to_pixels(world)
-    p2, v2 = camera.rays_to_pixels(world @ pose.R.T + pose.t)
-    both = np.flatnonzero(v1 & v2)[:30]
-    assert len(both) == 30
-    right = np.hstack([p1[both], p2[both]]) + rng.normal(0.0, 0.3, (30, 4))     # below the 0.5 px assumed
-    angle, radius = rng.uniform(0, 2 * np.pi, (270, 2)), VF.r_max * np.sqrt(rng.uniform(0, 0.9, (270, 2)))
-    wrong = np.hstack([np.asarray(VF.center) + radius[:, :1] * np.column_stack([np.cos(angle[:, 0]), np.sin(angle[:, 0])]),
-                       np.asarray(VF.center) + radius[:, 1:] * np.column_stack([np.cos(angle[:, 1]), np.sin(angle[:, 1])])])
-    mask = _pair_inliers((camera, camera, np.vstack([right, wrong]), 3.0, 0.5, 0))
-    assert mask is not None
-    assert mask[:30].sum() >= 24 and mask[30:].sum() <= 0.05 * 270, (mask[:30].sum(), mask[30:].sum())
