@@ -87,6 +87,8 @@ class BundleOptions:
     with a weakly determined depth (low parallax, optimum towards infinity) then no longer keep the damping of
     the joint step high (on the real 15-view fish-eye sequence of bench/fisheye2_sequence.py: the Cauchy pass
     159 -> 75 iterations, cost 2046.739 -> 2046.738).
+    refit_std_tol: the squared-loss refits on the inliers stop once an accepted step moved every estimated quantity
+    by less than this many of its standard deviations (:func:`refit_on_inliers`; 0: ``cost_tol`` alone).
     """
 
     loss: str = "linear"
@@ -105,6 +107,7 @@ class BundleOptions:
     pose_std: bool = True
     linear_solver: str = "schur"
     refit_inliers: bool = True
+    refit_std_tol: float = 0.0
     initial_lambda: float = 1e-5
     point_iterations: int = 0
 
@@ -136,7 +139,7 @@ class BundleOptions:
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 0):
                 raise BundleError(f"{name} must be an integer >= 0, got {v!r}")
-        for name in ("cost_tol", "step_tol", "gradient_tol"):
+        for name in ("cost_tol", "step_tol", "gradient_tol", "refit_std_tol"):
             if not getattr(self, name) >= 0:
                 raise BundleError(f"{name} must be >= 0, got {getattr(self, name)!r}")
         if not (np.isfinite(self.initial_lambda) and self.initial_lambda > 0):
@@ -684,7 +687,8 @@ def bundle_adjust(problem: BundleProblem, options: BundleOptions = BundleOptions
     r_final, jac = lm.residuals, lm.jacobian           # unweighted: the residual function's own at the solution
     if refit:
         values, blocks, inliers, final_cost, more, termination = refit_on_inliers(
-            evaluator, blocks, values, inliers, options, lm_options, SubReporter(reporter, 0.6, 1.0))
+            evaluator, blocks, values, inliers, options, lm_options, SubReporter(reporter, 0.6, 1.0),
+            std_tol=options.refit_std_tol)
         iterations += more
         cameras = tuple(evaluator.cameras_of(values))
         errors = evaluator.errors(values, cameras)
@@ -718,14 +722,26 @@ def bundle_adjust(problem: BundleProblem, options: BundleOptions = BundleOptions
         n_free=n_free)
 
 
-def refit_on_inliers(evaluator, blocks, values, inliers, options, lm_options, reporter, max_rounds: int = 3):
+def refit_on_inliers(evaluator, blocks, values, inliers, options, lm_options, reporter, max_rounds: int = 3,
+                     std_tol: float = 0.0):
     """Squared-loss refinement on the inliers, alternated with a robust (Cauchy) re-placement of every point
     under the refined cameras (so that points pulled by outliers in the robust pass get their inliers back),
     until the inlier set is stable (at most ``max_rounds``). Points with fewer than two inliers are frozen.
 
+    std_tol > 0: each squared-loss pass stops once an accepted step moved every quantity estimated (a lens
+    parameter, θ at a radius, a pose or point coordinate) by less than ``std_tol`` of its standard deviation. With
+    the Gauss-Newton matrix H, the LM step δ of (H + λD) δ = -g decreases the quadratic model by
+    ½ δᵀ(H + 2λD) δ >= ½ δᵀHδ, and a quantity of gradient a moves by |aᵀδ| <= sqrt(aᵀH⁻¹a) sqrt(δᵀHδ)
+    = std · sqrt(δᵀHδ) / σ̂ (covariance σ̂² H⁻¹, σ̂² = 2 cost / (N - d) over the N inlier and prior residuals and
+    d free parameters). So a decrease below std_tol² σ̂² / 2 = std_tol² cost / (N - d) is such a step: a relative
+    cost tolerance of std_tol² / (N - d) (Ceres' default function_tolerance 1e-6 is std_tol 0.06 for
+    N - d = 3700, the final adjustment of the 15 fisheye2 images). It cuts the crawl of points whose
+    inlier rays are almost parallel towards infinity, which lowers the cost by a geometric series of ever
+    smaller steps (about 40 of the 50 iterations of the first refit there).
+
     Returns (values, blocks, inliers, final cost, iterations, stop reason) of the last squared-loss pass. Any
-    evaluator with ``weights``, ``pt`` and ``errors`` as :class:`BundleEvaluator` and a "points" block will do
-    (the rig adjustment of :mod:`core.optim.rig_ba` uses it too).
+    evaluator with ``weights``, ``pt``, ``n_prior`` and ``errors`` as :class:`BundleEvaluator` and a "points" block will do
+    (the rig adjustment of :mod:`core.optim.rig_ba` uses it too, with std_tol 0).
     """
     P = len(values["points"])
     squared = replace(lm_options, loss="squared")
@@ -739,15 +755,23 @@ def refit_on_inliers(evaluator, blocks, values, inliers, options, lm_options, re
                         frozen=points_frozen if b.name == "points" else (True if others_frozen else b.frozen))
                 for b in blocks]
 
-    for round_ in range(max_rounds):
-        reporter.check_cancelled()
+    def refit(vals, inliers, reporter):
+        """The squared-loss pass on ``inliers`` from ``vals``: (LM result, its blocks)."""
         evaluator.weights = inliers.astype(float)
         frozen_points = True if options.freeze_points else np.bincount(evaluator.pt[inliers], minlength=P) < 2
-        refit_blocks = with_values(values, frozen_points)
-        lm = levenberg_marquardt(evaluator, refit_blocks, squared,
-                                 SubReporter(reporter, round_ / max_rounds, (round_ + 0.5) / max_rounds))
-        iterations += lm.iterations
+        refit_blocks = with_values(vals, frozen_points)
+        redundancy = 2 * (int(inliers.sum()) + evaluator.n_prior) - int(free_layout(refit_blocks)[1][-1])
+        passed = squared if not (std_tol > 0 and redundancy > 0) else \
+            replace(squared, cost_tol=max(squared.cost_tol, std_tol ** 2 / redundancy))
+        lm = levenberg_marquardt(evaluator, refit_blocks, passed, reporter)
         evaluator.weights = None
+        return lm, refit_blocks
+
+    for round_ in range(max_rounds):
+        reporter.check_cancelled()
+        lm, refit_blocks = refit(values, inliers, SubReporter(reporter, round_ / max_rounds,
+                                                               (round_ + 0.5) / max_rounds))
+        iterations += lm.iterations
         if options.freeze_points:
             break
         # the refined cameras can put an outlier's point outside the lens's domain: it takes no part in the
@@ -762,12 +786,8 @@ def refit_on_inliers(evaluator, blocks, values, inliers, options, lm_options, re
             break
         values, inliers = moved.values, new_inliers
     else:
-        evaluator.weights = inliers.astype(float)
-        frozen_points = np.bincount(evaluator.pt[inliers], minlength=P) < 2
-        refit_blocks = with_values(values, frozen_points)
-        lm = levenberg_marquardt(evaluator, refit_blocks, squared, reporter)
+        lm, refit_blocks = refit(values, inliers, reporter)
         iterations += lm.iterations
-        evaluator.weights = None
     return lm.values, refit_blocks, inliers, lm.final_cost, iterations, lm.stop_reason
 
 

@@ -98,6 +98,38 @@ def _block(rows, cols):
     return np.ix_(rows, cols)
 
 
+def _row_pattern(support: np.ndarray, K: int):
+    """The grouping of the kept rows of W by the eliminated items they touch, from its support (n_c, K) bool:
+    rows touching more than :data:`SPARSE_ROW_FRACTION` of the items (e.g. a shared camera's) are the dense rows,
+    the others are grouped by identical item support (e.g. the free coordinates of one pose: the points its image
+    sees). Returns (dense rows (d,) as a slice or indices, [(rows (g,) as a slice or indices, items (p,))],
+    {(a, b): (positions in group a's items, in group b's) of their common items, for a <= b sharing any}), or None
+    when no grouping pays (S is then one dense product)."""
+    n_c = support.shape[0]
+    counts = support.sum(axis=1)
+    dense = counts > SPARSE_ROW_FRACTION * K
+    sparse_rows = np.flatnonzero(~dense)
+    if sparse_rows.size == 0 or np.sum(counts[sparse_rows]) + np.sum(dense) * K > SPARSE_ROW_FRACTION * n_c * K:
+        return None
+    patterns, which = np.unique(np.packbits(support[sparse_rows], axis=1), axis=0, return_inverse=True)
+    groups, position = [], []
+    for q in range(len(patterns)):
+        rows = sparse_rows[which.ravel() == q]
+        items = np.flatnonzero(support[rows[0]])
+        groups.append((_as_slice(rows), items))
+        pos = np.full(K, -1, np.int64)
+        pos[items] = np.arange(items.size)
+        position.append(pos)
+    common = {}
+    for a, (_, items_a) in enumerate(groups):
+        for b in range(a, len(groups)):
+            in_b = position[b][items_a]
+            ia = np.flatnonzero(in_b >= 0)
+            if ia.size:
+                common[(a, b)] = (ia, in_b[ia])
+    return _as_slice(np.flatnonzero(dense)), groups, common
+
+
 class SchurSystem:
     """H (n, n) sparse symmetric split by ``positions`` (K, k) of the eliminated columns (-1 = frozen slot).
 
@@ -211,6 +243,9 @@ class SchurSystem:
         self.positions = positions
         self._groups = None
         self.by_rows = False            # W given by rows (:meth:`from_groups`), never whole
+        #: a dict kept by the caller between systems of one structure, holding the last grouping of
+        #: :meth:`_row_groups` and the support of W it was made for (None: the grouping is made for this system)
+        self.pattern_cache: dict | None = None
         self.slot_used = positions >= 0
         self.elim = positions[self.slot_used]
         is_elim = np.zeros(n, bool)
@@ -255,41 +290,27 @@ class SchurSystem:
 
     def _row_groups(self):
         """The kept rows of W_items grouped by the eliminated items they touch, built once per system (None: no
-        grouping pays, S is one dense product). Rows touching more than :data:`SPARSE_ROW_FRACTION` of the items
-        (e.g. a shared camera's) are the dense rows; the others are grouped by identical item support (e.g. the
-        free coordinates of one pose: the points its image sees). Returns (dense rows (d,), W_items of them
-        (d, K, k), [(rows (g,), items (p,), their blocks (g, p, k))], {(a, b): (positions in group a's items,
-        in group b's) of their common items, for a <= b sharing any})."""
+        grouping pays, S is one dense product; the grouping of :func:`_row_pattern`, taken from ``pattern_cache``
+        while the support of W stays the same, e.g. over the iterations of one LM run). Returns (dense rows (d,),
+        W_items of them (d, K, k), [(rows (g,), items (p,), their blocks (g, p, k))], {(a, b): (positions in group
+        a's items, in group b's) of their common items, for a <= b sharing any})."""
         if self._groups is not None:
             return self._groups or None
-        n_c, Wi = self.keep.size, self.W_items
+        Wi = self.W_items
         support = np.any(Wi != 0, axis=2)                                       # (n_c, K)
-        counts = support.sum(axis=1)
-        dense = counts > SPARSE_ROW_FRACTION * self.K
-        sparse_rows = np.flatnonzero(~dense)
-        self._groups = ()
-        if sparse_rows.size == 0 or np.sum(counts[sparse_rows]) + np.sum(dense) * self.K \
-                > SPARSE_ROW_FRACTION * n_c * self.K:
+        cache = self.pattern_cache
+        if cache is not None and "support" in cache and np.array_equal(cache["support"], support):
+            pattern = cache["pattern"]
+        else:
+            pattern = _row_pattern(support, self.K)
+            if cache is not None:
+                cache.update(support=support, pattern=pattern)
+        if pattern is None:
+            self._groups = ()
             return None
-        rows_d = np.flatnonzero(dense)
-        patterns, which = np.unique(np.packbits(support[sparse_rows], axis=1), axis=0, return_inverse=True)
-        groups, position = [], []
-        for q in range(len(patterns)):
-            rows = sparse_rows[which.ravel() == q]
-            items = np.flatnonzero(support[rows[0]])
-            rows = _as_slice(rows)
-            groups.append((rows, items, Wi[rows][:, items]))
-            pos = np.full(self.K, -1, np.int64)
-            pos[items] = np.arange(items.size)
-            position.append(pos)
-        common = {}
-        for a, (_, items_a, _) in enumerate(groups):
-            for b in range(a, len(groups)):
-                in_b = position[b][items_a]
-                ia = np.flatnonzero(in_b >= 0)
-                if ia.size:
-                    common[(a, b)] = (ia, in_b[ia])
-        self._groups = (_as_slice(rows_d), Wi[rows_d], groups, common)
+        rows_d, index_groups, common = pattern
+        groups = [(rows, items, Wi[rows][:, items]) for rows, items in index_groups]
+        self._groups = (rows_d, Wi[rows_d], groups, common)
         return self._groups
 
     def _reduced(self, Vinv: np.ndarray) -> np.ndarray:
@@ -334,6 +355,10 @@ class SchurSystem:
         if not np.all(np.isfinite(Vinv)):
             return np.full(self.n, np.nan)
         g_c, g_e = g[self.keep], g[self.elim]
+        if self.keep.size == 0:                     # the eliminated items alone (a points-only step)
+            delta = np.empty(self.n)
+            delta[self.elim] = self._apply_vinv(Vinv, -g_e)
+            return delta
         if self.W_items is not None or self.by_rows:
             n_c = self.keep.size
             S = self._reduced(Vinv)
@@ -451,6 +476,8 @@ class _PairSums:
     def __init__(self) -> None:
         self._cache: dict[tuple, tuple[np.ndarray, np.ndarray, sp.csr_matrix]] = {}
         self.groupings: dict[str, _Grouping] = {}
+        #: the row grouping of the reduced system (:attr:`SchurSystem.pattern_cache`)
+        self.row_pattern: dict = {}
 
     def indicator(self, items_a: np.ndarray, K_a: int, items_b: np.ndarray | None, K_b: int, slot) -> sp.csr_matrix:
         P = len(items_a)
@@ -727,6 +754,7 @@ def _schur_from_blocks(blocks: Sequence[ParameterBlock], jacs: list, free: list[
     n_total = int(kept_free.sum() + slot_used.sum())
     schur = SchurSystem.from_groups(n_total, positions, U, V, *W) if isinstance(W, tuple) else \
         SchurSystem.from_blocks(n_total, positions, U, W, V)
+    schur.pattern_cache = pair_sums.row_pattern
     g = np.empty(n_total)
     g[schur.keep], g[schur.elim] = g_c, g_items[slot_used]
     diag = np.empty(n_total)
@@ -744,6 +772,39 @@ def _free_sparse_jacobian(blocks: Sequence[ParameterBlock], jacs: list, free: li
         J = J.to_sparse(m, b.n_items) if isinstance(J, BlockJacobian) else J
         parts.append(J[:, f])
     return sp.hstack(parts, format="csc")
+
+
+def _without_unfinite_rows(r: np.ndarray, jacs: list, row_weights: np.ndarray | None) -> tuple[np.ndarray, list]:
+    """r (m,) and the checked Jacobians with the rows of weight 0 zeroed when any of them holds a value that is not
+    finite (else unchanged, no copy); InputError when a row of positive weight holds one."""
+    unfinite = ~np.isfinite(r)
+    for J in jacs:
+        if isinstance(J, BlockJacobian):
+            P, n, _ = J.blocks.shape
+            bad = ~np.isfinite(J.blocks).all(axis=2)                                       # (P, n)
+            if bad.any():
+                unfinite[(np.asarray(J.rows, np.int64)[:, None] + np.arange(n))[bad]] = True
+        elif not np.all(np.isfinite(J.data)):
+            coo = J.tocoo()
+            unfinite[coo.row[~np.isfinite(coo.data)]] = True
+    if not unfinite.any():
+        return r, jacs
+    used = unfinite if row_weights is None else unfinite & (row_weights > 0)
+    if used.any():
+        raise InputError(f"{int(used.sum())} residual rows that take part in the normal equations are not finite or "
+                         f"have a Jacobian that is not (e.g. row {int(np.flatnonzero(used)[0])}): give them weight 0")
+    r = np.where(unfinite, 0.0, r)
+    cleaned = []
+    for J in jacs:
+        if isinstance(J, BlockJacobian):
+            n = J.blocks.shape[1]
+            drop = unfinite[np.asarray(J.rows, np.int64)[:, None] + np.arange(n)]           # (P, n)
+            J = BlockJacobian(J.rows, J.items, np.where(drop[:, :, None], 0.0, J.blocks))
+        else:
+            J = sp.diags((~unfinite).astype(float)) @ J
+            J.data[~np.isfinite(J.data)] = 0.0
+        cleaned.append(J)
+    return r, cleaned
 
 
 class NormalEquations:
@@ -777,11 +838,24 @@ class NormalEquations:
         With ``eliminate``, U, W, V and g are summed from the dense Jacobian blocks (no sparse JᵀJ) when the
         eliminated block's Jacobian is a BlockJacobian touching each residual row at most once; else they are
         split off the assembled sparse JᵀJ (InputError if the eliminated items share residuals).
+
+        A row of weight 0 takes no part, also where its residual or Jacobian is not finite (an outlier outside the
+        lens's domain, left out of the statistics of :func:`core.optim.bundle.standard_deviations`); InputError
+        for a weight that is negative or not finite, or a residual or Jacobian entry that is not finite on a row
+        that takes part (never a silent NaN in the system).
         """
         r = np.asarray(r, float).ravel()
         m = r.size
-        row_weights = None if row_weights is None else np.asarray(row_weights, float)
         jacs = [b.checked_jacobian(jac, m) for b in self.blocks]
+        if row_weights is not None:
+            row_weights = np.asarray(row_weights, float).ravel()
+            if row_weights.shape != (m,):
+                raise InputError(f"row weights must be ({m},) like the residuals, got {row_weights.shape}")
+            bad = np.flatnonzero(~(np.isfinite(row_weights) & (row_weights >= 0)))
+            if bad.size:
+                raise InputError(f"row weights must be finite and >= 0: {bad.size} are not (e.g. row {bad[0]}: "
+                                 f"{row_weights[bad[0]]})")
+        r, jacs = _without_unfinite_rows(r, jacs, row_weights)
         if self.positions is not None:
             built = _schur_from_blocks(self.blocks, jacs, self.free, self.i_elim, self.positions, m, r,
                                        row_weights, self._pair_sums)

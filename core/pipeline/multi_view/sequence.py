@@ -64,6 +64,13 @@ from core.viewfield.precalibration import ViewField
 #: low-parallax points of a real sequence otherwise hold the damping up and the adjustment crawls (15 real
 #: fish-eye views: 333 iterations without, see bench/fisheye2_sequence.py)
 SEQUENCE_POINT_ITERATIONS = 3
+#: the global adjustments' squared-loss refits on the inliers stop once a step moves every estimate by less than this
+#: many of its standard deviations (``BundleOptions.refit_std_tol``, :func:`core.optim.bundle.refit_on_inliers`). The
+#: final adjustment of the 15 fisheye2 images (issue 17, seeds 0 / 1 / 2, the pipeline's own start): 119 / 108 / 78
+#: iterations without, 72 / 33 / 33 with it; θ error 0.236/0.798 -> 0.231/0.791 (the inlier set settles elsewhere:
+#: cost 3277.2 -> 3225.5, the refit without stopped at once on its step tolerance, which a point run off towards
+#: infinity had made meaningless), 0.1586/0.3708 -> 0.1584/0.3706, 0.3147/0.5133 -> 0.3148/0.5134 deg
+SEQUENCE_REFIT_STD_TOL = 0.1
 
 
 class SequenceInputError(InputError):
@@ -394,7 +401,7 @@ def global_bundle(cameras: Sequence[Camera], poses: Sequence[Rigid3], tracks: Tr
     ba_options = BundleOptions(loss="cauchy", loss_scale_px=options.loss_scale_sigmas * options.two_view.sigma_px,
                                freeze_intrinsics=freeze, freeze_params=freeze_params,
                                max_iterations=options.max_iterations, pose_std=False,
-                               point_iterations=SEQUENCE_POINT_ITERATIONS)
+                               point_iterations=SEQUENCE_POINT_ITERATIONS, refit_std_tol=SEQUENCE_REFIT_STD_TOL)
     try:
         result = bundle_adjust(problem, ba_options, reporter)
     except (BundleError, CameraModelError, GeometryError, np.linalg.LinAlgError) as exc:
