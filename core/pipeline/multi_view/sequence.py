@@ -350,9 +350,11 @@ def low_parallax_points(points: np.ndarray, track_ids: np.ndarray, obs: np.ndarr
 
 
 def global_bundle(cameras: Sequence[Camera], poses: Sequence[Rigid3], tracks: Tracks, options: SequenceOptions,
-            reporter: Reporter, freeze_params: tuple[int, ...] = ()) -> tuple[BundleResult, np.ndarray, np.ndarray]:
-    """Global adjustment with shared intrinsics (``freeze_params``: indices of the lens parameters held fixed):
-    (result, track id of each point (P,), observation rows used)."""
+            reporter: Reporter, freeze_params: tuple[int, ...] = (),
+            refit_std_tol: float = SEQUENCE_REFIT_STD_TOL) -> tuple[BundleResult, np.ndarray, np.ndarray]:
+    """Global adjustment with shared intrinsics (``freeze_params``: indices of the lens parameters held fixed;
+    ``refit_std_tol``: :attr:`core.optim.bundle.BundleOptions.refit_std_tol`): (result, track id of each point (P,),
+    observation rows used)."""
     points, valid = triangulate_tracks(tracks, poses, cameras, options.min_parallax_deg)
     keep_ids = np.flatnonzero(valid)
     if len(keep_ids) < 8:
@@ -401,7 +403,7 @@ def global_bundle(cameras: Sequence[Camera], poses: Sequence[Rigid3], tracks: Tr
     ba_options = BundleOptions(loss="cauchy", loss_scale_px=options.loss_scale_sigmas * options.two_view.sigma_px,
                                freeze_intrinsics=freeze, freeze_params=freeze_params,
                                max_iterations=options.max_iterations, pose_std=False,
-                               point_iterations=SEQUENCE_POINT_ITERATIONS, refit_std_tol=SEQUENCE_REFIT_STD_TOL)
+                               point_iterations=SEQUENCE_POINT_ITERATIONS, refit_std_tol=refit_std_tol)
     try:
         result = bundle_adjust(problem, ba_options, reporter)
     except (BundleError, CameraModelError, GeometryError, np.linalg.LinAlgError) as exc:
