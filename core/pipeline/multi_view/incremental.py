@@ -142,7 +142,10 @@ DOUBLING_SCHEDULE = BundleSchedule(local_images=0, global_images_ratio=2.0, glob
 #: for the global one of 15), so COLMAP's many small ones cost more than they save, and a local one with the lens
 #: held leaves the lens of the initial pair in the poses (the max error grows). The last adjustment is most of what
 #: remains: about 115 iterations, of them 98 in four squared-loss refits on the inliers (``refit_on_inliers`` runs its 3
-#: rounds and one more, the inlier set not yet stable), whatever the schedule before it.
+#: rounds and one more, the inlier set not yet stable), whatever the schedule before it. Most of those were points with
+#: almost parallel inlier rays crawling towards infinity; since the refits of the final adjustment stop at a tenth of a
+#: standard deviation (:data:`core.pipeline.multi_view.sequence.SEQUENCE_REFIT_STD_TOL`) it takes 33-72 iterations
+#: (seeds 0-2).
 DEFAULT_SCHEDULE = replace(DOUBLING_SCHEDULE, intermediate_iterations=5)
 #: RANSAC draws of a pair's verification and of a registration (inlier ratios are high: these are generous)
 PAIR_RANSAC_ITERATIONS = 300
