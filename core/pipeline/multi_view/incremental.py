@@ -142,7 +142,10 @@ DOUBLING_SCHEDULE = BundleSchedule(local_images=0, global_images_ratio=2.0, glob
 #: for the global one of 15), so COLMAP's many small ones cost more than they save, and a local one with the lens
 #: held leaves the lens of the initial pair in the poses (the max error grows). The last adjustment is most of what
 #: remains: about 115 iterations, of them 98 in four squared-loss refits on the inliers (``refit_on_inliers`` runs its 3
-#: rounds and one more, the inlier set not yet stable), whatever the schedule before it.
+#: rounds and one more, the inlier set not yet stable), whatever the schedule before it. Most of those were points with
+#: almost parallel inlier rays crawling towards infinity; since the refits of the final adjustment stop at a tenth of a
+#: standard deviation (:data:`core.pipeline.multi_view.sequence.SEQUENCE_REFIT_STD_TOL`) it takes 33-72 iterations
+#: (seeds 0-2).
 DEFAULT_SCHEDULE = replace(DOUBLING_SCHEDULE, intermediate_iterations=5)
 #: RANSAC draws of a pair's verification and of a registration (inlier ratios are high: these are generous)
 PAIR_RANSAC_ITERATIONS = 300
@@ -449,8 +452,12 @@ grows (:class:`BundleSchedule`; None: :data:`DEFAULT_SCHEDULE`). Raises Incremen
         if schedule.global_due(len(order), int(state.has_point.sum()), last_images, last_points):
             t_ba = time.perf_counter()
             sub, _, old_ids = _registered_subset(tracks, order)
+            # the squared refits run to their cost tolerance as before: capped at intermediate_iterations, the
+            # noise rule saves little here, but it moves the registrations that follow (15 fisheye2 images, seed 2:
+            # theta error 0.315/0.513 -> 0.367/0.564 deg with it, the final adjustment alone on either start neutral)
             ba = global_bundle([cams[v] for v in order], [poses[v] for v in order], sub,
-                               replace(options, max_iterations=schedule.intermediate_iterations), NULL_REPORTER)[0]
+                               replace(options, max_iterations=schedule.intermediate_iterations), NULL_REPORTER,
+                               refit_std_tol=0.0)[0]
             cams = _cameras_after(ba, cams)
             poses.update({v: ba.poses[a] for a, v in enumerate(order)})
             state.triangulate(old_ids, poses, cams, options.min_parallax_deg)     # every track, from the new poses
