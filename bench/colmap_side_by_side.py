@@ -146,10 +146,13 @@ def run_colmap(numbers, work: Path, label: str, prior: bool, refine_pp: bool, re
         return Row(f"COLMAP, {label}", 0, len(numbers), 0, math.nan, math.nan, seconds, "no model")
     rec = max(models.values(), key=lambda r: r.num_reg_images())
     camera = next(iter(rec.cameras.values()))
-    med, mx = error_stats(colmap_theta_deg(camera, pixels), reference)
+    theta = colmap_theta_deg(camera, pixels)
+    med, mx = error_stats(theta, reference)
     params = ", ".join(f"{v:.4g}" for v in camera.params)
+    undefined = int(np.sum(~np.isfinite(theta)))
+    folded = f"; θ undefined at {undefined} of {len(theta)} judged pixels (the model folds back)" if undefined else ""
     return Row(f"COLMAP, {label}", rec.num_reg_images(), len(numbers), rec.num_points3D(), med, mx, seconds,
-               f"{len(models)} model(s); {camera.model.name} ({params})")
+               f"{len(models)} model(s); {camera.model.name} ({params}){folded}")
 
 
 # ---- ours --------------------------------------------------------------------------------------------------
