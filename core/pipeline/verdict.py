@@ -323,7 +323,7 @@ def theta_undetermined(r_px: np.ndarray, std_deg: np.ndarray, r_max: float, sour
     words = (f"θ(r)'s standard deviation reaches {std[k]:.2f} deg at r = {r[k]:.0f} px "
              f"({r[k] / r_max:.2f} r_max){source}")
     if not THETA_SIGMAS * std[k] <= THETA_GOAL_DEG:
-        return Verdict(DOUBTFUL, (f"the views do not determine the lens: {words}; {THETA_SIGMAS:g} of it exceed "
+        return Verdict(DOUBTFUL, (f"the views do not determine the lens: {words}; {THETA_SIGMAS:g} times it exceeds "
                                   f"the {THETA_GOAL_DEG:g} deg a many-view calibration is to reach",))
     return Verdict(GOOD, (f"the views determine the lens: {words}",))
 

@@ -349,6 +349,28 @@ def low_parallax_points(points: np.ndarray, track_ids: np.ndarray, obs: np.ndarr
     return (np.bincount(p, minlength=P) < 2) | (angle < min_parallax_deg)
 
 
+#: a point closer to a camera that sees it than this fraction of the inlier observations' median distance lies at
+#: that camera's centre to rounding: its ray there is undefined, its reprojection error says nothing and its
+#: Jacobian grows as 1 / distance (fisheye2 images 6, 7, 8, 15: a point 6e-12 from camera 2's centre against a
+#: median depth of 4.6 made the final adjustment's covariance singular)
+AT_CENTRE_FRACTION = 1e-4
+
+
+def points_at_centres(points: np.ndarray, track_ids: np.ndarray, obs: np.ndarray, inlier: np.ndarray,
+                      poses: Sequence[Rigid3]) -> np.ndarray:
+    """(P,) bool: the points (P, 3) of the tracks ``track_ids`` (P,, ascending) that lie at the centre of a camera
+    of one of their inlier observations (rows ``obs`` (M, 4) [track, image, x, y] with ``inlier`` (M,)): closer
+    to it than :data:`AT_CENTRE_FRACTION` of the median distance of all inlier observations."""
+    p = np.searchsorted(track_ids, obs[:, 0].astype(np.int64))[inlier]
+    img = obs[inlier, 1].astype(np.int64)
+    centres = np.array([q.center for q in poses])
+    distance = np.linalg.norm(points[p] - centres[img], axis=1)
+    at_centre = np.zeros(len(points), bool)
+    if distance.size:
+        at_centre[p[distance < AT_CENTRE_FRACTION * float(np.median(distance))]] = True
+    return at_centre
+
+
 def global_bundle(cameras: Sequence[Camera], poses: Sequence[Rigid3], tracks: Tracks, options: SequenceOptions,
             reporter: Reporter, freeze_params: tuple[int, ...] = (),
             refit_std_tol: float = SEQUENCE_REFIT_STD_TOL) -> tuple[BundleResult, np.ndarray, np.ndarray]:
@@ -417,13 +439,15 @@ def final_points(ba: BundleResult, keep_ids: np.ndarray, rows: np.ndarray, track
     """(points (P, 3), their track ids (P,), inlier flag of every row of ``tracks.obs``) after the global
     adjustment ``ba`` of :func:`global_bundle` (``keep_ids``, ``rows``): the points whose inlier rays meet at
     under ``options.min_parallax_deg`` are dropped, with a warning (:func:`low_parallax_points`; ``label``
-    before it). Raises EstimationError when no observation is an inlier."""
+    before it), and those at the centre of a camera that sees them (:func:`points_at_centres`), with a warning.
+    Raises EstimationError when no observation is an inlier."""
     if not math.isfinite(float(ba.rms_px)):
         raise EstimationError("the global bundle adjustment left no inlier observation")
     inlier = np.zeros(len(tracks.obs), bool)
     inlier[rows] = ba.inlier_mask
     points3d = ba.points3d
     far = low_parallax_points(points3d, keep_ids, tracks.obs[rows], ba.inlier_mask, poses, options.min_parallax_deg)
+    at_centre = points_at_centres(points3d, keep_ids, tracks.obs[rows], ba.inlier_mask, poses) & ~far
     if far.any():
         centres = np.array([q.center for q in poses])
         spread = max(float(np.linalg.norm(centres - centres.mean(axis=0), axis=1).max()), 1e-12)
@@ -431,8 +455,14 @@ def final_points(ba: BundleResult, keep_ids: np.ndarray, rows: np.ndarray, track
         warnings.append(f"{label}{int(far.sum())} of {len(points3d)} points were dropped: after the adjustment "
                         f"their inlier rays meet at under {options.min_parallax_deg:g} deg, so their depth is not determined "
                         f"(the farthest lay {reach:.3g} times the cameras' spread away)")
-        inlier[np.isin(tracks.obs[:, 0].astype(np.int64), keep_ids[far])] = False
-        points3d, keep_ids = points3d[~far], keep_ids[~far]
+    if at_centre.any():
+        warnings.append(f"{label}{int(at_centre.sum())} of {len(points3d)} points were dropped: after the adjustment "
+                        f"each lay at the centre of a camera that sees it (closer than {AT_CENTRE_FRACTION:g} of the "
+                        f"median depth), where its ray is undefined")
+    drop = far | at_centre
+    if drop.any():
+        inlier[np.isin(tracks.obs[:, 0].astype(np.int64), keep_ids[drop])] = False
+        points3d, keep_ids = points3d[~drop], keep_ids[~drop]
     return points3d, keep_ids, inlier
 
 

@@ -253,6 +253,24 @@ def test_points_whose_rays_barely_meet_are_found():
     assert not low_parallax_points(points, track_ids, obs, np.ones(6, bool), poses, 0.2)[2]
 
 
+def test_a_point_at_a_cameras_centre_is_found_and_a_near_one_is_not():
+    """The fisheye2 images 6, 7, 8, 15 left a point 6e-12 m from camera 2's centre (median depth 4.6 m): its ray
+    there is undefined, and the final adjustment's covariance was singular through it, which hid a lens 5.2 deg
+    off. Such a point is flagged; one 5 cm from a camera when the points lie about 3 m away is a point."""
+    from core.geometry.transforms import Rigid3
+    from core.pipeline.multi_view.sequence import points_at_centres
+
+    poses = [Rigid3.identity(), Rigid3(np.eye(3), np.array([-1.0, 0.0, 0.0]))]   # camera 2 at x = 1
+    points = np.array([[0.5, 0.0, 3.0], [1.0, 0.0, 1e-11], [1.0, 0.05, 0.0], [-0.3, 0.2, 2.5], [0.2, -0.4, 3.5]])
+    track_ids = np.array([2, 3, 5, 8, 11])
+    obs = np.array([[t, i, 0, 0] for t in track_ids for i in (0, 1)], float)
+    flagged = points_at_centres(points, track_ids, obs, np.ones(len(obs), bool), poses)
+    assert flagged.tolist() == [False, True, False, False, False]
+    not_seen_there = np.ones(len(obs), bool)
+    not_seen_there[3] = False          # the point at camera 2's centre, not an inlier of camera 2
+    assert not points_at_centres(points, track_ids, obs, not_seen_there, poses)[1]
+
+
 def test_consistent_observations_cut_a_wrong_match_off_its_track():
     """Four views of 60 points; in every third track one observation is another point's pixel (a wrong match
     chained to right ones): exactly those are not kept, and a two-view track whose rays miss each other keeps
