@@ -164,8 +164,14 @@ def test_multi_view_step_reconstructs_the_sequence(qtbot, tmp_path):
     qtbot.mouseClick(panel.run_all_button, Qt.MouseButton.LeftButton)
     wait_idle(qtbot, wt, 240000)
     statuses = wt.statuses()
-    assert statuses[row_of(wt, "noncentral")] == "unavailable" and statuses[k] == "done", wt.failed
+    # Five views of a turntable do not determine the lens to the 1 deg a many-view calibration is to reach: the
+    # final adjustment's theta(r) deviation at 0.85 r_max is 0.77-1.17 deg, and over the scene's noise seeds 2-5
+    # the lens came out -0.52, +0.95, +0.11 and +1.52 deg off there (this seed: 0.24 deg; 400 and 800 points:
+    # deviations 0.45-0.60 deg). So the step ends doubtful, saying why, and not with a tick.
+    assert statuses[row_of(wt, "noncentral")] == "unavailable" and statuses[k] == "doubtful", wt.failed
     out = wt.walk.outcomes[k]
+    assert any(r.startswith("the calibration is not trustworthy: the views do not determine the lens")
+               for r in out.result.verdict_reasons), out.result.verdict_reasons
     panel.step_list.setCurrentRow(k)
     text = panel.details.text()
     assert "5 views" in text and "closed" in text and "loop gap after the global bundle adjustment" in text
