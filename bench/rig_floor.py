@@ -85,7 +85,7 @@ def describe(label: str, ba, truth) -> None:
 def frame_jackknife(ba, problem: RigBundleProblem, truth) -> str:
     """The delete-one-frame jackknife (Efron & Tibshirani 1993, §11) of lens 0's theta(r_max) and of the baseline
     direction, next to the adjustment's covariance, the frames' sandwich and its leverage-corrected form
-    (:func:`core.optim.rig_ba.frames_covariance` with ``row_point``, CR3): each frame f left out in turn (the frames
+    (:func:`core.optim.cluster_covariance.frames_covariance` with ``row_point``, CR3): each frame f left out in turn (the frames
     renumbered, the first one left the gauge), the adjustment ``ba`` of ``problem`` refitted from its own result,
     SE² = (G - 1) / G Σ_g (v_g - v)² about the full estimate v, as CR3 is."""
     t0 = time.process_time()

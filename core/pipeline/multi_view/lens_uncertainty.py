@@ -5,7 +5,7 @@ errors of one image's keypoints share its blur, its compression and its share of
 so with few images the lens moves with them more than the covariance says (the four fisheye2 images in name
 order 13, 14, 15, 6 at seed 0: θ(r) 3.4° off OCamCalib, 0.33° of covariance at 0.85 r_max, 0.77° of the images'
 sandwich; docs/autocal_synthetic.md, session 14). The image is then the cluster: the images' cluster-robust
-(sandwich) covariance :func:`core.optim.rig_ba.frames_covariance` (Liang & Zeger 1986, eq. 2, with the points
+(sandwich) covariance :func:`core.optim.cluster_covariance.frames_covariance` (Liang & Zeger 1986, eq. 2, with the points
 eliminated by the Schur complement), of the lens parameters propagated to θ(r) (eq. 1 of Mičušík & Pajdla 2006,
 θ = θ(r; q) of the precalibrated radius r, :func:`theta_deviation`), of the poses to the ratio of two baselines
 (:func:`baseline_ratio_std`). The larger of the covariance's and the sandwich's is what counts.
@@ -104,7 +104,7 @@ def final_covariances(result: "SequenceResult") -> FinalCovariances:
     from core.optim.blocks import ParameterBlock, free_layout
     from core.optim.bundle import (BundleEvaluator, BundleOptions, BundleProblem, gauge_frozen_poses,
                                    intrinsics_frozen_mask, pose_plus)
-    from core.optim.rig_ba import frames_covariance
+    from core.optim.cluster_covariance import frames_covariance
     from core.optim.schur import NormalEquations
 
     obs = result.tracks.obs[np.asarray(result.observation_inlier, bool)]

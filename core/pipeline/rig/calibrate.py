@@ -441,7 +441,7 @@ def adjustment_std(adjustment: RigBundleResult, k: int) -> tuple[dict, dict, dic
     """The standard deviations of sensor k's rig transform and lens from the rig adjustment alone, each {"rotation_deg",
     "baseline_direction_deg", "baseline_length" (:func:`core.optim.rig_ba.sensor_std`), "theta_rim_deg"
     (:func:`theta_rim_std_deg`)}: (the reported ones, each the larger of the two others, the covariance's (σ̂² (JᵀJ)⁻¹:
-    independent residuals), the frames' (the cluster-robust covariance, :func:`core.optim.rig_ba.frames_covariance`:
+    independent residuals), the frames' (the cluster-robust covariance, :func:`core.optim.cluster_covariance.frames_covariance`:
     residuals correlated within a frame, as the keypoints' are)), so that a deviation never falls below the
     covariance's (``bench/rig_floor.py --jackknife`` sets both beside the refitted delete-one-frame jackknife)."""
     parts = {}
