@@ -32,7 +32,8 @@ many-view choice and its message), the relative rotations and translation direct
 against the truth (zoo), where the view field came from (the step "view field (all images)"), whether
 the result says "the calibration is not trustworthy" (and its verdict) and the seconds.
 
-Rendered images are cached in bench/out/lens_zoo/ (git-ignored), per cube-map face size
+Rendered images are cached in bench/out/lens_zoo/ (git-ignored), per case, rendering code (a hash of the case
+and of the renderer's source, :func:`render_fingerprint`) and cube-map face size
 (core.synthetic.lens_zoo.cubemap_face_size: as fine as the lens; the 128-256 px faces before it put the
 clipped lenses' many-view theta about 1 deg off, an error of the renderer, not of the calibration). Run: .venv/bin/python bench/lens_zoo.py
 [--views 8] [--widths 480 960] [--no-real] [--reconstruct CASE ...]
@@ -41,6 +42,7 @@ clipped lenses' many-view theta about 1 deg off, an error of the renderer, not o
 from __future__ import annotations
 
 import argparse
+import hashlib
 import math
 import sys
 import time
@@ -68,9 +70,23 @@ HAND = {"ocamcalib_fisheye2": ((384.9, 239.7), 285.5), "ocamcalib_fisheye190": (
         "ocamcalib_kaidan_catadioptric": ((324.7, 246.5), 223.7), "omnidir_catadioptric": ((630.5, 434.5), 529.2)}
 
 
+#: the modules whose code makes the zoo's images: a change to any of them renders the images again
+RENDER_SOURCES = ("core/synthetic/lens_zoo.py", "core/synthetic/render.py", "core/synthetic/scenes.py",
+                  "core/synthetic/sequences.py")
+
+
+def render_fingerprint(case) -> str:
+    """Eight hex digits of a hash of the case (its camera, size, sensor) and of the rendering code's source, so
+    that the cache never serves images that today's renderer would not make."""
+    h = hashlib.sha1(repr(case).encode())
+    for rel in RENDER_SOURCES:
+        h.update((REPO / rel).read_bytes())
+    return h.hexdigest()[:8]
+
+
 def zoo_images(case, width: int, views: int) -> list[np.ndarray]:
     folder = (CACHE / f"{case.name.replace(' ', '_').replace('/', '-').replace(',', '')}_{width}_{views}v_seed{SEED}"
-                      f"_face{cubemap_face_size(case.camera)}")
+                      f"_face{cubemap_face_size(case.camera)}_r{render_fingerprint(case)}")
     paths = [folder / f"view_{k}.png" for k in range(views)]
     if all(p.is_file() for p in paths):
         return [cv2.imread(str(p), cv2.IMREAD_COLOR) for p in paths]
