@@ -226,7 +226,11 @@ def reconstruct_row(name: str, images, variant: str, truth_theta, centre, reach_
     from core.io.project import new_project
     from core.pipeline.multi_view.sequence import SequenceOptions
     from core.pipeline.multi_view.sequence_project import reconstruct_project
+    from core.pipeline.two_view.context import TwoViewOptions, default_sigma_px
     from core.viewfield.joint import view_fields_to_use
+
+    # the pixel noise omnisfm reconstruct assumes for matches found in images (app/cli_io.estimation_sigma)
+    two_view = TwoViewOptions(sigma_px=default_sigma_px(True))
 
     t0 = time.time()
     with tempfile.TemporaryDirectory() as tmp:
@@ -236,7 +240,8 @@ def reconstruct_row(name: str, images, variant: str, truth_theta, centre, reach_
             cv2.imwrite(str(paths[-1]), img)
         project = replace(new_project(tmp, paths), fov_deg=fov_deg)
         if variant.startswith("product"):      # the view fields as omnisfm reconstruct finds them
-            options = SequenceOptions(camera=WRONG_FAMILY[family] if variant.endswith("family") else family)
+            options = SequenceOptions(camera=WRONG_FAMILY[family] if variant.endswith("family") else family,
+                                      two_view=two_view)
             if variant.endswith("100 px"):
                 vf = shared_view_fields([detect_view_field(img).view_field for img in images])[0]
                 vf = replace(vf, center=(vf.center[0] + 100.0, vf.center[1]))
@@ -249,7 +254,7 @@ def reconstruct_row(name: str, images, variant: str, truth_theta, centre, reach_
                 vfs = view_fields_to_use(detect_view_field_jointly(images, detections=dets)).view_fields
             project = replace(project, images=tuple(replace(im, view_field=vf) for im, vf in zip(project.images, vfs)))
             options = SequenceOptions(camera=family, refine_centre=variant.endswith("refined"),
-                                      lens_choice=not variant.endswith("averaged lens"))
+                                      lens_choice=not variant.endswith("averaged lens"), two_view=two_view)
         try:
             result, done = reconstruct_project(project, options, reposition=variant in EXPERIMENTS)
         except EstimationError as exc:
