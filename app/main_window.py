@@ -393,7 +393,12 @@ class MainWindow(QMainWindow):
             self.refresh_start_page()
             self.stack.setCurrentWidget(self.start_page)
         else:
+            from_start_page = self.stack.currentWidget() is not self.project_page
             self.stack.setCurrentWidget(self.project_page)
+            if from_start_page and self.scene_view is not None and not self.compact and self.isVisible():
+                # the hidden page's splitter kept the start page's sizes: the 3D pane took twice the images' width
+                # (830 against 410 px at 1920x1080) and the view-field editor's image shrank to 135 px
+                QTimer.singleShot(0, self._share_columns)
             for i, im in enumerate(project.images):
                 pix = thumbnail(project.image_path(i)) if project.folder is not None else QPixmap()
                 item = QListWidgetItem(QIcon(pix), Path(im.path).name)

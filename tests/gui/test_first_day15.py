@@ -1,0 +1,33 @@
+"""Defects of a first day with the app on real images (session 15: a new project of ocamcalib_fisheye2's 15 images
+and of fisheye190's 8, from the start page), each reproduced on a small input."""
+
+from __future__ import annotations
+
+import pytest
+
+from app.document import Document
+from app.main_window import MainWindow, fit_to_screen
+from core.io.project import save_project
+from tests.gui.scene_samples import room_project
+
+pytestmark = pytest.mark.gui
+
+
+@pytest.mark.vtk
+def test_a_project_opened_from_the_start_page_shares_the_width_between_images_and_3d(qtbot, tmp_path):
+    """Opened from the start page (as every new project is), the wide layout kept the hidden page's splitter sizes:
+    at 1920x1080 the empty 3D pane took 830 px and the images 410, so the view-field editor's image was 135 px
+    wide and the pair view stacked its images. The images and the 3D pane now share the width alike."""
+    folder = tmp_path / "room"
+    save_project(room_project(folder))
+    w = MainWindow(Document(), show_3d=True, layout="auto")      # as run_app opens it on a 1920x1080 screen
+    qtbot.addWidget(w, before_close_func=lambda win: win.undo_stack.setClean())
+    fit_to_screen(w)
+    w.show()
+    qtbot.waitExposed(w)
+    qtbot.wait(500)                                  # the start page settled, as a user sees it before choosing
+    assert w.stack.currentWidget() is w.start_page and not w.compact
+    assert w.open_project(folder)
+    tabs, scene = w.editing.tabs, w.scene_view
+    qtbot.waitUntil(lambda: abs(tabs.width() - scene.width()) < 0.15 * scene.width(), timeout=3000)
+    assert tabs.width() > 500                        # the view-field editor's image beside its 230 px of fields
