@@ -552,12 +552,18 @@ def _describe_multi_view(base: dict, after: TwoViewContext) -> StepResult:
             g = result.gaps[name]
             lines.append(f"loop gap {label}: {g.distance:.4f} baselines = {100 * g.relative:.2f} % of the path, "
                          f"{g.rotation_deg:.2f}°")
+    initial = result.structure == "incremental"     # one pair autocalibrated, the other views registered to it
     for pair in result.pairs:
         tv = pair.two_view
-        lines.append(f"pair {pair.i}–{pair.j}: " + (f"{int(tv.inlier_mask.sum())} inliers of {len(pair.matches)}"
-                                                   if tv is not None else f"failed ({pair.error})"))
-    spread = result.averaged.summary()["spread"]
-    lines.append("pair spread of the parameters: " + ", ".join(f"{k} {v:.2g}" for k, v in spread.items()))
+        lines.append(("initial pair " if initial else "pair ") + f"{pair.i}–{pair.j}: "
+                     + (f"{int(tv.inlier_mask.sum())} inliers of {len(pair.matches)}" if tv is not None
+                        else f"failed ({pair.error})"))
+    summary = result.averaged.summary()
+    if initial:
+        lines.append(f"the other {result.n_images - 2} views registered to it one by one (incremental structure)")
+    if summary["pairs_used"] >= 2:       # one pair's "spread" of 0 read as pairs agreeing perfectly
+        lines.append(f"spread of the parameters over the {summary['pairs_used']} pairs averaged: "
+                     + ", ".join(f"{k} {v:.2g}" for k, v in summary["spread"].items()))
     for k, pose in enumerate(result.poses):
         c = pose.center
         lines.append(f"view {k}: centre ({c[0]:.3f}, {c[1]:.3f}, {c[2]:.3f})")

@@ -31,3 +31,27 @@ def test_a_project_opened_from_the_start_page_shares_the_width_between_images_an
     tabs, scene = w.editing.tabs, w.scene_view
     qtbot.waitUntil(lambda: abs(tabs.width() - scene.width()) < 0.15 * scene.width(), timeout=3000)
     assert tabs.width() > 500                        # the view-field editor's image beside its 230 px of fields
+
+
+def test_the_multi_view_step_does_not_show_one_pairs_spread_as_pairs_agreeing(tmp_path):
+    """The 15 fisheye2 images (incremental structure: one pair autocalibrated, the other views registered to it)
+    listed "pair 6–14: 335 inliers of 494" and "pair spread of the parameters: f 0, k1 0, ...": a spread of one pair,
+    read as pairs that agree perfectly. The step now names the initial pair and says how the others were posed;
+    a spread is shown only over two pairs or more."""
+    from types import SimpleNamespace
+
+    from app.walkthrough import _describe_multi_view
+    from core.pipeline.multi_view.incremental import reconstruct_incremental
+    from tests.core.pipeline.multi_view.test_incremental import OPTIONS
+    from tests.core.pipeline.multi_view.test_sequence_order import N, SIZE, VF, synthetic_matches
+
+    n = 4                                             # four of the synthetic turntable's views (seconds)
+    matches = {key: xy for key, xy in synthetic_matches(list(range(N)))[0].items() if max(key) < n}
+    result = reconstruct_incremental(matches, n, [VF] * n, SIZE, 183.0, OPTIONS)
+    assert result.structure == "incremental" and len(result.pairs) == 1
+    step = _describe_multi_view(dict(key="multi_view", title="Multi-view", options={}, seconds=0.0),
+                                SimpleNamespace(sequence=(result, None)))
+    pair = result.pairs[0]
+    assert f"initial pair {pair.i}–{pair.j}: " in step.message
+    assert f"the other {n - 2} views registered" in step.message
+    assert "spread" not in step.message
