@@ -863,6 +863,22 @@ class Walkthrough:
         self._synced = None
         self.invalidate_from(k + 1)
 
+    def run_snapshot(self) -> tuple:
+        """What a run starts from (its input, options and stale flags), for :meth:`keep_after_stop`."""
+        return self.input, self.options, list(self.stale)
+
+    def keep_after_stop(self, snapshot: tuple, ran) -> None:
+        """A run stopped before its end (cancelled, superseded): the steps it did not run again are as stale as
+        before it, when the input and options are still those it started from. Its accepted steps ran again on
+        the same input (a reopened project's steps, whose contexts are not saved), so the later results still
+        describe the project; without this they all read "stale" after a cancel and were saved so."""
+        inp, options, stale = snapshot
+        if inp is None or self.input is None or not self.input.same_as(inp) or self.options != options:
+            return
+        for m in range(len(self.stale)):
+            if m not in ran:
+                self.stale[m] = stale[m]
+
     def latest(self) -> StepOutcome | None:
         """The outcome of the last fresh step with a camera."""
         for k in range(len(self) - 1, -1, -1):

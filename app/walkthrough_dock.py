@@ -82,6 +82,7 @@ class WalkthroughDock:
         self.running: int | None = None
         self.run_size = 0          # the number of steps of the current (or last) run, the steps of it that ended
         self.run_ended: list[int] = []
+        self._run_snapshot: tuple = (None, None, [])   # what the run started from (Walkthrough.run_snapshot)
         self._run_costs: dict[int, float] = {}   # each planned step's expected cost (_step_cost)
         self._run_started = 0.0
         self._job = None
@@ -233,6 +234,7 @@ class WalkthroughDock:
         if self.running is not None:
             self.window.jobs.cancel()
             self.running = None
+            self._keep_after_stop()
             self.panel.set_busy(False)
             self.panel.set_progress(0.0, f"Cancelled after {len(self.run_ended)} of {self.run_size} steps; the "
                                          f"earlier results are kept")
@@ -243,6 +245,7 @@ class WalkthroughDock:
         self._read_input()
         self.plan = plan
         self.run_size, self.run_ended, self._run_started = len(plan), [], time.perf_counter()
+        self._run_snapshot = self.walk.run_snapshot()
         self._run_costs = {k: self._step_cost(k) for k in plan}
         self._next()
 
@@ -346,6 +349,17 @@ class WalkthroughDock:
         self._push(new, what, f"Walkthrough: {outcome.title}")
         self.walk.input = pair_input(self.document.project, *self.walk.input.pair)
 
+    def _keep_after_stop(self) -> None:
+        """A run stopped early: the results it did not reach keep their state (:meth:`Walkthrough.keep_after_stop`),
+        in the panel and in the project's saved step results (one undoable step when they differ)."""
+        self.walk.keep_after_stop(self._run_snapshot, self.run_ended)
+        project = self.document.project
+        if project is None or project.walkthrough_camera != self.walk.family:
+            return
+        results = self.walk.results()
+        if [(r.key, r.stale) for r in results] != [(r.key, r.stale) for r in project.walkthrough]:
+            self._push(replace(project, walkthrough=results), "log", "Walkthrough: stopped, the later results kept")
+
     def _push(self, new, what: str, text: str) -> None:
         self._applying = True
         try:
@@ -368,6 +382,7 @@ class WalkthroughDock:
         if self.running is not None and job is self._job:
             self.plan = []
             self.running = None
+            self._keep_after_stop()
             self.panel.set_busy(False)
             self.panel.progress_label.setText("Stopped: another job started; the earlier results are kept")
             self.refresh()

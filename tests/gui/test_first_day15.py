@@ -4,10 +4,13 @@ and of fisheye190's 8, from the start page), each reproduced on a small input.""
 from __future__ import annotations
 
 import pytest
+from PySide6.QtCore import Qt
+from PySide6.QtTest import QTest
 
 from app.document import Document
 from app.main_window import MainWindow, fit_to_screen
-from core.io.project import save_project
+from core.io.project import load_project, save_project
+from tests.gui.editing_helpers import open_window
 from tests.gui.scene_samples import room_project
 
 pytestmark = pytest.mark.gui
@@ -55,3 +58,33 @@ def test_the_multi_view_step_does_not_show_one_pairs_spread_as_pairs_agreeing(tm
     assert f"initial pair {pair.i}–{pair.j}: " in step.message
     assert f"the other {n - 2} views registered" in step.message
     assert "spread" not in step.message
+
+
+def test_a_cancelled_rerun_on_a_reopened_project_keeps_the_saved_results_fresh(qtbot, tmp_path):
+    """Reopened, the fisheye2 project showed its 14 saved step results; "Run step" on the multi-view step runs the
+    earlier steps again first (their contexts are not saved), and a Cancel during the third left every later
+    result "stale" (and saved so), though neither the matches nor the options had changed: 11 minutes of
+    results to run again. The results the run did not reach now keep their state."""
+    from tests.gui.test_pair_editing import _half_size_sample
+
+    folder = tmp_path / "room"
+    _half_size_sample(folder)
+    w = open_window(qtbot, folder)
+    wt = w.walkthrough
+    last = wt.walk.index("triangulation")
+    wt.run_to(last)
+    qtbot.waitUntil(lambda: wt.running is None and not wt.plan, timeout=300000)
+    ran = wt.statuses()[:last + 1]
+    assert "stale" not in ran and "not run" not in ran
+    assert w.save()
+    w2 = open_window(qtbot, folder)                        # reopened: the saved results, no contexts
+    wt2 = w2.walkthrough
+    assert wt2.statuses()[:last + 1] == ran
+    wt2.run_to(last)
+    qtbot.waitUntil(lambda: wt2.running is not None and wt2.running >= 2, timeout=300000)
+    cancelled_at = wt2.running
+    QTest.mouseClick(wt2.panel.cancel_button, Qt.MouseButton.LeftButton)
+    qtbot.waitUntil(lambda: not w2.jobs.busy, timeout=60000)
+    assert wt2.statuses()[:last + 1] == ran, cancelled_at  # none "stale": the same matches, view fields, options
+    assert w2.save()
+    assert all(not r.stale for r in load_project(folder).walkthrough)
