@@ -395,7 +395,7 @@ class MainWindow(QMainWindow):
         else:
             from_start_page = self.stack.currentWidget() is not self.project_page
             self.stack.setCurrentWidget(self.project_page)
-            if from_start_page and self.scene_view is not None and not self.compact and self.isVisible():
+            if from_start_page and self.isVisible() and self.scene_view is not None and not self.compact:
                 # the hidden page's splitter kept the start page's sizes: the 3D pane took twice the images' width
                 # (830 against 410 px at 1920x1080) and the view-field editor's image shrank to 135 px
                 QTimer.singleShot(0, self._share_columns)
