@@ -167,7 +167,7 @@ class FileFeatures:
                                            "Create a project of a camera's frames, choosing the camera: single lens, "
                                            "side by side, dual fisheye, one file per lens")
         menu.insertAction(first, self.new_rig_action)
-        self.rig_action = self._action("Calibrate the camera &rig", self.calibrate_rig, None,
+        self.rig_action = self._action("Calibrate the camera &rig", self.calibrate_rig_dialog, None,
                                        "Autocalibrate the project's camera rig from its frames: its lenses and the "
                                        "transforms between them (a background job)")
         menu.insertAction(first, self.rig_action)
@@ -251,16 +251,37 @@ class FileFeatures:
                                            text=DEFAULT_RIG_PATTERN)
         return (layout, pattern) if ok and pattern else None
 
-    def calibrate_rig(self):
-        """Start the rig calibration job of the project (progress, Cancel); its result replaces the rig and the
-        reconstruction as one undoable edit. Returns the job, or None when the project has no rig."""
-        from core.pipeline.rig.rig_project import calibrate_project_rig
-
+    def _has_rig(self) -> bool:
         project = self.document.project
         if project is None or project.rig is None or project.folder is None:
             self.window.show_error("No camera rig", "The project has no camera rig: choose one in File > New "
-                                                    "project (side by side, dual fisheye, one file per lens)")
+                                                    "project of a camera rig (side by side, dual fisheye, one file "
+                                                    "per lens)")
+            return False
+        return True
+
+    def calibrate_rig_dialog(self):
+        """Ask the distance between the lenses (0: the rig up to scale), then :meth:`calibrate_rig`."""
+        if not self._has_rig():
             return None
+        baseline, ok = QInputDialog.getDouble(
+            self.window, "Calibrate the camera rig", "Distance between the lenses' centres in metres\n(the rig's "
+            "scale; 0: up to scale, as omnisfm reconstruct --rig without --baseline-m):", 0.0, 0.0, 100.0, 4)
+        return self.calibrate_rig(baseline if baseline > 0 else None) if ok else None
+
+    def calibrate_rig(self, baseline_m: float | None = None):
+        """Start the rig calibration job of the project (progress, Cancel) with the command line's options
+        (:func:`core.pipeline.rig.rig_project.image_rig_options` of the project's camera type; ``baseline_m`` the
+        distance between lens 0 and lens 1, None: up to scale); its result replaces the rig and the reconstruction
+        as one undoable edit. Returns the job, or None when the project has no rig."""
+        from core.pipeline.rig.rig_project import calibrate_project_rig, image_rig_options
+        from core.pipeline.two_view.hierarchy import CAMERA_CHOICES
+
+        if not self._has_rig():
+            return None
+        project = self.document.project
+        camera = project.camera_type if project.camera_type in CAMERA_CHOICES else "auto"
+        options = image_rig_options(camera, baseline=baseline_m)
 
         def done(run) -> None:
             if self.document.project is None:
@@ -271,7 +292,7 @@ class FileFeatures:
                 f"Rig calibrated: {len(cal.sensors)} lenses, {cal.n_frames} frames, RMS "
                 f"{cal.rms_reprojection_px:.3f} px, verdict {cal.verdict.status}", 10000)
 
-        return self.window.jobs.start(calibrate_project_rig, project, project.rig.layout,
+        return self.window.jobs.start(calibrate_project_rig, project, project.rig.layout, None, options,
                                       name="Calibrate the camera rig", on_result=done)
 
     def new_project_dialog(self) -> bool:

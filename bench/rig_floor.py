@@ -44,10 +44,8 @@ from bench.rig_calibration import rig_errors  # noqa: E402
 from bench.rig_rendered import epipolar_errors_deg, off_axis_deg, view_field_pixels  # noqa: E402
 from core.optim.bundle import BundleOptions, BundleProblem, bundle_adjust  # noqa: E402
 from core.optim.rig_ba import RigBundleProblem, rig_bundle_adjust  # noqa: E402
-from core.pipeline.multi_view.sequence import SequenceOptions  # noqa: E402
 from core.pipeline.rig.calibrate import _rig_problem, _rig_tracks, adjustment_std  # noqa: E402
-from core.pipeline.rig.rig_project import match_rig  # noqa: E402
-from core.pipeline.two_view.autocalibrate import TwoViewOptions  # noqa: E402
+from core.pipeline.rig.rig_project import image_rig_options, match_rig  # noqa: E402
 from core.pipeline.two_view.lens_choice import FISHEYE_LADDER  # noqa: E402
 from core.scene.rig import sensor_images  # noqa: E402
 from core.synthetic.rig_render import cached_rendered_rig, module_rig, rendered_rig, rig_poses, stereo_rig  # noqa: E402
@@ -55,8 +53,8 @@ from core.viewfield.multi import detect_rig_view_fields, view_field_errors_px  #
 
 #: the truth's lens family on the fish-eye ladder (the fixed parameter indices of Kannala-Brandt (f, k1))
 TRUE_RUNG = next(zero for label, _, zero in FISHEYE_LADDER if label == "kannala_brandt(f, k1)")
-#: the pipeline's options (sigma 1 px for images, Cauchy scale 2 sigma: bench/rig_rendered.py's)
-SEQUENCE = SequenceOptions(camera="auto", seed=0, structure="incremental", two_view=TwoViewOptions(sigma_px=1.0, seed=0))
+#: the pipeline's options (the command line's for images: sigma 1 px, Cauchy scale 2 sigma; bench/rig_rendered.py's)
+SEQUENCE = image_rig_options().sequence
 RINGS = np.linspace(0.0, 1.0001, 6)
 
 

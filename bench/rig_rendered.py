@@ -33,6 +33,7 @@ import math
 import os
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -41,16 +42,12 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from bench.rig_calibration import GOALS, rig_errors  # noqa: E402
-from core.pipeline.multi_view.sequence import SequenceOptions  # noqa: E402
-from core.pipeline.rig.calibrate import RigOptions, RigSensorInput, calibrate_rig  # noqa: E402
-from core.pipeline.rig.rig_project import lenses_of_one_make, match_rig  # noqa: E402
-from core.pipeline.two_view.autocalibrate import TwoViewOptions  # noqa: E402
+from core.pipeline.rig.calibrate import RigSensorInput, calibrate_rig  # noqa: E402
+from core.pipeline.rig.rig_project import image_rig_options, lenses_of_one_make, match_rig  # noqa: E402
 from core.scene.rig import sensor_images  # noqa: E402
 from core.synthetic.rig_render import cached_rendered_rig  # noqa: E402
 from core.viewfield.multi import detect_rig_view_fields, view_field_errors_px  # noqa: E402
 
-#: the command line's pixel noise for images (app/cli_io.py estimation_sigma)
-CLI_SIGMA_PX = 1.0
 #: the lens width (px) of each rig's case (``--lens-width`` sets all)
 LENS_WIDTH = {"stereo": 960, "dual-fisheye": 960, "stereo-module": 640}
 
@@ -112,11 +109,10 @@ def _sentence(what: str, errs: np.ndarray, cam) -> str:
 
 
 def calibrate(rendered, rig, lens_matches, cross, baseline):
-    """calibrate_rig with the command line's options (rig_reconstruct) on the detected rig's sensors."""
+    """calibrate_rig with the command line's options (:func:`core.pipeline.rig.rig_project.image_rig_options`, the
+    baseline given) on the detected rig's sensors."""
     inputs = [RigSensorInput(s.view_field, s.size, "auto", None, s.name) for s in rig.sensors]
-    options = RigOptions(SequenceOptions(camera="auto", seed=0, structure="incremental",
-                                         two_view=TwoViewOptions(sigma_px=CLI_SIGMA_PX, seed=0)), baseline=baseline,
-                         one_make=lenses_of_one_make(rig.layout))
+    options = replace(image_rig_options(baseline=baseline), one_make=lenses_of_one_make(rig.layout))
     t0 = time.process_time()
     cal = calibrate_rig(inputs, lens_matches, len(rendered.frames), cross, options)
     return cal, time.process_time() - t0
@@ -184,7 +180,8 @@ def matched_pixels(lens_matches) -> list[np.ndarray]:
 
 def bench_sample() -> dict:
     """sample_projects/stereo_rig_room through :func:`core.pipeline.rig.rig_project.calibrate_project_rig` (the
-    command line's route: its JPEG frames, the project's rig, auto camera, sigma 1 px, baseline 0.12 m) against
+    command line's route: its JPEG frames, the project's rig, image_rig_options: auto camera, sigma 1 px, baseline
+    0.12 m) against
     its truth (the rig of :func:`core.synthetic.rig_render.stereo_rig` at 480 px per lens that made it)."""
     from core.io.project import load_project
     from core.pipeline.rig.rig_project import calibrate_project_rig
@@ -194,9 +191,7 @@ def bench_sample() -> dict:
     truth = stereo_rig(480)
     print(f"sample stereo_rig_room: {len(project.rig_frames)} frames", flush=True)
     t0 = time.process_time()
-    run = calibrate_project_rig(project, "side-by-side", None, RigOptions(SequenceOptions(
-        camera="auto", seed=0, structure="incremental", two_view=TwoViewOptions(sigma_px=CLI_SIGMA_PX, seed=0)),
-        baseline=0.12))
+    run = calibrate_project_rig(project, "side-by-side", None, image_rig_options(baseline=0.12))
     seconds = time.process_time() - t0
     cal = run.calibration
     return report("sample", truth, cal, seconds, [view_field_pixels(s.camera) for s in truth.sensors])

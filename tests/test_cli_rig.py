@@ -151,10 +151,47 @@ def test_a_pattern_of_unequal_counts_is_named(tmp_path):
 def test_rig_options_are_checked_before_the_work(tmp_path):
     _write(tmp_path / "a.png", 320, 120)
     for args, words in ((("--rig", "stacked"), "side-by-side, dual-fisheye or files:PATTERN"),
-                        (("--baseline-m", "0.1"), "--baseline-m applies to --rig only")):
+                        (("--baseline-m", "0.1"), "--baseline-m applies to --rig only"),
+                        (("--rig", "side-by-side", "--jobs", "0"), "--jobs must be an integer >= 1, got 0"),
+                        (("--rig", "side-by-side", "--baseline-m", "-0.1"), "--baseline-m must be a length > 0")):
         out = run_omnisfm("reconstruct", tmp_path, *args, "--quiet")
         assert out.returncode == 2, (args, out.stderr)
         assert words in one_error_line(out)
+        assert not (tmp_path / "project.json").exists()              # refused before the folder became a project
+
+
+def test_one_lens_frames_given_as_side_by_side_are_refused_as_not_a_rig(tmp_path):
+    """Three frames of ONE 200-degree lens, its circle in the middle of the frame, given as --rig side-by-side:
+    the middle line cuts the circle in two, and the error says the frames are not a rig's (before this, the
+    left half's missing view field was named, as if one lens of a rig had to be set by hand)."""
+    from core.synthetic.rig_render import rig_poses
+    from core.synthetic.video import render_room_frames
+
+    camera = _lens(200.0, ViewField.circle(199.5, 149.5, 135.0))
+    poses = [(p.center, p.R.T) for p in rig_poses(3)]
+    for k, image in enumerate(render_room_frames(camera, (400, 300), poses)):
+        cv2.imwrite(str(tmp_path / f"frame_{k}.png"), image)
+    out = run_omnisfm("reconstruct", tmp_path, "--rig", "side-by-side", "--jobs", "1", "--quiet")
+    assert out.returncode == 2
+    line = one_error_line(out)
+    assert "do not look like a side-by-side rig's" in line and "one lens cut in two" in line
+    assert "without --rig" in line and not (tmp_path / "project.json").exists()
+
+
+def test_a_lens_missing_from_every_frame_is_named(tmp_path):
+    """The rendered stereo's right half black in every frame (a covered lens): the error names the right lens and
+    its region, and what was found in the other half."""
+    from core.synthetic.rig_render import rendered_rig
+
+    for k, frame in enumerate(rendered_rig("stereo", 3).frames):
+        frame = frame.copy()
+        frame[:, 320:] = 0
+        cv2.imwrite(str(tmp_path / f"frame_{k}.png"), frame)
+    out = run_omnisfm("reconstruct", tmp_path, "--rig", "side-by-side", "--jobs", "1", "--quiet")
+    assert out.returncode == 2
+    line = one_error_line(out)
+    assert "sensor 'right' (region [320, 0, 320, 240]): no view field was found" in line
+    assert "left lens in region [0, 0, 320, 240]: centre" in line and "view-field editor" in line
 
 
 # ---- exports of a rig of lenses under 180 degrees ----------------------------------------------------------

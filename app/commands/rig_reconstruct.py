@@ -6,10 +6,12 @@ FOLDER is a project folder or a folder of images (the frame files; with ``files:
 pattern holding ``{sensor}``). The view fields of the project's rig are used when it has one of that layout, else
 detected. The project with the calibrated rig (project format 6) is saved into ``--save-project DIR`` (the images
 copied there), else into FOLDER, atomically per file; ``--out RESULT.json`` gets the result with its ``"rig"`` list
-(:func:`core.pipeline.rig.rig_project.rig_result_json`). Exit codes as the rest of ``reconstruct``: 2 bad input
-(one ``error:`` line naming the file or value), 3 the calibration failed or its verdict failed (doubtful too with
-``--strict``; then nothing is saved into the project, RESULT.json is still written with the verdict), 130
-interrupted.
+(:func:`core.pipeline.rig.rig_project.rig_result_json`). The options are
+:func:`core.pipeline.rig.rig_project.image_rig_options` of ``--camera``, ``--seed``, ``--baseline-m``,
+``--refine-centre`` and ``--sigma-px`` (those of the app's File > Calibrate the camera rig); the lenses' matching
+runs on ``--jobs N`` / ``--scheduler``. Exit codes as the rest of ``reconstruct``: 2 bad input (one ``error:`` line
+naming the file or value), 3 the calibration failed or its verdict failed (doubtful too with ``--strict``; then
+nothing is saved into the project, RESULT.json is still written with the verdict), 130 interrupted.
 """
 
 from __future__ import annotations
@@ -32,19 +34,31 @@ def add_rig_options(parser) -> None:
                              "default: up to scale, |t_1| = 1)")
 
 
+def rig_options(args: argparse.Namespace):
+    """The RigOptions of ``omnisfm reconstruct FOLDER --rig ...``:
+    :func:`core.pipeline.rig.rig_project.image_rig_options` of ``--camera``, ``--seed``, ``--baseline-m``,
+    ``--refine-centre`` and ``--sigma-px`` (default 1 px: matches found in images). InputError naming a bad
+    ``--baseline-m``, ``--sigma-px``, ``--seed`` or ``--fov-deg``."""
+    from app.cli_io import estimation_sigma
+    from core.errors import InputError
+    from core.pipeline.rig.rig_project import image_rig_options
+
+    if args.baseline_m is not None and not (math.isfinite(args.baseline_m) and args.baseline_m > 0):
+        raise InputError(f"--baseline-m must be a length > 0 in metres, got {args.baseline_m}")
+    return image_rig_options(args.camera, args.seed, args.baseline_m, args.refine_centre,
+                             estimation_sigma(args, False))
+
+
 def run_rig(args: argparse.Namespace) -> int:
     """The ``--rig`` path of ``omnisfm reconstruct`` (module docstring)."""
     from dataclasses import replace
 
-    from app.cli_io import (StderrReporter, check_output_file, check_output_folder, estimation_sigma, finish_result,
-                            verdict_refusal)
+    from app.cli_io import StderrReporter, check_output_file, check_output_folder, finish_result, verdict_refusal
     from app.commands.reconstruct import _input_images, _project_or_images
     from core.errors import InputError
     from core.io.project import ProjectLock, save_project
-    from core.pipeline.multi_view.sequence import SequenceOptions
-    from core.pipeline.rig.calibrate import RigOptions
+    from core.parallel import make_executor
     from core.pipeline.rig.rig_project import calibrate_project_rig, rig_result_json
-    from core.pipeline.two_view.autocalibrate import TwoViewOptions
     from core.scene.rig import parse_rig_layout
 
     if args.project is None or args.pairs is not None:
@@ -56,9 +70,8 @@ def run_rig(args: argparse.Namespace) -> int:
     if not args.project.is_dir():
         raise InputError(f"{args.project}: is not a folder (--rig reads a folder of frames)")
     layout, pattern = parse_rig_layout(args.rig)
-    if args.baseline_m is not None and not (math.isfinite(args.baseline_m) and args.baseline_m > 0):
-        raise InputError(f"--baseline-m must be a length > 0 in metres, got {args.baseline_m}")
-    sigma = estimation_sigma(args, False)
+    options = rig_options(args)
+    executor = make_executor(args.jobs, args.scheduler)   # the lenses' matching: checked here, started on first use
     inputs = [args.project / "project.json", *_input_images(args.project)]
     if args.out is not None:                            # every output is refused before the work, not after it
         check_output_file(args.out, inputs)
@@ -72,11 +85,8 @@ def run_rig(args: argparse.Namespace) -> int:
     project = _project_or_images(args.project, reporter)
     if args.fov_deg is not None:
         project = replace(project, fov_deg=float(args.fov_deg))
-    options = RigOptions(SequenceOptions(camera=args.camera, seed=args.seed, structure="incremental",
-                                         refine_centre=args.refine_centre,
-                                         two_view=TwoViewOptions(sigma_px=sigma, seed=args.seed)),
-                         baseline=args.baseline_m)
-    run = calibrate_project_rig(project, layout, pattern, options, reporter)
+    with executor:
+        run = calibrate_project_rig(project, layout, pattern, options, reporter, executor)
     doc = rig_result_json(run)
     refusal = verdict_refusal(run.calibration.verdict, args.strict)
     def save() -> None:

@@ -97,3 +97,31 @@ def test_the_rig_calibration_job_reports_progress_and_cancels(qtbot, tmp_path, s
     w.jobs.cancel()
     qtbot.waitUntil(lambda: not w.jobs.busy, timeout=60_000)
     assert w.project is before and not w.undo_stack.canUndo()                 # nothing applied
+
+
+def test_the_rig_menu_asks_the_baseline_and_calibrates_as_the_command_line(qtbot, tmp_path, settings, monkeypatch):
+    """File > Calibrate the camera rig runs what ``omnisfm reconstruct FOLDER --rig side-by-side --baseline-m 0.12``
+    runs: the same function with the same options (1 px for matches found in images, the length given as the
+    rig's scale); 0 in the dialog leaves the rig up to scale, as the command line without --baseline-m."""
+    from app.cli import build_parser
+    from app.commands.rig_reconstruct import rig_options
+    from core.pipeline.rig.rig_project import calibrate_project_rig
+
+    w = open_window(qtbot, settings=settings)
+    files = _frames(tmp_path / "src", [f"frame_{k}.png" for k in range(3)])
+    _choose(monkeypatch, w, "side-by-side", files, tmp_path / "stereo")
+    w.file_features.new_rig_action.trigger()
+    started = []
+    monkeypatch.setattr(w.jobs, "start", lambda fn, *args, **kw: started.append((fn, args)))
+    for typed, cli in ((0.12, ["--baseline-m", "0.12"]), (0.0, [])):
+        monkeypatch.setattr(QInputDialog, "getDouble", lambda *a, v=typed, **k: (v, True))
+        w.file_features.rig_action.trigger()
+        fn, args = started.pop()
+        assert fn is calibrate_project_rig and args[0] is w.project and args[1] == "side-by-side"
+        expected = rig_options(build_parser().parse_args(["reconstruct", str(tmp_path / "stereo"), "--rig",
+                                                          "side-by-side", *cli]))
+        assert args[3] == expected and args[3].sequence.two_view.sigma_px == 1.0
+        assert args[3].baseline == (0.12 if typed else None)
+    monkeypatch.setattr(QInputDialog, "getDouble", lambda *a, **k: (0.12, False))     # Cancel: no job
+    w.file_features.rig_action.trigger()
+    assert not started

@@ -32,6 +32,7 @@ import numpy as np
 
 from core.errors import InputError
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
+from core.parallel import Executor
 from core.pipeline.rig.calibrate import (RigCalibration, RigCalibrationError, RigOptions, RigSensorInput,
                                          calibrate_rig, rig_json)
 from core.scene.project import Project, Reconstruction
@@ -49,6 +50,22 @@ def lenses_of_one_make(layout: str) -> bool:
     share one frame file ("side-by-side", "dual-fisheye": one product, one sensor behind both lenses) are; one file
     per lens ("files": a multi-camera robot may mix lenses) are not."""
     return layout in SHARED_FILE_LAYOUTS
+
+
+def image_rig_options(camera: str = "auto", seed: int = 0, baseline: float | None = None,
+                      refine_centre: bool = False, sigma_px: float | None = None) -> RigOptions:
+    """The options of a rig calibrated from its frame images, as ``omnisfm reconstruct FOLDER --rig`` and the app's
+    File > Calibrate the camera rig both run it: each lens's camera family ``camera`` (auto|fisheye|...), the seed,
+    the incremental structure, the pixel noise ``sigma_px`` of matches found in images (None:
+    :func:`core.pipeline.two_view.context.default_sigma_px` of images, 1 px), the view-field centre freed under its
+    prior with ``refine_centre``, and ``baseline`` the distance between lens 0 and lens 1 in metres (None: the rig
+    up to scale). ``one_make`` is left to :func:`calibrate_project_rig` (the layout's)."""
+    from core.pipeline.multi_view.sequence import SequenceOptions
+    from core.pipeline.two_view.context import TwoViewOptions, default_sigma_px
+
+    sigma = default_sigma_px(True) if sigma_px is None else float(sigma_px)
+    return RigOptions(SequenceOptions(camera=camera, seed=seed, structure="incremental", refine_centre=refine_centre,
+                                      two_view=TwoViewOptions(sigma_px=sigma, seed=seed)), baseline=baseline)
 
 
 @dataclass(frozen=True, eq=False)
@@ -141,6 +158,7 @@ def project_with_rig(project: Project, layout: str, pattern: str | None = None,
             images = [_read(project, f.files[0]) for f in frames]
             found = detect_rig_view_fields(images, layout, reporter=reporter)
             rig, words = found.rig, found.message
+            _check_lenses_of_their_own(rig, words)
         else:
             from core.viewfield.joint import NO_BOUNDARY, lens_view_fields
 
@@ -159,11 +177,33 @@ def project_with_rig(project: Project, layout: str, pattern: str | None = None,
                               f"{s.view_field.r_max:.1f} px") for s in rig.sensors)
         project = replace(project, rig=rig, rig_frames=frames)
     missing = [s for s in rig.sensors if s.view_field is None]
+    if len(missing) == len(rig.sensors):
+        raise RigError(f"no lens's view field was found in the {rig.layout} rig's frames ({words}): are they a "
+                       f"rig's frames? Set the view fields in the view-field editor, or reconstruct the images "
+                       f"without --rig")
     if missing:
         s = missing[0]
-        raise RigError(f"sensor {s.name!r} (region {list(s.region)}): no view field was found; set it in the "
-                       f"view-field editor")
+        raise RigError(f"sensor {s.name!r} (region {list(s.region)}): no view field was found ({words}); set it in "
+                       f"the view-field editor")
     return project, words
+
+
+def _check_lenses_of_their_own(rig: Rig, words: str) -> None:
+    """RigError when a detected view field of a shared frame file is the arc of one circle cut by the middle line
+    (its centre closer to the line than :data:`core.viewfield.multi.MIN_CUT_DISTANCE_FRACTION` of its half's width,
+    :func:`core.viewfield.multi.detect_rig_view_fields`): the frames are one lens's, not a rig's. ``words``: the
+    detection's sentence, quoted in the message."""
+    from core.viewfield.multi import MIN_CUT_DISTANCE_FRACTION
+
+    for k, s in enumerate(rig.sensors):
+        if s.view_field is None:
+            continue
+        w = s.region[2]
+        cut_distance = s.view_field.center[0] if s.region[0] > 0 else w - s.view_field.center[0]
+        if cut_distance < MIN_CUT_DISTANCE_FRACTION * w:
+            raise RigError(f"the frames do not look like a {rig.layout} rig's: the view field found in the "
+                           f"{s.name} half is centred {cut_distance:.1f} px from the middle line, one lens cut in "
+                           f"two ({words}); reconstruct a single lens's images without --rig")
 
 
 def _frame_images(project: Project) -> list:
@@ -184,11 +224,12 @@ def _ring(features, vf: ViewField, fraction: float):
                     None if features.angles is None else features.angles[keep])
 
 
-def match_rig(rig: Rig, images, reporter: Reporter = NULL_REPORTER, cross_lens: bool = True
-              ) -> tuple[list[dict], dict]:
+def match_rig(rig: Rig, images, reporter: Reporter = NULL_REPORTER, cross_lens: bool = True,
+              executor: Executor | None = None) -> tuple[list[dict], dict]:
     """Step 2 (module docstring) on ``images`` [sensor][frame] (H, W[, 3]) of the rig's sensors: per sensor
     {(i, j): (N, 4) [x_i, y_i, x_j, y_j] px} of frames i < j, and {(frame, 0, k): (N, 4) [x_0, y_0, x_k, y_k]}
-    between lens 0 and lens k of a frame (with ``cross_lens``). Tentative: outliers included."""
+    between lens 0 and lens k of a frame (with ``cross_lens``). Tentative: outliers included. Each lens's detection
+    and pair matching run on ``executor`` (:mod:`core.parallel`; None: its default, one process per core)."""
     from core.features.guided import STRONG_FEATURES
     from core.features.points import match_features
     from core.pipeline.multi_view.sequence_project import detect_all, match_all_pairs
@@ -198,9 +239,9 @@ def match_rig(rig: Rig, images, reporter: Reporter = NULL_REPORTER, cross_lens: 
     for k, sensor in enumerate(rig.sensors):
         sub = SubReporter(reporter, 0.9 * k / K, 0.9 * (k + 1) / K)
         vfs = [sensor.view_field] * F
-        f = detect_all(images[k], vfs, SubReporter(sub, 0.0, 0.3))
+        f = detect_all(images[k], vfs, SubReporter(sub, 0.0, 0.3), executor)
         feats.append(f)
-        lens.append(match_all_pairs(images[k], vfs, F, SubReporter(sub, 0.3, 1.0), features=f))
+        lens.append(match_all_pairs(images[k], vfs, F, SubReporter(sub, 0.3, 1.0), features=f, executor=executor))
     cross: dict = {}
     if cross_lens:
         fraction = DUAL_OVERLAP_RADIUS_FRACTION if rig.layout == "dual-fisheye" else 0.0
@@ -254,18 +295,20 @@ def rig_bodies(project: Project) -> list[list]:
 
 
 def calibrate_project_rig(project: Project, layout: str, pattern: str | None = None,
-                          options: RigOptions | None = None, reporter: Reporter = NULL_REPORTER) -> RigRun:
+                          options: RigOptions | None = None, reporter: Reporter = NULL_REPORTER,
+                          executor: Executor | None = None) -> RigRun:
     """Calibrate the rig whose frames are the project's images (module docstring, steps 1-3): view fields (found,
     or the project rig's), matches, :func:`calibrate_rig` with ``options`` (each lens's camera family from its
     ``sequence.camera``; lenses of one make when ``options.one_make`` or :func:`lenses_of_one_make`). Returns a
     :class:`RigRun`; raises RigError / InputError for bad input (naming the file
-    or sensor) and RigCalibrationError when the calibration fails. Progress and cancel through ``reporter``."""
+    or sensor) and RigCalibrationError when the calibration fails. Progress and cancel through ``reporter``; the
+    matching on ``executor`` (:func:`match_rig`)."""
     options = options or RigOptions()
     project, words = project_with_rig(project, layout, pattern, SubReporter(reporter, 0.0, 0.25))
     reporter.update(0.25, words)
     rig = project.rig
     images = sensor_images(rig, _frame_images(project))
-    lens_matches, cross = match_rig(rig, images, SubReporter(reporter, 0.25, 0.4))
+    lens_matches, cross = match_rig(rig, images, SubReporter(reporter, 0.25, 0.4), executor=executor)
     inputs = [RigSensorInput(s.view_field, s.size, options.sequence.camera, project.fov_deg, s.name)
               for s in rig.sensors]
     options = replace(options, one_make=options.one_make or lenses_of_one_make(layout))
@@ -286,6 +329,6 @@ def rig_result_json(run: RigRun) -> dict:
             "verdict": cal.verdict.to_dict(), "seconds": float(cal.seconds)}
 
 
-__all__ = ["RigRun", "RigCalibrationError", "lenses_of_one_make", "project_with_rig", "match_rig",
+__all__ = ["RigRun", "RigCalibrationError", "lenses_of_one_make", "image_rig_options", "project_with_rig", "match_rig",
            "calibrated_project",
            "calibrate_project_rig", "rig_result_json", "rig_bodies", "DUAL_OVERLAP_RADIUS_FRACTION"]
