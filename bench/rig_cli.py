@@ -4,7 +4,8 @@ LAYOUT --baseline-m B --jobs 1`` on a folder of the rig's frame files, its RESUL
 The rigs of :mod:`core.synthetic.rig_render` (``stereo``, ``dual-fisheye``, ``stereo-module``: the proxy of issue
 21's real module, its circles clipped top and bottom, the zoo's sensor and JPEG 90), 10 frames at ``--lens-width``
 px per lens (cached in ~/.cache/omnisfm), are written as lossless PNG frame files (the decoded frames
-:mod:`bench.rig_rendered` calibrates: the module's JPEG is not compressed twice); with ``--sample`` also a copy of
+:mod:`bench.rig_rendered` calibrates: the module's JPEG is not compressed twice; with ``--as-files`` one file per
+lens and frame, ``--rig files:cam{sensor}_*.png``); with ``--sample`` also a copy of
 ``sample_projects/stereo_rig_room`` (its JPEG frames, the rig recorded in its project.json). Per run:
 
 * the contract of RESULT.json's ``"rig"`` (README "Camera rigs"; ``docs/conventions.md``): every entry's keys,
@@ -18,7 +19,7 @@ px per lens (cached in ~/.cache/omnisfm), are written as lossless PNG frame file
 Goals (issue 21, 10 frames): rotation <= 0.05 deg, baseline direction <= 0.5 deg, theta <= 0.1 deg, view fields
 within 2 px; the real module's: 0.5 deg, 3 deg, 1 deg.
 
-Run: .venv/bin/python bench/rig_cli.py [--rigs stereo-module] [--lens-width W] [--sample] [--keep DIR]
+Run: .venv/bin/python bench/rig_cli.py [--rigs stereo-module] [--lens-width W] [--as-files] [--sample] [--keep DIR]
 """
 
 from __future__ import annotations
@@ -130,21 +131,33 @@ def evaluate(name: str, doc: dict, truth_rig, baseline: float | None, seconds: f
     return row
 
 
-def run_rendered(kind: str, lens_width: int, work: Path) -> dict:
-    """The rendered rig ``kind`` written as PNG frames into ``work/kind``, then ``omnisfm reconstruct --rig``."""
+#: the ``files:PATTERN`` of :func:`run_rendered`'s one file per lens (``--as-files``)
+FILES_PATTERN = "cam{sensor}_*.png"
+
+
+def run_rendered(kind: str, lens_width: int, work: Path, as_files: bool = False) -> dict:
+    """The rendered rig ``kind`` written as PNG frames into ``work/kind``, then ``omnisfm reconstruct --rig``; with
+    ``as_files`` each lens's region of every frame as its own file (``cam<index><lens>_<frame>.png``) and ``--rig
+    files:cam{sensor}_*.png`` (each lens its own make: the layout does not say one)."""
+    from core.scene.rig import sensor_image
     from core.synthetic.rig_render import cached_rendered_rig
 
     rendered = cached_rendered_rig(kind, 10, lens_width)
-    folder = work / f"{kind}_{lens_width}" / "frames"
+    folder = work / f"{kind}_{lens_width}{'_files' if as_files else ''}" / "frames"
     folder.mkdir(parents=True)
     for k, frame in enumerate(rendered.frames):
-        cv2.imwrite(str(folder / f"frame_{k:02d}.png"), frame)
+        if as_files:
+            for n, sensor in enumerate(rendered.rig.sensors):      # named <index><name>: sorted in sensor order
+                cv2.imwrite(str(folder / f"cam{n}{sensor.name}_{k:02d}.png"), sensor_image(frame, sensor))
+        else:
+            cv2.imwrite(str(folder / f"frame_{k:02d}.png"), frame)
     W, H = rendered.frame_size
+    layout = f"files:{FILES_PATTERN}" if as_files else rendered.rig.layout
     baseline = float(np.linalg.norm(rendered.rig.sensors[1].sensor_from_rig.center))
-    print(f"{kind}: 10 PNG frames of {W} x {H} px in {folder}; omnisfm reconstruct --rig {rendered.rig.layout} "
-          f"--baseline-m {baseline:g} --jobs 1", flush=True)
+    print(f"{kind}: 10 frames of {W} x {H} px as PNG{' files per lens' if as_files else ''} in {folder}; omnisfm "
+          f"reconstruct --rig {layout} --baseline-m {baseline:g} --jobs 1", flush=True)
     out = folder.parent / "RESULT.json"
-    proc, seconds = omnisfm("reconstruct", folder, "--rig", rendered.rig.layout, "--baseline-m", baseline,
+    proc, seconds = omnisfm("reconstruct", folder, "--rig", layout, "--baseline-m", baseline,
                             "--jobs", "1", "--save-project", folder.parent / "project", "--out", out, "--quiet")
     if proc.returncode not in (0, 3) or not out.is_file():
         raise SystemExit(f"{kind}: exit {proc.returncode}: {proc.stderr.strip()[-2000:]}")
@@ -172,6 +185,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--rigs", default="stereo-module", help="rendered rigs, comma-separated ('' for none)")
     ap.add_argument("--lens-width", type=int, default=None, help="px per lens, all rigs (default: rig_rendered's)")
+    ap.add_argument("--as-files", action="store_true", help="each lens's image its own file (--rig files:PATTERN)")
     ap.add_argument("--sample", action="store_true", help="also a copy of sample_projects/stereo_rig_room")
     ap.add_argument("--keep", type=Path, default=None, help="work in this new folder and keep it (default: a "
                                                                "temporary folder, removed)")
@@ -185,7 +199,7 @@ def main() -> None:
     rows = {}
     try:
         for kind in [k for k in args.rigs.split(",") if k]:
-            rows[kind] = run_rendered(kind, args.lens_width or LENS_WIDTH[kind], work)
+            rows[kind] = run_rendered(kind, args.lens_width or LENS_WIDTH[kind], work, args.as_files)
         if args.sample:
             rows["sample"] = run_sample(work)
     finally:
