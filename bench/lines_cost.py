@@ -34,7 +34,8 @@ sys.path.insert(0, str(REPO))
 from bench.lines_reconstruct import reconstructed  # noqa: E402
 from core.features.curved_segments import CurvedSegmentOptions  # noqa: E402
 from core.optim.sphere_line_ba import LINE_WEIGHTINGS  # noqa: E402
-from core.pipeline.lines.multi_view_lines import JOIN_PIECES, LineStageOptions, add_project_lines  # noqa: E402
+from core.pipeline.lines.multi_view_lines import (JOIN_PIECES, SEGMENT_EXTENTS, LineStageOptions,  # noqa: E402
+                                                  add_project_lines)
 
 #: the line stage's steps and the function whose cumulative time is each (core/pipeline/lines/multi_view_lines.py)
 STEPS = (("arcs (detection)", "posed_view_arcs"), ("pair matching", "scored_view_pair"),
@@ -65,13 +66,15 @@ def main() -> None:
     parser.add_argument("--extend-tracks", action="store_true",
                         help="tracks extended to the views where an arc of no track lies on the line's image "
                              "(LineStageOptions.extend_tracks)")
+    parser.add_argument("--extent", choices=SEGMENT_EXTENTS, default=LineStageOptions().segment_extent,
+                        help="how a segment spans its views' parts (LineStageOptions.segment_extent)")
     args = parser.parse_args()
     project, points_cpu, adjustment = reconstructed(args.set, args.cache, cpu=True)
     wall, cpu = time.perf_counter(), time.process_time()
     options = LineStageOptions(joint_line_weighting=args.joint_weighting,
                                detection=CurvedSegmentOptions(min_chain_px=20, contrast_gain_max=args.contrast_gain),
                                join_pieces=args.join, extend_tracks=args.extend_tracks,
-                               **(dict(guided_gap_px=12.0) if args.guided else {}))
+                               segment_extent=args.extent, **(dict(guided_gap_px=12.0) if args.guided else {}))
     _, doc = add_project_lines(project, options=options, adjustment=adjustment)
     cpu, wall = time.process_time() - cpu, time.perf_counter() - wall
     info, joint = doc["lines"], doc["lines"].get("joint", {})

@@ -133,8 +133,8 @@ from core.cameras.registry import camera_from_dict  # noqa: E402
 from core.features.curved_segments import CurvedSegmentOptions  # noqa: E402
 from core.io.images import read_image  # noqa: E402
 from core.io.project import images_in_folder, load_project, new_project  # noqa: E402
-from core.pipeline.lines.multi_view_lines import (JOIN_PIECES, LineStageOptions, PointAdjustment,  # noqa: E402
-                                                  add_project_lines, lines_of_tracks, match_arcs,
+from core.pipeline.lines.multi_view_lines import (JOIN_PIECES, SEGMENT_EXTENTS, LineStageOptions,  # noqa: E402
+                                                  PointAdjustment, add_project_lines, lines_of_tracks, match_arcs,
                                                   project_cameras, reconstruct_project_lines)
 from core.pipeline.multi_view.sequence import SequenceOptions  # noqa: E402
 from core.pipeline.multi_view.sequence_project import pairs_to_match, reconstruct_project  # noqa: E402
@@ -165,11 +165,13 @@ def similarity(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, np.
 @dataclass(frozen=True)
 class RoomTruth:
     """The true edges (E, 6), the extent (E, 2) of the part of each seen by two views as fractions of the edge
-    (NaN: not seen by two views over MIN_EDGE_PX pixels each), and the room's largest side (m)."""
+    (NaN: not seen by two views over MIN_EDGE_PX pixels each), and the room's largest side (m); seen_any (E, 2)
+    the extent of the part any of those views sees (the views that see the edge over MIN_EDGE_PX pixels)."""
 
     edges: np.ndarray
     visible: np.ndarray
     size_m: float
+    seen_any: np.ndarray
 
 
 def room_truth(folder: Path, samples: int = 400) -> RoomTruth:
@@ -189,12 +191,13 @@ def room_truth(folder: Path, samples: int = 400) -> RoomTruth:
         length = np.sum(np.where(vis[:, 1:] & vis[:, :-1], step, 0.0), axis=1)
         seen.append(vis & (length > MIN_EDGE_PX)[:, None])
     seen = np.array(seen)                                                                # (V, E, S)
-    twice = seen.sum(axis=0) >= 2
-    interval = np.full((len(edges), 2), np.nan)
+    twice, once = seen.sum(axis=0) >= 2, seen.any(axis=0)
+    interval, interval_any = np.full((len(edges), 2), np.nan), np.full((len(edges), 2), np.nan)
     for e in np.flatnonzero(twice.any(axis=1)):
-        idx = np.flatnonzero(twice[e])
+        idx, any_idx = np.flatnonzero(twice[e]), np.flatnonzero(once[e])
         interval[e] = s[idx[0]], s[idx[-1]]
-    return RoomTruth(edges, interval, float(max(room.width, room.height, room.depth)))
+        interval_any[e] = s[any_idx[0]], s[any_idx[-1]]
+    return RoomTruth(edges, interval, float(max(room.width, room.height, room.depth)), interval_any)
 
 
 def to_truth_frame(project) -> tuple[float, np.ndarray, np.ndarray]:
@@ -206,10 +209,15 @@ def to_truth_frame(project) -> tuple[float, np.ndarray, np.ndarray]:
     return similarity(rec.points3d[keep], np.array([true[int(rec.point_track_ids[k])] for k in keep]))
 
 
-def edge_errors(segments: np.ndarray, truth: RoomTruth) -> list[dict]:
+#: the part of a true edge its segment's end points are compared with (:func:`edge_errors`)
+TRUE_PARTS = ("two views", "any view")
+
+
+def edge_errors(segments: np.ndarray, truth: RoomTruth, part: str = "two views") -> list[dict]:
     """Per visible true edge: the best segment along it (segments (L, 6) in the truth frame): direction error
     (deg), the larger distance of its end points from the edge's line and the end-point errors against the
-    visible part of the edge (fractions of the room size); None entries where no segment lies along it. The best
+    part of the edge seen by two views (``part`` "two views") or by any view that sees it (``"any view"``)
+    (fractions of the room size); None entries where no segment lies along it. The best
     is the longest of those within both bounds (direction, end points) when one is, else the longest: a
     segment along a parallel edge a few cm away (the window's frame, the table's 4 cm slab) does not hide the
     right one."""
@@ -217,7 +225,7 @@ def edge_errors(segments: np.ndarray, truth: RoomTruth) -> list[dict]:
     for e in np.flatnonzero(np.isfinite(truth.visible[:, 0])):
         a, b = truth.edges[e, :3], truth.edges[e, 3:]
         d = (b - a) / np.linalg.norm(b - a)
-        lo, hi = truth.visible[e]
+        lo, hi = truth.visible[e] if part == "two views" else truth.seen_any[e]
         best = None
         for seg in segments:
             p, q = seg[:3], seg[3:]
@@ -317,7 +325,10 @@ def room_report(name: str) -> None:
         segments = np.asarray(info["segments"], float).reshape(-1, 6)
         ends = np.concatenate([s * segments[:, :3] @ R.T + t, s * segments[:, 3:] @ R.T + t], axis=1)
         errors = edge_errors(ends, truth)
+        any_errors = edge_errors(ends, truth, "any view")
     found = [e for e in errors if e["angle_deg"] is not None]
+    good_any = [e for e in any_errors if e["angle_deg"] is not None and e["angle_deg"] <= DIRECTION_DEG
+                and e["endpoint"] <= ENDPOINT_FRACTION]
     good = [e for e in found if e["angle_deg"] <= DIRECTION_DEG and e["endpoint"] <= ENDPOINT_FRACTION]
     angles = np.array([e["angle_deg"] for e in found]) if found else np.zeros(0)
     end_err = np.array([e["endpoint"] for e in found]) if found else np.zeros(0)
@@ -332,7 +343,8 @@ def room_report(name: str) -> None:
         print(f"  joint adjustment: {joint}")
     print(f"  visible true edges (> {MIN_EDGE_PX:.0f} px in two views): {len(errors)}; a segment along it: "
           f"{len(found)} ({100 * len(found) / max(len(errors), 1):.0f} %); direction <= {DIRECTION_DEG} deg and end "
-          f"points <= {100 * ENDPOINT_FRACTION:.0f} %: {len(good)} ({100 * len(good) / max(len(errors), 1):.0f} %)")
+          f"points <= {100 * ENDPOINT_FRACTION:.0f} %: {len(good)} ({100 * len(good) / max(len(errors), 1):.0f} %); "
+          f"against the part any view sees: {len(good_any)}")
     if found:
         print(f"  direction error deg: median {np.median(angles):.2f}, max {angles.max():.2f}; end-point error "
               f"(of the room's {truth.size_m:.0f} m): median {100 * np.median(end_err):.1f} %, max "
@@ -680,7 +692,10 @@ def stages_report(name: str, cache: Path | None = None, options: LineStageOption
         s, R, t = to_truth_frame(project)
         ends = np.concatenate([s * lines.segments[:, :3] @ R.T + t, s * lines.segments[:, 3:] @ R.T + t], axis=1)
         all_errors = edge_errors(ends, truth)
-        print("\n".join(edge_loss_table(name, per_edge, all_errors, truths, placed)))
+        any_errors = edge_errors(ends, truth, "any view")
+        print("\n".join(edge_loss_table(name, per_edge, all_errors, truths, placed, any_errors)))
+        row["good_any_view"] = sum(1 for e in any_errors if e["angle_deg"] is not None
+                                   and e["angle_deg"] <= DIRECTION_DEG and e["endpoint"] <= ENDPOINT_FRACTION)
         errors = [e for e in all_errors if e["angle_deg"] is not None]
         row["on_no_edge"], row["wrong"] = off_the_room(ends, SAMPLES / name)
         final = sum(1 for e in errors if e["angle_deg"] <= DIRECTION_DEG and e["endpoint"] <= ENDPOINT_FRACTION)
@@ -694,7 +709,8 @@ def stages_report(name: str, cache: Path | None = None, options: LineStageOption
           f"detected | detected in 2 views {row['detected_twice']} | matched {row['matched']} | tracked "
           f"{row['tracked']} | kept {row['kept']} | good {final} "
           + (f"(a segment along it {row['along']}, direction ok {row['direction_ok']}, end points ok "
-             f"{row['ends_ok']}) " if "along" in row else "") + f"|| arcs {row['arcs']}, matches {row['matches']} "
+             f"{row['ends_ok']}; good against the part any view sees {row['good_any_view']}) "
+             if "along" in row else "") + f"|| arcs {row['arcs']}, matches {row['matches']} "
           f"({row['wrong_matches']} wrong), tracks {row['tracks']}, lines {row['kept_lines']} "
           f"({row['kept_on_no_line']} on no true line" + (f"; segments along no true edge {row['on_no_edge']}, "
                                                             f"off every face of the room (wrong) {row['wrong']}"
@@ -745,24 +761,93 @@ def true_edge_geometry(folder: Path, placed: np.ndarray) -> tuple[object, np.nda
     return camera_from_dict(gt["camera"]), np.array(normals), np.array(world)
 
 
+#: the arc offset (px) at which :func:`two_view_direction_error` asks what two views allow
+ARC_NOISE_PX = 0.1
+
+
+def two_view_direction_error(folder: Path, placed: np.ndarray, noise_px: float = ARC_NOISE_PX) -> np.ndarray:
+    """Per true edge (E,), the direction error (deg) of the line two views give when one view's arc is off the
+    edge's image by ``noise_px`` pixels at its ends, in opposite senses (its great circle turned about the middle
+    ray of the part the view sees, so that its end rays move by ``noise_px`` pixels' worth of angle there, through
+    the renderer's camera; an offset common to the whole arc moves the line, not its direction): a line from two
+    planes (Bartoli-Sturm eq. 6) turns by about the planes' error over the sine of their angle, so edges whose
+    planes cut at a few degrees turn by more than the 1 deg bound at any offset the detector can reach. The pair of
+    the views that see the edge over MIN_EDGE_PX pixels whose planes cut at the largest angle, the worse of its two
+    views turned (either sense); inf where fewer than two views see it."""
+    gt = json.loads((folder / "ground_truth.json").read_text())
+    room = RoomGeometry(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in gt["room"].items()})
+    edges = room_segments(room)
+    camera = camera_from_dict(gt["camera"])
+    s = np.linspace(0.0, 1.0, 400)
+    X = edges[:, None, :3] + s[None, :, None] * (edges[:, None, 3:] - edges[:, None, :3])          # (E, S, 3)
+    true_planes, tilted_planes = [], []          # per view: world normals (E, 3) and tilted (E, 2, 3); NaN: unseen
+    for k in placed:
+        R, t = np.array(gt["poses"][int(k)]["R"]), np.array(gt["poses"][int(k)]["t"])
+        q = X @ R.T + t
+        q /= np.linalg.norm(q, axis=2, keepdims=True)
+        px, vis = camera.rays_to_pixels(q.reshape(-1, 3))
+        px, vis = np.asarray(px, float).reshape(len(edges), -1, 2), vis.reshape(len(edges), -1)
+        step = np.linalg.norm(np.diff(np.where(vis[..., None], px, 0.0), axis=1), axis=2)
+        length = np.sum(np.where(vis[:, 1:] & vis[:, :-1], step, 0.0), axis=1)
+        true_n, tilted = np.full((len(edges), 3), np.nan), np.full((len(edges), 2, 3), np.nan)
+        for e in np.flatnonzero(length > MIN_EDGE_PX):
+            n = np.cross(q[e, 0], q[e, -1])
+            n /= np.linalg.norm(n)
+            seen = np.flatnonzero(vis[e])
+            first, last = q[e, seen[0]], q[e, seen[-1]]
+            mid = first + last
+            mid /= np.linalg.norm(mid)
+            half_span = 0.5 * np.arccos(np.clip(first @ last, -1.0, 1.0))
+            end_px = px[e, [seen[0], seen[-1]]]
+            shifted = camera.pixels_to_rays(np.repeat(end_px, 2, axis=0) + noise_px * np.tile(np.eye(2), (2, 1)))
+            delta = float(np.mean(np.arccos(np.clip(np.sum(shifted * np.repeat([first, last], 2, axis=0), axis=1),
+                                                    -1.0, 1.0))))               # rad per noise_px at the ends
+            beta = np.arcsin(min(1.0, np.sin(delta) / max(np.sin(half_span), 1e-9)))
+            true_n[e] = R.T @ n
+            tilted[e] = [R.T @ (np.cos(beta) * n + sign * np.sin(beta) * np.cross(mid, n)) for sign in (1.0, -1.0)]
+        true_planes.append(true_n)
+        tilted_planes.append(tilted)
+
+    def turned(tilted: np.ndarray, other: np.ndarray, d: np.ndarray) -> float:
+        d2 = np.cross(tilted, other)
+        return float(np.degrees(np.arccos(min(1.0, abs(d2 @ d) / np.linalg.norm(d2)))))
+
+    out = np.full(len(edges), np.inf)
+    for e in range(len(edges)):
+        sees = [v for v in range(len(placed)) if np.all(np.isfinite(true_planes[v][e]))]
+        pairs = [(a, b) for a in sees for b in sees if a < b]
+        if not pairs:
+            continue
+        a, b = max(pairs, key=lambda ab: np.linalg.norm(np.cross(true_planes[ab[0]][e], true_planes[ab[1]][e])))
+        d = np.cross(true_planes[a][e], true_planes[b][e])
+        d /= np.linalg.norm(d)
+        out[e] = max([turned(n, true_planes[b][e], d) for n in tilted_planes[a][e]]
+                     + [turned(n, true_planes[a][e], d) for n in tilted_planes[b][e]])
+    return out
+
+
 def edge_loss_table(name: str, per_edge: dict, errors: list[dict], truths: list[ViewTruth],
-                    placed: np.ndarray) -> list[str]:
+                    placed: np.ndarray, any_errors: list[dict] | None = None) -> list[str]:
     """A markdown table, one row per true edge seen over MIN_EDGE_PX pixels by two views: its pixels in each
     posed view (a star: an arc lies on it there; then the mean signed pixel distance of those arcs' edge pixels to
     the true edge's image through the renderer's camera: the images' own offset, the detector being unbiased to
     0.05 px on exactly rendered edges, tests/core/features/test_curved_segments.py), the largest angle between
     the edge's interpretation planes of two views that see it (a two-view line's direction error is about the
     planes' error over the sine of that angle; the pair matching needs ``min_plane_angle_deg``), the stage it is
-    lost at (:func:`edge_loss_stage`), and the best segment's direction and end-point errors (the end point's
-    as a percentage of the room size)."""
+    lost at (:func:`edge_loss_stage`), the direction error a ARC_NOISE_PX arc offset gives
+    (:func:`two_view_direction_error`), and the best segment's direction and end-point errors (the end point's
+    as a percentage of the room size; with ``any_errors``, :func:`edge_errors` against the part any view sees,
+    also that end-point error)."""
     from core.optim.sphere_line_ba import pixel_residuals
 
     camera, normals, world = true_edge_geometry(SAMPLES / name, placed)
     views = " | ".join(f"view {int(k)} px (offset)" for k in placed)
     out = [f"{name}, per edge:",
-           f"| edge | {views} | plane angle deg | lost at | direction deg | end points % | off line % |",
-           "|---" * (6 + len(placed)) + "|"]
-    for err in errors:
+           f"| edge | {views} | plane angle deg | direction deg at {ARC_NOISE_PX} px | lost at | direction deg | "
+           f"end points % | off line % |" + (" end points % (any view) |" if any_errors is not None else ""),
+           "|---" * (7 + len(placed) + (any_errors is not None)) + "|"]
+    allowed = two_view_direction_error(SAMPLES / name, placed)
+    for row, err in enumerate(errors):
         e = err["edge"]
         cells = []
         for v, tr in enumerate(truths):
@@ -779,12 +864,19 @@ def edge_loss_table(name: str, per_edge: dict, errors: list[dict], truths: list[
         stage = edge_loss_stage(e, per_edge, err)
         nums = (f"{err['angle_deg']:.2f} | {100 * err['endpoint']:.1f} | {100 * err['offset']:.2f}"
                 if err["angle_deg"] is not None else "- | - | -")
-        out.append(f"| {e} | {' | '.join(cells)} | {angle:.1f} | {stage} | {nums} |")
+        if any_errors is not None:
+            nums += f" | {100 * any_errors[row]['endpoint']:.1f}" if any_errors[row]["angle_deg"] is not None \
+                else " | -"
+        out.append(f"| {e} | {' | '.join(cells)} | {angle:.1f} | {allowed[e]:.2f} | {stage} | {nums} |")
     counts = {}
     for err in errors:
         stage = edge_loss_stage(err["edge"], per_edge, err)
         counts[stage] = counts.get(stage, 0) + 1
     out.append(f"{name}: edges by stage {counts}")
+    within = [err for err in errors if allowed[err["edge"]] <= DIRECTION_DEG]
+    good = [err for err in within if edge_loss_stage(err["edge"], per_edge, err).startswith("good")]
+    out.append(f"{name}: edges two views allow (a {ARC_NOISE_PX} px arc offset turns the line by at most "
+               f"{DIRECTION_DEG} deg) {len(within)} of {len(errors)}; good among them {len(good)}")
     return out
 
 
@@ -835,12 +927,15 @@ def main() -> None:
     parser.add_argument("--contrast-gain", type=float, default=1.0,
                         help="with --stages: the arcs' detection with Canny's thresholds relative to the local "
                              "contrast, up to this gain (CurvedSegmentOptions.contrast_gain_max; 1: global)")
+    parser.add_argument("--extent", choices=SEGMENT_EXTENTS, default=LineStageOptions().segment_extent,
+                        help="with --stages: how a segment spans its views' parts (LineStageOptions.segment_extent)")
     parser.add_argument("--extend-tracks", action="store_true",
                         help="with --stages: tracks extended to the views where an arc of no track lies on the "
                              "line's image (LineStageOptions.extend_tracks)")
     args = parser.parse_args()
     if args.stages:
-        options = LineStageOptions(join_pieces=args.join, extend_tracks=args.extend_tracks, detection=CurvedSegmentOptions(
+        options = LineStageOptions(join_pieces=args.join, extend_tracks=args.extend_tracks,
+                                   segment_extent=args.extent, detection=CurvedSegmentOptions(
             min_chain_px=20, contrast_gain_max=args.contrast_gain), **(dict(guided_gap_px=12.0) if args.guided else {}))
         for name in args.only.split(","):
             stages_report(name, args.cache, options)

@@ -36,8 +36,10 @@ adjusting them with the points):
    runs of edge joined over gaps of at most ``guided_gap_px``; the parts of an edge the detector missed: low
    contrast, texture crossing it, its other pieces) and stopped where the line meets another kept line at a
    corner (:func:`corner_bounds`); with ``guided_refit`` the line is adjusted once more on the edge pixels of
-   those parts (within ``guided_refit_px`` of its image) and the parts found again. The segment spans the part
-   of the line seen by at least two views (the union of the pairwise overlaps of the views' parts).
+   those parts (within ``guided_refit_px`` of its image) and the parts found again. The segment spans the views'
+   parts that overlap the part seen by at least two views, each end as far as no other view that sees the stretch
+   beyond its own part finds the image without an edge there (:func:`segment_extent`, :func:`contradicts`;
+   ``segment_extent="seen_twice"``: the shared part alone), and each view's part is cut to the segment.
 7. **Joint adjustment** (:func:`adjust_with_points`): one bundle adjustment of the project's points and the lines
    together (:func:`core.optim.sphere_line_ba.adjust_points_and_lines`: orthonormal lines, the lens, its
    view-field centre where the point adjustment freed it, and the poses shared; the point adjustment's Cauchy loss,
@@ -85,6 +87,8 @@ REJECTION_TEXT = {"residual": "fewer than two views within the residual bound of
 
 #: what the other arcs of a line in a view join (:attr:`LineStageOptions.join_pieces`, :func:`join_line_pieces`)
 JOIN_PIECES = ("extent", "rays", "off")
+#: how a line's segment spans its views' parts (:attr:`LineStageOptions.segment_extent`, :func:`segment_extent`)
+SEGMENT_EXTENTS = ("supported", "union", "seen_twice")
 
 
 @dataclass(frozen=True)
@@ -107,7 +111,10 @@ class LineStageOptions:
     track's end pixels, "rays" also its rays in the line-only and the joint adjustments (not the default: on fisheye2
     the longer lines pull the joint adjustment's lens 1.3 deg and it is refused), "off" neither. extend_tracks:
     with join_pieces on, an arc of no track on a line's image in a view its track lacks extends the track to that
-    view (:func:`join_line_pieces` with ``extend``) and the line is adjusted again on all its views' rays."""
+    view (:func:`join_line_pieces` with ``extend``) and the line is adjusted again on all its views' rays.
+    segment_extent: how the segment spans its views' parts (:data:`SEGMENT_EXTENTS`, :func:`segment_extent`):
+    "supported" (default) the parts that overlap the part two views share, as far as no other view that sees the
+    stretch beyond its own part finds no edge there, "union" all of them, "seen_twice" the shared part alone."""
 
     detection: CurvedSegmentOptions = field(default_factory=lambda: CurvedSegmentOptions(min_chain_px=20))
     min_length_px: int = 40
@@ -130,6 +137,7 @@ class LineStageOptions:
     guided_refit_px: float = 1.0
     join_pieces: str = "extent"
     extend_tracks: bool = False
+    segment_extent: str = "supported"
 
     def __post_init__(self) -> None:
         if self.min_length_px < self.detection.min_chain_px:
@@ -153,6 +161,8 @@ class LineStageOptions:
                              f"guided_window_px >= 1, corner_px > 0 and guided_refit_px > 0, got "
                              f"{self.guided_gap_px}, {self.guided_min_gradient}, {self.guided_window_px}, "
                              f"{self.corner_px}, {self.guided_refit_px}")
+        if self.segment_extent not in SEGMENT_EXTENTS:
+            raise InputError(f"segment_extent must be one of {SEGMENT_EXTENTS}, got {self.segment_extent!r}")
         if self.join_pieces not in JOIN_PIECES:
             raise InputError(f"join_pieces must be one of {JOIN_PIECES}, got {self.join_pieces!r}")
         if self.joint_line_weighting not in LINE_WEIGHTINGS:
@@ -762,7 +772,22 @@ def _lines_of_tracks(views, tracks, cameras, R, t, options: LineStageOptions, ar
     rejected["weak_geometry"] += int(np.sum(~strong))
     rejected["behind_camera"] += int(np.sum(strong & ~front))
     rejected["behind_camera"] += int(np.sum(strong & front & ~(arc_hi > arc_lo)))
-    lo, hi = np.array([seen_twice(np.array(iv)) for iv in intervals]).T
+    obs_views = [[] for _ in tracks]
+    for (m, v, _) in obs_pairs:
+        obs_views[m].append(v)
+
+    def extent_of(m: int) -> tuple[float, float]:
+        def contradicted(p: int, a: float, b: float) -> bool:
+            v = obs_views[m][p]
+            return contradicts(lines[m], views[v], cameras[v], a, b, options)
+
+        return segment_extent(np.array(intervals[m]), options.segment_extent, contradicted) if good[m] \
+            else seen_twice(np.array(intervals[m]))
+
+    lo, hi = np.array([extent_of(m) for m in range(len(tracks))]).reshape(-1, 2).T
+    if options.segment_extent == "supported":        # each view's part cut to the segment: what the others allow
+        flat = [(max(a, lo[m]), min(b, hi[m])) if min(b, hi[m]) > max(a, lo[m]) else (a, b)
+                for (m, _, _), (a, b) in zip(obs_pairs, flat)]
     extents = []                                     # the end rays (2, 3) camera frame of each observation's part
     for (m, v, _), (a, b) in zip(obs_pairs, flat):
         X = origins[m] + np.array([a, b])[:, None] * directions[m]
@@ -905,6 +930,76 @@ def _guided_observations(obs_pairs: list, intervals: list, guided_pixels: list, 
     return obs, index, np.concatenate(px_all)
 
 
+def edge_support(view: _ViewArcs, camera: Camera, q: np.ndarray, n: np.ndarray, options: LineStageOptions):
+    """Whether the image of ``view`` shows an edge at the rays q (S, 3) (camera frame) of the great circle of
+    normal n (3,): at each ray's pixel the gradient magnitude (``view.support``) is searched over
+    ``guided_window_px`` pixels across the circle's image (half-pixel steps); the ray is supported where the
+    largest magnitude is inside the window, at least ``guided_min_gradient``, and its gradient runs across the
+    circle (within the detection's ``grow_orientation_deg``). Returns the pixels (S, 2) (-1 where not visible),
+    visible (S,), support (S,), the magnitudes (S, O) at the ``offsets`` (O,) px across, the index (S,) of the
+    largest, the offsets and the unit directions across (S, 2)."""
+    rad_per_px = np.radians(camera.fov_deg()) / 2.0 / camera.r_max
+    px, visible = camera.rays_to_pixels(np.concatenate([q, q + np.tan(rad_per_px) * n]))
+    px, across = np.asarray(px[:len(q)], float), np.asarray(px[len(q):], float) - np.asarray(px[:len(q)], float)
+    visible = visible[:len(q)] & visible[len(q):] & np.all(np.isfinite(across), axis=1)
+    norm = np.linalg.norm(np.where(visible[:, None], across, 1.0), axis=1)
+    visible &= norm > 1e-9
+    across = np.where(visible[:, None], across, 0.0) / np.where(visible, norm, 1.0)[:, None]
+    px = np.where(visible[:, None], px, -1.0)
+    offsets = np.arange(-options.guided_window_px, options.guided_window_px + 1e-9, 0.5)
+    samples = px[:, None] + offsets[None, :, None] * across[:, None]                    # (S, O, 2)
+    magnitude = _bilinear(view.support, samples.reshape(-1, 2)).reshape(len(q), len(offsets))
+    best = np.argmax(magnitude, axis=1)
+    peak = samples[np.arange(len(q)), best]
+    h, wd = view.support.shape
+    ij = np.clip(np.rint(peak).astype(np.int64), 0, [wd - 1, h - 1])
+    gradient = view.edges.gradient[ij[:, 1], ij[:, 0]].astype(float)
+    aligned = np.abs(np.sum(gradient * across, axis=1)) >= np.cos(np.radians(options.detection.grow_orientation_deg))
+    support = visible & (best > 0) & (best < len(offsets) - 1) & aligned \
+        & (magnitude[np.arange(len(q)), best] >= options.guided_min_gradient)
+    return px, visible, support, magnitude, best, offsets, across
+
+
+#: a part of a line that a view sees over at least CONTRADICTION_MIN_PX pixels with an edge at fewer than
+#: SUPPORTED_FRACTION of its samples contradicts another view's arc there (:func:`contradicts`). Measured with the
+#: true edges, camera and poses of the three rendered rooms (first three views): along the edges (112 edge-views
+#: over 20 px) the supported fraction is 0.20 / 0.46 / 0.70 at its 5th / 10th / 50th percentile (texture crossing
+#: the edges breaks the support), beyond their ends (up to 30 % of their length, 185) 0.05 / 0.26 / 0.31 at the
+#: 50th / 90th / 95th
+CONTRADICTION_MIN_PX = 8.0
+SUPPORTED_FRACTION = 0.3
+
+
+def contradicts(line: np.ndarray, view: _ViewArcs, camera: Camera, a: float, b: float,
+                options: LineStageOptions) -> bool:
+    """Whether ``view`` sees the part u in [a, b] of a 3D line (6,) Plücker (world; u along its unit direction from
+    its point nearest the origin) without the edge: over at least :data:`CONTRADICTION_MIN_PX` pixels of its
+    image in the view field, and fewer than :data:`SUPPORTED_FRACTION` of the half-pixel samples there show an
+    edge across the line's image (:func:`edge_support`). A view without an image (arcs drawn by hand) or that
+    does not see the part contradicts nothing."""
+    if view.support is None or not b > a:
+        return False
+    origin, direction = _line_points(np.asarray(line, float))
+    n = line_moments_in_camera(line, view.R, view.t)
+    n = n / np.linalg.norm(n)
+
+    def rays(u: np.ndarray) -> np.ndarray:
+        X = (origin + u[:, None] * direction) @ view.R.T + view.t
+        return X / np.linalg.norm(X, axis=1, keepdims=True)
+
+    coarse, seen = camera.rays_to_pixels(rays(np.linspace(a, b, 17)))
+    coarse = np.asarray(coarse, float)
+    steps = np.linalg.norm(np.diff(coarse, axis=0), axis=1)
+    length = float(np.sum(np.where(seen[1:] & seen[:-1] & np.isfinite(steps), steps, 0.0)))
+    if length < CONTRADICTION_MIN_PX:
+        return False
+    _, visible, support, *_ = edge_support(view, camera, rays(np.linspace(a, b, int(min(4000, 2 * length)) + 2)),
+                                           n, options)
+    if 0.5 * visible.sum() < CONTRADICTION_MIN_PX:
+        return False
+    return bool(support.sum() < SUPPORTED_FRACTION * visible.sum())
+
+
 def guided_extent(line: np.ndarray, view: _ViewArcs, k: int, camera: Camera, options: LineStageOptions
                   ) -> tuple[np.ndarray, np.ndarray]:
     """The end rays (2, 3) camera frame of the part of a 3D line (6,) Plücker (world) that view ``view`` sees as
@@ -934,24 +1029,7 @@ def guided_extent(line: np.ndarray, view: _ViewArcs, k: int, camera: Camera, opt
     phi_min = np.radians(options.min_end_angle_deg)
     phi = np.arange(phi_min, np.pi - phi_min, 0.5 * rad_per_px)
     q = -np.cos(phi)[:, None] * d + np.sin(phi)[:, None] * w
-    px, visible = camera.rays_to_pixels(np.concatenate([q, q + np.tan(rad_per_px) * n]))
-    px, across = np.asarray(px[:len(q)], float), np.asarray(px[len(q):], float) - np.asarray(px[:len(q)], float)
-    visible = visible[:len(q)] & visible[len(q):] & np.all(np.isfinite(across), axis=1)
-    norm = np.linalg.norm(np.where(visible[:, None], across, 1.0), axis=1)
-    visible &= norm > 1e-9
-    across = np.where(visible[:, None], across, 0.0) / np.where(visible, norm, 1.0)[:, None]
-    px = np.where(visible[:, None], px, -1.0)
-    offsets = np.arange(-options.guided_window_px, options.guided_window_px + 1e-9, 0.5)
-    samples = px[:, None] + offsets[None, :, None] * across[:, None]                    # (S, O, 2)
-    magnitude = _bilinear(view.support, samples.reshape(-1, 2)).reshape(len(q), len(offsets))
-    best = np.argmax(magnitude, axis=1)
-    peak = samples[np.arange(len(q)), best]
-    h, wd = view.support.shape
-    ij = np.clip(np.rint(peak).astype(np.int64), 0, [wd - 1, h - 1])
-    gradient = view.edges.gradient[ij[:, 1], ij[:, 0]].astype(float)
-    aligned = np.abs(np.sum(gradient * across, axis=1)) >= np.cos(np.radians(options.detection.grow_orientation_deg))
-    support = visible & (best > 0) & (best < len(offsets) - 1) & aligned \
-        & (magnitude[np.arange(len(q)), best] >= options.guided_min_gradient)
+    px, visible, support, magnitude, best, offsets, across = edge_support(view, camera, q, n, options)
     linked = visible[1:] & visible[:-1]
     along = np.concatenate([[0.0], np.cumsum(np.where(linked, np.linalg.norm(np.diff(px, axis=0), axis=1), 0.0))])
     piece = np.concatenate([[0], np.cumsum(~linked)])                 # the visible stretch each sample is on
@@ -1008,6 +1086,36 @@ def corner_bounds(origins: np.ndarray, directions: np.ndarray, extents: np.ndarr
     below = meets & (u < arc_extents[:, None, 0])
     hi = np.where(above, u, np.inf).min(axis=1)
     lo = np.where(below, u, -np.inf).max(axis=1)
+    return lo, hi
+
+
+def segment_extent(intervals: np.ndarray, rule: str = "supported", contradicted=None) -> tuple[float, float]:
+    """The extent [lo, hi] of a line's segment from its views' parts (k, 2) [u0, u1] along it (lo > hi: no
+    segment, no two views share a part). ``"seen_twice"``: the part covered by at least two views
+    (:func:`seen_twice`); ``"union"``: the union of the parts that overlap that shared part. The line is fixed by
+    the views together (its interpretation planes meet in it, Bartoli-Sturm eq. 6), and a point of it one view
+    sees is where that view's ray meets it, so the part one view alone sees beyond the others' (the detector broke
+    the edge off in the other view, or the other view's field ends there) is as much the edge's as the shared
+    part. ``"supported"`` (default): the union, but an end beyond the shared part (one view's part reaches there)
+    only when no other view contradicts it: ``contradicted(p, a, b)`` is True when the view of part p sees [a, b]
+    (the stretch between that end and its own part or the shared part) without an edge there
+    (:func:`contradicts`), i.e. the one view's arc ran on over texture along the line's image; else the shared
+    part's end. Without ``contradicted`` it is the union."""
+    if rule not in SEGMENT_EXTENTS:
+        raise InputError(f"segment_extent must be one of {SEGMENT_EXTENTS}, got {rule!r}")
+    lo, hi = seen_twice(intervals)
+    if rule == "seen_twice" or not hi > lo:
+        return lo, hi
+    touching = (intervals[:, 1] >= lo) & (intervals[:, 0] <= hi)
+    if rule == "union" or contradicted is None:
+        return float(intervals[touching, 0].min()), float(intervals[touching, 1].max())
+    # below (above) the shared part only one view's part reaches: two there would share it
+    first, last = float(intervals[touching, 0].min()), float(intervals[touching, 1].max())
+    others = range(len(intervals))
+    if not any(contradicted(p, first, min(lo, intervals[p, 0])) for p in others if intervals[p, 0] > first):
+        lo = first
+    if not any(contradicted(p, max(hi, intervals[p, 1]), last) for p in others if intervals[p, 1] < last):
+        hi = last
     return lo, hi
 
 
@@ -1313,11 +1421,12 @@ def _line_pixels(result: LineReconstruction, placed: np.ndarray):
 
 
 def line_segments(lines: np.ndarray, ends: np.ndarray, cameras: list[Camera], R: np.ndarray, t: np.ndarray,
-                  min_end_angle_deg: float) -> tuple[np.ndarray, np.ndarray]:
+                  min_end_angle_deg: float, extent: str = "supported") -> tuple[np.ndarray, np.ndarray]:
     """Segments (L, 6) of lines (L, 6) Plücker (world) from their observations' end pixels ``ends`` rows [line,
-    image, x0, y0, x1, y1] (cameras, R (n, 3, 3), t (n, 3) of the images): the part seen by two views
-    (step 6 of the module docstring), and (L,) whether every end ray meets its line in front of its camera at
-    ``min_end_angle_deg`` or more and two views overlap."""
+    image, x0, y0, x1, y1] (cameras, R (n, 3, 3), t (n, 3) of the images): the views' parts joined by
+    :func:`segment_extent` with rule ``extent`` (step 6 of the module docstring; ``"supported"`` is the union
+    here, the views' parts having been cut to the supported segment in step 6), and (L,) whether every end ray
+    meets its line in front of its camera at ``min_end_angle_deg`` or more and two views overlap."""
     origins, directions = _line_points(lines)
     min_sin2 = np.sin(np.radians(min_end_angle_deg)) ** 2
     intervals = [[] for _ in lines]
@@ -1328,7 +1437,7 @@ def line_segments(lines: np.ndarray, ends: np.ndarray, cameras: list[Camera], R:
         s_, u, sin2 = ray_line_meeting(-R[v].T @ t[v], rays, origins[m], directions[m])
         ok[m] &= bool(np.all((s_ > 0) & (sin2 >= min_sin2)) and np.all(np.isfinite(rays)))
         intervals[m].append((float(u.min()), float(u.max())))
-    lo, hi = np.array([seen_twice(np.array(iv).reshape(-1, 2)) for iv in intervals]).reshape(-1, 2).T
+    lo, hi = np.array([segment_extent(np.array(iv).reshape(-1, 2), extent) for iv in intervals]).reshape(-1, 2).T
     ok &= hi > lo
     lo, hi = np.where(ok, lo, 0.0), np.where(ok, hi, 0.0)
     return np.concatenate([origins + lo[:, None] * directions, origins + hi[:, None] * directions], axis=1), ok
@@ -1396,7 +1505,8 @@ def adjust_with_points(project, result: LineReconstruction, adjustment: PointAdj
     ends = result.tracks.obs[np.isin(result.tracks.obs[:, 0], result.track_ids)].copy()
     ends[:, 0] = [row_of[int(v)] for v in ends[:, 0]]
     ends[:, 1] = position[ends[:, 1].astype(np.int64)]
-    segments, seen = line_segments(joint.lines, ends, cameras, joint.R, joint.t, options.min_end_angle_deg)
+    segments, seen = line_segments(joint.lines, ends, cameras, joint.R, joint.t, options.min_end_angle_deg,
+                                   options.segment_extent)
     line_sq = np.bincount(result.measured[:, 0].astype(np.int64), weights=joint.line_residuals_px ** 2,
                           minlength=len(result))
     line_rms = np.sqrt(line_sq / np.maximum(np.bincount(result.measured[:, 0].astype(np.int64),
