@@ -883,7 +883,8 @@ def edge_loss_table(name: str, per_edge: dict, errors: list[dict], truths: list[
 def _board_final(project, lines, truths: list[ViewTruth]) -> int:
     """The board lines reconstructed to the issue's bounds: a kept line is board line g when, in most of its
     views, most of its measured edge pixels (``lines.measured``, posed-view indices as ``truths``) lie on g; g counts when its directions are within 1 deg of every other counted
-    parallel line's and within 1 deg of 90 deg of every crossing one's (greedy: the line worst off dropped first)."""
+    parallel line's and within 1 deg of 90 deg of every crossing one's (greedy: the line off the bound with the most
+    others dropped first, of those the worst off)."""
     names = {}
     for tid in range(len(lines)):
         m = lines.measured[lines.measured[:, 0] == tid]
@@ -895,18 +896,22 @@ def _board_final(project, lines, truths: list[ViewTruth]) -> int:
     family = {tid: BOARD_LINES[g][0][0] for tid, g in names.items()}
     ids = list(names)
     while ids:
-        worst, worst_err = None, 0.0
+        worst, worst_key = None, (0, 0.0)
         for a in ids:
-            err = 0.0
+            errors = []
             for b in ids:
                 if a == b:
                     continue
                 c = abs(dirs[a] @ dirs[b]) / np.linalg.norm(dirs[a]) / np.linalg.norm(dirs[b])
                 ang = np.degrees(np.arccos(min(1.0, c)))
-                err = max(err, ang if family[a] == family[b] else abs(90.0 - ang))
-            if err > worst_err:
-                worst, worst_err = a, err
-        if worst_err <= DIRECTION_DEG:
+                errors.append(ang if family[a] == family[b] else abs(90.0 - ang))
+            errors = np.array(errors)
+            # the line off the bound with the most others first (the worst pair's two lines share its error, so
+            # its error alone would drop one of them by rounding), then the worst off
+            key = (int(np.sum(errors > DIRECTION_DEG)), float(errors.max(initial=0.0)))
+            if key > worst_key:
+                worst, worst_key = a, key
+        if worst_key[1] <= DIRECTION_DEG:
             break
         ids.remove(worst)
     return len({names[tid] for tid in ids})
