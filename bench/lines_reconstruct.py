@@ -106,7 +106,10 @@ with the arcs' mean signed offset from the true edge's image, the largest angle 
 in two views, the stage it is lost at (:func:`edge_loss_stage`) and the best segment's errors. ``--join`` chooses
 what a line's other arcs in a view join (``LineStageOptions.join_pieces``), ``--contrast-gain`` the detection's
 thresholds relative to the local contrast (``CurvedSegmentOptions.contrast_gain_max``); the numbers of both, and
-what the table says about each lost edge, are in docs/lines.md ("Where the rooms' edges are lost").
+what the table says about each lost edge, are in docs/lines.md ("Where the rooms' edges are lost"). ``--extent``
+chooses how a segment spans its views' parts (``LineStageOptions.segment_extent``); the end points are compared with
+the part of an edge two views see and with the part any view sees, and the per-edge table prints the direction
+error a 0.1 px arc offset gives (:func:`two_view_direction_error`): docs/lines.md ("Segment ends").
 """
 
 from __future__ import annotations
@@ -875,8 +878,13 @@ def edge_loss_table(name: str, per_edge: dict, errors: list[dict], truths: list[
     out.append(f"{name}: edges by stage {counts}")
     within = [err for err in errors if allowed[err["edge"]] <= DIRECTION_DEG]
     good = [err for err in within if edge_loss_stage(err["edge"], per_edge, err).startswith("good")]
-    out.append(f"{name}: edges two views allow (a {ARC_NOISE_PX} px arc offset turns the line by at most "
-               f"{DIRECTION_DEG} deg) {len(within)} of {len(errors)}; good among them {len(good)}")
+    line = (f"{name}: edges two views allow (a {ARC_NOISE_PX} px arc offset turns the line by at most "
+            f"{DIRECTION_DEG} deg) {len(within)} of {len(errors)}; good among them {len(good)}")
+    if any_errors is not None:
+        good_any = [err for err in any_errors if allowed[err["edge"]] <= DIRECTION_DEG and err["angle_deg"] is not None
+                    and err["angle_deg"] <= DIRECTION_DEG and err["endpoint"] <= ENDPOINT_FRACTION]
+        line += f" ({len(good_any)} against the part any view sees)"
+    out.append(line)
     return out
 
 
