@@ -36,10 +36,10 @@ adjusting them with the points):
    runs of edge joined over gaps of at most ``guided_gap_px``; the parts of an edge the detector missed: low
    contrast, texture crossing it, its other pieces) and stopped where the line meets another kept line at a
    corner (:func:`corner_bounds`); with ``guided_refit`` the line is adjusted once more on the edge pixels of
-   those parts (within ``guided_refit_px`` of its image) and the parts found again. The segment spans the part of
-   the line seen by at least two views (:func:`segment_extent`; with ``segment_extent="supported"`` the views'
-   parts that overlap it, each end as far as no other view that sees the stretch beyond its own part finds the
-   image without an edge there, :func:`contradicts`, and each view's part cut to the segment).
+   those parts (within ``guided_refit_px`` of its image) and the parts found again. The segment spans the views'
+   parts that overlap the part seen by at least two views, an end that one view alone reaches kept unless another
+   view that sees the stretch beyond its own part finds the image without an edge there (:func:`segment_extent`,
+   :func:`contradicts`; ``segment_extent="seen_twice"``: the shared part alone).
 7. **Joint adjustment** (:func:`adjust_with_points`): one bundle adjustment of the project's points and the lines
    together (:func:`core.optim.sphere_line_ba.adjust_points_and_lines`: orthonormal lines, the lens, its
    view-field centre where the point adjustment freed it, and the poses shared; the point adjustment's Cauchy loss,
@@ -113,11 +113,10 @@ class LineStageOptions:
     with join_pieces on, an arc of no track on a line's image in a view its track lacks extends the track to that
     view (:func:`join_line_pieces` with ``extend``) and the line is adjusted again on all its views' rays.
     segment_extent: how the segment spans its views' parts (:data:`SEGMENT_EXTENTS`, :func:`segment_extent`):
-    "seen_twice" (default) the part two views share; "supported" the parts that overlap it, an end one view alone
-    reaches kept unless another view that sees that stretch shows no edge there (not the default: on the rendered
-    rooms it brings the end points of the kept edges within 2 % of the part the views see on most of them, but the
-    tracks' end pixels cut to the segment no longer match the app's pair matches, docs/lines.md); "union" all of
-    them."""
+    "supported" (default) the parts that overlap the part two views share, an end one view alone reaches kept
+    unless another view that sees that stretch shows no edge there (on the rendered rooms the kept edges' end points
+    come within 2 % of the part the views see on most of them, docs/lines.md); "union" all of them (more wrong
+    segments); "seen_twice" the shared part alone (before)."""
 
     detection: CurvedSegmentOptions = field(default_factory=lambda: CurvedSegmentOptions(min_chain_px=20))
     min_length_px: int = 40
@@ -140,7 +139,7 @@ class LineStageOptions:
     guided_refit_px: float = 1.0
     join_pieces: str = "extent"
     extend_tracks: bool = False
-    segment_extent: str = "seen_twice"
+    segment_extent: str = "supported"
 
     def __post_init__(self) -> None:
         if self.min_length_px < self.detection.min_chain_px:
@@ -788,9 +787,6 @@ def _lines_of_tracks(views, tracks, cameras, R, t, options: LineStageOptions, ar
             else seen_twice(np.array(intervals[m]))
 
     lo, hi = np.array([extent_of(m) for m in range(len(tracks))]).reshape(-1, 2).T
-    if options.segment_extent == "supported":        # each view's part cut to the segment: what the others allow
-        flat = [(max(a, lo[m]), min(b, hi[m])) if min(b, hi[m]) > max(a, lo[m]) else (a, b)
-                for (m, _, _), (a, b) in zip(obs_pairs, flat)]
     extents = []                                     # the end rays (2, 3) camera frame of each observation's part
     for (m, v, _), (a, b) in zip(obs_pairs, flat):
         X = origins[m] + np.array([a, b])[:, None] * directions[m]
@@ -1092,14 +1088,14 @@ def corner_bounds(origins: np.ndarray, directions: np.ndarray, extents: np.ndarr
     return lo, hi
 
 
-def segment_extent(intervals: np.ndarray, rule: str = "seen_twice", contradicted=None) -> tuple[float, float]:
+def segment_extent(intervals: np.ndarray, rule: str = "supported", contradicted=None) -> tuple[float, float]:
     """The extent [lo, hi] of a line's segment from its views' parts (k, 2) [u0, u1] along it (lo > hi: no
     segment, no two views share a part). ``"seen_twice"``: the part covered by at least two views
-    (:func:`seen_twice`, the default); ``"union"``: the union of the parts that overlap that shared part. The line is fixed by
+    (:func:`seen_twice`); ``"union"``: the union of the parts that overlap that shared part. The line is fixed by
     the views together (its interpretation planes meet in it, Bartoli-Sturm eq. 6), and a point of it one view
     sees is where that view's ray meets it, so the part one view alone sees beyond the others' (the detector broke
     the edge off in the other view, or the other view's field ends there) is as much the edge's as the shared
-    part. ``"supported"``: the union, but an end beyond the shared part (one view's part reaches there)
+    part. ``"supported"`` (default): the union, but an end beyond the shared part (one view's part reaches there)
     only when no other view contradicts it: ``contradicted(p, a, b)`` is True when the view of part p sees [a, b]
     (the stretch between that end and its own part or the shared part) without an edge there
     (:func:`contradicts`), i.e. the one view's arc ran on over texture along the line's image; else the shared
@@ -1424,12 +1420,14 @@ def _line_pixels(result: LineReconstruction, placed: np.ndarray):
 
 
 def line_segments(lines: np.ndarray, ends: np.ndarray, cameras: list[Camera], R: np.ndarray, t: np.ndarray,
-                  min_end_angle_deg: float, extent: str = "seen_twice") -> tuple[np.ndarray, np.ndarray]:
+                  min_end_angle_deg: float, extent: str = "supported",
+                  previous: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Segments (L, 6) of lines (L, 6) Plücker (world) from their observations' end pixels ``ends`` rows [line,
     image, x0, y0, x1, y1] (cameras, R (n, 3, 3), t (n, 3) of the images): the views' parts joined by
-    :func:`segment_extent` with rule ``extent`` (step 6 of the module docstring; ``"supported"`` is the union
-    here, the views' parts having been cut to the supported segment in step 6), and (L,) whether every end ray
-    meets its line in front of its camera at ``min_end_angle_deg`` or more and two views overlap."""
+    :func:`segment_extent` with rule ``extent`` (step 6 of the module docstring; with ``"supported"`` and the
+    step's segments ``previous`` (L, 6), their end points moved onto the lines: the end pixels do not say which
+    ends another view's image contradicted), and (L,) whether every end ray meets its line in front of its camera
+    at ``min_end_angle_deg`` or more and two views overlap."""
     origins, directions = _line_points(lines)
     min_sin2 = np.sin(np.radians(min_end_angle_deg)) ** 2
     intervals = [[] for _ in lines]
@@ -1442,6 +1440,10 @@ def line_segments(lines: np.ndarray, ends: np.ndarray, cameras: list[Camera], R:
         intervals[m].append((float(u.min()), float(u.max())))
     lo, hi = np.array([segment_extent(np.array(iv).reshape(-1, 2), extent) for iv in intervals]).reshape(-1, 2).T
     ok &= hi > lo
+    if extent == "supported" and previous is not None:
+        u = np.stack([np.sum((previous[:, :3] - origins) * directions, axis=1),
+                      np.sum((previous[:, 3:] - origins) * directions, axis=1)], axis=1)
+        lo, hi = u.min(axis=1), u.max(axis=1)
     lo, hi = np.where(ok, lo, 0.0), np.where(ok, hi, 0.0)
     return np.concatenate([origins + lo[:, None] * directions, origins + hi[:, None] * directions], axis=1), ok
 
@@ -1509,7 +1511,7 @@ def adjust_with_points(project, result: LineReconstruction, adjustment: PointAdj
     ends[:, 0] = [row_of[int(v)] for v in ends[:, 0]]
     ends[:, 1] = position[ends[:, 1].astype(np.int64)]
     segments, seen = line_segments(joint.lines, ends, cameras, joint.R, joint.t, options.min_end_angle_deg,
-                                   options.segment_extent)
+                                   options.segment_extent, result.segments)
     line_sq = np.bincount(result.measured[:, 0].astype(np.int64), weights=joint.line_residuals_px ** 2,
                           minlength=len(result))
     line_rms = np.sqrt(line_sq / np.maximum(np.bincount(result.measured[:, 0].astype(np.int64),
