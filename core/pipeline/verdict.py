@@ -307,24 +307,33 @@ def theta_against_pairs(r_px: np.ndarray, final_deg: np.ndarray, pairs_deg: np.n
 THETA_GOAL_DEG = 1.0
 THETA_SIGMAS = 3.0
 THETA_JUDGED_FRACTION = 0.85
+#: two views: issue 16's two-view goal (θ within 0.5 deg, or a warning saying why not) over r <= 0.95 r_max, the
+#: radii the two-view precision warning of :mod:`core.pipeline.two_view.influence` judges (a lens is used out to its
+#: rim; under a third of the view field covered is the coverage check's)
+TWO_VIEW_THETA_GOAL_DEG = 0.5
+TWO_VIEW_JUDGED_FRACTION = 0.95
 
 
-def theta_undetermined(r_px: np.ndarray, std_deg: np.ndarray, r_max: float, source: str = "") -> Verdict:
+def theta_undetermined(r_px: np.ndarray, std_deg: np.ndarray, r_max: float, source: str = "",
+                       goal_deg: float = THETA_GOAL_DEG, judged_fraction: float = THETA_JUDGED_FRACTION,
+                       calibration: str = "a many-view calibration") -> Verdict:
     """Doubtful when THETA_SIGMAS x θ(r)'s standard deviation ``std_deg`` (R,) at the radii ``r_px`` (R,) exceeds
-    THETA_GOAL_DEG at some r <= THETA_JUDGED_FRACTION ``r_max`` (``source``: how the deviation was found, said in
-    the reason). A deviation that is not finite (an undetermined lens) is doubtful too."""
+    ``goal_deg`` at some r <= ``judged_fraction`` ``r_max`` (defaults: the many-view goal THETA_GOAL_DEG up to
+    THETA_JUDGED_FRACTION; two views: TWO_VIEW_THETA_GOAL_DEG up to TWO_VIEW_JUDGED_FRACTION; ``source``: how the
+    deviation was found, ``calibration``: what is to reach the goal, both said in the reason). A deviation that is
+    not finite (an undetermined lens) is doubtful too."""
     r, std = np.asarray(r_px, float).ravel(), np.asarray(std_deg, float).ravel()
-    judged = r <= THETA_JUDGED_FRACTION * r_max + 1e-9
+    judged = r <= judged_fraction * r_max + 1e-9
     if r.shape != std.shape or not judged.any():
         raise VerdictError(f"theta_undetermined needs radii and deviations of one shape, some within "
-                           f"{THETA_JUDGED_FRACTION} r_max, got {r.shape}, {std.shape}, r_max {r_max!r}")
+                           f"{judged_fraction} r_max, got {r.shape}, {std.shape}, r_max {r_max!r}")
     r, std = r[judged], std[judged]
     k = int(np.argmax(np.where(np.isfinite(std), std, np.inf)))
     words = (f"θ(r)'s standard deviation reaches {std[k]:.2f} deg at r = {r[k]:.0f} px "
              f"({r[k] / r_max:.2f} r_max){source}")
-    if not THETA_SIGMAS * std[k] <= THETA_GOAL_DEG:
+    if not THETA_SIGMAS * std[k] <= goal_deg:
         return Verdict(DOUBTFUL, (f"the views do not determine the lens: {words}; {THETA_SIGMAS:g} times it exceeds "
-                                  f"the {THETA_GOAL_DEG:g} deg a many-view calibration is to reach",))
+                                  f"the {goal_deg:g} deg {calibration} is to reach",))
     return Verdict(GOOD, (f"the views determine the lens: {words}",))
 
 
@@ -532,4 +541,5 @@ __all__ = ["DOUBTFUL", "DOUBTFUL_NFA", "FAILED", "FIT_LOSS", "GOOD", "LOOP_GAP_D
            "not_trustworthy", "theta_against_pairs", "undetermined_parameters", "PAIRS_THETA_FLOOR_DEG",
            "PAIRS_ROBUST_MIN", "PAIRS_THETA_SIGMAS", "POSE_DIRECTION_FLOOR_DEG", "POSE_ROTATION_FLOOR_DEG", "POSE_SIGMAS",
            "POSE_MIN_DISAGREEING", "POSE_SUPPORT_FRACTION", "pair_against_poses", "poses_against_pairs",
-           "THETA_GOAL_DEG", "THETA_JUDGED_FRACTION", "THETA_SIGMAS", "theta_undetermined"]
+           "THETA_GOAL_DEG", "THETA_JUDGED_FRACTION", "THETA_SIGMAS", "TWO_VIEW_JUDGED_FRACTION",
+           "TWO_VIEW_THETA_GOAL_DEG", "theta_undetermined"]

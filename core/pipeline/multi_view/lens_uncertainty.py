@@ -9,6 +9,12 @@ sandwich; docs/autocal_synthetic.md, session 14). The image is then the cluster:
 eliminated by the Schur complement), of the lens parameters propagated to θ(r) (eq. 1 of Mičušík & Pajdla 2006,
 θ = θ(r; q) of the precalibrated radius r, :func:`theta_deviation`), of the poses to the ratio of two baselines
 (:func:`baseline_ratio_std`). The larger of the covariance's and the sandwich's is what counts.
+
+Two views (:func:`two_view_theta_deviation`): the same covariance of the two-view refinement at its solution (the
+two images as poses 0 and 1, the points theirs); two images are too few clusters for the images' sandwich (at the
+optimum their two scores cancel: a rank-one meat), so the clusters are parts of image 1 instead
+(:func:`core.pipeline.two_view.influence.spatial_blocks`, sectors and rings about the centre): nearby matches share
+their texture and the local distortion of their patches.
 """
 
 from __future__ import annotations
@@ -33,17 +39,25 @@ SINGULAR_TOLERANCE = 1e-6
 class ThetaDeviation:
     """θ(r)'s standard deviations at the precalibrated radii ``r_px`` (R,): ``covariance_deg`` (R,) of the
     adjustment's covariance (the residuals independent), ``images_deg`` (R,) of the images' sandwich (errors
-    shared within an image), ``std_deg`` (R,) the larger of the two; ``n_images`` the clusters, ``sigma_px`` σ̂."""
+    shared within an image), ``std_deg`` (R,) the larger of the two; ``n_images`` the clusters, ``sigma_px`` σ̂;
+    ``clusters``: what the sandwich's clusters are (default the images; two views: parts of image 1)."""
 
     r_px: np.ndarray
     covariance_deg: np.ndarray
     images_deg: np.ndarray
     n_images: int
     sigma_px: float
+    clusters: str = "images"
 
     @property
     def std_deg(self) -> np.ndarray:
         return np.maximum(self.covariance_deg, self.images_deg)
+
+    @property
+    def source(self) -> str:
+        """How the deviation was found, for a verdict's reason."""
+        return (f" (the larger of the final adjustment's covariance and the sandwich of its {self.n_images} "
+                f"{self.clusters})")
 
 
 def _theta_gradient(camera, r_px: np.ndarray, indices: np.ndarray) -> np.ndarray:
@@ -94,12 +108,13 @@ class FinalCovariances:
         return std(self.covariance), std(self.images)
 
 
-def final_covariances(result: "SequenceResult") -> FinalCovariances:
+def final_covariances(result: "SequenceResult", clusters: np.ndarray | None = None) -> FinalCovariances:
     """:class:`FinalCovariances` of the final adjustment of ``result``: its cameras, poses, points and inlier
     observations re-linearised at the solution (pixel residuals, the gauge of
     :func:`core.optim.bundle.gauge_frozen_poses`, the lens parameters ``result.lens_frozen`` held as the
     adjustment held them). The view-field centre is held too: θ(r) is a function of the radius alone, and a
-    refined centre's own deviation is judged apart (sequence_project's CENTRE_UNDETERMINED_DEG). Raises
+    refined centre's own deviation is judged apart (sequence_project's CENTRE_UNDETERMINED_DEG). ``clusters``
+    (M,) int: the sandwich's cluster of each of the M rows of ``result.tracks.obs`` (default: its image). Raises
     EstimationError when the observations cannot determine the parameters (a singular system)."""
     from core.optim.blocks import ParameterBlock, free_layout
     from core.optim.bundle import (BundleEvaluator, BundleOptions, BundleProblem, gauge_frozen_poses,
@@ -107,11 +122,13 @@ def final_covariances(result: "SequenceResult") -> FinalCovariances:
     from core.optim.cluster_covariance import frames_covariance
     from core.optim.schur import NormalEquations
 
-    obs = result.tracks.obs[np.asarray(result.observation_inlier, bool)]
+    inlier = np.asarray(result.observation_inlier, bool)
+    obs = result.tracks.obs[inlier]
+    cluster = (obs[:, 1] if clusters is None else np.asarray(clusters)[inlier]).astype(np.int64)
     point_of_track = np.full(int(result.tracks.obs[:, 0].max()) + 1, -1, np.int64)
     point_of_track[np.asarray(result.point_track_ids, np.int64)] = np.arange(len(result.point_track_ids))
     p = point_of_track[obs[:, 0].astype(np.int64)]
-    obs, p = obs[p >= 0], p[p >= 0]
+    obs, cluster, p = obs[p >= 0], cluster[p >= 0], p[p >= 0]
     seen = np.bincount(p, minlength=len(result.points3d))
     keep = seen[p] >= 2
     used = np.flatnonzero(seen >= 2)
@@ -147,19 +164,50 @@ def final_covariances(result: "SequenceResult") -> FinalCovariances:
                               "parameters: its inverse is no covariance)")
     layout = free_layout(blocks)
     sigma = float(np.sqrt(np.sum(r ** 2) / max(r.size - int(layout[1][-1]), 1)))
-    images = frames_covariance(blocks, jac, r, np.ones(r.size, bool), np.repeat(problem.image_index, 2), inverse)
+    images = frames_covariance(blocks, jac, r, np.ones(r.size, bool), np.repeat(cluster[keep], 2), inverse)
     return FinalCovariances(sigma ** 2 * inverse, images, blocks, layout, problem.cameras[0],
-                            int(len(np.unique(problem.image_index))), sigma)
+                            int(len(np.unique(cluster[keep]))), sigma)
 
 
-def theta_deviation(covariances: FinalCovariances, r_px: np.ndarray) -> ThetaDeviation:
+def theta_deviation(covariances: FinalCovariances, r_px: np.ndarray, clusters: str = "images") -> ThetaDeviation:
     """θ(r)'s standard deviations (:class:`ThetaDeviation`) at the precalibrated radii ``r_px`` (R,) from the
-    final adjustment's :class:`FinalCovariances` (the lens block follows the poses)."""
+    final adjustment's :class:`FinalCovariances` (the lens block follows the poses; ``clusters`` names the
+    sandwich's clusters)."""
     r_px = np.asarray(r_px, float).ravel()
     camera = covariances.camera
     lens = np.arange(len(camera.params))
     cov, images = covariances.std_of(_theta_gradient(camera, r_px, lens), 1, lens)
-    return ThetaDeviation(r_px, np.degrees(cov), np.degrees(images), covariances.n_images, covariances.sigma_px)
+    return ThetaDeviation(r_px, np.degrees(cov), np.degrees(images), covariances.n_images, covariances.sigma_px,
+                          clusters)
+
+
+def two_view_theta_deviation(camera, R: np.ndarray, t: np.ndarray, points: np.ndarray, matches1: np.ndarray,
+                             matches2: np.ndarray, r_px: np.ndarray, camera2=None) -> ThetaDeviation:
+    """θ(r)'s standard deviations at the precalibrated radii ``r_px`` (R,) of a two-view refinement at its solution
+    (``camera`` of image 1, ``camera2`` of image 2 (its view field; None: the same), R (3, 3), t (3,) of
+    cam2_from_cam1, the points (K, 3) in camera 1 of the matches' pixels (K, 2) in image 1 and 2): the
+    :func:`final_covariances` of the two images with the lens parameters that are exactly 0 held (those a lower
+    rung of a model ladder holds: a fitted parameter is never exactly 0), the sandwich's clusters the parts of
+    image 1 of :func:`core.pipeline.two_view.influence.spatial_blocks` (module docstring). Raises EstimationError
+    when the matches do not determine the parameters."""
+    from types import SimpleNamespace
+
+    from core.geometry.transforms import Rigid3
+    from core.pipeline.two_view.influence import spatial_blocks
+    from core.scene.tracks import Tracks
+
+    m1, m2 = np.asarray(matches1, float), np.asarray(matches2, float)
+    K = len(m1)
+    ids = np.arange(K, dtype=float)
+    # each match's two observations in a row (the order of Tracks, by track)
+    obs = np.stack([np.column_stack([ids, np.zeros(K), m1]), np.column_stack([ids, np.ones(K), m2])], 1).reshape(-1, 4)
+    part = np.repeat(np.unique(spatial_blocks(camera, m1), return_inverse=True)[1], 2)
+    result = SimpleNamespace(cameras=(camera, camera if camera2 is None else camera2),
+                             poses=[Rigid3(np.eye(3), np.zeros(3)), Rigid3(np.asarray(R, float), np.asarray(t, float))],
+                             points3d=np.asarray(points, float), point_track_ids=np.arange(K), tracks=Tracks(obs),
+                             observation_inlier=np.ones(2 * K, bool),
+                             lens_frozen=tuple(int(k) for k in np.flatnonzero(np.asarray(camera.params, float) == 0.0)))
+    return theta_deviation(final_covariances(result, part), r_px, "parts of image 1")
 
 
 def baseline_ratio_std(covariances: FinalCovariances, views: tuple[int, int, int]) -> float:
@@ -187,4 +235,5 @@ def baseline_ratio_std(covariances: FinalCovariances, views: tuple[int, int, int
     return float(max(cov[0], images[0]))
 
 
-__all__ = ["FinalCovariances", "ThetaDeviation", "baseline_ratio_std", "final_covariances", "theta_deviation"]
+__all__ = ["FinalCovariances", "ThetaDeviation", "baseline_ratio_std", "final_covariances", "theta_deviation",
+           "two_view_theta_deviation"]

@@ -62,8 +62,7 @@ from core.pipeline.two_view.degeneracy import check_motion, coverage_warning, sm
 from core.pipeline.two_view.family_choice import (admits, choose_by_gric, hyperbola_against_parabola, state_gric,
                                                   why_not_candidate)
 from core.pipeline.two_view import judges
-from core.pipeline.two_view.influence import (INFLUENCE_LIMIT, theta_influence, theta_precision,
-                                              theta_precision_warning)
+from core.pipeline.two_view.influence import INFLUENCE_LIMIT, theta_influence, theta_precision_warning
 from core.pipeline.two_view.lens_choice import adjust_candidate, as_unified, fixed_of, ladder_for, select_lens_model
 from core.pipeline.two_view.noncentral import NoncentralStepOptions
 from core.pipeline.two_view.state import MIN_MATCHES, PipelineInputError, TwoViewState
@@ -623,9 +622,7 @@ def _statistics(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter
         raise EstimationError(f"no consistent two-view geometry: the final model leaves an RMS reprojection error "
                               f"of {rms_px:.1f} px over its {int(mask.sum())} inliers (the matches' noise is "
                               f"taken as {options.sigma_px:g} px)")
-    baseline = float(np.linalg.norm(t))     # the points in units of the baseline, as the warning's covariance needs
-    precision = theta_precision_warning(theta_precision(cam, R, np.asarray(t) / baseline, points / baseline,
-                                                        m[idx, :2], m[idx, 2:], final.camera_for(2, cam)))
+    precision = theta_precision_warning(judges.theta_deviation_of(ctx), cam.r_max)     # as the verdict judges it
     if precision is not None:
         warnings.append(precision)
     reporter.update(1.0, f"done: {cam.model.name}, {int(mask.sum())} inliers, RMS {rms_px:.3f} px")

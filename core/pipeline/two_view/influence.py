@@ -45,6 +45,8 @@ import numpy as np
 from core.cameras.base import Camera
 from core.geometry.rotations import skew
 from core.optim.camera_pose import tangent_basis
+from core.pipeline.verdict import (GOOD, THETA_SIGMAS, TWO_VIEW_JUDGED_FRACTION, TWO_VIEW_THETA_GOAL_DEG,
+                                   theta_undetermined)
 
 #: a match whose removal would move theta(r) by more than this many standard errors of the estimate
 INFLUENCE_LIMIT = 0.5
@@ -154,42 +156,51 @@ def theta_influence(camera: Camera, R: np.ndarray, t: np.ndarray, points: np.nda
 
 
 #: the accuracy (deg) a two-view θ(r) is to reach for r <= PRECISION_REACH r_max; with THETA_PRECISION_SIGMAS
-#: standard errors beyond it the result says so (:func:`theta_precision_warning`). Three, not two: measured, the
+#: standard errors beyond it the result says so (:func:`theta_precision_warning`) and its verdict is doubtful
+#: (:func:`core.pipeline.verdict.theta_undetermined`, whose constants these are). Three, not two: measured, the
 #: errors of two-view results reach 1.1-4 times the standard error even with the block jackknife (rendered zoo at
 #: 480 px: clipped lens 1.2 deg at 0.30, elliptical mirror 0.68 deg at 0.24; real fisheye2 8-15 against
 #: OCamCalib 0.74 deg at 0.19)
-THETA_GOAL_DEG = 0.5
-THETA_PRECISION_SIGMAS = 3.0
-PRECISION_REACH = 0.95
+THETA_GOAL_DEG = TWO_VIEW_THETA_GOAL_DEG
+THETA_PRECISION_SIGMAS = THETA_SIGMAS
+PRECISION_REACH = TWO_VIEW_JUDGED_FRACTION
+
+
+def precision_radii(camera: Camera) -> np.ndarray:
+    """The 12 radii (px) from 0.05 to PRECISION_REACH r_max at which a two-view θ(r) is judged."""
+    return np.linspace(0.05, PRECISION_REACH, 12) * camera.r_max
 
 
 def theta_precision(camera: Camera, R: np.ndarray, t: np.ndarray, points: np.ndarray, matches1: np.ndarray,
                     matches2: np.ndarray, camera2: Camera | None = None) -> ThetaInfluence:
-    """:func:`theta_influence` of a result at 12 radii from 0.05 to PRECISION_REACH r_max, the lens parameters
-    that are exactly 0 held fixed (those a lower rung of a model ladder holds: a fitted parameter is never exactly
-    0)."""
+    """:func:`theta_influence` of a result at :func:`precision_radii`, the lens parameters that are exactly 0 held
+    fixed (those a lower rung of a model ladder holds: a fitted parameter is never exactly 0)."""
     fixed = tuple(int(k) for k in np.flatnonzero(np.asarray(camera.params, float) == 0.0))
-    radii = np.linspace(0.05, PRECISION_REACH, 12) * camera.r_max
-    return theta_influence(camera, R, t, points, matches1, matches2, fixed, camera2, radii=radii)
+    return theta_influence(camera, R, t, points, matches1, matches2, fixed, camera2, radii=precision_radii(camera))
 
 
-def theta_precision_warning(influence: ThetaInfluence, goal_deg: float = THETA_GOAL_DEG) -> str | None:
-    """The warning that θ(r) is not determined to ``goal_deg`` (deg): THETA_PRECISION_SIGMAS times its standard
-    error (``influence.theta_std``, the larger of the model's and the block jackknife's) exceeds it at some radius;
-    None when it does not."""
-    spread = THETA_PRECISION_SIGMAS * np.degrees(influence.theta_std)
-    beyond = np.flatnonzero(spread > goal_deg)
-    if len(beyond) == 0:
+def theta_precision_warning(deviation, r_max: float) -> str | None:
+    """The warning that θ(r) is not determined to THETA_GOAL_DEG: ``deviation`` (a
+    :class:`core.pipeline.multi_view.lens_uncertainty.ThetaDeviation` at :func:`precision_radii`, or the str of why
+    it could not be computed) judged by :func:`core.pipeline.verdict.theta_undetermined` (THETA_PRECISION_SIGMAS
+    times the larger of the adjustment's covariance and the sandwich over parts of the image beyond the goal at
+    some r <= PRECISION_REACH ``r_max``), the same test as the result's verdict; None when it is determined."""
+    if isinstance(deviation, str):
+        return f"two views do not determine θ(r) to {THETA_GOAL_DEG:g} deg: {deviation}"
+    verdict = theta_undetermined(deviation.r_px, deviation.std_deg, r_max, goal_deg=THETA_GOAL_DEG,
+                                 judged_fraction=PRECISION_REACH)
+    if verdict.status == GOOD:
         return None
-    r, k = influence.radii, int(beyond[0])
-    return (f"two views do not determine θ(r) to {goal_deg:g} deg: {THETA_PRECISION_SIGMAS:g} standard errors of "
-            f"θ are {spread[k]:.2f} deg at r = {r[k]:.0f} px and {spread[-1]:.2f} deg at {r[-1]:.0f} px (the larger "
-            f"of the adjustment's, {THETA_PRECISION_SIGMAS * np.degrees(influence.model_std[-1]):.2f}, and that of "
-            f"the spread over {influence.n_blocks} parts of the image, "
-            f"{THETA_PRECISION_SIGMAS * np.degrees(influence.blocks_std[-1]):.2f}); from r = {r[k]:.0f} px on θ may "
+    spread = THETA_PRECISION_SIGMAS * deviation.std_deg
+    r, k = deviation.r_px, int(np.flatnonzero(~(spread <= THETA_GOAL_DEG))[0])
+    return (f"two views do not determine θ(r) to {THETA_GOAL_DEG:g} deg: {THETA_PRECISION_SIGMAS:g} standard errors "
+            f"of θ are {spread[k]:.2f} deg at r = {r[k]:.0f} px and {spread[-1]:.2f} deg at {r[-1]:.0f} px (the larger "
+            f"of the adjustment's, {THETA_PRECISION_SIGMAS * deviation.covariance_deg[-1]:.2f}, and that of "
+            f"the sandwich over {deviation.n_images} {deviation.clusters}, "
+            f"{THETA_PRECISION_SIGMAS * deviation.images_deg[-1]:.2f}); from r = {r[k]:.0f} px on θ may "
             f"be off by more: more images (omnisfm reconstruct) or matches nearer the rim determine it")
 
 
 __all__ = ["BLOCK_RINGS", "BLOCK_SECTORS", "INFLUENCE_LIMIT", "MIN_BLOCK_MATCHES", "PRECISION_REACH", "THETA_GOAL_DEG",
-           "THETA_PRECISION_SIGMAS", "ThetaInfluence", "spatial_blocks", "theta_influence", "theta_precision",
-           "theta_precision_warning"]
+           "THETA_PRECISION_SIGMAS", "ThetaInfluence", "precision_radii", "spatial_blocks", "theta_influence",
+           "theta_precision", "theta_precision_warning"]

@@ -9,7 +9,8 @@
 * the adjustments: undetermined parameters (a standard deviation above its value);
 * the result: its inliers against chance, the motion (a camera that did not move or only rotated fails, the
   parallax against the final model's measured noise; a turn about the optical axis, which keeps the rays'
-  angles off the axis, fails too) and the coverage of the view field;
+  angles off the axis, fails too), the coverage of the view field and θ(r)'s standard deviation
+  (:func:`theta_deviation_of`: not trustworthy when three of it exceed the two-view goal of 0.5 deg);
 * the noncentral refinement: the model the comparison of :mod:`core.pipeline.two_view.noncentral` kept and
   its undetermined parameters;
 * the lines: :func:`core.pipeline.verdict.lines_verdict` of the line stage.
@@ -28,8 +29,10 @@ from core.pipeline.two_view.context import TwoViewContext, TwoViewOptions
 from core.pipeline.two_view.degeneracy import axial_turn_warning, coverage_warning, off_axis_change_deg
 from core.pipeline.two_view.state import TwoViewState
 from core.pipeline.two_view.structure import rescore
-from core.pipeline.verdict import (DOUBTFUL, FAILED, GOOD, Verdict, combine, coverage, fit_against_previous,
-                                   inliers_against_chance, log10_nfa, motion, undetermined_parameters, STILL_FRACTION,
+from core.errors import EstimationError
+from core.pipeline.verdict import (DOUBTFUL, FAILED, GOOD, TWO_VIEW_JUDGED_FRACTION, TWO_VIEW_THETA_GOAL_DEG, Verdict,
+                                   combine, coverage, fit_against_previous, inliers_against_chance, log10_nfa, motion,
+                                   not_trustworthy, theta_undetermined, undetermined_parameters, STILL_FRACTION,
                                    STILL_PX)
 
 #: the matches of the largest minimal sample of the hierarchy (the 15-point QEPs of eq. 15 and of the hyperbolic
@@ -178,9 +181,42 @@ def judge_adjustment(before: TwoViewContext, after: TwoViewContext, options: Two
     return combine(words, undetermined_parameters(params, std))
 
 
+def theta_deviation_of(ctx: TwoViewContext):
+    """θ(r)'s standard deviation of the context's estimate (the refinement's solution) at the radii of
+    :func:`core.pipeline.two_view.influence.precision_radii`: a
+    :class:`core.pipeline.multi_view.lens_uncertainty.ThetaDeviation` of
+    :func:`core.pipeline.multi_view.lens_uncertainty.two_view_theta_deviation` (the points in units of the
+    baseline), or the str of why it could not be computed (a singular system)."""
+    from core.pipeline.multi_view.lens_uncertainty import two_view_theta_deviation
+    from core.pipeline.two_view.influence import precision_radii
+
+    est, m = ctx.estimate, ctx.matches
+    idx = est.point_match_index
+    baseline = float(np.linalg.norm(est.t))
+    try:
+        return two_view_theta_deviation(est.camera, est.R, np.asarray(est.t) / baseline, est.points3d / baseline,
+                                        m[idx, :2], m[idx, 2:], precision_radii(est.camera),
+                                        ctx.state.camera_for(2, est.camera))
+    except EstimationError as exc:
+        return str(exc)
+
+
+def lens_determined(deviation, r_max: float) -> Verdict:
+    """The two-view lens against issue 16's two-view goal: not trustworthy
+    (:func:`core.pipeline.verdict.not_trustworthy`) when THETA_SIGMAS times θ(r)'s standard deviation ``deviation``
+    (of :func:`theta_deviation_of`; a str: not computed, said) exceeds TWO_VIEW_THETA_GOAL_DEG at some
+    r <= TWO_VIEW_JUDGED_FRACTION ``r_max`` (:func:`core.pipeline.verdict.theta_undetermined`: the same test as
+    the warning of :func:`core.pipeline.two_view.influence.theta_precision_warning`), else good."""
+    if isinstance(deviation, str):
+        return not_trustworthy([f"the views do not determine the lens: {deviation}"])
+    determined = theta_undetermined(deviation.r_px, deviation.std_deg, r_max, deviation.source,
+                                    TWO_VIEW_THETA_GOAL_DEG, TWO_VIEW_JUDGED_FRACTION, "a two-view calibration")
+    return determined if determined.status == GOOD else not_trustworthy(determined.reasons[:1])
+
+
 def judge_result(before: TwoViewContext, after: TwoViewContext, options: TwoViewOptions) -> Verdict:
-    """The calibration's result: its inliers against chance, the motion (:func:`motion_of`, :func:`axial_turn_of`)
-    and the coverage of the view field."""
+    """The calibration's result: its inliers against chance, the motion (:func:`motion_of`, :func:`axial_turn_of`),
+    the coverage of the view field and whether the two views determine the lens (:func:`lens_determined`)."""
     res, est = after.result, after.estimate
     thr = est.threshold_px if est.threshold_px is not None else _threshold(after.state)
     mask = res.inlier_mask
@@ -189,7 +225,8 @@ def judge_result(before: TwoViewContext, after: TwoViewContext, options: TwoView
     moved = motion_of(res.matches[mask], res.R, res.median_parallax_deg, res.rms_angular_deg)
     covered = coverage(coverage_warning(res.matches[mask], after.view_field1, after.view_field2, after.image_size))
     fit = Verdict(GOOD, (f"RMS reprojection {res.rms_reprojection_px:.3f} px over {int(mask.sum())} inliers",))
-    return combine(chance, moved, axial_turn_of(res), covered, fit)
+    determined = lens_determined(theta_deviation_of(after), res.camera.r_max)
+    return combine(chance, moved, axial_turn_of(res), covered, determined, fit)
 
 
 def judge_guided(before: TwoViewContext, after: TwoViewContext, options: TwoViewOptions) -> Verdict:
@@ -245,5 +282,5 @@ def overall_verdict(verdicts: dict, family: str) -> Verdict:
 
 __all__ = ["CHANCE_PERMUTATIONS", "FAMILY_ROWS", "HIERARCHY_SAMPLE", "axial_turn_of", "chance_of", "chance_verdict", "inliers_verdict", "judge_adjustment",
            "judge_family_choice", "judge_guided", "judge_hierarchy", "judge_input", "judge_lines", "judge_multi_view",
-           "judge_noncentral", "judge_result", "judge_second", "judge_triangulation", "motion_of", "overall_verdict",
-           "still_fraction"]
+           "judge_noncentral", "judge_result", "judge_second", "judge_triangulation", "lens_determined", "motion_of",
+           "overall_verdict", "still_fraction", "theta_deviation_of"]

@@ -12,8 +12,10 @@ from core.cameras.base import Camera
 from core.cameras.registry import make_model
 from core.geometry.transforms import Rigid3
 from core.geometry.triangulation import triangulate_optimal
-from core.pipeline.two_view.influence import (THETA_GOAL_DEG, spatial_blocks, theta_precision,
+from core.pipeline.multi_view.lens_uncertainty import two_view_theta_deviation
+from core.pipeline.two_view.influence import (THETA_GOAL_DEG, precision_radii, spatial_blocks, theta_precision,
                                               theta_precision_warning)
+from core.pipeline.two_view.judges import lens_determined
 from core.pipeline.two_view.lens_choice import adjust_candidate
 from core.synthetic import box_room, make_two_view
 from core.viewfield.precalibration import ViewField
@@ -43,11 +45,11 @@ def _adjusted(n_inliers: int, sigma: float, shared_px: float = 0.0):
     best = adjust_candidate("equisolid", cam, (), data.R, data.t, tri.points[tri.valid_mask], m[:, :2], m[:, 2:])
     precision = theta_precision(best.camera, best.R, best.t, best.points, m[:, :2], m[:, 2:])
     error_deg = np.degrees(np.abs(best.camera.theta_of_r(precision.radii) - cam.theta_of_r(precision.radii)))
-    return precision, error_deg
+    return precision, error_deg, (best, m)
 
 
 def test_the_block_standard_error_follows_the_adjustments_under_independent_noise():
-    precision, _ = _adjusted(500, 0.5)
+    precision, _, _ = _adjusted(500, 0.5)
     assert precision.n_blocks >= 15
     ratio = precision.blocks_std[-1] / precision.model_std[-1]
     assert 0.5 < ratio < 2.0
@@ -55,7 +57,7 @@ def test_the_block_standard_error_follows_the_adjustments_under_independent_nois
 
 
 def test_an_error_shared_by_parts_of_the_image_widens_the_standard_error_to_cover_it():
-    precision, error_deg = _adjusted(500, 0.2, shared_px=0.5)
+    precision, error_deg, _ = _adjusted(500, 0.2, shared_px=0.5)
     model, reported = np.degrees(precision.model_std[-1]), np.degrees(precision.theta_std[-1])
     # the adjustment's own standard error does not cover the error at the rim; the reported one does
     assert error_deg[-1] > 3.0 * model
@@ -64,11 +66,20 @@ def test_an_error_shared_by_parts_of_the_image_widens_the_standard_error_to_cove
 
 
 @pytest.mark.parametrize("n_inliers, sigma, warned", [(100, 0.5, True), (500, 0.25, False)])
-def test_the_warning_says_when_two_views_do_not_determine_theta(n_inliers, sigma, warned):
-    precision, _ = _adjusted(n_inliers, sigma)
-    assert bool(3.0 * np.degrees(precision.theta_std[-1]) > THETA_GOAL_DEG) is warned
-    warning = theta_precision_warning(precision)
+def test_the_warning_and_the_verdict_say_when_two_views_do_not_determine_theta(n_inliers, sigma, warned):
+    precision, _, (best, m) = _adjusted(n_inliers, sigma)
+    deviation = two_view_theta_deviation(best.camera, best.R, best.t, best.points, m[:, :2], m[:, 2:],
+                                         precision_radii(best.camera))
+    # the refinement's covariance is the influence's own; the sandwich over parts of the image its block jackknife
+    assert np.allclose(deviation.covariance_deg, np.degrees(precision.model_std), rtol=1e-3)
+    assert np.allclose(deviation.images_deg, np.degrees(precision.blocks_std), rtol=0.25)
+    assert bool(3.0 * deviation.std_deg[-1] > THETA_GOAL_DEG) is warned
+    warning = theta_precision_warning(deviation, best.camera.r_max)
+    verdict = lens_determined(deviation, best.camera.r_max)
     assert (warning is not None) is warned
+    assert (verdict.status == "doubtful") is warned          # never good beside the warning, never doubtful without
     if warned:
         assert warning.startswith(f"two views do not determine θ(r) to {THETA_GOAL_DEG:g} deg")
         assert f"at {precision.radii[-1]:.0f} px" in warning
+        assert verdict.reasons[0].startswith("the calibration is not trustworthy: the views do not determine the lens")
+        assert "0.5 deg a two-view calibration is to reach" in verdict.reasons[0]
