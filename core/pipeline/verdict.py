@@ -307,9 +307,10 @@ def theta_against_pairs(r_px: np.ndarray, final_deg: np.ndarray, pairs_deg: np.n
 THETA_GOAL_DEG = 1.0
 THETA_SIGMAS = 3.0
 THETA_JUDGED_FRACTION = 0.85
-#: two views: issue 16's two-view goal (θ within 0.5 deg, or a warning saying why not) over r <= 0.95 r_max, the
-#: radii the two-view precision warning of :mod:`core.pipeline.two_view.influence` judges (a lens is used out to its
-#: rim; under a third of the view field covered is the coverage check's)
+#: the two-view warning's (:func:`core.pipeline.two_view.influence.theta_precision_warning`): issue 16's two-view
+#: goal, θ within 0.5 deg or a warning saying why not, over r <= 0.95 r_max. A two-view verdict judges the many-view
+#: goal above: the synthetic fish-eyes of bench/autocal.py --quick, 0.003-0.19 deg off, have 3 deviations of
+#: 0.57-0.61 deg at 0.95 r_max, so the warning's bound would call right results doubtful
 TWO_VIEW_THETA_GOAL_DEG = 0.5
 TWO_VIEW_JUDGED_FRACTION = 0.95
 
@@ -318,10 +319,10 @@ def theta_undetermined(r_px: np.ndarray, std_deg: np.ndarray, r_max: float, sour
                        goal_deg: float = THETA_GOAL_DEG, judged_fraction: float = THETA_JUDGED_FRACTION,
                        calibration: str = "a many-view calibration") -> Verdict:
     """Doubtful when THETA_SIGMAS x θ(r)'s standard deviation ``std_deg`` (R,) at the radii ``r_px`` (R,) exceeds
-    ``goal_deg`` at some r <= ``judged_fraction`` ``r_max`` (defaults: the many-view goal THETA_GOAL_DEG up to
-    THETA_JUDGED_FRACTION; two views: TWO_VIEW_THETA_GOAL_DEG up to TWO_VIEW_JUDGED_FRACTION; ``source``: how the
-    deviation was found, ``calibration``: what is to reach the goal, both said in the reason). A deviation that is
-    not finite (an undetermined lens) is doubtful too."""
+    ``goal_deg`` at some r <= ``judged_fraction`` ``r_max`` (defaults: the goal THETA_GOAL_DEG up to
+    THETA_JUDGED_FRACTION, of many views' and two views' verdicts; the two-view warning's: TWO_VIEW_THETA_GOAL_DEG
+    up to TWO_VIEW_JUDGED_FRACTION; ``source``: how the deviation was found, ``calibration``: what is to reach the
+    goal, both said in the reason). A deviation that is not finite (an undetermined lens) is doubtful too."""
     r, std = np.asarray(r_px, float).ravel(), np.asarray(std_deg, float).ravel()
     judged = r <= judged_fraction * r_max + 1e-9
     if r.shape != std.shape or not judged.any():

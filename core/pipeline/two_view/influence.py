@@ -156,9 +156,10 @@ def theta_influence(camera: Camera, R: np.ndarray, t: np.ndarray, points: np.nda
 
 
 #: the accuracy (deg) a two-view θ(r) is to reach for r <= PRECISION_REACH r_max; with THETA_PRECISION_SIGMAS
-#: standard errors beyond it the result says so (:func:`theta_precision_warning`) and its verdict is doubtful
-#: (:func:`core.pipeline.verdict.theta_undetermined`, whose constants these are). Three, not two: measured, the
-#: errors of two-view results reach 1.1-4 times the standard error even with the block jackknife (rendered zoo at
+#: standard errors beyond it the result says so (:func:`theta_precision_warning`, by
+#: :func:`core.pipeline.verdict.theta_undetermined`, whose constants these are; the verdict judges the many-view
+#: goal, 1 deg over r <= 0.85 r_max: :func:`core.pipeline.two_view.judges.lens_determined`). Three, not two:
+#: measured, the errors of two-view results reach 1.1-4 times the standard error even with the block jackknife (rendered zoo at
 #: 480 px: clipped lens 1.2 deg at 0.30, elliptical mirror 0.68 deg at 0.24; real fisheye2 8-15 against
 #: OCamCalib 0.74 deg at 0.19)
 THETA_GOAL_DEG = TWO_VIEW_THETA_GOAL_DEG
@@ -184,7 +185,7 @@ def theta_precision_warning(deviation, r_max: float) -> str | None:
     :class:`core.pipeline.multi_view.lens_uncertainty.ThetaDeviation` at :func:`precision_radii`, or the str of why
     it could not be computed) judged by :func:`core.pipeline.verdict.theta_undetermined` (THETA_PRECISION_SIGMAS
     times the larger of the adjustment's covariance and the sandwich over parts of the image beyond the goal at
-    some r <= PRECISION_REACH ``r_max``), the same test as the result's verdict; None when it is determined."""
+    some r <= PRECISION_REACH ``r_max``); None when it is determined."""
     if isinstance(deviation, str):
         return f"two views do not determine θ(r) to {THETA_GOAL_DEG:g} deg: {deviation}"
     verdict = theta_undetermined(deviation.r_px, deviation.std_deg, r_max, goal_deg=THETA_GOAL_DEG,

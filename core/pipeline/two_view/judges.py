@@ -10,7 +10,7 @@
 * the result: its inliers against chance, the motion (a camera that did not move or only rotated fails, the
   parallax against the final model's measured noise; a turn about the optical axis, which keeps the rays'
   angles off the axis, fails too), the coverage of the view field and θ(r)'s standard deviation
-  (:func:`theta_deviation_of`: not trustworthy when three of it exceed the two-view goal of 0.5 deg);
+  (:func:`theta_deviation_of`: not trustworthy when three of it exceed 1 deg over r <= 0.85 r_max, as many views');
 * the noncentral refinement: the model the comparison of :mod:`core.pipeline.two_view.noncentral` kept and
   its undetermined parameters;
 * the lines: :func:`core.pipeline.verdict.lines_verdict` of the line stage.
@@ -30,10 +30,9 @@ from core.pipeline.two_view.degeneracy import axial_turn_warning, coverage_warni
 from core.pipeline.two_view.state import TwoViewState
 from core.pipeline.two_view.structure import rescore
 from core.errors import EstimationError
-from core.pipeline.verdict import (DOUBTFUL, FAILED, GOOD, TWO_VIEW_JUDGED_FRACTION, TWO_VIEW_THETA_GOAL_DEG, Verdict,
-                                   combine, coverage, fit_against_previous, inliers_against_chance, log10_nfa, motion,
-                                   not_trustworthy, theta_undetermined, undetermined_parameters, STILL_FRACTION,
-                                   STILL_PX)
+from core.pipeline.verdict import (DOUBTFUL, FAILED, GOOD, Verdict, combine, coverage, fit_against_previous,
+                                   inliers_against_chance, log10_nfa, motion, not_trustworthy, theta_undetermined,
+                                   undetermined_parameters, STILL_FRACTION, STILL_PX)
 
 #: the matches of the largest minimal sample of the hierarchy (the 15-point QEPs of eq. 15 and of the hyperbolic
 #: step), taken as fitted by construction in the chance test of every step (the conservative choice)
@@ -202,15 +201,16 @@ def theta_deviation_of(ctx: TwoViewContext):
 
 
 def lens_determined(deviation, r_max: float) -> Verdict:
-    """The two-view lens against issue 16's two-view goal: not trustworthy
-    (:func:`core.pipeline.verdict.not_trustworthy`) when THETA_SIGMAS times θ(r)'s standard deviation ``deviation``
-    (of :func:`theta_deviation_of`; a str: not computed, said) exceeds TWO_VIEW_THETA_GOAL_DEG at some
-    r <= TWO_VIEW_JUDGED_FRACTION ``r_max`` (:func:`core.pipeline.verdict.theta_undetermined`: the same test as
-    the warning of :func:`core.pipeline.two_view.influence.theta_precision_warning`), else good."""
+    """The two-view lens judged as a many-view one (:func:`core.pipeline.verdict.theta_undetermined` with its
+    defaults): not trustworthy (:func:`core.pipeline.verdict.not_trustworthy`) when THETA_SIGMAS times θ(r)'s
+    standard deviation ``deviation`` (of :func:`theta_deviation_of`; a str: not computed, said) exceeds
+    THETA_GOAL_DEG at some r <= THETA_JUDGED_FRACTION ``r_max``, else good. That test implies the two-view warning's
+    (:func:`core.pipeline.two_view.influence.theta_precision_warning`: 0.5 deg over r <= 0.95 r_max), so a result
+    the verdict doubts is always warned, and one warned without it is determined to the many-view goal."""
     if isinstance(deviation, str):
         return not_trustworthy([f"the views do not determine the lens: {deviation}"])
     determined = theta_undetermined(deviation.r_px, deviation.std_deg, r_max, deviation.source,
-                                    TWO_VIEW_THETA_GOAL_DEG, TWO_VIEW_JUDGED_FRACTION, "a two-view calibration")
+                                    calibration="a calibration of a real camera")
     return determined if determined.status == GOOD else not_trustworthy(determined.reasons[:1])
 
 

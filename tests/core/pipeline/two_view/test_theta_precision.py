@@ -65,21 +65,27 @@ def test_an_error_shared_by_parts_of_the_image_widens_the_standard_error_to_cove
     assert reported > 1.3 * model
 
 
-@pytest.mark.parametrize("n_inliers, sigma, warned", [(100, 0.5, True), (500, 0.25, False)])
-def test_the_warning_and_the_verdict_say_when_two_views_do_not_determine_theta(n_inliers, sigma, warned):
+@pytest.mark.parametrize("n_inliers, sigma", [(100, 0.5), (300, 0.5), (500, 0.25)])
+def test_the_warning_and_the_verdict_say_when_two_views_do_not_determine_theta(n_inliers, sigma):
+    """The warning: 3 deviations over 0.5 deg somewhere up to 0.95 r_max (the two-view goal); the verdict: over 1 deg
+    up to 0.85 r_max (the many-view goal), so a doubtful verdict always comes with the warning."""
     precision, _, (best, m) = _adjusted(n_inliers, sigma)
     deviation = two_view_theta_deviation(best.camera, best.R, best.t, best.points, m[:, :2], m[:, 2:],
                                          precision_radii(best.camera))
     # the refinement's covariance is the influence's own; the sandwich over parts of the image its block jackknife
     assert np.allclose(deviation.covariance_deg, np.degrees(precision.model_std), rtol=1e-3)
     assert np.allclose(deviation.images_deg, np.degrees(precision.blocks_std), rtol=0.25)
-    assert bool(3.0 * deviation.std_deg[-1] > THETA_GOAL_DEG) is warned
-    warning = theta_precision_warning(deviation, best.camera.r_max)
-    verdict = lens_determined(deviation, best.camera.r_max)
+    r_max = best.camera.r_max
+    warned = bool(np.any(3.0 * deviation.std_deg > THETA_GOAL_DEG))
+    doubted = bool(np.any(3.0 * deviation.std_deg[deviation.r_px <= 0.85 * r_max + 1e-9] > 1.0))
+    assert (n_inliers, warned, doubted) in ((100, True, True), (300, True, False), (500, False, False))
+    warning = theta_precision_warning(deviation, r_max)
+    verdict = lens_determined(deviation, r_max)
     assert (warning is not None) is warned
-    assert (verdict.status == "doubtful") is warned          # never good beside the warning, never doubtful without
+    assert (verdict.status == "doubtful") is doubted
     if warned:
         assert warning.startswith(f"two views do not determine θ(r) to {THETA_GOAL_DEG:g} deg")
         assert f"at {precision.radii[-1]:.0f} px" in warning
+    if doubted:
         assert verdict.reasons[0].startswith("the calibration is not trustworthy: the views do not determine the lens")
-        assert "0.5 deg a two-view calibration is to reach" in verdict.reasons[0]
+        assert "1 deg a calibration of a real camera is to reach" in verdict.reasons[0]
