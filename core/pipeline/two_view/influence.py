@@ -168,8 +168,9 @@ PRECISION_REACH = TWO_VIEW_JUDGED_FRACTION
 
 
 def precision_radii(camera: Camera) -> np.ndarray:
-    """The 12 radii (px) from 0.05 to PRECISION_REACH r_max at which a two-view θ(r) is judged."""
-    return np.linspace(0.05, PRECISION_REACH, 12) * camera.r_max
+    """The radii (px) at which a two-view θ(r) is judged: every 0.05 r_max up to PRECISION_REACH r_max (0.85 r_max,
+    the verdict's reach, among them)."""
+    return np.arange(1, round(PRECISION_REACH / 0.05) + 1) * 0.05 * camera.r_max
 
 
 def theta_precision(camera: Camera, R: np.ndarray, t: np.ndarray, points: np.ndarray, matches1: np.ndarray,
