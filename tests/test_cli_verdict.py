@@ -102,10 +102,12 @@ def test_the_static_kaidan_camera_cannot_be_reconstructed(tmp_path, shared_data)
 
 
 @pytest.mark.slow
-def test_a_turn_about_the_mirror_axis_fails_and_the_fisheye_pairs_stay_good(tmp_path, shared_data):
+def test_a_turn_about_the_mirror_axis_fails_and_the_fisheye_pairs_are_not_refused(tmp_path, shared_data):
     """The omnidir_catadioptric pair 3-4 (the camera turned 80 deg about its mirror's axis between the shots, README
     of the data): exit 3, the reason names the turn about the optical axis. The fish-eye pairs of a moving camera
-    (ocamcalib_fisheye2 8-15) and of a board moved before a static one (ocamcalib_fisheye190 1-2, 5-6): good."""
+    (ocamcalib_fisheye2 8-15, 0.13 / 0.38 deg off OCamCalib to 0.85 r_max) and of a board moved before a static one
+    (ocamcalib_fisheye190 1-2, 5-6): exit 0, not failed; 8-15 good (3 of θ(r)'s deviations 0.54 deg at most to 0.85
+    r_max), the fisheye190 pairs at most not trustworthy for their lens's deviation (1-2: 3 of it 2.3 deg at the rim)."""
     omni = shared_data / "omni"
     out = tmp_path / "RESULT.json"
     proc = run_omnisfm("autocalibrate", omni / "omnidir_catadioptric" / "3.jpg", omni / "omnidir_catadioptric" / "4.jpg",
@@ -120,5 +122,10 @@ def test_a_turn_about_the_mirror_axis_fails_and_the_fisheye_pairs_stay_good(tmp_
                            "--quiet", timeout=600)
         assert proc.returncode == 0, proc.stderr
         doc = json.loads(out.read_text())
-        assert doc["verdict"]["status"] == "good", (a, b, doc["verdict"]["reasons"])
+        status, reasons = doc["verdict"]["status"], doc["verdict"]["reasons"]
+        if b == "Fisheye2_15":
+            assert status == "good", (a, b, reasons)
+        else:
+            assert status == "good" or (status == "doubtful" and reasons[0].startswith(
+                "the calibration is not trustworthy: the views do not determine the lens")), (a, b, reasons)
         assert doc["model_used"] == "central"
