@@ -13,7 +13,8 @@ Each criterion below states its threshold and why; a reason is a sentence that n
 * :func:`motion` -- parallax: a static or rotation-only camera cannot be calibrated by the epipolar geometry;
 * :func:`coverage` -- the inliers' coverage of the view field;
 * :func:`theta_against_pairs` -- a many-view θ(r) that the pairs' own calibrations do not support;
-* :func:`theta_undetermined` -- a many-view θ(r) whose standard deviation does not exclude missing the goal;
+* :func:`theta_undetermined` -- a θ(r), of many views or of two, whose standard deviation does not exclude
+  missing the goal (and the two-view warning's weaker test);
 * :func:`poses_against_pairs` -- final poses that the pairs' own relative motions do not support;
 * :func:`not_trustworthy` -- the one verdict that gathers the evidence against a calibration;
 * :func:`lines_verdict` -- the 3D lines: their count, the fraction rejected, their residuals against the points'
