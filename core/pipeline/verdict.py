@@ -13,7 +13,8 @@ Each criterion below states its threshold and why; a reason is a sentence that n
 * :func:`motion` -- parallax: a static or rotation-only camera cannot be calibrated by the epipolar geometry;
 * :func:`coverage` -- the inliers' coverage of the view field;
 * :func:`theta_against_pairs` -- a many-view θ(r) that the pairs' own calibrations do not support;
-* :func:`theta_undetermined` -- a many-view θ(r) whose standard deviation does not exclude missing the goal;
+* :func:`theta_undetermined` -- a θ(r), of many views or of two, whose standard deviation does not exclude
+  missing the goal (and the two-view warning's weaker test);
 * :func:`poses_against_pairs` -- final poses that the pairs' own relative motions do not support;
 * :func:`not_trustworthy` -- the one verdict that gathers the evidence against a calibration;
 * :func:`lines_verdict` -- the 3D lines: their count, the fraction rejected, their residuals against the points'
@@ -307,24 +308,34 @@ def theta_against_pairs(r_px: np.ndarray, final_deg: np.ndarray, pairs_deg: np.n
 THETA_GOAL_DEG = 1.0
 THETA_SIGMAS = 3.0
 THETA_JUDGED_FRACTION = 0.85
+#: the two-view warning's (:func:`core.pipeline.two_view.influence.theta_precision_warning`): issue 16's two-view
+#: goal, θ within 0.5 deg or a warning saying why not, over r <= 0.95 r_max. A two-view verdict judges the many-view
+#: goal above: the synthetic fish-eyes of bench/autocal.py --quick, 0.003-0.19 deg off, have 3 deviations of
+#: 0.57-0.61 deg at 0.95 r_max, so the warning's bound would call right results doubtful
+TWO_VIEW_THETA_GOAL_DEG = 0.5
+TWO_VIEW_JUDGED_FRACTION = 0.95
 
 
-def theta_undetermined(r_px: np.ndarray, std_deg: np.ndarray, r_max: float, source: str = "") -> Verdict:
+def theta_undetermined(r_px: np.ndarray, std_deg: np.ndarray, r_max: float, source: str = "",
+                       goal_deg: float = THETA_GOAL_DEG, judged_fraction: float = THETA_JUDGED_FRACTION,
+                       calibration: str = "a many-view calibration") -> Verdict:
     """Doubtful when THETA_SIGMAS x θ(r)'s standard deviation ``std_deg`` (R,) at the radii ``r_px`` (R,) exceeds
-    THETA_GOAL_DEG at some r <= THETA_JUDGED_FRACTION ``r_max`` (``source``: how the deviation was found, said in
-    the reason). A deviation that is not finite (an undetermined lens) is doubtful too."""
+    ``goal_deg`` at some r <= ``judged_fraction`` ``r_max`` (defaults: the goal THETA_GOAL_DEG up to
+    THETA_JUDGED_FRACTION, of many views' and two views' verdicts; the two-view warning's: TWO_VIEW_THETA_GOAL_DEG
+    up to TWO_VIEW_JUDGED_FRACTION; ``source``: how the deviation was found, ``calibration``: what is to reach the
+    goal, both said in the reason). A deviation that is not finite (an undetermined lens) is doubtful too."""
     r, std = np.asarray(r_px, float).ravel(), np.asarray(std_deg, float).ravel()
-    judged = r <= THETA_JUDGED_FRACTION * r_max + 1e-9
+    judged = r <= judged_fraction * r_max + 1e-9
     if r.shape != std.shape or not judged.any():
         raise VerdictError(f"theta_undetermined needs radii and deviations of one shape, some within "
-                           f"{THETA_JUDGED_FRACTION} r_max, got {r.shape}, {std.shape}, r_max {r_max!r}")
+                           f"{judged_fraction} r_max, got {r.shape}, {std.shape}, r_max {r_max!r}")
     r, std = r[judged], std[judged]
     k = int(np.argmax(np.where(np.isfinite(std), std, np.inf)))
     words = (f"θ(r)'s standard deviation reaches {std[k]:.2f} deg at r = {r[k]:.0f} px "
              f"({r[k] / r_max:.2f} r_max){source}")
-    if not THETA_SIGMAS * std[k] <= THETA_GOAL_DEG:
+    if not THETA_SIGMAS * std[k] <= goal_deg:
         return Verdict(DOUBTFUL, (f"the views do not determine the lens: {words}; {THETA_SIGMAS:g} times it exceeds "
-                                  f"the {THETA_GOAL_DEG:g} deg a many-view calibration is to reach",))
+                                  f"the {goal_deg:g} deg {calibration} is to reach",))
     return Verdict(GOOD, (f"the views determine the lens: {words}",))
 
 
@@ -532,4 +543,5 @@ __all__ = ["DOUBTFUL", "DOUBTFUL_NFA", "FAILED", "FIT_LOSS", "GOOD", "LOOP_GAP_D
            "not_trustworthy", "theta_against_pairs", "undetermined_parameters", "PAIRS_THETA_FLOOR_DEG",
            "PAIRS_ROBUST_MIN", "PAIRS_THETA_SIGMAS", "POSE_DIRECTION_FLOOR_DEG", "POSE_ROTATION_FLOOR_DEG", "POSE_SIGMAS",
            "POSE_MIN_DISAGREEING", "POSE_SUPPORT_FRACTION", "pair_against_poses", "poses_against_pairs",
-           "THETA_GOAL_DEG", "THETA_JUDGED_FRACTION", "THETA_SIGMAS", "theta_undetermined"]
+           "THETA_GOAL_DEG", "THETA_JUDGED_FRACTION", "THETA_SIGMAS", "TWO_VIEW_JUDGED_FRACTION",
+           "TWO_VIEW_THETA_GOAL_DEG", "theta_undetermined"]
