@@ -42,6 +42,7 @@ from core.cameras.registry import make_model  # noqa: E402
 from core.geometry import angle_between_rotations  # noqa: E402
 from core.pipeline.two_view.autocalibrate import TwoViewOptions, autocalibrate_images, autocalibrate_two_view  # noqa: E402
 from core.pipeline.two_view.degeneracy import MOTION_WARNING_PREFIXES  # noqa: E402
+from core.pipeline.two_view.family_choice import RIVAL_FIT_WARNING  # noqa: E402
 from core.pipeline.two_view.steps import StepOptions  # noqa: E402
 from core.synthetic import box_room, make_two_view, write_matches_json  # noqa: E402
 from core.viewfield.precalibration import ViewField  # noqa: E402
@@ -122,10 +123,11 @@ def synthetic_case(name: str, fov: float, outliers: float, seed: int, camera: st
     tp = int(np.sum(res.inlier_mask & data.inlier_mask))
     f1 = 2 * tp / (res.inlier_mask.sum() + data.inlier_mask.sum())
     motion_warned = any(w.startswith(MOTION_WARNING_PREFIXES) for w in res.warnings)
+    rival_warned = any(w.startswith(RIVAL_FIT_WARNING) for w in res.warnings)
     label = name if xi is None else f"{name} {xi:g}"
     floor = ml_floor(cam, data, fov) if name in ("hyperbolic", "spherical") else {}
     return {**floor, "lens": label, "motion": motion, "t_axis_deg": math.degrees(math.acos(min(1.0, abs(float(data.t[2]))))),
-            "motion_warned": motion_warned, "fov": fov, "outliers": outliers, "seed": seed, "matches": len(data.matches),
+            "motion_warned": motion_warned, "rival_warned": rival_warned, "fov": fov, "outliers": outliers, "seed": seed, "matches": len(data.matches),
             "model": res.camera.model.name, "theta_err_deg": th, "rot_err_deg": rot, "t_err_deg": tdir,
             "f1": f1, "wall_s": wall, "cpu_s": cpu, "rms_px": res.rms_reprojection_px,
             "theta_std_at_worst_deg": float(std[worst]), "theta_std_max_deg": float(np.nanmax(std))}
@@ -183,11 +185,12 @@ def run_synthetic(quick: bool, mirrors_only: bool = False, fisheyes_only: bool =
     print("synthetic: sigma 0.5 px, 1000 tentative matches, r_max 480 px, --camera auto")
     print(f"{'lens':15s} {'motion':8s} {'fov':>5s} {'out':>4s} {'seed':>4s} {'model':18s} {'theta°':>7s} {'rot°':>7s} "
           f"{'t°':>6s} {'F1':>6s} {'rms px':>6s} {'wall s':>6s} {'cpu s':>6s} {'std@worst':>9s} {'std max':>7s} "
-          f"{'t∠axis':>6s} {'warn':>4s} {'floor θ° free/fov':>17s} {'floor rot° free/fov':>19s}  goals")
+          f"{'t∠axis':>6s} {'warn':>4s} {'rival':>5s} {'floor θ° free/fov':>17s} {'floor rot° free/fov':>19s}  goals")
     print("  std@worst: the standard error of theta (deg) from the final adjustment's covariance at the radius of "
           "the largest theta error; std max: its largest value over r <= 0.95 r_max (the two views' own limit); "
           "t∠axis: the true translation's angle to the optical axis (deg); warn: the degenerate-motion warning "
-          "fired (a false alarm when t∠axis > 30); floor (mirrors): the theta and rotation errors of the true "
+          "fired (a false alarm when t∠axis > 30); rival: the family choice warned that another family's fit "
+          "explains about as many matches with a theta(r) more than 6 deg away (due when theta° > 6); floor (mirrors): the theta and rotation errors of the true "
           "model adjusted by maximum likelihood on the TRUE inliers from the truth, free and (unified model) at the "
           "field of view: what two views of these matches allow at best")
     rows = []
@@ -208,12 +211,16 @@ def run_synthetic(quick: bool, mirrors_only: bool = False, fisheyes_only: bool =
                       f"{row['t_err_deg']:6.3f} {row['f1']:6.4f} {row['rms_px']:6.3f} {row['wall_s']:6.2f} "
                       f"{row['cpu_s']:6.2f} {row['theta_std_at_worst_deg']:9.3f} {row['theta_std_max_deg']:7.3f} "
                       f"{row['t_axis_deg']:6.1f} {'yes' if row['motion_warned'] else 'no':>4s} "
+                      f"{'yes' if row['rival_warned'] else 'no':>5s} "
                       f"{_floor(row, 'theta', 3):>17s} {_floor(row, 'rot', 4):>19s}  {goals(row)}", flush=True)
     far = [r for r in rows if r["t_axis_deg"] > 30.0]
     near = [r for r in rows if r["t_axis_deg"] <= 15.0]
     print(f"degenerate-motion warning: {sum(r['motion_warned'] for r in far)} false alarms in {len(far)} cases with the "
           f"translation > 30 deg from the axis; fired in {sum(r['motion_warned'] for r in near)} of {len(near)} cases "
           f"within 15 deg of it")
+    wrong = [r for r in rows if r["theta_err_deg"] > 6.0]
+    print(f"rival-fit warning: fired in {sum(r['rival_warned'] for r in wrong)} of {len(wrong)} cases more than 6 deg "
+          f"off, in {sum(r['rival_warned'] for r in rows if r['theta_err_deg'] <= 6.0)} of {len(rows) - len(wrong)} others")
 
 
 def run_command(runs: int = 3) -> None:

@@ -24,6 +24,15 @@ random matches explain better than the parabola's (xi just above -cos theta_max 
 band that holds random matches) is a spurious root, not a mirror. Otherwise xi = 1 is kept: the hyperbolic
 candidate is left out and the para-catadioptric one stands for the mirror.
 
+Two families may also explain about the same matches equally well and still differ in theta(r) by degrees:
+inliers that leave part of the view field empty fix theta(r) only where they are, and each family extrapolates
+it by its own form (at 80 % outliers the inliers of a 230 deg mirror of xi = 0.6 lay in the central ring only,
+the parabola won with 162 inliers against the unified model's 180 and was 48.9 deg off). A family that explains
+the matches about as well -- the chosen one's inliers that it rejects, b, are not significantly more than its
+inliers that the chosen one rejects, c: McNemar's z = (b - c) / sqrt(b + c) <= SUPPORT_SIGMAS -- and whose
+theta(r) differs from the chosen one's by more than a different lens's (``different_lens_deg``) is a rival fit
+(:func:`rival_fit_warning`): the choice then carries a warning with the two numbers.
+
 What the images show of the camera (``evidence``: "mirror" for an inner boundary, the camera's reflection in the
 mirror; "fisheye"; None when nothing is known) decides which families are candidates at all
 (:func:`admits`; the spherical mirror only under "mirror"); among the candidates the lowest GRIC wins.
@@ -165,6 +174,46 @@ def hyperbola_against_parabola(hyperbolic: TwoViewState, parabolic: TwoViewState
                              f"the hyperbola ({numbers})")
     return HyperbolaTest(xi, std, g_h, g_p, nfa_h, nfa_p, False, f"hyperbolic against parabolic: xi = 1 kept, {why} "
                          f"({numbers})")
+
+
+#: a family explains the matches about as well as the chosen one unless McNemar's z of their inlier sets exceeds
+#: this (:func:`rival_fit_warning`; 2: the one-sided 97.7 % normal quantile)
+SUPPORT_SIGMAS = 2.0
+#: how the warning of :func:`rival_fit_warning` begins
+RIVAL_FIT_WARNING = "camera model not determined by the matches"
+
+
+def rival_fit_warning(chosen_family: str, chosen: TwoViewState, others: dict[str, TwoViewState],
+                      different_lens_deg: float) -> str | None:
+    """A warning when a family of ``others`` (family -> final state over the same matches, each more than chance)
+    explains the matches about as well as ``chosen`` (McNemar's z of the two inlier masks at most SUPPORT_SIGMAS)
+    with a theta(r) more than ``different_lens_deg`` from the chosen one's somewhere in [0, r_max] (module
+    docstring): the matches do not decide between two different lenses; the largest such difference is named.
+    None otherwise."""
+    mask = np.asarray(chosen.inlier_mask, bool)
+    n = int(mask.sum())
+    r = np.linspace(0.0, chosen.r_max, 65)
+    theta = chosen.camera.theta_of_r(r)
+    worst = None
+    for family, st in others.items():
+        other = np.asarray(st.inlier_mask, bool)
+        n_other = int(other.sum())
+        only_chosen, only_other = int(np.sum(mask & ~other)), int(np.sum(other & ~mask))
+        if family == chosen_family or only_chosen - only_other > SUPPORT_SIGMAS * math.sqrt(only_chosen + only_other):
+            continue
+        diff = np.degrees(np.abs(st.camera.theta_of_r(r) - theta))
+        diff = np.where(np.isfinite(diff), diff, np.inf)
+        k = int(np.argmax(diff))
+        if diff[k] > different_lens_deg and (worst is None or diff[k] > worst[1]):
+            worst = (family, float(diff[k]), float(r[k]), n_other, st.camera.model.name, only_chosen, only_other)
+    if worst is None:
+        return None
+    family, d, at, n_other, model, only_chosen, only_other = worst
+    return (f"{RIVAL_FIT_WARNING}: the {family} fit ({model}, {n_other} inliers) explains the matches about as "
+            f"well as the chosen {chosen_family} ({chosen.camera.model.name}, {n} inliers; {only_chosen} of them "
+            f"rejected by the {family} fit, {only_other} of its own rejected by the {chosen_family} one), and their "
+            f"θ(r) differ by {d:.1f} deg at r = {at:.0f} px (precalibrated): θ(r) may be that far off; use images "
+            f"whose matches fill the view field, or give the camera family")
 
 
 def choose_by_gric(states: dict[str, TwoViewState]) -> Choice:

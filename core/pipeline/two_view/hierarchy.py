@@ -59,12 +59,13 @@ from core.pipeline.two_view import steps
 from core.pipeline.two_view.context import (Estimate, MatchRefinement, TwoViewContext, TwoViewOptions,
                                             TwoViewResult)
 from core.pipeline.two_view.degeneracy import check_motion, coverage_warning, small_parallax_warning
-from core.pipeline.two_view.family_choice import (admits, choose_by_gric, hyperbola_against_parabola, state_gric,
-                                                  why_not_candidate)
+from core.pipeline.two_view.family_choice import (admits, choose_by_gric, hyperbola_against_parabola,
+                                                  rival_fit_warning, state_gric, why_not_candidate)
 from core.pipeline.two_view import judges
 from core.pipeline.two_view.influence import (INFLUENCE_LIMIT, theta_influence, theta_precision,
                                               theta_precision_warning)
-from core.pipeline.two_view.lens_choice import adjust_candidate, as_unified, fixed_of, ladder_for, select_lens_model
+from core.pipeline.two_view.lens_choice import (MAX_START_ERROR_DEG, adjust_candidate, as_unified, fixed_of,
+                                                ladder_for, select_lens_model)
 from core.pipeline.two_view.noncentral import NoncentralStepOptions
 from core.pipeline.two_view.state import MIN_MATCHES, PipelineInputError, TwoViewState
 from core.pipeline.two_view.steps import theta_range_of
@@ -309,6 +310,11 @@ def _family_choice(ctx: TwoViewContext, options: TwoViewOptions, reporter: Repor
     for f, why in left_out.items():     # the failed families first; those the evidence excludes are no candidates
         if admits(f, evidence):
             final = final.with_warning(f"camera family left out: {why}")
+    # a family more than chance that explains about as many matches with a different lens: the choice is not decided
+    rivals = {f: st for f, st in candidates.items() if not by_chance[f][0].failed}
+    rival = rival_fit_warning(choice.family, final, rivals, MAX_START_ERROR_DEG)
+    if rival is not None:
+        final = final.with_warning(rival)
     start = ctx.hierarchy["shared"]
     others = [rec for fam, st in candidates.items() if fam != choice.family for rec in st.steps[len(start.steps):]]
     final = final.evolve(steps=final.steps + tuple(dict(rec, name=f"(not chosen) {rec['name']}") for rec in others))

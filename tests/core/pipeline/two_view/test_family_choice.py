@@ -114,3 +114,51 @@ def test_real_fisheyes_stay_fisheyes_without_evidence(shared_data, pair):
     assert res.inlier_mask.sum() >= 150
     guided = res.steps[0]
     assert guided["name"].startswith("guided matching") and guided["model"] not in MIRRORS | {"hyperbolic_1p"}
+
+
+def _state(camera: Camera, n_inliers: int, n: int = 400) -> "TwoViewState":
+    """A finished hierarchy state of ``camera`` whose first ``n_inliers`` of ``n`` matches are inliers."""
+    from core.pipeline.two_view.state import TwoViewState
+
+    rng = np.random.default_rng(0)
+    matches = rng.uniform(100.0, 900.0, (n, 4))
+    return TwoViewState(matches, VF, VF, 230.0, camera=camera, inlier_mask=np.arange(n) < n_inliers)
+
+
+def test_a_rival_family_fit_of_as_many_matches_is_warned_about():
+    """A parabola of 162 inliers against the unified model (xi = 0.6, 230 deg) of 180: their theta(r) differ by
+    more than 6 deg (the parabola of the same theta(r_max) is 24 deg from that mirror), so the matches do not decide
+    the lens; with 120 inliers (42 of the parabola's rejected, none of its own added: McNemar's z = 6.5) the rival
+    explains fewer matches, and a
+    stereographic fish-eye of the parabola's theta(r) (2 atan(r / 2f), a = 2f) is the same lens: no warning."""
+    from core.pipeline.two_view.family_choice import RIVAL_FIT_WARNING, rival_fit_warning
+
+    tm = math.radians(115.0)
+    parabola = Camera(make_model("paracatadioptric"), np.array([VF.r_max / math.tan(tm / 2)]), VF)
+    mirror = hyperbolic_mirror(0.6, 230.0)
+    chosen = _state(parabola, 162)
+    warning = rival_fit_warning("paracatadioptric", chosen, {"hyperbolic": _state(mirror, 180)}, 6.0)
+    assert warning is not None and warning.startswith(RIVAL_FIT_WARNING)
+    assert "hyperbolic" in warning and "180 inliers" in warning and "162 inliers" in warning
+    assert rival_fit_warning("paracatadioptric", chosen, {"hyperbolic": _state(mirror, 120)}, 6.0) is None
+    stereographic = Camera(make_model("stereographic"), np.array([parabola.params[0] / 2.0]), VF)
+    assert np.allclose(stereographic.theta_of_r(np.linspace(0, VF.r_max, 9)), parabola.theta_of_r(np.linspace(0, VF.r_max, 9)))
+    assert rival_fit_warning("paracatadioptric", chosen, {"fisheye": _state(stereographic, 170)}, 6.0) is None
+
+
+def test_a_mirror_found_only_in_its_centre_is_not_given_as_determined():
+    """A 230 deg mirror of xi = 0.6 at 80 % outliers (200 inliers of 1000): the hierarchy's inliers lie in the
+    centre of the view field and a family can fit them with a lens tens of degrees off (the parabola, 48.9 deg,
+    on main e69a761 without a word of it). Either theta(r) is within 6 deg of the truth or the result says the
+    matches do not determine the model."""
+    from core.pipeline.two_view.family_choice import RIVAL_FIT_WARNING
+
+    tm = math.radians(115.0)
+    vf = ViewField((640.0, 512.0), (480.0, 480.0), 0.0)
+    cam = Camera(make_model("hyperbolic"), np.array([0.6, 480.0 * (math.cos(tm) + 0.6) / math.sin(tm)]), vf)
+    data = make_two_view(cam, box_room(seed=1, n_surface=4000, n_clutter=800), kind="general", sigma=0.5,
+                         outlier_fraction=0.8, n_inliers=200, seed=3)
+    res = autocalibrate_two_view(data.matches, (1280, 1024), vf, fov_deg=230.0, camera="auto", seed=0)
+    r = np.linspace(0.0, 0.95 * 480.0, 100)
+    theta_err = float(np.degrees(np.abs(res.camera.theta_of_r(r) - cam.theta_of_r(r)).max()))
+    assert theta_err <= 6.0 or any(w.startswith(RIVAL_FIT_WARNING) for w in res.warnings), (theta_err, res.warnings)

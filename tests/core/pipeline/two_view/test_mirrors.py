@@ -256,3 +256,16 @@ def test_an_inner_ellipse_in_the_view_field_is_the_mirror_evidence(sphere):
         assert ctx.family_evidence == expected, (camera, given, ctx.family_evidence)
         if camera == "auto":
             assert (sphere_row.skip(ctx, options) is None) == (expected == "mirror")
+
+
+def test_a_calibrated_mirror_has_no_rival_family_warning():
+    """A 200 deg mirror of xi = 0.6 moved sideways, 50 % outliers, under auto: the unified model explains far more
+    matches than the parabola or a fish-eye (their theta(r) cannot bend with it), so no family is a rival fit."""
+    from core.pipeline.two_view.family_choice import RIVAL_FIT_WARNING
+
+    cam = hyperbolic_mirror(0.6, 200.0)
+    data = make_two_view(cam, SCENE, kind="sideways", sigma=0.5, outlier_fraction=0.5, n_inliers=500, seed=3)
+    res = autocalibrate_two_view(data.matches, (1040, 1000), VF, fov_deg=200.0, camera="auto", seed=0,
+                                 options=TwoViewOptions(sigma_px=0.5))
+    assert theta_error_deg(res.camera, cam) < 1.0
+    assert not any(w.startswith(RIVAL_FIT_WARNING) for w in res.warnings), res.warnings
