@@ -30,8 +30,9 @@ it by its own form (at 80 % outliers the inliers of a 230 deg mirror of xi = 0.6
 the parabola won with 162 inliers against the unified model's 180 and was 48.9 deg off). A family that explains
 the matches about as well -- the chosen one's inliers that it rejects, b, are not significantly more than its
 inliers that the chosen one rejects, c: McNemar's z = (b - c) / sqrt(b + c) <= SUPPORT_SIGMAS -- and whose
-theta(r) differs from the chosen one's by more than a different lens's (``different_lens_deg``) is a rival fit
-(:func:`rival_fit_warning`): the choice then carries a warning with the two numbers.
+theta(r) differs from the result's (the chosen family adjusted by the lens-model choice) by more than a different
+lens's (``different_lens_deg``) is a rival fit (:func:`rival_fit_warning`): the result then carries a warning with
+the two numbers.
 
 What the images show of the camera (``evidence``: "mirror" for an inner boundary, the camera's reflection in the
 mirror; "fisheye"; None when nothing is known) decides which families are candidates at all
@@ -104,7 +105,9 @@ def gric(residuals_px: np.ndarray, sigma_px: float, n_params: int) -> float:
 class Choice:
     """The chosen family and its state; ``scores`` maps family -> GRIC (of every candidate, also those left out);
     ``reason`` is a log line; ``evidence`` the images' (:func:`admits`); ``left_out`` family -> why it was not a
-    candidate or was left out; ``hyperbola_test`` the :class:`HyperbolaTest` when both mirror results competed."""
+    candidate or was left out; ``hyperbola_test`` the :class:`HyperbolaTest` when both mirror results competed;
+    ``rivals`` family -> final state of the other candidates whose inliers are more than chance (the fits
+    :func:`rival_fit_warning` compares the final result with)."""
 
     family: str
     state: TwoViewState
@@ -113,6 +116,7 @@ class Choice:
     evidence: str | None = None
     left_out: dict[str, str] = field(default_factory=dict)
     hyperbola_test: "HyperbolaTest | None" = None
+    rivals: dict[str, TwoViewState] = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         """The family-choice record of RESULT.json (without the state)."""
@@ -183,17 +187,19 @@ SUPPORT_SIGMAS = 2.0
 RIVAL_FIT_WARNING = "camera model not determined by the matches"
 
 
-def rival_fit_warning(chosen_family: str, chosen: TwoViewState, others: dict[str, TwoViewState],
+def rival_fit_warning(chosen_family: str, camera, inlier_mask: np.ndarray, others: dict[str, TwoViewState],
                       different_lens_deg: float) -> str | None:
-    """A warning when a family of ``others`` (family -> final state over the same matches, each more than chance)
-    explains the matches about as well as ``chosen`` (McNemar's z of the two inlier masks at most SUPPORT_SIGMAS)
-    with a theta(r) more than ``different_lens_deg`` from the chosen one's somewhere in [0, r_max] (module
-    docstring): the matches do not decide between two different lenses; the largest such difference is named.
-    None otherwise."""
-    mask = np.asarray(chosen.inlier_mask, bool)
+    """A warning when a family of ``others`` (family -> final hierarchy state over the same matches, each more than
+    chance) explains the matches about as well as the result of ``chosen_family`` (its adjusted ``camera`` and
+    ``inlier_mask`` (N,): McNemar's z of the two inlier masks at most SUPPORT_SIGMAS) with a theta(r) more than
+    ``different_lens_deg`` from the result's somewhere in [0, r_max] (module docstring): the matches do not decide
+    between two different lenses; the largest such difference is named. None otherwise. The result is the
+    adjusted one: a hierarchy state is the start of the lens-model choice and may itself be degrees off (the
+    parabola of a 220 deg stereographic lens: 7.9 deg before its adjustment, 0.003 after)."""
+    mask = np.asarray(inlier_mask, bool)
     n = int(mask.sum())
-    r = np.linspace(0.0, chosen.r_max, 65)
-    theta = chosen.camera.theta_of_r(r)
+    r = np.linspace(0.0, camera.r_max, 65)
+    theta = camera.theta_of_r(r)
     worst = None
     for family, st in others.items():
         other = np.asarray(st.inlier_mask, bool)
@@ -210,7 +216,7 @@ def rival_fit_warning(chosen_family: str, chosen: TwoViewState, others: dict[str
         return None
     family, d, at, n_other, model, only_chosen, only_other = worst
     return (f"{RIVAL_FIT_WARNING}: the {family} fit ({model}, {n_other} inliers) explains the matches about as "
-            f"well as the chosen {chosen_family} ({chosen.camera.model.name}, {n} inliers; {only_chosen} of them "
+            f"well as the chosen {chosen_family} ({camera.model.name}, {n} inliers; {only_chosen} of them "
             f"rejected by the {family} fit, {only_other} of its own rejected by the {chosen_family} one), and their "
             f"θ(r) differ by {d:.1f} deg at r = {at:.0f} px (precalibrated): θ(r) may be that far off; use images "
             f"whose matches fill the view field, or give the camera family")

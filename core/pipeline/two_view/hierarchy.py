@@ -305,16 +305,12 @@ def _family_choice(ctx: TwoViewContext, options: TwoViewOptions, reporter: Repor
     choice = choose_by_gric(finals)
     # every candidate's GRIC is reported, also of those left out (the reason names who competed)
     choice = replace(choice, scores={f: choice.scores.get(f, state_gric(st)) for f, st in candidates.items()},
-                     evidence=evidence, left_out=left_out, hyperbola_test=test)
+                     evidence=evidence, left_out=left_out, hyperbola_test=test,
+                     rivals={f: st for f, st in candidates.items() if f != choice.family and not by_chance[f][0].failed})
     final = choice.state
     for f, why in left_out.items():     # the failed families first; those the evidence excludes are no candidates
         if admits(f, evidence):
             final = final.with_warning(f"camera family left out: {why}")
-    # a family more than chance that explains about as many matches with a different lens: the choice is not decided
-    rivals = {f: st for f, st in candidates.items() if not by_chance[f][0].failed}
-    rival = rival_fit_warning(choice.family, final, rivals, MAX_START_ERROR_DEG)
-    if rival is not None:
-        final = final.with_warning(rival)
     start = ctx.hierarchy["shared"]
     others = [rec for fam, st in candidates.items() if fam != choice.family for rec in st.steps[len(start.steps):]]
     final = final.evolve(steps=final.steps + tuple(dict(rec, name=f"(not chosen) {rec['name']}") for rec in others))
@@ -624,6 +620,11 @@ def _statistics(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter
     for warning in (small_parallax_warning(parallax), coverage_warning(m[mask], vf1, vf2, ctx.image_size)):
         if warning is not None:
             warnings.append(warning)
+    choice = ctx.choice
+    # another family that explains the matches about as well with a different lens: the choice is not decided
+    rival = None if choice is None else rival_fit_warning(choice.family, cam, mask, choice.rivals, MAX_START_ERROR_DEG)
+    if rival is not None:
+        warnings.append(rival)
     rms_ang, rms_px = _statistics_of(final, cam, R, t, points, idx)
     if not (math.isfinite(rms_px) and rms_px <= RMS_REFUSE_SIGMAS * options.sigma_px):
         raise EstimationError(f"no consistent two-view geometry: the final model leaves an RMS reprojection error "
@@ -635,7 +636,6 @@ def _statistics(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter
     if precision is not None:
         warnings.append(precision)
     reporter.update(1.0, f"done: {cam.model.name}, {int(mask.sum())} inliers, RMS {rms_px:.3f} px")
-    choice = ctx.choice
     records = tuple(r for r in final.steps) + tuple(r for r in ctx.records if not r["name"].startswith("triangulation"))
     result = TwoViewResult(
         camera=cam, view_field2=None if vf2 == vf1 else vf2, R=np.asarray(R), t=np.asarray(t) / np.linalg.norm(t),

@@ -126,7 +126,7 @@ def _state(camera: Camera, n_inliers: int, n: int = 400) -> "TwoViewState":
 
 
 def test_a_rival_family_fit_of_as_many_matches_is_warned_about():
-    """A parabola of 162 inliers against the unified model (xi = 0.6, 230 deg) of 180: their theta(r) differ by
+    """A parabola (the adjusted result) of 162 inliers against the unified model (xi = 0.6, 230 deg) of 180: their theta(r) differ by
     more than 6 deg (the parabola of the same theta(r_max) is 24 deg from that mirror), so the matches do not decide
     the lens; with 120 inliers (42 of the parabola's rejected, none of its own added: McNemar's z = 6.5) the rival
     explains fewer matches, and a
@@ -136,14 +136,14 @@ def test_a_rival_family_fit_of_as_many_matches_is_warned_about():
     tm = math.radians(115.0)
     parabola = Camera(make_model("paracatadioptric"), np.array([VF.r_max / math.tan(tm / 2)]), VF)
     mirror = hyperbolic_mirror(0.6, 230.0)
-    chosen = _state(parabola, 162)
-    warning = rival_fit_warning("paracatadioptric", chosen, {"hyperbolic": _state(mirror, 180)}, 6.0)
+    chosen = np.arange(400) < 162
+    warning = rival_fit_warning("paracatadioptric", parabola, chosen, {"hyperbolic": _state(mirror, 180)}, 6.0)
     assert warning is not None and warning.startswith(RIVAL_FIT_WARNING)
     assert "hyperbolic" in warning and "180 inliers" in warning and "162 inliers" in warning
-    assert rival_fit_warning("paracatadioptric", chosen, {"hyperbolic": _state(mirror, 120)}, 6.0) is None
+    assert rival_fit_warning("paracatadioptric", parabola, chosen, {"hyperbolic": _state(mirror, 120)}, 6.0) is None
     stereographic = Camera(make_model("stereographic"), np.array([parabola.params[0] / 2.0]), VF)
     assert np.allclose(stereographic.theta_of_r(np.linspace(0, VF.r_max, 9)), parabola.theta_of_r(np.linspace(0, VF.r_max, 9)))
-    assert rival_fit_warning("paracatadioptric", chosen, {"fisheye": _state(stereographic, 170)}, 6.0) is None
+    assert rival_fit_warning("paracatadioptric", parabola, chosen, {"fisheye": _state(stereographic, 170)}, 6.0) is None
 
 
 def test_a_mirror_found_only_in_its_centre_is_not_given_as_determined():
