@@ -43,6 +43,7 @@ from core.geometry import angle_between_rotations  # noqa: E402
 from core.pipeline.two_view.autocalibrate import TwoViewOptions, autocalibrate_images, autocalibrate_two_view  # noqa: E402
 from core.pipeline.two_view.degeneracy import MOTION_WARNING_PREFIXES  # noqa: E402
 from core.pipeline.two_view.family_choice import RIVAL_FIT_WARNING  # noqa: E402
+from core.pipeline.two_view.hierarchy import RIVAL_LENS_DEG  # noqa: E402
 from core.pipeline.two_view.steps import StepOptions  # noqa: E402
 from core.synthetic import box_room, make_two_view, write_matches_json  # noqa: E402
 from core.viewfield.precalibration import ViewField  # noqa: E402
@@ -190,7 +191,7 @@ def run_synthetic(quick: bool, mirrors_only: bool = False, fisheyes_only: bool =
           "the largest theta error; std max: its largest value over r <= 0.95 r_max (the two views' own limit); "
           "t∠axis: the true translation's angle to the optical axis (deg); warn: the degenerate-motion warning "
           "fired (a false alarm when t∠axis > 30); rival: the family choice warned that another family's fit "
-          "explains about as many matches with a theta(r) more than 6 deg away (due when theta° > 6); floor (mirrors): the theta and rotation errors of the true "
+          "explains the matches about as well with a theta(r) more than 16 deg away (due when theta° > 16); floor (mirrors): the theta and rotation errors of the true "
           "model adjusted by maximum likelihood on the TRUE inliers from the truth, free and (unified model) at the "
           "field of view: what two views of these matches allow at best")
     rows = []
@@ -218,9 +219,10 @@ def run_synthetic(quick: bool, mirrors_only: bool = False, fisheyes_only: bool =
     print(f"degenerate-motion warning: {sum(r['motion_warned'] for r in far)} false alarms in {len(far)} cases with the "
           f"translation > 30 deg from the axis; fired in {sum(r['motion_warned'] for r in near)} of {len(near)} cases "
           f"within 15 deg of it")
-    wrong = [r for r in rows if r["theta_err_deg"] > 6.0]
-    print(f"rival-fit warning: fired in {sum(r['rival_warned'] for r in wrong)} of {len(wrong)} cases more than 6 deg "
-          f"off, in {sum(r['rival_warned'] for r in rows if r['theta_err_deg'] <= 6.0)} of {len(rows) - len(wrong)} others")
+    wrong = [r for r in rows if r["theta_err_deg"] > RIVAL_LENS_DEG]
+    print(f"rival-fit warning: fired in {sum(r['rival_warned'] for r in wrong)} of {len(wrong)} cases more than "
+          f"{RIVAL_LENS_DEG:g} deg off, in {sum(r['rival_warned'] for r in rows if r['theta_err_deg'] <= RIVAL_LENS_DEG)} "
+          f"of {len(rows) - len(wrong)} others")
 
 
 def run_command(runs: int = 3) -> None:

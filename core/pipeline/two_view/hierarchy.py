@@ -64,8 +64,8 @@ from core.pipeline.two_view.family_choice import (admits, choose_by_gric, hyperb
 from core.pipeline.two_view import judges
 from core.pipeline.two_view.influence import (INFLUENCE_LIMIT, theta_influence, theta_precision,
                                               theta_precision_warning)
-from core.pipeline.two_view.lens_choice import (MAX_START_ERROR_DEG, adjust_candidate, as_unified, fixed_of,
-                                                ladder_for, select_lens_model)
+from core.pipeline.two_view.lens_choice import (MAX_DRIFT_DEG, MAX_START_ERROR_DEG, adjust_candidate, as_unified,
+                                                fixed_of, ladder_for, select_lens_model)
 from core.pipeline.two_view.noncentral import NoncentralStepOptions
 from core.pipeline.two_view.state import MIN_MATCHES, PipelineInputError, TwoViewState
 from core.pipeline.two_view.steps import theta_range_of
@@ -306,7 +306,8 @@ def _family_choice(ctx: TwoViewContext, options: TwoViewOptions, reporter: Repor
     # every candidate's GRIC is reported, also of those left out (the reason names who competed)
     choice = replace(choice, scores={f: choice.scores.get(f, state_gric(st)) for f, st in candidates.items()},
                      evidence=evidence, left_out=left_out, hyperbola_test=test,
-                     rivals={f: st for f, st in candidates.items() if f != choice.family and not by_chance[f][0].failed})
+                     rivals={f: st for f, st in candidates.items()
+                             if f != choice.family and not by_chance[f][0].failed})
     final = choice.state
     for f, why in left_out.items():     # the failed families first; those the evidence excludes are no candidates
         if admits(f, evidence):
@@ -603,6 +604,13 @@ def _statistics_of(state: TwoViewState, camera: Camera, R, t, points, idx):
     return rms_ang, rms_px
 
 
+#: a rival family's fit is a different lens beyond this (deg;
+#: :func:`core.pipeline.two_view.family_choice.rival_fit_warning`): the rival is a hierarchy state, not adjusted,
+#: and an adjustment moves its start by up to MAX_DRIFT_DEG (the parabola of a 220 deg stereographic lens: 7.9 deg;
+#: its fish-eye fit at 80 % outliers 9.9 deg from the result), and a different lens is MAX_START_ERROR_DEG beyond
+RIVAL_LENS_DEG = MAX_START_ERROR_DEG + MAX_DRIFT_DEG
+
+
 def _statistics(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter) -> TwoViewContext:
     """The result: the parallax and coverage warnings of the final model, rms_angular_deg (angle between measured
     rays and the directions to the points) and rms_reprojection_px over the final inliers; a final RMS above
@@ -622,7 +630,7 @@ def _statistics(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter
             warnings.append(warning)
     choice = ctx.choice
     # another family that explains the matches about as well with a different lens: the choice is not decided
-    rival = None if choice is None else rival_fit_warning(choice.family, cam, mask, choice.rivals, MAX_START_ERROR_DEG)
+    rival = None if choice is None else rival_fit_warning(choice.family, cam, mask, choice.rivals, RIVAL_LENS_DEG)
     if rival is not None:
         warnings.append(rival)
     rms_ang, rms_px = _statistics_of(final, cam, R, t, points, idx)

@@ -110,8 +110,8 @@ def as_unified(camera: Camera) -> Camera:
 
 #: a candidate whose best theta(r) fit to the adjusted camera is worse than this (deg) cannot be the lens:
 #: the adjusted camera of a wrong model is a few degrees off the lens (eq. 15 on a stereographic lens: 4),
-#: a candidate further off is a different lens and is not adjusted at all (and two families' fits this far apart
-#: are two lenses: :func:`core.pipeline.two_view.family_choice.rival_fit_warning`)
+#: a candidate further off is a different lens and is not adjusted at all (with MAX_DRIFT_DEG, the rival families'
+#: fits of :data:`core.pipeline.two_view.hierarchy.RIVAL_LENS_DEG`)
 MAX_START_ERROR_DEG = 6.0
 #: an adjusted candidate further than this (deg) from the camera it started from has drifted along the flat
 #: two-view valley (small parallax: a free polynomial went 25-50 deg off on a real pair) and is left out

@@ -126,24 +126,30 @@ def _state(camera: Camera, n_inliers: int, n: int = 400) -> "TwoViewState":
 
 
 def test_a_rival_family_fit_of_as_many_matches_is_warned_about():
-    """A parabola (the adjusted result) of 162 inliers against the unified model (xi = 0.6, 230 deg) of 180: their theta(r) differ by
-    more than 6 deg (the parabola of the same theta(r_max) is 24 deg from that mirror), so the matches do not decide
-    the lens; with 120 inliers (42 of the parabola's rejected, none of its own added: McNemar's z = 6.5) the rival
-    explains fewer matches, and a
-    stereographic fish-eye of the parabola's theta(r) (2 atan(r / 2f), a = 2f) is the same lens: no warning."""
+    """A parabola (the adjusted result) of 162 inliers against the unified model (xi = 0.6, 230 deg) of 180: their
+    theta(r) differ by more than RIVAL_LENS_DEG (16; the parabola of the same theta(r_max) is 24 deg from that
+    mirror), so the matches do not decide the lens; with 120 inliers (42 of the parabola's rejected, none of its own
+    added: McNemar's z = 6.5) the rival explains fewer matches, and a stereographic fish-eye of the parabola's
+    theta(r) (2 atan(r / 2f), a = 2f) is the same lens: no warning."""
     from core.pipeline.two_view.family_choice import RIVAL_FIT_WARNING, rival_fit_warning
+    from core.pipeline.two_view.hierarchy import RIVAL_LENS_DEG
 
     tm = math.radians(115.0)
     parabola = Camera(make_model("paracatadioptric"), np.array([VF.r_max / math.tan(tm / 2)]), VF)
     mirror = hyperbolic_mirror(0.6, 230.0)
     chosen = np.arange(400) < 162
-    warning = rival_fit_warning("paracatadioptric", parabola, chosen, {"hyperbolic": _state(mirror, 180)}, 6.0)
+
+    def warning_of(rival: str, state) -> str | None:
+        return rival_fit_warning("paracatadioptric", parabola, chosen, {rival: state}, RIVAL_LENS_DEG)
+
+    warning = warning_of("hyperbolic", _state(mirror, 180))
     assert warning is not None and warning.startswith(RIVAL_FIT_WARNING)
     assert "hyperbolic" in warning and "180 inliers" in warning and "162 inliers" in warning
-    assert rival_fit_warning("paracatadioptric", parabola, chosen, {"hyperbolic": _state(mirror, 120)}, 6.0) is None
+    assert warning_of("hyperbolic", _state(mirror, 120)) is None
     stereographic = Camera(make_model("stereographic"), np.array([parabola.params[0] / 2.0]), VF)
-    assert np.allclose(stereographic.theta_of_r(np.linspace(0, VF.r_max, 9)), parabola.theta_of_r(np.linspace(0, VF.r_max, 9)))
-    assert rival_fit_warning("paracatadioptric", parabola, chosen, {"fisheye": _state(stereographic, 170)}, 6.0) is None
+    radii = np.linspace(0, VF.r_max, 9)
+    assert np.allclose(stereographic.theta_of_r(radii), parabola.theta_of_r(radii))
+    assert warning_of("fisheye", _state(stereographic, 170)) is None
 
 
 def test_a_mirror_found_only_in_its_centre_is_not_given_as_determined():
