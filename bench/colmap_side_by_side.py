@@ -48,10 +48,19 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+
+from core.parallel import one_numeric_thread_per_process  # noqa: E402
+
+# before numpy: the in-process rows then run on one BLAS thread, as the CLI does; OpenMP (which only COLMAP's own
+# libgomp reads, when pycolmap loads) keeps the user's setting, so COLMAP runs on all cores as before
+_USER_OMP = os.environ.get("OMP_NUM_THREADS")
+one_numeric_thread_per_process()
+if _USER_OMP is None:
+    os.environ.pop("OMP_NUM_THREADS", None)
+
+import numpy as np  # noqa: E402
 
 from core.cameras.registry import camera_from_dict  # noqa: E402
 from core.io.ocamcalib import read_ocamcalib  # noqa: E402
@@ -255,6 +264,159 @@ def run_ours_stages(numbers, work: Path, extra: str, reference: np.ndarray, pixe
     return result_row(label, numbers, out, reference, pixels, seconds, f"stages (CPU s) {stages}", cpu)
 
 
+#: the parts of one run that ``--account`` times, wall and CPU, (name, module, function), outermost first; a part
+#: called inside another is shown under it, and each part's "other" row is its time outside the parts under it
+ACCOUNT_PARTS = (
+    ("command (after imports)", "app.commands.reconstruct", "run"),
+    ("new project of the folder", "app.commands.reconstruct", "_project_or_images"),
+    ("reconstruct_project", "core.pipeline.multi_view.sequence_project", "reconstruct_project"),
+    ("reading the images", "core.pipeline.multi_view.sequence_project", "_read"),
+    ("image digests (cache keys)", "core.io.image_cache", "image_digest"),
+    ("view fields", "core.viewfield.joint", "lens_view_fields"),
+    ("features", "core.pipeline.multi_view.sequence_project", "detect_all"),
+    ("pair selection", "core.pipeline.multi_view.sequence_project", "pairs_to_match"),
+    ("matching", "core.pipeline.multi_view.sequence_project", "match_all_pairs"),
+    ("incremental structure", "core.pipeline.multi_view.incremental", "reconstruct_incremental"),
+    ("tracks", "core.pipeline.multi_view.incremental", "build_tracks"),
+    ("two-view of the initial pair", "core.pipeline.multi_view.incremental", "_two_view_with_retries"),
+    ("global BAs", "core.pipeline.multi_view.incremental", "global_bundle"),
+    ("absolute pose RANSAC", "core.pipeline.multi_view.incremental", "ransac"),
+    ("pose check", "core.pipeline.multi_view.sequence_project", "_own_motions"),
+    ("final covariances", "core.pipeline.multi_view.sequence_project", "_final_covariances"),
+    ("lines", "core.pipeline.lines.multi_view_lines", "add_project_lines"),
+    ("lines: reading the images", "core.pipeline.lines.multi_view_lines", "read_image"),
+    ("lines: detect, match, triangulate", "core.pipeline.lines.multi_view_lines", "reconstruct_lines"),
+    ("lines: joint adjustment", "core.pipeline.lines.multi_view_lines", "adjust_with_points"),
+    ("result to JSON", "core.pipeline.multi_view.sequence", "sequence_result_to_json"),
+    ("writing RESULT.json and the project", "app.cli_io", "finish_result"),
+)
+
+
+def _tree_cpu_seconds(root: int, seen: dict[int, float]) -> float:
+    """User + system CPU seconds of process ``root`` and of all its descendants (from /proc: the workers of the
+    executor are children of its fork server, a child of ``root``), those that ended included: ``seen`` keeps
+    each process's last reading and is updated."""
+    tick = os.sysconf("SC_CLK_TCK")
+    parents, cpu = {}, {}
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        parents[int(entry)] = int(fields[1])
+        cpu[int(entry)] = (int(fields[11]) + int(fields[12])) / tick
+    tree, grew = {root}, True
+    while grew:
+        more = {p for p, pp in parents.items() if pp in tree} - tree
+        grew, tree = bool(more), tree | more
+    for p in tree:
+        seen[p] = max(seen.get(p, 0.0), cpu.get(p, 0.0))
+    return sum(seen.values())
+
+
+class _TreeSampler:
+    """CPU seconds of this process's tree, sampled every ``period`` s in a thread (a worker that ends loses at
+    most its last period: its last reading stays counted)."""
+
+    def __init__(self, period: float = 0.05) -> None:
+        import threading
+
+        self.samples: list[tuple[float, float]] = []
+        self._seen: dict[int, float] = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, args=(period,), daemon=True)
+
+    def _loop(self, period: float) -> None:
+        while not self._stop.is_set():
+            self.samples.append((time.perf_counter(), _tree_cpu_seconds(os.getpid(), self._seen)))
+            self._stop.wait(period)
+
+    def __enter__(self):
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join()
+
+    def cpu_between(self, t0: float, t1: float) -> float:
+        """The tree's CPU seconds between wall times t0 and t1 (the nearest samples)."""
+        times = np.array([t for t, _ in self.samples])
+        values = np.array([c for _, c in self.samples])
+        return float(np.interp(t1, times, values) - np.interp(t0, times, values))
+
+
+def run_ours_account(numbers, work: Path, extra: str, seed: int) -> None:
+    """``omnisfm reconstruct`` in this process as a user runs it (``--jobs`` default: all cores), printing each part
+    of :data:`ACCOUNT_PARTS` with its calls, wall seconds, this process's CPU seconds and the CPU seconds of the
+    whole process tree (the executor's workers too) over its wall: the cores busy = tree CPU / wall."""
+    import importlib
+
+    from app.cli import main as cli_main
+
+    folder = work / "images"
+    copy_images(numbers, folder)
+    out = work / "RESULT.json"
+    intervals = []      # (name, depth, wall0, wall1, cpu0, cpu1)
+    depth = [0]
+    saved = []
+
+    def timed(name, fn):
+        def wrapper(*args, **kwargs):
+            level = depth[0]
+            depth[0] += 1
+            w, c = time.perf_counter(), time.process_time()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                depth[0] -= 1
+                intervals.append((name, level, w, time.perf_counter(), c, time.process_time()))
+        return wrapper
+
+    for name, module_name, attribute in ACCOUNT_PARTS:
+        module = importlib.import_module(module_name)
+        saved.append((module, attribute, getattr(module, attribute)))
+        setattr(module, attribute, timed(name, getattr(module, attribute)))
+    with _TreeSampler() as sampler:
+        w0, c0 = time.perf_counter(), time.process_time()
+        try:
+            code = cli_main(ours_command(folder, out, seed, extra))
+        finally:
+            for module, attribute, fn in reversed(saved):
+                setattr(module, attribute, fn)
+        w1, c1 = time.perf_counter(), time.process_time()
+    print(f"\n#### where the wall goes: omnisfm reconstruct {extra} (exit {code}), in this process, --jobs default\n")
+    print("| part | calls | wall s | CPU s, this process | CPU s, with the workers | cores busy |")
+    print("|---|---|---|---|---|---|")
+
+    def row(label, calls, wall, cpu, tree):
+        print(f"| {label} | {calls} | {wall:.2f} | {cpu:.2f} | {tree:.2f} | {tree / wall if wall > 0 else 0:.2f} |")
+
+    def show(spans, level, indent):
+        """The parts at ``level`` inside ``spans`` (wall intervals of their parent), each with its own parts under it
+        and a row for the parent's time outside them."""
+        kids = [iv for iv in intervals if iv[1] == level and any(a <= iv[2] and iv[3] <= b for a, b in spans)]
+        covered = [0.0, 0.0, 0.0]
+        for name in dict.fromkeys(iv[0] for iv in kids):
+            mine = [iv for iv in kids if iv[0] == name]
+            spent = [sum(iv[3] - iv[2] for iv in mine), sum(iv[5] - iv[4] for iv in mine),
+                     sum(sampler.cpu_between(iv[2], iv[3]) for iv in mine)]
+            row(indent + name, len(mine), *spent)
+            inner = show([(iv[2], iv[3]) for iv in mine], level + 1, indent + "· ")
+            if any(inner):
+                row(indent + "· other", "", *(t - c for t, c in zip(spent, inner)))
+            covered = [a + b for a, b in zip(covered, spent)]
+        return covered
+
+    total = (w1 - w0, c1 - c0, sampler.cpu_between(w0, w1))
+    row("whole run (the CLI's main)", 1, *total)
+    covered = show([(w0, w1)], 0, "")
+    row("other (argument parsing, imports inside the run)", "", *(t - c for t, c in zip(total, covered)))
+
+
 def stage_seconds(doc: dict) -> str:
     """The wall seconds of the steps of RESULT.json ``doc`` (the pipeline's own records), summed per stage: the
     two-view runs, the registrations, each global or densified adjustment, the lines, in their order."""
@@ -293,6 +455,9 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=1, help="omnisfm reconstruct --seed")
     ap.add_argument("--no-colmap", action="store_true", help="only omnisfm (no ratio)")
     ap.add_argument("--no-ours", action="store_true", help="only COLMAP")
+    ap.add_argument("--account", action="store_true",
+                    help="each --ours run in this process as a user runs it (--jobs default; instead of the subprocess), with "
+                         "the wall and CPU seconds of each part and the cores busy during it")
     ap.add_argument("--stage-cpu", action="store_true",
                     help="also each --ours run in this process on one core, with the CPU seconds of each stage")
     args = ap.parse_args()
@@ -315,7 +480,10 @@ def main() -> int:
                     best = row if label == BEST_COLMAP else best
                     print_row(row, best)
             for k, extra in enumerate(ours):
-                print_row(run_ours(numbers, Path(tmp) / f"ours{k}", extra, reference, pixels, args.seed), best)
+                if not args.account:
+                    print_row(run_ours(numbers, Path(tmp) / f"ours{k}", extra, reference, pixels, args.seed), best)
+                else:
+                    run_ours_account(numbers, Path(tmp) / f"account{k}", extra, args.seed)
                 if args.stage_cpu:
                     print_row(run_ours_stages(numbers, Path(tmp) / f"stages{k}", extra, reference, pixels, args.seed),
                               best)

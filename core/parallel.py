@@ -39,7 +39,8 @@ Task = tuple[int, ...]
 
 #: modules the fork server imports once, so that each worker forked from it starts with them; not ``__main__``
 #: (Python's default), whose top level (a script, the app) must not run again in the server
-FORKSERVER_PRELOAD = ("numpy", "cv2", "core.features.points", "core.pipeline.multi_view.sequence_project")
+FORKSERVER_PRELOAD = ("numpy", "cv2", "core.features.points", "core.pipeline.multi_view.sequence_project",
+                      "core.viewfield.joint")
 
 
 #: the thread counts of the linear-algebra libraries numpy and scipy load (OpenBLAS, MKL, OpenMP)

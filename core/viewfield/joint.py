@@ -494,45 +494,57 @@ def view_fields_to_use(joint: JointDetection) -> LensViewFields:
                           False, joint)
 
 
+def _own_detection(image, options: DetectOptions = DetectOptions()):
+    """One image's :func:`core.viewfield.detect.detect_view_field` with ``options``, or the message (str) of a
+    detection that failed (a task of :func:`own_detections`)."""
+    try:
+        return detect_view_field(image, options)
+    except EstimationError as exc:
+        return str(exc)
+
+
 def own_detections(images, options: DetectOptions = DetectOptions(), cache=None, digests=None,
-                   reporter=NULL_REPORTER) -> list:
+                   reporter=NULL_REPORTER, executor=None) -> list:
     """Each image's own :func:`core.viewfield.detect.detect_view_field` with ``options``: a DetectionResult, or the
     message (str) of a detection that failed. With ``cache`` (:class:`core.io.image_cache.ImageCache`; ``digests``:
     the images' :func:`core.io.image_cache.image_digest`, computed here when None) a detection it holds for the same
-    pixels and options is taken from it, and the others are stored in it."""
+    pixels and options is taken from it, and the others are stored in it. The detections not in the cache run as
+    one task per image on ``executor`` (:class:`core.parallel.Executor`; None: in this process, in order); each is
+    deterministic (its RANSAC's seed is ``options.seed``), so the result does not depend on the executor."""
+    from functools import partial
+
+    from core.parallel import SerialExecutor
+
     if cache is not None and digests is None:
         from core.io.image_cache import image_digest
 
         digests = [image_digest(im) for im in images]
-    out = []
-    for k, image in enumerate(images):
-        reporter.check_cancelled()
-        found = None if cache is None else cache.detection(digests[k], options)
-        if found is None:
-            try:
-                found = detect_view_field(image, options, SubReporter(reporter, k / len(images),
-                                                                      (k + 1) / len(images)))
-            except EstimationError as exc:
-                found = str(exc)
+    out = [None if cache is None else cache.detection(digests[k], options) for k in range(len(images))]
+    todo = [k for k, found in enumerate(out) if found is None]
+    if todo:
+        detect = _own_detection if options == DetectOptions() else partial(_own_detection, options=options)
+        found = (SerialExecutor() if executor is None else executor).map(
+            detect, [(t,) for t in range(len(todo))], [images[k] for k in todo], reporter,
+            f"view fields of {len(todo)} images detected")
+        for k, det in zip(todo, found):
+            out[k] = det
             if cache is not None:
-                cache.put_detection(digests[k], options, found)
-        out.append(found)
+                cache.put_detection(digests[k], options, det)
     return out
 
 
 def lens_view_fields(images, names=None, options: DetectOptions = DetectOptions(),
-                     reporter=NULL_REPORTER, cache=None, digests=None) -> LensViewFields:
+                     reporter=NULL_REPORTER, cache=None, digests=None, executor=None) -> LensViewFields:
     """The view fields of N >= 2 images (H, W[, 3], one size) of one lens: :func:`detect_view_field_jointly` (the
-    images' own detections from ``cache`` where it holds them, :func:`own_detections`), then
-    :func:`view_fields_to_use`; when the joint detection is refused (no boundary darker outside than inside in the
-    images, EstimationError) the images have no boundary in view (NO_BOUNDARY, the message says why). Raises
-    InputError for unusable images or images of different sizes."""
+    images' own detections from ``cache`` where it holds them, the others one task per image on ``executor``,
+    :func:`own_detections`), then :func:`view_fields_to_use`; when the joint detection is refused (no boundary
+    darker outside than inside in the images, EstimationError) the images have no boundary in view (NO_BOUNDARY,
+    the message says why). Raises InputError for unusable images or images of different sizes."""
     images = list(images)
     try:
-        detections = None if cache is None else own_detections(images, options, cache, digests,
-                                                               SubReporter(reporter, 0.0, 0.5))
+        detections = own_detections(images, options, cache, digests, SubReporter(reporter, 0.0, 0.5), executor)
         joint = detect_view_field_jointly(images, options, names=names, detections=detections,
-                                          reporter=reporter if cache is None else SubReporter(reporter, 0.5, 1.0))
+                                          reporter=SubReporter(reporter, 0.5, 1.0))
     except EstimationError as exc:
         h, w = np.asarray(images[0]).shape[:2]
         vf = nominal_view_field(w, h)

@@ -66,8 +66,8 @@ def _read(path: Path):
     return read_image(path)
 
 
-def _view_fields(project: Project, images, reporter: Reporter, cache: "ImageCache | None" = None, digests=None
-                 ) -> tuple[list[ViewField], list[str], "LensViewFields | None"]:
+def _view_fields(project: Project, images, reporter: Reporter, cache: "ImageCache | None" = None, digests=None,
+                 executor: Executor | None = None) -> tuple[list[ViewField], list[str], "LensViewFields | None"]:
     """Each image's view field: the project's where set, else detected (and the lens's view fields of all images,
     :func:`core.viewfield.joint.lens_view_fields`, None for one image or images of several sizes, which the
     trust check compares the result with). Detected ones follow :func:`core.viewfield.joint.view_fields_to_use`:
@@ -75,7 +75,8 @@ def _view_fields(project: Project, images, reporter: Reporter, cache: "ImageCach
     boundary in view) the image centre and the half diagonal. Also the warnings about the detection: per image
     (:func:`core.viewfield.detect.low_confidence_warning`) with the per-image mean, else the joint detection's. The
     images' own detections come from ``cache`` where it holds them (:func:`core.viewfield.joint.own_detections`;
-    ``digests``: the images' :func:`core.io.image_cache.image_digest`)."""
+    ``digests``: the images' :func:`core.io.image_cache.image_digest`); the others are detected one task per image on
+    ``executor`` (None: :func:`core.parallel.default_executor`)."""
     from core.viewfield.detect import low_confidence_warning
     from core.viewfield.joint import PER_IMAGE_MERGE, lens_view_fields, own_detections
     from core.viewfield.precalibration import shared_view_fields
@@ -86,7 +87,8 @@ def _view_fields(project: Project, images, reporter: Reporter, cache: "ImageCach
     lens = None
     if len(images) >= 2 and len({np.asarray(im).shape[:2] for im in images}) == 1:
         reporter.update(0.0, f"detecting the view field of the {len(images)} images together")
-        lens = lens_view_fields(images, names, cache=cache, digests=digests)
+        lens = lens_view_fields(images, names, cache=cache, digests=digests,
+                                executor=default_executor() if executor is None else executor)
     warnings = []
     if lens is None:
         for k in detected:
@@ -693,8 +695,8 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
     (result, the updated project, not yet saved: :func:`core.io.project.save_project`). The result
     (:class:`~core.pipeline.multi_view.sequence.SequenceResult`) holds the camera, n poses cam_from_world
     (world = camera 0, first baseline 1), points3d (P, 3) in that world and rms_reprojection_px; the
-    project gets the calibration, the reconstruction (poses (n, 3, 4), points) and the log. Feature detection
-    and pair matching run as tasks on ``executor`` (None: :func:`core.parallel.default_executor`); the pairs
+    project gets the calibration, the reconstruction (poses (n, 3, 4), points) and the log. The images' own
+    view-field detections, feature detection and pair matching run as tasks on ``executor`` (None: :func:`core.parallel.default_executor`); the pairs
     matched are those of :func:`pairs_to_match` with ``pair_options``, recorded in the step
     :data:`core.pipeline.multi_view.view_graph.VIEW_GRAPH_STEP` with the pairs the sequence chained. With ``cache``
     (:class:`core.io.image_cache.ImageCache`, e.g. of the project's folder) the images' own view-field detections and
@@ -717,7 +719,7 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
 
         digests = [image_digest(im) for im in images]
     given = all(info.view_field is not None for info in project.images)
-    vfs, notes, lens = _view_fields(project, images, reporter, cache, digests)
+    vfs, notes, lens = _view_fields(project, images, reporter, cache, digests, executor)
     guessed = lens is not None and lens.refine_centre and not given
     if guessed:    # no boundary in view: the image centre is a guess the views must correct
         options = replace(options, refine_centre=True,

@@ -211,3 +211,28 @@ def test_centre_uncertainty_adds_the_systematic_part():
     vf = ViewField.circle(300.0, 200.0, 400.0)
     assert np.allclose(centre_std_px(vf, (3.0, 0.0)), [5.0, 4.0])
     assert np.allclose(centre_std_px(vf, (np.nan, np.nan)), [4.0, 4.0])
+
+
+def test_own_detections_on_worker_processes_equal_those_in_this_process():
+    """The images' own detections run as executor tasks (core/parallel.py): on two worker processes the lens's
+    view fields, each image's own fit and a failed detection's message are those of the serial run, bit for bit
+    (each detection is seeded by its options, so no process may change a result), and the results come back in
+    the images' order (a flat grey image among them fails, by name, in its place)."""
+    from core.parallel import ProcessExecutor, SerialExecutor
+    from core.viewfield.joint import own_detections
+
+    case = _case("circle inside")
+    images = render_lens_views(case, n_views=3, seed=4, face_size=128)
+    flat = np.full_like(images[0], 128)
+    with ProcessExecutor(2) as executor:
+        apart = lens_view_fields(images, executor=executor)
+        apart_own = own_detections([images[0], flat, images[2]], executor=executor)
+    here = lens_view_fields(images, executor=SerialExecutor())
+    here_own = own_detections([images[0], flat, images[2]])
+    assert apart.view_fields == here.view_fields and apart.source == here.source
+    assert [a.detection.view_field for a in apart.joint.per_image] == \
+        [a.detection.view_field for a in here.joint.per_image]
+    assert isinstance(apart_own[1], str) and "no contrast" in apart_own[1] and apart_own[1] == here_own[1]
+    assert apart_own[0].view_field == here_own[0].view_field == here.joint.per_image[0].detection.view_field
+    truth = case.camera.view_field
+    assert math.hypot(*np.subtract(apart.view_fields[0].center, truth.center)) < 0.5
