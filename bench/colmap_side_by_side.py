@@ -45,7 +45,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -198,13 +198,15 @@ def run_ours(numbers, work: Path, extra: str, reference: np.ndarray, pixels: np.
     cpu0, t0 = children_cpu_seconds(), time.perf_counter()
     done = subprocess.run(command, env=env, capture_output=True, text=True)
     seconds, cpu = time.perf_counter() - t0, children_cpu_seconds() - cpu0
+    peak = f"peak RSS of its largest process {resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024:.0f} MB"
     if "--jobs 1" not in " ".join(shlex.split(extra)):
         cpu = math.nan
     label = "omnisfm reconstruct" + (f" {extra}" if extra else "")
     if done.returncode != 0 or not out.exists():
         last = (done.stderr.strip().splitlines() or ["?"])[-1]
         return Row(label, 0, len(numbers), 0, math.nan, math.nan, seconds, f"exit {done.returncode}: {last}", cpu)
-    return result_row(label, numbers, out, reference, pixels, seconds, "", cpu)
+    row = result_row(label, numbers, out, reference, pixels, seconds, "", cpu)
+    return replace(row, note=f"{row.note}; {peak} (of this bench's children so far)")
 
 
 #: the stages whose CPU seconds ``--stage-cpu`` reports: (name, module, function); the global adjustments of the
