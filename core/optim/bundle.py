@@ -89,6 +89,12 @@ class BundleOptions:
     159 -> 75 iterations, cost 2046.739 -> 2046.738).
     refit_std_tol: the squared-loss refits on the inliers stop once an accepted step moved every estimated quantity
     by less than this many of its standard deviations (:func:`refit_on_inliers`; 0: ``cost_tol`` alone).
+    inlier_sigmas: None (default) keeps the configured gate (``inlier_threshold``); a number k: the refit's gate
+    is measured after the robust pass, min(configured gate, max(inlier_floor_px, k σ̂)), σ̂ the pixel noise
+    measured on the inliers of the configured gate (:func:`measured_noise_px`). k = 3.72 keeps 99.9 % of 2-D
+    Gaussian errors (χ² of 2 dof: |r| <= k σ with probability 1 - exp(-k²/2)). A gate from an assumed noise
+    (6 px at σ 1 px) lets observations 3-6 px off into the squared refit when the noise is 0.3 px, and they
+    bias the lens (issue #16).
     """
 
     loss: str = "linear"
@@ -110,6 +116,8 @@ class BundleOptions:
     refit_std_tol: float = 0.0
     initial_lambda: float = 1e-5
     point_iterations: int = 0
+    inlier_sigmas: float | None = None
+    inlier_floor_px: float = 1.0
 
     def __post_init__(self) -> None:
         if self.loss not in LOSSES:
@@ -146,6 +154,10 @@ class BundleOptions:
             raise BundleError(f"initial_lambda must be a positive number, got {self.initial_lambda!r}")
         if self.inlier_threshold_px is not None and not self.inlier_threshold_px > 0:
             raise BundleError(f"inlier_threshold_px must be > 0 or None, got {self.inlier_threshold_px!r}")
+        if self.inlier_sigmas is not None and not (np.isfinite(self.inlier_sigmas) and self.inlier_sigmas > 0):
+            raise BundleError(f"inlier_sigmas must be a positive number or None, got {self.inlier_sigmas!r}")
+        if not (np.isfinite(self.inlier_floor_px) and self.inlier_floor_px > 0):
+            raise BundleError(f"inlier_floor_px must be a positive number, got {self.inlier_floor_px!r}")
 
     @property
     def inlier_threshold(self) -> float:
@@ -308,6 +320,8 @@ class BundleResult:
     reprojection_px (M,) pixel error norms (inf where the point is outside the model's domain); inlier_mask
     (M,). intrinsics_std: per camera (P_k + 2,) over ``full_params`` (0 for frozen); pose_std (V, 6)
     [ω (rad), t] (0 for frozen) or None; sigma: σ̂ (px); n_residuals N (inlier and prior residuals) and n_free d of σ̂² = Σ r² / (N - d).
+    inlier_gate_px: the reprojection error up to which an observation was an inlier; measured_noise_px: the
+    noise σ̂ the gate was measured from (``BundleOptions.inlier_sigmas``), None when the gate was configured.
     """
 
     cameras: tuple[Camera, ...]
@@ -328,6 +342,8 @@ class BundleResult:
     sigma: float
     n_residuals: int
     n_free: int
+    inlier_gate_px: float = float("inf")
+    measured_noise_px: float | None = None
 
     @property
     def camera(self) -> Camera:
@@ -685,6 +701,12 @@ def bundle_adjust(problem: BundleProblem, options: BundleOptions = BundleOptions
     errors = evaluator.errors(values, cameras)
     inliers = inlier_observations(evaluator, values, options, errors[0])
     r_final, jac = lm.residuals, lm.jacobian           # unweighted: the residual function's own at the solution
+    noise = None
+    if refit and options.inlier_sigmas is not None:
+        noise = measured_noise_px(np.linalg.norm(errors[0][inliers], axis=1), int(free_layout(blocks)[1][-1]))
+        gate = min(options.inlier_threshold, max(options.inlier_floor_px, options.inlier_sigmas * noise))
+        options = replace(options, inlier_threshold_px=gate)
+        inliers = inlier_observations(evaluator, values, options, errors[0])
     if refit:
         values, blocks, inliers, final_cost, more, termination = refit_on_inliers(
             evaluator, blocks, values, inliers, options, lm_options, SubReporter(reporter, 0.6, 1.0),
@@ -719,7 +741,7 @@ def bundle_adjust(problem: BundleProblem, options: BundleOptions = BundleOptions
         residuals=r_final * units[:, None], reprojection_px=reproj, inlier_mask=inliers,
         termination=termination, seconds=time.perf_counter() - start, intrinsics_std=intr_std,
         pose_std=pose_std if options.pose_std else None, sigma=sigma, n_residuals=2 * (n_in + evaluator.n_prior),
-        n_free=n_free)
+        n_free=n_free, inlier_gate_px=float(options.inlier_threshold), measured_noise_px=noise)
 
 
 def refit_on_inliers(evaluator, blocks, values, inliers, options, lm_options, reporter, max_rounds: int = 3,
@@ -789,6 +811,18 @@ def refit_on_inliers(evaluator, blocks, values, inliers, options, lm_options, re
         lm, refit_blocks = refit(values, inliers, reporter)
         iterations += lm.iterations
     return lm.values, refit_blocks, inliers, lm.final_cost, iterations, lm.stop_reason
+
+
+def measured_noise_px(reprojection_px: np.ndarray, n_free: int) -> float:
+    """σ̂ (px) of isotropic Gaussian pixel noise from the (n,) reprojection error norms of the inliers of a robust
+    pass: the median of |r| is sqrt(2 ln 2) σ = 1.1774 σ for a 2-D Gaussian (a Rayleigh distribution), robust to
+    the outliers still inside a wide gate; scaled by sqrt(N / (N - d)) for the N = 2n residuals and the d free
+    parameters the fit absorbed (as in σ̂² = Σ r² / (N - d); a point seen twice keeps one of its four residual
+    dimensions). inf when N <= d (nothing measured: the configured gate stays)."""
+    n_res = 2 * len(reprojection_px)
+    if n_res <= n_free or not len(reprojection_px):
+        return float("inf")
+    return float(np.median(reprojection_px) / np.sqrt(2.0 * np.log(2.0)) * np.sqrt(n_res / (n_res - n_free)))
 
 
 def inlier_observations(evaluator: BundleEvaluator, values: Mapping[str, np.ndarray], options: BundleOptions,

@@ -31,7 +31,7 @@ from core.scene.tracks import Tracks
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
 from core.pipeline.multi_view.posed_matching import match_posed_pairs, posed_pairs
 from core.pipeline.multi_view.sequence import (SequenceOptions, SequenceResult, cameras_of, consistent_observations,
-                                    final_points, global_bundle, step_record)
+                                    final_points, gate_record, global_bundle, step_record)
 from core.pipeline.multi_view.tracks import build_tracks
 
 
@@ -106,7 +106,8 @@ def adjust_over_tracks(result: SequenceResult, tracks: Tracks, options: Sequence
     step = {**step_record(name, ba_cams[0], int(ba.inlier_mask.sum()), time.perf_counter() - t0), **(extra or {}),
             "tracks": int(kept.n_tracks), "observations": int(len(kept.obs)),
             "inconsistent_observations": int((~agree).sum()), "rms_reprojection_px": float(ba.rms_px),
-            "points3d": int(len(keep_ids)), "iterations": int(ba.iterations), "termination": ba.termination}
+            "points3d": int(len(keep_ids)), "iterations": int(ba.iterations), "termination": ba.termination,
+            **gate_record(ba)}
     reporter.update(1.0, f"{short}: {len(points3d)} points, RMS {ba.rms_px:.3f} px")
     trajectories = {**result.trajectories, short: np.array([q.center for q in ba.poses[:n]])}
     return replace(result, camera=ba_cams[0], cameras=tuple(ba_cams[:n]), poses=tuple(ba.poses[:n]),

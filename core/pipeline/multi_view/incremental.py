@@ -49,7 +49,8 @@ from core.parallel import Executor, SerialExecutor
 from core.pipeline.multi_view.averaging import average_cameras
 from core.pipeline.multi_view.sequence import (SEQUENCE_POINT_ITERATIONS, PairSummary, SequenceOptions,
                                                SequenceResult, _two_view_with_retries, cameras_of, final_points,
-                                               global_bundle, sequence_verdict, step_record, triangulate_tracks)
+                                               gate_record, global_bundle, sequence_verdict, step_record,
+                                               triangulate_tracks)
 from core.pipeline.multi_view.tracks import build_tracks
 from core.pipeline.multi_view.view_graph import coherent_counts
 from core.pipeline.two_view.context import TwoViewResult
@@ -464,7 +465,7 @@ grows (:class:`BundleSchedule`; None: :data:`DEFAULT_SCHEDULE`). Raises Incremen
             last_images, last_points = len(order), int(state.has_point.sum())
             steps.append({**step_record(f"intermediate global bundle adjustment ({len(order)} images)", cams[0],
                                         int(ba.inlier_mask.sum()), time.perf_counter() - t_ba),
-                          "points3d": int(len(ba.points3d)), "iterations": int(ba.iterations)})
+                          "points3d": int(len(ba.points3d)), "iterations": int(ba.iterations), **gate_record(ba)})
         elif schedule.local_images:
             record = local_bundle(state, local_images(state, k, schedule.local_images), poses, cams, options,
                                   schedule)
@@ -486,7 +487,7 @@ grows (:class:`BundleSchedule`; None: :data:`DEFAULT_SCHEDULE`). Raises Incremen
     steps.append({**step_record("global bundle adjustment", cams[0], int(ba.inlier_mask.sum()),
                                 time.perf_counter() - t0),
                   "rms_reprojection_px": float(ba.rms_px), "points3d": int(len(keep_ids)),
-                  "iterations": int(ba.iterations), "termination": ba.termination})
+                  "iterations": int(ba.iterations), "termination": ba.termination, **gate_record(ba)})
     points3d, keep_ids, inlier = final_points(ba, keep_ids, ba_rows, sub, final_poses, options, warnings)
     # the similarity of the adjustment keeps image 0's frame only up to the gauge: re-express once more
     pose_map, points3d = _to_world_of(dict(enumerate(final_poses)), points3d, 0, 1)

@@ -82,6 +82,9 @@ class SequenceOptions:
     """camera: auto|fisheye|paracatadioptric|hyperbolic; seed; two_view: options of each pair's two-view run
     (its seed is replaced by ``seed``); closed: None = closed when the pair (n-1, 0) is given, False = never;
     loss_scale_sigmas: the Cauchy scale of the bundle adjustments in units of two_view.sigma_px;
+    inlier_sigmas: the global adjustments' squared refit keeps the observations within this many of the pixel
+    noise measured after their robust pass (``BundleOptions.inlier_sigmas``; never wider than 3 Cauchy scales,
+    never below ``BundleOptions.inlier_floor_px``); None: within 3 Cauchy scales, the noise assumed;
     max_iterations: of each bundle adjustment; min_parallax_deg: triangulation; min_scale_tracks: fewest
     three-view tracks for a scale; n_mad: the averaging window; refine_centre: free view-field centre in the
     global adjustments, held by a prior (step 5 of the module docstring; its shift and standard deviation are in
@@ -106,6 +109,7 @@ class SequenceOptions:
     two_view: TwoViewOptions = field(default_factory=TwoViewOptions)
     closed: bool | None = None
     loss_scale_sigmas: float = 2.0
+    inlier_sigmas: float | None = None
     max_iterations: int = 50
     min_parallax_deg: float = 0.2
     min_scale_tracks: int = 5
@@ -130,6 +134,9 @@ class SequenceOptions:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise SequenceInputError(f"{name} must be a number > 0, got {v!r}")
+        v = self.inlier_sigmas
+        if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise SequenceInputError(f"inlier_sigmas must be a number > 0 or None, got {v!r}")
         for name, lo in (("max_iterations", 1), ("min_scale_tracks", 2), ("pair_retries", 0)):
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= lo):
@@ -425,7 +432,8 @@ def global_bundle(cameras: Sequence[Camera], poses: Sequence[Rigid3], tracks: Tr
     ba_options = BundleOptions(loss="cauchy", loss_scale_px=options.loss_scale_sigmas * options.two_view.sigma_px,
                                freeze_intrinsics=freeze, freeze_params=freeze_params,
                                max_iterations=options.max_iterations, pose_std=False,
-                               point_iterations=SEQUENCE_POINT_ITERATIONS, refit_std_tol=refit_std_tol)
+                               point_iterations=SEQUENCE_POINT_ITERATIONS, refit_std_tol=refit_std_tol,
+                               inlier_sigmas=options.inlier_sigmas)
     try:
         result = bundle_adjust(problem, ba_options, reporter)
     except (BundleError, CameraModelError, GeometryError, np.linalg.LinAlgError) as exc:
@@ -540,6 +548,15 @@ def centre_record(ba: BundleResult, start: Sequence[Camera]) -> dict:
         return {}
     shift = np.subtract(ba.cameras[0].view_field.center, start[0].view_field.center)
     return {"centre_shift_px": float(np.hypot(*shift)), "centre_std_px": [float(v) for v in std]}
+
+
+def gate_record(ba: BundleResult) -> dict:
+    """The inlier gate (px) of a global adjustment's squared refit and the pixel noise it was measured from
+    (``SequenceOptions.inlier_sigmas``; absent when the gate was the configured one)."""
+    rec = {"inlier_gate_px": float(ba.inlier_gate_px)}
+    if ba.measured_noise_px is not None:
+        rec["measured_noise_px"] = float(ba.measured_noise_px)
+    return rec
 
 
 def _gap_dict(g: Gap) -> dict:
@@ -685,7 +702,8 @@ def reconstruct_sequence(pairs, n_images: int, view_fields, image_size, fov_deg:
     steps.append({**step_record("global bundle adjustment" + (" (unrolled loop)" if closed else ""), ba_cams[0],
                             int(ba.inlier_mask.sum()), time.perf_counter() - t0),
                   "rms_reprojection_px": float(ba.rms_px), "points3d": int(len(keep_ids)),
-                  "iterations": int(ba.iterations), "termination": ba.termination, **centre_record(ba, cams)})
+                  "iterations": int(ba.iterations), "termination": ba.termination, **centre_record(ba, cams),
+                  **gate_record(ba)})
     if closed:
         gaps["bundle"] = end_point_gap(final_poses)
         steps[-1]["gap"] = _gap_dict(gaps["bundle"])
@@ -701,7 +719,7 @@ def reconstruct_sequence(pairs, n_images: int, view_fields, image_size, fov_deg:
                                 int(final_ba.inlier_mask.sum()), time.perf_counter() - t0),
                       "rms_reprojection_px": float(final_ba.rms_px), "points3d": int(len(final_keep)),
                       "iterations": int(final_ba.iterations), "termination": final_ba.termination,
-                      **centre_record(final_ba, cams)})
+                      **centre_record(final_ba, cams), **gate_record(final_ba)})
     lens_frozen: tuple[int, ...] = ()
     if options.lens_choice:
         final_ba, final_keep, final_rows, ba_cams, lens_frozen = _choose_lens(
@@ -745,7 +763,7 @@ def _choose_lens(ba: BundleResult, keep_ids: np.ndarray, rows: np.ndarray, track
     steps.append({**step_record(f"global bundle adjustment ({choice.label})", cams[0], int(again.inlier_mask.sum()),
                                 time.perf_counter() - t0),
                   "rms_reprojection_px": float(again.rms_px), "points3d": int(len(keep_ids)),
-                  "iterations": int(again.iterations), "termination": again.termination})
+                  "iterations": int(again.iterations), "termination": again.termination, **gate_record(again)})
     return again, keep_ids, rows, cams, choice.frozen
 
 
