@@ -84,7 +84,12 @@ class SequenceOptions:
     loss_scale_sigmas: the Cauchy scale of the bundle adjustments in units of two_view.sigma_px;
     inlier_sigmas: the global adjustments' squared refit keeps the observations within this many of the pixel
     noise measured after their robust pass (``BundleOptions.inlier_sigmas``; never wider than 3 Cauchy scales,
-    never below ``BundleOptions.inlier_floor_px``); None: within 3 Cauchy scales, the noise assumed;
+    never below ``BundleOptions.inlier_floor_px``); None (the default): within 3 Cauchy scales, the noise assumed.
+    Off until measured everywhere: with 3.72 the zoo's 480 px lenses (bench/lens_zoo.py, product, 8 views) got theta
+    0.72/0.97 -> 0.55/0.68 deg (circle inside), 0.64/0.80 -> 0.05/0.09 (clipped top/bottom), but 0.08/0.09 -> 0.24/0.26
+    (clipped on four sides), 0.42/0.98 -> 0.50/0.78 (full frame), 0.05/0.05 -> 0.05/0.06 (para-catadioptric); the 15
+    fisheye2 images (theta to 0.95 r_max against OCamCalib) 0.315/1.950 -> 0.186/1.743 (seed 0), 0.025/1.507 ->
+    0.143/1.683 (seed 1), images 6, 13, 14, 15 0.276/0.456 -> 0.053/0.268 (doubtful -> good), 6, 7, 8, 15 unchanged;
     max_iterations: of each bundle adjustment; min_parallax_deg: triangulation; min_scale_tracks: fewest
     three-view tracks for a scale; n_mad: the averaging window; refine_centre: free view-field centre in the
     global adjustments, held by a prior (step 5 of the module docstring; its shift and standard deviation are in

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from core.optim.bundle import BundleError, BundleOptions, BundleProblem, bundle_adjust, measured_noise_px
+from core.pipeline.multi_view.sequence import SequenceInputError, SequenceOptions
 from tests.core.bundle_scenes import make_truth, perturb_camera, perturb_poses
 
 SIGMA = 0.3                       # px, the keypoint noise measured on the rendered zoo lenses
@@ -90,3 +91,8 @@ def test_the_measured_gate_never_widens_the_configured_one_nor_drops_below_the_f
 def test_bad_gate_options_are_clear_errors(kwargs):
     with pytest.raises(BundleError, match=next(iter(kwargs))):
         BundleOptions(**kwargs)
+
+
+def test_the_sequence_option_validates_itself():
+    with pytest.raises(SequenceInputError, match="inlier_sigmas"):
+        SequenceOptions(inlier_sigmas=-3.0)
