@@ -90,6 +90,9 @@ class SequenceOptions:
     (clipped on four sides), 0.42/0.98 -> 0.50/0.78 (full frame), 0.05/0.05 -> 0.05/0.06 (para-catadioptric); the 15
     fisheye2 images (theta to 0.95 r_max against OCamCalib) 0.315/1.950 -> 0.186/1.743 (seed 0), 0.025/1.507 ->
     0.143/1.683 (seed 1), images 6, 13, 14, 15 0.276/0.456 -> 0.053/0.268 (doubtful -> good), 6, 7, 8, 15 unchanged;
+    the gates were 1.0-1.15 px on the zoo (σ̂ 0.22-0.31 px), 2.4-3.2 px on fisheye2 (σ̂ 0.65-0.87 px). A floor of 2 px
+    instead of 1: clipped top/bottom 0.40/0.48, clipped on four sides 0.12/0.13 (the 1 px gate drops 3 % of its
+    observations there, the 6 px one 1 %: its errors have heavier tails than a Gaussian of σ̂);
     max_iterations: of each bundle adjustment; min_parallax_deg: triangulation; min_scale_tracks: fewest
     three-view tracks for a scale; n_mad: the averaging window; refine_centre: free view-field centre in the
     global adjustments, held by a prior (step 5 of the module docstring; its shift and standard deviation are in
