@@ -280,9 +280,11 @@ def test_a_folder_of_real_images_becomes_a_project(tmp_path, shared_data, real_f
     err = theta_error_on_a_row(project.calibration, src / "calib_results.txt")
     assert np.median(err) < 1.0 and err.max() < 2.0, err
     # the four images' own view fields agree with the one of all of them: their mean is kept, as before the joint
-    # detection, and a right result carries no not-trustworthy warning
+    # detection, and a right result carries no not-trustworthy warning (its pairs' own two-view verdicts may say
+    # that two views alone do not determine the lens: that is about each pair, not about the result)
     assert next(s for s in doc["steps"] if s["name"] == "view field (all images)")["source"] == "per-image merge"
-    assert not any("not trustworthy" in w for w in doc["warnings"]) and "not trustworthy" not in str(doc["verdict"])
+    assert not any("not trustworthy" in w for w in doc["warnings"])
+    assert not any("not trustworthy" in r for r in doc["verdict"]["reasons"])
     lonely = tmp_path / "one"
     lonely.mkdir()
     shutil.copy(src / "Fisheye2_2.jpg", lonely / "a.jpg")
