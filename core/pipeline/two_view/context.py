@@ -123,7 +123,10 @@ class TwoViewResult:
     verdicts: row key of the two-view table -> its :class:`core.pipeline.verdict.Verdict`, verdict: the
     calibration's (:func:`core.pipeline.two_view.judges.overall_verdict`; None until the run is finished);
     family_choice: the family-choice record of ``auto`` (:meth:`core.pipeline.two_view.family_choice.Choice.to_dict`:
-    the evidence, every candidate's GRIC, why families were left out, hyperbolic against parabolic), else None."""
+    the evidence, every candidate's GRIC, why families were left out, hyperbolic against parabolic), else None;
+    theta_deviation: θ(r)'s standard deviation at the final estimate
+    (:func:`core.pipeline.two_view.judges.theta_deviation_of`: a ThetaDeviation, or the str of why it could not be
+    computed), found once for the warning and the verdict; None when not computed."""
 
     camera: Camera
     view_field2: ViewField | None
@@ -148,6 +151,7 @@ class TwoViewResult:
     verdicts: dict = field(default_factory=dict)
     verdict: Verdict | None = None
     family_choice: dict | None = None
+    theta_deviation: object = None
 
     @property
     def inliers(self) -> np.ndarray:

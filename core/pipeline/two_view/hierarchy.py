@@ -637,7 +637,8 @@ def _statistics(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter
         raise EstimationError(f"no consistent two-view geometry: the final model leaves an RMS reprojection error "
                               f"of {rms_px:.1f} px over its {int(mask.sum())} inliers (the matches' noise is "
                               f"taken as {options.sigma_px:g} px)")
-    precision = theta_precision_warning(judges.theta_deviation_of(ctx), cam.r_max)     # as the verdict judges it
+    deviation = judges.theta_deviation_of(ctx)       # once: the warning's and the verdict's (judges.judge_result)
+    precision = theta_precision_warning(deviation, cam.r_max)
     if precision is not None:
         warnings.append(precision)
     reporter.update(1.0, f"done: {cam.model.name}, {int(mask.sum())} inliers, RMS {rms_px:.3f} px")
@@ -649,7 +650,8 @@ def _statistics(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter
         rms_reprojection_px=rms_px, steps=records, warnings=tuple(warnings), family=cam.model.family,
         gric={} if choice is None else dict(choice.scores), choice="" if choice is None else choice.reason,
         fov_deg=ctx.fov_deg, image_size=ctx.image_size, seconds=time.perf_counter() - ctx.t_start,
-        median_parallax_deg=parallax, family_choice=None if choice is None else choice.to_dict())
+        median_parallax_deg=parallax, family_choice=None if choice is None else choice.to_dict(),
+        theta_deviation=deviation)
     return ctx.evolve(result=result)
 
 

@@ -225,7 +225,8 @@ def judge_result(before: TwoViewContext, after: TwoViewContext, options: TwoView
     moved = motion_of(res.matches[mask], res.R, res.median_parallax_deg, res.rms_angular_deg)
     covered = coverage(coverage_warning(res.matches[mask], after.view_field1, after.view_field2, after.image_size))
     fit = Verdict(GOOD, (f"RMS reprojection {res.rms_reprojection_px:.3f} px over {int(mask.sum())} inliers",))
-    determined = lens_determined(theta_deviation_of(after), res.camera.r_max)
+    deviation = res.theta_deviation if res.theta_deviation is not None else theta_deviation_of(after)
+    determined = lens_determined(deviation, res.camera.r_max)
     return combine(chance, moved, axial_turn_of(res), covered, determined, fit)
 
 
