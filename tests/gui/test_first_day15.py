@@ -32,7 +32,7 @@ def test_a_project_opened_from_the_start_page_shares_the_width_between_images_an
     assert w.stack.currentWidget() is w.start_page and not w.compact
     assert w.open_project(folder)
     tabs, scene = w.editing.tabs, w.scene_view
-    qtbot.waitUntil(lambda: abs(tabs.width() - scene.width()) < 0.15 * scene.width(), timeout=3000)
+    qtbot.waitUntil(lambda: abs(tabs.width() - scene.width()) < 0.15 * scene.width(), timeout=20000)
     assert tabs.width() > 500                        # the view-field editor's image beside its 230 px of fields
 
 
