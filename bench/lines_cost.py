@@ -63,6 +63,8 @@ def main() -> None:
     parser.add_argument("--contrast-gain", type=float, default=1.0,
                         help="the arcs' detection with Canny's thresholds relative to the local contrast, up to this "
                              "gain (CurvedSegmentOptions.contrast_gain_max; 1: global thresholds)")
+    parser.add_argument("--merge-tracks", action="store_true",
+                        help="tracks of one 3D line joined over all their views (LineStageOptions.merge_tracks)")
     parser.add_argument("--extend-tracks", action="store_true",
                         help="tracks extended to the views where an arc of no track lies on the line's image "
                              "(LineStageOptions.extend_tracks)")
@@ -73,7 +75,7 @@ def main() -> None:
     wall, cpu = time.perf_counter(), time.process_time()
     options = LineStageOptions(joint_line_weighting=args.joint_weighting,
                                detection=CurvedSegmentOptions(min_chain_px=20, contrast_gain_max=args.contrast_gain),
-                               join_pieces=args.join, extend_tracks=args.extend_tracks,
+                               join_pieces=args.join, extend_tracks=args.extend_tracks, merge_tracks=args.merge_tracks,
                                segment_extent=args.extent, **(dict(guided_gap_px=12.0) if args.guided else {}))
     _, doc = add_project_lines(project, options=options, adjustment=adjustment)
     cpu, wall = time.process_time() - cpu, time.perf_counter() - wall

@@ -942,12 +942,14 @@ def main() -> None:
                              "contrast, up to this gain (CurvedSegmentOptions.contrast_gain_max; 1: global)")
     parser.add_argument("--extent", choices=SEGMENT_EXTENTS, default=LineStageOptions().segment_extent,
                         help="with --stages: how a segment spans its views' parts (LineStageOptions.segment_extent)")
+    parser.add_argument("--merge-tracks", action="store_true",
+                        help="tracks of one 3D line joined over all their views (LineStageOptions.merge_tracks)")
     parser.add_argument("--extend-tracks", action="store_true",
                         help="with --stages: tracks extended to the views where an arc of no track lies on the "
                              "line's image (LineStageOptions.extend_tracks)")
     args = parser.parse_args()
     if args.stages:
-        options = LineStageOptions(join_pieces=args.join, extend_tracks=args.extend_tracks,
+        options = LineStageOptions(join_pieces=args.join, extend_tracks=args.extend_tracks, merge_tracks=args.merge_tracks,
                                    segment_extent=args.extent, detection=CurvedSegmentOptions(
             min_chain_px=20, contrast_gain_max=args.contrast_gain), **(dict(guided_gap_px=12.0) if args.guided else {}))
         for name in args.only.split(","):

@@ -116,7 +116,9 @@ class LineStageOptions:
     "supported" (default) the parts that overlap the part two views share, an end one view alone reaches kept
     unless another view that sees that stretch shows no edge there (on the rendered rooms the kept edges' end points
     come within 2 % of the part the views see on most of them, docs/lines.md); "union" all of them (more wrong
-    segments); "seen_twice" the shared part alone (before)."""
+    segments); "seen_twice" the shared part alone (before). merge_tracks: tracks of one 3D line (an edge broken
+    into pieces in a view gives two tracks that share no arc) become one track over all their views
+    (:func:`merge_line_tracks`, step 4)."""
 
     detection: CurvedSegmentOptions = field(default_factory=lambda: CurvedSegmentOptions(min_chain_px=20))
     min_length_px: int = 40
@@ -140,6 +142,7 @@ class LineStageOptions:
     join_pieces: str = "extent"
     extend_tracks: bool = False
     segment_extent: str = "supported"
+    merge_tracks: bool = False
 
     def __post_init__(self) -> None:
         if self.min_length_px < self.detection.min_chain_px:
@@ -719,6 +722,14 @@ def _lines_of_tracks(views, tracks, cameras, R, t, options: LineStageOptions, ar
             break
     lines, rms, obs_pairs, obs, index, pixels = _triangulate(tracks, views, cameras, R, t, options, cache)
     lines = bundle_adjust_sphere_lines(R, t, obs, lines, SphereLineBAOptions(refine_poses=False)).lines
+    if options.merge_tracks:
+        groups, released = merge_line_tracks(tracks, lines, R, t, cache, options.max_residual_px)
+        if released or len(groups) < len(tracks):
+            owned -= released                        # an edge's other pieces, free to join its merged line
+            tracks = [merged for merged, _ in groups]
+            source = source[[first for _, first in groups]]
+            lines, rms, obs_pairs, obs, index, pixels = _triangulate(tracks, views, cameras, R, t, options, cache)
+            lines = bundle_adjust_sphere_lines(R, t, obs, lines, SphereLineBAOptions(refine_poses=False)).lines
     if options.join_pieces != "off":                 # on the line its planes meet in, as the app's pairs do
         planes = [v.world_planes() for v in views]
         of_planes = [_line_of_planes(np.array([planes[v][k] for v, k in track.items()])) for track in tracks]
@@ -821,6 +832,87 @@ def _lines_of_tracks(views, tracks, cameras, R, t, options: LineStageOptions, ar
                               LineTracks(np.array(rows, float).reshape(-1, 6)), rejected, arcs_per_image,
                               pair_matches, overall, empty.n_candidate_tracks, time.perf_counter() - start,
                               source[keep_idx], np.array(n_rays, np.int64), measured)
+
+
+#: the largest angle (deg) between the directions of two lines :func:`merge_line_tracks` tries to join
+MERGE_DIRECTION_DEG = 5.0
+#: how far (in units of ``max_residual_px``, RMS) the arcs of one track may lie from the other track's line for
+#: :func:`merge_line_tracks` to try the joined line (each line of a few views can be a few pixels off the other's)
+MERGE_SEARCH_FACTOR = 4.0
+
+
+def _pieces_rms(track: dict[int, int], line: np.ndarray, R: np.ndarray, t: np.ndarray, cache: dict) -> np.ndarray:
+    """RMS and largest pixel distance (k, 2) of the rays of each observation of ``track`` (``cache`` of
+    :func:`_arc_rays`) to the image of ``line`` (6,)."""
+    out = []
+    for v, k in track.items():
+        _, rays, J = cache[(v, k)]
+        n = line_moments_in_camera(line, R[v], t[v])
+        d = np.abs(pixel_distances(rays, J, np.broadcast_to(n / np.linalg.norm(n), rays.shape)))
+        out.append((np.sqrt(np.mean(d * d)), d.max()))
+    return np.array(out).reshape(-1, 2)
+
+
+def merge_line_tracks(tracks: list[dict[int, int]], lines: np.ndarray, R: np.ndarray, t: np.ndarray, cache: dict,
+                      max_residual_px: float) -> tuple[list[tuple[dict[int, int], int]], set[tuple[int, int]]]:
+    """Tracks of one 3D line joined (step 4): an edge that a junction or texture breaks into two arcs in a view
+    gives two tracks (a track holds one arc per view) which share no arc, so the pair matches cannot chain them,
+    and each line is triangulated from a part of the views that see it. Tracks a and b (lines (M, 6) unit
+    Plücker, poses R (V, 3, 3), t (V, 3) cam_from_world, rays in ``cache`` of :func:`_arc_rays`) are one line
+    when one line fits the arcs of both as step 4 requires of a track's: the line QLIN2 triangulates from all
+    their rays (both arcs of a view they share) has every observation within ``max_residual_px`` RMS and twice
+    that at most. Tried for the pairs whose directions are within :data:`MERGE_DIRECTION_DEG` and whose arcs lie
+    within :data:`MERGE_SEARCH_FACTOR` times the bound of each other's line. Joined tracks (connected components)
+    take the views of all; in a view two of them hold, the arc of the track with the most views stays and the
+    other is released (it joins the line as a piece, :func:`join_line_pieces`).
+
+    Returns (merged track, index of its first member in ``tracks``) per component in the order of their first
+    members, and the released (view, arc)."""
+    M = len(tracks)
+    _, directions = _line_points(lines)
+    near = np.abs(directions @ directions.T) >= np.cos(np.radians(MERGE_DIRECTION_DEG))
+    loose = MERGE_SEARCH_FACTOR * max_residual_px
+    candidates = [(int(a), int(b)) for a, b in zip(*np.nonzero(np.triu(near, 1)))
+                  if np.all(_pieces_rms(tracks[a], lines[b], R, t, cache)[:, 0] <= loose)
+                  and np.all(_pieces_rms(tracks[b], lines[a], R, t, cache)[:, 0] <= loose)]
+    accepted = []
+    if candidates:                                   # one QLIN2 over all candidate pairs, each pair one line
+        arcs = [[(v, k) for track in (tracks[a], tracks[b]) for v, k in track.items()] for a, b in candidates]
+        sizes = [[len(cache[arc][1]) for arc in pair] for pair in arcs]
+        obs = RayObservations(np.repeat(np.arange(len(arcs)), [sum(sz) for sz in sizes]),
+                              np.concatenate([np.repeat([v for v, _ in pair], sz) for pair, sz in zip(arcs, sizes)]),
+                              np.concatenate([cache[arc][1] for pair in arcs for arc in pair]),
+                              np.concatenate([cache[arc][2] for pair in arcs for arc in pair]))
+        joint = triangulate_lines_from_rays(R, t, obs, "qlin2", SphereTriangulationOptions(residual="pixel")).lines
+        for c, (a, b) in enumerate(candidates):
+            errors = np.concatenate([_pieces_rms(tracks[m], joint[c], R, t, cache) for m in (a, b)])
+            if np.all(errors[:, 0] <= max_residual_px) and np.all(errors[:, 1] <= 2.0 * max_residual_px):
+                accepted.append((a, b))
+    parent = list(range(M))
+
+    def root(a: int) -> int:
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    for a, b in accepted:
+        ra, rb = root(a), root(b)
+        parent[max(ra, rb)] = min(ra, rb)
+    members: dict[int, list[int]] = {}
+    for m in range(M):
+        members.setdefault(root(m), []).append(m)
+    groups, released = [], set()
+    for first, group in sorted(members.items()):
+        merged: dict[int, int] = {}
+        for m in sorted(group, key=lambda m: (-len(tracks[m]), m)):
+            for v, k in tracks[m].items():
+                if v not in merged:
+                    merged[v] = k
+                elif merged[v] != k:
+                    released.add((v, k))
+        groups.append((merged, first))
+    return groups, released
 
 
 def join_line_pieces(views: list[_ViewArcs], tracks: list[dict[int, int]], lines: np.ndarray, cameras: list[Camera],
