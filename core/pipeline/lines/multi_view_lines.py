@@ -23,7 +23,9 @@ adjusting them with the points):
    QLIN2 on rays with pixel residuals (:func:`core.solvers.sphere_line_triangulation.triangulate_lines_from_rays`),
    the observations whose RMS pixel distance to the line's image exceeds ``max_residual_px`` dropped and the line
    triangulated again, then the maximum-likelihood line-only adjustment (orthonormal lines, Table 4;
-   :func:`core.optim.sphere_line_ba.bundle_adjust_sphere_lines` with the poses frozen). Then the arcs of no
+   :func:`core.optim.sphere_line_ba.bundle_adjust_sphere_lines` with the poses frozen). With ``merge_tracks``
+   the tracks of one line (an edge broken into two arcs in a view) are joined and triangulated again
+   (:func:`merge_line_tracks`). Then the arcs of no
    track that lie on a line's image join its observation in that view (:func:`join_line_pieces`; with
    ``join_pieces="extent"``, the default, they widen the observation, with ``"rays"`` the line is adjusted again
    on their pixels too).
@@ -118,7 +120,9 @@ class LineStageOptions:
     come within 2 % of the part the views see on most of them, docs/lines.md); "union" all of them (more wrong
     segments); "seen_twice" the shared part alone (before). merge_tracks: tracks of one 3D line (an edge broken
     into pieces in a view gives two tracks that share no arc) become one track over all their views
-    (:func:`merge_line_tracks`, step 4)."""
+    (:func:`merge_line_tracks`, step 4); off by default: on the rendered rooms it removes duplicate lines (108 -> 101,
+    61 -> 59, 249 -> 222) and turns the walk's edge 7 from 2.78 to 0.58 deg, but the good edges stay 4 / 4 / 11 and
+    fisheye2's board loses one of its 17 good grid lines (docs/lines.md)."""
 
     detection: CurvedSegmentOptions = field(default_factory=lambda: CurvedSegmentOptions(min_chain_px=20))
     min_length_px: int = 40
@@ -838,7 +842,7 @@ def _lines_of_tracks(views, tracks, cameras, R, t, options: LineStageOptions, ar
 MERGE_DIRECTION_DEG = 5.0
 #: how far (in units of ``max_residual_px``, RMS) the arcs of one track may lie from the other track's line for
 #: :func:`merge_line_tracks` to try the joined line (each line of a few views can be a few pixels off the other's)
-MERGE_SEARCH_FACTOR = 4.0
+MERGE_SEARCH_FACTOR = 8.0
 
 
 def _pieces_rms(track: dict[int, int], line: np.ndarray, R: np.ndarray, t: np.ndarray, cache: dict) -> np.ndarray:
