@@ -698,7 +698,8 @@ def stages_report(name: str, cache: Path | None = None, options: LineStageOption
         ends = np.concatenate([s * lines.segments[:, :3] @ R.T + t, s * lines.segments[:, 3:] @ R.T + t], axis=1)
         all_errors = edge_errors(ends, truth)
         any_errors = edge_errors(ends, truth, "any view")
-        print("\n".join(edge_loss_table(name, per_edge, all_errors, truths, placed, any_errors)))
+        print("\n".join(edge_loss_table(name, per_edge, all_errors, truths, placed, any_errors,
+                                         true_pixel_direction_error(project, placed))))
         row["good_any_view"] = sum(1 for e in any_errors if e["angle_deg"] is not None
                                    and e["angle_deg"] <= DIRECTION_DEG and e["endpoint"] <= ENDPOINT_FRACTION)
         errors = [e for e in all_errors if e["angle_deg"] is not None]
@@ -831,8 +832,57 @@ def two_view_direction_error(folder: Path, placed: np.ndarray, noise_px: float =
     return out
 
 
+def true_pixel_direction_error(project, placed: np.ndarray, samples: int = 200) -> np.ndarray:
+    """Per true edge (E,) of a rendered room, the direction error (deg) of the line triangulated from the edge's
+    exact image pixels (``samples`` per view along its image through the renderer's camera and poses, in every
+    posed view that sees it over MIN_EDGE_PX pixels) with the reconstruction's own lens and poses held (QLIN2 on
+    rays, then the line-only ML adjustment of the line stage): the share of the poses and the lens in a line's
+    direction error, no image and no detector involved; inf where fewer than two views see the edge."""
+    from core.optim.sphere_line_ba import SphereLineBAOptions, bundle_adjust_sphere_lines, ray_pixel_jacobians
+    from core.solvers.sphere_line_triangulation import (RayObservations, SphereTriangulationOptions,
+                                                        triangulate_lines_from_rays)
+
+    folder = Path(project.folder)
+    gt = json.loads((folder / "ground_truth.json").read_text())
+    room = RoomGeometry(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in gt["room"].items()})
+    edges = room_segments(room)
+    true_camera = camera_from_dict(gt["camera"])
+    cameras = [project_cameras(project)[int(k)] for k in placed]
+    rec = project.reconstruction
+    R, t = rec.rotations()[placed], rec.translations()[placed]
+    _, R_truth, _ = to_truth_frame(project)
+    s = np.linspace(0.0, 1.0, 2000)
+    out = np.full(len(edges), np.inf)
+    for e in range(len(edges)):
+        X = edges[e, :3] + s[:, None] * (edges[e, 3:] - edges[e, :3])
+        views, rays, jacobians = [], [], []
+        for v, k in enumerate(placed):
+            pose = gt["poses"][int(k)]
+            px, vis = true_camera.rays_to_pixels(X @ np.array(pose["R"]).T + np.array(pose["t"]))
+            px = np.asarray(px, float)[vis]
+            if len(px) < 2 or np.sum(np.linalg.norm(np.diff(px, axis=0), axis=1)) <= MIN_EDGE_PX:
+                continue
+            q, J = ray_pixel_jacobians(cameras[v], px[np.linspace(0, len(px) - 1, samples).round().astype(int)])
+            keep = np.all(np.isfinite(q), axis=1)
+            views.append(np.full(int(keep.sum()), v))
+            rays.append(q[keep])
+            jacobians.append(J[keep])
+        if len(views) < 2:
+            continue
+        obs = RayObservations(np.zeros(sum(len(q) for q in rays), np.int64), np.concatenate(views),
+                              np.concatenate(rays), np.concatenate(jacobians))
+        line = triangulate_lines_from_rays(R, t, obs, "qlin2", SphereTriangulationOptions(residual="pixel")).lines
+        line = bundle_adjust_sphere_lines(R, t, obs, line, SphereLineBAOptions(refine_poses=False)).lines[0]
+        d = R_truth @ line[3:]
+        true_d = edges[e, 3:] - edges[e, :3]
+        cos = abs(d @ true_d) / (np.linalg.norm(d) * np.linalg.norm(true_d))
+        out[e] = float(np.degrees(np.arccos(min(1.0, cos))))
+    return out
+
+
 def edge_loss_table(name: str, per_edge: dict, errors: list[dict], truths: list[ViewTruth],
-                    placed: np.ndarray, any_errors: list[dict] | None = None) -> list[str]:
+                    placed: np.ndarray, any_errors: list[dict] | None = None,
+                    pose_share: np.ndarray | None = None) -> list[str]:
     """A markdown table, one row per true edge seen over MIN_EDGE_PX pixels by two views: its pixels in each
     posed view (a star: an arc lies on it there; then the mean signed pixel distance of those arcs' edge pixels to
     the true edge's image through the renderer's camera: the images' own offset, the detector being unbiased to
@@ -842,15 +892,17 @@ def edge_loss_table(name: str, per_edge: dict, errors: list[dict], truths: list[
     lost at (:func:`edge_loss_stage`), the direction error a ARC_NOISE_PX arc offset gives
     (:func:`two_view_direction_error`), and the best segment's direction and end-point errors (the end point's
     as a percentage of the room size; with ``any_errors``, :func:`edge_errors` against the part any view sees,
-    also that end-point error)."""
+    also that end-point error; with ``pose_share`` (E,), :func:`true_pixel_direction_error`, the direction error
+    of the line from the edge's exact pixels through the reconstruction's lens and poses)."""
     from core.optim.sphere_line_ba import pixel_residuals
 
     camera, normals, world = true_edge_geometry(SAMPLES / name, placed)
     views = " | ".join(f"view {int(k)} px (offset)" for k in placed)
     out = [f"{name}, per edge:",
            f"| edge | {views} | plane angle deg | direction deg at {ARC_NOISE_PX} px | lost at | direction deg | "
-           f"end points % | off line % |" + (" end points % (any view) |" if any_errors is not None else ""),
-           "|---" * (7 + len(placed) + (any_errors is not None)) + "|"]
+           f"end points % | off line % |" + (" end points % (any view) |" if any_errors is not None else "")
+           + (" direction deg from true pixels |" if pose_share is not None else ""),
+           "|---" * (7 + len(placed) + (any_errors is not None) + (pose_share is not None)) + "|"]
     allowed = two_view_direction_error(SAMPLES / name, placed)
     for row, err in enumerate(errors):
         e = err["edge"]
@@ -872,6 +924,8 @@ def edge_loss_table(name: str, per_edge: dict, errors: list[dict], truths: list[
         if any_errors is not None:
             nums += f" | {100 * any_errors[row]['endpoint']:.1f}" if any_errors[row]["angle_deg"] is not None \
                 else " | -"
+        if pose_share is not None:
+            nums += f" | {pose_share[e]:.3f}"
         out.append(f"| {e} | {' | '.join(cells)} | {angle:.1f} | {allowed[e]:.2f} | {stage} | {nums} |")
     counts = {}
     for err in errors:
