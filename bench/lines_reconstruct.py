@@ -110,6 +110,8 @@ what the table says about each lost edge, are in docs/lines.md ("Where the rooms
 chooses how a segment spans its views' parts (``LineStageOptions.segment_extent``); the end points are compared with
 the part of an edge two views see and with the part any view sees, and the per-edge table prints the direction
 error a 0.1 px arc offset gives (:func:`two_view_direction_error`): docs/lines.md ("Segment ends").
+The per-edge table also prints the direction error of the line from the edge's exact pixels through the
+reconstruction's own lens and poses (:func:`true_pixel_direction_error`: their share, no image, no detector).
 ``--merge-tracks`` joins the tracks of one line (``LineStageOptions.merge_tracks``): docs/lines.md ("What keeps the
 allowed edges from good").
 """
