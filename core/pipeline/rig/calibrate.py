@@ -22,9 +22,15 @@
    other, the direction 12 deg off). That one lens model is chosen for the rig: the adjustment is run on each
    rung of the fish-eye ladder (:data:`core.pipeline.two_view.lens_choice.FISHEYE_LADDER`) that a lens chose
    alone, and on :data:`RIG_EXTRA_RUNGS`, and the lowest BIC over all the rig's observations wins
-   (:func:`rig_lens_choice`): two identical lenses calibrated alone can end on different models. The rig
-   transform's spread over the models the data do not tell apart (BIC within
-   :data:`core.pipeline.multi_view.lens_choice.MIN_BIC_GAIN`) is part of its reported standard deviations. The
+   (:func:`rig_lens_choice`): two identical lenses calibrated alone can end on different models. Lenses not of
+   one make are tried on the same rungs, each with its own parameters, and on the models they chose alone
+   (:data:`OWN_MODELS`), by the same BIC: a lens's own choice rests on its frames alone, where the rig adjustment
+   also has the other lens's frames through the rig (the rendered 640 x 240 stereo as one file per lens: equisolid
+   and fisheye_asin chosen alone for the Kannala-Brandt lenses, theta 2.4-2.7 deg and the direction 5.6 deg off
+   at 8-9 of the deviations reported; on Kannala-Brandt (f, k1), chosen by the rig, theta 0.63 / 0.11 deg and the
+   direction 11.7 deg off, 11 of its deviations, which exceed the doubtful threshold). The rig transform's and
+   theta(r)'s spread over the models the data do not tell apart (BIC within
+   :data:`core.pipeline.multi_view.lens_choice.MIN_BIC_GAIN`) is part of their reported standard deviations. The
    points without parallax after it (rays meeting at under ``min_parallax_deg``) are dropped.
 
 Inputs are plain: per sensor a :class:`RigSensorInput` (its view field in its own image coordinates, the image
@@ -85,6 +91,8 @@ DOUBTFUL_THETA_RIM_STD_DEG = 1.0 / 3
 #: the rungs of :data:`core.pipeline.two_view.lens_choice.FISHEYE_LADDER` a rig of one make tries besides its
 #: lenses' own: the first polynomial, which every smooth lens of the ladder approximates to a fraction of a degree
 RIG_EXTRA_RUNGS = ("kannala_brandt(f, k1)",)
+#: the label of the rig adjustment whose lenses keep the models they chose alone (lenses not of one make)
+OWN_MODELS = "each lens its own model"
 #: the tracks are built again from the adjusted rig (and the rig adjusted again, once) when the adjustment turned
 #: sensor k's rotation by more than this (deg) from the start of the lenses' poses, or its baseline direction
 #: by more than :data:`REROUND_DIRECTION_DEG`: the epipolar check of the tracks (cross-lens matches above all)
@@ -384,6 +392,12 @@ class RigLensCandidate:
     rows: np.ndarray
     bic: float = math.inf
 
+    @property
+    def n_lens_params(self) -> int:
+        """The free lens parameters of all lenses (shared ones once; the view-field centres not counted)."""
+        cameras = self.adjustment.cameras[:1] if self.problem.share_model else self.adjustment.cameras
+        return sum(len(c.params) - len(self.zero) for c in cameras)
+
 
 def rig_bic(adjustment: RigBundleResult, loss_scale_px: float, sigma_px: float, n_lens_params: int) -> float:
     """BIC = Σ_o c² ln(1 + e_o² / c²) / σ² + k ln(n) of a rig adjustment over ALL its observations (so that models
@@ -405,12 +419,9 @@ def rig_lens_choice(candidates: Sequence[RigLensCandidate], loss_scale_px: float
     with its BIC, the record {label: BIC}). One candidate is returned as it is."""
     if len(candidates) == 1:
         return candidates[0], [candidates[0]], {candidates[0].label: None}
-    richest = max(candidates, key=lambda c: (len(c.adjustment.cameras[0].params) - len(c.zero), -c.adjustment.sigma))
+    richest = max(candidates, key=lambda c: (c.n_lens_params, -c.adjustment.sigma))
     sigma = richest.adjustment.sigma if math.isfinite(richest.adjustment.sigma) and richest.adjustment.sigma > 0 else 1.0
-    scored = [replace(c, bic=rig_bic(c.adjustment, loss_scale_px, sigma, (1 if c.problem.share_model else
-                                                                         len(c.adjustment.cameras)) *
-                                     (len(c.adjustment.cameras[0].params) - len(c.zero))))
-              for c in candidates]
+    scored = [replace(c, bic=rig_bic(c.adjustment, loss_scale_px, sigma, c.n_lens_params)) for c in candidates]
     best = min(scored, key=lambda c: c.bic)
     close = [c for c in scored if c.bic - best.bic <= MIN_BIC_GAIN]
     return best, close, {c.label: c.bic for c in scored}
@@ -551,11 +562,15 @@ def calibrate_rig(sensors: Sequence[RigSensorInput], lens_matches: Sequence[Mapp
     # the adjustment moved it beyond what the tracks' epipolar check assumed (with the models the first round could
     # not tell apart from the chosen one, the chosen included)
     cams = [res.camera for res in lenses]
-    same_make = options.one_make and all(ladder_rung(c) is not None for c in cams)
+    on_ladder = all(ladder_rung(c) is not None for c in cams)
+    same_make = options.one_make and on_ladder
     rungs = {label: zero for label, _, zero in FISHEYE_LADDER}
     models = {label: name for label, name, _ in FISHEYE_LADDER}
-    labels = (list(dict.fromkeys([r[0] for r in map(ladder_rung, cams) if r is not None] + list(RIG_EXTRA_RUNGS)))
-              if same_make else [])
+    own_rungs = [ladder_rung(c)[0] for c in cams] if on_ladder else []
+    labels = list(dict.fromkeys(own_rungs + list(RIG_EXTRA_RUNGS))) if on_ladder else []
+    # lenses not of one make on different rungs also keep their own models (one candidate more); only when none of
+    # those rungs holds parameters at 0, as the adjustment fixes the same indices of every lens
+    own_mixture = (not same_make and len(set(own_rungs)) > 1 and not any(rungs[label] for label in own_rungs))
     loss_scale = seq.loss_scale_sigmas * seq.two_view.sigma_px
 
     def ba_options(zero: tuple[int, ...]) -> BundleOptions:
@@ -564,31 +579,45 @@ def calibrate_rig(sensors: Sequence[RigSensorInput], lens_matches: Sequence[Mapp
                              max_iterations=seq.max_iterations, pose_std=False,
                              point_iterations=RIG_POINT_ITERATIONS)
 
+    def moved_onto(cameras, targets) -> list[Camera] | None:
+        """The cameras, camera k moved onto the ladder rung ``targets[k]`` (least squares on theta(r)); None when
+        one of them cannot reach it within :data:`MAX_START_ERROR_DEG`."""
+        moved = []
+        for c, label in zip(cameras, targets):
+            if ladder_rung(c) is not None and ladder_rung(c)[0] == label:
+                moved.append(c)
+                continue
+            try:
+                cam, err = start_camera(c, models[label], rungs[label])
+            except (CameraModelError, ValueError, np.linalg.LinAlgError):
+                return None
+            if not err <= MAX_START_ERROR_DEG:
+                return None
+            moved.append(cam)
+        return moved
+
     def on_rungs(cameras, only) -> list[tuple[str, list[Camera], tuple[int, ...]]]:
         """(label, the cameras moved onto the rung (for lenses of one make with the mean of their parameters:
-        the shared start), its fixed indices) of every rung of ``only`` (None: of ``labels``) all lenses reach."""
+        the shared start; else each its own parameters), its fixed indices) of every rung of ``only`` (None: of
+        ``labels``) all lenses reach, and for lenses not of one make on different rungs their own rungs
+        (:data:`OWN_MODELS`)."""
+        choices = [(label, [label] * K) for label in labels] + ([(OWN_MODELS, own_rungs)] if own_mixture else [])
         tried = []
-        for label in (labels if only is None else [v for v in labels if v in only]):
-            moved = []
-            for c in cameras:
-                if ladder_rung(c) is not None and ladder_rung(c)[0] == label:
-                    moved.append(c)
-                    continue
+        for label, targets in choices:
+            if only is not None and label not in only:
+                continue
+            moved = moved_onto(cameras, targets)
+            if moved is None:
+                continue
+            zero = () if label == OWN_MODELS else rungs[label]
+            if same_make:
                 try:
-                    cam, err = start_camera(c, models[label], rungs[label])
-                except (CameraModelError, ValueError, np.linalg.LinAlgError):
-                    break
-                if not err <= MAX_START_ERROR_DEG:
-                    break
-                moved.append(cam)
-            if len(moved) == K and same_make:
-                try:
-                    tried.append((label, shared_start(moved), rungs[label]))
+                    tried.append((label, shared_start(moved), zero))
                 except RigBundleError:                 # a model without one scale parameter: not shared
                     continue
-            elif len(moved) == K:
-                tried.append((label, moved, rungs[label]))
-        return tried or [("each lens its own model", list(cameras), ())]
+            else:
+                tried.append((label, moved, zero))
+        return tried or [(OWN_MODELS, list(cameras), ())]
 
     def one_round(cameras, start_, frames_, share: tuple[float, float], only=None):
         t0 = time.perf_counter()
@@ -617,7 +646,7 @@ def calibrate_rig(sensors: Sequence[RigSensorInput], lens_matches: Sequence[Mapp
                               share[0] + (share[1] - share[0]) * (n + 1) / len(tried))
             try:
                 problem, track_ids, rows = _rig_problem(cams_n, start_, frames_, tracks, points, valid, K, prior,
-                                                        same_make and label != "each lens its own model")
+                                                        same_make and label != OWN_MODELS)
                 ba = rig_bundle_adjust(problem, ba_options(zero), sub)
                 candidates.append(RigLensCandidate(label, zero, ba, problem, track_ids, rows))
             except (BundleError, CameraModelError, GeometryError, np.linalg.LinAlgError, RigCalibrationError) as exc:

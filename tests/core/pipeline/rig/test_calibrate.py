@@ -12,9 +12,10 @@ import numpy as np
 import pytest
 
 from core.geometry.rotations import angle_between_rotations
+from core.pipeline.multi_view.lens_choice import ladder_rung
 from core.pipeline.multi_view.sequence import SequenceOptions
-from core.pipeline.rig.calibrate import (RigCalibrationError, RigOptions, RigSensorInput, calibrate_rig, rig_json,
-                                         rig_verdict)
+from core.pipeline.rig.calibrate import (DOUBTFUL_DIRECTION_STD_DEG, RigCalibrationError, RigOptions, RigSensorInput,
+                                         calibrate_rig, rig_json, rig_verdict)
 from core.pipeline.two_view.autocalibrate import TwoViewOptions
 from core.synthetic.matches import random_pixels_in_view_field
 from core.synthetic.rig_scene import rig_scene
@@ -47,8 +48,12 @@ def test_the_stereo_rig_is_calibrated_from_its_own_frames(stereo):
     std = cal.sensors[1].std
     # issue 21's goal is 0.05 deg for the rotation; the 1.5 deg the rig is turned by could not hide below it
     assert rotation_err < 0.05
-    # the baseline's direction from 6 frames of a 12 cm rig: within three of its reported deviations (about 0.4 deg)
-    assert direction_err < 3 * std["baseline_direction_deg"] < 2.0
+    # the baseline's direction from 5 frames of a 12 cm rig: within three of its reported deviations, which say it
+    # is determined (under the verdict's doubtful threshold), and within issue 21's 0.5 deg (0.13 deg measured with
+    # the rig's lens choice; 0.75 deg with each lens's own model, fisheye_asin and the full Kannala-Brandt)
+    assert direction_err < 3 * std["baseline_direction_deg"]
+    assert std["baseline_direction_deg"] < DOUBTFUL_DIRECTION_STD_DEG
+    assert direction_err < 0.5
     assert rotation_err < 4 * std["rotation_deg"]
     # the scale is the baseline given; sensor 0 the reference
     assert abs(np.linalg.norm(found.t) - 0.12) < 1e-12
@@ -125,15 +130,29 @@ def test_the_rig_keeps_only_points_of_determined_depth_inside_the_room(stereo):
     assert step["points3d"] == len(cal.points3d) and step["points_dropped_low_parallax"] >= 0
 
 
-def test_lenses_not_said_to_be_of_one_make_keep_their_own_models_and_deviations(stereo):
+def test_lenses_not_said_to_be_of_one_make_keep_their_own_parameters_and_the_rig_chooses_their_model(stereo):
     # the synthetic rig's two lenses have the same size and field of view but different theta(r)
-    # (core/synthetic/rig_scene.py: b_rel 0.04 and 0.03): nothing may force them onto one model or compare them
-    _, cal = stereo
+    # (core/synthetic/rig_scene.py: b_rel 0.04 and 0.03): nothing may force them onto one theta(r); their model is
+    # chosen by the rig's BIC over the models each chose alone and the rig's extra rung, each lens its own parameters
+    # (the rendered 640 x 240 stereo as one file per lens: equisolid and fisheye_asin chosen alone, theta 2.4-2.7
+    # deg off with a "good" verdict)
+    scene, cal = stereo
     step = next(s for s in cal.steps if s["name"].startswith("rig lens model"))
-    assert step["one_make"] is False and step["model"] == "each lens its own model"
+    assert step["one_make"] is False
+    own = {ladder_rung(s.lens.camera)[0] for s in cal.sensors}
+    assert own | {"kannala_brandt(f, k1)"} <= set(step["bic"]), step["bic"]
+    adjustment = next(s for s in cal.steps if s["name"] == "rig bundle adjustment")
+    assert adjustment["shared_lens"] is False
+    assert not np.allclose(cal.sensors[0].camera.params, cal.sensors[1].camera.params)
+    # their theta(r) differ as the truth's do, midway to the rim (0.39 deg apart there), within 0.1 deg
+    r = 0.58 * np.array([scene.cameras[0].r_max])
+    true_gap = np.degrees(scene.cameras[0].theta_of_r(r) - scene.cameras[1].theta_of_r(r))[0]
+    found_gap = np.degrees(cal.sensors[0].camera.theta_of_r(r) - cal.sensors[1].camera.theta_of_r(r))[0]
+    assert abs(found_gap - true_gap) < 0.1, (found_gap, true_gap)
+    # the spread over the models the data do not tell apart is part of the deviations
     std = cal.sensors[1].std
-    assert std["lens_model"] == {"rotation_deg": 0.0, "baseline_direction_deg": 0.0, "theta_rim_deg": 0.0}
-    assert std["rotation_deg"] == std["adjustment"]["rotation_deg"] > 0
+    assert std["baseline_direction_deg"] == pytest.approx(math.hypot(std["adjustment"]["baseline_direction_deg"],
+                                                                     std["lens_model"]["baseline_direction_deg"]))
     assert not any("one make" in r for r in cal.verdict.reasons)
 
 
