@@ -22,8 +22,12 @@ from core.errors import InputError
 from core.scene.rig import SHARED_FILE_LAYOUTS
 from widgets.correspondence_table import CorrespondenceTable
 from widgets.pair_view import PairView
-from widgets.viewfield_editor import ViewFieldEditor
+from widgets.viewfield_editor import ViewFieldEditor, outer_replaced
 
+
+
+#: the lens envelopes kept (each is two float32 images of the lens's size)
+LENS_ENVELOPES_KEPT = 4
 
 
 def shown_fov(project) -> float | None:
@@ -65,6 +69,15 @@ class EditingFeatures:
         vfe.sensor_view_field_edited.connect(self.set_sensor_view_field)
         vfe.fov_edited.connect(self.set_fov)
         vfe.detect_requested.connect(self.detect_view_field)
+        vfe.envelope_requested.connect(self.show_lens_envelope)
+        vfe.joint_for_lens_requested.connect(self.use_joint_for_lens)
+        #: the lens envelopes computed (edits.LensEnvelope), per lens key (:meth:`_lens_key`), newest last
+        self._lens_envelopes: dict[tuple, edits.LensEnvelope] = {}
+        self._envelope_job, self._envelope_key = None, None
+        window.jobs.superseded.connect(lambda job: job is self._envelope_job and self._envelope_ended("superseded "
+                                                                                                    "by another job"))
+        window.jobs.cancelled.connect(lambda name: self._envelope_job is not None and self._envelope_ended("cancelled"))
+        window.jobs.failed.connect(lambda message: self._envelope_job is not None and self._envelope_ended(message))
         pv = self.pair_view
         pv.pair_changed.connect(lambda i, j: (self.refresh_pair(), self._update_guided()))
         pv.add_track_requested.connect(self.add_track)
@@ -490,6 +503,7 @@ class EditingFeatures:
         view field of every one of them, one undoable edit."""
         project = self.project
         names = [project.images[k].path for k in images]
+        key = self._lens_key(images)
         numbers = f"{images[0]}–{images[-1]}" if images == list(range(images[0], images[-1] + 1)) else \
             ", ".join(map(str, images))
 
@@ -500,6 +514,8 @@ class EditingFeatures:
             self._push(edits.with_lens_view_fields(self.project, images, view_fields), "view_field",
                        f"Detect the view field of the lens over images {numbers}")
             joint = lens.joint
+            if joint is not None:
+                self._remember_envelope(key, edits.LensEnvelope(joint.envelope, joint.edge_frequency, joint))
             words = [f"Detected over the {len(images)} images {numbers} of this lens and set for all of them "
                      f"(Edit > Undo restores the earlier fields): {lens.message}"]
             if joint is not None:
@@ -511,6 +527,83 @@ class EditingFeatures:
 
         self.window.jobs.start(edits.detect_lens_in_files, [project.image_path(k) for k in images], names,
                                cache_folder=project.folder, name="Detect view field", on_result=apply)
+
+    # ---- the lens's images together ------------------------------------------------------------------
+    def _lens_key(self, images: list[int]) -> tuple:
+        """What the envelope of a lens depends on: its image files (path, size, modification time)."""
+        key = []
+        for k in images:
+            path = self.project.image_path(k)
+            try:
+                st = path.stat()
+                key.append((str(path), st.st_size, st.st_mtime_ns))
+            except OSError:
+                key.append((str(path), None, None))
+        return tuple(key)
+
+    def _remember_envelope(self, key: tuple, found) -> None:
+        self._lens_envelopes.pop(key, None)
+        self._lens_envelopes[key] = found
+        while len(self._lens_envelopes) > LENS_ENVELOPES_KEPT:
+            self._lens_envelopes.pop(next(iter(self._lens_envelopes)))
+
+    def _hand_envelope(self, row: int, found) -> None:
+        """Give the editor the lens envelope ``found`` (edits.LensEnvelope) for image ``row``."""
+        joint = found.joint
+        self.viewfield_editor.set_lens_envelope(
+            found.envelope, found.edge_frequency, None if joint is None else joint.view_field,
+            () if joint is None else joint.per_image, self.project.images[row].path, found.message)
+
+    def show_lens_envelope(self) -> None:
+        """The envelope and joint ellipse of the lens of the image shown: from the cache, else computed as a job
+        (:func:`app.edits.lens_envelope_in_files`)."""
+        project, row = self.project, self.window.thumbnails.currentRow()
+        editor = self.viewfield_editor
+        if project is None or project.folder is None or not 0 <= row < len(project.images):
+            editor.lens_envelope_failed("open a project and choose an image first")
+            return
+        if project.rig is not None and project.rig.layout in SHARED_FILE_LAYOUTS:
+            editor.lens_envelope_failed("a rig frame holds several lenses; choose a rig of one file per lens")
+            return
+        images = edits.images_of_lens(project, row)
+        key = self._lens_key(images)
+        if key in self._lens_envelopes:
+            self._hand_envelope(row, self._lens_envelopes[key])
+            return
+
+        if self._envelope_job is not None and self._envelope_key == key and self.window.jobs.current is self._envelope_job:
+            return                                   # the same lens's envelope is on its way
+
+        def apply(found):
+            self._envelope_job = None
+            self._remember_envelope(key, found)
+            now = self.window.thumbnails.currentRow()
+            if self.project is not None and 0 <= now < len(self.project.images) and \
+                    self._lens_key(edits.images_of_lens(self.project, now)) == key:
+                self._hand_envelope(now, found)
+
+        self._envelope_job, self._envelope_key = None, key     # replaced by this one, not ended
+        self._envelope_job = self.window.jobs.start(
+            edits.lens_envelope_in_files, [project.image_path(k) for k in images],
+            [project.images[k].path for k in images], cache_folder=project.folder, name="Envelope of the lens",
+            on_result=apply)
+
+    def _envelope_ended(self, reason: str) -> None:
+        self._envelope_job = None
+        self.viewfield_editor.lens_envelope_failed(reason)
+
+    def use_joint_for_lens(self, joint) -> None:
+        """The joint ellipse as the view field of every image of the lens shown (each one's inner ellipse kept
+        where it fits): one undoable edit."""
+        project, row = self.project, self.window.thumbnails.currentRow()
+        if project is None or not 0 <= row < len(project.images):
+            return
+        images = edits.images_of_lens(project, row)
+        fields = [outer_replaced(project.images[k].view_field, joint) for k in images]
+        self._guard(lambda: self._push(edits.with_lens_view_fields(project, images, fields), "view_field",
+                                       f"Use the joint view field of the lens for its {len(images)} images"))
+        self.viewfield_editor.message.setText(f"The {len(images)} images of this lens now have the joint view field "
+                                              f"(Edit > Undo restores their own)")
 
     def _detect_rig_view_fields(self, row: int) -> None:
         """Detect automatically on a rig's frame file: every lens's view field in its region, one undoable edit."""

@@ -495,6 +495,16 @@ def images_of_lens(project: Project, image: int) -> list[int]:
     return [k for k, im in enumerate(project.images) if tuple(im.size) == size]
 
 
+def _read_lens_images(paths, reporter, what: str) -> list:
+    """The image files of one lens read, reporting progress over [0, 0.1] as "<what>: reading image k of N"."""
+    images = []
+    for k, path in enumerate(paths):
+        reporter.check_cancelled()
+        reporter.update(0.1 * k / len(paths), f"{what}: reading image {k + 1} of {len(paths)}")
+        images.append(_read_image(path))
+    return images
+
+
 def detect_lens_in_files(paths, names, *, reporter, cache_folder=None):
     """The view field of one lens over its image files (N >= 2, one size), as ``omnisfm reconstruct`` detects it:
     :func:`core.viewfield.joint.lens_view_fields` (the images' own fits where they agree with the joint one, else
@@ -506,17 +516,46 @@ def detect_lens_in_files(paths, names, *, reporter, cache_folder=None):
     from core.viewfield.inner import with_inner_boundary
     from core.viewfield.joint import lens_view_fields
 
-    images = []
-    for k, path in enumerate(paths):
-        reporter.check_cancelled()
-        reporter.update(0.1 * k / len(paths), f"view field: reading image {k + 1} of {len(paths)}")
-        images.append(_read_image(path))
+    images = _read_lens_images(paths, reporter, "view field")
     cache = None if cache_folder is None else ImageCache(cache_folder)
     lens = lens_view_fields(images, names, reporter=SubReporter(reporter, 0.1, 0.9), cache=cache)
     if cache is not None and cache.warnings:      # a damaged entry, an unwritable folder: said with the result
         lens = replace(lens, message="; ".join([lens.message, *cache.warnings]))
     reporter.update(0.9, "view field: the inner boundary of a mirror")
     return lens, tuple(with_inner_boundary(list(lens.view_fields), images))
+
+
+@dataclass(frozen=True)
+class LensEnvelope:
+    """What the view-field editor shows of one lens's images together: the brightness envelope and the edge
+    frequency ((H, W) float32 in [0, 1], :func:`core.viewfield.joint.lens_envelopes`), the joint detection
+    (:class:`core.viewfield.joint.JointDetection`; None when it found no boundary, ``message`` says why)."""
+
+    envelope: np.ndarray
+    edge_frequency: np.ndarray
+    joint: object | None
+    message: str = ""
+
+
+def lens_envelope_in_files(paths, names, *, reporter, cache_folder=None) -> LensEnvelope:
+    """The envelopes and the joint view field of one lens over its image files (N >= 1, one size):
+    :func:`core.viewfield.joint.detect_view_field_jointly` on the images, their own detections from the cache of
+    the project folder ``cache_folder`` where it holds them (None: no cache); when it finds no boundary, the
+    envelopes alone (:func:`core.viewfield.joint.lens_envelopes`) and the reason."""
+    from core.errors import EstimationError
+    from core.io.image_cache import ImageCache
+    from core.viewfield.joint import detect_view_field_jointly, lens_envelopes, own_detections
+
+    images = _read_lens_images(paths, reporter, "lens envelope")
+    cache = None if cache_folder is None else ImageCache(cache_folder)
+    detections = own_detections(images, cache=cache, reporter=SubReporter(reporter, 0.1, 0.5))
+    try:
+        joint = detect_view_field_jointly(images, names=names, detections=detections,
+                                          reporter=SubReporter(reporter, 0.5, 1.0))
+    except EstimationError as exc:
+        envelope, edge_frequency = lens_envelopes(images, reporter=SubReporter(reporter, 0.5, 1.0))
+        return LensEnvelope(envelope, edge_frequency, None, str(exc))
+    return LensEnvelope(joint.envelope, joint.edge_frequency, joint)
 
 
 def with_lens_view_fields(project: Project, images, view_fields) -> Project:

@@ -15,6 +15,14 @@ A rig frame (:func:`ViewFieldEditor.set_rig`, ``core/scene/rig.py``) holds sever
 region of the frame file: "Lens" chooses the one the handles, fields and fit act on; the others are drawn dashed.
 The editor shows them in the frame's pixels and reports an edit of lens k as ONE
 ``sensor_view_field_edited(k, ViewField)`` in that lens's region pixels (as the rig keeps it).
+
+The lens's images together (``core/viewfield/joint.py``, Mičušík–Pajdla §3.2, Fig. 6b): "Brightness envelope" /
+"Edge frequency" show, instead of the image, the per-pixel statistics of all images of the lens
+(:func:`core.viewfield.joint.lens_envelopes`), with the joint ellipse (:func:`detect_view_field_jointly`) drawn
+dash-dotted beside the image's own one and the images whose own fit disagrees with it listed in the side panel.
+The editor only asks for them (``envelope_requested``); the application computes them as a job and hands them
+over with :meth:`ViewFieldEditor.set_lens_envelope`. "Use the joint ellipse" reports it as one edit of this image
+(``view_field_edited``) or asks for it on all images of the lens (``joint_for_lens_requested``).
 """
 
 from __future__ import annotations
@@ -23,13 +31,14 @@ import math
 
 import numpy as np
 from PySide6.QtCore import QPointF, QRectF, Qt, Signal
-from PySide6.QtGui import QAction, QColor, QPainter, QPen, QPolygonF
+from PySide6.QtGui import QAction, QActionGroup, QColor, QImage, QPainter, QPen, QPolygonF
 from PySide6.QtWidgets import (QButtonGroup, QComboBox, QDoubleSpinBox, QFormLayout, QGraphicsItem, QHBoxLayout,
                                QLabel, QPushButton, QRadioButton, QToolButton, QVBoxLayout, QWidget)
 
 from core.errors import InputError
 from core.scene.rig import SHARED_FILE_LAYOUTS, Rig
 from core.viewfield.fit import fit_ellipse
+from core.viewfield.joint import ImageAgreement
 from core.viewfield.precalibration import ViewField, ViewFieldError
 from widgets.pyramid_view import PyramidImageView
 
@@ -41,6 +50,10 @@ CLICK_COLOR = QColor(255, 0, 255)
 INNER_COLOR = QColor(0, 220, 255)
 #: the view fields of a rig frame's other lenses (not edited), drawn dashed
 OTHER_LENS_COLOR = QColor(120, 255, 120)
+#: the joint ellipse of the lens's images (core/viewfield/joint.py), drawn dash-dotted and labelled
+JOINT_COLOR = QColor(255, 80, 160)
+#: what the view shows under the ellipses: the image, or one of the lens's envelopes (lens_envelopes)
+UNDERLAYS = ("image", "envelope", "edge frequency")
 HANDLES = ("centre", "a", "b", "angle")
 TARGETS = ("outer", "inner")
 #: a new inner ellipse: a circle about the outer centre of this fraction of r_max (the zoo's reflection: 0.2)
@@ -60,6 +73,17 @@ def with_target(vf: ViewField, target: str, ellipse: ViewField) -> ViewField:
     if target == "outer":
         return ellipse.with_inner(vf.inner)
     return vf.with_inner(ellipse.outer)
+
+
+def outer_replaced(vf: ViewField | None, outer: ViewField) -> ViewField:
+    """``outer`` (e.g. the lens's joint ellipse) as the outer ellipse of the view field ``vf``: its inner ellipse
+    kept when it lies inside ``outer``, else ``outer`` alone."""
+    if vf is not None and vf.inner is not None:
+        try:
+            return with_target(vf, "outer", outer.outer)
+        except ViewFieldError:
+            pass
+    return outer.outer
 
 
 def shifted(vf: ViewField | None, dx: float, dy: float) -> ViewField | None:
@@ -126,6 +150,19 @@ class _Handles(QGraphicsItem):
             painter.setPen(pen)
             painter.setBrush(Qt.BrushStyle.NoBrush)
             painter.drawPolygon(QPolygonF([QPointF(x, y) for x, y in v.view_field.inner.boundary(180)]))
+        if v.joint_view_field is not None:
+            pen = QPen(JOINT_COLOR, 2.0, Qt.PenStyle.DashDotLine)
+            pen.setCosmetic(True)
+            painter.setPen(pen)
+            painter.setBrush(Qt.BrushStyle.NoBrush)
+            boundary = v.joint_view_field.boundary(180)
+            painter.drawPolygon(QPolygonF([QPointF(x, y) for x, y in boundary]))
+            top = boundary[int(np.argmin(boundary[:, 1]))]   # the label above the ellipse's top, constant size
+            at = painter.worldTransform().map(QPointF(top[0], top[1]))
+            painter.save()
+            painter.resetTransform()
+            painter.drawText(QPointF(at.x() + 6, max(at.y() - 6, 14.0)), "joint (all images of the lens)")
+            painter.restore()
         edited = target_ellipse(v.view_field, v.target)
         if edited is not None:
             pos = handle_positions(edited)
@@ -161,6 +198,7 @@ class ViewFieldView(PyramidImageView):
         super().__init__(parent)
         self.target = "outer"                 # the ellipse the handles act on (TARGETS)
         self.other_view_fields: tuple[ViewField, ...] = ()   # a rig frame's other lenses, frame pixels
+        self.joint_view_field: ViewField | None = None      # the lens's joint ellipse, drawn dash-dotted
         self.collecting = False
         self.boundary_clicks: list[tuple[float, float]] = []
         self.active_handle: str | None = None
@@ -190,6 +228,13 @@ class ViewFieldView(PyramidImageView):
     def set_other_view_fields(self, view_fields) -> None:
         """The view fields (frame pixels) of a rig frame's other lenses, drawn dashed and not edited."""
         self.other_view_fields = tuple(view_fields)
+        if self._handles is not None:
+            self._handles.update()
+        self.viewport().update()
+
+    def set_joint_view_field(self, view_field: ViewField | None) -> None:
+        """The joint ellipse of the lens's images (drawn dash-dotted and labelled, not edited); None: none."""
+        self.joint_view_field = view_field
         if self._handles is not None:
             self._handles.update()
         self.viewport().update()
@@ -279,6 +324,8 @@ class ViewFieldEditor(QWidget):
     sensor_view_field_edited = Signal(int, object)   # lens k of a rig frame, ViewField in its region's pixels
     fov_edited = Signal(float)
     detect_requested = Signal()
+    envelope_requested = Signal()            # the lens's envelopes and joint ellipse are wanted (a job)
+    joint_for_lens_requested = Signal(object)   # ViewField: the joint ellipse for all images of the lens
 
     def __init__(self, parent=None) -> None:
         super().__init__(parent)
@@ -336,6 +383,39 @@ class ViewFieldEditor(QWidget):
         self.message = QLabel("")
         self.message.setWordWrap(True)
         self.message.setObjectName("vf_message")
+        self.underlay = "image"
+        self._image_path = None
+        self._lens = None          # (envelope, edge frequency, joint ViewField | None, agreements, image name)
+        self._lens_pending = False
+        self.underlay_group = QActionGroup(self)
+        self.underlay_group.setExclusionPolicy(QActionGroup.ExclusionPolicy.ExclusiveOptional)
+        self.underlay_actions = {}
+        for name, text, tip in (
+                ("envelope", "Brightness envelope",
+                 "Show the brightness envelope of all images of this lens (per pixel the 90th percentile of their "
+                 "grey levels) instead of the image, with the joint ellipse beside the image's own; again: the image"),
+                ("edge frequency", "Edge frequency",
+                 "Show per pixel the fraction of this lens's images with an edge there instead of the image, with "
+                 "the joint ellipse beside the image's own; again: the image")):
+            act = QAction(text, self)
+            act.setCheckable(True)
+            act.setToolTip(tip)
+            act.setObjectName(f"vf_underlay_{name.replace(' ', '_')}")
+            self.underlay_group.addAction(act)
+            self.underlay_actions[name] = act
+        self.underlay_group.triggered.connect(lambda _: self.set_underlay(self._checked_underlay()))
+        self.use_joint_action = QAction("Use the joint ellipse here", self)
+        self.use_joint_action.setToolTip("Set this image's view field to the joint ellipse of its lens (one Undo; "
+                                         "an inner ellipse is kept)")
+        self.use_joint_action.triggered.connect(self.use_joint_here)
+        self.use_joint_all_action = QAction("Use it for all of the lens", self)
+        self.use_joint_all_action.setToolTip("Set the view field of every image of this lens to the joint ellipse "
+                                             "(one Undo for all of them)")
+        self.use_joint_all_action.triggered.connect(self.use_joint_for_lens)
+        self.lens_info = QLabel("")
+        self.lens_info.setWordWrap(True)
+        self.lens_info.setObjectName("vf_lens_info")
+        self.lens_info.setTextFormat(Qt.TextFormat.RichText)
         self.lens_box = QComboBox()
         self.lens_box.setObjectName("vf_lens")
         self.lens_box.setToolTip("The lens of the rig frame whose view field is edited (the others are dashed)")
@@ -357,6 +437,15 @@ class ViewFieldEditor(QWidget):
             b.setToolButtonStyle(Qt.ToolButtonStyle.ToolButtonTextOnly)
             panel.addWidget(b)
         panel.addWidget(self.fit_button)
+        panel.addWidget(QLabel("All images of the lens:"))
+        underlays = QHBoxLayout()
+        panel.addLayout(underlays)
+        for act in (*self.underlay_actions.values(), self.use_joint_action, self.use_joint_all_action):
+            b = QToolButton()
+            b.setDefaultAction(act)
+            b.setToolButtonStyle(Qt.ToolButtonStyle.ToolButtonTextOnly)
+            (underlays if act.isCheckable() else panel).addWidget(b)
+        panel.addWidget(self.lens_info)
         panel.addWidget(self.message)
         panel.addStretch(1)
         side = QWidget()
@@ -368,13 +457,138 @@ class ViewFieldEditor(QWidget):
         layout.addWidget(side)
         self.set_view_field(None)
         self._update_fit_button()
+        self._update_joint_actions()
 
     # ---- content ---------------------------------------------------------------------------------
     def set_image(self, path) -> bool:
         """Show an image (the drawn view field stays; a message about the previous image goes); False if it
         cannot be read."""
         self.message.clear()
+        self._image_path = path
+        self._lens = None
+        self._lens_pending = False
+        self.view.set_joint_view_field(None)
+        self._update_joint_actions()
+        if self.underlay != "image" and path is not None:
+            ok = self.view.set_image(path)       # until the envelope of this image's lens is handed over
+            self._request_envelope()
+            return ok
         return self.view.set_image(path)
+
+    # ---- the lens's images together -----------------------------------------------------------------
+    def _checked_underlay(self) -> str:
+        act = self.underlay_group.checkedAction()
+        return "image" if act is None else next(k for k, a in self.underlay_actions.items() if a is act)
+
+    def set_underlay(self, underlay: str) -> None:
+        """Show the image ("image") or one of the lens's envelopes ("envelope", "edge frequency") under the
+        ellipses; an envelope not handed over yet is asked for (``envelope_requested``). Zoom and centre stay."""
+        if underlay not in UNDERLAYS:
+            raise ValueError(f"underlay must be one of {', '.join(UNDERLAYS)}, got {underlay!r}")
+        self.underlay = underlay
+        for name, act in self.underlay_actions.items():
+            act.blockSignals(True)
+            act.setChecked(name == underlay)
+            act.blockSignals(False)
+        if underlay != "image" and self._lens is None:
+            self._request_envelope()
+            return
+        self._show_underlay()
+
+    def _request_envelope(self) -> None:
+        if not self._lens_pending:
+            self._lens_pending = True
+            self.lens_info.setText("Computing the envelope of the lens's images in the background "
+                                   "(the status bar shows its progress and can cancel it)…")
+            self.envelope_requested.emit()
+
+    def set_lens_envelope(self, envelope: np.ndarray, edge_frequency: np.ndarray, joint: ViewField | None,
+                          agreements=(), image_name: str | None = None, note: str = "") -> None:
+        """Hand over the lens's envelopes ((H, W) in [0, 1], :func:`core.viewfield.joint.lens_envelopes`, in the
+        pixels of the image shown), its joint ellipse (None: none was found, ``note`` says why), the images'
+        :class:`ImageAgreement` with it and the name of the image shown; emits nothing."""
+        envelope, edge_frequency = np.asarray(envelope), np.asarray(edge_frequency)
+        if envelope.ndim != 2 or envelope.shape != edge_frequency.shape:
+            raise ValueError(f"the envelopes must be two (H, W) arrays of one size, got {envelope.shape} and "
+                             f"{edge_frequency.shape}")
+        self._lens = (envelope, edge_frequency, joint, tuple(agreements), image_name)
+        self._lens_pending = False
+        self.view.set_joint_view_field(joint)
+        self.lens_info.setText(self._lens_text(note))
+        self._update_joint_actions()
+        self._show_underlay()
+
+    def lens_envelope_failed(self, reason: str) -> None:
+        """The envelope asked for did not come (cancelled, failed): back to the image, saying why."""
+        self._lens_pending = False
+        self.set_underlay("image")
+        self.lens_info.setText(f"No envelope of the lens: {reason}")
+
+    def disagreeing(self) -> list[ImageAgreement]:
+        """The images (ImageAgreement) whose own fit disagrees with the joint ellipse or that have none."""
+        return [] if self._lens is None else [a for a in self._lens[3] if not a.agrees]
+
+    def _lens_text(self, note: str) -> str:
+        envelope, _, joint, agreements, here = self._lens
+        own, jc = HANDLE_COLOR.name(), JOINT_COLOR.name()
+        words = [f"<span style='color:{own}'>━━</span> this image's ellipse (handles)"]
+        if joint is None:
+            words.append(f"no joint ellipse{': ' + note if note else ''}")
+        else:
+            words.append(f"<span style='color:{jc}'>━ ·</span> joint ellipse of the {len(agreements)} images: centre "
+                         f"({joint.center[0]:.1f}, {joint.center[1]:.1f}), r_max {joint.r_max:.1f} px")
+            stray = self.disagreeing()
+            if not stray:
+                words.append("every image's own fit agrees with it")
+            else:
+                lines = []
+                for a in stray:
+                    name = f"<b>{a.name}</b>" if a.name == here else a.name
+                    lines.append(f"{name}: no fit of its own ({a.message})" if a.detection is None else
+                                 f"{name}: centre {a.centre_offset_px:.1f} px, r_max {a.radius_offset_px:+.1f} px "
+                                 f"off ({a.sigmas:.1f} σ)")
+                words.append(f"<span style='color:{jc}'>{len(stray)} own fit(s) disagree</span> (not used):<br>"
+                             + "<br>".join(lines))
+        return "<br>".join(words)
+
+    def _show_underlay(self) -> None:
+        """The image or the chosen envelope under the ellipses, keeping the zoom and the centre on show."""
+        if self.underlay == "image" or self._lens is None:
+            if self._image_path is None:
+                return
+            image = self._image_path
+        else:
+            values = self._lens[0] if self.underlay == "envelope" else self._lens[1]
+            grey = np.ascontiguousarray(np.clip(np.rint(values * 255.0), 0, 255).astype(np.uint8))
+            h, w = grey.shape
+            image = QImage(grey.data, w, h, w, QImage.Format.Format_Grayscale8).copy()
+        view = self.view
+        keep = view.has_image and not view._fitted
+        transform, centre = view.transform(), view.mapToScene(view.viewport().rect().center())
+        view.set_image(image)
+        if keep and view.has_image:
+            view.setTransform(transform)
+            view.centerOn(centre)
+            view._fitted = False
+            view._update_level()
+
+    def _update_joint_actions(self) -> None:
+        has = self._lens is not None and self._lens[2] is not None
+        self.use_joint_action.setEnabled(has and self.rig is None)
+        self.use_joint_all_action.setEnabled(has and self.rig is None)
+
+    def use_joint_here(self) -> None:
+        """Report the joint ellipse as one edit of this image's view field (its inner ellipse kept)."""
+        if self._lens is None or self._lens[2] is None:
+            return
+        self.message.setText("This image's view field is now the joint ellipse of its lens")
+        self._report(outer_replaced(self.view.view_field, self._lens[2]))
+
+    def use_joint_for_lens(self) -> None:
+        """Ask for the joint ellipse on all images of the lens (``joint_for_lens_requested``)."""
+        if self._lens is None or self._lens[2] is None:
+            return
+        self.joint_for_lens_requested.emit(self._lens[2])
 
     def set_view_field(self, vf: ViewField | None) -> None:
         """Show a view field (from the document) in the view and the fields; emits nothing. Showing a single-lens
