@@ -516,6 +516,8 @@ class EditingFeatures:
             joint = lens.joint
             if joint is not None:
                 self._remember_envelope(key, edits.LensEnvelope(joint.envelope, joint.edge_frequency, joint))
+                if self.viewfield_editor.underlay != "image":      # the envelope on show: the new joint ellipse
+                    self.show_lens_envelope()
             words = [f"Detected over the {len(images)} images {numbers} of this lens and set for all of them "
                      f"(Edit > Undo restores the earlier fields): {lens.message}"]
             if joint is not None:

@@ -32,8 +32,9 @@ import math
 import numpy as np
 from PySide6.QtCore import QPointF, QRectF, Qt, Signal
 from PySide6.QtGui import QAction, QActionGroup, QColor, QImage, QPainter, QPen, QPolygonF
-from PySide6.QtWidgets import (QButtonGroup, QComboBox, QDoubleSpinBox, QFormLayout, QGraphicsItem, QHBoxLayout,
-                               QLabel, QPushButton, QRadioButton, QToolButton, QVBoxLayout, QWidget)
+from PySide6.QtWidgets import (QButtonGroup, QComboBox, QDoubleSpinBox, QFormLayout, QFrame, QGraphicsItem,
+                               QHBoxLayout, QLabel, QPushButton, QRadioButton, QScrollArea, QToolButton, QVBoxLayout,
+                               QWidget)
 
 from core.errors import InputError
 from core.scene.rig import SHARED_FILE_LAYOUTS, Rig
@@ -54,6 +55,9 @@ OTHER_LENS_COLOR = QColor(120, 255, 120)
 JOINT_COLOR = QColor(255, 80, 160)
 #: what the view shows under the ellipses: the image, or one of the lens's envelopes (lens_envelopes)
 UNDERLAYS = ("image", "envelope", "edge frequency")
+#: the side panel's width (px), and the disagreeing images listed there by name (the others counted)
+SIDE_PANEL_PX = 230
+LISTED_DISAGREEING = 8
 HANDLES = ("centre", "a", "b", "angle")
 TARGETS = ("outer", "inner")
 #: a new inner ellipse: a circle about the outer centre of this fraction of r_max (the zoo's reflection: 0.2)
@@ -385,13 +389,13 @@ class ViewFieldEditor(QWidget):
         self.message.setObjectName("vf_message")
         self.underlay = "image"
         self._image_path = None
-        self._lens = None          # (envelope, edge frequency, joint ViewField | None, agreements, image name)
+        self._lens = None          # (envelope, edge frequency, joint | None, agreements, image name, note)
         self._lens_pending = False
         self.underlay_group = QActionGroup(self)
         self.underlay_group.setExclusionPolicy(QActionGroup.ExclusionPolicy.ExclusiveOptional)
         self.underlay_actions = {}
         for name, text, tip in (
-                ("envelope", "Brightness envelope",
+                ("envelope", "Envelope",
                  "Show the brightness envelope of all images of this lens (per pixel the 90th percentile of their "
                  "grey levels) instead of the image, with the joint ellipse beside the image's own; again: the image"),
                 ("edge frequency", "Edge frequency",
@@ -450,11 +454,17 @@ class ViewFieldEditor(QWidget):
         panel.addStretch(1)
         side = QWidget()
         side.setLayout(panel)
-        side.setFixedWidth(230)
+        side.setFixedWidth(SIDE_PANEL_PX)
+        scroll = QScrollArea()        # the lens's list of disagreeing images and the reports can be long
+        scroll.setWidget(side)
+        scroll.setWidgetResizable(True)
+        scroll.setFrameShape(QFrame.Shape.NoFrame)
+        scroll.setHorizontalScrollBarPolicy(Qt.ScrollBarPolicy.ScrollBarAlwaysOff)
+        scroll.setFixedWidth(SIDE_PANEL_PX + scroll.verticalScrollBar().sizeHint().width())
         layout = QHBoxLayout(self)
         layout.setContentsMargins(0, 0, 0, 0)
         layout.addWidget(self.view, 1)
-        layout.addWidget(side)
+        layout.addWidget(scroll)
         self.set_view_field(None)
         self._update_fit_button()
         self._update_joint_actions()
@@ -511,10 +521,10 @@ class ViewFieldEditor(QWidget):
         if envelope.ndim != 2 or envelope.shape != edge_frequency.shape:
             raise ValueError(f"the envelopes must be two (H, W) arrays of one size, got {envelope.shape} and "
                              f"{edge_frequency.shape}")
-        self._lens = (envelope, edge_frequency, joint, tuple(agreements), image_name)
+        self._lens = (envelope, edge_frequency, joint, tuple(agreements), image_name, note)
         self._lens_pending = False
         self.view.set_joint_view_field(joint)
-        self.lens_info.setText(self._lens_text(note))
+        self.lens_info.setText(self._lens_text())
         self._update_joint_actions()
         self._show_underlay()
 
@@ -528,10 +538,12 @@ class ViewFieldEditor(QWidget):
         """The images (ImageAgreement) whose own fit disagrees with the joint ellipse or that have none."""
         return [] if self._lens is None else [a for a in self._lens[3] if not a.agrees]
 
-    def _lens_text(self, note: str) -> str:
-        envelope, _, joint, agreements, here = self._lens
+    def _lens_text(self) -> str:
+        """The legend of the two ellipses and the images whose own fit disagrees with the joint one (rich text)."""
+        envelope, _, joint, agreements, here, note = self._lens
         own, jc = HANDLE_COLOR.name(), JOINT_COLOR.name()
-        words = [f"<span style='color:{own}'>━━</span> this image's ellipse (handles)"]
+        words = [f"<span style='color:{own}'>━━</span> this image's ellipse (handles)" if self.view.view_field
+                 is not None else "this image has no view field yet (Detect, fit or Use the joint ellipse)"]
         if joint is None:
             words.append(f"no joint ellipse{': ' + note if note else ''}")
         else:
@@ -542,11 +554,14 @@ class ViewFieldEditor(QWidget):
                 words.append("every image's own fit agrees with it")
             else:
                 lines = []
-                for a in stray:
-                    name = f"<b>{a.name}</b>" if a.name == here else a.name
+                for a in stray[:LISTED_DISAGREEING]:
+                    name = a.name.replace("\\", "/").split("/")[-1]        # the file name; this image's in bold
+                    name = f"<b>{name}</b>" if a.name == here else name
                     lines.append(f"{name}: no fit of its own ({a.message})" if a.detection is None else
                                  f"{name}: centre {a.centre_offset_px:.1f} px, r_max {a.radius_offset_px:+.1f} px "
                                  f"off ({a.sigmas:.1f} σ)")
+                if len(stray) > LISTED_DISAGREEING:
+                    lines.append(f"and {len(stray) - LISTED_DISAGREEING} more")
                 words.append(f"<span style='color:{jc}'>{len(stray)} own fit(s) disagree</span> (not used):<br>"
                              + "<br>".join(lines))
         return "<br>".join(words)
@@ -664,6 +679,8 @@ class ViewFieldEditor(QWidget):
             else:  # empty, not the numbers of the image shown before
                 spin.clear()
             spin.blockSignals(False)
+        if self._lens is not None:
+            self.lens_info.setText(self._lens_text())
         self.inner_button.setEnabled(vf is not None)
         self.inner_button.setText("Remove inner ellipse" if vf is not None and vf.inner is not None
                                   else "Add inner ellipse")

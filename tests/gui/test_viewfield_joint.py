@@ -102,3 +102,14 @@ def test_use_the_joint_ellipse_here_and_for_the_lens_each_one_undo(qtbot, lens):
     assert all(im.view_field == joint for im in w.project.images) and w.undo_stack.count() == depth + 1
     w.undo_stack.undo()
     assert [im.view_field for im in w.project.images] == before
+
+
+def test_cancelling_the_envelope_job_goes_back_to_the_image_and_says_so(qtbot, lens):
+    w, images = lens
+    editor = w.editing.viewfield_editor
+    with qtbot.waitSignal(w.jobs.cancelled, timeout=60000):
+        editor.underlay_actions["envelope"].trigger()
+        assert w.jobs.busy                       # computed in the background: the event loop goes on
+        w.jobs.cancel()
+    assert editor.underlay == "image" and not editor.underlay_actions["envelope"].isChecked()
+    assert "cancelled" in editor.lens_info.text() and np.array_equal(_shown(editor), images[0])
