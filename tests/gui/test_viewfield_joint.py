@@ -113,3 +113,23 @@ def test_cancelling_the_envelope_job_goes_back_to_the_image_and_says_so(qtbot, l
         w.jobs.cancel()
     assert editor.underlay == "image" and not editor.underlay_actions["envelope"].isChecked()
     assert "cancelled" in editor.lens_info.text() and np.array_equal(_shown(editor), images[0])
+
+
+def test_an_envelope_without_a_joint_ellipse_says_why_and_offers_nothing_to_use(qtbot, tmp_path):
+    """A lens whose images show no boundary: the envelope is shown, the reason given, no joint ellipse to use."""
+    from widgets.viewfield_editor import ViewFieldEditor
+
+    path = tmp_path / "flat.png"
+    cv2.imwrite(str(path), np.full((60, 80), 90, np.uint8))
+    editor = ViewFieldEditor()
+    qtbot.addWidget(editor)
+    editor.set_image(path)
+    with qtbot.waitSignal(editor.envelope_requested):
+        editor.underlay_actions["envelope"].trigger()
+    envelope = np.linspace(0.0, 1.0, 60 * 80, dtype=np.float32).reshape(60, 80)
+    editor.set_lens_envelope(envelope, np.zeros_like(envelope), None, (), "flat.png", "no boundary in view")
+    assert np.max(np.abs(_shown(editor).astype(int) - np.rint(envelope * 255).astype(int))) <= 1
+    assert "no boundary in view" in editor.lens_info.text() and editor.view.joint_view_field is None
+    assert not editor.use_joint_action.isEnabled() and not editor.use_joint_all_action.isEnabled()
+    with pytest.raises(ValueError, match="one size"):
+        editor.set_lens_envelope(envelope, envelope[:10], None)
