@@ -223,6 +223,15 @@ def _frames_of_video(video: Path, args: argparse.Namespace, reporter) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """``omnisfm reconstruct`` (module docstring); the executor of ``--jobs`` / ``--scheduler`` serves the points and
+    then the lines, and is closed when the command returns."""
+    from contextlib import ExitStack
+
+    with ExitStack() as resources:
+        return _run(args, resources)
+
+
+def _run(args: argparse.Namespace, resources) -> int:
     from app.cli_io import (StderrReporter, check_output_file, check_output_folder, estimation_sigma,
                             finish_result, image_without_view_field, verdict_refusal)
     from core.errors import EstimationError, InputError
@@ -291,8 +300,8 @@ def run(args: argparse.Namespace) -> int:
 
         cache = None if args.no_cache else ImageCache(project.folder)
         try:
-            with make_executor(args.jobs, args.scheduler) as executor:
-                result, updated = reconstruct_project(project, options, reporter, executor, cache=cache)
+            executor = resources.enter_context(make_executor(args.jobs, args.scheduler))
+            result, updated = reconstruct_project(project, options, reporter, executor, cache=cache)
         except EstimationError as exc:
             raise image_without_view_field(exc, [project.image_path(k) for k, im in enumerate(project.images)
                                                  if im.view_field is None]) from None
@@ -303,7 +312,8 @@ def run(args: argparse.Namespace) -> int:
         from core.pipeline.lines.multi_view_lines import PointAdjustment, add_project_lines
 
         updated, lines_json = add_project_lines(updated, reporter,
-                                                adjustment=PointAdjustment.of_sequence(options, result))
+                                                adjustment=PointAdjustment.of_sequence(options, result),
+                                                executor=executor)
         doc.update(lines_json)
         joint = lines_json["lines"].get("joint", {})
         if joint.get("kept"):          # the lens, poses and points the project now holds

@@ -54,6 +54,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
+from functools import partial
 
 import cv2
 import numpy as np
@@ -68,6 +69,7 @@ from core.geometry.lines import plucker_from_planes
 from core.geometry.sphere_lines import fit_great_circle, line_moments_in_camera, pixel_distances
 from core.io.images import read_image
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
+from core.parallel import Executor, SerialExecutor
 from core.optim.sphere_line_ba import (LINE_WEIGHTINGS, SphereLineBAOptions, bundle_adjust_sphere_lines,
                                        ray_pixel_jacobians)
 from core.pipeline.multi_view.sequence_project import pairs_to_match
@@ -611,25 +613,40 @@ class ArcTracks:
     tracks: list
 
 
+def _arcs_task(image_camera_pose: tuple, options: LineStageOptions) -> _ViewArcs:
+    """:func:`posed_view_arcs` of one (image, camera, R, t) (a task of :func:`match_arcs`)."""
+    return posed_view_arcs(*image_camera_pose, options)
+
+
+def _pair_task(image_camera_view1: tuple, image_camera_view2: tuple, options: LineStageOptions
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`scored_view_pair` of two (image, camera, view arcs) (a task of :func:`match_arcs`)."""
+    image1, camera1, view1 = image_camera_view1
+    image2, camera2, view2 = image_camera_view2
+    return scored_view_pair(image1, camera1, view1, image2, camera2, view2, options)
+
+
 def match_arcs(images: list[np.ndarray], cameras: list[Camera], R: np.ndarray, t: np.ndarray,
                options: LineStageOptions = LineStageOptions(), pairs: list[tuple[int, int]] | None = None,
-               reporter: Reporter = NULL_REPORTER) -> ArcTracks:
+               reporter: Reporter = NULL_REPORTER, executor: Executor | None = None) -> ArcTracks:
     """Arcs, pair matches and line tracks of posed images (module docstring, steps 1-3); arguments as
-    :func:`reconstruct_lines`."""
+    :func:`reconstruct_lines`. The arcs (one task per image) and the pair matching (one task per pair) run on
+    ``executor`` (:mod:`core.parallel`; None: in this process); the tasks are deterministic and their results
+    taken in the tasks' order, so any executor gives the serial result."""
     n = len(images)
     R, t = np.asarray(R, float), np.asarray(t, float)
     _check_poses(n, cameras, R, t)
     pairs = [(i, j) for i in range(n) for j in range(i + 1, n)] if pairs is None else list(pairs)
-    views = []
-    for k in range(n):
-        reporter.check_cancelled()
-        reporter.update(0.6 * k / n, f"line arcs of image {k}")
-        views.append(posed_view_arcs(images[k], cameras[k], R[k], t[k], options))
+    executor = SerialExecutor() if executor is None else executor
+    views = executor.map(partial(_arcs_task, options=options), [(k,) for k in range(n)],
+                         [(images[k], cameras[k], R[k], t[k]) for k in range(n)], SubReporter(reporter, 0.0, 0.6),
+                         f"line arcs of {n} images")
+    # the pair matching reads the arcs' rays and pixels, not the edge maps of step 6: they stay in this process
+    matched = executor.map(partial(_pair_task, options=options), pairs,
+                           [(images[k], cameras[k], replace(views[k], support=None, edges=None)) for k in range(n)],
+                           SubReporter(reporter, 0.6, 0.9), f"line matching of {len(pairs)} image pairs")
     matches, scores = {}, {}
-    for rank, (i, j) in enumerate(pairs):
-        reporter.check_cancelled()
-        reporter.update(0.6 + 0.3 * rank / max(len(pairs), 1), f"matching the lines of images {i} and {j}")
-        m, sc = scored_view_pair(images[i], cameras[i], views[i], images[j], cameras[j], views[j], options)
+    for (i, j), (m, sc) in zip(pairs, matched):
         if len(m):
             matches[(i, j)], scores[(i, j)] = m, sc
     tolerances = np.sin(np.array([np.radians(c.fov_deg()) / 2.0 / c.r_max for c in cameras])
@@ -639,16 +656,17 @@ def match_arcs(images: list[np.ndarray], cameras: list[Camera], R: np.ndarray, t
 
 def reconstruct_lines(images: list[np.ndarray], cameras: list[Camera], R: np.ndarray, t: np.ndarray,
                       options: LineStageOptions = LineStageOptions(), pairs: list[tuple[int, int]] | None = None,
-                      reporter: Reporter = NULL_REPORTER) -> LineReconstruction:
+                      reporter: Reporter = NULL_REPORTER, executor: Executor | None = None) -> LineReconstruction:
     """3D line segments of posed images (module docstring).
 
     images: n BGR or grey arrays; cameras: n calibrated cameras (the same lens, each image's view field);
     R (n, 3, 3), t (n, 3) poses cam_from_world (fixed); pairs: the image pairs (i, j) to match (default every
-    pair). Returns a :class:`LineReconstruction` (possibly empty); InputError for inconsistent inputs.
+    pair); executor: where the arcs and the pair matching run (:func:`match_arcs`; None: in this process).
+    Returns a :class:`LineReconstruction` (possibly empty); InputError for inconsistent inputs.
     """
     start = time.perf_counter()
     R, t = np.asarray(R, float), np.asarray(t, float)
-    found = match_arcs(images, cameras, R, t, options, pairs, reporter)
+    found = match_arcs(images, cameras, R, t, options, pairs, reporter, executor)
     reporter.update(0.9, f"triangulating {len(found.tracks)} line tracks")
     return lines_of_tracks(found, cameras, R, t, options, start)
 
@@ -1211,7 +1229,8 @@ def project_cameras(project) -> list[Camera]:
 
 
 def reconstruct_project_lines(project, options: LineStageOptions = LineStageOptions(),
-                              reporter: Reporter = NULL_REPORTER, images: list[np.ndarray] | None = None):
+                              reporter: Reporter = NULL_REPORTER, images: list[np.ndarray] | None = None,
+                              executor: Executor | None = None):
     """The line stage on a reconstructed project (:class:`core.scene.project.Project`): its posed images'
     arcs matched over the image pairs :func:`core.pipeline.multi_view.sequence_project.pairs_to_match` gives,
     triangulated with the project's poses and calibration held fixed, and the project's own line tracks (drawn
@@ -1220,7 +1239,7 @@ def reconstruct_project_lines(project, options: LineStageOptions = LineStageOpti
     :class:`LineReconstruction` in the project's image indices and line track ids: the automatic lines first,
     then the project's own). The project's own line tracks are kept before the new ones, whose ids follow
     theirs; tracks that repeat the automatic ones of an earlier run are replaced. ``images`` (n,) saves reading
-    them again."""
+    them again; ``executor`` runs the arcs and the pair matching (:func:`match_arcs`; None: in this process)."""
     from dataclasses import replace
 
     rec = project.reconstruction
@@ -1236,7 +1255,7 @@ def reconstruct_project_lines(project, options: LineStageOptions = LineStageOpti
     else:
         images = [images[int(k)] for k in placed]
     R, t = rec.rotations()[placed], rec.translations()[placed]
-    result = reconstruct_lines(images, cameras, R, t, options, pairs_to_match(len(placed)).keys, reporter)
+    result = reconstruct_lines(images, cameras, R, t, options, pairs_to_match(len(placed)).keys, reporter, executor)
     result = replace(result, measured=_in_project_images(result.measured, placed))
     obs = result.tracks.obs.copy()
     obs[:, 1] = placed[obs[:, 1].astype(np.int64)]
@@ -1569,7 +1588,8 @@ def _point_errors(problem) -> np.ndarray:
 
 
 def add_project_lines(project, reporter: Reporter = NULL_REPORTER, options: LineStageOptions = LineStageOptions(),
-                      adjustment: PointAdjustment | None = None) -> tuple[object, dict]:
+                      adjustment: PointAdjustment | None = None, executor: Executor | None = None
+                      ) -> tuple[object, dict]:
     """The line stage as ``omnisfm reconstruct`` and the walkthrough's Lines step run it after the points: the
     lines detected, matched, triangulated and adjusted with the poses fixed (:func:`reconstruct_project_lines`),
     then adjusted together with the points (:func:`adjust_with_points` with ``adjustment``, the point
@@ -1579,7 +1599,8 @@ def add_project_lines(project, reporter: Reporter = NULL_REPORTER, options: Line
     ``segments`` (L, 6) world, ``track_ids``, ``line_rms_px`` per line and ``joint``, the joint adjustment's
     record: whether it was kept and why, the points' RMS before / after, θ(r)'s change, the lines' RMS before /
     after)). A line stage that fails to estimate leaves the project without 3D segments and says why in
-    ``lines["error"]`` (the points stand)."""
+    ``lines["error"]`` (the points stand). ``executor``: where the arcs and the pair matching run, one task per
+    image and per pair (:func:`match_arcs`; None: in this process; the same result on any)."""
     from dataclasses import replace
     from datetime import datetime, timezone
 
@@ -1589,7 +1610,8 @@ def add_project_lines(project, reporter: Reporter = NULL_REPORTER, options: Line
     model = project.calibration.model.name if project.calibration is not None else ""
     reporter.update(0.0, "lines: arcs, matching, triangulation")
     try:
-        updated, result = reconstruct_project_lines(project, options, SubReporter(reporter, 0.0, 0.6))
+        updated, result = reconstruct_project_lines(project, options, SubReporter(reporter, 0.0, 0.6),
+                                                    executor=executor)
     except EstimationError as exc:
         rec = replace(project.reconstruction, lines3d=np.zeros((0, 6)), line_track_ids=np.zeros(0, np.int64))
         record = StepRecord("lines", model, 0, 0.0, f"line stage failed: {exc}", stamp)

@@ -72,15 +72,34 @@ def test_a_wrong_match_between_parallel_lines_does_not_chain_them():
     assert sorted(sorted(t.items()) for t in clean) == [[(0, 0), (1, 0), (2, 0)], [(0, 1), (1, 1), (2, 1)]]
 
 
+def _posed_sample(folder: Path) -> tuple[list, list, np.ndarray, np.ndarray]:
+    """(images, cameras, R, t) of a rendered sample with its renderer's true camera and poses."""
+    gt = json.loads((folder / "ground_truth.json").read_text())
+    images = [read_image(folder / p["image"]) for p in gt["poses"]]
+    return (images, [camera_from_dict(gt["camera"])] * len(images), np.array([p["R"] for p in gt["poses"]]),
+            np.array([p["t"] for p in gt["poses"]]))
+
+
 @pytest.fixture(scope="module", params=["fisheye190_room", "paracatadioptric_room"])
 def sample_lines(request):
     folder = SAMPLES / request.param
-    gt = json.loads((folder / "ground_truth.json").read_text())
-    camera = camera_from_dict(gt["camera"])
-    R = np.array([p["R"] for p in gt["poses"]])
-    t = np.array([p["t"] for p in gt["poses"]])
-    images = [read_image(folder / p["image"]) for p in gt["poses"]]
-    return folder, reconstruct_lines(images, [camera] * len(images), R, t, LineStageOptions())
+    return folder, reconstruct_lines(*_posed_sample(folder), LineStageOptions())
+
+
+def test_lines_on_worker_processes_equal_those_of_one_process():
+    """``omnisfm reconstruct --jobs 2`` finds the lines of ``--jobs 1``: with the arcs and the pair matching as tasks
+    of two worker processes, the segments, tracks and residuals are those of the run in this process, to the bit."""
+    from core.parallel import ProcessExecutor
+
+    posed = _posed_sample(SAMPLES / "fisheye190_room")
+    serial = reconstruct_lines(*posed, LineStageOptions())
+    with ProcessExecutor(2) as executor:
+        parallel = reconstruct_lines(*posed, LineStageOptions(), executor=executor)
+    assert len(serial) > 0
+    np.testing.assert_array_equal(parallel.segments, serial.segments)
+    np.testing.assert_array_equal(parallel.tracks.obs, serial.tracks.obs)
+    np.testing.assert_array_equal(parallel.rms_px, serial.rms_px)
+    assert parallel.pair_matches == serial.pair_matches
 
 
 def test_room_edges_come_out_along_the_true_edges(sample_lines):
