@@ -288,6 +288,8 @@ ACCOUNT_PARTS = (
     ("lines", "core.pipeline.lines.multi_view_lines", "add_project_lines"),
     ("lines: reading the images", "core.pipeline.lines.multi_view_lines", "read_image"),
     ("lines: detect, match, triangulate", "core.pipeline.lines.multi_view_lines", "reconstruct_lines"),
+    ("lines: arcs and pair matching (tasks)", "core.pipeline.lines.multi_view_lines", "match_arcs"),
+    ("lines: triangulation, rejection, segments", "core.pipeline.lines.multi_view_lines", "lines_of_tracks"),
     ("lines: joint adjustment", "core.pipeline.lines.multi_view_lines", "adjust_with_points"),
     ("result to JSON", "core.pipeline.multi_view.sequence", "sequence_result_to_json"),
     ("writing RESULT.json and the project", "app.cli_io", "finish_result"),
