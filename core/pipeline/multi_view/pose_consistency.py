@@ -145,9 +145,20 @@ class TranslationUnderRotationEstimator:
         E = self._model(np.cross(a, b))
         return [] if E is None else [E]
 
+    def generate_models_batch(self, samples: np.ndarray) -> list[list[np.ndarray]]:
+        """:meth:`generate_models` of each of H samples (H, 2), the cross products at once: the RANSAC then
+        scores them in one :meth:`residuals_batch` and takes them in the same order, so the same result."""
+        samples = np.asarray(samples, int)
+        t = np.cross(self.normals[samples[:, 0]], self.normals[samples[:, 1]])
+        return [[] if E is None else [E] for E in map(self._model, t)]
+
     def residuals(self, model: np.ndarray) -> np.ndarray:
         """sqrt of eq. (11) (N,), radians."""
         return np.sqrt(angular_error_unit_rays(np.asarray(model)[None], self.rays1, self.rays2)[0])
+
+    def residuals_batch(self, models: list[np.ndarray]) -> np.ndarray:
+        """sqrt of eq. (11) (H, N) of H models at once."""
+        return np.sqrt(angular_error_unit_rays(np.stack(models), self.rays1, self.rays2))
 
     def refine(self, model: np.ndarray, inlier_mask: np.ndarray) -> np.ndarray | None:
         n = self.normals[np.asarray(inlier_mask, bool)]

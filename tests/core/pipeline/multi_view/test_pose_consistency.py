@@ -173,6 +173,40 @@ def test_the_translation_under_a_rotation_comes_from_two_matches():
     assert estimator.generate_models(np.array([4, 4])) == []        # one match twice: no direction
 
 
+def test_the_translation_under_a_rotation_is_found_alike_in_batches_and_one_sample_at_a_time():
+    """The pose check's 2-point RANSAC scores its samples in batches: at 70 % wrong matches it draws, scores and
+    refines as when it solves and scores one sample at a time, and ends at the same motion and inliers (the batches
+    are a speed-up only)."""
+    from core.pipeline.multi_view.pose_consistency import MOTION_RANSAC_ITERATIONS, TranslationUnderRotationEstimator
+    from core.robust.ransac import RansacOptions, ransac
+
+    class OneAtATime:
+        """The estimator without its batch methods."""
+        sample_size = 2
+
+        def __init__(self, estimator):
+            self.generate_models, self.residuals, self.refine = \
+                estimator.generate_models, estimator.residuals, estimator.refine
+
+    rng = np.random.default_rng(11)
+    R = rotation_about([0.2, 1.0, -0.3], math.radians(30.0))
+    t = np.array([0.5, 0.1, -0.86]) / np.linalg.norm([0.5, 0.1, -0.86])
+    X = rng.normal(size=(400, 3)) * 2.0 + np.array([0.0, 0.0, 3.0])
+    q1 = X / np.linalg.norm(X, axis=1, keepdims=True)
+    q2 = X @ R.T + t
+    q2[:280] = rng.normal(size=(280, 3))                 # 70 % wrong matches
+    q2 = q2 + rng.normal(size=q2.shape) * 1e-3 * np.linalg.norm(q2, axis=1, keepdims=True)
+    q2 /= np.linalg.norm(q2, axis=1, keepdims=True)
+    estimator = TranslationUnderRotationEstimator(q1, q2, R)
+    options = RansacOptions(threshold=4e-3, max_iterations=MOTION_RANSAC_ITERATIONS, seed=3)
+    batched, single = ransac(estimator, len(q1), options), ransac(OneAtATime(estimator), len(q1), options)
+    assert batched.n_inliers >= 100                      # the 120 right matches, less a few of the noise's tail
+    np.testing.assert_array_equal(batched.inlier_mask, single.inlier_mask)
+    np.testing.assert_array_equal(batched.model, single.model)
+    assert (batched.iterations, batched.n_models_tried, batched.n_refinements, batched.score) == \
+        (single.iterations, single.n_models_tried, single.n_refinements, single.score)
+
+
 #: the images of the group that the chain placed at a wrong scale (its link to image 2 assumed equal baselines)
 SCALED = (3, 4, 5)
 
