@@ -205,14 +205,34 @@ def loop_gap(relative: float, distance: float) -> Verdict:
     return Verdict(GOOD, (words,))
 
 
-#: an inlier that moved by less than this (px) between the images stayed still
-STILL_PX = 1.0
+#: an inlier that moved between the images by less than this many times the matches' pixel noise sigma stayed still
+#: (:func:`still_radius_px`): a match of a static camera moves by its noise alone, the difference of two 2-D
+#: measurements of sigma each, whose RMS is 2 sigma, so 63 % of a static camera's matches stay within it whatever
+#: the noise. Before it the radius was a fixed 1 px, which is 2 sigma at the synthetic 0.5 px but 1 sigma at the
+#: 1 px assumed for real images, where a static camera's matches stay within it only 22 % of the time, about
+#: STILL_FRACTION: a synthetic static camera at 1 px (a room and a board moved before it,
+#: tests/core/pipeline/two_view/test_static_camera.py) had 15 % of its inliers within 1 px, passed this test and
+#: failed as "it only rotated" instead
+STILL_NOISE_RMS = 2.0
+
+
+def still_radius_px(sigma_px: float) -> float:
+    """The displacement (px) under which a match of noise ``sigma_px`` (px, each image) stayed still:
+    :data:`STILL_NOISE_RMS` sigma."""
+    if not (math.isfinite(sigma_px) and sigma_px > 0):
+        raise VerdictError(f"the pixel noise must be positive, got {sigma_px!r}")
+    return STILL_NOISE_RMS * float(sigma_px)
+
+
 #: the camera did not move when at least this fraction of the inliers stayed still: a moving camera moves every
 #: scene point in the image but those on its rotation axis or, without rotation, at its epipoles and at
-#: infinity, so a large still part is the static background of a static camera. Measured: the Kaidan pairs 1-2,
-#: 2-3, 3-4 46-61 % of the inliers, the omnidir_catadioptric pairs 1-2, 2-3, 4-5, 5-6 (shots 0.1-0.2 deg
-#: apart) 64-83 %; the real fish-eye pairs and the samples 0 % (the fisheye190 pairs, a static camera before a
-#: moving board, also 0 %: their inliers are the board's). The epipolar geometry of identical points holds for
+#: infinity, so a large still part is the static background of a static camera. Measured within 1 px: the Kaidan
+#: pairs 1-2, 2-3, 3-4 46-61 % of the inliers, the omnidir_catadioptric pairs 1-2, 2-3, 4-5, 5-6 (shots 0.1-0.2 deg
+#: apart) 64-83 %; the real fish-eye pairs and the samples 0 %. Within :func:`still_radius_px` (2 px at the 1 px of
+#: real images; the final inliers of ``autocalibrate_images``): the Kaidan pairs 1-10, 10-11, ..., 14-15 64-76 %
+#: (54-71 % within 1 px), omnidir 1-2, 2-3 77-79 %; the 18 ocamcalib_fisheye2 pairs of bench/autocal.py (issue
+#: and ``--more``) and the 7 consecutive fisheye190 pairs 0 % (their inliers all moved by more than 2 px: the
+#: board and the room about it move between its images). The epipolar geometry of identical points holds for
 #: any translation, so they calibrate nothing (Theorem 2 with t undefined)
 STILL_FRACTION = 0.2
 #: the motion is a pure rotation when the median parallax of the inliers is under this many times the measured
@@ -230,13 +250,14 @@ ROTATION_NOISE_FACTOR = 3.0
 
 
 def motion(median_parallax_deg: float, still_fraction: float, rotation_deg: float,
-           ray_noise_deg: float | None) -> Verdict:
+           ray_noise_deg: float | None, still_px: float) -> Verdict:
     """Parallax: failed when the camera did not move (at least :data:`STILL_FRACTION` of the inliers moved by
-    under :data:`STILL_PX`) or only rotated (median parallax of the inliers under :data:`ROTATION_NOISE_FACTOR`
-    times ``ray_noise_deg``, the measured angular noise of the rays; None: the rotation is not judged here)."""
+    under ``still_px``, :func:`still_radius_px` of the matches' noise) or only rotated (median parallax of the
+    inliers under :data:`ROTATION_NOISE_FACTOR` times ``ray_noise_deg``, the measured angular noise of the rays;
+    None: the rotation is not judged here)."""
     if still_fraction >= STILL_FRACTION:
         return Verdict(FAILED, (f"these images cannot calibrate this camera: it did not move ({100 * still_fraction:.0f} % "
-                                f"of the inliers stayed within {STILL_PX:g} px between the images, at least "
+                                f"of the inliers stayed within {still_px:.3g} px between the images, at least "
                                 f"{100 * STILL_FRACTION:.0f} % is a static camera); take images from different places",))
     if ray_noise_deg is None:
         return Verdict(GOOD, (f"the camera moved: {100 * still_fraction:.0f} % of the inliers stayed still; median "
@@ -537,9 +558,9 @@ def lines_verdict(n_lines: int, n_candidates: int, n_rejected: int, line_rms_px:
 
 
 __all__ = ["DOUBTFUL", "DOUBTFUL_NFA", "FAILED", "FIT_LOSS", "GOOD", "LOOP_GAP_DOUBTFUL", "MAX_NFA",
-           "ROTATION_NOISE_FACTOR", "STATUSES", "STILL_FRACTION", "STILL_PX", "Verdict", "VerdictError", "combine",
+           "ROTATION_NOISE_FACTOR", "STATUSES", "STILL_FRACTION", "STILL_NOISE_RMS", "Verdict", "VerdictError", "combine",
            "FAMILY_SIGN_P", "coverage", "family_against_start", "fit_against_previous", "inliers_against_chance",
-           "lines_verdict", "loop_gap", "motion", "LINES_REJECTED_DOUBTFUL", "LINE_RMS_FACTOR", "MEASURED_NOISE_FRACTION",
+           "lines_verdict", "loop_gap", "motion", "still_radius_px", "LINES_REJECTED_DOUBTFUL", "LINE_RMS_FACTOR", "MEASURED_NOISE_FRACTION",
            "not_trustworthy", "theta_against_pairs", "undetermined_parameters", "PAIRS_THETA_FLOOR_DEG",
            "PAIRS_ROBUST_MIN", "PAIRS_THETA_SIGMAS", "POSE_DIRECTION_FLOOR_DEG", "POSE_ROTATION_FLOOR_DEG", "POSE_SIGMAS",
            "POSE_MIN_DISAGREEING", "POSE_SUPPORT_FRACTION", "pair_against_poses", "poses_against_pairs",

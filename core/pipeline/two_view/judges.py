@@ -32,7 +32,7 @@ from core.pipeline.two_view.structure import rescore
 from core.errors import EstimationError
 from core.pipeline.verdict import (DOUBTFUL, FAILED, GOOD, Verdict, combine, coverage, fit_against_previous,
                                    inliers_against_chance, log10_nfa, motion, not_trustworthy, theta_undetermined,
-                                   undetermined_parameters, STILL_FRACTION, STILL_PX)
+                                   undetermined_parameters, STILL_FRACTION, still_radius_px)
 
 #: the matches of the largest minimal sample of the hierarchy (the 15-point QEPs of eq. 15 and of the hyperbolic
 #: step), taken as fitted by construction in the chance test of every step (the conservative choice)
@@ -104,9 +104,10 @@ def judge_hierarchy(reads: str):
         _, st = changed
         thr = _threshold(st)
         verdicts = [inliers_verdict(st, st.camera, st.R, st.t, st.inlier_mask, thr, options)]
-        still = still_fraction(st.matches[st.inlier_mask])
+        still_px = still_radius_px(options.sigma_px)
+        still = still_fraction(st.matches[st.inlier_mask], still_px)
         if still >= STILL_FRACTION:        # a static camera fits any model: said from the first row on
-            verdicts.append(motion(math.nan, still, _rotation_deg(st.R), None))
+            verdicts.append(motion(math.nan, still, _rotation_deg(st.R), None, still_px))
         prev = before.hierarchy.get(reads, before.hierarchy.get("shared"))
         if prev is not None and prev.inlier_mask is not None and thr >= _threshold(prev) * (1 - 1e-9):
             verdicts.append(fit_against_previous("inliers", float(prev.n_inliers), float(st.n_inliers),
@@ -135,18 +136,20 @@ def _rotation_deg(R: np.ndarray) -> float:
     return math.degrees(math.acos(min(1.0, max(-1.0, (float(np.trace(R)) - 1.0) / 2.0))))
 
 
-def still_fraction(matches: np.ndarray) -> float:
-    """The fraction (0..1) of the inlier matches (K, 4) px that moved by under
-    :data:`core.pipeline.verdict.STILL_PX` between the images (1 without matches)."""
+def still_fraction(matches: np.ndarray, still_px: float) -> float:
+    """The fraction (0..1) of the inlier matches (K, 4) px that moved by under ``still_px`` between the images
+    (:func:`core.pipeline.verdict.still_radius_px` of their noise; 1 without matches)."""
     m = np.asarray(matches, float).reshape(-1, 4)
-    return float(np.mean(np.linalg.norm(m[:, 2:] - m[:, :2], axis=1) < STILL_PX)) if len(m) else 1.0
+    return float(np.mean(np.linalg.norm(m[:, 2:] - m[:, :2], axis=1) < still_px)) if len(m) else 1.0
 
 
-def motion_of(matches: np.ndarray, R: np.ndarray, median_parallax_deg: float, ray_noise: float | None) -> Verdict:
-    """The motion verdict of inlier matches (K, 4) px with the rotation R (3, 3), the inliers' median
-    parallax (deg) and the rays' measured angular noise (deg; None: the rotation not judged)
-    (:func:`core.pipeline.verdict.motion`)."""
-    return motion(median_parallax_deg, still_fraction(matches), _rotation_deg(R), ray_noise)
+def motion_of(matches: np.ndarray, R: np.ndarray, median_parallax_deg: float, ray_noise: float | None,
+              sigma_px: float) -> Verdict:
+    """The motion verdict of inlier matches (K, 4) px of pixel noise ``sigma_px`` with the rotation R (3, 3), the
+    inliers' median parallax (deg) and the rays' measured angular noise (deg; None: the rotation not judged)
+    (:func:`core.pipeline.verdict.motion`, still within :func:`core.pipeline.verdict.still_radius_px`)."""
+    still_px = still_radius_px(sigma_px)
+    return motion(median_parallax_deg, still_fraction(matches, still_px), _rotation_deg(R), ray_noise, still_px)
 
 
 def axial_turn_of(result) -> Verdict:
@@ -163,7 +166,8 @@ def judge_triangulation(before: TwoViewContext, after: TwoViewContext, options: 
     est, rec = after.structure, after.records[-1]
     # the hierarchy's model is not yet adjusted: its residuals overstate the rays' noise, so only the still
     # points are judged here, the rotation on the final model (judge_result)
-    return motion_of(after.state.matches[est.inlier_mask], est.R, float(rec["median_parallax_deg"]), None)
+    return motion_of(after.state.matches[est.inlier_mask], est.R, float(rec["median_parallax_deg"]), None,
+                     options.sigma_px)
 
 
 def judge_adjustment(before: TwoViewContext, after: TwoViewContext, options: TwoViewOptions) -> Verdict:
@@ -222,7 +226,7 @@ def judge_result(before: TwoViewContext, after: TwoViewContext, options: TwoView
     mask = res.inlier_mask
     chance = inliers_verdict(after.state, res.camera, res.R, res.t, mask, thr, options)
     # the rays' noise: the RMS angle between the measured rays and their points under the final model
-    moved = motion_of(res.matches[mask], res.R, res.median_parallax_deg, res.rms_angular_deg)
+    moved = motion_of(res.matches[mask], res.R, res.median_parallax_deg, res.rms_angular_deg, options.sigma_px)
     covered = coverage(coverage_warning(res.matches[mask], after.view_field1, after.view_field2, after.image_size))
     fit = Verdict(GOOD, (f"RMS reprojection {res.rms_reprojection_px:.3f} px over {int(mask.sum())} inliers",))
     deviation = res.theta_deviation if res.theta_deviation is not None else theta_deviation_of(after)

@@ -4,13 +4,15 @@ random matches)."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
-from core.pipeline.two_view.judges import motion_of
+from core.pipeline.two_view.judges import motion_of, still_fraction
 from core.pipeline.verdict import (DOUBTFUL, FAILED, GOOD, Verdict, VerdictError, combine, coverage,
                                    fit_against_previous, inliers_against_chance, loop_gap, motion,
-                                   not_trustworthy, theta_against_pairs, undetermined_parameters)
+                                   not_trustworthy, still_radius_px, theta_against_pairs, undetermined_parameters)
 from core.pipeline.verdict import family_against_start
 
 
@@ -68,13 +70,13 @@ def test_a_loop_that_does_not_close_is_doubtful():
 
 
 def test_a_static_or_rotating_camera_fails_and_says_so():
-    static = motion(0.2, 0.6, 0.8, 0.47)
+    static = motion(0.2, 0.6, 0.8, 0.47, 2.0)
     assert static.status == FAILED and "it did not move" in static.reasons[0]
     # a pure rotation's parallax is the rays' noise (0.10 deg measured for a noise of 0.10 deg)
-    rotating = motion(0.10, 0.0, 12.0, 0.10)
+    rotating = motion(0.10, 0.0, 12.0, 0.10, 2.0)
     assert rotating.status == FAILED and "it only rotated" in rotating.reasons[0] and "12.0 deg" in rotating.reasons[0]
     # the turntable of radius 0.3: 0.46 deg of parallax for that noise is a motion
-    assert motion(0.46, 0.01, 30.0, 0.10).status == GOOD
+    assert motion(0.46, 0.01, 30.0, 0.10, 2.0).status == GOOD
 
 
 def test_motion_of_matches_counts_the_points_that_stayed_still():
@@ -83,8 +85,20 @@ def test_motion_of_matches_counts_the_points_that_stayed_still():
     moved = x1 + rng.normal(0, 30, (100, 2))
     still = x1 + rng.normal(0, 0.2, (100, 2))
     half = np.vstack([np.hstack([x1[:50], still[:50]]), np.hstack([x1[50:], moved[50:]])])
-    assert "did not move" in motion_of(half, np.eye(3), 5.0, 0.1).reasons[0]
-    assert motion_of(np.hstack([x1, moved]), np.eye(3), 5.0, 0.1).status == GOOD
+    assert "did not move" in motion_of(half, np.eye(3), 5.0, 0.1, 0.5).reasons[0]
+    assert motion_of(np.hstack([x1, moved]), np.eye(3), 5.0, 0.1, 0.5).status == GOOD
+
+
+def test_the_still_radius_follows_the_noise():
+    # matches of a static camera at 1 px (each image): their displacement's RMS is 2 px; within a fixed 1 px stays
+    # only 1 - exp(-1/4) = 22 % of them, about the STILL_FRACTION of 20 %, within the noise's radius 63 %
+    rng = np.random.default_rng(1)
+    x1 = rng.uniform(100, 900, (2000, 2))
+    static = np.hstack([x1 + rng.normal(0, 1.0, x1.shape), x1 + rng.normal(0, 1.0, x1.shape)])
+    assert still_fraction(static, still_radius_px(1.0)) == pytest.approx(1 - math.exp(-1), abs=0.03)
+    assert "did not move" in motion_of(static, np.eye(3), 0.2, 0.2, 1.0).reasons[0]
+    with pytest.raises(VerdictError):
+        still_radius_px(0.0)
 
 
 def test_poor_coverage_is_doubtful():
