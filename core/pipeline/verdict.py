@@ -426,53 +426,84 @@ def pair_against_poses(d) -> str:
     return "fits both" if d.n_inliers >= POSE_SUPPORT_FRACTION * best else "agrees"
 
 
+@dataclass(frozen=True, eq=False)
+class PoseSplits:
+    """The pairs measured on their own against the final poses, and the candidate splits of the images they link:
+    kinds (one of "agrees", "disagrees", "fits both" per pair, :func:`pair_against_poses`); linked: the images of
+    the agreeing and disagreeing pairs; groups (S, len(linked)) bool: candidate groups over ``linked``
+    (:func:`_splits`); n_bad, n_agree (S,): the disagreeing and agreeing pairs across each."""
+
+    kinds: tuple[str, ...]
+    linked: tuple[int, ...]
+    groups: np.ndarray
+    n_bad: np.ndarray
+    n_agree: np.ndarray
+
+    def group(self, k: int) -> tuple[int, ...]:
+        """The images of candidate k's smaller side (image indices)."""
+        side = self.groups[k] if self.groups[k].sum() <= len(self.linked) / 2 else ~self.groups[k]
+        return tuple(v for v, inside in zip(self.linked, side) if inside)
+
+    def ranked(self) -> np.ndarray:
+        """The candidates with at least POSE_MIN_DISAGREEING disagreeing pairs across, the most disagreement over
+        agreement first, then the smaller group."""
+        size = np.minimum(self.groups.sum(axis=1), len(self.linked) - self.groups.sum(axis=1))
+        order = np.lexsort((size, -(self.n_bad - self.n_agree)))
+        return order[self.n_bad[order] >= POSE_MIN_DISAGREEING]
+
+
+def pose_splits(disagreements, n_images: int) -> PoseSplits:
+    """:class:`PoseSplits` of ``disagreements`` (:class:`core.pipeline.multi_view.pose_consistency.MotionDisagreement`)
+    among ``n_images`` images."""
+    items = list(disagreements)
+    for d in items:
+        if not (0 <= d.i < n_images and 0 <= d.j < n_images):
+            raise VerdictError(f"poses_against_pairs: pair ({d.i}, {d.j}) is not a pair of {n_images} images")
+    kinds = tuple(pair_against_poses(d) for d in items)
+    counted = [d for d, k in zip(items, kinds) if k != "fits both"]
+    linked = tuple(sorted({v for d in counted for v in (d.i, d.j)}))
+    index = {v: k for k, v in enumerate(linked)}
+    groups = (_splits(len(linked), [(index[d.i], index[d.j]) for d, k in zip(items, kinds) if k == "agrees"])
+              if len(linked) >= 2 else np.zeros((0, len(linked)), bool))
+
+    def crossing(kind: str) -> np.ndarray:
+        a = np.array([index[d.i] for d, k in zip(items, kinds) if k == kind], int)
+        b = np.array([index[d.j] for d, k in zip(items, kinds) if k == kind], int)
+        return (groups[:, a] != groups[:, b]).sum(axis=1)
+
+    return PoseSplits(kinds, linked, groups, crossing("disagrees"), crossing("agrees"))
+
+
 def poses_against_pairs(disagreements, n_images: int) -> Verdict:
     """Doubtful when a group of the ``n_images`` images is held to the others by pairs that mostly disagree with
     the final poses: each pair measured on its own (``disagreements``,
     :class:`core.pipeline.multi_view.pose_consistency.MotionDisagreement`) agrees, disagrees or fits both motions
     (:func:`pair_against_poses`; the last tell nothing and are left out); of the splits of the images that those
-    pairs link into two groups (:func:`_splits`), the one with the most disagreeing pairs across it over the
+    pairs link into two groups (:func:`pose_splits`), the one with the most disagreeing pairs across it over the
     agreeing ones is doubtful when at least POSE_MIN_DISAGREEING disagreeing pairs and more than agreeing ones
     cross it: the relative poses between the two groups are not what the images show."""
     items = list(disagreements)
-    for d in items:
-        if not (0 <= d.i < n_images and 0 <= d.j < n_images):
-            raise VerdictError(f"poses_against_pairs: pair ({d.i}, {d.j}) is not a pair of {n_images} images")
-    kind = [pair_against_poses(d) for d in items]
-    agree = [d for d, k in zip(items, kind) if k == "agrees"]
-    bad = [d for d, k in zip(items, kind) if k == "disagrees"]
+    splits = pose_splits(items, n_images)
+    agree = [d for d, k in zip(items, splits.kinds) if k == "agrees"]
+    bad = [d for d, k in zip(items, splits.kinds) if k == "disagrees"]
     words = (f"of the {len(items)} pairs measured on their own, {len(agree)} agree with the final poses, "
              f"{len(bad)} disagree and {len(items) - len(agree) - len(bad)} fit both")
-    linked = sorted({v for d in agree + bad for v in (d.i, d.j)})
-    if len(bad) < POSE_MIN_DISAGREEING or len(linked) < 2:
+    if len(bad) < POSE_MIN_DISAGREEING or len(splits.linked) < 2:
         return Verdict(GOOD, (words + (" (disagreeing: " + ", ".join(f"({d.i}, {d.j})" for d in bad) + ")"
                                        if bad else ""),))
-    index = {v: k for k, v in enumerate(linked)}
-    groups = _splits(len(linked), [(index[d.i], index[d.j]) for d in agree])
-
-    def crossing(pairs) -> np.ndarray:
-        if not pairs:
-            return np.zeros((len(groups), 0), bool)
-        a = np.array([index[d.i] for d in pairs])
-        b = np.array([index[d.j] for d in pairs])
-        return groups[:, a] != groups[:, b]
-
-    n_bad, n_agree = crossing(bad).sum(axis=1), crossing(agree).sum(axis=1)
-    score = np.where((n_bad >= POSE_MIN_DISAGREEING) & (n_bad > n_agree), n_bad - n_agree, -1)
-    if score.max() < 0:
+    ranked = [k for k in splits.ranked() if splits.n_bad[k] > splits.n_agree[k]]
+    if not ranked:
         return Verdict(GOOD, (words + " (disagreeing: " + ", ".join(f"({d.i}, {d.j})" for d in bad)
                               + "; no group of images is held to the others mostly by them)",))
-    size = np.minimum(groups.sum(axis=1), len(linked) - groups.sum(axis=1))
-    k = int(np.lexsort((size, -score))[0])          # the most disagreement, then the smaller group
-    side = groups[k] if groups[k].sum() <= len(linked) / 2 else ~groups[k]
-    group = [v for v in linked if side[index[v]]]
-    rest = [v for v in linked if not side[index[v]]]
-    across = [d for d, x in zip(bad, crossing(bad)[k]) if x]
+    k = int(ranked[0])
+    group = splits.group(k)
+    rest = [v for v in splits.linked if v not in group]
+    across = [d for d in bad if (d.i in group) != (d.j in group)]
     worst = max(across, key=lambda d: max(d.n_inliers, d.final_support) - d.final_support)
     return Verdict(DOUBTFUL, (f"the poses disagree with the pairs' own relative motions: images "
                               f"{', '.join(map(str, group))} and images {', '.join(map(str, rest))} are linked by "
-                              f"{int(n_bad[k])} pairs that disagree with their final relative poses and "
-                              f"{int(n_agree[k])} that agree; e.g. pair ({worst.i}, {worst.j}): its own motion keeps "
+                              f"{int(splits.n_bad[k])} pairs that disagree with their final relative poses and "
+                              f"{int(splits.n_agree[k])} that agree; e.g. pair ({worst.i}, {worst.j}): its own motion keeps "
                               f"{worst.n_inliers} of its matches, the final poses' {worst.final_support}, "
                               f"{worst.rotation_deg:.1f} deg in rotation (standard deviation "
                               f"{worst.rotation_std_deg:.2f}) and {worst.direction_deg:.1f} deg in translation "
@@ -542,6 +573,7 @@ __all__ = ["DOUBTFUL", "DOUBTFUL_NFA", "FAILED", "FIT_LOSS", "GOOD", "LOOP_GAP_D
            "lines_verdict", "loop_gap", "motion", "LINES_REJECTED_DOUBTFUL", "LINE_RMS_FACTOR", "MEASURED_NOISE_FRACTION",
            "not_trustworthy", "theta_against_pairs", "undetermined_parameters", "PAIRS_THETA_FLOOR_DEG",
            "PAIRS_ROBUST_MIN", "PAIRS_THETA_SIGMAS", "POSE_DIRECTION_FLOOR_DEG", "POSE_ROTATION_FLOOR_DEG", "POSE_SIGMAS",
-           "POSE_MIN_DISAGREEING", "POSE_SUPPORT_FRACTION", "pair_against_poses", "poses_against_pairs",
+           "POSE_MIN_DISAGREEING", "POSE_SUPPORT_FRACTION", "PoseSplits", "pair_against_poses", "pose_splits",
+           "poses_against_pairs",
            "THETA_GOAL_DEG", "THETA_JUDGED_FRACTION", "THETA_SIGMAS", "TWO_VIEW_JUDGED_FRACTION",
            "TWO_VIEW_THETA_GOAL_DEG", "theta_undetermined"]

@@ -288,5 +288,216 @@ def motion_disagreements(poses: Sequence[Rigid3], motions: Sequence[PairMotion])
     return out
 
 
+#: the candidate groups of :func:`realigned_group` tried, those with the most disagreement first
+#: (:meth:`core.pipeline.verdict.PoseSplits.ranked`)
+REALIGN_GROUPS = 8
+#: ... and of them the REALIGN_TURN_GROUPS first are also turned (:func:`_turn_starts`; about 1 s per group)
+REALIGN_TURN_GROUPS = 3
+
+
+@dataclass(frozen=True, eq=False)
+class GroupRealignment:
+    """The poses (cam_from_world, one per image) with the images ``group`` moved rigidly, started from pair
+    ``via``'s own motion (None: from a turn of the group, :func:`_turn_starts`), and the pooled support of the pairs across the group (``pairs``, each its matches within its own
+    threshold, :func:`support`): ``support`` under the moved poses, ``final_support`` under the final ones."""
+
+    group: tuple[int, ...]
+    via: tuple[int, int] | None
+    poses: tuple[Rigid3, ...]
+    pairs: tuple[tuple[int, int], ...]
+    support: int
+    final_support: int
+
+
+def _pose_support(poses: Sequence[Rigid3], motion: PairMotion) -> int:
+    """:func:`support` of the relative motion of ``poses`` (cam_from_world) for the pair of ``motion``."""
+    pi, pj = poses[motion.i], poses[motion.j]
+    R = pj.R @ pi.R.T
+    return support(motion, R, pj.t - R @ pi.t)
+
+
+def moved_group(poses: Sequence[Rigid3], group: Sequence[int], motion: PairMotion) -> tuple[Rigid3, ...]:
+    """``poses`` (cam_from_world) with the images ``group`` moved by one rigid motion of the world, D, so that the
+    pair's own motion (``motion``, cam_j_from_cam_i with one image in the group) holds between them: P_g' = P_g D
+    for g in the group, where the image k in it gets P_k' = (R, s t) P_o of the other one o (or its inverse), s the
+    final distance of their centres (the pair gives the direction only)."""
+    inside = set(int(g) for g in group)
+    if (motion.i in inside) == (motion.j in inside):
+        raise ValueError(f"pair ({motion.i}, {motion.j}) does not cross the group {sorted(inside)}")
+    scale = float(np.linalg.norm(poses[motion.j].center - poses[motion.i].center))
+    step = Rigid3(motion.R, scale * np.asarray(motion.t, float))          # cam_j_from_cam_i
+    if motion.j in inside:
+        k, target = motion.j, step @ poses[motion.i]
+    else:
+        k, target = motion.i, step.inverse() @ poses[motion.j]
+    D = poses[k].inverse() @ target
+    return tuple(p @ D if v in inside else p for v, p in enumerate(poses))
+
+
+#: the turns of a group about a mean centre tried as starts besides the disagreeing pairs' own motions: every
+#: rotation vector on a grid of GROUP_TURN_STEP_DEG within GROUP_TURN_DEG, the GROUP_TURN_STARTS of the most pooled
+#: support refined (a pair's own motion measured from a wrong final rotation can stay in its basin: the synthetic
+#: room of tests/core/pipeline/multi_view/test_pose_consistency.py with 70 % wrong matches, a group turned 10 deg,
+#: the pairs across 9.6-10 deg off the truth)
+GROUP_TURN_DEG = 15.0
+GROUP_TURN_STEP_DEG = 5.0
+GROUP_TURN_STARTS = 2
+#: rounds of the group move's local optimisation (re-gather the pooled inliers, Gauss-Newton on them) and the
+#: Gauss-Newton steps of each (:func:`refine_group_move`)
+GROUP_LO_ROUNDS = 10
+GROUP_GN_STEPS = 5
+
+
+def _normalised_residuals(poses: Sequence[Rigid3], across: Sequence[PairMotion]) -> list[np.ndarray]:
+    """Per pair the signed angular epipolar errors (:func:`core.optim.camera_pose.signed_epipolar_angles`) of its
+    matches under the relative motion of ``poses``, in units of the pair's own threshold."""
+    out = []
+    for m in across:
+        pi, pj = poses[m.i], poses[m.j]
+        R = pj.R @ pi.R.T
+        t = pj.t - R @ pi.t
+        norm = float(np.linalg.norm(t))
+        out.append(np.full(len(m.rays_i), np.inf) if not norm > 0 else
+                   signed_epipolar_angles(skew(t / norm) @ R, m.rays_i, m.rays_j) / m.threshold_rad)
+    return out
+
+
+def refine_group_move(poses: Sequence[Rigid3], group: Sequence[int], across: Sequence[PairMotion],
+                      start: Rigid3) -> tuple[Rigid3, int]:
+    """The rigid move D of the images ``group`` (P_g' = P_g D, :func:`moved_group`) that keeps the most matches of the
+    pairs ``across`` within their thresholds, from ``start``: local optimisation (LO-RANSAC's, Chum, Matas & Kittler
+    2003, over the pooled matches) of GROUP_LO_ROUNDS rounds, each gathering the pooled inliers under D and taking
+    up to GROUP_GN_STEPS Gauss-Newton steps on their normalised errors (:func:`_normalised_residuals`) in D's six
+    parameters, D = (exp([ω]x) R_D, t_D + δ); a round that does not lower the pooled MSAC cost (Torr & Zisserman
+    2000: Σ min(e², 1) of the normalised errors, the truncated quadratic of the pairs' likelihoods) ends it.
+    Returns (D, its pooled support: the sum of :func:`support`)."""
+    inside = set(int(g) for g in group)
+
+    def moved(D: Rigid3) -> tuple[Rigid3, ...]:
+        return tuple(p @ D if v in inside else p for v, p in enumerate(poses))
+
+    def at(D: Rigid3, x: np.ndarray) -> Rigid3:
+        return Rigid3(so3_exp(x[:3]) @ D.R, D.t + x[3:])
+
+    def cost(D: Rigid3) -> float:
+        return float(sum(np.sum(np.minimum(r * r, 1.0)) for r in _normalised_residuals(moved(D), across)))
+
+    D = start
+    best = cost(D)
+    for _ in range(GROUP_LO_ROUNDS):
+        masks = [np.abs(r) <= 1.0 for r in _normalised_residuals(moved(D), across)]
+        if sum(int(k.sum()) for k in masks) < 6:
+            break
+
+        def errors(x: np.ndarray) -> np.ndarray:
+            return np.concatenate([r[k] for r, k in zip(_normalised_residuals(moved(at(D, x)), across), masks)])
+
+        x = np.zeros(6)
+        for _ in range(GROUP_GN_STEPS):
+            e0 = errors(x)
+            J = np.empty((len(e0), 6))
+            for k in range(6):
+                dx = np.zeros(6)
+                dx[k] = _STEP
+                J[:, k] = (errors(x + dx) - e0) / _STEP
+            if not np.all(np.isfinite(J)):
+                break
+            step = -np.linalg.lstsq(J, e0, rcond=None)[0]
+            if not np.sum(errors(x + step) ** 2) < np.sum(e0 ** 2):
+                break
+            x = x + step
+        candidate = at(D, x)
+        c = cost(candidate)
+        if not c < best * (1.0 - 1e-6):
+            break
+        D, best = candidate, c
+    return D, int(sum(_pose_support(moved(D), m) for m in across))
+
+
+def realigned_group(poses: Sequence[Rigid3], motions: Sequence[PairMotion]) -> GroupRealignment | None:
+    """The rigid move of a group of images that the pairs across it support better than the final poses, or None.
+
+    A chain can hang a group of images on one pair whose matches fit a wrong motion as well as the true one (the
+    rendered zoo's circle inside at 480 px: images 2, 5, 7 turned 10-13 deg on pair (1, 7), whose matches keep 99
+    under the wrong motion and 97 under the truth). Each pair alone then tells little, but together the pairs across
+    the group do: of the candidate groups (:func:`core.pipeline.verdict.pose_splits`, at least POSE_MIN_DISAGREEING
+    disagreeing pairs across, the REALIGN_GROUPS with the most disagreement), each disagreeing pair across proposes
+    the move of the group that makes its own motion hold (:func:`moved_group`), and for the REALIGN_TURN_GROUPS
+    first groups so do its best turns (:func:`_turn_starts`), each refined on the pooled matches of
+    every pair measured across the group (:func:`refine_group_move`) and scored by their pooled support, the sum of
+    :func:`support`. The best proposal is returned when its pooled support exceeds the final poses' by
+    1 / POSE_SUPPORT_FRACTION (as one pair's own motion must to disagree with them,
+    :func:`core.pipeline.verdict.pair_against_poses`). The same case: final poses 206 of the five pairs across,
+    the truth 291, the move proposed by pair (3, 7) and refined 274, its relative rotations 1.8 / 3.6 deg (median /
+    max) from the truth where the final ones were 10.3 / 13.3."""
+    from core.pipeline.verdict import POSE_SUPPORT_FRACTION, pose_splits
+
+    motions = list(motions)
+    splits = pose_splits(motion_disagreements(poses, motions), len(poses))
+    candidates = []
+    for k in splits.ranked()[:REALIGN_GROUPS]:
+        group = splits.group(int(k))
+        inside = set(group)
+        across = [m for m in motions if (m.i in inside) != (m.j in inside)]
+        starts = []
+        for m, kind in zip(motions, splits.kinds):
+            if kind == "disagrees" and (m.i in inside) != (m.j in inside):
+                k_moved = m.j if m.j in inside else m.i
+                starts.append(((m.i, m.j), poses[k_moved].inverse() @ moved_group(poses, group, m)[k_moved]))
+        candidates.append((group, across, sum(_pose_support(poses, m) for m in across), starts))
+
+    def best_of(tries) -> GroupRealignment | None:
+        best = None
+        for group, across, final, starts in tries:
+            inside = set(group)
+            for via, start in starts:
+                D, pooled = refine_group_move(poses, group, across, start)
+                if pooled * POSE_SUPPORT_FRACTION > final and (
+                        best is None or pooled - final > best.support - best.final_support):
+                    best = GroupRealignment(group, via, tuple(p @ D if v in inside else p for v, p in enumerate(poses)),
+                                            tuple((a.i, a.j) for a in across), int(pooled), int(final))
+        return best
+
+    return best_of([(group, across, final, starts + (_turn_starts(poses, group, across) if k < REALIGN_TURN_GROUPS
+                                                     else []))
+                    for k, (group, across, final, starts) in enumerate(candidates)])
+
+
+def _turn_starts(poses: Sequence[Rigid3], group: Sequence[int], across: Sequence[PairMotion]
+                 ) -> list[tuple[None, Rigid3]]:
+    """The GROUP_TURN_STARTS moves D of the group (:func:`moved_group`'s P_g' = P_g D) of the most pooled support
+    among its turns Q = exp([w]x) about the mean centre c of either side (its own, or the other images': a group
+    hung on one pair turns about that pair's image on the other side), D(X) = Qᵀ (X − c) + c (the centres turn to
+    c + Q (C_g − c)): w on the grid of GROUP_TURN_STEP_DEG within GROUP_TURN_DEG, then about each of the best on a
+    grid a quarter as fine within half a step."""
+    inside = set(int(g) for g in group)
+
+    def scored(rotation_vectors: np.ndarray, c: np.ndarray) -> list[tuple[int, np.ndarray]]:
+        out = []
+        for w in rotation_vectors:
+            Q = so3_exp(w)
+            D = Rigid3(Q.T, c - Q.T @ c)
+            out.append((sum(_pose_support(tuple(p @ D if v in inside else p for v, p in enumerate(poses)), m)
+                            for m in across), w))
+        return sorted(out, key=lambda item: -item[0])
+
+    def grid(half_deg: float, step_deg: float) -> np.ndarray:
+        k = np.arange(-half_deg, half_deg + 1e-9, step_deg)
+        w = np.radians(np.stack(np.meshgrid(k, k, k, indexing="ij"), axis=-1).reshape(-1, 3))
+        return w[np.linalg.norm(w, axis=1) <= math.radians(half_deg) + 1e-9]
+
+    coarse = grid(GROUP_TURN_DEG, GROUP_TURN_STEP_DEG)
+    fine = grid(GROUP_TURN_STEP_DEG / 2.0, GROUP_TURN_STEP_DEG / 4.0)
+    starts = []
+    for c in (np.mean([p.center for v, p in enumerate(poses) if v in inside], axis=0),
+              np.mean([p.center for v, p in enumerate(poses) if v not in inside], axis=0)):
+        for _, w in scored(coarse[np.linalg.norm(coarse, axis=1) > 0], c)[:GROUP_TURN_STARTS]:
+            Q = so3_exp(scored(w + fine, c)[0][1])
+            starts.append((None, Rigid3(Q.T, c - Q.T @ c)))
+    return starts
+
+
 __all__ = ["CHANCE_PERMUTATIONS", "MIN_MOTION_INLIERS", "support", "MOTION_RANSAC_ITERATIONS", "MotionDisagreement", "PairMotion",
-           "TranslationUnderRotationEstimator", "motion_disagreements", "pair_motion", "pair_motions"]
+           "TranslationUnderRotationEstimator", "motion_disagreements", "pair_motion", "pair_motions",
+           "GROUP_GN_STEPS", "GROUP_LO_ROUNDS", "GroupRealignment", "REALIGN_GROUPS", "REALIGN_TURN_GROUPS", "moved_group",
+           "realigned_group", "refine_group_move"]

@@ -47,7 +47,7 @@ from core.scene.tracks import Tracks
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
 from core.parallel import Executor, default_executor
 from core.pipeline.multi_view.pair_selection import PairSelection, PairSelectionOptions, select_pairs
-from core.pipeline.verdict import (GOOD, Verdict, combine, family_against_start, not_trustworthy,
+from core.pipeline.verdict import (DOUBTFUL, GOOD, Verdict, combine, family_against_start, not_trustworthy,
                                    poses_against_pairs, theta_against_pairs, theta_undetermined)
 from core.pipeline.multi_view.sequence import SequenceOptions, SequenceResult, reconstruct_sequence
 from core.viewfield.precalibration import ViewField
@@ -294,6 +294,40 @@ def _repositioned(result: SequenceResult, motions, features, pairs, pair_matches
     note = (f"the camera positions were re-estimated from {len(motions)} pairs' own translation directions under the "
             f"final rotations and adjusted again, because the poses had disagreed with them; now {verdict.reasons[0]}")
     return candidate, verdict, note
+
+
+def _realigned(result: SequenceResult, motions, features, pairs, pair_matches: dict, options: SequenceOptions,
+               executor: Executor | None = None, reporter: Reporter = NULL_REPORTER):
+    """The reconstruction with a group of images moved rigidly where the pairs across the group support the move
+    better than the final poses (:func:`core.pipeline.multi_view.pose_consistency.realigned_group` on the pairs' own
+    ``motions``): (kept, doubt). kept: (result, pose verdict, motions, a sentence saying so) when the moved poses,
+    every pair of ``pairs`` matched again through them and adjusted (:func:`core.pipeline.multi_view.densify.densify`
+    on the images' ``features``), pass the pose check (:func:`_poses_reason`, good, and no group to move again),
+    else None; doubt: the sentence naming the group and the pooled supports when a move was found and not kept (no
+    ``features``, the densification not kept, or the check still failing), else None."""
+    from core.pipeline.multi_view.densify import densify
+    from core.pipeline.multi_view.pose_consistency import realigned_group
+
+    found = realigned_group(result.poses, motions)
+    if found is None:
+        return None, None
+    names = ", ".join(map(str, found.group))
+    words = (f"images {names} are placed against the others by their pairs with weaker support than a rigid move of "
+             f"them that pair {found.via}'s own motion proposes: the {len(found.pairs)} pairs across "
+             f"({', '.join(f'({i}, {j})' for i, j in found.pairs)}) keep {found.support} of their matches within "
+             f"their thresholds after the move, {found.final_support} under the final poses")
+    if features is None:
+        return None, words
+    moved = replace(result, poses=found.poses)
+    candidate = densify(moved, features, options, reporter=reporter, pairs=pairs)
+    if len(candidate.steps) == len(moved.steps):     # the densification was not kept
+        return None, words + " (the moved poses' adjustment was not kept)"
+    again = _own_motions(candidate, pair_matches, options, executor, reporter)
+    verdict = _poses_reason(candidate, pair_matches, options, motions=again)
+    if verdict.status != GOOD or realigned_group(candidate.poses, again) is not None:
+        return None, words + " (the adjusted moved poses still disagree with the pairs)"
+    note = f"{words}: they were moved and adjusted again; now {verdict.reasons[0]}"
+    return (candidate, verdict, again, note), None
 
 
 #: a chain's three-view scale is fixed by the final adjustment when SCALE_SIGMAS standard deviations of the log of
@@ -794,6 +828,13 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
     check_executor = default_executor() if executor is None else executor
     motions = _own_motions(result, pair_matches, options, check_executor, SubReporter(reporter, 0.99, 1.0))
     poses_verdict = _poses_reason(result, pair_matches, options, motions=motions)
+    realigned, doubt = _realigned(result, motions, features, None if selection is None else selection.keys,
+                                  pair_matches, options, check_executor, SubReporter(reporter, 0.99, 1.0))
+    if realigned is not None:
+        result, poses_verdict, motions, note = realigned
+        result = replace(result, warnings=result.warnings + (note,))
+    elif doubt is not None:
+        poses_verdict = Verdict(DOUBTFUL, (doubt + "; " + poses_verdict.reasons[0],))
     if poses_verdict.status != GOOD and features is not None and reposition:
         found = _repositioned(result, motions, features, selection.keys, pair_matches, options, check_executor,
                               SubReporter(reporter, 0.99, 1.0))

@@ -217,3 +217,27 @@ def test_a_group_at_a_wrong_scale_is_named_among_mostly_wrong_matches_and_the_tr
                     or "images 3, 4, 5 and images 0, 1, 2 are linked by" in verdict.reasons[0]), verdict.reasons
     assert len(blind) < len(matches)
     assert poses_against_pairs(motion_disagreements(wrong, blind), N).status == GOOD     # what the check missed
+
+
+def _relative_rotation_errors_deg(poses, truth) -> np.ndarray:
+    return np.array([math.degrees(float(angle_between_rotations(poses[j].R @ poses[i].R.T, truth[j].R @ truth[i].R.T)))
+                     for i in range(len(poses)) for j in range(i + 1, len(poses))])
+
+
+def test_a_group_turned_on_one_chain_pair_is_moved_back_by_the_pairs_across_it(mostly_wrong):
+    """A chain that hung images 3, 4, 5 on one wrong relative pose turns them 10 deg as a group; the pairs across
+    the group, their own motions measured from the final rotations as the product does, move it back: the moved
+    poses' relative rotations lie within the pairs' noise of the truth (the pairs' own rotations: standard deviations
+    under 0.5 deg at 0.5 px), where the turned ones were 10 deg off. The true poses are left where they are."""
+    from core.pipeline.multi_view.pose_consistency import realigned_group
+
+    poses, matches = mostly_wrong
+    turned = _turned(poses, [3, 4, 5], 10.0)
+    assert _relative_rotation_errors_deg(turned, poses).max() > 9.0
+    found = realigned_group(turned, pair_motions([lens()] * N, matches, SIGMA_PX, INLIER_SIGMAS, seed=0,
+                                                 poses=turned))
+    assert found is not None and found.group in ((3, 4, 5), (0, 1, 2))
+    assert found.support * 0.8 > found.final_support                 # the pairs across keep far more matches
+    assert _relative_rotation_errors_deg(found.poses, poses).max() < 1.0
+    right = pair_motions([lens()] * N, matches, SIGMA_PX, INLIER_SIGMAS, seed=0, poses=poses)
+    assert realigned_group(poses, right) is None
