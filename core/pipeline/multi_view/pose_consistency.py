@@ -34,6 +34,14 @@ final motion's support, the pair's matches within its threshold under it (:func:
 not decide: on the rendered zoo at 480 px the 8-point RANSAC (about a quarter of inliers) often
 ends at a motion 20-47 deg from the truth that keeps fewer matches than the truth does, and matches on one wall
 fit motions 45 deg apart alike. :func:`core.pipeline.verdict.poses_against_pairs` judges the differences.
+
+A pair's own motion can stay in the basin of the wrong final rotation it started from: on the zoo's circle inside
+at 480 px the 8-point RANSAC's best motions of pairs (1, 5) and (3, 7) kept 21 and 41 matches (63 and 26 deg off
+the truth), the translation under the final rotation 39 and 63 (13 and 10 deg off), the truth 45 and 75; and the
+matches of pairs (1, 7) and (5, 6) fit a motion 10-13 deg off the truth as well as the truth (99 / 97, 47 / 45; also
+by the MSAC cost, 904 / 978 and 1063 / 1079 px²). Together the pairs across a group tell what each alone does not:
+:func:`realigned_group` moves the group rigidly where their pooled support grows (206 -> 274 matches there, the
+truth 291).
 """
 
 from __future__ import annotations

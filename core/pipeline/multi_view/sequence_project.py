@@ -18,7 +18,9 @@ consecutive images and the closing pair of the project order, each with the trac
 matches.
 
 The result is checked against the evidence it did not use (:func:`_trust`): the joint view field, the refined
-centre, every matched pair's own relative motion (:mod:`core.pipeline.multi_view.pose_consistency`), the pairs'
+centre, every matched pair's own relative motion (:mod:`core.pipeline.multi_view.pose_consistency`; a group of
+images that the pairs across it place better when moved rigidly is moved, matched again through the moved poses and
+adjusted, :func:`_realigned`, kept when the poses then agree with the pairs, else named as not trustworthy), the pairs'
 own calibrations and, for the camera family, the pairs' inliers against their family-free
 start; when they disagree beyond their uncertainties the result carries one warning "the calibration is not
 trustworthy: <why>" and its verdict is doubtful.
@@ -739,6 +741,8 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
     ``reposition``, poses that the pairs' own motions contradict get their centres re-estimated from those motions
     and adjusted again, kept when the pose check then passes (:func:`_repositioned`, said in a warning; off by
     default: on the zoo's circle inside at 480 px it left directions 15 deg off and passed, docs/autocal_synthetic.md).
+    Before that, always: a group of images that the pairs across it place better when moved rigidly is moved and
+    adjusted again (:func:`_realigned`, said in a warning), or named in the not-trustworthy reason.
     """
     n = len(project.images)
     if n < 2:

@@ -229,15 +229,23 @@ def test_a_group_turned_on_one_chain_pair_is_moved_back_by_the_pairs_across_it(m
     the group, their own motions measured from the final rotations as the product does, move it back: the moved
     poses' relative rotations lie within the pairs' noise of the truth (the pairs' own rotations: standard deviations
     under 0.5 deg at 0.5 px), where the turned ones were 10 deg off. The true poses are left where they are."""
+    from types import SimpleNamespace
+
     from core.pipeline.multi_view.pose_consistency import realigned_group
+    from core.pipeline.multi_view.sequence_project import _realigned
 
     poses, matches = mostly_wrong
     turned = _turned(poses, [3, 4, 5], 10.0)
     assert _relative_rotation_errors_deg(turned, poses).max() > 9.0
-    found = realigned_group(turned, pair_motions([lens()] * N, matches, SIGMA_PX, INLIER_SIGMAS, seed=0,
-                                                 poses=turned))
+    motions = pair_motions([lens()] * N, matches, SIGMA_PX, INLIER_SIGMAS, seed=0, poses=turned)
+    found = realigned_group(turned, motions)
     assert found is not None and found.group in ((3, 4, 5), (0, 1, 2))
     assert found.support * 0.8 > found.final_support                 # the pairs across keep far more matches
     assert _relative_rotation_errors_deg(found.poses, poses).max() < 1.0
     right = pair_motions([lens()] * N, matches, SIGMA_PX, INLIER_SIGMAS, seed=0, poses=poses)
     assert realigned_group(poses, right) is None
+    # a project with tracks of its own has no features to match the moved poses again: the reconstruction is then
+    # not trustworthy, for a reason that names the group
+    kept, doubt = _realigned(SimpleNamespace(poses=tuple(turned)), motions, None, None, matches, None)
+    assert kept is None and doubt is not None
+    assert doubt.startswith(f"images {', '.join(map(str, found.group))} are placed against the others"), doubt
