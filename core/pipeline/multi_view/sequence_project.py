@@ -314,20 +314,22 @@ def _realigned(result: SequenceResult, motions, features, pairs, pair_matches: d
     if found is None:
         return None, None
     names = ", ".join(map(str, found.group))
-    words = (f"images {names} are placed against the others by their pairs with weaker support than a rigid move of "
-             f"them that pair {found.via}'s own motion proposes: the {len(found.pairs)} pairs across "
+    source = "a turn of the group" if found.via is None else f"pair ({found.via[0]}, {found.via[1]})'s own motion"
+    words = (f"images {names} are placed against the others with weaker support than a rigid move of them (started "
+             f"from {source}): the {len(found.pairs)} pairs across "
              f"({', '.join(f'({i}, {j})' for i, j in found.pairs)}) keep {found.support} of their matches within "
              f"their thresholds after the move, {found.final_support} under the final poses")
+    doubt = "the poses disagree with the pairs across a group of images: " + words
     if features is None:
-        return None, words
+        return None, doubt
     moved = replace(result, poses=found.poses)
     candidate = densify(moved, features, options, reporter=reporter, pairs=pairs)
     if len(candidate.steps) == len(moved.steps):     # the densification was not kept
-        return None, words + " (the moved poses' adjustment was not kept)"
+        return None, doubt + " (the moved poses' adjustment was not kept)"
     again = _own_motions(candidate, pair_matches, options, executor, reporter)
     verdict = _poses_reason(candidate, pair_matches, options, motions=again)
     if verdict.status != GOOD or realigned_group(candidate.poses, again) is not None:
-        return None, words + " (the adjusted moved poses still disagree with the pairs)"
+        return None, doubt + " (the adjusted moved poses still disagree with the pairs)"
     note = f"{words}: they were moved and adjusted again; now {verdict.reasons[0]}"
     return (candidate, verdict, again, note), None
 
@@ -837,8 +839,9 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
     if realigned is not None:
         result, poses_verdict, motions, note = realigned
         result = replace(result, warnings=result.warnings + (note,))
-    elif doubt is not None:
-        poses_verdict = Verdict(DOUBTFUL, (doubt + "; " + poses_verdict.reasons[0],))
+    elif doubt is not None:     # the pose check's own reason first, where it has one
+        poses_verdict = Verdict(DOUBTFUL, ((poses_verdict.reasons[0] + "; " + doubt) if poses_verdict.status != GOOD
+                                           else (doubt + "; " + poses_verdict.reasons[0]),))
     if poses_verdict.status != GOOD and features is not None and reposition:
         found = _repositioned(result, motions, features, selection.keys, pair_matches, options, check_executor,
                               SubReporter(reporter, 0.99, 1.0))

@@ -248,4 +248,5 @@ def test_a_group_turned_on_one_chain_pair_is_moved_back_by_the_pairs_across_it(m
     # not trustworthy, for a reason that names the group
     kept, doubt = _realigned(SimpleNamespace(poses=tuple(turned)), motions, None, None, matches, None)
     assert kept is None and doubt is not None
-    assert doubt.startswith(f"images {', '.join(map(str, found.group))} are placed against the others"), doubt
+    assert doubt.startswith("the poses disagree with the pairs across a group of images: images "
+                            f"{', '.join(map(str, found.group))} are placed against the others"), doubt
