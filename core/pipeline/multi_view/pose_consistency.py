@@ -297,10 +297,11 @@ def motion_disagreements(poses: Sequence[Rigid3], motions: Sequence[PairMotion])
 
 
 #: the candidate groups of :func:`realigned_group` tried, those with the most disagreement first
-#: (:meth:`core.pipeline.verdict.PoseSplits.ranked`)
-REALIGN_GROUPS = 8
-#: ... and of them the REALIGN_TURN_GROUPS first are also turned (:func:`_turn_starts`; about 1 s per group)
-REALIGN_TURN_GROUPS = 3
+#: (:meth:`core.pipeline.verdict.PoseSplits.ranked`), and of them the REALIGN_TURN_GROUPS first also turned
+#: (:func:`_turn_starts`); with 8 and 3 the fisheye190 set (22 pairs measured, 12 disagreeing, nothing moved) took
+#: 64.5 CPU s instead of 23.8, and the zoo's circle inside moved the same group either way (its check 5.0 -> 1.5 s)
+REALIGN_GROUPS = 3
+REALIGN_TURN_GROUPS = 1
 
 
 @dataclass(frozen=True, eq=False)
