@@ -43,6 +43,7 @@ from dataclasses import dataclass, replace
 from typing import Mapping, Sequence
 
 import numpy as np
+from scipy.special import gammaln
 
 from core.cameras.base import Camera, CameraModelError
 from core.errors import InputError
@@ -56,6 +57,9 @@ from core.optim.schur import NormalEquations
 LOSSES = ("linear", "huber", "cauchy")
 RESIDUALS = ("pixel", "angular")
 LINEAR_SOLVERS = ("schur", "lu")
+NOISE_MODELS = ("assumed", "student_t")
+#: the degrees of freedom ν :func:`measured_student_t` chooses from (0.5: heavier than Cauchy; 64: nearly Gaussian)
+STUDENT_T_DOFS = np.geomspace(0.5, 64.0, 29)
 LM_LOSS = {"linear": "squared", "huber": "huber", "cauchy": "cauchy"}
 
 
@@ -95,6 +99,14 @@ class BundleOptions:
     Gaussian errors (χ² of 2 dof: |r| <= k σ with probability 1 - exp(-k²/2)). A gate from an assumed noise
     (6 px at σ 1 px) lets observations 3-6 px off into the squared refit when the noise is 0.3 px, and they
     bias the lens (issue #16).
+    noise_model: "assumed" (default) refits on the configured (or measured) gate as above; "student_t": the
+    residual coordinates within the configured gate after the robust pass are fitted with a Student-t of ν degrees
+    of freedom and scale s (:func:`measured_student_t`), and the final pass is that model's maximum likelihood, the
+    Cauchy loss of scale sqrt(ν) s over every observation (ρ of eq. (11)'s reprojection residuals: a coordinate x
+    costs (ν + 1)/2 log(1 + x²/(ν s²)) under the t, c² log(1 + x²/c²) under Cauchy, the same minimiser at
+    c² = ν s²), instead of a squared refit: an observation of the heavy tail then keeps a weight that falls off as
+    (c/x)², where a gate keeps it fully or drops it (issue #16: the zoo's and fisheye2's residuals have ν 1.4-2,
+    nearly Cauchy, at every radius). Not with ``inlier_sigmas``.
     """
 
     loss: str = "linear"
@@ -118,6 +130,7 @@ class BundleOptions:
     point_iterations: int = 0
     inlier_sigmas: float | None = None
     inlier_floor_px: float = 1.0
+    noise_model: str = "assumed"
 
     def __post_init__(self) -> None:
         if self.loss not in LOSSES:
@@ -158,6 +171,10 @@ class BundleOptions:
             raise BundleError(f"inlier_sigmas must be a positive number or None, got {self.inlier_sigmas!r}")
         if not (np.isfinite(self.inlier_floor_px) and self.inlier_floor_px > 0):
             raise BundleError(f"inlier_floor_px must be a positive number, got {self.inlier_floor_px!r}")
+        if self.noise_model not in NOISE_MODELS:
+            raise BundleError(f"noise_model must be one of {NOISE_MODELS}, got {self.noise_model!r}")
+        if self.noise_model == "student_t" and self.inlier_sigmas is not None:
+            raise BundleError("noise_model 'student_t' weighs the tails instead of gating them: give no inlier_sigmas")
 
     @property
     def inlier_threshold(self) -> float:
@@ -321,7 +338,9 @@ class BundleResult:
     (M,). intrinsics_std: per camera (P_k + 2,) over ``full_params`` (0 for frozen); pose_std (V, 6)
     [ω (rad), t] (0 for frozen) or None; sigma: σ̂ (px); n_residuals N (inlier and prior residuals) and n_free d of σ̂² = Σ r² / (N - d).
     inlier_gate_px: the reprojection error up to which an observation was an inlier; measured_noise_px: the
-    noise σ̂ the gate was measured from (``BundleOptions.inlier_sigmas``), None when the gate was configured.
+    noise σ̂ the gate was measured from (``BundleOptions.inlier_sigmas``), or the Student-t scale s
+    (``noise_model="student_t"``), None when the noise was the assumed one; noise_dof: that t's ν (else None); with it
+    final_cost is the Cauchy cost of the final pass, of scale sqrt(ν) s.
     """
 
     cameras: tuple[Camera, ...]
@@ -344,6 +363,7 @@ class BundleResult:
     n_free: int
     inlier_gate_px: float = float("inf")
     measured_noise_px: float | None = None
+    noise_dof: float | None = None
 
     @property
     def camera(self) -> Camera:
@@ -701,7 +721,20 @@ def bundle_adjust(problem: BundleProblem, options: BundleOptions = BundleOptions
     errors = evaluator.errors(values, cameras)
     inliers = inlier_observations(evaluator, values, options, errors[0])
     r_final, jac = lm.residuals, lm.jacobian           # unweighted: the residual function's own at the solution
-    noise = None
+    noise = dof = None
+    t_noise = measured_student_t(errors[0][inliers], int(free_layout(blocks)[1][-1])) \
+        if refit and options.noise_model == "student_t" else None
+    if t_noise is not None:              # the t's maximum likelihood replaces the squared refit (BundleOptions)
+        noise, dof, refit = t_noise.scale_px, t_noise.dof, False
+        blocks = [replace(b, values=values[b.name]) for b in blocks]
+        lm = levenberg_marquardt(evaluator, blocks, replace(lm_options, loss_scale=t_noise.cauchy_scale_px),
+                                 SubReporter(reporter, 0.6, 1.0))
+        values, termination, final_cost = lm.values, lm.stop_reason, lm.final_cost
+        iterations += lm.iterations
+        cameras = tuple(evaluator.cameras_of(values))
+        errors = evaluator.errors(values, cameras)
+        inliers = inlier_observations(evaluator, values, options, errors[0])
+        r_final, jac = lm.residuals, lm.jacobian
     if refit and options.inlier_sigmas is not None:
         noise = measured_noise_px(np.linalg.norm(errors[0][inliers], axis=1), int(free_layout(blocks)[1][-1]))
         gate = min(options.inlier_threshold, max(options.inlier_floor_px, options.inlier_sigmas * noise))
@@ -741,7 +774,7 @@ def bundle_adjust(problem: BundleProblem, options: BundleOptions = BundleOptions
         residuals=r_final * units[:, None], reprojection_px=reproj, inlier_mask=inliers,
         termination=termination, seconds=time.perf_counter() - start, intrinsics_std=intr_std,
         pose_std=pose_std if options.pose_std else None, sigma=sigma, n_residuals=2 * (n_in + evaluator.n_prior),
-        n_free=n_free, inlier_gate_px=float(options.inlier_threshold), measured_noise_px=noise)
+        n_free=n_free, inlier_gate_px=float(options.inlier_threshold), measured_noise_px=noise, noise_dof=dof)
 
 
 def refit_on_inliers(evaluator, blocks, values, inliers, options, lm_options, reporter, max_rounds: int = 3,
@@ -823,6 +856,42 @@ def measured_noise_px(reprojection_px: np.ndarray, n_free: int) -> float:
     if n_res <= n_free or not len(reprojection_px):
         return float("inf")
     return float(np.median(reprojection_px) / np.sqrt(2.0 * np.log(2.0)) * np.sqrt(n_res / (n_res - n_free)))
+
+
+@dataclass(frozen=True)
+class StudentTNoise:
+    """Pixel noise whose coordinates follow a Student-t of ``dof`` ν degrees of freedom and scale ``scale_px`` s
+    (:func:`measured_student_t`)."""
+
+    dof: float
+    scale_px: float
+
+    @property
+    def cauchy_scale_px(self) -> float:
+        """c = sqrt(ν) s: the Cauchy loss c² log(1 + x²/c²) of this scale has the t's maximum likelihood as its
+        minimiser (the t's negative log-density is (ν + 1)/2 log(1 + x²/(ν s²)) + const)."""
+        return float(np.sqrt(self.dof) * self.scale_px)
+
+
+def measured_student_t(residuals_px: np.ndarray, n_free: int) -> StudentTNoise | None:
+    """The Student-t (ν, s) of the (n, 2) pixel residuals of a robust pass's inliers, coordinates taken as
+    independent: for each ν of ``STUDENT_T_DOFS`` the maximum-likelihood s by the t's EM fixed point
+    s² = mean(w x²), w = (ν + 1) / (ν + x²/s²), then the ν of the largest likelihood; s scaled by sqrt(N / (N - d))
+    for the N = 2n residuals and the d free parameters the fit absorbed (as :func:`measured_noise_px`). A Gaussian
+    gives the largest ν; heavy tails (a mixture of keypoint accuracies, wrong matches) a small one. None when
+    N <= d (nothing measured)."""
+    x2 = np.asarray(residuals_px, float).reshape(-1) ** 2
+    n_res = x2.size
+    if n_res <= n_free or not n_res or not np.any(x2 > 0):
+        return None
+    nu = STUDENT_T_DOFS[:, None]
+    s2 = np.full((len(STUDENT_T_DOFS), 1), np.median(x2) / 0.4549 + 1e-300)   # the median of χ²(1) is 0.4549
+    for _ in range(60):
+        s2 = np.mean((nu + 1.0) / (nu + x2 / s2) * x2, axis=1, keepdims=True)
+    loglik = n_res * (gammaln((nu[:, 0] + 1) / 2) - gammaln(nu[:, 0] / 2) - 0.5 * np.log(nu[:, 0] * np.pi * s2[:, 0])) \
+        - (nu[:, 0] + 1) / 2 * np.log1p(x2 / (nu * s2)).sum(axis=1)
+    best = int(np.argmax(loglik))
+    return StudentTNoise(float(STUDENT_T_DOFS[best]), float(np.sqrt(s2[best, 0] * n_res / (n_res - n_free))))
 
 
 def inlier_observations(evaluator: BundleEvaluator, values: Mapping[str, np.ndarray], options: BundleOptions,

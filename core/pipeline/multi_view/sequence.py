@@ -44,8 +44,8 @@ from core.geometry.transforms import Rigid3
 from core.geometry.triangulation import triangulate_midpoint_n
 from core.scene.tracks import Tracks
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
-from core.optim.bundle import (BundleError, BundleOptions, BundleProblem, BundleResult, CentrePrior, bundle_adjust,
-                               projectable_observations)
+from core.optim.bundle import (NOISE_MODELS, BundleError, BundleOptions, BundleProblem, BundleResult, CentrePrior,
+                               bundle_adjust, projectable_observations)
 from core.pipeline.multi_view import STRUCTURES
 from core.pipeline.multi_view.averaging import AveragedCamera, average_cameras
 from core.pipeline.multi_view.lens_choice import choose_lens_model
@@ -85,6 +85,8 @@ class SequenceOptions:
     inlier_sigmas: the global adjustments' squared refit keeps the observations within this many of the pixel
     noise measured after their robust pass (``BundleOptions.inlier_sigmas``; never wider than 3 Cauchy scales,
     never below ``BundleOptions.inlier_floor_px``); None (the default): within 3 Cauchy scales, the noise assumed.
+    noise_model: of the global adjustments (``BundleOptions.noise_model``): "assumed" (the default) or "student_t"
+    (the residuals' measured heavy-tailed noise, its maximum likelihood instead of the squared refit).
     Off until measured everywhere: with 3.72 the zoo's 480 px lenses (bench/lens_zoo.py, product, 8 views) got theta
     0.72/0.97 -> 0.55/0.68 deg (circle inside), 0.64/0.80 -> 0.05/0.09 (clipped top/bottom), but 0.08/0.09 -> 0.24/0.26
     (clipped on four sides), 0.42/0.98 -> 0.50/0.78 (full frame), 0.05/0.05 -> 0.05/0.06 (para-catadioptric); the 15
@@ -118,6 +120,7 @@ class SequenceOptions:
     closed: bool | None = None
     loss_scale_sigmas: float = 2.0
     inlier_sigmas: float | None = None
+    noise_model: str = "assumed"
     max_iterations: int = 50
     min_parallax_deg: float = 0.2
     min_scale_tracks: int = 5
@@ -145,6 +148,11 @@ class SequenceOptions:
         v = self.inlier_sigmas
         if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
             raise SequenceInputError(f"inlier_sigmas must be a number > 0 or None, got {v!r}")
+        if self.noise_model not in NOISE_MODELS:
+            raise SequenceInputError(f"noise_model must be one of {NOISE_MODELS}, got {self.noise_model!r}")
+        if self.noise_model == "student_t" and self.inlier_sigmas is not None:
+            raise SequenceInputError("noise_model 'student_t' weighs the tails instead of gating them: "
+                                     "give no inlier_sigmas")
         for name, lo in (("max_iterations", 1), ("min_scale_tracks", 2), ("pair_retries", 0)):
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= lo):
@@ -441,7 +449,7 @@ def global_bundle(cameras: Sequence[Camera], poses: Sequence[Rigid3], tracks: Tr
                                freeze_intrinsics=freeze, freeze_params=freeze_params,
                                max_iterations=options.max_iterations, pose_std=False,
                                point_iterations=SEQUENCE_POINT_ITERATIONS, refit_std_tol=refit_std_tol,
-                               inlier_sigmas=options.inlier_sigmas)
+                               inlier_sigmas=options.inlier_sigmas, noise_model=options.noise_model)
     try:
         result = bundle_adjust(problem, ba_options, reporter)
     except (BundleError, CameraModelError, GeometryError, np.linalg.LinAlgError) as exc:
@@ -560,10 +568,13 @@ def centre_record(ba: BundleResult, start: Sequence[Camera]) -> dict:
 
 def gate_record(ba: BundleResult) -> dict:
     """The inlier gate (px) of a global adjustment's squared refit and the pixel noise it was measured from
-    (``SequenceOptions.inlier_sigmas``; absent when the gate was the configured one)."""
+    (``SequenceOptions.inlier_sigmas``), or the Student-t's scale and degrees of freedom ``noise_dof``
+    (``SequenceOptions.noise_model``); absent when the noise was the assumed one."""
     rec = {"inlier_gate_px": float(ba.inlier_gate_px)}
     if ba.measured_noise_px is not None:
         rec["measured_noise_px"] = float(ba.measured_noise_px)
+    if ba.noise_dof is not None:
+        rec["noise_dof"] = float(ba.noise_dof)
     return rec
 
 
