@@ -455,10 +455,11 @@ grows (:class:`BundleSchedule`; None: :data:`DEFAULT_SCHEDULE`). Raises Incremen
             sub, _, old_ids = _registered_subset(tracks, order)
             # the squared refits run to their cost tolerance as before: capped at intermediate_iterations, the
             # noise rule saves little here, but it moves the registrations that follow (15 fisheye2 images, seed 2:
-            # theta error 0.315/0.513 -> 0.367/0.564 deg with it, the final adjustment alone on either start neutral)
+            # theta error 0.315/0.513 -> 0.367/0.564 deg with it, the final adjustment alone on either start neutral);
+            # so does the measured noise model (SequenceOptions.noise_model): the assumed one here, as the rule's
             ba = global_bundle([cams[v] for v in order], [poses[v] for v in order], sub,
-                               replace(options, max_iterations=schedule.intermediate_iterations), NULL_REPORTER,
-                               refit_std_tol=0.0)[0]
+                               replace(options, max_iterations=schedule.intermediate_iterations,
+                                       noise_model="assumed"), NULL_REPORTER, refit_std_tol=0.0)[0]
             cams = _cameras_after(ba, cams)
             poses.update({v: ba.poses[a] for a, v in enumerate(order)})
             state.triangulate(old_ids, poses, cams, options.min_parallax_deg)     # every track, from the new poses
