@@ -106,7 +106,8 @@ class BundleOptions:
     costs (ν + 1)/2 log(1 + x²/(ν s²)) under the t, c² log(1 + x²/c²) under Cauchy, the same minimiser at
     c² = ν s²), instead of a squared refit: an observation of the heavy tail then keeps a weight that falls off as
     (c/x)², where a gate keeps it fully or drops it (issue #16: the zoo's and fisheye2's residuals have ν 1.4-2,
-    nearly Cauchy, at every radius). Not with ``inlier_sigmas``.
+    nearly Cauchy, at every radius and in every image; docs/noise_model.md: it mends the zoo's clipped lens but moves
+    fisheye2's away from OCamCalib, so the sequences keep it off). Not with ``inlier_sigmas``.
     """
 
     loss: str = "linear"

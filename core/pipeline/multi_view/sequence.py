@@ -86,7 +86,11 @@ class SequenceOptions:
     noise measured after their robust pass (``BundleOptions.inlier_sigmas``; never wider than 3 Cauchy scales,
     never below ``BundleOptions.inlier_floor_px``); None (the default): within 3 Cauchy scales, the noise assumed.
     noise_model: of the global adjustments (``BundleOptions.noise_model``): "assumed" (the default) or "student_t"
-    (the residuals' measured heavy-tailed noise, its maximum likelihood instead of the squared refit).
+    (the residuals' measured heavy-tailed noise, its maximum likelihood instead of the squared refit; the final
+    adjustment only, not the incremental structure's intermediate ones). Off until it generalises (docs/noise_model.md):
+    theta 0.64/0.80 -> 0.11/0.14 deg on the zoo's clipped top/bottom lens, but 0.08/0.09 -> 0.28/0.30 on its four-sided
+    one and, against OCamCalib to 0.85 r_max, fisheye2 15 0.280/0.681 -> 0.475/0.890 (seed 0), 0.023/0.141 ->
+    0.609/1.021 (seed 1), verdicts good.
     Off until measured everywhere: with 3.72 the zoo's 480 px lenses (bench/lens_zoo.py, product, 8 views) got theta
     0.72/0.97 -> 0.55/0.68 deg (circle inside), 0.64/0.80 -> 0.05/0.09 (clipped top/bottom), but 0.08/0.09 -> 0.24/0.26
     (clipped on four sides), 0.42/0.98 -> 0.50/0.78 (full frame), 0.05/0.05 -> 0.05/0.06 (para-catadioptric); the 15
