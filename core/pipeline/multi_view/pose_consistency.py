@@ -57,7 +57,7 @@ from core.cameras.base import Camera
 from core.geometry.errors import GeometryError
 from core.geometry.essential import angular_error_unit_rays, pose_from_essential
 from core.geometry.rotations import angle_between_rotations, skew, so3_exp
-from core.geometry.transforms import Rigid3
+from core.geometry.transforms import Rigid3, relative_pose
 from core.jobs import NULL_REPORTER, Reporter
 from core.optim.camera_pose import signed_epipolar_angles, tangent_basis
 from core.parallel import Executor, SerialExecutor
@@ -296,9 +296,8 @@ def motion_disagreements(poses: Sequence[Rigid3], motions: Sequence[PairMotion])
     the pair's t (deg). A pair whose poses coincide in position (no direction) gets direction 0."""
     out = []
     for mo in motions:
-        pi, pj = poses[mo.i], poses[mo.j]
-        R_ij = pj.R @ pi.R.T
-        t_ij = pj.t - R_ij @ pi.t
+        rel = relative_pose(poses[mo.i], poses[mo.j])
+        R_ij, t_ij = rel.R, rel.t
         norm = float(np.linalg.norm(t_ij))
         direction = 0.0 if norm == 0.0 else math.degrees(math.acos(float(np.clip(t_ij @ mo.t / norm, -1.0, 1.0))))
         out.append(MotionDisagreement(mo.i, mo.j, float(np.degrees(angle_between_rotations(R_ij, mo.R))), direction,
@@ -373,9 +372,8 @@ def _normalised_residuals(poses: Sequence[Rigid3], across: Sequence[PairMotion])
     matches under the relative motion of ``poses``, in units of the pair's own threshold."""
     out = []
     for m in across:
-        pi, pj = poses[m.i], poses[m.j]
-        R = pj.R @ pi.R.T
-        t = pj.t - R @ pi.t
+        rel = relative_pose(poses[m.i], poses[m.j])
+        R, t = rel.R, rel.t
         norm = float(np.linalg.norm(t))
         out.append(np.full(len(m.rays_i), np.inf) if not norm > 0 else
                    signed_epipolar_angles(skew(t / norm) @ R, m.rays_i, m.rays_j) / m.threshold_rad)
