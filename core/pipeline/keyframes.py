@@ -44,8 +44,7 @@ from core.errors import EstimationError, InputError
 from core.geometry.rotations import nearest_rotation
 from core.io.limits import MAX_IMAGES
 from core.jobs import NULL_REPORTER
-from core.pipeline.two_view.context import DEFAULT_FOV_DEG
-from core.viewfield.precalibration import ViewField
+from core.viewfield.precalibration import DEFAULT_FOV_DEG, ViewField
 
 #: pixels the view field is shrunk by for sharpness and corners (the rim's own edge is no texture)
 RIM_MARGIN_PX = 6.0

@@ -23,6 +23,10 @@ class ViewFieldError(ValueError):
     """An invalid view-field ellipse (the message names the bad value)."""
 
 
+#: nominal field of view when none is given (deg): between the fish-eyes (180-220) and mirrors
+DEFAULT_FOV_DEG = 190.0
+
+
 def _rot(phi: float) -> np.ndarray:
     c, s = math.cos(phi), math.sin(phi)
     return np.array([[c, -s], [s, c]])

@@ -18,11 +18,8 @@ from core.pipeline.two_view.noncentral import NoncentralStepOptions
 from core.pipeline.two_view.state import PipelineInputError, TwoViewState
 from core.pipeline.two_view.steps import StepOptions
 from core.pipeline.verdict import Verdict
-from core.viewfield.precalibration import ViewField
+from core.viewfield.precalibration import DEFAULT_FOV_DEG, ViewField
 
-
-#: nominal field of view when none is given (deg): between the fish-eyes (180-220) and mirrors
-DEFAULT_FOV_DEG = 190.0
 
 #: the assumed pixel noise when none is given (px): given matches are taken as sub-pixel, SIFT matches found in two
 #: images as 1 px (``omnisfm autocalibrate`` and the walkthrough)
