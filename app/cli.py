@@ -12,10 +12,12 @@ so that a Ctrl+C while the commands' modules load is still exit 130.
 
 from __future__ import annotations
 
+import _thread
 import argparse
 import os
 import signal
 import sys
+import threading
 from pathlib import Path
 
 from core.errors import EstimationError, InputError
@@ -69,8 +71,23 @@ def absolute_paths(args: argparse.Namespace) -> argparse.Namespace:
     return args
 
 
+def _interrupt_again(unraisable) -> None:
+    """``sys.unraisablehook`` of the command's process: a Ctrl+C that arrived while Python ran a callback on the
+    side (importlib's module-lock weakref callback while a command's modules load) is printed as "Exception
+    ignored" and lost, and the command would run on to exit 0; it is delivered again to the main thread instead (5 ms
+    later, from a timer's thread), where it ends the command as any Ctrl+C does (exit 130). Every other
+    unraisable exception goes to Python's own hook."""
+    if unraisable.exc_type is not None and issubclass(unraisable.exc_type, KeyboardInterrupt):
+        # from a timer's thread, a moment later: raised here, in the hook, it would be ignored again
+        threading.Timer(0.005, _thread.interrupt_main).start()
+    else:
+        sys.__unraisablehook__(unraisable)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the command line (``argv`` None: the process's own, ``sys.argv[1:]``); returns the exit code."""
+    if argv is None:  # the process is the command's: no Ctrl+C may be lost in a callback
+        sys.unraisablehook = _interrupt_again
     try:
         one_numeric_thread_per_process()   # before numpy is imported: it is not, at this point (test_cli_threads)
         parser = build_parser()

@@ -140,3 +140,24 @@ def test_temporaries_of_a_running_writer_are_not_removed(tmp_path):
     finally:
         sleeper.kill()
         sleeper.wait()
+
+
+#: a command whose work starts with a Ctrl+C raised inside a callback Python runs on the side (a weakref's, as
+#: importlib's module-lock callback while modules load: CI of session 16, the 0.0 s case above, exit 0), then works
+#: on for 20 s
+SWALLOWED_SCRIPT = (
+    "import sys, time, weakref\nimport app.cli as cli\n"
+    "class Lock:\n    pass\n"
+    "def callback(ref):\n    raise KeyboardInterrupt\n"
+    "def work(args):\n    lock = Lock()\n    ref = weakref.ref(lock, callback)\n    del lock\n"
+    "    t = time.monotonic()\n    while time.monotonic() - t < 20:\n        pass\n    return 0\n"
+    "import app.commands.autocalibrate as command\ncommand.run = work\nsys.exit(cli.main())\n")
+
+
+def test_a_ctrl_c_python_would_ignore_in_a_callback_still_ends_the_command(tmp_path):
+    args = ["autocalibrate", "--matches", str(SAMPLE_MATCHES), "--quiet"]
+    child = subprocess.run([sys.executable, "-c", SWALLOWED_SCRIPT, *args], cwd=tmp_path, capture_output=True,
+                           text=True, timeout=120, env=dict(os.environ, PYTHONPATH=str(REPO)))
+    assert child.returncode == 130, (child.returncode, child.stderr)
+    assert child.stderr.strip().splitlines()[-1] == "error: interrupted", child.stderr
+    assert "Exception ignored" not in child.stderr, child.stderr
