@@ -60,6 +60,8 @@ from functools import partial
 
 import cv2
 import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import connected_components
 
 from core.cameras.base import Camera
 from core.cameras.line_images import segment_images
@@ -910,22 +912,15 @@ def merge_line_tracks(tracks: list[dict[int, int]], lines: np.ndarray, R: np.nda
             errors = np.concatenate([_pieces_rms(tracks[m], joint[c], R, t, cache) for m in (a, b)])
             if np.all(errors[:, 0] <= max_residual_px) and np.all(errors[:, 1] <= 2.0 * max_residual_px):
                 accepted.append((a, b))
-    parent = list(range(M))
-
-    def root(a: int) -> int:
-        while parent[a] != a:
-            parent[a] = parent[parent[a]]
-            a = parent[a]
-        return a
-
-    for a, b in accepted:
-        ra, rb = root(a), root(b)
-        parent[max(ra, rb)] = min(ra, rb)
+    pairs = np.array(accepted, dtype=np.int64).reshape(-1, 2)
+    link = csr_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(M, M))
+    labels = connected_components(link, directed=False)[1]
     members: dict[int, list[int]] = {}
-    for m in range(M):
-        members.setdefault(root(m), []).append(m)
+    for m in range(M):                       # keyed by the label, listed from the first member on
+        members.setdefault(int(labels[m]), []).append(m)
     groups, released = [], set()
-    for first, group in sorted(members.items()):
+    for group in sorted(members.values()):
+        first = group[0]
         merged: dict[int, int] = {}
         for m in sorted(group, key=lambda m: (-len(tracks[m]), m)):
             for v, k in tracks[m].items():
