@@ -158,6 +158,66 @@ ENDPOINT_FRACTION = 0.02
 #: as ``omnisfm reconstruct`` runs on images (app.cli_io.estimation_sigma: 1 px without --sigma-px)
 COMMAND = SequenceOptions(two_view=TwoViewOptions(sigma_px=1.0))
 
+#: rooms rendered with more views than the committed samples (``<sample>_<N>v``, :func:`room_folder`), cached here
+#: (git-ignored) per render fingerprint
+VIEWS_CACHE = REPO / "bench" / "out" / "lines_views"
+#: the code that makes those images: a change to any of it renders them again
+VIEWS_SOURCES = ("sample_projects/make_samples.py", "sample_projects/render_cubemap.py", "core/synthetic/render.py",
+                 "core/synthetic/scenes.py")
+
+
+def more_views_spec(sample: str, views: int):
+    """The committed two-view sample's spec (sample_projects/make_samples.py: lens, room, seed) with ``views`` poses:
+    its two poses first, then poses drawn with its seed around their middle (centre within 0.7 m horizontally and
+    0.15 m vertically of it, the first pose's axes turned by a yaw of up to 45 deg about the vertical and a pitch of
+    up to 5 deg), rendered by the current renderer with exact point tracks (no noise), as the samples are."""
+    from dataclasses import replace
+
+    sys.path.insert(0, str(SAMPLES))
+    from make_samples import SPECS
+
+    from core.geometry.transforms import Rigid3
+    from core.synthetic import rotation_about
+
+    spec = SPECS[sample]()
+    if views < len(spec.poses):
+        raise SystemExit(f"{sample} has {len(spec.poses)} views; ask for at least as many, not {views}")
+    rng = np.random.default_rng(spec.seed)
+    middle = np.mean([p.center for p in spec.poses], axis=0)
+    poses = list(spec.poses)
+    while len(poses) < views:
+        yaw, pitch = np.radians(rng.uniform(-45.0, 45.0)), np.radians(rng.uniform(-5.0, 5.0))
+        centre = middle + rng.uniform([-0.7, -0.15, -0.7], [0.7, 0.15, 0.7])
+        axes = rotation_about([0, 1.0, 0], yaw) @ rotation_about([1.0, 0, 0], pitch) @ spec.poses[0].R.T
+        poses.append(Rigid3.from_axes_and_center(axes, centre))
+    return replace(spec, name=f"{sample}_{views}v", poses=tuple(poses))
+
+
+def room_folder(name: str) -> Path:
+    """The folder of a rendered room: a committed sample (sample_projects/NAME), or ``<sample>_<N>v`` (e.g.
+    fisheye190_room_4v): that sample rendered with N views (:func:`more_views_spec`) into :data:`VIEWS_CACHE`,
+    rendered once per fingerprint of the spec and of :data:`VIEWS_SOURCES` (minutes per view at the renderer's
+    8 sub-pixel renders per face pixel)."""
+    import hashlib
+
+    if (SAMPLES / name / "ground_truth.json").is_file():
+        return SAMPLES / name
+    sample, _, views = name.rpartition("_")
+    if not (views.endswith("v") and views[:-1].isdigit() and (SAMPLES / sample).is_dir()):
+        raise SystemExit(f"unknown room {name!r}: a sample of sample_projects/ or <sample>_<N>v")
+    spec = more_views_spec(sample, int(views[:-1]))
+    h = hashlib.sha1(repr(spec).encode())
+    for rel in VIEWS_SOURCES:
+        h.update((REPO / rel).read_bytes())
+    root = VIEWS_CACHE / f"r{h.hexdigest()[:8]}"
+    if not (root / name / "ground_truth.json").is_file():
+        from make_samples import build
+
+        info = build(spec, root)
+        print(f"{name}: rendered {len(spec.poses)} views, {info['tracks']} tracks, {info['seconds']:.0f} s "
+              f"into {root / name}", flush=True)
+    return root / name
+
 
 def similarity(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
     """s, R, t with dst ≈ s R src + t for points (N, 3): the least-squares similarity of
@@ -319,15 +379,15 @@ def room_report(name: str) -> None:
     adjustment); print θ(r) and the point RMS points-only against joint, and the edge scores."""
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp) / name
-        shutil.copytree(SAMPLES / name, folder)
+        shutil.copytree(room_folder(name), folder)
         project = load_project(folder)
         t0 = time.perf_counter()
         result, project = reconstruct_project(project, COMMAND)
         t_points = time.perf_counter() - t0
         updated, doc, t_lines = run_lines(project, result)
         info, joint = doc["lines"], doc["lines"]["joint"]
-        truth = room_truth(SAMPLES / name)
-        true_camera = camera_from_dict(json.loads((SAMPLES / name / "ground_truth.json").read_text())["camera"])
+        truth = room_truth(room_folder(name))
+        true_camera = camera_from_dict(json.loads((room_folder(name) / "ground_truth.json").read_text())["camera"])
         s, R, t = to_truth_frame(updated)
         segments = np.asarray(info["segments"], float).reshape(-1, 6)
         ends = np.concatenate([s * segments[:, :3] @ R.T + t, s * segments[:, 3:] @ R.T + t], axis=1)
@@ -356,6 +416,54 @@ def room_report(name: str) -> None:
         print(f"  direction error deg: median {np.median(angles):.2f}, max {angles.max():.2f}; end-point error "
               f"(of the room's {truth.size_m:.0f} m): median {100 * np.median(end_err):.1f} %, max "
               f"{100 * end_err.max():.1f} %")
+
+
+def product_report(name: str) -> dict:
+    """``omnisfm reconstruct DIR --jobs 1`` (the product: points, lines, the joint adjustment) on a copy of a rendered
+    room (:func:`room_folder`) in a child process; the saved project's segments against the room's true edges
+    (:func:`edge_errors`, good against the part any view sees as in ``--stages``), the lines' RMS against the points'
+    and the child's CPU seconds. Prints one line and returns its numbers."""
+    import resource
+    import subprocess
+
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp) / name
+        shutil.copytree(room_folder(name), folder)
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        run = subprocess.run([sys.executable, "-m", "app.cli", "reconstruct", str(folder), "--jobs", "1", "--quiet",
+                              "--out", str(folder / "RESULT.json")], cwd=REPO, capture_output=True, text=True,
+                             env=dict(os.environ, PYTHONPATH=str(REPO)))
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu = after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
+        if run.returncode != 0:
+            print(f"{name}: omnisfm reconstruct exited {run.returncode}: {run.stderr.strip()[-400:]}", flush=True)
+            return {"name": name, "exit": run.returncode}
+        project = load_project(folder)
+        doc = json.loads((folder / "RESULT.json").read_text())
+        truth = room_truth(folder)
+        s, R, t = to_truth_frame(project)
+        seg = project.reconstruction.lines3d
+        ends = np.concatenate([s * seg[:, :3] @ R.T + t, s * seg[:, 3:] @ R.T + t], axis=1)
+        any_errors = edge_errors(ends, truth, "any view")
+        allowed = two_view_direction_error(folder, np.arange(len(project.images)))
+        _, wrong = off_the_room(ends, folder)
+    good = [e["edge"] for e in any_errors if e["angle_deg"] is not None and e["angle_deg"] <= DIRECTION_DEG
+            and e["endpoint"] <= ENDPOINT_FRACTION]
+    lines = doc.get("lines", {})
+    joint = lines.get("joint", {})
+    row = {"name": name, "views": len(project.images), "edges": len(any_errors), "good": len(good),
+           "allowed": int(sum(allowed[e["edge"]] <= DIRECTION_DEG for e in any_errors)),
+           "along": sum(e["angle_deg"] is not None for e in any_errors),
+           "direction_ok": sum(e["angle_deg"] is not None and e["angle_deg"] <= DIRECTION_DEG for e in any_errors),
+           "segments": len(seg), "wrong": wrong, "cpu_s": cpu, "good_edges": good,
+           "joint_kept": joint.get("kept"), "line_rms_px": joint.get("line_rms_px_after", lines.get("rms_px")),
+           "points_rms_px": joint.get("points_rms_px_before")}
+    print(f"{name} (omnisfm reconstruct --jobs 1): {row['views']} views, visible edges {row['edges']}, allowed at "
+          f"{ARC_NOISE_PX} px by the best pair {row['allowed']}, a segment along {row['along']}, direction ok "
+          f"{row['direction_ok']}, good {row['good']} ({100 * row['good'] / max(row['edges'], 1):.0f} %) {good}; "
+          f"segments {row['segments']} ({wrong} wrong); joint kept {row['joint_kept']}, line RMS "
+          f"{row['line_rms_px']} px, points RMS {row['points_rms_px']} px; CPU {cpu:.0f} s", flush=True)
+    return row
 
 
 def grid_lines_in_images(folder: Path = FISHEYE2) -> dict[int, tuple[np.ndarray, np.ndarray, object]]:
@@ -668,7 +776,7 @@ def reconstructed(name: str, cache: Path | None, cpu: bool = False):
             shutil.copy(FISHEYE2 / f"Fisheye2_{k}.jpg", folder)
         project = new_project(folder, images_in_folder(folder))
     else:
-        shutil.copytree(SAMPLES / name, folder)
+        shutil.copytree(room_folder(name), folder)
         project = load_project(folder)
     t0, c0 = time.perf_counter(), time.process_time()
     result, project = reconstruct_project(project, COMMAND, executor=SerialExecutor())
@@ -688,14 +796,14 @@ def stages_report(name: str, cache: Path | None = None, options: LineStageOption
     if name == "fisheye2":
         truths, _ = board_view_truths(project, placed, [project_cameras(project)[int(k)] for k in placed])
     else:
-        truths, _ = room_view_truths(SAMPLES / name, placed)
+        truths, _ = room_view_truths(room_folder(name), placed)
     row = stage_losses(project, truths, options)
     lines = row.pop("result")
     per_edge = row.pop("per_edge")
     if name == "fisheye2":
         final = _board_final(project, lines, truths)
     else:
-        truth = room_truth(SAMPLES / name)
+        truth = room_truth(room_folder(name))
         s, R, t = to_truth_frame(project)
         ends = np.concatenate([s * lines.segments[:, :3] @ R.T + t, s * lines.segments[:, 3:] @ R.T + t], axis=1)
         all_errors = edge_errors(ends, truth)
@@ -705,7 +813,7 @@ def stages_report(name: str, cache: Path | None = None, options: LineStageOption
         row["good_any_view"] = sum(1 for e in any_errors if e["angle_deg"] is not None
                                    and e["angle_deg"] <= DIRECTION_DEG and e["endpoint"] <= ENDPOINT_FRACTION)
         errors = [e for e in all_errors if e["angle_deg"] is not None]
-        row["on_no_edge"], row["wrong"] = off_the_room(ends, SAMPLES / name)
+        row["on_no_edge"], row["wrong"] = off_the_room(ends, room_folder(name))
         final = sum(1 for e in errors if e["angle_deg"] <= DIRECTION_DEG and e["endpoint"] <= ENDPOINT_FRACTION)
         row["along"] = len(errors)
         row["direction_ok"] = sum(1 for e in errors if e["angle_deg"] <= DIRECTION_DEG)
@@ -898,14 +1006,14 @@ def edge_loss_table(name: str, per_edge: dict, errors: list[dict], truths: list[
     of the line from the edge's exact pixels through the reconstruction's lens and poses)."""
     from core.optim.sphere_line_ba import pixel_residuals
 
-    camera, normals, world = true_edge_geometry(SAMPLES / name, placed)
+    camera, normals, world = true_edge_geometry(room_folder(name), placed)
     views = " | ".join(f"view {int(k)} px (offset)" for k in placed)
     out = [f"{name}, per edge:",
            f"| edge | {views} | plane angle deg | direction deg at {ARC_NOISE_PX} px | lost at | direction deg | "
            f"end points % | off line % |" + (" end points % (any view) |" if any_errors is not None else "")
            + (" direction deg from true pixels |" if pose_share is not None else ""),
            "|---" * (7 + len(placed) + (any_errors is not None) + (pose_share is not None)) + "|"]
-    allowed = two_view_direction_error(SAMPLES / name, placed)
+    allowed = two_view_direction_error(room_folder(name), placed)
     for row, err in enumerate(errors):
         e = err["edge"]
         cells = []
@@ -1002,12 +1110,23 @@ def main() -> None:
                         help="with --stages: how a segment spans its views' parts (LineStageOptions.segment_extent)")
     parser.add_argument("--merge-tracks", action="store_true",
                         help="tracks of one 3D line joined over all their views (LineStageOptions.merge_tracks)")
+    parser.add_argument("--corner-gap", type=float, default=LineStageOptions().corner_gap_px,
+                        help="with --stages: segment ends joined where two lines end at a corner within this many "
+                             "pixels (LineStageOptions.corner_gap_px; 0: off)")
+    parser.add_argument("--product", action="store_true",
+                        help="rooms only: omnisfm reconstruct --jobs 1 on a copy, its saved segments scored "
+                             "(product_report); names as --only, also <sample>_<N>v rendered with N views")
     parser.add_argument("--extend-tracks", action="store_true",
                         help="with --stages: tracks extended to the views where an arc of no track lies on the "
                              "line's image (LineStageOptions.extend_tracks)")
     args = parser.parse_args()
+    if args.product:
+        for name in args.only.split(","):
+            product_report(name)
+        return
     if args.stages:
         options = LineStageOptions(join_pieces=args.join, extend_tracks=args.extend_tracks, merge_tracks=args.merge_tracks,
+                                   corner_gap_px=args.corner_gap,
                                    segment_extent=args.extent, detection=CurvedSegmentOptions(
             min_chain_px=20, contrast_gain_max=args.contrast_gain), **(dict(guided_gap_px=12.0) if args.guided else {}))
         for name in args.only.split(","):

@@ -126,7 +126,9 @@ class LineStageOptions:
     into pieces in a view gives two tracks that share no arc) become one track over all their views
     (:func:`merge_line_tracks`, step 4); off by default: on the rendered rooms it removes duplicate lines (108 -> 101,
     61 -> 59, 249 -> 222) and turns the walk's edge 7 from 2.78 to 0.58 deg, but the good edges stay 4 / 4 / 11 and
-    fisheye2's board loses one of its 17 good grid lines (docs/lines.md)."""
+    fisheye2's board loses one of its 17 good grid lines (docs/lines.md). corner_gap_px > 0: two lines whose ends
+    both lie within that many pixels' worth of angle of the point where they meet (an L or Y junction: a room's
+    corner) end there (:func:`corner_ends`); 0 (default): the ends stay those of the views' parts."""
 
     detection: CurvedSegmentOptions = field(default_factory=lambda: CurvedSegmentOptions(min_chain_px=20))
     min_length_px: int = 40
@@ -151,6 +153,7 @@ class LineStageOptions:
     extend_tracks: bool = False
     segment_extent: str = "supported"
     merge_tracks: bool = False
+    corner_gap_px: float = 0.0
 
     def __post_init__(self) -> None:
         if self.min_length_px < self.detection.min_chain_px:
@@ -174,6 +177,9 @@ class LineStageOptions:
                              f"guided_window_px >= 1, corner_px > 0 and guided_refit_px > 0, got "
                              f"{self.guided_gap_px}, {self.guided_min_gradient}, {self.guided_window_px}, "
                              f"{self.corner_px}, {self.guided_refit_px}")
+        if self.corner_gap_px < 0:
+            raise InputError(f"corner_gap_px must be >= 0 (0: segment ends not joined at corners), got "
+                             f"{self.corner_gap_px}")
         if self.segment_extent not in SEGMENT_EXTENTS:
             raise InputError(f"segment_extent must be one of {SEGMENT_EXTENTS}, got {self.segment_extent!r}")
         if self.join_pieces not in JOIN_PIECES:
@@ -822,6 +828,9 @@ def _lines_of_tracks(views, tracks, cameras, R, t, options: LineStageOptions, ar
             else seen_twice(np.array(intervals[m]))
 
     lo, hi = np.array([extent_of(m) for m in range(len(tracks))]).reshape(-1, 2).T
+    if options.corner_gap_px > 0:                   # the ends joined at the corners where two lines end
+        lo, hi = corner_ends(origins, directions, lo, hi, good, np.tan(options.corner_px * rad_per_px) * depth,
+                             np.tan(options.corner_gap_px * rad_per_px) * depth)
     extents = []                                     # the end rays (2, 3) camera frame of each observation's part
     for (m, v, _), (a, b) in zip(obs_pairs, flat):
         X = origins[m] + np.array([a, b])[:, None] * directions[m]
@@ -1194,6 +1203,39 @@ def corner_bounds(origins: np.ndarray, directions: np.ndarray, extents: np.ndarr
     below = meets & (u < arc_extents[:, None, 0])
     hi = np.where(above, u, np.inf).min(axis=1)
     lo = np.where(below, u, -np.inf).max(axis=1)
+    return lo, hi
+
+
+def corner_ends(origins: np.ndarray, directions: np.ndarray, lo: np.ndarray, hi: np.ndarray, usable: np.ndarray,
+                tolerances: np.ndarray, gaps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Segment ends (parameters lo, hi (L,) along lines of origins, unit directions (L, 3)) joined at the corners
+    where two usable lines (``usable`` (L,)) end: their directions at least :data:`CORNER_MIN_ANGLE_DEG` apart,
+    the lines within ``tolerances`` (L,) (m, the larger of the two lines') of each other, and an end of each within
+    its ``gaps`` (L,) (m) of the meeting point (beyond or short of it): an L or Y junction, where a detector's arcs
+    stop short of the corner (junction pixels removed, the corner's blur and texture). The end moves to the meeting
+    point; of several corners for one end, the nearest. A line crossing another in its middle (a grid's X junction)
+    or ending on one (a T junction) keeps its ends: the other line does not end there. Returns the new (lo, hi)."""
+    lo, hi = np.array(lo, float), np.array(hi, float)
+    L = len(origins)
+    if L < 2:
+        return lo, hi
+    u, v, sin2 = ray_line_meeting(origins[:, None], directions[:, None], origins[None], directions[None])
+    gap = np.linalg.norm((origins[:, None] + u[..., None] * directions[:, None])
+                         - (origins[None] + v[..., None] * directions[None]), axis=-1)
+    ends = np.stack([lo, hi], axis=1)                                               # (L, 2)
+    near_u = np.abs(u[..., None] - ends[:, None, :]) <= gaps[:, None, None]          # (L, L, 2): m's end near
+    near_v = np.abs(v[..., None] - ends[None, :, :]) <= gaps[None, :, None]          # the other line's end near
+    meets = (sin2 >= np.sin(np.radians(CORNER_MIN_ANGLE_DEG)) ** 2) \
+        & (gap <= np.maximum(tolerances[:, None], tolerances[None])) & usable[:, None] & usable[None] \
+        & near_v.any(axis=2)
+    np.fill_diagonal(meets, False)
+    for side, out in ((0, lo), (1, hi)):
+        dist = np.where(meets & near_u[..., side], np.abs(u - ends[:, None, side]), np.inf)
+        best = np.argmin(dist, axis=1)
+        moved = np.isfinite(dist[np.arange(L), best])
+        out[moved] = u[np.arange(L), best][moved]
+    swapped = lo > hi                                    # both ends onto one corner: keep the views' parts
+    lo[swapped], hi[swapped] = ends[swapped, 0], ends[swapped, 1]
     return lo, hi
 
 

@@ -10,7 +10,7 @@ from core.errors import InputError
 from core.features.curved_segments import edge_map
 from core.features.points import view_field_mask
 from core.geometry.lines import plucker_from_points
-from core.pipeline.lines.multi_view_lines import (LineStageOptions, _line_points, _ViewArcs, contradicts,
+from core.pipeline.lines.multi_view_lines import (LineStageOptions, _line_points, _ViewArcs, contradicts, corner_ends,
                                                   segment_extent, triangulate_line_tracks)
 from tests.core.sphere_line_scenes import fisheye_camera, rectangle_image
 
@@ -100,3 +100,31 @@ def test_a_segment_reaches_the_end_only_one_view_sees(extent, expected):
     if ends[0] @ (B - A) > ends[1] @ (B - A):
         ends = ends[::-1]
     np.testing.assert_allclose(ends, np.array(expected), atol=1e-3)
+
+
+def test_two_lines_that_end_near_their_corner_end_at_it():
+    """An L junction: line 0 along x and line 1 along y meet at the origin, their segments stop 0.2 and 0.1 m short
+    of it (the arcs' detection stops before a room's corner): both end at the corner. A third line crossing line 0
+    in its middle (x = 1.5, a grid's X junction) and a fourth stopping short of it there (a T junction) move
+    nothing, and a line 2 cm off the corner (beyond the tolerance) does not join it."""
+    origins = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [1.5, 0.0, 0.0], [1.5, 0.0, 0.0], [0.0, 0.0, 0.02]])
+    directions = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 1.0, 0.0], [0.0, 1.0, 0.0], [0.0, 1.0, 0.0]])
+    lo = np.array([0.2, 0.1, -1.0, 0.1, -2.0])
+    hi = np.array([3.0, 2.0, 1.0, 1.0, -0.1])
+    usable, tolerance, gap = np.array([True, True, True, False, False]), np.full(5, 0.01), np.full(5, 0.3)
+    new_lo, new_hi = corner_ends(origins, directions, lo, hi, usable, tolerance, gap)
+    assert new_lo[0] == pytest.approx(0.0, abs=1e-12) and new_lo[1] == pytest.approx(0.0, abs=1e-12)
+    assert new_hi[0] == 3.0 and new_hi[1] == 2.0                  # the far ends meet no line that ends there
+    assert (new_lo[2], new_hi[2]) == (-1.0, 1.0)                  # crosses line 0 in its middle: X junction
+    # the T junction (line 3 usable): line 3 stops 0.1 m short of line 0, which runs on (its ends 1.3 and 1.5 m
+    # away): neither moves
+    usable[3] = True
+    new_lo, new_hi = corner_ends(origins, directions, lo, hi, usable, tolerance, gap)
+    assert new_lo[0] == pytest.approx(0.0, abs=1e-12) and new_hi[0] == 3.0 and new_lo[3] == 0.1
+    # line 4 passes 2 cm from the corner, beyond the 1 cm tolerance: it moves nothing and is not moved
+    usable[4] = True
+    new_lo, new_hi = corner_ends(origins, directions, lo, hi, usable, tolerance, gap)
+    assert new_hi[4] == -0.1 and new_lo[1] == pytest.approx(0.0, abs=1e-12)
+    # ends farther than their gap from the corner stay
+    new_lo, _ = corner_ends(origins, directions, lo, hi, usable, tolerance, np.full(5, 0.05))
+    assert new_lo[0] == 0.2 and new_lo[1] == 0.1
