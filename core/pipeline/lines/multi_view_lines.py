@@ -41,7 +41,9 @@ adjusting them with the points):
    those parts (within ``guided_refit_px`` of its image) and the parts found again. The segment spans the views'
    parts that overlap the part seen by at least two views, an end that one view alone reaches kept unless another
    view that sees the stretch beyond its own part finds the image without an edge there (:func:`segment_extent`,
-   :func:`contradicts`; ``segment_extent="seen_twice"``: the shared part alone).
+   :func:`contradicts`; ``segment_extent="seen_twice"``: the shared part alone). Two kept lines whose segments
+   both end within ``corner_gap_px`` of the point where they meet end there (:func:`corner_ends`: a room's corner,
+   which the arcs stop short of).
 7. **Joint adjustment** (:func:`adjust_with_points`): one bundle adjustment of the project's points and the lines
    together (:func:`core.optim.sphere_line_ba.adjust_points_and_lines`: orthonormal lines, the lens, its
    view-field centre where the point adjustment freed it, and the poses shared; the point adjustment's Cauchy loss,
@@ -126,9 +128,11 @@ class LineStageOptions:
     into pieces in a view gives two tracks that share no arc) become one track over all their views
     (:func:`merge_line_tracks`, step 4); off by default: on the rendered rooms it removes duplicate lines (108 -> 101,
     61 -> 59, 249 -> 222) and turns the walk's edge 7 from 2.78 to 0.58 deg, but the good edges stay 4 / 4 / 11 and
-    fisheye2's board loses one of its 17 good grid lines (docs/lines.md). corner_gap_px > 0: two lines whose ends
-    both lie within that many pixels' worth of angle of the point where they meet (an L or Y junction: a room's
-    corner) end there (:func:`corner_ends`); 0 (default): the ends stay those of the views' parts."""
+    fisheye2's board loses one of its 17 good grid lines (docs/lines.md). corner_gap_px: two lines whose ends both
+    lie within that many pixels' worth of angle of the point where they meet (an L or Y junction: a room's corner)
+    end there (:func:`corner_ends`; 40, the shortest arc ``min_length_px``, by default: on the rendered rooms the
+    arcs stop up to 35 px short of the corners; good edges 4 -> 6, 4 -> 5, 11 -> 12, the board 18 of 18, no more
+    wrong segments; at 20 px 4, 5, 12, at 80 px the walk loses 2, docs/lines.md); 0: the ends of the views' parts."""
 
     detection: CurvedSegmentOptions = field(default_factory=lambda: CurvedSegmentOptions(min_chain_px=20))
     min_length_px: int = 40
@@ -153,7 +157,7 @@ class LineStageOptions:
     extend_tracks: bool = False
     segment_extent: str = "supported"
     merge_tracks: bool = False
-    corner_gap_px: float = 0.0
+    corner_gap_px: float = 40.0
 
     def __post_init__(self) -> None:
         if self.min_length_px < self.detection.min_chain_px:
@@ -1178,6 +1182,15 @@ def guided_extent(line: np.ndarray, view: _ViewArcs, k: int, camera: Camera, opt
 CORNER_MIN_ANGLE_DEG = 20.0
 
 
+def _line_meetings(origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Where lines (origins, unit directions (L, 3)) come closest to each other, all pairs: u (L, L) along line i,
+    v (L, L) along line j, sin² of their angle and the distance between the two closest points (L, L)."""
+    u, v, sin2 = ray_line_meeting(origins[:, None], directions[:, None], origins[None], directions[None])
+    gap = np.linalg.norm((origins[:, None] + u[..., None] * directions[:, None])
+                         - (origins[None] + v[..., None] * directions[None]), axis=-1)
+    return u, v, sin2, gap
+
+
 def corner_bounds(origins: np.ndarray, directions: np.ndarray, extents: np.ndarray, arc_extents: np.ndarray,
                   usable: np.ndarray, tolerances: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Where the guided growth of each line (origins, unit directions (L, 3)) has to stop: the parameters (L,),
@@ -1191,9 +1204,7 @@ def corner_bounds(origins: np.ndarray, directions: np.ndarray, extents: np.ndarr
     lo, hi = np.full(L, -np.inf), np.full(L, np.inf)
     if L < 2:
         return lo, hi
-    u, v, sin2 = ray_line_meeting(origins[:, None], directions[:, None], origins[None], directions[None])
-    gap = np.linalg.norm((origins[:, None] + u[..., None] * directions[:, None])
-                         - (origins[None] + v[..., None] * directions[None]), axis=-1)
+    u, v, sin2, gap = _line_meetings(origins, directions)
     tol = tolerances[:, None]
     meets = (sin2 >= np.sin(np.radians(CORNER_MIN_ANGLE_DEG)) ** 2) & (gap <= tol) & usable[:, None] \
         & usable[None] & (v >= extents[None, :, 0] - tol) & (v <= extents[None, :, 1] + tol) \
@@ -1219,9 +1230,7 @@ def corner_ends(origins: np.ndarray, directions: np.ndarray, lo: np.ndarray, hi:
     L = len(origins)
     if L < 2:
         return lo, hi
-    u, v, sin2 = ray_line_meeting(origins[:, None], directions[:, None], origins[None], directions[None])
-    gap = np.linalg.norm((origins[:, None] + u[..., None] * directions[:, None])
-                         - (origins[None] + v[..., None] * directions[None]), axis=-1)
+    u, v, sin2, gap = _line_meetings(origins, directions)
     ends = np.stack([lo, hi], axis=1)                                               # (L, 2)
     near_u = np.abs(u[..., None] - ends[:, None, :]) <= gaps[:, None, None]          # (L, L, 2): m's end near
     near_v = np.abs(v[..., None] - ends[None, :, :]) <= gaps[None, :, None]          # the other line's end near
@@ -1234,7 +1243,7 @@ def corner_ends(origins: np.ndarray, directions: np.ndarray, lo: np.ndarray, hi:
         best = np.argmin(dist, axis=1)
         moved = np.isfinite(dist[np.arange(L), best])
         out[moved] = u[np.arange(L), best][moved]
-    swapped = lo > hi                                    # both ends onto one corner: keep the views' parts
+    swapped = lo >= hi                                   # both ends onto one corner: keep the views' parts
     lo[swapped], hi[swapped] = ends[swapped, 0], ends[swapped, 1]
     return lo, hi
 
