@@ -113,7 +113,15 @@ error a 0.1 px arc offset gives (:func:`two_view_direction_error`): docs/lines.m
 The per-edge table also prints the direction error of the line from the edge's exact pixels through the
 reconstruction's own lens and poses (:func:`true_pixel_direction_error`: their share, no image, no detector).
 ``--merge-tracks`` joins the tracks of one line (``LineStageOptions.merge_tracks``): docs/lines.md ("What keeps the
-allowed edges from good").
+allowed edges from good"). ``--corner-gap`` sets ``LineStageOptions.corner_gap_px`` (segment ends joined at the
+corners where two lines end, :func:`core.pipeline.lines.multi_view_lines.corner_ends`).
+
+More views: a name ``<sample>_<N>v`` (``--only fisheye190_room_4v``) is the committed sample's lens, room and seed
+rendered with N views by the current renderer (:func:`room_folder`, cached in bench/out/lines_views/), and
+``--product`` runs ``omnisfm reconstruct --jobs 1`` itself on a copy of each room and scores the saved segments
+(:func:`product_report`); numbers in docs/lines.md ("How far the rooms' lines get").
+
+    .venv/bin/python bench/lines_reconstruct.py --product --only fisheye190_room_2v,fisheye190_room_4v,fisheye190_room_6v
 """
 
 from __future__ import annotations
