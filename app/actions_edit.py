@@ -13,11 +13,12 @@ import math
 
 import numpy as np
 from PySide6.QtCore import Qt
-from PySide6.QtGui import QAction, QKeySequence
+from PySide6.QtGui import QAction, QBrush, QColor, QKeySequence
 from PySide6.QtWidgets import QDockWidget, QMenu, QTabWidget
 
 from app import edits
 from app.commands_undo import push_edit
+from app.image_names import image_name, pair_name
 from core.errors import InputError
 from core.scene.rig import SHARED_FILE_LAYOUTS
 from widgets.correspondence_table import CorrespondenceTable
@@ -40,6 +41,10 @@ def shown_fov(project) -> float | None:
     except (ValueError, ArithmeticError):
         return None
     return fov if math.isfinite(fov) else None
+
+#: the tint of the thumbnails of the two images the pair view shows
+PAIR_THUMBNAIL_BRUSH = QBrush(QColor(255, 190, 0, 110))
+
 
 class EditingFeatures:
     """Owns the editing widgets of one main window and connects them to its document."""
@@ -79,7 +84,7 @@ class EditingFeatures:
         window.jobs.cancelled.connect(lambda name: self._envelope_job is not None and self._envelope_ended("cancelled"))
         window.jobs.failed.connect(lambda message: self._envelope_job is not None and self._envelope_ended(message))
         pv = self.pair_view
-        pv.pair_changed.connect(lambda i, j: (self.refresh_pair(), self._update_guided()))
+        pv.pair_changed.connect(lambda i, j: (self.refresh_pair(), self._update_guided(), self._mark_pair(i, j)))
         pv.add_track_requested.connect(self.add_track)
         pv.extend_requested.connect(self.extend_track)
         pv.point_move_requested.connect(self.move_point)
@@ -204,6 +209,19 @@ class EditingFeatures:
         if what in ("view_field", "fov", "all", "points", "reconstruction"):   # the calibration's fov follows too
             self._show_viewfield(self.window.thumbnails.currentRow())
 
+    def _mark_pair(self, i: int, j: int) -> None:
+        """The thumbnails follow the pair shown: image i the current one (the Image and View field tabs show it),
+        both of the pair's images tinted."""
+        thumbs = self.window.thumbnails
+        if not (0 <= i < thumbs.count() and 0 <= j < thumbs.count()):
+            return
+        for k in range(thumbs.count()):
+            thumbs.item(k).setBackground(PAIR_THUMBNAIL_BRUSH if k in (i, j) else QBrush())
+        if thumbs.currentRow() not in (i, j):
+            thumbs.setCurrentRow(i)
+        thumbs.scrollToItem(thumbs.item(j))
+        thumbs.scrollToItem(thumbs.item(i))
+
     def refresh_pair(self) -> None:
         project, pair = self.project, self.pair_view.pair
         if project is None or pair is None:
@@ -231,6 +249,8 @@ class EditingFeatures:
             rig = project.rig if project.rig is not None and project.rig.layout in SHARED_FILE_LAYOUTS else None
             self.viewfield_editor.set_rig(rig)
             lens = edits.lens_of_image(project, row)          # one file per lens: that lens's view field
+            self.viewfield_editor.set_lens_view_fields(
+                [project.images[k].view_field for k in edits.images_of_lens(project, row)] if lens is None else ())
             if rig is None:
                 self.viewfield_editor.set_view_field(project.images[row].view_field if lens is None
                                                      else project.rig.sensors[lens].view_field)
@@ -290,7 +310,7 @@ class EditingFeatures:
             if len(hit) and np.all(np.isfinite(seg[hit[0]])):
                 x0, y0, x1, y1 = seg[hit[0]]
                 view.ensureVisible(min(x0, x1) - 20, min(y0, y1) - 20, abs(x1 - x0) + 40, abs(y1 - y0) + 40)
-        self.window.statusBar().showMessage(f"Line track {tid} selected in images {pair[0]} and {pair[1]}", 5000)
+        self.window.statusBar().showMessage(f"Line track {tid} selected in {pair_name(project, *pair)}", 5000)
         return True
 
     # ---- edits (each one undoable command) ---------------------------------------------------------
@@ -315,7 +335,7 @@ class EditingFeatures:
             self.set_sensor_view_field(lens, vf)
             return
         self._guard(lambda: self._push(edits.with_view_field(self.project, row, vf), "view_field",
-                                       f"Change the view field of image {row}"))
+                                       f"Change the view field of {image_name(self.project, row)}"))
 
     def set_sensor_view_field(self, sensor: int, vf) -> None:
         name = self.project.rig.sensors[sensor].name if self.project is not None and self.project.rig else sensor
@@ -337,11 +357,11 @@ class EditingFeatures:
 
     def extend_track(self, tid: int, image: int, x: float, y: float) -> None:
         self._guard(lambda: self._push(edits.add_point_observation(self.project, tid, image, (x, y)),
-                                       "points", f"Extend point track {tid} to image {image}"))
+                                       "points", f"Extend point track {tid} to {image_name(self.project, image)}"))
 
     def move_point(self, tid: int, image: int, x: float, y: float) -> None:
         self._guard(lambda: self._push(edits.move_point(self.project, tid, image, (x, y)), "points",
-                                       f"Move point {tid} in image {image}"))
+                                       f"Move point {tid} in {image_name(self.project, image)}"))
 
     def add_line(self, segments: dict) -> None:
         def do():
@@ -351,7 +371,7 @@ class EditingFeatures:
 
     def move_line(self, tid: int, image: int, segment) -> None:
         self._guard(lambda: self._push(edits.move_line(self.project, tid, image, segment), "lines",
-                                       f"Move line {tid} in image {image}"))
+                                       f"Move line {tid} in {image_name(self.project, image)}"))
 
     def delete_tracks(self, point_ids, line_ids) -> None:
         def do():
@@ -392,7 +412,7 @@ class EditingFeatures:
                 if vf is not None and new.images[k].view_field is None:
                     new, what = edits.with_view_field(new, k, vf), "all"
                     detected.append(k)
-            fields = ("image " if len(detected) == 1 else "images ") + " and ".join(map(str, detected))
+            fields = " and ".join(image_name(new, k) for k in detected)
             message = "Auto-match found no matches"
             if len(found.xy):
                 new, ids = edits.add_matches(new, i, j, found.xy)
@@ -401,7 +421,7 @@ class EditingFeatures:
             if detected:
                 message += f", inside the view field detected for {fields} (View field tab)"
             if new is not self.project:
-                self._push(new, what, f"Auto-match {n} points between images {i} and {j}"
+                self._push(new, what, f"Auto-match {n} points between {pair_name(self.project, i, j)}"
                            + (f", with the view field of {fields}" if detected else ""))
             self.window.statusBar().showMessage(message, 8000)
             if self.pair_view.pair == (i, j):
@@ -430,7 +450,7 @@ class EditingFeatures:
                    else "guided by the point matches")
             note = f" ({skipped} already there)" if skipped else ""
             if len(ids):
-                self._push(new, "lines", f"Auto-match {len(ids)} lines between images {i} and {j}")
+                self._push(new, "lines", f"Auto-match {len(ids)} lines between {pair_name(self.project, i, j)}")
                 message = f"Added {len(ids)} automatic line matches{note}, {how}"
             else:
                 message = f"Auto-match lines found no new line matches{note}, {how}"
@@ -461,7 +481,7 @@ class EditingFeatures:
             if len(ids) == 0:
                 message = f"Guided matching found no new matches{note}"
             else:
-                self._push(new, "points", f"Guided matching: {len(ids)} points between images {i} and {j}")
+                self._push(new, "points", f"Guided matching: {len(ids)} points between {pair_name(self.project, i, j)}")
                 message = f"Guided matching added {len(ids)} matches{note} (inliers of the calibration)"
             self.window.statusBar().showMessage(message, 8000)
             if self.pair_view.pair == (i, j):  # stays beside the pair until it changes
@@ -483,7 +503,7 @@ class EditingFeatures:
             lens = edits.lens_of_image(self.project, row)
             new = (edits.with_view_field(self.project, row, result.view_field) if lens is None else
                    edits.with_sensor_view_field(self.project, lens, result.view_field))
-            self._push(new, "view_field", f"Detect the view field of image {row}")
+            self._push(new, "view_field", f"Detect the view field of {image_name(self.project, row)}")
             self.viewfield_editor.message.setText(
                 f"Detected ({result.method}); confidence {result.confidence:.2f}, "
                 f"RMS {result.rms_px:.2f} px")
@@ -504,15 +524,15 @@ class EditingFeatures:
         project = self.project
         names = [project.images[k].path for k in images]
         key = self._lens_key(images)
-        numbers = f"{images[0]}–{images[-1]}" if images == list(range(images[0], images[-1] + 1)) else \
-            ", ".join(map(str, images))
+        numbers = f"{image_name(project, images[0])} to {image_name(project, images[-1])}" \
+            if images == list(range(images[0], images[-1] + 1)) else ", ".join(image_name(project, k) for k in images)
 
         def apply(found):
             lens, view_fields = found
             if self.project is None or any(k >= len(self.project.images) for k in images):
                 return
             self._push(edits.with_lens_view_fields(self.project, images, view_fields), "view_field",
-                       f"Detect the view field of the lens over images {numbers}")
+                       f"Detect the view field of the lens over {numbers}")
             joint = lens.joint
             if joint is not None:
                 self._remember_envelope(key, edits.LensEnvelope(joint.envelope, joint.edge_frequency, joint))
@@ -613,7 +633,7 @@ class EditingFeatures:
             if self.project is None or self.project.rig is None or found.rig is None:
                 return
             self._push(edits.with_detected_rig_view_fields(self.project, found.rig), "view_field",
-                       f"Detect the view fields of the rig's lenses on image {row}")
+                       f"Detect the view fields of the rig's lenses on {image_name(self.project, row)}")
             self.viewfield_editor.message.setText(found.message)
 
         self.window.jobs.start(edits.detect_rig_in_file, self.project.image_path(row), self.project.rig.layout,

@@ -30,6 +30,7 @@ from app import recovery
 from app.cli_io import files_under, remove_new_files
 from app.commands_undo import push_edit
 from app.family_default import start_family_evidence
+from app.image_names import pair_name
 from core.errors import InputError
 from core.io.atomic import os_error_text
 from core.io.images import read_image
@@ -452,7 +453,7 @@ class FileFeatures:
             return False
         push_edit(self.window.undo_stack, self.document, new, "points",
                   f"Import {len(ids)} matches from {Path(path).name}")
-        self.window.statusBar().showMessage(f"Imported {len(ids)} matches from {path} into images {i}–{j}", 8000)
+        self.window.statusBar().showMessage(f"Imported {len(ids)} matches from {path} into {pair_name(project, i, j)}", 8000)
         return True
 
     def import_matches_dialog(self) -> bool:

@@ -15,6 +15,19 @@ import numpy as np
 EVIDENCE_FAMILY = {"mirror": "paracatadioptric", "fisheye": "fisheye"}
 #: at most this many images (evenly spread over the project) are read for the evidence
 MAX_EVIDENCE_IMAGES = 12
+#: what each kind of evidence means for the user, in the status bar
+EVIDENCE_WORDS = {"mirror": "they show the camera's dark reflection in their centre, so a mirror camera",
+                  "fisheye": "they show no reflection of the camera in their centre (a mirror camera would), so a "
+                             "fish-eye lens"}
+
+
+def family_message(chosen: str, evidence) -> str:
+    """The status bar's words on the family the walkthrough starts on: what the images show, how sure, and where to
+    change it (the core's measured reason is the camera box's tooltip)."""
+    c = evidence.confidence
+    sure = "clearly" if c >= 0.8 else "probably" if c >= 0.5 else "perhaps"
+    return (f"Walkthrough camera: {chosen}, from the images: {EVIDENCE_WORDS[evidence.family]} ({sure}: confidence "
+            f"{c:.0%}). If that is wrong, choose the camera in the walkthrough's Camera box before running a step.")
 
 
 def project_family_evidence(project, *, reporter):
@@ -73,7 +86,8 @@ def start_family_evidence(window) -> None:
         chosen = EVIDENCE_FAMILY[evidence.family]
         if chosen != family:
             dock.panel.family_combo.setCurrentText(chosen)  # as if chosen in the combo: family_changed
-        window.statusBar().showMessage(f"Camera family {chosen} ({evidence.family}, confidence "
-                                       f"{evidence.confidence:.2f}): {evidence.reasons[0]}", 15000)
+        window.statusBar().showMessage(family_message(chosen, evidence), 15000)
+        dock.panel.family_combo.setToolTip(f"The camera family: the steps of its hierarchy (Mičušík–Pajdla "
+                                           f"§4.2.2). Started on {chosen} from the images: {evidence.reasons[0]}")
 
     window.jobs.start(project_family_evidence, project, name="Camera family from the images", on_result=apply)

@@ -39,6 +39,12 @@ APP_NAME = "OmniSfM"
 REPO_ROOT = Path(__file__).resolve().parents[1]
 SAMPLES_DIR = REPO_ROOT / "sample_projects"
 THUMB_SIZE = QSize(128, 96)
+#: the wide layout's shares of the width beside the thumbnails that the 3D pane gets, at least and at most: it gets
+#: what its toolbars need to show every button within them, the image tabs the rest, where the first steps are
+#: worked (the view-field editor's image was 265 px wide in a 1600 px window at equal shares, beside its 230 px of
+#: fields); growing, the columns keep IMAGE_SHARE to SCENE_SHARE
+SCENE_SHARE_RANGE = (0.4, 0.5)
+IMAGE_SHARE, SCENE_SHARE = 3, 2
 SAMPLE_ICON_SIZE = QSize(160, 160)
 
 
@@ -195,9 +201,9 @@ class MainWindow(QMainWindow):
 
             self.scene_view = SceneView()
             splitter.addWidget(self.scene_view)
-            splitter.setSizes([170, 520, 520])
-        splitter.setStretchFactor(1, 1)
-        splitter.setStretchFactor(2, 1)
+            splitter.setSizes([170, 580, 460])
+        splitter.setStretchFactor(1, IMAGE_SHARE)
+        splitter.setStretchFactor(2, SCENE_SHARE)
         self.project_page = splitter
         self.stack.addWidget(self.project_page)
         self.setCentralWidget(self.stack)
@@ -266,10 +272,14 @@ class MainWindow(QMainWindow):
             self._share_columns()
 
     def _share_columns(self) -> None:
-        """The wide layout's columns: the thumbnails, then the images and the 3D pane sharing the rest alike."""
+        """The wide layout's columns: the thumbnails, the 3D pane as wide as its toolbars need within
+        :data:`SCENE_SHARE_RANGE` of the rest, the image tabs the remainder."""
         splitter = self.project_page
-        width = max(splitter.width() - 170, 2)
-        splitter.setSizes([170, width // 2, width - width // 2])
+        width = max(splitter.width() - 170 - splitter.handleWidth() * (splitter.count() - 1), 2)
+        low, high = SCENE_SHARE_RANGE
+        needed = self.scene_view.toolbars_width() if self.scene_view is not None else 0
+        scene = int(min(max(needed, low * width), high * width))
+        splitter.setSizes([170, width - scene, scene])
 
     def showEvent(self, event) -> None:
         """Once the window has its size, the wide layout's columns are shared again (they were set at a

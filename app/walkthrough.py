@@ -26,12 +26,13 @@ from typing import Callable
 
 import numpy as np
 
+from app.image_names import image_name, image_names, with_image_names
 from core.cameras.angle_scale import match_scales
 from core.cameras.base import Camera
 from core.errors import EstimationError, InputError
 from core.geometry.essential import angular_error, essential_from_pose
 from core.geometry.transforms import Rigid3
-from core.jobs import Reporter
+from core.jobs import Reporter, SubReporter
 # (imported here, on the GUI thread: a first import in a job's worker would hold the interpreter for ~0.1 s)
 from core.pipeline.lines.multi_view_lines import (NEAR_ANGLE_DEG, REJECTION_TEXT, LineStageOptions,
                                                   line_angle_statistics)
@@ -46,6 +47,28 @@ from core.viewfield.precalibration import ViewField
 CAMERAS = FAMILIES + ("auto",)
 #: every row the walkthrough shows: the command line's, then the noncentral, multi-view and line steps
 STAGES = ("input", "calibration", "guided", "after")
+
+
+#: the app's titles of the rows the command line runs as ``omnisfm reconstruct`` (the core's titles name the
+#: command; in the app they are steps of the walkthrough)
+APP_TITLES = {"multi_view": "Multi-view with densification (all images)",
+              "lines": "Lines (3D segments over all images)"}
+
+
+def walkthrough_rows(family: str) -> tuple[TwoViewStep, ...]:
+    """The rows of the walkthrough of ``family``: the core's table (:func:`steps_for` over :data:`STAGES`), with
+    the app's titles (:data:`APP_TITLES`)."""
+    return tuple(replace(s, title=APP_TITLES.get(s.key, s.title)) for s in steps_for(family, STAGES))
+
+
+def in_app_words(text: str, rows) -> str:
+    """A core text that advises the command line's ``omnisfm reconstruct`` pointing to the walkthrough's own
+    multi-view row instead ("more images (the walkthrough's step 15, Multi-view)")."""
+    k = next((n for n, s in enumerate(rows) if s.key == "multi_view"), None)
+    if k is None or "omnisfm reconstruct" not in text:
+        return text
+    step = f"the walkthrough's step {k + 1}, Multi-view"
+    return re.sub(r"'?omnisfm reconstruct'?", step, text.replace("(omnisfm reconstruct)", f"({step})"))
 
 
 class WalkthroughError(InputError):
@@ -118,7 +141,8 @@ def with_option_values(options: TwoViewOptions, values: dict, family: str) -> Tw
 class PairInput:
     """What the walkthrough reads from the project: images (i, j), their view fields (or None), the
     image paths, the point tracks seen in both: ids (N,), matches (N, 4) [xi, yi, xj, yj] px; fov_deg;
-    image_size (W, H) of image i; the whole project (for the multi-view step; None without one)."""
+    image_size (W, H) of image i; the whole project (for the multi-view step; None without one); names: the two
+    images' file names (:func:`app.image_names.image_name`), as the texts name them."""
 
     pair: tuple[int, int]
     view_fields: tuple[ViewField | None, ViewField | None]
@@ -128,6 +152,7 @@ class PairInput:
     fov_deg: float
     image_size: tuple[int, int] = (0, 0)
     project: Project | None = None
+    names: tuple[str, str] = ("image 1", "image 2")
 
     @property
     def n_images(self) -> int:
@@ -160,7 +185,98 @@ def pair_input(project: Project, i: int = 0, j: int = 1) -> PairInput:
     return PairInput((i, j), (project.images[i].view_field, project.images[j].view_field), paths,
                      common.astype(np.int64), matches.astype(float),
                      float(project.fov_deg) if project.fov_deg else DEFAULT_FOV_DEG,
-                     tuple(project.images[i].size), project)
+                     tuple(project.images[i].size), project, (image_name(project, i), image_name(project, j)))
+
+
+def pair_match_counts(project: Project) -> np.ndarray:
+    """(n, n) int: entry (i, j), i < j, the point tracks seen in both images i and j; with the project's inlier
+    flags (:attr:`Project.point_inlier`, the matches a step found coherent with its epipolar geometry) only the
+    tracks flagged inliers in both. Zero on and below the diagonal."""
+    from scipy.sparse import csr_matrix
+
+    n = len(project.images)
+    pts = project.points
+    keep = np.ones(len(pts), bool) if project.point_inlier is None else np.asarray(project.point_inlier, bool)
+    if not keep.any() or n < 2:
+        return np.zeros((n, n), np.int64)
+    _, track_row = np.unique(pts.track_column[keep], return_inverse=True)
+    seen = csr_matrix((np.ones(int(keep.sum())), (track_row, pts.image_column[keep].astype(np.int64))),
+                      shape=(int(track_row.max()) + 1, n))
+    seen.data[:] = 1.0                       # a track seen twice in one image counts once
+    return np.triu(np.asarray((seen.T @ seen).todense(), np.int64), 1)
+
+
+def starting_pair(project: Project) -> tuple[tuple[int, int], str]:
+    """The image pair the walkthrough starts on and why, in words: the pair of the step results saved with the
+    project; else the pair with the most matches (:func:`pair_match_counts`: the most inliers where a step flagged
+    them); else, without matches, the first two images (the Matching step then matches them)."""
+    n = 0 if project is None else len(project.images)
+    if n < 2:
+        return (0, 1), ""
+    saved = next((r.pair for r in project.walkthrough if r.pair is not None and max(r.pair) < n), None)
+    if saved is not None:
+        return tuple(saved), "the pair the saved step results ran on"
+    if n == 2:
+        return (0, 1), "the project's two images"
+    counts = pair_match_counts(project)
+    if counts.max() == 0:
+        return (0, 1), ("the first two images: the project has no matches yet, so the Matching step matches "
+                        "them; choose another pair in the Pair tab (two images that see much of the same scene)")
+    i, j = np.unravel_index(int(np.argmax(counts)), counts.shape)
+    coherent = "inlier matches" if project.point_inlier is not None else "matches"
+    others = int((counts > 0).sum()) - 1
+    return (int(i), int(j)), (f"the pair with the most {coherent} ({int(counts[i, j])}"
+                              + (f"; {others} other pairs have fewer)" if others > 0 else ")"))
+
+
+@dataclass(frozen=True, eq=False)
+class LensDetection:
+    """The view fields of the pair's lens detected over all its images, as the View field tab's Detect and the
+    multi-view step of the command line detect them (:func:`app.edits.detect_lens_in_files`, the joint view field
+    of :mod:`core.viewfield.joint`): images (the project indices of the lens's images), view_fields (one per image:
+    the project's where set, else the detected one, as the multi-view step uses them), detected (the images that had
+    none: the step sets theirs), message (which fit and why) and warnings (the joint detection's)."""
+
+    images: tuple[int, ...]
+    view_fields: tuple[ViewField, ...]
+    detected: tuple[int, ...]
+    message: str
+    warnings: tuple[str, ...] = ()
+
+    def of(self, k: int) -> ViewField:
+        return self.view_fields[self.images.index(k)]
+
+
+def detect_over_lens(inp: PairInput, reporter: Reporter) -> LensDetection | None:
+    """The joint view field of the lens of the pair ``inp`` over all of the lens's images of the project (its images
+    of one size, or one rig lens's files), set for those without a view field; None when the pair's images are not
+    two of at least two images of one lens in a project folder (the pair's own detection then applies)."""
+    from app.edits import detect_lens_in_files, images_of_lens
+    from core.viewfield.detect import low_confidence_warning
+    from core.viewfield.joint import PER_IMAGE_MERGE
+
+    project = inp.project
+    if project is None or project.folder is None:
+        return None
+    i, j = inp.pair
+    lens = images_of_lens(project, i)
+    if j not in lens or len(lens) < 2:
+        return None
+    missing = [k for k in lens if project.images[k].view_field is None]
+    found, view_fields = detect_lens_in_files([project.image_path(k) for k in lens],
+                                              [image_name(project, k) for k in lens], reporter=reporter,
+                                              cache_folder=project.folder)
+    # the warnings of the multi-view step's detection (core.pipeline.multi_view.sequence_project): the doubtful
+    # own fits of the images merged, else why the joint (or no) boundary is used and the joint detection's doubts
+    if found.source == PER_IMAGE_MERGE:
+        warnings = [low_confidence_warning(found.joint.per_image[lens.index(k)].detection, image_name(project, k))
+                    for k in missing]
+    else:
+        warnings = [found.message] + (list(found.joint.warnings) if found.joint is not None
+                                      and not found.refine_centre else [])
+    return LensDetection(tuple(lens), tuple(project.images[k].view_field or vf for k, vf in zip(lens, view_fields)),
+                         tuple(missing), found.message,
+                         tuple(w for w in warnings if w is not None))
 
 
 def start_context(inp: PairInput, camera: str, from_images: bool) -> TwoViewContext:
@@ -192,12 +308,14 @@ class StepOutcome:
     """A row's outcome: its :class:`StepResult` (what it shows and what the project keeps, with the track ids of
     the context's matches and whether the step found them itself), the context after it (None for a result
     reopened from a file); project: the multi-view or the line step's project; point_colors (K, 3) uint8 RGB of the pair's 3D points
-    (:func:`pair_structure`), sampled from the images in the background job (None: no points or no images)."""
+    (:func:`pair_structure`), sampled from the images in the background job (None: no points or no images); lens:
+    the View field step's detection over the lens's images (:func:`detect_over_lens`; set in the project with it)."""
 
     result: StepResult
     context: TwoViewContext | None = None
     project: Project | None = None
     point_colors: np.ndarray | None = None
+    lens: LensDetection | None = None
 
     @property
     def track_ids(self) -> np.ndarray | None:
@@ -301,46 +419,48 @@ def _model_change(prev: Camera | None, cam: Camera) -> str:
             f"{prev.model.name} ({names}) and mean something else; compare the θ(r) curves, not the numbers")
 
 
-#: "image 1" / "image 2" in the two-view pipeline's texts: the first and the second image of its pair
-_PAIR_LOCAL_IMAGE = re.compile(r"\bimage ([12])\b")
-#: the rows whose texts are about the whole project (its image indices already), not about the pair
+#: the rows whose texts are about the whole project (its image indices), not about the pair
 PROJECT_ROWS = ("multi_view", "lines")
 
 
-def in_project_numbers(text: str, pair: tuple[int, int]) -> str:
-    """A two-view text (a warning, a verdict's reason, an error) that numbers the images of its pair "image 1" and
-    "image 2" with the project's indices of ``pair`` instead, as the pair view and the View field row number them."""
-    return _PAIR_LOCAL_IMAGE.sub(lambda m: f"image {pair[int(m.group(1)) - 1]}", text)
-
-
 def describe(step: TwoViewStep, before: TwoViewContext, after: TwoViewContext, reason: str | None,
-             seconds: float, options: TwoViewOptions, pair: tuple[int, int]) -> StepResult:
-    """What row ``step`` of the images ``pair`` (the project's indices, as the pair view numbers them) shows: its
-    words, model, parameters (± standard deviations where the core gives them), the inlier flags it set, the
-    residuals it classified by and its threshold (px), θ(r), warnings, time and the row's verdict (the core's,
-    :mod:`core.pipeline.two_view.judges`: the command line gives the same; its images named by the project's
-    indices, :func:`in_project_numbers`)."""
-    result = _describe(step, before, after, reason, seconds, options, pair)
+             seconds: float, options: TwoViewOptions, names: tuple[str, str],
+             lens: LensDetection | None = None) -> StepResult:
+    """What row ``step`` of the pair of images ``names`` (their file names) shows: its words, model, parameters
+    (± standard deviations where the core gives them), the inlier flags it set, the residuals it classified by and
+    its threshold (px), θ(r), warnings, time and the row's verdict (the core's, :mod:`core.pipeline.two_view.judges`:
+    the command line gives the same; the core's "image 1" and "image 2" named by their files,
+    :func:`app.image_names.with_image_names`); ``lens``: the View field row's view fields detected over the lens's
+    images, :func:`detect_over_lens`)."""
+    result = _describe(step, before, after, reason, seconds, options, names, lens)
     verdict = after.verdicts.get(step.key) if reason is None else None
     if verdict is None or verdict is before.verdicts.get(step.key):
         return result
-    reasons = verdict.reasons if step.key in PROJECT_ROWS else \
-        tuple(in_project_numbers(r, pair) for r in verdict.reasons)
+    reasons = tuple(_named(r, step, after.project, names) for r in verdict.reasons)
     return replace(result, verdict=verdict.status, verdict_reasons=reasons, verdict_levels=verdict.levels)
 
 
+def _named(text: str, step: TwoViewStep, project: Project | None, names: tuple[str, str]) -> str:
+    """A core text of row ``step`` with its images named by their files: the project's indices in the rows about
+    the project (:data:`PROJECT_ROWS`), "image 1" and "image 2" of the pair ``names`` in the others."""
+    if step.key in PROJECT_ROWS:
+        return with_image_names(text, image_names(project))
+    return with_image_names(text, names, first=1)
+
+
 def failed_result(step: TwoViewStep, message: str, seconds: float, options: TwoViewOptions,
-                  pair: tuple[int, int]) -> StepResult:
-    """What a row of the images ``pair`` that raised shows: failed, with the error as its verdict's reason."""
-    if step.key not in PROJECT_ROWS:
-        message = in_project_numbers(message, pair)
+                  names: tuple[str, str], project: Project | None = None) -> StepResult:
+    """What a row of the pair of images ``names`` that raised shows: failed, with the error as its verdict's
+    reason."""
+    message = _named(message, step, project, names)
     opts = {name: _get(options, name) for name in step.options if isinstance(_get(options, name), (int, float))}
     return StepResult(key=step.key, title=step.title, status="failed", message=message, options=opts,
                       seconds=float(seconds), verdict="failed", verdict_reasons=(message,))
 
 
 def _describe(step: TwoViewStep, before: TwoViewContext, after: TwoViewContext, reason: str | None,
-              seconds: float, options: TwoViewOptions, pair: tuple[int, int]) -> StepResult:
+              seconds: float, options: TwoViewOptions, names: tuple[str, str],
+              lens: LensDetection | None = None) -> StepResult:
     opts = {name: _get(options, name) for name in step.options if _get(options, name) is not None
             and isinstance(_get(options, name), (int, float))}
     base = dict(key=step.key, title=step.title, options=opts, seconds=float(seconds))
@@ -352,18 +472,24 @@ def _describe(step: TwoViewStep, before: TwoViewContext, after: TwoViewContext, 
     std: dict = {}
     prev_cam = (before.estimate.camera if before.estimate is not None else
                 before.state.camera if before.state is not None else None)
-    new_warnings = [in_project_numbers(w, pair) for w in after.warnings + (after.state.warnings if after.state
+    new_warnings = [with_image_names(w, names, first=1) for w in after.warnings + (after.state.warnings if after.state
                     is not None else ()) if w not in before.warnings + (before.state.warnings if before.state
                                                                          is not None else ())]
     key = step.key
     if key == "view_field":
-        for k, v, given in zip(pair, (after.view_field1, after.view_field2), (before.view_field1, before.view_field2)):
-            lines.append(f"image {k}: centre ({v.center[0]:.1f}, {v.center[1]:.1f}), semi-axes {v.semi_axes[0]:.1f}"
-                         f" x {v.semi_axes[1]:.1f} px, {v.angle_deg:.1f}° ({'from the project' if given else 'detected'})")
+        given_as = "from the project" if lens is None else f"detected over the lens's {len(lens.images)} images"
+        for k, v, given in zip(names, (after.view_field1, after.view_field2), (before.view_field1, before.view_field2)):
+            lines.append(f"{k}: centre ({v.center[0]:.1f}, {v.center[1]:.1f}), semi-axes {v.semi_axes[0]:.1f}"
+                         f" x {v.semi_axes[1]:.1f} px, {v.angle_deg:.1f}° "
+                         f"({given_as if given else 'detected in the pair'})")
         if after.view_field1 == after.view_field2 and before.view_field1 is None:
             lines.append("the two detected view fields agree: one view field for both images")
+        if lens is not None:
+            lines.append(f"the lens's view field over its {len(lens.images)} images (as the multi-view step and the "
+                         f"View field tab's Detect find it), set for the {len(lens.detected)} without one: "
+                         f"{lens.message}")
         lines.append("field of view: not known until a model maps r to θ (the next steps)")
-        new_warnings = [in_project_numbers(w, pair) for w in after.input_warnings]
+        new_warnings = [with_image_names(w, names, first=1) for w in after.input_warnings]
     elif key == "matching":
         n = len(after.matches)
         lines.append(f"{n} correspondences from the project" if before.matches is not None else
@@ -447,7 +573,7 @@ def _describe(step: TwoViewStep, before: TwoViewContext, after: TwoViewContext, 
                      f"{res.rms_reprojection_px:.3f} px, {res.rms_angular_deg:.4f}° on the sphere; median parallax "
                      f"{res.median_parallax_deg:.2f}°")
         numbers = {"rms_reprojection_px": res.rms_reprojection_px, "rms_angular_deg": res.rms_angular_deg}
-        new_warnings = [in_project_numbers(w, pair) for w in res.warnings]
+        new_warnings = [with_image_names(w, names, first=1) for w in res.warnings]
     elif key == "guided":
         if after.guided is None:
             lines.append(f"guided matching found {after.guided_found} matches, not more than the first calibration's "
@@ -461,7 +587,7 @@ def _describe(step: TwoViewStep, before: TwoViewContext, after: TwoViewContext, 
     elif key == "second":
         res, first, second = after.result, after.first, after.second
         if second is None:
-            lines.append("; ".join(in_project_numbers(w, pair) for w in res.warnings if w not in first.warnings)
+            lines.append("; ".join(with_image_names(w, names, first=1) for w in res.warnings if w not in first.warnings)
                          or "the second calibration failed")
         else:
             kept = res is not first
@@ -541,11 +667,12 @@ def _observation_residuals(result) -> np.ndarray:
 
 
 def _describe_multi_view(base: dict, after: TwoViewContext) -> StepResult:
-    result, _ = after.sequence
+    result, project = after.sequence
+    names = image_names(project, result.n_images)   # (the project's indices without a project)
     cam = result.camera
     lines = [f"{result.n_images} views, {len(result.points3d)} points of {result.tracks.n_tracks} tracks, RMS "
              f"reprojection {result.rms_reprojection_px:.3f} px; the sequence is "
-             + ("closed (loop through image 0)" if result.closed else "open")]
+             + (f"closed (loop through {names[0]})" if result.closed else "open")]
     for name, label in (("pairwise", "chaining the pairs' own poses"), ("averaged", "chaining with the averaged "
                         "camera"), ("bundle", "after the global bundle adjustment")):
         if name in result.gaps:
@@ -555,7 +682,7 @@ def _describe_multi_view(base: dict, after: TwoViewContext) -> StepResult:
     initial = result.structure == "incremental"     # one pair autocalibrated, the other views registered to it
     for pair in result.pairs:
         tv = pair.two_view
-        lines.append(("initial pair " if initial else "pair ") + f"{pair.i}–{pair.j}: "
+        lines.append(("initial pair " if initial else "pair ") + f"{names[pair.i]}–{names[pair.j]}: "
                      + (f"{int(tv.inlier_mask.sum())} inliers of {len(pair.matches)}" if tv is not None
                         else f"failed ({pair.error})"))
     summary = result.averaged.summary()
@@ -566,13 +693,13 @@ def _describe_multi_view(base: dict, after: TwoViewContext) -> StepResult:
                      + ", ".join(f"{k} {v:.2g}" for k, v in summary["spread"].items()))
     for k, pose in enumerate(result.poses):
         c = pose.center
-        lines.append(f"view {k}: centre ({c[0]:.3f}, {c[1]:.3f}, {c[2]:.3f})")
+        lines.append(f"view {names[k]}: centre ({c[0]:.3f}, {c[1]:.3f}, {c[2]:.3f})")
     lines.append(_formula(cam))
     fov = _fov_deg(cam)
     lines.append(f"field of view {fov:.1f}°" if fov is not None else "field of view: unknown")
     return StepResult(**base, status="done", message="\n".join(lines), model=cam.model.name, params=_params(cam),
                       residuals_px=_observation_residuals(result), theta_of_r=cam.theta_of_r_table(64), fov_deg=fov,
-                      warnings=tuple(result.warnings),
+                      warnings=tuple(with_image_names(w, names) for w in result.warnings),
                       numbers={"observation_inliers": int(result.observation_inlier.sum()),
                                "observations": int(len(result.observation_inlier))})
 
@@ -637,6 +764,23 @@ def with_tracks(result: StepResult, pair: tuple[int, int], track_ids: np.ndarray
     return replace(result, pair=tuple(pair), track_ids=track_ids if rows else None, added_tracks=bool(added))
 
 
+def same_result(a: StepResult, b: StepResult) -> bool:
+    """Two step results say the same (every field equal but the stale flag: the project keeps each result with its
+    flag, :meth:`Walkthrough.results`)."""
+    for f in fields(StepResult):
+        if f.name == "stale":
+            continue
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if x is y:
+            continue
+        if isinstance(x, np.ndarray) or isinstance(y, np.ndarray):
+            if x is None or y is None or not np.array_equal(x, y):
+                return False
+        elif x != y:
+            return False
+    return True
+
+
 # ---- the walkthrough ---------------------------------------------------------------------------------------------
 class Walkthrough:
     """The rows of one camera choice for one image pair, the one options object, outcomes and stale flags.
@@ -649,7 +793,7 @@ class Walkthrough:
         if family not in CAMERAS:
             raise WalkthroughError(f"unknown camera family {family!r}; choose one of {', '.join(CAMERAS)}")
         self.family = family
-        self.specs = steps_for(family, STAGES)
+        self.specs = walkthrough_rows(family)
         self.options = options or TwoViewOptions()
         self.outcomes: list[StepOutcome | None] = [None] * len(self.specs)
         self.stale = [False] * len(self.specs)
@@ -659,6 +803,8 @@ class Walkthrough:
         # the input the stale flags were right for before the project last changed under them, with those flags
         # (and from_images, options): an undo or a switch back to it makes them right again (None once a step ran)
         self._synced: tuple[PairInput, list[bool], bool | None, TwoViewOptions] | None = None
+        # the outcomes whose results an undo took from the project, by step key (a redo brings them back)
+        self._undone: dict[str, StepOutcome] = {}
 
     def __len__(self) -> int:
         return len(self.specs)
@@ -677,7 +823,8 @@ class Walkthrough:
             raise WalkthroughError(f"unknown camera family {family!r}; choose one of {', '.join(CAMERAS)}")
         old = {s.key: (o, stl) for s, o, stl in zip(self.specs, self.outcomes, self.stale)}
         self._synced = None
-        self.family, self.specs = family, steps_for(family, STAGES)
+        self._undone.clear()
+        self.family, self.specs = family, walkthrough_rows(family)
         self.outcomes, self.stale = [None] * len(self.specs), [False] * len(self.specs)
         for k, s in enumerate(self.specs):
             if s.key not in ("view_field", "matching", "zero", "linear") or old.get(s.key, (None,))[0] is None:
@@ -829,14 +976,20 @@ class Walkthrough:
             if step.key in ("multi_view", "lines"):   # the project as it is now (the lines drawn by hand too)
                 ctx = ctx.evolve(project=inp.project)
             t0 = time.perf_counter()
+            lens = None
+            if step.key == "view_field" and ctx.view_field1 is None:   # the lens's view field, as the CLI's
+                lens = detect_over_lens(inp, SubReporter(reporter, 0.0, 0.95))
+                if lens is not None:
+                    ctx = ctx.evolve(view_field1=lens.of(inp.pair[0]), view_field2=lens.of(inp.pair[1]),
+                                     input_warnings=ctx.input_warnings + lens.warnings)
             try:
                 after, why = run_step(step, ctx, options, reporter)
             except EstimationError as exc:      # a failed step, shown as such (the plan stops there)
-                failed = failed_result(step, str(exc), time.perf_counter() - t0, options, inp.pair)
+                failed = failed_result(step, str(exc), time.perf_counter() - t0, options, inp.names, inp.project)
                 return StepOutcome(replace(failed, pair=inp.pair), ctx)
             seconds = time.perf_counter() - t0
             reporter.check_cancelled()
-            result = describe(step, ctx, after, why, seconds, options, inp.pair)
+            result = describe(step, ctx, after, why, seconds, options, inp.names, lens)
             ids = prev_ids
             new = False
             if step.key == "matching":
@@ -851,7 +1004,7 @@ class Walkthrough:
                 project = after.lines[0]
             structure = pair_structure(after, step.key)
             colors = None if structure is None else pair_point_colors(inp.paths, structure[4][structure[3]])
-            return StepOutcome(with_tracks(result, inp.pair, ids, new), after, project, colors)
+            return StepOutcome(with_tracks(result, inp.pair, ids, new), after, project, colors, lens)
 
         run.__name__ = step.title
         return run
@@ -861,6 +1014,7 @@ class Walkthrough:
         self.outcomes[k] = outcome
         self.stale[k] = False
         self._synced = None
+        self._undone.clear()        # a new result: the undo stack's redo steps are gone
         self.invalidate_from(k + 1)
 
     def run_snapshot(self) -> tuple:
@@ -893,6 +1047,38 @@ class Walkthrough:
     def results(self) -> tuple[StepResult, ...]:
         """The step results to keep in the project (with their stale flags)."""
         return tuple(replace(o.result, stale=bool(s)) for o, s in zip(self.outcomes, self.stale) if o is not None)
+
+    def follow_results(self, project: Project) -> list[int]:
+        """Follow the step results the project holds after an edit that was not a step's (an undo, a redo): a step
+        whose result the project no longer holds is not run (its outcome is kept aside, so a redo brings it back
+        with its context), a step whose result it holds anew shows it. Only for the project's results of this
+        camera choice (another camera's results are not these rows'). Returns the steps that were undone."""
+        if project is None or (project.walkthrough and project.walkthrough_camera != self.family):
+            return []
+        by_key = {r.key: r for r in project.walkthrough}
+        undone = []
+        for k, s in enumerate(self.specs):
+            saved, out = by_key.get(s.key), self.outcomes[k]
+            if out is not None and saved is not None and same_result(out.result, saved):
+                continue
+            if out is not None:
+                self._undone[s.key] = out
+            if saved is None:
+                if out is not None:
+                    undone.append(k)
+                self.outcomes[k], self.stale[k] = None, False
+                continue
+            aside = self._undone.pop(s.key, None)
+            self.outcomes[k] = aside if aside is not None and same_result(aside.result, saved) else \
+                StepOutcome(replace(saved, stale=False))
+            self.stale[k] = bool(saved.stale)
+        if undone:
+            self._synced = None
+        return undone
+
+    def was_undone(self, k: int) -> bool:
+        """Step k ran, and its result was undone (the project no longer holds it)."""
+        return self.outcomes[k] is None and self.specs[k].key in self._undone
 
     def restore(self, project: Project) -> None:
         """Show the step results saved with ``project`` (run by this camera choice): the steps say what they said;
@@ -934,7 +1120,9 @@ def apply_outcome(project: Project, inp: PairInput, outcome: StepOutcome,
     """The project after a step: its step results (``results``, of the walkthrough of ``camera``) and one more log
     record; after an estimation step the calibration, the inlier flags of the pair's tracks in both images (the
     flags the step set, the step named by the project's ``inlier_step``) and, with 3D points, the two-view
-    reconstruction. Returns (project, what changed: "reconstruction", "points", "all" (multi-view) or "log")."""
+    reconstruction; after the View field row's detection over the lens (``outcome.lens``) the view field of each of
+    the lens's images that had none. Returns (project, what changed: "reconstruction", "points", "view_field", "all"
+    (multi-view) or "log")."""
     r = outcome.result
     stamp = datetime.now(timezone.utc).isoformat(timespec="seconds")
     log = project.log + (StepRecord(f"walkthrough: {r.title}", r.model, int(0 if r.inlier_mask is None
@@ -948,6 +1136,11 @@ def apply_outcome(project: Project, inp: PairInput, outcome: StepOutcome,
     flagged = project.inlier_step if project.inlier_step != r.key and project.inlier_step in {
         x.key for x in results} else ""
     new = replace(project, log=log, walkthrough=results, walkthrough_camera=camera, inlier_step=flagged)
+    lens = outcome.lens
+    if lens is not None and lens.detected and r.status == "done":
+        from app.edits import with_lens_view_fields   # the lens's view field, for each of its images without one
+
+        return with_lens_view_fields(new, list(lens.detected), [lens.of(k) for k in lens.detected]), "view_field"
     ctx = outcome.context
     cam = outcome.camera
     if r.key == "noncentral":            # which model the project uses: the comparison's choice, or the central

@@ -26,7 +26,8 @@ from PySide6.QtWidgets import QDockWidget, QFrame, QMenu, QScrollArea
 
 from app import edits
 from app.commands_undo import push_edit
-from app.walkthrough import CAMERAS, Walkthrough, WalkthroughError, apply_outcome, pair_input
+from app.walkthrough import (CAMERAS, Walkthrough, WalkthroughError, apply_outcome, in_app_words, pair_input,
+                             starting_pair)
 from core.cameras.base import Camera
 from core.errors import InputError
 from core.geometry.essential import essential_from_pose
@@ -88,6 +89,7 @@ class WalkthroughDock:
         self._job = None
         self.failed: dict[int, str] = {}
         self._applying = False
+        self.start_pair, self.start_reason = (0, 1), ""     # the pair the project opened on, and why (starting_pair)
         editing = getattr(window, "editing", None)
         self.pair_view = getattr(editing, "pair_view", None)
         self.epipolar = EpipolarController(self.pair_view.views) if self.pair_view is not None else None
@@ -171,6 +173,10 @@ class WalkthroughDock:
             self.walk.restore(project)
         self.failed.clear()
         self.panel.set_families(CAMERAS, self.walk.family)
+        self.start_pair, self.start_reason = starting_pair(project)
+        if self.pair_view is not None and project is not None and self.pair_view.pair != self.start_pair \
+                and max(self.start_pair) < len(project.images):
+            self.pair_view.set_pair(*self.start_pair)        # (its pair_changed reads the pair's input)
         runnable = self.walk.runnable()
         saved = [k for k in runnable if self.walk.outcomes[k] is not None]
         # the bar says how much of the walkthrough the project holds (not 0 % on a project whose steps all ran)
@@ -184,6 +190,13 @@ class WalkthroughDock:
     def _on_changed(self, project, what: str) -> None:
         if self._applying:
             return
+        undone = self.walk.follow_results(project)
+        if undone:
+            titles = [self.walk.specs[k].title for k in undone]
+            runnable = self.walk.runnable()
+            held = sum(self.walk.outcomes[k] is not None for k in runnable) / max(len(runnable), 1)
+            self.panel.set_progress(held, f"Undone: {titles[0]}" if len(titles) == 1 else
+                                    f"Undone: {len(titles)} steps, {titles[0]} to {titles[-1]}")
         self._read_input()
         self.refresh()
         self._update_geometry()
@@ -414,10 +427,14 @@ class WalkthroughDock:
 
     def refresh(self) -> None:
         inp = self.walk.input
+        hint = ""
+        if inp is not None:
+            hint = (f"Why this pair: {self.start_reason}. " if inp.pair == self.start_pair and self.start_reason
+                    else "The pair chosen in the Pair tab. ") + "Choose the pair in the Pair tab (i:, j:)."
         self.panel.set_pair_text("no image pair" if inp is None else
-                                 f"images {inp.pair[0]}–{inp.pair[1]}, {len(inp.matches)} matches")
+                                 f"{inp.names[0]} – {inp.names[1]}: {len(inp.matches)} matches", hint)
         self.panel.pair_label.setToolTip("" if inp is None else
-                                         f"The point tracks seen in both images {inp.pair[0]} and {inp.pair[1]} (the "
+                                         f"The point tracks seen in both {inp.names[0]} and {inp.names[1]} (the "
                                          f"pair view lists also the tracks seen in one of them)")
         self.panel.set_steps([s.title for s in self.walk.specs], self.statuses(),
                              [self.walk.unavailable(k) for k in range(len(self.walk))])
@@ -438,12 +455,16 @@ class WalkthroughDock:
         if k in self.failed:
             self.panel.show_details(f"<b>{_plain(spec.title)}</b>: failed<br>{_plain(self.failed[k])}")
             return
+        if out is None and self.walk.was_undone(k):
+            self.panel.show_details(f"<b>{_plain(spec.title)}</b>: undone. Its result is no longer in the project "
+                                    f"(Edit ▸ Redo brings it back); press Run step to run it again.")
+            return
         if out is None:
             text = f"<b>{spec.title}</b>: not run yet. Press Run step."
             inp = self.walk.input
             if spec.key == "view_field" and inp is not None and all(v is not None for v in inp.view_fields):
                 # (detected or edited in the View field tab: the step takes them, it does not detect them again)
-                text += (f"<br>The project holds the view fields of images {inp.pair[0]} and {inp.pair[1]} (the "
+                text += (f"<br>The project holds the view fields of {inp.names[0]} and {inp.names[1]} (the "
                          f"View field tab's): this step takes them as they are.")
             saved = self.document.project.calibration if self.document.project is not None else None
             if saved is not None and all(o is None for o in self.walk.outcomes):
@@ -462,13 +483,17 @@ class WalkthroughDock:
         elif out.context is None:
             note = " <span style='color:#999'>[saved with the project]</span>"
         lines = [f"<b>{_plain(spec.title)}</b>{note}"]
+
+        def shown(text: str) -> str:       # the core's advice to run a command named as the walkthrough's step
+            return _plain(in_app_words(text, self.walk.specs))
+
         if r.verdict:      # the verdict first: its mark, colour and reasons (each in its own check's colour)
             mark, colour = VERDICT_MARKS[r.verdict]
             levels = r.verdict_levels or (r.verdict,) * len(r.verdict_reasons)
             lines.append(f"<span style='color:{colour}'><b>{mark} {r.verdict}</b></span>" + "".join(
-                f"<br><span style='color:{VERDICT_MARKS[lv][1]}'>{_plain(w)}</span>"
+                f"<br><span style='color:{VERDICT_MARKS[lv][1]}'>{shown(w)}</span>"
                 for w, lv in zip(r.verdict_reasons, levels)))
-        lines += [_plain(m) for m in r.message.split("\n")] if r.status != "failed" else []
+        lines += [shown(m) for m in r.message.split("\n")] if r.status != "failed" else []
         if r.params:
             lines.append("parameters: " + ", ".join(
                 f"{name} = {_fmt(v)}" + (f" ± {r.std[name]:.2g}" if name in r.std else "")
@@ -477,7 +502,7 @@ class WalkthroughDock:
             lines.append(f"inliers: {int(r.inlier_mask.sum())} of {len(r.inlier_mask)}; time {r.seconds:.2f} s")
         else:
             lines.append(f"time {r.seconds:.2f} s")
-        lines += [f"warning: {_plain(w)}" for w in r.warnings]
+        lines += [f"warning: {shown(w)}" for w in r.warnings]
         reference = None
         for m in range(k - 1, -1, -1):
             prev = self.walk.outcomes[m]

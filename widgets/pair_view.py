@@ -11,7 +11,7 @@ each into one undoable command and calls ``set_rows`` / ``set_lines`` with the r
 
 from __future__ import annotations
 
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 
 import numpy as np
 from PySide6.QtCore import Qt, Signal
@@ -395,7 +395,9 @@ class PairView(QWidget):
             view.pressable = () if self.mode == "lines" or waits else ("point", "line")
         if self.table is not None and table:
             pair = self.pair
-            names = ("i", "j") if pair is None else (str(pair[0]), str(pair[1]))
+            # the columns name the images by their files' stems ("x Fisheye2_8"), as the selectors above them
+            names = ("i", "j") if pair is None else tuple(
+                PurePosixPath(self.names[k]).stem if k < len(self.names) else str(k) for k in pair)
             self.table.set_rows(ids, a, b, inlier, res, names)
         if self.table is not None:
             self.table.set_selection(self.selected_points)

@@ -868,8 +868,8 @@ class SceneView(QWidget):
         return int(valid[k]) if d2[k] <= HOVER_RADIUS_PX ** 2 else None
 
     def camera_label(self, image: int) -> str:
-        name = self._image_names[image] if image < len(self._image_names) else f"image {image}"
-        return f"{name} (image {image})"
+        """The name of the camera of ``image`` shown on hover: its image's file name."""
+        return self._image_names[image] if image < len(self._image_names) else f"image {image + 1}"
 
     def _on_move(self, *_) -> None:
         if self._press is not None:  # rotating
@@ -994,6 +994,10 @@ class SceneView(QWidget):
         self.highlighted_track = self.highlighted_line = None
 
     # ---- screenshot ----------------------------------------------------------------------------
+    def toolbars_width(self) -> int:
+        """The width (px) the pane needs to show every button of its toolbars (none behind the » menu)."""
+        return max(self.toolbar.sizeHint().width(), self.filter_bar.sizeHint().width())
+
     def save_screenshot(self, path: str | Path) -> Path:
         """Write what the pane shows to an image file, PNG unless the suffix names another of
         :data:`SCREENSHOT_FORMATS` (atomically: complete or absent); returns the path."""

@@ -57,6 +57,9 @@ JOINT_COLOR = QColor(255, 80, 160)
 UNDERLAYS = ("image", "envelope", "edge frequency")
 #: the side panel's width (px), and the disagreeing images listed there by name (the others counted)
 SIDE_PANEL_PX = 230
+#: the label of the lens's joint ellipse in the view, and its least distance from the view's edges (px)
+JOINT_LABEL = "joint (all images of the lens)"
+LABEL_MARGIN_PX = 4
 LISTED_DISAGREEING = 8
 HANDLES = ("centre", "a", "b", "angle")
 TARGETS = ("outer", "inner")
@@ -161,12 +164,13 @@ class _Handles(QGraphicsItem):
             painter.setBrush(Qt.BrushStyle.NoBrush)
             boundary = v.joint_view_field.boundary(180)
             painter.drawPolygon(QPolygonF([QPointF(x, y) for x, y in boundary]))
-            top = boundary[int(np.argmin(boundary[:, 1]))]   # the label above the ellipse's top, constant size
-            at = painter.worldTransform().map(QPointF(top[0], top[1]))
-            painter.save()
-            painter.resetTransform()
-            painter.drawText(QPointF(at.x() + 6, max(at.y() - 6, 14.0)), "joint (all images of the lens)")
-            painter.restore()
+            label = v.joint_label()
+            if label is not None:             # in viewport pixels: constant size, inside the view
+                painter.save()
+                painter.resetTransform()
+                painter.setFont(v.viewport().font())
+                painter.drawText(label[1], int(Qt.AlignmentFlag.AlignLeft | Qt.AlignmentFlag.AlignTop), label[0])
+                painter.restore()
         edited = target_ellipse(v.view_field, v.target)
         if edited is not None:
             pos = handle_positions(edited)
@@ -228,6 +232,23 @@ class ViewFieldView(PyramidImageView):
         if self._handles is not None:
             self._handles.update()
         self.viewport().update()
+
+    def joint_label(self) -> tuple[str, QRectF] | None:
+        """The joint ellipse's label and where it is drawn (viewport px): right of and above the ellipse's top, moved
+        inside the viewport; the short "joint" when the whole label is wider than the view (the legend beside the
+        view says the rest). None without a joint ellipse."""
+        if self.joint_view_field is None:
+            return None
+        boundary = self.joint_view_field.boundary(180)
+        top = boundary[int(np.argmin(boundary[:, 1]))]
+        at = self.mapFromScene(QPointF(top[0], top[1]))
+        metrics = self.viewport().fontMetrics()
+        width, height = self.viewport().width(), self.viewport().height()
+        text = JOINT_LABEL if metrics.horizontalAdvance(JOINT_LABEL) + 2 * LABEL_MARGIN_PX <= width else "joint"
+        w, h = metrics.horizontalAdvance(text), metrics.height()
+        x = max(LABEL_MARGIN_PX, min(at.x() + 6, width - w - LABEL_MARGIN_PX))
+        y = max(LABEL_MARGIN_PX, min(at.y() - 6 - h, height - h - LABEL_MARGIN_PX))
+        return text, QRectF(x, y, w, h)
 
     def set_other_view_fields(self, view_fields) -> None:
         """The view fields (frame pixels) of a rig frame's other lenses, drawn dashed and not edited."""
@@ -390,6 +411,7 @@ class ViewFieldEditor(QWidget):
         self.underlay = "image"
         self._image_path = None
         self._lens = None          # (envelope, edge frequency, joint | None, agreements, image name, note)
+        self.lens_view_fields: tuple = ()     # the view fields of the images of this image's lens (the app's)
         self._lens_pending = False
         self.underlay_group = QActionGroup(self)
         self.underlay_group.setExclusionPolicy(QActionGroup.ExclusionPolicy.ExclusiveOptional)
@@ -587,10 +609,27 @@ class ViewFieldEditor(QWidget):
             view._fitted = False
             view._update_level()
 
+    def set_lens_view_fields(self, view_fields) -> None:
+        """The view fields (or None) of the images of the lens of the image shown: "Use it for all of the lens" is
+        offered while one of them is not the joint ellipse yet."""
+        self.lens_view_fields = tuple(view_fields)
+        self._update_joint_actions()
+
     def _update_joint_actions(self) -> None:
-        has = self._lens is not None and self._lens[2] is not None
-        self.use_joint_action.setEnabled(has and self.rig is None)
-        self.use_joint_all_action.setEnabled(has and self.rig is None)
+        """The "Use the joint ellipse" buttons are enabled when there is a joint ellipse (Envelope, Edge frequency)
+        and it would change something: this image's view field, or one of the lens's; the tooltip says why not."""
+        joint = self._lens[2] if self._lens is not None and self.rig is None else None
+        new_here = joint is not None and outer_replaced(self.view.view_field, joint) != self.view.view_field
+        new_all = joint is not None and any(outer_replaced(vf, joint) != vf for vf in self.lens_view_fields)
+        for act, new, done, tip in (
+                (self.use_joint_action, new_here, "this image's view field is the joint ellipse already",
+                 "Set this image's view field to the joint ellipse of its lens (one Undo; an inner ellipse is kept)"),
+                (self.use_joint_all_action, new_all, "every image of the lens has the joint ellipse already",
+                 "Set the view field of every image of this lens to the joint ellipse (one Undo for all of them)")):
+            act.setEnabled(new)
+            act.setToolTip(tip if new else "Nothing to use: " + (
+                done if joint is not None else "show Envelope or Edge frequency first (the joint ellipse of the "
+                                               "lens's images)"))
 
     def use_joint_here(self) -> None:
         """Report the joint ellipse as one edit of this image's view field (its inner ellipse kept)."""
@@ -612,6 +651,7 @@ class ViewFieldEditor(QWidget):
             self.set_rig(None)
         self.view.set_view_field(vf)
         self._show_fields()
+        self._update_joint_actions()
 
     def set_rig(self, rig: Rig | None, sensor: int | None = None) -> None:
         """Show the view fields of a rig frame (``rig`` sharing one frame file; the image shown is the frame) and edit

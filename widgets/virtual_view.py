@@ -296,6 +296,9 @@ class VirtualViewTab(QWidget):
         vbox.addWidget(self.canvas, 1)
         self.status = QLabel()
         self.status.setObjectName("view_tab_status")
+        # wrapped: one line of it ("view_0.jpg: perspective 1024 × 768, field of view 90.0°, yaw ...") made the tab
+        # 760 px wide at its narrowest once a view was shown, which narrowed the 3D pane and the dock for good
+        self.status.setWordWrap(True)
         vbox.addWidget(self.status)
         self.pages.addWidget(viewer)
 

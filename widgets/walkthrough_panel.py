@@ -76,6 +76,12 @@ class WalkthroughPanel(QWidget):
         self.family_combo.currentTextChanged.connect(self._on_family)
         self.pair_label = QLabel("")
         self.pair_label.setObjectName("walkthrough_pair")
+        self.pair_label.setWordWrap(True)
+        self.pair_hint = QLabel("")          # why the walkthrough is on this pair, and how to choose another
+        self.pair_hint.setObjectName("walkthrough_pair_hint")
+        self.pair_hint.setWordWrap(True)
+        self.pair_hint.setTextFormat(Qt.TextFormat.PlainText)
+        self.pair_hint.setStyleSheet("color: #666")
         top = QHBoxLayout()   # the camera's whole name ("paracatadioptric"); the pair and its matches below it
         top.addWidget(QLabel("Camera:"))
         top.addWidget(self.family_combo, 1)
@@ -145,6 +151,7 @@ class WalkthroughPanel(QWidget):
         layout = QVBoxLayout(self)
         layout.addLayout(top)
         layout.addWidget(self.pair_label)
+        layout.addWidget(self.pair_hint)
         layout.addWidget(self.step_list)
         layout.addWidget(self.options_box)
         layout.addLayout(buttons)
@@ -162,8 +169,11 @@ class WalkthroughPanel(QWidget):
         self.family_combo.setCurrentText(current)
         self._loading = False
 
-    def set_pair_text(self, text: str) -> None:
+    def set_pair_text(self, text: str, hint: str = "") -> None:
+        """The pair the steps run on and their matches; below it ``hint``, why this pair (hidden when empty)."""
         self.pair_label.setText(text)
+        self.pair_hint.setText(hint)
+        self.pair_hint.setVisible(bool(hint))
 
     def set_steps(self, titles, statuses, reasons=None) -> None:
         """One row per step: its number, title and status badge (greyed when stale), its tooltip the whole title

@@ -8,10 +8,11 @@ from PySide6.QtCore import Qt
 from PySide6.QtTest import QTest
 
 from app.document import Document
-from app.main_window import MainWindow, fit_to_screen
+from app.main_window import SCENE_SHARE_RANGE, MainWindow, fit_to_screen
 from core.io.project import load_project, save_project
 from tests.gui.editing_helpers import open_window
 from tests.gui.scene_samples import room_project
+from tests.gui.test_layout_resize import hidden_items
 
 pytestmark = pytest.mark.gui
 
@@ -20,7 +21,8 @@ pytestmark = pytest.mark.gui
 def test_a_project_opened_from_the_start_page_shares_the_width_between_images_and_3d(qtbot, tmp_path):
     """Opened from the start page (as every new project is), the wide layout kept the hidden page's splitter sizes:
     at 1920x1080 the empty 3D pane took 830 px and the images 410, so the view-field editor's image was 135 px
-    wide and the pair view stacked its images. The images and the 3D pane now share the width alike."""
+    wide and the pair view stacked its images. The 3D pane now gets the width its toolbars need (within 40-50 % of
+    the two columns, since session 17) and the images the rest."""
     folder = tmp_path / "room"
     save_project(room_project(folder))
     w = MainWindow(Document(), show_3d=True, layout="auto")      # as run_app opens it on a 1920x1080 screen
@@ -32,7 +34,10 @@ def test_a_project_opened_from_the_start_page_shares_the_width_between_images_an
     assert w.stack.currentWidget() is w.start_page and not w.compact
     assert w.open_project(folder)
     tabs, scene = w.editing.tabs, w.scene_view
-    qtbot.waitUntil(lambda: abs(tabs.width() - scene.width()) < 0.15 * scene.width(), timeout=20000)
+    low, high = SCENE_SHARE_RANGE
+    qtbot.waitUntil(lambda: low - 0.02 <= scene.width() / (tabs.width() + scene.width()) <= high + 0.02,
+                    timeout=20000)
+    assert not hidden_items(scene.toolbar) and not hidden_items(scene.filter_bar)
     assert tabs.width() > 500                        # the view-field editor's image beside its 230 px of fields
 
 

@@ -61,27 +61,26 @@ def test_auto_match_before_any_view_field_matches_only_inside_the_lens_circle(qt
         assert im.view_field is not None
         assert np.hypot(*np.subtract(im.view_field.center, truth.center)) < 2.0
         assert abs(im.view_field.semi_axes[0] - truth.semi_axes[0]) < 2.0
-    assert "view field detected for images 0 and 1" in w.statusBar().currentMessage()
+    assert "view field detected for view_0.jpg and view_1.jpg" in w.statusBar().currentMessage()
     w.undo_stack.undo()                                                  # one step: matches and fields
     assert len(doc.project.points) == 0
     assert all(im.view_field is None for im in doc.project.images)
 
 
 def test_the_view_field_row_names_the_images_of_the_pair_as_the_pair_view_does(qtbot, tmp_path):
-    """The walkthrough's header says "images 2–3" (the pair view's numbers) but its View field row said "image 1"
-    and "image 2" whatever the pair: a user comparing the fields with the View field tab looked at the wrong
-    images."""
+    """The walkthrough's header names the pair 2–3 but its View field row said "image 1" and "image 2" whatever the
+    pair: a user comparing the fields with the View field tab looked at the wrong images. Both name the files."""
     folder = tmp_path / "walk"
     shutil.copytree(WALK_DIR, folder)
     w = open_window(qtbot, folder)
     wt = w.walkthrough
     w.editing.pair_view.set_pair(2, 3)
-    assert "images 2–3" in wt.panel.pair_label.text()
+    assert "view_2.jpg – view_3.jpg" in wt.panel.pair_label.text()
     wt.panel.step_list.setCurrentRow(0)
     qtbot.mouseClick(wt.panel.run_button, Qt.MouseButton.LeftButton)
     qtbot.waitUntil(lambda: wt.running is None and not wt.plan and not w.jobs.busy, timeout=60000)
     text = wt.panel.details.text()
-    assert "image 2: centre" in text and "image 3: centre" in text and "image 1: centre" not in text, text
+    assert "view_2.jpg: centre" in text and "view_3.jpg: centre" in text and "view_1.jpg: centre" not in text, text
 
 
 def test_the_residual_columns_title_is_shown_whole(qtbot, tmp_path):
@@ -153,7 +152,7 @@ def test_a_reopened_mirror_project_starts_the_walkthrough_on_the_mirror(qtbot, t
     assert w.open_project(folder)
     qtbot.waitUntil(lambda: w.walkthrough.walk.family == "paracatadioptric", timeout=30000)
     assert w.walkthrough.panel.family_combo.currentText() == "paracatadioptric"
-    assert "Camera family paracatadioptric" in w.statusBar().currentMessage()
+    assert "Walkthrough camera: paracatadioptric" in w.statusBar().currentMessage()
 
 
 def test_the_match_of_a_clicked_point_can_be_placed_among_dense_markers(qtbot, tmp_path):

@@ -74,7 +74,7 @@ def test_guided_matching_adds_matches_on_the_true_epipolar_curves_once(qtbot, tm
         assert w.jobs.busy  # off the GUI thread
     added = doc.project.points.n_tracks - n
     assert added > 100
-    assert w.undo_stack.undoText() == f"Guided matching: {added} points between images 0 and 1"
+    assert w.undo_stack.undoText() == f"Guided matching: {added} points between view_0.jpg and view_1.jpg"
     assert str(added) in w.statusBar().currentMessage()
     ids, xy0, xy1 = doc.project.points.pair(0, 1)
     new = ids >= n

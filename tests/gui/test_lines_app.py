@@ -138,7 +138,7 @@ def test_walkthrough_line_step_reports_the_count_of_omnisfm_reconstruct(qtbot, t
     project = w.document.project
     assert len(project.reconstruction.lines3d) == result["lines3d"]
     assert set(project.reconstruction.line_track_ids) <= set(project.lines.track_ids)
-    assert w.undo_stack.undoText() == "Walkthrough: Lines (3D segments, omnisfm reconstruct)"
+    assert w.undo_stack.undoText() == "Walkthrough: Lines (3D segments over all images)"
 
 
 def test_hand_drawn_line_tracks_are_triangulated_by_the_line_step(qtbot, tmp_path, reconstructed):

@@ -42,12 +42,12 @@ def test_picked_track_selected_in_table_and_ringed_in_both_images(qtbot, tmp_pat
     project = write_project(tmp_path / "p", n_images=6, n_tracks=400, size=512, seed=3)
     window = open_window(qtbot, project.folder)
     ed = window.editing
-    assert ed.pair_view.pair == (0, 1)
+    start = ed.pair_view.pair                      # (the walkthrough opens on the pair with the most matches)
     pts = project.points
-    # a track seen neither in image 0 nor in image 1: the pair must change to show it
+    # a track seen in neither image of the pair shown: the pair must change to show it
     track, image = pts.track_column.astype(int), pts.image_column.astype(int)
-    in_01 = np.unique(track[np.isin(image, [0, 1])])
-    tid = int(np.setdiff1d(np.unique(track), in_01)[0])
+    in_start = np.unique(track[np.isin(image, list(start))])
+    tid = int(np.setdiff1d(np.unique(track), in_start)[0])
     seen = sorted(image[track == tid].tolist())
 
     assert ed.show_track(tid)  # what SceneView.point_picked is connected to

@@ -245,7 +245,7 @@ def test_new_project_starts_the_walkthrough_on_the_family_its_images_show(qtbot,
     assert combo.currentText() == "fisheye"
     with qtbot.waitSignal(w.jobs.finished, timeout=120000):
         assert w.file_features.new_project(tmp_path / "fresh", [shared_data / "omni" / folder / n for n in names])
-    qtbot.waitUntil(lambda: "Camera family" in w.statusBar().currentMessage(), timeout=5000)
+    qtbot.waitUntil(lambda: "Walkthrough camera" in w.statusBar().currentMessage(), timeout=5000)
     assert combo.currentText() == family and w.walkthrough.walk.family == family
     assert ("mirror" if family != "fisheye" else "fisheye") in w.statusBar().currentMessage()
     combo.setCurrentText("hyperbolic")  # the user can still choose another family

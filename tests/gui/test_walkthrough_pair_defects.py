@@ -5,6 +5,7 @@ does not move) said good until Triangulation; a failed bundle adjustment shown a
 from __future__ import annotations
 
 import json
+import re
 import shutil
 from dataclasses import replace
 
@@ -38,8 +39,9 @@ def _run(walk: Walkthrough, key: str):
 
 def test_a_view_field_warning_names_the_projects_image_not_the_pairs_second(tmp_path):
     """The walk sample's image 3 replaced by a blown-up crop of its interior (no lens circle in view) and no view
-    field in the project: the View field row of the pair 2-3 detects both and warns about the doubtful one. The
-    warning said "image 2" (the second of the pair), which is the project's image 2, whose field is fine."""
+    field in the project: the View field row of the pair 2-3 detects the lens's view field over its six images (as
+    the multi-view step does) and warns that the crop's own fit disagrees with it. The warning said "image 2" (the
+    second of the pair), which is the project's image 2, whose field is fine; it names the crop's file."""
     folder = tmp_path / "walk"
     shutil.copytree(WALK_DIR, folder)
     doc = json.loads((folder / "project.json").read_text())
@@ -54,9 +56,12 @@ def test_a_view_field_warning_names_the_projects_image_not_the_pairs_second(tmp_
     walk.set_input(pair_input(load_project(folder), 2, 3))
     result = _run(walk, "view_field").result
     texts = result.warnings + result.verdict_reasons
-    assert result.verdict == "doubtful" and texts, result
-    assert any("view field of image 3 " in t for t in texts), texts
-    assert not any("image 2 " in t or "image 1 " in t for t in texts), texts
+    lens = load_project(WALK_DIR).images[3].view_field      # the sample's true field, the same for every image
+    for name in ("view_2.jpg", "view_3.jpg"):                # the crop gets the lens's field, not a fit of its own
+        centre = re.search(rf"{name}: centre \(([\d.]+), ([\d.]+)\)", result.message)
+        assert centre and np.hypot(float(centre[1]) - lens.center[0], float(centre[2]) - lens.center[1]) < 5.0
+    assert any("view_3.jpg" in t and "disagree" in t for t in texts), texts
+    assert not any("view_2.jpg" in t or "image 2 " in t or "image 1 " in t for t in texts), texts
 
 
 def _static_copy(tmp_path):
@@ -108,7 +113,7 @@ def test_a_failed_adjustment_says_what_failed_on_which_images_and_what_to_do(tmp
     assert result.verdict == "doubtful", result
     text = result.message
     assert "Singular matrix" in text and text in result.warnings
-    assert "lens-model choice" in text and "image 0 and image 1" in text, text
+    assert "lens-model choice" in text and "view_0.jpg and view_1.jpg" in text, text
     assert "camera that hardly moved" in text and "take the images from places farther apart" in text, text
     assert "the hierarchy's estimate" in text, text
 

@@ -63,12 +63,13 @@ def test_matching_reports_its_matches_not_zero_inliers(qtbot, tmp_path):
 
 def test_the_pairs_matches_are_the_pair_views_tracks_seen_in_both_images(qtbot, tmp_path):
     """On the six-image walk sample the pair view lists every track seen in image 0 or 1 (652), the walkthrough
-    counts the pair's matches (the tracks seen in both, 312): the pair view used to give only its total, so the two
+    counted the pair's matches (the tracks seen in both, 312): the pair view used to give only its total, so the two
     numbers seemed to disagree."""
     w = open_window(qtbot, None, size=(1500, 950), samples_dir=samples_copy(tmp_path))
     open_from_samples_menu(w)
     project = w.document.project
-    seen_in = [set(project.points.track_column[project.points.image_column == k].tolist()) for k in (0, 1)]
+    pair = w.editing.pair_view.pair                # (the pair with the most matches: the walkthrough's first)
+    seen_in = [set(project.points.track_column[project.points.image_column == k].tolist()) for k in pair]
     both, either = len(seen_in[0] & seen_in[1]), len(seen_in[0] | seen_in[1])
     assert 0 < both < either                       # the sample has tracks seen in one image of the pair only
     pair_text = w.walkthrough.panel.pair_label.text()
@@ -94,13 +95,16 @@ def test_every_step_row_names_its_whole_title_on_hover(qtbot, tmp_path):
 def test_a_narrow_dock_wraps_the_step_titles_whole(qtbot, tmp_path):
     """At 1366 x 768 the dock is narrow: the step list elided long titles mid-word ("Two-v…justment", a new user's
     trial); each row now holds its whole title, wrapped at its words, and every row is in view without a scroll
-    bar."""
+    bar. (The dock made as narrow as it goes: at its 1366 x 768 width the app's titles fit on one line.)"""
     from PySide6.QtCore import QRect, Qt
 
     folder, _ = copy_sample(tmp_path / "room")
     w = open_window(qtbot, folder, size=(1366, 768))
     lst = w.walkthrough.panel.step_list
     qtbot.waitUntil(lambda: lst.count() > 0)
+    before = lst.viewport().width()
+    w.resizeDocks([w.walkthrough.dock], [1], Qt.Orientation.Horizontal)
+    qtbot.waitUntil(lambda: lst.viewport().width() < before)
     width = lst.viewport().width()
     metrics = lst.fontMetrics()
     wrapped = 0
