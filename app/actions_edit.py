@@ -12,9 +12,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from PySide6.QtCore import Qt
-from PySide6.QtGui import QAction, QBrush, QColor, QKeySequence
-from PySide6.QtWidgets import QDockWidget, QMenu, QTabWidget
+from PySide6.QtCore import QRect, Qt
+from PySide6.QtGui import QAction, QColor, QKeySequence, QPen
+from PySide6.QtWidgets import QDockWidget, QMenu, QStyledItemDelegate, QTabWidget
 
 from app import edits
 from app.commands_undo import push_edit
@@ -42,8 +42,33 @@ def shown_fov(project) -> float | None:
         return None
     return fov if math.isfinite(fov) else None
 
-#: the tint of the thumbnails of the two images the pair view shows
-PAIR_THUMBNAIL_BRUSH = QBrush(QColor(255, 190, 0, 110))
+#: the frame of the thumbnails of the two images the pair view shows, and the item data role that marks them
+PAIR_FRAME_COLOR = QColor(255, 170, 0)
+PAIR_ROLE = Qt.ItemDataRole.UserRole + 1
+
+
+class PairFrameDelegate(QStyledItemDelegate):
+    """Draws the thumbnails as usual and a frame around the pictures of the pair view's two images (items whose
+    PAIR_ROLE data is "i" or "j"), with that side in its corner."""
+
+    def paint(self, painter, option, index) -> None:
+        super().paint(painter, option, index)
+        side = index.data(PAIR_ROLE)
+        if side not in ("i", "j"):
+            return
+        painter.save()
+        pen = QPen(PAIR_FRAME_COLOR, 3)
+        painter.setPen(pen)
+        painter.setBrush(Qt.BrushStyle.NoBrush)
+        r = option.rect                            # around the picture, above its name
+        rect = QRect(r.left() + 2, r.top() + 1, r.width() - 4, min(option.decorationSize.height() + 1, r.height() - 4))
+        painter.drawRoundedRect(rect, 4, 4)
+        painter.setBrush(PAIR_FRAME_COLOR)
+        corner = QRect(rect.left(), rect.top(), 16, 16)
+        painter.drawRect(corner)
+        painter.setPen(QColor(0, 0, 0))
+        painter.drawText(corner, int(Qt.AlignmentFlag.AlignCenter), side)
+        painter.restore()
 
 
 class EditingFeatures:
@@ -180,6 +205,8 @@ class EditingFeatures:
         paths, names = self._paths_and_names()
         self.pair_view.set_images(paths, names)
         self.refresh_pair()
+        if self.pair_view.pair is not None:          # (the new thumbnails framed for the pair kept or (0, 1))
+            self._mark_pair(*self.pair_view.pair)
         self._show_viewfield_image(self.window.thumbnails.currentRow())
         # editing needs a project (and its images): the modes and the boundary fitting too
         has_images = project is not None and project.folder is not None
@@ -211,12 +238,14 @@ class EditingFeatures:
 
     def _mark_pair(self, i: int, j: int) -> None:
         """The thumbnails follow the pair shown: image i the current one (the Image and View field tabs show it),
-        both of the pair's images tinted."""
+        both of the pair's images framed (:class:`PairFrameDelegate`)."""
         thumbs = self.window.thumbnails
         if not (0 <= i < thumbs.count() and 0 <= j < thumbs.count()):
             return
+        if not isinstance(thumbs.itemDelegate(), PairFrameDelegate):
+            thumbs.setItemDelegate(PairFrameDelegate(thumbs))
         for k in range(thumbs.count()):
-            thumbs.item(k).setBackground(PAIR_THUMBNAIL_BRUSH if k in (i, j) else QBrush())
+            thumbs.item(k).setData(PAIR_ROLE, "i" if k == i else "j" if k == j else None)
         if thumbs.currentRow() not in (i, j):
             thumbs.setCurrentRow(i)
         thumbs.scrollToItem(thumbs.item(j))

@@ -217,7 +217,7 @@ def starting_pair(project: Project) -> tuple[tuple[int, int], str]:
     if saved is not None:
         return tuple(saved), "the pair the saved step results ran on"
     if n == 2:
-        return (0, 1), "the project's two images"
+        return (0, 1), ""            # the project's only pair
     counts = pair_match_counts(project)
     if counts.max() == 0:
         return (0, 1), ("the first two images: the project has no matches yet, so the Matching step matches "

@@ -428,7 +428,7 @@ class WalkthroughDock:
     def refresh(self) -> None:
         inp = self.walk.input
         hint = ""
-        if inp is not None:
+        if inp is not None and inp.n_images > 2:       # (a project of two images has one pair)
             hint = (f"Why this pair: {self.start_reason}. " if inp.pair == self.start_pair and self.start_reason
                     else "The pair chosen in the Pair tab. ") + "Choose the pair in the Pair tab (i:, j:)."
         self.panel.set_pair_text("no image pair" if inp is None else

@@ -196,14 +196,24 @@ def test_the_camera_family_status_says_what_it_means_without_jargon(qtbot, tmp_p
 
 def test_the_thumbnails_follow_the_pair_shown(qtbot, tmp_path):
     """The pair view on images 8 and 15 while the thumbnails still highlighted image 1: the first image of the pair
-    is the current thumbnail and both of the pair's are tinted."""
+    is the current thumbnail and both of the pair's are framed (counted in the pixels the list shows)."""
+    from PySide6.QtGui import QImage
+
+    from app.actions_edit import PAIR_FRAME_COLOR
+
     w = open_window(qtbot, _numbered_from_one(tmp_path / "walk"))
     thumbs = w.thumbnails
-    w.editing.pair_view.set_pair(4, 1)
-    assert thumbs.currentRow() == 4 and thumbs.currentItem().text() == "Fisheye2_5.jpg"
-    plain = thumbs.item(0).background()
-    tinted = [k for k in range(thumbs.count()) if thumbs.item(k).background() != plain]
-    assert tinted == [1, 4]
+    w.editing.pair_view.set_pair(1, 0)
+    assert thumbs.currentRow() == 1 and thumbs.currentItem().text() == "Fisheye2_2.jpg"
+    thumbs.viewport().repaint()
+    shown = thumbs.viewport().grab().toImage().convertToFormat(QImage.Format.Format_RGB32)
+
+    def framed(k: int) -> int:
+        rect = thumbs.visualItemRect(thumbs.item(k))
+        return sum(shown.pixel(x, y) == PAIR_FRAME_COLOR.rgb() for x in range(rect.left(), rect.right())
+                   for y in range(rect.top(), rect.bottom()))
+
+    assert framed(0) > 100 and framed(1) > 100 and framed(2) == 0
 
 
 def test_the_use_joint_buttons_are_offered_only_when_they_change_something(qtbot, lens):
