@@ -693,7 +693,7 @@ def _describe_multi_view(base: dict, after: TwoViewContext) -> StepResult:
                      + ", ".join(f"{k} {v:.2g}" for k, v in summary["spread"].items()))
     for k, pose in enumerate(result.poses):
         c = pose.center
-        lines.append(f"view {names[k]}: centre ({c[0]:.3f}, {c[1]:.3f}, {c[2]:.3f})")
+        lines.append(f"{names[k]}: camera centre ({c[0]:.3f}, {c[1]:.3f}, {c[2]:.3f})")
     lines.append(_formula(cam))
     fov = _fov_deg(cam)
     lines.append(f"field of view {fov:.1f}°" if fov is not None else "field of view: unknown")

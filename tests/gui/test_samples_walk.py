@@ -114,7 +114,7 @@ def test_walkthrough_of_the_walk_sample_reaches_the_multi_view_result(qtbot, tmp
     assert statuses.count("skipped") == 1 and statuses.count("unavailable") == 3
     panel.step_list.setCurrentRow(k)
     text = panel.details.text()
-    assert f"{N_VIEWS} views" in text and "closed" in text and f"pair {N_VIEWS - 1}–0" in text
+    assert f"{N_VIEWS} views" in text and "closed" in text and f"pair view_{N_VIEWS - 1}.jpg–view_0.jpg" in text
     # the loop gap a user reads: the pairs' own chain drifts; the global bundle adjustment closes it to well
     # under 1 % of the path (angular noise 0.5 px ~ 1.7 mrad per observation, ~500 observations per view)
     gaps = loop_gaps(text)

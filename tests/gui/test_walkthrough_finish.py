@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 import shutil
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -148,6 +149,9 @@ def test_noncentral_refinement_of_a_paracatadioptric_pair(qtbot, tmp_path):
     n_log = len(project.log)
     w.undo_stack.undo()
     assert len(w.document.project.log) == n_log - 1
+    assert wt.statuses()[k] == "not run" and "✔" not in panel.step_list.item(k).text()      # undone, not done
+    w.undo_stack.redo()
+    assert wt.statuses()[k] == "done"
     # changing an option makes the step stale, visibly
     panel.option_spins["mirror_mm"].setValue(20.0)
     assert wt.statuses()[k] == "stale" and "stale" in panel.step_list.item(k).text()
@@ -159,6 +163,7 @@ def test_multi_view_step_reconstructs_the_sequence(qtbot, tmp_path):
     folder, poses, _ = write_sequence(tmp_path / "seq", n_views=5, step_deg=72.0, n_points=200)
     w = open_window(qtbot, folder)
     wt, panel = w.walkthrough, w.walkthrough.panel
+    w.editing.pair_view.set_pair(0, 1)      # the pair this test was written on (it opens on the one most matched)
     k = row_of(wt, "multi_view")
     assert panel.step_list.item(k).flags() & Qt.ItemFlag.ItemIsEnabled
     qtbot.mouseClick(panel.run_all_button, Qt.MouseButton.LeftButton)
@@ -175,7 +180,8 @@ def test_multi_view_step_reconstructs_the_sequence(qtbot, tmp_path):
     panel.step_list.setCurrentRow(k)
     text = panel.details.text()
     assert "5 views" in text and "closed" in text and "loop gap after the global bundle adjustment" in text
-    assert all(f"view {v}: centre" in text for v in range(5)) and "pair 4–0" in text
+    names = [Path(im.path).name for im in w.document.project.images]        # the images named by their files
+    assert all(f"{names[v]}: camera centre" in text for v in range(5)) and f"pair {names[4]}–{names[0]}" in text
     assert panel.histogram.has_data() and panel.theta_plot.has_data()
     # (docs/screenshots/walkthrough_multi_view.png comes from the walk sample: test_samples_walk_vtk.py)
     assert w.grab().save(str(tmp_path / "walkthrough_multi_view_turntable.png"))
@@ -200,6 +206,9 @@ def test_multi_view_step_reconstructs_the_sequence(qtbot, tmp_path):
     assert w.undo_stack.undoText().startswith("Walkthrough: Multi-view")
     w.undo_stack.undo()
     assert w.document.project.reconstruction.pose_valid.sum() == 2
+    assert statuses[k] == "doubtful" and wt.statuses()[k] == "not run"     # undone: shown as not run
+    w.undo_stack.redo()                                                   # the multi-view result back
+    assert wt.statuses()[k] == "doubtful" and w.document.project.reconstruction.pose_valid.all()
     # an edit in another pair's tracks makes only the multi-view step stale
     project = w.document.project
     keep = project.points.obs[:, 1] != 3
