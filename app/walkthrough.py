@@ -220,8 +220,7 @@ def starting_pair(project: Project) -> tuple[tuple[int, int], str]:
         return (0, 1), ""            # the project's only pair
     counts = pair_match_counts(project)
     if counts.max() == 0:
-        return (0, 1), ("the first two images: the project has no matches yet, so the Matching step matches "
-                        "them; choose another pair in the Pair tab (two images that see much of the same scene)")
+        return (0, 1), "the first two images: the project has no matches yet, so the Matching step matches them"
     i, j = np.unravel_index(int(np.argmax(counts)), counts.shape)
     coherent = "inlier matches" if project.point_inlier is not None else "matches"
     others = int((counts > 0).sum()) - 1

@@ -428,9 +428,11 @@ class WalkthroughDock:
     def refresh(self) -> None:
         inp = self.walk.input
         hint = ""
-        if inp is not None and inp.n_images > 2:       # (a project of two images has one pair)
+        # why this pair, until a step runs on it (a project of two images has one pair)
+        if inp is not None and inp.n_images > 2 and all(o is None for o in self.walk.outcomes):
             hint = (f"Why this pair: {self.start_reason}. " if inp.pair == self.start_pair and self.start_reason
-                    else "The pair chosen in the Pair tab. ") + "Choose the pair in the Pair tab (i:, j:)."
+                    else "The pair chosen in the Pair tab. ") + ("Choose another in the Pair tab (i:, j:): two images "
+                                                                 "that see much of the same scene.")
         self.panel.set_pair_text("no image pair" if inp is None else
                                  f"{inp.names[0]} – {inp.names[1]}: {len(inp.matches)} matches", hint)
         self.panel.pair_label.setToolTip("" if inp is None else
