@@ -21,8 +21,11 @@ and the residuals' shape before and after normalising by it: the excess kurtosis
 Gaussian, 3 for a Laplacian, infinite for a t of ν <= 4) and the share beyond 3 standard deviations (0.27 % for a
 Gaussian; the standard deviation measured as 1.4826 MAD, robust to the tail it is to count).
 
+With ``--refit-exponents P ...``: the final adjustment run again from its end for each p with σ_o ∝ s_o^p (and once
+without the tracks of two or more tail observations), θ(r) against the truth (:func:`refits`).
+
 Run: .venv/bin/python bench/keypoint_scale.py [--cases 'circle inside' 'clipped top/bottom, carpet at the rim'
-fisheye2] [--width 480] [--views 8]
+fisheye2] [--width 480] [--views 8] [--refit-exponents 0 0.1 0.5 1]
 """
 
 from __future__ import annotations
@@ -127,7 +130,61 @@ def truth_table(case, width: int, views: int, gate: float, n_bins: int) -> None:
           f"{100 * np.mean(err / flat > 3.72):.2f} %, per-size σ {100 * np.mean(err / sigma_pair > 3.72):.2f} %")
 
 
-def final_table(name: str, images, family: str, fov_deg, n_bins: int) -> None:
+def refits(result, rows_with_point, point_of_track, variants, truth) -> None:
+    """Would other weights move the lens? The final adjustment run again from the product's final state (its
+    options: :func:`core.pipeline.multi_view.sequence.global_bundle`'s) on the observations ``rows_with_point`` of
+    ``result.tracks.obs``, once per variant (label, keep (n,) bool: the rows taken, weights (n,): each kept
+    observation's residual and Jacobian rows multiplied by it, i.e. its σ divided by it). The inlier gate stays in
+    pixels. One line per variant: θ(r) error (median / max deg) against ``truth`` = (θ of pixels (N, 2) -> rad,
+    the centre (2,) and the radius (px) of the compared disc), RMS, inliers, CPU."""
+    from core.optim import bundle as ba
+    from core.optim.blocks import BlockJacobian
+    from core.pipeline.multi_view.sequence import SEQUENCE_POINT_ITERATIONS, SEQUENCE_REFIT_STD_TOL
+
+    cams = list(result.cameras)
+    same = all(c.view_field == cams[0].view_field for c in cams)
+    options = ba.BundleOptions(loss="cauchy", loss_scale_px=2.0, freeze_intrinsics=("centre",), pose_std=False,
+                               point_iterations=SEQUENCE_POINT_ITERATIONS, refit_std_tol=SEQUENCE_REFIT_STD_TOL)
+    plain_call = ba.BundleEvaluator.__call__
+    truth_theta, centre, reach = truth
+    px = zoo_bench.compared_pixels(np.asarray(centre, float), reach)
+    print("| refit | θ err median / max deg | RMS px | inliers | CPU s |")
+    print("|---|---|---|---|---|")
+    for label, keep, w_all in variants:
+        obs = result.tracks.obs[rows_with_point[keep]]
+        point = point_of_track[obs[:, 0].astype(np.int64)]
+        used, renumbered = np.unique(point, return_inverse=True)
+        ba_obs = np.column_stack([obs[:, 1], renumbered.reshape(-1), obs[:, 2:]])
+        points = result.points3d[used]
+        problem = (ba.BundleProblem(cams[0], list(result.poses), points, ba_obs) if same else
+                   ba.BundleProblem(cams, list(result.poses), points, ba_obs, share_model=True))
+        w = np.asarray(w_all, float)[keep]
+
+        def weighted(self, values, w=w):
+            r, jac = plain_call(self, values)
+            if not jac:
+                return r, jac
+            M = self.n_obs
+            r = r.copy()
+            r[:2 * M] *= np.repeat(w, 2)
+            for key, J in list(jac.items()):
+                f = np.where(J.rows < 2 * M, w[np.minimum(J.rows // 2, M - 1)], 1.0)
+                jac[key] = BlockJacobian(J.rows, J.items, J.blocks * f[:, None, None])
+            return r, jac
+
+        ba.BundleEvaluator.__call__ = weighted
+        t0 = time.process_time()
+        try:
+            res = ba.bundle_adjust(problem, options)
+        finally:
+            ba.BundleEvaluator.__call__ = plain_call
+        cam = res.cameras[0]
+        err = np.degrees(np.abs(np.arccos(np.clip(cam.pixels_to_rays(px)[:, 2], -1.0, 1.0)) - truth_theta(px)))
+        print(f"| {label} | {np.median(err):.3f} / {err.max():.3f} | {res.rms_px:.3f} | {int(res.inlier_mask.sum())} "
+              f"| {time.process_time() - t0:.0f} |")
+
+
+def final_table(name: str, images, family: str, fov_deg, n_bins: int, exponents=(), truth=None) -> None:
     from core.io.project import new_project
     from core.pipeline.multi_view import sequence_project
     from core.pipeline.multi_view.sequence import SequenceOptions
@@ -196,6 +253,24 @@ def final_table(name: str, images, family: str, fov_deg, n_bins: int) -> None:
     core = norm < 3.0 * np.median(norm) / 1.1774
     a_c, p_c = fit_power(lambda p: sizes[core] ** (2 * p), norm[core] ** 2, np.full(int(core.sum()), 2.0))
     print(f"the same fit on the core (|r| < 3 σ_med): σ(s) = {a_c:.4f} s^{p_c:.2f}")
+    if len(exponents):
+        with_point = np.flatnonzero(point_of_track[obs[:, 0].astype(np.int64)] >= 0)
+        every = np.full(len(with_point), np.nan)
+        for k in np.unique(obs[with_point, 1].astype(np.int64)):
+            sel = obs[with_point, 1] == k
+            every[sel] = sizes_at(feats[k], obs[with_point[sel], 2:])
+        if np.isnan(every).any():
+            print(f"weighted refits skipped: {int(np.isnan(every).sum())} observations without a keypoint size")
+            return
+        rel = every / np.median(every)
+        all_rows = np.ones(len(with_point), bool)
+        variants = [(f"σ ∝ s^{p:g}", all_rows, rel ** (-float(p))) for p in exponents]
+        # the tracks holding two or more tail observations of the final residuals, left out whole
+        tail_tracks = np.unique(track[tail & (tail_in_track >= 2)])
+        off = np.isin(obs[with_point, 0].astype(np.int64), tail_tracks)
+        variants.append((f"without the {len(tail_tracks)} tracks of two or more tail observations "
+                         f"({int(off.sum())} observations)", ~off, np.ones(len(with_point))))
+        refits(result, with_point, point_of_track, variants, truth)
 
 
 def main() -> None:
@@ -207,7 +282,10 @@ def main() -> None:
     ap.add_argument("--gate", type=float, default=3.0, help="px: the truth table's matches within this of the truth")
     ap.add_argument("--bins", type=int, default=6)
     ap.add_argument("--no-final", action="store_true", help="the truth tables only")
+    ap.add_argument("--refit-exponents", type=float, nargs="*", default=[],
+                    help="the final adjustment again from its end, weighted by σ ∝ s^p for each p (0: unweighted)")
     args = ap.parse_args()
+    from core.io.ocamcalib import read_ocamcalib
     from core.synthetic.lens_zoo import lens_zoo
 
     zoo = {c.name: c for c in lens_zoo(args.width)}
@@ -216,13 +294,18 @@ def main() -> None:
             images = [cv2.imread(str(zoo_bench.OMNI / "ocamcalib_fisheye2" / f"Fisheye2_{k}.jpg"), cv2.IMREAD_UNCHANGED)
                       for k in range(1, 16)]
             if not args.no_final:
-                final_table("fisheye2 15", images, "fisheye", 180.0, args.bins)
+                ocam = read_ocamcalib(zoo_bench.FISHEYE2_CALIB)
+                row_c, col_c = ocam.center_rc
+                truth = (lambda px: np.arccos(np.clip(ocam.pixels_to_rays(px)[:, 2], -1.0, 1.0)), (col_c, row_c), 250.0)
+                final_table("fisheye2 15", images, "fisheye", 180.0, args.bins, args.refit_exponents, truth)
             continue
         case = zoo[name]
         truth_table(case, args.width, args.views, args.gate, args.bins)
         if not args.no_final:
             final_table(f"{name}, {args.width} px", zoo_bench.zoo_images(case, args.width, args.views),
-                        case.camera.model.family, None, args.bins)
+                        case.camera.model.family, None, args.bins, args.refit_exponents,
+                        (lambda px, c=case.camera: np.arccos(np.clip(c.pixels_to_rays(px)[:, 2], -1.0, 1.0)),
+                         case.camera.view_field.center, 0.95 * case.camera.r_max))
 
 
 if __name__ == "__main__":
