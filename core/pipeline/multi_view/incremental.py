@@ -309,8 +309,9 @@ def reconstruct_incremental(matches: dict[tuple[int, int], np.ndarray], n_images
                             schedule: BundleSchedule | None = None) -> SequenceResult:
     """Reconstruct ``n_images`` images of one camera from the tentative matches of image pairs
     {(i, j): (M, 4) [xi, yi, xj, yj]} (i < j; outliers allowed), one view field per image, image_size (W, H)
-    (module docstring). The pairs' verifications (step 2) are tasks of ``executor`` (None: in this process; the
-    result is the same on any executor, each task seeded alike); ``schedule``: when the adjustments run while the map
+    (module docstring). The initial pair's lens ladder (one task per rung,
+    :func:`core.pipeline.two_view.lens_choice.ladder_candidates`) and the pairs' verifications (step 2) are tasks of
+    ``executor`` (None: in this process; the result is the same on any executor, each task seeded alike); ``schedule``: when the adjustments run while the map
 grows (:class:`BundleSchedule`; None: :data:`DEFAULT_SCHEDULE`). Raises IncrementalError when an image cannot be registered and EstimationError when no
     initial pair can be calibrated or the global adjustment fails."""
     t_start = time.perf_counter()
@@ -338,7 +339,7 @@ grows (:class:`BundleSchedule`; None: :data:`DEFAULT_SCHEDULE`). Raises Incremen
         reporter.update(0.0, f"initial pair ({i0}, {j0}) ({s} coherent matches): two-view autocalibration")
         try:
             first = _two_view_with_retries(matches[(i0, j0)], image_size, vfs[i0], vfs[j0], fov_deg, options.camera,
-                                           tv, options.pair_retries, SubReporter(reporter, 0.0, 0.4))
+                                           tv, options.pair_retries, SubReporter(reporter, 0.0, 0.4), executor)
             break
         except (EstimationError, InputError) as exc:
             errors.append(f"({i0}, {j0}): {exc}")

@@ -530,16 +530,17 @@ def _scales_and_chain(pair_poses: Sequence[Rigid3], chain_cams: Sequence[tuple[C
 
 
 def _two_view_with_retries(m, image_size, vf1, vf2, fov_deg, family, tv: TwoViewOptions, retries: int,
-                           reporter: Reporter) -> TwoViewResult:
+                           reporter: Reporter, executor=None) -> TwoViewResult:
     """The two-view run of one pair; an estimation failure is retried with the next seeds (RANSAC draws). A run
     whose verdict failed because its matches look random or its camera did not move
     (:mod:`core.pipeline.two_view.judges`) is an EstimationError with the verdict's reason; it is retried only in
     the first case (another draw may find the geometry). A pair that only rotated is kept: the other pairs of
-    a sequence may give the translation (:func:`sequence_verdict` fails when none does)."""
+    a sequence may give the translation (:func:`sequence_verdict` fails when none does). ``executor``: where the
+    lens ladder's rungs are adjusted (:func:`core.pipeline.two_view.autocalibrate.autocalibrate_two_view`)."""
     for attempt in range(retries + 1):
         try:
             res = autocalibrate_two_view(m, image_size, vf1, vf2, fov_deg, family, tv.seed + attempt, reporter,
-                                         options=replace(tv, seed=tv.seed + attempt))
+                                         options=replace(tv, seed=tv.seed + attempt), executor=executor)
         except EstimationError:
             if attempt == retries:
                 raise

@@ -55,9 +55,9 @@ def resolved_options(options: TwoViewOptions | None, seed: int, from_images: boo
 
 def matches_context(matches, image_size, view_field: ViewField, view_field2: ViewField | None = None,
                     fov_deg: float | None = None, camera: str = "auto", scores=None,
-                    family_evidence: str | None = None) -> TwoViewContext:
+                    family_evidence: str | None = None, executor=None) -> TwoViewContext:
     """The context of a calibration from matches (N, 4) (or (N, 5) with a score column) in pixels;
-    ``family_evidence`` as :class:`~core.pipeline.two_view.context.TwoViewContext`'s."""
+    ``family_evidence`` and ``executor`` as :class:`~core.pipeline.two_view.context.TwoViewContext`'s."""
     if camera not in CAMERA_CHOICES:
         raise PipelineInputError(f"unknown camera {camera!r}; choose one of {', '.join(CAMERA_CHOICES)}")
     if not isinstance(view_field, ViewField):
@@ -69,7 +69,7 @@ def matches_context(matches, image_size, view_field: ViewField, view_field2: Vie
                           image_size=_check_image_size(image_size),
                           fov_deg=DEFAULT_FOV_DEG if fov_deg is None else float(fov_deg),
                           view_field1=view_field, view_field2=view_field if view_field2 is None else view_field2,
-                          matches=m, scores=scores, t_start=time.perf_counter())
+                          matches=m, scores=scores, t_start=time.perf_counter(), executor=executor)
 
 
 def images_context(image1: np.ndarray, image2: np.ndarray, fov_deg: float | None = None, camera: str = "auto",
@@ -98,7 +98,8 @@ def final_result(ctx: TwoViewContext) -> TwoViewResult:
 def autocalibrate_two_view(matches, image_size, view_field: ViewField, view_field2: ViewField | None = None,
                            fov_deg: float | None = None, camera: str = "auto", seed: int = 0,
                            reporter: Reporter = NULL_REPORTER, scores=None,
-                           options: TwoViewOptions | None = None, family_evidence: str | None = None) -> TwoViewResult:
+                           options: TwoViewOptions | None = None, family_evidence: str | None = None,
+                           executor=None) -> TwoViewResult:
     """Autocalibrate from tentative matches: the "calibration" rows of ``camera`` in
     :data:`core.pipeline.two_view.hierarchy.TWO_VIEW_STEPS` (the hierarchy of Mičušík–Pajdla §4.2.2, §4.3).
 
@@ -122,6 +123,8 @@ def autocalibrate_two_view(matches, image_size, view_field: ViewField, view_fiel
     family_evidence : {"mirror", "fisheye", None}
         What the images show of the camera: under ``"auto"`` only the families it admits are candidates
         (:func:`core.pipeline.two_view.family_choice.admits`); None: the GRIC choice among all.
+    executor : core.parallel.Executor, optional
+        Where the lens ladder's rungs are adjusted, one task each (None: in this process); the result is the same.
 
     Returns
     -------
@@ -133,7 +136,8 @@ def autocalibrate_two_view(matches, image_size, view_field: ViewField, view_fiel
     and EstimationError when no model with enough inliers is found.
     """
     options = resolved_options(options, seed)
-    ctx = matches_context(matches, image_size, view_field, view_field2, fov_deg, camera, scores, family_evidence)
+    ctx = matches_context(matches, image_size, view_field, view_field2, fov_deg, camera, scores, family_evidence,
+                          executor)
     ctx = run_steps(ctx, steps_for(camera, ("calibration",)), options, reporter)
     return final_result(ctx)
 

@@ -195,7 +195,9 @@ class TwoViewContext:
     kept_fraction: the guided matches; second: the calibration on them; project: the whole project (the
     multi-view step); noncentral, sequence: the results of the steps after the two views; lines: the line step's
     (project with the 3D segments, RESULT.json's line keys) (:func:`core.pipeline.lines.multi_view_lines.add_project_lines`); verdicts: row key ->
-    the row's :class:`core.pipeline.verdict.Verdict`; t_start: when the calibration started (perf_counter s)."""
+    the row's :class:`core.pipeline.verdict.Verdict`; t_start: when the calibration started (perf_counter s);
+    executor: where the lens ladder's rungs are adjusted (a :class:`core.parallel.Executor`, one task per rung;
+    None: in this process), which changes no result."""
 
     camera: str = "auto"
     family_evidence: str | None = None
@@ -231,6 +233,7 @@ class TwoViewContext:
     lines: tuple | None = None
     verdicts: dict = field(default_factory=dict)
     t_start: float = 0.0
+    executor: object | None = None
 
     def evolve(self, **changes) -> "TwoViewContext":
         return replace(self, **changes)

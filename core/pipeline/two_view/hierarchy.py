@@ -422,7 +422,7 @@ def _lens_choice(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporte
     try:
         best, rec = select_lens_model(camera, R, t, base.points3d, state.matches[idx, :2], state.matches[idx, 2:],
                                       state.view_field2, ladder, SubReporter(reporter, 0.0, 0.5),
-                                      theta_range_of(state), loss, nominal)
+                                      theta_range_of(state), loss, nominal, ctx.executor)
         cam, R, t, points = best.camera, best.R, best.t, best.points
         termination, iterations = best.termination, best.iterations
         rerun = False
@@ -441,7 +441,7 @@ def _lens_choice(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporte
                 rerun = True
                 best, rec = select_lens_model(cam, R, t, new_points, state.matches[new_idx, :2],
                                               state.matches[new_idx, 2:], state.view_field2, ladder, span,
-                                              theta_range_of(state), loss, nominal)
+                                              theta_range_of(state), loss, nominal, ctx.executor)
             else:
                 zero = fixed_of(best.label)
                 best = adjust_candidate(best.label, cam, zero, R, t, new_points, state.matches[new_idx, :2],

@@ -48,6 +48,7 @@ from core.errors import EstimationError
 from core.geometry.errors import GeometryError
 from core.geometry.transforms import Rigid3
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
+from core.parallel import Executor
 from core.optim.bundle import BundleError, BundleOptions, BundleProblem, BundleResult, bundle_adjust
 from core.optim.camera_pose import THETA_RANGE, admissible
 from core.pipeline.two_view.family_choice import admits
@@ -236,6 +237,27 @@ def adjust_candidate(label: str, start: Camera, zero: tuple[int, ...], R, t, poi
                    points=cand.points / scale)
 
 
+@dataclass(frozen=True, eq=False)
+class PairAdjustment:
+    """The adjustment of a ladder rung on one pair (:func:`adjust_candidate` on these inputs), as a picklable
+    callable ``(label, start, zero, reporter) -> Candidate``: the ``adjust`` of :func:`ladder_candidates` whose
+    rungs may run as tasks of an executor. R (3, 3), t (3,) of cam2_from_cam1, points (K, 3), the matches' pixels
+    matches1, matches2 (K, 2), view_field2 and loss_scale_px as :func:`adjust_candidate`'s."""
+
+    R: np.ndarray
+    t: np.ndarray
+    points: np.ndarray
+    matches1: np.ndarray
+    matches2: np.ndarray
+    view_field2: object = None
+    loss_scale_px: float | None = None
+
+    def __call__(self, label: str, start: Camera, zero: tuple[int, ...], reporter: Reporter = NULL_REPORTER
+                 ) -> Candidate:
+        return adjust_candidate(label, start, zero, self.R, self.t, self.points, self.matches1, self.matches2,
+                                self.view_field2, reporter=reporter, loss_scale_px=self.loss_scale_px)
+
+
 def bic_scores(candidates: list[Candidate]) -> tuple[dict[str, float], float]:
     """BIC (module docstring) of each candidate and the noise estimate σ = sqrt(Σ e² / (n - d)) (px per
     coordinate), both from the candidate with the most lens parameters (d = its ``n_structure`` + k)."""
@@ -248,29 +270,63 @@ def bic_scores(candidates: list[Candidate]) -> tuple[dict[str, float], float]:
     return scores, math.sqrt(richest.sum_sq / max(dof, 1))
 
 
+def _adjusted_rung(entry: tuple, reporter: Reporter = NULL_REPORTER) -> "Candidate | str":
+    """The candidate of one ladder rung ``entry`` = (adjust, label, start, zero): ``adjust(label, start, zero,
+    reporter)``, or why its adjustment failed (the message, at most 200 characters): one task of
+    :func:`ladder_candidates` on an executor, the failure a value so the rungs come back in the ladder's order."""
+    adjust, label, start, zero = entry
+    try:
+        return adjust(label, start, zero, reporter)
+    except (BundleError, CameraModelError, GeometryError, ValueError, np.linalg.LinAlgError) as exc:
+        return str(exc)[:200]
+
+
 def ladder_candidates(camera: Camera, adjust, ladder=FISHEYE_LADDER, reporter: Reporter = NULL_REPORTER,
-                      theta_range: tuple[float, float] = THETA_RANGE,
-                      constants: dict | None = None) -> tuple[list[Candidate], dict[str, str]]:
+                      theta_range: tuple[float, float] = THETA_RANGE, constants: dict | None = None,
+                      executor: Executor | None = None) -> tuple[list[Candidate], dict[str, str]]:
     """Every ladder model (label, registry model, fixed indices) started from ``camera``
     (:func:`start_camera`, with ``constants``) and adjusted by ``adjust(label, start, zero, reporter) -> Candidate``; returns the
     adjusted candidates and {label: why it was left out}: a start further than :data:`MAX_START_ERROR_DEG` from
     ``camera``, an adjustment that failed, drifted more than :data:`MAX_DRIFT_DEG` away, or ended outside the
     admissible lenses of the hierarchy (:func:`core.optim.camera_pose.admissible`: theta(r_max) in
     ``theta_range`` rad, the shape of theta(r)) -- a free polynomial can fold theta(r) into a spurious fit of a
-    flat valley. Raises EstimationError when no candidate could be adjusted."""
+    flat valley. The rungs' adjustments are independent: with ``executor`` (:mod:`core.parallel`) they run as its
+    tasks, one per rung (``adjust`` must then be picklable, e.g. :class:`PairAdjustment`; the candidates are the
+    same as in this process, each adjustment deterministic), else one after the other here. Raises
+    EstimationError when no candidate could be adjusted."""
     candidates: list[Candidate] = []
     skipped: dict[str, str] = {}
     n = len(ladder)
     r = np.linspace(0.0, camera.r_max, 65)
+    outcome: dict[str, "Candidate | str"] = {}      # per rung label: its candidate, or why it was left out
+    started, positions = [], []                      # (adjust, label, start, zero) of the rungs to adjust
     for i, (label, model_name, zero) in enumerate(ladder):
-        reporter.check_cancelled()
-        reporter.update(i / n, f"model ladder: {label}")
         try:
             start, err = start_camera(camera, model_name, zero, constants)
-            if err > MAX_START_ERROR_DEG:
-                skipped[label] = f"theta(r) fit {err:.2f} deg off the adjusted camera"
+        except (BundleError, CameraModelError, GeometryError, ValueError, np.linalg.LinAlgError) as exc:
+            outcome[label] = str(exc)[:200]
+            continue
+        if err > MAX_START_ERROR_DEG:
+            outcome[label] = f"theta(r) fit {err:.2f} deg off the adjusted camera"
+            continue
+        started.append((adjust, label, start, zero))
+        positions.append(i)
+    if executor is None:
+        adjusted = []
+        for i, entry in zip(positions, started):
+            reporter.check_cancelled()
+            reporter.update(i / n, f"model ladder: {entry[1]}")
+            adjusted.append(_adjusted_rung(entry, SubReporter(reporter, i / n, (i + 1) / n)))
+    else:
+        adjusted = executor.map(_adjusted_rung, [(k,) for k in range(len(started))], started, reporter,
+                                "model ladder")
+    outcome.update({entry[1]: found for entry, found in zip(started, adjusted)})
+    for label, _, _ in ladder:
+        cand = outcome[label]
+        try:
+            if isinstance(cand, str):
+                skipped[label] = cand
                 continue
-            cand = adjust(label, start, zero, SubReporter(reporter, i / n, (i + 1) / n))
             drift = float(np.degrees(np.nanmax(np.abs(cand.camera.theta_of_r(r) - camera.theta_of_r(r)))))
             if not drift <= MAX_DRIFT_DEG:
                 skipped[label] = f"adjusted {drift:.1f} deg away from the start camera"
@@ -303,7 +359,8 @@ def ladder_record(name: str, best: Candidate, candidates: list[Candidate], score
 
 def select_lens_model(camera: Camera, R, t, points, matches1, matches2, view_field2=None, ladder=FISHEYE_LADDER,
                       reporter: Reporter = NULL_REPORTER, theta_range: tuple[float, float] = THETA_RANGE,
-                      loss_scale_px: float | None = None, constants: dict | None = None) -> tuple[Candidate, dict]:
+                      loss_scale_px: float | None = None, constants: dict | None = None,
+                      executor: Executor | None = None) -> tuple[Candidate, dict]:
     """Adjust every ladder model started from the adjusted ``camera`` (see module docstring) on the matches'
     pixels (K, 2), (K, 2) with their points (K, 3), pose R, t (image 2 in ``view_field2`` when given and
     different); returns (the lowest-BIC candidate, record with the BIC per model and the noise estimate
@@ -311,17 +368,14 @@ def select_lens_model(camera: Camera, R, t, points, matches1, matches2, view_fie
     (:func:`core.optim.camera_pose.admissible`: theta(r_max) in ``theta_range`` rad, the shape of theta(r)) is
     left out: a free polynomial can fold theta(r) into a spurious fit of the flat two-view valley.
     ``loss_scale_px``: adjust with the Cauchy loss of that scale (:func:`adjust_candidate`); ``constants``: of the
-    ladder's models (:func:`start_camera`).
+    ladder's models (:func:`start_camera`); ``executor``: where the rungs' adjustments run
+    (:func:`ladder_candidates`; None: here, one after the other).
 
     Raises EstimationError when no candidate could be adjusted.
     """
     t0 = time.perf_counter()
-
-    def adjust(label, start, zero, sub):
-        return adjust_candidate(label, start, zero, R, t, points, matches1, matches2, view_field2, reporter=sub,
-                                loss_scale_px=loss_scale_px)
-
-    candidates, skipped = ladder_candidates(camera, adjust, ladder, reporter, theta_range, constants)
+    adjust = PairAdjustment(R, t, points, matches1, matches2, view_field2, loss_scale_px)
+    candidates, skipped = ladder_candidates(camera, adjust, ladder, reporter, theta_range, constants, executor)
     scores, sigma = bic_scores(candidates)
     best = min(candidates, key=lambda c: scores[c.label])
     record = ladder_record("lens model choice (bundle adjustment per model, BIC)", best, candidates, scores, sigma,
@@ -329,5 +383,5 @@ def select_lens_model(camera: Camera, R, t, points, matches1, matches2, view_fie
     return best, record
 
 
-__all__ = ["FISHEYE_LADDER", "MIRROR_LADDER", "Candidate", "as_unified", "fixed_of", "ladder_for", "adjust_candidate", "adjust_views", "bic_scores", "ladder_candidates",
+__all__ = ["FISHEYE_LADDER", "MIRROR_LADDER", "Candidate", "PairAdjustment", "as_unified", "fixed_of", "ladder_for", "adjust_candidate", "adjust_views", "bic_scores", "ladder_candidates",
            "ladder_record", "select_lens_model", "start_camera"]

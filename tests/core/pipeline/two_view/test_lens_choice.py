@@ -103,3 +103,22 @@ def test_stereographic_190_end_to_end():
     tp = np.sum(res.inlier_mask & data.inlier_mask)
     assert 2 * tp / (res.inlier_mask.sum() + data.inlier_mask.sum()) >= 0.97
     assert any(s["name"].startswith("lens model choice") for s in res.steps)
+
+
+def test_the_ladder_on_worker_processes_chooses_what_this_process_chooses(stereographic_inliers):
+    """The rungs as tasks of two worker processes (core/parallel.py): the same model kept, every rung's BIC and
+    the kept camera, pose and points bit for bit as adjusted here, the rungs in the ladder's order, the rungs left
+    out with the same reasons."""
+    from core.parallel import ProcessExecutor
+
+    cam, data, points, matches = stereographic_inliers
+    start, _ = start_camera(cam, "fisheye_asin")
+    here, rec_here = select_lens_model(start, data.R, data.t, points, matches[:, :2], matches[:, 2:])
+    with ProcessExecutor(2) as executor:
+        there, rec_there = select_lens_model(start, data.R, data.t, points, matches[:, :2], matches[:, 2:],
+                                             executor=executor)
+    assert there.label == here.label == "stereographic"
+    assert list(rec_there["bic"]) == list(rec_here["bic"]) and rec_there["bic"] == rec_here["bic"]
+    assert rec_there["skipped"] == rec_here["skipped"]
+    assert np.array_equal(there.camera.params, here.camera.params)
+    assert np.array_equal(there.R, here.R) and np.array_equal(there.points, here.points)
