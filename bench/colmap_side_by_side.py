@@ -281,6 +281,7 @@ ACCOUNT_PARTS = (
     ("incremental structure", "core.pipeline.multi_view.incremental", "reconstruct_incremental"),
     ("tracks", "core.pipeline.multi_view.incremental", "build_tracks"),
     ("two-view of the initial pair", "core.pipeline.multi_view.incremental", "_two_view_with_retries"),
+    ("lens ladders (rungs on the workers)", "core.pipeline.two_view.lens_choice", "ladder_candidates"),
     ("global BAs", "core.pipeline.multi_view.incremental", "global_bundle"),
     ("absolute pose RANSAC", "core.pipeline.multi_view.incremental", "ransac"),
     ("pose check", "core.pipeline.multi_view.sequence_project", "_own_motions"),
@@ -353,10 +354,11 @@ class _TreeSampler:
         return float(np.interp(t1, times, values) - np.interp(t0, times, values))
 
 
-def run_ours_account(numbers, work: Path, extra: str, seed: int) -> None:
+def run_ours_account(numbers, work: Path, extra: str, seed: int, reference: np.ndarray, pixels: np.ndarray) -> Row:
     """``omnisfm reconstruct`` in this process as a user runs it (``--jobs`` default: all cores), printing each part
     of :data:`ACCOUNT_PARTS` with its calls, wall seconds, this process's CPU seconds and the CPU seconds of the
-    whole process tree (the executor's workers too) over its wall: the cores busy = tree CPU / wall."""
+    whole process tree (the executor's workers too) over its wall: the cores busy = tree CPU / wall. Returns the
+    run's row (its CPU seconds those of the whole tree), printed after the table."""
     import importlib
 
     from app.cli import main as cli_main
@@ -419,6 +421,10 @@ def run_ours_account(numbers, work: Path, extra: str, seed: int) -> None:
     row("whole run (the CLI's main)", 1, *total)
     covered = show([(w0, w1)], 0, "")
     row("other (argument parsing, imports inside the run)", "", *(t - c for t, c in zip(total, covered)))
+    label = "omnisfm reconstruct" + (f" {extra}" if extra else "") + ", in this process (CPU s: with the workers)"
+    if code != 0 or not out.exists():
+        return Row(label, 0, len(numbers), 0, math.nan, math.nan, total[0], f"exit {code}", total[2])
+    return result_row(label, numbers, out, reference, pixels, total[0], "", total[2])
 
 
 def stage_seconds(doc: dict) -> str:
@@ -487,7 +493,10 @@ def main() -> int:
                 if not args.account:
                     print_row(run_ours(numbers, Path(tmp) / f"ours{k}", extra, reference, pixels, args.seed), best)
                 else:
-                    run_ours_account(numbers, Path(tmp) / f"account{k}", extra, args.seed)
+                    row = run_ours_account(numbers, Path(tmp) / f"account{k}", extra, args.seed, reference, pixels)
+                    print()
+                    print_header(f"{len(numbers)} images, the run accounted above")
+                    print_row(row, best)
                 if args.stage_cpu:
                     print_row(run_ours_stages(numbers, Path(tmp) / f"stages{k}", extra, reference, pixels, args.seed),
                               best)
