@@ -270,6 +270,10 @@ def bic_scores(candidates: list[Candidate]) -> tuple[dict[str, float], float]:
     return scores, math.sqrt(richest.sum_sq / max(dof, 1))
 
 
+#: the failures that leave one ladder rung out (its reason recorded) instead of stopping the ladder
+RUNG_ERRORS = (BundleError, CameraModelError, GeometryError, ValueError, np.linalg.LinAlgError)
+
+
 def _adjusted_rung(entry: tuple, reporter: Reporter = NULL_REPORTER) -> "Candidate | str":
     """The candidate of one ladder rung ``entry`` = (adjust, label, start, zero): ``adjust(label, start, zero,
     reporter)``, or why its adjustment failed (the message, at most 200 characters): one task of
@@ -277,7 +281,7 @@ def _adjusted_rung(entry: tuple, reporter: Reporter = NULL_REPORTER) -> "Candida
     adjust, label, start, zero = entry
     try:
         return adjust(label, start, zero, reporter)
-    except (BundleError, CameraModelError, GeometryError, ValueError, np.linalg.LinAlgError) as exc:
+    except RUNG_ERRORS as exc:
         return str(exc)[:200]
 
 
@@ -303,7 +307,7 @@ def ladder_candidates(camera: Camera, adjust, ladder=FISHEYE_LADDER, reporter: R
     for i, (label, model_name, zero) in enumerate(ladder):
         try:
             start, err = start_camera(camera, model_name, zero, constants)
-        except (BundleError, CameraModelError, GeometryError, ValueError, np.linalg.LinAlgError) as exc:
+        except RUNG_ERRORS as exc:
             outcome[label] = str(exc)[:200]
             continue
         if err > MAX_START_ERROR_DEG:
@@ -336,7 +340,7 @@ def ladder_candidates(camera: Camera, adjust, ladder=FISHEYE_LADDER, reporter: R
                 skipped[label] = f"adjusted to an inadmissible lens (theta(r_max) = {theta_max:.1f} deg)"
                 continue
             candidates.append(cand)
-        except (BundleError, CameraModelError, GeometryError, ValueError, np.linalg.LinAlgError) as exc:
+        except RUNG_ERRORS as exc:
             skipped[label] = str(exc)[:200]
     if not candidates:
         raise EstimationError("model ladder: no candidate lens model could be adjusted: "
