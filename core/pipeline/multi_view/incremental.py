@@ -157,7 +157,12 @@ MAX_SCALE_CANDIDATES = 200
 
 
 class IncrementalError(EstimationError):
-    """The incremental reconstruction could not register every image (the message names them)."""
+    """The incremental reconstruction could not register every image (the message names them); ``initial_pair``:
+    the (i, j) it had started from."""
+
+    def __init__(self, message: str, initial_pair: tuple[int, int] | None = None) -> None:
+        super().__init__(message)
+        self.initial_pair = initial_pair
 
 
 def _pair_inliers(arguments: tuple[Camera, Camera, np.ndarray, float, float, int]) -> np.ndarray | None:
@@ -306,13 +311,15 @@ def reconstruct_incremental(matches: dict[tuple[int, int], np.ndarray], n_images
                             view_fields: Sequence[ViewField], image_size, fov_deg: float | None = None,
                             options: SequenceOptions | None = None,
                             reporter: Reporter = NULL_REPORTER, executor: Executor | None = None,
-                            schedule: BundleSchedule | None = None) -> SequenceResult:
+                            schedule: BundleSchedule | None = None,
+                            not_initial: Sequence[tuple[int, int]] = ()) -> SequenceResult:
     """Reconstruct ``n_images`` images of one camera from the tentative matches of image pairs
     {(i, j): (M, 4) [xi, yi, xj, yj]} (i < j; outliers allowed), one view field per image, image_size (W, H)
     (module docstring). The pairs' verifications (step 2) are tasks of ``executor`` (None: in this process; the
     result is the same on any executor, each task seeded alike); ``schedule``: when the adjustments run while the map
-grows (:class:`BundleSchedule`; None: :data:`DEFAULT_SCHEDULE`). Raises IncrementalError when an image cannot be registered and EstimationError when no
-    initial pair can be calibrated or the global adjustment fails."""
+grows (:class:`BundleSchedule`; None: :data:`DEFAULT_SCHEDULE`); ``not_initial``: pairs (i, j) not to start from (those a
+    reconstruction that stopped had started from). Raises IncrementalError (with the initial pair) when an image
+    cannot be registered and EstimationError when no initial pair can be calibrated or the global adjustment fails."""
     t_start = time.perf_counter()
     options = options or SequenceOptions()
     schedule = schedule or DEFAULT_SCHEDULE
@@ -329,9 +336,11 @@ grows (:class:`BundleSchedule`; None: :data:`DEFAULT_SCHEDULE`). Raises Incremen
     S = coherent_counts(matches, list(vfs))
     iu = np.triu_indices(n, 1)
     ranked = sorted(((int(S[i, j]), int(i), int(j)) for i, j in zip(*iu) if (i, j) in matches), reverse=True)
-    ranked = [(s, i, j) for s, i, j in ranked if s >= MIN_PAIR_SUPPORT]
+    skipped = {(min(i, j), max(i, j)) for i, j in not_initial}
+    ranked = [(s, i, j) for s, i, j in ranked if s >= MIN_PAIR_SUPPORT and (i, j) not in skipped]
     if not ranked:
-        raise EstimationError(f"no image pair has {MIN_PAIR_SUPPORT} coherent matches: nothing to start from")
+        besides = f" besides the pairs {sorted(skipped)} started from before" if skipped else ""
+        raise EstimationError(f"no image pair has {MIN_PAIR_SUPPORT} coherent matches{besides}: nothing to start from")
     errors = []
     for s, i0, j0 in ranked[:INITIAL_PAIR_TRIALS]:
         reporter.check_cancelled()
@@ -434,7 +443,8 @@ grows (:class:`BundleSchedule`; None: :data:`DEFAULT_SCHEDULE`). Raises Incremen
         if chosen is None:
             left = [v for v in range(n) if v not in poses]
             raise IncrementalError(f"images {left} cannot be registered (each needs {MIN_REGISTRATION_INLIERS} "
-                                   f"triangulated points that agree with one pose; " + "; ".join(failures) + ")")
+                                   f"triangulated points that agree with one pose; " + "; ".join(failures) + ")",
+                                   initial_pair=(i0, j0))
         k = chosen
         if pose_by_pair is None:
             poses[k], n_agree, how = Rigid3(*found.model), int(found.n_inliers), "P3P on rays, RANSAC"

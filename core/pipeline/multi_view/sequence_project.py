@@ -712,6 +712,46 @@ def _incremental_on_tracks(tracks: Tracks, n: int, vfs, size, fov_deg, options: 
     return result
 
 
+#: the initial pairs an incremental reconstruction of matched images is started from, the best-supported first,
+#: while it stops with images it cannot register, before the pairwise structure runs instead: every later step
+#: follows the initial pair's lens, so a start the other images do not take up is as likely a wrong lens as weak
+#: images, and the pairwise structure after it may take up the same lens. Measured (docs/generalisation.md,
+#: session 17): fisheye2 13, 14, 15, 6 at seed 1 stopped from pair (2, 3) (images 0 and 1 not registered) and the
+#: pairwise structure ran to a lens 3.9 / 4.8 deg off OCamCalib, rotations 11 / 22 deg off the board's, with a good
+#: verdict; started again from the next pair, (0, 2), it registered every image: 0.76 / 1.68 deg, rotations
+#: 1.5 / 2.7 deg, doubtful (θ's standard deviation). The start after that, pair (1, 2), gave 4.4 / 6.9 deg: one restart
+INCREMENTAL_STARTS = 2
+
+
+def _incremental_with_restarts(matches: dict, n: int, vfs, size, fov_deg, options: SequenceOptions, notes: list[str],
+                               reporter: Reporter, executor: Executor | None) -> tuple[SequenceResult | None, str]:
+    """(result, why it stopped) of :func:`core.pipeline.multi_view.incremental.reconstruct_incremental` on the
+    ``matches`` of the ``n`` images, started again from the next best-supported pair while it stops with images it
+    cannot register, up to INCREMENTAL_STARTS starts: the first that registers every image, said in ``notes``, and
+    ""; or None and the first start's reason (with the later starts' appended) when none does or one fails
+    otherwise (no pair calibrates, the adjustment)."""
+    from core.pipeline.multi_view.incremental import IncrementalError, reconstruct_incremental
+
+    stops: list[IncrementalError] = []
+    for _ in range(INCREMENTAL_STARTS):
+        try:
+            result = reconstruct_incremental(matches, n, vfs, size, fov_deg, options, reporter,
+                                             default_executor() if executor is None else executor,
+                                             not_initial=[e.initial_pair for e in stops if e.initial_pair])
+        except IncrementalError as exc:
+            stops.append(exc)
+            continue
+        except EstimationError as exc:
+            return None, "; ".join([str(e) for e in stops] + [f"started again: {exc}" if stops else str(exc)])
+        if stops:
+            notes.append("the incremental reconstruction from pair " + ", then from pair ".join(
+                f"{e.initial_pair} stopped ({e})" for e in stops) + ": started again from the next "
+                "best-supported pair, it registered every image")
+        return result, ""
+    first, *later = stops
+    return None, "; ".join([str(first)] + [f"started again from pair {e.initial_pair}: {e}" for e in later])
+
+
 def both_structures_failed(incremental: str, pairwise: str) -> str:
     """The message of a reconstruction whose incremental structure stopped (``incremental``: its reason, e.g. the
     images it could not register) and whose pairwise fallback then failed (``pairwise``: its reason, e.g. the
@@ -790,14 +830,10 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
         matches = match_all_pairs(images, vfs, n, SubReporter(reporter, 0.05, 0.2), features=features,
                                   selection=selection, executor=executor)
     if matches is not None and incremental:
-        from core.pipeline.multi_view.incremental import reconstruct_incremental
-
-        try:
-            result = reconstruct_incremental(matches, n, vfs, size, project.fov_deg, options, structure_reporter,
-                                             default_executor() if executor is None else executor)
-        except EstimationError as exc:     # e.g. an image it cannot register, or no pair that calibrates
-            stopped = str(exc)
-            notes.append(f"the incremental reconstruction stopped ({exc}): the pairwise one was run instead")
+        result, stopped = _incremental_with_restarts(matches, n, vfs, size, project.fov_deg, options, notes,
+                                                     structure_reporter, executor)
+        if result is None:     # e.g. images it cannot register, or no pair that calibrates
+            notes.append(f"the incremental reconstruction stopped ({stopped}): the pairwise one was run instead")
             densified = options.densify
     if matches is not None and result is None:
         order, pairs, order_notes = _match_pairs(matches, vfs, n)
