@@ -724,11 +724,12 @@ INCREMENTAL_STARTS = 2
 
 
 def _incremental_with_restarts(matches: dict, n: int, vfs, size, fov_deg, options: SequenceOptions, notes: list[str],
-                               reporter: Reporter, executor: Executor | None) -> tuple[SequenceResult | None, str]:
+                               reporter: Reporter, executor: Executor | None
+                               ) -> tuple[SequenceResult | None, str | None]:
     """(result, why it stopped) of :func:`core.pipeline.multi_view.incremental.reconstruct_incremental` on the
     ``matches`` of the ``n`` images, started again from the next best-supported pair while it stops with images it
     cannot register, up to INCREMENTAL_STARTS starts: the first that registers every image, said in ``notes``, and
-    ""; or None and the first start's reason (with the later starts' appended) when none does or one fails
+    None; or None and the first start's reason (with the later starts' appended) when none does or one fails
     otherwise (no pair calibrates, the adjustment)."""
     from core.pipeline.multi_view.incremental import IncrementalError, reconstruct_incremental
 
@@ -747,7 +748,7 @@ def _incremental_with_restarts(matches: dict, n: int, vfs, size, fov_deg, option
             notes.append("the incremental reconstruction from pair " + ", then from pair ".join(
                 f"{e.initial_pair} stopped ({e})" for e in stops) + ": started again from the next "
                 "best-supported pair, it registered every image")
-        return result, ""
+        return result, None
     first, *later = stops
     return None, "; ".join([str(first)] + [f"started again from pair {e.initial_pair}: {e}" for e in later])
 

@@ -38,7 +38,7 @@ def test_a_start_that_stops_is_made_again_from_the_next_pair_and_said(monkeypatc
     notes: list[str] = []
     result, stopped = sequence_project._incremental_with_restarts({}, 4, [], (748, 480), None, SequenceOptions(),
                                                                   notes, None, SerialExecutor())
-    assert result == "result from (0, 2)" and stopped == ""
+    assert result == "result from (0, 2)" and stopped is None
     assert calls == [[], [(2, 3)]]                     # the second start leaves the first's pair out
     assert len(notes) == 1 and "from pair (2, 3) stopped (images [0, 1] cannot be registered" in notes[0], notes
     assert "registered every image" in notes[0]
