@@ -8,7 +8,8 @@
 * :mod:`.incremental` -- one pair calibrated, the other images registered by absolute pose on rays;
 * :mod:`.sequence_project` -- a project folder reconstructed and saved;
 * :mod:`.densify` -- every posed pair matched again, one more global adjustment;
-* :mod:`.posed_matching` -- guided matching of the pairs of a reconstruction.
+* :mod:`.posed_matching` -- guided matching of the pairs of a reconstruction;
+* :mod:`.rematch` -- the pairs matched again with the calibrated camera where the incremental structure stopped.
 """
 
 #: the structures of a reconstruction of a project matched here (``SequenceOptions.structure``), the default first:

@@ -157,7 +157,15 @@ MAX_SCALE_CANDIDATES = 200
 
 
 class IncrementalError(EstimationError):
-    """The incremental reconstruction could not register every image (the message names them)."""
+    """The incremental reconstruction could not register every image (the message names them). ``cameras``: the
+    calibrated camera of each image where it stopped, ``cams_from_world``: the poses of the images it had
+    registered ({image: Rigid3}), so that a caller can match the pairs again with them
+    (:mod:`core.pipeline.multi_view.rematch`)."""
+
+    def __init__(self, message: str, cameras: Sequence[Camera] = (), cams_from_world: dict | None = None) -> None:
+        super().__init__(message)
+        self.cameras = tuple(cameras)
+        self.cams_from_world = dict(cams_from_world or {})
 
 
 def _pair_inliers(arguments: tuple[Camera, Camera, np.ndarray, float, float, int]) -> np.ndarray | None:
@@ -434,7 +442,7 @@ grows (:class:`BundleSchedule`; None: :data:`DEFAULT_SCHEDULE`). Raises Incremen
         if chosen is None:
             left = [v for v in range(n) if v not in poses]
             raise IncrementalError(f"images {left} cannot be registered (each needs {MIN_REGISTRATION_INLIERS} "
-                                   f"triangulated points that agree with one pose; " + "; ".join(failures) + ")")
+                                   f"triangulated points that agree with one pose; " + "; ".join(failures) + ")", cams, poses)
         k = chosen
         if pose_by_pair is None:
             poses[k], n_agree, how = Rigid3(*found.model), int(found.n_inliers), "P3P on rays, RANSAC"

@@ -12,8 +12,10 @@ strong, else the best path through the view graph (said in a warning); the closi
 is strong too (else the sequence is open). The sequence is reconstructed in that order and everything is
 mapped back to the project's image indices (:func:`to_image_order`). With ``SequenceOptions.structure ==
 "incremental"`` the matches of every pair go to :func:`core.pipeline.multi_view.incremental.reconstruct_incremental`
-instead (no image order: one pair calibrated, the other images registered), and when it fails (an image it
-cannot register, no pair that calibrates) the sequence above runs, with a warning. With tracks, the pairs are the
+instead (no image order: one pair calibrated, the other images registered; where it cannot register an image,
+the pairs matched again with its calibrated camera and poses and the reconstruction run again:
+:mod:`core.pipeline.multi_view.rematch`), and when it fails (an image it still cannot register, no pair that
+calibrates) the sequence above runs, with a warning. With tracks, the pairs are the
 consecutive images and the closing pair of the project order, each with the tracks seen in both images as
 matches.
 
@@ -790,11 +792,12 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
         matches = match_all_pairs(images, vfs, n, SubReporter(reporter, 0.05, 0.2), features=features,
                                   selection=selection, executor=executor)
     if matches is not None and incremental:
-        from core.pipeline.multi_view.incremental import reconstruct_incremental
+        from core.pipeline.multi_view.rematch import reconstruct_with_rematch
 
         try:
-            result = reconstruct_incremental(matches, n, vfs, size, project.fov_deg, options, structure_reporter,
-                                             default_executor() if executor is None else executor)
+            result, matches = reconstruct_with_rematch(matches, features, n, vfs, size, project.fov_deg, options,
+                                                       structure_reporter,
+                                                       default_executor() if executor is None else executor)
         except EstimationError as exc:     # e.g. an image it cannot register, or no pair that calibrates
             stopped = str(exc)
             notes.append(f"the incremental reconstruction stopped ({exc}): the pairwise one was run instead")
