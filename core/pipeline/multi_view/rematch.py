@@ -127,7 +127,8 @@ def reconstruct_with_rematch(matches: dict[tuple[int, int], np.ndarray], feature
     pairs matched again with its camera and poses (:func:`rematch_pairs`) and the reconstruction run again on them,
     up to ``rematch.max_rounds`` times while each run registers more images than the one before. Returns (the
     result, with the step :data:`REMATCH_STEP` when a re-match made it, and the matches it was made from). Raises
-    the last run's IncrementalError (its message saying the re-match) when no run registers every image."""
+    the IncrementalError of the run that registered the most images (its message saying the re-match and how far
+    the last run came) when no run registers every image."""
     try:
         return reconstruct_incremental(matches, n_images, view_fields, image_size, fov_deg, options, reporter,
                                        executor), matches
@@ -154,10 +155,13 @@ def reconstruct_with_rematch(matches: dict[tuple[int, int], np.ndarray], feature
             result = reconstruct_incremental(matches, n_images, view_fields, image_size, fov_deg, options,
                                              SubReporter(reporter, 0.2, 1.0), executor)
         except IncrementalError as exc:
-            if len(exc.cams_from_world) <= registered or rounds == rematch.max_rounds:
-                raise IncrementalError(f"{exc} (after {rounds} guided re-match{'' if rounds == 1 else 'es'} of "
-                                       f"the pairs with the calibrated camera)", exc.cameras,
-                                       exc.cams_from_world) from stopped
+            grew = len(exc.cams_from_world) > registered
+            if not grew or rounds == rematch.max_rounds:
+                best = exc if grew else stopped      # the run that registered the most images names what is left
+                raise IncrementalError(f"{best} (the pairs matched again {rounds} time{'' if rounds == 1 else 's'} "
+                                       f"with the calibrated camera; the last run registered "
+                                       f"{len(exc.cams_from_world)} of {n_images} images)", best.cameras,
+                                       best.cams_from_world) from exc
             stopped = exc
             continue
         return replace(result, steps=tuple(records) + result.steps), matches
