@@ -75,6 +75,10 @@ def register(subparsers) -> None:
     p.add_argument("--refine-centre", action="store_true",
                    help="free the view-field centre in the global adjustments, held by a prior of the detection's "
                         "uncertainty (always so for a lens without a boundary in view, whose centre is a guess)")
+    p.add_argument("--rematch", action="store_true",
+                   help="of images matched here: when every start of the incremental structure stops with images it "
+                        "cannot register, match the pairs again with its calibrated camera and poses and run it "
+                        "again before the pairwise one (off by default: measured to make some sets worse)")
     parallel = p.add_argument_group("parallel work", "where the feature detection and the pair matching of a "
                                     "project's images run").add_mutually_exclusive_group()
     parallel.add_argument("--jobs", type=int, metavar="N", help="local worker processes (default: one per core; 1: "
@@ -270,7 +274,7 @@ def _run(args: argparse.Namespace, resources) -> int:
         from core.io.project import ProjectLock
         lock = ProjectLock(args.project)  # one writer at a time: held until run() returns
     options = SequenceOptions(camera=args.camera, seed=args.seed, closed=False if args.open else None,
-                              structure=args.structure, refine_centre=args.refine_centre,
+                              structure=args.structure, refine_centre=args.refine_centre, rematch=args.rematch,
                               two_view=TwoViewOptions(sigma_px=sigma, seed=args.seed))
     reporter = StderrReporter(args.quiet)
 

@@ -16,9 +16,11 @@ sqrt of eq. (11), Mičušík–Pajdla), where the ratio test can be relaxed: COL
   curves (:func:`core.features.guided.match_two_views` with the calibrated camera).
 
 Each pair keeps the inliers of its guided E where they are more than its tentative matches within the same
-threshold of that E (and at least a verified pair's MIN_PAIR_INLIERS), else its tentative matches. The incremental reconstruction then runs again on them (:func:`reconstruct_with_rematch`), and
-again after one more re-match while it registers more images before it stops. It is only run where the first
-matching was too weak: a set whose images all register never pays for it.
+threshold of that E (and at least a verified pair's MIN_PAIR_INLIERS), else its tentative matches. The incremental reconstruction then runs again on them (:func:`reconstruct_after_rematch`), and
+again after one more re-match while it registers more images before it stops. It runs only with
+``SequenceOptions.rematch`` (off by default: its docstring has the numbers) and only where every start of the
+incremental structure stopped (:func:`core.pipeline.multi_view.sequence_project.reconstruct_project`): a set whose
+images all register never pays for it.
 """
 
 from __future__ import annotations
@@ -117,25 +119,21 @@ def rematch_pairs(features: Sequence[Features], matches: dict[tuple[int, int], n
     return out, {"pairs": len(keys), "improved_pairs": improved, "matches_before": before, "matches_after": after}
 
 
-def reconstruct_with_rematch(matches: dict[tuple[int, int], np.ndarray], features: Sequence[Features] | None,
-                             n_images: int, view_fields: Sequence[ViewField], image_size, fov_deg: float | None,
-                             options: SequenceOptions, reporter: Reporter = NULL_REPORTER,
-                             executor: Executor | None = None, rematch: RematchOptions = RematchOptions()
-                             ) -> tuple[SequenceResult, dict[tuple[int, int], np.ndarray]]:
-    """:func:`core.pipeline.multi_view.incremental.reconstruct_incremental` of the tentative ``matches``; when it
-    stops with images it cannot register and ``features`` (one set per image, those of the matches) are given, the
-    pairs matched again with its camera and poses (:func:`rematch_pairs`) and the reconstruction run again on them,
-    up to ``rematch.max_rounds`` times while each run registers more images than the one before. Returns (the
-    result, with the step :data:`REMATCH_STEP` when a re-match made it, and the matches it was made from). Raises
+def reconstruct_after_rematch(stopped: IncrementalError, matches: dict[tuple[int, int], np.ndarray],
+                              features: Sequence[Features], n_images: int, view_fields: Sequence[ViewField],
+                              image_size, fov_deg: float | None, options: SequenceOptions,
+                              reporter: Reporter = NULL_REPORTER, executor: Executor | None = None,
+                              rematch: RematchOptions = RematchOptions()
+                              ) -> tuple[SequenceResult, dict[tuple[int, int], np.ndarray]]:
+    """After :func:`core.pipeline.multi_view.incremental.reconstruct_incremental` of the tentative ``matches``
+    ``stopped`` with images it cannot register: the pairs matched again with its camera and poses
+    (:func:`rematch_pairs`; ``features``: one set per image, those of the matches) and the reconstruction run again
+    on them, up to ``rematch.max_rounds`` times while each run registers more images than the one before. Returns
+    (the result, with the step :data:`REMATCH_STEP` of each re-match, and the matches it was made from). Raises
     the IncrementalError of the run that registered the most images (its message saying the re-match and how far
     the last run came) when no run registers every image."""
-    try:
-        return reconstruct_incremental(matches, n_images, view_fields, image_size, fov_deg, options, reporter,
-                                       executor), matches
-    except IncrementalError as exc:
-        stopped = exc
-    if features is None or not stopped.cameras:
-        raise stopped
+    if not stopped.cameras:
+        raise InputError("the incremental reconstruction that stopped holds no calibrated camera to match with")
     guided = replace(rematch.guided, seed=int(options.seed))
     records = []
     rounds = 0
@@ -160,8 +158,8 @@ def reconstruct_with_rematch(matches: dict[tuple[int, int], np.ndarray], feature
                 best = exc if grew else stopped      # the run that registered the most images names what is left
                 raise IncrementalError(f"{best} (the pairs matched again {rounds} time{'' if rounds == 1 else 's'} "
                                        f"with the calibrated camera; the last run registered "
-                                       f"{len(exc.cams_from_world)} of {n_images} images)", best.cameras,
-                                       best.cams_from_world) from exc
+                                       f"{len(exc.cams_from_world)} of {n_images} images)", exc.initial_pair,
+                                       best.cameras, best.cams_from_world) from exc
             stopped = exc
             continue
         return replace(result, steps=tuple(records) + result.steps), matches

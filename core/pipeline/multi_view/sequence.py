@@ -116,7 +116,15 @@ class SequenceOptions:
     instead of 0.247 / 0.458, no better, for 300 s more of 900 s on a loaded machine); structure: of a project
     matched here, "incremental" (the default: one pair autocalibrated, the other images registered by absolute pose:
     :mod:`core.pipeline.multi_view.incremental`) or "pairwise" (this module: every chained pair autocalibrated,
-    averaged, chained)."""
+    averaged, chained); rematch: when every start of the incremental structure stopped with images it cannot
+    register, the pairs matched again with the calibrated camera and poses of the start that registered the most and
+    the incremental structure run again on them (:mod:`core.pipeline.multi_view.rematch`), before the pairwise
+    structure. Off by default (session 17, bench/generalisation.py groups 4, 6, 1 against fda0f3e, the re-match then
+    run after the first start, before the incremental structure started again): fisheye2 in
+    name order 13, 14, 15, 6, seed 0, went from θ 1.35 / 1.97 deg, good, to 3.11 / 4.36 deg, good, a worse
+    confident wrong answer; the zoo's hyperbolic mirror at 480 px, failed before, is reconstructed but not
+    trustworthy (θ 0.30 / 0.60 deg, rotations 15 deg off), not right; the zoo's full frame at 960 px still fails,
+    at 97 instead of 13 CPU s."""
 
     camera: str = "auto"
     seed: int = 0
@@ -135,6 +143,7 @@ class SequenceOptions:
     pair_retries: int = 2
     densify: bool = True
     structure: str = STRUCTURES[0]
+    rematch: bool = False
 
     def __post_init__(self) -> None:
         if self.structure not in STRUCTURES:
@@ -530,16 +539,17 @@ def _scales_and_chain(pair_poses: Sequence[Rigid3], chain_cams: Sequence[tuple[C
 
 
 def _two_view_with_retries(m, image_size, vf1, vf2, fov_deg, family, tv: TwoViewOptions, retries: int,
-                           reporter: Reporter) -> TwoViewResult:
+                           reporter: Reporter, executor=None) -> TwoViewResult:
     """The two-view run of one pair; an estimation failure is retried with the next seeds (RANSAC draws). A run
     whose verdict failed because its matches look random or its camera did not move
     (:mod:`core.pipeline.two_view.judges`) is an EstimationError with the verdict's reason; it is retried only in
     the first case (another draw may find the geometry). A pair that only rotated is kept: the other pairs of
-    a sequence may give the translation (:func:`sequence_verdict` fails when none does)."""
+    a sequence may give the translation (:func:`sequence_verdict` fails when none does). ``executor``: where the
+    lens ladder's rungs are adjusted (:func:`core.pipeline.two_view.autocalibrate.autocalibrate_two_view`)."""
     for attempt in range(retries + 1):
         try:
             res = autocalibrate_two_view(m, image_size, vf1, vf2, fov_deg, family, tv.seed + attempt, reporter,
-                                         options=replace(tv, seed=tv.seed + attempt))
+                                         options=replace(tv, seed=tv.seed + attempt), executor=executor)
         except EstimationError:
             if attempt == retries:
                 raise

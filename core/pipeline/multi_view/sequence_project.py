@@ -12,8 +12,9 @@ strong, else the best path through the view graph (said in a warning); the closi
 is strong too (else the sequence is open). The sequence is reconstructed in that order and everything is
 mapped back to the project's image indices (:func:`to_image_order`). With ``SequenceOptions.structure ==
 "incremental"`` the matches of every pair go to :func:`core.pipeline.multi_view.incremental.reconstruct_incremental`
-instead (no image order: one pair calibrated, the other images registered; where it cannot register an image,
-the pairs matched again with its calibrated camera and poses and the reconstruction run again:
+instead (no image order: one pair calibrated, the other images registered; started again from the next pair when
+it cannot register an image; with ``SequenceOptions.rematch``, off by default, when every start stopped, the pairs
+matched again with its calibrated camera and poses and the reconstruction run again:
 :mod:`core.pipeline.multi_view.rematch`), and when it fails (an image it still cannot register, no pair that
 calibrates) the sequence above runs, with a warning. With tracks, the pairs are the
 consecutive images and the closing pair of the project order, each with the tracks seen in both images as
@@ -714,6 +715,75 @@ def _incremental_on_tracks(tracks: Tracks, n: int, vfs, size, fov_deg, options: 
     return result
 
 
+#: the initial pairs an incremental reconstruction of matched images is started from, the best-supported first,
+#: while it stops with images it cannot register, before the pairwise structure runs instead: every later step
+#: follows the initial pair's lens, so a start the other images do not take up is as likely a wrong lens as weak
+#: images, and the pairwise structure after it may take up the same lens. Measured (docs/generalisation.md,
+#: session 17): fisheye2 13, 14, 15, 6 at seed 1 stopped from pair (2, 3) (images 0 and 1 not registered) and the
+#: pairwise structure ran to a lens 3.9 / 4.8 deg off OCamCalib, rotations 11 / 22 deg off the board's, with a good
+#: verdict; started again from the next pair, (0, 2), it registered every image: 0.76 / 1.68 deg, rotations
+#: 1.5 / 2.7 deg, doubtful (θ's standard deviation). The start after that, pair (1, 2), gave 4.4 / 6.9 deg: one restart
+INCREMENTAL_STARTS = 2
+
+
+def _incremental_with_restarts(matches: dict, n: int, vfs, size, fov_deg, options: SequenceOptions, notes: list[str],
+                               reporter: Reporter, executor: Executor | None, stops: list | None = None
+                               ) -> tuple[SequenceResult | None, str | None]:
+    """(result, why it stopped) of :func:`core.pipeline.multi_view.incremental.reconstruct_incremental` on the
+    ``matches`` of the ``n`` images, started again from the next best-supported pair while it stops with images it
+    cannot register, up to INCREMENTAL_STARTS starts: the first that registers every image, said in ``notes``, and
+    None; or None and the first start's reason (with the later starts' appended) when none does or one fails
+    otherwise (no pair calibrates, the adjustment). ``stops``: an empty list the IncrementalError of each start that
+    stopped is appended to (:func:`_incremental_structure` takes them up)."""
+    from core.pipeline.multi_view.incremental import IncrementalError, reconstruct_incremental
+
+    stops: list[IncrementalError] = [] if stops is None else stops
+    for _ in range(INCREMENTAL_STARTS):
+        try:
+            result = reconstruct_incremental(matches, n, vfs, size, fov_deg, options, reporter,
+                                             default_executor() if executor is None else executor,
+                                             not_initial=[e.initial_pair for e in stops if e.initial_pair])
+        except IncrementalError as exc:
+            stops.append(exc)
+            continue
+        except EstimationError as exc:
+            return None, "; ".join([str(e) for e in stops] + [f"started again: {exc}" if stops else str(exc)])
+        if stops:
+            notes.append("the incremental reconstruction from pair " + ", then from pair ".join(
+                f"{e.initial_pair} stopped ({e})" for e in stops) + ": started again from the next "
+                "best-supported pair, it registered every image")
+        return result, None
+    first, *later = stops
+    return None, "; ".join([str(first)] + [f"started again from pair {e.initial_pair}: {e}" for e in later])
+
+
+def _incremental_structure(matches: dict, features, n: int, vfs, size, fov_deg, options: SequenceOptions,
+                           notes: list[str], reporter: Reporter, executor: Executor | None
+                           ) -> tuple[SequenceResult | None, dict, str | None]:
+    """(result, the matches it was made from, why it stopped) of :func:`_incremental_with_restarts`; with
+    ``SequenceOptions.rematch`` (off by default), when every start stopped with images it cannot register, then the
+    guided re-match (:func:`core.pipeline.multi_view.rematch.reconstruct_after_rematch`; ``features``: one set per
+    image, those of ``matches``) from the start that registered the most images, the first of those: its success
+    said in ``notes``, its failure appended to the reason."""
+    stops: list = []
+    result, stopped = _incremental_with_restarts(matches, n, vfs, size, fov_deg, options, notes, reporter, executor,
+                                                 stops)
+    if result is not None or not options.rematch or len(stops) < INCREMENTAL_STARTS:
+        return result, matches, stopped
+    from core.pipeline.multi_view.incremental import IncrementalError
+    from core.pipeline.multi_view.rematch import reconstruct_after_rematch
+
+    most = max(stops, key=lambda e: len(e.cams_from_world))      # max keeps the first of equals
+    try:
+        result, used = reconstruct_after_rematch(most, matches, features, n, vfs, size, fov_deg, options, reporter,
+                                                 default_executor() if executor is None else executor)
+    except IncrementalError as exc:
+        return None, matches, f"{stopped}; matched again from the start from pair {most.initial_pair}: {exc}"
+    notes.append(f"the incremental reconstruction stopped ({stopped}): the pairs matched again with the calibrated "
+                 f"camera of the start from pair {most.initial_pair}, it registered every image")
+    return result, used, None
+
+
 def both_structures_failed(incremental: str, pairwise: str) -> str:
     """The message of a reconstruction whose incremental structure stopped (``incremental``: its reason, e.g. the
     images it could not register) and whose pairwise fallback then failed (``pairwise``: its reason, e.g. the
@@ -792,15 +862,10 @@ def reconstruct_project(project: Project, options: SequenceOptions | None = None
         matches = match_all_pairs(images, vfs, n, SubReporter(reporter, 0.05, 0.2), features=features,
                                   selection=selection, executor=executor)
     if matches is not None and incremental:
-        from core.pipeline.multi_view.rematch import reconstruct_with_rematch
-
-        try:
-            result, matches = reconstruct_with_rematch(matches, features, n, vfs, size, project.fov_deg, options,
-                                                       structure_reporter,
-                                                       default_executor() if executor is None else executor)
-        except EstimationError as exc:     # e.g. an image it cannot register, or no pair that calibrates
-            stopped = str(exc)
-            notes.append(f"the incremental reconstruction stopped ({exc}): the pairwise one was run instead")
+        result, matches, stopped = _incremental_structure(matches, features, n, vfs, size, project.fov_deg, options,
+                                                          notes, structure_reporter, executor)
+        if result is None:     # e.g. images it cannot register, or no pair that calibrates
+            notes.append(f"the incremental reconstruction stopped ({stopped}): the pairwise one was run instead")
             densified = options.densify
     if matches is not None and result is None:
         order, pairs, order_notes = _match_pairs(matches, vfs, n)
