@@ -158,11 +158,16 @@ MAX_SCALE_CANDIDATES = 200
 
 class IncrementalError(EstimationError):
     """The incremental reconstruction could not register every image (the message names them); ``initial_pair``:
-    the (i, j) it had started from."""
+    the (i, j) it had started from; ``cameras``: the calibrated camera of each image where it stopped,
+    ``cams_from_world``: the poses of the images it had registered ({image: Rigid3}), so that a caller can match the
+    pairs again with them (:mod:`core.pipeline.multi_view.rematch`)."""
 
-    def __init__(self, message: str, initial_pair: tuple[int, int] | None = None) -> None:
+    def __init__(self, message: str, initial_pair: tuple[int, int] | None = None, cameras: Sequence[Camera] = (),
+                 cams_from_world: dict | None = None) -> None:
         super().__init__(message)
         self.initial_pair = initial_pair
+        self.cameras = tuple(cameras)
+        self.cams_from_world = dict(cams_from_world or {})
 
 
 def _pair_inliers(arguments: tuple[Camera, Camera, np.ndarray, float, float, int]) -> np.ndarray | None:
@@ -445,7 +450,7 @@ grows (:class:`BundleSchedule`; None: :data:`DEFAULT_SCHEDULE`); ``not_initial``
             left = [v for v in range(n) if v not in poses]
             raise IncrementalError(f"images {left} cannot be registered (each needs {MIN_REGISTRATION_INLIERS} "
                                    f"triangulated points that agree with one pose; " + "; ".join(failures) + ")",
-                                   initial_pair=(i0, j0))
+                                   initial_pair=(i0, j0), cameras=cams, cams_from_world=poses)
         k = chosen
         if pose_by_pair is None:
             poses[k], n_agree, how = Rigid3(*found.model), int(found.n_inliers), "P3P on rays, RANSAC"
