@@ -292,7 +292,8 @@ def edge_errors(segments: np.ndarray, truth: RoomTruth, part: str = "two views")
     """Per visible true edge: the best segment along it (segments (L, 6) in the truth frame): direction error
     (deg), the larger distance of its end points from the edge's line and the end-point errors against the
     part of the edge seen by two views (``part`` "two views") or by any view that sees it (``"any view"``)
-    (fractions of the room size); None entries where no segment lies along it. The best
+    (fractions of the room size), ``segments_along`` the indices of every segment along it (within 5 deg and
+    ENDPOINT_FRACTION of its line); None entries where no segment lies along it. The best
     is the longest of those within both bounds (direction, end points) when one is, else the longest: a
     segment along a parallel edge a few cm away (the window's frame, the table's 4 cm slab) does not hide the
     right one."""
@@ -301,14 +302,15 @@ def edge_errors(segments: np.ndarray, truth: RoomTruth, part: str = "two views")
         a, b = truth.edges[e, :3], truth.edges[e, 3:]
         d = (b - a) / np.linalg.norm(b - a)
         lo, hi = truth.visible[e] if part == "two views" else truth.seen_any[e]
-        best = None
-        for seg in segments:
+        best, along = None, []
+        for index, seg in enumerate(segments):
             p, q = seg[:3], seg[3:]
             u = (q - p) / np.linalg.norm(q - p)
             angle = float(np.degrees(np.arccos(min(1.0, abs(u @ d)))))
             off = max(np.linalg.norm(np.cross(p - a, d)), np.linalg.norm(np.cross(q - a, d))) / truth.size_m
             if angle > 5.0 or off > ENDPOINT_FRACTION:
                 continue
+            along.append(index)
             ends = sorted([(p - a) @ d, (q - a) @ d])
             length = np.linalg.norm(b - a)
             end_err = max(abs(ends[0] - lo * length), abs(ends[1] - hi * length)) / truth.size_m
@@ -319,7 +321,7 @@ def edge_errors(segments: np.ndarray, truth: RoomTruth, part: str = "two views")
                 and best["endpoint"] <= ENDPOINT_FRACTION
             if best is None or (within, cand["length_m"]) > (best_within, best["length_m"]):
                 best = cand
-        out.append(best or {"edge": int(e), "angle_deg": None})
+        out.append(dict(best or {"edge": int(e), "angle_deg": None}, segments_along=along))
     return out
 
 
@@ -328,6 +330,13 @@ def off_the_room(segments: np.ndarray, folder: Path) -> tuple[int, int]:
     points within ENDPOINT_FRACTION of the room size of its line), and how many of those are *wrong*: not both
     end points within that distance of one of the room's six faces or the table's top (a segment along no edge
     but on a face is a line of the walls' texture: a poster's side, a parquet joint)."""
+    along_none, wrong = segments_off_the_room(segments, folder)
+    return int(along_none.sum()), int(wrong.sum())
+
+
+def segments_off_the_room(segments: np.ndarray, folder: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Per segment (L, 6) in the truth frame, :func:`off_the_room`'s two tests: (along no true edge (L,) bool,
+    wrong (L,) bool: along no edge and off every face)."""
     gt = json.loads((folder / "ground_truth.json").read_text())
     room = RoomGeometry(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in gt["room"].items()})
     edges, h = room_segments(room), room.half_extents
@@ -336,8 +345,8 @@ def off_the_room(segments: np.ndarray, folder: Path) -> tuple[int, int]:
     planes = [(axis, sign * h[axis]) for axis in range(3) for sign in (-1.0, 1.0)]
     lo, hi = room.table_box()
     planes += [(1, lo[1]), (1, hi[1])]
-    along_none = off = 0
-    for seg in segments:
+    along_none, off = np.zeros(len(segments), bool), np.zeros(len(segments), bool)
+    for m, seg in enumerate(segments):
         p, q = seg[:3], seg[3:]
         u = (q - p) / np.linalg.norm(q - p)
         along = False
@@ -349,10 +358,59 @@ def off_the_room(segments: np.ndarray, folder: Path) -> tuple[int, int]:
                 break
         if along:
             continue
-        along_none += 1
-        if not any(abs(p[axis] - c) <= tol and abs(q[axis] - c) <= tol for axis, c in planes):
-            off += 1
+        along_none[m] = True
+        off[m] = not any(abs(p[axis] - c) <= tol and abs(q[axis] - c) <= tol for axis, c in planes)
     return along_none, off
+
+
+#: the classes of :func:`wrong_segment_classes`
+WRONG_CLASSES = ("two edges", "one edge, planes < 10 deg", "one edge", "texture, planes < 10 deg", "texture")
+#: the plane angle under which :func:`wrong_segment_classes` calls a line's geometry weak
+WEAK_PLANES_DEG = 10.0
+
+
+def wrong_segment_classes(found, result, ends: np.ndarray, arc_line: list[np.ndarray], folder: Path,
+                          errors: list[dict]) -> dict:
+    """Why the wrong segments (:func:`segments_off_the_room`) are wrong, from their tracks' matched arcs
+    (``found``: :func:`match_arcs`; ``result.source_index`` names each segment's track; ``arc_line`` per view the
+    true edge each arc lies on, -1: none): "two edges" (arcs on two different true edges: a wrong match), "one
+    edge" (every arc on a true edge is on the same one, and the segment is still off it: the line poorly
+    determined), "texture" (no arc, or one, on a true edge: a line of the walls' texture or a curve); the last two
+    split by the largest angle between the track's interpretation planes (under WEAK_PLANES_DEG: near the
+    epipolar plane). Also the duplicates: segments along a true edge beyond the first (:func:`edge_errors`' 5 deg,
+    2 %) and, of all segments, the plane angles (deg) of the good-edge ones against the wrong ones."""
+    from core.pipeline.lines.multi_view_lines import _largest_plane_angle
+
+    _, wrong = segments_off_the_room(ends, folder)
+    counts = dict.fromkeys(WRONG_CLASSES, 0)
+    spread = np.zeros(len(ends))
+    for m in range(len(ends)):
+        track = found.tracks[int(result.source_index[m])]
+        normals = np.array([found.views[v].R.T @ found.views[v].normals[k] for v, k in track.items()])
+        spread[m] = np.degrees(_largest_plane_angle(normals))
+        if not wrong[m]:
+            continue
+        labels = np.array([arc_line[v][k] for v, k in track.items()])
+        on = np.unique(labels[labels >= 0])
+        weak = ", planes < 10 deg" if spread[m] < WEAK_PLANES_DEG else ""
+        if len(on) >= 2:
+            counts["two edges"] += 1
+        elif np.sum(labels >= 0) >= 2:
+            counts["one edge" + weak] += 1
+        else:
+            counts["texture" + weak] += 1
+    along = np.zeros(len(ends), np.int64) - 1
+    for e in errors:
+        a = e.get("segments_along", [])
+        along[a] = e["edge"]
+    dup = sum(max(0, int(np.sum(along == e["edge"])) - 1) for e in errors)
+    views = np.array([len(found.tracks[int(result.source_index[m])]) for m in range(len(ends))], np.int64)
+    return {"wrong": int(wrong.sum()), "classes": counts, "duplicates": dup,
+            "wrong_views": np.bincount(views[wrong], minlength=3)[2:].tolist(),
+            "all_views": np.bincount(views, minlength=3)[2:].tolist(),
+            "wrong_planes_deg": np.sort(spread[wrong]).round(1).tolist(),
+            "median_planes_deg_wrong": float(np.median(spread[wrong])) if wrong.any() else None,
+            "median_planes_deg_right": float(np.median(spread[~wrong])) if (~wrong).any() else None}
 
 
 def theta_error_deg(camera, truth) -> float:
@@ -747,7 +805,8 @@ def stage_losses(project, truths: list[ViewTruth], options: LineStageOptions = L
     kept[kl[kl >= 0]] = True
     target = seen.sum(axis=0) >= 2
     per_edge = {"seen": seen, "detected": detected, "matched": matched, "tracked": tracked, "kept": kept,
-                "target": target, "arc_line": arc_line, "arc_pixels": [view.pixels for view in found.views]}
+                "target": target, "arc_line": arc_line, "arc_pixels": [view.pixels for view in found.views],
+                "found": found}
     return {"per_edge": per_edge, "lines": int(target.sum()), "view_lines": int(seen.sum()), "view_detected": int(detected.sum()),
             "detected_twice": int(np.sum(target & (detected.sum(axis=0) >= 2))),
             "matched": int(np.sum(target & matched)), "tracked": int(np.sum(target & tracked)),
@@ -822,6 +881,10 @@ def stages_report(name: str, cache: Path | None = None, options: LineStageOption
                                    and e["angle_deg"] <= DIRECTION_DEG and e["endpoint"] <= ENDPOINT_FRACTION)
         errors = [e for e in all_errors if e["angle_deg"] is not None]
         row["on_no_edge"], row["wrong"] = off_the_room(ends, room_folder(name))
+        why = wrong_segment_classes(per_edge["found"], lines, ends, per_edge["arc_line"], room_folder(name), all_errors)
+        print(f"{name}: wrong segments {why['wrong']} by class {why['classes']}; duplicates along a true edge "
+              f"{why['duplicates']}; tracks of 2, 3, ... views: wrong {why['wrong_views']}, all {why['all_views']}; plane angle deg median wrong {why['median_planes_deg_wrong']}, others "
+              f"{why['median_planes_deg_right']}; wrong ones' {why['wrong_planes_deg']}", flush=True)
         final = sum(1 for e in errors if e["angle_deg"] <= DIRECTION_DEG and e["endpoint"] <= ENDPOINT_FRACTION)
         row["along"] = len(errors)
         row["direction_ok"] = sum(1 for e in errors if e["angle_deg"] <= DIRECTION_DEG)
@@ -1121,6 +1184,9 @@ def main() -> None:
     parser.add_argument("--corner-gap", type=float, default=LineStageOptions().corner_gap_px,
                         help="with --stages: segment ends joined where two lines end at a corner within this many "
                              "pixels (LineStageOptions.corner_gap_px; 0: off)")
+    parser.add_argument("--contradicting-views", type=int, default=LineStageOptions().contradicting_views,
+                        help="with --stages: a line rejected when this many views outside its track see its segment "
+                             "without an edge (LineStageOptions.contradicting_views; 0: off)")
     parser.add_argument("--product", action="store_true",
                         help="rooms only: omnisfm reconstruct --jobs 1 on a copy, its saved segments scored "
                              "(product_report); names as --only, also <sample>_<N>v rendered with N views")
@@ -1134,6 +1200,7 @@ def main() -> None:
         return
     if args.stages:
         options = LineStageOptions(join_pieces=args.join, extend_tracks=args.extend_tracks, merge_tracks=args.merge_tracks,
+                                   contradicting_views=args.contradicting_views,
                                    corner_gap_px=args.corner_gap,
                                    segment_extent=args.extent, detection=CurvedSegmentOptions(
             min_chain_px=20, contrast_gain_max=args.contrast_gain), **(dict(guided_gap_px=12.0) if args.guided else {}))

@@ -145,7 +145,7 @@ def test_lines_of_a_project_are_those_of_reconstruct(room_runs):
     for key in ("lines3d", "line_rms_px"):
         assert doc[key] == pytest.approx(reconstructed[key], rel=1e-9), key
     np.testing.assert_allclose(doc["lines"]["segments"], reconstructed["lines"]["segments"], atol=1e-9)
-    assert set(doc["lines"]["rejected"]) == {"residual", "weak_geometry", "behind_camera"}
+    assert set(doc["lines"]["rejected"]) == {"residual", "weak_geometry", "behind_camera", "contradicted"}
     assert "3D line segments" in proc.stderr and "project saved" in proc.stderr
 
 

@@ -24,7 +24,7 @@ def test_lines_are_reconstructed_by_default_and_adjusted_with_the_points_under_a
     assert with_lines["lines3d"] >= 10
     assert with_lines["lines3d"] == len(with_lines["lines"]["segments"])
     assert 0 < with_lines["line_rms_px"] < 1.0
-    assert set(with_lines["lines"]["rejected"]) == {"residual", "weak_geometry", "behind_camera"}
+    assert set(with_lines["lines"]["rejected"]) == {"residual", "weak_geometry", "behind_camera", "contradicted"}
     assert without["lines3d"] == 0 and "lines" not in without
     # the joint adjustment ran on the sample's points: their RMS before it is the points-only reconstruction's.
     # The sample's point tracks are noise-free (RMS ~1e-12 px), so any pull of the lines worsens them: the guard

@@ -32,7 +32,8 @@ adjusting them with the points):
 5. **Rejection** (counted per reason in :attr:`LineReconstruction.rejected`): ``"residual"`` fewer than two
    observations within ``max_residual_px``; ``"weak_geometry"`` the views' planes cut at less than
    ``min_plane_angle_deg`` (a line along the baseline); ``"behind_camera"`` an end ray meets the line behind its
-   camera or nearly parallel to it.
+   camera or nearly parallel to it; with ``contradicting_views``, ``"contradicted"``: that many views outside the
+   track see the segment (step 6) without an edge there (:func:`contradicts`).
 6. **Segments**: each kept observation's part of the line is its arc grown by the guided support
    (:func:`guided_extent`: the image gradient searched across the line's great circle at every half pixel, the
    runs of edge joined over gaps of at most ``guided_gap_px``; the parts of an edge the detector missed: low
@@ -84,13 +85,14 @@ from core.solvers.sphere_line_triangulation import (RayObservations, SphereTrian
                                                     triangulate_lines_from_rays)
 
 #: reasons a line track is rejected (keys of :attr:`LineReconstruction.rejected`)
-REJECTION_REASONS = ("residual", "weak_geometry", "behind_camera")
+REJECTION_REASONS = ("residual", "weak_geometry", "behind_camera", "contradicted")
 #: what each reason means (module docstring, step 5), for reports
 REJECTION_TEXT = {"residual": "fewer than two views within the residual bound of the line",
                   "weak_geometry": "the views' interpretation planes cut at too small an angle (a line along the "
                                    "baseline)",
                   "behind_camera": "an end ray meets the line behind its camera, nearly parallel to it, or the views "
-                                   "share no part of it"}
+                                   "share no part of it",
+                  "contradicted": "views outside its track see the segment's place without an edge there"}
 
 
 #: what the other arcs of a line in a view join (:attr:`LineStageOptions.join_pieces`, :func:`join_line_pieces`)
@@ -132,7 +134,10 @@ class LineStageOptions:
     lie within that many pixels' worth of angle of the point where they meet (an L or Y junction: a room's corner)
     end there (:func:`corner_ends`; 40, the shortest arc ``min_length_px``, by default: on the rendered rooms the
     arcs stop up to 35 px short of the corners; good edges 4 -> 6, 4 -> 5, 11 -> 12, the board 18 of 18, no more
-    wrong segments; at 20 px 4, 5, 12, at 80 px the walk loses 2, docs/lines.md); 0: the ends of the views' parts."""
+    wrong segments; at 20 px 4, 5, 12, at 80 px the walk loses 2, docs/lines.md); 0: the ends of the views' parts.
+    contradicting_views: a line is rejected ("contradicted") when at least that many posed views outside its track
+    see its segment without an edge there (:func:`contradicts`, step 6: a texture line triangulated off its wall
+    by two views whose planes cut at a few degrees; the others see empty wall where it would be); 0: off."""
 
     detection: CurvedSegmentOptions = field(default_factory=lambda: CurvedSegmentOptions(min_chain_px=20))
     min_length_px: int = 40
@@ -158,6 +163,7 @@ class LineStageOptions:
     segment_extent: str = "supported"
     merge_tracks: bool = False
     corner_gap_px: float = 40.0
+    contradicting_views: int = 0
 
     def __post_init__(self) -> None:
         if self.min_length_px < self.detection.min_chain_px:
@@ -181,6 +187,9 @@ class LineStageOptions:
                              f"guided_window_px >= 1, corner_px > 0 and guided_refit_px > 0, got "
                              f"{self.guided_gap_px}, {self.guided_min_gradient}, {self.guided_window_px}, "
                              f"{self.corner_px}, {self.guided_refit_px}")
+        if self.contradicting_views < 0:
+            raise InputError(f"contradicting_views must be >= 0 (0: no line rejected so), got "
+                             f"{self.contradicting_views}")
         if self.corner_gap_px < 0:
             raise InputError(f"corner_gap_px must be >= 0 (0: segment ends not joined at corners), got "
                              f"{self.corner_gap_px}")
@@ -835,6 +844,13 @@ def _lines_of_tracks(views, tracks, cameras, R, t, options: LineStageOptions, ar
     if options.corner_gap_px > 0:                   # the ends joined at the corners where two lines end
         lo, hi = corner_ends(origins, directions, lo, hi, good, np.tan(options.corner_px * rad_per_px) * depth,
                              np.tan(options.corner_gap_px * rad_per_px) * depth)
+    if options.contradicting_views > 0:              # the views outside a track that see its segment without edge
+        against = np.array([sum(contradicts(lines[m], views[v], cameras[v], lo[m], hi[m], options)
+                                for v in range(len(views)) if v not in tracks[m]) if good[m] and hi[m] > lo[m]
+                            else 0 for m in range(len(tracks))], np.int64).reshape(-1)
+        contradicted = against >= options.contradicting_views
+        rejected["contradicted"] += int(np.sum(contradicted))
+        good = good & ~contradicted
     extents = []                                     # the end rays (2, 3) camera frame of each observation's part
     for (m, v, _), (a, b) in zip(obs_pairs, flat):
         X = origins[m] + np.array([a, b])[:, None] * directions[m]
