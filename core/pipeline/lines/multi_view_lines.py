@@ -33,7 +33,7 @@ adjusting them with the points):
    observations within ``max_residual_px``; ``"weak_geometry"`` the views' planes cut at less than
    ``min_plane_angle_deg`` (a line along the baseline); ``"behind_camera"`` an end ray meets the line behind its
    camera or nearly parallel to it; with ``contradicting_views``, ``"contradicted"``: that many views outside the
-   track see the segment (step 6) without an edge there (:func:`contradicts`).
+   track, and as many as the track holds, see the segment (step 6) without an edge there (:func:`contradicts`).
 6. **Segments**: each kept observation's part of the line is its arc grown by the guided support
    (:func:`guided_extent`: the image gradient searched across the line's great circle at every half pixel, the
    runs of edge joined over gaps of at most ``guided_gap_px``; the parts of an edge the detector missed: low
@@ -135,9 +135,10 @@ class LineStageOptions:
     end there (:func:`corner_ends`; 40, the shortest arc ``min_length_px``, by default: on the rendered rooms the
     arcs stop up to 35 px short of the corners; good edges 4 -> 6, 4 -> 5, 11 -> 12, the board 18 of 18, no more
     wrong segments; at 20 px 4, 5, 12, at 80 px the walk loses 2, docs/lines.md); 0: the ends of the views' parts.
-    contradicting_views: a line is rejected ("contradicted") when at least that many posed views outside its track
-    see its segment without an edge there (:func:`contradicts`, step 6: a texture line triangulated off its wall
-    by two views whose planes cut at a few degrees; the others see empty wall where it would be); 0: off."""
+    contradicting_views: a line is rejected ("contradicted") when at least that many posed views outside its track,
+    and at least as many as its track holds, see its segment without an edge there (:func:`contradicts`, step 6: a
+    texture line triangulated off its wall by two views whose planes cut at a few degrees; the others see empty
+    wall where it would be); 0: off."""
 
     detection: CurvedSegmentOptions = field(default_factory=lambda: CurvedSegmentOptions(min_chain_px=20))
     min_length_px: int = 40
@@ -848,7 +849,7 @@ def _lines_of_tracks(views, tracks, cameras, R, t, options: LineStageOptions, ar
         against = np.array([sum(contradicts(lines[m], views[v], cameras[v], lo[m], hi[m], options)
                                 for v in range(len(views)) if v not in tracks[m]) if good[m] and hi[m] > lo[m]
                             else 0 for m in range(len(tracks))], np.int64).reshape(-1)
-        contradicted = against >= options.contradicting_views
+        contradicted = (against >= options.contradicting_views) & (against >= [len(track) for track in tracks])
         rejected["contradicted"] += int(np.sum(contradicted))
         good = good & ~contradicted
     extents = []                                     # the end rays (2, 3) camera frame of each observation's part
