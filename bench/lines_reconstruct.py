@@ -114,7 +114,11 @@ The per-edge table also prints the direction error of the line from the edge's e
 reconstruction's own lens and poses (:func:`true_pixel_direction_error`: their share, no image, no detector).
 ``--merge-tracks`` joins the tracks of one line (``LineStageOptions.merge_tracks``): docs/lines.md ("What keeps the
 allowed edges from good"). ``--corner-gap`` sets ``LineStageOptions.corner_gap_px`` (segment ends joined at the
-corners where two lines end, :func:`core.pipeline.lines.multi_view_lines.corner_ends`).
+corners where two lines end, :func:`core.pipeline.lines.multi_view_lines.corner_ends`). ``--stages`` also says why
+the wrong segments are wrong (:func:`wrong_segment_classes`: a wrong match of two true edges, a true edge poorly
+determined, a texture line; near the epipolar plane or not) and counts the duplicates along a true edge;
+``--contradicting-views`` sets ``LineStageOptions.contradicting_views`` (docs/lines.md, "The wrong segments that grow
+with the views").
 
 More views: a name ``<sample>_<N>v`` (``--only fisheye190_room_4v``) is the committed sample's lens, room and seed
 rendered with N views by the current renderer (:func:`room_folder`, cached in bench/out/lines_views/), and
