@@ -125,7 +125,7 @@ def test_line_residuals_are_those_of_edge_pixels(sample_lines):
     assert np.all(result.rms_px <= LineStageOptions().max_residual_px)
     assert np.all(result.n_views >= 2)
     assert len(result.tracks) == int(result.n_views.sum())
-    assert set(result.rejected) == {"residual", "weak_geometry", "behind_camera"}
+    assert set(result.rejected) == {"residual", "weak_geometry", "behind_camera", "contradicted"}
 
 
 def test_segments_lie_in_front_of_both_cameras(sample_lines):
