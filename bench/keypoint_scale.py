@@ -24,6 +24,9 @@ Gaussian; the standard deviation measured as 1.4826 MAD, robust to the tail it i
 With ``--refit-exponents P ...``: the final adjustment run again from its end for each p with σ_o ∝ s_o^p (and once
 without the tracks of two or more tail observations), θ(r) against the truth (:func:`refits`).
 
+With ``--suspects`` (zoo cases, kpscale17b): the final adjustment from the truth, the rung's floor against the true
+θ(r) and the adjustment on the true pixels of the same tracks (:func:`suspects`; docs/noise_model.md section 5).
+
 Run: .venv/bin/python bench/keypoint_scale.py [--cases 'circle inside' 'clipped top/bottom, carpet at the rim'
 fisheye2] [--width 480] [--views 8] [--refit-exponents 0 0.1 0.5 1]
 """
@@ -46,6 +49,8 @@ sys.path.insert(0, str(REPO / "bench"))
 
 import lens_zoo as zoo_bench  # noqa: E402
 
+LOW_NOISE_PX = 0.2   # the suspects' second noise level, px per coordinate
+RINGS = ((0.0, 0.5), (0.5, 0.8), (0.8, 0.9), (0.9, 0.95), (0.95, 1.01))   # r / r_max bands of the suspects' tables
 P_GRID = np.round(np.arange(-0.5, 2.01, 0.05), 2)
 
 
@@ -184,7 +189,145 @@ def refits(result, rows_with_point, point_of_track, variants, truth) -> None:
               f"| {time.process_time() - t0:.0f} |")
 
 
-def final_table(name: str, images, family: str, fov_deg, n_bins: int, exponents=(), truth=None) -> None:
+def fit_rung_to_truth(model, params0, view_field, true_camera, reach: float) -> tuple[np.ndarray, np.ndarray]:
+    """The parameters of ``model`` (the product's rung) on ``view_field`` that fit the true lens's θ of the
+    compared pixels (:func:`lens_zoo.compared_pixels`, within ``reach`` px of the true centre) best in least
+    squares, from ``params0`` (the product's); no images. Returns (params, θ error deg of the compared pixels)."""
+    from scipy.optimize import least_squares
+
+    from core.cameras.base import Camera
+
+    px = zoo_bench.compared_pixels(np.asarray(true_camera.view_field.center, float), reach)
+    truth = np.arccos(np.clip(true_camera.pixels_to_rays(px)[:, 2], -1.0, 1.0))
+
+    def theta_residual(p):
+        try:
+            cam = Camera(model, p, view_field)
+        except ValueError:                       # parameters the model refuses: a large, finite residual
+            return np.full(len(px), 10.0)
+        return np.arccos(np.clip(cam.pixels_to_rays(px)[:, 2], -1.0, 1.0)) - truth
+
+    fit = least_squares(theta_residual, np.asarray(params0, float), x_scale="jac")
+    return fit.x, np.degrees(np.abs(theta_residual(fit.x)))
+
+
+def suspects(result, rows_with_point, point_of_track, case, true_poses, seed: int = zoo_bench.SEED) -> None:
+    """kpscale17b: the start, the model or the data? The product's final adjustment (its options, as
+    :func:`refits`) on the product's tracks, from the product's final state or from the truth (the true poses; the
+    rung's parameters fitted to the true θ(r), :func:`fit_rung_to_truth`; each track's point triangulated from its
+    observations by the true lens and poses), on the detected pixels or on the true ones (each track's true point
+    projected by the truth, plus 1 px Gaussian noise per coordinate). The view field the product fixed (its centre
+    is frozen) and the true one. Plus the detected pixels' offsets from the true ones per ring of r / r_max."""
+    from core.cameras.base import Camera
+    from core.geometry.triangulation import triangulate_midpoint_n
+    from core.optim import bundle as ba
+    from core.pipeline.multi_view.sequence import SEQUENCE_POINT_ITERATIONS, SEQUENCE_REFIT_STD_TOL
+
+    cams = list(result.cameras)
+    if not all(c.view_field == cams[0].view_field and c.model.name == cams[0].model.name for c in cams):
+        print("suspects skipped: the product's cameras differ between images")
+        return
+    product = cams[0]
+    truth_cam = case.camera
+    reach = 0.95 * truth_cam.r_max
+    options = ba.BundleOptions(loss="cauchy", loss_scale_px=2.0, freeze_intrinsics=("centre",), pose_std=False,
+                               point_iterations=SEQUENCE_POINT_ITERATIONS, refit_std_tol=SEQUENCE_REFIT_STD_TOL)
+    obs = result.tracks.obs[rows_with_point]
+    img = obs[:, 1].astype(np.int64)
+    point = point_of_track[obs[:, 0].astype(np.int64)]
+    used, renumbered = np.unique(point, return_inverse=True)
+    renumbered = renumbered.reshape(-1)
+    # the tracks' true points: the least-squares point of the true rays of each track's detected pixels
+    centres = np.array([-(p.R.T @ p.t) for p in true_poses])
+    dirs = np.empty((len(obs), 3))
+    for k in np.unique(img):
+        sel = img == k
+        dirs[sel] = truth_cam.pixels_to_rays(obs[sel, 2:]) @ true_poses[k].R     # R^T ray, row-wise
+    X_true = np.empty((len(used), 3))
+    count = np.bincount(renumbered, minlength=len(used))
+    order = np.argsort(renumbered, kind="stable")
+    start = np.concatenate([[0], np.cumsum(count)])
+    for m in np.unique(count):
+        pts = np.flatnonzero(count == m)
+        rows = order[start[pts][:, None] + np.arange(m)]
+        X_true[pts] = triangulate_midpoint_n(centres[img[rows]], dirs[rows]).points
+    true_px = np.full((len(obs), 2), np.nan)
+    for k in np.unique(img):
+        sel = img == k
+        px, vis = truth_cam.rays_to_pixels(true_poses[k].apply(X_true[renumbered[sel]]))
+        true_px[sel] = np.where(vis[:, None], px, np.nan)
+    seen = np.isfinite(true_px).all(axis=1)
+    seen &= np.bincount(renumbered[seen], minlength=len(used))[renumbered] >= 2     # points seen twice at least
+    unit_noise = np.random.default_rng(seed).normal(0.0, 1.0, true_px.shape)
+    noisy_px = true_px + unit_noise                      # 1 px per coordinate (the product's assumed σ)
+    low_noise_px = true_px + LOW_NOISE_PX * unit_noise   # about the final residuals' σ_med on the zoo
+
+    ring = truth_cam.view_field.precalibrated_radius(obs[:, 2:]) / truth_cam.r_max
+    offset = obs[:, 2:] - true_px
+    outward = obs[:, 2:] - np.asarray(truth_cam.view_field.center, float)
+    outward /= np.maximum(np.linalg.norm(outward, axis=1, keepdims=True), 1e-12)
+    radial = np.sum(offset * outward, axis=1)
+    dist = np.linalg.norm(offset, axis=1)
+    print(f"detected - true pixel (the track's true point projected by the truth), {int(seen.sum())} observations:")
+    print("| r / r_max | observations | median distance px | median / mean radial (outward) px | median dx, dy px "
+          "| within 1 px |")
+    print("|---|---|---|---|---|---|")
+    for lo, hi in RINGS:
+        sel = seen & (ring >= lo) & (ring < hi)
+        if sel.sum() > 1:
+            print(f"| {lo:.2f}-{hi:.2f} | {sel.sum()} | {np.median(dist[sel]):.3f} "
+                  f"| {np.median(radial[sel]):+.3f} / {radial[sel].mean():+.3f} "
+                  f"± {radial[sel].std() / np.sqrt(sel.sum()):.3f} "
+                  f"| {np.median(offset[sel, 0]):+.3f}, {np.median(offset[sel, 1]):+.3f} "
+                  f"| {np.mean(dist[sel] < 1.0):.2f} |")
+
+    c_err = float(np.hypot(*np.subtract(product.view_field.center, truth_cam.view_field.center)))
+    print(f"{case.name}: rung {product.model.name} (truth {truth_cam.model.name}); the product's view field: centre "
+          f"{c_err:.2f} px off, r_max {product.r_max:.2f} px (truth {truth_cam.r_max:.2f})")
+    print("| experiment | view field | θ err median / max deg | RMS px | inliers | CPU s |")
+    print("|---|---|---|---|---|---|")
+    px_cmp = zoo_bench.compared_pixels(np.asarray(truth_cam.view_field.center, float), reach)
+    truth_theta = np.arccos(np.clip(truth_cam.pixels_to_rays(px_cmp)[:, 2], -1.0, 1.0))
+
+    def theta_err(cam):
+        return np.degrees(np.abs(np.arccos(np.clip(cam.pixels_to_rays(px_cmp)[:, 2], -1.0, 1.0)) - truth_theta))
+
+    def adjust(label, vf_label, camera, poses, points, pixels, keep):
+        kept, index = np.unique(renumbered[keep], return_inverse=True)
+        ba_obs = np.column_stack([img[keep], index.reshape(-1), pixels[keep]])
+        t0 = time.process_time()
+        res = ba.bundle_adjust(ba.BundleProblem(camera, list(poses), points[kept], ba_obs), options)
+        e = theta_err(res.cameras[0])
+        print(f"| {label} | {vf_label} | {np.median(e):.3f} / {e.max():.3f} | {res.rms_px:.3f} "
+              f"| {int(res.inlier_mask.sum())} / {int(keep.sum())} | {time.process_time() - t0:.0f} |")
+
+    e = theta_err(product)
+    print(f"| the product's final lens ({np.round(product.params, 5).tolist()}) | product | {np.median(e):.3f} / "
+          f"{e.max():.3f} | – | – | – |")
+    every = np.ones(len(obs), bool)
+    adjust("final adjustment from the product's end, detected pixels", "product", product, result.poses,
+           result.points3d[used], obs[:, 2:], every)
+    for vf_label, vf in (("product", product.view_field), ("true", truth_cam.view_field)):
+        params, floor = fit_rung_to_truth(product.model, product.params, vf, truth_cam, reach)
+        print(f"| 2. the rung fitted to the true θ(r) alone ({np.round(params, 5).tolist()}) | {vf_label} "
+              f"| {np.median(floor):.3f} / {floor.max():.3f} | – | – | – |")
+        start_cam = Camera(product.model, params, vf)
+        adjust("1. from the truth, detected pixels", vf_label, start_cam, true_poses, X_true, obs[:, 2:], every)
+        adjust("3. from the truth, true pixels + 1 px noise", vf_label, start_cam, true_poses, X_true, noisy_px, seen)
+        if vf_label == "product":
+            adjust("3'. from the product's end, true pixels + 1 px noise", vf_label, product, result.poses,
+                   result.points3d[used], noisy_px, seen)
+            adjust(f"3. from the truth, true pixels + {LOW_NOISE_PX:g} px noise", vf_label, start_cam, true_poses,
+                   X_true, low_noise_px, seen)
+            for lo, hi in RINGS:    # which rings carry it: the detected pixels in one ring, true + noise elsewhere
+                band = (ring >= lo) & (ring < hi)
+                adjust(f"3''. from the truth, detected pixels at r / r_max {lo:.2f}-{hi:.2f}, true + "
+                       f"{LOW_NOISE_PX:g} px elsewhere", vf_label, start_cam, true_poses, X_true,
+                       np.where(band[:, None], obs[:, 2:], low_noise_px), seen)
+
+
+def final_table(name: str, images, family: str, fov_deg, n_bins: int, exponents=(), truth=None,
+                true_setup=None) -> None:
     from core.io.project import new_project
     from core.pipeline.multi_view import sequence_project
     from core.pipeline.multi_view.sequence import SequenceOptions
@@ -253,6 +396,9 @@ def final_table(name: str, images, family: str, fov_deg, n_bins: int, exponents=
     core = norm < 3.0 * np.median(norm) / 1.1774
     a_c, p_c = fit_power(lambda p: sizes[core] ** (2 * p), norm[core] ** 2, np.full(int(core.sum()), 2.0))
     print(f"the same fit on the core (|r| < 3 σ_med): σ(s) = {a_c:.4f} s^{p_c:.2f}")
+    if true_setup is not None:
+        suspects(result, np.flatnonzero(point_of_track[obs[:, 0].astype(np.int64)] >= 0), point_of_track,
+                 *true_setup)
     if len(exponents):
         with_point = np.flatnonzero(point_of_track[obs[:, 0].astype(np.int64)] >= 0)
         every = np.full(len(with_point), np.nan)
@@ -284,6 +430,9 @@ def main() -> None:
     ap.add_argument("--no-final", action="store_true", help="the truth tables only")
     ap.add_argument("--refit-exponents", type=float, nargs="*", default=[],
                     help="the final adjustment again from its end, weighted by σ ∝ s^p for each p (0: unweighted)")
+    ap.add_argument("--suspects", action="store_true",
+                    help="zoo cases: the final adjustment from the truth, the rung's floor, the true pixels")
+    ap.add_argument("--no-truth-table", action="store_true", help="skip the truth tables")
     args = ap.parse_args()
     from core.io.ocamcalib import read_ocamcalib
     from core.synthetic.lens_zoo import lens_zoo
@@ -300,12 +449,18 @@ def main() -> None:
                 final_table("fisheye2 15", images, "fisheye", 180.0, args.bins, args.refit_exponents, truth)
             continue
         case = zoo[name]
-        truth_table(case, args.width, args.views, args.gate, args.bins)
+        if not args.no_truth_table:
+            truth_table(case, args.width, args.views, args.gate, args.bins)
+        true_setup = None
+        if args.suspects:
+            from core.geometry.transforms import Rigid3
+            from core.synthetic.lens_zoo import zoo_poses
+            true_setup = (case, [Rigid3(R.T, -R.T @ c) for c, R in zoo_poses(args.views, zoo_bench.SEED)])
         if not args.no_final:
             final_table(f"{name}, {args.width} px", zoo_bench.zoo_images(case, args.width, args.views),
                         case.camera.model.family, None, args.bins, args.refit_exponents,
                         (lambda px, c=case.camera: np.arccos(np.clip(c.pixels_to_rays(px)[:, 2], -1.0, 1.0)),
-                         case.camera.view_field.center, 0.95 * case.camera.r_max))
+                         case.camera.view_field.center, 0.95 * case.camera.r_max), true_setup)
 
 
 if __name__ == "__main__":
