@@ -319,6 +319,11 @@ def suspects(result, rows_with_point, point_of_track, case, true_poses, seed: in
                    result.points3d[used], noisy_px, seen)
             adjust(f"3. from the truth, true pixels + {LOW_NOISE_PX:g} px noise", vf_label, start_cam, true_poses,
                    X_true, low_noise_px, seen)
+            near = seen & (dist < 1.0)    # the core against the tail of the detected pixels' error
+            for label, part in (("within 1 px of", near), ("1 px or more from", seen & ~near)):
+                adjust(f"3''. from the truth, the {int(part.sum())} detected pixels {label} their true ones only, "
+                       f"true + {LOW_NOISE_PX:g} px elsewhere", vf_label, start_cam, true_poses, X_true,
+                       np.where(part[:, None], obs[:, 2:], low_noise_px), seen)
             for lo, hi in RINGS:    # which rings carry it: the detected pixels in one ring, true + noise elsewhere
                 band = (ring >= lo) & (ring < hi)
                 adjust(f"3''. from the truth, detected pixels at r / r_max {lo:.2f}-{hi:.2f}, true + "
