@@ -234,12 +234,14 @@ class LensDetection:
     multi-view step of the command line detect them (:func:`app.edits.detect_lens_in_files`, the joint view field
     of :mod:`core.viewfield.joint`): images (the project indices of the lens's images), view_fields (one per image:
     the project's where set, else the detected one, as the multi-view step uses them), detected (the images that had
-    none: the step sets theirs), message (which fit and why) and warnings (the joint detection's)."""
+    none: the step sets theirs), message (which fit and why), pair (the project indices of the pair whose View field
+    row detected it) and warnings (the joint detection's)."""
 
     images: tuple[int, ...]
     view_fields: tuple[ViewField, ...]
     detected: tuple[int, ...]
     message: str
+    pair: tuple[int, int]
     warnings: tuple[str, ...] = ()
 
     def of(self, k: int) -> ViewField:
@@ -274,7 +276,7 @@ def detect_over_lens(inp: PairInput, reporter: Reporter) -> LensDetection | None
         warnings = [found.message] + (list(found.joint.warnings) if found.joint is not None
                                       and not found.refine_centre else [])
     return LensDetection(tuple(lens), tuple(project.images[k].view_field or vf for k, vf in zip(lens, view_fields)),
-                         tuple(missing), found.message,
+                         tuple(missing), found.message, (i, j),
                          tuple(w for w in warnings if w is not None))
 
 
@@ -476,11 +478,12 @@ def _describe(step: TwoViewStep, before: TwoViewContext, after: TwoViewContext, 
                                                                          is not None else ())]
     key = step.key
     if key == "view_field":
-        given_as = "from the project" if lens is None else f"detected over the lens's {len(lens.images)} images"
-        for k, v, given in zip(names, (after.view_field1, after.view_field2), (before.view_field1, before.view_field2)):
+        for n, (k, v, given) in enumerate(zip(names, (after.view_field1, after.view_field2),
+                                              (before.view_field1, before.view_field2))):
+            came = ("detected in the pair" if not given else f"detected over the lens's {len(lens.images)} images"
+                    if lens is not None and lens.pair[n] in lens.detected else "from the project")
             lines.append(f"{k}: centre ({v.center[0]:.1f}, {v.center[1]:.1f}), semi-axes {v.semi_axes[0]:.1f}"
-                         f" x {v.semi_axes[1]:.1f} px, {v.angle_deg:.1f}° "
-                         f"({given_as if given else 'detected in the pair'})")
+                         f" x {v.semi_axes[1]:.1f} px, {v.angle_deg:.1f}° ({came})")
         if after.view_field1 == after.view_field2 and before.view_field1 is None:
             lines.append("the two detected view fields agree: one view field for both images")
         if lens is not None:

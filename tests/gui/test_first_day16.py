@@ -173,6 +173,36 @@ def test_the_view_field_step_uses_the_lenss_joint_view_field_as_the_multi_view_s
     assert all(im.view_field is None for im in w.document.project.images)
 
 
+def test_the_view_field_row_says_which_image_had_its_field_and_which_got_the_lenss(qtbot, tmp_path):
+    """With one image of the pair lacking a view field, the View field row said "detected over the lens" for both
+    images, also for the one whose field the project had (and the step kept). Each image says where its field
+    came from, and the kept one is the project's."""
+    import json
+
+    from core.viewfield.precalibration import ViewField
+
+    folder = _numbered_from_one(tmp_path / "walk")
+    doc = json.loads((folder / "project.json").read_text())
+    kept = doc["images"][2]["view_field"]
+    for k, im in enumerate(doc["images"]):
+        if k != 2:
+            im["view_field"] = None
+    (folder / "project.json").write_text(json.dumps(doc))
+    w = open_window(qtbot, folder)
+    wt = w.walkthrough
+    w.editing.pair_view.set_pair(2, 3)
+    wt.run_to(wt.walk.index("view_field"))
+    qtbot.waitUntil(lambda: wt.running is None and not wt.plan, timeout=120000)
+    assert wt.statuses()[0] == "done"
+    wt.panel.step_list.setCurrentRow(0)
+    text = wt.panel.details.text()
+    rows = {name: next((line for line in text.split("<br>") if f"{name}: centre" in line), text)
+            for name in ("Fisheye2_3.jpg", "Fisheye2_4.jpg")}
+    assert "from the project" in rows["Fisheye2_3.jpg"] and "over the lens" not in rows["Fisheye2_3.jpg"], rows
+    assert "detected over the lens's 6 images" in rows["Fisheye2_4.jpg"], rows
+    assert w.document.project.images[2].view_field == ViewField.from_dict(kept)    # the project's, not re-detected
+
+
 def test_the_camera_family_status_says_what_it_means_without_jargon(qtbot, tmp_path):
     """Opening a project of unknown family said "Camera family fisheye (fisheye, confidence 0.80): no central blob:
     the centre is not dark: its brightness envelope is 1.02 of the image's (a central blob is below 0.60)". It
