@@ -123,6 +123,8 @@ def test_noncentral_refinement_of_a_paracatadioptric_pair(qtbot, tmp_path):
     assert out.result.numbers["bic"]["central"] < out.result.numbers["bic"]["noncentral"]
     assert "✔" in panel.step_list.item(k).text()
     assert panel.histogram.has_data() and panel.theta_plot.has_data()
+    # laid out once the events are processed: the Options box under the step list, not drawn over its last rows
+    qtbot.waitUntil(lambda: panel.options_box.geometry().top() >= panel.step_list.geometry().bottom(), timeout=10000)
     shot = screenshot_folder() / "walkthrough_noncentral.png"
     shot.parent.mkdir(parents=True, exist_ok=True)
     assert w.grab().save(str(shot))
