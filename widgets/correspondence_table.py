@@ -114,16 +114,22 @@ class CorrespondenceTable(QTableView):
         self._mirroring = True
         self.model_.set_rows(ids, xy_i, xy_j, inlier, residual, names)
         self._mirroring = False
+        self._fit_titles(range(1, 5))          # "x Fisheye190deg1" ...: the coordinate columns show the file names
         self.set_selection(keep)
+
+    def _fit_titles(self, columns) -> None:
+        """Widen the ``columns`` whose title is wider than they are (never narrow one the user widened)."""
+        bar = self.horizontalHeader()
+        for c in columns:
+            title = bar.fontMetrics().horizontalAdvance(str(self.model_.headerData(c, Qt.Orientation.Horizontal))) + 24
+            if bar.sectionSize(c) < title:
+                bar.resizeSection(c, title)
 
     def set_residual_source(self, header: str, tooltip: str) -> None:
         """Title and tooltip of the residual column: what its numbers are and their unit. The column is made wide
         enough for its whole title."""
         self.model_.set_residual_source(header, tooltip)
-        bar = self.horizontalHeader()
-        title = bar.fontMetrics().horizontalAdvance(self.model_.residual_header) + 24
-        if bar.sectionSize(CorrespondenceModel.RESIDUAL) < title:
-            bar.resizeSection(CorrespondenceModel.RESIDUAL, title)
+        self._fit_titles((CorrespondenceModel.RESIDUAL,))
 
     def selected_ids(self) -> set[int]:
         rows = {i.row() for i in self.selectionModel().selectedRows()}

@@ -322,3 +322,22 @@ def test_showing_the_view_tab_does_not_widen_the_image_tabs_for_good(qtbot, tmp_
     assert "perspective" in tab.status.text()
     # the status line needs no more width than the rows of fields: the tab is as narrow as before it was shown
     assert tab.status.minimumSizeHint().width() <= narrowest, (narrowest, tab.status.minimumSizeHint().width())
+
+
+def test_the_table_shows_long_file_names_in_its_column_titles_whole(qtbot):
+    """A new project of ocamcalib_fisheye190 (files Fisheye190deg1.jpg ...): the correspondence table's coordinate
+    columns read "isheye190de", their titles "x Fisheye190deg1" cut to the width of a number. Each coordinate
+    column is at least as wide as its title."""
+    import numpy as np
+
+    from widgets.correspondence_table import CorrespondenceTable
+
+    table = CorrespondenceTable()
+    qtbot.addWidget(table)
+    xy = np.array([[490.41, 465.32], [480.84, 269.53]])
+    table.set_rows([0, 1], xy, xy + 1.0, None, np.zeros(2), names=("Fisheye190deg1", "Fisheye190deg2"))
+    bar = table.horizontalHeader()
+    for c in range(1, 5):
+        title = table.model().headerData(c, Qt.Orientation.Horizontal)
+        assert "Fisheye190deg" in title
+        assert bar.sectionSize(c) >= bar.fontMetrics().horizontalAdvance(title) + 12, (title, bar.sectionSize(c))
