@@ -223,6 +223,92 @@ def run_one(n: int, jobs: int | None, structure: str) -> dict:
     return out
 
 
+def _cached_matches(n: int) -> dict:
+    """The tentative matches {(i, j): (M, 4)} of the first ``n`` views as ``--stage matching`` makes them (true view
+    field, the default pair selection, this process), computed once and cached beside the walk's frames."""
+    from core.io.images import read_image
+    from core.parallel import SerialExecutor
+    from core.pipeline.multi_view.sequence_project import detect_all, match_all_pairs, pairs_to_match
+
+    source = walk_folder()
+    path = source.parent / f"{source.name}-matches" / f"first{n}.npz"
+    if path.is_file():
+        with np.load(path) as z:
+            return {tuple(int(v) for v in key.split("_")): z[key] for key in z.files}
+    images = [read_image(source / f"walk_{k:03d}.png") for k in range(n)]
+    vfs = [walk_camera().view_field] * n
+    executor = SerialExecutor()
+    features = detect_all(images, vfs, executor=executor)
+    matches = match_all_pairs(images, vfs, n, features=features, selection=pairs_to_match(n, features),
+                              executor=executor)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez(path, **{f"{i}_{j}": xy for (i, j), xy in matches.items()})
+    return matches
+
+
+def map_one(n: int, profile: Path | None = None) -> dict:
+    """The incremental mapping alone (:func:`core.pipeline.multi_view.incremental.reconstruct_incremental`, one
+    process, --jobs 1) on the cached matches of the first ``n`` views (:func:`_cached_matches`) with the true view
+    field: CPU seconds of its parts (the pairs' coherent counts, the intermediate and the final global adjustments,
+    the local ones, by wrapping the functions the mapper calls; the rest), the adjustments' iterations, and the
+    errors against the truth. ``profile``: a cProfile of the mapping written there."""
+    import core.pipeline.multi_view.incremental as incremental
+    from core.pipeline.multi_view.sequence import SequenceOptions
+
+    matches = _cached_matches(n)
+    truth_camera, truth = walk_camera(), walk_poses(n)
+    cpu: dict[str, float] = {}
+    calls: dict[str, int] = {}
+
+    def timed(name, fn, kind=lambda *a, **k: None):
+        def wrapper(*args, **kwargs):
+            label = kind(*args, **kwargs) or name
+            c0 = time.process_time()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                cpu[label] = cpu.get(label, 0.0) + time.process_time() - c0
+                calls[label] = calls.get(label, 0) + 1
+        return wrapper
+
+    # the final adjustment is the one without a refit tolerance of 0 (incremental.py's intermediate ones pass 0.0)
+    final_or_not = lambda *a, **k: "intermediate BA" if k.get("refit_std_tol") == 0.0 else "final BA"  # noqa: E731
+    originals = {name: getattr(incremental, name) for name in ("global_bundle", "coherent_counts", "local_bundle")}
+    incremental.global_bundle = timed("global BA", originals["global_bundle"], final_or_not)
+    incremental.coherent_counts = timed("coherent counts", originals["coherent_counts"])
+    incremental.local_bundle = timed("local BA", originals["local_bundle"])
+    profiler = None
+    if profile is not None:
+        import cProfile
+        profiler = cProfile.Profile()
+    c0, t0 = time.process_time(), time.perf_counter()
+    try:
+        if profiler is not None:
+            profiler.enable()
+        result = incremental.reconstruct_incremental(matches, n, [truth_camera.view_field] * n, WALK_SIZE,
+                                                     options=SequenceOptions())
+    finally:
+        if profiler is not None:
+            profiler.disable()
+            profiler.dump_stats(str(profile))
+        for name, fn in originals.items():
+            setattr(incremental, name, fn)
+    total = time.process_time() - c0
+    rot = _rotation_errors_deg(result.poses, truth)
+    r = np.linspace(0.0, 0.95 * truth_camera.r_max, 60)[1:]
+    dth = np.degrees(np.abs(result.camera.theta_of_r(r) - truth_camera.theta_of_r(r)))
+    iterations = {kind: [int(s["iterations"]) for s in result.steps if words in s["name"] and "iterations" in s]
+                  for kind, words in (("intermediate BA", "intermediate global"), ("final BA", "global bundle adj"))}
+    iterations["final BA"] = iterations["final BA"][-1:]
+    return {"views": n, "stage": "mapping", "pairs": len(matches), "seconds": round(time.perf_counter() - t0, 1),
+            "cpu_total": round(total, 1), "cpu_parts": {k: round(v, 1) for k, v in cpu.items()},
+            "cpu_rest": round(total - sum(cpu.values()), 1), "calls": calls, "iterations": iterations,
+            "registered": len(result.poses), "points": int(len(result.points3d)),
+            "rotation_deg": {"median": float(np.median(rot)), "max": float(np.max(rot))},
+            "theta_deg": {"median": float(np.median(dth)), "max": float(np.max(dth))},
+            "peak_mb": {"process": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024), "workers": 0}}
+
+
 def _worker_usage(pid: int) -> tuple[float, float]:
     """(CPU seconds, peak resident kB) of a worker process so far (Linux /proc; zeros elsewhere)."""
     try:
@@ -275,24 +361,57 @@ def print_table(rows: list[dict]) -> None:
               f"<= 4 GB {peak <= 4096}")
 
 
+MAPPING_PARTS = ("coherent counts", "intermediate BA", "local BA", "final BA")
+
+
+def print_mapping_table(rows: list[dict]) -> None:
+    """The table of ``--stage mapping``: per size the CPU seconds of the mapping's parts (:func:`map_one`), the rest
+    (initial pair, verification, registration, triangulation), the total and its growth per doubling, the final
+    adjustment's iterations, the views registered and the largest rotation and θ errors."""
+    head = " ".join(f"{name:>15}" for name in MAPPING_PARTS)
+    print(f"\nCPU seconds of the incremental mapping alone (one process)\n{'views':>5} {'pairs':>5} {head} {'rest':>7} "
+          f"{'CPU s':>7} {'growth':>6} {'final it':>8} {'peak MB':>7} {'reg':>4} {'rot max':>8} {'θ max':>7}")
+    prev = None
+    for row in rows:
+        if "error" in row:
+            print(f"{row['views']:>5} {row['error']}")
+            continue
+        parts = " ".join(f"{row['cpu_parts'].get(name, 0.0):>15.1f}" for name in MAPPING_PARTS)
+        cpu = row["cpu_total"]
+        growth = f"{cpu / prev:.2f}" if prev else ""
+        final_it = ",".join(map(str, row["iterations"]["final BA"]))
+        print(f"{row['views']:>5} {row['pairs']:>5} {parts} {row['cpu_rest']:>7.1f} {cpu:>7.1f} {growth:>6} "
+              f"{final_it:>8} {row['peak_mb']['process']:>7} {row['registered']:>4} "
+              f"{row['rotation_deg']['max']:>8.3f} {row['theta_deg']['max']:>7.3f}")
+        prev = cpu
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--views", type=int, nargs="+", default=[25, 50, 100, 200])
     ap.add_argument("--jobs", type=int, default=None, help="worker processes (default: one per core)")
     ap.add_argument("--structure", default="incremental", choices=("pairwise", "incremental"))
     ap.add_argument("--timeout", type=float, default=3600.0, help="seconds per size before it is stopped")
-    ap.add_argument("--stage", default="all", choices=("all", "matching"),
-                    help="all: the whole reconstruction; matching: features, pair selection and matching only")
+    ap.add_argument("--stage", default="all", choices=("all", "matching", "mapping"),
+                    help="all: the whole reconstruction; matching: features, pair selection and matching only; "
+                         "mapping: the incremental mapping alone on cached matches (one process)")
+    ap.add_argument("--profile", type=Path, help="with --stage mapping: write a cProfile of each size to "
+                                                 "PROFILE.<views>")
     ap.add_argument("--table", type=Path, help="print the table of the JSON rows (one a line) of earlier runs")
     ap.add_argument("--one", type=int, help=argparse.SUPPRESS)      # internal: one size in this process
     args = ap.parse_args(argv)
     if args.table is not None:
         rows = [json.loads(line) for line in args.table.read_text().splitlines() if line.startswith("{")]
-        print_table(sorted(rows, key=lambda r: r["views"]))
+        rows = sorted(rows, key=lambda r: r["views"])
+        (print_mapping_table if rows and rows[0].get("stage") == "mapping" else print_table)(rows)
         return 0
     if args.one is not None:
-        row = match_one(args.one, args.jobs) if args.stage == "matching" else run_one(args.one, args.jobs,
-                                                                                       args.structure)
+        if args.stage == "mapping":
+            row = map_one(args.one, None if args.profile is None else Path(f"{args.profile}.{args.one}"))
+        elif args.stage == "matching":
+            row = match_one(args.one, args.jobs)
+        else:
+            row = run_one(args.one, args.jobs, args.structure)
         print(json.dumps(row))
         return 0
     t0 = time.perf_counter()
@@ -304,6 +423,8 @@ def main(argv=None) -> int:
         cmd = [sys.executable, __file__, "--one", str(n), "--structure", args.structure, "--stage", args.stage]
         if args.jobs is not None:
             cmd += ["--jobs", str(args.jobs)]
+        if args.profile is not None:
+            cmd += ["--profile", str(args.profile)]
         t = time.perf_counter()
         try:         # the run's progress lines pass through to stderr
             done = subprocess.run(cmd, stdout=subprocess.PIPE, text=True, timeout=args.timeout)
@@ -313,7 +434,7 @@ def main(argv=None) -> int:
             row = {"views": n, "error": f"stopped after {args.timeout:.0f} s", "seconds": time.perf_counter() - t}
         rows.append(row)
         print(json.dumps(row), flush=True)
-    print_table(rows)
+    (print_mapping_table if args.stage == "mapping" else print_table)(rows)
     return 0
 
 
