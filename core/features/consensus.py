@@ -29,7 +29,6 @@ from scipy.spatial import cKDTree
 from core.errors import InputError
 
 K_NEIGHBOURS = 8
-_CHUNK = 1024  # rows of the (M, M) comparison of neighbourhood_support handled at once
 
 
 def neighbourhood_consensus(matches: np.ndarray, k: int = K_NEIGHBOURS) -> np.ndarray:
@@ -49,16 +48,24 @@ def neighbourhood_consensus(matches: np.ndarray, k: int = K_NEIGHBOURS) -> np.nd
 def neighbourhood_support(xy: np.ndarray, radius1_px: float, radius2_px: float) -> np.ndarray:
     """(M,) int for matches xy (M, 4) px: how many other matches start within ``radius1_px`` of its
     image-1 point and end within ``radius2_px`` of its image-2 point (module docstring).
-    Counted in blocks of rows, (M, M) never held at once."""
+
+    The candidates are the pairs of matches whose image-1 points a k-d tree finds within a slightly larger radius;
+    each is then judged by the squared distances in both images, computed as a direct (M, M) comparison computes
+    them, so the counts are those of that comparison to the last pair, at a cost of the matches times their
+    neighbours instead of M² (the coherent counts of the 569 pairs of 100 walk views: 33.8 CPU s before)."""
     xy = np.asarray(xy, float).reshape(-1, 4)
     m = len(xy)
     out = np.zeros(m, dtype=int)
+    if m < 2:
+        return out
     r1, r2 = float(radius1_px) ** 2, float(radius2_px) ** 2
-    for s in range(0, m, _CHUNK):
-        blk = xy[s:s + _CHUNK]
-        near = ((np.sum((blk[:, None, :2] - xy[None, :, :2]) ** 2, axis=2) <= r1)
-                & (np.sum((blk[:, None, 2:] - xy[None, :, 2:]) ** 2, axis=2) <= r2))
-        out[s:s + len(blk)] = near.sum(axis=1) - 1  # not itself
+    reach = float(radius1_px) * (1.0 + 1e-9) + 1e-9        # a superset of the pairs within radius1_px
+    pairs = cKDTree(xy[:, :2]).query_pairs(reach, output_type="ndarray")
+    if len(pairs):
+        a, b = pairs[:, 0], pairs[:, 1]
+        d = xy[a] - xy[b]
+        near = ((d[:, 0] ** 2 + d[:, 1] ** 2 <= r1) & (d[:, 2] ** 2 + d[:, 3] ** 2 <= r2))
+        out += np.bincount(a[near], minlength=m) + np.bincount(b[near], minlength=m)
     return out
 
 

@@ -38,6 +38,24 @@ def test_neighbourhood_support_counts_matches_that_move_together():
     np.testing.assert_array_equal(support, ((d1 <= 60) & (d2 <= 60)).sum(axis=1) - 1)
 
 
+def test_neighbourhood_support_counts_neighbours_on_the_radius_and_repeated_matches_as_a_direct_comparison():
+    """The k-d tree's candidates miss no pair: on an integer grid many neighbours lie exactly on the radius (a
+    distance of 3 px, or 5 px as 3-4-5), and repeated matches are each other's neighbours; the counts equal those
+    of the direct comparison of every pair of squared distances."""
+    rng = np.random.default_rng(7)
+    p1 = rng.integers(0, 40, size=(400, 2)).astype(float)
+    p2 = p1 + rng.integers(-1, 2, size=p1.shape)
+    xy = np.concatenate([np.c_[p1, p2], np.c_[p1[:30], p2[:30]]])         # 30 matches given twice
+    for r1, r2 in ((3.0, 3.0), (5.0, 3.0), (0.0, 0.0)):
+        s1 = ((xy[:, None, :2] - xy[None, :, :2]) ** 2).sum(axis=2)
+        s2 = ((xy[:, None, 2:] - xy[None, :, 2:]) ** 2).sum(axis=2)
+        direct = ((s1 <= r1 ** 2) & (s2 <= r2 ** 2)).sum(axis=1) - 1
+        np.testing.assert_array_equal(neighbourhood_support(xy, r1, r2), direct)
+    assert neighbourhood_support(xy[:30], 5.0, 5.0).max() > 0
+    assert neighbourhood_support(xy[:1], 5.0, 5.0).tolist() == [0]
+    assert neighbourhood_support(np.zeros((0, 4)), 5.0, 5.0).shape == (0,)
+
+
 def test_neighbourhood_consensus_counts_shared_nearest_neighbours():
     xy = _coherent_and_random(4)
     c = neighbourhood_consensus(xy)
