@@ -18,9 +18,10 @@ in bundle adjustment: pose, camera and point blocks on the two rows of an observ
 W = J_cᵀJ_e, V = J_eᵀJ_e (by item) and g are summed straight from the blocks, without a sparse JᵀJ: one matrix
 product per combination of kept items (e.g. per image) and scatters whose indices are kept between iterations.
 Other Jacobians go through the assembled sparse JᵀJ. W whole is (cameras x points): past :data:`DENSE_W_LIMIT`
-entries (a walk of 100 views) it is kept by rows instead, per image its pose's rows over the points it sees and a
-shared camera's rows dense (:meth:`SchurSystem.from_groups`), so that S and the products with W cost what the
-images see (a pair of images the points both see), not images x points.
+entries, or past :data:`DENSE_W_MAX_ITEMS` images, it is kept by rows instead, per image its pose's rows over the
+points it sees and a shared camera's rows dense (:meth:`SchurSystem.from_groups`), so that S (the pose rows' part
+one sparse product) and the products with W cost what the images see (a pair of images the points both see), not
+images x points.
 V⁻¹ is computed for all items at once (:func:`batched_inverse`); S is solved densely (Cholesky, LU fallback) when
 it is small, else by sparse LU. Frozen coordinates of an item are padded with an identity row/column.
 """
@@ -42,6 +43,11 @@ from core.optim.blocks import BlockJacobian, ParameterBlock, free_layout
 DENSE_LIMIT = 3000
 #: W (kept x eliminated) is formed densely up to this many entries (8 bytes each), by rows beyond
 DENSE_W_LIMIT = 20_000_000
+#: W is also kept by rows, whatever its size, when a kept block has more items than this (the images of a large
+#: set: each sees a small part of the points, and W whole is mostly zeros; the final adjustment of 100 walk views,
+#: W whole 18.9 M entries, 78.4 CPU s with it whole, 54.9 by rows, the same poses to 3e-13); sets up to this many
+#: images keep W whole, as before
+DENSE_W_MAX_ITEMS = 20
 #: a kept row of W touching more than this fraction of the eliminated items is a dense row of S's assembly; the
 #: others are grouped by the items they touch when that costs at most this fraction of the dense product
 SPARSE_ROW_FRACTION = 0.5
@@ -187,30 +193,30 @@ class SchurSystem:
 
     @classmethod
     def from_groups(cls, n: int, positions: np.ndarray, U: np.ndarray, V: np.ndarray, dense_rows: np.ndarray,
-                    W_dense: np.ndarray, groups: list) -> "SchurSystem":
+                    W_dense: np.ndarray, groups: list, cache: dict | None = None) -> "SchurSystem":
         """The system from U (n_c, n_c) dense, V (K, k, k) and W by rows without its dense (n_c, K, k) form (a
         bundle of many images and points, where that form would cost images x points): the kept rows
         ``dense_rows`` (d,) touching most items (a shared camera's) with their W_dense (d, K, k), and per kept
         item (an image's pose) a group (rows (g,), items (p,) distinct, blocks (g, p, k)) of the rows touching
-        only ``items`` (the points the image sees). The reduced system is then summed by
-        :meth:`_reduced`'s groups, a pair of images costing the points both see."""
+        only ``items`` (the points the image sees). The reduced system is then one sparse product over the
+        groups' rows (:meth:`_reduced_by_pairs`), a pair of images costing the points both see. ``cache``: a dict
+        kept by the caller between systems of one structure (one LM run), holding the sparsity of those rows
+        (:func:`_group_structure`) while the groups' rows and items stay the same."""
         self = cls.__new__(cls)
         self._split(n, positions)
         if U.shape != (self.keep.size,) * 2 or V.shape != (self.K, self.k, self.k):
             raise InputError(f"Schur parts do not fit: U {U.shape}, V {V.shape} for {self.keep.size} kept and "
                              f"{self.K} x {self.k} eliminated variables")
         self.V, self.U, self.W_items, self._W, self.by_rows = V, U, None, None, True
-        groups = [(_as_slice(rows), items, blocks) for rows, items, blocks in groups if len(rows) and len(items)]
-        incidence = sp.csr_matrix((np.ones(sum(len(items) for _, items, _ in groups)),
-                                   (np.repeat(np.arange(len(groups)), [len(items) for _, items, _ in groups]),
-                                    np.concatenate([items for _, items, _ in groups] or [np.zeros(0, np.int64)]))),
-                                  shape=(len(groups), self.K))
-        sharing = sp.triu(incidence @ incidence.T).tocoo()
-        common = {}
-        for a, b in zip(sharing.row.tolist(), sharing.col.tolist()):
-            _, ia, ib = np.intersect1d(groups[a][1], groups[b][1], assume_unique=True, return_indices=True)
-            common[(a, b)] = (ia, ib)
-        self._groups = (_as_slice(np.asarray(dense_rows, np.int64)), W_dense, groups, common)
+        groups = [(np.asarray(rows, np.int64), items, blocks) for rows, items, blocks in groups
+                  if len(rows) and len(items)]
+        table = _group_structure(groups, self.K, self.k, self.keep.size, {} if cache is None else cache)
+        W_obs = np.zeros((len(table["item_of_obs"]), table["g_max"], self.k))   # (observations, g_max, k)
+        for (rows, items, blocks), s0 in zip(groups, table["obs_start"]):
+            W_obs[s0:s0 + len(items), :len(rows)] = blocks.transpose(1, 0, 2)
+        self._pairs = (table, W_obs)
+        groups = [(_as_slice(rows), items, blocks) for rows, items, blocks in groups]
+        self._groups = (_as_slice(np.asarray(dense_rows, np.int64)), W_dense, groups, None)
         return self
 
     def _w_times(self, x_items: np.ndarray) -> np.ndarray:
@@ -242,6 +248,7 @@ class SchurSystem:
         self.n, (self.K, self.k) = n, positions.shape
         self.positions = positions
         self._groups = None
+        self._pairs = None              # the pair table of :meth:`from_groups` and W by observation
         self.by_rows = False            # W given by rows (:meth:`from_groups`), never whole
         #: a dict kept by the caller between systems of one structure, holding the last grouping of
         #: :meth:`_row_groups` and the support of W it was made for (None: the grouping is made for this system)
@@ -324,6 +331,8 @@ class SchurSystem:
             Y = np.matmul(Wi.transpose(1, 0, 2), Vinv)                          # (K, n_c, k)
             return U - Y.transpose(1, 0, 2).reshape(n_c, -1) @ Wi.reshape(n_c, -1).T
         rows_d, W_d, groups, common = grouped
+        if self._pairs is not None:
+            return self._reduced_by_pairs(Vinv, U, rows_d, W_d, groups)
         S = np.array(U, float)
         d = W_d.shape[0]
         Y_d = None
@@ -344,6 +353,31 @@ class SchurSystem:
             S[_block(rows_a, rows_b)] -= block
             if a != b:
                 S[_block(rows_b, rows_a)] -= block.T
+        return S
+
+    def _reduced_by_pairs(self, Vinv: np.ndarray, U: np.ndarray, rows_d, W_d: np.ndarray, groups: list
+                          ) -> np.ndarray:
+        """S = U - W V⁻¹ Wᵀ of a system of :meth:`from_groups`: the blocks of the dense rows as in :meth:`_reduced`,
+        those of the groups' rows (the images' poses) as one sparse product (W_r V⁻¹) W_rᵀ of their rows W_r of W
+        (:func:`_group_structure`), whose block of two images sums over the points both see: the cost of the
+        pairs of observations of a point, without a product per pair of images."""
+        table, W_obs = self._pairs
+        n_c = self.keep.size
+        S = np.array(U, float)
+        d = W_d.shape[0]
+        if d:
+            Y_d = np.matmul(W_d.transpose(1, 0, 2), Vinv).transpose(1, 0, 2)    # (d, K, k)
+            S[_block(rows_d, rows_d)] -= Y_d.reshape(d, -1) @ W_d.reshape(d, -1).T
+            for rows, items, W_g in groups:
+                block = Y_d[:, items].reshape(d, -1) @ W_g.reshape(W_g.shape[0], -1).T
+                S[_block(rows_d, rows)] -= block
+                S[_block(rows, rows_d)] -= block.T
+        if len(table["item_of_obs"]):
+            Y_obs = np.matmul(W_obs, Vinv[table["item_of_obs"]])                 # (observations, g_max, k)
+            shape, entry, order = (n_c, self.K * self.k), table["entry"], table["order"]
+            W_r = sp.csr_matrix((W_obs[entry][order], table["indices"], table["indptr"]), shape=shape)
+            Y_r = sp.csr_matrix((Y_obs[entry][order], table["indices"], table["indptr"]), shape=shape)
+            S -= (Y_r @ W_r.T).toarray()
         return S
 
     def solve(self, damping: np.ndarray, g: np.ndarray) -> np.ndarray:
@@ -624,6 +658,38 @@ def _w_by_rows(products: list, items_e: np.ndarray, K: int, k: int, offsets: dic
             np.concatenate(dense_W) if dense_W else np.zeros((0, K, k)), groups)
 
 
+def _group_structure(groups: list, K: int, k: int, n_c: int, cache: dict) -> dict:
+    """The sparsity of the groups' rows of W (n_c, K k) of :meth:`SchurSystem.from_groups` (an image's pose rows
+    over the points it sees): per group its observations' start in the concatenated items of the groups, the items
+    of those observations, g_max (the most rows of a group), ``entry`` (observations, g_max, k) True on the real
+    rows, and the CSR pattern (indptr, indices) of those entries with ``order``, the position in the C-order
+    flattening of the entries of each CSR entry. Taken from ``cache`` while the groups' rows and items stay the
+    same."""
+    key_rows = [rows for rows, _, _ in groups]
+    key_items = [items for _, items, _ in groups]
+    hit = cache.get("group_structure")
+    if hit is not None and len(hit[0]) == len(groups) and all(
+            np.array_equal(a, b) for a, b in zip(hit[0], key_rows)) and all(
+            np.array_equal(a, b) for a, b in zip(hit[1], key_items)):
+        return hit[2]
+    lengths = np.array([len(items) for items in key_items], np.int64)
+    obs_start = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
+    item_of_obs = np.concatenate(key_items or [np.zeros(0, np.int64)]).astype(np.int64)
+    g_max = max((len(rows) for rows in key_rows), default=0)
+    padded = np.full((len(groups), g_max), -1, np.int64)
+    for q, rows in enumerate(key_rows):
+        padded[q, :len(rows)] = rows
+    row_of = np.repeat(padded, lengths, axis=0)                                          # (observations, g_max)
+    entry = np.broadcast_to((row_of >= 0)[:, :, None], (len(item_of_obs), g_max, k))
+    rows = np.broadcast_to(row_of[:, :, None], entry.shape)[entry]
+    cols = np.broadcast_to((item_of_obs[:, None] * k + np.arange(k))[:, None, :], entry.shape)[entry]
+    pattern = sp.csr_matrix((np.arange(1, rows.size + 1, dtype=float), (rows, cols)), shape=(n_c, K * k))
+    table = {"obs_start": obs_start, "item_of_obs": item_of_obs, "g_max": g_max, "entry": np.array(entry),
+             "indptr": pattern.indptr, "indices": pattern.indices, "order": pattern.data.astype(np.int64) - 1}
+    cache["group_structure"] = ([r.copy() for r in key_rows], [i.copy() for i in key_items], table)
+    return table
+
+
 def _block_products(A: np.ndarray, B: np.ndarray) -> np.ndarray:
     """Aᵀ B per block: A (P, n, i), B (P, n, j) -> (P, i, j)."""
     return np.matmul(A.transpose(0, 2, 1), B)
@@ -669,17 +735,23 @@ def _aligned_products(blocks: list[ParameterBlock], jacs: list, i_elim: int, row
     for i in sorted(order):
         offsets[i] = slice(o, o + sizes[i])
         o += sizes[i]
-    # W whole (o, K k) while it is small; else by rows (per image: the points it sees), without partial blocks
-    by_rows = o * K * k > DENSE_W_LIMIT
-    if by_rows and partial:
+    # W whole (o, K k) while it is small and few items share it; else by rows (per image: the points it sees),
+    # without partial blocks
+    too_big = o * K * k > DENSE_W_LIMIT
+    if too_big and partial:
         return None
+    by_rows = too_big or (not partial and max(b.n_items for _, b, _, _ in full) > DENSE_W_MAX_ITEMS if full else False)
     U = np.zeros((o, o))
     W = None if by_rows else np.zeros((o, K * k))
     g = np.zeros(o)
     V, g_e, products = _full_block_products(full, B_e, items_e, K, rw_e, offsets, U, W, g, pair_sums.groupings)
     if by_rows:
         W = _w_by_rows(products, items_e, K, k, offsets, kept_free, pair_sums.groupings["grouping"].to_items)
-        return None if W is None else (U, W, g, V, g_e)
+        if W is not None or too_big:
+            return None if W is None else (U, W, g, V, g_e)
+        # a block of many items meets a point twice: W whole after all
+        U, W, g = np.zeros((o, o)), np.zeros((o, K * k)), np.zeros(o)
+        V, g_e, _ = _full_block_products(full, B_e, items_e, K, rw_e, offsets, U, W, g, pair_sums.groupings)
     # blocks on a subset of the eliminated blocks: pairwise with every other block
     for ia, ba, items_a, Ba, pe_a in partial:
         sa = offsets[ia]
@@ -752,7 +824,8 @@ def _schur_from_blocks(blocks: Sequence[ParameterBlock], jacs: list, free: list[
         W = W.toarray()[kept_free] if kept_free.size * K * k <= DENSE_W_LIMIT else W.tocsr()[kept_free]
         g_c = (JcT @ rw)[kept_free]
     n_total = int(kept_free.sum() + slot_used.sum())
-    schur = SchurSystem.from_groups(n_total, positions, U, V, *W) if isinstance(W, tuple) else \
+    schur = SchurSystem.from_groups(n_total, positions, U, V, *W, cache=pair_sums.row_pattern) \
+        if isinstance(W, tuple) else \
         SchurSystem.from_blocks(n_total, positions, U, W, V)
     schur.pattern_cache = pair_sums.row_pattern
     g = np.empty(n_total)

@@ -269,3 +269,30 @@ def test_w_by_rows_equals_w_whole(monkeypatch):
     assert np.allclose(delta, whole.solve(damping, g_whole), rtol=1e-9, atol=1e-14)
     cov = whole.kept_covariance()
     assert np.allclose(by_rows.kept_covariance(), cov, rtol=1e-7, atol=1e-9 * np.abs(cov).max())
+
+
+def test_a_bundle_of_more_images_than_dense_w_max_items_keeps_w_by_rows_with_the_same_solve(monkeypatch):
+    """Past DENSE_W_MAX_ITEMS images W is kept by rows however small it is, and its reduced system (the pose rows'
+    sparse product) solves as W whole does; 20 images keep W whole."""
+    cam = registry_camera("fisheye_asin", 190.0)
+    systems = {}
+    for n_views in (20, 24):
+        truth = make_truth(n_views, sigma=0.5, n_points=60, seed=5, camera=cam)
+        evaluator = BundleEvaluator(truth.problem(), "pixel")
+        values = evaluator.initial_values()
+        blocks = [ParameterBlock("poses", values["poses"], 6, pose_plus,
+                                 gauge_frozen_poses(truth.problem(), BundleOptions()))]
+        blocks += [ParameterBlock(name, values[name]) for name, _, _ in evaluator.intrinsic_layout()]
+        blocks.append(ParameterBlock("points", values["points"]))
+        r, jac = evaluator(values)
+        systems[n_views] = NormalEquations(blocks, "points")(jac, r)
+    assert not systems[20][0].by_rows
+    by_rows, g, _ = systems[24]
+    assert by_rows.by_rows
+    monkeypatch.setattr("core.optim.schur.DENSE_W_MAX_ITEMS", 100)
+    whole = NormalEquations(blocks, "points")(jac, r)[0]
+    assert not whole.by_rows
+    damping = 1e-3 * np.ones(len(g))
+    expected = np.linalg.solve(_dense_from_schur(whole) + np.diag(damping), -g)
+    assert np.allclose(whole.solve(damping, g), expected, rtol=1e-7, atol=1e-12)
+    assert np.allclose(by_rows.solve(damping, g), expected, rtol=1e-7, atol=1e-12)
