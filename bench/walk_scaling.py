@@ -23,6 +23,16 @@ Measured (incremental default, --jobs 2, 2 shared cores; CPU s of the process an
       100   567        81.3     26.4    189.6       3.9         34.5        139.5    224.1  701.7   2.69   1586
     every view registered; rotation error max 0.096 / 0.071 / 0.071 deg, θ error max 0.054 / 0.013 / 0.038 deg;
     from 50 to 100 the adjustments grow 3.8 times (registration with its intermediate ones, final), the rest 2.0-2.1
+    session 17, --jobs 1, load 13-15, at c605a47: 25 views 59.6 CPU s (381 MB), 50 views 128.4 (growth 2.15, 612 MB)
+
+``--stage mapping`` times the incremental mapping alone on cached matches (:func:`map_one`). Session 17 (one process,
+load 13-15; before = c605a47, after = the k-d tree coherent counts and W by rows past 20 images):
+
+    views  coherent counts  intermediate BA   final BA (it)    rest   CPU s  growth  peak MB  rot max  θ max
+      25        6.9 -> 0.3        4.4 -> 3.6  10.7 -> 12.1 (39)  7.0 -> 8.4   29.0 -> 24.4           277 -> 263   0.076    0.065
+      50       13.9 -> 0.5        7.4 -> 7.2  30.4 -> 28.1 (45) 10.1 -> 9.8   61.8 -> 45.5   1.86   467 -> 347   0.062    0.015
+     100       33.8 -> 2.1      34.0 -> 24.1  78.4 -> 59.9 (36) 21.5 -> 20.8 167.7 -> 106.9  2.35   972 -> 545   0.069    0.037
+    every view registered; rotation and θ errors the same before and after (to 1e-9 deg); growth after, per doubling
 
 ``--stage matching`` times only the part that pair selection and the executor change (features, selection,
 matching, with the true view field) and counts the retrieval pairs whose true centres are within 0.5 m.
