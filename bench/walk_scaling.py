@@ -28,10 +28,10 @@ Measured (incremental default, --jobs 2, 2 shared cores; CPU s of the process an
 ``--stage mapping`` times the incremental mapping alone on cached matches (:func:`map_one`). Session 17 (one process,
 load 13-15; before = c605a47, after = the k-d tree coherent counts and W by rows past 20 images):
 
-    views  coherent counts  intermediate BA   final BA (it)    rest   CPU s  growth  peak MB  rot max  θ max
-      25        6.9 -> 0.3        4.4 -> 3.6  10.7 -> 12.1 (39)  7.0 -> 8.4   29.0 -> 24.4           277 -> 263   0.076    0.065
-      50       13.9 -> 0.5        7.4 -> 7.2  30.4 -> 28.1 (45) 10.1 -> 9.8   61.8 -> 45.5   1.86   467 -> 347   0.062    0.015
-     100       33.8 -> 2.1      34.0 -> 24.1  78.4 -> 59.9 (36) 21.5 -> 20.8 167.7 -> 106.9  2.35   972 -> 545   0.069    0.037
+    views  coherent   intermediate  final BA (it)      rest         CPU s          growth  peak MB     rot    θ
+      25   6.9 -> 0.3   4.4 -> 3.6  10.7 -> 12.1 (39)  7.0 -> 8.4   29.0 -> 24.4           277 -> 263  0.076  0.065
+      50  13.9 -> 0.5   7.4 -> 7.2  30.4 -> 28.1 (45) 10.1 -> 9.8   61.8 -> 45.5   1.86    467 -> 347  0.062  0.015
+     100  33.8 -> 2.1  34.0 -> 24.1 78.4 -> 59.9 (36) 21.5 -> 20.8 167.7 -> 106.9  2.35    972 -> 545  0.069  0.037
     every view registered; rotation and θ errors the same before and after (to 1e-9 deg); growth after, per doubling
 
 ``--stage matching`` times only the part that pair selection and the executor change (features, selection,

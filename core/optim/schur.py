@@ -357,8 +357,9 @@ class SchurSystem:
 
     def _reduced_by_pairs(self, Vinv: np.ndarray, U: np.ndarray, rows_d, W_d: np.ndarray, groups: list
                           ) -> np.ndarray:
-        """S = U - W V⁻¹ Wᵀ of a system of :meth:`from_groups`: the blocks of the dense rows as in :meth:`_reduced`,
-        those of the groups' rows (the images' poses) as one sparse product (W_r V⁻¹) W_rᵀ of their rows W_r of W
+        """S = U - W V⁻¹ Wᵀ of a system of :meth:`from_groups`: the blocks of the dense rows as in
+        :meth:`_reduced`, those of the groups' rows (the images' poses) as one sparse product (W_r V⁻¹) W_rᵀ of
+        their rows W_r of W
         (:func:`_group_structure`), whose block of two images sums over the points both see: the cost of the
         pairs of observations of a point, without a product per pair of images."""
         table, W_obs = self._pairs
