@@ -24,6 +24,7 @@ Measured (incremental default, --jobs 2, 2 shared cores; CPU s of the process an
     every view registered; rotation error max 0.096 / 0.071 / 0.071 deg, θ error max 0.054 / 0.013 / 0.038 deg;
     from 50 to 100 the adjustments grow 3.8 times (registration with its intermediate ones, final), the rest 2.0-2.1
     session 17, --jobs 1, load 13-15, at c605a47: 25 views 59.6 CPU s (381 MB), 50 views 128.4 (growth 2.15, 612 MB)
+    and after the session's changes: 25 views 42.5 CPU s (327 MB), 50 views 103.9 (growth 2.44, 503 MB), same errors
 
 ``--stage mapping`` times the incremental mapping alone on cached matches (:func:`map_one`). Session 17 (one process,
 load 13-15; before = c605a47, after = the k-d tree coherent counts and W by rows past 20 images):
