@@ -237,6 +237,20 @@ def _pooled_fit(images, vf: ViewField, sign: int, options: DetectOptions, messag
     return fitted, pts[keep], np.minimum(support, 1.0), rms
 
 
+def _pooled_attempt(images, vf: ViewField, sign: int, options: DetectOptions, messages: list[str]):
+    """:func:`_pooled_fit` about one start as an executor task -> (its result, or None when the images show no
+    boundary about it (EstimationError, InputError), ``messages`` with the fit's added)."""
+    try:
+        return _pooled_fit(images, vf, sign, options, messages), messages
+    except (EstimationError, InputError):
+        return None, messages
+
+
+def _called(task):
+    """``task()``: runs the prepared task (a functools.partial) on an executor."""
+    return task()
+
+
 def _compare(joint: ViewField, joint_sigma: np.ndarray, det: DetectionResult) -> tuple[float, float, float]:
     """(centre offset px, radius offset px, the larger offset in sigmas) of a detection against the joint."""
     own = det.view_field
@@ -278,7 +292,7 @@ def _most_confident_fit(detections, starts: list[ViewField]) -> ViewField | None
 
 
 def detect_view_field_jointly(images, options: DetectOptions = DetectOptions(), names=None, detections=None,
-                              percentile: float = 90.0, reporter=NULL_REPORTER) -> JointDetection:
+                              percentile: float = 90.0, reporter=NULL_REPORTER, executor=None) -> JointDetection:
     """The view field of one lens from its images (each (H, W) or (H, W, 3) BGR, one size).
 
     The ellipse is detected on the brightness envelope (:func:`lens_envelopes`) with ``options``; each image's
@@ -291,6 +305,8 @@ def detect_view_field_jointly(images, options: DetectOptions = DetectOptions(), 
     A candidate brighter outside than inside (:func:`_polarity` +1) is not a view-field boundary (a view field is
     bright inside and dark outside) and is kept aside in ``inner_boundaries``. Raises InputError for unusable
     images and EstimationError when neither the envelope nor the images show a boundary that is darker outside.
+    The envelope's detection and the pooled refits run as tasks on ``executor`` (:class:`core.parallel.Executor`;
+    None: in this process), with the same result.
     """
     images = list(images)
     n = len(images)
@@ -314,37 +330,53 @@ def detect_view_field_jointly(images, options: DetectOptions = DetectOptions(), 
         dets.append(det)
         failures.append(message or "no detection")
     # starting ellipses: the envelope's boundary, the median of the per-image fits and the most confident of them;
-    # the one whose pooled refit has the most support in the images themselves wins (a start is never the result)
-    starts = []
-    try:
-        on_envelope = detect_view_field(envelope, options, SubReporter(reporter, 0.8, 0.9))
-        starts.append((on_envelope.view_field, list(on_envelope.messages)))
-    except EstimationError:
-        on_envelope = None
+    # the one whose pooled refit has the most support in the images themselves wins (a start is never the result).
+    # The envelope's detection and the refits about the per-image starts (which do not need it) run as one round of
+    # tasks on ``executor``, the refit about the envelope's boundary as a second; each is deterministic, so the
+    # result does not depend on the executor
+    from functools import partial
+
+    from core.parallel import SerialExecutor
+
+    run = SerialExecutor() if executor is None else executor
+    margin = options.border_margin_px + 1.0
     found = [d.view_field for d in dets if d is not None]
+    median = None
     if found:
         centre = np.median([v.center for v in found], axis=0)
         axes = np.median([v.semi_axes for v in found], axis=0)
-        starts.append((ViewField((float(centre[0]), float(centre[1])), (float(axes[0]), float(axes[1])),
-                                 float(np.median([v.angle_deg for v in found]))), []))
-    confident = _most_confident_fit(dets, [start for start, _ in starts])
-    if confident is not None:
-        starts.append((confident, []))
-    if not starts:
+        median = ViewField((float(centre[0]), float(centre[1])), (float(axes[0]), float(axes[1])),
+                           float(np.median([v.angle_deg for v in found])))
+    confident = _most_confident_fit(dets, [] if median is None else [median])
+    image_starts = [(start, _polarity(envelope, start, margin)) for start in (median, confident) if start is not None]
+    tasks = [partial(_own_detection, envelope, options)] + [
+        partial(_pooled_attempt, images, start, sign, options, []) for start, sign in image_starts if sign <= 0]
+    done = iter(run.map(_called, [(k,) for k in range(len(tasks))], tasks, SubReporter(reporter, 0.8, 0.9),
+                        "view field: envelope and pooled refits"))
+    on_envelope = next(done)
+    on_envelope = None if isinstance(on_envelope, str) else on_envelope
+    # (start, its sign, (its pooled refit or None, its messages)), in the order envelope, median, most confident
+    candidates = [(start, sign, next(done) if sign <= 0 else None) for start, sign in image_starts]
+    if confident is not None and on_envelope is not None and confident == on_envelope.view_field:
+        candidates = candidates[:-1]   # the most confident fit is the envelope's boundary: one start
+    if on_envelope is not None:
+        sign = _polarity(envelope, on_envelope.view_field, margin)
+        refit = None if sign > 0 else run.map(
+            _called, [(0,)], [partial(_pooled_attempt, images, on_envelope.view_field, sign, options,
+                                      list(on_envelope.messages))],
+            SubReporter(reporter, 0.9, 1.0), "view field: pooled refit about the envelope's boundary")[0]
+        candidates.insert(0, (on_envelope.view_field, sign, refit))
+    if not candidates:
         raise EstimationError(f"no view-field boundary in the envelope of the {n} images nor in any one of them")
     h, w = envelope.shape
     best, inner = None, []
-    for start, messages in starts:
-        sign = _polarity(envelope, start, options.border_margin_px + 1.0)
+    for k, (start, sign, refit) in enumerate(candidates):
         if sign > 0:  # brighter outside than inside: an inner boundary (a mirror's camera reflection), not the rim
             inner.append(start)
             continue
-        try:
-            fitted = _pooled_fit(images, start, sign, options, messages)
-        except (EstimationError, InputError):
-            continue
-        if best is None or np.sum(fitted[2]) > np.sum(best[0][2]):
-            best = (fitted, messages)
+        fitted, messages = refit
+        if fitted is not None and (best is None or np.sum(fitted[2]) > np.sum(best[0][2])):
+            best = (fitted, messages, k)
     if best is None and inner:
         c = inner[0]
         raise EstimationError(f"no view-field boundary in the {n} images: the circular edge found (centre "
@@ -353,12 +385,12 @@ def detect_view_field_jointly(images, options: DetectOptions = DetectOptions(), 
                               f"mirror; a view field is bright inside and dark outside")
     if best is None:
         raise EstimationError(f"no view-field boundary in the {n} images: no edges along the candidate ellipses")
-    (vf, used, support, rms), messages = best
+    (vf, used, support, rms), messages, winner = best
     coverage = _coverage(vf, w, h, options.border_margin_px)
     confidence = float(np.median(support) * min(1.0, coverage / 0.5) * min(1.0, 1.0 / max(rms, 1e-9)))
     joint = DetectionResult(vf, used, float(np.median(support)), coverage, rms, confidence,
                             "pooled edges of all images about the envelope's boundary"
-                            if on_envelope is not None and best[1] is starts[0][1] else
+                            if on_envelope is not None and winner == 0 else
                             "pooled edges of all images about the per-image fits' median", tuple(messages))
     joint_sigma = fit_uncertainty(vf, used, rms)
     per_image = []
@@ -544,7 +576,7 @@ def lens_view_fields(images, names=None, options: DetectOptions = DetectOptions(
     try:
         detections = own_detections(images, options, cache, digests, SubReporter(reporter, 0.0, 0.5), executor)
         joint = detect_view_field_jointly(images, options, names=names, detections=detections,
-                                          reporter=SubReporter(reporter, 0.5, 1.0))
+                                          reporter=SubReporter(reporter, 0.5, 1.0), executor=executor)
     except EstimationError as exc:
         h, w = np.asarray(images[0]).shape[:2]
         vf = nominal_view_field(w, h)

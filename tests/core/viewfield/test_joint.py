@@ -236,3 +236,27 @@ def test_own_detections_on_worker_processes_equal_those_in_this_process():
     assert apart_own[0].view_field == here_own[0].view_field == here.joint.per_image[0].detection.view_field
     truth = case.camera.view_field
     assert math.hypot(*np.subtract(apart.view_fields[0].center, truth.center)) < 0.5
+
+
+def test_joint_detection_on_worker_processes_equals_the_serial_one():
+    """The envelope's detection and the pooled refits about the starts run as executor tasks: on two worker
+    processes the joint detection of a mirror's views is the serial one bit for bit: its ellipse, edge points,
+    confidence, which start won (method), the fit's messages, the per-image agreements, the warnings and the inner
+    boundaries; and its centre lies within 2 px of the truth."""
+    from core.parallel import ProcessExecutor
+    from core.viewfield.joint import detect_view_field_jointly, own_detections
+
+    case = _case("hyperbolic mirror, own reflection")
+    images = render_lens_views(case, n_views=3, seed=2, face_size=128)
+    detections = own_detections(images)
+    here = detect_view_field_jointly(images, detections=detections)
+    with ProcessExecutor(2) as executor:
+        apart = detect_view_field_jointly(images, detections=detections, executor=executor)
+    assert apart.view_field == here.view_field and apart.confidence == here.confidence
+    assert apart.detection.boundary_points.tobytes() == here.detection.boundary_points.tobytes()
+    assert (apart.detection.method, apart.detection.messages, apart.detection.rms_px) == \
+        (here.detection.method, here.detection.messages, here.detection.rms_px)
+    assert apart.per_image == here.per_image and apart.warnings == here.warnings
+    assert apart.inner_boundaries == here.inner_boundaries and apart.centre_sigma_px == here.centre_sigma_px
+    truth = case.camera.view_field
+    assert math.hypot(*np.subtract(here.view_field.center, truth.center)) < 2.0
