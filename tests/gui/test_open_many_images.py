@@ -1,4 +1,4 @@
-"""A 10-image project opens: ten thumbnails (each showing its own image), the first image shown.
+"""A 10-image project opens: ten thumbnails (each showing its own image), the image of the pair on show shown.
 The timing is measured by bench/app_open.py, not here."""
 
 from __future__ import annotations
@@ -29,7 +29,9 @@ def test_ten_image_project_opens_with_ten_thumbnails(qtbot, tmp_path):
     thumbs = window.thumbnails
     assert thumbs.count() == 10
     assert [thumbs.item(k).text() for k in range(10)] == [f"view_{k:02d}.jpg" for k in range(10)]
-    assert thumbs.currentRow() == 0 and window.image_view.has_image
+    # the project opens on the pair with the most matches (the walkthrough says why) and the thumbnails follow it
+    shown = window.editing.pair_view.combo_i.currentIndex()
+    assert 0 <= shown < 10 and thumbs.currentRow() == shown and window.image_view.has_image
     assert (window.image_view.image.width(), window.image_view.image.height()) == (1024, 1024)
     assert window.editing.pair_view.combo_i.count() == 10
     small = []

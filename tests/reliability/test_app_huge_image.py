@@ -34,8 +34,10 @@ def test_the_app_shows_and_matches_a_6000_by_4500_image_within_11_image_sizes(tm
     n_new = (report["observations"] - report["observations_before"]) // 2
     assert n_new >= 200, report
     # the images had no view field: it is detected first, in the same undoable step
-    assert report["undo_text"] == f"Auto-match {n_new} points between images 0 and 1, with the view field of images 0 and 1"
-    assert report["status"] == (f"Added {n_new} automatic matches, inside the view field detected for images 0 "
-                                f"and 1 (View field tab)")
+    # the images are named by their files (as the file list shows them)
+    assert report["undo_text"] == (f"Auto-match {n_new} points between huge_1.jpg and huge_2.jpg, with the view "
+                                   "field of huge_1.jpg and huge_2.jpg")
+    assert report["status"] == (f"Added {n_new} automatic matches, inside the view field detected for huge_1.jpg "
+                                "and huge_2.jpg (View field tab)")
     assert report["obs_max_xy"][0] > 0.6 * W and report["obs_max_xy"][1] > 0.6 * H, report
     assert report["vm_hwm_mib"] < report["baseline_mib"] + 11 * image_mib, report
