@@ -532,6 +532,7 @@ class SceneView(QWidget):
         self._press: tuple[int, int] | None = None
         self._closed = False
         self._shown = False
+        self._framed_camera = None  # the view reset_view last set, while the user has not moved it since
         self._build_toolbar()
         self._build_filter_bar()
         # pyvista registers release observers on the interactor style, which would swallow them
@@ -821,7 +822,13 @@ class SceneView(QWidget):
         camera.SetPosition(*position)
         camera.SetViewUp(*up)
         renderer.ResetCameraClippingRange()
+        self._framed_camera = self._camera_state()
         self.plotter.render()  # the only render of a reload: 100k points cost one frame
+
+    def _camera_state(self) -> tuple:
+        """The active camera's position, focal point and view-up (to tell whether the user moved it)."""
+        camera = self.plotter.renderer.GetActiveCamera()
+        return tuple(camera.GetPosition()) + tuple(camera.GetFocalPoint()) + tuple(camera.GetViewUp())
 
     # ---- wheel zoom and hover ------------------------------------------------------------------
     def _install_wheel_zoom(self) -> None:
@@ -1024,6 +1031,14 @@ class SceneView(QWidget):
         super().showEvent(event)
         if not self._shown:  # the first real size is known only now
             self._shown = True
+            self.reset_view()
+
+    def resizeEvent(self, event) -> None:
+        """A pane resized (the window's columns shared out after it was first shown, a splitter dragged) frames
+        its content again while the view is still the one :meth:`reset_view` set, so that the default view holds
+        the cameras and the points at any width; a view the user has turned or zoomed is left as it is."""
+        super().resizeEvent(event)
+        if self._shown and self._framed_camera is not None and self._camera_state() == self._framed_camera:
             self.reset_view()
 
     def _add_world_axes(self, length: float) -> None:
