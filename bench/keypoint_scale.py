@@ -37,7 +37,6 @@ import argparse
 import sys
 import tempfile
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -333,7 +332,6 @@ def suspects(result, rows_with_point, point_of_track, case, true_poses, seed: in
 
 def final_table(name: str, images, family: str, fov_deg, n_bins: int, exponents=(), truth=None,
                 true_setup=None) -> None:
-    from core.io.project import new_project
     from core.pipeline.multi_view import sequence_project
     from core.pipeline.multi_view.sequence import SequenceOptions
     from core.pipeline.two_view.context import TwoViewOptions, default_sigma_px
@@ -349,11 +347,7 @@ def final_table(name: str, images, family: str, fov_deg, n_bins: int, exponents=
     t0 = time.process_time()
     try:
         with tempfile.TemporaryDirectory() as tmp:
-            paths = []
-            for k, img in enumerate(images):
-                paths.append(Path(tmp) / f"view_{k}.png")
-                cv2.imwrite(str(paths[-1]), img)
-            project = replace(new_project(tmp, paths), fov_deg=fov_deg)
+            project = zoo_bench.write_project(tmp, images, fov_deg)
             options = SequenceOptions(camera=family, two_view=TwoViewOptions(sigma_px=default_sigma_px(True)))
             result, _done = sequence_project.reconstruct_project(project, options)
     finally:

@@ -216,6 +216,18 @@ def relative_direction_errors_deg(poses, true_poses) -> np.ndarray:
     return np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", directions(poses), directions(true_poses)), -1.0, 1.0)))
 
 
+def write_project(folder, images, fov_deg: float | None):
+    """A new project in ``folder`` of ``images`` written as view_0.png, view_1.png, … with the nominal field of
+    view ``fov_deg`` (None: the lens family's)."""
+    from core.io.project import new_project
+
+    paths = []
+    for k, img in enumerate(images):
+        paths.append(Path(folder) / f"view_{k}.png")
+        cv2.imwrite(str(paths[-1]), img)
+    return replace(new_project(folder, paths), fov_deg=fov_deg)
+
+
 def reconstruct_row(name: str, images, variant: str, truth_theta, centre, reach_px: float, family: str,
                     fov_deg: float | None, true_poses=None) -> str:
     """One row of the reconstruction table: ``images`` written to a new project whose view fields follow
@@ -223,7 +235,6 @@ def reconstruct_row(name: str, images, variant: str, truth_theta, centre, reach_
     the compared disc about it."""
     import tempfile
 
-    from core.io.project import new_project
     from core.pipeline.multi_view.sequence import SequenceOptions
     from core.pipeline.multi_view.sequence_project import reconstruct_project
     from core.pipeline.two_view.context import TwoViewOptions, default_sigma_px
@@ -234,11 +245,7 @@ def reconstruct_row(name: str, images, variant: str, truth_theta, centre, reach_
 
     t0 = time.time()
     with tempfile.TemporaryDirectory() as tmp:
-        paths = []
-        for k, img in enumerate(images):
-            paths.append(Path(tmp) / f"view_{k}.png")
-            cv2.imwrite(str(paths[-1]), img)
-        project = replace(new_project(tmp, paths), fov_deg=fov_deg)
+        project = write_project(tmp, images, fov_deg)
         if variant.startswith("product"):      # the view fields as omnisfm reconstruct finds them
             options = SequenceOptions(camera=WRONG_FAMILY[family] if variant.endswith("family") else family,
                                       two_view=two_view)

@@ -65,6 +65,32 @@ def _numbered_from_one(folder):
     return folder
 
 
+def _walk_without_view_fields(folder, keep: tuple[int, ...] = ()):
+    """The walk sample numbered from one in ``folder`` with the view field of every image but ``keep`` taken out of
+    its project.json: (folder, the project.json's image entries as they were)."""
+    import json
+
+    folder = _numbered_from_one(folder)
+    doc = json.loads((folder / "project.json").read_text())
+    before = [dict(im) for im in doc["images"]]
+    for k, im in enumerate(doc["images"]):
+        if k not in keep:
+            im["view_field"] = None
+    (folder / "project.json").write_text(json.dumps(doc))
+    return folder, before
+
+
+def _run_view_field_row(qtbot, folder):
+    """The window on ``folder``, its walkthrough on pair (2, 3) after the View field row ran: (window, walkthrough)."""
+    w = open_window(qtbot, folder)
+    wt = w.walkthrough
+    w.editing.pair_view.set_pair(2, 3)
+    wt.run_to(wt.walk.index("view_field"))
+    qtbot.waitUntil(lambda: wt.running is None and not wt.plan, timeout=120000)
+    assert wt.statuses()[0] == "done"
+    return w, wt
+
+
 def test_images_are_named_by_their_files_not_by_0_based_indices(qtbot, tmp_path):
     """The pair Fisheye2_8.jpg / Fisheye2_15.jpg read "images 7–14" in the walkthrough, "x 7" in the table and
     "image 7" in the step texts and the undo texts: 0-based indices of files numbered from 1."""
@@ -139,8 +165,6 @@ def test_the_view_field_step_uses_the_lenss_joint_view_field_as_the_multi_view_s
     """The walkthrough's View field row detected the view fields of its pair alone, where the command line's
     multi-view run (and the View field tab's Detect) use the joint view field of all the lens's images: two
     programs. The row now detects over the lens, sets the field for every image of it, and says so."""
-    import json
-
     import numpy as np
 
     from core.io.images import read_image
@@ -148,20 +172,11 @@ def test_the_view_field_step_uses_the_lenss_joint_view_field_as_the_multi_view_s
     from core.jobs import NullReporter
     from core.pipeline.multi_view.sequence_project import _view_fields    # the command line's detection
 
-    folder = _numbered_from_one(tmp_path / "walk")
-    doc = json.loads((folder / "project.json").read_text())
-    for im in doc["images"]:
-        im["view_field"] = None
-    (folder / "project.json").write_text(json.dumps(doc))
+    folder, _ = _walk_without_view_fields(tmp_path / "walk")
     project = load_project(folder)
     cli, _, _ = _view_fields(project, [read_image(project.image_path(k)) for k in range(len(project.images))],
                              NullReporter())
-    w = open_window(qtbot, folder)
-    wt = w.walkthrough
-    w.editing.pair_view.set_pair(2, 3)
-    wt.run_to(wt.walk.index("view_field"))
-    qtbot.waitUntil(lambda: wt.running is None and not wt.plan, timeout=120000)
-    assert wt.statuses()[0] == "done"
+    w, wt = _run_view_field_row(qtbot, folder)
     images = w.document.project.images
     assert all(im.view_field is not None for im in images)          # every image of the lens, one Undo
     for im, vf in zip(images, cli):
@@ -177,23 +192,11 @@ def test_the_view_field_row_says_which_image_had_its_field_and_which_got_the_len
     """With one image of the pair lacking a view field, the View field row said "detected over the lens" for both
     images, also for the one whose field the project had (and the step kept). Each image says where its field
     came from, and the kept one is the project's."""
-    import json
-
     from core.viewfield.precalibration import ViewField
 
-    folder = _numbered_from_one(tmp_path / "walk")
-    doc = json.loads((folder / "project.json").read_text())
-    kept = doc["images"][2]["view_field"]
-    for k, im in enumerate(doc["images"]):
-        if k != 2:
-            im["view_field"] = None
-    (folder / "project.json").write_text(json.dumps(doc))
-    w = open_window(qtbot, folder)
-    wt = w.walkthrough
-    w.editing.pair_view.set_pair(2, 3)
-    wt.run_to(wt.walk.index("view_field"))
-    qtbot.waitUntil(lambda: wt.running is None and not wt.plan, timeout=120000)
-    assert wt.statuses()[0] == "done"
+    folder, before = _walk_without_view_fields(tmp_path / "walk", keep=(2,))
+    kept = before[2]["view_field"]
+    w, wt = _run_view_field_row(qtbot, folder)
     wt.panel.step_list.setCurrentRow(0)
     text = wt.panel.details.text()
     rows = {name: next((line for line in text.split("<br>") if f"{name}: centre" in line), text)
