@@ -30,7 +30,7 @@ from app import recovery
 from app.cli_io import files_under, remove_new_files
 from app.commands_undo import push_edit
 from app.family_default import start_family_evidence
-from app.image_names import pair_name
+from app.image_names import image_name, pair_name
 from core.errors import InputError
 from core.io.atomic import os_error_text
 from core.io.images import read_image
@@ -75,7 +75,7 @@ def size_note(project: Project) -> str | None:
         return None
     w, h = sizes[odd[0]]
     more = f" and {len(odd) - 1} more" if len(odd) > 1 else ""
-    return (f"images of {len(set(sizes))} sizes: {Path(project.images[odd[0]].path).name} is {w} x {h} px{more}, "
+    return (f"images of {len(set(sizes))} sizes: {image_name(project, odd[0])} is {w} x {h} px{more}, "
             f"the other {sizes.count(common)} {common[0]} x {common[1]} px (a project is meant for one camera)")
 
 
@@ -415,7 +415,7 @@ class FileFeatures:
         for i in missing:
             item = thumbs.item(i)
             if item is not None:
-                item.setText(f"{Path(project.images[i].path).name} (missing)")
+                item.setText(f"{image_name(project, i)} (missing)")
                 item.setToolTip(f"{project.images[i].path}: image file not found in {project.folder}")
         if missing:
             names = ", ".join(project.images[i].path for i in missing[:3]) + (" ..." if len(missing) > 3 else "")

@@ -23,6 +23,7 @@ from app.actions_edit import install_editing
 from app.actions_file import install_file_actions
 from app.export_actions import install_export_actions
 from app.family_default import family_unknown, start_family_evidence
+from app.image_names import image_name, image_names
 from app.view_tab import install_view_tab
 from app.walkthrough_dock import install_walkthrough
 from app.document import Document
@@ -411,7 +412,7 @@ class MainWindow(QMainWindow):
                 QTimer.singleShot(0, self._share_columns)
             for i, im in enumerate(project.images):
                 pix = thumbnail(project.image_path(i)) if project.folder is not None else QPixmap()
-                item = QListWidgetItem(QIcon(pix), Path(im.path).name)
+                item = QListWidgetItem(QIcon(pix), image_name(project, i))
                 item.setToolTip(f"{im.path}  {im.size[0]}x{im.size[1]}")
                 self.thumbnails.addItem(item)
             if project.images:
@@ -444,7 +445,7 @@ class MainWindow(QMainWindow):
         from core.pipeline.rig.rig_project import rig_bodies
 
         self.scene_view.show_reconstruction(p.reconstruction, camera=p.calibration, fov_deg=p.fov_deg,
-                                            quality=quality, image_names=[Path(im.path).name for im in p.images],
+                                            quality=quality, image_names=image_names(p),
                                             rig_bodies=rig_bodies(p))
 
     def show_image(self, row: int) -> None:

@@ -16,6 +16,7 @@ from PySide6.QtWidgets import QFileDialog
 
 from app.commands.undistort import undistort_image
 from app.job_runner import JobRunner
+from app.image_names import image_name
 from app.view_export import check_images_folder, check_view_target, export_images, export_maps, export_view
 from core.errors import InputError
 from core.io.images import read_image
@@ -128,7 +129,7 @@ class ViewTabFeatures:
             return
         i = self.current_image()
         path = p.image_path(i)
-        name = Path(p.images[i].path).name
+        name = image_name(p, i)
         self.tab.show_status(f"rendering the {'preview' if preview else 'view'} of {name}...")
         self.renders.start(render_view, p.calibration, view, path, self.tab.interpolation, self._decoded,
                            name="View tab", on_result=lambda result: self._on_rendered(result, preview, name))
