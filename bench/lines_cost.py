@@ -73,13 +73,17 @@ def main() -> None:
     parser.add_argument("--contradicting-views", type=int, default=LineStageOptions().contradicting_views,
                         help="lines rejected when this many views outside their track, and as many as it holds, see "
                              "their segment without an edge (LineStageOptions.contradicting_views; 0: off)")
+    parser.add_argument("--occluding-colour", type=float, default=LineStageOptions().occluding_colour_difference,
+                        help="the pair matching's one-sided bound for occluding edges "
+                             "(LineStageOptions.occluding_colour_difference; 0: off)")
     args = parser.parse_args()
     project, points_cpu, adjustment = reconstructed(args.set, args.cache, cpu=True)
     wall, cpu = time.perf_counter(), time.process_time()
     options = LineStageOptions(joint_line_weighting=args.joint_weighting,
                                detection=CurvedSegmentOptions(min_chain_px=20, contrast_gain_max=args.contrast_gain),
                                join_pieces=args.join, extend_tracks=args.extend_tracks, merge_tracks=args.merge_tracks,
-                               segment_extent=args.extent, contradicting_views=args.contradicting_views, **(dict(guided_gap_px=12.0) if args.guided else {}))
+                               segment_extent=args.extent, contradicting_views=args.contradicting_views,
+                               occluding_colour_difference=args.occluding_colour, **(dict(guided_gap_px=12.0) if args.guided else {}))
     _, doc = add_project_lines(project, options=options, adjustment=adjustment)
     cpu, wall = time.process_time() - cpu, time.perf_counter() - wall
     info, joint = doc["lines"], doc["lines"].get("joint", {})

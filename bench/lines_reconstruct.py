@@ -1197,6 +1197,9 @@ def main() -> None:
     parser.add_argument("--extend-tracks", action="store_true",
                         help="with --stages: tracks extended to the views where an arc of no track lies on the "
                              "line's image (LineStageOptions.extend_tracks)")
+    parser.add_argument("--occluding-colour", type=float, default=LineStageOptions().occluding_colour_difference,
+                        help="with --stages: the pair matching's one-sided bound for occluding edges "
+                             "(LineStageOptions.occluding_colour_difference; 0: off)")
     args = parser.parse_args()
     if args.product:
         for name in args.only.split(","):
@@ -1205,7 +1208,7 @@ def main() -> None:
     if args.stages:
         options = LineStageOptions(join_pieces=args.join, extend_tracks=args.extend_tracks, merge_tracks=args.merge_tracks,
                                    contradicting_views=args.contradicting_views,
-                                   corner_gap_px=args.corner_gap,
+                                   corner_gap_px=args.corner_gap, occluding_colour_difference=args.occluding_colour,
                                    segment_extent=args.extent, detection=CurvedSegmentOptions(
             min_chain_px=20, contrast_gain_max=args.contrast_gain), **(dict(guided_gap_px=12.0) if args.guided else {}))
         for name in args.only.split(","):

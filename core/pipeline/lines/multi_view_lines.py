@@ -16,6 +16,10 @@ adjusting them with the points):
    interpretation plane (the plane normal computed from the common 3D line, so its positive side is the same
    surface in both views) are sampled; the score is the larger of the two sides' median absolute colour
    differences (grey levels). Mutual best candidates with a score of at most ``max_colour_difference`` match.
+   Then, with ``occluding_colour_difference`` > 0, among the arcs no such match holds, mutual best candidates
+   whose *smaller* side's difference is at most that bound match (an occluding edge, a table's against the
+   room behind it: its near side is one surface in both views, its far side shows what lies behind, which
+   parallax changes between the views).
 3. **Tracks**: the matches over all pairs, the most alike first, join the tracks of their arcs unless the
    joined track would hold two arcs of one image or, in three images or more, would not lie on one 3D line (an
    arc's end rays farther than ``track_residual_px`` from the plane of the line its views' planes meet in).
@@ -138,7 +142,11 @@ class LineStageOptions:
     contradicting_views: a line is rejected ("contradicted") when at least that many posed views outside its track,
     and at least as many as its track holds, see its segment without an edge there (:func:`contradicts`, step 6: a
     texture line triangulated off its wall by two views whose planes cut at a few degrees; the others see empty
-    wall where it would be); 0: off."""
+    wall where it would be); 0: off. occluding_colour_difference: the pair matching's second round (step 2), a
+    candidate among the arcs no two-sided match holds matched when its smaller side's colour difference is at most
+    this (grey levels; 0: off): an occluding edge, whose far side differs between the views (8, a quarter of
+    ``max_colour_difference``, by default: the one-sided matches of the rendered rooms' true edges differ by 3-6
+    on their near side, those of their texture lines by 4-32; docs/lines.md)."""
 
     detection: CurvedSegmentOptions = field(default_factory=lambda: CurvedSegmentOptions(min_chain_px=20))
     min_length_px: int = 40
@@ -148,6 +156,7 @@ class LineStageOptions:
     n_positions: int = 16
     side_offsets: tuple[float, ...] = (1.5, 3.0)
     max_colour_difference: float = 32.0
+    occluding_colour_difference: float = 8.0
     rays_per_arc: int = 24
     max_residual_px: float = 1.5
     track_residual_px: float = 2.0
@@ -201,6 +210,9 @@ class LineStageOptions:
         if self.joint_line_weighting not in LINE_WEIGHTINGS:
             raise InputError(f"joint_line_weighting must be one of {LINE_WEIGHTINGS}, got "
                              f"{self.joint_line_weighting!r}")
+        if not 0 <= self.occluding_colour_difference <= self.max_colour_difference:
+            raise InputError(f"occluding_colour_difference must be in [0, max_colour_difference "
+                             f"{self.max_colour_difference}] (0: off), got {self.occluding_colour_difference}")
         if self.max_colour_difference <= 0 or self.max_residual_px <= 0:
             raise InputError(f"max_colour_difference and max_residual_px must be > 0, got "
                              f"{self.max_colour_difference}, {self.max_residual_px}")
@@ -420,16 +432,23 @@ def side_samples(image: np.ndarray, camera: Camera, R: np.ndarray, t: np.ndarray
 
 def colour_differences(colours1: np.ndarray, visible1: np.ndarray, colours2: np.ndarray,
                        visible2: np.ndarray) -> np.ndarray:
-    """Score (M,) of candidate lines seen in two views (:func:`side_samples`): per side the median over the
-    positions seen by both of the mean absolute colour difference (grey levels), the larger side's; inf where
-    fewer than three positions are seen by both."""
+    """Score (M,) of candidate lines seen in two views (:func:`side_samples`): the larger of the two sides'
+    differences of :func:`side_differences`."""
+    return side_differences(colours1, visible1, colours2, visible2).max(axis=1)
+
+
+def side_differences(colours1: np.ndarray, visible1: np.ndarray, colours2: np.ndarray,
+                     visible2: np.ndarray) -> np.ndarray:
+    """Per candidate line seen in two views (:func:`side_samples`) and per side (M, 2): the median over the
+    positions seen by both of the mean absolute colour difference (grey levels); inf where fewer than three
+    positions are seen by both."""
     diff = np.abs(colours1 - colours2).mean(axis=(3, 4))                                 # (M, K, 2)
     both = visible1 & visible2
     diff = np.where(both[..., None], diff, np.nan)
     enough = both.sum(axis=1) >= 3
     with np.errstate(all="ignore"), _quiet_nan():
         per_side = np.nanmedian(np.where(enough[:, None, None], diff, 0.0), axis=1)     # (M, 2)
-    return np.where(enough, per_side.max(axis=1), np.inf)
+    return np.where(enough[:, None], per_side, np.inf)
 
 
 class _quiet_nan:
@@ -455,7 +474,8 @@ def match_view_pair(image1: np.ndarray, camera1: Camera, view1: _ViewArcs, image
 
 def scored_view_pair(image1: np.ndarray, camera1: Camera, view1: _ViewArcs, image2: np.ndarray,
                      camera2: Camera, view2: _ViewArcs, options: LineStageOptions) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`match_view_pair`'s matches (M, 2) and their colour differences (M,) (grey levels, ascending)."""
+    """:func:`match_view_pair`'s matches (M, 2) and their colour differences (M,) (the larger side's, grey levels,
+    ascending; also for the one-sided matches of occluding edges, module docstring step 2)."""
     K1, K2 = len(view1.normals), len(view2.normals)
     none = (np.zeros((0, 2), np.int64), np.zeros(0))
     if K1 == 0 or K2 == 0:
@@ -484,18 +504,32 @@ def scored_view_pair(image1: np.ndarray, camera1: Camera, view1: _ViewArcs, imag
                           options.side_offsets)
     c2, v2 = side_samples(image2, camera2, view2.R, view2.t, lines, intervals, options.n_positions,
                           options.side_offsets)
-    score = colour_differences(c1, v1, c2, v2)
-    good = score <= options.max_colour_difference
-    i1, i2, score = i1[good], i2[good], score[good]
-    if len(score) == 0:
+    per_side = side_differences(c1, v1, c2, v2)
+    score = per_side.max(axis=1)
+    two_sided = _mutual_best(i1, i2, score, score <= options.max_colour_difference, K1, K2)
+    if options.occluding_colour_difference > 0:    # occluding edges, among the arcs left: one side alike
+        free = ~np.isin(i1, i1[two_sided]) & ~np.isin(i2, i2[two_sided])
+        near = per_side.min(axis=1)
+        one_sided = _mutual_best(i1, i2, near, free & (near <= options.occluding_colour_difference), K1, K2)
+    else:
+        one_sided = np.zeros(0, np.int64)
+    chosen = np.concatenate([two_sided, one_sided])          # scored by their larger side's difference, ascending
+    chosen = chosen[np.argsort(score[chosen], kind="stable")]
+    if len(chosen) == 0:
         return none
+    return np.stack([i1[chosen], i2[chosen]], axis=1).astype(np.int64), score[chosen]
+
+
+def _mutual_best(i1: np.ndarray, i2: np.ndarray, score: np.ndarray, allowed: np.ndarray, K1: int, K2: int
+                 ) -> np.ndarray:
+    """Indices into the candidates (arcs i1, i2 (C,) of two views with K1, K2 arcs, ``score`` (C,)) of those
+    ``allowed`` (C,) whose score is the lowest of both their arcs' allowed candidates."""
+    idx = np.flatnonzero(allowed)
     best1 = np.full(K1, np.inf)
-    np.minimum.at(best1, i1, score)
+    np.minimum.at(best1, i1[idx], score[idx])
     best2 = np.full(K2, np.inf)
-    np.minimum.at(best2, i2, score)
-    mutual = (score == best1[i1]) & (score == best2[i2])
-    order = np.argsort(score[mutual], kind="stable")
-    return np.stack([i1[mutual], i2[mutual]], axis=1).astype(np.int64)[order], score[mutual][order]
+    np.minimum.at(best2, i2[idx], score[idx])
+    return idx[(score[idx] == best1[i1[idx]]) & (score[idx] == best2[i2[idx]])]
 
 
 # ---- tracks, triangulation, segments ---------------------------------------------------------------------
