@@ -145,7 +145,7 @@ class LineStageOptions:
     wall where it would be); 0: off. occluding_colour_difference: the pair matching's second round (step 2), a
     candidate among the arcs no two-sided match holds matched when its smaller side's colour difference is at most
     this (grey levels; 0: off): an occluding edge, whose far side differs between the views (8, a quarter of
-    ``max_colour_difference``, by default: the one-sided matches of the rendered rooms' true edges differ by 3-6
+    ``max_colour_difference``, by default: the one-sided matches of the rendered rooms' true edges differ by 3-7
     on their near side, those of their texture lines by 4-32; docs/lines.md)."""
 
     detection: CurvedSegmentOptions = field(default_factory=lambda: CurvedSegmentOptions(min_chain_px=20))
