@@ -16,10 +16,10 @@ adjusting them with the points):
    interpretation plane (the plane normal computed from the common 3D line, so its positive side is the same
    surface in both views) are sampled; the score is the larger of the two sides' median absolute colour
    differences (grey levels). Mutual best candidates with a score of at most ``max_colour_difference`` match.
-   Then, with ``occluding_colour_difference`` > 0, among the arcs no such match holds, mutual best candidates
-   whose *smaller* side's difference is at most that bound match (an occluding edge, a table's against the
-   room behind it: its near side is one surface in both views, its far side shows what lies behind, which
-   parallax changes between the views).
+   Then, with ``occluding_colour_difference`` > 0, among the arcs no such match holds and the candidates that
+   score refused, mutual best candidates whose *smaller* side's difference is at most that bound match (an
+   occluding edge, a table's against the room behind it: its near side is one surface in both views, its far side
+   shows what lies behind, which parallax changes between the views).
 3. **Tracks**: the matches over all pairs, the most alike first, join the tracks of their arcs unless the
    joined track would hold two arcs of one image or, in three images or more, would not lie on one 3D line (an
    arc's end rays farther than ``track_residual_px`` from the plane of the line its views' planes meet in).
@@ -143,8 +143,9 @@ class LineStageOptions:
     and at least as many as its track holds, see its segment without an edge there (:func:`contradicts`, step 6: a
     texture line triangulated off its wall by two views whose planes cut at a few degrees; the others see empty
     wall where it would be); 0: off. occluding_colour_difference: the pair matching's second round (step 2), a
-    candidate among the arcs no two-sided match holds matched when its smaller side's colour difference is at most
-    this (grey levels; 0: off): an occluding edge, whose far side differs between the views (8, a quarter of
+    candidate among the arcs no two-sided match holds, refused by its larger side, matched when its smaller side's
+    colour difference is at most this (grey levels; 0: off): an occluding edge, whose far side differs between the
+    views (8, a quarter of
     ``max_colour_difference``, by default: the one-sided matches of the rendered rooms' true edges differ by 3-7
     on their near side, those of their texture lines by 4-32; docs/lines.md)."""
 
@@ -510,7 +511,8 @@ def scored_view_pair(image1: np.ndarray, camera1: Camera, view1: _ViewArcs, imag
     if options.occluding_colour_difference > 0:    # occluding edges, among the arcs left: one side alike
         free = ~np.isin(i1, i1[two_sided]) & ~np.isin(i2, i2[two_sided])
         near = per_side.min(axis=1)
-        one_sided = _mutual_best(i1, i2, near, free & (near <= options.occluding_colour_difference), K1, K2)
+        refused = score > options.max_colour_difference          # the far side differs: what the first round refused
+        one_sided = _mutual_best(i1, i2, near, free & refused & (near <= options.occluding_colour_difference), K1, K2)
     else:
         one_sided = np.zeros(0, np.int64)
     chosen = np.concatenate([two_sided, one_sided])          # scored by their larger side's difference, ascending

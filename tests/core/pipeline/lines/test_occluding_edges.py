@@ -58,6 +58,8 @@ def test_an_occluding_edge_is_matched_by_its_near_side_to_the_same_true_edge(pai
     assert np.all(np.diff(scores) >= 0)
     added = np.array([ab for ab in again if ab not in first], np.int64).reshape(-1, 2)
     assert len(added) > 0
+    # each one a candidate the first round refused: its far side differs by more than the two-sided bound
+    assert all(again[(int(a), int(b))] > LineStageOptions().max_colour_difference for a, b in added)
     # the second round takes only arcs the first left free, and never pairs the arcs of two different true edges
     # (an arc that runs on along its circle beyond an edge names no edge: -1)
     assert not set(added[:, 0]) & set(two_sided[:, 0]) and not set(added[:, 1]) & set(two_sided[:, 1])
