@@ -234,7 +234,7 @@ class FileFeatures:
             f"File > Calibrate the camera rig" if project.rig is not None else "") + (f"; note: {note}" if note
                                                                                      else ""), 15000)
         if project.rig is None:
-            start_family_evidence(self.window)  # the walkthrough starts on the family the images show
+            start_family_evidence(self.window, note)  # the walkthrough starts on the family the images show
         return True
 
     def ask_rig_choice(self) -> tuple[str | None, str | None] | None:

@@ -69,10 +69,11 @@ def family_unknown(project) -> bool:
     return project.rig is None and project.camera_type == "auto" and not project.walkthrough_camera
 
 
-def start_family_evidence(window) -> None:
+def start_family_evidence(window, note: str | None = None) -> None:
     """Run :func:`project_family_evidence` on the window's project as a job; on its result, start the
     walkthrough on the evidence's family (unless the user chose one or ran a step meanwhile) and say why in
-    the status bar."""
+    the status bar, followed by ``note`` (e.g. New project's images of several sizes), which the status bar showed
+    before and would otherwise lose a second later."""
     project = window.document.project
     dock = getattr(window, "walkthrough", None)
     if project is None or project.folder is None or not project.images or dock is None:
@@ -86,7 +87,7 @@ def start_family_evidence(window) -> None:
         chosen = EVIDENCE_FAMILY[evidence.family]
         if chosen != family:
             dock.panel.family_combo.setCurrentText(chosen)  # as if chosen in the combo: family_changed
-        window.statusBar().showMessage(family_message(chosen, evidence), 15000)
+        window.statusBar().showMessage(family_message(chosen, evidence) + (f" Note: {note}" if note else ""), 15000)
         dock.panel.family_combo.setToolTip(f"The camera family: the steps of its hierarchy (Mičušík–Pajdla "
                                            f"§4.2.2). Started on {chosen} from the images: {evidence.reasons[0]}")
 

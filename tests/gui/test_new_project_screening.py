@@ -56,3 +56,26 @@ def test_opening_a_folder_of_photographs_says_how_to_make_a_project(qtbot, tmp_p
     monkeypatch.setattr(w, "show_error", lambda title, text: shown.append((title, text)))
     assert not w.open_project(src)
     assert len(shown) == 1 and "is not a project" in shown[0][1] and "New project from folder" in shown[0][1]
+
+
+def test_the_note_on_an_image_of_another_size_outlasts_the_camera_familys_message(qtbot, tmp_path, monkeypatch):
+    """A folder of the fisheye2 camera with one image of the fisheye190 camera (752 x 480 among 748 x 480): the
+    status bar named the odd image for a second, then the walkthrough's camera-family message replaced it and the
+    user never read it. The family's message now carries the note."""
+    from tests.gui.editing_helpers import SAMPLE
+
+    src = tmp_path / "photos"
+    src.mkdir()
+    view = cv2.imread(str(SAMPLE / "images" / "view_0.jpg"))                 # a lens's circle: a family to find
+    small = cv2.resize(view, (400, 400), interpolation=cv2.INTER_AREA)
+    for k in range(3):
+        cv2.imwrite(str(src / f"a{k}.jpg"), small)
+    cv2.imwrite(str(src / "b.jpg"), cv2.copyMakeBorder(small, 0, 0, 2, 2, cv2.BORDER_CONSTANT))
+    monkeypatch.setattr(QFileDialog, "getExistingDirectory", lambda *a, **k: str(src))
+    monkeypatch.setattr(QMessageBox, "question", lambda *a, **k: QMessageBox.StandardButton.Discard)
+    w = open_window(qtbot)
+    monkeypatch.setattr(w.file_features, "ask_project_folder", lambda: str(tmp_path / "P"))
+    assert w.file_features.new_project_from_folder_dialog()
+    qtbot.waitUntil(lambda: "Walkthrough camera" in w.statusBar().currentMessage(), timeout=30000)
+    message = w.statusBar().currentMessage()
+    assert "b.jpg is 404 x 400 px" in message and "the other 3 400 x 400 px" in message, message
