@@ -286,3 +286,24 @@ def test_the_noncentral_step_sets_the_model_the_project_uses(tmp_path):
     para = walk.outcomes[walk.index("para")]
     replaced, _ = apply_outcome(again, walk.input, para, walk.results(), walk.family)
     assert replaced.noncentral is None and replaced.model_used == "central"
+
+
+def test_the_multi_view_verdict_names_its_doubtful_pairs_by_their_files():
+    """On the 15 fisheye2 images the Multi-view row said "doubtful on their own (see their verdicts): the pairs
+    (6, 14)": the 0-based indices of Fisheye2_7.jpg and Fisheye2_15.jpg, which a user reads as Fisheye2_6 and
+    Fisheye2_14. The row's texts name the pairs by their files, as its "initial pair" line does."""
+    from types import SimpleNamespace
+
+    from app.image_names import image_names, with_image_names
+    from core.pipeline.multi_view.sequence import sequence_verdict
+    from core.pipeline.verdict import DOUBTFUL, GOOD, Verdict
+
+    project = SimpleNamespace(images=[SimpleNamespace(path=f"images/Fisheye2_{k + 1}.jpg") for k in range(15)])
+
+    def pair(status):
+        return SimpleNamespace(verdict=Verdict(status, ("",)), median_parallax_deg=5.0)
+
+    verdict = sequence_verdict({(6, 14): pair(DOUBTFUL), (3, 4): pair(DOUBTFUL), (0, 1): pair(GOOD)}, None)
+    text = next(with_image_names(r, image_names(project)) for r in verdict.reasons if "on their own" in r)
+    assert "the pairs Fisheye2_7.jpg–Fisheye2_15.jpg, Fisheye2_4.jpg–Fisheye2_5.jpg" in text, text
+    assert "(6, 14)" not in text and "Fisheye2_1.jpg" not in text
