@@ -70,8 +70,11 @@ class CorrespondenceModel(QAbstractTableModel):
         r, c = index.row(), index.column()
         if role == Qt.ItemDataRole.BackgroundRole and self.inlier is not None:
             return _INLIER_BRUSH if self.inlier[r] else _OUTLIER_BRUSH
-        if role == Qt.ItemDataRole.TextAlignmentRole:
-            return int(Qt.AlignmentFlag.AlignRight | Qt.AlignmentFlag.AlignVCenter)
+        if role == Qt.ItemDataRole.TextAlignmentRole:   # the residual column, as wide as its title and the spare
+            # width, starts with its number: at its right end it lay beyond a narrow pane's view (1366 x 768)
+            side = (Qt.AlignmentFlag.AlignLeft if c == self.RESIDUAL else Qt.AlignmentFlag.AlignHCenter if c == 5
+                    else Qt.AlignmentFlag.AlignRight)     # (the inlier's yes/no centred: not run into the number)
+            return int(side | Qt.AlignmentFlag.AlignVCenter)
         if role != Qt.ItemDataRole.DisplayRole:
             return None
         if c == 0:
