@@ -15,6 +15,8 @@ import numpy as np
 EVIDENCE_FAMILY = {"mirror": "paracatadioptric", "fisheye": "fisheye"}
 #: at most this many images (evenly spread over the project) are read for the evidence
 MAX_EVIDENCE_IMAGES = 12
+#: the name of the job that reads the images for the family (a walkthrough run waits for it: app/walkthrough_dock.py)
+FAMILY_JOB = "Camera family from the images"
 #: what each kind of evidence means for the user, in the status bar
 EVIDENCE_WORDS = {"mirror": "they show the camera's dark reflection in their centre, so a mirror camera",
                   "fisheye": "they show no reflection of the camera in their centre (a mirror camera would), so a "
@@ -91,4 +93,4 @@ def start_family_evidence(window, note: str | None = None) -> None:
         dock.panel.family_combo.setToolTip(f"The camera family: the steps of its hierarchy (Mičušík–Pajdla "
                                            f"§4.2.2). Started on {chosen} from the images: {evidence.reasons[0]}")
 
-    window.jobs.start(project_family_evidence, project, name="Camera family from the images", on_result=apply)
+    window.jobs.start(project_family_evidence, project, name=FAMILY_JOB, on_result=apply)

@@ -20,12 +20,13 @@ import time
 from dataclasses import replace
 
 import numpy as np
-from PySide6.QtCore import Qt
+from PySide6.QtCore import Qt, QTimer
 from PySide6.QtGui import QAction
 from PySide6.QtWidgets import QDockWidget, QFrame, QMenu, QScrollArea
 
 from app import edits
 from app.commands_undo import push_edit
+from app.family_default import FAMILY_JOB
 from app.walkthrough import (CAMERAS, Walkthrough, WalkthroughError, apply_outcome, in_app_words, pair_input,
                              starting_pair)
 from core.cameras.base import Camera
@@ -81,6 +82,7 @@ class WalkthroughDock:
         window.addDockWidget(Qt.DockWidgetArea.RightDockWidgetArea, self.dock)
         self.plan: list[int] = []
         self.running: int | None = None
+        self._waiting = None       # a run asked for while the camera family's job ran (:meth:`_after_family`)
         self.run_size = 0          # the number of steps of the current (or last) run, the steps of it that ended
         self.run_ended: list[int] = []
         self._run_snapshot: tuple = (None, None, [])   # what the run started from (Walkthrough.run_snapshot)
@@ -166,6 +168,7 @@ class WalkthroughDock:
         self.walk.set_input(inp)
 
     def _on_replaced(self, project) -> None:
+        self._drop_waiting()
         if self.window.jobs.busy and self.running is not None:
             self.cancel()
         self.walk = Walkthrough(self._family_of(project))
@@ -223,9 +226,37 @@ class WalkthroughDock:
             self.window.statusBar().showMessage(f"Not done: {exc}", 8000)
         self.refresh()
 
+    def _after_family(self, request) -> bool:
+        """While the job reading the images for the camera family (:data:`app.family_default.FAMILY_JOB`, started
+        by a new or reopened project) runs, keep ``request`` for when it has ended and its family is set, instead
+        of cancelling it (a step started at once would have run on the default family). True if kept."""
+        job = self.window.jobs.current
+        if job is None or job.name != FAMILY_JOB:
+            return False
+        if self._waiting is None:
+            self.window.jobs.idle.connect(self._family_ended)
+        self._waiting = request
+        self.panel.set_progress(0.0, "Waiting for the camera family from the images (a few seconds), then the run "
+                                     "starts")
+        return True
+
+    def _family_ended(self) -> None:
+        request = self._waiting
+        self._drop_waiting()
+        QTimer.singleShot(0, request)      # after the job's result set the family (the runner's idle comes first)
+
+    def _drop_waiting(self) -> None:
+        """Forget the run kept by :meth:`_after_family` (another project opened, the window closed)."""
+        if self._waiting is not None:
+            self.window.jobs.idle.disconnect(self._family_ended)
+            self._waiting = None
+
     def run_to(self, k: int) -> None:
         """Run step k, after the earlier steps that are not done (or stale)."""
         if not 0 <= k < len(self.walk):
+            return
+        key = self.walk.specs[k].key
+        if self._after_family(lambda: self._run_key(key)):
             return
         reason = self.walk.unavailable(k)
         if reason is not None:
@@ -233,9 +264,21 @@ class WalkthroughDock:
             return
         self._start(self.walk.plan_to(k))
 
+    def _run_key(self, key: str) -> None:
+        """:meth:`run_to` the step ``key`` of the walkthrough's (perhaps new) family; said so when it has none."""
+        try:
+            k = self.walk.index(key)
+        except WalkthroughError:
+            self.panel.set_progress(0.0, f"Not run: the camera is now {self.walk.family}, whose walkthrough has "
+                                         f"no such step; choose one and press Run step")
+            return
+        self.run_to(k)
+
     def run_all(self) -> None:
         """Run every runnable step from the first that is not done to the last (steps that do not apply
         to this camera or project are skipped)."""
+        if self._after_family(self.run_all):
+            return
         self._read_input()
         first = self.walk.first_needed()
         if first >= len(self.walk):
@@ -560,6 +603,7 @@ class WalkthroughDock:
         self.epipolar.set_matches(rows.xy_i[keep], rows.xy_j[keep])
 
     def close(self) -> None:
+        self._drop_waiting()
         self.document.project_replaced.disconnect(self._on_replaced)
         self.document.project_changed.disconnect(self._on_changed)
 
