@@ -5,7 +5,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from PySide6.QtCore import Qt
 
+from tests.gui.editing_helpers import open_window
+from tests.gui.test_first_day_real_images import mirror_project
 from widgets.correspondence_table import CorrespondenceModel, CorrespondenceTable
 
 pytestmark = pytest.mark.gui
@@ -50,24 +53,7 @@ def test_a_step_run_at_once_on_a_new_mirror_project_still_starts_on_the_mirror(q
     """A user who pressed Run step as soon as the project opened (on fisheye2: within the second the camera-family
     job reads the images) cancelled that job: the walkthrough stayed on "fisheye" without a word, so a mirror
     camera's project would be calibrated as a fish-eye. The run now waits for the family and then starts."""
-    from dataclasses import replace
-
-    import cv2
-    from PySide6.QtCore import Qt
-
-    from core.io.project import load_project, save_project
-    from tests.gui.editing_helpers import open_window
-    from tests.gui.test_pair_editing import _half_size_sample
-
-    folder = tmp_path / "mirror"
-    _half_size_sample(folder)
-    project = load_project(folder)
-    vf = project.images[0].view_field
-    for k in range(2):                                     # the camera's dark reflection in the mirror's centre
-        img = cv2.imread(str(project.image_path(k)))
-        cv2.circle(img, (round(vf.center[0]), round(vf.center[1])), round(0.3 * vf.semi_axes[0]), (8, 8, 8), -1)
-        cv2.imwrite(str(project.image_path(k)), img)
-    save_project(replace(project, camera_type="auto"), folder)
+    folder = mirror_project(tmp_path / "mirror")
     w = open_window(qtbot)
     assert w.open_project(folder)
     wt = w.walkthrough

@@ -135,19 +135,25 @@ def test_undoing_an_edit_gives_back_the_walkthroughs_results(qtbot, tmp_path):
     assert wt.statuses()[:2] == ["done", "done"]
 
 
-def test_a_reopened_mirror_project_starts_the_walkthrough_on_the_mirror(qtbot, tmp_path):
-    """File > New project on the Kaidan mirror pair chose "paracatadioptric" from the camera's dark reflection; the
-    project closed before any step ran and opened again started on "fisheye", and Run all calibrated the mirror as
-    a fish-eye. Opening a project whose family nothing records now looks at its images as New project does."""
-    folder = tmp_path / "mirror"
+def mirror_project(folder):
+    """The room sample at half size with the camera's dark reflection drawn in the centre of both images (as a
+    mirror camera shows it), saved with camera type "auto" and no walkthrough run (its family unknown)."""
     _half_size_sample(folder)
     project = load_project(folder)
     vf = project.images[0].view_field
-    for k in range(2):                                     # the camera's dark reflection in the mirror's centre
+    for k in range(2):
         img = cv2.imread(str(project.image_path(k)))
         cv2.circle(img, (round(vf.center[0]), round(vf.center[1])), round(0.3 * vf.semi_axes[0]), (8, 8, 8), -1)
         cv2.imwrite(str(project.image_path(k)), img)
     save_project(replace(project, camera_type="auto"), folder)
+    return folder
+
+
+def test_a_reopened_mirror_project_starts_the_walkthrough_on_the_mirror(qtbot, tmp_path):
+    """File > New project on the Kaidan mirror pair chose "paracatadioptric" from the camera's dark reflection; the
+    project closed before any step ran and opened again started on "fisheye", and Run all calibrated the mirror as
+    a fish-eye. Opening a project whose family nothing records now looks at its images as New project does."""
+    folder = mirror_project(tmp_path / "mirror")
     w = open_window(qtbot)
     assert w.open_project(folder)
     qtbot.waitUntil(lambda: w.walkthrough.walk.family == "paracatadioptric", timeout=30000)
