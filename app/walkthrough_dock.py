@@ -350,6 +350,7 @@ class WalkthroughDock:
         self.running = k
         self.failed.pop(k, None)
         self.panel.set_busy(True)
+        self.panel.set_run_step(len(self.run_ended) + 1, self.run_size)
         self.panel.set_progress(self._run_fraction(0.0), f"{self.walk.specs[k].title}: started")
         walk = self.walk
         self.refresh()  # all GUI work before the worker starts: it then competes only with the event loop

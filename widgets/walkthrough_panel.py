@@ -260,12 +260,20 @@ class WalkthroughPanel(QWidget):
         self.theta_plot.set_curves(curves)
 
     def set_busy(self, busy: bool) -> None:
-        """Buttons for a running (or an ended) run; the progress bar keeps what the run reached."""
+        """Buttons for a running (or an ended) run; the progress bar keeps what the run reached (its percentage
+        alone once the run ended: the text below says what ran)."""
         self._busy = busy
+        if not busy:
+            self.set_run_step(0, 0)
         self._update_run_button()
         self.run_all_button.setEnabled(not busy)
         self.family_combo.setEnabled(not busy)
         self.cancel_button.setEnabled(busy)
+
+    def set_run_step(self, step: int, steps: int) -> None:
+        """The bar says which step of a run of several it is at ("40% of the run, step 3 of 8"): its percentage is
+        the run's, while the status bar's job bar is the step's own."""
+        self.progress.setFormat(f"%p% of the run, step {step} of {steps}" if steps > 1 else "%p%")
 
     def set_progress(self, fraction: float, message: str) -> None:
         """The bar at ``fraction`` (0..1) of the run, ``message`` below it (kept when empty)."""

@@ -62,3 +62,21 @@ def test_a_step_run_at_once_on_a_new_mirror_project_still_starts_on_the_mirror(q
     qtbot.mouseClick(wt.panel.run_button, Qt.MouseButton.LeftButton)
     qtbot.waitUntil(lambda: wt.statuses()[0] == "done" and not w.jobs.busy and not wt.plan, timeout=60000)
     assert wt.walk.family == "paracatadioptric" and wt.panel.family_combo.currentText() == "paracatadioptric"
+
+
+def test_the_walkthroughs_bar_says_it_counts_the_run_not_the_step(qtbot, tmp_path):
+    """On fisheye190 the Lines row ran the eight steps before it: the walkthrough's bar read "6%" while the status
+    bar's read "Calibration on the guided matc... 18%", two numbers for one run and neither said what it counts.
+    The walkthrough's bar now says it is the run's and which step of how many is running."""
+    from tests.gui.editing_helpers import sample_copy
+
+    w = open_window(qtbot, sample_copy(tmp_path))
+    wt = w.walkthrough
+    seen = []
+    w.jobs.started.connect(lambda name: seen.append(wt.panel.progress.text()))
+    wt.panel.step_list.setCurrentRow(1)                                  # View field and Matching
+    qtbot.mouseClick(wt.panel.run_button, Qt.MouseButton.LeftButton)
+    qtbot.waitUntil(lambda: wt.running is None and not wt.plan and not w.jobs.busy, timeout=60000)
+    assert wt.statuses()[:2] == ["done", "done"]
+    assert any("of the run, step 1 of 2" in t for t in seen), seen
+    assert any("of the run, step 2 of 2" in t for t in seen), seen
