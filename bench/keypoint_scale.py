@@ -210,33 +210,19 @@ def fit_rung_to_truth(model, params0, view_field, true_camera, reach: float) -> 
     return fit.x, np.degrees(np.abs(theta_residual(fit.x)))
 
 
-def suspects(result, rows_with_point, point_of_track, case, true_poses, seed: int = zoo_bench.SEED) -> None:
-    """kpscale17b: the start, the model or the data? The product's final adjustment (its options, as
-    :func:`refits`) on the product's tracks, from the product's final state or from the truth (the true poses; the
-    rung's parameters fitted to the true θ(r), :func:`fit_rung_to_truth`; each track's point triangulated from its
-    observations by the true lens and poses), on the detected pixels or on the true ones (each track's true point
-    projected by the truth, plus 1 px Gaussian noise per coordinate). The view field the product fixed (its centre
-    is frozen) and the true one. Plus the detected pixels' offsets from the true ones per ring of r / r_max."""
-    from core.cameras.base import Camera
+def track_truth(result, rows_with_point, point_of_track, truth_cam, true_poses) -> dict:
+    """The true pixel of each observation ``rows_with_point`` of the product's tracks: the track's point
+    triangulated (least squares, :func:`triangulate_midpoint_n`) from its detected pixels' TRUE rays and the true
+    poses, projected by the truth. Returns obs (n, 4) rows of ``result.tracks.obs``, img (n,), point (n,) the
+    renumbered point of each row, X_true (P, 3), true_px (n, 2) (NaN where not visible) and seen (n,): visible and
+    its point seen at least twice."""
     from core.geometry.triangulation import triangulate_midpoint_n
-    from core.optim import bundle as ba
-    from core.pipeline.multi_view.sequence import SEQUENCE_POINT_ITERATIONS, SEQUENCE_REFIT_STD_TOL
 
-    cams = list(result.cameras)
-    if not all(c.view_field == cams[0].view_field and c.model.name == cams[0].model.name for c in cams):
-        print("suspects skipped: the product's cameras differ between images")
-        return
-    product = cams[0]
-    truth_cam = case.camera
-    reach = 0.95 * truth_cam.r_max
-    options = ba.BundleOptions(loss="cauchy", loss_scale_px=2.0, freeze_intrinsics=("centre",), pose_std=False,
-                               point_iterations=SEQUENCE_POINT_ITERATIONS, refit_std_tol=SEQUENCE_REFIT_STD_TOL)
     obs = result.tracks.obs[rows_with_point]
     img = obs[:, 1].astype(np.int64)
     point = point_of_track[obs[:, 0].astype(np.int64)]
     used, renumbered = np.unique(point, return_inverse=True)
     renumbered = renumbered.reshape(-1)
-    # the tracks' true points: the least-squares point of the true rays of each track's detected pixels
     centres = np.array([-(p.R.T @ p.t) for p in true_poses])
     dirs = np.empty((len(obs), 3))
     for k in np.unique(img):
@@ -257,6 +243,142 @@ def suspects(result, rows_with_point, point_of_track, case, true_poses, seed: in
         true_px[sel] = np.where(vis[:, None], px, np.nan)
     seen = np.isfinite(true_px).all(axis=1)
     seen &= np.bincount(renumbered[seen], minlength=len(used))[renumbered] >= 2     # points seen twice at least
+    return dict(obs=obs, img=img, point=renumbered, used=used, X_true=X_true, true_px=true_px, seen=seen)
+
+
+def sift_octave(sizes: np.ndarray) -> np.ndarray:
+    """The pyramid octave (N,) int of SIFT keypoints of full-resolution ``sizes`` (N,) px (-1: the doubled first
+    octave): OpenCV's size is 2 σ0 2^((l + ξ) / L) 2^o with σ0 = 1.6, L = 3 layers, l in 1..L, |ξ| <= 1/2."""
+    return np.floor(np.log2(np.asarray(sizes, float) / 3.2) - 0.5 / 3).astype(int)
+
+
+def local_magnification(camera, radius_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The lens's local scale at ``radius_px`` (N,) px: radial dr/dθ and tangential r / sin θ, px per radian
+    (eq. 18's θ(r) by central differences)."""
+    r = np.asarray(radius_px, float)
+    h = 0.5
+    radial = 2 * h / np.maximum(camera.theta_of_r(r + h) - camera.theta_of_r(np.maximum(r - h, 0.0)), 1e-12)
+    theta = camera.theta_of_r(r)
+    tangential = r / np.maximum(np.sin(theta), 1e-9)
+    return radial, tangential
+
+
+def _error_rows(label: str, groups, radial: np.ndarray, tangential: np.ndarray) -> None:
+    """One table row per (name, mask) of ``groups``: the detected - true error's radial and tangential parts."""
+    norm = np.hypot(radial, tangential)
+    for name, sel in groups:
+        n = int(sel.sum())
+        if n < 5:
+            continue
+        rad, tan = radial[sel], tangential[sel]
+        print(f"| {label} {name} | {n} | {np.median(norm[sel]):.2f} | {100 * np.mean(norm[sel] >= 1):.1f} "
+              f"| {np.median(rad):+.3f} / {rad.mean():+.3f} ± {rad.std() / np.sqrt(n):.3f} "
+              f"| {np.median(tan):+.3f} / {tan.mean():+.3f} ± {tan.std() / np.sqrt(n):.3f} "
+              f"| {1.4826 * np.median(np.abs(rad - np.median(rad))):.2f} / {1.4826 * np.median(np.abs(tan - np.median(tan))):.2f} "
+              f"| {100 * np.mean(np.abs(rad) >= 1):.1f} / {100 * np.mean(np.abs(tan) >= 1):.1f} |")
+
+
+def error_table(tt: dict, truth_cam, feats, name: str) -> dict:
+    """Task 1 of kpbias18: per observation of the product's tracks (``tt`` of :func:`track_truth`), the error
+    e = detected - true pixel split into its radial part (along the true pixel's direction from the true centre,
+    outward positive: what biases θ(r)) and its tangential part, cut by image, ring of r / r_max, SIFT size and
+    octave, the lens's local magnification (dr/dθ, r / sin θ and their ratio), track length and the spread of the
+    track's radii. Columns: observations, median |e| px, share |e| >= 1 px, radial median / mean ± standard error,
+    tangential the same, robust sd (1.4826 MAD) radial / tangential, share |radial| >= 1 / |tangential| >= 1 px.
+    Returns the per-observation arrays (seen rows only)."""
+    seen = tt["seen"]
+    obs, img, point = tt["obs"][seen], tt["img"][seen], tt["point"][seen]
+    true_px = tt["true_px"][seen]
+    e = obs[:, 2:] - true_px
+    centre = np.asarray(truth_cam.view_field.center, float)
+    outward = true_px - centre
+    r_px = np.linalg.norm(outward, axis=1)
+    outward /= np.maximum(r_px[:, None], 1e-12)
+    radial = np.sum(e * outward, axis=1)
+    tangential = outward[:, 0] * e[:, 1] - outward[:, 1] * e[:, 0]
+    ring = truth_cam.view_field.precalibrated_radius(true_px) / truth_cam.r_max
+    sizes = np.full(len(obs), np.nan)
+    for k in np.unique(img):
+        sel = img == k
+        sizes[sel] = sizes_at(feats[k], obs[sel, 2:])
+    octave = sift_octave(np.where(np.isfinite(sizes), sizes, 3.2))
+    mag_r, mag_t = local_magnification(truth_cam, r_px)
+    length = np.bincount(point)[point]
+    r_lo = np.full(point.max() + 1, np.inf)
+    r_hi = np.full(point.max() + 1, -np.inf)
+    np.minimum.at(r_lo, point, ring)
+    np.maximum.at(r_hi, point, ring)
+    spread = np.maximum(ring - r_lo[point], r_hi[point] - ring)     # farthest radius of the same track, of r_max
+    norm = np.hypot(radial, tangential)
+    q = np.quantile(norm, [0.5, 0.8, 0.9, 0.95, 0.99])
+    print(f"\n{name}: detected - true pixel of {len(obs)} observations ({len(np.unique(point))} tracks); |e| "
+          f"quantiles 50/80/90/95/99 %: {' / '.join(f'{v:.2f}' for v in q)} px; |e| >= 1 px: "
+          f"{100 * np.mean(norm >= 1):.1f} %, >= 3 px: {100 * np.mean(norm >= 3):.1f} %")
+    print("| cut | obs | median |e| px | |e| >= 1 px % | radial median / mean px | tangential median / mean px "
+          "| robust sd radial / tangential px | |radial| / |tangential| >= 1 px % |")
+    print("|---|---|---|---|---|---|---|---|")
+    _error_rows("all", [("", np.ones(len(obs), bool))], radial, tangential)
+    _error_rows("image", [(str(k), img == k) for k in np.unique(img)], radial, tangential)
+    _error_rows("r/r_max", [(f"{lo:.2f}-{hi:.2f}", (ring >= lo) & (ring < hi)) for lo, hi in RINGS], radial, tangential)
+    ok = np.isfinite(sizes)
+    edges = bins_of(sizes[ok], 6)
+    _error_rows("size", [(f"{edges[b]:.1f}-{edges[b + 1]:.1f}", ok & (sizes >= edges[b]) & (sizes <= edges[b + 1]))
+                         for b in range(len(edges) - 1)], radial, tangential)
+    _error_rows("octave", [(str(o), ok & (octave == o)) for o in np.unique(octave[ok])], radial, tangential)
+    for label, value in (("dr/dθ px/rad", mag_r), ("r/sinθ px/rad", mag_t), ("(r/sinθ)/(dr/dθ)", mag_t / mag_r)):
+        e4 = np.unique(np.quantile(value, np.linspace(0, 1, 5)))
+        if len(e4) < 3 or e4[-1] - e4[0] < 1e-3 * e4[-1]:
+            print(f"| {label}: {e4[0]:.2f} everywhere (constant) | | | | | | | |")
+            continue
+        _error_rows(label, [(f"{e4[b]:.2f}-{e4[b + 1]:.2f}", (value >= e4[b]) & (value <= e4[b + 1]))
+                            for b in range(len(e4) - 1)], radial, tangential)
+    _error_rows("track length", [(f"{a}-{b}", (length >= a) & (length <= b)) for a, b in ((2, 2), (3, 3), (4, 5), (6, 99))],
+                radial, tangential)
+    s4 = np.quantile(spread, np.linspace(0, 1, 5))
+    _error_rows("farthest radius in the track, of r_max", [(f"{s4[b]:.2f}-{s4[b + 1]:.2f}", (spread >= s4[b]) & (spread <= s4[b + 1]))
+                                                        for b in range(4)], radial, tangential)
+    # a pose-like error of a whole image: the small rotation ω (deg; z = roll about the optical axis) taking the
+    # true rays to the detected ones in least squares over the observations within 3 px of their true pixels
+    rays_det = truth_cam.pixels_to_rays(obs[:, 2:])
+    rays_true = truth_cam.pixels_to_rays(true_px)
+    parts = []
+    for k in np.unique(img):
+        sel = (img == k) & (norm < 3.0)
+        if sel.sum() < 10:
+            continue
+        a = rays_true[sel]
+        skew = np.zeros((len(a), 3, 3))      # d_det - d_true ≈ ω × d_true = -[d_true]x ω
+        skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = a[:, 2], -a[:, 1], a[:, 0]
+        skew[:, 1, 0], skew[:, 2, 0], skew[:, 2, 1] = -a[:, 2], a[:, 1], -a[:, 0]
+        omega = np.linalg.lstsq(skew.reshape(-1, 3), (rays_det[sel] - a).reshape(-1), rcond=None)[0]
+        parts.append(f"{k}: ({', '.join(f'{v:+.3f}' for v in np.degrees(omega))})")
+    print("per image, the rotation (deg, x y z) from the true to the detected rays: " + "; ".join(parts))
+    return dict(radial=radial, tangential=tangential, ring=ring, sizes=sizes, img=img, point=point, length=length)
+
+
+def suspects(result, rows_with_point, point_of_track, case, true_poses, seed: int = zoo_bench.SEED) -> None:
+    """kpscale17b: the start, the model or the data? The product's final adjustment (its options, as
+    :func:`refits`) on the product's tracks, from the product's final state or from the truth (the true poses; the
+    rung's parameters fitted to the true θ(r), :func:`fit_rung_to_truth`; each track's point triangulated from its
+    observations by the true lens and poses), on the detected pixels or on the true ones (each track's true point
+    projected by the truth, plus 1 px Gaussian noise per coordinate). The view field the product fixed (its centre
+    is frozen) and the true one. Plus the detected pixels' offsets from the true ones per ring of r / r_max."""
+    from core.cameras.base import Camera
+    from core.optim import bundle as ba
+    from core.pipeline.multi_view.sequence import SEQUENCE_POINT_ITERATIONS, SEQUENCE_REFIT_STD_TOL
+
+    cams = list(result.cameras)
+    if not all(c.view_field == cams[0].view_field and c.model.name == cams[0].model.name for c in cams):
+        print("suspects skipped: the product's cameras differ between images")
+        return
+    product = cams[0]
+    truth_cam = case.camera
+    reach = 0.95 * truth_cam.r_max
+    options = ba.BundleOptions(loss="cauchy", loss_scale_px=2.0, freeze_intrinsics=("centre",), pose_std=False,
+                               point_iterations=SEQUENCE_POINT_ITERATIONS, refit_std_tol=SEQUENCE_REFIT_STD_TOL)
+    tt = track_truth(result, rows_with_point, point_of_track, truth_cam, true_poses)
+    obs, img, renumbered, used = tt["obs"], tt["img"], tt["point"], tt["used"]
+    X_true, true_px, seen = tt["X_true"], tt["true_px"], tt["seen"]
     unit_noise = np.random.default_rng(seed).normal(0.0, 1.0, true_px.shape)
     noisy_px = true_px + unit_noise                      # 1 px per coordinate (the product's assumed σ)
     low_noise_px = true_px + LOW_NOISE_PX * unit_noise   # about the final residuals' σ_med on the zoo
@@ -331,7 +453,7 @@ def suspects(result, rows_with_point, point_of_track, case, true_poses, seed: in
 
 
 def final_table(name: str, images, family: str, fov_deg, n_bins: int, exponents=(), truth=None,
-                true_setup=None) -> None:
+                true_setup=None, run_suspects: bool = True, run_errors: bool = False) -> None:
     from core.pipeline.multi_view import sequence_project
     from core.pipeline.multi_view.sequence import SequenceOptions
     from core.pipeline.two_view.context import TwoViewOptions, default_sigma_px
@@ -395,7 +517,16 @@ def final_table(name: str, images, family: str, fov_deg, n_bins: int, exponents=
     core = norm < 3.0 * np.median(norm) / 1.1774
     a_c, p_c = fit_power(lambda p: sizes[core] ** (2 * p), norm[core] ** 2, np.full(int(core.sum()), 2.0))
     print(f"the same fit on the core (|r| < 3 σ_med): σ(s) = {a_c:.4f} s^{p_c:.2f}")
-    if true_setup is not None:
+    if true_setup is not None and run_errors:
+        case, true_poses = true_setup
+        px_cmp = zoo_bench.compared_pixels(np.asarray(case.camera.view_field.center, float), 0.95 * case.camera.r_max)
+        err = np.degrees(np.abs(np.arccos(np.clip(result.cameras[0].pixels_to_rays(px_cmp)[:, 2], -1.0, 1.0))
+                                - np.arccos(np.clip(case.camera.pixels_to_rays(px_cmp)[:, 2], -1.0, 1.0))))
+        print(f"the product's θ(r) error within 0.95 r_max: {np.median(err):.3f} / {err.max():.3f} deg (median / max)")
+        tt = track_truth(result, np.flatnonzero(point_of_track[obs[:, 0].astype(np.int64)] >= 0), point_of_track,
+                         case.camera, true_poses)
+        error_table(tt, case.camera, feats, name)
+    if true_setup is not None and run_suspects:
         suspects(result, np.flatnonzero(point_of_track[obs[:, 0].astype(np.int64)] >= 0), point_of_track,
                  *true_setup)
     if len(exponents):
@@ -432,6 +563,11 @@ def main() -> None:
     ap.add_argument("--suspects", action="store_true",
                     help="zoo cases: the final adjustment from the truth, the rung's floor, the true pixels")
     ap.add_argument("--no-truth-table", action="store_true", help="skip the truth tables")
+    ap.add_argument("--render-supersample", type=int, default=1,
+                    help="zoo cases: render k x k rays per pixel, averaged (1: the zoo's cached images)")
+    ap.add_argument("--face-supersample", type=int, default=1, help="zoo cases: the cube faces' rays per pixel")
+    ap.add_argument("--errors", action="store_true",
+                    help="zoo cases: each track observation's detected - true pixel, radial and tangential, by cut")
     args = ap.parse_args()
     from core.io.ocamcalib import read_ocamcalib
     from core.synthetic.lens_zoo import lens_zoo
@@ -451,15 +587,22 @@ def main() -> None:
         if not args.no_truth_table:
             truth_table(case, args.width, args.views, args.gate, args.bins)
         true_setup = None
-        if args.suspects:
+        if args.suspects or args.errors:
             from core.geometry.transforms import Rigid3
             from core.synthetic.lens_zoo import zoo_poses
             true_setup = (case, [Rigid3(R.T, -R.T @ c) for c, R in zoo_poses(args.views, zoo_bench.SEED)])
         if not args.no_final:
-            final_table(f"{name}, {args.width} px", zoo_bench.zoo_images(case, args.width, args.views),
+            if args.render_supersample == 1 and args.face_supersample == 1:
+                images = zoo_bench.zoo_images(case, args.width, args.views)
+            else:
+                from core.synthetic.lens_zoo import render_lens_views
+                images = render_lens_views(case, args.views, seed=zoo_bench.SEED, supersample=args.render_supersample,
+                                           face_supersample=args.face_supersample)
+            final_table(f"{name}, {args.width} px", images,
                         case.camera.model.family, None, args.bins, args.refit_exponents,
                         (lambda px, c=case.camera: np.arccos(np.clip(c.pixels_to_rays(px)[:, 2], -1.0, 1.0)),
-                         case.camera.view_field.center, 0.95 * case.camera.r_max), true_setup)
+                         case.camera.view_field.center, 0.95 * case.camera.r_max), true_setup, args.suspects,
+                        args.errors)
 
 
 if __name__ == "__main__":

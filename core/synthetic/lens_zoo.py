@@ -224,12 +224,13 @@ def cubemap_face_size(camera: Camera) -> int:
 
 def render_lens_views(case: LensCase, n_views: int = 8, seed: int = 0, noise_grey: float = 3.0,
                       room: RoomGeometry = RoomGeometry(), face_size: int | None = None,
-                      face_supersample: int = 1) -> list[np.ndarray]:
+                      face_supersample: int = 1, supersample: int = 1) -> list[np.ndarray]:
     """``n_views`` images (H, W, 3) uint8 BGR of the room through ``case``'s lens (see the module docstring);
     seeded: the same seed gives the same images. ``face_size``: of the cube maps (px), None: as fine as the
     lens (:func:`cubemap_face_size`); a coarser one is faster and serves tests of the view field, whose rim it
     does not move, but not a calibration. ``face_supersample``: the faces' rays per pixel (:func:`room_cubemap`;
-    1, the default, keeps the zoo's images as they were)."""
+    1, the default, keeps the zoo's images as they were). ``supersample``: k x k rays per image pixel, averaged
+    (:func:`core.synthetic.render.resample_cubemap`; 1, the default: one ray through each pixel centre)."""
     textures = room_textures(room, seed)
     W, H = case.image_size
     vf = case.camera.view_field
@@ -245,7 +246,8 @@ def render_lens_views(case: LensCase, n_views: int = 8, seed: int = 0, noise_gre
     images = []
     for centre, R in zoo_poses(n_views, seed, room):
         faces = room_cubemap(room, textures, centre, face, face_supersample)
-        img = resample_cubemap(faces, case.camera, (W, H), cube_from_cam=R).image.astype(np.float32)
+        img = resample_cubemap(faces, case.camera, (W, H), cube_from_cam=R,
+                               supersample=supersample).image.astype(np.float32)
         img = cv2.GaussianBlur(img, (0, 0), 0.7) * gain[..., None]
         if case.dark_disc > 0:
             img[disc] = 18.0
