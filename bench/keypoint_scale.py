@@ -27,6 +27,12 @@ without the tracks of two or more tail observations), θ(r) against the truth (:
 With ``--suspects`` (zoo cases, kpscale17b): the final adjustment from the truth, the rung's floor against the true
 θ(r) and the adjustment on the true pixels of the same tracks (:func:`suspects`; docs/noise_model.md section 5).
 
+With ``--errors`` (zoo cases, kpbias18): each inlier observation of the product's tracks against its true pixel
+(:func:`track_truth`), radial and tangential, cut by image, ring, SIFT size and octave, the lens's magnification,
+the texture's scale, track length and radius spread (:func:`error_table`; docs/noise_model.md section 6);
+``--render-supersample k`` / ``--face-supersample n`` render the case anew with k x k rays per pixel / n per face
+pixel (the renderer's sampling as a suspect).
+
 Run: .venv/bin/python bench/keypoint_scale.py [--cases 'circle inside' 'clipped top/bottom, carpet at the rim'
 fisheye2] [--width 480] [--views 8] [--refit-exponents 0 0.1 0.5 1]
 """
@@ -88,13 +94,21 @@ def bins_of(sizes: np.ndarray, n_bins: int) -> np.ndarray:
     return np.unique(np.quantile(sizes, np.linspace(0, 1, n_bins + 1)))
 
 
-def truth_table(case, width: int, views: int, gate: float, n_bins: int) -> None:
+def truth_table(case, width: int, views: int, gate: float, n_bins: int, images=None) -> None:
     from core.parallel import SerialExecutor
     from core.pipeline.multi_view.sequence_project import detect_all
 
-    images = zoo_bench.zoo_images(case, width, views)
+    images = zoo_bench.zoo_images(case, width, views) if images is None else images
     feats = detect_all(images, [case.camera.view_field] * views, executor=SerialExecutor())
-    _poses, pairs = zoo_bench.true_matches(case, width, views)
+    _poses, pairs = zoo_bench.true_matches(case, width, views, images)
+    e_all = np.concatenate([e[visible] for _i, _j, _m, _X, e, _out, visible in pairs])
+    out_all = np.concatenate([out[visible] for _i, _j, _m, _X, _e, out, visible in pairs])
+    near = e_all < gate
+    out_near = out_all[near]
+    print(f"\n{case.name}, {width} px: {len(e_all)} tentative matches against the truth: e < 0.5 / 1 / 2 / {gate:g} "
+          f"px: {' / '.join(f'{100 * np.mean(e_all < g):.1f}' for g in (0.5, 1.0, 2.0, gate))} %; within {gate:g} px: "
+          f"median e {np.median(e_all[near]):.3f} px, outward component median / mean {np.median(out_near):+.3f} / "
+          f"{out_near.mean():+.3f} ± {out_near.std() / np.sqrt(near.sum()):.3f} px")
     si, sj, err, dr = [], [], [], []
     vf = case.camera.view_field
     for i, j, m, _X, e, _out, visible in pairs:
@@ -243,13 +257,15 @@ def track_truth(result, rows_with_point, point_of_track, truth_cam, true_poses) 
         true_px[sel] = np.where(vis[:, None], px, np.nan)
     seen = np.isfinite(true_px).all(axis=1)
     seen &= np.bincount(renumbered[seen], minlength=len(used))[renumbered] >= 2     # points seen twice at least
-    return dict(obs=obs, img=img, point=renumbered, used=used, X_true=X_true, true_px=true_px, seen=seen)
+    return dict(obs=obs, img=img, point=renumbered, used=used, X_true=X_true, true_px=true_px, seen=seen,
+                depth=np.linalg.norm(X_true[renumbered] - centres[img], axis=1))
 
 
 def sift_octave(sizes: np.ndarray) -> np.ndarray:
     """The pyramid octave (N,) int of SIFT keypoints of full-resolution ``sizes`` (N,) px (-1: the doubled first
     octave): OpenCV's size is 2 σ0 2^((l + ξ) / L) 2^o with σ0 = 1.6, L = 3 layers, l in 1..L, |ξ| <= 1/2."""
-    return np.floor(np.log2(np.asarray(sizes, float) / 3.2) - 0.5 / 3).astype(int)
+    octave = np.floor(np.log2(np.asarray(sizes, float) / 3.2) - 0.5 / 3).astype(int)
+    return np.maximum(octave, -1)      # sizes just below 2 σ0 2^(1/2L - 1): the first octave's smallest
 
 
 def local_magnification(camera, radius_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -263,6 +279,18 @@ def local_magnification(camera, radius_px: np.ndarray) -> tuple[np.ndarray, np.n
     return radial, tangential
 
 
+def robust_sd(values: np.ndarray) -> float:
+    """1.4826 MAD of ``values`` (N,): the standard deviation of a Gaussian core, blind to the tail."""
+    return float(1.4826 * np.median(np.abs(values - np.median(values))))
+
+
+def quantile_groups(value: np.ndarray, n: int = 4) -> list[tuple[str, np.ndarray]]:
+    """(label "lo-hi", mask (N,)) of the ``n`` equal-count bins of ``value`` (N,) (NaN in none)."""
+    edges = np.unique(np.nanquantile(value, np.linspace(0, 1, n + 1)))
+    return [(f"{edges[b]:.2f}-{edges[b + 1]:.2f}", (value >= edges[b]) & (value <= edges[b + 1]))
+            for b in range(len(edges) - 1)]
+
+
 def _error_rows(label: str, groups, radial: np.ndarray, tangential: np.ndarray) -> None:
     """One table row per (name, mask) of ``groups``: the detected - true error's radial and tangential parts."""
     norm = np.hypot(radial, tangential)
@@ -274,7 +302,7 @@ def _error_rows(label: str, groups, radial: np.ndarray, tangential: np.ndarray) 
         print(f"| {label} {name} | {n} | {np.median(norm[sel]):.2f} | {100 * np.mean(norm[sel] >= 1):.1f} "
               f"| {np.median(rad):+.3f} / {rad.mean():+.3f} ± {rad.std() / np.sqrt(n):.3f} "
               f"| {np.median(tan):+.3f} / {tan.mean():+.3f} ± {tan.std() / np.sqrt(n):.3f} "
-              f"| {1.4826 * np.median(np.abs(rad - np.median(rad))):.2f} / {1.4826 * np.median(np.abs(tan - np.median(tan))):.2f} "
+              f"| {robust_sd(rad):.2f} / {robust_sd(tan):.2f} "
               f"| {100 * np.mean(np.abs(rad) >= 1):.1f} / {100 * np.mean(np.abs(tan) >= 1):.1f} |")
 
 
@@ -321,22 +349,27 @@ def error_table(tt: dict, truth_cam, feats, name: str) -> dict:
     _error_rows("image", [(str(k), img == k) for k in np.unique(img)], radial, tangential)
     _error_rows("r/r_max", [(f"{lo:.2f}-{hi:.2f}", (ring >= lo) & (ring < hi)) for lo, hi in RINGS], radial, tangential)
     ok = np.isfinite(sizes)
-    edges = bins_of(sizes[ok], 6)
-    _error_rows("size", [(f"{edges[b]:.1f}-{edges[b + 1]:.1f}", ok & (sizes >= edges[b]) & (sizes <= edges[b + 1]))
-                         for b in range(len(edges) - 1)], radial, tangential)
+    _error_rows("size", [(name, ok & sel) for name, sel in quantile_groups(np.where(ok, sizes, np.nan), 6)],
+                radial, tangential)
     _error_rows("octave", [(str(o), ok & (octave == o)) for o in np.unique(octave[ok])], radial, tangential)
     for label, value in (("dr/dθ px/rad", mag_r), ("r/sinθ px/rad", mag_t), ("(r/sinθ)/(dr/dθ)", mag_t / mag_r)):
-        e4 = np.unique(np.quantile(value, np.linspace(0, 1, 5)))
-        if len(e4) < 3 or e4[-1] - e4[0] < 1e-3 * e4[-1]:
-            print(f"| {label}: {e4[0]:.2f} everywhere (constant) | | | | | | | |")
+        if np.ptp(value) < 1e-3 * np.max(value):
+            print(f"| {label}: {np.max(value):.2f} everywhere (constant) | | | | | | | |")
             continue
-        _error_rows(label, [(f"{e4[b]:.2f}-{e4[b + 1]:.2f}", (value >= e4[b]) & (value <= e4[b + 1]))
-                            for b in range(len(e4) - 1)], radial, tangential)
-    _error_rows("track length", [(f"{a}-{b}", (length >= a) & (length <= b)) for a, b in ((2, 2), (3, 3), (4, 5), (6, 99))],
-                radial, tangential)
-    s4 = np.quantile(spread, np.linspace(0, 1, 5))
-    _error_rows("farthest radius in the track, of r_max", [(f"{s4[b]:.2f}-{s4[b + 1]:.2f}", (spread >= s4[b]) & (spread <= s4[b + 1]))
-                                                        for b in range(4)], radial, tangential)
+        _error_rows(label, quantile_groups(value), radial, tangential)
+    # the room's texture as this view samples it: image px per texel across the ray (foreshortening left out)
+    from core.synthetic.lens_zoo import TEXELS_PER_METRE
+    px_per_texel = np.sqrt(mag_r * mag_t) / (TEXELS_PER_METRE * tt["depth"][seen])
+    _error_rows("image px per texel", quantile_groups(px_per_texel), radial, tangential)
+    lo = np.full(point.max() + 1, np.inf)
+    hi = np.full(point.max() + 1, -np.inf)
+    np.minimum.at(lo, point, px_per_texel)
+    np.maximum.at(hi, point, px_per_texel)
+    change = np.maximum(px_per_texel / lo[point], hi[point] / px_per_texel)   # the track's largest scale change
+    _error_rows("scale change to the track's other views", quantile_groups(change), radial, tangential)
+    _error_rows("track length", [(f"{a}-{b}", (length >= a) & (length <= b))
+                                 for a, b in ((2, 2), (3, 3), (4, 5), (6, 99))], radial, tangential)
+    _error_rows("farthest radius in the track, of r_max", quantile_groups(spread), radial, tangential)
     # a pose-like error of a whole image: the small rotation ω (deg; z = roll about the optical axis) taking the
     # true rays to the detected ones in least squares over the observations within 3 px of their true pixels
     rays_det = truth_cam.pixels_to_rays(obs[:, 2:])
@@ -465,7 +498,17 @@ def final_table(name: str, images, family: str, fov_deg, n_bins: int, exponents=
         captured["features"] = detect_all(*args, **kwargs)
         return captured["features"]
 
+    from core.pipeline.multi_view import sequence as sequence_module
+    global_adjustments = []          # (observations, iterations, max_iterations, termination) of each global_bundle
+    plain_adjust = sequence_module.bundle_adjust
+
+    def recording(problem, options, *args, **kwargs):
+        res = plain_adjust(problem, options, *args, **kwargs)
+        global_adjustments.append((len(problem.observations), res.iterations, options.max_iterations, res.termination))
+        return res
+
     sequence_project.detect_all = capturing
+    sequence_module.bundle_adjust = recording
     t0 = time.process_time()
     try:
         with tempfile.TemporaryDirectory() as tmp:
@@ -474,6 +517,9 @@ def final_table(name: str, images, family: str, fov_deg, n_bins: int, exponents=
             result, _done = sequence_project.reconstruct_project(project, options)
     finally:
         sequence_project.detect_all = detect_all
+        sequence_module.bundle_adjust = plain_adjust
+    print("the product's global adjustments (observations, iterations / max, termination): "
+          + "; ".join(f"{n}, {it} / {mx}, {term}" for n, it, mx, term in global_adjustments))
     feats = captured["features"]
     obs = result.tracks.obs
     point_of_track = np.full(result.tracks.n_tracks, -1, np.int64)
@@ -523,8 +569,8 @@ def final_table(name: str, images, family: str, fov_deg, n_bins: int, exponents=
         err = np.degrees(np.abs(np.arccos(np.clip(result.cameras[0].pixels_to_rays(px_cmp)[:, 2], -1.0, 1.0))
                                 - np.arccos(np.clip(case.camera.pixels_to_rays(px_cmp)[:, 2], -1.0, 1.0))))
         print(f"the product's θ(r) error within 0.95 r_max: {np.median(err):.3f} / {err.max():.3f} deg (median / max)")
-        tt = track_truth(result, np.flatnonzero(point_of_track[obs[:, 0].astype(np.int64)] >= 0), point_of_track,
-                         case.camera, true_poses)
+        # the inlier observations only: an outlier of a track would pull its triangulated true point
+        tt = track_truth(result, rows, point_of_track, case.camera, true_poses)
         error_table(tt, case.camera, feats, name)
     if true_setup is not None and run_suspects:
         suspects(result, np.flatnonzero(point_of_track[obs[:, 0].astype(np.int64)] >= 0), point_of_track,
@@ -584,20 +630,20 @@ def main() -> None:
                 final_table("fisheye2 15", images, "fisheye", 180.0, args.bins, args.refit_exponents, truth)
             continue
         case = zoo[name]
+        if args.render_supersample == 1 and args.face_supersample == 1:
+            images = zoo_bench.zoo_images(case, args.width, args.views)
+        else:
+            from core.synthetic.lens_zoo import render_lens_views
+            images = render_lens_views(case, args.views, seed=zoo_bench.SEED, supersample=args.render_supersample,
+                                       face_supersample=args.face_supersample)
         if not args.no_truth_table:
-            truth_table(case, args.width, args.views, args.gate, args.bins)
+            truth_table(case, args.width, args.views, args.gate, args.bins, images)
         true_setup = None
         if args.suspects or args.errors:
             from core.geometry.transforms import Rigid3
             from core.synthetic.lens_zoo import zoo_poses
             true_setup = (case, [Rigid3(R.T, -R.T @ c) for c, R in zoo_poses(args.views, zoo_bench.SEED)])
         if not args.no_final:
-            if args.render_supersample == 1 and args.face_supersample == 1:
-                images = zoo_bench.zoo_images(case, args.width, args.views)
-            else:
-                from core.synthetic.lens_zoo import render_lens_views
-                images = render_lens_views(case, args.views, seed=zoo_bench.SEED, supersample=args.render_supersample,
-                                           face_supersample=args.face_supersample)
             final_table(f"{name}, {args.width} px", images,
                         case.camera.model.family, None, args.bins, args.refit_exponents,
                         (lambda px, c=case.camera: np.arccos(np.clip(c.pixels_to_rays(px)[:, 2], -1.0, 1.0)),

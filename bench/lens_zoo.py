@@ -380,12 +380,13 @@ def pair_cases(names: list[str], widths: list[int], views: int, n_pairs: int) ->
                       f"{'; '.join(w[:90] for w in res.warnings)[:240]} | {goal} | {time.time() - t0:.0f} |",
                       flush=True)
 
-def true_matches(case, width: int, views: int):
+def true_matches(case, width: int, views: int, images=None):
     """The product's tentative matches of every pair of a zoo case's images against the truth: each match's pixel in
     the first image cast along the rendering camera's ray to the room's box (the true 3D point), projected into
     the second image through its true pose. Returns the images' true cam_from_world poses (V Rigid3), and per
     pair (i, j, matches (M, 4), true points (M, 3), the distance (M,) px of the second pixel from the true
-    projection, its component (M,) px away from the centre, visible (M,) bool)."""
+    projection, its component (M,) px away from the centre, visible (M,) bool). ``images``: the case's rendered views
+    (None: :func:`zoo_images`)."""
     from core.geometry.transforms import Rigid3
     from core.parallel import SerialExecutor
     from core.pipeline.multi_view.sequence_project import detect_all, match_all_pairs
@@ -394,7 +395,7 @@ def true_matches(case, width: int, views: int):
 
     room = RoomGeometry()
     half = np.array([room.width, room.height, room.depth]) / 2
-    images = zoo_images(case, width, views)
+    images = zoo_images(case, width, views) if images is None else images
     cam = case.camera
     vfs = [cam.view_field] * views
     feats = detect_all(images, vfs, executor=SerialExecutor())

@@ -32,3 +32,15 @@ def test_a_face_size_below_8_px_is_refused():
     case = lens_zoo(160)[0]
     with pytest.raises(InputError, match="face_size"):
         render_lens_views(case, n_views=1, face_size=4)
+
+
+def test_supersampled_views_converge_to_the_area_average_of_the_pixel():
+    """With k x k rays per pixel a zoo view approaches the converged (k = 6) render: one ray per pixel samples the
+    2-3 times finer cube map and aliases (1.7 grey levels RMS at 320 px, circle inside), the box average of 2 x 2 rays
+    leaves about a quarter of it (the aliased residual of a k x k mean falls as 1 / k²); no sensor noise."""
+    case = lens_zoo(320)[0]
+    views = {k: render_lens_views(case, n_views=1, seed=3, noise_grey=0.0, supersample=k)[0].astype(float)
+             for k in (1, 2, 6)}
+    rms = {k: float(np.sqrt(np.mean((views[k] - views[6]) ** 2))) for k in (1, 2)}
+    assert rms[1] > 0.5, rms           # one ray per pixel does alias
+    assert rms[2] < rms[1] / 2, rms    # and averaging over the pixel removes most of it
