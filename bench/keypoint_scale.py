@@ -485,6 +485,140 @@ def suspects(result, rows_with_point, point_of_track, case, true_poses, seed: in
                        np.where(band[:, None], obs[:, 2:], low_noise_px), seen)
 
 
+def sphere_dot_faces(size: int, direction: np.ndarray, sigma_rad: float, amplitude: float = 200.0,
+                     base: float = 60.0) -> np.ndarray:
+    """Grey cube-map faces (6, S, S) float32 (core/synthetic/render.py's convention) of a Gaussian dot of angular
+    ``sigma_rad`` on the sphere at the unit ``direction`` (3,) over a uniform ``base``."""
+    from core.synthetic.render import FACE_FROM_CUBE
+
+    f, c = size / 2.0, (size - 1) / 2.0
+    gx, gy = np.meshgrid(np.arange(size, dtype=float), np.arange(size, dtype=float), indexing="xy")
+    q = np.stack([(gx - c) / f, (gy - c) / f, np.ones_like(gx)], axis=-1).reshape(-1, 3)
+    faces = np.empty((6, size, size), np.float32)
+    for k in range(6):
+        d = q @ FACE_FROM_CUBE[k]
+        angle = np.arccos(np.clip(d @ direction / np.linalg.norm(d, axis=1), -1.0, 1.0))
+        faces[k] = (base + amplitude * np.exp(-0.5 * (angle / sigma_rad) ** 2)).reshape(size, size)
+    return faces
+
+
+def renderer_checks(case, sigma_px: float = 1.5) -> None:
+    """kpbias18 (b): where the renderer puts a known ray, and where SIFT finds it. A dot (``sigma_px`` along the
+    radius) at the ray of a pixel off the grid, rendered through ``case``'s lens with 1 and 4 x 4 rays per pixel:
+    its intensity centroid and the nearest keypoint of the product's detector, radial / tangential px from
+    ``camera.rays_to_pixels`` of the ray."""
+    from core.features.points import detect_features
+    from core.synthetic.lens_zoo import cubemap_face_size
+    from core.synthetic.render import resample_cubemap
+
+    cam, (W, H) = case.camera, case.image_size
+    S = cubemap_face_size(cam)
+    print(f"\n{case.name}: a dot of {sigma_px:g} px at a known ray (face {S} px)")
+    print("| r / r_max | azimuth deg | θ deg | rays per pixel | centroid − truth radial, tangential px "
+          "| SIFT − truth radial, tangential px (size) |")
+    print("|---|---|---|---|---|---|")
+    for ring in (0.1, 0.5, 0.8, 0.9):
+        for phi in (0.0, 90.0):
+            u = np.array([np.cos(np.radians(phi)), np.sin(np.radians(phi))])
+            px0 = np.asarray(cam.view_field.center, float) + ring * cam.r_max * u + np.array([0.37, -0.21])
+            h = int(8 * sigma_px + 3)
+            if not (h < px0[0] < W - h - 1 and h < px0[1] < H - h - 1):
+                continue
+            ray = cam.pixels_to_rays(px0[None])[0]
+            truth = cam.rays_to_pixels(ray[None])[0][0]
+            r = float(np.hypot(*(px0 - cam.view_field.center)))
+            sigma_rad = sigma_px * float(np.diff(cam.theta_of_r(np.array([r - 0.5, r + 0.5])))[0])
+            faces = sphere_dot_faces(S, ray, sigma_rad)
+            tangent = np.array([-u[1], u[0]])
+            for k in (1, 4):
+                img = resample_cubemap(faces, cam, (W, H), supersample=k).image.astype(float)
+                x0, y0 = np.rint(px0).astype(int)
+                win = np.clip(img[y0 - h:y0 + h + 1, x0 - h:x0 + h + 1] - 60.0, 0.0, None)
+                wy, wx = np.mgrid[y0 - h:y0 + h + 1, x0 - h:x0 + h + 1]
+                e = np.array([np.sum(win * wx), np.sum(win * wy)]) / np.sum(win) - truth
+                feats = detect_features(cv2.cvtColor(np.clip(np.rint(img), 0, 255).astype(np.uint8),
+                                                     cv2.COLOR_GRAY2BGR), cam.view_field)
+                d = np.linalg.norm(feats.xy - truth, axis=1) if len(feats.xy) else np.zeros(0)
+                if len(d) and d.min() < 3.0:
+                    es = feats.xy[np.argmin(d)] - truth
+                    sift = f"{es @ u:+.3f}, {es @ tangent:+.3f} ({feats.sizes[np.argmin(d)]:.1f})"
+                else:
+                    sift = "none within 3 px"
+                print(f"| {ring:.2f} | {phi:.0f} | {np.degrees(np.arccos(ray[2])):.1f} | {k} x {k} "
+                      f"| {e @ u:+.3f}, {e @ tangent:+.3f} | {sift} |")
+
+
+def stretched_blob_check(draws: int = 20, seed: int = 0) -> None:
+    """kpbias18 (c): SIFT's location (the product's detector) of a Gaussian blob stretched along x by the ratio a
+    (the lens's (r / sin θ) / (dr/dθ) is 1-1.7 on the zoo), at a random sub-pixel position, 3 grey levels of noise,
+    ``draws`` draws: the nearest keypoint's error along and across the stretch, mean ± sd px."""
+    from core.features.points import detect_features
+    from core.viewfield.precalibration import ViewField
+
+    rng = np.random.default_rng(seed)
+    n = 128
+    gx, gy = np.meshgrid(np.arange(n, dtype=float), np.arange(n, dtype=float))
+    vf = ViewField.circle(63.5, 63.5, 200.0)
+    print("\n| blob σ px | stretch a | found | error along the stretch mean ± sd px | across | median size |")
+    print("|---|---|---|---|---|---|")
+    for sigma in (1.5, 3.0):
+        for a in (1.0, 1.3, 1.7, 2.5):
+            errors, sizes = [], []
+            for _ in range(draws):
+                c = 63.5 + rng.uniform(-0.5, 0.5, 2)
+                img = 60 + 150 * np.exp(-0.5 * (((gx - c[0]) / (a * sigma)) ** 2 + ((gy - c[1]) / sigma) ** 2))
+                img = np.clip(np.rint(img + rng.normal(0, 3, img.shape)), 0, 255).astype(np.uint8)
+                feats = detect_features(cv2.cvtColor(img, cv2.COLOR_GRAY2BGR), vf)
+                if len(feats.xy):
+                    d = np.linalg.norm(feats.xy - c, axis=1)
+                    if d.min() < 3 * a * sigma + 3:
+                        errors.append(feats.xy[np.argmin(d)] - c)
+                        sizes.append(feats.sizes[np.argmin(d)])
+            e = np.array(errors).reshape(-1, 2)
+            cells = (f"{e[:, 0].mean():+.3f} ± {e[:, 0].std():.3f} | {e[:, 1].mean():+.3f} ± {e[:, 1].std():.3f} "
+                     f"| {np.median(sizes):.1f}") if len(e) else "– | – | –"
+            print(f"| {sigma:g} | {a:g} | {len(e)}/{draws} | {cells} |")
+
+
+def sampling_check(case, views, seed: int = zoo_bench.SEED) -> None:
+    """kpbias18 (a): one zoo view of ``case`` rendered as render_lens_views does (no sensor noise) with k x k rays
+    per image pixel, k = 1, 2, 3, against the converged k = 8 render of the same faces: the grey RMS and the
+    product's SIFT keypoints' displacement (each keypoint to the nearest of the k = 8 render within 3 px)."""
+    from scipy.spatial import cKDTree
+
+    from core.features.points import detect_features
+    from core.synthetic.lens_zoo import (GLARE_GREY, cubemap_face_size, room_cubemap, room_textures,
+                                         vignetting_gain, zoo_poses)
+    from core.synthetic.render import resample_cubemap
+    from core.synthetic.scenes import RoomGeometry
+
+    room = RoomGeometry()
+    cam, (W, H) = case.camera, case.image_size
+    S = cubemap_face_size(cam)
+    textures = room_textures(room, seed)
+    poses = zoo_poses(8, seed, room)
+    gain = vignetting_gain(cam.view_field, (W, H), case.vignetting)
+    print(f"\n{case.name}: rays per pixel against a converged render (face {S} px)")
+    print("| view | k | grey RMS vs k = 8 | keypoints | with a counterpart within 3 px "
+          "| displacement median / 90 % px | >= 1 px |")
+    print("|---|---|---|---|---|---|---|")
+    for v in views:
+        centre, R = poses[v]
+        faces = room_cubemap(room, textures, centre, S)
+        renders = {}
+        for k in (8, 1, 2, 3):
+            img = resample_cubemap(faces, cam, (W, H), cube_from_cam=R, supersample=k).image.astype(np.float32)
+            img = cv2.GaussianBlur(img, (0, 0), 0.7) * gain[..., None] + GLARE_GREY
+            renders[k] = np.clip(np.rint(img), 0, 255).astype(np.uint8)
+        tree = cKDTree(detect_features(renders[8], cam.view_field).xy)
+        for k in (1, 2, 3):
+            rms = np.sqrt(np.mean((renders[k].astype(float) - renders[8]) ** 2))
+            d, _ = tree.query(detect_features(renders[k], cam.view_field).xy)
+            m = d < 3.0
+            print(f"| {v} | {k} | {rms:.2f} | {len(d)} | {100 * m.mean():.0f} % | {np.median(d[m]):.3f} / "
+                  f"{np.quantile(d[m], 0.9):.3f} | {100 * np.mean(d[m] >= 1):.1f} % |")
+
+
 def final_table(name: str, images, family: str, fov_deg, n_bins: int, exponents=(), truth=None,
                 true_setup=None, run_suspects: bool = True, run_errors: bool = False) -> None:
     from core.pipeline.multi_view import sequence_project
@@ -612,6 +746,10 @@ def main() -> None:
     ap.add_argument("--render-supersample", type=int, default=1,
                     help="zoo cases: render k x k rays per pixel, averaged (1: the zoo's cached images)")
     ap.add_argument("--face-supersample", type=int, default=1, help="zoo cases: the cube faces' rays per pixel")
+    ap.add_argument("--renderer-checks", action="store_true",
+                    help="zoo cases: a dot at a known ray through the renderer and SIFT, stretched blobs, and the "
+                         "keypoints' displacement by the rays per pixel (views --sampling-views)")
+    ap.add_argument("--sampling-views", type=int, nargs="*", default=[1, 5])
     ap.add_argument("--errors", action="store_true",
                     help="zoo cases: each track observation's detected - true pixel, radial and tangential, by cut")
     args = ap.parse_args()
@@ -619,6 +757,8 @@ def main() -> None:
     from core.synthetic.lens_zoo import lens_zoo
 
     zoo = {c.name: c for c in lens_zoo(args.width)}
+    if args.renderer_checks:
+        stretched_blob_check()
     for name in args.cases:
         if name == "fisheye2":
             images = [cv2.imread(str(zoo_bench.OMNI / "ocamcalib_fisheye2" / f"Fisheye2_{k}.jpg"), cv2.IMREAD_UNCHANGED)
@@ -630,6 +770,10 @@ def main() -> None:
                 final_table("fisheye2 15", images, "fisheye", 180.0, args.bins, args.refit_exponents, truth)
             continue
         case = zoo[name]
+        if args.renderer_checks:
+            renderer_checks(case)
+            sampling_check(case, args.sampling_views)
+            continue
         if args.render_supersample == 1 and args.face_supersample == 1:
             images = zoo_bench.zoo_images(case, args.width, args.views)
         else:
