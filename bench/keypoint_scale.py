@@ -478,6 +478,19 @@ def suspects(result, rows_with_point, point_of_track, case, true_poses, seed: in
                 adjust(f"3''. from the truth, the {int(part.sum())} detected pixels {label} their true ones only, "
                        f"true + {LOW_NOISE_PX:g} px elsewhere", vf_label, start_cam, true_poses, X_true,
                        np.where(part[:, None], obs[:, 2:], low_noise_px), seen)
+            for k in np.unique(img):     # which image carries it (kpbias18)
+                adjust(f"3''. from the truth, detected pixels of image {k} only, true + {LOW_NOISE_PX:g} px elsewhere",
+                       vf_label, start_cam, true_poses, X_true,
+                       np.where((img == k)[:, None], obs[:, 2:], low_noise_px), seen)
+            length = np.bincount(renumbered)[renumbered]
+            for label, part in (("tracks of two", length == 2), ("tracks of three or more", length >= 3)):
+                adjust(f"3''. from the truth, detected pixels of the {label} only, true + {LOW_NOISE_PX:g} px "
+                       f"elsewhere", vf_label, start_cam, true_poses, X_true,
+                       np.where(part[:, None], obs[:, 2:], low_noise_px), seen)
+            adjust("1'. from the truth, detected pixels, the tracks of three or more only (two-view tracks left "
+                   "out)", vf_label, start_cam, true_poses, X_true, obs[:, 2:], length >= 3)
+            adjust("1'. from the product's end, the same", vf_label, product, result.poses, result.points3d[used],
+                   obs[:, 2:], length >= 3)
             for lo, hi in RINGS:    # which rings carry it: the detected pixels in one ring, true + noise elsewhere
                 band = (ring >= lo) & (ring < hi)
                 adjust(f"3''. from the truth, detected pixels at r / r_max {lo:.2f}-{hi:.2f}, true + "
