@@ -27,6 +27,12 @@ without the tracks of two or more tail observations), θ(r) against the truth (:
 With ``--suspects`` (zoo cases, kpscale17b): the final adjustment from the truth, the rung's floor against the true
 θ(r) and the adjustment on the true pixels of the same tracks (:func:`suspects`; docs/noise_model.md section 5).
 
+With ``--errors`` (zoo cases, kpbias18): each inlier observation of the product's tracks against its true pixel
+(:func:`track_truth`), radial and tangential, cut by image, ring, SIFT size and octave, the lens's magnification,
+the texture's scale, track length and radius spread (:func:`error_table`; docs/noise_model.md section 6);
+``--render-supersample k`` / ``--face-supersample n`` render the case anew with k x k rays per pixel / n per face
+pixel (the renderer's sampling as a suspect).
+
 Run: .venv/bin/python bench/keypoint_scale.py [--cases 'circle inside' 'clipped top/bottom, carpet at the rim'
 fisheye2] [--width 480] [--views 8] [--refit-exponents 0 0.1 0.5 1]
 """
@@ -88,13 +94,21 @@ def bins_of(sizes: np.ndarray, n_bins: int) -> np.ndarray:
     return np.unique(np.quantile(sizes, np.linspace(0, 1, n_bins + 1)))
 
 
-def truth_table(case, width: int, views: int, gate: float, n_bins: int) -> None:
+def truth_table(case, width: int, views: int, gate: float, n_bins: int, images=None) -> None:
     from core.parallel import SerialExecutor
     from core.pipeline.multi_view.sequence_project import detect_all
 
-    images = zoo_bench.zoo_images(case, width, views)
+    images = zoo_bench.zoo_images(case, width, views) if images is None else images
     feats = detect_all(images, [case.camera.view_field] * views, executor=SerialExecutor())
-    _poses, pairs = zoo_bench.true_matches(case, width, views)
+    _poses, pairs = zoo_bench.true_matches(case, width, views, images)
+    e_all = np.concatenate([e[visible] for _i, _j, _m, _X, e, _out, visible in pairs])
+    out_all = np.concatenate([out[visible] for _i, _j, _m, _X, _e, out, visible in pairs])
+    near = e_all < gate
+    out_near = out_all[near]
+    print(f"\n{case.name}, {width} px: {len(e_all)} tentative matches against the truth: e < 0.5 / 1 / 2 / {gate:g} "
+          f"px: {' / '.join(f'{100 * np.mean(e_all < g):.1f}' for g in (0.5, 1.0, 2.0, gate))} %; within {gate:g} px: "
+          f"median e {np.median(e_all[near]):.3f} px, outward component median / mean {np.median(out_near):+.3f} / "
+          f"{out_near.mean():+.3f} ± {out_near.std() / np.sqrt(near.sum()):.3f} px")
     si, sj, err, dr = [], [], [], []
     vf = case.camera.view_field
     for i, j, m, _X, e, _out, visible in pairs:
@@ -210,33 +224,19 @@ def fit_rung_to_truth(model, params0, view_field, true_camera, reach: float) -> 
     return fit.x, np.degrees(np.abs(theta_residual(fit.x)))
 
 
-def suspects(result, rows_with_point, point_of_track, case, true_poses, seed: int = zoo_bench.SEED) -> None:
-    """kpscale17b: the start, the model or the data? The product's final adjustment (its options, as
-    :func:`refits`) on the product's tracks, from the product's final state or from the truth (the true poses; the
-    rung's parameters fitted to the true θ(r), :func:`fit_rung_to_truth`; each track's point triangulated from its
-    observations by the true lens and poses), on the detected pixels or on the true ones (each track's true point
-    projected by the truth, plus 1 px Gaussian noise per coordinate). The view field the product fixed (its centre
-    is frozen) and the true one. Plus the detected pixels' offsets from the true ones per ring of r / r_max."""
-    from core.cameras.base import Camera
+def track_truth(result, rows_with_point, point_of_track, truth_cam, true_poses) -> dict:
+    """The true pixel of each observation ``rows_with_point`` of the product's tracks: the track's point
+    triangulated (least squares, :func:`triangulate_midpoint_n`) from its detected pixels' TRUE rays and the true
+    poses, projected by the truth. Returns obs (n, 4) rows of ``result.tracks.obs``, img (n,), point (n,) the
+    renumbered point of each row, X_true (P, 3), true_px (n, 2) (NaN where not visible) and seen (n,): visible and
+    its point seen at least twice."""
     from core.geometry.triangulation import triangulate_midpoint_n
-    from core.optim import bundle as ba
-    from core.pipeline.multi_view.sequence import SEQUENCE_POINT_ITERATIONS, SEQUENCE_REFIT_STD_TOL
 
-    cams = list(result.cameras)
-    if not all(c.view_field == cams[0].view_field and c.model.name == cams[0].model.name for c in cams):
-        print("suspects skipped: the product's cameras differ between images")
-        return
-    product = cams[0]
-    truth_cam = case.camera
-    reach = 0.95 * truth_cam.r_max
-    options = ba.BundleOptions(loss="cauchy", loss_scale_px=2.0, freeze_intrinsics=("centre",), pose_std=False,
-                               point_iterations=SEQUENCE_POINT_ITERATIONS, refit_std_tol=SEQUENCE_REFIT_STD_TOL)
     obs = result.tracks.obs[rows_with_point]
     img = obs[:, 1].astype(np.int64)
     point = point_of_track[obs[:, 0].astype(np.int64)]
     used, renumbered = np.unique(point, return_inverse=True)
     renumbered = renumbered.reshape(-1)
-    # the tracks' true points: the least-squares point of the true rays of each track's detected pixels
     centres = np.array([-(p.R.T @ p.t) for p in true_poses])
     dirs = np.empty((len(obs), 3))
     for k in np.unique(img):
@@ -257,6 +257,161 @@ def suspects(result, rows_with_point, point_of_track, case, true_poses, seed: in
         true_px[sel] = np.where(vis[:, None], px, np.nan)
     seen = np.isfinite(true_px).all(axis=1)
     seen &= np.bincount(renumbered[seen], minlength=len(used))[renumbered] >= 2     # points seen twice at least
+    return dict(obs=obs, img=img, point=renumbered, used=used, X_true=X_true, true_px=true_px, seen=seen,
+                depth=np.linalg.norm(X_true[renumbered] - centres[img], axis=1))
+
+
+def sift_octave(sizes: np.ndarray) -> np.ndarray:
+    """The pyramid octave (N,) int of SIFT keypoints of full-resolution ``sizes`` (N,) px (-1: the doubled first
+    octave): OpenCV's size is 2 σ0 2^((l + ξ) / L) 2^o with σ0 = 1.6, L = 3 layers, l in 1..L, |ξ| <= 1/2."""
+    octave = np.floor(np.log2(np.asarray(sizes, float) / 3.2) - 0.5 / 3).astype(int)
+    return np.maximum(octave, -1)      # sizes just below 2 σ0 2^(1/2L - 1): the first octave's smallest
+
+
+def local_magnification(camera, radius_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The lens's local scale at ``radius_px`` (N,) px: radial dr/dθ and tangential r / sin θ, px per radian
+    (eq. 18's θ(r) by central differences)."""
+    r = np.asarray(radius_px, float)
+    h = 0.5
+    radial = 2 * h / np.maximum(camera.theta_of_r(r + h) - camera.theta_of_r(np.maximum(r - h, 0.0)), 1e-12)
+    theta = camera.theta_of_r(r)
+    tangential = r / np.maximum(np.sin(theta), 1e-9)
+    return radial, tangential
+
+
+def robust_sd(values: np.ndarray) -> float:
+    """1.4826 MAD of ``values`` (N,): the standard deviation of a Gaussian core, blind to the tail."""
+    return float(1.4826 * np.median(np.abs(values - np.median(values))))
+
+
+def quantile_groups(value: np.ndarray, n: int = 4) -> list[tuple[str, np.ndarray]]:
+    """(label "lo-hi", mask (N,)) of the ``n`` equal-count bins of ``value`` (N,) (NaN in none)."""
+    edges = np.unique(np.nanquantile(value, np.linspace(0, 1, n + 1)))
+    return [(f"{edges[b]:.2f}-{edges[b + 1]:.2f}", (value >= edges[b]) & (value <= edges[b + 1]))
+            for b in range(len(edges) - 1)]
+
+
+def _error_rows(label: str, groups, radial: np.ndarray, tangential: np.ndarray) -> None:
+    """One table row per (name, mask) of ``groups``: the detected - true error's radial and tangential parts."""
+    norm = np.hypot(radial, tangential)
+    for name, sel in groups:
+        n = int(sel.sum())
+        if n < 5:
+            continue
+        rad, tan = radial[sel], tangential[sel]
+        print(f"| {label} {name} | {n} | {np.median(norm[sel]):.2f} | {100 * np.mean(norm[sel] >= 1):.1f} "
+              f"| {np.median(rad):+.3f} / {rad.mean():+.3f} ± {rad.std() / np.sqrt(n):.3f} "
+              f"| {np.median(tan):+.3f} / {tan.mean():+.3f} ± {tan.std() / np.sqrt(n):.3f} "
+              f"| {robust_sd(rad):.2f} / {robust_sd(tan):.2f} "
+              f"| {100 * np.mean(np.abs(rad) >= 1):.1f} / {100 * np.mean(np.abs(tan) >= 1):.1f} |")
+
+
+def error_table(tt: dict, truth_cam, feats, name: str) -> dict:
+    """Task 1 of kpbias18: per observation of the product's tracks (``tt`` of :func:`track_truth`), the error
+    e = detected - true pixel split into its radial part (along the true pixel's direction from the true centre,
+    outward positive: what biases θ(r)) and its tangential part, cut by image, ring of r / r_max, SIFT size and
+    octave, the lens's local magnification (dr/dθ, r / sin θ and their ratio), track length and the spread of the
+    track's radii. Columns: observations, median |e| px, share |e| >= 1 px, radial median / mean ± standard error,
+    tangential the same, robust sd (1.4826 MAD) radial / tangential, share |radial| >= 1 / |tangential| >= 1 px.
+    Returns the per-observation arrays (seen rows only)."""
+    seen = tt["seen"]
+    obs, img, point = tt["obs"][seen], tt["img"][seen], tt["point"][seen]
+    true_px = tt["true_px"][seen]
+    e = obs[:, 2:] - true_px
+    centre = np.asarray(truth_cam.view_field.center, float)
+    outward = true_px - centre
+    r_px = np.linalg.norm(outward, axis=1)
+    outward /= np.maximum(r_px[:, None], 1e-12)
+    radial = np.sum(e * outward, axis=1)
+    tangential = outward[:, 0] * e[:, 1] - outward[:, 1] * e[:, 0]
+    ring = truth_cam.view_field.precalibrated_radius(true_px) / truth_cam.r_max
+    sizes = np.full(len(obs), np.nan)
+    for k in np.unique(img):
+        sel = img == k
+        sizes[sel] = sizes_at(feats[k], obs[sel, 2:])
+    octave = sift_octave(np.where(np.isfinite(sizes), sizes, 3.2))
+    mag_r, mag_t = local_magnification(truth_cam, r_px)
+    length = np.bincount(point)[point]
+    r_lo = np.full(point.max() + 1, np.inf)
+    r_hi = np.full(point.max() + 1, -np.inf)
+    np.minimum.at(r_lo, point, ring)
+    np.maximum.at(r_hi, point, ring)
+    spread = np.maximum(ring - r_lo[point], r_hi[point] - ring)     # farthest radius of the same track, of r_max
+    norm = np.hypot(radial, tangential)
+    q = np.quantile(norm, [0.5, 0.8, 0.9, 0.95, 0.99])
+    print(f"\n{name}: detected - true pixel of {len(obs)} observations ({len(np.unique(point))} tracks); |e| "
+          f"quantiles 50/80/90/95/99 %: {' / '.join(f'{v:.2f}' for v in q)} px; |e| >= 1 px: "
+          f"{100 * np.mean(norm >= 1):.1f} %, >= 3 px: {100 * np.mean(norm >= 3):.1f} %")
+    print("| cut | obs | median |e| px | |e| >= 1 px % | radial median / mean px | tangential median / mean px "
+          "| robust sd radial / tangential px | |radial| / |tangential| >= 1 px % |")
+    print("|---|---|---|---|---|---|---|---|")
+    _error_rows("all", [("", np.ones(len(obs), bool))], radial, tangential)
+    _error_rows("image", [(str(k), img == k) for k in np.unique(img)], radial, tangential)
+    _error_rows("r/r_max", [(f"{lo:.2f}-{hi:.2f}", (ring >= lo) & (ring < hi)) for lo, hi in RINGS], radial, tangential)
+    ok = np.isfinite(sizes)
+    _error_rows("size", [(name, ok & sel) for name, sel in quantile_groups(np.where(ok, sizes, np.nan), 6)],
+                radial, tangential)
+    _error_rows("octave", [(str(o), ok & (octave == o)) for o in np.unique(octave[ok])], radial, tangential)
+    for label, value in (("dr/dθ px/rad", mag_r), ("r/sinθ px/rad", mag_t), ("(r/sinθ)/(dr/dθ)", mag_t / mag_r)):
+        if np.ptp(value) < 1e-3 * np.max(value):
+            print(f"| {label}: {np.max(value):.2f} everywhere (constant) | | | | | | | |")
+            continue
+        _error_rows(label, quantile_groups(value), radial, tangential)
+    # the room's texture as this view samples it: image px per texel across the ray (foreshortening left out)
+    from core.synthetic.lens_zoo import TEXELS_PER_METRE
+    px_per_texel = np.sqrt(mag_r * mag_t) / (TEXELS_PER_METRE * tt["depth"][seen])
+    _error_rows("image px per texel", quantile_groups(px_per_texel), radial, tangential)
+    lo = np.full(point.max() + 1, np.inf)
+    hi = np.full(point.max() + 1, -np.inf)
+    np.minimum.at(lo, point, px_per_texel)
+    np.maximum.at(hi, point, px_per_texel)
+    change = np.maximum(px_per_texel / lo[point], hi[point] / px_per_texel)   # the track's largest scale change
+    _error_rows("scale change to the track's other views", quantile_groups(change), radial, tangential)
+    _error_rows("track length", [(f"{a}-{b}", (length >= a) & (length <= b))
+                                 for a, b in ((2, 2), (3, 3), (4, 5), (6, 99))], radial, tangential)
+    _error_rows("farthest radius in the track, of r_max", quantile_groups(spread), radial, tangential)
+    # a pose-like error of a whole image: the small rotation ω (deg; z = roll about the optical axis) taking the
+    # true rays to the detected ones in least squares over the observations within 3 px of their true pixels
+    rays_det = truth_cam.pixels_to_rays(obs[:, 2:])
+    rays_true = truth_cam.pixels_to_rays(true_px)
+    parts = []
+    for k in np.unique(img):
+        sel = (img == k) & (norm < 3.0)
+        if sel.sum() < 10:
+            continue
+        a = rays_true[sel]
+        skew = np.zeros((len(a), 3, 3))      # d_det - d_true ≈ ω × d_true = -[d_true]x ω
+        skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = a[:, 2], -a[:, 1], a[:, 0]
+        skew[:, 1, 0], skew[:, 2, 0], skew[:, 2, 1] = -a[:, 2], a[:, 1], -a[:, 0]
+        omega = np.linalg.lstsq(skew.reshape(-1, 3), (rays_det[sel] - a).reshape(-1), rcond=None)[0]
+        parts.append(f"{k}: ({', '.join(f'{v:+.3f}' for v in np.degrees(omega))})")
+    print("per image, the rotation (deg, x y z) from the true to the detected rays: " + "; ".join(parts))
+    return dict(radial=radial, tangential=tangential, ring=ring, sizes=sizes, img=img, point=point, length=length)
+
+
+def suspects(result, rows_with_point, point_of_track, case, true_poses, seed: int = zoo_bench.SEED) -> None:
+    """kpscale17b: the start, the model or the data? The product's final adjustment (its options, as
+    :func:`refits`) on the product's tracks, from the product's final state or from the truth (the true poses; the
+    rung's parameters fitted to the true θ(r), :func:`fit_rung_to_truth`; each track's point triangulated from its
+    observations by the true lens and poses), on the detected pixels or on the true ones (each track's true point
+    projected by the truth, plus 1 px Gaussian noise per coordinate). The view field the product fixed (its centre
+    is frozen) and the true one. Plus the detected pixels' offsets from the true ones per ring of r / r_max."""
+    from core.cameras.base import Camera
+    from core.optim import bundle as ba
+    from core.pipeline.multi_view.sequence import SEQUENCE_POINT_ITERATIONS, SEQUENCE_REFIT_STD_TOL
+
+    cams = list(result.cameras)
+    if not all(c.view_field == cams[0].view_field and c.model.name == cams[0].model.name for c in cams):
+        print("suspects skipped: the product's cameras differ between images")
+        return
+    product = cams[0]
+    truth_cam = case.camera
+    reach = 0.95 * truth_cam.r_max
+    options = ba.BundleOptions(loss="cauchy", loss_scale_px=2.0, freeze_intrinsics=("centre",), pose_std=False,
+                               point_iterations=SEQUENCE_POINT_ITERATIONS, refit_std_tol=SEQUENCE_REFIT_STD_TOL)
+    tt = track_truth(result, rows_with_point, point_of_track, truth_cam, true_poses)
+    obs, img, renumbered, used = tt["obs"], tt["img"], tt["point"], tt["used"]
+    X_true, true_px, seen = tt["X_true"], tt["true_px"], tt["seen"]
     unit_noise = np.random.default_rng(seed).normal(0.0, 1.0, true_px.shape)
     noisy_px = true_px + unit_noise                      # 1 px per coordinate (the product's assumed σ)
     low_noise_px = true_px + LOW_NOISE_PX * unit_noise   # about the final residuals' σ_med on the zoo
@@ -323,6 +478,19 @@ def suspects(result, rows_with_point, point_of_track, case, true_poses, seed: in
                 adjust(f"3''. from the truth, the {int(part.sum())} detected pixels {label} their true ones only, "
                        f"true + {LOW_NOISE_PX:g} px elsewhere", vf_label, start_cam, true_poses, X_true,
                        np.where(part[:, None], obs[:, 2:], low_noise_px), seen)
+            for k in np.unique(img):     # which image carries it (kpbias18)
+                adjust(f"3''. from the truth, detected pixels of image {k} only, true + {LOW_NOISE_PX:g} px elsewhere",
+                       vf_label, start_cam, true_poses, X_true,
+                       np.where((img == k)[:, None], obs[:, 2:], low_noise_px), seen)
+            length = np.bincount(renumbered)[renumbered]
+            for label, part in (("tracks of two", length == 2), ("tracks of three or more", length >= 3)):
+                adjust(f"3''. from the truth, detected pixels of the {label} only, true + {LOW_NOISE_PX:g} px "
+                       f"elsewhere", vf_label, start_cam, true_poses, X_true,
+                       np.where(part[:, None], obs[:, 2:], low_noise_px), seen)
+            adjust("1'. from the truth, detected pixels, the tracks of three or more only (two-view tracks left "
+                   "out)", vf_label, start_cam, true_poses, X_true, obs[:, 2:], length >= 3)
+            adjust("1'. from the product's end, the same", vf_label, product, result.poses, result.points3d[used],
+                   obs[:, 2:], length >= 3)
             for lo, hi in RINGS:    # which rings carry it: the detected pixels in one ring, true + noise elsewhere
                 band = (ring >= lo) & (ring < hi)
                 adjust(f"3''. from the truth, detected pixels at r / r_max {lo:.2f}-{hi:.2f}, true + "
@@ -330,8 +498,142 @@ def suspects(result, rows_with_point, point_of_track, case, true_poses, seed: in
                        np.where(band[:, None], obs[:, 2:], low_noise_px), seen)
 
 
+def sphere_dot_faces(size: int, direction: np.ndarray, sigma_rad: float, amplitude: float = 200.0,
+                     base: float = 60.0) -> np.ndarray:
+    """Grey cube-map faces (6, S, S) float32 (core/synthetic/render.py's convention) of a Gaussian dot of angular
+    ``sigma_rad`` on the sphere at the unit ``direction`` (3,) over a uniform ``base``."""
+    from core.synthetic.render import FACE_FROM_CUBE
+
+    f, c = size / 2.0, (size - 1) / 2.0
+    gx, gy = np.meshgrid(np.arange(size, dtype=float), np.arange(size, dtype=float), indexing="xy")
+    q = np.stack([(gx - c) / f, (gy - c) / f, np.ones_like(gx)], axis=-1).reshape(-1, 3)
+    faces = np.empty((6, size, size), np.float32)
+    for k in range(6):
+        d = q @ FACE_FROM_CUBE[k]
+        angle = np.arccos(np.clip(d @ direction / np.linalg.norm(d, axis=1), -1.0, 1.0))
+        faces[k] = (base + amplitude * np.exp(-0.5 * (angle / sigma_rad) ** 2)).reshape(size, size)
+    return faces
+
+
+def renderer_checks(case, sigma_px: float = 1.5) -> None:
+    """kpbias18 (b): where the renderer puts a known ray, and where SIFT finds it. A dot (``sigma_px`` along the
+    radius) at the ray of a pixel off the grid, rendered through ``case``'s lens with 1 and 4 x 4 rays per pixel:
+    its intensity centroid and the nearest keypoint of the product's detector, radial / tangential px from
+    ``camera.rays_to_pixels`` of the ray."""
+    from core.features.points import detect_features
+    from core.synthetic.lens_zoo import cubemap_face_size
+    from core.synthetic.render import resample_cubemap
+
+    cam, (W, H) = case.camera, case.image_size
+    S = cubemap_face_size(cam)
+    print(f"\n{case.name}: a dot of {sigma_px:g} px at a known ray (face {S} px)")
+    print("| r / r_max | azimuth deg | θ deg | rays per pixel | centroid − truth radial, tangential px "
+          "| SIFT − truth radial, tangential px (size) |")
+    print("|---|---|---|---|---|---|")
+    for ring in (0.1, 0.5, 0.8, 0.9):
+        for phi in (0.0, 90.0):
+            u = np.array([np.cos(np.radians(phi)), np.sin(np.radians(phi))])
+            px0 = np.asarray(cam.view_field.center, float) + ring * cam.r_max * u + np.array([0.37, -0.21])
+            h = int(8 * sigma_px + 3)
+            if not (h < px0[0] < W - h - 1 and h < px0[1] < H - h - 1):
+                continue
+            ray = cam.pixels_to_rays(px0[None])[0]
+            truth = cam.rays_to_pixels(ray[None])[0][0]
+            r = float(np.hypot(*(px0 - cam.view_field.center)))
+            sigma_rad = sigma_px * float(np.diff(cam.theta_of_r(np.array([r - 0.5, r + 0.5])))[0])
+            faces = sphere_dot_faces(S, ray, sigma_rad)
+            tangent = np.array([-u[1], u[0]])
+            for k in (1, 4):
+                img = resample_cubemap(faces, cam, (W, H), supersample=k).image.astype(float)
+                x0, y0 = np.rint(px0).astype(int)
+                win = np.clip(img[y0 - h:y0 + h + 1, x0 - h:x0 + h + 1] - 60.0, 0.0, None)
+                wy, wx = np.mgrid[y0 - h:y0 + h + 1, x0 - h:x0 + h + 1]
+                e = np.array([np.sum(win * wx), np.sum(win * wy)]) / np.sum(win) - truth
+                feats = detect_features(cv2.cvtColor(np.clip(np.rint(img), 0, 255).astype(np.uint8),
+                                                     cv2.COLOR_GRAY2BGR), cam.view_field)
+                d = np.linalg.norm(feats.xy - truth, axis=1) if len(feats.xy) else np.zeros(0)
+                if len(d) and d.min() < 3.0:
+                    es = feats.xy[np.argmin(d)] - truth
+                    sift = f"{es @ u:+.3f}, {es @ tangent:+.3f} ({feats.sizes[np.argmin(d)]:.1f})"
+                else:
+                    sift = "none within 3 px"
+                print(f"| {ring:.2f} | {phi:.0f} | {np.degrees(np.arccos(ray[2])):.1f} | {k} x {k} "
+                      f"| {e @ u:+.3f}, {e @ tangent:+.3f} | {sift} |")
+
+
+def stretched_blob_check(draws: int = 20, seed: int = 0) -> None:
+    """kpbias18 (c): SIFT's location (the product's detector) of a Gaussian blob stretched along x by the ratio a
+    (the lens's (r / sin θ) / (dr/dθ) is 1-1.7 on the zoo), at a random sub-pixel position, 3 grey levels of noise,
+    ``draws`` draws: the nearest keypoint's error along and across the stretch, mean ± sd px."""
+    from core.features.points import detect_features
+    from core.viewfield.precalibration import ViewField
+
+    rng = np.random.default_rng(seed)
+    n = 128
+    gx, gy = np.meshgrid(np.arange(n, dtype=float), np.arange(n, dtype=float))
+    vf = ViewField.circle(63.5, 63.5, 200.0)
+    print("\n| blob σ px | stretch a | found | error along the stretch mean ± sd px | across | median size |")
+    print("|---|---|---|---|---|---|")
+    for sigma in (1.5, 3.0):
+        for a in (1.0, 1.3, 1.7, 2.5):
+            errors, sizes = [], []
+            for _ in range(draws):
+                c = 63.5 + rng.uniform(-0.5, 0.5, 2)
+                img = 60 + 150 * np.exp(-0.5 * (((gx - c[0]) / (a * sigma)) ** 2 + ((gy - c[1]) / sigma) ** 2))
+                img = np.clip(np.rint(img + rng.normal(0, 3, img.shape)), 0, 255).astype(np.uint8)
+                feats = detect_features(cv2.cvtColor(img, cv2.COLOR_GRAY2BGR), vf)
+                if len(feats.xy):
+                    d = np.linalg.norm(feats.xy - c, axis=1)
+                    if d.min() < 3 * a * sigma + 3:
+                        errors.append(feats.xy[np.argmin(d)] - c)
+                        sizes.append(feats.sizes[np.argmin(d)])
+            e = np.array(errors).reshape(-1, 2)
+            cells = (f"{e[:, 0].mean():+.3f} ± {e[:, 0].std():.3f} | {e[:, 1].mean():+.3f} ± {e[:, 1].std():.3f} "
+                     f"| {np.median(sizes):.1f}") if len(e) else "– | – | –"
+            print(f"| {sigma:g} | {a:g} | {len(e)}/{draws} | {cells} |")
+
+
+def sampling_check(case, views, seed: int = zoo_bench.SEED) -> None:
+    """kpbias18 (a): one zoo view of ``case`` rendered as render_lens_views does (no sensor noise) with k x k rays
+    per image pixel, k = 1, 2, 3, against the converged k = 8 render of the same faces: the grey RMS and the
+    product's SIFT keypoints' displacement (each keypoint to the nearest of the k = 8 render within 3 px)."""
+    from scipy.spatial import cKDTree
+
+    from core.features.points import detect_features
+    from core.synthetic.lens_zoo import (GLARE_GREY, cubemap_face_size, room_cubemap, room_textures,
+                                         vignetting_gain, zoo_poses)
+    from core.synthetic.render import resample_cubemap
+    from core.synthetic.scenes import RoomGeometry
+
+    room = RoomGeometry()
+    cam, (W, H) = case.camera, case.image_size
+    S = cubemap_face_size(cam)
+    textures = room_textures(room, seed)
+    poses = zoo_poses(8, seed, room)
+    gain = vignetting_gain(cam.view_field, (W, H), case.vignetting)
+    print(f"\n{case.name}: rays per pixel against a converged render (face {S} px)")
+    print("| view | k | grey RMS vs k = 8 | keypoints | with a counterpart within 3 px "
+          "| displacement median / 90 % px | >= 1 px |")
+    print("|---|---|---|---|---|---|---|")
+    for v in views:
+        centre, R = poses[v]
+        faces = room_cubemap(room, textures, centre, S)
+        renders = {}
+        for k in (8, 1, 2, 3):
+            img = resample_cubemap(faces, cam, (W, H), cube_from_cam=R, supersample=k).image.astype(np.float32)
+            img = cv2.GaussianBlur(img, (0, 0), 0.7) * gain[..., None] + GLARE_GREY
+            renders[k] = np.clip(np.rint(img), 0, 255).astype(np.uint8)
+        tree = cKDTree(detect_features(renders[8], cam.view_field).xy)
+        for k in (1, 2, 3):
+            rms = np.sqrt(np.mean((renders[k].astype(float) - renders[8]) ** 2))
+            d, _ = tree.query(detect_features(renders[k], cam.view_field).xy)
+            m = d < 3.0
+            print(f"| {v} | {k} | {rms:.2f} | {len(d)} | {100 * m.mean():.0f} % | {np.median(d[m]):.3f} / "
+                  f"{np.quantile(d[m], 0.9):.3f} | {100 * np.mean(d[m] >= 1):.1f} % |")
+
+
 def final_table(name: str, images, family: str, fov_deg, n_bins: int, exponents=(), truth=None,
-                true_setup=None) -> None:
+                true_setup=None, run_suspects: bool = True, run_errors: bool = False) -> None:
     from core.pipeline.multi_view import sequence_project
     from core.pipeline.multi_view.sequence import SequenceOptions
     from core.pipeline.two_view.context import TwoViewOptions, default_sigma_px
@@ -343,7 +645,17 @@ def final_table(name: str, images, family: str, fov_deg, n_bins: int, exponents=
         captured["features"] = detect_all(*args, **kwargs)
         return captured["features"]
 
+    from core.pipeline.multi_view import sequence as sequence_module
+    global_adjustments = []          # (observations, iterations, max_iterations, termination) of each global_bundle
+    plain_adjust = sequence_module.bundle_adjust
+
+    def recording(problem, options, *args, **kwargs):
+        res = plain_adjust(problem, options, *args, **kwargs)
+        global_adjustments.append((len(problem.observations), res.iterations, options.max_iterations, res.termination))
+        return res
+
     sequence_project.detect_all = capturing
+    sequence_module.bundle_adjust = recording
     t0 = time.process_time()
     try:
         with tempfile.TemporaryDirectory() as tmp:
@@ -352,6 +664,9 @@ def final_table(name: str, images, family: str, fov_deg, n_bins: int, exponents=
             result, _done = sequence_project.reconstruct_project(project, options)
     finally:
         sequence_project.detect_all = detect_all
+        sequence_module.bundle_adjust = plain_adjust
+    print("the product's global adjustments (observations, iterations / max, termination): "
+          + "; ".join(f"{n}, {it} / {mx}, {term}" for n, it, mx, term in global_adjustments))
     feats = captured["features"]
     obs = result.tracks.obs
     point_of_track = np.full(result.tracks.n_tracks, -1, np.int64)
@@ -395,7 +710,16 @@ def final_table(name: str, images, family: str, fov_deg, n_bins: int, exponents=
     core = norm < 3.0 * np.median(norm) / 1.1774
     a_c, p_c = fit_power(lambda p: sizes[core] ** (2 * p), norm[core] ** 2, np.full(int(core.sum()), 2.0))
     print(f"the same fit on the core (|r| < 3 σ_med): σ(s) = {a_c:.4f} s^{p_c:.2f}")
-    if true_setup is not None:
+    if true_setup is not None and run_errors:
+        case, true_poses = true_setup
+        px_cmp = zoo_bench.compared_pixels(np.asarray(case.camera.view_field.center, float), 0.95 * case.camera.r_max)
+        err = np.degrees(np.abs(np.arccos(np.clip(result.cameras[0].pixels_to_rays(px_cmp)[:, 2], -1.0, 1.0))
+                                - np.arccos(np.clip(case.camera.pixels_to_rays(px_cmp)[:, 2], -1.0, 1.0))))
+        print(f"the product's θ(r) error within 0.95 r_max: {np.median(err):.3f} / {err.max():.3f} deg (median / max)")
+        # the inlier observations only: an outlier of a track would pull its triangulated true point
+        tt = track_truth(result, rows, point_of_track, case.camera, true_poses)
+        error_table(tt, case.camera, feats, name)
+    if true_setup is not None and run_suspects:
         suspects(result, np.flatnonzero(point_of_track[obs[:, 0].astype(np.int64)] >= 0), point_of_track,
                  *true_setup)
     if len(exponents):
@@ -432,11 +756,22 @@ def main() -> None:
     ap.add_argument("--suspects", action="store_true",
                     help="zoo cases: the final adjustment from the truth, the rung's floor, the true pixels")
     ap.add_argument("--no-truth-table", action="store_true", help="skip the truth tables")
+    ap.add_argument("--render-supersample", type=int, default=1,
+                    help="zoo cases: render k x k rays per pixel, averaged (1: the zoo's cached images)")
+    ap.add_argument("--face-supersample", type=int, default=1, help="zoo cases: the cube faces' rays per pixel")
+    ap.add_argument("--renderer-checks", action="store_true",
+                    help="zoo cases: a dot at a known ray through the renderer and SIFT, stretched blobs, and the "
+                         "keypoints' displacement by the rays per pixel (views --sampling-views)")
+    ap.add_argument("--sampling-views", type=int, nargs="*", default=[1, 5])
+    ap.add_argument("--errors", action="store_true",
+                    help="zoo cases: each track observation's detected - true pixel, radial and tangential, by cut")
     args = ap.parse_args()
     from core.io.ocamcalib import read_ocamcalib
     from core.synthetic.lens_zoo import lens_zoo
 
     zoo = {c.name: c for c in lens_zoo(args.width)}
+    if args.renderer_checks:
+        stretched_blob_check()
     for name in args.cases:
         if name == "fisheye2":
             images = [cv2.imread(str(zoo_bench.OMNI / "ocamcalib_fisheye2" / f"Fisheye2_{k}.jpg"), cv2.IMREAD_UNCHANGED)
@@ -448,18 +783,29 @@ def main() -> None:
                 final_table("fisheye2 15", images, "fisheye", 180.0, args.bins, args.refit_exponents, truth)
             continue
         case = zoo[name]
+        if args.renderer_checks:
+            renderer_checks(case)
+            sampling_check(case, args.sampling_views)
+            continue
+        if args.render_supersample == 1 and args.face_supersample == 1:
+            images = zoo_bench.zoo_images(case, args.width, args.views)
+        else:
+            from core.synthetic.lens_zoo import render_lens_views
+            images = render_lens_views(case, args.views, seed=zoo_bench.SEED, supersample=args.render_supersample,
+                                       face_supersample=args.face_supersample)
         if not args.no_truth_table:
-            truth_table(case, args.width, args.views, args.gate, args.bins)
+            truth_table(case, args.width, args.views, args.gate, args.bins, images)
         true_setup = None
-        if args.suspects:
+        if args.suspects or args.errors:
             from core.geometry.transforms import Rigid3
             from core.synthetic.lens_zoo import zoo_poses
             true_setup = (case, [Rigid3(R.T, -R.T @ c) for c, R in zoo_poses(args.views, zoo_bench.SEED)])
         if not args.no_final:
-            final_table(f"{name}, {args.width} px", zoo_bench.zoo_images(case, args.width, args.views),
+            final_table(f"{name}, {args.width} px", images,
                         case.camera.model.family, None, args.bins, args.refit_exponents,
                         (lambda px, c=case.camera: np.arccos(np.clip(c.pixels_to_rays(px)[:, 2], -1.0, 1.0)),
-                         case.camera.view_field.center, 0.95 * case.camera.r_max), true_setup)
+                         case.camera.view_field.center, 0.95 * case.camera.r_max), true_setup, args.suspects,
+                        args.errors)
 
 
 if __name__ == "__main__":
