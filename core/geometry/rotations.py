@@ -42,6 +42,15 @@ def skew(v) -> np.ndarray:
     return out
 
 
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a × b (..., 3) of vectors a, b (..., 3) (broadcast): the products and differences of ``np.cross``, so the same
+    numbers, without its per-call overhead (moveaxis, which dominates for the small arrays of per-arc loops)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
 def so3_exp(rotvec) -> np.ndarray:
     """Rodrigues' formula: rotation vectors (..., 3) (axis · angle, rad) -> matrices (..., 3, 3).
 

@@ -33,7 +33,7 @@ import numpy as np
 
 from core.geometry.errors import GeometryError
 from core.geometry.lines import LineGeometryError
-from core.geometry.rotations import skew
+from core.geometry.rotations import cross, skew
 
 
 def line_moments_in_camera(lines: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -41,7 +41,7 @@ def line_moments_in_camera(lines: np.ndarray, R: np.ndarray, t: np.ndarray) -> n
     lines = np.asarray(lines, float)
     Ra = np.einsum("...ij,...j->...i", R, lines[..., :3])
     Rb = np.einsum("...ij,...j->...i", R, lines[..., 3:])
-    return Ra + np.cross(np.broadcast_to(t, Rb.shape), Rb)
+    return Ra + cross(t, Rb)
 
 
 def moment_matrix(R: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -99,7 +99,7 @@ def great_circle_through(directions0: np.ndarray, directions1: np.ndarray,
     through the origin and directions d0, d1 (..., 3) (unit rays, or points in the camera frame), and a
     mask (...) of the pairs more than ``min_angle_rad`` apart; parallel pairs have no circle and get n = 0."""
     d0, d1 = np.asarray(directions0, float), np.asarray(directions1, float)
-    c = np.cross(d0, d1)
+    c = cross(d0, d1)
     norm = np.linalg.norm(c, axis=-1)
     lengths = np.linalg.norm(d0, axis=-1) * np.linalg.norm(d1, axis=-1)
     valid = norm > np.sin(min_angle_rad) * lengths
@@ -112,7 +112,7 @@ def _circle_basis(normals: np.ndarray, start: np.ndarray | None) -> tuple[np.nda
     n = np.asarray(normals, float)
     if start is None:
         axis = np.eye(3)[np.argmin(np.abs(n), axis=-1)]
-        e1 = np.cross(n, axis)
+        e1 = cross(n, axis)
     else:
         start = np.asarray(start, float)
         e1 = start - n * np.sum(n * start, axis=-1, keepdims=True)
@@ -120,7 +120,7 @@ def _circle_basis(normals: np.ndarray, start: np.ndarray | None) -> tuple[np.nda
     if np.any(length <= 1e-12):
         raise GeometryError("great circle: the start direction is along the circle's normal")
     e1 = e1 / length
-    return e1, np.cross(n, e1)
+    return e1, cross(n, e1)
 
 
 def great_circle_points(normals: np.ndarray, angles: np.ndarray, start: np.ndarray | None = None) -> np.ndarray:

@@ -15,6 +15,7 @@ Theorem 1 holds with f' = rho f (the k_i are unchanged).
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -42,7 +43,13 @@ def _derivatives(theta: np.ndarray, f: float, k: np.ndarray) -> tuple[np.ndarray
 
 
 def theta_lim(k: np.ndarray) -> float:
-    """First angle where d'(theta) = 0 (d stops increasing), capped at pi."""
+    """First angle where d'(theta) = 0 (d stops increasing), capped at pi; remembered per k (every projection
+    clamps its radii with it: a polynomial's roots per call were a tenth of the line stage, bench/lines_cost.py)."""
+    return _theta_lim(tuple(float(v) for v in np.asarray(k, float).reshape(4)))
+
+
+@functools.lru_cache(maxsize=1024)
+def _theta_lim(k: tuple[float, float, float, float]) -> float:
     # d'(theta) = 1 + 3 k1 t + 5 k2 t^2 + 7 k3 t^3 + 9 k4 t^4 in t = theta^2
     coef = np.array([9 * k[3], 7 * k[2], 5 * k[1], 3 * k[0], 1.0])
     nz = np.flatnonzero(coef != 0)

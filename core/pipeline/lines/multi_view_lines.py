@@ -73,6 +73,7 @@ from core.features.curved_segments import (CurvedSegmentOptions, EdgeMap, GreatC
                                            edge_map)
 from core.features.points import view_field_mask
 from core.geometry.lines import plucker_from_planes
+from core.geometry.rotations import cross
 from core.geometry.sphere_lines import fit_great_circle, line_moments_in_camera, pixel_distances
 from core.io.images import read_image
 from core.jobs import NULL_REPORTER, Reporter, SubReporter
@@ -349,7 +350,7 @@ def _line_points(lines: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The point nearest the origin (..., 3) and the unit direction (..., 3) of Plücker lines (..., 6)."""
     a, b = lines[..., :3], lines[..., 3:]
     bb = np.sum(b * b, axis=-1, keepdims=True)
-    return np.cross(b, a) / bb, b / np.sqrt(bb)
+    return cross(b, a) / bb, b / np.sqrt(bb)
 
 
 def ray_line_meeting(centres: np.ndarray, rays: np.ndarray, origins: np.ndarray,
@@ -541,7 +542,7 @@ def _line_of_planes(planes: np.ndarray) -> np.ndarray | None:
     direction = p[3] * q[:3] - q[3] * p[:3]
     if not np.linalg.norm(direction) > 1e-12:
         return None
-    return np.concatenate([np.cross(p[:3], q[:3]), direction])
+    return np.concatenate([cross(p[:3], q[:3]), direction])
 
 
 def _consistent_track(track: dict[int, int], views: list[_ViewArcs], planes: list[np.ndarray],

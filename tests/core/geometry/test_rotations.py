@@ -88,3 +88,14 @@ def test_skew_is_cross_product_and_bad_shapes_raise():
         so3_exp(np.zeros((3, 2)))
     with pytest.raises(GeometryError):
         matrix_from_quaternion(np.zeros(4))
+
+
+def test_cross_is_numpys_cross_number_for_number_with_broadcasting():
+    from core.geometry.rotations import cross
+
+    rng = np.random.default_rng(3)
+    a, b = rng.normal(size=(50, 3)) * 1e3, rng.normal(size=(50, 3))
+    assert np.array_equal(cross(a, b), np.cross(a, b))
+    assert np.array_equal(cross(a[0], b), np.cross(a[0], b))             # one vector against many
+    assert np.array_equal(cross(a[:, None], b[None, :4]), np.cross(a[:, None], b[None, :4]))
+    assert np.allclose(cross(a, a), 0.0) and np.allclose(np.sum(cross(a, b) * a, axis=1), 0.0)
