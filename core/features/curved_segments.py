@@ -364,10 +364,19 @@ def _merged(piece_px: list, piece_rays: list, options: CurvedSegmentOptions) -> 
         for g in groups:
             p, r = np.concatenate([piece_px[k] for k in g]), np.concatenate([piece_rays[k] for k in g])
             if len(g) > 1:                    # grown arcs overlap: one pixel once
-                p, keep = np.unique(p, axis=0, return_index=True)
+                p, keep = _unique_pixels(p)
                 r = r[keep]
             out.append((p, r))
     return out
+
+
+def _unique_pixels(pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.unique(pixels, axis=0, return_index=True)`` of whole-pixel coordinates (n, 2) (x, y >= 0, below 2^20):
+    the distinct rows in (x, y) order and the index of each one's first occurrence, through one number per pixel
+    (x 2^20 + y, exact in float64) instead of the rows' structured sort."""
+    key = pixels[:, 0] * float(1 << 20) + pixels[:, 1]
+    _, first = np.unique(key, return_index=True)
+    return pixels[first], first
 
 
 def _distinct(arcs: list[tuple[np.ndarray, np.ndarray]], shape: tuple[int, int],
@@ -443,8 +452,8 @@ def _grown(arcs: list[tuple[np.ndarray, np.ndarray]], pool: _EdgeRays, options: 
                     continue
                 pixels, rays = arcs[a]
                 start = rays.mean(axis=0)
-                phi_arc = great_circle_angles(n[w], rays, start)
-                phi = great_circle_angles(n[w], pool.rays[idx], start)
+                phi_arc, phi = np.split(great_circle_angles(n[w], np.concatenate([rays, pool.rays[idx]]), start),
+                                        [len(rays)])
                 gap = options.grow_gap_px * pool.along_len[idx]
                 lo, hi = phi_arc.min(), phi_arc.max()
                 take = (phi >= lo) & (phi <= hi)
@@ -453,8 +462,7 @@ def _grown(arcs: list[tuple[np.ndarray, np.ndarray]], pool: _EdgeRays, options: 
                     out = out[np.argsort(side * phi[out])]
                     wide = np.abs(np.diff(np.concatenate([[end], phi[out]]))) > gap[out]
                     take[out[:int(np.argmax(wide)) if wide.any() else len(out)]] = True
-                new_px, first = np.unique(np.concatenate([pixels, pool.pixels[idx[take]]]), axis=0,
-                                          return_index=True)
+                new_px, first = _unique_pixels(np.concatenate([pixels, pool.pixels[idx[take]]]))
                 new_rays = np.concatenate([rays, pool.rays[idx[take]]])[first]
                 added = idx[take]
                 if len(new_px) > len(pixels) and np.mean(np.abs(pool.rays[added] @ fit_great_circle(new_rays))
