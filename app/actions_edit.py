@@ -483,6 +483,7 @@ class EditingFeatures:
                 message = f"Added {len(ids)} automatic line matches{note}, {how}"
             else:
                 message = f"Auto-match lines found no new line matches{note}, {how}"
+            message += "".join(f"; {w}" for w in found.warnings)   # a damaged cache entry, detected again
             self.window.statusBar().showMessage(message, 8000)
             if self.pair_view.pair == (i, j):
                 self.pair_view.show_result(message)
@@ -490,7 +491,7 @@ class EditingFeatures:
         self.window.jobs.start(edits.automatch_lines, project.image_path(i), project.image_path(j),
                                project.images[i].view_field, project.images[j].view_field, points,
                                project.calibration if poses is not None else None, poses,
-                               name="Auto-match lines", on_result=apply)
+                               cache_folder=project.folder, name="Auto-match lines", on_result=apply)
 
     def guided_match(self, i: int, j: int) -> None:
         """Guided matching of images i, j through the project's calibration (:func:`app.edits.guided_match`)

@@ -397,13 +397,20 @@ def pair_poses(project: Project, i: int, j: int) -> tuple[Rigid3, Rigid3] | None
 
 def automatch_lines(path_i, path_j, view_field_i: ViewField | None, view_field_j: ViewField | None,
                     point_matches: np.ndarray, calibration=None, poses: tuple[Rigid3, Rigid3] | None = None, *,
-                    reporter):
+                    reporter, cache_folder=None):
     """Line correspondences of two image files (:func:`core.pipeline.lines.pair_lines.match_pair_lines`: with the
-    calibration and the poses of the pair when given, else guided by its point matches (N, 4))."""
+    calibration and the poses of the pair when given, else guided by its point matches (N, 4)); the images' arcs
+    from the cache of the project folder ``cache_folder`` where it holds them for the calibration (the line stage
+    of ``omnisfm reconstruct`` and the walkthrough's Lines step share it; :mod:`core.io.image_cache`; None: no
+    cache)."""
+    from core.io.image_cache import ImageCache
+
     reporter.update(0.0, "auto-match lines: reading images")
     img_i, img_j = _read_image(path_i), _read_image(path_j)
     reporter.check_cancelled()
-    return match_pair_lines(img_i, img_j, view_field_i, view_field_j, point_matches, calibration, poses, reporter)
+    cache = None if cache_folder is None else ImageCache(cache_folder)
+    return match_pair_lines(img_i, img_j, view_field_i, view_field_j, point_matches, calibration, poses, reporter,
+                            cache)
 
 
 #: guided matches within this distance (px, in both images) of a match already in the pair are not added

@@ -10,9 +10,10 @@ input (one ``error:`` line naming the file or value), 3 estimation failed or its
 with ``--strict``, e.g. "the calibration is not trustworthy": the view fields, the centre or the pairs' own
 calibrations disagree with the result; not saved into the project, RESULT.json still written with the verdict),
 130 interrupted. Progress lines go to stderr unless ``--quiet``, and a last "view graph:" line says which pairs
-were matched and why (:mod:`core.pipeline.multi_view.pair_selection`). Each image's own view-field detection and
-its features are kept in the project's cache (:mod:`core.io.image_cache`, unless ``--no-cache``), which a later run
-on the same images and options reads instead of detecting again. The feature detection and the pair matching
+were matched and why (:mod:`core.pipeline.multi_view.pair_selection`). Each image's own view-field detection,
+its features and its line arcs (those depend on the calibration too) are kept in the project's cache
+(:mod:`core.io.image_cache`, unless ``--no-cache``), which a later run on the same images and options reads instead of
+detecting again. The feature detection and the pair matching
 run on ``--jobs N`` local processes (default one per core) or, with ``--scheduler ADDRESS``, on a Dask cluster
 (:mod:`core.parallel`).
 
@@ -86,8 +87,9 @@ def register(subparsers) -> None:
     parallel.add_argument("--scheduler", metavar="ADDRESS", help="a Dask distributed scheduler (tcp://host:8786), "
                           "whose workers run them (the 'cluster' extra); the bundle adjustments stay here")
     p.add_argument("--no-cache", action="store_true",
-                   help="neither read nor write the project's cache of each image's view-field detection and "
-                        "features (PROJECT_DIR/cache/, keyed by the image's pixels and the options; by default a "
+                   help="neither read nor write the project's cache of each image's view-field detection, "
+                        "features and line arcs (PROJECT_DIR/cache/, keyed by the image's pixels and the options, "
+                        "the arcs also by the calibration; by default a "
                         "second run on the same images takes them from there)")
     p.add_argument("--out", type=Path, metavar="RESULT.json", help="write the result here")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
@@ -317,7 +319,9 @@ def _run(args: argparse.Namespace, resources) -> int:
 
         updated, lines_json = add_project_lines(updated, reporter,
                                                 adjustment=PointAdjustment.of_sequence(options, result),
-                                                executor=executor)
+                                                executor=executor, cache=cache)
+        for w in lines_json["lines"].get("warnings", []):      # the cache's, of the arcs (a damaged entry)
+            reporter.warn(w)
         doc.update(lines_json)
         joint = lines_json["lines"].get("joint", {})
         if joint.get("kept"):          # the lens, poses and points the project now holds

@@ -1,15 +1,21 @@
 """A per-image cache in a project folder: what a reconstruction computes of each image alone, kept for the next run.
 
-Two kinds of entries, each one ``.npz`` file in ``PROJECT/cache/`` (:data:`CACHE_DIR`):
+Three kinds of entries, each one ``.npz`` file in ``PROJECT/cache/`` (:data:`CACHE_DIR`):
 
 * ``features``: the point features of one image (:class:`core.features.points.Features`), as
   :func:`core.features.points.detect_features` finds them inside a view field with some options;
 * ``viewfield``: one image's own view-field detection (:class:`core.viewfield.detect.DetectionResult`), as
-  :func:`core.viewfield.detect.detect_view_field` finds it with some options.
+  :func:`core.viewfield.detect.detect_view_field` finds it with some options;
+* ``arcs``: the great-circle arcs of one image (:class:`core.features.curved_segments.GreatCircleArcs`), as
+  :func:`core.features.curved_segments.detect_great_circles` finds them through a calibrated camera with some
+  options (the line stage's step 1, :mod:`core.pipeline.lines.multi_view_lines`). The arcs are rays of that camera,
+  so the key holds the camera itself (model, parameters, view field) number for number (:func:`_exact`): another
+  calibration is a miss. The camera-free part, the edge map, costs a tenth of the detection on fisheye2 (Canny and
+  Sobel, 0.03 s of 0.19 s per image, bench/lines_cost.py) and is not kept.
 
 An entry's name is the SHA-256 of its key (:func:`entry_key`): the kind, the SHA-256 of the image's decoded pixels
 (:func:`image_digest`; a changed image gives another name), every option of the computation (a changed option
-gives another name), the view field the features were detected in, the OpenCV version (SIFT's results) and
+gives another name), the view field the features were detected in (the camera the arcs were found through), the OpenCV version (SIFT's results) and
 :data:`CACHE_FORMAT`. The key is also stored in the entry and compared on reading, so a file renamed or mixed up is
 a miss. A file that cannot be read as an entry of its kind (damaged, truncated, of another format) is ignored: the
 reading says so in one warning (:attr:`ImageCache.warnings`) and the entry is computed and written again. Writes are
@@ -29,6 +35,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from core.cameras.base import Camera
+from core.features.curved_segments import CurvedSegmentOptions, GreatCircleArcs
 from core.features.points import FeatureOptions, Features
 from core.io.atomic import atomic_write, os_reason
 from core.viewfield.detect import DetectionResult, DetectOptions
@@ -38,7 +46,7 @@ from core.viewfield.precalibration import ViewField
 CACHE_DIR = "cache"
 #: the layout of the entries; a change of layout or of what an entry means changes it, so old entries are misses
 CACHE_FORMAT = 1
-FEATURES, VIEW_FIELD = "features", "viewfield"
+FEATURES, VIEW_FIELD, ARCS = "features", "viewfield", "arcs"
 
 
 def image_digest(image: np.ndarray) -> str:
@@ -61,6 +69,19 @@ def _plain(value):
         return float(value)
     if isinstance(value, (np.integer, int)) and not isinstance(value, bool):
         return int(value)
+    return value
+
+
+def _exact(value):
+    """Plain data (:func:`_plain`) with every float as its exact hexadecimal text (``float.hex``): a key part that
+    is not rounded (a camera's distortion coefficients are small numbers whose every digit moves the rays)."""
+    value = _plain(value)
+    if isinstance(value, float):
+        return value.hex()
+    if isinstance(value, dict):
+        return {k: _exact(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_exact(v) for v in value]
     return value
 
 
@@ -160,6 +181,14 @@ class ImageCache:
     def put_detection(self, digest: str, options: DetectOptions, detection: DetectionResult | str) -> None:
         self.write(_detection_key(digest, options), detection_to_arrays(detection))
 
+    def arcs(self, digest: str, camera: Camera, options: CurvedSegmentOptions) -> GreatCircleArcs | None:
+        """The cached great-circle arcs of the image of ``digest`` found through ``camera`` (its view field
+        included) with ``options``, or None."""
+        return self._decoded(_arcs_key(digest, camera, options), arcs_from_arrays)
+
+    def put_arcs(self, digest: str, camera: Camera, options: CurvedSegmentOptions, arcs: GreatCircleArcs) -> None:
+        self.write(_arcs_key(digest, camera, options), arcs_to_arrays(arcs))
+
 
 def _features_key(digest: str, view_field: ViewField, options: FeatureOptions) -> str:
     return entry_key(FEATURES, digest, options=options, view_field=view_field)
@@ -167,6 +196,10 @@ def _features_key(digest: str, view_field: ViewField, options: FeatureOptions) -
 
 def _detection_key(digest: str, options: DetectOptions) -> str:
     return entry_key(VIEW_FIELD, digest, options=options)
+
+
+def _arcs_key(digest: str, camera: Camera, options: CurvedSegmentOptions) -> str:
+    return entry_key(ARCS, digest, options=options, camera=_exact(camera.to_dict()))
 
 
 def features_to_arrays(f: Features) -> dict[str, np.ndarray]:
@@ -223,3 +256,30 @@ def detection_from_arrays(a: dict[str, np.ndarray]) -> DetectionResult | str:
     return DetectionResult(_view_field_of_row(a["view_field"]), points, inlier_fraction, coverage, rms, confidence,
                            str(a["method"][()]), tuple(str(m) for m in a["messages"]),
                            tuple(_view_field_of_row(r) for r in a["candidates"]))
+
+
+def arcs_to_arrays(arcs: GreatCircleArcs) -> dict[str, np.ndarray]:
+    """The K arcs as arrays: their (K, 3) and (K,) fields, the pixels of all (P, 2) and each arc's count (K,)."""
+    return {"normals": np.asarray(arcs.normals, float).reshape(-1, 3),
+            "first_rays": np.asarray(arcs.first_rays, float).reshape(-1, 3),
+            "last_rays": np.asarray(arcs.last_rays, float).reshape(-1, 3),
+            "spans_deg": np.stack([np.asarray(arcs.arc_deg, float), np.asarray(arcs.covered_deg, float),
+                                   np.asarray(arcs.rms_deg, float)], axis=1).reshape(-1, 3),
+            "pixels": (np.concatenate(arcs.pixels) if len(arcs.pixels) else np.zeros((0, 2))).astype(float),
+            "pixel_counts": np.array([len(p) for p in arcs.pixels], np.int64)}
+
+
+def arcs_from_arrays(a: dict[str, np.ndarray]) -> GreatCircleArcs:
+    """The GreatCircleArcs of :func:`arcs_to_arrays`; ValueError when the arrays do not fit together (shapes, counts
+    that do not add up to the pixels, rays that are not finite unit vectors)."""
+    normals, first, last, spans, pixels, counts = (a[k] for k in ("normals", "first_rays", "last_rays", "spans_deg",
+                                                                 "pixels", "pixel_counts"))
+    k = len(normals)
+    rays = np.concatenate([normals, first, last]) if k else np.zeros((0, 3))
+    if any(v.shape != (k, 3) for v in (normals, first, last, spans)) or counts.shape != (k,) \
+            or pixels.ndim != 2 or pixels.shape[1] != 2 or int(counts.sum()) != len(pixels) or np.any(counts < 2) \
+            or not np.all(np.isfinite(pixels)) or not np.allclose(np.linalg.norm(rays, axis=1), 1.0, atol=1e-9):
+        raise ValueError(f"arcs of inconsistent shapes or values: normals {normals.shape}, spans {spans.shape}, "
+                         f"pixels {pixels.shape}, counts {counts.shape} adding up to {int(counts.sum())}")
+    return GreatCircleArcs(normals, first, last, spans[:, 0], spans[:, 1], spans[:, 2],
+                           np.split(pixels, np.cumsum(counts)[:-1]) if k else [])

@@ -77,11 +77,17 @@ def test_auto_match_lines_finds_the_edges_of_the_cli_stage_and_undo_restores(qtb
     assert found.all(), f"{int((~found).sum())} of {len(found)} CLI edges not auto-matched"
     assert "Added" in pv.result_label.text() and "epipolar" in pv.result_label.text()
     assert w.undo_stack.undoText().startswith("Auto-match") and "lines" in w.undo_stack.undoText()
-    # a second run adds nothing new (the same edges are there)
+    # the two images' arcs are kept in the project's cache (core/io/image_cache.py), as the line stage keeps them
+    arcs = sorted((tmp_path / "room" / "cache").glob("arcs-*.npz"))
+    assert len(arcs) == 2, arcs
+    stamps = [a.stat().st_mtime_ns for a in arcs]
+    # a second run adds nothing new (the same edges are there), its arcs read from the cache, not written again
     n = len(ids)
     pv.automatch_lines_action.trigger()
     qtbot.waitUntil(lambda: "no new line matches" in pv.result_label.text(), timeout=120000)
     assert len(edits.pair_lines(w.document.project, 0, 1)[0]) == n
+    assert sorted((tmp_path / "room" / "cache").glob("arcs-*.npz")) == arcs
+    assert [a.stat().st_mtime_ns for a in arcs] == stamps
     # editable like a drawn line: drag an end point in select mode, then delete the track
     view = pv.views[0]
     view.fit()

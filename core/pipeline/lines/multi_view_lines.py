@@ -60,6 +60,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field, replace
 from functools import partial
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -84,6 +85,9 @@ from core.pipeline.multi_view.sequence_project import pairs_to_match
 from core.scene.tracks import LineTracks
 from core.solvers.sphere_line_triangulation import (RayObservations, SphereTriangulationOptions,
                                                     triangulate_lines_from_rays)
+
+if TYPE_CHECKING:
+    from core.io.image_cache import ImageCache
 
 #: reasons a line track is rejected (keys of :attr:`LineReconstruction.rejected`)
 REJECTION_REASONS = ("residual", "weak_geometry", "behind_camera", "contradicted")
@@ -286,11 +290,46 @@ def posed_view_arcs(image: np.ndarray, camera: Camera, R: np.ndarray, t: np.ndar
                     options: LineStageOptions) -> _ViewArcs:
     """The great-circle arcs of one posed image (cam_from_world R (3, 3), t (3,)) of at least
     ``options.min_length_px`` edge pixels (module docstring, step 1), with the image's edge map and gradient
-    magnitude inside the view field for the guided support of step 6."""
+    magnitude inside the view field for the guided support of step 6 (through a project's cache:
+    :func:`view_arcs_of_images`)."""
+    return _detected_view_arcs(image, camera, R, t, options)[0]
+
+
+def _detected_view_arcs(image, camera, R, t, options: LineStageOptions, arcs: GreatCircleArcs | None = None
+                        ) -> tuple[_ViewArcs, GreatCircleArcs | None]:
+    """:func:`posed_view_arcs` and the arcs it detected (None when ``arcs`` were given): a task of
+    :func:`view_arcs_of_images`."""
     edges = edge_map(image, camera.view_field, options.detection)
     inside = view_field_mask(edges.edges.shape, camera.view_field, options.detection.margin_px) > 0
-    return _long_arcs(detect_great_circles(image, camera, options.detection, edges), options.min_length_px, R, t,
-                      edges, np.where(inside, edges.magnitude, np.float32(0.0)))
+    detected = detect_great_circles(image, camera, options.detection, edges) if arcs is None else None
+    view = _long_arcs(detected if arcs is None else arcs, options.min_length_px, R, t, edges,
+                      np.where(inside, edges.magnitude, np.float32(0.0)))
+    return view, detected
+
+
+def view_arcs_of_images(images: list[np.ndarray], cameras: list[Camera], R: np.ndarray, t: np.ndarray,
+                        options: LineStageOptions = LineStageOptions(), cache: "ImageCache | None" = None,
+                        executor: Executor | None = None, reporter: Reporter = NULL_REPORTER) -> list[_ViewArcs]:
+    """Step 1 for n posed images: :func:`posed_view_arcs` of each, one task per image on ``executor`` (None: in this
+    process). With ``cache`` (a project's :class:`core.io.image_cache.ImageCache`) the arcs it holds for an image,
+    its camera and ``options.detection`` are taken from it (the image's edge map, for step 6, is computed again),
+    the others detected and stored: the same views either way."""
+    n = len(images)
+    executor = SerialExecutor() if executor is None else executor
+    known: list = [None] * n
+    if cache is not None:
+        from core.io.image_cache import image_digest
+
+        digests = [image_digest(im) for im in images]
+        known = [cache.arcs(digests[k], cameras[k], options.detection) for k in range(n)]
+    held = sum(a is not None for a in known)
+    found = executor.map(partial(_arcs_task, options=options), [(k,) for k in range(n)],
+                         [(images[k], cameras[k], R[k], t[k], known[k]) for k in range(n)], reporter,
+                         f"line arcs of {n} images" + (f" ({held} from the project's cache)" if held else ""))
+    for k, (_, detected) in enumerate(found):
+        if cache is not None and detected is not None:
+            cache.put_arcs(digests[k], cameras[k], options.detection, detected)
+    return [view for view, _ in found]
 
 
 def _drawn_arcs(camera: Camera, segments: np.ndarray, n_samples: int, R: np.ndarray, t: np.ndarray) -> _ViewArcs:
@@ -643,9 +682,11 @@ class ArcTracks:
     tracks: list
 
 
-def _arcs_task(image_camera_pose: tuple, options: LineStageOptions) -> _ViewArcs:
-    """:func:`posed_view_arcs` of one (image, camera, R, t) (a task of :func:`match_arcs`)."""
-    return posed_view_arcs(*image_camera_pose, options)
+def _arcs_task(image_camera_pose_arcs: tuple, options: LineStageOptions) -> tuple[_ViewArcs, GreatCircleArcs | None]:
+    """:func:`_detected_view_arcs` of one (image, camera, R, t, known arcs or None) (a task of
+    :func:`view_arcs_of_images`)."""
+    image, camera, R, t, arcs = image_camera_pose_arcs
+    return _detected_view_arcs(image, camera, R, t, options, arcs)
 
 
 def _pair_task(image_camera_view1: tuple, image_camera_view2: tuple, options: LineStageOptions
@@ -658,19 +699,19 @@ def _pair_task(image_camera_view1: tuple, image_camera_view2: tuple, options: Li
 
 def match_arcs(images: list[np.ndarray], cameras: list[Camera], R: np.ndarray, t: np.ndarray,
                options: LineStageOptions = LineStageOptions(), pairs: list[tuple[int, int]] | None = None,
-               reporter: Reporter = NULL_REPORTER, executor: Executor | None = None) -> ArcTracks:
+               reporter: Reporter = NULL_REPORTER, executor: Executor | None = None,
+               cache: "ImageCache | None" = None) -> ArcTracks:
     """Arcs, pair matches and line tracks of posed images (module docstring, steps 1-3); arguments as
-    :func:`reconstruct_lines`. The arcs (one task per image) and the pair matching (one task per pair) run on
-    ``executor`` (:mod:`core.parallel`; None: in this process); the tasks are deterministic and their results
-    taken in the tasks' order, so any executor gives the serial result."""
+    :func:`reconstruct_lines`. The arcs (one task per image, :func:`view_arcs_of_images`, those ``cache`` holds
+    read from it) and the pair matching (one task per pair) run on ``executor`` (:mod:`core.parallel`; None: in
+    this process); the tasks are deterministic and their results taken in the tasks' order, so any executor gives
+    the serial result."""
     n = len(images)
     R, t = np.asarray(R, float), np.asarray(t, float)
     _check_poses(n, cameras, R, t)
     pairs = [(i, j) for i in range(n) for j in range(i + 1, n)] if pairs is None else list(pairs)
     executor = SerialExecutor() if executor is None else executor
-    views = executor.map(partial(_arcs_task, options=options), [(k,) for k in range(n)],
-                         [(images[k], cameras[k], R[k], t[k]) for k in range(n)], SubReporter(reporter, 0.0, 0.6),
-                         f"line arcs of {n} images")
+    views = view_arcs_of_images(images, cameras, R, t, options, cache, executor, SubReporter(reporter, 0.0, 0.6))
     # the pair matching reads the arcs' rays and pixels, not the edge maps of step 6: they stay in this process
     matched = executor.map(partial(_pair_task, options=options), pairs,
                            [(images[k], cameras[k], replace(views[k], support=None, edges=None)) for k in range(n)],
@@ -686,17 +727,19 @@ def match_arcs(images: list[np.ndarray], cameras: list[Camera], R: np.ndarray, t
 
 def reconstruct_lines(images: list[np.ndarray], cameras: list[Camera], R: np.ndarray, t: np.ndarray,
                       options: LineStageOptions = LineStageOptions(), pairs: list[tuple[int, int]] | None = None,
-                      reporter: Reporter = NULL_REPORTER, executor: Executor | None = None) -> LineReconstruction:
+                      reporter: Reporter = NULL_REPORTER, executor: Executor | None = None,
+                      cache: "ImageCache | None" = None) -> LineReconstruction:
     """3D line segments of posed images (module docstring).
 
     images: n BGR or grey arrays; cameras: n calibrated cameras (the same lens, each image's view field);
     R (n, 3, 3), t (n, 3) poses cam_from_world (fixed); pairs: the image pairs (i, j) to match (default every
-    pair); executor: where the arcs and the pair matching run (:func:`match_arcs`; None: in this process).
-    Returns a :class:`LineReconstruction` (possibly empty); InputError for inconsistent inputs.
+    pair); executor: where the arcs and the pair matching run (:func:`match_arcs`; None: in this process); cache:
+    a project's :class:`core.io.image_cache.ImageCache` of the images' arcs (None: none). Returns a
+    :class:`LineReconstruction` (possibly empty); InputError for inconsistent inputs.
     """
     start = time.perf_counter()
     R, t = np.asarray(R, float), np.asarray(t, float)
-    found = match_arcs(images, cameras, R, t, options, pairs, reporter, executor)
+    found = match_arcs(images, cameras, R, t, options, pairs, reporter, executor, cache)
     reporter.update(0.9, f"triangulating {len(found.tracks)} line tracks")
     return lines_of_tracks(found, cameras, R, t, options, start)
 
@@ -1390,7 +1433,7 @@ def project_cameras(project) -> list[Camera]:
 
 def reconstruct_project_lines(project, options: LineStageOptions = LineStageOptions(),
                               reporter: Reporter = NULL_REPORTER, images: list[np.ndarray] | None = None,
-                              executor: Executor | None = None):
+                              executor: Executor | None = None, cache: "ImageCache | None" = None):
     """The line stage on a reconstructed project (:class:`core.scene.project.Project`): its posed images'
     arcs matched over the image pairs :func:`core.pipeline.multi_view.sequence_project.pairs_to_match` gives,
     triangulated with the project's poses and calibration held fixed, and the project's own line tracks (drawn
@@ -1399,7 +1442,9 @@ def reconstruct_project_lines(project, options: LineStageOptions = LineStageOpti
     :class:`LineReconstruction` in the project's image indices and line track ids: the automatic lines first,
     then the project's own). The project's own line tracks are kept before the new ones, whose ids follow
     theirs; tracks that repeat the automatic ones of an earlier run are replaced. ``images`` (n,) saves reading
-    them again; ``executor`` runs the arcs and the pair matching (:func:`match_arcs`; None: in this process)."""
+    them again; ``executor`` runs the arcs and the pair matching (:func:`match_arcs`; None: in this process);
+    ``cache``: the project folder's :class:`core.io.image_cache.ImageCache`, whose arcs a later run reuses (None:
+    none)."""
     from dataclasses import replace
 
     rec = project.reconstruction
@@ -1415,7 +1460,8 @@ def reconstruct_project_lines(project, options: LineStageOptions = LineStageOpti
     else:
         images = [images[int(k)] for k in placed]
     R, t = rec.rotations()[placed], rec.translations()[placed]
-    result = reconstruct_lines(images, cameras, R, t, options, pairs_to_match(len(placed)).keys, reporter, executor)
+    result = reconstruct_lines(images, cameras, R, t, options, pairs_to_match(len(placed)).keys, reporter, executor,
+                               cache)
     result = replace(result, measured=_in_project_images(result.measured, placed))
     obs = result.tracks.obs.copy()
     obs[:, 1] = placed[obs[:, 1].astype(np.int64)]
@@ -1748,8 +1794,8 @@ def _point_errors(problem) -> np.ndarray:
 
 
 def add_project_lines(project, reporter: Reporter = NULL_REPORTER, options: LineStageOptions = LineStageOptions(),
-                      adjustment: PointAdjustment | None = None, executor: Executor | None = None
-                      ) -> tuple[object, dict]:
+                      adjustment: PointAdjustment | None = None, executor: Executor | None = None,
+                      cache: "ImageCache | None" = None) -> tuple[object, dict]:
     """The line stage as ``omnisfm reconstruct`` and the walkthrough's Lines step run it after the points: the
     lines detected, matched, triangulated and adjusted with the poses fixed (:func:`reconstruct_project_lines`),
     then adjusted together with the points (:func:`adjust_with_points` with ``adjustment``, the point
@@ -1760,7 +1806,10 @@ def add_project_lines(project, reporter: Reporter = NULL_REPORTER, options: Line
     record: whether it was kept and why, the points' RMS before / after, θ(r)'s change, the lines' RMS before /
     after)). A line stage that fails to estimate leaves the project without 3D segments and says why in
     ``lines["error"]`` (the points stand). ``executor``: where the arcs and the pair matching run, one task per
-    image and per pair (:func:`match_arcs`; None: in this process; the same result on any)."""
+    image and per pair (:func:`match_arcs`; None: in this process; the same result on any). ``cache``: the project
+    folder's :class:`core.io.image_cache.ImageCache` (None: none): the images' arcs of an earlier run with the same
+    calibration are read from it, the others stored; what went wrong with it (a damaged entry, recomputed) is in
+    ``lines["warnings"]``."""
     from dataclasses import replace
     from datetime import datetime, timezone
 
@@ -1769,14 +1818,15 @@ def add_project_lines(project, reporter: Reporter = NULL_REPORTER, options: Line
     stamp = datetime.now(timezone.utc).isoformat(timespec="seconds")
     model = project.calibration.model.name if project.calibration is not None else ""
     reporter.update(0.0, "lines: arcs, matching, triangulation")
+    earlier = 0 if cache is None else len(cache.warnings)      # the points' own, said with them
     try:
         updated, result = reconstruct_project_lines(project, options, SubReporter(reporter, 0.0, 0.6),
-                                                    executor=executor)
+                                                    executor=executor, cache=cache)
     except EstimationError as exc:
         rec = replace(project.reconstruction, lines3d=np.zeros((0, 6)), line_track_ids=np.zeros(0, np.int64))
         record = StepRecord("lines", model, 0, 0.0, f"line stage failed: {exc}", stamp)
         return replace(project, reconstruction=rec, log=project.log + (record,)), \
-            {"lines3d": 0, "lines": {"lines3d": 0, "error": str(exc)}}
+            {"lines3d": 0, "lines": {"lines3d": 0, "error": str(exc), **_cache_warnings(cache, earlier)}}
     if adjustment is not None:
         reporter.update(0.6, f"lines: adjusting {len(result)} lines with the points")
         updated, result = adjust_with_points(updated, result, adjustment, options, SubReporter(reporter, 0.6, 1.0))
@@ -1794,10 +1844,18 @@ def add_project_lines(project, reporter: Reporter = NULL_REPORTER, options: Line
     record = StepRecord("lines", model, len(result), float(result.seconds), message, stamp, numbers)
     doc = dict(s, segments=[[float(v) for v in row] for row in result.segments],
                track_ids=[int(v) for v in result.track_ids], line_rms_px=[float(v) for v in result.rms_px],
-               joint=_json_record(result.joint), verdict=stage_verdict(result, adjustment).to_dict())
+               joint=_json_record(result.joint), verdict=stage_verdict(result, adjustment).to_dict(),
+               **_cache_warnings(cache, earlier))
     updated = replace(updated, reconstruction=replace(updated.reconstruction, lines3d=result.segments))
     return replace(updated, log=updated.log + (record,)), {"lines3d": len(result), "line_rms_px": s["rms_px"],
                                                            "lines": doc}
+
+
+def _cache_warnings(cache: "ImageCache | None", earlier: int) -> dict:
+    """``{"warnings": [...]}``: what went wrong with the cache after its first ``earlier`` warnings (a damaged
+    entry, a folder not writable); nothing when all went well."""
+    new = [] if cache is None else list(cache.warnings[earlier:])
+    return {"warnings": new} if new else {}
 
 
 def stage_verdict(result: LineReconstruction, adjustment: PointAdjustment | None):

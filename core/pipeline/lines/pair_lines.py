@@ -21,6 +21,7 @@ Either gives end points (M, 4) [x0, y0, x1, y1] px in each image, the rows of ne
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -30,8 +31,11 @@ from core.geometry.transforms import Rigid3
 from core.jobs import NULL_REPORTER, Reporter
 from core.geometry.lines import plucker_from_planes
 from core.pipeline.lines.multi_view_lines import (LineStageOptions, arc_end_pixels, join_line_pieces,
-                                                  line_end_pixels, match_view_pair, posed_view_arcs)
+                                                  line_end_pixels, match_view_pair, view_arcs_of_images)
 from core.viewfield.precalibration import ViewField
+
+if TYPE_CHECKING:
+    from core.io.image_cache import ImageCache
 
 #: the ways :func:`match_pair_lines` matches
 METHODS = ("posed", "point-guided")
@@ -53,14 +57,19 @@ class PairLineMatches:
 
 def match_posed_pair(image_i: np.ndarray, camera_i: Camera, pose_i: Rigid3, image_j: np.ndarray, camera_j: Camera,
                      pose_j: Rigid3, options: LineStageOptions = LineStageOptions(),
-                     reporter: Reporter = NULL_REPORTER) -> PairLineMatches:
+                     reporter: Reporter = NULL_REPORTER, cache: "ImageCache | None" = None) -> PairLineMatches:
     """The posed way (module docstring): camera_i, camera_j calibrated (each image's view field), pose_i,
-    pose_j cam_from_world."""
+    pose_j cam_from_world; the arcs of an image that the project's ``cache`` (:class:`core.io.image_cache.ImageCache`)
+    holds for its camera are read from it, the others detected and stored (the line stage's step 1,
+    :func:`core.pipeline.lines.multi_view_lines.view_arcs_of_images`)."""
+    def arcs(image, camera, pose):
+        return view_arcs_of_images([image], [camera], pose.R[None], pose.t[None], options, cache)[0]
+
     reporter.update(0.05, "auto-match lines: arcs of the left image")
-    view_i = posed_view_arcs(image_i, camera_i, pose_i.R, pose_i.t, options)
+    view_i = arcs(image_i, camera_i, pose_i)
     reporter.check_cancelled()
     reporter.update(0.4, "auto-match lines: arcs of the right image")
-    view_j = posed_view_arcs(image_j, camera_j, pose_j.R, pose_j.t, options)
+    view_j = arcs(image_j, camera_j, pose_j)
     reporter.check_cancelled()
     reporter.update(0.75, f"auto-match lines: matching {len(view_i.normals)} and {len(view_j.normals)} arcs")
     m = match_view_pair(image_i, camera_i, view_i, image_j, camera_j, view_j, options)
@@ -77,7 +86,8 @@ def match_posed_pair(image_i: np.ndarray, camera_i: Camera, pose_i: Rigid3, imag
                 for s, cam in enumerate((camera_i, camera_j))]
     seg_i, seg_j = segments
     reporter.update(1.0, f"auto-match lines: {len(m)} line matches")
-    return PairLineMatches(seg_i, seg_j, "posed", (len(view_i.normals), len(view_j.normals)))
+    return PairLineMatches(seg_i, seg_j, "posed", (len(view_i.normals), len(view_j.normals)),
+                           () if cache is None else tuple(cache.warnings))
 
 
 def match_guided_by_points(image_i: np.ndarray, view_field_i: ViewField | None, image_j: np.ndarray,
@@ -107,15 +117,17 @@ def match_guided_by_points(image_i: np.ndarray, view_field_i: ViewField | None, 
 def match_pair_lines(image_i: np.ndarray, image_j: np.ndarray, view_field_i: ViewField | None,
                      view_field_j: ViewField | None, point_matches: np.ndarray, calibration: Camera | None = None,
                      poses: tuple[Rigid3, Rigid3] | None = None,
-                     reporter: Reporter = NULL_REPORTER) -> PairLineMatches:
+                     reporter: Reporter = NULL_REPORTER, cache: "ImageCache | None" = None) -> PairLineMatches:
     """Line correspondences of images i and j: posed with a ``calibration`` and the ``poses`` (cam_from_world
-    of i and j) of both, else guided by the pair's ``point_matches`` (N, 4) (module docstring)."""
+    of i and j) of both (the arcs through ``cache``, :func:`match_posed_pair`), else guided by the pair's
+    ``point_matches`` (N, 4) (module docstring)."""
     from dataclasses import replace
 
     if calibration is not None and poses is not None:
         cams = [calibration if vf is None else replace(calibration, view_field=vf)
                 for vf in (view_field_i, view_field_j)]
-        return match_posed_pair(image_i, cams[0], poses[0], image_j, cams[1], poses[1], reporter=reporter)
+        return match_posed_pair(image_i, cams[0], poses[0], image_j, cams[1], poses[1], reporter=reporter,
+                                cache=cache)
     return match_guided_by_points(image_i, view_field_i, image_j, view_field_j, point_matches, reporter)
 
 

@@ -811,12 +811,16 @@ def _lines_skip(ctx: TwoViewContext, options: TwoViewOptions) -> str | None:
 def _lines(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter) -> TwoViewContext:
     """The line stage of ``omnisfm reconstruct`` on the project: arcs detected, matched, triangulated on the
     sphere with the project's own line tracks, then adjusted with the points as the multi-view step adjusted them
-    (:func:`core.pipeline.lines.multi_view_lines.add_project_lines`)."""
+    (:func:`core.pipeline.lines.multi_view_lines.add_project_lines`), with the project folder's cache of each image's
+    arcs (:mod:`core.io.image_cache`; "Auto-match lines" and ``omnisfm reconstruct`` keep them there) when the project
+    has a folder."""
+    from core.io.image_cache import ImageCache
     from core.pipeline.lines.multi_view_lines import PointAdjustment, add_project_lines
 
     adjustment = PointAdjustment.of_sequence(sequence_options(ctx.camera, options),
                                              None if ctx.sequence is None else ctx.sequence[0])
-    return ctx.evolve(lines=add_project_lines(ctx.project, reporter, adjustment=adjustment))
+    cache = None if ctx.project.folder is None else ImageCache(ctx.project.folder)
+    return ctx.evolve(lines=add_project_lines(ctx.project, reporter, adjustment=adjustment, cache=cache))
 
 
 # ---- the table ----------------------------------------------------------------------------------------------
