@@ -9,10 +9,13 @@ of the lines, the lines' share; then (``--profile``) the line stage once more un
 by its steps (arcs, pair matching, tracks, triangulation, joint adjustment) and the functions that take the most.
 
     .venv/bin/python bench/lines_cost.py [--set fisheye2] [--cache /tmp/lines_cache] [--joint-weighting measured]
-        [--profile [--top 25]]
+        [--profile [--top 25]] [--image-cache]
 
 With ``--cache`` the point reconstruction (its project, the point adjustment and its CPU seconds) is kept and read
-back by the next run (bench/lines_reconstruct.py's cache), so the line stage can be profiled again alone.
+back by the next run (bench/lines_reconstruct.py's cache), so the line stage can be profiled again alone. With
+``--image-cache`` the line stage runs twice more with a project cache of the images' arcs in a temporary folder
+(:mod:`core.io.image_cache`, as ``omnisfm reconstruct`` keeps them): the first call stores them, the second reads
+them; both calls' CPU seconds and whether their 3D segments are the first run's are printed.
 """
 
 from __future__ import annotations
@@ -56,6 +59,8 @@ def main() -> None:
     parser.add_argument("--joint-weighting", choices=LINE_WEIGHTINGS, default=LineStageOptions().joint_line_weighting,
                         help="how the joint adjustment weighs the edge pixels (LineStageOptions.joint_line_weighting)")
     parser.add_argument("--top", type=int, default=25, help="with --profile: functions printed by their own time")
+    parser.add_argument("--image-cache", action="store_true",
+                        help="the line stage twice more through a project cache of the arcs: stored, then read")
     parser.add_argument("--guided", action="store_true",
                         help="the line stage with the guided support of its step 6 (guided_gap_px 12; off by default)")
     parser.add_argument("--join", choices=JOIN_PIECES, default=LineStageOptions().join_pieces,
@@ -101,6 +106,22 @@ def main() -> None:
             print(f"  theta against OCamCalib, {label}: median {med:.3f} deg, max {mx:.3f} deg")
     print(f"CPU s: points {points_cpu:.1f}, lines {cpu:.1f} (+{100 * cpu / points_cpu:.1f} %; wall {wall:.1f} s)",
           flush=True)
+    if args.image_cache:
+        import tempfile
+
+        import numpy as np
+
+        from core.io.image_cache import ImageCache
+
+        with tempfile.TemporaryDirectory() as folder:
+            for label in ("arcs stored", "arcs read"):
+                cache = ImageCache(folder)
+                start = time.process_time()
+                _, again = add_project_lines(project, options=options, adjustment=adjustment, cache=cache)
+                spent = time.process_time() - start
+                same = np.array_equal(np.asarray(again["lines"]["segments"]), np.asarray(info["segments"]))
+                print(f"  through the project cache, {label}: lines {spent:.1f} CPU s (+{100 * spent / points_cpu:.1f} "
+                      f"%), {cache.hits} hits, {cache.misses} misses, segments the same: {same}", flush=True)
     if not args.profile:
         return
     profile = cProfile.Profile(time.process_time)          # again, under the profiler, in CPU seconds

@@ -44,12 +44,14 @@ METHODS = ("posed", "point-guided")
 @dataclass(frozen=True, eq=False)
 class PairLineMatches:
     """Matched line segments of images i and j: segments_i, segments_j (M, 4) [x0, y0, x1, y1] px; method (one of
-    :data:`METHODS`); candidates (2,) the arcs or segments found in each image."""
+    :data:`METHODS`); candidates (2,) the arcs or segments found in each image; warnings: what went wrong with the
+    project's cache of the arcs (a damaged entry, detected again), one sentence each."""
 
     segments_i: np.ndarray
     segments_j: np.ndarray
     method: str
     candidates: tuple[int, int]
+    warnings: tuple[str, ...] = ()
 
     def __len__(self) -> int:
         return len(self.segments_i)
