@@ -62,3 +62,25 @@ def test_no_lines_project_exports_no_edges(runs, tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert b"element edge" not in (tmp_path / "m.ply").read_bytes().split(b"end_header")[0]
     assert not any(line.startswith("l ") for line in (tmp_path / "m.obj").read_text().splitlines())
+
+
+def test_the_arcs_are_kept_in_the_project_and_a_later_line_stage_reads_them(runs):
+    """``omnisfm reconstruct`` keeps each posed image's arcs in the project's cache (core/io/image_cache.py), keyed by
+    the calibration the line stage ran with; the joint adjustment was refused on the sample (see above), so the
+    saved calibration is that one, and the line stage run again on the saved project (as the walkthrough's Lines
+    step runs it) reads every image's arcs from the cache and gives the command line's segments."""
+    from core.io.image_cache import CACHE_DIR, ImageCache
+    from core.io.project import load_project
+    from core.pipeline.lines.multi_view_lines import add_project_lines
+
+    folder, result = runs["lines"]
+    project = load_project(folder)
+    posed = int(np.sum(project.reconstruction.pose_valid))
+    assert len(list((folder / CACHE_DIR).glob("arcs-*.npz"))) == posed
+    assert not list((runs["no_lines"][0] / CACHE_DIR).glob("arcs-*.npz"))
+    cache = ImageCache(folder)
+    _, again = add_project_lines(project, cache=cache)
+    assert (cache.hits, cache.misses, cache.warnings) == (posed, 0, [])
+    assert again["lines3d"] == result["lines3d"]
+    np.testing.assert_allclose(np.array(again["lines"]["segments"]), np.array(result["lines"]["segments"]),
+                               rtol=0, atol=1e-9)
