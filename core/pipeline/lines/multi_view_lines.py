@@ -1655,14 +1655,21 @@ def line_segments(lines: np.ndarray, ends: np.ndarray, cameras: list[Camera], R:
     at ``min_end_angle_deg`` or more and two views overlap."""
     origins, directions = _line_points(lines)
     min_sin2 = np.sin(np.radians(min_end_angle_deg)) ** 2
-    intervals = [[] for _ in lines]
+    ends = np.asarray(ends, float).reshape(-1, 6)
+    line_of, view_of = ends[:, 0].astype(np.int64), ends[:, 1].astype(np.int64)
+    u = np.zeros((len(ends), 2))
+    meets = np.zeros(len(ends), bool)
+    for v in np.unique(view_of):                    # the end rays of all of a view's rows in one call
+        rows = np.flatnonzero(view_of == v)
+        rays = (cameras[v].pixels_to_rays(ends[rows, 2:6].reshape(-1, 2)) @ R[v]).reshape(-1, 2, 3)
+        m = line_of[rows]
+        s_, u[rows], sin2 = ray_line_meeting(-R[v].T @ t[v], rays, origins[m, None], directions[m, None])
+        meets[rows] = np.all((s_ > 0) & (sin2 >= min_sin2), axis=1) & np.all(np.isfinite(rays), axis=(1, 2))
     ok = np.ones(len(lines), bool)
-    for row in ends:
-        m, v = int(row[0]), int(row[1])
-        rays = cameras[v].pixels_to_rays(row[2:6].reshape(2, 2)) @ R[v]
-        s_, u, sin2 = ray_line_meeting(-R[v].T @ t[v], rays, origins[m], directions[m])
-        ok[m] &= bool(np.all((s_ > 0) & (sin2 >= min_sin2)) and np.all(np.isfinite(rays)))
-        intervals[m].append((float(u.min()), float(u.max())))
+    np.logical_and.at(ok, line_of, meets)
+    intervals = [[] for _ in lines]
+    for m, (a, b) in zip(line_of, np.sort(u, axis=1)):   # in the rows' order, as segment_extent reads them
+        intervals[m].append((float(a), float(b)))
     lo, hi = np.array([segment_extent(np.array(iv).reshape(-1, 2), extent) for iv in intervals]).reshape(-1, 2).T
     ok &= hi > lo
     if extent == "supported" and previous is not None:
