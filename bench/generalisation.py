@@ -1,6 +1,6 @@
 """The whole generalisation bench (docs/generalisation.md, groups 1-7) as one command, written row by row to JSON.
 
-    .venv/bin/python bench/generalisation.py --groups 1 2 4 5 --label NAME --out DIR [--resume] [--only TEXT]
+    .venv/bin/python bench/generalisation.py --groups 1 2 4 5 --label NAME --out DIR [--resume] [--only TEXT] [--rematch]
     .venv/bin/python bench/generalisation.py --compare BEFORE.json AFTER.json     (one markdown table per group)
     .venv/bin/python bench/generalisation.py --table NAME.json
 
@@ -245,8 +245,10 @@ def _autocalibrate_rows(run: Run, done: subprocess.CompletedProcess, ctx: dict) 
     return [{"label": run.extra["pair"], "cells": cells}]
 
 
-def runs_of(groups: list[int], work: Path) -> list[Run]:
-    """Every run of the groups asked for, in the order they are run."""
+def runs_of(groups: list[int], work: Path, rematch: bool = False) -> list[Run]:
+    """Every run of the groups asked for, in the order they are run; ``rematch``: the reconstructions of groups 1,
+    4 and 6 with ``--rematch`` (the same keys, so that ``--compare`` puts them beside the runs without)."""
+    also = ["--rematch"] if rematch else []
     runs: list[Run] = []
     fisheye2 = [f"Fisheye2_{k}.jpg" for k in range(1, 16)]
     for g in groups:
@@ -272,7 +274,7 @@ def runs_of(groups: list[int], work: Path) -> list[Run]:
                         result = folder.parent / f"{tag}{'_again' if second else ''}.json"
                         label = f"{name}, seed {seed}" + (", again (the saved project)" if second else "")
                         args = ["-m", "app.cli", "reconstruct", str(folder), "--no-lines", "--jobs", "1", "--no-cache",
-                                "--seed", str(seed), "--out", str(result)]
+                                "--seed", str(seed), "--out", str(result), *also]
                         runs.append(Run(f"g1/{tag}{'/again' if second else ''}", 1, "reconstruct", args,
                                         _reconstruct_rows, "omnisfm " + " ".join(args[2:]), _copy_images,
                                         {"folder": str(folder), "result": str(result), "images": images,
@@ -295,7 +297,7 @@ def runs_of(groups: list[int], work: Path) -> list[Run]:
             for case in ZOO_CASES:
                 runs.append(Run(f"g{g}/zoo{width}/{case}", g, f"zoo{width}",
                                 ["bench/lens_zoo.py", "--widths", str(width), "--views", "8", "--variants", "product",
-                                 "--reconstruct", case], _zoo_rows, prepare=_render_zoo,
+                                 "--reconstruct", case, *also], _zoo_rows, prepare=_render_zoo,
                                 extra={"case": case, "width": width}))
             if g == 4:
                 for case in ZOO_CASES:
@@ -582,6 +584,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, help="folder of LABEL.json and LABEL.md")
     ap.add_argument("--resume", action="store_true", help="go on with LABEL.json, skipping the runs already in it")
     ap.add_argument("--only", nargs="+", metavar="TEXT", help="only the runs whose key contains one of these")
+    ap.add_argument("--rematch", action="store_true", help="the reconstructions of groups 1, 4 and 6 with --rematch "
+                    "(SequenceOptions.rematch)")
     ap.add_argument("--repo", type=Path, default=REPO, help="the repository whose code is measured")
     ap.add_argument("--python", help="its interpreter (default: REPO/.venv/bin/python)")
     ap.add_argument("--compare", nargs="+", type=Path, metavar="JSON", help="print the tables of these columns")
@@ -616,7 +620,7 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.gettempdir()) / "generalisation_work" / label     # the runs' fresh copies and outputs
     work.mkdir(parents=True, exist_ok=True)
-    runs = runs_of(args.groups, work)
+    runs = runs_of(args.groups, work, args.rematch)
     if args.only:
         runs = [r for r in runs if any(t in r.key for t in args.only)]
     ctx = {"repo": repo, "python": python, "commit": commit}

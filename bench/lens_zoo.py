@@ -229,10 +229,10 @@ def write_project(folder, images, fov_deg: float | None):
 
 
 def reconstruct_row(name: str, images, variant: str, truth_theta, centre, reach_px: float, family: str,
-                    fov_deg: float | None, true_poses=None) -> str:
+                    fov_deg: float | None, true_poses=None, rematch: bool = False) -> str:
     """One row of the reconstruction table: ``images`` written to a new project whose view fields follow
-    ``variant``, reconstructed; truth_theta(pixels (N, 2)) -> rad, the true centre (2,) and the radius (px) of
-    the compared disc about it."""
+    ``variant``, reconstructed (``rematch``: with ``SequenceOptions.rematch``, ``omnisfm reconstruct --rematch``);
+    truth_theta(pixels (N, 2)) -> rad, the true centre (2,) and the radius (px) of the compared disc about it."""
     import tempfile
 
     from core.pipeline.multi_view.sequence import SequenceOptions
@@ -248,7 +248,7 @@ def reconstruct_row(name: str, images, variant: str, truth_theta, centre, reach_
         project = write_project(tmp, images, fov_deg)
         if variant.startswith("product"):      # the view fields as omnisfm reconstruct finds them
             options = SequenceOptions(camera=WRONG_FAMILY[family] if variant.endswith("family") else family,
-                                      two_view=two_view)
+                                      two_view=two_view, rematch=rematch)
             if variant.endswith("100 px"):
                 vf = shared_view_fields([detect_view_field(img).view_field for img in images])[0]
                 vf = replace(vf, center=(vf.center[0] + 100.0, vf.center[1]))
@@ -261,7 +261,8 @@ def reconstruct_row(name: str, images, variant: str, truth_theta, centre, reach_
                 vfs = view_fields_to_use(detect_view_field_jointly(images, detections=dets)).view_fields
             project = replace(project, images=tuple(replace(im, view_field=vf) for im, vf in zip(project.images, vfs)))
             options = SequenceOptions(camera=family, refine_centre=variant.endswith("refined"),
-                                      lens_choice=not variant.endswith("averaged lens"), two_view=two_view)
+                                      lens_choice=not variant.endswith("averaged lens"), two_view=two_view,
+                                      rematch=rematch)
         try:
             result, done = reconstruct_project(project, options, reposition=variant in EXPERIMENTS)
         except EstimationError as exc:
@@ -484,7 +485,7 @@ def floor_case(name: str, width: int, views: int, inlier_px: float = 2.0) -> Non
               f", {fitted.model.name} {np.round(fitted.params, 4).tolist()}")
 
 
-def reconstruct_cases(names: list[str], width: int, views: int, variants=VARIANTS) -> None:
+def reconstruct_cases(names: list[str], width: int, views: int, variants=VARIANTS, rematch: bool = False) -> None:
     print("| case | view field | final centre err px | theta err median / max deg | the same in the frame "
           "| relative rotations; translation directions err median / max deg | model | view field source | not-trustworthy warning (verdict) "
           "| pose check (pairs agree / disagree / fit both) | s |")
@@ -513,7 +514,7 @@ def reconstruct_cases(names: list[str], width: int, views: int, variants=VARIANT
             label = f"{name}, {width} px, {views} views"
         for variant in variants:
             shown = occluded_rims(images) if variant.endswith("scattered per-image fits") else images
-            print(reconstruct_row(label, shown, variant, *args), flush=True)
+            print(reconstruct_row(label, shown, variant, *args, rematch=rematch), flush=True)
 
 
 def main() -> None:
@@ -528,6 +529,8 @@ def main() -> None:
     ap.add_argument("--n-pairs", type=int, default=2, help="pairs per case and width of the two-view table")
     ap.add_argument("--variants", nargs="+", choices=VARIANTS + BROKEN + EXPERIMENTS, default=list(VARIANTS),
                     help="the view-field variants of the reconstruction table")
+    ap.add_argument("--rematch", action="store_true", help="the reconstructions with SequenceOptions.rematch "
+                    "(omnisfm reconstruct --rematch)")
     args = ap.parse_args()
     if args.floor:
         for width in args.widths:
@@ -539,7 +542,7 @@ def main() -> None:
         return
     if args.reconstruct:
         for width in args.widths:
-            reconstruct_cases(args.reconstruct, width, args.views, args.variants)
+            reconstruct_cases(args.reconstruct, width, args.views, args.variants, args.rematch)
         return
     print("| case | images | per-image centre err (median / max) px | per-image r err px | old merge centre err px "
           "| old merge r err px | joint centre err px | joint r err px | joint confidence | flagged | uncertain "
