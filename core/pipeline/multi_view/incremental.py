@@ -159,15 +159,31 @@ MAX_SCALE_CANDIDATES = 200
 class IncrementalError(EstimationError):
     """The incremental reconstruction could not register every image (the message names them); ``initial_pair``:
     the (i, j) it had started from; ``cameras``: the calibrated camera of each image where it stopped,
-    ``cams_from_world``: the poses of the images it had registered ({image: Rigid3}), so that a caller can match the
-    pairs again with them (:mod:`core.pipeline.multi_view.rematch`)."""
+    ``cams_from_world``: the poses of the images it had registered ({image: Rigid3}); ``by_points``: (cameras,
+    cams_from_world) as they were before the first image registered from a pair's relative pose (the initial pair
+    and the images posed by absolute pose on their points; default: those where it stopped, none was), the poses a
+    caller can match the pairs again with (:mod:`core.pipeline.multi_view.rematch`): an image registered from a pair's
+    own E takes that E's errors (the zoo's hyperbolic mirror at 480 px: rotations 22-31 deg off), and every later
+    adjustment spreads them."""
 
     def __init__(self, message: str, initial_pair: tuple[int, int] | None = None, cameras: Sequence[Camera] = (),
-                 cams_from_world: dict | None = None) -> None:
+                 cams_from_world: dict | None = None,
+                 by_points: tuple[Sequence[Camera], dict] | None = None) -> None:
         super().__init__(message)
         self.initial_pair = initial_pair
         self.cameras = tuple(cameras)
         self.cams_from_world = dict(cams_from_world or {})
+        cameras_then, poses_then = by_points if by_points is not None else (self.cameras, self.cams_from_world)
+        self.points_cameras = tuple(cameras_then)
+        self.points_cams_from_world = dict(poses_then)
+
+
+def registration_threshold_rad(camera: Camera, two_view) -> float:
+    """The inlier threshold (rad) of an image's registration and of a pair's verification with the calibrated
+    ``camera``: ``two_view.steps.inlier_sigmas`` times ``two_view.sigma_px`` (a TwoViewOptions) in pixels, converted
+    by the mean angle per pixel to the rim (θ(r_max) / r_max)."""
+    return two_view.steps.inlier_sigmas * two_view.sigma_px / (camera.r_max / float(camera.theta_of_r(
+        np.array([camera.r_max]))[0]))
 
 
 def _pair_inliers(arguments: tuple[Camera, Camera, np.ndarray, float, float, int]) -> np.ndarray | None:
@@ -317,14 +333,18 @@ def reconstruct_incremental(matches: dict[tuple[int, int], np.ndarray], n_images
                             options: SequenceOptions | None = None,
                             reporter: Reporter = NULL_REPORTER, executor: Executor | None = None,
                             schedule: BundleSchedule | None = None,
-                            not_initial: Sequence[tuple[int, int]] = ()) -> SequenceResult:
+                            not_initial: Sequence[tuple[int, int]] = (),
+                            register_from_pairs: bool = True) -> SequenceResult:
     """Reconstruct ``n_images`` images of one camera from the tentative matches of image pairs
     {(i, j): (M, 4) [xi, yi, xj, yj]} (i < j; outliers allowed), one view field per image, image_size (W, H)
     (module docstring). The initial pair's lens ladder (one task per rung,
     :func:`core.pipeline.two_view.lens_choice.ladder_candidates`) and the pairs' verifications (step 2) are tasks of
     ``executor`` (None: in this process; the result is the same on any executor, each task seeded alike); ``schedule``: when the adjustments run while the map
 grows (:class:`BundleSchedule`; None: :data:`DEFAULT_SCHEDULE`); ``not_initial``: pairs (i, j) not to start from (those a
-    reconstruction that stopped had started from). Raises IncrementalError (with the initial pair) when an image
+    reconstruction that stopped had started from); ``register_from_pairs``: an image too few points register by
+    absolute pose is registered from a verified pair's relative pose (:func:`_pose_from_pair`); False: it is not,
+    every image is posed from the points it sees or the reconstruction stops (the run after a guided re-match,
+    :mod:`core.pipeline.multi_view.rematch`). Raises IncrementalError (with the initial pair) when an image
     cannot be registered and EstimationError when no initial pair can be calibrated or the global adjustment fails."""
     t_start = time.perf_counter()
     options = options or SequenceOptions()
@@ -368,8 +388,7 @@ grows (:class:`BundleSchedule`; None: :data:`DEFAULT_SCHEDULE`); ``not_initial``
                              int(first.inlier_mask.sum()), first.seconds,
                              rms_reprojection_px=float(first.rms_reprojection_px), pair=[i0, j0]))
     cams = [Camera(first.camera.model, first.camera.params, vf) for vf in vfs]
-    threshold_rad = tv.steps.inlier_sigmas * tv.sigma_px / (cams[0].r_max / float(cams[0].theta_of_r(
-        np.array([cams[0].r_max]))[0]))
+    threshold_rad = registration_threshold_rad(cams[0], tv)
     initial_pose = _initial_pose(first, cams[i0], cams[j0], CHEIRALITY_PARALLAX_THRESHOLDS * threshold_rad)
     if initial_pose.t @ first.t < 0:
         steps[-1]["message"] = (f"the translation's sign decided again by the inliers whose rays meet at over "
@@ -408,6 +427,7 @@ grows (:class:`BundleSchedule`; None: :data:`DEFAULT_SCHEDULE`); ``not_initial``
     state.register(j0)
     state.triangulate(state.tracks_of_image(j0), poses, cams, options.min_parallax_deg)
     last_images, last_points = 2, int(state.has_point.sum())
+    by_points = None          # (cameras, poses) before the first registration from a pair's relative pose
     while len(order) < n:
         reporter.check_cancelled()
         seen = np.where(state.registered, -1, state.seen)
@@ -427,7 +447,9 @@ grows (:class:`BundleSchedule`; None: :data:`DEFAULT_SCHEDULE`); ``not_initial``
                 break
             failures.append(f"image {k}: {found.n_inliers if found.found else 0} of its {len(rows)} triangulated "
                             f"points agree with one pose")
-        if chosen is None:      # too few points for an absolute pose: the relative pose of a verified pair
+        if chosen is None and not register_from_pairs:
+            failures.append("no image is registered from a pair's relative pose in this run")
+        elif chosen is None:      # too few points for an absolute pose: the relative pose of a verified pair
             for k in np.argsort(-seen, kind="stable")[:n - len(order)]:
                 k = int(k)
                 if seen[k] < options.min_scale_tracks:
@@ -450,11 +472,13 @@ grows (:class:`BundleSchedule`; None: :data:`DEFAULT_SCHEDULE`); ``not_initial``
             left = [v for v in range(n) if v not in poses]
             raise IncrementalError(f"images {left} cannot be registered (each needs {MIN_REGISTRATION_INLIERS} "
                                    f"triangulated points that agree with one pose; " + "; ".join(failures) + ")",
-                                   initial_pair=(i0, j0), cameras=cams, cams_from_world=poses)
+                                   initial_pair=(i0, j0), cameras=cams, cams_from_world=poses, by_points=by_points)
         k = chosen
         if pose_by_pair is None:
             poses[k], n_agree, how = Rigid3(*found.model), int(found.n_inliers), "P3P on rays, RANSAC"
         else:
+            if by_points is None:
+                by_points = (tuple(cams), dict(poses))
             poses[k], how = pose_by_pair, f"relative pose of pair {key} on rays, scale from its points"
         order.append(k)
         state.register(k)

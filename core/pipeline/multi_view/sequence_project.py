@@ -763,7 +763,8 @@ def _incremental_structure(matches: dict, features, n: int, vfs, size, fov_deg, 
     """(result, the matches it was made from, why it stopped) of :func:`_incremental_with_restarts`; with
     ``SequenceOptions.rematch`` (off by default), when every start stopped with images it cannot register, then the
     guided re-match (:func:`core.pipeline.multi_view.rematch.reconstruct_after_rematch`; ``features``: one set per
-    image, those of ``matches``) from the start that registered the most images, the first of those: its success
+    image, those of ``matches``) from the start that posed the most images by the points they see (the initial pair
+    and the absolute registrations before any from a pair's own E), the first of those: its success
     said in ``notes``, its failure appended to the reason."""
     stops: list = []
     result, stopped = _incremental_with_restarts(matches, n, vfs, size, fov_deg, options, notes, reporter, executor,
@@ -773,7 +774,8 @@ def _incremental_structure(matches: dict, features, n: int, vfs, size, fov_deg, 
     from core.pipeline.multi_view.incremental import IncrementalError
     from core.pipeline.multi_view.rematch import reconstruct_after_rematch
 
-    most = max(stops, key=lambda e: len(e.cams_from_world))      # max keeps the first of equals
+    # the start that posed the most images by the points they see (max keeps the first of equals)
+    most = max(stops, key=lambda e: len(e.points_cams_from_world))
     try:
         result, used = reconstruct_after_rematch(most, matches, features, n, vfs, size, fov_deg, options, reporter,
                                                  default_executor() if executor is None else executor)
