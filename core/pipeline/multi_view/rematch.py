@@ -17,8 +17,11 @@ the images registered by absolute pose, before any from a pair's own E), :func:`
    :class:`core.robust.estimators.absolute_pose_on_rays.AbsolutePoseOnRaysEstimator`) against the points of the
    posed pairs' guided matches (tracks triangulated from the poses), over its tentative matches to their
    observations (:func:`register_by_points`), and its pairs with posed images are matched as in 1; again while
-   images get posed. A pair with an image that gets no pose keeps its tentative matches: its own E is never used
-   (on the mirror at 480 px two such E gathered coherent wrong matches, their rotations 35-43 deg off, session 17).
+   images get posed;
+3. the pairs of an image still not posed are matched along an E of their own on the calibrated rays
+   (:func:`core.features.guided.match_two_views`), for their matches only: such an E may be wrong (on the mirror at
+   480 px two of them gathered coherent wrong matches, their rotations 35-43 deg off, session 17), so no pose is
+   taken from it.
 
 Each pair keeps the inliers of its guided E where they are more than its tentative matches within the same
 threshold of that E (and at least a verified pair's MIN_PAIR_INLIERS), else its tentative matches. The incremental
@@ -93,17 +96,14 @@ def _within(E: np.ndarray, xy: np.ndarray, camera_i: Camera, camera_j: Camera, t
     return int(np.count_nonzero(np.sqrt(residual) <= threshold_rad))
 
 
-def _guided(features: Sequence[Features], tentative: np.ndarray, cameras: Sequence[Camera],
-            poses: dict[int, Rigid3], i: int, j: int, options: GuidedOptions) -> np.ndarray | None:
-    """The guided inliers (M, 4) of pair (i, j) along the relative pose of ``poses`` where they beat its
-    ``tentative`` matches (module docstring), else None."""
-    pose = relative_pose(poses[i], poses[j])
-    found = match_with_pose((features[i], features[j]), cameras[i], (pose.R, pose.t), cameras[j], options)
+def _kept(found, tentative: np.ndarray, camera_i: Camera, camera_j: Camera, options: GuidedOptions
+          ) -> np.ndarray | None:
+    """The inliers (M, 4) of a guided matching ``found`` (a TwoViewMatches or None) where they are at least
+    MIN_PAIR_INLIERS and more than the pair's ``tentative`` matches within the same threshold of its E, else None."""
     if found is None or not found.guided:
         return None
     own = int(found.inlier_mask.sum())
-    if own >= MIN_PAIR_INLIERS and own > _within(found.E, tentative, cameras[i], cameras[j],
-                                                 options.final_threshold_rad):
+    if own >= MIN_PAIR_INLIERS and own > _within(found.E, tentative, camera_i, camera_j, options.final_threshold_rad):
         return found.matches.xy[found.inlier_mask]
     return None
 
@@ -169,10 +169,11 @@ def rematch_pairs(features: Sequence[Features], matches: dict[tuple[int, int], n
     RANSAC threshold, required then; ``min_parallax_deg`` of its triangulation), again while it poses more; with
     ``unposed_pairs`` the pairs of an image still not posed from an E on their calibrated rays
     (:func:`core.features.guided.match_two_views`), matches only: the run after the re-match poses an image from the
-    points it sees, never from a pair's E (module docstring). ``features``: one set per image, those the tentative matches came from. A pair keeps its tentative
-    matches unless the inliers of its guided E are at least MIN_PAIR_INLIERS and more than the tentative matches
-    within the same threshold of that E. Returns (the matches, statistics: pairs, pairs improved, matches before and
-    after over all pairs, the images registered by points as [image, inliers, correspondences])."""
+    points it sees, never from a pair's E (module docstring). ``features``: one set per image, those the tentative
+    matches came from. A pair keeps its tentative matches unless the inliers of its guided E are at least
+    MIN_PAIR_INLIERS and more than the tentative matches within the same threshold of that E. Returns (the
+    matches, statistics: pairs, pairs improved, matches before and after over all pairs, the images registered by
+    points as [image, inliers, correspondences])."""
     n = len(cameras)
     if len(features) != n:
         raise InputError(f"{len(features)} feature sets for {n} cameras")
@@ -196,9 +197,11 @@ def rematch_pairs(features: Sequence[Features], matches: dict[tuple[int, int], n
                 continue
             reporter.update(len(tried) / max(len(keys), 1), f"guided re-match of images {i} and {j} with the "
                                                             f"calibrated camera ({len(tried)} of {len(keys)} pairs)")
-            found = _guided(features, tentative[(i, j)], cameras, poses, i, j, options)
-            if found is not None:
-                guided[(i, j)] = found
+            pose = relative_pose(poses[i], poses[j])
+            kept = _kept(match_with_pose((features[i], features[j]), cameras[i], (pose.R, pose.t), cameras[j],
+                                         options), tentative[(i, j)], cameras[i], cameras[j], options)
+            if kept is not None:
+                guided[(i, j)] = kept
         if not register_unposed or len(poses) == n:
             break
         new = register_by_points(tentative, guided, cameras, poses, threshold_rad, min_parallax_deg, options.seed)
@@ -210,13 +213,11 @@ def rematch_pairs(features: Sequence[Features], matches: dict[tuple[int, int], n
     for i, j in keys:          # an image still not posed: its pairs from their own E, to be posed by points later
         if unposed_pairs and (i not in poses or j not in poses):
             reporter.check_cancelled()
-            found = match_two_views(None, None, cameras[i].view_field, cameras[i], cameras[j].view_field, cameras[j],
-                                    options, features=(features[i], features[j]))
-            if found is not None and found.guided:
-                own = int(found.inlier_mask.sum())
-                if own >= MIN_PAIR_INLIERS and own > _within(found.E, tentative[(i, j)], cameras[i], cameras[j],
-                                                             options.final_threshold_rad):
-                    guided[(i, j)] = found.matches.xy[found.inlier_mask]
+            kept = _kept(match_two_views(None, None, cameras[i].view_field, cameras[i], cameras[j].view_field,
+                                         cameras[j], options, features=(features[i], features[j])),
+                         tentative[(i, j)], cameras[i], cameras[j], options)
+            if kept is not None:
+                guided[(i, j)] = kept
     out = {key: guided.get(key, xy) for key, xy in tentative.items()}
     before = sum(len(xy) for xy in tentative.values())
     after = sum(len(xy) for xy in out.values())
