@@ -116,15 +116,16 @@ class SequenceOptions:
     instead of 0.247 / 0.458, no better, for 300 s more of 900 s on a loaded machine); structure: of a project
     matched here, "incremental" (the default: one pair autocalibrated, the other images registered by absolute pose:
     :mod:`core.pipeline.multi_view.incremental`) or "pairwise" (this module: every chained pair autocalibrated,
-    averaged, chained); rematch: when every start of the incremental structure stopped with images it cannot
-    register, the pairs matched again with the calibrated camera and poses of the start that registered the most and
-    the incremental structure run again on them (:mod:`core.pipeline.multi_view.rematch`), before the pairwise
-    structure. Off by default (session 17, bench/generalisation.py groups 4, 6, 1 against fda0f3e, the re-match then
-    run after the first start, before the incremental structure started again): fisheye2 in
-    name order 13, 14, 15, 6, seed 0, went from θ 1.35 / 1.97 deg, good, to 3.11 / 4.36 deg, good, a worse
-    confident wrong answer; the zoo's hyperbolic mirror at 480 px, failed before, is reconstructed but not
-    trustworthy (θ 0.30 / 0.60 deg, rotations 15 deg off), not right; the zoo's full frame at 960 px still fails,
-    at 97 instead of 13 CPU s."""
+    averaged, chained); rematch: when every start of the incremental structure stopped with images it cannot register,
+    the pairs matched again with the calibrated camera and poses of the start that posed the most images by the points
+    they see and the incremental structure run again on them (:mod:`core.pipeline.multi_view.rematch`), before the
+    pairwise structure; its run poses every image from the points it sees, never from a pair's own E (session 18: the
+    zoo's hyperbolic mirror at 480 px, reconstructed with rotations 23 / 64 deg off and θ 9.3 deg off, doubtful, is
+    refused instead, as without the re-match). Off by default (session 18, docs/generalisation.md: on top of the second
+    start, on every row where every start stops): fisheye2 in name order 13, 14, 15, 6, seed 0, goes from θ 1.35 / 1.97
+    deg, good, to 3.78 / 5.50 deg, good, a worse confident wrong answer (the re-run takes up the lens of the stopped
+    start's initial pair (2, 3)); fisheye190, the zoo's circle inside, full frame and hyperbolic mirror at 480 px end as
+    without it, at more CPU seconds (the full frame 54 against 31)."""
 
     camera: str = "auto"
     seed: int = 0
