@@ -26,6 +26,17 @@ Measured (incremental default, --jobs 2, 2 shared cores; CPU s of the process an
     session 17, --jobs 1, load 13-15, at c605a47: 25 views 59.6 CPU s (381 MB), 50 views 128.4 (growth 2.15, 612 MB)
     and after the session's changes: 25 views 42.5 CPU s (327 MB), 50 views 103.9 (growth 2.44, 503 MB), same errors
 
+Session 18, --views 100 200 --jobs 2 under nice 19, load 10-15 (100 views at f69206a; 200 views with the final
+adjustment's reduced system by blocks of the next commit, core/optim/schur.py, made while it ran):
+
+    views pairs  view field features matching init.pair verification registration final BA  CPU s  growth peak MB
+      100   567        33.6     15.3     25.1       3.1          8.8         22.4     56.1  166.3          876+1653
+      200  1183        66.6     34.9     66.6       2.9         19.5         43.8    101.9  339.7   2.04  1404+3135
+    every view registered (incremental structure, no fall-back), rotation error max 0.071 / 0.105 deg, θ error max
+    0.038 / 0.058 deg, 10209 / 13058 points, wall 391 / 1287 s at that load. Goals of issue 17 at 200 views: all
+    registered, rotations, θ and CPU (340 s <= 1200) met; peak memory not: 4539 MB summed, the run's process 1404 MB
+    and its two workers' high-water marks 3135 MB (peak MB = process + workers)
+
 ``--stage mapping`` times the incremental mapping alone on cached matches (:func:`map_one`). Session 17 (one process,
 load 13-15; before = c605a47, after = the k-d tree coherent counts and W by rows past 20 images):
 
