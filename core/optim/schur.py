@@ -20,8 +20,8 @@ product per combination of kept items (e.g. per image) and scatters whose indice
 Other Jacobians go through the assembled sparse JᵀJ. W whole is (cameras x points): past :data:`DENSE_W_LIMIT`
 entries, or past :data:`DENSE_W_MAX_ITEMS` images, it is kept by rows instead, per image its pose's rows over the
 points it sees and a shared camera's rows dense (:meth:`SchurSystem.from_groups`), so that S (the pose rows' part
-one sparse product) and the products with W cost what the images see (a pair of images the points both see), not
-images x points.
+one block-sparse product, a 6 x 3 block per observation) and the products with W cost what the images see (a pair
+of images the points both see), not images x points.
 V⁻¹ is computed for all items at once (:func:`batched_inverse`); S is solved densely (Cholesky, LU fallback) when
 it is small, else by sparse LU. Frozen coordinates of an item are padded with an identity row/column.
 """
@@ -198,7 +198,7 @@ class SchurSystem:
         bundle of many images and points, where that form would cost images x points): the kept rows
         ``dense_rows`` (d,) touching most items (a shared camera's) with their W_dense (d, K, k), and per kept
         item (an image's pose) a group (rows (g,), items (p,) distinct, blocks (g, p, k)) of the rows touching
-        only ``items`` (the points the image sees). The reduced system is then one sparse product over the
+        only ``items`` (the points the image sees). The reduced system is then one block-sparse product over the
         groups' rows (:meth:`_reduced_by_pairs`), a pair of images costing the points both see. ``cache``: a dict
         kept by the caller between systems of one structure (one LM run), holding the sparsity of those rows
         (:func:`_group_structure`) while the groups' rows and items stay the same."""
@@ -210,9 +210,9 @@ class SchurSystem:
         self.V, self.U, self.W_items, self._W, self.by_rows = V, U, None, None, True
         groups = [(np.asarray(rows, np.int64), items, blocks) for rows, items, blocks in groups
                   if len(rows) and len(items)]
-        table = _group_structure(groups, self.K, self.k, self.keep.size, {} if cache is None else cache)
+        table = _group_structure(groups, {} if cache is None else cache)
         W_obs = np.zeros((len(table["item_of_obs"]), table["g_max"], self.k))   # (observations, g_max, k)
-        for (rows, items, blocks), s0 in zip(groups, table["obs_start"]):
+        for (rows, items, blocks), s0 in zip(groups, table["indptr"]):
             W_obs[s0:s0 + len(items), :len(rows)] = blocks.transpose(1, 0, 2)
         self._pairs = (table, W_obs)
         groups = [(_as_slice(rows), items, blocks) for rows, items, blocks in groups]
@@ -358,12 +358,11 @@ class SchurSystem:
     def _reduced_by_pairs(self, Vinv: np.ndarray, U: np.ndarray, rows_d, W_d: np.ndarray, groups: list
                           ) -> np.ndarray:
         """S = U - W V⁻¹ Wᵀ of a system of :meth:`from_groups`: the blocks of the dense rows as in
-        :meth:`_reduced`, those of the groups' rows (the images' poses) as one sparse product (W_r V⁻¹) W_rᵀ of
-        their rows W_r of W
-        (:func:`_group_structure`), whose block of two images sums over the points both see: the cost of the
-        pairs of observations of a point, without a product per pair of images."""
+        :meth:`_reduced`, those of the groups' rows (the images' poses) as one block-sparse product (W_r V⁻¹) W_rᵀ
+        of their rows W_r of W, one (g_max, k) block per observation (an image's pose rows at a point it sees,
+        :func:`_group_structure`): the block of two images sums the 6 x 3 by 3 x 6 products over the points both
+        see, the cost of the pairs of observations of a point, without a product per pair of images."""
         table, W_obs = self._pairs
-        n_c = self.keep.size
         S = np.array(U, float)
         d = W_d.shape[0]
         if d:
@@ -375,10 +374,11 @@ class SchurSystem:
                 S[_block(rows, rows_d)] -= block.T
         if len(table["item_of_obs"]):
             Y_obs = np.matmul(W_obs, Vinv[table["item_of_obs"]])                 # (observations, g_max, k)
-            shape, entry, order = (n_c, self.K * self.k), table["entry"], table["order"]
-            W_r = sp.csr_matrix((W_obs[entry][order], table["indices"], table["indptr"]), shape=shape)
-            Y_r = sp.csr_matrix((Y_obs[entry][order], table["indices"], table["indptr"]), shape=shape)
-            S -= (Y_r @ W_r.T).toarray()
+            shape = (table["n_groups"] * table["g_max"], self.K * self.k)         # a group's rows padded to g_max
+            W_r = sp.bsr_matrix((W_obs, table["item_of_obs"], table["indptr"]), shape=shape)
+            Y_r = sp.bsr_matrix((Y_obs, table["item_of_obs"], table["indptr"]), shape=shape)
+            padded, rows = table["padded_rows"], table["rows"]
+            S[np.ix_(rows, rows)] -= (Y_r @ W_r.T).toarray()[np.ix_(padded, padded)]
         return S
 
     def solve(self, damping: np.ndarray, g: np.ndarray) -> np.ndarray:
@@ -659,13 +659,13 @@ def _w_by_rows(products: list, items_e: np.ndarray, K: int, k: int, offsets: dic
             np.concatenate(dense_W) if dense_W else np.zeros((0, K, k)), groups)
 
 
-def _group_structure(groups: list, K: int, k: int, n_c: int, cache: dict) -> dict:
-    """The sparsity of the groups' rows of W (n_c, K k) of :meth:`SchurSystem.from_groups` (an image's pose rows
-    over the points it sees): per group its observations' start in the concatenated items of the groups, the items
-    of those observations, g_max (the most rows of a group), ``entry`` (observations, g_max, k) True on the real
-    rows, and the CSR pattern (indptr, indices) of those entries with ``order``, the position in the C-order
-    flattening of the entries of each CSR entry. Taken from ``cache`` while the groups' rows and items stay the
-    same."""
+def _group_structure(groups: list, cache: dict) -> dict:
+    """The block sparsity of the groups' rows of W of :meth:`SchurSystem.from_groups` (an image's pose rows over
+    the points it sees), each group's rows padded to g_max (the most rows of a group) as one block row of
+    (g_max, k) blocks: ``item_of_obs`` the item (block column) of each observation (group after group),
+    ``indptr`` (n_groups + 1,) the observations' start of each group (its last entry their count), and
+    ``padded_rows`` the positions in the padded rows (n_groups * g_max) of the real ``rows`` (the kept rows of S
+    they are). Taken from ``cache`` while the groups' rows and items stay the same."""
     key_rows = [rows for rows, _, _ in groups]
     key_items = [items for _, items, _ in groups]
     hit = cache.get("group_structure")
@@ -674,19 +674,15 @@ def _group_structure(groups: list, K: int, k: int, n_c: int, cache: dict) -> dic
             np.array_equal(a, b) for a, b in zip(hit[1], key_items)):
         return hit[2]
     lengths = np.array([len(items) for items in key_items], np.int64)
-    obs_start = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
+    indptr = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
     item_of_obs = np.concatenate(key_items or [np.zeros(0, np.int64)]).astype(np.int64)
     g_max = max((len(rows) for rows in key_rows), default=0)
     padded = np.full((len(groups), g_max), -1, np.int64)
     for q, rows in enumerate(key_rows):
         padded[q, :len(rows)] = rows
-    row_of = np.repeat(padded, lengths, axis=0)                                          # (observations, g_max)
-    entry = np.broadcast_to((row_of >= 0)[:, :, None], (len(item_of_obs), g_max, k))
-    rows = np.broadcast_to(row_of[:, :, None], entry.shape)[entry]
-    cols = np.broadcast_to((item_of_obs[:, None] * k + np.arange(k))[:, None, :], entry.shape)[entry]
-    pattern = sp.csr_matrix((np.arange(1, rows.size + 1, dtype=float), (rows, cols)), shape=(n_c, K * k))
-    table = {"obs_start": obs_start, "item_of_obs": item_of_obs, "g_max": g_max, "entry": np.array(entry),
-             "indptr": pattern.indptr, "indices": pattern.indices, "order": pattern.data.astype(np.int64) - 1}
+    padded_rows = np.flatnonzero(padded.ravel() >= 0)
+    table = {"n_groups": len(groups), "g_max": g_max, "item_of_obs": item_of_obs, "indptr": indptr,
+             "padded_rows": padded_rows, "rows": padded.ravel()[padded_rows]}
     cache["group_structure"] = ([r.copy() for r in key_rows], [i.copy() for i in key_items], table)
     return table
 
