@@ -35,7 +35,18 @@ adjustment's reduced system by blocks of the next commit, core/optim/schur.py, m
     every view registered (incremental structure, no fall-back), rotation error max 0.071 / 0.105 deg, θ error max
     0.038 / 0.058 deg, 10209 / 13058 points, wall 391 / 1287 s at that load. Goals of issue 17 at 200 views: all
     registered, rotations, θ and CPU (340 s <= 1200) met; peak memory not: 4539 MB summed, the run's process 1404 MB
-    and its two workers' high-water marks 3135 MB (peak MB = process + workers)
+    and its two workers' high-water marks 3135 MB (peak MB = process + workers), 1.6 GB each already within the
+    joint view-field detection (core/viewfield/joint.py: its envelope and pooled refits are tasks holding all the
+    images). Then 25, 50, 100 views at 8058356 (the block-sparse reduced system), same options, load 12-15:
+
+    views pairs  view field features matching init.pair verification registration final BA  CPU s  growth peak MB
+       25   143         7.2      4.2      6.2       2.9          2.1          3.4     11.1   38.3            895
+       50   288        16.4      7.6     13.8       3.6          3.8          6.4     22.4   75.3   1.97   1373
+      100   567        26.9     13.8     24.5       2.9          8.1         18.6     45.5  142.0   1.89    862+1651
+      200  (the row above)                                                                 339.7   2.39
+    the same errors as before at 100 (rotation 0.071, θ 0.038 deg); 25 / 50: rotation 0.096 / 0.071, θ 0.054 /
+    0.013 deg. From 100 to 200 the growth is 2.39 (goal 2.3), but those two runs are 40 min apart at different
+    loads: the features, one task per image, grew 2.53 times and the view field 2.48 (the final BA 2.24)
 
 ``--stage mapping`` times the incremental mapping alone on cached matches (:func:`map_one`). Session 17 (one process,
 load 13-15; before = c605a47, after = the k-d tree coherent counts and W by rows past 20 images):
