@@ -79,17 +79,19 @@ class BundleStepOptions:
             raise PipelineInputError(f"BundleStepOptions.max_iterations must be an integer >= 1, got {v!r}")
 
 
-def in_front_pose(state: TwoViewState, camera: Camera, R, t, mask) -> tuple[np.ndarray, np.ndarray]:
-    """The pose (R (3, 3), t (3,) unit) among the four decompositions of E = [t]x R that puts the most matches
-    ``mask`` (N,) in front of both cameras with ``camera``
-    (:func:`core.geometry.essential.pose_from_essential`). The epipolar error (eq. 11) is the same for t and -t,
+def in_front_pose(state: TwoViewState, camera: Camera, R, t, mask) -> tuple[np.ndarray, np.ndarray, bool]:
+    """The pose (R (3, 3), t (3,)) among the four decompositions of E = [t]x R that puts the most matches
+    ``mask`` (N,) in front of both cameras with ``camera`` (:func:`core.geometry.essential.pose_from_essential`),
+    and whether it is another one than (R, t) (else R and t are returned as they were). The epipolar error (eq. 11) is the same for t and -t,
     so a hierarchy step that refines a new model from the previous pose may end with the other sign: on the
     fisheye190 pair 1-2 the two-parameter step left 229 of its 248 inliers behind both cameras."""
     idx = np.flatnonzero(mask)
     rays1, rays2 = state.rays(camera)
-    R_front, t_front, _ = pose_from_essential(skew(np.asarray(t, float)) @ np.asarray(R, float), rays1[idx],
-                                              rays2[idx])
-    return R_front, t_front
+    R, t = np.asarray(R, float), np.asarray(t, float)
+    R_front, t_front, _ = pose_from_essential(skew(t) @ R, rays1[idx], rays2[idx])
+    if np.allclose(R_front, R, atol=1e-6) and np.allclose(t_front, t / np.linalg.norm(t), atol=1e-6):
+        return R, t, False      # the same decomposition: the pose as it was, to the last digit
+    return R_front, t_front, True
 
 
 def triangulate_inliers(state: TwoViewState, camera: Camera, R, t, mask, min_parallax_deg: float):
@@ -176,17 +178,17 @@ def triangulation_step(state: TwoViewState, options: TriangulationOptions = Tria
         raise PipelineInputError("triangulation needs a state with a camera, a pose and inliers")
     t0 = time.perf_counter()
     reporter.update(0.1, "triangulating the inliers")
-    R, t = in_front_pose(state, state.camera, state.R, state.t, state.inlier_mask)
+    R, t, changed = in_front_pose(state, state.camera, state.R, state.t, state.inlier_mask)
     points, idx, parallax, lost = triangulate_inliers(state, state.camera, R, t, state.inlier_mask,
                                                       options.min_parallax_deg)
     if len(idx) == 0:
         raise EstimationError("no inlier could be triangulated in front of both cameras")
-    changed = not (np.allclose(R, state.R, atol=1e-6) and np.allclose(t, state.t / np.linalg.norm(state.t), atol=1e-6))
     rec = {"name": "triangulation (angular-optimal)", "model": state.camera.model.name,
            "inliers": state.n_inliers, "seconds": time.perf_counter() - t0, "params": _params(state.camera),
            "points": int(len(idx)), "median_parallax_deg": parallax, **lost,
            "min_parallax_deg": float(options.min_parallax_deg), "pose_changed": bool(changed)}
-    out = state.evolve(R=R, t=t, E=skew(t) @ R, points3d=points, point_inliers=idx).with_record(rec)
+    pose = {"R": R, "t": t, "E": skew(t) @ R} if changed else {}
+    out = state.evolve(**pose, points3d=points, point_inliers=idx).with_record(rec)
     for warning in (small_parallax_warning(parallax), planar_structure_warning(points)):
         if warning is not None:
             out = out.with_warning(warning)
