@@ -648,6 +648,13 @@ def _describe(step: TwoViewStep, before: TwoViewContext, after: TwoViewContext, 
         numbers=_json_numbers(numbers))
 
 
+def _signed_zero_free(values, decimals: int) -> list[str]:
+    """``values`` printed with ``decimals`` decimals, a value that rounds to zero printed "0.000" and not "-0.000"
+    (a centre coordinate of -1e-5 read as a direction)."""
+    rounded = np.round(np.asarray(values, dtype=float), decimals) + 0.0     # + 0.0 turns -0.0 into 0.0
+    return [f"{v:.{decimals}f}" for v in rounded]
+
+
 def _observation_residuals(result) -> np.ndarray:
     """Pixel distances (K,) of the kept observations of the reconstructed tracks to their reprojections."""
     tracks = result.tracks
@@ -694,8 +701,7 @@ def _describe_multi_view(base: dict, after: TwoViewContext) -> StepResult:
         lines.append(f"spread of the parameters over the {summary['pairs_used']} pairs averaged: "
                      + ", ".join(f"{k} {v:.2g}" for k, v in summary["spread"].items()))
     for k, pose in enumerate(result.poses):
-        c = pose.center
-        lines.append(f"{names[k]}: camera centre ({c[0]:.3f}, {c[1]:.3f}, {c[2]:.3f})")
+        lines.append(f"{names[k]}: camera centre ({', '.join(_signed_zero_free(pose.center, 3))})")
     lines.append(_formula(cam))
     fov = _fov_deg(cam)
     lines.append(f"field of view {fov:.1f}°" if fov is not None else "field of view: unknown")
