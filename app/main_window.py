@@ -47,6 +47,9 @@ THUMB_SIZE = QSize(128, 96)
 SCENE_SHARE_RANGE = (0.4, 0.5)
 IMAGE_SHARE, SCENE_SHARE = 3, 2
 SAMPLE_ICON_SIZE = QSize(160, 160)
+#: what the 3D pane says while the project has no reconstruction (the walkthrough rows from Triangulation on fill it)
+EMPTY_SCENE_HINT = ("No 3D model yet. In the Walkthrough, Run all (or run the rows up to Triangulation) to see the "
+                    "pair's two cameras and points here; the Multi-view row adds every view.")
 
 
 def documentation_files(root: Path = REPO_ROOT) -> list[Path]:
@@ -200,7 +203,7 @@ class MainWindow(QMainWindow):
         if show_3d:
             from widgets.scene_view import SceneView  # VTK only when asked for
 
-            self.scene_view = SceneView()
+            self.scene_view = SceneView(empty_hint=EMPTY_SCENE_HINT)
             splitter.addWidget(self.scene_view)
             splitter.setSizes([170, 580, 460])
         splitter.setStretchFactor(1, IMAGE_SHARE)

@@ -497,7 +497,7 @@ class SceneView(QWidget):
     #: the number of points shown and the number reconstructed, after each change of the filters
     points_counted = Signal(int, int)
 
-    def __init__(self, parent=None) -> None:
+    def __init__(self, parent=None, empty_hint: str = "Nothing reconstructed yet.") -> None:
         super().__init__(parent)
         layout = QVBoxLayout(self)
         layout.setContentsMargins(0, 0, 0, 0)
@@ -506,6 +506,12 @@ class SceneView(QWidget):
         layout.addWidget(self.toolbar)
         self.filter_bar = QToolBar("3D filters")
         layout.addWidget(self.filter_bar)
+        # what fills the pane, while there is no reconstruction (the world axes alone say nothing)
+        self.empty_hint = QLabel(empty_hint)
+        self.empty_hint.setObjectName("scene_empty_hint")
+        self.empty_hint.setWordWrap(True)
+        self.empty_hint.setContentsMargins(8, 6, 8, 6)
+        layout.addWidget(self.empty_hint)
         # no multisampling: on a software renderer 8x MSAA made a 100k-point frame 4x slower;
         # FXAA smooths the lines almost for free
         self.plotter = QtInteractor(self, multi_samples=1)
@@ -690,6 +696,7 @@ class SceneView(QWidget):
                                                                   color=RIG_COLOR, line_width=3, reset_camera=False,
                                                                   render=False, pickable=False)
         self._rebuild_points()
+        self.empty_hint.setVisible(rec is None)
         if not self.actors:
             self._add_world_axes(1.0)
         self.reset_view()
