@@ -51,6 +51,13 @@ RIG_COLOR = "#ff5a36"
 #: a rig body's frusta are at most this fraction of its baseline deep, so that the lenses stay apart on screen
 RIG_FRUSTUM_FRACTION = 0.25
 AXIS_RGB = np.array([[230, 40, 40], [40, 200, 40], [60, 90, 255]], np.uint8)
+#: the cameras' line actors are drawn in front of everything (in a room of 3D line segments the frusta were lost
+#: behind them): VTK's coincident-topology line offset, in units of the depth buffer's resolution, moved by more
+#: than the whole depth range. Measured under xvfb (1920x1080, Mesa): three frusta in a cage of 400 segments kept
+#: 17 % of their pixels with 3 px lines, 54 % with 1 px lines, 98 % with this offset (3 px lines; 101 % at 2 px)
+CAMERAS_ON_TOP_UNITS = -66000.0
+#: the 3D line segments' width (px); 3 px lines hid the points and cameras of line-heavy real scenes
+LINE_WIDTH = 2
 #: a cone is drawn up to this half-angle; a wider field of view gets a spherical cap
 MAX_CONE_DEG = 89.0
 #: the kinds the user can show or hide, and the actors of each
@@ -205,7 +212,15 @@ def _lines(rec: Reconstruction, scale: float, theta_max: float | None = None):
     if len(rec.lines3d) == 0:
         return None
     L = np.asarray(rec.lines3d, float)
-    return _segments(L[:, :3], L[:, 3:]), dict(color=LINE_COLOR, line_width=3)
+    return _segments(L[:, :3], L[:, 3:]), dict(color=LINE_COLOR, line_width=LINE_WIDTH)
+
+
+def _draw_on_top(actor) -> None:
+    """Draw the line actor ``actor`` in front of the other actors (:data:`CAMERAS_ON_TOP_UNITS`). VTK's resolve
+    mode is one setting for every mapper; the other actors keep their relative offsets of 0."""
+    mapper = actor.GetMapper()
+    mapper.SetResolveCoincidentTopologyToPolygonOffset()
+    mapper.SetRelativeCoincidentTopologyLineOffsetParameters(0.0, CAMERAS_ON_TOP_UNITS)
 
 
 class PlaneEstimator:
@@ -695,6 +710,9 @@ class SceneView(QWidget):
                 self.actors["rig_bodies"] = self.plotter.add_mesh(_segments(starts, ends), name="rig_bodies",
                                                                   color=RIG_COLOR, line_width=3, reset_camera=False,
                                                                   render=False, pickable=False)
+            for name in KINDS["cameras"]:
+                if name in self.actors:
+                    _draw_on_top(self.actors[name])
         self._rebuild_points()
         self.empty_hint.setVisible(rec is None)
         if not self.actors:

@@ -5,12 +5,14 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+import numpy as np
 import pytest
 
 from app.document import Document
 from app.main_window import MainWindow
 from core.io.project import load_project, save_project
 from tests.gui.scene_samples import room_project
+from widgets.scene_view import CAMERA_COLOR, SceneView
 
 pytestmark = pytest.mark.vtk
 
@@ -39,3 +41,33 @@ def test_the_empty_3d_pane_says_what_fills_it(qtbot, tmp_path):
     qtbot.wait(50)
     assert window.scene_view.actors.get("cameras") is not None and not hint.isVisible()
     window.close()
+
+
+def _orange_pixels(img: np.ndarray) -> int:
+    r, g, b = img[..., 0].astype(int), img[..., 1].astype(int), img[..., 2].astype(int)
+    return int(np.sum((r > 200) & (g > 120) & (g < 200) & (b < 60)))
+
+
+def test_the_cameras_stay_visible_among_many_3d_lines(qtbot, tmp_path):
+    """On line-heavy real scenes the segments hid the cameras: three frusta in a cage of 400 segments around them
+    kept 17 % of their pixels (f1a2ae4); they are drawn in front of the lines now."""
+    rec = room_project(tmp_path / "room").reconstruction
+    rng = np.random.default_rng(5)
+    starts = rng.uniform(-1, 1, (400, 3)) * np.array([1.0, 0.4, 0.6])     # the cameras are at x = -0.6, 0, 0.6
+    directions = rng.normal(size=(400, 3))
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    ends = starts + rng.uniform(0.3, 1.2, (400, 1)) * directions
+    rec = replace(rec, lines3d=np.hstack([starts, ends]), line_track_ids=np.arange(400))
+    view = SceneView()
+    qtbot.addWidget(view)
+    view.resize(700, 600)
+    view.show()
+    qtbot.waitExposed(view)
+    view.show_reconstruction(rec)
+    qtbot.wait(50)
+    with_lines = _orange_pixels(view.plotter.screenshot(return_img=True))
+    view.set_kind_visible("lines", False)
+    without_lines = _orange_pixels(view.plotter.screenshot(return_img=True))
+    assert CAMERA_COLOR == "orange" and without_lines > 300               # the frusta are drawn at all
+    assert with_lines >= 0.9 * without_lines, (with_lines, without_lines)
+    view.close()
