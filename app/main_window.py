@@ -25,6 +25,7 @@ from app.export_actions import install_export_actions
 from app.family_default import family_unknown, start_family_evidence
 from app.image_names import image_name, image_names
 from app.view_tab import install_view_tab
+from app.walkthrough import multi_view_initial_pair
 from app.walkthrough_dock import install_walkthrough
 from app.document import Document
 from app.job_runner import JobRunner
@@ -224,6 +225,10 @@ class MainWindow(QMainWindow):
         install_export_actions(self)
         install_walkthrough(self)
         install_view_tab(self)
+        if self.scene_view is not None:         # the 3D model's initial pair beside the Pair tab's (its link shows it)
+            self.editing.pair_view.pair_changed.connect(self._update_scene_note)
+            self.scene_view.note_link_activated.connect(self._on_scene_note_link)
+            self._update_scene_note()
         self.start_page.new_button.clicked.connect(self.file_features.new_project_dialog)
         self.layout_mode = layout
         self._arrange_panes(layout)
@@ -450,6 +455,32 @@ class MainWindow(QMainWindow):
         self.scene_view.show_reconstruction(p.reconstruction, camera=p.calibration, fov_deg=p.fov_deg,
                                             quality=quality, image_names=image_names(p),
                                             rig_bodies=rig_bodies(p))
+        self._update_scene_note()
+
+    def _update_scene_note(self, *_) -> None:
+        """The 3D pane's note: which pair the multi-view model started from (the walkthrough's Multi-view row, its
+        incremental structure), with a link to show it when the Pair tab shows another pair."""
+        editing = getattr(self, "editing", None)
+        if self.scene_view is None or editing is None:
+            return
+        start = multi_view_initial_pair(self.project)
+        if start is None:
+            self.scene_view.set_note("")
+            return
+        names = image_names(self.project)
+        i, j = start
+        note = f"This 3D model started from the pair {names[i]}–{names[j]} (Multi-view row)"
+        shown = editing.pair_view.pair
+        if shown is not None and tuple(sorted(shown)) != (min(i, j), max(i, j)):
+            note += (f"; the Pair tab shows {names[shown[0]]}–{names[shown[1]]}: "
+                     f"<a href='pair:{i},{j}'>show {names[i]}–{names[j]}</a>")
+        self.scene_view.set_note(note + ".")
+
+    def _on_scene_note_link(self, href: str) -> None:
+        if href.startswith("pair:"):
+            i, j = (int(v) for v in href[len("pair:"):].split(","))
+            self.editing.tabs.setCurrentWidget(self.editing.pair_view)
+            self.editing.pair_view.set_pair(i, j)
 
     def show_image(self, row: int) -> None:
         """Show image ``row`` of the project with its view-field ellipse."""

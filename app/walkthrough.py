@@ -422,6 +422,10 @@ def _model_change(prev: Camera | None, cam: Camera) -> str:
 
 #: the rows whose texts are about the whole project (its image indices), not about the pair
 PROJECT_ROWS = ("multi_view", "lines")
+#: how the core's verdicts begin that judge the pair's images, not a model (core/pipeline/verdict.py ``motion``, the
+#: static camera and the pure rotation; core/pipeline/two_view/degeneracy.py, the turn about the optical axis): no
+#: later row can undo such a failure, so a later row's tick is about its own check only
+IMAGES_FAILURE_PREFIX = "these images cannot calibrate this camera"
 
 
 def describe(step: TwoViewStep, before: TwoViewContext, after: TwoViewContext, reason: str | None,
@@ -709,7 +713,9 @@ def _describe_multi_view(base: dict, after: TwoViewContext) -> StepResult:
                       residuals_px=_observation_residuals(result), theta_of_r=cam.theta_of_r_table(64), fov_deg=fov,
                       warnings=tuple(with_image_names(w, names) for w in result.warnings),
                       numbers={"observation_inliers": int(result.observation_inlier.sum()),
-                               "observations": int(len(result.observation_inlier))})
+                               "observations": int(len(result.observation_inlier)),
+                               **({"initial_image_i": int(result.pairs[0].i), "initial_image_j": int(result.pairs[0].j)}
+                                  if initial and result.pairs else {})})
 
 
 #: the joint adjustment's numbers the line step keeps (its record in RESULT.json's ``lines.joint``)
@@ -853,6 +859,20 @@ class Walkthrough:
         """The verdict of step k ("good", "doubtful", "failed"; "" when it has none or did not run)."""
         out = self.outcomes[k]
         return "" if out is None else out.result.verdict
+
+    def images_failure_before(self, k: int) -> int | None:
+        """The first pair row before row ``k`` (not stale) whose verdict failed on the pair's images
+        (:data:`IMAGES_FAILURE_PREFIX`: the camera did not move, only rotated, turned about its axis); None when
+        there is none or row ``k`` is about the whole project (:data:`PROJECT_ROWS`, judged on its own)."""
+        if self.specs[k].key in PROJECT_ROWS:
+            return None
+        for m in range(k):
+            out = self.outcomes[m]
+            if out is None or self.stale[m] or self.specs[m].key in PROJECT_ROWS or out.result.verdict != "failed":
+                continue
+            if any(r.startswith(IMAGES_FAILURE_PREFIX) for r in out.result.verdict_reasons):
+                return m
+        return None
 
     def fresh(self, k: int) -> bool:
         """Step k ran on the current inputs without raising and its context is at hand (not only its saved
@@ -1183,6 +1203,18 @@ def apply_outcome(project: Project, inp: PairInput, outcome: StepOutcome,
     if outcome.point_colors is not None and len(outcome.point_colors) == len(points):
         rec = replace(rec, point_colors=outcome.point_colors)
     return replace(new, reconstruction=rec), "reconstruction"
+
+
+def multi_view_initial_pair(project: Project | None) -> tuple[int, int] | None:
+    """The image pair (i, j) the project's 3D model started from: the initial pair of the walkthrough's Multi-view
+    row (its incremental structure), while that row's result is current and the reconstruction is its own (every
+    view posed by it, more than a pair); None otherwise."""
+    if project is None or project.reconstruction is None or int(np.sum(project.reconstruction.pose_valid)) <= 2:
+        return None
+    for r in project.walkthrough:
+        if r.key == "multi_view" and r.status == "done" and not r.stale and "initial_image_i" in r.numbers:
+            return int(r.numbers["initial_image_i"]), int(r.numbers["initial_image_j"])
+    return None
 
 
 def _same_camera(a: Camera | None, b: Camera | None) -> bool:

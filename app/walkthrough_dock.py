@@ -27,8 +27,8 @@ from PySide6.QtWidgets import QDockWidget, QFrame, QMenu, QScrollArea
 from app import edits
 from app.commands_undo import push_edit
 from app.family_default import FAMILY_JOB
-from app.walkthrough import (CAMERAS, Walkthrough, WalkthroughError, apply_outcome, in_app_words, pair_input,
-                             starting_pair)
+from app.walkthrough import (CAMERAS, IMAGES_FAILURE_PREFIX, Walkthrough, WalkthroughError, apply_outcome,
+                             in_app_words, pair_input, starting_pair)
 from core.cameras.base import Camera
 from core.errors import InputError
 from core.geometry.essential import essential_from_pose
@@ -465,6 +465,8 @@ class WalkthroughDock:
                 out.append("failed")
             elif self.walk.status(k) == "done" and self.walk.verdict(k) in ("doubtful", "failed"):
                 out.append(self.walk.verdict(k))     # no tick on a doubtful or failed result
+            elif self.walk.status(k) == "done" and self.walk.images_failure_before(k) is not None:
+                out.append("after failure")          # its own check passed on images an earlier row failed
             else:
                 out.append(self.walk.status(k))
         return out
@@ -533,6 +535,13 @@ class WalkthroughDock:
         def shown(text: str) -> str:       # the core's advice to run a command named as the walkthrough's step
             return _plain(in_app_words(text, self.walk.specs))
 
+        failed_row = self.walk.images_failure_before(k) if self.walk.status(k) == "done" else None
+        if failed_row is not None and r.verdict != "failed":
+            first = next(w for w in self.walk.outcomes[failed_row].result.verdict_reasons
+                         if w.startswith(IMAGES_FAILURE_PREFIX))
+            lines.append(f"<span style='color:{VERDICT_MARKS['failed'][1]}'><b>✖ row {failed_row + 1} "
+                         f"({_plain(self.walk.specs[failed_row].title)}) failed on these images</b>: {shown(first)}. "
+                         f"This row's result below is about its own check only: it is not a calibration.</span>")
         if r.verdict:      # the verdict first: its mark, colour and reasons (each in its own check's colour)
             mark, colour = VERDICT_MARKS[r.verdict]
             levels = r.verdict_levels or (r.verdict,) * len(r.verdict_reasons)

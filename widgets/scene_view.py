@@ -511,6 +511,8 @@ class SceneView(QWidget):
     line_picked = Signal(int)
     #: the number of points shown and the number reconstructed, after each change of the filters
     points_counted = Signal(int, int)
+    #: a link of the note above the view was clicked (its href)
+    note_link_activated = Signal(str)
 
     def __init__(self, parent=None, empty_hint: str = "Nothing reconstructed yet.") -> None:
         super().__init__(parent)
@@ -521,12 +523,16 @@ class SceneView(QWidget):
         layout.addWidget(self.toolbar)
         self.filter_bar = QToolBar("3D filters")
         layout.addWidget(self.filter_bar)
-        # what fills the pane, while there is no reconstruction (the world axes alone say nothing)
-        self.empty_hint = QLabel(empty_hint)
-        self.empty_hint.setObjectName("scene_empty_hint")
-        self.empty_hint.setWordWrap(True)
-        self.empty_hint.setContentsMargins(8, 6, 8, 6)
-        layout.addWidget(self.empty_hint)
+        # a line above the view: what fills the pane while there is no reconstruction (the world axes alone say
+        # nothing), else the application's note about the model shown (set_note; its links: note_link_activated)
+        self.empty_hint = empty_hint
+        self._note = ""
+        self.note_label = QLabel(empty_hint)
+        self.note_label.setObjectName("scene_note")
+        self.note_label.setWordWrap(True)
+        self.note_label.setContentsMargins(8, 6, 8, 6)
+        self.note_label.linkActivated.connect(self.note_link_activated)
+        layout.addWidget(self.note_label)
         # no multisampling: on a software renderer 8x MSAA made a 100k-point frame 4x slower;
         # FXAA smooths the lines almost for free
         self.plotter = QtInteractor(self, multi_samples=1)
@@ -714,10 +720,21 @@ class SceneView(QWidget):
                 if name in self.actors:
                     _draw_on_top(self.actors[name])
         self._rebuild_points()
-        self.empty_hint.setVisible(rec is None)
+        self._show_note()
         if not self.actors:
             self._add_world_axes(1.0)
         self.reset_view()
+
+    def set_note(self, html: str) -> None:
+        """The line above the view while a reconstruction is shown (rich text, links emit
+        :attr:`note_link_activated`; "" hides it); without a reconstruction the line says what fills the pane."""
+        self._note = html
+        self._show_note()
+
+    def _show_note(self) -> None:
+        text = self.empty_hint if self._rec is None else self._note
+        self.note_label.setText(text)
+        self.note_label.setVisible(bool(text))
 
     def _filter_mask(self) -> np.ndarray:
         """(P,) bool: the points that pass the filters; without a quality only the distance percentile."""

@@ -22,12 +22,14 @@ from PySide6.QtWidgets import (QComboBox, QDoubleSpinBox, QFormLayout, QGroupBox
 from widgets.plots import CurvePlot, HistogramPlot
 
 #: a step's badge by its status; "done" is a good result, "doubtful" and "failed" (a result whose verdict failed, or
-#: a step that raised) never get the tick
+#: a step that raised) never get the tick, nor "after failure" (its own check passed on images an earlier row judged
+#: unable to calibrate the camera: a static camera, a pure rotation)
 BADGES = {"done": "✔", "stale": "⚠ stale", "not run": "·", "running": "▶ running", "failed": "✖ failed",
-          "unavailable": "— n/a", "skipped": "○ skipped", "doubtful": "? doubtful"}
+          "unavailable": "— n/a", "skipped": "○ skipped", "doubtful": "? doubtful",
+          "after failure": "✖ images failed above"}
 COLORS = {"done": QColor(30, 130, 50), "doubtful": QColor(180, 110, 0), "stale": QColor(150, 150, 150), "not run": None,
           "running": QColor(30, 90, 200), "failed": QColor(200, 40, 30), "unavailable": QColor(160, 160, 160),
-          "skipped": QColor(110, 110, 110)}
+          "skipped": QColor(110, 110, 110), "after failure": QColor(200, 40, 30)}
 #: option name (a field of the pipeline's TwoViewOptions, "steps.x" of its StepOptions, or the noncentral mirror)
 #: -> (form label, minimum, maximum, decimals (None: integer), step, suffix, tooltip)
 OPTIONS = {

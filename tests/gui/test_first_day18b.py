@@ -7,10 +7,14 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from PySide6.QtGui import QTextDocument
 
-from app.walkthrough import _describe_multi_view
+from app.walkthrough import StepOutcome, _describe_multi_view
 from core.geometry.transforms import Rigid3
+from core.scene.project import StepResult
 from core.scene.tracks import Tracks
+from tests.gui.editing_helpers import open_window
+from tests.gui.walkthrough_samples import copy_sample
 from tests.gui.sequence_samples import lens
 
 pytestmark = pytest.mark.gui
@@ -37,3 +41,42 @@ def test_multi_view_camera_centres_have_no_negative_zero():
     assert len(centres) == 2, text
     assert "-0.000" not in text and centres[0].endswith("camera centre (0.000, 0.000, 0.000)"), centres
     assert centres[1].endswith("camera centre (-0.200, 0.000, 0.000)"), centres     # -R^T t of the second view
+
+
+STATIC = ("these images cannot calibrate this camera: it did not move (91 % of the inliers stayed within 2 px between "
+          "the images, at least 20 % is a static camera); take images from different places")    # omnidir 1-2
+
+
+def _outcome(key: str, title: str, verdict: str, reasons) -> StepOutcome:
+    return StepOutcome(StepResult(key=key, title=title, status="done", message="the step's own words",
+                                  verdict=verdict, verdict_reasons=tuple(reasons)))
+
+
+def test_no_tick_on_rows_run_after_the_images_failed(qtbot, tmp_path):
+    """On omnidir_catadioptric's static pair rows 3-6 failed ("it did not move") and the Lens model, Influence check
+    and Noncentral rows run after them read "✔ good": a success that is not one. They now say an earlier row failed
+    on these images; a failure about a model (not the images) leaves the later ticks alone."""
+    folder, _ = copy_sample(tmp_path / "room")
+    w = open_window(qtbot, folder, size=(1500, 950), samples_dir=folder.parent)
+    wt, walk = w.walkthrough, w.walkthrough.walk
+    k_zero, k_lin, k_lens, k_inf = (walk.index(key) for key in ("zero", "linear", "lens_choice", "influence"))
+    walk.outcomes[k_zero] = _outcome("zero", walk.specs[k_zero].title, "good", ("far more than chance",))
+    walk.outcomes[k_lin] = _outcome("linear", walk.specs[k_lin].title, "failed", (STATIC,))
+    walk.outcomes[k_lens] = _outcome("lens_choice", walk.specs[k_lens].title, "good", ("1237 inliers",))
+    walk.outcomes[k_inf] = _outcome("influence", walk.specs[k_inf].title, "", ())       # a row without a verdict
+    wt.refresh()
+    items = [wt.panel.step_list.item(k).text() for k in (k_zero, k_lens, k_inf)]
+    assert items[0].endswith("✔"), items                                  # before the failure: its tick stays
+    assert all("✔" not in t and "images failed above" in t for t in items[1:]), items
+    wt.panel.step_list.setCurrentRow(k_lens)
+    wt._show(k_lens)
+    doc = QTextDocument()
+    doc.setHtml(wt.panel.details.text())
+    lines = doc.toPlainText().splitlines()
+    assert lines[1].startswith(f"✖ row {k_lin + 1} ") and "it did not move" in lines[1], lines
+    assert "not a calibration" in lines[1]
+    # the failure was about a model, not the images: the later rows keep their ticks
+    walk.outcomes[k_lin] = _outcome("linear", walk.specs[k_lin].title, "failed",
+                                    ("the fit is worse than that of the step before: inliers 300 against 576",))
+    wt.refresh()
+    assert wt.panel.step_list.item(k_lens).text().endswith("✔")

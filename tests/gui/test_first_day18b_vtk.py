@@ -3,6 +3,7 @@ xvfb-run -a -s "-screen 0 1920x1080x24"). Each test fails on the code of commit 
 
 from __future__ import annotations
 
+import re
 from dataclasses import replace
 
 import numpy as np
@@ -11,6 +12,7 @@ import pytest
 from app.document import Document
 from app.main_window import MainWindow
 from core.io.project import load_project, save_project
+from core.scene.project import StepResult
 from tests.gui.scene_samples import room_project
 from widgets.scene_view import CAMERA_COLOR, SceneView
 
@@ -33,7 +35,7 @@ def test_the_empty_3d_pane_says_what_fills_it(qtbot, tmp_path):
     save_project(room_project(folder))
     project = load_project(folder)
     window = _window(qtbot, replace(project, reconstruction=None))
-    hint = window.scene_view.findChild(type(window.scene_view.count_label), "scene_empty_hint")
+    hint = window.scene_view.findChild(type(window.scene_view.count_label), "scene_note")
     assert hint is not None and hint.isVisible(), "no hint in the empty 3D pane"
     assert "Run all" in hint.text() and "Triangulation" in hint.text() and "Multi-view" in hint.text()
     assert hint.visibleRegion().boundingRect().height() >= hint.fontMetrics().height()   # on screen, not clipped
@@ -71,3 +73,22 @@ def test_the_cameras_stay_visible_among_many_3d_lines(qtbot, tmp_path):
     assert CAMERA_COLOR == "orange" and without_lines > 300               # the frusta are drawn at all
     assert with_lines >= 0.9 * without_lines, (with_lines, without_lines)
     view.close()
+
+
+def test_the_3d_pane_names_the_pair_the_model_started_from(qtbot, tmp_path):
+    """After the Multi-view row the Pair tab stayed on the walkthrough's pair while the model started from another
+    one, and nothing said so; the pane now names the initial pair and its link shows it in the Pair tab."""
+    folder = tmp_path / "room3d"
+    save_project(room_project(folder))
+    multi_view = StepResult(key="multi_view", title="Multi-view with densification (all images)", status="done",
+                            message="3 views", numbers={"initial_image_i": 1, "initial_image_j": 2})
+    window = _window(qtbot, replace(load_project(folder), walkthrough=(multi_view,)))
+    pair_view, note = window.editing.pair_view, window.scene_view.note_label
+    pair_view.set_pair(0, 1)
+    assert note.isVisible() and "started from the pair view1.png–view2.png" in note.text(), note.text()
+    assert "the Pair tab shows view0.png–view1.png" in note.text()
+    href = re.search(r"href='([^']+)'", note.text()).group(1)
+    note.linkActivated.emit(href)                                          # what a click on the link does
+    assert tuple(pair_view.pair) == (1, 2) and window.editing.tabs.currentWidget() is pair_view
+    assert "started from the pair view1.png–view2.png" in note.text() and "href" not in note.text()
+    window.close()
