@@ -8,6 +8,7 @@ stays usable.
 
 from __future__ import annotations
 
+import html
 import json
 import sys
 from pathlib import Path
@@ -25,7 +26,7 @@ from app.export_actions import install_export_actions
 from app.family_default import family_unknown, start_family_evidence
 from app.image_names import image_name, image_names
 from app.view_tab import install_view_tab
-from app.walkthrough import multi_view_initial_pair
+from app.walkthrough import calibration_failure, multi_view_initial_pair
 from app.walkthrough_dock import install_walkthrough
 from app.document import Document
 from app.job_runner import JobRunner
@@ -431,6 +432,8 @@ class MainWindow(QMainWindow):
         self._update_title()
         if what in ("reconstruction", "all"):
             self._show_reconstruction()
+        else:
+            self._update_scene_note()      # a walkthrough row's verdict may say the model shown failed
         if what in ("images", "view_field", "all"):
             self.show_image(self.thumbnails.currentRow())
 
@@ -458,16 +461,23 @@ class MainWindow(QMainWindow):
         self._update_scene_note()
 
     def _update_scene_note(self, *_) -> None:
-        """The 3D pane's note: which pair the multi-view model started from (the walkthrough's Multi-view row, its
-        incremental structure), with a link to show it when the Pair tab shows another pair."""
+        """The 3D pane's note: that the model shown is not a reconstruction (:func:`calibration_failure`), or else
+        which pair the multi-view model started from (the walkthrough's Multi-view row, its incremental structure),
+        with a link to show it when the Pair tab shows another pair."""
         editing = getattr(self, "editing", None)
         if self.scene_view is None or editing is None:
+            return
+        failure = calibration_failure(self.project)
+        if failure is not None and self.project.reconstruction is not None:
+            self.scene_view.set_note(f"<span style='color:#c8281e'><b>Not a reconstruction</b> (the walkthrough's "
+                                     f"{html.escape(failure)}): these points and cameras come from a model that "
+                                     f"failed.</span>")
             return
         start = multi_view_initial_pair(self.project)
         if start is None:
             self.scene_view.set_note("")
             return
-        names = image_names(self.project)
+        names = [html.escape(n) for n in image_names(self.project)]
         i, j = start
         note = f"This 3D model started from the pair {names[i]}–{names[j]} (Multi-view row)"
         shown = editing.pair_view.pair

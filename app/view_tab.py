@@ -17,6 +17,7 @@ from PySide6.QtWidgets import QFileDialog
 from app.commands.undistort import undistort_image
 from app.job_runner import JobRunner
 from app.image_names import image_name
+from app.walkthrough import calibration_failure
 from app.view_export import check_images_folder, check_view_target, export_images, export_maps, export_view
 from core.errors import InputError
 from core.io.images import read_image
@@ -155,6 +156,10 @@ class ViewTabFeatures:
         text = (f"{name}: {view.kind} {W} × {H}{' (preview)' if preview else ''}, {angles}; "
                 f"{100.0 * seen:.0f} % of the view seen by the camera"
                 + (" (the rest is chequered)" if not mask.all() else ""))
+        failure = calibration_failure(self.document.project)
+        if failure is not None:          # the view looks like a result: say it is through no calibration
+            text = (f"Not a calibration (the walkthrough's {failure}): this view shows the last row's model "
+                    f"anyway. " + text)
         self.tab.show_rendered(out, mask, text)
 
     def _on_render_failed(self, message: str) -> None:

@@ -1205,6 +1205,25 @@ def apply_outcome(project: Project, inp: PairInput, outcome: StepOutcome,
     return replace(new, reconstruction=rec), "reconstruction"
 
 
+def calibration_failure(project: Project | None) -> str | None:
+    """Why the project's calibration is not one, by the walkthrough's current results: the Multi-view row's
+    failed verdict (its first reason), or, without a current Multi-view result, the first pair row's failure on the
+    images (:data:`IMAGES_FAILURE_PREFIX`: a static camera, a pure rotation), which no later row of the pair undoes;
+    None when neither (a good Multi-view result made the calibration from other pairs)."""
+    if project is None:
+        return None
+    current = [r for r in project.walkthrough if r.status == "done" and not r.stale]
+    for r in current:
+        if r.key == "multi_view":
+            return f"{r.title} row: {r.verdict_reasons[0]}" if r.verdict == "failed" and r.verdict_reasons else None
+    for r in current:
+        if r.key not in PROJECT_ROWS and r.verdict == "failed":
+            reason = next((w for w in r.verdict_reasons if w.startswith(IMAGES_FAILURE_PREFIX)), None)
+            if reason is not None:
+                return f"{r.title} row: {reason}"
+    return None
+
+
 def multi_view_initial_pair(project: Project | None) -> tuple[int, int] | None:
     """The image pair (i, j) the project's 3D model started from: the initial pair of the walkthrough's Multi-view
     row (its incremental structure), while that row's result is current and the reconstruction is its own (every

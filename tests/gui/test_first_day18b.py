@@ -3,6 +3,7 @@ commit f1a2ae4 and passes after."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from types import SimpleNamespace
 
 import numpy as np
@@ -11,6 +12,7 @@ from PySide6.QtGui import QTextDocument
 
 from app.walkthrough import StepOutcome, _describe_multi_view
 from core.geometry.transforms import Rigid3
+from core.io.project import load_project, save_project
 from core.scene.project import StepResult
 from core.scene.tracks import Tracks
 from tests.gui.editing_helpers import open_window
@@ -80,3 +82,25 @@ def test_no_tick_on_rows_run_after_the_images_failed(qtbot, tmp_path):
                                     ("the fit is worse than that of the step before: inliers 300 against 576",))
     wt.refresh()
     assert wt.panel.step_list.item(k_lens).text().endswith("✔")
+
+
+def test_the_view_tab_says_when_its_calibration_is_not_one(qtbot, tmp_path):
+    """After the static pair's rows failed ("it did not move"), the View tab showed the images through the last
+    row's model as "100 % of the view seen by the camera", like a result; it now says it is not a calibration. A
+    project whose walkthrough did not fail on the images keeps the plain text."""
+    from tests.gui.test_view_tab import calibrated_copy, open_view_tab, wait_rendered
+
+    folder = calibrated_copy(tmp_path)
+    failed = StepResult(key="zero", title="Zero-parameter (equi-angular, 8-point)", status="done",
+                        message="1247 inliers of 1519", verdict="failed", verdict_reasons=(STATIC,))
+    save_project(replace(load_project(folder), walkthrough=(failed,)), folder)
+    w, features, tab = open_view_tab(qtbot, folder)
+    wait_rendered(qtbot, features)
+    text = tab.status.text()
+    assert text.startswith("Not a calibration") and "it did not move" in text, text
+    # the same project once the failed row is rerun with a good verdict: no such words
+    w.document.set_project(replace(w.document.project, walkthrough=(replace(failed, verdict="good",
+                                                                            verdict_reasons=()),),
+                                   calibration=replace(w.document.project.calibration)), "all")
+    qtbot.waitUntil(lambda: features.settled and "Not a calibration" not in tab.status.text()
+                    and "seen by the camera" in tab.status.text(), timeout=60_000)

@@ -92,3 +92,18 @@ def test_the_3d_pane_names_the_pair_the_model_started_from(qtbot, tmp_path):
     assert tuple(pair_view.pair) == (1, 2) and window.editing.tabs.currentWidget() is pair_view
     assert "started from the pair view1.png–view2.png" in note.text() and "href" not in note.text()
     window.close()
+
+
+def test_the_3d_pane_says_a_failed_model_is_not_a_reconstruction(qtbot, tmp_path):
+    """kaidan's static pair: the 3D pane showed the failed rows' points and cameras without a word."""
+    folder = tmp_path / "room3d"
+    save_project(room_project(folder))
+    static = StepResult(key="zero", title="Zero-parameter (equi-angular, 8-point)", status="done", verdict="failed",
+                        verdict_reasons=("these images cannot calibrate this camera: it did not move (78 % of the "
+                                         "inliers stayed within 2 px between the images)",))
+    window = _window(qtbot, replace(load_project(folder), walkthrough=(static,)))
+    note = window.scene_view.note_label
+    assert note.isVisible() and "Not a reconstruction" in note.text() and "it did not move" in note.text()
+    window.document.set_project(replace(window.document.project, walkthrough=()), "log")
+    assert not note.isVisible()                     # without the failure: no note (and no pair note: no multi-view)
+    window.close()
