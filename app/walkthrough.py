@@ -428,6 +428,14 @@ PROJECT_ROWS = ("multi_view", "lines")
 IMAGES_FAILURE_PREFIX = "these images cannot calibrate this camera"
 
 
+def images_failure_reason(result: StepResult) -> str | None:
+    """The reason of a pair row's failed verdict about the pair's images (:data:`IMAGES_FAILURE_PREFIX`); None when
+    its verdict did not fail so, or the row is about the whole project (:data:`PROJECT_ROWS`)."""
+    if result.key in PROJECT_ROWS or result.verdict != "failed":
+        return None
+    return next((w for w in result.verdict_reasons if w.startswith(IMAGES_FAILURE_PREFIX)), None)
+
+
 def describe(step: TwoViewStep, before: TwoViewContext, after: TwoViewContext, reason: str | None,
              seconds: float, options: TwoViewOptions, names: tuple[str, str],
              lens: LensDetection | None = None) -> StepResult:
@@ -868,9 +876,7 @@ class Walkthrough:
             return None
         for m in range(k):
             out = self.outcomes[m]
-            if out is None or self.stale[m] or self.specs[m].key in PROJECT_ROWS or out.result.verdict != "failed":
-                continue
-            if any(r.startswith(IMAGES_FAILURE_PREFIX) for r in out.result.verdict_reasons):
+            if out is not None and not self.stale[m] and images_failure_reason(out.result) is not None:
                 return m
         return None
 
@@ -1217,10 +1223,9 @@ def calibration_failure(project: Project | None) -> str | None:
         if r.key == "multi_view":
             return f"{r.title} row: {r.verdict_reasons[0]}" if r.verdict == "failed" and r.verdict_reasons else None
     for r in current:
-        if r.key not in PROJECT_ROWS and r.verdict == "failed":
-            reason = next((w for w in r.verdict_reasons if w.startswith(IMAGES_FAILURE_PREFIX)), None)
-            if reason is not None:
-                return f"{r.title} row: {reason}"
+        reason = images_failure_reason(r)
+        if reason is not None:
+            return f"{r.title} row: {reason}"
     return None
 
 

@@ -27,7 +27,7 @@ from PySide6.QtWidgets import QDockWidget, QFrame, QMenu, QScrollArea
 from app import edits
 from app.commands_undo import push_edit
 from app.family_default import FAMILY_JOB
-from app.walkthrough import (CAMERAS, IMAGES_FAILURE_PREFIX, Walkthrough, WalkthroughError, apply_outcome,
+from app.walkthrough import (CAMERAS, Walkthrough, WalkthroughError, apply_outcome, images_failure_reason,
                              in_app_words, pair_input, starting_pair)
 from core.cameras.base import Camera
 from core.errors import InputError
@@ -537,8 +537,7 @@ class WalkthroughDock:
 
         failed_row = self.walk.images_failure_before(k) if self.walk.status(k) == "done" else None
         if failed_row is not None and r.verdict != "failed":
-            first = next(w for w in self.walk.outcomes[failed_row].result.verdict_reasons
-                         if w.startswith(IMAGES_FAILURE_PREFIX))
+            first = images_failure_reason(self.walk.outcomes[failed_row].result)
             lines.append(f"<span style='color:{VERDICT_MARKS['failed'][1]}'><b>✖ row {failed_row + 1} "
                          f"({_plain(self.walk.specs[failed_row].title)}) failed on these images</b>: {shown(first)}. "
                          f"This row's result below is about its own check only: it is not a calibration.</span>")
