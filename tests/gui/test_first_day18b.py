@@ -104,3 +104,22 @@ def test_the_view_tab_says_when_its_calibration_is_not_one(qtbot, tmp_path):
                                    calibration=replace(w.document.project.calibration)), "all")
     qtbot.waitUntil(lambda: features.settled and "Not a calibration" not in tab.status.text()
                     and "seen by the camera" in tab.status.text(), timeout=60_000)
+
+
+def test_the_multi_view_failure_names_its_pairs_by_their_images():
+    """kaidan's Multi-view row failed with "no initial pair could be calibrated: (13, 14): ...; (0, 16): ..." (the
+    indices of the project, not the file names the other rows show)."""
+    from app.image_names import with_image_names
+    from core.errors import EstimationError
+    from core.pipeline.multi_view.incremental import reconstruct_incremental
+    from core.viewfield.precalibration import ViewField
+
+    rng = np.random.default_rng(0)
+    view_field = ViewField((500.0, 470.0), (450.0, 450.0), 0.0)
+    radius, angle = 420 * np.sqrt(rng.uniform(0, 1, 400)), rng.uniform(0, 2 * np.pi, 400)
+    xy = np.column_stack([500 + radius * np.cos(angle), 470 + radius * np.sin(angle)])
+    static = {(0, 1): np.hstack([xy, xy + rng.normal(0, 0.3, xy.shape)])}      # a camera that did not move
+    with pytest.raises(EstimationError) as failure:
+        reconstruct_incremental(static, 2, [view_field] * 2, (1000, 940), 190.0)
+    text = with_image_names(str(failure.value), ["KaidanOmni1.jpg", "KaidanOmni2.jpg"])
+    assert "pair KaidanOmni1.jpg–KaidanOmni2.jpg: " in text and "(0, 1)" not in text, text

@@ -356,7 +356,7 @@ grows (:class:`BundleSchedule`; None: :data:`DEFAULT_SCHEDULE`); ``not_initial``
                                            tv, options.pair_retries, SubReporter(reporter, 0.0, 0.4), executor)
             break
         except (EstimationError, InputError) as exc:
-            errors.append(f"({i0}, {j0}): {exc}")
+            errors.append(f"pair ({i0}, {j0}): {exc}")     # "pair (i, j)": the app names it by its images
     else:
         raise EstimationError("no initial pair could be calibrated: " + "; ".join(errors))
     if errors:
