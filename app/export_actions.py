@@ -17,6 +17,7 @@ from PySide6.QtGui import QAction
 from PySide6.QtWidgets import QFileDialog, QMenu
 
 from app.cli_io import check_not_input
+from app.walkthrough import calibration_failure
 from core.errors import InputError
 from core.io import export
 from core.io.export import project_files
@@ -153,6 +154,9 @@ class ExportActions:
                     (summary.points, "points"), (summary.cameras, "cameras"),
                     (summary.lines, "line segments")) if n)
                 message = f"Exported {target}" + (f" ({counts})" if counts else "")
+                failure = calibration_failure(project)
+                if failure is not None:       # the files look like a result: say they are of no calibration
+                    message += f"; not a calibration (the walkthrough's {failure})"
         except (InputError, OSError, ValueError) as exc:
             self.window.show_error("Export failed", str(exc))
             return False

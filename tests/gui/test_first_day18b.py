@@ -123,3 +123,20 @@ def test_the_multi_view_failure_names_its_pairs_by_their_images():
         reconstruct_incremental(static, 2, [view_field] * 2, (1000, 940), 190.0)
     text = with_image_names(str(failure.value), ["KaidanOmni1.jpg", "KaidanOmni2.jpg"])
     assert "pair KaidanOmni1.jpg–KaidanOmni2.jpg: " in text and "(0, 1)" not in text, text
+
+
+def test_an_export_of_a_failed_model_says_so(qtbot, tmp_path):
+    """kaidan's static pair exported "cloud.ply (135 points, 2 cameras)" like a result."""
+    from tests.gui.scene_samples import room_project
+
+    folder = tmp_path / "room3d"
+    static = StepResult(key="zero", title="Zero-parameter (equi-angular, 8-point)", status="done", verdict="failed",
+                        verdict_reasons=(STATIC,))
+    save_project(replace(room_project(folder), walkthrough=(static,)))
+    w = open_window(qtbot, folder)
+    assert w.export_actions.export_to("ply", tmp_path / "cloud.ply")
+    message = w.statusBar().currentMessage()
+    assert "600 points" in message and "not a calibration" in message and "it did not move" in message, message
+    w.document.set_project(replace(w.document.project, walkthrough=()), "log")
+    assert w.export_actions.export_to("ply", tmp_path / "cloud2.ply")
+    assert "not a calibration" not in w.statusBar().currentMessage()
