@@ -8,6 +8,7 @@ stays usable.
 
 from __future__ import annotations
 
+import html
 import json
 import sys
 from pathlib import Path
@@ -25,6 +26,7 @@ from app.export_actions import install_export_actions
 from app.family_default import family_unknown, start_family_evidence
 from app.image_names import image_name, image_names
 from app.view_tab import install_view_tab
+from app.walkthrough import calibration_failure, multi_view_initial_pair
 from app.walkthrough_dock import install_walkthrough
 from app.document import Document
 from app.job_runner import JobRunner
@@ -47,6 +49,9 @@ THUMB_SIZE = QSize(128, 96)
 SCENE_SHARE_RANGE = (0.4, 0.5)
 IMAGE_SHARE, SCENE_SHARE = 3, 2
 SAMPLE_ICON_SIZE = QSize(160, 160)
+#: what the 3D pane says while the project has no reconstruction (the walkthrough rows from Triangulation on fill it)
+EMPTY_SCENE_HINT = ("No 3D model yet. In the Walkthrough, Run all (or run the rows up to Triangulation) to see the "
+                    "pair's two cameras and points here; the Multi-view row adds every view.")
 
 
 def documentation_files(root: Path = REPO_ROOT) -> list[Path]:
@@ -200,7 +205,7 @@ class MainWindow(QMainWindow):
         if show_3d:
             from widgets.scene_view import SceneView  # VTK only when asked for
 
-            self.scene_view = SceneView()
+            self.scene_view = SceneView(empty_hint=EMPTY_SCENE_HINT)
             splitter.addWidget(self.scene_view)
             splitter.setSizes([170, 580, 460])
         splitter.setStretchFactor(1, IMAGE_SHARE)
@@ -221,6 +226,10 @@ class MainWindow(QMainWindow):
         install_export_actions(self)
         install_walkthrough(self)
         install_view_tab(self)
+        if self.scene_view is not None:         # the 3D model's initial pair beside the Pair tab's (its link shows it)
+            self.editing.pair_view.pair_changed.connect(self._update_scene_note)
+            self.scene_view.note_link_activated.connect(self._on_scene_note_link)
+            self._update_scene_note()
         self.start_page.new_button.clicked.connect(self.file_features.new_project_dialog)
         self.layout_mode = layout
         self._arrange_panes(layout)
@@ -423,6 +432,8 @@ class MainWindow(QMainWindow):
         self._update_title()
         if what in ("reconstruction", "all"):
             self._show_reconstruction()
+        else:
+            self._update_scene_note()      # a walkthrough row's verdict may say the model shown failed
         if what in ("images", "view_field", "all"):
             self.show_image(self.thumbnails.currentRow())
 
@@ -447,6 +458,39 @@ class MainWindow(QMainWindow):
         self.scene_view.show_reconstruction(p.reconstruction, camera=p.calibration, fov_deg=p.fov_deg,
                                             quality=quality, image_names=image_names(p),
                                             rig_bodies=rig_bodies(p))
+        self._update_scene_note()
+
+    def _update_scene_note(self, *_) -> None:
+        """The 3D pane's note: that the model shown is not a reconstruction (:func:`calibration_failure`), or else
+        which pair the multi-view model started from (the walkthrough's Multi-view row, its incremental structure),
+        with a link to show it when the Pair tab shows another pair."""
+        editing = getattr(self, "editing", None)
+        if self.scene_view is None or editing is None:
+            return
+        failure = calibration_failure(self.project)
+        if failure is not None and self.project.reconstruction is not None:
+            self.scene_view.set_note(f"<span style='color:#c8281e'><b>Not a reconstruction</b> (the walkthrough's "
+                                     f"{html.escape(failure)}): these points and cameras come from a model that "
+                                     f"failed.</span>")
+            return
+        start = multi_view_initial_pair(self.project)
+        if start is None:
+            self.scene_view.set_note("")
+            return
+        names = [html.escape(n) for n in image_names(self.project)]
+        i, j = start
+        note = f"This 3D model started from the pair {names[i]}–{names[j]} (Multi-view row)"
+        shown = editing.pair_view.pair
+        if shown is not None and tuple(sorted(shown)) != (min(i, j), max(i, j)):
+            note += (f"; the Pair tab shows {names[shown[0]]}–{names[shown[1]]}: "
+                     f"<a href='pair:{i},{j}'>show {names[i]}–{names[j]}</a>")
+        self.scene_view.set_note(note + ".")
+
+    def _on_scene_note_link(self, href: str) -> None:
+        if href.startswith("pair:"):
+            i, j = (int(v) for v in href[len("pair:"):].split(","))
+            self.editing.tabs.setCurrentWidget(self.editing.pair_view)
+            self.editing.pair_view.set_pair(i, j)
 
     def show_image(self, row: int) -> None:
         """Show image ``row`` of the project with its view-field ellipse."""

@@ -422,6 +422,18 @@ def _model_change(prev: Camera | None, cam: Camera) -> str:
 
 #: the rows whose texts are about the whole project (its image indices), not about the pair
 PROJECT_ROWS = ("multi_view", "lines")
+#: how the core's verdicts begin that judge the pair's images, not a model (core/pipeline/verdict.py ``motion``, the
+#: static camera and the pure rotation; core/pipeline/two_view/degeneracy.py, the turn about the optical axis): no
+#: later row can undo such a failure, so a later row's tick is about its own check only
+IMAGES_FAILURE_PREFIX = "these images cannot calibrate this camera"
+
+
+def images_failure_reason(result: StepResult) -> str | None:
+    """The reason of a pair row's failed verdict about the pair's images (:data:`IMAGES_FAILURE_PREFIX`); None when
+    its verdict did not fail so, or the row is about the whole project (:data:`PROJECT_ROWS`)."""
+    if result.key in PROJECT_ROWS or result.verdict != "failed":
+        return None
+    return next((w for w in result.verdict_reasons if w.startswith(IMAGES_FAILURE_PREFIX)), None)
 
 
 def describe(step: TwoViewStep, before: TwoViewContext, after: TwoViewContext, reason: str | None,
@@ -648,6 +660,13 @@ def _describe(step: TwoViewStep, before: TwoViewContext, after: TwoViewContext, 
         numbers=_json_numbers(numbers))
 
 
+def _signed_zero_free(values, decimals: int) -> list[str]:
+    """``values`` printed with ``decimals`` decimals, a value that rounds to zero printed "0.000" and not "-0.000"
+    (a centre coordinate of -1e-5 read as a direction)."""
+    rounded = np.round(np.asarray(values, dtype=float), decimals) + 0.0     # + 0.0 turns -0.0 into 0.0
+    return [f"{v:.{decimals}f}" for v in rounded]
+
+
 def _observation_residuals(result) -> np.ndarray:
     """Pixel distances (K,) of the kept observations of the reconstructed tracks to their reprojections."""
     tracks = result.tracks
@@ -694,8 +713,7 @@ def _describe_multi_view(base: dict, after: TwoViewContext) -> StepResult:
         lines.append(f"spread of the parameters over the {summary['pairs_used']} pairs averaged: "
                      + ", ".join(f"{k} {v:.2g}" for k, v in summary["spread"].items()))
     for k, pose in enumerate(result.poses):
-        c = pose.center
-        lines.append(f"{names[k]}: camera centre ({c[0]:.3f}, {c[1]:.3f}, {c[2]:.3f})")
+        lines.append(f"{names[k]}: camera centre ({', '.join(_signed_zero_free(pose.center, 3))})")
     lines.append(_formula(cam))
     fov = _fov_deg(cam)
     lines.append(f"field of view {fov:.1f}°" if fov is not None else "field of view: unknown")
@@ -703,7 +721,9 @@ def _describe_multi_view(base: dict, after: TwoViewContext) -> StepResult:
                       residuals_px=_observation_residuals(result), theta_of_r=cam.theta_of_r_table(64), fov_deg=fov,
                       warnings=tuple(with_image_names(w, names) for w in result.warnings),
                       numbers={"observation_inliers": int(result.observation_inlier.sum()),
-                               "observations": int(len(result.observation_inlier))})
+                               "observations": int(len(result.observation_inlier)),
+                               **({"initial_image_i": int(result.pairs[0].i), "initial_image_j": int(result.pairs[0].j)}
+                                  if initial and result.pairs else {})})
 
 
 #: the joint adjustment's numbers the line step keeps (its record in RESULT.json's ``lines.joint``)
@@ -847,6 +867,18 @@ class Walkthrough:
         """The verdict of step k ("good", "doubtful", "failed"; "" when it has none or did not run)."""
         out = self.outcomes[k]
         return "" if out is None else out.result.verdict
+
+    def images_failure_before(self, k: int) -> int | None:
+        """The first pair row before row ``k`` (not stale) whose verdict failed on the pair's images
+        (:data:`IMAGES_FAILURE_PREFIX`: the camera did not move, only rotated, turned about its axis); None when
+        there is none or row ``k`` is about the whole project (:data:`PROJECT_ROWS`, judged on its own)."""
+        if self.specs[k].key in PROJECT_ROWS:
+            return None
+        for m in range(k):
+            out = self.outcomes[m]
+            if out is not None and not self.stale[m] and images_failure_reason(out.result) is not None:
+                return m
+        return None
 
     def fresh(self, k: int) -> bool:
         """Step k ran on the current inputs without raising and its context is at hand (not only its saved
@@ -1177,6 +1209,36 @@ def apply_outcome(project: Project, inp: PairInput, outcome: StepOutcome,
     if outcome.point_colors is not None and len(outcome.point_colors) == len(points):
         rec = replace(rec, point_colors=outcome.point_colors)
     return replace(new, reconstruction=rec), "reconstruction"
+
+
+def calibration_failure(project: Project | None) -> str | None:
+    """Why the project's calibration is not one, by the walkthrough's current results: the Multi-view row's
+    failed verdict (its first reason), or, without a current Multi-view result, the first pair row's failure on the
+    images (:data:`IMAGES_FAILURE_PREFIX`: a static camera, a pure rotation), which no later row of the pair undoes;
+    None when neither (a good Multi-view result made the calibration from other pairs)."""
+    if project is None:
+        return None
+    current = [r for r in project.walkthrough if r.status == "done" and not r.stale]
+    for r in current:
+        if r.key == "multi_view":
+            return f"{r.title} row: {r.verdict_reasons[0]}" if r.verdict == "failed" and r.verdict_reasons else None
+    for r in current:
+        reason = images_failure_reason(r)
+        if reason is not None:
+            return f"{r.title} row: {reason}"
+    return None
+
+
+def multi_view_initial_pair(project: Project | None) -> tuple[int, int] | None:
+    """The image pair (i, j) the project's 3D model started from: the initial pair of the walkthrough's Multi-view
+    row (its incremental structure), while that row's result is current and the reconstruction is its own (every
+    view posed by it, more than a pair); None otherwise."""
+    if project is None or project.reconstruction is None or int(np.sum(project.reconstruction.pose_valid)) <= 2:
+        return None
+    for r in project.walkthrough:
+        if r.key == "multi_view" and r.status == "done" and not r.stale and "initial_image_i" in r.numbers:
+            return int(r.numbers["initial_image_i"]), int(r.numbers["initial_image_j"])
+    return None
 
 
 def _same_camera(a: Camera | None, b: Camera | None) -> bool:

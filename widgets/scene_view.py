@@ -51,6 +51,13 @@ RIG_COLOR = "#ff5a36"
 #: a rig body's frusta are at most this fraction of its baseline deep, so that the lenses stay apart on screen
 RIG_FRUSTUM_FRACTION = 0.25
 AXIS_RGB = np.array([[230, 40, 40], [40, 200, 40], [60, 90, 255]], np.uint8)
+#: the cameras' line actors are drawn in front of everything (in a room of 3D line segments the frusta were lost
+#: behind them): VTK's coincident-topology line offset, in units of the depth buffer's resolution, moved by more
+#: than the whole depth range. Measured under xvfb (1920x1080, Mesa): three frusta in a cage of 400 segments kept
+#: 17 % of their pixels with 3 px lines, 54 % with 1 px lines, 98 % with this offset (3 px lines; 101 % at 2 px)
+CAMERAS_ON_TOP_UNITS = -66000.0
+#: the 3D line segments' width (px); 3 px lines hid the points and cameras of line-heavy real scenes
+LINE_WIDTH = 2
 #: a cone is drawn up to this half-angle; a wider field of view gets a spherical cap
 MAX_CONE_DEG = 89.0
 #: the kinds the user can show or hide, and the actors of each
@@ -205,7 +212,15 @@ def _lines(rec: Reconstruction, scale: float, theta_max: float | None = None):
     if len(rec.lines3d) == 0:
         return None
     L = np.asarray(rec.lines3d, float)
-    return _segments(L[:, :3], L[:, 3:]), dict(color=LINE_COLOR, line_width=3)
+    return _segments(L[:, :3], L[:, 3:]), dict(color=LINE_COLOR, line_width=LINE_WIDTH)
+
+
+def _draw_on_top(actor) -> None:
+    """Draw the line actor ``actor`` in front of the other actors (:data:`CAMERAS_ON_TOP_UNITS`). VTK's resolve
+    mode is one setting for every mapper; the other actors keep their relative offsets of 0."""
+    mapper = actor.GetMapper()
+    mapper.SetResolveCoincidentTopologyToPolygonOffset()
+    mapper.SetRelativeCoincidentTopologyLineOffsetParameters(0.0, CAMERAS_ON_TOP_UNITS)
 
 
 class PlaneEstimator:
@@ -496,8 +511,10 @@ class SceneView(QWidget):
     line_picked = Signal(int)
     #: the number of points shown and the number reconstructed, after each change of the filters
     points_counted = Signal(int, int)
+    #: a link of the note above the view was clicked (its href)
+    note_link_activated = Signal(str)
 
-    def __init__(self, parent=None) -> None:
+    def __init__(self, parent=None, empty_hint: str = "Nothing reconstructed yet.") -> None:
         super().__init__(parent)
         layout = QVBoxLayout(self)
         layout.setContentsMargins(0, 0, 0, 0)
@@ -506,6 +523,16 @@ class SceneView(QWidget):
         layout.addWidget(self.toolbar)
         self.filter_bar = QToolBar("3D filters")
         layout.addWidget(self.filter_bar)
+        # a line above the view: what fills the pane while there is no reconstruction (the world axes alone say
+        # nothing), else the application's note about the model shown (set_note; its links: note_link_activated)
+        self.empty_hint = empty_hint
+        self._note = ""
+        self.note_label = QLabel(empty_hint)
+        self.note_label.setObjectName("scene_note")
+        self.note_label.setWordWrap(True)
+        self.note_label.setContentsMargins(8, 6, 8, 6)
+        self.note_label.linkActivated.connect(self.note_link_activated)
+        layout.addWidget(self.note_label)
         # no multisampling: on a software renderer 8x MSAA made a 100k-point frame 4x slower;
         # FXAA smooths the lines almost for free
         self.plotter = QtInteractor(self, multi_samples=1)
@@ -689,10 +716,25 @@ class SceneView(QWidget):
                 self.actors["rig_bodies"] = self.plotter.add_mesh(_segments(starts, ends), name="rig_bodies",
                                                                   color=RIG_COLOR, line_width=3, reset_camera=False,
                                                                   render=False, pickable=False)
+            for name in KINDS["cameras"]:
+                if name in self.actors:
+                    _draw_on_top(self.actors[name])
         self._rebuild_points()
+        self._show_note()
         if not self.actors:
             self._add_world_axes(1.0)
         self.reset_view()
+
+    def set_note(self, html: str) -> None:
+        """The line above the view while a reconstruction is shown (rich text, links emit
+        :attr:`note_link_activated`; "" hides it); without a reconstruction the line says what fills the pane."""
+        self._note = html
+        self._show_note()
+
+    def _show_note(self) -> None:
+        text = self.empty_hint if self._rec is None else self._note
+        self.note_label.setText(text)
+        self.note_label.setVisible(bool(text))
 
     def _filter_mask(self) -> np.ndarray:
         """(P,) bool: the points that pass the filters; without a quality only the distance percentile."""
