@@ -40,6 +40,7 @@ from core.pipeline.two_view.context import DEFAULT_FOV_DEG, TwoViewContext, TwoV
 from core.pipeline.two_view.hierarchy import (FAMILIES, MIN_VIEWS, TwoViewStep, noncentral_options, run_step,
                                               steps_for)
 from core.pipeline.two_view.state import MIN_MATCHES, TwoViewState
+from core.pipeline.verdict import IMAGES_FAILURE
 from core.scene.project import Project, Reconstruction, StepRecord, StepResult
 from core.viewfield.precalibration import ViewField
 
@@ -422,18 +423,14 @@ def _model_change(prev: Camera | None, cam: Camera) -> str:
 
 #: the rows whose texts are about the whole project (its image indices), not about the pair
 PROJECT_ROWS = ("multi_view", "lines")
-#: how the core's verdicts begin that judge the pair's images, not a model (core/pipeline/verdict.py ``motion``, the
-#: static camera and the pure rotation; core/pipeline/two_view/degeneracy.py, the turn about the optical axis): no
-#: later row can undo such a failure, so a later row's tick is about its own check only
-IMAGES_FAILURE_PREFIX = "these images cannot calibrate this camera"
 
 
 def images_failure_reason(result: StepResult) -> str | None:
-    """The reason of a pair row's failed verdict about the pair's images (:data:`IMAGES_FAILURE_PREFIX`); None when
+    """The reason of a pair row's failed verdict about the pair's images (:data:`~core.pipeline.verdict.IMAGES_FAILURE`); None when
     its verdict did not fail so, or the row is about the whole project (:data:`PROJECT_ROWS`)."""
     if result.key in PROJECT_ROWS or result.verdict != "failed":
         return None
-    return next((w for w in result.verdict_reasons if w.startswith(IMAGES_FAILURE_PREFIX)), None)
+    return next((w for w in result.verdict_reasons if w.startswith(IMAGES_FAILURE)), None)
 
 
 def describe(step: TwoViewStep, before: TwoViewContext, after: TwoViewContext, reason: str | None,
@@ -870,7 +867,7 @@ class Walkthrough:
 
     def images_failure_before(self, k: int) -> int | None:
         """The first pair row before row ``k`` (not stale) whose verdict failed on the pair's images
-        (:data:`IMAGES_FAILURE_PREFIX`: the camera did not move, only rotated, turned about its axis); None when
+        (:data:`core.pipeline.verdict.IMAGES_FAILURE`: the camera did not move, only rotated, turned about its axis); None when
         there is none or row ``k`` is about the whole project (:data:`PROJECT_ROWS`, judged on its own)."""
         if self.specs[k].key in PROJECT_ROWS:
             return None
@@ -1214,7 +1211,7 @@ def apply_outcome(project: Project, inp: PairInput, outcome: StepOutcome,
 def calibration_failure(project: Project | None) -> str | None:
     """Why the project's calibration is not one, by the walkthrough's current results: the Multi-view row's
     failed verdict (its first reason), or, without a current Multi-view result, the first pair row's failure on the
-    images (:data:`IMAGES_FAILURE_PREFIX`: a static camera, a pure rotation), which no later row of the pair undoes;
+    images (:data:`core.pipeline.verdict.IMAGES_FAILURE`: a static camera, a pure rotation), which no later row of the pair undoes;
     None when neither (a good Multi-view result made the calibration from other pairs)."""
     if project is None:
         return None

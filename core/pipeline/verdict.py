@@ -248,6 +248,10 @@ STILL_FRACTION = 0.2
 #: :data:`core.pipeline.two_view.degeneracy.AXIAL_TURN_DTHETA_DEG` instead. (Under
 #: :data:`core.pipeline.two_view.degeneracy.LOW_PARALLAX_DEG`, 1.5 deg, a pair is only warned about.)
 ROTATION_NOISE_FACTOR = 3.0
+#: how every verdict begins that judges a pair's or a sequence's images rather than a model (the static camera and
+#: the pure rotation here, the turn about the optical axis in core/pipeline/two_view/degeneracy.py): no model fitted
+#: to such images is a calibration, and the app marks every later row of them so (app/walkthrough.py)
+IMAGES_FAILURE = "these images cannot calibrate this camera"
 
 
 def motion(median_parallax_deg: float, still_fraction: float, rotation_deg: float,
@@ -257,7 +261,7 @@ def motion(median_parallax_deg: float, still_fraction: float, rotation_deg: floa
     inliers under :data:`ROTATION_NOISE_FACTOR` times ``ray_noise_deg``, the measured angular noise of the rays;
     None: the rotation is not judged here)."""
     if still_fraction >= STILL_FRACTION:
-        return Verdict(FAILED, (f"these images cannot calibrate this camera: it did not move ({100 * still_fraction:.0f} % "
+        return Verdict(FAILED, (f"{IMAGES_FAILURE}: it did not move ({100 * still_fraction:.0f} % "
                                 f"of the inliers stayed within {still_px:.3g} px between the images, at least "
                                 f"{100 * STILL_FRACTION:.0f} % is a static camera); take images from different places",))
     if ray_noise_deg is None:
@@ -265,7 +269,7 @@ def motion(median_parallax_deg: float, still_fraction: float, rotation_deg: floa
                               f"parallax {median_parallax_deg:.2f} deg (judged on the final model)",))
     limit = ROTATION_NOISE_FACTOR * ray_noise_deg
     if median_parallax_deg < limit:
-        return Verdict(FAILED, (f"these images cannot calibrate this camera: it only rotated (by {rotation_deg:.1f} "
+        return Verdict(FAILED, (f"{IMAGES_FAILURE}: it only rotated (by {rotation_deg:.1f} "
                                 f"deg; the median parallax of the inliers is {median_parallax_deg:.2f} deg, under "
                                 f"{limit:.2f} = {ROTATION_NOISE_FACTOR:g} x the rays' noise of {ray_noise_deg:.2f} deg, "
                                 f"what a pure rotation gives); take images from different places",))

@@ -53,7 +53,7 @@ from core.scene.project import Reconstruction
 from core.pipeline.multi_view.chaining import (ChainingError, Gap, PairPose, chain_poses, end_point_gap, pose_with_camera,
                                     relative_scale)
 from core.pipeline.two_view.degeneracy import LOW_PARALLAX_DEG, near_rotation_warning
-from core.pipeline.verdict import DOUBTFUL, FAILED, GOOD, Verdict, combine, loop_gap
+from core.pipeline.verdict import DOUBTFUL, FAILED, GOOD, IMAGES_FAILURE, Verdict, combine, loop_gap
 from core.pipeline.two_view.hierarchy import CAMERA_CHOICES
 from core.pipeline.multi_view.tracks import PairTracks, build_tracks
 from core.pipeline.two_view.autocalibrate import TwoViewOptions, TwoViewResult, autocalibrate_two_view
@@ -818,7 +818,7 @@ def sequence_verdict(pairs: dict, gap: Gap | None, parallax_deg: dict | None = N
     all_low = bool(parallax) and all(v < LOW_PARALLAX_DEG for v in parallax.values())
     if rotated and all_low:
         (i, j), reason = next(iter(rotated.items()))
-        verdicts.append(Verdict(FAILED, (f"these images cannot calibrate this camera: it only rotated (every pair's "
+        verdicts.append(Verdict(FAILED, (f"{IMAGES_FAILURE}: it only rotated (every pair's "
                                          f"median parallax is under {LOW_PARALLAX_DEG:g} deg; pair ({i}, {j}): "
                                          f"{reason})",)))
     doubtful = [ij for ij, res in pairs.items() if res.verdict is not None and res.verdict.status != GOOD]

@@ -23,6 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from core.pipeline.verdict import IMAGES_FAILURE
+
 #: translation within this angle of the optical axis is "forward"
 FORWARD_ANGLE_DEG = 15.0
 #: translation within this angle of the image plane is "sideways"
@@ -175,7 +177,7 @@ def axial_turn_warning(median_change_deg: float, rotation_deg: float) -> str | N
     ``rotation_deg`` the estimated rotation), else None."""
     if median_change_deg >= AXIAL_TURN_DTHETA_DEG:
         return None
-    return (f"these images cannot calibrate this camera: it turned about its optical axis (by {rotation_deg:.1f} "
+    return (f"{IMAGES_FAILURE}: it turned about its optical axis (by {rotation_deg:.1f} "
             f"deg) and the inliers' angles off the axis changed by a median of only {median_change_deg:.2f} deg "
             f"(< {AXIAL_TURN_DTHETA_DEG:g}); such a turn keeps every ray's angle off the axis, so any camera model "
             f"fits it; take images from different places")
