@@ -203,7 +203,11 @@ def add_line_matches(project: Project, i: int, j: int, segments_i: np.ndarray, s
 
 
 def move_line(project: Project, track_id: int, image: int, segment) -> Project:
-    return replace(project, lines=project.lines.move(track_id, image, segment))
+    """Move the segment of line track ``track_id`` in ``image``; an automatic track (of a run of the line stage)
+    so edited becomes the user's (:attr:`core.scene.project.Project.automatic_line_tracks`): the next run keeps
+    it instead of replacing it."""
+    return replace(project, lines=project.lines.move(track_id, image, segment),
+                   automatic_line_tracks=project.automatic_line_tracks - {int(track_id)})
 
 
 def delete_line_tracks(project: Project, track_ids) -> Project:

@@ -1,4 +1,4 @@
-"""Project folders: ``project.json`` (format_version 6, relative image paths) plus ``arrays.npz``.
+"""Project folders: ``project.json`` (format_version 7, relative image paths) plus ``arrays.npz``.
 
 Version 2 adds the walkthrough's step results (``walkthrough``: one object per step, its arrays -- inlier flags,
 residuals, theta(r) -- in the side file as ``step<k>_<name>``); a version-1 project migrates to none. Version 3
@@ -14,7 +14,10 @@ migrates to none (its calibration is the central one it used). Version 6 adds th
 images are (``"rig"``: ``{"layout", "sensors": [{"name", "region": [x0, y0, width, height], "view_field",
 "sensor_from_rig": {"R": 3 x 3, "t": [3]}, "camera"}], "frames": [[file, ...], ...]}``, or null;
 ``core/scene/rig.py``; view fields and cameras in each sensor region's own pixels, frame files among the images'
-paths); a version-5 project migrates to none (one lens).
+paths); a version-5 project migrates to none (one lens). Version 7 adds which line tracks the line stage made
+(``"automatic_line_tracks"``: their ids, :attr:`core.scene.project.Project.automatic_line_tracks`, which its next
+run replaces); a version-6 project migrates to none, so its line tracks count as the user's (those repeating the
+next run's automatic ones to 1e-6 px excepted, as a version-6 OmniSfM recognised its own).
 
 Load = parse -> migrate by version (:data:`MIGRATIONS`) -> validate every field -> build the
 dataclasses. Every problem raises :class:`ProjectError` naming the file and the field, e.g.
@@ -55,7 +58,7 @@ from core.scene.project import (CAMERA_TYPES, MODELS_USED, ImageInfo, Noncentral
 from core.scene.tracks import LineTracks, Tracks
 from core.viewfield.precalibration import ViewField, ViewFieldError
 
-FORMAT_VERSION = 6
+FORMAT_VERSION = 7
 PROJECT_FILE = "project.json"
 ARRAYS_FILE = "arrays.npz"
 #: Saves alternate between these side-file names, so that the old project.json always names a
@@ -107,9 +110,17 @@ def _from_version_5(doc: dict) -> dict:
     return {**doc, "rig": None}
 
 
+def _from_version_6(doc: dict) -> dict:
+    """Version 6 -> 7: no line track known to be automatic (a version-6 project's line tracks are the user's; an
+    ``"automatic_line_tracks"`` found is refused: no version-6 OmniSfM wrote one)."""
+    if doc.get("automatic_line_tracks") is not None:
+        _fail(PROJECT_FILE, "automatic_line_tracks", "is not part of format_version 6")
+    return {**doc, "automatic_line_tracks": []}
+
+
 #: ``MIGRATIONS[v]`` turns a parsed project.json of version v into version v + 1.
 MIGRATIONS: dict[int, Callable[[dict], dict]] = {1: _from_version_1, 2: _from_version_2, 3: _from_version_3,
-                                                 4: _from_version_4, 5: _from_version_5}
+                                                 4: _from_version_4, 5: _from_version_5, 6: _from_version_6}
 
 
 # ---- validation helpers ------------------------------------------------------------------------
@@ -787,17 +798,31 @@ def build_project(doc: dict, folder: Path, arrays: dict[str, np.ndarray] | None 
     walk_camera, inlier_step, walk_steps = _step_results(doc.get("walkthrough", {}), w, arrays, an, n)
     rig, rig_frames = _rig(doc.get("rig"), w)
     reconstruction, noncentral = _reconstruction(arrays, an, n), _noncentral(doc.get("noncentral"), w, n)
+    automatic = _automatic_line_tracks(doc.get("automatic_line_tracks", []), w, line_obs)
     try:
         return Project(
             name=name, images=tuple(images), fov_deg=None if fov is None else float(fov),
             camera_type=camera_type, calibration=calibration,
             points=Tracks.empty() if point_obs is None else Tracks(point_obs),
-            lines=LineTracks.empty() if line_obs is None else LineTracks(line_obs),
+            lines=LineTracks.empty() if line_obs is None else LineTracks(line_obs), automatic_line_tracks=automatic,
             point_inlier=point_inlier, reconstruction=reconstruction,
             log=tuple(log), folder=folder, walkthrough=walk_steps, walkthrough_camera=walk_camera,
             inlier_step=inlier_step, noncentral=noncentral, rig=rig, rig_frames=rig_frames)
     except RigError as exc:
         _fail(w, "rig", str(exc))
+
+
+def _automatic_line_tracks(v, where: str, line_obs: np.ndarray | None) -> frozenset[int]:
+    """The ids of the automatic line tracks: distinct integers, each a line track of ``line_obs``."""
+    if not isinstance(v, list) or not all(isinstance(k, int) and not isinstance(k, bool) for k in v):
+        _fail(where, "automatic_line_tracks", f"must be a list of line track ids, got {_short(v)}")
+    ids = set() if line_obs is None else set(np.unique(line_obs[:, 0]).astype(np.int64).tolist())
+    unknown = sorted(set(v) - ids)
+    if unknown:
+        _fail(where, "automatic_line_tracks", f"{unknown[0]} is not a line track of the project")
+    if len(set(v)) != len(v):
+        _fail(where, "automatic_line_tracks", "repeats a track id")
+    return frozenset(v)
 
 
 def load_project(folder: str | Path, allow_missing_images: bool = False) -> Project:
@@ -887,6 +912,7 @@ def project_to_json(project: Project, arrays_name: str = ARRAYS_FILE) -> dict:
         "calibration": None if project.calibration is None else project.calibration.to_dict(),
         "noncentral": None if project.noncentral is None else project.noncentral.to_dict(),
         "rig": _rig_json(project),
+        "automatic_line_tracks": sorted(int(k) for k in project.automatic_line_tracks),
         "arrays": arrays_name,
         "log": [s.to_dict() for s in project.log],
         "walkthrough": {"camera": project.walkthrough_camera, "inlier_step": project.inlier_step,

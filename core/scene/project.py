@@ -232,6 +232,11 @@ class Project:
     multi-view, line and export steps use), noncentral (:class:`NoncentralCalibration`: the noncentral rig compared
     with that calibration on its pair and which of the two the project uses, :attr:`model_used`; None: none
     compared), point and line tracks,
+    automatic_line_tracks: the ids of the line tracks a run of the line stage made (``omnisfm reconstruct``,
+    ``omnisfm lines PROJECT_DIR``, the walkthrough's Lines step: :func:`core.pipeline.lines.multi_view_lines.
+    reconstruct_project_lines`), which its next run replaces; every other line track is the user's (drawn by hand,
+    accepted from Auto-match lines, or an automatic one the user edited: moving an end point in the app,
+    ``app/edits.py`` ``move_line``, makes it the user's, so the edit survives the next run) and is kept (ids of tracks no longer in ``lines`` are dropped),
     point_inlier (n_obs,) inlier flags aligned with the rows of ``points.obs`` (None: not judged), reconstruction,
     log, folder; walkthrough: the walkthrough's step results (of the camera ``walkthrough_camera``); inlier_step: the
     key of the walkthrough step whose inlier flags ``point_inlier`` holds on its pair ("" : none, e.g. flags of a
@@ -247,6 +252,7 @@ class Project:
     calibration: Camera | None = None
     points: Tracks = field(default_factory=Tracks.empty)
     lines: LineTracks = field(default_factory=LineTracks.empty)
+    automatic_line_tracks: frozenset[int] = frozenset()
     point_inlier: np.ndarray | None = None
     reconstruction: Reconstruction | None = None
     log: tuple[StepRecord, ...] = ()
@@ -263,6 +269,9 @@ class Project:
         object.__setattr__(self, "log", tuple(self.log))
         object.__setattr__(self, "walkthrough", tuple(self.walkthrough))
         object.__setattr__(self, "rig_frames", tuple(self.rig_frames))
+        present = set(int(k) for k in self.lines.track_ids)
+        object.__setattr__(self, "automatic_line_tracks",
+                           frozenset(int(k) for k in self.automatic_line_tracks) & present)
         if self.rig is None:
             if self.rig_frames:
                 raise RigError(f"the project has {len(self.rig_frames)} rig frames but no rig")

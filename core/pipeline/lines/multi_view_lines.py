@@ -1476,8 +1476,10 @@ def reconstruct_project_lines(project, options: LineStageOptions = LineStageOpti
     by hand, or matched in the app) triangulated with them (:func:`triangulate_line_tracks`). Returns (the
     project with the line tracks and the reconstruction's 3D segments replaced by the new ones (not saved), the
     :class:`LineReconstruction` in the project's image indices and line track ids: the automatic lines first,
-    then the project's own). The project's own line tracks are kept before the new ones, whose ids follow
-    theirs; tracks that repeat the automatic ones of an earlier run are replaced. ``images`` (n,) saves reading
+    then the project's own). The project's own line tracks (:func:`_own_line_tracks`) are kept before the new
+    ones, whose ids follow theirs and which the project records as automatic
+    (:attr:`core.scene.project.Project.automatic_line_tracks`): a second run replaces them, whatever the
+    calibration did in between. ``images`` (n,) saves reading
     them again; ``executor`` runs the arcs and the pair matching (:func:`match_arcs`; None: in this process);
     ``cache``: the project folder's :class:`core.io.image_cache.ImageCache`, whose arcs a later run reuses (None:
     none)."""
@@ -1501,7 +1503,7 @@ def reconstruct_project_lines(project, options: LineStageOptions = LineStageOpti
     result = replace(result, measured=_in_project_images(result.measured, placed))
     obs = result.tracks.obs.copy()
     obs[:, 1] = placed[obs[:, 1].astype(np.int64)]
-    own = _own_line_tracks(project.lines, obs)
+    own = _own_line_tracks(project.lines, project.automatic_line_tracks, obs)
     shift = own.next_track_id()
     obs[:, 0] += shift
     result = replace(result, tracks=LineTracks(obs), track_ids=result.track_ids + shift)
@@ -1518,6 +1520,7 @@ def reconstruct_project_lines(project, options: LineStageOptions = LineStageOpti
         result = replace(joined, track_ids=np.concatenate([result.track_ids, ids]),
                          tracks=LineTracks(np.vstack([result.tracks.obs, dobs])))
     updated = replace(project, lines=LineTracks(np.vstack([own.obs, obs])),
+                      automatic_line_tracks=frozenset(int(k) for k in np.unique(obs[:, 0])),
                       reconstruction=replace(rec, lines3d=result.segments, line_track_ids=result.track_ids))
     return updated, result
 
@@ -1552,15 +1555,17 @@ def _posed_tracks(tracks: LineTracks, placed: np.ndarray, cameras: list[Camera])
     return np.array(ids, np.int64), out
 
 
-def _own_line_tracks(tracks: LineTracks, new_obs: np.ndarray) -> LineTracks:
-    """The project's line tracks that are not one of the new automatic ones (``new_obs`` rows [id, image, x0, y0,
-    x1, y1]): a track every observation of which is a new row (the same image and end pixels to 1e-6 px: the
-    automatic tracks of an earlier run with the same calibration) is dropped, every other (e.g. drawn by hand) kept."""
+def _own_line_tracks(tracks: LineTracks, automatic: frozenset[int], new_obs: np.ndarray) -> LineTracks:
+    """The user's line tracks among the project's ``tracks``: those of an earlier run (ids ``automatic``) are
+    dropped, and so is a track every observation of which is one of the new automatic ones (``new_obs`` rows [id,
+    image, x0, y0, x1, y1]; the same image and end pixels to 1e-6 px: what a project of format version 6, which
+    did not record the automatic ones, holds from a run with the same calibration); every other (drawn by hand,
+    accepted from Auto-match lines, an automatic one the user edited) is kept."""
     if len(tracks) == 0:
         return tracks
     new_rows = {tuple(np.round(r[1:], 6)) for r in new_obs}
     repeated = np.array([tuple(np.round(r[1:], 6)) in new_rows for r in tracks.obs], bool)
-    stale = [tid for tid in tracks.track_ids if repeated[tracks.track_column == tid].all()]
+    stale = [tid for tid in tracks.track_ids if int(tid) in automatic or repeated[tracks.track_column == tid].all()]
     return LineTracks(tracks.obs[~np.isin(tracks.track_column, stale)])
 
 

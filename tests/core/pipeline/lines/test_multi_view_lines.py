@@ -165,3 +165,4 @@ def test_project_lines_round_trip(tmp_path):
     assert len(again.lines) == len(hand) + len(second.tracks)
     np.testing.assert_array_equal(again.lines.obs[:2], hand)
     assert 0 not in set(second.track_ids)
+
