@@ -62,7 +62,7 @@ def test_the_fig13_rig_uses_the_noncentral_model_with_its_lens_offset(fig13):
 def test_the_saved_project_records_the_noncentral_model(fig13):
     sim, doc, folder, _ = fig13
     saved = json.loads((folder / "project.json").read_text())
-    assert saved["format_version"] == 6 and saved["noncentral"]["kept"] == "noncentral"
+    assert saved["format_version"] == 7 and saved["noncentral"]["kept"] == "noncentral"
     project = load_project(folder)
     assert project.model_used == "noncentral" and project.noncentral.pair == (0, 1)
     assert project.calibration.model.name == "paracatadioptric"        # the central one, for comparison

@@ -62,7 +62,7 @@ def test_a_version_6_project_opens_with_its_line_tracks_the_users(tmp_path):
                       automatic_line_tracks=frozenset({0}))
     folder = save_project(project, tmp_path / "v6").folder
     doc = json.loads((folder / "project.json").read_text())
-    assert doc["automatic_line_tracks"] == [0]
+    assert doc["automatic_line_tracks"] == [0] and load_project(folder).automatic_line_tracks == {0}
     (folder / "project.json").write_text(json.dumps({k: v for k, v in doc.items() if k != "automatic_line_tracks"}
                                                        | {"format_version": 6}))
     old = load_project(folder)

@@ -111,9 +111,9 @@ def _from_version_5(doc: dict) -> dict:
 
 
 def _from_version_6(doc: dict) -> dict:
-    """Version 6 -> 7: no line track known to be automatic (a version-6 project's line tracks are the user's; an
-    ``"automatic_line_tracks"`` found is refused: no version-6 OmniSfM wrote one)."""
-    if doc.get("automatic_line_tracks") is not None:
+    """Version 6 -> 7: no line track known to be automatic (a version-6 project's line tracks are the user's; a
+    track named in ``"automatic_line_tracks"`` is refused: no version-6 OmniSfM wrote one)."""
+    if doc.get("automatic_line_tracks"):
         _fail(PROJECT_FILE, "automatic_line_tracks", "is not part of format_version 6")
     return {**doc, "automatic_line_tracks": []}
 

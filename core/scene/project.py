@@ -232,18 +232,18 @@ class Project:
     multi-view, line and export steps use), noncentral (:class:`NoncentralCalibration`: the noncentral rig compared
     with that calibration on its pair and which of the two the project uses, :attr:`model_used`; None: none
     compared), point and line tracks,
-    automatic_line_tracks: the ids of the line tracks a run of the line stage made (``omnisfm reconstruct``,
-    ``omnisfm lines PROJECT_DIR``, the walkthrough's Lines step: :func:`core.pipeline.lines.multi_view_lines.
-    reconstruct_project_lines`), which its next run replaces; every other line track is the user's (drawn by hand,
-    accepted from Auto-match lines, or an automatic one the user edited: moving an end point in the app,
-    ``app/edits.py`` ``move_line``, makes it the user's, so the edit survives the next run) and is kept (ids of tracks no longer in ``lines`` are dropped),
     point_inlier (n_obs,) inlier flags aligned with the rows of ``points.obs`` (None: not judged), reconstruction,
     log, folder; walkthrough: the walkthrough's step results (of the camera ``walkthrough_camera``); inlier_step: the
     key of the walkthrough step whose inlier flags ``point_inlier`` holds on its pair ("" : none, e.g. flags of a
     reconstruction); rig: the camera rig (:class:`core.scene.rig.Rig`) whose frames the images are (None: every
     image is its own exposure of one lens), rig_frames: its frames (:class:`core.scene.rig.RigFrame`, files among
     the images' paths, each image in at most one frame); the view fields of a rig's lenses are its sensors' (in
-    their regions' pixels), not the frame images' own ``view_field``."""
+    their regions' pixels), not the frame images' own ``view_field``; automatic_line_tracks: the ids of the line
+    tracks a run of the line stage made (``omnisfm reconstruct``, ``omnisfm lines PROJECT_DIR``, the walkthrough's
+    Lines step: ``core.pipeline.lines.multi_view_lines.reconstruct_project_lines``), which its next run replaces;
+    every other line track is the user's and kept (drawn by hand, accepted from Auto-match lines, or an automatic
+    one the user edited: moving its end point in the app, ``app/edits.py`` ``move_line``, makes it the user's, so
+    the edit survives the next run); ids of tracks no longer in ``lines`` (deleted) are dropped."""
 
     name: str
     images: tuple[ImageInfo, ...] = ()
@@ -252,7 +252,6 @@ class Project:
     calibration: Camera | None = None
     points: Tracks = field(default_factory=Tracks.empty)
     lines: LineTracks = field(default_factory=LineTracks.empty)
-    automatic_line_tracks: frozenset[int] = frozenset()
     point_inlier: np.ndarray | None = None
     reconstruction: Reconstruction | None = None
     log: tuple[StepRecord, ...] = ()
@@ -263,6 +262,7 @@ class Project:
     noncentral: NoncentralCalibration | None = None
     rig: Rig | None = None
     rig_frames: tuple[RigFrame, ...] = ()
+    automatic_line_tracks: frozenset[int] = frozenset()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "images", tuple(self.images))

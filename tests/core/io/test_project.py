@@ -23,6 +23,7 @@ def _assert_same(a, b):
         assert a.calibration.to_dict() == b.calibration.to_dict()
     np.testing.assert_array_equal(a.points.obs, b.points.obs)
     np.testing.assert_array_equal(a.lines.obs, b.lines.obs)
+    assert a.automatic_line_tracks == b.automatic_line_tracks
     assert (a.point_inlier is None) == (b.point_inlier is None)
     if a.point_inlier is not None:
         np.testing.assert_array_equal(a.point_inlier, b.point_inlier)
@@ -94,7 +95,7 @@ def test_image_path_is_relative_posix(saved):
     doc = json.loads((folder / "project.json").read_text())
     assert [im["path"] for im in doc["images"]] == ["images/a.png", "images/b.png",
                                                     "images/sub/c.png"]
-    assert doc["format_version"] == 6
+    assert doc["format_version"] == 7
 
 
 @pytest.mark.parametrize("edit, needle", [
@@ -108,7 +109,7 @@ def test_image_path_is_relative_posix(saved):
     (lambda d: d["log"][1].update(inliers="27"), "project.json: log[1].inliers:"),
     (lambda d: d["log"][0].update(time="yesterday"), "project.json: log[0].time:"),
     (lambda d: d.update(camera_type="pinhole"), "project.json: camera_type:"),
-    (lambda d: d.update(format_version=7), "project.json: format_version: 7 is newer"),
+    (lambda d: d.update(format_version=8), "project.json: format_version: 8 is newer"),
     (lambda d: d.update(walkthrough={"camera": "fisheye", "steps": [{"key": "zero", "params": {"a": "x"}}]}),
      "project.json: walkthrough.steps[0].params.a: must be a finite number"),
     (lambda d: d.update(format_version=0), "project.json: format_version: unknown version 0"),

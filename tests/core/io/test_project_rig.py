@@ -76,7 +76,7 @@ def test_a_hand_written_format_5_project_loads_without_a_rig(tmp_path):
     assert [im.path for im in project.images] == ["images/one.png", "images/two.png"]
     assert project.images[0].view_field == ViewField.circle(31.5, 23.5, 20.0) and project.fov_deg == 190.0
     saved = save_project(project)
-    assert json.loads((folder / "project.json").read_text())["format_version"] == 6 and saved.rig is None
+    assert json.loads((folder / "project.json").read_text())["format_version"] == 7 and saved.rig is None
     doc = json.loads((folder / "project.json").read_text())
     (folder / "project.json").write_text(json.dumps(dict(doc, format_version=5, rig={"layout": "files"})))
     with pytest.raises(ProjectError, match="rig: is not part of format_version 5"):

@@ -93,7 +93,7 @@ def test_project_round_trip_with_an_inner_ellipse(tmp_path, test_model):
     from dataclasses import replace
     save_project(replace(project, images=images))
     doc = json.loads((tmp_path / "p" / "project.json").read_text())
-    assert doc["format_version"] == project_io.FORMAT_VERSION == 6
+    assert doc["format_version"] == project_io.FORMAT_VERSION == 7
     assert doc["images"][0]["view_field"]["inner"]["semi_axes"] == [4.0, 3.5]
     assert "inner" not in doc["images"][2]["view_field"]
     assert load_project(tmp_path / "p").images[0].view_field == inner_vf
