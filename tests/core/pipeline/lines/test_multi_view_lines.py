@@ -161,7 +161,9 @@ def test_project_lines_round_trip(tmp_path):
     # a hand-drawn line track survives the stage; the automatic tracks of this run are replaced, not repeated
     hand = np.array([[0, 0, 100.0, 100.0, 150.0, 120.0], [0, 1, 110.0, 100.0, 160.0, 125.0]])
     earlier = np.column_stack([updated.lines.obs[:, 0] + 1, updated.lines.obs[:, 1:]])   # ids after the hand's
-    again, second = reconstruct_project_lines(replace(updated, lines=LineTracks(np.vstack([hand, earlier]))))
+    # (a project of format version 6: no automatic tracks recorded, the earlier ones recognised by their end pixels)
+    again, second = reconstruct_project_lines(replace(updated, lines=LineTracks(np.vstack([hand, earlier])),
+                                                      automatic_line_tracks=frozenset()))
     assert len(again.lines) == len(hand) + len(second.tracks)
     np.testing.assert_array_equal(again.lines.obs[:2], hand)
     assert 0 not in set(second.track_ids)
