@@ -238,7 +238,12 @@ class Project:
     reconstruction); rig: the camera rig (:class:`core.scene.rig.Rig`) whose frames the images are (None: every
     image is its own exposure of one lens), rig_frames: its frames (:class:`core.scene.rig.RigFrame`, files among
     the images' paths, each image in at most one frame); the view fields of a rig's lenses are its sensors' (in
-    their regions' pixels), not the frame images' own ``view_field``."""
+    their regions' pixels), not the frame images' own ``view_field``; automatic_line_tracks: the ids of the line
+    tracks a run of the line stage made (``omnisfm reconstruct``, ``omnisfm lines PROJECT_DIR``, the walkthrough's
+    Lines step: ``core.pipeline.lines.multi_view_lines.reconstruct_project_lines``), which its next run replaces;
+    every other line track is the user's and kept (drawn by hand, accepted from Auto-match lines, or an automatic
+    one the user edited: moving its end point in the app, ``app/edits.py`` ``move_line``, makes it the user's, so
+    the edit survives the next run); ids of tracks no longer in ``lines`` (deleted) are dropped."""
 
     name: str
     images: tuple[ImageInfo, ...] = ()
@@ -257,12 +262,16 @@ class Project:
     noncentral: NoncentralCalibration | None = None
     rig: Rig | None = None
     rig_frames: tuple[RigFrame, ...] = ()
+    automatic_line_tracks: frozenset[int] = frozenset()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "images", tuple(self.images))
         object.__setattr__(self, "log", tuple(self.log))
         object.__setattr__(self, "walkthrough", tuple(self.walkthrough))
         object.__setattr__(self, "rig_frames", tuple(self.rig_frames))
+        present = set(int(k) for k in self.lines.track_ids)
+        object.__setattr__(self, "automatic_line_tracks",
+                           frozenset(int(k) for k in self.automatic_line_tracks) & present)
         if self.rig is None:
             if self.rig_frames:
                 raise RigError(f"the project has {len(self.rig_frames)} rig frames but no rig")
