@@ -48,8 +48,8 @@ from core.optim.bundle import BundleError, BundleOptions, BundleProblem, bundle_
 from core.parallel import Executor, SerialExecutor
 from core.pipeline.multi_view.averaging import average_cameras
 from core.pipeline.multi_view.sequence import (SEQUENCE_POINT_ITERATIONS, PairSummary, SequenceOptions,
-                                               SequenceResult, _two_view_with_retries, cameras_of, final_points,
-                                               gate_record, global_bundle, sequence_verdict, step_record,
+                                               SequenceResult, _two_view_with_retries, cameras_of,
+                                               gate_record, global_bundle, refiltered_bundle, sequence_verdict, step_record,
                                                triangulate_tracks)
 from core.pipeline.multi_view.tracks import build_tracks
 from core.pipeline.multi_view.view_graph import coherent_counts
@@ -498,14 +498,16 @@ grows (:class:`BundleSchedule`; None: :data:`DEFAULT_SCHEDULE`); ``not_initial``
     everything = list(range(n))
     sub, _, _ = _registered_subset(tracks, everything)
     ba, keep_ids, ba_rows = global_bundle([cams[k] for k in everything], [poses[k] for k in everything], sub, options,
-                                          SubReporter(reporter, 0.85, 1.0))
-    cams = list(cameras_of(ba, [c.view_field for c in cams]))
-    final_poses = list(ba.poses)
-    steps.append({**step_record("global bundle adjustment", cams[0], int(ba.inlier_mask.sum()),
+                                          SubReporter(reporter, 0.85, 0.95))
+    steps.append({**step_record("global bundle adjustment", ba.cameras[0], int(ba.inlier_mask.sum()),
                                 time.perf_counter() - t0),
                   "rms_reprojection_px": float(ba.rms_px), "points3d": int(len(keep_ids)),
                   "iterations": int(ba.iterations), "termination": ba.termination, **gate_record(ba)})
-    points3d, keep_ids, inlier = final_points(ba, keep_ids, ba_rows, sub, final_poses, options, warnings)
+    ba, keep_ids, _, points3d, inlier, readjusted = refiltered_bundle(ba, keep_ids, ba_rows, sub, options, warnings,
+                                                                      SubReporter(reporter, 0.95, 1.0))
+    steps.extend(readjusted)
+    cams = list(cameras_of(ba, [c.view_field for c in cams]))
+    final_poses = list(ba.poses)
     # the similarity of the adjustment keeps image 0's frame only up to the gauge: re-express once more
     pose_map, points3d = _to_world_of(dict(enumerate(final_poses)), points3d, 0, 1)
     final_poses = [pose_map[k] for k in range(n)]

@@ -409,11 +409,14 @@ def points_at_centres(points: np.ndarray, track_ids: np.ndarray, obs: np.ndarray
 
 def global_bundle(cameras: Sequence[Camera], poses: Sequence[Rigid3], tracks: Tracks, options: SequenceOptions,
             reporter: Reporter, freeze_params: tuple[int, ...] = (),
-            refit_std_tol: float = SEQUENCE_REFIT_STD_TOL) -> tuple[BundleResult, np.ndarray, np.ndarray]:
+            refit_std_tol: float = SEQUENCE_REFIT_STD_TOL, left_out: np.ndarray | None = None
+            ) -> tuple[BundleResult, np.ndarray, np.ndarray]:
     """Global adjustment with shared intrinsics (``freeze_params``: indices of the lens parameters held fixed;
-    ``refit_std_tol``: :attr:`core.optim.bundle.BundleOptions.refit_std_tol`): (result, track id of each point (P,),
-    observation rows used)."""
+    ``refit_std_tol``: :attr:`core.optim.bundle.BundleOptions.refit_std_tol`; ``left_out``: track ids not
+    adjusted): (result, track id of each point (P,), observation rows used)."""
     points, valid = triangulate_tracks(tracks, poses, cameras, options.min_parallax_deg)
+    if left_out is not None:
+        valid[np.asarray(left_out, np.int64)] = False
     keep_ids = np.flatnonzero(valid)
     if len(keep_ids) < 8:
         raise EstimationError(f"only {len(keep_ids)} tracks could be triangulated for the bundle adjustment")
@@ -501,6 +504,50 @@ def final_points(ba: BundleResult, keep_ids: np.ndarray, rows: np.ndarray, track
         inlier[np.isin(tracks.obs[:, 0].astype(np.int64), keep_ids[drop])] = False
         points3d, keep_ids = points3d[~drop], keep_ids[~drop]
     return points3d, keep_ids, inlier
+
+
+#: re-adjustments after the final points' filter at most (:func:`refiltered_bundle`), and the iteration cap of each
+#: (they start from the adjustment before, at its minimum but for the dropped points)
+REFILTER_ROUNDS = 2
+REFILTER_ITERATIONS = 20
+
+
+def refiltered_bundle(ba: BundleResult, keep_ids: np.ndarray, rows: np.ndarray, tracks: Tracks,
+                      options: SequenceOptions, warnings: list[str], reporter: Reporter,
+                      freeze_params: tuple[int, ...] = (), label: str = ""
+                      ) -> tuple[BundleResult, np.ndarray, np.ndarray, np.ndarray, list[dict]]:
+    """The final filter of :func:`final_points` alternated with the global adjustment until the filter drops
+    nothing (COLMAP's mapper adjusts and filters in rounds): the points whose rays meet at too small an angle or that
+    lie at a camera's centre pull the lens and the poses in ``ba`` (of :func:`global_bundle` on ``tracks``:
+    ``keep_ids``, ``rows``) as long as they are in the adjustment, so once they are dropped the rest is adjusted
+    again from ``ba``'s cameras and poses, without them (at most :data:`REFILTER_ROUNDS` times, each capped at
+    :data:`REFILTER_ITERATIONS` iterations; ``freeze_params`` as in :func:`global_bundle`). Returns the last
+    adjustment, its points' track ids, its rows, the points (P, 3) kept, the inlier flag of every row of
+    ``tracks.obs`` (as :func:`final_points`) and one step record per re-adjustment."""
+    left_out = np.zeros(0, np.int64)
+    records: list[dict] = []
+    for round_ in range(REFILTER_ROUNDS + 1):
+        points3d, kept, inlier = final_points(ba, keep_ids, rows, tracks, list(ba.poses), options, warnings, label)
+        dropped = np.setdiff1d(keep_ids, kept)
+        if not len(dropped) or round_ == REFILTER_ROUNDS:
+            return ba, kept, rows, points3d, inlier, records
+        t0 = time.perf_counter()
+        left_out = np.union1d(left_out, dropped)
+        cams = cameras_of(ba, [ba.cameras[0].view_field] * len(ba.poses))
+        try:
+            again = global_bundle(list(cams), list(ba.poses), tracks,
+                                  replace(options, max_iterations=min(options.max_iterations, REFILTER_ITERATIONS)),
+                                  reporter, freeze_params, left_out=left_out)
+        except EstimationError as exc:
+            warnings.append(f"{label}the global bundle adjustment after dropping {len(dropped)} points failed "
+                            f"({exc}); the adjustment before it is kept")
+            return ba, kept, rows, points3d, inlier, records
+        ba, keep_ids, rows = again
+        records.append({**step_record(f"{label}global bundle adjustment without the {len(dropped)} points dropped",
+                                      ba.cameras[0], int(ba.inlier_mask.sum()), time.perf_counter() - t0),
+                        "rms_reprojection_px": float(ba.rms_px), "points3d": int(len(keep_ids)),
+                        "iterations": int(ba.iterations), "termination": ba.termination, **gate_record(ba)})
+    raise AssertionError("unreachable")
 
 
 def cameras_of(result: BundleResult, view_fields: Sequence[ViewField]) -> tuple[Camera, ...]:
@@ -759,8 +806,12 @@ def reconstruct_sequence(pairs, n_images: int, view_fields, image_size, fov_deg:
             final_ba, final_keep, final_rows, final_tracks, ba_cams[:n], options, steps,
             SubReporter(reporter, 0.985 if closed else 0.85, 0.995))
         final_poses = list(final_ba.poses)
-    points3d, final_keep, inlier = final_points(final_ba, final_keep, final_rows, final_tracks, final_poses[:n],
-                                                options, warnings)
+    final_ba, final_keep, final_rows, points3d, inlier, readjusted = refiltered_bundle(
+        final_ba, final_keep, final_rows, final_tracks, options, warnings, SubReporter(reporter, 0.995, 1.0),
+        freeze_params=lens_frozen)
+    steps.extend(readjusted)
+    ba_cams = cameras_of(final_ba, [c.view_field for c in cams])
+    final_poses = list(final_ba.poses)
     rms = float(final_ba.rms_px)
     summaries = tuple(PairSummary(pairs_n[p][0], pairs_n[p][1], pairs_n[p][2], results.get(p), avg_pose.get(p),
                                   errors.get(p, "")) for p in range(len(pairs_n)))

@@ -360,3 +360,54 @@ def test_centres_come_back_from_the_pairs_directions_and_a_wrong_pair_counts_lit
     assert np.max(np.linalg.norm(scale * centres - true, axis=1)) < 1e-3 * np.sqrt(np.sum(true ** 2))
     with pytest.raises(ChainingError, match="do not link"):
         centres_from_directions(4, [(0, 1, true[1]), (2, 3, true[3] - true[2])], [1.0, 1.0])
+
+
+def test_the_final_adjustment_is_run_again_without_the_points_the_filter_drops(monkeypatch):
+    """Issue 16: the final filter dropped the points whose rays meet at under 0.2 deg after the adjustment, but the
+    lens stayed where they had pulled it. Here twelve tracks whose pixels a wrong lens made (a wrong match chained
+    through four rotated views: no point fits them under the true lens) start far away, as if the start had
+    triangulated them; the adjustment leaves them there (parallax far under 0.2 deg) and bends the lens towards
+    them (0.67 deg off at 0.95 r_max). Adjusted again without them (in two rounds: the first round's filter finds
+    only some), the lens is the one of the good tracks alone (0.15 deg off at 0.3 px noise)."""
+    import core.pipeline.multi_view.sequence as seq
+    from core.geometry.rotations import so3_exp
+    from core.scene.tracks import Tracks
+
+    lens = fisheye()
+    wrong = Camera(lens.model, [lens.params[0] * 1.02, lens.params[1]], VF)    # theta 2 % larger
+    poses = [Rigid3(so3_exp([0.0, math.radians(12.0 * k), 0.0]), np.array([-0.4 * k, 0.0, 0.0])) for k in range(4)]
+    rng = np.random.default_rng(5)
+    n_good, n_far = 80, 12
+    direction = rng.normal(size=(n_good + n_far, 3))
+    direction[:, 2] = np.abs(direction[:, 2]) + 0.3
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    depth = np.r_[rng.uniform(3.0, 8.0, n_good), np.full(n_far, 1e5)]
+    X = direction * depth[:, None]
+    rows = []
+    for p in range(len(X)):
+        for k, pose in enumerate(poses):
+            camera = lens if p < n_good else wrong
+            px, vis = camera.rays_to_pixels((X[p] @ pose.R.T + pose.t)[None])
+            if vis[0]:
+                rows.append([p, k, *(px[0] + rng.normal(0.0, 0.3, 2))])
+    tracks = Tracks(np.array(rows))
+    monkeypatch.setattr(seq, "triangulate_tracks",
+                        lambda t, *a, **k: (X[:t.n_tracks].copy(), np.ones(t.n_tracks, bool)))
+    options = seq.SequenceOptions(camera="fisheye")
+
+    def theta_error_deg(camera):
+        px = np.column_stack([np.linspace(500.0, 500.0 + 0.95 * 450.0, 40), np.full(40, 470.0)])
+        theta = [np.arccos(np.clip(c.pixels_to_rays(px)[:, 2], -1.0, 1.0)) for c in (camera, lens)]
+        return float(np.degrees(np.abs(theta[0] - theta[1])).max())
+
+    first, keep_ids, used_rows = seq.global_bundle([lens] * 4, poses, tracks, options, seq.NULL_REPORTER)
+    warnings: list[str] = []
+    ba, kept, _, points3d, inlier, records = seq.refiltered_bundle(first, keep_ids, used_rows, tracks, options,
+                                                                   warnings, seq.NULL_REPORTER)
+    good_rows = tracks.obs[:, 0] < n_good
+    alone, _, _ = seq.global_bundle([lens] * 4, poses, Tracks(tracks.obs[good_rows]), options, seq.NULL_REPORTER)
+    assert set(kept) == set(range(n_good)) and not inlier[~good_rows].any() and len(points3d) == n_good
+    assert records and sum(int(w.split(" of ")[0]) for w in warnings) == n_far        # each dropped once
+    bent, mended, reference = (theta_error_deg(c.cameras[0]) for c in (first, ba, alone))
+    assert bent > 3.0 * reference                                       # the far tracks bent the lens
+    assert mended == pytest.approx(reference, abs=0.01)
