@@ -225,8 +225,10 @@ def run_one(n: int, jobs: int | None, structure: str) -> dict:
         out["points"] = int(len(result.points3d))
         kinds = {"intermediate BA": "intermediate global bundle",
                  "final BA": "global bundle adjustment", "initial pair": "(initial pair)"}
+        # the final BA: the last global adjustment and its re-adjustments after the final filter
+        # (core.pipeline.multi_view.sequence.refiltered_bundle), not the intermediate ones
         out["step_seconds"] = {kind: round(sum(s["seconds"] for s in result.steps if words in s["name"]
-                                               and (kind != "final BA" or s["name"] == words)), 1)
+                                               and (kind != "final BA" or s["name"].startswith(words))), 1)
                                for kind, words in kinds.items()}
         out["warnings"] = len(result.warnings)
     self_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
