@@ -124,7 +124,17 @@ class SequenceOptions:
     name order 13, 14, 15, 6, seed 0, went from θ 1.35 / 1.97 deg, good, to 3.11 / 4.36 deg, good, a worse
     confident wrong answer; the zoo's hyperbolic mirror at 480 px, failed before, is reconstructed but not
     trustworthy (θ 0.30 / 0.60 deg, rotations 15 deg off), not right; the zoo's full frame at 960 px still fails,
-    at 97 instead of 13 CPU s."""
+    at 97 instead of 13 CPU s.
+    refilter_rounds: the final adjustment is run again from its end without the points the final filter drops, at
+    most this many times (:func:`refiltered_bundle`); 0, the default, until it generalises (session 18,
+    bench/generalisation.py groups 1 and 4 against 2f4af1d, with 2): θ to 0.95 r_max on the zoo at 480 px, 8 views,
+    circle inside 0.73 / 1.00 -> 0.38 / 0.58 deg, clipped top/bottom 0.30 / 0.42 -> 0.09 / 0.18, clipped on four
+    sides 0.08 / 0.09 -> 0.04 / 0.07, para-catadioptric unchanged, fisheye2 15 seed 0 (to 0.85 r_max against
+    OCamCalib) 0.280 / 0.681 -> 0.038 / 0.205, but the full-frame diagonal (not trustworthy before and after)
+    0.42 / 0.98 -> 2.19 / 3.79 deg with its centre 1.5 -> 3.6 px off, and fisheye2 15 seeds 1 / 2 0.023 / 0.141 ->
+    0.273 / 0.349 and 0.152 / 0.228 -> 0.214 / 0.272, fisheye2 6, 13, 14, 15 seed 0 rotations 2.66 / 4.69 -> 5.18 /
+    8.71 deg (1631 -> 331 points), its saved project good -> not trustworthy; fisheye2 6, 7, 8, 15 not trustworthy
+    -> good (θ 5.20 / 6.30 -> 0.89 / 1.55 deg, seed 0)."""
 
     camera: str = "auto"
     seed: int = 0
@@ -144,6 +154,7 @@ class SequenceOptions:
     densify: bool = True
     structure: str = STRUCTURES[0]
     rematch: bool = False
+    refilter_rounds: int = 0
 
     def __post_init__(self) -> None:
         if self.structure not in STRUCTURES:
@@ -166,7 +177,7 @@ class SequenceOptions:
         if self.noise_model == "student_t" and self.inlier_sigmas is not None:
             raise SequenceInputError("noise_model 'student_t' weighs the tails instead of gating them: "
                                      "give no inlier_sigmas")
-        for name, lo in (("max_iterations", 1), ("min_scale_tracks", 2), ("pair_retries", 0)):
+        for name, lo in (("max_iterations", 1), ("min_scale_tracks", 2), ("pair_retries", 0), ("refilter_rounds", 0)):
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= lo):
                 raise SequenceInputError(f"{name} must be an integer >= {lo}, got {v!r}")
@@ -506,9 +517,8 @@ def final_points(ba: BundleResult, keep_ids: np.ndarray, rows: np.ndarray, track
     return points3d, keep_ids, inlier
 
 
-#: re-adjustments after the final points' filter at most (:func:`refiltered_bundle`), and the iteration cap of each
-#: (they start from the adjustment before, at its minimum but for the dropped points)
-REFILTER_ROUNDS = 2
+#: the iteration cap of each re-adjustment after the final points' filter (:func:`refiltered_bundle`; they start
+#: from the adjustment before, at its minimum but for the dropped points)
 REFILTER_ITERATIONS = 20
 
 
@@ -520,16 +530,16 @@ def refiltered_bundle(ba: BundleResult, keep_ids: np.ndarray, rows: np.ndarray, 
     nothing (COLMAP's mapper adjusts and filters in rounds): the points whose rays meet at too small an angle or that
     lie at a camera's centre pull the lens and the poses in ``ba`` (of :func:`global_bundle` on ``tracks``:
     ``keep_ids``, ``rows``) as long as they are in the adjustment, so once they are dropped the rest is adjusted
-    again from ``ba``'s cameras and poses, without them (at most :data:`REFILTER_ROUNDS` times, each capped at
+    again from ``ba``'s cameras and poses, without them (at most ``options.refilter_rounds`` times, each capped at
     :data:`REFILTER_ITERATIONS` iterations; ``freeze_params`` as in :func:`global_bundle`). Returns the last
     adjustment, its points' track ids, its rows, the points (P, 3) kept, the inlier flag of every row of
     ``tracks.obs`` (as :func:`final_points`) and one step record per re-adjustment."""
     left_out = np.zeros(0, np.int64)
     records: list[dict] = []
-    for round_ in range(REFILTER_ROUNDS + 1):
+    for round_ in range(options.refilter_rounds + 1):
         points3d, kept, inlier = final_points(ba, keep_ids, rows, tracks, list(ba.poses), options, warnings, label)
         dropped = np.setdiff1d(keep_ids, kept)
-        if not len(dropped) or round_ == REFILTER_ROUNDS:
+        if not len(dropped) or round_ == options.refilter_rounds:
             return ba, kept, rows, points3d, inlier, records
         t0 = time.perf_counter()
         left_out = np.union1d(left_out, dropped)

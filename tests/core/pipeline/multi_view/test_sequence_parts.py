@@ -393,7 +393,7 @@ def test_the_final_adjustment_is_run_again_without_the_points_the_filter_drops(m
     tracks = Tracks(np.array(rows))
     monkeypatch.setattr(seq, "triangulate_tracks",
                         lambda t, *a, **k: (X[:t.n_tracks].copy(), np.ones(t.n_tracks, bool)))
-    options = seq.SequenceOptions(camera="fisheye")
+    options = seq.SequenceOptions(camera="fisheye", refilter_rounds=2)
 
     def theta_error_deg(camera):
         px = np.column_stack([np.linspace(500.0, 500.0 + 0.95 * 450.0, 40), np.full(40, 470.0)])
