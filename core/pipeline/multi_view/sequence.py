@@ -125,7 +125,17 @@ class SequenceOptions:
     start, on every row where every start stops): fisheye2 in name order 13, 14, 15, 6, seed 0, goes from θ 1.35 / 1.97
     deg, good, to 3.78 / 5.50 deg, good, a worse confident wrong answer (the re-run takes up the lens of the stopped
     start's initial pair (2, 3)); fisheye190, the zoo's circle inside, full frame and hyperbolic mirror at 480 px end as
-    without it, at more CPU seconds (the full frame 54 against 31)."""
+    without it, at more CPU seconds (the full frame 54 against 31).
+    refilter_rounds: the final adjustment is run again from its end without the points the final filter drops, at
+    most this many times (:func:`refiltered_bundle`); 0, the default, until it generalises (session 18,
+    bench/generalisation.py groups 1 and 4 against 2f4af1d, with 2): θ to 0.95 r_max on the zoo at 480 px, 8 views,
+    circle inside 0.73 / 1.00 -> 0.38 / 0.58 deg, clipped top/bottom 0.30 / 0.42 -> 0.09 / 0.18, clipped on four
+    sides 0.08 / 0.09 -> 0.04 / 0.07, para-catadioptric unchanged, fisheye2 15 seed 0 (to 0.85 r_max against
+    OCamCalib) 0.280 / 0.681 -> 0.038 / 0.205, but the full-frame diagonal (not trustworthy before and after)
+    0.42 / 0.98 -> 2.19 / 3.79 deg with its centre 1.5 -> 3.6 px off, and fisheye2 15 seeds 1 / 2 0.023 / 0.141 ->
+    0.273 / 0.349 and 0.152 / 0.228 -> 0.214 / 0.272, fisheye2 6, 13, 14, 15 seed 0 rotations 2.66 / 4.69 -> 5.18 /
+    8.71 deg (1631 -> 331 points), its saved project good -> not trustworthy; fisheye2 6, 7, 8, 15 not trustworthy
+    -> good (θ 5.20 / 6.30 -> 0.89 / 1.55 deg, seed 0)."""
 
     camera: str = "auto"
     seed: int = 0
@@ -145,6 +155,7 @@ class SequenceOptions:
     densify: bool = True
     structure: str = STRUCTURES[0]
     rematch: bool = False
+    refilter_rounds: int = 0
 
     def __post_init__(self) -> None:
         if self.structure not in STRUCTURES:
@@ -167,7 +178,7 @@ class SequenceOptions:
         if self.noise_model == "student_t" and self.inlier_sigmas is not None:
             raise SequenceInputError("noise_model 'student_t' weighs the tails instead of gating them: "
                                      "give no inlier_sigmas")
-        for name, lo in (("max_iterations", 1), ("min_scale_tracks", 2), ("pair_retries", 0)):
+        for name, lo in (("max_iterations", 1), ("min_scale_tracks", 2), ("pair_retries", 0), ("refilter_rounds", 0)):
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= lo):
                 raise SequenceInputError(f"{name} must be an integer >= {lo}, got {v!r}")
@@ -410,11 +421,14 @@ def points_at_centres(points: np.ndarray, track_ids: np.ndarray, obs: np.ndarray
 
 def global_bundle(cameras: Sequence[Camera], poses: Sequence[Rigid3], tracks: Tracks, options: SequenceOptions,
             reporter: Reporter, freeze_params: tuple[int, ...] = (),
-            refit_std_tol: float = SEQUENCE_REFIT_STD_TOL) -> tuple[BundleResult, np.ndarray, np.ndarray]:
+            refit_std_tol: float = SEQUENCE_REFIT_STD_TOL, left_out: np.ndarray | None = None
+            ) -> tuple[BundleResult, np.ndarray, np.ndarray]:
     """Global adjustment with shared intrinsics (``freeze_params``: indices of the lens parameters held fixed;
-    ``refit_std_tol``: :attr:`core.optim.bundle.BundleOptions.refit_std_tol`): (result, track id of each point (P,),
-    observation rows used)."""
+    ``refit_std_tol``: :attr:`core.optim.bundle.BundleOptions.refit_std_tol`; ``left_out``: track ids not
+    adjusted): (result, track id of each point (P,), observation rows used)."""
     points, valid = triangulate_tracks(tracks, poses, cameras, options.min_parallax_deg)
+    if left_out is not None:
+        valid[np.asarray(left_out, np.int64)] = False
     keep_ids = np.flatnonzero(valid)
     if len(keep_ids) < 8:
         raise EstimationError(f"only {len(keep_ids)} tracks could be triangulated for the bundle adjustment")
@@ -502,6 +516,49 @@ def final_points(ba: BundleResult, keep_ids: np.ndarray, rows: np.ndarray, track
         inlier[np.isin(tracks.obs[:, 0].astype(np.int64), keep_ids[drop])] = False
         points3d, keep_ids = points3d[~drop], keep_ids[~drop]
     return points3d, keep_ids, inlier
+
+
+#: the iteration cap of each re-adjustment after the final points' filter (:func:`refiltered_bundle`; they start
+#: from the adjustment before, at its minimum but for the dropped points)
+REFILTER_ITERATIONS = 20
+
+
+def refiltered_bundle(ba: BundleResult, keep_ids: np.ndarray, rows: np.ndarray, tracks: Tracks,
+                      options: SequenceOptions, warnings: list[str], reporter: Reporter,
+                      freeze_params: tuple[int, ...] = (), label: str = ""
+                      ) -> tuple[BundleResult, np.ndarray, np.ndarray, np.ndarray, list[dict]]:
+    """The final filter of :func:`final_points` alternated with the global adjustment until the filter drops
+    nothing (COLMAP's mapper adjusts and filters in rounds): the points whose rays meet at too small an angle or that
+    lie at a camera's centre pull the lens and the poses in ``ba`` (of :func:`global_bundle` on ``tracks``:
+    ``keep_ids``, ``rows``) as long as they are in the adjustment, so once they are dropped the rest is adjusted
+    again from ``ba``'s cameras and poses, without them (at most ``options.refilter_rounds`` times, each capped at
+    :data:`REFILTER_ITERATIONS` iterations; ``freeze_params`` as in :func:`global_bundle`). Returns the last
+    adjustment, its points' track ids, its rows, the points (P, 3) kept, the inlier flag of every row of
+    ``tracks.obs`` (as :func:`final_points`) and one step record per re-adjustment."""
+    left_out = np.zeros(0, np.int64)
+    records: list[dict] = []
+    for round_ in range(options.refilter_rounds + 1):
+        points3d, kept, inlier = final_points(ba, keep_ids, rows, tracks, list(ba.poses), options, warnings, label)
+        dropped = np.setdiff1d(keep_ids, kept)
+        if not len(dropped) or round_ == options.refilter_rounds:
+            return ba, kept, rows, points3d, inlier, records
+        t0 = time.perf_counter()
+        left_out = np.union1d(left_out, dropped)
+        cams = cameras_of(ba, [ba.cameras[0].view_field] * len(ba.poses))
+        try:
+            again = global_bundle(list(cams), list(ba.poses), tracks,
+                                  replace(options, max_iterations=min(options.max_iterations, REFILTER_ITERATIONS)),
+                                  reporter, freeze_params, left_out=left_out)
+        except EstimationError as exc:
+            warnings.append(f"{label}the global bundle adjustment after dropping {len(dropped)} points failed "
+                            f"({exc}); the adjustment before it is kept")
+            return ba, kept, rows, points3d, inlier, records
+        ba, keep_ids, rows = again
+        records.append({**step_record(f"{label}global bundle adjustment without the {len(dropped)} points dropped",
+                                      ba.cameras[0], int(ba.inlier_mask.sum()), time.perf_counter() - t0),
+                        "rms_reprojection_px": float(ba.rms_px), "points3d": int(len(keep_ids)),
+                        "iterations": int(ba.iterations), "termination": ba.termination, **gate_record(ba)})
+    raise AssertionError("unreachable")
 
 
 def cameras_of(result: BundleResult, view_fields: Sequence[ViewField]) -> tuple[Camera, ...]:
@@ -760,8 +817,12 @@ def reconstruct_sequence(pairs, n_images: int, view_fields, image_size, fov_deg:
             final_ba, final_keep, final_rows, final_tracks, ba_cams[:n], options, steps,
             SubReporter(reporter, 0.985 if closed else 0.85, 0.995))
         final_poses = list(final_ba.poses)
-    points3d, final_keep, inlier = final_points(final_ba, final_keep, final_rows, final_tracks, final_poses[:n],
-                                                options, warnings)
+    final_ba, final_keep, final_rows, points3d, inlier, readjusted = refiltered_bundle(
+        final_ba, final_keep, final_rows, final_tracks, options, warnings, SubReporter(reporter, 0.995, 1.0),
+        freeze_params=lens_frozen)
+    steps.extend(readjusted)
+    ba_cams = cameras_of(final_ba, [c.view_field for c in cams])
+    final_poses = list(final_ba.poses)
     rms = float(final_ba.rms_px)
     summaries = tuple(PairSummary(pairs_n[p][0], pairs_n[p][1], pairs_n[p][2], results.get(p), avg_pose.get(p),
                                   errors.get(p, "")) for p in range(len(pairs_n)))
