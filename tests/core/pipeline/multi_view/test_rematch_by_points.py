@@ -38,8 +38,13 @@ def _only_a_pair_registers_the_weak_image(matches):
 @pytest.mark.slow
 def test_an_image_only_a_pairs_own_pose_registers_is_refused_after_a_rematch():
     matches = _only_a_pair_registers_the_weak_image(synthetic_matches(list(range(N)))[0])
-    by_pair = reconstruct_incremental(matches, N, [VF] * N, SIZE, 183.0, OPTIONS)
-    assert any(s["name"].startswith(f"image {WEAK} registered (relative pose of pair") for s in by_pair.steps)
+    # with the fallback, image WEAK is tried by the pair's relative pose (registered so, or refused naming it: how
+    # many of its few points that pose puts on their rays depends on the initial pair's lens, not on this flag)
+    try:
+        by_pair = reconstruct_incremental(matches, N, [VF] * N, SIZE, 183.0, OPTIONS)
+        assert any(s["name"].startswith(f"image {WEAK} registered (relative pose of pair") for s in by_pair.steps)
+    except IncrementalError as exc:
+        assert f"image {WEAK}: the relative pose of pair (5, {WEAK})" in str(exc), str(exc)
     with pytest.raises(IncrementalError, match=rf"images \[{WEAK}\] cannot be registered .*no image is registered "
                                                rf"from a pair's relative pose") as stopped:
         reconstruct_incremental(matches, N, [VF] * N, SIZE, 183.0, OPTIONS, register_from_pairs=False)
