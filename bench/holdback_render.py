@@ -3,7 +3,7 @@
 The lens zoo's cases (core/synthetic/lens_zoo.py; by default "clipped top/bottom, carpet at the rim": 200 deg, the
 image circle of radius 560 px clipped by the 960 px frame height, the grey carpet up to the rim) at 1280 x 960 px
 with ``--views`` (25) of the zoo's poses (seed 16, as bench/lens_zoo.py), written as a folder of plain PNG images
-(no view fields, no project.json), then ``python -m app reconstruct FOLDER --out R.json --jobs 2`` (the
+(no view fields, no project.json), then ``omnisfm reconstruct FOLDER --out R.json --jobs 2`` (app.cli.main, the
 ``omnisfm`` command of this worktree, under ``nice -n 19``; ``--no-lines`` with the option). ``--carpet-grey`` and
 ``--glare`` change the zoo's CARPET_GREY (40) and GLARE_GREY (8) for the render only (a darker, lower-contrast
 rim), never the zoo's defaults. Renders are cached in ~/.cache/omnisfm/holdback/ (never in git), keyed as
@@ -64,12 +64,15 @@ def find_case(name: str):
 def rendered_views(case, views: int, carpet_grey: float, glare: float) -> list[Path]:
     """The PNG paths of ``views`` renders of ``case`` with the sensor constants given (rendered on the first call).
     The zoo's poses and noise are drawn in sequence, so the first k of n views are the k views of a shorter run."""
-    key = hashlib.sha1(f"{render_fingerprint(case)} {carpet_grey} {glare}".encode()).hexdigest()[:8]
+    key = hashlib.sha1(f"{render_fingerprint(case)} {float(carpet_grey):g} {float(glare):g}".encode()).hexdigest()[:8]
     stem = case.name.replace(" ", "_").replace("/", "-").replace(",", "")
     folder = CACHE / f"{stem}_{SIZE[0]}_{views}v_seed{SEED}_carpet{carpet_grey:g}_glare{glare:g}_{key}"
     paths = [folder / f"view_{k:02d}.png" for k in range(views)]
     if all(p.is_file() for p in paths):
         return paths
+    for longer in sorted(CACHE.glob(folder.name.replace(f"_{views}v_", "_*v_"))):
+        if int(longer.name.split("v_seed")[0].rsplit("_", 1)[1]) > views:    # its first ``views`` views are these
+            return [longer / p.name for p in paths]
     saved = zoo.CARPET_GREY, zoo.GLARE_GREY
     zoo.CARPET_GREY, zoo.GLARE_GREY = carpet_grey, glare
     try:
@@ -110,7 +113,8 @@ def run_product(paths: list[Path], out_json: Path, jobs: int, no_lines: bool) ->
     folder.mkdir()
     for p in paths:
         (folder / p.name).write_bytes(p.read_bytes())
-    cmd = ["nice", "-n", "19", sys.executable, "-m", "app", "reconstruct", str(folder), "--out", str(out_json),
+    cmd = ["nice", "-n", "19", sys.executable, "-c", "import sys; from app.cli import main; sys.exit(main())",
+           "reconstruct", str(folder), "--out", str(out_json),
            "--jobs", str(jobs)] + (["--no-lines"] if no_lines else [])
     env = dict(os.environ, PYTHONPATH=str(REPO), QT_QPA_PLATFORM="offscreen")
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
