@@ -14,7 +14,7 @@ images)") and the final camera's centre and r_max against the truth; theta(r) er
 pixels within 0.95 r_max of the true centre (bench/lens_zoo.compared_pixels) and, of those, the ones inside the
 frame; the relative rotations and translation directions of every pair against the true poses (median / max);
 CPU seconds (the command's process tree, sampled from /proc at each progress line) per stage
-(bench/walk_scaling.PHASES, by the progress messages) and in all (getrusage of the waited children: user + sys),
+(bench/walk_scaling.PHASES, by the progress messages) and in all (the last sample, or getrusage of the waited children if larger: user + sys),
 and the largest process's peak RSS.
 Run: .venv/bin/python bench/holdback_render.py [--case NAME] [--views 25] [--carpet-grey 40] [--glare 8]
 [--no-lines] [--jobs 2]
@@ -121,10 +121,11 @@ def run_product(paths: list[Path], out_json: Path, jobs: int, no_lines: bool) ->
     t0 = time.perf_counter()
     stdout = open(out_json.parent / "stdout.txt", "w")
     proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, stdout=stdout, text=True, env=env, cwd=REPO)
-    phase, last_cpu, cpu_by_phase, lines = "setup", 0.0, {}, []
+    phase, last_cpu, cpu_by_phase, lines, last_sample = "setup", 0.0, {}, [], 0.0
     log = open(out_json.parent / "stderr.txt", "w")          # written as it comes: a cut-off run leaves its stages
     for line in proc.stderr:
-        lines.append(f"[{time.perf_counter() - t0:7.1f} s, CPU {_tree_cpu(proc.pid):7.1f} s] {line.rstrip()}")
+        last_sample = max(last_sample, _tree_cpu(proc.pid))
+        lines.append(f"[{time.perf_counter() - t0:7.1f} s, CPU {last_sample:7.1f} s] {line.rstrip()}")
         print(lines[-1], file=log, flush=True)
         new = next((name for key, name in PHASES if key in line), phase)
         if new != phase:
@@ -135,7 +136,8 @@ def run_product(paths: list[Path], out_json: Path, jobs: int, no_lines: bool) ->
     stdout.close()
     log.close()
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    total = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    # the forkserver's workers are not waited for by the command: their CPU is only in the /proc samples
+    total = max((after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime), last_sample)
     cpu_by_phase[phase] = cpu_by_phase.get(phase, 0.0) + max(0.0, total - last_cpu)
     return {"rc": proc.returncode, "stderr": lines, "cpu": total, "cpu_by_phase": cpu_by_phase,
             "wall": time.perf_counter() - t0, "peak_mb": after.ru_maxrss / 1024.0}
