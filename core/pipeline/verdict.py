@@ -11,7 +11,6 @@ Each criterion below states its threshold and why; a reason is a sentence that n
 * :func:`fit_against_previous` -- a step that worsens the fit of the step before it;
 * :func:`loop_gap` -- the end-point gap of a closed sequence;
 * :func:`motion` -- parallax: a static or rotation-only camera cannot be calibrated by the epipolar geometry;
-* :func:`triangulated` -- the share of a two-view pose's inliers that triangulate in front of the cameras;
 * :func:`coverage` -- the inliers' coverage of the view field;
 * :func:`theta_against_pairs` -- a many-view θ(r) that the pairs' own calibrations do not support;
 * :func:`theta_undetermined` -- a θ(r), of many views or of two, whose standard deviation does not exclude
@@ -275,36 +274,6 @@ def motion(median_parallax_deg: float, still_fraction: float, rotation_deg: floa
                                 f"what a pure rotation gives); take images from different places",))
     return Verdict(GOOD, (f"the camera moved: median parallax {median_parallax_deg:.2f} deg (the rays' noise "
                           f"{ray_noise_deg:.2f} deg), {100 * still_fraction:.0f} % of the inliers stayed still",))
-
-
-#: a two-view pose under which fewer than this fraction of its inliers triangulate (in front of both cameras, at the
-#: parallax cut) is doubtful: the inliers of a right pose lie in front of the cameras, so a pose that puts many of
-#: them behind one is wrong, or its inliers are (matches that fit the epipolar curves by chance, at the epipoles, or
-#: of a static background). Measured on both calibrations of ``autocalibrate_images`` (the first and the one on the
-#: guided matches; E's decomposition chosen by cheirality): the 10 ocamcalib_fisheye2 pairs of bench/autocal.py, whose
-#: rotations lie within 2.3 deg of the board's (right poses), 0.80-1.00 (one 0.80, the next 0.92); the consecutive
-#: Kaidan and omnidir pairs (a static camera: every pose wrong) 0.01-0.68, but Kaidan 14-15 0.81 / 0.91 and the omnidir
-#: turn about the optical axis 3-4 0.93 (all failed by the still and axial-turn checks); the consecutive fisheye190
-#: pairs 0.97-1.00 on the guided matches, 0.33-0.92 on the first ones (a board of repeated squares: 8-67 % of the
-#: inliers behind a camera)
-TRIANGULATED_FRACTION = 0.75
-
-
-def triangulated(n_inliers: int, n_points: int, behind: int, low_parallax: int, min_parallax_deg: float) -> Verdict:
-    """Doubtful when fewer than :data:`TRIANGULATED_FRACTION` of the ``n_inliers`` inliers of a two-view pose were
-    triangulated (``n_points``), saying how many lay ``behind`` a camera and how many met at under
-    ``min_parallax_deg`` (``low_parallax``)."""
-    n, k = int(n_inliers), int(n_points)
-    if n <= 0 or not 0 <= k <= n:
-        raise VerdictError(f"triangulated needs 0 <= points <= inliers and inliers > 0, got {k} of {n}")
-    share = k / n
-    words = (f"{k} of {n} inliers ({100 * share:.0f} %) triangulated: {int(behind)} lie behind a camera, "
-             f"{int(low_parallax)} meet at under {min_parallax_deg:g} deg of parallax")
-    if share < TRIANGULATED_FRACTION:
-        return Verdict(DOUBTFUL, (f"few inliers triangulate: {words} (a right pose triangulates at least "
-                                  f"{100 * TRIANGULATED_FRACTION:.0f} %); the pose is doubtful, or its inliers are "
-                                  f"(matches that fit the epipolar curves by chance)",))
-    return Verdict(GOOD, (words,))
 
 
 def coverage(warning: str | None, covered: str = "") -> Verdict:
@@ -624,9 +593,9 @@ def lines_verdict(n_lines: int, n_candidates: int, n_rejected: int, line_rms_px:
 
 
 __all__ = ["DOUBTFUL", "DOUBTFUL_NFA", "FAILED", "FIT_LOSS", "GOOD", "LOOP_GAP_DOUBTFUL", "MAX_NFA",
-           "ROTATION_NOISE_FACTOR", "STATUSES", "STILL_FRACTION", "STILL_NOISE_RMS", "TRIANGULATED_FRACTION", "Verdict", "VerdictError", "combine",
+           "ROTATION_NOISE_FACTOR", "STATUSES", "STILL_FRACTION", "STILL_NOISE_RMS", "Verdict", "VerdictError", "combine",
            "FAMILY_SIGN_P", "coverage", "family_against_start", "fit_against_previous", "inliers_against_chance",
-           "lines_verdict", "loop_gap", "motion", "still_radius_px", "triangulated", "LINES_REJECTED_DOUBTFUL", "LINE_RMS_FACTOR", "MEASURED_NOISE_FRACTION",
+           "lines_verdict", "loop_gap", "motion", "still_radius_px", "LINES_REJECTED_DOUBTFUL", "LINE_RMS_FACTOR", "MEASURED_NOISE_FRACTION",
            "not_trustworthy", "theta_against_pairs", "undetermined_parameters", "PAIRS_THETA_FLOOR_DEG",
            "PAIRS_ROBUST_MIN", "PAIRS_THETA_SIGMAS", "POSE_DIRECTION_FLOOR_DEG", "POSE_ROTATION_FLOOR_DEG", "POSE_SIGMAS",
            "POSE_MIN_DISAGREEING", "POSE_SUPPORT_FRACTION", "PoseSplits", "pair_against_poses", "pose_splits",

@@ -321,14 +321,13 @@ def _family_choice(ctx: TwoViewContext, options: TwoViewOptions, reporter: Repor
 # ---- structure and the lens model (§4.3) --------------------------------------------------------------------
 def _triangulation(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter) -> TwoViewContext:
     """Angular-optimal triangulation of the hierarchy's inliers
-    (:func:`core.pipeline.two_view.structure.triangulation_step`); the estimate takes its pose (the decomposition
-    of E with the inliers in front of the cameras)."""
+    (:func:`core.pipeline.two_view.structure.triangulation_step`)."""
     final = ctx.state
     try:
         triangulated = triangulation_step(final, TriangulationOptions(options.min_parallax_deg), reporter)
     except GeometryError as exc:
         raise EstimationError(f"triangulation failed: {exc}") from None
-    est = Estimate(final.camera, triangulated.R, triangulated.t, final.inlier_mask, triangulated.points3d,
+    est = Estimate(final.camera, final.R, final.t, final.inlier_mask, triangulated.points3d,
                    triangulated.point_inliers)
     return ctx.evolve(structure=est, estimate=est, records=(triangulated.steps[-1],),
                       warnings=tuple(triangulated.warnings))
@@ -433,7 +432,7 @@ def _lens_choice(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporte
                                0.5 + 0.5 * (k + 1) / options.bundle_passes)
             sigma = max(rec["sigma_px"], NOISE_FLOOR * state.sigma_px)
             new_mask, _, thr = rescore(state, cam, R, t, step_options.inlier_sigmas, sigma)
-            new_points, new_idx, _, _ = triangulate_inliers(state, cam, R, t, new_mask, options.min_parallax_deg)
+            new_points, new_idx, _ = triangulate_inliers(state, cam, R, t, new_mask, options.min_parallax_deg)
             if np.array_equal(new_idx, idx) or len(new_idx) < step_options.min_inliers:
                 mask = new_mask if len(new_idx) >= step_options.min_inliers else mask
                 break
@@ -570,7 +569,7 @@ def _bundle(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter) ->
             camera, R, t, mask, thr = (adjusted.camera, adjusted.R, adjusted.t, adjusted.inlier_mask,
                                        rec["threshold_px"])
             std = rec["intrinsics_std"]
-            points, idx, _, _ = triangulate_inliers(state, camera, R, t, mask, options.min_parallax_deg)
+            points, idx, _ = triangulate_inliers(state, camera, R, t, mask, options.min_parallax_deg)
             if len(idx) < options.steps.min_inliers:
                 raise EstimationError(f"only {len(idx)} inliers left after the bundle adjustment")
             if moved < 0.005:
@@ -620,7 +619,7 @@ def _statistics(ctx: TwoViewContext, options: TwoViewOptions, reporter: Reporter
                                     est.point_match_index)
     if len(idx) == 0:
         raise EstimationError("no inlier could be triangulated in front of both cameras")
-    _, _, parallax, _ = triangulate_inliers(final, cam, R, t, mask, options.min_parallax_deg)
+    _, _, parallax = triangulate_inliers(final, cam, R, t, mask, options.min_parallax_deg)
     # the parallax of the final model replaces the triangulation step's (one warning, the final number)
     warnings = [w for w in ctx.warnings if not w.startswith("small parallax")]
     vf1, vf2 = ctx.view_field1, ctx.view_field2

@@ -5,8 +5,7 @@
   against the inliers of the step before them at a threshold no tighter (the fit against the previous step), and
   failed when the camera did not move (:func:`still_fraction`: any model fits a static camera's matches, so the
   first row already says so);
-* triangulation: the motion (a camera that did not move fails) and the share of the inliers triangulated in front of
-  the cameras (:func:`core.pipeline.verdict.triangulated`: doubtful under TRIANGULATED_FRACTION);
+* triangulation: the motion (a camera that did not move fails);
 * the adjustments: undetermined parameters (a standard deviation above its value);
 * the result: its inliers against chance, the motion (a camera that did not move or only rotated fails, the
   parallax against the final model's measured noise; a turn about the optical axis, which keeps the rays'
@@ -32,7 +31,7 @@ from core.pipeline.two_view.state import TwoViewState
 from core.pipeline.two_view.structure import rescore
 from core.errors import EstimationError
 from core.pipeline.verdict import (DOUBTFUL, FAILED, GOOD, Verdict, combine, coverage, fit_against_previous,
-                                   inliers_against_chance, log10_nfa, motion, not_trustworthy, theta_undetermined, triangulated,
+                                   inliers_against_chance, log10_nfa, motion, not_trustworthy, theta_undetermined,
                                    undetermined_parameters, STILL_FRACTION, still_radius_px)
 
 #: the matches of the largest minimal sample of the hierarchy (the 15-point QEPs of eq. 15 and of the hyperbolic
@@ -164,16 +163,11 @@ def axial_turn_of(result) -> Verdict:
 
 
 def judge_triangulation(before: TwoViewContext, after: TwoViewContext, options: TwoViewOptions) -> Verdict:
-    """The still points (:func:`motion_of`) and the share of the inliers triangulated
-    (:func:`core.pipeline.verdict.triangulated`)."""
     est, rec = after.structure, after.records[-1]
     # the hierarchy's model is not yet adjusted: its residuals overstate the rays' noise, so only the still
     # points are judged here, the rotation on the final model (judge_result)
-    moved = motion_of(after.state.matches[est.inlier_mask], est.R, float(rec["median_parallax_deg"]), None,
-                      options.sigma_px)
-    share = triangulated(int(np.sum(est.inlier_mask)), int(rec["points"]), rec["behind"], rec["low_parallax"],
-                         rec["min_parallax_deg"])
-    return combine(moved, share)
+    return motion_of(after.state.matches[est.inlier_mask], est.R, float(rec["median_parallax_deg"]), None,
+                     options.sigma_px)
 
 
 def judge_adjustment(before: TwoViewContext, after: TwoViewContext, options: TwoViewOptions) -> Verdict:

@@ -5,8 +5,7 @@ Both follow the pipeline's step signature ``step(state, options, reporter) -> Tw
 
 * :func:`triangulation_step` -- angular-optimal triangulation (the rays corrected onto the epipolar
   plane minimising eq. 11, :func:`core.geometry.triangulation.triangulate_optimal`) of the state's
-  inliers, with the decomposition of E that puts most of them in front of both cameras
-  (:func:`in_front_pose`); the state gets that pose, ``points3d`` (K, 3) and ``point_inliers`` (K,).
+  inliers; the state gets ``points3d`` (K, 3) and ``point_inliers`` (K,).
 * :func:`bundle_step` -- :func:`core.optim.bundle.bundle_adjust` of the lens parameters (one lens for
   both images), the second pose and the points: pixel residuals through the model, Cauchy loss, the
   view-field centre and the gauge fixed; then ALL matches re-classified by the square root of eq. (11)
@@ -27,7 +26,7 @@ import numpy as np
 
 from core.cameras.base import Camera
 from core.errors import EstimationError
-from core.geometry.essential import angular_error, pose_from_essential
+from core.geometry.essential import angular_error
 from core.geometry.rotations import skew
 from core.geometry.transforms import Rigid3
 from core.geometry.triangulation import triangulate_optimal
@@ -79,33 +78,15 @@ class BundleStepOptions:
             raise PipelineInputError(f"BundleStepOptions.max_iterations must be an integer >= 1, got {v!r}")
 
 
-def in_front_pose(state: TwoViewState, camera: Camera, R, t, mask) -> tuple[np.ndarray, np.ndarray, bool]:
-    """The pose (R (3, 3), t (3,)) among the four decompositions of E = [t]x R that puts the most matches
-    ``mask`` (N,) in front of both cameras with ``camera`` (:func:`core.geometry.essential.pose_from_essential`),
-    and whether it is another one than (R, t) (else R and t are returned as they were). The epipolar error (eq. 11) is the same for t and -t,
-    so a hierarchy step that refines a new model from the previous pose may end with the other sign: on the
-    fisheye190 pair 1-2 the two-parameter step left 229 of its 248 inliers behind both cameras."""
-    idx = np.flatnonzero(mask)
-    rays1, rays2 = state.rays(camera)
-    R, t = np.asarray(R, float), np.asarray(t, float)
-    R_front, t_front, _ = pose_from_essential(skew(t) @ R, rays1[idx], rays2[idx])
-    if np.allclose(R_front, R, atol=1e-6) and np.allclose(t_front, t / np.linalg.norm(t), atol=1e-6):
-        return R, t, False      # the same decomposition: the pose as it was, to the last digit
-    return R_front, t_front, True
-
-
 def triangulate_inliers(state: TwoViewState, camera: Camera, R, t, mask, min_parallax_deg: float):
     """Optimal triangulation of the matches ``mask`` (N,): (points (K, 3) in camera-1 coordinates,
-    match indices (K,), median parallax of the triangulated matches in deg, 0 when none, and the counts
-    {"behind": matches behind a camera, "low_parallax": matches in front under ``min_parallax_deg``})."""
+    match indices (K,), median parallax of the triangulated matches in deg, 0 when none)."""
     idx = np.flatnonzero(mask)
     rays1, rays2 = state.rays(camera)
     tri = triangulate_optimal(rays1[idx], rays2[idx], Rigid3(R, t), min_parallax_deg)
     keep = tri.valid_mask
     parallax = float(np.median(tri.parallax_deg)) if len(idx) else 0.0
-    lost = {"behind": int(np.sum(~tri.cheirality_mask)),
-            "low_parallax": int(np.sum(tri.cheirality_mask & ~tri.parallax_mask))}
-    return tri.points[keep], idx[keep], parallax, lost
+    return tri.points[keep], idx[keep], parallax
 
 
 def rescore(state: TwoViewState, camera: Camera, R, t, k: float, sigma_px: float | None = None,
@@ -167,28 +148,22 @@ def _params(camera: Camera) -> dict:
 
 def triangulation_step(state: TwoViewState, options: TriangulationOptions = TriangulationOptions(),
                        reporter: Reporter = NULL_REPORTER) -> TwoViewState:
-    """Angular-optimal triangulation of the state's inliers with its camera and the decomposition of its E
-    that puts most of them in front of both cameras (:func:`in_front_pose`): a new state with that R, t, E,
-    points3d (K, 3), point_inliers (K,) and a record (points, median_parallax_deg, behind: inliers behind a
-    camera, low_parallax: inliers in front under ``min_parallax_deg``, pose_changed: whether the
-    decomposition differs from the state's pose), warned when the parallax is small or the points lie on one
-    plane (:mod:`core.pipeline.two_view.degeneracy`). Raises EstimationError when no inlier lies in front of
-    both cameras."""
+    """Angular-optimal triangulation of the state's inliers with its camera and pose: a new state with
+    points3d (K, 3), point_inliers (K,) and a record (points, median_parallax_deg), warned when the
+    parallax is small or the points lie on one plane (:mod:`core.pipeline.two_view.degeneracy`). Raises
+    EstimationError when no inlier lies in front of both cameras."""
     if state.camera is None or state.R is None or state.t is None or state.inlier_mask is None:
         raise PipelineInputError("triangulation needs a state with a camera, a pose and inliers")
     t0 = time.perf_counter()
     reporter.update(0.1, "triangulating the inliers")
-    R, t, changed = in_front_pose(state, state.camera, state.R, state.t, state.inlier_mask)
-    points, idx, parallax, lost = triangulate_inliers(state, state.camera, R, t, state.inlier_mask,
-                                                      options.min_parallax_deg)
+    points, idx, parallax = triangulate_inliers(state, state.camera, state.R, state.t, state.inlier_mask,
+                                                options.min_parallax_deg)
     if len(idx) == 0:
         raise EstimationError("no inlier could be triangulated in front of both cameras")
     rec = {"name": "triangulation (angular-optimal)", "model": state.camera.model.name,
            "inliers": state.n_inliers, "seconds": time.perf_counter() - t0, "params": _params(state.camera),
-           "points": int(len(idx)), "median_parallax_deg": parallax, **lost,
-           "min_parallax_deg": float(options.min_parallax_deg), "pose_changed": bool(changed)}
-    pose = {"R": R, "t": t, "E": skew(t) @ R} if changed else {}
-    out = state.evolve(**pose, points3d=points, point_inliers=idx).with_record(rec)
+           "points": int(len(idx)), "median_parallax_deg": parallax}
+    out = state.evolve(points3d=points, point_inliers=idx).with_record(rec)
     for warning in (small_parallax_warning(parallax), planar_structure_warning(points)):
         if warning is not None:
             out = out.with_warning(warning)

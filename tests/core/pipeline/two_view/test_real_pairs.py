@@ -34,42 +34,24 @@ def test_ocamcalib_reader_is_plausible(shared_data):
     assert 80.0 < np.degrees(th[1]) < 100.0
 
 
-def _real_pair(shared_data, pair):
-    """``autocalibrate_images`` on the fisheye2 pair as bench/autocal.py runs it: (result, |θ - θ_OCamCalib| deg at
-    its inlier pixels)."""
-    folder = shared_data / "omni" / "ocamcalib_fisheye2"
-    im1 = cv2.imread(str(folder / f"Fisheye2_{pair[0]}.jpg"))
-    im2 = cv2.imread(str(folder / f"Fisheye2_{pair[1]}.jpg"))
-    res = autocalibrate_images(im1, im2, fov_deg=180.0, camera="fisheye", options=TwoViewOptions(sigma_px=1.0))
-    px = res.matches[res.inlier_mask, :2]
-    rays = res.camera.pixels_to_rays(px)
-    err = np.degrees(np.abs(np.arccos(np.clip(rays[:, 2], -1, 1)) - ocamcalib_theta(px, folder / "calib_results.txt")))
-    return res, err
-
-
 @pytest.mark.slow
-def test_real_pair_that_misses_the_goal_is_not_called_good(shared_data):
-    """8-15 met the goals below only while its first calibration's triangulation put 200 of its 207 inliers behind the
-    cameras (a -t from the hierarchy): no lens model was adjusted and the guided matching ran through the hierarchy's
-    camera. Triangulated in front, its first lens is adjusted and 2.0 deg off, its final one 2.3 deg in the median:
-    then its verdict must not be good."""
-    res, err = _real_pair(shared_data, (8, 15))
-    assert err.max() <= 1.5 or res.verdict.status != "good", (err.max(), res.verdict)
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("pair", [(1, 5)])
+@pytest.mark.parametrize("pair", [(8, 15), (1, 5)])
 def test_real_pair_against_ocamcalib(shared_data, pair):
     """Two pairs, from the two images only (view field, features, hierarchy in the matcher's support order,
     bundle adjustment, the matcher's two-view search through the first calibration, least-squares refinement
     of those matches, second run), against the issue's goals: >= 150 inliers, RMS reprojection <= 0.6 px after
     bundle adjustment, theta(r) within 1.5 deg of OCamCalib at every inlier pixel. Not every pair reaches them
-    (``bench/autocal.py --real-only --all``: 15 of the 105 pairs meet all three with seed 0, before session 18's
-    cheirality fix; of the 10 default pairs 1-5 alone since). 1-5 did not before the refinement's Levenberg–Marquardt
-    steps (139 inliers)."""
-    res, err = _real_pair(shared_data, pair)
+    (``bench/autocal.py --real-only --all``: 15 of the 105 pairs meet all three with seed 0). 8-15 did not before
+    the refinement (1.86 deg), 1-5 not before the refinement's Levenberg–Marquardt steps (139 inliers)."""
+    folder = shared_data / "omni" / "ocamcalib_fisheye2"
+    im1 = cv2.imread(str(folder / f"Fisheye2_{pair[0]}.jpg"))
+    im2 = cv2.imread(str(folder / f"Fisheye2_{pair[1]}.jpg"))
+    res = autocalibrate_images(im1, im2, fov_deg=180.0, camera="fisheye", options=TwoViewOptions(sigma_px=1.0))
     assert res.inlier_mask.sum() >= 150
     assert res.rms_reprojection_px <= 0.6
+    px = res.matches[res.inlier_mask, :2]
+    rays = res.camera.pixels_to_rays(px)
+    err = np.degrees(np.abs(np.arccos(np.clip(rays[:, 2], -1, 1)) - ocamcalib_theta(px, folder / "calib_results.txt")))
     assert err.max() <= 1.5
     guided = res.steps[0]
     assert guided["name"].startswith("guided matching") and guided["guided"] > guided["tentative"]

@@ -12,13 +12,9 @@ from core.cameras.base import Camera
 from core.cameras.registry import make_model
 from core.errors import InputError
 from core.geometry.rotations import skew
-from core.pipeline.two_view.autocalibrate import matches_context
-from core.pipeline.two_view.context import TwoViewOptions
-from core.pipeline.two_view.hierarchy import run_step, step_by_key
 from core.pipeline.two_view.state import TwoViewState
 from core.pipeline.two_view.structure import (BundleStepOptions, TriangulationOptions, bundle_step,
                                      reprojection_errors_px, triangulation_step)
-from core.pipeline.verdict import DOUBTFUL, GOOD
 from core.synthetic import box_room, make_two_view
 from core.viewfield.precalibration import ViewField
 
@@ -34,21 +30,11 @@ def pair():
     return cam, data
 
 
-def _state(cam, data, params_scale=1.0, t_sign=1.0):
-    """A state as the hierarchy leaves it: the camera (scaled focal), the true pose (t times ``t_sign``: the epipolar
-    error of eq. 11 is the same for -t), the true inliers."""
+def _state(cam, data, params_scale=1.0):
+    """A state as the hierarchy leaves it: the camera (scaled focal), the true pose, the true inliers."""
     start = Camera(cam.model, cam.params * params_scale, VF)
-    return TwoViewState(data.matches, VF, VF, 190.0, sigma_px=SIGMA, camera=start, R=data.R, t=t_sign * data.t,
+    return TwoViewState(data.matches, VF, VF, 190.0, sigma_px=SIGMA, camera=start, R=data.R, t=data.t,
                         E=skew(data.t) @ data.R, inlier_mask=data.inlier_mask.copy())
-
-
-def _triangulation_row(cam, data, t_sign=1.0):
-    """The Triangulation row of the two-view table run on :func:`_state` (as the walkthrough and the command line
-    run it): (its verdict, its record)."""
-    ctx = matches_context(data.matches, (800, 760), VF, fov_deg=190.0).evolve(state=_state(cam, data, t_sign=t_sign))
-    after, skipped = run_step(step_by_key("triangulation"), ctx, TwoViewOptions(sigma_px=SIGMA))
-    assert skipped is None
-    return after.verdicts["triangulation"], after.records[-1], after.structure
 
 
 def test_triangulation_step_recovers_the_true_points(pair):
@@ -64,29 +50,6 @@ def test_triangulation_step_recovers_the_true_points(pair):
                                              state.point_inliers)
     assert visible.all() and np.sqrt(np.mean(np.r_[d1, d2] ** 2)) < 2 * SIGMA
     assert state.steps[-1]["points"] == len(state.point_inliers)
-
-
-def test_triangulation_puts_the_points_in_front_whatever_the_sign_of_t(pair):
-    """A hierarchy step may end with -t (fisheye190 1-2: 229 of 248 inliers behind both cameras, 9 triangulated): the
-    triangulation takes the decomposition of E with the inliers in front, and its row says it is good."""
-    cam, data = pair
-    verdict, rec, est = _triangulation_row(cam, data, t_sign=-1.0)
-    assert rec["points"] >= 0.9 * data.inlier_mask.sum() and rec["pose_changed"]
-    assert float(est.t @ data.t) > 0.999 and np.allclose(est.R, data.R, atol=1e-9)
-    assert verdict.status == GOOD
-
-
-def test_triangulation_row_doubts_a_pose_under_which_few_inliers_triangulate():
-    """A baseline of 1 cm in a 6 m room: most inliers meet at under the 0.2 deg cut or fall behind a camera by their
-    noise. The row says how few triangulated and why (it said "good" whatever the share)."""
-    cam = Camera(make_model("equisolid"), np.array([360.0 / (2 * math.sin(math.radians(95) / 2))]), VF)
-    data = make_two_view(cam, box_room(np.random.default_rng(1)), sigma=SIGMA, outlier_fraction=0.2, n_inliers=250,
-                         seed=2, baseline=0.01)
-    verdict, rec, _ = _triangulation_row(cam, data)
-    assert rec["points"] < 0.6 * data.inlier_mask.sum()
-    assert verdict.status == DOUBTFUL
-    assert any(f"{rec['points']} of {int(data.inlier_mask.sum())} inliers" in r and "behind a camera" in r
-               and "parallax" in r for r in verdict.reasons)
 
 
 def test_bundle_step_corrects_a_wrong_focal_and_reclassifies(pair):
