@@ -72,9 +72,9 @@ def test_open_error_shows_message_and_window_stays_usable(qtbot, project_dir, tm
     w = make_window(qtbot, Document(load_project(project_dir)))
     bad = tmp_path / "bad"
     bad.mkdir()
-    (bad / "project.json").write_text(json.dumps({"format_version": 7, "name": "x", "images": []}))
+    (bad / "project.json").write_text(json.dumps({"format_version": 8, "name": "x", "images": []}))
     assert w.open_project(bad) is False
-    assert len(errors) == 1 and "project.json: format_version: 7 is newer" in errors[0][1]
+    assert len(errors) == 1 and "project.json: format_version: 8 is newer" in errors[0][1]
     assert w.windowTitle() == "OmniSfM — room[*]" and w.thumbnails.count() == 3
     assert w.open_project(tmp_path / "missing") is False and "not found" in errors[1][1]
     assert w.open_project(project_dir) is True and w.thumbnails.count() == 3

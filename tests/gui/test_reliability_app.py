@@ -76,7 +76,7 @@ def edit(w):
 
 # ---- opening -------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("change, words", [
-    (lambda d: json.dumps(dict(d, format_version=7)), ["project.json", "format_version", "7", "newer"]),
+    (lambda d: json.dumps(dict(d, format_version=8)), ["project.json", "format_version", "8", "newer"]),
     (lambda d: json.dumps(d)[:-30], ["project.json", "not valid JSON"]),
     (lambda d: json.dumps(dict(d, images=[dict(d["images"][0], size=[0, 4])])), ["images[0].size", "[0, 4]"]),
     (lambda d: json.dumps(dict(d, images=[dict(d["images"][0], path="/etc/passwd")])),
