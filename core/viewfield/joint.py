@@ -195,26 +195,36 @@ def _clipped_inside(grey: np.ndarray, vf: ViewField, pts: np.ndarray, depth_px: 
     return inner >= level
 
 
-def _pooled_fit(images, vf: ViewField, sign: int, options: DetectOptions, messages: list[str]
+def _image_edges(image, vf: ViewField, sign: int, options: DetectOptions):
+    """One image's part of :func:`_pooled_fit`, an executor task carrying that image alone: its sub-pixel
+    boundary edges across ``vf`` (:func:`core.viewfield.detect._refine_full`) -> (usable points (M, 2), their
+    ray indices (M,), their clipped-inside flags (M,), :func:`_clipped_inside`, the number of its visible
+    profiles, at least 1), or None when the image shows no boundary about ``vf`` (EstimationError, InputError)."""
+    try:
+        img = _check_image(image)
+        h, w = img.shape[:2]
+        scale = min(1.0, options.coarse_max_side / max(h, w))
+        p, ok, n_visible = _refine_full(img, vf, sign, scale, options)
+        clipped = _clipped_inside(_to_grey(img), vf, p[ok], 2.5 / scale + 4.0 + 3 * options.edge_sigma_px)
+    except (EstimationError, InputError):
+        return None
+    return p[ok], np.flatnonzero(ok), clipped, max(n_visible, 1)
+
+
+def _pooled_fit(edges, vf: ViewField, size: tuple[int, int], options: DetectOptions, messages: list[str]
                 ) -> tuple[ViewField, np.ndarray, np.ndarray, float]:
     """The joint ellipse refined on the images themselves: each image's sub-pixel boundary edges across ``vf``
-    (the full-resolution profiles of :func:`core.viewfield.detect.detect_view_field`), pooled, and one robust
-    fit to all of them -> (view field, inlier points (M, 2), the fraction of each image's visible profiles
-    that gave an inlier (N,), RMS px). Edges whose inside is clipped (:func:`_clipped_inside`) are left out
-    where another image shows the same arc (within CLIP_BIN_DEG) unclipped."""
-    h, w = np.asarray(images[0]).shape[:2]
-    scale = min(1.0, options.coarse_max_side / max(h, w))
+    (``edges``: per image the result of :func:`_image_edges`, the full-resolution profiles of
+    :func:`core.viewfield.detect.detect_view_field`; ``size``: the images' (H, W)), pooled, and one robust fit
+    to all of them -> (view field, inlier points (M, 2), the fraction of each image's visible profiles that gave
+    an inlier (N,), RMS px). Edges whose inside is clipped (:func:`_clipped_inside`) are left out where another
+    image shows the same arc (within CLIP_BIN_DEG) unclipped."""
+    h, w = size
     n_rays = options.n_refine_rays
-    pts, owner, ray, clipped, visible = [], [], [], [], []
-    for k, img in enumerate(images):
-        img = _check_image(img)
-        p, ok, n_visible = _refine_full(img, vf, sign, scale, options)
-        pts.append(p[ok])
-        owner.append(np.full(int(ok.sum()), k))
-        ray.append(np.flatnonzero(ok))
-        clipped.append(_clipped_inside(_to_grey(img), vf, p[ok], 2.5 / scale + 4.0 + 3 * options.edge_sigma_px))
-        visible.append(max(n_visible, 1))
-    pts, owner, ray, clipped = (np.concatenate(a) for a in (pts, owner, ray, clipped))
+    pts = np.concatenate([e[0] for e in edges])
+    owner = np.concatenate([np.full(len(e[0]), k) for k, e in enumerate(edges)])
+    ray, clipped = (np.concatenate([e[i] for e in edges]) for i in (1, 2))
+    visible = [e[3] for e in edges]
     bins = (ray * (360.0 / n_rays) // CLIP_BIN_DEG).astype(int)
     unclipped_bins = np.unique(bins[~clipped])
     use = ~(clipped & np.isin(bins, unclipped_bins))
@@ -228,22 +238,34 @@ def _pooled_fit(images, vf: ViewField, sign: int, options: DetectOptions, messag
     kind = fit_circle if fitted.semi_axes[0] == fitted.semi_axes[1] else fit_ellipse
     for _ in range(PRECISION_ITERATIONS):
         d2 = ellipse_distances(fitted, pts[keep]) ** 2
-        counts = np.maximum(np.bincount(owner[keep], minlength=len(images)), 1)
-        variance = np.bincount(owner[keep], weights=d2, minlength=len(images)) / counts
+        counts = np.maximum(np.bincount(owner[keep], minlength=len(edges)), 1)
+        variance = np.bincount(owner[keep], weights=d2, minlength=len(edges)) / counts
         weights = 1.0 / np.maximum(variance, MIN_EDGE_VARIANCE_PX2)
         fitted = kind(pts[keep], weights=weights[owner[keep]], max_relative_rms=None)
-    support = np.bincount(owner[keep], minlength=len(images)) / np.asarray(visible, float)
+    support = np.bincount(owner[keep], minlength=len(edges)) / np.asarray(visible, float)
     rms = float(np.sqrt(np.mean(ellipse_distances(fitted, pts[keep]) ** 2)))
     return fitted, pts[keep], np.minimum(support, 1.0), rms
 
 
-def _pooled_attempt(images, vf: ViewField, sign: int, options: DetectOptions, messages: list[str]):
-    """:func:`_pooled_fit` about one start as an executor task -> (its result, or None when the images show no
-    boundary about it (EstimationError, InputError), ``messages`` with the fit's added)."""
+def _pooled_attempt(edges, vf: ViewField, size: tuple[int, int], options: DetectOptions, messages: list[str]):
+    """:func:`_pooled_fit` about one start on the images' ``edges`` (:func:`_image_edges`) -> (its result, or
+    None when one image's edges failed (None) or the pooled edges show no boundary about it (EstimationError,
+    InputError), ``messages`` with the fit's added)."""
+    if any(e is None for e in edges):
+        return None, messages
     try:
-        return _pooled_fit(images, vf, sign, options, messages), messages
+        return _pooled_fit(edges, vf, size, options, messages), messages
     except (EstimationError, InputError):
         return None, messages
+
+
+def _edge_tasks(images, starts, options: DetectOptions) -> list:
+    """The :func:`_image_edges` tasks (functools.partial, each carrying one image, so that a worker holds one
+    image per task) of the pooled refits about ``starts`` ((view field, sign) each), start by start, image by
+    image."""
+    from functools import partial
+
+    return [partial(_image_edges, img, vf, sign, options) for vf, sign in starts for img in images]
 
 
 def _called(task):
@@ -305,8 +327,9 @@ def detect_view_field_jointly(images, options: DetectOptions = DetectOptions(), 
     A candidate brighter outside than inside (:func:`_polarity` +1) is not a view-field boundary (a view field is
     bright inside and dark outside) and is kept aside in ``inner_boundaries``. Raises InputError for unusable
     images and EstimationError when neither the envelope nor the images show a boundary that is darker outside.
-    The envelope's detection and the pooled refits run as tasks on ``executor`` (:class:`core.parallel.Executor`;
-    None: in this process), with the same result.
+    The envelope's detection and each image's edges about each start (one image per task, :func:`_image_edges`)
+    run as tasks on ``executor`` (:class:`core.parallel.Executor`; None: in this process), with the same result;
+    the pooled fits run in this process.
     """
     images = list(images)
     n = len(images)
@@ -331,9 +354,10 @@ def detect_view_field_jointly(images, options: DetectOptions = DetectOptions(), 
         failures.append(message or "no detection")
     # starting ellipses: the envelope's boundary, the median of the per-image fits and the most confident of them;
     # the one whose pooled refit has the most support in the images themselves wins (a start is never the result).
-    # The envelope's detection and the refits about the per-image starts (which do not need it) run as one round of
-    # tasks on ``executor``, the refit about the envelope's boundary as a second; each is deterministic, so the
-    # result does not depend on the executor
+    # The envelope's detection and each image's edges about the per-image starts (which do not need it) run as one
+    # round of tasks on ``executor``, the images' edges about the envelope's boundary as a second, one image per
+    # task; the pooled fits run here on those small arrays. Each task is deterministic, so the result does not
+    # depend on the executor
     from functools import partial
 
     from core.parallel import SerialExecutor
@@ -349,22 +373,24 @@ def detect_view_field_jointly(images, options: DetectOptions = DetectOptions(), 
                            float(np.median([v.angle_deg for v in found])))
     confident = _most_confident_fit(dets, [] if median is None else [median])
     image_starts = [(start, _polarity(envelope, start, margin)) for start in (median, confident) if start is not None]
-    tasks = [partial(_own_detection, envelope, options)] + [
-        partial(_pooled_attempt, images, start, sign, options, []) for start, sign in image_starts if sign <= 0]
-    done = iter(run.map(_called, [(k,) for k in range(len(tasks))], tasks, SubReporter(reporter, 0.8, 0.9),
-                        "view field: envelope and pooled refits"))
-    on_envelope = next(done)
-    on_envelope = None if isinstance(on_envelope, str) else on_envelope
+    size = envelope.shape
+    refitted = [(start, sign) for start, sign in image_starts if sign <= 0]
+    tasks = [partial(_own_detection, envelope, options)] + _edge_tasks(images, refitted, options)
+    done = run.map(_called, [(k,) for k in range(len(tasks))], tasks, SubReporter(reporter, 0.8, 0.9),
+                   "view field: envelope and the images' edges about the per-image starts")
+    on_envelope = None if isinstance(done[0], str) else done[0]
+    edges = iter(done[1 + k * n:1 + (k + 1) * n] for k in range(len(refitted)))
     # (start, its sign, (its pooled refit or None, its messages)), in the order envelope, median, most confident
-    candidates = [(start, sign, next(done) if sign <= 0 else None) for start, sign in image_starts]
+    candidates = [(start, sign, _pooled_attempt(next(edges), start, size, options, []) if sign <= 0 else None)
+                  for start, sign in image_starts]
     if confident is not None and on_envelope is not None and confident == on_envelope.view_field:
         candidates = candidates[:-1]   # the most confident fit is the envelope's boundary: one start
     if on_envelope is not None:
         sign = _polarity(envelope, on_envelope.view_field, margin)
-        refit = None if sign > 0 else run.map(
-            _called, [(0,)], [partial(_pooled_attempt, images, on_envelope.view_field, sign, options,
-                                      list(on_envelope.messages))],
-            SubReporter(reporter, 0.9, 1.0), "view field: pooled refit about the envelope's boundary")[0]
+        refit = None if sign > 0 else _pooled_attempt(
+            run.map(_called, [(k,) for k in range(n)], _edge_tasks(images, [(on_envelope.view_field, sign)], options),
+                    SubReporter(reporter, 0.9, 1.0), "view field: the images' edges about the envelope's boundary"),
+            on_envelope.view_field, size, options, list(on_envelope.messages))
         candidates.insert(0, (on_envelope.view_field, sign, refit))
     if not candidates:
         raise EstimationError(f"no view-field boundary in the envelope of the {n} images nor in any one of them")

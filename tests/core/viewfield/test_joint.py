@@ -260,3 +260,32 @@ def test_joint_detection_on_worker_processes_equals_the_serial_one():
     assert apart.inner_boundaries == here.inner_boundaries and apart.centre_sigma_px == here.centre_sigma_px
     truth = case.camera.view_field
     assert math.hypot(*np.subtract(here.view_field.center, truth.center)) < 2.0
+
+
+def test_no_task_of_the_joint_detection_carries_more_than_one_image():
+    """A worker's memory holds the images its tasks carry (issue 17: the 200-view walk's workers peaked at 1.6 GB
+    each when every pooled refit was one task holding all the images): each task the joint detection gives its
+    executor, pickled as a worker process receives it, is smaller than two of the images; the detection through
+    that executor is the serial one."""
+    import pickle
+
+    from core.parallel import SerialExecutor
+    from core.viewfield.joint import own_detections
+
+    class Measuring(SerialExecutor):
+        largest = 0
+
+        def _run(self, fn, tasks, table, reporter, label):
+            for t in tasks:
+                self.largest = max(self.largest, len(pickle.dumps((fn, [table[k] for k in t]))))
+            return super()._run(fn, tasks, table, reporter, label)
+
+    case = _case("clipped top/bottom")
+    images = render_lens_views(case, n_views=6, seed=3)
+    detections = own_detections(images)
+    measuring = Measuring()
+    apart = detect_view_field_jointly(images, detections=detections, executor=measuring)
+    here = detect_view_field_jointly(images, detections=detections)
+    assert measuring.largest < 2 * images[0].nbytes
+    assert apart.view_field == here.view_field and apart.per_image == here.per_image
+    assert apart.detection.boundary_points.tobytes() == here.detection.boundary_points.tobytes()
